@@ -1,0 +1,74 @@
+"""Exception types raised by nnwarp.
+
+Every error names what is wrong (file, line, element or parameter) so the user can fix
+the input without reading a traceback from inside numpy.
+"""
+
+from __future__ import annotations
+
+
+class NNWarpError(Exception):
+    """Base class of all errors raised by nnwarp."""
+
+
+class MeshError(NNWarpError, ValueError):
+    """A mesh is malformed: bad indices, degenerate or unused elements, bad surface."""
+
+
+class MeshFileError(MeshError):
+    """A mesh or mesh-side file (anchors, domains) cannot be parsed.
+
+    Parameters
+    ----------
+    path : file that failed.
+    message : what is wrong.
+    line : 1-based line number where the problem is, when known.
+    """
+
+    def __init__(self, path: object, message: str, line: int | None = None) -> None:
+        where = f"{path}" if line is None else f"{path}, line {line}"
+        super().__init__(f"{where}: {message}")
+        self.path = path
+        self.line = line
+
+
+class ParameterError(NNWarpError, ValueError):
+    """A physical or numerical parameter is out of its valid range."""
+
+
+class ConvergenceError(NNWarpError, RuntimeError):
+    """An iterative solver failed; carries its residual history.
+
+    Parameters
+    ----------
+    message : what failed.
+    history : residual norms, one per iteration.
+    """
+
+    def __init__(self, message: str, history: list[float] | None = None) -> None:
+        self.history = list(history or [])
+        tail = ", ".join(f"{r:.3e}" for r in self.history[-6:])
+        super().__init__(f"{message} (residual history, last {min(6, len(self.history))}: [{tail}])")
+
+
+class FactorizationError(NNWarpError, RuntimeError):
+    """A sparse Cholesky factorization failed (matrix not positive definite)."""
+
+
+class NetFileError(NNWarpError, ValueError):
+    """A network file (``.npz`` weights) is missing, corrupt, inconsistent or for another
+    material.
+
+    Parameters
+    ----------
+    path : file that failed.
+    message : what is wrong.
+    """
+
+    def __init__(self, path: object, message: str) -> None:
+        super().__init__(f"{path}: {message}")
+        self.path = path
+
+
+class DatasetError(NNWarpError, ValueError):
+    """Training data is malformed: wrong shapes, non-finite values, too few samples."""

@@ -1,0 +1,161 @@
+"""Choosing anchor (fixed) nodes of a mesh.
+
+Every function returns sorted unique int64 node indices and raises `ParameterError` if
+the selection is empty or covers every node (nothing would move).
+"""
+
+from __future__ import annotations
+
+import operator
+import os
+import re
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from nnwarp.errors import ParameterError
+from nnwarp.mesh.io import anchor_nodes_from_dofs, read_anchor_dofs
+from nnwarp.mesh.tetmesh import TetMesh
+
+_OPS: dict[str, Callable[[Any, Any], Any]] = {
+    "<=": operator.le,
+    ">=": operator.ge,
+    "<": operator.lt,
+    ">": operator.gt,
+}
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_CLAUSE = re.compile(rf"^\s*([xyz])\s*(<=|>=|<|>)\s*({_NUMBER})\s*$")
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def _finish(nodes: np.ndarray, n_nodes: int, what: str) -> np.ndarray:
+    nodes = np.unique(np.asarray(nodes, dtype=np.int64))
+    if nodes.size == 0:
+        raise ParameterError(f"no anchors: {what} selects no node")
+    if nodes.size >= n_nodes:
+        raise ParameterError(f"{what} selects all {n_nodes} nodes; nothing would be free")
+    return nodes
+
+
+def parse_predicate(text: str) -> Callable[[np.ndarray], np.ndarray]:
+    """Turn ``"x < -2.9"`` (or clauses joined by ``and``) into a predicate on positions.
+
+    Parameters
+    ----------
+    text : one or more clauses ``<x|y|z> <op> <number>`` with op one of ``< <= > >=``,
+        joined by ``and``. Nothing is evaluated as Python.
+
+    Returns
+    -------
+    Callable taking X (n,3) and returning a (n,) bool array.
+
+    Raises
+    ------
+    ParameterError
+        If a clause does not parse.
+    """
+    clauses = []
+    for part in re.split(r"\s+and\s+", text.strip()):
+        m = _CLAUSE.match(part)
+        if m is None:
+            raise ParameterError(
+                f"cannot parse anchor condition {part!r} in {text!r}; expected e.g."
+                " 'x < -2.9' or 'x < -2.9 and y > 0' (axis x|y|z, op < <= > >=, number)"
+            )
+        clauses.append((_AXES[m.group(1)], _OPS[m.group(2)], float(m.group(3))))
+
+    def predicate(X: np.ndarray) -> np.ndarray:
+        keep = np.ones(len(X), dtype=bool)
+        for axis, op, value in clauses:
+            keep &= op(X[:, axis], value)
+        return keep
+
+    return predicate
+
+
+def anchors_where(mesh: TetMesh, predicate: Callable[[np.ndarray], np.ndarray] | str) -> np.ndarray:
+    """Nodes whose rest position satisfies a condition.
+
+    Parameters
+    ----------
+    mesh : the mesh.
+    predicate : a callable mapping X (n,3) to a (n,) bool array, or a string such as
+        ``"x < -2.9"`` (see `parse_predicate`).
+
+    Returns
+    -------
+    (a,) sorted int64 node indices.
+    """
+    fn = parse_predicate(predicate) if isinstance(predicate, str) else predicate
+    mask = np.asarray(fn(np.array(mesh.X)))
+    if mask.shape != (mesh.n_nodes,) or mask.dtype != bool:
+        raise ParameterError(
+            f"anchor predicate must return a ({mesh.n_nodes},) bool array, got"
+            f" shape {mask.shape} dtype {mask.dtype}"
+        )
+    return _finish(np.flatnonzero(mask), mesh.n_nodes, f"condition {predicate!r}")
+
+
+def anchors_in_plane(mesh: TetMesh, axis: int | str, value: float, tol: float = 1e-6) -> np.ndarray:
+    """Nodes within ``tol`` of the plane ``X[:, axis] == value``.
+
+    Parameters
+    ----------
+    mesh : the mesh.
+    axis : 0, 1, 2 or ``"x"``, ``"y"``, ``"z"``.
+    value : plane position, in mesh length units.
+    tol : absolute distance tolerance, >= 0.
+
+    Returns
+    -------
+    (a,) sorted int64 node indices.
+    """
+    if isinstance(axis, str):
+        if axis not in _AXES:
+            raise ParameterError(f"axis must be x, y, z or 0, 1, 2, got {axis!r}")
+        axis = _AXES[axis]
+    if axis not in (0, 1, 2):
+        raise ParameterError(f"axis must be x, y, z or 0, 1, 2, got {axis!r}")
+    if not tol >= 0:
+        raise ParameterError(f"tol must be >= 0, got {tol}")
+    hit = np.flatnonzero(np.abs(mesh.X[:, axis] - value) <= tol)
+    return _finish(hit, mesh.n_nodes, f"plane {'xyz'[axis]} = {value} (tol {tol})")
+
+
+def anchors_nearest(mesh: TetMesh, point: np.ndarray, k: int = 1) -> np.ndarray:
+    """The ``k`` nodes nearest a point.
+
+    Parameters
+    ----------
+    mesh : the mesh.
+    point : (3,) position.
+    k : number of nodes, 1 <= k < n.
+
+    Returns
+    -------
+    (k,) sorted int64 node indices.
+    """
+    p = np.asarray(point, dtype=np.float64)
+    if p.shape != (3,):
+        raise ParameterError(f"point must have shape (3,), got {p.shape}")
+    if not 1 <= k < mesh.n_nodes:
+        raise ParameterError(f"k must be in [1, {mesh.n_nodes - 1}], got {k}")
+    d = np.linalg.norm(mesh.X - p, axis=1)
+    return _finish(np.argsort(d, kind="stable")[:k], mesh.n_nodes, f"nearest {k} to {p}")
+
+
+def anchors_from_file(path: str | os.PathLike[str], n_nodes: int) -> np.ndarray:
+    """Anchor nodes from an NNWarp ``*.constraint.txt`` file of DOF indices.
+
+    Parameters
+    ----------
+    path : constraint file (see `nnwarp.mesh.io.read_anchor_dofs`).
+    n_nodes : number of mesh nodes.
+
+    Returns
+    -------
+    (a,) sorted int64 node indices.
+    """
+    nodes = anchor_nodes_from_dofs(read_anchor_dofs(path), n_nodes)
+    return _finish(nodes, n_nodes, f"anchor file {path}")

@@ -1,0 +1,295 @@
+"""Procedural beams: unions of axis-aligned boxes on a hex grid, split into tets.
+
+Every occupied grid cell is split into six tets along its main diagonal (the Kuhn or
+Freudenthal split): tet ``p`` for a permutation ``p`` of the axes is the path
+``v000 -> +e_p0 -> +e_p1 -> +e_p2 = v111``. Each cell face is then cut along the diagonal
+through its lowest and highest corners, and neighbouring cells see the same diagonal, so
+the split is conforming on the whole grid.
+
+Shapes are built in a reference box union and then, for ``tapered``, ``twisted``,
+``bent`` and ``Y``, moved by a smooth (or piecewise affine) orientation-preserving map
+of the positions; the tets keep their connectivity. Beams lie along +x with the anchor
+end (the face at min x) unchanged by every map.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from itertools import permutations
+
+import numpy as np
+
+from nnwarp.errors import MeshError, ParameterError
+from nnwarp.mesh.tetmesh import TetMesh, signed_volumes
+
+BEAM_KINDS = ("box", "T", "L", "cross", "Y", "tapered", "twisted", "bent")
+
+Vec3 = tuple[float, float, float]
+IVec3 = tuple[int, int, int]
+
+
+def _kuhn_tets() -> np.ndarray:
+    """(6,4) local corner ids (bit 0 = x, 1 = y, 2 = z) of the Kuhn split, positive."""
+    corners = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)], dtype=float)
+    out = []
+    for perm in permutations(range(3)):
+        ids = [0]
+        for a in perm:
+            ids.append(ids[-1] | (1 << a))
+        out.append(ids)
+    tets = np.array(out, dtype=np.int64)
+    vol = signed_volumes(corners, tets)
+    neg = vol < 0
+    tets[neg, 2], tets[neg, 3] = tets[neg, 3].copy(), tets[neg, 2].copy()
+    return tets
+
+
+_KUHN = _kuhn_tets()
+
+
+def voxel_mesh(
+    occupied: np.ndarray,
+    spacing: Sequence[float] = (1.0, 1.0, 1.0),
+    origin: Sequence[float] = (0.0, 0.0, 0.0),
+    name: str = "voxels",
+) -> TetMesh:
+    """Tet mesh of the occupied cells of a regular hex grid, six tets a cell.
+
+    Parameters
+    ----------
+    occupied : (a,b,c) bool array; cell (i,j,k) spans
+        ``origin + spacing * [(i,j,k), (i+1,j+1,k+1)]``.
+    spacing : (3,) positive cell size along x, y, z.
+    origin : (3,) position of grid corner (0,0,0).
+    name : mesh name.
+
+    Returns
+    -------
+    TetMesh with 6 * (number of occupied cells) positively oriented tets and only the
+    grid nodes that touch an occupied cell.
+    """
+    occ = np.asarray(occupied, dtype=bool)
+    h = np.asarray(spacing, dtype=np.float64)
+    o = np.asarray(origin, dtype=np.float64)
+    if occ.ndim != 3:
+        raise ParameterError(f"occupied must be a 3-d array of cells, got shape {occ.shape}")
+    if h.shape != (3,) or not (h > 0).all():
+        raise ParameterError(f"spacing must be 3 positive numbers, got {spacing}")
+    if not occ.any():
+        raise ParameterError(f"{name}: no occupied cells")
+    a, b, c = occ.shape
+    cells = np.argwhere(occ)  # (k,3)
+    offsets = np.array([[(q >> ax) & 1 for ax in range(3)] for q in range(8)])
+    corner_ijk = cells[:, None, :] + offsets[None, :, :]  # (k,8,3)
+    dims = np.array([a + 1, b + 1, c + 1])
+    corner_id = np.ravel_multi_index(corner_ijk.reshape(-1, 3).T, dims).reshape(-1, 8)
+    tets = corner_id[:, _KUHN].reshape(-1, 4)
+    used, tets = np.unique(tets, return_inverse=True)
+    tets = tets.reshape(-1, 4)
+    ijk = np.stack(np.unravel_index(used, dims), axis=1)
+    X = o + ijk * h
+    return TetMesh(X, tets, name=name)
+
+
+def box_union(
+    boxes: Sequence[tuple[Sequence[int], Sequence[int]]],
+    spacing: Sequence[float],
+    origin: Sequence[float] = (0.0, 0.0, 0.0),
+    name: str = "boxes",
+) -> TetMesh:
+    """Tet mesh of a union of boxes given in integer grid-cell coordinates.
+
+    Parameters
+    ----------
+    boxes : list of ``(lo, hi)`` pairs of (3,) int cell coordinates; a box covers the
+        cells ``lo <= (i,j,k) < hi`` (coordinates may be negative).
+    spacing : (3,) positive cell size.
+    origin : (3,) position of grid point (0,0,0).
+    name : mesh name.
+
+    Returns
+    -------
+    TetMesh of the union (see `voxel_mesh`).
+    """
+    if not boxes:
+        raise ParameterError(f"{name}: no boxes")
+    lo_hi = [(np.asarray(lo, dtype=np.int64), np.asarray(hi, dtype=np.int64)) for lo, hi in boxes]
+    for k, (lo, hi) in enumerate(lo_hi):
+        if lo.shape != (3,) or hi.shape != (3,) or not (hi > lo).all():
+            raise ParameterError(f"{name}: box {k} needs lo < hi, each of 3 ints")
+    low = np.min([lo for lo, _ in lo_hi], axis=0)
+    high = np.max([hi for _, hi in lo_hi], axis=0)
+    occ = np.zeros(high - low, dtype=bool)
+    for lo, hi in lo_hi:
+        s = tuple(slice(int(a), int(b)) for a, b in zip(lo - low, hi - low, strict=True))
+        occ[s] = True
+    h = np.asarray(spacing, dtype=np.float64)
+    return voxel_mesh(occ, h, np.asarray(origin, dtype=np.float64) + low * h, name=name)
+
+
+def _check_resolution(resolution: Sequence[int]) -> IVec3:
+    r = tuple(int(v) for v in resolution)
+    if len(r) != 3 or min(r) < 1 or any(v != float(w) for v, w in zip(r, resolution, strict=True)):
+        raise ParameterError(f"resolution must be 3 positive ints, got {resolution}")
+    return r  # type: ignore[return-value]
+
+
+def _check_size(size: Sequence[float]) -> np.ndarray:
+    s = np.asarray(size, dtype=np.float64)
+    if s.shape != (3,) or not (np.isfinite(s) & (s > 0)).all():
+        raise ParameterError(f"size must be 3 positive numbers, got {size}")
+    return s
+
+
+def box_beam(
+    size: Sequence[float] = (6.0, 1.0, 1.0),
+    resolution: Sequence[int] = (18, 3, 3),
+    center: Sequence[float] = (0.0, 0.0, 0.0),
+    name: str = "box_beam",
+) -> TetMesh:
+    """A box beam, by default the authors' training beam [-3,3] x [-0.5,0.5]^2.
+
+    Parameters
+    ----------
+    size : (3,) edge lengths along x, y, z.
+    resolution : (3,) number of grid cells along x, y, z.
+    center : (3,) centre of the box.
+    name : mesh name.
+
+    Returns
+    -------
+    TetMesh with ``prod(resolution + 1)`` nodes and ``6 * prod(resolution)`` tets.
+    """
+    s = _check_size(size)
+    r = _check_resolution(resolution)
+    c = np.asarray(center, dtype=np.float64)
+    return voxel_mesh(np.ones(r, dtype=bool), s / np.array(r), c - s / 2, name=name)
+
+
+def _cells(length: float, h: float, what: str) -> int:
+    n = int(round(length / h))
+    if n < 1:
+        raise ParameterError(f"{what} {length} is shorter than one grid cell ({h})")
+    return n
+
+
+def beam_shape(
+    kind: str,
+    resolution: Sequence[int] = (18, 3, 3),
+    size: Sequence[float] = (6.0, 1.0, 1.0),
+    center: Sequence[float] = (0.0, 0.0, 0.0),
+    *,
+    arm_length: float | None = None,
+    y_angle: float = np.pi / 4,
+    taper: float = 0.5,
+    twist: float = np.pi / 2,
+    bend: float = np.pi / 2,
+    name: str | None = None,
+) -> TetMesh:
+    """A beam-like test shape along +x, anchored (by convention) at its min-x face.
+
+    The stem is the box ``size`` centred at ``center`` with ``resolution`` cells; arms
+    use the same cell size, so lengths are rounded to whole cells.
+
+    Parameters
+    ----------
+    kind : one of ``BEAM_KINDS``:
+
+        - ``"box"``: the stem alone (`box_beam`);
+        - ``"T"``: a crossbar along y at the free (max-x) end, one stem width thick in x,
+          sticking out ``arm_length`` on both sides;
+        - ``"L"``: the same bar on the +y side only;
+        - ``"cross"``: the crossbar at the middle of the stem;
+        - ``"Y"``: a T whose arms are sheared forward (+x) by ``y_angle``;
+        - ``"tapered"``: cross-section scaled linearly from 1 at min x to ``taper``;
+        - ``"twisted"``: cross-section rotated about the x axis by an angle growing
+          linearly from 0 to ``twist`` (radians);
+        - ``"bent"``: x axis bent into a circular arc of angle ``bend`` (radians) in the
+          xy plane, curving toward +y; the arc length stays ``size[0]``.
+    resolution : (3,) cells of the stem along x, y, z.
+    size : (3,) stem edge lengths.
+    center : (3,) centre of the (reference) stem.
+    arm_length : how far the T/L/cross/Y arms stick out past the stem; default
+        ``size[0] / 3``.
+    y_angle : forward shear angle of the Y arms, in (0, pi/2) radians.
+    taper : end-to-start cross-section scale of the tapered beam, > 0.
+    twist : total twist angle of the twisted beam, radians.
+    bend : arc angle of the bent beam, in (0, 2 pi) radians.
+    name : mesh name; default ``f"beam_{kind}"``.
+
+    Returns
+    -------
+    TetMesh with positive tet volumes.
+
+    Raises
+    ------
+    ParameterError
+        On an unknown kind or parameters out of range.
+    """
+    if kind not in BEAM_KINDS:
+        raise ParameterError(f"unknown beam kind {kind!r}, expected one of {BEAM_KINDS}")
+    name = name or f"beam_{kind}"
+    s = _check_size(size)
+    r = _check_resolution(resolution)
+    c = np.asarray(center, dtype=np.float64)
+    h = s / np.array(r)
+    if kind in ("box", "tapered", "twisted", "bent"):
+        mesh = box_beam(s, r, c, name=name)
+    else:
+        nx, ny, nz = r
+        arm = s[0] / 3 if arm_length is None else float(arm_length)
+        if not arm > 0:
+            raise ParameterError(f"arm_length must be positive, got {arm_length}")
+        na = _cells(arm, h[1], "arm_length")
+        t = min(_cells(s[1], h[0], "bar thickness"), nx)  # bar one stem width thick in x
+        x0 = nx - t if kind != "cross" else (nx - t) // 2
+        left = 0 if kind == "L" else -na
+        stem = ((0, 0, 0), (nx, ny, nz))
+        bar = ((x0, left, 0), (x0 + t, ny + na, nz))
+        mesh = box_union([stem, bar], h, c - s / 2, name=name)
+    X = np.array(mesh.X)
+    x_rel = (X[:, 0] - (c[0] - s[0] / 2)) / s[0]  # 0 at the anchor end, 1 at the tip
+    y, z = X[:, 1] - c[1], X[:, 2] - c[2]
+
+    if kind == "Y":
+        if not 0 < y_angle < np.pi / 2:
+            raise ParameterError(f"y_angle must be in (0, pi/2), got {y_angle}")
+        # The kinks at |y| = width/2 are grid planes, so the map is affine (a shear,
+        # det 1) on every tet.
+        X[:, 0] += np.tan(y_angle) * np.maximum(np.abs(y) - s[1] / 2, 0.0)
+    elif kind == "tapered":
+        if not (np.isfinite(taper) and taper > 0):
+            raise ParameterError(f"taper must be positive, got {taper}")
+        scale = 1.0 + (taper - 1.0) * x_rel
+        X[:, 1] = c[1] + scale * y
+        X[:, 2] = c[2] + scale * z
+    elif kind == "twisted":
+        if not np.isfinite(twist):
+            raise ParameterError(f"twist must be finite, got {twist}")
+        th = twist * x_rel
+        X[:, 1] = c[1] + np.cos(th) * y - np.sin(th) * z
+        X[:, 2] = c[2] + np.sin(th) * y + np.cos(th) * z
+    elif kind == "bent":
+        if not 0 < bend < 2 * np.pi:
+            raise ParameterError(f"bend must be in (0, 2 pi), got {bend}")
+        radius = s[0] / bend
+        if radius <= s[1] / 2:
+            raise ParameterError(
+                f"bend {bend} gives radius {radius:.3g}, not more than the half width"
+                f" {s[1] / 2:.3g}; the beam would fold over itself"
+            )
+        th = x_rel * bend
+        # Polar map of (arc length, y): Jacobian determinant (R - y) / R > 0.
+        X[:, 0] = c[0] - s[0] / 2 + (radius - y) * np.sin(th)
+        X[:, 1] = c[1] + radius - (radius - y) * np.cos(th)
+    else:
+        return mesh
+
+    vol = signed_volumes(X, mesh.tets)
+    if (vol <= 0).any():
+        e = int(np.argmin(vol))
+        raise MeshError(
+            f"{name}: the {kind} map inverts tet {e} (volume {vol[e]:.3e}); use a finer"
+            " resolution or a milder parameter"
+        )
+    return TetMesh(X, mesh.tets, name=name)

@@ -1,0 +1,648 @@
+"""Reading and writing tetrahedral meshes and the files that go with them.
+
+Formats read by `read_mesh`:
+
+- TetGen ``.node`` / ``.ele`` (0- or 1-based; the base is the first node id in the
+  ``.node`` file), given as either file or as the basename without extension;
+- Vega ``.veg`` (``*VERTICES`` and ``*ELEMENTS`` / ``TET`` sections, 1-based);
+- everything meshio reads that holds tetrahedra (Gmsh ``.msh`` 2.2 and 4.1, Medit
+  ``.mesh``, VTK ``.vtu`` / ``.vtk``); only the tetra cells are kept.
+
+Nodes that belong to no tet are dropped with a warning and the tets renumbered, because
+`TetMesh` rejects unused nodes; `drop_unused_nodes` returns the map from new to old
+indices for callers that need it (anchor files refer to the file's numbering).
+
+The NNWarp authors' side files are read by `read_anchor_dofs` (``*.constraint.txt``:
+a count, then one constrained DOF ``3 * node + axis`` a line) and `read_domains`
+(``*.domains.txt``: number of domains, number of tets, then one 0-based label a tet).
+
+Every parse error raises `MeshFileError` naming the file and, where it applies, the line.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+import warnings
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager, redirect_stdout
+from pathlib import Path
+
+import numpy as np
+
+from nnwarp.errors import MeshError, MeshFileError, ParameterError
+from nnwarp.mesh.tetmesh import TetMesh
+
+MESHIO_READ_SUFFIXES = (".msh", ".mesh", ".vtu", ".vtk")
+WRITE_SUFFIXES = (".vtu", ".vtk", ".msh", ".node", ".ele")
+
+_Lines = list[tuple[int, list[str]]]
+
+
+# --------------------------------------------------------------------------------------
+# small text-parsing helpers
+# --------------------------------------------------------------------------------------
+
+
+def _data_lines(path: Path) -> _Lines:
+    """(1-based line number, tokens) of every line that is not blank or a ``#`` comment."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise MeshFileError(path, "file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MeshFileError(path, f"cannot read file ({exc})") from None
+    out: _Lines = []
+    for i, raw in enumerate(text.splitlines(), start=1):
+        tokens = raw.split("#", 1)[0].split()
+        if tokens:
+            out.append((i, tokens))
+    return out
+
+
+def _last_line(lines: _Lines) -> int | None:
+    return lines[-1][0] if lines else None
+
+
+def _int(path: Path, token: str, line: int, what: str) -> int:
+    try:
+        return int(token)
+    except ValueError:
+        raise MeshFileError(path, f"{what} {token!r} is not an integer", line=line) from None
+
+
+def _table(
+    path: Path, lines: _Lines, start: int, count: int, width: int, what: str, dtype: type
+) -> np.ndarray:
+    """Parse ``count`` rows of at least ``width`` numeric tokens starting at ``lines[start]``.
+
+    Returns a (count, width) array; extra columns (attributes, markers) are ignored.
+    """
+    rows = lines[start : start + count]
+    if len(rows) < count:
+        raise MeshFileError(
+            path,
+            f"file ends after {len(rows)} of {count} {what} lines (truncated file?)",
+            line=_last_line(lines),
+        )
+    for lineno, tokens in rows:
+        if len(tokens) < width:
+            raise MeshFileError(
+                path,
+                f"{what} line has {len(tokens)} values, expected at least {width}",
+                line=lineno,
+            )
+    block = [tokens[:width] for _, tokens in rows]
+    try:
+        return np.array(block, dtype=np.str_).astype(dtype)
+    except ValueError:
+        pass
+    for lineno, tokens in rows:
+        for tok in tokens[:width]:
+            try:
+                dtype(tok)
+            except ValueError:
+                kind = "an integer" if dtype is np.int64 else "a number"
+                raise MeshFileError(
+                    path, f"{what} value {tok!r} is not {kind}", line=lineno
+                ) from None
+    raise MeshFileError(path, f"cannot parse {what} lines")  # pragma: no cover
+
+
+def _check_ids(path: Path, ids: np.ndarray, linenos: list[int], what: str) -> int:
+    """Check ids run consecutively from 0 or 1; return that base."""
+    base = int(ids[0])
+    if base not in (0, 1):
+        raise MeshFileError(
+            path, f"first {what} id is {base}; ids must start at 0 or 1", line=linenos[0]
+        )
+    wrong = np.flatnonzero(ids != base + np.arange(len(ids)))
+    if wrong.size:
+        i = int(wrong[0])
+        raise MeshFileError(
+            path,
+            f"{what} id {int(ids[i])} out of sequence, expected {base + i}",
+            line=linenos[i],
+        )
+    return base
+
+
+def _check_tet_indices(
+    path: Path, tets: np.ndarray, linenos: list[int], base: int, n_nodes: int
+) -> np.ndarray:
+    """Shift ``tets`` by ``base`` after checking every index is in [base, base + n - 1]."""
+    bad = np.flatnonzero(((tets < base) | (tets >= base + n_nodes)).any(axis=1))
+    if bad.size:
+        e = int(bad[0])
+        hint = ""
+        if base == 1 and (tets == 0).any():
+            hint = "; the node ids are 1-based but the tets use index 0 (wrong index base?)"
+        elif base == 0 and (tets == n_nodes).any():
+            hint = "; the node ids are 0-based but a tet uses index n (wrong index base?)"
+        raise MeshFileError(
+            path,
+            f"tet node indices {tets[e].tolist()} outside [{base}, {base + n_nodes - 1}]{hint}",
+            line=linenos[e],
+        )
+    return tets - base
+
+
+# --------------------------------------------------------------------------------------
+# TetGen .node / .ele
+# --------------------------------------------------------------------------------------
+
+
+def _tetgen_base(path: Path) -> Path:
+    """Basename (no extension) of a TetGen pair given either file or the basename."""
+    if path.suffix in (".node", ".ele"):
+        return path.with_suffix("")
+    return path
+
+
+def _read_tetgen(base: Path) -> tuple[np.ndarray, np.ndarray]:
+    node_path = base.with_name(base.name + ".node")
+    ele_path = base.with_name(base.name + ".ele")
+
+    lines = _data_lines(node_path)
+    if not lines:
+        raise MeshFileError(node_path, "file is empty")
+    hl, head = lines[0]
+    if len(head) < 2:
+        raise MeshFileError(node_path, "header needs '<#nodes> <dim> [#attrs] [marker]'", hl)
+    n = _int(node_path, head[0], hl, "node count")
+    dim = _int(node_path, head[1], hl, "dimension")
+    if dim != 3:
+        raise MeshFileError(node_path, f"dimension is {dim}, only 3 is supported", line=hl)
+    if n <= 0:
+        raise MeshFileError(node_path, f"node count is {n}; nodes must be listed here", hl)
+    table = _table(node_path, lines, 1, n, 4, "node", np.float64)
+    linenos = [ln for ln, _ in lines[1 : 1 + n]]
+    ids = table[:, 0]
+    if not np.array_equal(ids, np.round(ids)):
+        i = int(np.flatnonzero(ids != np.round(ids))[0])
+        raise MeshFileError(node_path, f"node id {ids[i]} is not an integer", linenos[i])
+    node_base = _check_ids(node_path, ids.astype(np.int64), linenos, "node")
+    if len(lines) > 1 + n:
+        raise MeshFileError(
+            node_path, f"more node lines than the {n} in the header", line=lines[1 + n][0]
+        )
+    X = table[:, 1:4]
+
+    lines = _data_lines(ele_path)
+    if not lines:
+        raise MeshFileError(ele_path, "file is empty")
+    hl, head = lines[0]
+    if len(head) < 2:
+        raise MeshFileError(ele_path, "header needs '<#tets> <nodes per tet> [#attrs]'", hl)
+    m = _int(ele_path, head[0], hl, "tet count")
+    per = _int(ele_path, head[1], hl, "nodes per tet")
+    if per not in (4, 10):
+        raise MeshFileError(ele_path, f"{per} nodes per tet; only 4 (or 10) supported", hl)
+    if m <= 0:
+        raise MeshFileError(ele_path, f"tet count is {m}", line=hl)
+    # Only the 4 corners are kept of a 10-node tet (TetGen lists them first).
+    table = _table(ele_path, lines, 1, m, 1 + per, "tet", np.int64)
+    if len(lines) > 1 + m:
+        raise MeshFileError(
+            ele_path, f"more tet lines than the {m} in the header", line=lines[1 + m][0]
+        )
+    linenos = [ln for ln, _ in lines[1 : 1 + m]]
+    tets = _check_tet_indices(ele_path, table[:, 1:5], linenos, node_base, n)
+    return X, tets
+
+
+def _write_tetgen(base: Path, X: np.ndarray, tets: np.ndarray, attrs: np.ndarray | None) -> None:
+    n_attr = 0 if attrs is None else attrs.shape[1]
+    node_cols = np.c_[np.arange(len(X)), X] if attrs is None else np.c_[np.arange(len(X)), X, attrs]
+    fmt = ["%d"] + ["%.17g"] * (3 + n_attr)
+    with _atomic(base.with_name(base.name + ".node")) as tmp:
+        np.savetxt(tmp, node_cols, fmt=fmt, header=f"{len(X)} 3 {n_attr} 0", comments="")
+    with _atomic(base.with_name(base.name + ".ele")) as tmp:
+        np.savetxt(
+            tmp,
+            np.c_[np.arange(len(tets)), tets],
+            fmt="%d",
+            header=f"{len(tets)} 4 0",
+            comments="",
+        )
+
+
+# --------------------------------------------------------------------------------------
+# Vega .veg
+# --------------------------------------------------------------------------------------
+
+
+def _read_veg(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    lines = _data_lines(path)
+    keys = {tokens[0].upper(): i for i, (_, tokens) in enumerate(lines) if tokens[0][0] == "*"}
+    if "*INCLUDE" in keys:
+        raise MeshFileError(path, "*INCLUDE is not supported", line=lines[keys["*INCLUDE"]][0])
+    for key in ("*VERTICES", "*ELEMENTS"):
+        if key not in keys:
+            raise MeshFileError(path, f"no {key} section")
+
+    i = keys["*VERTICES"] + 1
+    if i >= len(lines):
+        raise MeshFileError(path, "file ends after *VERTICES", line=_last_line(lines))
+    hl, head = lines[i]
+    n = _int(path, head[0], hl, "vertex count")
+    if n <= 0:
+        raise MeshFileError(path, f"vertex count is {n}", line=hl)
+    rows = lines[i + 1 : i + 1 + n]
+    for ln, tokens in rows:
+        if tokens[0].startswith("*"):
+            raise MeshFileError(path, f"section starts before the {n} vertices end", line=ln)
+    table = _table(path, lines, i + 1, n, 4, "vertex", np.float64)
+    linenos = [ln for ln, _ in rows]
+    ids = table[:, 0]
+    if not np.array_equal(ids, np.round(ids)):
+        k = int(np.flatnonzero(ids != np.round(ids))[0])
+        raise MeshFileError(path, f"vertex id {ids[k]} is not an integer", line=linenos[k])
+    base = _check_ids(path, ids.astype(np.int64), linenos, "vertex")
+    X = table[:, 1:4]
+
+    i = keys["*ELEMENTS"] + 1
+    if i >= len(lines):
+        raise MeshFileError(path, "file ends after *ELEMENTS", line=_last_line(lines))
+    ln, tokens = lines[i]
+    if tokens[0].upper() != "TET":
+        raise MeshFileError(path, f"element type {tokens[0]!r}; only TET is supported", ln)
+    i += 1
+    if i >= len(lines):
+        raise MeshFileError(path, "file ends after TET", line=_last_line(lines))
+    hl, head = lines[i]
+    m = _int(path, head[0], hl, "element count")
+    if len(head) > 1 and head[1] != "4":
+        raise MeshFileError(path, f"{head[1]} nodes per element, expected 4", line=hl)
+    if m <= 0:
+        raise MeshFileError(path, f"element count is {m}", line=hl)
+    rows = lines[i + 1 : i + 1 + m]
+    for ln, tokens in rows:
+        if tokens[0].startswith("*"):
+            raise MeshFileError(path, f"section starts before the {m} elements end", line=ln)
+    table = _table(path, lines, i + 1, m, 5, "element", np.int64)
+    linenos = [ln for ln, _ in rows]
+    tets = _check_tet_indices(path, table[:, 1:5], linenos, base, n)
+    return X, tets
+
+
+# --------------------------------------------------------------------------------------
+# meshio formats
+# --------------------------------------------------------------------------------------
+
+
+def _read_meshio(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    import meshio
+
+    if not path.exists():
+        raise MeshFileError(path, "file not found")
+    try:
+        # meshio's Gmsh 4.1 reader prints a stray newline; keep stdout clean.
+        with redirect_stdout(io.StringIO()):
+            m = meshio.read(path)
+    except Exception as exc:  # meshio raises many types (ReadError, ValueError, ...)
+        raise MeshFileError(path, f"meshio cannot read it: {exc}") from None
+    blocks = [c.data[:, :4] for c in m.cells if c.type in ("tetra", "tetra10") and len(c.data)]
+    if not blocks:
+        kinds = sorted({c.type for c in m.cells}) or ["none"]
+        raise MeshFileError(path, f"no tetrahedra in file (cell types: {', '.join(kinds)})")
+    X = np.asarray(m.points, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 3:
+        raise MeshFileError(path, f"points have shape {X.shape}, expected (n,3)")
+    tets = np.concatenate(blocks).astype(np.int64)
+    bad = np.flatnonzero(((tets < 0) | (tets >= len(X))).any(axis=1))
+    if bad.size:
+        raise MeshFileError(
+            path, f"tet {bad[0]} has node indices {tets[bad[0]].tolist()} outside [0, {len(X) - 1}]"
+        )
+    return X, tets
+
+
+# --------------------------------------------------------------------------------------
+# public API
+# --------------------------------------------------------------------------------------
+
+
+def _resolve(path: str | os.PathLike[str]) -> tuple[str, Path]:
+    """(format, path) where format is 'tetgen', 'veg' or 'meshio'."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix in (".node", ".ele"):
+        return "tetgen", _tetgen_base(p)
+    if suffix == ".veg":
+        return "veg", p
+    if suffix in MESHIO_READ_SUFFIXES and p.exists():
+        return "meshio", p
+    if p.with_name(p.name + ".node").exists():
+        return "tetgen", p
+    if suffix in MESHIO_READ_SUFFIXES:
+        return "meshio", p
+    raise MeshFileError(
+        p,
+        "unknown mesh format or file not found; expected .node/.ele (or their basename),"
+        f" .veg or one of {', '.join(MESHIO_READ_SUFFIXES)}",
+    )
+
+
+def read_tet_arrays(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Read positions and tets from a mesh file without building a `TetMesh`.
+
+    Parameters
+    ----------
+    path : mesh file; see `read_mesh` for the formats.
+
+    Returns
+    -------
+    X : (n,3) float64 positions, every node in the file.
+    tets : (m,4) int64 0-based node indices, as listed in the file.
+
+    Raises
+    ------
+    MeshFileError
+        If the file is missing or cannot be parsed; names the line where it applies.
+    """
+    kind, p = _resolve(path)
+    if kind == "tetgen":
+        return _read_tetgen(p)
+    if kind == "veg":
+        return _read_veg(p)
+    return _read_meshio(p)
+
+
+def drop_unused_nodes(X: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Remove nodes that belong to no tet and renumber the tets.
+
+    Parameters
+    ----------
+    X : (n,3) positions.
+    tets : (m,4) node indices in [0, n).
+
+    Returns
+    -------
+    X : (n',3) positions of the used nodes, in their original order.
+    tets : (m,4) int64 indices into the new X.
+    kept : (n',) int64 original index of each kept node (new -> old map).
+    """
+    tets = np.asarray(tets, dtype=np.int64)
+    used = np.zeros(len(X), dtype=bool)
+    used[tets.ravel()] = True
+    kept = np.flatnonzero(used)
+    if len(kept) == len(X):
+        return X, tets, kept
+    new = np.full(len(X), -1, dtype=np.int64)
+    new[kept] = np.arange(len(kept))
+    return X[kept], new[tets], kept
+
+
+def read_mesh(path: str | os.PathLike[str], name: str | None = None) -> TetMesh:
+    """Read a tetrahedral mesh file.
+
+    Parameters
+    ----------
+    path : a TetGen ``.node`` or ``.ele`` file or their common basename (e.g.
+        ``meshes/dummybar.1``), a Vega ``.veg`` file, or a ``.msh`` (Gmsh 2.2/4.1),
+        ``.mesh`` (Medit), ``.vtu`` or ``.vtk`` file read with meshio.
+    name : mesh name; defaults to the file name without extension.
+
+    Returns
+    -------
+    TetMesh with the file's tets; nodes that belong to no tet are dropped (with a
+    warning) and the others renumbered in order.
+
+    Raises
+    ------
+    MeshFileError
+        If the file is missing or malformed (truncated, wrong counts, non-numeric
+        tokens, indices out of range or in the wrong base); names the line.
+    MeshError
+        If the tets are invalid (repeated nodes, zero volume).
+    """
+    kind, p = _resolve(path)
+    X, tets = read_tet_arrays(path)
+    if name is None:
+        name = p.name if kind == "tetgen" else p.stem
+    n_file = len(X)
+    X, tets, kept = drop_unused_nodes(X, tets)
+    if len(kept) < n_file:
+        unused = np.setdiff1d(np.arange(n_file), kept)
+        warnings.warn(
+            f"{p}: dropped {unused.size} node(s) that belong to no tet (first is node"
+            f" {unused[0]} in the file's 0-based numbering); nodes are renumbered, so"
+            " anchor or data files indexed by the file's nodes need remapping",
+            stacklevel=2,
+        )
+    try:
+        return TetMesh(X, tets, name=name)
+    except MeshFileError:
+        raise
+    except MeshError as exc:
+        raise MeshError(f"{p}: {exc}") from None
+
+
+@contextmanager
+def _atomic(path: Path) -> Iterator[Path]:
+    """Yield a temp path in ``path``'s folder; on success move it onto ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _point_data(
+    mesh: TetMesh, point_data: Mapping[str, np.ndarray] | None
+) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    for key, value in (point_data or {}).items():
+        a = np.asarray(value)
+        if a.ndim == 0 or a.shape[0] != mesh.n_nodes:
+            raise ParameterError(
+                f"point_data[{key!r}] has shape {a.shape}; its first axis must be the"
+                f" {mesh.n_nodes} nodes of {mesh.name}"
+            )
+        out[str(key)] = a
+    return out
+
+
+def write_mesh(
+    mesh: TetMesh,
+    path: str | os.PathLike[str],
+    point_data: Mapping[str, np.ndarray] | None = None,
+) -> None:
+    """Write a mesh, atomically (a temp file in the same folder, then ``os.replace``).
+
+    Parameters
+    ----------
+    mesh : the mesh to write.
+    path : output file. ``.vtu`` / ``.vtk`` (VTK), ``.msh`` (Gmsh 2.2, binary) or
+        ``.node`` / ``.ele`` (TetGen, 0-based; both files are written next to each other).
+    point_data : optional per-node arrays, each of shape (n,) or (n,k). TetGen files
+        store them as node attribute columns, in the given order (read back ignores them).
+
+    Raises
+    ------
+    ParameterError
+        On an unknown extension or point data of the wrong length.
+    """
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in WRITE_SUFFIXES:
+        raise ParameterError(
+            f"cannot write {p}: unknown extension {p.suffix!r}, expected one of"
+            f" {', '.join(WRITE_SUFFIXES)}"
+        )
+    data = _point_data(mesh, point_data)
+    if suffix in (".node", ".ele"):
+        cols = [a.reshape(len(a), -1).astype(np.float64) for a in data.values()]
+        attrs = np.concatenate(cols, axis=1) if cols else None
+        _write_tetgen(p.with_suffix(""), mesh.X, mesh.tets, attrs)
+        return
+
+    import meshio
+
+    cells = [("tetra", np.asarray(mesh.tets))]
+    if suffix == ".msh":
+        # Binary, because meshio 5.3's ASCII Gmsh writer garbles node data under
+        # numpy 2 ("np.float64(...)" tokens); zero tags stop it warning about them.
+        tags = [np.zeros(mesh.n_tets, dtype=np.int64)]
+        cell_data = {"gmsh:physical": tags, "gmsh:geometrical": tags}
+        m = meshio.Mesh(mesh.X, cells, point_data=data, cell_data=cell_data)
+        with _atomic(p) as tmp:
+            m.write(tmp, file_format="gmsh22", binary=True)
+        return
+    m = meshio.Mesh(mesh.X, cells, point_data=data)
+    with _atomic(p) as tmp:
+        m.write(tmp, file_format=suffix[1:])
+
+
+def read_anchor_dofs(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read an NNWarp ``*.constraint.txt`` file of constrained DOF indices.
+
+    Parameters
+    ----------
+    path : text file; first line the count k, then one DOF index ``3 * node + axis``
+        a line (``#`` comments and blank lines are skipped).
+
+    Returns
+    -------
+    (k,) int64 DOF indices, in file order.
+
+    Raises
+    ------
+    MeshFileError
+        On a bad count, a non-integer or negative index, or too few or too many lines.
+    """
+    p = Path(path)
+    lines = _data_lines(p)
+    if not lines:
+        raise MeshFileError(p, "file is empty; expected a DOF count on the first line")
+    hl, head = lines[0]
+    k = _int(p, head[0], hl, "DOF count")
+    if len(head) != 1 or k < 0:
+        raise MeshFileError(p, "first line must be one non-negative DOF count", line=hl)
+    return _index_list(p, lines, 1, k, "DOF index")
+
+
+def _index_list(p: Path, lines: _Lines, start: int, k: int, what: str) -> np.ndarray:
+    rows = lines[start:]
+    if len(rows) < k:
+        raise MeshFileError(
+            p,
+            f"expected {k} {what} lines, found {len(rows)} (truncated file or wrong count?)",
+            line=_last_line(lines),
+        )
+    if len(rows) > k:
+        raise MeshFileError(p, f"more than the {k} {what} lines the count says", line=rows[k][0])
+    for ln, tokens in rows:
+        if len(tokens) != 1:
+            raise MeshFileError(p, f"expected one {what} a line, got {len(tokens)}", line=ln)
+    values = _table(p, lines, start, k, 1, what, np.int64)[:, 0] if k else np.zeros(0, int)
+    neg = np.flatnonzero(values < 0)
+    if neg.size:
+        raise MeshFileError(p, f"negative {what} {values[neg[0]]}", line=rows[neg[0]][0])
+    return values.astype(np.int64)
+
+
+def anchor_nodes_from_dofs(dofs: np.ndarray, n_nodes: int) -> np.ndarray:
+    """Nodes that have constrained DOFs.
+
+    Parameters
+    ----------
+    dofs : (k,) int DOF indices ``3 * node + axis``.
+    n_nodes : number of mesh nodes n.
+
+    Returns
+    -------
+    (a,) sorted unique int64 node indices. A warning is issued if some node has only
+    one or two of its three DOFs listed (it is still returned as an anchor).
+
+    Raises
+    ------
+    ParameterError
+        If a DOF is outside [0, 3n).
+    """
+    dofs = np.asarray(dofs, dtype=np.int64).ravel()
+    bad = np.flatnonzero((dofs < 0) | (dofs >= 3 * n_nodes))
+    if bad.size:
+        raise ParameterError(
+            f"DOF index {dofs[bad[0]]} (entry {bad[0]}) is outside [0, {3 * n_nodes - 1}]"
+            f" for a mesh of {n_nodes} nodes"
+        )
+    dofs = np.unique(dofs)
+    nodes, counts = np.unique(dofs // 3, return_counts=True)
+    partial = nodes[counts < 3]
+    if partial.size:
+        warnings.warn(
+            f"{partial.size} anchor node(s) have only some of their 3 DOFs listed, first is"
+            f" node {partial[0]}; treating them as fully fixed",
+            stacklevel=2,
+        )
+    return nodes.astype(np.int64)
+
+
+def read_domains(path: str | os.PathLike[str], n_tets: int | None = None) -> np.ndarray:
+    """Read an NNWarp ``*.domains.txt`` substructuring file.
+
+    Parameters
+    ----------
+    path : text file; line 1 the number of domains d, line 2 the number of tets m,
+        then one 0-based domain label a tet, in ``.ele`` order.
+    n_tets : if given, the mesh's tet count, checked against line 2.
+
+    Returns
+    -------
+    (m,) int64 labels in [0, d).
+
+    Raises
+    ------
+    MeshFileError
+        On bad counts, a count that differs from ``n_tets``, too few or too many labels,
+        or a label outside [0, d); names the line.
+    """
+    p = Path(path)
+    lines = _data_lines(p)
+    if len(lines) < 2:
+        raise MeshFileError(p, "expected the domain count and tet count on the first two lines")
+    (l1, t1), (l2, t2) = lines[0], lines[1]
+    d = _int(p, t1[0], l1, "domain count")
+    m = _int(p, t2[0], l2, "tet count")
+    if len(t1) != 1 or d <= 0:
+        raise MeshFileError(p, "line must be one positive domain count", line=l1)
+    if len(t2) != 1 or m <= 0:
+        raise MeshFileError(p, "line must be one positive tet count", line=l2)
+    if n_tets is not None and m != n_tets:
+        raise MeshFileError(p, f"file is for {m} tets but the mesh has {n_tets}", line=l2)
+    labels = _index_list(p, lines, 2, m, "domain label")
+    big = np.flatnonzero(labels >= d)
+    if big.size:
+        raise MeshFileError(
+            p,
+            f"domain label {labels[big[0]]} is outside [0, {d - 1}] ({d} domains)",
+            line=lines[2 + big[0]][0],
+        )
+    return labels

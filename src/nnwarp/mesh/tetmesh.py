@@ -1,0 +1,197 @@
+"""The tetrahedral mesh every other part of nnwarp is built on.
+
+A `TetMesh` holds rest positions and tetrahedra, validates them once, and derives its
+topology (boundary faces, edges, node adjacency) lazily, caching each result.
+"""
+
+from __future__ import annotations
+
+import warnings
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+
+from nnwarp.errors import MeshError
+
+# Local faces of a positively oriented tet (v0..v3), each ordered so its normal points out.
+TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]], dtype=np.int64)
+TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]], dtype=np.int64)
+
+
+def signed_volumes(X: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """Signed volumes of tetrahedra.
+
+    Parameters
+    ----------
+    X : (n,3) float array of node positions.
+    tets : (m,4) int array of node indices.
+
+    Returns
+    -------
+    (m,) float array; positive for tets with (x1-x0, x2-x0, x3-x0) right-handed.
+    """
+    x0 = X[tets[:, 0]]
+    edges = X[tets[:, 1:]] - x0[:, None, :]
+    return np.linalg.det(edges) / 6.0
+
+
+class TetMesh:
+    """A validated linear tetrahedral mesh.
+
+    Parameters
+    ----------
+    X : (n,3) array of rest positions, converted to float64.
+    tets : (m,4) array of node indices (0-based), converted to int64.
+    name : label used in error messages and outputs.
+    volume_tol : a tet whose |volume| is below ``volume_tol * mean |volume|`` is degenerate.
+
+    Raises
+    ------
+    MeshError
+        On wrong shapes, non-finite positions, out-of-range indices, repeated nodes in a
+        tet, unused nodes or zero-volume tets; the message names the offending tet or node.
+        Inverted tets are reoriented (two nodes swapped) with a warning.
+    """
+
+    def __init__(
+        self,
+        X: np.ndarray,
+        tets: np.ndarray,
+        name: str = "mesh",
+        volume_tol: float = 1e-10,
+    ) -> None:
+        self.name = name
+        X = np.array(X, dtype=np.float64)
+        try:
+            tets = np.array(tets, dtype=np.int64)
+        except (TypeError, ValueError) as exc:
+            raise MeshError(f"{name}: tet indices are not integers ({exc})") from None
+        if X.ndim != 2 or X.shape[1] != 3:
+            raise MeshError(f"{name}: positions must have shape (n,3), got {X.shape}")
+        if tets.ndim != 2 or tets.shape[1] != 4:
+            raise MeshError(f"{name}: tets must have shape (m,4), got {tets.shape}")
+        if len(tets) == 0:
+            raise MeshError(f"{name}: mesh has no tetrahedra")
+        bad = np.flatnonzero(~np.isfinite(X).all(axis=1))
+        if bad.size:
+            raise MeshError(f"{name}: node {bad[0]} has a non-finite position {X[bad[0]]}")
+        n = len(X)
+        out = np.flatnonzero(((tets < 0) | (tets >= n)).any(axis=1))
+        if out.size:
+            e = out[0]
+            raise MeshError(
+                f"{name}: tet {e} has node indices {tets[e].tolist()} outside [0, {n - 1}]"
+                f" ({out.size} such tets)"
+            )
+        s = np.sort(tets, axis=1)
+        rep = np.flatnonzero((s[:, 1:] == s[:, :-1]).any(axis=1))
+        if rep.size:
+            e = rep[0]
+            raise MeshError(f"{name}: tet {e} repeats a node: {tets[e].tolist()}")
+        used = np.zeros(n, dtype=bool)
+        used[tets.ravel()] = True
+        unused = np.flatnonzero(~used)
+        if unused.size:
+            raise MeshError(
+                f"{name}: {unused.size} node(s) belong to no tet, first is node {unused[0]};"
+                " remove unused nodes before building the mesh"
+            )
+        vol = signed_volumes(X, tets)
+        scale = np.abs(vol).mean()
+        flat = np.flatnonzero(np.abs(vol) <= volume_tol * max(scale, np.finfo(float).tiny))
+        if flat.size or scale == 0:
+            e = flat[0] if flat.size else 0
+            raise MeshError(
+                f"{name}: tet {e} (nodes {tets[e].tolist()}) has zero volume {vol[e]:.3e}"
+                f" ({max(flat.size, 1)} degenerate tets)"
+            )
+        inverted = np.flatnonzero(vol < 0)
+        if inverted.size:
+            warnings.warn(
+                f"{name}: {inverted.size} inverted tet(s) reoriented, first is tet {inverted[0]}",
+                stacklevel=2,
+            )
+            tets[inverted, 2], tets[inverted, 3] = (
+                tets[inverted, 3].copy(),
+                tets[inverted, 2].copy(),
+            )
+        X.setflags(write=False)
+        tets.setflags(write=False)
+        self.X = X
+        self.tets = tets
+
+    def __repr__(self) -> str:
+        return f"TetMesh({self.name!r}, nodes={self.n_nodes}, tets={self.n_tets})"
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.X)
+
+    @property
+    def n_tets(self) -> int:
+        return len(self.tets)
+
+    @cached_property
+    def volumes(self) -> np.ndarray:
+        """(m,) positive rest volumes of the tets."""
+        v = signed_volumes(self.X, self.tets)
+        v.setflags(write=False)
+        return v
+
+    @property
+    def volume(self) -> float:
+        """Total rest volume."""
+        return float(self.volumes.sum())
+
+    @cached_property
+    def boundary_faces(self) -> np.ndarray:
+        """(k,3) int array of boundary triangles, oriented with outward normals."""
+        faces = self.tets[:, TET_FACES].reshape(-1, 3)
+        key = np.sort(faces, axis=1)
+        _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        once = counts[inverse.ravel()] == 1
+        if (counts > 2).any():
+            raise MeshError(f"{self.name}: a triangle is shared by more than two tets")
+        f = faces[once]
+        f.setflags(write=False)
+        return f
+
+    @cached_property
+    def boundary_nodes(self) -> np.ndarray:
+        """(b,) sorted indices of the nodes on the boundary surface."""
+        return np.unique(self.boundary_faces)
+
+    @cached_property
+    def edges(self) -> np.ndarray:
+        """(k,2) int array of unique edges, each with its smaller index first."""
+        e = np.sort(self.tets[:, TET_EDGES].reshape(-1, 2), axis=1)
+        e = np.unique(e, axis=0)
+        e.setflags(write=False)
+        return e
+
+    @cached_property
+    def adjacency(self) -> sp.csr_matrix:
+        """(n,n) symmetric CSR matrix with a 1 for every pair of nodes sharing an edge."""
+        e = self.edges
+        n = self.n_nodes
+        ones = np.ones(2 * len(e))
+        a = sp.csr_matrix((ones, (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
+        a.sum_duplicates()
+        return a
+
+    @cached_property
+    def bounding_sphere(self) -> tuple[np.ndarray, float]:
+        """(center (3,), radius) of the sphere about the bounding-box centre holding all nodes."""
+        c = 0.5 * (self.X.min(axis=0) + self.X.max(axis=0))
+        r = float(np.linalg.norm(self.X - c, axis=1).max())
+        return c, r
+
+    def scaled_to_unit_sphere(self) -> TetMesh:
+        """A copy translated and uniformly scaled so its bounding sphere is the unit sphere."""
+        c, r = self.bounding_sphere
+        return TetMesh((self.X - c) / r, self.tets, name=self.name)
+
+    def with_positions(self, X: np.ndarray) -> TetMesh:
+        """A mesh with the same tets and new rest positions (n,3)."""
+        return TetMesh(X, self.tets, name=self.name)

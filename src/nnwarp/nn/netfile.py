@@ -1,0 +1,312 @@
+"""Reading and writing trained networks as ``.npz`` files (numpy only, no torch).
+
+Layout of a network file (format version 1), one array per key:
+
+=================  ==============================  ======================================
+key                dtype, shape                    meaning
+=================  ==============================  ======================================
+``format_version`` int64, ()                       1
+``n_layers``       int64, ()                       number of affine layers ``L``
+``activation``     unicode, ()                     hidden activation, e.g. ``"tanh"``
+``W0 .. W{L-1}``   float64, (out_k, in_k)          layer matrices
+``b0 .. b{L-1}``   float64, (out_k,)               layer offsets
+``x_mean, x_std``  float64, (n_inputs,)            input standardization
+``y_mean, y_std``  float64, (n_outputs,)           output standardization
+``metadata_json``  uint8, (n_bytes,)               UTF-8 JSON object, see below
+=================  ==============================  ======================================
+
+The metadata object records what the net is for and what it has seen; the trainer
+(:func:`nnwarp.nn.train.train_mlp`) fills the keys in :data:`METADATA_KEYS`:
+``material``, ``hidden``, ``activation``, ``poisson_range`` ``[lo, hi]``,
+``feature_min``/``feature_max`` (7 each), ``feature_p01``/``feature_p99`` (1st and 99th
+percentile per feature), ``n_train``, ``dataset_checksum``, ``seed``, ``epochs``,
+``final_train_loss``, ``final_val_loss``, ``torch_version`` and ``created``.
+
+Files are loaded with ``allow_pickle=False``: an array of Python objects is refused,
+never unpickled.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nnwarp.errors import NetFileError, ParameterError
+from nnwarp.nn.mlp import MLP
+
+__all__ = ["FORMAT_VERSION", "METADATA_KEYS", "load_net", "save_net"]
+
+#: Version written by :func:`save_net`; :func:`load_net` reads this version only.
+FORMAT_VERSION = 1
+
+#: Metadata keys the trainer writes; ``load_net(..., require_metadata=True)`` checks them.
+METADATA_KEYS: tuple[str, ...] = (
+    "material",
+    "hidden",
+    "activation",
+    "poisson_range",
+    "feature_min",
+    "feature_max",
+    "feature_p01",
+    "feature_p99",
+    "n_train",
+    "dataset_checksum",
+    "seed",
+    "epochs",
+    "final_train_loss",
+    "final_val_loss",
+    "torch_version",
+    "created",
+)
+
+_NORM_KEYS = ("x_mean", "x_std", "y_mean", "y_std")
+
+
+def _json_default(obj: Any) -> Any:
+    """Convert numpy values to JSON-native ones (used by ``json.dumps``)."""
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"metadata value of type {type(obj).__name__} is not JSON-serializable")
+
+
+def _encode_metadata(metadata: dict[str, Any]) -> np.ndarray:
+    try:
+        text = json.dumps(metadata, default=_json_default, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"network metadata cannot be written as JSON: {exc}") from exc
+    return np.frombuffer(text.encode("utf-8"), dtype=np.uint8).copy()
+
+
+def save_net(path: str | os.PathLike[str], mlp: MLP) -> Path:
+    """Write a network to ``path`` as an ``.npz`` file, atomically.
+
+    The archive is written to a temporary file in the destination directory and moved
+    over ``path`` with :func:`os.replace`, so a reader never sees a half-written file
+    and an interrupted save leaves any previous file intact.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Destination, written exactly as given (no ``.npz`` is appended).
+    mlp : MLP
+        The network; its ``metadata`` must be JSON-serializable (numpy arrays and
+        scalars are converted, NaN and infinity are refused).
+
+    Returns
+    -------
+    pathlib.Path
+        The path written.
+
+    Raises
+    ------
+    ParameterError
+        If the metadata cannot be written as JSON.
+    OSError
+        If the directory does not exist or is not writable.
+    """
+    path = Path(path)
+    arrays: dict[str, np.ndarray] = {
+        "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
+        "n_layers": np.array(len(mlp.weights), dtype=np.int64),
+        "activation": np.array(mlp.activation, dtype=np.str_),
+    }
+    for k, (w, b) in enumerate(zip(mlp.weights, mlp.biases, strict=True)):
+        arrays[f"W{k}"] = np.asarray(w, dtype=np.float64)
+        arrays[f"b{k}"] = np.asarray(b, dtype=np.float64)
+    for key in _NORM_KEYS:
+        arrays[key] = np.asarray(getattr(mlp, key), dtype=np.float64)
+    arrays["metadata_json"] = _encode_metadata(mlp.metadata)
+
+    directory = path.parent if str(path.parent) else Path(".")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp_name, 0o644)  # mkstemp creates 0600; a weights file is not secret
+        os.replace(tmp_name, path)
+    except BaseException:
+        try:
+            os.unlink(tmp_name)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def _read_arrays(path: Path) -> dict[str, np.ndarray]:
+    """Read every array of the archive at ``path``; raise NetFileError on any failure."""
+    if not path.exists():
+        raise NetFileError(path, "no such network file")
+    if not path.is_file():
+        raise NetFileError(path, "not a regular file")
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        # Neither an .npz nor an .npy: numpy would have to unpickle it, which we refuse.
+        raise NetFileError(path, f"not a readable .npz network file ({exc})") from exc
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise NetFileError(path, "holds a single .npy array, not an .npz network archive")
+    arrays: dict[str, np.ndarray] = {}
+    with archive:
+        for key in archive.files:
+            try:
+                arrays[key] = archive[key]
+            except ValueError as exc:
+                if "allow_pickle" in str(exc):
+                    raise NetFileError(
+                        path,
+                        f"array {key!r} holds Python objects (object dtype); nnwarp does "
+                        "not unpickle network files",
+                    ) from exc
+                raise NetFileError(path, f"array {key!r} is corrupt ({exc})") from exc
+            except (OSError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+                raise NetFileError(path, f"array {key!r} is corrupt ({exc})") from exc
+    return arrays
+
+
+def _int_scalar(path: Path, arrays: dict[str, np.ndarray], key: str) -> int:
+    arr = arrays[key]
+    if arr.shape != () or arr.dtype.kind not in "iu":
+        raise NetFileError(path, f"{key!r} must be an integer scalar, got {arr.dtype} {arr.shape}")
+    return int(arr)
+
+
+def _float_array(path: Path, arrays: dict[str, np.ndarray], key: str, ndim: int) -> np.ndarray:
+    arr = arrays[key]
+    if arr.dtype.kind != "f":
+        raise NetFileError(path, f"array {key!r} must be floating point, got dtype {arr.dtype}")
+    if arr.ndim != ndim:
+        raise NetFileError(path, f"array {key!r} must be {ndim}-D, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise NetFileError(path, f"array {key!r} holds non-finite values (nan or inf)")
+    return arr.astype(np.float64, copy=False)
+
+
+def _decode_metadata(path: Path, arr: np.ndarray) -> dict[str, Any]:
+    if arr.dtype != np.uint8 or arr.ndim != 1:
+        raise NetFileError(
+            path, f"'metadata_json' must be a 1-D uint8 array, got {arr.dtype} {arr.shape}"
+        )
+    try:
+        metadata = json.loads(arr.tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise NetFileError(path, f"'metadata_json' is not valid UTF-8 JSON ({exc})") from exc
+    if not isinstance(metadata, dict):
+        raise NetFileError(
+            path, f"'metadata_json' must hold a JSON object, got {type(metadata).__name__}"
+        )
+    return metadata
+
+
+def load_net(
+    path: str | os.PathLike[str],
+    *,
+    expect_material: str | None = None,
+    require_metadata: bool = False,
+) -> MLP:
+    """Read and validate a network written by :func:`save_net`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``.npz`` file.
+    expect_material : str, optional
+        If given, the file's ``metadata["material"]`` must equal it (e.g.
+        ``"neo-hookean"``); a net trained for another material is refused.
+    require_metadata : bool
+        If True, every key of :data:`METADATA_KEYS` must be in the metadata.
+
+    Returns
+    -------
+    MLP
+        The network, with its metadata.
+
+    Raises
+    ------
+    NetFileError
+        Naming ``path``, if the file is missing, is not a readable ``.npz`` archive,
+        holds object arrays, lacks or has unexpected keys, has an unsupported format
+        version, has layer shapes that do not chain, holds non-finite values, has
+        metadata that is not a JSON object or disagrees with the arrays, or is for
+        another material than ``expect_material``.
+    """
+    path = Path(path)
+    arrays = _read_arrays(path)
+
+    for key in ("format_version", "n_layers"):
+        if key not in arrays:
+            raise NetFileError(path, f"missing array {key!r}; not an nnwarp network file")
+    version = _int_scalar(path, arrays, "format_version")
+    if version != FORMAT_VERSION:
+        raise NetFileError(
+            path, f"format_version {version} is not supported (this nnwarp reads {FORMAT_VERSION})"
+        )
+    n_layers = _int_scalar(path, arrays, "n_layers")
+    if n_layers < 1:
+        raise NetFileError(path, f"n_layers must be at least 1, got {n_layers}")
+
+    layer_keys = [f"{p}{k}" for k in range(n_layers) for p in ("W", "b")]
+    expected = {"format_version", "n_layers", "activation", "metadata_json", *_NORM_KEYS}
+    expected.update(layer_keys)
+    missing = sorted(expected - arrays.keys())
+    if missing:
+        raise NetFileError(path, f"missing arrays {missing} (n_layers = {n_layers})")
+    unexpected = sorted(arrays.keys() - expected)
+    if unexpected:
+        raise NetFileError(path, f"unexpected arrays {unexpected} (n_layers = {n_layers})")
+
+    act = arrays["activation"]
+    if act.dtype.kind != "U" or act.shape != ():
+        raise NetFileError(path, f"'activation' must be a string, got {act.dtype} {act.shape}")
+    activation = str(act)
+
+    weights = tuple(_float_array(path, arrays, f"W{k}", 2) for k in range(n_layers))
+    biases = tuple(_float_array(path, arrays, f"b{k}", 1) for k in range(n_layers))
+    norms = {key: _float_array(path, arrays, key, 1) for key in _NORM_KEYS}
+    metadata = _decode_metadata(path, arrays["metadata_json"])
+
+    try:
+        mlp = MLP(weights=weights, biases=biases, activation=activation, metadata=metadata, **norms)
+    except ParameterError as exc:
+        raise NetFileError(path, str(exc)) from exc
+
+    if "activation" in metadata and metadata["activation"] != activation:
+        raise NetFileError(
+            path,
+            f"metadata says activation {metadata['activation']!r} but the file holds "
+            f"{activation!r}",
+        )
+    if "hidden" in metadata and metadata["hidden"] != list(mlp.hidden):
+        raise NetFileError(
+            path,
+            f"metadata says hidden layers {metadata['hidden']} but the weights have "
+            f"{list(mlp.hidden)}",
+        )
+    if require_metadata:
+        absent = [key for key in METADATA_KEYS if key not in metadata]
+        if absent:
+            raise NetFileError(path, f"metadata lacks keys {absent}")
+    if expect_material is not None:
+        material = metadata.get("material")
+        if material is None:
+            raise NetFileError(
+                path, f"metadata names no material; expected a net for {expect_material!r}"
+            )
+        if material != expect_material:
+            raise NetFileError(
+                path,
+                f"network is for material {material!r}, not {expect_material!r}",
+            )
+    return mlp

@@ -1,0 +1,200 @@
+"""Full-space nonlinear FEM: static equilibrium and dynamics (the ground truth).
+
+Each dynamic step minimizes the integrator's incremental potential (see
+`nnwarp.sim.integrators`) with Newton's method and a Wolfe line search; static
+equilibrium f_int(u) = f_ext minimizes Psi(u) - f_ext . u. The Hessian is assembled on
+one fixed CSR pattern, so the Cholesky symbolic analysis is done once per simulator and
+only the numeric factorization repeats across Newton iterations and time steps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from nnwarp.errors import ConvergenceError
+from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.materials import LinearElastic
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.integrators import Integrator
+from nnwarp.sim.linear import Dynamics, check_forces
+from nnwarp.sim.state import State
+from nnwarp.solvers.cholesky import Cholesky
+from nnwarp.solvers.newton import NewtonOptions, NewtonResult, newton_minimize
+
+
+class IncrementalPotential:
+    """Phi(x) = 1/2 x^T A x - b^T x + Psi(x) - f^T x over the free DOFs x (f,).
+
+    Parameters
+    ----------
+    body : elastic body giving Psi, its gradient and tangent stiffness.
+    forces : (f,) external force on the free DOFs.
+    inertia : (f,f) constant matrix A = c_M M + c_C C assembled on the body's pattern,
+        or None for a static problem.
+    b : (f,) inertial right-hand side, or None.
+    """
+
+    def __init__(
+        self,
+        body: ElasticBody,
+        forces: np.ndarray,
+        inertia: sp.csr_matrix | None = None,
+        b: np.ndarray | None = None,
+    ) -> None:
+        self.body = body
+        self.f = forces
+        self.A = inertia
+        self.b = np.zeros_like(forces) if b is None else b
+
+    def _quadratic(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        if self.A is None:
+            return -float((self.b + self.f) @ x), -(self.b + self.f)
+        Ax = self.A @ x
+        return 0.5 * float(x @ Ax) - float((self.b + self.f) @ x), Ax - self.b - self.f
+
+    def energy_gradient(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        asm = self.body.assembler
+        e, f_int = self.body.energy_and_forces(asm.expand(x))
+        q, g = self._quadratic(x)
+        return e + q, g + asm.restrict(f_int)
+
+    def energy(self, x: np.ndarray) -> float:
+        e = self.body.energy(self.body.assembler.expand(x))
+        return e + self._quadratic(x)[0]
+
+    def gradient(self, x: np.ndarray) -> np.ndarray:
+        return self.energy_gradient(x)[1]
+
+    def hessian(self, x: np.ndarray) -> sp.csr_matrix:
+        K = self.body.stiffness(self.body.assembler.expand(x))
+        if self.A is None:
+            return K
+        return self.body.assembler.linear_combination([(1.0, K), (1.0, self.A)])
+
+
+def solve_static(
+    body: ElasticBody,
+    forces: np.ndarray,
+    u0: np.ndarray | None = None,
+    options: NewtonOptions | None = None,
+    factor: Cholesky | None = None,
+    load_steps: int = 1,
+    max_substeps: int = 64,
+) -> tuple[np.ndarray, NewtonResult]:
+    """Nonlinear static equilibrium f_int(u) = f_ext by Newton with a Wolfe line search.
+
+    Parameters
+    ----------
+    body : elastic body.
+    forces : (n,3) external nodal forces (anchored nodes ignored).
+    u0 : (n,3) initial guess (e.g. the previous pose), default rest.
+    options : Newton options.
+    factor : a Cholesky object whose symbolic analysis can be reused (same pattern).
+    load_steps : apply the load in this many equal increments.
+    max_substeps : when an increment fails, it is halved, down to 1/max_substeps of the load.
+
+    Returns
+    -------
+    u : (n,3) equilibrium displacement.
+    result : the last Newton solve's result (iterations, residual history, timings).
+
+    Raises
+    ------
+    ConvergenceError
+        When even the smallest load increment fails; carries the residual history.
+    """
+    asm = body.assembler
+    f_full = check_forces(forces, body.mesh.n_nodes)
+    f = asm.restrict(f_full)
+    x = asm.restrict(u0) if u0 is not None else np.zeros(asm.n_free)
+    options = options or NewtonOptions()
+    done, step = 0.0, 1.0 / max(1, int(load_steps))
+    result = None
+    while done < 1.0 - 1e-12:
+        target = min(1.0, done + step)
+        objective = IncrementalPotential(body, target * f)
+        try:
+            result = newton_minimize(
+                objective, x, force_scale=max(np.linalg.norm(f) * target, 1e-300),
+                options=options, factor=factor,
+            )
+        except ConvergenceError as exc:
+            step /= 2.0
+            if step < 1.0 / max_substeps:
+                raise ConvergenceError(
+                    f"static solve failed at load fraction {target:.4f} even with increments"
+                    f" of 1/{max_substeps}",
+                    exc.history,
+                ) from None
+            continue
+        x = result.x
+        done = target
+        factor = result.factor if hasattr(result, "factor") else factor
+    return asm.expand(x), result
+
+
+class FullSimulator(Dynamics):
+    """Full nonlinear FEM dynamics with the same `init_state` / `step` interface as
+    `LinearSimulator`.
+
+    Parameters
+    ----------
+    mesh : rest mesh.
+    anchors : (k,) anchored node indices.
+    material : hyperelastic material (see `nnwarp.fem.materials`).
+    density : mass per unit volume.
+    integrator, rayleigh, lumped_mass : see `Dynamics`; damping uses the rest stiffness.
+    newton : Newton options.
+
+    Attributes
+    ----------
+    last_result : the most recent step's NewtonResult (iterations, residuals, timings).
+    """
+
+    def __init__(
+        self,
+        mesh: TetMesh,
+        anchors: np.ndarray,
+        material: object,
+        density: float = 1.0,
+        integrator: Integrator | None = None,
+        rayleigh: tuple[float, float] = (0.0, 0.0),
+        lumped_mass: bool = True,
+        newton: NewtonOptions | None = None,
+    ) -> None:
+        body = ElasticBody(mesh, material, anchors, density, project_hessian=True)
+        super().__init__(body, integrator, rayleigh, lumped_mass)
+        cM, cC = self.integrator.coefficients()
+        self.inertia = self.assembler.linear_combination([(cM, self.M), (cC, self.C)])
+        self.newton = newton or NewtonOptions()
+        self.factor: Cholesky | None = None
+        self.last_result: NewtonResult | None = None
+
+    def rest_stiffness(self) -> sp.csr_matrix:
+        lin = LinearElastic(self.body.material.mu, self.body.material.lam)
+        rest = ElasticBody(self.body.mesh, lin, self.body.anchors, self.body.density, False)
+        return rest.stiffness()
+
+    def step(self, state: State, forces: np.ndarray) -> State:
+        """Advance one step; raises ConvergenceError (with history) if Newton fails."""
+        f = check_forces(forces, self.mesh.n_nodes)
+        u0, v0, a0 = self.free_state(state)
+        b = self.integrator.inertial_rhs(self.M, self.C, u0, v0, a0)
+        objective = IncrementalPotential(self.body, self.assembler.restrict(f), self.inertia, b)
+        scale = np.linalg.norm(self.assembler.restrict(f)) + np.linalg.norm(self.M @ v0) / (
+            self.integrator.dt
+        )
+        result = newton_minimize(
+            objective, u0 + self.integrator.dt * v0, force_scale=max(scale, 1e-300),
+            options=self.newton, factor=self.factor,
+        )
+        self.factor = getattr(result, "factor", self.factor)
+        self.last_result = result
+        u1 = result.x
+        v1, a1 = self.integrator.update(u0, v0, a0, u1)
+        ex = self.assembler.expand
+        return State(ex(u1), ex(v1), ex(a1), state.time + self.integrator.dt)
+
+    def potential_energy(self, state: State) -> float:
+        return self.body.energy(state.u)

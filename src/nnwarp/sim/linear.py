@@ -1,0 +1,173 @@
+"""The pre-factorized linear-elasticity simulator (NNWarp's runtime engine).
+
+The effective matrix c_M M + c_C C + K of the chosen integrator (see
+`nnwarp.sim.integrators`) is constant for linear elasticity, so it is factorized once in
+the constructor and every `step` is one sparse triangular solve pair. A per-node force
+rotation hook lets stiffness-warping style methods (and NNWarp, METHOD.md section 1)
+rotate each node's external force back to its rest orientation before the solve.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from nnwarp.errors import ParameterError
+from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.materials import LinearElastic
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.integrators import ImplicitEuler, Integrator
+from nnwarp.sim.state import State
+from nnwarp.solvers.cholesky import Cholesky
+
+ForceRotation = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""Hook (u (n,3), forces (n,3)) -> rotated forces (n,3)."""
+
+
+def check_forces(forces: np.ndarray, n_nodes: int) -> np.ndarray:
+    """Validate an (n,3) nodal force array; raise ParameterError naming the problem."""
+    f = np.asarray(forces, dtype=np.float64)
+    if f.shape != (n_nodes, 3):
+        raise ParameterError(f"forces must have shape ({n_nodes}, 3), got {f.shape}")
+    if not np.all(np.isfinite(f)):
+        bad = int(np.flatnonzero(~np.isfinite(f).all(axis=1))[0])
+        raise ParameterError(f"force on node {bad} is not finite: {f[bad].tolist()}")
+    return f
+
+
+class Dynamics:
+    """What every simulator of one body shares: body, mass, damping, integrator.
+
+    Parameters
+    ----------
+    body : elastic body (mesh, anchors, material, density).
+    integrator : time integrator; default implicit Euler with dt = 0.01 s.
+    rayleigh : (alpha, beta) of the damping C = alpha M + beta K0, K0 the rest stiffness.
+    lumped_mass : lumped (diagonal) or consistent mass matrix.
+    """
+
+    def __init__(
+        self,
+        body: ElasticBody,
+        integrator: Integrator | None = None,
+        rayleigh: tuple[float, float] = (0.0, 0.0),
+        lumped_mass: bool = True,
+    ) -> None:
+        alpha, beta = (float(c) for c in rayleigh)
+        if alpha < 0 or beta < 0 or not np.isfinite(alpha + beta):
+            raise ParameterError(f"Rayleigh coefficients must be >= 0, got {rayleigh}")
+        self.body = body
+        self.integrator = integrator or ImplicitEuler()
+        self.rayleigh = (alpha, beta)
+        self.M = body.mass_matrix(lumped=lumped_mass)
+        self.K0 = self.rest_stiffness()
+        self.C = body.assembler.linear_combination([(alpha, self.M), (beta, self.K0)])
+
+    def rest_stiffness(self) -> sp.csr_matrix:
+        """(f,f) stiffness at rest used for Rayleigh damping."""
+        return self.body.stiffness()
+
+    @property
+    def mesh(self) -> TetMesh:
+        return self.body.mesh
+
+    @property
+    def assembler(self):  # noqa: ANN201 - the Assembler of the body
+        return self.body.assembler
+
+    def init_state(self) -> State:
+        """Body at rest."""
+        return State.at_rest(self.mesh.n_nodes)
+
+    def free_state(self, state: State) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        r = self.assembler.restrict
+        return r(state.u), r(state.v), r(state.acc)
+
+    def with_consistent_acceleration(self, state: State, forces: np.ndarray) -> State:
+        """The state with acc solving M acc = f_ext - f_int(u) - C v (Newmark's start)."""
+        asm = self.assembler
+        f = check_forces(forces, self.mesh.n_nodes)
+        rhs = asm.restrict(f - self.body.internal_forces(state.u)) - self.C @ asm.restrict(state.v)
+        acc = spla.spsolve(self.M.tocsc(), rhs)
+        return State(state.u, state.v, asm.expand(acc), state.time, state.aux)
+
+    def kinetic_energy(self, state: State) -> float:
+        v = self.assembler.restrict(state.v)
+        return 0.5 * float(v @ (self.M @ v))
+
+
+class LinearSimulator(Dynamics):
+    """Linear elasticity with one factorization for all time steps.
+
+    Parameters
+    ----------
+    mesh : rest mesh.
+    anchors : (k,) anchored node indices.
+    young, poisson : Young's modulus (Pa) and Poisson's ratio.
+    density : kg / m^3.
+    integrator, rayleigh, lumped_mass : see `Dynamics`.
+    force_rotation : optional hook rotating the external forces before each solve.
+    backend : Cholesky backend name, default the best available.
+
+    Attributes
+    ----------
+    factor_seconds : wall time of the factorization.
+    """
+
+    def __init__(
+        self,
+        mesh: TetMesh,
+        anchors: np.ndarray,
+        young: float = 1e4,
+        poisson: float = 0.3,
+        density: float = 1.0,
+        integrator: Integrator | None = None,
+        rayleigh: tuple[float, float] = (0.0, 0.0),
+        lumped_mass: bool = True,
+        force_rotation: ForceRotation | None = None,
+        backend: str | None = None,
+    ) -> None:
+        material = LinearElastic.from_young_poisson(young, poisson)
+        body = ElasticBody(mesh, material, anchors, density, project_hessian=False)
+        super().__init__(body, integrator, rayleigh, lumped_mass)
+        self.K = self.K0
+        self.force_rotation = force_rotation
+        cM, cC = self.integrator.coefficients()
+        self.system = self.assembler.linear_combination(
+            [(cM, self.M), (cC, self.C), (1.0, self.K)]
+        ).tocsc()
+        t0 = time.perf_counter()
+        self.factor = Cholesky(self.system, backend)
+        self.factor_seconds = time.perf_counter() - t0
+        self._static_factor: Cholesky | None = None
+
+    @property
+    def backend(self) -> str:
+        return self.factor.backend
+
+    def step(self, state: State, forces: np.ndarray) -> State:
+        """Advance one time step under external nodal forces (n,3)."""
+        f = check_forces(forces, self.mesh.n_nodes)
+        if self.force_rotation is not None:
+            f = self.force_rotation(state.u, f)
+        u0, v0, a0 = self.free_state(state)
+        rhs = self.assembler.restrict(f) + self.integrator.inertial_rhs(self.M, self.C, u0, v0, a0)
+        u1 = self.factor.solve(rhs)
+        v1, a1 = self.integrator.update(u0, v0, a0, u1)
+        ex = self.assembler.expand
+        return State(ex(u1), ex(v1), ex(a1), state.time + self.integrator.dt)
+
+    def static_solve(self, forces: np.ndarray) -> np.ndarray:
+        """(n,3) equilibrium displacement K u = f (factorizes K on first use)."""
+        f = check_forces(forces, self.mesh.n_nodes)
+        if self._static_factor is None:
+            self._static_factor = Cholesky(self.K.tocsc(), self.factor.backend)
+        return self.assembler.expand(self._static_factor.solve(self.assembler.restrict(f)))
+
+    def potential_energy(self, state: State) -> float:
+        u = self.assembler.restrict(state.u)
+        return 0.5 * float(u @ (self.K @ u))

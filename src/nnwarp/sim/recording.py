@@ -1,0 +1,110 @@
+"""Writing simulated frames: a VTU series with a PVD index (ParaView) and surface OBJs.
+
+Every file is written to a temporary name in its folder and renamed into place, so an
+interrupted run leaves only complete frames, and the PVD index always lists frames that
+exist.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import meshio
+import numpy as np
+
+from nnwarp.mesh.tetmesh import TetMesh
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write bytes to `path` atomically (temporary file in the same folder, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_with(path: Path, writer) -> None:  # noqa: ANN001 - writer(tmp_path)
+    """Call writer(tmp_path) then rename the temporary file onto `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        writer(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class FrameWriter:
+    """Writes one VTU per frame and keeps `<name>.pvd` up to date.
+
+    Parameters
+    ----------
+    mesh : rest mesh.
+    folder : output folder (created).
+    name : file stem; frames are `<name>_00000.vtu`, the index `<name>.pvd`.
+    obj : also write each frame's deformed boundary surface as `<name>_00000.obj`.
+    """
+
+    def __init__(self, mesh: TetMesh, folder: Path, name: str = "frame", obj: bool = False):
+        self.mesh = mesh
+        self.folder = Path(folder)
+        self.name = name
+        self.obj = obj
+        self.entries: list[tuple[float, str]] = []
+        self.folder.mkdir(parents=True, exist_ok=True)
+
+    @property
+    def pvd_path(self) -> Path:
+        return self.folder / f"{self.name}.pvd"
+
+    def write(self, time: float, u: np.ndarray, **point_data: np.ndarray) -> Path:
+        """Write one frame with displacement u (n,3) and extra per-node arrays."""
+        index = len(self.entries)
+        vtu = self.folder / f"{self.name}_{index:05d}.vtu"
+        data = {"displacement": np.asarray(u, dtype=np.float64)}
+        data["displacement_magnitude"] = np.linalg.norm(data["displacement"], axis=1)
+        data.update({k: np.asarray(v) for k, v in point_data.items()})
+        m = meshio.Mesh(self.mesh.X + u, [("tetra", self.mesh.tets)], point_data=data)
+        atomic_write_with(vtu, lambda tmp: meshio.write(tmp, m, file_format="vtu"))
+        if self.obj:
+            write_surface_obj(self.folder / f"{self.name}_{index:05d}.obj", self.mesh, u)
+        self.entries.append((float(time), vtu.name))
+        self._write_pvd()
+        return vtu
+
+    def _write_pvd(self) -> None:
+        lines = [
+            '<?xml version="1.0"?>',
+            '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+            "  <Collection>",
+        ]
+        for t, fname in self.entries:
+            lines.append(
+                f'    <DataSet timestep="{t:.9g}" group="" part="0" file={quoteattr(fname)}/>'
+            )
+        lines += ["  </Collection>", "</VTKFile>", ""]
+        atomic_write_bytes(self.pvd_path, "\n".join(lines).encode())
+
+
+def write_surface_obj(path: Path, mesh: TetMesh, u: np.ndarray | None = None) -> None:
+    """Write the (deformed) boundary surface as a Wavefront OBJ, atomically."""
+    faces = mesh.boundary_faces
+    used = np.unique(faces)
+    remap = np.full(mesh.n_nodes, -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    x = mesh.X[used] + (0.0 if u is None else np.asarray(u)[used])
+    lines = [f"v {a:.9g} {b:.9g} {c:.9g}" for a, b, c in x]
+    lines += [f"f {a} {b} {c}" for a, b, c in remap[faces] + 1]
+    atomic_write_bytes(Path(path), ("\n".join(lines) + "\n").encode())

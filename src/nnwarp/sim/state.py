@@ -1,0 +1,49 @@
+"""Simulation state: plain arrays that can be saved and restored."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class State:
+    """The state of a deformable body at one time.
+
+    Parameters
+    ----------
+    u : (n,3) nodal displacements from rest.
+    v : (n,3) nodal velocities.
+    acc : (n,3) nodal accelerations (used by Newmark).
+    time : simulated time in seconds.
+    aux : extra arrays a simulator carries between steps (e.g. NNWarp's linear state).
+    """
+
+    u: np.ndarray
+    v: np.ndarray
+    acc: np.ndarray
+    time: float = 0.0
+    aux: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @staticmethod
+    def at_rest(n_nodes: int) -> State:
+        z = np.zeros((n_nodes, 3))
+        return State(z, z.copy(), z.copy())
+
+    def as_arrays(self) -> dict[str, np.ndarray]:
+        """Flat dict of arrays, e.g. for `np.savez`."""
+        out = {"u": self.u, "v": self.v, "acc": self.acc, "time": np.array(self.time)}
+        out.update({f"aux_{k}": a for k, a in self.aux.items()})
+        return out
+
+    @staticmethod
+    def from_arrays(arrays: dict[str, np.ndarray]) -> State:
+        aux = {k[4:]: np.asarray(a) for k, a in arrays.items() if k.startswith("aux_")}
+        return State(
+            np.asarray(arrays["u"]),
+            np.asarray(arrays["v"]),
+            np.asarray(arrays["acc"]),
+            float(arrays["time"]),
+            aux,
+        )

@@ -1,0 +1,128 @@
+"""Sparse Cholesky factorization: factor once, solve many times.
+
+NNWarp's whole speed comes from the linear simulator's constant system matrix, which is
+factorized once and then solved against every time step's right-hand side. Newton's
+method reuses the symbolic analysis and repeats only the numeric factorization.
+
+Backends: CHOLMOD (supernodal, through scikit-sparse) by default; cholespy (pure pip)
+when scikit-sparse cannot be imported. `Cholesky.backend` reports which one runs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from nnwarp.errors import FactorizationError
+
+try:  # pragma: no cover - exercised by whichever backend is installed
+    from sksparse import cholmod as _cholmod
+except ImportError:  # pragma: no cover
+    _cholmod = None
+
+try:  # pragma: no cover
+    import cholespy as _cholespy
+except ImportError:  # pragma: no cover
+    _cholespy = None
+
+
+def available_backends() -> list[str]:
+    """Names of the Cholesky backends importable here, preferred first."""
+    names = []
+    if _cholmod is not None:
+        names.append("cholmod")
+    if _cholespy is not None:
+        names.append("cholespy")
+    return names
+
+
+def default_backend() -> str:
+    """The backend `Cholesky` uses when none is named."""
+    names = available_backends()
+    if not names:
+        raise FactorizationError(
+            "no sparse Cholesky backend: install scikit-sparse (needs libsuitesparse-dev)"
+            " or cholespy"
+        )
+    return names[0]
+
+
+def _as_csc(A: sp.spmatrix) -> sp.csc_matrix:
+    A = sp.csc_matrix(A, dtype=np.float64)
+    if A.shape[0] != A.shape[1]:
+        raise FactorizationError(f"matrix must be square, got shape {A.shape}")
+    A.sort_indices()
+    return A
+
+
+class Cholesky:
+    """Factorization A = L L^T of a sparse symmetric positive-definite matrix.
+
+    Parameters
+    ----------
+    A : (n,n) sparse symmetric positive-definite matrix.
+    backend : "cholmod" or "cholespy"; default the first available.
+
+    Notes
+    -----
+    `refactor(A)` redoes only the numeric factorization for a matrix with the same
+    sparsity pattern (the symbolic analysis and fill-reducing ordering are kept).
+    """
+
+    def __init__(self, A: sp.spmatrix, backend: str | None = None) -> None:
+        self.backend = backend or default_backend()
+        if self.backend not in ("cholmod", "cholespy"):
+            raise FactorizationError(f"unknown Cholesky backend {self.backend!r}")
+        if self.backend not in available_backends():
+            raise FactorizationError(f"Cholesky backend {self.backend!r} is not installed")
+        A = _as_csc(A)
+        self.n = A.shape[0]
+        self._pattern = (A.indptr.copy(), A.indices.copy())
+        if self.backend == "cholmod":
+            self._factor = _cholmod.analyze(A, mode="supernodal")
+        self._numeric(A)
+
+    def _numeric(self, A: sp.csc_matrix) -> None:
+        if self.backend == "cholmod":
+            try:
+                self._factor.cholesky_inplace(A)
+            except _cholmod.CholmodNotPositiveDefiniteError as exc:
+                raise FactorizationError(f"matrix is not positive definite: {exc}") from None
+        else:
+            try:
+                self._solver = _cholespy.CholeskySolverD(
+                    self.n,
+                    A.indptr.astype(np.int32),
+                    A.indices.astype(np.int32),
+                    np.ascontiguousarray(A.data),
+                    _cholespy.MatrixType.CSC,
+                )
+            except (ValueError, RuntimeError) as exc:
+                raise FactorizationError(f"matrix is not positive definite: {exc}") from None
+            probe = np.ones(self.n)
+            x = self.solve(probe)
+            if not np.all(np.isfinite(x)):
+                raise FactorizationError("matrix is not positive definite (cholespy)")
+
+    def refactor(self, A: sp.spmatrix) -> None:
+        """Numeric refactorization of a matrix with the pattern of the first one."""
+        A = _as_csc(A)
+        if A.shape[0] != self.n or not (
+            np.array_equal(A.indptr, self._pattern[0])
+            and np.array_equal(A.indices, self._pattern[1])
+        ):
+            raise FactorizationError("refactor needs the same sparsity pattern as the analysis")
+        self._numeric(A)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """Solve A x = b for b of shape (n,) or (n,k)."""
+        b = np.asarray(b, dtype=np.float64)
+        if b.shape[0] != self.n:
+            raise FactorizationError(f"right-hand side has {b.shape[0]} rows, matrix has {self.n}")
+        if self.backend == "cholmod":
+            return self._factor(b)
+        x = np.zeros_like(b, order="C")
+        self._solver.solve(np.ascontiguousarray(b), x)
+        return x
+
+    __call__ = solve

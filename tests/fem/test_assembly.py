@@ -1,0 +1,104 @@
+"""Linear FEM: patch test, stiffness properties, mass, assembly against a dense loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.elements import element_hessians, shape_gradients
+from nnwarp.fem.materials import LinearElastic, NeoHookean
+from nnwarp.mesh.generate import box_beam
+
+RNG = np.random.default_rng(7)
+
+
+@pytest.fixture(scope="module")
+def small_box():
+    return box_beam(size=(2.0, 1.0, 1.0), resolution=(4, 2, 2))
+
+
+def test_volumes_sum_to_domain_volume(small_box):
+    _, vol = shape_gradients(small_box.X, small_box.tets)
+    assert np.all(vol > 0)
+    assert vol.sum() == pytest.approx(2.0, rel=1e-12)
+
+
+def test_patch_linear_field_gives_constant_strain_and_no_interior_force(small_box):
+    A = RNG.normal(scale=0.01, size=(3, 3))
+    c = RNG.normal(size=3)
+    u = small_box.X @ A.T + c
+    body = ElasticBody(small_box, LinearElastic.from_young_poisson(1000.0, 0.3))
+    F = body.deformation_gradients(u)
+    np.testing.assert_allclose(F, np.broadcast_to(np.eye(3) + A, F.shape), atol=1e-13)
+    f = body.internal_forces(u)
+    interior = np.setdiff1d(np.arange(small_box.n_nodes), small_box.boundary_nodes)
+    assert interior.size > 0
+    scale = np.abs(f).max()
+    assert scale > 0
+    assert np.abs(f[interior]).max() < 1e-10 * scale
+    # total force balances (a constant stress is self-equilibrated)
+    np.testing.assert_allclose(f.sum(axis=0), 0.0, atol=1e-10 * scale)
+
+
+def test_stiffness_symmetric_psd_with_six_rigid_modes(small_box):
+    body = ElasticBody(small_box, LinearElastic.from_young_poisson(1000.0, 0.3))
+    K = body.stiffness().toarray()
+    np.testing.assert_allclose(K, K.T, atol=1e-10 * np.abs(K).max())
+    w = np.linalg.eigvalsh(K)
+    tol = 1e-9 * w.max()
+    assert w.min() > -tol
+    assert int((np.abs(w) < tol).sum()) == 6
+    assert w[6] > 1e-4 * w.max()
+
+
+def test_anchored_stiffness_is_positive_definite(small_box):
+    anchors = np.flatnonzero(small_box.X[:, 0] < small_box.X[:, 0].min() + 1e-9)
+    body = ElasticBody(small_box, LinearElastic.from_young_poisson(1000.0, 0.3), anchors)
+    assert body.assembler.n_free == 3 * (small_box.n_nodes - anchors.size)
+    assert np.linalg.eigvalsh(body.stiffness().toarray()).min() > 0
+
+
+def test_mass_sums_to_density_times_volume(small_box):
+    rho = 2.5
+    body = ElasticBody(small_box, LinearElastic(1.0, 1.0), density=rho)
+    for lumped in (True, False):
+        M = body.mass_matrix(lumped=lumped)
+        assert M.sum() == pytest.approx(3 * rho * small_box.volume, rel=1e-12)
+    assert body.node_volume.sum() == pytest.approx(small_box.volume, rel=1e-12)
+    M = body.mass_matrix(lumped=True)
+    off_diagonal = M.toarray() - np.diag(M.diagonal())
+    assert np.abs(off_diagonal).max() == 0.0
+
+
+def test_sparse_assembly_matches_dense_element_loop(small_box):
+    material = NeoHookean.from_young_poisson(1000.0, 0.4)
+    anchors = np.array([0, 1, 2])
+    body = ElasticBody(small_box, material, anchors, project_hessian=False)
+    u = RNG.normal(scale=0.05, size=(small_box.n_nodes, 3))
+    K = body.stiffness(u).toarray()
+    grads, vol = shape_gradients(small_box.X, small_box.tets)
+    He = element_hessians(grads, vol, material.dpk1(body.deformation_gradients(u)))
+    n = small_box.n_nodes
+    dense = np.zeros((3 * n, 3 * n))
+    for e, tet in enumerate(small_box.tets):
+        dofs = (3 * tet[:, None] + np.arange(3)).ravel()
+        dense[np.ix_(dofs, dofs)] += He[e]
+    free = body.assembler.free_dofs
+    np.testing.assert_allclose(K, dense[np.ix_(free, free)], rtol=1e-12, atol=1e-12 * np.abs(K).max())
+
+
+def test_internal_force_is_energy_gradient_and_stiffness_is_force_jacobian(small_box):
+    material = NeoHookean.from_young_poisson(1000.0, 0.35)
+    body = ElasticBody(small_box, material, project_hessian=False)
+    u = RNG.normal(scale=0.05, size=(small_box.n_nodes, 3))
+    f = body.internal_forces(u)
+    K = body.stiffness(u)
+    d = RNG.normal(size=u.shape)
+    h = 1e-6
+    fd_energy = (body.energy(u + h * d) - body.energy(u - h * d)) / (2 * h)
+    assert fd_energy == pytest.approx(float((f * d).sum()), rel=1e-7)
+    fd_force = (body.internal_forces(u + h * d) - body.internal_forces(u - h * d)) / (2 * h)
+    np.testing.assert_allclose(
+        (K @ d.reshape(-1)).reshape(-1, 3), fd_force, atol=1e-6 * np.abs(fd_force).max()
+    )

@@ -1,0 +1,419 @@
+"""Tests of nnwarp.fem.materials: derivatives by finite differences, invariances, limits."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from nnwarp.errors import ParameterError
+from nnwarp.fem.materials import (
+    MATERIAL_NAMES,
+    Corotational,
+    LinearElastic,
+    NeoHookean,
+    StableNeoHookean,
+    StVK,
+    lame_parameters,
+    material_by_name,
+)
+
+ALL = [LinearElastic, Corotational, StVK, NeoHookean, StableNeoHookean]
+NONLINEAR = [Corotational, StVK, NeoHookean, StableNeoHookean]
+INVERSION_SAFE = [Corotational, NeoHookean, StableNeoHookean]
+E_TEST, NU_TEST = 10.0, 0.3
+
+
+def rotations(n: int, seed: int) -> np.ndarray:
+    return Rotation.random(n, random_state=seed).as_matrix()
+
+
+def moderate_F(n: int = 24, seed: int = 0) -> np.ndarray:
+    """F = R (I + 0.3 A), A uniform in [-1, 1]; kept away from degenerate states."""
+    rng = np.random.default_rng(seed)
+    F = rotations(4 * n, seed) @ (np.eye(3) + 0.3 * rng.uniform(-1.0, 1.0, (4 * n, 3, 3)))
+    keep = np.linalg.det(F) > 0.2
+    return F[keep][:n]
+
+
+def with_singular_values(sigmas: np.ndarray, seed: int) -> np.ndarray:
+    """F = U diag(sigma) V^T with random rotations U, V; sigmas (n,3)."""
+    n = sigmas.shape[0]
+    U = rotations(n, seed)
+    V = rotations(n, seed + 1)
+    return U @ (sigmas[:, :, None] * np.swapaxes(V, 1, 2))
+
+
+def near_inversion_F(n: int = 12, seed: int = 1) -> np.ndarray:
+    """Random F with det F = 0.05 and a spread of stretches."""
+    rng = np.random.default_rng(seed)
+    s12 = rng.uniform(0.7, 1.4, (n, 2))
+    s3 = 0.05 / s12.prod(axis=1)
+    return with_singular_values(np.column_stack([s12, s3]), seed)
+
+
+def inverted_F(n: int = 12, seed: int = 2) -> np.ndarray:
+    """Random F with det F in [-0.6, -0.1] (one negative signed singular value)."""
+    rng = np.random.default_rng(seed)
+    s12 = rng.uniform(0.8, 1.4, (n, 2))
+    s3 = -rng.uniform(0.1, 0.5, n)
+    return with_singular_values(np.column_stack([s12, s3]), seed)
+
+
+def fd_pk1(mat, F: np.ndarray, h: float) -> np.ndarray:
+    P = np.empty_like(F)
+    for k in range(3):
+        for l in range(3):
+            D = np.zeros((3, 3))
+            D[k, l] = h
+            P[:, k, l] = (mat.energy(F + D) - mat.energy(F - D)) / (2.0 * h)
+    return P
+
+
+def fd_dpk1(mat, F: np.ndarray, h: float) -> np.ndarray:
+    H = np.empty((F.shape[0], 9, 9))
+    for k in range(3):
+        for l in range(3):
+            D = np.zeros((3, 3))
+            D[k, l] = h
+            H[:, :, 3 * k + l] = ((mat.pk1(F + D) - mat.pk1(F - D)) / (2.0 * h)).reshape(-1, 9)
+    return H
+
+
+def rel_err(approx: np.ndarray, exact: np.ndarray, floor: float) -> float:
+    """Largest per-element relative error in the Frobenius norm."""
+    m = exact.shape[0]
+    diff = np.linalg.norm((approx - exact).reshape(m, -1), axis=1)
+    scale = np.maximum(np.linalg.norm(exact.reshape(m, -1), axis=1), floor)
+    return float(np.max(diff / scale))
+
+
+DEFORMATIONS = {
+    "moderate": moderate_F,
+    "near-inversion": near_inversion_F,
+    "inverted": inverted_F,
+}
+
+
+# --- Lame parameters and construction --------------------------------------------------
+
+
+def test_lame_parameters_known_values() -> None:
+    mu, lam = lame_parameters(1.0, 0.25)
+    assert mu == pytest.approx(0.4, rel=1e-15)
+    assert lam == pytest.approx(0.4, rel=1e-15)
+    mu, lam = lame_parameters(2.6e5, 0.3)
+    assert mu == pytest.approx(1.0e5)
+    assert lam == pytest.approx(1.5e5)
+    mu, lam = lame_parameters(3.0, 0.0)
+    assert (mu, lam) == (pytest.approx(1.5), 0.0)
+
+
+@pytest.mark.parametrize(
+    ("E", "nu", "word"),
+    [
+        (0.0, 0.3, "E"),
+        (-1.0, 0.3, "E"),
+        (math.inf, 0.3, "E"),
+        (math.nan, 0.3, "E"),
+        ("stiff", 0.3, "E"),
+        (1.0, 0.5, "nu"),
+        (1.0, -1.0, "nu"),
+        (1.0, 0.7, "nu"),
+        (1.0, math.nan, "nu"),
+        (1.0, -math.inf, "nu"),
+    ],
+)
+def test_lame_parameters_errors_name_the_parameter(E: object, nu: object, word: str) -> None:
+    with pytest.raises(ParameterError, match=rf"^{word} "):
+        lame_parameters(E, nu)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_from_young_poisson_matches_lame(cls) -> None:
+    mat = cls.from_young_poisson(E_TEST, NU_TEST)
+    assert isinstance(mat, cls)
+    assert (mat.mu, mat.lam) == lame_parameters(E_TEST, NU_TEST)
+    with pytest.raises(ParameterError, match="nu"):
+        cls.from_young_poisson(E_TEST, 0.5)
+    with pytest.raises(AttributeError):
+        mat.mu = 1.0  # frozen
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_invalid_lame_fields_rejected(cls) -> None:
+    with pytest.raises(ParameterError, match="mu"):
+        cls(0.0, 1.0)
+    with pytest.raises(ParameterError, match="lam"):
+        cls(1.0, math.nan)
+    with pytest.raises(ParameterError, match="bulk"):
+        cls(1.0, -1.0)
+
+
+def test_neo_hookean_j_min_validated() -> None:
+    with pytest.raises(ParameterError, match="j_min"):
+        NeoHookean(1.0, 1.0, j_min=0.0)
+    with pytest.raises(ParameterError, match="j_min"):
+        NeoHookean(1.0, 1.0, j_min=1.0)
+
+
+@pytest.mark.parametrize(
+    ("name", "cls"),
+    [
+        ("linear", LinearElastic),
+        ("corotational", Corotational),
+        ("corot", Corotational),
+        ("stvk", StVK),
+        ("StVK", StVK),
+        ("neo-hookean", NeoHookean),
+        ("neohookean", NeoHookean),
+        ("stable-neo-hookean", StableNeoHookean),
+    ],
+)
+def test_material_by_name(name: str, cls) -> None:
+    mat = material_by_name(name, E_TEST, NU_TEST)
+    assert type(mat) is cls
+    assert (mat.mu, mat.lam) == lame_parameters(E_TEST, NU_TEST)
+
+
+def test_material_by_name_unknown_lists_valid_names() -> None:
+    with pytest.raises(ParameterError) as info:
+        material_by_name("mooney-rivlin", 1.0, 0.3)
+    message = str(info.value)
+    assert "mooney-rivlin" in message
+    for name in ("linear", "corotational", "stvk", "neo-hookean"):
+        assert repr(name) in message
+    assert set(MATERIAL_NAMES) >= {"linear", "corotational", "corot", "stvk", "neohookean"}
+
+
+def test_names() -> None:
+    assert LinearElastic.name == "linear"
+    assert Corotational.name == "corotational"
+    assert StVK.name == "stvk"
+    assert NeoHookean.name == "neo-hookean"
+    for cls in ALL:
+        assert material_by_name(cls.name, 1.0, 0.3).name == cls.name
+
+
+@pytest.mark.parametrize("cls", ALL)
+@pytest.mark.parametrize("shape", [(3, 3), (4, 9), (2, 3, 4)])
+def test_bad_shape_rejected(cls, shape: tuple[int, ...]) -> None:
+    mat = cls.from_young_poisson(1.0, 0.3)
+    for method in (mat.energy, mat.pk1, mat.dpk1):
+        with pytest.raises(ParameterError, match="F"):
+            method(np.zeros(shape))
+
+
+# --- derivatives by central finite differences -----------------------------------------
+
+
+@pytest.mark.parametrize("cls", ALL)
+@pytest.mark.parametrize("regime", list(DEFORMATIONS))
+def test_pk1_is_energy_gradient(cls, regime: str) -> None:
+    mat = cls.from_young_poisson(E_TEST, NU_TEST)
+    F = DEFORMATIONS[regime]()
+    P = mat.pk1(F)
+    assert P.shape == F.shape and P.dtype == np.float64
+    # h = 1e-6: truncation ~ h^2 psi''' ~ 1e-9 even at det F = 0.05, rounding ~ 1e-10.
+    assert rel_err(fd_pk1(mat, F, 1e-6), P, floor=mat.mu) < 1e-6
+
+
+@pytest.mark.parametrize("cls", ALL)
+@pytest.mark.parametrize("regime", list(DEFORMATIONS))
+def test_dpk1_is_pk1_derivative(cls, regime: str) -> None:
+    mat = cls.from_young_poisson(E_TEST, NU_TEST)
+    F = DEFORMATIONS[regime]()
+    H = mat.dpk1(F)
+    assert H.shape == (F.shape[0], 9, 9) and H.dtype == np.float64
+    assert rel_err(fd_dpk1(mat, F, 1e-6), H, floor=mat.mu) < 1e-6
+
+
+def test_finite_difference_check_detects_a_wrong_stress() -> None:
+    """The check is sharp enough to catch a small error (a 1e-4 relative slip)."""
+    mat = StVK.from_young_poisson(E_TEST, NU_TEST)
+    F = moderate_F()
+    assert rel_err(fd_pk1(mat, F, 1e-6), mat.pk1(F) * (1.0 + 1e-4), floor=mat.mu) > 1e-5
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_dpk1_major_symmetry(cls) -> None:
+    mat = cls.from_young_poisson(E_TEST, NU_TEST)
+    F = np.concatenate([moderate_F(), near_inversion_F(), inverted_F()])
+    H = mat.dpk1(F)
+    scale = np.abs(H).max(axis=(1, 2), keepdims=True)
+    assert np.all(np.abs(H - np.swapaxes(H, 1, 2)) <= 1e-12 * scale)
+
+
+# --- rest state, small strain, objectivity ---------------------------------------------
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_zero_energy_and_stress_at_rest(cls) -> None:
+    mat = cls.from_young_poisson(E_TEST, NU_TEST)
+    F = np.repeat(np.eye(3)[None], 2, axis=0)
+    np.testing.assert_allclose(mat.energy(F), 0.0, atol=1e-12 * mat.mu)
+    np.testing.assert_allclose(mat.pk1(F), 0.0, atol=1e-12 * mat.mu)
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_rest_tangent_is_linear_elasticity(cls) -> None:
+    mat = cls.from_young_poisson(E_TEST, NU_TEST)
+    lin = LinearElastic.from_young_poisson(E_TEST, NU_TEST)
+    F = np.eye(3)[None]
+    np.testing.assert_allclose(mat.dpk1(F), lin.dpk1(F), atol=1e-12 * mat.lam)
+
+
+def test_linear_tangent_known_entries() -> None:
+    mu, lam = 0.4, 0.7
+    C = LinearElastic(mu, lam).dpk1(np.eye(3)[None])[0]
+    assert C[0, 0] == pytest.approx(2 * mu + lam)  # dP_11/dF_11
+    assert C[0, 4] == pytest.approx(lam)  # dP_11/dF_22
+    assert C[1, 1] == pytest.approx(mu)  # dP_12/dF_12
+    assert C[1, 3] == pytest.approx(mu)  # dP_12/dF_21
+    assert C[1, 2] == 0.0
+
+
+@pytest.mark.parametrize("cls", NONLINEAR)
+def test_agrees_with_linear_to_second_order(cls) -> None:
+    mat = cls.from_young_poisson(E_TEST, NU_TEST)
+    lin = LinearElastic.from_young_poisson(E_TEST, NU_TEST)
+    G = np.random.default_rng(5).uniform(-1.0, 1.0, (4, 3, 3))
+
+    def gaps(eps: float) -> tuple[float, float]:
+        F = np.eye(3) + eps * G
+        dP = np.linalg.norm(mat.pk1(F) - lin.pk1(F))
+        dpsi = np.linalg.norm(mat.energy(F) - lin.energy(F))
+        return dP, dpsi
+
+    (p1, e1), (p2, e2) = gaps(1e-3), gaps(5e-4)
+    assert 3.5 <= p1 / p2 <= 4.5  # P difference O(eps^2)
+    assert 7.0 <= e1 / e2 <= 9.0  # energy difference O(eps^3)
+    assert p1 < 1e-2 * mat.mu
+
+
+@pytest.mark.parametrize("cls", NONLINEAR)
+@pytest.mark.parametrize("regime", list(DEFORMATIONS))
+def test_objectivity(cls, regime: str) -> None:
+    mat = cls.from_young_poisson(E_TEST, NU_TEST)
+    F = DEFORMATIONS[regime]()
+    Q = rotations(F.shape[0], seed=11)
+    QF = Q @ F
+    psi = mat.energy(F)
+    np.testing.assert_allclose(mat.energy(QF), psi, rtol=1e-10, atol=1e-12 * mat.mu)
+    P = mat.pk1(F)
+    np.testing.assert_allclose(mat.pk1(QF), Q @ P, rtol=1e-9, atol=1e-10 * np.abs(P).max())
+    H = mat.dpk1(F).reshape(-1, 3, 3, 3, 3)
+    QHQ = np.einsum("eia,ekb,eajbl->eijkl", Q, Q, H).reshape(-1, 9, 9)
+    np.testing.assert_allclose(mat.dpk1(QF), QHQ, rtol=1e-9, atol=1e-10 * np.abs(H).max())
+
+
+def test_linear_is_not_objective() -> None:
+    """Sanity check that the objectivity test can fail: linear elasticity fails it."""
+    mat = LinearElastic.from_young_poisson(E_TEST, NU_TEST)
+    F = moderate_F(4)
+    Q = rotations(4, seed=11)
+    assert not np.allclose(mat.energy(Q @ F), mat.energy(F), rtol=1e-6)
+
+
+# --- closed forms --------------------------------------------------------------------------
+
+
+def test_stvk_uniaxial_closed_form() -> None:
+    mu, lam, s = 0.4, 0.7, 1.3
+    F = np.diag([s, 1.0, 1.0])[None]
+    E11 = 0.5 * (s**2 - 1.0)
+    mat = StVK(mu, lam)
+    assert mat.energy(F)[0] == pytest.approx(mu * E11**2 + 0.5 * lam * E11**2)
+    assert mat.pk1(F)[0, 0, 0] == pytest.approx(s * (2 * mu + lam) * E11)
+    assert mat.pk1(F)[0, 1, 1] == pytest.approx(lam * E11)
+
+
+def test_corotational_invariant_under_pure_rotation() -> None:
+    mat = Corotational.from_young_poisson(E_TEST, NU_TEST)
+    Q = rotations(5, seed=3)
+    np.testing.assert_allclose(mat.energy(Q), 0.0, atol=1e-12)
+    np.testing.assert_allclose(mat.pk1(Q), 0.0, atol=1e-12)
+
+
+def test_neo_hookean_unchanged_above_j_min() -> None:
+    mat = NeoHookean.from_young_poisson(E_TEST, NU_TEST)
+    F = np.concatenate([moderate_F(), with_singular_values(np.array([[1.0, 1.0, 0.11]]), 7)])
+    J = np.linalg.det(F)
+    assert np.all(J > mat.j_min)
+    I1 = np.einsum("eij,eij->e", F, F)
+    logJ = np.log(J)
+    psi = 0.5 * mat.mu * (I1 - 3.0) - mat.mu * logJ + 0.5 * mat.lam * logJ**2
+    np.testing.assert_allclose(mat.energy(F), psi, rtol=1e-13)
+    P = mat.mu * (F - np.swapaxes(np.linalg.inv(F), 1, 2)) + mat.lam * logJ[:, None, None] * (
+        np.swapaxes(np.linalg.inv(F), 1, 2)
+    )
+    np.testing.assert_allclose(mat.pk1(F), P, rtol=1e-10, atol=1e-12 * mat.mu)
+
+
+def test_neo_hookean_extension_is_c2_at_j_min() -> None:
+    mat = NeoHookean.from_young_poisson(E_TEST, NU_TEST)
+    F0 = with_singular_values(np.array([[1.3, 0.8, mat.j_min / 1.04]]), 9)
+    d = 1e-9
+    below = F0 @ np.diag([1.0, 1.0, 1.0 - d])  # J just below j_min
+    above = F0 @ np.diag([1.0, 1.0, 1.0 + d])
+    assert np.linalg.det(below)[0] < mat.j_min < np.linalg.det(above)[0]
+    for method in (mat.energy, mat.pk1, mat.dpk1):
+        a, b = method(below), method(above)
+        assert np.abs(a - b).max() <= 1e-6 * np.abs(a).max()
+
+
+# --- degenerate and inverted deformations ----------------------------------------------
+
+
+def degenerate_F() -> np.ndarray:
+    rng = np.random.default_rng(4)
+    singular = rng.uniform(-1.0, 1.0, (3, 3, 3))
+    singular[:, :, 2] = singular[:, :, 0] + 2.0 * singular[:, :, 1]  # rank 2: J = 0
+    rank1 = np.outer([1.0, 2.0, -1.0], [0.5, 0.1, 0.3])[None]
+    return np.concatenate(
+        [
+            singular,
+            rank1,
+            np.zeros((1, 3, 3)),
+            np.diag([1.0, 1.0, 0.0])[None],
+            np.diag([1.0, 1.0, -1.0])[None],  # sigma_2 + sigma_3 = 0 exactly
+            -np.eye(3)[None],
+            np.diag([2.0, 1e-3, -1e-3])[None],
+            inverted_F(),
+            inverted_F(seed=5) * 3.0,
+        ]
+    )
+
+
+@pytest.mark.parametrize("cls", INVERSION_SAFE)
+def test_degenerate_and_inverted_are_finite(cls) -> None:
+    mat = cls.from_young_poisson(E_TEST, NU_TEST)
+    F = degenerate_F()
+    J = np.linalg.det(F)
+    assert np.all(J <= 1e-12)
+    assert np.any(J == 0.0)
+    psi, P, H = mat.energy(F), mat.pk1(F), mat.dpk1(F)
+    assert np.all(np.isfinite(psi))
+    assert np.all(np.isfinite(P))
+    assert np.all(np.isfinite(H))
+
+
+@pytest.mark.parametrize("cls", INVERSION_SAFE)
+def test_inversion_raises_energy(cls) -> None:
+    """Pushing through flat to inverted costs energy: psi(det < 0) > psi(rest) = 0."""
+    mat = cls.from_young_poisson(E_TEST, NU_TEST)
+    s3 = np.array([0.5, 0.1, 0.0, -0.1, -0.5])
+    F = np.stack([np.diag([1.0, 1.0, s]) for s in s3])
+    psi = mat.energy(F)
+    assert np.all(psi > 0.0)
+    assert np.all(np.diff(psi) > 0.0)
+
+
+def test_neo_hookean_pushes_inverted_element_back() -> None:
+    """The stress on a flat or inverted element points towards growing volume."""
+    mat = NeoHookean.from_young_poisson(E_TEST, NU_TEST)
+    for s in (0.0, -0.2, -1.0):
+        F = np.diag([1.0, 1.0, s])[None]
+        assert mat.pk1(F)[0, 2, 2] < 0.0  # dpsi/dF_33 < 0: increasing F_33 lowers psi

@@ -1,0 +1,128 @@
+"""Generated beams: valid, connected, closed boundary, right volumes."""
+
+import numpy as np
+import pytest
+import scipy.sparse.csgraph as csgraph
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nnwarp.errors import ParameterError
+from nnwarp.mesh.generate import BEAM_KINDS, beam_shape, box_beam, box_union, voxel_mesh
+
+
+def _boundary_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    e = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    return np.unique(e, axis=0, return_counts=True)
+
+
+def test_box_beam_default_is_authors_training_box() -> None:
+    m = box_beam()
+    assert m.n_nodes == 19 * 4 * 4 and m.n_tets == 6 * 18 * 3 * 3
+    assert np.allclose(m.X.min(axis=0), [-3, -0.5, -0.5])
+    assert np.allclose(m.X.max(axis=0), [3, 0.5, 0.5])
+
+
+@pytest.mark.parametrize(
+    ("size", "resolution", "center"),
+    [((6, 1, 1), (18, 3, 3), (0, 0, 0)), ((2.0, 0.3, 0.7), (5, 2, 3), (1.0, -2.0, 0.5))],
+)
+def test_box_volume_is_size_product(size, resolution, center) -> None:
+    m = box_beam(size=size, resolution=resolution, center=center)
+    assert m.volume == pytest.approx(np.prod(size), rel=1e-12)
+    assert np.allclose(0.5 * (m.X.min(axis=0) + m.X.max(axis=0)), center)
+
+
+def test_box_boundary_closed_euler_2() -> None:
+    m = box_beam(resolution=(6, 2, 3))
+    f = m.boundary_faces
+    edges, counts = _boundary_edges(f)
+    assert (counts == 2).all()
+    assert len(m.boundary_nodes) - len(edges) + len(f) == 2
+    # Every cell face on the boundary is cut into 2 triangles.
+    assert len(f) == 2 * 2 * (6 * 2 + 6 * 3 + 2 * 3)
+
+
+@pytest.mark.parametrize("kind", BEAM_KINDS)
+def test_beam_shapes_valid(kind: str) -> None:
+    m = beam_shape(kind)
+    assert (m.volumes > 0).all()
+    n_comp, _ = csgraph.connected_components(m.adjacency, directed=False)
+    assert n_comp == 1
+    f = m.boundary_faces
+    edges, counts = _boundary_edges(f)
+    assert (counts == 2).all()
+    assert len(m.boundary_nodes) - len(edges) + len(f) == 2  # genus 0
+    # The anchor end is the face at min x, untouched by the shape maps.
+    anchor = np.isclose(m.X[:, 0], -3.0)
+    assert anchor.sum() == 16
+    assert np.allclose(m.X[anchor, 1:].min(axis=0), -0.5)
+    assert m.X[:, 0].min() == pytest.approx(-3.0)
+
+
+def test_shape_volumes() -> None:
+    assert beam_shape("T").volume == pytest.approx(6 + 2 * 2 * 1 * 1 + 0, rel=1e-12)
+    assert beam_shape("L").volume == pytest.approx(6 + 2, rel=1e-12)
+    assert beam_shape("cross").volume == pytest.approx(10, rel=1e-12)
+    assert beam_shape("Y").volume == pytest.approx(10, rel=1e-12)  # shear keeps volume
+    # Cross-section scale s(t) = 1 - t/2: 6 * integral of s^2 = 3.5 (exact on the grid).
+    assert beam_shape("tapered", taper=0.5).volume == pytest.approx(3.5, rel=1e-12)
+    # A twist and a bend change the volume only by discretization error.
+    assert beam_shape("twisted").volume == pytest.approx(6.0, rel=5e-3)
+    assert beam_shape("bent").volume == pytest.approx(6.0, rel=5e-3)
+
+
+def test_bent_end_points_along_y() -> None:
+    m = beam_shape("bent", bend=np.pi / 2)
+    radius = 6 / (np.pi / 2)
+    # After a quarter turn the tip face lies in the plane y = R, facing +y.
+    assert m.X[:, 1].max() == pytest.approx(radius, rel=1e-12)
+    assert m.X[:, 0].max() == pytest.approx(-3 + radius + 0.5, rel=1e-12)
+    assert np.isclose(m.X[:, 1], radius).sum() == 16
+
+
+def test_twisted_tip_rotated() -> None:
+    m = beam_shape("twisted", twist=np.pi / 4)
+    tip = np.isclose(m.X[:, 0], 3.0)
+    r = np.linalg.norm(m.X[tip, 1:], axis=1)
+    assert r.max() == pytest.approx(np.sqrt(0.5))
+    assert np.abs(m.X[tip, 1]).max() == pytest.approx(np.sqrt(0.5))  # corner on an axis
+
+
+@pytest.mark.parametrize(
+    ("kind", "kwargs"),
+    [
+        ("star", {}),
+        ("tapered", {"taper": 0.0}),
+        ("bent", {"bend": 7.0}),
+        ("Y", {"y_angle": 2.0}),
+        ("box", {"resolution": (0, 3, 3)}),
+        ("box", {"size": (6, -1, 1)}),
+    ],
+)
+def test_bad_parameters(kind: str, kwargs: dict) -> None:
+    with pytest.raises(ParameterError):
+        beam_shape(kind, **kwargs)
+
+
+def test_box_union_and_voxels_agree() -> None:
+    a = box_union([((0, 0, 0), (3, 1, 1)), ((1, -1, 0), (2, 2, 1))], (1.0, 1.0, 1.0))
+    occ = np.zeros((3, 3, 1), dtype=bool)
+    occ[:, 1] = True
+    occ[1, :] = True
+    b = voxel_mesh(occ, origin=(0, -1, 0))
+    assert a.n_tets == b.n_tets == 6 * 5
+    assert np.array_equal(a.X, b.X) and np.array_equal(a.tets, b.tets)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    res=st.tuples(st.integers(1, 4), st.integers(1, 3), st.integers(1, 3)),
+    size=st.tuples(*[st.floats(0.1, 10.0)] * 3),
+)
+def test_box_beam_property(res, size) -> None:
+    m = box_beam(size=size, resolution=res)
+    assert m.n_tets == 6 * np.prod(res)
+    assert (m.volumes > 0).all()
+    assert m.volume == pytest.approx(np.prod(size), rel=1e-9)
+    _, counts = _boundary_edges(m.boundary_faces)
+    assert (counts == 2).all()

@@ -1,0 +1,159 @@
+"""Linear simulator: beam-theory convergence, energy behaviour of the integrators,
+factor-once solves, force fields."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse.linalg as spla
+
+from nnwarp.mesh.generate import box_beam
+from nnwarp.sim.forces import CircularField, DirectionalField, Gravity, PointForces
+from nnwarp.sim.integrators import ImplicitEuler, Newmark
+from nnwarp.sim.linear import LinearSimulator
+
+
+def clamped(mesh):
+    return np.flatnonzero(mesh.X[:, 0] <= mesh.X[:, 0].min() + 1e-9)
+
+
+def tip_load(mesh, total):
+    """Nodal forces of a uniform traction on the free end face, total force `total` (3,)."""
+    x_end = mesh.X[:, 0].max()
+    faces = mesh.boundary_faces
+    on_end = np.all(mesh.X[faces, 0] >= x_end - 1e-9, axis=1)
+    tri = mesh.X[faces[on_end]]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    w = np.zeros(mesh.n_nodes)
+    np.add.at(w, faces[on_end].ravel(), np.repeat(area / 3.0, 3))
+    return np.outer(w / w.sum(), total), w > 0
+
+
+def test_cantilever_tip_deflection_converges_to_beam_theory():
+    """Timoshenko cantilever, end shear load P: d = P L^3 / (3 E I) + P L / (k G A).
+
+    nu = 0 so the clamped end adds no Poisson constraint; k = 5/6 (rectangle).
+    Linear tets converge in displacement like h^2 (Ciarlet, The FEM for Elliptic Problems);
+    measured here: 27%, 18%, 8.7%, 5.1% at k = 3, 4, 6, 8.
+    """
+    L, h, E, P = 10.0, 1.0, 1.0e4, 1.0
+    I_, A, G = h**4 / 12.0, h * h, E / 2.0
+    exact = P * L**3 / (3 * E * I_) + P * L / (5.0 / 6.0 * G * A)
+    sizes, errors = [], []
+    for k in (3, 4, 6, 8):
+        mesh = box_beam(size=(L, h, h), resolution=(10 * k, k, k), center=(L / 2, 0, 0))
+        sim = LinearSimulator(mesh, clamped(mesh), young=E, poisson=0.0)
+        f, end = tip_load(mesh, np.array([0.0, -P, 0.0]))
+        u = sim.static_solve(f)
+        tip = -u[end, 1].mean()
+        sizes.append(1.0 / k)
+        errors.append(abs(tip - exact) / exact)
+    rate = np.polyfit(np.log(sizes), np.log(errors), 1)[0]
+    # linear tets lock in bending, so coarse meshes sit before the asymptotic h^2 regime
+    assert rate > 1.6, (rate, errors)
+    assert errors[-1] < 0.06, errors
+    assert all(e1 < e0 for e0, e1 in zip(errors, errors[1:], strict=False))
+
+
+@pytest.fixture(scope="module")
+def beam():
+    return box_beam(size=(4.0, 1.0, 1.0), resolution=(8, 2, 2), center=(2.0, 0, 0))
+
+
+def released_state(sim, mesh):
+    """Static deflection under a tip load, then released: the free-vibration start."""
+    f, _ = tip_load(mesh, np.array([0.0, -50.0, 0.0]))
+    u0 = sim.static_solve(f)
+    s = sim.init_state()
+    return sim.with_consistent_acceleration(type(s)(u0, s.v, s.acc), np.zeros_like(u0))
+
+
+def test_undamped_newmark_conserves_energy_over_1000_steps(beam):
+    sim = LinearSimulator(beam, clamped(beam), young=1e4, poisson=0.3, integrator=Newmark(0.01))
+    state = released_state(sim, beam)
+    zero = np.zeros((beam.n_nodes, 3))
+    e0 = sim.potential_energy(state)
+    drift = 0.0
+    for _ in range(1000):
+        state = sim.step(state, zero)
+        e = sim.potential_energy(state) + sim.kinetic_energy(state)
+        drift = max(drift, abs(e - e0) / e0)
+    assert drift < 1e-9
+    assert sim.kinetic_energy(state) > 1e-3 * e0  # it really vibrates
+
+
+def test_implicit_euler_dissipates_monotonically(beam):
+    sim = LinearSimulator(
+        beam, clamped(beam), young=1e4, poisson=0.3, integrator=ImplicitEuler(0.01)
+    )
+    state = released_state(sim, beam)
+    zero = np.zeros((beam.n_nodes, 3))
+    energies = [sim.potential_energy(state)]
+    for _ in range(200):
+        state = sim.step(state, zero)
+        energies.append(sim.potential_energy(state) + sim.kinetic_energy(state))
+    diffs = np.diff(energies)
+    assert np.all(diffs <= 1e-12 * energies[0])
+    assert energies[-1] < 0.5 * energies[0]
+
+
+def test_factor_once_solves_equal_direct_sparse_solve(beam):
+    sim = LinearSimulator(beam, clamped(beam), young=1e4, poisson=0.3, rayleigh=(0.1, 0.01))
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        b = rng.normal(size=sim.system.shape[0])
+        np.testing.assert_allclose(
+            sim.factor.solve(b), spla.spsolve(sim.system.tocsc(), b), rtol=1e-9, atol=1e-12
+        )
+
+
+def test_step_reaches_static_equilibrium_under_heavy_damping(beam):
+    sim = LinearSimulator(
+        beam, clamped(beam), young=1e4, poisson=0.3, rayleigh=(5.0, 0.0),
+        integrator=ImplicitEuler(0.05),
+    )
+    f = Gravity(density=10.0).nodal_forces(beam.X, sim.body.node_volume)
+    state = sim.init_state()
+    for _ in range(400):
+        state = sim.step(state, f)
+    np.testing.assert_allclose(state.u, sim.static_solve(f), atol=1e-6 * np.abs(state.u).max())
+
+
+def test_force_fields_total_force(beam):
+    from nnwarp.fem.assembly import ElasticBody
+    from nnwarp.fem.materials import LinearElastic
+
+    vol = ElasticBody(beam, LinearElastic(1.0, 1.0)).node_volume
+    g = Gravity(g=(0, -9.81, 0), density=2.0).nodal_forces(beam.X, vol)
+    np.testing.assert_allclose(g.sum(axis=0), [0, -9.81 * 2.0 * beam.volume, 0], rtol=1e-12)
+    d = DirectionalField.from_angles(0.3, 0.7, magnitude=3.0)
+    e = d.unit_direction
+    np.testing.assert_allclose(e, [np.sin(0.7) * np.cos(0.3), np.cos(0.7), np.sin(0.7) * np.sin(0.3)])
+    np.testing.assert_allclose(d.nodal_forces(beam.X, vol).sum(axis=0), 3.0 * beam.volume * e)
+    c = CircularField(center=(0, 0, 0), axis=(1, 0, 0), magnitude=1.0)
+    fc = c.nodal_forces(beam.X, vol)
+    r = c.radial(beam.X)
+    np.testing.assert_allclose((fc * r).sum(axis=1), 0.0, atol=1e-12)  # tangent
+    np.testing.assert_allclose(fc[:, 0], 0.0, atol=1e-15)  # orthogonal to the axis
+    p = PointForces(np.array([1, 1, 5]), np.array([1.0, 2.0, 3.0])).nodal_forces(beam.X, vol)
+    np.testing.assert_allclose(p[1], [2.0, 4.0, 6.0])
+
+
+def test_force_rotation_hook_is_applied(beam):
+    flip = lambda u, f: -f  # noqa: E731
+    a = LinearSimulator(beam, clamped(beam), young=1e4, poisson=0.3)
+    b = LinearSimulator(beam, clamped(beam), young=1e4, poisson=0.3, force_rotation=flip)
+    f = Gravity().nodal_forces(beam.X, a.body.node_volume)
+    np.testing.assert_allclose(a.step(a.init_state(), f).u, -b.step(b.init_state(), f).u)
+
+
+def test_bad_forces_raise(beam):
+    from nnwarp.errors import ParameterError
+
+    sim = LinearSimulator(beam, clamped(beam))
+    f = np.zeros((beam.n_nodes, 3))
+    f[3, 1] = np.nan
+    with pytest.raises(ParameterError, match="node 3"):
+        sim.step(sim.init_state(), f)
+    with pytest.raises(ParameterError, match="shape"):
+        sim.step(sim.init_state(), np.zeros((2, 3)))
