@@ -22,12 +22,30 @@ MODELS = {
 
 # Luo et al. 2020, Table 1 (Intel i7-5960X, 8 cores; GTX 970).
 PAPER = {
-    "beam": {"tets": 2629, "factorization_ms": 6.9, "solve_ms": 1.0, "nnwarp_ms": 1.5,
-             "fps_cpu": 333, "fps_gpu": 666},
-    "dragon": {"tets": 51850, "factorization_ms": 307.0, "solve_ms": 15.0, "nnwarp_ms": 15.0,
-               "fps_cpu": 16, "fps_gpu": 22},
-    "armadillo": {"tets": 52278, "factorization_ms": 403.0, "solve_ms": 15.0, "nnwarp_ms": 18.0,
-                  "fps_cpu": 15, "fps_gpu": 21},
+    "beam": {
+        "tets": 2629,
+        "factorization_ms": 6.9,
+        "solve_ms": 1.0,
+        "nnwarp_ms": 1.5,
+        "fps_cpu": 333,
+        "fps_gpu": 666,
+    },
+    "dragon": {
+        "tets": 51850,
+        "factorization_ms": 307.0,
+        "solve_ms": 15.0,
+        "nnwarp_ms": 15.0,
+        "fps_cpu": 16,
+        "fps_gpu": 22,
+    },
+    "armadillo": {
+        "tets": 52278,
+        "factorization_ms": 403.0,
+        "solve_ms": 15.0,
+        "nnwarp_ms": 18.0,
+        "fps_cpu": 15,
+        "fps_gpu": 21,
+    },
 }
 
 
@@ -52,8 +70,11 @@ def timed(fn, repeat: int = 1) -> tuple[float, object]:
 
 
 def machine() -> dict:
-    return {"platform": platform.platform(), "cpus": os.cpu_count(),
-            "python": platform.python_version()}
+    return {
+        "platform": platform.platform(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+    }
 
 
 def write_json(path: str | None, payload: dict) -> None:

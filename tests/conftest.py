@@ -16,5 +16,7 @@ def authors_beam():
     from nnwarp.mesh.io import anchor_nodes_from_dofs, read_anchor_dofs, read_mesh
 
     mesh = read_mesh(AUTHORS / "dummybar.1")
-    anchors = anchor_nodes_from_dofs(read_anchor_dofs(AUTHORS / "dummybar.1.constraint.txt"), mesh.n_nodes)
+    anchors = anchor_nodes_from_dofs(
+        read_anchor_dofs(AUTHORS / "dummybar.1.constraint.txt"), mesh.n_nodes
+    )
     return mesh, anchors

@@ -48,7 +48,9 @@ class ConvergenceError(NNWarpError, RuntimeError):
     def __init__(self, message: str, history: list[float] | None = None) -> None:
         self.history = list(history or [])
         tail = ", ".join(f"{r:.3e}" for r in self.history[-6:])
-        super().__init__(f"{message} (residual history, last {min(6, len(self.history))}: [{tail}])")
+        super().__init__(
+            f"{message} (residual history, last {min(6, len(self.history))}: [{tail}])"
+        )
 
 
 class FactorizationError(NNWarpError, RuntimeError):

@@ -85,7 +85,9 @@ def test_sparse_assembly_matches_dense_element_loop(small_box):
         dofs = (3 * tet[:, None] + np.arange(3)).ravel()
         dense[np.ix_(dofs, dofs)] += He[e]
     free = body.assembler.free_dofs
-    np.testing.assert_allclose(K, dense[np.ix_(free, free)], rtol=1e-12, atol=1e-12 * np.abs(K).max())
+    np.testing.assert_allclose(
+        K, dense[np.ix_(free, free)], rtol=1e-12, atol=1e-12 * np.abs(K).max()
+    )
 
 
 def test_internal_force_is_energy_gradient_and_stiffness_is_force_jacobian(small_box):

@@ -109,7 +109,11 @@ def test_factor_once_solves_equal_direct_sparse_solve(beam):
 
 def test_step_reaches_static_equilibrium_under_heavy_damping(beam):
     sim = LinearSimulator(
-        beam, clamped(beam), young=1e4, poisson=0.3, rayleigh=(5.0, 0.0),
+        beam,
+        clamped(beam),
+        young=1e4,
+        poisson=0.3,
+        rayleigh=(5.0, 0.0),
         integrator=ImplicitEuler(0.05),
     )
     f = Gravity(density=10.0).nodal_forces(beam.X, sim.body.node_volume)
@@ -128,7 +132,9 @@ def test_force_fields_total_force(beam):
     np.testing.assert_allclose(g.sum(axis=0), [0, -9.81 * 2.0 * beam.volume, 0], rtol=1e-12)
     d = DirectionalField.from_angles(0.3, 0.7, magnitude=3.0)
     e = d.unit_direction
-    np.testing.assert_allclose(e, [np.sin(0.7) * np.cos(0.3), np.cos(0.7), np.sin(0.7) * np.sin(0.3)])
+    np.testing.assert_allclose(
+        e, [np.sin(0.7) * np.cos(0.3), np.cos(0.7), np.sin(0.7) * np.sin(0.3)]
+    )
     np.testing.assert_allclose(d.nodal_forces(beam.X, vol).sum(axis=0), 3.0 * beam.volume * e)
     c = CircularField(center=(0, 0, 0), axis=(1, 0, 0), magnitude=1.0)
     fc = c.nodal_forces(beam.X, vol)

@@ -22,6 +22,7 @@ from nnwarp.fem.elements import (
     element_forces,
     element_hessians,
     shape_gradients,
+    strain_displacement,
 )
 from nnwarp.fem.projection import project_psd
 from nnwarp.mesh.tetmesh import TetMesh
@@ -77,9 +78,7 @@ class Assembler:
         data = np.bincount(
             self._slot, weights=element_matrices.reshape(-1)[self._keep], minlength=self.nnz
         )
-        return sp.csr_matrix(
-            (data, self._indices, self._indptr), shape=(self.n_free, self.n_free)
-        )
+        return sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n_free, self.n_free))
 
     def linear_combination(self, terms: list[tuple[float, sp.csr_matrix]]) -> sp.csr_matrix:
         """sum_k c_k A_k of matrices assembled here, keeping the common CSR pattern exactly.
@@ -92,9 +91,7 @@ class Assembler:
             if A.nnz != self.nnz or not np.array_equal(A.indices, self._indices):
                 raise ValueError("matrix was not assembled by this Assembler")
             data += coef * A.data
-        return sp.csr_matrix(
-            (data, self._indices, self._indptr), shape=(self.n_free, self.n_free)
-        )
+        return sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n_free, self.n_free))
 
     def vector(self, element_vectors: np.ndarray) -> np.ndarray:
         """Assemble (m,4,3) element vectors into (n,3) nodal vectors (all nodes)."""
@@ -126,7 +123,10 @@ class ElasticBody:
     anchors : (k,) anchored node indices (may be empty for a free body).
     density : mass per unit volume.
     project_hessian : project every dP/dF to positive semi-definite before assembling
-        the tangent stiffness (robust Newton for materials that lose convexity).
+        the tangent stiffness (Teran et al. 2005). Off by default: near equilibrium the
+        assembled tangent is positive definite even where single elements are not, exact
+        Newton converges quadratically, and Newton's diagonal shift handles the rest;
+        on, every Newton step is a descent step but convergence becomes linear.
     """
 
     def __init__(
@@ -135,7 +135,7 @@ class ElasticBody:
         material: object,
         anchors: np.ndarray | None = None,
         density: float = 1.0,
-        project_hessian: bool = True,
+        project_hessian: bool = False,
     ) -> None:
         if not np.isfinite(density) or density <= 0:
             raise ParameterError(f"density must be positive, got {density}")
@@ -145,6 +145,7 @@ class ElasticBody:
         self.project_hessian = project_hessian
         self.assembler = Assembler(mesh, anchors)
         self.grads, self.volumes = shape_gradients(mesh.X, mesh.tets)
+        self.B = strain_displacement(self.grads)
 
     @property
     def anchors(self) -> np.ndarray:
@@ -187,7 +188,7 @@ class ElasticBody:
         dP = self.material.dpk1(self.deformation_gradients(u))
         if self.project_hessian:
             dP = project_psd(dP)
-        return self.assembler.matrix(element_hessians(self.grads, self.volumes, dP))
+        return self.assembler.matrix(element_hessians(self.grads, self.volumes, dP, self.B))
 
     def mass_matrix(self, lumped: bool = True) -> sp.csr_matrix:
         """(f,f) mass matrix on the free DOFs, lumped (diagonal) or consistent.

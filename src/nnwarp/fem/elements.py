@@ -77,21 +77,43 @@ def element_forces(grads: np.ndarray, volumes: np.ndarray, P: np.ndarray) -> np.
     return np.einsum("mij,maj->mai", P, grads) * volumes[:, None, None]
 
 
-def element_hessians(grads: np.ndarray, volumes: np.ndarray, dP: np.ndarray) -> np.ndarray:
-    """Element Hessians of V psi with respect to the 12 nodal displacements.
+def strain_displacement(grads: np.ndarray) -> np.ndarray:
+    """B matrices mapping an element's 12 nodal displacements to vec(F - I).
+
+    Parameters
+    ----------
+    grads : (m,4,3) shape-function gradients.
+
+    Returns
+    -------
+    (m,9,12) with B[e, 3i+j, 3a+i] = g_aj (row-major vec of F, DOF order 3a + i).
+    """
+    m = len(grads)
+    B = np.zeros((m, 3, 3, 4, 3))
+    gT = grads.transpose(0, 2, 1)
+    for i in range(3):
+        B[:, i, :, :, i] = gT
+    return B.reshape(m, 9, 12)
+
+
+def element_hessians(
+    grads: np.ndarray, volumes: np.ndarray, dP: np.ndarray, B: np.ndarray | None = None
+) -> np.ndarray:
+    """Element Hessians V B^T dP B of V psi with respect to the 12 nodal displacements.
 
     Parameters
     ----------
     grads : (m,4,3) shape-function gradients.
     volumes : (m,) rest volumes.
     dP : (m,9,9) derivative of P, row-major (dP[e, 3i+j, 3k+l] = dP_ij / dF_kl).
+    B : (m,9,12) precomputed `strain_displacement(grads)`, built when None.
 
     Returns
     -------
     (m,12,12) Hessians, DOF order 3*a + i for element node a and axis i.
     """
-    m = len(grads)
-    d = dP.reshape(m, 3, 3, 3, 3)
-    half = np.einsum("mijkl,maj->maikl", d, grads)
-    H = np.einsum("maikl,mbl->maibk", half, grads)
-    return H.reshape(m, 12, 12) * volumes[:, None, None]
+    if B is None:
+        B = strain_displacement(grads)
+    H = np.matmul(B.transpose(0, 2, 1), np.matmul(dP, B))
+    H *= volumes[:, None, None]
+    return H

@@ -116,8 +116,11 @@ def solve_static(
         objective = IncrementalPotential(body, target * f)
         try:
             result = newton_minimize(
-                objective, x, force_scale=max(np.linalg.norm(f) * target, 1e-300),
-                options=options, factor=factor,
+                objective,
+                x,
+                force_scale=max(np.linalg.norm(f) * target, 1e-300),
+                options=options,
+                factor=factor,
             )
         except ConvergenceError as exc:
             step /= 2.0
@@ -146,6 +149,7 @@ class FullSimulator(Dynamics):
     density : mass per unit volume.
     integrator, rayleigh, lumped_mass : see `Dynamics`; damping uses the rest stiffness.
     newton : Newton options.
+    project_hessian : project element tangents to PSD (see `ElasticBody`).
 
     Attributes
     ----------
@@ -162,8 +166,9 @@ class FullSimulator(Dynamics):
         rayleigh: tuple[float, float] = (0.0, 0.0),
         lumped_mass: bool = True,
         newton: NewtonOptions | None = None,
+        project_hessian: bool = False,
     ) -> None:
-        body = ElasticBody(mesh, material, anchors, density, project_hessian=True)
+        body = ElasticBody(mesh, material, anchors, density, project_hessian=project_hessian)
         super().__init__(body, integrator, rayleigh, lumped_mass)
         cM, cC = self.integrator.coefficients()
         self.inertia = self.assembler.linear_combination([(cM, self.M), (cC, self.C)])
@@ -186,8 +191,11 @@ class FullSimulator(Dynamics):
             self.integrator.dt
         )
         result = newton_minimize(
-            objective, u0 + self.integrator.dt * v0, force_scale=max(scale, 1e-300),
-            options=self.newton, factor=self.factor,
+            objective,
+            u0 + self.integrator.dt * v0,
+            force_scale=max(scale, 1e-300),
+            options=self.newton,
+            factor=self.factor,
         )
         self.factor = getattr(result, "factor", self.factor)
         self.last_result = result

@@ -109,7 +109,7 @@ Integrator = ImplicitEuler | Newmark
 
 
 def integrator_by_name(name: str, dt: float) -> Integrator:
-    """"implicit-euler" (also "euler", "be") or "newmark"."""
+    """ "implicit-euler" (also "euler", "be") or "newmark"."""
     key = name.lower().replace("_", "-")
     if key in ("implicit-euler", "euler", "be", "backward-euler"):
         return ImplicitEuler(dt)

@@ -1,0 +1,180 @@
+"""Training poses by the linear-nonlinear correspondence of the paper's Eq. 7.
+
+For one sampled force field, the magnitude ramps in equal increments. At each magnitude:
+
+1. the quasi-static linear pose a solves K a = R(a_prev)^T f, the external force rotated
+   back to the rest orientation with the rotations of the previous pose (the runtime's
+   force rotation). This is the heavily-mass-damped linear dynamics of the paper taken
+   to its limit, where acceleration vanishes;
+2. R = exp([w(a)]_x) per node from Eq. 6, and the nonlinear u solves f_int(u) = R K a by
+   Newton with a Wolfe line search, warm-started from the previous pose;
+3. every free node gives a pair: the 7 features of a and the target Q_i (u_i - a_i) / r
+   in the aligned frame (see `nnwarp.nn.warp`).
+
+The ramp stops once the largest nonlinear displacement exceeds `max_displacement` on the
+model scaled into the unit sphere (the paper's cap of 2), after `max_poses` poses, or
+when Newton fails at a magnitude (the poses before it are kept).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from nnwarp.data.fields import FieldSpec
+from nnwarp.errors import ConvergenceError, ParameterError
+from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.materials import material_by_name
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.rotation import rotate_nodal
+from nnwarp.nn.warp import WarpFrame
+from nnwarp.sim.full import solve_static
+from nnwarp.sim.linear import LinearSimulator
+from nnwarp.solvers.newton import NewtonOptions
+
+
+@dataclass(frozen=True)
+class PoseConfig:
+    """How poses are generated for each force field.
+
+    Parameters
+    ----------
+    material : nonlinear material name ("corotational", "stvk", "neo-hookean").
+    young : Young's modulus; it only scales the forces (not a network input).
+    density : mass density (only enters through the force fields, per unit volume).
+    steps : number of equal magnitude increments that reach the cap on the linear model.
+    max_poses : hard limit of poses per field.
+    max_displacement : cap on max_i |u_i| / r (the paper's 2 on the unit-sphere model).
+    newton_rtol : Newton's relative residual tolerance.
+    """
+
+    material: str = "neo-hookean"
+    young: float = 1.0e4
+    density: float = 1.0
+    steps: int = 20
+    max_poses: int = 30
+    max_displacement: float = 2.0
+    newton_rtol: float = 1e-7
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.max_poses < 1:
+            raise ParameterError("steps and max_poses must be at least 1")
+        if not self.max_displacement > 0:
+            raise ParameterError(f"max_displacement must be > 0, got {self.max_displacement}")
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class FieldPoses:
+    """The pairs of one field's poses.
+
+    Attributes
+    ----------
+    features : (N,7) network inputs.
+    targets : (N,3) aligned, scaled corrections.
+    pose : (N,) pose index within the field of each pair.
+    node : (N,) node index of each pair.
+    magnitudes : (P,) force magnitude of each pose.
+    newton_iterations : (P,) Newton iterations of each pose's nonlinear solve.
+    linear : (P,n,3) linear poses a (kept only when asked, for evaluation).
+    nonlinear : (P,n,3) nonlinear poses u (kept only when asked).
+    stop_reason : why the ramp ended ("cap", "max_poses", "newton").
+    """
+
+    features: np.ndarray
+    targets: np.ndarray
+    pose: np.ndarray
+    node: np.ndarray
+    magnitudes: np.ndarray
+    newton_iterations: np.ndarray
+    linear: np.ndarray | None
+    nonlinear: np.ndarray | None
+    stop_reason: str
+
+    @property
+    def n_poses(self) -> int:
+        return len(self.magnitudes)
+
+
+def field_poses(
+    mesh: TetMesh,
+    anchors: np.ndarray,
+    spec: FieldSpec,
+    config: PoseConfig,
+    frame: WarpFrame | None = None,
+    keep_poses: bool = False,
+) -> FieldPoses:
+    """Generate the poses and training pairs of one force field (see module docstring).
+
+    Parameters
+    ----------
+    mesh : training mesh.
+    anchors : (k,) anchored nodes.
+    spec : the force field and Poisson ratio.
+    config : ramp and solver settings.
+    frame : precomputed `WarpFrame` of (mesh, anchors), built when None.
+    keep_poses : also return the (P,n,3) linear and nonlinear poses.
+    """
+    frame = frame or WarpFrame(mesh, anchors)
+    lin = LinearSimulator(mesh, anchors, config.young, spec.poisson, config.density)
+    asm = lin.assembler
+    material = material_by_name(config.material, config.young, spec.poisson)
+    body = ElasticBody(mesh, material, anchors, config.density)
+    unit = spec.field(1.0).nodal_forces(mesh.X, body.node_volume)
+    a_unit = lin.static_solve(unit)
+    peak = np.linalg.norm(a_unit, axis=1).max() / frame.radius
+    if not peak > 0:
+        raise ParameterError("the force field produces no displacement on the free nodes")
+    increment = config.max_displacement / peak / config.steps
+    static = frame.static(spec.field(1.0), spec.poisson)
+    free = asm.free_nodes
+    options = NewtonOptions(rtol=config.newton_rtol, max_iter=40)
+
+    a = np.zeros_like(mesh.X)
+    u = np.zeros_like(mesh.X)
+    factor = None
+    feats, targs, pose_ids, mags, iters, lin_poses, nl_poses = [], [], [], [], [], [], []
+    stop = "max_poses"
+    for k in range(config.max_poses):
+        magnitude = (k + 1) * increment
+        f = magnitude * unit
+        a = lin.static_solve(rotate_nodal(frame.rotations(a), f, transpose=True))
+        w = frame.curl(a)
+        R = frame.rotations(a)
+        ka = asm.expand(lin.K @ asm.restrict(a))
+        try:
+            u_new, result = solve_static(
+                body, rotate_nodal(R, ka), u0=u, options=options, factor=factor, max_substeps=8
+            )
+        except ConvergenceError:
+            stop = "newton"
+            break
+        u, factor = u_new, result.factor
+        x, Q = frame.inputs(a, static, w)
+        y = frame.aligned_target(Q, a, u)
+        feats.append(x[free])
+        targs.append(y[free])
+        pose_ids.append(np.full(len(free), k, dtype=np.int32))
+        mags.append(magnitude)
+        iters.append(result.iterations)
+        if keep_poses:
+            lin_poses.append(a.copy())
+            nl_poses.append(u.copy())
+        if np.linalg.norm(u, axis=1).max() / frame.radius > config.max_displacement:
+            stop = "cap"
+            break
+    n = len(mags)
+    return FieldPoses(
+        features=np.concatenate(feats) if n else np.zeros((0, 7)),
+        targets=np.concatenate(targs) if n else np.zeros((0, 3)),
+        pose=np.concatenate(pose_ids) if n else np.zeros(0, dtype=np.int32),
+        node=np.tile(free.astype(np.int32), n),
+        magnitudes=np.asarray(mags, dtype=np.float64),
+        newton_iterations=np.asarray(iters, dtype=np.int32),
+        linear=np.asarray(lin_poses) if keep_poses else None,
+        nonlinear=np.asarray(nl_poses) if keep_poses else None,
+        stop_reason=stop,
+    )

@@ -1,0 +1,73 @@
+"""The per-node warp shared by training-data generation and the NNWarp runtime.
+
+One `WarpFrame` per mesh and anchor set precomputes the Eq. 6 gradient operator and the
+field-independent features. It then gives, for a linear displacement a:
+the per-node rotations R_i = exp([w_i]_x) (used to rotate forces), the 7 network inputs
+with the alignment rotations Q_i, and the two maps between world-space corrections and
+the network's aligned, scale-free outputs.
+
+Scale convention (the paper trains on a model scaled into the unit sphere): lengths fed
+to or produced by the network are divided by the mesh's bounding-sphere radius r, so a
+net trained on the beam serves meshes of any size. Hence |a| enters as |a|/r, and the
+correction is dx_i = r Q_i^T y_i for the network output y_i. The curl w is a
+displacement gradient and needs no scaling.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.features import (
+    MeshFeatureCache,
+    StaticFeatures,
+    from_aligned,
+    node_features,
+    to_aligned,
+)
+from nnwarp.nn.rotation import GradientOperator, rotations_from_curl
+
+
+class WarpFrame:
+    """Precomputed per-mesh operators for the NNWarp correction.
+
+    Parameters
+    ----------
+    mesh : rest mesh.
+    anchors : (k,) anchored node indices.
+    """
+
+    def __init__(self, mesh: TetMesh, anchors: np.ndarray) -> None:
+        self.mesh = mesh
+        self.anchors = np.asarray(anchors, dtype=np.int64)
+        self.gradient = GradientOperator.from_mesh(mesh)
+        self.cache = MeshFeatureCache.from_mesh(mesh, self.anchors)
+        self.radius = float(mesh.bounding_sphere[1])
+
+    def curl(self, a: np.ndarray) -> np.ndarray:
+        """(n,3) per-node curl w_i of the displacement a (n,3) (paper Eq. 6)."""
+        return self.gradient.curl(a)
+
+    def rotations(self, a: np.ndarray) -> np.ndarray:
+        """(n,3,3) per-node rotations R_i = exp([w_i]_x) of the displacement a (n,3)."""
+        return rotations_from_curl(self.curl(a))
+
+    def static(self, field: object, poisson: float) -> StaticFeatures:
+        """Geodesic, potential, digression and Poisson features for one force field."""
+        return self.cache.static(field, poisson)
+
+    def inputs(
+        self, a: np.ndarray, static: StaticFeatures, w: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Network inputs (n,7) and alignment rotations Q (n,3,3) for linear displacement a."""
+        if w is None:
+            w = self.curl(a)
+        return node_features(a / self.radius, w, static)
+
+    def aligned_target(self, Q: np.ndarray, a: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """(n,3) training target Q_i (u_i - a_i) / r for the nonlinear displacement u."""
+        return to_aligned(Q, (u - a) / self.radius)
+
+    def warp(self, Q: np.ndarray, a: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(n,3) warped displacement a_i + r Q_i^T y_i for network outputs y (n,3)."""
+        return a + self.radius * from_aligned(Q, y)
