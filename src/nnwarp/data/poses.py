@@ -12,8 +12,8 @@ For one sampled force field, the magnitude ramps in equal increments. At each ma
    in the aligned frame (see `nnwarp.nn.warp`).
 
 The ramp stops once the largest nonlinear displacement exceeds `max_displacement` on the
-model scaled into the unit sphere (the paper's cap of 2), after `max_poses` poses, or
-when Newton fails at a magnitude (the poses before it are kept).
+model scaled into the unit sphere (the paper's cap of 2), after `steps` poses, or when
+Newton fails at a magnitude (the poses before it are kept).
 """
 
 from __future__ import annotations
@@ -43,8 +43,10 @@ class PoseConfig:
     material : nonlinear material name ("corotational", "stvk", "neo-hookean").
     young : Young's modulus; it only scales the forces (not a network input).
     density : mass density (only enters through the force fields, per unit volume).
-    steps : number of equal magnitude increments that reach the cap on the linear model.
-    max_poses : hard limit of poses per field.
+    steps : poses per field at most: equal magnitude increments up to `overshoot` times
+        the magnitude at which the (unrotated) linear pose reaches the cap.
+    overshoot : how far past the linear estimate the ramp may go (the rotated forces
+        and the nonlinear material deform less than the linear estimate).
     max_displacement : cap on max_i |u_i| / r (the paper's 2 on the unit-sphere model).
     newton_rtol : Newton's relative residual tolerance.
     """
@@ -53,13 +55,15 @@ class PoseConfig:
     young: float = 1.0e4
     density: float = 1.0
     steps: int = 20
-    max_poses: int = 30
+    overshoot: float = 1.5
     max_displacement: float = 2.0
     newton_rtol: float = 1e-7
 
     def __post_init__(self) -> None:
-        if self.steps < 1 or self.max_poses < 1:
-            raise ParameterError("steps and max_poses must be at least 1")
+        if self.steps < 1:
+            raise ParameterError(f"steps must be at least 1, got {self.steps}")
+        if not self.overshoot > 0:
+            raise ParameterError(f"overshoot must be > 0, got {self.overshoot}")
         if not self.max_displacement > 0:
             raise ParameterError(f"max_displacement must be > 0, got {self.max_displacement}")
 
@@ -81,7 +85,7 @@ class FieldPoses:
     newton_iterations : (P,) Newton iterations of each pose's nonlinear solve.
     linear : (P,n,3) linear poses a (kept only when asked, for evaluation).
     nonlinear : (P,n,3) nonlinear poses u (kept only when asked).
-    stop_reason : why the ramp ended ("cap", "max_poses", "newton").
+    stop_reason : why the ramp ended ("cap", "steps", "newton").
     """
 
     features: np.ndarray
@@ -128,7 +132,7 @@ def field_poses(
     peak = np.linalg.norm(a_unit, axis=1).max() / frame.radius
     if not peak > 0:
         raise ParameterError("the force field produces no displacement on the free nodes")
-    increment = config.max_displacement / peak / config.steps
+    increment = config.overshoot * config.max_displacement / peak / config.steps
     static = frame.static(spec.field(1.0), spec.poisson)
     free = asm.free_nodes
     options = NewtonOptions(rtol=config.newton_rtol, max_iter=40)
@@ -137,8 +141,8 @@ def field_poses(
     u = np.zeros_like(mesh.X)
     factor = None
     feats, targs, pose_ids, mags, iters, lin_poses, nl_poses = [], [], [], [], [], [], []
-    stop = "max_poses"
-    for k in range(config.max_poses):
+    stop = "steps"
+    for k in range(config.steps):
         magnitude = (k + 1) * increment
         f = magnitude * unit
         a = lin.static_solve(rotate_nodal(frame.rotations(a), f, transpose=True))

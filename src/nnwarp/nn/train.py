@@ -535,3 +535,58 @@ def plot_history(history: dict[str, list[float]], path_png: str | os.PathLike[st
             pass
         raise
     return path
+
+
+#: The paper's network per material (Sec. 5): 7 -> 16 -> 16 -> 3, and a third hidden
+#: layer for StVK.
+DEFAULT_HIDDEN: dict[str, tuple[int, ...]] = {
+    "linear": (16, 16),
+    "corotational": (16, 16),
+    "neo-hookean": (16, 16),
+    "stvk": (16, 16, 16),
+}
+
+
+def train_dataset(
+    folder: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    config: TrainConfig | None = None,
+    progress: bool = True,
+    plot: bool = True,
+) -> tuple[MLP, dict[str, list[float]]]:
+    """Train a net on a generated dataset and save it (and its loss-curve PNG).
+
+    Parameters
+    ----------
+    folder : dataset folder (see `nnwarp.data.dataset`).
+    out : the net file to write (`.npz`); the plot goes beside it as `<stem>.png`.
+    config : training settings; by default the paper's, with the hidden layers of
+        `DEFAULT_HIDDEN` for the dataset's material.
+    progress : show progress bars.
+    plot : write the loss-curve PNG.
+    """
+    from nnwarp.data.dataset import Dataset
+    from nnwarp.nn.netfile import save_net
+
+    data = Dataset(folder)
+    material = data.material
+    if config is None:
+        config = TrainConfig(hidden=DEFAULT_HIDDEN.get(material, (16, 16)))
+    x_train, y_train = data.arrays("train")
+    x_val, y_val = data.arrays("val")
+    if len(x_val) == 0:
+        raise ParameterError(f"{folder}: the dataset has no validation split")
+    gen = data.config
+    metadata = {
+        "material": material,
+        "poisson_range": list(gen.poisson_range),
+        "dataset_checksum": "sha256:" + data.checksum,
+        "dataset_poses": data.manifest["totals"]["poses"],
+        "training_mesh": data.manifest["mesh"],
+    }
+    mlp, history = train_mlp(x_train, y_train, x_val, y_val, config, metadata, progress)
+    out = Path(out)
+    save_net(out, mlp)
+    if plot:
+        plot_history(history, out.with_suffix(".png"))
+    return mlp, history

@@ -1,0 +1,212 @@
+"""The `nnwarp` command line: a thin layer of argument parsing over the library."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from nnwarp.errors import NNWarpError
+
+HELP = argparse.ArgumentDefaultsHelpFormatter
+
+
+def _mesh_info(args: argparse.Namespace) -> int:
+    from nnwarp.mesh.io import read_mesh
+
+    mesh = read_mesh(args.mesh)
+    c, r = mesh.bounding_sphere
+    info = {
+        "name": mesh.name,
+        "nodes": mesh.n_nodes,
+        "tets": mesh.n_tets,
+        "volume": mesh.volume,
+        "boundary_faces": int(len(mesh.boundary_faces)),
+        "edges": int(len(mesh.edges)),
+        "bbox_min": mesh.X.min(axis=0).tolist(),
+        "bbox_max": mesh.X.max(axis=0).tolist(),
+        "bounding_sphere": [c.tolist(), r],
+    }
+    print(json.dumps(info, indent=2))
+    return 0
+
+
+def _mesh_convert(args: argparse.Namespace) -> int:
+    from nnwarp.mesh.io import read_mesh, write_mesh
+
+    mesh = read_mesh(args.mesh)
+    write_mesh(mesh, args.out)
+    print(f"wrote {args.out} ({mesh.n_nodes} nodes, {mesh.n_tets} tets)")
+    return 0
+
+
+def _mesh_tetrahedralize(args: argparse.Namespace) -> int:
+    from nnwarp.mesh.io import write_mesh
+    from nnwarp.mesh.tetrahedralize import tetrahedralize_surface
+
+    mesh = tetrahedralize_surface(
+        args.surface, max_volume=args.max_volume, min_ratio=args.min_ratio
+    )
+    write_mesh(mesh, args.out)
+    print(f"wrote {args.out} ({mesh.n_nodes} nodes, {mesh.n_tets} tets)")
+    return 0
+
+
+def _data_generate(args: argparse.Namespace) -> int:
+    from nnwarp.data.dataset import GenerationConfig
+    from nnwarp.data.poses import PoseConfig
+    from nnwarp.data.runner import generate_dataset
+
+    config = GenerationConfig(
+        mesh=args.mesh,
+        anchors=args.anchors,
+        poses=args.poses,
+        pose=PoseConfig(
+            material=args.material,
+            young=args.young,
+            steps=args.steps,
+            max_displacement=args.max_displacement,
+        ),
+        poisson_range=(args.poisson_min, args.poisson_max),
+        circular_fraction=args.circular_fraction,
+        fields_per_shard=args.fields_per_shard,
+        seed=args.seed,
+    )
+    manifest = generate_dataset(
+        config,
+        args.out,
+        workers=args.workers,
+        dask_scheduler=args.dask_scheduler,
+        progress=not args.quiet,
+    )
+    t = manifest["totals"]
+    print(f"{args.out}: {t['poses']} poses, {t['pairs']} pairs in {len(manifest['shards'])} shards")
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    from nnwarp.data.dataset import Dataset
+    from nnwarp.nn.train import DEFAULT_HIDDEN, TrainConfig, train_dataset
+
+    material = Dataset(args.data, verify=False).material
+    hidden = tuple(args.hidden) if args.hidden else DEFAULT_HIDDEN.get(material, (16, 16))
+    config = TrainConfig(
+        hidden=hidden, lr=args.lr, batch_size=args.batch_size, epochs=args.epochs, seed=args.seed
+    )
+    mlp, history = train_dataset(args.data, args.out, config, progress=not args.quiet)
+    print(
+        f"wrote {args.out} ({mlp.layer_sizes}); validation MSE {history['val_mse'][-1]:.3e}"
+        f" (normalized); curves in {Path(args.out).with_suffix('.png')}"
+    )
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from nnwarp.demo import run_demo
+
+    run_demo(Path(args.out), quick=args.quick)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="nnwarp",
+        formatter_class=HELP,
+        description="Fast nonlinear deformable bodies by neural-network warping of linear FEM.",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("demo", help="run the demo and write its outputs", formatter_class=HELP)
+    d.add_argument("--out", default="out", help="output folder")
+    d.add_argument("--quick", action="store_true", help="a small, fast version")
+    d.set_defaults(func=_demo)
+
+    m = sub.add_parser("mesh", help="mesh tools", formatter_class=HELP)
+    msub = m.add_subparsers(dest="mesh_command", required=True)
+    mi = msub.add_parser("info", help="print a mesh's sizes", formatter_class=HELP)
+    mi.add_argument("mesh", help="mesh file (.node/.ele basename, .veg, .msh, .mesh, .vtu, ...)")
+    mi.set_defaults(func=_mesh_info)
+    mc = msub.add_parser("convert", help="convert a tet mesh", formatter_class=HELP)
+    mc.add_argument("mesh")
+    mc.add_argument("out", help="output file (.vtu, .msh, .node)")
+    mc.set_defaults(func=_mesh_convert)
+    mt = msub.add_parser(
+        "tetrahedralize", help="closed surface -> tets (TetGen)", formatter_class=HELP
+    )
+    mt.add_argument("surface", help=".obj, .off, .stl or .ply closed surface")
+    mt.add_argument("out")
+    mt.add_argument("--max-volume", type=float, default=None, help="target largest tet volume")
+    mt.add_argument("--min-ratio", type=float, default=1.5, help="radius-edge quality bound")
+    mt.set_defaults(func=_mesh_tetrahedralize)
+
+    da = sub.add_parser("data", help="training data", formatter_class=HELP)
+    dsub = da.add_subparsers(dest="data_command", required=True)
+    g = dsub.add_parser(
+        "generate", help="generate (or resume) a training set", formatter_class=HELP
+    )
+    g.add_argument(
+        "--material", default="neo-hookean", choices=["corotational", "stvk", "neo-hookean"]
+    )
+    g.add_argument("--poses", type=int, default=2800, help="number of poses wanted")
+    g.add_argument("--out", required=True, help="dataset folder")
+    g.add_argument(
+        "--mesh", default="beam", help='training mesh file, or "beam" for the generated box beam'
+    )
+    g.add_argument(
+        "--anchors",
+        default="x > 2.9",
+        help="anchor DOF file (authors' format) or a predicate like 'x > 2.9'",
+    )
+    g.add_argument("--workers", type=int, default=1, help="local worker processes")
+    g.add_argument("--dask-scheduler", default=None, help="Dask scheduler address")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--steps", type=int, default=20, help="poses per force field at most")
+    g.add_argument("--young", type=float, default=1e4)
+    g.add_argument(
+        "--max-displacement",
+        type=float,
+        default=2.0,
+        help="cap of max |u| on the unit-sphere-scaled model",
+    )
+    g.add_argument("--poisson-min", type=float, default=0.2)
+    g.add_argument("--poisson-max", type=float, default=0.45)
+    g.add_argument("--circular-fraction", type=float, default=0.2)
+    g.add_argument("--fields-per-shard", type=int, default=4)
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_data_generate)
+
+    t = sub.add_parser("train", help="train a net on a dataset", formatter_class=HELP)
+    t.add_argument("data", help="dataset folder")
+    t.add_argument("--out", required=True, help="net file to write (.npz)")
+    t.add_argument(
+        "--hidden",
+        type=int,
+        nargs="+",
+        default=None,
+        help="hidden layer widths (default: the paper's for the material)",
+    )
+    t.add_argument("--epochs", type=int, default=10)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--batch-size", type=int, default=1024)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(func=_train)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except NNWarpError as exc:
+        print(f"nnwarp: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("nnwarp: interrupted; finished work is kept", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

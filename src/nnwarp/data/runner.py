@@ -1,0 +1,263 @@
+"""Running dataset generation: in-process, on a local process pool, or on Dask.
+
+Each task generates one shard (a group of force fields) from plain arrays and returns
+plain arrays, so the same task runs in this process, in a `ProcessPoolExecutor`, or on a
+Dask distributed cluster (`--dask-scheduler ADDRESS`) whose workers need no access to
+the mesh files. Only this process writes files, each atomically; finished shards are
+skipped when a run is resumed.
+
+Determinism: fields are drawn up front from the seed, every task limits BLAS to one
+thread (so the floating-point order does not depend on where it runs), and the manifest
+is built from shard checksums in shard order.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import math
+import time
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from nnwarp.data.dataset import (
+    FORMAT_VERSION,
+    GenerationConfig,
+    canonical_json,
+    encode_shard,
+    sha256_bytes,
+    sha256_file,
+    split_fields,
+    write_json_atomic,
+)
+from nnwarp.data.fields import FieldSpec, sample_fields
+from nnwarp.data.poses import PoseConfig, field_poses
+from nnwarp.errors import DatasetError
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.recording import atomic_write_bytes
+
+
+def load_training_mesh(config: GenerationConfig) -> tuple[TetMesh, np.ndarray]:
+    """The mesh and anchor nodes named by a configuration."""
+    from nnwarp.mesh.anchors import anchors_from_file, anchors_where
+    from nnwarp.mesh.generate import box_beam
+    from nnwarp.mesh.io import read_mesh
+
+    if config.mesh == "beam":
+        mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(24, 4, 4), name="beam")
+    else:
+        mesh = read_mesh(config.mesh)
+    if Path(config.anchors).is_file():
+        anchors = anchors_from_file(config.anchors, mesh.n_nodes)
+    else:
+        anchors = anchors_where(mesh, config.anchors)
+    return mesh, anchors
+
+
+def field_specs(config: GenerationConfig, mesh: TetMesh, anchors: np.ndarray) -> list[FieldSpec]:
+    """The configuration's force fields, drawn from its seed."""
+    rng = np.random.default_rng([config.seed, 0])
+    return sample_fields(
+        config.n_fields,
+        rng,
+        mesh.X[anchors].mean(axis=0),
+        config.poisson_range,
+        config.circular_fraction,
+    )
+
+
+def shard_task(payload: dict) -> dict[str, np.ndarray]:
+    """Generate one shard from plain data (runs in any process or Dask worker).
+
+    Parameters
+    ----------
+    payload : {"X": (n,3), "tets": (m,4), "anchors": (k,), "fields": [(index, spec
+        dict)], "pose": PoseConfig dict}.
+
+    Returns
+    -------
+    The shard's arrays (see `nnwarp.data.dataset`).
+    """
+    from threadpoolctl import threadpool_limits
+
+    from nnwarp.nn.warp import WarpFrame
+
+    with threadpool_limits(limits=1):
+        mesh = TetMesh(payload["X"], payload["tets"], name="training")
+        anchors = np.asarray(payload["anchors"])
+        frame = WarpFrame(mesh, anchors)
+        config = PoseConfig(**payload["pose"])
+        parts: dict[str, list[np.ndarray]] = {
+            k: []
+            for k in (
+                "features",
+                "targets",
+                "field",
+                "pose",
+                "node",
+                "pose_field",
+                "pose_index",
+                "pose_magnitude",
+                "pose_newton_iterations",
+            )
+        }
+        for index, spec in payload["fields"]:
+            fp = field_poses(mesh, anchors, FieldSpec(**spec), config, frame)
+            parts["features"].append(fp.features)
+            parts["targets"].append(fp.targets)
+            parts["field"].append(np.full(len(fp.pose), index, dtype=np.int32))
+            parts["pose"].append(fp.pose)
+            parts["node"].append(fp.node)
+            parts["pose_field"].append(np.full(fp.n_poses, index, dtype=np.int32))
+            parts["pose_index"].append(np.arange(fp.n_poses, dtype=np.int32))
+            parts["pose_magnitude"].append(fp.magnitudes)
+            parts["pose_newton_iterations"].append(fp.newton_iterations)
+    return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for pkg in ("nnwarp", "numpy", "scipy", "scikit-sparse"):
+        try:
+            out[pkg] = importlib.metadata.version(pkg)
+        except importlib.metadata.PackageNotFoundError:
+            out[pkg] = "absent"
+    return out
+
+
+def _mesh_checksum(mesh: TetMesh, anchors: np.ndarray) -> str:
+    return sha256_bytes(
+        mesh.X.tobytes() + mesh.tets.tobytes() + np.asarray(anchors, np.int64).tobytes()
+    )
+
+
+def _shard_done(folder: Path, index: int) -> bool:
+    shard = folder / f"shard_{index:05d}.npz"
+    side = folder / f"shard_{index:05d}.json"
+    if not (shard.is_file() and side.is_file()):
+        return False
+    try:
+        import json
+
+        info = json.loads(side.read_text())
+    except ValueError:
+        return False
+    return info.get("sha256") == sha256_file(shard)
+
+
+def _iter_results(
+    payloads: dict[int, dict], workers: int, dask_scheduler: str | None
+) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    if dask_scheduler:
+        from distributed import Client
+        from distributed import as_completed as dask_completed
+
+        with Client(dask_scheduler) as client:
+            futures = {client.submit(shard_task, p, pure=False): i for i, p in payloads.items()}
+            for fut in dask_completed(list(futures)):
+                yield futures[fut], fut.result()
+    elif workers > 1:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(shard_task, p): i for i, p in payloads.items()}
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+    else:
+        for i, p in payloads.items():
+            yield i, shard_task(p)
+
+
+def generate_dataset(
+    config: GenerationConfig,
+    out: Path | str,
+    workers: int = 1,
+    dask_scheduler: str | None = None,
+    progress: bool = True,
+) -> dict:
+    """Generate (or resume) a dataset folder and return its manifest.
+
+    Parameters
+    ----------
+    config : what to generate.
+    out : dataset folder; an existing folder must hold the same configuration.
+    workers : local processes (1 runs in this process).
+    dask_scheduler : address of a Dask scheduler (e.g. "tcp://10.0.0.5:8786"); when
+        given, tasks run on that cluster instead of local processes.
+    progress : show a progress bar with ETA.
+    """
+    from tqdm import tqdm
+
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg_path = folder / "config.json"
+    cfg_bytes = canonical_json(config.as_dict())
+    if cfg_path.exists() and cfg_path.read_bytes() != cfg_bytes:
+        raise DatasetError(
+            f"{folder} holds a dataset of another configuration; choose a new --out folder"
+        )
+    atomic_write_bytes(cfg_path, cfg_bytes)
+    for stale in folder.glob(".*.tmp"):
+        stale.unlink(missing_ok=True)
+
+    mesh, anchors = load_training_mesh(config)
+    specs = field_specs(config, mesh, anchors)
+    k = config.fields_per_shard
+    n_shards = math.ceil(len(specs) / k)
+    groups = {s: list(range(s * k, min(len(specs), (s + 1) * k))) for s in range(n_shards)}
+    todo = [s for s in range(n_shards) if not _shard_done(folder, s)]
+    payloads = {
+        s: {
+            "X": np.asarray(mesh.X),
+            "tets": np.asarray(mesh.tets),
+            "anchors": anchors,
+            "fields": [(i, specs[i].as_dict()) for i in groups[s]],
+            "pose": config.pose.as_dict(),
+        }
+        for s in todo
+    }
+    total_fields = sum(len(groups[s]) for s in todo)
+    t0 = time.perf_counter()
+    with tqdm(total=total_fields, unit="field", disable=not progress, desc="poses") as bar:
+        for s, arrays in _iter_results(payloads, workers, dask_scheduler):
+            data = encode_shard(arrays)
+            atomic_write_bytes(folder / f"shard_{s:05d}.npz", data)
+            info = {
+                "file": f"shard_{s:05d}.npz",
+                "sha256": sha256_bytes(data),
+                "fields": groups[s],
+                "n_pairs": int(len(arrays["features"])),
+                "n_poses": int(len(arrays["pose_field"])),
+            }
+            write_json_atomic(folder / f"shard_{s:05d}.json", info)
+            bar.update(len(groups[s]))
+    seconds = time.perf_counter() - t0
+
+    import json
+
+    shards = [json.loads((folder / f"shard_{s:05d}.json").read_text()) for s in range(n_shards)]
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "config": config.as_dict(),
+        "mesh": {
+            "nodes": mesh.n_nodes,
+            "tets": mesh.n_tets,
+            "anchors": int(len(anchors)),
+            "sha256": _mesh_checksum(mesh, anchors),
+        },
+        "versions": _versions(),
+        "fields": [s.as_dict() for s in specs],
+        "splits": split_fields(len(specs), config.seed, config.val_fraction, config.test_fraction),
+        "shards": shards,
+        "totals": {
+            "poses": sum(s["n_poses"] for s in shards),
+            "pairs": sum(s["n_pairs"] for s in shards),
+        },
+    }
+    write_json_atomic(folder / "manifest.json", manifest)
+    # Timing is kept out of the manifest, so resumed and uninterrupted runs agree.
+    write_json_atomic(
+        folder / "timing.json", {"seconds_this_run": seconds, "shards_this_run": len(todo)}
+    )
+    return manifest

@@ -1,0 +1,164 @@
+"""The NNWarp simulator: a pre-factorized linear step warped per node by a tiny net.
+
+Each step (Luo et al. 2020, Sec. 3 and METHOD.md section 6):
+
+1. rotate each node's external force back to its rest orientation with the rotation
+   R_i = exp([w_i]_x) of the current linear displacement (Eq. 6);
+2. one pre-factorized linear solve advances the linear state (a, v_a);
+3. per-node features of the new a (7 numbers, rotation-aligned, see `nnwarp.nn.warp`);
+4. one batched MLP call gives the aligned corrections y_i;
+5. u_i = a_i + r Q_i^T y_i.
+
+The linear state evolves on its own (the correction does not feed back), so the state
+carries it in `aux` ("u_linear", "v_linear", "acc_linear"); `State.u` is the warped
+displacement and `State.v` its finite-difference velocity.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from nnwarp.errors import ParameterError
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.mlp import MLP
+from nnwarp.nn.rotation import rotate_nodal
+from nnwarp.nn.warp import WarpFrame
+from nnwarp.sim.forces import ForceField, Gravity
+from nnwarp.sim.integrators import Integrator
+from nnwarp.sim.linear import LinearSimulator, check_forces
+from nnwarp.sim.state import State
+
+
+class NNWarpSimulator:
+    """Linear simulation plus the per-node neural warp, with the `step(state, forces)`
+    interface of the other simulators.
+
+    Parameters
+    ----------
+    mesh : rest mesh.
+    anchors : (k,) anchored node indices.
+    net : trained network (numpy inference).
+    young, poisson, density : material of the linear model; poisson is also a feature.
+    integrator, rayleigh, lumped_mass, backend : see `LinearSimulator`.
+    field : the force field whose direction defines the potential and digression
+        features (default gravity); change it with `set_field`.
+
+    Attributes
+    ----------
+    timings : accumulated seconds of "solve" (rotation + linear step), "warp" (features
+        + net + warp back) over `steps` steps.
+    """
+
+    def __init__(
+        self,
+        mesh: TetMesh,
+        anchors: np.ndarray,
+        net: MLP,
+        young: float = 1e4,
+        poisson: float = 0.3,
+        density: float = 1.0,
+        integrator: Integrator | None = None,
+        rayleigh: tuple[float, float] = (0.0, 0.0),
+        lumped_mass: bool = True,
+        field: ForceField | None = None,
+        backend: str | None = None,
+    ) -> None:
+        if net.n_inputs != 7 or net.n_outputs != 3:
+            raise ParameterError(f"NNWarp needs a 7 -> 3 network, got {net.layer_sizes}")
+        self.net = net
+        self.frame = WarpFrame(mesh, anchors)
+        self._rotations: np.ndarray | None = None
+        self.linear = LinearSimulator(
+            mesh,
+            anchors,
+            young,
+            poisson,
+            density,
+            integrator,
+            rayleigh,
+            lumped_mass,
+            force_rotation=self._rotate_forces,
+            backend=backend,
+        )
+        self.poisson = float(poisson)
+        self.set_field(field or Gravity())
+        self.timings = {"solve": 0.0, "warp": 0.0}
+        self.steps = 0
+
+    @property
+    def mesh(self) -> TetMesh:
+        return self.frame.mesh
+
+    @property
+    def anchors(self) -> np.ndarray:
+        return self.frame.anchors
+
+    def set_field(self, field: ForceField) -> None:
+        """Recompute the field-dependent features (potential, digression) for a field."""
+        self.field = field
+        self.static = self.frame.static(field, self.poisson)
+
+    def _rotate_forces(self, a: np.ndarray, f: np.ndarray) -> np.ndarray:
+        R = self.frame.rotations(a)
+        return rotate_nodal(R, f, transpose=True)
+
+    def init_state(self) -> State:
+        z = np.zeros((self.mesh.n_nodes, 3))
+        return State(z, z.copy(), z.copy(), 0.0, self._aux(z, z, z))
+
+    @staticmethod
+    def _aux(a: np.ndarray, v: np.ndarray, acc: np.ndarray) -> dict[str, np.ndarray]:
+        return {"u_linear": a, "v_linear": v, "acc_linear": acc}
+
+    def linear_state(self, state: State) -> State:
+        """The linear simulator's state carried inside an NNWarp state."""
+        try:
+            aux = state.aux
+            return State(aux["u_linear"], aux["v_linear"], aux["acc_linear"], state.time)
+        except KeyError:
+            raise ParameterError(
+                "state lacks the linear state (aux u_linear/v_linear/acc_linear);"
+                " start from NNWarpSimulator.init_state()"
+            ) from None
+
+    def warp(self, a: np.ndarray) -> np.ndarray:
+        """(n,3) warped displacement for a linear displacement a (n,3)."""
+        w = self.frame.curl(a)
+        x, Q = self.frame.inputs(a, self.static, w)
+        u = self.frame.warp(Q, a, self.net(x))
+        u[self.anchors] = 0.0
+        return u
+
+    def step(self, state: State, forces: np.ndarray) -> State:
+        """Advance one step under external nodal forces (n,3)."""
+        f = check_forces(forces, self.mesh.n_nodes)
+        t0 = time.perf_counter()
+        lin = self.linear.step(self.linear_state(state), f)
+        t1 = time.perf_counter()
+        u = self.warp(lin.u)
+        t2 = time.perf_counter()
+        self.timings["solve"] += t1 - t0
+        self.timings["warp"] += t2 - t1
+        self.steps += 1
+        v = (u - state.u) / self.linear.integrator.dt
+        return State(u, v, lin.acc, lin.time, self._aux(lin.u, lin.v, lin.acc))
+
+    def quasi_static(self, forces: np.ndarray, iterations: int = 30, tol: float = 1e-10):
+        """Static NNWarp pose: the fixed point a = K^-1 R(a)^T f, then the warp.
+
+        Returns
+        -------
+        u : (n,3) warped displacement.
+        a : (n,3) the linear displacement it warps.
+        """
+        f = check_forces(forces, self.mesh.n_nodes)
+        a = np.zeros_like(f)
+        for _ in range(iterations):
+            a_new = self.linear.static_solve(self._rotate_forces(a, f))
+            change = np.linalg.norm(a_new - a)
+            a = a_new
+            if change <= tol * max(np.linalg.norm(a), 1e-300):
+                break
+        return self.warp(a), a
