@@ -255,6 +255,7 @@ def generate_dataset(
             "pairs": sum(s["n_pairs"] for s in shards),
         },
     }
+    manifest = json.loads(canonical_json(manifest))  # as read back: lists, not tuples
     write_json_atomic(folder / "manifest.json", manifest)
     # Timing is kept out of the manifest, so resumed and uninterrupted runs agree.
     write_json_atomic(

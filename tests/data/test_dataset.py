@@ -1,0 +1,157 @@
+"""Dataset generation: determinism across executors, resume after a kill, splits, safety."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nnwarp.data.dataset import Dataset, GenerationConfig, encode_shard
+from nnwarp.data.poses import PoseConfig
+from nnwarp.data.runner import generate_dataset
+from nnwarp.errors import DatasetError
+
+SMALL = GenerationConfig(poses=8, pose=PoseConfig(steps=2), fields_per_shard=1, seed=3)
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local")
+    manifest = generate_dataset(SMALL, out, workers=1, progress=False)
+    return out, manifest
+
+
+def test_manifest_lists_every_shard_with_checksums(local_run):
+    out, manifest = local_run
+    assert len(manifest["shards"]) == SMALL.n_fields == 4
+    assert manifest["totals"]["poses"] == sum(s["n_poses"] for s in manifest["shards"])
+    for s in manifest["shards"]:
+        assert len(s["sha256"]) == 64 and (out / s["file"]).is_file()
+    assert json.loads((out / "manifest.json").read_text()) == manifest
+
+
+def test_split_is_by_field_and_covers_every_field(local_run):
+    _, manifest = local_run
+    splits = manifest["splits"]
+    ids = sorted(splits["train"] + splits["val"] + splits["test"])
+    assert ids == list(range(SMALL.n_fields))
+    assert len(set(splits["train"]) & set(splits["val"])) == 0
+    assert splits["val"] and splits["test"] and splits["train"]
+
+
+def test_arrays_hold_the_split_fields_and_features_are_in_range(local_run):
+    out, manifest = local_run
+    data = Dataset(out)
+    x, y = data.arrays("train")
+    assert x.shape[1] == 7 and y.shape == (len(x), 3) and len(x) > 0
+    assert np.all((x[:, 3] >= 0) & (x[:, 3] <= 1 + 1e-6))  # geodesic
+    assert np.all((x[:, 4] >= -1e-6) & (x[:, 4] <= 1 + 1e-6))  # potential
+    circular = x[:, 5] == -1
+    assert np.all((x[~circular, 5] >= 0) & (x[~circular, 5] <= 1 + 1e-6))  # digression
+    lo, hi = SMALL.poisson_range
+    assert np.all((x[:, 6] >= lo - 1e-6) & (x[:, 6] <= hi + 1e-6))
+    assert np.all(x[:, :3] >= 0) and np.all(x[:, 2] <= np.pi + 1e-6)
+    n_val = len(data.arrays("val")[0])
+    n_test = len(data.arrays("test")[0])
+    assert len(x) + n_val + n_test == manifest["totals"]["pairs"]
+
+
+def test_process_pool_gives_the_same_manifest(local_run, tmp_path):
+    _, manifest = local_run
+    assert generate_dataset(SMALL, tmp_path, workers=2, progress=False) == manifest
+
+
+def test_dask_local_cluster_gives_the_same_manifest(local_run, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    _, manifest = local_run
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+        dashboard_address=None,
+    ) as cluster:
+        got = generate_dataset(SMALL, tmp_path, dask_scheduler=cluster.scheduler_address,
+                               progress=False)
+    assert got == manifest
+
+
+def test_killed_run_resumes_to_the_uninterrupted_manifest(local_run, tmp_path):
+    _, manifest = local_run
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "nnwarp.cli", "data", "generate", "--quiet",
+           "--poses", "8", "--steps", "2", "--fields-per-shard", "1", "--seed", "3",
+           "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not (out / "shard_00000.json").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (out / "manifest.json").exists(), "run finished before it could be killed"
+    # a half-written shard from the kill is a temporary file that resume discards
+    (out / ".shard_00003.npz.abc.tmp").write_bytes(b"partial")
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert json.loads((out / "manifest.json").read_text()) == manifest
+    assert not list(out.glob(".*.tmp"))
+
+
+def test_other_configuration_in_the_same_folder_is_refused(local_run):
+    out, _ = local_run
+    other = GenerationConfig(poses=8, pose=PoseConfig(steps=2), fields_per_shard=1, seed=4)
+    with pytest.raises(DatasetError, match="another configuration"):
+        generate_dataset(other, out, progress=False)
+
+
+def test_corrupt_shard_and_object_arrays_are_rejected(local_run, tmp_path):
+    out, manifest = local_run
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for f in out.iterdir():
+        (bad / f.name).write_bytes(f.read_bytes())
+    name = manifest["shards"][0]["file"]
+    data = bytearray((bad / name).read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (bad / name).write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match="checksum"):
+        for split in ("train", "val", "test"):
+            Dataset(bad).arrays(split)
+    evil = tmp_path / "evil.npz"
+    np.savez(evil, features=np.array([object()], dtype=object))
+    from nnwarp.data.dataset import read_shard
+
+    with pytest.raises(DatasetError, match="object arrays|malformed"):
+        read_shard(evil)
+    with pytest.raises(DatasetError, match="lacks"):
+        encode_shard({"features": np.zeros((1, 7))})
+
+
+def test_no_manifest_is_a_clear_error(tmp_path):
+    with pytest.raises(DatasetError, match="no manifest"):
+        Dataset(tmp_path)
+
+
+def test_small_forces_give_small_corrections():
+    """In the linear regime the nonlinear pose equals the linear one: targets vanish."""
+    from nnwarp.data.fields import FieldSpec
+    from nnwarp.data.poses import field_poses
+    from nnwarp.mesh.anchors import anchors_where
+    from nnwarp.mesh.generate import box_beam
+
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(12, 2, 2))
+    anchors = anchors_where(mesh, "x > 2.9")
+    spec = FieldSpec("directional", (0.0, 1.0, 0.0), (3.0, 0.0, 0.0), 0.3)
+    small = field_poses(mesh, anchors, spec, PoseConfig(steps=2, max_displacement=0.002),
+                        keep_poses=True)
+    large = field_poses(mesh, anchors, spec, PoseConfig(steps=2, max_displacement=0.2),
+                        keep_poses=True)
+    r = mesh.bounding_sphere[1]
+    rel = [r * np.abs(p.targets).max() / np.abs(p.linear[-1]).max() for p in (small, large)]
+    # the correction relative to the displacement grows ~ linearly with the displacement
+    assert rel[0] < 0.01
+    assert rel[1] / rel[0] > 20

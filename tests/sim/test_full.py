@@ -1,0 +1,298 @@
+"""Full nonlinear FEM (the ground truth): Newton's convergence on a real problem, the
+static and dynamic simulators against the linear ones, energy behaviour of the
+integrators, failure reporting and the once-only Cholesky symbolic analysis.
+
+The finite-difference checks of energies, stresses, tangents (tests/fem/test_materials.py)
+and of the assembled forces and stiffness (tests/fem/test_assembly.py) are not repeated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import nnwarp.solvers.newton as newton_module
+from nnwarp.errors import ConvergenceError
+from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.materials import LinearElastic, NeoHookean, StVK
+from nnwarp.mesh.generate import box_beam
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.forces import Gravity
+from nnwarp.sim.full import FullSimulator, solve_static
+from nnwarp.sim.integrators import ImplicitEuler, Newmark
+from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.state import State
+from nnwarp.solvers.cholesky import Cholesky
+from nnwarp.solvers.newton import NewtonOptions
+
+YOUNG, POISSON = 1.0e4, 0.3
+
+
+def clamped(mesh: TetMesh) -> np.ndarray:
+    """(k,) nodes of the min-x face."""
+    return np.flatnonzero(mesh.X[:, 0] <= mesh.X[:, 0].min() + 1e-9)
+
+
+def gravity(body: ElasticBody, density: float) -> np.ndarray:
+    """(n,3) nodal gravity forces (-y, 9.81 m/s^2) of a material of this density."""
+    return Gravity(density=density).nodal_forces(body.mesh.X, body.node_volume)
+
+
+@pytest.fixture(scope="module")
+def beam() -> TetMesh:
+    """A 4 x 1 x 1 cantilever, 8 x 2 x 2 cells (192 tets)."""
+    return box_beam(size=(4.0, 1.0, 1.0), resolution=(8, 2, 2), center=(2.0, 0, 0))
+
+
+class CountingCholesky(Cholesky):
+    """Cholesky that counts symbolic analyses (constructions) and refactorizations."""
+
+    constructed = 0
+    refactored = 0
+
+    def __init__(self, A, backend=None) -> None:  # noqa: ANN001 - Cholesky's signature
+        type(self).constructed += 1
+        super().__init__(A, backend)
+
+    def refactor(self, A) -> None:  # noqa: ANN001
+        type(self).refactored += 1
+        super().refactor(A)
+
+
+@pytest.fixture
+def counting(monkeypatch: pytest.MonkeyPatch) -> type[CountingCholesky]:
+    class Counter(CountingCholesky):
+        pass
+
+    monkeypatch.setattr(newton_module, "Cholesky", Counter)
+    return Counter
+
+
+# --------------------------------------------------------------------------------------
+# Newton on a real FEM problem
+# --------------------------------------------------------------------------------------
+
+
+def test_newton_converges_quadratically_on_a_large_cantilever_deflection() -> None:
+    """Neo-Hookean cantilever 4 x 1 x 1 under gravity, tip deflection ~1.1 (27 % of L).
+
+    Near the solution Newton's residual obeys r_{k+1} <= C r_k^2. With r normalized by
+    r_0 the measured quotients (r_{k+1}/r_0)/(r_k/r_0)^2 over the final iterations are
+    5e-3 and 4.2 (history 1.2e-1, 7.6e-5, 2.4e-8, 5.5e-13); the bound asserted is 50.
+    Pairs whose r_{k+1} sits within 100x of the round-off floor (~1e-13 r_0 here) say
+    nothing about the rate and are left out.
+    """
+    mesh = box_beam(size=(4.0, 1.0, 1.0), resolution=(12, 3, 3), center=(2.0, 0, 0))
+    body = ElasticBody(mesh, NeoHookean.from_young_poisson(YOUNG, POISSON), clamped(mesh))
+    u, result = solve_static(body, gravity(body, 4.0), options=NewtonOptions(rtol=1e-11))
+    assert -u[:, 1].min() > 1.0  # really a large deflection
+    r = np.asarray(result.history) / result.history[0]
+    assert r[-1] <= 1e-11
+    pairs = [(a, b) for a, b in zip(r[:-1], r[1:], strict=True) if a < 0.2 and b > 1e-11]
+    assert len(pairs) >= 2, r
+    quotients = [b / a**2 for a, b in pairs]
+    assert max(quotients) < 50.0, (quotients, r)
+    # super-linear: each final step cuts the residual by more than the one before
+    contraction = [b / a for a, b in pairs]
+    assert all(c1 < c0 for c0, c1 in zip(contraction, contraction[1:], strict=False)), r
+    assert contraction[-1] < 1e-3, r
+    assert r[-1] / r[-2] < 1e-3  # the last step too (round-off permitting)
+
+
+# --------------------------------------------------------------------------------------
+# Static equilibrium
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("material_class", [NeoHookean, StVK])
+def test_small_load_static_solution_approaches_linear_like_load_squared(
+    beam: TetMesh, material_class: type
+) -> None:
+    """u_nl(s) - u_lin(s) = O(s^2) for load scale s (the materials agree with linear
+    elasticity to second order in the strain, tests/fem/test_materials.py).
+
+    Measured here: ||u_nl - u_lin|| / ||u_lin|| = 0.4 %, 0.2 %, 0.1 % at tip deflections
+    of about 1 %, 0.5 %, 0.25 % of the length, i.e. the difference falls like s^2 (fitted
+    log-log slope 2.00 for both materials).
+    """
+    anchors = clamped(beam)
+    body = ElasticBody(beam, material_class.from_young_poisson(YOUNG, POISSON), anchors)
+    linear = LinearSimulator(beam, anchors, young=YOUNG, poisson=POISSON)
+    base = gravity(body, 0.4)
+    options = NewtonOptions(rtol=1e-11)
+    scales, diffs, relative = [], [], []
+    for s in (1.0, 0.5, 0.25):
+        f = s * base
+        u_lin = linear.static_solve(f)
+        u, _ = solve_static(body, f, options=options)
+        # equilibrium f_int(u) = f_ext on the free DOFs, to the Newton tolerance
+        asm = body.assembler
+        residual = np.linalg.norm(asm.restrict(body.internal_forces(u) - f))
+        assert residual <= options.rtol * np.linalg.norm(asm.restrict(f))
+        scales.append(s)
+        diffs.append(np.linalg.norm(u - u_lin))
+        relative.append(diffs[-1] / np.linalg.norm(u_lin))
+    slope = np.polyfit(np.log(scales), np.log(diffs), 1)[0]
+    assert 1.8 < slope < 2.2, (slope, diffs)
+    assert relative[0] < 0.02, relative
+    assert relative[-1] < 0.5 * relative[0], relative
+
+
+def test_static_load_steps_reuse_one_symbolic_analysis(
+    beam: TetMesh, counting: type[CountingCholesky]
+) -> None:
+    body = ElasticBody(beam, NeoHookean.from_young_poisson(YOUNG, POISSON), clamped(beam))
+    u1, _ = solve_static(body, gravity(body, 2.0), load_steps=4)
+    assert counting.constructed == 1
+    assert counting.refactored >= 4
+    u2, _ = solve_static(body, gravity(body, 2.0), options=NewtonOptions(rtol=1e-10))
+    np.testing.assert_allclose(u1, u2, atol=1e-5 * np.abs(u2).max())
+
+
+# --------------------------------------------------------------------------------------
+# Dynamics
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("integrator", [ImplicitEuler(0.01), Newmark(0.01)], ids=str)
+def test_linear_material_reproduces_linear_simulator(beam: TetMesh, integrator) -> None:  # noqa: ANN001
+    """Same mesh, anchors, density, damping, integrator: one Newton step per time step
+    is the linear solve, so the trajectories agree to round-off (asserted 1e-8)."""
+    anchors = clamped(beam)
+    kwargs = {"density": 2.0, "integrator": integrator, "rayleigh": (0.1, 0.01)}
+    lin = LinearSimulator(beam, anchors, young=YOUNG, poisson=POISSON, **kwargs)
+    full = FullSimulator(
+        beam, anchors, LinearElastic.from_young_poisson(YOUNG, POISSON), **kwargs
+    )
+    f = gravity(full.body, 20.0)
+    a, b = lin.init_state(), full.init_state()
+    for _ in range(20):
+        a, b = lin.step(a, f), full.step(b, f)
+        scale = np.abs(a.u).max()
+        np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-8 * scale)
+        np.testing.assert_allclose(b.v, a.v, rtol=0, atol=1e-8 * np.abs(a.v).max())
+        assert full.last_result is not None and full.last_result.iterations <= 2
+    assert np.abs(a.u).max() > 1e-2  # it moved
+
+
+def released(sim: FullSimulator, mesh: TetMesh, density: float) -> State:
+    """The static nonlinear deflection under gravity, then released (forces off)."""
+    u, _ = solve_static(sim.body, gravity(sim.body, density), options=NewtonOptions(rtol=1e-11))
+    rest = sim.init_state()
+    state = State(u, rest.v, rest.acc)
+    return sim.with_consistent_acceleration(state, np.zeros_like(u))
+
+
+def energy(sim: FullSimulator, state: State) -> float:
+    return sim.kinetic_energy(state) + sim.potential_energy(state)
+
+
+def run_energies(sim: FullSimulator, state: State, steps: int) -> np.ndarray:
+    zero = np.zeros_like(state.u)
+    out = [energy(sim, state)]
+    for _ in range(steps):
+        state = sim.step(state, zero)
+        out.append(energy(sim, state))
+    return np.array(out)
+
+
+def test_undamped_newmark_keeps_energy_and_implicit_euler_dissipates(beam: TetMesh) -> None:
+    """Neo-Hookean beam released from a small static deflection (tip 0.083, 2 % of L).
+
+    Newmark's average-acceleration rule conserves energy exactly only for linear forces;
+    for a nonlinear material at small amplitude the drift is tiny: measured here at most
+    3.0e-5 relative over 200 steps (about 3 periods); asserted 1 %. Implicit Euler loses
+    energy every step (measured: 75 % of it in 200 steps; asserted monotone and > 50 %).
+
+    Implicit Euler runs with rtol = 1e-5: at the default 1e-6 Newton stalls at step 17
+    (see `test_implicit_euler_release_at_default_tolerance`).
+    """
+    anchors = clamped(beam)
+    material = NeoHookean.from_young_poisson(YOUNG, POISSON)
+    nm = FullSimulator(beam, anchors, material, integrator=Newmark(0.01))
+    state = released(nm, beam, 0.4)
+    assert -state.u[:, 1].min() < 0.1
+    e = run_energies(nm, state, 200)
+    assert np.abs(e - e[0]).max() < 0.01 * e[0]
+
+    be = FullSimulator(
+        beam,
+        anchors,
+        material,
+        integrator=ImplicitEuler(0.01),
+        newton=NewtonOptions(rtol=1e-5),
+    )
+    e = run_energies(be, released(be, beam, 0.4), 200)
+    assert np.all(np.diff(e) < 0.0), np.diff(e).max()
+    assert e[-1] < 0.5 * e[0]
+
+
+@pytest.mark.xfail(
+    reason="Newton stalls at step 17: the line search compares energies whose round-off"
+    " (~eps * mu * volume, from I1 - 3 and log J evaluated near 1) exceeds the predicted"
+    " decrease, while newton.py's round-off guard scales with |E| only",
+    raises=ConvergenceError,
+    strict=False,
+)
+def test_implicit_euler_release_at_default_tolerance(beam: TetMesh) -> None:
+    """Regression test of a known Newton stall (see the xfail reason); the Newton step
+    itself is exact there (one full step brings ||g|| from 4e-5 to 3e-12)."""
+    sim = FullSimulator(
+        beam,
+        clamped(beam),
+        NeoHookean.from_young_poisson(YOUNG, POISSON),
+        integrator=ImplicitEuler(0.01),
+    )
+    run_energies(sim, released(sim, beam, 0.4), 20)
+
+
+def test_rayleigh_damping_dissipates_faster(beam: TetMesh) -> None:
+    """Newmark, Neo-Hookean: with damping (alpha, beta) = (0.5, 0.005) the energy after
+    100 steps is a fraction of the undamped run's (measured 0.2 %, asserted < 50 %)."""
+    anchors = clamped(beam)
+    material = NeoHookean.from_young_poisson(YOUNG, POISSON)
+    results = []
+    for rayleigh in ((0.0, 0.0), (0.5, 0.005)):
+        sim = FullSimulator(beam, anchors, material, integrator=Newmark(0.01), rayleigh=rayleigh)
+        results.append(run_energies(sim, released(sim, beam, 0.4), 100))
+    undamped, damped = results
+    assert damped[-1] < 0.5 * undamped[-1]
+    assert np.all(damped[1:] < undamped[1:] + 1e-12 * undamped[0])
+
+
+def test_step_raises_convergence_error_with_history(beam: TetMesh) -> None:
+    sim = FullSimulator(
+        beam,
+        clamped(beam),
+        NeoHookean.from_young_poisson(YOUNG, POISSON),
+        integrator=ImplicitEuler(0.05),
+        newton=NewtonOptions(max_iter=1),
+    )
+    f = gravity(sim.body, 50.0)
+    with pytest.raises(ConvergenceError, match="max_iter=1") as info:
+        sim.step(sim.init_state(), f)
+    history = info.value.history
+    assert len(history) == 2
+    assert history[-1] > 1e-6 * history[0]
+
+
+def test_symbolic_analysis_once_across_newton_iterations_and_time_steps(
+    beam: TetMesh, counting: type[CountingCholesky]
+) -> None:
+    sim = FullSimulator(
+        beam,
+        clamped(beam),
+        NeoHookean.from_young_poisson(YOUNG, POISSON),
+        integrator=ImplicitEuler(0.02),
+    )
+    f = gravity(sim.body, 4.0)
+    state = sim.init_state()
+    iterations = []
+    for _ in range(5):
+        state = sim.step(state, f)
+        assert sim.last_result is not None
+        iterations.append(sim.last_result.iterations)
+    assert sum(iterations) >= 10  # real Newton solves, several iterations each
+    assert counting.constructed == 1
+    assert counting.refactored == sum(iterations) - 1
+    assert sim.last_result.factor is sim.factor
