@@ -109,6 +109,23 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    from nnwarp.evaluate.accuracy import markdown_table, run_evaluation
+    from nnwarp.nn.netfile import load_net
+    from nnwarp.nn.nets import load_shipped_net
+    from nnwarp.sim.recording import atomic_write_bytes
+
+    net = load_net(args.net) if args.net else load_shipped_net(args.material)
+    results = run_evaluation(
+        net, dataset=args.dataset, out=args.out, quick=args.quick, progress=not args.quiet
+    )
+    print(markdown_table(results))
+    if args.json:
+        atomic_write_bytes(Path(args.json), json.dumps(results, indent=1).encode())
+        print(f"wrote {args.json}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="nnwarp",
@@ -192,6 +209,20 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=_train)
+
+    ev = sub.add_parser("evaluate", help="accuracy of a net against full FEM", formatter_class=HELP)
+    ev.add_argument("--net", default=None, help="net file (.npz); default the shipped net")
+    ev.add_argument(
+        "--material", default="neo-hookean", help="shipped net to use when --net is not given"
+    )
+    ev.add_argument(
+        "--dataset", default=None, help="the net's dataset folder (test split and beam mesh)"
+    )
+    ev.add_argument("--out", default="out/evaluate", help="folder for renders and plots")
+    ev.add_argument("--json", default=None, help="write all results to this JSON file")
+    ev.add_argument("--quick", action="store_true", help="a small, fast version (no trajectory)")
+    ev.add_argument("--quiet", action="store_true", help="no progress lines")
+    ev.set_defaults(func=_evaluate)
     return p
 
 

@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -72,20 +71,39 @@ def test_dask_local_cluster_gives_the_same_manifest(local_run, tmp_path):
     distributed = pytest.importorskip("distributed")
     _, manifest = local_run
     with distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
         dashboard_address=None,
     ) as cluster:
-        got = generate_dataset(SMALL, tmp_path, dask_scheduler=cluster.scheduler_address,
-                               progress=False)
+        got = generate_dataset(
+            SMALL, tmp_path, dask_scheduler=cluster.scheduler_address, progress=False
+        )
     assert got == manifest
 
 
 def test_killed_run_resumes_to_the_uninterrupted_manifest(local_run, tmp_path):
     _, manifest = local_run
     out = tmp_path / "ds"
-    cmd = [sys.executable, "-m", "nnwarp.cli", "data", "generate", "--quiet",
-           "--poses", "8", "--steps", "2", "--fields-per-shard", "1", "--seed", "3",
-           "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "nnwarp.cli",
+        "data",
+        "generate",
+        "--quiet",
+        "--poses",
+        "8",
+        "--steps",
+        "2",
+        "--fields-per-shard",
+        "1",
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while not (out / "shard_00000.json").exists() and time.time() < deadline:
@@ -146,10 +164,12 @@ def test_small_forces_give_small_corrections():
     mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(12, 2, 2))
     anchors = anchors_where(mesh, "x > 2.9")
     spec = FieldSpec("directional", (0.0, 1.0, 0.0), (3.0, 0.0, 0.0), 0.3)
-    small = field_poses(mesh, anchors, spec, PoseConfig(steps=2, max_displacement=0.002),
-                        keep_poses=True)
-    large = field_poses(mesh, anchors, spec, PoseConfig(steps=2, max_displacement=0.2),
-                        keep_poses=True)
+    small = field_poses(
+        mesh, anchors, spec, PoseConfig(steps=2, max_displacement=0.002), keep_poses=True
+    )
+    large = field_poses(
+        mesh, anchors, spec, PoseConfig(steps=2, max_displacement=0.2), keep_poses=True
+    )
     r = mesh.bounding_sphere[1]
     rel = [r * np.abs(p.targets).max() / np.abs(p.linear[-1]).max() for p in (small, large)]
     # the correction relative to the displacement grows ~ linearly with the displacement

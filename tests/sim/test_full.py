@@ -111,9 +111,10 @@ def test_small_load_static_solution_approaches_linear_like_load_squared(
     """u_nl(s) - u_lin(s) = O(s^2) for load scale s (the materials agree with linear
     elasticity to second order in the strain, tests/fem/test_materials.py).
 
-    Measured here: ||u_nl - u_lin|| / ||u_lin|| = 0.4 %, 0.2 %, 0.1 % at tip deflections
-    of about 1 %, 0.5 %, 0.25 % of the length, i.e. the difference falls like s^2 (fitted
-    log-log slope 2.00 for both materials).
+    Measured here: ||u_nl - u_lin|| / ||u_lin|| = 0.96 %, 0.48 %, 0.24 % (Neo-Hookean) and
+    1.12 %, 0.56 %, 0.28 % (StVK) at linear tip deflections of 2.1 %, 1.0 %, 0.5 % of the
+    length: ||u_nl - u_lin|| falls like s^2 (fitted log-log slope 2.00 for both;
+    asserted 1.8..2.2), the relative difference like s.
     """
     anchors = clamped(beam)
     body = ElasticBody(beam, material_class.from_young_poisson(YOUNG, POISSON), anchors)
@@ -161,9 +162,7 @@ def test_linear_material_reproduces_linear_simulator(beam: TetMesh, integrator) 
     anchors = clamped(beam)
     kwargs = {"density": 2.0, "integrator": integrator, "rayleigh": (0.1, 0.01)}
     lin = LinearSimulator(beam, anchors, young=YOUNG, poisson=POISSON, **kwargs)
-    full = FullSimulator(
-        beam, anchors, LinearElastic.from_young_poisson(YOUNG, POISSON), **kwargs
-    )
+    full = FullSimulator(beam, anchors, LinearElastic.from_young_poisson(YOUNG, POISSON), **kwargs)
     f = gravity(full.body, 20.0)
     a, b = lin.init_state(), full.init_state()
     for _ in range(20):
@@ -227,16 +226,11 @@ def test_undamped_newmark_keeps_energy_and_implicit_euler_dissipates(beam: TetMe
     assert e[-1] < 0.5 * e[0]
 
 
-@pytest.mark.xfail(
-    reason="Newton stalls at step 17: the line search compares energies whose round-off"
-    " (~eps * mu * volume, from I1 - 3 and log J evaluated near 1) exceeds the predicted"
-    " decrease, while newton.py's round-off guard scales with |E| only",
-    raises=ConvergenceError,
-    strict=False,
-)
 def test_implicit_euler_release_at_default_tolerance(beam: TetMesh) -> None:
-    """Regression test of a known Newton stall (see the xfail reason); the Newton step
-    itself is exact there (one full step brings ||g|| from 4e-5 to 3e-12)."""
+    """Regression test of a Newton stall at the default tolerance: near the solution the
+    energy's round-off exceeds the predicted decrease, so energy-based line searches
+    return tiny steps; Newton now accepts the full step when it cuts ||g|| tenfold
+    (here one full step brings ||g|| from 4e-5 to 3e-12)."""
     sim = FullSimulator(
         beam,
         clamped(beam),
@@ -247,17 +241,41 @@ def test_implicit_euler_release_at_default_tolerance(beam: TetMesh) -> None:
 
 
 def test_rayleigh_damping_dissipates_faster(beam: TetMesh) -> None:
-    """Newmark, Neo-Hookean: with damping (alpha, beta) = (0.5, 0.005) the energy after
-    100 steps is a fraction of the undamped run's (measured 0.2 %, asserted < 50 %)."""
+    """Newmark, Neo-Hookean: with damping (alpha, beta) = (2, 0.01) the energy after
+    100 steps is 6.8 % of the undamped run's (measured; asserted < 25 %), and it falls
+    monotonically. Newton rtol 1e-5 for the reason given in the implicit-Euler test."""
     anchors = clamped(beam)
     material = NeoHookean.from_young_poisson(YOUNG, POISSON)
+    newton = NewtonOptions(rtol=1e-5)
     results = []
-    for rayleigh in ((0.0, 0.0), (0.5, 0.005)):
-        sim = FullSimulator(beam, anchors, material, integrator=Newmark(0.01), rayleigh=rayleigh)
+    for rayleigh in ((0.0, 0.0), (2.0, 0.01)):
+        sim = FullSimulator(
+            beam, anchors, material, integrator=Newmark(0.01), rayleigh=rayleigh, newton=newton
+        )
         results.append(run_energies(sim, released(sim, beam, 0.4), 100))
     undamped, damped = results
-    assert damped[-1] < 0.5 * undamped[-1]
-    assert np.all(damped[1:] < undamped[1:] + 1e-12 * undamped[0])
+    assert damped[-1] < 0.25 * undamped[-1]
+    assert np.all(np.diff(damped) < 0.0)
+    assert np.all(damped[1:] < undamped[1:])
+
+
+def test_release_of_a_stiff_body_from_rest_converges(beam: TetMesh) -> None:
+    """A deformed body at rest with no load: external and inertial forces are zero, so
+    the tolerance must scale with the elastic forces (E = 1e9 Pa, SI units); with the
+    absolute floor atol = 1e-10 alone Newton cannot get below round-off (5e-7 here)."""
+    young = 1e9
+    sim = FullSimulator(
+        beam,
+        clamped(beam),
+        NeoHookean.from_young_poisson(young, POISSON),
+        density=1000.0,
+        integrator=Newmark(1e-4),
+    )
+    u, _ = solve_static(sim.body, gravity(sim.body, 0.4 * young / YOUNG))
+    rest = sim.init_state()
+    state = sim.step(State(u, rest.v, rest.acc), np.zeros_like(u))
+    assert sim.last_result is not None and sim.last_result.iterations <= 3
+    assert np.abs(state.v).max() > 0.0
 
 
 def test_step_raises_convergence_error_with_history(beam: TetMesh) -> None:

@@ -24,8 +24,14 @@ def random_net(seed: int, zero_output: bool = False) -> MLP:
     if zero_output:
         W[-1] = np.zeros_like(W[-1])
         b[-1] = np.zeros_like(b[-1])
-    return MLP(weights=tuple(W), biases=tuple(b), x_mean=np.zeros(7), x_std=np.ones(7),
-               y_mean=np.zeros(3), y_std=np.full(3, 0.05))
+    return MLP(
+        weights=tuple(W),
+        biases=tuple(b),
+        x_mean=np.zeros(7),
+        x_std=np.ones(7),
+        y_mean=np.zeros(3),
+        y_std=np.full(3, 0.05),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -80,12 +86,20 @@ def test_trained_net_beats_linear_on_its_validation_fields(tmp_path):
     from nnwarp.nn.train import TrainConfig, train_dataset
     from nnwarp.nn.warp import WarpFrame
 
-    config = GenerationConfig(poses=60, pose=PoseConfig(steps=6), fields_per_shard=5,
-                              val_fraction=0.2, test_fraction=0.1, seed=1)
+    config = GenerationConfig(
+        poses=60,
+        pose=PoseConfig(steps=6),
+        fields_per_shard=5,
+        val_fraction=0.2,
+        test_fraction=0.1,
+        seed=1,
+    )
     generate_dataset(config, tmp_path / "ds", progress=False)
     mlp, history = train_dataset(
-        tmp_path / "ds", tmp_path / "net.npz",
-        TrainConfig(epochs=15, batch_size=256, lr=3e-3, seed=0), progress=False,
+        tmp_path / "ds",
+        tmp_path / "net.npz",
+        TrainConfig(epochs=15, batch_size=256, lr=3e-3, seed=0),
+        progress=False,
     )
     assert (tmp_path / "net.png").stat().st_size > 0
     assert history["train_mse"][-1] < 0.5 * history["train_mse"][0]

@@ -40,8 +40,10 @@ measured here.
 from __future__ import annotations
 
 import time
+from functools import cache
 
 import numpy as np
+import pytest
 import scipy.sparse as sp
 
 from nnwarp.fem.assembly import ElasticBody
@@ -152,8 +154,13 @@ class PlaneStrain:
         return sp.csr_matrix((data, indices, indptr), shape=(self.n, self.n))
 
 
+@cache
 def solve_csm1(nx: int, ny: int, arc: bool = True) -> tuple[np.ndarray, dict]:
-    """Steady CSM1 displacement of point A, (ux, uy) in metres, and solver figures."""
+    """Steady CSM1 displacement of point A, (ux, uy) in metres, and solver figures.
+
+    Solved in one load step from rest (Newton with the Wolfe line search converges in
+    11-15 iterations here) to a relative residual of 1e-9.
+    """
     mesh = csm1_mesh(nx, ny, arc)
     X = mesh.X
     if arc:
@@ -178,3 +185,91 @@ def solve_csm1(nx: int, ny: int, arc: bool = True) -> tuple[np.ndarray, dict]:
     assert np.abs(u[a, 2]).max() == 0.0 and np.ptp(u[a, :2], axis=0).max() < 1e-15
     info = {"iterations": result.iterations, "seconds": time.perf_counter() - t0}
     return u[a[0], :2], info
+
+
+def relative_errors(nx: int, ny: int, arc: bool = True) -> np.ndarray:
+    """|u_A - reference| / |reference| for (ux, uy)."""
+    u, _ = solve_csm1(nx, ny, arc)
+    return np.abs(u - REFERENCE) / np.abs(REFERENCE)
+
+
+# Relative errors (ux, uy) measured here, arc geometry:
+#   (40, 4) 52 %, 31 %; (80, 8) 20 %, 10 %; (160, 16) 5.7 %, 2.9 %;
+#   (320, 32) 1.5 %, 0.77 %; (640, 64) 0.39 %, 0.20 %  (slope ~ 2 in h for both).
+# Solve times on one core: 0.05, 0.3, 1.2, 8, 36 s.
+DEFAULT_MESHES = ((40, 4), (80, 8), (160, 16))
+SLOW_MESHES = ((320, 32), (640, 64))
+
+
+def check_convergence(meshes: tuple[tuple[int, int], ...], min_rate: float) -> np.ndarray:
+    """Errors (len(meshes), 2), asserted to fall monotonically, like h^min_rate or faster."""
+    errors = np.array([relative_errors(nx, ny) for nx, ny in meshes])
+    h = np.array([1.0 / nx for nx, _ in meshes])
+    assert np.all(np.diff(errors, axis=0) < 0), errors
+    for component in (0, 1):
+        rate = np.polyfit(np.log(h), np.log(errors[:, component]), 1)[0]
+        assert rate > min_rate, (component, rate, errors)
+    return errors
+
+
+def test_csm1_tip_displacement_converges_to_turek_hron_reference() -> None:
+    """Error in (ux, uy) of point A falls over three meshes (log-log slopes 1.60 and 1.75,
+    pre-asymptotic; asserted > 1.4; 1.9-2.0 on the slow meshes); on (160, 16) it
+    is within 6 % (ux) and 3 % (uy) of Turek & Hron's Table 6 (measured 5.7 %, 2.9 %:
+    deterministic, so the margin is small but safe; finer meshes in the slow test)."""
+    errors = check_convergence(DEFAULT_MESHES, 1.4)
+    assert errors[-1, 0] < 0.06, errors
+    assert errors[-1, 1] < 0.03, errors
+    u, _ = solve_csm1(*DEFAULT_MESHES[-1])
+    assert np.all(u < 0)  # the bar shortens (ux < 0) and sags (uy < 0)
+
+
+@pytest.mark.slow
+def test_csm1_fine_meshes_reach_the_reference() -> None:
+    """(320, 32) and (640, 64), about 45 s: errors keep falling like h^2; on (640, 64)
+    within 1 % (ux) and 0.5 % (uy) of the reference (measured 0.39 %, 0.20 %)."""
+    errors = check_convergence(DEFAULT_MESHES[-1:] + SLOW_MESHES, 1.8)
+    assert errors[-1, 0] < 0.01 and errors[-1, 1] < 0.005, errors
+
+
+def test_rectangle_simplification_effect() -> None:
+    """Clamping the rectangle at x = 0.25 instead of the cylinder arc shortens the bar by
+    up to 1 mm at its faces and stiffens it: on (160, 16), |uy| drops by 0.85 % and |ux|
+    by 1.5 % (measured); asserted between 0.3 % and 3 %, rectangle stiffer."""
+    u_arc, _ = solve_csm1(160, 16, True)
+    u_rect, _ = solve_csm1(160, 16, False)
+    change = (np.abs(u_arc) - np.abs(u_rect)) / np.abs(u_arc)
+    assert np.all(change > 0.003), change
+    assert np.all(change < 0.03), change
+
+
+def test_plane_strain_reduction_is_exact() -> None:
+    """The tied slab is a 2D field: every tet has F = diag(F_2D, 1) at the solution."""
+    mesh = csm1_mesh(20, 2)
+    root = np.abs(np.linalg.norm(mesh.X[:, :2] - CYLINDER_CENTRE, axis=1) - CYLINDER_RADIUS)
+    body = ElasticBody(
+        mesh, StVK(MU, 2.0 * MU * NU / (1.0 - 2.0 * NU)), np.flatnonzero(root < 1e-9)
+    )
+    problem = PlaneStrain(IncrementalPotential(body, np.zeros(body.assembler.n_free)), body)
+    assert problem.n == 2 * 21 * 3 - 2 * 3  # (ux, uy) of every free column
+    x = np.random.default_rng(1).normal(scale=1e-3, size=problem.n)
+    F = body.deformation_gradients(body.assembler.expand(problem.expand(x)))
+    np.testing.assert_allclose(F[:, 2, :], np.broadcast_to([0.0, 0.0, 1.0], (len(F), 3)))
+    np.testing.assert_allclose(F[:, :2, 2], 0.0, atol=1e-14)
+    # the reduced Hessian is S^T H S
+    H = problem.hessian(x).toarray()
+    S = np.zeros((problem.map.size, problem.n))
+    S[problem._keep, problem.map[problem._keep]] = 1.0
+    full = problem.objective.hessian(problem.expand(x)).toarray()
+    np.testing.assert_allclose(H, S.T @ full @ S, atol=1e-9 * np.abs(full).max())
+
+
+@pytest.mark.slow
+def test_rectangle_model_bias_on_the_finest_mesh() -> None:
+    """On (640, 64) the rectangle model stays 1.0 % (uy) and 1.8 % (ux) off the
+    reference (measured) while the arc model is within 0.4 %: that is the bias of the
+    simplification, not discretization error."""
+    err = relative_errors(640, 64)
+    err_rect = relative_errors(640, 64, False)
+    assert np.all(err_rect > 2.0 * err), (err_rect, err)
+    assert np.all(err_rect < 0.03), err_rect

@@ -323,28 +323,33 @@ def alignment_rotations(a: np.ndarray, w: np.ndarray, tol: float = ZERO_TOL) -> 
     (n,3,3) proper rotations Q.
     """
     a, w = _check_pair(a, w)
-    na = np.linalg.norm(a, axis=1)
-    nw = np.linalg.norm(w, axis=1)
+    na = np.sqrt(np.einsum("ni,ni->n", a, a))
+    nw = np.sqrt(np.einsum("ni,ni->n", w, w))
     use_a = na > tol
     use_w = ~use_a & (nw > tol)
-    d = np.tile([0.0, 1.0, 0.0], (len(a), 1))
-    d[use_a] = a[use_a] / na[use_a, None]
-    d[use_w] = w[use_w] / nw[use_w, None]
-    R1 = _rotation_onto_y(d)
-    w1 = rotate_nodal(R1, w)
-    r = np.hypot(w1[:, 0], w1[:, 2])
+    d = np.where(use_a[:, None], a / np.where(use_a, na, 1.0)[:, None], 0.0)
+    if use_w.any():
+        d[use_w] = w[use_w] / nw[use_w, None]
+    lost = ~(use_a | use_w)
+    if lost.any():
+        d[lost] = (0.0, 1.0, 0.0)
+    # Component of w perpendicular to d; its length equals that of R1 w's xz part.
+    w_perp = w - np.einsum("ni,ni->n", w, d)[:, None] * d
+    r = np.sqrt(np.einsum("ni,ni->n", w_perp, w_perp))
     turn = r > tol * np.maximum(nw, 1.0)
-    rs = np.where(turn, r, 1.0)
-    # R_y(phi) with cos phi = -w_x/r, sin phi = -w_z/r maps (w_x, w_z) to (-r, 0).
-    cphi = np.where(turn, -w1[:, 0] / rs, 1.0)
-    sphi = np.where(turn, -w1[:, 2] / rs, 0.0)
-    R2 = np.zeros_like(R1)
-    R2[:, 0, 0] = cphi
-    R2[:, 0, 2] = sphi
-    R2[:, 1, 1] = 1.0
-    R2[:, 2, 0] = -sphi
-    R2[:, 2, 2] = cphi
-    return R2 @ R1
+    # Where w has a perpendicular part, Q is the proper rotation with Q d = +y and
+    # Q w_perp along -x, i.e. its rows are (-w_perp/|w_perp|, d, row0 x d): R2 R1
+    # written directly. Elsewhere Q = R1, the minimal rotation onto +y.
+    Q = np.empty((len(a), 3, 3))
+    e0 = Q[:, 0]
+    np.divide(w_perp, -np.where(turn, r, 1.0)[:, None], out=e0)
+    Q[:, 1] = d
+    Q[:, 2, 0] = e0[:, 1] * d[:, 2] - e0[:, 2] * d[:, 1]
+    Q[:, 2, 1] = e0[:, 2] * d[:, 0] - e0[:, 0] * d[:, 2]
+    Q[:, 2, 2] = e0[:, 0] * d[:, 1] - e0[:, 1] * d[:, 0]
+    if not turn.all():
+        Q[~turn] = _rotation_onto_y(d[~turn])
+    return Q
 
 
 def kinematic_features(a: np.ndarray, w: np.ndarray, tol: float = ZERO_TOL) -> np.ndarray:
@@ -362,11 +367,17 @@ def kinematic_features(a: np.ndarray, w: np.ndarray, tol: float = ZERO_TOL) -> n
     ``atan2(|a x w|, a . w)``); the angle is 0 where ``|a| <= tol`` or ``|w| <= tol``.
     """
     a, w = _check_pair(a, w)
-    na = np.linalg.norm(a, axis=1)
-    nw = np.linalg.norm(w, axis=1)
-    angle = np.arctan2(np.linalg.norm(np.cross(a, w), axis=1), np.einsum("ni,ni->n", a, w))
-    angle = np.where((na > tol) & (nw > tol), angle, 0.0)
-    return np.column_stack([na, nw, angle])
+    out = np.empty((len(a), 3))
+    na, nw, angle = out[:, 0], out[:, 1], out[:, 2]
+    np.sqrt(np.einsum("ni,ni->n", a, a), out=na)
+    np.sqrt(np.einsum("ni,ni->n", w, w), out=nw)
+    # |a x w| written out: np.cross and np.linalg.norm are slow on (n,3) arrays.
+    cx = a[:, 1] * w[:, 2] - a[:, 2] * w[:, 1]
+    cy = a[:, 2] * w[:, 0] - a[:, 0] * w[:, 2]
+    cz = a[:, 0] * w[:, 1] - a[:, 1] * w[:, 0]
+    np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), np.einsum("ni,ni->n", a, w), out=angle)
+    angle[~((na > tol) & (nw > tol))] = 0.0
+    return out
 
 
 def node_features(

@@ -255,3 +255,41 @@ def rotate_nodal(R: np.ndarray, f: np.ndarray, transpose: bool = False) -> np.nd
             f"rotate_nodal needs R (n,3,3) and f (n,3) with the same n, got {R.shape}, {f.shape}"
         )
     return np.einsum("nji,nj->ni" if transpose else "nij,nj->ni", R, f)
+
+
+def rotate_by_curl(w: np.ndarray, f: np.ndarray, transpose: bool = False) -> np.ndarray:
+    """``exp([w_i]_x) f_i`` (or its transpose applied) without forming the matrices.
+
+    Rodrigues' formula on vectors: ``R f = f + A w x f + B w x (w x f)`` with the
+    coefficients A, B of `rotations_from_curl` (same Taylor branch), and ``R^T`` is
+    ``exp(-[w]_x)``, i.e. A's sign flips. Equals ``rotate_nodal(rotations_from_curl(w),
+    f, transpose)`` to round-off, at a fraction of the cost (no (n,3,3) arrays).
+
+    Parameters
+    ----------
+    w : (n,3) rotation vectors.
+    f : (n,3) vectors.
+    transpose : apply ``R_i^T``.
+
+    Returns
+    -------
+    (n,3) rotated vectors.
+    """
+    w = np.asarray(w, dtype=np.float64)
+    f = np.asarray(f, dtype=np.float64)
+    if w.ndim != 2 or w.shape[1] != 3 or f.shape != w.shape:
+        raise ParameterError(
+            f"rotate_by_curl needs w and f of the same shape (n, 3), got {w.shape}, {f.shape}"
+        )
+    t2 = np.einsum("ni,ni->n", w, w)
+    t = np.sqrt(t2)
+    small = t < _TAYLOR_ANGLE
+    ts = np.where(small, 1.0, t)
+    A = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(ts) / ts)
+    half = np.sin(0.5 * ts) / (0.5 * ts)
+    B = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 0.5 * half * half)
+    wf = np.cross(w, f)
+    wwf = np.cross(w, wf)
+    if transpose:
+        A = -A
+    return f + A[:, None] * wf + B[:, None] * wwf

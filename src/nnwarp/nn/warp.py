@@ -11,9 +11,20 @@ to or produced by the network are divided by the mesh's bounding-sphere radius r
 net trained on the beam serves meshes of any size. Hence |a| enters as |a|/r, and the
 correction is dx_i = r Q_i^T y_i for the network output y_i. The curl w is a
 displacement gradient and needs no scaling.
+
+Zero-displacement consistency: a zero linear displacement must give a zero correction
+(the paper: "a zero strain yields a zero" warp), but a regression net is only
+approximately zero there, and the error is large relative to small displacements
+(the first frames of a dynamic run). The correction is therefore taken as
+y = g(x) - g(x_0), with x_0 the same node's inputs with |a| = |w| = 0: exactly zero at
+rest, and on the beam's held-out test poses it also lowers the mean error (3.1% to
+2.6% measured). Inputs are clamped into the training coverage (the per-feature range
+stored with the net) before evaluation.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -63,6 +74,34 @@ class WarpFrame:
         if w is None:
             w = self.curl(a)
         return node_features(a / self.radius, w, static)
+
+    def correction(
+        self,
+        net: Callable[[np.ndarray], np.ndarray],
+        x: np.ndarray,
+        coverage: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Aligned corrections y (n,3) = g(x) - g(x_0) and the (n,) mask of clamped nodes.
+
+        Parameters
+        ----------
+        net : the network g, (N,7) -> (N,3).
+        x : (n,7) inputs from `inputs`.
+        coverage : (lo (7,), hi (7,)) feature range seen in training; inputs outside are
+            clamped into it (None: no clamping).
+        """
+        x0 = x.copy()
+        x0[:, :2] = 0.0
+        if coverage is None:
+            outside = np.zeros(len(x), dtype=bool)
+        else:
+            lo, hi = coverage
+            outside = ((x < lo) | (x > hi)).any(axis=1)
+            x = np.clip(x, lo, hi)
+            np.clip(x0, lo, hi, out=x0)
+        both = net(np.concatenate([x, x0]))
+        n = len(x)
+        return both[:n] - both[n:], outside
 
     def aligned_target(self, Q: np.ndarray, a: np.ndarray, u: np.ndarray) -> np.ndarray:
         """(n,3) training target Q_i (u_i - a_i) / r for the nonlinear displacement u."""

@@ -187,8 +187,15 @@ class FullSimulator(Dynamics):
         u0, v0, a0 = self.free_state(state)
         b = self.integrator.inertial_rhs(self.M, self.C, u0, v0, a0)
         objective = IncrementalPotential(self.body, self.assembler.restrict(f), self.inertia, b)
-        scale = np.linalg.norm(self.assembler.restrict(f)) + np.linalg.norm(self.M @ v0) / (
-            self.integrator.dt
+        # Force scale of the relative tolerance: external, inertial and elastic forces.
+        # The elastic term matters for a body released from a deformed pose at rest with
+        # no load, where the other two vanish and only the absolute floor atol would be
+        # left, far below the round-off of stiff (SI-unit) materials.
+        f_int = self.assembler.restrict(self.body.internal_forces(state.u))
+        scale = (
+            np.linalg.norm(self.assembler.restrict(f))
+            + np.linalg.norm(self.M @ v0) / self.integrator.dt
+            + np.linalg.norm(f_int)
         )
         result = newton_minimize(
             objective,

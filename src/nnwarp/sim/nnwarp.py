@@ -6,7 +6,8 @@ Each step (Luo et al. 2020, Sec. 3 and METHOD.md section 6):
    R_i = exp([w_i]_x) of the current linear displacement (Eq. 6);
 2. one pre-factorized linear solve advances the linear state (a, v_a);
 3. per-node features of the new a (7 numbers, rotation-aligned, see `nnwarp.nn.warp`);
-4. one batched MLP call gives the aligned corrections y_i;
+4. one batched MLP call gives the aligned corrections y_i (made exactly zero at zero
+   displacement, see `nnwarp.nn.warp`);
 5. u_i = a_i + r Q_i^T y_i.
 
 The linear state evolves on its own (the correction does not feed back), so the state
@@ -23,7 +24,7 @@ import numpy as np
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
-from nnwarp.nn.rotation import rotate_nodal
+from nnwarp.nn.rotation import rotate_by_curl
 from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.forces import ForceField, Gravity
 from nnwarp.sim.integrators import Integrator
@@ -49,6 +50,9 @@ class NNWarpSimulator:
     ----------
     timings : accumulated seconds of "solve" (rotation + linear step), "warp" (features
         + net + warp back) over `steps` steps.
+    coverage : (lo, hi) per-feature training range from the net's metadata; inputs are
+        clamped into it (see `WarpFrame.correction`).
+    extrapolated : number of nodes whose inputs were clamped in the last step.
     """
 
     def __init__(
@@ -68,8 +72,15 @@ class NNWarpSimulator:
         if net.n_inputs != 7 or net.n_outputs != 3:
             raise ParameterError(f"NNWarp needs a 7 -> 3 network, got {net.layer_sizes}")
         self.net = net
+        meta = net.metadata or {}
+        self.coverage = None
+        if "feature_min" in meta and "feature_max" in meta:
+            self.coverage = (np.asarray(meta["feature_min"]), np.asarray(meta["feature_max"]))
+        self.extrapolated = 0
         self.frame = WarpFrame(mesh, anchors)
-        self._rotations: np.ndarray | None = None
+        # (a, w): the curl of the last warped linear pose, reused by the next step's
+        # force rotation, which needs the curl of that very array.
+        self._curl_cache: tuple[np.ndarray, np.ndarray] | None = None
         self.linear = LinearSimulator(
             mesh,
             anchors,
@@ -101,8 +112,9 @@ class NNWarpSimulator:
         self.static = self.frame.static(field, self.poisson)
 
     def _rotate_forces(self, a: np.ndarray, f: np.ndarray) -> np.ndarray:
-        R = self.frame.rotations(a)
-        return rotate_nodal(R, f, transpose=True)
+        cache = self._curl_cache
+        w = cache[1] if cache is not None and cache[0] is a else self.frame.curl(a)
+        return rotate_by_curl(w, f, transpose=True)
 
     def init_state(self) -> State:
         z = np.zeros((self.mesh.n_nodes, 3))
@@ -126,8 +138,11 @@ class NNWarpSimulator:
     def warp(self, a: np.ndarray) -> np.ndarray:
         """(n,3) warped displacement for a linear displacement a (n,3)."""
         w = self.frame.curl(a)
+        self._curl_cache = (a, w)
         x, Q = self.frame.inputs(a, self.static, w)
-        u = self.frame.warp(Q, a, self.net(x))
+        y, outside = self.frame.correction(self.net, x, self.coverage)
+        self.extrapolated = int(outside.sum())
+        u = self.frame.warp(Q, a, y)
         u[self.anchors] = 0.0
         return u
 

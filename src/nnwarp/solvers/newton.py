@@ -358,6 +358,21 @@ def newton_minimize(
             evaluations += search.evaluations
             accepted = search.strong_wolfe
             alpha = search.alpha
+        if not accepted or alpha != 1.0:
+            # Near the solution FEM energies carry round-off (eps * mu * volume per
+            # element, summed) above the predicted decrease g.d, so the energy-based
+            # searches see noise and return tiny steps. The Newton step itself is then
+            # exact: accept it when it cuts the residual tenfold (quadratic convergence).
+            start_full = time.perf_counter()
+            e_full, g_full = objective.energy_gradient(x + direction)
+            clock.add("assembly", start_full)
+            evaluations += 1
+            if np.all(np.isfinite(g_full)) and (
+                np.linalg.norm(g_full) <= _FULL_STEP_RESIDUAL_CUT * history[-1]
+            ):
+                alpha, accepted = 1.0, True
+                ray.last_alpha, ray.last_energy = 1.0, float(e_full)
+                ray.last_grad = np.asarray(g_full, dtype=np.float64)
         if not accepted:
             alpha, tries = _backtrack(objective, x, direction, energy, slope, options.c1, clock)
             evaluations += tries
@@ -387,6 +402,9 @@ def newton_minimize(
 
     clock.seconds["total"] = time.perf_counter() - start_total
     raise fail(f"no convergence within max_iter={options.max_iter}")
+
+
+_FULL_STEP_RESIDUAL_CUT = 0.1
 
 
 def _backtrack(

@@ -1,0 +1,172 @@
+"""NNWarp runtime per frame on the authors' beam, dragon and armadillo, split into its
+parts, beside the paper's CPU FPS (333 / 16 / 15) and one full Neo-Hookean frame.
+
+    python benchmarks/runtime.py [--models beam,dragon,armadillo] [--frames 100]
+        [--full-frames 1] [--blas-threads N] [--json FILE]
+
+Set-up: the shipped Neo-Hookean net, gravity, E = 1e4, nu = 0.3, density 1, implicit
+Euler with dt = 0.01 s, Rayleigh (0.5, 0.01). A frame is `NNWarpSimulator.step`; its
+parts are timed again one by one on the same states:
+
+- rotation: curl of a, Rodrigues, R^T f (the force rotation);
+- solve: the pre-factorized triangular solves;
+- curl, features (7 inputs + alignment Q), net (MLP), warp back (a + r Q^T y);
+- rhs: the inertial right-hand side (sparse M, C products);
+- rest: the frame minus those parts (restrict/expand, integrator update, validation,
+  state construction); the rhs is listed apart but not part of rest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from common import PAPER, load_model, machine, write_json
+from nnwarp.fem.materials import material_by_name
+from nnwarp.nn.nets import load_shipped_net
+from nnwarp.sim.forces import Gravity
+from nnwarp.sim.full import FullSimulator
+from nnwarp.sim.integrators import ImplicitEuler
+from nnwarp.sim.nnwarp import NNWarpSimulator
+
+RAYLEIGH = (0.5, 0.01)
+
+
+def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float]:
+    """Median seconds of each part of a step over the recorded states."""
+    lin = sim.linear
+    asm = lin.assembler
+    keys = ("rotation", "rhs", "solve", "curl", "features", "net", "warp")
+    t = {k: [] for k in keys}
+    for state in states:
+        ls = sim.linear_state(state)
+        t0 = time.perf_counter()
+        fr = sim._rotate_forces(ls.u, f)
+        t1 = time.perf_counter()
+        u0, v0, a0 = lin.free_state(ls)
+        rhs = asm.restrict(fr) + lin.integrator.inertial_rhs(lin.M, lin.C, u0, v0, a0)
+        t2 = time.perf_counter()
+        x1 = lin.factor.solve(rhs)
+        t3 = time.perf_counter()
+        a = asm.expand(x1)
+        t4 = time.perf_counter()
+        w = sim.frame.curl(a)
+        t5 = time.perf_counter()
+        x, Q = sim.frame.inputs(a, sim.static, w)
+        t6 = time.perf_counter()
+        y = sim.net(x)
+        t7 = time.perf_counter()
+        sim.frame.warp(Q, a, y)
+        t8 = time.perf_counter()
+        for k, dt in zip(
+            keys, (t1 - t0, t2 - t1, t3 - t2, t5 - t4, t6 - t5, t7 - t6, t8 - t7), strict=True
+        ):
+            t[k].append(dt)
+    return {k: float(np.median(v)) for k, v in t.items()}
+
+
+def bench(name: str, frames: int, full_frames: int) -> dict:
+    mesh, anchors = load_model(name)
+    net = load_shipped_net("neo-hookean")
+    t0 = time.perf_counter()
+    sim = NNWarpSimulator(
+        mesh, anchors, net, 1e4, 0.3, 1.0, ImplicitEuler(0.01), RAYLEIGH, field=Gravity()
+    )
+    setup = time.perf_counter() - t0
+    f = Gravity(density=1.0).nodal_forces(mesh.X, sim.linear.body.node_volume)
+    state = sim.init_state()
+    for _ in range(3):  # warm-up: caches, first-call allocations
+        state = sim.step(state, f)
+    states, step_times = [], []
+    for _ in range(frames):
+        states.append(state)
+        t = time.perf_counter()
+        state = sim.step(state, f)
+        step_times.append(time.perf_counter() - t)
+    step = float(np.median(step_times))
+    parts = _parts(sim, states, f)
+    parts["rest"] = max(step - sum(parts.values()), 0.0)
+    row = {
+        "model": name,
+        "nodes": mesh.n_nodes,
+        "tets": mesh.n_tets,
+        "dofs": sim.linear.assembler.n_free,
+        "backend": sim.linear.backend,
+        "setup_ms": 1e3 * setup,
+        "factorization_ms": 1e3 * sim.linear.factor_seconds,
+        "frame_ms": 1e3 * step,
+        "frame_ms_mean": 1e3 * float(np.mean(step_times)),
+        "parts_ms": {k: 1e3 * v for k, v in parts.items()},
+        "fps": 1.0 / step,
+        "paper_fps_cpu": PAPER[name]["fps_cpu"],
+    }
+    row["fps_ratio_to_paper"] = row["fps"] / row["paper_fps_cpu"]
+    if full_frames > 0:
+        full = FullSimulator(
+            mesh,
+            anchors,
+            material_by_name("neo-hookean", 1e4, 0.3),
+            1.0,
+            ImplicitEuler(0.01),
+            RAYLEIGH,
+        )
+        fs = full.init_state()
+        times = []
+        for _ in range(full_frames):
+            t = time.perf_counter()
+            fs = full.step(fs, f)
+            times.append(time.perf_counter() - t)
+        row["full_frame_ms"] = 1e3 * float(np.median(times))
+        row["full_newton_iterations"] = int(full.last_result.iterations)
+        row["speedup_vs_full"] = row["full_frame_ms"] / row["frame_ms"]
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", default="beam,dragon,armadillo")
+    ap.add_argument("--frames", type=int, default=100, help="NNWarp frames timed")
+    ap.add_argument("--full-frames", type=int, default=2, help="full FEM frames timed (0: skip)")
+    ap.add_argument(
+        "--blas-threads", type=int, default=None, help="limit BLAS/OpenMP threads (threadpoolctl)"
+    )
+    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    args = ap.parse_args()
+    if args.blas_threads:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=args.blas_threads)
+    rows = [bench(m, args.frames, args.full_frames) for m in args.models.split(",")]
+    print(
+        "| model | tets | frame ms | rotation | solve | curl | features | net | warp | rest"
+        " | rhs | FPS (paper, ratio) | full frame ms | speed-up vs full |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        p = r["parts_ms"]
+        full = (
+            f"{r['full_frame_ms']:.0f} | x{r['speedup_vs_full']:.0f}"
+            if "full_frame_ms" in r
+            else "- | -"
+        )
+        print(
+            f"| {r['model']} | {r['tets']} | {r['frame_ms']:.2f} | {p['rotation']:.2f} |"
+            f" {p['solve']:.2f} | {p['curl']:.2f} | {p['features']:.2f} | {p['net']:.2f} |"
+            f" {p['warp']:.2f} | {p['rest']:.2f} | {p['rhs']:.2f} | {r['fps']:.0f} ({r['paper_fps_cpu']},"
+            f" x{r['fps_ratio_to_paper']:.1f}) | {full} |"
+        )
+    write_json(
+        args.json,
+        {
+            "benchmark": "runtime",
+            "machine": machine(),
+            "blas_threads": args.blas_threads,
+            "rows": rows,
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,174 @@
+"""`nnwarp demo`: NNWarp with the shipped Neo-Hookean net against full nonlinear FEM.
+
+The authors' beam and dragon (../shared/meshes/nnwarp-authors) hang under gravity. For
+each model the demo runs NNWarp, plain linear elasticity, and full Neo-Hookean FEM (for
+the dragon only the first frames: a full frame costs seconds there), writes the NNWarp
+animation as a VTU series with a PVD index (ParaView), prints and writes an error and
+timing table in Markdown, and renders a side-by-side picture when the renderer is
+available. Without the shared meshes it falls back to a generated box beam.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nnwarp.fem.materials import NeoHookean
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.nets import load_shipped_net
+from nnwarp.sim.forces import Gravity
+from nnwarp.sim.full import FullSimulator
+from nnwarp.sim.integrators import ImplicitEuler
+from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.recording import FrameWriter, atomic_write_bytes
+
+
+def _relative_l2(u: np.ndarray, ref: np.ndarray) -> float:
+    return float(np.linalg.norm(u - ref) / max(np.linalg.norm(ref), 1e-300))
+
+
+def shared_meshes() -> Path:
+    """Folder of the shared meshes: $NNWARP_MESHES, else ../shared/meshes from here."""
+    env = os.environ.get("NNWARP_MESHES")
+    return Path(env) if env else Path.cwd().parent / "shared" / "meshes"
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One demo model: mesh, anchors, material and how long to run."""
+
+    name: str
+    mesh: TetMesh
+    anchors: np.ndarray
+    young: float
+    poisson: float
+    frames: int
+    reference_frames: int
+
+
+def demo_scenes(quick: bool) -> list[Scene]:
+    from nnwarp.mesh.anchors import anchors_where
+    from nnwarp.mesh.generate import box_beam
+    from nnwarp.mesh.io import anchor_nodes_from_dofs, read_anchor_dofs, read_mesh
+
+    folder = shared_meshes() / "nnwarp-authors"
+    scenes = []
+    frames = 40 if quick else 150
+    if (folder / "dummybar.1.node").is_file():
+        beam = read_mesh(folder / "dummybar.1", name="beam")
+        anchors = anchor_nodes_from_dofs(
+            read_anchor_dofs(folder / "dummybar.1.constraint.txt"), beam.n_nodes
+        )
+    else:
+        beam = box_beam(size=(6.0, 1.0, 1.0), resolution=(24, 4, 4), name="beam")
+        anchors = anchors_where(beam, "x > 2.9")
+    scenes.append(Scene("beam", beam, anchors, 5e3, 0.3, frames, frames))
+    if not quick and (folder / "dragon.1.node").is_file():
+        dragon = read_mesh(folder / "dragon.1", name="dragon")
+        anchors = anchor_nodes_from_dofs(
+            read_anchor_dofs(folder / "dragon3.1.constraint.txt"), dragon.n_nodes
+        )
+        scenes.append(Scene("dragon", dragon, anchors, 2e3, 0.3, 100, 6))
+    return scenes
+
+
+def run_scene(scene: Scene, out: Path, net, dt: float = 0.01) -> dict:  # noqa: ANN001
+    """Simulate one scene with NNWarp, linear and full FEM; write frames; return figures."""
+    kw = dict(
+        young=scene.young,
+        poisson=scene.poisson,
+        density=1.0,
+        integrator=ImplicitEuler(dt),
+        rayleigh=(4.0, 0.01),
+    )
+    t0 = time.perf_counter()
+    nnw = NNWarpSimulator(scene.mesh, scene.anchors, net, field=Gravity(), **kw)
+    lin = LinearSimulator(scene.mesh, scene.anchors, **kw)
+    setup = time.perf_counter() - t0
+    material = NeoHookean.from_young_poisson(scene.young, scene.poisson)
+    full = FullSimulator(
+        scene.mesh,
+        scene.anchors,
+        material,
+        **{k: v for k, v in kw.items() if k not in ("young", "poisson")},
+    )
+    f = Gravity().nodal_forces(scene.mesh.X, nnw.linear.body.node_volume)
+    writer = FrameWriter(scene.mesh, out / scene.name, name=scene.name)
+    s_nn, s_lin, s_full = nnw.init_state(), lin.init_state(), full.init_state()
+    err_nn, err_lin, t_nn, t_full = [], [], [], []
+    for k in range(scene.frames):
+        t = time.perf_counter()
+        s_nn = nnw.step(s_nn, f)
+        t_nn.append(time.perf_counter() - t)
+        s_lin = lin.step(s_lin, f)
+        point_data = {"linear_displacement": s_nn.aux["u_linear"]}
+        if k < scene.reference_frames:
+            t = time.perf_counter()
+            s_full = full.step(s_full, f)
+            t_full.append(time.perf_counter() - t)
+            err_nn.append(_relative_l2(s_nn.u, s_full.u))
+            err_lin.append(_relative_l2(s_lin.u, s_full.u))
+            point_data["full_fem_displacement"] = s_full.u
+        writer.write(s_nn.time, s_nn.u, **point_data)
+    r = scene.mesh.bounding_sphere[1]
+    return {
+        "model": scene.name,
+        "tets": scene.mesh.n_tets,
+        "frames": scene.frames,
+        "reference_frames": scene.reference_frames,
+        "max_displacement_over_radius": float(np.linalg.norm(s_nn.u, axis=1).max() / r),
+        "error_nnwarp": float(np.mean(err_nn)),
+        "error_linear": float(np.mean(err_lin)),
+        "error_nnwarp_last": float(err_nn[-1]),
+        "error_linear_last": float(err_lin[-1]),
+        "nnwarp_ms": 1e3 * float(np.median(t_nn)),
+        "full_ms": 1e3 * float(np.median(t_full)),
+        "setup_s": setup,
+        "pvd": str(writer.pvd_path),
+        "final": {
+            "nnwarp": s_nn.u,
+            "linear": s_lin.u,
+            "full": s_full.u if scene.reference_frames == scene.frames else None,
+        },
+    }
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = [
+        "| model | tets | frames (FEM ref.) | error linear | error NNWarp | NNWarp ms/frame "
+        "| full FEM ms/frame | speed-up |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['model']} | {r['tets']} | {r['frames']} ({r['reference_frames']}) "
+            f"| {100 * r['error_linear']:.1f}% | {100 * r['error_nnwarp']:.1f}% "
+            f"| {r['nnwarp_ms']:.2f} | {r['full_ms']:.0f} | {r['full_ms'] / r['nnwarp_ms']:.0f}x |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def run_demo(out: Path, quick: bool = False) -> list[dict]:
+    """Run the demo into folder `out` and print a summary."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    net = load_shipped_net("neo-hookean")
+    rows = []
+    t0 = time.perf_counter()
+    for scene in demo_scenes(quick):
+        print(
+            f"[demo] {scene.name}: {scene.mesh.n_tets} tets, {scene.frames} frames ...", flush=True
+        )
+        rows.append(run_scene(scene, out, net))
+    table = markdown(rows)
+    errors = "Relative L2 error of node displacements against full Neo-Hookean FEM, "
+    errors += "mean over the reference frames (implicit Euler, dt = 0.01 s, gravity).\n\n"
+    atomic_write_bytes(out / "summary.md", ("# nnwarp demo\n\n" + errors + table).encode())
+    print(table)
+    print(f"[demo] wrote {out}/ (PVD animations, summary.md) in {time.perf_counter() - t0:.0f} s")
+    return rows

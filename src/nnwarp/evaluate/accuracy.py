@@ -1,0 +1,745 @@
+"""Accuracy of NNWarp against full nonlinear FEM, static and dynamic.
+
+Static cases. For a mesh, its anchors, a net and a force field (`FieldSpec`) at a list
+of magnitudes, three displacements are compared at each magnitude:
+
+- ground truth: the nonlinear equilibrium f_int(u) = f under the *applied* force f
+  (`nnwarp.sim.full.solve_static`, warm-started from the previous magnitude);
+- NNWarp: the quasi-static pose, the fixed point a = K^-1 R(a)^T f warped by the net.
+  At the fixed point R_i (K a)_i = f_i, so the training target (f_int(u) = R K a, see
+  `nnwarp.data.poses`) and this ground truth coincide. `NNWarpSimulator.quasi_static`
+  is tried first; its plain iteration stops contracting at large loads (it settles in
+  a period-2 oscillation), so when its residual is not small the fixed point is found by
+  an under-relaxed iteration warm-started from the previous magnitude
+  (`nnwarp_static`);
+- linear: K^-1 f.
+
+Magnitudes span the training coverage the way the data generator does: fractions of
+``overshoot * m_cap`` with m_cap the magnitude at which the plain linear pose reaches
+``max |a| / r = cap`` (PoseConfig: overshoot 1.5, cap 2), stopping after the first pose
+whose ground truth passes the cap.
+
+Dynamic cases. NNWarp, plain linear and full FEM simulators with the same material,
+integrator and Rayleigh damping run side by side under one field; the per-frame relative
+L2 errors against full FEM and their means are reported.
+
+`run_evaluation` gathers held-out beam fields, other beam-like shapes, a dynamic run and
+(optionally) the trajectory study of `nnwarp.evaluate.trajectory`; `markdown_table`
+prints its summary.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from nnwarp.data.fields import FieldSpec, angles_to_direction, sample_fields
+from nnwarp.errors import ConvergenceError, ParameterError
+from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2, summarize
+from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.materials import material_by_name
+from nnwarp.mesh.anchors import anchors_where
+from nnwarp.mesh.generate import beam_shape, box_beam
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.mlp import MLP
+from nnwarp.sim.full import FullSimulator, solve_static
+from nnwarp.sim.integrators import ImplicitEuler
+from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.solvers.newton import NewtonOptions
+
+REPO_ROOT = Path(__file__).resolve().parents[3]
+AUTHORS_BEAM = REPO_ROOT.parent / "shared" / "meshes" / "nnwarp-authors" / "dummybar.1"
+
+# Fractions of the training ramp's top magnitude (overshoot * m_cap) that are evaluated.
+FULL_FRACTIONS = (0.2, 0.45, 0.7, 0.95)
+QUICK_FRACTIONS = (0.3, 0.8)
+
+
+@dataclass(frozen=True)
+class Material:
+    """Nonlinear material of the ground truth and the linear model's constants.
+
+    Parameters
+    ----------
+    name : nonlinear material ("neo-hookean", "stvk", "corotational").
+    young : Young's modulus.
+    density : mass density.
+    """
+
+    name: str = "neo-hookean"
+    young: float = 1.0e4
+    density: float = 1.0
+
+
+@dataclass
+class StaticRow:
+    """One static comparison (one field at one magnitude).
+
+    Attributes
+    ----------
+    group, case : what the row belongs to (e.g. "beam test split", "field 17").
+    kind : "directional" or "circular".
+    poisson : Poisson's ratio.
+    magnitude : force per unit volume.
+    max_disp : max_i |u_i| / r of the ground truth.
+    err_linear, err_nnwarp : relative L2 errors against the ground truth (NaN if the
+        ground truth failed).
+    fixed_point : "plain" (quasi_static converged), "relaxed" (the under-relaxed
+        iteration was needed) or "failed".
+    newton_iterations : Newton iterations of the ground-truth solve.
+    """
+
+    group: str
+    case: str
+    kind: str
+    poisson: float
+    magnitude: float
+    max_disp: float
+    err_linear: float
+    err_nnwarp: float
+    fixed_point: str
+    newton_iterations: int
+
+
+def fixed_point_residual(sim: NNWarpSimulator, a: np.ndarray, forces: np.ndarray) -> float:
+    """``||K^-1 R(a)^T f - a|| / ||K^-1 R(a)^T f||`` of a linear pose a (n,3)."""
+    a_next = sim.linear.static_solve(sim._rotate_forces(a, forces))
+    norm = float(np.linalg.norm(a_next))
+    return float(np.linalg.norm(a_next - a)) / norm if norm > 0 else 0.0
+
+
+def nnwarp_static(
+    sim: NNWarpSimulator,
+    forces: np.ndarray,
+    a0: np.ndarray | None = None,
+    iterations: int = 300,
+    tol: float = 1e-9,
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """NNWarp's static pose by an under-relaxed fixed-point iteration.
+
+    a <- a + omega (K^-1 R(a)^T f - a), starting from a0 with omega = 1 and halving
+    omega (down to 1/32) whenever the step does not shrink by at least 10 %.
+
+    Parameters
+    ----------
+    sim : the NNWarp simulator (its linear part gives K, its frame R).
+    forces : (n,3) applied nodal forces.
+    a0 : (n,3) start, e.g. the pose at the previous, smaller magnitude; default rest.
+    iterations : most iterations.
+    tol : converged when the step is below tol times |a|.
+
+    Returns
+    -------
+    u : (n,3) warped displacement.
+    a : (n,3) linear pose.
+    info : {"iterations", "residual", "omega", "converged"}.
+    """
+    a = np.zeros_like(forces) if a0 is None else np.array(a0, dtype=np.float64)
+    omega, previous, change = 1.0, np.inf, np.inf
+    done = 0
+    for _ in range(iterations):
+        done += 1
+        step = sim.linear.static_solve(sim._rotate_forces(a, forces)) - a
+        change = float(np.linalg.norm(step)) / max(float(np.linalg.norm(a + step)), 1e-300)
+        if change > 0.9 * previous and omega > 1.0 / 32:
+            omega *= 0.5
+        previous = change
+        a = a + omega * step
+        if change <= tol:
+            break
+    info = {
+        "iterations": done,
+        "residual": change,
+        "omega": omega,
+        "converged": change <= 1e3 * tol,
+    }
+    return sim.warp(a), a, info
+
+
+def coverage_magnitude(
+    sim: NNWarpSimulator, unit_forces: np.ndarray, cap: float = 2.0, overshoot: float = 1.5
+) -> float:
+    """Top magnitude of the training ramp: overshoot * m_cap (see module docstring).
+
+    Parameters
+    ----------
+    sim : simulator of the mesh (its static linear solve is used).
+    unit_forces : (n,3) nodal forces of the field at magnitude 1.
+    cap : max |a| / r at m_cap.
+    overshoot : PoseConfig.overshoot.
+    """
+    peak = max_relative_displacement(sim.linear.static_solve(unit_forces), sim.frame.radius)
+    if not peak > 0:
+        raise ParameterError("the force field produces no displacement on the free nodes")
+    return overshoot * cap / peak
+
+
+def static_errors(
+    mesh: TetMesh,
+    anchors: np.ndarray,
+    net: MLP,
+    spec: FieldSpec,
+    fractions: tuple[float, ...] = FULL_FRACTIONS,
+    material: Material | None = None,
+    group: str = "",
+    case: str = "",
+    cap: float = 2.0,
+    load_steps: int = 2,
+) -> list[StaticRow]:
+    """Linear and NNWarp static errors against full FEM for one field (module docstring).
+
+    Parameters
+    ----------
+    mesh : rest mesh.
+    anchors : (k,) anchored nodes.
+    net : NNWarp network.
+    spec : force field and Poisson's ratio.
+    fractions : increasing fractions of the training ramp's top magnitude.
+    material : nonlinear material (default Neo-Hookean, E = 1e4, density 1).
+    group, case : labels copied into the rows.
+    cap : stop after the first ground truth with max |u| / r above this.
+    load_steps : load increments of each ground-truth solve.
+
+    Returns
+    -------
+    list of StaticRow, one per evaluated magnitude.
+    """
+    material = material or Material()
+    sim = NNWarpSimulator(
+        mesh,
+        anchors,
+        net,
+        young=material.young,
+        poisson=spec.poisson,
+        density=material.density,
+        field=spec.field(1.0),
+    )
+    body = ElasticBody(
+        mesh,
+        material_by_name(material.name, material.young, spec.poisson),
+        anchors,
+        material.density,
+    )
+    unit = spec.field(1.0).nodal_forces(mesh.X, body.node_volume)
+    top = coverage_magnitude(sim, unit, cap)
+    options = NewtonOptions(rtol=1e-7, max_iter=40)
+    rows: list[StaticRow] = []
+    u_ref, a_prev, factor = None, None, None
+    for frac in sorted(fractions):
+        f = frac * top * unit
+        try:
+            u_ref, result = solve_static(
+                body, f, u0=u_ref, options=options, factor=factor, load_steps=load_steps
+            )
+            factor, iters = result.factor, int(result.iterations)
+        except ConvergenceError:
+            u_ref, iters = None, -1
+        u_nn, a = sim.quasi_static(f)
+        how = "plain"
+        if fixed_point_residual(sim, a, f) > 1e-6:
+            u_nn, a, info = nnwarp_static(sim, f, a_prev)
+            how = "relaxed" if info["converged"] else "failed"
+        a_prev = a
+        u_lin = sim.linear.static_solve(f)
+        if u_ref is None:
+            err_l = err_n = disp = float("nan")
+        else:
+            err_l, err_n = relative_l2(u_lin, u_ref), relative_l2(u_nn, u_ref)
+            disp = max_relative_displacement(u_ref, sim.frame.radius)
+        rows.append(
+            StaticRow(
+                group, case, spec.kind, spec.poisson, frac * top, disp, err_l, err_n, how, iters
+            )
+        )
+        if u_ref is None or disp > cap:
+            break
+    return rows
+
+
+def static_poses(
+    mesh: TetMesh,
+    anchors: np.ndarray,
+    net: MLP,
+    spec: FieldSpec,
+    magnitude: float,
+    material: Material | None = None,
+) -> dict[str, np.ndarray]:
+    """(n,3) full FEM, NNWarp and linear static displacements for one load (for renders).
+
+    Returns
+    -------
+    {"full FEM": u_ref, "NNWarp": u_nn, "linear": u_lin}.
+    """
+    material = material or Material()
+    sim = NNWarpSimulator(
+        mesh, anchors, net, material.young, spec.poisson, material.density, field=spec.field(1.0)
+    )
+    body = ElasticBody(
+        mesh,
+        material_by_name(material.name, material.young, spec.poisson),
+        anchors,
+        material.density,
+    )
+    f = spec.field(magnitude).nodal_forces(mesh.X, body.node_volume)
+    u_ref, _ = solve_static(body, f, options=NewtonOptions(rtol=1e-7, max_iter=40), load_steps=4)
+    u_nn, a, _ = nnwarp_static(sim, f)
+    return {"full FEM": u_ref, "NNWarp": u_nn, "linear": sim.linear.static_solve(f)}
+
+
+def beam_like(kind: str, resolution: tuple[int, int, int]) -> tuple[TetMesh, np.ndarray]:
+    """A `beam_shape` made to look like the training beam: length 6 along x, anchored at
+    its max-x face.
+
+    The generators anchor their beams at min x; a half turn about y, (x, y, z) ->
+    (-x, y, -z), moves that face to +x without inverting any tet.
+
+    Parameters
+    ----------
+    kind : a `nnwarp.mesh.generate.BEAM_KINDS` name.
+    resolution : (3,) stem cells along x, y, z.
+
+    Returns
+    -------
+    mesh, anchors (k,).
+    """
+    base = beam_shape(kind, resolution=resolution, size=(6.0, 1.0, 1.0))
+    X = base.X * np.array([-1.0, 1.0, -1.0])
+    mesh = TetMesh(X, base.tets, name=f"{kind} {resolution[0]}x{resolution[1]}x{resolution[2]}")
+    top = float(X[:, 0].max())
+    return mesh, anchors_where(mesh, f"x > {top - 1e-6}")
+
+
+def load_beam(dataset: str | Path | None = None) -> tuple[TetMesh, np.ndarray, str]:
+    """The training beam: the dataset's mesh, else the authors' beam, else a box beam.
+
+    Returns
+    -------
+    mesh, anchors (k,), a description.
+    """
+    from nnwarp.mesh.anchors import anchors_from_file
+    from nnwarp.mesh.io import read_mesh
+
+    if dataset is not None:
+        from nnwarp.data.dataset import Dataset
+
+        config = Dataset(dataset, verify=False).config
+        paths = []
+        for p in (config.mesh, config.anchors):
+            q = Path(p)
+            if not q.exists() and not q.is_absolute() and (REPO_ROOT / q).exists():
+                q = REPO_ROOT / q
+            paths.append(q)
+        if config.mesh != "beam" and Path(str(paths[0]) + ".node").exists():
+            mesh = read_mesh(paths[0], name="beam")
+            if paths[1].is_file():
+                return mesh, anchors_from_file(paths[1], mesh.n_nodes), str(paths[0])
+            return mesh, anchors_where(mesh, config.anchors), str(paths[0])
+    if Path(str(AUTHORS_BEAM) + ".node").exists():
+        mesh = read_mesh(AUTHORS_BEAM, name="beam")
+        dofs = Path(str(AUTHORS_BEAM) + ".constraint.txt")
+        return mesh, anchors_from_file(dofs, mesh.n_nodes), str(AUTHORS_BEAM)
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(24, 4, 4), name="beam")
+    return mesh, anchors_where(mesh, "x > 2.9"), "generated box beam 24x4x4"
+
+
+def heldout_fields(
+    dataset: str | Path | None,
+    anchor_centroid: np.ndarray,
+    n_test: int | None,
+    n_fresh: int,
+    n_flipped: int,
+    seed: int = 20240,
+) -> list[tuple[str, str, FieldSpec]]:
+    """Held-out beam fields as (group, case, spec).
+
+    - "beam test split": the dataset's test-split fields (first ``n_test``, all if None);
+    - "beam fresh dir.": directional fields drawn like the training ones from another
+      seed (same octant of directions, new angles and Poisson ratios);
+    - "beam tension dir.": fresh directions with the x component negated, so the force
+      pulls away from the anchored +x face: outside the training directions.
+    """
+    out: list[tuple[str, str, FieldSpec]] = []
+    if dataset is not None:
+        from nnwarp.data.dataset import Dataset
+
+        data = Dataset(dataset, verify=False)
+        test = data.manifest["splits"]["test"]
+        for fid in test if n_test is None else test[:n_test]:
+            out.append(
+                ("beam test split", f"field {fid}", FieldSpec(**data.manifest["fields"][fid]))
+            )
+    rng = np.random.default_rng(seed)
+    fresh = sample_fields(n_fresh + n_flipped, rng, anchor_centroid, circular_fraction=0.0)
+    for k, spec in enumerate(fresh):
+        if k < n_fresh:
+            out.append(("beam fresh dir.", f"fresh {k}", spec))
+        else:
+            d = (-spec.direction[0], spec.direction[1], spec.direction[2])
+            out.append(
+                (
+                    "beam tension dir.",
+                    f"tension {k}",
+                    FieldSpec(spec.kind, d, spec.center, spec.poisson),
+                )
+            )
+    return out
+
+
+SHAPES_FULL: tuple[tuple[str, tuple[int, int, int]], ...] = (
+    ("box", (30, 5, 5)),
+    ("tapered", (24, 4, 4)),
+    ("twisted", (24, 4, 4)),
+    ("bent", (24, 4, 4)),
+    ("L", (24, 4, 4)),
+)
+SHAPES_QUICK: tuple[tuple[str, tuple[int, int, int]], ...] = (
+    ("box", (18, 3, 3)),
+    ("tapered", (18, 3, 3)),
+    ("twisted", (18, 3, 3)),
+    ("bent", (18, 3, 3)),
+)
+
+
+def shape_fields(n_extra: int, seed: int = 7) -> list[FieldSpec]:
+    """Gravity-like -y field (Poisson 0.3) plus ``n_extra`` fresh directional fields."""
+    center = (3.0, 0.0, 0.0)
+    specs = [FieldSpec("directional", (0.0, -1.0, 0.0), center, 0.3)]
+    rng = np.random.default_rng(seed)
+    for _ in range(n_extra):
+        alpha, beta = rng.uniform(0.0, np.pi / 2, size=2)
+        nu = float(rng.uniform(0.2, 0.45))
+        specs.append(FieldSpec("directional", angles_to_direction(alpha, beta), center, nu))
+    return specs
+
+
+@dataclass
+class DynamicResult:
+    """Per-frame errors of a dynamic run against full FEM.
+
+    Attributes
+    ----------
+    case : description.
+    frames : number of frames.
+    dt : time step.
+    err_nnwarp, err_linear : (frames,) per-frame relative L2 errors.
+    max_disp : (frames,) max |u| / r of full FEM per frame.
+    seconds : wall time of each simulator {"full", "nnwarp", "linear"}.
+    """
+
+    case: str
+    frames: int
+    dt: float
+    err_nnwarp: np.ndarray
+    err_linear: np.ndarray
+    max_disp: np.ndarray
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def mean_nnwarp(self) -> float:
+        return float(np.mean(self.err_nnwarp))
+
+    @property
+    def mean_linear(self) -> float:
+        return float(np.mean(self.err_linear))
+
+    @property
+    def late_mean_nnwarp(self) -> float:
+        """Mean NNWarp error over the second half of the frames (after the start-up,
+        where the reference is near zero and a relative error is dominated by any
+        offset the net produces at rest)."""
+        return float(np.mean(self.err_nnwarp[self.frames // 2 :]))
+
+    @property
+    def late_mean_linear(self) -> float:
+        return float(np.mean(self.err_linear[self.frames // 2 :]))
+
+    def as_dict(self) -> dict:
+        return {
+            "late_mean_err_nnwarp": self.late_mean_nnwarp,
+            "late_mean_err_linear": self.late_mean_linear,
+            "case": self.case,
+            "frames": self.frames,
+            "dt": self.dt,
+            "mean_err_nnwarp": self.mean_nnwarp,
+            "mean_err_linear": self.mean_linear,
+            "final_err_nnwarp": float(self.err_nnwarp[-1]),
+            "final_err_linear": float(self.err_linear[-1]),
+            "max_disp": float(self.max_disp.max()),
+            "err_nnwarp": self.err_nnwarp.tolist(),
+            "err_linear": self.err_linear.tolist(),
+            "seconds": self.seconds,
+        }
+
+
+def dynamic_errors(
+    mesh: TetMesh,
+    anchors: np.ndarray,
+    net: MLP,
+    spec: FieldSpec,
+    magnitude: float,
+    frames: int = 100,
+    dt: float = 0.01,
+    rayleigh: tuple[float, float] = (0.5, 0.01),
+    material: Material | None = None,
+    case: str = "",
+) -> DynamicResult:
+    """NNWarp and plain linear dynamics against full FEM, implicit Euler, from rest.
+
+    Parameters
+    ----------
+    mesh, anchors, net, spec : as in `static_errors`.
+    magnitude : constant force per unit volume of the field.
+    frames : number of time steps.
+    dt : time step (s).
+    rayleigh : (alpha, beta) damping shared by all three simulators.
+    material : nonlinear material of full FEM (and the linear constants).
+    case : label.
+    """
+    material = material or Material()
+    nu = spec.poisson
+    kw = {"integrator": ImplicitEuler(dt), "rayleigh": rayleigh}
+    full = FullSimulator(
+        mesh,
+        anchors,
+        material_by_name(material.name, material.young, nu),
+        material.density,
+        **kw,
+    )
+    nn = NNWarpSimulator(
+        mesh, anchors, net, material.young, nu, material.density, field=spec.field(1.0), **kw
+    )
+    lin = LinearSimulator(mesh, anchors, material.young, nu, material.density, **kw)
+    f = spec.field(magnitude).nodal_forces(mesh.X, full.body.node_volume)
+    sims = {"full": full, "nnwarp": nn, "linear": lin}
+    states = {k: s.init_state() for k, s in sims.items()}
+    seconds = dict.fromkeys(sims, 0.0)
+    err_n, err_l, disp = [], [], []
+    for _ in range(frames):
+        for k, s in sims.items():
+            t0 = time.perf_counter()
+            states[k] = s.step(states[k], f)
+            seconds[k] += time.perf_counter() - t0
+        ref = states["full"].u
+        err_n.append(relative_l2(states["nnwarp"].u, ref))
+        err_l.append(relative_l2(states["linear"].u, ref))
+        disp.append(max_relative_displacement(ref, nn.frame.radius))
+    return DynamicResult(
+        case, frames, dt, np.array(err_n), np.array(err_l), np.array(disp), seconds
+    )
+
+
+def _summary_row(name: str, rows: list[StaticRow]) -> dict:
+    lin = summarize([r.err_linear for r in rows])
+    nn = summarize([r.err_nnwarp for r in rows])
+    disp = [r.max_disp for r in rows if np.isfinite(r.max_disp)]
+    return {
+        "name": name,
+        "cases": len(rows),
+        "linear_mean": lin["mean"],
+        "nnwarp_mean": nn["mean"],
+        "nnwarp_median": nn["median"],
+        "nnwarp_max": nn["max"],
+        "max_disp_range": [float(min(disp)), float(max(disp))] if disp else [],
+        "relaxed": sum(r.fixed_point != "plain" for r in rows),
+    }
+
+
+def run_evaluation(
+    net: MLP,
+    dataset: str | Path | None = None,
+    out: str | Path | None = None,
+    quick: bool = False,
+    trajectory: bool | None = None,
+    material: Material | None = None,
+    progress: bool = False,
+) -> dict:
+    """The whole evaluation: held-out beam fields, other shapes, a dynamic run and the
+    trajectory study; renders and plots into ``out``.
+
+    Parameters
+    ----------
+    net : the NNWarp network.
+    dataset : dataset folder of the net (its test split and mesh), or None.
+    out : output folder for PNGs, or None for none.
+    quick : a small version (fewer fields, coarser shapes, shorter runs).
+    trajectory : run the Fig. 15 study; default ``not quick``.
+    material : nonlinear material of the ground truth.
+    progress : print one line per finished part.
+
+    Returns
+    -------
+    dict with "beam" (mesh description), "static" (list of StaticRow dicts), "summary"
+    (list of group rows), "dynamic" (DynamicResult dict), "trajectory" (or None),
+    "renders" (PNG paths) and "seconds".
+    """
+    from nnwarp.evaluate.render import render_comparison
+
+    material = material or Material()
+    trajectory = (not quick) if trajectory is None else trajectory
+    t_start = time.perf_counter()
+    outdir = Path(out) if out is not None else None
+    mesh, anchors, beam_name = load_beam(dataset)
+    fractions = QUICK_FRACTIONS if quick else FULL_FRACTIONS
+    centroid = mesh.X[anchors].mean(axis=0)
+
+    def say(msg: str) -> None:
+        if progress:
+            print(f"[{time.perf_counter() - t_start:6.1f} s] {msg}", flush=True)
+
+    rows: list[StaticRow] = []
+    fields = heldout_fields(
+        dataset, centroid, 3 if quick else None, 1 if quick else 4, 1 if quick else 2
+    )
+    for group, case, spec in fields:
+        rows += static_errors(mesh, anchors, net, spec, fractions, material, group, case)
+    say(f"beam: {len(fields)} held-out fields")
+    shapes = SHAPES_QUICK if quick else SHAPES_FULL
+    specs = shape_fields(0 if quick else 1)
+    for kind, res in shapes:
+        smesh, sanchors = beam_like(kind, res)
+        for k, spec in enumerate(specs):
+            rows += static_errors(
+                smesh,
+                sanchors,
+                net,
+                spec,
+                fractions,
+                material,
+                f"shape {kind}",
+                f"{smesh.name} f{k}",
+            )
+        say(f"shape {kind}: {smesh.n_tets} tets")
+
+    groups: dict[str, list[StaticRow]] = {}
+    for r in rows:
+        groups.setdefault(r.group, []).append(r)
+    summary = [_summary_row(name, rs) for name, rs in groups.items()]
+    shape_rows = [r for r in rows if r.group.startswith("shape")]
+    if shape_rows:
+        summary.append(_summary_row("all shapes", shape_rows))
+
+    gravity = FieldSpec("directional", (0.0, -1.0, 0.0), tuple(centroid), 0.3)
+    sim = NNWarpSimulator(mesh, anchors, net, material.young, 0.3, material.density)
+    unit = gravity.field(1.0).nodal_forces(mesh.X, sim.linear.body.node_volume)
+    magnitude = 0.4 * coverage_magnitude(sim, unit)
+    dyn = dynamic_errors(
+        mesh,
+        anchors,
+        net,
+        gravity,
+        magnitude,
+        frames=30 if quick else 150,
+        material=material,
+        case=f"beam, -y field {magnitude:.3g}/vol, implicit Euler dt 0.01, Rayleigh (0.5, 0.01)",
+    )
+    say(f"dynamic: {dyn.frames} frames")
+
+    renders: list[str] = []
+    traj = None
+    if outdir is not None:
+        spec = FieldSpec("directional", (0.0, -1.0, 0.0), tuple(centroid), 0.3)
+        poses = static_poses(mesh, anchors, net, spec, 0.9 * magnitude / 0.4, material)
+        path = outdir / "beam_static.png"
+        render_comparison(mesh, poses, path, title=f"{beam_name}: -y load, Neo-Hookean")
+        renders.append(str(path))
+        smesh, sanchors = beam_like("twisted", (24, 4, 4) if not quick else (18, 3, 3))
+        ssim = NNWarpSimulator(smesh, sanchors, net, material.young, 0.3, material.density)
+        sunit = spec.field(1.0).nodal_forces(smesh.X, ssim.linear.body.node_volume)
+        smag = 0.6 * coverage_magnitude(ssim, sunit)
+        path = outdir / "twisted_static.png"
+        poses = static_poses(smesh, sanchors, net, spec, smag, material)
+        render_comparison(smesh, poses, path, title=f"{smesh.name}: -y load")
+        renders.append(str(path))
+        say("renders")
+    if trajectory:
+        from nnwarp.evaluate.trajectory import trajectory_study
+
+        traj = trajectory_study(
+            mesh,
+            anchors,
+            net,
+            magnitude=magnitude,
+            material=material,
+            png=None if outdir is None else outdir / "trajectory.png",
+        )
+        say("trajectory")
+    return {
+        "beam": {"mesh": beam_name, "nodes": mesh.n_nodes, "tets": mesh.n_tets},
+        "material": asdict(material),
+        "quick": quick,
+        "static": [asdict(r) for r in rows],
+        "summary": summary,
+        "dynamic": dyn.as_dict(),
+        "trajectory": traj,
+        "renders": renders,
+        "seconds": time.perf_counter() - t_start,
+    }
+
+
+def _pct(x: float) -> str:
+    return "n/a" if not np.isfinite(x) else f"{100 * x:.1f}%"
+
+
+def markdown_table(results: dict) -> str:
+    """Markdown summary of `run_evaluation`'s result: one row per group of static cases
+    and one for the dynamic run (relative L2 errors against full FEM)."""
+    lines = [
+        "| cases | n | max \\|u\\|/r | linear mean | NNWarp mean | NNWarp median | NNWarp max"
+        " | relaxed fixed point |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for s in results["summary"]:
+        rng = s["max_disp_range"]
+        disp = f"{rng[0]:.2f}-{rng[1]:.2f}" if rng else "n/a"
+        lines.append(
+            f"| {s['name']} | {s['cases']} | {disp} | {_pct(s['linear_mean'])} |"
+            f" {_pct(s['nnwarp_mean'])} | {_pct(s['nnwarp_median'])} | {_pct(s['nnwarp_max'])}"
+            f" | {s['relaxed']} |"
+        )
+    d = results.get("dynamic")
+    if d:
+        e = np.asarray(d["err_nnwarp"])
+        lines.append(
+            f"| dynamic ({d['frames']} frames) | {d['frames']} | {d['max_disp']:.2f} (peak) |"
+            f" {_pct(d['mean_err_linear'])} | {_pct(d['mean_err_nnwarp'])} |"
+            f" {_pct(float(np.median(e)))} | {_pct(float(e.max()))} | - |"
+        )
+        lines.append(
+            f"| dynamic, 2nd half of frames | {d['frames'] - d['frames'] // 2} | - |"
+            f" {_pct(d['late_mean_err_linear'])} | {_pct(d['late_mean_err_nnwarp'])} |"
+            f" - | - | - |"
+        )
+    t = results.get("trajectory")
+    if t:
+        lines.append("")
+        lines.append("| trajectory | dt | full FEM Hz | NNWarp Hz | tip error (rel. L2 of curve) |")
+        lines.append("|---|---|---|---|---|")
+        for run in t["runs"]:
+            lines.append(
+                f"| {t['node_description']} | 1/{round(1 / run['dt'])} s |"
+                f" {run['freq_full']:.3f} | {run['freq_nnwarp']:.3f} | {_pct(run['curve_error'])} |"
+            )
+    return "\n".join(lines)
+
+
+__all__ = [
+    "DynamicResult",
+    "Material",
+    "StaticRow",
+    "beam_like",
+    "coverage_magnitude",
+    "dynamic_errors",
+    "fixed_point_residual",
+    "heldout_fields",
+    "load_beam",
+    "markdown_table",
+    "nnwarp_static",
+    "run_evaluation",
+    "shape_fields",
+    "static_errors",
+    "static_poses",
+]
