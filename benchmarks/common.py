@@ -10,43 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
+from nnwarp.evaluate.bench import MODELS, PAPER
+
+__all__ = ["AUTHORS", "MODELS", "PAPER", "load_model", "machine", "timed", "write_json"]
+
 ROOT = Path(__file__).resolve().parents[1]
 AUTHORS = ROOT.parent / "shared" / "meshes" / "nnwarp-authors"
 
-# name: (mesh basename, anchor DOF file)
-MODELS = {
-    "beam": ("dummybar.1", "dummybar.1.constraint.txt"),
-    "dragon": ("dragon.1", "dragon3.1.constraint.txt"),
-    "armadillo": ("armadillo.1", "armadillo.1.constraint.txt"),
-}
-
-# Luo et al. 2020, Table 1 (Intel i7-5960X, 8 cores; GTX 970).
-PAPER = {
-    "beam": {
-        "tets": 2629,
-        "factorization_ms": 6.9,
-        "solve_ms": 1.0,
-        "nnwarp_ms": 1.5,
-        "fps_cpu": 333,
-        "fps_gpu": 666,
-    },
-    "dragon": {
-        "tets": 51850,
-        "factorization_ms": 307.0,
-        "solve_ms": 15.0,
-        "nnwarp_ms": 15.0,
-        "fps_cpu": 16,
-        "fps_gpu": 22,
-    },
-    "armadillo": {
-        "tets": 52278,
-        "factorization_ms": 403.0,
-        "solve_ms": 15.0,
-        "nnwarp_ms": 18.0,
-        "fps_cpu": 15,
-        "fps_gpu": 21,
-    },
-}
+# The paper's Table 1 and the authors' model files live in the package (one copy).
 
 
 def load_model(name: str):

@@ -8,12 +8,17 @@ Set-up: the shipped Neo-Hookean net, gravity, E = 1e4, nu = 0.3, density 1, impl
 Euler with dt = 0.01 s, Rayleigh (0.5, 0.01). A frame is `NNWarpSimulator.step`; its
 parts are timed again one by one on the same states:
 
-- rotation: curl of a, Rodrigues, R^T f (the force rotation);
+- rotation: Rodrigues R^T f from the curl the previous warp computed (the force
+  rotation; `NNWarpSimulator` caches that curl);
 - solve: the pre-factorized triangular solves;
-- curl, features (7 inputs + alignment Q), net (MLP), warp back (a + r Q^T y);
+- curl, features (7 inputs + alignment Q), net (the zero-consistent correction
+  g(x) - g(x_0) with clamping: one MLP call on 2n rows), warp back (a + r Q^T y);
 - rhs: the inertial right-hand side (sparse M, C products);
 - rest: the frame minus those parts (restrict/expand, integrator update, validation,
-  state construction); the rhs is listed apart but not part of rest.
+  state construction).
+
+Medians over the frames are printed (minima in parentheses and in the JSON, the
+better figure on a shared, loaded machine).
 """
 
 from __future__ import annotations
@@ -42,6 +47,8 @@ def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float
     t = {k: [] for k in keys}
     for state in states:
         ls = sim.linear_state(state)
+        # The step reuses the curl of the pose it warped last (NNWarpSimulator's cache).
+        sim._curl_cache = (ls.u, sim.frame.curl(ls.u))
         t0 = time.perf_counter()
         fr = sim._rotate_forces(ls.u, f)
         t1 = time.perf_counter()
@@ -56,7 +63,7 @@ def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float
         t5 = time.perf_counter()
         x, Q = sim.frame.inputs(a, sim.static, w)
         t6 = time.perf_counter()
-        y = sim.net(x)
+        y, _ = sim.frame.correction(sim.net, x, sim.coverage)
         t7 = time.perf_counter()
         sim.frame.warp(Q, a, y)
         t8 = time.perf_counter()
@@ -64,7 +71,9 @@ def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float
             keys, (t1 - t0, t2 - t1, t3 - t2, t5 - t4, t6 - t5, t7 - t6, t8 - t7), strict=True
         ):
             t[k].append(dt)
-    return {k: float(np.median(v)) for k, v in t.items()}
+    return {k: float(np.median(v)) for k, v in t.items()}, {
+        k: float(np.min(v)) for k, v in t.items()
+    }
 
 
 def bench(name: str, frames: int, full_frames: int) -> dict:
@@ -86,8 +95,10 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
         state = sim.step(state, f)
         step_times.append(time.perf_counter() - t)
     step = float(np.median(step_times))
-    parts = _parts(sim, states, f)
+    parts, parts_min = _parts(sim, states, f)
     parts["rest"] = max(step - sum(parts.values()), 0.0)
+    step_min = float(np.min(step_times))
+    parts_min["rest"] = max(step_min - sum(parts_min.values()), 0.0)
     row = {
         "model": name,
         "nodes": mesh.n_nodes,
@@ -98,8 +109,11 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
         "factorization_ms": 1e3 * sim.linear.factor_seconds,
         "frame_ms": 1e3 * step,
         "frame_ms_mean": 1e3 * float(np.mean(step_times)),
+        "frame_ms_min": 1e3 * step_min,
         "parts_ms": {k: 1e3 * v for k, v in parts.items()},
+        "parts_ms_min": {k: 1e3 * v for k, v in parts_min.items()},
         "fps": 1.0 / step,
+        "fps_best": 1.0 / step_min,
         "paper_fps_cpu": PAPER[name]["fps_cpu"],
     }
     row["fps_ratio_to_paper"] = row["fps"] / row["paper_fps_cpu"]
@@ -140,7 +154,7 @@ def main() -> None:
         threadpool_limits(limits=args.blas_threads)
     rows = [bench(m, args.frames, args.full_frames) for m in args.models.split(",")]
     print(
-        "| model | tets | frame ms | rotation | solve | curl | features | net | warp | rest"
+        "| model | tets | frame ms (min) | rotation | solve | curl | features | net | warp | rest"
         " | rhs | FPS (paper, ratio) | full frame ms | speed-up vs full |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -152,9 +166,11 @@ def main() -> None:
             else "- | -"
         )
         print(
-            f"| {r['model']} | {r['tets']} | {r['frame_ms']:.2f} | {p['rotation']:.2f} |"
+            f"| {r['model']} | {r['tets']} | {r['frame_ms']:.2f} ({r['frame_ms_min']:.2f}) |"
+            f" {p['rotation']:.2f} |"
             f" {p['solve']:.2f} | {p['curl']:.2f} | {p['features']:.2f} | {p['net']:.2f} |"
-            f" {p['warp']:.2f} | {p['rest']:.2f} | {p['rhs']:.2f} | {r['fps']:.0f} ({r['paper_fps_cpu']},"
+            f" {p['warp']:.2f} | {p['rest']:.2f} | {p['rhs']:.2f} |"
+            f" {r['fps']:.0f} ({r['paper_fps_cpu']},"
             f" x{r['fps_ratio_to_paper']:.1f}) | {full} |"
         )
     write_json(

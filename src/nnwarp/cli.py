@@ -126,6 +126,75 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    from nnwarp.errors import ParameterError
+
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != n:
+        raise ParameterError(f"{what} must be {n} comma-separated numbers, got {text!r}")
+    return vals
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from nnwarp.evaluate.compare import (
+        CompareConfig,
+        load_mesh,
+        markdown_table,
+        parse_methods,
+        run_comparison,
+        to_json,
+        write_outputs,
+    )
+    from nnwarp.nn.netfile import load_net
+    from nnwarp.sim.recording import atomic_write_bytes
+
+    resolution = tuple(int(v) for v in _floats(args.resolution, 3, "--resolution"))
+    mesh, anchors = load_mesh(args.mesh, args.anchors, resolution)
+    config = CompareConfig(
+        material=args.material,
+        young=args.young,
+        poisson=args.poisson,
+        density=args.density,
+        rayleigh=_floats(args.rayleigh, 2, "--rayleigh"),
+        integrator=args.integrator,
+        dt=args.dt,
+        frames=args.frames,
+        gravity=_floats(args.gravity, 3, "--gravity"),
+        direction=_floats(args.direction, 3, "--direction") if args.direction else None,
+        magnitude=args.magnitude,
+    )
+    net = load_net(args.net) if args.net else None
+    say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
+    result = run_comparison(mesh, anchors, parse_methods(args.methods), config, net, say)
+    print(markdown_table(result))
+    if args.out:
+        for path in write_outputs(mesh, result, args.out):
+            print(f"wrote {path}")
+    if args.json:
+        atomic_write_bytes(Path(args.json), json.dumps(to_json(result), indent=1).encode())
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from nnwarp.evaluate.bench import bench_model, markdown_table
+    from nnwarp.sim.recording import atomic_write_bytes
+
+    rows = []
+    for name in [m.strip() for m in args.models.split(",") if m.strip()]:
+        rows.append(bench_model(name, frames=args.frames, folder=args.authors))
+        if not args.quiet:
+            print(f"{name}: {rows[-1]['frame_ms']:.2f} ms/frame", file=sys.stderr)
+    print(markdown_table(rows))
+    if args.json:
+        atomic_write_bytes(Path(args.json), json.dumps({"rows": rows}, indent=1).encode())
+        print(f"wrote {args.json}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="nnwarp",
@@ -223,6 +292,49 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--quick", action="store_true", help="a small, fast version (no trajectory)")
     ev.add_argument("--quiet", action="store_true", help="no progress lines")
     ev.set_defaults(func=_evaluate)
+
+    co = sub.add_parser(
+        "compare", help="NNWarp against warping baselines and full FEM", formatter_class=HELP
+    )
+    co.add_argument("mesh", help='tet mesh file, "beam", or a beam shape (tapered, bent, T, ...)')
+    co.add_argument(
+        "--anchors",
+        default=None,
+        help="anchor DOF file or predicate like 'x > 2.9' (default: <mesh>.constraint.txt,"
+        " or a beam's +x end)",
+    )
+    co.add_argument(
+        "--methods",
+        default="linear,modal,rotation-strain,corotational,nnwarp,full",
+        help="comma-separated methods; full FEM (the reference) always runs",
+    )
+    co.add_argument("--material", default="neo-hookean", help="material of full FEM and the net")
+    co.add_argument("--net", default=None, help="net file (.npz); default the shipped net")
+    co.add_argument("--frames", type=int, default=100)
+    co.add_argument("--dt", type=float, default=0.01)
+    co.add_argument("--integrator", default="implicit-euler", help="implicit-euler or newmark")
+    co.add_argument("--young", type=float, default=5e3)
+    co.add_argument("--poisson", type=float, default=0.3)
+    co.add_argument("--density", type=float, default=1.0)
+    co.add_argument("--rayleigh", default="4.0,0.01", help="alpha,beta")
+    co.add_argument("--gravity", default="0,-9.81,0", help="gravity acceleration x,y,z")
+    co.add_argument(
+        "--direction", default=None, help="x,y,z of a uniform body force instead of gravity"
+    )
+    co.add_argument("--magnitude", type=float, default=1.0, help="that force per unit volume")
+    co.add_argument("--resolution", default="24,4,4", help="stem cells of a generated beam")
+    co.add_argument("--json", default=None, help="write the results to this JSON file")
+    co.add_argument("--out", default=None, help="folder for the table, bar chart and renders")
+    co.add_argument("--quiet", action="store_true", help="no progress lines")
+    co.set_defaults(func=_compare)
+
+    be = sub.add_parser("bench", help="the paper's Table 1 timings", formatter_class=HELP)
+    be.add_argument("--models", default="beam,dragon,armadillo")
+    be.add_argument("--frames", type=int, default=30, help="NNWarp frames timed per model")
+    be.add_argument("--authors", default=None, help="folder of the authors' meshes")
+    be.add_argument("--json", default=None, help="write the rows to this JSON file")
+    be.add_argument("--quiet", action="store_true", help="no progress lines")
+    be.set_defaults(func=_bench)
     return p
 
 

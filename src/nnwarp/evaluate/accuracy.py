@@ -7,11 +7,8 @@ of magnitudes, three displacements are compared at each magnitude:
   (`nnwarp.sim.full.solve_static`, warm-started from the previous magnitude);
 - NNWarp: the quasi-static pose, the fixed point a = K^-1 R(a)^T f warped by the net.
   At the fixed point R_i (K a)_i = f_i, so the training target (f_int(u) = R K a, see
-  `nnwarp.data.poses`) and this ground truth coincide. `NNWarpSimulator.quasi_static`
-  is tried first; its plain iteration stops contracting at large loads (it settles in
-  a period-2 oscillation), so when its residual is not small the fixed point is found by
-  an under-relaxed iteration warm-started from the previous magnitude
-  (`nnwarp_static`);
+  `nnwarp.data.poses`) and this ground truth coincide (`NNWarpSimulator.quasi_static`,
+  under-relaxed and warm-started from the previous magnitude);
 - linear: K^-1 f.
 
 Magnitudes span the training coverage the way the data generator does: fractions of
@@ -105,61 +102,6 @@ class StaticRow:
     newton_iterations: int
 
 
-def fixed_point_residual(sim: NNWarpSimulator, a: np.ndarray, forces: np.ndarray) -> float:
-    """``||K^-1 R(a)^T f - a|| / ||K^-1 R(a)^T f||`` of a linear pose a (n,3)."""
-    a_next = sim.linear.static_solve(sim._rotate_forces(a, forces))
-    norm = float(np.linalg.norm(a_next))
-    return float(np.linalg.norm(a_next - a)) / norm if norm > 0 else 0.0
-
-
-def nnwarp_static(
-    sim: NNWarpSimulator,
-    forces: np.ndarray,
-    a0: np.ndarray | None = None,
-    iterations: int = 300,
-    tol: float = 1e-9,
-) -> tuple[np.ndarray, np.ndarray, dict]:
-    """NNWarp's static pose by an under-relaxed fixed-point iteration.
-
-    a <- a + omega (K^-1 R(a)^T f - a), starting from a0 with omega = 1 and halving
-    omega (down to 1/32) whenever the step does not shrink by at least 10 %.
-
-    Parameters
-    ----------
-    sim : the NNWarp simulator (its linear part gives K, its frame R).
-    forces : (n,3) applied nodal forces.
-    a0 : (n,3) start, e.g. the pose at the previous, smaller magnitude; default rest.
-    iterations : most iterations.
-    tol : converged when the step is below tol times |a|.
-
-    Returns
-    -------
-    u : (n,3) warped displacement.
-    a : (n,3) linear pose.
-    info : {"iterations", "residual", "omega", "converged"}.
-    """
-    a = np.zeros_like(forces) if a0 is None else np.array(a0, dtype=np.float64)
-    omega, previous, change = 1.0, np.inf, np.inf
-    done = 0
-    for _ in range(iterations):
-        done += 1
-        step = sim.linear.static_solve(sim._rotate_forces(a, forces)) - a
-        change = float(np.linalg.norm(step)) / max(float(np.linalg.norm(a + step)), 1e-300)
-        if change > 0.9 * previous and omega > 1.0 / 32:
-            omega *= 0.5
-        previous = change
-        a = a + omega * step
-        if change <= tol:
-            break
-    info = {
-        "iterations": done,
-        "residual": change,
-        "omega": omega,
-        "converged": change <= 1e3 * tol,
-    }
-    return sim.warp(a), a, info
-
-
 def coverage_magnitude(
     sim: NNWarpSimulator, unit_forces: np.ndarray, cap: float = 2.0, overshoot: float = 1.5
 ) -> float:
@@ -238,11 +180,10 @@ def static_errors(
             factor, iters = result.factor, int(result.iterations)
         except ConvergenceError:
             u_ref, iters = None, -1
-        u_nn, a = sim.quasi_static(f)
-        how = "plain"
-        if fixed_point_residual(sim, a, f) > 1e-6:
-            u_nn, a, info = nnwarp_static(sim, f, a_prev)
-            how = "relaxed" if info["converged"] else "failed"
+        u_nn, a, info = sim.quasi_static(f, a0=a_prev)
+        how = "plain" if info["omega"] == 1.0 else "relaxed"
+        if not info["converged"]:
+            how = "failed"
         a_prev = a
         u_lin = sim.linear.static_solve(f)
         if u_ref is None:
@@ -286,7 +227,7 @@ def static_poses(
     )
     f = spec.field(magnitude).nodal_forces(mesh.X, body.node_volume)
     u_ref, _ = solve_static(body, f, options=NewtonOptions(rtol=1e-7, max_iter=40), load_steps=4)
-    u_nn, a, _ = nnwarp_static(sim, f)
+    u_nn, a, _ = sim.quasi_static(f)
     return {"full FEM": u_ref, "NNWarp": u_nn, "linear": sim.linear.static_solve(f)}
 
 
@@ -632,7 +573,7 @@ def run_evaluation(
         net,
         gravity,
         magnitude,
-        frames=30 if quick else 150,
+        frames=30 if quick else 300,
         material=material,
         case=f"beam, -y field {magnitude:.3g}/vol, implicit Euler dt 0.01, Rayleigh (0.5, 0.01)",
     )
@@ -733,11 +674,9 @@ __all__ = [
     "beam_like",
     "coverage_magnitude",
     "dynamic_errors",
-    "fixed_point_residual",
     "heldout_fields",
     "load_beam",
     "markdown_table",
-    "nnwarp_static",
     "run_evaluation",
     "shape_fields",
     "static_errors",

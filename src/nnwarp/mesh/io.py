@@ -26,7 +26,7 @@ import os
 import tempfile
 import warnings
 from collections.abc import Iterator, Mapping
-from contextlib import contextmanager, redirect_stdout
+from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import numpy as np
@@ -292,17 +292,34 @@ def _read_veg(path: Path) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------------------
 
 
-def _read_meshio(path: Path) -> tuple[np.ndarray, np.ndarray]:
+def read_with_meshio(path: Path):  # noqa: ANN201 - a meshio.Mesh (meshio imported lazily)
+    """``meshio.read(path)`` with every failure turned into `MeshFileError`.
+
+    meshio prints its readers' errors and then calls ``sys.exit(1)`` when no reader
+    accepts a file; its output is captured and the exit becomes an error naming the file.
+    Numpy and parser exceptions from inside meshio (IndexError, ValueError, ...) are
+    wrapped the same way.
+    """
     import meshio
 
     if not path.exists():
         raise MeshFileError(path, "file not found")
+    out, err = io.StringIO(), io.StringIO()
     try:
         # meshio's Gmsh 4.1 reader prints a stray newline; keep stdout clean.
-        with redirect_stdout(io.StringIO()):
-            m = meshio.read(path)
-    except Exception as exc:  # meshio raises many types (ReadError, ValueError, ...)
-        raise MeshFileError(path, f"meshio cannot read it: {exc}") from None
+        with redirect_stdout(out), redirect_stderr(err):
+            return meshio.read(path)
+    except (Exception, SystemExit) as exc:  # meshio raises many types, or exits
+        said = [ln.strip() for ln in (out.getvalue() + err.getvalue()).splitlines()]
+        said = [ln for ln in said if ln]
+        reason = "; ".join(said[-2:]) if isinstance(exc, SystemExit) else str(exc)
+        raise MeshFileError(
+            path, f"meshio cannot read it: {type(exc).__name__}: {reason or 'no reader'}"
+        ) from None
+
+
+def _read_meshio(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    m = read_with_meshio(path)
     blocks = [c.data[:, :4] for c in m.cells if c.type in ("tetra", "tetra10") and len(c.data)]
     if not blocks:
         kinds = sorted({c.type for c in m.cells}) or ["none"]

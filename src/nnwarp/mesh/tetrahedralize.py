@@ -6,15 +6,13 @@ exactly two triangles), because TetGen's own failures on bad input are terse.
 
 from __future__ import annotations
 
-import io
 import os
-from contextlib import redirect_stdout
 from pathlib import Path
 
 import numpy as np
 
 from nnwarp.errors import MeshError, MeshFileError, ParameterError
-from nnwarp.mesh.io import drop_unused_nodes
+from nnwarp.mesh.io import drop_unused_nodes, read_with_meshio
 from nnwarp.mesh.tetmesh import TetMesh, signed_volumes
 
 SURFACE_SUFFIXES = (".obj", ".off", ".stl", ".ply")
@@ -63,20 +61,12 @@ def read_surface(path: str | os.PathLike[str]) -> Surface:
     MeshFileError
         If the file is missing, cannot be read, or holds no triangles.
     """
-    import meshio
-
     p = Path(path)
     if p.suffix.lower() not in SURFACE_SUFFIXES:
         raise MeshFileError(
             p, f"unknown surface format, expected one of {', '.join(SURFACE_SUFFIXES)}"
         )
-    if not p.exists():
-        raise MeshFileError(p, "file not found")
-    try:
-        with redirect_stdout(io.StringIO()):
-            m = meshio.read(p)
-    except Exception as exc:  # meshio raises many types
-        raise MeshFileError(p, f"meshio cannot read it: {exc}") from None
+    m = read_with_meshio(p)
     tris = []
     for block in m.cells:
         if block.type == "triangle":

@@ -185,7 +185,7 @@ class FullSimulator(Dynamics):
         """Advance one step; raises ConvergenceError (with history) if Newton fails."""
         f = check_forces(forces, self.mesh.n_nodes)
         u0, v0, a0 = self.free_state(state)
-        b = self.integrator.inertial_rhs(self.M, self.C, u0, v0, a0)
+        b = self.integrator.inertial_rhs(self.M_op, self.C_op, u0, v0, a0)
         objective = IncrementalPotential(self.body, self.assembler.restrict(f), self.inertia, b)
         # Force scale of the relative tolerance: external, inertial and elastic forces.
         # The elastic term matters for a body released from a deformed pose at rest with
@@ -194,7 +194,7 @@ class FullSimulator(Dynamics):
         f_int = self.assembler.restrict(self.body.internal_forces(state.u))
         scale = (
             np.linalg.norm(self.assembler.restrict(f))
-            + np.linalg.norm(self.M @ v0) / self.integrator.dt
+            + np.linalg.norm(self.M_op @ v0) / self.integrator.dt
             + np.linalg.norm(f_int)
         )
         result = newton_minimize(

@@ -39,6 +39,25 @@ def check_forces(forces: np.ndarray, n_nodes: int) -> np.ndarray:
     return f
 
 
+class RayleighOperator:
+    """x -> alpha M x + beta K x, skipping a term whose coefficient is zero.
+
+    Parameters
+    ----------
+    M, K : (f,f) sparse matrices (or anything with `@`).
+    alpha, beta : Rayleigh coefficients.
+    """
+
+    def __init__(self, M: object, K: sp.spmatrix, alpha: float, beta: float) -> None:
+        self.M, self.K, self.alpha, self.beta = M, K, alpha, beta
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        out = self.alpha * (self.M @ x) if self.alpha else np.zeros_like(x)
+        if self.beta:
+            out += self.beta * (self.K @ x)
+        return out
+
+
 class Dynamics:
     """What every simulator of one body shares: body, mass, damping, integrator.
 
@@ -66,6 +85,11 @@ class Dynamics:
         self.M = body.mass_matrix(lumped=lumped_mass)
         self.K0 = self.rest_stiffness()
         self.C = body.assembler.linear_combination([(alpha, self.M), (beta, self.K0)])
+        # Products in the per-step right-hand side: a lumped M (stored on K's pattern for
+        # assembly) is applied as a diagonal, and C x as alpha M x + beta K0 x, so a step
+        # costs one stiffness-sized product instead of two.
+        self.M_op = sp.diags(self.M.diagonal()) if lumped_mass else self.M
+        self.C_op = RayleighOperator(self.M_op, self.K0, alpha, beta)
 
     def rest_stiffness(self) -> sp.csr_matrix:
         """(f,f) stiffness at rest used for Rayleigh damping."""
@@ -91,13 +115,15 @@ class Dynamics:
         """The state with acc solving M acc = f_ext - f_int(u) - C v (Newmark's start)."""
         asm = self.assembler
         f = check_forces(forces, self.mesh.n_nodes)
-        rhs = asm.restrict(f - self.body.internal_forces(state.u)) - self.C @ asm.restrict(state.v)
+        rhs = asm.restrict(f - self.body.internal_forces(state.u)) - self.C_op @ asm.restrict(
+            state.v
+        )
         acc = spla.spsolve(self.M.tocsc(), rhs)
         return State(state.u, state.v, asm.expand(acc), state.time, state.aux)
 
     def kinetic_energy(self, state: State) -> float:
         v = self.assembler.restrict(state.v)
-        return 0.5 * float(v @ (self.M @ v))
+        return 0.5 * float(v @ (self.M_op @ v))
 
 
 class LinearSimulator(Dynamics):
@@ -155,7 +181,9 @@ class LinearSimulator(Dynamics):
         if self.force_rotation is not None:
             f = self.force_rotation(state.u, f)
         u0, v0, a0 = self.free_state(state)
-        rhs = self.assembler.restrict(f) + self.integrator.inertial_rhs(self.M, self.C, u0, v0, a0)
+        rhs = self.assembler.restrict(f) + self.integrator.inertial_rhs(
+            self.M_op, self.C_op, u0, v0, a0
+        )
         u1 = self.factor.solve(rhs)
         v1, a1 = self.integrator.update(u0, v0, a0, u1)
         ex = self.assembler.expand

@@ -160,20 +160,49 @@ class NNWarpSimulator:
         v = (u - state.u) / self.linear.integrator.dt
         return State(u, v, lin.acc, lin.time, self._aux(lin.u, lin.v, lin.acc))
 
-    def quasi_static(self, forces: np.ndarray, iterations: int = 30, tol: float = 1e-10):
+    def quasi_static(
+        self,
+        forces: np.ndarray,
+        a0: np.ndarray | None = None,
+        iterations: int = 300,
+        tol: float = 1e-9,
+    ) -> tuple[np.ndarray, np.ndarray, dict]:
         """Static NNWarp pose: the fixed point a = K^-1 R(a)^T f, then the warp.
+
+        The iteration is under-relaxed, a <- a + omega (K^-1 R(a)^T f - a), with omega
+        halved (down to 1/32) whenever a step fails to shrink by 10%: the plain
+        iteration (omega = 1) falls into a period-2 oscillation at large loads.
+
+        Parameters
+        ----------
+        forces : (n,3) applied nodal forces.
+        a0 : (n,3) start (e.g. the pose at a smaller load); default rest.
+        iterations : most iterations.
+        tol : converged when the relative step is below tol.
 
         Returns
         -------
         u : (n,3) warped displacement.
         a : (n,3) the linear displacement it warps.
+        info : {"iterations", "residual", "omega", "converged"}.
         """
         f = check_forces(forces, self.mesh.n_nodes)
-        a = np.zeros_like(f)
+        a = np.zeros_like(f) if a0 is None else np.array(a0, dtype=np.float64)
+        omega, previous, change, done = 1.0, np.inf, np.inf, 0
         for _ in range(iterations):
-            a_new = self.linear.static_solve(self._rotate_forces(a, f))
-            change = np.linalg.norm(a_new - a)
-            a = a_new
-            if change <= tol * max(np.linalg.norm(a), 1e-300):
+            done += 1
+            step = self.linear.static_solve(self._rotate_forces(a, f)) - a
+            change = float(np.linalg.norm(step)) / max(float(np.linalg.norm(a + step)), 1e-300)
+            if change > 0.9 * previous and omega > 1.0 / 32:
+                omega *= 0.5
+            previous = change
+            a = a + omega * step
+            if change <= tol:
                 break
-        return self.warp(a), a
+        info = {
+            "iterations": done,
+            "residual": change,
+            "omega": omega,
+            "converged": change <= 1e3 * tol,
+        }
+        return self.warp(a), a, info

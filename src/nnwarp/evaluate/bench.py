@@ -1,0 +1,234 @@
+"""The paper's Table 1 (time performance) re-measured on the authors' models.
+
+Luo et al. 2020, Table 1 (Intel i7-5960X 8 cores, GTX 970, Eigen's SimplicialLLT):
+per model, the pre-factorization of the linear system matrix, one pre-factorized
+solve, the NNWarp correction on the CPU, and the CPU / GPU frame rates. `PAPER` holds
+those figures (the one copy in the project; `benchmarks/common.py` imports it).
+
+`bench_model` measures the same quantities here for one of `MODELS` with the shipped
+Neo-Hookean net, gravity, E = 1e4, nu = 0.3, density 1, implicit Euler dt = 0.01 s,
+Rayleigh (0.5, 0.01):
+
+- factorization: a fresh `Cholesky` of the linear system matrix (median of repeats);
+- solve: the triangular solves of one step (median over the frames);
+- correction: `NNWarpSimulator.warp`: curl, features, net, warp back (median);
+- frame: one `NNWarpSimulator.step` (force rotation + solve + correction), FPS = 1/frame.
+
+Note: the paper runs its dragon and armadillo as 14 and 15 substructured domains, each
+warped in its parent's frame; here NNWarp runs on the whole mesh in one frame (the same
+linear solve, a cheaper correction), so those rows compare the solver and per-node work,
+not substructuring.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from nnwarp.errors import ParameterError
+from nnwarp.mesh.tetmesh import TetMesh
+
+AUTHORS_DIR = Path(__file__).resolve().parents[3].parent / "shared" / "meshes" / "nnwarp-authors"
+"""Default folder of the authors' meshes (``../shared/meshes/nnwarp-authors``)."""
+
+MODELS: dict[str, tuple[str, str]] = {
+    "beam": ("dummybar.1", "dummybar.1.constraint.txt"),
+    "dragon": ("dragon.1", "dragon3.1.constraint.txt"),
+    "armadillo": ("armadillo.1", "armadillo.1.constraint.txt"),
+}
+"""name -> (mesh basename, anchor DOF file) in the authors' folder."""
+
+PAPER: dict[str, dict[str, float]] = {
+    "beam": {
+        "tets": 2629,
+        "domains": 1,
+        "factorization_ms": 6.9,
+        "solve_ms": 1.0,  # "< 1 ms" in the paper: an upper bound
+        "nnwarp_ms": 1.5,
+        "fps_cpu": 333,
+        "fps_gpu": 666,
+    },
+    "dragon": {
+        "tets": 51850,
+        "domains": 14,
+        "factorization_ms": 307.0,
+        "solve_ms": 15.0,
+        "nnwarp_ms": 15.0,
+        "fps_cpu": 16,
+        "fps_gpu": 22,
+    },
+    "armadillo": {
+        "tets": 52278,
+        "domains": 15,
+        "factorization_ms": 403.0,
+        "solve_ms": 15.0,
+        "nnwarp_ms": 18.0,
+        "fps_cpu": 15,
+        "fps_gpu": 21,
+    },
+    "dinosaur": {
+        "tets": 54796,
+        "domains": 14,
+        "factorization_ms": 334.0,
+        "solve_ms": 18.0,
+        "nnwarp_ms": 15.0,
+        "fps_cpu": 18,
+        "fps_gpu": 24,
+    },
+    "bunny": {
+        "tets": 24956,
+        "domains": 4,
+        "factorization_ms": 273.0,
+        "solve_ms": 10.0,
+        "nnwarp_ms": 7.0,
+        "fps_cpu": 33,
+        "fps_gpu": 43,
+    },
+    "maple bonsai": {
+        "tets": 255552,
+        "domains": 1771,
+        "factorization_ms": 1556.0,
+        "solve_ms": 83.0,
+        "nnwarp_ms": 109.0,
+        "fps_cpu": 5,
+        "fps_gpu": 10,
+    },
+}
+"""Luo et al. 2020, Table 1 (milliseconds, frames per second)."""
+
+RAYLEIGH = (0.5, 0.01)
+
+
+def load_model(name: str, folder: str | Path | None = None) -> tuple[TetMesh, np.ndarray]:
+    """(mesh, anchor nodes (k,)) of one of the authors' `MODELS`."""
+    from nnwarp.mesh.anchors import anchors_from_file
+    from nnwarp.mesh.io import read_mesh
+
+    if name not in MODELS:
+        raise ParameterError(f"unknown model {name!r}; choose from {', '.join(MODELS)}")
+    folder = Path(folder) if folder is not None else AUTHORS_DIR
+    base, anchors = MODELS[name]
+    mesh = read_mesh(folder / base, name=name)
+    return mesh, anchors_from_file(folder / anchors, mesh.n_nodes)
+
+
+def _median_seconds(fn, repeat: int) -> float:  # noqa: ANN001 - a no-argument callable
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def bench_model(
+    name: str,
+    frames: int = 30,
+    factor_repeats: int = 3,
+    folder: str | Path | None = None,
+    net: object | None = None,
+) -> dict:
+    """Table 1's figures for one model, beside the paper's.
+
+    Parameters
+    ----------
+    name : a `MODELS` name.
+    frames : NNWarp frames timed (after 3 warm-up frames).
+    factor_repeats : fresh factorizations timed (median).
+    folder : the authors' mesh folder, default `AUTHORS_DIR`.
+    net : the network, default the shipped Neo-Hookean net.
+
+    Returns
+    -------
+    dict with "model", "nodes", "tets", "dofs", "backend", "factorization_ms",
+    "solve_ms", "correction_ms", "frame_ms", "fps", "paper" (the `PAPER` row) and
+    "ratio" (ours / paper for each of factorization, solve, correction and FPS: below 1
+    is faster for the times, above 1 is faster for FPS).
+    """
+    from nnwarp.nn.nets import load_shipped_net
+    from nnwarp.sim.forces import Gravity
+    from nnwarp.sim.integrators import ImplicitEuler
+    from nnwarp.sim.nnwarp import NNWarpSimulator
+    from nnwarp.solvers.cholesky import Cholesky
+
+    if frames < 1:
+        raise ParameterError(f"frames must be >= 1, got {frames}")
+    mesh, anchors = load_model(name, folder)
+    net = net if net is not None else load_shipped_net("neo-hookean")
+    sim = NNWarpSimulator(
+        mesh, anchors, net, 1e4, 0.3, 1.0, ImplicitEuler(0.01), RAYLEIGH, field=Gravity()
+    )
+    lin = sim.linear
+    f = Gravity(density=1.0).nodal_forces(mesh.X, lin.body.node_volume)
+    factor_s = _median_seconds(lambda: Cholesky(lin.system, lin.backend), factor_repeats)
+    state = sim.init_state()
+    for _ in range(3):
+        state = sim.step(state, f)
+    step_t, solve_t, corr_t = [], [], []
+    rhs = lin.assembler.restrict(f)
+    for _ in range(frames):
+        t0 = time.perf_counter()
+        state = sim.step(state, f)
+        t1 = time.perf_counter()
+        lin.factor.solve(rhs)
+        t2 = time.perf_counter()
+        sim.warp(state.aux["u_linear"])
+        t3 = time.perf_counter()
+        step_t.append(t1 - t0)
+        solve_t.append(t2 - t1)
+        corr_t.append(t3 - t2)
+    frame = float(np.median(step_t))
+    row = {
+        "model": name,
+        "nodes": mesh.n_nodes,
+        "tets": mesh.n_tets,
+        "dofs": lin.assembler.n_free,
+        "backend": f"{lin.backend} ({lin.factor.mode})"
+        if lin.backend == "cholmod"
+        else lin.backend,
+        "factorization_ms": 1e3 * factor_s,
+        "solve_ms": 1e3 * float(np.median(solve_t)),
+        "correction_ms": 1e3 * float(np.median(corr_t)),
+        "frame_ms": 1e3 * frame,
+        "fps": 1.0 / frame,
+    }
+    paper = PAPER[name]
+    row["paper"] = dict(paper)
+    row["ratio"] = {
+        "factorization": row["factorization_ms"] / paper["factorization_ms"],
+        "solve": row["solve_ms"] / paper["solve_ms"],
+        "correction": row["correction_ms"] / paper["nnwarp_ms"],
+        "fps": row["fps"] / paper["fps_cpu"],
+    }
+    return row
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """Table 1 as Markdown: each measured figure beside the paper's and the ratio."""
+
+    def cell(ours: float, theirs: float, ratio: float, fmt: str = ".2f") -> str:
+        return f"{ours:{fmt}} ({theirs:g}, x{ratio:.2f})"
+
+    lines = [
+        "| model | tets | factorization ms | solve ms | correction ms (CPU) | frame ms | FPS CPU |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        p, q = r["paper"], r["ratio"]
+        lines.append(
+            f"| {r['model']} | {r['tets']} ({p['tets']}) |"
+            f" {cell(r['factorization_ms'], p['factorization_ms'], q['factorization'], '.1f')} |"
+            f" {cell(r['solve_ms'], p['solve_ms'], q['solve'])} |"
+            f" {cell(r['correction_ms'], p['nnwarp_ms'], q['correction'])} |"
+            f" {r['frame_ms']:.2f} |"
+            f" {r['fps']:.0f} ({p['fps_cpu']:g}, x{q['fps']:.2f}) |"
+        )
+    lines += [
+        "",
+        "Each cell: ours (paper's Table 1, ratio ours / paper; for FPS the ratio is ours /"
+        " paper, above 1 is faster). Paper: i7-5960X 8 cores; paper's beam solve is"
+        " '< 1 ms'.",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,364 @@
+"""Geometric warping baselines of NNWarp: modal warping and rotation-strain warping.
+
+Both run plain linear elasticity (one pre-factorized solve per step, no force rotation,
+as in the original papers) and warp its displacement a node by node, using the per-node
+least-squares displacement gradient G_i of `nnwarp.nn.rotation.GradientOperator`
+(Luo et al. 2020, Eq. 6) and its curl w_i (``[w_i]_x = (G_i - G_i^T)/2``).
+
+Modal warping (Choi and Ko 2005, "Modal warping: real-time simulation of large rotational
+deformation and manipulation", IEEE TVCG 11(1); Luo et al. 2020, Eq. 4). The linear
+displacement a_i is read as a velocity over a unit time whose angular velocity w_i is
+ramped from the rest shape; integrating the rotating frame over t in [0, 1] gives
+
+    u_i = W_i a_i,   W_i = int_0^1 exp(t [w_i]_x) dt
+        = I + (1 - cos t)/t^2 [w_i]_x + (t - sin t)/t^3 [w_i]_x^2,   t = |w_i|.
+
+Rotation-strain warping (Huang, Tong, Wei and Bao 2011, "Interactive shape interpolation
+through controllable dynamic deformation", IEEE TVCG 17(7); Luo et al. 2020, Eq. 5).
+Split G_i into its skew part [w_i]_x and symmetric part S_i, read w_i as an Euler
+(rotation) vector and form the warped gradient
+
+    Ghat_i = exp([w_i]_x) (S_i + I) - I.
+
+No displacement has this gradient field in general, so u is the least-squares fit
+(a Poisson reconstruction): with Ghat_e the mean of a tet's four node gradients and
+grad_e u the tet's constant displacement gradient,
+
+    min_u  sum_e V_e |grad_e u - Ghat_e|_F^2,   u fixed at the anchors.
+
+The three displacement components decouple, so the normal equations are one scalar
+Laplacian L = sum_e V_e g_e g_e^T (g_e the shape-function gradients) on the free nodes,
+factorized once, solved against three right-hand sides per step (`PoissonReconstruction`).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from nnwarp.errors import ParameterError
+from nnwarp.fem.elements import shape_gradients
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.rotation import GradientOperator, rotations_from_curl, skew
+from nnwarp.sim.integrators import Integrator
+from nnwarp.sim.linear import LinearSimulator, check_forces
+from nnwarp.sim.state import State
+from nnwarp.solvers.cholesky import Cholesky
+
+# Below this angle (radians) the modal-warping coefficients use their Taylor series.
+_TAYLOR_ANGLE = 1e-3
+
+
+def modal_warp_coefficients(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients of ``W = I + b [w]_x + c [w]_x^2``, the integral of ``exp(t [w]_x)``.
+
+    ``b = (1 - cos t)/t^2`` and ``c = (t - sin t)/t^3`` with ``t = |w|``; below
+    ``t = 1e-3`` both use their Taylor series through ``t^4`` (truncation below 1e-19),
+    which avoids the cancellation of the closed forms.
+
+    Parameters
+    ----------
+    w : (n,3) rotation vectors (radians).
+
+    Returns
+    -------
+    b, c : (n,) coefficients.
+    """
+    w = np.asarray(w, dtype=np.float64)
+    if w.ndim != 2 or w.shape[1] != 3:
+        raise ParameterError(f"rotation vectors w must have shape (n, 3), got {w.shape}")
+    t2 = np.einsum("ni,ni->n", w, w)
+    t = np.sqrt(t2)
+    small = t < _TAYLOR_ANGLE
+    ts = np.where(small, 1.0, t)
+    half = np.sin(0.5 * ts) / (0.5 * ts)
+    b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 0.5 * half * half)
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (ts - np.sin(ts)) / ts**3)
+    return b, c
+
+
+def modal_warp_matrices(w: np.ndarray) -> np.ndarray:
+    """Per-node modal-warping matrices ``W_i = int_0^1 exp(t [w_i]_x) dt`` (Choi, Ko 2005).
+
+    Parameters
+    ----------
+    w : (n,3) per-node curls (rotation vectors).
+
+    Returns
+    -------
+    (n,3,3) matrices W_i.
+    """
+    b, c = modal_warp_coefficients(w)
+    K = skew(w)
+    W = b[:, None, None] * K + c[:, None, None] * (K @ K)
+    W[:, [0, 1, 2], [0, 1, 2]] += 1.0
+    return W
+
+
+def modal_warp(w: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """``u_i = W_i a_i`` without forming the matrices.
+
+    Parameters
+    ----------
+    w : (n,3) per-node curls of a.
+    a : (n,3) linear displacements.
+
+    Returns
+    -------
+    (n,3) warped displacements.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b, c = modal_warp_coefficients(w)
+    if a.shape != w.shape:
+        raise ParameterError(f"w and a must have the same shape (n, 3), got {w.shape}, {a.shape}")
+    wa = np.cross(w, a)
+    return a + b[:, None] * wa + c[:, None] * np.cross(w, wa)
+
+
+def rotation_strain_gradients(G: np.ndarray) -> np.ndarray:
+    """Warped gradients ``exp([w_i]_x) (S_i + I) - I`` (Huang et al. 2011; Luo et al. Eq. 5).
+
+    Parameters
+    ----------
+    G : (n,3,3) displacement gradients; ``[w_i]_x`` is their skew part, S_i the
+        symmetric part.
+
+    Returns
+    -------
+    (n,3,3) warped displacement gradients.
+    """
+    G = np.asarray(G, dtype=np.float64)
+    if G.ndim != 3 or G.shape[1:] != (3, 3):
+        raise ParameterError(f"gradients must have shape (n, 3, 3), got {G.shape}")
+    Gt = np.swapaxes(G, 1, 2)
+    K = 0.5 * (G - Gt)
+    w = np.stack([K[:, 2, 1], K[:, 0, 2], K[:, 1, 0]], axis=1)
+    S = 0.5 * (G + Gt)
+    S[:, [0, 1, 2], [0, 1, 2]] += 1.0
+    out = rotations_from_curl(w) @ S
+    out[:, [0, 1, 2], [0, 1, 2]] -= 1.0
+    return out
+
+
+class PoissonReconstruction:
+    """Least-squares displacement from a per-node gradient field, anchors fixed.
+
+    Minimizes ``sum_e V_e |grad_e u - Ghat_e|_F^2`` with ``Ghat_e`` the mean of the tet's
+    four node gradients. The scalar Laplacian on the free nodes is factorized once.
+
+    Parameters
+    ----------
+    mesh : rest mesh.
+    anchors : (k,) node indices whose displacement is prescribed (k >= 1, else u is
+        defined only up to a translation).
+    backend : Cholesky backend name, default the best available.
+
+    Attributes
+    ----------
+    factor_seconds : wall time of the factorization.
+    """
+
+    def __init__(self, mesh: TetMesh, anchors: np.ndarray, backend: str | None = None) -> None:
+        n = mesh.n_nodes
+        anchors = np.unique(np.asarray(anchors, dtype=np.int64).ravel())
+        if anchors.size == 0:
+            raise ParameterError("Poisson reconstruction needs at least one anchor node")
+        if anchors.min() < 0 or anchors.max() >= n:
+            raise ParameterError(f"anchor node index out of range [0, {n - 1}]")
+        self.mesh = mesh
+        self.anchors = anchors
+        free = np.ones(n, dtype=bool)
+        free[anchors] = False
+        self.free = np.flatnonzero(free)
+        grads, vol = shape_gradients(mesh.X, mesh.tets)
+        self._vg = grads * vol[:, None, None]  # V_e g_ea, (m,4,3)
+        Le = np.einsum("mak,mbk->mab", self._vg, grads)
+        t = mesh.tets
+        rows = np.broadcast_to(t[:, :, None], Le.shape).ravel()
+        cols = np.broadcast_to(t[:, None, :], Le.shape).ravel()
+        L = sp.csr_matrix((Le.ravel(), (rows, cols)), shape=(n, n))
+        L.sum_duplicates()
+        self._L_ff = L[self.free][:, self.free].tocsc()
+        self._L_fa = L[self.free][:, anchors].tocsr()
+        # The right-hand side is linear in the node gradients: with Ghat_e the mean of
+        # the tet's node gradients, rhs[k, a] = sum_j sum_b C[k, b n + j] Gn[j, a, b],
+        # C[k, b n + j] = sum over tets e holding k and j of V_e g_ek[b] / 4.
+        vals = np.broadcast_to(self._vg[:, :, None, :] / 4.0, (len(t), 4, 4, 3))
+        c_rows = np.broadcast_to(t[:, :, None, None], vals.shape)
+        c_cols = np.arange(3)[None, None, None, :] * n + t[:, None, :, None]
+        self._rhs_op = sp.csr_matrix(
+            (vals.ravel(), (c_rows.ravel(), np.broadcast_to(c_cols, vals.shape).ravel())),
+            shape=(n, 3 * n),
+        )
+        t0 = time.perf_counter()
+        self.factor = Cholesky(self._L_ff, backend)
+        self.factor_seconds = time.perf_counter() - t0
+
+    def element_gradients(self, node_gradients: np.ndarray) -> np.ndarray:
+        """(m,3,3) per-tet target gradients: the mean of the tet's node gradients (n,3,3)."""
+        return node_gradients[self.mesh.tets].mean(axis=1)
+
+    def reconstruct(
+        self, node_gradients: np.ndarray, anchor_values: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The displacement whose gradient best fits a per-node gradient field.
+
+        Parameters
+        ----------
+        node_gradients : (n,3,3) target gradients, ``[i, a, b] = d u_a / d X_b``.
+        anchor_values : (k,3) displacements of the anchors (in the order of the sorted
+            `anchors`), default zero.
+
+        Returns
+        -------
+        (n,3) displacement.
+        """
+        n = self.mesh.n_nodes
+        Gn = np.asarray(node_gradients, dtype=np.float64)
+        if Gn.shape != (n, 3, 3):
+            raise ParameterError(f"node gradients must have shape ({n}, 3, 3), got {Gn.shape}")
+        rhs = self._rhs_op @ Gn.transpose(2, 0, 1).reshape(3 * n, 3)
+        u = np.zeros((n, 3))
+        b = rhs[self.free]
+        if anchor_values is not None:
+            ua = np.asarray(anchor_values, dtype=np.float64)
+            if ua.shape != (len(self.anchors), 3):
+                raise ParameterError(
+                    f"anchor values must have shape ({len(self.anchors)}, 3), got {ua.shape}"
+                )
+            u[self.anchors] = ua
+            b = b - self._L_fa @ ua
+        u[self.free] = self.factor.solve(b)
+        return u
+
+
+class WarpedLinearSimulator:
+    """Plain linear dynamics whose displacement is warped each step (shared base class).
+
+    The linear state evolves on its own and is carried in `State.aux` ("u_linear",
+    "v_linear", "acc_linear"), as in `nnwarp.sim.nnwarp.NNWarpSimulator`; `State.u` is
+    the warped displacement and `State.v` its finite-difference velocity. Subclasses
+    implement `warp`.
+
+    Parameters
+    ----------
+    mesh : rest mesh.
+    anchors : (k,) anchored node indices.
+    young, poisson, density : linear material (Pa, -, kg/m^3).
+    integrator, rayleigh, lumped_mass, backend : see `LinearSimulator`.
+
+    Attributes
+    ----------
+    timings : accumulated seconds of "solve" (linear step) and "warp" over `steps` steps.
+    """
+
+    def __init__(
+        self,
+        mesh: TetMesh,
+        anchors: np.ndarray,
+        young: float = 1e4,
+        poisson: float = 0.3,
+        density: float = 1.0,
+        integrator: Integrator | None = None,
+        rayleigh: tuple[float, float] = (0.0, 0.0),
+        lumped_mass: bool = True,
+        backend: str | None = None,
+    ) -> None:
+        self.linear = LinearSimulator(
+            mesh,
+            anchors,
+            young,
+            poisson,
+            density,
+            integrator,
+            rayleigh,
+            lumped_mass,
+            backend=backend,
+        )
+        self.gradient = GradientOperator.from_mesh(mesh)
+        self.timings = {"solve": 0.0, "warp": 0.0}
+        self.steps = 0
+
+    @property
+    def mesh(self) -> TetMesh:
+        return self.linear.mesh
+
+    @property
+    def anchors(self) -> np.ndarray:
+        return self.linear.body.anchors
+
+    def warp(self, a: np.ndarray) -> np.ndarray:
+        """(n,3) warped displacement of a linear displacement a (n,3)."""
+        raise NotImplementedError
+
+    def init_state(self) -> State:
+        """Body at rest, with the linear state in aux."""
+        z = np.zeros((self.mesh.n_nodes, 3))
+        return State(z, z.copy(), z.copy(), 0.0, self._aux(z, z, z))
+
+    @staticmethod
+    def _aux(a: np.ndarray, v: np.ndarray, acc: np.ndarray) -> dict[str, np.ndarray]:
+        return {"u_linear": a, "v_linear": v, "acc_linear": acc}
+
+    def linear_state(self, state: State) -> State:
+        """The linear simulator's state carried inside a warped state."""
+        try:
+            aux = state.aux
+            return State(aux["u_linear"], aux["v_linear"], aux["acc_linear"], state.time)
+        except KeyError:
+            raise ParameterError(
+                f"state lacks the linear state (aux u_linear/v_linear/acc_linear); start from"
+                f" {type(self).__name__}.init_state()"
+            ) from None
+
+    def step(self, state: State, forces: np.ndarray) -> State:
+        """Advance one step under external nodal forces (n,3)."""
+        f = check_forces(forces, self.mesh.n_nodes)
+        t0 = time.perf_counter()
+        lin = self.linear.step(self.linear_state(state), f)
+        t1 = time.perf_counter()
+        u = self.warp(lin.u)
+        t2 = time.perf_counter()
+        self.timings["solve"] += t1 - t0
+        self.timings["warp"] += t2 - t1
+        self.steps += 1
+        v = (u - state.u) / self.linear.integrator.dt
+        return State(u, v, lin.acc, lin.time, self._aux(lin.u, lin.v, lin.acc))
+
+
+class ModalWarpingSimulator(WarpedLinearSimulator):
+    """Linear dynamics warped by modal warping, ``u_i = W_i a_i`` (Choi and Ko 2005).
+
+    Parameters are those of `WarpedLinearSimulator`.
+    """
+
+    def warp(self, a: np.ndarray) -> np.ndarray:
+        """(n,3) ``W_i a_i`` with W_i from the curl of a (n,3); anchors stay at zero."""
+        u = modal_warp(self.gradient.curl(a), a)
+        u[self.anchors] = 0.0
+        return u
+
+
+class RotationStrainWarpingSimulator(WarpedLinearSimulator):
+    """Linear dynamics warped by rotation-strain warping (Huang et al. 2011).
+
+    Each step: node gradients of a, warped gradients ``exp([w]_x)(S + I) - I``, then the
+    pre-factorized Poisson reconstruction with the anchors fixed at zero. Parameters are
+    those of `WarpedLinearSimulator`.
+
+    Attributes
+    ----------
+    poisson_solver : the `PoissonReconstruction` (its own factorization).
+    """
+
+    def __init__(self, mesh: TetMesh, anchors: np.ndarray, *args: object, **kwargs: object):
+        super().__init__(mesh, anchors, *args, **kwargs)  # type: ignore[arg-type]
+        self.poisson_solver = PoissonReconstruction(mesh, anchors, self.linear.backend)
+
+    def warp(self, a: np.ndarray) -> np.ndarray:
+        """(n,3) reconstruction of the rotation-strain warped gradients of a (n,3)."""
+        return self.poisson_solver.reconstruct(
+            rotation_strain_gradients(self.gradient.gradients(a))
+        )

@@ -1,0 +1,128 @@
+"""`nnwarp compare` and `nnwarp bench`: every method runs, tables and files come out."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nnwarp.cli import main
+from nnwarp.errors import ParameterError
+from nnwarp.evaluate.bench import MODELS, PAPER
+from nnwarp.evaluate.bench import markdown_table as bench_table
+from nnwarp.evaluate.compare import (
+    METHODS,
+    CompareConfig,
+    load_mesh,
+    markdown_table,
+    parse_methods,
+    run_comparison,
+)
+
+AUTHORS = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "nnwarp-authors"
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    mesh, anchors = load_mesh("beam", resolution=(8, 2, 2))
+    config = CompareConfig(frames=3, young=2e3, dt=0.05)
+    return mesh, anchors, run_comparison(mesh, anchors, METHODS, config)
+
+
+def test_every_method_runs_and_is_measured(tiny):
+    mesh, anchors, result = tiny
+    assert list(result["methods"]) == list(METHODS)
+    assert mesh.X[anchors, 0].min() > 2.9  # anchored at the +x end, like the training beam
+    for name, row in result["methods"].items():
+        assert len(row["errors"]) == 3
+        assert np.isfinite(row["mean_error"]) and row["ms_per_frame"] > 0, name
+        assert result["final"][name].shape == mesh.X.shape
+    assert result["methods"]["full"]["mean_error"] == 0.0
+    assert result["methods"]["linear"]["max_displacement"] > 0.01
+    s = result["summary"]
+    assert s["best_baseline"] in ("modal", "rotation-strain")
+    table = markdown_table(result)
+    assert "| NNWarp |" in table and "co-rotational" in table
+
+
+def test_parse_methods():
+    assert parse_methods("rsw, MW,corot,linear") == [
+        "rotation-strain",
+        "modal",
+        "corotational",
+        "linear",
+    ]
+    with pytest.raises(ParameterError, match="unknown method"):
+        parse_methods("linear,magic")
+
+
+def test_beam_shapes_are_anchored_at_plus_x():
+    for kind in ("tapered", "bent"):
+        mesh, anchors = load_mesh(kind, resolution=(6, 2, 2))
+        assert np.allclose(mesh.X[anchors, 0], mesh.X[:, 0].max())
+
+
+def test_compare_cli_writes_table_chart_renders_json(tmp_path, capsys):
+    out, js = tmp_path / "cmp", tmp_path / "cmp.json"
+    rc = main(
+        [
+            "compare",
+            "tapered",
+            "--resolution",
+            "6,2,2",
+            "--methods",
+            "linear,modal,nnwarp",
+            "--frames",
+            "2",
+            "--direction",
+            "0,0,1",
+            "--magnitude",
+            "2",
+            "--out",
+            str(out),
+            "--json",
+            str(js),
+            "--quiet",
+        ]
+    )
+    assert rc == 0
+    assert "| modal warping |" in capsys.readouterr().out
+    for name in ("compare.md", "errors.png", "frames.png"):
+        assert (out / name).stat().st_size > 0
+    data = json.loads(js.read_text())
+    assert set(data["methods"]) == {"linear", "modal", "nnwarp", "full"}
+    assert data["config"]["direction"] == [0.0, 0.0, 1.0]
+
+
+def test_compare_cli_reports_bad_arguments(capsys):
+    assert main(["compare", "beam", "--methods", "nope", "--frames", "1"]) == 2
+    assert "unknown method" in capsys.readouterr().err
+
+
+def test_bench_table_formats_the_paper_figures():
+    row = {
+        "model": "beam",
+        "tets": 2629,
+        "factorization_ms": 6.9,
+        "solve_ms": 0.5,
+        "correction_ms": 3.0,
+        "frame_ms": 2.0,
+        "fps": 500.0,
+        "paper": PAPER["beam"],
+        "ratio": {"factorization": 1.0, "solve": 0.5, "correction": 2.0, "fps": 1.5},
+    }
+    table = bench_table([row])
+    assert "| beam | 2629 (2629) | 6.9 (6.9, x1.00) |" in table
+    assert "500 (333, x1.50)" in table
+    assert set(MODELS) <= set(PAPER)
+
+
+@pytest.mark.skipif(not (AUTHORS / "dummybar.1.node").exists(), reason="authors' meshes absent")
+def test_bench_cli_on_the_authors_beam(tmp_path, capsys):
+    js = tmp_path / "bench.json"
+    assert main(["bench", "--models", "beam", "--frames", "2", "--json", str(js), "--quiet"]) == 0
+    assert "| beam | 2629" in capsys.readouterr().out
+    row = json.loads(js.read_text())["rows"][0]
+    assert row["tets"] == PAPER["beam"]["tets"] and row["fps"] > 0

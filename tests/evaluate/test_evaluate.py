@@ -1,0 +1,112 @@
+"""Evaluation: error measure, static NNWarp vs linear, frequency detector, CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from nnwarp.data.fields import FieldSpec
+from nnwarp.errors import ParameterError
+from nnwarp.evaluate.accuracy import beam_like, markdown_table, static_errors
+from nnwarp.evaluate.metrics import relative_l2, relative_l2_series, summarize
+from nnwarp.evaluate.trajectory import crossing_frequency, dominant_frequency, fft_peak_frequency
+from nnwarp.mesh.anchors import anchors_where
+from nnwarp.mesh.generate import box_beam
+from nnwarp.nn.nets import load_shipped_net
+
+
+def test_relative_l2_basics():
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(10, 3))
+    assert relative_l2(u, u) == 0.0
+    assert relative_l2(np.zeros_like(u), u) == pytest.approx(1.0)
+    assert relative_l2(2 * u, u) == pytest.approx(1.0)
+    assert relative_l2(1.1 * u, u) == pytest.approx(0.1)
+    assert relative_l2(np.zeros((2, 3)), np.zeros((2, 3))) == 0.0
+    assert relative_l2(np.ones((2, 3)), np.zeros((2, 3))) == np.inf
+    np.testing.assert_allclose(relative_l2_series([u, 2 * u], [u, u]), [0.0, 1.0])
+    with pytest.raises(ParameterError):
+        relative_l2(u, u[:5])
+    s = summarize([0.1, 0.3, float("nan")])
+    assert s["count"] == 2 and s["mean"] == pytest.approx(0.2) and s["max"] == 0.3
+
+
+def test_static_nnwarp_beats_linear_in_distribution():
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(12, 2, 2))
+    anchors = anchors_where(mesh, "x > 2.9")
+    spec = FieldSpec("directional", (0.3, 0.9, 0.3), (3.0, 0.0, 0.0), 0.35)
+    rows = static_errors(mesh, anchors, load_shipped_net("neo-hookean"), spec, (0.3, 0.7))
+    assert len(rows) == 2
+    for r in rows:
+        assert r.fixed_point in ("plain", "relaxed")
+        # measured: linear 0.26 / 0.65, NNWarp 0.05 / 0.04
+        assert r.err_nnwarp < 0.5 * r.err_linear, r
+    table = markdown_table(
+        {
+            "summary": [
+                {
+                    "name": "x",
+                    "cases": 2,
+                    "max_disp_range": [0.5, 1.0],
+                    "linear_mean": 0.4,
+                    "nnwarp_mean": 0.05,
+                    "nnwarp_median": 0.05,
+                    "nnwarp_max": 0.06,
+                    "relaxed": 1,
+                }
+            ]
+        }
+    )
+    assert "| x | 2 |" in table and "5.0%" in table
+
+
+def test_beam_like_is_anchored_at_plus_x_without_inverted_tets():
+    for kind in ("bent", "L", "twisted"):
+        mesh, anchors = beam_like(kind, (12, 2, 2))
+        assert np.all(mesh.volumes > 0)
+        assert np.allclose(mesh.X[anchors, 0], mesh.X[:, 0].max())
+
+
+@pytest.mark.parametrize("dt", [1 / 30, 1 / 150])
+def test_frequency_detector_recovers_a_damped_sinusoid(dt):
+    t = np.arange(0.0, 6.0, dt)
+    y = 2.0 + np.exp(-0.15 * t) * np.cos(2 * np.pi * 0.62 * t + 0.4)
+    assert crossing_frequency(y, dt) == pytest.approx(0.62, rel=0.02)
+    assert fft_peak_frequency(y, dt) == pytest.approx(0.62, rel=0.05)
+    assert dominant_frequency(y, dt)["frequency"] == pytest.approx(0.62, rel=0.02)
+
+
+def test_cli_evaluate_quick_writes_json(tmp_path):
+    # measured: about 6 s on 2 shared cores (quick: 2 fields, 4 coarse shapes, 30 frames)
+    out = tmp_path / "json.json"
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "nnwarp.cli",
+            "evaluate",
+            "--quick",
+            "--quiet",
+            "--out",
+            str(tmp_path / "ev"),
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    for key in ("static", "summary", "dynamic", "renders", "beam"):
+        assert key in data
+    assert data["trajectory"] is None
+    assert all(os.path.getsize(p) > 0 for p in data["renders"])
+    assert "| beam fresh dir." in proc.stdout
