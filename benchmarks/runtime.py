@@ -53,7 +53,7 @@ def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float
         fr = sim._rotate_forces(ls.u, f)
         t1 = time.perf_counter()
         u0, v0, a0 = lin.free_state(ls)
-        rhs = asm.restrict(fr) + lin.integrator.inertial_rhs(lin.M, lin.C, u0, v0, a0)
+        rhs = asm.restrict(fr) + lin.integrator.inertial_rhs(lin.M_op, lin.C_op, u0, v0, a0)
         t2 = time.perf_counter()
         x1 = lin.factor.solve(rhs)
         t3 = time.perf_counter()

@@ -195,6 +195,128 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulate(args: argparse.Namespace) -> int:
+    from nnwarp.scene import Scene, run_scene
+
+    scene = Scene.from_toml(args.scene) if args.scene else Scene()
+    given = {k: getattr(args, k) for k in SIMULATE_FLAGS if hasattr(args, k)}
+    if "out" in given:
+        given["folder"] = given.pop("out")
+    result = run_scene(scene.with_overrides(**given), progress=not args.quiet)
+    print(f"wrote {result.pvd} ({result.frames} frames, {result.seconds:.1f} s)")
+    if result.gif is not None:
+        print(f"wrote {result.gif}")
+    if result.stopped:
+        print(f"nnwarp: stopped early: {result.stopped}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _render(args: argparse.Namespace) -> int:
+    from nnwarp.render.series import render_series
+
+    path = render_series(args.frames, args.out, field=args.field, fps=args.fps)
+    print(f"wrote {path}")
+    return 0
+
+
+def _view(args: argparse.Namespace) -> int:
+    from nnwarp.render.viewer import make_viewer, run_viewer
+
+    viewer = make_viewer(
+        args.mesh,
+        anchors=args.anchors,
+        net=args.net,
+        material=args.material,
+        young=args.young,
+        poisson=args.poisson,
+        dt=args.dt,
+        gravity=args.gravity,
+        pull=args.pull,
+    )
+    path = run_viewer(viewer, screenshot=args.screenshot, frames=args.frames)
+    if path is not None:
+        print(f"wrote {path}")
+    return 0
+
+
+SIMULATE_FLAGS = (
+    "mesh",
+    "anchors",
+    "method",
+    "net",
+    "material",
+    "young",
+    "poisson",
+    "density",
+    "integrator",
+    "dt",
+    "frames",
+    "out",
+    "gif",
+)
+"""`nnwarp simulate` options that override a scene file (absent unless given)."""
+
+
+def _add_simulate(sub: argparse._SubParsersAction) -> None:
+    from nnwarp.scene import METHOD_NAMES, Scene
+
+    d = Scene()
+    si = sub.add_parser(
+        "simulate",
+        help="simulate a scene (TOML file and/or options), write VTU+PVD frames",
+        formatter_class=HELP,
+        description="Options given on the command line override the scene file's values;"
+        " without a scene file the defaults below describe the beam under gravity.",
+    )
+    si.add_argument("scene", nargs="?", default=None, help="scene file (.toml, docs/scenes.md)")
+    opt = {"default": argparse.SUPPRESS}
+    si.add_argument(
+        "--mesh",
+        **opt,
+        help=f'mesh file, "beam" or a beam shape (default: {d.mesh.generator})',
+    )
+    si.add_argument(
+        "--anchors",
+        **opt,
+        help="anchor DOF file or predicate like 'x > 2.9' (default: <mesh>.constraint.txt,"
+        " or a beam's +x end)",
+    )
+    si.add_argument(
+        "--method",
+        **opt,
+        help=f"{' | '.join(METHOD_NAMES)} (default: {d.method.name})",
+    )
+    si.add_argument(
+        "--net", **opt, help=f'NNWarp net file (.npz) or "shipped" (default: {d.method.net})'
+    )
+    si.add_argument(
+        "--material", **opt, help=f"material of full FEM / the net (default: {d.material.model})"
+    )
+    si.add_argument(
+        "--young", type=float, **opt, help=f"Young's modulus, Pa (default: {d.material.young})"
+    )
+    si.add_argument(
+        "--poisson", type=float, **opt, help=f"Poisson's ratio (default: {d.material.poisson})"
+    )
+    si.add_argument("--density", type=float, **opt, help=f"kg/m^3 (default: {d.material.density})")
+    si.add_argument(
+        "--integrator",
+        **opt,
+        help=f"implicit-euler or newmark (default: {d.integrator.name})",
+    )
+    si.add_argument("--dt", type=float, **opt, help=f"time step, s (default: {d.integrator.dt})")
+    si.add_argument(
+        "--frames", type=int, **opt, help=f"number of time steps (default: {d.output.frames})"
+    )
+    si.add_argument("--out", **opt, help=f"output folder (default: {d.output.folder})")
+    si.add_argument(
+        "--gif", action="store_true", **opt, help="also render a GIF (needs the render extra)"
+    )
+    si.add_argument("--quiet", action="store_true", help="no progress bar")
+    si.set_defaults(func=_simulate)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="nnwarp",
@@ -335,6 +457,47 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--json", default=None, help="write the rows to this JSON file")
     be.add_argument("--quiet", action="store_true", help="no progress lines")
     be.set_defaults(func=_bench)
+
+    _add_simulate(sub)
+
+    re_ = sub.add_parser(
+        "render", help="render written frames to a PNG or GIF (pyvista)", formatter_class=HELP
+    )
+    re_.add_argument("frames", help="a PVD index (all frames) or one VTU frame")
+    re_.add_argument(
+        "--out", required=True, help="image: .png (the last frame) or .gif (all frames)"
+    )
+    re_.add_argument("--field", default="displacement", help="displacement point field")
+    re_.add_argument(
+        "--fps", type=float, default=None, help="GIF frame rate (default: from the frame times)"
+    )
+    re_.set_defaults(func=_render)
+
+    vi = sub.add_parser(
+        "view",
+        help="interactive viewer: drag a force on the model (polyscope)",
+        formatter_class=HELP,
+    )
+    vi.add_argument("mesh", help='tet mesh file, "beam", or a beam shape (tapered, bent, T, ...)')
+    vi.add_argument(
+        "--anchors", default=None, help="anchor DOF file or predicate (default as in compare)"
+    )
+    vi.add_argument("--net", default=None, help="net file (.npz); default the shipped net")
+    vi.add_argument("--material", default="neo-hookean", help="shipped net to use")
+    vi.add_argument("--young", type=float, default=5e3)
+    vi.add_argument("--poisson", type=float, default=0.3)
+    vi.add_argument("--dt", type=float, default=0.01)
+    vi.add_argument("--gravity", action="store_true", help="also apply gravity")
+    vi.add_argument(
+        "--pull", type=float, default=0.03, help="drag force per length / (young * edge length)"
+    )
+    vi.add_argument(
+        "--screenshot",
+        default=None,
+        help="no window: write one headless (EGL) frame after a scripted pull, then exit",
+    )
+    vi.add_argument("--frames", type=int, default=30, help="steps before the screenshot")
+    vi.set_defaults(func=_view)
     return p
 
 

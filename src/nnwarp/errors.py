@@ -74,3 +74,22 @@ class NetFileError(NNWarpError, ValueError):
 
 class DatasetError(NNWarpError, ValueError):
     """Training data is malformed: wrong shapes, non-finite values, too few samples."""
+
+
+class RenderError(NNWarpError, RuntimeError):
+    """A picture or viewer cannot be made: renderer missing (install the ``render`` or
+    ``view`` extra), no display or EGL, or nothing to draw."""
+
+
+class SimulationError(NNWarpError, RuntimeError):
+    """A time-stepped run went wrong: non-finite state or runaway kinetic energy.
+
+    Parameters
+    ----------
+    message : what failed.
+    frame : 0-based index of the frame at which the run stopped.
+    """
+
+    def __init__(self, message: str, frame: int) -> None:
+        super().__init__(f"frame {frame}: {message}")
+        self.frame = frame

@@ -292,6 +292,18 @@ def _read_veg(path: Path) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------------------
 
 
+_MESHIO_FORMATS = {
+    ".msh": "gmsh",
+    ".mesh": "medit",
+    ".vtu": "vtu",
+    ".vtk": "vtk",
+    ".obj": "obj",
+    ".off": "off",
+    ".stl": "stl",
+    ".ply": "ply",
+}
+
+
 def read_with_meshio(path: Path):  # noqa: ANN201 - a meshio.Mesh (meshio imported lazily)
     """``meshio.read(path)`` with every failure turned into `MeshFileError`.
 
@@ -304,11 +316,24 @@ def read_with_meshio(path: Path):  # noqa: ANN201 - a meshio.Mesh (meshio import
 
     if not path.exists():
         raise MeshFileError(path, "file not found")
+    suffix = path.suffix.lower()
+    if suffix in (".ply", ".off"):
+        # meshio's PLY and OFF readers loop forever at the end of a file whose header
+        # never ends, so check the header is there first.
+        with open(path, "rb") as fh:
+            head = fh.read(1 << 20)
+        if suffix == ".ply" and b"end_header" not in head:
+            raise MeshFileError(path, "PLY header has no 'end_header' line (truncated file?)")
+        counts = [ln for ln in head.splitlines()[1:] if ln.strip() and ln.strip()[:1] != b"#"]
+        if suffix == ".off" and not counts:
+            raise MeshFileError(path, "OFF file has no vertex/face count line (truncated?)")
     out, err = io.StringIO(), io.StringIO()
     try:
-        # meshio's Gmsh 4.1 reader prints a stray newline; keep stdout clean.
+        # meshio's Gmsh 4.1 reader prints a stray newline; keep stdout clean. The format
+        # is named so that a .msh is read as Gmsh only (meshio's ANSYS reader, tried
+        # first otherwise, can loop forever on a truncated file).
         with redirect_stdout(out), redirect_stderr(err):
-            return meshio.read(path)
+            return meshio.read(path, file_format=_MESHIO_FORMATS.get(suffix))
     except (Exception, SystemExit) as exc:  # meshio raises many types, or exits
         said = [ln.strip() for ln in (out.getvalue() + err.getvalue()).splitlines()]
         said = [ln for ln in said if ln]

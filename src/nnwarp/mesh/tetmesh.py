@@ -36,6 +36,65 @@ def signed_volumes(X: np.ndarray, tets: np.ndarray) -> np.ndarray:
     return np.linalg.det(edges) / 6.0
 
 
+def _check_duplicate_nodes(X: np.ndarray, tets: np.ndarray, name: str) -> None:
+    """Raise if a tet uses two nodes at one position; warn if other nodes coincide.
+
+    Parameters
+    ----------
+    X : (n,3) positions; tets : (m,4) valid node indices; name : for messages.
+    """
+    _, first, inverse, counts = np.unique(
+        X, axis=0, return_index=True, return_inverse=True, return_counts=True
+    )
+    if (counts == 1).all():
+        return
+    inverse = inverse.ravel()
+    rep = np.sort(inverse[tets], axis=1)
+    hit = np.flatnonzero((rep[:, 1:] == rep[:, :-1]).any(axis=1))
+    if hit.size:
+        e = int(hit[0])
+        local = inverse[tets[e]]
+        i, j = next((a, b) for a in range(4) for b in range(a + 1, 4) if local[a] == local[b])
+        a, b = int(tets[e, i]), int(tets[e, j])
+        raise MeshError(
+            f"{name}: tet {e} (nodes {tets[e].tolist()}) uses nodes {a} and {b}, which are"
+            f" duplicates at the same position {X[a].tolist()} (zero volume;"
+            f" {hit.size} such tets)"
+        )
+    k = int(np.flatnonzero(counts > 1)[0])
+    a = int(first[k])
+    b = int(np.flatnonzero(inverse == k)[1])
+    warnings.warn(
+        f"{name}: {int((counts[counts > 1] - 1).sum())} node(s) duplicate the position of"
+        f" another node, first nodes {a} and {b} at {X[a].tolist()}; the tets on either"
+        " side are not connected there (merge duplicate nodes?)",
+        stacklevel=3,
+    )
+
+
+def _check_folds(tets: np.ndarray, name: str) -> None:
+    """Raise if two tets (both positively oriented) lie on the same side of a shared face.
+
+    A consistently oriented mesh lists each interior face in opposite cyclic orders in
+    its two tets; the same order means they overlap, i.e. one tet was inverted through
+    the face (a folded mesh), which reorienting its node order cannot repair.
+    """
+    faces = tets[:, TET_FACES].reshape(-1, 3)
+    order = np.argsort(faces, axis=1)
+    even = (order[:, 1] - order[:, 0]) % 3 == 1  # a cyclic rotation of the sorted face
+    key = np.sort(faces, axis=1)
+    perm = np.lexsort(key.T[::-1])
+    key, even, owner = key[perm], even[perm], perm // 4
+    same = np.flatnonzero((key[1:] == key[:-1]).all(axis=1) & (even[1:] == even[:-1]))
+    if same.size:
+        k = int(same[0])
+        a, b = sorted((int(owner[k]), int(owner[k + 1])))
+        raise MeshError(
+            f"{name}: tets {a} and {b} overlap across their shared face {key[k].tolist()}"
+            f" (an inverted, folded tet; {same.size} such faces)"
+        )
+
+
 class TetMesh:
     """A validated linear tetrahedral mesh.
 
@@ -97,6 +156,7 @@ class TetMesh:
                 f"{name}: {unused.size} node(s) belong to no tet, first is node {unused[0]};"
                 " remove unused nodes before building the mesh"
             )
+        _check_duplicate_nodes(X, tets, name)
         vol = signed_volumes(X, tets)
         scale = np.abs(vol).mean()
         flat = np.flatnonzero(np.abs(vol) <= volume_tol * max(scale, np.finfo(float).tiny))
@@ -116,6 +176,8 @@ class TetMesh:
                 tets[inverted, 3].copy(),
                 tets[inverted, 2].copy(),
             )
+            if inverted.size < len(tets):
+                _check_folds(tets, name)
         X.setflags(write=False)
         tets.setflags(write=False)
         self.X = X

@@ -81,7 +81,18 @@ def read_surface(path: str | os.PathLike[str]) -> Surface:
     V = np.asarray(m.points, dtype=np.float64)
     if V.ndim != 2 or V.shape[1] != 3:
         raise MeshFileError(p, f"points have shape {V.shape}, expected (p,3)")
-    return merge_duplicate_vertices(V, np.concatenate(tris))
+    F = np.concatenate(tris).astype(np.int64)
+    bad = np.flatnonzero(((F < 0) | (F >= len(V))).any(axis=1))
+    if bad.size:
+        raise MeshFileError(
+            p,
+            f"triangle {bad[0]} has vertex indices {F[bad[0]].tolist()} outside"
+            f" [0, {len(V) - 1}] ({bad.size} such triangles)",
+        )
+    nonfinite = np.flatnonzero(~np.isfinite(V).all(axis=1))
+    if nonfinite.size:
+        raise MeshFileError(p, f"vertex {nonfinite[0]} has a non-finite position")
+    return merge_duplicate_vertices(V, F)
 
 
 def check_closed_manifold(V: np.ndarray, F: np.ndarray, name: str = "surface") -> None:

@@ -567,6 +567,7 @@ def train_dataset(
     """
     from nnwarp.data.dataset import Dataset
     from nnwarp.nn.netfile import save_net
+    from nnwarp.nn.warp import RELATIVE_FLOOR, relative_scale
 
     data = Dataset(folder)
     material = data.material
@@ -574,6 +575,9 @@ def train_dataset(
         config = TrainConfig(hidden=DEFAULT_HIDDEN.get(material, (16, 16)))
     x_train, y_train = data.arrays("train")
     x_val, y_val = data.arrays("val")
+    # Relative outputs (see nnwarp.nn.warp): the net learns correction / max(|a|/r, floor).
+    y_train = y_train / relative_scale(x_train)
+    y_val = y_val / relative_scale(x_val)
     if len(x_val) == 0:
         raise ParameterError(f"{folder}: the dataset has no validation split")
     gen = data.config
@@ -583,6 +587,8 @@ def train_dataset(
         "dataset_checksum": "sha256:" + data.checksum,
         "dataset_poses": data.manifest["totals"]["poses"],
         "training_mesh": data.manifest["mesh"],
+        "output_scaling": "relative",
+        "relative_floor": RELATIVE_FLOOR,
     }
     mlp, history = train_mlp(x_train, y_train, x_val, y_val, config, metadata, progress)
     out = Path(out)

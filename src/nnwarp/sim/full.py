@@ -9,6 +9,8 @@ only the numeric factorization repeats across Newton iterations and time steps.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -92,7 +94,9 @@ def solve_static(
     options : Newton options.
     factor : a Cholesky object whose symbolic analysis can be reused (same pattern).
     load_steps : apply the load in this many equal increments.
-    max_substeps : when an increment fails, it is halved, down to 1/max_substeps of the load.
+    max_substeps : when an increment fails, it is retried with a stricter line search
+        (strong-Wolfe c2 = 0.1, when ``options.c1 < 0.1``) and, if that fails too,
+        halved, down to 1/max_substeps of the load.
 
     Returns
     -------
@@ -102,33 +106,48 @@ def solve_static(
     Raises
     ------
     ConvergenceError
-        When even the smallest load increment fails; carries the residual history.
+        When even the smallest load increment fails with both line searches; carries
+        the residual history of the last attempt and says how many attempts failed.
     """
     asm = body.assembler
     f_full = check_forces(forces, body.mesh.n_nodes)
     f = asm.restrict(f_full)
     x = asm.restrict(u0) if u0 is not None else np.zeros(asm.n_free)
     options = options or NewtonOptions()
+    # A stricter curvature condition keeps steps short where the energy is far from
+    # quadratic (large rotations, near-inverted tets), where c2 = 0.9 overshoots.
+    attempts = [options]
+    if options.c1 < 0.1 < options.c2:
+        attempts.append(replace(options, c2=0.1))
     done, step = 0.0, 1.0 / max(1, int(load_steps))
     result = None
+    failures = 0
     while done < 1.0 - 1e-12:
         target = min(1.0, done + step)
         objective = IncrementalPotential(body, target * f)
-        try:
-            result = newton_minimize(
-                objective,
-                x,
-                force_scale=max(np.linalg.norm(f) * target, 1e-300),
-                options=options,
-                factor=factor,
-            )
-        except ConvergenceError as exc:
+        result = None
+        for opts in attempts:
+            try:
+                result = newton_minimize(
+                    objective,
+                    x,
+                    force_scale=max(np.linalg.norm(f) * target, 1e-300),
+                    options=opts,
+                    factor=factor,
+                )
+                break
+            except ConvergenceError as exc:
+                failures += 1
+                last = exc
+        if result is None:
             step /= 2.0
             if step < 1.0 / max_substeps:
                 raise ConvergenceError(
                     f"static solve failed at load fraction {target:.4f} even with increments"
-                    f" of 1/{max_substeps}",
-                    exc.history,
+                    f" of 1/{max_substeps} ({failures} Newton solves failed, line-search c2"
+                    f" in {sorted({o.c2 for o in attempts})}); last:"
+                    f" {str(last).split(' (residual history')[0]}",
+                    last.history,
                 ) from None
             continue
         x = result.x

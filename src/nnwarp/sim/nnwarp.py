@@ -27,6 +27,7 @@ from nnwarp.nn.mlp import MLP
 from nnwarp.nn.rotation import rotate_by_curl
 from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.forces import ForceField, Gravity
+from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.state import State
@@ -45,6 +46,10 @@ class NNWarpSimulator:
     integrator, rayleigh, lumped_mass, backend : see `LinearSimulator`.
     field : the force field whose direction defines the potential and digression
         features (default gravity); change it with `set_field`.
+    on_extrapolation : what to do with nodes whose inputs leave the net's training
+        coverage: "clamp" (default) clamps them into it, "warn" evaluates the net
+        unclamped and warns once per run, "fallback" warps them by modal warping
+        instead of the net; all three count them (see `nnwarp.sim.guard`).
 
     Attributes
     ----------
@@ -52,7 +57,8 @@ class NNWarpSimulator:
         + net + warp back) over `steps` steps.
     coverage : (lo, hi) per-feature training range from the net's metadata; inputs are
         clamped into it (see `WarpFrame.correction`).
-    extrapolated : number of nodes whose inputs were clamped in the last step.
+    extrapolated : number of nodes outside coverage in the last step.
+    guard : the `CoverageGuard`; `guard_stats` gives its counters.
     """
 
     def __init__(
@@ -68,6 +74,7 @@ class NNWarpSimulator:
         lumped_mass: bool = True,
         field: ForceField | None = None,
         backend: str | None = None,
+        on_extrapolation: str = "clamp",
     ) -> None:
         if net.n_inputs != 7 or net.n_outputs != 3:
             raise ParameterError(f"NNWarp needs a 7 -> 3 network, got {net.layer_sizes}")
@@ -76,6 +83,7 @@ class NNWarpSimulator:
         self.coverage = None
         if "feature_min" in meta and "feature_max" in meta:
             self.coverage = (np.asarray(meta["feature_min"]), np.asarray(meta["feature_max"]))
+        self.guard = CoverageGuard(self.coverage, on_extrapolation)
         self.extrapolated = 0
         self.frame = WarpFrame(mesh, anchors)
         # (a, w): the curl of the last warped linear pose, reused by the next step's
@@ -116,7 +124,22 @@ class NNWarpSimulator:
         w = cache[1] if cache is not None and cache[0] is a else self.frame.curl(a)
         return rotate_by_curl(w, f, transpose=True)
 
+    @property
+    def on_extrapolation(self) -> str:
+        return self.guard.policy
+
+    @property
+    def guard_stats(self) -> dict[str, object]:
+        """Coverage counters since the last `init_state` (see `CoverageGuard.stats`)."""
+        return self.guard.stats
+
+    def kinetic_energy(self, state: State) -> float:
+        """0.5 v^T M v of the (warped) velocity, with the linear model's mass matrix."""
+        return self.linear.kinetic_energy(state)
+
     def init_state(self) -> State:
+        """Body at rest; also starts a new run of the coverage guard's counters."""
+        self.guard.reset()
         z = np.zeros((self.mesh.n_nodes, 3))
         return State(z, z.copy(), z.copy(), 0.0, self._aux(z, z, z))
 
@@ -140,9 +163,10 @@ class NNWarpSimulator:
         w = self.frame.curl(a)
         self._curl_cache = (a, w)
         x, Q = self.frame.inputs(a, self.static, w)
-        y, outside = self.frame.correction(self.net, x, self.coverage)
+        y, _ = self.frame.correction(self.net, x, self.guard.clamp_range)
+        outside = self.guard.record(x)
         self.extrapolated = int(outside.sum())
-        u = self.frame.warp(Q, a, y)
+        u = self.guard.apply_fallback(self.frame.warp(Q, a, y), a, w, outside)
         u[self.anchors] = 0.0
         return u
 

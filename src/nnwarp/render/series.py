@@ -1,0 +1,128 @@
+"""Reading written frames back (a PVD index or one VTU) and rendering them
+(``nnwarp render``).
+
+A frame written by `nnwarp.sim.recording.FrameWriter` stores the *deformed* positions
+X + u as points and u as the point field "displacement", so the rest positions are
+points - displacement; every frame must give the same rest mesh.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from nnwarp.errors import MeshFileError, ParameterError
+from nnwarp.mesh.tetmesh import TetMesh
+
+
+def pvd_entries(path: str | Path) -> list[tuple[float, Path]]:
+    """(time, VTU path) of every ``<DataSet>`` of a PVD index, in time order.
+
+    Raises
+    ------
+    MeshFileError
+        If the file is not PVD XML or lists no data set.
+    """
+    path = Path(path)
+    try:
+        root = ET.parse(path).getroot()
+    except FileNotFoundError:
+        raise MeshFileError(path, "file not found") from None
+    except ET.ParseError as exc:
+        raise MeshFileError(path, f"not a PVD (XML) file: {exc}") from None
+    entries = []
+    for k, ds in enumerate(root.iter("DataSet")):
+        name = ds.get("file")
+        if not name:
+            raise MeshFileError(path, f"DataSet #{k + 1} has no file attribute")
+        try:
+            t = float(ds.get("timestep", k))
+        except ValueError:
+            raise MeshFileError(path, f"DataSet #{k + 1} has a bad timestep") from None
+        entries.append((t, path.parent / name))
+    if not entries:
+        raise MeshFileError(path, "the PVD index lists no DataSet")
+    entries.sort(key=lambda e: e[0])
+    return entries
+
+
+def read_frame(path: str | Path, field: str = "displacement") -> tuple[TetMesh, np.ndarray]:
+    """Rest mesh and displacement (n,3) of one VTU frame.
+
+    Parameters
+    ----------
+    path : a .vtu (or any meshio tet file) with a (n,3) point field `field`.
+    field : name of the displacement point field.
+    """
+    from nnwarp.mesh.io import read_with_meshio
+
+    path = Path(path)
+    m = read_with_meshio(path)
+    blocks = [c.data[:, :4] for c in m.cells if c.type == "tetra" and len(c.data)]
+    if not blocks:
+        raise MeshFileError(path, "no tetrahedra in the file")
+    if field not in m.point_data:
+        have = ", ".join(sorted(m.point_data)) or "none"
+        raise MeshFileError(path, f"no point field {field!r} (fields: {have})")
+    u = np.asarray(m.point_data[field], dtype=np.float64)
+    points = np.asarray(m.points, dtype=np.float64)
+    if u.shape != points.shape:
+        raise MeshFileError(path, f"field {field!r} has shape {u.shape}, expected {points.shape}")
+    mesh = TetMesh(points - u, np.concatenate(blocks), name=path.stem)
+    return mesh, u
+
+
+def read_series(
+    path: str | Path, field: str = "displacement"
+) -> tuple[TetMesh, list[np.ndarray], list[float]]:
+    """All frames of a PVD index, or the one frame of a VTU.
+
+    Returns
+    -------
+    mesh : rest mesh (of the first frame).
+    frames : list of (n,3) displacements.
+    times : list of frame times (0 for a single VTU).
+    """
+    path = Path(path)
+    entries = pvd_entries(path) if path.suffix.lower() == ".pvd" else [(0.0, path)]
+    mesh, frames, times = None, [], []
+    for t, vtu in entries:
+        m, u = read_frame(vtu, field)
+        if mesh is None:
+            mesh = m
+        elif m.tets.shape != mesh.tets.shape or not np.array_equal(m.tets, mesh.tets):
+            raise MeshFileError(vtu, f"its mesh differs from the first frame's ({entries[0][1]})")
+        frames.append(u)
+        times.append(t)
+    assert mesh is not None
+    return mesh, frames, times
+
+
+def render_series(
+    path: str | Path, out: str | Path, field: str = "displacement", fps: float | None = None
+) -> Path:
+    """Render written frames: a PNG of the last frame, or a GIF of all frames.
+
+    Parameters
+    ----------
+    path : a PVD index or a VTU file.
+    out : .png (last frame) or .gif (all frames, one colour range and camera).
+    field : displacement point field of the frames.
+    fps : GIF frames per second; default from the frame times (at most 30).
+    """
+    from nnwarp.render.offscreen import render_gif, render_png
+
+    out = Path(out)
+    kind = out.suffix.lower()
+    if kind not in (".png", ".gif"):
+        raise ParameterError(f"{out}: output must end in .png or .gif")
+    mesh, frames, times = read_series(path, field)
+    name = Path(path).stem
+    if kind == ".png":
+        return render_png(mesh, frames[-1], out, title=f"{name}, t = {times[-1]:.3g} s")
+    if fps is None:
+        dt = np.diff(times)
+        fps = float(np.clip(1.0 / np.median(dt), 1.0, 30.0)) if len(dt) and dt.min() > 0 else 20.0
+    return render_gif(mesh, frames, out, fps=fps, title=name)

@@ -1,0 +1,257 @@
+"""Interactive NNWarp with polyscope (``nnwarp view``): drag the model with the mouse.
+
+A left click on the surface grabs the nearest boundary node; while the button is held,
+a force ``k (target - start)`` along the drag pulls that node, ``start`` the node's
+position at the click and ``target`` the point under the mouse (on the camera ray, at
+the grabbed point's depth); NNWarp takes one step per drawn frame. The force does not
+depend on the moving node's position, so the explicit coupling cannot go unstable. With
+"drag pushes" unchecked the mouse orbits the camera instead. Without a display,
+`run_viewer(..., screenshot=FILE)` renders one frame with polyscope's EGL backend
+after a scripted pull on the node farthest from the anchors.
+
+polyscope is imported inside the functions (the optional ``view`` extra).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nnwarp.errors import RenderError
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.forces import Gravity, PointForces
+
+SURFACE = "nnwarp"
+
+
+def _polyscope() -> Any:
+    try:
+        import polyscope
+    except ImportError as exc:
+        raise RenderError(
+            f"the viewer needs polyscope ({exc}); install the view extra:"
+            " pip install 'nnwarp[view]'"
+        ) from None
+    return polyscope
+
+
+class DragViewer:
+    """An NNWarp simulator driven by one draggable point force.
+
+    Parameters
+    ----------
+    simulator : an `NNWarpSimulator` (any object with ``mesh``, ``init_state``, ``step``).
+    gravity : also apply gravity.
+    pull : force per unit drag length, in units of ``young * mean edge length`` (about
+        the stiffness of one node). A load on one node is resisted by the whole body,
+        so the default 0.03 moves a beam's tip by about the drag length.
+    young : Young's modulus used to scale `pull`.
+    """
+
+    def __init__(
+        self, simulator: Any, gravity: bool = False, pull: float = 0.03, young: float = 5e3
+    ) -> None:
+        self.sim = simulator
+        mesh: TetMesh = simulator.mesh
+        self.mesh = mesh
+        self.state = simulator.init_state()
+        e = mesh.edges
+        h = float(np.linalg.norm(mesh.X[e[:, 0]] - mesh.X[e[:, 1]], axis=1).mean())
+        self.k = float(pull) * float(young) * h
+        node_volume = np.bincount(
+            mesh.tets.ravel(), np.repeat(mesh.volumes / 4.0, 4), minlength=mesh.n_nodes
+        )
+        self.base = Gravity().nodal_forces(mesh.X, node_volume) if gravity else 0.0 * mesh.X
+        self.grab: int | None = None
+        self.start: np.ndarray | None = None
+        self.target: np.ndarray | None = None
+
+    def pull_node(self, node: int | None, target: np.ndarray | None = None) -> None:
+        """Grab `node` (None: release) and drag it toward `target` (3,)."""
+        self.grab = node
+        self.start = None if node is None else self.positions[node].copy()
+        self.target = None if target is None else np.asarray(target, dtype=float)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(n,3) current deformed positions."""
+        return self.mesh.X + self.state.u
+
+    def nearest_surface_node(self, p: np.ndarray) -> int:
+        """The boundary node nearest a point (3,) in the current pose."""
+        nodes = self.mesh.boundary_nodes
+        d = np.linalg.norm(self.positions[nodes] - np.asarray(p, dtype=float), axis=1)
+        return int(nodes[np.argmin(d)])
+
+    def forces(self) -> np.ndarray:
+        """(n,3) external forces: the base load plus the drag spring."""
+        if self.grab is None or self.target is None or self.start is None:
+            return self.base
+        f = self.k * (self.target - self.start)
+        pf = PointForces(np.array([self.grab]), f[None, :])
+        return self.base + pf.nodal_forces(self.mesh.X, np.empty(0))
+
+    def advance(self) -> None:
+        """One simulation step under the current forces."""
+        self.state = self.sim.step(self.state, self.forces())
+
+    def handle_mouse(self, ps: Any) -> None:
+        """Grab, drag and release from polyscope's imgui mouse state (user callback)."""
+        im = ps.imgui
+        io = im.GetIO()
+        if io.WantCaptureMouse or not im.IsMousePosValid():
+            return
+        mouse = tuple(io.MousePos)
+        if im.IsMouseClicked(0):
+            pick = ps.pick(screen_coords=mouse)
+            hit = pick.is_hit and pick.structure_name == SURFACE
+            self.pull_node(self.nearest_surface_node(pick.position) if hit else None)
+        if self.start is not None and im.IsMouseDown(0):
+            cam = np.asarray(ps.get_view_camera_parameters().get_position(), dtype=float)
+            ray = np.asarray(ps.screen_coords_to_world_ray(mouse), dtype=float)
+            if not np.all(np.isfinite(ray)):
+                return
+            ray /= max(np.linalg.norm(ray), 1e-300)
+            depth = float((self.start - cam) @ ray)
+            self.target = cam + depth * ray
+        if im.IsMouseReleased(0):
+            self.pull_node(None)
+
+
+def _show_drag(ps: Any, viewer: DragViewer) -> None:
+    if viewer.start is None or viewer.target is None:
+        if ps.has_curve_network("drag"):
+            ps.get_curve_network("drag").set_enabled(False)
+        return
+    line = np.array([viewer.start, viewer.target])
+    c = ps.register_curve_network("drag", line, np.array([[0, 1]]), color=(0.9, 0.2, 0.1))
+    c.set_enabled(True)
+
+
+def _register(ps: Any, viewer: DragViewer) -> Any:
+    mesh = viewer.mesh
+    surf = ps.register_surface_mesh(SURFACE, viewer.positions, np.asarray(mesh.boundary_faces))
+    surf.set_color((0.35, 0.55, 0.85))
+    anchored = ps.register_point_cloud("anchors", mesh.X[viewer.sim.anchors])
+    anchored.set_color((0.2, 0.2, 0.2))
+    anchored.set_radius(0.004)
+    return surf
+
+
+def _init(ps: Any, headless: bool) -> None:
+    ps.set_use_prefs_file(False)  # no imgui.ini / .polyscope.ini in the working directory
+    try:
+        if headless:
+            ps.set_allow_headless_backends(True)
+            ps.init("openGL3_egl")
+        else:
+            ps.init()
+    except Exception as exc:  # polyscope raises a plain RuntimeError from C++
+        if headless:
+            raise RenderError(f"cannot render headless: no display and no EGL ({exc})") from None
+        raise RenderError(
+            f"cannot open a window: no display ({exc}); pass --screenshot FILE to render"
+            " one headless frame with EGL"
+        ) from None
+    ps.set_up_dir("y_up")
+    ps.set_ground_plane_mode("shadow_only")
+
+
+def run_viewer(
+    viewer: DragViewer, screenshot: str | Path | None = None, frames: int = 30
+) -> Path | None:
+    """Open the interactive window, or write one headless frame.
+
+    Parameters
+    ----------
+    viewer : the simulator with its drag force.
+    screenshot : image file (.png); when given, no window opens: the node farthest
+        from the anchors is pulled down by 0.3 bounding radii for `frames` steps, the
+        frame is rendered with EGL and written atomically.
+    frames : steps before the screenshot.
+
+    Returns
+    -------
+    The screenshot path, or None after the window closes.
+    """
+    ps = _polyscope()
+    _init(ps, headless=screenshot is not None)
+    surf = _register(ps, viewer)
+    if screenshot is not None:
+        from nnwarp.sim.recording import atomic_write_with
+
+        mesh = viewer.mesh
+        anchors = mesh.X[viewer.sim.anchors]
+        far = np.linalg.norm(mesh.X[:, None, :] - anchors[None, :, :], axis=2).min(axis=1)
+        node = int(mesh.boundary_nodes[np.argmax(far[mesh.boundary_nodes])])
+        r = mesh.bounding_sphere[1]
+        viewer.pull_node(node, mesh.X[node] + np.array([0.0, -0.3 * r, 0.0]))
+        for _ in range(frames):
+            viewer.advance()
+        surf.update_vertex_positions(viewer.positions)
+        _show_drag(ps, viewer)
+        path = Path(screenshot)
+        atomic_write_with(path, lambda tmp: ps.screenshot(tmp, transparent_bg=False))
+        return path
+    state = {"push": True}
+
+    def callback() -> None:
+        im = ps.imgui
+        changed, state["push"] = im.Checkbox("drag pushes (uncheck to orbit)", state["push"])
+        if changed:
+            ps.set_navigation_style("none" if state["push"] else "turntable")
+        if im.Button("reset"):
+            viewer.state = viewer.sim.init_state()
+        if state["push"]:
+            viewer.handle_mouse(ps)
+        viewer.advance()
+        surf.update_vertex_positions(viewer.positions)
+        _show_drag(ps, viewer)
+
+    ps.set_navigation_style("none")
+    ps.set_user_callback(callback)
+    ps.show()
+    return None
+
+
+def make_viewer(
+    mesh: str,
+    anchors: str | None = None,
+    net: str | None = None,
+    material: str = "neo-hookean",
+    young: float = 5e3,
+    poisson: float = 0.3,
+    dt: float = 0.01,
+    gravity: bool = False,
+    pull: float = 0.03,
+) -> DragViewer:
+    """A `DragViewer` over NNWarp for a mesh spec (file, "beam" or a beam shape).
+
+    Parameters
+    ----------
+    mesh, anchors : see `nnwarp.evaluate.compare.load_mesh`.
+    net : net file (.npz); default the shipped net of `material`.
+    material, young, poisson : the net's material and the linear model's constants.
+    dt : time step (implicit Euler), with Rayleigh damping (4, 0.01).
+    gravity, pull : see `DragViewer`.
+    """
+    from nnwarp.evaluate.compare import load_mesh
+    from nnwarp.nn.netfile import load_net
+    from nnwarp.nn.nets import load_shipped_net
+    from nnwarp.sim.integrators import ImplicitEuler
+    from nnwarp.sim.nnwarp import NNWarpSimulator
+
+    tet, nodes = load_mesh(mesh, anchors)
+    mlp = load_net(net) if net else load_shipped_net(material)
+    sim = NNWarpSimulator(
+        tet,
+        nodes,
+        mlp,
+        young=young,
+        poisson=poisson,
+        integrator=ImplicitEuler(dt),
+        rayleigh=(4.0, 0.01),
+    )
+    return DragViewer(sim, gravity=gravity, pull=pull, young=young)

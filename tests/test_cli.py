@@ -1,0 +1,146 @@
+"""The commands of the user's path (simulate, render, view) at a small size, and the
+defaults in every command's --help."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from nnwarp.cli import build_parser, main
+
+SCENE = """
+[mesh]
+generator = "beam"
+resolution = [6, 1, 1]
+anchors = "x > 2.9"
+
+[method]
+name = "nnwarp"
+
+[integrator]
+dt = 0.02
+
+[[forces]]
+type = "gravity"
+
+[[forces]]
+type = "point"
+near = [-3.0, 0.5, 0.5]
+force = [0.0, 0.0, -0.01]
+
+[output]
+folder = "run"
+frames = 3
+"""
+
+
+def nnwarp(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "nnwarp.cli", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_simulate_scene_then_render(tmp_path):
+    (tmp_path / "scene.toml").write_text(SCENE)
+    r = nnwarp("simulate", "scene.toml", "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    pvd = tmp_path / "run" / "frame.pvd"  # relative to the scene file
+    assert pvd.is_file() and len(list((tmp_path / "run").glob("frame_*.vtu"))) == 3
+    if importlib.util.find_spec("pyvista") is None:
+        pytest.skip("pyvista not installed: render not tested")
+    r = nnwarp("render", str(pvd), "--out", "last.png", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "last.png").stat().st_size > 1000
+
+
+def test_simulate_options_override_and_gif(tmp_path):
+    if importlib.util.find_spec("pyvista") is None or importlib.util.find_spec("imageio") is None:
+        pytest.skip("pyvista/imageio not installed")
+    args = ["simulate", "--mesh", "beam", "--method", "linear", "--frames", "2", "--gif"]
+    r = nnwarp(*args, "--out", "lin", "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "lin" / "frame.gif").is_file()
+    assert len(list((tmp_path / "lin").glob("frame_*.vtu"))) == 2
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[material]\nyoung = -1\n", r"\[material\] young must be positive"),
+        ("[materiel]\n", "unknown key 'materiel'"),
+        ("[output]\nframez = 3\n", r"\[output\] unknown key 'framez'"),
+        ('[[forces]]\ntype = "wind"\n', r"\[\[forces\]\] #1 type must be one of"),
+        ('[method]\nname = "magic"\n', r"\[method\] name must be one of"),
+        ("[mesh\n", "not a valid TOML scene"),
+    ],
+)
+def test_bad_scene_names_file_and_key(tmp_path, capsys, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert main(["simulate", str(path), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml" in err and re.search(message, err), err
+
+
+def test_render_rejects_other_formats(tmp_path, capsys):
+    (tmp_path / "scene.toml").write_text(SCENE.replace("frames = 3", "frames = 1"))
+    assert main(["simulate", str(tmp_path / "scene.toml"), "--quiet"]) == 0
+    assert main(["render", str(tmp_path / "run" / "frame.pvd"), "--out", "x.bmp"]) == 2
+    assert ".png or .gif" in capsys.readouterr().err
+
+
+def test_view_screenshot(tmp_path):
+    if importlib.util.find_spec("polyscope") is None:
+        pytest.skip("polyscope not installed")
+    r = nnwarp("view", "beam", "--screenshot", "view.png", "--frames", "3", cwd=tmp_path)
+    if r.returncode != 0 and "EGL" in r.stderr:
+        pytest.skip(f"no EGL here: {r.stderr.strip()[-200:]}")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "view.png").stat().st_size > 1000
+
+
+def _commands(
+    parser: argparse.ArgumentParser, prefix: tuple[str, ...] = ()
+) -> list[tuple[tuple[str, ...], argparse.ArgumentParser]]:
+    out = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                out.append(((*prefix, name), sub))
+                out += _commands(sub, (*prefix, name))
+    return out
+
+
+def test_every_help_lists_the_defaults():
+    commands = _commands(build_parser())
+    names = {" ".join(c) for c, _ in commands}
+    assert {"simulate", "render", "view", "demo", "train"} <= names
+    for cmd, sub in commands:
+        fmt = sub._get_formatter()
+        assert isinstance(fmt, argparse.ArgumentDefaultsHelpFormatter), cmd
+        options = [a for a in sub._actions if a.option_strings and a.dest != "help"]
+        assert "(default: " in sub.format_help() or not options, cmd
+        for action in sub._actions:
+            if not action.option_strings or action.dest == "help":
+                continue
+            if isinstance(action, argparse._StoreTrueAction | argparse._StoreFalseAction):
+                continue  # an on/off flag
+            assert "default" in (fmt._get_help_string(action) or ""), (cmd, action.dest)
+
+
+def test_help_in_a_subprocess(tmp_path):
+    r = nnwarp("simulate", "--help", cwd=tmp_path)
+    assert r.returncode == 0
+    text = " ".join(r.stdout.split())
+    assert "--young YOUNG Young's modulus, Pa (default: 5000.0)" in text
+    assert "(default: out/scene)" in text
