@@ -4,8 +4,10 @@ The authors' beam and dragon (../shared/meshes/nnwarp-authors) hang under gravit
 each model the demo runs NNWarp, plain linear elasticity, and full Neo-Hookean FEM (for
 the dragon only the first frames: a full frame costs seconds there), writes the NNWarp
 animation as a VTU series with a PVD index (ParaView), prints and writes an error and
-timing table in Markdown, and renders a side-by-side picture when the renderer is
-available. Without the shared meshes it falls back to a generated box beam.
+timing table in Markdown, and, when pyvista is installed, a GIF of the NNWarp run and a
+side-by-side picture of the settled shapes (static equilibrium under the same load:
+full FEM, NNWarp, linear), coloured by the error against full FEM. Without the shared
+meshes it falls back to a generated box beam.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from nnwarp.fem.materials import NeoHookean
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.forces import Gravity
-from nnwarp.sim.full import FullSimulator
+from nnwarp.sim.full import FullSimulator, solve_static
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.nnwarp import NNWarpSimulator
@@ -58,7 +60,7 @@ def demo_scenes(quick: bool) -> list[Scene]:
 
     folder = shared_meshes() / "nnwarp-authors"
     scenes = []
-    frames = 40 if quick else 150
+    frames = 40 if quick else 200
     if (folder / "dummybar.1.node").is_file():
         beam = read_mesh(folder / "dummybar.1", name="beam")
         anchors = anchor_nodes_from_dofs(
@@ -101,6 +103,8 @@ def run_scene(scene: Scene, out: Path, net, dt: float = 0.01) -> dict:  # noqa: 
     writer = FrameWriter(scene.mesh, out / scene.name, name=scene.name)
     s_nn, s_lin, s_full = nnw.init_state(), lin.init_state(), full.init_state()
     err_nn, err_lin, t_nn, t_full = [], [], [], []
+    gif_every = max(1, scene.frames // 60)
+    gif_frames = []
     for k in range(scene.frames):
         t = time.perf_counter()
         s_nn = nnw.step(s_nn, f)
@@ -115,8 +119,10 @@ def run_scene(scene: Scene, out: Path, net, dt: float = 0.01) -> dict:  # noqa: 
             err_lin.append(_relative_l2(s_lin.u, s_full.u))
             point_data["full_fem_displacement"] = s_full.u
         writer.write(s_nn.time, s_nn.u, **point_data)
+        if k % gif_every == 0 or k == scene.frames - 1:
+            gif_frames.append(s_nn.u)
     r = scene.mesh.bounding_sphere[1]
-    return {
+    row = {
         "model": scene.name,
         "tets": scene.mesh.n_tets,
         "frames": scene.frames,
@@ -130,24 +136,66 @@ def run_scene(scene: Scene, out: Path, net, dt: float = 0.01) -> dict:  # noqa: 
         "full_ms": 1e3 * float(np.median(t_full)),
         "setup_s": setup,
         "pvd": str(writer.pvd_path),
-        "final": {
-            "nnwarp": s_nn.u,
-            "linear": s_lin.u,
-            "full": s_full.u if scene.reference_frames == scene.frames else None,
-        },
     }
+    # The settled shape: static equilibrium under the same load, for every model.
+    t = time.perf_counter()
+    u_ref, _ = solve_static(full.body, f, load_steps=4)
+    static_full_s = time.perf_counter() - t
+    u_nn, _, info = nnw.quasi_static(f)
+    u_lin = lin.static_solve(f)
+    row.update(
+        static_error_nnwarp=_relative_l2(u_nn, u_ref),
+        static_error_linear=_relative_l2(u_lin, u_ref),
+        static_max_displacement_over_radius=float(np.linalg.norm(u_ref, axis=1).max() / r),
+        static_full_s=static_full_s,
+        static_fixed_point_converged=bool(info["converged"]),
+    )
+    row["pictures"] = _pictures(scene, out, gif_frames, u_ref, u_nn, u_lin)
+    return row
+
+
+def _pictures(
+    scene: Scene,
+    out: Path,
+    frames: list[np.ndarray],
+    u_full: np.ndarray,
+    u_nn: np.ndarray,
+    u_lin: np.ndarray,
+) -> list[str]:
+    """GIF of the NNWarp run and a side-by-side of the static poses (if pyvista is there)."""
+    try:
+        from nnwarp.render.offscreen import render_gif, render_side_by_side
+    except ImportError:  # pragma: no cover - the render extra is not installed
+        return []
+    from nnwarp.errors import RenderError
+
+    written = []
+    try:
+        gif = render_gif(scene.mesh, frames, out / f"{scene.name}.gif", title=scene.name)
+        written.append(str(gif))
+        panels = {"full FEM": u_full, "NNWarp": u_nn, "linear": u_lin}
+        side = render_side_by_side(
+            scene.mesh, panels, out / f"{scene.name}_comparison.png", reference="full FEM"
+        )
+        written.append(str(side))
+    except RenderError as exc:  # no offscreen OpenGL here: keep the rest of the demo
+        print(f"[demo] pictures skipped: {exc}")
+    return written
 
 
 def markdown(rows: list[dict]) -> str:
     lines = [
-        "| model | tets | frames (FEM ref.) | error linear | error NNWarp | NNWarp ms/frame "
-        "| full FEM ms/frame | speed-up |",
-        "|---|---|---|---|---|---|---|---|",
+        "| model | tets | frames (FEM ref.) | dynamic error linear mean / last "
+        "| dynamic error NNWarp mean / last | static error linear | static error NNWarp "
+        "| NNWarp ms/frame | full FEM ms/frame | speed-up |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['model']} | {r['tets']} | {r['frames']} ({r['reference_frames']}) "
-            f"| {100 * r['error_linear']:.1f}% | {100 * r['error_nnwarp']:.1f}% "
+            f"| {100 * r['error_linear']:.1f}% / {100 * r['error_linear_last']:.1f}% "
+            f"| {100 * r['error_nnwarp']:.1f}% / {100 * r['error_nnwarp_last']:.1f}% "
+            f"| {100 * r['static_error_linear']:.1f}% | {100 * r['static_error_nnwarp']:.1f}% "
             f"| {r['nnwarp_ms']:.2f} | {r['full_ms']:.0f} | {r['full_ms'] / r['nnwarp_ms']:.0f}x |"
         )
     return "\n".join(lines) + "\n"
@@ -167,8 +215,15 @@ def run_demo(out: Path, quick: bool = False) -> list[dict]:
         rows.append(run_scene(scene, out, net))
     table = markdown(rows)
     errors = "Relative L2 error of node displacements against full Neo-Hookean FEM, "
-    errors += "mean over the reference frames (implicit Euler, dt = 0.01 s, gravity).\n\n"
+    errors += "shipped Neo-Hookean net, gravity. Dynamic: mean over the full-FEM reference"
+    errors += " frames and at the last one (implicit Euler, dt = 0.01 s, Rayleigh (4, 0.01))."
+    errors += " Static: the settled shape (NNWarp's quasi-static fixed point against the"
+    errors += " nonlinear equilibrium).\n\n"
     atomic_write_bytes(out / "summary.md", ("# nnwarp demo\n\n" + errors + table).encode())
     print(table)
-    print(f"[demo] wrote {out}/ (PVD animations, summary.md) in {time.perf_counter() - t0:.0f} s")
+    for r in rows:
+        for picture in r["pictures"]:
+            print(f"[demo] wrote {picture}")
+    seconds = time.perf_counter() - t0
+    print(f"[demo] wrote {out}/ (PVD animations, GIFs, comparisons, summary.md) in {seconds:.0f} s")
     return rows

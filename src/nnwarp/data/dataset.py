@@ -176,11 +176,15 @@ def read_shard(path: Path) -> dict[str, np.ndarray]:
         raise DatasetError(f"{path}: cannot read shard ({exc})") from None
     except Exception as exc:  # zipfile.BadZipFile and friends
         raise DatasetError(f"{path}: corrupt shard ({type(exc).__name__}: {exc})") from None
-    for name, (_, ndim) in SHARD_ARRAYS.items():
+    for name, (dtype, ndim) in SHARD_ARRAYS.items():
         if name not in arrays:
             raise DatasetError(f"{path}: shard lacks array {name!r}")
         if arrays[name].ndim != ndim:
             raise DatasetError(f"{path}: array {name!r} has the wrong number of dimensions")
+        if arrays[name].dtype.kind != np.dtype(dtype).kind:
+            raise DatasetError(
+                f"{path}: array {name!r} has dtype {arrays[name].dtype}, expected {np.dtype(dtype)}"
+            )
     n = len(arrays["features"])
     if arrays["features"].shape != (n, 7) or arrays["targets"].shape != (n, 3):
         raise DatasetError(f"{path}: features must be (N,7) and targets (N,3)")

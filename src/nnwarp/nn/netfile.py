@@ -32,6 +32,7 @@ import json
 import os
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +67,11 @@ METADATA_KEYS: tuple[str, ...] = (
 )
 
 _NORM_KEYS = ("x_mean", "x_std", "y_mean", "y_std")
+
+# What zipfile and numpy raise on a damaged archive: a bad header or CRC, a truncated
+# member, an unknown compression method (NotImplementedError), an encrypted member
+# (RuntimeError) or a corrupt deflate stream (zlib.error).
+_ZIP_ERRORS = (OSError, EOFError, zipfile.BadZipFile, NotImplementedError, RuntimeError, zlib.error)
 
 
 def _json_default(obj: Any) -> Any:
@@ -153,7 +159,7 @@ def _read_arrays(path: Path) -> dict[str, np.ndarray]:
         raise NetFileError(path, "not a regular file")
     try:
         archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+    except (*_ZIP_ERRORS, ValueError) as exc:
         # Neither an .npz nor an .npy: numpy would have to unpickle it, which we refuse.
         raise NetFileError(path, f"not a readable .npz network file ({exc})") from exc
     if not isinstance(archive, np.lib.npyio.NpzFile):
@@ -171,7 +177,7 @@ def _read_arrays(path: Path) -> dict[str, np.ndarray]:
                         "not unpickle network files",
                     ) from exc
                 raise NetFileError(path, f"array {key!r} is corrupt ({exc})") from exc
-            except (OSError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+            except (*_ZIP_ERRORS, KeyError, MemoryError) as exc:
                 raise NetFileError(path, f"array {key!r} is corrupt ({exc})") from exc
     return arrays
 

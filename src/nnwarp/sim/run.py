@@ -1,0 +1,179 @@
+"""Stepping any simulator for a number of frames, with blow-up detection and recording.
+
+`run_simulation` works with every simulator that has ``init_state()`` and
+``step(state, forces)`` (linear, full FEM, NNWarp, the warping baselines). After each
+step it checks the new state and stops with `SimulationError` when
+
+- a displacement or velocity is not finite (NaN or infinity), or
+- the kinetic energy exceeds ``energy_growth`` times the energy the body can hold: its
+  initial kinetic plus potential energy (where the simulator reports them) plus the
+  work the external forces have done, accumulated as ``sum_k |f_k . (u_{k+1} - u_k)|``.
+  A passive, damped body never has more kinetic energy than that budget, so crossing it
+  by orders of magnitude is an instability (e.g. an explicit integrator past its time
+  step limit), not physics.
+
+Frames are written through a `FrameWriter` as they are computed; the frame that failed
+is not written, and the PVD index always lists the frames written so far, also when the
+run is interrupted (Ctrl-C) or fails.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from nnwarp.errors import ParameterError, SimulationError
+from nnwarp.sim.recording import FrameWriter
+from nnwarp.sim.state import State
+
+__all__ = ["RunResult", "Steppable", "run_simulation"]
+
+ForcesFn = Callable[[int, State], np.ndarray]
+"""Forces of frame k: ``forces(k, state) -> (n,3)``, state the one before the step."""
+
+
+class Steppable(Protocol):
+    """What `run_simulation` needs from a simulator."""
+
+    def init_state(self) -> State: ...
+
+    def step(self, state: State, forces: np.ndarray) -> State: ...
+
+
+@dataclass
+class RunResult:
+    """Outcome of `run_simulation`.
+
+    Attributes
+    ----------
+    state : the state after the last frame.
+    frames : number of frames computed.
+    kinetic_energy : (frames,) kinetic energy after each frame.
+    energy_budget : the bound's reference (initial energy plus external work) at the end.
+    written : paths of the frames written (empty without a writer).
+    """
+
+    state: State
+    frames: int
+    kinetic_energy: np.ndarray
+    energy_budget: float
+    written: list[Path] = field(default_factory=list)
+
+
+def _kinetic_energy(sim: object, state: State) -> float:
+    """The simulator's own kinetic energy, or 0.5 |v|^2 (unit masses) if it has none."""
+    fn = getattr(sim, "kinetic_energy", None)
+    if fn is not None:
+        return float(fn(state))
+    return 0.5 * float(np.sum(np.square(state.v)))
+
+
+def _potential_energy(sim: object, state: State) -> float:
+    fn = getattr(sim, "potential_energy", None)
+    return abs(float(fn(state))) if fn is not None else 0.0
+
+
+def _first_bad(a: np.ndarray) -> int:
+    """Index of the first node (row) of a (n,3) array with a non-finite entry."""
+    return int(np.flatnonzero(~np.isfinite(np.asarray(a).reshape(len(a), -1)).all(axis=1))[0])
+
+
+def _sync_index(writer: FrameWriter) -> None:
+    """Rewrite the PVD from the writer's entries, so it lists every frame written.
+
+    An interrupt between a frame's VTU and its PVD update would otherwise leave the
+    last written frame out of the index.
+    """
+    try:
+        writer._write_pvd()  # the writer's own (atomic) index writer
+    except OSError:  # pragma: no cover - keep the original error, not this one
+        pass
+
+
+def run_simulation(
+    sim: Steppable,
+    forces: np.ndarray | ForcesFn,
+    frames: int,
+    writer: FrameWriter | None = None,
+    energy_growth: float | None = 1e3,
+    state: State | None = None,
+) -> RunResult:
+    """Step a simulator for ``frames`` frames, checking every state, optionally recording.
+
+    Parameters
+    ----------
+    sim : any simulator with ``init_state()`` and ``step(state, forces)``.
+    forces : (n,3) nodal forces applied at every frame, or a callable
+        ``forces(k, state)`` returning frame k's (n,3) forces.
+    frames : number of steps, >= 0.
+    writer : if given, each frame's displacement is written through it (a VTU per frame
+        and the PVD index).
+    energy_growth : stop when the kinetic energy exceeds this multiple of the energy
+        budget (see the module docstring); > 1, or None to check finiteness only.
+    state : initial state; default ``sim.init_state()``.
+
+    Returns
+    -------
+    RunResult with the final state and the per-frame kinetic energy.
+
+    Raises
+    ------
+    SimulationError
+        When a state is not finite or the kinetic energy runs away; ``frame`` is the
+        0-based index of the failed frame, which is not written. Frames before it are
+        kept and listed in the PVD.
+    ParameterError
+        On ``frames < 0`` or ``energy_growth <= 1``.
+    """
+    if not (isinstance(frames, int | np.integer) and frames >= 0):
+        raise ParameterError(f"frames must be an integer >= 0, got {frames!r}")
+    if energy_growth is not None and not (math.isfinite(energy_growth) and energy_growth > 1):
+        raise ParameterError(f"energy_growth must be a finite number > 1, got {energy_growth}")
+    if state is None:
+        state = sim.init_state()
+    forces_of: ForcesFn = forces if callable(forces) else (lambda k, s, f=forces: f)
+    budget = _kinetic_energy(sim, state) + _potential_energy(sim, state)
+    energies: list[float] = []
+    written: list[Path] = []
+    try:
+        for k in range(int(frames)):
+            f = np.asarray(forces_of(k, state), dtype=np.float64)
+            new = sim.step(state, f)
+            for what, a in (("displacement", new.u), ("velocity", new.v)):
+                if not np.all(np.isfinite(a)):
+                    node = _first_bad(a)
+                    raise SimulationError(
+                        f"{what} of node {node} is not finite ({np.asarray(a)[node].tolist()});"
+                        f" the simulation blew up at t = {new.time:.6g}",
+                        frame=k,
+                    )
+            if f.shape == new.u.shape:
+                budget += abs(float(np.sum(f * (new.u - state.u))))
+            ke = _kinetic_energy(sim, new)
+            if not math.isfinite(ke):
+                raise SimulationError(
+                    f"kinetic energy is not finite ({ke}) at t = {new.time:.6g}", frame=k
+                )
+            tiny = np.finfo(np.float64).tiny
+            if energy_growth is not None and ke > energy_growth * max(budget, tiny):
+                raise SimulationError(
+                    f"kinetic energy {ke:.6e} exceeds {energy_growth:g} x the energy budget"
+                    f" {budget:.6e} (initial energy + external work) at t = {new.time:.6g};"
+                    " the simulation is unstable (time step too large?)",
+                    frame=k,
+                )
+            energies.append(ke)
+            state = new
+            if writer is not None:
+                written.append(writer.write(state.time, state.u))
+    except BaseException:
+        # Failure or Ctrl-C: keep what was written, and an index that lists all of it.
+        if writer is not None and writer.entries:
+            _sync_index(writer)
+        raise
+    return RunResult(state, len(energies), np.asarray(energies), budget, written)
