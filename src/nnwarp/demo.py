@@ -1,9 +1,9 @@
 """`nnwarp demo`: NNWarp with the shipped Neo-Hookean net against full nonlinear FEM.
 
-The authors' beam and dragon (../shared/meshes/nnwarp-authors) hang under gravity. For
-each model the demo runs NNWarp, plain linear elasticity, and full Neo-Hookean FEM (for
-the dragon only the first frames: a full frame costs seconds there), writes the NNWarp
-animation as a VTU series with a PVD index (ParaView), prints and writes an error and
+The authors' beam and armadillo (../shared/meshes/nnwarp-authors) hang under gravity.
+For each model the demo runs NNWarp, plain linear elasticity, and full Neo-Hookean FEM
+(for the armadillo only the first frames: a full frame costs seconds there), writes the
+NNWarp animation as a VTU series with a PVD index (ParaView), prints and writes an error and
 timing table in Markdown, and, when pyvista is installed, a GIF of the NNWarp run and a
 side-by-side picture of the settled shapes (static equilibrium under the same load:
 full FEM, NNWarp, linear), coloured by the error against full FEM. Without the shared
@@ -70,12 +70,13 @@ def demo_scenes(quick: bool) -> list[Scene]:
         beam = box_beam(size=(6.0, 1.0, 1.0), resolution=(24, 4, 4), name="beam")
         anchors = anchors_where(beam, "x > 2.9")
     scenes.append(Scene("beam", beam, anchors, 5e3, 0.3, frames, frames))
-    if not quick and (folder / "dragon.1.node").is_file():
-        dragon = read_mesh(folder / "dragon.1", name="dragon")
+    if not quick and (folder / "armadillo.1.node").is_file():
+        armadillo = read_mesh(folder / "armadillo.1", name="armadillo")
         anchors = anchor_nodes_from_dofs(
-            read_anchor_dofs(folder / "dragon3.1.constraint.txt"), dragon.n_nodes
+            read_anchor_dofs(folder / "armadillo.1.constraint.txt"), armadillo.n_nodes
         )
-        scenes.append(Scene("dragon", dragon, anchors, 2e3, 0.3, 100, 6))
+        # Soft enough that gravity gives a large deformation (max |u| / r = 0.3 settled).
+        scenes.append(Scene("armadillo", armadillo, anchors, 300.0, 0.3, 100, 6))
     return scenes
 
 

@@ -126,7 +126,7 @@ def modal_warp_reference(w: np.ndarray, a: np.ndarray) -> np.ndarray:
 
 def test_fallback_uses_modal_warping_outside_coverage(setup) -> None:
     mesh, anchors, f, _ = setup
-    load = 30.0 * f
+    load = 1000.0 * f
     # A box that the free half of the beam leaves (by |a| only) under this load.
     probe = NNWarpSimulator(mesh, anchors, net(), **KW)
     a = run(probe, load, 3).aux["u_linear"]

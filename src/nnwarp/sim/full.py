@@ -96,7 +96,8 @@ def solve_static(
     load_steps : apply the load in this many equal increments.
     max_substeps : when an increment fails, it is retried with a stricter line search
         (strong-Wolfe c2 = 0.1, when ``options.c1 < 0.1``) and, if that fails too,
-        halved, down to 1/max_substeps of the load.
+        halved, down to 1/max_substeps of the load; after each success the increment
+        doubles again, up to 1/load_steps.
 
     Returns
     -------
@@ -120,6 +121,7 @@ def solve_static(
     if options.c1 < 0.1 < options.c2:
         attempts.append(replace(options, c2=0.1))
     done, step = 0.0, 1.0 / max(1, int(load_steps))
+    base_step = step
     result = None
     failures = 0
     while done < 1.0 - 1e-12:
@@ -152,6 +154,7 @@ def solve_static(
             continue
         x = result.x
         done = target
+        step = min(2.0 * step, base_step)  # grow back after a hard stretch of the load
         factor = result.factor if hasattr(result, "factor") else factor
     return asm.expand(x), result
 

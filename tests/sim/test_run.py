@@ -1,0 +1,228 @@
+"""Numerical faults: blow-up detection and interrupt safety of `run_simulation`, and the
+retries of `solve_static` before it gives up.
+
+Blow-ups are staged with small fake simulators (a NaN at a chosen frame, a velocity that
+grows tenfold a frame, a Ctrl-C inside a step or inside the writer), so the tests say
+exactly which frame must fail and which frames must be on disk.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import nnwarp.sim.full as full_module
+from nnwarp.errors import ConvergenceError, ParameterError, SimulationError
+from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.materials import NeoHookean
+from nnwarp.mesh.anchors import anchors_where
+from nnwarp.mesh.generate import box_beam
+from nnwarp.sim.forces import Gravity
+from nnwarp.sim.full import solve_static
+from nnwarp.sim.integrators import ImplicitEuler
+from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.recording import FrameWriter
+from nnwarp.sim.run import run_simulation
+from nnwarp.sim.state import State
+from nnwarp.solvers.newton import NewtonOptions
+
+
+@pytest.fixture(scope="module")
+def cube():
+    return box_beam(size=(1.0, 1.0, 1.0), resolution=(1, 1, 1))
+
+
+class FakeSimulator:
+    """Moves every node by 0.01 a frame; optional NaN, velocity growth or Ctrl-C.
+
+    Parameters
+    ----------
+    n : nodes; nan_at : frame whose state holds a NaN; growth : velocity factor a frame;
+    interrupt_at : frame whose step raises KeyboardInterrupt.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        nan_at: int | None = None,
+        growth: float = 1.0,
+        interrupt_at: int | None = None,
+    ) -> None:
+        self.n, self.nan_at, self.growth, self.interrupt_at = n, nan_at, growth, interrupt_at
+        self.frames = 0
+
+    def init_state(self) -> State:
+        z = np.zeros((self.n, 3))
+        return State(z, np.ones((self.n, 3)), z.copy())
+
+    def step(self, state: State, forces: np.ndarray) -> State:
+        k = self.frames
+        self.frames += 1
+        if k == self.interrupt_at:
+            raise KeyboardInterrupt
+        u = state.u + 0.01
+        if k == self.nan_at:
+            u[2, 1] = np.nan
+        return State(u, self.growth * state.v, state.acc, state.time + 0.1)
+
+    def kinetic_energy(self, state: State) -> float:
+        return 0.5 * float(np.sum(state.v**2))
+
+
+def pvd_files(writer: FrameWriter) -> list[str]:
+    root = ET.parse(writer.pvd_path).getroot()
+    return [d.attrib["file"] for d in root.iter("DataSet")]
+
+
+def test_nan_at_frame_5_stops_and_keeps_the_written_frames(cube, tmp_path: Path) -> None:
+    writer = FrameWriter(cube, tmp_path / "out", name="run")
+    sim = FakeSimulator(cube.n_nodes, nan_at=5)
+    with pytest.raises(
+        SimulationError, match=r"frame 5: displacement of node 2 is not finite"
+    ) as info:
+        run_simulation(sim, np.zeros((cube.n_nodes, 3)), 10, writer=writer)
+    assert info.value.frame == 5
+    assert isinstance(info.value, RuntimeError)
+    files = pvd_files(writer)
+    assert files == [f"run_{k:05d}.vtu" for k in range(5)]
+    assert all((writer.folder / f).is_file() for f in files)
+    assert not (writer.folder / "run_00005.vtu").exists()
+
+
+def test_runaway_kinetic_energy_stops_the_run(cube) -> None:
+    """Velocity x10 a frame: KE x100, past 1e3 x the initial energy at frame 1."""
+    sim = FakeSimulator(cube.n_nodes, growth=10.0)
+    with pytest.raises(SimulationError, match=r"frame 1: kinetic energy .* exceeds 1000 x") as info:
+        run_simulation(sim, np.zeros((cube.n_nodes, 3)), 10)
+    assert info.value.frame == 1
+    # Finiteness only: the same run goes on until it overflows.
+    sim = FakeSimulator(cube.n_nodes, growth=10.0)
+    result = run_simulation(sim, np.zeros((cube.n_nodes, 3)), 10, energy_growth=None)
+    assert result.frames == 10 and result.kinetic_energy[-1] > 1e20
+
+
+def test_ctrl_c_in_a_step_leaves_a_consistent_pvd(cube, tmp_path: Path) -> None:
+    writer = FrameWriter(cube, tmp_path / "out", name="run")
+    sim = FakeSimulator(cube.n_nodes, interrupt_at=3)
+    with pytest.raises(KeyboardInterrupt):
+        run_simulation(sim, np.zeros((cube.n_nodes, 3)), 10, writer=writer)
+    assert pvd_files(writer) == [f"run_{k:05d}.vtu" for k in range(3)]
+
+
+def test_ctrl_c_inside_the_writer_leaves_a_consistent_pvd(
+    cube, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An interrupt after frame 2's VTU but before its PVD update: the index is redone."""
+    writer = FrameWriter(cube, tmp_path / "out", name="run")
+    original = writer._write_pvd
+    calls = {"n": 0}
+
+    def flaky() -> None:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        original()
+
+    monkeypatch.setattr(writer, "_write_pvd", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        run_simulation(FakeSimulator(cube.n_nodes), np.zeros((cube.n_nodes, 3)), 10, writer=writer)
+    files = pvd_files(writer)
+    assert files == [f"run_{k:05d}.vtu" for k in range(3)]
+    assert all((writer.folder / f).is_file() for f in files)
+
+
+def test_forces_callable_and_parameters(cube) -> None:
+    seen: list[int] = []
+
+    def forces(k: int, state: State) -> np.ndarray:
+        seen.append(k)
+        return np.zeros((cube.n_nodes, 3))
+
+    result = run_simulation(FakeSimulator(cube.n_nodes), forces, 4)
+    assert seen == [0, 1, 2, 3] and result.frames == 4
+    assert result.state.time == pytest.approx(0.4)
+    with pytest.raises(ParameterError, match="frames must be an integer >= 0"):
+        run_simulation(FakeSimulator(cube.n_nodes), forces, -1)
+    with pytest.raises(ParameterError, match="energy_growth must be a finite number > 1"):
+        run_simulation(FakeSimulator(cube.n_nodes), forces, 1, energy_growth=1.0)
+
+
+def test_a_real_linear_run_is_not_flagged(tmp_path: Path) -> None:
+    """An undamped cantilever released under gravity swings without a false alarm."""
+    mesh = box_beam(size=(4.0, 1.0, 1.0), resolution=(4, 1, 1))
+    sim = LinearSimulator(mesh, anchors_where(mesh, "x < -1.9"), integrator=ImplicitEuler(0.01))
+    f = Gravity().nodal_forces(mesh.X, sim.body.node_volume)
+    writer = FrameWriter(mesh, tmp_path, name="lin")
+    result = run_simulation(sim, f, 40, writer=writer)
+    assert result.frames == 40 and len(pvd_files(writer)) == 40
+    assert result.kinetic_energy.max() > 0 and np.isfinite(result.state.u).all()
+    assert result.kinetic_energy.max() <= result.energy_budget
+
+
+# --------------------------------------------------------------------------------------
+# solve_static: stricter line search and smaller load steps before it gives up
+# --------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def hard_beam() -> tuple[ElasticBody, np.ndarray]:
+    """A soft Neo-Hookean cantilever under a load that bends it far past its length/4."""
+    mesh = box_beam(size=(4.0, 1.0, 1.0), resolution=(4, 1, 1), center=(2.0, 0.0, 0.0))
+    anchors = np.flatnonzero(mesh.X[:, 0] <= 1e-9)
+    body = ElasticBody(mesh, NeoHookean.from_young_poisson(1e4, 0.3), anchors, 1.0)
+    return body, Gravity(density=1000.0).nodal_forces(mesh.X, body.node_volume)
+
+
+@pytest.fixture
+def spy(monkeypatch: pytest.MonkeyPatch) -> list[tuple[float, float, bool]]:
+    """Records (c2, load scale, converged) of every Newton solve of solve_static."""
+    calls: list[tuple[float, float, bool]] = []
+    original = full_module.newton_minimize
+
+    def recording(objective, x0, force_scale, options, factor):  # noqa: ANN001, ANN202
+        try:
+            result = original(
+                objective, x0, force_scale=force_scale, options=options, factor=factor
+            )
+        except ConvergenceError:
+            calls.append((options.c2, force_scale, False))
+            raise
+        calls.append((options.c2, force_scale, True))
+        return result
+
+    monkeypatch.setattr(full_module, "newton_minimize", recording)
+    return calls
+
+
+def test_failing_increment_is_retried_strictly_then_halved(hard_beam, spy) -> None:
+    body, f = hard_beam
+    u, result = solve_static(body, f, options=NewtonOptions(max_iter=6))
+    # The first full-load solve fails, is retried with c2 = 0.1 at the same load, then
+    # the increment is halved.
+    assert spy[0][:2] == (0.9, spy[1][1]) and spy[1][0] == 0.1 and not spy[0][2]
+    assert spy[2][1] == pytest.approx(spy[0][1] / 2)
+    # The strict search runs only right after the default one failed at the same load,
+    # and somewhere it converged where the default one had not.
+    strict = [k for k, c in enumerate(spy) if c[0] == 0.1]
+    assert all(spy[k - 1][0] == 0.9 and spy[k - 1][1] == spy[k][1] for k in strict)
+    assert all(not spy[k - 1][2] for k in strict)
+    assert any(spy[k][2] for k in strict)
+    # The answer is an equilibrium of the full load, and it is far from linear.
+    asm = body.assembler
+    residual = asm.restrict(body.internal_forces(u) - f)
+    assert np.linalg.norm(residual) <= 1e-5 * np.linalg.norm(asm.restrict(f))
+    assert np.abs(u).max() > 4.0
+    assert spy[-1][1] == pytest.approx(np.linalg.norm(asm.restrict(f)))
+
+
+def test_hopeless_solve_raises_with_history_after_all_retries(hard_beam, spy) -> None:
+    body, f = hard_beam
+    with pytest.raises(
+        ConvergenceError, match=r"increments of 1/4 \(6 Newton solves failed"
+    ) as info:
+        solve_static(body, f, options=NewtonOptions(max_iter=2), max_substeps=4)
+    assert len(info.value.history) == 3  # x0 and two iterations of the last attempt
+    assert [c[0] for c in spy] == [0.9, 0.1] * 3 and not any(c[2] for c in spy)
