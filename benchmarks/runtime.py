@@ -37,6 +37,7 @@ from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.nnwarp import NNWarpSimulator
 
 RAYLEIGH = (0.5, 0.01)
+NET_DTYPE = [np.float32]  # set from --net-dtype
 
 
 def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float]:
@@ -63,7 +64,7 @@ def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float
         t5 = time.perf_counter()
         x, Q = sim.frame.inputs(a, sim.static, w)
         t6 = time.perf_counter()
-        y, _ = sim.frame.correction(sim.net, x, sim.coverage)
+        y, _ = sim.frame.correction(sim.net, x, sim.coverage, sim.net_dtype)
         t7 = time.perf_counter()
         sim.frame.warp(Q, a, y)
         t8 = time.perf_counter()
@@ -81,7 +82,16 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
     net = load_shipped_net("neo-hookean")
     t0 = time.perf_counter()
     sim = NNWarpSimulator(
-        mesh, anchors, net, 1e4, 0.3, 1.0, ImplicitEuler(0.01), RAYLEIGH, field=Gravity()
+        mesh,
+        anchors,
+        net,
+        1e4,
+        0.3,
+        1.0,
+        ImplicitEuler(0.01),
+        RAYLEIGH,
+        field=Gravity(),
+        net_dtype=NET_DTYPE[0],
     )
     setup = time.perf_counter() - t0
     f = Gravity(density=1.0).nodal_forces(mesh.X, sim.linear.body.node_volume)
@@ -146,8 +156,15 @@ def main() -> None:
     ap.add_argument(
         "--blas-threads", type=int, default=None, help="limit BLAS/OpenMP threads (threadpoolctl)"
     )
+    ap.add_argument(
+        "--net-dtype",
+        default="float32",
+        choices=["float32", "float64"],
+        help="precision of the network evaluation",
+    )
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
+    NET_DTYPE[0] = np.float32 if args.net_dtype == "float32" else np.float64
     if args.blas_threads:
         from threadpoolctl import threadpool_limits
 
@@ -179,6 +196,7 @@ def main() -> None:
             "benchmark": "runtime",
             "machine": machine(),
             "blas_threads": args.blas_threads,
+            "net_dtype": args.net_dtype,
             "rows": rows,
         },
     )

@@ -109,6 +109,19 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _extrapolation(args: argparse.Namespace) -> int:
+    from nnwarp.evaluate.extrapolation import markdown_table, run_study, to_json
+    from nnwarp.sim.recording import atomic_write_bytes
+
+    result = run_study(quick=args.quick, out=args.out)
+    print(markdown_table(result))
+    print(f"plots: {', '.join(result['plots'])}")
+    if args.json:
+        atomic_write_bytes(Path(args.json), json.dumps(to_json(result), indent=1).encode())
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from nnwarp.evaluate.accuracy import markdown_table, run_evaluation
     from nnwarp.nn.netfile import load_net
@@ -414,6 +427,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--quick", action="store_true", help="a small, fast version (no trajectory)")
     ev.add_argument("--quiet", action="store_true", help="no progress lines")
     ev.set_defaults(func=_evaluate)
+
+    ex = sub.add_parser(
+        "extrapolation",
+        help="NNWarp beyond its training coverage (the paper's Figs. 18-19)",
+        formatter_class=HELP,
+    )
+    ex.add_argument("--out", default="out/extrapolation", help="folder for the plots")
+    ex.add_argument("--json", default=None, help="write the results to this JSON file")
+    ex.add_argument("--quick", action="store_true", help="fewer magnitudes and directions")
+    ex.set_defaults(func=_extrapolation)
 
     co = sub.add_parser(
         "compare", help="NNWarp against warping baselines and full FEM", formatter_class=HELP

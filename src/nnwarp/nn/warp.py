@@ -100,6 +100,7 @@ class WarpFrame:
         net: Callable[[np.ndarray], np.ndarray],
         x: np.ndarray,
         coverage: tuple[np.ndarray, np.ndarray] | None = None,
+        dtype: type | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Aligned corrections y (n,3) = s (g(x) - g(x_0)) and the (n,) mask of clamped nodes
         (s = `relative_scale(x)` for nets with relative outputs, else 1).
@@ -110,6 +111,8 @@ class WarpFrame:
         x : (n,7) inputs from `inputs`.
         coverage : (lo (7,), hi (7,)) feature range seen in training; inputs outside are
             clamped into it (None: no clamping).
+        dtype : evaluate the net in this precision (e.g. np.float32, about twice as fast
+            as float64 for relative differences near 1e-7); None: the net's default.
         """
         scale = relative_scale(x) if _is_relative(net) else None
         x0 = x.copy()
@@ -121,7 +124,8 @@ class WarpFrame:
             outside = ((x < lo) | (x > hi)).any(axis=1)
             x = np.clip(x, lo, hi)
             np.clip(x0, lo, hi, out=x0)
-        both = net(np.concatenate([x, x0]))
+        stacked = np.concatenate([x, x0])
+        both = net(stacked) if dtype is None else net(stacked, dtype=dtype)
         n = len(x)
         y = both[:n] - both[n:]
         if scale is not None:

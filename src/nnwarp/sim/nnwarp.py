@@ -50,6 +50,8 @@ class NNWarpSimulator:
         coverage: "clamp" (default) clamps them into it, "warn" evaluates the net
         unclamped and warns once per run, "fallback" warps them by modal warping
         instead of the net; all three count them (see `nnwarp.sim.guard`).
+    net_dtype : precision of the network evaluation; np.float32 halves its cost (outputs
+        differ from float64 by ~1e-7 relative), np.float64 (default) is exact.
 
     Attributes
     ----------
@@ -75,10 +77,14 @@ class NNWarpSimulator:
         field: ForceField | None = None,
         backend: str | None = None,
         on_extrapolation: str = "clamp",
+        net_dtype: type = np.float64,
     ) -> None:
         if net.n_inputs != 7 or net.n_outputs != 3:
             raise ParameterError(f"NNWarp needs a 7 -> 3 network, got {net.layer_sizes}")
         self.net = net
+        self.net_dtype = np.dtype(net_dtype).type
+        if self.net_dtype not in (np.float32, np.float64):
+            raise ParameterError(f"net_dtype must be float32 or float64, got {net_dtype}")
         meta = net.metadata or {}
         self.coverage = None
         if "feature_min" in meta and "feature_max" in meta:
@@ -163,7 +169,7 @@ class NNWarpSimulator:
         w = self.frame.curl(a)
         self._curl_cache = (a, w)
         x, Q = self.frame.inputs(a, self.static, w)
-        y, _ = self.frame.correction(self.net, x, self.guard.clamp_range)
+        y, _ = self.frame.correction(self.net, x, self.guard.clamp_range, self.net_dtype)
         outside = self.guard.record(x)
         self.extrapolated = int(outside.sum())
         u = self.guard.apply_fallback(self.frame.warp(Q, a, y), a, w, outside)

@@ -1,0 +1,50 @@
+"""NNWarp beyond its training coverage on the authors' beam (Luo et al. 2020, Figs. 18-19).
+
+The shipped Neo-Hookean net (E = 1e4, nu = 0.3, density 1) against the static full FEM
+ground truth: a magnitude sweep of one in-range direction from ~0 to 200% of the
+training coverage's top magnitude and a direction sweep (b from 0 to pi by default) at
+60% of each direction's top, for NNWarp under each coverage policy (clamp, warn =
+unclamped net, fallback = modal warping outside coverage), modal warping of NNWarp's
+linear pose and plain linear FEM. Prints Markdown tables (relative L2 errors, % of nodes
+outside coverage, the largest error beyond coverage per method) and writes
+error_vs_magnitude.png and error_vs_direction.png (see `nnwarp.evaluate.extrapolation`).
+
+    python benchmarks/extrapolation.py [--json FILE] [--out DIR] [--quick] [--sweep beta|alpha]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from common import machine, write_json
+from nnwarp.evaluate.extrapolation import markdown_table, run_study, to_json
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the study and print its tables."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--json", default=None, help="write the results to this JSON file")
+    p.add_argument("--out", default="out/extrapolation", help="folder for the plots")
+    p.add_argument("--quick", action="store_true", help="fewer magnitudes and directions")
+    p.add_argument(
+        "--sweep",
+        choices=("beta", "alpha"),
+        default="beta",
+        help="angle of the direction sweep: b in [0, pi] or a in [-pi/2, pi]",
+    )
+    args = p.parse_args(argv)
+    angles = None
+    if args.sweep == "alpha":
+        angles = [float(v) for v in np.linspace(-0.5 * math.pi, math.pi, 4 if args.quick else 10)]
+    result = run_study(quick=args.quick, out=args.out, sweep=args.sweep, angles=angles)
+    print(markdown_table(result))
+    print(f"\nplots: {', '.join(result['plots'])}; {result['seconds']:.1f} s")
+    write_json(args.json, {"machine": machine(), **to_json(result)})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
