@@ -488,7 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     re_.add_argument("frames", help="a PVD index (all frames) or one VTU frame")
     re_.add_argument(
-        "--out", required=True, help="image: .png (the last frame) or .gif (all frames)"
+        "--out", required=True, help="image: .png (the last frame), .gif or .mp4 (all frames)"
     )
     re_.add_argument("--field", default="displacement", help="displacement point field")
     re_.add_argument(

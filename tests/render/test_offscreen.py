@@ -68,6 +68,15 @@ def test_gif_has_every_frame(beam, tmp_path):
     assert np.abs(images[0].astype(int) - images[-1].astype(int)).mean() > 0.5
 
 
+def test_mp4_animation(beam, tmp_path):
+    pytest.importorskip("imageio_ffmpeg")
+    mesh, u = beam
+    frames = [u * k / 3 for k in range(4)]
+    path = render_gif(mesh, frames, tmp_path / "a.mp4", fps=10, window_size=SIZE)
+    assert path.suffix == ".mp4" and path.stat().st_size > 1000
+    assert sum(1 for _ in iio.imiter(path)) >= 4
+
+
 def test_side_by_side_with_reference(beam, tmp_path):
     mesh, u = beam
     path = render_side_by_side(

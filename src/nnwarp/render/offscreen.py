@@ -236,13 +236,13 @@ def render_gif(
     window_size: tuple[int, int] = (640, 400),
     label: str | None = None,
 ) -> Path:
-    """Render an animation of displacements to a GIF, atomically.
+    """Render an animation of displacements to a GIF (or an MP4, by the suffix), atomically.
 
     Parameters
     ----------
     mesh : rest mesh.
     frames : list of (n,3) displacements, one per GIF frame.
-    path : .gif file.
+    path : .gif file, or .mp4 (needs imageio-ffmpeg, part of the render extra).
     scalars : list of (n,) per-node colour values, one per frame; default |u| per frame.
     fps : frames per second.
     clim : (lo, hi) colour range; default over all frames.
@@ -278,7 +278,10 @@ def render_gif(
         _draw(p, surf, view, title)
 
         def write(tmp: str) -> None:
-            p.open_gif(tmp, fps=fps)
+            if Path(path).suffix.lower() == ".mp4":
+                p.open_movie(tmp, framerate=max(1, int(round(fps))))
+            else:
+                p.open_gif(tmp, fps=fps)
             for u, s in zip(us, ss, strict=True):
                 surf.points = mesh.X + u
                 surf.point_data[label] = s

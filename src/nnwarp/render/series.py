@@ -108,7 +108,7 @@ def render_series(
     Parameters
     ----------
     path : a PVD index or a VTU file.
-    out : .png (last frame) or .gif (all frames, one colour range and camera).
+    out : .png (last frame), .gif or .mp4 (all frames, one colour range and camera).
     field : displacement point field of the frames.
     fps : GIF frames per second; default from the frame times (at most 30).
     """
@@ -116,8 +116,8 @@ def render_series(
 
     out = Path(out)
     kind = out.suffix.lower()
-    if kind not in (".png", ".gif"):
-        raise ParameterError(f"{out}: output must end in .png or .gif")
+    if kind not in (".png", ".gif", ".mp4"):
+        raise ParameterError(f"{out}: output must end in .png, .gif or .mp4")
     mesh, frames, times = read_series(path, field)
     name = Path(path).stem
     if kind == ".png":
