@@ -96,7 +96,7 @@ def test_render_rejects_other_formats(tmp_path, capsys):
     (tmp_path / "scene.toml").write_text(SCENE.replace("frames = 3", "frames = 1"))
     assert main(["simulate", str(tmp_path / "scene.toml"), "--quiet"]) == 0
     assert main(["render", str(tmp_path / "run" / "frame.pvd"), "--out", "x.bmp"]) == 2
-    assert ".png or .gif" in capsys.readouterr().err
+    assert ".png, .gif or .mp4" in capsys.readouterr().err
 
 
 def test_view_screenshot(tmp_path):

@@ -40,5 +40,5 @@ def test_errors_name_the_file(written, tmp_path):
     bad.write_text("<VTKFile><Collection></Collection></VTKFile>")
     with pytest.raises(MeshFileError, match="bad.pvd: the PVD index lists no DataSet"):
         pvd_entries(bad)
-    with pytest.raises(ParameterError, match=r"\.png or \.gif"):
+    with pytest.raises(ParameterError, match=r"\.png, \.gif or \.mp4"):
         render_series(pvd, tmp_path / "x.jpg")
