@@ -17,8 +17,6 @@ displacement and `State.v` its finite-difference velocity.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from nnwarp.errors import ParameterError
@@ -31,9 +29,10 @@ from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.state import State
+from nnwarp.sim.warped import WarpedDynamics
 
 
-class NNWarpSimulator:
+class NNWarpSimulator(WarpedDynamics):
     """Linear simulation plus the per-node neural warp, with the `step(state, forces)`
     interface of the other simulators.
 
@@ -95,7 +94,7 @@ class NNWarpSimulator:
         # (a, w): the curl of the last warped linear pose, reused by the next step's
         # force rotation, which needs the curl of that very array.
         self._curl_cache: tuple[np.ndarray, np.ndarray] | None = None
-        self.linear = LinearSimulator(
+        linear = LinearSimulator(
             mesh,
             anchors,
             young,
@@ -107,18 +106,9 @@ class NNWarpSimulator:
             force_rotation=self._rotate_forces,
             backend=backend,
         )
+        super().__init__(linear)
         self.poisson = float(poisson)
         self.set_field(field or Gravity())
-        self.timings = {"solve": 0.0, "warp": 0.0}
-        self.steps = 0
-
-    @property
-    def mesh(self) -> TetMesh:
-        return self.frame.mesh
-
-    @property
-    def anchors(self) -> np.ndarray:
-        return self.frame.anchors
 
     def set_field(self, field: ForceField) -> None:
         """Recompute the field-dependent features (potential, digression) for a field."""
@@ -139,30 +129,10 @@ class NNWarpSimulator:
         """Coverage counters since the last `init_state` (see `CoverageGuard.stats`)."""
         return self.guard.stats
 
-    def kinetic_energy(self, state: State) -> float:
-        """0.5 v^T M v of the (warped) velocity, with the linear model's mass matrix."""
-        return self.linear.kinetic_energy(state)
-
     def init_state(self) -> State:
         """Body at rest; also starts a new run of the coverage guard's counters."""
         self.guard.reset()
-        z = np.zeros((self.mesh.n_nodes, 3))
-        return State(z, z.copy(), z.copy(), 0.0, self._aux(z, z, z))
-
-    @staticmethod
-    def _aux(a: np.ndarray, v: np.ndarray, acc: np.ndarray) -> dict[str, np.ndarray]:
-        return {"u_linear": a, "v_linear": v, "acc_linear": acc}
-
-    def linear_state(self, state: State) -> State:
-        """The linear simulator's state carried inside an NNWarp state."""
-        try:
-            aux = state.aux
-            return State(aux["u_linear"], aux["v_linear"], aux["acc_linear"], state.time)
-        except KeyError:
-            raise ParameterError(
-                "state lacks the linear state (aux u_linear/v_linear/acc_linear);"
-                " start from NNWarpSimulator.init_state()"
-            ) from None
+        return super().init_state()
 
     def warp(self, a: np.ndarray) -> np.ndarray:
         """(n,3) warped displacement for a linear displacement a (n,3)."""
@@ -175,20 +145,6 @@ class NNWarpSimulator:
         u = self.guard.apply_fallback(self.frame.warp(Q, a, y), a, w, outside)
         u[self.anchors] = 0.0
         return u
-
-    def step(self, state: State, forces: np.ndarray) -> State:
-        """Advance one step under external nodal forces (n,3)."""
-        f = check_forces(forces, self.mesh.n_nodes)
-        t0 = time.perf_counter()
-        lin = self.linear.step(self.linear_state(state), f)
-        t1 = time.perf_counter()
-        u = self.warp(lin.u)
-        t2 = time.perf_counter()
-        self.timings["solve"] += t1 - t0
-        self.timings["warp"] += t2 - t1
-        self.steps += 1
-        v = (u - state.u) / self.linear.integrator.dt
-        return State(u, v, lin.acc, lin.time, self._aux(lin.u, lin.v, lin.acc))
 
     def quasi_static(
         self,

@@ -43,8 +43,8 @@ from nnwarp.fem.elements import shape_gradients
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.rotation import GradientOperator, rotations_from_curl, skew
 from nnwarp.sim.integrators import Integrator
-from nnwarp.sim.linear import LinearSimulator, check_forces
-from nnwarp.sim.state import State
+from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.warped import WarpedDynamics
 from nnwarp.solvers.cholesky import Cholesky
 
 # Below this angle (radians) the modal-warping coefficients use their Taylor series.
@@ -234,13 +234,12 @@ class PoissonReconstruction:
         return u
 
 
-class WarpedLinearSimulator:
+class WarpedLinearSimulator(WarpedDynamics):
     """Plain linear dynamics whose displacement is warped each step (shared base class).
 
-    The linear state evolves on its own and is carried in `State.aux` ("u_linear",
-    "v_linear", "acc_linear"), as in `nnwarp.sim.nnwarp.NNWarpSimulator`; `State.u` is
-    the warped displacement and `State.v` its finite-difference velocity. Subclasses
-    implement `warp`.
+    State handling and the step are those of `nnwarp.sim.warped.WarpedDynamics`; the
+    linear simulator rotates no forces (as in the warping papers). Subclasses implement
+    `warp`.
 
     Parameters
     ----------
@@ -277,55 +276,8 @@ class WarpedLinearSimulator:
             lumped_mass,
             backend=backend,
         )
+        super().__init__(self.linear)
         self.gradient = GradientOperator.from_mesh(mesh)
-        self.timings = {"solve": 0.0, "warp": 0.0}
-        self.steps = 0
-
-    @property
-    def mesh(self) -> TetMesh:
-        return self.linear.mesh
-
-    @property
-    def anchors(self) -> np.ndarray:
-        return self.linear.body.anchors
-
-    def warp(self, a: np.ndarray) -> np.ndarray:
-        """(n,3) warped displacement of a linear displacement a (n,3)."""
-        raise NotImplementedError
-
-    def init_state(self) -> State:
-        """Body at rest, with the linear state in aux."""
-        z = np.zeros((self.mesh.n_nodes, 3))
-        return State(z, z.copy(), z.copy(), 0.0, self._aux(z, z, z))
-
-    @staticmethod
-    def _aux(a: np.ndarray, v: np.ndarray, acc: np.ndarray) -> dict[str, np.ndarray]:
-        return {"u_linear": a, "v_linear": v, "acc_linear": acc}
-
-    def linear_state(self, state: State) -> State:
-        """The linear simulator's state carried inside a warped state."""
-        try:
-            aux = state.aux
-            return State(aux["u_linear"], aux["v_linear"], aux["acc_linear"], state.time)
-        except KeyError:
-            raise ParameterError(
-                f"state lacks the linear state (aux u_linear/v_linear/acc_linear); start from"
-                f" {type(self).__name__}.init_state()"
-            ) from None
-
-    def step(self, state: State, forces: np.ndarray) -> State:
-        """Advance one step under external nodal forces (n,3)."""
-        f = check_forces(forces, self.mesh.n_nodes)
-        t0 = time.perf_counter()
-        lin = self.linear.step(self.linear_state(state), f)
-        t1 = time.perf_counter()
-        u = self.warp(lin.u)
-        t2 = time.perf_counter()
-        self.timings["solve"] += t1 - t0
-        self.timings["warp"] += t2 - t1
-        self.steps += 1
-        v = (u - state.u) / self.linear.integrator.dt
-        return State(u, v, lin.acc, lin.time, self._aux(lin.u, lin.v, lin.acc))
 
 
 class ModalWarpingSimulator(WarpedLinearSimulator):
