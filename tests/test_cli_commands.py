@@ -89,3 +89,40 @@ def test_data_generate_then_train(tmp_path):
     mlp = load_net(net, expect_material="neo-hookean")
     assert mlp.layer_sizes == (7, 16, 16, 3)
     assert mlp.metadata["output_scaling"] == "relative"
+
+
+SHARED = AUTHORS.parent
+
+
+def test_tetrahedralize_compare_bench_extrapolation(tmp_path):
+    if not (SHARED / "classic" / "bunny.off").is_file():
+        pytest.skip("shared meshes not available")
+    tets = tmp_path / "bunny.vtu"
+    done = nnwarp("mesh", "tetrahedralize", str(SHARED / "classic" / "bunny.off"), str(tets))
+    assert done.returncode == 0, done.stderr
+    assert json.loads(nnwarp("mesh", "info", str(tets)).stdout)["tets"] > 1000
+    cmp_json = tmp_path / "compare.json"
+    done = nnwarp(
+        "compare",
+        "beam",
+        "--methods",
+        "linear,modal,nnwarp",
+        "--frames",
+        "2",
+        "--resolution",
+        "12,2,2",
+        "--json",
+        str(cmp_json),
+        "--out",
+        str(tmp_path / "c"),
+    )
+    assert done.returncode == 0, done.stderr
+    assert cmp_json.stat().st_size > 0
+    bench_json = tmp_path / "bench.json"
+    done = nnwarp("bench", "--models", "beam", "--frames", "2", "--json", str(bench_json))
+    assert done.returncode == 0, done.stderr
+    assert "beam" in bench_json.read_text()
+    ext_json = tmp_path / "ext.json"
+    done = nnwarp("extrapolation", "--quick", "--json", str(ext_json), "--out", str(tmp_path / "x"))
+    assert done.returncode == 0, done.stderr
+    assert ext_json.stat().st_size > 0 and list((tmp_path / "x").glob("*.png"))
