@@ -348,7 +348,11 @@ def alignment_rotations(a: np.ndarray, w: np.ndarray, tol: float = ZERO_TOL) -> 
     Q[:, 2, 1] = e0[:, 2] * d[:, 0] - e0[:, 0] * d[:, 2]
     Q[:, 2, 2] = e0[:, 0] * d[:, 1] - e0[:, 1] * d[:, 0]
     if not turn.all():
-        Q[~turn] = _rotation_onto_y(d[~turn])
+        # Nodes with no direction at all (anchors at rest: a = w = 0) keep Q = I.
+        minimal = ~turn & ~lost
+        Q[lost] = np.eye(3)
+        if minimal.any():
+            Q[minimal] = _rotation_onto_y(d[minimal])
     return Q
 
 

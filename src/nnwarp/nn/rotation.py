@@ -288,8 +288,21 @@ def rotate_by_curl(w: np.ndarray, f: np.ndarray, transpose: bool = False) -> np.
     A = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(ts) / ts)
     half = np.sin(0.5 * ts) / (0.5 * ts)
     B = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 0.5 * half * half)
-    wf = np.cross(w, f)
-    wwf = np.cross(w, wf)
+    wf = _cross(w, f)
+    wwf = _cross(w, wf)
     if transpose:
         A = -A
-    return f + A[:, None] * wf + B[:, None] * wwf
+    wf *= A[:, None]
+    wwf *= B[:, None]
+    wf += wwf
+    wf += f
+    return wf
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Row-wise u x v for (n,3) arrays (np.cross's axis handling costs more on small n)."""
+    out = np.empty_like(u)
+    out[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
+    out[:, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
+    out[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    return out
