@@ -11,10 +11,8 @@ Every case runs under a deadline, so a reader that loops forever fails instead o
 
 from __future__ import annotations
 
-import signal
 import warnings
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -40,25 +38,9 @@ from nnwarp.nn.netfile import load_net, save_net
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.nnwarp import NNWarpSimulator
+from timeouts import deadline
 
 BAD = Path(__file__).parent / "fixtures" / "bad"
-DEADLINE_S = 10.0
-
-
-@contextmanager
-def deadline(seconds: float = DEADLINE_S) -> Iterator[None]:
-    """Raise TimeoutError in the main thread if the block runs longer than ``seconds``."""
-
-    def expire(signum: int, frame: object) -> None:
-        raise TimeoutError(f"still running after {seconds} s (a reader loops forever?)")
-
-    previous = signal.signal(signal.SIGALRM, expire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
 
 
 READERS: dict[str, Callable[[Path], object]] = {

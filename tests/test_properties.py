@@ -12,10 +12,8 @@
 
 from __future__ import annotations
 
-import signal
 import warnings
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 
 import meshio
@@ -34,29 +32,13 @@ from nnwarp.mesh.tetrahedralize import read_surface
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.netfile import load_net, save_net
 from nnwarp.sim.recording import write_surface_obj
+from timeouts import deadline
 
-DEADLINE_S = 10.0
 FUZZ = settings(
     max_examples=60,
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
-
-
-@contextmanager
-def deadline(seconds: float = DEADLINE_S) -> Iterator[None]:
-    """Raise TimeoutError in the main thread if the block runs longer than ``seconds``."""
-
-    def expire(signum: int, frame: object) -> None:
-        raise TimeoutError(f"still running after {seconds} s (a reader loops forever?)")
-
-    previous = signal.signal(signal.SIGALRM, expire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
 
 
 def _net() -> MLP:

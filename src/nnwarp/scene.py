@@ -492,10 +492,7 @@ def build_simulator(scene: Scene) -> SceneSetup:
     mesh, anchors = load_scene_mesh(scene)
     mat, integ = scene.material, scene.integrator
     fields = [f.to_field(mesh, mat.density) for f in scene.forces]
-    node_volume = np.bincount(
-        mesh.tets.ravel(), np.repeat(mesh.volumes / 4.0, 4), minlength=mesh.n_nodes
-    )
-    forces = total_nodal_forces(fields, mesh.X, node_volume)
+    forces = total_nodal_forces(fields, mesh.X, mesh.node_volumes)
     config = CompareConfig(
         material=mat.model,
         young=mat.young,

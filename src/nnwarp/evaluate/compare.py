@@ -33,7 +33,6 @@ import numpy as np
 
 from nnwarp.errors import ParameterError
 from nnwarp.evaluate.metrics import relative_l2
-from nnwarp.fem.elements import shape_gradients
 from nnwarp.fem.materials import material_by_name
 from nnwarp.mesh.generate import BEAM_KINDS
 from nnwarp.mesh.tetmesh import TetMesh
@@ -215,9 +214,7 @@ def build_simulator(
 
 def nodal_forces(mesh: TetMesh, field: ForceField) -> np.ndarray:
     """(n,3) nodal forces of a field through the lumped nodal volumes."""
-    _, vol = shape_gradients(mesh.X, mesh.tets)
-    node_volume = np.bincount(mesh.tets.ravel(), np.repeat(vol / 4.0, 4), mesh.n_nodes)
-    return field.nodal_forces(mesh.X, node_volume)
+    return field.nodal_forces(mesh.X, mesh.node_volumes)
 
 
 def simulate(sim: object, forces: np.ndarray, frames: int) -> tuple[np.ndarray, np.ndarray]:

@@ -154,11 +154,7 @@ class ElasticBody:
     @cached_property
     def node_volume(self) -> np.ndarray:
         """(n,) lumped nodal volume: a quarter of each incident tet's volume."""
-        return np.bincount(
-            self.mesh.tets.reshape(-1),
-            weights=np.repeat(self.volumes / 4.0, 4),
-            minlength=self.mesh.n_nodes,
-        )
+        return self.mesh.node_volumes
 
     def deformation_gradients(self, u: np.ndarray) -> np.ndarray:
         """(m,3,3) deformation gradients for nodal displacements u (n,3)."""

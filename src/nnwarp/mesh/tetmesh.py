@@ -201,6 +201,17 @@ class TetMesh:
         v.setflags(write=False)
         return v
 
+    @cached_property
+    def node_volumes(self) -> np.ndarray:
+        """(n,) lumped nodal volumes: a quarter of each incident tet's volume."""
+        v = np.bincount(
+            self.tets.reshape(-1),
+            weights=np.repeat(self.volumes / 4.0, 4),
+            minlength=self.n_nodes,
+        )
+        v.setflags(write=False)
+        return v
+
     @property
     def volume(self) -> float:
         """Total rest volume."""

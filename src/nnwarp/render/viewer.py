@@ -60,10 +60,7 @@ class DragViewer:
         e = mesh.edges
         h = float(np.linalg.norm(mesh.X[e[:, 0]] - mesh.X[e[:, 1]], axis=1).mean())
         self.k = float(pull) * float(young) * h
-        node_volume = np.bincount(
-            mesh.tets.ravel(), np.repeat(mesh.volumes / 4.0, 4), minlength=mesh.n_nodes
-        )
-        self.base = Gravity().nodal_forces(mesh.X, node_volume) if gravity else 0.0 * mesh.X
+        self.base = Gravity().nodal_forces(mesh.X, mesh.node_volumes) if gravity else 0.0 * mesh.X
         self.grab: int | None = None
         self.start: np.ndarray | None = None
         self.target: np.ndarray | None = None
