@@ -64,7 +64,7 @@ def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float
         t5 = time.perf_counter()
         x, Q = sim.frame.inputs(a, sim.static, w)
         t6 = time.perf_counter()
-        y, _ = sim.frame.correction(sim.net, x, sim.coverage, sim.net_dtype)
+        y = sim.frame.correction(sim.net, x, sim.coverage, sim.net_dtype)
         t7 = time.perf_counter()
         sim.frame.warp(Q, a, y)
         t8 = time.perf_counter()

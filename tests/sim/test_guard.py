@@ -105,7 +105,8 @@ def test_clamp_evaluates_the_net_on_clamped_inputs(setup) -> None:
     a = state.aux["u_linear"]
     x, Q = sim.frame.inputs(a, sim.static)
     lo, hi = np.asarray(coverage["feature_min"]), np.asarray(coverage["feature_max"])
-    y, outside = sim.frame.correction(sim.net, x, (lo, hi))
+    y = sim.frame.correction(sim.net, x, (lo, hi))
+    outside = ((x < lo) | (x > hi)).any(axis=1)
     expected = sim.frame.warp(Q, a, y)
     expected[anchors] = 0.0
     np.testing.assert_allclose(state.u, expected, rtol=0, atol=1e-13)
@@ -166,7 +167,7 @@ def test_warn_evaluates_unclamped_and_warns_once_per_run(setup) -> None:
     assert sim.guard_stats["frames_outside"] == 3 and sim.extrapolated > 0
     a = state.aux["u_linear"]
     x, Q = sim.frame.inputs(a, sim.static)
-    y, _ = sim.frame.correction(sim.net, x, None)
+    y = sim.frame.correction(sim.net, x, None)
     expected = sim.frame.warp(Q, a, y)
     expected[anchors] = 0.0
     np.testing.assert_allclose(state.u, expected, rtol=0, atol=1e-13)

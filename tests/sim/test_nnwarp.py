@@ -113,7 +113,7 @@ def test_trained_net_beats_linear_on_its_validation_fields(tmp_path):
         static = frame.static(spec.field(1.0), spec.poisson)
         for a, u in zip(fp.linear, fp.nonlinear, strict=True):
             x, Q = frame.inputs(a, static)
-            y, _ = frame.correction(mlp, x)
+            y = frame.correction(mlp, x)
             warped = frame.warp(Q, a, y)
             warped[anchors] = 0.0
             lin_err.append(np.linalg.norm(a - u) / np.linalg.norm(u))

@@ -101,9 +101,10 @@ class WarpFrame:
         x: np.ndarray,
         coverage: tuple[np.ndarray, np.ndarray] | None = None,
         dtype: type | None = None,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Aligned corrections y (n,3) = s (g(x) - g(x_0)) and the (n,) mask of clamped nodes
-        (s = `relative_scale(x)` for nets with relative outputs, else 1).
+    ) -> np.ndarray:
+        """Aligned corrections y (n,3) = s (g(x) - g(x_0)), s = `relative_scale(x)` for nets
+        with relative outputs, else 1. (Which nodes were clamped is the coverage guard's
+        business: `nnwarp.sim.guard.CoverageGuard.record`.)
 
         Parameters
         ----------
@@ -117,11 +118,8 @@ class WarpFrame:
         scale = relative_scale(x) if _is_relative(net) else None
         x0 = x.copy()
         x0[:, :2] = 0.0
-        if coverage is None:
-            outside = np.zeros(len(x), dtype=bool)
-        else:
+        if coverage is not None:
             lo, hi = coverage
-            outside = ((x < lo) | (x > hi)).any(axis=1)
             x = np.clip(x, lo, hi)
             np.clip(x0, lo, hi, out=x0)
         stacked = np.concatenate([x, x0])
@@ -130,7 +128,7 @@ class WarpFrame:
         y = both[:n] - both[n:]
         if scale is not None:
             y *= scale
-        return y, outside
+        return y
 
     def aligned_target(self, Q: np.ndarray, a: np.ndarray, u: np.ndarray) -> np.ndarray:
         """(n,3) training target Q_i (u_i - a_i) / r for the nonlinear displacement u."""

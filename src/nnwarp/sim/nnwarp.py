@@ -139,7 +139,7 @@ class NNWarpSimulator(WarpedDynamics):
         w = self.frame.curl(a)
         self._curl_cache = (a, w)
         x, Q = self.frame.inputs(a, self.static, w)
-        y, _ = self.frame.correction(self.net, x, self.guard.clamp_range, self.net_dtype)
+        y = self.frame.correction(self.net, x, self.guard.clamp_range, self.net_dtype)
         outside = self.guard.record(x)
         self.extrapolated = int(outside.sum())
         u = self.guard.apply_fallback(self.frame.warp(Q, a, y), a, w, outside)
