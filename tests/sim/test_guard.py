@@ -107,6 +107,7 @@ def test_clamp_evaluates_the_net_on_clamped_inputs(setup) -> None:
     lo, hi = np.asarray(coverage["feature_min"]), np.asarray(coverage["feature_max"])
     y = sim.frame.correction(sim.net, x, (lo, hi))
     outside = ((x < lo) | (x > hi)).any(axis=1)
+    outside[anchors] = False  # anchors are never counted: their displacement is zero
     expected = sim.frame.warp(Q, a, y)
     expected[anchors] = 0.0
     np.testing.assert_allclose(state.u, expected, rtol=0, atol=1e-13)
@@ -189,3 +190,24 @@ def test_bad_policy_and_coverage() -> None:
         CoverageGuard((np.ones(7), np.zeros(7)))
     with pytest.raises(ParameterError, match=r"two \(7,\) arrays"):
         CoverageGuard((np.zeros(3), np.ones(3)))
+
+
+def test_small_load_on_the_training_beam_is_inside_coverage() -> None:
+    """Anchors (|a| = |w| = 0, below any training minimum) are not false alarms."""
+    from pathlib import Path
+
+    from nnwarp.mesh.io import anchor_nodes_from_dofs, read_anchor_dofs, read_mesh
+    from nnwarp.nn.nets import load_shipped_net
+    from nnwarp.sim.forces import Gravity
+
+    folder = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "nnwarp-authors"
+    if not (folder / "dummybar.1.node").is_file():
+        pytest.skip("shared meshes not available")
+    mesh = read_mesh(folder / "dummybar.1")
+    anchors = anchor_nodes_from_dofs(
+        read_anchor_dofs(folder / "dummybar.1.constraint.txt"), mesh.n_nodes
+    )
+    sim = NNWarpSimulator(mesh, anchors, load_shipped_net("neo-hookean"), young=1e4)
+    u, _, _ = sim.quasi_static(Gravity().nodal_forces(mesh.X, mesh.node_volumes))
+    assert np.abs(u).max() > 0.1
+    assert sim.extrapolated == 0

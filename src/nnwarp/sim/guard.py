@@ -88,14 +88,22 @@ class CoverageGuard:
         lo, hi = self.coverage
         return ((x < lo) | (x > hi)).any(axis=1)
 
-    def record(self, x: np.ndarray) -> np.ndarray:
+    def record(self, x: np.ndarray, ignore: np.ndarray | None = None) -> np.ndarray:
         """Count one frame's inputs x (n,7); warn under ``"warn"``; return the mask.
+
+        Parameters
+        ----------
+        x : (n,7) network inputs.
+        ignore : (k,) nodes never counted (anchors: their displacement is zero whatever
+            the net says, and |a| = |w| = 0 lies below any training minimum).
 
         Returns
         -------
         (n,) bool mask of the nodes outside coverage.
         """
         mask = self.outside(x)
+        if ignore is not None:
+            mask[ignore] = False
         count = int(mask.sum())
         self.per_frame.append(count)
         if count:

@@ -140,7 +140,7 @@ class NNWarpSimulator(WarpedDynamics):
         self._curl_cache = (a, w)
         x, Q = self.frame.inputs(a, self.static, w)
         y = self.frame.correction(self.net, x, self.guard.clamp_range, self.net_dtype)
-        outside = self.guard.record(x)
+        outside = self.guard.record(x, ignore=self.anchors)
         self.extrapolated = int(outside.sum())
         u = self.guard.apply_fallback(self.frame.warp(Q, a, y), a, w, outside)
         u[self.anchors] = 0.0
