@@ -203,6 +203,19 @@ def skew(w: np.ndarray) -> np.ndarray:
     return K
 
 
+def _rodrigues_coefficients(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of ``exp([w]_x) = I + A [w]_x + B [w]_x^2`` per row of w (n,3); see
+    `rotations_from_curl` for the forms and the Taylor branch."""
+    t2 = np.einsum("ni,ni->n", w, w)
+    t = np.sqrt(t2)
+    small = t < _TAYLOR_ANGLE
+    ts = np.where(small, 1.0, t)
+    A = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(ts) / ts)
+    half = np.sin(0.5 * ts) / (0.5 * ts)
+    B = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 0.5 * half * half)
+    return A, B
+
+
 def rotations_from_curl(w: np.ndarray) -> np.ndarray:
     """Rotation matrices ``R_i = exp([w_i]_x)`` by Rodrigues' formula.
 
@@ -222,13 +235,7 @@ def rotations_from_curl(w: np.ndarray) -> np.ndarray:
     w = np.asarray(w, dtype=np.float64)
     if w.ndim != 2 or w.shape[1] != 3:
         raise ParameterError(f"rotation vectors w must have shape (n, 3), got {w.shape}")
-    t2 = np.einsum("ni,ni->n", w, w)
-    t = np.sqrt(t2)
-    small = t < _TAYLOR_ANGLE
-    ts = np.where(small, 1.0, t)
-    A = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(ts) / ts)
-    half = np.sin(0.5 * ts) / (0.5 * ts)
-    B = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 0.5 * half * half)
+    A, B = _rodrigues_coefficients(w)
     K = skew(w)
     R = A[:, None, None] * K + B[:, None, None] * (K @ K)
     R[:, [0, 1, 2], [0, 1, 2]] += 1.0
@@ -281,13 +288,7 @@ def rotate_by_curl(w: np.ndarray, f: np.ndarray, transpose: bool = False) -> np.
         raise ParameterError(
             f"rotate_by_curl needs w and f of the same shape (n, 3), got {w.shape}, {f.shape}"
         )
-    t2 = np.einsum("ni,ni->n", w, w)
-    t = np.sqrt(t2)
-    small = t < _TAYLOR_ANGLE
-    ts = np.where(small, 1.0, t)
-    A = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(ts) / ts)
-    half = np.sin(0.5 * ts) / (0.5 * ts)
-    B = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 0.5 * half * half)
+    A, B = _rodrigues_coefficients(w)
     wf = _cross(w, f)
     wwf = _cross(w, wf)
     if transpose:
