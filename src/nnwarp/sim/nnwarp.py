@@ -51,6 +51,9 @@ class NNWarpSimulator(WarpedDynamics):
         instead of the net; all three count them (see `nnwarp.sim.guard`).
     net_dtype : precision of the network evaluation; np.float32 halves its cost (outputs
         differ from float64 by ~1e-7 relative), np.float64 (default) is exact.
+    frame : the per-node warp operators; default `WarpFrame(mesh, anchors)`. The
+        substructured simulator passes a frame whose scale and static features are
+        per domain.
 
     Attributes
     ----------
@@ -77,6 +80,7 @@ class NNWarpSimulator(WarpedDynamics):
         backend: str | None = None,
         on_extrapolation: str = "clamp",
         net_dtype: type = np.float64,
+        frame: WarpFrame | None = None,
     ) -> None:
         if net.n_inputs != 7 or net.n_outputs != 3:
             raise ParameterError(f"NNWarp needs a 7 -> 3 network, got {net.layer_sizes}")
@@ -90,7 +94,7 @@ class NNWarpSimulator(WarpedDynamics):
             self.coverage = (np.asarray(meta["feature_min"]), np.asarray(meta["feature_max"]))
         self.guard = CoverageGuard(self.coverage, on_extrapolation)
         self.extrapolated = 0
-        self.frame = WarpFrame(mesh, anchors)
+        self.frame = frame if frame is not None else WarpFrame(mesh, anchors)
         # (a, w): the curl of the last warped linear pose, reused by the next step's
         # force rotation, which needs the curl of that very array.
         self._curl_cache: tuple[np.ndarray, np.ndarray] | None = None
