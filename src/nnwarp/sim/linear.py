@@ -138,6 +138,9 @@ class LinearSimulator(Dynamics):
     integrator, rayleigh, lumped_mass : see `Dynamics`.
     force_rotation : optional hook rotating the external forces before each solve.
     backend : Cholesky backend name, default the best available.
+    added_mass : optional (3n,3n) sparse symmetric PSD mass added to M on the free DOFs
+        (in the system matrix, the inertial right-hand side and the alpha M damping);
+        substructuring uses it for the rigid inertia of the domains a domain carries.
 
     Attributes
     ----------
@@ -156,6 +159,7 @@ class LinearSimulator(Dynamics):
         lumped_mass: bool = True,
         force_rotation: ForceRotation | None = None,
         backend: str | None = None,
+        added_mass: sp.spmatrix | None = None,
     ) -> None:
         material = LinearElastic.from_young_poisson(young, poisson)
         body = ElasticBody(mesh, material, anchors, density, project_hessian=False)
@@ -165,7 +169,19 @@ class LinearSimulator(Dynamics):
         cM, cC = self.integrator.coefficients()
         self.system = self.assembler.linear_combination(
             [(cM, self.M), (cC, self.C), (1.0, self.K)]
-        ).tocsc()
+        )
+        if added_mass is not None:
+            n3 = 3 * mesh.n_nodes
+            if added_mass.shape != (n3, n3):
+                raise ParameterError(
+                    f"added_mass must be ({n3}, {n3}) over all DOFs, got {added_mass.shape}"
+                )
+            free = self.assembler.free_dofs
+            Ma = sp.csr_matrix(added_mass)[free][:, free]
+            self.M_op = (self.M_op + Ma).tocsr()
+            self.C_op = RayleighOperator(self.M_op, self.K0, *self.rayleigh)
+            self.system = self.system + (cM + cC * self.rayleigh[0]) * Ma
+        self.system = self.system.tocsc()
         t0 = time.perf_counter()
         self.factor = Cholesky(self.system, backend)
         self.factor_seconds = time.perf_counter() - t0

@@ -18,6 +18,7 @@ displacement and `State.v` its finite-difference velocity.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
@@ -54,6 +55,7 @@ class NNWarpSimulator(WarpedDynamics):
     frame : the per-node warp operators; default `WarpFrame(mesh, anchors)`. The
         substructured simulator passes a frame whose scale and static features are
         per domain.
+    added_mass : optional (3n,3n) mass added to the linear model's (see `LinearSimulator`).
 
     Attributes
     ----------
@@ -81,6 +83,7 @@ class NNWarpSimulator(WarpedDynamics):
         on_extrapolation: str = "clamp",
         net_dtype: type = np.float64,
         frame: WarpFrame | None = None,
+        added_mass: sp.spmatrix | None = None,
     ) -> None:
         if net.n_inputs != 7 or net.n_outputs != 3:
             raise ParameterError(f"NNWarp needs a 7 -> 3 network, got {net.layer_sizes}")
@@ -109,6 +112,7 @@ class NNWarpSimulator(WarpedDynamics):
             lumped_mass,
             force_rotation=self._rotate_forces,
             backend=backend,
+            added_mass=added_mass,
         )
         super().__init__(linear)
         self.poisson = float(poisson)

@@ -1,0 +1,488 @@
+"""Hierarchical (substructured) NNWarp: each domain warps in its parent interface's frame.
+
+Luo et al. 2020 (Sec. 4) apply one beam-trained net to complex models by cutting them
+into near-convex domains and running NNWarp per domain, from the root (the domain
+holding the anchors) outwards, each child in the non-inertial frame of its interface
+with the parent (METHOD.md section 8). Here, per step:
+
+1. **Forces into the frames.** Each domain's nodes get their share of the external
+   forces (a node shared by several domains is split by lumped mass), the interface
+   forces of their children from the previous step, and the fictitious forces of their
+   frame's motion (`nnwarp.substructure.frames`), all rotated into the frame.
+2. **One NNWarp step of all domains.** The domains are stacked into one mesh whose
+   pieces are disconnected (shared nodes duplicated): every domain is clamped at its
+   parent interface (the root at the anchors), its matrix is one diagonal block of a
+   single block-diagonal factorization (so one pre-factorized matrix per domain, solved
+   in one call), and the features and the net run batched over all nodes. The net's
+   length scale and the static features are each domain's own (`DomainWarpFrame`), so
+   a branch looks to the net like the beam it was trained on.
+3. **Frames, root first.** A child's frame is fitted to where its parent put the
+   interface nodes (`fit_interface_frame`, polar decomposition of the affine fit), and
+   its local displacements are mapped to the world through it. A node shared by
+   several domains takes the value of the domain nearest the root.
+4. **Interface forces** (Barbic and Zhao 2011): the force and moment that each child
+   needs from its parent, ``sum f - m a`` over the child (its external and interface
+   forces, less its inertia, world accelerations from the world positions), are applied
+   to the parent's interface nodes in the next step, distributed as a rigid patch load:
+   ``f_j = F / k + omega x r_j`` with ``J omega = tau`` and ``J = sum |r|^2 I - r r^T``.
+
+Where the paper is silent (choices made here): the frame kinematics (angular velocity
+and acceleration, origin acceleration) are backward differences of the fitted poses,
+and enter the next step's fictitious forces (one step of lag, like the interface
+forces); the static features (potential and digression) use the force field's rest
+direction in every frame.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from typing import TYPE_CHECKING
+
+import numpy as np
+import scipy.sparse as sp
+
+from nnwarp.errors import ParameterError
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.features import MeshFeatureCache, StaticFeatures
+from nnwarp.nn.mlp import MLP
+from nnwarp.nn.rotation import GradientOperator
+from nnwarp.nn.warp import WarpFrame
+from nnwarp.sim.forces import ForceField
+from nnwarp.sim.integrators import Integrator
+from nnwarp.sim.linear import check_forces
+from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.state import State
+from nnwarp.substructure.frames import FrameMotion, fit_interface_frame, inertial_forces
+
+if TYPE_CHECKING:
+    from nnwarp.substructure.domains import Domains
+
+__all__ = ["DomainWarpFrame", "StackedDomains", "SubstructuredSimulator"]
+
+REACTION_INERTIA = ("added-mass", "none")
+
+
+class StackedDomains:
+    """The domains of a mesh stacked into one mesh of disconnected pieces.
+
+    Parameters
+    ----------
+    mesh : the whole rest mesh (n nodes).
+    domains : its decomposition.
+    anchors : (k,) anchored global node indices (all in the root domain).
+
+    Attributes
+    ----------
+    mesh : the stacked mesh (N nodes, the domains in ``domains.order``).
+    copy_of : (N,) global node of each stacked node.
+    domain_of : (N,) domain of each stacked node.
+    copies : per domain, the (n_k,) stacked indices of its nodes (sorted by global id).
+    submeshes : per domain, its own `TetMesh` (local node numbering = ``copies`` order).
+    local_anchors : per domain, the (k_d,) local indices clamped in its frame: the
+        anchors for the root, the parent interface for the others.
+    anchors : (K,) stacked indices of all clamped nodes.
+    parent_copies : per domain, the (k_d,) stacked indices of the parent's copies of
+        its interface nodes (empty for the root).
+    owned : per domain, the stacked indices whose value the global node takes.
+    """
+
+    def __init__(self, mesh: TetMesh, domains: Domains, anchors: np.ndarray) -> None:
+        self.domains = domains
+        d = domains.n_domains
+        nodes = [domains.domain_nodes(k) for k in range(d)]
+        offsets = np.zeros(d, dtype=np.int64)
+        running = 0
+        for k in domains.order:
+            offsets[k] = running
+            running += len(nodes[k])
+        self.copies = [offsets[k] + np.arange(len(nodes[k])) for k in range(d)]
+        copy_of = np.empty(running, dtype=np.int64)
+        domain_of = np.empty(running, dtype=np.int64)
+        tets = []
+        self.submeshes: list[TetMesh] = []
+        self.local_anchors: list[np.ndarray] = []
+        anchors = np.unique(np.asarray(anchors, dtype=np.int64))
+        for k in range(d):
+            copy_of[self.copies[k]] = nodes[k]
+            domain_of[self.copies[k]] = k
+            local = np.searchsorted(nodes[k], mesh.tets[domains.domain_tets(k)])
+            tets.append((domains.order.tolist().index(k), offsets[k] + local))
+            self.submeshes.append(TetMesh(mesh.X[nodes[k]], local, name=f"{mesh.name}:domain{k}"))
+            clamp = anchors if k == domains.root else domains.interfaces[k]
+            self.local_anchors.append(np.searchsorted(nodes[k], clamp))
+        tets.sort(key=lambda t: t[0])
+        with warnings.catch_warnings():
+            # The pieces touch at duplicated interface nodes: that is the point here.
+            warnings.simplefilter("ignore")
+            self.mesh = TetMesh(
+                mesh.X[copy_of], np.concatenate([t for _, t in tets]), name=f"{mesh.name}:stacked"
+            )
+        self.copy_of = copy_of
+        self.domain_of = domain_of
+        self.anchors = np.concatenate([self.copies[k][self.local_anchors[k]] for k in range(d)])
+        self.parent_copies = []
+        for k in range(d):
+            p = domains.parent[k]
+            if p < 0:
+                self.parent_copies.append(np.zeros(0, dtype=np.int64))
+            else:
+                local = np.searchsorted(nodes[p], domains.interfaces[k])
+                self.parent_copies.append(self.copies[p][local])
+        # A global node takes the value of the first domain in root-first order
+        # (breadth-first, so the smallest depth) that holds it.
+        seen = np.zeros(mesh.n_nodes, dtype=bool)
+        self.owned = []
+        for k in domains.order:
+            c = self.copies[k]
+            mine = ~seen[copy_of[c]]
+            self.owned.append((k, c[mine]))
+            seen[copy_of[c[mine]]] = True
+        self.owned = [c for _, c in sorted(self.owned, key=lambda t: t[0])]
+
+
+class DomainWarpFrame(WarpFrame):
+    """`WarpFrame` of stacked domains: per-domain length scale and static features.
+
+    The curl operator acts on the stacked mesh (each copy sees only its domain's tets),
+    ``radius`` is the (N,1) bounding-sphere radius of each node's domain, and the static
+    features (geodesic, potential, digression) are computed on each domain with its own
+    clamped nodes as the anchors.
+    """
+
+    def __init__(self, stacked: StackedDomains) -> None:
+        self.mesh = stacked.mesh
+        self.anchors = stacked.anchors
+        self.gradient = GradientOperator.from_mesh(stacked.mesh)
+        self.stacked = stacked
+        self.caches = [
+            MeshFeatureCache.from_mesh(m, a)
+            for m, a in zip(stacked.submeshes, stacked.local_anchors, strict=True)
+        ]
+        radius = np.empty((stacked.mesh.n_nodes, 1))
+        for k, m in enumerate(stacked.submeshes):
+            radius[stacked.copies[k], 0] = m.bounding_sphere[1]
+        self.radius = radius
+
+    def static(self, field: object, poisson: float) -> StaticFeatures:
+        parts = [c.static(field, poisson) for c in self.caches]
+        n = self.mesh.n_nodes
+        out = {name: np.empty(n) for name in ("geodesic", "potential", "digression", "poisson")}
+        for k, s in enumerate(parts):
+            for name in out:
+                out[name][self.stacked.copies[k]] = getattr(s, name)
+        return StaticFeatures(**out)
+
+
+class SubstructuredSimulator:
+    """NNWarp on a domain hierarchy (module docstring), with the `step(state, forces)`
+    interface of the other simulators; states hold world displacements of the mesh's
+    nodes.
+
+    Parameters
+    ----------
+    mesh : whole rest mesh.
+    anchors : (k,) anchored node indices (all in the root domain).
+    domains : the decomposition (`Domains.from_file`, `Domains.from_labels`).
+    net : the per-node network, e.g. the beam-trained shipped net.
+    young, poisson, density, integrator, rayleigh, lumped_mass, field, backend,
+    on_extrapolation, net_dtype : as for `NNWarpSimulator`, for every domain.
+    inertial : add the fictitious forces of the moving frames (default True).
+    reaction_inertia : how a parent feels the inertia of the domains it carries:
+        "added-mass" (default) adds each child subtree's rigid-body mass, seen through
+        its interface nodes, to the parent's matrix (implicit, so stable; `added_mass`);
+        "none" leaves it out. The interface forces themselves are quasi-static.
+
+    Attributes
+    ----------
+    stacked : the `StackedDomains`.
+    inner : the `NNWarpSimulator` of the stacked mesh.
+    timings : accumulated seconds of "forces", "nnwarp" (the inner step), "frames" and
+        "interface" over `steps` steps.
+    """
+
+    def __init__(
+        self,
+        mesh: TetMesh,
+        anchors: np.ndarray,
+        domains: Domains,
+        net: MLP,
+        young: float = 1e4,
+        poisson: float = 0.3,
+        density: float = 1.0,
+        integrator: Integrator | None = None,
+        rayleigh: tuple[float, float] = (0.0, 0.0),
+        lumped_mass: bool = True,
+        field: ForceField | None = None,
+        backend: str | None = None,
+        on_extrapolation: str = "clamp",
+        net_dtype: type = np.float64,
+        inertial: bool = True,
+        reaction_inertia: str = "added-mass",
+    ) -> None:
+        if len(domains.labels) != mesh.n_tets:
+            raise ParameterError(
+                f"{mesh.name}: the decomposition labels {len(domains.labels)} tets but the"
+                f" mesh has {mesh.n_tets}"
+            )
+        if reaction_inertia not in REACTION_INERTIA:
+            raise ParameterError(
+                f"reaction_inertia must be one of {', '.join(REACTION_INERTIA)},"
+                f" got {reaction_inertia!r}"
+            )
+        self.mesh = mesh
+        self.anchors = np.unique(np.asarray(anchors, dtype=np.int64))
+        self.domains = domains
+        self.inertial = bool(inertial)
+        self.reaction_inertia = reaction_inertia
+        self.stacked = st = StackedDomains(mesh, domains, self.anchors)
+        d = domains.n_domains
+        self.mass = density * st.mesh.node_volumes
+        self.rest_origin = np.zeros((d, 3))
+        for k in range(d):
+            if k != domains.root:
+                self.rest_origin[k] = mesh.X[domains.interfaces[k]].mean(axis=0)
+        self.children = [k for k in domains.order if k != domains.root]
+        # Stacked nodes of each domain's subtree (the domain and all its descendants).
+        below: list[list[int]] = [[k] for k in range(d)]
+        for k in domains.order[::-1]:
+            if domains.parent[k] >= 0:
+                below[domains.parent[k]].extend(below[k])
+        self.subtree = [np.concatenate([st.copies[j] for j in below[k]]) for k in range(d)]
+        carried = self.children if reaction_inertia == "added-mass" else []
+        self.added_blocks = {k: self.added_mass(k) for k in carried}
+        self.inner = NNWarpSimulator(
+            self.stacked.mesh,
+            self.stacked.anchors,
+            net,
+            young,
+            poisson,
+            density,
+            integrator,
+            rayleigh,
+            lumped_mass,
+            field,
+            backend,
+            on_extrapolation,
+            net_dtype,
+            frame=DomainWarpFrame(self.stacked),
+            added_mass=self._added_mass_matrix() if self.added_blocks else None,
+        )
+        self.dt = float(self.inner.linear.integrator.dt)
+        self.global_mass = np.bincount(st.copy_of, weights=self.mass, minlength=mesh.n_nodes)
+        self.share = self.mass / self.global_mass[st.copy_of]
+        self.rest_offset = st.mesh.X - self.rest_origin[st.domain_of]
+        self.timings = {"forces": 0.0, "nnwarp": 0.0, "frames": 0.0, "interface": 0.0}
+        self.steps = 0
+
+    def added_mass(self, k: int) -> np.ndarray:
+        """(3j,3j) rigid-body mass of domain k's subtree on its parent's j interface nodes.
+
+        The parent's interface patch moves (in least squares) rigidly,
+        ``u_i = t + theta x r_i = G_i xi`` with ``xi = (t, theta)`` and ``r_i`` the rest
+        offsets from the interface centroid, so ``xi = T u_I`` with ``T = G^+``. The subtree
+        carried rigidly has kinetic energy ``xi'^T M6 xi' / 2`` with
+        ``M6 = sum_c m_c H_c^T H_c``, ``H_c = [I, -[r_c]_x]``; on the interface DOFs that is
+        ``T^T M6 T`` (computed at rest, like the rest of the constant system matrix).
+        """
+        st = self.stacked
+        origin = self.rest_origin[k]
+
+        def rigid_basis(r: np.ndarray) -> np.ndarray:
+            H = np.zeros((len(r), 3, 6))
+            H[:, [0, 1, 2], [0, 1, 2]] = 1.0
+            # -[r]_x in the rotation columns.
+            H[:, 0, 4], H[:, 0, 5] = r[:, 2], -r[:, 1]
+            H[:, 1, 3], H[:, 1, 5] = -r[:, 2], r[:, 0]
+            H[:, 2, 3], H[:, 2, 4] = r[:, 1], -r[:, 0]
+            return H
+
+        c = self.subtree[k]
+        H = rigid_basis(st.mesh.X[c] - origin)
+        M6 = np.einsum("n,nai,naj->ij", self.mass[c], H, H)
+        G = rigid_basis(st.mesh.X[st.parent_copies[k]] - origin).reshape(-1, 6)
+        T = np.linalg.pinv(G, rcond=1e-10)
+        return T.T @ M6 @ T
+
+    def _added_mass_matrix(self) -> sp.csr_matrix:
+        """(3N,3N) sum of the children's `added_mass` blocks on the stacked DOFs."""
+        rows, cols, vals = [], [], []
+        for k, block in self.added_blocks.items():
+            dofs = (3 * self.stacked.parent_copies[k][:, None] + np.arange(3)).ravel()
+            rows.append(np.repeat(dofs, len(dofs)))
+            cols.append(np.tile(dofs, len(dofs)))
+            vals.append(block.ravel())
+        n3 = 3 * self.stacked.mesh.n_nodes
+        return sp.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n3, n3)
+        )
+
+    @property
+    def net(self) -> MLP:
+        return self.inner.net
+
+    def set_field(self, field: ForceField) -> None:
+        """Recompute the field-dependent static features (see `NNWarpSimulator`)."""
+        self.inner.set_field(field)
+
+    @property
+    def guard_stats(self) -> dict[str, object]:
+        return self.inner.guard_stats
+
+    def init_state(self) -> State:
+        """Whole body at rest, frames at rest."""
+        inner = self.inner.init_state()
+        n, N = self.mesh.n_nodes, self.stacked.mesh.n_nodes
+        z = np.zeros((n, 3))
+        aux = {
+            "domain_u": inner.u,
+            "domain_v": inner.v,
+            "domain_acc": inner.acc,
+            **inner.aux,
+            **FrameMotion.at_rest(self.rest_origin).as_arrays(),
+            "copy_position": self.stacked.mesh.X.copy(),
+            "interface_forces": np.zeros((N, 3)),
+        }
+        return State(z, z.copy(), z.copy(), 0.0, aux)
+
+    def _inner_state(self, state: State) -> State:
+        aux = state.aux
+        try:
+            return State(
+                aux["domain_u"],
+                aux["domain_v"],
+                aux["domain_acc"],
+                state.time,
+                {k: aux[k] for k in ("u_linear", "v_linear", "acc_linear")},
+            )
+        except KeyError:
+            raise ParameterError(
+                "state lacks the domain states; start from SubstructuredSimulator.init_state()"
+            ) from None
+
+    def local_forces(self, state: State, forces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """External world forces on the stacked nodes (N,3) (each its mass share), and in
+        their frames (N,3), with the children's interface forces and the fictitious forces."""
+        st = self.stacked
+        motion = FrameMotion.from_arrays(state.aux)
+        f_ext = forces[st.copy_of] * self.share[:, None]
+        f_world = f_ext + state.aux["interface_forces"]
+        R = motion.rotation[st.domain_of]
+        f_local = np.einsum("nji,nj->ni", R, f_world)
+        if self.inertial:
+            a0 = np.einsum("dji,dj->di", motion.rotation, motion.acceleration)
+            r = self.rest_offset + state.aux["domain_u"]
+            f_local += inertial_forces(
+                self.mass,
+                r,
+                state.aux["domain_v"],
+                a0[st.domain_of],
+                motion.omega[st.domain_of],
+                motion.alpha[st.domain_of],
+            )
+            for k, block in self.added_blocks.items():
+                p = self.domains.parent[k]
+                if p == self.domains.root:
+                    continue
+                j = st.parent_copies[k]
+                # The carried mass feels the parent frame's acceleration like its nodes.
+                a = -inertial_forces(
+                    np.ones(len(j)),
+                    r[j],
+                    state.aux["domain_v"][j],
+                    a0[p],
+                    motion.omega[p],
+                    motion.alpha[p],
+                )
+                f_local[j] -= (block @ a.ravel()).reshape(-1, 3)
+        return f_ext, f_local
+
+    def place(self, u_local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fit the frames root first and map local displacements to the world.
+
+        Parameters
+        ----------
+        u_local : (N,3) displacements of the stacked nodes in their domains' frames.
+
+        Returns
+        -------
+        u : (n,3) world displacement of the mesh's nodes.
+        x : (N,3) world positions of the stacked nodes.
+        rotation, origin : (d,3,3) and (d,3) the frames.
+        """
+        st, dom = self.stacked, self.domains
+        X = self.mesh.X
+        u = np.zeros_like(X)
+        x = np.empty_like(u_local)
+        rotation = np.tile(np.eye(3), (dom.n_domains, 1, 1))
+        origin = np.zeros((dom.n_domains, 3))
+        for k in dom.order:
+            c = st.copies[k]
+            if k == dom.root:
+                x[c] = st.mesh.X[c] + u_local[c]
+            else:
+                iface = dom.interfaces[k]
+                R, _, q = fit_interface_frame(X[iface], X[iface] + u[iface])
+                rotation[k], origin[k] = R, q
+                x[c] = q + (self.rest_offset[c] + u_local[c]) @ R.T
+            own = st.owned[k]
+            u[st.copy_of[own]] = x[own] - st.mesh.X[own]
+        return u, x, (rotation, origin)
+
+    def interface_forces(
+        self, forces: np.ndarray, x: np.ndarray, motion: FrameMotion
+    ) -> np.ndarray:
+        """(N,3) world forces each child's subtree applies to its parent's interface nodes.
+
+        Parameters
+        ----------
+        forces : (N,3) world external forces on the stacked nodes (their mass shares).
+        x : (N,3) world positions of the stacked nodes.
+        motion : the frames after this step.
+        """
+        st = self.stacked
+        out = np.zeros_like(forces)
+        for k in self.children:
+            c = self.subtree[k]
+            load = forces[c]
+            F = load.sum(axis=0)
+            tau = np.cross(x[c] - motion.origin[k], load).sum(axis=0)
+            j = st.parent_copies[k]
+            r = x[j] - x[j].mean(axis=0)
+            J = np.sum(r * r) * np.eye(3) - r.T @ r
+            omega = np.linalg.lstsq(J, tau, rcond=1e-10)[0]
+            out[j] += F / len(j) + np.cross(omega, r)
+        return out
+
+    def step(self, state: State, forces: np.ndarray) -> State:
+        """Advance one step under external nodal forces (n,3) on the whole mesh."""
+        f = check_forces(forces, self.mesh.n_nodes)
+        t0 = time.perf_counter()
+        f_ext, f_local = self.local_forces(state, f)
+        t1 = time.perf_counter()
+        inner = self.inner.step(self._inner_state(state), f_local)
+        t2 = time.perf_counter()
+        u, x, (rotation, origin) = self.place(inner.u)
+        motion = FrameMotion.from_arrays(state.aux).advanced(rotation, origin, self.dt)
+        t3 = time.perf_counter()
+        reaction = self.interface_forces(f_ext, x, motion)
+        t4 = time.perf_counter()
+        for key, dt in zip(self.timings, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+            self.timings[key] += dt
+        self.steps += 1
+        aux = {
+            "domain_u": inner.u,
+            "domain_v": inner.v,
+            "domain_acc": inner.acc,
+            **inner.aux,
+            **motion.as_arrays(),
+            "copy_position": x,
+            "interface_forces": reaction,
+        }
+        v = (u - state.u) / self.dt
+        acc = (v - state.v) / self.dt
+        return State(u, v, acc, inner.time, aux)
+
+    def kinetic_energy(self, state: State) -> float:
+        """0.5 v^T M v of the world velocity with the lumped global masses."""
+        return 0.5 * float(np.sum(self.global_mass[:, None] * state.v**2))
