@@ -17,7 +17,8 @@ with the parent (METHOD.md section 8). Here, per step:
    length scale and the static features are each domain's own (`DomainWarpFrame`), so
    a branch looks to the net like the beam it was trained on.
 3. **Frames, root first.** A child's frame is fitted to where its parent put the
-   interface nodes (`fit_interface_frame`, polar decomposition of the affine fit), and
+   interface nodes and a band of parent nodes around them (`fit_interface_frame`,
+   polar decomposition of the affine fit), and
    its local displacements are mapped to the world through it. A node shared by
    several domains takes the value of the domain nearest the root.
 4. **Interface forces** (Barbic and Zhao 2011): the force and moment that each child
@@ -192,6 +193,11 @@ class SubstructuredSimulator:
         "added-mass" (default) adds each child subtree's rigid-body mass, seen through
         its interface nodes, to the parent's matrix (implicit, so stable; `added_mass`);
         "none" leaves it out. The interface forces themselves are quasi-static.
+    frame_rings : a child's frame is fitted to its interface nodes and this many rings
+        of the parent's nodes around them (default 2). The interface is a free surface of
+        the parent, loaded by the interface forces; fitted to it alone, the frame
+        over-rotates (on the dragon, 30% more rotation at the root's first interface,
+        and 27% error against the whole-mesh step, against 12% with 2 rings).
 
     Attributes
     ----------
@@ -219,6 +225,7 @@ class SubstructuredSimulator:
         net_dtype: type = np.float64,
         inertial: bool = True,
         reaction_inertia: str = "added-mass",
+        frame_rings: int = 2,
     ) -> None:
         if len(domains.labels) != mesh.n_tets:
             raise ParameterError(
@@ -237,11 +244,12 @@ class SubstructuredSimulator:
         self.reaction_inertia = reaction_inertia
         self.stacked = st = StackedDomains(mesh, domains, self.anchors)
         d = domains.n_domains
+        self.frame_nodes = [self._frame_patch(k, frame_rings) for k in range(d)]
         self.mass = density * st.mesh.node_volumes
         self.rest_origin = np.zeros((d, 3))
         for k in range(d):
             if k != domains.root:
-                self.rest_origin[k] = mesh.X[domains.interfaces[k]].mean(axis=0)
+                self.rest_origin[k] = mesh.X[self.frame_nodes[k]].mean(axis=0)
         self.children = [k for k in domains.order if k != domains.root]
         # Stacked nodes of each domain's subtree (the domain and all its descendants).
         below: list[list[int]] = [[k] for k in range(d)]
@@ -274,6 +282,21 @@ class SubstructuredSimulator:
         self.rest_offset = st.mesh.X - self.rest_origin[st.domain_of]
         self.timings = {"forces": 0.0, "nnwarp": 0.0, "frames": 0.0, "interface": 0.0}
         self.steps = 0
+
+    def _frame_patch(self, k: int, rings: int) -> np.ndarray:
+        """Nodes a child's frame is fitted to: its interface and `rings` rings of the
+        parent's nodes around it."""
+        dom = self.domains
+        if k == dom.root:
+            return np.zeros(0, dtype=np.int64)
+        patch = dom.interfaces[k]
+        inside = np.zeros(self.mesh.n_nodes, dtype=bool)
+        inside[dom.domain_nodes(dom.parent[k])] = True
+        adj = self.mesh.adjacency
+        for _ in range(rings):
+            grown = np.unique(adj[patch].indices)
+            patch = np.union1d(patch, grown[inside[grown]])
+        return patch
 
     def added_mass(self, k: int) -> np.ndarray:
         """(3j,3j) rigid-body mass of domain k's subtree on its parent's j interface nodes.
@@ -421,8 +444,8 @@ class SubstructuredSimulator:
             if k == dom.root:
                 x[c] = st.mesh.X[c] + u_local[c]
             else:
-                iface = dom.interfaces[k]
-                R, _, q = fit_interface_frame(X[iface], X[iface] + u[iface])
+                patch = self.frame_nodes[k]
+                R, _, q = fit_interface_frame(X[patch], X[patch] + u[patch])
                 rotation[k], origin[k] = R, q
                 x[c] = q + (self.rest_offset[c] + u_local[c]) @ R.T
             own = st.owned[k]
