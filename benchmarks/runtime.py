@@ -2,7 +2,7 @@
 parts, beside the paper's CPU FPS (333 / 16 / 15) and one full Neo-Hookean frame.
 
     python benchmarks/runtime.py [--models beam,dragon,armadillo] [--frames 100]
-        [--full-frames 1] [--blas-threads N] [--json FILE]
+        [--full-frames 1] [--blas-threads N] [--device {cpu,cuda}] [--json FILE]
 
 Set-up: the shipped Neo-Hookean net, gravity, E = 1e4, nu = 0.3, density 1, implicit
 Euler with dt = 0.01 s, Rayleigh (0.5, 0.01). A frame is `NNWarpSimulator.step`; its
@@ -19,6 +19,10 @@ parts are timed again one by one on the same states:
 
 Medians over the frames are printed (minima in parentheses and in the JSON, the
 better figure on a shared, loaded machine).
+
+--device runs the step in torch on that device (`nnwarp.sim.nnwarp_torch`; cpu: the torch
+path on the CPU), its parts timed by `TorchNNWarpSimulator.profile` with the device
+synchronized after each; without it, the numpy step (the default).
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ from nnwarp.sim.nnwarp import NNWarpSimulator
 
 RAYLEIGH = (0.5, 0.01)
 NET_DTYPE = [np.float32]  # set from --net-dtype
+DEVICE: list[str | None] = [None]  # set from --device (None: the numpy step)
 
 
 def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float]:
@@ -77,6 +82,16 @@ def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float
     }
 
 
+def _device_parts(sim, states: list, f: np.ndarray) -> tuple[dict, dict]:
+    """Median and minimum seconds of the parts of the torch step over the states."""
+    keys = ("rotation", "rhs", "solve", "curl", "features", "net", "warp")
+    runs = [sim.profile(s, f)[1] for s in states]
+    t = {k: [r[k] for r in runs] for k in keys}
+    return {k: float(np.median(v)) for k, v in t.items()}, {
+        k: float(np.min(v)) for k, v in t.items()
+    }
+
+
 def bench(name: str, frames: int, full_frames: int) -> dict:
     mesh, anchors = load_model(name)
     net = load_shipped_net("neo-hookean")
@@ -93,6 +108,10 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
         field=Gravity(),
         net_dtype=NET_DTYPE[0],
     )
+    if DEVICE[0] is not None:
+        from nnwarp.sim.nnwarp_torch import TorchNNWarpSimulator
+
+        sim = TorchNNWarpSimulator(sim, DEVICE[0])
     setup = time.perf_counter() - t0
     f = Gravity(density=1.0).nodal_forces(mesh.X, sim.linear.body.node_volume)
     state = sim.init_state()
@@ -105,7 +124,7 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
         state = sim.step(state, f)
         step_times.append(time.perf_counter() - t)
     step = float(np.median(step_times))
-    parts, parts_min = _parts(sim, states, f)
+    parts, parts_min = (_parts if DEVICE[0] is None else _device_parts)(sim, states, f)
     parts["rest"] = max(step - sum(parts.values()), 0.0)
     step_min = float(np.min(step_times))
     parts_min["rest"] = max(step_min - sum(parts_min.values()), 0.0)
@@ -114,7 +133,7 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
         "nodes": mesh.n_nodes,
         "tets": mesh.n_tets,
         "dofs": sim.linear.assembler.n_free,
-        "backend": sim.linear.backend,
+        "backend": sim.linear.backend if DEVICE[0] is None else f"cholespy ({DEVICE[0]})",
         "setup_ms": 1e3 * setup,
         "factorization_ms": 1e3 * sim.linear.factor_seconds,
         "frame_ms": 1e3 * step,
@@ -162,9 +181,16 @@ def main() -> None:
         choices=["float32", "float64"],
         help="precision of the network evaluation",
     )
+    ap.add_argument(
+        "--device",
+        default=None,
+        choices=["cpu", "cuda"],
+        help="run the step in torch on this device (default: the numpy step)",
+    )
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
     NET_DTYPE[0] = np.float32 if args.net_dtype == "float32" else np.float64
+    DEVICE[0] = args.device
     if args.blas_threads:
         from threadpoolctl import threadpool_limits
 
@@ -197,6 +223,7 @@ def main() -> None:
             "machine": machine(),
             "blas_threads": args.blas_threads,
             "net_dtype": args.net_dtype,
+            **({"device": args.device} if args.device else {}),
             "rows": rows,
         },
     )
