@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
@@ -193,11 +194,14 @@ class SubstructuredSimulator:
         "added-mass" (default) adds each child subtree's rigid-body mass, seen through
         its interface nodes, to the parent's matrix (implicit, so stable; `added_mass`);
         "none" leaves it out. The interface forces themselves are quasi-static.
-    frame_rings : a child's frame is fitted to its interface nodes and this many rings
-        of the parent's nodes around them (default 2). The interface is a free surface of
-        the parent, loaded by the interface forces; fitted to it alone, the frame
-        over-rotates (on the dragon, 30% more rotation at the root's first interface,
-        and 27% error against the whole-mesh step, against 12% with 2 rings).
+    frame_band : a child's frame is fitted to its interface nodes and the parent's nodes
+        within this fraction of the interface's RMS radius of them (default 0.5; 0: the
+        interface alone). The interface is a free surface of the parent, loaded by the
+        interface forces, and fitted to it alone the frame over-rotates where the mesh
+        is fine: on the authors' dragon (zero net, gravity, 150 steps) the error against
+        the uncut mesh is 27% with the interface alone, 13% with 0.5, 12% with 1; on
+        cut beams, where a band reaches into the bending parent, 1.8-5.7% with 0 and
+        0.5, 4.8-7.7% with 1.
 
     Attributes
     ----------
@@ -225,7 +229,7 @@ class SubstructuredSimulator:
         net_dtype: type = np.float64,
         inertial: bool = True,
         reaction_inertia: str = "added-mass",
-        frame_rings: int = 2,
+        frame_band: float = 0.5,
     ) -> None:
         if len(domains.labels) != mesh.n_tets:
             raise ParameterError(
@@ -244,7 +248,7 @@ class SubstructuredSimulator:
         self.reaction_inertia = reaction_inertia
         self.stacked = st = StackedDomains(mesh, domains, self.anchors)
         d = domains.n_domains
-        self.frame_nodes = [self._frame_patch(k, frame_rings) for k in range(d)]
+        self.frame_nodes = [self._frame_patch(k, frame_band) for k in range(d)]
         self.mass = density * st.mesh.node_volumes
         self.rest_origin = np.zeros((d, 3))
         for k in range(d):
@@ -283,20 +287,20 @@ class SubstructuredSimulator:
         self.timings = {"forces": 0.0, "nnwarp": 0.0, "frames": 0.0, "interface": 0.0}
         self.steps = 0
 
-    def _frame_patch(self, k: int, rings: int) -> np.ndarray:
-        """Nodes a child's frame is fitted to: its interface and `rings` rings of the
-        parent's nodes around it."""
+    def _frame_patch(self, k: int, band: float) -> np.ndarray:
+        """Nodes a child's frame is fitted to: its interface and the parent's nodes within
+        ``band`` times the interface's RMS radius of it."""
         dom = self.domains
         if k == dom.root:
             return np.zeros(0, dtype=np.int64)
-        patch = dom.interfaces[k]
-        inside = np.zeros(self.mesh.n_nodes, dtype=bool)
-        inside[dom.domain_nodes(dom.parent[k])] = True
-        adj = self.mesh.adjacency
-        for _ in range(rings):
-            grown = np.unique(adj[patch].indices)
-            patch = np.union1d(patch, grown[inside[grown]])
-        return patch
+        iface = dom.interfaces[k]
+        P = self.mesh.X[iface]
+        radius = float(np.sqrt(np.mean(np.sum((P - P.mean(axis=0)) ** 2, axis=1))))
+        if band <= 0:
+            return iface
+        parent = dom.domain_nodes(dom.parent[k])
+        dist, _ = cKDTree(P).query(self.mesh.X[parent], distance_upper_bound=band * radius)
+        return np.union1d(iface, parent[np.isfinite(dist)])
 
     def added_mass(self, k: int) -> np.ndarray:
         """(3j,3j) rigid-body mass of domain k's subtree on its parent's j interface nodes.
@@ -481,9 +485,10 @@ class SubstructuredSimulator:
         """Advance one step under external nodal forces (n,3) on the whole mesh."""
         f = check_forces(forces, self.mesh.n_nodes)
         t0 = time.perf_counter()
+        inner_state = self._inner_state(state)
         f_ext, f_local = self.local_forces(state, f)
         t1 = time.perf_counter()
-        inner = self.inner.step(self._inner_state(state), f_local)
+        inner = self.inner.step(inner_state, f_local)
         t2 = time.perf_counter()
         u, x, (rotation, origin) = self.place(inner.u)
         motion = FrameMotion.from_arrays(state.aux).advanced(rotation, origin, self.dt)

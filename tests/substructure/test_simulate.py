@@ -1,0 +1,132 @@
+"""Substructured NNWarp: one domain is plain NNWarp, rigid parents carry children rigidly,
+added mass is the carried kinetic energy, and a cut beam matches the whole beam."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nnwarp.errors import ParameterError
+from nnwarp.mesh.anchors import anchors_where
+from nnwarp.mesh.generate import box_beam
+from nnwarp.nn.nets import load_shipped_net
+from nnwarp.nn.rotation import rotations_from_curl
+from nnwarp.sim.forces import Gravity
+from nnwarp.sim.integrators import ImplicitEuler
+from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.substructure.domains import Domains
+from nnwarp.substructure.simulate import SubstructuredSimulator
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "sim"))
+from test_nnwarp import random_net  # noqa: E402
+
+KW = dict(young=5e4, poisson=0.3, density=1.0, integrator=ImplicitEuler(0.01), rayleigh=(4, 0.01))
+
+
+def _cut_beam(n_domains: int, resolution=(12, 2, 2)):
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=resolution)
+    anchors = anchors_where(mesh, "x < -2.9")
+    cx = mesh.X[mesh.tets].mean(axis=1)[:, 0]
+    labels = np.minimum(((cx + 3.0) / 6.0 * n_domains).astype(int), n_domains - 1)
+    return mesh, anchors, Domains.from_labels(mesh, labels, anchors)
+
+
+def _gravity(mesh):
+    return Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+
+
+def test_one_domain_is_plain_nnwarp():
+    mesh, anchors, dom = _cut_beam(1)
+    net = load_shipped_net("neo-hookean")
+    sub = SubstructuredSimulator(mesh, anchors, dom, net, **{**KW, "young": 5e3})
+    ref = NNWarpSimulator(mesh, anchors, net, **{**KW, "young": 5e3})
+    f = _gravity(mesh)
+    a, b = ref.init_state(), sub.init_state()
+    for _ in range(10):
+        a, b = ref.step(a, f), sub.step(b, f)
+    assert np.abs(a.u).max() > 0.03
+    assert np.allclose(b.u, a.u, rtol=0, atol=1e-12)
+
+
+def test_children_follow_a_rigidly_moving_root():
+    mesh, anchors, dom = _cut_beam(3)
+    sub = SubstructuredSimulator(mesh, anchors, dom, random_net(0, zero_output=True), **KW)
+    R = rotations_from_curl(np.array([[0.3, -0.5, 0.2]]))[0]
+    t = np.array([0.2, -0.1, 0.4])
+    st = sub.stacked
+    u_local = np.zeros((st.mesh.n_nodes, 3))
+    root = st.copies[dom.root]
+    u_local[root] = st.mesh.X[root] @ R.T + t - st.mesh.X[root]
+    u, x, (rotation, _) = sub.place(u_local)
+    assert np.allclose(u, mesh.X @ R.T + t - mesh.X, atol=1e-12)
+    for k in dom.order[1:]:
+        assert np.allclose(rotation[k], R, atol=1e-12)
+    assert np.allclose(x, st.mesh.X @ R.T + t, atol=1e-12)
+
+
+def test_rest_stays_at_rest():
+    mesh, anchors, dom = _cut_beam(3)
+    sub = SubstructuredSimulator(mesh, anchors, dom, load_shipped_net("neo-hookean"), **KW)
+    s = sub.init_state()
+    for _ in range(3):
+        s = sub.step(s, np.zeros_like(mesh.X))
+    assert np.abs(s.u).max() < 1e-14
+    assert np.all(s.aux["frame_omega"] == 0.0) and np.all(s.aux["frame_acceleration"] == 0.0)
+
+
+def test_added_mass_is_the_kinetic_energy_of_the_carried_subtree():
+    mesh, anchors, dom = _cut_beam(3)
+    sub = SubstructuredSimulator(mesh, anchors, dom, random_net(0, zero_output=True), **KW)
+    k = int(dom.order[1])
+    block = sub.added_blocks[k]
+    st = sub.stacked
+    origin = sub.rest_origin[k]
+    rng = np.random.default_rng(0)
+    vt, wt = rng.normal(size=3), rng.normal(size=3)
+    # Interface nodes move rigidly with velocity vt + wt x r: the carried subtree too.
+    j = st.parent_copies[k]
+    v_iface = vt + np.cross(wt, st.mesh.X[j] - origin)
+    c = sub.subtree[k]
+    v_sub = vt + np.cross(wt, st.mesh.X[c] - origin)
+    expected = 0.5 * np.sum(sub.mass[c] * np.sum(v_sub**2, axis=1))
+    assert 0.5 * v_iface.ravel() @ block @ v_iface.ravel() == pytest.approx(expected, rel=1e-10)
+
+
+@pytest.mark.parametrize("n_domains", [2, 3])
+def test_cut_beam_matches_the_whole_beam(n_domains):
+    """A force-rotated linear beam (zero net) cut in domains, against the same uncut, under
+    gravity after the transient: the cut clamps interfaces rigidly in the child frames
+    (measured 1.8% and 3.6% here, sagging 4% of the length)."""
+    mesh, anchors, dom = _cut_beam(n_domains)
+    net = random_net(0, zero_output=True)
+    sub = SubstructuredSimulator(mesh, anchors, dom, net, **KW)
+    ref = NNWarpSimulator(mesh, anchors, net, **KW)
+    f = _gravity(mesh)
+    a, b = ref.init_state(), sub.init_state()
+    for _ in range(120):
+        a, b = ref.step(a, f), sub.step(b, f)
+    err = np.linalg.norm(b.u - a.u) / np.linalg.norm(a.u)
+    assert np.abs(a.u[:, 1]).max() > 0.2
+    assert err < 0.05
+    # Without the interface forces, the root would not carry the children.
+    free = SubstructuredSimulator(mesh, anchors, dom, net, **KW)
+    s = free.init_state()
+    for _ in range(120):
+        aux = dict(s.aux)
+        aux["interface_forces"] = np.zeros_like(aux["interface_forces"])
+        s = free.step(type(s)(s.u, s.v, s.acc, s.time, aux), f)
+    assert np.linalg.norm(s.u - a.u) / np.linalg.norm(a.u) > 4 * err
+
+
+def test_bad_arguments_are_named():
+    mesh, anchors, dom = _cut_beam(2)
+    net = random_net(0, zero_output=True)
+    with pytest.raises(ParameterError, match="reaction_inertia"):
+        SubstructuredSimulator(mesh, anchors, dom, net, reaction_inertia="full", **KW)
+    other = box_beam(size=(6.0, 1.0, 1.0), resolution=(6, 2, 2))
+    with pytest.raises(ParameterError, match="labels"):
+        SubstructuredSimulator(other, anchors_where(other, "x < -2.9"), dom, net, **KW)
+    sub = SubstructuredSimulator(mesh, anchors, dom, net, **KW)
+    with pytest.raises(ParameterError, match="start from"):
+        sub.step(NNWarpSimulator(mesh, anchors, net, **KW).init_state(), _gravity(mesh))
