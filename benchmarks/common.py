@@ -12,7 +12,17 @@ import numpy as np
 
 from nnwarp.evaluate.bench import MODELS, PAPER
 
-__all__ = ["AUTHORS", "MODELS", "PAPER", "load_model", "machine", "timed", "write_json"]
+__all__ = [
+    "AUTHORS",
+    "DOMAIN_FILES",
+    "MODELS",
+    "PAPER",
+    "load_domains",
+    "load_model",
+    "machine",
+    "timed",
+    "write_json",
+]
 
 ROOT = Path(__file__).resolve().parents[1]
 AUTHORS = ROOT.parent / "shared" / "meshes" / "nnwarp-authors"
@@ -28,6 +38,17 @@ def load_model(name: str):
     mesh = read_mesh(AUTHORS / base, name=name)
     nodes = anchor_nodes_from_dofs(read_anchor_dofs(AUTHORS / anchors), mesh.n_nodes)
     return mesh, nodes
+
+
+DOMAIN_FILES = {"dragon": "dragon4.domains.txt", "armadillo": "armadilo4.domains.txt"}
+"""The authors' substructuring domains of the models that have them."""
+
+
+def load_domains(name: str, mesh, anchors):
+    """The authors' `Domains` of one model (see `DOMAIN_FILES`)."""
+    from nnwarp.substructure.domains import Domains
+
+    return Domains.from_file(mesh, AUTHORS / DOMAIN_FILES[name], anchors)
 
 
 def timed(fn, repeat: int = 1) -> tuple[float, object]:

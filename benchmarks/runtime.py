@@ -17,6 +17,11 @@ parts are timed again one by one on the same states:
 - rest: the frame minus those parts (restrict/expand, integrator update, validation,
   state construction).
 
+The dragon and armadillo are also run substructured on the authors' domains
+(`SubstructuredSimulator`; --no-substructured skips it): frame time split into the forces
+into the frames (with the fictitious forces), the stacked NNWarp step of all domains,
+fitting the frames root first, and the interface forces.
+
 Medians over the frames are printed (minima in parentheses and in the JSON, the
 better figure on a shared, loaded machine).
 
@@ -32,13 +37,14 @@ import time
 
 import numpy as np
 
-from common import PAPER, load_model, machine, write_json
+from common import DOMAIN_FILES, PAPER, load_domains, load_model, machine, write_json
 from nnwarp.fem.materials import material_by_name
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.forces import Gravity
 from nnwarp.sim.full import FullSimulator
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.substructure.simulate import SubstructuredSimulator
 
 RAYLEIGH = (0.5, 0.01)
 NET_DTYPE = [np.float32]  # set from --net-dtype
@@ -167,6 +173,64 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
     return row
 
 
+def bench_substructured(name: str, frames: int, full_row: dict) -> dict:
+    """The same set-up run substructured on the authors' domains (`SubstructuredSimulator`)."""
+    import warnings
+
+    mesh, anchors = load_model(name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the authors' files have a few stray tets
+        domains = load_domains(name, mesh, anchors)
+    t0 = time.perf_counter()
+    sim = SubstructuredSimulator(
+        mesh,
+        anchors,
+        domains,
+        load_shipped_net("neo-hookean"),
+        1e4,
+        0.3,
+        1.0,
+        ImplicitEuler(0.01),
+        RAYLEIGH,
+        field=Gravity(),
+        net_dtype=NET_DTYPE[0],
+    )
+    setup = time.perf_counter() - t0
+    f = Gravity(density=1.0).nodal_forces(mesh.X, mesh.node_volumes)
+    state = sim.init_state()
+    for _ in range(3):
+        state = sim.step(state, f)
+    before = dict(sim.timings)
+    step_times = []
+    for _ in range(frames):
+        t = time.perf_counter()
+        state = sim.step(state, f)
+        step_times.append(time.perf_counter() - t)
+    step = float(np.median(step_times))
+    parts = {k: 1e3 * (sim.timings[k] - before[k]) / frames for k in sim.timings}
+    row = {
+        "model": f"{name} (substructured)",
+        "domains": domains.n_domains,
+        "nodes": mesh.n_nodes,
+        "stacked_nodes": sim.stacked.mesh.n_nodes,
+        "tets": mesh.n_tets,
+        "setup_ms": 1e3 * setup,
+        "factorization_ms": 1e3 * sim.inner.linear.factor_seconds,
+        "frame_ms": 1e3 * step,
+        "frame_ms_min": 1e3 * float(np.min(step_times)),
+        "parts_ms_mean": parts,
+        "fps": 1.0 / step,
+        "fps_best": 1.0 / float(np.min(step_times)),
+        "paper_fps_cpu": PAPER[name]["fps_cpu"],
+        "full_space_frame_ms": full_row["frame_ms"],
+    }
+    row["fps_ratio_to_paper"] = row["fps"] / row["paper_fps_cpu"]
+    if "full_frame_ms" in full_row:
+        row["full_frame_ms"] = full_row["full_frame_ms"]
+        row["speedup_vs_full"] = full_row["full_frame_ms"] / row["frame_ms"]
+    return row
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", default="beam,dragon,armadillo")
@@ -187,6 +251,11 @@ def main() -> None:
         choices=["cpu", "cuda"],
         help="run the step in torch on this device (default: the numpy step)",
     )
+    ap.add_argument(
+        "--no-substructured",
+        action="store_true",
+        help="skip the substructured runs of the models with domains (dragon, armadillo)",
+    )
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
     NET_DTYPE[0] = np.float32 if args.net_dtype == "float32" else np.float64
@@ -196,6 +265,13 @@ def main() -> None:
 
         threadpool_limits(limits=args.blas_threads)
     rows = [bench(m, args.frames, args.full_frames) for m in args.models.split(",")]
+    sub_rows = []
+    if not args.no_substructured and DEVICE[0] is None:
+        sub_rows = [
+            bench_substructured(r["model"], args.frames, r)
+            for r in rows
+            if r["model"] in DOMAIN_FILES
+        ]
     print(
         "| model | tets | frame ms (min) | rotation | solve | curl | features | net | warp | rest"
         " | rhs | FPS (paper, ratio) | full frame ms | speed-up vs full |"
@@ -216,6 +292,23 @@ def main() -> None:
             f" {r['fps']:.0f} ({r['paper_fps_cpu']},"
             f" x{r['fps_ratio_to_paper']:.1f}) | {full} |"
         )
+    if sub_rows:
+        print()
+        print(
+            "| model | domains | stacked nodes | frame ms (min) | forces | nnwarp | frames |"
+            " interface | FPS (paper, ratio) | full-space frame ms | speed-up vs full |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        for r in sub_rows:
+            p = r["parts_ms_mean"]
+            full = f"x{r['speedup_vs_full']:.0f}" if "speedup_vs_full" in r else "-"
+            print(
+                f"| {r['model']} | {r['domains']} | {r['stacked_nodes']} |"
+                f" {r['frame_ms']:.2f} ({r['frame_ms_min']:.2f}) | {p['forces']:.2f} |"
+                f" {p['nnwarp']:.2f} | {p['frames']:.2f} | {p['interface']:.2f} |"
+                f" {r['fps']:.0f} ({r['paper_fps_cpu']}, x{r['fps_ratio_to_paper']:.1f}) |"
+                f" {r['full_space_frame_ms']:.2f} | {full} |"
+            )
     write_json(
         args.json,
         {
@@ -225,6 +318,7 @@ def main() -> None:
             "net_dtype": args.net_dtype,
             **({"device": args.device} if args.device else {}),
             "rows": rows,
+            "substructured_rows": sub_rows,
         },
     )
 
