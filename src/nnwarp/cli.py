@@ -53,6 +53,71 @@ def _mesh_tetrahedralize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mesh_domains(args: argparse.Namespace) -> int:
+    from nnwarp.errors import ParameterError
+    from nnwarp.evaluate.compare import load_mesh
+    from nnwarp.mesh.generate import BEAM_KINDS, beam_shape_domains
+    from nnwarp.mesh.io import read_mesh, write_domains
+    from nnwarp.substructure.domains import Domains, domains_table
+
+    resolution = tuple(int(v) for v in _floats(args.resolution, 3, "--resolution"))
+    kind = "box" if args.mesh == "beam" else args.mesh
+    if kind not in BEAM_KINDS and args.anchors is None:
+        if not Path(args.mesh + ".constraint.txt").is_file():  # no anchors: free-floating
+            mesh, anchors = read_mesh(args.mesh), None
+        else:
+            mesh, anchors = load_mesh(args.mesh, None, resolution)
+    else:
+        mesh, anchors = load_mesh(args.mesh, args.anchors, resolution)
+    if args.auto:
+        from nnwarp.substructure.decompose import decompose
+
+        labels = decompose(
+            mesh, threshold=args.threshold, min_fraction=args.min_fraction, seed=args.seed
+        )
+        domains = Domains.from_labels(mesh, labels, anchors)
+    elif args.domains is not None:
+        domains = Domains.from_file(mesh, args.domains, anchors)
+    elif kind in BEAM_KINDS:  # the generator's own parts (beam_like keeps the tet order)
+        domains = Domains.from_labels(mesh, beam_shape_domains(kind, resolution), anchors)
+    else:
+        raise ParameterError(f"{args.mesh}: give a domains file (--domains FILE) or --auto")
+    print(domains_table(domains))
+    if args.out:
+        write_domains(args.out, domains.labels, domains.n_domains)
+        print(f"wrote {args.out} ({domains.n_domains} domains, {mesh.n_tets} tets)")
+    return 0
+
+
+def _add_mesh_domains(msub: argparse._SubParsersAction) -> None:
+    md = msub.add_parser(
+        "domains",
+        help="substructuring domains: table, graph edges and cycles",
+        formatter_class=HELP,
+        description="Domains from the authors' *.domains.txt file, CoACD convex"
+        " decomposition (--auto, the 'domains' extra) or, for a generated beam shape,"
+        " the generator's stem and arms; the root is the domain holding the anchors.",
+    )
+    md.add_argument("mesh", help='tet mesh file, "beam", or a beam shape (T, L, arrow, ...)')
+    md.add_argument(
+        "--anchors",
+        default=None,
+        help="anchor DOF file or predicate like 'x > 2.9' (default: <mesh>.constraint.txt,"
+        " a beam's +x end, or none: free-floating)",
+    )
+    src = md.add_mutually_exclusive_group()
+    src.add_argument("--domains", default=None, help="domains file (authors' format)")
+    src.add_argument("--auto", action="store_true", help="convex decomposition with CoACD")
+    md.add_argument("--threshold", type=float, default=0.05, help="--auto concavity threshold")
+    md.add_argument(
+        "--min-fraction", type=float, default=0.01, help="--auto: merge smaller domains"
+    )
+    md.add_argument("--seed", type=int, default=0, help="--auto: CoACD's seed")
+    md.add_argument("--resolution", default="24,4,4", help="stem cells of a generated beam")
+    md.add_argument("--out", default=None, help="write the labels (authors' format) here")
+    md.set_defaults(func=_mesh_domains)
+
+
 def _data_generate(args: argparse.Namespace) -> int:
     from nnwarp.data.dataset import GenerationConfig
     from nnwarp.data.poses import PoseConfig
@@ -215,7 +280,13 @@ def _simulate(args: argparse.Namespace) -> int:
     given = {k: getattr(args, k) for k in SIMULATE_FLAGS if hasattr(args, k)}
     if "out" in given:
         given["folder"] = given.pop("out")
-    result = run_scene(scene.with_overrides(**given), progress=not args.quiet)
+    device = getattr(args, "device", None)
+    if device is not None:  # NNWarp's step in torch (nnwarp.sim.nnwarp_torch)
+        from nnwarp.sim.nnwarp_torch import run_scene_on_device
+
+        result = run_scene_on_device(scene.with_overrides(**given), device, not args.quiet)
+    else:
+        result = run_scene(scene.with_overrides(**given), progress=not args.quiet)
     print(f"wrote {result.pvd} ({result.frames} frames, {result.seconds:.1f} s)")
     if result.gif is not None:
         print(f"wrote {result.gif}")
@@ -326,8 +397,68 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     si.add_argument(
         "--gif", action="store_true", **opt, help="also render a GIF (needs the render extra)"
     )
+    si.add_argument(
+        "--device",
+        choices=["cpu", "cuda"],
+        **opt,
+        help="run NNWarp's step in torch on this device (cuda: the GPU; cpu: the torch path"
+        " on the CPU, e.g. to check it) (default: the numpy step on the CPU)",
+    )
     si.add_argument("--quiet", action="store_true", help="no progress bar")
     si.set_defaults(func=_simulate)
+
+
+def _isomorphism(args: argparse.Namespace) -> int:
+    from nnwarp.evaluate.isomorphism import (
+        markdown_table,
+        parse_shapes,
+        run_isomorphism_study,
+        to_json,
+    )
+    from nnwarp.nn.netfile import load_net
+    from nnwarp.nn.nets import load_shipped_net
+    from nnwarp.sim.recording import atomic_write_bytes
+
+    def net(path: str | None, shipped: str):  # noqa: ANN202 - nnwarp.nn.mlp.MLP
+        return load_net(path, expect_material="neo-hookean") if path else load_shipped_net(shipped)
+
+    shapes = parse_shapes(args.shapes) if args.shapes else None
+    nets = {
+        "beam net": net(args.beam_net, "neo-hookean"),
+        "T net": net(args.t_net, "neo-hookean-T"),
+    }
+    say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
+    results = run_isomorphism_study(nets, shapes, quick=args.quick, frames=args.frames, say=say)
+    print(markdown_table(results))
+    if args.json:
+        atomic_write_bytes(Path(args.json), json.dumps(to_json(results), indent=1).encode())
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _add_isomorphism(sub: argparse._SubParsersAction) -> None:
+    iso = sub.add_parser(
+        "isomorphism",
+        help="T-trained and beam-trained nets on shapes with the T's domain graph"
+        " (the paper's Figs. 9-11)",
+        formatter_class=HELP,
+        description="Static and dynamic errors against full Neo-Hookean FEM of linear FEM"
+        " and two nets on generated shapes, each checked for a domain graph isomorphic"
+        " to the training T's (nnwarp.evaluate.isomorphism).",
+    )
+    iso.add_argument("--t-net", default=None, help="T net (.npz); default the shipped one")
+    iso.add_argument("--beam-net", default=None, help="beam net (.npz); default the shipped one")
+    iso.add_argument(
+        "--shapes",
+        default=None,
+        help="KIND:AxBxC list, e.g. T:30x5x5,Y:30x5x5 (default: T, Y, arrow, cross at"
+        " 30x5x5, or 12x2x2 with --quick)",
+    )
+    iso.add_argument("--frames", type=int, default=None, help="dynamic frames (100; quick 10)")
+    iso.add_argument("--quick", action="store_true", help="one field, two magnitudes, tiny shapes")
+    iso.add_argument("--json", default=None, help="write the results to this JSON file")
+    iso.add_argument("--quiet", action="store_true", help="no progress lines")
+    iso.set_defaults(func=_isomorphism)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -360,6 +491,7 @@ def build_parser() -> argparse.ArgumentParser:
     mt.add_argument("--max-volume", type=float, default=None, help="target largest tet volume")
     mt.add_argument("--min-ratio", type=float, default=1.5, help="radius-edge quality bound")
     mt.set_defaults(func=_mesh_tetrahedralize)
+    _add_mesh_domains(msub)
 
     da = sub.add_parser("data", help="training data", formatter_class=HELP)
     dsub = da.add_subparsers(dest="data_command", required=True)
@@ -482,6 +614,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.set_defaults(func=_bench)
 
     _add_simulate(sub)
+    _add_isomorphism(sub)
 
     re_ = sub.add_parser(
         "render", help="render written frames to a PNG or GIF (pyvista)", formatter_class=HELP

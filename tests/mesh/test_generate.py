@@ -7,7 +7,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from nnwarp.errors import ParameterError
-from nnwarp.mesh.generate import BEAM_KINDS, beam_shape, box_beam, box_union, voxel_mesh
+from nnwarp.mesh.generate import (
+    BEAM_KINDS,
+    beam_shape,
+    beam_shape_domains,
+    box_beam,
+    box_union,
+    voxel_mesh,
+)
+from nnwarp.mesh.tetmesh import TET_FACES
 
 
 def _boundary_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -64,6 +72,7 @@ def test_shape_volumes() -> None:
     assert beam_shape("L").volume == pytest.approx(6 + 2, rel=1e-12)
     assert beam_shape("cross").volume == pytest.approx(10, rel=1e-12)
     assert beam_shape("Y").volume == pytest.approx(10, rel=1e-12)  # shear keeps volume
+    assert beam_shape("arrow").volume == pytest.approx(10, rel=1e-12)
     # Cross-section scale s(t) = 1 - t/2: 6 * integral of s^2 = 3.5 (exact on the grid).
     assert beam_shape("tapered", taper=0.5).volume == pytest.approx(3.5, rel=1e-12)
     # A twist and a bend change the volume only by discretization error.
@@ -95,6 +104,8 @@ def test_twisted_tip_rotated() -> None:
         ("tapered", {"taper": 0.0}),
         ("bent", {"bend": 7.0}),
         ("Y", {"y_angle": 2.0}),
+        ("arrow", {"y_angle": -0.1}),
+        ("arrow", {"y_angle": 1.5}),  # arms swept behind the anchor end
         ("box", {"resolution": (0, 3, 3)}),
         ("box", {"size": (6, -1, 1)}),
     ],
@@ -126,3 +137,68 @@ def test_box_beam_property(res, size) -> None:
     assert m.volume == pytest.approx(np.prod(size), rel=1e-9)
     _, counts = _boundary_edges(m.boundary_faces)
     assert (counts == 2).all()
+
+
+def test_arrow_is_the_mirror_of_y() -> None:
+    t, y, a = beam_shape("T"), beam_shape("Y"), beam_shape("arrow")
+    assert np.array_equal(a.tets, t.tets) and np.array_equal(y.tets, t.tets)
+    # Y shifts x by +tan(angle) (|y| - 1/2)^+, the arrow by the same amount backward.
+    assert np.allclose(a.X[:, 0] + y.X[:, 0], 2 * t.X[:, 0])
+    assert np.array_equal(a.X[:, 1:], t.X[:, 1:])
+    tip = np.isclose(a.X[:, 1], 2.5)  # the +y arm's end face, swept back by 2
+    assert a.X[tip, 0].min() == pytest.approx(0.0) and a.X[tip, 0].max() == pytest.approx(1.0)
+    assert a.X[:, 0].max() == pytest.approx(3.0)
+
+
+def _pieces(tets: np.ndarray) -> int:
+    """Number of face-connected pieces of a tet set."""
+    faces = np.sort(tets[:, TET_FACES].reshape(-1, 3), axis=1)
+    _, inv = np.unique(faces, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    order = np.argsort(inv, kind="stable")
+    pair = np.flatnonzero(inv[order][1:] == inv[order][:-1])
+    a, b = order[pair] // 4, order[pair + 1] // 4
+    g = np.zeros((len(tets), len(tets)), dtype=bool)
+    g[a, b] = g[b, a] = True
+    return csgraph.connected_components(g, directed=False)[0]
+
+
+@pytest.mark.parametrize(
+    ("kind", "counts"),
+    [
+        ("box", [972]),
+        ("bent", [972]),
+        ("T", [972, 324, 324]),
+        ("Y", [972, 324, 324]),
+        ("arrow", [972, 324, 324]),
+        ("L", [972, 324]),
+        ("cross", [540, 432, 324, 324]),
+    ],
+)
+def test_beam_shape_domains(kind: str, counts: list[int]) -> None:
+    mesh = beam_shape(kind)
+    labels = beam_shape_domains(kind)
+    assert labels.dtype == np.int64 and labels.shape == (mesh.n_tets,)
+    assert np.bincount(labels).tolist() == counts
+    for k in range(len(counts)):
+        assert _pieces(mesh.tets[labels == k]) == 1
+    # Arms by side: -y arm below the stem, +y arm above it (reference y is unmapped).
+    ref = beam_shape("T") if kind in ("Y", "arrow") else mesh
+    c = ref.X[mesh.tets].mean(axis=1)
+    if kind in ("T", "Y", "arrow", "cross"):
+        arm = len(counts) - 2
+        assert (c[labels == arm, 1] < -0.5).all() and (c[labels == arm + 1, 1] > 0.5).all()
+        assert (np.abs(c[labels < arm, 1]) < 0.5).all()
+    if kind == "cross":  # lower stem from the anchor through the junction (x < 1/3)
+        assert c[labels == 0, 0].max() < 1 / 3 < c[labels == 1, 0].min()
+
+
+def test_beam_shape_domains_follow_arguments() -> None:
+    labels = beam_shape_domains("L", resolution=(6, 2, 2), size=(3.0, 1.0, 1.0), arm_length=1.5)
+    mesh = beam_shape("L", resolution=(6, 2, 2), size=(3.0, 1.0, 1.0), arm_length=1.5)
+    # Cells of 0.5: stem 6*2*2, arm 2 (x) * 3 (y) * 2 (z) cells, six tets each.
+    assert np.bincount(labels).tolist() == [6 * 24, 6 * 12] and len(labels) == mesh.n_tets
+    with pytest.raises(ParameterError, match="domain 1 of the cross shape is empty"):
+        beam_shape_domains("cross", resolution=(3, 3, 3), size=(1.0, 1.0, 1.0))
+    with pytest.raises(ParameterError, match="unknown beam kind"):
+        beam_shape_domains("star")

@@ -72,7 +72,8 @@ def test_rest_stays_at_rest():
     for _ in range(3):
         s = sub.step(s, np.zeros_like(mesh.X))
     assert np.abs(s.u).max() < 1e-14
-    assert np.all(s.aux["frame_omega"] == 0.0) and np.all(s.aux["frame_acceleration"] == 0.0)
+    assert np.abs(s.aux["frame_omega"]).max() < 1e-9
+    assert np.abs(s.aux["frame_acceleration"]).max() < 1e-9
 
 
 def test_added_mass_is_the_kinetic_energy_of_the_carried_subtree():

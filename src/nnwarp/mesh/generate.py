@@ -7,9 +7,11 @@ through its lowest and highest corners, and neighbouring cells see the same diag
 the split is conforming on the whole grid.
 
 Shapes are built in a reference box union and then, for ``tapered``, ``twisted``,
-``bent`` and ``Y``, moved by a smooth (or piecewise affine) orientation-preserving map
-of the positions; the tets keep their connectivity. Beams lie along +x with the anchor
-end (the face at min x) unchanged by every map.
+``bent``, ``Y`` and ``arrow``, moved by a smooth (or piecewise affine)
+orientation-preserving map of the positions; the tets keep their connectivity. Beams
+lie along +x with the anchor end (the face at min x) unchanged by every map.
+`beam_shape_domains` gives the generator's own split of a shape into its parts (stem,
+arms), one label a tet.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import numpy as np
 from nnwarp.errors import MeshError, ParameterError
 from nnwarp.mesh.tetmesh import TetMesh, signed_volumes
 
-BEAM_KINDS = ("box", "T", "L", "cross", "Y", "tapered", "twisted", "bent")
+BEAM_KINDS = ("box", "T", "L", "cross", "Y", "arrow", "tapered", "twisted", "bent")
 
 Vec3 = tuple[float, float, float]
 IVec3 = tuple[int, int, int]
@@ -173,6 +175,49 @@ def _cells(length: float, h: float, what: str) -> int:
     return n
 
 
+_Box = tuple[tuple[int, int, int], tuple[int, int, int]]
+
+
+def _shape_boxes(
+    kind: str, r: IVec3, s: np.ndarray, arm_length: float | None
+) -> tuple[list[_Box], list[list[_Box]]]:
+    """Grid-cell boxes of a reference (unmapped) beam shape and of its domains.
+
+    Parameters
+    ----------
+    kind : a `BEAM_KINDS` name; r : (3,) stem cells; s : (3,) stem size;
+    arm_length : see `beam_shape`.
+
+    Returns
+    -------
+    boxes : the ``(lo, hi)`` cell boxes whose union is the shape (`box_union`).
+    parts : one list of disjoint boxes per domain; together they tile the shape, and a
+        cell belongs to the first part whose boxes hold it.
+    """
+    nx, ny, nz = r
+    stem: _Box = ((0, 0, 0), (nx, ny, nz))
+    if kind in ("box", "tapered", "twisted", "bent"):
+        return [stem], [[stem]]
+    h = s / np.array(r)
+    arm = s[0] / 3 if arm_length is None else float(arm_length)
+    if not arm > 0:
+        raise ParameterError(f"arm_length must be positive, got {arm_length}")
+    na = _cells(arm, h[1], "arm_length")
+    t = min(_cells(s[1], h[0], "bar thickness"), nx)  # bar one stem width thick in x
+    x0 = nx - t if kind != "cross" else (nx - t) // 2
+    left = 0 if kind == "L" else -na
+    bar: _Box = ((x0, left, 0), (x0 + t, ny + na, nz))
+    minus: _Box = ((x0, -na, 0), (x0 + t, 0, nz))
+    plus: _Box = ((x0, ny, 0), (x0 + t, ny + na, nz))
+    if kind == "L":
+        parts = [[stem], [plus]]
+    elif kind == "cross":
+        parts = [[((0, 0, 0), (x0 + t, ny, nz))], [((x0 + t, 0, 0), (nx, ny, nz))], [minus], [plus]]
+    else:
+        parts = [[stem], [minus], [plus]]
+    return [stem, bar], parts
+
+
 def beam_shape(
     kind: str,
     resolution: Sequence[int] = (18, 3, 3),
@@ -201,6 +246,8 @@ def beam_shape(
         - ``"L"``: the same bar on the +y side only;
         - ``"cross"``: the crossbar at the middle of the stem;
         - ``"Y"``: a T whose arms are sheared forward (+x) by ``y_angle``;
+        - ``"arrow"``: a T whose arms are swept backward (-x, toward the anchor end) by
+          ``y_angle``, the mirror image of ``"Y"``;
         - ``"tapered"``: cross-section scaled linearly from 1 at min x to ``taper``;
         - ``"twisted"``: cross-section rotated about the x axis by an angle growing
           linearly from 0 to ``twist`` (radians);
@@ -209,9 +256,10 @@ def beam_shape(
     resolution : (3,) cells of the stem along x, y, z.
     size : (3,) stem edge lengths.
     center : (3,) centre of the (reference) stem.
-    arm_length : how far the T/L/cross/Y arms stick out past the stem; default
+    arm_length : how far the T/L/cross/Y/arrow arms stick out past the stem; default
         ``size[0] / 3``.
-    y_angle : forward shear angle of the Y arms, in (0, pi/2) radians.
+    y_angle : shear angle of the Y arms (forward) and arrow arms (backward), in
+        (0, pi/2) radians.
     taper : end-to-start cross-section scale of the tapered beam, > 0.
     twist : total twist angle of the twisted beam, radians.
     bend : arc angle of the bent beam, in (0, 2 pi) radians.
@@ -224,7 +272,8 @@ def beam_shape(
     Raises
     ------
     ParameterError
-        On an unknown kind or parameters out of range.
+        On an unknown kind or parameters out of range (arrow arms swept behind the
+        anchor end included).
     """
     if kind not in BEAM_KINDS:
         raise ParameterError(f"unknown beam kind {kind!r}, expected one of {BEAM_KINDS}")
@@ -233,30 +282,26 @@ def beam_shape(
     r = _check_resolution(resolution)
     c = np.asarray(center, dtype=np.float64)
     h = s / np.array(r)
-    if kind in ("box", "tapered", "twisted", "bent"):
-        mesh = box_beam(s, r, c, name=name)
-    else:
-        nx, ny, nz = r
-        arm = s[0] / 3 if arm_length is None else float(arm_length)
-        if not arm > 0:
-            raise ParameterError(f"arm_length must be positive, got {arm_length}")
-        na = _cells(arm, h[1], "arm_length")
-        t = min(_cells(s[1], h[0], "bar thickness"), nx)  # bar one stem width thick in x
-        x0 = nx - t if kind != "cross" else (nx - t) // 2
-        left = 0 if kind == "L" else -na
-        stem = ((0, 0, 0), (nx, ny, nz))
-        bar = ((x0, left, 0), (x0 + t, ny + na, nz))
-        mesh = box_union([stem, bar], h, c - s / 2, name=name)
+    boxes, _ = _shape_boxes(kind, r, s, arm_length)
+    mesh = box_union(boxes, h, c - s / 2, name=name)
     X = np.array(mesh.X)
     x_rel = (X[:, 0] - (c[0] - s[0] / 2)) / s[0]  # 0 at the anchor end, 1 at the tip
     y, z = X[:, 1] - c[1], X[:, 2] - c[2]
 
-    if kind == "Y":
+    if kind in ("Y", "arrow"):
         if not 0 < y_angle < np.pi / 2:
             raise ParameterError(f"y_angle must be in (0, pi/2), got {y_angle}")
         # The kinks at |y| = width/2 are grid planes, so the map is affine (a shear,
         # det 1) on every tet.
-        X[:, 0] += np.tan(y_angle) * np.maximum(np.abs(y) - s[1] / 2, 0.0)
+        sign = 1.0 if kind == "Y" else -1.0
+        X[:, 0] += sign * np.tan(y_angle) * np.maximum(np.abs(y) - s[1] / 2, 0.0)
+        back = c[0] - s[0] / 2
+        if X[:, 0].min() < back - 1e-12 * s[0]:
+            raise ParameterError(
+                f"{name}: arrow arms swept by y_angle {y_angle:.3g} reach x ="
+                f" {X[:, 0].min():.3g}, behind the anchor end x = {back:.3g}; use a"
+                " smaller y_angle or arm_length"
+            )
     elif kind == "tapered":
         if not (np.isfinite(taper) and taper > 0):
             raise ParameterError(f"taper must be positive, got {taper}")
@@ -293,3 +338,79 @@ def beam_shape(
             " resolution or a milder parameter"
         )
     return TetMesh(X, mesh.tets, name=name)
+
+
+def beam_shape_domains(
+    kind: str,
+    resolution: Sequence[int] = (18, 3, 3),
+    size: Sequence[float] = (6.0, 1.0, 1.0),
+    center: Sequence[float] = (0.0, 0.0, 0.0),
+    *,
+    arm_length: float | None = None,
+    y_angle: float = np.pi / 4,
+    taper: float = 0.5,
+    twist: float = np.pi / 2,
+    bend: float = np.pi / 2,
+    name: str | None = None,
+) -> np.ndarray:
+    """The generator's own domain labels of a `beam_shape`: its stem and arms.
+
+    Takes the same arguments as `beam_shape` and labels the tets of the mesh it returns,
+    in the same order:
+
+    - ``"box"``, ``"tapered"``, ``"twisted"``, ``"bent"``: one domain, 0;
+    - ``"T"``, ``"Y"``, ``"arrow"``: 0 the stem (with the block where the arms join
+      it), 1 the -y arm, 2 the +y arm;
+    - ``"L"``: 0 the stem (with the joint), 1 the +y arm;
+    - ``"cross"``: 0 the lower stem (anchor side, with the junction block), 1 the upper
+      stem, 2 the -y arm, 3 the +y arm.
+
+    Parameters
+    ----------
+    kind, resolution, size, center, arm_length, y_angle, taper, twist, bend, name :
+        as in `beam_shape`.
+
+    Returns
+    -------
+    (m,) int64 labels in [0, d), d the domain count above; every domain is non-empty
+    and face-connected.
+
+    Raises
+    ------
+    ParameterError
+        As `beam_shape`; also for a cross whose stem is no longer than the crossbar is
+        thick (it would have no upper stem).
+    """
+    mesh = beam_shape(
+        kind,
+        resolution,
+        size,
+        center,
+        arm_length=arm_length,
+        y_angle=y_angle,
+        taper=taper,
+        twist=twist,
+        bend=bend,
+        name=name,
+    )
+    s = _check_size(size)
+    r = _check_resolution(resolution)
+    boxes, parts = _shape_boxes(kind, r, s, arm_length)
+    ref = box_union(boxes, s / np.array(r), np.zeros(3), name="reference")
+    # Grid point (0,0,0) is at the origin, and Kuhn tet centroids lie strictly inside
+    # their cell, so the floor gives the cell.
+    cell = np.floor(ref.X[ref.tets].mean(axis=1) / (s / np.array(r))).astype(np.int64)
+    labels = np.full(ref.n_tets, -1, dtype=np.int64)
+    for k in range(len(parts) - 1, -1, -1):
+        for lo, hi in parts[k]:
+            inside = ((cell >= np.array(lo)) & (cell < np.array(hi))).all(axis=1)
+            labels[inside] = k
+    counts = np.bincount(labels[labels >= 0], minlength=len(parts))
+    if (labels < 0).any() or ref.n_tets != mesh.n_tets:  # pragma: no cover - internal
+        raise MeshError(f"{mesh.name}: domain boxes do not tile the {kind} shape")
+    if (counts == 0).any():
+        raise ParameterError(
+            f"{mesh.name}: domain {int(np.argmin(counts))} of the {kind} shape is empty"
+            f" (resolution {tuple(r)}: the stem is no longer than the crossbar is thick)"
+        )
+    return labels

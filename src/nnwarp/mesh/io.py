@@ -14,7 +14,8 @@ indices for callers that need it (anchor files refer to the file's numbering).
 
 The NNWarp authors' side files are read by `read_anchor_dofs` (``*.constraint.txt``:
 a count, then one constrained DOF ``3 * node + axis`` a line) and `read_domains`
-(``*.domains.txt``: number of domains, number of tets, then one 0-based label a tet).
+(``*.domains.txt``: number of domains, number of tets, then one 0-based label a tet);
+`write_domains` writes the latter.
 
 Every parse error raises `MeshFileError` naming the file and, where it applies, the line.
 """
@@ -688,3 +689,38 @@ def read_domains(path: str | os.PathLike[str], n_tets: int | None = None) -> np.
             line=lines[2 + big[0]][0],
         )
     return labels
+
+
+def write_domains(
+    path: str | os.PathLike[str], labels: np.ndarray, n_domains: int | None = None
+) -> None:
+    """Write an NNWarp ``*.domains.txt`` file, atomically (see `read_domains`).
+
+    Parameters
+    ----------
+    path : output file.
+    labels : (m,) non-negative int domain label a tet, in ``.ele`` order.
+    n_domains : the domain count d on line 1; default ``max(labels) + 1``.
+
+    Raises
+    ------
+    ParameterError
+        If the labels are not a non-empty 1-d array of non-negative integers, or a label
+        is not below ``n_domains``.
+    """
+    p = Path(path)
+    a = np.asarray(labels)
+    if a.ndim != 1 or a.size == 0 or a.dtype.kind not in "iu":
+        raise ParameterError(
+            f"cannot write {p}: domain labels must be a non-empty 1-d integer array, got"
+            f" {a.dtype} {a.shape}"
+        )
+    a = a.astype(np.int64)
+    d = int(a.max()) + 1 if n_domains is None else int(n_domains)
+    if a.min() < 0 or a.max() >= d:
+        bad = int(np.flatnonzero((a < 0) | (a >= d))[0])
+        raise ParameterError(
+            f"cannot write {p}: tet {bad} has domain label {a[bad]}, outside [0, {d - 1}]"
+        )
+    with _atomic(p) as tmp:
+        np.savetxt(tmp, a, fmt="%d", header=f"{d}\n{len(a)}", comments="")

@@ -30,6 +30,7 @@ from nnwarp.errors import ParameterError
 
 __all__ = [
     "FrameMotion",
+    "InterfaceFit",
     "fit_interface_frame",
     "inertial_forces",
     "polar_rotation",
@@ -63,17 +64,43 @@ def fit_interface_frame(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.nd
     p : (3,) rest centroid.
     q : (3,) deformed centroid; rest point x maps to ``q + R (x - p)``.
     """
-    P = np.asarray(P, dtype=np.float64)
     Q = np.asarray(Q, dtype=np.float64)
-    if P.ndim != 2 or P.shape[1] != 3 or P.shape != Q.shape or len(P) < 3:
+    fit = InterfaceFit(P)
+    if Q.shape != fit.P.shape:
         raise ParameterError(
-            f"an interface frame needs (k,3) rest and deformed positions with k >= 3,"
-            f" got {P.shape} and {Q.shape}"
+            f"deformed positions must match the rest ones {fit.P.shape}, got {Q.shape}"
         )
-    p, q = P.mean(axis=0), Q.mean(axis=0)
-    Pc, Qc = P - p, Q - q
-    A = np.linalg.pinv(Pc.T @ Pc, rcond=1e-8, hermitian=True) @ (Pc.T @ Qc)
-    return polar_rotation(A.T), p, q
+    R, q = fit(Q)
+    return R, fit.p, q
+
+
+class InterfaceFit:
+    """`fit_interface_frame` with the rest-shape part precomputed, for many deformed poses.
+
+    Parameters
+    ----------
+    P : (k,3) rest positions, k >= 3 and not collinear.
+
+    Attributes
+    ----------
+    P : (k,3) rest positions; p : (3,) their centroid.
+    """
+
+    def __init__(self, P: np.ndarray) -> None:
+        P = np.asarray(P, dtype=np.float64)
+        if P.ndim != 2 or P.shape[1] != 3 or len(P) < 3:
+            raise ParameterError(
+                f"an interface frame needs (k,3) rest positions with k >= 3, got {P.shape}"
+            )
+        self.P = P
+        self.p = P.mean(axis=0)
+        Pc = P - self.p
+        # A = (Pc^T Pc)^+ Pc^T Qc = G Qc, and Pc^T 1 = 0 lets Q go uncentred.
+        self._G = np.linalg.pinv(Pc.T @ Pc, rcond=1e-8, hermitian=True) @ Pc.T
+
+    def __call__(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(R (3,3), q (3,)) of deformed positions Q (k,3)."""
+        return polar_rotation((self._G @ Q).T), Q.mean(axis=0)
 
 
 def rotation_log(R: np.ndarray) -> np.ndarray:

@@ -48,14 +48,14 @@ from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import MeshFeatureCache, StaticFeatures
 from nnwarp.nn.mlp import MLP
-from nnwarp.nn.rotation import GradientOperator
+from nnwarp.nn.rotation import GradientOperator, _cross
 from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.forces import ForceField
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.state import State
-from nnwarp.substructure.frames import FrameMotion, fit_interface_frame, inertial_forces
+from nnwarp.substructure.frames import FrameMotion, InterfaceFit
 
 if TYPE_CHECKING:
     from nnwarp.substructure.domains import Domains
@@ -63,6 +63,11 @@ if TYPE_CHECKING:
 __all__ = ["DomainWarpFrame", "StackedDomains", "SubstructuredSimulator"]
 
 REACTION_INERTIA = ("added-mass", "none")
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    """(3,3) cross-product matrix [w]_x of a (3,) vector."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
 class StackedDomains:
@@ -80,6 +85,7 @@ class StackedDomains:
     copy_of : (N,) global node of each stacked node.
     domain_of : (N,) domain of each stacked node.
     copies : per domain, the (n_k,) stacked indices of its nodes (sorted by global id).
+    slices : per domain, the same as a slice (a domain's copies are contiguous).
     submeshes : per domain, its own `TetMesh` (local node numbering = ``copies`` order).
     local_anchors : per domain, the (k_d,) local indices clamped in its frame: the
         anchors for the root, the parent interface for the others.
@@ -87,6 +93,7 @@ class StackedDomains:
     parent_copies : per domain, the (k_d,) stacked indices of the parent's copies of
         its interface nodes (empty for the root).
     owned : per domain, the stacked indices whose value the global node takes.
+    owner_copy : (n,) the stacked node whose value each global node takes.
     """
 
     def __init__(self, mesh: TetMesh, domains: Domains, anchors: np.ndarray) -> None:
@@ -99,6 +106,7 @@ class StackedDomains:
             offsets[k] = running
             running += len(nodes[k])
         self.copies = [offsets[k] + np.arange(len(nodes[k])) for k in range(d)]
+        self.slices = [slice(int(offsets[k]), int(offsets[k]) + len(nodes[k])) for k in range(d)]
         copy_of = np.empty(running, dtype=np.int64)
         domain_of = np.empty(running, dtype=np.int64)
         tets = []
@@ -141,6 +149,9 @@ class StackedDomains:
             self.owned.append((k, c[mine]))
             seen[copy_of[c[mine]]] = True
         self.owned = [c for _, c in sorted(self.owned, key=lambda t: t[0])]
+        self.owner_copy = np.empty(mesh.n_nodes, dtype=np.int64)
+        for c in self.owned:
+            self.owner_copy[copy_of[c]] = c
 
 
 class DomainWarpFrame(WarpFrame):
@@ -249,6 +260,18 @@ class SubstructuredSimulator:
         self.stacked = st = StackedDomains(mesh, domains, self.anchors)
         d = domains.n_domains
         self.frame_nodes = [self._frame_patch(k, frame_band) for k in range(d)]
+        self.frame_fits = {
+            k: InterfaceFit(mesh.X[self.frame_nodes[k]]) for k in range(d) if k != domains.root
+        }
+        # The same nodes as the parent's copies (the frame follows the parent's pose).
+        self.frame_copies = [
+            st.owner_copy[:0]
+            if k == domains.root
+            else st.copies[domains.parent[k]][
+                np.searchsorted(domains.domain_nodes(domains.parent[k]), self.frame_nodes[k])
+            ]
+            for k in range(d)
+        ]
         self.mass = density * st.mesh.node_volumes
         self.rest_origin = np.zeros((d, 3))
         for k in range(d):
@@ -394,33 +417,31 @@ class SubstructuredSimulator:
         motion = FrameMotion.from_arrays(state.aux)
         f_ext = forces[st.copy_of] * self.share[:, None]
         f_world = f_ext + state.aux["interface_forces"]
-        R = motion.rotation[st.domain_of]
-        f_local = np.einsum("nji,nj->ni", R, f_world)
+        f_local = np.empty_like(f_world)
+        r_all = self.rest_offset + state.aux["domain_u"]
+        v_all = state.aux["domain_v"]
+        for k in range(self.domains.n_domains):
+            sl = st.slices[k]
+            R = motion.rotation[k]
+            f_local[sl] = f_world[sl] @ R
+            if not self.inertial or k == self.domains.root:
+                continue
+            # -m (R^T a0 + alpha x r + 2 omega x v + omega x (omega x r)), as 3x3 products.
+            W = _skew(motion.omega[k])
+            A1 = _skew(motion.alpha[k]) + W @ W
+            a = (R.T @ motion.acceleration[k]) + r_all[sl] @ A1.T + v_all[sl] @ (2.0 * W.T)
+            f_local[sl] -= self.mass[sl, None] * a
         if self.inertial:
-            a0 = np.einsum("dji,dj->di", motion.rotation, motion.acceleration)
-            r = self.rest_offset + state.aux["domain_u"]
-            f_local += inertial_forces(
-                self.mass,
-                r,
-                state.aux["domain_v"],
-                a0[st.domain_of],
-                motion.omega[st.domain_of],
-                motion.alpha[st.domain_of],
-            )
             for k, block in self.added_blocks.items():
                 p = self.domains.parent[k]
                 if p == self.domains.root:
                     continue
                 j = st.parent_copies[k]
                 # The carried mass feels the parent frame's acceleration like its nodes.
-                a = -inertial_forces(
-                    np.ones(len(j)),
-                    r[j],
-                    state.aux["domain_v"][j],
-                    a0[p],
-                    motion.omega[p],
-                    motion.alpha[p],
-                )
+                W = _skew(motion.omega[p])
+                A1 = _skew(motion.alpha[p]) + W @ W
+                a = motion.rotation[p].T @ motion.acceleration[p] + r_all[j] @ A1.T
+                a += v_all[j] @ (2.0 * W.T)
                 f_local[j] -= (block @ a.ravel()).reshape(-1, 3)
         return f_ext, f_local
 
@@ -438,23 +459,15 @@ class SubstructuredSimulator:
         rotation, origin : (d,3,3) and (d,3) the frames.
         """
         st, dom = self.stacked, self.domains
-        X = self.mesh.X
-        u = np.zeros_like(X)
-        x = np.empty_like(u_local)
+        x = self.rest_offset + u_local
         rotation = np.tile(np.eye(3), (dom.n_domains, 1, 1))
         origin = np.zeros((dom.n_domains, 3))
-        for k in dom.order:
-            c = st.copies[k]
-            if k == dom.root:
-                x[c] = st.mesh.X[c] + u_local[c]
-            else:
-                patch = self.frame_nodes[k]
-                R, _, q = fit_interface_frame(X[patch], X[patch] + u[patch])
-                rotation[k], origin[k] = R, q
-                x[c] = q + (self.rest_offset[c] + u_local[c]) @ R.T
-            own = st.owned[k]
-            u[st.copy_of[own]] = x[own] - st.mesh.X[own]
-        return u, x, (rotation, origin)
+        for k in self.children:
+            sl = st.slices[k]
+            R, q = self.frame_fits[k](x[self.frame_copies[k]])
+            rotation[k], origin[k] = R, q
+            x[sl] = q + x[sl] @ R.T
+        return x[st.owner_copy] - self.mesh.X, x, (rotation, origin)
 
     def interface_forces(
         self, forces: np.ndarray, x: np.ndarray, motion: FrameMotion
@@ -467,18 +480,28 @@ class SubstructuredSimulator:
         x : (N,3) world positions of the stacked nodes.
         motion : the frames after this step.
         """
-        st = self.stacked
+        st, dom = self.stacked, self.domains
+        starts = np.array([st.slices[k].start for k in range(dom.n_domains)])
+        order = np.argsort(starts)
+        # Per-domain resultant and moment about the world origin, then subtree sums.
+        F = np.empty((dom.n_domains, 3))
+        M = np.empty((dom.n_domains, 3))
+        F[order] = np.add.reduceat(forces, starts[order], axis=0)
+        M[order] = np.add.reduceat(_cross(x, forces), starts[order], axis=0)
+        for k in dom.order[::-1]:
+            p = dom.parent[k]
+            if p >= 0:
+                F[p] += F[k]
+                M[p] += M[k]
         out = np.zeros_like(forces)
         for k in self.children:
-            c = self.subtree[k]
-            load = forces[c]
-            F = load.sum(axis=0)
-            tau = np.cross(x[c] - motion.origin[k], load).sum(axis=0)
+            q = motion.origin[k]
+            tau = M[k] - _skew(q) @ F[k]
             j = st.parent_copies[k]
             r = x[j] - x[j].mean(axis=0)
             J = np.sum(r * r) * np.eye(3) - r.T @ r
             omega = np.linalg.lstsq(J, tau, rcond=1e-10)[0]
-            out[j] += F / len(j) + np.cross(omega, r)
+            out[j] += F[k] / len(j) + r @ _skew(omega).T
         return out
 
     def step(self, state: State, forces: np.ndarray) -> State:

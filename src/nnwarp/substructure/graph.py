@@ -1,0 +1,215 @@
+"""The domain graph of a substructured mesh: a vertex per domain, an edge per pair of
+domains that share at least one triangle.
+
+Two tets are face neighbours when they share a triangle; that relation is found once,
+vectorized, by sorting every tet's four faces into keys and grouping equal keys
+(`tet_face_pairs`). Domains whose graphs are isomorphic can share one trained network
+(Luo et al. 2020, Sec. 4), which `is_isomorphic` checks on structure alone.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import networkx as nx
+import numpy as np
+
+from nnwarp.errors import MeshError, ParameterError
+from nnwarp.mesh.tetmesh import TET_FACES, TetMesh
+
+if TYPE_CHECKING:
+    from nnwarp.substructure.domains import Domains
+
+
+def _face_keys(faces: np.ndarray, n_nodes: int) -> np.ndarray:
+    """One sortable key a triangle: (k,) int64 when it fits, else the sorted (k,3) rows."""
+    s = np.sort(faces, axis=1)
+    if n_nodes < 2**21:  # three 21-bit ids fit in an int64
+        return (s[:, 0] << 42) | (s[:, 1] << 21) | s[:, 2]
+    return s
+
+
+def tet_face_pairs(mesh: TetMesh) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair of tets that share a triangle.
+
+    Parameters
+    ----------
+    mesh : the mesh.
+
+    Returns
+    -------
+    pairs : (f,2) int64 tet indices, smaller first, one row per interior triangle, rows
+        sorted.
+    faces : (f,3) int64 node ids of that triangle, ascending.
+
+    Raises
+    ------
+    MeshError
+        If a triangle is shared by more than two tets (a non-manifold mesh).
+    """
+    faces = mesh.tets[:, TET_FACES].reshape(-1, 3)
+    key = _face_keys(faces, mesh.n_nodes)
+    # One sort groups equal triangles; a run of three equal keys is a non-manifold face.
+    order = np.argsort(key, kind="stable") if key.ndim == 1 else np.lexsort(key.T[::-1])
+    ks = key[order]
+    eq = ks[1:] == ks[:-1]
+    if eq.ndim == 2:
+        eq = eq.all(axis=1)
+    triple = np.flatnonzero(eq[1:] & eq[:-1])
+    if triple.size:
+        f = order[triple[0]]
+        tri = np.sort(faces[f]).tolist()
+        owners = sorted(int(t) // 4 for t in order[triple[0] : triple[0] + 3])
+        raise MeshError(
+            f"{mesh.name}: triangle {tri} is shared by more than two tets, {owners}"
+            " (non-manifold mesh)"
+        )
+    same = np.flatnonzero(eq)
+    first, second = order[same], order[same + 1]
+    pairs = np.sort(np.stack([first // 4, second // 4], axis=1), axis=1)
+    tri = np.sort(faces[first], axis=1)
+    perm = np.lexsort(pairs.T[::-1])
+    return pairs[perm], tri[perm]
+
+
+def check_labels(mesh: TetMesh, labels: np.ndarray) -> np.ndarray:
+    """Labels as a (m,) int64 array, checked against the mesh.
+
+    Parameters
+    ----------
+    mesh : the mesh; labels : (m,) non-negative integer domain label a tet.
+
+    Returns
+    -------
+    (m,) int64 copy of the labels.
+
+    Raises
+    ------
+    ParameterError
+        On a wrong shape or count, non-integer or negative labels.
+    """
+    a = np.asarray(labels)
+    if a.ndim != 1 or len(a) != mesh.n_tets:
+        raise ParameterError(
+            f"{mesh.name}: domain labels have shape {a.shape}, expected one label for each"
+            f" of the {mesh.n_tets} tets"
+        )
+    if a.dtype.kind not in "iu":
+        if a.dtype.kind != "f" or not np.array_equal(a, np.round(a)):
+            raise ParameterError(f"{mesh.name}: domain labels must be integers, got {a.dtype}")
+    out = a.astype(np.int64)
+    if (out < 0).any():
+        e = int(np.flatnonzero(out < 0)[0])
+        raise ParameterError(f"{mesh.name}: tet {e} has a negative domain label {out[e]}")
+    return out
+
+
+def domain_graph(mesh: TetMesh, labels: np.ndarray) -> nx.Graph:
+    """The domain graph: a vertex per domain, an edge per face-connected pair.
+
+    Parameters
+    ----------
+    mesh : the mesh.
+    labels : (m,) int domain label a tet, in [0, d).
+
+    Returns
+    -------
+    networkx.Graph on the vertices 0..d-1 (d = max label + 1), each with attribute
+    ``n_tets`` (a label that no tet uses is a vertex with 0 tets and no edges); an edge
+    (j, k) for every pair of domains sharing triangles, with attribute ``n_faces``, the
+    number of shared triangles.
+
+    Raises
+    ------
+    ParameterError
+        If the labels do not fit the mesh (see `check_labels`).
+    """
+    labels = check_labels(mesh, labels)
+    return graph_from_pairs(labels, tet_face_pairs(mesh)[0])
+
+
+def graph_from_pairs(labels: np.ndarray, pairs: np.ndarray) -> nx.Graph:
+    """`domain_graph` from checked labels and the mesh's `tet_face_pairs`.
+
+    Parameters
+    ----------
+    labels : (m,) int64 non-negative labels; pairs : (f,2) face-neighbour tet pairs.
+
+    Returns
+    -------
+    networkx.Graph, as `domain_graph`.
+    """
+    d = int(labels.max()) + 1
+    g = nx.Graph()
+    for k, n in enumerate(np.bincount(labels, minlength=d).tolist()):
+        g.add_node(k, n_tets=n)
+    lab = labels[pairs]
+    cross = lab[:, 0] != lab[:, 1]
+    ends, n_faces = np.unique(np.sort(lab[cross], axis=1), axis=0, return_counts=True)
+    for (j, k), n in zip(ends.tolist(), n_faces.tolist(), strict=True):
+        g.add_edge(j, k, n_faces=n)
+    return g
+
+
+def domain_cycles(graph: nx.Graph) -> list[list[int]]:
+    """A cycle basis of a domain graph, in a deterministic order.
+
+    Parameters
+    ----------
+    graph : a domain graph.
+
+    Returns
+    -------
+    One list of domain ids per independent cycle, each rotated to start at its smallest
+    id and oriented so its second entry is the smaller neighbour; the lists are sorted.
+    Empty when the graph is a forest.
+    """
+    out = []
+    for cyc in nx.cycle_basis(graph):
+        i = cyc.index(min(cyc))
+        c = cyc[i:] + cyc[:i]
+        if len(c) > 2 and c[-1] < c[1]:
+            c = [c[0]] + c[1:][::-1]
+        out.append([int(v) for v in c])
+    return sorted(out)
+
+
+def _graph_of(x: Domains | nx.Graph, rooted: bool, what: str) -> nx.Graph:
+    g = x if isinstance(x, nx.Graph) else getattr(x, "graph", None)
+    if not isinstance(g, nx.Graph):
+        raise ParameterError(f"{what} must be a Domains or a networkx.Graph, got {type(x)}")
+    if not rooted:
+        return g
+    root = g.graph.get("root") if isinstance(x, nx.Graph) else x.root
+    if root is None or root not in g:
+        raise ParameterError(
+            f"{what}: a rooted comparison needs a root (a Domains, or a graph with a"
+            " 'root' graph attribute that is one of its vertices)"
+        )
+    h = nx.Graph(g)
+    nx.set_node_attributes(h, {v: v == root for v in h}, "is_root")
+    return h
+
+
+def is_isomorphic(a: Domains | nx.Graph, b: Domains | nx.Graph, rooted: bool = False) -> bool:
+    """Whether two domain graphs have the same structure.
+
+    Parameters
+    ----------
+    a, b : `Domains` or domain graphs (attributes such as tet counts are ignored).
+    rooted : also require the isomorphism to map root to root; the root of a graph is
+        its ``graph["root"]`` attribute (set on ``Domains.graph``).
+
+    Returns
+    -------
+    True if a vertex bijection maps the edges of one onto the edges of the other.
+
+    Raises
+    ------
+    ParameterError
+        On inputs of another type, or ``rooted`` with no root to use.
+    """
+    ga, gb = _graph_of(a, rooted, "a"), _graph_of(b, rooted, "b")
+    if rooted:
+        return nx.is_isomorphic(ga, gb, node_match=lambda u, v: u["is_root"] == v["is_root"])
+    return nx.is_isomorphic(ga, gb)
