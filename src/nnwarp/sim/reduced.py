@@ -1,0 +1,537 @@
+"""Model reduction of NNWarp's linear step: linear modal analysis and modal dynamics.
+
+NNWarp's linear step is one pre-factorized solve in the full space of 3n DOFs. Linear
+modal analysis (Pentland and Williams 1989; Barbic and James 2005, Sec. 3) replaces it
+by r decoupled scalar equations: with the r lowest solutions of the generalized
+eigenproblem on the free DOFs
+
+    K phi_k = lambda_k M phi_k,        Phi^T M Phi = I,  Phi^T K Phi = Lambda,
+
+the displacement is u = Phi q, and M u'' + C u' + K u = f with Rayleigh damping
+C = alpha M + beta K becomes, for every mode k,
+
+    q_k'' + (alpha + beta lambda_k) q_k' + lambda_k q_k = phi_k^T f.
+
+The same implicit integrator as the full linear simulator (`nnwarp.sim.integrators`)
+then needs one division per mode: (c_M + c_C d_k + lambda_k) q_k = g_k + b_k, with
+d_k = alpha + beta lambda_k and b the integrator's inertial right-hand side evaluated
+with M = I, C = diag(d). A step costs O(r) for the modal update plus O(n r) for the
+projection g = Phi^T R(a)^T f and the reconstruction a = Phi q; with r = all free DOFs
+it is the full linear step exactly (the projection is a change of basis).
+
+The per-node NNWarp correction (force rotation by the curl of the previous linear pose,
+features, network, warp back) is unchanged: `ReducedNNWarpSimulator` subclasses
+`NNWarpSimulator` and replaces only the linear step. The reduced linear state carries
+the modal coordinates in `State.aux` ("q", "q_dot", "q_ddot", each (r,)) beside the
+reconstructed nodal arrays ("u_linear", "v_linear", "acc_linear", as in
+`nnwarp.sim.warped`).
+
+Modal analysis uses ARPACK's shift-invert Lanczos (`scipy.sparse.linalg.eigsh`,
+mode "normal", Ericsson and Ruhe 1980) with the operator (K - sigma M)^-1 applied by an
+existing sparse Cholesky factor, so scipy never factorizes again. With sigma = 0 that is
+the factor of K that `LinearSimulator.static_solve` uses. The Lanczos vectors are then
+polished by one Rayleigh-Ritz step on the (r,r) projected pencil, which makes
+Phi^T M Phi = I and Phi^T K Phi diagonal to round-off.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from nnwarp.errors import ConvergenceError, ParameterError
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.mlp import MLP
+from nnwarp.nn.warp import WarpFrame
+from nnwarp.sim.forces import ForceField
+from nnwarp.sim.integrators import Integrator
+from nnwarp.sim.linear import Dynamics, ForceRotation, LinearSimulator, check_forces
+from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.state import State
+from nnwarp.solvers.cholesky import Cholesky
+
+__all__ = [
+    "MODAL_KEYS",
+    "ReducedLinearSimulator",
+    "ReducedNNWarpSimulator",
+    "linear_modes",
+]
+
+MODAL_KEYS = ("q", "q_dot", "q_ddot")
+"""`State.aux` keys of the modal coordinates, their velocities and accelerations (r,)."""
+
+Solve = Callable[[np.ndarray], np.ndarray]
+
+
+def _mass_operator(M: object, n: int) -> sp.spmatrix | np.ndarray:
+    """M as a sparse matrix (a diagonal given as an (n,) array becomes `sp.diags`)."""
+    if isinstance(M, np.ndarray) and M.ndim == 1:
+        if M.shape != (n,):
+            raise ParameterError(f"M_free: diagonal must have shape ({n},), got {M.shape}")
+        if not np.all(M > 0):
+            raise ParameterError("M_free: diagonal masses must be positive")
+        return sp.diags(M).tocsr()
+    if getattr(M, "shape", None) != (n, n):
+        raise ParameterError(
+            f"M_free must be an ({n},) diagonal or an ({n},{n}) matrix, got"
+            f" shape {getattr(M, 'shape', None)}"
+        )
+    return M if sp.issparse(M) else np.asarray(M, dtype=np.float64)
+
+
+def _dense(A: object) -> np.ndarray:
+    return A.toarray() if sp.issparse(A) else np.asarray(A, dtype=np.float64)
+
+
+def _fix_signs(modes: np.ndarray) -> np.ndarray:
+    """Flip each column so its largest-magnitude entry is positive (a canonical sign)."""
+    idx = np.abs(modes).argmax(axis=0)
+    s = np.sign(modes[idx, np.arange(modes.shape[1])])
+    s[s == 0] = 1.0
+    return modes * s
+
+
+def _check_r(r: object, n: int) -> int:
+    """r as an int in [1, n]; ParameterError naming r otherwise."""
+    if isinstance(r, bool) or not isinstance(r, int | np.integer) or not 1 <= r <= n:
+        raise ParameterError(f"r must be an integer in [1, {n}] (free DOFs), got {r!r}")
+    return int(r)
+
+
+def _resolve_method(method: str, r: int, n: int) -> str:
+    """The modal-analysis method "auto" stands for: dense when 2 r >= n, else arpack."""
+    if method not in ("auto", "arpack", "dense"):
+        raise ParameterError(f"method must be 'auto', 'arpack' or 'dense', got {method!r}")
+    if method == "auto":
+        return "dense" if 2 * r >= n else "arpack"
+    return method
+
+
+def linear_modes(
+    K_free: sp.spmatrix | np.ndarray,
+    M_free: np.ndarray | sp.spmatrix,
+    r: int,
+    factor: Cholesky | Solve | None = None,
+    sigma: float = 0.0,
+    method: str = "auto",
+    tol: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The r lowest modes of K phi = lambda M phi on the free DOFs, M-orthonormal.
+
+    Linear modal analysis (Barbic and James 2005, Sec. 3): shift-invert Lanczos
+    (`scipy.sparse.linalg.eigsh` with ``sigma``) whose operator (K - sigma M)^-1 is the
+    given factor, followed by a Rayleigh-Ritz step on the projected (r,r) pencil.
+
+    Parameters
+    ----------
+    K_free : (f,f) symmetric positive-definite stiffness on the free DOFs (anchored
+        DOFs removed).
+    M_free : (f,) lumped (diagonal) masses, or the (f,f) mass matrix.
+    r : number of modes, 1 <= r <= f.
+    factor : factorization of K - sigma M (a `Cholesky`, or any callable b -> x solving
+        (K - sigma M) x = b for b (f,)); default: a `Cholesky` of it is made here (the
+        only factorization; scipy is never asked to factor).
+    sigma : the shift; 0 (default) for the factor of K itself. Any sigma below the lowest
+        eigenvalue keeps K - sigma M positive definite; the modes nearest sigma converge
+        first, so sigma < lambda_1 still returns the r lowest.
+    method : "arpack" (shift-invert Lanczos), "dense" (LAPACK on dense copies, for
+        small f), or "auto": dense when 2 r >= f (ARPACK needs r < f and gains nothing
+        over LAPACK for more than half the spectrum), else arpack.
+    tol : ARPACK's relative accuracy of the Ritz values (0: machine precision).
+
+    Returns
+    -------
+    eigenvalues : (r,) ascending lambda_k = omega_k^2 (rad^2 / s^2).
+    modes : (f,r) Phi with Phi^T M Phi = I and Phi^T K Phi = diag(eigenvalues); each
+        column's largest-magnitude entry is positive (a canonical sign, so cached and
+        recomputed bases agree).
+
+    Raises
+    ------
+    ParameterError
+        When r, method or the shapes are invalid, or K is not positive definite.
+    ConvergenceError
+        When ARPACK does not converge.
+    """
+    n = K_free.shape[0]
+    if K_free.shape != (n, n):
+        raise ParameterError(f"K_free must be square, got shape {K_free.shape}")
+    r = _check_r(r, n)
+    if not np.isfinite(sigma):
+        raise ParameterError(f"sigma must be finite, got {sigma}")
+    M = _mass_operator(M_free, n)
+    method = _resolve_method(method, r, n)
+    if method == "arpack" and r >= n - 1:
+        raise ParameterError(f"r = {r}: ARPACK needs r < f - 1 = {n - 1}; use method='dense'")
+    if method == "dense":
+        lam, modes = sla.eigh(_dense(K_free), _dense(M), subset_by_index=[0, r - 1])
+    else:
+        if factor is None:
+            shifted = K_free - sigma * M if sigma else K_free
+            factor = Cholesky(sp.csc_matrix(shifted))
+        solve = factor.solve if hasattr(factor, "solve") else factor
+        op = spla.LinearOperator((n, n), matvec=solve, dtype=np.float64)
+        try:
+            _, vecs = spla.eigsh(K_free, k=r, M=M, sigma=sigma, which="LM", OPinv=op, tol=tol)
+        except spla.ArpackNoConvergence as exc:
+            raise ConvergenceError(
+                f"linear_modes: ARPACK found {len(exc.eigenvalues)} of r = {r} modes"
+            ) from None
+        # Rayleigh-Ritz on span(vecs): exact M-orthonormality and a diagonal K.
+        Kr = vecs.T @ (K_free @ vecs)
+        Mr = vecs.T @ (M @ vecs)
+        lam, Z = sla.eigh(0.5 * (Kr + Kr.T), 0.5 * (Mr + Mr.T))
+        modes = vecs @ Z
+    if not lam[0] > 0:
+        raise ParameterError(
+            f"K_free is not positive definite (lowest eigenvalue {lam[0]:.3e}); are"
+            " enough nodes anchored?"
+        )
+    return np.ascontiguousarray(lam), np.ascontiguousarray(_fix_signs(modes))
+
+
+class _Diagonal:
+    """x -> d * x: a diagonal (r,r) matrix for the integrators' `M @ x`, `C @ x`."""
+
+    def __init__(self, d: np.ndarray) -> None:
+        self.d = d
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        return self.d * x
+
+
+def _stiffness_factor(dynamics: Dynamics) -> Cholesky:
+    """The Cholesky factor of the rest stiffness K0, shared with `static_solve`."""
+    if isinstance(dynamics, LinearSimulator):
+        # LinearSimulator factors K lazily for static_solve; make that factor here and
+        # hand it back so static solves (NNWarp's quasi_static) reuse it.
+        if dynamics._static_factor is None:
+            dynamics._static_factor = Cholesky(dynamics.K.tocsc(), dynamics.backend)
+        return dynamics._static_factor
+    return Cholesky(dynamics.K0.tocsc())
+
+
+class ReducedLinearSimulator:
+    """Linear dynamics projected onto the r lowest vibration modes of a body.
+
+    The modal equations q'' + D q' + Lambda q = Phi^T f (module docstring; Barbic and
+    James 2005, Sec. 3) advanced by the body's own integrator, so with r = all free DOFs
+    a step equals `LinearSimulator.step` to round-off.
+
+    Parameters
+    ----------
+    dynamics : the full-space body (mass, Rayleigh damping, integrator, rest stiffness
+        K0), typically a `LinearSimulator`, whose static-solve factor of K is reused for
+        the modal analysis.
+    r : number of modes, 1 <= r <= f (free DOFs).
+    force_rotation : optional hook (u (n,3), forces (n,3)) -> rotated forces (n,3)
+        applied before the projection, as in `LinearSimulator`.
+    modes : precomputed (eigenvalues (r,), modes (f,r)) from `linear_modes` (e.g. a
+        cached basis); default: computed here.
+    method : `linear_modes` method ("auto", "arpack", "dense").
+
+    Attributes
+    ----------
+    eigenvalues : (r,) lambda_k (rad^2/s^2), ascending.
+    damping : (r,) modal damping d_k = alpha + beta lambda_k (1/s).
+    modal_seconds : wall time of the modal analysis (0 when `modes` was given).
+    factor_seconds : wall time of factorizing K for it (0 when the factor already existed,
+        e.g. from an earlier `static_solve` or reduction of the same simulator).
+    timings : accumulated seconds of "rotation", "project", "solve" (modal update) and
+        "reconstruct" over `steps` steps.
+    """
+
+    def __init__(
+        self,
+        dynamics: Dynamics,
+        r: int,
+        force_rotation: ForceRotation | None = None,
+        modes: tuple[np.ndarray, np.ndarray] | None = None,
+        method: str = "auto",
+    ) -> None:
+        self.dynamics = dynamics
+        self.force_rotation = force_rotation
+        asm = dynamics.assembler
+        n_free = asm.n_free
+        self.factor_seconds = 0.0
+        if modes is None:
+            t0 = time.perf_counter()
+            arpack = _resolve_method(method, _check_r(r, n_free), n_free) == "arpack"
+            factor = _stiffness_factor(dynamics) if arpack else None
+            t1 = time.perf_counter()
+            lam, phi = linear_modes(dynamics.K0, dynamics.M_op, r, factor, method=method)
+            self.factor_seconds = t1 - t0
+            self.modal_seconds = time.perf_counter() - t1
+        else:
+            lam, phi = (np.asarray(m, dtype=np.float64) for m in modes)
+            if lam.ndim != 1 or phi.shape != (n_free, len(lam)) or len(lam) != r:
+                raise ParameterError(
+                    f"modes must be (eigenvalues ({r},), modes ({n_free},{r})), got"
+                    f" {lam.shape} and {phi.shape}"
+                )
+            if not np.all(lam > 0):
+                raise ParameterError("modes: eigenvalues must be positive")
+            self.modal_seconds = 0.0
+        self.r = len(lam)
+        self.eigenvalues = lam
+        alpha, beta = dynamics.rayleigh
+        self.damping = alpha + beta * lam
+        cM, cC = self.integrator.coefficients()
+        self._denominator = cM + cC * self.damping + lam
+        self._identity = _Diagonal(np.ones(self.r))
+        self._damping_op = _Diagonal(self.damping)
+        # Phi^T on all 3n DOFs, zero columns at anchors: projection and reconstruction
+        # are then one BLAS product each with no restrict/expand copies, and both stream
+        # the (r,3n) rows contiguously (measured on the dragon at r = 160, one thread:
+        # 8.5 ms against 20 ms for the (3n,r) layout's reconstruction).
+        basis_t = np.zeros((self.r, 3 * self.mesh.n_nodes))
+        basis_t[:, asm.free_dofs] = phi.T
+        self._basis_t = basis_t
+        self.timings = {"rotation": 0.0, "project": 0.0, "solve": 0.0, "reconstruct": 0.0}
+        self.steps = 0
+
+    @property
+    def mesh(self) -> TetMesh:
+        return self.dynamics.mesh
+
+    @property
+    def integrator(self) -> Integrator:
+        return self.dynamics.integrator
+
+    @property
+    def modes(self) -> np.ndarray:
+        """(f,r) M-orthonormal modes on the free DOFs (a copy)."""
+        return self._basis_t[:, self.dynamics.assembler.free_dofs].T.copy()
+
+    def zero_modal(self) -> dict[str, np.ndarray]:
+        """Modal coordinates of the body at rest, keyed by `MODAL_KEYS`."""
+        return {k: np.zeros(self.r) for k in MODAL_KEYS}
+
+    def init_state(self) -> State:
+        """Body at rest, modal coordinates in aux."""
+        s = State.at_rest(self.mesh.n_nodes)
+        return State(s.u, s.v, s.acc, 0.0, self.zero_modal())
+
+    def project_nodal(self, x: np.ndarray) -> np.ndarray:
+        """(r,) modal coordinates Phi^T M x of a nodal field x (n,3) (exact in span Phi)."""
+        asm = self.dynamics.assembler
+        mx = self.dynamics.M_op @ asm.restrict(x)
+        return self._basis_t[:, asm.free_dofs] @ mx
+
+    def modal_state(
+        self, state: State, nodal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, q_dot, q_ddot), each (r,), of a state.
+
+        Read from ``state.aux`` when it holds `MODAL_KEYS`; otherwise projected from the
+        nodal fields ``nodal`` (default ``state.u, state.v, state.acc``) by
+        `project_nodal`, so a full-space state can seed a reduced run.
+        """
+        aux = state.aux
+        if all(k in aux for k in MODAL_KEYS):
+            q = tuple(np.asarray(aux[k], dtype=np.float64) for k in MODAL_KEYS)
+            if any(x.shape != (self.r,) for x in q):
+                raise ParameterError(
+                    f"state aux {MODAL_KEYS} must have shape ({self.r},), got"
+                    f" {[x.shape for x in q]}"
+                )
+            return q
+        fields = nodal if nodal is not None else (state.u, state.v, state.acc)
+        q, qd, qdd = (self.project_nodal(x) for x in fields)
+        return q, qd, qdd
+
+    def project(self, forces: np.ndarray) -> np.ndarray:
+        """(r,) modal forces Phi^T f of nodal forces (n,3) (anchored nodes drop out)."""
+        return self._basis_t @ forces.reshape(-1)
+
+    def advance(
+        self, q: np.ndarray, q_dot: np.ndarray, q_ddot: np.ndarray, g: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One integrator step of the r decoupled modal equations under modal forces g.
+
+        Parameters
+        ----------
+        q, q_dot, q_ddot : (r,) modal state at the start of the step.
+        g : (r,) modal forces Phi^T f.
+
+        Returns
+        -------
+        (q1, q_dot1, q_ddot1), each (r,).
+        """
+        b = self.integrator.inertial_rhs(self._identity, self._damping_op, q, q_dot, q_ddot)
+        q1 = (g + b) / self._denominator
+        v1, a1 = self.integrator.update(q, q_dot, q_ddot, q1)
+        return q1, v1, a1
+
+    def reconstruct(
+        self, q: np.ndarray, q_dot: np.ndarray, q_ddot: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nodal (u, v, acc), each (n,3), of modal coordinates (r,): one (3n,r) x (r,3)
+        product, so the velocity and acceleration cost little beyond the displacement."""
+        n = self.mesh.n_nodes
+        out = np.stack([q, q_dot, q_ddot]) @ self._basis_t
+        return out[0].reshape(n, 3), out[1].reshape(n, 3), out[2].reshape(n, 3)
+
+    def step(self, state: State, forces: np.ndarray) -> State:
+        """Advance one time step under external nodal forces (n,3)."""
+        f = check_forces(forces, self.mesh.n_nodes)
+        t0 = time.perf_counter()
+        if self.force_rotation is not None:
+            f = self.force_rotation(state.u, f)
+        t1 = time.perf_counter()
+        q = self.modal_state(state)
+        g = self.project(f)
+        t2 = time.perf_counter()
+        q1 = self.advance(*q, g)
+        t3 = time.perf_counter()
+        u, v, acc = self.reconstruct(*q1)
+        t4 = time.perf_counter()
+        for k, dt in zip(self.timings, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+            self.timings[k] += dt
+        self.steps += 1
+        aux = dict(zip(MODAL_KEYS, q1, strict=True))
+        return State(u, v, acc, state.time + self.integrator.dt, aux)
+
+    def potential_energy(self, state: State) -> float:
+        """1/2 q^T Lambda q (equals 1/2 u^T K u for u = Phi q)."""
+        q = self.modal_state(state)[0]
+        return 0.5 * float(q @ (self.eigenvalues * q))
+
+    def kinetic_energy(self, state: State) -> float:
+        """1/2 q'^T q' (equals 1/2 v^T M v for v = Phi q')."""
+        qd = self.modal_state(state)[1]
+        return 0.5 * float(qd @ qd)
+
+
+class ReducedNNWarpSimulator(NNWarpSimulator):
+    """NNWarp whose linear step runs in the r lowest vibration modes.
+
+    Same interface and per-node correction as `NNWarpSimulator` (force rotation by the
+    curl of the previous linear pose, features, network, warp back); only the linear
+    step is replaced by `ReducedLinearSimulator`'s O(r) modal update with its O(n r)
+    projection and reconstruction.
+
+    Parameters
+    ----------
+    mesh : rest mesh.
+    anchors : (k,) anchored node indices.
+    net : trained network (numpy inference).
+    r : number of modes, 1 <= r <= f (free DOFs).
+    young, poisson, density, integrator, rayleigh, lumped_mass, field, backend,
+    on_extrapolation, net_dtype, frame : see `NNWarpSimulator`.
+    modes : precomputed (eigenvalues (r,), modes (f,r)) of this body (see
+        `linear_modes`); default: computed with the factor of K.
+    modal_method : `linear_modes` method.
+
+    Attributes
+    ----------
+    reduced : the `ReducedLinearSimulator` that advances the linear state.
+    modal_seconds : wall time of the modal analysis.
+    timings : accumulated seconds over `steps` steps of "rotation" (R^T f), "project"
+        (Phi^T f), "modal" (the O(r) update), "reconstruct" (a = Phi q and its
+        velocity and acceleration) and "warp" (curl, features, net, warp back); "solve"
+        is rotation + project + modal + reconstruct, the counterpart of
+        `NNWarpSimulator`'s "solve".
+
+    Notes
+    -----
+    `NNWarpSimulator.__init__` builds the full-space `LinearSimulator` (and factorizes
+    its system matrix), which this class keeps for the mass matrix, the integrator and
+    the static solves of `quasi_static` (which stays full-space) but never steps.
+    """
+
+    def __init__(
+        self,
+        mesh: TetMesh,
+        anchors: np.ndarray,
+        net: MLP,
+        r: int,
+        young: float = 1e4,
+        poisson: float = 0.3,
+        density: float = 1.0,
+        integrator: Integrator | None = None,
+        rayleigh: tuple[float, float] = (0.0, 0.0),
+        lumped_mass: bool = True,
+        field: ForceField | None = None,
+        backend: str | None = None,
+        on_extrapolation: str = "clamp",
+        net_dtype: type = np.float64,
+        frame: WarpFrame | None = None,
+        modes: tuple[np.ndarray, np.ndarray] | None = None,
+        modal_method: str = "auto",
+    ) -> None:
+        super().__init__(
+            mesh,
+            anchors,
+            net,
+            young,
+            poisson,
+            density,
+            integrator,
+            rayleigh,
+            lumped_mass,
+            field,
+            backend,
+            on_extrapolation,
+            net_dtype,
+            frame,
+        )
+        self.reduced = ReducedLinearSimulator(self.linear, r, None, modes, modal_method)
+        self.timings = {
+            "solve": 0.0,
+            "warp": 0.0,
+            "rotation": 0.0,
+            "project": 0.0,
+            "modal": 0.0,
+            "reconstruct": 0.0,
+        }
+
+    @property
+    def r(self) -> int:
+        return self.reduced.r
+
+    @property
+    def modal_seconds(self) -> float:
+        return self.reduced.modal_seconds
+
+    def init_state(self) -> State:
+        """Body at rest (linear state and modal coordinates in aux); resets the guard."""
+        s = super().init_state()
+        return State(s.u, s.v, s.acc, s.time, {**s.aux, **self.reduced.zero_modal()})
+
+    def step(self, state: State, forces: np.ndarray) -> State:
+        """Advance one step under external nodal forces (n,3).
+
+        A state without modal coordinates (e.g. from `NNWarpSimulator`) is projected
+        onto the modes first (`ReducedLinearSimulator.modal_state`).
+        """
+        f = check_forces(forces, self.mesh.n_nodes)
+        lin = self.linear_state(state)
+        red = self.reduced
+        t0 = time.perf_counter()
+        fr = self._rotate_forces(lin.u, f)
+        t1 = time.perf_counter()
+        q = red.modal_state(state, (lin.u, lin.v, lin.acc))
+        g = red.project(fr)
+        t2 = time.perf_counter()
+        q1 = red.advance(*q, g)
+        t3 = time.perf_counter()
+        a, va, acca = red.reconstruct(*q1)
+        t4 = time.perf_counter()
+        u = self.warp(a)
+        t5 = time.perf_counter()
+        parts = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)
+        for k, dt in zip(
+            ("rotation", "project", "modal", "reconstruct", "warp"), parts, strict=True
+        ):
+            self.timings[k] += dt
+        self.timings["solve"] += t4 - t0
+        self.steps += 1
+        dt = self.linear.integrator.dt
+        aux = {**self._aux(a, va, acca), **dict(zip(MODAL_KEYS, q1, strict=True))}
+        return State(u, (u - state.u) / dt, acca, state.time + dt, aux)
