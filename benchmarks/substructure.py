@@ -1,0 +1,142 @@
+"""Substructured against full-space NNWarp and linear elasticity, each against full
+nonlinear FEM of the whole mesh, on the authors' dragon and armadillo under gravity.
+
+    python benchmarks/substructure.py [--models dragon,armadillo] [--young 1e4,2e3]
+        [--frames 30] [--render DIR] [--json FILE]
+
+Set-up as benchmarks/runtime.py: the shipped (beam-trained) Neo-Hookean net, gravity,
+nu = 0.3, density 1, implicit Euler with dt = 0.01 s, Rayleigh (0.5, 0.01), from rest;
+the reference is `FullSimulator` with the Neo-Hookean material on the same mesh. The
+substructured run uses the authors' domains (`SubstructuredSimulator`). Errors are the
+relative L2 error of all node displacements, averaged over the frames and at the last
+frame; ms per frame is the mean. With --render, per model and stiffness: a GIF of the
+substructured run and a PNG of the last frame of all four, coloured by the error against
+full FEM (needs the render extra).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from common import load_domains, load_model, machine, write_json
+from nnwarp.evaluate.metrics import relative_l2
+from nnwarp.fem.materials import material_by_name
+from nnwarp.nn.nets import load_shipped_net
+from nnwarp.sim.forces import Gravity
+from nnwarp.sim.full import FullSimulator
+from nnwarp.sim.integrators import ImplicitEuler
+from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.substructure.simulate import SubstructuredSimulator
+
+RAYLEIGH = (0.5, 0.01)
+METHODS = ("linear", "nnwarp", "substructured")
+
+
+def run(name: str, young: float, frames: int, render: Path | None) -> dict:
+    mesh, anchors = load_model(name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the authors' files have a few stray tets
+        domains = load_domains(name, mesh, anchors)
+    net = load_shipped_net("neo-hookean")
+    kw = dict(
+        young=young, poisson=0.3, density=1.0, integrator=ImplicitEuler(0.01), rayleigh=RAYLEIGH
+    )
+    sims = {
+        "full": FullSimulator(
+            mesh,
+            anchors,
+            material_by_name("neo-hookean", young, 0.3),
+            1.0,
+            ImplicitEuler(0.01),
+            RAYLEIGH,
+        ),
+        "linear": LinearSimulator(mesh, anchors, **kw),
+        "nnwarp": NNWarpSimulator(mesh, anchors, net, net_dtype=np.float32, **kw),
+        "substructured": SubstructuredSimulator(
+            mesh, anchors, domains, net, net_dtype=np.float32, **kw
+        ),
+    }
+    f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+    states = {k: s.init_state() for k, s in sims.items()}
+    errors = {k: [] for k in METHODS}
+    seconds = dict.fromkeys(sims, 0.0)
+    history = {k: [] for k in sims}
+    for _ in range(frames):
+        for k, s in sims.items():
+            t = time.perf_counter()
+            states[k] = s.step(states[k], f)
+            seconds[k] += time.perf_counter() - t
+            if render is not None:
+                history[k].append(states[k].u)
+        for k in METHODS:
+            errors[k].append(relative_l2(states[k].u, states["full"].u))
+    radius = mesh.bounding_sphere[1]
+    row = {
+        "model": name,
+        "young": young,
+        "frames": frames,
+        "domains": domains.n_domains,
+        "max_displacement_over_radius": float(
+            np.linalg.norm(states["full"].u, axis=1).max() / radius
+        ),
+        "mean_error": {k: float(np.mean(v)) for k, v in errors.items()},
+        "final_error": {k: float(v[-1]) for k, v in errors.items()},
+        "frame_ms": {k: 1e3 * v / frames for k, v in seconds.items()},
+    }
+    if render is not None:
+        from nnwarp.render.offscreen import render_gif, render_side_by_side
+
+        render.mkdir(parents=True, exist_ok=True)
+        stem = render / f"{name}-E{young:g}"
+        row["gif"] = str(
+            render_gif(mesh, history["substructured"], f"{stem}-substructured.gif", fps=30)
+        )
+        row["png"] = str(
+            render_side_by_side(
+                mesh,
+                {"full FEM": states["full"].u, **{k: states[k].u for k in METHODS}},
+                f"{stem}-final.png",
+                reference="full FEM",
+            )
+        )
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", default="dragon,armadillo")
+    ap.add_argument("--young", default="1e4,2e3", help="Young's moduli, comma-separated")
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--render", default=None, help="write side-by-side GIFs to this folder")
+    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    args = ap.parse_args()
+    render = Path(args.render) if args.render else None
+    rows = [
+        run(m, float(e), args.frames, render)
+        for m in args.models.split(",")
+        for e in args.young.split(",")
+    ]
+    print(
+        "| model | E | max disp / r | linear error (final) | full-space NNWarp |"
+        " substructured NNWarp | ms/frame linear / NNWarp / substructured / full |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        e, fe, ms = r["mean_error"], r["final_error"], r["frame_ms"]
+        print(
+            f"| {r['model']} | {r['young']:g} | {r['max_displacement_over_radius']:.3f} |"
+            + "".join(f" {100 * e[k]:.1f}% ({100 * fe[k]:.1f}%) |" for k in METHODS)
+            + f" {ms['linear']:.1f} / {ms['nnwarp']:.1f} / {ms['substructured']:.1f} /"
+            f" {ms['full']:.0f} |"
+        )
+    write_json(args.json, {"benchmark": "substructure", "machine": machine(), "rows": rows})
+
+
+if __name__ == "__main__":
+    main()
