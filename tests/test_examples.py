@@ -20,7 +20,13 @@ def load(name: str) -> ModuleType:
 
 
 def test_every_example_is_tested():
-    tested = {"01_linear_beam", "02_nnwarp_beam", "03_train_small_net", "04_run_scene"}
+    tested = {
+        "01_linear_beam",
+        "02_nnwarp_beam",
+        "03_train_small_net",
+        "04_run_scene",
+        "05_bouncing_bunny",
+    }
     assert {p.stem for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -51,3 +57,13 @@ def test_04_run_scene(tmp_path):
     result = load("04_run_scene").main(quick=True, out=tmp_path)
     assert result.frames == 5 and result.stopped is None
     assert result.pvd == tmp_path / "frame.pvd" and result.pvd.is_file()
+
+
+def test_05_bouncing_bunny(tmp_path):
+    pytest.importorskip("tetgen")
+    example = load("05_bouncing_bunny")
+    if not example.BUNNY.is_file():
+        pytest.skip(f"no bunny surface at {example.BUNNY}")
+    result = example.main(quick=True, out=tmp_path, gif=False)
+    assert result["contact_steps"] >= 1 and 0 < result["rebound_speed"] < result["impact_speed"]
+    assert 0 < result["max_local_u"] < 0.2 and result["lowest_node"] > -0.01

@@ -327,6 +327,7 @@ def _view(args: argparse.Namespace) -> int:
 SIMULATE_FLAGS = (
     "mesh",
     "anchors",
+    "domains",
     "method",
     "net",
     "material",
@@ -365,6 +366,12 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         **opt,
         help="anchor DOF file or predicate like 'x > 2.9' (default: <mesh>.constraint.txt,"
         " or a beam's +x end)",
+    )
+    si.add_argument(
+        "--domains",
+        **opt,
+        help="substructured NNWarp on these domains: a *.domains.txt file, 'auto' (CoACD)"
+        " or 'generator' (a beam shape's parts); default: none",
     )
     si.add_argument(
         "--method",
@@ -454,7 +461,7 @@ def _add_isomorphism(sub: argparse._SubParsersAction) -> None:
         help="KIND:AxBxC list, e.g. T:30x5x5,Y:30x5x5 (default: T, Y, arrow, cross at"
         " 30x5x5, or 12x2x2 with --quick)",
     )
-    iso.add_argument("--frames", type=int, default=None, help="dynamic frames (100; quick 10)")
+    iso.add_argument("--frames", type=int, default=None, help="dynamic frames (300; quick 10)")
     iso.add_argument("--quick", action="store_true", help="one field, two magnitudes, tiny shapes")
     iso.add_argument("--json", default=None, help="write the results to this JSON file")
     iso.add_argument("--quiet", action="store_true", help="no progress lines")

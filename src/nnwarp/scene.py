@@ -49,12 +49,16 @@ class MeshSpec:
     resolution : (3,) stem cells of a generated beam.
     anchors : anchor DOF file (authors' format) or a predicate like "x > 2.9"; None: the
         ``<mesh>.constraint.txt`` beside a mesh file, or a beam's +x end.
+    domains : substructuring domains for the NNWarp method: a ``*.domains.txt`` file
+        (authors' format), "auto" (CoACD convex decomposition) or "generator" (a
+        generated beam shape's own parts); None: no substructuring.
     """
 
     path: str | None = None
     generator: str = "beam"
     resolution: tuple[int, int, int] = (24, 4, 4)
     anchors: str | None = None
+    domains: str | None = None
 
 
 @dataclass(frozen=True)
@@ -189,7 +193,7 @@ class Scene:
             ``mesh`` is a file or a beam generator name. The values are checked as in a file.
         """
         tables = {
-            "mesh": ("path", "anchors", "resolution"),
+            "mesh": ("path", "anchors", "resolution", "domains"),
             "material": ("model", "young", "poisson", "density"),
             "method": ("name", "net"),
             "integrator": ("name", "dt", "rayleigh"),
@@ -220,7 +224,7 @@ class Scene:
                     data["mesh"]["path"] = str(Path(value).resolve())
                 continue
             # Paths given on the command line are relative to the working directory.
-            is_file = name == "anchors" and Path(value).is_file()
+            is_file = name in ("anchors", "domains") and Path(value).is_file()
             if name == "folder" or is_file or (name == "net" and value != "shipped"):
                 value = str(Path(value).resolve())
             data[table][name] = value
@@ -234,7 +238,7 @@ class Scene:
             return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
 
         m = self.mesh
-        mesh = clean({"anchors": m.anchors, "resolution": m.resolution})
+        mesh = clean({"anchors": m.anchors, "resolution": m.resolution, "domains": m.domains})
         mesh.update({"path": m.path} if m.path is not None else {"generator": m.generator})
         return {
             "mesh": mesh,
@@ -295,7 +299,7 @@ def _vector(v: Any, n: int, where: str, key: str, integer: bool = False) -> tupl
 
 def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
     w = f"{where}[mesh] "
-    _keys(d, ("path", "generator", "resolution", "anchors"), where, "[mesh]")
+    _keys(d, ("path", "generator", "resolution", "anchors", "domains"), where, "[mesh]")
     if "path" in d and "generator" in d:
         raise ParameterError(f"{w}give either path or generator, not both")
     path = _str(d, "path", "", w) if "path" in d else None
@@ -308,7 +312,8 @@ def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
     if min(resolution) < 1:
         raise ParameterError(f"{w}resolution must be positive, got {list(resolution)}")
     anchors = _str(d, "anchors", "", w) if "anchors" in d else None
-    return MeshSpec(path, generator, resolution, anchors)
+    domains = _str(d, "domains", "", w) if "domains" in d else None
+    return MeshSpec(path, generator, resolution, anchors, domains)
 
 
 def _material(d: dict[str, Any], where: str) -> MaterialSpec:
@@ -477,6 +482,42 @@ def _nnwarp_field(fields: list[ForceField], total: np.ndarray) -> ForceField:
     return Gravity()
 
 
+def scene_domains(scene: Scene, mesh: TetMesh, anchors: np.ndarray):  # noqa: ANN201
+    """The scene's substructuring `Domains` (``[mesh] domains``)."""
+    from nnwarp.substructure.domains import Domains
+
+    spec = scene.mesh.domains
+    if spec == "auto":
+        from nnwarp.substructure.decompose import decompose
+
+        return Domains.from_labels(mesh, decompose(mesh), anchors)
+    if spec == "generator":
+        from nnwarp.mesh.generate import beam_shape_domains
+
+        if scene.mesh.path is not None:
+            raise ParameterError("[mesh] domains = 'generator' needs a generated beam shape")
+        kind = "box" if scene.mesh.generator == "beam" else scene.mesh.generator
+        return Domains.from_labels(mesh, beam_shape_domains(kind, scene.mesh.resolution), anchors)
+    return Domains.from_file(mesh, scene.resolve(spec), anchors)
+
+
+def _substructured(scene: Scene, mesh: TetMesh, anchors: np.ndarray, config, net):  # noqa: ANN001, ANN202
+    from nnwarp.sim.integrators import integrator_by_name
+    from nnwarp.substructure.simulate import SubstructuredSimulator
+
+    return SubstructuredSimulator(
+        mesh,
+        anchors,
+        scene_domains(scene, mesh, anchors),
+        net,
+        young=config.young,
+        poisson=config.poisson,
+        density=config.density,
+        integrator=integrator_by_name(config.integrator, config.dt),
+        rayleigh=config.rayleigh,
+    )
+
+
 def build_simulator(scene: Scene) -> SceneSetup:
     """The scene's mesh, simulator and constant nodal forces.
 
@@ -513,7 +554,14 @@ def build_simulator(scene: Scene) -> SceneSetup:
             if net_spec == "shipped"
             else load_net(scene.resolve(net_spec))
         )
-    sim = build_method(scene.method.name, mesh, anchors, config, net)
+    if scene.mesh.domains is not None:
+        if scene.method.name != "nnwarp":
+            raise ParameterError(
+                f"[mesh] domains: substructuring runs the nnwarp method, not {scene.method.name!r}"
+            )
+        sim = _substructured(scene, mesh, anchors, config, net)
+    else:
+        sim = build_method(scene.method.name, mesh, anchors, config, net)
     if scene.method.name == "nnwarp":
         sim.set_field(_nnwarp_field(fields, forces))
     return SceneSetup(scene, mesh, anchors, sim, forces, time.perf_counter() - t0)

@@ -388,7 +388,7 @@ class SubstructuredSimulator:
             "domain_u": inner.u,
             "domain_v": inner.v,
             "domain_acc": inner.acc,
-            **inner.aux,
+            **{f"domain_{k}": a for k, a in inner.aux.items()},
             **FrameMotion.at_rest(self.rest_origin).as_arrays(),
             "copy_position": self.stacked.mesh.X.copy(),
             "interface_forces": np.zeros((N, 3)),
@@ -403,7 +403,7 @@ class SubstructuredSimulator:
                 aux["domain_v"],
                 aux["domain_acc"],
                 state.time,
-                {k: aux[k] for k in ("u_linear", "v_linear", "acc_linear")},
+                {k: aux[f"domain_{k}"] for k in ("u_linear", "v_linear", "acc_linear")},
             )
         except KeyError:
             raise ParameterError(
@@ -525,7 +525,7 @@ class SubstructuredSimulator:
             "domain_u": inner.u,
             "domain_v": inner.v,
             "domain_acc": inner.acc,
-            **inner.aux,
+            **{f"domain_{k}": a for k, a in inner.aux.items()},
             **motion.as_arrays(),
             "copy_position": x,
             "interface_forces": reaction,
