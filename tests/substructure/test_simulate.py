@@ -131,3 +131,35 @@ def test_bad_arguments_are_named():
     sub = SubstructuredSimulator(mesh, anchors, dom, net, **KW)
     with pytest.raises(ParameterError, match="start from"):
         sub.step(NNWarpSimulator(mesh, anchors, net, **KW).init_state(), _gravity(mesh))
+
+
+def test_scene_with_generator_domains_runs_substructured(tmp_path):
+    from nnwarp.cli import main
+    from nnwarp.scene import Scene, build_simulator
+
+    text = """
+[mesh]
+generator = "T"
+resolution = [12, 2, 2]
+domains = "generator"
+
+[method]
+name = "nnwarp"
+
+[[forces]]
+type = "gravity"
+
+[output]
+folder = "run"
+frames = 3
+"""
+    (tmp_path / "t.toml").write_text(text)
+    setup = build_simulator(Scene.from_toml(tmp_path / "t.toml"))
+    assert isinstance(setup.simulator, SubstructuredSimulator)
+    assert setup.simulator.domains.n_domains == 3
+    assert main(["simulate", str(tmp_path / "t.toml"), "--quiet"]) == 0
+    assert (tmp_path / "run" / "frame.pvd").is_file()
+    bad = text.replace('name = "nnwarp"', 'name = "linear"')
+    (tmp_path / "bad.toml").write_text(bad)
+    with pytest.raises(ParameterError, match="substructuring runs the nnwarp method"):
+        build_simulator(Scene.from_toml(tmp_path / "bad.toml"))
