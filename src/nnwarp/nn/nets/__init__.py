@@ -1,4 +1,6 @@
-"""Nets shipped with nnwarp, trained by `scripts/make_shipped_nets.sh` on the authors' beam."""
+"""Nets shipped with nnwarp, trained by `scripts/make_shipped_nets.sh` on the authors' beam,
+and ``neo-hookean-T``, trained by `scripts/make_t_net.sh` on a generated T (for shapes whose
+domain graph is the T's, `nnwarp.evaluate.isomorphism`)."""
 
 from __future__ import annotations
 
@@ -7,13 +9,19 @@ from pathlib import Path
 
 from nnwarp.errors import NetFileError
 
-SHIPPED = ("corotational", "stvk", "neo-hookean")
+SHIPPED = ("corotational", "stvk", "neo-hookean", "neo-hookean-T")
+MATERIAL_OF = {"neo-hookean-T": "neo-hookean"}  # nets named for their training model too
 
 
 def shipped_net_path(material: str) -> Path:
-    """Path of the shipped net for a material ("corotational", "stvk", "neo-hookean")."""
+    """Path of a shipped net: a material ("corotational", "stvk", "neo-hookean") or
+    "neo-hookean-T" (the Neo-Hookean net trained on the T)."""
     key = material.lower().replace("_", "-")
-    key = {"corot": "corotational", "neohookean": "neo-hookean"}.get(key, key)
+    key = {
+        "corot": "corotational",
+        "neohookean": "neo-hookean",
+        "neo-hookean-t": "neo-hookean-T",
+    }.get(key, key)
     if key not in SHIPPED:
         raise NetFileError(material, f"no shipped net for this material; choose from {SHIPPED}")
     path = Path(str(resources.files(__package__) / f"{key}.npz"))
@@ -27,4 +35,4 @@ def load_shipped_net(material: str):  # noqa: ANN201 - returns nnwarp.nn.mlp.MLP
     from nnwarp.nn.netfile import load_net
 
     path = shipped_net_path(material)
-    return load_net(path, expect_material=path.stem)
+    return load_net(path, expect_material=MATERIAL_OF.get(path.stem, path.stem))
