@@ -163,3 +163,23 @@ frames = 3
     (tmp_path / "bad.toml").write_text(bad)
     with pytest.raises(ParameterError, match="substructuring runs the nnwarp method"):
         build_simulator(Scene.from_toml(tmp_path / "bad.toml"))
+
+
+def test_a_runaway_frame_stops_with_a_simulation_error():
+    from nnwarp.errors import SimulationError
+    from nnwarp.substructure.frames import FrameMotion
+
+    mesh, anchors, dom = _cut_beam(2)
+    sub = SubstructuredSimulator(mesh, anchors, dom, random_net(0, zero_output=True), **KW)
+    motion = FrameMotion.at_rest(sub.rest_origin)
+    sub._check_frames(motion, 0.01)
+    spun = FrameMotion(
+        motion.rotation,
+        motion.origin,
+        motion.velocity,
+        motion.acceleration,
+        np.array([[0.0, 0.0, 0.0], [0.0, 80.0, 0.0]]),
+        motion.alpha,
+    )
+    with pytest.raises(SimulationError, match="frame of domain 1 turned by 0.8 rad"):
+        sub._check_frames(spun, 0.01)

@@ -44,7 +44,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from nnwarp.errors import ParameterError
+from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import MeshFeatureCache, StaticFeatures
 from nnwarp.nn.mlp import MLP
@@ -63,6 +63,9 @@ if TYPE_CHECKING:
 __all__ = ["DomainWarpFrame", "StackedDomains", "SubstructuredSimulator"]
 
 REACTION_INERTIA = ("added-mass", "none")
+
+MAX_FRAME_TURN = 0.5
+"""Radians a domain frame may turn in one step before the step is declared unstable."""
 
 
 def _skew(w: np.ndarray) -> np.ndarray:
@@ -515,6 +518,7 @@ class SubstructuredSimulator:
         t2 = time.perf_counter()
         u, x, (rotation, origin) = self.place(inner.u)
         motion = FrameMotion.from_arrays(state.aux).advanced(rotation, origin, self.dt)
+        self._check_frames(motion, inner.time)
         t3 = time.perf_counter()
         reaction = self.interface_forces(f_ext, x, motion)
         t4 = time.perf_counter()
@@ -533,6 +537,21 @@ class SubstructuredSimulator:
         v = (u - state.u) / self.dt
         acc = (v - state.v) / self.dt
         return State(u, v, acc, inner.time, aux)
+
+    def _check_frames(self, motion: FrameMotion, t: float) -> None:
+        """Raise `SimulationError` when a frame turns by more than MAX_FRAME_TURN in one step
+        or stops being finite: the lagged frame kinematics have gone unstable."""
+        turn = np.linalg.norm(motion.omega, axis=1) * self.dt
+        bad = ~np.isfinite(turn) | (turn > MAX_FRAME_TURN)
+        if np.any(bad):
+            k = int(np.flatnonzero(bad)[0])
+            raise SimulationError(
+                f"substructured step to t = {t:.4g} s: the frame of domain {k} turned by"
+                f" {turn[k]:.3g} rad in one step (more than {MAX_FRAME_TURN}); the"
+                " explicitly lagged frame motion is unstable at this softness and time step"
+                " (use a smaller dt, a stiffer material, or inertial=False)",
+                frame=self.steps,
+            )
 
     def kinetic_energy(self, state: State) -> float:
         """0.5 v^T M v of the world velocity with the lumped global masses."""
