@@ -183,3 +183,18 @@ def test_a_runaway_frame_stops_with_a_simulation_error():
     )
     with pytest.raises(SimulationError, match="frame of domain 1 turned by 0.8 rad"):
         sub._check_frames(spun, 0.01)
+
+
+def test_all_modes_reduced_equals_the_full_stacked_step():
+    mesh, anchors, dom = _cut_beam(2, resolution=(6, 1, 1))
+    net = load_shipped_net("neo-hookean")
+    kw = {**KW, "young": 5e3}
+    full = SubstructuredSimulator(mesh, anchors, dom, net, **kw)
+    n_free = full.inner.linear.assembler.n_free
+    reduced = SubstructuredSimulator(mesh, anchors, dom, net, modes=n_free, **kw)
+    f = _gravity(mesh)
+    a, b = full.init_state(), reduced.init_state()
+    for _ in range(8):
+        a, b = full.step(a, f), reduced.step(b, f)
+    assert np.abs(a.u).max() > 0.01
+    assert np.allclose(b.u, a.u, rtol=0, atol=1e-8 * np.abs(a.u).max())

@@ -464,6 +464,7 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
         frame: WarpFrame | None = None,
         modes: tuple[np.ndarray, np.ndarray] | None = None,
         modal_method: str = "auto",
+        added_mass: sp.spmatrix | None = None,
     ) -> None:
         super().__init__(
             mesh,
@@ -480,6 +481,7 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
             on_extrapolation,
             net_dtype,
             frame,
+            added_mass,
         )
         self.reduced = ReducedLinearSimulator(self.linear, r, None, modes, modal_method)
         self.timings = {

@@ -208,6 +208,9 @@ class SubstructuredSimulator:
         "added-mass" (default) adds each child subtree's rigid-body mass, seen through
         its interface nodes, to the parent's matrix (implicit, so stable; `added_mass`);
         "none" leaves it out. The interface forces themselves are quasi-static.
+    modes : if given, the stacked linear step is modal-reduced to this many modes
+        (`nnwarp.sim.reduced.ReducedNNWarpSimulator`; the modes of the block-diagonal
+        system are those of the domains, lowest first); default the full linear step.
     frame_band : a child's frame is fitted to its interface nodes and the parent's nodes
         within this fraction of the interface's RMS radius of them (default 0.5; 0: the
         interface alone). The interface is a free surface of the parent, loaded by the
@@ -244,6 +247,7 @@ class SubstructuredSimulator:
         inertial: bool = True,
         reaction_inertia: str = "added-mass",
         frame_band: float = 0.5,
+        modes: int | None = None,
     ) -> None:
         if len(domains.labels) != mesh.n_tets:
             raise ParameterError(
@@ -289,20 +293,27 @@ class SubstructuredSimulator:
         self.subtree = [np.concatenate([st.copies[j] for j in below[k]]) for k in range(d)]
         carried = self.children if reaction_inertia == "added-mass" else []
         self.added_blocks = {k: self.added_mass(k) for k in carried}
-        self.inner = NNWarpSimulator(
+        reduced = {} if modes is None else {"r": int(modes)}
+        inner_type = NNWarpSimulator
+        if modes is not None:
+            from nnwarp.sim.reduced import ReducedNNWarpSimulator
+
+            inner_type = ReducedNNWarpSimulator
+        self.inner = inner_type(
             self.stacked.mesh,
             self.stacked.anchors,
             net,
-            young,
-            poisson,
-            density,
-            integrator,
-            rayleigh,
-            lumped_mass,
-            field,
-            backend,
-            on_extrapolation,
-            net_dtype,
+            **reduced,
+            young=young,
+            poisson=poisson,
+            density=density,
+            integrator=integrator,
+            rayleigh=rayleigh,
+            lumped_mass=lumped_mass,
+            field=field,
+            backend=backend,
+            on_extrapolation=on_extrapolation,
+            net_dtype=net_dtype,
             frame=DomainWarpFrame(self.stacked),
             added_mass=self._added_mass_matrix() if self.added_blocks else None,
         )
