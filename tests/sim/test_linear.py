@@ -163,3 +163,32 @@ def test_bad_forces_raise(beam):
         sim.step(sim.init_state(), f)
     with pytest.raises(ParameterError, match="shape"):
         sim.step(sim.init_state(), np.zeros((2, 3)))
+
+
+def test_low_rank_added_mass_equals_the_assembled_one(beam):
+    import scipy.sparse as sp
+
+    from nnwarp.sim.linear import LowRankMass
+
+    mesh = beam
+    anchors = clamped(mesh)
+    n3 = 3 * mesh.n_nodes
+    rng = np.random.default_rng(0)
+    tip = np.flatnonzero(mesh.X[:, 0] > mesh.X[:, 0].max() - 1e-9)
+    dofs = (3 * tip[:, None] + np.arange(3)).ravel()
+    U = sp.csr_matrix(
+        (rng.normal(size=6 * len(dofs)), (np.repeat(dofs, 6), np.tile(np.arange(6), len(dofs)))),
+        shape=(n3, 6),
+    )
+    B = rng.normal(size=(6, 6))
+    low = LowRankMass(U, B @ B.T)
+    kw = dict(young=1e4, integrator=ImplicitEuler(0.01), rayleigh=(0.5, 0.01))
+    a = LinearSimulator(mesh, anchors, added_mass=low, **kw)
+    b = LinearSimulator(mesh, anchors, added_mass=low.matrix(), **kw)
+    plain = LinearSimulator(mesh, anchors, **kw)
+    f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+    sa, sb, sp_ = a.init_state(), b.init_state(), plain.init_state()
+    for _ in range(5):
+        sa, sb, sp_ = a.step(sa, f), b.step(sb, f), plain.step(sp_, f)
+    assert np.allclose(sa.u, sb.u, rtol=0, atol=1e-12 * np.abs(sb.u).max())
+    assert np.abs(sa.u - sp_.u).max() > 1e-3 * np.abs(sp_.u).max()  # the mass matters

@@ -80,7 +80,7 @@ def test_added_mass_is_the_kinetic_energy_of_the_carried_subtree():
     mesh, anchors, dom = _cut_beam(3)
     sub = SubstructuredSimulator(mesh, anchors, dom, random_net(0, zero_output=True), **KW)
     k = int(dom.order[1])
-    block = sub.added_blocks[k]
+    block = sub.added_mass(k)
     st = sub.stacked
     origin = sub.rest_origin[k]
     rng = np.random.default_rng(0)

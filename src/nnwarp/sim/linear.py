@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -56,6 +57,40 @@ class RayleighOperator:
         if self.beta:
             out += self.beta * (self.K @ x)
         return out
+
+
+@dataclass(frozen=True)
+class LowRankMass:
+    """A mass matrix ``U C U^T`` of low rank q (e.g. rigid bodies seen through nodes).
+
+    Parameters
+    ----------
+    U : (3n,q) sparse basis over all DOFs.
+    C : (q,q) symmetric positive semi-definite core.
+    """
+
+    U: sp.spmatrix
+    C: np.ndarray
+
+    def matrix(self) -> sp.csr_matrix:
+        """(3n,3n) the assembled ``U C U^T``."""
+        U = sp.csr_matrix(self.U)
+        return (U @ sp.csr_matrix(self.C) @ U.T).tocsr()
+
+
+class DiagonalPlusLowRank:
+    """x -> D x + U (C (U^T x)): a lumped mass plus a low-rank added mass, applied
+    without forming the dense blocks of ``U C U^T``."""
+
+    def __init__(self, diagonal: np.ndarray, U: sp.csr_matrix, C: np.ndarray) -> None:
+        self.diagonal, self.U, self.Ut, self.C = diagonal, U, U.T.tocsr(), C
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        return self.diagonal * x + self.U @ (self.C @ (self.Ut @ x))
+
+    def tocsr(self) -> sp.csr_matrix:
+        """The assembled (f,f) matrix."""
+        return (sp.diags(self.diagonal) + self.U @ sp.csr_matrix(self.C) @ self.Ut).tocsr()
 
 
 class Dynamics:
@@ -138,9 +173,11 @@ class LinearSimulator(Dynamics):
     integrator, rayleigh, lumped_mass : see `Dynamics`.
     force_rotation : optional hook rotating the external forces before each solve.
     backend : Cholesky backend name, default the best available.
-    added_mass : optional (3n,3n) sparse symmetric PSD mass added to M on the free DOFs
-        (in the system matrix, the inertial right-hand side and the alpha M damping);
-        substructuring uses it for the rigid inertia of the domains a domain carries.
+    added_mass : optional mass added to M on the free DOFs (in the system matrix, the
+        inertial right-hand side and the alpha M damping): a (3n,3n) sparse symmetric PSD
+        matrix, or a `LowRankMass` (applied as ``U C U^T`` in the products, so a lumped
+        M stays cheap); substructuring uses it for the rigid inertia of the domains a
+        domain carries.
 
     Attributes
     ----------
@@ -167,18 +204,25 @@ class LinearSimulator(Dynamics):
         self.K = self.K0
         self.force_rotation = force_rotation
         cM, cC = self.integrator.coefficients()
-        self.system = self.assembler.linear_combination(
-            [(cM, self.M), (cC, self.C), (1.0, self.K)]
-        )
+        self.system = self.assembler.linear_combination([(cM, self.M), (cC, self.C), (1.0, self.K)])
         if added_mass is not None:
             n3 = 3 * mesh.n_nodes
-            if added_mass.shape != (n3, n3):
-                raise ParameterError(
-                    f"added_mass must be ({n3}, {n3}) over all DOFs, got {added_mass.shape}"
-                )
+            low_rank = isinstance(added_mass, LowRankMass)
+            shape = added_mass.U.shape[0] if low_rank else added_mass.shape
+            if shape != (n3 if low_rank else (n3, n3)):
+                raise ParameterError(f"added_mass must be over all {n3} DOFs, got shape {shape}")
             free = self.assembler.free_dofs
-            Ma = sp.csr_matrix(added_mass)[free][:, free]
-            self.M_op = (self.M_op + Ma).tocsr()
+            if low_rank:
+                U = sp.csr_matrix(added_mass.U)[free]
+                C = np.asarray(added_mass.C, dtype=np.float64)
+                Ma = (U @ sp.csr_matrix(C) @ U.T).tocsr()
+                if lumped_mass:
+                    self.M_op = DiagonalPlusLowRank(self.M.diagonal(), U, C)
+                else:
+                    self.M_op = (self.M_op + Ma).tocsr()
+            else:
+                Ma = sp.csr_matrix(added_mass)[free][:, free]
+                self.M_op = (self.M_op + Ma).tocsr()
             self.C_op = RayleighOperator(self.M_op, self.K0, *self.rayleigh)
             self.system = self.system + (cM + cC * self.rayleigh[0]) * Ma
         self.system = self.system.tocsc()

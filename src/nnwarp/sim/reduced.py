@@ -50,7 +50,13 @@ from nnwarp.nn.mlp import MLP
 from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.forces import ForceField
 from nnwarp.sim.integrators import Integrator
-from nnwarp.sim.linear import Dynamics, ForceRotation, LinearSimulator, check_forces
+from nnwarp.sim.linear import (
+    DiagonalPlusLowRank,
+    Dynamics,
+    ForceRotation,
+    LinearSimulator,
+    check_forces,
+)
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
@@ -264,7 +270,10 @@ class ReducedLinearSimulator:
             arpack = _resolve_method(method, _check_r(r, n_free), n_free) == "arpack"
             factor = _stiffness_factor(dynamics) if arpack else None
             t1 = time.perf_counter()
-            lam, phi = linear_modes(dynamics.K0, dynamics.M_op, r, factor, method=method)
+            M = dynamics.M_op
+            if isinstance(M, DiagonalPlusLowRank):
+                M = M.tocsr()
+            lam, phi = linear_modes(dynamics.K0, M, r, factor, method=method)
             self.factor_seconds = t1 - t0
             self.modal_seconds = time.perf_counter() - t1
         else:

@@ -41,6 +41,7 @@ import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
@@ -52,7 +53,7 @@ from nnwarp.nn.rotation import GradientOperator, _cross
 from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.forces import ForceField
 from nnwarp.sim.integrators import Integrator
-from nnwarp.sim.linear import check_forces
+from nnwarp.sim.linear import LowRankMass, check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.state import State
 from nnwarp.substructure.frames import FrameMotion, InterfaceFit
@@ -292,7 +293,7 @@ class SubstructuredSimulator:
                 below[domains.parent[k]].extend(below[k])
         self.subtree = [np.concatenate([st.copies[j] for j in below[k]]) for k in range(d)]
         carried = self.children if reaction_inertia == "added-mass" else []
-        self.added_blocks = {k: self.added_mass(k) for k in carried}
+        self.rigid_added = {k: self.rigid_added_mass(k) for k in carried}
         reduced = {} if modes is None else {"r": int(modes)}
         inner_type = NNWarpSimulator
         if modes is not None:
@@ -315,7 +316,7 @@ class SubstructuredSimulator:
             on_extrapolation=on_extrapolation,
             net_dtype=net_dtype,
             frame=DomainWarpFrame(self.stacked),
-            added_mass=self._added_mass_matrix() if self.added_blocks else None,
+            added_mass=self._added_mass_matrix() if self.rigid_added else None,
         )
         self.dt = float(self.inner.linear.integrator.dt)
         self.global_mass = np.bincount(st.copy_of, weights=self.mass, minlength=mesh.n_nodes)
@@ -340,6 +341,11 @@ class SubstructuredSimulator:
         return np.union1d(iface, parent[np.isfinite(dist)])
 
     def added_mass(self, k: int) -> np.ndarray:
+        """(3j,3j) the dense ``T^T M6 T`` of `rigid_added_mass` (for inspection)."""
+        T, M6 = self.rigid_added[k]
+        return T.T @ M6 @ T
+
+    def rigid_added_mass(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """(3j,3j) rigid-body mass of domain k's subtree on its parent's j interface nodes.
 
         The parent's interface patch moves (in least squares) rigidly,
@@ -348,6 +354,11 @@ class SubstructuredSimulator:
         carried rigidly has kinetic energy ``xi'^T M6 xi' / 2`` with
         ``M6 = sum_c m_c H_c^T H_c``, ``H_c = [I, -[r_c]_x]``; on the interface DOFs that is
         ``T^T M6 T`` (computed at rest, like the rest of the constant system matrix).
+
+        Returns
+        -------
+        T : (6, 3j) the rigid fit of the parent's j interface nodes.
+        M6 : (6,6) the subtree's rigid-body mass about the rest interface centroid.
         """
         st = self.stacked
         origin = self.rest_origin[k]
@@ -365,21 +376,24 @@ class SubstructuredSimulator:
         H = rigid_basis(st.mesh.X[c] - origin)
         M6 = np.einsum("n,nai,naj->ij", self.mass[c], H, H)
         G = rigid_basis(st.mesh.X[st.parent_copies[k]] - origin).reshape(-1, 6)
-        T = np.linalg.pinv(G, rcond=1e-10)
-        return T.T @ M6 @ T
+        return np.linalg.pinv(G, rcond=1e-10), M6
 
-    def _added_mass_matrix(self) -> sp.csr_matrix:
-        """(3N,3N) sum of the children's `added_mass` blocks on the stacked DOFs."""
-        rows, cols, vals = [], [], []
-        for k, block in self.added_blocks.items():
+    def _added_mass_matrix(self) -> LowRankMass:
+        """The children's rigid added masses on the stacked DOFs, ``U C U^T`` with U the
+        stacked T^T blocks (3N, 6c) and C the block-diagonal M6s."""
+        rows, cols, vals, cores = [], [], [], []
+        for i, (k, (T, M6)) in enumerate(self.rigid_added.items()):
             dofs = (3 * self.stacked.parent_copies[k][:, None] + np.arange(3)).ravel()
-            rows.append(np.repeat(dofs, len(dofs)))
-            cols.append(np.tile(dofs, len(dofs)))
-            vals.append(block.ravel())
+            rows.append(np.repeat(dofs, 6))
+            cols.append(np.tile(6 * i + np.arange(6), len(dofs)))
+            vals.append(T.T.ravel())
+            cores.append(M6)
         n3 = 3 * self.stacked.mesh.n_nodes
-        return sp.csr_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n3, n3)
+        U = sp.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(n3, 6 * len(cores)),
         )
+        return LowRankMass(U, scipy.linalg.block_diag(*cores))
 
     @property
     def net(self) -> MLP:
@@ -446,7 +460,7 @@ class SubstructuredSimulator:
             a = (R.T @ motion.acceleration[k]) + r_all[sl] @ A1.T + v_all[sl] @ (2.0 * W.T)
             f_local[sl] -= self.mass[sl, None] * a
         if self.inertial:
-            for k, block in self.added_blocks.items():
+            for k, (T, M6) in self.rigid_added.items():
                 p = self.domains.parent[k]
                 if p == self.domains.root:
                     continue
@@ -456,7 +470,7 @@ class SubstructuredSimulator:
                 A1 = _skew(motion.alpha[p]) + W @ W
                 a = motion.rotation[p].T @ motion.acceleration[p] + r_all[j] @ A1.T
                 a += v_all[j] @ (2.0 * W.T)
-                f_local[j] -= (block @ a.ravel()).reshape(-1, 3)
+                f_local[j] -= (T.T @ (M6 @ (T @ a.ravel()))).reshape(-1, 3)
         return f_ext, f_local
 
     def place(self, u_local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
