@@ -26,6 +26,7 @@ mesh serves many sampled fields.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -83,9 +84,16 @@ class StaticFeatures:
     def n_nodes(self) -> int:
         return len(self.geodesic)
 
+    @cached_property
+    def array(self) -> np.ndarray:
+        """(n,4) columns [geodesic, potential, digression, poisson], built once."""
+        out = np.column_stack([self.geodesic, self.potential, self.digression, self.poisson])
+        out.setflags(write=False)
+        return out
+
     def as_array(self) -> np.ndarray:
-        """(n,4) columns [geodesic, potential, digression, poisson]."""
-        return np.column_stack([self.geodesic, self.potential, self.digression, self.poisson])
+        """(n,4) columns [geodesic, potential, digression, poisson] (a copy)."""
+        return self.array.copy()
 
 
 def _check_anchors(anchors: np.ndarray, n: int, name: str) -> np.ndarray:
@@ -407,7 +415,9 @@ def node_features(
         raise ParameterError(
             f"static features are for {static.n_nodes} nodes, displacements for {len(a)}"
         )
-    feats = np.column_stack([kinematic_features(a, w, tol), static.as_array()])
+    feats = np.empty((len(a), N_FEATURES))
+    feats[:, :3] = kinematic_features(a, w, tol)
+    feats[:, 3:] = static.array
     return feats, alignment_rotations(a, w, tol)
 
 

@@ -116,15 +116,16 @@ class WarpFrame:
             as float64 for relative differences near 1e-7); None: the net's default.
         """
         scale = relative_scale(x) if _is_relative(net) else None
-        x0 = x.copy()
-        x0[:, :2] = 0.0
+        n = len(x)
+        # One (2n,7) batch: x, then x_0 (x with |a| = |w| = 0), clamped in one call.
+        stacked = np.empty((2 * n, x.shape[1]))
+        stacked[:n] = x
+        stacked[n:] = x
+        stacked[n:, :2] = 0.0
         if coverage is not None:
             lo, hi = coverage
-            x = np.clip(x, lo, hi)
-            np.clip(x0, lo, hi, out=x0)
-        stacked = np.concatenate([x, x0])
+            np.clip(stacked, lo, hi, out=stacked)
         both = net(stacked) if dtype is None else net(stacked, dtype=dtype)
-        n = len(x)
         y = both[:n] - both[n:]
         if scale is not None:
             y *= scale
