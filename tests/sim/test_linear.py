@@ -192,3 +192,21 @@ def test_low_rank_added_mass_equals_the_assembled_one(beam):
         sa, sb, sp_ = a.step(sa, f), b.step(sb, f), plain.step(sp_, f)
     assert np.allclose(sa.u, sb.u, rtol=0, atol=1e-12 * np.abs(sb.u).max())
     assert np.abs(sa.u - sp_.u).max() > 1e-3 * np.abs(sp_.u).max()  # the mass matters
+
+
+def test_reused_stiffness_product_matches_recomputing_it(beam):
+    """Implicit Euler with beta K damping takes K u0 from the previous solve when the
+    state is the one it returned; recomputing it (a copied state) gives the same run."""
+    mesh = beam
+    kw = dict(young=1e4, integrator=ImplicitEuler(0.01), rayleigh=(0.5, 0.01))
+    cached = LinearSimulator(mesh, clamped(mesh), **kw)
+    fresh = LinearSimulator(mesh, clamped(mesh), **kw)
+    f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+    a, b = cached.init_state(), fresh.init_state()
+    for _ in range(500):
+        a = cached.step(a, f)
+        b = fresh.step(type(b)(b.u.copy(), b.v, b.acc, b.time), f)
+    assert np.abs(a.u).max() > 0.01
+    assert np.abs(a.u - b.u).max() < 1e-10 * np.abs(b.u).max()
+    with pytest.raises(ValueError):
+        a.u[0, 0] = 1.0  # the cache key may not change under it

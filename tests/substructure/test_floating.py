@@ -258,7 +258,8 @@ def test_state_round_trip_and_run_simulation(cube, zero_net, tmp_path):
     assert result.kinetic_energy.max() < result.energy_budget
     restored = State.from_arrays(result.state.as_arrays())
     a, b = sim.step(result.state), sim.step(restored)
-    np.testing.assert_array_equal(a.u, b.u)
+    # Equal to round-off: the linear step reuses K u of the array it returned last.
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(a.aux["contact_schedule"], b.aux["contact_schedule"])
 
 

@@ -230,24 +230,50 @@ class LinearSimulator(Dynamics):
         self.factor = Cholesky(self.system, backend)
         self.factor_seconds = time.perf_counter() - t0
         self._static_factor: Cholesky | None = None
+        # (the displacement array last returned by `step`, K times its free part)
+        self._stiffness_cache: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def backend(self) -> str:
         return self.factor.backend
 
     def step(self, state: State, forces: np.ndarray) -> State:
-        """Advance one time step under external nodal forces (n,3)."""
+        """Advance one time step under external nodal forces (n,3).
+
+        Under implicit Euler with stiffness damping, the ``beta K u0`` product of the
+        right-hand side is not recomputed when ``state.u`` is the displacement this
+        simulator returned last: the solve itself gives it, since
+        ``A u1 = b`` with ``A = (c_M + c_C alpha) M + (1 + c_C beta) K`` makes
+        ``K u1 = (b - (c_M + c_C alpha) M u1) / (1 + c_C beta)`` (the error of this
+        recursion shrinks by ``c_C beta / (1 + c_C beta)`` a step). That saves the one
+        stiffness-sized product of a step (2 ms on the dragon).
+        """
         f = check_forces(forces, self.mesh.n_nodes)
         if self.force_rotation is not None:
             f = self.force_rotation(state.u, f)
         u0, v0, a0 = self.free_state(state)
-        rhs = self.assembler.restrict(f) + self.integrator.inertial_rhs(
-            self.M_op, self.C_op, u0, v0, a0
-        )
+        integ = self.integrator
+        alpha, beta = self.rayleigh
+        cached = self._stiffness_cache
+        if isinstance(integ, ImplicitEuler) and beta:
+            h = integ.dt
+            Ku0 = cached[1] if cached is not None and cached[0] is state.u else self.K @ u0
+            rhs = self.assembler.restrict(f) + (self.M_op @ ((1.0 + alpha * h) * u0 + h * v0)) / (
+                h * h
+            )
+            rhs += (beta / h) * Ku0
+        else:
+            rhs = self.assembler.restrict(f) + integ.inertial_rhs(self.M_op, self.C_op, u0, v0, a0)
         u1 = self.factor.solve(rhs)
-        v1, a1 = self.integrator.update(u0, v0, a0, u1)
+        v1, a1 = integ.update(u0, v0, a0, u1)
         ex = self.assembler.expand
-        return State(ex(u1), ex(v1), ex(a1), state.time + self.integrator.dt)
+        out = State(ex(u1), ex(v1), ex(a1), state.time + integ.dt)
+        if isinstance(integ, ImplicitEuler) and beta:
+            cM, cC = integ.coefficients()
+            Ku1 = (rhs - (cM + cC * alpha) * (self.M_op @ u1)) / (1.0 + cC * beta)
+            out.u.setflags(write=False)  # the cache is keyed on this very array
+            self._stiffness_cache = (out.u, Ku1)
+        return out
 
     def static_solve(self, forces: np.ndarray) -> np.ndarray:
         """(n,3) equilibrium displacement K u = f (factorizes K on first use)."""
