@@ -13,7 +13,9 @@ parts are timed again one by one on the same states:
 - solve: the pre-factorized triangular solves;
 - curl, features (7 inputs + alignment Q), net (the zero-consistent correction
   g(x) - g(x_0) with clamping: one MLP call on 2n rows), warp back (a + r Q^T y);
-- rhs: the inertial right-hand side (sparse M, C products);
+- rhs: the inertial right-hand side (lumped M products; under implicit Euler the
+  beta K u0 term comes from the previous solve, see `LinearSimulator.step`, and its
+  update after the solve is counted here);
 - rest: the frame minus those parts (restrict/expand, integrator update, validation,
   state construction).
 
@@ -44,6 +46,7 @@ from nnwarp.sim.forces import Gravity
 from nnwarp.sim.full import FullSimulator
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.state import State
 from nnwarp.substructure.simulate import SubstructuredSimulator
 
 RAYLEIGH = (0.5, 0.01)
@@ -59,17 +62,20 @@ def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float
     t = {k: [] for k in keys}
     for state in states:
         ls = sim.linear_state(state)
-        # The step reuses the curl of the pose it warped last (NNWarpSimulator's cache).
+        # The step reuses the curl of the pose it warped last (NNWarpSimulator's cache)
+        # and K u0 of the pose it solved for last (LinearSimulator's cache).
         sim._curl_cache = (ls.u, sim.frame.curl(ls.u))
+        lin._stiffness_cache = (ls.u, lin.K @ asm.restrict(ls.u))
         t0 = time.perf_counter()
         fr = sim._rotate_forces(ls.u, f)
         t1 = time.perf_counter()
         u0, v0, a0 = lin.free_state(ls)
-        rhs = asm.restrict(fr) + lin.integrator.inertial_rhs(lin.M_op, lin.C_op, u0, v0, a0)
+        rhs = lin.right_hand_side(ls, fr, (u0, v0, a0))
         t2 = time.perf_counter()
         x1 = lin.factor.solve(rhs)
         t3 = time.perf_counter()
         a = asm.expand(x1)
+        lin.remember_stiffness_product(State(a, ls.v, ls.acc), rhs, x1)
         t4 = time.perf_counter()
         w = sim.frame.curl(a)
         t5 = time.perf_counter()
@@ -79,9 +85,8 @@ def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float
         t7 = time.perf_counter()
         sim.frame.warp(Q, a, y)
         t8 = time.perf_counter()
-        for k, dt in zip(
-            keys, (t1 - t0, t2 - t1, t3 - t2, t5 - t4, t6 - t5, t7 - t6, t8 - t7), strict=True
-        ):
+        parts = (t1 - t0, t2 - t1 + t4 - t3, t3 - t2, t5 - t4, t6 - t5, t7 - t6, t8 - t7)
+        for k, dt in zip(keys, parts, strict=True):
             t[k].append(dt)
     return {k: float(np.median(v)) for k, v in t.items()}, {
         k: float(np.min(v)) for k, v in t.items()

@@ -252,28 +252,54 @@ class LinearSimulator(Dynamics):
         if self.force_rotation is not None:
             f = self.force_rotation(state.u, f)
         u0, v0, a0 = self.free_state(state)
-        integ = self.integrator
+        rhs = self.right_hand_side(state, f, (u0, v0, a0))
+        u1 = self.factor.solve(rhs)
+        v1, a1 = self.integrator.update(u0, v0, a0, u1)
+        ex = self.assembler.expand
+        out = State(ex(u1), ex(v1), ex(a1), state.time + self.integrator.dt)
+        self.remember_stiffness_product(out, rhs, u1)
+        return out
+
+    def _reuses_stiffness_product(self) -> bool:
+        return isinstance(self.integrator, ImplicitEuler) and self.rayleigh[1] != 0.0
+
+    def right_hand_side(
+        self,
+        state: State,
+        forces: np.ndarray,
+        free: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """(f,) right-hand side of the step from `state` under (already rotated) forces.
+
+        Parameters
+        ----------
+        state : the state stepped from.
+        forces : (n,3) external nodal forces.
+        free : the state's free-DOF (u0, v0, a0), if already at hand.
+        """
+        u0, v0, a0 = self.free_state(state) if free is None else free
+        if not self._reuses_stiffness_product():
+            return self.assembler.restrict(forces) + self.integrator.inertial_rhs(
+                self.M_op, self.C_op, u0, v0, a0
+            )
+        h = self.integrator.dt
         alpha, beta = self.rayleigh
         cached = self._stiffness_cache
-        if isinstance(integ, ImplicitEuler) and beta:
-            h = integ.dt
-            Ku0 = cached[1] if cached is not None and cached[0] is state.u else self.K @ u0
-            rhs = self.assembler.restrict(f) + (self.M_op @ ((1.0 + alpha * h) * u0 + h * v0)) / (
-                h * h
-            )
-            rhs += (beta / h) * Ku0
-        else:
-            rhs = self.assembler.restrict(f) + integ.inertial_rhs(self.M_op, self.C_op, u0, v0, a0)
-        u1 = self.factor.solve(rhs)
-        v1, a1 = integ.update(u0, v0, a0, u1)
-        ex = self.assembler.expand
-        out = State(ex(u1), ex(v1), ex(a1), state.time + integ.dt)
-        if isinstance(integ, ImplicitEuler) and beta:
-            cM, cC = integ.coefficients()
-            Ku1 = (rhs - (cM + cC * alpha) * (self.M_op @ u1)) / (1.0 + cC * beta)
-            out.u.setflags(write=False)  # the cache is keyed on this very array
-            self._stiffness_cache = (out.u, Ku1)
-        return out
+        Ku0 = cached[1] if cached is not None and cached[0] is state.u else self.K @ u0
+        rhs = self.assembler.restrict(forces)
+        rhs += (self.M_op @ ((1.0 + alpha * h) * u0 + h * v0)) / (h * h)
+        rhs += (beta / h) * Ku0
+        return rhs
+
+    def remember_stiffness_product(self, out: State, rhs: np.ndarray, u1: np.ndarray) -> None:
+        """Keep K u1 of a step's solution u1 (free DOFs) for the step from `out`."""
+        if not self._reuses_stiffness_product():
+            return
+        cM, cC = self.integrator.coefficients()
+        alpha, beta = self.rayleigh
+        Ku1 = (rhs - (cM + cC * alpha) * (self.M_op @ u1)) / (1.0 + cC * beta)
+        out.u.setflags(write=False)  # the cache is keyed on this very array
+        self._stiffness_cache = (out.u, Ku1)
 
     def static_solve(self, forces: np.ndarray) -> np.ndarray:
         """(n,3) equilibrium displacement K u = f (factorizes K on first use)."""
