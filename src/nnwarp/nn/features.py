@@ -285,9 +285,33 @@ def _check_pair(a: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _rotation_onto_y(d: np.ndarray) -> np.ndarray:
     """(n,3,3) minimal rotations taking unit vectors d (n,3) onto +y.
 
-    Axis-angle form (axis d x y, angle atan2(|d x y|, d_y)) so it stays orthonormal near
-    d = -y; exactly antiparallel d turns by pi about z.
+    With ``v = d x y`` and ``c = d . y``: ``R = c I + [v]_x + v v^T / (1 + c)`` (Rodrigues
+    about v, written without trigonometry); within 0.1 of d = -y, where ``1 + c`` loses
+    digits, the axis-angle form (axis d x y, angle atan2(|d x y|, d_y)); exactly
+    antiparallel d turns by pi about z.
     """
+    n = len(d)
+    c = d[:, 1]
+    R = np.empty((n, 3, 3))
+    vx, vz = -d[:, 2], d[:, 0]  # v = d x e_y = (-d_z, 0, d_x)
+    inv = 1.0 / np.maximum(1.0 + c, 1e-300)
+    R[:, 0, 0] = c + vx * vx * inv
+    R[:, 0, 1] = -vz
+    R[:, 0, 2] = vx * vz * inv
+    R[:, 1, 0] = vz
+    R[:, 1, 1] = c
+    R[:, 1, 2] = -vx
+    R[:, 2, 0] = vx * vz * inv
+    R[:, 2, 1] = vx
+    R[:, 2, 2] = c + vz * vz * inv
+    near = c < -0.9
+    if near.any():
+        R[near] = _rotation_onto_y_axis_angle(d[near])
+    return R
+
+
+def _rotation_onto_y_axis_angle(d: np.ndarray) -> np.ndarray:
+    """`_rotation_onto_y` by axis and angle (stays orthonormal near d = -y)."""
     k = np.column_stack([-d[:, 2], np.zeros(len(d)), d[:, 0]])  # d x e_y
     s = np.linalg.norm(k, axis=1)
     c = d[:, 1]
