@@ -21,11 +21,12 @@ with the parent (METHOD.md section 8). Here, per step:
    polar decomposition of the affine fit), and
    its local displacements are mapped to the world through it. A node shared by
    several domains takes the value of the domain nearest the root.
-4. **Interface forces** (Barbic and Zhao 2011): the force and moment that each child
-   needs from its parent, ``sum f - m a`` over the child (its external and interface
-   forces, less its inertia, world accelerations from the world positions), are applied
-   to the parent's interface nodes in the next step, distributed as a rigid patch load:
-   ``f_j = F / k + omega x r_j`` with ``J omega = tau`` and ``J = sum |r|^2 I - r r^T``.
+4. **Interface forces** (Barbic and Zhao 2011): the resultant force F and moment tau of
+   the external loads on each child's subtree are applied to the parent's interface
+   nodes in the next step, distributed as a rigid patch load with the nodes' shares w_j
+   of the shared triangles' area: ``f_j = w_j (F + omega x r_j)``, ``J omega = tau``,
+   ``J = sum w (|r|^2 I - r r^T)``, r from the weighted centroid. The parent carries the
+   children's inertia through an implicit rigid added mass (`rigid_added_mass`).
 
 Where the paper is silent (choices made here): the frame kinematics (angular velocity
 and acceleration, origin acceleration) are backward differences of the fitted poses,
@@ -209,6 +210,11 @@ class SubstructuredSimulator:
         "added-mass" (default) adds each child subtree's rigid-body mass, seen through
         its interface nodes, to the parent's matrix (implicit, so stable; `added_mass`);
         "none" leaves it out. The interface forces themselves are quasi-static.
+    weighted_interface : distribute each interface force as a rigid patch load weighted by
+        the area of the shared triangles at each node (default), not uniformly per node:
+        a traction, not a per-node force. Zero net, gravity, 150 steps, against the
+        uncut mesh: dragon 9.8% (uniform 11.3%), armadillo 4.7% (4.4%), cut beams
+        1.4-4.3% (1.8-5.7%).
     modes : if given, the stacked linear step is modal-reduced to this many modes
         (`nnwarp.sim.reduced.ReducedNNWarpSimulator`; the modes of the block-diagonal
         system are those of the domains, lowest first); default the full linear step.
@@ -219,7 +225,7 @@ class SubstructuredSimulator:
         is fine: on the authors' dragon (zero net, gravity, 150 steps) the error against
         the uncut mesh is 27% with the interface alone, 13% with 0.5, 12% with 1; on
         cut beams, where a band reaches into the bending parent, 1.8-5.7% with 0 and
-        0.5, 4.8-7.7% with 1.
+        0.5, 4.8-7.7% with 1 (measured with the uniform interface load).
 
     Attributes
     ----------
@@ -249,6 +255,7 @@ class SubstructuredSimulator:
         reaction_inertia: str = "added-mass",
         frame_band: float = 0.5,
         modes: int | None = None,
+        weighted_interface: bool = True,
     ) -> None:
         if len(domains.labels) != mesh.n_tets:
             raise ParameterError(
@@ -292,6 +299,7 @@ class SubstructuredSimulator:
             if domains.parent[k] >= 0:
                 below[domains.parent[k]].extend(below[k])
         self.subtree = [np.concatenate([st.copies[j] for j in below[k]]) for k in range(d)]
+        self.interface_weights = self._interface_weights() if weighted_interface else None
         carried = self.children if reaction_inertia == "added-mass" else []
         self.rigid_added = {k: self.rigid_added_mass(k) for k in carried}
         reduced = {} if modes is None else {"r": int(modes)}
@@ -377,6 +385,29 @@ class SubstructuredSimulator:
         M6 = np.einsum("n,nai,naj->ij", self.mass[c], H, H)
         G = rigid_basis(st.mesh.X[st.parent_copies[k]] - origin).reshape(-1, 6)
         return np.linalg.pinv(G, rcond=1e-10), M6
+
+    def _interface_weights(self) -> dict[int, np.ndarray]:
+        """Per child, the (j,) area of the shared triangles lumped to the parent's copies
+        of its interface nodes (a third of each triangle to each corner), normalized to
+        sum to 1."""
+        from nnwarp.substructure.graph import tet_face_pairs
+
+        dom = self.domains
+        pairs, faces = tet_face_pairs(self.mesh)
+        la, lb = dom.labels[pairs[:, 0]], dom.labels[pairs[:, 1]]
+        X = self.mesh.X
+        area = 0.5 * np.linalg.norm(
+            np.cross(X[faces[:, 1]] - X[faces[:, 0]], X[faces[:, 2]] - X[faces[:, 0]]), axis=1
+        )
+        out = {}
+        for k in self.children:
+            p = dom.parent[k]
+            hit = ((la == k) & (lb == p)) | ((la == p) & (lb == k))
+            w = np.zeros(self.mesh.n_nodes)
+            np.add.at(w, faces[hit].ravel(), np.repeat(area[hit] / 3.0, 3))
+            wk = w[dom.interfaces[k]]
+            out[k] = wk / wk.sum() if wk.sum() > 0 else np.full(len(wk), 1.0 / len(wk))
+        return out
 
     def _added_mass_matrix(self) -> LowRankMass:
         """The children's rigid added masses on the stacked DOFs, ``U C U^T`` with U the
@@ -526,10 +557,17 @@ class SubstructuredSimulator:
             q = motion.origin[k]
             tau = M[k] - _skew(q) @ F[k]
             j = st.parent_copies[k]
-            r = x[j] - x[j].mean(axis=0)
-            J = np.sum(r * r) * np.eye(3) - r.T @ r
+            if self.interface_weights is None:
+                w = np.full(len(j), 1.0 / len(j))
+            else:
+                w = self.interface_weights[k]
+            # Rigid patch load with weights w (sum 1): f_j = w_j (F + omega x r_j), r about
+            # the weighted centroid, J omega = tau with J = sum w (|r|^2 I - r r^T).
+            r = x[j] - w @ x[j]
+            tau = tau + _skew(q - w @ x[j]) @ F[k]
+            J = np.sum(w * np.sum(r * r, axis=1)) * np.eye(3) - (r * w[:, None]).T @ r
             omega = np.linalg.lstsq(J, tau, rcond=1e-10)[0]
-            out[j] += F[k] / len(j) + r @ _skew(omega).T
+            out[j] += w[:, None] * (F[k] + r @ _skew(omega).T)
         return out
 
     def step(self, state: State, forces: np.ndarray) -> State:
