@@ -73,7 +73,11 @@ def _mesh_domains(args: argparse.Namespace) -> int:
         from nnwarp.substructure.decompose import decompose
 
         labels = decompose(
-            mesh, threshold=args.threshold, min_fraction=args.min_fraction, seed=args.seed
+            mesh,
+            threshold=args.threshold,
+            min_fraction=args.min_fraction,
+            seed=args.seed,
+            anchors=anchors,
         )
         domains = Domains.from_labels(mesh, labels, anchors)
     elif args.domains is not None:

@@ -490,7 +490,7 @@ def scene_domains(scene: Scene, mesh: TetMesh, anchors: np.ndarray):  # noqa: AN
     if spec == "auto":
         from nnwarp.substructure.decompose import decompose
 
-        return Domains.from_labels(mesh, decompose(mesh), anchors)
+        return Domains.from_labels(mesh, decompose(mesh, anchors=anchors), anchors)
     if spec == "generator":
         from nnwarp.mesh.generate import beam_shape_domains
 

@@ -112,6 +112,25 @@ def test_t_decomposes_into_bar_and_stem() -> None:
 
 
 @needs_coacd
+def test_t_with_anchors_splits_the_bar_into_its_two_arms() -> None:
+    # With the anchors, the bar hanging off the stem in its middle is split at the
+    # junction: the generator's three domains exactly, the T's three-domain graph.
+    mesh = beam_shape("T", resolution=(12, 2, 2))
+    anchors = anchors_where(mesh, "x < -2.99")
+    auto = Domains.from_labels(mesh, decompose(mesh, anchors=anchors), anchors, max_stray=0)
+    gen = Domains.from_labels(
+        mesh, beam_shape_domains("T", resolution=(12, 2, 2)), anchors, max_stray=0
+    )
+    assert auto.n_domains == 3 and is_isomorphic(auto, gen, rooted=True)
+    assert np.array_equal(auto.labels, gen.labels)
+    # A part attached at its end is left alone (the arrow's arms, the L's arm).
+    for kind in ("arrow", "L"):
+        m = beam_shape(kind, resolution=(12, 2, 2))
+        a = anchors_where(m, "x < -2.99")
+        assert len(domain_graph(m, decompose(m, anchors=a))) == (3 if kind == "arrow" else 2)
+
+
+@needs_coacd
 def test_decompose_is_deterministic_and_checks_parameters() -> None:
     mesh = beam_shape("L", resolution=(6, 1, 1))
     a, b = decompose(mesh, seed=3), decompose(mesh, seed=3)

@@ -264,6 +264,7 @@ def decompose(
     mcts_nodes: int = 20,
     mcts_iterations: int = 150,
     mcts_max_depth: int = 3,
+    anchors: np.ndarray | None = None,
 ) -> np.ndarray:
     """Domains of a mesh by approximate convex decomposition of its surface.
 
@@ -276,6 +277,9 @@ def decompose(
     seed : CoACD's random seed (the result is deterministic for a given seed).
     max_convex_hull, preprocess_resolution, resolution, mcts_nodes, mcts_iterations,
     mcts_max_depth : passed to CoACD (`convex_parts`).
+    anchors : (k,) anchored nodes; when given, parts attached to their parent in the
+        middle are split into branches (`split_branches`), as NNWarp's hierarchy wants
+        each domain clamped at one end.
 
     Returns
     -------
@@ -303,4 +307,52 @@ def decompose(
         mcts_max_depth=mcts_max_depth,
     )
     labels = labels_from_hulls(mesh, hulls)
-    return merge_small(mesh, split_components(mesh, labels), min_fraction)
+    labels = merge_small(mesh, split_components(mesh, labels), min_fraction)
+    if anchors is not None and len(anchors):
+        labels = merge_small(mesh, split_branches(mesh, labels, anchors), min_fraction)
+    return labels
+
+
+def split_branches(
+    mesh: TetMesh, labels: np.ndarray, anchors: np.ndarray, side_fraction: float = 0.2
+) -> np.ndarray:
+    """Split each domain that hangs off its parent in the middle into its branches.
+
+    NNWarp runs each domain clamped at its parent interface, like the cantilever beams
+    it was trained on. A convex part attached in the middle (the crossbar of a T on its
+    stem) is two cantilevers: along the part's principal axis, its tets within the
+    interface's extent join the parent (the junction), and the rest fall apart into one
+    domain per side. A part is split when each side holds at least ``side_fraction`` of
+    its tets. Parents come from a breadth-first tree from the domain holding most
+    anchors; parts are visited root first, once.
+
+    Parameters
+    ----------
+    mesh : the mesh; labels : (m,) domain labels; anchors : (k,) anchored nodes.
+    side_fraction : smallest share of a part's tets on each side of the interface.
+
+    Returns
+    -------
+    (m,) labels, relabelled 0..d-1 (`relabel`).
+    """
+    from nnwarp.substructure.domains import Domains
+
+    labels = check_labels(mesh, labels)
+    dom = Domains.from_labels(mesh, labels, anchors, max_stray=0)
+    centroids = mesh.X[mesh.tets].mean(axis=1)
+    out = labels.copy()
+    fresh = int(labels.max()) + 1
+    for k in dom.order[1:]:
+        tets = np.flatnonzero(labels == k)
+        c = centroids[tets]
+        # Principal axis of the part's tet centroids.
+        axis = np.linalg.svd(c - c.mean(axis=0), full_matrices=False)[2][0]
+        t = (c - c.mean(axis=0)) @ axis
+        ti = (mesh.X[dom.interfaces[k]] - c.mean(axis=0)) @ axis
+        below, above = t < ti.min(), t > ti.max()
+        if min(below.sum(), above.sum()) < side_fraction * len(tets):
+            continue
+        out[tets[~below & ~above]] = dom.parent[k]
+        out[tets[above]] = fresh
+        fresh += 1
+    return split_components(mesh, relabel(out))
