@@ -1,10 +1,36 @@
-"""Shared fixtures: paths to the shared meshes (never copied into the repo)."""
+"""Shared fixtures: paths to the shared meshes (never copied into the repo), and a small
+random network for simulator tests."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
+
+
+def random_net(seed: int, zero_output: bool = False):  # noqa: ANN201 - an MLP
+    """A 7 -> 16 -> 16 -> 3 tanh net with random weights; with ``zero_output`` its last
+    layer is zero, so it outputs exactly 0 (NNWarp then is the force-rotated linear step)."""
+    import numpy as np
+
+    from nnwarp.nn.mlp import MLP
+
+    rng = np.random.default_rng(seed)
+    sizes = (7, 16, 16, 3)
+    W = [rng.normal(scale=0.5, size=(o, i)) for i, o in zip(sizes[:-1], sizes[1:], strict=True)]
+    b = [rng.normal(scale=0.1, size=o) for o in sizes[1:]]
+    if zero_output:
+        W[-1] = np.zeros_like(W[-1])
+        b[-1] = np.zeros_like(b[-1])
+    return MLP(
+        weights=tuple(W),
+        biases=tuple(b),
+        x_mean=np.zeros(7),
+        x_std=np.ones(7),
+        y_mean=np.zeros(3),
+        y_std=np.full(3, 0.05),
+    )
+
 
 SHARED_MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 AUTHORS = SHARED_MESHES / "nnwarp-authors"

@@ -6,32 +6,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from conftest import random_net
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.nn.mlp import MLP
 from nnwarp.sim.forces import Gravity
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.nnwarp import NNWarpSimulator
-
-
-def random_net(seed: int, zero_output: bool = False) -> MLP:
-    rng = np.random.default_rng(seed)
-    sizes = (7, 16, 16, 3)
-    W = [rng.normal(scale=0.5, size=(o, i)) for i, o in zip(sizes[:-1], sizes[1:], strict=True)]
-    b = [rng.normal(scale=0.1, size=o) for o in sizes[1:]]
-    if zero_output:
-        W[-1] = np.zeros_like(W[-1])
-        b[-1] = np.zeros_like(b[-1])
-    return MLP(
-        weights=tuple(W),
-        biases=tuple(b),
-        x_mean=np.zeros(7),
-        x_std=np.ones(7),
-        y_mean=np.zeros(3),
-        y_std=np.full(3, 0.05),
-    )
 
 
 @pytest.fixture(scope="module")

@@ -2,12 +2,10 @@
 centrifugal stretch when spinning, the body-frame step is the linear step for a zero
 net, and a drop bounces and squashes on impact."""
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
+from conftest import random_net
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.generate import box_beam
 from nnwarp.nn.nets import load_shipped_net
@@ -20,9 +18,6 @@ from nnwarp.sim.rigid import GroundPlane, RigidBody, rigid_properties
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.state import State
 from nnwarp.substructure.floating import FreeFloatingSimulator, central_tet
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "sim"))
-from test_nnwarp import random_net  # noqa: E402
 
 DT = 0.005
 KW = dict(young=1e5, poisson=0.3, density=100.0, integrator=ImplicitEuler(DT), rayleigh=(2.0, 1e-3))

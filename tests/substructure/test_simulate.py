@@ -1,12 +1,10 @@
 """Substructured NNWarp: one domain is plain NNWarp, rigid parents carry children rigidly,
 added mass is the carried kinetic energy, and a cut beam matches the whole beam."""
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
+from conftest import random_net
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
@@ -17,9 +15,6 @@ from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.substructure.domains import Domains
 from nnwarp.substructure.simulate import SubstructuredSimulator
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "sim"))
-from test_nnwarp import random_net  # noqa: E402
 
 KW = dict(young=5e4, poisson=0.3, density=1.0, integrator=ImplicitEuler(0.01), rayleigh=(4, 0.01))
 
