@@ -186,11 +186,11 @@ def skew(w: np.ndarray) -> np.ndarray:
 
     Parameters
     ----------
-    w : (n,3) vectors.
+    w : (...,3) vectors, e.g. (n,3) or one (3,).
 
     Returns
     -------
-    (n,3,3) array K with ``K_i v = w_i x v``.
+    (...,3,3) array K with ``K_i v = w_i x v``.
     """
     w = np.asarray(w, dtype=np.float64)
     K = np.zeros((*w.shape[:-1], 3, 3))

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nnwarp.errors import ParameterError
+from nnwarp.nn.rotation import skew
 
 __all__ = [
     "FrameMotion",
@@ -222,11 +223,17 @@ def inertial_forces(
     -------
     (n,3) forces in frame coordinates.
     """
-    omega = np.broadcast_to(omega, r.shape)
-    acc = (
-        origin_acceleration
-        + np.cross(np.broadcast_to(alpha, r.shape), r)
-        + 2.0 * np.cross(omega, v)
-        + np.cross(omega, np.cross(omega, r))
-    )
+    omega, alpha = np.asarray(omega, dtype=np.float64), np.asarray(alpha, dtype=np.float64)
+    if omega.shape == (3,) and alpha.shape == (3,):
+        # One frame: alpha x r + omega x (omega x r) = r A^T, 2 omega x v = v (2 W)^T.
+        W = skew(omega)
+        acc = origin_acceleration + r @ (skew(alpha) + W @ W).T + v @ (2.0 * W.T)
+    else:
+        omega = np.broadcast_to(omega, r.shape)
+        acc = (
+            origin_acceleration
+            + np.cross(np.broadcast_to(alpha, r.shape), r)
+            + 2.0 * np.cross(omega, v)
+            + np.cross(omega, np.cross(omega, r))
+        )
     return -np.asarray(mass)[:, None] * acc

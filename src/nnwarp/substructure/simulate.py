@@ -50,14 +50,14 @@ from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import MeshFeatureCache, StaticFeatures
 from nnwarp.nn.mlp import MLP
-from nnwarp.nn.rotation import GradientOperator, _cross
+from nnwarp.nn.rotation import GradientOperator, _cross, skew
 from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.forces import ForceField
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import LowRankMass, check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.state import State
-from nnwarp.substructure.frames import FrameMotion, InterfaceFit
+from nnwarp.substructure.frames import FrameMotion, InterfaceFit, inertial_forces
 
 if TYPE_CHECKING:
     from nnwarp.substructure.domains import Domains
@@ -68,11 +68,6 @@ REACTION_INERTIA = ("added-mass", "none")
 
 MAX_FRAME_TURN = 0.5
 """Radians a domain frame may turn in one step before the step is declared unstable."""
-
-
-def _skew(w: np.ndarray) -> np.ndarray:
-    """(3,3) cross-product matrix [w]_x of a (3,) vector."""
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
 class StackedDomains:
@@ -449,7 +444,6 @@ class SubstructuredSimulator:
             "domain_acc": inner.acc,
             **{f"domain_{k}": a for k, a in inner.aux.items()},
             **FrameMotion.at_rest(self.rest_origin).as_arrays(),
-            "copy_position": self.stacked.mesh.X.copy(),
             "interface_forces": np.zeros((N, 3)),
         }
         return State(z, z.copy(), z.copy(), 0.0, aux)
@@ -485,22 +479,30 @@ class SubstructuredSimulator:
             f_local[sl] = f_world[sl] @ R
             if not self.inertial or k == self.domains.root:
                 continue
-            # -m (R^T a0 + alpha x r + 2 omega x v + omega x (omega x r)), as 3x3 products.
-            W = _skew(motion.omega[k])
-            A1 = _skew(motion.alpha[k]) + W @ W
-            a = (R.T @ motion.acceleration[k]) + r_all[sl] @ A1.T + v_all[sl] @ (2.0 * W.T)
-            f_local[sl] -= self.mass[sl, None] * a
+            f_local[sl] += inertial_forces(
+                self.mass[sl],
+                r_all[sl],
+                v_all[sl],
+                R.T @ motion.acceleration[k],
+                motion.omega[k],
+                motion.alpha[k],
+            )
         if self.inertial:
             for k, (T, M6) in self.rigid_added.items():
                 p = self.domains.parent[k]
                 if p == self.domains.root:
                     continue
                 j = st.parent_copies[k]
-                # The carried mass feels the parent frame's acceleration like its nodes.
-                W = _skew(motion.omega[p])
-                A1 = _skew(motion.alpha[p]) + W @ W
-                a = motion.rotation[p].T @ motion.acceleration[p] + r_all[j] @ A1.T
-                a += v_all[j] @ (2.0 * W.T)
+                # The carried mass feels the parent frame's acceleration like its nodes:
+                # the accelerations of the fictitious forces (unit masses), times T^T M6 T.
+                a = -inertial_forces(
+                    np.ones(len(j)),
+                    r_all[j],
+                    v_all[j],
+                    motion.rotation[p].T @ motion.acceleration[p],
+                    motion.omega[p],
+                    motion.alpha[p],
+                )
                 f_local[j] -= (T.T @ (M6 @ (T @ a.ravel()))).reshape(-1, 3)
         return f_ext, f_local
 
@@ -555,7 +557,7 @@ class SubstructuredSimulator:
         out = np.zeros_like(forces)
         for k in self.children:
             q = motion.origin[k]
-            tau = M[k] - _skew(q) @ F[k]
+            tau = M[k] - skew(q) @ F[k]
             j = st.parent_copies[k]
             if self.interface_weights is None:
                 w = np.full(len(j), 1.0 / len(j))
@@ -564,10 +566,10 @@ class SubstructuredSimulator:
             # Rigid patch load with weights w (sum 1): f_j = w_j (F + omega x r_j), r about
             # the weighted centroid, J omega = tau with J = sum w (|r|^2 I - r r^T).
             r = x[j] - w @ x[j]
-            tau = tau + _skew(q - w @ x[j]) @ F[k]
+            tau = tau + skew(q - w @ x[j]) @ F[k]
             J = np.sum(w * np.sum(r * r, axis=1)) * np.eye(3) - (r * w[:, None]).T @ r
             omega = np.linalg.lstsq(J, tau, rcond=1e-10)[0]
-            out[j] += w[:, None] * (F[k] + r @ _skew(omega).T)
+            out[j] += w[:, None] * (F[k] + r @ skew(omega).T)
         return out
 
     def step(self, state: State, forces: np.ndarray) -> State:
@@ -594,7 +596,6 @@ class SubstructuredSimulator:
             "domain_acc": inner.acc,
             **{f"domain_{k}": a for k, a in inner.aux.items()},
             **motion.as_arrays(),
-            "copy_position": x,
             "interface_forces": reaction,
         }
         v = (u - state.u) / self.dt
