@@ -17,10 +17,10 @@ with the parent (METHOD.md section 8). Here, per step:
    length scale and the static features are each domain's own (`DomainWarpFrame`), so
    a branch looks to the net like the beam it was trained on.
 3. **Frames, root first.** A child's frame is fitted to where its parent put the
-   interface nodes and a band of parent nodes around them (`fit_interface_frame`,
-   polar decomposition of the affine fit), and
-   its local displacements are mapped to the world through it. A node shared by
-   several domains takes the value of the domain nearest the root.
+   interface nodes and a band of parent nodes around them (`InterfaceFit`, the polar
+   decomposition of the affine fit), and its local displacements are mapped to the
+   world through it. A node shared by several domains takes the value of the domain
+   nearest the root.
 4. **Interface forces** (Barbic and Zhao 2011): the resultant force F and moment tau of
    the external loads on each child's subtree are applied to the parent's interface
    nodes in the next step, distributed as a rigid patch load with the nodes' shares w_j
