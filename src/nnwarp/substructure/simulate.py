@@ -86,6 +86,7 @@ class StackedDomains:
     domain_of : (N,) domain of each stacked node.
     copies : per domain, the (n_k,) stacked indices of its nodes (sorted by global id).
     slices : per domain, the same as a slice (a domain's copies are contiguous).
+    starts : (d,) first stacked index of each domain, in ``domains.order`` (increasing).
     submeshes : per domain, its own `TetMesh` (local node numbering = ``copies`` order).
     local_anchors : per domain, the (k_d,) local indices clamped in its frame: the
         anchors for the root, the parent interface for the others.
@@ -107,6 +108,7 @@ class StackedDomains:
             running += len(nodes[k])
         self.copies = [offsets[k] + np.arange(len(nodes[k])) for k in range(d)]
         self.slices = [slice(int(offsets[k]), int(offsets[k]) + len(nodes[k])) for k in range(d)]
+        self.starts = offsets[domains.order]
         copy_of = np.empty(running, dtype=np.int64)
         domain_of = np.empty(running, dtype=np.int64)
         tets = []
@@ -542,13 +544,11 @@ class SubstructuredSimulator:
         motion : the frames after this step.
         """
         st, dom = self.stacked, self.domains
-        starts = np.array([st.slices[k].start for k in range(dom.n_domains)])
-        order = np.argsort(starts)
         # Per-domain resultant and moment about the world origin, then subtree sums.
         F = np.empty((dom.n_domains, 3))
         M = np.empty((dom.n_domains, 3))
-        F[order] = np.add.reduceat(forces, starts[order], axis=0)
-        M[order] = np.add.reduceat(_cross(x, forces), starts[order], axis=0)
+        F[dom.order] = np.add.reduceat(forces, st.starts, axis=0)
+        M[dom.order] = np.add.reduceat(_cross(x, forces), st.starts, axis=0)
         for k in dom.order[::-1]:
             p = dom.parent[k]
             if p >= 0:
