@@ -20,7 +20,9 @@ parts are timed again one by one on the same states:
   state construction).
 
 The dragon and armadillo are also run substructured on the authors' domains
-(`SubstructuredSimulator`; --no-substructured skips it): frame time split into the forces
+(`SubstructuredSimulator`; --no-substructured skips it), once in one process and once
+with the domains split over two (`workers=2`: the second group steps in a worker process
+on the other core, `nnwarp.substructure.parallel`): frame time split into the forces
 into the frames (with the fictitious forces), the stacked NNWarp step of all domains,
 fitting the frames root first, and the interface forces.
 
@@ -178,8 +180,9 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
     return row
 
 
-def bench_substructured(name: str, frames: int, full_row: dict) -> dict:
-    """The same set-up run substructured on the authors' domains (`SubstructuredSimulator`)."""
+def bench_substructured(name: str, frames: int, full_row: dict, workers: int = 1) -> dict:
+    """The same set-up run substructured on the authors' domains (`SubstructuredSimulator`),
+    in one process or split over two (`workers`)."""
     import warnings
 
     mesh, anchors = load_model(name)
@@ -199,6 +202,7 @@ def bench_substructured(name: str, frames: int, full_row: dict) -> dict:
         RAYLEIGH,
         field=Gravity(),
         net_dtype=NET_DTYPE[0],
+        workers=workers,
     )
     setup = time.perf_counter() - t0
     f = Gravity(density=1.0).nodal_forces(mesh.X, mesh.node_volumes)
@@ -211,16 +215,18 @@ def bench_substructured(name: str, frames: int, full_row: dict) -> dict:
         t = time.perf_counter()
         state = sim.step(state, f)
         step_times.append(time.perf_counter() - t)
+    sim.close()
     step = float(np.median(step_times))
     parts = {k: 1e3 * (sim.timings[k] - before[k]) / frames for k in sim.timings}
     row = {
         "model": f"{name} (substructured)",
+        "workers": workers,
         "domains": domains.n_domains,
         "nodes": mesh.n_nodes,
         "stacked_nodes": sim.stacked.mesh.n_nodes,
         "tets": mesh.n_tets,
         "setup_ms": 1e3 * setup,
-        "factorization_ms": 1e3 * sim.inner.linear.factor_seconds,
+        "factorization_ms": 1e3 * sim.factor_seconds,
         "frame_ms": 1e3 * step,
         "frame_ms_min": 1e3 * float(np.min(step_times)),
         "parts_ms_mean": parts,
@@ -273,9 +279,10 @@ def main() -> None:
     sub_rows = []
     if not args.no_substructured and DEVICE[0] is None:
         sub_rows = [
-            bench_substructured(r["model"], args.frames, r)
+            bench_substructured(r["model"], args.frames, r, workers)
             for r in rows
             if r["model"] in DOMAIN_FILES
+            for workers in (1, 2)
         ]
     print(
         "| model | tets | frame ms (min) | rotation | solve | curl | features | net | warp | rest"
@@ -300,15 +307,15 @@ def main() -> None:
     if sub_rows:
         print()
         print(
-            "| model | domains | stacked nodes | frame ms (min) | forces | nnwarp | frames |"
-            " interface | FPS (paper, ratio) | full-space frame ms | speed-up vs full |"
+            "| model | processes | domains | stacked nodes | frame ms (min) | forces | nnwarp |"
+            " frames | interface | FPS (paper, ratio) | full-space frame ms | speed-up vs full |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in sub_rows:
             p = r["parts_ms_mean"]
             full = f"x{r['speedup_vs_full']:.0f}" if "speedup_vs_full" in r else "-"
             print(
-                f"| {r['model']} | {r['domains']} | {r['stacked_nodes']} |"
+                f"| {r['model']} | {r['workers']} | {r['domains']} | {r['stacked_nodes']} |"
                 f" {r['frame_ms']:.2f} ({r['frame_ms_min']:.2f}) | {p['forces']:.2f} |"
                 f" {p['nnwarp']:.2f} | {p['frames']:.2f} | {p['interface']:.2f} |"
                 f" {r['fps']:.0f} ({r['paper_fps_cpu']}, x{r['fps_ratio_to_paper']:.1f}) |"

@@ -332,6 +332,7 @@ SIMULATE_FLAGS = (
     "mesh",
     "anchors",
     "domains",
+    "workers",
     "method",
     "net",
     "material",
@@ -376,6 +377,14 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         **opt,
         help="substructured NNWarp on these domains: a *.domains.txt file, 'auto' (CoACD)"
         " or 'generator' (a beam shape's parts); default: none",
+    )
+    si.add_argument(
+        "--workers",
+        type=int,
+        choices=(1, 2),
+        **opt,
+        help="with --domains: step the domains in 1 process or split over 2 (one per core);"
+        " default: the scene's [mesh] workers, else 1",
     )
     si.add_argument(
         "--method",

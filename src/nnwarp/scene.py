@@ -52,6 +52,8 @@ class MeshSpec:
     domains : substructuring domains for the NNWarp method: a ``*.domains.txt`` file
         (authors' format), "auto" (CoACD convex decomposition) or "generator" (a
         generated beam shape's own parts); None: no substructuring.
+    workers : processes the substructured domains are stepped in, 1 or 2 (two groups at
+        once, `SubstructuredSimulator`); only with ``domains``.
     """
 
     path: str | None = None
@@ -59,6 +61,7 @@ class MeshSpec:
     resolution: tuple[int, int, int] = (24, 4, 4)
     anchors: str | None = None
     domains: str | None = None
+    workers: int = 1
 
 
 @dataclass(frozen=True)
@@ -193,7 +196,7 @@ class Scene:
             ``mesh`` is a file or a beam generator name. The values are checked as in a file.
         """
         tables = {
-            "mesh": ("path", "anchors", "resolution", "domains"),
+            "mesh": ("path", "anchors", "resolution", "domains", "workers"),
             "material": ("model", "young", "poisson", "density"),
             "method": ("name", "net"),
             "integrator": ("name", "dt", "rayleigh"),
@@ -239,6 +242,8 @@ class Scene:
 
         m = self.mesh
         mesh = clean({"anchors": m.anchors, "resolution": m.resolution, "domains": m.domains})
+        if m.workers != 1:
+            mesh["workers"] = m.workers
         mesh.update({"path": m.path} if m.path is not None else {"generator": m.generator})
         return {
             "mesh": mesh,
@@ -299,7 +304,7 @@ def _vector(v: Any, n: int, where: str, key: str, integer: bool = False) -> tupl
 
 def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
     w = f"{where}[mesh] "
-    _keys(d, ("path", "generator", "resolution", "anchors", "domains"), where, "[mesh]")
+    _keys(d, ("path", "generator", "resolution", "anchors", "domains", "workers"), where, "[mesh]")
     if "path" in d and "generator" in d:
         raise ParameterError(f"{w}give either path or generator, not both")
     path = _str(d, "path", "", w) if "path" in d else None
@@ -313,7 +318,12 @@ def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
         raise ParameterError(f"{w}resolution must be positive, got {list(resolution)}")
     anchors = _str(d, "anchors", "", w) if "anchors" in d else None
     domains = _str(d, "domains", "", w) if "domains" in d else None
-    return MeshSpec(path, generator, resolution, anchors, domains)
+    workers = d.get("workers", 1)
+    if isinstance(workers, bool) or workers not in (1, 2):
+        raise ParameterError(f"{w}workers must be 1 or 2, got {workers!r}")
+    if workers == 2 and domains is None:
+        raise ParameterError(f"{w}workers = 2 steps substructuring domains: give domains too")
+    return MeshSpec(path, generator, resolution, anchors, domains, int(workers))
 
 
 def _material(d: dict[str, Any], where: str) -> MaterialSpec:
@@ -515,6 +525,7 @@ def _substructured(scene: Scene, mesh: TetMesh, anchors: np.ndarray, config, net
         density=config.density,
         integrator=integrator_by_name(config.integrator, config.dt),
         rayleigh=config.rayleigh,
+        workers=scene.mesh.workers,
     )
 
 
@@ -638,6 +649,8 @@ def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
         if out.gif and k % stride == stride - 1:
             kept.append(state.u)
     bar.close()
+    if hasattr(sim, "close"):  # a substructured run's worker process
+        sim.close()
     gif = None
     if out.gif and kept:
         from nnwarp.render.offscreen import render_gif

@@ -154,6 +154,17 @@ frames = 3
     assert setup.simulator.domains.n_domains == 3
     assert main(["simulate", str(tmp_path / "t.toml"), "--quiet"]) == 0
     assert (tmp_path / "run" / "frame.pvd").is_file()
+    # The same scene with the domains split over two processes.
+    args = ["simulate", str(tmp_path / "t.toml"), "--quiet", "--workers", "2", "--out"]
+    assert main([*args, str(tmp_path / "run2")]) == 0
+    assert (tmp_path / "run2" / "frame.pvd").is_file()
+    for bad_workers, match in (("workers = 3", "workers must be 1 or 2"),):
+        (tmp_path / "w.toml").write_text(text.replace('domains = "generator"', bad_workers))
+        with pytest.raises(ParameterError, match=match):
+            Scene.from_toml(tmp_path / "w.toml")
+    (tmp_path / "w.toml").write_text(text.replace('domains = "generator"', "workers = 2"))
+    with pytest.raises(ParameterError, match="give domains too"):
+        Scene.from_toml(tmp_path / "w.toml")
     bad = text.replace('name = "nnwarp"', 'name = "linear"')
     (tmp_path / "bad.toml").write_text(bad)
     with pytest.raises(ParameterError, match="substructuring runs the nnwarp method"):

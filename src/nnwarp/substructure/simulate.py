@@ -58,6 +58,7 @@ from nnwarp.sim.linear import LowRankMass, check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.state import State
 from nnwarp.substructure.frames import FrameMotion, InterfaceFit, inertial_forces
+from nnwarp.substructure.parallel import GroupRecipe, GroupWorker, SplitStep, balanced_groups
 
 if TYPE_CHECKING:
     from nnwarp.substructure.domains import Domains
@@ -78,15 +79,19 @@ class StackedDomains:
     mesh : the whole rest mesh (n nodes).
     domains : its decomposition.
     anchors : (k,) anchored global node indices (all in the root domain).
+    order : the order the domains are stacked in, a permutation of all of them; default
+        ``domains.order`` (root first). Domains that run together (`group`) are stacked
+        next to each other.
 
     Attributes
     ----------
-    mesh : the stacked mesh (N nodes, the domains in ``domains.order``).
+    mesh : the stacked mesh (N nodes, the domains in ``order``).
+    order : (d,) the stacking order.
     copy_of : (N,) global node of each stacked node.
     domain_of : (N,) domain of each stacked node.
     copies : per domain, the (n_k,) stacked indices of its nodes (sorted by global id).
     slices : per domain, the same as a slice (a domain's copies are contiguous).
-    starts : (d,) first stacked index of each domain, in ``domains.order`` (increasing).
+    starts : (d,) first stacked index of each domain, in ``order`` (increasing).
     submeshes : per domain, its own `TetMesh` (local node numbering = ``copies`` order).
     local_anchors : per domain, the (k_d,) local indices clamped in its frame: the
         anchors for the root, the parent interface for the others.
@@ -97,18 +102,28 @@ class StackedDomains:
     owner_copy : (n,) the stacked node whose value each global node takes.
     """
 
-    def __init__(self, mesh: TetMesh, domains: Domains, anchors: np.ndarray) -> None:
+    def __init__(
+        self,
+        mesh: TetMesh,
+        domains: Domains,
+        anchors: np.ndarray,
+        order: np.ndarray | None = None,
+    ) -> None:
         self.domains = domains
         d = domains.n_domains
+        order = domains.order if order is None else np.asarray(order, dtype=np.int64)
+        if sorted(order.tolist()) != list(range(d)):
+            raise ParameterError(f"stacking order must be a permutation of the {d} domains")
+        self.order = order
         nodes = [domains.domain_nodes(k) for k in range(d)]
         offsets = np.zeros(d, dtype=np.int64)
         running = 0
-        for k in domains.order:
+        for k in order:
             offsets[k] = running
             running += len(nodes[k])
         self.copies = [offsets[k] + np.arange(len(nodes[k])) for k in range(d)]
         self.slices = [slice(int(offsets[k]), int(offsets[k]) + len(nodes[k])) for k in range(d)]
-        self.starts = offsets[domains.order]
+        self.starts = offsets[order]
         copy_of = np.empty(running, dtype=np.int64)
         domain_of = np.empty(running, dtype=np.int64)
         tets = []
@@ -119,7 +134,7 @@ class StackedDomains:
             copy_of[self.copies[k]] = nodes[k]
             domain_of[self.copies[k]] = k
             local = np.searchsorted(nodes[k], mesh.tets[domains.domain_tets(k)])
-            tets.append((domains.order.tolist().index(k), offsets[k] + local))
+            tets.append((order.tolist().index(k), offsets[k] + local))
             self.submeshes.append(TetMesh(mesh.X[nodes[k]], local, name=f"{mesh.name}:domain{k}"))
             clamp = anchors if k == domains.root else domains.interfaces[k]
             self.local_anchors.append(np.searchsorted(nodes[k], clamp))
@@ -155,6 +170,41 @@ class StackedDomains:
         for c in self.owned:
             self.owner_copy[copy_of[c]] = c
 
+    def group(self, members: list[int]) -> tuple[slice, TetMesh, np.ndarray]:
+        """The stacked nodes of domains that are stacked next to each other.
+
+        Parameters
+        ----------
+        members : the domains, a contiguous run of ``order``.
+
+        Returns
+        -------
+        nodes : the slice of their stacked nodes.
+        mesh : their part of the stacked mesh (node i is stacked node ``nodes.start + i``).
+        clamped : (k,) the part's clamped nodes, numbered like ``mesh``.
+        """
+        members = sorted({int(k) for k in members})
+        position = sorted(self.order.tolist().index(k) for k in members)
+        if not members or position != list(range(position[0], position[0] + len(members))):
+            raise ParameterError(
+                f"domains {members} are not stacked next to each other (order {self.order})"
+            )
+        first, last = self.order[position[0]], self.order[position[-1]]
+        nodes = slice(self.slices[first].start, self.slices[last].stop)
+        if nodes == slice(0, self.mesh.n_nodes):
+            return nodes, self.mesh, self.anchors
+        tets = self.mesh.tets
+        mine = (tets[:, 0] >= nodes.start) & (tets[:, 0] < nodes.stop)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # duplicated interface nodes, as in `mesh`
+            part = TetMesh(
+                self.mesh.X[nodes],
+                tets[mine] - nodes.start,
+                name=f"{self.mesh.name}:domains{'-'.join(map(str, members))}",
+            )
+        clamped = self.anchors[(self.anchors >= nodes.start) & (self.anchors < nodes.stop)]
+        return nodes, part, clamped - nodes.start
+
 
 class DomainWarpFrame(WarpFrame):
     """`WarpFrame` of stacked domains: per-domain length scale and static features.
@@ -163,30 +213,69 @@ class DomainWarpFrame(WarpFrame):
     ``radius`` is the (N,1) bounding-sphere radius of each node's domain, and the static
     features (geodesic, potential, digression) are computed on each domain with its own
     clamped nodes as the anchors.
+
+    Parameters
+    ----------
+    stacked : the stacked domains.
+    members : the domains this frame covers, stacked next to each other (`group`);
+        default all.
     """
 
-    def __init__(self, stacked: StackedDomains) -> None:
-        self.mesh = stacked.mesh
-        self.anchors = stacked.anchors
-        self.gradient = GradientOperator.from_mesh(stacked.mesh)
-        self.stacked = stacked
+    def __init__(self, stacked: StackedDomains, members: list[int] | None = None) -> None:
+        members = list(range(stacked.domains.n_domains)) if members is None else members
+        nodes, self.mesh, self.anchors = stacked.group(members)
+        self.members = sorted(int(k) for k in members)
+        self.gradient = GradientOperator.from_mesh(self.mesh)
+        # Each member's nodes, numbered like this frame's mesh.
+        self.copies = [stacked.copies[k] - nodes.start for k in self.members]
         self.caches = [
-            MeshFeatureCache.from_mesh(m, a)
-            for m, a in zip(stacked.submeshes, stacked.local_anchors, strict=True)
+            MeshFeatureCache.from_mesh(stacked.submeshes[k], stacked.local_anchors[k])
+            for k in self.members
         ]
-        radius = np.empty((stacked.mesh.n_nodes, 1))
-        for k, m in enumerate(stacked.submeshes):
-            radius[stacked.copies[k], 0] = m.bounding_sphere[1]
+        radius = np.empty((self.mesh.n_nodes, 1))
+        for k, c in zip(self.members, self.copies, strict=True):
+            radius[c, 0] = stacked.submeshes[k].bounding_sphere[1]
         self.radius = radius
 
     def static(self, field: object, poisson: float) -> StaticFeatures:
         parts = [c.static(field, poisson) for c in self.caches]
         n = self.mesh.n_nodes
         out = {name: np.empty(n) for name in ("geodesic", "potential", "digression", "poisson")}
-        for k, s in enumerate(parts):
+        for c, s in zip(self.copies, parts, strict=True):
             for name in out:
-                out[name][self.stacked.copies[k]] = getattr(s, name)
+                out[name][c] = getattr(s, name)
         return StaticFeatures(**out)
+
+
+def group_simulator(
+    stacked: StackedDomains,
+    members: list[int],
+    net: MLP,
+    options: dict,
+    added_mass: LowRankMass | None = None,
+    modes: int | None = None,
+) -> NNWarpSimulator:
+    """The NNWarp simulator of a group of stacked domains (`StackedDomains.group`): one
+    block-diagonal factorization of their clamped matrices, their features batched.
+
+    Parameters
+    ----------
+    stacked : the stacked domains.
+    members : the group's domains.
+    net : the per-node network.
+    options : keyword arguments of `NNWarpSimulator` (material, integrator, field, ...).
+    added_mass : the group's rigid added mass (`SubstructuredSimulator`), or None.
+    modes : reduce the linear step to this many modes (`ReducedNNWarpSimulator`).
+    """
+    _, mesh, clamped = stacked.group(members)
+    frame = DomainWarpFrame(stacked, members)
+    if modes is None:
+        return NNWarpSimulator(mesh, clamped, net, **options, frame=frame, added_mass=added_mass)
+    from nnwarp.sim.reduced import ReducedNNWarpSimulator
+
+    return ReducedNNWarpSimulator(
+        mesh, clamped, net, r=int(modes), **options, frame=frame, added_mass=added_mass
+    )
 
 
 class SubstructuredSimulator:
@@ -223,11 +312,17 @@ class SubstructuredSimulator:
         the uncut mesh is 27% with the interface alone, 13% with 0.5, 12% with 1; on
         cut beams, where a band reaches into the bending parent, 1.8-5.7% with 0 and
         0.5, 4.8-7.7% with 1 (measured with the uniform interface load).
+    workers : 1 (default) steps all domains in this process; 2 splits them into two
+        groups of about equal size and steps the second in a worker process at the same
+        time (`nnwarp.substructure.parallel`), the same result to round-off. Call `close`
+        (or use the simulator as a context manager) to stop the worker; it also stops
+        when the simulator is collected or the program ends.
 
     Attributes
     ----------
     stacked : the `StackedDomains`.
-    inner : the `NNWarpSimulator` of the stacked mesh.
+    inner : the `NNWarpSimulator` of the stacked mesh (with two workers, the
+        `SplitStep` of the two groups).
     timings : accumulated seconds of "forces", "nnwarp" (the inner step), "frames" and
         "interface" over `steps` steps.
     """
@@ -253,6 +348,7 @@ class SubstructuredSimulator:
         frame_band: float = 0.5,
         modes: int | None = None,
         weighted_interface: bool = True,
+        workers: int = 1,
     ) -> None:
         if len(domains.labels) != mesh.n_tets:
             raise ParameterError(
@@ -269,7 +365,16 @@ class SubstructuredSimulator:
         self.domains = domains
         self.inertial = bool(inertial)
         self.reaction_inertia = reaction_inertia
-        self.stacked = st = StackedDomains(mesh, domains, self.anchors)
+        if workers not in (1, 2):
+            raise ParameterError(f"workers must be 1 or 2, got {workers!r}")
+        if workers == 2 and modes is not None:
+            raise ParameterError("modes (the reduced step) runs in one process: use workers=1")
+        groups = None
+        if workers == 2:
+            sizes = [len(domains.domain_nodes(k)) for k in range(domains.n_domains)]
+            groups = balanced_groups(domains, np.array(sizes))
+        order = None if groups is None else np.array(groups[0] + groups[1])
+        self.stacked = st = StackedDomains(mesh, domains, self.anchors, order)
         d = domains.n_domains
         self.frame_nodes = [self._frame_patch(k, frame_band) for k in range(d)]
         self.frame_fits = {
@@ -299,17 +404,7 @@ class SubstructuredSimulator:
         self.interface_weights = self._interface_weights() if weighted_interface else None
         carried = self.children if reaction_inertia == "added-mass" else []
         self.rigid_added = {k: self.rigid_added_mass(k) for k in carried}
-        reduced = {} if modes is None else {"r": int(modes)}
-        inner_type = NNWarpSimulator
-        if modes is not None:
-            from nnwarp.sim.reduced import ReducedNNWarpSimulator
-
-            inner_type = ReducedNNWarpSimulator
-        self.inner = inner_type(
-            self.stacked.mesh,
-            self.stacked.anchors,
-            net,
-            **reduced,
+        options = dict(
             young=young,
             poisson=poisson,
             density=density,
@@ -320,10 +415,31 @@ class SubstructuredSimulator:
             backend=backend,
             on_extrapolation=on_extrapolation,
             net_dtype=net_dtype,
-            frame=DomainWarpFrame(self.stacked),
-            added_mass=self._added_mass_matrix() if self.rigid_added else None,
         )
-        self.dt = float(self.inner.linear.integrator.dt)
+        if groups is None:
+            everything = list(range(d))
+            self.inner = group_simulator(
+                st, everything, net, options, self._added_mass_matrix(everything), modes
+            )
+            linear = self.inner.linear
+        else:
+            first, second = groups
+            nodes = st.group(second)[0]
+            recipe = GroupRecipe(
+                mesh, self.anchors, domains, st.order, second, net, options,
+                self._added_mass_matrix(second),
+            )  # fmt: skip
+            # The worker builds (and factors) its group while this process builds the other.
+            worker = GroupWorker(recipe, nodes.stop - nodes.start)
+            try:
+                local = group_simulator(st, first, net, options, self._added_mass_matrix(first))
+                worker.wait_ready()
+            except BaseException:
+                worker.close()
+                raise
+            self.inner = SplitStep(local, worker, nodes.start)
+            linear = local.linear
+        self.dt = float(linear.integrator.dt)
         self.global_mass = np.bincount(st.copy_of, weights=self.mass, minlength=mesh.n_nodes)
         self.share = self.mass / self.global_mass[st.copy_of]
         self.rest_offset = st.mesh.X - self.rest_origin[st.domain_of]
@@ -406,17 +522,24 @@ class SubstructuredSimulator:
             out[k] = wk / wk.sum() if wk.sum() > 0 else np.full(len(wk), 1.0 / len(wk))
         return out
 
-    def _added_mass_matrix(self) -> LowRankMass:
-        """The children's rigid added masses on the stacked DOFs, ``U C U^T`` with U the
-        stacked T^T blocks (3N, 6c) and C the block-diagonal M6s."""
+    def _added_mass_matrix(self, members: list[int]) -> LowRankMass | None:
+        """The rigid added masses of the children carried by the domains `members` (a
+        `StackedDomains.group`), ``U C U^T`` on the group's stacked DOFs with U the T^T
+        blocks (3N_g, 6c) and C the block-diagonal M6s; None when they carry none."""
+        nodes = self.stacked.group(members)[0]
+        carried = [k for k in self.rigid_added if self.domains.parent[k] in members]
+        if not carried:
+            return None
         rows, cols, vals, cores = [], [], [], []
-        for i, (k, (T, M6)) in enumerate(self.rigid_added.items()):
-            dofs = (3 * self.stacked.parent_copies[k][:, None] + np.arange(3)).ravel()
+        for i, k in enumerate(carried):
+            T, M6 = self.rigid_added[k]
+            local = self.stacked.parent_copies[k] - nodes.start
+            dofs = (3 * local[:, None] + np.arange(3)).ravel()
             rows.append(np.repeat(dofs, 6))
             cols.append(np.tile(6 * i + np.arange(6), len(dofs)))
             vals.append(T.T.ravel())
             cores.append(M6)
-        n3 = 3 * self.stacked.mesh.n_nodes
+        n3 = 3 * (nodes.stop - nodes.start)
         U = sp.csr_matrix(
             (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
             shape=(n3, 6 * len(cores)),
@@ -434,6 +557,24 @@ class SubstructuredSimulator:
     @property
     def guard_stats(self) -> dict[str, object]:
         return self.inner.guard_stats
+
+    @property
+    def factor_seconds(self) -> float:
+        """Seconds the stacked matrix took to factorize (two workers: the longer group)."""
+        if isinstance(self.inner, SplitStep):
+            return self.inner.factor_seconds
+        return self.inner.linear.factor_seconds
+
+    def close(self) -> None:
+        """Stop the worker process, if any (the simulator cannot step afterwards)."""
+        if isinstance(self.inner, SplitStep):
+            self.inner.close()
+
+    def __enter__(self) -> SubstructuredSimulator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def init_state(self) -> State:
         """Whole body at rest, frames at rest."""
@@ -547,8 +688,8 @@ class SubstructuredSimulator:
         # Per-domain resultant and moment about the world origin, then subtree sums.
         F = np.empty((dom.n_domains, 3))
         M = np.empty((dom.n_domains, 3))
-        F[dom.order] = np.add.reduceat(forces, st.starts, axis=0)
-        M[dom.order] = np.add.reduceat(_cross(x, forces), st.starts, axis=0)
+        F[st.order] = np.add.reduceat(forces, st.starts, axis=0)
+        M[st.order] = np.add.reduceat(_cross(x, forces), st.starts, axis=0)
         for k in dom.order[::-1]:
             p = dom.parent[k]
             if p >= 0:

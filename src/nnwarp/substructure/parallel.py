@@ -1,0 +1,433 @@
+"""The stacked domains' NNWarp step split over two processes.
+
+Within one substructured step the domains are independent: each is clamped in its own
+frame and loaded by forces fixed before the step (`nnwarp.substructure.simulate`), and
+the stacked system matrix is block-diagonal. So the domains can be cut into two groups
+of about equal size, each group with its own factorization and its own NNWarp step, and
+the two steps run at once: one in this process, one in a worker process. The result is
+the same as the single-process step to round-off (the blocks of a block-diagonal factor
+are independent).
+
+A worker is a fresh interpreter (so nothing of this process's threads or locks is
+inherited, and the caller's script is not imported again) that builds its group's
+simulator from a `GroupRecipe` and then serves steps. Arrays travel through one
+shared-memory block; only short messages go through the pipe. The worker keeps the
+state it returned last, so a run that steps from the state it was just given (the usual
+loop) sends no state at all and keeps the caches of the linear step
+(`LinearSimulator.step`, `NNWarpSimulator` curl) warm. Errors raised in the worker are
+raised again here with their type and message.
+
+Measured (`benchmarks/runtime.py`, 2 cores): the dragon's substructured frame 18.8 ms in
+one process, 12.1 ms split over two; the armadillo 19.0 and 12.6 ms. This process's BLAS
+is held to one thread while the worker runs (two threads on two busy cores took the
+dragon's local half from 8.4 to 14.6 ms).
+"""
+
+from __future__ import annotations
+
+import builtins
+import multiprocessing
+import os
+import subprocess
+import sys
+import traceback
+import weakref
+from dataclasses import dataclass
+from multiprocessing.shared_memory import SharedMemory
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from threadpoolctl import ThreadpoolController
+
+from nnwarp import errors
+from nnwarp.errors import ParameterError, SimulationError
+from nnwarp.sim.state import State
+
+if TYPE_CHECKING:
+    from nnwarp.mesh.tetmesh import TetMesh
+    from nnwarp.nn.mlp import MLP
+    from nnwarp.sim.linear import LowRankMass
+    from nnwarp.sim.nnwarp import NNWarpSimulator
+    from nnwarp.substructure.domains import Domains
+
+__all__ = ["GroupRecipe", "GroupWorker", "SplitStep", "balanced_groups", "merge_guard_stats"]
+
+STATE_KEYS = ("u", "v", "acc", "u_linear", "v_linear", "acc_linear")
+"""The (n,3) arrays of a group's NNWarp state, in their shared-memory order."""
+
+WORKER_START_SECONDS = 600.0
+"""How long the worker may take to build its group's simulator before it is given up."""
+
+
+def balanced_groups(domains: Domains, sizes: np.ndarray) -> tuple[list[int], list[int]]:
+    """Two groups of domains with about equal total size (largest first, each domain
+    into the lighter group); the root's group first.
+
+    Parameters
+    ----------
+    domains : the decomposition (at least two domains).
+    sizes : (d,) the cost of each domain, e.g. its node count.
+    """
+    if domains.n_domains < 2:
+        raise ParameterError("two workers need at least two domains")
+    groups: tuple[list[int], list[int]] = ([], [])
+    load = [0.0, 0.0]
+    for k in np.argsort(-np.asarray(sizes, dtype=np.float64), kind="stable"):
+        g = int(np.argmin(load))
+        groups[g].append(int(k))
+        load[g] += float(sizes[k])
+    first, second = groups if domains.root in groups[0] else groups[::-1]
+    rank = {int(k): i for i, k in enumerate(domains.order)}
+    return sorted(first, key=rank.__getitem__), sorted(second, key=rank.__getitem__)
+
+
+@dataclass(frozen=True)
+class GroupRecipe:
+    """Everything a worker needs to build its group's `NNWarpSimulator`
+    (`nnwarp.substructure.simulate.group_simulator`).
+
+    Parameters
+    ----------
+    mesh, anchors, domains : the whole model, as given to `SubstructuredSimulator`.
+    order : (d,) the stacking order (`StackedDomains`).
+    members : the group's domains.
+    net : the per-node network.
+    options : keyword arguments of `NNWarpSimulator` (material, integrator, field, ...).
+    added_mass : the group's rigid added mass, on its own DOFs, or None.
+    """
+
+    mesh: TetMesh
+    anchors: np.ndarray
+    domains: Domains
+    order: np.ndarray
+    members: list[int]
+    net: MLP
+    options: dict[str, Any]
+    added_mass: LowRankMass | None
+
+
+def _error_from(kind: str, message: str, frame: int | None) -> Exception:
+    """The error a worker reported: the nnwarp or builtin exception type named `kind`
+    with `message` (a `SimulationError` keeps its frame), else an `NNWarpError`."""
+    message = f"in the domain-group worker: {message}"
+    if kind == "SimulationError":
+        return SimulationError(message, -1 if frame is None else frame)
+    cls = getattr(errors, kind, None) or getattr(builtins, kind, None)
+    if isinstance(cls, type) and issubclass(cls, Exception):
+        try:
+            return cls(message)
+        except TypeError:
+            pass
+    return errors.NNWarpError(f"{kind}: {message}")
+
+
+def _report(conn: Any, exc: Exception, detail: str = "") -> None:
+    """Send an exception back as (kind, message, frame)."""
+    frame = getattr(exc, "frame", None)
+    text = str(exc)
+    if isinstance(exc, SimulationError):
+        text = text.removeprefix(f"frame {exc.frame}: ")
+    conn.send(("error", type(exc).__name__, text + detail, frame))
+
+
+def _serve(conn: Any, recipe: GroupRecipe, shm: SharedMemory, n_nodes: int) -> None:
+    """Worker main loop: build the group's simulator, then answer commands."""
+    from threadpoolctl import threadpool_limits
+
+    from nnwarp.substructure.simulate import StackedDomains, group_simulator
+
+    threadpool_limits(1)  # two processes share the two cores
+    try:
+        buf = np.ndarray((2 * len(STATE_KEYS) + 1, n_nodes, 3), dtype=np.float64, buffer=shm.buf)
+        inputs, forces, outputs = buf[: len(STATE_KEYS)], buf[len(STATE_KEYS)], buf[-6:]
+        try:
+            stacked = StackedDomains(recipe.mesh, recipe.domains, recipe.anchors, recipe.order)
+            sim = group_simulator(
+                stacked, recipe.members, recipe.net, recipe.options, recipe.added_mass
+            )
+        except Exception as exc:  # noqa: BLE001 - sent back, raised there
+            _report(conn, exc, "\n" + traceback.format_exc())
+            return
+        conn.send(("ready", sim.linear.factor_seconds))
+        last: State | None = None
+        while True:
+            try:
+                message = conn.recv()
+            except EOFError:
+                return
+            command = message[0]
+            try:
+                if command == "step":
+                    _, fresh, t = message
+                    if fresh or last is None:
+                        a = [inputs[i].copy() for i in range(len(STATE_KEYS))]
+                        aux = dict(zip(STATE_KEYS[3:], a[3:], strict=True))
+                        last = State(a[0], a[1], a[2], t, aux)
+                    last = sim.step(last, forces.copy())
+                    for i, key in enumerate(STATE_KEYS):
+                        outputs[i] = last.aux[key] if i >= 3 else getattr(last, key)
+                    conn.send(("ok", last.time))
+                elif command == "init":
+                    sim.init_state()
+                    last = None
+                    conn.send(("ok", None))
+                elif command == "field":
+                    sim.set_field(message[1])
+                    conn.send(("ok", None))
+                elif command == "stats":
+                    conn.send(("ok", sim.guard_stats))
+                elif command == "close":
+                    conn.send(("ok", None))
+                    return
+                else:
+                    raise ParameterError(f"unknown command {command!r}")
+            except Exception as exc:  # noqa: BLE001 - sent back, raised there
+                last = None
+                _report(conn, exc)
+    finally:
+        try:
+            shm.close()
+        except BufferError:  # views of it still alive; the process is ending anyway
+            pass
+
+
+def _shut(process: subprocess.Popen, conn: Any, shm: SharedMemory) -> None:
+    """Stop a worker and free its shared memory (also run when its owner is collected)."""
+    try:
+        if process.poll() is None:
+            conn.send(("close",))
+            if conn.poll(5.0):
+                conn.recv()
+    except (OSError, EOFError):
+        pass
+    try:
+        process.wait(5.0)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait(1.0)
+    conn.close()
+    try:
+        shm.close()
+    except BufferError:  # arrays still view it: the mapping goes with them
+        pass
+    try:
+        shm.unlink()
+    except FileNotFoundError:
+        pass
+
+
+def worker_main() -> None:
+    """Entry of the worker process: ``argv`` = (pipe fd, shared-memory name, nodes)."""
+    from multiprocessing import resource_tracker
+    from multiprocessing.connection import Connection
+
+    fd, shm_name, n_nodes = sys.argv[1], sys.argv[2], int(sys.argv[3])
+    conn = Connection(int(fd))
+    recipe = conn.recv()
+    shm = SharedMemory(name=shm_name)
+    # The block is the parent's to unlink; this process only borrows it.
+    resource_tracker.unregister(shm._name, "shared_memory")  # noqa: SLF001
+    _serve(conn, recipe, shm, n_nodes)
+
+
+class GroupWorker:
+    """One group's NNWarp step in a spawned worker process.
+
+    Parameters
+    ----------
+    recipe : what the worker builds.
+    n_nodes : the group's stacked node count.
+
+    Attributes
+    ----------
+    factor_seconds : the worker's factorization time.
+    """
+
+    def __init__(self, recipe: GroupRecipe, n_nodes: int) -> None:
+        self.n_nodes = int(n_nodes)
+        count = 2 * len(STATE_KEYS) + 1
+        self._shm = SharedMemory(create=True, size=8 * count * self.n_nodes * 3)
+        buf = np.ndarray((count, self.n_nodes, 3), dtype=np.float64, buffer=self._shm.buf)
+        self.inputs, self.forces, self.outputs = buf[:6], buf[6], buf[7:]
+        self._conn, child = multiprocessing.Pipe()
+        # A fresh interpreter (not a fork, and not multiprocessing's spawn, which would
+        # import the caller's __main__ again): it inherits only the pipe's other end.
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+        code = "from nnwarp.substructure.parallel import worker_main; worker_main()"
+        self._process = subprocess.Popen(
+            [sys.executable, "-c", code, str(child.fileno()), self._shm.name, str(self.n_nodes)],
+            pass_fds=(child.fileno(),),
+            env=env,
+        )
+        child.close()
+        self._closer = weakref.finalize(self, _shut, self._process, self._conn, self._shm)
+        self._conn.send(recipe)
+        self.pending = False
+        self.factor_seconds = float("nan")
+
+    def wait_ready(self) -> None:
+        """Block until the worker has built its simulator (raises its error if it failed)."""
+        if not self._conn.poll(WORKER_START_SECONDS):
+            self.close()
+            raise SimulationError(
+                f"the domain-group worker did not start within {WORKER_START_SECONDS:.0f} s"
+            )
+        self.factor_seconds = float(self._answer("building the worker's domain group"))
+
+    def _answer(self, doing: str) -> Any:
+        try:
+            reply = self._conn.recv()
+        except EOFError:
+            self.close()
+            raise SimulationError(
+                f"the domain-group worker died while {doing} (exit code {self._process.poll()})"
+            ) from None
+        if reply[0] == "error":
+            raise _error_from(*reply[1:])
+        return reply[1]
+
+    @property
+    def closed(self) -> bool:
+        return not self._closer.alive
+
+    def check_open(self) -> None:
+        """Raise `ParameterError` if the worker was closed."""
+        if self.closed:
+            raise ParameterError(
+                "the domain-group worker was closed (SubstructuredSimulator.close); build a"
+                " new simulator to go on"
+            )
+
+    def call(self, *message: Any) -> Any:
+        """Send one command and wait for its answer."""
+        self.check_open()
+        self._conn.send(message)
+        return self._answer(f"running {message[0]!r}")
+
+    def start_step(self, fresh: bool, t: float) -> None:
+        """Start a step from the state in `inputs` (fresh) or the worker's last one, under
+        the forces in `forces`; `finish_step` collects it."""
+        self.check_open()
+        self._conn.send(("step", bool(fresh), float(t)))
+        self.pending = True
+
+    def finish_step(self) -> float:
+        """Wait for the started step; its state is then in `outputs`. Returns its time."""
+        self.pending = False
+        return float(self._answer("stepping"))
+
+    def close(self) -> None:
+        """Stop the worker process (also done when this object is collected)."""
+        self.inputs = self.forces = self.outputs = None  # let the shared block go
+        self._closer()
+
+
+def merge_guard_stats(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """Coverage counters of several groups stepped together, as if of one simulator
+    (`nnwarp.sim.guard.CoverageGuard.stats`)."""
+    frames = min(p["frames"] for p in parts)
+    per_frame = [sum(p["per_frame"][i] for p in parts) for i in range(frames)]
+    features: list[str] = []
+    for p in parts:
+        features += [f for f in p["features_last"] if f not in features]
+    return {
+        "policy": parts[0]["policy"],
+        "frames": frames,
+        "frames_outside": sum(1 for c in per_frame if c),
+        "nodes_last": per_frame[-1] if per_frame else 0,
+        "nodes_total": sum(per_frame),
+        "nodes_max": max(per_frame, default=0),
+        "per_frame": per_frame,
+        "features_last": features,
+    }
+
+
+class SplitStep:
+    """The stacked NNWarp step of two domain groups, the second in a `GroupWorker`; the
+    `step(state, forces)` / `init_state` / `set_field` / `guard_stats` interface of the
+    `NNWarpSimulator` it replaces.
+
+    Parameters
+    ----------
+    local : the first group's `NNWarpSimulator` (stacked nodes ``[0, split)``).
+    worker : the second group's worker (stacked nodes ``[split, N)``).
+    split : the first stacked node of the second group.
+    """
+
+    def __init__(self, local: NNWarpSimulator, worker: GroupWorker, split: int) -> None:
+        self.local = local
+        self.worker = worker
+        self.split = int(split)
+        self.n_nodes = self.split + worker.n_nodes
+        self._last: tuple[State, State] | None = None  # (returned state, its local part)
+        # While the worker computes on the other core, this process's BLAS must not start
+        # a second thread (with it, the dragon's local half took 14.6 ms, without 8.4).
+        self._threads = ThreadpoolController()
+
+    @property
+    def net(self) -> MLP:
+        return self.local.net
+
+    @property
+    def factor_seconds(self) -> float:
+        """The longer of the two groups' factorizations (they run at once)."""
+        return max(self.local.linear.factor_seconds, self.worker.factor_seconds)
+
+    @property
+    def guard_stats(self) -> dict[str, Any]:
+        return merge_guard_stats([self.local.guard_stats, self.worker.call("stats")])
+
+    def set_field(self, field: Any) -> None:
+        self.local.set_field(field)
+        self.worker.call("field", field)
+
+    def init_state(self) -> State:
+        self.worker.call("init")
+        self._last = None
+        self.local.init_state()  # (resets its coverage counters)
+        z = np.zeros((self.n_nodes, 3))
+        aux = {k: z.copy() for k in STATE_KEYS[3:]}
+        return State(z, z.copy(), z.copy(), 0.0, aux)
+
+    def step(self, state: State, forces: np.ndarray) -> State:
+        """Advance all domains one step under local forces (N,3)."""
+        self.worker.check_open()
+        s = self.split
+        arrays = [state.u, state.v, state.acc, *(state.aux[k] for k in STATE_KEYS[3:])]
+        last = self._last
+        fresh = last is None or state.u is not last[0].u
+        if fresh:
+            for i, a in enumerate(arrays):
+                self.worker.inputs[i] = a[s:]
+            local_state = State(
+                arrays[0][:s],
+                arrays[1][:s],
+                arrays[2][:s],
+                state.time,
+                {k: a[:s] for k, a in zip(STATE_KEYS[3:], arrays[3:], strict=True)},
+            )
+        else:
+            local_state = last[1]
+        self.worker.forces[:] = forces[s:]
+        self.worker.start_step(fresh, state.time)
+        self._last = None
+        try:
+            with self._threads.limit(limits=1, user_api="blas"):
+                local = self.local.step(local_state, forces[:s])
+        finally:
+            t = self.worker.finish_step()
+        out = self.worker.outputs
+        parts = [local.u, local.v, local.acc, *(local.aux[k] for k in STATE_KEYS[3:])]
+        joined = [np.concatenate([p, out[i]]) for i, p in enumerate(parts)]
+        result = State(
+            joined[0],
+            joined[1],
+            joined[2],
+            t,
+            dict(zip(STATE_KEYS[3:], joined[3:], strict=True)),
+        )
+        self._last = (result, local)
+        return result
+
+    def close(self) -> None:
+        self.worker.close()

@@ -1,0 +1,142 @@
+"""Two-process substructured step: the same numbers as one process, errors and shutdown."""
+
+import numpy as np
+import pytest
+
+from nnwarp.errors import ParameterError, SimulationError
+from nnwarp.mesh.anchors import anchors_where
+from nnwarp.mesh.generate import box_beam
+from nnwarp.nn.nets import load_shipped_net
+from nnwarp.sim.forces import DirectionalField, Gravity
+from nnwarp.sim.integrators import ImplicitEuler
+from nnwarp.substructure.domains import Domains
+from nnwarp.substructure.parallel import _error_from, balanced_groups, merge_guard_stats
+from nnwarp.substructure.simulate import SubstructuredSimulator
+
+KW = dict(young=5e3, poisson=0.3, density=1.0, integrator=ImplicitEuler(0.01), rayleigh=(4, 0.01))
+
+
+def _cut_beam(n_domains: int):
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(12, 2, 2))
+    anchors = anchors_where(mesh, "x < -2.9")
+    cx = mesh.X[mesh.tets].mean(axis=1)[:, 0]
+    labels = np.minimum(((cx + 3.0) / 6.0 * n_domains).astype(int), n_domains - 1)
+    return mesh, anchors, Domains.from_labels(mesh, labels, anchors)
+
+
+@pytest.fixture(scope="module")
+def pair():
+    mesh, anchors, dom = _cut_beam(4)
+    net = load_shipped_net("neo-hookean")
+    one = SubstructuredSimulator(mesh, anchors, dom, net, **KW)
+    two = SubstructuredSimulator(mesh, anchors, dom, net, **KW, workers=2)
+    yield mesh, one, two
+    two.close()
+
+
+def _gravity(mesh):
+    return Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+
+
+def test_two_processes_step_like_one(pair):
+    mesh, one, two = pair
+    assert 0 < two.inner.split < two.stacked.mesh.n_nodes
+    f = _gravity(mesh)
+    a, b = one.init_state(), two.init_state()
+    for _ in range(25):
+        a, b = one.step(a, f), two.step(b, f)
+    assert np.abs(a.u).max() > 0.1
+    assert np.allclose(b.u, a.u, rtol=0, atol=1e-12)
+    assert np.allclose(b.v, a.v, rtol=0, atol=1e-9)
+    # Coverage counters of both groups add up to those of one simulator.
+    sa, sb = one.guard_stats, two.guard_stats
+    assert sb["frames"] == sa["frames"] == 25
+    assert sb["per_frame"] == sa["per_frame"]
+    assert sb["nodes_total"] == sa["nodes_total"]
+
+
+def test_stepping_from_an_earlier_state_sends_it(pair):
+    """A state that is not the one returned last (a branch, a restored checkpoint)
+    goes to the worker whole, and the result is still the one-process result."""
+    mesh, one, two = pair
+    f = _gravity(mesh)
+    a, b = one.init_state(), two.init_state()
+    for _ in range(5):
+        a, b = one.step(a, f), two.step(b, f)
+    a_branch, b_branch = one.step(a, 2.0 * f), two.step(b, 2.0 * f)
+    a_main, b_main = one.step(a, f), two.step(b, f)  # from the earlier state again
+    assert np.allclose(b_branch.u, a_branch.u, rtol=0, atol=1e-12)
+    assert np.allclose(b_main.u, a_main.u, rtol=0, atol=1e-12)
+    assert not np.allclose(a_main.u, a_branch.u)
+
+
+def test_a_new_field_reaches_the_worker(pair):
+    mesh, one, two = pair
+    field = DirectionalField((1.0, -1.0, 0.0), magnitude=9.81)
+    one.set_field(field)
+    two.set_field(field)
+    f = field.nodal_forces(mesh.X, mesh.node_volumes)
+    a, b = one.init_state(), two.init_state()
+    for _ in range(10):
+        a, b = one.step(a, f), two.step(b, f)
+    assert np.allclose(b.u, a.u, rtol=0, atol=1e-12)
+    one.set_field(Gravity())
+    two.set_field(Gravity())
+
+
+def test_worker_errors_are_raised_here(pair):
+    _, _, two = pair
+    with pytest.raises(ParameterError, match="domain-group worker: unknown command"):
+        two.inner.worker.call("no-such-command")
+    err = _error_from("SimulationError", "blew up", 7)
+    assert isinstance(err, SimulationError) and err.frame == 7
+    assert isinstance(_error_from("ValueError", "bad", None), ValueError)
+
+
+def test_closed_worker_stops_and_refuses_steps():
+    mesh, anchors, dom = _cut_beam(3)
+    with SubstructuredSimulator(
+        mesh, anchors, dom, load_shipped_net("neo-hookean"), **KW, workers=2
+    ) as sim:
+        state = sim.step(sim.init_state(), _gravity(mesh))
+        process = sim.inner.worker._process
+    assert process.poll() is not None  # the worker has exited
+    with pytest.raises(ParameterError, match="closed"):
+        sim.step(state, _gravity(mesh))
+
+
+def test_bad_worker_requests():
+    mesh, anchors, dom = _cut_beam(3)
+    net = load_shipped_net("neo-hookean")
+    with pytest.raises(ParameterError, match="workers must be 1 or 2"):
+        SubstructuredSimulator(mesh, anchors, dom, net, **KW, workers=3)
+    with pytest.raises(ParameterError, match="modes"):
+        SubstructuredSimulator(mesh, anchors, dom, net, **KW, workers=2, modes=10)
+    one_mesh, one_anchors, one_dom = _cut_beam(1)
+    with pytest.raises(ParameterError, match="at least two domains"):
+        SubstructuredSimulator(one_mesh, one_anchors, one_dom, net, **KW, workers=2)
+
+
+def test_balanced_groups_split_the_load_and_keep_the_root_first():
+    _, _, dom = _cut_beam(5)
+    sizes = np.array([10.0, 40.0, 30.0, 20.0, 25.0])
+    first, second = balanced_groups(dom, sizes)
+    assert sorted(first + second) == list(range(5))
+    assert dom.root in first
+    assert abs(sizes[first].sum() - sizes[second].sum()) <= sizes.max()
+    rank = list(dom.order)
+    assert first == sorted(first, key=rank.index)
+
+
+def test_merged_guard_stats_add_per_frame():
+    a = {"policy": "clamp", "frames": 3, "per_frame": [0, 2, 1], "features_last": ["|a|"]}
+    b = {"policy": "clamp", "frames": 3, "per_frame": [0, 0, 4], "features_last": ["angle"]}
+    m = merge_guard_stats([a, b])
+    assert m["per_frame"] == [0, 2, 5]
+    assert (m["frames_outside"], m["nodes_total"], m["nodes_max"], m["nodes_last"]) == (
+        2,
+        7,
+        5,
+        5,
+    )
+    assert m["features_last"] == ["|a|", "angle"]
