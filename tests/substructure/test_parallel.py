@@ -105,6 +105,20 @@ def test_closed_worker_stops_and_refuses_steps():
         sim.step(state, _gravity(mesh))
 
 
+def test_a_dead_worker_is_a_simulation_error():
+    mesh, anchors, dom = _cut_beam(3)
+    sim = SubstructuredSimulator(
+        mesh, anchors, dom, load_shipped_net("neo-hookean"), **KW, workers=2
+    )
+    state = sim.step(sim.init_state(), _gravity(mesh))
+    sim.inner.worker._process.kill()
+    sim.inner.worker._process.wait(5.0)
+    with pytest.raises(SimulationError, match="domain-group worker .*died"):
+        sim.step(state, _gravity(mesh))
+    with pytest.raises(ParameterError, match="closed"):
+        sim.step(state, _gravity(mesh))
+
+
 def test_bad_worker_requests():
     mesh, anchors, dom = _cut_beam(3)
     net = load_shipped_net("neo-hookean")

@@ -241,6 +241,7 @@ class GroupWorker:
     Attributes
     ----------
     factor_seconds : the worker's factorization time.
+    steps : steps the worker finished.
     """
 
     def __init__(self, recipe: GroupRecipe, n_nodes: int) -> None:
@@ -263,6 +264,7 @@ class GroupWorker:
         self._closer = weakref.finalize(self, _shut, self._process, self._conn, self._shm)
         self._conn.send(recipe)
         self.pending = False
+        self.steps = 0
         self.factor_seconds = float("nan")
 
     def wait_ready(self) -> None:
@@ -270,17 +272,22 @@ class GroupWorker:
         if not self._conn.poll(WORKER_START_SECONDS):
             self.close()
             raise SimulationError(
-                f"the domain-group worker did not start within {WORKER_START_SECONDS:.0f} s"
+                f"the domain-group worker did not start within {WORKER_START_SECONDS:.0f} s",
+                0,
             )
         self.factor_seconds = float(self._answer("building the worker's domain group"))
 
     def _answer(self, doing: str) -> Any:
         try:
             reply = self._conn.recv()
-        except EOFError:
+        except (EOFError, OSError):
+            try:
+                code = self._process.wait(5.0)
+            except subprocess.TimeoutExpired:
+                code = None
             self.close()
             raise SimulationError(
-                f"the domain-group worker died while {doing} (exit code {self._process.poll()})"
+                f"the domain-group worker died while {doing} (exit code {code})", self.steps
             ) from None
         if reply[0] == "error":
             raise _error_from(*reply[1:])
@@ -298,23 +305,34 @@ class GroupWorker:
                 " new simulator to go on"
             )
 
+    def _send(self, message: tuple) -> None:
+        self.check_open()
+        try:
+            self._conn.send(message)
+        except OSError:  # a broken pipe: the worker is gone
+            code = self._process.poll()
+            self.close()
+            raise SimulationError(
+                f"the domain-group worker has died (exit code {code})", self.steps
+            ) from None
+
     def call(self, *message: Any) -> Any:
         """Send one command and wait for its answer."""
-        self.check_open()
-        self._conn.send(message)
+        self._send(message)
         return self._answer(f"running {message[0]!r}")
 
     def start_step(self, fresh: bool, t: float) -> None:
         """Start a step from the state in `inputs` (fresh) or the worker's last one, under
         the forces in `forces`; `finish_step` collects it."""
-        self.check_open()
-        self._conn.send(("step", bool(fresh), float(t)))
+        self._send(("step", bool(fresh), float(t)))
         self.pending = True
 
     def finish_step(self) -> float:
         """Wait for the started step; its state is then in `outputs`. Returns its time."""
         self.pending = False
-        return float(self._answer("stepping"))
+        t = float(self._answer("stepping"))
+        self.steps += 1
+        return t
 
     def close(self) -> None:
         """Stop the worker process (also done when this object is collected)."""
