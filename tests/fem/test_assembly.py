@@ -104,3 +104,26 @@ def test_internal_force_is_energy_gradient_and_stiffness_is_force_jacobian(small
     np.testing.assert_allclose(
         (K @ d.reshape(-1)).reshape(-1, 3), fd_force, atol=1e-6 * np.abs(fd_force).max()
     )
+
+
+@pytest.mark.parametrize("n_anchors", [0, 5, 17])
+def test_assembler_places_every_entry_like_a_coo_sum(small_box, n_anchors):
+    """Arbitrary (non-symmetric) element matrices, scattered anchors: the CSR matrix equals
+    scipy's COO sum over the free DOFs, with sorted, duplicate-free indices."""
+    import scipy.sparse as sp
+
+    from nnwarp.fem.assembly import Assembler
+
+    anchors = RNG.choice(small_box.n_nodes, n_anchors, replace=False)
+    asm = Assembler(small_box, anchors)
+    E = RNG.standard_normal((small_box.n_tets, 12, 12))
+    A = asm.matrix(E)
+    dofs = (3 * small_box.tets[:, :, None] + np.arange(3)).reshape(-1, 12)
+    rows = np.repeat(dofs, 12, axis=1).ravel()
+    cols = np.tile(dofs, (1, 12)).ravel()
+    n3 = 3 * small_box.n_nodes
+    ref = sp.coo_matrix((E.ravel(), (rows, cols)), shape=(n3, n3)).tocsr()
+    ref = ref[asm.free_dofs][:, asm.free_dofs]
+    assert A.has_canonical_format
+    np.testing.assert_allclose(A.toarray(), ref.toarray(), rtol=0, atol=1e-12)
+    assert A.nnz == asm.nnz == ref.nnz
