@@ -138,6 +138,8 @@ def test_zero_net_reduced_nnwarp_is_the_force_rotated_reduced_linear_step(beam):
         for k in MODAL_KEYS:
             np.testing.assert_allclose(a.aux[k], b.aux[k], rtol=1e-12, atol=1e-14)
     assert np.abs(b.u).max() > 1e-2
+    # the full-space system matrix, never solved, was never factorized
+    assert nn.linear._factor is None and nn.linear.factor_seconds == 0.0
     # the force rotation acts: without it the reduced linear run differs
     plain = ReducedLinearSimulator(lin, 10, modes=(red.eigenvalues, red.modes))
     assert rel(run(plain, forces)[-1].u, b.u) > 1e-4

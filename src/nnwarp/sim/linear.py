@@ -23,7 +23,7 @@ from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import ImplicitEuler, Integrator
 from nnwarp.sim.state import State
-from nnwarp.solvers.cholesky import Cholesky
+from nnwarp.solvers.cholesky import Cholesky, check_backend
 
 ForceRotation = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """Hook (u (n,3), forces (n,3)) -> rotated forces (n,3)."""
@@ -178,10 +178,13 @@ class LinearSimulator(Dynamics):
         matrix, or a `LowRankMass` (applied as ``U C U^T`` in the products, so a lumped
         M stays cheap); substructuring uses it for the rigid inertia of the domains a
         domain carries.
+    factorize : factorize the system matrix now (default); False defers it to the first
+        use of `factor` (a reduced simulator that only borrows the mass matrix and the
+        integrator never factors it).
 
     Attributes
     ----------
-    factor_seconds : wall time of the factorization.
+    factor_seconds : wall time of the factorization (0 until it is made).
     """
 
     def __init__(
@@ -197,6 +200,7 @@ class LinearSimulator(Dynamics):
         force_rotation: ForceRotation | None = None,
         backend: str | None = None,
         added_mass: sp.spmatrix | None = None,
+        factorize: bool = True,
     ) -> None:
         material = LinearElastic.from_young_poisson(young, poisson)
         body = ElasticBody(mesh, material, anchors, density, project_hessian=False)
@@ -226,16 +230,33 @@ class LinearSimulator(Dynamics):
             self.C_op = RayleighOperator(self.M_op, self.K0, *self.rayleigh)
             self.system = self.system + (cM + cC * self.rayleigh[0]) * Ma
         self.system = self.system.tocsc()
-        t0 = time.perf_counter()
-        self.factor = Cholesky(self.system, backend)
-        self.factor_seconds = time.perf_counter() - t0
+        self._backend = check_backend(backend)
+        self._factor: Cholesky | None = None
+        self._factor_seconds = 0.0
+        if factorize:
+            self.factor  # noqa: B018 - factorize now, so a bad matrix fails here
         self._static_factor: Cholesky | None = None
         # (the displacement array last returned by `step`, K times its free part)
         self._stiffness_cache: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
+    def factor(self) -> Cholesky:
+        """The Cholesky factor of the system matrix (made on first use when the simulator
+        was built with ``factorize=False``)."""
+        if self._factor is None:
+            t0 = time.perf_counter()
+            self._factor = Cholesky(self.system, self._backend)
+            self._factor_seconds = time.perf_counter() - t0
+        return self._factor
+
+    @property
+    def factor_seconds(self) -> float:
+        """Seconds the system matrix took to factorize (0 while it is not factored)."""
+        return self._factor_seconds
+
+    @property
     def backend(self) -> str:
-        return self.factor.backend
+        return self._backend
 
     def step(self, state: State, forces: np.ndarray) -> State:
         """Advance one time step under external nodal forces (n,3).

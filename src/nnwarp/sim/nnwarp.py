@@ -67,6 +67,10 @@ class NNWarpSimulator(WarpedDynamics):
     guard : the `CoverageGuard`; `guard_stats` gives its counters.
     """
 
+    steps_full_space = True
+    """Whether `step` runs the full-space linear step (whose matrix is then factorized at
+    construction); a reduced subclass sets False."""
+
     def __init__(
         self,
         mesh: TetMesh,
@@ -113,6 +117,7 @@ class NNWarpSimulator(WarpedDynamics):
             force_rotation=self._rotate_forces,
             backend=backend,
             added_mass=added_mass,
+            factorize=self.steps_full_space,
         )
         super().__init__(linear)
         self.poisson = float(poisson)

@@ -50,6 +50,17 @@ def default_backend() -> str:
     return names[0]
 
 
+def check_backend(backend: str | None) -> str:
+    """The backend `Cholesky` would use for `backend` (None: the default); raises
+    `FactorizationError` when it is unknown or not installed."""
+    name = backend or default_backend()
+    if name not in ("cholmod", "cholespy"):
+        raise FactorizationError(f"unknown Cholesky backend {name!r}")
+    if name not in available_backends():
+        raise FactorizationError(f"Cholesky backend {name!r} is not installed")
+    return name
+
+
 def _as_csc(A: sp.spmatrix) -> sp.csc_matrix:
     A = sp.csc_matrix(A, dtype=np.float64)
     if A.shape[0] != A.shape[1]:
@@ -77,14 +88,10 @@ class Cholesky:
     """
 
     def __init__(self, A: sp.spmatrix, backend: str | None = None, mode: str = "auto") -> None:
-        self.backend = backend or default_backend()
+        self.backend = check_backend(backend)
         if mode not in ("auto", "supernodal", "simplicial"):
             raise FactorizationError(f"unknown CHOLMOD mode {mode!r}")
         self.mode = mode
-        if self.backend not in ("cholmod", "cholespy"):
-            raise FactorizationError(f"unknown Cholesky backend {self.backend!r}")
-        if self.backend not in available_backends():
-            raise FactorizationError(f"Cholesky backend {self.backend!r} is not installed")
         A = _as_csc(A)
         self.n = A.shape[0]
         self._pattern = (A.indptr.copy(), A.indices.copy())
