@@ -141,7 +141,7 @@ def build(method: str, model: dict, r: int) -> tuple[object, dict]:
         info["dofs"] = sim.linear.assembler.n_free
     elif method == "reduced":
         sim = ReducedNNWarpSimulator(mesh, anchors, net, r, **common)
-        info["factor_s"] = [sim.linear.factor_seconds, sim.reduced.factor_seconds]
+        info["factor_s"] = [sim.reduced.factor_seconds]
         info["modal_s"] = sim.modal_seconds
         info["r"] = sim.r
         info["dofs"] = sim.linear.assembler.n_free
@@ -223,12 +223,15 @@ def worker(args: argparse.Namespace) -> None:
         "peak_rss_mb": _peak_mb(),
         "max_u": float(np.linalg.norm(u, axis=2).max()),
     }
-    factor = (sim.inner if isinstance(sim, SubstructuredSimulator) else sim).linear.factor
+    # The reduced run factors only K, for the modal analysis (its full-space system
+    # matrix is never solved, so never factorized).
+    linear = (sim.inner if isinstance(sim, SubstructuredSimulator) else sim).linear
+    factor = linear._static_factor if args.worker == "reduced" else linear.factor  # noqa: SLF001
     nnz = _factor_nnz(factor)
     if nnz is not None:
         row["factor_nnz"] = nnz
         row["factor_mb"] = 8.0 * nnz / 2**20
-        row["factors_held"] = 2 if args.worker == "reduced" else 1
+        row["factors_held"] = 1
     out = Path(args.out)
     np.save(out / f"{args.worker}.npy", u)
     (out / f"{args.worker}.json").write_text(json.dumps(row, indent=2))
