@@ -72,6 +72,10 @@ class LowRankMass:
     U: sp.spmatrix
     C: np.ndarray
 
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        """(3n,) ``U (C (U^T x))`` for x (3n,), without the dense blocks."""
+        return self.U @ (self.C @ (self.U.T @ x))
+
     def matrix(self) -> sp.csr_matrix:
         """(3n,3n) the assembled ``U C U^T``."""
         U = sp.csr_matrix(self.U)

@@ -40,15 +40,17 @@ __all__ = [
 
 
 def polar_rotation(F: np.ndarray) -> np.ndarray:
-    """Rotation factor R of the polar decomposition F = R S of a (3,3) matrix.
+    """Rotation factors R (...,3,3) of the polar decompositions F = R S of (...,3,3)
+    matrices (one SVD call for a whole batch).
 
     By the SVD ``F = U diag(s) V^T``, ``R = U diag(1, 1, det(U V^T)) V^T``: proper (det +1)
     also for a rank-deficient F (a planar interface patch).
     """
     U, _, Vt = np.linalg.svd(F)
-    D = np.ones(3)
-    D[2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
-    return (U * D) @ Vt
+    D = np.ones(U.shape[:-1])
+    sign = np.sign(np.linalg.det(U @ Vt))
+    D[..., 2] = np.where(sign == 0, 1.0, sign)
+    return (U * D[..., None, :]) @ Vt
 
 
 def fit_interface_frame(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -99,9 +101,13 @@ class InterfaceFit:
         # A = (Pc^T Pc)^+ Pc^T Qc = G Qc, and Pc^T 1 = 0 lets Q go uncentred.
         self._G = np.linalg.pinv(Pc.T @ Pc, rcond=1e-8, hermitian=True) @ Pc.T
 
+    def affine(self, Q: np.ndarray) -> np.ndarray:
+        """(3,3) the least-squares linear map A of the rest patch onto Q (k,3)."""
+        return (self._G @ Q).T
+
     def __call__(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(R (3,3), q (3,)) of deformed positions Q (k,3)."""
-        return polar_rotation((self._G @ Q).T), Q.mean(axis=0)
+        return polar_rotation(self.affine(Q)), Q.mean(axis=0)
 
 
 def rotation_log(R: np.ndarray) -> np.ndarray:

@@ -50,14 +50,19 @@ from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import MeshFeatureCache, StaticFeatures
 from nnwarp.nn.mlp import MLP
-from nnwarp.nn.rotation import GradientOperator, _cross, skew
+from nnwarp.nn.rotation import GradientOperator, _cross
 from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.forces import ForceField
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import LowRankMass, check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.state import State
-from nnwarp.substructure.frames import FrameMotion, InterfaceFit, inertial_forces
+from nnwarp.substructure.frames import (
+    FrameMotion,
+    InterfaceFit,
+    inertial_forces,
+    polar_rotation,
+)
 from nnwarp.substructure.parallel import GroupRecipe, GroupWorker, SplitStep, balanced_groups
 
 if TYPE_CHECKING:
@@ -395,6 +400,11 @@ class SubstructuredSimulator:
             if k != domains.root:
                 self.rest_origin[k] = mesh.X[self.frame_nodes[k]].mean(axis=0)
         self.children = [k for k in domains.order if k != domains.root]
+        # The children by depth, shallowest first (`place` fits a level at once).
+        self._levels = [
+            [k for k in self.children if domains.depth[k] == level]
+            for level in range(1, int(domains.depth.max()) + 1)
+        ]
         # Stacked nodes of each domain's subtree (the domain and all its descendants).
         below: list[list[int]] = [[k] for k in range(d)]
         for k in domains.order[::-1]:
@@ -443,6 +453,23 @@ class SubstructuredSimulator:
         self.global_mass = np.bincount(st.copy_of, weights=self.mass, minlength=mesh.n_nodes)
         self.share = self.mass / self.global_mass[st.copy_of]
         self.rest_offset = st.mesh.X - self.rest_origin[st.domain_of]
+        # Every child's interface patch in one run of arrays (children in `children`
+        # order): the parent's copies, their load weights, and where each child starts.
+        patches = [st.parent_copies[k] for k in self.children]
+        self._patch_nodes = np.concatenate(patches) if patches else np.zeros(0, dtype=np.int64)
+        self._patch_child = np.repeat(np.arange(len(patches)), [len(p) for p in patches])
+        self._patch_starts = np.cumsum([0] + [len(p) for p in patches[:-1]]).astype(np.int64)
+        self._patch_weights = np.concatenate(
+            [
+                np.full(len(p), 1.0 / len(p))
+                if self.interface_weights is None
+                else self.interface_weights[k]
+                for k, p in zip(self.children, patches, strict=True)
+            ]
+            or [np.zeros(0)]
+        )
+        # The carried rigid masses on all stacked DOFs, for their fictitious loads.
+        self._carried_mass = self._added_mass_matrix(list(range(d))) if self.rigid_added else None
         self.timings = {"forces": 0.0, "nnwarp": 0.0, "frames": 0.0, "interface": 0.0}
         self.steps = 0
 
@@ -614,40 +641,41 @@ class SubstructuredSimulator:
         f_ext = forces[st.copy_of] * self.share[:, None]
         f_world = f_ext + state.aux["interface_forces"]
         f_local = np.empty_like(f_world)
+        for k, sl in enumerate(st.slices):
+            f_local[sl] = f_world[sl] @ motion.rotation[k]
+        if self.inertial:
+            acc = self.frame_accelerations(state, motion)
+            f_local -= self.mass[:, None] * acc
+            if self._carried_mass is not None:
+                # A carried subtree feels its parent frame's acceleration like the
+                # parent's interface nodes: T^T M6 T times their accelerations.
+                f_local -= (self._carried_mass @ acc.reshape(-1)).reshape(-1, 3)
+        return f_ext, f_local
+
+    def frame_accelerations(self, state: State, motion: FrameMotion) -> np.ndarray:
+        """(N,3) acceleration of each stacked node's frame point, in its frame:
+        ``R^T a_0 + alpha x r + 2 omega x v + omega x (omega x r)`` (zero in the root,
+        whose frame is fixed); the fictitious force on a node is -m times it
+        (`nnwarp.substructure.frames.inertial_forces`)."""
+        st = self.stacked
         r_all = self.rest_offset + state.aux["domain_u"]
         v_all = state.aux["domain_v"]
-        for k in range(self.domains.n_domains):
+        acc = np.zeros_like(r_all)
+        unit = np.ones(0)
+        for k in self.children:
             sl = st.slices[k]
-            R = motion.rotation[k]
-            f_local[sl] = f_world[sl] @ R
-            if not self.inertial or k == self.domains.root:
-                continue
-            f_local[sl] += inertial_forces(
-                self.mass[sl],
+            n_k = sl.stop - sl.start
+            if len(unit) < n_k:
+                unit = np.ones(n_k)
+            acc[sl] = -inertial_forces(
+                unit[:n_k],
                 r_all[sl],
                 v_all[sl],
-                R.T @ motion.acceleration[k],
+                motion.rotation[k].T @ motion.acceleration[k],
                 motion.omega[k],
                 motion.alpha[k],
             )
-        if self.inertial:
-            for k, (T, M6) in self.rigid_added.items():
-                p = self.domains.parent[k]
-                if p == self.domains.root:
-                    continue
-                j = st.parent_copies[k]
-                # The carried mass feels the parent frame's acceleration like its nodes:
-                # the accelerations of the fictitious forces (unit masses), times T^T M6 T.
-                a = -inertial_forces(
-                    np.ones(len(j)),
-                    r_all[j],
-                    v_all[j],
-                    motion.rotation[p].T @ motion.acceleration[p],
-                    motion.omega[p],
-                    motion.alpha[p],
-                )
-                f_local[j] -= (T.T @ (M6 @ (T @ a.ravel()))).reshape(-1, 3)
-        return f_ext, f_local
+        return acc
 
     def place(self, u_local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fit the frames root first and map local displacements to the world.
@@ -666,11 +694,17 @@ class SubstructuredSimulator:
         x = self.rest_offset + u_local
         rotation = np.tile(np.eye(3), (dom.n_domains, 1, 1))
         origin = np.zeros((dom.n_domains, 3))
-        for k in self.children:
-            sl = st.slices[k]
-            R, q = self.frame_fits[k](x[self.frame_copies[k]])
-            rotation[k], origin[k] = R, q
-            x[sl] = q + x[sl] @ R.T
+        # Depth by depth: a level's parents are placed, so its frames fit at once.
+        for level in self._levels:
+            A = np.empty((len(level), 3, 3))
+            for i, k in enumerate(level):
+                Q = x[self.frame_copies[k]]
+                A[i] = self.frame_fits[k].affine(Q)
+                origin[k] = Q.mean(axis=0)
+            rotation[level] = polar_rotation(A)
+            for k in level:
+                sl = st.slices[k]
+                x[sl] = origin[k] + x[sl] @ rotation[k].T
         return x[st.owner_copy] - self.mesh.X, x, (rotation, origin)
 
     def interface_forces(
@@ -695,22 +729,26 @@ class SubstructuredSimulator:
             if p >= 0:
                 F[p] += F[k]
                 M[p] += M[k]
-        out = np.zeros_like(forces)
-        for k in self.children:
-            q = motion.origin[k]
-            tau = M[k] - skew(q) @ F[k]
-            j = st.parent_copies[k]
-            if self.interface_weights is None:
-                w = np.full(len(j), 1.0 / len(j))
-            else:
-                w = self.interface_weights[k]
-            # Rigid patch load with weights w (sum 1): f_j = w_j (F + omega x r_j), r about
-            # the weighted centroid, J omega = tau with J = sum w (|r|^2 I - r r^T).
-            r = x[j] - w @ x[j]
-            tau = tau + skew(q - w @ x[j]) @ F[k]
-            J = np.sum(w * np.sum(r * r, axis=1)) * np.eye(3) - (r * w[:, None]).T @ r
-            omega = np.linalg.lstsq(J, tau, rcond=1e-10)[0]
-            out[j] += w[:, None] * (F[k] + r @ skew(omega).T)
+        if not self.children:
+            return np.zeros_like(forces)
+        # Rigid patch loads of all children at once (weights w sum to 1 per child):
+        # f_j = w_j (F + omega x r_j), r about the weighted centroid c, J omega = tau with
+        # J = sum w (|r|^2 I - r r^T) and tau the moment about c.
+        kids = np.asarray(self.children)
+        child, starts, w = self._patch_child, self._patch_starts, self._patch_weights
+        xj = x[self._patch_nodes]
+        centroid = np.add.reduceat(w[:, None] * xj, starts, axis=0)
+        r = xj - centroid[child]
+        Fk = F[kids]
+        tau = M[kids] - _cross(centroid, Fk)
+        rr = np.einsum("ni,ni->n", r, r)
+        inertia = rr[:, None, None] * np.eye(3) - r[:, :, None] * r[:, None, :]
+        J = np.add.reduceat(w[:, None, None] * inertia, starts, axis=0)
+        omega = np.einsum("cij,cj->ci", np.linalg.pinv(J, rcond=1e-10), tau)
+        load = w[:, None] * (Fk[child] + _cross(omega[child], r))
+        out = np.empty_like(forces)
+        for i in range(3):
+            out[:, i] = np.bincount(self._patch_nodes, load[:, i], minlength=len(forces))
         return out
 
     def step(self, state: State, forces: np.ndarray) -> State:
