@@ -223,7 +223,11 @@ def worker_main() -> None:
 
     fd, shm_name, n_nodes = sys.argv[1], sys.argv[2], int(sys.argv[3])
     conn = Connection(int(fd))
-    recipe = conn.recv()
+    try:
+        recipe = conn.recv()
+    except Exception as exc:  # noqa: BLE001 - e.g. a force field class defined in a script
+        _report(conn, exc, " (while reading the domain group's set-up in the worker)")
+        return
     shm = SharedMemory(name=shm_name)
     # The block is the parent's to unlink; this process only borrows it.
     resource_tracker.unregister(shm._name, "shared_memory")  # noqa: SLF001
