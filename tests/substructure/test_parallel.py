@@ -154,3 +154,16 @@ def test_merged_guard_stats_add_per_frame():
         5,
     )
     assert m["features_last"] == ["|a|", "angle"]
+
+
+class _ScriptField(Gravity):
+    """A force field class the worker cannot import (it lives in a test module)."""
+
+
+def test_a_set_up_the_worker_cannot_read_is_reported():
+    mesh, anchors, dom = _cut_beam(3)
+    with pytest.raises(ModuleNotFoundError, match="domain-group worker.*reading"):
+        SubstructuredSimulator(
+            mesh, anchors, dom, load_shipped_net("neo-hookean"), **KW, field=_ScriptField(),
+            workers=2,
+        )  # fmt: skip
