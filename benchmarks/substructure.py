@@ -9,9 +9,11 @@ nu = 0.3, density 1, implicit Euler with dt = 0.01 s, Rayleigh (0.5, 0.01), from
 the reference is `FullSimulator` with the Neo-Hookean material on the same mesh. The
 substructured run uses the authors' domains (`SubstructuredSimulator`). Errors are the
 relative L2 error of all node displacements, averaged over the frames and at the last
-frame; ms per frame is the mean. With --render, per model and stiffness: a GIF of the
-substructured run and a PNG of the last frame of all four, coloured by the error against
-full FEM (needs the render extra).
+frame; ms per frame is the mean, with each method's step interleaved with the full FEM
+step, which leaves the caches cold (the linear step then takes some 80 ms on the dragon
+against 6 ms on its own): for speed, see benchmarks/runtime.py. With --render, per
+model and stiffness: a GIF of the substructured run and a PNG of the last frame of all
+four, coloured by the error against full FEM (needs the render extra).
 """
 
 from __future__ import annotations
@@ -124,7 +126,7 @@ def main() -> None:
     ]
     print(
         "| model | E | max disp / r | linear error (final) | full-space NNWarp |"
-        " substructured NNWarp | ms/frame linear / NNWarp / substructured / full |"
+        " substructured NNWarp | ms/frame (interleaved) linear / NNWarp / substructured / full |"
     )
     print("|---|---|---|---|---|---|---|")
     for r in rows:
