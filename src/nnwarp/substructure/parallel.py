@@ -17,8 +17,8 @@ loop) sends no state at all and keeps the caches of the linear step
 (`LinearSimulator.step`, `NNWarpSimulator` curl) warm. Errors raised in the worker are
 raised again here with their type and message.
 
-Measured (`benchmarks/runtime.py`, 2 cores): the dragon's substructured frame 18.8 ms in
-one process, 12.1 ms split over two; the armadillo 19.0 and 12.6 ms. This process's BLAS
+Measured (`benchmarks/runtime.py`, 2 cores): the dragon's substructured frame 17.0 ms in
+one process, 11.4 ms split over two; the armadillo 19.0 and 11.8 ms. This process's BLAS
 is held to one thread while the worker runs (two threads on two busy cores took the
 dragon's local half from 8.4 to 14.6 ms).
 """
