@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nnwarp.evaluate.bench import MODELS, PAPER
+from nnwarp.evaluate.bench import DOMAIN_FILES, MODELS, PAPER
 
 __all__ = [
     "AUTHORS",
@@ -38,10 +38,6 @@ def load_model(name: str):
     mesh = read_mesh(AUTHORS / base, name=name)
     nodes = anchor_nodes_from_dofs(read_anchor_dofs(AUTHORS / anchors), mesh.n_nodes)
     return mesh, nodes
-
-
-DOMAIN_FILES = {"dragon": "dragon4.domains.txt", "armadillo": "armadilo4.domains.txt"}
-"""The authors' substructuring domains of the models that have them."""
 
 
 def load_domains(name: str, mesh, anchors):

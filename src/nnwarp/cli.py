@@ -267,7 +267,8 @@ def _bench(args: argparse.Namespace) -> int:
 
     rows = []
     for name in [m.strip() for m in args.models.split(",") if m.strip()]:
-        rows.append(bench_model(name, frames=args.frames, folder=args.authors))
+        workers = None if args.no_substructured else args.workers
+        rows.append(bench_model(name, frames=args.frames, folder=args.authors, workers=workers))
         if not args.quiet:
             print(f"{name}: {rows[-1]['frame_ms']:.2f} ms/frame", file=sys.stderr)
     print(markdown_table(rows))
@@ -629,6 +630,14 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--models", default="beam,dragon,armadillo")
     be.add_argument("--frames", type=int, default=30, help="NNWarp frames timed per model")
     be.add_argument("--authors", default=None, help="folder of the authors' meshes")
+    be.add_argument(
+        "--workers",
+        type=int,
+        choices=(1, 2),
+        default=2,
+        help="processes of the substructured runs (dragon, armadillo)",
+    )
+    be.add_argument("--no-substructured", action="store_true", help="skip the substructured runs")
     be.add_argument("--json", default=None, help="write the rows to this JSON file")
     be.add_argument("--quiet", action="store_true", help="no progress lines")
     be.set_defaults(func=_bench)

@@ -115,8 +115,17 @@ def test_bench_table_formats_the_paper_figures():
     }
     table = bench_table([row])
     assert "| beam | 2629 (2629) | 6.9 (6.9, x1.00) |" in table
-    assert "500 (333, x1.50)" in table
+    assert "500 (333, x1.50) | - | - |" in table
     assert set(MODELS) <= set(PAPER)
+    dragon = {
+        **row,
+        "model": "dragon",
+        "tets": 51850,
+        "paper": PAPER["dragon"],
+        "substructured": {"domains": 14, "workers": 2, "frame_ms": 12.5, "fps": 80.0},
+        "ratio": {**row["ratio"], "fps_substructured": 5.0},
+    }
+    assert "| 14 (14), 2, 12.50 | 80 (16, x5.00) |" in bench_table([dragon])
 
 
 @pytest.mark.skipif(not (AUTHORS / "dummybar.1.node").exists(), reason="authors' meshes absent")

@@ -14,10 +14,12 @@ Rayleigh (0.5, 0.01):
 - correction: `NNWarpSimulator.warp`: curl, features, net, warp back (median);
 - frame: one `NNWarpSimulator.step` (force rotation + solve + correction), FPS = 1/frame.
 
-Note: the paper runs its dragon and armadillo as 14 and 15 substructured domains, each
-warped in its parent's frame; here NNWarp runs on the whole mesh in one frame (the same
-linear solve, a cheaper correction), so those rows compare the solver and per-node work,
-not substructuring.
+The paper runs its dragon and armadillo as 14 and 15 substructured domains, each warped
+in its parent's frame. The columns above run NNWarp on the whole mesh in one frame (the
+same linear solve, a cheaper correction), so they compare the solver and the per-node
+work; the models with the authors' domain files (`DOMAIN_FILES`) are also run
+substructured on those domains (`SubstructuredSimulator`, by default split over two
+processes), whose FPS is the one to set beside the paper's.
 """
 
 from __future__ import annotations
@@ -39,6 +41,12 @@ MODELS: dict[str, tuple[str, str]] = {
     "armadillo": ("armadillo.1", "armadillo.1.constraint.txt"),
 }
 """name -> (mesh basename, anchor DOF file) in the authors' folder."""
+
+DOMAIN_FILES: dict[str, str] = {
+    "dragon": "dragon4.domains.txt",
+    "armadillo": "armadilo4.domains.txt",
+}
+"""The authors' substructuring domains of the models that have them."""
 
 PAPER: dict[str, dict[str, float]] = {
     "beam": {
@@ -129,6 +137,7 @@ def bench_model(
     factor_repeats: int = 3,
     folder: str | Path | None = None,
     net: object | None = None,
+    workers: int | None = 2,
 ) -> dict:
     """Table 1's figures for one model, beside the paper's.
 
@@ -139,13 +148,17 @@ def bench_model(
     factor_repeats : fresh factorizations timed (median).
     folder : the authors' mesh folder, default `AUTHORS_DIR`.
     net : the network, default the shipped Neo-Hookean net.
+    workers : processes of the substructured run of a model with `DOMAIN_FILES` (1 or
+        2); None skips it.
 
     Returns
     -------
     dict with "model", "nodes", "tets", "dofs", "backend", "factorization_ms",
     "solve_ms", "correction_ms", "frame_ms", "fps", "paper" (the `PAPER` row) and
     "ratio" (ours / paper for each of factorization, solve, correction and FPS: below 1
-    is faster for the times, above 1 is faster for FPS).
+    is faster for the times, above 1 is faster for FPS); with a substructured run also
+    "substructured" ({"domains", "workers", "frame_ms", "fps"}) and its FPS ratio
+    "ratio"["fps_substructured"].
     """
     from nnwarp.nn.nets import load_shipped_net
     from nnwarp.sim.forces import Gravity
@@ -202,7 +215,54 @@ def bench_model(
         "correction": row["correction_ms"] / paper["nnwarp_ms"],
         "fps": row["fps"] / paper["fps_cpu"],
     }
+    if workers is not None and name in DOMAIN_FILES:
+        sub = _bench_substructured(mesh, anchors, net, folder, DOMAIN_FILES[name], frames, workers)
+        row["substructured"] = sub
+        row["ratio"]["fps_substructured"] = sub["fps"] / paper["fps_cpu"]
     return row
+
+
+def _bench_substructured(
+    mesh: TetMesh,
+    anchors: np.ndarray,
+    net: object,
+    folder: str | Path | None,
+    domain_file: str,
+    frames: int,
+    workers: int,
+) -> dict:
+    """Median frame of `SubstructuredSimulator` on the authors' domains, same set-up."""
+    import warnings
+
+    from nnwarp.sim.forces import Gravity
+    from nnwarp.sim.integrators import ImplicitEuler
+    from nnwarp.substructure.domains import Domains
+    from nnwarp.substructure.simulate import SubstructuredSimulator
+
+    folder = Path(folder) if folder is not None else AUTHORS_DIR
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the authors' files have a few stray tets
+        domains = Domains.from_file(mesh, folder / domain_file, anchors)
+    f = Gravity(density=1.0).nodal_forces(mesh.X, mesh.node_volumes)
+    with SubstructuredSimulator(
+        mesh, anchors, domains, net, 1e4, 0.3, 1.0, ImplicitEuler(0.01), RAYLEIGH,
+        field=Gravity(), workers=workers,
+    ) as sim:  # fmt: skip
+        state = sim.init_state()
+        for _ in range(3):
+            state = sim.step(state, f)
+        times = []
+        for _ in range(frames):
+            t0 = time.perf_counter()
+            state = sim.step(state, f)
+            times.append(time.perf_counter() - t0)
+    frame = float(np.median(times))
+    return {
+        "domains": domains.n_domains,
+        "workers": workers,
+        "frame_ms": 1e3 * frame,
+        "fps": 1 / frame,
+    }
 
 
 def markdown_table(rows: list[dict]) -> str:
@@ -212,23 +272,30 @@ def markdown_table(rows: list[dict]) -> str:
         return f"{ours:{fmt}} ({theirs:g}, x{ratio:.2f})"
 
     lines = [
-        "| model | tets | factorization ms | solve ms | correction ms (CPU) | frame ms | FPS CPU |",
-        "|---|---|---|---|---|---|---|",
+        "| model | tets | factorization ms | solve ms | correction ms (CPU) | frame ms | FPS CPU"
+        " | substructured: domains, processes, frame ms | FPS substructured |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p, q = r["paper"], r["ratio"]
+        sub, sub_fps = "-", "-"
+        if "substructured" in r:
+            s = r["substructured"]
+            sub = f"{s['domains']} ({p['domains']:g}), {s['workers']}, {s['frame_ms']:.2f}"
+            sub_fps = f"{s['fps']:.0f} ({p['fps_cpu']:g}, x{q['fps_substructured']:.2f})"
         lines.append(
             f"| {r['model']} | {r['tets']} ({p['tets']}) |"
             f" {cell(r['factorization_ms'], p['factorization_ms'], q['factorization'], '.1f')} |"
             f" {cell(r['solve_ms'], p['solve_ms'], q['solve'])} |"
             f" {cell(r['correction_ms'], p['nnwarp_ms'], q['correction'])} |"
             f" {r['frame_ms']:.2f} |"
-            f" {r['fps']:.0f} ({p['fps_cpu']:g}, x{q['fps']:.2f}) |"
+            f" {r['fps']:.0f} ({p['fps_cpu']:g}, x{q['fps']:.2f}) | {sub} | {sub_fps} |"
         )
     lines += [
         "",
         "Each cell: ours (paper's Table 1, ratio ours / paper; for FPS the ratio is ours /"
         " paper, above 1 is faster). Paper: i7-5960X 8 cores; paper's beam solve is"
-        " '< 1 ms'.",
+        " '< 1 ms'. The paper's dragon and armadillo FPS are of substructured runs: the"
+        " last column is the one to compare.",
     ]
     return "\n".join(lines)
