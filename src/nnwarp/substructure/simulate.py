@@ -426,10 +426,11 @@ class SubstructuredSimulator:
             on_extrapolation=on_extrapolation,
             net_dtype=net_dtype,
         )
+        # The carried rigid masses on all stacked DOFs (also for their fictitious loads).
+        self._carried_mass = self._added_mass_matrix(list(range(d))) if self.rigid_added else None
         if groups is None:
-            everything = list(range(d))
             self.inner = group_simulator(
-                st, everything, net, options, self._added_mass_matrix(everything), modes
+                st, list(range(d)), net, options, self._carried_mass, modes
             )
             linear = self.inner.linear
         else:
@@ -468,8 +469,6 @@ class SubstructuredSimulator:
             ]
             or [np.zeros(0)]
         )
-        # The carried rigid masses on all stacked DOFs, for their fictitious loads.
-        self._carried_mass = self._added_mass_matrix(list(range(d))) if self.rigid_added else None
         self.timings = {"forces": 0.0, "nnwarp": 0.0, "frames": 0.0, "interface": 0.0}
         self.steps = 0
 
@@ -707,16 +706,13 @@ class SubstructuredSimulator:
                 x[sl] = origin[k] + x[sl] @ rotation[k].T
         return x[st.owner_copy] - self.mesh.X, x, (rotation, origin)
 
-    def interface_forces(
-        self, forces: np.ndarray, x: np.ndarray, motion: FrameMotion
-    ) -> np.ndarray:
+    def interface_forces(self, forces: np.ndarray, x: np.ndarray) -> np.ndarray:
         """(N,3) world forces each child's subtree applies to its parent's interface nodes.
 
         Parameters
         ----------
         forces : (N,3) world external forces on the stacked nodes (their mass shares).
         x : (N,3) world positions of the stacked nodes.
-        motion : the frames after this step.
         """
         st, dom = self.stacked, self.domains
         # Per-domain resultant and moment about the world origin, then subtree sums.
@@ -764,7 +760,7 @@ class SubstructuredSimulator:
         motion = FrameMotion.from_arrays(state.aux).advanced(rotation, origin, self.dt)
         self._check_frames(motion, inner.time)
         t3 = time.perf_counter()
-        reaction = self.interface_forces(f_ext, x, motion)
+        reaction = self.interface_forces(f_ext, x)
         t4 = time.perf_counter()
         for key, dt in zip(self.timings, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
             self.timings[key] += dt
