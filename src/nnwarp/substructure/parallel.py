@@ -15,7 +15,9 @@ shared-memory block; only short messages go through the pipe. The worker keeps t
 state it returned last, so a run that steps from the state it was just given (the usual
 loop) sends no state at all and keeps the caches of the linear step
 (`LinearSimulator.step`, `NNWarpSimulator` curl) warm. Errors raised in the worker are
-raised again here with their type and message.
+raised again here with their type and message. The set-up and the messages are Python
+objects sent through `multiprocessing`'s connection over a private socket pair between
+this process and the child it started; nothing is read from a file.
 
 Measured (`benchmarks/runtime.py`, 2 cores): the dragon's substructured frame 17.0 ms in
 one process, 11.4 ms split over two; the armadillo 19.0 and 11.8 ms. This process's BLAS
@@ -267,7 +269,6 @@ class GroupWorker:
         child.close()
         self._closer = weakref.finalize(self, _shut, self._process, self._conn, self._shm)
         self._conn.send(recipe)
-        self.pending = False
         self.steps = 0
         self.factor_seconds = float("nan")
 
@@ -329,11 +330,9 @@ class GroupWorker:
         """Start a step from the state in `inputs` (fresh) or the worker's last one, under
         the forces in `forces`; `finish_step` collects it."""
         self._send(("step", bool(fresh), float(t)))
-        self.pending = True
 
     def finish_step(self) -> float:
         """Wait for the started step; its state is then in `outputs`. Returns its time."""
-        self.pending = False
         t = float(self._answer("stepping"))
         self.steps += 1
         return t
