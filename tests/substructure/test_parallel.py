@@ -167,3 +167,29 @@ def test_a_set_up_the_worker_cannot_read_is_reported():
             mesh, anchors, dom, load_shipped_net("neo-hookean"), **KW, field=_ScriptField(),
             workers=2,
         )  # fmt: skip
+
+
+def test_a_group_frame_is_the_whole_frame_restricted():
+    """A group's mesh, clamped nodes, length scales and static features are the rows of
+    the whole stack's; a group must be stacked in one run."""
+    from nnwarp.substructure.simulate import DomainWarpFrame, StackedDomains
+
+    mesh, anchors, dom = _cut_beam(4)
+    first, second = balanced_groups(dom, np.array([len(dom.domain_nodes(k)) for k in range(4)]))
+    st = StackedDomains(mesh, dom, anchors, np.array(first + second))
+    whole = DomainWarpFrame(st)
+    static = whole.static(Gravity(), 0.3).array
+    for members in (first, second):
+        nodes, part, clamped = st.group(members)
+        frame = DomainWarpFrame(st, members)
+        assert np.array_equal(part.X, st.mesh.X[nodes])
+        assert np.array_equal(np.sort(clamped + nodes.start), np.sort(
+            st.anchors[(st.anchors >= nodes.start) & (st.anchors < nodes.stop)]
+        ))  # fmt: skip
+        assert part.n_tets == sum(len(dom.domain_tets(k)) for k in members)
+        np.testing.assert_array_equal(frame.radius, whole.radius[nodes])
+        np.testing.assert_allclose(frame.static(Gravity(), 0.3).array, static[nodes], atol=1e-12)
+    with pytest.raises(ParameterError, match="not stacked next to each other"):
+        st.group([int(st.order[0]), int(st.order[2])])
+    with pytest.raises(ParameterError, match="permutation"):
+        StackedDomains(mesh, dom, anchors, np.array([0, 1, 1, 2]))
