@@ -588,15 +588,20 @@ class TorchNNWarpSimulator:
         lin = self.linear_state(state)
         dev = self.device
 
+        def upload(x: np.ndarray) -> Any:
+            # A copy: states the numpy step returned are read-only (its caches key on them),
+            # which torch cannot wrap.
+            return torch.tensor(np.asarray(x, dtype=np.float64), device=dev)
+
         def free(x: np.ndarray) -> Any:
-            t = torch.as_tensor(np.asarray(x, dtype=np.float64), device=dev).reshape(-1)
+            t = upload(x).reshape(-1)
             if t.numel() != 3 * self._n:
                 raise ParameterError(
                     f"state arrays must have shape ({self._n}, 3), got {np.shape(x)}"
                 )
             return t[self._free]
 
-        u = torch.as_tensor(np.asarray(lin.u, dtype=np.float64), device=dev).reshape(-1, 3)
+        u = upload(lin.u).reshape(-1, 3)
         return _DeviceState(free(lin.u), free(lin.v), free(lin.acc), self._curl(u))
 
     def _curl(self, a: Any) -> Any:
