@@ -93,9 +93,7 @@ def run(name: str, steps: int) -> dict:
         out = {"all": float(np.linalg.norm(u - uncut) / np.linalg.norm(uncut))}
         for level in range(int(domains.depth.max()) + 1):
             m = depth == level
-            out[f"depth {level}"] = float(
-                np.linalg.norm((u - uncut)[m]) / np.linalg.norm(uncut[m])
-            )
+            out[f"depth {level}"] = float(np.linalg.norm((u - uncut)[m]) / np.linalg.norm(uncut[m]))
         return out
 
     fitted = SubstructuredSimulator(mesh, anchors, domains, net, **kw)
