@@ -161,7 +161,11 @@ def _serve(conn: Any, recipe: GroupRecipe, shm: SharedMemory, n_nodes: int) -> N
             try:
                 if command == "step":
                     _, fresh, t = message
-                    if fresh or last is None:
+                    if not fresh and last is None:
+                        raise SimulationError(
+                            "the worker holds no state to go on from (send the state)", -1
+                        )
+                    if fresh:
                         a = [inputs[i].copy() for i in range(len(STATE_KEYS))]
                         aux = dict(zip(STATE_KEYS[3:], a[3:], strict=True))
                         last = State(a[0], a[1], a[2], t, aux)
@@ -237,7 +241,7 @@ def worker_main() -> None:
 
 
 class GroupWorker:
-    """One group's NNWarp step in a spawned worker process.
+    """One group's NNWarp step in a worker process (a fresh interpreter).
 
     Parameters
     ----------
