@@ -83,10 +83,9 @@ class Assembler:
             (a discard bin) where node i or j is anchored.
         indices, indptr : int32 CSR column indices and row pointers.
         """
-        n = len(fixed)
-        free_index = np.full(n, -1, dtype=np.int64)
-        free_index[~fixed] = np.arange(int((~fixed).sum()))
         nf = int((~fixed).sum())
+        free_index = np.full(len(fixed), -1, dtype=np.int64)
+        free_index[~fixed] = np.arange(nf)
         local = free_index[tets]  # (m,4)
         P = np.broadcast_to(local[:, :, None], (len(tets), 4, 4))
         Q = np.broadcast_to(local[:, None, :], (len(tets), 4, 4))
@@ -108,7 +107,7 @@ class Assembler:
         # Column indices: block u's entry (a, b) holds column 3 q + b.
         indices = np.empty(nnz, dtype=np.int32)
         place = base[:, None, None] + 3 * a * degree[row][:, None, None] + b
-        indices[place.ravel()] = (3 * col[:, None, None] + b + 0 * a).ravel()
+        indices[place.ravel()] = np.broadcast_to(3 * col[:, None, None] + b, place.shape).ravel()
         indptr = np.empty(3 * nf + 1, dtype=np.int64)
         indptr[:-1] = (9 * first[:-1, None] + 3 * np.arange(3) * degree[:, None]).ravel()
         indptr[-1] = nnz
