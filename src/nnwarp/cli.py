@@ -241,6 +241,7 @@ def _compare(args: argparse.Namespace) -> int:
         poisson=args.poisson,
         density=args.density,
         rayleigh=_floats(args.rayleigh, 2, "--rayleigh"),
+        damping=args.damping,
         integrator=args.integrator,
         dt=args.dt,
         frames=args.frames,
@@ -615,6 +616,13 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--poisson", type=float, default=0.3)
     co.add_argument("--density", type=float, default=1.0)
     co.add_argument("--rayleigh", default="4.0,0.01", help="alpha,beta")
+    co.add_argument(
+        "--damping",
+        default="rest",
+        choices=("rest", "tangent"),
+        help="stiffness in full FEM's Rayleigh damping: rest K0, or the tangent at each step"
+        " (rotation invariant)",
+    )
     co.add_argument("--gravity", default="0,-9.81,0", help="gravity acceleration x,y,z")
     co.add_argument(
         "--direction", default=None, help="x,y,z of a uniform body force instead of gravity"

@@ -135,3 +135,30 @@ def test_bench_cli_on_the_authors_beam(tmp_path, capsys):
     assert "| beam | 2629" in capsys.readouterr().out
     row = json.loads(js.read_text())["rows"][0]
     assert row["tets"] == PAPER["beam"]["tets"] and row["fps"] > 0
+
+
+def test_tangent_damping_reaches_full_and_corotational_fem():
+    """`damping="tangent"` changes the reference and the co-rotational baseline (the
+    rotation-invariant damping lets the beam sag further in the same time) and nothing
+    else: linear and NNWarp take the same steps."""
+    mesh, anchors = load_mesh("beam", resolution=(8, 2, 2))
+    runs = {
+        d: run_comparison(
+            mesh,
+            anchors,
+            ["linear", "corotational", "nnwarp"],
+            CompareConfig(frames=8, young=1e3, dt=0.05, rayleigh=(0.5, 0.2), damping=d),
+        )
+        for d in ("rest", "tangent")
+    }
+    rest, tangent = (runs[d]["final"] for d in ("rest", "tangent"))
+    for name in ("linear", "nnwarp"):
+        np.testing.assert_allclose(tangent[name], rest[name], atol=1e-12)
+    for name in ("full", "corotational"):
+        assert tangent[name][:, 1].min() < rest[name][:, 1].min() - 1e-3, name
+    # Each co-rotational run tracks the full FEM run that damps the same way.
+    for d in ("rest", "tangent"):
+        assert runs[d]["methods"]["corotational"]["final_error"] < 0.05
+    assert runs["tangent"]["config"]["damping"] == "tangent"
+    with pytest.raises(ParameterError, match="unknown damping"):
+        run_comparison(mesh, anchors, ["linear"], CompareConfig(frames=1, damping="k0"))

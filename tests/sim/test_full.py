@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import nnwarp.solvers.newton as newton_module
-from nnwarp.errors import ConvergenceError
+from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import LinearElastic, NeoHookean, StVK
 from nnwarp.mesh.generate import box_beam
@@ -314,3 +314,100 @@ def test_symbolic_analysis_once_across_newton_iterations_and_time_steps(
     assert counting.constructed == 1
     assert counting.refactored == sum(iterations) - 1
     assert sim.last_result.factor is sim.factor
+
+
+def _turned(mesh: TetMesh, angle: float) -> tuple[np.ndarray, np.ndarray]:
+    """A stress-free pose turned by `angle` about the axis (1, 2, 2)/3 through the mesh
+    centre, and a rigid velocity of that pose (spin about another axis): u, v (n,3)."""
+    k = np.array([1.0, 2.0, 2.0]) / 3.0
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+    c = mesh.X.mean(axis=0)
+    x = (mesh.X - c) @ R.T + c
+    omega = np.array([0.3, -0.5, 0.8])
+    return x - mesh.X, np.cross(omega, x - c) + np.array([0.1, 0.0, -0.2])
+
+
+@pytest.mark.parametrize("material", [NeoHookean, StVK])
+def test_tangent_damping_leaves_rigid_motion_of_a_turned_body_undamped(
+    beam: TetMesh, material
+) -> None:  # noqa: ANN001
+    """Free body turned by 70 degrees, stress-free, moving rigidly: the tangent-stiffness
+    damping force beta K(u) v vanishes (measured 2e-15 of K0 v; asserted 1e-9), the
+    rest-stiffness one does not (measured 0.10 of the scale |diag K0| |v| / sqrt(f);
+    asserted 0.05)."""
+    mat = material.from_young_poisson(YOUNG, POISSON)
+    none = np.array([], dtype=np.int64)
+    u, v = _turned(beam, np.deg2rad(70.0))
+    rest = FullSimulator(beam, none, mat, rayleigh=(0.0, 1.0))
+    tangent = FullSimulator(beam, none, mat, rayleigh=(0.0, 1.0), damping="tangent")
+    v_free = rest.assembler.restrict(v)
+    K0v = np.linalg.norm(rest.damping_matrix(u) @ v_free)
+    Ktv = np.linalg.norm(tangent.damping_matrix(u) @ v_free)
+    scale = np.linalg.norm(rest.K0.diagonal()) * np.linalg.norm(v_free) / np.sqrt(len(v_free))
+    assert K0v > 0.05 * scale
+    assert Ktv < 1e-9 * K0v
+    # At rest the two coincide: K(0) = K0, already PSD.
+    z = np.zeros_like(u)
+    diff = tangent.damping_matrix(z) - rest.damping_matrix(z)
+    assert abs(diff).max() < 1e-9 * abs(rest.K0).max()
+
+
+def test_tangent_damped_step_solves_its_discrete_equation(beam: TetMesh) -> None:
+    """Implicit Euler with tangent damping, Neo-Hookean cantilever under gravity: after
+    30 steps, one more step satisfies M (u1 - u0 - h v0) / h^2 + C(u0) (u1 - u0) / h +
+    f_int(u1) = f to the Newton tolerance, with C(u0) = alpha M + beta K_psd(u0) assembled
+    here independently; and the first step from rest equals the rest-damped step."""
+    anchors = clamped(beam)
+    material = NeoHookean.from_young_poisson(2e3, POISSON)
+    h, (alpha, beta) = 0.01, (2.0, 0.02)
+    sims = {
+        d: FullSimulator(beam, anchors, material, 1.0, ImplicitEuler(h), (alpha, beta), damping=d)
+        for d in ("rest", "tangent")
+    }
+    f = gravity(sims["rest"].body, 1.0)
+    first = {d: s.step(s.init_state(), f).u for d, s in sims.items()}
+    np.testing.assert_allclose(first["tangent"], first["rest"], atol=1e-12, rtol=0)
+    sim = sims["tangent"]
+    state = sim.init_state()
+    for _ in range(30):
+        state = sim.step(state, f)
+    assert -state.u[:, 1].min() > 0.3  # a visibly bent beam: the tangent is not K0
+    new = sim.step(state, f)
+    body, asm = sim.body, sim.assembler
+    u0, v0, u1 = asm.restrict(state.u), asm.restrict(state.v), asm.restrict(new.u)
+    tangent = ElasticBody(beam, material, anchors, 1.0, project_hessian=True).stiffness(state.u)
+    C = alpha * sim.M + beta * tangent
+    residual = (
+        sim.M @ (u1 - u0 - h * v0) / h**2
+        + C @ (u1 - u0) / h
+        + asm.restrict(body.internal_forces(new.u) - f)
+    )
+    assert np.linalg.norm(residual) < 1e-5 * np.linalg.norm(asm.restrict(f))
+    # The rest-damped run from the same state takes a different step (the damping differs).
+    other = sims["rest"].step(state, f).u
+    assert np.abs(other - new.u).max() > 1e-4 * np.abs(new.u).max()
+
+
+def test_tangent_damping_dissipates_a_released_beam(beam: TetMesh) -> None:
+    """Newmark, Neo-Hookean, tangent damping (2, 0.01): the released beam's energy falls
+    every step (the projected tangent keeps C PSD)."""
+    sim = FullSimulator(
+        beam,
+        clamped(beam),
+        NeoHookean.from_young_poisson(YOUNG, POISSON),
+        integrator=Newmark(0.01),
+        rayleigh=(2.0, 0.01),
+        newton=NewtonOptions(rtol=1e-5),
+        damping="tangent",
+    )
+    e = run_energies(sim, released(sim, beam, 0.4), 60)
+    assert np.all(np.diff(e) < 0.0)
+    assert e[-1] < 0.5 * e[0]
+
+
+def test_unknown_damping_model_is_refused(beam: TetMesh) -> None:
+    with pytest.raises(ParameterError, match="unknown damping 'modal'"):
+        FullSimulator(
+            beam, clamped(beam), NeoHookean.from_young_poisson(YOUNG, POISSON), damping="modal"
+        )

@@ -73,7 +73,12 @@ class CompareConfig:
     ----------
     material : nonlinear material of the ground truth (and of NNWarp's net).
     young, poisson, density : Young's modulus (Pa), Poisson's ratio, kg / m^3.
-    rayleigh : (alpha, beta) Rayleigh damping, C = alpha M + beta K0.
+    rayleigh : (alpha, beta) Rayleigh damping, C = alpha M + beta K.
+    damping : the K of the damping of full FEM and co-rotational FEM, "rest" (K0, as in
+        every other method) or "tangent" (the step's tangent, resp. warped, stiffness,
+        which does not damp rigid rotation; see `nnwarp.sim.full.FullSimulator`). The
+        linear and warped methods damp with K0 in their unrotated linear state, which
+        does not see the rotation either.
     integrator : "implicit-euler" or "newmark".
     dt : time step in seconds.
     frames : number of time steps.
@@ -87,6 +92,7 @@ class CompareConfig:
     poisson: float = 0.3
     density: float = 1.0
     rayleigh: tuple[float, float] = (4.0, 0.01)
+    damping: str = "rest"
     integrator: str = "implicit-euler"
     dt: float = 0.01
     frames: int = 100
@@ -197,7 +203,7 @@ def build_simulator(
     if method == "corotational":
         from nnwarp.sim.corotational import CorotationalLinearSimulator
 
-        return CorotationalLinearSimulator(mesh, anchors, **common)
+        return CorotationalLinearSimulator(mesh, anchors, **common, damping=config.damping)
     if method == "nnwarp":
         from nnwarp.nn.nets import load_shipped_net
         from nnwarp.sim.nnwarp import NNWarpSimulator
@@ -208,7 +214,15 @@ def build_simulator(
         from nnwarp.sim.full import FullSimulator
 
         material = material_by_name(config.material, config.young, config.poisson)
-        return FullSimulator(mesh, anchors, material, config.density, integrator, config.rayleigh)
+        return FullSimulator(
+            mesh,
+            anchors,
+            material,
+            config.density,
+            integrator,
+            config.rayleigh,
+            damping=config.damping,
+        )
     raise ParameterError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
 
 
@@ -346,7 +360,8 @@ def markdown_table(result: dict) -> str:
     lines = [
         f"**{mesh['name']}** ({mesh['nodes']} nodes, {mesh['tets']} tets), {cfg['material']},"
         f" E = {cfg['young']:g}, nu = {cfg['poisson']:g}, {cfg['integrator']} dt ="
-        f" {cfg['dt']:g}, Rayleigh {tuple(cfg['rayleigh'])}, {cfg['frames']} frames",
+        f" {cfg['dt']:g}, Rayleigh {tuple(cfg['rayleigh'])} ({cfg.get('damping', 'rest')}"
+        f" stiffness in full and co-rotational FEM), {cfg['frames']} frames",
         "",
         "| method | mean rel. L2 error | final-frame error | max error | ms / frame | setup s |",
         "|---|---|---|---|---|---|",

@@ -227,12 +227,16 @@ class ElasticBody:
         P = self.material.pk1(F)
         return e, self.assembler.vector(element_forces(self.grads, self.volumes, P))
 
-    def stiffness(self, u: np.ndarray | None = None) -> sp.csr_matrix:
-        """(f,f) tangent stiffness on the free DOFs at u (rest when None)."""
+    def stiffness(self, u: np.ndarray | None = None, project: bool | None = None) -> sp.csr_matrix:
+        """(f,f) tangent stiffness on the free DOFs at u (rest when None).
+
+        project : project every dP/dF to PSD first; None (default) follows the body's
+            ``project_hessian``.
+        """
         if u is None:
             u = np.zeros((self.mesh.n_nodes, 3))
         dP = self.material.dpk1(self.deformation_gradients(u))
-        if self.project_hessian:
+        if self.project_hessian if project is None else project:
             dP = project_psd(dP)
         return self.assembler.matrix(element_hessians(self.grads, self.volumes, dP, self.B))
 

@@ -19,7 +19,8 @@ K' = sum_e K'_e, and one implicit-Euler (or Newmark) step is the linear solve
 whose matrix changes every step: it is refactorized each step (numeric factorization
 only; the symbolic analysis of the fixed pattern is kept). That per-step factorization
 is this method's cost against NNWarp's single factorization. Damping uses the rest
-stiffness, C = alpha M + beta K0, as the other simulators.
+stiffness, C = alpha M + beta K0, as the other simulators, or (``damping="tangent"``) the
+step's warped stiffness K'.
 """
 
 from __future__ import annotations
@@ -29,12 +30,13 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
+from nnwarp.errors import ParameterError
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.elements import element_hessians
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator
-from nnwarp.sim.linear import Dynamics, check_forces
+from nnwarp.sim.linear import DAMPING_MODELS, Dynamics, check_forces
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
 
@@ -75,6 +77,9 @@ class CorotationalLinearSimulator(Dynamics):
     density : kg / m^3.
     integrator, rayleigh, lumped_mass : see `nnwarp.sim.linear.Dynamics`.
     backend : Cholesky backend name, default the best available.
+    damping : stiffness in the Rayleigh damping, "rest" (K0, default) or "tangent" (the
+        step's warped stiffness sum_e Rb_e K_e Rb_e^T, which turns with the body, the
+        counterpart of `FullSimulator`'s "tangent").
 
     Attributes
     ----------
@@ -94,7 +99,13 @@ class CorotationalLinearSimulator(Dynamics):
         rayleigh: tuple[float, float] = (0.0, 0.0),
         lumped_mass: bool = True,
         backend: str | None = None,
+        damping: str = "rest",
     ) -> None:
+        if damping not in DAMPING_MODELS:
+            raise ParameterError(
+                f"unknown damping {damping!r}; choose from {', '.join(DAMPING_MODELS)}"
+            )
+        self.damping = damping
         material = LinearElastic.from_young_poisson(young, poisson)
         body = ElasticBody(mesh, material, anchors, density, project_hessian=False)
         super().__init__(body, integrator, rayleigh, lumped_mass)
@@ -149,11 +160,17 @@ class CorotationalLinearSimulator(Dynamics):
         t0 = time.perf_counter()
         K, f_int = self.warped(state.u)
         u0, v0, a0 = self.free_state(state)
-        system = asm.linear_combination([(1.0, self.inertia), (1.0, K)])
+        inertia, C = self.inertia, self.C_op
+        if self.damping == "tangent":
+            alpha, beta = self.rayleigh
+            cM, cC = self.integrator.coefficients()
+            C = asm.linear_combination([(alpha, self.M), (beta, K)])
+            inertia = asm.linear_combination([(cM, self.M), (cC, C)])
+        system = asm.linear_combination([(1.0, inertia), (1.0, K)])
         rhs = (
             asm.restrict(f - f_int)
             + K @ u0
-            + self.integrator.inertial_rhs(self.M_op, self.C_op, u0, v0, a0)
+            + self.integrator.inertial_rhs(self.M_op, C, u0, v0, a0)
         )
         t1 = time.perf_counter()
         if self.factor is None:

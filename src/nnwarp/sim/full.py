@@ -14,12 +14,12 @@ from dataclasses import replace
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.errors import ConvergenceError
+from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator
-from nnwarp.sim.linear import Dynamics, check_forces
+from nnwarp.sim.linear import DAMPING_MODELS, Dynamics, check_forces
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
 from nnwarp.solvers.newton import NewtonOptions, NewtonResult, newton_minimize
@@ -169,9 +169,17 @@ class FullSimulator(Dynamics):
     anchors : (k,) anchored node indices.
     material : hyperelastic material (see `nnwarp.fem.materials`).
     density : mass per unit volume.
-    integrator, rayleigh, lumped_mass : see `Dynamics`; damping uses the rest stiffness.
+    integrator, rayleigh, lumped_mass : see `Dynamics`.
     newton : Newton options.
     project_hessian : project element tangents to PSD (see `ElasticBody`).
+    damping : stiffness of the Rayleigh damping C = alpha M + beta K:
+        "rest" (default): K0, the rest stiffness, as every other simulator here. K0 is
+        not rotation invariant: once the body has turned, K0 (omega x x) is not zero,
+        so finite rotations are damped as if they were strain, and a bending body creeps.
+        "tangent": K(u_n), the tangent stiffness at the start of each step with every
+        element's dP/dF projected to PSD (so C stays PSD and damping never adds energy).
+        It does not resist rigid motion: at a stress-free pose turned by any rotation
+        it annihilates rigid velocities. Costs one more tangent assembly a step.
 
     Attributes
     ----------
@@ -189,9 +197,15 @@ class FullSimulator(Dynamics):
         lumped_mass: bool = True,
         newton: NewtonOptions | None = None,
         project_hessian: bool = False,
+        damping: str = "rest",
     ) -> None:
+        if damping not in DAMPING_MODELS:
+            raise ParameterError(
+                f"unknown damping {damping!r}; choose from {', '.join(DAMPING_MODELS)}"
+            )
         body = ElasticBody(mesh, material, anchors, density, project_hessian=project_hessian)
         super().__init__(body, integrator, rayleigh, lumped_mass)
+        self.damping = damping
         cM, cC = self.integrator.coefficients()
         self.inertia = self.assembler.linear_combination([(cM, self.M), (cC, self.C)])
         self.newton = newton or NewtonOptions()
@@ -203,12 +217,30 @@ class FullSimulator(Dynamics):
         rest = ElasticBody(self.body.mesh, lin, self.body.anchors, self.body.density, False)
         return rest.stiffness()
 
+    def damping_matrix(self, u: np.ndarray) -> sp.csr_matrix:
+        """(f,f) Rayleigh damping matrix of a step from displacement u (n,3)."""
+        if self.damping == "rest":
+            return self.C
+        alpha, beta = self.rayleigh
+        tangent = self.body.stiffness(u, project=True)
+        return self.assembler.linear_combination([(alpha, self.M), (beta, tangent)])
+
+    def damping_operator(self, u: np.ndarray) -> sp.spmatrix:
+        if self.damping == "rest":
+            return self.C_op
+        return self.damping_matrix(u)
+
     def step(self, state: State, forces: np.ndarray) -> State:
         """Advance one step; raises ConvergenceError (with history) if Newton fails."""
         f = check_forces(forces, self.mesh.n_nodes)
         u0, v0, a0 = self.free_state(state)
-        b = self.integrator.inertial_rhs(self.M_op, self.C_op, u0, v0, a0)
-        objective = IncrementalPotential(self.body, self.assembler.restrict(f), self.inertia, b)
+        inertia, C = self.inertia, self.C_op
+        if self.damping == "tangent":
+            C = self.damping_matrix(state.u)
+            cM, cC = self.integrator.coefficients()
+            inertia = self.assembler.linear_combination([(cM, self.M), (cC, C)])
+        b = self.integrator.inertial_rhs(self.M_op, C, u0, v0, a0)
+        objective = IncrementalPotential(self.body, self.assembler.restrict(f), inertia, b)
         # Force scale of the relative tolerance: external, inertial and elastic forces.
         # The elastic term matters for a body released from a deformed pose at rest with
         # no load, where the other two vanish and only the absolute floor atol would be

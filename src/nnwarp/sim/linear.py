@@ -97,6 +97,11 @@ class DiagonalPlusLowRank:
         return (sp.diags(self.diagonal) + self.U @ sp.csr_matrix(self.C) @ self.Ut).tocsr()
 
 
+DAMPING_MODELS = ("rest", "tangent")
+"""Stiffness in the Rayleigh damping of the nonlinear simulators (`FullSimulator`,
+`CorotationalLinearSimulator`): the rest stiffness K0, or the step's tangent."""
+
+
 class Dynamics:
     """What every simulator of one body shares: body, mass, damping, integrator.
 
@@ -130,6 +135,11 @@ class Dynamics:
         self.M_op = sp.diags(self.M.diagonal()) if lumped_mass else self.M
         self.C_op = RayleighOperator(self.M_op, self.K0, alpha, beta)
 
+    def damping_operator(self, u: np.ndarray) -> sp.spmatrix:
+        """The damping C (as a (f,f) operator) acting at displacement u (n,3); C = alpha M +
+        beta K0 whatever u here, a subclass may make it depend on u."""
+        return self.C_op
+
     def rest_stiffness(self) -> sp.csr_matrix:
         """(f,f) stiffness at rest used for Rayleigh damping."""
         return self.body.stiffness()
@@ -154,9 +164,8 @@ class Dynamics:
         """The state with acc solving M acc = f_ext - f_int(u) - C v (Newmark's start)."""
         asm = self.assembler
         f = check_forces(forces, self.mesh.n_nodes)
-        rhs = asm.restrict(f - self.body.internal_forces(state.u)) - self.C_op @ asm.restrict(
-            state.v
-        )
+        C = self.damping_operator(state.u)
+        rhs = asm.restrict(f - self.body.internal_forces(state.u)) - C @ asm.restrict(state.v)
         acc = spla.spsolve(self.M.tocsc(), rhs)
         return State(state.u, state.v, asm.expand(acc), state.time, state.aux)
 
