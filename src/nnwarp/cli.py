@@ -248,6 +248,7 @@ def _compare(args: argparse.Namespace) -> int:
         gravity=_floats(args.gravity, 3, "--gravity"),
         direction=_floats(args.direction, 3, "--direction") if args.direction else None,
         magnitude=args.magnitude,
+        static=args.static,
     )
     net = load_net(args.net) if args.net else None
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
@@ -628,6 +629,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--direction", default=None, help="x,y,z of a uniform body force instead of gravity"
     )
     co.add_argument("--magnitude", type=float, default=1.0, help="that force per unit volume")
+    co.add_argument(
+        "--static",
+        action="store_true",
+        help="compare each method's equilibrium under the load instead of a run",
+    )
     co.add_argument("--resolution", default="24,4,4", help="stem cells of a generated beam")
     co.add_argument("--json", default=None, help="write the results to this JSON file")
     co.add_argument("--out", default=None, help="folder for the table, bar chart and renders")

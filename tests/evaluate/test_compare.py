@@ -162,3 +162,51 @@ def test_tangent_damping_reaches_full_and_corotational_fem():
     assert runs["tangent"]["config"]["damping"] == "tangent"
     with pytest.raises(ParameterError, match="unknown damping"):
         run_comparison(mesh, anchors, ["linear"], CompareConfig(frames=1, damping="k0"))
+
+
+def test_static_comparison_ranks_the_equilibria():
+    """`static=True`: every method's equilibrium under the load, against full FEM's. At a
+    load bending the beam far (max |u| about 1.3 r), linear is worst, the warps in between,
+    and co-rotational FEM close (Neo-Hookean at small strain); NNWarp's fixed point
+    converges, well below the warps. The table and JSON say it is static."""
+    mesh, anchors = load_mesh("beam", resolution=(12, 2, 2))
+    result = run_comparison(mesh, anchors, METHODS, CompareConfig(young=2e3, static=True))
+    rows = result["methods"]
+    assert rows["full"]["mean_error"] == 0.0 and rows["full"]["max_displacement"] > 3.0
+    assert rows["linear"]["mean_error"] > rows["rotation-strain"]["mean_error"] > 0.1
+    assert rows["corotational"]["mean_error"] < 0.03
+    assert rows["nnwarp"]["converged"]
+    # The net is what the warps lack at large bending: measured 7.9% against 23.0%.
+    assert rows["nnwarp"]["mean_error"] < 0.5 * rows["rotation-strain"]["mean_error"]
+    assert result["summary"]["time_ratio"] is None
+    assert result["summary"]["error_ratio"] == pytest.approx(
+        rows["nnwarp"]["mean_error"]
+        / min(rows[m]["mean_error"] for m in ("modal", "rotation-strain"))
+    )
+    table = markdown_table(result)
+    assert "static equilibrium" in table and "| NNWarp |" in table
+
+
+def test_compare_cli_static(tmp_path, capsys):
+    out = tmp_path / "static.json"
+    code = main(
+        [
+            "compare",
+            "beam",
+            "--resolution",
+            "8,2,2",
+            "--static",
+            "--young",
+            "3e3",
+            "--methods",
+            "linear,nnwarp",
+            "--json",
+            str(out),
+            "--quiet",
+        ]
+    )
+    assert code in (0, None)
+    assert "static equilibrium" in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    assert data["config"]["static"] is True
+    assert set(data["methods"]) == {"linear", "nnwarp", "full"}

@@ -20,6 +20,13 @@ all frames and at the last frame (the settled pose under heavy damping), and the
 time of one `step` (the median over the frames: robust to a shared, busy CPU). `markdown_table`,
 `plot_errors` and `render_final` (via `nnwarp.evaluate.render.render_comparison`) turn
 the result into a table, a bar chart and side-by-side renders.
+
+With ``CompareConfig(static=True)`` every method gives its equilibrium under the load
+instead (`static_pose`): the settled shape, free of the damping model and of the time
+a heavily damped run needs to settle (the beam under gravity at E = 2e3 creeps for
+~10 s). Linear: K u = f; modal and rotation-strain warping: the warp of that u; co-
+rotational FEM: its equilibrium; NNWarp: the fixed point a = K^-1 R(a)^T f, warped
+(`NNWarpSimulator.quasi_static`); full FEM: Newton (`nnwarp.sim.full.solve_static`).
 """
 
 from __future__ import annotations
@@ -85,6 +92,8 @@ class CompareConfig:
     gravity : (3,) gravity acceleration, used when `direction` is None.
     direction : (3,) direction of a uniform body force instead of gravity.
     magnitude : that body force per unit volume.
+    static : compare equilibria under the load instead of a run (`static_pose`);
+        rayleigh, damping, integrator, dt and frames are then unused.
     """
 
     material: str = "neo-hookean"
@@ -99,6 +108,7 @@ class CompareConfig:
     gravity: tuple[float, float, float] = (0.0, -9.81, 0.0)
     direction: tuple[float, float, float] | None = None
     magnitude: float = 1.0
+    static: bool = False
 
     def field(self) -> ForceField:
         """The external force field of the comparison."""
@@ -250,6 +260,52 @@ def simulate(sim: object, forces: np.ndarray, frames: int) -> tuple[np.ndarray, 
     return us, seconds
 
 
+def static_pose(method: str, sim: object, forces: np.ndarray) -> tuple[np.ndarray, bool]:
+    """One method's equilibrium under constant forces (see the module docstring).
+
+    Parameters
+    ----------
+    method : a `METHODS` name.
+    sim : its simulator from `build_simulator`.
+    forces : (n,3) nodal forces.
+
+    Returns
+    -------
+    u : (n,3) displacement; converged : False where NNWarp's fixed point did not converge.
+    """
+    if method == "full":
+        from nnwarp.sim.full import solve_static
+
+        return solve_static(sim.body, forces)[0], True
+    if method == "linear":
+        return sim.static_solve(forces), True
+    if method in WARPING_BASELINES:
+        return sim.warp(sim.linear.static_solve(forces)), True
+    if method == "corotational":
+        return sim.static_solve(forces), True
+    if method == "nnwarp":
+        u, _, info = sim.quasi_static(forces)
+        return u, bool(info["converged"])
+    raise ParameterError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+
+
+def _static_row(method: str, sim: object, forces: np.ndarray, reference) -> tuple[dict, object]:
+    t0 = time.perf_counter()
+    u, converged = static_pose(method, sim, forces)
+    seconds = time.perf_counter() - t0
+    error = 0.0 if reference is None else relative_l2(u, reference)
+    row = {
+        "mean_error": error,
+        "final_error": error,
+        "max_error": error,
+        "errors": [error],
+        "solve_s": seconds,
+        "converged": converged,
+        "max_displacement": float(np.linalg.norm(u, axis=1).max()),
+    }
+    return row, u
+
+
 def run_comparison(
     mesh: TetMesh,
     anchors: np.ndarray,
@@ -288,6 +344,17 @@ def run_comparison(
         t0 = time.perf_counter()
         sim = build_simulator(method, mesh, anchors, config, net)
         setup = time.perf_counter() - t0
+        if config.static:
+            rows[method], final[method] = _static_row(method, sim, forces, reference)
+            rows[method]["setup_s"] = setup
+            reference = final[method] if reference is None else reference
+            if progress is not None:
+                r = rows[method]
+                progress(
+                    f"{method}: static error {100 * r['mean_error']:.2f}%,"
+                    f" {r['solve_s']:.2f} s to solve"
+                )
+            continue
         us, seconds = simulate(sim, forces, config.frames)
         if reference is None:
             reference = us
@@ -343,7 +410,7 @@ def summary(rows: dict[str, dict]) -> dict[str, float | str | None]:
         out["best_baseline"] = best
         if "nnwarp" in rows and base[best] > 0:
             out["error_ratio"] = rows["nnwarp"]["mean_error"] / base[best]
-    if "nnwarp" in rows and "linear" in rows and rows["linear"]["ms_per_frame"] > 0:
+    if "nnwarp" in rows and "linear" in rows and rows["linear"].get("ms_per_frame", 0) > 0:
         out["time_ratio"] = rows["nnwarp"]["ms_per_frame"] / rows["linear"]["ms_per_frame"]
     return out
 
@@ -357,20 +424,38 @@ def markdown_table(result: dict) -> str:
     """The comparison as a Markdown table plus the summary line."""
     mesh = result["mesh"]
     cfg = result["config"]
-    lines = [
+    head = (
         f"**{mesh['name']}** ({mesh['nodes']} nodes, {mesh['tets']} tets), {cfg['material']},"
-        f" E = {cfg['young']:g}, nu = {cfg['poisson']:g}, {cfg['integrator']} dt ="
-        f" {cfg['dt']:g}, Rayleigh {tuple(cfg['rayleigh'])} ({cfg.get('damping', 'rest')}"
-        f" stiffness in full and co-rotational FEM), {cfg['frames']} frames",
-        "",
-        "| method | mean rel. L2 error | final-frame error | max error | ms / frame | setup s |",
-        "|---|---|---|---|---|---|",
-    ]
-    for m, r in result["methods"].items():
-        lines.append(
-            f"| {LABELS[m]} | {100 * r['mean_error']:.2f}% | {100 * r['final_error']:.2f}% |"
-            f" {100 * r['max_error']:.2f}% | {r['ms_per_frame']:.2f} | {r['setup_s']:.3f} |"
-        )
+        f" E = {cfg['young']:g}, nu = {cfg['poisson']:g}, "
+    )
+    if cfg.get("static"):
+        lines = [
+            head + "static equilibrium under the load",
+            "",
+            "| method | rel. L2 error | max abs(u) | solve s | setup s |",
+            "|---|---|---|---|---|",
+        ]
+        for m, r in result["methods"].items():
+            note = "" if r["converged"] else " (fixed point not converged)"
+            lines.append(
+                f"| {LABELS[m]} | {100 * r['mean_error']:.2f}%{note} |"
+                f" {r['max_displacement']:.3f} | {r['solve_s']:.3f} | {r['setup_s']:.3f} |"
+            )
+    else:
+        lines = [
+            head + f"{cfg['integrator']} dt = {cfg['dt']:g}, Rayleigh {tuple(cfg['rayleigh'])}"
+            f" ({cfg.get('damping', 'rest')} stiffness in full and co-rotational FEM),"
+            f" {cfg['frames']} frames",
+            "",
+            "| method | mean rel. L2 error | final-frame error | max error | ms / frame |"
+            " setup s |",
+            "|---|---|---|---|---|---|",
+        ]
+        for m, r in result["methods"].items():
+            lines.append(
+                f"| {LABELS[m]} | {100 * r['mean_error']:.2f}% | {100 * r['final_error']:.2f}% |"
+                f" {100 * r['max_error']:.2f}% | {r['ms_per_frame']:.2f} | {r['setup_s']:.3f} |"
+            )
     s = result["summary"]
     parts = []
     if s["error_ratio"] is not None:
@@ -400,8 +485,12 @@ def plot_errors(result: dict, path: str | Path) -> Path:
     names = list(rows)
     x = np.arange(len(names))
     fig, ax = plt.subplots(figsize=(1.4 * len(names) + 2.5, 4.0))
-    ax.bar(x - 0.2, [100 * rows[m]["mean_error"] for m in names], 0.4, label="mean over frames")
-    ax.bar(x + 0.2, [100 * rows[m]["final_error"] for m in names], 0.4, label="final frame")
+    if result["config"].get("static"):
+        ax.bar(x, [100 * rows[m]["mean_error"] for m in names], 0.6, label="equilibrium")
+    else:
+        mean = [100 * rows[m]["mean_error"] for m in names]
+        ax.bar(x - 0.2, mean, 0.4, label="mean over frames")
+        ax.bar(x + 0.2, [100 * rows[m]["final_error"] for m in names], 0.4, label="final frame")
     ax.set_xticks(x, [LABELS[m] for m in names], rotation=20, ha="right")
     ax.set_ylabel("relative L2 error vs full FEM (%)")
     ax.set_title(f"{result['mesh']['name']}: error against full FEM")
@@ -418,7 +507,8 @@ def render_final(mesh: TetMesh, result: dict, path: str | Path) -> Path:
     from nnwarp.evaluate.render import render_comparison
 
     panels = {LABELS[m]: u for m, u in result["final"].items()}
-    return render_comparison(mesh, panels, path, title=f"{mesh.name}: last frame")
+    what = "equilibrium" if result["config"].get("static") else "last frame"
+    return render_comparison(mesh, panels, path, title=f"{mesh.name}: {what}")
 
 
 def write_outputs(mesh: TetMesh, result: dict, out: str | Path) -> list[Path]:

@@ -188,6 +188,26 @@ class CorotationalLinearSimulator(Dynamics):
         ex = asm.expand
         return State(ex(u1), ex(v1), ex(a1), state.time + self.integrator.dt)
 
+    def static_solve(self, forces: np.ndarray, options: object | None = None) -> np.ndarray:
+        """(n,3) co-rotational static equilibrium f_int(u) = f (options: `NewtonOptions`).
+
+        The warped forces sum_e Rb_e K_e (Rb_e^T x_e - X_e) are the gradient of the
+        co-rotational hyperelastic energy (`nnwarp.fem.materials`, Rb_e the polar
+        rotation), so the equilibrium is found by that material's Newton solve
+        (`nnwarp.sim.full.solve_static`), with its tangent and line search; the plain
+        stiffness-warping iteration u <- u + K'(u)^-1 (f - f_int(u)) diverges or stalls
+        at large bending.
+        """
+        from nnwarp.fem.materials import Corotational
+        from nnwarp.sim.full import solve_static
+
+        f = check_forces(forces, self.mesh.n_nodes)
+        lin = self.body.material
+        body = ElasticBody(
+            self.mesh, Corotational(lin.mu, lin.lam), self.body.anchors, self.body.density
+        )
+        return solve_static(body, f, options=options)[0]
+
     def potential_energy(self, state: State) -> float:
         """Co-rotated linear energy ``sum_e 1/2 d_e^T K_e d_e``, ``d_e = Rb_e^T x_e - X_e``."""
         R = self.element_rotations(state.u)
