@@ -1,68 +1,115 @@
 """NNWarp against the warping baselines across load, damping model and tessellation.
 
-    python benchmarks/compare_sweep.py [--meshes beam,tapered,twisted] [--young 5e3,2e3,1e3]
-        [--damping rest,tangent] [--frames 100] [--resolution 24,4,4] [--json FILE]
+    python benchmarks/compare_sweep.py [--meshes beam,tapered,twisted] [--young 5e3,2e3]
+        [--damping rest,tangent] [--frames 100] [--static] [--timing-frames 60]
+        [--resolution 24,4,4] [--json FILE]
 
 Every combination is one `nnwarp compare` run (`nnwarp.evaluate.compare.run_comparison`:
 gravity from rest, nu = 0.3, implicit Euler dt 0.01, Rayleigh (4, 0.01), the shipped
 Neo-Hookean net) with linear, modal, rotation-strain, NNWarp and full FEM (the
-reference). A softer material (smaller E) sags further: max |u| is printed. "beam" is
-the authors' `dummybar.1`; the other meshes are generated at `--resolution` stem cells.
+reference). A softer material (smaller E) sags further: full FEM's max |u| is printed.
+"beam" is the authors' `dummybar.1`; "box" is the same beam generated at
+`--resolution`, as are the other shapes (tapered, twisted, ...).
 
 `--damping` picks the stiffness in full FEM's Rayleigh damping: "rest" (K0, what the
 linear and warped methods use in their unrotated linear state) or "tangent" (the step's
 tangent stiffness, which does not damp rigid rotation; `FullSimulator(damping=...)`).
 
-Each row prints the mean error over the frames and the last frame's error of the best
-warping baseline and of NNWarp, NNWarp's ratio to that baseline from the means (issue 6
-asks <= 1/3) and NNWarp's frame time over linear's from the same run (asks <= 2).
-Timings are medians of the run's frames; run on a quiet machine.
+`--static` compares the equilibria under the load instead (`CompareConfig(static=True)`),
+and times `--timing-frames` dynamic frames of linear and NNWarp alone on the same mesh
+for the time ratio: cheap enough for fine tessellations, where full FEM dynamics is not.
+
+Each row prints the error of the best warping baseline and of NNWarp (dynamic: mean over
+the frames / last frame), NNWarp's ratio to that baseline (issue 6 asks <= 1/3) and
+NNWarp's frame time over linear's from the same run (asks <= 2; median of the frames,
+the first 10 left out in `--static` timing). Run on a quiet machine.
 """
 
 from __future__ import annotations
 
 import argparse
 
+import numpy as np
+
 from common import AUTHORS, machine, write_json
-from nnwarp.evaluate.compare import CompareConfig, load_mesh, run_comparison
+from nnwarp.evaluate.compare import (
+    CompareConfig,
+    build_simulator,
+    load_mesh,
+    nodal_forces,
+    run_comparison,
+    simulate,
+)
 
 METHODS = ["linear", "modal", "rotation-strain", "nnwarp", "full"]
 
 
 def mesh_spec(name: str) -> str:
-    """The authors' beam file for "beam", else the generated shape's name."""
-    return str(AUTHORS / "dummybar.1") if name == "beam" else name
+    """The authors' beam file for "beam", the generated box beam for "box", else the
+    generated shape's name."""
+    if name == "beam":
+        return str(AUTHORS / "dummybar.1")
+    return "beam" if name == "box" else name
 
 
-def sweep_row(name: str, young: float, damping: str, frames: int, resolution) -> dict:
+def frame_ms(mesh, anchors, config: CompareConfig, method: str, frames: int) -> float:
+    """Median ms of a dynamic frame of one method (the first 10 frames left out)."""
+    sim = build_simulator(method, mesh, anchors, config)
+    _, seconds = simulate(sim, nodal_forces(mesh, config.field()), frames)
+    return 1e3 * float(np.median(seconds[10:] if frames > 20 else seconds))
+
+
+def sweep_row(
+    name: str,
+    young: float,
+    damping: str,
+    frames: int,
+    resolution,
+    static: bool = False,
+    timing_frames: int = 60,
+) -> dict:
     mesh, anchors = load_mesh(mesh_spec(name), resolution=resolution)
-    config = CompareConfig(young=young, damping=damping, frames=frames)
+    config = CompareConfig(young=young, damping=damping, frames=frames, static=static)
     result = run_comparison(mesh, anchors, METHODS, config)
     rows, summary = result["methods"], result["summary"]
     best = summary["best_baseline"]
+    if static:
+        timing = CompareConfig(young=young)
+        linear_ms = frame_ms(mesh, anchors, timing, "linear", timing_frames)
+        nnwarp_ms = frame_ms(mesh, anchors, timing, "nnwarp", timing_frames)
+    else:
+        linear_ms, nnwarp_ms = rows["linear"]["ms_per_frame"], rows["nnwarp"]["ms_per_frame"]
     return {
         "mesh": name,
         "nodes": mesh.n_nodes,
         "young": young,
-        "damping": damping,
-        "frames": frames,
+        "damping": "static" if static else damping,
+        "frames": 0 if static else frames,
         "max_displacement": rows["full"]["max_displacement"],
         "best_baseline": best,
         "baseline_mean": rows[best]["mean_error"],
         "baseline_final": rows[best]["final_error"],
         "nnwarp_mean": rows["nnwarp"]["mean_error"],
         "nnwarp_final": rows["nnwarp"]["final_error"],
+        "nnwarp_converged": rows["nnwarp"].get("converged", True),
         "linear_mean": rows["linear"]["mean_error"],
         "error_ratio": summary["error_ratio"],
-        "time_ratio": summary["time_ratio"],
-        "nnwarp_ms": rows["nnwarp"]["ms_per_frame"],
-        "linear_ms": rows["linear"]["ms_per_frame"],
+        "time_ratio": nnwarp_ms / linear_ms,
+        "nnwarp_ms": nnwarp_ms,
+        "linear_ms": linear_ms,
     }
+
+
+def _pair(mean: float, final: float) -> str:
+    """ "mean / final%", or one figure where they are the same (static)."""
+    if mean == final:
+        return f"{100 * mean:.2f}%"
+    return f"{100 * mean:.2f} / {100 * final:.2f}%"
 
 
 def markdown(rows: list[dict]) -> str:
     head = (
-        "| mesh (nodes) | E | damping | max abs(u) | linear | best warp | NNWarp |"
+        "| mesh (nodes) | E | run | max abs(u) | linear | best warp | NNWarp |"
         " NNWarp / best | NNWarp ms / linear ms |\n|---|---|---|---|---|---|---|---|---|"
     )
     lines = [head]
@@ -70,9 +117,8 @@ def markdown(rows: list[dict]) -> str:
         lines.append(
             f"| {r['mesh']} ({r['nodes']}) | {r['young']:g} | {r['damping']} |"
             f" {r['max_displacement']:.2f} | {100 * r['linear_mean']:.2f}% |"
-            f" {r['best_baseline']} {100 * r['baseline_mean']:.2f} /"
-            f" {100 * r['baseline_final']:.2f}% |"
-            f" {100 * r['nnwarp_mean']:.2f} / {100 * r['nnwarp_final']:.2f}% |"
+            f" {r['best_baseline']} {_pair(r['baseline_mean'], r['baseline_final'])} |"
+            f" {_pair(r['nnwarp_mean'], r['nnwarp_final'])} |"
             f" {r['error_ratio']:.2f} | {r['nnwarp_ms']:.2f} / {r['linear_ms']:.2f}"
             f" ({r['time_ratio']:.1f}x) |"
         )
@@ -85,6 +131,8 @@ def main() -> None:
     ap.add_argument("--young", default="5e3,2e3,1e3", help="comma-separated Young's moduli")
     ap.add_argument("--damping", default="rest,tangent", help="rest, tangent or both")
     ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--static", action="store_true", help="compare equilibria (see above)")
+    ap.add_argument("--timing-frames", type=int, default=60, help="frames timed with --static")
     ap.add_argument("--resolution", default="24,4,4", help="stem cells of generated shapes")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
@@ -92,11 +140,13 @@ def main() -> None:
     rows = []
     for name in args.meshes.split(","):
         for young in (float(e) for e in args.young.split(",")):
-            for damping in args.damping.split(","):
-                row = sweep_row(name, young, damping, args.frames, resolution)
+            for damping in ["rest"] if args.static else args.damping.split(","):
+                row = sweep_row(
+                    name, young, damping, args.frames, resolution, args.static, args.timing_frames
+                )
                 rows.append(row)
                 print(
-                    f"{name} E={young:g} {damping}: ratio {row['error_ratio']:.2f},"
+                    f"{name} E={young:g} {row['damping']}: ratio {row['error_ratio']:.2f},"
                     f" time {row['time_ratio']:.1f}x",
                     flush=True,
                 )

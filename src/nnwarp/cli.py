@@ -249,6 +249,7 @@ def _compare(args: argparse.Namespace) -> int:
         direction=_floats(args.direction, 3, "--direction") if args.direction else None,
         magnitude=args.magnitude,
         static=args.static,
+        net_dtype=args.net_dtype,
     )
     net = load_net(args.net) if args.net else None
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
@@ -610,6 +611,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     co.add_argument("--material", default="neo-hookean", help="material of full FEM and the net")
     co.add_argument("--net", default=None, help="net file (.npz); default the shipped net")
+    co.add_argument(
+        "--net-dtype",
+        default="float32",
+        choices=("float32", "float64"),
+        help="precision of NNWarp's net (float32: the fast path, ~1e-7 relative)",
+    )
     co.add_argument("--frames", type=int, default=100)
     co.add_argument("--dt", type=float, default=0.01)
     co.add_argument("--integrator", default="implicit-euler", help="implicit-euler or newmark")

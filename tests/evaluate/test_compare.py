@@ -210,3 +210,18 @@ def test_compare_cli_static(tmp_path, capsys):
     data = json.loads(out.read_text())
     assert data["config"]["static"] is True
     assert set(data["methods"]) == {"linear", "nnwarp", "full"}
+
+
+def test_net_precision_changes_nnwarp_by_round_off_only():
+    mesh, anchors = load_mesh("beam", resolution=(8, 2, 2))
+    finals = [
+        run_comparison(
+            mesh, anchors, ["nnwarp"], CompareConfig(frames=5, young=2e3, dt=0.05, net_dtype=d)
+        )["final"]["nnwarp"]
+        for d in ("float32", "float64")
+    ]
+    scale = np.abs(finals[1]).max()
+    assert scale > 0.05
+    np.testing.assert_allclose(finals[0], finals[1], atol=1e-5 * scale)
+    with pytest.raises(ParameterError, match="net_dtype"):
+        run_comparison(mesh, anchors, ["nnwarp"], CompareConfig(frames=1, net_dtype="half"))

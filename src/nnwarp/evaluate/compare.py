@@ -62,6 +62,9 @@ WARPING_BASELINES: tuple[str, ...] = ("modal", "rotation-strain")
 baselines). Co-rotational FEM is a simulation, not a warp of the linear solution: its
 ratio is reported apart ("corotational_error_ratio")."""
 
+NET_DTYPES = {"float32": np.float32, "float64": np.float64}
+"""`CompareConfig.net_dtype` names."""
+
 LABELS = {
     "linear": "linear",
     "modal": "modal warping",
@@ -94,6 +97,8 @@ class CompareConfig:
     magnitude : that body force per unit volume.
     static : compare equilibria under the load instead of a run (`static_pose`);
         rayleigh, damping, integrator, dt and frames are then unused.
+    net_dtype : "float32" (default, the fast path also timed by benchmarks/runtime.py;
+        outputs within ~1e-7 relative of float64) or "float64": NNWarp's net precision.
     """
 
     material: str = "neo-hookean"
@@ -109,6 +114,7 @@ class CompareConfig:
     direction: tuple[float, float, float] | None = None
     magnitude: float = 1.0
     static: bool = False
+    net_dtype: str = "float32"
 
     def field(self) -> ForceField:
         """The external force field of the comparison."""
@@ -219,7 +225,12 @@ def build_simulator(
         from nnwarp.sim.nnwarp import NNWarpSimulator
 
         net = net if net is not None else load_shipped_net(config.material)
-        return NNWarpSimulator(mesh, anchors, net, field=config.field(), **common)
+        if config.net_dtype not in NET_DTYPES:
+            raise ParameterError(
+                f"net_dtype must be one of {', '.join(NET_DTYPES)}, got {config.net_dtype!r}"
+            )
+        dtype = NET_DTYPES[config.net_dtype]
+        return NNWarpSimulator(mesh, anchors, net, field=config.field(), net_dtype=dtype, **common)
     if method == "full":
         from nnwarp.sim.full import FullSimulator
 
