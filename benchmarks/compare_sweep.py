@@ -1,12 +1,12 @@
 """NNWarp against the warping baselines across load, damping model and tessellation.
 
     python benchmarks/compare_sweep.py [--meshes beam,tapered,twisted] [--young 5e3,2e3]
-        [--damping rest,tangent] [--frames 100] [--static] [--timing-frames 60]
-        [--resolution 24,4,4] [--json FILE]
+        [--damping rest,tangent] [--rayleigh 4,0.01] [--frames 100] [--static]
+        [--timing-frames 60] [--resolution 24,4,4] [--json FILE]
 
 Every combination is one `nnwarp compare` run (`nnwarp.evaluate.compare.run_comparison`:
-gravity from rest, nu = 0.3, implicit Euler dt 0.01, Rayleigh (4, 0.01), the shipped
-Neo-Hookean net) with linear, modal, rotation-strain, NNWarp and full FEM (the
+gravity from rest, nu = 0.3, implicit Euler dt 0.01, Rayleigh `--rayleigh`, the shipped
+Neo-Hookean net in float32) with linear, modal, rotation-strain, NNWarp and full FEM (the
 reference). A softer material (smaller E) sags further: full FEM's max |u| is printed.
 "beam" is the authors' `dummybar.1`; "box" is the same beam generated at
 `--resolution`, as are the other shapes (tapered, twisted, ...).
@@ -67,14 +67,17 @@ def sweep_row(
     resolution,
     static: bool = False,
     timing_frames: int = 60,
+    rayleigh: tuple[float, float] = (4.0, 0.01),
 ) -> dict:
     mesh, anchors = load_mesh(mesh_spec(name), resolution=resolution)
-    config = CompareConfig(young=young, damping=damping, frames=frames, static=static)
+    config = CompareConfig(
+        young=young, damping=damping, frames=frames, static=static, rayleigh=rayleigh
+    )
     result = run_comparison(mesh, anchors, METHODS, config)
     rows, summary = result["methods"], result["summary"]
     best = summary["best_baseline"]
     if static:
-        timing = CompareConfig(young=young)
+        timing = CompareConfig(young=young, rayleigh=rayleigh)
         linear_ms = frame_ms(mesh, anchors, timing, "linear", timing_frames)
         nnwarp_ms = frame_ms(mesh, anchors, timing, "nnwarp", timing_frames)
     else:
@@ -84,6 +87,7 @@ def sweep_row(
         "nodes": mesh.n_nodes,
         "young": young,
         "damping": "static" if static else damping,
+        "rayleigh": list(rayleigh),
         "frames": 0 if static else frames,
         "max_displacement": rows["full"]["max_displacement"],
         "best_baseline": best,
@@ -130,6 +134,7 @@ def main() -> None:
     ap.add_argument("--meshes", default="beam,tapered,twisted")
     ap.add_argument("--young", default="5e3,2e3,1e3", help="comma-separated Young's moduli")
     ap.add_argument("--damping", default="rest,tangent", help="rest, tangent or both")
+    ap.add_argument("--rayleigh", default="4,0.01", help="alpha,beta")
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--static", action="store_true", help="compare equilibria (see above)")
     ap.add_argument("--timing-frames", type=int, default=60, help="frames timed with --static")
@@ -137,12 +142,20 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     resolution = tuple(int(v) for v in args.resolution.split(","))
+    rayleigh = tuple(float(v) for v in args.rayleigh.split(","))
     rows = []
     for name in args.meshes.split(","):
         for young in (float(e) for e in args.young.split(",")):
             for damping in ["rest"] if args.static else args.damping.split(","):
                 row = sweep_row(
-                    name, young, damping, args.frames, resolution, args.static, args.timing_frames
+                    name,
+                    young,
+                    damping,
+                    args.frames,
+                    resolution,
+                    args.static,
+                    args.timing_frames,
+                    rayleigh,
                 )
                 rows.append(row)
                 print(
@@ -151,6 +164,8 @@ def main() -> None:
                     flush=True,
                 )
     print()
+    if not args.static:
+        print(f"Rayleigh {rayleigh}, {args.frames} frames of dt 0.01\n")
     print(markdown(rows))
     write_json(args.json, {"machine": machine(), "resolution": resolution, "rows": rows})
 
