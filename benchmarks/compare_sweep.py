@@ -16,30 +16,21 @@ linear and warped methods use in their unrotated linear state) or "tangent" (the
 tangent stiffness, which does not damp rigid rotation; `FullSimulator(damping=...)`).
 
 `--static` compares the equilibria under the load instead (`CompareConfig(static=True)`),
-and times `--timing-frames` dynamic frames of linear and NNWarp alone on the same mesh
-for the time ratio: cheap enough for fine tessellations, where full FEM dynamics is not.
+each method's frame time from `--timing-frames` dynamic frames from rest: cheap enough
+for fine tessellations, where a full FEM run of many frames is not.
 
 Each row prints the error of the best warping baseline and of NNWarp (dynamic: mean over
 the frames / last frame), NNWarp's ratio to that baseline (issue 6 asks <= 1/3) and
-NNWarp's frame time over linear's from the same run (asks <= 2; median of the frames,
-the first 10 left out in `--static` timing). Run on a quiet machine.
+NNWarp's frame time over linear's from the same run (asks <= 2; median of the frames).
+Run on a quiet machine.
 """
 
 from __future__ import annotations
 
 import argparse
 
-import numpy as np
-
 from common import AUTHORS, machine, write_json
-from nnwarp.evaluate.compare import (
-    CompareConfig,
-    build_simulator,
-    load_mesh,
-    nodal_forces,
-    run_comparison,
-    simulate,
-)
+from nnwarp.evaluate.compare import CompareConfig, load_mesh, run_comparison
 
 METHODS = ["linear", "modal", "rotation-strain", "nnwarp", "full"]
 
@@ -50,13 +41,6 @@ def mesh_spec(name: str) -> str:
     if name == "beam":
         return str(AUTHORS / "dummybar.1")
     return "beam" if name == "box" else name
-
-
-def frame_ms(mesh, anchors, config: CompareConfig, method: str, frames: int) -> float:
-    """Median ms of a dynamic frame of one method (the first 10 frames left out)."""
-    sim = build_simulator(method, mesh, anchors, config)
-    _, seconds = simulate(sim, nodal_forces(mesh, config.field()), frames)
-    return 1e3 * float(np.median(seconds[10:] if frames > 20 else seconds))
 
 
 def sweep_row(
@@ -71,17 +55,17 @@ def sweep_row(
 ) -> dict:
     mesh, anchors = load_mesh(mesh_spec(name), resolution=resolution)
     config = CompareConfig(
-        young=young, damping=damping, frames=frames, static=static, rayleigh=rayleigh
+        young=young,
+        damping=damping,
+        frames=frames,
+        static=static,
+        timing_frames=timing_frames,
+        rayleigh=rayleigh,
     )
     result = run_comparison(mesh, anchors, METHODS, config)
     rows, summary = result["methods"], result["summary"]
     best = summary["best_baseline"]
-    if static:
-        timing = CompareConfig(young=young, rayleigh=rayleigh)
-        linear_ms = frame_ms(mesh, anchors, timing, "linear", timing_frames)
-        nnwarp_ms = frame_ms(mesh, anchors, timing, "nnwarp", timing_frames)
-    else:
-        linear_ms, nnwarp_ms = rows["linear"]["ms_per_frame"], rows["nnwarp"]["ms_per_frame"]
+    linear_ms, nnwarp_ms = rows["linear"]["ms_per_frame"], rows["nnwarp"]["ms_per_frame"]
     return {
         "mesh": name,
         "nodes": mesh.n_nodes,

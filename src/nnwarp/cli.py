@@ -249,6 +249,7 @@ def _compare(args: argparse.Namespace) -> int:
         direction=_floats(args.direction, 3, "--direction") if args.direction else None,
         magnitude=args.magnitude,
         static=args.static,
+        timing_frames=args.timing_frames,
         net_dtype=args.net_dtype,
     )
     net = load_net(args.net) if args.net else None
@@ -640,6 +641,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--static",
         action="store_true",
         help="compare each method's equilibrium under the load instead of a run",
+    )
+    co.add_argument(
+        "--timing-frames",
+        type=int,
+        default=20,
+        help="with --static: frames stepped per method for its frame time",
     )
     co.add_argument("--resolution", default="24,4,4", help="stem cells of a generated beam")
     co.add_argument("--json", default=None, help="write the results to this JSON file")

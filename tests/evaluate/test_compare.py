@@ -170,7 +170,8 @@ def test_static_comparison_ranks_the_equilibria():
     and co-rotational FEM close (Neo-Hookean at small strain); NNWarp's fixed point
     converges, well below the warps. The table and JSON say it is static."""
     mesh, anchors = load_mesh("beam", resolution=(12, 2, 2))
-    result = run_comparison(mesh, anchors, METHODS, CompareConfig(young=2e3, static=True))
+    config = CompareConfig(young=2e3, static=True, timing_frames=3)
+    result = run_comparison(mesh, anchors, METHODS, config)
     rows = result["methods"]
     assert rows["full"]["mean_error"] == 0.0 and rows["full"]["max_displacement"] > 3.0
     assert rows["linear"]["mean_error"] > rows["rotation-strain"]["mean_error"] > 0.1
@@ -178,7 +179,8 @@ def test_static_comparison_ranks_the_equilibria():
     assert rows["nnwarp"]["converged"]
     # The net is what the warps lack at large bending: measured 7.9% against 23.0%.
     assert rows["nnwarp"]["mean_error"] < 0.5 * rows["rotation-strain"]["mean_error"]
-    assert result["summary"]["time_ratio"] is None
+    assert all(r["ms_per_frame"] > 0 for r in rows.values())
+    assert result["summary"]["time_ratio"] > 0
     assert result["summary"]["error_ratio"] == pytest.approx(
         rows["nnwarp"]["mean_error"]
         / min(rows[m]["mean_error"] for m in ("modal", "rotation-strain"))
@@ -196,6 +198,8 @@ def test_compare_cli_static(tmp_path, capsys):
             "--resolution",
             "8,2,2",
             "--static",
+            "--timing-frames",
+            "2",
             "--young",
             "3e3",
             "--methods",
@@ -208,7 +212,7 @@ def test_compare_cli_static(tmp_path, capsys):
     assert code in (0, None)
     assert "static equilibrium" in capsys.readouterr().out
     data = json.loads(out.read_text())
-    assert data["config"]["static"] is True
+    assert data["config"]["static"] is True and data["config"]["timing_frames"] == 2
     assert set(data["methods"]) == {"linear", "nnwarp", "full"}
 
 

@@ -95,8 +95,10 @@ class CompareConfig:
     gravity : (3,) gravity acceleration, used when `direction` is None.
     direction : (3,) direction of a uniform body force instead of gravity.
     magnitude : that body force per unit volume.
-    static : compare equilibria under the load instead of a run (`static_pose`);
-        rayleigh, damping, integrator, dt and frames are then unused.
+    static : compare equilibria under the load instead of a run (`static_pose`); each
+        method then also steps `timing_frames` frames from rest (with rayleigh, damping,
+        integrator and dt) for its frame time, and frames is unused.
+    timing_frames : frames timed per method in a static comparison.
     net_dtype : "float32" (default, the fast path also timed by benchmarks/runtime.py;
         outputs within ~1e-7 relative of float64) or "float64": NNWarp's net precision.
     """
@@ -114,6 +116,7 @@ class CompareConfig:
     direction: tuple[float, float, float] | None = None
     magnitude: float = 1.0
     static: bool = False
+    timing_frames: int = 20
     net_dtype: str = "float32"
 
     def field(self) -> ForceField:
@@ -300,11 +303,16 @@ def static_pose(method: str, sim: object, forces: np.ndarray) -> tuple[np.ndarra
     raise ParameterError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
 
 
-def _static_row(method: str, sim: object, forces: np.ndarray, reference) -> tuple[dict, object]:
+def _static_row(
+    method: str, sim: object, forces: np.ndarray, reference, timing_frames: int
+) -> tuple[dict, object]:
+    """One method's static row (error of its equilibrium, solve seconds) and its ms a
+    frame over `timing_frames` dynamic frames from rest."""
     t0 = time.perf_counter()
     u, converged = static_pose(method, sim, forces)
     seconds = time.perf_counter() - t0
     error = 0.0 if reference is None else relative_l2(u, reference)
+    _, frame_seconds = simulate(sim, forces, timing_frames)
     row = {
         "mean_error": error,
         "final_error": error,
@@ -312,6 +320,7 @@ def _static_row(method: str, sim: object, forces: np.ndarray, reference) -> tupl
         "errors": [error],
         "solve_s": seconds,
         "converged": converged,
+        "ms_per_frame": 1e3 * float(np.median(frame_seconds)),
         "max_displacement": float(np.linalg.norm(u, axis=1).max()),
     }
     return row, u
@@ -345,6 +354,8 @@ def run_comparison(
     config = config or CompareConfig()
     if config.frames < 1:
         raise ParameterError(f"frames must be >= 1, got {config.frames}")
+    if config.static and config.timing_frames < 1:
+        raise ParameterError(f"timing_frames must be >= 1, got {config.timing_frames}")
     methods = parse_methods(list(methods))
     order = ["full"] + [m for m in methods if m != "full"]
     forces = nodal_forces(mesh, config.field())
@@ -356,14 +367,16 @@ def run_comparison(
         sim = build_simulator(method, mesh, anchors, config, net)
         setup = time.perf_counter() - t0
         if config.static:
-            rows[method], final[method] = _static_row(method, sim, forces, reference)
+            rows[method], final[method] = _static_row(
+                method, sim, forces, reference, config.timing_frames
+            )
             rows[method]["setup_s"] = setup
             reference = final[method] if reference is None else reference
             if progress is not None:
                 r = rows[method]
                 progress(
                     f"{method}: static error {100 * r['mean_error']:.2f}%,"
-                    f" {r['solve_s']:.2f} s to solve"
+                    f" {r['solve_s']:.2f} s to solve, {r['ms_per_frame']:.2f} ms/frame"
                 )
             continue
         us, seconds = simulate(sim, forces, config.frames)
@@ -421,7 +434,7 @@ def summary(rows: dict[str, dict]) -> dict[str, float | str | None]:
         out["best_baseline"] = best
         if "nnwarp" in rows and base[best] > 0:
             out["error_ratio"] = rows["nnwarp"]["mean_error"] / base[best]
-    if "nnwarp" in rows and "linear" in rows and rows["linear"].get("ms_per_frame", 0) > 0:
+    if "nnwarp" in rows and "linear" in rows and rows["linear"]["ms_per_frame"] > 0:
         out["time_ratio"] = rows["nnwarp"]["ms_per_frame"] / rows["linear"]["ms_per_frame"]
     return out
 
@@ -441,16 +454,19 @@ def markdown_table(result: dict) -> str:
     )
     if cfg.get("static"):
         lines = [
-            head + "static equilibrium under the load",
+            head + "static equilibrium under the load; ms / frame: median of"
+            f" {cfg['timing_frames']} {cfg['integrator']} frames of dt = {cfg['dt']:g}"
+            " from rest",
             "",
-            "| method | rel. L2 error | max abs(u) | solve s | setup s |",
-            "|---|---|---|---|---|",
+            "| method | rel. L2 error | max abs(u) | solve s | ms / frame | setup s |",
+            "|---|---|---|---|---|---|",
         ]
         for m, r in result["methods"].items():
             note = "" if r["converged"] else " (fixed point not converged)"
             lines.append(
                 f"| {LABELS[m]} | {100 * r['mean_error']:.2f}%{note} |"
-                f" {r['max_displacement']:.3f} | {r['solve_s']:.3f} | {r['setup_s']:.3f} |"
+                f" {r['max_displacement']:.3f} | {r['solve_s']:.3f} | {r['ms_per_frame']:.2f} |"
+                f" {r['setup_s']:.3f} |"
             )
     else:
         lines = [
