@@ -553,6 +553,7 @@ def build_simulator(scene: Scene) -> SceneSetup:
         rayleigh=integ.rayleigh,
         integrator=integ.name,
         dt=integ.dt,
+        net_dtype="float64",  # a scene's NNWarp evaluates its net exactly
     )
     net = None
     if scene.method.name == "nnwarp":
