@@ -30,13 +30,12 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.errors import ParameterError
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.elements import element_hessians
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator
-from nnwarp.sim.linear import DAMPING_MODELS, Dynamics, check_forces
+from nnwarp.sim.linear import Dynamics, check_damping, check_forces
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
 
@@ -101,11 +100,7 @@ class CorotationalLinearSimulator(Dynamics):
         backend: str | None = None,
         damping: str = "rest",
     ) -> None:
-        if damping not in DAMPING_MODELS:
-            raise ParameterError(
-                f"unknown damping {damping!r}; choose from {', '.join(DAMPING_MODELS)}"
-            )
-        self.damping = damping
+        self.damping = check_damping(damping)
         material = LinearElastic.from_young_poisson(young, poisson)
         body = ElasticBody(mesh, material, anchors, density, project_hessian=False)
         super().__init__(body, integrator, rayleigh, lumped_mass)
@@ -160,12 +155,9 @@ class CorotationalLinearSimulator(Dynamics):
         t0 = time.perf_counter()
         K, f_int = self.warped(state.u)
         u0, v0, a0 = self.free_state(state)
-        inertia, C = self.inertia, self.C_op
+        C, inertia = self.C_op, self.inertia
         if self.damping == "tangent":
-            alpha, beta = self.rayleigh
-            cM, cC = self.integrator.coefficients()
-            C = asm.linear_combination([(alpha, self.M), (beta, K)])
-            inertia = asm.linear_combination([(cM, self.M), (cC, C)])
+            C, inertia = self.damped_inertia(K)
         system = asm.linear_combination([(1.0, inertia), (1.0, K)])
         rhs = (
             asm.restrict(f - f_int)

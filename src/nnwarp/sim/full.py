@@ -14,12 +14,12 @@ from dataclasses import replace
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.errors import ConvergenceError, ParameterError
+from nnwarp.errors import ConvergenceError
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator
-from nnwarp.sim.linear import DAMPING_MODELS, Dynamics, check_forces
+from nnwarp.sim.linear import Dynamics, check_damping, check_forces
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
 from nnwarp.solvers.newton import NewtonOptions, NewtonResult, newton_minimize
@@ -199,10 +199,7 @@ class FullSimulator(Dynamics):
         project_hessian: bool = False,
         damping: str = "rest",
     ) -> None:
-        if damping not in DAMPING_MODELS:
-            raise ParameterError(
-                f"unknown damping {damping!r}; choose from {', '.join(DAMPING_MODELS)}"
-            )
+        check_damping(damping)
         body = ElasticBody(mesh, material, anchors, density, project_hessian=project_hessian)
         super().__init__(body, integrator, rayleigh, lumped_mass)
         self.damping = damping
@@ -221,9 +218,7 @@ class FullSimulator(Dynamics):
         """(f,f) Rayleigh damping matrix of a step from displacement u (n,3)."""
         if self.damping == "rest":
             return self.C
-        alpha, beta = self.rayleigh
-        tangent = self.body.stiffness(u, project=True)
-        return self.assembler.linear_combination([(alpha, self.M), (beta, tangent)])
+        return self.damped_inertia(self.body.stiffness(u, project=True))[0]
 
     def damping_operator(self, u: np.ndarray) -> sp.spmatrix:
         if self.damping == "rest":
@@ -234,11 +229,9 @@ class FullSimulator(Dynamics):
         """Advance one step; raises ConvergenceError (with history) if Newton fails."""
         f = check_forces(forces, self.mesh.n_nodes)
         u0, v0, a0 = self.free_state(state)
-        inertia, C = self.inertia, self.C_op
+        C, inertia = self.C_op, self.inertia
         if self.damping == "tangent":
-            C = self.damping_matrix(state.u)
-            cM, cC = self.integrator.coefficients()
-            inertia = self.assembler.linear_combination([(cM, self.M), (cC, C)])
+            C, inertia = self.damped_inertia(self.body.stiffness(state.u, project=True))
         b = self.integrator.inertial_rhs(self.M_op, C, u0, v0, a0)
         objective = IncrementalPotential(self.body, self.assembler.restrict(f), inertia, b)
         # Force scale of the relative tolerance: external, inertial and elastic forces.

@@ -102,6 +102,15 @@ DAMPING_MODELS = ("rest", "tangent")
 `CorotationalLinearSimulator`): the rest stiffness K0, or the step's tangent."""
 
 
+def check_damping(damping: str) -> str:
+    """A `DAMPING_MODELS` name, or ParameterError listing them."""
+    if damping not in DAMPING_MODELS:
+        raise ParameterError(
+            f"unknown damping {damping!r}; choose from {', '.join(DAMPING_MODELS)}"
+        )
+    return damping
+
+
 class Dynamics:
     """What every simulator of one body shares: body, mass, damping, integrator.
 
@@ -134,6 +143,14 @@ class Dynamics:
         # costs one stiffness-sized product instead of two.
         self.M_op = sp.diags(self.M.diagonal()) if lumped_mass else self.M
         self.C_op = RayleighOperator(self.M_op, self.K0, alpha, beta)
+
+    def damped_inertia(self, K: sp.csr_matrix) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """(C, A): the damping alpha M + beta K for a stiffness K (f,f) on the body's
+        pattern, and the step's constant matrix A = c_M M + c_C C."""
+        alpha, beta = self.rayleigh
+        cM, cC = self.integrator.coefficients()
+        C = self.assembler.linear_combination([(alpha, self.M), (beta, K)])
+        return C, self.assembler.linear_combination([(cM, self.M), (cC, C)])
 
     def damping_operator(self, u: np.ndarray) -> sp.spmatrix:
         """The damping C (as a (f,f) operator) acting at displacement u (n,3); C = alpha M +
