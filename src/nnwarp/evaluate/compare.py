@@ -291,12 +291,10 @@ def static_pose(method: str, sim: object, forces: np.ndarray) -> tuple[np.ndarra
         from nnwarp.sim.full import solve_static
 
         return solve_static(sim.body, forces)[0], True
-    if method == "linear":
+    if method in ("linear", "corotational"):
         return sim.static_solve(forces), True
     if method in WARPING_BASELINES:
         return sim.warp(sim.linear.static_solve(forces)), True
-    if method == "corotational":
-        return sim.static_solve(forces), True
     if method == "nnwarp":
         u, _, info = sim.quasi_static(forces)
         return u, bool(info["converged"])
