@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from pathlib import Path
 
-from nnwarp.errors import NNWarpError
+from nnwarp.errors import NNWarpError, Terminated
 
 HELP = argparse.ArgumentDefaultsHelpFormatter
 
@@ -714,17 +716,31 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _terminate(signum: int, frame: object) -> None:
+    raise Terminated(f"signal {signum}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # SIGTERM stops a command like Ctrl-C does: worker pools are stopped, finished work
+    # is kept, and it says so (the default action would end the process silently).
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         return int(args.func(args) or 0)
     except NNWarpError as exc:
         print(f"nnwarp: error: {exc}", file=sys.stderr)
         return 2
+    except Terminated:
+        print("nnwarp: terminated (SIGTERM); finished work is kept", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("nnwarp: interrupted; finished work is kept", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -93,3 +93,12 @@ class SimulationError(NNWarpError, RuntimeError):
     def __init__(self, message: str, frame: int) -> None:
         super().__init__(f"frame {frame}: {message}")
         self.frame = frame
+
+
+class Terminated(KeyboardInterrupt):
+    """The process was asked to stop (SIGTERM).
+
+    The command line raises it in the main thread from its SIGTERM handler, so that the
+    same clean-up as for Ctrl-C runs (worker pools stopped, finished frames and shards
+    kept); it is a `KeyboardInterrupt`, so code that cleans up after one handles both.
+    """

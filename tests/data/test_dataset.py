@@ -175,3 +175,69 @@ def test_small_forces_give_small_corrections():
     # the correction relative to the displacement grows ~ linearly with the displacement
     assert rel[0] < 0.01
     assert rel[1] / rel[0] > 20
+
+
+FAULT = GenerationConfig(poses=16, pose=PoseConfig(steps=2), fields_per_shard=1, seed=5)
+
+
+def _alive_in_session(sid: int) -> list[str]:
+    """Command lines of the live (not zombie) processes of a session."""
+    alive = []
+    for stat in os.listdir("/proc"):
+        if not stat.isdigit():
+            continue
+        try:
+            with open(f"/proc/{stat}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+            with open(f"/proc/{stat}/cmdline", "rb") as fh:
+                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":
+            alive.append(f"{stat}: {cmd}")
+    return alive
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc to list processes")
+def test_killed_and_terminated_pool_runs_leave_no_process_and_resume_exactly(tmp_path):
+    """SIGKILL and SIGTERM of a 2-worker `data generate`: within 5 s no process of it is
+    left, SIGTERM says so, and the resumed dataset is byte-identical to an uninterrupted
+    one."""
+    ref = tmp_path / "ref"
+    generate_dataset(FAULT, ref, workers=1, progress=False)
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "nnwarp.cli", "data", "generate", "--quiet", "--out", str(out)]
+    cmd += ["--poses", "16", "--steps", "2", "--fields-per-shard", "1", "--seed", "5"]
+    cmd += ["--workers", "2"]
+    for sig, code in ((signal.SIGKILL, -signal.SIGKILL), (signal.SIGTERM, 143)):
+        before = set(out.glob("shard_*.json"))
+        log = tmp_path / f"stderr-{sig.name}.txt"
+        with open(log, "wb") as fh:  # a file: leaked workers would hold a pipe open
+            proc = subprocess.Popen(
+                cmd, stdout=subprocess.DEVNULL, stderr=fh, start_new_session=True
+            )
+        deadline = time.time() + 120
+        while set(out.glob("shard_*.json")) <= before and time.time() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.2)  # the workers are busy with the next shards
+        proc.send_signal(sig)
+        proc.wait(timeout=30)
+        err = log.read_bytes()
+        assert proc.returncode == code, err
+        assert not (out / "manifest.json").exists(), "run finished before it could be stopped"
+        if sig == signal.SIGTERM:
+            assert b"terminated (SIGTERM); finished work is kept" in err
+        wait = time.time() + 5
+        while _alive_in_session(proc.pid) and time.time() < wait:
+            time.sleep(0.1)
+        left = _alive_in_session(proc.pid)
+        if left:
+            os.killpg(proc.pid, signal.SIGKILL)  # the run's own process group
+        assert not left, f"still running 5 s after {sig.name}: {left}"
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    names = sorted(p.name for p in ref.glob("shard_*")) + ["manifest.json"]
+    assert sorted(p.name for p in out.glob("shard_*")) == names[:-1]
+    for name in names:
+        assert (out / name).read_bytes() == (ref / name).read_bytes(), name

@@ -9,15 +9,27 @@ skipped when a run is resumed.
 Determinism: fields are drawn up front from the seed, every task limits BLAS to one
 thread (so the floating-point order does not depend on where it runs), and the manifest
 is built from shard checksums in shard order.
+
+Interruption: local pool workers die with this process whatever ends it (on Linux the
+kernel kills them when it dies, `PR_SET_PDEATHSIG`; everywhere a watchdog thread in each
+worker exits when its parent is gone), and they ignore Ctrl-C, which this process
+handles: on Ctrl-C (or SIGTERM, which the command line turns into `Terminated`) the
+shards already finished are written, the pool is killed at once, and the interrupt is
+raised again. A resumed run computes only the missing shards.
 """
 
 from __future__ import annotations
 
+import ctypes
 import importlib.metadata
 import math
+import os
+import signal
+import sys
+import threading
 import time
-from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -148,25 +160,108 @@ def _shard_done(folder: Path, index: int) -> bool:
     return info.get("sha256") == sha256_file(shard)
 
 
-def _iter_results(
-    payloads: dict[int, dict], workers: int, dask_scheduler: str | None
-) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
-    if dask_scheduler:
+PARENT_POLL_S = 0.5
+"""How often a pool worker checks that the process that started it is alive."""
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _die_with_parent(parent: int) -> None:
+    """Pool worker initializer: die when the parent process does, ignore Ctrl-C.
+
+    Parameters
+    ----------
+    parent : process id of the process that made the pool.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL))
+        except (OSError, AttributeError):  # pragma: no cover - no prctl: the watchdog stays
+            pass
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _kill_pool(pool: ProcessPoolExecutor) -> None:
+    """Kill a pool's workers now and drop its queued tasks (no waiting for them)."""
+    # The worker handles are private; Python 3.14's ProcessPoolExecutor.kill_workers
+    # does the same.
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in procs:
+        if proc.is_alive():
+            proc.kill()
+    for proc in procs:
+        proc.join(timeout=5)
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _connect_dask(address: str):  # noqa: ANN202 - a distributed.Client
+    """A Dask client of the scheduler at ``address``; a clear error when it cannot connect."""
+    try:
         from distributed import Client
+    except ImportError:
+        raise DatasetError(
+            "--dask-scheduler needs the 'distributed' package (pip install distributed)"
+        ) from None
+    try:
+        return Client(address, timeout="10s")
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        raise DatasetError(
+            f"--dask-scheduler {address!r}: cannot connect to a Dask scheduler there"
+            f" ({type(exc).__name__}: {exc}); give an address like tcp://HOST:8786"
+        ) from None
+
+
+def _run_tasks(
+    payloads: dict[int, dict],
+    workers: int,
+    dask_scheduler: str | None,
+    finished: Callable[[int, dict[str, np.ndarray]], None],
+) -> None:
+    """Run every payload's `shard_task`, calling ``finished(index, arrays)`` in this
+    process for each result as it arrives."""
+    if dask_scheduler:
         from distributed import as_completed as dask_completed
 
-        with Client(dask_scheduler) as client:
+        with _connect_dask(dask_scheduler) as client:
             futures = {client.submit(shard_task, p, pure=False): i for i, p in payloads.items()}
             for fut in dask_completed(list(futures)):
-                yield futures[fut], fut.result()
+                finished(futures[fut], fut.result())
     elif workers > 1:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(shard_task, p): i for i, p in payloads.items()}
+        pool = ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=get_context("spawn"),
+            initializer=_die_with_parent,
+            initargs=(os.getpid(),),
+        )
+        futures: dict[Future, int] = {pool.submit(shard_task, p): i for i, p in payloads.items()}
+        kept: set[Future] = set()
+        try:
             for fut in as_completed(futures):
-                yield futures[fut], fut.result()
+                finished(futures[fut], fut.result())
+                kept.add(fut)
+        except BaseException:
+            # Interrupted or a task failed: keep what is finished, stop the rest now.
+            try:
+                for fut, i in futures.items():
+                    if fut not in kept and fut.done() and not fut.cancelled():
+                        if fut.exception() is None:
+                            finished(i, fut.result())
+            finally:
+                _kill_pool(pool)
+            raise
+        pool.shutdown()
     else:
         for i, p in payloads.items():
-            yield i, shard_task(p)
+            finished(i, shard_task(p))
 
 
 def generate_dataset(
@@ -220,7 +315,8 @@ def generate_dataset(
     total_fields = sum(len(groups[s]) for s in todo)
     t0 = time.perf_counter()
     with tqdm(total=total_fields, unit="field", disable=not progress, desc="poses") as bar:
-        for s, arrays in _iter_results(payloads, workers, dask_scheduler):
+
+        def finished(s: int, arrays: dict[str, np.ndarray]) -> None:
             data = encode_shard(arrays)
             atomic_write_bytes(folder / f"shard_{s:05d}.npz", data)
             info = {
@@ -232,6 +328,8 @@ def generate_dataset(
             }
             write_json_atomic(folder / f"shard_{s:05d}.json", info)
             bar.update(len(groups[s]))
+
+        _run_tasks(payloads, workers, dask_scheduler, finished)
     seconds = time.perf_counter() - t0
 
     import json
