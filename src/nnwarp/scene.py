@@ -111,8 +111,8 @@ class ForceSpec:
             c, _ = mesh.bounding_sphere
             center = tuple(p.get("center", c.tolist()))
             return CircularField(center, tuple(p["axis"]), float(p.get("magnitude", 1.0)))
-        if "nodes" in p:
-            nodes = np.asarray(p["nodes"], dtype=np.int64)
+        if "nodes" in p:  # in the mesh file's numbering
+            nodes = mesh.from_file_nodes(p["nodes"], "[[forces]] point nodes")
         else:
             from nnwarp.mesh.anchors import anchors_nearest
 

@@ -78,3 +78,48 @@ def test_from_authors_file() -> None:
     assert len(a) == 49
     assert np.allclose(mesh.X[a, 0], 3.0)
     assert np.array_equal(a, anchors_in_plane(mesh, "x", 3.0, 1e-9))
+
+
+def _cube_with_unused_node(tmp_path: Path) -> tuple[Path, np.ndarray]:
+    """A TetGen unit cube whose file starts with a node no tet uses, and a constraint file
+    anchoring the x = 0 face in the file's numbering."""
+    cube = box_beam(size=(1.0, 1.0, 1.0), resolution=(2, 2, 2), center=(0.5, 0.5, 0.5))
+    X = np.vstack([[[5.0, 5.0, 5.0]], cube.X])  # file node 0: unused
+    base = tmp_path / "cube"
+    rows = [f"{len(X)} 3 0 0"]
+    rows += [f"{i} {a:.17g} {b:.17g} {c:.17g}" for i, (a, b, c) in enumerate(X)]
+    base.with_suffix(".node").write_text("\n".join(rows) + "\n")
+    tets = cube.tets + 1
+    rows = [f"{len(tets)} 4 0"] + [f"{i} " + " ".join(map(str, t)) for i, t in enumerate(tets)]
+    base.with_suffix(".ele").write_text("\n".join(rows) + "\n")
+    face = np.flatnonzero(X[:, 0] == 0.0)  # file numbering
+    dofs = (3 * face[:, None] + np.arange(3)).ravel()
+    constraint = tmp_path / "cube.constraint.txt"
+    constraint.write_text(f"{len(dofs)}\n" + "\n".join(map(str, dofs)) + "\n")
+    return base, constraint
+
+
+def test_anchor_file_follows_the_renumbering_of_dropped_nodes(tmp_path) -> None:
+    from nnwarp.evaluate.compare import load_mesh
+
+    base, constraint = _cube_with_unused_node(tmp_path)
+    with pytest.warns(UserWarning, match="dropped 1 node"):
+        mesh, a = load_mesh(str(base))  # the constraint file beside the mesh
+    assert len(a) == 9 and np.all(mesh.X[a, 0] == 0.0)  # the x = 0 face, not x = 1
+    assert mesh.n_nodes == 27 and mesh.n_file_nodes == 28 and mesh.node_map[0] == -1
+    assert np.array_equal(anchors_from_file(constraint, mesh), a)
+    # a file anchoring the dropped node as well: it is ignored, with a warning
+    constraint.write_text("6\n0\n1\n2\n3\n4\n5\n")
+    with pytest.warns(UserWarning, match="belong to no tet"):
+        c = anchors_from_file(constraint, mesh)
+    assert np.array_equal(c, [0]) and mesh.X[0, 0] == 0.0  # the file's node 1
+
+
+def test_scene_point_force_nodes_follow_the_renumbering(tmp_path) -> None:
+    from nnwarp.scene import ForceSpec
+
+    base, _ = _cube_with_unused_node(tmp_path)
+    with pytest.warns(UserWarning, match="dropped 1 node"):
+        mesh = read_mesh(base)
+    field = ForceSpec("point", {"nodes": [1], "force": [0.0, 0.0, 1.0]}).to_field(mesh, 1.0)
+    assert np.array_equal(field.nodes, [0])  # the file's node 1 is the mesh's node 0

@@ -63,7 +63,7 @@ def load_training_mesh(config: GenerationConfig) -> tuple[TetMesh, np.ndarray]:
     else:
         mesh = read_mesh(config.mesh)
     if Path(config.anchors).is_file():
-        anchors = anchors_from_file(config.anchors, mesh.n_nodes)
+        anchors = anchors_from_file(config.anchors, mesh)
     else:
         anchors = anchors_where(mesh, config.anchors)
     return mesh, anchors

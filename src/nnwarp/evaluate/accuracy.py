@@ -277,12 +277,12 @@ def load_beam(dataset: str | Path | None = None) -> tuple[TetMesh, np.ndarray, s
         if config.mesh != "beam" and Path(str(paths[0]) + ".node").exists():
             mesh = read_mesh(paths[0], name="beam")
             if paths[1].is_file():
-                return mesh, anchors_from_file(paths[1], mesh.n_nodes), str(paths[0])
+                return mesh, anchors_from_file(paths[1], mesh), str(paths[0])
             return mesh, anchors_where(mesh, config.anchors), str(paths[0])
     if Path(str(AUTHORS_BEAM) + ".node").exists():
         mesh = read_mesh(AUTHORS_BEAM, name="beam")
         dofs = Path(str(AUTHORS_BEAM) + ".constraint.txt")
-        return mesh, anchors_from_file(dofs, mesh.n_nodes), str(AUTHORS_BEAM)
+        return mesh, anchors_from_file(dofs, mesh), str(AUTHORS_BEAM)
     mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(24, 4, 4), name="beam")
     return mesh, anchors_where(mesh, "x > 2.9"), "generated box beam 24x4x4"
 

@@ -119,7 +119,7 @@ def load_model(name: str, folder: str | Path | None = None) -> tuple[TetMesh, np
     folder = Path(folder) if folder is not None else AUTHORS_DIR
     base, anchors = MODELS[name]
     mesh = read_mesh(folder / base, name=name)
-    return mesh, anchors_from_file(folder / anchors, mesh.n_nodes)
+    return mesh, anchors_from_file(folder / anchors, mesh)
 
 
 def _median_seconds(fn, repeat: int) -> float:  # noqa: ANN001 - a no-argument callable

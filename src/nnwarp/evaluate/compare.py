@@ -177,7 +177,7 @@ def load_mesh(
             anchors = str(guess)
     if anchors is not None:
         if Path(anchors).is_file():
-            nodes = anchors_from_file(anchors, mesh.n_nodes)
+            nodes = anchors_from_file(anchors, mesh)
         else:
             nodes = anchors_where(mesh, anchors)
     return mesh, nodes

@@ -145,17 +145,24 @@ def anchors_nearest(mesh: TetMesh, point: np.ndarray, k: int = 1) -> np.ndarray:
     return _finish(np.argsort(d, kind="stable")[:k], mesh.n_nodes, f"nearest {k} to {p}")
 
 
-def anchors_from_file(path: str | os.PathLike[str], n_nodes: int) -> np.ndarray:
+def anchors_from_file(path: str | os.PathLike[str], mesh: TetMesh | int) -> np.ndarray:
     """Anchor nodes from an NNWarp ``*.constraint.txt`` file of DOF indices.
 
     Parameters
     ----------
-    path : constraint file (see `nnwarp.mesh.io.read_anchor_dofs`).
-    n_nodes : number of mesh nodes.
+    path : constraint file (see `nnwarp.mesh.io.read_anchor_dofs`); its DOFs are in the
+        numbering of the mesh file's nodes.
+    mesh : the mesh, whose `TetMesh.node_map` carries the file's numbering onto its own
+        when the reader dropped unused nodes; or a node count n when the mesh's
+        numbering is the file's.
 
     Returns
     -------
-    (a,) sorted int64 node indices.
+    (a,) sorted int64 node indices of the mesh.
     """
-    nodes = anchor_nodes_from_dofs(read_anchor_dofs(path), n_nodes)
+    n_file = mesh.n_file_nodes if isinstance(mesh, TetMesh) else int(mesh)
+    nodes = anchor_nodes_from_dofs(read_anchor_dofs(path), n_file)
+    if isinstance(mesh, TetMesh):
+        nodes = mesh.from_file_nodes(nodes, f"anchor file {path}")
+    n_nodes = mesh.n_nodes if isinstance(mesh, TetMesh) else n_file
     return _finish(nodes, n_nodes, f"anchor file {path}")

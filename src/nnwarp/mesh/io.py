@@ -9,8 +9,9 @@ Formats read by `read_mesh`:
   ``.mesh``, VTK ``.vtu`` / ``.vtk``); only the tetra cells are kept.
 
 Nodes that belong to no tet are dropped with a warning and the tets renumbered, because
-`TetMesh` rejects unused nodes; `drop_unused_nodes` returns the map from new to old
-indices for callers that need it (anchor files refer to the file's numbering).
+`TetMesh` rejects unused nodes; the mesh keeps the old -> new map (`TetMesh.node_map`),
+through which anchor files, which refer to the file's numbering, are read
+(`nnwarp.mesh.anchors.anchors_from_file`). Domain files label tets, which keep their order.
 
 The NNWarp authors' side files are read by `read_anchor_dofs` (``*.constraint.txt``:
 a count, then one constrained DOF ``3 * node + axis`` a line) and `read_domains`
@@ -451,7 +452,7 @@ def read_mesh(path: str | os.PathLike[str], name: str | None = None) -> TetMesh:
     Returns
     -------
     TetMesh with the file's tets; nodes that belong to no tet are dropped (with a
-    warning) and the others renumbered in order.
+    warning) and the others renumbered in order, the map kept as ``mesh.node_map``.
 
     Raises
     ------
@@ -467,16 +468,20 @@ def read_mesh(path: str | os.PathLike[str], name: str | None = None) -> TetMesh:
         name = p.name if kind == "tetgen" else p.stem
     n_file = len(X)
     X, tets, kept = drop_unused_nodes(X, tets)
+    node_map = None
     if len(kept) < n_file:
         unused = np.setdiff1d(np.arange(n_file), kept)
         warnings.warn(
             f"{p}: dropped {unused.size} node(s) that belong to no tet (first is node"
-            f" {unused[0]} in the file's 0-based numbering); nodes are renumbered, so"
-            " anchor or data files indexed by the file's nodes need remapping",
+            f" {unused[0]} in the file's 0-based numbering); the others are renumbered,"
+            " and anchor files and point-force node lists in the file's numbering are"
+            " mapped to the new one",
             stacklevel=2,
         )
+        node_map = np.full(n_file, -1, dtype=np.int64)
+        node_map[kept] = np.arange(len(kept))
     try:
-        return TetMesh(X, tets, name=name)
+        return TetMesh(X, tets, name=name, node_map=node_map)
     except MeshFileError:
         raise
     except MeshError as exc:

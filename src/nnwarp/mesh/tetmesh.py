@@ -12,7 +12,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.errors import MeshError
+from nnwarp.errors import MeshError, ParameterError
 
 # Local faces of a positively oriented tet (v0..v3), each ordered so its normal points out.
 TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]], dtype=np.int64)
@@ -104,6 +104,12 @@ class TetMesh:
     tets : (m,4) array of node indices (0-based), converted to int64.
     name : label used in error messages and outputs.
     volume_tol : a tet whose |volume| is below ``volume_tol * mean |volume|`` is degenerate.
+    node_map : (n_file,) int64 old -> new map when the nodes were renumbered from a
+        file's (`nnwarp.mesh.io.read_mesh` drops nodes that belong to no tet): the mesh
+        index of each of the file's nodes, -1 for a dropped one. None: the mesh's
+        numbering is the file's. Files indexed by the file's nodes (anchor DOF files,
+        point-force node lists) go through `from_file_nodes`; files indexed by tets
+        (domains) need nothing, since tets are never renumbered.
 
     Raises
     ------
@@ -119,6 +125,7 @@ class TetMesh:
         tets: np.ndarray,
         name: str = "mesh",
         volume_tol: float = 1e-10,
+        node_map: np.ndarray | None = None,
     ) -> None:
         self.name = name
         X = np.array(X, dtype=np.float64)
@@ -178,10 +185,20 @@ class TetMesh:
             )
             if inverted.size < len(tets):
                 _check_folds(tets, name)
+        if node_map is not None:
+            node_map = np.array(node_map, dtype=np.int64)
+            kept = node_map[node_map >= 0]
+            if node_map.ndim != 1 or not np.array_equal(np.sort(kept), np.arange(n)):
+                raise MeshError(
+                    f"{name}: node_map must map the file's nodes onto each of the {n} mesh"
+                    " nodes once (-1 for a dropped node)"
+                )
+            node_map.setflags(write=False)
         X.setflags(write=False)
         tets.setflags(write=False)
         self.X = X
         self.tets = tets
+        self.node_map = node_map
 
     def __repr__(self) -> str:
         return f"TetMesh({self.name!r}, nodes={self.n_nodes}, tets={self.n_tets})"
@@ -193,6 +210,50 @@ class TetMesh:
     @property
     def n_tets(self) -> int:
         return len(self.tets)
+
+    @property
+    def n_file_nodes(self) -> int:
+        """Number of nodes in the source file's numbering (`node_map`)."""
+        return self.n_nodes if self.node_map is None else len(self.node_map)
+
+    def from_file_nodes(self, nodes: np.ndarray, what: str = "node list") -> np.ndarray:
+        """Mesh indices of nodes given in the source file's numbering.
+
+        Parameters
+        ----------
+        nodes : (k,) int node indices in the file's 0-based numbering.
+        what : how a message names where they came from (e.g. the anchor file).
+
+        Returns
+        -------
+        (k',) int64 mesh indices, in the given order; nodes the reader dropped (they
+        belong to no tet) are left out with a warning.
+
+        Raises
+        ------
+        ParameterError
+            If an index is outside the file's [0, n_file).
+        """
+        nodes = np.asarray(nodes, dtype=np.int64).ravel()
+        n = self.n_file_nodes
+        bad = np.flatnonzero((nodes < 0) | (nodes >= n))
+        if bad.size:
+            raise ParameterError(
+                f"{what}: node {nodes[bad[0]]} is outside [0, {n - 1}] ({n} nodes in"
+                f" {self.name}'s file)"
+            )
+        if self.node_map is None:
+            return nodes
+        new = self.node_map[nodes]
+        dropped = nodes[new < 0]
+        if dropped.size:
+            warnings.warn(
+                f"{what}: {dropped.size} node(s) belong to no tet of {self.name} and were"
+                f" dropped when it was read (first is the file's node {dropped[0]});"
+                " they are ignored",
+                stacklevel=2,
+            )
+        return new[new >= 0]
 
     @cached_property
     def volumes(self) -> np.ndarray:
@@ -263,8 +324,8 @@ class TetMesh:
     def scaled_to_unit_sphere(self) -> TetMesh:
         """A copy translated and uniformly scaled so its bounding sphere is the unit sphere."""
         c, r = self.bounding_sphere
-        return TetMesh((self.X - c) / r, self.tets, name=self.name)
+        return TetMesh((self.X - c) / r, self.tets, name=self.name, node_map=self.node_map)
 
     def with_positions(self, X: np.ndarray) -> TetMesh:
-        """A mesh with the same tets and new rest positions (n,3)."""
-        return TetMesh(X, self.tets, name=self.name)
+        """A mesh with the same tets (and `node_map`) and new rest positions (n,3)."""
+        return TetMesh(X, self.tets, name=self.name, node_map=self.node_map)
