@@ -241,3 +241,28 @@ def test_killed_and_terminated_pool_runs_leave_no_process_and_resume_exactly(tmp
     assert sorted(p.name for p in out.glob("shard_*")) == names[:-1]
     for name in names:
         assert (out / name).read_bytes() == (ref / name).read_bytes(), name
+
+
+def test_resume_after_the_mesh_file_changed_is_refused(tmp_path):
+    """The resume record holds the mesh's checksum, not only its path: shards of the old
+    mesh are never mixed with the new one's."""
+    from nnwarp.mesh.generate import box_beam
+    from nnwarp.mesh.io import write_mesh
+
+    beam = box_beam(resolution=(12, 2, 2))
+    path = tmp_path / "beam.vtu"
+    write_mesh(beam, path)
+    config = GenerationConfig(
+        mesh=str(path), poses=4, pose=PoseConfig(steps=2), fields_per_shard=1, seed=1
+    )
+    out = tmp_path / "ds"
+    generate_dataset(config, out, progress=False)
+    (out / "manifest.json").unlink()
+    (out / "shard_00001.npz").unlink()
+    write_mesh(beam.with_positions(beam.X * 1.01), path)
+    with pytest.raises(DatasetError, match="holds shards of another mesh"):
+        generate_dataset(config, out, progress=False)
+    assert not (out / "manifest.json").exists() and not (out / "shard_00001.npz").exists()
+    write_mesh(beam, path)  # the original mesh again: resumes
+    generate_dataset(config, out, progress=False)
+    assert (out / "manifest.json").is_file()

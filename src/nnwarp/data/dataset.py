@@ -2,7 +2,7 @@
 
 Layout of a dataset folder::
 
-    config.json          the generation configuration (written first)
+    config.json          the configuration and mesh checksum (written first; checked on resume)
     shard_00000.npz      pairs of a group of force fields
     shard_00000.json     the shard's checksum and counts (written after the shard)
     manifest.json        configuration, seeds, versions, fields, splits, shard checksums

@@ -146,6 +146,39 @@ def _mesh_checksum(mesh: TetMesh, anchors: np.ndarray) -> str:
     )
 
 
+def _resume_record(config: GenerationConfig, checksum: str) -> dict:
+    """What ``config.json`` holds: the configuration and the checksum of the mesh and
+    anchors it names (a path alone would not notice the file changing)."""
+    return {"config": config.as_dict(), "mesh_sha256": checksum}
+
+
+def _check_resume(path: Path, config: GenerationConfig, checksum: str) -> None:
+    """Refuse to resume into a folder made from another configuration or mesh."""
+    import json
+
+    folder = path.parent
+    try:
+        old = json.loads(path.read_bytes())
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{path}: cannot read the dataset's configuration ({exc})") from None
+    if not isinstance(old, dict) or "mesh_sha256" not in old:
+        raise DatasetError(
+            f"{path}: no mesh checksum (a dataset folder of an older nnwarp, or not one);"
+            " its shards cannot be checked against the mesh: choose a new --out folder"
+        )
+    if old.get("config") != json.loads(canonical_json(config.as_dict())):
+        raise DatasetError(
+            f"{folder} holds a dataset of another configuration; choose a new --out folder"
+        )
+    if old["mesh_sha256"] != checksum:
+        raise DatasetError(
+            f"{folder} holds shards of another mesh: mesh {config.mesh!r} with anchors"
+            f" {config.anchors!r} has checksum {checksum[:12]}... now, but"
+            f" {str(old['mesh_sha256'])[:12]}... when the folder was started (the file"
+            " changed?); choose a new --out folder, or delete this one to start afresh"
+        )
+
+
 def _shard_done(folder: Path, index: int) -> bool:
     shard = folder / f"shard_{index:05d}.npz"
     side = folder / f"shard_{index:05d}.json"
@@ -286,17 +319,15 @@ def generate_dataset(
 
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
+    mesh, anchors = load_training_mesh(config)
+    checksum = _mesh_checksum(mesh, anchors)
     cfg_path = folder / "config.json"
-    cfg_bytes = canonical_json(config.as_dict())
-    if cfg_path.exists() and cfg_path.read_bytes() != cfg_bytes:
-        raise DatasetError(
-            f"{folder} holds a dataset of another configuration; choose a new --out folder"
-        )
-    atomic_write_bytes(cfg_path, cfg_bytes)
+    if cfg_path.exists():
+        _check_resume(cfg_path, config, checksum)
+    atomic_write_bytes(cfg_path, canonical_json(_resume_record(config, checksum)))
     for stale in folder.glob(".*.tmp"):
         stale.unlink(missing_ok=True)
 
-    mesh, anchors = load_training_mesh(config)
     specs = field_specs(config, mesh, anchors)
     k = config.fields_per_shard
     n_shards = math.ceil(len(specs) / k)
@@ -342,7 +373,7 @@ def generate_dataset(
             "nodes": mesh.n_nodes,
             "tets": mesh.n_tets,
             "anchors": int(len(anchors)),
-            "sha256": _mesh_checksum(mesh, anchors),
+            "sha256": checksum,
         },
         "versions": _versions(),
         "fields": [s.as_dict() for s in specs],
