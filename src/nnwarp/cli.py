@@ -158,6 +158,7 @@ def _data_generate(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     from nnwarp.data.dataset import Dataset
+    from nnwarp.errors import TrainingError
     from nnwarp.nn.train import DEFAULT_HIDDEN, TrainConfig, train_dataset
 
     material = Dataset(args.data, verify=False).material
@@ -165,7 +166,13 @@ def _train(args: argparse.Namespace) -> int:
     config = TrainConfig(
         hidden=hidden, lr=args.lr, batch_size=args.batch_size, epochs=args.epochs, seed=args.seed
     )
-    mlp, history = train_dataset(args.data, args.out, config, progress=not args.quiet)
+    try:
+        mlp, history = train_dataset(
+            args.data, args.out, config, progress=not args.quiet, force=args.force
+        )
+    except TrainingError as exc:  # a bad net, not a bad input: exit 1
+        print(f"nnwarp: error: {exc}", file=sys.stderr)
+        return 1
     print(
         f"wrote {args.out} ({mlp.layer_sizes}); validation MSE {history['val_mse'][-1]:.3e}"
         f" (normalized); curves in {Path(args.out).with_suffix('.png')}"
@@ -254,7 +261,7 @@ def _compare(args: argparse.Namespace) -> int:
         timing_frames=args.timing_frames,
         net_dtype=args.net_dtype,
     )
-    net = load_net(args.net) if args.net else None
+    net = load_net(args.net, expect_material=args.material) if args.net else None
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     result = run_comparison(mesh, anchors, parse_methods(args.methods), config, net, say)
     print(markdown_table(result))
@@ -570,6 +577,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--batch-size", type=int, default=1024)
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument(
+        "--force",
+        action="store_true",
+        help="write the net even if its validation error is not below the zero net's",
+    )
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=_train)
 
@@ -698,7 +710,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--anchors", default=None, help="anchor DOF file or predicate (default as in compare)"
     )
     vi.add_argument("--net", default=None, help="net file (.npz); default the shipped net")
-    vi.add_argument("--material", default="neo-hookean", help="shipped net to use")
+    vi.add_argument(
+        "--material", default="neo-hookean", help="shipped net to use; a --net must be for it"
+    )
     vi.add_argument("--young", type=float, default=5e3)
     vi.add_argument("--poisson", type=float, default=0.3)
     vi.add_argument("--dt", type=float, default=0.01)

@@ -76,6 +76,11 @@ class DatasetError(NNWarpError, ValueError):
     """Training data is malformed: wrong shapes, non-finite values, too few samples."""
 
 
+class TrainingError(NNWarpError, RuntimeError):
+    """Training produced a net not worth keeping: its validation error is worse than
+    that of the zero net (no correction at all), e.g. after a diverged optimization."""
+
+
 class RenderError(NNWarpError, RuntimeError):
     """A picture or viewer cannot be made: renderer missing (install the ``render`` or
     ``view`` extra), no display or EGL, or nothing to draw."""

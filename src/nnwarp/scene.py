@@ -564,7 +564,7 @@ def build_simulator(scene: Scene) -> SceneSetup:
         net = (
             load_shipped_net(mat.model)
             if net_spec == "shipped"
-            else load_net(scene.resolve(net_spec))
+            else load_net(scene.resolve(net_spec), expect_material=mat.model)
         )
     if scene.mesh.domains is not None:
         if scene.method.name != "nnwarp":

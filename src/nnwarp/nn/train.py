@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from nnwarp.errors import DatasetError, ParameterError
+from nnwarp.errors import DatasetError, ParameterError, TrainingError
 from nnwarp.nn.mlp import ACTIVATIONS, MLP
 
 __all__ = ["TorchMLP", "TrainConfig", "plot_history", "torch_module_from_mlp", "train_mlp"]
@@ -553,17 +553,30 @@ def train_dataset(
     config: TrainConfig | None = None,
     progress: bool = True,
     plot: bool = True,
+    force: bool = False,
 ) -> tuple[MLP, dict[str, list[float]]]:
     """Train a net on a generated dataset and save it (and its loss-curve PNG).
+
+    A sanity gate ends training: a net whose validation MSE (physical units) is not
+    below that of the zero net (predicting no correction, i.e. plain rotated linear
+    FEM) is not written, unless ``force``. Its metadata records both
+    (``final_val_mse_physical``, ``zero_val_mse_physical``).
 
     Parameters
     ----------
     folder : dataset folder (see `nnwarp.data.dataset`).
     out : the net file to write (`.npz`); the plot goes beside it as `<stem>.png`.
+        Its folder is checked before training.
     config : training settings; by default the paper's, with the hidden layers of
         `DEFAULT_HIDDEN` for the dataset's material.
     progress : show progress bars.
     plot : write the loss-curve PNG.
+    force : write the net even when it fails the sanity gate.
+
+    Raises
+    ------
+    TrainingError
+        If the net fails the sanity gate (and not ``force``); nothing is written.
     """
     from nnwarp.data.dataset import Dataset
     from nnwarp.nn.netfile import save_net
@@ -590,7 +603,17 @@ def train_dataset(
         "output_scaling": "relative",
         "relative_floor": RELATIVE_FLOOR,
     }
+    zero = float(np.mean(np.square(y_val)))  # mean over columns and rows, as val_mse
+    metadata["zero_val_mse_physical"] = zero
     mlp, history = train_mlp(x_train, y_train, x_val, y_val, config, metadata, progress)
+    val = history["val_mse_physical"][-1]
+    if not force and not val < zero:  # NaN fails too
+        raise TrainingError(
+            f"{out} not written: the trained net's validation MSE {val:.3e} is not below"
+            f" the zero net's {zero:.3e} (predicting no correction), so it would only"
+            f" make NNWarp worse; training diverged or is too short (lr {config.lr:g},"
+            f" {config.epochs} epochs). Use --force to write it anyway"
+        )
     out = Path(out)
     save_net(out, mlp)
     if plot:

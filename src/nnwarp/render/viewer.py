@@ -241,7 +241,7 @@ def make_viewer(
     from nnwarp.sim.nnwarp import NNWarpSimulator
 
     tet, nodes = load_mesh(mesh, anchors)
-    mlp = load_net(net) if net else load_shipped_net(material)
+    mlp = load_net(net, expect_material=material) if net else load_shipped_net(material)
     sim = NNWarpSimulator(
         tet,
         nodes,
