@@ -11,6 +11,7 @@ the element Hessian block (a,b) is V sum_jl dP[i j, k l] g_aj g_bl.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from nnwarp.errors import MeshError
 
@@ -117,3 +118,28 @@ def element_hessians(
     H = np.matmul(B.transpose(0, 2, 1), np.matmul(dP, B))
     H *= volumes[:, None, None]
     return H
+
+
+def gradient_operator(grads: np.ndarray, tets: np.ndarray, n_nodes: int) -> sp.csr_matrix:
+    """The sparse map from nodal displacements to displacement gradients.
+
+    ``(G @ u.ravel()).reshape(m,3,3) == deformation_gradients(grads, tets, u) - I``, and
+    ``G.T @ (V P).ravel()`` assembles the element forces of stresses P: one sparse
+    product each way instead of per-element einsums.
+
+    Parameters
+    ----------
+    grads : (m,4,3) shape-function gradients.
+    tets : (m,4) node indices.
+    n_nodes : number of nodes n.
+
+    Returns
+    -------
+    (9m, 3n) CSR matrix; row 9e + 3i + j holds g_aj at column 3 tets[e,a] + i.
+    """
+    m = len(tets)
+    e, i, j, a = np.meshgrid(np.arange(m), np.arange(3), np.arange(3), np.arange(4), indexing="ij")
+    rows = (9 * e + 3 * i + j).ravel()
+    cols = (3 * tets[e, a] + i).ravel()
+    vals = grads[e, a, j].ravel()
+    return sp.csr_matrix((vals, (rows, cols)), shape=(9 * m, 3 * n_nodes))

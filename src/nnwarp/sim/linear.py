@@ -135,6 +135,7 @@ class Dynamics:
         self.body = body
         self.integrator = integrator or ImplicitEuler()
         self.rayleigh = (alpha, beta)
+        self.lumped_mass = bool(lumped_mass)
         self.M = body.mass_matrix(lumped=lumped_mass)
         self.K0 = self.rest_stiffness()
         self.C = body.assembler.linear_combination([(alpha, self.M), (beta, self.K0)])

@@ -8,7 +8,12 @@ Each step (Luo et al. 2020, Sec. 3 and METHOD.md section 6):
 3. per-node features of the new a (7 numbers, rotation-aligned, see `nnwarp.nn.warp`);
 4. one batched MLP call gives the aligned corrections y_i (made exactly zero at zero
    displacement, see `nnwarp.nn.warp`);
-5. u_i = a_i + r Q_i^T y_i.
+5. u_i = a_i + r Q_i^T y_i;
+6. optionally (``refine``), a few quasi-Newton iterations on the step's own nonlinear
+   residual, with the pre-factorized matrix (`nnwarp.sim.refine`).
+
+`residual` and `static_residual` give the physics check of a pose against the material
+the net was trained for (`nnwarp.sim.residual`).
 
 The linear state evolves on its own (the correction does not feed back), so the state
 carries it in `aux` ("u_linear", "v_linear", "acc_linear"); `State.u` is the warped
@@ -21,6 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from nnwarp.errors import ParameterError
+from nnwarp.fem.materials import Material, material_by_name
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.rotation import rotate_by_curl
@@ -29,6 +35,8 @@ from nnwarp.sim.forces import ForceField, Gravity
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import LinearSimulator, check_forces
+from nnwarp.sim.refine import RefineInfo, RefineOptions, Refiner
+from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
 from nnwarp.sim.state import State
 from nnwarp.sim.warped import WarpedDynamics
 
@@ -56,6 +64,11 @@ class NNWarpSimulator(WarpedDynamics):
         substructured simulator passes a frame whose scale and static features are
         per domain.
     added_mass : optional (3n,3n) mass added to the linear model's (see `LinearSimulator`).
+    refine : quasi-Newton iterations after each step (an int, or `RefineOptions`; default
+        none): toward the implicit step's nonlinear solution under `material`, with
+        the step's pre-factorized matrix (see `nnwarp.sim.refine`).
+    material : the nonlinear material of the physics check and of the refinement;
+        default the net's own (its metadata's ``material``) with this young / poisson.
 
     Attributes
     ----------
@@ -65,6 +78,7 @@ class NNWarpSimulator(WarpedDynamics):
         clamped into it (see `WarpFrame.correction`).
     extrapolated : number of nodes outside coverage in the last step.
     guard : the `CoverageGuard`; `guard_stats` gives its counters.
+    last_refine : the `RefineInfo` of the last refined step or static solve (else None).
     """
 
     steps_full_space = True
@@ -88,6 +102,8 @@ class NNWarpSimulator(WarpedDynamics):
         net_dtype: type = np.float64,
         frame: WarpFrame | None = None,
         added_mass: sp.spmatrix | None = None,
+        refine: RefineOptions | int | None = None,
+        material: Material | None = None,
     ) -> None:
         if net.n_inputs != 7 or net.n_outputs != 3:
             raise ParameterError(f"NNWarp needs a 7 -> 3 network, got {net.layer_sizes}")
@@ -121,7 +137,21 @@ class NNWarpSimulator(WarpedDynamics):
         )
         super().__init__(linear)
         self.poisson = float(poisson)
+        self.young = float(young)
         self.set_field(field or Gravity())
+        self.refine = RefineOptions.of(refine)
+        if material is None:
+            name = meta.get("material")
+            if name is None and self.refine.active:
+                raise ParameterError(
+                    "refine needs the material: the net's metadata names none, pass material="
+                )
+            material = material_by_name(name, young, poisson) if name is not None else None
+        self.material = material
+        self._physics: PhysicsCheck | None = None
+        self._refiner: Refiner | None = None
+        self._static_preconditioner = None
+        self.last_refine: RefineInfo | None = None
 
     def set_field(self, field: ForceField) -> None:
         """Recompute the field-dependent features (potential, digression) for a field."""
@@ -147,6 +177,57 @@ class NNWarpSimulator(WarpedDynamics):
         self.guard.reset()
         return super().init_state()
 
+    # -- the physics check and the refinement ----------------------------------------
+    @property
+    def physics(self) -> PhysicsCheck:
+        """The physics check against `material` (built on first use)."""
+        if self._physics is None:
+            if self.material is None:
+                raise ParameterError("no material to check against: pass material=")
+            self._physics = physics_check(self, self.material)
+        return self._physics
+
+    @property
+    def refiner(self) -> Refiner:
+        """The refiner of steps and static poses (built on first use; its static
+        preconditioner is factorized on the first static refinement)."""
+        if self._refiner is None:
+            self._refiner = Refiner(self.physics, None, self.linear.factor.solve, self.refine)
+        return self._refiner
+
+    def residual(self, before: State, after: State, forces: np.ndarray) -> Residual:
+        """Physics check of the step from `before` to `after` (inertia and damping in)."""
+        return self.physics.step(before, after.u, forces)
+
+    def static_residual(self, u: np.ndarray, forces: np.ndarray) -> Residual:
+        """Physics check of a static pose u (n,3) under forces (n,3)."""
+        return self.physics.static(u, forces)
+
+    def step(self, state: State, forces: np.ndarray) -> State:
+        """Advance one step under external nodal forces (n,3); refined when asked."""
+        out = super().step(state, forces)
+        if not self.refine.active:
+            return out
+        dt = self.linear.integrator.dt
+        starts = {"nnwarp": out.u, "predictor": state.u + dt * state.v}
+        u, self.last_refine = self.refiner.step(state, starts, forces, self.refine)
+        v = (u - state.u) / dt
+        return State(u, v, out.acc, out.time, out.aux)
+
+    def _refine_static(
+        self, starts: dict[str, np.ndarray], forces: np.ndarray, options: RefineOptions
+    ) -> np.ndarray:
+        refiner = self.refiner
+        if refiner.solve_static is None or self._static_preconditioner != options.shift:
+            lin = self.linear
+            lin.static_solve(np.zeros((self.mesh.n_nodes, 3)))  # factorizes K once
+            refiner.solve_static = Refiner.static_solver(
+                lin.K, lin.M, lin._static_factor.solve, options.shift, lin.backend
+            )
+            self._static_preconditioner = options.shift
+        u, self.last_refine = refiner.static(starts, forces, options)
+        return u
+
     def warp(self, a: np.ndarray) -> np.ndarray:
         """(n,3) warped displacement for a linear displacement a (n,3)."""
         w = self.frame.curl(a)
@@ -165,8 +246,10 @@ class NNWarpSimulator(WarpedDynamics):
         a0: np.ndarray | None = None,
         iterations: int = 300,
         tol: float = 1e-9,
+        refine: RefineOptions | int | None = None,
     ) -> tuple[np.ndarray, np.ndarray, dict]:
-        """Static NNWarp pose: the fixed point a = K^-1 R(a)^T f, then the warp.
+        """Static NNWarp pose: the fixed point a = K^-1 R(a)^T f, then the warp;
+        optionally refined toward the material's static equilibrium.
 
         The iteration is under-relaxed, a <- a + omega (K^-1 R(a)^T f - a), with omega
         halved (down to 1/32) whenever a step fails to shrink by 10%: the plain
@@ -178,12 +261,16 @@ class NNWarpSimulator(WarpedDynamics):
         a0 : (n,3) start (e.g. the pose at a smaller load); default rest.
         iterations : most iterations.
         tol : converged when the relative step is below tol.
+        refine : quasi-Newton iterations after the warp (int or `RefineOptions`; default
+            the simulator's ``refine``), started from the lowest-energy of the warped
+            pose, the force-rotated linear pose a and the linear pose K^-1 f.
 
         Returns
         -------
-        u : (n,3) warped displacement.
+        u : (n,3) warped (and refined) displacement.
         a : (n,3) the linear displacement it warps.
-        info : {"iterations", "residual", "omega", "converged"}.
+        info : {"iterations", "residual", "omega", "converged"}, and "refine" (the
+            `RefineInfo`) when refined.
         """
         f = check_forces(forces, self.mesh.n_nodes)
         a = np.zeros_like(f) if a0 is None else np.array(a0, dtype=np.float64)
@@ -204,4 +291,10 @@ class NNWarpSimulator(WarpedDynamics):
             "omega": omega,
             "converged": change <= 1e3 * tol,
         }
-        return self.warp(a), a, info
+        u = self.warp(a)
+        options = self.refine if refine is None else RefineOptions.of(refine)
+        if options.active:
+            starts = {"nnwarp": u, "rotated": a, "linear": self.linear.static_solve(f)}
+            u = self._refine_static(starts, f, options)
+            info["refine"] = self.last_refine
+        return u, a, info

@@ -1,0 +1,430 @@
+"""Refinement on demand: a few quasi-Newton iterations toward the nonlinear solution of
+the same static problem or time step, with pre-factorized matrices only.
+
+The problem is the minimization of the incremental potential (`nnwarp.sim.residual`)
+
+    Phi(x) = Psi(x) - f^T x [+ 1/2 x^T A x - b^T x for a time step]
+
+over the free DOFs x, whose gradient is minus the physics check's residual. The
+iteration is L-BFGS (Nocedal and Wright 2006, Alg. 7.4, the two-loop recursion) whose
+initial inverse Hessian is a constant, pre-factorized linear-elasticity matrix, as in
+Liu, Bouaziz and Kavan 2017 ("Quasi-Newton methods for real-time simulation of
+hyperelastic materials"), who use the rest-pose Hessian. Two changes make it work on
+soft bodies under large rotations (measured in docs/results.md):
+
+- the initial inverse Hessian is *rotated* per node, H0 g = R S^-1 R^T g with R =
+  diag(R_i), R_i the rotation of the polar decomposition of node i's volume-averaged
+  deformation gradient at the current iterate: the rest matrix describes a body in its
+  rest orientation, and a rotated body's stiffness is close to R K R^T;
+- S is shifted by the mass, S = K + sigma M. In a time step S is the step's own matrix
+  (sigma = c_M, the integrator's M / h^2 term, already factorized). For a static
+  problem sigma = c * lambda_1, lambda_1 the smallest eigenvalue of K phi = lambda M phi
+  (the linear model's softest mode, found by inverse iteration), factorized once: the
+  bare K^-1 sends the residual's smooth part into the soft bending modes far beyond what
+  the rotated nonlinear body does, and the line search then trades the global shape for
+  local energy.
+
+No matrix is assembled or factorized per iteration: an iteration is one solve with the
+existing factor, one elastic energy and force evaluation (O(elements), two sparse
+products) and a batched 3x3 polar decomposition (O(nodes)).
+
+A backtracking (Armijo) line search on Phi keeps every iteration a descent step: the
+energy never grows, and an iteration that finds no decrease stops the refinement
+("stalled"). The start is the lowest-energy one of the candidates a simulator offers
+(NNWarp's warped pose, its force-rotated linear pose, ...): a warp that inverts
+elements has a huge energy and is passed over for a safer start.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from nnwarp.errors import ParameterError
+from nnwarp.fem.elements import gradient_operator
+from nnwarp.sim.residual import PhysicsCheck
+from nnwarp.sim.state import State
+from nnwarp.solvers.cholesky import Cholesky
+
+__all__ = ["RefineInfo", "RefineOptions", "Refiner", "softest_eigenvalue", "polar_newton"]
+
+Solve = Callable[[np.ndarray], np.ndarray]
+"""A pre-factorized solve over the free DOFs, (f,) -> (f,)."""
+
+
+@dataclass(frozen=True)
+class RefineOptions:
+    """How far to refine.
+
+    Parameters
+    ----------
+    iterations : most quasi-Newton iterations a step or static solve gets (0: none).
+    tol : stop once the relative residual is at most tol (0: run all iterations).
+    history : L-BFGS memory (pairs kept).
+    rotate : rotate the initial inverse Hessian per node (see the module docstring).
+    shift : c of the static preconditioner's mass shift sigma = c lambda_1.
+    """
+
+    iterations: int = 0
+    tol: float = 0.0
+    history: int = 10
+    rotate: bool = True
+    shift: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.iterations, int | np.integer) and self.iterations >= 0):
+            raise ParameterError(
+                f"refine iterations must be an integer >= 0, got {self.iterations!r}"
+            )
+        if not (np.isfinite(self.tol) and self.tol >= 0):
+            raise ParameterError(f"refine tol must be a number >= 0, got {self.tol!r}")
+        if not (isinstance(self.history, int | np.integer) and self.history >= 1):
+            raise ParameterError(f"refine history must be an integer >= 1, got {self.history!r}")
+        if not (np.isfinite(self.shift) and self.shift >= 0):
+            raise ParameterError(f"refine shift must be a number >= 0, got {self.shift!r}")
+
+    @property
+    def active(self) -> bool:
+        """Whether any iteration is asked for."""
+        return self.iterations > 0
+
+    @classmethod
+    def of(cls, value: RefineOptions | int | None) -> RefineOptions:
+        """Options from an iteration count (None: no refinement)."""
+        if isinstance(value, RefineOptions):
+            return value
+        return cls(iterations=0 if value is None else value)
+
+
+@dataclass
+class RefineInfo:
+    """What one refinement did.
+
+    Attributes
+    ----------
+    start : name of the start chosen.
+    iterations : iterations taken.
+    residuals : relative residual at the start and after each iteration.
+    energies : Phi at the start and after each iteration.
+    evaluations : energy and force evaluations (line-search trials included).
+    stalled : True when the line search found no decrease (the iterate is kept).
+    """
+
+    start: str
+    iterations: int = 0
+    residuals: list[float] = field(default_factory=list)
+    energies: list[float] = field(default_factory=list)
+    evaluations: int = 0
+    stalled: bool = False
+
+
+def polar_newton(F: np.ndarray, iterations: int = 4) -> np.ndarray:
+    """Approximate rotational factors of F = R S by scaled Newton iterations
+    R <- (g R + R^-T / g) / 2, g = |det R|^(-1/3) (Higham 1986), batched.
+
+    Four iterations give R to ~1e-4 for stretches up to ~2; the result is orthogonal up
+    to that error, which is all a preconditioner needs (an inverted F gives an improper
+    orthogonal matrix).
+
+    Parameters
+    ----------
+    F : (n,3,3) matrices, det F != 0.
+    iterations : Newton iterations.
+
+    Returns
+    -------
+    (n,3,3) near-orthogonal factors.
+    """
+    R = np.array(F, dtype=np.float64)
+    for _ in range(iterations):
+        a, b, c = R[:, :, 0], R[:, :, 1], R[:, :, 2]
+        cof = np.stack([np.cross(b, c), np.cross(c, a), np.cross(a, b)], axis=2)
+        det = np.einsum("ni,ni->n", a, cof[:, :, 0])
+        det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+        g = np.abs(det) ** (-1.0 / 3.0)
+        R = 0.5 * (g[:, None, None] * R + cof / (g * det)[:, None, None])
+    return R
+
+
+def softest_eigenvalue(solve: Solve, M: sp.spmatrix, n: int, iterations: int = 12) -> float:
+    """Smallest eigenvalue lambda_1 of K phi = lambda M phi by inverse iteration.
+
+    Parameters
+    ----------
+    solve : the pre-factorized K^-1, (f,) -> (f,).
+    M : (f,f) mass matrix (or operator).
+    n : f, the number of free DOFs.
+    iterations : inverse iterations (the Rayleigh quotient converges like
+        (lambda_1 / lambda_2)^(2k); a cantilever's lowest two modes are well apart).
+    """
+    x = np.random.default_rng(0).standard_normal(n)
+    for _ in range(iterations):
+        x = solve(M @ x)
+        x /= np.linalg.norm(x)
+    # Rayleigh quotient of y = K^-1 M x: y^T K y / y^T M y = y^T M x / y^T M y.
+    y = solve(M @ x)
+    My = M @ y
+    return float(My @ x) / float(My @ y)
+
+
+class _Objective:
+    """Phi, its gradient and the deformation gradients over the free DOFs."""
+
+    def __init__(self, check: PhysicsCheck) -> None:
+        body = check.body
+        asm = body.assembler
+        mesh = body.mesh
+        G = gradient_operator(body.grads, mesh.tets, mesh.n_nodes)
+        self.G = G[:, asm.free_dofs].tocsr()
+        self.GT = self.G.T.tocsr()
+        self.material = body.material
+        self.volumes = body.volumes
+        self.vol9 = np.repeat(body.volumes, 9)
+        self.inertia = check.inertia
+        self.evaluations = 0
+
+    def __call__(
+        self, x: np.ndarray, f: np.ndarray, b: np.ndarray | None
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """(Phi, grad Phi (f,), F (m,3,3)) at free DOFs x (f,)."""
+        self.evaluations += 1
+        F = (self.G @ x).reshape(-1, 3, 3)
+        F[:, 0, 0] += 1.0
+        F[:, 1, 1] += 1.0
+        F[:, 2, 2] += 1.0
+        e = float(self.volumes @ self.material.energy(F)) - float(f @ x)
+        g = self.GT @ (self.vol9 * self.material.pk1(F).ravel()) - f
+        if b is not None:
+            Ax = self.inertia @ x
+            e += 0.5 * float(x @ Ax) - float(b @ x)
+            g += Ax - b
+        return e, g, F
+
+
+class _NodeFrames:
+    """Per-node rotations from the volume-averaged deformation gradients of the tets."""
+
+    def __init__(self, check: PhysicsCheck) -> None:
+        body = check.body
+        mesh = body.mesh
+        asm = body.assembler
+        m = mesh.n_tets
+        w = np.repeat(body.volumes / 4.0, 4)
+        A = sp.csr_matrix(
+            (w, (mesh.tets.ravel(), np.repeat(np.arange(m), 4))), shape=(mesh.n_nodes, m)
+        )
+        volume = np.asarray(A.sum(axis=1)).ravel()
+        self.free_nodes = np.unique(asm.free_dofs // 3)
+        A = sp.diags(1.0 / np.maximum(volume, 1e-300)) @ A
+        self.average = A[self.free_nodes].tocsr()
+        # A node with some of its DOFs fixed is not rotated (its block stays identity).
+        counts = np.bincount(asm.free_dofs // 3, minlength=mesh.n_nodes)
+        self.whole = counts[self.free_nodes] == 3
+        self.dof_index = np.searchsorted(asm.free_dofs, 3 * self.free_nodes[:, None] + np.arange(3))
+
+    def rotations(self, F: np.ndarray) -> np.ndarray:
+        """(p,3,3) rotations of the p nodes with free DOFs, from tets' F (m,3,3)."""
+        Fn = (self.average @ F.reshape(len(F), 9)).reshape(-1, 3, 3)
+        R = polar_newton(Fn)
+        R[~self.whole] = np.eye(3)
+        return R
+
+    def apply(self, R: np.ndarray, g: np.ndarray, transpose: bool) -> np.ndarray:
+        """Rotate each free node's 3-vector of g (f,) by R_i (or R_i^T)."""
+        out = g.copy()
+        idx = self.dof_index[self.whole]
+        blocks = g[idx]
+        Rw = R[self.whole]
+        sub = "nji,nj->ni" if transpose else "nij,nj->ni"
+        out[idx] = np.einsum(sub, Rw, blocks)
+        return out
+
+
+class Refiner:
+    """L-BFGS refinement of static poses and time steps (see the module docstring).
+
+    Parameters
+    ----------
+    check : the physics check (material, mass, damping, integrator) to solve.
+    solve_static : the static preconditioner's solve, (K + sigma M)^-1 (see
+        `static_solver`), or None when only time steps are refined.
+    solve_step : the step matrix's pre-factorized solve, (A + K)^-1, or None when only
+        static problems are refined.
+    options : `RefineOptions`.
+
+    Attributes
+    ----------
+    last : the `RefineInfo` of the last refinement.
+    """
+
+    def __init__(
+        self,
+        check: PhysicsCheck,
+        solve_static: Solve | None,
+        solve_step: Solve | None = None,
+        options: RefineOptions | None = None,
+    ) -> None:
+        self.check = check
+        self.solve_static = solve_static
+        self.solve_step = solve_step
+        self.options = options or RefineOptions()
+        self.objective = _Objective(check)
+        self.frames = _NodeFrames(check)
+        self.last: RefineInfo | None = None
+
+    @staticmethod
+    def static_solver(
+        K: sp.spmatrix, M: sp.spmatrix, solve_K: Solve, shift: float, backend: str | None = None
+    ) -> Solve:
+        """(K + shift lambda_1 M)^-1 as a solve, factorized once (shift 0: K^-1 itself).
+
+        Parameters
+        ----------
+        K, M : (f,f) rest stiffness and mass over the free DOFs.
+        solve_K : K^-1 (pre-factorized), used to find lambda_1.
+        shift : c of sigma = c lambda_1.
+        backend : Cholesky backend.
+        """
+        if shift == 0.0:
+            return solve_K
+        lam1 = softest_eigenvalue(solve_K, M, K.shape[0])
+        return Cholesky((K + (shift * lam1) * M).tocsc(), backend).solve
+
+    def _precondition(self, g: np.ndarray, R: np.ndarray | None, solve: Solve) -> np.ndarray:
+        if R is None:
+            return solve(g)
+        return self.frames.apply(R, solve(self.frames.apply(R, g, transpose=True)), False)
+
+    def _line_search(
+        self, x: np.ndarray, e: float, d: np.ndarray, slope: float, f: np.ndarray, b
+    ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray] | None:
+        """Backtracking from the unit step to the first that satisfies Armijo's condition
+        (energy decrease >= 1e-4 of the predicted), or None after 20 halvings."""
+        step = 1.0
+        for _ in range(20):
+            trial = x + step * d
+            e1, g1, F1 = self.objective(trial, f, b)
+            if np.isfinite(e1) and e1 <= e + 1e-4 * step * slope:
+                return trial, e1, g1, F1
+            step *= 0.5
+        return None
+
+    def _minimize(
+        self,
+        starts: Mapping[str, np.ndarray],
+        f: np.ndarray,
+        b: np.ndarray | None,
+        scale: float,
+        solve: Solve,
+        options: RefineOptions,
+    ) -> tuple[np.ndarray, RefineInfo]:
+        asm = self.check.body.assembler
+        phi = self.objective
+        phi.evaluations = 0
+        best = None
+        for name, u in starts.items():
+            x = asm.restrict(np.asarray(u, dtype=np.float64))
+            e, g, F = phi(x, f, b)
+            if np.isfinite(e) and (best is None or e < best[1]):
+                best = (x, e, g, F, name)
+        if best is None:
+            raise ParameterError("refine: no start has a finite energy")
+        x, e, g, F, name = best
+        info = RefineInfo(start=name, energies=[e], residuals=[float(np.linalg.norm(g)) / scale])
+        pairs: list[tuple[np.ndarray, np.ndarray, float]] = []
+        R = None
+        for _ in range(options.iterations):
+            if info.residuals[-1] <= options.tol:
+                break
+            if options.rotate and R is None:  # the start's frames, kept: a constant H0
+                R = self.frames.rotations(F)
+            q = g.copy()
+            alphas = []
+            for s, y, rho in reversed(pairs):
+                a = rho * float(s @ q)
+                alphas.append(a)
+                q -= a * y
+            r = self._precondition(q, R, solve)
+            for (s, y, rho), a in zip(pairs, reversed(alphas), strict=True):
+                r += (a - rho * float(y @ r)) * s
+            d = -r
+            slope = float(g @ d)
+            if not slope < 0.0:  # not a descent direction: restart from H0 alone
+                pairs.clear()
+                d = -self._precondition(g, R, solve)
+                slope = float(g @ d)
+                if not slope < 0.0:
+                    info.stalled = True
+                    break
+            accepted = self._line_search(x, e, d, slope, f, b)
+            if accepted is None and pairs:  # the memory misleads: retry with H0 alone
+                pairs.clear()
+                d = -self._precondition(g, R, solve)
+                slope = float(g @ d)
+                accepted = self._line_search(x, e, d, slope, f, b) if slope < 0.0 else None
+            if accepted is None:
+                info.stalled = True
+                break
+            x1, e1, g1, F1 = accepted
+            s, y = x1 - x, g1 - g
+            sy = float(s @ y)
+            if sy > 1e-12 * float(np.linalg.norm(s) * np.linalg.norm(y)):
+                pairs.append((s, y, 1.0 / sy))
+                if len(pairs) > options.history:
+                    pairs.pop(0)
+            x, e, g, F = x1, e1, g1, F1
+            info.iterations += 1
+            info.energies.append(e)
+            info.residuals.append(float(np.linalg.norm(g)) / scale)
+        info.evaluations = phi.evaluations
+        self.last = info
+        return asm.expand(x), info
+
+    def static(
+        self,
+        starts: Mapping[str, np.ndarray],
+        forces: np.ndarray,
+        options: RefineOptions | None = None,
+    ) -> tuple[np.ndarray, RefineInfo]:
+        """Refine a static pose under external forces.
+
+        Parameters
+        ----------
+        starts : name -> (n,3) candidate start; the lowest-energy one is used.
+        forces : (n,3) external nodal forces.
+        options : overrides the refiner's options.
+
+        Returns
+        -------
+        u : (n,3) refined displacement; info : `RefineInfo`.
+        """
+        if self.solve_static is None:
+            raise ParameterError("this refiner has no static preconditioner")
+        f = self.check.body.assembler.restrict(forces)
+        scale = max(float(np.linalg.norm(f)), 1e-300)
+        return self._minimize(starts, f, None, scale, self.solve_static, options or self.options)
+
+    def step(
+        self,
+        before: State,
+        starts: Mapping[str, np.ndarray],
+        forces: np.ndarray,
+        options: RefineOptions | None = None,
+    ) -> tuple[np.ndarray, RefineInfo]:
+        """Refine the end-of-step displacement of a step from `before` (inertia and
+        damping included); arguments and returns as `static`."""
+        if self.solve_step is None:
+            raise ParameterError("this refiner has no step solve")
+        asm = self.check.body.assembler
+        f = asm.restrict(forces)
+        b = self.check.inertial_rhs(before)
+        scale = float(np.linalg.norm(f))
+        if scale == 0.0:
+            x0 = asm.restrict(next(iter(starts.values())))
+            scale = float(np.linalg.norm(self.check.inertia @ x0 - b))
+        return self._minimize(
+            starts, f, b, max(scale, 1e-300), self.solve_step, options or self.options
+        )

@@ -1,0 +1,174 @@
+"""The physics check of a simulated pose: its equilibrium residual under the nonlinear
+material, and the elements it inverts.
+
+A static pose u under external nodal forces f is in equilibrium when
+f - f_int(u) = 0 on the free DOFs, f_int the gradient of the material's elastic energy
+Psi. A time step from (u0, v0, a0) to u1 is exact when u1 minimizes the integrator's
+incremental potential (`nnwarp.sim.integrators`)
+
+    Phi(u) = 1/2 u^T A u - b^T u + Psi(u) - f^T u,   A = c_M M + c_C C,
+
+so its residual is r = -grad Phi(u1) = f + b - A u1 - f_int(u1): external force minus
+the elastic, inertial and damping forces. The check reports ||r|| / ||f|| (free DOFs;
+where f = 0, e.g. free vibration, the scale is ||f_int(u1)|| + ||A u1 - b||, the
+forces that should balance), each node's |r_i|, and the number of elements with
+J = det F below `INVERSION_J` (inverted or nearly so).
+
+Every simulator is checked against the same material: NNWarp's linear engine, the
+warping baselines and co-rotational FEM against the nonlinear material they stand in
+for, so the check needs no reference solution. It costs one elastic force evaluation,
+O(elements).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nnwarp.errors import ParameterError
+from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.materials import Material
+from nnwarp.sim.linear import Dynamics, check_forces
+from nnwarp.sim.state import State
+from nnwarp.sim.warped import WarpedDynamics
+
+__all__ = ["INVERSION_J", "PhysicsCheck", "Residual", "physics_check"]
+
+INVERSION_J = 0.1
+"""Elements with det F below this are counted as inverted (or nearly inverted)."""
+
+
+@dataclass(frozen=True)
+class Residual:
+    """The physics check of one pose.
+
+    Attributes
+    ----------
+    relative : ||r|| / scale, the relative equilibrium residual.
+    norm : ||r|| over the free DOFs.
+    scale : the force norm it is relative to (see the module docstring).
+    nodal : (n,) |r_i| per node (zero at anchors).
+    inverted : number of elements with det F < `INVERSION_J`.
+    min_j : the smallest det F.
+    """
+
+    relative: float
+    norm: float
+    scale: float
+    nodal: np.ndarray
+    inverted: int
+    min_j: float
+
+    def as_dict(self) -> dict[str, float | int]:
+        """The scalars, for JSON."""
+        return {
+            "relative_residual": self.relative,
+            "residual_norm": self.norm,
+            "inverted": self.inverted,
+            "min_j": self.min_j,
+        }
+
+
+class PhysicsCheck:
+    """Residuals of static poses and time steps under one material's physics.
+
+    Parameters
+    ----------
+    dynamics : a `Dynamics` whose body carries the material to check against, with the
+        mass, damping and integrator of the simulation (e.g. built by `for_body`).
+
+    Attributes
+    ----------
+    body : the elastic body (mesh, anchors, material).
+    """
+
+    def __init__(self, dynamics: Dynamics) -> None:
+        self.dynamics = dynamics
+        self.body: ElasticBody = dynamics.body
+        cM, cC = dynamics.integrator.coefficients()
+        self.inertia = dynamics.assembler.linear_combination([(cM, dynamics.M), (cC, dynamics.C)])
+
+    @classmethod
+    def for_body(
+        cls,
+        body: ElasticBody,
+        integrator: object | None = None,
+        rayleigh: tuple[float, float] = (0.0, 0.0),
+        lumped_mass: bool = True,
+    ) -> PhysicsCheck:
+        """A check of a body (its material) under an integrator and Rayleigh damping."""
+        return cls(Dynamics(body, integrator, rayleigh, lumped_mass))
+
+    def inertial_rhs(self, before: State) -> np.ndarray:
+        """(f,) b of a step from `before` (its u, v, acc)."""
+        d = self.dynamics
+        u0, v0, a0 = d.free_state(before)
+        return d.integrator.inertial_rhs(d.M_op, d.C_op, u0, v0, a0)
+
+    def _check(self, u: np.ndarray, forces: np.ndarray, before: State | None) -> Residual:
+        n = self.body.mesh.n_nodes
+        f_full = check_forces(forces, n)
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (n, 3):
+            raise ParameterError(f"displacement must have shape ({n}, 3), got {u.shape}")
+        asm = self.body.assembler
+        F = self.body.deformation_gradients(u)
+        J = np.linalg.det(F)
+        f = asm.restrict(f_full)
+        f_int = asm.restrict(self.body.internal_forces(u))
+        r = f - f_int
+        balance = np.linalg.norm(f_int)
+        if before is not None:
+            x = asm.restrict(u)
+            dyn = self.inertia @ x - self.inertial_rhs(before)
+            r -= dyn
+            balance += np.linalg.norm(dyn)
+        norm = float(np.linalg.norm(r))
+        scale = float(np.linalg.norm(f))
+        if scale == 0.0:
+            scale = float(balance)
+        relative = norm / scale if scale > 0.0 else (0.0 if norm == 0.0 else np.inf)
+        nodal = np.linalg.norm(asm.expand(r), axis=1)
+        return Residual(
+            relative=float(relative),
+            norm=norm,
+            scale=scale,
+            nodal=nodal,
+            inverted=int(np.count_nonzero(J < INVERSION_J)),
+            min_j=float(J.min()) if len(J) else 1.0,
+        )
+
+    def static(self, u: np.ndarray, forces: np.ndarray) -> Residual:
+        """Check a static pose u (n,3) under external nodal forces (n,3)."""
+        return self._check(u, forces, None)
+
+    def step(self, before: State, u: np.ndarray, forces: np.ndarray) -> Residual:
+        """Check the step from state `before` to displacement u (n,3) under forces (n,3),
+        inertia and damping included."""
+        return self._check(u, forces, before)
+
+
+def physics_check(sim: object, material: Material) -> PhysicsCheck:
+    """The physics check of a simulator's set-up (mesh, anchors, density, integrator,
+    Rayleigh coefficients, mass lumping) against a material.
+
+    Works for every simulator built on `Dynamics` (linear, full FEM, co-rotational FEM)
+    or on `WarpedDynamics` (NNWarp, modal and rotation-strain warping), whose linear
+    engine carries the set-up. The damping is the set-up's Rayleigh damping with the
+    rest stiffness, C = alpha M + beta K0.
+
+    Parameters
+    ----------
+    sim : the simulator.
+    material : the material to check against (e.g. the Neo-Hookean material NNWarp's net
+        was trained for, or `fem.materials.material_by_name`).
+    """
+    dynamics = sim.linear if isinstance(sim, WarpedDynamics) else sim
+    if not isinstance(dynamics, Dynamics):
+        raise ParameterError(
+            f"the physics check needs a simulator built on Dynamics or WarpedDynamics, got"
+            f" {type(sim).__name__}"
+        )
+    body = ElasticBody(dynamics.mesh, material, dynamics.body.anchors, dynamics.body.density)
+    return PhysicsCheck.for_body(body, dynamics.integrator, dynamics.rayleigh, dynamics.lumped_mass)

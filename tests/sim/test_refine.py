@@ -1,0 +1,148 @@
+"""Refinement: its objective's gradient by finite differences, the fast kinematics against
+the reference ones, convergence to full FEM's static and step solutions, descent."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from conftest import random_net
+from nnwarp.errors import ParameterError
+from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.elements import deformation_gradients, gradient_operator
+from nnwarp.fem.materials import NeoHookean
+from nnwarp.mesh.anchors import anchors_where
+from nnwarp.mesh.generate import box_beam
+from nnwarp.sim.corotational import polar_rotations
+from nnwarp.sim.forces import Gravity
+from nnwarp.sim.full import FullSimulator, solve_static
+from nnwarp.sim.integrators import ImplicitEuler
+from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.refine import RefineOptions, Refiner, polar_newton, softest_eigenvalue
+from nnwarp.sim.residual import PhysicsCheck
+
+E, NU = 300.0, 0.3
+
+
+@pytest.fixture(scope="module")
+def beam():
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(12, 2, 2))
+    anchors = anchors_where(mesh, "x > 2.9")
+    material = NeoHookean.from_young_poisson(E, NU)
+    f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+    return mesh, anchors, material, f
+
+
+def test_gradient_operator_gives_the_deformation_gradients(beam):
+    mesh = beam[0]
+    body = ElasticBody(mesh, beam[2], beam[1])
+    u = np.random.default_rng(0).normal(size=(mesh.n_nodes, 3))
+    G = gradient_operator(body.grads, mesh.tets, mesh.n_nodes)
+    F = (G @ u.ravel()).reshape(-1, 3, 3) + np.eye(3)
+    np.testing.assert_allclose(F, deformation_gradients(body.grads, mesh.tets, u), atol=1e-12)
+
+
+def test_polar_newton_matches_the_svd_polar_factor():
+    rng = np.random.default_rng(1)
+    Q = Rotation.random(200, random_state=2).as_matrix()
+    V = Rotation.random(200, random_state=3).as_matrix()
+    S = V @ (rng.uniform(0.5, 2.0, size=(200, 3))[:, :, None] * V.transpose(0, 2, 1))
+    R = polar_newton(Q @ S, iterations=8)
+    np.testing.assert_allclose(R, polar_rotations(Q @ S), atol=1e-10)
+
+
+def test_softest_eigenvalue_by_inverse_iteration(beam):
+    import scipy.sparse.linalg as spla
+
+    mesh, anchors = beam[0], beam[1]
+    lin = LinearSimulator(mesh, anchors, E, NU)
+    lin.static_solve(np.zeros((mesh.n_nodes, 3)))
+    lam = softest_eigenvalue(lin._static_factor.solve, lin.M, lin.K.shape[0], iterations=30)
+    ref = spla.eigsh(lin.K, k=1, M=lin.M, sigma=0, which="LM")[0][0]
+    assert lam == pytest.approx(ref, rel=1e-6)
+
+
+@pytest.mark.parametrize("inertia", [False, True])
+def test_objective_gradient_by_central_differences(beam, inertia):
+    mesh, anchors, material, f = beam
+    body = ElasticBody(mesh, material, anchors)
+    check = PhysicsCheck.for_body(body, ImplicitEuler(0.05), (0.2, 0.01))
+    phi = Refiner(check, None).objective
+    asm = body.assembler
+    rng = np.random.default_rng(3)
+    x = rng.normal(scale=0.1, size=asm.n_free)
+    d = rng.normal(size=asm.n_free)
+    b = rng.normal(size=asm.n_free) if inertia else None
+    fr = asm.restrict(f)
+    _, g, _ = phi(x, fr, b)
+    h = 1e-6
+    fd = (phi(x + h * d, fr, b)[0] - phi(x - h * d, fr, b)[0]) / (2 * h)
+    assert fd == pytest.approx(g @ d, rel=1e-6)
+
+
+def test_static_refinement_converges_to_full_fem(beam):
+    mesh, anchors, _, f = beam
+    material = NeoHookean.from_young_poisson(1000.0, NU)  # tip sag 5 on a length of 6
+    body = ElasticBody(mesh, material, anchors)
+    u_full, _ = solve_static(body, f, load_steps=4)
+    lin = LinearSimulator(mesh, anchors, 1000.0, NU)
+    u_lin = lin.static_solve(f)
+    solve = Refiner.static_solver(lin.K, lin.M, lin._static_factor.solve, 10.0)
+    refiner = Refiner(PhysicsCheck.for_body(body), solve)
+    scale = np.linalg.norm(u_full)
+    start = np.linalg.norm(u_lin - u_full) / scale
+    u, info = refiner.static({"linear": u_lin}, f, RefineOptions(iterations=200, tol=1e-7))
+    assert start > 0.2  # a large deformation: linear is far off
+    assert np.linalg.norm(u - u_full) / scale < 1e-5
+    assert info.residuals[-1] <= 1e-6  # at round-off the line search stops (stalled)
+    # every accepted iteration lowers the energy
+    assert np.all(np.diff(info.energies) <= 0.0)
+
+
+def test_step_refinement_converges_to_the_full_fem_step(beam):
+    mesh, anchors, material, f = beam
+    kw = dict(integrator=ImplicitEuler(0.02), rayleigh=(0.5, 0.01))
+    full = FullSimulator(mesh, anchors, material, **kw)
+    nn = NNWarpSimulator(
+        mesh,
+        anchors,
+        random_net(4),
+        young=E,
+        poisson=NU,
+        material=material,
+        refine=RefineOptions(iterations=60, tol=1e-10),
+        **kw,
+    )
+    state_full = full.init_state()
+    for _ in range(3):
+        state_full = full.step(state_full, f)
+    # one refined step from full FEM's state lands on full FEM's next step
+    aux = nn._aux(state_full.u, state_full.v, state_full.acc)
+    start = type(state_full)(state_full.u, state_full.v, state_full.acc, state_full.time, aux)
+    got = nn.step(start, f)
+    want = full.step(state_full, f)
+    assert nn.last_refine.residuals[-1] < 1e-8
+    np.testing.assert_allclose(got.u, want.u, atol=1e-6 * np.abs(want.u).max())
+
+
+def test_refinement_never_raises_the_energy_and_picks_the_lowest_energy_start(beam):
+    mesh, anchors, material, f = beam
+    body = ElasticBody(mesh, material, anchors)
+    lin = LinearSimulator(mesh, anchors, E, NU)
+    u_lin = lin.static_solve(f)
+    refiner = Refiner(PhysicsCheck.for_body(body), lin._static_factor.solve)
+    crushed = u_lin.copy()
+    crushed[mesh.X[:, 0] < -2.9, 0] += 2.0  # an inverted start: huge energy
+    u, info = refiner.static({"crushed": crushed, "linear": u_lin}, f, RefineOptions(5))
+    assert info.start == "linear"
+    assert np.all(np.diff(info.energies) <= 0.0)
+
+
+def test_options_are_validated():
+    with pytest.raises(ParameterError, match="iterations"):
+        RefineOptions(iterations=-1)
+    with pytest.raises(ParameterError, match="tol"):
+        RefineOptions(tol=float("nan"))
+    assert RefineOptions.of(3).iterations == 3 and not RefineOptions.of(None).active

@@ -1,0 +1,122 @@
+"""The physics check: zero at full FEM's own solutions, large for linear elasticity under
+a large deformation, the step form equal to the integrator's equation, inversions
+counted."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import random_net
+from nnwarp.errors import ParameterError
+from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.materials import NeoHookean
+from nnwarp.mesh.anchors import anchors_where
+from nnwarp.mesh.generate import box_beam
+from nnwarp.sim.forces import Gravity
+from nnwarp.sim.full import FullSimulator, solve_static
+from nnwarp.sim.integrators import ImplicitEuler, Newmark
+from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.residual import INVERSION_J, PhysicsCheck, physics_check
+from nnwarp.sim.state import State
+
+E, NU = 300.0, 0.3
+
+
+@pytest.fixture(scope="module")
+def beam():
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(12, 2, 2))
+    anchors = anchors_where(mesh, "x > 2.9")
+    material = NeoHookean.from_young_poisson(E, NU)
+    f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+    return mesh, anchors, material, f
+
+
+def test_full_fems_static_solution_has_zero_residual_and_linears_a_large_one(beam):
+    mesh, anchors, material, f = beam
+    body = ElasticBody(mesh, material, anchors)
+    u_full, _ = solve_static(body, f, load_steps=4)
+    check = PhysicsCheck.for_body(body)
+    at_full = check.static(u_full, f)
+    assert at_full.relative < 1e-6
+    assert at_full.inverted == 0 and at_full.min_j > INVERSION_J
+    u_lin = LinearSimulator(mesh, anchors, E, NU).static_solve(f)
+    at_linear = check.static(u_lin, f)
+    # bent by ~ its thickness: the linear pose is far from equilibrium
+    assert np.abs(u_lin).max() > 1.0
+    assert at_linear.relative > 1.0
+    assert at_linear.nodal.shape == (mesh.n_nodes,)
+    assert np.all(at_linear.nodal[anchors] == 0.0)
+
+
+@pytest.mark.parametrize("integrator", [ImplicitEuler(0.02), Newmark(0.02)])
+def test_full_fems_steps_have_zero_residual(beam, integrator):
+    mesh, anchors, material, f = beam
+    sim = FullSimulator(mesh, anchors, material, integrator=integrator, rayleigh=(0.5, 0.01))
+    check = physics_check(sim, material)
+    state = sim.init_state()
+    for _ in range(4):
+        new = sim.step(state, f)
+        r = check.step(state, new.u, f)
+        assert r.relative < 1e-6
+        state = new
+    # the same pose judged as a static one is far off: inertia is part of the check
+    assert check.static(state.u, f).relative > 1e-2
+
+
+def test_step_residual_is_the_implicit_euler_equation(beam):
+    """r = f - M (u1 - u0 - h v0) / h^2 - C (u1 - u0) / h - f_int(u1), assembled here."""
+    mesh, anchors, material, f = beam
+    h, (alpha, beta) = 0.05, (0.3, 0.02)
+    body = ElasticBody(mesh, material, anchors)
+    check = PhysicsCheck.for_body(body, ImplicitEuler(h), (alpha, beta))
+    rng = np.random.default_rng(0)
+    free = np.ones(mesh.n_nodes, bool)
+    free[anchors] = False
+    u0, v0, u1 = (
+        np.where(free[:, None], rng.normal(scale=0.05, size=(mesh.n_nodes, 3)), 0.0)
+        for _ in range(3)
+    )
+    asm = body.assembler
+    M = body.mass_matrix(lumped=True)
+    C = alpha * M + beta * body.stiffness()
+    x0, xv, x1 = asm.restrict(u0), asm.restrict(v0), asm.restrict(u1)
+    r = (
+        asm.restrict(f)
+        - M @ (x1 - x0 - h * xv) / h**2
+        - C @ (x1 - x0) / h
+        - asm.restrict(body.internal_forces(u1))
+    )
+    got = check.step(State(u0, v0, np.zeros_like(u0)), u1, f)
+    assert got.norm == pytest.approx(np.linalg.norm(r), rel=1e-10)
+    assert got.relative == pytest.approx(np.linalg.norm(r) / np.linalg.norm(asm.restrict(f)))
+
+
+def test_inverted_elements_are_counted(beam):
+    mesh, anchors, material, f = beam
+    check = PhysicsCheck.for_body(ElasticBody(mesh, material, anchors))
+    u = np.zeros((mesh.n_nodes, 3))
+    far = mesh.X[:, 0] < -2.9  # squash the free end's face through its neighbours
+    u[far, 0] = 1.5
+    r = check.static(u, f)
+    assert r.inverted > 0 and r.min_j < 0.0
+
+
+def test_nnwarp_reports_its_residual_against_its_material(beam):
+    mesh, anchors, material, f = beam
+    sim = NNWarpSimulator(mesh, anchors, random_net(0), young=E, poisson=NU, material=material)
+    state = sim.init_state()
+    new = sim.step(state, f)
+    r = sim.residual(state, new, f)
+    assert np.isfinite(r.relative) and r.relative > 0
+    assert set(r.as_dict()) == {"relative_residual", "residual_norm", "inverted", "min_j"}
+
+
+def test_bad_input_is_refused(beam):
+    mesh, anchors, material, f = beam
+    check = PhysicsCheck.for_body(ElasticBody(mesh, material, anchors))
+    with pytest.raises(ParameterError, match="shape"):
+        check.static(np.zeros((3, 3)), f)
+    with pytest.raises(ParameterError, match="Dynamics"):
+        physics_check(object(), material)
