@@ -66,3 +66,54 @@ def test_simulate_refuses_a_net_of_another_material(tmp_path):
     assert done.returncode == 2
     assert "network is for material 'stvk', not 'neo-hookean'" in done.stderr
     assert not (tmp_path / "run" / "frame.pvd").exists()
+
+
+def test_a_bad_out_is_refused_before_any_work(dataset, tmp_path, capsys):
+    """An --out that is an existing file, lies under a file, or (for a file) is a folder:
+    a one-line error naming it, exit 2, before any work (train does not train first)."""
+    from nnwarp.cli import main
+    from nnwarp.mesh.generate import box_beam
+    from nnwarp.mesh.io import write_mesh
+
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder")
+    mesh = tmp_path / "m.vtu"
+    write_mesh(box_beam(resolution=(2, 1, 1)), mesh)
+    folder = tmp_path / "folder.vtu"
+    folder.mkdir()
+    generate = ["data", "generate", "--poses", "2", "--steps", "2", "--quiet", "--out"]
+    cases = [
+        (["simulate", "--frames", "1", "--quiet", "--out", str(afile)], "existing file"),
+        (["simulate", "--frames", "1", "--quiet", "--out", str(afile / "a")], "existing file"),
+        ([*generate, str(afile)], "is an existing file, not a folder"),
+        ([*generate, str(afile / "a")], "is an existing file, not a folder"),
+        (["mesh", "convert", str(mesh), str(afile / "x.vtu")], "folder"),
+        (["mesh", "convert", str(mesh), str(folder)], "is a folder; give a file name"),
+        (["train", str(dataset), "--quiet", "--out", str(afile / "net.npz")], "existing file"),
+        (["train", str(dataset), "--quiet", "--out", str(folder)], "is a folder"),
+    ]
+    if Path("/proc/self").is_dir():  # a place nobody can write, root included
+        cases.append((["simulate", "--quiet", "--out", "/proc/nnwarp-out"], "cannot write"))
+        cases.append((["train", str(dataset), "--out", "/proc/net.npz"], "cannot write"))
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("nnwarp: error:") and message in err, (argv, err)
+    assert afile.read_text() == "not a folder" and not list(folder.iterdir())
+
+
+def test_bad_workers_dask_address_and_huge_resolution_are_clear_errors(tmp_path, capsys):
+    from nnwarp.cli import main
+
+    generate = ["data", "generate", "--poses", "2", "--steps", "2", "--quiet"]
+    for workers in ("0", "-3"):
+        assert main([*generate, "--out", str(tmp_path / "d"), "--workers", workers]) == 2
+        assert f"--workers must be a positive number of processes, got {workers}" in (
+            capsys.readouterr().err
+        )
+    assert main([*generate, "--out", str(tmp_path / "d"), "--dask-scheduler", "nonsense"]) == 2
+    assert "--dask-scheduler 'nonsense': cannot connect" in capsys.readouterr().err
+    scene = tmp_path / "big.toml"
+    scene.write_text("[mesh]\nresolution = [100000, 1000, 1000]\n[output]\nframes = 1\n")
+    assert main(["simulate", str(scene), "--quiet", "--out", str(tmp_path / "r")]) == 2
+    assert "at most 2,000,000 cells are generated" in capsys.readouterr().err

@@ -35,8 +35,9 @@ def _mesh_info(args: argparse.Namespace) -> int:
 
 
 def _mesh_convert(args: argparse.Namespace) -> int:
-    from nnwarp.mesh.io import read_mesh, write_mesh
+    from nnwarp.mesh.io import check_mesh_output, read_mesh, write_mesh
 
+    check_mesh_output(args.out)
     mesh = read_mesh(args.mesh)
     write_mesh(mesh, args.out)
     print(f"wrote {args.out} ({mesh.n_nodes} nodes, {mesh.n_tets} tets)")
@@ -44,9 +45,10 @@ def _mesh_convert(args: argparse.Namespace) -> int:
 
 
 def _mesh_tetrahedralize(args: argparse.Namespace) -> int:
-    from nnwarp.mesh.io import write_mesh
+    from nnwarp.mesh.io import check_mesh_output, write_mesh
     from nnwarp.mesh.tetrahedralize import tetrahedralize_surface
 
+    check_mesh_output(args.out)
     mesh = tetrahedralize_surface(
         args.surface, max_volume=args.max_volume, min_ratio=args.min_ratio
     )

@@ -618,12 +618,12 @@ def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
     """
     from tqdm.auto import tqdm
 
-    from nnwarp.sim.recording import FrameWriter
+    from nnwarp.sim.recording import FrameWriter, prepare_output_folder
 
     t0 = time.perf_counter()
-    setup = build_simulator(scene)
     out = scene.output
-    folder = Path(scene.resolve(out.folder))
+    folder = prepare_output_folder(scene.resolve(out.folder), "[output] folder (--out)")
+    setup = build_simulator(scene)
     writer = FrameWriter(setup.mesh, folder, name=out.name)
     sim, f = setup.simulator, setup.forces
     # A GIF holds at most ~100 frames: every `stride`-th one.

@@ -47,9 +47,9 @@ from nnwarp.data.dataset import (
 )
 from nnwarp.data.fields import FieldSpec, sample_fields
 from nnwarp.data.poses import PoseConfig, field_poses
-from nnwarp.errors import DatasetError
+from nnwarp.errors import DatasetError, ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.sim.recording import atomic_write_bytes
+from nnwarp.sim.recording import atomic_write_bytes, prepare_output_folder
 
 
 def load_training_mesh(config: GenerationConfig) -> tuple[TetMesh, np.ndarray]:
@@ -310,15 +310,16 @@ def generate_dataset(
     ----------
     config : what to generate.
     out : dataset folder; an existing folder must hold the same configuration.
-    workers : local processes (1 runs in this process).
+    workers : local processes, >= 1 (1 runs in this process).
     dask_scheduler : address of a Dask scheduler (e.g. "tcp://10.0.0.5:8786"); when
         given, tasks run on that cluster instead of local processes.
     progress : show a progress bar with ETA.
     """
     from tqdm import tqdm
 
-    folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ParameterError(f"--workers must be a positive number of processes, got {workers!r}")
+    folder = prepare_output_folder(out, "--out")
     mesh, anchors = load_training_mesh(config)
     checksum = _mesh_checksum(mesh, anchors)
     cfg_path = folder / "config.json"

@@ -129,10 +129,21 @@ def box_union(
     return voxel_mesh(occ, h, np.asarray(origin, dtype=np.float64) + low * h, name=name)
 
 
+MAX_CELLS = 2_000_000
+"""Most grid cells a generator builds (12 million tets): more would not fit in memory
+(about 2 kB a tet once simulated), so it is refused up front."""
+
+
 def _check_resolution(resolution: Sequence[int]) -> IVec3:
     r = tuple(int(v) for v in resolution)
     if len(r) != 3 or min(r) < 1 or any(v != float(w) for v, w in zip(r, resolution, strict=True)):
         raise ParameterError(f"resolution must be 3 positive ints, got {resolution}")
+    cells = r[0] * r[1] * r[2]
+    if cells > MAX_CELLS:
+        raise ParameterError(
+            f"resolution {list(r)} is {cells:,} grid cells ({6 * cells:,} tets); at most"
+            f" {MAX_CELLS:,} cells are generated (a bigger mesh would not fit in memory)"
+        )
     return r  # type: ignore[return-value]
 
 

@@ -517,6 +517,35 @@ def _point_data(
     return out
 
 
+def check_mesh_output(path: str | os.PathLike[str]) -> Path:
+    """Check, before any work, that a mesh can be written to ``path``.
+
+    Parameters
+    ----------
+    path : output file (see `write_mesh` for the extensions).
+
+    Returns
+    -------
+    The path.
+
+    Raises
+    ------
+    ParameterError
+        On an unknown extension, a path that is a folder, or a folder that cannot be
+        written.
+    """
+    from nnwarp.sim.recording import prepare_output_file
+
+    p = Path(path)
+    if p.suffix.lower() not in WRITE_SUFFIXES:
+        raise ParameterError(
+            f"cannot write {p}: unknown extension {p.suffix!r}, expected one of"
+            f" {', '.join(WRITE_SUFFIXES)}"
+        )
+    prepare_output_file(p, "output mesh")
+    return p
+
+
 def write_mesh(
     mesh: TetMesh,
     path: str | os.PathLike[str],
@@ -535,15 +564,11 @@ def write_mesh(
     Raises
     ------
     ParameterError
-        On an unknown extension or point data of the wrong length.
+        On an unknown extension, point data of the wrong length, or a place that cannot
+        be written (`check_mesh_output`).
     """
-    p = Path(path)
+    p = check_mesh_output(path)
     suffix = p.suffix.lower()
-    if suffix not in WRITE_SUFFIXES:
-        raise ParameterError(
-            f"cannot write {p}: unknown extension {p.suffix!r}, expected one of"
-            f" {', '.join(WRITE_SUFFIXES)}"
-        )
     data = _point_data(mesh, point_data)
     if suffix in (".node", ".ele"):
         cols = [a.reshape(len(a), -1).astype(np.float64) for a in data.values()]

@@ -581,7 +581,11 @@ def train_dataset(
     from nnwarp.data.dataset import Dataset
     from nnwarp.nn.netfile import save_net
     from nnwarp.nn.warp import RELATIVE_FLOOR, relative_scale
+    from nnwarp.sim.recording import prepare_output_file
 
+    prepare_output_file(out, "--out")  # before training, not after
+    if plot:
+        prepare_output_file(Path(out).with_suffix(".png"), "--out's loss-curve PNG")
     data = Dataset(folder)
     material = data.material
     if config is None:

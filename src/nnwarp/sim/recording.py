@@ -2,7 +2,8 @@
 
 Every file is written to a temporary name in its folder and renamed into place, so an
 interrupted run leaves only complete frames, and the PVD index always lists frames that
-exist.
+exist. `prepare_output_folder` and `prepare_output_file` check an output place before
+any work is done, so a bad ``--out`` is an error up front, not after the work.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from xml.sax.saxutils import quoteattr
 import meshio
 import numpy as np
 
+from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 
 
@@ -24,6 +26,68 @@ def _publish(tmp: str, path: Path) -> None:
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)
     os.replace(tmp, path)
+
+
+def prepare_output_folder(path: Path | str, what: str = "output folder") -> Path:
+    """Create an output folder (and its parents) and check that files can be made in it.
+
+    Parameters
+    ----------
+    path : the folder.
+    what : how messages name it (e.g. ``"--out"``).
+
+    Returns
+    -------
+    The folder, as a Path.
+
+    Raises
+    ------
+    ParameterError
+        If the path is an existing file, cannot be created, or is not writable; the
+        message names the path.
+    """
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise ParameterError(f"{what} {folder}: is an existing file, not a folder")
+    above = next((a for a in folder.absolute().parents if a.exists()), None)
+    if above is not None and not above.is_dir():
+        raise ParameterError(f"{what} {folder}: {above} is an existing file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".nnwarp-probe.", suffix=".tmp")
+    except OSError as exc:
+        raise ParameterError(
+            f"{what} {folder}: cannot write there ({exc.strerror or exc})"
+        ) from None
+    os.close(fd)
+    os.unlink(probe)
+    return folder
+
+
+def prepare_output_file(path: Path | str, what: str = "output file") -> Path:
+    """Check an output file can be written: its folder is made and writable, and the
+    path is not a folder or other non-regular file.
+
+    Parameters
+    ----------
+    path : the file (it may exist; it is replaced when written).
+    what : how messages name it (e.g. ``"--out"``).
+
+    Returns
+    -------
+    The file, as a Path.
+
+    Raises
+    ------
+    ParameterError
+        If the path is a folder or special file, or its folder cannot be written.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_file():
+        kind = "a folder" if p.is_dir() else "not a regular file"
+        raise ParameterError(f"{what} {p}: is {kind}; give a file name")
+    prepare_output_folder(p.parent, f"{what} {p}: folder")
+    return p
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
