@@ -219,6 +219,17 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _count(text: str) -> int:
+    """An argparse type: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
+
+
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     from nnwarp.errors import ParameterError
 
@@ -262,6 +273,7 @@ def _compare(args: argparse.Namespace) -> int:
         static=args.static,
         timing_frames=args.timing_frames,
         net_dtype=args.net_dtype,
+        refine=args.refine,
     )
     net = load_net(args.net, expect_material=args.material) if args.net else None
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
@@ -663,6 +675,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=20,
         help="with --static: frames stepped per method for its frame time",
+    )
+    co.add_argument(
+        "--refine",
+        type=_count,
+        default=0,
+        help="quasi-Newton iterations refining NNWarp's steps (or static pose) toward the"
+        " material's solution; the nnwarp row is then the refined one",
     )
     co.add_argument("--resolution", default="24,4,4", help="stem cells of a generated beam")
     co.add_argument("--json", default=None, help="write the results to this JSON file")

@@ -229,3 +229,35 @@ def test_net_precision_changes_nnwarp_by_round_off_only():
     np.testing.assert_allclose(finals[0], finals[1], atol=1e-5 * scale)
     with pytest.raises(ParameterError, match="net_dtype"):
         run_comparison(mesh, anchors, ["nnwarp"], CompareConfig(frames=1, net_dtype="half"))
+
+
+def test_refined_rows_and_the_physics_check():
+    """`refine=K`: NNWarp's static row is refined toward full FEM and its residual falls;
+    every row carries the physics check (full FEM's residual ~ 0, linear's large); the
+    force-rotated row is NNWarp with a zero net; a refined dynamic run tracks full FEM's
+    steps more closely than the plain one."""
+    mesh, anchors = load_mesh("beam", resolution=(12, 2, 2))
+    methods = ["linear", "rotated", "nnwarp"]
+    plain = run_comparison(
+        mesh, anchors, methods, CompareConfig(young=2e3, static=True, timing_frames=1)
+    )
+    refined = run_comparison(
+        mesh, anchors, methods, CompareConfig(young=2e3, static=True, timing_frames=1, refine=20)
+    )
+    p, r = plain["methods"], refined["methods"]
+    assert p["full"]["residual"] < 1e-6 and p["linear"]["residual"] > 1.0
+    assert r["nnwarp"]["mean_error"] < 0.25 * p["nnwarp"]["mean_error"]
+    assert r["nnwarp"]["residual"] < 0.1 * p["nnwarp"]["residual"]
+    assert r["nnwarp"]["refine"]["start"] in ("nnwarp", "rotated", "linear")
+    assert p["rotated"]["mean_error"] != p["nnwarp"]["mean_error"]
+    assert "NNWarp refined (20 it.)" in markdown_table(refined)
+    dyn = [
+        run_comparison(
+            mesh, anchors, ["nnwarp"], CompareConfig(frames=10, young=2e3, dt=0.05, refine=k)
+        )
+        for k in (0, 3)
+    ]
+    assert (
+        dyn[1]["methods"]["nnwarp"]["mean_error"] < 0.5 * dyn[0]["methods"]["nnwarp"]["mean_error"]
+    )
+    assert dyn[1]["methods"]["nnwarp"]["residual"] < dyn[0]["methods"]["nnwarp"]["residual"]

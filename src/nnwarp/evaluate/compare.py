@@ -10,9 +10,17 @@ Rayleigh damping and number of frames:
   al. 2011, `nnwarp.sim.warping`);
 - ``corotational``: co-rotational linear FEM, per-element stiffness warping refactorized
   every step (Mueller et al. 2002, `nnwarp.sim.corotational`);
-- ``nnwarp``: the NNWarp simulator with a trained net (`nnwarp.sim.nnwarp`);
+- ``rotated``: the force-rotated linear step of NNWarp's Eq. 6 without the net (NNWarp
+  with a zero correction): what the net's warp is added to;
+- ``nnwarp``: the NNWarp simulator with a trained net (`nnwarp.sim.nnwarp`); with
+  ``CompareConfig(refine=K)`` each step (or the static pose) is refined by K
+  quasi-Newton iterations toward the material's solution (`nnwarp.sim.refine`);
 - ``full``: full nonlinear FEM of the chosen material, the ground truth
   (`nnwarp.sim.full.FullSimulator`), always run.
+
+Every row also carries the physics check of its last pose against the material
+(`nnwarp.sim.residual`): the relative equilibrium residual (static) or step residual
+(dynamic), and the number of elements with det F < 0.1.
 
 Per method and frame the relative L2 error ``||u - u_full|| / ||u_full||``
 (`nnwarp.evaluate.metrics.relative_l2`) is recorded; the table reports its mean over
@@ -46,12 +54,14 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.forces import DirectionalField, ForceField, Gravity
 from nnwarp.sim.integrators import integrator_by_name
 from nnwarp.sim.recording import atomic_write_with
+from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
 
 METHODS: tuple[str, ...] = (
     "linear",
     "modal",
     "rotation-strain",
     "corotational",
+    "rotated",
     "nnwarp",
     "full",
 )
@@ -70,6 +80,7 @@ LABELS = {
     "modal": "modal warping",
     "rotation-strain": "rotation-strain warping",
     "corotational": "co-rotational linear",
+    "rotated": "force-rotated linear",
     "nnwarp": "NNWarp",
     "full": "full FEM",
 }
@@ -101,6 +112,8 @@ class CompareConfig:
     timing_frames : frames timed per method in a static comparison.
     net_dtype : "float32" (default, the fast path also timed by benchmarks/runtime.py;
         outputs within ~1e-7 relative of float64) or "float64": NNWarp's net precision.
+    refine : quasi-Newton iterations that refine NNWarp's steps, or its static pose
+        (0: none; see `nnwarp.sim.refine`).
     """
 
     material: str = "neo-hookean"
@@ -118,6 +131,7 @@ class CompareConfig:
     static: bool = False
     timing_frames: int = 20
     net_dtype: str = "float32"
+    refine: int = 0
 
     def field(self) -> ForceField:
         """The external force field of the comparison."""
@@ -223,17 +237,30 @@ def build_simulator(
         from nnwarp.sim.corotational import CorotationalLinearSimulator
 
         return CorotationalLinearSimulator(mesh, anchors, **common, damping=config.damping)
-    if method == "nnwarp":
+    if method in ("nnwarp", "rotated"):
         from nnwarp.nn.nets import load_shipped_net
         from nnwarp.sim.nnwarp import NNWarpSimulator
 
         net = net if net is not None else load_shipped_net(config.material)
+        if method == "rotated":
+            net = net.zeroed()
         if config.net_dtype not in NET_DTYPES:
             raise ParameterError(
                 f"net_dtype must be one of {', '.join(NET_DTYPES)}, got {config.net_dtype!r}"
             )
         dtype = NET_DTYPES[config.net_dtype]
-        return NNWarpSimulator(mesh, anchors, net, field=config.field(), net_dtype=dtype, **common)
+        material = material_by_name(config.material, config.young, config.poisson)
+        refine = config.refine if method == "nnwarp" else 0
+        return NNWarpSimulator(
+            mesh,
+            anchors,
+            net,
+            field=config.field(),
+            net_dtype=dtype,
+            refine=refine,
+            material=material,
+            **common,
+        )
     if method == "full":
         from nnwarp.sim.full import FullSimulator
 
@@ -255,23 +282,35 @@ def nodal_forces(mesh: TetMesh, field: ForceField) -> np.ndarray:
     return field.nodal_forces(mesh.X, mesh.node_volumes)
 
 
-def simulate(sim: object, forces: np.ndarray, frames: int) -> tuple[np.ndarray, np.ndarray]:
+def simulate(
+    sim: object, forces: np.ndarray, frames: int, check: PhysicsCheck | None = None
+) -> tuple[np.ndarray, np.ndarray, list[Residual]]:
     """Run `frames` steps from rest under constant forces.
+
+    Parameters
+    ----------
+    sim : the simulator; forces : (n,3); frames : number of steps.
+    check : if given, each step's physics check (outside the timed part).
 
     Returns
     -------
     us : (frames,n,3) displacement after each step.
     seconds : (frames,) wall time of each step.
+    residuals : each step's `Residual` (empty without a check).
     """
     state = sim.init_state()
     us = np.empty((frames, *forces.shape))
     seconds = np.empty(frames)
+    residuals = []
     for k in range(frames):
         t0 = time.perf_counter()
-        state = sim.step(state, forces)
+        new = sim.step(state, forces)
         seconds[k] = time.perf_counter() - t0
+        if check is not None:
+            residuals.append(check.step(state, new.u, forces))
+        state = new
         us[k] = state.u
-    return us, seconds
+    return us, seconds, residuals
 
 
 def static_pose(method: str, sim: object, forces: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -295,22 +334,28 @@ def static_pose(method: str, sim: object, forces: np.ndarray) -> tuple[np.ndarra
         return sim.static_solve(forces), True
     if method in WARPING_BASELINES:
         return sim.warp(sim.linear.static_solve(forces)), True
-    if method == "nnwarp":
+    if method in ("nnwarp", "rotated"):
         u, _, info = sim.quasi_static(forces)
         return u, bool(info["converged"])
     raise ParameterError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
 
 
 def _static_row(
-    method: str, sim: object, forces: np.ndarray, reference, timing_frames: int
+    method: str,
+    sim: object,
+    forces: np.ndarray,
+    reference,
+    timing_frames: int,
+    check: PhysicsCheck,
 ) -> tuple[dict, object]:
-    """One method's static row (error of its equilibrium, solve seconds) and its ms a
-    frame over `timing_frames` dynamic frames from rest."""
+    """One method's static row (error of its equilibrium, solve seconds, its physics
+    check) and its ms a frame over `timing_frames` dynamic frames from rest."""
     t0 = time.perf_counter()
     u, converged = static_pose(method, sim, forces)
     seconds = time.perf_counter() - t0
     error = 0.0 if reference is None else relative_l2(u, reference)
-    _, frame_seconds = simulate(sim, forces, timing_frames)
+    residual = check.static(u, forces)
+    _, frame_seconds, _ = simulate(sim, forces, timing_frames)
     row = {
         "mean_error": error,
         "final_error": error,
@@ -320,7 +365,13 @@ def _static_row(
         "converged": converged,
         "ms_per_frame": 1e3 * float(np.median(frame_seconds)),
         "max_displacement": float(np.linalg.norm(u, axis=1).max()),
+        "residual": residual.relative,
+        "inverted": residual.inverted,
+        "min_j": residual.min_j,
     }
+    refined = getattr(sim, "last_refine", None)
+    if refined is not None:
+        row["refine"] = {"start": refined.start, "residuals": refined.residuals}
     return row, u
 
 
@@ -358,15 +409,18 @@ def run_comparison(
     order = ["full"] + [m for m in methods if m != "full"]
     forces = nodal_forces(mesh, config.field())
     reference = None
+    check = None
     rows: dict[str, dict] = {}
     final: dict[str, np.ndarray] = {}
     for method in order:
         t0 = time.perf_counter()
         sim = build_simulator(method, mesh, anchors, config, net)
         setup = time.perf_counter() - t0
+        if check is None:  # full FEM's set-up: the material's physics
+            check = physics_check(sim, sim.body.material)
         if config.static:
             rows[method], final[method] = _static_row(
-                method, sim, forces, reference, config.timing_frames
+                method, sim, forces, reference, config.timing_frames, check
             )
             rows[method]["setup_s"] = setup
             reference = final[method] if reference is None else reference
@@ -377,10 +431,11 @@ def run_comparison(
                     f" {r['solve_s']:.2f} s to solve, {r['ms_per_frame']:.2f} ms/frame"
                 )
             continue
-        us, seconds = simulate(sim, forces, config.frames)
+        us, seconds, residuals = simulate(sim, forces, config.frames, check)
         if reference is None:
             reference = us
         errors = np.array([relative_l2(u, r) for u, r in zip(us, reference, strict=True)])
+        steps = np.array([r.relative for r in residuals])
         rows[method] = {
             "mean_error": float(errors.mean()),
             "final_error": float(errors[-1]),
@@ -389,6 +444,10 @@ def run_comparison(
             "ms_per_frame": 1e3 * float(np.median(seconds)),
             "setup_s": setup,
             "max_displacement": float(np.linalg.norm(us[-1], axis=1).max()),
+            "residual": float(steps.mean()),
+            "residual_max": float(steps.max()),
+            "inverted": int(max(r.inverted for r in residuals)),
+            "min_j": float(min(r.min_j for r in residuals)),
         }
         final[method] = us[-1]
         if progress is not None:
@@ -442,6 +501,13 @@ def to_json(result: dict) -> dict:
     return {k: v for k, v in result.items() if k != "final"}
 
 
+def _label(method: str, config: dict) -> str:
+    """A method's table label; NNWarp's says when it is refined."""
+    if method == "nnwarp" and config.get("refine"):
+        return f"NNWarp refined ({config['refine']} it.)"
+    return LABELS[method]
+
+
 def markdown_table(result: dict) -> str:
     """The comparison as a Markdown table plus the summary line."""
     mesh = result["mesh"]
@@ -456,15 +522,16 @@ def markdown_table(result: dict) -> str:
             f" {cfg['timing_frames']} {cfg['integrator']} frames of dt = {cfg['dt']:g}"
             " from rest",
             "",
-            "| method | rel. L2 error | max abs(u) | solve s | ms / frame | setup s |",
-            "|---|---|---|---|---|---|",
+            "| method | rel. L2 error | residual | J < 0.1 | max abs(u) | solve s | ms / frame"
+            " | setup s |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for m, r in result["methods"].items():
             note = "" if r["converged"] else " (fixed point not converged)"
             lines.append(
-                f"| {LABELS[m]} | {100 * r['mean_error']:.2f}%{note} |"
-                f" {r['max_displacement']:.3f} | {r['solve_s']:.3f} | {r['ms_per_frame']:.2f} |"
-                f" {r['setup_s']:.3f} |"
+                f"| {_label(m, cfg)} | {100 * r['mean_error']:.2f}%{note} | {r['residual']:.3g} |"
+                f" {r['inverted']} | {r['max_displacement']:.3f} | {r['solve_s']:.3f} |"
+                f" {r['ms_per_frame']:.2f} | {r['setup_s']:.3f} |"
             )
     else:
         lines = [
@@ -472,14 +539,16 @@ def markdown_table(result: dict) -> str:
             f" ({cfg.get('damping', 'rest')} stiffness in full and co-rotational FEM),"
             f" {cfg['frames']} frames",
             "",
-            "| method | mean rel. L2 error | final-frame error | max error | ms / frame |"
-            " setup s |",
-            "|---|---|---|---|---|---|",
+            "| method | mean rel. L2 error | final-frame error | max error | mean step residual"
+            " | J < 0.1 | ms / frame | setup s |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for m, r in result["methods"].items():
             lines.append(
-                f"| {LABELS[m]} | {100 * r['mean_error']:.2f}% | {100 * r['final_error']:.2f}% |"
-                f" {100 * r['max_error']:.2f}% | {r['ms_per_frame']:.2f} | {r['setup_s']:.3f} |"
+                f"| {_label(m, cfg)} | {100 * r['mean_error']:.2f}% |"
+                f" {100 * r['final_error']:.2f}% | {100 * r['max_error']:.2f}% |"
+                f" {r['residual']:.3g} | {r['inverted']} | {r['ms_per_frame']:.2f} |"
+                f" {r['setup_s']:.3f} |"
             )
     s = result["summary"]
     parts = []

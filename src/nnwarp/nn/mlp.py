@@ -194,6 +194,23 @@ class MLP:
         """Widths of the hidden layers, e.g. ``(16, 16)``."""
         return self.layer_sizes[1:-1]
 
+    def zeroed(self) -> MLP:
+        """The same net with its output layer and output mean zeroed: it outputs exactly 0
+        everywhere (NNWarp with it is the force-rotated linear step), with the same
+        metadata (material, coverage)."""
+        weights = (*self.weights[:-1], np.zeros_like(self.weights[-1]))
+        biases = (*self.biases[:-1], np.zeros_like(self.biases[-1]))
+        return MLP(
+            weights=weights,
+            biases=biases,
+            x_mean=self.x_mean,
+            x_std=self.x_std,
+            y_mean=np.zeros_like(self.y_mean),
+            y_std=self.y_std,
+            activation=self.activation,
+            metadata=dict(self.metadata),
+        )
+
     def __call__(self, features: np.ndarray, *, dtype: type = np.float64) -> np.ndarray:
         """Evaluate the network on a batch of nodes.
 

@@ -62,14 +62,15 @@ class RefineOptions:
     Parameters
     ----------
     iterations : most quasi-Newton iterations a step or static solve gets (0: none).
-    tol : stop once the relative residual is at most tol (0: run all iterations).
+    tol : stop once the relative residual is at most tol (0: run all iterations); the
+        default 1e-6 is far below what the physics check flags and above round-off.
     history : L-BFGS memory (pairs kept).
     rotate : rotate the initial inverse Hessian per node (see the module docstring).
     shift : c of the static preconditioner's mass shift sigma = c lambda_1.
     """
 
     iterations: int = 0
-    tol: float = 0.0
+    tol: float = 1e-6
     history: int = 10
     rotate: bool = True
     shift: float = 10.0
