@@ -117,3 +117,21 @@ def test_bad_workers_dask_address_and_huge_resolution_are_clear_errors(tmp_path,
     scene.write_text("[mesh]\nresolution = [100000, 1000, 1000]\n[output]\nframes = 1\n")
     assert main(["simulate", str(scene), "--quiet", "--out", str(tmp_path / "r")]) == 2
     assert "at most 2,000,000 cells are generated" in capsys.readouterr().err
+
+
+def test_simulate_stops_a_blow_up_and_keeps_the_frames(tmp_path):
+    """An absurd load on the beam: exit 1 with the node and frame, the frames before kept."""
+    (tmp_path / "blow.toml").write_text(
+        '[method]\nname = "linear"\n[mesh]\nresolution = [12, 2, 2]\n'
+        '[[forces]]\ntype = "directional"\ndirection = [0.0, -1.0, 0.0]\nmagnitude = 1e5\n'
+        '[output]\nframes = 30\nfolder = "run"\n'
+    )
+    done = nnwarp("simulate", "blow.toml", "--quiet", cwd=tmp_path)
+    assert done.returncode == 1, done.stderr
+    assert "nnwarp: stopped early: frame 3: displacement of node" in done.stderr
+    assert "more than 10 x the model's size" in done.stderr
+    assert "(3 frame(s) written before it)" in done.stderr
+    assert "(3 frames," in done.stdout
+    assert sorted(p.name for p in (tmp_path / "run").glob("frame_*.vtu")) == [
+        f"frame_{k:05d}.vtu" for k in range(3)
+    ]

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from nnwarp.errors import NNWarpError, ParameterError
+from nnwarp.errors import NNWarpError, ParameterError, SimulationError
 from nnwarp.mesh.generate import BEAM_KINDS
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.forces import CircularField, DirectionalField, ForceField, Gravity, PointForces
@@ -599,13 +599,20 @@ class SceneResult:
     stopped: str | None = None
 
 
+def _size(mesh: TetMesh) -> float:
+    """The diagonal of a mesh's rest bounding box."""
+    return float(np.linalg.norm(mesh.X.max(axis=0) - mesh.X.min(axis=0)))
+
+
 def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
     """Simulate a scene: VTU frames with a PVD index, and a GIF when ``output.gif``.
 
     Frames are written as they are computed (atomically), so an interrupted or failed
-    run keeps every finished frame. A step whose displacement is not finite, or that
-    raises an nnwarp error (e.g. Newton failing in full FEM), ends the run early; the
-    reason is in `SceneResult.stopped`.
+    run keeps every finished frame. A step that fails `run_simulation`'s checks
+    (`nnwarp.sim.run.BlowUpGuard`: a state that is not finite, runaway kinetic energy,
+    a displacement beyond 10 x the model's bounding-box diagonal) or that raises an
+    nnwarp error (e.g. Newton failing in full FEM) ends the run early; the reason is in
+    `SceneResult.stopped`.
 
     Parameters
     ----------
@@ -619,6 +626,7 @@ def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
     from tqdm.auto import tqdm
 
     from nnwarp.sim.recording import FrameWriter, prepare_output_folder
+    from nnwarp.sim.run import BlowUpGuard
 
     t0 = time.perf_counter()
     out = scene.output
@@ -630,19 +638,22 @@ def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
     stride = max(1, int(np.ceil(out.frames / 100)))
     kept: list[np.ndarray] = []
     state = sim.init_state()
+    guard = BlowUpGuard(sim, state, size=_size(setup.mesh))  # run_simulation's checks
     stopped = None
     bar = tqdm(
         range(out.frames), desc=f"{scene.method.name} {setup.mesh.name}", disable=not progress
     )
     for k in bar:
         try:
-            state = sim.step(state, f)
+            new = sim.step(state, f)
+            guard.check(k, state, f, new)
+        except SimulationError as exc:  # frame k (0-based) is the k-th file
+            stopped = f"{exc} ({k} frame(s) written before it)"
+            break
         except NNWarpError as exc:
             stopped = f"step {k + 1} failed: {exc}"
             break
-        if not np.all(np.isfinite(state.u)):
-            stopped = f"step {k + 1}: displacement is not finite (the simulation blew up)"
-            break
+        state = new
         extra = {}
         if "u_linear" in state.aux:
             extra["linear_displacement"] = state.aux["u_linear"]
@@ -650,6 +661,8 @@ def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
         if out.gif and k % stride == stride - 1:
             kept.append(state.u)
     bar.close()
+    if not writer.entries:  # an index listing no frame, so the PVD named below exists
+        writer._write_pvd()
     if hasattr(sim, "close"):  # a substructured run's worker process
         sim.close()
     gif = None

@@ -226,3 +226,24 @@ def test_hopeless_solve_raises_with_history_after_all_retries(hard_beam, spy) ->
         solve_static(body, f, options=NewtonOptions(max_iter=2), max_substeps=4)
     assert len(info.value.history) == 3  # x0 and two iterations of the last attempt
     assert [c[0] for c in spy] == [0.9, 0.1] * 3 and not any(c[2] for c in spy)
+
+
+def test_a_huge_load_stops_at_the_displacement_limit(tmp_path: Path) -> None:
+    """Linear FEM answers any load, however absurd, with finite displacements and little
+    kinetic energy; the run stops once a node moves 10 x the model's size."""
+    mesh = box_beam(size=(4.0, 1.0, 1.0), resolution=(4, 1, 1))
+    sim = LinearSimulator(mesh, anchors_where(mesh, "x < -1.9"), integrator=ImplicitEuler(0.01))
+    f = Gravity((0.0, -1e5, 0.0)).nodal_forces(mesh.X, sim.body.node_volume)
+    writer = FrameWriter(mesh, tmp_path, name="lin")
+    size = float(np.linalg.norm([4.0, 1.0, 1.0]))
+    with pytest.raises(
+        SimulationError, match=r"displacement of node \d+ is .* more than 10 x"
+    ) as e:
+        run_simulation(sim, f, 40, writer=writer)
+    k = e.value.frame
+    assert k > 0 and f"model's size {size:.6g}" in str(e.value)
+    assert pvd_files(writer) == [f"lin_{i:05d}.vtu" for i in range(k)]
+    result = run_simulation(sim, f, k + 1, displacement_limit=None)
+    assert np.abs(result.state.u).max() > 10 * size
+    with pytest.raises(ParameterError, match="displacement_limit must be a finite number > 0"):
+        run_simulation(sim, f, 1, displacement_limit=0.0)

@@ -10,7 +10,15 @@ step it checks the new state and stops with `SimulationError` when
   work the external forces have done, accumulated as ``sum_k |f_k . (u_{k+1} - u_k)|``.
   A passive, damped body never has more kinetic energy than that budget, so crossing it
   by orders of magnitude is an instability (e.g. an explicit integrator past its time
-  step limit), not physics.
+  step limit), not physics, or
+- a node's displacement exceeds ``displacement_limit`` (default 10) times the model's
+  size, the diagonal of its rest bounding box: a load far too large for the model (a
+  linear or warped method then answers with huge, finite displacements at low kinetic
+  energy, which the energy bound does not see). Bodies meant to travel far (free flight)
+  pass ``displacement_limit=None``.
+
+`BlowUpGuard` holds these checks for loops that step a simulator themselves
+(`nnwarp.scene.run_scene`).
 
 Frames are written through a `FrameWriter` as they are computed; the frame that failed
 is not written, and the PVD index always lists the frames written so far, also when the
@@ -31,7 +39,7 @@ from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.sim.recording import FrameWriter
 from nnwarp.sim.state import State
 
-__all__ = ["RunResult", "Steppable", "run_simulation"]
+__all__ = ["BlowUpGuard", "RunResult", "Steppable", "run_simulation"]
 
 ForcesFn = Callable[[int, State], np.ndarray]
 """Forces of frame k: ``forces(k, state) -> (n,3)``, state the one before the step."""
@@ -95,6 +103,108 @@ def _sync_index(writer: FrameWriter) -> None:
         pass
 
 
+class BlowUpGuard:
+    """The checks `run_simulation` makes after every step (see the module docstring).
+
+    Parameters
+    ----------
+    sim : the simulator; its ``kinetic_energy`` / ``potential_energy`` are used where it
+        has them, and its ``mesh`` for the model's size.
+    state : the initial state.
+    energy_growth : stop when the kinetic energy exceeds this multiple of the energy
+        budget; > 1, or None to leave the energy unchecked.
+    displacement_limit : stop when a node's |u| exceeds this multiple of ``size``; > 0,
+        or None for no limit.
+    size : the model's size; default the diagonal of the rest bounding box of
+        ``sim.mesh`` (without a mesh, no displacement limit).
+
+    Attributes
+    ----------
+    budget : the energy bound's reference so far (initial energy plus external work).
+    """
+
+    def __init__(
+        self,
+        sim: object,
+        state: State,
+        energy_growth: float | None = 1e3,
+        displacement_limit: float | None = 10.0,
+        size: float | None = None,
+    ) -> None:
+        if energy_growth is not None and not (math.isfinite(energy_growth) and energy_growth > 1):
+            raise ParameterError(f"energy_growth must be a finite number > 1, got {energy_growth}")
+        if displacement_limit is not None and not (
+            math.isfinite(displacement_limit) and displacement_limit > 0
+        ):
+            raise ParameterError(
+                f"displacement_limit must be a finite number > 0, got {displacement_limit}"
+            )
+        mesh = getattr(sim, "mesh", None)
+        if size is None and mesh is not None:
+            X = np.asarray(mesh.X)
+            size = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
+        self.sim = sim
+        self.energy_growth = energy_growth
+        self.max_u = (
+            None if displacement_limit is None or size is None else displacement_limit * size
+        )
+        self.displacement_limit = displacement_limit
+        self.size = size
+        self.budget = _kinetic_energy(sim, state) + _potential_energy(sim, state)
+
+    def check(self, k: int, before: State, forces: np.ndarray, new: State) -> float:
+        """Check frame k's new state; return its kinetic energy.
+
+        Parameters
+        ----------
+        k : 0-based frame index (named in errors).
+        before : the state the step started from.
+        forces : (n,3) the step's external nodal forces.
+        new : the state after the step.
+
+        Raises
+        ------
+        SimulationError
+            If the new state is not finite, its kinetic energy runs away, or a node's
+            displacement passes the limit; the message names the node and the time.
+        """
+        for what, a in (("displacement", new.u), ("velocity", new.v)):
+            if not np.all(np.isfinite(a)):
+                node = _first_bad(a)
+                raise SimulationError(
+                    f"{what} of node {node} is not finite ({np.asarray(a)[node].tolist()});"
+                    f" the simulation blew up at t = {new.time:.6g}",
+                    frame=k,
+                )
+        if self.max_u is not None:
+            norms = np.linalg.norm(np.asarray(new.u).reshape(len(new.u), -1), axis=1)
+            node = int(np.argmax(norms))
+            if norms[node] > self.max_u:
+                raise SimulationError(
+                    f"displacement of node {node} is {norms[node]:.6g}, more than"
+                    f" {self.displacement_limit:g} x the model's size {self.size:.6g}"
+                    f" (bounding-box diagonal) at t = {new.time:.6g}; the simulation blew"
+                    " up (load far too large for the method?)",
+                    frame=k,
+                )
+        if forces.shape == new.u.shape:
+            self.budget += abs(float(np.sum(forces * (new.u - before.u))))
+        ke = _kinetic_energy(self.sim, new)
+        if not math.isfinite(ke):
+            raise SimulationError(
+                f"kinetic energy is not finite ({ke}) at t = {new.time:.6g}", frame=k
+            )
+        tiny = np.finfo(np.float64).tiny
+        if self.energy_growth is not None and ke > self.energy_growth * max(self.budget, tiny):
+            raise SimulationError(
+                f"kinetic energy {ke:.6e} exceeds {self.energy_growth:g} x the energy budget"
+                f" {self.budget:.6e} (initial energy + external work) at t = {new.time:.6g};"
+                " the simulation is unstable (time step too large?)",
+                frame=k,
+            )
+        return ke
+
+
 def run_simulation(
     sim: Steppable,
     forces: np.ndarray | ForcesFn,
@@ -102,6 +212,7 @@ def run_simulation(
     writer: FrameWriter | None = None,
     energy_growth: float | None = 1e3,
     state: State | None = None,
+    displacement_limit: float | None = 10.0,
 ) -> RunResult:
     """Step a simulator for ``frames`` frames, checking every state, optionally recording.
 
@@ -116,6 +227,9 @@ def run_simulation(
     energy_growth : stop when the kinetic energy exceeds this multiple of the energy
         budget (see the module docstring); > 1, or None to check finiteness only.
     state : initial state; default ``sim.init_state()``.
+    displacement_limit : stop when a node's displacement exceeds this multiple of the
+        model's size (the diagonal of ``sim.mesh``'s rest bounding box); > 0, or None
+        for no limit (e.g. free flight).
 
     Returns
     -------
@@ -124,50 +238,25 @@ def run_simulation(
     Raises
     ------
     SimulationError
-        When a state is not finite or the kinetic energy runs away; ``frame`` is the
-        0-based index of the failed frame, which is not written. Frames before it are
-        kept and listed in the PVD.
+        When a state is not finite, the kinetic energy runs away or a displacement
+        passes the limit; ``frame`` is the 0-based index of the failed frame, which is
+        not written. Frames before it are kept and listed in the PVD.
     ParameterError
-        On ``frames < 0`` or ``energy_growth <= 1``.
+        On ``frames < 0``, ``energy_growth <= 1`` or ``displacement_limit <= 0``.
     """
     if not (isinstance(frames, int | np.integer) and frames >= 0):
         raise ParameterError(f"frames must be an integer >= 0, got {frames!r}")
-    if energy_growth is not None and not (math.isfinite(energy_growth) and energy_growth > 1):
-        raise ParameterError(f"energy_growth must be a finite number > 1, got {energy_growth}")
     if state is None:
         state = sim.init_state()
+    guard = BlowUpGuard(sim, state, energy_growth, displacement_limit)
     forces_of: ForcesFn = forces if callable(forces) else (lambda k, s, f=forces: f)
-    budget = _kinetic_energy(sim, state) + _potential_energy(sim, state)
     energies: list[float] = []
     written: list[Path] = []
     try:
         for k in range(int(frames)):
             f = np.asarray(forces_of(k, state), dtype=np.float64)
             new = sim.step(state, f)
-            for what, a in (("displacement", new.u), ("velocity", new.v)):
-                if not np.all(np.isfinite(a)):
-                    node = _first_bad(a)
-                    raise SimulationError(
-                        f"{what} of node {node} is not finite ({np.asarray(a)[node].tolist()});"
-                        f" the simulation blew up at t = {new.time:.6g}",
-                        frame=k,
-                    )
-            if f.shape == new.u.shape:
-                budget += abs(float(np.sum(f * (new.u - state.u))))
-            ke = _kinetic_energy(sim, new)
-            if not math.isfinite(ke):
-                raise SimulationError(
-                    f"kinetic energy is not finite ({ke}) at t = {new.time:.6g}", frame=k
-                )
-            tiny = np.finfo(np.float64).tiny
-            if energy_growth is not None and ke > energy_growth * max(budget, tiny):
-                raise SimulationError(
-                    f"kinetic energy {ke:.6e} exceeds {energy_growth:g} x the energy budget"
-                    f" {budget:.6e} (initial energy + external work) at t = {new.time:.6g};"
-                    " the simulation is unstable (time step too large?)",
-                    frame=k,
-                )
-            energies.append(ke)
+            energies.append(guard.check(k, state, f, new))
             state = new
             if writer is not None:
                 written.append(writer.write(state.time, state.u))
@@ -176,4 +265,4 @@ def run_simulation(
         if writer is not None and writer.entries:
             _sync_index(writer)
         raise
-    return RunResult(state, len(energies), np.asarray(energies), budget, written)
+    return RunResult(state, len(energies), np.asarray(energies), guard.budget, written)
