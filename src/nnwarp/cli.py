@@ -213,6 +213,15 @@ def _evaluate(args: argparse.Namespace) -> int:
         net, dataset=args.dataset, out=args.out, quick=args.quick, progress=not args.quiet
     )
     print(markdown_table(results))
+    if args.generalization:
+        from nnwarp.demo import shared_meshes
+        from nnwarp.evaluate import generalization
+
+        say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
+        suite = generalization.run_suite(shared_meshes(), quick=args.quick, progress=say, net=net)
+        print("\n## Generalization (static equilibria off the beam)\n")
+        print(generalization.markdown(suite))
+        results["generalization"] = generalization.to_json(suite)
     if args.json:
         atomic_write_bytes(Path(args.json), json.dumps(results, indent=1).encode())
         print(f"wrote {args.json}")
@@ -610,6 +619,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", default="out/evaluate", help="folder for renders and plots")
     ev.add_argument("--json", default=None, help="write all results to this JSON file")
     ev.add_argument("--quick", action="store_true", help="a small, fast version (no trajectory)")
+    ev.add_argument(
+        "--generalization",
+        action="store_true",
+        help="also the generalization suite (static equilibria on other models, anchor"
+        " layouts, loads and deformation levels; minutes, or seconds with --quick)",
+    )
     ev.add_argument("--quiet", action="store_true", help="no progress lines")
     ev.set_defaults(func=_evaluate)
 

@@ -22,6 +22,8 @@ def render_comparison(
     path: str | Path,
     title: str = "",
     cmap: str = "viridis",
+    values: dict[str, np.ndarray] | None = None,
+    value_label: str = "|u|",
 ) -> Path:
     """Write a PNG with one xy-projection panel per displacement.
 
@@ -33,6 +35,9 @@ def render_comparison(
     path : PNG file, written atomically.
     title : figure title.
     cmap : matplotlib colour map of |u|.
+    values : optional panel title -> (n,) per-node values coloured instead of |u| (e.g.
+        each node's error against full FEM); panels without an entry show |u|.
+    value_label : the colour bar's label.
 
     Returns
     -------
@@ -54,7 +59,12 @@ def render_comparison(
             raise ParameterError(
                 f"displacement {name!r} has shape {u.shape}, expected {mesh.X.shape}"
             )
-        mags[name] = np.linalg.norm(u, axis=1)[faces].mean(axis=1)
+        per_node = np.linalg.norm(u, axis=1)
+        if values is not None and name in values:
+            per_node = np.asarray(values[name], dtype=np.float64).reshape(-1)
+            if per_node.shape != (mesh.n_nodes,):
+                raise ParameterError(f"values {name!r} must have shape ({mesh.n_nodes},)")
+        mags[name] = per_node[faces].mean(axis=1)
     vmax = max(float(m.max()) for m in mags.values()) or 1.0
     deformed = {k: mesh.X + np.asarray(u) for k, u in displacements.items()}
     allx = np.concatenate([x for x in deformed.values()] + [mesh.X])
@@ -82,7 +92,7 @@ def render_comparison(
         matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap),
         ax=list(axes[0]),
         shrink=0.8,
-        label="|u|",
+        label=value_label,
     )
     if title:
         fig.suptitle(title)

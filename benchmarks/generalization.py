@@ -1,0 +1,62 @@
+"""The generalization suite: every method's static equilibrium against full FEM on models,
+anchor layouts, loads and deformation levels the shipped net was not trained on (see
+`nnwarp.evaluate.generalization`). Prints the per-level summary and one row per case;
+writes per-node error pictures of the five worst NNWarp cases into --out.
+
+    python benchmarks/generalization.py [--quick] [--json FILE] [--out DIR]
+        [--loads gravity,+x,...] [--levels 0.05,0.1,0.25] [--refine K] [--corotational]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from common import ROOT, machine, write_json
+from nnwarp.evaluate.generalization import (
+    LEVELS,
+    METHODS,
+    markdown,
+    render_worst,
+    run_suite,
+    to_json,
+)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the suite and print its tables."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="small models, three loads, two levels")
+    p.add_argument("--json", default=None, help="write the cases and summary to this file")
+    p.add_argument("--out", default=None, help="folder for the worst cases' pictures")
+    p.add_argument("--loads", default=None, help="comma-separated loads (default all)")
+    p.add_argument("--levels", default=",".join(f"{v:g}" for v in LEVELS))
+    p.add_argument("--refine", type=int, default=10, help="iterations of the refined row")
+    p.add_argument("--corotational", action="store_true", help="also co-rotational FEM (slow)")
+    p.add_argument("--meshes", default=str(ROOT.parent / "shared" / "meshes"))
+    args = p.parse_args(argv)
+    methods = list(METHODS) if args.corotational else [m for m in METHODS if m != "corotational"]
+    t0 = time.perf_counter()
+    result = run_suite(
+        Path(args.meshes),
+        quick=args.quick,
+        loads=args.loads.split(",") if args.loads else None,
+        levels=tuple(float(v) for v in args.levels.split(",")),
+        methods=methods,
+        refine=args.refine,
+        progress=lambda line: print(line, file=sys.stderr, flush=True),
+    )
+    seconds = time.perf_counter() - t0
+    print(markdown(result))
+    print(f"\n{len(result['cases'])} cases in {seconds:.0f} s")
+    if args.out:
+        for path in render_worst(result, Path(args.meshes), args.quick, Path(args.out)):
+            print(f"wrote {path}")
+    write_json(args.json, {"machine": machine(), "seconds": seconds, **to_json(result)})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,468 @@
+"""The generalization suite: static equilibria of every method against full FEM of the
+same material, on models, anchor layouts, loads and deformation levels the shipped net
+was not trained on.
+
+A case is (model, load, level):
+
+- models: the authors' dragon and armadillo with their anchor files; bodies standing on
+  several separately anchored regions (the armadillo on its two feet, ``y < 0.05``; the
+  bunny tetrahedralized from ``classic/bunny.off``, anchored at its base; a generated
+  table on four legs); the generated beam shapes (T, L, Y, bent, twisted, tapered);
+- loads: gravity (-y), uniform body forces along +x, -x, +y, +z, -z and the diagonal
+  (1, -1, 1) / sqrt 3 (with gravity seven directions over the whole sphere, not only the
+  training quadrant) and a circular field about the vertical axis through the body's
+  centre, all 9.8 per unit volume (density 1);
+- levels: Young's modulus set so that linear elasticity's max |u| is 5, 10 or 25 % of
+  the bounding-box diagonal (u is linear in 1/E, so one linear solve fixes E).
+
+Methods (`nnwarp.evaluate.compare`): linear, force-rotated linear (Eq. 6 without the
+net), NNWarp, NNWarp refined by K quasi-Newton iterations (`nnwarp.sim.refine`), and
+optionally co-rotational FEM (its own Newton solve, slow on the large models). Per case:
+each method's relative L2 error against full FEM, its physics check (relative
+equilibrium residual, elements with det F < 0.1), and for NNWarp the share of free nodes
+outside the net's training coverage per feature. A case where full FEM fails is kept
+with the reason.
+
+The summary (`summarize`) gives, per level, the worst NNWarp / linear error ratio and the
+worst refined error, the cases where NNWarp is worse than linear or inverts elements
+where full FEM does not, and the Spearman rank correlation between the residual and the
+true error over every (case, method) row: whether the residual can be trusted without
+a reference.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nnwarp.errors import ConvergenceError, NNWarpError, ParameterError
+from nnwarp.evaluate.accuracy import beam_like
+from nnwarp.evaluate.compare import CompareConfig, build_simulator, static_pose
+from nnwarp.evaluate.metrics import relative_l2
+from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.materials import material_by_name
+from nnwarp.mesh.anchors import anchors_from_file, anchors_where
+from nnwarp.mesh.generate import box_union
+from nnwarp.mesh.io import read_mesh
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.features import FEATURE_NAMES
+from nnwarp.sim.forces import CircularField, DirectionalField, ForceField, Gravity
+from nnwarp.sim.full import solve_static
+from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.residual import PhysicsCheck
+
+LEVELS: tuple[float, ...] = (0.05, 0.10, 0.25)
+"""Linear max |u| as a share of the bounding-box diagonal."""
+
+G = 9.8
+"""Body force per unit volume of every load (gravity at density 1)."""
+
+LOADS: tuple[str, ...] = ("gravity", "+x", "-x", "+y", "+z", "-z", "diagonal", "circular")
+
+METHODS: tuple[str, ...] = ("linear", "rotated", "nnwarp", "refined", "corotational")
+"""Row names; "refined" is NNWarp's pose after `refine` quasi-Newton iterations."""
+
+BEAM_SHAPES: tuple[str, ...] = ("T", "L", "Y", "bent", "twisted", "tapered")
+
+
+@dataclass(frozen=True)
+class Model:
+    """A mesh and its anchors; ``group`` says which kind of case it is."""
+
+    name: str
+    mesh: TetMesh
+    anchors: np.ndarray
+    group: str
+
+
+def _table(cell: float = 0.25) -> tuple[TetMesh, np.ndarray]:
+    """A table: a 4 x 0.5 x 2 slab on four 0.5 x 1.5 x 0.5 legs, anchored at the feet."""
+    slab = ((0, 6, 0), (16, 8, 8))
+    legs = [((i, 0, k), (i + 2, 6, k + 2)) for i in (0, 14) for k in (0, 6)]
+    mesh = box_union([slab, *legs], (cell, cell, cell), name="table")
+    return mesh, anchors_where(mesh, f"y < {1e-6}")
+
+
+def _bunny(classic: Path) -> tuple[TetMesh, np.ndarray]:
+    from nnwarp.mesh.tetrahedralize import tetrahedralize_surface
+
+    mesh = tetrahedralize_surface(classic / "bunny.off", min_ratio=2.0, name="bunny")
+    base = float(mesh.X[:, 1].min()) + 0.04 * float(np.ptp(mesh.X[:, 1]))
+    return mesh, anchors_where(mesh, f"y < {base}")
+
+
+def models(meshes: Path, quick: bool = False) -> list[Model]:
+    """The suite's models (see the module docstring); ``quick``: two small beam shapes
+    and the table at a coarse resolution.
+
+    Parameters
+    ----------
+    meshes : the folder with ``nnwarp-authors/`` and ``classic/``.
+    quick : the small set the test suite runs.
+    """
+    if quick:
+        out = [Model(k, *beam_like(k, (8, 2, 2)), "beam shape") for k in ("T", "twisted")]
+        return out + [Model("table", *_table(0.5), "several anchored regions")]
+    authors = meshes / "nnwarp-authors"
+    out = []
+    for name, anchor_file in (("dragon", "dragon3.1"), ("armadillo", "armadillo.1")):
+        mesh = read_mesh(authors / f"{name}.1")
+        anchors = anchors_from_file(authors / f"{anchor_file}.constraint.txt", mesh.n_nodes)
+        out.append(Model(name, mesh, anchors, "authors' model"))
+    arm = read_mesh(authors / "armadillo.1")
+    out.append(
+        Model("armadillo feet", arm, anchors_where(arm, "y < 0.05"), "several anchored regions")
+    )
+    out.append(Model("bunny", *_bunny(meshes / "classic"), "several anchored regions"))
+    out.append(Model("table", *_table(), "several anchored regions"))
+    out += [Model(k, *beam_like(k, (24, 4, 4)), "beam shape") for k in BEAM_SHAPES]
+    return out
+
+
+def load_field(name: str, mesh: TetMesh) -> ForceField:
+    """The force field of a `LOADS` name on a mesh (circular: about the vertical axis
+    through the mesh's centre)."""
+    if name == "gravity":
+        return Gravity((0.0, -G, 0.0), 1.0)
+    if name == "circular":
+        return CircularField(tuple(mesh.X.mean(axis=0)), (0.0, 1.0, 0.0), G)
+    if name == "diagonal":
+        return DirectionalField((1.0, -1.0, 1.0), G)
+    axis = {"x": 0, "y": 1, "z": 2}[name[1]]
+    direction = np.zeros(3)
+    direction[axis] = 1.0 if name[0] == "+" else -1.0
+    return DirectionalField(tuple(direction), G)
+
+
+def young_for_level(mesh: TetMesh, anchors: np.ndarray, forces: np.ndarray, level: float) -> float:
+    """Young's modulus at which linear elasticity's max |u| is `level` x the diagonal."""
+    u = LinearSimulator(mesh, anchors, 1.0, 0.3).static_solve(forces)
+    diagonal = float(np.linalg.norm(np.ptp(mesh.X, axis=0)))
+    return float(np.linalg.norm(u, axis=1).max()) / (level * diagonal)
+
+
+def coverage_share(sim: object, a: np.ndarray) -> dict[str, float]:
+    """Share of NNWarp's free nodes whose net inputs leave the training coverage, per
+    feature, at linear displacement a (n,3)."""
+    if sim.coverage is None:
+        return {}
+    x, _ = sim.frame.inputs(a, sim.static, sim.frame.curl(a))
+    lo, hi = sim.coverage
+    free = np.ones(len(x), dtype=bool)
+    free[sim.anchors] = False
+    outside = ((x < lo) | (x > hi))[free]
+    return {n: float(outside[:, k].mean()) for k, n in enumerate(FEATURE_NAMES)}
+
+
+def run_case(
+    model: Model,
+    load: str,
+    level: float,
+    methods: Sequence[str] = METHODS,
+    refine: int = 10,
+    material: str = "neo-hookean",
+    net: object | None = None,
+) -> dict:
+    """One case: full FEM's equilibrium and every method's, with their checks (net:
+    NNWarp's, default the shipped net of the material).
+
+    Returns
+    -------
+    dict with "model", "group", "load", "level", "young", "nodes", "full" ({"ok",
+    "reason", "seconds", "inverted"}), "methods" (name -> {"error", "residual",
+    "inverted", "min_j", "seconds"}), "coverage" (feature -> share) and "poses" (name ->
+    (n,3), dropped from JSON).
+    """
+    mesh, anchors = model.mesh, model.anchors
+    field = load_field(load, mesh)
+    forces = field.nodal_forces(mesh.X, mesh.node_volumes)
+    E = young_for_level(mesh, anchors, forces, level)
+    body = ElasticBody(mesh, material_by_name(material, E, 0.3), anchors, 1.0)
+    check = PhysicsCheck.for_body(body)
+    row = {
+        "model": model.name,
+        "group": model.group,
+        "load": load,
+        "level": level,
+        "young": E,
+        "nodes": mesh.n_nodes,
+        "methods": {},
+        "coverage": {},
+        "poses": {},
+    }
+    t0 = time.perf_counter()
+    try:
+        u_full, _ = solve_static(body, forces)
+        full = check.static(u_full, forces)
+        row["full"] = {"ok": True, "reason": "", "inverted": full.inverted}
+    except (ConvergenceError, NNWarpError) as exc:
+        row["full"] = {"ok": False, "reason": str(exc).split("\n")[0][:200], "inverted": None}
+        u_full = None
+    row["full"]["seconds"] = time.perf_counter() - t0
+    row["poses"]["full"] = u_full
+    config = CompareConfig(material=material, young=E, poisson=0.3, net_dtype="float64")
+    for method in methods:
+        t0 = time.perf_counter()
+        name = {"refined": "nnwarp"}.get(method, method)
+        sim = build_simulator(name, mesh, anchors, config, net)
+        if hasattr(sim, "set_field"):
+            sim.set_field(field)
+        if method == "refined":
+            u, a, info = sim.quasi_static(forces, refine=refine)
+            extra = {"start": info["refine"].start, "iterations": info["refine"].iterations}
+        elif method in ("nnwarp", "rotated"):
+            u, a, info = sim.quasi_static(forces)
+            extra = {"converged": bool(info["converged"])}
+            if method == "nnwarp":
+                row["coverage"] = coverage_share(sim, a)
+        else:
+            try:
+                u, _ = static_pose(method, sim, forces)
+            except (ConvergenceError, NNWarpError) as exc:
+                row["methods"][method] = {"failed": str(exc).split("\n")[0][:200]}
+                continue
+            extra = {}
+        r = check.static(u, forces)
+        row["methods"][method] = {
+            "error": None if u_full is None else relative_l2(u, u_full),
+            "residual": r.relative,
+            "inverted": r.inverted,
+            "min_j": r.min_j,
+            "seconds": time.perf_counter() - t0,
+            **extra,
+        }
+        row["poses"][method] = u
+    return row
+
+
+def run_suite(
+    meshes: Path,
+    quick: bool = False,
+    loads: Sequence[str] | None = None,
+    levels: Sequence[float] = LEVELS,
+    methods: Sequence[str] | None = None,
+    refine: int = 10,
+    progress: Callable[[str], None] | None = None,
+    keep_poses: int = 5,
+    net: object | None = None,
+) -> dict:
+    """Every case of the suite (see the module docstring).
+
+    Parameters
+    ----------
+    meshes : folder with ``nnwarp-authors/`` and ``classic/``.
+    quick : small models, gravity and two directions, the 10 % and 25 % levels.
+    loads, levels, methods : override the defaults (`LOADS`, `LEVELS`, and `METHODS`
+        without co-rotational FEM, whose Newton solve takes minutes on the large models).
+    refine : iterations of the refined row.
+    progress : called with a line per case.
+    keep_poses : keep the poses of this many worst NNWarp cases (for pictures).
+    net : NNWarp's net, default the shipped Neo-Hookean one.
+
+    Returns
+    -------
+    {"cases": [row, ...], "summary": `summarize`, "worst": [(row index, poses), ...]}.
+    """
+    if loads is None:
+        loads = ("gravity", "+x", "+z") if quick else LOADS
+    if quick:
+        levels = tuple(v for v in levels if v >= 0.1) or levels
+    if methods is None:
+        methods = tuple(m for m in METHODS if m != "corotational")
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise ParameterError(f"unknown method(s) {bad}; choose from {', '.join(METHODS)}")
+    bad = [w for w in loads if w not in LOADS]
+    if bad:
+        raise ParameterError(f"unknown load(s) {bad}; choose from {', '.join(LOADS)}")
+    cases = []
+    for model in models(meshes, quick):
+        for load in loads:
+            for level in levels:
+                row = run_case(model, load, level, methods, refine, net=net)
+                cases.append(row)
+                if progress is not None:
+                    progress(_progress_line(row))
+    order = _worst(cases)[:keep_poses]
+    worst = [(i, cases[i]["poses"]) for i in order]
+    for row in cases:
+        row.pop("poses")
+    return {"cases": cases, "summary": summarize(cases), "worst": worst}
+
+
+def _progress_line(row: dict) -> str:
+    parts = [f"{row['model']} {row['load']} {100 * row['level']:.0f}% (E={row['young']:.4g}):"]
+    if not row["full"]["ok"]:
+        parts.append(f"full FEM failed ({row['full']['reason'][:80]})")
+    for m, r in row["methods"].items():
+        if "failed" in r:
+            parts.append(f"{m} failed")
+        elif r["error"] is not None:
+            parts.append(f"{m} {100 * r['error']:.1f}%")
+    return " ".join(parts)
+
+
+def _worst(cases: list[dict]) -> list[int]:
+    """Case indices by NNWarp's error over linear's, worst first (cases with both)."""
+    scored = []
+    for i, row in enumerate(cases):
+        m = row["methods"]
+        if m.get("nnwarp", {}).get("error") is not None and m.get("linear", {}).get("error"):
+            scored.append((m["nnwarp"]["error"] / m["linear"]["error"], i))
+    return [i for _, i in sorted(scored, reverse=True)]
+
+
+def summarize(cases: list[dict]) -> dict:
+    """Per level and over all cases: the goals' figures (see the module docstring)."""
+    from scipy.stats import spearmanr
+
+    ok = [c for c in cases if c["full"]["ok"]]
+    out: dict = {"cases": len(cases), "full_failed": len(cases) - len(ok), "levels": {}}
+    for level in sorted({c["level"] for c in ok}):
+        rows = [c for c in ok if c["level"] == level]
+        ratio = [
+            (c["methods"]["nnwarp"]["error"] / c["methods"]["linear"]["error"], c)
+            for c in rows
+            if "nnwarp" in c["methods"] and c["methods"].get("linear", {}).get("error")
+        ]
+        entry: dict = {"cases": len(rows)}
+        if ratio:
+            worst = max(ratio, key=lambda t: t[0])
+            entry["worst_ratio"] = worst[0]
+            entry["worst_ratio_case"] = f"{worst[1]['model']} {worst[1]['load']}"
+            entry["nnwarp_above_linear"] = sum(r > 1.0 for r, _ in ratio)
+            entry["nnwarp_above_third"] = sum(r > 1.0 / 3.0 for r, _ in ratio)
+            entry["nnwarp_inverts"] = sum(
+                c["methods"]["nnwarp"]["inverted"] > 0 and c["full"]["inverted"] == 0
+                for _, c in ratio
+            )
+        refined = [(c["methods"]["refined"]["error"], c) for c in rows if "refined" in c["methods"]]
+        if refined:
+            worst = max(refined, key=lambda t: t[0])
+            entry["refined_worst"] = worst[0]
+            entry["refined_worst_case"] = f"{worst[1]['model']} {worst[1]['load']}"
+            entry["refined_worse_than_plain"] = sum(
+                e > c["methods"]["nnwarp"]["error"] for e, c in refined
+            )
+        for m in METHODS:
+            errs = [
+                c["methods"][m]["error"]
+                for c in rows
+                if c["methods"].get(m, {}).get("error") is not None
+            ]
+            if errs:
+                entry[f"{m}_median"] = float(np.median(errs))
+                entry[f"{m}_max"] = float(np.max(errs))
+        out["levels"][f"{level:g}"] = entry
+    pairs = [
+        (r["residual"], r["error"])
+        for c in ok
+        for r in c["methods"].values()
+        if r.get("error") is not None and np.isfinite(r.get("residual", np.nan))
+    ]
+    if len(pairs) >= 3:
+        res, err = np.array(pairs).T
+        out["spearman_residual_error"] = float(spearmanr(res, err).statistic)
+        per = [
+            (c["methods"]["nnwarp"]["residual"], c["methods"]["nnwarp"]["error"])
+            for c in ok
+            if c["methods"].get("nnwarp", {}).get("error") is not None
+        ]
+        if len(per) >= 3:
+            res, err = np.array(per).T
+            out["spearman_nnwarp"] = float(spearmanr(res, err).statistic)
+    return out
+
+
+def markdown(result: dict) -> str:
+    """The suite as Markdown: the summary per level, then one row per case."""
+    s = result["summary"]
+    lines = [
+        f"{s['cases']} cases ({s['full_failed']} where full FEM failed); Spearman rank"
+        f" correlation of residual and error: {s.get('spearman_residual_error', float('nan')):.3f}"
+        f" over all rows, {s.get('spearman_nnwarp', float('nan')):.3f} over NNWarp's",
+        "",
+        "| level | cases | worst NNWarp / linear (case) | NNWarp > linear | > 1/3 linear |"
+        " inverts where full does not | refined worst (case) | refined > plain |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for level, e in s["levels"].items():
+        lines.append(
+            f"| {100 * float(level):g}% | {e['cases']} |"
+            f" {e.get('worst_ratio', float('nan')):.2f} ({e.get('worst_ratio_case', '-')}) |"
+            f" {e.get('nnwarp_above_linear', '-')} | {e.get('nnwarp_above_third', '-')} |"
+            f" {e.get('nnwarp_inverts', '-')} |"
+            f" {100 * e.get('refined_worst', float('nan')):.2f}%"
+            f" ({e.get('refined_worst_case', '-')}) |"
+            f" {e.get('refined_worse_than_plain', '-')} |"
+        )
+    methods = [m for m in METHODS if any(m in c["methods"] for c in result["cases"])]
+    lines += [
+        "",
+        "| model | load | level | E | "
+        + " | ".join(methods)
+        + " | NNWarp residual | J < 0.1 (NNWarp / full) | outside coverage |",
+        "|---|---|---|---|" + "---|" * len(methods) + "---|---|---|",
+    ]
+    for c in result["cases"]:
+        cells = []
+        for m in methods:
+            r = c["methods"].get(m)
+            if r is None:
+                cells.append("-")
+            elif "failed" in r:
+                cells.append("failed")
+            elif r["error"] is None:
+                cells.append("n/a")
+            else:
+                cells.append(f"{100 * r['error']:.1f}%")
+        nn = c["methods"].get("nnwarp", {})
+        cov = c["coverage"]
+        worst_feature = max(cov, key=cov.get) if cov else None
+        covtext = f"{100 * cov[worst_feature]:.0f}% ({worst_feature})" if worst_feature else "-"
+        full = c["full"]
+        inv = f"{nn.get('inverted', '-')} / {full['inverted'] if full['ok'] else 'failed'}"
+        lines.append(
+            f"| {c['model']} | {c['load']} | {100 * c['level']:g}% | {c['young']:.4g} | "
+            + " | ".join(cells)
+            + f" | {nn.get('residual', float('nan')):.3g} | {inv} | {covtext} |"
+        )
+    return "\n".join(lines)
+
+
+def to_json(result: dict) -> dict:
+    """The suite's cases and summary (no arrays)."""
+    return {"cases": result["cases"], "summary": result["summary"]}
+
+
+def render_worst(result: dict, meshes: Path, quick: bool, out: Path) -> list[Path]:
+    """Per-node error pictures (NNWarp, refined, linear against full FEM) of the worst
+    NNWarp cases kept by `run_suite`."""
+    from nnwarp.evaluate.render import render_comparison
+
+    by_name = {m.name: m for m in models(meshes, quick)}
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for rank, (i, poses) in enumerate(result["worst"]):
+        case = result["cases"][i]
+        full = poses.get("full")
+        if full is None:
+            continue
+        mesh = by_name[case["model"]].mesh
+        panels = {"full FEM": full}
+        values = {}
+        for m, label in (("linear", "linear"), ("nnwarp", "NNWarp"), ("refined", "refined")):
+            if poses.get(m) is not None:
+                panels[label] = poses[m]
+                values[label] = np.linalg.norm(poses[m] - full, axis=1)
+        values["full FEM"] = np.zeros(mesh.n_nodes)
+        path = out / f"worst{rank + 1}_{case['model'].replace(' ', '_')}_{case['load']}.png"
+        title = f"{case['model']}, {case['load']}, {100 * case['level']:g}%: |u - u_full| per node"
+        written.append(
+            render_comparison(mesh, panels, path, title, values=values, value_label="|u - u_full|")
+        )
+    return written

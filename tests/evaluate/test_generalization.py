@@ -1,0 +1,76 @@
+"""The generalization suite's quick mode: it runs, its figures are the physics'."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nnwarp.errors import ParameterError
+from nnwarp.evaluate.generalization import (
+    load_field,
+    markdown,
+    models,
+    run_case,
+    run_suite,
+    young_for_level,
+)
+from nnwarp.sim.linear import LinearSimulator
+
+MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
+
+
+@pytest.fixture(scope="module")
+def quick():
+    return run_suite(MESHES, quick=True, loads=("gravity", "+z"), levels=(0.1,))
+
+
+def test_young_for_level_sets_linears_displacement():
+    model = models(MESHES, quick=True)[0]
+    f = load_field("gravity", model.mesh).nodal_forces(model.mesh.X, model.mesh.node_volumes)
+    E = young_for_level(model.mesh, model.anchors, f, 0.1)
+    u = LinearSimulator(model.mesh, model.anchors, E, 0.3).static_solve(f)
+    diagonal = np.linalg.norm(np.ptp(model.mesh.X, axis=0))
+    assert np.linalg.norm(u, axis=1).max() == pytest.approx(0.1 * diagonal, rel=1e-9)
+
+
+def test_quick_suite_rows_and_summary(quick):
+    cases = quick["cases"]
+    assert len(cases) == 3 * 2  # T, twisted, table x two loads x one level
+    for c in cases:
+        assert c["full"]["ok"], c["full"]["reason"]
+        m = c["methods"]
+        assert set(m) == {"linear", "rotated", "nnwarp", "refined"}
+        # refinement from the lowest-energy start: its residual is never above NNWarp's
+        assert m["refined"]["residual"] <= m["nnwarp"]["residual"] * (1 + 1e-9)
+        assert all(0.0 <= v <= 1.0 for v in c["coverage"].values())
+    # the beam shapes under gravity: NNWarp below linear, refinement to ~ full FEM
+    for c in cases[:1]:
+        assert c["methods"]["nnwarp"]["error"] < c["methods"]["linear"]["error"]
+        assert c["methods"]["refined"]["error"] < 0.01
+    s = quick["summary"]
+    assert s["cases"] == 6 and s["full_failed"] == 0
+    assert -1.0 <= s["spearman_residual_error"] <= 1.0
+    assert "| 10% | 6 |" in markdown(quick)
+    assert len(quick["worst"]) == 5
+
+
+def test_unknown_loads_and_methods_are_refused():
+    with pytest.raises(ParameterError, match="load"):
+        run_suite(MESHES, quick=True, loads=("sideways",))
+    with pytest.raises(ParameterError, match="method"):
+        run_suite(MESHES, quick=True, methods=("magic",))
+
+
+def test_a_case_where_full_fem_fails_is_reported(monkeypatch):
+    from nnwarp.errors import ConvergenceError
+    from nnwarp.evaluate import generalization
+
+    def fail(*args, **kwargs):
+        raise ConvergenceError("Newton stalled", [])
+
+    monkeypatch.setattr(generalization, "solve_static", fail)
+    row = run_case(models(MESHES, quick=True)[0], "gravity", 0.1, methods=("linear",))
+    assert not row["full"]["ok"] and "Newton stalled" in row["full"]["reason"]
+    assert row["methods"]["linear"]["error"] is None
