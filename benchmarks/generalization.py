@@ -36,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--refine", type=int, default=10, help="iterations of the refined row")
     p.add_argument("--corotational", action="store_true", help="also co-rotational FEM (slow)")
     p.add_argument("--meshes", default=str(ROOT.parent / "shared" / "meshes"))
+    p.add_argument("--models", default=None, help="comma-separated model names (default all)")
     args = p.parse_args(argv)
     methods = list(METHODS) if args.corotational else [m for m in METHODS if m != "corotational"]
     t0 = time.perf_counter()
@@ -46,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
         levels=tuple(float(v) for v in args.levels.split(",")),
         methods=methods,
         refine=args.refine,
+        only=args.models.split(",") if args.models else None,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
     )
     seconds = time.perf_counter() - t0

@@ -329,8 +329,25 @@ def _simulate(args: argparse.Namespace) -> int:
     else:
         result = run_scene(scene.with_overrides(**given), progress=not args.quiet)
     print(f"wrote {result.pvd} ({result.frames} frames, {result.seconds:.1f} s)")
+    figures = result.summary()
+    if "residual_max" in figures:
+        print(
+            f"physics check: relative step residual mean {figures['residual_mean']:.3g}, max"
+            f" {figures['residual_max']:.3g} (frame {figures['residual_max_frame']});"
+            f" elements with J < 0.1: at most {figures['inverted_max']}"
+            + (
+                f"; {figures['over_threshold']} frame(s) over max_residual"
+                if figures["over_threshold"]
+                else ""
+            )
+        )
     if result.gif is not None:
         print(f"wrote {result.gif}")
+    if args.json:
+        from nnwarp.sim.recording import atomic_write_bytes
+
+        atomic_write_bytes(Path(args.json), json.dumps(figures, indent=1).encode())
+        print(f"wrote {args.json}")
     if result.stopped:
         print(f"nnwarp: stopped early: {result.stopped}", file=sys.stderr)
         return 1
@@ -381,6 +398,9 @@ SIMULATE_FLAGS = (
     "frames",
     "out",
     "gif",
+    "refine",
+    "max_residual",
+    "on_residual",
 )
 """`nnwarp simulate` options that override a scene file (absent unless given)."""
 
@@ -454,6 +474,26 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     si.add_argument(
         "--gif", action="store_true", **opt, help="also render a GIF (needs the render extra)"
     )
+    si.add_argument(
+        "--refine",
+        type=_count,
+        **opt,
+        help="nnwarp: quasi-Newton iterations refining each step toward the material's"
+        f" solution (default: {d.method.refine})",
+    )
+    si.add_argument(
+        "--max-residual",
+        type=float,
+        **opt,
+        help="relative step residual above which --on-residual acts (default: none)",
+    )
+    si.add_argument(
+        "--on-residual",
+        choices=("warn", "refine", "stop"),
+        **opt,
+        help="warn once, refine that frame (nnwarp) or stop with exit 1 (default: warn)",
+    )
+    si.add_argument("--json", default=None, help="write the run's figures (residuals) here")
     si.add_argument(
         "--device",
         choices=["cpu", "cuda"],

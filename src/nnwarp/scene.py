@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,9 +26,13 @@ from nnwarp.errors import NNWarpError, ParameterError, SimulationError
 from nnwarp.mesh.generate import BEAM_KINDS
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.forces import CircularField, DirectionalField, ForceField, Gravity, PointForces
+from nnwarp.sim.state import State
 
 METHOD_NAMES = ("nnwarp", "linear", "full", "corotational", "modal", "rotation-strain")
 """Simulators a scene can run (see `nnwarp.evaluate.compare.build_simulator`)."""
+
+ON_RESIDUAL = ("warn", "refine", "stop")
+"""What `run_scene` does with a frame whose residual exceeds ``[method] max_residual``."""
 
 FORCE_KEYS: dict[str, tuple[str, ...]] = {
     "gravity": ("type", "g"),
@@ -77,11 +82,25 @@ class MaterialSpec:
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """``[method]``: simulator name (`METHOD_NAMES`) and NNWarp's net ("shipped" or a
-    ``.npz`` path)."""
+    """``[method]``: simulator name (`METHOD_NAMES`), NNWarp's net ("shipped" or a
+    ``.npz`` path), and the physics check of every frame (`nnwarp.sim.residual`).
+
+    Parameters
+    ----------
+    name, net : the simulator and NNWarp's net.
+    refine : quasi-Newton iterations refining each NNWarp step toward the material's
+        solution (0: none; `nnwarp.sim.refine`).
+    max_residual : relative step residual above which `on_residual` acts (None: never).
+    on_residual : "warn" (count and warn once), "refine" (refine that NNWarp step by
+        ``refine`` iterations, at least 10, before it is written) or "stop" (end the run,
+        exit 1).
+    """
 
     name: str = "nnwarp"
     net: str = "shipped"
+    refine: int = 0
+    max_residual: float | None = None
+    on_residual: str = "warn"
 
 
 @dataclass(frozen=True)
@@ -198,7 +217,7 @@ class Scene:
         tables = {
             "mesh": ("path", "anchors", "resolution", "domains", "workers"),
             "material": ("model", "young", "poisson", "density"),
-            "method": ("name", "net"),
+            "method": ("name", "net", "refine", "max_residual", "on_residual"),
             "integrator": ("name", "dt", "rayleigh"),
             "output": ("folder", "frames", "gif"),
         }
@@ -348,7 +367,7 @@ def _method(d: dict[str, Any], where: str) -> MethodSpec:
     from nnwarp.evaluate.compare import parse_methods
 
     w = f"{where}[method] "
-    _keys(d, ("name", "net"), where, "[method]")
+    _keys(d, ("name", "net", "refine", "max_residual", "on_residual"), where, "[method]")
     name = _str(d, "name", MethodSpec.name, w)
     try:
         (name,) = parse_methods(name)
@@ -356,7 +375,24 @@ def _method(d: dict[str, Any], where: str) -> MethodSpec:
         raise ParameterError(
             f"{w}name must be one of {', '.join(METHOD_NAMES)}, got {name!r}"
         ) from None
-    return MethodSpec(name, _str(d, "net", MethodSpec.net, w))
+    if name not in METHOD_NAMES:
+        raise ParameterError(f"{w}name must be one of {', '.join(METHOD_NAMES)}, got {name!r}")
+    refine = d.get("refine", 0)
+    if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
+        raise ParameterError(f"{w}refine must be an integer >= 0, got {refine!r}")
+    if refine and name != "nnwarp":
+        raise ParameterError(f"{w}refine refines NNWarp's steps; the method is {name!r}")
+    max_residual = None
+    if "max_residual" in d:
+        max_residual = _number(d, "max_residual", 1.0, w, positive=True)
+    on_residual = _str(d, "on_residual", MethodSpec.on_residual, w)
+    if on_residual not in ON_RESIDUAL:
+        raise ParameterError(
+            f"{w}on_residual must be one of {', '.join(ON_RESIDUAL)}, got {on_residual!r}"
+        )
+    if on_residual == "refine" and name != "nnwarp":
+        raise ParameterError(f"{w}on_residual = 'refine' needs the nnwarp method, not {name!r}")
+    return MethodSpec(name, _str(d, "net", MethodSpec.net, w), refine, max_residual, on_residual)
 
 
 def _integrator(d: dict[str, Any], where: str) -> IntegratorSpec:
@@ -554,6 +590,7 @@ def build_simulator(scene: Scene) -> SceneSetup:
         integrator=integ.name,
         dt=integ.dt,
         net_dtype="float64",  # a scene's NNWarp evaluates its net exactly
+        refine=scene.method.refine,
     )
     net = None
     if scene.method.name == "nnwarp":
@@ -590,6 +627,11 @@ class SceneResult:
     gif : the GIF, when one was asked for and written.
     seconds : wall time of stepping (setup and writing included).
     stopped : None when all frames ran, else why it stopped early.
+    residuals : each written frame's relative step residual under the material
+        (`nnwarp.sim.residual`; empty for a substructured run, which has no check yet).
+    inverted : each written frame's number of elements with det F < 0.1.
+    over_threshold : frames whose residual exceeded ``[method] max_residual`` (before
+        any refinement).
     """
 
     pvd: Path
@@ -597,6 +639,30 @@ class SceneResult:
     gif: Path | None
     seconds: float
     stopped: str | None = None
+    residuals: list[float] = field(default_factory=list)
+    inverted: list[int] = field(default_factory=list)
+    over_threshold: int = 0
+
+    def summary(self) -> dict[str, Any]:
+        """The run's figures, for JSON and the command line."""
+        out: dict[str, Any] = {
+            "pvd": str(self.pvd),
+            "frames": self.frames,
+            "seconds": self.seconds,
+            "stopped": self.stopped,
+        }
+        if self.residuals:
+            worst = int(np.argmax(self.residuals))
+            out.update(
+                residual_max=float(self.residuals[worst]),
+                residual_max_frame=worst,
+                residual_mean=float(np.mean(self.residuals)),
+                inverted_max=int(max(self.inverted)),
+                over_threshold=self.over_threshold,
+                residuals=[float(r) for r in self.residuals],
+                inverted=[int(i) for i in self.inverted],
+            )
+        return out
 
 
 def _size(mesh: TetMesh) -> float:
@@ -625,7 +691,10 @@ def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
     """
     from tqdm.auto import tqdm
 
+    from nnwarp.fem.materials import material_by_name
     from nnwarp.sim.recording import FrameWriter, prepare_output_folder
+    from nnwarp.sim.refine import RefineOptions
+    from nnwarp.sim.residual import physics_check
     from nnwarp.sim.run import BlowUpGuard
 
     t0 = time.perf_counter()
@@ -640,6 +709,18 @@ def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
     state = sim.init_state()
     guard = BlowUpGuard(sim, state, size=_size(setup.mesh))  # run_simulation's checks
     stopped = None
+    method = scene.method
+    mat = scene.material
+    check = None
+    if scene.mesh.domains is None:  # the substructured simulator has no check yet
+        try:
+            check = physics_check(sim, material_by_name(mat.model, mat.young, mat.poisson))
+        except ParameterError:  # a simulator without the check's set-up (the torch step)
+            check = None
+    residuals: list[float] = []
+    inverted: list[int] = []
+    over = 0
+    fallback = RefineOptions(iterations=max(method.refine, 10))
     bar = tqdm(
         range(out.frames), desc=f"{scene.method.name} {setup.mesh.name}", disable=not progress
     )
@@ -653,8 +734,34 @@ def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
         except NNWarpError as exc:
             stopped = f"step {k + 1} failed: {exc}"
             break
-        state = new
         extra = {}
+        if check is not None:
+            r = check.step(state, new.u, f)
+            if method.max_residual is not None and r.relative > method.max_residual:
+                over += 1
+                if method.on_residual == "stop":
+                    stopped = (
+                        f"frame {k}: relative residual {r.relative:.3g} exceeds [method]"
+                        f" max_residual = {method.max_residual:g} ({k} frame(s) written before it)"
+                    )
+                    break
+                if method.on_residual == "refine":
+                    dt = scene.integrator.dt
+                    starts = {"nnwarp": new.u, "predictor": state.u + dt * state.v}
+                    u, _ = sim.refiner.step(state, starts, f, fallback)
+                    new = State(u, (u - state.u) / dt, new.acc, new.time, new.aux)
+                    r = check.step(state, new.u, f)
+                elif over == 1:
+                    warnings.warn(
+                        f"frame {k}: relative residual {r.relative:.3g} exceeds [method]"
+                        f" max_residual = {method.max_residual:g}; the pose is far from the"
+                        " material's equilibrium (later frames are counted, not warned)",
+                        stacklevel=2,
+                    )
+            residuals.append(r.relative)
+            inverted.append(r.inverted)
+            extra["residual"] = r.nodal
+        state = new
         if "u_linear" in state.aux:
             extra["linear_displacement"] = state.aux["u_linear"]
         writer.write(state.time, state.u, **extra)
@@ -676,4 +783,13 @@ def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
             fps=min(20.0, 1.0 / (scene.integrator.dt * stride)),
             title=f"{scene.method.name}: {setup.mesh.name}",
         )
-    return SceneResult(writer.pvd_path, len(writer.entries), gif, time.perf_counter() - t0, stopped)
+    return SceneResult(
+        writer.pvd_path,
+        len(writer.entries),
+        gif,
+        time.perf_counter() - t0,
+        stopped,
+        residuals,
+        inverted,
+        over,
+    )

@@ -205,20 +205,29 @@ def run_case(
     row["full"]["seconds"] = time.perf_counter() - t0
     row["poses"]["full"] = u_full
     config = CompareConfig(material=material, young=E, poisson=0.3, net_dtype="float64")
+    nnwarp = None  # (simulator, its pose, its linear pose): the refined row starts there
     for method in methods:
         t0 = time.perf_counter()
-        name = {"refined": "nnwarp"}.get(method, method)
-        sim = build_simulator(name, mesh, anchors, config, net)
-        if hasattr(sim, "set_field"):
-            sim.set_field(field)
+        if method == "refined" and nnwarp is not None:
+            sim, u0, a0 = nnwarp
+            t0 -= row["methods"]["nnwarp"]["seconds"]
+        else:
+            name = {"refined": "nnwarp"}.get(method, method)
+            sim = build_simulator(name, mesh, anchors, config, net)
+            if hasattr(sim, "set_field"):
+                sim.set_field(field)
         if method == "refined":
-            u, a, info = sim.quasi_static(forces, refine=refine)
-            extra = {"start": info["refine"].start, "iterations": info["refine"].iterations}
+            if nnwarp is None:
+                u0, a0, _ = sim.quasi_static(forces)
+            starts = {"nnwarp": u0, "rotated": a0, "linear": sim.linear.static_solve(forces)}
+            u = sim.refine_static(starts, forces, refine)
+            extra = {"start": sim.last_refine.start, "iterations": sim.last_refine.iterations}
         elif method in ("nnwarp", "rotated"):
             u, a, info = sim.quasi_static(forces)
             extra = {"converged": bool(info["converged"])}
             if method == "nnwarp":
                 row["coverage"] = coverage_share(sim, a)
+                nnwarp = (sim, u, a)
         else:
             try:
                 u, _ = static_pose(method, sim, forces)
@@ -249,6 +258,7 @@ def run_suite(
     progress: Callable[[str], None] | None = None,
     keep_poses: int = 5,
     net: object | None = None,
+    only: Sequence[str] | None = None,
 ) -> dict:
     """Every case of the suite (see the module docstring).
 
@@ -262,6 +272,7 @@ def run_suite(
     progress : called with a line per case.
     keep_poses : keep the poses of this many worst NNWarp cases (for pictures).
     net : NNWarp's net, default the shipped Neo-Hookean one.
+    only : run only the models of these names (or groups).
 
     Returns
     -------
@@ -280,7 +291,12 @@ def run_suite(
     if bad:
         raise ParameterError(f"unknown load(s) {bad}; choose from {', '.join(LOADS)}")
     cases = []
-    for model in models(meshes, quick):
+    chosen = models(meshes, quick)
+    if only is not None:
+        chosen = [m for m in chosen if m.name in only or m.group in only]
+        if not chosen:
+            raise ParameterError(f"no model named {list(only)}")
+    for model in chosen:
         for load in loads:
             for level in levels:
                 row = run_case(model, load, level, methods, refine, net=net)

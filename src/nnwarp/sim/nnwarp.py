@@ -214,9 +214,25 @@ class NNWarpSimulator(WarpedDynamics):
         v = (u - state.u) / dt
         return State(u, v, out.acc, out.time, out.aux)
 
-    def _refine_static(
-        self, starts: dict[str, np.ndarray], forces: np.ndarray, options: RefineOptions
+    def refine_static(
+        self,
+        starts: dict[str, np.ndarray],
+        forces: np.ndarray,
+        options: RefineOptions | int | None = None,
     ) -> np.ndarray:
+        """Refine a static pose toward the material's equilibrium.
+
+        Parameters
+        ----------
+        starts : name -> (n,3) candidate starts; the lowest-energy one is used.
+        forces : (n,3) external nodal forces.
+        options : iterations or `RefineOptions`; default the simulator's ``refine``.
+
+        Returns
+        -------
+        (n,3) refined displacement; `last_refine` says what was done.
+        """
+        options = self.refine if options is None else RefineOptions.of(options)
         refiner = self.refiner
         if refiner.solve_static is None or self._static_preconditioner != options.shift:
             lin = self.linear
@@ -295,6 +311,6 @@ class NNWarpSimulator(WarpedDynamics):
         options = self.refine if refine is None else RefineOptions.of(refine)
         if options.active:
             starts = {"nnwarp": u, "rotated": a, "linear": self.linear.static_solve(f)}
-            u = self._refine_static(starts, f, options)
+            u = self.refine_static(starts, f, options)
             info["refine"] = self.last_refine
         return u, a, info

@@ -1,0 +1,77 @@
+"""Scenes check every frame against the material: residuals in the result, the VTU and
+the CLI's JSON; [method] refine and max_residual with its three policies."""
+
+from __future__ import annotations
+
+import json
+
+import meshio
+import numpy as np
+import pytest
+
+from nnwarp.cli import main
+from nnwarp.errors import ParameterError
+from nnwarp.scene import Scene, run_scene
+
+
+def scene(tmp_path, **method) -> Scene:
+    return Scene.from_dict(
+        {
+            "mesh": {"generator": "beam", "resolution": [8, 2, 2]},
+            "material": {"young": 2000.0},
+            "method": {"name": "nnwarp", **method},
+            "output": {"folder": str(tmp_path / "out"), "frames": 6},
+        }
+    )
+
+
+def test_every_frame_is_checked_and_refinement_lowers_the_residual(tmp_path):
+    plain = run_scene(scene(tmp_path / "a"), progress=False)
+    refined = run_scene(scene(tmp_path / "b", refine=3), progress=False)
+    assert len(plain.residuals) == plain.frames == 6
+    assert max(plain.residuals) > 1e-2  # NNWarp's step is not the nonlinear step
+    assert max(refined.residuals) < 1e-4 < max(plain.residuals) * 1e-2
+    vtu = meshio.read(tmp_path / "a" / "out" / "frame_00005.vtu")
+    assert vtu.point_data["residual"].shape == (len(vtu.points),)
+    assert np.all(vtu.point_data["residual"] >= 0)
+
+
+def test_max_residual_policies(tmp_path):
+    with pytest.warns(UserWarning, match="max_residual"):
+        warned = run_scene(scene(tmp_path / "w", max_residual=1e-3), progress=False)
+    assert warned.frames == 6 and warned.over_threshold >= 1 and warned.stopped is None
+    stopped = run_scene(
+        scene(tmp_path / "s", max_residual=1e-3, on_residual="stop"), progress=False
+    )
+    assert stopped.stopped and "max_residual" in stopped.stopped
+    assert stopped.frames == len(stopped.residuals) < 6
+    fixed = run_scene(
+        scene(tmp_path / "r", max_residual=1e-3, on_residual="refine"), progress=False
+    )
+    assert fixed.frames == 6 and fixed.over_threshold >= 1
+    assert max(fixed.residuals) < 1e-3
+
+
+def test_bad_method_settings_are_refused(tmp_path):
+    with pytest.raises(ParameterError, match="refine"):
+        scene(tmp_path, refine=-1)
+    with pytest.raises(ParameterError, match="on_residual"):
+        scene(tmp_path, on_residual="panic")
+    with pytest.raises(ParameterError, match="max_residual"):
+        scene(tmp_path, max_residual=0.0)
+    with pytest.raises(ParameterError, match="NNWarp's steps"):
+        Scene.from_dict({"method": {"name": "linear", "refine": 2}})
+
+
+def test_simulate_cli_reports_the_check(tmp_path, capsys):
+    out = tmp_path / "run.json"
+    args = ["simulate", "--mesh", "beam", "--frames", "3", "--young", "2000", "--quiet"]
+    code = main([*args, "--out", str(tmp_path / "f"), "--refine", "2", "--json", str(out)])
+    assert code in (0, None)
+    assert "physics check: relative step residual" in capsys.readouterr().out
+    figures = json.loads(out.read_text())
+    assert len(figures["residuals"]) == 3 and figures["residual_max"] < 1e-3
+    code = main(
+        [*args, "--out", str(tmp_path / "g"), "--max-residual", "1e-6", "--on-residual", "stop"]
+    )
+    assert code == 1
