@@ -123,3 +123,13 @@ def test_scene_point_force_nodes_follow_the_renumbering(tmp_path) -> None:
         mesh = read_mesh(base)
     field = ForceSpec("point", {"nodes": [1], "force": [0.0, 0.0, 1.0]}).to_field(mesh, 1.0)
     assert np.array_equal(field.nodes, [0])  # the file's node 1 is the mesh's node 0
+
+
+def test_a_missing_anchor_file_is_reported_as_missing(beam, tmp_path) -> None:
+    for text in ("nosuch.constraint.txt", str(tmp_path / "nosuch")):
+        with pytest.raises(ParameterError, match=r"anchor file .*nosuch.* does not exist"):
+            anchors_where(beam, text)
+    with pytest.raises(ParameterError, match="is not a regular file"):
+        anchors_where(beam, str(tmp_path))
+    with pytest.raises(ParameterError, match="cannot parse"):
+        anchors_where(beam, "x >> 2")

@@ -1,12 +1,13 @@
 """Mesh readers and writers, the authors' anchor and domain files, and bad files."""
 
+import re
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from nnwarp.errors import MeshFileError, ParameterError
+from nnwarp.errors import MeshError, MeshFileError, ParameterError
 from nnwarp.mesh.generate import beam_shape
 from nnwarp.mesh.io import (
     anchor_nodes_from_dofs,
@@ -272,3 +273,40 @@ def test_bad_domain_files(tmp_path: Path, text: str, match: str) -> None:
     p.write_text(text)
     with pytest.raises(MeshFileError, match=match):
         read_domains(p)
+
+
+def test_a_fifo_is_refused_not_waited_on(tmp_path) -> None:
+    import os
+
+    from timeouts import deadline
+
+    fifo = tmp_path / "pipe.node"
+    os.mkfifo(fifo)
+    (tmp_path / "pipe.ele").write_text("1 4 0\n0 0 1 2 3\n")
+    with deadline(), pytest.raises(MeshFileError, match=r"pipe\.node: is not a regular file"):
+        read_mesh(fifo)
+    os.mkfifo(tmp_path / "pipe.vtu")
+    with deadline(), pytest.raises(MeshFileError, match=r"pipe\.vtu: is not a regular file"):
+        read_mesh(tmp_path / "pipe.vtu")
+
+
+def test_a_duplicated_tet_names_the_file_and_both_tets(tmp_path) -> None:
+    (tmp_path / "d.node").write_text("5 3 0 0\n0 0 0 0\n1 1 0 0\n2 0 1 0\n3 0 0 1\n4 1 1 1\n")
+    (tmp_path / "d.ele").write_text("3 4 0\n0 0 1 2 3\n1 1 2 3 4\n2 0 1 2 3\n")
+    ele = re.escape(str(tmp_path / "d.ele"))
+    with pytest.raises(MeshError, match=rf"^{ele}: tets 0 and 2 are the same tet"):
+        read_mesh(tmp_path / "d.node")
+
+
+def test_overflowing_coordinates_are_reported_as_such(tmp_path) -> None:
+    (tmp_path / "e.node").write_text("5 3 0 0\n0 0 0 0\n1 1 0 0\n2 0 1 0\n3 0 0 1\n4 1 1 1e308\n")
+    (tmp_path / "e.ele").write_text("2 4 0\n0 0 1 2 3\n1 1 2 3 4\n")
+    node = re.escape(str(tmp_path / "e.node"))
+    with pytest.raises(MeshError, match=rf"^{node}: node 4 has position .*1e\+308.*overflow"):
+        read_mesh(tmp_path / "e.node")
+    # a huge but finite node: its own tet is the flat one, the unit tet is fine
+    (tmp_path / "e.node").write_text("5 3 0 0\n0 0 0 0\n1 1 0 0\n2 0 1 0\n3 0 0 1\n4 1 1 1e50\n")
+    with pytest.raises(
+        MeshError, match=r"tet 1 \(nodes \[1, 2, 3, 4\]\) .*longest edge 1\.0+e\+50"
+    ):
+        read_mesh(tmp_path / "e.node")

@@ -10,6 +10,7 @@ import operator
 import os
 import re
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,7 @@ _OPS: dict[str, Callable[[Any, Any], Any]] = {
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _CLAUSE = re.compile(rf"^\s*([xyz])\s*(<=|>=|<|>)\s*({_NUMBER})\s*$")
 _AXES = {"x": 0, "y": 1, "z": 2}
+_EXTENSION = re.compile(r"\.[A-Za-z]\w*$")  # "dragon3.1.constraint.txt", not "x < 2.9"
 
 
 def _finish(nodes: np.ndarray, n_nodes: int, what: str) -> np.ndarray:
@@ -53,8 +55,15 @@ def parse_predicate(text: str) -> Callable[[np.ndarray], np.ndarray]:
     Raises
     ------
     ParameterError
-        If a clause does not parse.
+        If a clause does not parse; text that looks like a file name (a folder
+        separator or an extension, and no comparison) is reported as a missing file.
     """
+    if not re.search(r"[<>]", text) and (os.sep in text or "/" in text or _EXTENSION.search(text)):
+        if Path(text).exists():
+            raise ParameterError(f"anchor file {text}: is not a regular file")
+        raise ParameterError(
+            f"anchor file {text} does not exist (nor is it a condition like 'x < -2.9')"
+        )
     clauses = []
     for part in re.split(r"\s+and\s+", text.strip()):
         m = _CLAUSE.match(part)

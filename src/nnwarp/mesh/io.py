@@ -47,8 +47,17 @@ _Lines = list[tuple[int, list[str]]]
 # --------------------------------------------------------------------------------------
 
 
+def _check_regular(path: Path) -> None:
+    """Refuse a path that exists but is not a regular file: reading a FIFO would wait
+    forever for a writer, a device or folder is not a mesh."""
+    if path.exists() and not path.is_file():
+        kind = "a folder" if path.is_dir() else "not a regular file (a FIFO or device?)"
+        raise MeshFileError(path, f"is {kind}; give a mesh file")
+
+
 def _data_lines(path: Path) -> _Lines:
     """(1-based line number, tokens) of every line that is not blank or a ``#`` comment."""
+    _check_regular(path)
     try:
         text = path.read_text()
     except FileNotFoundError:
@@ -318,6 +327,7 @@ def read_with_meshio(path: Path):  # noqa: ANN201 - a meshio.Mesh (meshio import
 
     if not path.exists():
         raise MeshFileError(path, "file not found")
+    _check_regular(path)
     suffix = path.suffix.lower()
     if suffix in (".ply", ".off"):
         # meshio's PLY and OFF readers loop forever at the end of a file whose header
@@ -481,11 +491,17 @@ def read_mesh(path: str | os.PathLike[str], name: str | None = None) -> TetMesh:
         node_map = np.full(n_file, -1, dtype=np.int64)
         node_map[kept] = np.arange(len(kept))
     try:
-        return TetMesh(X, tets, name=name, node_map=node_map)
+        mesh = TetMesh(X, tets, name=name, node_map=node_map)
+        mesh.boundary_faces  # noqa: B018 - checked here, so errors name the file
+        return mesh
     except MeshFileError:
         raise
-    except MeshError as exc:
-        raise MeshError(f"{p}: {exc}") from None
+    except MeshError as exc:  # name the file the nodes or tets came from
+        message = str(exc).removeprefix(f"{name}: ")
+        where = p
+        if kind == "tetgen":
+            where = p.with_name(p.name + (".node" if message.startswith("node") else ".ele"))
+        raise MeshError(f"{where}: {message}") from None
 
 
 @contextmanager

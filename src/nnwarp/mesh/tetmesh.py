@@ -17,6 +17,9 @@ from nnwarp.errors import MeshError, ParameterError
 # Local faces of a positively oriented tet (v0..v3), each ordered so its normal points out.
 TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]], dtype=np.int64)
 TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]], dtype=np.int64)
+MAX_COORDINATE = 1e100
+"""Largest |coordinate| accepted: beyond it, tet volumes (cubes of lengths) and
+stiffnesses overflow float64."""
 
 
 def signed_volumes(X: np.ndarray, tets: np.ndarray) -> np.ndarray:
@@ -103,7 +106,9 @@ class TetMesh:
     X : (n,3) array of rest positions, converted to float64.
     tets : (m,4) array of node indices (0-based), converted to int64.
     name : label used in error messages and outputs.
-    volume_tol : a tet whose |volume| is below ``volume_tol * mean |volume|`` is degenerate.
+    volume_tol : a tet whose |volume| is below ``volume_tol * L**3``, L its longest
+        edge, is degenerate (a regular tet has 0.118 L**3); relative to the tet itself,
+        so one huge or tiny tet does not make the others look flat.
     node_map : (n_file,) int64 old -> new map when the nodes were renumbered from a
         file's (`nnwarp.mesh.io.read_mesh` drops nodes that belong to no tet): the mesh
         index of each of the file's nodes, -1 for a dropped one. None: the mesh's
@@ -114,9 +119,11 @@ class TetMesh:
     Raises
     ------
     MeshError
-        On wrong shapes, non-finite positions, out-of-range indices, repeated nodes in a
-        tet, unused nodes or zero-volume tets; the message names the offending tet or node.
-        Inverted tets are reoriented (two nodes swapped) with a warning.
+        On wrong shapes, non-finite positions or ones beyond `MAX_COORDINATE`,
+        out-of-range indices, repeated nodes in a tet, unused nodes, zero-volume tets or
+        folded (overlapping) tets; the message names the offending tet or node.
+        Inverted tets (negative volume: the other node order) are reoriented, two of
+        their nodes swapped, with a warning; the mesh's node and tet numbering is kept.
     """
 
     def __init__(
@@ -142,6 +149,13 @@ class TetMesh:
         bad = np.flatnonzero(~np.isfinite(X).all(axis=1))
         if bad.size:
             raise MeshError(f"{name}: node {bad[0]} has a non-finite position {X[bad[0]]}")
+        big = np.flatnonzero((np.abs(X) > MAX_COORDINATE).any(axis=1))
+        if big.size:
+            raise MeshError(
+                f"{name}: node {big[0]} has position {X[big[0]].tolist()}, beyond"
+                f" +-{MAX_COORDINATE:g}, where tet volumes and stiffnesses overflow"
+                f" ({big.size} such nodes); rescale the mesh"
+            )
         n = len(X)
         out = np.flatnonzero(((tets < 0) | (tets >= n)).any(axis=1))
         if out.size:
@@ -165,18 +179,22 @@ class TetMesh:
             )
         _check_duplicate_nodes(X, tets, name)
         vol = signed_volumes(X, tets)
-        scale = np.abs(vol).mean()
-        flat = np.flatnonzero(np.abs(vol) <= volume_tol * max(scale, np.finfo(float).tiny))
-        if flat.size or scale == 0:
-            e = flat[0] if flat.size else 0
+        edges = X[tets[:, TET_EDGES[:, 1]]] - X[tets[:, TET_EDGES[:, 0]]]  # (m,6,3)
+        longest = np.sqrt(np.einsum("mek,mek->me", edges, edges).max(axis=1))
+        flat = np.flatnonzero(np.abs(vol) <= volume_tol * longest**3)
+        if flat.size:
+            e = flat[0]
             raise MeshError(
                 f"{name}: tet {e} (nodes {tets[e].tolist()}) has zero volume {vol[e]:.3e}"
-                f" ({max(flat.size, 1)} degenerate tets)"
+                f" for its size (below {volume_tol:g} x its longest edge {longest[e]:.3e}"
+                f" cubed; {flat.size} degenerate tets)"
             )
         inverted = np.flatnonzero(vol < 0)
         if inverted.size:
             warnings.warn(
-                f"{name}: {inverted.size} inverted tet(s) reoriented, first is tet {inverted[0]}",
+                f"{name}: {inverted.size} inverted tet(s) (negative volume: nodes listed in"
+                f" the other order) reoriented by swapping their last two nodes, first is"
+                f" tet {inverted[0]}; folded (overlapping) tets are refused",
                 stacklevel=2,
             )
             tets[inverted, 2], tets[inverted, 3] = (
@@ -284,9 +302,26 @@ class TetMesh:
         faces = self.tets[:, TET_FACES].reshape(-1, 3)
         key = np.sort(faces, axis=1)
         _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-        once = counts[inverse.ravel()] == 1
+        inverse = inverse.ravel()
+        once = counts[inverse] == 1
         if (counts > 2).any():
-            raise MeshError(f"{self.name}: a triangle is shared by more than two tets")
+            k = int(np.flatnonzero(counts > 2)[0])
+            owners = np.flatnonzero(inverse == k) // 4  # the tets holding that triangle
+            sets = np.sort(self.tets[owners], axis=1)
+            same = [
+                (a, b) for a in range(len(owners)) for b in range(a) if (sets[a] == sets[b]).all()
+            ]
+            if same:
+                a, b = sorted(int(owners[i]) for i in same[0])
+                raise MeshError(
+                    f"{self.name}: tets {a} and {b} are the same tet (nodes"
+                    f" {self.tets[a].tolist()} and {self.tets[b].tolist()}); remove the duplicate"
+                )
+            raise MeshError(
+                f"{self.name}: triangle {key[np.flatnonzero(inverse == k)[0]].tolist()} is shared"
+                f" by {len(owners)} tets ({', '.join(str(int(e)) for e in owners)}); at most two"
+                " tets can share a face (overlapping tets?)"
+            )
         f = faces[once]
         f.setflags(write=False)
         return f
