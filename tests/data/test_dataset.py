@@ -266,3 +266,29 @@ def test_resume_after_the_mesh_file_changed_is_refused(tmp_path):
     write_mesh(beam, path)  # the original mesh again: resumes
     generate_dataset(config, out, progress=False)
     assert (out / "manifest.json").is_file()
+
+
+def test_resume_deletes_only_its_own_temporary_files(local_run):
+    out, manifest = local_run
+    mine = out / ".shard_00001.json.k3j_x9ab.tmp"
+    theirs = out / ".draft.tmp"
+    mine.write_text("half-written")
+    theirs.write_text("someone's draft")
+    try:
+        assert generate_dataset(SMALL, out, progress=False) == manifest
+        assert not mine.exists() and theirs.read_text() == "someone's draft"
+    finally:
+        theirs.unlink(missing_ok=True)
+
+
+def test_small_field_counts_still_get_a_validation_split(tmp_path):
+    from nnwarp.data.dataset import split_fields
+
+    two = split_fields(2, 0, 0.1, 0.1)
+    assert len(two["train"]) == 1 and len(two["val"]) == 1 and two["test"] == []
+    for n in range(3, 12):
+        s = split_fields(n, 0, 0.1, 0.1)
+        assert s["train"] and s["val"] and s["test"]
+    one = GenerationConfig(poses=2, pose=PoseConfig(steps=2), fields_per_shard=1)
+    with pytest.warns(UserWarning, match="1 force field: the dataset gets no validation"):
+        generate_dataset(one, tmp_path, progress=False)

@@ -122,13 +122,20 @@ def sha256_file(path: Path) -> str:
 
 
 def split_fields(n_fields: int, seed: int, val: float, test: float) -> dict[str, list[int]]:
-    """Assign whole fields to train / val / test, deterministically for a seed."""
+    """Assign whole fields to train / val / test, deterministically for a seed.
+
+    A split with a positive fraction is never empty while fields are left for training:
+    with 2 fields, one trains and one validates (no test split); with 3 or more, each
+    split has at least one. A single field only trains (`generate_dataset` warns).
+    """
     order = np.random.default_rng([seed, 1]).permutation(n_fields)
     n_val = int(round(val * n_fields))
     n_test = int(round(test * n_fields))
     if n_fields >= 3:
         n_val = max(n_val, 1) if val > 0 else 0
         n_test = max(n_test, 1) if test > 0 else 0
+    elif n_fields == 2:
+        n_val, n_test = (1 if val > 0 else 0), (1 if test > 0 and val == 0 else 0)
     return {
         "val": sorted(int(i) for i in order[:n_val]),
         "test": sorted(int(i) for i in order[n_val : n_val + n_test]),

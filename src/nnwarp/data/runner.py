@@ -24,10 +24,12 @@ import ctypes
 import importlib.metadata
 import math
 import os
+import re
 import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -193,6 +195,12 @@ def _shard_done(folder: Path, index: int) -> bool:
     return info.get("sha256") == sha256_file(shard)
 
 
+_OWN_TEMPORARY = re.compile(
+    r"^\.(shard_\d{5}\.npz|shard_\d{5}\.json|config\.json|manifest\.json|timing\.json)"
+    r"\.\w+\.tmp$"
+)
+"""Temporary names `atomic_write_bytes` gives this module's files (``.NAME.XXXX.tmp``)."""
+
 PARENT_POLL_S = 0.5
 """How often a pool worker checks that the process that started it is alive."""
 
@@ -320,14 +328,22 @@ def generate_dataset(
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ParameterError(f"--workers must be a positive number of processes, got {workers!r}")
     folder = prepare_output_folder(out, "--out")
+    if config.n_fields < 2 and config.val_fraction > 0:
+        warnings.warn(
+            f"--poses {config.poses} with --steps {config.pose.steps} is 1 force field:"
+            " the dataset gets no validation split, and `nnwarp train` refuses it; give"
+            f" --poses {2 * config.pose.steps} or more for one",
+            stacklevel=2,
+        )
     mesh, anchors = load_training_mesh(config)
     checksum = _mesh_checksum(mesh, anchors)
     cfg_path = folder / "config.json"
     if cfg_path.exists():
         _check_resume(cfg_path, config, checksum)
     atomic_write_bytes(cfg_path, canonical_json(_resume_record(config, checksum)))
-    for stale in folder.glob(".*.tmp"):
-        stale.unlink(missing_ok=True)
+    for stale in folder.glob(".*.tmp"):  # half-written files of a killed run, ours only
+        if _OWN_TEMPORARY.match(stale.name):
+            stale.unlink(missing_ok=True)
 
     specs = field_specs(config, mesh, anchors)
     k = config.fields_per_shard
