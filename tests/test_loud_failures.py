@@ -81,7 +81,7 @@ def test_a_bad_out_is_refused_before_any_work(dataset, tmp_path, capsys):
     write_mesh(box_beam(resolution=(2, 1, 1)), mesh)
     folder = tmp_path / "folder.vtu"
     folder.mkdir()
-    generate = ["data", "generate", "--poses", "2", "--steps", "2", "--quiet", "--out"]
+    generate = ["data", "generate", "--poses", "4", "--steps", "2", "--quiet", "--out"]
     cases = [
         (["simulate", "--frames", "1", "--quiet", "--out", str(afile)], "existing file"),
         (["simulate", "--frames", "1", "--quiet", "--out", str(afile / "a")], "existing file"),
@@ -105,7 +105,7 @@ def test_a_bad_out_is_refused_before_any_work(dataset, tmp_path, capsys):
 def test_bad_workers_dask_address_and_huge_resolution_are_clear_errors(tmp_path, capsys):
     from nnwarp.cli import main
 
-    generate = ["data", "generate", "--poses", "2", "--steps", "2", "--quiet"]
+    generate = ["data", "generate", "--poses", "4", "--steps", "2", "--quiet"]
     for workers in ("0", "-3"):
         assert main([*generate, "--out", str(tmp_path / "d"), "--workers", workers]) == 2
         assert f"--workers must be a positive number of processes, got {workers}" in (
@@ -134,4 +134,18 @@ def test_simulate_stops_a_blow_up_and_keeps_the_frames(tmp_path):
     assert "(3 frames," in done.stdout
     assert sorted(p.name for p in (tmp_path / "run").glob("frame_*.vtu")) == [
         f"frame_{k:05d}.vtu" for k in range(3)
+    ]
+
+
+def test_a_shorter_rerun_leaves_no_stale_frames(tmp_path):
+    run = tmp_path / "run"
+    for frames in ("4", "2"):
+        done = nnwarp("simulate", "--frames", frames, "--out", str(run), "--quiet")
+        assert done.returncode == 0, done.stderr
+        (run / "notes.txt").write_text("mine")
+    assert sorted(p.name for p in run.iterdir()) == [
+        "frame.pvd",
+        "frame_00000.vtu",
+        "frame_00001.vtu",
+        "notes.txt",
     ]

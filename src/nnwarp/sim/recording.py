@@ -9,6 +9,7 @@ any work is done, so a bad ``--out`` is an error up front, not after the work.
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -127,6 +128,10 @@ class FrameWriter:
     folder : output folder (created).
     name : file stem; frames are `<name>_00000.vtu`, the index `<name>.pvd`.
     obj : also write each frame's deformed boundary surface as `<name>_00000.obj`.
+
+    An earlier series of the same name in the folder (its `<name>_NNNNN.vtu` / `.obj`
+    frames and `<name>.pvd`) is removed first: a shorter rerun would otherwise leave the
+    old run's later frames beside the new ones. Other files are left alone.
     """
 
     def __init__(self, mesh: TetMesh, folder: Path, name: str = "frame", obj: bool = False):
@@ -136,6 +141,10 @@ class FrameWriter:
         self.obj = obj
         self.entries: list[tuple[float, str]] = []
         self.folder.mkdir(parents=True, exist_ok=True)
+        series = re.compile(rf"^{re.escape(name)}(_\d{{5}}\.(vtu|obj)|\.pvd)$")
+        for old in self.folder.iterdir():
+            if series.match(old.name) and old.is_file():
+                old.unlink()
 
     @property
     def pvd_path(self) -> Path:
