@@ -222,6 +222,16 @@ def test_pk1_is_energy_gradient(cls, regime: str) -> None:
 
 @pytest.mark.parametrize("cls", ALL)
 @pytest.mark.parametrize("regime", list(DEFORMATIONS))
+def test_energy_and_pk1_equals_the_two_calls(cls, regime: str) -> None:
+    mat = cls.from_young_poisson(E_TEST, NU_TEST)
+    F = DEFORMATIONS[regime]()
+    psi, P = mat.energy_and_pk1(F)
+    np.testing.assert_allclose(psi, mat.energy(F), rtol=1e-12, atol=1e-12 * mat.mu)
+    np.testing.assert_allclose(P, mat.pk1(F), rtol=1e-12, atol=1e-12 * mat.mu)
+
+
+@pytest.mark.parametrize("cls", ALL)
+@pytest.mark.parametrize("regime", list(DEFORMATIONS))
 def test_dpk1_is_pk1_derivative(cls, regime: str) -> None:
     mat = cls.from_young_poisson(E_TEST, NU_TEST)
     F = DEFORMATIONS[regime]()

@@ -226,6 +226,10 @@ class Material(Protocol):
         """dP/dF flattened row-major, (m,9,9)."""
         ...
 
+    def energy_and_pk1(self, F: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """(energy (m,), pk1 (m,3,3)) together, sharing what both need."""
+        ...
+
 
 @dataclass(frozen=True)
 class _LameMaterial:
@@ -255,6 +259,10 @@ class _LameMaterial:
         """
         mu, lam = lame_parameters(E, nu)
         return cls(mu, lam)
+
+    def energy_and_pk1(self, F: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """(energy (m,), pk1 (m,3,3)); a material may share work between the two."""
+        return self.energy(F), self.pk1(F)
 
 
 @dataclass(frozen=True)
@@ -431,6 +439,15 @@ class NeoHookean(_LameMaterial):
         J = np.einsum("ej,ej->e", F[:, 0, :], C[:, 0, :])
         _, dh, _ = self._volume_terms(J)
         return self.mu * F + dh[:, None, None] * C
+
+    def energy_and_pk1(self, F: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """(energy (m,), pk1 (m,3,3)) from one cofactor and one J (J = F_0 . cof_0)."""
+        F = _as_batch(F)
+        C = _cofactor(F)
+        J = np.einsum("ej,ej->e", F[:, 0, :], C[:, 0, :])
+        h, dh, _ = self._volume_terms(J)
+        psi = 0.5 * self.mu * (np.einsum("eij,eij->e", F, F) - 3.0) + h
+        return psi, self.mu * F + dh[:, None, None] * C
 
     def dpk1(self, F: ArrayLike) -> FloatArray:
         """dP/dF (Pa), (m,3,3) -> (m,9,9)."""

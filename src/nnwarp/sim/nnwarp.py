@@ -22,6 +22,8 @@ displacement and `State.v` its finite-difference velocity.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -219,6 +221,7 @@ class NNWarpSimulator(WarpedDynamics):
         starts: dict[str, np.ndarray],
         forces: np.ndarray,
         options: RefineOptions | int | None = None,
+        on_iteration: Callable[[np.ndarray], None] | None = None,
     ) -> np.ndarray:
         """Refine a static pose toward the material's equilibrium.
 
@@ -227,6 +230,7 @@ class NNWarpSimulator(WarpedDynamics):
         starts : name -> (n,3) candidate starts; the lowest-energy one is used.
         forces : (n,3) external nodal forces.
         options : iterations or `RefineOptions`; default the simulator's ``refine``.
+        on_iteration : called with each iterate (n,3).
 
         Returns
         -------
@@ -241,7 +245,7 @@ class NNWarpSimulator(WarpedDynamics):
                 lin.K, lin.M, lin._static_factor.solve, options.shift, lin.backend
             )
             self._static_preconditioner = options.shift
-        u, self.last_refine = refiner.static(starts, forces, options)
+        u, self.last_refine = refiner.static(starts, forces, options, on_iteration)
         return u
 
     def warp(self, a: np.ndarray) -> np.ndarray:

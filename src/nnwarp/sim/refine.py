@@ -196,8 +196,9 @@ class _Objective:
         F[:, 0, 0] += 1.0
         F[:, 1, 1] += 1.0
         F[:, 2, 2] += 1.0
-        e = float(self.volumes @ self.material.energy(F)) - float(f @ x)
-        g = self.GT @ (self.vol9 * self.material.pk1(F).ravel()) - f
+        psi, P = self.material.energy_and_pk1(F)
+        e = float(self.volumes @ psi) - float(f @ x)
+        g = self.GT @ (self.vol9 * P.ravel()) - f
         if b is not None:
             Ax = self.inertia @ x
             e += 0.5 * float(x @ Ax) - float(b @ x)
@@ -321,6 +322,7 @@ class Refiner:
         scale: float,
         solve: Solve,
         options: RefineOptions,
+        on_iteration: Callable[[np.ndarray], None] | None = None,
     ) -> tuple[np.ndarray, RefineInfo]:
         asm = self.check.body.assembler
         phi = self.objective
@@ -380,6 +382,8 @@ class Refiner:
             info.iterations += 1
             info.energies.append(e)
             info.residuals.append(float(np.linalg.norm(g)) / scale)
+            if on_iteration is not None:
+                on_iteration(asm.expand(x))
         info.evaluations = phi.evaluations
         self.last = info
         return asm.expand(x), info
@@ -389,6 +393,7 @@ class Refiner:
         starts: Mapping[str, np.ndarray],
         forces: np.ndarray,
         options: RefineOptions | None = None,
+        on_iteration: Callable[[np.ndarray], None] | None = None,
     ) -> tuple[np.ndarray, RefineInfo]:
         """Refine a static pose under external forces.
 
@@ -397,6 +402,7 @@ class Refiner:
         starts : name -> (n,3) candidate start; the lowest-energy one is used.
         forces : (n,3) external nodal forces.
         options : overrides the refiner's options.
+        on_iteration : called with each iterate (n,3), e.g. for convergence curves.
 
         Returns
         -------
@@ -406,7 +412,9 @@ class Refiner:
             raise ParameterError("this refiner has no static preconditioner")
         f = self.check.body.assembler.restrict(forces)
         scale = max(float(np.linalg.norm(f)), 1e-300)
-        return self._minimize(starts, f, None, scale, self.solve_static, options or self.options)
+        return self._minimize(
+            starts, f, None, scale, self.solve_static, options or self.options, on_iteration
+        )
 
     def step(
         self,

@@ -1,0 +1,149 @@
+"""Refinement on demand (`nnwarp.sim.refine`): convergence and cost on the authors' beam
+and dragon under gravity at the generalization suite's deformation levels.
+
+Static: NNWarp's pose refined iteration by iteration toward full FEM's equilibrium (the
+relative L2 error and residual after each iteration: the convergence curves). Cost, from
+one run on the same mesh: a linear frame, an NNWarp frame, an NNWarp frame refined by K
+iterations (the step refinement), and one static iteration. Dynamics: 60 frames of
+NNWarp, refined NNWarp and linear against full FEM, Rayleigh (1, 0.01) (mean relative L2
+error).
+
+    python benchmarks/refine.py [--models beam,dragon] [--levels 0.1,0.25] [--iterations 20]
+        [--frames 60] [--json FILE] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common import load_model, machine, write_json
+from nnwarp.evaluate.compare import CompareConfig, build_simulator, simulate
+from nnwarp.evaluate.generalization import young_for_level
+from nnwarp.evaluate.metrics import relative_l2
+from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.materials import material_by_name
+from nnwarp.sim.forces import Gravity
+from nnwarp.sim.full import solve_static
+from nnwarp.sim.refine import RefineOptions
+
+
+def _median_ms(sim, forces, frames: int) -> float:
+    _, seconds, _ = simulate(sim, forces, frames)
+    return 1e3 * float(np.median(seconds[2:] if frames > 4 else seconds))
+
+
+def run(model: str, level: float, iterations: int, frames: int) -> dict:
+    mesh, anchors = load_model(model)
+    forces = Gravity((0.0, -9.8, 0.0), 1.0).nodal_forces(mesh.X, mesh.node_volumes)
+    E = young_for_level(mesh, anchors, forces, level)
+    body = ElasticBody(mesh, material_by_name("neo-hookean", E, 0.3), anchors, 1.0)
+    u_full, _ = solve_static(body, forces)
+    base = dict(young=E, gravity=(0.0, -9.8, 0.0), rayleigh=(1.0, 0.01), net_dtype="float32")
+    nn = build_simulator("nnwarp", mesh, anchors, CompareConfig(**base))
+    u0, a0, _ = nn.quasi_static(forces)
+    starts = {"nnwarp": u0, "rotated": a0, "linear": nn.linear.static_solve(forces)}
+    curve = [relative_l2(nn.refine_static(dict(starts), forces, 0), u_full)]
+    nn.refine_static(starts, forces, 0)
+    t0 = time.perf_counter()
+    nn.refine_static(
+        starts,
+        forces,
+        RefineOptions(iterations=iterations, tol=0.0),
+        on_iteration=lambda u: curve.append(relative_l2(u, u_full)),
+    )
+    static_s = time.perf_counter() - t0
+    info = nn.last_refine
+    row = {
+        "model": model,
+        "nodes": mesh.n_nodes,
+        "level": level,
+        "young": E,
+        "start": info.start,
+        "start_errors": {k: relative_l2(v, u_full) for k, v in starts.items()},
+        "static_error": curve,
+        "static_residual": info.residuals,
+        "static_ms_per_iteration": 1e3 * static_s / max(info.iterations, 1),
+        "static_evaluations": info.evaluations,
+    }
+    # Frame costs, one sitting: linear, NNWarp, NNWarp refined by 1 and 3 iterations.
+    lin = build_simulator("linear", mesh, anchors, CompareConfig(**base))
+    row["linear_ms"] = _median_ms(lin, forces, 20)
+    row["nnwarp_ms"] = _median_ms(nn, forces, 20)
+    for k in (1, 3):
+        sim = build_simulator("nnwarp", mesh, anchors, CompareConfig(**base, refine=k))
+        sim.refiner  # noqa: B018 - set up outside the timed frames
+        row[f"refined{k}_ms"] = _median_ms(sim, forces, 20)
+    row["ms_per_step_iteration"] = (row["refined3_ms"] - row["nnwarp_ms"]) / 3.0
+    row["iteration_over_linear"] = row["ms_per_step_iteration"] / row["linear_ms"]
+    # Dynamics against full FEM.
+    full = build_simulator("full", mesh, anchors, CompareConfig(**base))
+    ref, _, _ = simulate(full, forces, frames)
+    for name, k in (("linear", 0), ("nnwarp", 0), ("refined", 3)):
+        method = "linear" if name == "linear" else "nnwarp"
+        sim = build_simulator(method, mesh, anchors, CompareConfig(**base, refine=k))
+        us, _, _ = simulate(sim, forces, frames)
+        errors = [relative_l2(u, r) for u, r in zip(us, ref, strict=True)]
+        row[f"dynamic_{name}"] = float(np.mean(errors))
+    return row
+
+
+def plot(rows: list[dict], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for r in rows:
+        label = f"{r['model']} {100 * r['level']:g}%"
+        axes[0].semilogy(100 * np.maximum(r["static_error"], 1e-6), marker="o", label=label)
+        axes[1].semilogy(r["static_residual"], marker="o", label=label)
+    axes[0].set_ylabel("relative L2 error vs full FEM (%)")
+    axes[1].set_ylabel("relative residual")
+    for ax in axes:
+        ax.set_xlabel("refinement iteration")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--models", default="beam,dragon")
+    p.add_argument("--levels", default="0.1,0.25")
+    p.add_argument("--iterations", type=int, default=20)
+    p.add_argument("--frames", type=int, default=60)
+    p.add_argument("--json", default=None)
+    p.add_argument("--out", default="out/refine")
+    args = p.parse_args(argv)
+    rows = []
+    for model in args.models.split(","):
+        for level in (float(v) for v in args.levels.split(",")):
+            r = run(model, level, args.iterations, args.frames)
+            rows.append(r)
+            curve = " ".join(f"{100 * e:.2f}" for e in r["static_error"][:11])
+            print(
+                f"{model} {100 * level:g}% (E={r['young']:.4g}, start {r['start']}): static error"
+                f" by iteration (%): {curve}\n  linear {r['linear_ms']:.2f} ms, NNWarp"
+                f" {r['nnwarp_ms']:.2f} ms, refined x1 {r['refined1_ms']:.2f} ms, x3"
+                f" {r['refined3_ms']:.2f} ms; one step iteration {r['ms_per_step_iteration']:.2f}"
+                f" ms = {r['iteration_over_linear']:.2f} x a linear frame; one static iteration"
+                f" {r['static_ms_per_iteration']:.1f} ms\n  dynamics, mean error over"
+                f" {args.frames} frames: linear {100 * r['dynamic_linear']:.2f}%, NNWarp"
+                f" {100 * r['dynamic_nnwarp']:.2f}%, refined x3 {100 * r['dynamic_refined']:.3f}%",
+                flush=True,
+            )
+    print(f"wrote {plot(rows, Path(args.out) / 'convergence.png')}")
+    write_json(args.json, {"machine": machine(), "rows": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
