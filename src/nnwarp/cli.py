@@ -143,6 +143,7 @@ def _data_generate(args: argparse.Namespace) -> int:
         ),
         poisson_range=(args.poisson_min, args.poisson_max),
         circular_fraction=args.circular_fraction,
+        directions=args.directions,
         fields_per_shard=args.fields_per_shard,
         seed=args.seed,
     )
@@ -163,7 +164,7 @@ def _train(args: argparse.Namespace) -> int:
     from nnwarp.errors import TrainingError
     from nnwarp.nn.train import DEFAULT_HIDDEN, TrainConfig, train_dataset
 
-    material = Dataset(args.data, verify=False).material
+    material = Dataset(args.data[0], verify=False).material
     hidden = tuple(args.hidden) if args.hidden else DEFAULT_HIDDEN.get(material, (16, 16))
     config = TrainConfig(
         hidden=hidden, lr=args.lr, batch_size=args.batch_size, epochs=args.epochs, seed=args.seed
@@ -622,12 +623,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--poisson-min", type=float, default=0.2)
     g.add_argument("--poisson-max", type=float, default=0.45)
     g.add_argument("--circular-fraction", type=float, default=0.2)
+    g.add_argument(
+        "--directions",
+        choices=("octant", "sphere"),
+        default="octant",
+        help="force directions: the paper's octant, or the whole sphere (bodies anchored"
+        " otherwise than the training beam meet loads from every side)",
+    )
     g.add_argument("--fields-per-shard", type=int, default=4)
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_data_generate)
 
     t = sub.add_parser("train", help="train a net on a dataset", formatter_class=HELP)
-    t.add_argument("data", help="dataset folder")
+    t.add_argument("data", nargs="+", help="dataset folder(s); several are pooled (one material)")
     t.add_argument("--out", required=True, help="net file to write (.npz)")
     t.add_argument(
         "--hidden",

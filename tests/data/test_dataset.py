@@ -292,3 +292,43 @@ def test_small_field_counts_still_get_a_validation_split(tmp_path):
     one = GenerationConfig(poses=2, pose=PoseConfig(steps=2), fields_per_shard=1)
     with pytest.warns(UserWarning, match="1 force field: the dataset gets no validation"):
         generate_dataset(one, tmp_path, progress=False)
+
+
+def test_sphere_directions_cover_every_octant_and_octant_is_the_papers():
+    from nnwarp.data.fields import sample_fields
+
+    c = np.zeros(3)
+    octant = sample_fields(200, np.random.default_rng(0), c, circular_fraction=0.0)
+    assert all(min(s.direction) >= 0.0 for s in octant)  # e = [sin b cos a, cos b, sin b sin a]
+    sphere = sample_fields(200, np.random.default_rng(0), c, directions="sphere")
+    d = np.array([s.direction for s in sphere])
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+    assert len({tuple(np.sign(v)) for v in d}) == 8
+    with pytest.raises(Exception, match="directions"):
+        GenerationConfig(directions="up")
+
+
+def test_training_pools_several_datasets(local_run, tmp_path):
+    from nnwarp.nn.train import TrainConfig, train_dataset
+
+    out, _ = local_run
+    other = tmp_path / "other"
+    config = GenerationConfig(
+        poses=8,
+        pose=PoseConfig(steps=2),
+        fields_per_shard=1,
+        seed=4,
+        directions="sphere",
+        anchors="x < -2.9",
+    )
+    generate_dataset(config, other, workers=1, progress=False)
+    one, _ = train_dataset(
+        out, tmp_path / "one.npz", TrainConfig(epochs=1), False, False, force=True
+    )
+    both, _ = train_dataset(
+        [out, other], tmp_path / "both.npz", TrainConfig(epochs=1), False, False, force=True
+    )
+    extra = Dataset(other).manifest["totals"]["poses"]
+    assert both.metadata["dataset_poses"] == one.metadata["dataset_poses"] + extra
+    assert len(both.metadata["dataset_checksum"]) == 2
+    assert both.metadata["training_mesh"][1] != both.metadata["training_mesh"][0]

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nnwarp.data.fields import DIRECTIONS
 from nnwarp.data.poses import PoseConfig
 from nnwarp.errors import DatasetError, ParameterError
 from nnwarp.sim.recording import atomic_write_bytes
@@ -61,6 +62,7 @@ class GenerationConfig:
     pose : per-field ramp and solver settings (material inside).
     poisson_range : Poisson's ratio drawn uniformly in this range per field.
     circular_fraction : fraction of circular force fields.
+    directions : "octant" (the paper's quadrant of directions) or "sphere".
     fields_per_shard : fields in one shard (one parallel task).
     seed : the only source of randomness.
     val_fraction, test_fraction : fractions of fields held out.
@@ -72,12 +74,17 @@ class GenerationConfig:
     pose: PoseConfig = field(default_factory=PoseConfig)
     poisson_range: tuple[float, float] = (0.2, 0.45)
     circular_fraction: float = 0.2
+    directions: str = "octant"
     fields_per_shard: int = 4
     seed: int = 0
     val_fraction: float = 0.1
     test_fraction: float = 0.1
 
     def __post_init__(self) -> None:
+        if self.directions not in DIRECTIONS:
+            raise ParameterError(
+                f"directions must be one of {', '.join(DIRECTIONS)}, got {self.directions!r}"
+            )
         if self.poses < 1:
             raise ParameterError(f"poses must be >= 1, got {self.poses}")
         if self.fields_per_shard < 1:

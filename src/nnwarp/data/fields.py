@@ -1,7 +1,10 @@
 """Sampling the external force fields that training poses are generated under.
 
 Directional fields follow the paper (Sec. 3): e = [sin b cos a, cos b, sin b sin a] with
-a, b uniform in [0, pi/2]. Circular fields are tangent to circles about an axis through
+a, b uniform in [0, pi/2] (``directions="octant"``, the default), or uniform over the
+whole sphere (``directions="sphere"``): the octant never pulls a body away from an
+anchor at +x, nor pushes along -y, so a body anchored otherwise than the training beam
+meets loads its net never saw. Circular fields are tangent to circles about an axis through
 the anchors' centroid, the axis direction drawn the same way (an axis along the beam
 twists it; an axis across it swirls it). Each field also draws its Poisson's ratio.
 """
@@ -14,6 +17,9 @@ import numpy as np
 
 from nnwarp.errors import ParameterError
 from nnwarp.sim.forces import CircularField, DirectionalField
+
+DIRECTIONS = ("octant", "sphere")
+"""Where sampled force directions (and circular fields' axes) lie."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +66,7 @@ def sample_fields(
     anchor_centroid: np.ndarray,
     poisson_range: tuple[float, float] = (0.2, 0.45),
     circular_fraction: float = 0.2,
+    directions: str = "octant",
 ) -> list[FieldSpec]:
     """Draw n force fields.
 
@@ -70,18 +77,28 @@ def sample_fields(
     anchor_centroid : (3,) centre used for circular fields' axes.
     poisson_range : (lo, hi) of the uniformly drawn Poisson ratio, inside (-1, 0.5).
     circular_fraction : expected fraction of circular fields.
+    directions : "octant" (the paper's) or "sphere" (uniform over all directions).
     """
     lo, hi = poisson_range
     if not (-1.0 < lo <= hi < 0.5):
         raise ParameterError(f"Poisson range must lie inside (-1, 0.5), got {poisson_range}")
     if not 0.0 <= circular_fraction <= 1.0:
         raise ParameterError(f"circular fraction must be in [0, 1], got {circular_fraction}")
+    if directions not in DIRECTIONS:
+        raise ParameterError(
+            f"directions must be one of {', '.join(DIRECTIONS)}, got {directions!r}"
+        )
     center = tuple(float(c) for c in np.asarray(anchor_centroid).reshape(3))
     specs = []
     for _ in range(n):
         circular = rng.random() < circular_fraction
-        alpha, beta = rng.uniform(0.0, np.pi / 2, size=2)
+        if directions == "octant":
+            alpha, beta = rng.uniform(0.0, np.pi / 2, size=2)
+            direction = angles_to_direction(alpha, beta)
+        else:  # uniform on the sphere: a normalized Gaussian vector
+            d = rng.standard_normal(3)
+            direction = tuple(float(c) for c in d / np.linalg.norm(d))
         nu = float(rng.uniform(lo, hi))
         kind = "circular" if circular else "directional"
-        specs.append(FieldSpec(kind, angles_to_direction(alpha, beta), center, nu))
+        specs.append(FieldSpec(kind, direction, center, nu))
     return specs

@@ -80,6 +80,7 @@ def field_specs(config: GenerationConfig, mesh: TetMesh, anchors: np.ndarray) ->
         mesh.X[anchors].mean(axis=0),
         config.poisson_range,
         config.circular_fraction,
+        config.directions,
     )
 
 

@@ -29,6 +29,7 @@ import math
 import os
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -548,7 +549,7 @@ DEFAULT_HIDDEN: dict[str, tuple[int, ...]] = {
 
 
 def train_dataset(
-    folder: str | os.PathLike[str],
+    folder: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
     out: str | os.PathLike[str],
     config: TrainConfig | None = None,
     progress: bool = True,
@@ -564,7 +565,9 @@ def train_dataset(
 
     Parameters
     ----------
-    folder : dataset folder (see `nnwarp.data.dataset`).
+    folder : dataset folder (see `nnwarp.data.dataset`), or several: their splits are
+        pooled (e.g. a family of shapes and anchor layouts, one dataset each); they must
+        be of one material.
     out : the net file to write (`.npz`); the plot goes beside it as `<stem>.png`.
         Its folder is checked before training.
     config : training settings; by default the paper's, with the hidden layers of
@@ -586,24 +589,41 @@ def train_dataset(
     prepare_output_file(out, "--out")  # before training, not after
     if plot:
         prepare_output_file(Path(out).with_suffix(".png"), "--out's loss-curve PNG")
-    data = Dataset(folder)
-    material = data.material
+    folders = [folder] if isinstance(folder, str | os.PathLike) else list(folder)
+    if not folders:
+        raise ParameterError("train: no dataset folder given")
+    datasets = [Dataset(f) for f in folders]
+    material = datasets[0].material
+    for f, d in zip(folders, datasets, strict=True):
+        if d.material != material:
+            raise ParameterError(
+                f"{f}: a {d.material!r} dataset cannot be pooled with {folders[0]}'s"
+                f" {material!r} poses"
+            )
     if config is None:
         config = TrainConfig(hidden=DEFAULT_HIDDEN.get(material, (16, 16)))
-    x_train, y_train = data.arrays("train")
-    x_val, y_val = data.arrays("val")
+
+    def pooled(split: str) -> tuple[np.ndarray, np.ndarray]:
+        xs, ys = zip(*(d.arrays(split) for d in datasets), strict=True)
+        return np.concatenate(xs), np.concatenate(ys)
+
+    x_train, y_train = pooled("train")
+    x_val, y_val = pooled("val")
     # Relative outputs (see nnwarp.nn.warp): the net learns correction / max(|a|/r, floor).
     y_train = y_train / relative_scale(x_train)
     y_val = y_val / relative_scale(x_val)
     if len(x_val) == 0:
         raise ParameterError(f"{folder}: the dataset has no validation split")
-    gen = data.config
+    ranges = np.array([d.config.poisson_range for d in datasets])
+    one = len(datasets) == 1
+    checksums = ["sha256:" + d.checksum for d in datasets]
+    meshes = [d.manifest["mesh"] for d in datasets]
     metadata = {
         "material": material,
-        "poisson_range": list(gen.poisson_range),
-        "dataset_checksum": "sha256:" + data.checksum,
-        "dataset_poses": data.manifest["totals"]["poses"],
-        "training_mesh": data.manifest["mesh"],
+        "poisson_range": [float(ranges[:, 0].min()), float(ranges[:, 1].max())],
+        "dataset_checksum": checksums[0] if one else checksums,
+        "dataset_poses": int(sum(d.manifest["totals"]["poses"] for d in datasets)),
+        "training_mesh": meshes[0] if one else meshes,
         "output_scaling": "relative",
         "relative_floor": RELATIVE_FLOOR,
     }
