@@ -41,7 +41,11 @@ def test_quick_suite_rows_and_summary(quick):
     for c in cases:
         assert c["full"]["ok"], c["full"]["reason"]
         m = c["methods"]
-        assert set(m) == {"linear", "rotated", "nnwarp", "refined"}
+        assert set(m) == {"linear", "rotated", "nnwarp", "family", "chosen", "refined"}
+        # the chosen row is the lower-energy of the two nets' poses
+        pick = m["chosen"]["pick"]
+        assert m[pick]["potential"] == min(m["nnwarp"]["potential"], m["family"]["potential"])
+        assert m["chosen"]["error"] == m[pick]["error"]
         # refinement from the lowest-energy start: its residual is never above NNWarp's
         assert m["refined"]["residual"] <= m["nnwarp"]["residual"] * (1 + 1e-9)
         assert all(0.0 <= v <= 1.0 for v in c["coverage"].values())
@@ -52,7 +56,7 @@ def test_quick_suite_rows_and_summary(quick):
     s = quick["summary"]
     assert s["cases"] == 6 and s["full_failed"] == 0
     assert -1.0 <= s["spearman_residual_error"] <= 1.0
-    assert "| 10% | 6 |" in markdown(quick)
+    assert "| 10% | nnwarp | 6 |" in markdown(quick)
     assert len(quick["worst"]) == 5
 
 

@@ -16,8 +16,10 @@ A case is (model, load, level):
   the bounding-box diagonal (u is linear in 1/E, so one linear solve fixes E).
 
 Methods (`nnwarp.evaluate.compare`): linear, force-rotated linear (Eq. 6 without the
-net), NNWarp, NNWarp refined by K quasi-Newton iterations (`nnwarp.sim.refine`), and
-optionally co-rotational FEM (its own Newton solve, slow on the large models). Per case:
+net), NNWarp with the beam-trained net and with the family-trained net, the lower-energy
+of those two (`METHODS`), NNWarp refined by K quasi-Newton iterations
+(`nnwarp.sim.refine`), and optionally co-rotational FEM (its own Newton solve, slow on
+the large models). Per case:
 each method's relative L2 error against full FEM, its physics check (relative
 equilibrium residual, elements with det F < 0.1), and for NNWarp the share of free nodes
 outside the net's training coverage per feature. A case where full FEM fails is kept
@@ -50,6 +52,7 @@ from nnwarp.mesh.generate import box_union
 from nnwarp.mesh.io import read_mesh
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import FEATURE_NAMES
+from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.forces import CircularField, DirectionalField, ForceField, Gravity
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.linear import LinearSimulator
@@ -63,8 +66,19 @@ G = 9.8
 
 LOADS: tuple[str, ...] = ("gravity", "+x", "-x", "+y", "+z", "-z", "diagonal", "circular")
 
-METHODS: tuple[str, ...] = ("linear", "rotated", "nnwarp", "refined", "corotational")
-"""Row names; "refined" is NNWarp's pose after `refine` quasi-Newton iterations."""
+METHODS: tuple[str, ...] = (
+    "linear",
+    "rotated",
+    "nnwarp",
+    "family",
+    "chosen",
+    "refined",
+    "corotational",
+)
+"""Row names, in the order they run. "nnwarp" uses the given (default the shipped, beam-
+trained) net, "family" the family-trained net (`nnwarp.data.family`), "chosen" whichever
+of the two poses has the lower incremental potential (no reference needed), "refined"
+`refine` quasi-Newton iterations from the lowest-energy of every pose computed."""
 
 BEAM_SHAPES: tuple[str, ...] = ("T", "L", "Y", "bent", "twisted", "tapered")
 
@@ -166,9 +180,11 @@ def run_case(
     refine: int = 10,
     material: str = "neo-hookean",
     net: object | None = None,
+    family_net: object | None = None,
 ) -> dict:
     """One case: full FEM's equilibrium and every method's, with their checks (net:
-    NNWarp's, default the shipped net of the material).
+    NNWarp's, default the shipped net of the material; family_net: the "family" row's,
+    default the shipped ``neo-hookean-family``).
 
     Returns
     -------
@@ -205,36 +221,52 @@ def run_case(
     row["full"]["seconds"] = time.perf_counter() - t0
     row["poses"]["full"] = u_full
     config = CompareConfig(material=material, young=E, poisson=0.3, net_dtype="float64")
-    nnwarp = None  # (simulator, its pose, its linear pose): the refined row starts there
-    for method in methods:
+
+    def potential(u: np.ndarray) -> float:
+        return body.energy(u) - float(np.sum(forces * u))
+
+    warped: dict[str, tuple[object, np.ndarray, np.ndarray]] = {}  # name -> (sim, u, a)
+    for method in sorted(methods, key=METHODS.index):
         t0 = time.perf_counter()
-        if method == "refined" and nnwarp is not None:
-            sim, u0, a0 = nnwarp
-            t0 -= row["methods"]["nnwarp"]["seconds"]
-        else:
-            name = {"refined": "nnwarp"}.get(method, method)
-            sim = build_simulator(name, mesh, anchors, config, net)
-            if hasattr(sim, "set_field"):
-                sim.set_field(field)
-        if method == "refined":
-            if nnwarp is None:
-                u0, a0, _ = sim.quasi_static(forces)
-            starts = {"nnwarp": u0, "rotated": a0, "linear": sim.linear.static_solve(forces)}
-            u = sim.refine_static(starts, forces, refine)
-            extra = {"start": sim.last_refine.start, "iterations": sim.last_refine.iterations}
-        elif method in ("nnwarp", "rotated"):
+        extra: dict = {}
+        if method in ("nnwarp", "family", "rotated"):
+            which = family_net if method == "family" else net
+            if method == "family" and which is None:
+                which = load_shipped_net("neo-hookean-family")
+            sim = build_simulator(
+                "rotated" if method == "rotated" else "nnwarp", mesh, anchors, config, which
+            )
+            sim.set_field(field)
             u, a, info = sim.quasi_static(forces)
-            extra = {"converged": bool(info["converged"])}
+            extra = {"converged": bool(info["converged"]), "potential": potential(u)}
+            if method != "rotated":
+                warped[method] = (sim, u, a)
             if method == "nnwarp":
                 row["coverage"] = coverage_share(sim, a)
-                nnwarp = (sim, u, a)
+        elif method == "chosen":
+            if not warped:
+                raise ParameterError("the chosen row needs the nnwarp or family row")
+            pick = min(warped, key=lambda k: row["methods"][k]["potential"])
+            u = warped[pick][1]
+            extra = {"pick": pick}
+        elif method == "refined":
+            if not warped:
+                sim = build_simulator("nnwarp", mesh, anchors, config, net)
+                sim.set_field(field)
+                warped["nnwarp"] = (sim, *sim.quasi_static(forces)[:2])
+            sim = next(iter(warped.values()))[0]
+            starts = {k: v[1] for k, v in warped.items()}
+            starts["rotated"] = next(iter(warped.values()))[2]
+            starts["linear"] = sim.linear.static_solve(forces)
+            u = sim.refine_static(starts, forces, refine)
+            extra = {"start": sim.last_refine.start, "iterations": sim.last_refine.iterations}
         else:
+            sim = build_simulator(method, mesh, anchors, config, net)
             try:
                 u, _ = static_pose(method, sim, forces)
             except (ConvergenceError, NNWarpError) as exc:
                 row["methods"][method] = {"failed": str(exc).split("\n")[0][:200]}
                 continue
-            extra = {}
         r = check.static(u, forces)
         row["methods"][method] = {
             "error": None if u_full is None else relative_l2(u, u_full),
@@ -259,6 +291,7 @@ def run_suite(
     keep_poses: int = 5,
     net: object | None = None,
     only: Sequence[str] | None = None,
+    family_net: object | None = None,
 ) -> dict:
     """Every case of the suite (see the module docstring).
 
@@ -299,7 +332,7 @@ def run_suite(
     for model in chosen:
         for load in loads:
             for level in levels:
-                row = run_case(model, load, level, methods, refine, net=net)
+                row = run_case(model, load, level, methods, refine, net=net, family_net=family_net)
                 cases.append(row)
                 if progress is not None:
                     progress(_progress_line(row))
@@ -340,21 +373,22 @@ def summarize(cases: list[dict]) -> dict:
     out: dict = {"cases": len(cases), "full_failed": len(cases) - len(ok), "levels": {}}
     for level in sorted({c["level"] for c in ok}):
         rows = [c for c in ok if c["level"] == level]
-        ratio = [
-            (c["methods"]["nnwarp"]["error"] / c["methods"]["linear"]["error"], c)
-            for c in rows
-            if "nnwarp" in c["methods"] and c["methods"].get("linear", {}).get("error")
-        ]
         entry: dict = {"cases": len(rows)}
-        if ratio:
+        for m in ("rotated", "nnwarp", "family", "chosen", "refined"):
+            ratio = [
+                (c["methods"][m]["error"] / c["methods"]["linear"]["error"], c)
+                for c in rows
+                if m in c["methods"] and c["methods"].get("linear", {}).get("error")
+            ]
+            if not ratio:
+                continue
             worst = max(ratio, key=lambda t: t[0])
-            entry["worst_ratio"] = worst[0]
-            entry["worst_ratio_case"] = f"{worst[1]['model']} {worst[1]['load']}"
-            entry["nnwarp_above_linear"] = sum(r > 1.0 for r, _ in ratio)
-            entry["nnwarp_above_third"] = sum(r > 1.0 / 3.0 for r, _ in ratio)
-            entry["nnwarp_inverts"] = sum(
-                c["methods"]["nnwarp"]["inverted"] > 0 and c["full"]["inverted"] == 0
-                for _, c in ratio
+            entry[f"{m}_worst_ratio"] = worst[0]
+            entry[f"{m}_worst_ratio_case"] = f"{worst[1]['model']} {worst[1]['load']}"
+            entry[f"{m}_above_linear"] = sum(r > 1.0 for r, _ in ratio)
+            entry[f"{m}_above_third"] = sum(r > 1.0 / 3.0 for r, _ in ratio)
+            entry[f"{m}_inverts"] = sum(
+                c["methods"][m]["inverted"] > 0 and c["full"]["inverted"] == 0 for _, c in ratio
             )
         refined = [(c["methods"]["refined"]["error"], c) for c in rows if "refined" in c["methods"]]
         if refined:
@@ -400,22 +434,31 @@ def markdown(result: dict) -> str:
     lines = [
         f"{s['cases']} cases ({s['full_failed']} where full FEM failed); Spearman rank"
         f" correlation of residual and error: {s.get('spearman_residual_error', float('nan')):.3f}"
-        f" over all rows, {s.get('spearman_nnwarp', float('nan')):.3f} over NNWarp's",
+        f" over all rows, {s.get('spearman_nnwarp', float('nan')):.3f} over NNWarp's; refined"
+        " worse than unrefined NNWarp in "
+        + ", ".join(
+            f"{e.get('refined_worse_than_plain', '-')} ({100 * float(v):g}%)"
+            for v, e in s["levels"].items()
+        ),
         "",
-        "| level | cases | worst NNWarp / linear (case) | NNWarp > linear | > 1/3 linear |"
-        " inverts where full does not | refined worst (case) | refined > plain |",
-        "|---|---|---|---|---|---|---|---|",
+        "| level | row | cases | worst error / linear's (case) | above linear | above 1/3 of"
+        " linear | inverts where full FEM does not | median error | max error |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for level, e in s["levels"].items():
-        lines.append(
-            f"| {100 * float(level):g}% | {e['cases']} |"
-            f" {e.get('worst_ratio', float('nan')):.2f} ({e.get('worst_ratio_case', '-')}) |"
-            f" {e.get('nnwarp_above_linear', '-')} | {e.get('nnwarp_above_third', '-')} |"
-            f" {e.get('nnwarp_inverts', '-')} |"
-            f" {100 * e.get('refined_worst', float('nan')):.2f}%"
-            f" ({e.get('refined_worst_case', '-')}) |"
-            f" {e.get('refined_worse_than_plain', '-')} |"
-        )
+        for m in ("linear", "rotated", "nnwarp", "family", "chosen", "refined"):
+            if f"{m}_median" not in e:
+                continue
+            ratio = (
+                f"{e[f'{m}_worst_ratio']:.2f} ({e[f'{m}_worst_ratio_case']}) |"
+                f" {e[f'{m}_above_linear']} | {e[f'{m}_above_third']} | {e[f'{m}_inverts']}"
+                if f"{m}_worst_ratio" in e
+                else "- | - | - | -"
+            )
+            lines.append(
+                f"| {100 * float(level):g}% | {m} | {e['cases']} | {ratio} |"
+                f" {100 * e[f'{m}_median']:.2f}% | {100 * e[f'{m}_max']:.2f}% |"
+            )
     methods = [m for m in METHODS if any(m in c["methods"] for c in result["cases"])]
     lines += [
         "",

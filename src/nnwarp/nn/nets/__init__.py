@@ -1,6 +1,8 @@
-"""Nets shipped with nnwarp, trained by `scripts/make_shipped_nets.sh` on the authors' beam,
-and ``neo-hookean-T``, trained by `scripts/make_t_net.sh` on a generated T (for shapes whose
-domain graph is the T's, `nnwarp.evaluate.isomorphism`)."""
+"""Nets shipped with nnwarp, trained by `scripts/make_shipped_nets.sh` on the authors' beam
+(the paper's recipe), ``neo-hookean-T``, trained by `scripts/make_t_net.sh` on a generated T
+(for shapes whose domain graph is the T's, `nnwarp.evaluate.isomorphism`), and
+``neo-hookean-family``, trained by `scripts/make_family_net.sh` on the training family of
+`nnwarp.data.family` (several shapes and anchor layouts, loads from every direction)."""
 
 from __future__ import annotations
 
@@ -9,13 +11,16 @@ from pathlib import Path
 
 from nnwarp.errors import NetFileError
 
-SHIPPED = ("corotational", "stvk", "neo-hookean", "neo-hookean-T")
-MATERIAL_OF = {"neo-hookean-T": "neo-hookean"}  # nets named for their training model too
+SHIPPED = ("corotational", "stvk", "neo-hookean", "neo-hookean-T", "neo-hookean-family")
+MATERIAL_OF = {  # nets named for their training model too
+    "neo-hookean-T": "neo-hookean",
+    "neo-hookean-family": "neo-hookean",
+}
 
 
 def shipped_net_path(material: str) -> Path:
-    """Path of a shipped net: a material ("corotational", "stvk", "neo-hookean") or
-    "neo-hookean-T" (the Neo-Hookean net trained on the T)."""
+    """Path of a shipped net: a material ("corotational", "stvk", "neo-hookean"),
+    "neo-hookean-T" (the Neo-Hookean net trained on the T) or "neo-hookean-family"."""
     key = material.lower().replace("_", "-")
     key = {
         "corot": "corotational",
