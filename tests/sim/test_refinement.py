@@ -146,3 +146,23 @@ def test_options_are_validated():
     with pytest.raises(ParameterError, match="tol"):
         RefineOptions(tol=float("nan"))
     assert RefineOptions.of(3).iterations == 3 and not RefineOptions.of(None).active
+
+
+def test_error_estimate_vanishes_at_equilibrium_and_ranks_poses(beam):
+    """The preconditioned residual ||R S^-1 R^T r|| / ||u|| is ~0 at full FEM's pose, close
+    to the true relative error of the linear and force-rotated poses (measured 0.29 / 0.30
+    and 0.27 / 0.25), and orders them and a refined pose like their true errors. (It
+    over-estimates a pose with local noise, like a net's: 0.14 against 0.03 here.)"""
+    mesh, anchors, _, f = beam
+    material = NeoHookean.from_young_poisson(3000.0, NU)
+    body = ElasticBody(mesh, material, anchors)
+    u_full, _ = solve_static(body, f, load_steps=4)
+    net = random_net(0, zero_output=True)
+    nn = NNWarpSimulator(mesh, anchors, net, young=3000.0, poisson=NU, material=material)
+    assert nn.static_error_estimate(u_full, f) < 1e-6
+    poses = [nn.linear.static_solve(f), nn.quasi_static(f)[0], nn.quasi_static(f, refine=8)[0]]
+    errors = [np.linalg.norm(u - u_full) / np.linalg.norm(u_full) for u in poses]
+    estimates = [nn.static_error_estimate(u, f) for u in poses]
+    assert errors[0] > errors[1] > errors[2] and estimates[0] > estimates[1] > estimates[2]
+    for est, err in zip(estimates[:2], errors[:2], strict=True):
+        assert 0.5 < est / err < 2.0

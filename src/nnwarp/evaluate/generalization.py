@@ -226,6 +226,7 @@ def run_case(
         return body.energy(u) - float(np.sum(forces * u))
 
     warped: dict[str, tuple[object, np.ndarray, np.ndarray]] = {}  # name -> (sim, u, a)
+    estimator = None  # an NNWarp simulator whose refiner gives the error estimates
     for method in sorted(methods, key=METHODS.index):
         t0 = time.perf_counter()
         extra: dict = {}
@@ -241,6 +242,7 @@ def run_case(
             extra = {"converged": bool(info["converged"]), "potential": potential(u)}
             if method != "rotated":
                 warped[method] = (sim, u, a)
+                estimator = estimator or sim
             if method == "nnwarp":
                 row["coverage"] = coverage_share(sim, a)
         elif method == "chosen":
@@ -268,9 +270,12 @@ def run_case(
                 row["methods"][method] = {"failed": str(exc).split("\n")[0][:200]}
                 continue
         r = check.static(u, forces)
+        if estimator is None:
+            estimator = build_simulator("nnwarp", mesh, anchors, config, net)
         row["methods"][method] = {
             "error": None if u_full is None else relative_l2(u, u_full),
             "residual": r.relative,
+            "estimate": estimator.static_error_estimate(u, forces),
             "inverted": r.inverted,
             "min_j": r.min_j,
             "seconds": time.perf_counter() - t0,
@@ -414,6 +419,15 @@ def summarize(cases: list[dict]) -> dict:
         for r in c["methods"].values()
         if r.get("error") is not None and np.isfinite(r.get("residual", np.nan))
     ]
+    estimates = [
+        (r["estimate"], r["error"])
+        for c in ok
+        for r in c["methods"].values()
+        if r.get("error") is not None and np.isfinite(r.get("estimate", np.nan))
+    ]
+    if len(estimates) >= 3:
+        est, err = np.array(estimates).T
+        out["spearman_estimate_error"] = float(spearmanr(est, err).statistic)
     if len(pairs) >= 3:
         res, err = np.array(pairs).T
         out["spearman_residual_error"] = float(spearmanr(res, err).statistic)
@@ -433,8 +447,10 @@ def markdown(result: dict) -> str:
     s = result["summary"]
     lines = [
         f"{s['cases']} cases ({s['full_failed']} where full FEM failed); Spearman rank"
-        f" correlation of residual and error: {s.get('spearman_residual_error', float('nan')):.3f}"
-        f" over all rows, {s.get('spearman_nnwarp', float('nan')):.3f} over NNWarp's; refined"
+        f" correlation with the true error over all rows: error estimate"
+        f" {s.get('spearman_estimate_error', float('nan')):.3f}, residual"
+        f" {s.get('spearman_residual_error', float('nan')):.3f}"
+        f" ({s.get('spearman_nnwarp', float('nan')):.3f} over NNWarp's); refined"
         " worse than unrefined NNWarp in "
         + ", ".join(
             f"{e.get('refined_worse_than_plain', '-')} ({100 * float(v):g}%)"

@@ -216,6 +216,24 @@ class NNWarpSimulator(WarpedDynamics):
         v = (u - state.u) / dt
         return State(u, v, out.acc, out.time, out.aux)
 
+    def static_preconditioner(self, shift: float | None = None) -> Refiner:
+        """The refiner with its static preconditioner K + shift lambda_1 M factorized
+        (once per shift; default the ``refine`` options' shift)."""
+        shift = self.refine.shift if shift is None else float(shift)
+        refiner = self.refiner
+        if refiner.solve_static is None or self._static_preconditioner != shift:
+            lin = self.linear
+            lin.static_solve(np.zeros((self.mesh.n_nodes, 3)))  # factorizes K once
+            refiner.solve_static = Refiner.static_solver(
+                lin.K, lin.M, lin._static_factor.solve, shift, lin.backend
+            )
+            self._static_preconditioner = shift
+        return refiner
+
+    def static_error_estimate(self, u: np.ndarray, forces: np.ndarray) -> float:
+        """The a-posteriori relative error estimate of a static pose (`Refiner.estimate`)."""
+        return self.static_preconditioner().estimate(u, forces)
+
     def refine_static(
         self,
         starts: dict[str, np.ndarray],
@@ -237,14 +255,7 @@ class NNWarpSimulator(WarpedDynamics):
         (n,3) refined displacement; `last_refine` says what was done.
         """
         options = self.refine if options is None else RefineOptions.of(options)
-        refiner = self.refiner
-        if refiner.solve_static is None or self._static_preconditioner != options.shift:
-            lin = self.linear
-            lin.static_solve(np.zeros((self.mesh.n_nodes, 3)))  # factorizes K once
-            refiner.solve_static = Refiner.static_solver(
-                lin.K, lin.M, lin._static_factor.solve, options.shift, lin.backend
-            )
-            self._static_preconditioner = options.shift
+        refiner = self.static_preconditioner(options.shift)
         u, self.last_refine = refiner.static(starts, forces, options, on_iteration)
         return u
 

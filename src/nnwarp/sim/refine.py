@@ -388,6 +388,33 @@ class Refiner:
         self.last = info
         return asm.expand(x), info
 
+    def estimate(self, u: np.ndarray, forces: np.ndarray, before: State | None = None) -> float:
+        """A-posteriori error estimate of a pose: ||R S^-1 R^T r|| / ||u||.
+
+        r is the pose's residual (static, or of the step from `before`), S the
+        pre-factorized preconditioner (static: K + sigma M; step: A + K) and R the
+        pose's node rotations: the displacement one refinement step from u would add,
+        relative to u, without any reference solution. Over the generalization suite's
+        beam shapes it ranks the true error with Spearman 0.87 where the plain residual
+        norm reaches 0.02 (docs/results.md): the residual is dominated by local,
+        high-frequency force imbalances that move the body little.
+
+        Parameters
+        ----------
+        u : (n,3) displacement; forces : (n,3) external nodal forces.
+        before : the state a step started from (None: a static pose).
+        """
+        solve = self.solve_static if before is None else self.solve_step
+        if solve is None:
+            raise ParameterError("this refiner has no preconditioner for that estimate")
+        asm = self.check.body.assembler
+        x = asm.restrict(np.asarray(u, dtype=np.float64))
+        f = asm.restrict(forces)
+        b = None if before is None else self.check.inertial_rhs(before)
+        _, g, F = self.objective(x, f, b)
+        z = self._precondition(g, self.frames.rotations(F), solve)
+        return float(np.linalg.norm(z)) / max(float(np.linalg.norm(x)), 1e-300)
+
     def static(
         self,
         starts: Mapping[str, np.ndarray],
