@@ -12,10 +12,7 @@ from nnwarp.errors import ParameterError
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.elements import deformation_gradients, gradient_operator
 from nnwarp.fem.materials import NeoHookean
-from nnwarp.mesh.anchors import anchors_where
-from nnwarp.mesh.generate import box_beam
 from nnwarp.sim.corotational import polar_rotations
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.full import FullSimulator, solve_static
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator
@@ -27,12 +24,8 @@ E, NU = 300.0, 0.3
 
 
 @pytest.fixture(scope="module")
-def beam():
-    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(12, 2, 2))
-    anchors = anchors_where(mesh, "x > 2.9")
-    material = NeoHookean.from_young_poisson(E, NU)
-    f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
-    return mesh, anchors, material, f
+def beam(soft_beam):
+    return soft_beam
 
 
 def test_gradient_operator_gives_the_deformation_gradients(beam):
