@@ -3,10 +3,10 @@ and dragon under gravity at the generalization suite's deformation levels.
 
 Static: NNWarp's pose refined iteration by iteration toward full FEM's equilibrium (the
 relative L2 error and residual after each iteration: the convergence curves). Cost, from
-one run on the same mesh: a linear frame, an NNWarp frame, an NNWarp frame refined by K
-iterations (the step refinement), and one static iteration. Dynamics: 60 frames of
-NNWarp, refined NNWarp and linear against full FEM, Rayleigh (1, 0.01) (mean relative L2
-error).
+one run on the same mesh: a linear frame, an NNWarp frame, NNWarp frames refined by 1 and
+by 3 iterations (one iteration: half their difference), and one static iteration.
+Dynamics: 60 frames of NNWarp, refined NNWarp and linear against full FEM, Rayleigh
+(1, 0.01) (mean relative L2 error).
 
     python benchmarks/refine.py [--models beam,dragon] [--levels 0.1,0.25] [--iterations 20]
         [--frames 60] [--json FILE] [--out DIR]
@@ -77,7 +77,9 @@ def run(model: str, level: float, iterations: int, frames: int) -> dict:
         sim = build_simulator("nnwarp", mesh, anchors, CompareConfig(**base, refine=k))
         sim.refiner  # noqa: B018 - set up outside the timed frames
         row[f"refined{k}_ms"] = _median_ms(sim, forces, 20)
-    row["ms_per_step_iteration"] = (row["refined3_ms"] - row["nnwarp_ms"]) / 3.0
+    # One more iteration's cost: x3 - x1 (both run under one BLAS thread, see
+    # nnwarp.sim.refine.one_blas_thread; the plain NNWarp step does not).
+    row["ms_per_step_iteration"] = (row["refined3_ms"] - row["refined1_ms"]) / 2.0
     row["iteration_over_linear"] = row["ms_per_step_iteration"] / row["linear_ms"]
     # Dynamics against full FEM.
     full = build_simulator("full", mesh, anchors, CompareConfig(**base))

@@ -127,3 +127,26 @@ def test_assembler_places_every_entry_like_a_coo_sum(small_box, n_anchors):
     assert A.has_canonical_format
     np.testing.assert_allclose(A.toarray(), ref.toarray(), rtol=0, atol=1e-12)
     assert A.nnz == asm.nnz == ref.nnz
+
+
+def test_fused_neo_hookean_kernel_equals_the_numpy_path():
+    """The compiled one-pass energy and forces equal ElasticBody's, in the normal and the
+    extrapolated (J < j_min, inverted) regimes."""
+    from nnwarp.fem import fused
+    from nnwarp.fem.materials import NeoHookean
+    from nnwarp.mesh.generate import box_beam
+
+    if not fused.available():
+        pytest.skip("numba is not installed (the fast extra)")
+    mesh = box_beam(size=(2.0, 1.0, 1.0), resolution=(4, 2, 2))
+    material = NeoHookean.from_young_poisson(1e3, 0.3)
+    body = ElasticBody(mesh, material)
+    rng = np.random.default_rng(0)
+    for scale in (0.05, 0.6):  # 0.6: many tets inverted or below j_min
+        u = rng.normal(scale=scale, size=mesh.X.shape)
+        e, f = fused.neo_hookean_energy_forces(u, mesh.tets, body.grads, body.volumes, material)
+        e_ref, f_ref = body.energy_and_forces(u)
+        assert e == pytest.approx(e_ref, rel=1e-12)
+        np.testing.assert_allclose(f, f_ref, rtol=1e-10, atol=1e-10 * np.abs(f_ref).max())
+    J = np.linalg.det(body.deformation_gradients(u))
+    assert (J < material.j_min).any()

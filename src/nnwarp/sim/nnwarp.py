@@ -37,7 +37,7 @@ from nnwarp.sim.forces import ForceField, Gravity
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import LinearSimulator, check_forces
-from nnwarp.sim.refine import RefineInfo, RefineOptions, Refiner
+from nnwarp.sim.refine import RefineInfo, RefineOptions, Refiner, one_blas_thread
 from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
 from nnwarp.sim.state import State
 from nnwarp.sim.warped import WarpedDynamics
@@ -207,12 +207,13 @@ class NNWarpSimulator(WarpedDynamics):
 
     def step(self, state: State, forces: np.ndarray) -> State:
         """Advance one step under external nodal forces (n,3); refined when asked."""
-        out = super().step(state, forces)
         if not self.refine.active:
-            return out
-        dt = self.linear.integrator.dt
-        starts = {"nnwarp": out.u, "predictor": state.u + dt * state.v}
-        u, self.last_refine = self.refiner.step(state, starts, forces, self.refine)
+            return super().step(state, forces)
+        with one_blas_thread():  # the whole refined step (see `one_blas_thread`)
+            out = super().step(state, forces)
+            dt = self.linear.integrator.dt
+            starts = {"nnwarp": out.u, "predictor": state.u + dt * state.v}
+            u, self.last_refine = self.refiner.step(state, starts, forces, self.refine)
         v = (u - state.u) / dt
         return State(u, v, out.acc, out.time, out.aux)
 

@@ -42,17 +42,40 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+from threadpoolctl import ThreadpoolController
 
 from nnwarp.errors import ParameterError
+from nnwarp.fem import fused
 from nnwarp.fem.elements import gradient_operator
+from nnwarp.fem.materials import NeoHookean
 from nnwarp.sim.residual import PhysicsCheck
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
 
-__all__ = ["RefineInfo", "RefineOptions", "Refiner", "softest_eigenvalue", "polar_newton"]
+__all__ = [
+    "RefineInfo",
+    "RefineOptions",
+    "Refiner",
+    "one_blas_thread",
+    "polar_newton",
+    "softest_eigenvalue",
+]
 
 Solve = Callable[[np.ndarray], np.ndarray]
 """A pre-factorized solve over the free DOFs, (f,) -> (f,)."""
+
+_BLAS: ThreadpoolController | None = None
+
+
+def one_blas_thread() -> object:
+    """A context with the BLAS on one thread. Between the refinement's compiled element
+    passes, two OpenBLAS threads make the same CHOLMOD solve 8-10 x slower on a 2-core
+    machine (measured: 85-120 ms against 10.7 ms on the dragon); one thread loses
+    nothing on these solves."""
+    global _BLAS
+    if _BLAS is None:  # made at first use, once the BLAS libraries are loaded
+        _BLAS = ThreadpoolController()
+    return _BLAS.limit(limits=1, user_api="blas")
 
 
 @dataclass(frozen=True)
@@ -172,38 +195,57 @@ def softest_eigenvalue(solve: Solve, M: sp.spmatrix, n: int, iterations: int = 1
 
 
 class _Objective:
-    """Phi, its gradient and the deformation gradients over the free DOFs."""
+    """Phi and its gradient over the free DOFs; the deformation gradients on demand.
+
+    A Neo-Hookean body is evaluated by the fused compiled kernel of `nnwarp.fem.fused`
+    when numba is installed (about 5 x faster on the dragon), else by two sparse
+    products around the batched stress."""
 
     def __init__(self, check: PhysicsCheck) -> None:
         body = check.body
+        self.body = body
         asm = body.assembler
         mesh = body.mesh
         G = gradient_operator(body.grads, mesh.tets, mesh.n_nodes)
         self.G = G[:, asm.free_dofs].tocsr()
         self.GT = self.G.T.tocsr()
         self.material = body.material
+        self.fused = isinstance(body.material, NeoHookean) and fused.available()
         self.volumes = body.volumes
         self.vol9 = np.repeat(body.volumes, 9)
         self.inertia = check.inertia
         self.evaluations = 0
 
-    def __call__(
-        self, x: np.ndarray, f: np.ndarray, b: np.ndarray | None
-    ) -> tuple[float, np.ndarray, np.ndarray]:
-        """(Phi, grad Phi (f,), F (m,3,3)) at free DOFs x (f,)."""
-        self.evaluations += 1
+    def deformation_gradients(self, x: np.ndarray) -> np.ndarray:
+        """(m,3,3) F at free DOFs x (f,)."""
         F = (self.G @ x).reshape(-1, 3, 3)
         F[:, 0, 0] += 1.0
         F[:, 1, 1] += 1.0
         F[:, 2, 2] += 1.0
-        psi, P = self.material.energy_and_pk1(F)
-        e = float(self.volumes @ psi) - float(f @ x)
-        g = self.GT @ (self.vol9 * P.ravel()) - f
+        return F
+
+    def __call__(
+        self, x: np.ndarray, f: np.ndarray, b: np.ndarray | None
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """(Phi, grad Phi (f,), x) at free DOFs x (f,)."""
+        self.evaluations += 1
+        if self.fused:
+            asm = self.body.assembler
+            psi, forces = fused.neo_hookean_energy_forces(
+                asm.expand(x), self.body.mesh.tets, self.body.grads, self.volumes, self.material
+            )
+            e = psi - float(f @ x)
+            g = asm.restrict(forces) - f
+        else:
+            F = self.deformation_gradients(x)
+            psi, P = self.material.energy_and_pk1(F)
+            e = float(self.volumes @ psi) - float(f @ x)
+            g = self.GT @ (self.vol9 * P.ravel()) - f
         if b is not None:
             Ax = self.inertia @ x
             e += 0.5 * float(x @ Ax) - float(b @ x)
             g += Ax - b
-        return e, g, F
+        return e, g, x
 
 
 class _NodeFrames:
@@ -302,19 +344,23 @@ class Refiner:
 
     def _line_search(
         self, x: np.ndarray, e: float, d: np.ndarray, slope: float, f: np.ndarray, b
-    ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray] | None:
+    ) -> tuple[np.ndarray, float, np.ndarray] | None:
         """Backtracking from the unit step to the first that satisfies Armijo's condition
         (energy decrease >= 1e-4 of the predicted), or None after 20 halvings."""
         step = 1.0
         for _ in range(20):
             trial = x + step * d
-            e1, g1, F1 = self.objective(trial, f, b)
+            e1, g1, _ = self.objective(trial, f, b)
             if np.isfinite(e1) and e1 <= e + 1e-4 * step * slope:
-                return trial, e1, g1, F1
+                return trial, e1, g1
             step *= 0.5
         return None
 
-    def _minimize(
+    def _minimize(self, *args: object, **kwargs: object) -> tuple[np.ndarray, RefineInfo]:
+        with one_blas_thread():
+            return self._iterate(*args, **kwargs)
+
+    def _iterate(
         self,
         starts: Mapping[str, np.ndarray],
         f: np.ndarray,
@@ -330,12 +376,12 @@ class Refiner:
         best = None
         for name, u in starts.items():
             x = asm.restrict(np.asarray(u, dtype=np.float64))
-            e, g, F = phi(x, f, b)
+            e, g, _ = phi(x, f, b)
             if np.isfinite(e) and (best is None or e < best[1]):
-                best = (x, e, g, F, name)
+                best = (x, e, g, name)
         if best is None:
             raise ParameterError("refine: no start has a finite energy")
-        x, e, g, F, name = best
+        x, e, g, name = best
         info = RefineInfo(start=name, energies=[e], residuals=[float(np.linalg.norm(g)) / scale])
         pairs: list[tuple[np.ndarray, np.ndarray, float]] = []
         R = None
@@ -343,7 +389,7 @@ class Refiner:
             if info.residuals[-1] <= options.tol:
                 break
             if options.rotate and R is None:  # the start's frames, kept: a constant H0
-                R = self.frames.rotations(F)
+                R = self.frames.rotations(phi.deformation_gradients(x))
             q = g.copy()
             alphas = []
             for s, y, rho in reversed(pairs):
@@ -371,14 +417,14 @@ class Refiner:
             if accepted is None:
                 info.stalled = True
                 break
-            x1, e1, g1, F1 = accepted
+            x1, e1, g1 = accepted
             s, y = x1 - x, g1 - g
             sy = float(s @ y)
             if sy > 1e-12 * float(np.linalg.norm(s) * np.linalg.norm(y)):
                 pairs.append((s, y, 1.0 / sy))
                 if len(pairs) > options.history:
                     pairs.pop(0)
-            x, e, g, F = x1, e1, g1, F1
+            x, e, g = x1, e1, g1
             info.iterations += 1
             info.energies.append(e)
             info.residuals.append(float(np.linalg.norm(g)) / scale)
@@ -411,8 +457,10 @@ class Refiner:
         x = asm.restrict(np.asarray(u, dtype=np.float64))
         f = asm.restrict(forces)
         b = None if before is None else self.check.inertial_rhs(before)
-        _, g, F = self.objective(x, f, b)
-        z = self._precondition(g, self.frames.rotations(F), solve)
+        with one_blas_thread():
+            _, g, _ = self.objective(x, f, b)
+            F = self.objective.deformation_gradients(x)
+            z = self._precondition(g, self.frames.rotations(F), solve)
         return float(np.linalg.norm(z)) / max(float(np.linalg.norm(x)), 1e-300)
 
     def static(
