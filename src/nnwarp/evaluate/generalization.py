@@ -270,18 +270,22 @@ def run_case(
                 row["methods"][method] = {"failed": str(exc).split("\n")[0][:200]}
                 continue
         r = check.static(u, forces)
-        if estimator is None:
-            estimator = build_simulator("nnwarp", mesh, anchors, config, net)
         row["methods"][method] = {
             "error": None if u_full is None else relative_l2(u, u_full),
             "residual": r.relative,
-            "estimate": estimator.static_error_estimate(u, forces),
             "inverted": r.inverted,
             "min_j": r.min_j,
             "seconds": time.perf_counter() - t0,
             **extra,
         }
         row["poses"][method] = u
+    # The error estimate of every pose, by one warped simulator's refiner (it depends on
+    # the mesh, anchors and material only; built here when no warped row ran).
+    if estimator is None:
+        estimator = build_simulator("nnwarp", mesh, anchors, config, net)
+    for method, r in row["methods"].items():
+        if "failed" not in r:
+            r["estimate"] = estimator.static_error_estimate(row["poses"][method], forces)
     return row
 
 
