@@ -112,3 +112,24 @@ def test_bad_input_is_refused(beam):
         check.static(np.zeros((3, 3)), f)
     with pytest.raises(ParameterError, match="Dynamics"):
         physics_check(object(), material)
+
+
+def test_compiled_and_numpy_checks_agree(beam):
+    from nnwarp.fem import fused
+
+    if not fused.available():
+        pytest.skip("numba is not installed (the fast extra)")
+    mesh, anchors, material, f = beam
+    check = PhysicsCheck.for_body(ElasticBody(mesh, material, anchors), ImplicitEuler(0.02))
+    u = np.random.default_rng(5).normal(scale=0.3, size=mesh.X.shape)
+    u[anchors] = 0.0
+    before = State.at_rest(mesh.n_nodes)
+    results = []
+    for compiled in (True, False):
+        check.fused = compiled
+        results.append((check.static(u, f), check.step(before, u, f)))
+    for a, b in zip(*results, strict=True):
+        assert a.relative == pytest.approx(b.relative, rel=1e-10)
+        assert a.inverted == b.inverted and a.min_j == pytest.approx(b.min_j, rel=1e-12)
+        np.testing.assert_allclose(a.nodal, b.nodal, rtol=1e-9, atol=1e-12 * b.nodal.max())
+    assert results[0][0].inverted > 0  # the random pose inverts some tets

@@ -41,6 +41,7 @@ def _kernel(
     lam: float,
     j_min: float,
     forces: np.ndarray,
+    J_out: np.ndarray,
 ) -> float:
     energy = 0.0
     for e in range(tets.shape[0]):
@@ -62,6 +63,7 @@ def _kernel(
         c21 = F[0, 2] * F[1, 0] - F[0, 0] * F[1, 2]
         c22 = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
         J = F[0, 0] * c00 + F[0, 1] * c01 + F[0, 2] * c02
+        J_out[e] = J
         safe = J if J > j_min else j_min
         logJ = np.log(safe)
         h = -mu * logJ + 0.5 * lam * logJ * logJ
@@ -105,6 +107,7 @@ def neo_hookean_energy_forces(
     grads: np.ndarray,
     volumes: np.ndarray,
     material: object,
+    jacobians: np.ndarray | None = None,
 ) -> tuple[float, np.ndarray]:
     """Total Neo-Hookean energy and its gradient, the nodal internal forces.
 
@@ -113,12 +116,14 @@ def neo_hookean_energy_forces(
     u : (n,3) nodal displacements.
     tets : (m,4) node indices; grads : (m,4,3) shape-function gradients; volumes : (m,).
     material : a `NeoHookean` (mu, lam, j_min).
+    jacobians : optional (m,) array that receives det F of every element.
 
     Returns
     -------
     energy : float; forces : (n,3) dPsi/du (anchored nodes included).
     """
     forces = np.zeros((len(u), 3))
+    J = np.empty(len(tets)) if jacobians is None else jacobians
     fn = _compiled if _compiled is not None else _kernel
     energy = fn(
         np.ascontiguousarray(u, dtype=np.float64),
@@ -129,5 +134,6 @@ def neo_hookean_energy_forces(
         float(material.lam),
         float(material.j_min),
         forces,
+        J,
     )
     return float(energy), forces

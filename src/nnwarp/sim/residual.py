@@ -17,7 +17,8 @@ J = det F below `INVERSION_J` (inverted or nearly so).
 Every simulator is checked against the same material: NNWarp's linear engine, the
 warping baselines and co-rotational FEM against the nonlinear material they stand in
 for, so the check needs no reference solution. It costs one elastic force evaluation,
-O(elements).
+O(elements): the compiled pass of `nnwarp.fem.fused` for a Neo-Hookean body when numba
+is installed (7 ms on the dragon), else numpy (about 25 ms).
 """
 
 from __future__ import annotations
@@ -27,8 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from nnwarp.errors import ParameterError
+from nnwarp.fem import fused
 from nnwarp.fem.assembly import ElasticBody
-from nnwarp.fem.materials import Material
+from nnwarp.fem.materials import Material, NeoHookean
 from nnwarp.sim.linear import Dynamics, check_forces
 from nnwarp.sim.state import State
 from nnwarp.sim.warped import WarpedDynamics
@@ -86,6 +88,7 @@ class PhysicsCheck:
     def __init__(self, dynamics: Dynamics) -> None:
         self.dynamics = dynamics
         self.body: ElasticBody = dynamics.body
+        self.fused = isinstance(self.body.material, NeoHookean) and fused.available()
         cM, cC = dynamics.integrator.coefficients()
         self.inertia = dynamics.assembler.linear_combination([(cM, dynamics.M), (cC, dynamics.C)])
 
@@ -113,10 +116,16 @@ class PhysicsCheck:
         if u.shape != (n, 3):
             raise ParameterError(f"displacement must have shape ({n}, 3), got {u.shape}")
         asm = self.body.assembler
-        F = self.body.deformation_gradients(u)
-        J = np.linalg.det(F)
+        if self.fused:  # one compiled pass gives the forces and every det F
+            J = np.empty(self.body.mesh.n_tets)
+            _, forces = fused.neo_hookean_energy_forces(
+                u, self.body.mesh.tets, self.body.grads, self.body.volumes, self.body.material, J
+            )
+        else:
+            J = np.linalg.det(self.body.deformation_gradients(u))
+            forces = self.body.internal_forces(u)
         f = asm.restrict(f_full)
-        f_int = asm.restrict(self.body.internal_forces(u))
+        f_int = asm.restrict(forces)
         r = f - f_int
         balance = np.linalg.norm(f_int)
         if before is not None:
