@@ -31,13 +31,14 @@ import numpy as np
 from nnwarp.mesh.generate import beam_shape, box_beam, box_union
 from nnwarp.mesh.tetmesh import TetMesh
 
-__all__ = ["FAMILY", "write_family"]
+__all__ = ["FAMILY", "table_mesh", "write_family"]
 
 
-def _table() -> TetMesh:
+def table_mesh(cell: float = 0.25) -> TetMesh:
+    """A 4 x 0.5 x 2 slab on four 0.5 x 1.5 x 0.5 legs (at cell 0.25), feet at y = 0."""
     slab = ((0, 6, 0), (16, 8, 8))
     legs = [((i, 0, k), (i + 2, 6, k + 2)) for i in (0, 14) for k in (0, 6)]
-    return box_union([slab, *legs], (0.25, 0.25, 0.25), name="table")
+    return box_union([slab, *legs], (cell, cell, cell), name="table")
 
 
 def _arch() -> TetMesh:
@@ -62,7 +63,7 @@ def _l_beam() -> TetMesh:
 
 
 FAMILY: dict[str, tuple[Callable[[], TetMesh], str]] = {
-    "table": (_table, "y < 1e-6"),
+    "table": (table_mesh, "y < 1e-6"),
     "arch": (_arch, "y < 1e-6"),
     "column": (_column, "y < 1e-6"),
     "band": (_band, "x > -0.3 and x < 0.3"),

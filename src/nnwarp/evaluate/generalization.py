@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nnwarp.data.family import FAMILY, table_mesh
 from nnwarp.errors import ConvergenceError, NNWarpError, ParameterError
 from nnwarp.evaluate.accuracy import beam_like
 from nnwarp.evaluate.compare import CompareConfig, build_simulator, static_pose
@@ -48,7 +49,6 @@ from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import material_by_name
 from nnwarp.mesh.anchors import anchors_from_file, anchors_where
-from nnwarp.mesh.generate import box_union
 from nnwarp.mesh.io import read_mesh
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import FEATURE_NAMES
@@ -94,11 +94,9 @@ class Model:
 
 
 def _table(cell: float = 0.25) -> tuple[TetMesh, np.ndarray]:
-    """A table: a 4 x 0.5 x 2 slab on four 0.5 x 1.5 x 0.5 legs, anchored at the feet."""
-    slab = ((0, 6, 0), (16, 8, 8))
-    legs = [((i, 0, k), (i + 2, 6, k + 2)) for i in (0, 14) for k in (0, 6)]
-    mesh = box_union([slab, *legs], (cell, cell, cell), name="table")
-    return mesh, anchors_where(mesh, f"y < {1e-6}")
+    """The training family's table (`nnwarp.data.family.table_mesh`), anchored at its feet."""
+    mesh = table_mesh(cell)
+    return mesh, anchors_where(mesh, FAMILY["table"][1])
 
 
 def _bunny(classic: Path) -> tuple[TetMesh, np.ndarray]:

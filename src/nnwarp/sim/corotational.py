@@ -108,8 +108,7 @@ class CorotationalLinearSimulator(Dynamics):
         dP = material.dpk1(np.broadcast_to(np.eye(3), (m, 3, 3)).copy())
         self.Ke = element_hessians(body.grads, body.volumes, dP, body.B)
         self._Xe = mesh.X[mesh.tets].reshape(m, 12)
-        cM, cC = self.integrator.coefficients()
-        self.inertia = self.assembler.linear_combination([(cM, self.M), (cC, self.C)])
+        self.inertia = self.inertia_matrix()
         self.backend_name = backend
         self.factor: Cholesky | None = None
         self.timings = {"rotations": 0.0, "factorization": 0.0, "solve": 0.0}

@@ -203,8 +203,7 @@ class FullSimulator(Dynamics):
         body = ElasticBody(mesh, material, anchors, density, project_hessian=project_hessian)
         super().__init__(body, integrator, rayleigh, lumped_mass)
         self.damping = damping
-        cM, cC = self.integrator.coefficients()
-        self.inertia = self.assembler.linear_combination([(cM, self.M), (cC, self.C)])
+        self.inertia = self.inertia_matrix()
         self.newton = newton or NewtonOptions()
         self.factor: Cholesky | None = None
         self.last_result: NewtonResult | None = None

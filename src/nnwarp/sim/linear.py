@@ -145,6 +145,11 @@ class Dynamics:
         self.M_op = sp.diags(self.M.diagonal()) if lumped_mass else self.M
         self.C_op = RayleighOperator(self.M_op, self.K0, alpha, beta)
 
+    def inertia_matrix(self) -> sp.csr_matrix:
+        """(f,f) the step's constant matrix A = c_M M + c_C C, on the body's pattern."""
+        cM, cC = self.integrator.coefficients()
+        return self.assembler.linear_combination([(cM, self.M), (cC, self.C)])
+
     def damped_inertia(self, K: sp.csr_matrix) -> tuple[sp.csr_matrix, sp.csr_matrix]:
         """(C, A): the damping alpha M + beta K for a stiffness K (f,f) on the body's
         pattern, and the step's constant matrix A = c_M M + c_C C."""

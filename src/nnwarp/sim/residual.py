@@ -89,8 +89,7 @@ class PhysicsCheck:
         self.dynamics = dynamics
         self.body: ElasticBody = dynamics.body
         self.fused = isinstance(self.body.material, NeoHookean) and fused.available()
-        cM, cC = dynamics.integrator.coefficients()
-        self.inertia = dynamics.assembler.linear_combination([(cM, dynamics.M), (cC, dynamics.C)])
+        self.inertia = dynamics.inertia_matrix()
 
     @classmethod
     def for_body(
