@@ -192,7 +192,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _extrapolation(args: argparse.Namespace) -> int:
     from nnwarp.evaluate.extrapolation import markdown_table, run_study, to_json
-    from nnwarp.sim.recording import atomic_write_bytes
+    from nnwarp.files import atomic_write_bytes
 
     result = run_study(quick=args.quick, out=args.out)
     print(markdown_table(result))
@@ -207,7 +207,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from nnwarp.evaluate.accuracy import markdown_table, run_evaluation
     from nnwarp.nn.netfile import load_net
     from nnwarp.nn.nets import load_shipped_net
-    from nnwarp.sim.recording import atomic_write_bytes
+    from nnwarp.files import atomic_write_bytes
 
     net = load_net(args.net) if args.net else load_shipped_net(args.material)
     results = run_evaluation(
@@ -263,7 +263,7 @@ def _compare(args: argparse.Namespace) -> int:
         write_outputs,
     )
     from nnwarp.nn.netfile import load_net
-    from nnwarp.sim.recording import atomic_write_bytes
+    from nnwarp.files import atomic_write_bytes
 
     resolution = tuple(int(v) for v in _floats(args.resolution, 3, "--resolution"))
     mesh, anchors = load_mesh(args.mesh, args.anchors, resolution)
@@ -300,7 +300,7 @@ def _compare(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     from nnwarp.evaluate.bench import bench_model, markdown_table
-    from nnwarp.sim.recording import atomic_write_bytes
+    from nnwarp.files import atomic_write_bytes
 
     rows = []
     for name in [m.strip() for m in args.models.split(",") if m.strip()]:
@@ -345,7 +345,7 @@ def _simulate(args: argparse.Namespace) -> int:
     if result.gif is not None:
         print(f"wrote {result.gif}")
     if args.json:
-        from nnwarp.sim.recording import atomic_write_bytes
+        from nnwarp.files import atomic_write_bytes
 
         atomic_write_bytes(Path(args.json), json.dumps(figures, indent=1).encode())
         print(f"wrote {args.json}")
@@ -515,7 +515,7 @@ def _isomorphism(args: argparse.Namespace) -> int:
     )
     from nnwarp.nn.netfile import load_net
     from nnwarp.nn.nets import load_shipped_net
-    from nnwarp.sim.recording import atomic_write_bytes
+    from nnwarp.files import atomic_write_bytes
 
     def net(path: str | None, shipped: str):  # noqa: ANN202 - nnwarp.nn.mlp.MLP
         return load_net(path, expect_material="neo-hookean") if path else load_shipped_net(shipped)

@@ -27,7 +27,8 @@ from nnwarp.sim.full import FullSimulator, solve_static
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.nnwarp import NNWarpSimulator
-from nnwarp.sim.recording import FrameWriter, atomic_write_bytes
+from nnwarp.sim.recording import FrameWriter
+from nnwarp.files import atomic_write_bytes
 
 
 def _relative_l2(u: np.ndarray, ref: np.ndarray) -> float:

@@ -692,7 +692,8 @@ def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
     from tqdm.auto import tqdm
 
     from nnwarp.fem.materials import material_by_name
-    from nnwarp.sim.recording import FrameWriter, prepare_output_folder
+    from nnwarp.sim.recording import FrameWriter
+    from nnwarp.files import prepare_output_folder
     from nnwarp.sim.refine import RefineOptions
     from nnwarp.sim.residual import physics_check
     from nnwarp.sim.run import BlowUpGuard

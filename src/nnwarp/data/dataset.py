@@ -33,7 +33,7 @@ import numpy as np
 from nnwarp.data.fields import DIRECTIONS
 from nnwarp.data.poses import PoseConfig
 from nnwarp.errors import DatasetError, ParameterError
-from nnwarp.sim.recording import atomic_write_bytes
+from nnwarp.files import atomic_write_bytes
 
 FORMAT_VERSION = 1
 SHARD_ARRAYS = {

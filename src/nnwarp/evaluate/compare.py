@@ -53,7 +53,7 @@ from nnwarp.mesh.generate import BEAM_KINDS
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.forces import DirectionalField, ForceField, Gravity
 from nnwarp.sim.integrators import integrator_by_name
-from nnwarp.sim.recording import atomic_write_with
+from nnwarp.files import atomic_write_with
 from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
 
 METHODS: tuple[str, ...] = (
@@ -607,7 +607,7 @@ def render_final(mesh: TetMesh, result: dict, path: str | Path) -> Path:
 
 def write_outputs(mesh: TetMesh, result: dict, out: str | Path) -> list[Path]:
     """Write ``compare.md``, ``errors.png`` and ``frames.png`` under a folder."""
-    from nnwarp.sim.recording import atomic_write_bytes
+    from nnwarp.files import atomic_write_bytes
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -446,7 +446,7 @@ STYLES = {
 
 
 def _save(fig: object, path: Path) -> Path:
-    from nnwarp.sim.recording import atomic_write_with
+    from nnwarp.files import atomic_write_with
 
     atomic_write_with(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))  # type: ignore[attr-defined]
     return path

@@ -13,7 +13,7 @@ import numpy as np
 
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.sim.recording import atomic_write_with
+from nnwarp.files import atomic_write_with
 
 
 def render_comparison(

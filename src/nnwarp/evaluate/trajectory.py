@@ -23,7 +23,7 @@ from nnwarp.sim.full import FullSimulator
 from nnwarp.sim.integrators import Newmark
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.nnwarp import NNWarpSimulator
-from nnwarp.sim.recording import atomic_write_with
+from nnwarp.files import atomic_write_with
 from nnwarp.sim.state import State
 from nnwarp.solvers.newton import NewtonOptions
 

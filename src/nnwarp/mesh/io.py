@@ -25,15 +25,15 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 import warnings
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager, redirect_stderr, redirect_stdout
+from collections.abc import Mapping
+from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import numpy as np
 
 from nnwarp.errors import MeshError, MeshFileError, ParameterError
+from nnwarp.files import atomic_path
 from nnwarp.mesh.tetmesh import TetMesh
 
 MESHIO_READ_SUFFIXES = (".msh", ".mesh", ".vtu", ".vtk")
@@ -227,9 +227,9 @@ def _write_tetgen(base: Path, X: np.ndarray, tets: np.ndarray, attrs: np.ndarray
     n_attr = 0 if attrs is None else attrs.shape[1]
     node_cols = np.c_[np.arange(len(X)), X] if attrs is None else np.c_[np.arange(len(X)), X, attrs]
     fmt = ["%d"] + ["%.17g"] * (3 + n_attr)
-    with _atomic(base.with_name(base.name + ".node")) as tmp:
+    with atomic_path(base.with_name(base.name + ".node")) as tmp:
         np.savetxt(tmp, node_cols, fmt=fmt, header=f"{len(X)} 3 {n_attr} 0", comments="")
-    with _atomic(base.with_name(base.name + ".ele")) as tmp:
+    with atomic_path(base.with_name(base.name + ".ele")) as tmp:
         np.savetxt(
             tmp,
             np.c_[np.arange(len(tets)), tets],
@@ -504,20 +504,6 @@ def read_mesh(path: str | os.PathLike[str], name: str | None = None) -> TetMesh:
         raise MeshError(f"{where}: {message}") from None
 
 
-@contextmanager
-def _atomic(path: Path) -> Iterator[Path]:
-    """Yield a temp path in ``path``'s folder; on success move it onto ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _point_data(
     mesh: TetMesh, point_data: Mapping[str, np.ndarray] | None
 ) -> dict[str, np.ndarray]:
@@ -550,7 +536,7 @@ def check_mesh_output(path: str | os.PathLike[str]) -> Path:
         On an unknown extension, a path that is a folder, or a folder that cannot be
         written.
     """
-    from nnwarp.sim.recording import prepare_output_file
+    from nnwarp.files import prepare_output_file
 
     p = Path(path)
     if p.suffix.lower() not in WRITE_SUFFIXES:
@@ -601,11 +587,11 @@ def write_mesh(
         tags = [np.zeros(mesh.n_tets, dtype=np.int64)]
         cell_data = {"gmsh:physical": tags, "gmsh:geometrical": tags}
         m = meshio.Mesh(mesh.X, cells, point_data=data, cell_data=cell_data)
-        with _atomic(p) as tmp:
+        with atomic_path(p) as tmp:
             m.write(tmp, file_format="gmsh22", binary=True)
         return
     m = meshio.Mesh(mesh.X, cells, point_data=data)
-    with _atomic(p) as tmp:
+    with atomic_path(p) as tmp:
         m.write(tmp, file_format=suffix[1:])
 
 
@@ -768,5 +754,5 @@ def write_domains(
         raise ParameterError(
             f"cannot write {p}: tet {bad} has domain label {a[bad]}, outside [0, {d - 1}]"
         )
-    with _atomic(p) as tmp:
+    with atomic_path(p) as tmp:
         np.savetxt(tmp, a, fmt="%d", header=f"{d}\n{len(a)}", comments="")

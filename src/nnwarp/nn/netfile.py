@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 import zlib
 from pathlib import Path
@@ -39,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from nnwarp.errors import NetFileError, ParameterError
+from nnwarp.files import atomic_path
 from nnwarp.nn.mlp import MLP
 
 __all__ = ["FORMAT_VERSION", "METADATA_KEYS", "load_net", "save_net"]
@@ -133,21 +133,10 @@ def save_net(path: str | os.PathLike[str], mlp: MLP) -> Path:
         arrays[key] = np.asarray(getattr(mlp, key), dtype=np.float64)
     arrays["metadata_json"] = _encode_metadata(mlp.metadata)
 
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp_name, 0o644)  # mkstemp creates 0600; a weights file is not secret
-        os.replace(tmp_name, path)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
     return path
 
 

@@ -27,7 +27,6 @@ import datetime as _dt
 import hashlib
 import math
 import os
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -39,6 +38,7 @@ import torch
 from tqdm.auto import tqdm
 
 from nnwarp.errors import DatasetError, ParameterError, TrainingError
+from nnwarp.files import atomic_path
 from nnwarp.nn.mlp import ACTIVATIONS, MLP
 
 __all__ = ["TorchMLP", "TrainConfig", "plot_history", "torch_module_from_mlp", "train_mlp"]
@@ -522,19 +522,8 @@ def plot_history(history: dict[str, list[float]], path_png: str | os.PathLike[st
     fig.tight_layout()
 
     path = Path(path_png)
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png")
-        os.chmod(tmp_name, 0o644)
-        os.replace(tmp_name, path)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
     return path
 
 
@@ -582,9 +571,9 @@ def train_dataset(
         If the net fails the sanity gate (and not ``force``); nothing is written.
     """
     from nnwarp.data.dataset import Dataset
+    from nnwarp.files import prepare_output_file
     from nnwarp.nn.netfile import save_net
     from nnwarp.nn.warp import RELATIVE_FLOOR, relative_scale
-    from nnwarp.sim.recording import prepare_output_file
 
     prepare_output_file(out, "--out")  # before training, not after
     if plot:

@@ -21,7 +21,7 @@ import numpy as np
 
 from nnwarp.errors import ParameterError, RenderError
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.sim.recording import atomic_write_with
+from nnwarp.files import atomic_write_with
 
 CameraPosition = tuple[
     tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]

@@ -177,7 +177,7 @@ def run_viewer(
     _init(ps, headless=screenshot is not None)
     surf = _register(ps, viewer)
     if screenshot is not None:
-        from nnwarp.sim.recording import atomic_write_with
+        from nnwarp.files import atomic_write_with
 
         mesh = viewer.mesh
         anchors = mesh.X[viewer.sim.anchors]

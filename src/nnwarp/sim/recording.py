@@ -8,115 +8,15 @@ any work is done, so a bad ``--out`` is an error up front, not after the work.
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import meshio
 import numpy as np
 
-from nnwarp.errors import ParameterError
+from nnwarp.files import atomic_write_bytes, atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
-
-
-def _publish(tmp: str, path: Path) -> None:
-    """Give the temporary file the usual permissions (mkstemp makes it 0600), rename it."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    os.replace(tmp, path)
-
-
-def prepare_output_folder(path: Path | str, what: str = "output folder") -> Path:
-    """Create an output folder (and its parents) and check that files can be made in it.
-
-    Parameters
-    ----------
-    path : the folder.
-    what : how messages name it (e.g. ``"--out"``).
-
-    Returns
-    -------
-    The folder, as a Path.
-
-    Raises
-    ------
-    ParameterError
-        If the path is an existing file, cannot be created, or is not writable; the
-        message names the path.
-    """
-    folder = Path(path)
-    if folder.exists() and not folder.is_dir():
-        raise ParameterError(f"{what} {folder}: is an existing file, not a folder")
-    above = next((a for a in folder.absolute().parents if a.exists()), None)
-    if above is not None and not above.is_dir():
-        raise ParameterError(f"{what} {folder}: {above} is an existing file, not a folder")
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(dir=folder, prefix=".nnwarp-probe.", suffix=".tmp")
-    except OSError as exc:
-        raise ParameterError(
-            f"{what} {folder}: cannot write there ({exc.strerror or exc})"
-        ) from None
-    os.close(fd)
-    os.unlink(probe)
-    return folder
-
-
-def prepare_output_file(path: Path | str, what: str = "output file") -> Path:
-    """Check an output file can be written: its folder is made and writable, and the
-    path is not a folder or other non-regular file.
-
-    Parameters
-    ----------
-    path : the file (it may exist; it is replaced when written).
-    what : how messages name it (e.g. ``"--out"``).
-
-    Returns
-    -------
-    The file, as a Path.
-
-    Raises
-    ------
-    ParameterError
-        If the path is a folder or special file, or its folder cannot be written.
-    """
-    p = Path(path)
-    if p.exists() and not p.is_file():
-        kind = "a folder" if p.is_dir() else "not a regular file"
-        raise ParameterError(f"{what} {p}: is {kind}; give a file name")
-    prepare_output_folder(p.parent, f"{what} {p}: folder")
-    return p
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write bytes to `path` atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        _publish(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_with(path: Path, writer) -> None:  # noqa: ANN001 - writer(tmp_path)
-    """Call writer(tmp_path) then rename the temporary file onto `path`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        writer(tmp)
-        _publish(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class FrameWriter:

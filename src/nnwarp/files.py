@@ -1,0 +1,128 @@
+"""Files written atomically, and output places checked before the work.
+
+Every file nnwarp writes goes to a temporary name in its folder and is renamed into
+place (`atomic_path`), so a reader never sees a half-written file and an interrupted
+write leaves any previous file intact. `prepare_output_folder` and
+`prepare_output_file` check an output place before any work is done, so a bad
+``--out`` is an error up front, not after the work.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from nnwarp.errors import ParameterError
+
+__all__ = [
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_with",
+    "prepare_output_file",
+    "prepare_output_folder",
+]
+
+
+def _publish(tmp: str, path: Path) -> None:
+    """Give the temporary file the usual permissions (mkstemp makes it 0600), rename it."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, path)
+
+
+def prepare_output_folder(path: Path | str, what: str = "output folder") -> Path:
+    """Create an output folder (and its parents) and check that files can be made in it.
+
+    Parameters
+    ----------
+    path : the folder.
+    what : how messages name it (e.g. ``"--out"``).
+
+    Returns
+    -------
+    The folder, as a Path.
+
+    Raises
+    ------
+    ParameterError
+        If the path is an existing file, cannot be created, or is not writable; the
+        message names the path.
+    """
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise ParameterError(f"{what} {folder}: is an existing file, not a folder")
+    above = next((a for a in folder.absolute().parents if a.exists()), None)
+    if above is not None and not above.is_dir():
+        raise ParameterError(f"{what} {folder}: {above} is an existing file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".nnwarp-probe.", suffix=".tmp")
+    except OSError as exc:
+        raise ParameterError(
+            f"{what} {folder}: cannot write there ({exc.strerror or exc})"
+        ) from None
+    os.close(fd)
+    os.unlink(probe)
+    return folder
+
+
+def prepare_output_file(path: Path | str, what: str = "output file") -> Path:
+    """Check an output file can be written: its folder is made and writable, and the
+    path is not a folder or other non-regular file.
+
+    Parameters
+    ----------
+    path : the file (it may exist; it is replaced when written).
+    what : how messages name it (e.g. ``"--out"``).
+
+    Returns
+    -------
+    The file, as a Path.
+
+    Raises
+    ------
+    ParameterError
+        If the path is a folder or special file, or its folder cannot be written.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_file():
+        kind = "a folder" if p.is_dir() else "not a regular file"
+        raise ParameterError(f"{what} {p}: is {kind}; give a file name")
+    prepare_output_folder(p.parent, f"{what} {p}: folder")
+    return p
+
+
+@contextmanager
+def atomic_path(path: Path | str) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success it is renamed onto ``path``.
+
+    The temporary file has ``path``'s suffix (writers that look at it see the right
+    format) and the usual permissions once published; on any error it is removed and
+    ``path`` is left as it was.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        _publish(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: Path | str, data: bytes) -> None:
+    """Write bytes to `path` atomically (`atomic_path`)."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def atomic_write_with(path: Path | str, writer: Callable[[str], object]) -> None:
+    """Call ``writer(tmp_path)`` then rename the temporary file onto `path`."""
+    with atomic_path(path) as tmp:
+        writer(str(tmp))
