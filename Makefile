@@ -1,5 +1,7 @@
 # Two commands do all set-up on a fresh machine: `make demo` and `make test`.
-PYTHON ?= python3.11
+# The first of these that is Python >= 3.11 (override: make PYTHON=/path/to/python).
+PYTHON ?= $(firstword $(foreach p,python3.13 python3.12 python3.11 python3,\
+  $(shell command -v $(p) >/dev/null 2>&1 && $(p) -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null && echo $(p))))
 VENV := .venv
 BIN := $(VENV)/bin
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
@@ -10,12 +12,13 @@ APT_PACKAGES := libsuitesparse-dev libopenblas0-pthread
 setup: $(VENV)/.installed
 
 $(VENV)/.installed: pyproject.toml
+	@[ -n "$(PYTHON)" ] || { echo "make: no Python >= 3.11 found (tried python3.13, python3.12, python3.11, python3); set PYTHON=..." >&2; exit 1; }
 	@dpkg -s $(APT_PACKAGES) >/dev/null 2>&1 || \
 	  ( $(SUDO) apt-get install -y -q $(APT_PACKAGES) || \
 	    ( $(SUDO) apt-get update -q && $(SUDO) apt-get install -y -q $(APT_PACKAGES) ) )
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[train,dask,test,render,view,domains,cholespy,fast]"
+	$(BIN)/pip install -q -e ".[train,dask,test,render,view,domains,cholespy,cholmod,fast,mesh]"
 	touch $@
 
 demo: setup

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.evaluate.bench import DOMAIN_FILES, MODELS, PAPER
+from nnwarp.mesh.shipped import mesh_path
 
 __all__ = [
     "AUTHORS",
@@ -25,7 +26,8 @@ __all__ = [
 ]
 
 ROOT = Path(__file__).resolve().parents[1]
-AUTHORS = ROOT.parent / "shared" / "meshes" / "nnwarp-authors"
+AUTHORS = mesh_path("nnwarp-authors")
+"""The authors' meshes: $NNWARP_MESHES/nnwarp-authors, else the copy shipped in nnwarp."""
 
 # The paper's Table 1 and the authors' model files live in the package (one copy).
 

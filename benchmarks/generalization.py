@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from common import ROOT, machine, write_json
+from common import machine, write_json
 from nnwarp.evaluate.generalization import (
     LEVELS,
     METHODS,
@@ -23,6 +23,7 @@ from nnwarp.evaluate.generalization import (
     run_suite,
     to_json,
 )
+from nnwarp.mesh.shipped import mesh_path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--levels", default=",".join(f"{v:g}" for v in LEVELS))
     p.add_argument("--refine", type=int, default=10, help="iterations of the refined row")
     p.add_argument("--corotational", action="store_true", help="also co-rotational FEM (slow)")
-    p.add_argument("--meshes", default=str(ROOT.parent / "shared" / "meshes"))
+    p.add_argument("--meshes", default=str(mesh_path("nnwarp-authors").parent))
     p.add_argument("--models", default=None, help="comma-separated model names (default all)")
     args = p.parse_args(argv)
     methods = list(METHODS) if args.corotational else [m for m in METHODS if m != "corotational"]

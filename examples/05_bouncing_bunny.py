@@ -1,6 +1,6 @@
 """A free-floating bunny dropped on the ground: NNWarp in the frame of a rigid body.
 
-The Stanford bunny (``shared/meshes/classic/bunny.off``), scaled to 1 m and
+The Stanford bunny (``classic/bunny.off``, shipped in nnwarp), scaled to 1 m and
 tetrahedralized, is dropped from 1 m with a small spin onto a ground plane. The tet at
 its mass centre is pinned, a rigid-body simulator carries the frame (gravity, bouncing
 impulses), and NNWarp with the shipped Neo-Hookean net deforms the body in that frame
@@ -14,13 +14,13 @@ Run: ``python examples/05_bouncing_bunny.py`` (``--quick`` for a small, fast ver
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
 from nnwarp.mesh.generate import box_beam
+from nnwarp.mesh.shipped import mesh_path
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.mesh.tetrahedralize import read_surface, tetrahedralize_surface
 from nnwarp.nn.nets import load_shipped_net
@@ -28,11 +28,8 @@ from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.rigid import GroundPlane
 from nnwarp.substructure.floating import FreeFloatingSimulator
 
-MESHES = Path(
-    os.environ.get("NNWARP_MESHES", Path(__file__).resolve().parents[2] / "shared" / "meshes")
-)
-BUNNY = MESHES / "classic" / "bunny.off"
-"""The bunny surface: $NNWARP_MESHES/classic/bunny.off, else ../shared/meshes/classic."""
+BUNNY = mesh_path("classic/bunny.off")
+"""The bunny surface: $NNWARP_MESHES/classic/bunny.off, else the copy shipped in nnwarp."""
 SIZE = 1.0  # m, the bunny's largest extent
 DROP = 1.0  # m, height of its lowest point above the ground at the start (0.1 when quick)
 DT = 0.005  # s

@@ -1,11 +1,13 @@
-"""Shared fixtures: paths to the shared meshes (never copied into the repo), and a small
-random network for simulator tests."""
+"""Shared fixtures: paths to the meshes shipped in the package (`nnwarp.mesh.shipped`;
+``$NNWARP_MESHES`` overrides them), and a small random network for simulator tests."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
+
+from nnwarp.mesh.shipped import find_mesh, mesh_path, mesh_roots
 
 
 def random_net(seed: int, zero_output: bool = False):  # noqa: ANN201 - an MLP
@@ -32,8 +34,20 @@ def random_net(seed: int, zero_output: bool = False):  # noqa: ANN201 - an MLP
     )
 
 
-SHARED_MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
-AUTHORS = SHARED_MESHES / "nnwarp-authors"
+MESHES = mesh_path("nnwarp-authors").parent
+"""The first mesh folder with the authors' meshes: ``$NNWARP_MESHES`` or the shipped copy."""
+AUTHORS = mesh_path("nnwarp-authors")
+CLASSIC = mesh_path("classic")
+
+
+def mesh_or_skip(name: str) -> Path:
+    """The path of an optional mesh file (`nnwarp.mesh.shipped.find_mesh`), or skip the test
+    naming what is missing and where it was looked for."""
+    found = find_mesh(name)
+    if found is None:
+        folders = ", ".join(str(r) for r in mesh_roots())
+        pytest.skip(f"optional mesh {name} is not in {folders} (set NNWARP_MESHES)")
+    return found
 
 
 @pytest.fixture(scope="session")

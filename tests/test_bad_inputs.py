@@ -164,9 +164,9 @@ FILE_CASES: list[tuple[str, str, type[NNWarpError], str]] = [
         "out_of_range.obj",
         "surface",
         MeshFileError,
-        r"out_of_range\.obj: triangle 3 has vertex indices \[1, 2, 8\] outside \[0, 3\]",
+        r"out_of_range\.obj: line 8: face vertex index 9 outside \[1, 4\]",
     ),
-    ("truncated.obj", "surface", MeshFileError, r"truncated\.obj: meshio cannot read it"),
+    ("truncated.obj", "surface", MeshFileError, r"truncated\.obj: line 3: vertex has 2 coord"),
     ("no_faces.obj", "surface", MeshFileError, r"no_faces\.obj: no triangles in file"),
     (
         "truncated.ply",

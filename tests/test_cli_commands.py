@@ -7,9 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
-AUTHORS = Path(__file__).resolve().parents[1].parent / "shared" / "meshes" / "nnwarp-authors"
+from conftest import AUTHORS, MESHES  # noqa: E402
 
 
 def nnwarp(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -40,8 +38,6 @@ def test_demo_quick_writes_animation_table_and_beats_linear(tmp_path):
 
 
 def test_mesh_info_and_convert(tmp_path):
-    if not (AUTHORS / "dummybar.1.node").is_file():
-        pytest.skip("shared meshes not available")
     info = nnwarp("mesh", "info", str(AUTHORS / "dummybar.1"))
     assert info.returncode == 0, info.stderr
     data = json.loads(info.stdout)
@@ -91,12 +87,10 @@ def test_data_generate_then_train(tmp_path):
     assert mlp.metadata["output_scaling"] == "relative"
 
 
-SHARED = AUTHORS.parent
+SHARED = MESHES
 
 
 def test_tetrahedralize_compare_bench_extrapolation(tmp_path):
-    if not (SHARED / "classic" / "bunny.off").is_file():
-        pytest.skip("shared meshes not available")
     tets = tmp_path / "bunny.vtu"
     done = nnwarp("mesh", "tetrahedralize", str(SHARED / "classic" / "bunny.off"), str(tets))
     assert done.returncode == 0, done.stderr

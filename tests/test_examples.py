@@ -62,8 +62,6 @@ def test_04_run_scene(tmp_path):
 def test_05_bouncing_bunny(tmp_path):
     pytest.importorskip("tetgen")
     example = load("05_bouncing_bunny")
-    if not example.BUNNY.is_file():
-        pytest.skip(f"no bunny surface at {example.BUNNY}")
     result = example.main(quick=True, out=tmp_path, gif=False)
     assert result["contact_steps"] >= 1 and 0 < result["rebound_speed"] < result["impact_speed"]
     assert 0 < result["max_local_u"] < 0.2 and result["lowest_node"] > -0.01

@@ -9,9 +9,42 @@ import sys
 import threading
 from pathlib import Path
 
+from nnwarp import __version__
 from nnwarp.errors import NNWarpError, Terminated
 
 HELP = argparse.ArgumentDefaultsHelpFormatter
+
+EXTRAS = {
+    "torch": "train",
+    "pyvista": "render",
+    "imageio": "render",
+    "polyscope": "view",
+    "coacd": "domains",
+    "dask": "dask",
+    "distributed": "dask",
+    "numba": "fast",
+    "pytetwild": "mesh",
+    "fast_simplification": "mesh",
+    "sksparse": "cholmod",
+}
+"""Top-level module of an optional dependency -> the pip extra that installs it."""
+
+
+def install_hint(exc: ModuleNotFoundError) -> str | None:
+    """The message for a missing optional dependency, or None for any other import error.
+
+    Parameters
+    ----------
+    exc : the error raised by ``import X``; ``exc.name`` is the missing module.
+    """
+    top = (exc.name or "").partition(".")[0]
+    extra = EXTRAS.get(top)
+    if extra is None:
+        return None
+    hint = f"pip install 'nnwarp[{extra}]'"
+    if top == "torch":
+        hint += " (CPU only: pip install torch --index-url https://download.pytorch.org/whl/cpu)"
+    return f"this command needs {top}, which is not installed; install it with {hint}"
 
 
 def _mesh_info(args: argparse.Namespace) -> int:
@@ -215,11 +248,12 @@ def _evaluate(args: argparse.Namespace) -> int:
     )
     print(markdown_table(results))
     if args.generalization:
-        from nnwarp.demo import shared_meshes
+        from nnwarp.mesh.shipped import mesh_path
         from nnwarp.evaluate import generalization
 
         say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
-        suite = generalization.run_suite(shared_meshes(), quick=args.quick, progress=say, net=net)
+        meshes = mesh_path("nnwarp-authors").parent  # the folder with it and classic/
+        suite = generalization.run_suite(meshes, quick=args.quick, progress=say, net=net)
         print("\n## Generalization (static equilibria off the beam)\n")
         print(generalization.markdown(suite))
         results["generalization"] = generalization.to_json(suite)
@@ -565,6 +599,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HELP,
         description="Fast nonlinear deformable bodies by neural-network warping of linear FEM.",
     )
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="run the demo and write its outputs", formatter_class=HELP)
@@ -829,6 +864,12 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except NNWarpError as exc:
         print(f"nnwarp: error: {exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:  # an optional extra that is not installed
+        hint = install_hint(exc)
+        if hint is None:
+            raise
+        print(f"nnwarp: error: {hint}", file=sys.stderr)
         return 2
     except Terminated:
         print("nnwarp: terminated (SIGTERM); finished work is kept", file=sys.stderr)

@@ -1,18 +1,18 @@
 """`nnwarp demo`: NNWarp with the shipped Neo-Hookean net against full nonlinear FEM.
 
-The authors' beam and armadillo (../shared/meshes/nnwarp-authors) hang under gravity.
+The authors' beam and armadillo (``nnwarp-authors/``, shipped in the package; see
+`nnwarp.mesh.shipped`) hang under gravity.
 For each model the demo runs NNWarp, plain linear elasticity, and full Neo-Hookean FEM
 (for the armadillo only the first frames: a full frame costs seconds there), writes the
 NNWarp animation as a VTU series with a PVD index (ParaView), prints and writes an error and
 timing table in Markdown, and, when pyvista is installed, a GIF of the NNWarp run and a
 side-by-side picture of the settled shapes (static equilibrium under the same load:
-full FEM, NNWarp, linear), coloured by the error against full FEM. Without the shared
-meshes it falls back to a generated box beam.
+full FEM, NNWarp, linear), coloured by the error against full FEM. A missing mesh file is
+an error naming the folders searched, never a silent swap for another model.
 """
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,12 +35,6 @@ def _relative_l2(u: np.ndarray, ref: np.ndarray) -> float:
     return float(np.linalg.norm(u - ref) / max(np.linalg.norm(ref), 1e-300))
 
 
-def shared_meshes() -> Path:
-    """Folder of the shared meshes: $NNWARP_MESHES, else ../shared/meshes from here."""
-    env = os.environ.get("NNWARP_MESHES")
-    return Path(env) if env else Path.cwd().parent / "shared" / "meshes"
-
-
 @dataclass(frozen=True)
 class Scene:
     """One demo model: mesh, anchors, material and how long to run."""
@@ -55,26 +49,28 @@ class Scene:
 
 
 def demo_scenes(quick: bool) -> list[Scene]:
-    from nnwarp.mesh.anchors import anchors_where
-    from nnwarp.mesh.generate import box_beam
-    from nnwarp.mesh.io import anchor_nodes_from_dofs, read_anchor_dofs, read_mesh
+    """The demo's models: the authors' beam, and (unless ``quick``) their armadillo.
 
-    folder = shared_meshes() / "nnwarp-authors"
+    Raises
+    ------
+    MeshFileError
+        If a mesh or anchor file is in none of the mesh folders (`nnwarp.mesh.shipped`).
+    """
+    from nnwarp.mesh.io import anchor_nodes_from_dofs, read_anchor_dofs, read_mesh
+    from nnwarp.mesh.shipped import mesh_path
+
     scenes = []
     frames = 40 if quick else 200
-    if (folder / "dummybar.1.node").is_file():
-        beam = read_mesh(folder / "dummybar.1", name="beam")
-        anchors = anchor_nodes_from_dofs(
-            read_anchor_dofs(folder / "dummybar.1.constraint.txt"), beam.n_nodes
-        )
-    else:
-        beam = box_beam(size=(6.0, 1.0, 1.0), resolution=(24, 4, 4), name="beam")
-        anchors = anchors_where(beam, "x > 2.9")
+    beam = read_mesh(mesh_path("nnwarp-authors/dummybar.1"), name="beam")
+    anchors = anchor_nodes_from_dofs(
+        read_anchor_dofs(mesh_path("nnwarp-authors/dummybar.1.constraint.txt")), beam.n_nodes
+    )
     scenes.append(Scene("beam", beam, anchors, 5e3, 0.3, frames, frames))
-    if not quick and (folder / "armadillo.1.node").is_file():
-        armadillo = read_mesh(folder / "armadillo.1", name="armadillo")
+    if not quick:
+        armadillo = read_mesh(mesh_path("nnwarp-authors/armadillo.1"), name="armadillo")
         anchors = anchor_nodes_from_dofs(
-            read_anchor_dofs(folder / "armadillo.1.constraint.txt"), armadillo.n_nodes
+            read_anchor_dofs(mesh_path("nnwarp-authors/armadillo.1.constraint.txt")),
+            armadillo.n_nodes,
         )
         # Soft enough that gravity gives a large deformation (max |u| / r = 0.3 settled).
         scenes.append(Scene("armadillo", armadillo, anchors, 300.0, 0.3, 100, 6))

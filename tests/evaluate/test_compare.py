@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,8 +19,6 @@ from nnwarp.evaluate.compare import (
     parse_methods,
     run_comparison,
 )
-
-AUTHORS = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "nnwarp-authors"
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +125,6 @@ def test_bench_table_formats_the_paper_figures():
     assert "| 14 (14), 2, 12.50 | 80 (16, x5.00) |" in bench_table([dragon])
 
 
-@pytest.mark.skipif(not (AUTHORS / "dummybar.1.node").exists(), reason="authors' meshes absent")
 def test_bench_cli_on_the_authors_beam(tmp_path, capsys):
     js = tmp_path / "bench.json"
     assert main(["bench", "--models", "beam", "--frames", "2", "--json", str(js), "--quiet"]) == 0

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
+from conftest import MESHES  # noqa: E402
 from nnwarp.errors import ParameterError
 from nnwarp.evaluate.generalization import (
     load_field,
@@ -17,8 +16,6 @@ from nnwarp.evaluate.generalization import (
     young_for_level,
 )
 from nnwarp.sim.linear import LinearSimulator
-
-MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
 
 
 @pytest.fixture(scope="module")

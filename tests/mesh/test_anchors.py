@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import AUTHORS  # noqa: E402
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.anchors import (
     anchors_from_file,
@@ -15,8 +16,6 @@ from nnwarp.mesh.anchors import (
 )
 from nnwarp.mesh.generate import box_beam
 from nnwarp.mesh.io import read_mesh
-
-AUTHORS = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "nnwarp-authors"
 
 
 @pytest.fixture(scope="module")

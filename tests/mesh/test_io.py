@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import AUTHORS, CLASSIC  # noqa: E402
 from nnwarp.errors import MeshError, MeshFileError, ParameterError
 from nnwarp.mesh.generate import beam_shape
 from nnwarp.mesh.io import (
@@ -18,17 +19,13 @@ from nnwarp.mesh.io import (
     write_mesh,
 )
 
-MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
-AUTHORS = MESHES / "nnwarp-authors"
-CLASSIC = MESHES / "classic"
-
 
 @pytest.fixture(scope="module")
 def dragon():
     return read_mesh(AUTHORS / "dragon.1")
 
 
-# -- the shared meshes -----------------------------------------------------------------
+# -- the shipped meshes ----------------------------------------------------------------
 
 
 @pytest.mark.parametrize("form", ["dummybar.1", "dummybar.1.node", "dummybar.1.ele"])

@@ -5,11 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import CLASSIC  # noqa: E402
 from nnwarp.errors import MeshError, MeshFileError
 from nnwarp.mesh.generate import box_beam
 from nnwarp.mesh.tetrahedralize import read_surface, tetrahedralize_surface
-
-CLASSIC = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "classic"
 
 
 def enclosed_volume(V: np.ndarray, F: np.ndarray) -> float:

@@ -10,7 +10,9 @@ import pytest
 import scipy.linalg
 from scipy.spatial.transform import Rotation
 
+from conftest import AUTHORS  # noqa: E402
 from nnwarp.errors import ParameterError
+from nnwarp.mesh.io import on_disk
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.rotation import (
     GradientOperator,
@@ -19,8 +21,6 @@ from nnwarp.nn.rotation import (
     rotations_from_curl,
     skew,
 )
-
-AUTHORS = Path("/work/shared/meshes/nnwarp-authors")
 
 
 def grid_mesh(nx: int, ny: int, nz: int, size: tuple[float, float, float]) -> TetMesh:
@@ -43,8 +43,9 @@ def grid_mesh(nx: int, ny: int, nz: int, size: tuple[float, float, float]) -> Te
 
 def read_tetgen(stem: Path) -> TetMesh:
     """Read a 0-based TetGen .node/.ele pair."""
-    node = np.loadtxt(f"{stem}.node", skiprows=1, comments="#")
-    ele = np.loadtxt(f"{stem}.ele", skiprows=1, comments="#", dtype=np.int64)
+    # np.loadtxt opens the shipped .gz twins itself
+    node = np.loadtxt(on_disk(Path(f"{stem}.node")), skiprows=1, comments="#")
+    ele = np.loadtxt(on_disk(Path(f"{stem}.ele")), skiprows=1, comments="#", dtype=np.int64)
     return TetMesh(node[:, 1:4], ele[:, 1:5], name=stem.name)
 
 
@@ -56,9 +57,7 @@ def box() -> TetMesh:
 @pytest.fixture(scope="module")
 def meshes(box: TetMesh) -> list[TetMesh]:
     out = [box]
-    stem = AUTHORS / "dummybar.1"
-    if Path(f"{stem}.node").exists():
-        out.append(read_tetgen(stem))
+    out.append(read_tetgen(AUTHORS / "dummybar.1"))
     return out
 
 

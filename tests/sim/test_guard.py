@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
+from conftest import AUTHORS  # noqa: E402
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
@@ -194,18 +195,13 @@ def test_bad_policy_and_coverage() -> None:
 
 def test_small_load_on_the_training_beam_is_inside_coverage() -> None:
     """Anchors (|a| = |w| = 0, below any training minimum) are not false alarms."""
-    from pathlib import Path
-
     from nnwarp.mesh.io import anchor_nodes_from_dofs, read_anchor_dofs, read_mesh
     from nnwarp.nn.nets import load_shipped_net
     from nnwarp.sim.forces import Gravity
 
-    folder = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "nnwarp-authors"
-    if not (folder / "dummybar.1.node").is_file():
-        pytest.skip("shared meshes not available")
-    mesh = read_mesh(folder / "dummybar.1")
+    mesh = read_mesh(AUTHORS / "dummybar.1")
     anchors = anchor_nodes_from_dofs(
-        read_anchor_dofs(folder / "dummybar.1.constraint.txt"), mesh.n_nodes
+        read_anchor_dofs(AUTHORS / "dummybar.1.constraint.txt"), mesh.n_nodes
     )
     sim = NNWarpSimulator(mesh, anchors, load_shipped_net("neo-hookean"), young=1e4)
     u, _, _ = sim.quasi_static(Gravity().nodal_forces(mesh.X, mesh.node_volumes))

@@ -40,6 +40,8 @@ from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import material_by_name
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import beam_shape, box_beam
+from nnwarp.mesh.io import on_disk
+from nnwarp.mesh.shipped import find_mesh
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.sim.full import FullSimulator, solve_static
@@ -49,7 +51,8 @@ from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.solvers.newton import NewtonOptions
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
-AUTHORS_BEAM = REPO_ROOT.parent / "shared" / "meshes" / "nnwarp-authors" / "dummybar.1"
+AUTHORS_BEAM = "nnwarp-authors/dummybar.1"
+"""The authors' beam, found by `nnwarp.mesh.shipped.find_mesh` (shipped in the package)."""
 
 # Fractions of the training ramp's top magnitude (overshoot * m_cap) that are evaluated.
 FULL_FRACTIONS = (0.2, 0.45, 0.7, 0.95)
@@ -274,15 +277,16 @@ def load_beam(dataset: str | Path | None = None) -> tuple[TetMesh, np.ndarray, s
             if not q.exists() and not q.is_absolute() and (REPO_ROOT / q).exists():
                 q = REPO_ROOT / q
             paths.append(q)
-        if config.mesh != "beam" and Path(str(paths[0]) + ".node").exists():
+        if config.mesh != "beam" and on_disk(Path(str(paths[0]) + ".node")).exists():
             mesh = read_mesh(paths[0], name="beam")
             if paths[1].is_file():
                 return mesh, anchors_from_file(paths[1], mesh), str(paths[0])
             return mesh, anchors_where(mesh, config.anchors), str(paths[0])
-    if Path(str(AUTHORS_BEAM) + ".node").exists():
-        mesh = read_mesh(AUTHORS_BEAM, name="beam")
-        dofs = Path(str(AUTHORS_BEAM) + ".constraint.txt")
-        return mesh, anchors_from_file(dofs, mesh), str(AUTHORS_BEAM)
+    beam = find_mesh(AUTHORS_BEAM)
+    if beam is not None:
+        mesh = read_mesh(beam, name="beam")
+        dofs = Path(str(beam) + ".constraint.txt")
+        return mesh, anchors_from_file(dofs, mesh), str(beam)
     mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(24, 4, 4), name="beam")
     return mesh, anchors_where(mesh, "x > 2.9"), "generated box beam 24x4x4"
 

@@ -30,10 +30,12 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.errors import ParameterError
+from nnwarp.mesh.shipped import mesh_path
 from nnwarp.mesh.tetmesh import TetMesh
 
-AUTHORS_DIR = Path(__file__).resolve().parents[3].parent / "shared" / "meshes" / "nnwarp-authors"
-"""Default folder of the authors' meshes (``../shared/meshes/nnwarp-authors``)."""
+AUTHORS = "nnwarp-authors"
+"""Name of the authors' mesh folder, found by `nnwarp.mesh.shipped.mesh_path`
+(``$NNWARP_MESHES/nnwarp-authors``, else the copy shipped in the package)."""
 
 MODELS: dict[str, tuple[str, str]] = {
     "beam": ("dummybar.1", "dummybar.1.constraint.txt"),
@@ -116,7 +118,7 @@ def load_model(name: str, folder: str | Path | None = None) -> tuple[TetMesh, np
 
     if name not in MODELS:
         raise ParameterError(f"unknown model {name!r}; choose from {', '.join(MODELS)}")
-    folder = Path(folder) if folder is not None else AUTHORS_DIR
+    folder = Path(folder) if folder is not None else mesh_path(AUTHORS)
     base, anchors = MODELS[name]
     mesh = read_mesh(folder / base, name=name)
     return mesh, anchors_from_file(folder / anchors, mesh)
@@ -146,7 +148,7 @@ def bench_model(
     name : a `MODELS` name.
     frames : NNWarp frames timed (after 3 warm-up frames).
     factor_repeats : fresh factorizations timed (median).
-    folder : the authors' mesh folder, default `AUTHORS_DIR`.
+    folder : the authors' mesh folder, default ``mesh_path(AUTHORS)``.
     net : the network, default the shipped Neo-Hookean net.
     workers : processes of the substructured run of a model with `DOMAIN_FILES` (1 or
         2); None skips it.
@@ -239,7 +241,7 @@ def _bench_substructured(
     from nnwarp.substructure.domains import Domains
     from nnwarp.substructure.simulate import SubstructuredSimulator
 
-    folder = Path(folder) if folder is not None else AUTHORS_DIR
+    folder = Path(folder) if folder is not None else mesh_path(AUTHORS)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the authors' files have a few stray tets
         domains = Domains.from_file(mesh, folder / domain_file, anchors)

@@ -18,13 +18,19 @@ a count, then one constrained DOF ``3 * node + axis`` a line) and `read_domains`
 (``*.domains.txt``: number of domains, number of tets, then one 0-based label a tet);
 `write_domains` writes the latter.
 
+Every reader also opens a gzip-compressed file: ``bunny.off.gz`` given as such, or
+``bunny.off`` (or the TetGen basename) when only the ``.gz`` twin exists, which is how the
+meshes shipped in the package are stored (`nnwarp.mesh.shipped`).
+
 Every parse error raises `MeshFileError` naming the file and, where it applies, the line.
 """
 
 from __future__ import annotations
 
+import gzip
 import io
 import os
+import tempfile
 import warnings
 from collections.abc import Mapping
 from contextlib import redirect_stderr, redirect_stdout
@@ -47,6 +53,65 @@ _Lines = list[tuple[int, list[str]]]
 # --------------------------------------------------------------------------------------
 
 
+def on_disk(path: str | os.PathLike[str]) -> Path:
+    """The file that holds ``path``: itself, else its gzip twin ``path.gz`` if only that exists.
+
+    Parameters
+    ----------
+    path : a file name, with or without ``.gz``.
+
+    Returns
+    -------
+    The path to open (it may not exist: the caller reports that).
+    """
+    p = Path(path)
+    if p.exists() or p.suffix.lower() == ".gz":
+        return p
+    twin = p.with_name(p.name + ".gz")
+    return twin if twin.exists() else p
+
+
+def _exists(path: Path) -> bool:
+    return on_disk(path).exists()
+
+
+def _logical(path: Path) -> Path:
+    """The name without a trailing ``.gz`` (whose suffix says the format)."""
+    return path.with_suffix("") if path.suffix.lower() == ".gz" else path
+
+
+def read_file_bytes(path: str | os.PathLike[str]) -> bytes:
+    """The bytes of a file, decompressed if it (or its only twin) is gzip-compressed.
+
+    Parameters
+    ----------
+    path : file name, with or without ``.gz`` (see `on_disk`).
+
+    Returns
+    -------
+    The file's content.
+
+    Raises
+    ------
+    MeshFileError
+        If the file is missing, not a regular file, unreadable or a corrupt gzip file.
+    """
+    p = on_disk(path)
+    _check_regular(p)
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise MeshFileError(Path(path), "file not found") from None
+    except OSError as exc:
+        raise MeshFileError(p, f"cannot read file ({exc})") from None
+    if p.suffix.lower() == ".gz":
+        try:
+            return gzip.decompress(data)
+        except (OSError, EOFError, gzip.BadGzipFile) as exc:
+            raise MeshFileError(p, f"corrupt gzip file ({exc})") from None
+    return data
+
+
 def _check_regular(path: Path) -> None:
     """Refuse a path that exists but is not a regular file: reading a FIFO would wait
     forever for a writer, a device or folder is not a mesh."""
@@ -57,13 +122,10 @@ def _check_regular(path: Path) -> None:
 
 def _data_lines(path: Path) -> _Lines:
     """(1-based line number, tokens) of every line that is not blank or a ``#`` comment."""
-    _check_regular(path)
     try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise MeshFileError(path, "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MeshFileError(path, f"cannot read file ({exc})") from None
+        text = read_file_bytes(path).decode()
+    except UnicodeDecodeError as exc:
+        raise MeshFileError(on_disk(path), f"cannot read file ({exc})") from None
     out: _Lines = []
     for i, raw in enumerate(text.splitlines(), start=1):
         tokens = raw.split("#", 1)[0].split()
@@ -325,9 +387,21 @@ def read_with_meshio(path: Path):  # noqa: ANN201 - a meshio.Mesh (meshio import
     """
     import meshio
 
-    if not path.exists():
+    path = Path(path)
+    if not _exists(path):
         raise MeshFileError(path, "file not found")
-    _check_regular(path)
+    _check_regular(on_disk(path))
+    if on_disk(path).suffix.lower() == ".gz":  # meshio reads named files only
+        data = read_file_bytes(path)
+        name = _logical(on_disk(path)).name
+        with tempfile.TemporaryDirectory(prefix="nnwarp-gz-") as folder:
+            plain = Path(folder) / name
+            plain.write_bytes(data)
+            try:
+                return read_with_meshio(plain)
+            except MeshFileError as exc:  # name the user's file, not the temporary one
+                message = str(exc).removeprefix(f"{plain}: ")
+                raise MeshFileError(on_disk(path), message) from None
     suffix = path.suffix.lower()
     if suffix in (".ply", ".off"):
         # meshio's PLY and OFF readers loop forever at the end of a file whose header
@@ -379,16 +453,17 @@ def _read_meshio(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _resolve(path: str | os.PathLike[str]) -> tuple[str, Path]:
-    """(format, path) where format is 'tetgen', 'veg' or 'meshio'."""
-    p = Path(path)
+    """(format, path) where format is 'tetgen', 'veg' or 'meshio'; a ``.gz`` is dropped
+    from the path (the readers open the compressed twin)."""
+    p = _logical(Path(path))
     suffix = p.suffix.lower()
     if suffix in (".node", ".ele"):
         return "tetgen", _tetgen_base(p)
     if suffix == ".veg":
         return "veg", p
-    if suffix in MESHIO_READ_SUFFIXES and p.exists():
+    if suffix in MESHIO_READ_SUFFIXES and _exists(p):
         return "meshio", p
-    if p.with_name(p.name + ".node").exists():
+    if _exists(p.with_name(p.name + ".node")):
         return "tetgen", p
     if suffix in MESHIO_READ_SUFFIXES:
         return "meshio", p

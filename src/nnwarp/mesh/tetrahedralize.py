@@ -1,135 +1,326 @@
-"""Tetrahedralize a closed triangle surface with TetGen (the ``tetgen`` package).
+"""Tetrahedralize a triangle surface: TetGen first, fTetWild where TetGen fails.
 
-The surface is checked first (closed and edge-manifold: every undirected edge lies in
-exactly two triangles), because TetGen's own failures on bad input are terse.
+`tetrahedralize` is the robust route (``nnwarp mesh tetrahedralize``):
+
+1. the surface is read (`nnwarp.mesh.surface.read_surface`: any OBJ/OFF/STL/PLY) and,
+   when a target size is given and the surface is much finer than it, decimated first;
+2. TetGen (the ``tetgen`` package) meshes it when it is closed and edge-manifold;
+3. when the surface is not (holes, non-manifold edges), TetGen fails (a
+   self-intersecting surface) or TetGen's output does not validate (zero-volume
+   slivers), fTetWild (``pytetwild``, the ``mesh`` extra) meshes it instead: it
+   works in an envelope around the input, so it needs neither a closed nor a clean surface;
+4. the output is validated before it is returned: every tet positively oriented with a
+   volume above ``1e-10 L^3`` (L its longest edge) and a conforming, manifold boundary
+   (`TetMesh`).
+
+Which mesher ran, and why, is in the returned `MeshingReport`.
+
+Target size: ``edge_length`` L is the wanted mean edge; ``target_tets`` N gives it from the
+enclosed volume V as the regular tet's edge of volume V / N, ``L = (6 sqrt(2) V / N)^(1/3)``.
+fTetWild takes L directly (its output is within about 30 % of N); TetGen takes a largest
+tet volume, which is calibrated by a second run on the first run's count.
+
+`tetrahedralize_surface` is the TetGen-only function of earlier versions (no fallback,
+no validation beyond `TetMesh`'s).
 """
 
 from __future__ import annotations
 
 import os
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from nnwarp.errors import MeshError, MeshFileError, ParameterError
-from nnwarp.mesh.io import drop_unused_nodes, read_with_meshio
+from nnwarp.errors import MeshError, ParameterError
+from nnwarp.mesh.io import drop_unused_nodes
+from nnwarp.mesh.surface import (
+    SURFACE_SUFFIXES,
+    Surface,
+    check_closed_manifold,
+    decimate_surface,
+    enclosed_volume,
+    merge_duplicate_vertices,
+    read_surface,
+    surface_area,
+)
 from nnwarp.mesh.tetmesh import TetMesh, signed_volumes
 
-SURFACE_SUFFIXES = (".obj", ".off", ".stl", ".ply")
+__all__ = [
+    "MESHERS",
+    "SURFACE_SUFFIXES",
+    "MeshingReport",
+    "check_closed_manifold",
+    "merge_duplicate_vertices",
+    "read_surface",
+    "tetrahedralize",
+    "tetrahedralize_surface",
+]
 
-Surface = tuple[np.ndarray, np.ndarray]
+MESHERS = ("auto", "tetgen", "ftetwild")
+
+VOLUME_TOL = 1e-10
+"""A tet with |volume| <= VOLUME_TOL * (longest edge)^3 is degenerate (as in `TetMesh`)."""
+
+_REGULAR = 6.0 * np.sqrt(2.0)  # edge^3 / volume of a regular tet
 
 
-def merge_duplicate_vertices(V: np.ndarray, F: np.ndarray) -> Surface:
-    """Merge vertices with identical positions and drop vertices in no triangle.
+@dataclass
+class MeshingReport:
+    """What `tetrahedralize` did.
 
-    Parameters
+    Attributes
     ----------
-    V : (p,3) float vertex positions.
-    F : (q,3) int triangles.
-
-    Returns
-    -------
-    V : (p',3) float64 unique positions used by some triangle.
-    F : (q,3) int64 triangles indexing the new V.
+    mesher : "tetgen" or "ftetwild", the one whose output was kept.
+    input_faces : triangles read (after merging duplicate vertices).
+    meshed_faces : triangles given to the mesher (after any decimation).
+    tets, nodes : size of the output.
+    seconds : wall time of the whole call.
+    edge_length : the target mean edge used, or None (no target).
+    fallback_reason : why TetGen's result was not kept, or None.
+    log : one line per stage, in order.
     """
+
+    mesher: str = ""
+    input_faces: int = 0
+    meshed_faces: int = 0
+    tets: int = 0
+    nodes: int = 0
+    seconds: float = 0.0
+    edge_length: float | None = None
+    fallback_reason: str | None = None
+    log: list[str] = field(default_factory=list)
+
+
+@contextmanager
+def _heartbeat(say: Callable[[str], None] | None, what: str, every: float = 10.0) -> Iterator[None]:
+    """Say ``what`` now, then ``what ... N s`` every ``every`` seconds until the block ends
+    (the meshers are single blocking calls with no progress of their own)."""
+    if say is None:
+        yield
+        return
+    say(what)
+    done = threading.Event()
+    t0 = time.perf_counter()
+
+    def beat() -> None:
+        while not done.wait(every):
+            say(f"{what} ... {time.perf_counter() - t0:.0f} s")
+
+    thread = threading.Thread(target=beat, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join()
+
+
+def _as_surface(surface: str | os.PathLike[str] | Surface, name: str | None) -> tuple[Surface, str]:
+    """(V (p,3), F (q,3)) and a name from a file or a (V, F) tuple, checked and merged."""
+    if isinstance(surface, (str, os.PathLike)):
+        p = Path(surface)
+        stem = p.with_suffix("").stem if p.suffix.lower() == ".gz" else p.stem
+        return read_surface(surface), name or stem
+    name = name or "surface"
+    try:
+        V, F = surface
+    except (TypeError, ValueError):
+        raise ParameterError("surface must be a path or a (V, F) tuple") from None
     V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    uniq, inverse = np.unique(V, axis=0, return_inverse=True)
-    F = inverse.ravel()[F]
-    V, F, _ = drop_unused_nodes(uniq, F)
-    return V, F
+    F = np.asarray(F)
+    if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
+        raise MeshError(f"{name}: V must be (p,3) and F (q,3), got {V.shape}, {F.shape}")
+    if not np.issubdtype(F.dtype, np.integer):
+        raise MeshError(f"{name}: triangle indices must be integers, got {F.dtype}")
+    if len(F) == 0 or F.min() < 0 or F.max() >= len(V):
+        raise MeshError(f"{name}: triangle indices must lie in [0, {len(V) - 1}]")
+    if not np.isfinite(V).all():
+        raise MeshError(f"{name}: non-finite vertex positions")
+    return merge_duplicate_vertices(V, F), name
 
 
-def read_surface(path: str | os.PathLike[str]) -> Surface:
-    """Read a triangle surface (``.obj``, ``.off``, ``.stl``, ``.ply``) with meshio.
+def _oriented(nodes: np.ndarray, elems: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop unused nodes and swap two nodes of every negatively oriented tet."""
+    nodes = np.asarray(nodes, dtype=np.float64)
+    elems = np.asarray(elems, dtype=np.int64)[:, :4]
+    nodes, elems, _ = drop_unused_nodes(nodes, elems)
+    neg = signed_volumes(nodes, elems) < 0
+    elems[neg, 2], elems[neg, 3] = elems[neg, 3].copy(), elems[neg, 2].copy()
+    return nodes, elems
 
-    Quads are split into two triangles; duplicate vertices (repeated for texture or
-    normal data in OBJ, or per facet in STL) are merged.
+
+def _degenerate(nodes: np.ndarray, elems: np.ndarray) -> np.ndarray:
+    """Indices of tets with |volume| <= VOLUME_TOL * (longest edge)^3."""
+    P = nodes[elems]
+    pairs = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+    longest = np.max([np.linalg.norm(P[:, i] - P[:, j], axis=1) for i, j in pairs], axis=0)
+    vol = np.abs(signed_volumes(nodes, elems))
+    return np.flatnonzero(vol <= VOLUME_TOL * longest**3)
+
+
+def _validated(nodes: np.ndarray, elems: np.ndarray, name: str, mesher: str) -> TetMesh:
+    """A `TetMesh` of the mesher's output, or MeshError saying what is wrong with it."""
+    if elems.ndim != 2 or len(elems) == 0:
+        raise MeshError(f"{name}: {mesher} returned no tetrahedra")
+    nodes, elems = _oriented(nodes, elems)
+    flat = _degenerate(nodes, elems)
+    if flat.size:
+        raise MeshError(
+            f"{name}: {mesher} output has {flat.size} zero-volume tet(s) of {len(elems)}"
+            f" (first: tet {flat[0]}, volume {abs(signed_volumes(nodes, elems[flat[:1]]))[0]:.2e})"
+        )
+    mesh = TetMesh(nodes, elems, name=name)
+    mesh.boundary_faces  # noqa: B018 - the boundary check raises here, not later
+    return mesh
+
+
+def _tetgen(
+    V: np.ndarray, F: np.ndarray, max_volume: float | None, min_ratio: float | None
+) -> tuple[np.ndarray, np.ndarray]:
+    import tetgen
+
+    options: dict[str, object] = {"quiet": True, "quality": min_ratio is not None}
+    if min_ratio is not None:
+        options["minratio"] = float(min_ratio)
+    if max_volume is not None:
+        options.update(fixedvolume=True, maxvolume=float(max_volume))
+    try:
+        nodes, elems, *_ = tetgen.TetGen(V, F.astype(np.int32)).tetrahedralize(**options)
+    except RuntimeError as exc:
+        raise MeshError(f"TetGen failed: {exc}") from None
+    return np.asarray(nodes), np.asarray(elems)
+
+
+def _ftetwild(
+    V: np.ndarray, F: np.ndarray, edge_length: float | None
+) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        import pytetwild
+    except ImportError:
+        raise MeshError("fTetWild is not installed: pip install 'nnwarp[mesh]'") from None
+    kw: dict[str, object] = {"quiet": True}
+    if edge_length is not None:
+        kw["edge_length_abs"] = float(edge_length)
+    try:
+        nodes, elems = pytetwild.tetrahedralize(V, F.astype(np.int32), **kw)
+    except Exception as exc:  # the C++ side raises RuntimeError or others
+        raise MeshError(f"fTetWild failed: {type(exc).__name__}: {exc}") from None
+    return np.asarray(nodes), np.asarray(elems)
+
+
+def tetrahedralize(
+    surface: str | os.PathLike[str] | Surface,
+    target_tets: int | None = None,
+    edge_length: float | None = None,
+    min_ratio: float | None = 1.5,
+    mesher: str = "auto",
+    name: str | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[TetMesh, MeshingReport]:
+    """Fill a triangle surface with valid tets: TetGen, else fTetWild (see the module).
 
     Parameters
     ----------
-    path : surface file.
+    surface : a surface file (`read_surface`) or a ``(V (p,3), F (q,3))`` tuple.
+    target_tets : wanted number of tets N (approximate, within about 30 %), or None.
+    edge_length : wanted mean tet edge L in the surface's length units, or None; give at
+        most one of the two. With neither, TetGen meshes with quality only and fTetWild
+        with its default edge (1/20 of the bounding-box diagonal).
+    min_ratio : TetGen's radius-edge quality bound (``-q``), > 1; None for none.
+    mesher : "auto" (TetGen, then fTetWild where TetGen fails), "tetgen" or "ftetwild".
+    name : mesh name; default the file stem or ``"surface"``.
+    progress : called with one line per stage (and every 10 s of a long mesher run).
 
     Returns
     -------
-    V : (p,3) float64 vertex positions.
-    F : (q,3) int64 triangles.
+    mesh : TetMesh with positively oriented, non-degenerate tets.
+    report : `MeshingReport`: which mesher ran, why, sizes and time.
 
     Raises
     ------
     MeshFileError
-        If the file is missing, cannot be read, or holds no triangles.
-    """
-    p = Path(path)
-    if p.suffix.lower() not in SURFACE_SUFFIXES:
-        raise MeshFileError(
-            p, f"unknown surface format, expected one of {', '.join(SURFACE_SUFFIXES)}"
-        )
-    m = read_with_meshio(p)
-    tris = []
-    for block in m.cells:
-        if block.type == "triangle":
-            tris.append(block.data)
-        elif block.type == "quad":
-            q = block.data
-            tris += [q[:, [0, 1, 2]], q[:, [0, 2, 3]]]
-    tris = [t for t in tris if len(t)]
-    if not tris:
-        kinds = sorted({c.type for c in m.cells}) or ["none"]
-        raise MeshFileError(p, f"no triangles in file (cell types: {', '.join(kinds)})")
-    V = np.asarray(m.points, dtype=np.float64)
-    if V.ndim != 2 or V.shape[1] != 3:
-        raise MeshFileError(p, f"points have shape {V.shape}, expected (p,3)")
-    F = np.concatenate(tris).astype(np.int64)
-    bad = np.flatnonzero(((F < 0) | (F >= len(V))).any(axis=1))
-    if bad.size:
-        raise MeshFileError(
-            p,
-            f"triangle {bad[0]} has vertex indices {F[bad[0]].tolist()} outside"
-            f" [0, {len(V) - 1}] ({bad.size} such triangles)",
-        )
-    nonfinite = np.flatnonzero(~np.isfinite(V).all(axis=1))
-    if nonfinite.size:
-        raise MeshFileError(p, f"vertex {nonfinite[0]} has a non-finite position")
-    return merge_duplicate_vertices(V, F)
-
-
-def check_closed_manifold(V: np.ndarray, F: np.ndarray, name: str = "surface") -> None:
-    """Raise unless every undirected edge of the surface lies in exactly two triangles.
-
-    Parameters
-    ----------
-    V : (p,3) vertex positions (used in the message).
-    F : (q,3) int triangles.
-    name : surface name for messages.
-
-    Raises
-    ------
+        If the surface file cannot be read.
     MeshError
-        On a degenerate triangle (repeated vertex) or an edge in one triangle (a hole)
-        or in more than two (non-manifold); names the edge, its vertices' positions and
-        the triangles.
+        If no mesher gives a valid mesh; names each mesher's failure.
+    ParameterError
+        On a bad target, quality bound or mesher name.
     """
-    rep = np.flatnonzero((F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2]))
-    if rep.size:
-        raise MeshError(f"{name}: triangle {rep[0]} repeats a vertex: {F[rep[0]].tolist()}")
-    e = np.sort(F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    uniq, inverse, counts = np.unique(e, axis=0, return_inverse=True, return_counts=True)
-    bad = np.flatnonzero(counts != 2)
-    if bad.size:
-        k = int(bad[np.argmin(counts[bad])])  # report a hole before a non-manifold edge
-        a, b = uniq[k]
-        tris = np.flatnonzero(inverse.ravel() == k) // 3
-        what = (
-            "a boundary edge (the surface is not closed)"
-            if counts[k] == 1
-            else (f"shared by {counts[k]} triangles (not edge-manifold)")
-        )
-        raise MeshError(
-            f"{name}: edge ({a}, {b}) from {V[a].tolist()} to {V[b].tolist()} is {what};"
-            f" triangles {tris.tolist()}; {bad.size} bad edge(s) in all"
-        )
+    t0 = time.perf_counter()
+    if mesher not in MESHERS:
+        raise ParameterError(f"mesher must be one of {', '.join(MESHERS)}, got {mesher!r}")
+    if target_tets is not None and edge_length is not None:
+        raise ParameterError("give target_tets or edge_length, not both")
+    if target_tets is not None and not (int(target_tets) == target_tets and target_tets >= 1):
+        raise ParameterError(f"target_tets must be a positive integer, got {target_tets}")
+    if edge_length is not None and not (np.isfinite(edge_length) and edge_length > 0):
+        raise ParameterError(f"edge_length must be positive, got {edge_length}")
+    if min_ratio is not None and not (np.isfinite(min_ratio) and min_ratio > 1):
+        raise ParameterError(f"min_ratio must be > 1, got {min_ratio}")
+    report = MeshingReport()
+
+    def say(line: str) -> None:
+        report.log.append(line)
+        if progress is not None:
+            progress(line)
+
+    (V, F), name = _as_surface(surface, name)
+    report.input_faces = len(F)
+    say(f"{name}: {len(V)} vertices, {len(F)} triangles")
+    volume = enclosed_volume(V, F)
+    if target_tets is not None:
+        edge_length = float((_REGULAR * volume / target_tets) ** (1.0 / 3.0))
+    report.edge_length = edge_length
+    if edge_length is not None:
+        # Triangles of the target edge on the surface (equilateral: sqrt(3)/4 L^2 each);
+        # a surface much finer than that is decimated, or the mesh cannot be that coarse.
+        wanted = max(200, int(surface_area(V, F) / (np.sqrt(3.0) / 4.0 * edge_length**2)))
+        if len(F) > 2 * wanted:
+            with _heartbeat(progress, f"decimating {len(F)} triangles to about {wanted}"):
+                V, F = decimate_surface(V, F, wanted)
+            report.log.append(f"decimated to {len(F)} triangles")
+    report.meshed_faces = len(F)
+
+    failures: list[str] = []
+    mesh = None
+    if mesher in ("auto", "tetgen"):
+        try:
+            check_closed_manifold(V, F, name)
+            max_volume = None if edge_length is None else edge_length**3 / _REGULAR
+            with _heartbeat(progress, f"TetGen (max tet volume {max_volume or 'none'})"):
+                nodes, elems = _tetgen(V, F, max_volume, min_ratio)
+                if target_tets is not None and len(elems):
+                    # TetGen's -a bounds the largest tet; scale it by the first count once.
+                    ratio = len(elems) / target_tets
+                    if abs(np.log(ratio)) > np.log(1.25):
+                        say(f"TetGen gave {len(elems)} tets; rescaling the volume bound")
+                        nodes, elems = _tetgen(V, F, max_volume * ratio, min_ratio)
+            mesh = _validated(nodes, elems, name, "TetGen")
+            report.mesher = "tetgen"
+        except MeshError as exc:
+            reason = str(exc).removeprefix(f"{name}: ")
+            failures.append(f"TetGen: {reason}")
+            report.fallback_reason = reason
+            if mesher == "tetgen":
+                raise MeshError(f"{name}: {reason}") from None
+            say(f"TetGen not used: {reason}")
+    if mesh is None:
+        try:
+            with _heartbeat(progress, f"fTetWild (edge length {edge_length or 'default'})"):
+                nodes, elems = _ftetwild(V, F, edge_length)
+            mesh = _validated(nodes, elems, name, "fTetWild")
+            report.mesher = "ftetwild"
+        except MeshError as exc:
+            failures.append(f"fTetWild: {str(exc).removeprefix(f'{name}: ')}")
+            raise MeshError(f"{name}: no valid mesh; " + "; ".join(failures)) from None
+    report.tets, report.nodes = mesh.n_tets, mesh.n_nodes
+    report.seconds = time.perf_counter() - t0
+    say(f"{report.mesher}: {mesh.n_tets} tets, {mesh.n_nodes} nodes in {report.seconds:.1f} s")
+    return mesh, report
 
 
 def tetrahedralize_surface(
@@ -138,7 +329,8 @@ def tetrahedralize_surface(
     min_ratio: float | None = 1.5,
     name: str | None = None,
 ) -> TetMesh:
-    """Fill a closed triangle surface with tets using TetGen.
+    """Fill a closed triangle surface with tets using TetGen only (see `tetrahedralize`
+    for the route with a fallback and a target size).
 
     Parameters
     ----------
@@ -162,49 +354,17 @@ def tetrahedralize_surface(
     ParameterError
         On ``max_volume <= 0`` or ``min_ratio <= 1``.
     """
-    import tetgen
-
-    if isinstance(surface, (str, os.PathLike)):
-        name = name or Path(surface).stem
-        V, F = read_surface(surface)
-    else:
-        name = name or "surface"
-        try:
-            V, F = surface
-        except (TypeError, ValueError):
-            raise ParameterError("surface must be a path or a (V, F) tuple") from None
-        V = np.asarray(V, dtype=np.float64)
-        F = np.asarray(F)
-        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
-            raise MeshError(f"{name}: V must be (p,3) and F (q,3), got {V.shape}, {F.shape}")
-        if not np.issubdtype(F.dtype, np.integer):
-            raise MeshError(f"{name}: triangle indices must be integers, got {F.dtype}")
-        if len(F) == 0 or F.min() < 0 or F.max() >= len(V):
-            raise MeshError(f"{name}: triangle indices must lie in [0, {len(V) - 1}]")
-        if not np.isfinite(V).all():
-            raise MeshError(f"{name}: non-finite vertex positions")
-        V, F = merge_duplicate_vertices(V, F)
+    (V, F), name = _as_surface(surface, name)
     if max_volume is not None and not (np.isfinite(max_volume) and max_volume > 0):
         raise ParameterError(f"max_volume must be positive, got {max_volume}")
     if min_ratio is not None and not (np.isfinite(min_ratio) and min_ratio > 1):
         raise ParameterError(f"min_ratio must be > 1, got {min_ratio}")
     check_closed_manifold(V, F, name)
-
-    options: dict[str, object] = {"quiet": True, "quality": min_ratio is not None}
-    if min_ratio is not None:
-        options["minratio"] = float(min_ratio)
-    if max_volume is not None:
-        options.update(fixedvolume=True, maxvolume=float(max_volume))
     try:
-        nodes, elems, *_ = tetgen.TetGen(V, F.astype(np.int32)).tetrahedralize(**options)
-    except RuntimeError as exc:
-        raise MeshError(f"{name}: TetGen failed: {exc}") from None
-    nodes = np.asarray(nodes, dtype=np.float64)
-    elems = np.asarray(elems, dtype=np.int64)
+        nodes, elems = _tetgen(V, F, max_volume, min_ratio)
+    except MeshError as exc:
+        raise MeshError(f"{name}: {exc}") from None
     if elems.ndim != 2 or len(elems) == 0:
         raise MeshError(f"{name}: TetGen returned no tetrahedra")
-    elems = elems[:, :4]
-    nodes, elems, _ = drop_unused_nodes(nodes, elems)
-    neg = signed_volumes(nodes, elems) < 0
-    elems[neg, 2], elems[neg, 3] = elems[neg, 3].copy(), elems[neg, 2].copy()
+    nodes, elems = _oriented(nodes, elems)
     return TetMesh(nodes, elems, name=name)

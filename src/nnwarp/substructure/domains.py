@@ -302,12 +302,13 @@ class Domains:
         MeshError, ParameterError
             As `from_labels`, the message naming the file.
         """
-        from nnwarp.mesh.io import read_domains
+        from nnwarp.mesh.io import read_domains, read_file_bytes
 
         p = Path(path)
         labels = read_domains(p, mesh.n_tets)
-        with open(p) as fh:  # read_domains has checked the header: its first datum is d
-            d = int(next(t for ln in fh if (t := ln.split("#", 1)[0].split()))[0])
+        # read_domains has checked the header: its first datum is d
+        lines = read_file_bytes(p).decode().splitlines()
+        d = int(next(t for ln in lines if (t := ln.split("#", 1)[0].split()))[0])
         return cls._build(mesh, labels, anchors, d, max_stray, f"{p} ({mesh.name})")
 
     @classmethod
