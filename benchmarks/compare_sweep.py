@@ -30,7 +30,8 @@ from __future__ import annotations
 import argparse
 
 from common import AUTHORS, machine, write_json
-from nnwarp.evaluate.compare import CompareConfig, load_mesh, run_comparison
+from nnwarp.evaluate.compare import CompareConfig, run_comparison
+from nnwarp.mesh.load import load_mesh
 
 METHODS = ["linear", "modal", "rotation-strain", "nnwarp", "full"]
 

@@ -58,10 +58,10 @@ from pathlib import Path
 import numpy as np
 
 from common import DOMAIN_FILES, load_domains, load_model, machine, write_json
+from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.refine import refine, refine_anchors
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.nets import load_shipped_net
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.reduced import ReducedNNWarpSimulator

@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from common import PAPER, load_model, machine, write_json
-from nnwarp.sim.forces import Gravity
+from nnwarp.fem.loads import Gravity
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator
 

@@ -23,8 +23,8 @@ import time
 import numpy as np
 
 from common import load_model, machine, write_json
+from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import NeoHookean
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.full import FullSimulator
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.solvers.newton import NewtonOptions

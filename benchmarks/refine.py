@@ -25,8 +25,8 @@ from nnwarp.evaluate.compare import CompareConfig, build_simulator, simulate
 from nnwarp.evaluate.generalization import young_for_level
 from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import material_by_name
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.refine import RefineOptions
 

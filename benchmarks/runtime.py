@@ -42,9 +42,9 @@ import time
 import numpy as np
 
 from common import DOMAIN_FILES, PAPER, load_domains, load_model, machine, write_json
+from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import material_by_name
 from nnwarp.nn.nets import load_shipped_net
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.full import FullSimulator
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.nnwarp import NNWarpSimulator

@@ -29,8 +29,8 @@ import warnings
 import numpy as np
 
 from common import load_domains, load_model, machine, write_json
+from nnwarp.fem.loads import Gravity
 from nnwarp.nn.mlp import MLP
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.substructure.simulate import SubstructuredSimulator

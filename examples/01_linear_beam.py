@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.recording import FrameWriter

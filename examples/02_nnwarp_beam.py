@@ -14,11 +14,11 @@ import sys
 import numpy as np
 
 from nnwarp.evaluate.metrics import relative_l2
+from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import NeoHookean
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
 from nnwarp.nn.nets import load_shipped_net
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.full import FullSimulator
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator

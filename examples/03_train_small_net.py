@@ -21,8 +21,10 @@ from pathlib import Path
 from nnwarp.data.dataset import GenerationConfig
 from nnwarp.data.poses import PoseConfig
 from nnwarp.data.runner import generate_dataset
-from nnwarp.evaluate.compare import CompareConfig, load_mesh, markdown_table, run_comparison
-from nnwarp.nn.train import TrainConfig, train_dataset
+from nnwarp.data.training import train_dataset
+from nnwarp.evaluate.compare import CompareConfig, markdown_table, run_comparison
+from nnwarp.mesh.load import load_mesh
+from nnwarp.nn.train import TrainConfig
 
 
 def main(quick: bool = False, out: str | Path = "out/examples/03_train_small_net") -> dict:

@@ -70,10 +70,10 @@ SOFT_E, SOFT_NU = 300.0, 0.3
 def soft_beam():
     """(mesh, anchors, Neo-Hookean material, gravity nodal forces (n,3)) of a coarse
     6 x 1 x 1 beam anchored at its +x end, E = 300, nu = 0.3, density 1."""
+    from nnwarp.fem.loads import Gravity
     from nnwarp.fem.materials import NeoHookean
     from nnwarp.mesh.anchors import anchors_where
     from nnwarp.mesh.generate import box_beam
-    from nnwarp.sim.forces import Gravity
 
     mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(12, 2, 2))
     anchors = anchors_where(mesh, "x > 2.9")

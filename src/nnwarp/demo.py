@@ -19,16 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
+from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import NeoHookean
+from nnwarp.files import atomic_write_bytes
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.nets import load_shipped_net
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.full import FullSimulator, solve_static
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.recording import FrameWriter
-from nnwarp.files import atomic_write_bytes
 
 
 def _relative_l2(u: np.ndarray, ref: np.ndarray) -> float:

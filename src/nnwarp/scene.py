@@ -21,15 +21,45 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from nnwarp.errors import NNWarpError, ParameterError, SimulationError
-from nnwarp.mesh.generate import BEAM_KINDS
+from nnwarp.fem.loads import CircularField, DirectionalField, ForceField, Gravity, PointForces
+from nnwarp.fem.materials import material_by_name
+from nnwarp.files import prepare_output_folder
+from nnwarp.mesh.anchors import anchors_nearest
+from nnwarp.mesh.generate import BEAM_KINDS, beam_shape_domains
+from nnwarp.mesh.load import load_mesh
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.sim.forces import CircularField, DirectionalField, ForceField, Gravity, PointForces
+from nnwarp.nn.mlp import MLP
+from nnwarp.nn.netfile import load_net
+from nnwarp.nn.nets import load_shipped_net
+from nnwarp.sim.integrators import integrator_by_name
+from nnwarp.sim.recording import FrameWriter
+from nnwarp.sim.refine import RefineOptions
+from nnwarp.sim.registry import METHODS, build, parse_methods
+from nnwarp.sim.residual import setup_check
+from nnwarp.sim.run import run_simulation
+from nnwarp.sim.setup import (
+    DENSITY,
+    DT,
+    GRAVITY,
+    INTEGRATOR,
+    MATERIAL,
+    POISSON,
+    RAYLEIGH,
+    YOUNG,
+    Body,
+    Setup,
+    Stepping,
+)
+from nnwarp.sim.simulator import BuildOptions, Simulator
 from nnwarp.sim.state import State
+from nnwarp.substructure.domains import Domains
+from nnwarp.substructure.simulate import build_substructured
 
-METHOD_NAMES = ("nnwarp", "linear", "full", "corotational", "modal", "rotation-strain")
-"""Simulators a scene can run (see `nnwarp.evaluate.compare.build_simulator`)."""
+METHOD_NAMES = tuple(METHODS)
+"""Simulators a scene can run (`nnwarp.sim.registry.METHODS`)."""
 
 ON_RESIDUAL = ("warn", "refine", "stop")
 """What `run_scene` does with a frame whose residual exceeds ``[method] max_residual``."""
@@ -74,10 +104,10 @@ class MaterialSpec:
     """``[material]``: model (of full FEM and of NNWarp's shipped net), Young's modulus
     (Pa), Poisson's ratio, density (kg/m^3)."""
 
-    model: str = "neo-hookean"
-    young: float = 5e3
-    poisson: float = 0.3
-    density: float = 1.0
+    model: str = MATERIAL
+    young: float = YOUNG
+    poisson: float = POISSON
+    density: float = DENSITY
 
 
 @dataclass(frozen=True)
@@ -107,9 +137,9 @@ class MethodSpec:
 class IntegratorSpec:
     """``[integrator]``: "implicit-euler" or "newmark", time step (s), Rayleigh (alpha, beta)."""
 
-    name: str = "implicit-euler"
-    dt: float = 0.01
-    rayleigh: tuple[float, float] = (4.0, 0.01)
+    name: str = INTEGRATOR
+    dt: float = DT
+    rayleigh: tuple[float, float] = RAYLEIGH
 
 
 @dataclass(frozen=True)
@@ -119,11 +149,11 @@ class ForceSpec:
     type: str = "gravity"
     params: dict[str, Any] = field(default_factory=dict)
 
-    def to_field(self, mesh: TetMesh, density: float) -> ForceField:
-        """The force field on a mesh; gravity uses the material density."""
+    def to_field(self, mesh: TetMesh) -> ForceField:
+        """The force field on a mesh; gravity takes the body's density (`Setup.forces`)."""
         p = self.params
         if self.type == "gravity":
-            return Gravity(tuple(p.get("g", (0.0, -9.81, 0.0))), density)
+            return Gravity(tuple(p.get("g", GRAVITY)))
         if self.type == "directional":
             return DirectionalField(tuple(p["direction"]), float(p.get("magnitude", 1.0)))
         if self.type == "circular":
@@ -133,8 +163,6 @@ class ForceSpec:
         if "nodes" in p:  # in the mesh file's numbering
             nodes = mesh.from_file_nodes(p["nodes"], "[[forces]] point nodes")
         else:
-            from nnwarp.mesh.anchors import anchors_nearest
-
             nodes = anchors_nearest(mesh, np.asarray(p["near"], dtype=float), int(p.get("k", 1)))
         return PointForces(nodes, np.asarray(p["force"], dtype=np.float64))
 
@@ -346,8 +374,6 @@ def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
 
 
 def _material(d: dict[str, Any], where: str) -> MaterialSpec:
-    from nnwarp.fem.materials import material_by_name
-
     w = f"{where}[material] "
     _keys(d, ("model", "young", "poisson", "density"), where, "[material]")
     spec = MaterialSpec(
@@ -364,8 +390,6 @@ def _material(d: dict[str, Any], where: str) -> MaterialSpec:
 
 
 def _method(d: dict[str, Any], where: str) -> MethodSpec:
-    from nnwarp.evaluate.compare import parse_methods
-
     w = f"{where}[method] "
     _keys(d, ("name", "net", "refine", "max_residual", "on_residual"), where, "[method]")
     name = _str(d, "name", MethodSpec.name, w)
@@ -396,8 +420,6 @@ def _method(d: dict[str, Any], where: str) -> MethodSpec:
 
 
 def _integrator(d: dict[str, Any], where: str) -> IntegratorSpec:
-    from nnwarp.sim.integrators import integrator_by_name
-
     w = f"{where}[integrator] "
     _keys(d, ("name", "dt", "rayleigh"), where, "[integrator]")
     spec = IntegratorSpec(
@@ -489,25 +511,29 @@ class SceneSetup:
     Attributes
     ----------
     scene : the scene.
-    mesh : rest mesh.
-    anchors : (k,) anchored node indices.
-    simulator : object with ``init_state()`` and ``step(state, forces)``.
+    setup : its body, stepping and loads (`nnwarp.sim.setup.Setup`).
+    simulator : the method's simulator (`nnwarp.sim.simulator.Simulator`).
     forces : (n,3) constant external nodal forces.
     setup_seconds : wall time of building the simulator (factorizations included).
     """
 
     scene: Scene
-    mesh: TetMesh
-    anchors: np.ndarray
-    simulator: Any
+    setup: Setup
+    simulator: Simulator
     forces: np.ndarray
     setup_seconds: float
+
+    @property
+    def mesh(self) -> TetMesh:
+        return self.setup.mesh
+
+    @property
+    def anchors(self) -> np.ndarray:
+        return self.setup.anchors
 
 
 def load_scene_mesh(scene: Scene) -> tuple[TetMesh, np.ndarray]:
     """The scene's rest mesh and (k,) anchor nodes."""
-    from nnwarp.evaluate.compare import load_mesh
-
     m = scene.mesh
     spec = scene.resolve(m.path) if m.path is not None else m.generator
     anchors = m.anchors
@@ -516,30 +542,23 @@ def load_scene_mesh(scene: Scene) -> tuple[TetMesh, np.ndarray]:
     return load_mesh(spec, anchors, m.resolution)
 
 
-def _nnwarp_field(fields: list[ForceField], total: np.ndarray) -> ForceField:
-    """The field whose direction defines NNWarp's static features: the first body-force
-    field, else the direction of the summed point forces, else gravity."""
-    for f in fields:
-        if isinstance(f, Gravity | DirectionalField | CircularField):
-            return f
-    s = total.sum(axis=0)
-    if np.linalg.norm(s) > 0:
-        return DirectionalField(tuple(float(c) for c in s))
-    return Gravity()
+def scene_setup(scene: Scene) -> Setup:
+    """The scene's `nnwarp.sim.setup.Setup`: body, stepping and loads."""
+    mesh, anchors = load_scene_mesh(scene)
+    mat, integ = scene.material, scene.integrator
+    body = Body(mesh, anchors, mat.model, mat.young, mat.poisson, mat.density)
+    loads = tuple(f.to_field(mesh) for f in scene.forces)
+    return Setup(body, Stepping(integ.name, integ.dt, integ.rayleigh), loads)
 
 
-def scene_domains(scene: Scene, mesh: TetMesh, anchors: np.ndarray):  # noqa: ANN201
+def scene_domains(scene: Scene, mesh: TetMesh, anchors: np.ndarray) -> Domains:
     """The scene's substructuring `Domains` (``[mesh] domains``)."""
-    from nnwarp.substructure.domains import Domains
-
     spec = scene.mesh.domains
     if spec == "auto":
-        from nnwarp.substructure.decompose import decompose
+        from nnwarp.substructure.decompose import decompose  # needs coacd
 
         return Domains.from_labels(mesh, decompose(mesh, anchors=anchors), anchors)
     if spec == "generator":
-        from nnwarp.mesh.generate import beam_shape_domains
-
         if scene.mesh.path is not None:
             raise ParameterError("[mesh] domains = 'generator' needs a generated beam shape")
         kind = "box" if scene.mesh.generator == "beam" else scene.mesh.generator
@@ -547,73 +566,45 @@ def scene_domains(scene: Scene, mesh: TetMesh, anchors: np.ndarray):  # noqa: AN
     return Domains.from_file(mesh, scene.resolve(spec), anchors)
 
 
-def _substructured(scene: Scene, mesh: TetMesh, anchors: np.ndarray, config, net):  # noqa: ANN001, ANN202
-    from nnwarp.sim.integrators import integrator_by_name
-    from nnwarp.substructure.simulate import SubstructuredSimulator
-
-    return SubstructuredSimulator(
-        mesh,
-        anchors,
-        scene_domains(scene, mesh, anchors),
-        net,
-        young=config.young,
-        poisson=config.poisson,
-        density=config.density,
-        integrator=integrator_by_name(config.integrator, config.dt),
-        rayleigh=config.rayleigh,
-        workers=scene.mesh.workers,
-    )
+def _net(scene: Scene) -> MLP | None:
+    """NNWarp's net of the scene: the shipped one of its material or its ``[method] net``."""
+    if scene.method.name not in ("nnwarp", "rotated"):
+        return None
+    if scene.method.net == "shipped":
+        return load_shipped_net(scene.material.model)
+    return load_net(scene.resolve(scene.method.net), expect_material=scene.material.model)
 
 
-def build_simulator(scene: Scene) -> SceneSetup:
-    """The scene's mesh, simulator and constant nodal forces.
+def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
+    """The scene's set-up, simulator and constant nodal forces.
+
+    Parameters
+    ----------
+    scene : the scene.
+    device : where NNWarp's step runs ("cpu": numpy; "cuda", "torch-cpu": torch; see
+        `nnwarp.sim.simulator.BuildOptions`).
 
     Returns
     -------
     SceneSetup; ``setup.simulator.step(state, setup.forces)`` advances one frame.
     """
-    from nnwarp.evaluate.compare import CompareConfig
-    from nnwarp.evaluate.compare import build_simulator as build_method
-    from nnwarp.sim.forces import total_nodal_forces
-
     t0 = time.perf_counter()
-    mesh, anchors = load_scene_mesh(scene)
-    mat, integ = scene.material, scene.integrator
-    fields = [f.to_field(mesh, mat.density) for f in scene.forces]
-    forces = total_nodal_forces(fields, mesh.X, mesh.node_volumes)
-    config = CompareConfig(
-        material=mat.model,
-        young=mat.young,
-        poisson=mat.poisson,
-        density=mat.density,
-        rayleigh=integ.rayleigh,
-        integrator=integ.name,
-        dt=integ.dt,
-        net_dtype="float64",  # a scene's NNWarp evaluates its net exactly
-        refine=scene.method.refine,
+    setup = scene_setup(scene)
+    # a scene's NNWarp evaluates its net exactly
+    options = BuildOptions(
+        net=_net(scene), net_dtype="float64", refine=scene.method.refine, device=device
     )
-    net = None
-    if scene.method.name == "nnwarp":
-        from nnwarp.nn.netfile import load_net
-        from nnwarp.nn.nets import load_shipped_net
-
-        net_spec = scene.method.net
-        net = (
-            load_shipped_net(mat.model)
-            if net_spec == "shipped"
-            else load_net(scene.resolve(net_spec), expect_material=mat.model)
-        )
     if scene.mesh.domains is not None:
-        if scene.method.name != "nnwarp":
+        if scene.method.name != "nnwarp" or device != "cpu":
             raise ParameterError(
-                f"[mesh] domains: substructuring runs the nnwarp method, not {scene.method.name!r}"
+                "[mesh] domains: substructuring runs the nnwarp method on the CPU, not"
+                f" {scene.method.name!r} on {device!r}"
             )
-        sim = _substructured(scene, mesh, anchors, config, net)
+        domains = scene_domains(scene, setup.mesh, setup.anchors)
+        sim = build_substructured(setup, options, domains, scene.mesh.workers)
     else:
-        sim = build_method(scene.method.name, mesh, anchors, config, net)
-    if scene.method.name == "nnwarp":
-        sim.set_field(_nnwarp_field(fields, forces))
-    return SceneSetup(scene, mesh, anchors, sim, forces, time.perf_counter() - t0)
+        sim = build(scene.method.name, setup, options)
+    return SceneSetup(scene, setup, sim, setup.forces(), time.perf_counter() - t0)
 
 
 @dataclass
@@ -665,124 +656,104 @@ class SceneResult:
         return out
 
 
-def _size(mesh: TetMesh) -> float:
-    """The diagonal of a mesh's rest bounding box."""
-    return float(np.linalg.norm(mesh.X.max(axis=0) - mesh.X.min(axis=0)))
-
-
-def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
+def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> SceneResult:
     """Simulate a scene: VTU frames with a PVD index, and a GIF when ``output.gif``.
 
-    Frames are written as they are computed (atomically), so an interrupted or failed
-    run keeps every finished frame. A step that fails `run_simulation`'s checks
-    (`nnwarp.sim.run.BlowUpGuard`: a state that is not finite, runaway kinetic energy,
-    a displacement beyond 10 x the model's bounding-box diagonal) or that raises an
-    nnwarp error (e.g. Newton failing in full FEM) ends the run early; the reason is in
-    `SceneResult.stopped`.
+    The frames are stepped by `nnwarp.sim.run.run_simulation` and written as they are
+    computed (atomically), so an interrupted or failed run keeps every finished frame.
+    A step that fails its checks (a state that is not finite, runaway kinetic energy, a
+    displacement beyond 10 x the model's bounding-box diagonal) or that raises an nnwarp
+    error (e.g. Newton failing in full FEM) ends the run early; the reason is in
+    `SceneResult.stopped`. Every frame gets the physics check of the set-up
+    (`nnwarp.sim.residual.setup_check`), acted on by ``[method] max_residual``.
 
     Parameters
     ----------
     scene : the scene.
     progress : show a tqdm progress bar on stderr.
+    device : where NNWarp's step runs (`build_simulator`).
 
     Returns
     -------
     SceneResult.
     """
-    from tqdm.auto import tqdm
-
-    from nnwarp.fem.materials import material_by_name
-    from nnwarp.sim.recording import FrameWriter
-    from nnwarp.files import prepare_output_folder
-    from nnwarp.sim.refine import RefineOptions
-    from nnwarp.sim.residual import physics_check
-    from nnwarp.sim.run import BlowUpGuard
-
     t0 = time.perf_counter()
     out = scene.output
     folder = prepare_output_folder(scene.resolve(out.folder), "[output] folder (--out)")
-    setup = build_simulator(scene)
-    writer = FrameWriter(setup.mesh, folder, name=out.name)
-    sim, f = setup.simulator, setup.forces
+    built = build_simulator(scene, device)
+    mesh, sim, f = built.mesh, built.simulator, built.forces
+    writer = FrameWriter(mesh, folder, name=out.name)
     # A GIF holds at most ~100 frames: every `stride`-th one.
     stride = max(1, int(np.ceil(out.frames / 100)))
     kept: list[np.ndarray] = []
-    state = sim.init_state()
-    guard = BlowUpGuard(sim, state, size=_size(setup.mesh))  # run_simulation's checks
-    stopped = None
     method = scene.method
-    mat = scene.material
-    check = None
-    if scene.mesh.domains is None:  # the substructured simulator has no check yet
-        try:
-            check = physics_check(sim, material_by_name(mat.model, mat.young, mat.poisson))
-        except ParameterError:  # a simulator without the check's set-up (the torch step)
-            check = None
+    # the substructured simulator has no check yet
+    check = setup_check(built.setup) if scene.mesh.domains is None else None
     residuals: list[float] = []
     inverted: list[int] = []
     over = 0
     fallback = RefineOptions(iterations=max(method.refine, 10))
-    bar = tqdm(
-        range(out.frames), desc=f"{scene.method.name} {setup.mesh.name}", disable=not progress
-    )
-    for k in bar:
-        try:
-            new = sim.step(state, f)
-            guard.check(k, state, f, new)
-        except SimulationError as exc:  # frame k (0-based) is the k-th file
-            stopped = f"{exc} ({k} frame(s) written before it)"
-            break
-        except NNWarpError as exc:
-            stopped = f"step {k + 1} failed: {exc}"
-            break
+    bar = tqdm(total=out.frames, desc=f"{method.name} {mesh.name}", disable=not progress)
+
+    def after_step(k: int, before: State, new: State, forces: np.ndarray) -> State:
+        nonlocal over
         extra = {}
         if check is not None:
-            r = check.step(state, new.u, f)
+            r = check.step(before, new.u, forces)
             if method.max_residual is not None and r.relative > method.max_residual:
                 over += 1
                 if method.on_residual == "stop":
-                    stopped = (
+                    raise SimulationError(
                         f"frame {k}: relative residual {r.relative:.3g} exceeds [method]"
-                        f" max_residual = {method.max_residual:g} ({k} frame(s) written before it)"
+                        f" max_residual = {method.max_residual:g}",
+                        frame=k,
                     )
-                    break
                 if method.on_residual == "refine":
                     dt = scene.integrator.dt
-                    starts = {"nnwarp": new.u, "predictor": state.u + dt * state.v}
-                    u, _ = sim.refiner.step(state, starts, f, fallback)
-                    new = State(u, (u - state.u) / dt, new.acc, new.time, new.aux)
-                    r = check.step(state, new.u, f)
+                    starts = {"nnwarp": new.u, "predictor": before.u + dt * before.v}
+                    u, _ = sim.refiner.step(before, starts, forces, fallback)
+                    new = State(u, (u - before.u) / dt, new.acc, new.time, new.aux)
+                    r = check.step(before, new.u, forces)
                 elif over == 1:
                     warnings.warn(
                         f"frame {k}: relative residual {r.relative:.3g} exceeds [method]"
                         f" max_residual = {method.max_residual:g}; the pose is far from the"
                         " material's equilibrium (later frames are counted, not warned)",
-                        stacklevel=2,
+                        stacklevel=4,
                     )
             residuals.append(r.relative)
             inverted.append(r.inverted)
             extra["residual"] = r.nodal
-        state = new
-        if "u_linear" in state.aux:
-            extra["linear_displacement"] = state.aux["u_linear"]
-        writer.write(state.time, state.u, **extra)
+        if "u_linear" in new.aux:
+            extra["linear_displacement"] = new.aux["u_linear"]
+        writer.write(new.time, new.u, **extra)
         if out.gif and k % stride == stride - 1:
-            kept.append(state.u)
-    bar.close()
+            kept.append(new.u)
+        bar.update()
+        return new
+
+    stopped = None
+    try:
+        run_simulation(sim, f, out.frames, after_step=after_step, size=_size(mesh))
+    except SimulationError as exc:  # frame k (0-based) is the k-th file
+        stopped = f"{exc} ({len(writer.entries)} frame(s) written before it)"
+    except NNWarpError as exc:
+        stopped = f"step {len(writer.entries) + 1} failed: {exc}"
+    finally:
+        bar.close()
+        sim.close()  # a substructured run's worker process
     if not writer.entries:  # an index listing no frame, so the PVD named below exists
         writer._write_pvd()
-    if hasattr(sim, "close"):  # a substructured run's worker process
-        sim.close()
     gif = None
     if out.gif and kept:
-        from nnwarp.render.offscreen import render_gif
+        from nnwarp.render.offscreen import render_gif  # needs pyvista
 
         gif = render_gif(
-            setup.mesh,
+            mesh,
             kept,
             folder / f"{out.name}.gif",
             fps=min(20.0, 1.0 / (scene.integrator.dt * stride)),
-            title=f"{scene.method.name}: {setup.mesh.name}",
+            title=f"{method.name}: {mesh.name}",
         )
     return SceneResult(
         writer.pvd_path,
@@ -794,3 +765,8 @@ def run_scene(scene: Scene, progress: bool = True) -> SceneResult:
         inverted,
         over,
     )
+
+
+def _size(mesh: TetMesh) -> float:
+    """The diagonal of a mesh's rest bounding box."""
+    return float(np.linalg.norm(mesh.X.max(axis=0) - mesh.X.min(axis=0)))

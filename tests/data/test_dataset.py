@@ -309,7 +309,8 @@ def test_sphere_directions_cover_every_octant_and_octant_is_the_papers():
 
 
 def test_training_pools_several_datasets(local_run, tmp_path):
-    from nnwarp.nn.train import TrainConfig, train_dataset
+    from nnwarp.data.training import train_dataset
+    from nnwarp.nn.train import TrainConfig
 
     out, _ = local_run
     config = TrainConfig(epochs=1)

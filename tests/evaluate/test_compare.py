@@ -14,11 +14,11 @@ from nnwarp.evaluate.bench import markdown_table as bench_table
 from nnwarp.evaluate.compare import (
     METHODS,
     CompareConfig,
-    load_mesh,
     markdown_table,
     parse_methods,
     run_comparison,
 )
+from nnwarp.mesh.load import load_mesh
 
 
 @pytest.fixture(scope="module")

@@ -12,11 +12,12 @@ import pytest
 
 from nnwarp.data.fields import FieldSpec
 from nnwarp.errors import ParameterError
-from nnwarp.evaluate.accuracy import beam_like, markdown_table, static_errors
+from nnwarp.evaluate.accuracy import markdown_table, static_errors
 from nnwarp.evaluate.metrics import relative_l2, relative_l2_series, summarize
 from nnwarp.evaluate.trajectory import crossing_frequency, dominant_frequency, fft_peak_frequency
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
+from nnwarp.mesh.load import beam_like
 from nnwarp.nn.nets import load_shipped_net
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from nnwarp.cli import main
 from nnwarp.errors import ParameterError
-from nnwarp.evaluate.accuracy import beam_like, shape_fields, static_errors
+from nnwarp.evaluate.accuracy import shape_fields, static_errors
 from nnwarp.evaluate.isomorphism import (
     LINEAR,
     SHAPES_QUICK,
@@ -24,6 +24,7 @@ from nnwarp.evaluate.isomorphism import (
     write_training_t,
 )
 from nnwarp.mesh.io import read_mesh
+from nnwarp.mesh.load import beam_like
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.substructure.graph import is_isomorphic
 

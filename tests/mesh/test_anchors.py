@@ -99,7 +99,7 @@ def _cube_with_unused_node(tmp_path: Path) -> tuple[Path, np.ndarray]:
 
 
 def test_anchor_file_follows_the_renumbering_of_dropped_nodes(tmp_path) -> None:
-    from nnwarp.evaluate.compare import load_mesh
+    from nnwarp.mesh.load import load_mesh
 
     base, constraint = _cube_with_unused_node(tmp_path)
     with pytest.warns(UserWarning, match="dropped 1 node"):
@@ -120,7 +120,7 @@ def test_scene_point_force_nodes_follow_the_renumbering(tmp_path) -> None:
     base, _ = _cube_with_unused_node(tmp_path)
     with pytest.warns(UserWarning, match="dropped 1 node"):
         mesh = read_mesh(base)
-    field = ForceSpec("point", {"nodes": [1], "force": [0.0, 0.0, 1.0]}).to_field(mesh, 1.0)
+    field = ForceSpec("point", {"nodes": [1], "force": [0.0, 0.0, 1.0]}).to_field(mesh)
     assert np.array_equal(field.nodes, [0])  # the file's node 1 is the mesh's node 0
 
 

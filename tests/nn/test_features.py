@@ -9,6 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from nnwarp.errors import ParameterError
+from nnwarp.fem.loads import CircularField, DirectionalField, Gravity, PointForces
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import (
     ANCHOR_DIGRESSION,
@@ -22,7 +23,6 @@ from nnwarp.nn.features import (
     to_aligned,
 )
 from nnwarp.nn.rotation import GradientOperator
-from nnwarp.sim.forces import CircularField, DirectionalField, Gravity, PointForces
 
 Y = np.array([0.0, 1.0, 0.0])
 

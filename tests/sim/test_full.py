@@ -14,10 +14,10 @@ import pytest
 import nnwarp.solvers.newton as newton_module
 from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import LinearElastic, NeoHookean, StVK
 from nnwarp.mesh.generate import box_beam
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.full import FullSimulator, solve_static
 from nnwarp.sim.integrators import ImplicitEuler, Newmark
 from nnwarp.sim.linear import LinearSimulator

@@ -14,11 +14,11 @@ from scipy.linalg import expm
 
 from conftest import AUTHORS  # noqa: E402
 from nnwarp.errors import ParameterError
+from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.rotation import skew
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.nnwarp import NNWarpSimulator
@@ -195,9 +195,9 @@ def test_bad_policy_and_coverage() -> None:
 
 def test_small_load_on_the_training_beam_is_inside_coverage() -> None:
     """Anchors (|a| = |w| = 0, below any training minimum) are not false alarms."""
+    from nnwarp.fem.loads import Gravity
     from nnwarp.mesh.io import anchor_nodes_from_dofs, read_anchor_dofs, read_mesh
     from nnwarp.nn.nets import load_shipped_net
-    from nnwarp.sim.forces import Gravity
 
     mesh = read_mesh(AUTHORS / "dummybar.1")
     anchors = anchor_nodes_from_dofs(

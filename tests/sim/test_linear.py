@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
 
+from nnwarp.fem.loads import CircularField, DirectionalField, Gravity, PointForces
 from nnwarp.mesh.generate import box_beam
-from nnwarp.sim.forces import CircularField, DirectionalField, Gravity, PointForces
 from nnwarp.sim.integrators import ImplicitEuler, Newmark
 from nnwarp.sim.linear import LinearSimulator
 

@@ -7,10 +7,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from conftest import random_net
+from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.nnwarp import NNWarpSimulator
@@ -65,7 +65,8 @@ def test_trained_net_beats_linear_on_its_validation_fields(tmp_path):
     from nnwarp.data.fields import FieldSpec
     from nnwarp.data.poses import PoseConfig, field_poses
     from nnwarp.data.runner import generate_dataset, load_training_mesh
-    from nnwarp.nn.train import TrainConfig, train_dataset
+    from nnwarp.data.training import train_dataset
+    from nnwarp.nn.train import TrainConfig
     from nnwarp.nn.warp import WarpFrame
 
     config = GenerationConfig(

@@ -10,13 +10,13 @@ pytest.importorskip("cholespy")
 
 from nnwarp.cli import main  # noqa: E402
 from nnwarp.errors import ParameterError  # noqa: E402
+from nnwarp.fem.loads import DirectionalField, Gravity  # noqa: E402
 from nnwarp.mesh.anchors import anchors_where  # noqa: E402
 from nnwarp.mesh.generate import box_beam  # noqa: E402
 from nnwarp.nn.features import node_features  # noqa: E402
 from nnwarp.nn.mlp import MLP  # noqa: E402
 from nnwarp.nn.nets import load_shipped_net  # noqa: E402
 from nnwarp.nn.rotation import rotate_by_curl  # noqa: E402
-from nnwarp.sim.forces import DirectionalField, Gravity  # noqa: E402
 from nnwarp.sim.integrators import ImplicitEuler, Newmark  # noqa: E402
 from nnwarp.sim.linear import LinearSimulator  # noqa: E402
 from nnwarp.sim.nnwarp import NNWarpSimulator  # noqa: E402

@@ -7,9 +7,9 @@ import pytest
 
 from conftest import random_net
 from nnwarp.errors import ParameterError
+from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.integrators import ImplicitEuler, Newmark
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.nnwarp import NNWarpSimulator

@@ -17,10 +17,10 @@ import pytest
 import nnwarp.sim.full as full_module
 from nnwarp.errors import ConvergenceError, ParameterError, SimulationError
 from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import NeoHookean
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator

@@ -47,10 +47,10 @@ import pytest
 import scipy.sparse as sp
 
 from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import StVK
 from nnwarp.mesh.generate import box_beam
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.full import IncrementalPotential
 from nnwarp.solvers.newton import NewtonOptions, newton_minimize
 

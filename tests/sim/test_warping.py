@@ -7,12 +7,12 @@ import pytest
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
+from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.rotation import GradientOperator, skew
 from nnwarp.sim.corotational import CorotationalLinearSimulator, polar_rotations
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.warping import (

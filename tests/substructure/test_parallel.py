@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from nnwarp.errors import ParameterError, SimulationError
+from nnwarp.fem.loads import DirectionalField, Gravity
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
 from nnwarp.nn.nets import load_shipped_net
-from nnwarp.sim.forces import DirectionalField, Gravity
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.substructure.domains import Domains
 from nnwarp.substructure.parallel import _error_from, balanced_groups, merge_guard_stats

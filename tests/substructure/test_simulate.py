@@ -6,11 +6,11 @@ import pytest
 
 from conftest import random_net
 from nnwarp.errors import ParameterError
+from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.nn.rotation import rotations_from_curl
-from nnwarp.sim.forces import Gravity
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.substructure.domains import Domains

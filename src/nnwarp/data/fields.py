@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from nnwarp.errors import ParameterError
-from nnwarp.sim.forces import CircularField, DirectionalField
+from nnwarp.fem.loads import CircularField, DirectionalField
 
 DIRECTIONS = ("octant", "sphere")
 """Where sampled force directions (and circular fields' axes) lie."""

@@ -33,6 +33,10 @@ from nnwarp.sim.full import solve_static
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.solvers.newton import NewtonOptions
 
+TRAINING_YOUNG = 1.0e4
+"""Young's modulus (Pa) of the training poses (the paper's set-up). It only scales the
+forces the poses are made under, so a net trained at it serves any E."""
+
 
 @dataclass(frozen=True)
 class PoseConfig:
@@ -52,7 +56,7 @@ class PoseConfig:
     """
 
     material: str = "neo-hookean"
-    young: float = 1.0e4
+    young: float = TRAINING_YOUNG
     density: float = 1.0
     steps: int = 20
     overshoot: float = 1.5

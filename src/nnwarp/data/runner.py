@@ -50,8 +50,8 @@ from nnwarp.data.dataset import (
 from nnwarp.data.fields import FieldSpec, sample_fields
 from nnwarp.data.poses import PoseConfig, field_poses
 from nnwarp.errors import DatasetError, ParameterError
-from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.files import atomic_write_bytes, prepare_output_folder
+from nnwarp.mesh.tetmesh import TetMesh
 
 
 def load_training_mesh(config: GenerationConfig) -> tuple[TetMesh, np.ndarray]:

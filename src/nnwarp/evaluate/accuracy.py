@@ -36,11 +36,13 @@ import numpy as np
 from nnwarp.data.fields import FieldSpec, angles_to_direction, sample_fields
 from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2, summarize
+from nnwarp.evaluate.reference import ReferenceMaterial
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import material_by_name
 from nnwarp.mesh.anchors import anchors_where
-from nnwarp.mesh.generate import beam_shape, box_beam
+from nnwarp.mesh.generate import box_beam
 from nnwarp.mesh.io import on_disk
+from nnwarp.mesh.load import beam_like
 from nnwarp.mesh.shipped import find_mesh
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
@@ -57,22 +59,6 @@ AUTHORS_BEAM = "nnwarp-authors/dummybar.1"
 # Fractions of the training ramp's top magnitude (overshoot * m_cap) that are evaluated.
 FULL_FRACTIONS = (0.2, 0.45, 0.7, 0.95)
 QUICK_FRACTIONS = (0.3, 0.8)
-
-
-@dataclass(frozen=True)
-class Material:
-    """Nonlinear material of the ground truth and the linear model's constants.
-
-    Parameters
-    ----------
-    name : nonlinear material ("neo-hookean", "stvk", "corotational").
-    young : Young's modulus.
-    density : mass density.
-    """
-
-    name: str = "neo-hookean"
-    young: float = 1.0e4
-    density: float = 1.0
 
 
 @dataclass
@@ -129,7 +115,7 @@ def static_errors(
     net: MLP,
     spec: FieldSpec,
     fractions: tuple[float, ...] = FULL_FRACTIONS,
-    material: Material | None = None,
+    material: ReferenceMaterial | None = None,
     group: str = "",
     case: str = "",
     cap: float = 2.0,
@@ -153,7 +139,7 @@ def static_errors(
     -------
     list of StaticRow, one per evaluated magnitude.
     """
-    material = material or Material()
+    material = material or ReferenceMaterial()
     sim = NNWarpSimulator(
         mesh,
         anchors,
@@ -210,7 +196,7 @@ def static_poses(
     net: MLP,
     spec: FieldSpec,
     magnitude: float,
-    material: Material | None = None,
+    material: ReferenceMaterial | None = None,
 ) -> dict[str, np.ndarray]:
     """(n,3) full FEM, NNWarp and linear static displacements for one load (for renders).
 
@@ -218,7 +204,7 @@ def static_poses(
     -------
     {"full FEM": u_ref, "NNWarp": u_nn, "linear": u_lin}.
     """
-    material = material or Material()
+    material = material or ReferenceMaterial()
     sim = NNWarpSimulator(
         mesh, anchors, net, material.young, spec.poisson, material.density, field=spec.field(1.0)
     )
@@ -232,29 +218,6 @@ def static_poses(
     u_ref, _ = solve_static(body, f, options=NewtonOptions(rtol=1e-7, max_iter=40), load_steps=4)
     u_nn, a, _ = sim.quasi_static(f)
     return {"full FEM": u_ref, "NNWarp": u_nn, "linear": sim.linear.static_solve(f)}
-
-
-def beam_like(kind: str, resolution: tuple[int, int, int]) -> tuple[TetMesh, np.ndarray]:
-    """A `beam_shape` made to look like the training beam: length 6 along x, anchored at
-    its max-x face.
-
-    The generators anchor their beams at min x; a half turn about y, (x, y, z) ->
-    (-x, y, -z), moves that face to +x without inverting any tet.
-
-    Parameters
-    ----------
-    kind : a `nnwarp.mesh.generate.BEAM_KINDS` name.
-    resolution : (3,) stem cells along x, y, z.
-
-    Returns
-    -------
-    mesh, anchors (k,).
-    """
-    base = beam_shape(kind, resolution=resolution, size=(6.0, 1.0, 1.0))
-    X = base.X * np.array([-1.0, 1.0, -1.0])
-    mesh = TetMesh(X, base.tets, name=f"{kind} {resolution[0]}x{resolution[1]}x{resolution[2]}")
-    top = float(X[:, 0].max())
-    return mesh, anchors_where(mesh, f"x > {top - 1e-6}")
 
 
 def load_beam(dataset: str | Path | None = None) -> tuple[TetMesh, np.ndarray, str]:
@@ -429,7 +392,7 @@ def dynamic_errors(
     frames: int = 100,
     dt: float = 0.01,
     rayleigh: tuple[float, float] = (0.5, 0.01),
-    material: Material | None = None,
+    material: ReferenceMaterial | None = None,
     case: str = "",
 ) -> DynamicResult:
     """NNWarp and plain linear dynamics against full FEM, implicit Euler, from rest.
@@ -444,7 +407,7 @@ def dynamic_errors(
     material : nonlinear material of full FEM (and the linear constants).
     case : label.
     """
-    material = material or Material()
+    material = material or ReferenceMaterial()
     nu = spec.poisson
     kw = {"integrator": ImplicitEuler(dt), "rayleigh": rayleigh}
     full = FullSimulator(
@@ -499,7 +462,7 @@ def run_evaluation(
     out: str | Path | None = None,
     quick: bool = False,
     trajectory: bool | None = None,
-    material: Material | None = None,
+    material: ReferenceMaterial | None = None,
     progress: bool = False,
 ) -> dict:
     """The whole evaluation: held-out beam fields, other shapes, a dynamic run and the
@@ -523,7 +486,7 @@ def run_evaluation(
     """
     from nnwarp.evaluate.render import render_comparison
 
-    material = material or Material()
+    material = material or ReferenceMaterial()
     trajectory = (not quick) if trajectory is None else trajectory
     t_start = time.perf_counter()
     outdir = Path(out) if out is not None else None
@@ -673,9 +636,7 @@ def markdown_table(results: dict) -> str:
 
 __all__ = [
     "DynamicResult",
-    "Material",
     "StaticRow",
-    "beam_like",
     "coverage_magnitude",
     "dynamic_errors",
     "heldout_fields",

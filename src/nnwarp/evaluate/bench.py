@@ -162,8 +162,8 @@ def bench_model(
     "substructured" ({"domains", "workers", "frame_ms", "fps"}) and its FPS ratio
     "ratio"["fps_substructured"].
     """
+    from nnwarp.fem.loads import Gravity
     from nnwarp.nn.nets import load_shipped_net
-    from nnwarp.sim.forces import Gravity
     from nnwarp.sim.integrators import ImplicitEuler
     from nnwarp.sim.nnwarp import NNWarpSimulator
     from nnwarp.solvers.cholesky import Cholesky
@@ -236,7 +236,7 @@ def _bench_substructured(
     """Median frame of `SubstructuredSimulator` on the authors' domains, same set-up."""
     import warnings
 
-    from nnwarp.sim.forces import Gravity
+    from nnwarp.fem.loads import Gravity
     from nnwarp.sim.integrators import ImplicitEuler
     from nnwarp.substructure.domains import Domains
     from nnwarp.substructure.simulate import SubstructuredSimulator

@@ -48,42 +48,34 @@ import numpy as np
 
 from nnwarp.errors import ParameterError
 from nnwarp.evaluate.metrics import relative_l2
-from nnwarp.fem.materials import material_by_name
-from nnwarp.mesh.generate import BEAM_KINDS
-from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.sim.forces import DirectionalField, ForceField, Gravity
-from nnwarp.sim.integrators import integrator_by_name
+from nnwarp.fem.loads import DirectionalField, ForceField, Gravity
 from nnwarp.files import atomic_write_with
-from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
-
-METHODS: tuple[str, ...] = (
-    "linear",
-    "modal",
-    "rotation-strain",
-    "corotational",
-    "rotated",
-    "nnwarp",
-    "full",
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.registry import METHODS as REGISTRY
+from nnwarp.sim.registry import WARPING_BASELINES, build, parse_methods
+from nnwarp.sim.residual import PhysicsCheck, Residual, setup_check
+from nnwarp.sim.run import run_simulation
+from nnwarp.sim.setup import (
+    DAMPING,
+    DENSITY,
+    DT,
+    GRAVITY,
+    INTEGRATOR,
+    MATERIAL,
+    POISSON,
+    RAYLEIGH,
+    YOUNG,
+    Body,
+    Setup,
+    Stepping,
 )
-"""Every method name `run_comparison` accepts, in table order."""
+from nnwarp.sim.simulator import BuildOptions, Simulator
+from nnwarp.sim.state import State
 
-WARPING_BASELINES: tuple[str, ...] = ("modal", "rotation-strain")
-"""The geometric warping methods NNWarp's error is weighed against (the paper's Sec. 6
-baselines). Co-rotational FEM is a simulation, not a warp of the linear solution: its
-ratio is reported apart ("corotational_error_ratio")."""
+METHODS: tuple[str, ...] = tuple(REGISTRY)
+"""Every method name `run_comparison` accepts, in table order (`nnwarp.sim.registry`)."""
 
-NET_DTYPES = {"float32": np.float32, "float64": np.float64}
-"""`CompareConfig.net_dtype` names."""
-
-LABELS = {
-    "linear": "linear",
-    "modal": "modal warping",
-    "rotation-strain": "rotation-strain warping",
-    "corotational": "co-rotational linear",
-    "rotated": "force-rotated linear",
-    "nnwarp": "NNWarp",
-    "full": "full FEM",
-}
+LABELS = {name: m.label for name, m in REGISTRY.items()}
 
 
 @dataclass(frozen=True)
@@ -116,16 +108,16 @@ class CompareConfig:
         (0: none; see `nnwarp.sim.refine`).
     """
 
-    material: str = "neo-hookean"
-    young: float = 5e3
-    poisson: float = 0.3
-    density: float = 1.0
-    rayleigh: tuple[float, float] = (4.0, 0.01)
-    damping: str = "rest"
-    integrator: str = "implicit-euler"
-    dt: float = 0.01
+    material: str = MATERIAL
+    young: float = YOUNG
+    poisson: float = POISSON
+    density: float = DENSITY
+    rayleigh: tuple[float, float] = RAYLEIGH
+    damping: str = DAMPING
+    integrator: str = INTEGRATOR
+    dt: float = DT
     frames: int = 100
-    gravity: tuple[float, float, float] = (0.0, -9.81, 0.0)
+    gravity: tuple[float, float, float] = GRAVITY
     direction: tuple[float, float, float] | None = None
     magnitude: float = 1.0
     static: bool = False
@@ -134,67 +126,20 @@ class CompareConfig:
     refine: int = 0
 
     def field(self) -> ForceField:
-        """The external force field of the comparison."""
+        """The external force field of the comparison (gravity takes the body's density)."""
         if self.direction is not None:
             return DirectionalField(tuple(float(c) for c in self.direction), self.magnitude)
-        return Gravity(tuple(float(c) for c in self.gravity), self.density)
+        return Gravity(tuple(float(c) for c in self.gravity))
 
+    def setup(self, mesh: TetMesh, anchors: np.ndarray) -> Setup:
+        """The `nnwarp.sim.setup.Setup` every method of the comparison is built from."""
+        body = Body(mesh, anchors, self.material, self.young, self.poisson, self.density)
+        stepping = Stepping(self.integrator, self.dt, self.rayleigh, self.damping)
+        return Setup(body, stepping, (self.field(),))
 
-def parse_methods(text: str | Sequence[str]) -> list[str]:
-    """Method names from ``"linear,modal,..."`` (or a list), validated, in given order."""
-    names = [m.strip().lower() for m in (text.split(",") if isinstance(text, str) else text)]
-    names = [m for m in names if m]
-    aliases = {"mw": "modal", "rsw": "rotation-strain", "corot": "corotational"}
-    names = [aliases.get(m, m) for m in names]
-    bad = [m for m in names if m not in METHODS]
-    if bad or not names:
-        raise ParameterError(f"unknown method(s) {bad or text!r}; choose from {', '.join(METHODS)}")
-    return list(dict.fromkeys(names))
-
-
-def load_mesh(
-    spec: str,
-    anchors: str | None = None,
-    resolution: tuple[int, int, int] = (24, 4, 4),
-) -> tuple[TetMesh, np.ndarray]:
-    """A mesh and its anchors from a command-line spec.
-
-    Parameters
-    ----------
-    spec : a tet mesh path (e.g. the authors' ``.../dummybar.1``), ``"beam"`` (the box
-        training beam), or a `nnwarp.mesh.generate.BEAM_KINDS` name; beams are built
-        like the training beam, [-3,3] x [-0.5,0.5]^2, anchored at the x = +3 end
-        (`nnwarp.evaluate.accuracy.beam_like`).
-    anchors : an anchor DOF file (authors' format) or a predicate like ``"x > 2.9"``;
-        default the ``<mesh>.constraint.txt`` beside a mesh file, or the +x end of a beam.
-    resolution : (3,) stem cells of a generated beam.
-
-    Returns
-    -------
-    mesh, anchors (k,).
-    """
-    from nnwarp.evaluate.accuracy import beam_like
-    from nnwarp.mesh.anchors import anchors_from_file, anchors_where
-    from nnwarp.mesh.io import read_mesh
-
-    kind = "box" if spec == "beam" else spec
-    if kind in BEAM_KINDS:
-        mesh, nodes = beam_like(kind, tuple(int(r) for r in resolution))
-        mesh = TetMesh(mesh.X, mesh.tets, name=spec)
-    else:
-        mesh = read_mesh(spec)
-        nodes = None
-        if anchors is None:
-            guess = Path(str(spec) + ".constraint.txt")
-            if not guess.is_file():
-                raise ParameterError(f"{spec}: no anchors given and no {guess.name} beside it")
-            anchors = str(guess)
-    if anchors is not None:
-        if Path(anchors).is_file():
-            nodes = anchors_from_file(anchors, mesh)
-        else:
-            nodes = anchors_where(mesh, anchors)
-    return mesh, nodes
+    def options(self, net: object | None = None) -> BuildOptions:
+        """The builders' options: NNWarp's net, its precision and refinement."""
+        return BuildOptions(net=net, net_dtype=self.net_dtype, refine=self.refine)
 
 
 def build_simulator(
@@ -203,8 +148,8 @@ def build_simulator(
     anchors: np.ndarray,
     config: CompareConfig,
     net: object | None = None,
-) -> object:
-    """One method's simulator, all with the `init_state` / `step(state, forces)` interface.
+) -> Simulator:
+    """One method's simulator under the comparison's set-up (`nnwarp.sim.registry.build`).
 
     Parameters
     ----------
@@ -213,79 +158,13 @@ def build_simulator(
     config : shared set-up.
     net : NNWarp's network (default the shipped net of ``config.material``).
     """
-    integrator = integrator_by_name(config.integrator, config.dt)
-    common = dict(
-        young=config.young,
-        poisson=config.poisson,
-        density=config.density,
-        integrator=integrator,
-        rayleigh=config.rayleigh,
-    )
-    if method == "linear":
-        from nnwarp.sim.linear import LinearSimulator
-
-        return LinearSimulator(mesh, anchors, **common)
-    if method == "modal":
-        from nnwarp.sim.warping import ModalWarpingSimulator
-
-        return ModalWarpingSimulator(mesh, anchors, **common)
-    if method == "rotation-strain":
-        from nnwarp.sim.warping import RotationStrainWarpingSimulator
-
-        return RotationStrainWarpingSimulator(mesh, anchors, **common)
-    if method == "corotational":
-        from nnwarp.sim.corotational import CorotationalLinearSimulator
-
-        return CorotationalLinearSimulator(mesh, anchors, **common, damping=config.damping)
-    if method in ("nnwarp", "rotated"):
-        from nnwarp.nn.nets import load_shipped_net
-        from nnwarp.sim.nnwarp import NNWarpSimulator
-
-        net = net if net is not None else load_shipped_net(config.material)
-        if method == "rotated":
-            net = net.zeroed()
-        if config.net_dtype not in NET_DTYPES:
-            raise ParameterError(
-                f"net_dtype must be one of {', '.join(NET_DTYPES)}, got {config.net_dtype!r}"
-            )
-        dtype = NET_DTYPES[config.net_dtype]
-        material = material_by_name(config.material, config.young, config.poisson)
-        refine = config.refine if method == "nnwarp" else 0
-        return NNWarpSimulator(
-            mesh,
-            anchors,
-            net,
-            field=config.field(),
-            net_dtype=dtype,
-            refine=refine,
-            material=material,
-            **common,
-        )
-    if method == "full":
-        from nnwarp.sim.full import FullSimulator
-
-        material = material_by_name(config.material, config.young, config.poisson)
-        return FullSimulator(
-            mesh,
-            anchors,
-            material,
-            config.density,
-            integrator,
-            config.rayleigh,
-            damping=config.damping,
-        )
-    raise ParameterError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
-
-
-def nodal_forces(mesh: TetMesh, field: ForceField) -> np.ndarray:
-    """(n,3) nodal forces of a field through the lumped nodal volumes."""
-    return field.nodal_forces(mesh.X, mesh.node_volumes)
+    return build(method, config.setup(mesh, anchors), config.options(net))
 
 
 def simulate(
-    sim: object, forces: np.ndarray, frames: int, check: PhysicsCheck | None = None
+    sim: Simulator, forces: np.ndarray, frames: int, check: PhysicsCheck | None = None
 ) -> tuple[np.ndarray, np.ndarray, list[Residual]]:
-    """Run `frames` steps from rest under constant forces.
+    """Run `frames` steps from rest under constant forces (`nnwarp.sim.run.run_simulation`).
 
     Parameters
     ----------
@@ -298,46 +177,16 @@ def simulate(
     seconds : (frames,) wall time of each step.
     residuals : each step's `Residual` (empty without a check).
     """
-    state = sim.init_state()
     us = np.empty((frames, *forces.shape))
-    seconds = np.empty(frames)
-    residuals = []
-    for k in range(frames):
-        t0 = time.perf_counter()
-        new = sim.step(state, forces)
-        seconds[k] = time.perf_counter() - t0
+    residuals: list[Residual] = []
+
+    def record(k: int, before: State, new: State, f: np.ndarray) -> None:
         if check is not None:
-            residuals.append(check.step(state, new.u, forces))
-        state = new
-        us[k] = state.u
-    return us, seconds, residuals
+            residuals.append(check.step(before, new.u, f))
+        us[k] = new.u
 
-
-def static_pose(method: str, sim: object, forces: np.ndarray) -> tuple[np.ndarray, bool]:
-    """One method's equilibrium under constant forces (see the module docstring).
-
-    Parameters
-    ----------
-    method : a `METHODS` name.
-    sim : its simulator from `build_simulator`.
-    forces : (n,3) nodal forces.
-
-    Returns
-    -------
-    u : (n,3) displacement; converged : False where NNWarp's fixed point did not converge.
-    """
-    if method == "full":
-        from nnwarp.sim.full import solve_static
-
-        return solve_static(sim.body, forces)[0], True
-    if method in ("linear", "corotational"):
-        return sim.static_solve(forces), True
-    if method in WARPING_BASELINES:
-        return sim.warp(sim.linear.static_solve(forces)), True
-    if method in ("nnwarp", "rotated"):
-        u, _, info = sim.quasi_static(forces)
-        return u, bool(info["converged"])
-    raise ParameterError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    result = run_simulation(sim, forces, frames, after_step=record)
+    return us, result.seconds, residuals
 
 
 def _static_row(
@@ -351,7 +200,7 @@ def _static_row(
     """One method's static row (error of its equilibrium, solve seconds, its physics
     check) and its ms a frame over `timing_frames` dynamic frames from rest."""
     t0 = time.perf_counter()
-    u, converged = static_pose(method, sim, forces)
+    u, converged = sim.equilibrium(forces)
     seconds = time.perf_counter() - t0
     error = 0.0 if reference is None else relative_l2(u, reference)
     residual = check.static(u, forces)
@@ -407,21 +256,20 @@ def run_comparison(
         raise ParameterError(f"timing_frames must be >= 1, got {config.timing_frames}")
     methods = parse_methods(list(methods))
     order = ["full"] + [m for m in methods if m != "full"]
-    forces = nodal_forces(mesh, config.field())
+    forces = config.setup(mesh, anchors).forces()
     reference = None
-    check = None
     rows: dict[str, dict] = {}
     final: dict[str, np.ndarray] = {}
+    check = setup_check(config.setup(mesh, anchors))
     for method in order:
         t0 = time.perf_counter()
         sim = build_simulator(method, mesh, anchors, config, net)
         setup = time.perf_counter() - t0
-        if check is None:  # full FEM's set-up: the material's physics
-            check = physics_check(sim, sim.body.material)
         if config.static:
             rows[method], final[method] = _static_row(
                 method, sim, forces, reference, config.timing_frames, check
             )
+            sim.close()
             rows[method]["setup_s"] = setup
             reference = final[method] if reference is None else reference
             if progress is not None:
@@ -450,6 +298,7 @@ def run_comparison(
             "min_j": float(min(r.min_j for r in residuals)),
         }
         final[method] = us[-1]
+        sim.close()
         if progress is not None:
             r = rows[method]
             progress(

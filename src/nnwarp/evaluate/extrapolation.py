@@ -38,8 +38,9 @@ import numpy as np
 
 from nnwarp.data.fields import FieldSpec, angles_to_direction
 from nnwarp.errors import ConvergenceError, ParameterError
-from nnwarp.evaluate.accuracy import Material, coverage_magnitude, load_beam
+from nnwarp.evaluate.accuracy import coverage_magnitude, load_beam
 from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2
+from nnwarp.evaluate.reference import ReferenceMaterial
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import material_by_name
 from nnwarp.mesh.tetmesh import TetMesh
@@ -87,7 +88,12 @@ class _Study:
     """Shared set-up of one mesh: the simulator, one guard per policy, the FE body."""
 
     def __init__(
-        self, mesh: TetMesh, anchors: np.ndarray, net: MLP, material: Material, poisson: float
+        self,
+        mesh: TetMesh,
+        anchors: np.ndarray,
+        net: MLP,
+        material: ReferenceMaterial,
+        poisson: float,
     ) -> None:
         self.sim = NNWarpSimulator(
             mesh, anchors, net, material.young, poisson, material.density, on_extrapolation="clamp"
@@ -307,7 +313,7 @@ def run_study(
     net: MLP | None = None,
     quick: bool = False,
     out: str | Path | None = None,
-    material: Material | None = None,
+    material: ReferenceMaterial | None = None,
     poisson: float = 0.3,
     alpha: float = 0.4,
     beta: float = 1.2,
@@ -349,7 +355,7 @@ def run_study(
         from nnwarp.nn.nets import load_shipped_net
 
         net = load_shipped_net("neo-hookean")
-    material = material or Material()
+    material = material or ReferenceMaterial()
     say = print if progress else None
     study = _Study(mesh, np.asarray(anchors), net, material, poisson)
     if fractions is None:

@@ -43,17 +43,17 @@ import numpy as np
 
 from nnwarp.data.family import FAMILY, table_mesh
 from nnwarp.errors import ConvergenceError, NNWarpError, ParameterError
-from nnwarp.evaluate.accuracy import beam_like
-from nnwarp.evaluate.compare import CompareConfig, build_simulator, static_pose
+from nnwarp.evaluate.compare import CompareConfig, build_simulator
 from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.assembly import ElasticBody
+from nnwarp.fem.loads import CircularField, DirectionalField, ForceField, Gravity
 from nnwarp.fem.materials import material_by_name
 from nnwarp.mesh.anchors import anchors_from_file, anchors_where
 from nnwarp.mesh.io import read_mesh
+from nnwarp.mesh.load import beam_like
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import FEATURE_NAMES
 from nnwarp.nn.nets import load_shipped_net
-from nnwarp.sim.forces import CircularField, DirectionalField, ForceField, Gravity
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.residual import PhysicsCheck
@@ -263,7 +263,7 @@ def run_case(
         else:
             sim = build_simulator(method, mesh, anchors, config, net)
             try:
-                u, _ = static_pose(method, sim, forces)
+                u, _ = sim.equilibrium(forces)
             except (ConvergenceError, NNWarpError) as exc:
                 row["methods"][method] = {"failed": str(exc).split("\n")[0][:200]}
                 continue

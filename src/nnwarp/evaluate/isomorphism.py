@@ -34,14 +34,14 @@ from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.evaluate.accuracy import (
     FULL_FRACTIONS,
     QUICK_FRACTIONS,
-    Material,
-    beam_like,
     coverage_magnitude,
     shape_fields,
 )
 from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2, summarize
+from nnwarp.evaluate.reference import ReferenceMaterial
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import material_by_name
+from nnwarp.mesh.load import beam_like
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.sim.full import FullSimulator, solve_static
@@ -199,7 +199,7 @@ def _nnwarp_sims(
     anchors: np.ndarray,
     nets: Mapping[str, MLP],
     spec: FieldSpec,
-    material: Material,
+    material: ReferenceMaterial,
     **kw: object,
 ) -> dict[str, NNWarpSimulator]:
     return {
@@ -223,7 +223,7 @@ def static_case(
     nets: Mapping[str, MLP],
     spec: FieldSpec,
     fractions: Sequence[float] = FULL_FRACTIONS,
-    material: Material | None = None,
+    material: ReferenceMaterial | None = None,
     cap: float = 2.0,
     load_steps: int = 2,
 ) -> list[dict[str, float]]:
@@ -251,7 +251,7 @@ def static_case(
     """
     if not nets:
         raise ParameterError("static_case needs at least one net")
-    material = material or Material()
+    material = material or ReferenceMaterial()
     sims = _nnwarp_sims(mesh, anchors, nets, spec, material)
     body = ElasticBody(
         mesh,
@@ -302,7 +302,7 @@ def dynamic_case(
     frames: int = 100,
     dt: float = 0.01,
     rayleigh: tuple[float, float] = (0.5, 0.01),
-    material: Material | None = None,
+    material: ReferenceMaterial | None = None,
 ) -> dict[str, np.ndarray]:
     """Per-frame errors of every net and of linear dynamics against one full FEM run.
 
@@ -316,7 +316,7 @@ def dynamic_case(
     """
     if frames < 1:
         raise ParameterError(f"frames must be at least 1, got {frames}")
-    material = material or Material()
+    material = material or ReferenceMaterial()
     kw = {"integrator": ImplicitEuler(dt), "rayleigh": rayleigh}
     full = FullSimulator(
         mesh,
@@ -351,7 +351,7 @@ def evaluate_shape(
     reference: nx.Graph | None = None,
     quick: bool = False,
     frames: int | None = None,
-    material: Material | None = None,
+    material: ReferenceMaterial | None = None,
 ) -> ShapeResult:
     """Build one shape, check its domain graph against the T's, measure every method.
 
@@ -374,7 +374,7 @@ def evaluate_shape(
     from nnwarp.substructure.graph import is_isomorphic
 
     t0 = time.perf_counter()
-    material = material or Material()
+    material = material or ReferenceMaterial()
     if reference is None:
         reference = domain_graph_of("T", T_RESOLUTION)
     graph = domain_graph_of(kind, resolution)
@@ -426,7 +426,7 @@ def run_isomorphism_study(
     shapes: Sequence[tuple[str, Resolution]] | None = None,
     quick: bool = False,
     frames: int | None = None,
-    material: Material | None = None,
+    material: ReferenceMaterial | None = None,
     say: Callable[[str], None] | None = None,
 ) -> list[ShapeResult]:
     """The study of the module docstring over several shapes.

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.errors import ParameterError
-from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.files import atomic_write_with
+from nnwarp.mesh.tetmesh import TetMesh
 
 
 def render_comparison(

@@ -16,14 +16,15 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.errors import ParameterError
+from nnwarp.evaluate.reference import ReferenceMaterial
+from nnwarp.fem.loads import DirectionalField
+from nnwarp.files import atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
-from nnwarp.sim.forces import DirectionalField
 from nnwarp.sim.full import FullSimulator
 from nnwarp.sim.integrators import Newmark
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.nnwarp import NNWarpSimulator
-from nnwarp.files import atomic_write_with
 from nnwarp.sim.state import State
 from nnwarp.solvers.newton import NewtonOptions
 
@@ -134,7 +135,8 @@ def trajectory_study(
     mesh, anchors, net : body and network.
     magnitude : force per unit volume of the directional step load.
     direction : (3,) load direction.
-    material : `nnwarp.evaluate.accuracy.Material` (default Neo-Hookean, E 1e4, density 1).
+    material : `nnwarp.evaluate.reference.ReferenceMaterial` (default Neo-Hookean, E 1e4,
+        density 1).
     poisson : Poisson's ratio.
     dts : time steps (s).
     duration : simulated seconds.
@@ -149,10 +151,9 @@ def trajectory_study(
     "freq_full", "freq_nnwarp", "freq_linear" (Hz, `dominant_frequency`),
     "frequencies" (all estimates), "curve_error", "seconds"), "png".
     """
-    from nnwarp.evaluate.accuracy import Material
     from nnwarp.fem.materials import material_by_name
 
-    material = material or Material()
+    material = material or ReferenceMaterial()
     node = tip_node(mesh, anchors) if node is None else int(node)
     field = DirectionalField(direction, magnitude)
     e = field.unit_direction

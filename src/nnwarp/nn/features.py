@@ -35,9 +35,9 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from nnwarp.errors import MeshError, ParameterError
+from nnwarp.fem.loads import CircularField, DirectionalField, Gravity
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.rotation import rotate_nodal
-from nnwarp.sim.forces import CircularField, DirectionalField, Gravity
 
 FEATURE_NAMES: tuple[str, ...] = (
     "disp_norm",

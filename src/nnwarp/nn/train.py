@@ -28,7 +28,6 @@ import hashlib
 import math
 import os
 import time
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +36,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from nnwarp.errors import DatasetError, ParameterError, TrainingError
+from nnwarp.errors import DatasetError, ParameterError
 from nnwarp.files import atomic_path
 from nnwarp.nn.mlp import ACTIVATIONS, MLP
 
@@ -535,100 +534,3 @@ DEFAULT_HIDDEN: dict[str, tuple[int, ...]] = {
     "neo-hookean": (16, 16),
     "stvk": (16, 16, 16),
 }
-
-
-def train_dataset(
-    folder: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
-    out: str | os.PathLike[str],
-    config: TrainConfig | None = None,
-    progress: bool = True,
-    plot: bool = True,
-    force: bool = False,
-) -> tuple[MLP, dict[str, list[float]]]:
-    """Train a net on a generated dataset and save it (and its loss-curve PNG).
-
-    A sanity gate ends training: a net whose validation MSE (physical units) is not
-    below that of the zero net (predicting no correction, i.e. plain rotated linear
-    FEM) is not written, unless ``force``. Its metadata records both
-    (``final_val_mse_physical``, ``zero_val_mse_physical``).
-
-    Parameters
-    ----------
-    folder : dataset folder (see `nnwarp.data.dataset`), or several: their splits are
-        pooled (e.g. a family of shapes and anchor layouts, one dataset each); they must
-        be of one material.
-    out : the net file to write (`.npz`); the plot goes beside it as `<stem>.png`.
-        Its folder is checked before training.
-    config : training settings; by default the paper's, with the hidden layers of
-        `DEFAULT_HIDDEN` for the dataset's material.
-    progress : show progress bars.
-    plot : write the loss-curve PNG.
-    force : write the net even when it fails the sanity gate.
-
-    Raises
-    ------
-    TrainingError
-        If the net fails the sanity gate (and not ``force``); nothing is written.
-    """
-    from nnwarp.data.dataset import Dataset
-    from nnwarp.files import prepare_output_file
-    from nnwarp.nn.netfile import save_net
-    from nnwarp.nn.warp import RELATIVE_FLOOR, relative_scale
-
-    prepare_output_file(out, "--out")  # before training, not after
-    if plot:
-        prepare_output_file(Path(out).with_suffix(".png"), "--out's loss-curve PNG")
-    folders = [folder] if isinstance(folder, str | os.PathLike) else list(folder)
-    if not folders:
-        raise ParameterError("train: no dataset folder given")
-    datasets = [Dataset(f) for f in folders]
-    material = datasets[0].material
-    for f, d in zip(folders, datasets, strict=True):
-        if d.material != material:
-            raise ParameterError(
-                f"{f}: a {d.material!r} dataset cannot be pooled with {folders[0]}'s"
-                f" {material!r} poses"
-            )
-    if config is None:
-        config = TrainConfig(hidden=DEFAULT_HIDDEN.get(material, (16, 16)))
-
-    def pooled(split: str) -> tuple[np.ndarray, np.ndarray]:
-        xs, ys = zip(*(d.arrays(split) for d in datasets), strict=True)
-        return np.concatenate(xs), np.concatenate(ys)
-
-    x_train, y_train = pooled("train")
-    x_val, y_val = pooled("val")
-    # Relative outputs (see nnwarp.nn.warp): the net learns correction / max(|a|/r, floor).
-    y_train = y_train / relative_scale(x_train)
-    y_val = y_val / relative_scale(x_val)
-    if len(x_val) == 0:
-        raise ParameterError(f"{folder}: the dataset has no validation split")
-    ranges = np.array([d.config.poisson_range for d in datasets])
-    one = len(datasets) == 1
-    checksums = ["sha256:" + d.checksum for d in datasets]
-    meshes = [d.manifest["mesh"] for d in datasets]
-    metadata = {
-        "material": material,
-        "poisson_range": [float(ranges[:, 0].min()), float(ranges[:, 1].max())],
-        "dataset_checksum": checksums[0] if one else checksums,
-        "dataset_poses": int(sum(d.manifest["totals"]["poses"] for d in datasets)),
-        "training_mesh": meshes[0] if one else meshes,
-        "output_scaling": "relative",
-        "relative_floor": RELATIVE_FLOOR,
-    }
-    zero = float(np.mean(np.square(y_val)))  # mean over columns and rows, as val_mse
-    metadata["zero_val_mse_physical"] = zero
-    mlp, history = train_mlp(x_train, y_train, x_val, y_val, config, metadata, progress)
-    val = history["val_mse_physical"][-1]
-    if not force and not val < zero:  # NaN fails too
-        raise TrainingError(
-            f"{out} not written: the trained net's validation MSE {val:.3e} is not below"
-            f" the zero net's {zero:.3e} (predicting no correction), so it would only"
-            f" make NNWarp worse; training diverged or is too short (lr {config.lr:g},"
-            f" {config.epochs} epochs). Use --force to write it anyway"
-        )
-    out = Path(out)
-    save_net(out, mlp)
-    if plot:
-        plot_history(history, out.with_suffix(".png"))
-    return mlp, history

@@ -21,7 +21,7 @@ rest, and on the beam's held-out test poses it also lowers the mean error (3.1% 
 2.6% measured). Inputs are clamped into the training coverage (the per-feature range
 stored with the net) before evaluation.
 
-Relative outputs: nets trained by `nnwarp.nn.train.train_dataset` predict the correction
+Relative outputs: nets trained by `nnwarp.data.training.train_dataset` predict the correction
 divided by s = max(|a|/r, RELATIVE_FLOOR) (metadata "output_scaling": "relative"), and
 the runtime multiplies back. The correction of a near-rest pose is then O(|a|^2) as the
 physics demands (g(x) - g(x_0) is O(|a|), times s), instead of O(|a|): on the dragon's

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from nnwarp.errors import ParameterError, RenderError
-from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.files import atomic_write_with
+from nnwarp.mesh.tetmesh import TetMesh
 
 CameraPosition = tuple[
     tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from nnwarp.errors import RenderError
+from nnwarp.fem.loads import Gravity, PointForces
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.sim.forces import Gravity, PointForces
 
 SURFACE = "nnwarp"
 
@@ -234,7 +234,7 @@ def make_viewer(
     dt : time step (implicit Euler), with Rayleigh damping (4, 0.01).
     gravity, pull : see `DragViewer`.
     """
-    from nnwarp.evaluate.compare import load_mesh
+    from nnwarp.mesh.load import load_mesh
     from nnwarp.nn.netfile import load_net
     from nnwarp.nn.nets import load_shipped_net
     from nnwarp.sim.integrators import ImplicitEuler

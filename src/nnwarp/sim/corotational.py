@@ -35,7 +35,9 @@ from nnwarp.fem.elements import element_hessians
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator
-from nnwarp.sim.linear import Dynamics, check_damping, check_forces
+from nnwarp.sim.linear import Dynamics, check_forces
+from nnwarp.sim.setup import Setup, check_damping
+from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
 
@@ -206,3 +208,16 @@ class CorotationalLinearSimulator(Dynamics):
         x = (self._Xe + state.u[self.mesh.tets].reshape(m, 12)).reshape(m, 4, 3)
         d = (np.einsum("mji,maj->mai", R, x).reshape(m, 12)) - self._Xe
         return 0.5 * float(np.einsum("mi,mij,mj->", d, self.Ke, d))
+
+
+def build(setup: Setup, options: BuildOptions) -> CorotationalLinearSimulator:
+    """The "corotational" method of `nnwarp.sim.registry` (Mueller et al. 2002)."""
+    return CorotationalLinearSimulator(
+        setup.mesh,
+        setup.anchors,
+        **setup.body.elastic(),
+        integrator=setup.stepping.make_integrator(),
+        rayleigh=setup.stepping.rayleigh,
+        backend=options.backend,
+        damping=setup.stepping.damping,
+    )

@@ -19,7 +19,9 @@ from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator
-from nnwarp.sim.linear import Dynamics, check_damping, check_forces
+from nnwarp.sim.linear import Dynamics, check_forces
+from nnwarp.sim.setup import Setup, check_damping
+from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
 from nnwarp.solvers.newton import NewtonOptions, NewtonResult, newton_minimize
@@ -259,3 +261,20 @@ class FullSimulator(Dynamics):
 
     def potential_energy(self, state: State) -> float:
         return self.body.energy(state.u)
+
+    def static_solve(self, forces: np.ndarray) -> np.ndarray:
+        """(n,3) the material's static equilibrium by Newton (`solve_static`)."""
+        return solve_static(self.body, check_forces(forces, self.mesh.n_nodes))[0]
+
+
+def build(setup: Setup, options: BuildOptions) -> FullSimulator:
+    """The "full" method of `nnwarp.sim.registry`: full nonlinear FEM, the reference."""
+    return FullSimulator(
+        setup.mesh,
+        setup.anchors,
+        setup.body.constitutive(),
+        setup.body.density,
+        setup.stepping.make_integrator(),
+        setup.stepping.rayleigh,
+        damping=setup.stepping.damping,
+    )

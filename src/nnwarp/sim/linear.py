@@ -22,6 +22,8 @@ from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import ImplicitEuler, Integrator
+from nnwarp.sim.setup import Setup
+from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky, check_backend
 
@@ -95,20 +97,6 @@ class DiagonalPlusLowRank:
     def tocsr(self) -> sp.csr_matrix:
         """The assembled (f,f) matrix."""
         return (sp.diags(self.diagonal) + self.U @ sp.csr_matrix(self.C) @ self.Ut).tocsr()
-
-
-DAMPING_MODELS = ("rest", "tangent")
-"""Stiffness in the Rayleigh damping of the nonlinear simulators (`FullSimulator`,
-`CorotationalLinearSimulator`): the rest stiffness K0, or the step's tangent."""
-
-
-def check_damping(damping: str) -> str:
-    """A `DAMPING_MODELS` name, or ParameterError listing them."""
-    if damping not in DAMPING_MODELS:
-        raise ParameterError(
-            f"unknown damping {damping!r}; choose from {', '.join(DAMPING_MODELS)}"
-        )
-    return damping
 
 
 class Dynamics:
@@ -195,6 +183,14 @@ class Dynamics:
     def kinetic_energy(self, state: State) -> float:
         v = self.assembler.restrict(state.v)
         return 0.5 * float(v @ (self.M_op @ v))
+
+    def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(n,3) the method's equilibrium under constant forces, and True (a direct or
+        Newton solve, which raises when it fails)."""
+        return self.static_solve(forces), True
+
+    def close(self) -> None:
+        """Nothing to release (`nnwarp.sim.simulator.Simulator`)."""
 
 
 class LinearSimulator(Dynamics):
@@ -368,3 +364,15 @@ class LinearSimulator(Dynamics):
     def potential_energy(self, state: State) -> float:
         u = self.assembler.restrict(state.u)
         return 0.5 * float(u @ (self.K @ u))
+
+
+def build(setup: Setup, options: BuildOptions) -> LinearSimulator:
+    """The "linear" method of `nnwarp.sim.registry`: plain linear elasticity."""
+    return LinearSimulator(
+        setup.mesh,
+        setup.anchors,
+        **setup.body.elastic(),
+        integrator=setup.stepping.make_integrator(),
+        rayleigh=setup.stepping.rayleigh,
+        backend=options.backend,
+    )

@@ -28,17 +28,20 @@ import numpy as np
 import scipy.sparse as sp
 
 from nnwarp.errors import ParameterError
+from nnwarp.fem.loads import ForceField, Gravity
 from nnwarp.fem.materials import Material, material_by_name
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
+from nnwarp.nn.nets import load_shipped_net
 from nnwarp.nn.rotation import rotate_by_curl
 from nnwarp.nn.warp import WarpFrame
-from nnwarp.sim.forces import ForceField, Gravity
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.refine import RefineInfo, RefineOptions, Refiner, one_blas_thread
 from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
+from nnwarp.sim.setup import Setup
+from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.sim.warped import WarpedDynamics
 
@@ -272,6 +275,12 @@ class NNWarpSimulator(WarpedDynamics):
         u[self.anchors] = 0.0
         return u
 
+    def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(n,3) NNWarp's static pose (`quasi_static`, refined by ``refine``) and whether
+        its fixed point converged."""
+        u, _, info = self.quasi_static(forces)
+        return u, bool(info["converged"])
+
     def quasi_static(
         self,
         forces: np.ndarray,
@@ -330,3 +339,41 @@ class NNWarpSimulator(WarpedDynamics):
             u = self.refine_static(starts, f, options)
             info["refine"] = self.last_refine
         return u, a, info
+
+
+NET_DTYPES = {"float32": np.float32, "float64": np.float64}
+"""`nnwarp.sim.simulator.BuildOptions.net_dtype` names."""
+
+
+def build(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
+    """The "nnwarp" method of `nnwarp.sim.registry`: NNWarp with ``options.net``
+    (default the shipped net of the body's material), refined by ``options.refine``."""
+    return _build(setup, options, options.net, options.refine)
+
+
+def build_rotated(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
+    """The "rotated" method of `nnwarp.sim.registry`: NNWarp's force-rotated linear step
+    (Eq. 6) with a zero net, what the net's correction is added to."""
+    net = options.net if options.net is not None else load_shipped_net(setup.body.material)
+    return _build(setup, options, net.zeroed(), 0)
+
+
+def _build(setup: Setup, options: BuildOptions, net: MLP | None, refine: int) -> NNWarpSimulator:
+    if options.net_dtype not in NET_DTYPES:
+        raise ParameterError(
+            f"net_dtype must be one of {', '.join(NET_DTYPES)}, got {options.net_dtype!r}"
+        )
+    body = setup.body
+    return NNWarpSimulator(
+        setup.mesh,
+        setup.anchors,
+        net if net is not None else load_shipped_net(body.material),
+        **body.elastic(),
+        integrator=setup.stepping.make_integrator(),
+        rayleigh=setup.stepping.rayleigh,
+        field=setup.feature_field(),
+        backend=options.backend,
+        net_dtype=NET_DTYPES[options.net_dtype],
+        refine=refine,
+        material=body.constitutive(),
+    )

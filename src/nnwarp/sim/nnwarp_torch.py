@@ -38,18 +38,18 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from nnwarp.errors import ParameterError
+from nnwarp.fem.loads import ForceField
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import N_FEATURES, ZERO_TOL
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.rotation import _TAYLOR_ANGLE as _RODRIGUES_TAYLOR
 from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame
-from nnwarp.sim.forces import ForceField
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
@@ -60,9 +60,6 @@ try:
     import torch
 except ImportError:  # pragma: no cover - torch is the "train" extra
     torch = None
-
-if TYPE_CHECKING:
-    from nnwarp.scene import Scene, SceneResult
 
 __all__ = [
     "DEVICES",
@@ -75,7 +72,6 @@ __all__ = [
     "node_features_torch",
     "resolve_device",
     "rotate_by_curl_torch",
-    "run_scene_on_device",
 ]
 
 DEVICES: tuple[str, ...] = ("cpu", "cuda")
@@ -566,6 +562,14 @@ class TorchNNWarpSimulator:
         """0.5 v^T M v of the (warped) velocity, with the linear model's mass matrix."""
         return self.sim.kinetic_energy(state)
 
+    def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:
+        """NNWarp's static pose, by the wrapped numpy simulator (a one-off solve)."""
+        return self.sim.equilibrium(forces)
+
+    def close(self) -> None:
+        """Release the wrapped simulator's resources (device memory goes with self)."""
+        self.sim.close()
+
     # ------------------------------------------------------------------------ stepping
 
     def init_state(self) -> State:
@@ -749,48 +753,3 @@ class TorchNNWarpSimulator:
         out = u.cpu().numpy()
         self._record(x, mask)
         return out
-
-
-def run_scene_on_device(scene: Scene, device: str, progress: bool = True) -> SceneResult:
-    """`nnwarp.scene.run_scene` with NNWarp's step in torch on ``device``.
-
-    Parameters
-    ----------
-    scene : a scene whose method is "nnwarp".
-    device : "cpu", "cuda" or "cuda:N" (see `resolve_device`).
-    progress : show a progress bar.
-
-    Returns
-    -------
-    SceneResult, as `run_scene`.
-
-    Raises
-    ------
-    ParameterError
-        When the scene's method is not "nnwarp" or the device is not available.
-
-    Notes
-    -----
-    `run_scene` builds its simulator with `nnwarp.scene.build_simulator`; until it takes a
-    device itself, this runs it with that builder wrapped for the call.
-    """
-    import nnwarp.scene as scene_module
-
-    if scene.method.name != "nnwarp":
-        raise ParameterError(
-            f"device={device!r} runs NNWarp's step only; the scene's method is"
-            f" {scene.method.name!r}"
-        )
-    resolve_device(device)  # fail before the set-up
-    build = scene_module.build_simulator
-
-    def build_on_device(s: Scene) -> Any:
-        setup = build(s)
-        setup.simulator = TorchNNWarpSimulator(setup.simulator, device)
-        return setup
-
-    scene_module.build_simulator = build_on_device
-    try:
-        return scene_module.run_scene(scene, progress)
-    finally:
-        scene_module.build_simulator = build

@@ -45,10 +45,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from nnwarp.errors import ConvergenceError, ParameterError
+from nnwarp.fem.loads import ForceField
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.warp import WarpFrame
-from nnwarp.sim.forces import ForceField
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import (
     DiagonalPlusLowRank,

@@ -32,6 +32,7 @@ from nnwarp.fem import fused
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import Material, NeoHookean
 from nnwarp.sim.linear import Dynamics, check_forces
+from nnwarp.sim.setup import Setup
 from nnwarp.sim.state import State
 from nnwarp.sim.warped import WarpedDynamics
 
@@ -180,3 +181,14 @@ def physics_check(sim: object, material: Material) -> PhysicsCheck:
         )
     body = ElasticBody(dynamics.mesh, material, dynamics.body.anchors, dynamics.body.density)
     return PhysicsCheck.for_body(body, dynamics.integrator, dynamics.rayleigh, dynamics.lumped_mass)
+
+
+def setup_check(setup: Setup, lumped_mass: bool = True) -> PhysicsCheck:
+    """The physics check of a set-up against its body's own material: what every method
+    built from it (`nnwarp.sim.registry.build`) is measured by, whatever its kind."""
+    body = setup.body
+    elastic = ElasticBody(body.mesh, body.constitutive(), body.anchors, body.density)
+    stepping = setup.stepping
+    return PhysicsCheck.for_body(
+        elastic, stepping.make_integrator(), stepping.rayleigh, lumped_mass
+    )

@@ -1,8 +1,10 @@
 """Stepping any simulator for a number of frames, with blow-up detection and recording.
 
-`run_simulation` works with every simulator that has ``init_state()`` and
-``step(state, forces)`` (linear, full FEM, NNWarp, the warping baselines). After each
-step it checks the new state and stops with `SimulationError` when
+`run_simulation` is the one loop that steps a simulator (`nnwarp.sim.simulator.Simulator`:
+every method of `nnwarp.sim.registry`) for every driver: scenes, `nnwarp compare`,
+`nnwarp bench`, the demo. It times each step (and nothing else), calls an optional
+``after_step`` hook (the physics check, a refinement, extra output), and after each step
+checks the new state and stops with `SimulationError` when
 
 - a displacement or velocity is not finite (NaN or infinity), or
 - the kinetic energy exceeds ``energy_growth`` times the energy the body can hold: its
@@ -17,8 +19,7 @@ step it checks the new state and stops with `SimulationError` when
   energy, which the energy bound does not see). Bodies meant to travel far (free flight)
   pass ``displacement_limit=None``.
 
-`BlowUpGuard` holds these checks for loops that step a simulator themselves
-(`nnwarp.scene.run_scene`).
+`BlowUpGuard` holds these checks.
 
 Frames are written through a `FrameWriter` as they are computed; the frame that failed
 is not written, and the PVD index always lists the frames written so far, also when the
@@ -28,29 +29,27 @@ run is interrupted (Ctrl-C) or fails.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 
 from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.sim.recording import FrameWriter
+from nnwarp.sim.simulator import Simulator
 from nnwarp.sim.state import State
 
-__all__ = ["BlowUpGuard", "RunResult", "Steppable", "run_simulation"]
+__all__ = ["AfterStep", "BlowUpGuard", "RunResult", "run_simulation"]
 
 ForcesFn = Callable[[int, State], np.ndarray]
 """Forces of frame k: ``forces(k, state) -> (n,3)``, state the one before the step."""
 
-
-class Steppable(Protocol):
-    """What `run_simulation` needs from a simulator."""
-
-    def init_state(self) -> State: ...
-
-    def step(self, state: State, forces: np.ndarray) -> State: ...
+AfterStep = Callable[[int, State, State, np.ndarray], State | None]
+"""``after_step(k, before, new, forces)``, called after frame k's step passed the checks:
+may return a state that replaces ``new`` (e.g. a refined one), or None; may raise
+`SimulationError` to end the run."""
 
 
 @dataclass
@@ -64,6 +63,7 @@ class RunResult:
     kinetic_energy : (frames,) kinetic energy after each frame.
     energy_budget : the bound's reference (initial energy plus external work) at the end.
     written : paths of the frames written (empty without a writer).
+    seconds : (frames,) wall time of each ``sim.step`` call alone.
     """
 
     state: State
@@ -71,6 +71,7 @@ class RunResult:
     kinetic_energy: np.ndarray
     energy_budget: float
     written: list[Path] = field(default_factory=list)
+    seconds: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def _kinetic_energy(sim: object, state: State) -> float:
@@ -206,19 +207,21 @@ class BlowUpGuard:
 
 
 def run_simulation(
-    sim: Steppable,
+    sim: Simulator,
     forces: np.ndarray | ForcesFn,
     frames: int,
     writer: FrameWriter | None = None,
     energy_growth: float | None = 1e3,
     state: State | None = None,
     displacement_limit: float | None = 10.0,
+    after_step: AfterStep | None = None,
+    size: float | None = None,
 ) -> RunResult:
     """Step a simulator for ``frames`` frames, checking every state, optionally recording.
 
     Parameters
     ----------
-    sim : any simulator with ``init_state()`` and ``step(state, forces)``.
+    sim : the simulator.
     forces : (n,3) nodal forces applied at every frame, or a callable
         ``forces(k, state)`` returning frame k's (n,3) forces.
     frames : number of steps, >= 0.
@@ -230,6 +233,8 @@ def run_simulation(
     displacement_limit : stop when a node's displacement exceeds this multiple of the
         model's size (the diagonal of ``sim.mesh``'s rest bounding box); > 0, or None
         for no limit (e.g. free flight).
+    after_step : hook called after each checked step (`AfterStep`), outside the timing.
+    size : the model's size for the displacement limit; default from ``sim.mesh``.
 
     Returns
     -------
@@ -248,15 +253,21 @@ def run_simulation(
         raise ParameterError(f"frames must be an integer >= 0, got {frames!r}")
     if state is None:
         state = sim.init_state()
-    guard = BlowUpGuard(sim, state, energy_growth, displacement_limit)
+    guard = BlowUpGuard(sim, state, energy_growth, displacement_limit, size)
     forces_of: ForcesFn = forces if callable(forces) else (lambda k, s, f=forces: f)
     energies: list[float] = []
+    seconds: list[float] = []
     written: list[Path] = []
     try:
         for k in range(int(frames)):
             f = np.asarray(forces_of(k, state), dtype=np.float64)
+            t0 = time.perf_counter()
             new = sim.step(state, f)
+            seconds.append(time.perf_counter() - t0)
             energies.append(guard.check(k, state, f, new))
+            if after_step is not None:
+                replaced = after_step(k, state, new, f)
+                new = new if replaced is None else replaced
             state = new
             if writer is not None:
                 written.append(writer.write(state.time, state.u))
@@ -265,4 +276,6 @@ def run_simulation(
         if writer is not None and writer.entries:
             _sync_index(writer)
         raise
-    return RunResult(state, len(energies), np.asarray(energies), guard.budget, written)
+    return RunResult(
+        state, len(energies), np.asarray(energies), guard.budget, written, np.asarray(seconds)
+    )

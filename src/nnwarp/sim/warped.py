@@ -47,6 +47,13 @@ class WarpedDynamics:
         """(n,3) warped displacement of a linear displacement a (n,3)."""
         raise NotImplementedError
 
+    def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(n,3) the warp of the linear equilibrium K a = f, and True."""
+        return self.warp(self.linear.static_solve(forces)), True
+
+    def close(self) -> None:
+        """Nothing to release (`nnwarp.sim.simulator.Simulator`)."""
+
     def init_state(self) -> State:
         """Body at rest, with the linear state in aux."""
         z = np.zeros((self.mesh.n_nodes, 3))

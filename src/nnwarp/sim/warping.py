@@ -44,6 +44,8 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.rotation import GradientOperator, rotations_from_curl, skew
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.setup import Setup
+from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.warped import WarpedDynamics
 from nnwarp.solvers.cholesky import Cholesky
 
@@ -314,3 +316,22 @@ class RotationStrainWarpingSimulator(WarpedLinearSimulator):
         return self.poisson_solver.reconstruct(
             rotation_strain_gradients(self.gradient.gradients(a))
         )
+
+
+def build_modal(setup: Setup, options: BuildOptions) -> ModalWarpingSimulator:
+    """The "modal" method of `nnwarp.sim.registry` (Choi and Ko 2005)."""
+    return ModalWarpingSimulator(setup.mesh, setup.anchors, **_arguments(setup, options))
+
+
+def build_rotation_strain(setup: Setup, options: BuildOptions) -> RotationStrainWarpingSimulator:
+    """The "rotation-strain" method of `nnwarp.sim.registry` (Huang et al. 2011)."""
+    return RotationStrainWarpingSimulator(setup.mesh, setup.anchors, **_arguments(setup, options))
+
+
+def _arguments(setup: Setup, options: BuildOptions) -> dict:
+    return dict(
+        **setup.body.elastic(),
+        integrator=setup.stepping.make_integrator(),
+        rayleigh=setup.stepping.rayleigh,
+        backend=options.backend,
+    )

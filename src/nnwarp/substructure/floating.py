@@ -68,9 +68,9 @@ from dataclasses import replace
 import numpy as np
 
 from nnwarp.errors import ParameterError
+from nnwarp.fem.loads import DirectionalField
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
-from nnwarp.sim.forces import DirectionalField
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator

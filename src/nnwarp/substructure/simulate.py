@@ -47,15 +47,18 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from nnwarp.errors import ParameterError, SimulationError
+from nnwarp.fem.loads import ForceField
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import MeshFeatureCache, StaticFeatures
 from nnwarp.nn.mlp import MLP
+from nnwarp.nn.nets import load_shipped_net
 from nnwarp.nn.rotation import GradientOperator, _cross
 from nnwarp.nn.warp import WarpFrame
-from nnwarp.sim.forces import ForceField
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import LowRankMass, check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.setup import Setup
+from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.substructure.frames import (
     FrameMotion,
@@ -795,3 +798,24 @@ class SubstructuredSimulator:
     def kinetic_energy(self, state: State) -> float:
         """0.5 v^T M v of the world velocity with the lumped global masses."""
         return 0.5 * float(np.sum(self.global_mass[:, None] * state.v**2))
+
+
+def build_substructured(
+    setup: Setup, options: BuildOptions, domains: Domains, workers: int = 1
+) -> SubstructuredSimulator:
+    """NNWarp substructured on ``domains`` for a set-up (the scenes' ``[mesh] domains``),
+    with ``options.net`` (default the shipped net of the body's material), stepped in
+    ``workers`` processes (1 or 2)."""
+    body = setup.body
+    net = options.net if options.net is not None else load_shipped_net(body.material)
+    return SubstructuredSimulator(
+        setup.mesh,
+        setup.anchors,
+        domains,
+        net,
+        **body.elastic(),
+        integrator=setup.stepping.make_integrator(),
+        rayleigh=setup.stepping.rayleigh,
+        field=setup.feature_field(),
+        workers=workers,
+    )

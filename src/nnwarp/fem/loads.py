@@ -36,18 +36,21 @@ class Gravity:
     Parameters
     ----------
     g : (3,) acceleration, default (0, -9.81, 0).
-    density : mass per unit volume.
+    density : mass per unit volume; None (the default): the body's, when the load is
+        applied through `nnwarp.sim.setup.Setup.forces` (so the load and the mass
+        agree), and 1 when `nodal_forces` is called on its own.
     """
 
     g: tuple[float, float, float] = (0.0, -9.81, 0.0)
-    density: float = 1.0
+    density: float | None = None
 
     def nodal_forces(self, X: np.ndarray, node_volume: np.ndarray) -> np.ndarray:
         """(n,3) nodal forces for rest positions X (n,3) and lumped volumes (n,)."""
         g = np.asarray(self.g, dtype=np.float64)
         if not np.all(np.isfinite(g)):
             raise ParameterError(f"gravity must be finite, got {self.g}")
-        return _finite(self.density, "density") * node_volume[:, None] * g[None, :]
+        density = 1.0 if self.density is None else _finite(self.density, "density")
+        return density * node_volume[:, None] * g[None, :]
 
 
 @dataclass(frozen=True)

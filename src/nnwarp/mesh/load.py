@@ -1,0 +1,82 @@
+"""A mesh and its anchors from a name: a mesh file with its anchor file, or a generated
+beam shape built like the training beam. What the command line's ``MESH`` argument, a
+scene's ``[mesh]`` table and the benchmarks mean by a mesh.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from nnwarp.errors import ParameterError
+from nnwarp.mesh.anchors import anchors_from_file, anchors_where
+from nnwarp.mesh.generate import BEAM_KINDS, beam_shape
+from nnwarp.mesh.io import read_mesh
+from nnwarp.mesh.tetmesh import TetMesh
+
+__all__ = ["beam_like", "load_mesh"]
+
+
+def beam_like(kind: str, resolution: tuple[int, int, int]) -> tuple[TetMesh, np.ndarray]:
+    """A `beam_shape` made to look like the training beam: length 6 along x, anchored at
+    its max-x face.
+
+    The generators anchor their beams at min x; a half turn about y, (x, y, z) ->
+    (-x, y, -z), moves that face to +x without inverting any tet.
+
+    Parameters
+    ----------
+    kind : a `nnwarp.mesh.generate.BEAM_KINDS` name.
+    resolution : (3,) stem cells along x, y, z.
+
+    Returns
+    -------
+    mesh, anchors (k,).
+    """
+    base = beam_shape(kind, resolution=resolution, size=(6.0, 1.0, 1.0))
+    X = base.X * np.array([-1.0, 1.0, -1.0])
+    mesh = TetMesh(X, base.tets, name=f"{kind} {resolution[0]}x{resolution[1]}x{resolution[2]}")
+    top = float(X[:, 0].max())
+    return mesh, anchors_where(mesh, f"x > {top - 1e-6}")
+
+
+def load_mesh(
+    spec: str,
+    anchors: str | None = None,
+    resolution: tuple[int, int, int] = (24, 4, 4),
+) -> tuple[TetMesh, np.ndarray]:
+    """A mesh and its anchors from a command-line spec.
+
+    Parameters
+    ----------
+    spec : a tet mesh path (e.g. the authors' ``.../dummybar.1``), ``"beam"`` (the box
+        training beam), or a `nnwarp.mesh.generate.BEAM_KINDS` name; beams are built
+        like the training beam, [-3,3] x [-0.5,0.5]^2, anchored at the x = +3 end
+        (`beam_like`).
+    anchors : an anchor DOF file (authors' format) or a predicate like ``"x > 2.9"``;
+        default the ``<mesh>.constraint.txt`` beside a mesh file, or the +x end of a beam.
+    resolution : (3,) stem cells of a generated beam.
+
+    Returns
+    -------
+    mesh, anchors (k,).
+    """
+    kind = "box" if spec == "beam" else spec
+    if kind in BEAM_KINDS:
+        mesh, nodes = beam_like(kind, tuple(int(r) for r in resolution))
+        mesh = TetMesh(mesh.X, mesh.tets, name=spec)
+    else:
+        mesh = read_mesh(spec)
+        nodes = None
+        if anchors is None:
+            guess = Path(str(spec) + ".constraint.txt")
+            if not guess.is_file():
+                raise ParameterError(f"{spec}: no anchors given and no {guess.name} beside it")
+            anchors = str(guess)
+    if anchors is not None:
+        if Path(anchors).is_file():
+            nodes = anchors_from_file(anchors, mesh)
+        else:
+            nodes = anchors_where(mesh, anchors)
+    return mesh, nodes

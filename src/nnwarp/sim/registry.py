@@ -1,0 +1,111 @@
+"""Every simulation method by name: one registry line per method, one `build` for all.
+
+A method is a builder ``(Setup, BuildOptions) -> Simulator`` (`nnwarp.sim.simulator`)
+beside its simulator class, plus a line in `METHODS`. Drivers (scenes, `nnwarp compare`,
+`nnwarp bench`, the demo, the viewer, the benchmarks) only ever call `build`; adding a
+method is one new file and one line here (docs/simulators.md shows both).
+
+``build(..., device="cuda")`` runs NNWarp's step in torch on that device
+(`nnwarp.sim.nnwarp_torch`, imported only then: torch is an optional dependency).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from nnwarp.errors import ParameterError
+from nnwarp.sim import corotational, full, linear, nnwarp, warping
+from nnwarp.sim.setup import Setup
+from nnwarp.sim.simulator import BuildOptions, Simulator
+
+__all__ = ["METHODS", "WARPING_BASELINES", "Method", "build", "parse_methods"]
+
+Builder = Callable[[Setup, BuildOptions], Simulator]
+
+
+@dataclass(frozen=True)
+class Method:
+    """One registered method.
+
+    Parameters
+    ----------
+    name : its name on the command line, in scenes and in results.
+    label : its name in tables and plots.
+    build : its builder.
+    warping_baseline : a geometric warp of the linear solution (the paper's Sec. 6
+        baselines NNWarp's error is weighed against).
+    """
+
+    name: str
+    label: str
+    build: Builder
+    warping_baseline: bool = False
+
+
+METHODS: dict[str, Method] = {
+    m.name: m
+    for m in (
+        Method("linear", "linear", linear.build),
+        Method("modal", "modal warping", warping.build_modal, warping_baseline=True),
+        Method(
+            "rotation-strain",
+            "rotation-strain warping",
+            warping.build_rotation_strain,
+            warping_baseline=True,
+        ),
+        Method("corotational", "co-rotational linear", corotational.build),
+        Method("rotated", "force-rotated linear", nnwarp.build_rotated),
+        Method("nnwarp", "NNWarp", nnwarp.build),
+        Method("full", "full FEM", full.build),
+    )
+}
+"""Every method, in table order."""
+
+WARPING_BASELINES: tuple[str, ...] = tuple(m.name for m in METHODS.values() if m.warping_baseline)
+
+ALIASES = {"mw": "modal", "rsw": "rotation-strain", "corot": "corotational"}
+"""Short names `parse_methods` accepts."""
+
+DEVICE_METHODS = ("nnwarp",)
+"""Methods that run on a torch device."""
+
+
+def parse_methods(text: str | Sequence[str]) -> list[str]:
+    """Method names from ``"linear,modal,..."`` (or a list), validated, in given order."""
+    names = [m.strip().lower() for m in (text.split(",") if isinstance(text, str) else text)]
+    names = [ALIASES.get(m, m) for m in names if m]
+    bad = [m for m in names if m not in METHODS]
+    if bad or not names:
+        raise ParameterError(f"unknown method(s) {bad or text!r}; choose from {', '.join(METHODS)}")
+    return list(dict.fromkeys(names))
+
+
+def build(name: str, setup: Setup, options: BuildOptions | None = None) -> Simulator:
+    """The simulator of a method for a set-up.
+
+    Parameters
+    ----------
+    name : a `METHODS` name (or an `ALIASES` key).
+    setup : body, stepping and loads.
+    options : net, net precision, refinement, device, solver backend.
+
+    Raises
+    ------
+    ParameterError
+        On an unknown method, or a device for a method that runs on the CPU only.
+    """
+    options = options or BuildOptions()
+    (key,) = parse_methods([name])
+    on_device = options.device not in ("cpu", "numpy")
+    if on_device and key not in DEVICE_METHODS:
+        raise ParameterError(
+            f"device={options.device!r} runs NNWarp's step only, not the {key!r} method"
+        )
+    sim = METHODS[key].build(setup, options)
+    if on_device:
+        from nnwarp.sim.nnwarp_torch import TorchNNWarpSimulator
+
+        device = "cpu" if options.device == "torch-cpu" else options.device
+        sim = TorchNNWarpSimulator(sim, device)
+    return sim

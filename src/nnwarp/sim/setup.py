@@ -1,0 +1,217 @@
+"""One simulation set-up: the elastic body, its time stepping and its loads, and the
+library's defaults.
+
+Every driver (scenes, `nnwarp compare`, `nnwarp bench`, the demo, the viewer, the
+benchmarks) describes what it simulates with a `Setup` and builds the simulator from it
+through `nnwarp.sim.registry.build`; no driver passes ``young`` or ``rayleigh`` to a
+simulator class itself. The defaults below are the only ones: scene files, the CLI's
+options and `nnwarp.evaluate.compare.CompareConfig` read them from here.
+
+Defaults (SI units; the shipped examples are unit-sized, so E is small):
+
+=================  ======================  =========================================
+name               value                   what
+=================  ======================  =========================================
+`MATERIAL`         "neo-hookean"           full FEM's material and the shipped net's
+`YOUNG`            5e3 Pa                  Young's modulus
+`POISSON`          0.3                     Poisson's ratio
+`DENSITY`          1.0 kg/m^3              mass density (also gravity's, `Setup.forces`)
+`INTEGRATOR`       "implicit-euler"        time integrator (or "newmark")
+`DT`               0.01 s                  time step
+`RAYLEIGH`         (4.0, 0.01)             (alpha, beta): C = alpha M + beta K
+`DAMPING`          "rest"                  the K of full and co-rotational FEM's damping
+`GRAVITY`          (0, -9.81, 0) m/s^2     the default load
+=================  ======================  =========================================
+
+The simulator classes take the same defaults for their own constructor arguments.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from nnwarp.errors import ParameterError
+from nnwarp.fem.loads import CircularField, DirectionalField, ForceField, Gravity
+from nnwarp.fem.materials import Material, material_by_name
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.integrators import Integrator, integrator_by_name
+
+__all__ = [
+    "DAMPING",
+    "DENSITY",
+    "DT",
+    "GRAVITY",
+    "INTEGRATOR",
+    "MATERIAL",
+    "POISSON",
+    "RAYLEIGH",
+    "YOUNG",
+    "Body",
+    "Setup",
+    "Stepping",
+]
+
+MATERIAL = "neo-hookean"
+YOUNG = 5e3
+POISSON = 0.3
+DENSITY = 1.0
+INTEGRATOR = "implicit-euler"
+DT = 0.01
+RAYLEIGH = (4.0, 0.01)
+DAMPING = "rest"
+GRAVITY = (0.0, -9.81, 0.0)
+
+DAMPING_MODELS = ("rest", "tangent")
+"""Stiffness in the Rayleigh damping of the nonlinear simulators (`FullSimulator`,
+`CorotationalLinearSimulator`): the rest stiffness K0, or the step's tangent."""
+
+
+def check_damping(damping: str) -> str:
+    """A `DAMPING_MODELS` name, or ParameterError listing them."""
+    if damping not in DAMPING_MODELS:
+        raise ParameterError(
+            f"unknown damping {damping!r}; choose from {', '.join(DAMPING_MODELS)}"
+        )
+    return damping
+
+
+@dataclass(frozen=True, eq=False)
+class Body:
+    """The elastic body: rest mesh, anchored nodes and material.
+
+    Parameters
+    ----------
+    mesh : rest mesh.
+    anchors : (k,) anchored (fixed) node indices.
+    material : full FEM's material model and the shipped net's, a
+        `nnwarp.fem.materials.MATERIAL_NAMES` name.
+    young : Young's modulus (Pa), > 0.
+    poisson : Poisson's ratio, in (-1, 0.5).
+    density : mass density (kg/m^3), > 0.
+
+    Raises
+    ------
+    ParameterError
+        On a value out of range or an anchor that is not a node of the mesh; the message
+        names the parameter.
+    """
+
+    mesh: TetMesh
+    anchors: np.ndarray
+    material: str = MATERIAL
+    young: float = YOUNG
+    poisson: float = POISSON
+    density: float = DENSITY
+
+    def __post_init__(self) -> None:
+        self.constitutive()  # names a bad material, E or nu
+        if not (math.isfinite(self.density) and self.density > 0):
+            raise ParameterError(f"density must be a finite number > 0, got {self.density}")
+        anchors = np.asarray(self.anchors)
+        if anchors.ndim != 1 or (anchors.size and not np.issubdtype(anchors.dtype, np.integer)):
+            raise ParameterError(f"anchors must be a 1-D array of node indices, got {anchors!r}")
+        bad = anchors[(anchors < 0) | (anchors >= self.mesh.n_nodes)]
+        if bad.size:
+            raise ParameterError(
+                f"anchor {int(bad[0])} is not a node of {self.mesh.name}"
+                f" ({self.mesh.n_nodes} nodes)"
+            )
+        object.__setattr__(self, "anchors", anchors.astype(np.int64))
+
+    def constitutive(self) -> Material:
+        """The material model with this body's E and nu (`fem.materials.material_by_name`)."""
+        return material_by_name(self.material, self.young, self.poisson)
+
+    def elastic(self) -> dict[str, float]:
+        """``young``, ``poisson``, ``density``: the linear simulators' keyword arguments."""
+        return {"young": self.young, "poisson": self.poisson, "density": self.density}
+
+
+@dataclass(frozen=True)
+class Stepping:
+    """How the body moves in time: integrator, time step and Rayleigh damping.
+
+    Parameters
+    ----------
+    integrator : "implicit-euler" or "newmark".
+    dt : time step (s), > 0.
+    rayleigh : (alpha, beta) of C = alpha M + beta K, both >= 0.
+    damping : the K of full and co-rotational FEM's damping: "rest" (K0, as every
+        other method) or "tangent" (the step's tangent stiffness).
+    """
+
+    integrator: str = INTEGRATOR
+    dt: float = DT
+    rayleigh: tuple[float, float] = RAYLEIGH
+    damping: str = DAMPING
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ParameterError(f"dt must be a finite number > 0, got {self.dt}")
+        self.make_integrator()  # names a bad integrator
+        alpha, beta = (float(c) for c in self.rayleigh)
+        if not (math.isfinite(alpha + beta) and alpha >= 0 and beta >= 0):
+            raise ParameterError(f"Rayleigh coefficients must be >= 0, got {self.rayleigh}")
+        object.__setattr__(self, "rayleigh", (alpha, beta))
+        check_damping(self.damping)
+
+    def make_integrator(self) -> Integrator:
+        """The integrator object with this time step."""
+        return integrator_by_name(self.integrator, self.dt)
+
+
+@dataclass(frozen=True, eq=False)
+class Setup:
+    """A whole simulation: the body, its stepping and the loads on it.
+
+    Parameters
+    ----------
+    body : the elastic body.
+    stepping : integrator, time step, damping.
+    loads : external force fields, summed (`forces`); default gravity.
+    """
+
+    body: Body
+    stepping: Stepping = Stepping()
+    loads: tuple[ForceField, ...] = field(default=(Gravity(GRAVITY),))
+
+    @property
+    def mesh(self) -> TetMesh:
+        return self.body.mesh
+
+    @property
+    def anchors(self) -> np.ndarray:
+        return self.body.anchors
+
+    def forces(self) -> np.ndarray:
+        """(n,3) external nodal forces of all loads, through the lumped nodal volumes.
+
+        Gravity without a density of its own takes the body's, so the load and the
+        mass agree (f_i = rho V_i g).
+        """
+        mesh = self.body.mesh
+        out = np.zeros((mesh.n_nodes, 3))
+        for load in self.loads:
+            if isinstance(load, Gravity) and load.density is None:
+                load = replace(load, density=self.body.density)
+            out += load.nodal_forces(mesh.X, mesh.node_volumes)
+        return out
+
+    def feature_field(self) -> ForceField:
+        """The field whose direction defines NNWarp's static features: the first body
+        force field, else the direction of the summed forces, else gravity."""
+        for load in self.loads:
+            if isinstance(load, Gravity | DirectionalField | CircularField):
+                return load
+        total = self.forces().sum(axis=0)
+        if np.linalg.norm(total) > 0:
+            return DirectionalField(tuple(float(c) for c in total))
+        return Gravity(GRAVITY)
+
+    def with_loads(self, loads: Sequence[ForceField]) -> Setup:
+        """The same body and stepping under other loads."""
+        return replace(self, loads=tuple(loads))

@@ -1,0 +1,74 @@
+"""What a simulator is: the `Simulator` protocol every method implements, and the
+options a builder takes beside the set-up.
+
+A simulator owns its pre-factorized matrices and steps a small state of plain arrays
+(`nnwarp.sim.state.State`), in the spirit of JAX-MD's ``init_fn, step_fn`` pairs:
+
+- ``init_state()``: the body at rest;
+- ``step(state, forces)``: one time step under (n,3) external nodal forces;
+- ``equilibrium(forces)``: the method's equilibrium under constant forces, and whether its
+  solve converged;
+- ``close()``: release what the simulator holds (worker processes, device memory).
+
+The equilibrium residual of any pose (the physics check) comes from the set-up, not from
+the simulator: `nnwarp.sim.residual.physics_check`. Simulators are made from a
+`nnwarp.sim.setup.Setup` by `nnwarp.sim.registry.build`, and stepped by
+`nnwarp.sim.run.run_simulation`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.state import State
+
+__all__ = ["BuildOptions", "Simulator"]
+
+
+@runtime_checkable
+class Simulator(Protocol):
+    """The interface of every simulator (see the module docstring).
+
+    Attributes
+    ----------
+    mesh : the rest mesh.
+    """
+
+    mesh: TetMesh
+
+    def init_state(self) -> State: ...
+
+    def step(self, state: State, forces: np.ndarray) -> State: ...
+
+    def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    """What a builder takes beside the `Setup`.
+
+    Parameters
+    ----------
+    net : NNWarp's network (an `nnwarp.nn.mlp.MLP`); None: the shipped net of the
+        body's material.
+    net_dtype : "float32" (the fast path, outputs within ~1e-7 relative of float64) or
+        "float64": the precision NNWarp evaluates its net in.
+    refine : quasi-Newton iterations refining each NNWarp step or static pose toward the
+        material's solution (0: none; `nnwarp.sim.refine`).
+    device : "cpu" (numpy) or a torch device ("cuda", "cuda:N"; also "torch-cpu" for
+        the torch path on the CPU): where NNWarp's step runs
+        (`nnwarp.sim.nnwarp_torch`). Other methods run on the CPU only.
+    backend : the sparse Cholesky backend (`nnwarp.solvers.cholesky`); None: the best.
+    """
+
+    net: Any | None = None
+    net_dtype: str = "float32"
+    refine: int = 0
+    device: str = "cpu"
+    backend: str | None = None
