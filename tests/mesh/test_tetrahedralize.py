@@ -6,16 +6,10 @@ import numpy as np
 import pytest
 
 from conftest import CLASSIC  # noqa: E402
-from nnwarp.errors import MeshError, MeshFileError
+from nnwarp.errors import MeshError, MeshFileError, ParameterError
 from nnwarp.mesh.generate import box_beam
-from nnwarp.mesh.tetrahedralize import read_surface, tetrahedralize_surface
-
-
-def enclosed_volume(V: np.ndarray, F: np.ndarray) -> float:
-    """Divergence theorem: sum over triangles of det(v0, v1, v2) / 6."""
-    return float(
-        np.abs(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum()) / 6
-    )
+from nnwarp.mesh.surface import enclosed_volume
+from nnwarp.mesh.tetrahedralize import read_surface, tetrahedralize, tetrahedralize_surface
 
 
 @pytest.fixture(scope="module")
@@ -87,3 +81,97 @@ def test_bad_surface_file(tmp_path: Path) -> None:
         read_surface(tmp_path / "none.off")
     with pytest.raises(MeshFileError, match="unknown surface format"):
         read_surface(tmp_path / "none.txt")
+
+
+# -- tetrahedralize: TetGen, else fTetWild; target size; validation --------------------
+
+needs_ftetwild = pytest.mark.skipif(
+    __import__("importlib").util.find_spec("pytetwild") is None, reason="the 'mesh' extra"
+)
+
+
+def two_overlapping_cubes() -> tuple[np.ndarray, np.ndarray]:
+    """Two unit cubes, the second moved by (0.3, 0.3, 0.3): self-intersecting, union
+    volume 2 - 0.7^3."""
+    surf = box_beam(size=(1, 1, 1), resolution=(1, 1, 1))
+    V, F = np.array(surf.X), np.array(surf.boundary_faces)
+    return np.r_[V, V + 0.3], np.r_[F, F + len(V)]
+
+
+def test_target_size_on_the_bunny_with_tetgen(bunny) -> None:
+    for target in (3000, 12000):
+        mesh, report = tetrahedralize(CLASSIC / "bunny.off", target_tets=target)
+        assert report.mesher == "tetgen" and report.fallback_reason is None
+        assert 0.7 * target <= mesh.n_tets <= 1.3 * target, (target, mesh.n_tets)
+        assert (mesh.volumes > 0).all()
+        assert mesh.volume == pytest.approx(enclosed_volume(*bunny), rel=0.06)
+        assert report.meshed_faces < report.input_faces == 6966  # decimated first
+
+
+def test_edge_length_sets_the_mean_edge() -> None:
+    surf = box_beam(size=(2, 1, 1), resolution=(2, 1, 1))
+    V, F = np.array(surf.X), np.array(surf.boundary_faces)
+    mesh, report = tetrahedralize((V, F), edge_length=0.1)
+    lengths = np.linalg.norm(mesh.X[mesh.edges[:, 0]] - mesh.X[mesh.edges[:, 1]], axis=1)
+    assert report.mesher == "tetgen"
+    assert 0.05 < lengths.mean() < 0.2
+    assert mesh.volume == pytest.approx(2.0, rel=1e-12)
+
+
+@needs_ftetwild
+def test_self_intersecting_surface_falls_back_to_ftetwild() -> None:
+    lines = []
+    mesh, report = tetrahedralize(two_overlapping_cubes(), target_tets=1000, progress=lines.append)
+    assert report.mesher == "ftetwild"
+    assert "self-intersections" in report.fallback_reason
+    assert (mesh.volumes > 0).all()
+    assert mesh.volume == pytest.approx(2 - 0.7**3, rel=0.01)
+    assert any(line.startswith("TetGen not used") for line in lines)
+    assert set(report.log) <= set(lines)
+
+
+@needs_ftetwild
+def test_tetgen_slivers_are_caught_and_replaced(monkeypatch) -> None:
+    """A TetGen result with a zero-volume tet is refused before anything is written."""
+    import nnwarp.mesh.tetrahedralize as tz
+
+    real = tz._tetgen
+
+    def with_a_sliver(V, F, max_volume, min_ratio):
+        nodes, elems = real(V, F, max_volume, min_ratio)
+        a, b, c = elems[0, :3]
+        flat = np.r_[nodes, [(nodes[a] + nodes[b] + nodes[c]) / 3.0]]  # in the face's plane
+        return flat, np.r_[elems, [[a, b, c, len(nodes)]]]
+
+    monkeypatch.setattr(tz, "_tetgen", with_a_sliver)
+    surf = box_beam(size=(1, 1, 1), resolution=(1, 1, 1))
+    mesh, report = tetrahedralize((surf.X, surf.boundary_faces), target_tets=500, name="cube")
+    assert report.mesher == "ftetwild"
+    assert "1 zero-volume tet(s)" in report.fallback_reason
+    assert (mesh.volumes > 0).all() and mesh.volume == pytest.approx(1.0, rel=1e-3)
+    with pytest.raises(MeshError, match=r"cube: TetGen output has 1 zero-volume tet"):
+        tetrahedralize((surf.X, surf.boundary_faces), mesher="tetgen", name="cube")
+
+
+def test_no_mesher_left_names_every_failure(monkeypatch) -> None:
+    import nnwarp.mesh.tetrahedralize as tz
+
+    def missing(V, F, edge_length):
+        raise MeshError("fTetWild is not installed: pip install 'nnwarp[mesh]'")
+
+    monkeypatch.setattr(tz, "_ftetwild", missing)
+    with pytest.raises(MeshError, match=r"TetGen: TetGen failed.*fTetWild: .*nnwarp\[mesh\]"):
+        tetrahedralize(two_overlapping_cubes(), name="cubes")
+    with pytest.raises(ParameterError, match="not both"):
+        tetrahedralize(two_overlapping_cubes(), target_tets=10, edge_length=0.1)
+
+
+def test_cli_tetrahedralize_reports_the_mesher(tmp_path) -> None:
+    from nnwarp.cli import main
+    from nnwarp.mesh.io import read_mesh
+
+    out = tmp_path / "bunny.vtu"
+    args = ["mesh", "tetrahedralize", str(CLASSIC / "bunny.off"), str(out), "--quiet"]
+    assert main([*args, "--target-tets", "2000"]) == 0
+    mesh = read_mesh(out)
+    assert 1400 <= mesh.n_tets <= 2600 and (mesh.volumes > 0).all()

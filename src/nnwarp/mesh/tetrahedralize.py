@@ -68,6 +68,22 @@ VOLUME_TOL = 1e-10
 
 _REGULAR = 6.0 * np.sqrt(2.0)  # edge^3 / volume of a regular tet
 
+TETS_PER_FACE = 15.0
+"""Tets TetGen's quality refinement (-q 1.5) makes per boundary triangle of a decimated
+surface, with no volume bound (measured on the bunny: 12 at 900 triangles, 14 at 1,800, 13
+at 3,600); a target count N decimates to at most N / TETS_PER_FACE triangles."""
+
+FTETWILD_EDGE = 1.15
+"""fTetWild's edge length over the regular tet's edge for the target: its output holds
+more small tets near detail than a uniform mesh (measured: 1.0 on a sphere, 2.1 on the bunny
+at the regular edge), so a target count lands within about 40 %."""
+
+BOUND_OVER_MEAN = 3.0
+"""TetGen's -a bounds the largest tet; its mean tet volume is about a third of the bound."""
+
+MIN_FACES = 200
+"""Decimation never goes below this many triangles (the shape would be lost)."""
+
 
 @dataclass
 class MeshingReport:
@@ -213,6 +229,34 @@ def _ftetwild(
     return np.asarray(nodes), np.asarray(elems)
 
 
+def _decimate(
+    V: np.ndarray, F: np.ndarray, wanted: int, name: str, progress: Callable[[str], None] | None
+) -> Surface:
+    """Decimate to about ``wanted`` triangles, keeping a closed manifold surface closed:
+    an edge collapse can pinch two sheets together, so a result that is no longer closed
+    and manifold is redone 1.5 times finer (up to three times)."""
+    try:
+        check_closed_manifold(V, F, name)
+        closed = True
+    except MeshError:
+        closed = False
+    for _ in range(3):
+        with _heartbeat(progress, f"decimating {len(F)} triangles to about {wanted}"):
+            V2, F2 = decimate_surface(V, F, wanted)
+        if not closed:
+            return V2, F2
+        try:
+            check_closed_manifold(V2, F2, name)
+            return V2, F2
+        except MeshError as exc:
+            if progress is not None:
+                progress(f"decimated surface not manifold ({exc}); decimating less")
+            wanted = int(1.5 * wanted)
+            if wanted * 1.2 >= len(F):
+                break
+    return V, F
+
+
 def tetrahedralize(
     surface: str | os.PathLike[str] | Surface,
     target_tets: int | None = None,
@@ -278,10 +322,14 @@ def tetrahedralize(
     if edge_length is not None:
         # Triangles of the target edge on the surface (equilateral: sqrt(3)/4 L^2 each);
         # a surface much finer than that is decimated, or the mesh cannot be that coarse.
-        wanted = max(200, int(surface_area(V, F) / (np.sqrt(3.0) / 4.0 * edge_length**2)))
-        if len(F) > 2 * wanted:
-            with _heartbeat(progress, f"decimating {len(F)} triangles to about {wanted}"):
-                V, F = decimate_surface(V, F, wanted)
+        wanted = surface_area(V, F) / (np.sqrt(3.0) / 4.0 * edge_length**2)
+        if target_tets is not None:
+            # TetGen's quality refinement makes about 10 tets per boundary triangle of a
+            # simplified surface, whatever the volume bound: that bounds the count.
+            wanted = min(wanted, target_tets / TETS_PER_FACE)
+        wanted = max(MIN_FACES, int(wanted))
+        if len(F) > 1.5 * wanted:
+            V, F = _decimate(V, F, wanted, name, progress)
             report.log.append(f"decimated to {len(F)} triangles")
     report.meshed_faces = len(F)
 
@@ -290,15 +338,22 @@ def tetrahedralize(
     if mesher in ("auto", "tetgen"):
         try:
             check_closed_manifold(V, F, name)
-            max_volume = None if edge_length is None else edge_length**3 / _REGULAR
+            max_volume = (
+                None if edge_length is None else BOUND_OVER_MEAN * edge_length**3 / _REGULAR
+            )
             with _heartbeat(progress, f"TetGen (max tet volume {max_volume or 'none'})"):
                 nodes, elems = _tetgen(V, F, max_volume, min_ratio)
-                if target_tets is not None and len(elems):
-                    # TetGen's -a bounds the largest tet; scale it by the first count once.
+                for _ in range(3 if target_tets is not None else 0):
+                    # -a bounds the largest tet, not the mean: scale it by the count found.
                     ratio = len(elems) / target_tets
-                    if abs(np.log(ratio)) > np.log(1.25):
-                        say(f"TetGen gave {len(elems)} tets; rescaling the volume bound")
-                        nodes, elems = _tetgen(V, F, max_volume * ratio, min_ratio)
+                    if abs(np.log(ratio)) <= np.log(1.25) or not len(elems):
+                        break
+                    say(f"TetGen gave {len(elems)} tets; scaling the volume bound by {ratio:.2f}")
+                    max_volume *= ratio
+                    again = _tetgen(V, F, max_volume, min_ratio)
+                    if abs(np.log(len(again[1]) / target_tets)) >= abs(np.log(ratio)):
+                        break  # quality-bound: the volume bound no longer helps
+                    nodes, elems = again
             mesh = _validated(nodes, elems, name, "TetGen")
             report.mesher = "tetgen"
         except MeshError as exc:
@@ -311,7 +366,9 @@ def tetrahedralize(
     if mesh is None:
         try:
             with _heartbeat(progress, f"fTetWild (edge length {edge_length or 'default'})"):
-                nodes, elems = _ftetwild(V, F, edge_length)
+                nodes, elems = _ftetwild(
+                    V, F, None if edge_length is None else FTETWILD_EDGE * edge_length
+                )
             mesh = _validated(nodes, elems, name, "fTetWild")
             report.mesher = "ftetwild"
         except MeshError as exc:
