@@ -81,20 +81,35 @@ def _mesh_convert(args: argparse.Namespace) -> int:
 
 def _mesh_tetrahedralize(args: argparse.Namespace) -> int:
     from nnwarp.mesh.io import check_mesh_output, write_mesh
-    from nnwarp.mesh.tetrahedralize import tetrahedralize_surface
+    from nnwarp.mesh.tetrahedralize import tetrahedralize, tetrahedralize_surface
 
     check_mesh_output(args.out)
-    mesh = tetrahedralize_surface(
-        args.surface, max_volume=args.max_volume, min_ratio=args.min_ratio
-    )
+    if args.max_volume is not None:  # TetGen's own volume bound, as before
+        mesh = tetrahedralize_surface(
+            args.surface, max_volume=args.max_volume, min_ratio=args.min_ratio
+        )
+        mesher, extra = "tetgen", ""
+    else:
+        say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+        mesh, report = tetrahedralize(
+            args.surface,
+            target_tets=args.target_tets,
+            edge_length=args.edge_length,
+            min_ratio=args.min_ratio,
+            mesher=args.mesher,
+            progress=say,
+        )
+        mesher = report.mesher
+        extra = f", {report.seconds:.1f} s"
+        if report.fallback_reason and report.mesher == "ftetwild":
+            extra += f"; TetGen not used: {report.fallback_reason}"
     write_mesh(mesh, args.out)
-    print(f"wrote {args.out} ({mesh.n_nodes} nodes, {mesh.n_tets} tets)")
+    print(f"wrote {args.out} ({mesh.n_nodes} nodes, {mesh.n_tets} tets; mesher {mesher}{extra})")
     return 0
 
 
 def _mesh_domains(args: argparse.Namespace) -> int:
     from nnwarp.errors import ParameterError
-    from nnwarp.evaluate.compare import load_mesh
     from nnwarp.mesh.generate import BEAM_KINDS, beam_shape_domains
     from nnwarp.mesh.io import read_mesh, write_domains
     from nnwarp.mesh.load import load_mesh
@@ -199,7 +214,7 @@ def _train(args: argparse.Namespace) -> int:
     from nnwarp.data.dataset import Dataset
     from nnwarp.data.training import train_dataset
     from nnwarp.errors import TrainingError
-    from nnwarp.nn.train import DEFAULT_HIDDEN, TrainConfig, train_dataset
+    from nnwarp.nn.train import DEFAULT_HIDDEN, TrainConfig
 
     material = Dataset(args.data[0], verify=False).material
     hidden = tuple(args.hidden) if args.hidden else DEFAULT_HIDDEN.get(material, (16, 16))
@@ -252,8 +267,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     )
     print(markdown_table(results))
     if args.generalization:
-        from nnwarp.mesh.shipped import mesh_path
         from nnwarp.evaluate import generalization
+        from nnwarp.mesh.shipped import mesh_path
 
         say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
         meshes = mesh_path("nnwarp-authors").parent  # the folder with it and classic/
@@ -293,14 +308,12 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
 def _compare(args: argparse.Namespace) -> int:
     from nnwarp.evaluate.compare import (
         CompareConfig,
-        load_mesh,
         markdown_table,
         parse_methods,
         run_comparison,
         to_json,
         write_outputs,
     )
-    from nnwarp.nn.netfile import load_net
     from nnwarp.files import atomic_write_bytes
     from nnwarp.mesh.load import load_mesh
     from nnwarp.nn.netfile import load_net
@@ -363,12 +376,9 @@ def _simulate(args: argparse.Namespace) -> int:
     if "out" in given:
         given["folder"] = given.pop("out")
     device = getattr(args, "device", None)
-    if device is not None:  # NNWarp's step in torch (nnwarp.sim.nnwarp_torch)
-        from nnwarp.sim.nnwarp_torch import run_scene_on_device
-
-        result = run_scene_on_device(scene.with_overrides(**given), device, not args.quiet)
-    else:
-        result = run_scene(scene.with_overrides(**given), progress=not args.quiet)
+    # --device cpu: the torch step on the CPU; no --device: numpy
+    device = "cpu" if device is None else ("torch-cpu" if device == "cpu" else device)
+    result = run_scene(scene.with_overrides(**given), not args.quiet, device)
     print(f"wrote {result.pvd} ({result.frames} frames, {result.seconds:.1f} s)")
     figures = result.summary()
     if "residual_max" in figures:
@@ -623,12 +633,25 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("out", help="output file (.vtu, .msh, .node)")
     mc.set_defaults(func=_mesh_convert)
     mt = msub.add_parser(
-        "tetrahedralize", help="closed surface -> tets (TetGen)", formatter_class=HELP
+        "tetrahedralize",
+        help="surface -> valid tets (TetGen, else fTetWild)",
+        formatter_class=HELP,
+        description="Tetrahedralize an OBJ/OFF/STL/PLY surface (nnwarp.mesh.tetrahedralize):"
+        " decimated first when much finer than the target, TetGen where the surface is"
+        " closed and manifold and its output valid, fTetWild otherwise; every tet is checked"
+        " for positive volume before the file is written.",
     )
-    mt.add_argument("surface", help=".obj, .off, .stl or .ply closed surface")
-    mt.add_argument("out")
-    mt.add_argument("--max-volume", type=float, default=None, help="target largest tet volume")
+    mt.add_argument("surface", help=".obj, .off, .stl or .ply surface (or a .gz of one)")
+    mt.add_argument("out", help=".vtu, .vtk, .msh or .node output")
+    size = mt.add_mutually_exclusive_group()
+    size.add_argument("--target-tets", type=int, default=None, help="about this many tets")
+    size.add_argument("--edge-length", type=float, default=None, help="mean tet edge length")
+    size.add_argument(
+        "--max-volume", type=float, default=None, help="TetGen only: largest tet volume"
+    )
     mt.add_argument("--min-ratio", type=float, default=1.5, help="radius-edge quality bound")
+    mt.add_argument("--mesher", choices=("auto", "tetgen", "ftetwild"), default="auto")
+    mt.add_argument("--quiet", action="store_true", help="no progress lines")
     mt.set_defaults(func=_mesh_tetrahedralize)
     _add_mesh_domains(msub)
 
@@ -742,7 +765,9 @@ def build_parser() -> argparse.ArgumentParser:
         default="linear,modal,rotation-strain,corotational,nnwarp,full",
         help="comma-separated methods; full FEM (the reference) always runs",
     )
-    co.add_argument("--material", default="neo-hookean", help="material of full FEM and the net")
+    co.add_argument(
+        "--material", default=defaults.MATERIAL, help="material of full FEM and the net"
+    )
     co.add_argument("--net", default=None, help="net file (.npz); default the shipped net")
     co.add_argument(
         "--net-dtype",
@@ -751,20 +776,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="precision of NNWarp's net (float32: the fast path, ~1e-7 relative)",
     )
     co.add_argument("--frames", type=int, default=100)
-    co.add_argument("--dt", type=float, default=0.01)
-    co.add_argument("--integrator", default="implicit-euler", help="implicit-euler or newmark")
-    co.add_argument("--young", type=float, default=5e3)
-    co.add_argument("--poisson", type=float, default=0.3)
-    co.add_argument("--density", type=float, default=1.0)
-    co.add_argument("--rayleigh", default="4.0,0.01", help="alpha,beta")
+    co.add_argument("--dt", type=float, default=defaults.DT)
+    co.add_argument("--integrator", default=defaults.INTEGRATOR, help="implicit-euler or newmark")
+    co.add_argument("--young", type=float, default=defaults.YOUNG)
+    co.add_argument("--poisson", type=float, default=defaults.POISSON)
+    co.add_argument("--density", type=float, default=defaults.DENSITY)
+    co.add_argument("--rayleigh", default=",".join(map(str, defaults.RAYLEIGH)), help="alpha,beta")
     co.add_argument(
         "--damping",
-        default="rest",
+        default=defaults.DAMPING,
         choices=("rest", "tangent"),
         help="stiffness in full FEM's Rayleigh damping: rest K0, or the tangent at each step"
         " (rotation invariant)",
     )
-    co.add_argument("--gravity", default="0,-9.81,0", help="gravity acceleration x,y,z")
+    co.add_argument(
+        "--gravity", default=",".join(map(str, defaults.GRAVITY)), help="gravity acceleration x,y,z"
+    )
     co.add_argument(
         "--direction", default=None, help="x,y,z of a uniform body force instead of gravity"
     )
@@ -838,9 +865,9 @@ def build_parser() -> argparse.ArgumentParser:
     vi.add_argument(
         "--material", default="neo-hookean", help="shipped net to use; a --net must be for it"
     )
-    vi.add_argument("--young", type=float, default=5e3)
-    vi.add_argument("--poisson", type=float, default=0.3)
-    vi.add_argument("--dt", type=float, default=0.01)
+    vi.add_argument("--young", type=float, default=defaults.YOUNG)
+    vi.add_argument("--poisson", type=float, default=defaults.POISSON)
+    vi.add_argument("--dt", type=float, default=defaults.DT)
     vi.add_argument("--gravity", action="store_true", help="also apply gravity")
     vi.add_argument(
         "--pull", type=float, default=0.03, help="drag force per length / (young * edge length)"
