@@ -368,6 +368,17 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export_formats(text: str) -> list[str]:
+    """``--export obj,gltf`` -> ["obj", "gltf"] (an argparse type: errors are usage errors)."""
+    from nnwarp.errors import ParameterError
+    from nnwarp.render.export import parse_formats
+
+    try:
+        return parse_formats(text)
+    except ParameterError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _simulate(args: argparse.Namespace) -> int:
     from nnwarp.scene import Scene, run_scene
 
@@ -394,6 +405,16 @@ def _simulate(args: argparse.Namespace) -> int:
         )
     if result.gif is not None:
         print(f"wrote {result.gif}")
+    if args.export and result.frames:
+        from nnwarp.render.export import export_series
+
+        written = export_series(result.pvd, args.export)
+        objs = [p for p in written if p.suffix == ".obj"]
+        if objs:
+            print(f"wrote {objs[0].parent / (result.pvd.stem + '_*.obj')} ({len(objs)} frames)")
+        for p in written:
+            if p.suffix != ".obj":
+                print(f"wrote {p}")
     if args.json:
         from nnwarp.files import atomic_write_bytes
 
@@ -545,6 +566,13 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         help="warn once, refine that frame (nnwarp) or stop with exit 1 (default: warn)",
     )
     si.add_argument("--json", default=None, help="write the run's figures (residuals) here")
+    si.add_argument(
+        "--export",
+        type=_export_formats,
+        default=None,
+        help="also write the surface for engines and Blender: obj (one OBJ per frame),"
+        " gltf (one animated .glb), or obj,gltf",
+    )
     si.add_argument(
         "--device",
         choices=["cpu", "cuda"],
