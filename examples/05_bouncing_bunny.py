@@ -4,7 +4,7 @@ The Stanford bunny (``classic/bunny.off``, shipped in nnwarp), scaled to 1 m and
 tetrahedralized, is dropped from 1 m with a small spin onto a ground plane. The tet at
 its mass centre is pinned, a rigid-body simulator carries the frame (gravity, bouncing
 impulses), and NNWarp with the shipped Neo-Hookean net deforms the body in that frame
-(`nnwarp.substructure.floating`): no sag in free fall, a squash on each impact. The
+(`nnwarp.sim.floating`): no sag in free fall, a squash on each impact. The
 frames go to a GIF (the ground drawn as a slab), coloured by the local deformation.
 
 Run: ``python examples/05_bouncing_bunny.py`` (``--quick`` for a small, fast version;
@@ -24,9 +24,9 @@ from nnwarp.mesh.shipped import mesh_path
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.mesh.tetrahedralize import read_surface, tetrahedralize_surface
 from nnwarp.nn.nets import load_shipped_net
+from nnwarp.sim.floating import FreeFloatingSimulator
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.rigid import GroundPlane
-from nnwarp.substructure.floating import FreeFloatingSimulator
 
 BUNNY = mesh_path("classic/bunny.off")
 """The bunny surface: $NNWARP_MESHES/classic/bunny.off, else the copy shipped in nnwarp."""

@@ -26,7 +26,7 @@ from nnwarp.evaluate.isomorphism import (
 from nnwarp.mesh.io import read_mesh
 from nnwarp.mesh.load import beam_like
 from nnwarp.nn.nets import load_shipped_net
-from nnwarp.substructure.graph import is_isomorphic
+from nnwarp.substructure.domains import is_isomorphic
 
 
 @pytest.fixture(scope="module")

@@ -208,7 +208,7 @@ def test_undamped_newmark_keeps_energy_and_implicit_euler_dissipates(beam: TetMe
     """
     anchors = clamped(beam)
     material = NeoHookean.from_young_poisson(YOUNG, POISSON)
-    nm = FullSimulator(beam, anchors, material, integrator=Newmark(0.01))
+    nm = FullSimulator(beam, anchors, material, integrator=Newmark(0.01), rayleigh=(0.0, 0.0))
     state = released(nm, beam, 0.4)
     assert -state.u[:, 1].min() < 0.1
     e = run_energies(nm, state, 200)
@@ -219,6 +219,7 @@ def test_undamped_newmark_keeps_energy_and_implicit_euler_dissipates(beam: TetMe
         anchors,
         material,
         integrator=ImplicitEuler(0.01),
+        rayleigh=(0.0, 0.0),
         newton=NewtonOptions(rtol=1e-5),
     )
     e = run_energies(be, released(be, beam, 0.4), 200)

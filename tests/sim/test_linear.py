@@ -69,7 +69,9 @@ def released_state(sim, mesh):
 
 
 def test_undamped_newmark_conserves_energy_over_1000_steps(beam):
-    sim = LinearSimulator(beam, clamped(beam), young=1e4, poisson=0.3, integrator=Newmark(0.01))
+    sim = LinearSimulator(
+        beam, clamped(beam), young=1e4, poisson=0.3, integrator=Newmark(0.01), rayleigh=(0, 0)
+    )
     state = released_state(sim, beam)
     zero = np.zeros((beam.n_nodes, 3))
     e0 = sim.potential_energy(state)

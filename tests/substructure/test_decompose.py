@@ -18,8 +18,8 @@ from nnwarp.substructure.decompose import (
     relabel,
     split_components,
 )
-from nnwarp.substructure.domains import Domains
-from nnwarp.substructure.graph import domain_graph, is_isomorphic
+from nnwarp.substructure.domains import Domains, is_isomorphic
+from nnwarp.substructure.graph import domain_graph
 
 needs_coacd = pytest.mark.skipif(find_spec("coacd") is None, reason="the 'domains' extra")
 

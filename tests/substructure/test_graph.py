@@ -9,10 +9,10 @@ import pytest
 from nnwarp.errors import MeshError, ParameterError
 from nnwarp.mesh.generate import beam_shape, beam_shape_domains, box_beam
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.substructure.domains import is_isomorphic
 from nnwarp.substructure.graph import (
     domain_cycles,
     domain_graph,
-    is_isomorphic,
     tet_face_pairs,
 )
 

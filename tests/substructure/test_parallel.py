@@ -172,7 +172,7 @@ def test_a_set_up_the_worker_cannot_read_is_reported():
 def test_a_group_frame_is_the_whole_frame_restricted():
     """A group's mesh, clamped nodes, length scales and static features are the rows of
     the whole stack's; a group must be stacked in one run."""
-    from nnwarp.substructure.simulate import DomainWarpFrame, StackedDomains
+    from nnwarp.substructure.stacked import DomainWarpFrame, StackedDomains
 
     mesh, anchors, dom = _cut_beam(4)
     first, second = balanced_groups(dom, np.array([len(dom.domain_nodes(k)) for k in range(4)]))

@@ -173,7 +173,7 @@ frames = 3
 
 def test_a_runaway_frame_stops_with_a_simulation_error():
     from nnwarp.errors import SimulationError
-    from nnwarp.substructure.frames import FrameMotion
+    from nnwarp.sim.frames import FrameMotion
 
     mesh, anchors, dom = _cut_beam(2)
     sub = SubstructuredSimulator(mesh, anchors, dom, random_net(0, zero_output=True), **KW)

@@ -371,7 +371,7 @@ def evaluate_shape(
     -------
     ShapeResult.
     """
-    from nnwarp.substructure.graph import is_isomorphic
+    from nnwarp.substructure.domains import is_isomorphic
 
     t0 = time.perf_counter()
     material = material or ReferenceMaterial()

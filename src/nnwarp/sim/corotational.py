@@ -36,7 +36,7 @@ from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import Dynamics, check_forces
-from nnwarp.sim.setup import Setup, check_damping
+from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup, check_damping
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
@@ -93,11 +93,11 @@ class CorotationalLinearSimulator(Dynamics):
         self,
         mesh: TetMesh,
         anchors: np.ndarray,
-        young: float = 1e4,
-        poisson: float = 0.3,
-        density: float = 1.0,
+        young: float = YOUNG,
+        poisson: float = POISSON,
+        density: float = DENSITY,
         integrator: Integrator | None = None,
-        rayleigh: tuple[float, float] = (0.0, 0.0),
+        rayleigh: tuple[float, float] = RAYLEIGH,
         lumped_mass: bool = True,
         backend: str | None = None,
         damping: str = "rest",

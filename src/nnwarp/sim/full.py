@@ -20,7 +20,7 @@ from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import Dynamics, check_forces
-from nnwarp.sim.setup import Setup, check_damping
+from nnwarp.sim.setup import DENSITY, RAYLEIGH, Setup, check_damping
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
@@ -193,9 +193,9 @@ class FullSimulator(Dynamics):
         mesh: TetMesh,
         anchors: np.ndarray,
         material: object,
-        density: float = 1.0,
+        density: float = DENSITY,
         integrator: Integrator | None = None,
-        rayleigh: tuple[float, float] = (0.0, 0.0),
+        rayleigh: tuple[float, float] = RAYLEIGH,
         lumped_mass: bool = True,
         newton: NewtonOptions | None = None,
         project_hessian: bool = False,

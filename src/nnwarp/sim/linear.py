@@ -22,7 +22,7 @@ from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import ImplicitEuler, Integrator
-from nnwarp.sim.setup import Setup
+from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky, check_backend
@@ -114,7 +114,7 @@ class Dynamics:
         self,
         body: ElasticBody,
         integrator: Integrator | None = None,
-        rayleigh: tuple[float, float] = (0.0, 0.0),
+        rayleigh: tuple[float, float] = RAYLEIGH,
         lumped_mass: bool = True,
     ) -> None:
         alpha, beta = (float(c) for c in rayleigh)
@@ -223,11 +223,11 @@ class LinearSimulator(Dynamics):
         self,
         mesh: TetMesh,
         anchors: np.ndarray,
-        young: float = 1e4,
-        poisson: float = 0.3,
-        density: float = 1.0,
+        young: float = YOUNG,
+        poisson: float = POISSON,
+        density: float = DENSITY,
         integrator: Integrator | None = None,
-        rayleigh: tuple[float, float] = (0.0, 0.0),
+        rayleigh: tuple[float, float] = RAYLEIGH,
         lumped_mass: bool = True,
         force_rotation: ForceRotation | None = None,
         backend: str | None = None,
@@ -290,8 +290,13 @@ class LinearSimulator(Dynamics):
     def backend(self) -> str:
         return self._backend
 
-    def step(self, state: State, forces: np.ndarray) -> State:
+    def step(
+        self, state: State, forces: np.ndarray, latent_forces: np.ndarray | None = None
+    ) -> State:
         """Advance one time step under external nodal forces (n,3).
+
+        ``latent_forces`` (n,3), if given, are added after the force rotation (a warped
+        simulator's correction of this model's dynamics, `nnwarp.sim.dynamics_fix`).
 
         Under implicit Euler with stiffness damping, the ``beta K u0`` product of the
         right-hand side is not recomputed when ``state.u`` is the displacement this
@@ -304,6 +309,8 @@ class LinearSimulator(Dynamics):
         f = check_forces(forces, self.mesh.n_nodes)
         if self.force_rotation is not None:
             f = self.force_rotation(state.u, f)
+        if latent_forces is not None:
+            f = f + latent_forces
         u0, v0, a0 = self.free_state(state)
         rhs = self.right_hand_side(state, f, (u0, v0, a0))
         u1 = self.factor.solve(rhs)

@@ -40,7 +40,7 @@ from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.refine import RefineInfo, RefineOptions, Refiner, one_blas_thread
 from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
-from nnwarp.sim.setup import Setup
+from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.sim.warped import WarpedDynamics
@@ -95,11 +95,11 @@ class NNWarpSimulator(WarpedDynamics):
         mesh: TetMesh,
         anchors: np.ndarray,
         net: MLP,
-        young: float = 1e4,
-        poisson: float = 0.3,
-        density: float = 1.0,
+        young: float = YOUNG,
+        poisson: float = POISSON,
+        density: float = DENSITY,
         integrator: Integrator | None = None,
-        rayleigh: tuple[float, float] = (0.0, 0.0),
+        rayleigh: tuple[float, float] = RAYLEIGH,
         lumped_mass: bool = True,
         field: ForceField | None = None,
         backend: str | None = None,

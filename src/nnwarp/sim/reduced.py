@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -45,10 +46,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from nnwarp.errors import ConvergenceError, ParameterError
-from nnwarp.fem.loads import ForceField
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
-from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import (
     DiagonalPlusLowRank,
@@ -431,11 +430,11 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
     anchors : (k,) anchored node indices.
     net : trained network (numpy inference).
     r : number of modes, 1 <= r <= f (free DOFs).
-    young, poisson, density, integrator, rayleigh, lumped_mass, field, backend,
-    on_extrapolation, net_dtype, frame : see `NNWarpSimulator`.
     modes : precomputed (eigenvalues (r,), modes (f,r)) of this body (see
         `linear_modes`); default: computed with the factor of K.
     modal_method : `linear_modes` method.
+    options : `NNWarpSimulator`'s keyword arguments (young, poisson, density,
+        integrator, rayleigh, field, net_dtype, frame, added_mass, ...).
 
     Attributes
     ----------
@@ -463,38 +462,12 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
         anchors: np.ndarray,
         net: MLP,
         r: int,
-        young: float = 1e4,
-        poisson: float = 0.3,
-        density: float = 1.0,
-        integrator: Integrator | None = None,
-        rayleigh: tuple[float, float] = (0.0, 0.0),
-        lumped_mass: bool = True,
-        field: ForceField | None = None,
-        backend: str | None = None,
-        on_extrapolation: str = "clamp",
-        net_dtype: type = np.float64,
-        frame: WarpFrame | None = None,
+        *,
         modes: tuple[np.ndarray, np.ndarray] | None = None,
         modal_method: str = "auto",
-        added_mass: sp.spmatrix | None = None,
+        **options: Any,
     ) -> None:
-        super().__init__(
-            mesh,
-            anchors,
-            net,
-            young,
-            poisson,
-            density,
-            integrator,
-            rayleigh,
-            lumped_mass,
-            field,
-            backend,
-            on_extrapolation,
-            net_dtype,
-            frame,
-            added_mass,
-        )
+        super().__init__(mesh, anchors, net, **options)
         self.reduced = ReducedLinearSimulator(self.linear, r, None, modes, modal_method)
         self.timings = {
             "solve": 0.0,

@@ -34,6 +34,7 @@ factorized once, solved against three right-hand sides per step (`PoissonReconst
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -42,7 +43,6 @@ from nnwarp.errors import ParameterError
 from nnwarp.fem.elements import shape_gradients
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.rotation import GradientOperator, rotations_from_curl, skew
-from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.setup import Setup
 from nnwarp.sim.simulator import BuildOptions
@@ -247,37 +247,16 @@ class WarpedLinearSimulator(WarpedDynamics):
     ----------
     mesh : rest mesh.
     anchors : (k,) anchored node indices.
-    young, poisson, density : linear material (Pa, -, kg/m^3).
-    integrator, rayleigh, lumped_mass, backend : see `LinearSimulator`.
+    linear : `LinearSimulator`'s arguments (young, poisson, density, integrator,
+        rayleigh, lumped_mass, backend) for the linear step that is warped.
 
     Attributes
     ----------
     timings : accumulated seconds of "solve" (linear step) and "warp" over `steps` steps.
     """
 
-    def __init__(
-        self,
-        mesh: TetMesh,
-        anchors: np.ndarray,
-        young: float = 1e4,
-        poisson: float = 0.3,
-        density: float = 1.0,
-        integrator: Integrator | None = None,
-        rayleigh: tuple[float, float] = (0.0, 0.0),
-        lumped_mass: bool = True,
-        backend: str | None = None,
-    ) -> None:
-        self.linear = LinearSimulator(
-            mesh,
-            anchors,
-            young,
-            poisson,
-            density,
-            integrator,
-            rayleigh,
-            lumped_mass,
-            backend=backend,
-        )
+    def __init__(self, mesh: TetMesh, anchors: np.ndarray, *args: Any, **linear: Any) -> None:
+        self.linear = LinearSimulator(mesh, anchors, *args, **linear)
         super().__init__(self.linear)
         self.gradient = GradientOperator.from_mesh(mesh)
 
@@ -307,7 +286,7 @@ class RotationStrainWarpingSimulator(WarpedLinearSimulator):
     poisson_solver : the `PoissonReconstruction` (its own factorization).
     """
 
-    def __init__(self, mesh: TetMesh, anchors: np.ndarray, *args: object, **kwargs: object):
+    def __init__(self, mesh: TetMesh, anchors: np.ndarray, *args: Any, **kwargs: Any):
         super().__init__(mesh, anchors, *args, **kwargs)  # type: ignore[arg-type]
         self.poisson_solver = PoissonReconstruction(mesh, anchors, self.linear.backend)
 

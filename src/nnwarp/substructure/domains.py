@@ -26,7 +26,7 @@ import scipy.sparse.csgraph as csgraph
 
 from nnwarp.errors import MeshError, ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.substructure.graph import check_labels, graph_from_pairs, tet_face_pairs
+from nnwarp.substructure.graph import check_labels, domain_cycles, graph_from_pairs, tet_face_pairs
 
 MAX_STRAY = 8
 """Default largest stray piece (tets) moved to a neighbouring domain (`Domains.from_labels`)."""
@@ -469,7 +469,6 @@ def domains_table(domains: Domains) -> str:
     their shared triangle counts, a line of its independent cycles ("none" for a tree)
     and a line with the root, anchor and stray counts.
     """
-    from nnwarp.substructure.graph import domain_cycles
 
     head = ("domain", "tets", "nodes", "parent", "depth", "interface nodes")
     rows = [head]
@@ -500,3 +499,44 @@ def domains_table(domains: Domains) -> str:
         f" {domains.n_domains} domains, {len(domains.strays)} stray tets moved"
     )
     return "\n".join(lines)
+
+
+def _graph_of(x: Domains | nx.Graph, rooted: bool, what: str) -> nx.Graph:
+    g = x if isinstance(x, nx.Graph) else getattr(x, "graph", None)
+    if not isinstance(g, nx.Graph):
+        raise ParameterError(f"{what} must be a Domains or a networkx.Graph, got {type(x)}")
+    if not rooted:
+        return g
+    root = g.graph.get("root") if isinstance(x, nx.Graph) else x.root
+    if root is None or root not in g:
+        raise ParameterError(
+            f"{what}: a rooted comparison needs a root (a Domains, or a graph with a"
+            " 'root' graph attribute that is one of its vertices)"
+        )
+    h = nx.Graph(g)
+    nx.set_node_attributes(h, {v: v == root for v in h}, "is_root")
+    return h
+
+
+def is_isomorphic(a: Domains | nx.Graph, b: Domains | nx.Graph, rooted: bool = False) -> bool:
+    """Whether two domain graphs have the same structure.
+
+    Parameters
+    ----------
+    a, b : `Domains` or domain graphs (attributes such as tet counts are ignored).
+    rooted : also require the isomorphism to map root to root; the root of a graph is
+        its ``graph["root"]`` attribute (set on ``Domains.graph``).
+
+    Returns
+    -------
+    True if a vertex bijection maps the edges of one onto the edges of the other.
+
+    Raises
+    ------
+    ParameterError
+        On inputs of another type, or ``rooted`` with no root to use.
+    """
+    ga, gb = _graph_of(a, rooted, "a"), _graph_of(b, rooted, "b")
+    if rooted:
+        return nx.is_isomorphic(ga, gb, node_match=lambda u, v: u["is_root"] == v["is_root"])
+    return nx.is_isomorphic(ga, gb)

@@ -4,21 +4,17 @@ domains that share at least one triangle.
 Two tets are face neighbours when they share a triangle; that relation is found once,
 vectorized, by sorting every tet's four faces into keys and grouping equal keys
 (`tet_face_pairs`). Domains whose graphs are isomorphic can share one trained network
-(Luo et al. 2020, Sec. 4), which `is_isomorphic` checks on structure alone.
+(Luo et al. 2020, Sec. 4), which `nnwarp.substructure.domains.is_isomorphic` checks on
+structure alone.
 """
 
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 import networkx as nx
 import numpy as np
 
 from nnwarp.errors import MeshError, ParameterError
 from nnwarp.mesh.tetmesh import TET_FACES, TetMesh
-
-if TYPE_CHECKING:
-    from nnwarp.substructure.domains import Domains
 
 
 def _face_keys(faces: np.ndarray, n_nodes: int) -> np.ndarray:
@@ -172,44 +168,3 @@ def domain_cycles(graph: nx.Graph) -> list[list[int]]:
             c = [c[0]] + c[1:][::-1]
         out.append([int(v) for v in c])
     return sorted(out)
-
-
-def _graph_of(x: Domains | nx.Graph, rooted: bool, what: str) -> nx.Graph:
-    g = x if isinstance(x, nx.Graph) else getattr(x, "graph", None)
-    if not isinstance(g, nx.Graph):
-        raise ParameterError(f"{what} must be a Domains or a networkx.Graph, got {type(x)}")
-    if not rooted:
-        return g
-    root = g.graph.get("root") if isinstance(x, nx.Graph) else x.root
-    if root is None or root not in g:
-        raise ParameterError(
-            f"{what}: a rooted comparison needs a root (a Domains, or a graph with a"
-            " 'root' graph attribute that is one of its vertices)"
-        )
-    h = nx.Graph(g)
-    nx.set_node_attributes(h, {v: v == root for v in h}, "is_root")
-    return h
-
-
-def is_isomorphic(a: Domains | nx.Graph, b: Domains | nx.Graph, rooted: bool = False) -> bool:
-    """Whether two domain graphs have the same structure.
-
-    Parameters
-    ----------
-    a, b : `Domains` or domain graphs (attributes such as tet counts are ignored).
-    rooted : also require the isomorphism to map root to root; the root of a graph is
-        its ``graph["root"]`` attribute (set on ``Domains.graph``).
-
-    Returns
-    -------
-    True if a vertex bijection maps the edges of one onto the edges of the other.
-
-    Raises
-    ------
-    ParameterError
-        On inputs of another type, or ``rooted`` with no root to use.
-    """
-    ga, gb = _graph_of(a, rooted, "a"), _graph_of(b, rooted, "b")
-    if rooted:
-        return nx.is_isomorphic(ga, gb, node_match=lambda u, v: u["is_root"] == v["is_root"])
-    return nx.is_isomorphic(ga, gb)

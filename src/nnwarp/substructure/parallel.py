@@ -44,6 +44,7 @@ from threadpoolctl import ThreadpoolController
 from nnwarp import errors
 from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.sim.state import State
+from nnwarp.substructure.stacked import StackedDomains, group_simulator
 
 if TYPE_CHECKING:
     from nnwarp.mesh.tetmesh import TetMesh
@@ -135,8 +136,6 @@ def _report(conn: Any, exc: Exception, detail: str = "") -> None:
 def _serve(conn: Any, recipe: GroupRecipe, shm: SharedMemory, n_nodes: int) -> None:
     """Worker main loop: build the group's simulator, then answer commands."""
     from threadpoolctl import threadpool_limits
-
-    from nnwarp.substructure.simulate import StackedDomains, group_simulator
 
     threadpool_limits(1)  # two processes share the two cores
     try:

@@ -8,7 +8,7 @@ with the parent (METHOD.md section 8). Here, per step:
 1. **Forces into the frames.** Each domain's nodes get their share of the external
    forces (a node shared by several domains is split by lumped mass), the interface
    forces of their children from the previous step, and the fictitious forces of their
-   frame's motion (`nnwarp.substructure.frames`), all rotated into the frame.
+   frame's motion (`nnwarp.sim.frames`), all rotated into the frame.
 2. **One NNWarp step of all domains.** The domains are stacked into one mesh whose
    pieces are disconnected (shared nodes duplicated): every domain is clamped at its
    parent interface (the root at the anchors), its matrix is one diagonal block of a
@@ -38,8 +38,7 @@ direction in every frame.
 from __future__ import annotations
 
 import time
-import warnings
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.linalg
@@ -49,241 +48,31 @@ from scipy.spatial import cKDTree
 from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.fem.loads import ForceField
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.nn.features import MeshFeatureCache, StaticFeatures
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.nets import load_shipped_net
-from nnwarp.nn.rotation import GradientOperator, _cross
-from nnwarp.nn.warp import WarpFrame
-from nnwarp.sim.integrators import Integrator
-from nnwarp.sim.linear import LowRankMass, check_forces
-from nnwarp.sim.nnwarp import NNWarpSimulator
-from nnwarp.sim.setup import Setup
-from nnwarp.sim.simulator import BuildOptions
-from nnwarp.sim.state import State
-from nnwarp.substructure.frames import (
+from nnwarp.nn.rotation import _cross
+from nnwarp.sim.frames import (
     FrameMotion,
     InterfaceFit,
     inertial_forces,
     polar_rotation,
 )
+from nnwarp.sim.linear import LowRankMass, check_forces
+from nnwarp.sim.setup import DENSITY, Setup
+from nnwarp.sim.simulator import BuildOptions
+from nnwarp.sim.state import State
 from nnwarp.substructure.parallel import GroupRecipe, GroupWorker, SplitStep, balanced_groups
+from nnwarp.substructure.stacked import StackedDomains, group_simulator
 
 if TYPE_CHECKING:
     from nnwarp.substructure.domains import Domains
 
-__all__ = ["DomainWarpFrame", "StackedDomains", "SubstructuredSimulator"]
+__all__ = ["SubstructuredSimulator", "build_substructured"]
 
 REACTION_INERTIA = ("added-mass", "none")
 
 MAX_FRAME_TURN = 0.5
 """Radians a domain frame may turn in one step before the step is declared unstable."""
-
-
-class StackedDomains:
-    """The domains of a mesh stacked into one mesh of disconnected pieces.
-
-    Parameters
-    ----------
-    mesh : the whole rest mesh (n nodes).
-    domains : its decomposition.
-    anchors : (k,) anchored global node indices (all in the root domain).
-    order : the order the domains are stacked in, a permutation of all of them; default
-        ``domains.order`` (root first). Domains that run together (`group`) are stacked
-        next to each other.
-
-    Attributes
-    ----------
-    mesh : the stacked mesh (N nodes, the domains in ``order``).
-    order : (d,) the stacking order.
-    copy_of : (N,) global node of each stacked node.
-    domain_of : (N,) domain of each stacked node.
-    copies : per domain, the (n_k,) stacked indices of its nodes (sorted by global id).
-    slices : per domain, the same as a slice (a domain's copies are contiguous).
-    starts : (d,) first stacked index of each domain, in ``order`` (increasing).
-    submeshes : per domain, its own `TetMesh` (local node numbering = ``copies`` order).
-    local_anchors : per domain, the (k_d,) local indices clamped in its frame: the
-        anchors for the root, the parent interface for the others.
-    anchors : (K,) stacked indices of all clamped nodes.
-    parent_copies : per domain, the (k_d,) stacked indices of the parent's copies of
-        its interface nodes (empty for the root).
-    owned : per domain, the stacked indices whose value the global node takes.
-    owner_copy : (n,) the stacked node whose value each global node takes.
-    """
-
-    def __init__(
-        self,
-        mesh: TetMesh,
-        domains: Domains,
-        anchors: np.ndarray,
-        order: np.ndarray | None = None,
-    ) -> None:
-        self.domains = domains
-        d = domains.n_domains
-        order = domains.order if order is None else np.asarray(order, dtype=np.int64)
-        if sorted(order.tolist()) != list(range(d)):
-            raise ParameterError(f"stacking order must be a permutation of the {d} domains")
-        self.order = order
-        nodes = [domains.domain_nodes(k) for k in range(d)]
-        offsets = np.zeros(d, dtype=np.int64)
-        running = 0
-        for k in order:
-            offsets[k] = running
-            running += len(nodes[k])
-        self.copies = [offsets[k] + np.arange(len(nodes[k])) for k in range(d)]
-        self.slices = [slice(int(offsets[k]), int(offsets[k]) + len(nodes[k])) for k in range(d)]
-        self.starts = offsets[order]
-        copy_of = np.empty(running, dtype=np.int64)
-        domain_of = np.empty(running, dtype=np.int64)
-        tets = []
-        self.submeshes: list[TetMesh] = []
-        self.local_anchors: list[np.ndarray] = []
-        anchors = np.unique(np.asarray(anchors, dtype=np.int64))
-        for k in range(d):
-            copy_of[self.copies[k]] = nodes[k]
-            domain_of[self.copies[k]] = k
-            local = np.searchsorted(nodes[k], mesh.tets[domains.domain_tets(k)])
-            tets.append((order.tolist().index(k), offsets[k] + local))
-            self.submeshes.append(TetMesh(mesh.X[nodes[k]], local, name=f"{mesh.name}:domain{k}"))
-            clamp = anchors if k == domains.root else domains.interfaces[k]
-            self.local_anchors.append(np.searchsorted(nodes[k], clamp))
-        tets.sort(key=lambda t: t[0])
-        with warnings.catch_warnings():
-            # The pieces touch at duplicated interface nodes: that is the point here.
-            warnings.simplefilter("ignore")
-            self.mesh = TetMesh(
-                mesh.X[copy_of], np.concatenate([t for _, t in tets]), name=f"{mesh.name}:stacked"
-            )
-        self.copy_of = copy_of
-        self.domain_of = domain_of
-        self.anchors = np.concatenate([self.copies[k][self.local_anchors[k]] for k in range(d)])
-        self.parent_copies = []
-        for k in range(d):
-            p = domains.parent[k]
-            if p < 0:
-                self.parent_copies.append(np.zeros(0, dtype=np.int64))
-            else:
-                local = np.searchsorted(nodes[p], domains.interfaces[k])
-                self.parent_copies.append(self.copies[p][local])
-        # A global node takes the value of the first domain in root-first order
-        # (breadth-first, so the smallest depth) that holds it.
-        seen = np.zeros(mesh.n_nodes, dtype=bool)
-        self.owned = []
-        for k in domains.order:
-            c = self.copies[k]
-            mine = ~seen[copy_of[c]]
-            self.owned.append((k, c[mine]))
-            seen[copy_of[c[mine]]] = True
-        self.owned = [c for _, c in sorted(self.owned, key=lambda t: t[0])]
-        self.owner_copy = np.empty(mesh.n_nodes, dtype=np.int64)
-        for c in self.owned:
-            self.owner_copy[copy_of[c]] = c
-
-    def group(self, members: list[int]) -> tuple[slice, TetMesh, np.ndarray]:
-        """The stacked nodes of domains that are stacked next to each other.
-
-        Parameters
-        ----------
-        members : the domains, a contiguous run of ``order``.
-
-        Returns
-        -------
-        nodes : the slice of their stacked nodes.
-        mesh : their part of the stacked mesh (node i is stacked node ``nodes.start + i``).
-        clamped : (k,) the part's clamped nodes, numbered like ``mesh``.
-        """
-        members = sorted({int(k) for k in members})
-        position = sorted(self.order.tolist().index(k) for k in members)
-        if not members or position != list(range(position[0], position[0] + len(members))):
-            raise ParameterError(
-                f"domains {members} are not stacked next to each other (order {self.order})"
-            )
-        first, last = self.order[position[0]], self.order[position[-1]]
-        nodes = slice(self.slices[first].start, self.slices[last].stop)
-        if nodes == slice(0, self.mesh.n_nodes):
-            return nodes, self.mesh, self.anchors
-        tets = self.mesh.tets
-        mine = (tets[:, 0] >= nodes.start) & (tets[:, 0] < nodes.stop)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # duplicated interface nodes, as in `mesh`
-            part = TetMesh(
-                self.mesh.X[nodes],
-                tets[mine] - nodes.start,
-                name=f"{self.mesh.name}:domains{'-'.join(map(str, members))}",
-            )
-        clamped = self.anchors[(self.anchors >= nodes.start) & (self.anchors < nodes.stop)]
-        return nodes, part, clamped - nodes.start
-
-
-class DomainWarpFrame(WarpFrame):
-    """`WarpFrame` of stacked domains: per-domain length scale and static features.
-
-    The curl operator acts on the stacked mesh (each copy sees only its domain's tets),
-    ``radius`` is the (N,1) bounding-sphere radius of each node's domain, and the static
-    features (geodesic, potential, digression) are computed on each domain with its own
-    clamped nodes as the anchors.
-
-    Parameters
-    ----------
-    stacked : the stacked domains.
-    members : the domains this frame covers, stacked next to each other (`group`);
-        default all.
-    """
-
-    def __init__(self, stacked: StackedDomains, members: list[int] | None = None) -> None:
-        members = list(range(stacked.domains.n_domains)) if members is None else members
-        nodes, self.mesh, self.anchors = stacked.group(members)
-        self.members = sorted(int(k) for k in members)
-        self.gradient = GradientOperator.from_mesh(self.mesh)
-        # Each member's nodes, numbered like this frame's mesh.
-        self.copies = [stacked.copies[k] - nodes.start for k in self.members]
-        self.caches = [
-            MeshFeatureCache.from_mesh(stacked.submeshes[k], stacked.local_anchors[k])
-            for k in self.members
-        ]
-        radius = np.empty((self.mesh.n_nodes, 1))
-        for k, c in zip(self.members, self.copies, strict=True):
-            radius[c, 0] = stacked.submeshes[k].bounding_sphere[1]
-        self.radius = radius
-
-    def static(self, field: object, poisson: float) -> StaticFeatures:
-        parts = [c.static(field, poisson) for c in self.caches]
-        n = self.mesh.n_nodes
-        out = {name: np.empty(n) for name in ("geodesic", "potential", "digression", "poisson")}
-        for c, s in zip(self.copies, parts, strict=True):
-            for name in out:
-                out[name][c] = getattr(s, name)
-        return StaticFeatures(**out)
-
-
-def group_simulator(
-    stacked: StackedDomains,
-    members: list[int],
-    net: MLP,
-    options: dict,
-    added_mass: LowRankMass | None = None,
-    modes: int | None = None,
-) -> NNWarpSimulator:
-    """The NNWarp simulator of a group of stacked domains (`StackedDomains.group`): one
-    block-diagonal factorization of their clamped matrices, their features batched.
-
-    Parameters
-    ----------
-    stacked : the stacked domains.
-    members : the group's domains.
-    net : the per-node network.
-    options : keyword arguments of `NNWarpSimulator` (material, integrator, field, ...).
-    added_mass : the group's rigid added mass (`SubstructuredSimulator`), or None.
-    modes : reduce the linear step to this many modes (`ReducedNNWarpSimulator`).
-    """
-    _, mesh, clamped = stacked.group(members)
-    frame = DomainWarpFrame(stacked, members)
-    if modes is None:
-        return NNWarpSimulator(mesh, clamped, net, **options, frame=frame, added_mass=added_mass)
-    from nnwarp.sim.reduced import ReducedNNWarpSimulator
-
-    return ReducedNNWarpSimulator(
-        mesh, clamped, net, r=int(modes), **options, frame=frame, added_mass=added_mass
-    )
 
 
 class SubstructuredSimulator:
@@ -297,8 +86,6 @@ class SubstructuredSimulator:
     anchors : (k,) anchored node indices (all in the root domain).
     domains : the decomposition (`Domains.from_file`, `Domains.from_labels`).
     net : the per-node network, e.g. the beam-trained shipped net.
-    young, poisson, density, integrator, rayleigh, lumped_mass, field, backend,
-    on_extrapolation, net_dtype : as for `NNWarpSimulator`, for every domain.
     inertial : add the fictitious forces of the moving frames (default True).
     reaction_inertia : how a parent feels the inertia of the domains it carries:
         "added-mass" (default) adds each child subtree's rigid-body mass, seen through
@@ -325,6 +112,9 @@ class SubstructuredSimulator:
         time (`nnwarp.substructure.parallel`), the same result to round-off. Call `close`
         (or use the simulator as a context manager) to stop the worker; it also stops
         when the simulator is collected or the program ends.
+    options : `NNWarpSimulator`'s keyword arguments (young, poisson, density,
+        integrator, rayleigh, lumped_mass, field, backend, on_extrapolation,
+        net_dtype), for every domain.
 
     Attributes
     ----------
@@ -341,22 +131,14 @@ class SubstructuredSimulator:
         anchors: np.ndarray,
         domains: Domains,
         net: MLP,
-        young: float = 1e4,
-        poisson: float = 0.3,
-        density: float = 1.0,
-        integrator: Integrator | None = None,
-        rayleigh: tuple[float, float] = (0.0, 0.0),
-        lumped_mass: bool = True,
-        field: ForceField | None = None,
-        backend: str | None = None,
-        on_extrapolation: str = "clamp",
-        net_dtype: type = np.float64,
+        *,
         inertial: bool = True,
         reaction_inertia: str = "added-mass",
         frame_band: float = 0.5,
         modes: int | None = None,
         weighted_interface: bool = True,
         workers: int = 1,
+        **options: Any,
     ) -> None:
         if len(domains.labels) != mesh.n_tets:
             raise ParameterError(
@@ -397,7 +179,7 @@ class SubstructuredSimulator:
             ]
             for k in range(d)
         ]
-        self.mass = density * st.mesh.node_volumes
+        self.mass = options.get("density", DENSITY) * st.mesh.node_volumes
         self.rest_origin = np.zeros((d, 3))
         for k in range(d):
             if k != domains.root:
@@ -417,18 +199,6 @@ class SubstructuredSimulator:
         self.interface_weights = self._interface_weights() if weighted_interface else None
         carried = self.children if reaction_inertia == "added-mass" else []
         self.rigid_added = {k: self.rigid_added_mass(k) for k in carried}
-        options = dict(
-            young=young,
-            poisson=poisson,
-            density=density,
-            integrator=integrator,
-            rayleigh=rayleigh,
-            lumped_mass=lumped_mass,
-            field=field,
-            backend=backend,
-            on_extrapolation=on_extrapolation,
-            net_dtype=net_dtype,
-        )
         # The carried rigid masses on all stacked DOFs (also for their fictitious loads).
         self._carried_mass = self._added_mass_matrix(list(range(d))) if self.rigid_added else None
         if groups is None:
@@ -658,7 +428,7 @@ class SubstructuredSimulator:
         """(N,3) acceleration of each stacked node's frame point, in its frame:
         ``R^T a_0 + alpha x r + 2 omega x v + omega x (omega x r)`` (zero in the root,
         whose frame is fixed); the fictitious force on a node is -m times it
-        (`nnwarp.substructure.frames.inertial_forces`)."""
+        (`nnwarp.sim.frames.inertial_forces`)."""
         st = self.stacked
         r_all = self.rest_offset + state.aux["domain_u"]
         v_all = state.aux["domain_v"]

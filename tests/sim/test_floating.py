@@ -11,13 +11,13 @@ from nnwarp.mesh.generate import box_beam
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.nn.rotation import rotate_by_curl, rotations_from_curl
 from nnwarp.nn.warp import WarpFrame
+from nnwarp.sim.floating import FreeFloatingSimulator, central_tet
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.recording import FrameWriter
 from nnwarp.sim.rigid import GroundPlane, RigidBody, rigid_properties
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.state import State
-from nnwarp.substructure.floating import FreeFloatingSimulator, central_tet
 
 DT = 0.005
 KW = dict(young=1e5, poisson=0.3, density=100.0, integrator=ImplicitEuler(DT), rayleigh=(2.0, 1e-3))

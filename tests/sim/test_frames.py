@@ -5,7 +5,7 @@ import pytest
 
 from nnwarp.errors import ParameterError
 from nnwarp.nn.rotation import rotations_from_curl
-from nnwarp.substructure.frames import (
+from nnwarp.sim.frames import (
     FrameMotion,
     fit_interface_frame,
     inertial_forces,

@@ -19,7 +19,7 @@ One step from t to t + dt (dt is the integrator's):
    (one contact point per call); each call's impulse ``J`` (world) is recorded.
 2. **Loads in the body frame.** With R the end-of-step rotation, every node gets
    ``R^T f_i`` (the external force) and the fictitious forces of the frame
-   (`nnwarp.substructure.frames.inertial_forces`, Barbic and Zhao 2011) with the
+   (`nnwarp.sim.frames.inertial_forces`, Barbic and Zhao 2011) with the
    pre-contact end-of-step angular velocity ``omega = R^T w'``, the step's mean angular
    acceleration ``alpha = R^T (w' - w) / dt`` and, for the translation term,
    ``R^T (a_0 - g) = R^T F / M``: the nodes' own weight ``m_i R^T g`` cancels the
@@ -71,12 +71,12 @@ from nnwarp.errors import ParameterError
 from nnwarp.fem.loads import DirectionalField
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
+from nnwarp.sim.frames import inertial_forces
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.rigid import Contact, GroundPlane, RigidBody, RigidState, rigid_properties
 from nnwarp.sim.state import State
-from nnwarp.substructure.frames import inertial_forces
 
 __all__ = ["FreeFloatingSimulator", "central_tet"]
 
