@@ -175,3 +175,26 @@ def test_cli_tetrahedralize_reports_the_mesher(tmp_path) -> None:
     assert main([*args, "--target-tets", "2000"]) == 0
     mesh = read_mesh(out)
     assert 1400 <= mesh.n_tets <= 2600 and (mesh.volumes > 0).all()
+
+
+def test_a_decimation_that_pinches_the_surface_is_not_given_to_tetgen(monkeypatch) -> None:
+    import nnwarp.mesh.tetrahedralize as tz
+
+    real = tz.decimate_surface
+
+    def pinched(V, F, target):
+        V2, F2 = real(V, F, target)
+        return V2, np.r_[F2, F2[:1]]  # one triangle twice: a non-manifold edge
+
+    monkeypatch.setattr(tz, "decimate_surface", pinched)
+    lines: list[str] = []
+    mesh, report = tetrahedralize(
+        CLASSIC / "bunny.off",
+        target_tets=3000,
+        min_ratio=None,  # no quality refinement: fast, and enough to show the route
+        mesher="tetgen",
+        progress=lines.append,
+    )
+    assert "decimation did not keep the surface manifold; TetGen meshes the input" in lines
+    assert report.meshed_faces == report.input_faces == 6966
+    assert report.mesher == "tetgen" and (mesh.volumes > 0).all()

@@ -231,10 +231,16 @@ def _ftetwild(
 
 def _decimate(
     V: np.ndarray, F: np.ndarray, wanted: int, name: str, progress: Callable[[str], None] | None
-) -> Surface:
-    """Decimate to about ``wanted`` triangles, keeping a closed manifold surface closed:
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Decimate to about ``wanted`` triangles, trying to keep a closed manifold surface so:
     an edge collapse can pinch two sheets together, so a result that is no longer closed
-    and manifold is redone 1.5 times finer (up to three times)."""
+    and manifold is redone 1.5 times finer (three tries in all).
+
+    Returns
+    -------
+    V (p',3), F (q',3) : the decimated surface (the last try).
+    kept : False when the input was closed and manifold and no try kept it so.
+    """
     try:
         check_closed_manifold(V, F, name)
         closed = True
@@ -244,17 +250,17 @@ def _decimate(
         with _heartbeat(progress, f"decimating {len(F)} triangles to about {wanted}"):
             V2, F2 = decimate_surface(V, F, wanted)
         if not closed:
-            return V2, F2
+            return V2, F2, True
         try:
             check_closed_manifold(V2, F2, name)
-            return V2, F2
+            return V2, F2, True
         except MeshError as exc:
             if progress is not None:
                 progress(f"decimated surface not manifold ({exc}); decimating less")
-            wanted = int(1.5 * wanted)
-            if wanted * 1.2 >= len(F):
-                break
-    return V, F
+        if 1.5 * wanted * 1.2 >= len(F):
+            break
+        wanted = int(1.5 * wanted)
+    return V2, F2, False
 
 
 def tetrahedralize(
@@ -329,8 +335,13 @@ def tetrahedralize(
             wanted = min(wanted, target_tets / TETS_PER_FACE)
         wanted = max(MIN_FACES, int(wanted))
         if len(F) > 1.5 * wanted:
-            V, F = _decimate(V, F, wanted, name, progress)
-            report.log.append(f"decimated to {len(F)} triangles")
+            V2, F2, kept = _decimate(V, F, wanted, name, progress)
+            if kept or mesher != "tetgen":
+                # A pinched decimation goes to fTetWild, which meshes it at the target size.
+                V, F = V2, F2
+                say(f"decimated to {len(F)} triangles" + ("" if kept else ", not manifold"))
+            else:
+                say("decimation did not keep the surface manifold; TetGen meshes the input")
     report.meshed_faces = len(F)
 
     failures: list[str] = []
