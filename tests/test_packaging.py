@@ -83,3 +83,30 @@ def test_makefile_takes_the_first_python_at_least_3_11(tmp_path) -> None:
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "python3.12"
+
+
+NO_SKSPARSE = """
+import sys, importlib.abc
+class Refuse(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] == "sksparse":
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+sys.meta_path.insert(0, Refuse())
+import numpy as np, scipy.sparse as sp
+from nnwarp.solvers.cholesky import Cholesky, default_backend
+n = 50
+A = sp.diags([-np.ones(n - 1), 2.0 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1], format="csc")
+x = np.linspace(0.0, 1.0, n)
+chol = Cholesky(A)
+print(default_backend(), chol.backend, float(np.abs(chol.solve(A @ x) - x).max()))
+"""
+
+
+def test_without_scikit_sparse_the_cholesky_runs_on_cholespy() -> None:
+    pytest.importorskip("cholespy")
+    done = subprocess.run(
+        [sys.executable, "-c", NO_SKSPARSE], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    first, second, err = done.stdout.split()
+    assert first == second == "cholespy" and float(err) < 1e-10
