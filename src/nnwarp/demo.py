@@ -19,16 +19,19 @@ from pathlib import Path
 
 import numpy as np
 
-from nnwarp.fem.loads import Gravity
-from nnwarp.fem.materials import NeoHookean
 from nnwarp.files import atomic_write_bytes
+from nnwarp.mesh.io import anchor_nodes_from_dofs, read_anchor_dofs, read_mesh
+from nnwarp.mesh.shipped import mesh_path
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.mlp import MLP
 from nnwarp.nn.nets import load_shipped_net
-from nnwarp.sim.full import FullSimulator, solve_static
-from nnwarp.sim.integrators import ImplicitEuler
-from nnwarp.sim.linear import LinearSimulator
-from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.full import solve_static
 from nnwarp.sim.recording import FrameWriter
+from nnwarp.sim.registry import build
+from nnwarp.sim.run import AfterStep, run_simulation
+from nnwarp.sim.setup import DT, RAYLEIGH, Body, Setup, Stepping
+from nnwarp.sim.simulator import BuildOptions
+from nnwarp.sim.state import State
 
 
 def _relative_l2(u: np.ndarray, ref: np.ndarray) -> float:
@@ -56,9 +59,6 @@ def demo_scenes(quick: bool) -> list[Scene]:
     MeshFileError
         If a mesh or anchor file is in none of the mesh folders (`nnwarp.mesh.shipped`).
     """
-    from nnwarp.mesh.io import anchor_nodes_from_dofs, read_anchor_dofs, read_mesh
-    from nnwarp.mesh.shipped import mesh_path
-
     scenes = []
     frames = 40 if quick else 200
     beam = read_mesh(mesh_path("nnwarp-authors/dummybar.1"), name="beam")
@@ -77,48 +77,46 @@ def demo_scenes(quick: bool) -> list[Scene]:
     return scenes
 
 
-def run_scene(scene: Scene, out: Path, net, dt: float = 0.01) -> dict:  # noqa: ANN001
-    """Simulate one scene with NNWarp, linear and full FEM; write frames; return figures."""
-    kw = dict(
-        young=scene.young,
-        poisson=scene.poisson,
-        density=1.0,
-        integrator=ImplicitEuler(dt),
-        rayleigh=(4.0, 0.01),
-    )
+def run_scene(scene: Scene, out: Path, net: MLP, dt: float = DT) -> dict:
+    """Simulate one scene with NNWarp, linear and full FEM; write frames; return figures.
+
+    Every method is built from one `Setup` (`nnwarp.sim.registry.build`) and stepped by
+    `nnwarp.sim.run.run_simulation`: full FEM first (its first ``reference_frames``
+    frames are the reference), then linear, then NNWarp, whose frames are written.
+    """
+    body = Body(scene.mesh, scene.anchors, young=scene.young, poisson=scene.poisson)
+    setup = Setup(body, Stepping(dt=dt))
     t0 = time.perf_counter()
-    nnw = NNWarpSimulator(scene.mesh, scene.anchors, net, field=Gravity(), **kw)
-    lin = LinearSimulator(scene.mesh, scene.anchors, **kw)
-    setup = time.perf_counter() - t0
-    material = NeoHookean.from_young_poisson(scene.young, scene.poisson)
-    full = FullSimulator(
-        scene.mesh,
-        scene.anchors,
-        material,
-        **{k: v for k, v in kw.items() if k not in ("young", "poisson")},
-    )
-    f = Gravity().nodal_forces(scene.mesh.X, nnw.linear.body.node_volume)
+    nnw = build("nnwarp", setup, BuildOptions(net=net, net_dtype="float64"))
+    lin = build("linear", setup)
+    setup_s = time.perf_counter() - t0
+    full = build("full", setup)
+    f = setup.forces()
+    reference: list[np.ndarray] = []
+    linear: list[np.ndarray] = []
+
+    def keep(into: list[np.ndarray]) -> AfterStep:
+        return lambda k, before, new, forces: into.append(new.u)
+
+    t_full = run_simulation(full, f, scene.reference_frames, after_step=keep(reference)).seconds
+    run_simulation(lin, f, scene.reference_frames, after_step=keep(linear))
     writer = FrameWriter(scene.mesh, out / scene.name, name=scene.name)
-    s_nn, s_lin, s_full = nnw.init_state(), lin.init_state(), full.init_state()
-    err_nn, err_lin, t_nn, t_full = [], [], [], []
+    err_nn, err_lin = [], []
     gif_every = max(1, scene.frames // 60)
     gif_frames = []
-    for k in range(scene.frames):
-        t = time.perf_counter()
-        s_nn = nnw.step(s_nn, f)
-        t_nn.append(time.perf_counter() - t)
-        s_lin = lin.step(s_lin, f)
-        point_data = {"linear_displacement": s_nn.aux["u_linear"]}
-        if k < scene.reference_frames:
-            t = time.perf_counter()
-            s_full = full.step(s_full, f)
-            t_full.append(time.perf_counter() - t)
-            err_nn.append(_relative_l2(s_nn.u, s_full.u))
-            err_lin.append(_relative_l2(s_lin.u, s_full.u))
-            point_data["full_fem_displacement"] = s_full.u
-        writer.write(s_nn.time, s_nn.u, **point_data)
+
+    def record(k: int, before: State, new: State, forces: np.ndarray) -> None:
+        point_data = {"linear_displacement": new.aux["u_linear"]}
+        if k < len(reference):
+            err_nn.append(_relative_l2(new.u, reference[k]))
+            err_lin.append(_relative_l2(linear[k], reference[k]))
+            point_data["full_fem_displacement"] = reference[k]
+        writer.write(new.time, new.u, **point_data)
         if k % gif_every == 0 or k == scene.frames - 1:
-            gif_frames.append(s_nn.u)
+            gif_frames.append(new.u)
+
+    run = run_simulation(nnw, f, scene.frames, after_step=record)
+    s_nn, t_nn = run.state, run.seconds
     r = scene.mesh.bounding_sphere[1]
     row = {
         "model": scene.name,
@@ -132,21 +130,21 @@ def run_scene(scene: Scene, out: Path, net, dt: float = 0.01) -> dict:  # noqa: 
         "error_linear_last": float(err_lin[-1]),
         "nnwarp_ms": 1e3 * float(np.median(t_nn)),
         "full_ms": 1e3 * float(np.median(t_full)),
-        "setup_s": setup,
+        "setup_s": setup_s,
         "pvd": str(writer.pvd_path),
     }
     # The settled shape: static equilibrium under the same load, for every model.
     t = time.perf_counter()
     u_ref, _ = solve_static(full.body, f, load_steps=4)
     static_full_s = time.perf_counter() - t
-    u_nn, _, info = nnw.quasi_static(f)
-    u_lin = lin.static_solve(f)
+    u_nn, converged = nnw.equilibrium(f)
+    u_lin, _ = lin.equilibrium(f)
     row.update(
         static_error_nnwarp=_relative_l2(u_nn, u_ref),
         static_error_linear=_relative_l2(u_lin, u_ref),
         static_max_displacement_over_radius=float(np.linalg.norm(u_ref, axis=1).max() / r),
         static_full_s=static_full_s,
-        static_fixed_point_converged=bool(info["converged"]),
+        static_fixed_point_converged=converged,
     )
     row["pictures"] = _pictures(scene, out, gif_frames, u_ref, u_nn, u_lin)
     return row
@@ -214,7 +212,7 @@ def run_demo(out: Path, quick: bool = False) -> list[dict]:
     table = markdown(rows)
     errors = "Relative L2 error of node displacements against full Neo-Hookean FEM, "
     errors += "shipped Neo-Hookean net, gravity. Dynamic: mean over the full-FEM reference"
-    errors += " frames and at the last one (implicit Euler, dt = 0.01 s, Rayleigh (4, 0.01))."
+    errors += f" frames and at the last one (implicit Euler, dt = {DT:g} s, Rayleigh {RAYLEIGH})."
     errors += " Static: the settled shape (NNWarp's quasi-static fixed point against the"
     errors += " nonlinear equilibrium).\n\n"
     atomic_write_bytes(out / "summary.md", ("# nnwarp demo\n\n" + errors + table).encode())

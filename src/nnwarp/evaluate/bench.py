@@ -25,13 +25,26 @@ processes), whose FPS is the one to set beside the paper's.
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
+from nnwarp.data.poses import TRAINING_YOUNG
 from nnwarp.errors import ParameterError
+from nnwarp.mesh.anchors import anchors_from_file
+from nnwarp.mesh.io import read_mesh
 from nnwarp.mesh.shipped import mesh_path
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.nets import load_shipped_net
+from nnwarp.sim.registry import build
+from nnwarp.sim.run import run_simulation
+from nnwarp.sim.setup import DT, INTEGRATOR, Body, Setup, Stepping
+from nnwarp.sim.simulator import BuildOptions
+from nnwarp.sim.state import State
+from nnwarp.solvers.cholesky import Cholesky
+from nnwarp.substructure.domains import Domains
+from nnwarp.substructure.simulate import build_substructured
 
 AUTHORS = "nnwarp-authors"
 """Name of the authors' mesh folder, found by `nnwarp.mesh.shipped.mesh_path`
@@ -109,13 +122,21 @@ PAPER: dict[str, dict[str, float]] = {
 """Luo et al. 2020, Table 1 (milliseconds, frames per second)."""
 
 RAYLEIGH = (0.5, 0.01)
+"""Rayleigh damping of the timed runs."""
+
+WARMUP_FRAMES = 3
+"""Frames stepped before the timed ones (caches, first-use allocations)."""
+
+
+def bench_setup(mesh: TetMesh, anchors: np.ndarray) -> Setup:
+    """The timed set-up: gravity, E = 1e4 (the training set-up), nu 0.3, density 1,
+    implicit Euler dt = 0.01 s, Rayleigh `RAYLEIGH`."""
+    body = Body(mesh, anchors, young=TRAINING_YOUNG)
+    return Setup(body, Stepping(INTEGRATOR, DT, RAYLEIGH))
 
 
 def load_model(name: str, folder: str | Path | None = None) -> tuple[TetMesh, np.ndarray]:
     """(mesh, anchor nodes (k,)) of one of the authors' `MODELS`."""
-    from nnwarp.mesh.anchors import anchors_from_file
-    from nnwarp.mesh.io import read_mesh
-
     if name not in MODELS:
         raise ParameterError(f"unknown model {name!r}; choose from {', '.join(MODELS)}")
     folder = Path(folder) if folder is not None else mesh_path(AUTHORS)
@@ -162,38 +183,29 @@ def bench_model(
     "substructured" ({"domains", "workers", "frame_ms", "fps"}) and its FPS ratio
     "ratio"["fps_substructured"].
     """
-    from nnwarp.fem.loads import Gravity
-    from nnwarp.nn.nets import load_shipped_net
-    from nnwarp.sim.integrators import ImplicitEuler
-    from nnwarp.sim.nnwarp import NNWarpSimulator
-    from nnwarp.solvers.cholesky import Cholesky
-
     if frames < 1:
         raise ParameterError(f"frames must be >= 1, got {frames}")
     mesh, anchors = load_model(name, folder)
     net = net if net is not None else load_shipped_net("neo-hookean")
-    sim = NNWarpSimulator(
-        mesh, anchors, net, 1e4, 0.3, 1.0, ImplicitEuler(0.01), RAYLEIGH, field=Gravity()
-    )
+    setup = bench_setup(mesh, anchors)
+    sim = build("nnwarp", setup, BuildOptions(net=net, net_dtype="float64"))
     lin = sim.linear
-    f = Gravity(density=1.0).nodal_forces(mesh.X, lin.body.node_volume)
+    f = setup.forces()
     factor_s = _median_seconds(lambda: Cholesky(lin.system, lin.backend), factor_repeats)
-    state = sim.init_state()
-    for _ in range(3):
-        state = sim.step(state, f)
-    step_t, solve_t, corr_t = [], [], []
     rhs = lin.assembler.restrict(f)
-    for _ in range(frames):
+    solve_t, corr_t = [], []
+
+    def split(k: int, before: State, new: State, forces: np.ndarray) -> None:
+        """Time the step's solve and its correction again, apart (outside the frame)."""
         t0 = time.perf_counter()
-        state = sim.step(state, f)
-        t1 = time.perf_counter()
         lin.factor.solve(rhs)
-        t2 = time.perf_counter()
-        sim.warp(state.aux["u_linear"])
-        t3 = time.perf_counter()
-        step_t.append(t1 - t0)
-        solve_t.append(t2 - t1)
-        corr_t.append(t3 - t2)
+        t1 = time.perf_counter()
+        sim.warp(new.aux["u_linear"])
+        solve_t.append(t1 - t0)
+        corr_t.append(time.perf_counter() - t1)
+
+    warm = run_simulation(sim, f, WARMUP_FRAMES)
+    step_t = run_simulation(sim, f, frames, state=warm.state, after_step=split).seconds
     frame = float(np.median(step_t))
     row = {
         "model": name,
@@ -234,30 +246,16 @@ def _bench_substructured(
     workers: int,
 ) -> dict:
     """Median frame of `SubstructuredSimulator` on the authors' domains, same set-up."""
-    import warnings
-
-    from nnwarp.fem.loads import Gravity
-    from nnwarp.sim.integrators import ImplicitEuler
-    from nnwarp.substructure.domains import Domains
-    from nnwarp.substructure.simulate import SubstructuredSimulator
-
     folder = Path(folder) if folder is not None else mesh_path(AUTHORS)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the authors' files have a few stray tets
         domains = Domains.from_file(mesh, folder / domain_file, anchors)
-    f = Gravity(density=1.0).nodal_forces(mesh.X, mesh.node_volumes)
-    with SubstructuredSimulator(
-        mesh, anchors, domains, net, 1e4, 0.3, 1.0, ImplicitEuler(0.01), RAYLEIGH,
-        field=Gravity(), workers=workers,
-    ) as sim:  # fmt: skip
-        state = sim.init_state()
-        for _ in range(3):
-            state = sim.step(state, f)
-        times = []
-        for _ in range(frames):
-            t0 = time.perf_counter()
-            state = sim.step(state, f)
-            times.append(time.perf_counter() - t0)
+    setup = bench_setup(mesh, anchors)
+    options = BuildOptions(net=net, net_dtype="float64")
+    with build_substructured(setup, options, domains, workers) as sim:
+        f = setup.forces()
+        warm = run_simulation(sim, f, WARMUP_FRAMES)
+        times = run_simulation(sim, f, frames, state=warm.state).seconds
     frame = float(np.median(times))
     return {
         "domains": domains.n_domains,

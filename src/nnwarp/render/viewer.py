@@ -21,7 +21,14 @@ import numpy as np
 
 from nnwarp.errors import RenderError
 from nnwarp.fem.loads import Gravity, PointForces
+from nnwarp.mesh.load import load_mesh
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.netfile import load_net
+from nnwarp.nn.nets import load_shipped_net
+from nnwarp.sim.registry import build
+from nnwarp.sim.run import run_simulation
+from nnwarp.sim.setup import DT, GRAVITY, MATERIAL, POISSON, YOUNG, Body, Setup, Stepping
+from nnwarp.sim.simulator import BuildOptions
 
 SURFACE = "nnwarp"
 
@@ -51,7 +58,7 @@ class DragViewer:
     """
 
     def __init__(
-        self, simulator: Any, gravity: bool = False, pull: float = 0.03, young: float = 5e3
+        self, simulator: Any, gravity: bool = False, pull: float = 0.03, young: float = YOUNG
     ) -> None:
         self.sim = simulator
         mesh: TetMesh = simulator.mesh
@@ -60,7 +67,11 @@ class DragViewer:
         e = mesh.edges
         h = float(np.linalg.norm(mesh.X[e[:, 0]] - mesh.X[e[:, 1]], axis=1).mean())
         self.k = float(pull) * float(young) * h
-        self.base = Gravity().nodal_forces(mesh.X, mesh.node_volumes) if gravity else 0.0 * mesh.X
+        # gravity with the simulator's own density (its linear body's)
+        density = getattr(simulator, "linear", simulator).body.density
+        self.base = Gravity(GRAVITY, density).nodal_forces(mesh.X, mesh.node_volumes)
+        if not gravity:
+            self.base = 0.0 * mesh.X
         self.grab: int | None = None
         self.start: np.ndarray | None = None
         self.target: np.ndarray | None = None
@@ -91,8 +102,8 @@ class DragViewer:
         return self.base + pf.nodal_forces(self.mesh.X, np.empty(0))
 
     def advance(self) -> None:
-        """One simulation step under the current forces."""
-        self.state = self.sim.step(self.state, self.forces())
+        """One simulation step under the current forces (`run_simulation`'s checks)."""
+        self.state = run_simulation(self.sim, self.forces(), 1, state=self.state).state
 
     def handle_mouse(self, ps: Any) -> None:
         """Grab, drag and release from polyscope's imgui mouse state (user callback)."""
@@ -217,10 +228,10 @@ def make_viewer(
     mesh: str,
     anchors: str | None = None,
     net: str | None = None,
-    material: str = "neo-hookean",
-    young: float = 5e3,
-    poisson: float = 0.3,
-    dt: float = 0.01,
+    material: str = MATERIAL,
+    young: float = YOUNG,
+    poisson: float = POISSON,
+    dt: float = DT,
     gravity: bool = False,
     pull: float = 0.03,
 ) -> DragViewer:
@@ -228,27 +239,15 @@ def make_viewer(
 
     Parameters
     ----------
-    mesh, anchors : see `nnwarp.evaluate.compare.load_mesh`.
+    mesh, anchors : see `nnwarp.mesh.load.load_mesh`.
     net : net file (.npz); default the shipped net of `material`.
     material, young, poisson : the net's material and the linear model's constants.
-    dt : time step (implicit Euler), with Rayleigh damping (4, 0.01).
+    dt : time step (implicit Euler), with the default Rayleigh damping
+        (`nnwarp.sim.setup.RAYLEIGH`).
     gravity, pull : see `DragViewer`.
     """
-    from nnwarp.mesh.load import load_mesh
-    from nnwarp.nn.netfile import load_net
-    from nnwarp.nn.nets import load_shipped_net
-    from nnwarp.sim.integrators import ImplicitEuler
-    from nnwarp.sim.nnwarp import NNWarpSimulator
-
     tet, nodes = load_mesh(mesh, anchors)
     mlp = load_net(net, expect_material=material) if net else load_shipped_net(material)
-    sim = NNWarpSimulator(
-        tet,
-        nodes,
-        mlp,
-        young=young,
-        poisson=poisson,
-        integrator=ImplicitEuler(dt),
-        rayleigh=(4.0, 0.01),
-    )
+    setup = Setup(Body(tet, nodes, material, young, poisson), Stepping(dt=dt))
+    sim = build("nnwarp", setup, BuildOptions(net=mlp, net_dtype="float64"))
     return DragViewer(sim, gravity=gravity, pull=pull, young=young)

@@ -216,6 +216,7 @@ def run_simulation(
     displacement_limit: float | None = 10.0,
     after_step: AfterStep | None = None,
     size: float | None = None,
+    until: Callable[[int, State, State], bool] | None = None,
 ) -> RunResult:
     """Step a simulator for ``frames`` frames, checking every state, optionally recording.
 
@@ -235,6 +236,8 @@ def run_simulation(
         for no limit (e.g. free flight).
     after_step : hook called after each checked step (`AfterStep`), outside the timing.
     size : the model's size for the displacement limit; default from ``sim.mesh``.
+    until : ``until(k, before, new)``: stop after frame k when it returns True (e.g. a
+        settled body); ``frames`` is then the most frames.
 
     Returns
     -------
@@ -268,9 +271,12 @@ def run_simulation(
             if after_step is not None:
                 replaced = after_step(k, state, new, f)
                 new = new if replaced is None else replaced
+            done = until is not None and until(k, state, new)
             state = new
             if writer is not None:
                 written.append(writer.write(state.time, state.u))
+            if done:
+                break
     except BaseException:
         # Failure or Ctrl-C: keep what was written, and an index that lists all of it.
         if writer is not None and writer.entries:

@@ -58,6 +58,7 @@ from nnwarp.sim.frames import (
     polar_rotation,
 )
 from nnwarp.sim.linear import LowRankMass, check_forces
+from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import DENSITY, Setup
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
@@ -368,6 +369,28 @@ class SubstructuredSimulator:
         """Stop the worker process, if any (the simulator cannot step afterwards)."""
         if isinstance(self.inner, SplitStep):
             self.inner.close()
+
+    def equilibrium(
+        self, forces: np.ndarray, frames: int = 2000, tol: float = 1e-6
+    ) -> tuple[np.ndarray, bool]:
+        """(n,3) the settled pose under constant forces, and whether it settled.
+
+        Substructured NNWarp has no direct static solve: the body is stepped from rest
+        with its own integrator and damping (`nnwarp.sim.run.run_simulation`) until a
+        step moves it by less than ``tol`` times its displacement, at most ``frames``
+        frames (the paper's way to its static figures).
+        """
+
+        done = []
+
+        def settled(k: int, before: State, new: State) -> bool:
+            step = float(np.linalg.norm(new.u - before.u))
+            if step <= tol * max(float(np.linalg.norm(new.u)), np.finfo(float).tiny):
+                done.append(k)
+            return bool(done)
+
+        result = run_simulation(self, forces, frames, until=settled)
+        return result.state.u, bool(done)
 
     def __enter__(self) -> SubstructuredSimulator:
         return self
