@@ -7,7 +7,7 @@
 # repository root (it uses .venv); meshes, datasets and the net go to ${DATA:-datasets}/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-AUTHORS=${NNWARP_MESHES:-../shared/meshes}/nnwarp-authors
+AUTHORS=${NNWARP_MESHES:-src/nnwarp/meshes}/nnwarp-authors
 DATA=${DATA:-datasets}
 WORKERS=${WORKERS:-2}
 mkdir -p "$DATA/family"

@@ -5,7 +5,7 @@
 # `make test` (it uses .venv); datasets go to ${DATA:-datasets}/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-AUTHORS=../shared/meshes/nnwarp-authors
+AUTHORS=${NNWARP_MESHES:-src/nnwarp/meshes}/nnwarp-authors
 DATA=${DATA:-datasets}
 WORKERS=${WORKERS:-2}
 for material in neo-hookean corotational stvk; do
