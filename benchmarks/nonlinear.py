@@ -61,6 +61,7 @@ def bench(
         NeoHookean.from_young_poisson(young, poisson),
         density=1.0,
         integrator=ImplicitEuler(dt),
+        rayleigh=(0.0, 0.0),  # undamped, as the figures in docs/results.md were taken
         newton=NewtonOptions(rtol=rtol),
     )
     setup = time.perf_counter() - t0

@@ -42,17 +42,15 @@ import time
 import numpy as np
 
 from common import DOMAIN_FILES, PAPER, load_domains, load_model, machine, write_json
-from nnwarp.fem.loads import Gravity
-from nnwarp.fem.materials import material_by_name
+from nnwarp.evaluate.bench import bench_setup
 from nnwarp.nn.nets import load_shipped_net
-from nnwarp.sim.full import FullSimulator
-from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.registry import build
+from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
-from nnwarp.substructure.simulate import SubstructuredSimulator
+from nnwarp.substructure.simulate import build_substructured
 
-RAYLEIGH = (0.5, 0.01)
-NET_DTYPE = [np.float32]  # set from --net-dtype
+NET_DTYPE = ["float32"]  # set from --net-dtype
 DEVICE: list[str | None] = [None]  # set from --device (None: the numpy step)
 
 
@@ -109,24 +107,11 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
     mesh, anchors = load_model(name)
     net = load_shipped_net("neo-hookean")
     t0 = time.perf_counter()
-    sim = NNWarpSimulator(
-        mesh,
-        anchors,
-        net,
-        1e4,
-        0.3,
-        1.0,
-        ImplicitEuler(0.01),
-        RAYLEIGH,
-        field=Gravity(),
-        net_dtype=NET_DTYPE[0],
-    )
-    if DEVICE[0] is not None:
-        from nnwarp.sim.nnwarp_torch import TorchNNWarpSimulator
-
-        sim = TorchNNWarpSimulator(sim, DEVICE[0])
-    setup = time.perf_counter() - t0
-    f = Gravity(density=1.0).nodal_forces(mesh.X, sim.linear.body.node_volume)
+    setup = bench_setup(mesh, anchors)
+    device = "cpu" if DEVICE[0] is None else ("torch-cpu" if DEVICE[0] == "cpu" else DEVICE[0])
+    sim = build("nnwarp", setup, BuildOptions(net=net, net_dtype=NET_DTYPE[0], device=device))
+    setup_s = time.perf_counter() - t0
+    f = setup.forces()
     state = sim.init_state()
     for _ in range(3):  # warm-up: caches, first-call allocations
         state = sim.step(state, f)
@@ -147,7 +132,7 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
         "tets": mesh.n_tets,
         "dofs": sim.linear.assembler.n_free,
         "backend": sim.linear.backend if DEVICE[0] is None else f"cholespy ({DEVICE[0]})",
-        "setup_ms": 1e3 * setup,
+        "setup_ms": 1e3 * setup_s,
         "factorization_ms": 1e3 * sim.linear.factor_seconds,
         "frame_ms": 1e3 * step,
         "frame_ms_mean": 1e3 * float(np.mean(step_times)),
@@ -160,14 +145,7 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
     }
     row["fps_ratio_to_paper"] = row["fps"] / row["paper_fps_cpu"]
     if full_frames > 0:
-        full = FullSimulator(
-            mesh,
-            anchors,
-            material_by_name("neo-hookean", 1e4, 0.3),
-            1.0,
-            ImplicitEuler(0.01),
-            RAYLEIGH,
-        )
+        full = build("full", setup)
         fs = full.init_state()
         times = []
         for _ in range(full_frames):
@@ -190,22 +168,11 @@ def bench_substructured(name: str, frames: int, full_row: dict, workers: int = 1
         warnings.simplefilter("ignore")  # the authors' files have a few stray tets
         domains = load_domains(name, mesh, anchors)
     t0 = time.perf_counter()
-    sim = SubstructuredSimulator(
-        mesh,
-        anchors,
-        domains,
-        load_shipped_net("neo-hookean"),
-        1e4,
-        0.3,
-        1.0,
-        ImplicitEuler(0.01),
-        RAYLEIGH,
-        field=Gravity(),
-        net_dtype=NET_DTYPE[0],
-        workers=workers,
-    )
-    setup = time.perf_counter() - t0
-    f = Gravity(density=1.0).nodal_forces(mesh.X, mesh.node_volumes)
+    setup = bench_setup(mesh, anchors)
+    options = BuildOptions(net=load_shipped_net("neo-hookean"), net_dtype=NET_DTYPE[0])
+    sim = build_substructured(setup, options, domains, workers)
+    setup_s = time.perf_counter() - t0
+    f = setup.forces()
     state = sim.init_state()
     for _ in range(3):
         state = sim.step(state, f)
@@ -225,7 +192,7 @@ def bench_substructured(name: str, frames: int, full_row: dict, workers: int = 1
         "nodes": mesh.n_nodes,
         "stacked_nodes": sim.stacked.mesh.n_nodes,
         "tets": mesh.n_tets,
-        "setup_ms": 1e3 * setup,
+        "setup_ms": 1e3 * setup_s,
         "factorization_ms": 1e3 * sim.factor_seconds,
         "frame_ms": 1e3 * step,
         "frame_ms_min": 1e3 * float(np.min(step_times)),
@@ -269,7 +236,7 @@ def main() -> None:
     )
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
-    NET_DTYPE[0] = np.float32 if args.net_dtype == "float32" else np.float64
+    NET_DTYPE[0] = args.net_dtype
     DEVICE[0] = args.device
     if args.blas_threads:
         from threadpoolctl import threadpool_limits
