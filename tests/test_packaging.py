@@ -110,3 +110,17 @@ def test_without_scikit_sparse_the_cholesky_runs_on_cholespy() -> None:
     assert done.returncode == 0, done.stderr
     first, second, err = done.stdout.split()
     assert first == second == "cholespy" and float(err) < 1e-10
+
+
+def test_the_readme_snippet_runs_as_written(monkeypatch) -> None:
+    """The README's ten lines, with two steps instead of 100 (NNWARP_MESHES unset)."""
+    import re
+
+    monkeypatch.delenv("NNWARP_MESHES", raising=False)
+    text = (ROOT / "README.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    assert "range(100)" in code and "shared" not in code
+    scope: dict = {}
+    exec(compile(code.replace("range(100)", "range(2)"), "README.md", "exec"), scope)
+    assert scope["mesh"].n_tets == 2629 and len(scope["anchors"]) == 49
+    assert scope["state"].u.shape == (967, 3) and abs(scope["state"].u).max() > 0

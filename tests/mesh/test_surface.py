@@ -90,3 +90,13 @@ def test_decimation_reaches_the_target_and_keeps_the_shape() -> None:
     assert enclosed_volume(V2, F2) == pytest.approx(enclosed_volume(V, F), rel=0.02)
     V3, F3 = decimate_surface(V, F, 10_000)  # already coarser: unchanged
     assert len(F3) == len(F)
+
+
+def test_the_armadillo_scan_reads_when_it_is_there() -> None:
+    """An optional, not shipped surface (NNWARP_MESHES/classic/armadillo.obj): skipped
+    with the reason when absent."""
+    from conftest import mesh_or_skip
+
+    V, F = read_surface(mesh_or_skip("classic/armadillo.obj"))
+    assert (len(V), len(F)) == (14587, 29170)
+    check_closed_manifold(V, F)
