@@ -36,7 +36,7 @@ import numpy as np
 from nnwarp.data.fields import FieldSpec, angles_to_direction, sample_fields
 from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2, summarize
-from nnwarp.evaluate.reference import ReferenceMaterial
+from nnwarp.evaluate.reference import ReferenceMaterial, build_exact
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import material_by_name
 from nnwarp.mesh.anchors import anchors_where
@@ -46,10 +46,9 @@ from nnwarp.mesh.load import beam_like
 from nnwarp.mesh.shipped import find_mesh
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
-from nnwarp.sim.full import FullSimulator, solve_static
-from nnwarp.sim.integrators import ImplicitEuler
-from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.full import solve_static
 from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.run import run_simulation
 from nnwarp.solvers.newton import NewtonOptions
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
@@ -140,15 +139,7 @@ def static_errors(
     list of StaticRow, one per evaluated magnitude.
     """
     material = material or ReferenceMaterial()
-    sim = NNWarpSimulator(
-        mesh,
-        anchors,
-        net,
-        young=material.young,
-        poisson=spec.poisson,
-        density=material.density,
-        field=spec.field(1.0),
-    )
+    sim = build_exact("nnwarp", material.setup(mesh, anchors, spec.poisson, spec.field(1.0)), net)
     body = ElasticBody(
         mesh,
         material_by_name(material.name, material.young, spec.poisson),
@@ -205,9 +196,7 @@ def static_poses(
     {"full FEM": u_ref, "NNWarp": u_nn, "linear": u_lin}.
     """
     material = material or ReferenceMaterial()
-    sim = NNWarpSimulator(
-        mesh, anchors, net, material.young, spec.poisson, material.density, field=spec.field(1.0)
-    )
+    sim = build_exact("nnwarp", material.setup(mesh, anchors, spec.poisson, spec.field(1.0)), net)
     body = ElasticBody(
         mesh,
         material_by_name(material.name, material.young, spec.poisson),
@@ -409,32 +398,20 @@ def dynamic_errors(
     """
     material = material or ReferenceMaterial()
     nu = spec.poisson
-    kw = {"integrator": ImplicitEuler(dt), "rayleigh": rayleigh}
-    full = FullSimulator(
-        mesh,
-        anchors,
-        material_by_name(material.name, material.young, nu),
-        material.density,
-        **kw,
-    )
-    nn = NNWarpSimulator(
-        mesh, anchors, net, material.young, nu, material.density, field=spec.field(1.0), **kw
-    )
-    lin = LinearSimulator(mesh, anchors, material.young, nu, material.density, **kw)
-    f = spec.field(magnitude).nodal_forces(mesh.X, full.body.node_volume)
-    sims = {"full": full, "nnwarp": nn, "linear": lin}
-    states = {k: s.init_state() for k, s in sims.items()}
-    seconds = dict.fromkeys(sims, 0.0)
-    err_n, err_l, disp = [], [], []
-    for _ in range(frames):
-        for k, s in sims.items():
-            t0 = time.perf_counter()
-            states[k] = s.step(states[k], f)
-            seconds[k] += time.perf_counter() - t0
-        ref = states["full"].u
-        err_n.append(relative_l2(states["nnwarp"].u, ref))
-        err_l.append(relative_l2(states["linear"].u, ref))
-        disp.append(max_relative_displacement(ref, nn.frame.radius))
+    setup = material.setup(mesh, anchors, nu, spec.field(magnitude), "implicit-euler", dt, rayleigh)
+    sims = {k: build_exact(k, setup, net) for k in ("full", "nnwarp", "linear")}
+    f = setup.forces()
+    poses = {}
+    seconds = {}
+    for k, s in sims.items():
+        us: list[np.ndarray] = []
+        run = run_simulation(s, f, frames, after_step=lambda i, b, new, g, us=us: us.append(new.u))
+        poses[k], seconds[k] = us, float(run.seconds.sum())
+    radius = sims["nnwarp"].frame.radius
+    ref = poses["full"]
+    err_n = [relative_l2(u, r) for u, r in zip(poses["nnwarp"], ref, strict=True)]
+    err_l = [relative_l2(u, r) for u, r in zip(poses["linear"], ref, strict=True)]
+    disp = [max_relative_displacement(r, radius) for r in ref]
     return DynamicResult(
         case, frames, dt, np.array(err_n), np.array(err_l), np.array(disp), seconds
     )
@@ -531,7 +508,7 @@ def run_evaluation(
         summary.append(_summary_row("all shapes", shape_rows))
 
     gravity = FieldSpec("directional", (0.0, -1.0, 0.0), tuple(centroid), 0.3)
-    sim = NNWarpSimulator(mesh, anchors, net, material.young, 0.3, material.density)
+    sim = build_exact("nnwarp", material.setup(mesh, anchors, 0.3), net)
     unit = gravity.field(1.0).nodal_forces(mesh.X, sim.linear.body.node_volume)
     magnitude = 0.4 * coverage_magnitude(sim, unit)
     dyn = dynamic_errors(
@@ -555,7 +532,7 @@ def run_evaluation(
         render_comparison(mesh, poses, path, title=f"{beam_name}: -y load, Neo-Hookean")
         renders.append(str(path))
         smesh, sanchors = beam_like("twisted", (24, 4, 4) if not quick else (18, 3, 3))
-        ssim = NNWarpSimulator(smesh, sanchors, net, material.young, 0.3, material.density)
+        ssim = build_exact("nnwarp", material.setup(smesh, sanchors, 0.3), net)
         sunit = spec.field(1.0).nodal_forces(smesh.X, ssim.linear.body.node_volume)
         smag = 0.6 * coverage_magnitude(ssim, sunit)
         path = outdir / "twisted_static.png"

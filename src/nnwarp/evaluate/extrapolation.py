@@ -40,14 +40,13 @@ from nnwarp.data.fields import FieldSpec, angles_to_direction
 from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.evaluate.accuracy import coverage_magnitude, load_beam
 from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2
-from nnwarp.evaluate.reference import ReferenceMaterial
+from nnwarp.evaluate.reference import ReferenceMaterial, build_exact
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import material_by_name
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.guard import CoverageGuard
-from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.warping import modal_warp
 from nnwarp.solvers.newton import NewtonOptions
 
@@ -95,9 +94,7 @@ class _Study:
         material: ReferenceMaterial,
         poisson: float,
     ) -> None:
-        self.sim = NNWarpSimulator(
-            mesh, anchors, net, material.young, poisson, material.density, on_extrapolation="clamp"
-        )
+        self.sim = build_exact("nnwarp", material.setup(mesh, anchors, poisson), net)
         self.guards = {p: CoverageGuard(self.sim.coverage, p) for p in POLICIES}
         self.body = ElasticBody(
             mesh,

@@ -55,8 +55,9 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import FEATURE_NAMES
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.full import solve_static
-from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.registry import build
 from nnwarp.sim.residual import PhysicsCheck
+from nnwarp.sim.setup import Body, Setup
 
 LEVELS: tuple[float, ...] = (0.05, 0.10, 0.25)
 """Linear max |u| as a share of the bounding-box diagonal."""
@@ -152,7 +153,8 @@ def load_field(name: str, mesh: TetMesh) -> ForceField:
 
 def young_for_level(mesh: TetMesh, anchors: np.ndarray, forces: np.ndarray, level: float) -> float:
     """Young's modulus at which linear elasticity's max |u| is `level` x the diagonal."""
-    u = LinearSimulator(mesh, anchors, 1.0, 0.3).static_solve(forces)
+    setup = Setup(Body(mesh, anchors, young=1.0, poisson=0.3))
+    u, _ = build("linear", setup).equilibrium(forces)
     diagonal = float(np.linalg.norm(np.ptp(mesh.X, axis=0)))
     return float(np.linalg.norm(u, axis=1).max()) / (level * diagonal)
 

@@ -38,16 +38,15 @@ from nnwarp.evaluate.accuracy import (
     shape_fields,
 )
 from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2, summarize
-from nnwarp.evaluate.reference import ReferenceMaterial
+from nnwarp.evaluate.reference import ReferenceMaterial, build_exact
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import material_by_name
 from nnwarp.mesh.load import beam_like
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
-from nnwarp.sim.full import FullSimulator, solve_static
-from nnwarp.sim.integrators import ImplicitEuler
-from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.full import solve_static
 from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.run import run_simulation
 from nnwarp.solvers.newton import NewtonOptions
 
 if TYPE_CHECKING:
@@ -200,21 +199,10 @@ def _nnwarp_sims(
     nets: Mapping[str, MLP],
     spec: FieldSpec,
     material: ReferenceMaterial,
-    **kw: object,
+    **stepping: object,
 ) -> dict[str, NNWarpSimulator]:
-    return {
-        name: NNWarpSimulator(
-            mesh,
-            anchors,
-            net,
-            material.young,
-            spec.poisson,
-            material.density,
-            field=spec.field(1.0),
-            **kw,
-        )
-        for name, net in nets.items()
-    }
+    setup = material.setup(mesh, anchors, spec.poisson, spec.field(1.0), **stepping)
+    return {name: build_exact("nnwarp", setup, net) for name, net in nets.items()}
 
 
 def static_case(
@@ -317,30 +305,24 @@ def dynamic_case(
     if frames < 1:
         raise ParameterError(f"frames must be at least 1, got {frames}")
     material = material or ReferenceMaterial()
-    kw = {"integrator": ImplicitEuler(dt), "rayleigh": rayleigh}
-    full = FullSimulator(
-        mesh,
-        anchors,
-        material_by_name(material.name, material.young, spec.poisson),
-        material.density,
-        **kw,
-    )
-    sims: dict[str, object] = {
-        LINEAR: LinearSimulator(mesh, anchors, material.young, spec.poisson, material.density, **kw)
-    }
+    kw = {"integrator": "implicit-euler", "dt": dt, "rayleigh": rayleigh}
+    setup = material.setup(mesh, anchors, spec.poisson, spec.field(magnitude), **kw)
+    sims: dict[str, object] = {LINEAR: build_exact("linear", setup)}
     nn = _nnwarp_sims(mesh, anchors, nets, spec, material, **kw)
     sims.update(nn)
     radius = next(iter(nn.values())).frame.radius if nn else 1.0
-    f = spec.field(magnitude).nodal_forces(mesh.X, full.body.node_volume)
-    ref = full.init_state()
-    states = {k: s.init_state() for k, s in sims.items()}
-    errors: dict[str, list[float]] = {k: [] for k in [*sims, "max_disp"]}
-    for _ in range(frames):
-        ref = full.step(ref, f)
-        for k, s in sims.items():
-            states[k] = s.step(states[k], f)
-            errors[k].append(relative_l2(states[k].u, ref.u))
-        errors["max_disp"].append(max_relative_displacement(ref.u, radius))
+    f = setup.forces()
+
+    def poses(sim: object) -> list[np.ndarray]:
+        us: list[np.ndarray] = []
+        run_simulation(sim, f, frames, after_step=lambda k, b, new, g: us.append(new.u))
+        return us
+
+    ref = poses(build_exact("full", setup))
+    errors = {
+        k: [relative_l2(u, r) for u, r in zip(poses(s), ref, strict=True)] for k, s in sims.items()
+    }
+    errors["max_disp"] = [max_relative_displacement(r, radius) for r in ref]
     return {k: np.asarray(v) for k, v in errors.items()}
 
 

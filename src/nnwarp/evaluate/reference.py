@@ -9,10 +9,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from nnwarp.data.poses import TRAINING_YOUNG
-from nnwarp.sim.setup import DENSITY, MATERIAL
+import numpy as np
 
-__all__ = ["ReferenceMaterial"]
+from nnwarp.data.poses import TRAINING_YOUNG
+from nnwarp.fem.loads import ForceField
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.mlp import MLP
+from nnwarp.sim.registry import build
+from nnwarp.sim.setup import DENSITY, DT, INTEGRATOR, MATERIAL, Body, Setup, Stepping
+from nnwarp.sim.simulator import BuildOptions, Simulator
+
+__all__ = ["UNDAMPED", "ReferenceMaterial", "build_exact"]
+
+UNDAMPED = (0.0, 0.0)
+"""The studies' default Rayleigh coefficients: no damping."""
 
 
 @dataclass(frozen=True)
@@ -29,3 +39,24 @@ class ReferenceMaterial:
     name: str = MATERIAL
     young: float = TRAINING_YOUNG
     density: float = DENSITY
+
+    def setup(
+        self,
+        mesh: TetMesh,
+        anchors: np.ndarray,
+        poisson: float,
+        load: ForceField | None = None,
+        integrator: str = INTEGRATOR,
+        dt: float = DT,
+        rayleigh: tuple[float, float] = UNDAMPED,
+    ) -> Setup:
+        """The study's set-up of one case: this material at Poisson's ratio ``poisson``,
+        under ``load`` (its direction also sets NNWarp's static features)."""
+        body = Body(mesh, anchors, self.name, self.young, poisson, self.density)
+        loads = () if load is None else (load,)
+        return Setup(body, Stepping(integrator, dt, rayleigh), loads)
+
+
+def build_exact(name: str, setup: Setup, net: MLP | None = None) -> Simulator:
+    """A method of `nnwarp.sim.registry` for a study: NNWarp's net evaluated in float64."""
+    return build(name, setup, BuildOptions(net=net, net_dtype="float64"))

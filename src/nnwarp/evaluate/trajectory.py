@@ -16,15 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.errors import ParameterError
-from nnwarp.evaluate.reference import ReferenceMaterial
+from nnwarp.evaluate.reference import ReferenceMaterial, build_exact
 from nnwarp.fem.loads import DirectionalField
 from nnwarp.files import atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
-from nnwarp.sim.full import FullSimulator
-from nnwarp.sim.integrators import Newmark
-from nnwarp.sim.linear import LinearSimulator
-from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.run import run_simulation
 from nnwarp.sim.state import State
 from nnwarp.solvers.newton import NewtonOptions
 
@@ -107,10 +104,14 @@ def tip_node(mesh: TetMesh, anchors: np.ndarray) -> int:
 
 
 def _run(sim, state: State, forces: np.ndarray, steps: int, node: int, e: np.ndarray) -> np.ndarray:
+    """(steps+1,) the displacement of ``node`` along ``e`` from ``state`` on."""
     out = np.zeros(steps + 1)
-    for k in range(steps):
-        state = sim.step(state, forces)
-        out[k + 1] = state.u[node] @ e
+    out[0] = state.u[node] @ e
+
+    def track(k: int, before: State, new: State, f: np.ndarray) -> None:
+        out[k + 1] = new.u[node] @ e
+
+    run_simulation(sim, forces, steps, state=state, after_step=track)
     return out
 
 
@@ -151,7 +152,6 @@ def trajectory_study(
     "freq_full", "freq_nnwarp", "freq_linear" (Hz, `dominant_frequency`),
     "frequencies" (all estimates), "curve_error", "seconds"), "png".
     """
-    from nnwarp.fem.materials import material_by_name
 
     material = material or ReferenceMaterial()
     node = tip_node(mesh, anchors) if node is None else int(node)
@@ -160,31 +160,12 @@ def trajectory_study(
     runs = []
     for dt in dts:
         steps = int(round(duration / dt))
-        integ = Newmark(dt)
-        full = FullSimulator(
-            mesh,
-            anchors,
-            material_by_name(material.name, material.young, poisson),
-            material.density,
-            integ,
-            rayleigh,
-            newton=NewtonOptions(rtol=1e-5),
-        )
-        nn = NNWarpSimulator(
-            mesh,
-            anchors,
-            net,
-            material.young,
-            poisson,
-            material.density,
-            integ,
-            rayleigh,
-            field=field,
-        )
-        lin = LinearSimulator(
-            mesh, anchors, material.young, poisson, material.density, integ, rayleigh
-        )
-        f = field.nodal_forces(mesh.X, full.body.node_volume)
+        setup = material.setup(mesh, anchors, poisson, field, "newmark", dt, rayleigh)
+        full = build_exact("full", setup)
+        full.newton = NewtonOptions(rtol=1e-5)
+        nn = build_exact("nnwarp", setup, net)
+        lin = build_exact("linear", setup)
+        f = setup.forces()
         seconds = {}
         curves = {}
         t0 = time.perf_counter()
