@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from importlib.util import find_spec
 from pathlib import Path
 
 from conftest import AUTHORS, MESHES  # noqa: E402
@@ -78,6 +79,10 @@ def test_data_generate_then_train(tmp_path):
     assert "poses" in gen.stdout and (data / "manifest.json").is_file()
     net = tmp_path / "net.npz"
     train = nnwarp("train", str(data), "--out", str(net), "--epochs", "2", "--quiet")
+    if find_spec("torch") is None:  # no train extra: an install hint, not a traceback
+        assert train.returncode == 2 and "pip install 'nnwarp[train]'" in train.stderr
+        assert "Traceback" not in train.stderr
+        return
     assert train.returncode == 0, train.stderr
     assert net.stat().st_size > 1000 and net.with_suffix(".png").stat().st_size > 0
     from nnwarp.nn.netfile import load_net
