@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nnwarp.errors import RenderError
 from nnwarp.files import atomic_write_bytes
 from nnwarp.mesh.io import anchor_nodes_from_dofs, read_anchor_dofs, read_mesh
 from nnwarp.mesh.shipped import mesh_path
@@ -163,7 +164,6 @@ def _pictures(
         from nnwarp.render.offscreen import render_gif, render_side_by_side
     except ImportError:  # pragma: no cover - the render extra is not installed
         return []
-    from nnwarp.errors import RenderError
 
     written = []
     try:

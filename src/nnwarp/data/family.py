@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.mesh.generate import beam_shape, box_beam, box_union
+from nnwarp.mesh.io import write_mesh
 from nnwarp.mesh.tetmesh import TetMesh
 
 __all__ = ["FAMILY", "table_mesh", "write_family"]
@@ -79,7 +80,6 @@ def write_family(folder: str | Path) -> list[tuple[str, Path, str]]:
     -------
     (name, mesh path without extension, anchor predicate) per member.
     """
-    from nnwarp.mesh.io import write_mesh
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -51,14 +51,15 @@ from nnwarp.data.fields import FieldSpec, sample_fields
 from nnwarp.data.poses import PoseConfig, field_poses
 from nnwarp.errors import DatasetError, ParameterError
 from nnwarp.files import atomic_write_bytes, prepare_output_folder
+from nnwarp.mesh.anchors import anchors_from_file, anchors_where
+from nnwarp.mesh.generate import box_beam
+from nnwarp.mesh.io import read_mesh
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.warp import WarpFrame
 
 
 def load_training_mesh(config: GenerationConfig) -> tuple[TetMesh, np.ndarray]:
     """The mesh and anchor nodes named by a configuration."""
-    from nnwarp.mesh.anchors import anchors_from_file, anchors_where
-    from nnwarp.mesh.generate import box_beam
-    from nnwarp.mesh.io import read_mesh
 
     if config.mesh == "beam":
         mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(24, 4, 4), name="beam")
@@ -97,8 +98,6 @@ def shard_task(payload: dict) -> dict[str, np.ndarray]:
     The shard's arrays (see `nnwarp.data.dataset`).
     """
     from threadpoolctl import threadpool_limits
-
-    from nnwarp.nn.warp import WarpFrame
 
     with threadpool_limits(limits=1):
         mesh = TetMesh(payload["X"], payload["tets"], name="training")

@@ -33,15 +33,17 @@ from pathlib import Path
 
 import numpy as np
 
+from nnwarp.data.dataset import Dataset
 from nnwarp.data.fields import FieldSpec, angles_to_direction, sample_fields
 from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2, summarize
 from nnwarp.evaluate.reference import ReferenceMaterial, build_exact
+from nnwarp.evaluate.trajectory import trajectory_study
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import material_by_name
-from nnwarp.mesh.anchors import anchors_where
+from nnwarp.mesh.anchors import anchors_from_file, anchors_where
 from nnwarp.mesh.generate import box_beam
-from nnwarp.mesh.io import on_disk
+from nnwarp.mesh.io import on_disk, read_mesh
 from nnwarp.mesh.load import beam_like
 from nnwarp.mesh.shipped import find_mesh
 from nnwarp.mesh.tetmesh import TetMesh
@@ -216,12 +218,8 @@ def load_beam(dataset: str | Path | None = None) -> tuple[TetMesh, np.ndarray, s
     -------
     mesh, anchors (k,), a description.
     """
-    from nnwarp.mesh.anchors import anchors_from_file
-    from nnwarp.mesh.io import read_mesh
 
     if dataset is not None:
-        from nnwarp.data.dataset import Dataset
-
         config = Dataset(dataset, verify=False).config
         paths = []
         for p in (config.mesh, config.anchors):
@@ -261,8 +259,6 @@ def heldout_fields(
     """
     out: list[tuple[str, str, FieldSpec]] = []
     if dataset is not None:
-        from nnwarp.data.dataset import Dataset
-
         data = Dataset(dataset, verify=False)
         test = data.manifest["splits"]["test"]
         for fid in test if n_test is None else test[:n_test]:
@@ -541,8 +537,6 @@ def run_evaluation(
         renders.append(str(path))
         say("renders")
     if trajectory:
-        from nnwarp.evaluate.trajectory import trajectory_study
-
         traj = trajectory_study(
             mesh,
             anchors,

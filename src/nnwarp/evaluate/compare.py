@@ -49,7 +49,7 @@ import numpy as np
 from nnwarp.errors import ParameterError
 from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.loads import DirectionalField, ForceField, Gravity
-from nnwarp.files import atomic_write_with
+from nnwarp.files import atomic_write_bytes, atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.registry import METHODS as REGISTRY
 from nnwarp.sim.registry import WARPING_BASELINES, build, parse_methods
@@ -106,6 +106,8 @@ class CompareConfig:
         outputs within ~1e-7 relative of float64) or "float64": NNWarp's net precision.
     refine : quasi-Newton iterations that refine NNWarp's steps, or its static pose
         (0: none; see `nnwarp.sim.refine`).
+    dynamics_fix : NNWarp's correction of its linear dynamics (`nnwarp.sim.dynamics_fix`:
+        "none", "rayleigh", "warp-inertia"); the other methods ignore it.
     """
 
     material: str = MATERIAL
@@ -124,6 +126,7 @@ class CompareConfig:
     timing_frames: int = 20
     net_dtype: str = "float32"
     refine: int = 0
+    dynamics_fix: str = "none"
 
     def field(self) -> ForceField:
         """The external force field of the comparison (gravity takes the body's density)."""
@@ -138,8 +141,10 @@ class CompareConfig:
         return Setup(body, stepping, (self.field(),))
 
     def options(self, net: object | None = None) -> BuildOptions:
-        """The builders' options: NNWarp's net, its precision and refinement."""
-        return BuildOptions(net=net, net_dtype=self.net_dtype, refine=self.refine)
+        """The builders' options: NNWarp's net, its precision, refinement and dynamics fix."""
+        return BuildOptions(
+            net=net, net_dtype=self.net_dtype, refine=self.refine, dynamics_fix=self.dynamics_fix
+        )
 
 
 def build_simulator(
@@ -352,8 +357,10 @@ def to_json(result: dict) -> dict:
 
 def _label(method: str, config: dict) -> str:
     """A method's table label; NNWarp's says when it is refined."""
-    if method == "nnwarp" and config.get("refine"):
-        return f"NNWarp refined ({config['refine']} it.)"
+    fix = config.get("dynamics_fix", "none")
+    if method == "nnwarp" and (config.get("refine") or fix != "none"):
+        label = f"NNWarp refined ({config['refine']} it.)" if config.get("refine") else "NNWarp"
+        return label if fix == "none" else f"{label} + {fix}"
     return LABELS[method]
 
 
@@ -456,7 +463,6 @@ def render_final(mesh: TetMesh, result: dict, path: str | Path) -> Path:
 
 def write_outputs(mesh: TetMesh, result: dict, out: str | Path) -> list[Path]:
     """Write ``compare.md``, ``errors.png`` and ``frames.png`` under a folder."""
-    from nnwarp.files import atomic_write_bytes
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

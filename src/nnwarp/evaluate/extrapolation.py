@@ -43,8 +43,10 @@ from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2
 from nnwarp.evaluate.reference import ReferenceMaterial, build_exact
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import material_by_name
+from nnwarp.files import atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
+from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.warping import modal_warp
@@ -349,8 +351,6 @@ def run_study(
     if anchors is None:
         raise ParameterError("anchors are needed with a mesh")
     if net is None:
-        from nnwarp.nn.nets import load_shipped_net
-
         net = load_shipped_net("neo-hookean")
     material = material or ReferenceMaterial()
     say = print if progress else None
@@ -449,7 +449,6 @@ STYLES = {
 
 
 def _save(fig: object, path: Path) -> Path:
-    from nnwarp.files import atomic_write_with
 
     atomic_write_with(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))  # type: ignore[attr-defined]
     return path

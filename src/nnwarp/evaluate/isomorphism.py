@@ -41,6 +41,8 @@ from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2, summ
 from nnwarp.evaluate.reference import ReferenceMaterial, build_exact
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import material_by_name
+from nnwarp.mesh.generate import BEAM_KINDS, beam_shape_domains
+from nnwarp.mesh.io import write_mesh
 from nnwarp.mesh.load import beam_like
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
@@ -48,6 +50,8 @@ from nnwarp.sim.full import solve_static
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.run import run_simulation
 from nnwarp.solvers.newton import NewtonOptions
+from nnwarp.substructure.domains import is_isomorphic
+from nnwarp.substructure.graph import domain_graph
 
 if TYPE_CHECKING:
     import networkx as nx
@@ -110,7 +114,6 @@ def write_training_t(base: str | Path, resolution: Resolution = T_RESOLUTION) ->
     -------
     A one-line description (path, nodes, tets, anchors).
     """
-    from nnwarp.mesh.io import write_mesh
 
     mesh, anchors = training_t(resolution)
     write_mesh(mesh, Path(str(base) + ".node"))
@@ -122,7 +125,6 @@ def shape_domains(kind: str, resolution: Resolution) -> np.ndarray:
 
     `beam_like` moves the nodes only, so the generator's per-tet labels carry over.
     """
-    from nnwarp.mesh.generate import beam_shape_domains
 
     return np.asarray(beam_shape_domains(kind, resolution=resolution, size=(6.0, 1.0, 1.0)))
 
@@ -141,7 +143,6 @@ def domain_graph_of(kind: str, resolution: Resolution) -> nx.Graph:
     ``"root"``: the domain holding most of the tets that touch an anchor (for the
     generator's shapes, all of them: the stem, or the lower stem of the cross).
     """
-    from nnwarp.substructure.graph import domain_graph
 
     mesh, anchors = beam_like(kind, resolution)
     labels = shape_domains(kind, resolution)
@@ -353,7 +354,6 @@ def evaluate_shape(
     -------
     ShapeResult.
     """
-    from nnwarp.substructure.domains import is_isomorphic
 
     t0 = time.perf_counter()
     material = material or ReferenceMaterial()
@@ -458,7 +458,6 @@ def parse_shapes(text: str) -> list[tuple[str, Resolution]]:
     ParameterError
         On an unknown kind or a malformed item.
     """
-    from nnwarp.mesh.generate import BEAM_KINDS
 
     out: list[tuple[str, Resolution]] = []
     for item in (t.strip() for t in text.split(",")):

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.errors import MeshError, MeshFileError, ParameterError
-from nnwarp.files import atomic_path
+from nnwarp.files import atomic_path, prepare_output_file
 from nnwarp.mesh.tetmesh import TetMesh
 
 MESHIO_READ_SUFFIXES = (".msh", ".mesh", ".vtu", ".vtk")
@@ -611,7 +611,6 @@ def check_mesh_output(path: str | os.PathLike[str]) -> Path:
         On an unknown extension, a path that is a folder, or a folder that cannot be
         written.
     """
-    from nnwarp.files import prepare_output_file
 
     p = Path(path)
     if p.suffix.lower() not in WRITE_SUFFIXES:

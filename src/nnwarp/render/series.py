@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.errors import MeshFileError, ParameterError
+from nnwarp.mesh.io import read_with_meshio
 from nnwarp.mesh.tetmesh import TetMesh
 
 
@@ -56,7 +57,6 @@ def read_frame(path: str | Path, field: str = "displacement") -> tuple[TetMesh, 
     path : a .vtu (or any meshio tet file) with a (n,3) point field `field`.
     field : name of the displacement point field.
     """
-    from nnwarp.mesh.io import read_with_meshio
 
     path = Path(path)
     m = read_with_meshio(path)

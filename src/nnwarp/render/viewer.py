@@ -21,6 +21,7 @@ import numpy as np
 
 from nnwarp.errors import RenderError
 from nnwarp.fem.loads import Gravity, PointForces
+from nnwarp.files import atomic_write_with
 from nnwarp.mesh.load import load_mesh
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.netfile import load_net
@@ -188,8 +189,6 @@ def run_viewer(
     _init(ps, headless=screenshot is not None)
     surf = _register(ps, viewer)
     if screenshot is not None:
-        from nnwarp.files import atomic_write_with
-
         mesh = viewer.mesh
         anchors = mesh.X[viewer.sim.anchors]
         far = np.linalg.norm(mesh.X[:, None, :] - anchors[None, :, :], axis=2).min(axis=1)

@@ -32,8 +32,9 @@ import scipy.sparse as sp
 
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.elements import element_hessians
-from nnwarp.fem.materials import LinearElastic
+from nnwarp.fem.materials import Corotational, LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.full import solve_static
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import Dynamics, check_forces
 from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup, check_damping
@@ -191,8 +192,6 @@ class CorotationalLinearSimulator(Dynamics):
         stiffness-warping iteration u <- u + K'(u)^-1 (f - f_int(u)) diverges or stalls
         at large bending.
         """
-        from nnwarp.fem.materials import Corotational
-        from nnwarp.sim.full import solve_static
 
         f = check_forces(forces, self.mesh.n_nodes)
         lin = self.body.material

@@ -22,6 +22,7 @@ import scipy.sparse.csgraph as csgraph
 
 from nnwarp.errors import MeshError, ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.substructure.domains import Domains
 from nnwarp.substructure.graph import check_labels, tet_face_pairs
 
 _CHUNK = 1 << 22  # centroid-plane products evaluated at once
@@ -335,7 +336,6 @@ def split_branches(
     -------
     (m,) labels, relabelled 0..d-1 (`relabel`).
     """
-    from nnwarp.substructure.domains import Domains
 
     labels = check_labels(mesh, labels)
     dom = Domains.from_labels(mesh, labels, anchors, max_stray=0)

@@ -25,6 +25,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
 from nnwarp.errors import MeshError, ParameterError
+from nnwarp.mesh.io import read_domains, read_file_bytes
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.substructure.graph import check_labels, domain_cycles, graph_from_pairs, tet_face_pairs
 
@@ -302,7 +303,6 @@ class Domains:
         MeshError, ParameterError
             As `from_labels`, the message naming the file.
         """
-        from nnwarp.mesh.io import read_domains, read_file_bytes
 
         p = Path(path)
         labels = read_domains(p, mesh.n_tets)

@@ -62,6 +62,7 @@ from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import DENSITY, Setup
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
+from nnwarp.substructure.graph import tet_face_pairs
 from nnwarp.substructure.parallel import GroupRecipe, GroupWorker, SplitStep, balanced_groups
 from nnwarp.substructure.stacked import StackedDomains, group_simulator
 
@@ -303,7 +304,6 @@ class SubstructuredSimulator:
         """Per child, the (j,) area of the shared triangles lumped to the parent's copies
         of its interface nodes (a third of each triangle to each corner), normalized to
         sum to 1."""
-        from nnwarp.substructure.graph import tet_face_pairs
 
         dom = self.domains
         pairs, faces = tet_face_pairs(self.mesh)

@@ -10,6 +10,7 @@ from importlib import resources
 from pathlib import Path
 
 from nnwarp.errors import NetFileError
+from nnwarp.nn.netfile import load_net
 
 SHIPPED = ("corotational", "stvk", "neo-hookean", "neo-hookean-T", "neo-hookean-family")
 MATERIAL_OF = {  # nets named for their training model too
@@ -37,7 +38,6 @@ def shipped_net_path(material: str) -> Path:
 
 def load_shipped_net(material: str):  # noqa: ANN201 - returns nnwarp.nn.mlp.MLP
     """The shipped net of a material, validated (its metadata must name that material)."""
-    from nnwarp.nn.netfile import load_net
 
     path = shipped_net_path(material)
     return load_net(path, expect_material=MATERIAL_OF.get(path.stem, path.stem))
