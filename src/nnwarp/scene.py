@@ -59,7 +59,7 @@ from nnwarp.substructure.domains import Domains
 from nnwarp.substructure.simulate import build_substructured
 
 METHOD_NAMES = tuple(METHODS)
-"""Simulators a scene can run (`nnwarp.sim.registry.METHODS`)."""
+"""The built-in simulators; a scene runs every method of `nnwarp.sim.registry.METHODS`."""
 
 ON_RESIDUAL = ("warn", "refine", "stop")
 """What `run_scene` does with a frame whose residual exceeds ``[method] max_residual``."""
@@ -396,11 +396,7 @@ def _method(d: dict[str, Any], where: str) -> MethodSpec:
     try:
         (name,) = parse_methods(name)
     except (ParameterError, ValueError):
-        raise ParameterError(
-            f"{w}name must be one of {', '.join(METHOD_NAMES)}, got {name!r}"
-        ) from None
-    if name not in METHOD_NAMES:
-        raise ParameterError(f"{w}name must be one of {', '.join(METHOD_NAMES)}, got {name!r}")
+        raise ParameterError(f"{w}name must be one of {', '.join(METHODS)}, got {name!r}") from None
     refine = d.get("refine", 0)
     if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
         raise ParameterError(f"{w}refine must be an integer >= 0, got {refine!r}")

@@ -52,7 +52,7 @@ from nnwarp.fem.loads import DirectionalField, ForceField, Gravity
 from nnwarp.files import atomic_write_bytes, atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.registry import METHODS as REGISTRY
-from nnwarp.sim.registry import WARPING_BASELINES, build, parse_methods
+from nnwarp.sim.registry import WARPING_BASELINES, build, parse_methods  # noqa: F401
 from nnwarp.sim.residual import PhysicsCheck, Residual, setup_check
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import (
@@ -73,9 +73,13 @@ from nnwarp.sim.simulator import BuildOptions, Simulator
 from nnwarp.sim.state import State
 
 METHODS: tuple[str, ...] = tuple(REGISTRY)
-"""Every method name `run_comparison` accepts, in table order (`nnwarp.sim.registry`)."""
+"""The built-in method names, in table order; `run_comparison` accepts every method of
+`nnwarp.sim.registry.METHODS`, also those registered later."""
 
-LABELS = {name: m.label for name, m in REGISTRY.items()}
+
+def method_label(method: str) -> str:
+    """A method's name in tables and plots (its registry label)."""
+    return REGISTRY[method].label
 
 
 @dataclass(frozen=True)
@@ -310,7 +314,7 @@ def run_comparison(
                 f"{method}: mean error {100 * r['mean_error']:.2f}%, final"
                 f" {100 * r['final_error']:.2f}%, {r['ms_per_frame']:.2f} ms/frame"
             )
-    ordered = {m: rows[m] for m in METHODS if m in rows}
+    ordered = {m: rows[m] for m in REGISTRY if m in rows}
     return {
         "mesh": {"name": mesh.name, "nodes": mesh.n_nodes, "tets": mesh.n_tets},
         "anchors": int(len(anchors)),
@@ -330,7 +334,8 @@ def summary(rows: dict[str, dict]) -> dict[str, float | str | None]:
     baseline's), "corotational_error_ratio" (NNWarp mean error / co-rotational FEM's),
     "time_ratio" (NNWarp ms per frame / linear's); None where a method is missing.
     """
-    base = {m: rows[m]["mean_error"] for m in WARPING_BASELINES if m in rows}
+    baselines = [m for m, entry in REGISTRY.items() if entry.warping_baseline]
+    base = {m: rows[m]["mean_error"] for m in baselines if m in rows}
     out: dict[str, float | str | None] = {
         "best_baseline": None,
         "error_ratio": None,
@@ -361,7 +366,7 @@ def _label(method: str, config: dict) -> str:
     if method == "nnwarp" and (config.get("refine") or fix != "none"):
         label = f"NNWarp refined ({config['refine']} it.)" if config.get("refine") else "NNWarp"
         return label if fix == "none" else f"{label} + {fix}"
-    return LABELS[method]
+    return method_label(method)
 
 
 def markdown_table(result: dict) -> str:
@@ -410,7 +415,7 @@ def markdown_table(result: dict) -> str:
     parts = []
     if s["error_ratio"] is not None:
         parts.append(
-            f"NNWarp error / best warping baseline ({LABELS[s['best_baseline']]}):"
+            f"NNWarp error / best warping baseline ({method_label(s['best_baseline'])}):"
             f" {s['error_ratio']:.2f} (goal <= 0.33)"
         )
     if s["corotational_error_ratio"] is not None:
@@ -441,7 +446,7 @@ def plot_errors(result: dict, path: str | Path) -> Path:
         mean = [100 * rows[m]["mean_error"] for m in names]
         ax.bar(x - 0.2, mean, 0.4, label="mean over frames")
         ax.bar(x + 0.2, [100 * rows[m]["final_error"] for m in names], 0.4, label="final frame")
-    ax.set_xticks(x, [LABELS[m] for m in names], rotation=20, ha="right")
+    ax.set_xticks(x, [method_label(m) for m in names], rotation=20, ha="right")
     ax.set_ylabel("relative L2 error vs full FEM (%)")
     ax.set_title(f"{result['mesh']['name']}: error against full FEM")
     ax.legend()
@@ -456,7 +461,7 @@ def render_final(mesh: TetMesh, result: dict, path: str | Path) -> Path:
     """Side-by-side renders of every method's last frame (PNG)."""
     from nnwarp.evaluate.render import render_comparison
 
-    panels = {LABELS[m]: u for m, u in result["final"].items()}
+    panels = {method_label(m): u for m, u in result["final"].items()}
     what = "equilibrium" if result["config"].get("static") else "last frame"
     return render_comparison(mesh, panels, path, title=f"{mesh.name}: {what}")
 
