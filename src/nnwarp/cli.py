@@ -13,6 +13,7 @@ from nnwarp import __version__
 from nnwarp.data.poses import TRAINING_YOUNG
 from nnwarp.errors import NNWarpError, Terminated
 from nnwarp.sim import setup as defaults
+from nnwarp.sim.dynamics_fix import DYNAMICS_FIXES
 
 HELP = argparse.ArgumentDefaultsHelpFormatter
 
@@ -337,6 +338,7 @@ def _compare(args: argparse.Namespace) -> int:
         timing_frames=args.timing_frames,
         net_dtype=args.net_dtype,
         refine=args.refine,
+        dynamics_fix=args.dynamics_fix,
     )
     net = load_net(args.net, expect_material=args.material) if args.net else None
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
@@ -841,6 +843,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="quasi-Newton iterations refining NNWarp's steps (or static pose) toward the"
         " material's solution; the nnwarp row is then the refined one",
+    )
+    co.add_argument(
+        "--dynamics-fix",
+        default="none",
+        choices=DYNAMICS_FIXES,
+        help="NNWarp's correction of its linear dynamics: warp-inertia (the warp's"
+        " kinetic-energy ratio scales the linear model's inertia and damping), rayleigh (the"
+        " damping only), none",
     )
     co.add_argument("--resolution", default="24,4,4", help="stem cells of a generated beam")
     co.add_argument("--json", default=None, help="write the results to this JSON file")

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 from nnwarp.errors import ParameterError
 from nnwarp.sim import corotational, full, linear, nnwarp, warping
+from nnwarp.sim.dynamics_fix import DynamicsFix
 from nnwarp.sim.setup import Setup
 from nnwarp.sim.simulator import BuildOptions, Simulator
 
@@ -67,6 +68,9 @@ WARPING_BASELINES: tuple[str, ...] = tuple(m.name for m in METHODS.values() if m
 ALIASES = {"mw": "modal", "rsw": "rotation-strain", "corot": "corotational"}
 """Short names `parse_methods` accepts."""
 
+FIXED_METHODS = ("nnwarp",)
+"""Methods whose linear dynamics `BuildOptions.dynamics_fix` corrects (others ignore it)."""
+
 DEVICE_METHODS = ("nnwarp",)
 """Methods that run on a torch device."""
 
@@ -88,7 +92,7 @@ def build(name: str, setup: Setup, options: BuildOptions | None = None) -> Simul
     ----------
     name : a `METHODS` name (or an `ALIASES` key).
     setup : body, stepping and loads.
-    options : net, net precision, refinement, device, solver backend.
+    options : net, net precision, refinement, device, solver backend, dynamics fix.
 
     Raises
     ------
@@ -102,7 +106,12 @@ def build(name: str, setup: Setup, options: BuildOptions | None = None) -> Simul
         raise ParameterError(
             f"device={options.device!r} runs NNWarp's step only, not the {key!r} method"
         )
+    fix = DynamicsFix.of(options.dynamics_fix, setup.stepping.damping)
+    if fix.active and on_device and key in FIXED_METHODS:
+        raise ParameterError(f"dynamics_fix={fix.name!r} runs on the CPU only, not on a device")
     sim = METHODS[key].build(setup, options)
+    if fix.active and key in FIXED_METHODS:
+        sim.dynamics_fix = fix
     if on_device:
         from nnwarp.sim.nnwarp_torch import TorchNNWarpSimulator
 

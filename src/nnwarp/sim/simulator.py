@@ -65,6 +65,9 @@ class BuildOptions:
         the torch path on the CPU): where NNWarp's step runs
         (`nnwarp.sim.nnwarp_torch`). Other methods run on the CPU only.
     backend : the sparse Cholesky backend (`nnwarp.solvers.cholesky`); None: the best.
+    dynamics_fix : a correction of NNWarp's linear dynamics, a
+        `nnwarp.sim.dynamics_fix.DYNAMICS_FIXES` name ("none", "rayleigh",
+        "warp-inertia"); other methods ignore it.
     """
 
     net: Any | None = None
@@ -72,3 +75,4 @@ class BuildOptions:
     refine: int = 0
     device: str = "cpu"
     backend: str | None = None
+    dynamics_fix: str = "none"

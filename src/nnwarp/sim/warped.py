@@ -14,6 +14,7 @@ import numpy as np
 
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.dynamics_fix import DynamicsFix
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.state import State
 
@@ -29,6 +30,9 @@ class WarpedDynamics:
     ----------
     timings : accumulated seconds of "solve" (linear step) and "warp" over `steps` steps.
     """
+
+    dynamics_fix: DynamicsFix | None = None
+    """A correction of the linear model's dynamics (`nnwarp.sim.dynamics_fix`); None: none."""
 
     def __init__(self, linear: LinearSimulator) -> None:
         self.linear = linear
@@ -78,7 +82,13 @@ class WarpedDynamics:
         """Advance one step under external nodal forces (n,3)."""
         f = check_forces(forces, self.mesh.n_nodes)
         t0 = time.perf_counter()
-        lin = self.linear.step(self.linear_state(state), f)
+        latent = self.linear_state(state)
+        fix = self.dynamics_fix
+        extra = None if fix is None else fix.latent_forces(self.linear, state, latent)
+        lin = self.linear.step(latent, f, extra)
+        kept: dict[str, np.ndarray] = {}
+        if fix is not None:
+            lin, kept = fix.settle(self.linear, state, latent, lin, extra)
         t1 = time.perf_counter()
         u = self.warp(lin.u)
         t2 = time.perf_counter()
@@ -86,7 +96,7 @@ class WarpedDynamics:
         self.timings["warp"] += t2 - t1
         self.steps += 1
         v = (u - state.u) / self.linear.integrator.dt
-        return State(u, v, lin.acc, lin.time, self._aux(lin.u, lin.v, lin.acc))
+        return State(u, v, lin.acc, lin.time, {**self._aux(lin.u, lin.v, lin.acc), **kept})
 
     def kinetic_energy(self, state: State) -> float:
         """0.5 v^T M v of the (warped) velocity, with the linear model's mass matrix."""

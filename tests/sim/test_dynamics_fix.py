@@ -1,0 +1,110 @@
+"""The dynamics fix (`nnwarp.sim.dynamics_fix`): it vanishes at rest (a static problem's
+settled pose is unchanged), never adds energy to an undamped linear model, and reaches
+NNWarp through the registry only."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nnwarp.errors import ParameterError
+from nnwarp.fem.loads import Gravity
+from nnwarp.mesh.load import beam_like
+from nnwarp.sim.dynamics_fix import DynamicsFix, kinetic_ratio
+from nnwarp.sim.registry import build
+from nnwarp.sim.run import run_simulation
+from nnwarp.sim.setup import Body, Setup, Stepping
+from nnwarp.sim.simulator import BuildOptions
+
+
+@pytest.fixture(scope="module")
+def small_box():
+    mesh, anchors = beam_like("box", (8, 2, 2))
+    return mesh, anchors
+
+
+def _setup(mesh, anchors, integrator="implicit-euler", dt=0.05, rayleigh=(3.0, 0.01)):
+    body = Body(mesh, anchors, "neo-hookean", 2e3)
+    return Setup(body, Stepping(integrator, dt, rayleigh, "tangent"), (Gravity((0, -9.81, 0)),))
+
+
+def test_unknown_fix_and_bad_values_are_named():
+    with pytest.raises(ParameterError, match="unknown dynamics fix 'bogus'"):
+        DynamicsFix("bogus")
+    with pytest.raises(ParameterError, match="inertia_gain"):
+        DynamicsFix("warp-inertia", inertia_gain=2.0)
+    with pytest.raises(ParameterError, match="max_ratio"):
+        DynamicsFix("warp-inertia", max_ratio=0.5)
+
+
+def test_registry_sets_the_fix_on_nnwarp_only(small_box):
+    setup = _setup(*small_box)
+    options = BuildOptions(dynamics_fix="warp-inertia")
+    nn = build("nnwarp", setup, options)
+    assert nn.dynamics_fix == DynamicsFix("warp-inertia", damping="tangent")
+    assert getattr(build("linear", setup, options), "dynamics_fix", None) is None
+    assert build("modal", setup, options).dynamics_fix is None
+    assert build("nnwarp", setup).dynamics_fix is None
+
+
+def test_kinetic_ratio_and_rest():
+    M = np.eye(3)
+    assert kinetic_ratio(M, np.array([2.0, 0, 0]), np.array([1.0, 0, 0])) == pytest.approx(4.0)
+    assert np.isnan(kinetic_ratio(M, np.ones(3), np.zeros(3)))
+
+
+def test_static_pose_unchanged(small_box):
+    """Settled under heavy damping, the fixed and the plain NNWarp poses agree, and so do
+    their equilibria: the fix acts on velocities and accelerations only."""
+    setup = _setup(*small_box)
+    forces = setup.forces()
+    poses = {}
+    for fix in ("none", "rayleigh", "warp-inertia"):
+        sim = build("nnwarp", setup, BuildOptions(dynamics_fix=fix))
+        poses[fix] = run_simulation(sim, forces, 800).state.u
+        np.testing.assert_allclose(
+            sim.equilibrium(forces)[0], build("nnwarp", setup).equilibrium(forces)[0]
+        )
+    scale = np.linalg.norm(poses["none"])
+    for fix in ("rayleigh", "warp-inertia"):
+        assert np.linalg.norm(poses[fix] - poses["none"]) <= 1e-6 * scale
+
+
+def test_undamped_energy_does_not_grow(small_box):
+    """Newmark, no damping: a load held for 20 frames, then 1,000 free frames; the linear
+    model's energy 1/2 v^T M v + 1/2 a^T K a never exceeds its value after the release
+    (to round-off) with the fix, which does act (the run differs from the plain one,
+    whose energy is conserved). Step by step it may rise by a little at a turning point,
+    where the kinetic energy is too small to take the lagged force's work out of
+    (`DynamicsFix.settle`): 2 of 1,000 steps here, by 0.2% of the energy."""
+    mesh, anchors = small_box
+    setup = _setup(mesh, anchors, "newmark", 1 / 30, (0.0, 0.0))
+    load = setup.forces()
+    zero = np.zeros_like(load)
+    hold = 20
+
+    def forces(k, state):
+        return load if k < hold else zero
+
+    runs = {}
+    for fix in ("none", "warp-inertia"):
+        sim = build("nnwarp", setup, BuildOptions(dynamics_fix=fix))
+        lin = sim.linear
+        r = lin.assembler.restrict
+        energy = []
+
+        def record(k, before, new, f, lin=lin, r=r, energy=energy):
+            a, v = r(new.aux["u_linear"]), r(new.aux["v_linear"])
+            energy.append(0.5 * v @ (lin.M_op @ v) + 0.5 * a @ (lin.K @ a))
+
+        result = run_simulation(sim, forces, hold + 1000, after_step=record)
+        runs[fix] = (np.asarray(energy), result.state.u)
+    # Newmark's release step itself changes the energy (the trapezoidal rule averages the
+    # load over the step), so the free run's energy is the one after it.
+    energy, u_fixed = runs["warp-inertia"]
+    free = energy[hold:]
+    assert free.max() <= free[0] * (1 + 1e-9)
+    assert free[-1] < free[0]
+    plain, u_plain = runs["none"]
+    assert np.abs(plain[hold:] - plain[hold]).max() <= 1e-9 * plain[hold]
+    assert not np.allclose(u_fixed, u_plain)
