@@ -1,127 +1,141 @@
-"""`nnwarp demo --quick`, the mesh commands and data generate + train in a subprocess."""
+"""The commands `nnwarp demo --quick`, `mesh`, `data generate` + `train`, `compare`,
+`bench` and `extrapolation`, run in-process through `nnwarp.cli.main`, each checked by
+the numbers it prints or writes. (Signals, kills and the installed entry point are
+tested in subprocesses elsewhere: tests/test_loud_failures.py, tests/test_packaging.py.)
+"""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from importlib.util import find_spec
 from pathlib import Path
 
-from conftest import AUTHORS, MESHES  # noqa: E402
+import numpy as np
+import pytest
+
+from conftest import AUTHORS, MESHES
+from nnwarp.cli import main
+from nnwarp.mesh.io import read_mesh
 
 
-def nnwarp(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "nnwarp.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=cwd,
-    )
+def nnwarp(capsys: pytest.CaptureFixture, *args: str) -> tuple[int, str, str]:
+    """Run one command in-process: (exit code, stdout, stderr)."""
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
 
 
-def test_demo_quick_writes_animation_table_and_beats_linear(tmp_path):
+def test_demo_quick_writes_animation_table_and_beats_linear(tmp_path, capsys):
     out = tmp_path / "out"
-    done = nnwarp("demo", "--quick", "--out", str(out))
-    assert done.returncode == 0, done.stderr
-    pvd = out / "beam" / "beam.pvd"
-    assert pvd.is_file() and len(list((out / "beam").glob("beam_*.vtu"))) == 40
-    summary = (out / "summary.md").read_text()
-    assert "| beam |" in summary
-    row = next(line for line in summary.splitlines() if line.startswith("| beam |"))
+    code, _, err = nnwarp(capsys, "demo", "--quick", "--out", out)
+    assert code == 0, err
+    assert len(list((out / "beam").glob("beam_*.vtu"))) == 40
+    row = next(line for line in (out / "summary.md").read_text().splitlines() if "| beam |" in line)
     cells = [c.strip() for c in row.strip("|").split("|")]
+    dyn_linear, dyn_nnwarp = (float(c.split("%")[0]) for c in cells[3:5])
     static_linear, static_nnwarp = (float(c.rstrip("%")) for c in cells[5:7])
     # the settled shape: NNWarp far closer to full FEM than linear (measured 3.7% vs 25.6%)
     assert static_nnwarp < 0.5 * static_linear
-    if (out / "beam.gif").exists():
-        assert (out / "beam_comparison.png").stat().st_size > 0
+    assert dyn_nnwarp < dyn_linear
+    speedup = float(cells[9].rstrip("x"))
+    assert speedup > 5  # NNWarp's frame against full FEM's on the same mesh
 
 
-def test_mesh_info_and_convert(tmp_path):
-    info = nnwarp("mesh", "info", str(AUTHORS / "dummybar.1"))
-    assert info.returncode == 0, info.stderr
-    data = json.loads(info.stdout)
+def test_mesh_info_and_convert(tmp_path, capsys):
+    code, out, err = nnwarp(capsys, "mesh", "info", AUTHORS / "dummybar.1")
+    assert code == 0, err
+    data = json.loads(out)
     assert (data["nodes"], data["tets"]) == (967, 2629)
     assert abs(data["volume"] - 6.0) < 1e-9
-    out = tmp_path / "beam.vtu"
-    conv = nnwarp("mesh", "convert", str(AUTHORS / "dummybar.1"), str(out))
-    assert conv.returncode == 0, conv.stderr
-    again = json.loads(nnwarp("mesh", "info", str(out)).stdout)
+    vtu = tmp_path / "beam.vtu"
+    code, _, err = nnwarp(capsys, "mesh", "convert", AUTHORS / "dummybar.1", vtu)
+    assert code == 0, err
+    _, out, _ = nnwarp(capsys, "mesh", "info", vtu)
+    again = json.loads(out)
     assert (again["nodes"], again["tets"]) == (967, 2629)
+    assert abs(again["volume"] - 6.0) < 1e-9
 
 
-def test_bad_mesh_is_a_clear_error_not_a_traceback(tmp_path):
+def test_bad_mesh_is_a_clear_error_not_a_traceback(tmp_path, capsys):
     bad = tmp_path / "bad.node"
     bad.write_text("3 3 0 0\n0 0 0 0\n1 1 0\n")
     (tmp_path / "bad.ele").write_text("1 4 0\n0 0 1 2 3\n")
-    done = nnwarp("mesh", "info", str(bad))
-    assert done.returncode == 2
-    assert "bad.node" in done.stderr and "Traceback" not in done.stderr
+    code, _, err = nnwarp(capsys, "mesh", "info", bad)
+    assert code == 2
+    assert "bad.node" in err and "Traceback" not in err
 
 
-def test_data_generate_then_train(tmp_path):
+def test_data_generate_then_train(tmp_path, capsys):
     data = tmp_path / "ds"
-    gen = nnwarp(
-        "data",
-        "generate",
-        "--quiet",
-        "--poses",
-        "6",
-        "--steps",
-        "2",
-        "--fields-per-shard",
-        "3",
-        "--out",
-        str(data),
+    code, out, err = nnwarp(
+        capsys,
+        *("data", "generate", "--quiet", "--poses", "6", "--steps", "2"),
+        *("--fields-per-shard", "3", "--out", data),
     )
-    assert gen.returncode == 0, gen.stderr
-    assert "poses" in gen.stdout and (data / "manifest.json").is_file()
+    assert code == 0, err
+    manifest = json.loads((data / "manifest.json").read_text())
+    assert manifest["totals"]["poses"] >= 6
     net = tmp_path / "net.npz"
-    train = nnwarp("train", str(data), "--out", str(net), "--epochs", "2", "--quiet")
     if find_spec("torch") is None:  # no train extra: an install hint, not a traceback
-        assert train.returncode == 2 and "pip install 'nnwarp[train]'" in train.stderr
-        assert "Traceback" not in train.stderr
+        code, _, err = nnwarp(capsys, "train", data, "--out", net, "--epochs", "2", "--quiet")
+        assert code == 2 and "pip install 'nnwarp[train]'" in err
         return
-    assert train.returncode == 0, train.stderr
-    assert net.stat().st_size > 1000 and net.with_suffix(".png").stat().st_size > 0
+    code, _, err = nnwarp(capsys, "train", data, "--out", net, "--epochs", "2", "--quiet")
+    assert code == 0, err
     from nnwarp.nn.netfile import load_net
 
     mlp = load_net(net, expect_material="neo-hookean")
     assert mlp.layer_sizes == (7, 16, 16, 3)
     assert mlp.metadata["output_scaling"] == "relative"
+    assert mlp.metadata["dataset_poses"] == manifest["totals"]["poses"]
 
 
-SHARED = MESHES
-
-
-def test_tetrahedralize_compare_bench_extrapolation(tmp_path):
+def test_tetrahedralize_gives_a_valid_mesh(tmp_path, capsys):
     tets = tmp_path / "bunny.vtu"
-    done = nnwarp("mesh", "tetrahedralize", str(SHARED / "classic" / "bunny.off"), str(tets))
-    assert done.returncode == 0, done.stderr
-    assert json.loads(nnwarp("mesh", "info", str(tets)).stdout)["tets"] > 1000
+    code, _, err = nnwarp(capsys, "mesh", "tetrahedralize", MESHES / "classic" / "bunny.off", tets)
+    assert code == 0, err
+    mesh = read_mesh(tets)
+    assert mesh.n_tets > 1000 and mesh.volumes.min() > 0
+    # the bunny is closed: the tets fill its bounding box only partly
+    box = np.prod(np.ptp(mesh.X, axis=0))
+    assert 0.2 * box < mesh.volume < box
+
+
+def test_compare_and_bench_report_their_figures(tmp_path, capsys):
     cmp_json = tmp_path / "compare.json"
-    done = nnwarp(
-        "compare",
-        "beam",
-        "--methods",
-        "linear,modal,nnwarp",
-        "--frames",
-        "2",
-        "--resolution",
-        "12,2,2",
-        "--json",
-        str(cmp_json),
-        "--out",
-        str(tmp_path / "c"),
+    code, out, err = nnwarp(
+        capsys,
+        *("compare", "beam", "--methods", "linear,modal,nnwarp", "--static", "--young", "2e3"),
+        *("--timing-frames", "2", "--resolution", "12,2,2", "--json", cmp_json),
+        *("--out", tmp_path / "c"),
     )
-    assert done.returncode == 0, done.stderr
-    assert cmp_json.stat().st_size > 0
+    assert code == 0, err
+    rows = json.loads(cmp_json.read_text())["methods"]
+    assert list(rows) == ["linear", "modal", "nnwarp", "full"]
+    assert rows["full"]["mean_error"] == 0.0
+    # the beam sagging under gravity at E = 2e3: NNWarp well below linear
+    assert 0 < rows["nnwarp"]["mean_error"] < 0.5 * rows["linear"]["mean_error"]
+    assert "| NNWarp |" in out
     bench_json = tmp_path / "bench.json"
-    done = nnwarp("bench", "--models", "beam", "--frames", "2", "--json", str(bench_json))
-    assert done.returncode == 0, done.stderr
-    assert "beam" in bench_json.read_text()
+    code, out, err = nnwarp(
+        capsys, "bench", "--models", "beam", "--frames", "2", "--json", bench_json
+    )
+    assert code == 0, err
+    (row,) = json.loads(bench_json.read_text())["rows"]
+    assert (row["model"], row["tets"]) == ("beam", 2629)
+    assert 0 < row["solve_ms"] < row["frame_ms"] and row["fps"] == pytest.approx(
+        1e3 / row["frame_ms"]
+    )
+
+
+@pytest.mark.slow
+def test_extrapolation_writes_its_study(tmp_path, capsys):
     ext_json = tmp_path / "ext.json"
-    done = nnwarp("extrapolation", "--quick", "--json", str(ext_json), "--out", str(tmp_path / "x"))
-    assert done.returncode == 0, done.stderr
-    assert ext_json.stat().st_size > 0 and list((tmp_path / "x").glob("*.png"))
+    code, _, err = nnwarp(
+        capsys, "extrapolation", "--quick", "--json", ext_json, "--out", tmp_path / "x"
+    )
+    assert code == 0, err
+    rows = json.loads(ext_json.read_text())["magnitude"]["rows"]
+    inside = [r for r in rows if r["in_coverage"]]
+    assert inside and all(r["err_clamp"] < r["err_linear"] for r in inside)
+    assert list(Path(tmp_path / "x").glob("*.png"))
