@@ -111,3 +111,5 @@ def test_cli_evaluate_quick_writes_json(tmp_path):
     assert data["trajectory"] is None
     assert all(os.path.getsize(p) > 0 for p in data["renders"])
     assert "| beam fresh dir." in proc.stdout
+    assert 0 <= data["dynamic"]["mean_err_fixed"] < 1  # NNWarp with the dynamics fix
+    assert "| dynamic, NNWarp + warp-inertia" in proc.stdout

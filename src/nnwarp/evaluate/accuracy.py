@@ -50,7 +50,9 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
+from nnwarp.sim.simulator import BuildOptions
 from nnwarp.solvers.newton import NewtonOptions
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
@@ -320,7 +322,8 @@ class DynamicResult:
     dt : time step.
     err_nnwarp, err_linear : (frames,) per-frame relative L2 errors.
     max_disp : (frames,) max |u| / r of full FEM per frame.
-    seconds : wall time of each simulator {"full", "nnwarp", "linear"}.
+    seconds : wall time of each simulator {"full", "nnwarp", "linear", "fixed"}.
+    err_fixed : (frames,) errors of NNWarp with the dynamics fix `FIX` (None: not run).
     """
 
     case: str
@@ -330,6 +333,7 @@ class DynamicResult:
     err_linear: np.ndarray
     max_disp: np.ndarray
     seconds: dict[str, float] = field(default_factory=dict)
+    err_fixed: np.ndarray | None = None
 
     @property
     def mean_nnwarp(self) -> float:
@@ -365,7 +369,24 @@ class DynamicResult:
             "err_nnwarp": self.err_nnwarp.tolist(),
             "err_linear": self.err_linear.tolist(),
             "seconds": self.seconds,
+            **self._fixed(),
         }
+
+    def _fixed(self) -> dict:
+        if self.err_fixed is None:
+            return {}
+        e = self.err_fixed
+        return {
+            "fix": FIX,
+            "mean_err_fixed": float(np.mean(e)),
+            "late_mean_err_fixed": float(np.mean(e[self.frames // 2 :])),
+            "final_err_fixed": float(e[-1]),
+            "err_fixed": e.tolist(),
+        }
+
+
+FIX = "warp-inertia"
+"""The dynamics fix of the dynamic run's extra NNWarp row (`nnwarp.sim.dynamics_fix`)."""
 
 
 def dynamic_errors(
@@ -380,7 +401,8 @@ def dynamic_errors(
     material: ReferenceMaterial | None = None,
     case: str = "",
 ) -> DynamicResult:
-    """NNWarp and plain linear dynamics against full FEM, implicit Euler, from rest.
+    """NNWarp (plain and with the dynamics fix `FIX`) and plain linear dynamics against
+    full FEM, implicit Euler, from rest.
 
     Parameters
     ----------
@@ -396,6 +418,9 @@ def dynamic_errors(
     nu = spec.poisson
     setup = material.setup(mesh, anchors, nu, spec.field(magnitude), "implicit-euler", dt, rayleigh)
     sims = {k: build_exact(k, setup, net) for k in ("full", "nnwarp", "linear")}
+    sims["fixed"] = build(
+        "nnwarp", setup, BuildOptions(net=net, net_dtype="float64", dynamics_fix=FIX)
+    )
     f = setup.forces()
     poses = {}
     seconds = {}
@@ -408,8 +433,9 @@ def dynamic_errors(
     err_n = [relative_l2(u, r) for u, r in zip(poses["nnwarp"], ref, strict=True)]
     err_l = [relative_l2(u, r) for u, r in zip(poses["linear"], ref, strict=True)]
     disp = [max_relative_displacement(r, radius) for r in ref]
+    err_f = [relative_l2(u, r) for u, r in zip(poses["fixed"], ref, strict=True)]
     return DynamicResult(
-        case, frames, dt, np.array(err_n), np.array(err_l), np.array(disp), seconds
+        case, frames, dt, np.array(err_n), np.array(err_l), np.array(disp), seconds, np.array(err_f)
     )
 
 
@@ -592,6 +618,13 @@ def markdown_table(results: dict) -> str:
             f" {_pct(d['late_mean_err_linear'])} | {_pct(d['late_mean_err_nnwarp'])} |"
             f" - | - | - |"
         )
+        if "mean_err_fixed" in d:
+            e = np.asarray(d["err_fixed"])
+            lines.append(
+                f"| dynamic, NNWarp + {d['fix']} (all / 2nd half) | {d['frames']} | - | - |"
+                f" {_pct(d['mean_err_fixed'])} / {_pct(d['late_mean_err_fixed'])} |"
+                f" {_pct(float(np.median(e)))} | {_pct(float(e.max()))} | - |"
+            )
     t = results.get("trajectory")
     if t:
         lines.append("")
