@@ -119,9 +119,11 @@ def test_edge_length_sets_the_mean_edge() -> None:
 
 
 @needs_ftetwild
-def test_self_intersecting_surface_falls_back_to_ftetwild() -> None:
+def test_self_intersecting_surface_falls_back_to_ftetwild(tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
     lines = []
     mesh, report = tetrahedralize(two_overlapping_cubes(), target_tets=1000, progress=lines.append)
+    assert list(tmp_path.iterdir()) == []  # fTetWild's scratch file is not left behind
     assert report.mesher == "ftetwild"
     assert "self-intersections" in report.fallback_reason
     assert (mesh.volumes > 0).all()

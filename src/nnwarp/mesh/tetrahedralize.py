@@ -26,7 +26,9 @@ no validation beyond `TetMesh`'s).
 
 from __future__ import annotations
 
+import contextlib
 import os
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -222,8 +224,12 @@ def _ftetwild(
     kw: dict[str, object] = {"quiet": True}
     if edge_length is not None:
         kw["edge_length_abs"] = float(edge_length)
+    # fTetWild leaves a __tracked_surface.stl in the working folder: run it in a scratch
+    # one, so the user's folder is left as it was (chdir is process-wide: not for threads)
     try:
-        nodes, elems = pytetwild.tetrahedralize(V, F.astype(np.int32), **kw)
+        with tempfile.TemporaryDirectory(prefix="nnwarp-ftetwild-") as scratch:
+            with contextlib.chdir(scratch):
+                nodes, elems = pytetwild.tetrahedralize(V, F.astype(np.int32), **kw)
     except Exception as exc:  # the C++ side raises RuntimeError or others
         raise MeshError(f"fTetWild failed: {type(exc).__name__}: {exc}") from None
     return np.asarray(nodes), np.asarray(elems)
