@@ -123,7 +123,7 @@ def test_self_intersecting_surface_falls_back_to_ftetwild(tmp_path, monkeypatch)
     monkeypatch.chdir(tmp_path)
     lines = []
     mesh, report = tetrahedralize(two_overlapping_cubes(), target_tets=1000, progress=lines.append)
-    assert list(tmp_path.iterdir()) == []  # fTetWild's scratch file is not left behind
+    assert list(tmp_path.iterdir()) == []  # no scratch file of TetGen or fTetWild is left
     assert report.mesher == "ftetwild"
     assert "self-intersections" in report.fallback_reason
     assert (mesh.volumes > 0).all()

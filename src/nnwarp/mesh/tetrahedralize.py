@@ -197,6 +197,17 @@ def _validated(nodes: np.ndarray, elems: np.ndarray, name: str, mesher: str) -> 
     return mesh
 
 
+@contextlib.contextmanager
+def _scratch_folder() -> Iterator[None]:
+    """Run a mesher in a temporary working folder: TetGen leaves ``_skipped.node`` and
+    ``_skipped.face`` there on a self-intersecting surface, fTetWild a
+    ``__tracked_surface.stl``; the user's folder is left as it was. (chdir is
+    process-wide: not for threads.)"""
+    with tempfile.TemporaryDirectory(prefix="nnwarp-mesher-") as scratch:
+        with contextlib.chdir(scratch):
+            yield
+
+
 def _tetgen(
     V: np.ndarray, F: np.ndarray, max_volume: float | None, min_ratio: float | None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -208,7 +219,8 @@ def _tetgen(
     if max_volume is not None:
         options.update(fixedvolume=True, maxvolume=float(max_volume))
     try:
-        nodes, elems, *_ = tetgen.TetGen(V, F.astype(np.int32)).tetrahedralize(**options)
+        with _scratch_folder():
+            nodes, elems, *_ = tetgen.TetGen(V, F.astype(np.int32)).tetrahedralize(**options)
     except RuntimeError as exc:
         raise MeshError(f"TetGen failed: {exc}") from None
     return np.asarray(nodes), np.asarray(elems)
@@ -224,12 +236,9 @@ def _ftetwild(
     kw: dict[str, object] = {"quiet": True}
     if edge_length is not None:
         kw["edge_length_abs"] = float(edge_length)
-    # fTetWild leaves a __tracked_surface.stl in the working folder: run it in a scratch
-    # one, so the user's folder is left as it was (chdir is process-wide: not for threads)
     try:
-        with tempfile.TemporaryDirectory(prefix="nnwarp-ftetwild-") as scratch:
-            with contextlib.chdir(scratch):
-                nodes, elems = pytetwild.tetrahedralize(V, F.astype(np.int32), **kw)
+        with _scratch_folder():
+            nodes, elems = pytetwild.tetrahedralize(V, F.astype(np.int32), **kw)
     except Exception as exc:  # the C++ side raises RuntimeError or others
         raise MeshError(f"fTetWild failed: {type(exc).__name__}: {exc}") from None
     return np.asarray(nodes), np.asarray(elems)
