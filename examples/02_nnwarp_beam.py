@@ -34,7 +34,7 @@ def main(quick: bool = False) -> dict[str, float]:
     young, poisson = 5e3, 0.3
     common = dict(integrator=ImplicitEuler(0.01), rayleigh=(4.0, 0.01))
     nnwarp = NNWarpSimulator(
-        mesh, anchors, load_shipped_net("neo-hookean"), young, poisson, **common
+        mesh, anchors, load_shipped_net("neo-hookean"), young=young, poisson=poisson, **common
     )
     linear = LinearSimulator(mesh, anchors, young, poisson, **common)
     full = FullSimulator(

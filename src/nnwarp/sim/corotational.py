@@ -26,18 +26,18 @@ step's warped stiffness K'.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.elements import element_hessians
-from nnwarp.fem.materials import Corotational, LinearElastic
+from nnwarp.fem.materials import Corotational
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.full import solve_static
-from nnwarp.sim.integrators import Integrator
-from nnwarp.sim.linear import Dynamics, check_forces
-from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup, check_damping
+from nnwarp.sim.linear import Dynamics, check_forces, linear_body
+from nnwarp.sim.setup import DENSITY, POISSON, YOUNG, Setup, check_damping
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
@@ -77,11 +77,11 @@ class CorotationalLinearSimulator(Dynamics):
     anchors : (k,) anchored node indices.
     young, poisson : Young's modulus (Pa) and Poisson's ratio of the linear material.
     density : kg / m^3.
-    integrator, rayleigh, lumped_mass : see `nnwarp.sim.linear.Dynamics`.
     backend : Cholesky backend name, default the best available.
     damping : stiffness in the Rayleigh damping, "rest" (K0, default) or "tangent" (the
         step's warped stiffness sum_e Rb_e K_e Rb_e^T, which turns with the body, the
         counterpart of `FullSimulator`'s "tangent").
+    dynamics : `nnwarp.sim.linear.Dynamics`'s integrator, rayleigh and lumped_mass.
 
     Attributes
     ----------
@@ -94,19 +94,18 @@ class CorotationalLinearSimulator(Dynamics):
         self,
         mesh: TetMesh,
         anchors: np.ndarray,
+        *,
         young: float = YOUNG,
         poisson: float = POISSON,
         density: float = DENSITY,
-        integrator: Integrator | None = None,
-        rayleigh: tuple[float, float] = RAYLEIGH,
-        lumped_mass: bool = True,
         backend: str | None = None,
         damping: str = "rest",
+        **dynamics: Any,
     ) -> None:
         self.damping = check_damping(damping)
-        material = LinearElastic.from_young_poisson(young, poisson)
-        body = ElasticBody(mesh, material, anchors, density, project_hessian=False)
-        super().__init__(body, integrator, rayleigh, lumped_mass)
+        body = linear_body(mesh, anchors, young, poisson, density)
+        material = body.material
+        super().__init__(body, **dynamics)
         m = mesh.n_tets
         dP = material.dpk1(np.broadcast_to(np.eye(3), (m, 3, 3)).copy())
         self.Ke = element_hessians(body.grads, body.volumes, dP, body.B)

@@ -193,6 +193,18 @@ class Dynamics:
         """Nothing to release (`nnwarp.sim.simulator.Simulator`)."""
 
 
+def linear_body(
+    mesh: TetMesh,
+    anchors: np.ndarray,
+    young: float = YOUNG,
+    poisson: float = POISSON,
+    density: float = DENSITY,
+) -> ElasticBody:
+    """The linear elastic body of the linear simulators (no Hessian projection needed)."""
+    material = LinearElastic.from_young_poisson(young, poisson)
+    return ElasticBody(mesh, material, anchors, density, project_hessian=False)
+
+
 class LinearSimulator(Dynamics):
     """Linear elasticity with one factorization for all time steps.
 
@@ -234,8 +246,7 @@ class LinearSimulator(Dynamics):
         added_mass: sp.spmatrix | None = None,
         factorize: bool = True,
     ) -> None:
-        material = LinearElastic.from_young_poisson(young, poisson)
-        body = ElasticBody(mesh, material, anchors, density, project_hessian=False)
+        body = linear_body(mesh, anchors, young, poisson, density)
         super().__init__(body, integrator, rayleigh, lumped_mass)
         self.K = self.K0
         self.force_rotation = force_rotation

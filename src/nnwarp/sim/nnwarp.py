@@ -23,9 +23,9 @@ displacement and `State.v` its finite-difference velocity.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from nnwarp.errors import ParameterError
 from nnwarp.fem.loads import ForceField, Gravity
@@ -36,11 +36,10 @@ from nnwarp.nn.nets import load_shipped_net
 from nnwarp.nn.rotation import rotate_by_curl
 from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.guard import CoverageGuard
-from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.refine import RefineInfo, RefineOptions, Refiner, one_blas_thread
 from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
-from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup
+from nnwarp.sim.setup import POISSON, YOUNG, Setup
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.sim.warped import WarpedDynamics
@@ -55,8 +54,6 @@ class NNWarpSimulator(WarpedDynamics):
     mesh : rest mesh.
     anchors : (k,) anchored node indices.
     net : trained network (numpy inference).
-    young, poisson, density : material of the linear model; poisson is also a feature.
-    integrator, rayleigh, lumped_mass, backend : see `LinearSimulator`.
     field : the force field whose direction defines the potential and digression
         features (default gravity); change it with `set_field`.
     on_extrapolation : what to do with nodes whose inputs leave the net's training
@@ -68,12 +65,13 @@ class NNWarpSimulator(WarpedDynamics):
     frame : the per-node warp operators; default `WarpFrame(mesh, anchors)`. The
         substructured simulator passes a frame whose scale and static features are
         per domain.
-    added_mass : optional (3n,3n) mass added to the linear model's (see `LinearSimulator`).
     refine : quasi-Newton iterations after each step (an int, or `RefineOptions`; default
         none): toward the implicit step's nonlinear solution under `material`, with
         the step's pre-factorized matrix (see `nnwarp.sim.refine`).
     material : the nonlinear material of the physics check and of the refinement;
         default the net's own (its metadata's ``material``) with this young / poisson.
+    linear : `LinearSimulator`'s arguments for the linear model: young, poisson (also a
+        feature), density, integrator, rayleigh, lumped_mass, backend, added_mass.
 
     Attributes
     ----------
@@ -95,20 +93,14 @@ class NNWarpSimulator(WarpedDynamics):
         mesh: TetMesh,
         anchors: np.ndarray,
         net: MLP,
-        young: float = YOUNG,
-        poisson: float = POISSON,
-        density: float = DENSITY,
-        integrator: Integrator | None = None,
-        rayleigh: tuple[float, float] = RAYLEIGH,
-        lumped_mass: bool = True,
+        *,
         field: ForceField | None = None,
-        backend: str | None = None,
         on_extrapolation: str = "clamp",
         net_dtype: type = np.float64,
         frame: WarpFrame | None = None,
-        added_mass: sp.spmatrix | None = None,
         refine: RefineOptions | int | None = None,
         material: Material | None = None,
+        **linear: Any,
     ) -> None:
         if net.n_inputs != 7 or net.n_outputs != 3:
             raise ParameterError(f"NNWarp needs a 7 -> 3 network, got {net.layer_sizes}")
@@ -126,18 +118,12 @@ class NNWarpSimulator(WarpedDynamics):
         # (a, w): the curl of the last warped linear pose, reused by the next step's
         # force rotation, which needs the curl of that very array.
         self._curl_cache: tuple[np.ndarray, np.ndarray] | None = None
+        young, poisson = linear.get("young", YOUNG), linear.get("poisson", POISSON)
         linear = LinearSimulator(
             mesh,
             anchors,
-            young,
-            poisson,
-            density,
-            integrator,
-            rayleigh,
-            lumped_mass,
+            **linear,
             force_rotation=self._rotate_forces,
-            backend=backend,
-            added_mass=added_mass,
             factorize=self.steps_full_space,
         )
         super().__init__(linear)
