@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -72,7 +73,6 @@ from nnwarp.fem.loads import DirectionalField
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.sim.frames import inertial_forces
-from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.rigid import Contact, GroundPlane, RigidBody, RigidState, rigid_properties
@@ -157,12 +157,9 @@ class FreeFloatingSimulator:
     ----------
     mesh : rest mesh, m; the pinned tet is the one containing its mass centre.
     net : the per-node network, e.g. ``load_shipped_net("neo-hookean")``.
-    young, poisson, density : Young's modulus (Pa), Poisson's ratio and density
-        (kg/m^3) of the elastic model; the density also gives the rigid body's mass and
-        inertia (`rigid_properties`).
-    integrator, rayleigh, lumped_mass, backend, on_extrapolation, net_dtype : as for
-        `NNWarpSimulator` (the integrator's dt is also the rigid body's; the fictitious
-        and contact forces use the lumped nodal masses whatever ``lumped_mass`` is).
+    young, density : Young's modulus (Pa) and density (kg/m^3) of the elastic model;
+        the density also gives the rigid body's mass and inertia (`rigid_properties`).
+    rayleigh : (alpha, beta) damping of the elastic model (default none).
     gravity : (3,) gravitational acceleration, m/s^2. Applied by the simulator: do not
         pass gravity in ``forces`` as well.
     ground : a `GroundPlane` to bounce on, or None for free flight.
@@ -179,6 +176,10 @@ class FreeFloatingSimulator:
         inertia of `rigid_properties` (on a coarse mesh the lumped one is larger, 12% for
         a cube of 4^3 cells, 3% for 8^3, and the pins then take the difference). Mass
         and mass centre are the same either way.
+    options : `NNWarpSimulator`'s other arguments (poisson, integrator, lumped_mass,
+        backend, on_extrapolation, net_dtype); the integrator's dt is also the rigid
+        body's, and the fictitious and contact forces use the lumped nodal masses
+        whatever ``lumped_mass`` is.
 
     Attributes
     ----------
@@ -207,20 +208,16 @@ class FreeFloatingSimulator:
         mesh: TetMesh,
         net: MLP,
         young: float = 1e5,
-        poisson: float = 0.3,
         density: float = 1000.0,
-        integrator: Integrator | None = None,
         rayleigh: tuple[float, float] = (0.0, 0.0),
         gravity: tuple[float, float, float] | np.ndarray = (0.0, -9.81, 0.0),
         ground: GroundPlane | None = None,
-        net_dtype: type = np.float64,
-        lumped_mass: bool = True,
-        backend: str | None = None,
-        on_extrapolation: str = "clamp",
+        *,
         contact_radius: float | None = None,
         contact_iterations: int = 4,
         contact_duration: float | None = 0.02,
         rigid_inertia: str = "lumped",
+        **options: Any,
     ) -> None:
         if not isinstance(mesh, TetMesh):
             raise ParameterError(f"mesh must be a TetMesh, got {type(mesh).__name__}")
@@ -264,21 +261,11 @@ class FreeFloatingSimulator:
         self.anchors = np.sort(mesh.tets[self.pinned_tet])
         self.body_points = mesh.X - centre
         self._field_direction = self._load_direction(np.eye(3))
+        field = DirectionalField(tuple(self._field_direction))
         self.inner = NNWarpSimulator(
-            mesh,
-            self.anchors,
-            net,
-            young=young,
-            poisson=poisson,
-            density=density,
-            integrator=integrator,
-            rayleigh=rayleigh,
-            lumped_mass=lumped_mass,
-            field=DirectionalField(tuple(self._field_direction)),
-            backend=backend,
-            on_extrapolation=on_extrapolation,
-            net_dtype=net_dtype,
-        )
+            mesh, self.anchors, net, young=young, density=density, rayleigh=rayleigh,
+            field=field, **options,
+        )  # fmt: skip
         self.dt = float(self.inner.linear.integrator.dt)
         self.contact_steps = (
             1 if contact_duration is None else max(1, round(contact_duration / self.dt))
