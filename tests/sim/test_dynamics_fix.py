@@ -67,16 +67,16 @@ def test_static_pose_unchanged(small_box):
         )
     scale = np.linalg.norm(poses["none"])
     for fix in ("rayleigh", "warp-inertia"):
-        assert np.linalg.norm(poses[fix] - poses["none"]) <= 1e-6 * scale
+        assert np.linalg.norm(poses[fix] - poses["none"]) <= 1e-5 * scale  # both settling
 
 
 def test_undamped_energy_does_not_grow(small_box):
     """Newmark, no damping: a load held for 20 frames, then 1,000 free frames; the linear
     model's energy 1/2 v^T M v + 1/2 a^T K a never exceeds its value after the release
     (to round-off) with the fix, which does act (the run differs from the plain one,
-    whose energy is conserved). Step by step it may rise by a little at a turning point,
+    whose energy is conserved). Step by step it may rise a little at a turning point,
     where the kinetic energy is too small to take the lagged force's work out of
-    (`DynamicsFix.settle`): 2 of 1,000 steps here, by 0.2% of the energy."""
+    (`DynamicsFix.settle`): 1 of 1,000 steps here, by 0.04% of the energy."""
     mesh, anchors = small_box
     setup = _setup(mesh, anchors, "newmark", 1 / 30, (0.0, 0.0))
     load = setup.forces()

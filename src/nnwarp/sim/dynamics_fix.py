@@ -33,13 +33,16 @@ body's damping model (`nnwarp.sim.setup.Stepping.damping`):
 
 ``"rayleigh"`` applies the damping term only: the paper's suggestion of adjusting the
 Rayleigh coefficients dynamically (alpha_eff = s_C alpha). ``"warp-inertia"`` applies
-both; its inertia gain g = 0.5 is measured (docs/results.md, Dynamics: the error is flat
-for g in 0.4-0.6 on the beam and the T): the explicit inertia lags a step, which itself
-damps (for x = cos(w t) the lag adds g (s - 1) h w^2 M x' of damping), and g = 1
-over-damps.
+both, with the inertia gain g = 1 (the whole s M; measured on the beam and the T for g in
+0.3-1, docs/results.md, Dynamics).
 
-Both vanish at rest (a' = 0), so a static problem's settled pose is unchanged, and
-with s >= 1 the lagged terms only remove energy from an undamped linear model
+Energy: a mass that changes from step to step, applied with a one-step lag, can pump
+energy into the linear model (measured: +60% over 1,000 undamped Newmark steps). So
+`DynamicsFix.settle` takes the work the latent forces did on each step, where positive,
+out of the linear model's kinetic energy; the fix then only removes energy, except at a
+turning point whose kinetic energy is too small to take that work out of.
+
+Both terms vanish at rest (a' = 0), so a static problem's settled pose is unchanged
 (tests/sim/test_dynamics_fix.py).
 """
 
@@ -59,6 +62,11 @@ __all__ = ["DYNAMICS_FIXES", "DynamicsFix", "kinetic_ratio"]
 DYNAMICS_FIXES = ("none", "rayleigh", "warp-inertia")
 """Names of `DynamicsFix` (``BuildOptions.dynamics_fix``, ``nnwarp compare
 --dynamics-fix``)."""
+
+
+INERTIA_LIMIT = 0.5
+"""The largest lagged inertia coefficient c = g (s - 1) applied: the explicit term
+M a_1 + c M a_0 is unstable for c >= 1 (its characteristic root is -c)."""
 
 
 def kinetic_ratio(M: object, v_warped: np.ndarray, v_linear: np.ndarray) -> float:
@@ -95,7 +103,7 @@ class DynamicsFix:
     """
 
     name: str = "none"
-    inertia_gain: float = 0.5
+    inertia_gain: float = 1.0
     max_ratio: float = 10.0
     damping: str = "tangent"
 
@@ -152,7 +160,8 @@ class DynamicsFix:
         else:
             x = (s - 1.0) * alpha * Mva
         if self.name == "warp-inertia" and self.inertia_gain and s > 1.0:
-            inertia = (self.inertia_gain * (s - 1.0)) * (M @ asm.restrict(latent.acc))
+            c = min(self.inertia_gain * (s - 1.0), INERTIA_LIMIT)
+            inertia = c * (M @ asm.restrict(latent.acc))
             x = x + inertia
         return asm.expand(-x)
 
@@ -181,27 +190,34 @@ class DynamicsFix:
         before, after : the linear model's states before and after the step.
         forces : (n,3) the step's latent forces, or None.
 
+        Where the kinetic energy is too small to take the work out of (a turning point),
+        the rest is carried to the next steps (``aux["fix_debt"]``).
+
         Returns
         -------
-        The settled linear state, and ``{"fix_forces": forces}`` for the next step's
-        ``aux`` (empty without forces).
+        The settled linear state, and ``{"fix_forces": forces, "fix_debt": ...}`` for the
+        next step's ``aux`` (empty without forces and debt).
         """
         from nnwarp.sim.integrators import Newmark
 
-        previous = (warped.aux or {}).get("fix_forces")
-        kept = {} if forces is None else {"fix_forces": forces}
+        aux = warped.aux or {}
+        previous = aux.get("fix_forces")
+        debt = float(np.asarray(aux.get("fix_debt", 0.0)))
+        kept: dict[str, np.ndarray] = {} if forces is None else {"fix_forces": forces}
         if isinstance(linear.integrator, Newmark):
             parts = [e for e in (previous, forces) if e is not None]
             e = 0.5 * sum(parts) if parts else None
         else:
             e = forces
-        if e is None:
-            return after, kept
         asm = linear.assembler
-        work = float(asm.restrict(e) @ asm.restrict(after.u - before.u))
-        if not work > 0:
+        if e is not None:
+            debt += max(0.0, float(asm.restrict(e) @ asm.restrict(after.u - before.u)))
+        if not debt > 0:
             return after, kept
         v = asm.restrict(after.v)
         kinetic = 0.5 * float(v @ (linear.M_op @ v))
-        scale = math.sqrt(max(0.0, 1.0 - work / kinetic)) if kinetic > 0 else 0.0
+        taken = min(debt, kinetic)
+        if debt > taken:  # a turning point: the rest is taken out of the next steps
+            kept["fix_debt"] = np.asarray(debt - taken)
+        scale = math.sqrt(max(0.0, 1.0 - taken / kinetic)) if kinetic > 0 else 0.0
         return State(after.u, after.v * scale, after.acc, after.time, after.aux), kept
