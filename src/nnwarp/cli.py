@@ -12,10 +12,19 @@ from pathlib import Path
 from nnwarp import __version__
 from nnwarp.data.poses import TRAINING_YOUNG
 from nnwarp.errors import NNWarpError, Terminated
+from nnwarp.files import atomic_write_bytes
 from nnwarp.sim import setup as defaults
 from nnwarp.sim.dynamics_fix import DYNAMICS_FIXES
 
 HELP = argparse.ArgumentDefaultsHelpFormatter
+
+
+def _write_json(path: str | None, data: object) -> None:
+    """Write a command's figures as JSON (atomically) when ``--json PATH`` was given."""
+    if path:
+        atomic_write_bytes(Path(path), json.dumps(data, indent=1).encode())
+        print(f"wrote {path}")
+
 
 EXTRAS = {
     "torch": "train",
@@ -245,20 +254,16 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _extrapolation(args: argparse.Namespace) -> int:
     from nnwarp.evaluate.extrapolation import markdown_table, run_study, to_json
-    from nnwarp.files import atomic_write_bytes
 
     result = run_study(quick=args.quick, out=args.out)
     print(markdown_table(result))
     print(f"plots: {', '.join(result['plots'])}")
-    if args.json:
-        atomic_write_bytes(Path(args.json), json.dumps(to_json(result), indent=1).encode())
-        print(f"wrote {args.json}")
+    _write_json(args.json, to_json(result))
     return 0
 
 
 def _evaluate(args: argparse.Namespace) -> int:
     from nnwarp.evaluate.accuracy import markdown_table, run_evaluation
-    from nnwarp.files import atomic_write_bytes
     from nnwarp.nn.netfile import load_net
     from nnwarp.nn.nets import load_shipped_net
 
@@ -277,9 +282,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         print("\n## Generalization (static equilibria off the beam)\n")
         print(generalization.markdown(suite))
         results["generalization"] = generalization.to_json(suite)
-    if args.json:
-        atomic_write_bytes(Path(args.json), json.dumps(results, indent=1).encode())
-        print(f"wrote {args.json}")
+    _write_json(args.json, results)
     return 0
 
 
@@ -315,7 +318,6 @@ def _compare(args: argparse.Namespace) -> int:
         to_json,
         write_outputs,
     )
-    from nnwarp.files import atomic_write_bytes
     from nnwarp.mesh.load import load_mesh
     from nnwarp.nn.netfile import load_net
 
@@ -347,15 +349,12 @@ def _compare(args: argparse.Namespace) -> int:
     if args.out:
         for path in write_outputs(mesh, result, args.out):
             print(f"wrote {path}")
-    if args.json:
-        atomic_write_bytes(Path(args.json), json.dumps(to_json(result), indent=1).encode())
-        print(f"wrote {args.json}")
+    _write_json(args.json, to_json(result))
     return 0
 
 
 def _bench(args: argparse.Namespace) -> int:
     from nnwarp.evaluate.bench import bench_model, markdown_table
-    from nnwarp.files import atomic_write_bytes
 
     rows = []
     for name in [m.strip() for m in args.models.split(",") if m.strip()]:
@@ -364,9 +363,7 @@ def _bench(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"{name}: {rows[-1]['frame_ms']:.2f} ms/frame", file=sys.stderr)
     print(markdown_table(rows))
-    if args.json:
-        atomic_write_bytes(Path(args.json), json.dumps({"rows": rows}, indent=1).encode())
-        print(f"wrote {args.json}")
+    _write_json(args.json, {"rows": rows})
     return 0
 
 
@@ -417,11 +414,7 @@ def _simulate(args: argparse.Namespace) -> int:
         for p in written:
             if p.suffix != ".obj":
                 print(f"wrote {p}")
-    if args.json:
-        from nnwarp.files import atomic_write_bytes
-
-        atomic_write_bytes(Path(args.json), json.dumps(figures, indent=1).encode())
-        print(f"wrote {args.json}")
+    _write_json(args.json, figures)
     if result.stopped:
         print(f"nnwarp: stopped early: {result.stopped}", file=sys.stderr)
         return 1
@@ -593,7 +586,6 @@ def _isomorphism(args: argparse.Namespace) -> int:
         run_isomorphism_study,
         to_json,
     )
-    from nnwarp.files import atomic_write_bytes
     from nnwarp.nn.netfile import load_net
     from nnwarp.nn.nets import load_shipped_net
 
@@ -608,9 +600,7 @@ def _isomorphism(args: argparse.Namespace) -> int:
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     results = run_isomorphism_study(nets, shapes, quick=args.quick, frames=args.frames, say=say)
     print(markdown_table(results))
-    if args.json:
-        atomic_write_bytes(Path(args.json), json.dumps(to_json(results), indent=1).encode())
-        print(f"wrote {args.json}")
+    _write_json(args.json, to_json(results))
     return 0
 
 

@@ -34,25 +34,14 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.netfile import load_net
 from nnwarp.nn.nets import load_shipped_net
+from nnwarp.sim import setup as defaults
 from nnwarp.sim.integrators import integrator_by_name
 from nnwarp.sim.recording import FrameWriter
 from nnwarp.sim.refine import RefineOptions
 from nnwarp.sim.registry import METHODS, build, parse_methods
 from nnwarp.sim.residual import setup_check
 from nnwarp.sim.run import run_simulation
-from nnwarp.sim.setup import (
-    DENSITY,
-    DT,
-    GRAVITY,
-    INTEGRATOR,
-    MATERIAL,
-    POISSON,
-    RAYLEIGH,
-    YOUNG,
-    Body,
-    Setup,
-    Stepping,
-)
+from nnwarp.sim.setup import Body, Setup, Stepping
 from nnwarp.sim.simulator import BuildOptions, Simulator
 from nnwarp.sim.state import State
 from nnwarp.substructure.domains import Domains
@@ -104,10 +93,10 @@ class MaterialSpec:
     """``[material]``: model (of full FEM and of NNWarp's shipped net), Young's modulus
     (Pa), Poisson's ratio, density (kg/m^3)."""
 
-    model: str = MATERIAL
-    young: float = YOUNG
-    poisson: float = POISSON
-    density: float = DENSITY
+    model: str = defaults.MATERIAL
+    young: float = defaults.YOUNG
+    poisson: float = defaults.POISSON
+    density: float = defaults.DENSITY
 
 
 @dataclass(frozen=True)
@@ -137,9 +126,9 @@ class MethodSpec:
 class IntegratorSpec:
     """``[integrator]``: "implicit-euler" or "newmark", time step (s), Rayleigh (alpha, beta)."""
 
-    name: str = INTEGRATOR
-    dt: float = DT
-    rayleigh: tuple[float, float] = RAYLEIGH
+    name: str = defaults.INTEGRATOR
+    dt: float = defaults.DT
+    rayleigh: tuple[float, float] = defaults.RAYLEIGH
 
 
 @dataclass(frozen=True)
@@ -153,7 +142,7 @@ class ForceSpec:
         """The force field on a mesh; gravity takes the body's density (`Setup.forces`)."""
         p = self.params
         if self.type == "gravity":
-            return Gravity(tuple(p.get("g", GRAVITY)))
+            return Gravity(tuple(p.get("g", defaults.GRAVITY)))
         if self.type == "directional":
             return DirectionalField(tuple(p["direction"]), float(p.get("magnitude", 1.0)))
         if self.type == "circular":

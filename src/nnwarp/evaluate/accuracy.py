@@ -39,8 +39,6 @@ from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2, summarize
 from nnwarp.evaluate.reference import ReferenceMaterial, build_exact
 from nnwarp.evaluate.trajectory import trajectory_study
-from nnwarp.fem.assembly import ElasticBody
-from nnwarp.fem.materials import material_by_name
 from nnwarp.mesh.anchors import anchors_from_file, anchors_where
 from nnwarp.mesh.generate import box_beam
 from nnwarp.mesh.io import on_disk, read_mesh
@@ -143,13 +141,9 @@ def static_errors(
     list of StaticRow, one per evaluated magnitude.
     """
     material = material or ReferenceMaterial()
-    sim = build_exact("nnwarp", material.setup(mesh, anchors, spec.poisson, spec.field(1.0)), net)
-    body = ElasticBody(
-        mesh,
-        material_by_name(material.name, material.young, spec.poisson),
-        anchors,
-        material.density,
-    )
+    setup = material.setup(mesh, anchors, spec.poisson, spec.field(1.0))
+    sim = build_exact("nnwarp", setup, net)
+    body = setup.body.elastic_body()
     unit = spec.field(1.0).nodal_forces(mesh.X, body.node_volume)
     top = coverage_magnitude(sim, unit, cap)
     options = NewtonOptions(rtol=1e-7, max_iter=40)
@@ -200,13 +194,9 @@ def static_poses(
     {"full FEM": u_ref, "NNWarp": u_nn, "linear": u_lin}.
     """
     material = material or ReferenceMaterial()
-    sim = build_exact("nnwarp", material.setup(mesh, anchors, spec.poisson, spec.field(1.0)), net)
-    body = ElasticBody(
-        mesh,
-        material_by_name(material.name, material.young, spec.poisson),
-        anchors,
-        material.density,
-    )
+    setup = material.setup(mesh, anchors, spec.poisson, spec.field(1.0))
+    sim = build_exact("nnwarp", setup, net)
+    body = setup.body.elastic_body()
     f = spec.field(magnitude).nodal_forces(mesh.X, body.node_volume)
     u_ref, _ = solve_static(body, f, options=NewtonOptions(rtol=1e-7, max_iter=40), load_steps=4)
     u_nn, a, _ = sim.quasi_static(f)

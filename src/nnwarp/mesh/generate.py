@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from itertools import permutations
+from typing import Any
 
 import numpy as np
 
@@ -358,11 +359,7 @@ def beam_shape_domains(
     center: Sequence[float] = (0.0, 0.0, 0.0),
     *,
     arm_length: float | None = None,
-    y_angle: float = np.pi / 4,
-    taper: float = 0.5,
-    twist: float = np.pi / 2,
-    bend: float = np.pi / 2,
-    name: str | None = None,
+    **shape: Any,
 ) -> np.ndarray:
     """The generator's own domain labels of a `beam_shape`: its stem and arms.
 
@@ -378,8 +375,8 @@ def beam_shape_domains(
 
     Parameters
     ----------
-    kind, resolution, size, center, arm_length, y_angle, taper, twist, bend, name :
-        as in `beam_shape`.
+    kind, resolution, size, center, arm_length : as in `beam_shape`.
+    shape : `beam_shape`'s other keyword arguments (y_angle, taper, twist, bend, name).
 
     Returns
     -------
@@ -392,18 +389,7 @@ def beam_shape_domains(
         As `beam_shape`; also for a cross whose stem is no longer than the crossbar is
         thick (it would have no upper stem).
     """
-    mesh = beam_shape(
-        kind,
-        resolution,
-        size,
-        center,
-        arm_length=arm_length,
-        y_angle=y_angle,
-        taper=taper,
-        twist=twist,
-        bend=bend,
-        name=name,
-    )
+    mesh = beam_shape(kind, resolution, size, center, arm_length=arm_length, **shape)
     s = _check_size(size)
     r = _check_resolution(resolution)
     boxes, parts = _shape_boxes(kind, r, s, arm_length)

@@ -186,8 +186,7 @@ def physics_check(sim: object, material: Material) -> PhysicsCheck:
 def setup_check(setup: Setup, lumped_mass: bool = True) -> PhysicsCheck:
     """The physics check of a set-up against its body's own material: what every method
     built from it (`nnwarp.sim.registry.build`) is measured by, whatever its kind."""
-    body = setup.body
-    elastic = ElasticBody(body.mesh, body.constitutive(), body.anchors, body.density)
+    elastic = setup.body.elastic_body()
     stepping = setup.stepping
     return PhysicsCheck.for_body(
         elastic, stepping.make_integrator(), stepping.rayleigh, lumped_mass

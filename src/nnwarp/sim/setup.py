@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from nnwarp.errors import ParameterError
+from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.loads import CircularField, DirectionalField, ForceField, Gravity
 from nnwarp.fem.materials import Material, material_by_name
 from nnwarp.mesh.tetmesh import TetMesh
@@ -125,6 +126,11 @@ class Body:
     def constitutive(self) -> Material:
         """The material model with this body's E and nu (`fem.materials.material_by_name`)."""
         return material_by_name(self.material, self.young, self.poisson)
+
+    def elastic_body(self, project_hessian: bool = False) -> ElasticBody:
+        """The body under its own (nonlinear) material: energy, forces and tangent."""
+        material = self.constitutive()
+        return ElasticBody(self.mesh, material, self.anchors, self.density, project_hessian)
 
     def elastic(self) -> dict[str, float]:
         """``young``, ``poisson``, ``density``: the linear simulators' keyword arguments."""

@@ -259,13 +259,8 @@ def decompose(
     min_fraction: float = 0.01,
     seed: int = 0,
     *,
-    max_convex_hull: int = -1,
-    preprocess_resolution: int = 50,
-    resolution: int = 2000,
-    mcts_nodes: int = 20,
-    mcts_iterations: int = 150,
-    mcts_max_depth: int = 3,
     anchors: np.ndarray | None = None,
+    **coacd: int,
 ) -> np.ndarray:
     """Domains of a mesh by approximate convex decomposition of its surface.
 
@@ -276,11 +271,11 @@ def decompose(
     min_fraction : pieces with fewer than ``min_fraction * m`` tets are merged into a
         face neighbour, in [0, 1).
     seed : CoACD's random seed (the result is deterministic for a given seed).
-    max_convex_hull, preprocess_resolution, resolution, mcts_nodes, mcts_iterations,
-    mcts_max_depth : passed to CoACD (`convex_parts`).
     anchors : (k,) anchored nodes; when given, parts attached to their parent in the
         middle are split into branches (`split_branches`), as NNWarp's hierarchy wants
         each domain clamped at one end.
+    coacd : CoACD's options, passed to `convex_parts` (max_convex_hull,
+        preprocess_resolution, resolution, mcts_nodes, mcts_iterations, mcts_max_depth).
 
     Returns
     -------
@@ -296,17 +291,7 @@ def decompose(
     """
     if not 0 <= min_fraction < 1:
         raise ParameterError(f"min_fraction must be in [0, 1), got {min_fraction}")
-    hulls = convex_parts(
-        mesh,
-        threshold,
-        seed,
-        max_convex_hull=max_convex_hull,
-        preprocess_resolution=preprocess_resolution,
-        resolution=resolution,
-        mcts_nodes=mcts_nodes,
-        mcts_iterations=mcts_iterations,
-        mcts_max_depth=mcts_max_depth,
-    )
+    hulls = convex_parts(mesh, threshold, seed, **coacd)
     labels = labels_from_hulls(mesh, hulls)
     labels = merge_small(mesh, split_components(mesh, labels), min_fraction)
     if anchors is not None and len(anchors):
