@@ -233,16 +233,24 @@ def _tetgen_base(path: Path) -> Path:
     return path
 
 
+def _tetgen_header(
+    path: Path, lines: _Lines, layout: str
+) -> tuple[int, list[str]]:
+    """(line number, fields) of a TetGen file's header, which has at least two fields."""
+    if not lines:
+        raise MeshFileError(path, "file is empty")
+    hl, head = lines[0]
+    if len(head) < 2:
+        raise MeshFileError(path, f"header needs {layout}", hl)
+    return hl, head
+
+
 def _read_tetgen(base: Path) -> tuple[np.ndarray, np.ndarray]:
     node_path = base.with_name(base.name + ".node")
     ele_path = base.with_name(base.name + ".ele")
 
     lines = _data_lines(node_path)
-    if not lines:
-        raise MeshFileError(node_path, "file is empty")
-    hl, head = lines[0]
-    if len(head) < 2:
-        raise MeshFileError(node_path, "header needs '<#nodes> <dim> [#attrs] [marker]'", hl)
+    hl, head = _tetgen_header(node_path, lines, "'<#nodes> <dim> [#attrs] [marker]'")
     n = _int(node_path, head[0], hl, "node count")
     dim = _int(node_path, head[1], hl, "dimension")
     if dim != 3:
@@ -263,11 +271,7 @@ def _read_tetgen(base: Path) -> tuple[np.ndarray, np.ndarray]:
     X = table[:, 1:4]
 
     lines = _data_lines(ele_path)
-    if not lines:
-        raise MeshFileError(ele_path, "file is empty")
-    hl, head = lines[0]
-    if len(head) < 2:
-        raise MeshFileError(ele_path, "header needs '<#tets> <nodes per tet> [#attrs]'", hl)
+    hl, head = _tetgen_header(ele_path, lines, "'<#tets> <nodes per tet> [#attrs]'")
     m = _int(ele_path, head[0], hl, "tet count")
     per = _int(ele_path, head[1], hl, "nodes per tet")
     if per not in (4, 10):
@@ -603,7 +607,7 @@ def check_mesh_output(path: str | os.PathLike[str]) -> Path:
 
     Returns
     -------
-    The path.
+    The path, as a Path, ready to be written.
 
     Raises
     ------

@@ -111,7 +111,7 @@ def save_net(path: str | os.PathLike[str], mlp: MLP) -> Path:
     Returns
     -------
     pathlib.Path
-        The path written.
+        ``path``, now holding the complete archive.
 
     Raises
     ------

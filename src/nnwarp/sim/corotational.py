@@ -37,7 +37,7 @@ from nnwarp.fem.materials import Corotational
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.linear import Dynamics, check_forces, linear_body
-from nnwarp.sim.setup import DENSITY, POISSON, YOUNG, Setup, check_damping
+from nnwarp.sim.setup import Setup, check_damping
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
@@ -75,13 +75,13 @@ class CorotationalLinearSimulator(Dynamics):
     ----------
     mesh : rest mesh.
     anchors : (k,) anchored node indices.
-    young, poisson : Young's modulus (Pa) and Poisson's ratio of the linear material.
-    density : kg / m^3.
     backend : Cholesky backend name, default the best available.
     damping : stiffness in the Rayleigh damping, "rest" (K0, default) or "tangent" (the
         step's warped stiffness sum_e Rb_e K_e Rb_e^T, which turns with the body, the
         counterpart of `FullSimulator`'s "tangent").
-    dynamics : `nnwarp.sim.linear.Dynamics`'s integrator, rayleigh and lumped_mass.
+    options : the linear material's young (Pa), poisson and density (kg/m^3)
+        (`nnwarp.sim.linear.linear_body`), and `nnwarp.sim.linear.Dynamics`'s
+        integrator, rayleigh and lumped_mass.
 
     Attributes
     ----------
@@ -95,15 +95,14 @@ class CorotationalLinearSimulator(Dynamics):
         mesh: TetMesh,
         anchors: np.ndarray,
         *,
-        young: float = YOUNG,
-        poisson: float = POISSON,
-        density: float = DENSITY,
         backend: str | None = None,
         damping: str = "rest",
-        **dynamics: Any,
+        **options: Any,
     ) -> None:
         self.damping = check_damping(damping)
-        body = linear_body(mesh, anchors, young, poisson, density)
+        elastic = {k: options.pop(k) for k in ("young", "poisson", "density") if k in options}
+        body = linear_body(mesh, anchors, **elastic)
+        dynamics = options
         material = body.material
         super().__init__(body, **dynamics)
         m = mesh.n_tets
@@ -213,9 +212,6 @@ def build(setup: Setup, options: BuildOptions) -> CorotationalLinearSimulator:
     return CorotationalLinearSimulator(
         setup.mesh,
         setup.anchors,
-        **setup.body.elastic(),
-        integrator=setup.stepping.make_integrator(),
-        rayleigh=setup.stepping.rayleigh,
-        backend=options.backend,
+        **setup.linear_model(options.backend),
         damping=setup.stepping.damping,
     )

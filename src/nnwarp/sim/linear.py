@@ -389,8 +389,5 @@ def build(setup: Setup, options: BuildOptions) -> LinearSimulator:
     return LinearSimulator(
         setup.mesh,
         setup.anchors,
-        **setup.body.elastic(),
-        integrator=setup.stepping.make_integrator(),
-        rayleigh=setup.stepping.rayleigh,
-        backend=options.backend,
+        **setup.linear_model(options.backend),
     )

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -206,6 +207,18 @@ class Setup:
                 load = replace(load, density=self.body.density)
             out += load.nodal_forces(mesh.X, mesh.node_volumes)
         return out
+
+    def linear_model(self, backend: str | None = None) -> dict[str, Any]:
+        """The keyword arguments of the linear model every linear-based simulator takes
+        (`nnwarp.sim.linear.LinearSimulator` and those built on it): young, poisson,
+        density, integrator, rayleigh, backend."""
+        stepping = self.stepping
+        return dict(
+            **self.body.elastic(),
+            integrator=stepping.make_integrator(),
+            rayleigh=stepping.rayleigh,
+            backend=backend,
+        )
 
     def feature_field(self) -> ForceField:
         """The field whose direction defines NNWarp's static features: the first body

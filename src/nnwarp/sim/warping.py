@@ -299,18 +299,11 @@ class RotationStrainWarpingSimulator(WarpedLinearSimulator):
 
 def build_modal(setup: Setup, options: BuildOptions) -> ModalWarpingSimulator:
     """The "modal" method of `nnwarp.sim.registry` (Choi and Ko 2005)."""
-    return ModalWarpingSimulator(setup.mesh, setup.anchors, **_arguments(setup, options))
+    return ModalWarpingSimulator(setup.mesh, setup.anchors, **setup.linear_model(options.backend))
 
 
 def build_rotation_strain(setup: Setup, options: BuildOptions) -> RotationStrainWarpingSimulator:
     """The "rotation-strain" method of `nnwarp.sim.registry` (Huang et al. 2011)."""
-    return RotationStrainWarpingSimulator(setup.mesh, setup.anchors, **_arguments(setup, options))
-
-
-def _arguments(setup: Setup, options: BuildOptions) -> dict:
-    return dict(
-        **setup.body.elastic(),
-        integrator=setup.stepping.make_integrator(),
-        rayleigh=setup.stepping.rayleigh,
-        backend=options.backend,
+    return RotationStrainWarpingSimulator(
+        setup.mesh, setup.anchors, **setup.linear_model(options.backend)
     )

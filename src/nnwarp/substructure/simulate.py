@@ -606,9 +606,7 @@ def build_substructured(
         setup.anchors,
         domains,
         net,
-        **body.elastic(),
-        integrator=setup.stepping.make_integrator(),
-        rayleigh=setup.stepping.rayleigh,
+        **setup.linear_model(options.backend),
         field=setup.feature_field(),
         workers=workers,
     )
