@@ -233,9 +233,7 @@ def _tetgen_base(path: Path) -> Path:
     return path
 
 
-def _tetgen_header(
-    path: Path, lines: _Lines, layout: str
-) -> tuple[int, list[str]]:
+def _tetgen_header(path: Path, lines: _Lines, layout: str) -> tuple[int, list[str]]:
     """(line number, fields) of a TetGen file's header, which has at least two fields."""
     if not lines:
         raise MeshFileError(path, "file is empty")
