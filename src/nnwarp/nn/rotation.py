@@ -36,7 +36,7 @@ _CURL_PLUS = np.array([7, 2, 3], dtype=np.int64)
 _CURL_MINUS = np.array([5, 6, 1], dtype=np.int64)
 
 # Below this rotation angle (radians) Rodrigues' coefficients use their Taylor series.
-_TAYLOR_ANGLE = 1e-4
+RODRIGUES_TAYLOR_ANGLE = 1e-4
 
 
 def _check_nodal(v: np.ndarray, n: int, what: str) -> np.ndarray:
@@ -208,7 +208,7 @@ def _rodrigues_coefficients(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     `rotations_from_curl` for the forms and the Taylor branch."""
     t2 = np.einsum("ni,ni->n", w, w)
     t = np.sqrt(t2)
-    small = t < _TAYLOR_ANGLE
+    small = t < RODRIGUES_TAYLOR_ANGLE
     ts = np.where(small, 1.0, t)
     A = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(ts) / ts)
     half = np.sin(0.5 * ts) / (0.5 * ts)
@@ -289,8 +289,8 @@ def rotate_by_curl(w: np.ndarray, f: np.ndarray, transpose: bool = False) -> np.
             f"rotate_by_curl needs w and f of the same shape (n, 3), got {w.shape}, {f.shape}"
         )
     A, B = _rodrigues_coefficients(w)
-    wf = _cross(w, f)
-    wwf = _cross(w, wf)
+    wf = cross_rows(w, f)
+    wwf = cross_rows(w, wf)
     if transpose:
         A = -A
     wf *= A[:, None]
@@ -300,7 +300,7 @@ def rotate_by_curl(w: np.ndarray, f: np.ndarray, transpose: bool = False) -> np.
     return wf
 
 
-def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+def cross_rows(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Row-wise u x v for (n,3) arrays (np.cross's axis handling costs more on small n)."""
     out = np.empty_like(u)
     out[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]

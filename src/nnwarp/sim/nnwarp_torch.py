@@ -48,13 +48,13 @@ from nnwarp.fem.loads import ForceField
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import N_FEATURES, ZERO_TOL
 from nnwarp.nn.mlp import MLP
-from nnwarp.nn.rotation import _TAYLOR_ANGLE as _RODRIGUES_TAYLOR
+from nnwarp.nn.rotation import RODRIGUES_TAYLOR_ANGLE
 from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.state import State
-from nnwarp.sim.warping import _TAYLOR_ANGLE as _MODAL_TAYLOR
+from nnwarp.sim.warping import MODAL_TAYLOR_ANGLE
 
 try:
     import torch
@@ -170,7 +170,7 @@ def rotate_by_curl_torch(w: Any, f: Any, transpose: bool = False) -> Any:
     """
     t2 = (w * w).sum(dim=1)
     t = torch.sqrt(t2)
-    small = t < _RODRIGUES_TAYLOR
+    small = t < RODRIGUES_TAYLOR_ANGLE
     ts = torch.where(small, torch.ones_like(t), t)
     A = torch.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, torch.sin(ts) / ts)
     half = torch.sin(0.5 * ts) / (0.5 * ts)
@@ -195,7 +195,7 @@ def modal_warp_torch(w: Any, a: Any) -> Any:
     """
     t2 = (w * w).sum(dim=1)
     t = torch.sqrt(t2)
-    small = t < _MODAL_TAYLOR
+    small = t < MODAL_TAYLOR_ANGLE
     ts = torch.where(small, torch.ones_like(t), t)
     half = torch.sin(0.5 * ts) / (0.5 * ts)
     b = torch.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 0.5 * half * half)

@@ -50,7 +50,7 @@ from nnwarp.sim.warped import WarpedDynamics
 from nnwarp.solvers.cholesky import Cholesky
 
 # Below this angle (radians) the modal-warping coefficients use their Taylor series.
-_TAYLOR_ANGLE = 1e-3
+MODAL_TAYLOR_ANGLE = 1e-3
 
 
 def modal_warp_coefficients(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -73,7 +73,7 @@ def modal_warp_coefficients(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         raise ParameterError(f"rotation vectors w must have shape (n, 3), got {w.shape}")
     t2 = np.einsum("ni,ni->n", w, w)
     t = np.sqrt(t2)
-    small = t < _TAYLOR_ANGLE
+    small = t < MODAL_TAYLOR_ANGLE
     ts = np.where(small, 1.0, t)
     half = np.sin(0.5 * ts) / (0.5 * ts)
     b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 0.5 * half * half)

@@ -50,7 +50,7 @@ from nnwarp.fem.loads import ForceField
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.nets import load_shipped_net
-from nnwarp.nn.rotation import _cross
+from nnwarp.nn.rotation import cross_rows
 from nnwarp.sim.frames import (
     FrameMotion,
     InterfaceFit,
@@ -515,7 +515,7 @@ class SubstructuredSimulator:
         F = np.empty((dom.n_domains, 3))
         M = np.empty((dom.n_domains, 3))
         F[st.order] = np.add.reduceat(forces, st.starts, axis=0)
-        M[st.order] = np.add.reduceat(_cross(x, forces), st.starts, axis=0)
+        M[st.order] = np.add.reduceat(cross_rows(x, forces), st.starts, axis=0)
         for k in dom.order[::-1]:
             p = dom.parent[k]
             if p >= 0:
@@ -532,12 +532,12 @@ class SubstructuredSimulator:
         centroid = np.add.reduceat(w[:, None] * xj, starts, axis=0)
         r = xj - centroid[child]
         Fk = F[kids]
-        tau = M[kids] - _cross(centroid, Fk)
+        tau = M[kids] - cross_rows(centroid, Fk)
         rr = np.einsum("ni,ni->n", r, r)
         inertia = rr[:, None, None] * np.eye(3) - r[:, :, None] * r[:, None, :]
         J = np.add.reduceat(w[:, None, None] * inertia, starts, axis=0)
         omega = np.einsum("cij,cj->ci", np.linalg.pinv(J, rcond=1e-10), tau)
-        load = w[:, None] * (Fk[child] + _cross(omega[child], r))
+        load = w[:, None] * (Fk[child] + cross_rows(omega[child], r))
         out = np.empty_like(forces)
         for i in range(3):
             out[:, i] = np.bincount(self._patch_nodes, load[:, i], minlength=len(forces))
