@@ -17,6 +17,7 @@ from nnwarp.nn.features import node_features  # noqa: E402
 from nnwarp.nn.mlp import MLP  # noqa: E402
 from nnwarp.nn.nets import load_shipped_net  # noqa: E402
 from nnwarp.nn.rotation import rotate_by_curl  # noqa: E402
+from nnwarp.sim.baselines import modal_warp  # noqa: E402
 from nnwarp.sim.integrators import ImplicitEuler, Newmark  # noqa: E402
 from nnwarp.sim.linear import LinearSimulator  # noqa: E402
 from nnwarp.sim.nnwarp import NNWarpSimulator  # noqa: E402
@@ -29,7 +30,6 @@ from nnwarp.sim.nnwarp_torch import (  # noqa: E402
     resolve_device,
     rotate_by_curl_torch,
 )
-from nnwarp.sim.warping import modal_warp  # noqa: E402
 
 CPU = torch.device("cpu")
 HAS_CUDA = torch.cuda.is_available()

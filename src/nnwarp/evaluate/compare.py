@@ -5,9 +5,9 @@ Every method runs the same mesh, anchors, external force, integrator, time step,
 Rayleigh damping and number of frames:
 
 - ``linear``: plain linear elasticity (`nnwarp.sim.linear.LinearSimulator`);
-- ``modal``: modal warping (Choi and Ko 2005, `nnwarp.sim.warping`);
+- ``modal``: modal warping (Choi and Ko 2005, `nnwarp.sim.baselines`);
 - ``rotation-strain``: rotation-strain warping with Poisson reconstruction (Huang et
-  al. 2011, `nnwarp.sim.warping`);
+  al. 2011, `nnwarp.sim.baselines`);
 - ``corotational``: co-rotational linear FEM, per-element stiffness warping refactorized
   every step (Mueller et al. 2002, `nnwarp.sim.corotational`);
 - ``rotated``: the force-rotated linear step of NNWarp's Eq. 6 without the net (NNWarp

@@ -17,7 +17,7 @@ the previous load of the sweep; NaN once Newton fails) is compared with
   `nnwarp.sim.guard`). The fixed point a = K^-1 R(a)^T f does not depend on the policy
   (the warp does not feed back), so it is solved once per load (warm-started from the
   previous load) and warped under each policy;
-- "modal": modal warping of that same linear pose a (`nnwarp.sim.warping.modal_warp`);
+- "modal": modal warping of that same linear pose a (`nnwarp.sim.baselines.modal_warp`);
 - "linear": K^-1 f.
 
 Errors are relative L2 (`nnwarp.evaluate.metrics.relative_l2`); each row also gives the
@@ -47,9 +47,9 @@ from nnwarp.files import atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.nets import load_shipped_net
+from nnwarp.sim.baselines import modal_warp
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.guard import CoverageGuard
-from nnwarp.sim.warping import modal_warp
 from nnwarp.solvers.newton import NewtonOptions
 
 POLICIES: tuple[str, ...] = ("clamp", "warn", "fallback")

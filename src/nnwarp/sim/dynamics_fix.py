@@ -39,8 +39,12 @@ both, with the inertia gain g = 1 (the whole s M; measured on the beam and the T
 Energy: a mass that changes from step to step, applied with a one-step lag, can pump
 energy into the linear model (measured: +60% over 1,000 undamped Newmark steps). So
 `DynamicsFix.settle` takes the work the latent forces did on each step, where positive,
-out of the linear model's kinetic energy; the fix then only removes energy, except at a
-turning point whose kinetic energy is too small to take that work out of.
+out of the linear model's kinetic energy (carried to the next steps at a turning point,
+whose kinetic energy is too small to take it from), and the lagged inertia coefficient
+g (s - 1) is capped at `INERTIA_LIMIT` (the explicit M a_1 + c M a_0 is unstable for
+c >= 1). The fix then only removes energy, but for a step at a turning point now and then
+(measured: 1 step of 1,000 rises by 0.04%): an undamped run loses energy it would keep
+(a 12 x 2 x 2 box, undamped Newmark at 1/30 s: 63% of it over 1,000 free steps).
 
 Both terms vanish at rest (a' = 0), so a static problem's settled pose is unchanged
 (tests/sim/test_dynamics_fix.py).

@@ -14,7 +14,7 @@ Policies (``on_extrapolation``):
   at `CoverageGuard.reset`, which `NNWarpSimulator.init_state` calls).
 - ``"fallback"``: nodes outside coverage are warped by modal warping,
   ``u_i = W_i a_i`` with ``W_i = int_0^1 exp(t [w_i]_x) dt`` (Choi and Ko 2005, see
-  `nnwarp.sim.warping.modal_warp`), instead of the net; the others use the clamped net;
+  `nnwarp.sim.baselines.modal_warp`), instead of the net; the others use the clamped net;
   counted.
 """
 
@@ -26,7 +26,7 @@ import numpy as np
 
 from nnwarp.errors import ParameterError
 from nnwarp.nn.features import FEATURE_NAMES
-from nnwarp.sim.warping import modal_warp
+from nnwarp.sim.baselines import modal_warp
 
 __all__ = ["EXTRAPOLATION_POLICIES", "CoverageGuard", "modal_warp"]
 

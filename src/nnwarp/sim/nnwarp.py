@@ -42,7 +42,7 @@ from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
 from nnwarp.sim.setup import POISSON, YOUNG, Setup
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
-from nnwarp.sim.warped import WarpedDynamics
+from nnwarp.sim.warped_dynamics import WarpedDynamics
 
 
 class NNWarpSimulator(WarpedDynamics):

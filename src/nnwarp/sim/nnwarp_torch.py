@@ -50,11 +50,11 @@ from nnwarp.nn.features import N_FEATURES, ZERO_TOL
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.rotation import RODRIGUES_TAYLOR_ANGLE
 from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame
+from nnwarp.sim.baselines import MODAL_TAYLOR_ANGLE
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.state import State
-from nnwarp.sim.warping import MODAL_TAYLOR_ANGLE
 
 try:
     import torch
@@ -182,7 +182,7 @@ def rotate_by_curl_torch(w: Any, f: Any, transpose: bool = False) -> Any:
 
 
 def modal_warp_torch(w: Any, a: Any) -> Any:
-    """``u_i = W_i a_i``, ``W_i = int_0^1 exp(t [w_i]_x) dt`` (`nnwarp.sim.warping.modal_warp`).
+    """``u_i = W_i a_i``, ``W_i = int_0^1 exp(t [w_i]_x) dt`` (`nnwarp.sim.baselines.modal_warp`).
 
     Parameters
     ----------

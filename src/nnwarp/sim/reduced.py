@@ -24,7 +24,7 @@ features, network, warp back) is unchanged: `ReducedNNWarpSimulator` subclasses
 `NNWarpSimulator` and replaces only the linear step. The reduced linear state carries
 the modal coordinates in `State.aux` ("q", "q_dot", "q_ddot", each (r,)) beside the
 reconstructed nodal arrays ("u_linear", "v_linear", "acc_linear", as in
-`nnwarp.sim.warped`).
+`nnwarp.sim.warped_dynamics`).
 
 Modal analysis uses ARPACK's shift-invert Lanczos (`scipy.sparse.linalg.eigsh`,
 mode "normal", Ericsson and Ruhe 1980) with the operator (K - sigma M)^-1 applied by an

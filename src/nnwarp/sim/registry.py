@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from nnwarp.errors import ParameterError
-from nnwarp.sim import corotational, full, linear, nnwarp, warping
+from nnwarp.sim import baselines, corotational, full, linear, nnwarp
 from nnwarp.sim.dynamics_fix import DynamicsFix
 from nnwarp.sim.setup import Setup
 from nnwarp.sim.simulator import BuildOptions, Simulator
@@ -48,11 +48,11 @@ METHODS: dict[str, Method] = {
     m.name: m
     for m in (
         Method("linear", "linear", linear.build),
-        Method("modal", "modal warping", warping.build_modal, warping_baseline=True),
+        Method("modal", "modal warping", baselines.build_modal, warping_baseline=True),
         Method(
             "rotation-strain",
             "rotation-strain warping",
-            warping.build_rotation_strain,
+            baselines.build_rotation_strain,
             warping_baseline=True,
         ),
         Method("corotational", "co-rotational linear", corotational.build),

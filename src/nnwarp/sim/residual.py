@@ -34,7 +34,7 @@ from nnwarp.fem.materials import Material, NeoHookean
 from nnwarp.sim.linear import Dynamics, check_forces
 from nnwarp.sim.setup import Setup
 from nnwarp.sim.state import State
-from nnwarp.sim.warped import WarpedDynamics
+from nnwarp.sim.warped_dynamics import WarpedDynamics
 
 __all__ = ["INVERSION_J", "PhysicsCheck", "Residual", "physics_check"]
 

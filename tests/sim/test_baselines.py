@@ -12,10 +12,7 @@ from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.rotation import GradientOperator, skew
-from nnwarp.sim.corotational import CorotationalLinearSimulator, polar_rotations
-from nnwarp.sim.integrators import ImplicitEuler
-from nnwarp.sim.linear import LinearSimulator
-from nnwarp.sim.warping import (
+from nnwarp.sim.baselines import (
     ModalWarpingSimulator,
     PoissonReconstruction,
     RotationStrainWarpingSimulator,
@@ -23,6 +20,9 @@ from nnwarp.sim.warping import (
     modal_warp_matrices,
     rotation_strain_gradients,
 )
+from nnwarp.sim.corotational import CorotationalLinearSimulator, polar_rotations
+from nnwarp.sim.integrators import ImplicitEuler
+from nnwarp.sim.linear import LinearSimulator
 from nnwarp.solvers.newton import NewtonOptions
 
 KW = dict(young=1e3, poisson=0.3, integrator=ImplicitEuler(0.02), rayleigh=(1.0, 0.01))

@@ -46,7 +46,7 @@ from nnwarp.nn.rotation import GradientOperator, rotations_from_curl, skew
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.setup import Setup
 from nnwarp.sim.simulator import BuildOptions
-from nnwarp.sim.warped import WarpedDynamics
+from nnwarp.sim.warped_dynamics import WarpedDynamics
 from nnwarp.solvers.cholesky import Cholesky
 
 # Below this angle (radians) the modal-warping coefficients use their Taylor series.
@@ -239,7 +239,7 @@ class PoissonReconstruction:
 class WarpedLinearSimulator(WarpedDynamics):
     """Plain linear dynamics whose displacement is warped each step (shared base class).
 
-    State handling and the step are those of `nnwarp.sim.warped.WarpedDynamics`; the
+    State handling and the step are those of `nnwarp.sim.warped_dynamics.WarpedDynamics`; the
     linear simulator rotates no forces (as in the warping papers). Subclasses implement
     `warp`.
 
