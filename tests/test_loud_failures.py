@@ -20,7 +20,7 @@ def nnwarp(
     *args: str, cwd: Path | None = None, timeout: float = 300
 ) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "nnwarp.cli", *args],
+        [sys.executable, "-m", "nnwarp.cli", *map(str, args)],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -36,14 +36,16 @@ def dataset(tmp_path_factory) -> Path:
     return out
 
 
-def test_a_diverged_training_is_not_written_unless_forced(dataset, tmp_path):
+def test_a_diverged_training_is_not_written_unless_forced(dataset, tmp_path, capsys):
+    from nnwarp.cli import main
+
     net = tmp_path / "net.npz"
-    done = nnwarp("train", str(dataset), "--out", str(net), "--lr", "1e6", "--quiet")
-    assert done.returncode == 1, done.stderr
-    assert "not below the zero net's" in done.stderr and "--force" in done.stderr
-    assert "Traceback" not in done.stderr and not net.exists()
-    done = nnwarp("train", str(dataset), "--out", str(net), "--lr", "1e6", "--force", "--quiet")
-    assert done.returncode == 0, done.stderr
+    args = ["train", str(dataset), "--out", str(net), "--lr", "1e6", "--epochs", "3", "--quiet"]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert "not below the zero net's" in err and "--force" in err
+    assert "Traceback" not in err and not net.exists()
+    assert main([*args, "--force"]) == 0
     from nnwarp.nn.netfile import load_net
 
     meta = load_net(net).metadata

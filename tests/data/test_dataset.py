@@ -67,6 +67,7 @@ def test_process_pool_gives_the_same_manifest(local_run, tmp_path):
     assert generate_dataset(SMALL, tmp_path, workers=2, progress=False) == manifest
 
 
+@pytest.mark.slow  # over 8 s on 2 cores; `make test-all` runs it
 def test_dask_local_cluster_gives_the_same_manifest(local_run, tmp_path):
     distributed = pytest.importorskip("distributed")
     _, manifest = local_run

@@ -127,6 +127,7 @@ def modal_warp_reference(w: np.ndarray, a: np.ndarray) -> np.ndarray:
     return out
 
 
+@pytest.mark.slow  # over 8 s on 2 cores; `make test-all` runs it
 def test_fallback_uses_modal_warping_outside_coverage(setup) -> None:
     mesh, anchors, f, _ = setup
     load = 1000.0 * f

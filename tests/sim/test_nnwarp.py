@@ -58,6 +58,7 @@ def test_rotating_the_whole_problem_rotates_the_result(beam):
     np.testing.assert_allclose(ub, ua @ R.T, atol=1e-8 * np.abs(ua).max())
 
 
+@pytest.mark.slow  # over 8 s on 2 cores; `make test-all` runs it
 def test_trained_net_beats_linear_on_its_validation_fields(tmp_path):
     torch = pytest.importorskip("torch")
     torch.set_num_threads(1)

@@ -212,6 +212,7 @@ def check_convergence(meshes: tuple[tuple[int, int], ...], min_rate: float) -> n
     return errors
 
 
+@pytest.mark.slow  # over 8 s on 2 cores; `make test-all` runs it
 def test_csm1_tip_displacement_converges_to_turek_hron_reference() -> None:
     """Error in (ux, uy) of point A falls over three meshes (log-log slopes 1.60 and 1.75,
     pre-asymptotic; asserted > 1.4; 1.9-2.0 on the slow meshes); on (160, 16) it
