@@ -119,8 +119,10 @@ def test_the_readme_snippet_runs_as_written(monkeypatch) -> None:
     monkeypatch.delenv("NNWARP_MESHES", raising=False)
     text = (ROOT / "README.md").read_text()
     code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
-    assert "range(100)" in code and "shared" not in code
+    assert ".forces(), 100)" in code and "shared" not in code
     scope: dict = {}
-    exec(compile(code.replace("range(100)", "range(2)"), "README.md", "exec"), scope)
+    exec(compile(code.replace(".forces(), 100)", ".forces(), 2)"), "README.md", "exec"), scope)
     assert scope["mesh"].n_tets == 2629 and len(scope["anchors"]) == 49
-    assert scope["state"].u.shape == (967, 3) and abs(scope["state"].u).max() > 0
+    u = scope["result"].state.u
+    assert u.shape == (967, 3) and abs(u).max() > 0 and scope["result"].frames == 2
+    assert scope["converged"] and abs(scope["u_static"]).max() > abs(u).max()

@@ -13,6 +13,7 @@ from nnwarp.errors import ParameterError
 from nnwarp.mesh.anchors import anchors_from_file, anchors_where
 from nnwarp.mesh.generate import BEAM_KINDS, beam_shape
 from nnwarp.mesh.io import read_mesh
+from nnwarp.mesh.shipped import find_mesh, present
 from nnwarp.mesh.tetmesh import TetMesh
 
 __all__ = ["beam_like", "load_mesh"]
@@ -50,7 +51,8 @@ def load_mesh(
 
     Parameters
     ----------
-    spec : a tet mesh path (e.g. the authors' ``.../dummybar.1``), ``"beam"`` (the box
+    spec : a tet mesh path (e.g. the authors' ``.../dummybar.1``), a shipped mesh's name
+        (``"nnwarp-authors/dragon.1"``: `nnwarp.mesh.shipped`), ``"beam"`` (the box
         training beam), or a `nnwarp.mesh.generate.BEAM_KINDS` name; beams are built
         like the training beam, [-3,3] x [-0.5,0.5]^2, anchored at the x = +3 end
         (`beam_like`).
@@ -67,6 +69,8 @@ def load_mesh(
         mesh, nodes = beam_like(kind, tuple(int(r) for r in resolution))
         mesh = TetMesh(mesh.X, mesh.tets, name=spec)
     else:
+        if not present(Path(spec)) and find_mesh(spec) is not None:
+            spec = str(find_mesh(spec))  # a shipped mesh, by name
         mesh = read_mesh(spec)
         nodes = None
         if anchors is None:

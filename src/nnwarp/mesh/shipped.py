@@ -42,7 +42,7 @@ def mesh_roots() -> list[Path]:
     return [Path(env), SHIPPED] if env else [SHIPPED]
 
 
-def _present(candidate: Path) -> bool:
+def present(candidate: Path) -> bool:
     """Whether a file, its ``.gz`` twin, a TetGen pair or a folder lies at ``candidate``."""
     twins = (candidate, candidate.with_name(candidate.name + ".gz"))
     tetgen = (candidate.with_name(candidate.name + s) for s in (".node", ".node.gz"))
@@ -64,7 +64,7 @@ def find_mesh(name: str | os.PathLike[str]) -> Path | None:
     """
     for root in mesh_roots():
         candidate = root / name
-        if _present(candidate):
+        if present(candidate):
             return candidate
     return None
 
