@@ -101,7 +101,24 @@ def test_anchor_outside_root(tee) -> None:
     mesh, labels, anchors = tee
     tip = anchors_where(mesh, "y > 2.49")[:1]
     with pytest.raises(MeshError, match=r"anchor node \d+ lies in domain\(s\) \[2\], not in"):
-        Domains.from_labels(mesh, labels, np.r_[anchors, tip])
+        Domains.from_labels(mesh, labels, np.r_[anchors, tip], merge_anchored=False)
+
+
+def test_anchors_in_several_domains_merge_into_the_root(tee) -> None:
+    """A body held at its stem and at an arm's tip: the arm joins the root domain, which
+    then holds every anchor; the rest of the hierarchy is unchanged."""
+    mesh, labels, anchors = tee
+    tip = anchors_where(mesh, "y > 2.49")
+    both = np.r_[anchors, tip]
+    with pytest.warns(UserWarning, match=r"anchors lie in 2 domains: merged domains \[2\]"):
+        dom = Domains.from_labels(mesh, labels, both)
+    assert dom.n_domains == 2
+    root_nodes = np.unique(mesh.tets[dom.labels == dom.root])
+    assert np.isin(both, root_nodes).all()
+    # the merged root is the old root plus the anchored arm, tet for tet
+    old = Domains.from_labels(mesh, labels, anchors)
+    merged = (old.labels == old.root) | (labels == 2)
+    np.testing.assert_array_equal(dom.labels == dom.root, merged)
 
 
 def test_disconnected_graph() -> None:

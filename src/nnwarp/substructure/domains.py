@@ -167,6 +167,42 @@ def _root_domain(mesh: TetMesh, labels: np.ndarray, anchors: np.ndarray | None, 
     return int(np.argmax(counts))
 
 
+def _merge_anchored(
+    mesh: TetMesh, labels: np.ndarray, anchors: np.ndarray, d: int
+) -> tuple[np.ndarray, int, list[int]]:
+    """Merge every domain that holds anchors outside the root into the root.
+
+    A body standing on several separately anchored regions (two feet) has anchors in
+    several domains; NNWarp's hierarchy steps the anchored part in the world frame, so
+    those domains become one root (possibly in several pieces, each anchored).
+
+    Parameters
+    ----------
+    mesh : the mesh; labels : (m,) domain labels; anchors : (a,) anchor nodes; d : domains.
+
+    Returns
+    -------
+    labels : (m,) the labels with the merged domains renumbered 0..d'-1 in order;
+    d' : the new domain count; merged : the original ids merged into the root.
+    """
+    labels = labels.copy()
+    root = _root_domain(mesh, labels, anchors, d)
+    merged: list[int] = []
+    while True:
+        in_root = np.zeros(mesh.n_nodes, dtype=bool)
+        in_root[mesh.tets[labels == root].ravel()] = True
+        out = anchors[~in_root[anchors]]
+        if not out.size:
+            break
+        k = _root_domain(mesh, labels, out, d)  # the domain holding most of the rest
+        labels[labels == k] = root
+        merged.append(k)
+    if merged:
+        used = np.unique(labels)
+        labels = np.searchsorted(used, labels).astype(np.int64)
+    return labels, int(labels.max()) + 1, merged
+
+
 def _check_anchors(mesh: TetMesh, anchors: np.ndarray | None) -> np.ndarray:
     if anchors is None:
         return np.zeros(0, dtype=np.int64)
@@ -241,6 +277,7 @@ class Domains:
         anchors: np.ndarray | None,
         n_domains: int | None = None,
         max_stray: int = MAX_STRAY,
+        merge_anchored: bool = True,
     ) -> Domains:
         """Domains from a label a tet, validated.
 
@@ -257,6 +294,9 @@ class Domains:
             and has at most this many tets is a labelling stray: it is moved, with a
             warning, to the neighbouring domain it shares most faces with (the
             authors' files have a few, of 1-3 tets). 0 makes every split an error.
+        merge_anchored : when anchors lie in several domains (a body on two feet), merge
+            those domains into the root, with a warning (`_merge_anchored`); False: an
+            error, as before.
 
         Returns
         -------
@@ -273,7 +313,7 @@ class Domains:
             domain, or an interface has fewer than 3 nodes or only collinear ones; the
             message names the domains.
         """
-        return cls._build(mesh, labels, anchors, n_domains, max_stray, mesh.name)
+        return cls._build(mesh, labels, anchors, n_domains, max_stray, mesh.name, merge_anchored)
 
     @classmethod
     def from_file(
@@ -282,6 +322,7 @@ class Domains:
         path: str | os.PathLike[str],
         anchors: np.ndarray | None,
         max_stray: int = MAX_STRAY,
+        merge_anchored: bool = True,
     ) -> Domains:
         """Domains from an NNWarp ``*.domains.txt`` file (`nnwarp.mesh.io.read_domains`).
 
@@ -290,7 +331,7 @@ class Domains:
         mesh : the mesh the file labels, tets in ``.ele`` order.
         path : the domains file; its header's domain count must match the labels used.
         anchors : (a,) anchor node ids, or None (see `from_labels`).
-        max_stray : see `from_labels`.
+        max_stray, merge_anchored : see `from_labels`.
 
         Returns
         -------
@@ -309,7 +350,8 @@ class Domains:
         # read_domains has checked the header: its first datum is d
         lines = read_file_bytes(p).decode().splitlines()
         d = int(next(t for ln in lines if (t := ln.split("#", 1)[0].split()))[0])
-        return cls._build(mesh, labels, anchors, d, max_stray, f"{p} ({mesh.name})")
+        where = f"{p} ({mesh.name})"
+        return cls._build(mesh, labels, anchors, d, max_stray, where, merge_anchored)
 
     @classmethod
     def _build(
@@ -320,6 +362,7 @@ class Domains:
         n_domains: int | None,
         max_stray: int,
         where: str,
+        merge_anchored: bool = True,
     ) -> Domains:
         labels = check_labels(mesh, labels)
         anchors = _check_anchors(mesh, anchors)
@@ -348,6 +391,15 @@ class Domains:
                 stacklevel=3,
             )
 
+        if anchors.size and merge_anchored:
+            labels, d, merged = _merge_anchored(mesh, labels, anchors, d)
+            if merged:
+                warnings.warn(
+                    f"{where}: anchors lie in {len(merged) + 1} domains: merged domains"
+                    f" {sorted(merged)} into the root, which steps the anchored part in the"
+                    f" world frame ({d} domains remain)",
+                    stacklevel=3,
+                )
         graph = graph_from_pairs(labels, pairs)
         root = _root_domain(mesh, labels, anchors, d)
         graph.graph["root"] = root
