@@ -341,6 +341,8 @@ def _compare(args: argparse.Namespace) -> int:
         net_dtype=args.net_dtype,
         refine=args.refine,
         dynamics_fix=args.dynamics_fix,
+        domains=args.domains,
+        workers=args.workers,
     )
     net = load_net(args.net, expect_material=args.material) if args.net else None
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
@@ -833,6 +835,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="quasi-Newton iterations refining NNWarp's steps (or static pose) toward the"
         " material's solution; the nnwarp row is then the refined one",
+    )
+    co.add_argument(
+        "--domains",
+        default=None,
+        help="also run NNWarp substructured on these domains (a *.domains.txt file, or"
+        " 'auto': CoACD); its static pose is settled by its own damped dynamics",
+    )
+    co.add_argument(
+        "--workers", type=int, choices=(1, 2), default=1, help="processes of the substructured row"
     )
     co.add_argument(
         "--dynamics-fix",

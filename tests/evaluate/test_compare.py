@@ -257,3 +257,27 @@ def test_refined_rows_and_the_physics_check():
         dyn[1]["methods"]["nnwarp"]["mean_error"] < 0.5 * dyn[0]["methods"]["nnwarp"]["mean_error"]
     )
     assert dyn[1]["methods"]["nnwarp"]["residual"] < dyn[0]["methods"]["nnwarp"]["residual"]
+
+
+def test_substructured_row_settles_on_the_domains_file(tmp_path) -> None:
+    """`CompareConfig(domains=FILE)` adds NNWarp substructured on those domains; its
+    static pose is settled by its own damped dynamics, and it is measured like the rest."""
+    from nnwarp.mesh.generate import beam_shape_domains
+    from nnwarp.mesh.io import write_domains
+    from nnwarp.mesh.load import beam_like
+
+    resolution = (12, 2, 2)
+    mesh, anchors = beam_like("T", resolution)
+    path = tmp_path / "T.domains.txt"
+    write_domains(path, beam_shape_domains("T", resolution))
+    config = CompareConfig(young=2e3, static=True, timing_frames=2, domains=str(path))
+    result = run_comparison(mesh, anchors, ["linear", "nnwarp"], config)
+    rows = result["methods"]
+    assert list(rows) == ["linear", "nnwarp", "full", "substructured"]
+    sub = rows["substructured"]
+    assert sub["converged"] and sub["inverted"] == 0
+    # substructured NNWarp on the T's three domains: far closer to full FEM than linear
+    assert 0 < sub["mean_error"] < 0.5 * rows["linear"]["mean_error"]
+    assert "| NNWarp substructured |" in markdown_table(result)
+    with pytest.raises(ParameterError, match="needs domains"):
+        run_comparison(mesh, anchors, ["substructured"], CompareConfig(static=True))

@@ -40,6 +40,7 @@ rotational FEM: its equilibrium; NNWarp: the fixed point a = K^-1 R(a)^T f, warp
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -71,6 +72,8 @@ from nnwarp.sim.setup import (
 )
 from nnwarp.sim.simulator import BuildOptions, Simulator
 from nnwarp.sim.state import State
+from nnwarp.substructure.domains import Domains
+from nnwarp.substructure.simulate import build_substructured
 
 METHODS: tuple[str, ...] = tuple(REGISTRY)
 """The built-in method names, in table order; `run_comparison` accepts every method of
@@ -79,7 +82,7 @@ METHODS: tuple[str, ...] = tuple(REGISTRY)
 
 def method_label(method: str) -> str:
     """A method's name in tables and plots (its registry label)."""
-    return REGISTRY[method].label
+    return "NNWarp substructured" if method == SUBSTRUCTURED else REGISTRY[method].label
 
 
 @dataclass(frozen=True)
@@ -112,6 +115,10 @@ class CompareConfig:
         (0: none; see `nnwarp.sim.refine`).
     dynamics_fix : NNWarp's correction of its linear dynamics (`nnwarp.sim.dynamics_fix`:
         "none", "rayleigh", "warp-inertia"); the other methods ignore it.
+    domains : substructuring domains of the "substructured" row: an NNWarp
+        ``*.domains.txt`` file or "auto" (CoACD convex decomposition); None: no such
+        row. Its static pose is settled by its own dynamics (`SETTLE`).
+    workers : processes the substructured domains are stepped in (1 or 2).
     """
 
     material: str = MATERIAL
@@ -131,6 +138,8 @@ class CompareConfig:
     net_dtype: str = "float32"
     refine: int = 0
     dynamics_fix: str = "none"
+    domains: str | None = None
+    workers: int = 1
 
     def field(self) -> ForceField:
         """The external force field of the comparison (gravity takes the body's density)."""
@@ -151,6 +160,26 @@ class CompareConfig:
         )
 
 
+SUBSTRUCTURED = "substructured"
+"""The row of NNWarp substructured on ``CompareConfig.domains`` (not a registry method:
+it needs the domains)."""
+
+SETTLE = Stepping("implicit-euler", 0.05, (4.0, 0.01))
+"""The stepping that settles the substructured row's static pose (the paper's damped
+dynamics; its equilibrium does not depend on it)."""
+
+
+def comparison_domains(mesh: TetMesh, anchors: np.ndarray, spec: str) -> Domains:
+    """The substructuring `Domains` of a comparison: a domains file or "auto" (CoACD)."""
+    if spec == "auto":
+        from nnwarp.substructure.decompose import decompose  # needs coacd
+
+        return Domains.from_labels(mesh, decompose(mesh, anchors=anchors), anchors)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the authors' files have a few stray tets
+        return Domains.from_file(mesh, spec, anchors)
+
+
 def build_simulator(
     method: str,
     mesh: TetMesh,
@@ -167,7 +196,15 @@ def build_simulator(
     config : shared set-up.
     net : NNWarp's network (default the shipped net of ``config.material``).
     """
-    return build(method, config.setup(mesh, anchors), config.options(net))
+    setup = config.setup(mesh, anchors)
+    if method == SUBSTRUCTURED:
+        if config.domains is None:
+            raise ParameterError("the substructured row needs domains (--domains FILE|auto)")
+        if config.static:
+            setup = Setup(setup.body, SETTLE, setup.loads)
+        domains = comparison_domains(mesh, anchors, config.domains)
+        return build_substructured(setup, config.options(net), domains, config.workers)
+    return build(method, setup, config.options(net))
 
 
 def simulate(
@@ -263,8 +300,13 @@ def run_comparison(
         raise ParameterError(f"frames must be >= 1, got {config.frames}")
     if config.static and config.timing_frames < 1:
         raise ParameterError(f"timing_frames must be >= 1, got {config.timing_frames}")
-    methods = parse_methods(list(methods))
+    methods = list(methods)
+    substructured = SUBSTRUCTURED in methods or config.domains is not None
+    rest = [m for m in methods if m != SUBSTRUCTURED]
+    methods = parse_methods(rest) if rest or not substructured else []
     order = ["full"] + [m for m in methods if m != "full"]
+    if substructured:
+        order.append(SUBSTRUCTURED)
     forces = config.setup(mesh, anchors).forces()
     reference = None
     rows: dict[str, dict] = {}
@@ -314,7 +356,7 @@ def run_comparison(
                 f"{method}: mean error {100 * r['mean_error']:.2f}%, final"
                 f" {100 * r['final_error']:.2f}%, {r['ms_per_frame']:.2f} ms/frame"
             )
-    ordered = {m: rows[m] for m in REGISTRY if m in rows}
+    ordered = {m: rows[m] for m in [*REGISTRY, SUBSTRUCTURED] if m in rows}
     return {
         "mesh": {"name": mesh.name, "nodes": mesh.n_nodes, "tets": mesh.n_tets},
         "anchors": int(len(anchors)),
