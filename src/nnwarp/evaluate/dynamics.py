@@ -72,9 +72,10 @@ class Case:
 
     Parameters
     ----------
-    name : "beam" (`nnwarp.mesh.load.load_mesh`), a generated shape of
-        `nnwarp.mesh.generate.BEAM_KINDS` ("T", "Y", "box", ...), or one of the
-        authors' models (`nnwarp.evaluate.bench.MODELS`: "dragon", "armadillo").
+    name : "beam" (`nnwarp.mesh.load.load_mesh`: the box beam of ``nnwarp compare
+        beam``), a generated shape of `nnwarp.mesh.generate.BEAM_KINDS` ("T", "Y",
+        "box", ...), or one of the authors' models (`nnwarp.evaluate.bench.MODELS`:
+        "dragon", "armadillo").
     young : Young's modulus (Pa); None: the modulus at which linear elasticity's largest
         static displacement under gravity is ``level`` x the model's diagonal.
     level : that deformation level, when ``young`` is None.
@@ -96,6 +97,8 @@ class Case:
         from nnwarp.mesh.generate import BEAM_KINDS
         from nnwarp.mesh.load import beam_like, load_mesh
 
+        if self.name == "beam":  # the box training beam (as `nnwarp compare beam`)
+            return load_mesh("beam")
         if self.name in MODELS:
             return load_model(self.name)
         if self.name in BEAM_KINDS and self.name != "box":
