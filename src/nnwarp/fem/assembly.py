@@ -1,9 +1,11 @@
 """Vectorized assembly of global vectors and sparse matrices, and an elastic body.
 
-`Assembler` precomputes, once per mesh and anchor set, where each entry of each
+`Assembler` precomputes, once per mesh and constraint set, where each entry of each
 element's 12 x 12 matrix lands in the CSR data array of the global matrix restricted to
-the free DOFs. Assembling is then one `np.bincount` over all element entries: no Python
-loop over elements and no COO-to-CSR conversion per call.
+the free DOFs. Constraints are whole anchored nodes (all three DOFs fixed, the common
+case) and, optionally, single fixed DOFs ``3 * node + component`` (a symmetry plane, a
+sliding support, plane strain). Assembling is then one `np.bincount` over all element
+entries: no Python loop over elements and no COO-to-CSR conversion per call.
 
 `ElasticBody` couples the assembler with a material: total energy, internal forces and
 tangent stiffness at a displacement u, plus mass matrices and Rayleigh damping.
@@ -35,31 +37,74 @@ class Assembler:
     ----------
     mesh : the mesh.
     fixed_nodes : (k,) indices of anchored nodes; all their DOFs are removed.
+    fixed_dofs : (j,) further fixed DOF indices ``3 * node + component`` (component 0,
+        1, 2 for x, y, z) into the flattened (3n,) DOF vector; a node whose three DOFs
+        are all listed counts as anchored.
 
     Attributes
     ----------
-    free_dofs : (f,) indices into the flattened (3n,) DOF vector of the free DOFs.
+    fixed_nodes : (a,) sorted nodes with all three DOFs fixed (the anchors).
+    free_nodes : (n - a,) sorted nodes with at least one free DOF.
+    free_dofs : (f,) sorted indices into the flattened (3n,) DOF vector of the free DOFs.
+    fixed_dofs : (3n - f,) sorted indices of the fixed DOFs (anchors' included).
+    partial_dofs : (p,) sorted fixed DOFs of nodes that are not anchored (empty when
+        only whole nodes are fixed).
     n_free : number of free DOFs.
     """
 
-    def __init__(self, mesh: TetMesh, fixed_nodes: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        mesh: TetMesh,
+        fixed_nodes: np.ndarray | None = None,
+        fixed_dofs: np.ndarray | None = None,
+    ) -> None:
         self.mesh = mesh
         n = mesh.n_nodes
-        fixed = np.zeros(n, dtype=bool)
+        dof_fixed = np.zeros((n, 3), dtype=bool)
         if fixed_nodes is not None:
             idx = np.asarray(fixed_nodes, dtype=np.int64).ravel()
             if idx.size and (idx.min() < 0 or idx.max() >= n):
                 raise ParameterError(f"anchor node index out of range [0, {n - 1}]")
-            fixed[idx] = True
-        if fixed.all():
-            raise ParameterError(f"{mesh.name}: every node is anchored; nothing to simulate")
+            dof_fixed[idx] = True
+        if fixed_dofs is not None:
+            dofs = np.asarray(fixed_dofs, dtype=np.int64).ravel()
+            if dofs.size and (dofs.min() < 0 or dofs.max() >= 3 * n):
+                raise ParameterError(f"fixed DOF index out of range [0, {3 * n - 1}]")
+            dof_fixed.reshape(-1)[dofs] = True
+        fixed = dof_fixed.all(axis=1)
+        if dof_fixed.all():
+            raise ParameterError(f"{mesh.name}: every DOF is fixed; nothing to simulate")
         self.fixed_nodes = np.flatnonzero(fixed)
         self.free_nodes = np.flatnonzero(~fixed)
-        dof_fixed = np.repeat(fixed, 3)
-        self.free_dofs = np.flatnonzero(~dof_fixed)
+        self.free_dofs = np.flatnonzero(~dof_fixed.reshape(-1))
+        self.fixed_dofs = np.flatnonzero(dof_fixed.reshape(-1))
+        self.partial_dofs = np.flatnonzero((dof_fixed & ~fixed[:, None]).reshape(-1))
         self.n_free = len(self.free_dofs)
         self._slot, self._indices, self._indptr = self._block_pattern(mesh.tets, fixed)
+        if self.partial_dofs.size:
+            keep = ~dof_fixed[self.free_nodes].reshape(-1)
+            self._slot, self._indices, self._indptr = self._drop_dofs(keep)
         self.nnz = len(self._indices)
+
+    def _drop_dofs(self, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pattern of the free-node matrix with only the DOFs ``keep`` (3 nf,) bool.
+
+        The node-block pattern is sliced as a matrix whose data are the entries' own
+        positions, so the slice says where each kept entry lands; every other entry
+        goes to the discard bin, as anchored ones do.
+        """
+        nnz = len(self._indices)
+        n3 = len(self._indptr) - 1
+        tag = sp.csr_matrix(
+            (np.arange(1, nnz + 1, dtype=np.float64), self._indices, self._indptr), shape=(n3, n3)
+        )
+        sub = tag[keep][:, keep].tocsr()
+        sub.sort_indices()
+        old = sub.data.astype(np.int64) - 1
+        remap = np.full(nnz + 1, len(old), dtype=np.int64)
+        remap[old] = np.arange(len(old))
+        slot = remap[self._slot]
+        return slot, sub.indices.astype(np.int32), sub.indptr.astype(np.int32)
 
     @staticmethod
     def _block_pattern(
@@ -157,7 +202,7 @@ class Assembler:
         return np.asarray(v, dtype=np.float64).reshape(-1)[self.free_dofs]
 
     def expand(self, x: np.ndarray) -> np.ndarray:
-        """(f,) free-DOF vector -> (n,3) nodal vector with zeros at anchors."""
+        """(f,) free-DOF vector -> (n,3) nodal vector with zeros at the fixed DOFs."""
         out = np.zeros(3 * self.mesh.n_nodes)
         out[self.free_dofs] = x
         return out.reshape(-1, 3)
@@ -177,6 +222,7 @@ class ElasticBody:
         assembled tangent is positive definite even where single elements are not, exact
         Newton converges quadratically, and Newton's diagonal shift handles the rest;
         on, every Newton step is a descent step but convergence becomes linear.
+    fixed_dofs : (j,) further fixed DOFs ``3 * node + component`` (see `Assembler`).
     """
 
     def __init__(
@@ -186,6 +232,7 @@ class ElasticBody:
         anchors: np.ndarray | None = None,
         density: float = 1.0,
         project_hessian: bool = False,
+        fixed_dofs: np.ndarray | None = None,
     ) -> None:
         if not np.isfinite(density) or density <= 0:
             raise ParameterError(f"density must be positive, got {density}")
@@ -193,13 +240,26 @@ class ElasticBody:
         self.material = material
         self.density = float(density)
         self.project_hessian = project_hessian
-        self.assembler = Assembler(mesh, anchors)
+        self.assembler = Assembler(mesh, anchors, fixed_dofs)
         self.grads, self.volumes = shape_gradients(mesh.X, mesh.tets)
         self.B = strain_displacement(self.grads)
 
     @property
     def anchors(self) -> np.ndarray:
+        """(a,) nodes with all three DOFs fixed."""
         return self.assembler.fixed_nodes
+
+    @property
+    def partial_dofs(self) -> np.ndarray:
+        """(p,) fixed DOFs ``3 * node + component`` of nodes that are not anchored."""
+        return self.assembler.partial_dofs
+
+    def with_material(self, material: object, project_hessian: bool | None = None) -> ElasticBody:
+        """The same mesh, constraints and density under another material."""
+        project = self.project_hessian if project_hessian is None else project_hessian
+        return ElasticBody(
+            self.mesh, material, self.anchors, self.density, project, self.partial_dofs
+        )
 
     @cached_property
     def node_volume(self) -> np.ndarray:

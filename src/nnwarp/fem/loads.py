@@ -1,8 +1,15 @@
-"""External force fields: gravity, directional, circular, point loads.
+"""External loads: body force fields (gravity, directional, circular), point loads and
+surface loads (traction, pressure).
 
-Every field turns into nodal forces through the lumped nodal volume (or mass), so it is
-a body force that does not depend on the tessellation. Fields are small frozen
+Every body field turns into nodal forces through the lumped nodal volume (or mass), so
+it is a body force that does not depend on the tessellation. Fields are small frozen
 dataclasses; `nodal_forces(X, node_volume)` evaluates them at rest positions.
+
+Surface loads (`Traction`, `Pressure`) act on the boundary triangles whose three
+corners satisfy a predicate such as ``"x > 47.9"``; a triangle of rest area A carries
+the force t A (dead load: fixed in direction and size, evaluated at rest), a third of it
+on each corner. They need the mesh's boundary faces, so they are evaluated by
+`mesh_forces(mesh)`; `load_forces(load, mesh)` evaluates any load on a mesh.
 """
 
 from __future__ import annotations
@@ -12,6 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nnwarp.errors import ParameterError
+from nnwarp.mesh.anchors import parse_predicate
+from nnwarp.mesh.tetmesh import TetMesh
 
 
 def _unit(v: np.ndarray, what: str) -> np.ndarray:
@@ -149,7 +158,110 @@ class PointForces:
         return out
 
 
-ForceField = Gravity | DirectionalField | CircularField | PointForces
+def surface_faces(mesh: TetMesh, where: str, what: str) -> np.ndarray:
+    """(k,3) boundary triangles (outward-oriented) whose three corners satisfy `where`.
+
+    Raises
+    ------
+    ParameterError
+        If the predicate does not parse or selects no boundary triangle; names `what`.
+    """
+    try:
+        inside = parse_predicate(where)(np.asarray(mesh.X))
+    except ParameterError as exc:
+        raise ParameterError(f"{what}: {exc}") from None
+    faces = mesh.boundary_faces
+    chosen = faces[inside[faces].all(axis=1)]
+    if not len(chosen):
+        raise ParameterError(
+            f"{what}: where = {where!r} selects no boundary triangle of {mesh.name}"
+            f" ({int(inside.sum())} nodes match; a triangle needs all three corners to)"
+        )
+    return chosen
+
+
+def _face_vectors(mesh: TetMesh, faces: np.ndarray) -> np.ndarray:
+    """(k,3) area-weighted outward normals A n of triangles (k,3) at rest."""
+    X = np.asarray(mesh.X)
+    a, b, c = X[faces[:, 0]], X[faces[:, 1]], X[faces[:, 2]]
+    return 0.5 * np.cross(b - a, c - a)
+
+
+def _lump(n_nodes: int, faces: np.ndarray, face_forces: np.ndarray) -> np.ndarray:
+    """(n,3) nodal forces: each triangle's force (k,3) split equally over its corners."""
+    out = np.zeros((n_nodes, 3))
+    for corner in range(3):
+        np.add.at(out, faces[:, corner], face_forces / 3.0)
+    return out
+
+
+class _SurfaceLoad:
+    """Shared by the surface loads: they need the mesh, not only positions."""
+
+    def nodal_forces(self, X: np.ndarray, node_volume: np.ndarray) -> np.ndarray:
+        raise ParameterError(
+            f"{type(self).__name__} is a surface load: it needs the mesh's boundary faces;"
+            " evaluate it with mesh_forces(mesh) or load_forces(load, mesh)"
+        )
+
+
+@dataclass(frozen=True)
+class Traction(_SurfaceLoad):
+    """A uniform traction (force per rest area) on boundary triangles.
+
+    Parameters
+    ----------
+    where : predicate on rest positions choosing the loaded triangles (all three
+        corners must satisfy it), e.g. ``"x > 47.9"`` (`nnwarp.mesh.anchors.parse_predicate`).
+    traction : (3,) force per unit area (Pa), a dead load.
+    """
+
+    where: str
+    traction: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def mesh_forces(self, mesh: TetMesh) -> np.ndarray:
+        """(n,3) nodal forces: t A / 3 on each corner of each loaded triangle."""
+        t = np.asarray(self.traction, dtype=np.float64)
+        if t.shape != (3,) or not np.all(np.isfinite(t)):
+            raise ParameterError(f"traction must be a finite 3-vector, got {self.traction}")
+        faces = surface_faces(mesh, self.where, "traction")
+        area = np.linalg.norm(_face_vectors(mesh, faces), axis=1)
+        return _lump(mesh.n_nodes, faces, area[:, None] * t[None, :])
+
+
+@dataclass(frozen=True)
+class Pressure(_SurfaceLoad):
+    """A uniform pressure on boundary triangles, along their rest normals.
+
+    Parameters
+    ----------
+    where : predicate choosing the loaded triangles (as `Traction`).
+    pressure : force per unit area (Pa); positive pushes into the body (-p n A on a
+        triangle of outward normal n and area A: a fluid's pressure), negative pulls.
+    """
+
+    where: str
+    pressure: float = 0.0
+
+    def mesh_forces(self, mesh: TetMesh) -> np.ndarray:
+        """(n,3) nodal forces: -p A n / 3 on each corner of each loaded triangle."""
+        p = _finite(self.pressure, "pressure")
+        faces = surface_faces(mesh, self.where, "pressure")
+        return _lump(mesh.n_nodes, faces, -p * _face_vectors(mesh, faces))
+
+
+ForceField = Gravity | DirectionalField | CircularField | PointForces | Traction | Pressure
+
+SURFACE_LOADS = (Traction, Pressure)
+"""The loads evaluated on the mesh's boundary faces (`load_forces`)."""
+
+
+def load_forces(load: ForceField, mesh: TetMesh) -> np.ndarray:
+    """(n,3) nodal forces of any load on a mesh at rest (body fields through the lumped
+    nodal volumes, surface loads through the boundary triangles)."""
+    if isinstance(load, SURFACE_LOADS):
+        return load.mesh_forces(mesh)
+    return load.nodal_forces(mesh.X, mesh.node_volumes)
 
 
 def total_nodal_forces(

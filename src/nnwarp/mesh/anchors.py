@@ -1,7 +1,11 @@
-"""Choosing anchor (fixed) nodes of a mesh.
+"""Choosing anchor (fixed) nodes of a mesh, and per-component constraints.
 
-Every function returns sorted unique int64 node indices and raises `ParameterError` if
-the selection is empty or covers every node (nothing would move).
+Every ``anchors_*`` function returns sorted unique int64 node indices and raises
+`ParameterError` if the selection is empty or covers every node (nothing would move).
+Per-component constraints are DOF indices ``3 * node + component`` (component 0, 1, 2
+for x, y, z): `constraint_nodes` chooses nodes (all of them allowed: plane strain fixes
+u_z everywhere), `component_dofs` turns nodes and ``"xz"``-style components into DOFs,
+and `constraints_from_file` reads an authors' DOF file as whole anchors plus DOFs.
 """
 
 from __future__ import annotations
@@ -26,8 +30,9 @@ _OPS: dict[str, Callable[[Any, Any], Any]] = {
     ">": operator.gt,
 }
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-_CLAUSE = re.compile(rf"^\s*([xyz])\s*(<=|>=|<|>)\s*({_NUMBER})\s*$")
+_CLAUSE = re.compile(rf"^\s*([xyzr])\s*(<=|>=|<|>)\s*({_NUMBER})\s*$")
 _AXES = {"x": 0, "y": 1, "z": 2}
+_RADIUS = 3  # the clause variable r: distance from the z axis
 _EXTENSION = re.compile(r"\.[A-Za-z]\w*$")  # "dragon3.1.constraint.txt", not "x < 2.9"
 
 
@@ -45,8 +50,10 @@ def parse_predicate(text: str) -> Callable[[np.ndarray], np.ndarray]:
 
     Parameters
     ----------
-    text : one or more clauses ``<x|y|z> <op> <number>`` with op one of ``< <= > >=``,
-        joined by ``and``. Nothing is evaluated as Python.
+    text : one or more clauses ``<x|y|z|r> <op> <number>`` with op one of
+        ``< <= > >=``, joined by ``and``; ``r`` is the distance from the z axis,
+        sqrt(x^2 + y^2) (a tube's inner wall: ``"r < 1.001"``). Nothing is evaluated as
+        Python.
 
     Returns
     -------
@@ -70,14 +77,16 @@ def parse_predicate(text: str) -> Callable[[np.ndarray], np.ndarray]:
         if m is None:
             raise ParameterError(
                 f"cannot parse anchor condition {part!r} in {text!r}; expected e.g."
-                " 'x < -2.9' or 'x < -2.9 and y > 0' (axis x|y|z, op < <= > >=, number)"
+                " 'x < -2.9' or 'x < -2.9 and y > 0' (axis x|y|z, or r the distance from"
+                " the z axis; op < <= > >=; number)"
             )
-        clauses.append((_AXES[m.group(1)], _OPS[m.group(2)], float(m.group(3))))
+        clauses.append((_AXES.get(m.group(1), _RADIUS), _OPS[m.group(2)], float(m.group(3))))
 
     def predicate(X: np.ndarray) -> np.ndarray:
         keep = np.ones(len(X), dtype=bool)
         for axis, op, value in clauses:
-            keep &= op(X[:, axis], value)
+            coord = np.hypot(X[:, 0], X[:, 1]) if axis == _RADIUS else X[:, axis]
+            keep &= op(coord, value)
         return keep
 
     return predicate
@@ -104,6 +113,61 @@ def anchors_where(mesh: TetMesh, predicate: Callable[[np.ndarray], np.ndarray] |
             f" shape {mask.shape} dtype {mask.dtype}"
         )
     return _finish(np.flatnonzero(mask), mesh.n_nodes, f"condition {predicate!r}")
+
+
+def constraint_nodes(
+    mesh: TetMesh, predicate: Callable[[np.ndarray], np.ndarray] | str, what: str = ""
+) -> np.ndarray:
+    """Nodes a per-component constraint applies to: like `anchors_where`, but every node
+    may be chosen (fixing one component of all nodes, as plane strain does, leaves the
+    others free).
+
+    Parameters
+    ----------
+    mesh : the mesh.
+    predicate : a callable X (n,3) -> (n,) bool, or a string like ``"x < 1e-9"``.
+    what : where the predicate comes from, for the error message (e.g. a scene table).
+
+    Returns
+    -------
+    (a,) sorted int64 node indices, a >= 1.
+    """
+    fn = parse_predicate(predicate) if isinstance(predicate, str) else predicate
+    mask = np.asarray(fn(np.array(mesh.X)))
+    if mask.shape != (mesh.n_nodes,) or mask.dtype != bool:
+        raise ParameterError(
+            f"{what}constraint predicate must return a ({mesh.n_nodes},) bool array, got"
+            f" shape {mask.shape} dtype {mask.dtype}"
+        )
+    nodes = np.flatnonzero(mask)
+    if not nodes.size:
+        lo, hi = mesh.X.min(axis=0), mesh.X.max(axis=0)
+        raise ParameterError(
+            f"{what}condition {predicate!r} selects no node of {mesh.name} (bounding box"
+            f" {lo.round(6).tolist()} to {hi.round(6).tolist()})"
+        )
+    return nodes.astype(np.int64)
+
+
+def parse_components(text: str, what: str = "") -> tuple[int, ...]:
+    """Component indices of ``"x"``, ``"yz"``, ``"xyz"`` (each letter at most once)."""
+    if not isinstance(text, str) or not text or any(c not in _AXES for c in text):
+        raise ParameterError(
+            f'{what}components must be letters from \'xyz\' (e.g. "x", "yz"), got {text!r}'
+        )
+    if len(set(text)) != len(text):
+        raise ParameterError(f"{what}components {text!r} names a component twice")
+    return tuple(sorted(_AXES[c] for c in text))
+
+
+def component_dofs(nodes: np.ndarray, components: str | tuple[int, ...]) -> np.ndarray:
+    """(a*c,) sorted DOF indices ``3 * node + component`` of nodes (a,) and components
+    (``"xz"`` or indices in 0..2)."""
+    comps = parse_components(components) if isinstance(components, str) else components
+    if any(c not in (0, 1, 2) for c in comps):
+        raise ParameterError(f"components must be in 0, 1, 2, got {comps}")
+    nodes = np.asarray(nodes, dtype=np.int64).ravel()
+    return np.sort((3 * nodes[:, None] + np.asarray(comps, dtype=np.int64)[None, :]).ravel())
 
 
 def anchors_in_plane(mesh: TetMesh, axis: int | str, value: float, tol: float = 1e-6) -> np.ndarray:
@@ -152,6 +216,41 @@ def anchors_nearest(mesh: TetMesh, point: np.ndarray, k: int = 1) -> np.ndarray:
         raise ParameterError(f"k must be in [1, {mesh.n_nodes - 1}], got {k}")
     d = np.linalg.norm(mesh.X - p, axis=1)
     return _finish(np.argsort(d, kind="stable")[:k], mesh.n_nodes, f"nearest {k} to {p}")
+
+
+def constraints_from_file(
+    path: str | os.PathLike[str], mesh: TetMesh
+) -> tuple[np.ndarray, np.ndarray]:
+    """Anchors and per-component constraints from an NNWarp ``*.constraint.txt`` file.
+
+    The file lists DOFs ``3 * node + component`` (`nnwarp.mesh.io.read_anchor_dofs`), in
+    the numbering of the mesh file's nodes; a node with all three listed is an anchor,
+    the DOFs of the others are per-component constraints (no warning: both are meant).
+
+    Returns
+    -------
+    anchors : (a,) sorted node indices of the mesh with all three DOFs fixed.
+    dofs : (j,) sorted DOFs of the other listed nodes, in the mesh's numbering.
+    """
+    dofs = np.unique(read_anchor_dofs(path).astype(np.int64))
+    n_file = mesh.n_file_nodes
+    bad = dofs[(dofs < 0) | (dofs >= 3 * n_file)]
+    if bad.size:
+        raise ParameterError(
+            f"anchor file {path}: DOF {int(bad[0])} is outside [0, {3 * n_file - 1}] for a"
+            f" mesh of {n_file} nodes"
+        )
+    mesh.from_file_nodes(np.unique(dofs // 3), f"anchor file {path}")  # warns on dropped
+    nodes = dofs // 3 if mesh.node_map is None else mesh.node_map[dofs // 3]
+    kept = nodes >= 0
+    nodes = nodes[kept]
+    dofs = 3 * nodes + dofs[kept] % 3
+    counts = np.bincount(nodes, minlength=mesh.n_nodes)
+    whole = counts[nodes] == 3
+    anchors = np.unique(nodes[whole])
+    if not dofs.size:
+        raise ParameterError(f"no anchors: anchor file {path} lists no DOF")
+    return anchors, np.sort(dofs[~whole])
 
 
 def anchors_from_file(path: str | os.PathLike[str], mesh: TetMesh | int) -> np.ndarray:

@@ -16,6 +16,7 @@ arms), one label a tet.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from itertools import permutations
 from typing import Any
@@ -178,6 +179,50 @@ def box_beam(
     r = _check_resolution(resolution)
     c = np.asarray(center, dtype=np.float64)
     return voxel_mesh(np.ones(r, dtype=bool), s / np.array(r), c - s / 2, name=name)
+
+
+def quarter_annulus(
+    inner: float = 1.0,
+    outer: float = 2.0,
+    height: float = 0.1,
+    resolution: Sequence[int] = (8, 12, 1),
+    name: str = "quarter_annulus",
+) -> TetMesh:
+    """A quarter of a thick-walled tube: inner <= r <= outer, 0 <= theta <= pi/2,
+    0 <= z <= height, structured in (r, theta, z).
+
+    The (r, theta, z) grid is split into Kuhn tets (`voxel_mesh`) and mapped to
+    (r cos theta, r sin theta, z); the map's Jacobian is r > 0, so every tet stays
+    positive (checked). The end faces lie exactly on the planes x = 0 (theta = pi/2) and
+    y = 0 (theta = 0): symmetry planes of the whole tube (Lame's thick cylinder).
+
+    Parameters
+    ----------
+    inner, outer : radii a < b.
+    height : thickness along z, > 0.
+    resolution : (3,) cells along r, theta, z.
+    name : mesh name.
+
+    Returns
+    -------
+    TetMesh with ``prod(resolution + 1)`` nodes and ``6 * prod(resolution)`` tets.
+    """
+    if not (math.isfinite(inner) and math.isfinite(outer) and 0 < inner < outer):
+        raise ParameterError(f"quarter annulus radii need 0 < inner < outer, got {inner}, {outer}")
+    if not (math.isfinite(height) and height > 0):
+        raise ParameterError(f"quarter annulus height must be > 0, got {height}")
+    nr, nt, nz = _check_resolution(resolution)
+    grid = voxel_mesh(np.ones((nr, nt, nz), dtype=bool), (1.0, 1.0, 1.0), name=name)
+    ijk = np.rint(grid.X).astype(np.int64)
+    r = inner + (outer - inner) * ijk[:, 0] / nr
+    theta = 0.5 * np.pi * ijk[:, 1] / nt
+    X = np.stack([r * np.cos(theta), r * np.sin(theta), height * ijk[:, 2] / nz], axis=1)
+    X[ijk[:, 1] == nt, 0] = 0.0  # exactly on the symmetry planes
+    X[ijk[:, 1] == 0, 1] = 0.0
+    vol = signed_volumes(X, grid.tets)
+    if not (vol > 0).all():
+        raise MeshError(f"{name}: {int((vol <= 0).sum())} tets not positive; refine theta")
+    return TetMesh(X, grid.tets, name=name)
 
 
 def _cells(length: float, h: float, what: str) -> int:

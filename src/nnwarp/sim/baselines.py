@@ -148,32 +148,48 @@ class PoissonReconstruction:
     """Least-squares displacement from a per-node gradient field, anchors fixed.
 
     Minimizes ``sum_e V_e |grad_e u - Ghat_e|_F^2`` with ``Ghat_e`` the mean of the tet's
-    four node gradients. The scalar Laplacian on the free nodes is factorized once.
+    four node gradients. The problem splits into one scalar Laplace problem per
+    component; the Laplacian on each component's free nodes is factorized once (once for
+    all three when only whole nodes are anchored).
 
     Parameters
     ----------
     mesh : rest mesh.
-    anchors : (k,) node indices whose displacement is prescribed (k >= 1, else u is
-        defined only up to a translation).
+    anchors : (k,) node indices whose displacement is prescribed.
     backend : Cholesky backend name, default the best available.
+    fixed_dofs : (j,) further prescribed DOFs ``3 * node + component`` (per-component
+        constraints, held at zero); every component needs at least one fixed node (else
+        it is defined only up to a translation), or none free.
 
     Attributes
     ----------
     factor_seconds : wall time of the factorization.
     """
 
-    def __init__(self, mesh: TetMesh, anchors: np.ndarray, backend: str | None = None) -> None:
+    def __init__(
+        self,
+        mesh: TetMesh,
+        anchors: np.ndarray,
+        backend: str | None = None,
+        fixed_dofs: np.ndarray | None = None,
+    ) -> None:
         n = mesh.n_nodes
         anchors = np.unique(np.asarray(anchors, dtype=np.int64).ravel())
-        if anchors.size == 0:
-            raise ParameterError("Poisson reconstruction needs at least one anchor node")
-        if anchors.min() < 0 or anchors.max() >= n:
+        if anchors.size and (anchors.min() < 0 or anchors.max() >= n):
             raise ParameterError(f"anchor node index out of range [0, {n - 1}]")
+        fixed = np.zeros((n, 3), dtype=bool)
+        fixed[anchors] = True
+        if fixed_dofs is not None:
+            fixed.reshape(-1)[np.asarray(fixed_dofs, dtype=np.int64).ravel()] = True
+        for c in range(3):
+            if not fixed[:, c].any():
+                raise ParameterError(
+                    f"Poisson reconstruction needs a fixed node in component {'xyz'[c]}"
+                    " (an anchor, or a per-component constraint)"
+                )
         self.mesh = mesh
         self.anchors = anchors
-        free = np.ones(n, dtype=bool)
-        free[anchors] = False
-        self.free = np.flatnonzero(free)
+        self.fixed = fixed
         grads, vol = shape_gradients(mesh.X, mesh.tets)
         self._vg = grads * vol[:, None, None]  # V_e g_ea, (m,4,3)
         Le = np.einsum("mak,mbk->mab", self._vg, grads)
@@ -182,8 +198,6 @@ class PoissonReconstruction:
         cols = np.broadcast_to(t[:, None, :], Le.shape).ravel()
         L = sp.csr_matrix((Le.ravel(), (rows, cols)), shape=(n, n))
         L.sum_duplicates()
-        self._L_ff = L[self.free][:, self.free].tocsc()
-        self._L_fa = L[self.free][:, anchors].tocsr()
         # The right-hand side is linear in the node gradients: with Ghat_e the mean of
         # the tet's node gradients, rhs[k, a] = sum_j sum_b C[k, b n + j] Gn[j, a, b],
         # C[k, b n + j] = sum over tets e holding k and j of V_e g_ek[b] / 4.
@@ -195,7 +209,18 @@ class PoissonReconstruction:
             shape=(n, 3 * n),
         )
         t0 = time.perf_counter()
-        self.factor = Cholesky(self._L_ff, backend)
+        # per component: (free nodes, fixed nodes, factor of L_ff or None, L_fa)
+        self._parts: list[tuple[np.ndarray, np.ndarray, Cholesky | None, sp.csr_matrix]] = []
+        for c in range(3):
+            same = next(
+                (p for k, p in enumerate(self._parts) if (fixed[:, k] == fixed[:, c]).all()), None
+            )
+            if same is None:
+                free, held = np.flatnonzero(~fixed[:, c]), np.flatnonzero(fixed[:, c])
+                L_f = L[free]
+                factor = Cholesky(L_f[:, free].tocsc(), backend) if free.size else None
+                same = (free, held, factor, L_f[:, held].tocsr())
+            self._parts.append(same)
         self.factor_seconds = time.perf_counter() - t0
 
     def element_gradients(self, node_gradients: np.ndarray) -> np.ndarray:
@@ -211,7 +236,7 @@ class PoissonReconstruction:
         ----------
         node_gradients : (n,3,3) target gradients, ``[i, a, b] = d u_a / d X_b``.
         anchor_values : (k,3) displacements of the anchors (in the order of the sorted
-            `anchors`), default zero.
+            `anchors`), default zero; per-component constraints stay at zero.
 
         Returns
         -------
@@ -223,7 +248,6 @@ class PoissonReconstruction:
             raise ParameterError(f"node gradients must have shape ({n}, 3, 3), got {Gn.shape}")
         rhs = self._rhs_op @ Gn.transpose(2, 0, 1).reshape(3 * n, 3)
         u = np.zeros((n, 3))
-        b = rhs[self.free]
         if anchor_values is not None:
             ua = np.asarray(anchor_values, dtype=np.float64)
             if ua.shape != (len(self.anchors), 3):
@@ -231,8 +255,14 @@ class PoissonReconstruction:
                     f"anchor values must have shape ({len(self.anchors)}, 3), got {ua.shape}"
                 )
             u[self.anchors] = ua
-            b = b - self._L_fa @ ua
-        u[self.free] = self.factor.solve(b)
+        if all(p is self._parts[0] for p in self._parts):  # one solve for all three
+            free, held, factor, L_fa = self._parts[0]
+            if factor is not None:
+                u[free] = factor.solve(rhs[free] - L_fa @ u[held])
+            return u
+        for c, (free, held, factor, L_fa) in enumerate(self._parts):
+            if factor is not None:
+                u[free, c] = factor.solve(rhs[free, c] - L_fa @ u[held, c])
         return u
 
 
@@ -268,9 +298,11 @@ class ModalWarpingSimulator(WarpedLinearSimulator):
     """
 
     def warp(self, a: np.ndarray) -> np.ndarray:
-        """(n,3) ``W_i a_i`` with W_i from the curl of a (n,3); anchors stay at zero."""
+        """(n,3) ``W_i a_i`` with W_i from the curl of a (n,3); the fixed DOFs (anchors
+        and per-component constraints) stay at zero."""
         u = modal_warp(self.gradient.curl(a), a)
         u[self.anchors] = 0.0
+        u.reshape(-1)[self.partial_dofs] = 0.0
         return u
 
 
@@ -288,7 +320,9 @@ class RotationStrainWarpingSimulator(WarpedLinearSimulator):
 
     def __init__(self, mesh: TetMesh, anchors: np.ndarray, *args: Any, **kwargs: Any):
         super().__init__(mesh, anchors, *args, **kwargs)  # type: ignore[arg-type]
-        self.poisson_solver = PoissonReconstruction(mesh, anchors, self.linear.backend)
+        self.poisson_solver = PoissonReconstruction(
+            mesh, anchors, self.linear.backend, kwargs.get("fixed_dofs")
+        )
 
     def warp(self, a: np.ndarray) -> np.ndarray:
         """(n,3) reconstruction of the rotation-strain warped gradients of a (n,3)."""

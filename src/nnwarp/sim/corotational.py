@@ -31,7 +31,6 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.elements import element_hessians
 from nnwarp.fem.materials import Corotational
 from nnwarp.mesh.tetmesh import TetMesh
@@ -79,9 +78,9 @@ class CorotationalLinearSimulator(Dynamics):
     damping : stiffness in the Rayleigh damping, "rest" (K0, default) or "tangent" (the
         step's warped stiffness sum_e Rb_e K_e Rb_e^T, which turns with the body, the
         counterpart of `FullSimulator`'s "tangent").
-    options : the linear material's young (Pa), poisson and density (kg/m^3)
-        (`nnwarp.sim.linear.linear_body`), and `nnwarp.sim.linear.Dynamics`'s
-        integrator, rayleigh and lumped_mass.
+    options : the linear material's young (Pa), poisson and density (kg/m^3), and the
+        per-component constraints fixed_dofs (`nnwarp.sim.linear.linear_body`), and
+        `nnwarp.sim.linear.Dynamics`'s integrator, rayleigh and lumped_mass.
 
     Attributes
     ----------
@@ -100,7 +99,9 @@ class CorotationalLinearSimulator(Dynamics):
         **options: Any,
     ) -> None:
         self.damping = check_damping(damping)
-        elastic = {k: options.pop(k) for k in ("young", "poisson", "density") if k in options}
+        elastic = {
+            k: options.pop(k) for k in ("young", "poisson", "density", "fixed_dofs") if k in options
+        }
         body = linear_body(mesh, anchors, **elastic)
         dynamics = options
         material = body.material
@@ -193,9 +194,7 @@ class CorotationalLinearSimulator(Dynamics):
 
         f = check_forces(forces, self.mesh.n_nodes)
         lin = self.body.material
-        body = ElasticBody(
-            self.mesh, Corotational(lin.mu, lin.lam), self.body.anchors, self.body.density
-        )
+        body = self.body.with_material(Corotational(lin.mu, lin.lam))
         return solve_static(body, f, options=options)[0]
 
     def potential_energy(self, state: State) -> float:

@@ -182,6 +182,8 @@ class FullSimulator(Dynamics):
         element's dP/dF projected to PSD (so C stays PSD and damping never adds energy).
         It does not resist rigid motion: at a stress-free pose turned by any rotation
         it annihilates rigid velocities. Costs one more tangent assembly a step.
+    fixed_dofs : (j,) per-component constraints ``3 * node + component`` besides the
+        anchors (`nnwarp.sim.setup.Body`); default none.
 
     Attributes
     ----------
@@ -200,9 +202,10 @@ class FullSimulator(Dynamics):
         newton: NewtonOptions | None = None,
         project_hessian: bool = False,
         damping: str = "rest",
+        fixed_dofs: np.ndarray | None = None,
     ) -> None:
         check_damping(damping)
-        body = ElasticBody(mesh, material, anchors, density, project_hessian=project_hessian)
+        body = ElasticBody(mesh, material, anchors, density, project_hessian, fixed_dofs)
         super().__init__(body, integrator, rayleigh, lumped_mass)
         self.damping = damping
         self.inertia = self.inertia_matrix()
@@ -212,8 +215,7 @@ class FullSimulator(Dynamics):
 
     def rest_stiffness(self) -> sp.csr_matrix:
         lin = LinearElastic(self.body.material.mu, self.body.material.lam)
-        rest = ElasticBody(self.body.mesh, lin, self.body.anchors, self.body.density, False)
-        return rest.stiffness()
+        return self.body.with_material(lin, project_hessian=False).stiffness()
 
     def damping_matrix(self, u: np.ndarray) -> sp.csr_matrix:
         """(f,f) Rayleigh damping matrix of a step from displacement u (n,3)."""
@@ -277,4 +279,5 @@ def build(setup: Setup, options: BuildOptions) -> FullSimulator:
         setup.stepping.make_integrator(),
         setup.stepping.rayleigh,
         damping=setup.stepping.damping,
+        fixed_dofs=setup.body.fixed_dofs,
     )

@@ -199,10 +199,12 @@ def linear_body(
     young: float = YOUNG,
     poisson: float = POISSON,
     density: float = DENSITY,
+    fixed_dofs: np.ndarray | None = None,
 ) -> ElasticBody:
-    """The linear elastic body of the linear simulators (no Hessian projection needed)."""
+    """The linear elastic body of the linear simulators (no Hessian projection needed);
+    ``fixed_dofs`` (j,) are per-component constraints ``3 * node + component``."""
     material = LinearElastic.from_young_poisson(young, poisson)
-    return ElasticBody(mesh, material, anchors, density, project_hessian=False)
+    return ElasticBody(mesh, material, anchors, density, False, fixed_dofs)
 
 
 class LinearSimulator(Dynamics):
@@ -214,6 +216,8 @@ class LinearSimulator(Dynamics):
     anchors : (k,) anchored node indices.
     young, poisson : Young's modulus (Pa) and Poisson's ratio.
     density : kg / m^3.
+    fixed_dofs : (j,) per-component constraints ``3 * node + component`` besides the
+        anchors (`nnwarp.sim.setup.Body`); default none.
     integrator, rayleigh, lumped_mass : see `Dynamics`.
     force_rotation : optional hook rotating the external forces before each solve.
     backend : Cholesky backend name, default the best available.
@@ -242,11 +246,12 @@ class LinearSimulator(Dynamics):
         rayleigh: tuple[float, float] = RAYLEIGH,
         lumped_mass: bool = True,
         force_rotation: ForceRotation | None = None,
+        fixed_dofs: np.ndarray | None = None,
         backend: str | None = None,
         added_mass: sp.spmatrix | None = None,
         factorize: bool = True,
     ) -> None:
-        body = linear_body(mesh, anchors, young, poisson, density)
+        body = linear_body(mesh, anchors, young, poisson, density, fixed_dofs)
         super().__init__(body, integrator, rayleigh, lumped_mass)
         self.K = self.K0
         self.force_rotation = force_rotation

@@ -52,7 +52,10 @@ class NNWarpSimulator(WarpedDynamics):
     Parameters
     ----------
     mesh : rest mesh.
-    anchors : (k,) anchored node indices.
+    anchors : (k,) anchored node indices: the nodes NNWarp's features measure distance
+        to. Per-component constraints (``fixed_dofs`` in ``linear``) are held by the
+        linear engine and kept at zero after the warp; a body with only those (no fully
+        anchored node) is refused, its features would have no anchor.
     net : trained network (numpy inference).
     field : the force field whose direction defines the potential and digression
         features (default gravity); change it with `set_field`.
@@ -102,6 +105,12 @@ class NNWarpSimulator(WarpedDynamics):
         material: Material | None = None,
         **linear: Any,
     ) -> None:
+        if np.size(linear.get("fixed_dofs", [])) and not np.size(anchors):
+            raise ParameterError(
+                f"NNWarp on {mesh.name}: its features measure the distance to fully anchored"
+                " nodes, and this body has only per-component constraints; anchor some"
+                " nodes in x, y and z, or use another method (linear, corotational, full)"
+            )
         if net.n_inputs != 7 or net.n_outputs != 3:
             raise ParameterError(f"NNWarp needs a 7 -> 3 network, got {net.layer_sizes}")
         self.net = net
@@ -259,6 +268,7 @@ class NNWarpSimulator(WarpedDynamics):
         self.extrapolated = int(outside.sum())
         u = self.guard.apply_fallback(self.frame.warp(Q, a, y), a, w, outside)
         u[self.anchors] = 0.0
+        u.reshape(-1)[self.partial_dofs] = 0.0
         return u
 
     def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:

@@ -476,6 +476,7 @@ class TorchNNWarpSimulator:
         self._dt = lin.integrator.dt
         self._free = torch.as_tensor(lin.assembler.free_dofs, device=dev)
         self._anchors = torch.as_tensor(np.asarray(self.anchors, dtype=np.int64), device=dev)
+        self._partial = torch.as_tensor(np.asarray(sim.partial_dofs, dtype=np.int64), device=dev)
         self._M = _Operator(lin.M_op, dev)
         alpha, beta = lin.rayleigh
         self._C = _Rayleigh(self._M, _Operator(lin.K0, dev), alpha, beta)
@@ -662,6 +663,8 @@ class TorchNNWarpSimulator:
         if mask is not None and self.sim.guard.policy == "fallback":
             u = torch.where(mask[:, None], modal_warp_torch(w, a), u)
         u.index_fill_(0, self._anchors, 0.0)
+        if len(self._partial):
+            u = u.reshape(-1).index_fill_(0, self._partial, 0.0).reshape(-1, 3)
         mark("warp")
         return u, x, mask
 

@@ -179,7 +179,7 @@ def physics_check(sim: object, material: Material) -> PhysicsCheck:
             f"the physics check needs a simulator built on Dynamics or WarpedDynamics, got"
             f" {type(sim).__name__}"
         )
-    body = ElasticBody(dynamics.mesh, material, dynamics.body.anchors, dynamics.body.density)
+    body = dynamics.body.with_material(material, project_hessian=False)
     return PhysicsCheck.for_body(body, dynamics.integrator, dynamics.rayleigh, dynamics.lumped_mass)
 
 

@@ -37,7 +37,7 @@ import numpy as np
 
 from nnwarp.errors import ParameterError
 from nnwarp.fem.assembly import ElasticBody
-from nnwarp.fem.loads import CircularField, DirectionalField, ForceField, Gravity
+from nnwarp.fem.loads import CircularField, DirectionalField, ForceField, Gravity, load_forces
 from nnwarp.fem.materials import Material, material_by_name
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator, integrator_by_name
@@ -83,23 +83,30 @@ def check_damping(damping: str) -> str:
 
 @dataclass(frozen=True, eq=False)
 class Body:
-    """The elastic body: rest mesh, anchored nodes and material.
+    """The elastic body: rest mesh, its constraints and material.
 
     Parameters
     ----------
     mesh : rest mesh.
-    anchors : (k,) anchored (fixed) node indices.
+    anchors : (k,) anchored node indices: all three DOFs fixed (the common case).
     material : full FEM's material model and the shipped net's, a
         `nnwarp.fem.materials.MATERIAL_NAMES` name.
     young : Young's modulus (Pa), > 0.
     poisson : Poisson's ratio, in (-1, 0.5).
     density : mass density (kg/m^3), > 0.
+    fixed_dofs : (j,) further fixed DOFs ``3 * node + component`` (component 0, 1, 2 for
+        x, y, z): per-component constraints such as a symmetry plane (u_x = 0 on x = 0),
+        a sliding support or plane strain (`nnwarp.mesh.anchors.component_dofs` makes
+        them from nodes and ``"xz"``-style components). Normalized on construction: a
+        node whose three DOFs are listed joins ``anchors``, so afterwards ``anchors`` are
+        all fully fixed nodes and ``fixed_dofs`` (sorted, unique) only those of
+        partially fixed ones. Default none.
 
     Raises
     ------
     ParameterError
-        On a value out of range or an anchor that is not a node of the mesh; the message
-        names the parameter.
+        On a value out of range or an anchor or DOF that is not one of the mesh; the
+        message names the parameter.
     """
 
     mesh: TetMesh
@@ -108,6 +115,7 @@ class Body:
     young: float = YOUNG
     poisson: float = POISSON
     density: float = DENSITY
+    fixed_dofs: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def __post_init__(self) -> None:
         self.constitutive()  # names a bad material, E or nu
@@ -122,7 +130,31 @@ class Body:
                 f"anchor {int(bad[0])} is not a node of {self.mesh.name}"
                 f" ({self.mesh.n_nodes} nodes)"
             )
+        dofs = np.asarray(self.fixed_dofs)
+        if dofs.ndim != 1 or (dofs.size and not np.issubdtype(dofs.dtype, np.integer)):
+            raise ParameterError(
+                f"fixed_dofs must be a 1-D array of DOF indices 3*node+component, got {dofs!r}"
+            )
+        n3 = 3 * self.mesh.n_nodes
+        bad = dofs[(dofs < 0) | (dofs >= n3)]
+        if bad.size:
+            raise ParameterError(
+                f"fixed DOF {int(bad[0])} is not a DOF of {self.mesh.name}"
+                f" ({self.mesh.n_nodes} nodes, DOFs 0..{n3 - 1})"
+            )
+        fixed = np.zeros((self.mesh.n_nodes, 3), dtype=bool)
+        fixed.reshape(-1)[dofs.astype(np.int64)] = True
+        whole = fixed.all(axis=1)
+        if dofs.size and whole.any():  # nodes fixed in x, y and z are anchors
+            anchors = np.union1d(anchors.astype(np.int64), np.flatnonzero(whole))
+        fixed[anchors.astype(np.int64)] = False
         object.__setattr__(self, "anchors", anchors.astype(np.int64))
+        object.__setattr__(self, "fixed_dofs", np.flatnonzero(fixed.reshape(-1)))
+
+    @property
+    def constrained(self) -> bool:
+        """Whether some node is fixed in only some of its components."""
+        return bool(self.fixed_dofs.size)
 
     def constitutive(self) -> Material:
         """The material model with this body's E and nu (`fem.materials.material_by_name`)."""
@@ -131,11 +163,19 @@ class Body:
     def elastic_body(self, project_hessian: bool = False) -> ElasticBody:
         """The body under its own (nonlinear) material: energy, forces and tangent."""
         material = self.constitutive()
-        return ElasticBody(self.mesh, material, self.anchors, self.density, project_hessian)
+        return ElasticBody(
+            self.mesh, material, self.anchors, self.density, project_hessian, self.fixed_dofs
+        )
 
-    def elastic(self) -> dict[str, float]:
-        """``young``, ``poisson``, ``density``: the linear simulators' keyword arguments."""
-        return {"young": self.young, "poisson": self.poisson, "density": self.density}
+    def elastic(self) -> dict[str, Any]:
+        """``young``, ``poisson``, ``density`` and ``fixed_dofs``: the linear simulators'
+        keyword arguments besides the mesh and anchors."""
+        return {
+            "young": self.young,
+            "poisson": self.poisson,
+            "density": self.density,
+            "fixed_dofs": self.fixed_dofs,
+        }
 
 
 @dataclass(frozen=True)
@@ -195,7 +235,8 @@ class Setup:
         return self.body.anchors
 
     def forces(self) -> np.ndarray:
-        """(n,3) external nodal forces of all loads, through the lumped nodal volumes.
+        """(n,3) external nodal forces of all loads: body fields through the lumped nodal
+        volumes, surface loads through the boundary triangles (`fem.loads.load_forces`).
 
         Gravity without a density of its own takes the body's, so the load and the
         mass agree (f_i = rho V_i g).
@@ -205,13 +246,13 @@ class Setup:
         for load in self.loads:
             if isinstance(load, Gravity) and load.density is None:
                 load = replace(load, density=self.body.density)
-            out += load.nodal_forces(mesh.X, mesh.node_volumes)
+            out += load_forces(load, mesh)
         return out
 
     def linear_model(self, backend: str | None = None) -> dict[str, Any]:
         """The keyword arguments of the linear model every linear-based simulator takes
         (`nnwarp.sim.linear.LinearSimulator` and those built on it): young, poisson,
-        density, integrator, rayleigh, backend."""
+        density, fixed_dofs, integrator, rayleigh, backend."""
         stepping = self.stepping
         return dict(
             **self.body.elastic(),

@@ -47,6 +47,11 @@ class WarpedDynamics:
     def anchors(self) -> np.ndarray:
         return self.linear.body.anchors
 
+    @property
+    def partial_dofs(self) -> np.ndarray:
+        """(p,) fixed DOFs ``3 * node + component`` of nodes that are not anchored."""
+        return self.linear.body.partial_dofs
+
     def warp(self, a: np.ndarray) -> np.ndarray:
         """(n,3) warped displacement of a linear displacement a (n,3)."""
         raise NotImplementedError

@@ -600,13 +600,20 @@ def build_substructured(
     with ``options.net`` (default the shipped net of the body's material), stepped in
     ``workers`` processes (1 or 2)."""
     body = setup.body
+    if body.constrained:
+        raise ParameterError(
+            "substructured NNWarp anchors whole nodes only; this body has per-component"
+            " constraints (fixed_dofs): drop [mesh] domains or the per-component constraints"
+        )
     net = options.net if options.net is not None else load_shipped_net(body.material)
+    linear = setup.linear_model(options.backend)
+    linear.pop("fixed_dofs")
     return SubstructuredSimulator(
         setup.mesh,
         setup.anchors,
         domains,
         net,
-        **setup.linear_model(options.backend),
+        **linear,
         field=setup.feature_field(),
         workers=workers,
     )
