@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import meshio
+import numpy as np
 import pytest
 
 from nnwarp.cli import build_parser, main
@@ -50,27 +52,31 @@ def nnwarp(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     )
 
 
-def test_simulate_scene_then_render(tmp_path):
+def test_simulate_scene_then_render(tmp_path, monkeypatch, capsys):
     (tmp_path / "scene.toml").write_text(SCENE)
-    r = nnwarp("simulate", "scene.toml", "--quiet", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "scene.toml", "--quiet"]) == 0, capsys.readouterr().err
     pvd = tmp_path / "run" / "frame.pvd"  # relative to the scene file
-    assert pvd.is_file() and len(list((tmp_path / "run").glob("frame_*.vtu"))) == 3
+    frames = sorted((tmp_path / "run").glob("frame_*.vtu"))
+    assert pvd.is_file() and len(frames) == 3
+    last = meshio.read(frames[-1])
+    u = last.points - meshio.read(frames[0]).points
+    assert np.isfinite(last.point_data["residual"]).all() and np.abs(u).max() > 0
     if importlib.util.find_spec("pyvista") is None:
         pytest.skip("pyvista not installed: render not tested")
-    r = nnwarp("render", str(pvd), "--out", "last.png", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
+    assert main(["render", str(pvd), "--out", "last.png"]) == 0, capsys.readouterr().err
     assert (tmp_path / "last.png").stat().st_size > 1000
 
 
-def test_simulate_options_override_and_gif(tmp_path):
+def test_simulate_options_override_and_gif(tmp_path, monkeypatch, capsys):
     if importlib.util.find_spec("pyvista") is None or importlib.util.find_spec("imageio") is None:
         pytest.skip("pyvista/imageio not installed")
+    monkeypatch.chdir(tmp_path)
     args = ["simulate", "--mesh", "beam", "--method", "linear", "--frames", "2", "--gif"]
-    r = nnwarp(*args, "--out", "lin", "--quiet", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
+    assert main([*args, "--out", "lin", "--quiet"]) == 0, capsys.readouterr().err
     assert (tmp_path / "lin" / "frame.gif").is_file()
     assert len(list((tmp_path / "lin").glob("frame_*.vtu"))) == 2
+    assert "wrote" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(
