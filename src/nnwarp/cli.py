@@ -861,7 +861,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     be = sub.add_parser("bench", help="the paper's Table 1 timings", formatter_class=HELP)
     be.add_argument("--models", default="beam,dragon,armadillo")
-    be.add_argument("--frames", type=int, default=30, help="NNWarp frames timed per model")
+    be.add_argument(
+        "--frames",
+        type=int,
+        default=100,
+        help="NNWarp frames timed per model (after 10 warm-up frames)",
+    )
     be.add_argument("--authors", default=None, help="folder of the authors' meshes")
     be.add_argument(
         "--workers",

@@ -124,7 +124,7 @@ PAPER: dict[str, dict[str, float]] = {
 RAYLEIGH = (0.5, 0.01)
 """Rayleigh damping of the timed runs."""
 
-WARMUP_FRAMES = 3
+WARMUP_FRAMES = 10
 """Frames stepped before the timed ones (caches, first-use allocations)."""
 
 
@@ -156,7 +156,7 @@ def _median_seconds(fn, repeat: int) -> float:  # noqa: ANN001 - a no-argument c
 
 def bench_model(
     name: str,
-    frames: int = 30,
+    frames: int = 100,
     factor_repeats: int = 3,
     folder: str | Path | None = None,
     net: object | None = None,
@@ -167,7 +167,8 @@ def bench_model(
     Parameters
     ----------
     name : a `MODELS` name.
-    frames : NNWarp frames timed (after 3 warm-up frames).
+    frames : NNWarp frames timed (after `WARMUP_FRAMES` warm-up frames; the median is
+        reported, so caches, first-use allocations and a busy moment do not count).
     factor_repeats : fresh factorizations timed (median).
     folder : the authors' mesh folder, default ``mesh_path(AUTHORS)``.
     net : the network, default the shipped Neo-Hookean net.
