@@ -75,3 +75,21 @@ def test_a_case_where_full_fem_fails_is_reported(monkeypatch):
     row = run_case(models(MESHES, quick=True)[0], "gravity", 0.1, methods=("linear",))
     assert not row["full"]["ok"] and "Newton stalled" in row["full"]["reason"]
     assert row["methods"]["linear"]["error"] is None
+
+
+def test_substructured_row_on_a_shape_with_domains() -> None:
+    """The opt-in "substructured" row: NNWarp on the T's own three parts, settled; models
+    without domains (the table) have no such row."""
+    from nnwarp.evaluate.generalization import models, run_case
+
+    tee, _, table = models(MESHES, quick=True)
+    assert tee.domains is not None and table.domains is None
+    row = run_case(tee, "gravity", 0.10, ("linear", "nnwarp", "substructured"))
+    sub = row["methods"]["substructured"]
+    assert sub["converged"] and sub["domains"] == 3
+    # measured 3.6 % against linear's 6.1 % (T 8x2x2, gravity, 10 % level)
+    assert sub["error"] < 0.8 * row["methods"]["linear"]["error"] and sub["error"] < 0.05
+    assert (
+        "substructured"
+        not in run_case(table, "gravity", 0.10, ("linear", "substructured"))["methods"]
+    )

@@ -35,6 +35,7 @@ a reference.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,13 +44,14 @@ import numpy as np
 
 from nnwarp.data.family import FAMILY, table_mesh
 from nnwarp.errors import ConvergenceError, NNWarpError, ParameterError
-from nnwarp.evaluate.compare import CompareConfig, build_simulator
+from nnwarp.evaluate.compare import SETTLE, CompareConfig, build_simulator
 from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.loads import CircularField, DirectionalField, ForceField, Gravity
 from nnwarp.fem.materials import material_by_name
 from nnwarp.mesh.anchors import anchors_from_file, anchors_where
-from nnwarp.mesh.io import read_mesh
+from nnwarp.mesh.generate import beam_shape_domains
+from nnwarp.mesh.io import read_domains, read_mesh
 from nnwarp.mesh.load import beam_like
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import FEATURE_NAMES
@@ -58,6 +60,9 @@ from nnwarp.sim.full import solve_static
 from nnwarp.sim.registry import build
 from nnwarp.sim.residual import PhysicsCheck
 from nnwarp.sim.setup import Body, Setup
+from nnwarp.sim.simulator import BuildOptions
+from nnwarp.substructure.domains import Domains
+from nnwarp.substructure.simulate import build_substructured
 
 LEVELS: tuple[float, ...] = (0.05, 0.10, 0.25)
 """Linear max |u| as a share of the bounding-box diagonal."""
@@ -75,11 +80,15 @@ METHODS: tuple[str, ...] = (
     "chosen",
     "refined",
     "corotational",
+    "substructured",
 )
 """Row names, in the order they run. "nnwarp" uses the given (default the shipped, beam-
 trained) net, "family" the family-trained net (`nnwarp.data.family`), "chosen" whichever
 of the two poses has the lower incremental potential (no reference needed), "refined"
-`refine` quasi-Newton iterations from the lowest-energy of every pose computed."""
+`refine` quasi-Newton iterations from the lowest-energy of every pose computed;
+"substructured" NNWarp on the model's domains (the authors' files, a beam shape's own
+parts), settled by its damped dynamics (`nnwarp.evaluate.compare.SETTLE`); opt-in, like
+"corotational"."""
 
 BEAM_SHAPES: tuple[str, ...] = ("T", "L", "Y", "bent", "twisted", "tapered")
 
@@ -92,6 +101,8 @@ class Model:
     mesh: TetMesh
     anchors: np.ndarray
     group: str
+    domains: np.ndarray | None = None
+    """(m,) substructuring domain label a tet, where the model has domains."""
 
 
 def _table(cell: float = 0.25) -> tuple[TetMesh, np.ndarray]:
@@ -118,22 +129,30 @@ def models(meshes: Path, quick: bool = False) -> list[Model]:
     quick : the small set the test suite runs.
     """
     if quick:
-        out = [Model(k, *beam_like(k, (8, 2, 2)), "beam shape") for k in ("T", "twisted")]
+        out = [_shape(k, (8, 2, 2)) for k in ("T", "twisted")]
         return out + [Model("table", *_table(0.5), "several anchored regions")]
     authors = meshes / "nnwarp-authors"
     out = []
+    files = {"dragon": "dragon4", "armadillo": "armadilo4"}  # the authors' spelling
+    labels = {}
     for name, anchor_file in (("dragon", "dragon3.1"), ("armadillo", "armadillo.1")):
         mesh = read_mesh(authors / f"{name}.1")
         anchors = anchors_from_file(authors / f"{anchor_file}.constraint.txt", mesh.n_nodes)
-        out.append(Model(name, mesh, anchors, "authors' model"))
+        labels[name] = read_domains(authors / f"{files[name]}.domains.txt", mesh.n_tets)
+        out.append(Model(name, mesh, anchors, "authors' model", labels[name]))
     arm = read_mesh(authors / "armadillo.1")
-    out.append(
-        Model("armadillo feet", arm, anchors_where(arm, "y < 0.05"), "several anchored regions")
-    )
+    feet = anchors_where(arm, "y < 0.05")
+    out.append(Model("armadillo feet", arm, feet, "several anchored regions", labels["armadillo"]))
     out.append(Model("bunny", *_bunny(meshes / "classic"), "several anchored regions"))
     out.append(Model("table", *_table(), "several anchored regions"))
-    out += [Model(k, *beam_like(k, (24, 4, 4)), "beam shape") for k in BEAM_SHAPES]
+    out += [_shape(k, (24, 4, 4)) for k in BEAM_SHAPES]
     return out
+
+
+def _shape(kind: str, resolution: tuple[int, int, int]) -> Model:
+    """A beam shape built like the training beam, with its generator's own domains."""
+    labels = beam_shape_domains(kind, resolution)
+    return Model(kind, *beam_like(kind, resolution), "beam shape", labels)
 
 
 def load_field(name: str, mesh: TetMesh) -> ForceField:
@@ -262,6 +281,17 @@ def run_case(
             starts["linear"] = sim.linear.static_solve(forces)
             u = sim.refine_static(starts, forces, refine)
             extra = {"start": sim.last_refine.start, "iterations": sim.last_refine.iterations}
+        elif method == "substructured":
+            if model.domains is None:
+                continue  # a model without domains has no such row
+            settle = Setup(Body(mesh, anchors, material, E, 0.3), SETTLE, (field,))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # strays of the authors' files, merges
+                domains = Domains.from_labels(mesh, model.domains, anchors)
+            options = BuildOptions(net=net, net_dtype="float64")
+            with build_substructured(settle, options, domains) as sim:
+                u, settled = sim.equilibrium(forces)
+            extra = {"converged": settled, "domains": domains.n_domains}
         else:
             sim = build_simulator(method, mesh, anchors, config, net)
             try:
@@ -325,7 +355,7 @@ def run_suite(
     if quick:
         levels = tuple(v for v in levels if v >= 0.1) or levels
     if methods is None:
-        methods = tuple(m for m in METHODS if m != "corotational")
+        methods = tuple(m for m in METHODS if m not in ("corotational", "substructured"))
     bad = [m for m in methods if m not in METHODS]
     if bad:
         raise ParameterError(f"unknown method(s) {bad}; choose from {', '.join(METHODS)}")
