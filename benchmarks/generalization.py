@@ -36,10 +36,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--levels", default=",".join(f"{v:g}" for v in LEVELS))
     p.add_argument("--refine", type=int, default=10, help="iterations of the refined row")
     p.add_argument("--corotational", action="store_true", help="also co-rotational FEM (slow)")
+    p.add_argument(
+        "--substructured",
+        action="store_true",
+        help="also NNWarp substructured on the models' domains, settled (slow)",
+    )
     p.add_argument("--meshes", default=str(mesh_path("nnwarp-authors").parent))
     p.add_argument("--models", default=None, help="comma-separated model names (default all)")
     args = p.parse_args(argv)
-    methods = list(METHODS) if args.corotational else [m for m in METHODS if m != "corotational"]
+    skip = {"corotational": not args.corotational, "substructured": not args.substructured}
+    methods = [m for m in METHODS if not skip.get(m, False)]
     t0 = time.perf_counter()
     result = run_suite(
         Path(args.meshes),

@@ -86,9 +86,13 @@ METHODS: tuple[str, ...] = (
 trained) net, "family" the family-trained net (`nnwarp.data.family`), "chosen" whichever
 of the two poses has the lower incremental potential (no reference needed), "refined"
 `refine` quasi-Newton iterations from the lowest-energy of every pose computed;
-"substructured" NNWarp on the model's domains (the authors' files, a beam shape's own
-parts), settled by its damped dynamics (`nnwarp.evaluate.compare.SETTLE`); opt-in, like
-"corotational"."""
+"substructured" NNWarp with the family net on the model's domains (the authors' files,
+a beam shape's own parts), settled by its damped dynamics
+(`nnwarp.evaluate.compare.SETTLE`); opt-in, like "corotational"."""
+
+FAMILY_NET = "neo-hookean-family"
+"""The shipped family-trained net (`nnwarp.data.family`) of the family, chosen and
+substructured rows."""
 
 BEAM_SHAPES: tuple[str, ...] = ("T", "L", "Y", "bent", "twisted", "tapered")
 
@@ -252,7 +256,7 @@ def run_case(
         if method in ("nnwarp", "family", "rotated"):
             which = family_net if method == "family" else net
             if method == "family" and which is None:
-                which = load_shipped_net("neo-hookean-family")
+                which = load_shipped_net(FAMILY_NET)
             sim = build_simulator(
                 "rotated" if method == "rotated" else "nnwarp", mesh, anchors, config, which
             )
@@ -288,7 +292,9 @@ def run_case(
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # strays of the authors' files, merges
                 domains = Domains.from_labels(mesh, model.domains, anchors)
-            options = BuildOptions(net=net, net_dtype="float64")
+            # the family net: on the dragon at 25 % it gives 6.7 % against the beam net's 12.7 %
+            family = family_net if family_net is not None else load_shipped_net(FAMILY_NET)
+            options = BuildOptions(net=family, net_dtype="float64")
             with build_substructured(settle, options, domains) as sim:
                 u, settled = sim.equilibrium(forces)
             extra = {"converged": settled, "domains": domains.n_domains}
