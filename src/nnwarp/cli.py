@@ -423,6 +423,50 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _solve(args: argparse.Namespace) -> int:
+    from nnwarp.scene import Scene
+    from nnwarp.solve import solve_scene
+
+    scene = Scene.from_toml(args.scene)
+    progress = None if args.quiet else (lambda line: print(line, flush=True))
+    result = solve_scene(scene, args.method, args.out, progress)
+    figures = result.summary()
+    print(
+        f"{result.method}: {'converged' if result.converged else 'NOT converged'},"
+        f" max |u| {figures['max_displacement']:.6g}, max von Mises"
+        f" {figures['von_mises_max']:.6g} Pa ({result.seconds:.2f} s)"
+    )
+    print(
+        f"physics check: relative residual {figures['relative_residual']:.3g}"
+        f" (|r| {figures['residual_norm']:.3g}, largest nodal {figures['residual_max_node']:.3g});"
+        f" elements with J < 0.1: {figures['inverted']}, min J {figures['min_j']:.4g}"
+    )
+    print(f"wrote {result.vtu}")
+    _write_json(args.json, figures)
+    return 0 if result.converged else 1
+
+
+def _add_solve(sub: argparse._SubParsersAction) -> None:
+    from nnwarp.scene import METHOD_NAMES
+
+    so = sub.add_parser(
+        "solve",
+        help="the static equilibrium of a scene by any method, written as a VTU field",
+        description="Static equilibrium of a scene's loads by one method (sim.equilibrium):"
+        " <out>/static.vtu with point data displacement, von_mises, green_strain, residual"
+        " and fixed_components, and the physics check's residual summary.",
+        formatter_class=HELP,
+    )
+    so.add_argument("scene", help="scene TOML file (docs/scenes.md)")
+    so.add_argument(
+        "--method", choices=METHOD_NAMES, default=None, help="default: the scene's [method] name"
+    )
+    so.add_argument("--out", default=None, help="output folder (default: [output] folder)")
+    so.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    so.add_argument("--quiet", action="store_true", help="no progress lines")
+    so.set_defaults(func=_solve)
+
+
 def _render(args: argparse.Namespace) -> int:
     from nnwarp.render.series import render_series
 
@@ -881,6 +925,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.set_defaults(func=_bench)
 
     _add_simulate(sub)
+    _add_solve(sub)
     _add_isomorphism(sub)
 
     re_ = sub.add_parser(

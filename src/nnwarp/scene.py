@@ -24,11 +24,27 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from nnwarp.errors import NNWarpError, ParameterError, SimulationError
-from nnwarp.fem.loads import CircularField, DirectionalField, ForceField, Gravity, PointForces
+from nnwarp.fem.loads import (
+    CircularField,
+    DirectionalField,
+    ForceField,
+    Gravity,
+    PointForces,
+    Pressure,
+    Traction,
+)
 from nnwarp.fem.materials import material_by_name
 from nnwarp.files import prepare_output_folder
-from nnwarp.mesh.anchors import anchors_nearest
-from nnwarp.mesh.generate import BEAM_KINDS, beam_shape_domains
+from nnwarp.mesh.anchors import (
+    anchors_nearest,
+    component_dofs,
+    constraint_nodes,
+    constraints_from_file,
+    parse_components,
+    parse_predicate,
+)
+from nnwarp.mesh.generate import BEAM_KINDS, beam_shape_domains, quarter_annulus
+from nnwarp.mesh.io import read_mesh
 from nnwarp.mesh.load import load_mesh
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
@@ -58,8 +74,16 @@ FORCE_KEYS: dict[str, tuple[str, ...]] = {
     "directional": ("type", "direction", "magnitude"),
     "circular": ("type", "center", "axis", "magnitude"),
     "point": ("type", "nodes", "near", "k", "force"),
+    "traction": ("type", "where", "traction"),
+    "pressure": ("type", "where", "pressure"),
 }
 """Keys allowed in each ``[[forces]]`` entry, by its ``type``."""
+
+CONSTRAINT_KEYS = ("where", "nodes", "components")
+"""Keys allowed in each ``[[constraints]]`` entry."""
+
+ANNULUS = "quarter-annulus"
+"""The ``[mesh] generator`` of a quarter of a thick-walled tube (`quarter_annulus`)."""
 
 
 @dataclass(frozen=True)
@@ -69,8 +93,13 @@ class MeshSpec:
     Parameters
     ----------
     path : tet mesh file (TetGen basename, .veg, .msh, .vtu, ...), or None for a generator.
-    generator : "beam" (the box training beam) or a `BEAM_KINDS` name; used when path is None.
-    resolution : (3,) stem cells of a generated beam.
+    generator : "beam" (the box training beam), a `BEAM_KINDS` name, or
+        "quarter-annulus" (`nnwarp.mesh.generate.quarter_annulus`, no default anchors);
+        used when path is None.
+    resolution : (3,) stem cells of a generated beam; cells along r, theta, z of the
+        quarter annulus.
+    radii : (inner, outer) radii of the quarter annulus.
+    height : its thickness along z.
     anchors : anchor DOF file (authors' format) or a predicate like "x > 2.9"; None: the
         ``<mesh>.constraint.txt`` beside a mesh file, or a beam's +x end.
     domains : substructuring domains for the NNWarp method: a ``*.domains.txt`` file
@@ -86,6 +115,26 @@ class MeshSpec:
     anchors: str | None = None
     domains: str | None = None
     workers: int = 1
+    radii: tuple[float, float] = (1.0, 2.0)
+    height: float = 0.1
+
+
+@dataclass(frozen=True)
+class ConstraintSpec:
+    """One ``[[constraints]]`` entry: nodes (a predicate on rest positions, or node
+    indices in the mesh file's numbering) whose chosen components are held at zero.
+
+    Parameters
+    ----------
+    where : predicate like ``"x < 1e-9"`` (`nnwarp.mesh.anchors.parse_predicate`).
+    nodes : node indices, instead of ``where``.
+    components : the fixed components, ``"xyz"`` (default: the whole node), ``"x"``,
+        ``"yz"``, ...
+    """
+
+    where: str | None = None
+    nodes: tuple[int, ...] | None = None
+    components: str = "xyz"
 
 
 @dataclass(frozen=True)
@@ -149,6 +198,10 @@ class ForceSpec:
             c, _ = mesh.bounding_sphere
             center = tuple(p.get("center", c.tolist()))
             return CircularField(center, tuple(p["axis"]), float(p.get("magnitude", 1.0)))
+        if self.type == "traction":
+            return Traction(p["where"], tuple(p["traction"]))
+        if self.type == "pressure":
+            return Pressure(p["where"], float(p["pressure"]))
         if "nodes" in p:  # in the mesh file's numbering
             nodes = mesh.from_file_nodes(p["nodes"], "[[forces]] point nodes")
         else:
@@ -174,6 +227,8 @@ class Scene:
     ----------
     mesh, material, method, integrator, output : the scene's tables.
     forces : the ``[[forces]]`` entries; default gravity alone.
+    constraints : the ``[[constraints]]`` entries (per-component supports), besides
+        ``[mesh] anchors``; default none.
     source : the TOML file it came from (relative paths are resolved from its folder).
     """
 
@@ -183,6 +238,7 @@ class Scene:
     integrator: IntegratorSpec = IntegratorSpec()
     forces: tuple[ForceSpec, ...] = (ForceSpec(),)
     output: OutputSpec = OutputSpec()
+    constraints: tuple[ConstraintSpec, ...] = ()
     source: Path | None = None
 
     @staticmethod
@@ -208,7 +264,8 @@ class Scene:
     def from_dict(data: dict[str, Any], source: Path | None = None) -> Scene:
         """A scene from parsed TOML data (see `from_toml`)."""
         where = f"{source}: " if source is not None else ""
-        _keys(data, ("mesh", "material", "method", "integrator", "forces", "output"), where, "")
+        tables = ("mesh", "material", "method", "integrator", "forces", "constraints", "output")
+        _keys(data, tables, where, "")
         for table in ("mesh", "material", "method", "integrator", "output"):
             if table in data and not isinstance(data[table], dict):
                 raise ParameterError(f"{where}[{table}] must be a table")
@@ -219,6 +276,7 @@ class Scene:
             integrator=_integrator(data.get("integrator", {}), where),
             forces=_forces(data.get("forces", [{"type": "gravity"}]), where),
             output=_output(data.get("output", {}), where),
+            constraints=_constraints(data.get("constraints", []), where),
             source=source,
         )
 
@@ -281,12 +339,18 @@ class Scene:
         if m.workers != 1:
             mesh["workers"] = m.workers
         mesh.update({"path": m.path} if m.path is not None else {"generator": m.generator})
+        if m.path is None and m.generator == ANNULUS:
+            mesh.update(radii=list(m.radii), height=m.height)
         return {
             "mesh": mesh,
             "material": clean(vars(self.material).copy()),
             "method": clean(vars(self.method).copy()),
             "integrator": clean(vars(self.integrator).copy()),
             "forces": [{"type": f.type, **f.params} for f in self.forces],
+            "constraints": [
+                clean({"where": c.where, "nodes": c.nodes, "components": c.components})
+                for c in self.constraints
+            ],
             "output": clean(vars(self.output).copy()),
         }
 
@@ -340,15 +404,24 @@ def _vector(v: Any, n: int, where: str, key: str, integer: bool = False) -> tupl
 
 def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
     w = f"{where}[mesh] "
-    _keys(d, ("path", "generator", "resolution", "anchors", "domains", "workers"), where, "[mesh]")
+    keys = ("path", "generator", "resolution", "anchors", "domains", "workers", "radii", "height")
+    _keys(d, keys, where, "[mesh]")
     if "path" in d and "generator" in d:
         raise ParameterError(f"{w}give either path or generator, not both")
     path = _str(d, "path", "", w) if "path" in d else None
     generator = _str(d, "generator", "beam", w)
-    if ("box" if generator == "beam" else generator) not in BEAM_KINDS:
+    if ("box" if generator == "beam" else generator) not in (*BEAM_KINDS, ANNULUS):
         raise ParameterError(
-            f"{w}generator must be 'beam' or one of {', '.join(BEAM_KINDS)}, got {generator!r}"
+            f"{w}generator must be 'beam', {ANNULUS!r} or one of {', '.join(BEAM_KINDS)},"
+            f" got {generator!r}"
         )
+    annulus = path is None and generator == ANNULUS
+    if not annulus and ("radii" in d or "height" in d):
+        raise ParameterError(f"{w}radii and height belong to generator = {ANNULUS!r}")
+    radii = _vector(d.get("radii", list(MeshSpec.radii)), 2, w, "radii")
+    if not 0 < radii[0] < radii[1]:
+        raise ParameterError(f"{w}radii must be [inner, outer] with 0 < inner < outer")
+    height = _number(d, "height", MeshSpec.height, w, positive=True)
     resolution = _vector(d.get("resolution", [24, 4, 4]), 3, w, "resolution", integer=True)
     if min(resolution) < 1:
         raise ParameterError(f"{w}resolution must be positive, got {list(resolution)}")
@@ -359,7 +432,7 @@ def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
         raise ParameterError(f"{w}workers must be 1 or 2, got {workers!r}")
     if workers == 2 and domains is None:
         raise ParameterError(f"{w}workers = 2 steps substructuring domains: give domains too")
-    return MeshSpec(path, generator, resolution, anchors, domains, int(workers))
+    return MeshSpec(path, generator, resolution, anchors, domains, int(workers), radii, height)
 
 
 def _material(d: dict[str, Any], where: str) -> MaterialSpec:
@@ -446,6 +519,21 @@ def _forces(entries: Any, where: str) -> tuple[ForceSpec, ...]:
             if "center" in e:
                 p["center"] = list(_vector(e["center"], 3, w, "center"))
             p["magnitude"] = _number(e, "magnitude", 1.0, w)
+        elif kind in ("traction", "pressure"):
+            if "where" not in e or kind not in e:
+                raise ParameterError(
+                    f'{w}{kind} load needs where = "x > 47.9" (the loaded boundary) and'
+                    f" {kind} = {'[x, y, z]' if kind == 'traction' else 'p'}"
+                )
+            p["where"] = _str(e, "where", "", w)
+            try:
+                parse_predicate(p["where"])
+            except ParameterError as exc:
+                raise ParameterError(f"{w}where: {exc}") from None
+            if kind == "traction":
+                p["traction"] = list(_vector(e["traction"], 3, w, "traction"))
+            else:
+                p["pressure"] = _number(e, "pressure", 0.0, w)
         else:
             if ("nodes" in e) == ("near" in e):
                 raise ParameterError(f"{w}point force needs nodes = [...] or near = [x, y, z]")
@@ -464,6 +552,33 @@ def _forces(entries: Any, where: str) -> tuple[ForceSpec, ...]:
                 raise ParameterError(f"{w}point force needs force = [x, y, z]")
             p["force"] = list(_vector(e["force"], 3, w, "force"))
         out.append(ForceSpec(kind, p))
+    return tuple(out)
+
+
+def _constraints(entries: Any, where: str) -> tuple[ConstraintSpec, ...]:
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        raise ParameterError(f"{where}constraints must be [[constraints]] tables")
+    out = []
+    for i, e in enumerate(entries):
+        w = f"{where}[[constraints]] #{i + 1} "
+        _keys(e, CONSTRAINT_KEYS, where, f"[[constraints]] #{i + 1}")
+        if ("where" in e) == ("nodes" in e):
+            raise ParameterError(f'{w}needs where = "x < 1e-9" or nodes = [...], one of them')
+        components = e.get("components", "xyz")
+        parse_components(components, w)
+        if "where" in e:
+            text = _str(e, "where", "", w)
+            try:
+                parse_predicate(text)
+            except ParameterError as exc:
+                raise ParameterError(f"{w}where: {exc}") from None
+            out.append(ConstraintSpec(where=text, components=components))
+        else:
+            nodes = e["nodes"]
+            if not isinstance(nodes, list) or not nodes:
+                raise ParameterError(f"{w}nodes must be a non-empty list of node indices")
+            nodes = _vector(nodes, len(nodes), w, "nodes", integer=True)
+            out.append(ConstraintSpec(nodes=nodes, components=components))
     return tuple(out)
 
 
@@ -518,20 +633,65 @@ class SceneSetup:
 
 
 def load_scene_mesh(scene: Scene) -> tuple[TetMesh, np.ndarray]:
-    """The scene's rest mesh and (k,) anchor nodes."""
+    """The scene's rest mesh and (k,) anchor nodes (see `scene_constraints` for the
+    per-component constraints)."""
+    return _scene_mesh(scene)[:2]
+
+
+def _scene_mesh(scene: Scene) -> tuple[TetMesh, np.ndarray, np.ndarray]:
+    """Mesh, (k,) anchors and (j,) fixed DOFs of ``[mesh]`` (an anchor DOF file's
+    partially fixed nodes; no DOF otherwise)."""
     m = scene.mesh
+    where = f"{scene.source}: " if scene.source is not None else ""
+    none = np.zeros(0, dtype=np.int64)
+    if m.path is None and m.generator == ANNULUS:
+        mesh = quarter_annulus(m.radii[0], m.radii[1], m.height, m.resolution, name=ANNULUS)
+        if m.anchors is None:
+            return mesh, none, none
+        if Path(scene.resolve(m.anchors)).is_file():
+            return (mesh, *constraints_from_file(scene.resolve(m.anchors), mesh))
+        return mesh, constraint_nodes(mesh, m.anchors, f"{where}[mesh] anchors: "), none
     spec = scene.resolve(m.path) if m.path is not None else m.generator
     anchors = m.anchors
     if anchors is not None and Path(scene.resolve(anchors)).is_file():
         anchors = scene.resolve(anchors)
-    return load_mesh(spec, anchors, m.resolution)
+    if anchors is None and m.path is not None and scene.constraints:
+        # [[constraints]] are the supports: no <mesh>.constraint.txt is guessed
+        return read_mesh(spec), none, none
+    mesh, nodes = load_mesh(spec, anchors, m.resolution)
+    if anchors is not None and Path(anchors).is_file():
+        return (mesh, *constraints_from_file(anchors, mesh))
+    return mesh, nodes, none
+
+
+def scene_constraints(scene: Scene, mesh: TetMesh) -> np.ndarray:
+    """(j,) sorted DOFs ``3 * node + component`` fixed by the ``[[constraints]]`` tables.
+
+    Raises
+    ------
+    ParameterError
+        On a predicate that selects no node or a node outside the mesh; names the scene
+        file and the table.
+    """
+    where = f"{scene.source}: " if scene.source is not None else ""
+    dofs = [np.zeros(0, dtype=np.int64)]
+    for i, c in enumerate(scene.constraints):
+        what = f"{where}[[constraints]] #{i + 1} "
+        if c.where is not None:
+            nodes = constraint_nodes(mesh, c.where, what)
+        else:
+            nodes = mesh.from_file_nodes(np.asarray(c.nodes), f"{what}nodes")
+        dofs.append(component_dofs(nodes, c.components))
+    return np.unique(np.concatenate(dofs))
 
 
 def scene_setup(scene: Scene) -> Setup:
-    """The scene's `nnwarp.sim.setup.Setup`: body, stepping and loads."""
-    mesh, anchors = load_scene_mesh(scene)
+    """The scene's `nnwarp.sim.setup.Setup`: body (anchors and ``[[constraints]]``),
+    stepping and loads."""
+    mesh, anchors, dofs = _scene_mesh(scene)
+    dofs = np.union1d(dofs, scene_constraints(scene, mesh)).astype(np.int64)
     mat, integ = scene.material, scene.integrator
-    body = Body(mesh, anchors, mat.model, mat.young, mat.poisson, mat.density)
+    body = Body(mesh, anchors, mat.model, mat.young, mat.poisson, mat.density, fixed_dofs=dofs)
     loads = tuple(f.to_field(mesh) for f in scene.forces)
     return Setup(body, Stepping(integ.name, integ.dt, integ.rayleigh), loads)
 

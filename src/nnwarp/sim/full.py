@@ -9,6 +9,7 @@ only the numeric factorization repeats across Newton iterations and time steps.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -85,6 +86,7 @@ def solve_static(
     factor: Cholesky | None = None,
     load_steps: int = 1,
     max_substeps: int = 64,
+    progress: Callable[[str], None] | None = None,
 ) -> tuple[np.ndarray, NewtonResult]:
     """Nonlinear static equilibrium f_int(u) = f_ext by Newton with a Wolfe line search.
 
@@ -100,6 +102,8 @@ def solve_static(
         (strong-Wolfe c2 = 0.1, when ``options.c1 < 0.1``) and, if that fails too,
         halved, down to 1/max_substeps of the load; after each success the increment
         doubles again, up to 1/load_steps.
+    progress : called with one line of text per load step and per Newton iteration
+        (e.g. ``print``), for solves that take minutes; None: silent.
 
     Returns
     -------
@@ -130,19 +134,27 @@ def solve_static(
         target = min(1.0, done + step)
         objective = IncrementalPotential(body, target * f)
         result = None
+        scale = max(np.linalg.norm(f) * target, 1e-300)
+        report = None
+        if progress is not None:
+            progress(f"load step to {target:.4f} of the load")
+
+            def report(k: int, residual: float, alpha: float, scale: float = scale) -> None:
+                progress(
+                    f"  Newton {k}: residual {residual / scale:.3e} (relative), step {alpha:.3g}"
+                )
+
         for opts in attempts:
             try:
                 result = newton_minimize(
-                    objective,
-                    x,
-                    force_scale=max(np.linalg.norm(f) * target, 1e-300),
-                    options=opts,
-                    factor=factor,
+                    objective, x, force_scale=scale, options=opts, factor=factor, callback=report
                 )
                 break
             except ConvergenceError as exc:
                 failures += 1
                 last = exc
+                if progress is not None:
+                    progress(f"  Newton failed ({str(exc).split(' (residual')[0]}); retrying")
         if result is None:
             step /= 2.0
             if step < 1.0 / max_substeps:
@@ -156,6 +168,8 @@ def solve_static(
             continue
         x = result.x
         done = target
+        if progress is not None:
+            progress(f"  converged in {result.iterations} iterations at {done:.4f} of the load")
         step = min(2.0 * step, base_step)  # grow back after a hard stretch of the load
         factor = result.factor if hasattr(result, "factor") else factor
     return asm.expand(x), result
@@ -188,7 +202,11 @@ class FullSimulator(Dynamics):
     Attributes
     ----------
     last_result : the most recent step's NewtonResult (iterations, residuals, timings).
+    progress : called with a line of text per load step and Newton iteration of
+        `static_solve` (`solve_static`); None (default): silent.
     """
+
+    progress: Callable[[str], None] | None = None
 
     def __init__(
         self,
@@ -266,12 +284,13 @@ class FullSimulator(Dynamics):
 
     def static_solve(self, forces: np.ndarray) -> np.ndarray:
         """(n,3) the material's static equilibrium by Newton (`solve_static`)."""
-        return solve_static(self.body, check_forces(forces, self.mesh.n_nodes))[0]
+        f = check_forces(forces, self.mesh.n_nodes)
+        return solve_static(self.body, f, progress=self.progress)[0]
 
 
 def build(setup: Setup, options: BuildOptions) -> FullSimulator:
     """The "full" method of `nnwarp.sim.registry`: full nonlinear FEM, the reference."""
-    return FullSimulator(
+    sim = FullSimulator(
         setup.mesh,
         setup.anchors,
         setup.body.constitutive(),
@@ -281,3 +300,5 @@ def build(setup: Setup, options: BuildOptions) -> FullSimulator:
         damping=setup.stepping.damping,
         fixed_dofs=setup.body.fixed_dofs,
     )
+    sim.progress = options.progress
+    return sim

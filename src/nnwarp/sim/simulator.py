@@ -18,6 +18,7 @@ the simulator: `nnwarp.sim.residual.physics_check`. Simulators are made from a
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -68,6 +69,8 @@ class BuildOptions:
     dynamics_fix : a correction of NNWarp's linear dynamics, a
         `nnwarp.sim.dynamics_fix.DYNAMICS_FIXES` name ("none", "rayleigh",
         "warp-inertia"); other methods ignore it.
+    progress : called with a line of text per load step and Newton iteration of the
+        long nonlinear static solves (full FEM's `equilibrium`); None: silent.
     """
 
     net: Any | None = None
@@ -76,3 +79,4 @@ class BuildOptions:
     device: str = "cpu"
     backend: str | None = None
     dynamics_fix: str = "none"
+    progress: Callable[[str], None] | None = None

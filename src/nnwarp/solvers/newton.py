@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -209,6 +210,7 @@ def newton_minimize(
     force_scale: float,
     options: NewtonOptions = NewtonOptions(),  # noqa: B008 - frozen, hence safe to share
     factor: Cholesky | None = None,
+    callback: Callable[[int, float, float], None] | None = None,
 ) -> NewtonResult:
     """Minimize a smooth energy with Newton's method and a strong-Wolfe line search.
 
@@ -226,6 +228,8 @@ def newton_minimize(
         the first iteration analyzes the pattern and later ones only refactor. (If the
         very first factorization fails, the retry with a shift analyzes again, since a
         failed `Cholesky` constructor leaves nothing to refactor.)
+    callback : called after each iteration with (iteration, ||g||, step length), e.g.
+        for a progress line; None: silent.
 
     Returns
     -------
@@ -399,6 +403,8 @@ def newton_minimize(
         if not np.all(np.isfinite(grad)):
             raise fail(f"gradient is not finite after step alpha={alpha:.3e}")
         history.append(float(np.linalg.norm(grad)))
+        if callback is not None:
+            callback(iteration + 1, history[-1], alpha)
 
     clock.seconds["total"] = time.perf_counter() - start_total
     raise fail(f"no convergence within max_iter={options.max_iter}")

@@ -1,0 +1,147 @@
+"""The static equilibrium of a scene as a field: ``nnwarp solve SCENE.toml``.
+
+`solve_scene` builds the scene's set-up (body with its anchors and ``[[constraints]]``,
+loads) and the simulator of a method through `nnwarp.sim.registry.build`, takes the
+method's equilibrium under the scene's constant loads (``Simulator.equilibrium``), and
+writes one VTU with the rest positions as points and, per node:
+
+- ``displacement`` (n,3) and ``displacement_magnitude`` (n,);
+- ``von_mises`` (n,): the von Mises equivalent of the Cauchy stress of the body's own
+  material at that displacement, volume-averaged from the tets (`nnwarp.fem.stress`);
+- ``green_strain`` (n,): the Frobenius norm of the Green strain, averaged likewise;
+- ``residual`` (n,): |r_i| of the physics check f - f_int(u) under the body's material
+  (`nnwarp.sim.residual.setup_check`; zero on fixed DOFs);
+- ``fixed_components`` (n,): how many of the node's components are held (0 to 3).
+
+ParaView's "Warp By Vector" with ``displacement`` shows the deformed body. Full FEM
+reports each load step and Newton iteration through ``progress``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import meshio
+import numpy as np
+
+from nnwarp.fem.stress import cauchy_stress, green_strain, nodal_average, von_mises
+from nnwarp.files import atomic_write_with, prepare_output_folder
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn.netfile import load_net
+from nnwarp.scene import Scene, scene_setup
+from nnwarp.sim.registry import build, parse_methods
+from nnwarp.sim.residual import Residual, setup_check
+from nnwarp.sim.simulator import BuildOptions
+
+__all__ = ["SolveResult", "solve_scene"]
+
+
+@dataclass
+class SolveResult:
+    """What `solve_scene` computed and wrote.
+
+    Attributes
+    ----------
+    vtu : the VTU file.
+    mesh : the rest mesh the field lives on.
+    method : the method's name.
+    converged : whether the method's equilibrium solve converged.
+    residual : the physics check of the pose (`nnwarp.sim.residual.Residual`).
+    u : (n,3) the equilibrium displacement.
+    von_mises : (n,) nodal von Mises stress (Pa).
+    seconds : wall time (set-up, solve, check and writing).
+    """
+
+    vtu: Path
+    mesh: TetMesh
+    method: str
+    converged: bool
+    residual: Residual
+    u: np.ndarray
+    von_mises: np.ndarray
+    seconds: float
+
+    def summary(self) -> dict[str, Any]:
+        """The figures, for JSON and the command line."""
+        return {
+            "vtu": str(self.vtu),
+            "method": self.method,
+            "converged": self.converged,
+            **self.residual.as_dict(),
+            "residual_max_node": float(self.residual.nodal.max()),
+            "max_displacement": float(np.linalg.norm(self.u, axis=1).max()),
+            "von_mises_max": float(np.nanmax(self.von_mises)),
+            "seconds": self.seconds,
+        }
+
+
+def solve_scene(
+    scene: Scene,
+    method: str | None = None,
+    folder: str | Path | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> SolveResult:
+    """The static equilibrium of a scene by one method, written as ``<folder>/static.vtu``.
+
+    Parameters
+    ----------
+    scene : the scene (its ``[method] name`` unless `method` is given).
+    method : a registered method name (`nnwarp.sim.registry.METHODS`).
+    folder : output folder; default the scene's ``[output] folder``.
+    progress : called with a line of text per load step and Newton iteration of full
+        FEM's solve (e.g. ``print``); None: silent.
+
+    Returns
+    -------
+    SolveResult.
+
+    Raises
+    ------
+    ParameterError
+        On a bad scene, method or output folder (before any solve).
+    ConvergenceError
+        When full FEM's Newton solve fails even with load increments.
+    """
+    t0 = time.perf_counter()
+    (name,) = parse_methods([method or scene.method.name])
+    out = prepare_output_folder(
+        Path(folder) if folder is not None else scene.resolve(scene.output.folder),
+        "[output] folder (--out)",
+    )
+    setup = scene_setup(scene)
+    net = None
+    if name in ("nnwarp", "rotated") and scene.method.net != "shipped":
+        net = load_net(scene.resolve(scene.method.net), expect_material=scene.material.model)
+    options = BuildOptions(net=net, net_dtype="float64", progress=progress)
+    sim = build(name, setup, options)
+    forces = setup.forces()
+    try:
+        u, converged = sim.equilibrium(forces)
+    finally:
+        sim.close()
+    u = np.asarray(u, dtype=np.float64)
+    residual = setup_check(setup).static(u, forces)
+    body = setup.body.elastic_body()
+    F = body.deformation_gradients(u)
+    mesh = setup.mesh
+    vm = nodal_average(mesh, von_mises(cauchy_stress(body.material, F)))
+    strain = nodal_average(mesh, np.linalg.norm(green_strain(F), axis=(1, 2)))
+    fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
+    fixed[setup.body.anchors] = True
+    fixed.reshape(-1)[setup.body.fixed_dofs] = True
+    data = {
+        "displacement": u,
+        "displacement_magnitude": np.linalg.norm(u, axis=1),
+        "von_mises": vm,
+        "green_strain": strain,
+        "residual": residual.nodal,
+        "fixed_components": fixed.sum(axis=1).astype(np.int32),
+    }
+    vtu = out / "static.vtu"
+    m = meshio.Mesh(mesh.X, [("tetra", mesh.tets)], point_data=data)
+    atomic_write_with(vtu, lambda tmp: meshio.write(tmp, m, file_format="vtu"))
+    return SolveResult(vtu, mesh, name, bool(converged), residual, u, vm, time.perf_counter() - t0)
