@@ -1,0 +1,132 @@
+"""`nnwarp solve`: a scene's static equilibrium as a field, and the Lame benchmark."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import meshio
+import numpy as np
+import pytest
+
+from nnwarp.cli import main
+from nnwarp.errors import ParameterError
+from nnwarp.evaluate.analytic import lame_radial_displacement, lame_wall_error
+from nnwarp.mesh.generate import quarter_annulus
+from nnwarp.scene import Scene, scene_setup
+from nnwarp.solve import solve_scene
+
+LAME = Path(__file__).resolve().parents[1] / "examples" / "scenes" / "lame_cylinder.toml"
+
+
+def lame_error(scene: Scene, result) -> float:  # noqa: ANN001 - a SolveResult
+    (a, b), mat = scene.mesh.radii, scene.material
+    p = scene.forces[0].params["pressure"]
+    return lame_wall_error(result.mesh, result.u, a, b, p, mat.young, mat.poisson)["relative_error"]
+
+
+@pytest.mark.parametrize("method", ["linear", "full"])
+def test_lame_cylinder_within_one_percent(method: str, tmp_path: Path) -> None:
+    """The shipped scene: u_r at the inner wall within 1 % of Lame's closed form."""
+    scene = Scene.from_toml(LAME)
+    result = solve_scene(scene, method, tmp_path)
+    assert result.converged
+    assert abs(lame_error(scene, result)) < 0.01
+    assert np.all(result.u[:, 2] == 0.0)  # plane strain: u_z held on every node
+
+
+def test_lame_cylinder_converges_at_rate_two(tmp_path: Path) -> None:
+    scene = Scene.from_toml(LAME)
+    errors = []
+    for k, res in enumerate([(4, 6, 1), (8, 12, 1), (16, 24, 1)]):
+        s = scene.with_overrides(resolution=list(res))
+        errors.append(abs(lame_error(s, solve_scene(s, "linear", tmp_path / str(k)))))
+    rate = np.polyfit(np.log([1, 0.5, 0.25]), np.log(errors), 1)[0]
+    assert 1.8 < rate < 2.2, (errors, rate)
+
+
+def test_lame_closed_form_at_the_walls() -> None:
+    # sigma_r(b) = 0 and u_r from the hoop strain: u_r(b) = b eps_t at r = b
+    a, b, p, E, nu = 1.0, 3.0, 2.0, 10.0, 0.25
+    s_t = p * a * a / (b * b - a * a) * 2.0  # hoop stress at r = b; sigma_r(b) = 0
+    s_z = nu * s_t  # plane strain
+    eps_t = (s_t - nu * s_z) / E
+    assert math.isclose(lame_radial_displacement(b, a, b, p, E, nu), b * eps_t, rel_tol=1e-12)
+
+
+def test_quarter_annulus_is_positive_and_on_its_planes() -> None:
+    mesh = quarter_annulus(1.0, 2.0, 0.2, (3, 5, 2))
+    assert mesh.n_nodes == 4 * 6 * 3 and mesh.n_tets == 6 * 3 * 5 * 2
+    assert (mesh.volumes > 0).all()
+    assert np.isclose(mesh.volume, 0.2 * np.pi * 3 / 4, rtol=0.05)
+    assert (mesh.X[:, 0] == 0).sum() == 4 * 3 and (mesh.X[:, 1] == 0).sum() == 4 * 3
+
+
+def test_solve_command_writes_the_fields_and_the_figures(tmp_path: Path, capsys) -> None:
+    out, js = tmp_path / "out", tmp_path / "figures.json"
+    scene = tmp_path / "lame.toml"
+    text = LAME.read_text().replace("resolution = [16, 24, 1]", "resolution = [4, 6, 1]")
+    scene.write_text(text)
+    code = main(["solve", str(scene), "--method", "full", "--out", str(out), "--json", str(js)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "Newton 1: residual" in printed and "load step to 1.0000" in printed
+    assert "physics check: relative residual" in printed
+    m = meshio.read(out / "static.vtu")
+    for name in ("displacement", "von_mises", "green_strain", "residual", "fixed_components"):
+        assert name in m.point_data, name
+    assert m.point_data["displacement"].shape == (len(m.points), 3)
+    figures = json.loads(js.read_text())
+    assert figures["converged"] is True and figures["method"] == "full"
+    assert figures["relative_residual"] < 1e-8
+    assert 1e-4 < figures["max_displacement"] < 3e-4
+    assert 15 < figures["von_mises_max"] < 30  # Lame: 23.1 Pa at the inner wall
+
+
+def write_scene(tmp_path: Path, constraints: str) -> Path:
+    path = tmp_path / "s.toml"
+    path.write_text(
+        '[mesh]\ngenerator = "quarter-annulus"\nresolution = [2, 3, 1]\n'
+        '[method]\nname = "linear"\n' + constraints
+    )
+    return path
+
+
+@pytest.mark.parametrize(
+    ("constraints", "message"),
+    [
+        ('[[constraints]]\nwhere = "x < 1e-9"\ncomponents = "xw"\n', "components must be letters"),
+        ('[[constraints]]\nwhere = "x < 1e-9"\ncomponents = "xx"\n', "twice"),
+        ('[[constraints]]\ncomponents = "x"\n', "needs where"),
+        ('[[constraints]]\nwhere = "x < 1e-9"\nnodes = [1]\n', "one of them"),
+        ('[[constraints]]\nwhere = "q < 1"\n', "cannot parse"),
+        ('[[constraints]]\nwhere = "x < 1e-9"\nfixed = true\n', "unknown key 'fixed'"),
+    ],
+)
+def test_bad_constraint_tables_are_named(tmp_path: Path, constraints: str, message: str) -> None:
+    path = write_scene(tmp_path, constraints)
+    with pytest.raises(ParameterError, match=message) as info:
+        Scene.from_toml(path)
+    assert str(path) in str(info.value) and "[[constraints]] #1" in str(info.value)
+
+
+def test_constraint_matching_no_node_names_the_file_and_table(tmp_path: Path) -> None:
+    path = write_scene(tmp_path, '[[constraints]]\nwhere = "x > 99"\ncomponents = "x"\n')
+    with pytest.raises(ParameterError, match="selects no node") as info:
+        scene_setup(Scene.from_toml(path))
+    assert str(path) in str(info.value) and "[[constraints]] #1" in str(info.value)
+
+
+def test_constraint_by_node_list_and_anchor_file_per_dof(tmp_path: Path) -> None:
+    path = write_scene(tmp_path, '[[constraints]]\nnodes = [0, 1]\ncomponents = "yz"\n')
+    body = scene_setup(Scene.from_toml(path)).body
+    assert body.fixed_dofs.tolist() == [1, 2, 4, 5] and body.anchors.size == 0
+    dofs = tmp_path / "a.constraint.txt"
+    dofs.write_text("5\n0\n1\n2\n5\n7\n")  # node 0 whole, node 1 in z, node 2 in y
+    text = path.read_text().replace(
+        '"quarter-annulus"\n', f'"quarter-annulus"\nanchors = "{dofs}"\n'
+    )
+    path.write_text(text)
+    body = scene_setup(Scene.from_toml(path)).body
+    assert body.anchors.tolist() == [0] and body.fixed_dofs.tolist() == [4, 5, 7]
