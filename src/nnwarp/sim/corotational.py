@@ -26,6 +26,7 @@ step's warped stiffness K'.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -87,7 +88,11 @@ class CorotationalLinearSimulator(Dynamics):
     Ke : (m,12,12) rest element stiffness matrices.
     timings : accumulated seconds of "rotations" (polar decompositions, warped element
         matrices and forces, assembly), "factorization" and "solve" over `steps` steps.
+    progress : called with a line of text per load step and Newton iteration of
+        `static_solve`; None (default): silent.
     """
+
+    progress: Callable[[str], None] | None = None
 
     def __init__(
         self,
@@ -195,7 +200,7 @@ class CorotationalLinearSimulator(Dynamics):
         f = check_forces(forces, self.mesh.n_nodes)
         lin = self.body.material
         body = self.body.with_material(Corotational(lin.mu, lin.lam))
-        return solve_static(body, f, options=options)[0]
+        return solve_static(body, f, options=options, progress=self.progress)[0]
 
     def potential_energy(self, state: State) -> float:
         """Co-rotated linear energy ``sum_e 1/2 d_e^T K_e d_e``, ``d_e = Rb_e^T x_e - X_e``."""
@@ -208,9 +213,11 @@ class CorotationalLinearSimulator(Dynamics):
 
 def build(setup: Setup, options: BuildOptions) -> CorotationalLinearSimulator:
     """The "corotational" method of `nnwarp.sim.registry` (Mueller et al. 2002)."""
-    return CorotationalLinearSimulator(
+    sim = CorotationalLinearSimulator(
         setup.mesh,
         setup.anchors,
         **setup.linear_model(options.backend),
         damping=setup.stepping.damping,
     )
+    sim.progress = options.progress
+    return sim

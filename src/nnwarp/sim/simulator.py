@@ -70,7 +70,8 @@ class BuildOptions:
         `nnwarp.sim.dynamics_fix.DYNAMICS_FIXES` name ("none", "rayleigh",
         "warp-inertia"); other methods ignore it.
     progress : called with a line of text per load step and Newton iteration of the
-        long nonlinear static solves (full FEM's `equilibrium`); None: silent.
+        long nonlinear static solves (full and co-rotational FEM's `equilibrium`); None:
+        silent.
     """
 
     net: Any | None = None
