@@ -130,3 +130,10 @@ def test_constraint_by_node_list_and_anchor_file_per_dof(tmp_path: Path) -> None
     path.write_text(text)
     body = scene_setup(Scene.from_toml(path)).body
     assert body.anchors.tolist() == [0] and body.fixed_dofs.tolist() == [4, 5, 7]
+
+
+def test_every_shipped_scene_parses() -> None:
+    scenes = sorted((LAME.parents[1]).rglob("*.toml"))
+    assert LAME in scenes
+    for path in scenes:
+        Scene.from_toml(path)
