@@ -117,5 +117,5 @@ def test_bad_constraints_are_named() -> None:
         constraint_nodes(mesh, "x > 99")
     with pytest.raises(ParameterError, match="fixed DOF"):
         Body(mesh, np.array([0]), fixed_dofs=np.array([3 * mesh.n_nodes]))
-    with pytest.raises(ParameterError, match="every DOF"):
+    with pytest.raises(ParameterError, match="every node is anchored"):
         Assembler(mesh, None, np.arange(3 * mesh.n_nodes))

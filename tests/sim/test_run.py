@@ -182,10 +182,15 @@ def spy(monkeypatch: pytest.MonkeyPatch) -> list[tuple[float, float, bool]]:
     calls: list[tuple[float, float, bool]] = []
     original = full_module.newton_minimize
 
-    def recording(objective, x0, force_scale, options, factor):  # noqa: ANN001, ANN202
+    def recording(objective, x0, force_scale, options, factor, callback=None):  # noqa: ANN001, ANN202
         try:
             result = original(
-                objective, x0, force_scale=force_scale, options=options, factor=factor
+                objective,
+                x0,
+                force_scale=force_scale,
+                options=options,
+                factor=factor,
+                callback=callback,
             )
         except ConvergenceError:
             calls.append((options.c2, force_scale, False))

@@ -73,7 +73,7 @@ class Assembler:
             dof_fixed.reshape(-1)[dofs] = True
         fixed = dof_fixed.all(axis=1)
         if dof_fixed.all():
-            raise ParameterError(f"{mesh.name}: every DOF is fixed; nothing to simulate")
+            raise ParameterError(f"{mesh.name}: every node is anchored; nothing to simulate")
         self.fixed_nodes = np.flatnonzero(fixed)
         self.free_nodes = np.flatnonzero(~fixed)
         self.free_dofs = np.flatnonzero(~dof_fixed.reshape(-1))
