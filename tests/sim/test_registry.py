@@ -95,7 +95,7 @@ def test_the_setup_validates_and_gravity_takes_the_body_density() -> None:
 def test_the_documented_warping_baseline_is_one_file_and_one_line(monkeypatch) -> None:
     code, line = _doc_blocks("Adding a warping baseline")
     rotation_warp = _module("rotation_warp", code)
-    method = eval(line.strip().rstrip(","), {"Method": Method, "rotation_warp": rotation_warp})  # noqa: S307
+    method = eval(line.strip(), {"Method": Method, "rotation_warp": rotation_warp})  # noqa: S307
     monkeypatch.setitem(METHODS, method.name, method)
     mesh, anchors = load_mesh("beam", resolution=(12, 2, 2))
     config = CompareConfig(young=2e3, static=True, timing_frames=2)
