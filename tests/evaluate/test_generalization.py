@@ -84,8 +84,12 @@ def test_substructured_row_on_a_shape_with_domains() -> None:
 
     tee, _, table = models(MESHES, quick=True)
     assert tee.domains is not None and table.domains is None
-    row = run_case(tee, "gravity", 0.10, ("linear", "nnwarp", "substructured"))
+    row = run_case(tee, "gravity", 0.10, ("linear", "nnwarp", "substructured", "chosen"))
     sub = row["methods"]["substructured"]
+    # the chosen row picks the lowest incremental potential among the warped poses
+    m = row["methods"]
+    pick = m["chosen"]["pick"]
+    assert m[pick]["potential"] == min(m["nnwarp"]["potential"], sub["potential"])
     assert sub["converged"] and sub["domains"] == 3
     # measured 3.6 % against linear's 6.1 % (T 8x2x2, gravity, 10 % level)
     assert sub["error"] < 0.8 * row["methods"]["linear"]["error"] and sub["error"] < 0.05

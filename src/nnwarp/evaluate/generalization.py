@@ -77,14 +77,15 @@ METHODS: tuple[str, ...] = (
     "rotated",
     "nnwarp",
     "family",
+    "substructured",
     "chosen",
     "refined",
     "corotational",
-    "substructured",
 )
 """Row names, in the order they run. "nnwarp" uses the given (default the shipped, beam-
 trained) net, "family" the family-trained net (`nnwarp.data.family`), "chosen" whichever
-of the two poses has the lower incremental potential (no reference needed), "refined"
+of the warped poses (the two nets', and the substructured one where it ran) has the
+lowest incremental potential (no reference needed), "refined"
 `refine` quasi-Newton iterations from the lowest-energy of every pose computed;
 "substructured" NNWarp with the family net on the model's domains (the authors' files,
 a beam shape's own parts), settled by its damped dynamics
@@ -295,9 +296,11 @@ def run_case(
             # the family net: on the dragon at 25 % it gives 6.7 % against the beam net's 12.7 %
             family = family_net if family_net is not None else load_shipped_net(FAMILY_NET)
             options = BuildOptions(net=family, net_dtype="float64")
-            with build_substructured(settle, options, domains) as sim:
-                u, settled = sim.equilibrium(forces)
-            extra = {"converged": settled, "domains": domains.n_domains}
+            with build_substructured(settle, options, domains) as sub:
+                u, settled = sub.equilibrium(forces)
+            extra = {"converged": settled, "domains": domains.n_domains, "potential": potential(u)}
+            if warped:  # a candidate of the chosen row and a start of the refined one
+                warped[method] = (next(iter(warped.values()))[0], u, None)
         else:
             sim = build_simulator(method, mesh, anchors, config, net)
             try:
@@ -419,7 +422,7 @@ def summarize(cases: list[dict]) -> dict:
     for level in sorted({c["level"] for c in ok}):
         rows = [c for c in ok if c["level"] == level]
         entry: dict = {"cases": len(rows)}
-        for m in ("rotated", "nnwarp", "family", "chosen", "refined"):
+        for m in ("rotated", "nnwarp", "family", "substructured", "chosen", "refined"):
             ratio = [
                 (c["methods"][m]["error"] / c["methods"]["linear"]["error"], c)
                 for c in rows
@@ -502,7 +505,7 @@ def markdown(result: dict) -> str:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for level, e in s["levels"].items():
-        for m in ("linear", "rotated", "nnwarp", "family", "chosen", "refined"):
+        for m in ("linear", "rotated", "nnwarp", "family", "substructured", "chosen", "refined"):
             if f"{m}_median" not in e:
                 continue
             ratio = (
