@@ -238,3 +238,17 @@ def test_dragon_raw_labels_have_the_stray_cycle(authors_model) -> None:
     assert domain_cycles(g) == [[7, 8, 10]]
     assert g.edges[8, 10]["n_faces"] <= 4
     assert (raw != d.labels).sum() == 12
+
+
+def test_anchored_regions_joined_in_a_loop_are_refused() -> None:
+    """Five blocks in a row held at both ends: merging the ends makes the root-B-C-D-root
+    loop, which the hierarchy would cut at one interface; that is an error, not a
+    silently wrong body."""
+    blocks = [((2 * x, 0, 0), (2 * x + 2, 2, 2)) for x in range(5)]  # in cells
+    mesh = box_union(blocks, (0.5, 0.5, 0.5))  # five unit blocks along x
+    labels = np.floor(mesh.X[mesh.tets].mean(axis=1)[:, 0]).astype(int)
+    ends = np.r_[anchors_where(mesh, "x < 1e-9"), anchors_where(mesh, "x > 4.999")]
+    with pytest.raises(MeshError, match="joined through others .cycle"):
+        Domains.from_labels(mesh, labels, ends)
+    # held at one end only it is a plain chain
+    assert Domains.from_labels(mesh, labels, anchors_where(mesh, "x < 1e-9")).n_domains == 5

@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.data.family import FAMILY, table_mesh
-from nnwarp.errors import ConvergenceError, NNWarpError, ParameterError
+from nnwarp.errors import ConvergenceError, MeshError, NNWarpError, ParameterError
 from nnwarp.evaluate.compare import SETTLE, CompareConfig, build_simulator
 from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.assembly import ElasticBody
@@ -290,9 +290,13 @@ def run_case(
             if model.domains is None:
                 continue  # a model without domains has no such row
             settle = Setup(Body(mesh, anchors, material, E, 0.3), SETTLE, (field,))
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # strays of the authors' files, merges
-                domains = Domains.from_labels(mesh, model.domains, anchors)
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # strays of the authors' files, merges
+                    domains = Domains.from_labels(mesh, model.domains, anchors)
+            except MeshError as exc:  # e.g. anchored regions joined in a loop
+                row["methods"][method] = {"failed": str(exc).split("\n")[0][:200]}
+                continue
             # the family net: on the dragon at 25 % it gives 6.7 % against the beam net's 12.7 %
             family = family_net if family_net is not None else load_shipped_net(FAMILY_NET)
             options = BuildOptions(net=family, net_dtype="float64")

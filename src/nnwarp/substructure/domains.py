@@ -402,6 +402,16 @@ class Domains:
                 )
         graph = graph_from_pairs(labels, pairs)
         root = _root_domain(mesh, labels, anchors, d)
+        if anchors.size and merge_anchored and merged:
+            looped = [c for c in domain_cycles(graph) if root in c]
+            if looped:
+                raise MeshError(
+                    f"{where}: the anchors lie in {len(merged) + 1} domains that are also"
+                    f" joined through others (cycle {'-'.join(map(str, looped[0]))} of the"
+                    " merged root): the hierarchy would cut the body at an interface of"
+                    " that loop. Use full-space NNWarp, or domains that join the anchored"
+                    " regions only through the root"
+                )
         graph.graph["root"] = root
         nx.freeze(graph)
         parent, order, depth = _bfs_tree(graph, root)
