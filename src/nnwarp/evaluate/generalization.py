@@ -300,8 +300,12 @@ def run_case(
             # the family net: on the dragon at 25 % it gives 6.7 % against the beam net's 12.7 %
             family = family_net if family_net is not None else load_shipped_net(FAMILY_NET)
             options = BuildOptions(net=family, net_dtype="float64")
-            with build_substructured(settle, options, domains) as sub:
-                u, settled = sub.equilibrium(forces)
+            try:
+                with build_substructured(settle, options, domains) as sub:
+                    u, settled = sub.equilibrium(forces)
+            except NNWarpError as exc:  # e.g. a domain frame turning too fast to settle
+                row["methods"][method] = {"failed": str(exc).split("\n")[0][:200]}
+                continue
             extra = {"converged": settled, "domains": domains.n_domains, "potential": potential(u)}
             if warped:  # a candidate of the chosen row and a start of the refined one
                 warped[method] = (next(iter(warped.values()))[0], u, None)
