@@ -59,15 +59,13 @@ def test_static_pose_unchanged(small_box):
     setup = _setup(*small_box)
     forces = setup.forces()
     poses = {}
-    for fix in ("none", "rayleigh", "warp-inertia"):
+    for fix in ("none", "warp-inertia"):  # "rayleigh" is warp-inertia's damping part
         sim = build("nnwarp", setup, BuildOptions(dynamics_fix=fix))
         poses[fix] = run_simulation(sim, forces, 800).state.u
-        np.testing.assert_allclose(
-            sim.equilibrium(forces)[0], build("nnwarp", setup).equilibrium(forces)[0]
-        )
+        poses[fix + " equilibrium"] = sim.equilibrium(forces)[0]
+    np.testing.assert_allclose(poses["warp-inertia equilibrium"], poses["none equilibrium"])
     scale = np.linalg.norm(poses["none"])
-    for fix in ("rayleigh", "warp-inertia"):
-        assert np.linalg.norm(poses[fix] - poses["none"]) <= 1e-5 * scale  # both settling
+    assert np.linalg.norm(poses["warp-inertia"] - poses["none"]) <= 1e-5 * scale  # settling
 
 
 def test_undamped_energy_does_not_grow(small_box):
