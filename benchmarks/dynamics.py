@@ -74,7 +74,9 @@ def _wanted(run: object, args: argparse.Namespace) -> bool:
 def main(argv: list[str] | None = None) -> int:
     """Run the suite and print its tables."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="the beam only, dt 1/30 s, 2 s")
+    p.add_argument(
+        "--quick", action="store_true", help="the beam only, dt 1/30 s, 3 s (about 1.5 min)"
+    )
     p.add_argument("--tiny", action="store_true", help="a 12 x 2 x 2 box, 0.5 s (the tests')")
     p.add_argument("--json", default=None, help="write the runs and their curves here")
     p.add_argument("--out", default=None, help="folder for the trajectory plots")

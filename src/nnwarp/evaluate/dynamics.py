@@ -467,7 +467,7 @@ def suite(quick: bool = False, tiny: bool = False) -> list[tuple[Case, list[Run]
     beam also `GOAL_RUN`);
     the dragon (level 0.1) under both integrators at 1/30 s, gravity drop, 3 s (full FEM
     takes about 1.5 s a frame on it). Quick: the beam only, Newmark and implicit Euler
-    at 1/30 s, both scenarios, 2 s. Tiny (the tests'): a 12 x 2 x 2 box, Newmark at 1/30
+    at 1/30 s, both scenarios, 3 s. Tiny (the tests'): a 12 x 2 x 2 box, Newmark at 1/30
     s, both scenarios, 0.5 s.
     """
     if tiny:
@@ -475,7 +475,7 @@ def suite(quick: bool = False, tiny: bool = False) -> list[tuple[Case, list[Run]
         return [(box, [Run(s, "newmark", 1 / 30, 0.5) for s in SCENARIOS])]
     beam = Case("beam")
     if quick:
-        runs = [Run(s, i, 1 / 30, 2.0) for s in SCENARIOS for i in ("newmark", "implicit-euler")]
+        runs = [Run(s, i, 1 / 30, 3.0) for s in SCENARIOS for i in ("newmark", "implicit-euler")]
         return [(beam, runs)]
     runs = [
         Run(s, i, dt, 3.0)
