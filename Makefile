@@ -24,11 +24,15 @@ $(VENV)/.installed: pyproject.toml
 demo: setup
 	$(BIN)/nnwarp demo
 
+# One test process per core, each with one BLAS thread (two BLAS threads per process
+# on two cores oversubscribe them: 164 s in one process, 85 s in two).
+PYTEST := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/pytest -q -n auto
+
 test: setup
-	$(BIN)/pytest -q
+	$(PYTEST)
 
 test-all: setup  # also the slow tests (fault injection, long runs)
-	$(BIN)/pytest -q -m "slow or not slow"
+	$(PYTEST) -m "slow or not slow"
 
 lint: setup
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .
