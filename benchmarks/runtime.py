@@ -46,11 +46,14 @@ from nnwarp.evaluate.bench import bench_setup
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.registry import build
+from nnwarp.sim.run import run_simulation
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
+from nnwarp.sim.threads import step_threads
 from nnwarp.substructure.simulate import build_substructured
 
 NET_DTYPE = ["float32"]  # set from --net-dtype
+BLAS_THREADS: list[int | None] = [None]  # set from --blas-threads (None: the simulator's)
 DEVICE: list[str | None] = [None]  # set from --device (None: the numpy step)
 
 
@@ -112,17 +115,15 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
     sim = build("nnwarp", setup, BuildOptions(net=net, net_dtype=NET_DTYPE[0], device=device))
     setup_s = time.perf_counter() - t0
     f = setup.forces()
-    state = sim.init_state()
-    for _ in range(3):  # warm-up: caches, first-call allocations
-        state = sim.step(state, f)
-    states, step_times = [], []
-    for _ in range(frames):
-        states.append(state)
-        t = time.perf_counter()
-        state = sim.step(state, f)
-        step_times.append(time.perf_counter() - t)
+    if BLAS_THREADS[0] is not None:  # else the simulator's own choice (nnwarp.sim.threads)
+        sim.blas_threads = BLAS_THREADS[0]
+    warm = run_simulation(sim, f, 3)  # warm-up: caches, first-call allocations
+    states: list[State] = []
+    keep = lambda k, before, new, g: states.append(before)  # noqa: E731
+    step_times = run_simulation(sim, f, frames, state=warm.state, after_step=keep).seconds
     step = float(np.median(step_times))
-    parts, parts_min = (_parts if DEVICE[0] is None else _device_parts)(sim, states, f)
+    with step_threads(sim):  # the parts under the same thread count as the frames
+        parts, parts_min = (_parts if DEVICE[0] is None else _device_parts)(sim, states, f)
     parts["rest"] = max(step - sum(parts.values()), 0.0)
     step_min = float(np.min(step_times))
     parts_min["rest"] = max(step_min - sum(parts_min.values()), 0.0)
@@ -215,7 +216,10 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100, help="NNWarp frames timed")
     ap.add_argument("--full-frames", type=int, default=2, help="full FEM frames timed (0: skip)")
     ap.add_argument(
-        "--blas-threads", type=int, default=None, help="limit BLAS/OpenMP threads (threadpoolctl)"
+        "--blas-threads",
+        type=int,
+        default=None,
+        help="BLAS threads of NNWarp's step (default: the simulator's choice, one)",
     )
     ap.add_argument(
         "--net-dtype",
@@ -238,10 +242,7 @@ def main() -> None:
     args = ap.parse_args()
     NET_DTYPE[0] = args.net_dtype
     DEVICE[0] = args.device
-    if args.blas_threads:
-        from threadpoolctl import threadpool_limits
-
-        threadpool_limits(limits=args.blas_threads)
+    BLAS_THREADS[0] = args.blas_threads
     rows = [bench(m, args.frames, args.full_frames) for m in args.models.split(",")]
     sub_rows = []
     if not args.no_substructured and DEVICE[0] is None:

@@ -235,6 +235,9 @@ class LinearSimulator(Dynamics):
     factor_seconds : wall time of the factorization (0 until it is made).
     """
 
+    blas_threads = 1
+    """Its step is a pre-factorized solve: one BLAS thread is faster (`nnwarp.sim.threads`)."""
+
     def __init__(
         self,
         mesh: TetMesh,

@@ -37,11 +37,12 @@ from nnwarp.nn.rotation import rotate_by_curl
 from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.linear import LinearSimulator, check_forces
-from nnwarp.sim.refine import RefineInfo, RefineOptions, Refiner, one_blas_thread
+from nnwarp.sim.refine import RefineInfo, RefineOptions, Refiner
 from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
 from nnwarp.sim.setup import POISSON, YOUNG, Setup
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
+from nnwarp.sim.threads import one_blas_thread
 from nnwarp.sim.warped_dynamics import WarpedDynamics
 
 

@@ -42,7 +42,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from threadpoolctl import ThreadpoolController
 
 from nnwarp.errors import ParameterError
 from nnwarp.fem import fused
@@ -50,32 +49,19 @@ from nnwarp.fem.elements import gradient_operator
 from nnwarp.fem.materials import NeoHookean
 from nnwarp.sim.residual import PhysicsCheck
 from nnwarp.sim.state import State
+from nnwarp.sim.threads import one_blas_thread
 from nnwarp.solvers.cholesky import Cholesky
 
 __all__ = [
     "RefineInfo",
     "RefineOptions",
     "Refiner",
-    "one_blas_thread",
     "polar_newton",
     "softest_eigenvalue",
 ]
 
 Solve = Callable[[np.ndarray], np.ndarray]
 """A pre-factorized solve over the free DOFs, (f,) -> (f,)."""
-
-_BLAS: ThreadpoolController | None = None
-
-
-def one_blas_thread() -> object:
-    """A context with the BLAS on one thread. Between the refinement's compiled element
-    passes, two OpenBLAS threads make the same CHOLMOD solve 8-10 x slower on a 2-core
-    machine (measured: 85-120 ms against 10.7 ms on the dragon); one thread loses
-    nothing on these solves."""
-    global _BLAS
-    if _BLAS is None:  # made at first use, once the BLAS libraries are loaded
-        _BLAS = ThreadpoolController()
-    return _BLAS.limit(limits=1, user_api="blas")
 
 
 @dataclass(frozen=True)

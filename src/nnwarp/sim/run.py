@@ -2,7 +2,8 @@
 
 `run_simulation` is the one loop that steps a simulator (`nnwarp.sim.simulator.Simulator`:
 every method of `nnwarp.sim.registry`) for every driver: scenes, `nnwarp compare`,
-`nnwarp bench`, the demo. It times each step (and nothing else), calls an optional
+`nnwarp bench`, the demo. It steps under the BLAS thread count the simulator is fastest
+with (`nnwarp.sim.threads`), times each step (and nothing else), calls an optional
 ``after_step`` hook (the physics check, a refinement, extra output), and after each step
 checks the new state and stops with `SimulationError` when
 
@@ -40,6 +41,7 @@ from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.sim.recording import FrameWriter
 from nnwarp.sim.simulator import Simulator
 from nnwarp.sim.state import State
+from nnwarp.sim.threads import step_threads
 
 __all__ = ["AfterStep", "BlowUpGuard", "RunResult", "run_simulation"]
 
@@ -262,21 +264,22 @@ def run_simulation(
     seconds: list[float] = []
     written: list[Path] = []
     try:
-        for k in range(int(frames)):
-            f = np.asarray(forces_of(k, state), dtype=np.float64)
-            t0 = time.perf_counter()
-            new = sim.step(state, f)
-            seconds.append(time.perf_counter() - t0)
-            energies.append(guard.check(k, state, f, new))
-            if after_step is not None:
-                replaced = after_step(k, state, new, f)
-                new = new if replaced is None else replaced
-            done = until is not None and until(k, state, new)
-            state = new
-            if writer is not None:
-                written.append(writer.write(state.time, state.u))
-            if done:
-                break
+        with step_threads(sim):  # the BLAS threads its step is fastest with
+            for k in range(int(frames)):
+                f = np.asarray(forces_of(k, state), dtype=np.float64)
+                t0 = time.perf_counter()
+                new = sim.step(state, f)
+                seconds.append(time.perf_counter() - t0)
+                energies.append(guard.check(k, state, f, new))
+                if after_step is not None:
+                    replaced = after_step(k, state, new, f)
+                    new = new if replaced is None else replaced
+                done = until is not None and until(k, state, new)
+                state = new
+                if writer is not None:
+                    written.append(writer.write(state.time, state.u))
+                if done:
+                    break
     except BaseException:
         # Failure or Ctrl-C: keep what was written, and an index that lists all of it.
         if writer is not None and writer.entries:

@@ -31,6 +31,10 @@ class WarpedDynamics:
     timings : accumulated seconds of "solve" (linear step) and "warp" over `steps` steps.
     """
 
+    blas_threads = 1
+    """Its step is the linear model's pre-factorized solve plus per-node work: one BLAS
+    thread is faster (`nnwarp.sim.threads`)."""
+
     dynamics_fix: DynamicsFix | None = None
     """A correction of the linear model's dynamics (`nnwarp.sim.dynamics_fix`); None: none."""
 

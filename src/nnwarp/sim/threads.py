@@ -1,0 +1,39 @@
+"""How many BLAS threads a simulator's step runs with.
+
+On a 2-core machine two OpenBLAS threads make the pre-factorized solves of the linear and
+warped steps slower, not faster: the authors' dragon's NNWarp frame took 53.1 ms with two
+against 31.6 ms with one (`benchmarks/runtime.py --blas-threads 2|1`, the same sitting);
+between the refinement's compiled element passes the same CHOLMOD solve was 8-10 x
+slower. Simulators whose step is such a solve say so with ``blas_threads = 1``, and
+`nnwarp.sim.run.run_simulation` steps them under that limit (`step_threads`); full FEM,
+whose Newton iterations factorize, keeps every thread.
+"""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+from typing import Any
+
+from threadpoolctl import ThreadpoolController
+
+__all__ = ["one_blas_thread", "step_threads"]
+
+_BLAS: ThreadpoolController | None = None
+
+
+def _controller() -> ThreadpoolController:
+    global _BLAS
+    if _BLAS is None:  # made at first use, once the BLAS libraries are loaded
+        _BLAS = ThreadpoolController()
+    return _BLAS
+
+
+def one_blas_thread() -> Any:
+    """A context with the BLAS on one thread."""
+    return _controller().limit(limits=1, user_api="blas")
+
+
+def step_threads(sim: object) -> Any:
+    """The context a simulator's steps run in: its ``blas_threads`` limit, else none."""
+    n = getattr(sim, "blas_threads", None)
+    return nullcontext() if n is None else _controller().limit(limits=n, user_api="blas")
