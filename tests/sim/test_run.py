@@ -252,3 +252,36 @@ def test_a_huge_load_stops_at_the_displacement_limit(tmp_path: Path) -> None:
     assert np.abs(result.state.u).max() > 10 * size
     with pytest.raises(ParameterError, match="displacement_limit must be a finite number > 0"):
         run_simulation(sim, f, 1, displacement_limit=0.0)
+
+
+def test_steps_run_under_the_simulators_blas_thread_count() -> None:
+    """`run_simulation` steps a linear-solve simulator with one BLAS thread (its
+    ``blas_threads``), and leaves the limit as it was afterwards."""
+    from threadpoolctl import threadpool_info
+
+    from nnwarp.sim.state import State
+
+    def blas_threads() -> list[int]:
+        return [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+
+    seen: list[list[int]] = []
+
+    class Probe:
+        blas_threads = 1
+
+        def init_state(self) -> State:
+            return State.at_rest(2)
+
+        def step(self, state: State, forces: np.ndarray) -> State:
+            seen.append(blas_threads())
+            return State(state.u, state.v, state.acc, state.time + 0.1)
+
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=2, user_api="blas"):  # what a 2-core machine starts with
+        before = blas_threads()
+        if not before or max(before) < 2:
+            pytest.skip("this BLAS cannot run two threads here")
+        run_simulation(Probe(), np.zeros((2, 3)), 2, displacement_limit=None)
+        assert blas_threads() == before
+    assert seen and all(n == [1] * len(n) for n in seen)
