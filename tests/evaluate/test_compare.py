@@ -281,3 +281,15 @@ def test_substructured_row_settles_on_the_domains_file(tmp_path) -> None:
     assert "| NNWarp substructured |" in markdown_table(result)
     with pytest.raises(ParameterError, match="needs domains"):
         run_comparison(mesh, anchors, ["substructured"], CompareConfig(static=True))
+
+
+def test_static_comparison_reports_full_fems_newton_steps() -> None:
+    """`nnwarp compare --static` is not silent during full FEM's Newton solve."""
+    mesh, anchors = load_mesh("beam", resolution=(8, 2, 2))
+    lines: list[str] = []
+    config = CompareConfig(young=2e3, static=True, timing_frames=1)
+    run_comparison(mesh, anchors, ["linear"], config, progress=lines.append)
+    assert any(line.startswith("load step to") for line in lines), lines
+    assert any(line.strip().startswith("Newton 1: residual") for line in lines), lines
+    assert any("converged in" in line for line in lines), lines
+    assert lines[-1].startswith("linear: static error")  # then each row's line, as before

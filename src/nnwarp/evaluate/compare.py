@@ -153,10 +153,17 @@ class CompareConfig:
         stepping = Stepping(self.integrator, self.dt, self.rayleigh, self.damping)
         return Setup(body, stepping, (self.field(),))
 
-    def options(self, net: object | None = None) -> BuildOptions:
-        """The builders' options: NNWarp's net, its precision, refinement and dynamics fix."""
+    def options(
+        self, net: object | None = None, progress: Callable[[str], None] | None = None
+    ) -> BuildOptions:
+        """The builders' options: NNWarp's net, its precision, refinement and dynamics fix,
+        and where full FEM's static Newton solve reports its steps."""
         return BuildOptions(
-            net=net, net_dtype=self.net_dtype, refine=self.refine, dynamics_fix=self.dynamics_fix
+            net=net,
+            net_dtype=self.net_dtype,
+            refine=self.refine,
+            dynamics_fix=self.dynamics_fix,
+            progress=progress,
         )
 
 
@@ -186,6 +193,7 @@ def build_simulator(
     anchors: np.ndarray,
     config: CompareConfig,
     net: object | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> Simulator:
     """One method's simulator under the comparison's set-up (`nnwarp.sim.registry.build`).
 
@@ -195,6 +203,8 @@ def build_simulator(
     mesh, anchors : rest mesh and (k,) anchored nodes.
     config : shared set-up.
     net : NNWarp's network (default the shipped net of ``config.material``).
+    progress : called with a line per load step and Newton iteration of full FEM's (and
+        co-rotational FEM's) static solve.
     """
     setup = config.setup(mesh, anchors)
     if method == SUBSTRUCTURED:
@@ -204,7 +214,7 @@ def build_simulator(
             setup = Setup(setup.body, SETTLE, setup.loads)
         domains = comparison_domains(mesh, anchors, config.domains)
         return build_substructured(setup, config.options(net), domains, config.workers)
-    return build(method, setup, config.options(net))
+    return build(method, setup, config.options(net, progress))
 
 
 def simulate(
@@ -314,7 +324,9 @@ def run_comparison(
     check = setup_check(config.setup(mesh, anchors))
     for method in order:
         t0 = time.perf_counter()
-        sim = build_simulator(method, mesh, anchors, config, net)
+        # a static comparison's Newton solves report their steps (minutes on a big mesh)
+        newton = progress if config.static and method in ("full", "corotational") else None
+        sim = build_simulator(method, mesh, anchors, config, net, newton)
         setup = time.perf_counter() - t0
         if config.static:
             rows[method], final[method] = _static_row(
