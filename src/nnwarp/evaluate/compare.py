@@ -53,7 +53,7 @@ from nnwarp.fem.loads import DirectionalField, ForceField, Gravity
 from nnwarp.files import atomic_write_bytes, atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.registry import METHODS as REGISTRY
-from nnwarp.sim.registry import WARPING_BASELINES, build, parse_methods  # noqa: F401
+from nnwarp.sim.registry import build, parse_methods, warping_baselines
 from nnwarp.sim.residual import PhysicsCheck, Residual, setup_check
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import (
@@ -317,23 +317,24 @@ def run_comparison(
     order = ["full"] + [m for m in methods if m != "full"]
     if substructured:
         order.append(SUBSTRUCTURED)
-    forces = config.setup(mesh, anchors).forces()
+    setup = config.setup(mesh, anchors)
+    forces = setup.forces()
     reference = None
     rows: dict[str, dict] = {}
     final: dict[str, np.ndarray] = {}
-    check = setup_check(config.setup(mesh, anchors))
+    check = setup_check(setup)
     for method in order:
         t0 = time.perf_counter()
         # a static comparison's Newton solves report their steps (minutes on a big mesh)
         newton = progress if config.static and method in ("full", "corotational") else None
         sim = build_simulator(method, mesh, anchors, config, net, newton)
-        setup = time.perf_counter() - t0
+        setup_s = time.perf_counter() - t0
         if config.static:
             rows[method], final[method] = _static_row(
                 method, sim, forces, reference, config.timing_frames, check
             )
             sim.close()
-            rows[method]["setup_s"] = setup
+            rows[method]["setup_s"] = setup_s
             reference = final[method] if reference is None else reference
             if progress is not None:
                 r = rows[method]
@@ -353,7 +354,7 @@ def run_comparison(
             "max_error": float(errors.max()),
             "errors": errors.tolist(),
             "ms_per_frame": 1e3 * float(np.median(seconds)),
-            "setup_s": setup,
+            "setup_s": setup_s,
             "max_displacement": float(np.linalg.norm(us[-1], axis=1).max()),
             "residual": float(steps.mean()),
             "residual_max": float(steps.max()),
@@ -388,8 +389,7 @@ def summary(rows: dict[str, dict]) -> dict[str, float | str | None]:
     baseline's), "corotational_error_ratio" (NNWarp mean error / co-rotational FEM's),
     "time_ratio" (NNWarp ms per frame / linear's); None where a method is missing.
     """
-    baselines = [m for m, entry in REGISTRY.items() if entry.warping_baseline]
-    base = {m: rows[m]["mean_error"] for m in baselines if m in rows}
+    base = {m: rows[m]["mean_error"] for m in warping_baselines() if m in rows}
     out: dict[str, float | str | None] = {
         "best_baseline": None,
         "error_ratio": None,

@@ -262,13 +262,3 @@ def load_forces(load: ForceField, mesh: TetMesh) -> np.ndarray:
     if isinstance(load, SURFACE_LOADS):
         return load.mesh_forces(mesh)
     return load.nodal_forces(mesh.X, mesh.node_volumes)
-
-
-def total_nodal_forces(
-    fields: list[ForceField], X: np.ndarray, node_volume: np.ndarray
-) -> np.ndarray:
-    """(n,3) sum of the nodal forces of several fields."""
-    out = np.zeros_like(X, dtype=np.float64)
-    for f in fields:
-        out += f.nodal_forces(X, node_volume)
-    return out

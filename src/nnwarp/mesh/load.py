@@ -69,8 +69,9 @@ def load_mesh(
         mesh, nodes = beam_like(kind, tuple(int(r) for r in resolution))
         mesh = TetMesh(mesh.X, mesh.tets, name=spec)
     else:
-        if not present(Path(spec)) and find_mesh(spec) is not None:
-            spec = str(find_mesh(spec))  # a shipped mesh, by name
+        shipped = None if present(Path(spec)) else find_mesh(spec)
+        if shipped is not None:
+            spec = str(shipped)  # a shipped mesh, by name
         mesh = read_mesh(spec)
         nodes = None
         if anchors is None:

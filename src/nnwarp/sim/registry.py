@@ -20,7 +20,7 @@ from nnwarp.sim.dynamics_fix import DynamicsFix
 from nnwarp.sim.setup import Setup
 from nnwarp.sim.simulator import BuildOptions, Simulator
 
-__all__ = ["METHODS", "WARPING_BASELINES", "Method", "build", "parse_methods"]
+__all__ = ["METHODS", "Method", "build", "parse_methods", "warping_baselines"]
 
 Builder = Callable[[Setup, BuildOptions], Simulator]
 
@@ -63,7 +63,11 @@ METHODS: dict[str, Method] = {
 }
 """Every method, in table order."""
 
-WARPING_BASELINES: tuple[str, ...] = tuple(m.name for m in METHODS.values() if m.warping_baseline)
+
+def warping_baselines() -> list[str]:
+    """The registered warping baselines (also those registered after import)."""
+    return [m.name for m in METHODS.values() if m.warping_baseline]
+
 
 ALIASES = {"mw": "modal", "rsw": "rotation-strain", "corot": "corotational"}
 """Short names `parse_methods` accepts."""
