@@ -25,8 +25,9 @@ demo: setup
 	$(BIN)/nnwarp demo
 
 # One test process per core, each with one BLAS thread (two BLAS threads per process
-# on two cores oversubscribe them: 164 s in one process, 85 s in two).
-PYTEST := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/pytest -q -n auto
+# on two cores oversubscribe them: 164 s in one process, 83-96 s in two; work stealing
+# evens out the tail: 82 s).
+PYTEST := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/pytest -q -n auto --dist worksteal
 
 test: setup
 	$(PYTEST)

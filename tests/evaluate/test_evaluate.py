@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -82,34 +80,20 @@ def test_frequency_detector_recovers_a_damped_sinusoid(dt):
     assert dominant_frequency(y, dt)["frequency"] == pytest.approx(0.62, rel=0.02)
 
 
-def test_cli_evaluate_quick_writes_json(tmp_path):
+def test_cli_evaluate_quick_writes_json(tmp_path, capsys):
     # measured: about 6 s on 2 shared cores (quick: 2 fields, 4 coarse shapes, 30 frames)
+    from nnwarp.cli import main
+
     out = tmp_path / "json.json"
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "nnwarp.cli",
-            "evaluate",
-            "--quick",
-            "--quiet",
-            "--out",
-            str(tmp_path / "ev"),
-            "--json",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=env,
-    )
-    assert proc.returncode == 0, proc.stderr
+    args = ["evaluate", "--quick", "--quiet", "--out", str(tmp_path / "ev"), "--json", str(out)]
+    code = main(args)
+    stdout, stderr = capsys.readouterr()
+    assert code == 0, stderr
     data = json.loads(out.read_text())
     for key in ("static", "summary", "dynamic", "renders", "beam"):
         assert key in data
     assert data["trajectory"] is None
     assert all(os.path.getsize(p) > 0 for p in data["renders"])
-    assert "| beam fresh dir." in proc.stdout
+    assert "| beam fresh dir." in stdout
     assert 0 <= data["dynamic"]["mean_err_fixed"] < 1  # NNWarp with the dynamics fix
-    assert "| dynamic, NNWarp + warp-inertia" in proc.stdout
+    assert "| dynamic, NNWarp + warp-inertia" in stdout
