@@ -102,6 +102,20 @@ def write_scene(tmp_path: Path, constraints: str) -> Path:
         ('[[constraints]]\nwhere = "x < 1e-9"\nnodes = [1]\n', "one of them"),
         ('[[constraints]]\nwhere = "q < 1"\n', "cannot parse"),
         ('[[constraints]]\nwhere = "x < 1e-9"\nfixed = true\n', "unknown key 'fixed'"),
+        ('[[constraints]]\nwhere = "x < 1e-9"\nramp = 1.0\n', "ramp needs a displacement"),
+        ('[[constraints]]\nwhere = "x < 1e-9"\ndisplacement = [1, 2]\n', "list of 3 numbers"),
+        (
+            '[[constraints]]\nwhere = "x < 1e-9"\nrotation = { axis = [0, 0, 0], degrees = 9 }\n',
+            "axis must not be zero",
+        ),
+        (
+            '[[constraints]]\nwhere = "x < 1e-9"\nrotation = { degrees = 9 }\n',
+            "rotation needs axis",
+        ),
+        (
+            '[[constraints]]\nwhere = "x < 1e-9"\ndisplacement = [1, 0, 0]\nramp = -1\n',
+            "ramp >= 0",
+        ),
     ],
 )
 def test_bad_constraint_tables_are_named(tmp_path: Path, constraints: str, message: str) -> None:
@@ -137,3 +151,26 @@ def test_every_shipped_scene_parses() -> None:
     assert LAME in scenes
     for path in scenes:
         Scene.from_toml(path)
+
+
+TWIST = LAME.with_name("twisted_beam.toml")
+
+
+def test_a_moving_constraint_from_a_scene_holds_its_nodes_on_the_motion(tmp_path: Path) -> None:
+    scene = Scene.from_toml(TWIST)
+    (entry,) = scene.constraints
+    assert entry.motion is not None and entry.motion.ramp == 1.0
+    assert math.degrees(entry.motion.angle) == pytest.approx(90.0)
+    again = Scene.from_dict(scene.to_dict(), scene.source)
+    assert again.constraints == scene.constraints  # written back as it was read
+    setup = scene_setup(scene)
+    moving = setup.body.moving
+    assert moving is not None and len(moving) == 3 * 25  # the -x face, whole nodes
+    end = np.unique(moving.dofs // 3)
+    assert np.all(setup.mesh.X[end, 0] < -2.999)
+    result = solve_scene(scene, "linear", tmp_path)
+    x = setup.mesh.X[end] + result.u[end]  # the end face, a quarter turn about x
+    np.testing.assert_allclose(x[:, 1], -setup.mesh.X[end, 2], atol=1e-12)
+    np.testing.assert_allclose(x[:, 2], setup.mesh.X[end, 1], atol=1e-12)
+    with pytest.raises(ParameterError, match="'corotational' method does not hold prescribed"):
+        solve_scene(scene, "corotational", tmp_path)

@@ -13,6 +13,7 @@ relative to the file's folder, so a scene runs the same from any working directo
 
 from __future__ import annotations
 
+import math
 import time
 import tomllib
 import warnings
@@ -52,6 +53,7 @@ from nnwarp.nn.netfile import load_net
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim import setup as defaults
 from nnwarp.sim.integrators import integrator_by_name
+from nnwarp.sim.prescribed import Motion, Prescribed
 from nnwarp.sim.recording import FrameWriter
 from nnwarp.sim.refine import RefineOptions
 from nnwarp.sim.registry import METHODS, build, parse_methods
@@ -79,7 +81,7 @@ FORCE_KEYS: dict[str, tuple[str, ...]] = {
 }
 """Keys allowed in each ``[[forces]]`` entry, by its ``type``."""
 
-CONSTRAINT_KEYS = ("where", "nodes", "components")
+CONSTRAINT_KEYS = ("where", "nodes", "components", "displacement", "rotation", "ramp")
 """Keys allowed in each ``[[constraints]]`` entry."""
 
 ANNULUS = "quarter-annulus"
@@ -130,11 +132,14 @@ class ConstraintSpec:
     nodes : node indices, instead of ``where``.
     components : the fixed components, ``"xyz"`` (default: the whole node), ``"x"``,
         ``"yz"``, ...
+    motion : where the held components go instead of staying at zero (``displacement``,
+        ``rotation``, ``ramp``: `nnwarp.sim.prescribed.Motion`); None: held at zero.
     """
 
     where: str | None = None
     nodes: tuple[int, ...] | None = None
     components: str = "xyz"
+    motion: Motion | None = None
 
 
 @dataclass(frozen=True)
@@ -347,10 +352,7 @@ class Scene:
             "method": clean(vars(self.method).copy()),
             "integrator": clean(vars(self.integrator).copy()),
             "forces": [{"type": f.type, **f.params} for f in self.forces],
-            "constraints": [
-                clean({"where": c.where, "nodes": c.nodes, "components": c.components})
-                for c in self.constraints
-            ],
+            "constraints": [_constraint_dict(c) for c in self.constraints],
             "output": clean(vars(self.output).copy()),
         }
 
@@ -365,6 +367,20 @@ class Scene:
 # --------------------------------------------------------------------------------------
 # checking values
 # --------------------------------------------------------------------------------------
+
+
+def _constraint_dict(c: ConstraintSpec) -> dict[str, Any]:
+    """A ``[[constraints]]`` entry as TOML-like data."""
+    out: dict[str, Any] = {"components": c.components}
+    out.update({"where": c.where} if c.where is not None else {"nodes": list(c.nodes)})
+    m = c.motion
+    if m is not None:
+        out["displacement"] = list(m.translation)
+        if m.angle:
+            rotation = {"axis": list(m.axis), "degrees": math.degrees(m.angle)}
+            out["rotation"] = {**rotation, "center": list(m.center)}
+        out["ramp"] = m.ramp
+    return out
 
 
 def _keys(d: dict[str, Any], allowed: tuple[str, ...], where: str, table: str) -> None:
@@ -572,14 +588,46 @@ def _constraints(entries: Any, where: str) -> tuple[ConstraintSpec, ...]:
                 parse_predicate(text)
             except ParameterError as exc:
                 raise ParameterError(f"{w}where: {exc}") from None
-            out.append(ConstraintSpec(where=text, components=components))
+            out.append(ConstraintSpec(where=text, components=components, motion=_motion(e, w)))
         else:
             nodes = e["nodes"]
             if not isinstance(nodes, list) or not nodes:
                 raise ParameterError(f"{w}nodes must be a non-empty list of node indices")
             nodes = _vector(nodes, len(nodes), w, "nodes", integer=True)
-            out.append(ConstraintSpec(nodes=nodes, components=components))
+            out.append(ConstraintSpec(nodes=nodes, components=components, motion=_motion(e, w)))
     return tuple(out)
+
+
+ROTATION_KEYS = ("axis", "degrees", "center")
+"""Keys of a ``[[constraints]]`` entry's ``rotation`` table."""
+
+
+def _motion(e: dict[str, Any], w: str) -> Motion | None:
+    """The prescribed motion of a ``[[constraints]]`` entry, None if it has none."""
+    if not any(k in e for k in ("displacement", "rotation")):
+        if "ramp" in e:
+            raise ParameterError(f"{w}ramp needs a displacement or a rotation to ramp")
+        return None
+    shift = _vector(e.get("displacement", [0.0, 0.0, 0.0]), 3, w, "displacement")
+    axis, angle, center = None, 0.0, (0.0, 0.0, 0.0)
+    if "rotation" in e:
+        r = e["rotation"]
+        if not isinstance(r, dict):
+            raise ParameterError(
+                f"{w}rotation must be a table like {{ axis = [1, 0, 0], degrees = 90,"
+                " center = [0, 0, 0] }"
+            )
+        _keys(r, ROTATION_KEYS, w, "rotation")
+        if "axis" not in r or "degrees" not in r:
+            raise ParameterError(f"{w}rotation needs axis = [x, y, z] and degrees = angle")
+        axis = _vector(r["axis"], 3, w, "rotation axis")
+        angle = math.radians(_number(r, "degrees", 0.0, w))
+        center = _vector(r.get("center", [0.0, 0.0, 0.0]), 3, w, "rotation center")
+    ramp = _number(e, "ramp", 0.0, w)
+    try:
+        return Motion(shift, axis, angle, center, ramp)
+    except ParameterError as exc:
+        raise ParameterError(f"{w}{exc}") from None
 
 
 def _output(d: dict[str, Any], where: str) -> OutputSpec:
@@ -664,8 +712,10 @@ def _scene_mesh(scene: Scene) -> tuple[TetMesh, np.ndarray, np.ndarray]:
     return mesh, nodes, none
 
 
-def scene_constraints(scene: Scene, mesh: TetMesh) -> np.ndarray:
-    """(j,) sorted DOFs ``3 * node + component`` fixed by the ``[[constraints]]`` tables.
+def scene_constraints(scene: Scene, mesh: TetMesh) -> tuple[np.ndarray, tuple[Prescribed, ...]]:
+    """The ``[[constraints]]`` tables on a mesh: (j,) sorted DOFs ``3 * node +
+    component`` they fix, and the motions of those that move (``displacement``,
+    ``rotation``).
 
     Raises
     ------
@@ -675,6 +725,7 @@ def scene_constraints(scene: Scene, mesh: TetMesh) -> np.ndarray:
     """
     where = f"{scene.source}: " if scene.source is not None else ""
     dofs = [np.zeros(0, dtype=np.int64)]
+    moving = []
     for i, c in enumerate(scene.constraints):
         what = f"{where}[[constraints]] #{i + 1} "
         if c.where is not None:
@@ -682,16 +733,32 @@ def scene_constraints(scene: Scene, mesh: TetMesh) -> np.ndarray:
         else:
             nodes = mesh.from_file_nodes(np.asarray(c.nodes), f"{what}nodes")
         dofs.append(component_dofs(nodes, c.components))
-    return np.unique(np.concatenate(dofs))
+        if c.motion is not None:
+            moving.append(Prescribed(nodes, c.motion, c.components))
+    return np.unique(np.concatenate(dofs)), tuple(moving)
 
 
 def scene_setup(scene: Scene) -> Setup:
-    """The scene's `nnwarp.sim.setup.Setup`: body (anchors and ``[[constraints]]``),
-    stepping and loads."""
+    """The scene's `nnwarp.sim.setup.Setup`: body (anchors and ``[[constraints]]``,
+    moving ones included), stepping and loads."""
     mesh, anchors, dofs = _scene_mesh(scene)
-    dofs = np.union1d(dofs, scene_constraints(scene, mesh)).astype(np.int64)
+    fixed, moving = scene_constraints(scene, mesh)
+    dofs = np.union1d(dofs, fixed).astype(np.int64)
     mat, integ = scene.material, scene.integrator
-    body = Body(mesh, anchors, mat.model, mat.young, mat.poisson, mat.density, fixed_dofs=dofs)
+    try:
+        body = Body(
+            mesh,
+            anchors,
+            mat.model,
+            mat.young,
+            mat.poisson,
+            mat.density,
+            fixed_dofs=dofs,
+            prescribed=moving,
+        )
+    except ParameterError as exc:
+        where = f"{scene.source}: " if scene.source is not None else ""
+        raise ParameterError(f"{where}[[constraints]]: {exc}") from None
     loads = tuple(f.to_field(mesh) for f in scene.forces)
     return Setup(body, Stepping(integ.name, integ.dt, integ.rayleigh), loads)
 

@@ -98,7 +98,7 @@ def test_modal_warp_of_an_infinitesimal_rotation(beam):
     sim = ModalWarpingSimulator(mesh, anchors, **KW)
     np.testing.assert_allclose(sim.gradient.curl(a), np.broadcast_to(w0, a.shape), atol=1e-12)
     ref = np.einsum("ij,nj->ni", modal_warp_matrices(w0[None])[0], a)
-    ref[anchors] = 0.0
+    ref[anchors] = a[anchors]  # the fixed DOFs keep the linear values
     u = sim.warp(a)
     np.testing.assert_allclose(u, ref, atol=1e-12)
     # The warp bends a rotation's straight-line path onto the arc: |u_i| shrinks.

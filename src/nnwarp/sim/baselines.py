@@ -299,10 +299,10 @@ class ModalWarpingSimulator(WarpedLinearSimulator):
 
     def warp(self, a: np.ndarray) -> np.ndarray:
         """(n,3) ``W_i a_i`` with W_i from the curl of a (n,3); the fixed DOFs (anchors
-        and per-component constraints) stay at zero."""
+        and per-component constraints) keep a's values: zero, or a prescribed motion's."""
         u = modal_warp(self.gradient.curl(a), a)
-        u[self.anchors] = 0.0
-        u.reshape(-1)[self.partial_dofs] = 0.0
+        u[self.anchors] = a[self.anchors]  # zero, or a prescribed motion
+        u.reshape(-1)[self.partial_dofs] = a.reshape(-1)[self.partial_dofs]
         return u
 
 

@@ -21,6 +21,7 @@ from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import Dynamics, check_forces
+from nnwarp.sim.prescribed import PrescribedDisplacements
 from nnwarp.sim.setup import DENSITY, RAYLEIGH, Setup, check_damping
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
@@ -38,6 +39,8 @@ class IncrementalPotential:
     inertia : (f,f) constant matrix A = c_M M + c_C C assembled on the body's pattern,
         or None for a static problem.
     b : (f,) inertial right-hand side, or None.
+    lift : (n,3) the fixed DOFs' displacements (prescribed motions), zero at the free
+        DOFs; None: all fixed DOFs at zero. Psi is evaluated at ``expand(x) + lift``.
     """
 
     def __init__(
@@ -46,11 +49,18 @@ class IncrementalPotential:
         forces: np.ndarray,
         inertia: sp.csr_matrix | None = None,
         b: np.ndarray | None = None,
+        lift: np.ndarray | None = None,
     ) -> None:
         self.body = body
         self.f = forces
         self.A = inertia
         self.b = np.zeros_like(forces) if b is None else b
+        self.lift = lift
+
+    def displacement(self, x: np.ndarray) -> np.ndarray:
+        """(n,3) the whole body's displacement of free DOFs x (f,)."""
+        u = self.body.assembler.expand(x)
+        return u if self.lift is None else u + self.lift
 
     def _quadratic(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         if self.A is None:
@@ -59,20 +69,18 @@ class IncrementalPotential:
         return 0.5 * float(x @ Ax) - float((self.b + self.f) @ x), Ax - self.b - self.f
 
     def energy_gradient(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        asm = self.body.assembler
-        e, f_int = self.body.energy_and_forces(asm.expand(x))
+        e, f_int = self.body.energy_and_forces(self.displacement(x))
         q, g = self._quadratic(x)
-        return e + q, g + asm.restrict(f_int)
+        return e + q, g + self.body.assembler.restrict(f_int)
 
     def energy(self, x: np.ndarray) -> float:
-        e = self.body.energy(self.body.assembler.expand(x))
-        return e + self._quadratic(x)[0]
+        return self.body.energy(self.displacement(x)) + self._quadratic(x)[0]
 
     def gradient(self, x: np.ndarray) -> np.ndarray:
         return self.energy_gradient(x)[1]
 
     def hessian(self, x: np.ndarray) -> sp.csr_matrix:
-        K = self.body.stiffness(self.body.assembler.expand(x))
+        K = self.body.stiffness(self.displacement(x))
         if self.A is None:
             return K
         return self.body.assembler.linear_combination([(1.0, K), (1.0, self.A)])
@@ -87,6 +95,7 @@ def solve_static(
     load_steps: int = 1,
     max_substeps: int = 64,
     progress: Callable[[str], None] | None = None,
+    lift: np.ndarray | None = None,
 ) -> tuple[np.ndarray, NewtonResult]:
     """Nonlinear static equilibrium f_int(u) = f_ext by Newton with a Wolfe line search.
 
@@ -104,6 +113,8 @@ def solve_static(
         doubles again, up to 1/load_steps.
     progress : called with one line of text per load step and per Newton iteration
         (e.g. ``print``), for solves that take minutes; None: silent.
+    lift : (n,3) prescribed displacements of fixed DOFs (zero at the free ones), applied
+        in the same increments as the load; None: fixed DOFs at zero.
 
     Returns
     -------
@@ -132,7 +143,9 @@ def solve_static(
     failures = 0
     while done < 1.0 - 1e-12:
         target = min(1.0, done + step)
-        objective = IncrementalPotential(body, target * f)
+        objective = IncrementalPotential(
+            body, target * f, lift=None if lift is None else target * np.asarray(lift)
+        )
         result = None
         scale = max(np.linalg.norm(f) * target, 1e-300)
         report = None
@@ -172,7 +185,7 @@ def solve_static(
             progress(f"  converged in {result.iterations} iterations at {done:.4f} of the load")
         step = min(2.0 * step, base_step)  # grow back after a hard stretch of the load
         factor = result.factor if hasattr(result, "factor") else factor
-    return asm.expand(x), result
+    return objective.displacement(x), result
 
 
 class FullSimulator(Dynamics):
@@ -198,6 +211,9 @@ class FullSimulator(Dynamics):
         it annihilates rigid velocities. Costs one more tangent assembly a step.
     fixed_dofs : (j,) per-component constraints ``3 * node + component`` besides the
         anchors (`nnwarp.sim.setup.Body`); default none.
+    prescribed : fixed DOFs that move (`nnwarp.sim.prescribed`; see `Dynamics`). Their
+        coupling to the free DOFs through the damping uses the rest stiffness, also
+        with ``damping="tangent"``.
 
     Attributes
     ----------
@@ -221,10 +237,11 @@ class FullSimulator(Dynamics):
         project_hessian: bool = False,
         damping: str = "rest",
         fixed_dofs: np.ndarray | None = None,
+        prescribed: PrescribedDisplacements | None = None,
     ) -> None:
         check_damping(damping)
         body = ElasticBody(mesh, material, anchors, density, project_hessian, fixed_dofs)
-        super().__init__(body, integrator, rayleigh, lumped_mass)
+        super().__init__(body, integrator, rayleigh, lumped_mass, prescribed)
         self.damping = damping
         self.inertia = self.inertia_matrix()
         self.newton = newton or NewtonOptions()
@@ -254,7 +271,11 @@ class FullSimulator(Dynamics):
         if self.damping == "tangent":
             C, inertia = self.damped_inertia(self.body.stiffness(state.u, project=True))
         b = self.integrator.inertial_rhs(self.M_op, C, u0, v0, a0)
-        objective = IncrementalPotential(self.body, self.assembler.restrict(f), inertia, b)
+        lift = None
+        if self.prescribed is not None:  # (the damping coupling is the rest one's)
+            b = b + self.coupling(state, stiffness=False)
+            lift = self.prescribed.field(state.time + self.integrator.dt)
+        objective = IncrementalPotential(self.body, self.assembler.restrict(f), inertia, b, lift)
         # Force scale of the relative tolerance: external, inertial and elastic forces.
         # The elastic term matters for a body released from a deformed pose at rest with
         # no load, where the other two vanish and only the absolute floor atol would be
@@ -274,10 +295,7 @@ class FullSimulator(Dynamics):
         )
         self.factor = getattr(result, "factor", self.factor)
         self.last_result = result
-        u1 = result.x
-        v1, a1 = self.integrator.update(u0, v0, a0, u1)
-        ex = self.assembler.expand
-        return State(ex(u1), ex(v1), ex(a1), state.time + self.integrator.dt)
+        return self.advance(state, (u0, v0, a0), result.x)
 
     def potential_energy(self, state: State) -> float:
         return self.body.energy(state.u)
@@ -285,7 +303,8 @@ class FullSimulator(Dynamics):
     def static_solve(self, forces: np.ndarray) -> np.ndarray:
         """(n,3) the material's static equilibrium by Newton (`solve_static`)."""
         f = check_forces(forces, self.mesh.n_nodes)
-        return solve_static(self.body, f, progress=self.progress)[0]
+        lift = None if self.prescribed is None else self.final_prescribed()
+        return solve_static(self.body, f, progress=self.progress, lift=lift)[0]
 
 
 def build(setup: Setup, options: BuildOptions) -> FullSimulator:
@@ -299,6 +318,7 @@ def build(setup: Setup, options: BuildOptions) -> FullSimulator:
         setup.stepping.rayleigh,
         damping=setup.stepping.damping,
         fixed_dofs=setup.body.fixed_dofs,
+        prescribed=setup.body.moving,
     )
     sim.progress = options.progress
     return sim

@@ -22,6 +22,7 @@ from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import ImplicitEuler, Integrator
+from nnwarp.sim.prescribed import PrescribedDisplacements
 from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
@@ -108,6 +109,8 @@ class Dynamics:
     integrator : time integrator; default implicit Euler with dt = 0.01 s.
     rayleigh : (alpha, beta) of the damping C = alpha M + beta K0, K0 the rest stiffness.
     lumped_mass : lumped (diagonal) or consistent mass matrix.
+    prescribed : fixed DOFs of the body that move (`nnwarp.sim.prescribed`); each step
+        holds them at their values of the time it steps to (`coupling`, `advance`).
     """
 
     def __init__(
@@ -116,6 +119,7 @@ class Dynamics:
         integrator: Integrator | None = None,
         rayleigh: tuple[float, float] = RAYLEIGH,
         lumped_mass: bool = True,
+        prescribed: PrescribedDisplacements | None = None,
     ) -> None:
         alpha, beta = (float(c) for c in rayleigh)
         if alpha < 0 or beta < 0 or not np.isfinite(alpha + beta):
@@ -132,6 +136,80 @@ class Dynamics:
         # costs one stiffness-sized product instead of two.
         self.M_op = sp.diags(self.M.diagonal()) if lumped_mass else self.M
         self.C_op = RayleighOperator(self.M_op, self.K0, alpha, beta)
+        self.prescribed = prescribed if prescribed is not None and len(prescribed) else None
+        if self.prescribed is not None:
+            self._couple_prescribed()
+
+    def _couple_prescribed(self) -> None:
+        """The (f,p) blocks of M, C and K0 between the free and the prescribed DOFs."""
+        asm, body = self.assembler, self.body
+        p = self.prescribed.dofs
+        free = np.ones(3 * self.mesh.n_nodes, dtype=bool)
+        free[asm.free_dofs] = False
+        loose = p[~free[p]]
+        if loose.size:
+            dof = int(loose[0])
+            raise ParameterError(
+                f"prescribed DOF {dof} (node {dof // 3}, component {'xyz'[dof % 3]}) is not"
+                " a fixed DOF of the body: anchor it or list it in fixed_dofs"
+            )
+        # the same body with nothing fixed gives the blocks over all DOFs
+        loose_body = ElasticBody(self.mesh, body.material, None, body.density)
+        K_fp = sp.csr_matrix(loose_body.stiffness())[asm.free_dofs][:, p]
+        M_fp = sp.csr_matrix(loose_body.mass_matrix(lumped=self.lumped_mass))[asm.free_dofs][:, p]
+        alpha, beta = self.rayleigh
+        self._K_fp, self._M_fp = K_fp.tocsr(), M_fp.tocsr()
+        self._C_fp = (alpha * M_fp + beta * K_fp).tocsr()
+
+    def prescribed_values(self, state: State) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(g, gv, ga), each (p,): the prescribed DOFs' displacement, velocity and
+        acceleration in `state`."""
+        p = self.prescribed.dofs
+        return tuple(np.asarray(a).reshape(-1)[p] for a in (state.u, state.v, state.acc))
+
+    def coupling(self, state: State, stiffness: bool = True) -> np.ndarray:
+        """(f,) what the prescribed DOFs add to the right-hand side of the step from
+        `state`: ``-(c_M M_fp + c_C C_fp [+ K_fp]) g1`` plus the integrator's inertial
+        terms of their old values, g1 their values at the step's end time; zeros when
+        nothing is prescribed. ``stiffness=False`` leaves ``K_fp g1`` out, for a
+        nonlinear body whose elastic forces see g1 through the displacement."""
+        if self.prescribed is None:
+            return np.zeros(self.assembler.n_free)
+        g0, gv0, ga0 = self.prescribed_values(state)
+        g1 = self.prescribed.values(state.time + self.integrator.dt)
+        cM, cC = self.integrator.coefficients()
+        out = self.integrator.inertial_rhs(self._M_fp, self._C_fp, g0, gv0, ga0)
+        out -= cM * (self._M_fp @ g1) + cC * (self._C_fp @ g1)
+        if stiffness:
+            out -= self._K_fp @ g1
+        return out
+
+    def advance(
+        self, state: State, free: tuple[np.ndarray, np.ndarray, np.ndarray], u1: np.ndarray
+    ) -> State:
+        """The state after a step from `state` whose free DOFs (u0, v0, a0) went to u1
+        (f,): velocities and accelerations by the integrator, prescribed DOFs at their
+        values of the new time."""
+        u0, v0, a0 = free
+        v1, a1 = self.integrator.update(u0, v0, a0, u1)
+        ex = self.assembler.expand
+        t1 = state.time + self.integrator.dt
+        u, v, acc = ex(u1), ex(v1), ex(a1)
+        if self.prescribed is not None:
+            p = self.prescribed.dofs
+            g0, gv0, ga0 = self.prescribed_values(state)
+            g1 = self.prescribed.values(t1)
+            gv1, ga1 = self.integrator.update(g0, gv0, ga0, g1)
+            for out, value in ((u, g1), (v, gv1), (acc, ga1)):
+                out.reshape(-1)[p] = value
+        return State(u, v, acc, t1)
+
+    def final_prescribed(self) -> np.ndarray:
+        """(n,3) the prescribed DOFs at their final values, zero elsewhere (a static
+        solve's boundary values)."""
+        if self.prescribed is None:
+            return np.zeros((self.mesh.n_nodes, 3))
+        return self.prescribed.field(None)
 
     def inertia_matrix(self) -> sp.csr_matrix:
         """(f,f) the step's constant matrix A = c_M M + c_C C, on the body's pattern."""
@@ -229,6 +307,7 @@ class LinearSimulator(Dynamics):
     factorize : factorize the system matrix now (default); False defers it to the first
         use of `factor` (a reduced simulator that only borrows the mass matrix and the
         integrator never factors it).
+    prescribed : fixed DOFs that move (`nnwarp.sim.prescribed`); see `Dynamics`.
 
     Attributes
     ----------
@@ -253,9 +332,10 @@ class LinearSimulator(Dynamics):
         backend: str | None = None,
         added_mass: sp.spmatrix | None = None,
         factorize: bool = True,
+        prescribed: PrescribedDisplacements | None = None,
     ) -> None:
         body = linear_body(mesh, anchors, young, poisson, density, fixed_dofs)
-        super().__init__(body, integrator, rayleigh, lumped_mass)
+        super().__init__(body, integrator, rayleigh, lumped_mass, prescribed)
         self.K = self.K0
         self.force_rotation = force_rotation
         cM, cC = self.integrator.coefficients()
@@ -330,12 +410,12 @@ class LinearSimulator(Dynamics):
             f = self.force_rotation(state.u, f)
         if latent_forces is not None:
             f = f + latent_forces
-        u0, v0, a0 = self.free_state(state)
-        rhs = self.right_hand_side(state, f, (u0, v0, a0))
+        free = self.free_state(state)
+        rhs = self.right_hand_side(state, f, free)
+        if self.prescribed is not None:
+            rhs = rhs + self.coupling(state)
         u1 = self.factor.solve(rhs)
-        v1, a1 = self.integrator.update(u0, v0, a0, u1)
-        ex = self.assembler.expand
-        out = State(ex(u1), ex(v1), ex(a1), state.time + self.integrator.dt)
+        out = self.advance(state, free, u1)
         self.remember_stiffness_product(out, rhs, u1)
         return out
 
@@ -381,11 +461,17 @@ class LinearSimulator(Dynamics):
         self._stiffness_cache = (out.u, Ku1)
 
     def static_solve(self, forces: np.ndarray) -> np.ndarray:
-        """(n,3) equilibrium displacement K u = f (factorizes K on first use)."""
+        """(n,3) equilibrium displacement K u = f (factorizes K on first use), with the
+        prescribed DOFs at their final values."""
         f = check_forces(forces, self.mesh.n_nodes)
         if self._static_factor is None:
             self._static_factor = Cholesky(self.K.tocsc(), self.factor.backend)
-        return self.assembler.expand(self._static_factor.solve(self.assembler.restrict(f)))
+        rhs = self.assembler.restrict(f)
+        if self.prescribed is None:
+            return self.assembler.expand(self._static_factor.solve(rhs))
+        g = self.prescribed.values(None)
+        u = self.assembler.expand(self._static_factor.solve(rhs - self._K_fp @ g))
+        return u + self.final_prescribed()
 
     def potential_energy(self, state: State) -> float:
         u = self.assembler.restrict(state.u)

@@ -54,9 +54,10 @@ class NNWarpSimulator(WarpedDynamics):
     ----------
     mesh : rest mesh.
     anchors : (k,) anchored node indices: the nodes NNWarp's features measure distance
-        to. Per-component constraints (``fixed_dofs`` in ``linear``) are held by the
-        linear engine and kept at zero after the warp; a body with only those (no fully
-        anchored node) is refused, its features would have no anchor.
+        to. Per-component constraints (``fixed_dofs`` in ``linear``) and prescribed
+        motions (``prescribed``) are held by the linear engine and keep its values after
+        the warp; a body with only those (no fully anchored node) is refused, its
+        features would have no anchor.
     net : trained network (numpy inference).
     field : the force field whose direction defines the potential and digression
         features (default gravity); change it with `set_field`.
@@ -141,6 +142,11 @@ class NNWarpSimulator(WarpedDynamics):
         self.young = float(young)
         self.set_field(field or Gravity())
         self.refine = RefineOptions.of(refine)
+        if self.refine.active and linear.prescribed is not None:
+            raise ParameterError(
+                "refine does not support prescribed displacements yet; run NNWarp unrefined"
+                " or full FEM"
+            )
         if material is None:
             name = meta.get("material")
             if name is None and self.refine.active:
@@ -268,8 +274,9 @@ class NNWarpSimulator(WarpedDynamics):
         outside = self.guard.record(x, ignore=self.anchors)
         self.extrapolated = int(outside.sum())
         u = self.guard.apply_fallback(self.frame.warp(Q, a, y), a, w, outside)
-        u[self.anchors] = 0.0
-        u.reshape(-1)[self.partial_dofs] = 0.0
+        # the fixed DOFs keep the linear state's values: zero, or a prescribed motion's
+        u[self.anchors] = a[self.anchors]
+        u.reshape(-1)[self.partial_dofs] = a.reshape(-1)[self.partial_dofs]
         return u
 
     def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:

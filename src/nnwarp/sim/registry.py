@@ -36,19 +36,28 @@ class Method:
     build : its builder.
     warping_baseline : a geometric warp of the linear solution (the paper's Sec. 6
         baselines NNWarp's error is weighed against).
+    moves_constraints : it holds prescribed displacements (`nnwarp.sim.prescribed`,
+        ``Body.prescribed``); `build` refuses a moving body for the others.
     """
 
     name: str
     label: str
     build: Builder
     warping_baseline: bool = False
+    moves_constraints: bool = False
 
 
 METHODS: dict[str, Method] = {
     m.name: m
     for m in (
-        Method("linear", "linear", linear.build),
-        Method("modal", "modal warping", baselines.build_modal, warping_baseline=True),
+        Method("linear", "linear", linear.build, moves_constraints=True),
+        Method(
+            "modal",
+            "modal warping",
+            baselines.build_modal,
+            warping_baseline=True,
+            moves_constraints=True,
+        ),
         Method(
             "rotation-strain",
             "rotation-strain warping",
@@ -56,9 +65,9 @@ METHODS: dict[str, Method] = {
             warping_baseline=True,
         ),
         Method("corotational", "co-rotational linear", corotational.build),
-        Method("rotated", "force-rotated linear", nnwarp.build_rotated),
-        Method("nnwarp", "NNWarp", nnwarp.build),
-        Method("full", "full FEM", full.build),
+        Method("rotated", "force-rotated linear", nnwarp.build_rotated, moves_constraints=True),
+        Method("nnwarp", "NNWarp", nnwarp.build, moves_constraints=True),
+        Method("full", "full FEM", full.build, moves_constraints=True),
     )
 }
 """Every method, in table order."""
@@ -101,11 +110,18 @@ def build(name: str, setup: Setup, options: BuildOptions | None = None) -> Simul
     Raises
     ------
     ParameterError
-        On an unknown method, or a device for a method that runs on the CPU only.
+        On an unknown method, a device for a method that runs on the CPU only, or
+        prescribed displacements for a method that cannot hold them.
     """
     options = options or BuildOptions()
     (key,) = parse_methods([name])
     on_device = options.device not in ("cpu", "numpy")
+    if setup.body.moving is not None and (on_device or not METHODS[key].moves_constraints):
+        able = ", ".join(m.name for m in METHODS.values() if m.moves_constraints)
+        raise ParameterError(
+            f"the {key!r} method{' on a device' if on_device else ''} does not hold"
+            f" prescribed displacements (moving constraints); use one of {able} on the CPU"
+        )
     if on_device and key not in DEVICE_METHODS:
         raise ParameterError(
             f"device={options.device!r} runs NNWarp's step only, not the {key!r} method"

@@ -32,6 +32,7 @@ from nnwarp.fem import fused
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import Material, NeoHookean
 from nnwarp.sim.linear import Dynamics, check_forces
+from nnwarp.sim.prescribed import PrescribedDisplacements
 from nnwarp.sim.setup import Setup
 from nnwarp.sim.state import State
 from nnwarp.sim.warped_dynamics import WarpedDynamics
@@ -99,15 +100,21 @@ class PhysicsCheck:
         integrator: object | None = None,
         rayleigh: tuple[float, float] = (0.0, 0.0),
         lumped_mass: bool = True,
+        prescribed: PrescribedDisplacements | None = None,
     ) -> PhysicsCheck:
-        """A check of a body (its material) under an integrator and Rayleigh damping."""
-        return cls(Dynamics(body, integrator, rayleigh, lumped_mass))
+        """A check of a body (its material) under an integrator and Rayleigh damping,
+        with its moving DOFs (`nnwarp.sim.prescribed`) if some move."""
+        return cls(Dynamics(body, integrator, rayleigh, lumped_mass, prescribed))
 
     def inertial_rhs(self, before: State) -> np.ndarray:
-        """(f,) b of a step from `before` (its u, v, acc)."""
+        """(f,) b of a step from `before` (its u, v, acc), the prescribed DOFs'
+        inertial coupling included."""
         d = self.dynamics
         u0, v0, a0 = d.free_state(before)
-        return d.integrator.inertial_rhs(d.M_op, d.C_op, u0, v0, a0)
+        b = d.integrator.inertial_rhs(d.M_op, d.C_op, u0, v0, a0)
+        if d.prescribed is not None:
+            b += d.coupling(before, stiffness=False)
+        return b
 
     def _check(self, u: np.ndarray, forces: np.ndarray, before: State | None) -> Residual:
         n = self.body.mesh.n_nodes
@@ -180,7 +187,9 @@ def physics_check(sim: object, material: Material) -> PhysicsCheck:
             f" {type(sim).__name__}"
         )
     body = dynamics.body.with_material(material, project_hessian=False)
-    return PhysicsCheck.for_body(body, dynamics.integrator, dynamics.rayleigh, dynamics.lumped_mass)
+    return PhysicsCheck.for_body(
+        body, dynamics.integrator, dynamics.rayleigh, dynamics.lumped_mass, dynamics.prescribed
+    )
 
 
 def setup_check(setup: Setup, lumped_mass: bool = True) -> PhysicsCheck:
@@ -189,5 +198,5 @@ def setup_check(setup: Setup, lumped_mass: bool = True) -> PhysicsCheck:
     elastic = setup.body.elastic_body()
     stepping = setup.stepping
     return PhysicsCheck.for_body(
-        elastic, stepping.make_integrator(), stepping.rayleigh, lumped_mass
+        elastic, stepping.make_integrator(), stepping.rayleigh, lumped_mass, setup.body.moving
     )

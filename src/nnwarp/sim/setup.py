@@ -41,6 +41,7 @@ from nnwarp.fem.loads import CircularField, DirectionalField, ForceField, Gravit
 from nnwarp.fem.materials import Material, material_by_name
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator, integrator_by_name
+from nnwarp.sim.prescribed import Prescribed, PrescribedDisplacements
 
 __all__ = [
     "DAMPING",
@@ -101,6 +102,10 @@ class Body:
         node whose three DOFs are listed joins ``anchors``, so afterwards ``anchors`` are
         all fully fixed nodes and ``fixed_dofs`` (sorted, unique) only those of
         partially fixed ones. Default none.
+    prescribed : `nnwarp.sim.prescribed.Prescribed` motions of some nodes' components
+        (a pulled or twisted end): those DOFs are fixed (they join ``anchors`` or
+        ``fixed_dofs``) and held at the motion's values of each step's time, in a
+        static solve at its final values. Default none.
 
     Raises
     ------
@@ -116,6 +121,7 @@ class Body:
     poisson: float = POISSON
     density: float = DENSITY
     fixed_dofs: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    prescribed: tuple[Prescribed, ...] = ()
 
     def __post_init__(self) -> None:
         self.constitutive()  # names a bad material, E or nu
@@ -142,14 +148,23 @@ class Body:
                 f"fixed DOF {int(bad[0])} is not a DOF of {self.mesh.name}"
                 f" ({self.mesh.n_nodes} nodes, DOFs 0..{n3 - 1})"
             )
+        moving = PrescribedDisplacements(self.mesh.X, self.prescribed)
+        object.__setattr__(self, "prescribed", tuple(self.prescribed))
+        object.__setattr__(self, "_moving", moving if len(moving) else None)
         fixed = np.zeros((self.mesh.n_nodes, 3), dtype=bool)
         fixed.reshape(-1)[dofs.astype(np.int64)] = True
+        fixed.reshape(-1)[moving.dofs] = True
         whole = fixed.all(axis=1)
         if dofs.size and whole.any():  # nodes fixed in x, y and z are anchors
             anchors = np.union1d(anchors.astype(np.int64), np.flatnonzero(whole))
         fixed[anchors.astype(np.int64)] = False
         object.__setattr__(self, "anchors", anchors.astype(np.int64))
         object.__setattr__(self, "fixed_dofs", np.flatnonzero(fixed.reshape(-1)))
+
+    @property
+    def moving(self) -> PrescribedDisplacements | None:
+        """The prescribed DOFs and their values in time (`prescribed`), None if none."""
+        return self._moving
 
     @property
     def constrained(self) -> bool:
@@ -168,14 +183,18 @@ class Body:
         )
 
     def elastic(self) -> dict[str, Any]:
-        """``young``, ``poisson``, ``density`` and ``fixed_dofs``: the linear simulators'
-        keyword arguments besides the mesh and anchors."""
-        return {
+        """``young``, ``poisson``, ``density`` and ``fixed_dofs`` (and ``prescribed``, the
+        `moving` DOFs, when some move): the linear simulators' keyword arguments besides
+        the mesh and anchors."""
+        out = {
             "young": self.young,
             "poisson": self.poisson,
             "density": self.density,
             "fixed_dofs": self.fixed_dofs,
         }
+        if self.moving is not None:
+            out["prescribed"] = self.moving
+        return out
 
 
 @dataclass(frozen=True)
