@@ -318,11 +318,11 @@ def _compare(args: argparse.Namespace) -> int:
         to_json,
         write_outputs,
     )
-    from nnwarp.mesh.load import load_mesh
+    from nnwarp.mesh.load import load_constrained
     from nnwarp.nn.netfile import load_net
 
     resolution = tuple(int(v) for v in _floats(args.resolution, 3, "--resolution"))
-    mesh, anchors = load_mesh(args.mesh, args.anchors, resolution)
+    mesh, anchors, partial = load_constrained(args.mesh, args.anchors, resolution)
     config = CompareConfig(
         material=args.material,
         young=args.young,
@@ -343,6 +343,7 @@ def _compare(args: argparse.Namespace) -> int:
         dynamics_fix=args.dynamics_fix,
         domains=args.domains,
         workers=args.workers,
+        fixed_dofs=tuple(int(d) for d in partial),
     )
     net = load_net(args.net, expect_material=args.material) if args.net else None
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))

@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from nnwarp.contact.simulator import ContactSimulator
+from nnwarp.contact.tables import ColliderSpec, parse_colliders
 from nnwarp.errors import NNWarpError, ParameterError, SimulationError
 from nnwarp.fem.loads import (
     CircularField,
@@ -46,7 +48,7 @@ from nnwarp.mesh.anchors import (
 )
 from nnwarp.mesh.generate import BEAM_KINDS, beam_shape_domains, quarter_annulus
 from nnwarp.mesh.io import read_mesh
-from nnwarp.mesh.load import load_mesh
+from nnwarp.mesh.load import load_constrained
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.netfile import load_net
@@ -235,6 +237,7 @@ class Scene:
     constraints : the ``[[constraints]]`` entries (per-component supports), besides
         ``[mesh] anchors``; default none.
     source : the TOML file it came from (relative paths are resolved from its folder).
+    colliders : the ``[[colliders]]`` entries (`nnwarp.contact.tables`); default none.
     """
 
     mesh: MeshSpec = MeshSpec()
@@ -245,6 +248,7 @@ class Scene:
     output: OutputSpec = OutputSpec()
     constraints: tuple[ConstraintSpec, ...] = ()
     source: Path | None = None
+    colliders: tuple[ColliderSpec, ...] = ()
 
     @staticmethod
     def from_toml(path: str | Path) -> Scene:
@@ -270,7 +274,7 @@ class Scene:
         """A scene from parsed TOML data (see `from_toml`)."""
         where = f"{source}: " if source is not None else ""
         tables = ("mesh", "material", "method", "integrator", "forces", "constraints", "output")
-        _keys(data, tables, where, "")
+        _keys(data, (*tables, "colliders"), where, "")
         for table in ("mesh", "material", "method", "integrator", "output"):
             if table in data and not isinstance(data[table], dict):
                 raise ParameterError(f"{where}[{table}] must be a table")
@@ -283,6 +287,7 @@ class Scene:
             output=_output(data.get("output", {}), where),
             constraints=_constraints(data.get("constraints", []), where),
             source=source,
+            colliders=parse_colliders(data.get("colliders", []), where),
         )
 
     def with_overrides(self, **values: Any) -> Scene:
@@ -354,6 +359,7 @@ class Scene:
             "forces": [{"type": f.type, **f.params} for f in self.forces],
             "constraints": [_constraint_dict(c) for c in self.constraints],
             "output": clean(vars(self.output).copy()),
+            **({"colliders": [c.to_dict() for c in self.colliders]} if self.colliders else {}),
         }
 
     def resolve(self, path: str) -> str:
@@ -706,10 +712,7 @@ def _scene_mesh(scene: Scene) -> tuple[TetMesh, np.ndarray, np.ndarray]:
     if anchors is None and m.path is not None and scene.constraints:
         # [[constraints]] are the supports: no <mesh>.constraint.txt is guessed
         return read_mesh(spec), none, none
-    mesh, nodes = load_mesh(spec, anchors, m.resolution)
-    if anchors is not None and Path(anchors).is_file():
-        return (mesh, *constraints_from_file(anchors, mesh))
-    return mesh, nodes, none
+    return load_constrained(spec, anchors, m.resolution)
 
 
 def scene_constraints(scene: Scene, mesh: TetMesh) -> tuple[np.ndarray, tuple[Prescribed, ...]]:
@@ -816,6 +819,10 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
         sim = build_substructured(setup, options, domains, scene.mesh.workers)
     else:
         sim = build(scene.method.name, setup, options)
+    if scene.colliders:
+        if scene.mesh.domains is not None or device != "cpu":
+            raise ParameterError("[[colliders]]: contact runs unsubstructured on the CPU only")
+        sim = ContactSimulator(sim, [c.build(scene.resolve) for c in scene.colliders])
     return SceneSetup(scene, setup, sim, setup.forces(), time.perf_counter() - t0)
 
 

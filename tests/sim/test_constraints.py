@@ -119,3 +119,22 @@ def test_bad_constraints_are_named() -> None:
         Body(mesh, np.array([0]), fixed_dofs=np.array([3 * mesh.n_nodes]))
     with pytest.raises(ParameterError, match="every node is anchored"):
         Assembler(mesh, None, np.arange(3 * mesh.n_nodes))
+
+
+def test_an_anchor_file_outside_scenes_is_read_per_dof(tmp_path) -> None:  # noqa: ANN001
+    """`load_constrained` (what `nnwarp compare` reads) keeps a DOF file's partially
+    listed nodes per component; `load_mesh` anchors them whole, with a warning."""
+    from nnwarp.evaluate.compare import CompareConfig
+    from nnwarp.mesh.io import write_mesh
+    from nnwarp.mesh.load import load_constrained, load_mesh
+
+    mesh = box_beam((2.0, 1.0, 1.0), (3, 2, 2))
+    base = tmp_path / "bar.vtu"
+    write_mesh(mesh, base)
+    (tmp_path / "bar.vtu.constraint.txt").write_text("5\n0\n1\n2\n5\n7\n")  # node 0 whole
+    read, anchors, dofs = load_constrained(str(base))
+    assert anchors.tolist() == [0] and dofs.tolist() == [5, 7]
+    body = CompareConfig(fixed_dofs=tuple(dofs)).setup(read, anchors).body
+    assert body.anchors.tolist() == [0] and body.fixed_dofs.tolist() == [5, 7]
+    with pytest.warns(UserWarning, match="only some of their 3 DOFs"):
+        assert load_mesh(str(base))[1].tolist() == [0, 1, 2]

@@ -119,6 +119,9 @@ class CompareConfig:
         ``*.domains.txt`` file or "auto" (CoACD convex decomposition); None: no such
         row. Its static pose is settled by its own dynamics (`SETTLE`).
     workers : processes the substructured domains are stepped in (1 or 2).
+    fixed_dofs : DOFs ``3 * node + component`` held in some components only, besides
+        the anchors (an anchor DOF file's partially listed nodes,
+        `nnwarp.mesh.load.load_constrained`); default none.
     """
 
     material: str = MATERIAL
@@ -140,6 +143,7 @@ class CompareConfig:
     dynamics_fix: str = "none"
     domains: str | None = None
     workers: int = 1
+    fixed_dofs: tuple[int, ...] = ()
 
     def field(self) -> ForceField:
         """The external force field of the comparison (gravity takes the body's density)."""
@@ -149,7 +153,15 @@ class CompareConfig:
 
     def setup(self, mesh: TetMesh, anchors: np.ndarray) -> Setup:
         """The `nnwarp.sim.setup.Setup` every method of the comparison is built from."""
-        body = Body(mesh, anchors, self.material, self.young, self.poisson, self.density)
+        body = Body(
+            mesh,
+            anchors,
+            self.material,
+            self.young,
+            self.poisson,
+            self.density,
+            np.asarray(self.fixed_dofs, dtype=np.int64),
+        )
         stepping = Stepping(self.integrator, self.dt, self.rayleigh, self.damping)
         return Setup(body, stepping, (self.field(),))
 

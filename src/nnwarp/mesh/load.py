@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.errors import ParameterError
-from nnwarp.mesh.anchors import anchors_from_file, anchors_where
+from nnwarp.mesh.anchors import anchors_from_file, anchors_where, constraints_from_file
 from nnwarp.mesh.generate import BEAM_KINDS, beam_shape
 from nnwarp.mesh.io import read_mesh
 from nnwarp.mesh.shipped import find_mesh, present
 from nnwarp.mesh.tetmesh import TetMesh
 
-__all__ = ["beam_like", "load_mesh"]
+__all__ = ["beam_like", "load_constrained", "load_mesh"]
 
 
 def beam_like(kind: str, resolution: tuple[int, int, int]) -> tuple[TetMesh, np.ndarray]:
@@ -58,12 +58,44 @@ def load_mesh(
         (`beam_like`).
     anchors : an anchor DOF file (authors' format) or a predicate like ``"x > 2.9"``;
         default the ``<mesh>.constraint.txt`` beside a mesh file, or the +x end of a beam.
+        A file's node with only some DOFs listed is anchored whole, with a warning
+        (`load_constrained` keeps them per component).
     resolution : (3,) stem cells of a generated beam.
 
     Returns
     -------
     mesh, anchors (k,).
     """
+    mesh, nodes, source = _mesh_and_anchors(spec, anchors, resolution)
+    if source is not None:
+        nodes = anchors_from_file(source, mesh)
+    return mesh, nodes
+
+
+def load_constrained(
+    spec: str,
+    anchors: str | None = None,
+    resolution: tuple[int, int, int] = (24, 4, 4),
+) -> tuple[TetMesh, np.ndarray, np.ndarray]:
+    """A mesh, its anchors and its per-component constraints from a command-line spec
+    (as `load_mesh`): an anchor DOF file's nodes with all three DOFs listed are anchors,
+    the others are held in the listed components only.
+
+    Returns
+    -------
+    mesh, anchors (k,), fixed_dofs (j,) sorted DOFs ``3 * node + component`` of the
+    partially fixed nodes (none for a predicate or a generated beam).
+    """
+    mesh, nodes, source = _mesh_and_anchors(spec, anchors, resolution)
+    if source is not None:
+        return (mesh, *constraints_from_file(source, mesh))
+    return mesh, nodes, np.zeros(0, dtype=np.int64)
+
+
+def _mesh_and_anchors(
+    spec: str, anchors: str | None, resolution: tuple[int, int, int]
+) -> tuple[TetMesh, np.ndarray | None, str | None]:
+    """The mesh, and either its anchor nodes or the anchor DOF file to read them from."""
     kind = "box" if spec == "beam" else spec
     if kind in BEAM_KINDS:
         mesh, nodes = beam_like(kind, tuple(int(r) for r in resolution))
@@ -79,9 +111,8 @@ def load_mesh(
             if not guess.is_file():
                 raise ParameterError(f"{spec}: no anchors given and no {guess.name} beside it")
             anchors = str(guess)
-    if anchors is not None:
-        if Path(anchors).is_file():
-            nodes = anchors_from_file(anchors, mesh)
-        else:
-            nodes = anchors_where(mesh, anchors)
-    return mesh, nodes
+    if anchors is None:
+        return mesh, nodes, None
+    if Path(anchors).is_file():
+        return mesh, None, anchors
+    return mesh, anchors_where(mesh, anchors), None
