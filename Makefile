@@ -18,7 +18,7 @@ $(VENV)/.installed: pyproject.toml
 	    ( $(SUDO) apt-get update -q && $(SUDO) apt-get install -y -q $(APT_PACKAGES) ) )
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[train,dask,test,render,view,domains,cholespy,cholmod,fast,mesh]"
+	$(BIN)/pip install -q -e ".[train,dask,test,render,view,domains,cholespy,cholmod,fast,mesh,contact]"
 	touch $@
 
 demo: setup

@@ -1,0 +1,4 @@
+"""Contact with static colliders: geometry (`colliders`), the response that keeps a
+step's end outside them (`response`), the wrapper that gives any anchored-body
+simulator contact (`simulator`), and the scene's ``[[colliders]]`` tables (`tables`).
+docs/contact.md describes the model and its measured figures."""

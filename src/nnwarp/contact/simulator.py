@@ -1,0 +1,155 @@
+"""Any anchored-body simulator with contact: `ContactSimulator` wraps it.
+
+The wrapped simulator steps as before (NNWarp and linear keep their one pre-factorized
+matrix: contact never changes it), then `nnwarp.contact.response.ContactResponse` moves
+the nodes that ended inside a collider back onto its surface, with friction, and the
+state is made consistent with the moved positions:
+
+- linear, full FEM and every method whose state is (u, v, acc): u += delta, and (v, acc)
+  are the integrator's update from the step's start to the corrected u (implicit Euler:
+  v = (u1 - u0) / dt), so a resting node has zero normal velocity;
+- NNWarp and the warping baselines (a linear state in ``aux`` warped into ``u``): the
+  shown pose u gets delta, and so does the linear displacement a ("u_linear") it warps
+  (the warp is the identity plus a small correction, so a node moved by delta in a moves
+  by ~delta in u); the linear velocity and acceleration follow from the integrator's
+  update of a, and ``v`` is the warped pose's finite difference, as in
+  `nnwarp.sim.warped_dynamics`.
+
+Full FEM runs through the same wrapper, hence the same contact model, so a settled
+NNWarp pose can be weighed against it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from nnwarp.contact.colliders import Collider
+from nnwarp.contact.response import ContactReport, ContactResponse
+from nnwarp.errors import ParameterError
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.integrators import Integrator
+from nnwarp.sim.simulator import Simulator
+from nnwarp.sim.state import State
+
+__all__ = ["ContactSimulator", "contact_nodes"]
+
+
+def contact_nodes(sim: Simulator) -> np.ndarray:
+    """(k,) the boundary nodes of the simulator's mesh that are free in x, y and z."""
+    mesh = sim.mesh
+    fixed = np.zeros(mesh.n_nodes, dtype=bool)
+    body = getattr(getattr(sim, "linear", sim), "body", None)
+    if body is None:
+        raise ParameterError(f"contact needs an anchored-body simulator, got {type(sim).__name__}")
+    fixed[np.asarray(body.anchors, dtype=np.int64)] = True
+    fixed[np.asarray(body.partial_dofs, dtype=np.int64) // 3] = True
+    nodes = np.asarray(mesh.boundary_nodes, dtype=np.int64)
+    return nodes[~fixed[nodes]]
+
+
+class ContactSimulator:
+    """A simulator whose every step ends outside the colliders.
+
+    Parameters
+    ----------
+    sim : the anchored-body simulator (linear, nnwarp, full, ... of
+        `nnwarp.sim.registry`, on the CPU).
+    colliders : static colliders (`nnwarp.contact.colliders`).
+    nodes : (k,) the nodes kept outside; default `contact_nodes` (the free boundary).
+
+    Attributes
+    ----------
+    last : the `ContactReport` of the last step.
+    max_depth : the deepest penetration removed since `init_state`.
+    contact_steps : steps since `init_state` that moved some node.
+
+    Other attributes (``kinetic_energy``, ``linear``, ``refiner``, ...) are the wrapped
+    simulator's.
+    """
+
+    def __init__(
+        self, sim: Simulator, colliders: Sequence[Collider], nodes: np.ndarray | None = None
+    ) -> None:
+        if isinstance(sim, ContactSimulator):
+            raise ParameterError("the simulator already has contact")
+        if not hasattr(self._integrator_of(sim), "update"):
+            raise ParameterError(f"contact cannot step {type(sim).__name__}: no integrator")
+        self.sim = sim
+        self.warped = hasattr(sim, "linear_state")
+        self.integrator: Integrator = self._integrator_of(sim)
+        self.response = ContactResponse(colliders, contact_nodes(sim) if nodes is None else nodes)
+        self.X = np.asarray(sim.mesh.X, dtype=np.float64)
+        self.last = ContactReport(np.zeros(0, dtype=np.int64), 0.0)
+        self.max_depth = 0.0
+        self.contact_steps = 0
+
+    @staticmethod
+    def _integrator_of(sim: Simulator) -> Any:
+        inner = getattr(sim, "linear", sim)
+        return getattr(inner, "integrator", None)
+
+    @property
+    def colliders(self) -> tuple[Collider, ...]:
+        return self.response.colliders
+
+    @property
+    def mesh(self) -> TetMesh:
+        return self.sim.mesh
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "sim":  # not set yet (during __init__): no recursion
+            raise AttributeError(name)
+        return getattr(self.sim, name)
+
+    def init_state(self) -> State:
+        self.max_depth, self.contact_steps = 0.0, 0
+        self.last = ContactReport(np.zeros(0, dtype=np.int64), 0.0)
+        return self.sim.init_state()
+
+    def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:
+        raise ParameterError(
+            "contact is resolved in time steps only: settle the body with frames"
+            " (nnwarp simulate) instead of a static solve"
+        )
+
+    def close(self) -> None:
+        self.sim.close()
+
+    def step(self, state: State, forces: np.ndarray) -> State:
+        """One step of the wrapped simulator, then the contact correction."""
+        new = self.sim.step(state, forces)
+        if self.warped:  # friction resists the slide of the linear state (see above)
+            slide = new.aux["u_linear"] - self.sim.linear_state(state).u
+        else:
+            slide = new.u - state.u
+        delta, report = self.response.correct(self.X + new.u, slide)
+        self.last = report
+        if not report.active:
+            return new
+        self.max_depth = max(self.max_depth, report.depth)
+        self.contact_steps += 1
+        return self._corrected(state, new, delta)
+
+    def _corrected(self, before: State, new: State, delta: np.ndarray) -> State:
+        """The state ``new`` with positions moved by delta (n,3), kinematics consistent."""
+        rows = self.last.nodes  # only these moved: other nodes keep the step's own state
+
+        def kinematics(start: State, end: State, x: np.ndarray) -> tuple[np.ndarray, ...]:
+            v, acc = np.array(end.v), np.array(end.acc)
+            v1, a1 = self.integrator.update(start.u[rows], start.v[rows], start.acc[rows], x[rows])
+            v[rows], acc[rows] = v1, a1
+            return v, acc
+
+        u = new.u + delta
+        if not self.warped:
+            v, acc = kinematics(before, new, u)
+            return State(u, v, acc, new.time, dict(new.aux))
+        lin0, lin1 = self.sim.linear_state(before), self.sim.linear_state(new)
+        a = lin1.u + delta
+        va, acca = kinematics(lin0, lin1, a)
+        v = (u - before.u) / self.integrator.dt
+        aux = {**new.aux, "u_linear": a, "v_linear": va, "acc_linear": acca}
+        return State(u, v, acca, new.time, aux)

@@ -1,0 +1,92 @@
+"""Simulators with contact: the soft beam sagging onto a plane stays above it and comes
+to rest; NNWarp's linear state follows the correction; full FEM with the same contact."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nnwarp.contact.colliders import Plane, Sphere
+from nnwarp.contact.simulator import ContactSimulator, contact_nodes
+from nnwarp.errors import ParameterError
+from nnwarp.mesh.load import load_mesh
+from nnwarp.sim.registry import build
+from nnwarp.sim.run import run_simulation
+from nnwarp.sim.setup import Body, Setup
+
+LENGTH = 6.0  # the generated beam spans x in [-3, 3]
+FLOOR = -1.3
+
+
+@pytest.fixture(scope="module")
+def setup() -> Setup:
+    mesh, anchors = load_mesh("beam", None, (12, 2, 2))
+    return Setup(Body(mesh, anchors, young=2e3))
+
+
+def _lowest(setup: Setup, u: np.ndarray) -> float:
+    return float((setup.mesh.X + u)[:, 1].min())
+
+
+@pytest.mark.parametrize("method", ["linear", "nnwarp"])
+def test_beam_sags_onto_the_plane_stays_above_it_and_settles(setup, method):
+    floor = Plane([0.0, FLOOR, 0.0], [0.0, 1.0, 0.0], friction=0.5)
+    sim = ContactSimulator(build(method, setup), [floor])
+    lowest: list[float] = []
+    r = run_simulation(
+        sim, setup.forces(), 300, after_step=lambda k, b, n, f: lowest.append(_lowest(setup, n.u))
+    )
+    assert min(lowest) >= FLOOR - 0.01 * LENGTH
+    assert sim.contact_steps > 200 and sim.last.nodes.size >= 3  # it lies on the floor
+    # resting contact: no hopping, the kinetic energy dies out
+    assert r.kinetic_energy[-1] < 1e-6 * r.kinetic_energy.max()
+    free = run_simulation(build(method, setup), setup.forces(), 300)
+    assert _lowest(setup, free.state.u) < FLOOR - 1.0  # without the floor it falls far below
+
+
+def test_nnwarp_linear_state_and_velocities_follow_the_correction(setup):
+    floor = Plane([0.0, -0.8, 0.0], [0.0, 1.0, 0.0])
+    sim = ContactSimulator(build("nnwarp", setup), [floor])
+    f = setup.forces()
+    state = sim.init_state()
+    while not sim.last.active:
+        before = state
+        state = sim.step(state, f)
+    raw = sim.sim.step(before, f)  # the same step without contact
+    rows = sim.last.nodes
+    delta = state.u - raw.u
+    np.testing.assert_allclose(state.aux["u_linear"] - raw.aux["u_linear"], delta, atol=1e-12)
+    others = np.setdiff1d(np.arange(setup.mesh.n_nodes), rows)
+    assert np.abs(delta[others]).max() < 1e-12 < np.abs(delta[rows]).max()
+    dt = sim.integrator.dt
+    np.testing.assert_allclose(state.v, (state.u - before.u) / dt, atol=1e-9)
+    a0 = before.aux["u_linear"]
+    np.testing.assert_allclose(
+        state.aux["v_linear"][rows], (state.aux["u_linear"] - a0)[rows] / dt, atol=1e-9
+    )
+    assert floor.signed_distance(setup.mesh.X[rows] + state.u[rows])[0].min() >= -1e-12
+
+
+def test_full_fem_takes_the_same_contact(setup):
+    ball = Sphere([-2.0, -1.6, 0.0], 0.8)
+    sim = ContactSimulator(build("full", setup), [ball])
+    r = run_simulation(sim, setup.forces(), 40)
+    assert sim.contact_steps > 0
+    d = ball.signed_distance(setup.mesh.X + r.state.u)[0]
+    assert d[contact_nodes(sim)].min() >= -1e-12
+
+
+def test_contact_nodes_are_the_free_boundary(setup):
+    sim = build("linear", setup)
+    nodes = contact_nodes(sim)
+    assert np.intersect1d(nodes, setup.anchors).size == 0
+    assert np.all(np.isin(nodes, setup.mesh.boundary_nodes))
+    assert nodes.size == setup.mesh.boundary_nodes.size - setup.anchors.size
+
+
+def test_static_solves_are_refused(setup):
+    sim = ContactSimulator(build("linear", setup), [Plane([0, -1, 0], [0, 1, 0])])
+    with pytest.raises(ParameterError, match="time steps only"):
+        sim.equilibrium(setup.forces())
+    with pytest.raises(ParameterError, match="already has contact"):
+        ContactSimulator(sim, [])

@@ -1,0 +1,95 @@
+"""``[[colliders]]`` in scene files: parsing, clear errors naming the table and key, and
+a scene that runs with contact."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nnwarp.contact.colliders import Box, MeshCollider, Plane, Sphere
+from nnwarp.contact.simulator import ContactSimulator
+from nnwarp.contact.tables import parse_colliders
+from nnwarp.errors import ParameterError
+from nnwarp.scene import Scene, build_simulator
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "scenes"
+
+
+def test_every_type_parses_and_builds():
+    specs = parse_colliders(
+        [
+            {"type": "plane", "point": [0, -1.3, 0], "normal": [0, 1, 0], "friction": 0.5},
+            {"type": "sphere", "center": [-2, -2, 0], "radius": 1},
+            {"type": "box", "min": [-3, -3, -1], "max": [-1, -1.2, 1], "friction": 0},
+        ]
+    )
+    built = [s.build() for s in specs]
+    assert [type(c) for c in built] == [Plane, Sphere, Box]
+    assert built[0].friction == 0.5 and built[1].radius == 1.0 and built[1].friction == 0.0
+    assert parse_colliders([s.to_dict() for s in specs]) == specs
+
+
+def test_a_mesh_collider_is_read_relative_to_the_scene(tmp_path):
+    pytest.importorskip("igl")
+    trimesh = pytest.importorskip("trimesh")
+    trimesh.creation.box(extents=(1.0, 1.0, 1.0)).export(tmp_path / "step.obj")
+    scene = Scene.from_dict(
+        {"colliders": [{"type": "mesh", "path": "step.obj", "friction": 0.2}]},
+        tmp_path / "scene.toml",
+    )
+    (collider,) = [c.build(scene.resolve) for c in scene.colliders]
+    assert isinstance(collider, MeshCollider) and collider.friction == 0.2
+    assert collider.signed_distance(np.zeros((1, 3)))[0][0] == pytest.approx(-0.5)
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ({"type": "cone"}, r"\[\[colliders\]\] #1 type must be one of plane, sphere, box, mesh"),
+        ({"type": "plane", "point": [0, 0, 0]}, r"#1 \(plane\) needs point and normal"),
+        (
+            {"type": "sphere", "center": [0, 0, 0], "radius": 1, "size": 2},
+            r"#1 \(sphere\) unknown key 'size'",
+        ),
+        ({"type": "box", "min": [0, 0], "max": [1, 1, 1]}, r"#1 \(box\) min must be a list of 3"),
+        (
+            {"type": "box", "min": [0, 0, 0], "max": [1, -1, 1]},
+            r"#1 \(box\): box min must be below max",
+        ),
+        ({"type": "sphere", "center": [0, 0, 0], "radius": -1}, r"#1 \(sphere\): sphere radius"),
+        (
+            {"type": "plane", "point": [0, 0, 0], "normal": [0, 0, 0]},
+            r"#1 \(plane\): plane normal must not be zero",
+        ),
+        (
+            {"type": "plane", "point": [0, 0, 0], "normal": [0, 1, 0], "friction": -1},
+            r"#1 \(plane\) friction must be >= 0",
+        ),
+        ({"type": "mesh", "path": ""}, r"#1 \(mesh\) path must be a non-empty string"),
+    ],
+)
+def test_bad_tables_name_the_table_and_the_key(table, message):
+    with pytest.raises(ParameterError, match=message):
+        Scene.from_dict({"colliders": [table]}, Path("scene.toml"))
+
+
+def test_colliders_must_be_tables_and_a_missing_mesh_file_names_the_table(tmp_path):
+    with pytest.raises(ParameterError, match="colliders must be"):
+        Scene.from_dict({"colliders": {"type": "plane"}})
+    table = {"type": "mesh", "path": "nowhere.obj"}
+    scene = Scene.from_dict({"colliders": [table]}, tmp_path / "scene.toml")
+    with pytest.raises(ParameterError, match=r"\[\[colliders\]\] #1 \(mesh\) path"):
+        scene.colliders[0].build(scene.resolve)
+
+
+def test_shipped_contact_scenes_build_a_contact_simulator():
+    for name in ("beam_on_plane", "beam_on_sphere", "beam_on_box"):
+        scene = Scene.from_toml(EXAMPLES / f"{name}.toml")
+        assert len(scene.colliders) == 1
+        small = scene.with_overrides(resolution=[6, 1, 1], frames=2)
+        assert small.colliders == scene.colliders  # the overrides keep the colliders
+        built = build_simulator(small)
+        assert isinstance(built.simulator, ContactSimulator)
+        assert built.simulator.sim.__class__.__name__ == "NNWarpSimulator"
