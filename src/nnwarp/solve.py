@@ -28,6 +28,7 @@ from typing import Any
 import meshio
 import numpy as np
 
+from nnwarp.errors import ParameterError
 from nnwarp.fem.stress import cauchy_stress, green_strain, nodal_average, von_mises
 from nnwarp.files import atomic_write_with, prepare_output_folder
 from nnwarp.mesh.tetmesh import TetMesh
@@ -108,6 +109,11 @@ def solve_scene(
     """
     t0 = time.perf_counter()
     (name,) = parse_methods([method or scene.method.name])
+    if scene.colliders:
+        raise ParameterError(
+            "[[colliders]]: contact is resolved in time steps only; settle the scene with"
+            " nnwarp simulate instead of a static solve"
+        )
     out = prepare_output_folder(
         Path(folder) if folder is not None else scene.resolve(scene.output.folder),
         "[output] folder (--out)",

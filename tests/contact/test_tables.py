@@ -93,3 +93,11 @@ def test_shipped_contact_scenes_build_a_contact_simulator():
         built = build_simulator(small)
         assert isinstance(built.simulator, ContactSimulator)
         assert built.simulator.sim.__class__.__name__ == "NNWarpSimulator"
+
+
+def test_a_static_solve_of_a_scene_with_colliders_is_refused(tmp_path):
+    from nnwarp.solve import solve_scene
+
+    scene = Scene.from_toml(EXAMPLES / "beam_on_plane.toml")
+    with pytest.raises(ParameterError, match="time steps only"):
+        solve_scene(scene, folder=tmp_path)
