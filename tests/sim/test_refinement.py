@@ -14,7 +14,7 @@ from nnwarp.fem.elements import deformation_gradients, gradient_operator
 from nnwarp.fem.materials import NeoHookean
 from nnwarp.sim.corotational import polar_rotations
 from nnwarp.sim.full import FullSimulator, solve_static
-from nnwarp.sim.integrators import ImplicitEuler
+from nnwarp.sim.integrators import ImplicitEuler, Newmark
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.refine import RefineOptions, Refiner, polar_newton, softest_eigenvalue
@@ -67,7 +67,7 @@ def test_objective_gradient_by_central_differences(beam, inertia):
     rng = np.random.default_rng(3)
     x = rng.normal(scale=0.1, size=asm.n_free)
     d = rng.normal(size=asm.n_free)
-    b = rng.normal(size=asm.n_free) if inertia else None
+    b = (check.inertia, rng.normal(size=asm.n_free)) if inertia else None
     fr = asm.restrict(f)
     _, g, _ = phi(x, fr, b)
     h = 1e-6
@@ -94,10 +94,11 @@ def test_static_refinement_converges_to_full_fem(beam):
     assert np.all(np.diff(info.energies) <= 0.0)
 
 
-def test_step_refinement_converges_to_the_full_fem_step(beam):
+@pytest.mark.parametrize("damping", ["rest", "tangent"])
+def test_step_refinement_converges_to_the_full_fem_step(beam, damping):
     mesh, anchors, material, f = beam
     kw = dict(integrator=ImplicitEuler(0.02), rayleigh=(0.5, 0.01))
-    full = FullSimulator(mesh, anchors, material, **kw)
+    full = FullSimulator(mesh, anchors, material, damping=damping, **kw)
     nn = NNWarpSimulator(
         mesh,
         anchors,
@@ -106,6 +107,7 @@ def test_step_refinement_converges_to_the_full_fem_step(beam):
         poisson=NU,
         material=material,
         refine=RefineOptions(iterations=60, tol=1e-10),
+        damping=damping,
         **kw,
     )
     state_full = full.init_state()
@@ -159,3 +161,28 @@ def test_error_estimate_vanishes_at_equilibrium_and_ranks_poses(beam):
     assert errors[0] > errors[1] > errors[2] and estimates[0] > estimates[1] > estimates[2]
     for est, err in zip(estimates[:2], errors[:2], strict=True):
         assert 0.5 < est / err < 2.0
+
+
+@pytest.mark.parametrize("damping", ["rest", "tangent"])
+def test_refined_newmark_steps_follow_full_fems_newmark_run(beam, damping):
+    """Refined steps carry the integrator's own velocity and acceleration, so a run of
+    them under Newmark stays on full FEM's Newmark run (not only a single step)."""
+    mesh, anchors, material, f = beam
+    kw = dict(integrator=Newmark(0.02), rayleigh=(0.5, 0.01))
+    full = FullSimulator(mesh, anchors, material, damping=damping, **kw)
+    nn = NNWarpSimulator(
+        mesh,
+        anchors,
+        random_net(4),
+        young=E,
+        poisson=NU,
+        material=material,
+        refine=RefineOptions(iterations=80, tol=1e-11),
+        damping=damping,
+        **kw,
+    )
+    a, b = full.init_state(), nn.init_state()
+    for _ in range(6):
+        a, b = full.step(a, f), nn.step(b, f)
+    np.testing.assert_allclose(b.u, a.u, atol=1e-6 * np.abs(a.u).max())
+    np.testing.assert_allclose(b.v, a.v, atol=1e-5 * np.abs(a.v).max())

@@ -42,16 +42,24 @@ def test_full_fems_static_solution_has_zero_residual_and_linears_a_large_one(bea
     assert np.all(at_linear.nodal[anchors] == 0.0)
 
 
+@pytest.mark.parametrize("damping", ["rest", "tangent"])
 @pytest.mark.parametrize("integrator", [ImplicitEuler(0.02), Newmark(0.02)])
-def test_full_fems_steps_have_zero_residual(beam, integrator):
+def test_full_fems_steps_have_zero_residual(beam, integrator, damping):
     mesh, anchors, material, f = beam
-    sim = FullSimulator(mesh, anchors, material, integrator=integrator, rayleigh=(0.5, 0.01))
+    rayleigh = (0.5, 0.01)
+    sim = FullSimulator(
+        mesh, anchors, material, integrator=integrator, rayleigh=rayleigh, damping=damping
+    )
     check = physics_check(sim, material)
+    other = "rest" if damping == "tangent" else "tangent"
+    wrong = PhysicsCheck(check.dynamics, other)  # the other damping model
     state = sim.init_state()
-    for _ in range(4):
+    for k in range(4):
         new = sim.step(state, f)
         r = check.step(state, new.u, f)
         assert r.relative < 1e-6
+        if k > 0:  # (at rest the two damping models agree)
+            assert wrong.step(state, new.u, f).relative > 1e3 * max(r.relative, 1e-10)
         state = new
     # the same pose judged as a static one is far off: inertia is part of the check
     assert check.static(state.u, f).relative > 1e-2

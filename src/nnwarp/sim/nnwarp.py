@@ -39,7 +39,7 @@ from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.refine import RefineInfo, RefineOptions, Refiner
 from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
-from nnwarp.sim.setup import POISSON, YOUNG, Setup
+from nnwarp.sim.setup import DAMPING, POISSON, YOUNG, Setup, check_damping
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.sim.threads import one_blas_thread
@@ -75,6 +75,10 @@ class NNWarpSimulator(WarpedDynamics):
         the step's pre-factorized matrix (see `nnwarp.sim.refine`).
     material : the nonlinear material of the physics check and of the refinement;
         default the net's own (its metadata's ``material``) with this young / poisson.
+    damping : the stiffness of the Rayleigh damping in the physics check and the
+        refinement, "rest" (K0, default) or "tangent" (the projected tangent at each
+        step's start, as full FEM's with ``damping="tangent"``); the linear model
+        itself always damps with K0.
     linear : `LinearSimulator`'s arguments for the linear model: young, poisson (also a
         feature), density, integrator, rayleigh, lumped_mass, backend, added_mass.
 
@@ -105,8 +109,10 @@ class NNWarpSimulator(WarpedDynamics):
         frame: WarpFrame | None = None,
         refine: RefineOptions | int | None = None,
         material: Material | None = None,
+        damping: str = DAMPING,
         **linear: Any,
     ) -> None:
+        self.damping = check_damping(damping)
         if np.size(linear.get("fixed_dofs", [])) and not np.size(anchors):
             raise ParameterError(
                 f"NNWarp on {mesh.name}: its features measure the distance to fully anchored"
@@ -219,8 +225,10 @@ class NNWarpSimulator(WarpedDynamics):
             dt = self.linear.integrator.dt
             starts = {"nnwarp": out.u, "predictor": state.u + dt * state.v}
             u, self.last_refine = self.refiner.step(state, starts, forces, self.refine)
-        v = (u - state.u) / dt
-        return State(u, v, out.acc, out.time, out.aux)
+        # the velocity and acceleration of the step the refinement solved: the
+        # integrator's own update (implicit Euler: v = (u - u0) / dt)
+        v, acc = self.linear.integrator.update(state.u, state.v, state.acc, u)
+        return State(u, v, acc, out.time, out.aux)
 
     def static_preconditioner(self, shift: float | None = None) -> Refiner:
         """The refiner with its static preconditioner K + shift lambda_1 M factorized
@@ -377,4 +385,5 @@ def _build(setup: Setup, options: BuildOptions, net: MLP | None, refine: int) ->
         net_dtype=NET_DTYPES[options.net_dtype],
         refine=refine,
         material=body.constitutive(),
+        damping=setup.stepping.damping,
     )

@@ -199,7 +199,6 @@ class _Objective:
         self.fused = isinstance(body.material, NeoHookean) and fused.available()
         self.volumes = body.volumes
         self.vol9 = np.repeat(body.volumes, 9)
-        self.inertia = check.inertia
         self.evaluations = 0
 
     def deformation_gradients(self, x: np.ndarray) -> np.ndarray:
@@ -211,9 +210,10 @@ class _Objective:
         return F
 
     def __call__(
-        self, x: np.ndarray, f: np.ndarray, b: np.ndarray | None
+        self, x: np.ndarray, f: np.ndarray, step: tuple[object, np.ndarray] | None
     ) -> tuple[float, np.ndarray, np.ndarray]:
-        """(Phi, grad Phi (f,), x) at free DOFs x (f,)."""
+        """(Phi, grad Phi (f,), x) at free DOFs x (f,); ``step`` is a time step's (A, b)
+        (`PhysicsCheck.step_terms`), None for a static problem."""
         self.evaluations += 1
         if self.fused:
             asm = self.body.assembler
@@ -227,8 +227,9 @@ class _Objective:
             psi, P = self.material.energy_and_pk1(F)
             e = float(self.volumes @ psi) - float(f @ x)
             g = self.GT @ (self.vol9 * P.ravel()) - f
-        if b is not None:
-            Ax = self.inertia @ x
+        if step is not None:
+            A, b = step
+            Ax = A @ x
             e += 0.5 * float(x @ Ax) - float(b @ x)
             g += Ax - b
         return e, g, x
@@ -329,14 +330,14 @@ class Refiner:
         return self.frames.apply(R, solve(self.frames.apply(R, g, transpose=True)), False)
 
     def _line_search(
-        self, x: np.ndarray, e: float, d: np.ndarray, slope: float, f: np.ndarray, b
+        self, x: np.ndarray, e: float, d: np.ndarray, slope: float, f: np.ndarray, step_terms
     ) -> tuple[np.ndarray, float, np.ndarray] | None:
         """Backtracking from the unit step to the first that satisfies Armijo's condition
         (energy decrease >= 1e-4 of the predicted), or None after 20 halvings."""
         step = 1.0
         for _ in range(20):
             trial = x + step * d
-            e1, g1, _ = self.objective(trial, f, b)
+            e1, g1, _ = self.objective(trial, f, step_terms)
             if np.isfinite(e1) and e1 <= e + 1e-4 * step * slope:
                 return trial, e1, g1
             step *= 0.5
@@ -350,7 +351,7 @@ class Refiner:
         self,
         starts: Mapping[str, np.ndarray],
         f: np.ndarray,
-        b: np.ndarray | None,
+        b: tuple[object, np.ndarray] | None,
         scale: float,
         solve: Solve,
         options: RefineOptions,
@@ -442,7 +443,7 @@ class Refiner:
         asm = self.check.body.assembler
         x = asm.restrict(np.asarray(u, dtype=np.float64))
         f = asm.restrict(forces)
-        b = None if before is None else self.check.inertial_rhs(before)
+        b = None if before is None else self.check.step_terms(before)
         with one_blas_thread():
             _, g, _ = self.objective(x, f, b)
             F = self.objective.deformation_gradients(x)
@@ -490,11 +491,11 @@ class Refiner:
             raise ParameterError("this refiner has no step solve")
         asm = self.check.body.assembler
         f = asm.restrict(forces)
-        b = self.check.inertial_rhs(before)
+        A, b = self.check.step_terms(before)
         scale = float(np.linalg.norm(f))
         if scale == 0.0:
             x0 = asm.restrict(next(iter(starts.values())))
-            scale = float(np.linalg.norm(self.check.inertia @ x0 - b))
+            scale = float(np.linalg.norm(A @ x0 - b))
         return self._minimize(
-            starts, f, b, max(scale, 1e-300), self.solve_step, options or self.options
+            starts, f, (A, b), max(scale, 1e-300), self.solve_step, options or self.options
         )

@@ -14,6 +14,10 @@ where f = 0, e.g. free vibration, the scale is ||f_int(u1)|| + ||A u1 - b||, the
 forces that should balance), each node's |r_i|, and the number of elements with
 J = det F below `INVERSION_J` (inverted or nearly so).
 
+The damping C = alpha M + beta K is the set-up's model (`nnwarp.sim.setup.Stepping`):
+with the rest stiffness K0 (``damping="rest"``), or the step's PSD-projected tangent
+K(u0) at its start (``"tangent"``, as full FEM's), assembled once per checked step.
+
 Every simulator is checked against the same material: NNWarp's linear engine, the
 warping baselines and co-rotational FEM against the nonlinear material they stand in
 for, so the check needs no reference solution. It costs one elastic force evaluation,
@@ -33,7 +37,7 @@ from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import Material, NeoHookean
 from nnwarp.sim.linear import Dynamics, check_forces
 from nnwarp.sim.prescribed import PrescribedDisplacements
-from nnwarp.sim.setup import Setup
+from nnwarp.sim.setup import DAMPING, Setup, check_damping
 from nnwarp.sim.state import State
 from nnwarp.sim.warped_dynamics import WarpedDynamics
 
@@ -81,14 +85,19 @@ class PhysicsCheck:
     ----------
     dynamics : a `Dynamics` whose body carries the material to check against, with the
         mass, damping and integrator of the simulation (e.g. built by `for_body`).
+    damping : the stiffness of the Rayleigh damping, "rest" (K0) or "tangent" (the
+        projected tangent at each step's start; `nnwarp.sim.setup.DAMPING_MODELS`).
 
     Attributes
     ----------
     body : the elastic body (mesh, anchors, material).
+    inertia : (f,f) A = c_M M + c_C C of the rest damping (a "tangent" check's steps
+        take theirs from `step_terms`).
     """
 
-    def __init__(self, dynamics: Dynamics) -> None:
+    def __init__(self, dynamics: Dynamics, damping: str = DAMPING) -> None:
         self.dynamics = dynamics
+        self.damping = check_damping(damping)
         self.body: ElasticBody = dynamics.body
         self.fused = isinstance(self.body.material, NeoHookean) and fused.available()
         self.inertia = dynamics.inertia_matrix()
@@ -101,20 +110,30 @@ class PhysicsCheck:
         rayleigh: tuple[float, float] = (0.0, 0.0),
         lumped_mass: bool = True,
         prescribed: PrescribedDisplacements | None = None,
+        damping: str = DAMPING,
     ) -> PhysicsCheck:
-        """A check of a body (its material) under an integrator and Rayleigh damping,
-        with its moving DOFs (`nnwarp.sim.prescribed`) if some move."""
-        return cls(Dynamics(body, integrator, rayleigh, lumped_mass, prescribed))
+        """A check of a body (its material) under an integrator and Rayleigh damping
+        (its stiffness ``damping``), with its moving DOFs (`nnwarp.sim.prescribed`) if
+        some move."""
+        return cls(Dynamics(body, integrator, rayleigh, lumped_mass, prescribed), damping)
 
-    def inertial_rhs(self, before: State) -> np.ndarray:
-        """(f,) b of a step from `before` (its u, v, acc), the prescribed DOFs'
-        inertial coupling included."""
+    def step_terms(self, before: State) -> tuple[object, np.ndarray]:
+        """(A, b) of the step from `before`: the (f,f) matrix A = c_M M + c_C C and the
+        (f,) inertial right-hand side b (its u, v, acc; the prescribed DOFs' coupling
+        included), with this check's damping model."""
         d = self.dynamics
         u0, v0, a0 = d.free_state(before)
-        b = d.integrator.inertial_rhs(d.M_op, d.C_op, u0, v0, a0)
+        A, C = self.inertia, d.C_op
+        if self.damping == "tangent":
+            C, A = d.damped_inertia(self.body.stiffness(before.u, project=True))
+        b = d.integrator.inertial_rhs(d.M_op, C, u0, v0, a0)
         if d.prescribed is not None:
             b += d.coupling(before, stiffness=False)
-        return b
+        return A, b
+
+    def inertial_rhs(self, before: State) -> np.ndarray:
+        """(f,) b of a step from `before` (`step_terms`)."""
+        return self.step_terms(before)[1]
 
     def _check(self, u: np.ndarray, forces: np.ndarray, before: State | None) -> Residual:
         n = self.body.mesh.n_nodes
@@ -137,7 +156,8 @@ class PhysicsCheck:
         balance = np.linalg.norm(f_int)
         if before is not None:
             x = asm.restrict(u)
-            dyn = self.inertia @ x - self.inertial_rhs(before)
+            A, b = self.step_terms(before)
+            dyn = A @ x - b
             r -= dyn
             balance += np.linalg.norm(dyn)
         norm = float(np.linalg.norm(r))
@@ -167,12 +187,14 @@ class PhysicsCheck:
 
 def physics_check(sim: object, material: Material) -> PhysicsCheck:
     """The physics check of a simulator's set-up (mesh, anchors, density, integrator,
-    Rayleigh coefficients, mass lumping) against a material.
+    Rayleigh coefficients and the stiffness they damp with, mass lumping) against a
+    material.
 
     Works for every simulator built on `Dynamics` (linear, full FEM, co-rotational FEM)
     or on `WarpedDynamics` (NNWarp, modal and rotation-strain warping), whose linear
-    engine carries the set-up. The damping is the set-up's Rayleigh damping with the
-    rest stiffness, C = alpha M + beta K0.
+    engine carries the set-up. The damping is the Rayleigh damping of the simulator's
+    ``damping`` attribute ("rest" or "tangent", full and co-rotational FEM's and
+    NNWarp's), the rest stiffness K0 for one without it.
 
     Parameters
     ----------
@@ -188,7 +210,12 @@ def physics_check(sim: object, material: Material) -> PhysicsCheck:
         )
     body = dynamics.body.with_material(material, project_hessian=False)
     return PhysicsCheck.for_body(
-        body, dynamics.integrator, dynamics.rayleigh, dynamics.lumped_mass, dynamics.prescribed
+        body,
+        dynamics.integrator,
+        dynamics.rayleigh,
+        dynamics.lumped_mass,
+        dynamics.prescribed,
+        getattr(sim, "damping", DAMPING),
     )
 
 
@@ -198,5 +225,10 @@ def setup_check(setup: Setup, lumped_mass: bool = True) -> PhysicsCheck:
     elastic = setup.body.elastic_body()
     stepping = setup.stepping
     return PhysicsCheck.for_body(
-        elastic, stepping.make_integrator(), stepping.rayleigh, lumped_mass, setup.body.moving
+        elastic,
+        stepping.make_integrator(),
+        stepping.rayleigh,
+        lumped_mass,
+        setup.body.moving,
+        stepping.damping,
     )
