@@ -645,7 +645,15 @@ def _isomorphism(args: argparse.Namespace) -> int:
         "T net": net(args.t_net, "neo-hookean-T"),
     }
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
-    results = run_isomorphism_study(nets, shapes, quick=args.quick, frames=args.frames, say=say)
+    results = run_isomorphism_study(
+        nets,
+        shapes,
+        quick=args.quick,
+        frames=args.frames,
+        say=say,
+        damping=args.damping,
+        dynamics_fix=args.dynamics_fix,
+    )
     print(markdown_table(results))
     _write_json(args.json, to_json(results))
     return 0
@@ -671,6 +679,18 @@ def _add_isomorphism(sub: argparse._SubParsersAction) -> None:
     )
     iso.add_argument("--frames", type=int, default=None, help="dynamic frames (300; quick 10)")
     iso.add_argument("--quick", action="store_true", help="one field, two magnitudes, tiny shapes")
+    iso.add_argument(
+        "--damping",
+        default="rest",
+        choices=("rest", "tangent"),
+        help="full FEM's damping stiffness in the dynamic runs: rest K0, or the step's"
+        " tangent (rotation invariant)",
+    )
+    iso.add_argument(
+        "--dynamics-fix",
+        default="none",
+        help="NNWarp's correction of its linear dynamics: none, rayleigh, warp-inertia",
+    )
     iso.add_argument("--json", default=None, help="write the results to this JSON file")
     iso.add_argument("--quiet", action="store_true", help="no progress lines")
     iso.set_defaults(func=_isomorphism)

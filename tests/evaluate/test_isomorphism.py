@@ -120,3 +120,24 @@ def test_isomorphism_command(tmp_path, capsys):
     shapes = json.loads(out.read_text())["shapes"]
     assert len(shapes) == 1 and shapes[0]["frames"] == 2 and not shapes[0]["isomorphic"]
     assert main(["isomorphism", "--shapes", "T:1x1"]) == 2
+
+
+def test_dynamic_runs_take_the_damping_model_and_the_fix(nets):
+    """With tangent damping full FEM keeps swinging where the rest-damped one settles,
+    so the same NNWarp run is measured against another reference; the fix changes
+    NNWarp's run and not linear's (at a load that bends the T: max |u| / r about 1.5)."""
+    from nnwarp.evaluate.isomorphism import dynamic_case
+
+    mesh, anchors = beam_like("T", (12, 2, 2))
+    spec = shape_fields(0)[0]
+    one = {"beam net": nets["beam net"]}
+    runs = {
+        (d, fix): dynamic_case(mesh, anchors, one, spec, 100.0, 40, damping=d, dynamics_fix=fix)
+        for d, fix in (("rest", "none"), ("tangent", "none"), ("tangent", "warp-inertia"))
+    }
+    rest, tangent, fixed = runs.values()
+    assert not np.allclose(rest["beam net"], tangent["beam net"], rtol=1e-3)
+    np.testing.assert_allclose(tangent["linear"], fixed["linear"], rtol=1e-12)
+    assert not np.allclose(tangent["beam net"], fixed["beam net"], rtol=1e-6)
+    with pytest.raises(ParameterError, match="damping"):
+        dynamic_case(mesh, anchors, one, spec, 2.0, 2, damping="viscous")

@@ -13,7 +13,11 @@ T's, and measures every net against the same full nonlinear FEM ground truth:
   each net's quasi-static NNWarp pose and of the plain linear solve K^-1 f;
 - dynamic: full FEM, plain linear and one NNWarp simulator per net side by side from
   rest under a constant -y field (0.4 of the top magnitude), implicit Euler, Rayleigh
-  damping, per-frame relative L2 errors.
+  damping, per-frame relative L2 errors. The damping's stiffness is the rest one K0 by
+  default, as every linear-based method's; ``damping="tangent"`` damps full FEM with
+  its step's tangent instead (rotation invariant: K0 damps a turning arm as strain, so
+  the rest-damped body settles in one swing), and ``dynamics_fix`` corrects NNWarp's
+  linear dynamics (`nnwarp.sim.dynamics_fix`).
 
 `training_t` is the T the T net is trained on (`scripts/make_t_net.sh`); the shapes
 evaluated use other resolutions, so other tessellations, than that training mesh.
@@ -49,6 +53,7 @@ from nnwarp.nn.mlp import MLP
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.run import run_simulation
+from nnwarp.sim.setup import DAMPING
 from nnwarp.solvers.newton import NewtonOptions
 from nnwarp.substructure.domains import is_isomorphic
 from nnwarp.substructure.graph import domain_graph
@@ -175,6 +180,7 @@ class ShapeResult:
     unconverged : net name -> static cases whose NNWarp fixed point did not converge
         (their error is still counted).
     seconds : wall time of this shape.
+    damping, dynamics_fix : the dynamic runs' damping stiffness and NNWarp's fix.
     """
 
     kind: str
@@ -192,6 +198,8 @@ class ShapeResult:
     failed_static: int = 0
     unconverged: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
+    damping: str = DAMPING
+    dynamics_fix: str = "none"
 
 
 def _nnwarp_sims(
@@ -200,10 +208,11 @@ def _nnwarp_sims(
     nets: Mapping[str, MLP],
     spec: FieldSpec,
     material: ReferenceMaterial,
+    dynamics_fix: str = "none",
     **stepping: object,
 ) -> dict[str, NNWarpSimulator]:
     setup = material.setup(mesh, anchors, spec.poisson, spec.field(1.0), **stepping)
-    return {name: build_exact("nnwarp", setup, net) for name, net in nets.items()}
+    return {name: build_exact("nnwarp", setup, net, dynamics_fix) for name, net in nets.items()}
 
 
 def static_case(
@@ -292,11 +301,15 @@ def dynamic_case(
     dt: float = 0.01,
     rayleigh: tuple[float, float] = (0.5, 0.01),
     material: ReferenceMaterial | None = None,
+    damping: str = DAMPING,
+    dynamics_fix: str = "none",
 ) -> dict[str, np.ndarray]:
     """Per-frame errors of every net and of linear dynamics against one full FEM run.
 
     Implicit Euler from rest under the constant field ``spec`` at ``magnitude`` (force
-    per unit volume); the setting of `nnwarp.evaluate.accuracy.dynamic_errors`.
+    per unit volume); the setting of `nnwarp.evaluate.accuracy.dynamic_errors`. Full
+    FEM damps with the stiffness ``damping``; NNWarp's linear dynamics are corrected by
+    ``dynamics_fix``.
 
     Returns
     -------
@@ -306,10 +319,10 @@ def dynamic_case(
     if frames < 1:
         raise ParameterError(f"frames must be at least 1, got {frames}")
     material = material or ReferenceMaterial()
-    kw = {"integrator": "implicit-euler", "dt": dt, "rayleigh": rayleigh}
+    kw = {"integrator": "implicit-euler", "dt": dt, "rayleigh": rayleigh, "damping": damping}
     setup = material.setup(mesh, anchors, spec.poisson, spec.field(magnitude), **kw)
     sims: dict[str, object] = {LINEAR: build_exact("linear", setup)}
-    nn = _nnwarp_sims(mesh, anchors, nets, spec, material, **kw)
+    nn = _nnwarp_sims(mesh, anchors, nets, spec, material, dynamics_fix, **kw)
     sims.update(nn)
     radius = next(iter(nn.values())).frame.radius if nn else 1.0
     f = setup.forces()
@@ -335,6 +348,8 @@ def evaluate_shape(
     quick: bool = False,
     frames: int | None = None,
     material: ReferenceMaterial | None = None,
+    damping: str = DAMPING,
+    dynamics_fix: str = "none",
 ) -> ShapeResult:
     """Build one shape, check its domain graph against the T's, measure every method.
 
@@ -349,6 +364,8 @@ def evaluate_shape(
         fields at four), dynamic run of 10 frames (else 300, as `run_evaluation`).
     frames : dynamic frames, overriding ``quick``'s choice.
     material : nonlinear material of the ground truth.
+    damping, dynamics_fix : the dynamic runs' damping stiffness and NNWarp's fix
+        (`dynamic_case`).
 
     Returns
     -------
@@ -375,7 +392,17 @@ def evaluate_shape(
     unit = gravity.field(1.0).nodal_forces(mesh.X, sim.linear.body.node_volume)
     magnitude = 0.4 * coverage_magnitude(sim, unit)  # the dynamic load of run_evaluation
     n_frames = frames if frames is not None else (10 if quick else 300)
-    dyn = dynamic_case(mesh, anchors, nets, gravity, magnitude, n_frames, material=material)
+    dyn = dynamic_case(
+        mesh,
+        anchors,
+        nets,
+        gravity,
+        magnitude,
+        n_frames,
+        material=material,
+        damping=damping,
+        dynamics_fix=dynamics_fix,
+    )
     dynamic = {
         m: {
             "mean": float(dyn[m].mean()),
@@ -400,6 +427,8 @@ def evaluate_shape(
         failed_static=len(rows) - len(ok),
         unconverged={k: sum(r[f"{k} converged"] == 0.0 for r in rows) for k in nets},
         seconds=time.perf_counter() - t0,
+        damping=damping,
+        dynamics_fix=dynamics_fix,
     )
 
 
@@ -410,6 +439,8 @@ def run_isomorphism_study(
     frames: int | None = None,
     material: ReferenceMaterial | None = None,
     say: Callable[[str], None] | None = None,
+    damping: str = DAMPING,
+    dynamics_fix: str = "none",
 ) -> list[ShapeResult]:
     """The study of the module docstring over several shapes.
 
@@ -421,6 +452,8 @@ def run_isomorphism_study(
     frames : dynamic frames, overriding ``quick``'s choice.
     material : nonlinear material of the ground truth.
     say : called with one line per finished shape.
+    damping, dynamics_fix : the dynamic runs' damping stiffness and NNWarp's fix
+        (`dynamic_case`).
 
     Returns
     -------
@@ -434,7 +467,9 @@ def run_isomorphism_study(
     reference = domain_graph_of("T", T_RESOLUTION)
     out = []
     for kind, res in shapes:
-        r = evaluate_shape(kind, res, nets, reference, quick, frames, material)
+        r = evaluate_shape(
+            kind, res, nets, reference, quick, frames, material, damping, dynamics_fix
+        )
         out.append(r)
         if say is not None:
             say(f"{kind} {res}: {r.tets} tets, {r.seconds:.1f} s")

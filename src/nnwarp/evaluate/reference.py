@@ -16,7 +16,7 @@ from nnwarp.fem.loads import ForceField
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.sim.registry import build
-from nnwarp.sim.setup import DENSITY, DT, INTEGRATOR, MATERIAL, Body, Setup, Stepping
+from nnwarp.sim.setup import DAMPING, DENSITY, DT, INTEGRATOR, MATERIAL, Body, Setup, Stepping
 from nnwarp.sim.simulator import BuildOptions, Simulator
 
 __all__ = ["UNDAMPED", "ReferenceMaterial", "build_exact"]
@@ -49,14 +49,20 @@ class ReferenceMaterial:
         integrator: str = INTEGRATOR,
         dt: float = DT,
         rayleigh: tuple[float, float] = UNDAMPED,
+        damping: str = DAMPING,
     ) -> Setup:
         """The study's set-up of one case: this material at Poisson's ratio ``poisson``,
-        under ``load`` (its direction also sets NNWarp's static features)."""
+        under ``load`` (its direction also sets NNWarp's static features), damped with
+        the stiffness ``damping`` ("rest" or "tangent", `nnwarp.sim.setup.Stepping`)."""
         body = Body(mesh, anchors, self.name, self.young, poisson, self.density)
         loads = () if load is None else (load,)
-        return Setup(body, Stepping(integrator, dt, rayleigh), loads)
+        return Setup(body, Stepping(integrator, dt, rayleigh, damping), loads)
 
 
-def build_exact(name: str, setup: Setup, net: MLP | None = None) -> Simulator:
-    """A method of `nnwarp.sim.registry` for a study: NNWarp's net evaluated in float64."""
-    return build(name, setup, BuildOptions(net=net, net_dtype="float64"))
+def build_exact(
+    name: str, setup: Setup, net: MLP | None = None, dynamics_fix: str = "none"
+) -> Simulator:
+    """A method of `nnwarp.sim.registry` for a study: NNWarp's net evaluated in float64,
+    its linear dynamics corrected by ``dynamics_fix`` (`nnwarp.sim.dynamics_fix`)."""
+    options = BuildOptions(net=net, net_dtype="float64", dynamics_fix=dynamics_fix)
+    return build(name, setup, options)
