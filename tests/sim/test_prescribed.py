@@ -193,3 +193,10 @@ def test_methods_that_cannot_move_constraints_refuse() -> None:
     )
     with pytest.raises(ParameterError, match="refine does not support prescribed"):
         build("nnwarp", Setup(body), BuildOptions(refine=2))
+    from nnwarp.substructure.domains import Domains
+    from nnwarp.substructure.simulate import build_substructured
+
+    labels = (mesh.X[mesh.tets].mean(axis=1)[:, 0] > 0).astype(int)
+    domains = Domains.from_labels(mesh, labels, body.anchors)
+    with pytest.raises(ParameterError, match="substructured NNWarp does not hold prescribed"):
+        build_substructured(Setup(body), BuildOptions(), domains)

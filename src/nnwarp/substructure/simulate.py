@@ -600,6 +600,11 @@ def build_substructured(
     with ``options.net`` (default the shipped net of the body's material), stepped in
     ``workers`` processes (1 or 2)."""
     body = setup.body
+    if body.moving is not None:
+        raise ParameterError(
+            "substructured NNWarp does not hold prescribed displacements (moving"
+            " constraints); drop [mesh] domains, or use linear, nnwarp or full"
+        )
     if body.constrained:
         raise ParameterError(
             "substructured NNWarp anchors whole nodes only; this body has per-component"
