@@ -126,10 +126,12 @@ def test_small_load_static_solution_approaches_linear_like_load_squared(
         f = s * base
         u_lin = linear.static_solve(f)
         u, _ = solve_static(body, f, options=options)
-        # equilibrium f_int(u) = f_ext on the free DOFs, to the Newton tolerance
+        # equilibrium f_int(u) = f_ext on the free DOFs, to the Newton tolerance (its
+        # absolute floor atol included: at rtol = 1e-11 the residual's round-off floor,
+        # 3-6e-12 here, is near rtol * ||f||)
         asm = body.assembler
         residual = np.linalg.norm(asm.restrict(body.internal_forces(u) - f))
-        assert residual <= options.rtol * np.linalg.norm(asm.restrict(f))
+        assert residual <= max(options.atol, options.rtol * np.linalg.norm(asm.restrict(f)))
         scales.append(s)
         diffs.append(np.linalg.norm(u - u_lin))
         relative.append(diffs[-1] / np.linalg.norm(u_lin))

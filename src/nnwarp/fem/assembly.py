@@ -19,6 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from nnwarp.errors import ParameterError
+from nnwarp.fem import fused as _fused
 from nnwarp.fem.elements import (
     deformation_gradients,
     element_forces,
@@ -26,6 +27,7 @@ from nnwarp.fem.elements import (
     shape_gradients,
     strain_displacement,
 )
+from nnwarp.fem.materials import NeoHookean
 from nnwarp.fem.projection import project_psd
 from nnwarp.mesh.tetmesh import TetMesh
 
@@ -168,11 +170,23 @@ class Assembler:
         slot = np.where(block[:, :, None, :, None] >= 0, slot, nnz)
         return slot.reshape(-1), indices, indptr.astype(np.int32)
 
+    @cached_property
+    def element_slots(self) -> np.ndarray:
+        """(m,144) int32 CSR data index of each element entry (e, 12 (3a+i) + 3b+k), or
+        nnz where the entry is dropped (a fixed DOF): what a compiled kernel scatters
+        element matrices with (`nnwarp.fem.fused.neo_hookean_stiffness`)."""
+        dtype = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
+        return self._slot.astype(dtype).reshape(self.mesh.n_tets, 144)
+
     def matrix(self, element_matrices: np.ndarray) -> sp.csr_matrix:
         """Assemble (m,12,12) element matrices into the (f,f) free-DOF CSR matrix."""
         data = np.bincount(
             self._slot, weights=element_matrices.reshape(-1), minlength=self.nnz + 1
         )[: self.nnz]
+        return self.csr(data)
+
+    def csr(self, data: np.ndarray) -> sp.csr_matrix:
+        """The (f,f) free-DOF CSR matrix with this pattern and stored values data (nnz,)."""
         return sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n_free, self.n_free))
 
     def linear_combination(self, terms: list[tuple[float, sp.csr_matrix]]) -> sp.csr_matrix:
@@ -223,6 +237,17 @@ class ElasticBody:
         Newton converges quadratically, and Newton's diagonal shift handles the rest;
         on, every Newton step is a descent step but convergence becomes linear.
     fixed_dofs : (j,) further fixed DOFs ``3 * node + component`` (see `Assembler`).
+    fused : evaluate a Neo-Hookean body's energy, forces and tangent (with its PSD
+        projection) by the compiled kernels of `nnwarp.fem.fused`, one pass over the
+        elements each; None (default): when the material is `NeoHookean` and numba is
+        installed. False forces the numpy path (a material's `energy`, `pk1`, `dpk1`).
+
+    Attributes
+    ----------
+    fused : whether the fused kernels are used; may be switched off on a built body
+        (benchmarks/nonlinear.py compares both paths this way).
+    last_projected : elements whose tangent was projected by the last `stiffness` call
+        on the fused path (-1 on the numpy path or before any call).
     """
 
     def __init__(
@@ -233,6 +258,7 @@ class ElasticBody:
         density: float = 1.0,
         project_hessian: bool = False,
         fixed_dofs: np.ndarray | None = None,
+        fused: bool | None = None,
     ) -> None:
         if not np.isfinite(density) or density <= 0:
             raise ParameterError(f"density must be positive, got {density}")
@@ -243,6 +269,14 @@ class ElasticBody:
         self.assembler = Assembler(mesh, anchors, fixed_dofs)
         self.grads, self.volumes = shape_gradients(mesh.X, mesh.tets)
         self.B = strain_displacement(self.grads)
+        neo = type(material) is NeoHookean
+        if fused and not neo:
+            raise ParameterError(
+                f"fused kernels exist for NeoHookean only, not {type(material).__name__}"
+            )
+        self._fused_request = fused
+        self.fused = (neo and _fused.available()) if fused is None else bool(fused)
+        self.last_projected = -1
 
     @property
     def anchors(self) -> np.ndarray:
@@ -255,10 +289,18 @@ class ElasticBody:
         return self.assembler.partial_dofs
 
     def with_material(self, material: object, project_hessian: bool | None = None) -> ElasticBody:
-        """The same mesh, constraints and density under another material."""
+        """The same mesh, constraints and density under another material (the fused
+        kernels as asked at construction, where the material has them)."""
         project = self.project_hessian if project_hessian is None else project_hessian
+        neo = type(material) is NeoHookean
         return ElasticBody(
-            self.mesh, material, self.anchors, self.density, project, self.partial_dofs
+            self.mesh,
+            material,
+            self.anchors,
+            self.density,
+            project,
+            self.partial_dofs,
+            fused=None if self._fused_request is None else self._fused_request and neo,
         )
 
     @cached_property
@@ -270,18 +312,29 @@ class ElasticBody:
         """(m,3,3) deformation gradients for nodal displacements u (n,3)."""
         return deformation_gradients(self.grads, self.mesh.tets, u)
 
+    def _fused_energy_forces(self, u: np.ndarray) -> tuple[float, np.ndarray]:
+        return _fused.neo_hookean_energy_forces(
+            u, self.mesh.tets, self.grads, self.volumes, self.material
+        )
+
     def energy(self, u: np.ndarray) -> float:
         """Total elastic energy for displacements u (n,3)."""
+        if self.fused:
+            return self._fused_energy_forces(u)[0]
         F = self.deformation_gradients(u)
         return float(self.volumes @ self.material.energy(F))
 
     def internal_forces(self, u: np.ndarray) -> np.ndarray:
         """(n,3) gradient of the elastic energy with respect to u."""
+        if self.fused:
+            return self._fused_energy_forces(u)[1]
         P = self.material.pk1(self.deformation_gradients(u))
         return self.assembler.vector(element_forces(self.grads, self.volumes, P))
 
     def energy_and_forces(self, u: np.ndarray) -> tuple[float, np.ndarray]:
         """Total elastic energy and its gradient (n,3), sharing the F computation."""
+        if self.fused:
+            return self._fused_energy_forces(u)
         F = self.deformation_gradients(u)
         e = float(self.volumes @ self.material.energy(F))
         P = self.material.pk1(F)
@@ -295,8 +348,22 @@ class ElasticBody:
         """
         if u is None:
             u = np.zeros((self.mesh.n_nodes, 3))
+        project = self.project_hessian if project is None else project
+        if self.fused:
+            asm = self.assembler
+            data, self.last_projected = _fused.neo_hookean_stiffness(
+                u,
+                self.mesh.tets,
+                self.grads,
+                self.volumes,
+                self.material,
+                asm.element_slots,
+                asm.nnz,
+                project=project,
+            )
+            return asm.csr(data)
         dP = self.material.dpk1(self.deformation_gradients(u))
-        if self.project_hessian if project is None else project:
+        if project:
             dP = project_psd(dP)
         return self.assembler.matrix(element_hessians(self.grads, self.volumes, dP, self.B))
 
