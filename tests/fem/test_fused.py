@@ -121,28 +121,48 @@ def test_tangent_is_the_derivative_of_the_forces(mesh, name):
         assert err <= 1e-6 * np.abs(exact).max()
 
 
-def test_tangent9_equals_material_dpk1():
-    """The kernel's 9x9 dP/dF (projection path) is NeoHookean.dpk1, at random F."""
+def random_F(rng: np.random.Generator, m: int) -> np.ndarray:
+    """(m,3,3) stretched, sheared, inverted, nearly flat and exactly rotated or repeated-
+    singular-value deformation gradients."""
+    F = np.eye(3) + 0.4 * rng.standard_normal((m, 3, 3))
+    F[0] = np.eye(3)  # rest: three zero eigenvalues
+    F[1] = np.diag([1.2, 1.2, 0.9])  # repeated singular values
+    F[2] = np.diag([1.0, 1.0, -0.5])  # inverted
+    F[3] = np.diag([1.3, 0.7, 1e-9])  # nearly flat
+    F[4] = np.outer([1.0, 2.0, 0.5], [0.3, -0.2, 1.0])  # rank one
+    q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    F[5] = q * np.sign(np.linalg.det(q))  # a rotation
+    F[6] = 0.0  # collapsed to a point
+    return F
+
+
+def test_tangent_eigensystem_reconstructs_dpk1_and_its_projection():
+    """The analytic eigensystem (the projection's) is NeoHookean.dpk1's, at random F."""
     rng = np.random.default_rng(2)
-    for _ in range(20):
-        F = np.eye(3) + 0.4 * rng.standard_normal((3, 3))
-        C = np.empty((3, 3))
-        D = np.empty((9, 9))
-        g = np.zeros((1, 4, 3))  # the unit tet: g_a = e_a (a = 1..3), g_0 = -sum
-        g[0, 1:] = np.eye(3)
-        g[0, 0] = -1.0
-        u = np.zeros((4, 3))  # u_a = column a of F - I, so F = I + sum_a u_a g_a^T
-        u[1:] = (F - np.eye(3)).T
-        Fk = np.empty((3, 3))
-        J = fused._deformation_and_cofactor(u, np.arange(4)[None, :], g, 0, Fk, C)
-        np.testing.assert_allclose(Fk, F, atol=1e-14)
-        dh, d2h = fused._volume_derivatives(J, MATERIAL.mu, MATERIAL.lam, MATERIAL.j_min)
-        fused._tangent9(Fk, C, MATERIAL.mu, dh, d2h, D)
-        ref = MATERIAL.dpk1(F[None])[0]
-        np.testing.assert_allclose(D, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
-        P = D.copy()
-        fused._project9(P)
-        np.testing.assert_allclose(P, project_psd(ref[None])[0], atol=1e-11 * np.abs(ref).max())
+    F = random_F(rng, 200)
+    lam, vecs = fused.neo_hookean_tangent_eigensystem(F, MATERIAL)
+    ref = MATERIAL.dpk1(F)
+    scale = np.abs(ref).max(axis=(1, 2))[:, None, None]
+    eye = np.broadcast_to(np.eye(9), vecs.shape)
+    np.testing.assert_allclose(vecs.transpose(0, 2, 1) @ vecs, eye, atol=1e-12)
+    rebuilt = (vecs * lam[:, None, :]) @ vecs.transpose(0, 2, 1)
+    assert (np.abs(rebuilt - ref) / scale).max() < 1e-12
+    projected = (vecs * np.maximum(lam, 0.0)[:, None, :]) @ vecs.transpose(0, 2, 1)
+    assert (np.abs(projected - project_psd(ref)) / scale).max() < 1e-11
+    # the closed-form part: mu -+ h'(J) s_n are six of the eigenvalues
+    np.testing.assert_allclose(np.sort(lam[0]), np.sort(np.linalg.eigvalsh(ref[0])), atol=1e-9)
+
+
+def test_svd3_is_a_proper_svd():
+    rng = np.random.default_rng(4)
+    for F in random_F(rng, 50):
+        U, s, V, S = np.empty((3, 3)), np.empty(3), np.empty((3, 3)), np.empty((3, 3))
+        fused._svd3(F, U, s, V, S)
+        np.testing.assert_allclose(U @ np.diag(s) @ V.T, F, atol=1e-13 * max(1.0, abs(F).max()))
+        np.testing.assert_allclose(U.T @ U, np.eye(3), atol=1e-13)
+        np.testing.assert_allclose(V.T @ V, np.eye(3), atol=1e-13)
+        assert np.linalg.det(U) == pytest.approx(1.0) and np.linalg.det(V) == pytest.approx(1.0)
+        np.testing.assert_allclose(np.abs(s), np.linalg.svd(F, compute_uv=False), atol=1e-13)
 
 
 def test_python_kernel_equals_compiled(mesh):
@@ -158,7 +178,8 @@ def test_python_kernel_equals_compiled(mesh):
         if kernel is None:
             continue
         data = np.zeros(asm.nnz + 1)
-        kernel(*args, MATERIAL.j_min, slots, True, fused.PSD_TOL, data)
+        projected = kernel(*args, MATERIAL.j_min, slots, True, fused.PSD_TOL, data)
+        assert projected > 0
         out.append(data)
     np.testing.assert_allclose(out[0], out[-1], rtol=0, atol=1e-12 * np.abs(out[0]).max())
 

@@ -15,11 +15,15 @@ Two kernels, each touching every element once:
       K_ab = V [ mu (g_a . g_b) I + h'' (C g_a)(C g_b)^T + h' [F (g_a x g_b)]_eps ]
 
   with [v]_eps the 3x3 matrix sum_n eps_ikn v_n: no 9x9 tangent and no B matrices. With
-  projection (Teran et al. 2005, as `nnwarp.fem.projection.project_psd`) the 9x9 dP/dF
-  is built and tested by a Cholesky factorization; only elements where it fails are
-  eigendecomposed (numba's ``np.linalg.eigh``), clamped and contracted with the shape
-  gradients. Element blocks are computed once per node pair, the (b, a) block is the
-  transpose, so the assembled matrix is exactly symmetric.
+  projection (Teran et al. 2005, as `nnwarp.fem.projection.project_psd`) the tangent's
+  eigensystem is computed analytically from the SVD F = U diag(s) V^T (see
+  `_tangent_eigensystem`: six eigenvalues mu -+ h' s_n in closed form, three from a 3x3
+  block), and an element with a negative eigenvalue gets
+  K = V sum_k max(lam_k, 0) z_k z_k^T, z_k the nodal pattern of eigen-matrix k; the
+  3x3 SVD and eigenproblems are Jacobi iterations here (LAPACK's, called per element
+  from numba, cost as much as numpy's batched 9x9 eigh: about 10 us an element).
+  Element blocks are computed once per node pair, the (b, a) block is the transpose,
+  so the assembled matrix is exactly symmetric.
 
 numba is an optional dependency (the ``fast`` extra): `available()` says whether the
 kernels run compiled, and callers keep the numpy path otherwise (the kernels also run,
@@ -38,7 +42,12 @@ except ImportError:  # pragma: no cover
     numba = None
     _njit = None
 
-__all__ = ["available", "neo_hookean_energy_forces", "neo_hookean_stiffness"]
+__all__ = [
+    "available",
+    "neo_hookean_energy_forces",
+    "neo_hookean_stiffness",
+    "neo_hookean_tangent_eigensystem",
+]
 
 
 def available() -> bool:
@@ -153,11 +162,11 @@ def neo_hookean_energy_forces(
     return float(energy), forces
 
 
-# Elements whose dP/dF + PSD_TOL * max|diag| I has a Cholesky factorization are left as
-# they are by the projection: their smallest eigenvalue is >= -PSD_TOL * max|diag|, so
-# clamping it would change the tangent by at most that much (round-off of the tangent
-# itself is ~1e-16 of it). Without the tolerance, every element of a body at rest (three
-# exactly zero eigenvalues: infinitesimal rotations) would be eigendecomposed.
+# Elements whose smallest tangent eigenvalue is >= -PSD_TOL times the largest in
+# magnitude are left as they are by the projection: clamping would change the tangent by
+# at most that much, the order of its round-off. Without the tolerance, an element at
+# rest (three eigenvalues mu + h'(1) = 0: infinitesimal rotations) would be projected
+# on round-off.
 PSD_TOL = 1e-12
 
 
@@ -193,80 +202,201 @@ def _deformation_and_cofactor(
     return F[0, 0] * C[0, 0] + F[0, 1] * C[0, 1] + F[0, 2] * C[0, 2]
 
 
-def _tangent9(
-    F: np.ndarray, C: np.ndarray, mu: float, dh: float, d2h: float, D: np.ndarray
+def _sym_eig3(A: np.ndarray, w: np.ndarray, Q: np.ndarray) -> None:
+    """Eigendecomposition A = Q diag(w) Q^T of a symmetric A (3,3), overwritten.
+
+    Cyclic Jacobi rotations (Golub & Van Loan, Matrix Computations, 4th ed., Alg. 8.5.3)
+    until the off-diagonal part is below round-off of the diagonal.
+    """
+    for r in range(3):
+        for c in range(3):
+            Q[r, c] = 1.0 if r == c else 0.0
+    for _ in range(30):
+        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
+        diag = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]
+        if off <= 1e-34 * diag or off == 0.0:
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            apq = A[p, q]
+            if apq == 0.0:
+                continue
+            tau = (A[q, q] - A[p, p]) / (2.0 * apq)
+            if tau >= 0.0:
+                t = 1.0 / (tau + np.sqrt(1.0 + tau * tau))
+            else:
+                t = -1.0 / (-tau + np.sqrt(1.0 + tau * tau))
+            c = 1.0 / np.sqrt(1.0 + t * t)
+            sn = t * c
+            for k in range(3):  # A <- A J, Q <- Q J
+                akp, akq = A[k, p], A[k, q]
+                A[k, p] = c * akp - sn * akq
+                A[k, q] = sn * akp + c * akq
+                qkp, qkq = Q[k, p], Q[k, q]
+                Q[k, p] = c * qkp - sn * qkq
+                Q[k, q] = sn * qkp + c * qkq
+            for k in range(3):  # A <- J^T A
+                apk, aqk = A[p, k], A[q, k]
+                A[p, k] = c * apk - sn * aqk
+                A[q, k] = sn * apk + c * aqk
+            A[p, q] = 0.0
+            A[q, p] = 0.0
+    for r in range(3):
+        w[r] = A[r, r]
+
+
+def _svd3(F: np.ndarray, U: np.ndarray, sigma: np.ndarray, V: np.ndarray, S: np.ndarray) -> None:
+    """F (3,3) = U diag(sigma) V^T with det U = det V = 1 (sigma_3 < 0 when det F < 0).
+
+    V from the eigenvectors of F^T F (sorted by decreasing eigenvalue), U from a
+    Gram-Schmidt QR of the columns b_k = F v_k, whose third vector is u_1 x u_2, so that
+    a rank-deficient F still gets an orthonormal U (S: (3,3) scratch).
+    """
+    for r in range(3):
+        for c in range(3):
+            S[r, c] = F[0, r] * F[0, c] + F[1, r] * F[1, c] + F[2, r] * F[2, c]
+    _sym_eig3(S, sigma, V)
+    for r in range(2):  # sort descending (three elements: bubble)
+        for c in range(2 - r):
+            if sigma[c] < sigma[c + 1]:
+                sigma[c], sigma[c + 1] = sigma[c + 1], sigma[c]
+                for k in range(3):
+                    V[k, c], V[k, c + 1] = V[k, c + 1], V[k, c]
+    det = (
+        V[0, 0] * (V[1, 1] * V[2, 2] - V[1, 2] * V[2, 1])
+        - V[0, 1] * (V[1, 0] * V[2, 2] - V[1, 2] * V[2, 0])
+        + V[0, 2] * (V[1, 0] * V[2, 1] - V[1, 1] * V[2, 0])
+    )
+    if det < 0.0:
+        for k in range(3):
+            V[k, 2] = -V[k, 2]
+    for r in range(3):  # S <- B = F V
+        for c in range(3):
+            S[r, c] = F[r, 0] * V[0, c] + F[r, 1] * V[1, c] + F[r, 2] * V[2, c]
+    n1 = np.sqrt(S[0, 0] ** 2 + S[1, 0] ** 2 + S[2, 0] ** 2)
+    if n1 > 0.0:
+        for k in range(3):
+            U[k, 0] = S[k, 0] / n1
+    else:
+        U[0, 0], U[1, 0], U[2, 0] = 1.0, 0.0, 0.0
+    d = U[0, 0] * S[0, 1] + U[1, 0] * S[1, 1] + U[2, 0] * S[2, 1]
+    for k in range(3):
+        U[k, 1] = S[k, 1] - d * U[k, 0]
+    n2 = np.sqrt(U[0, 1] ** 2 + U[1, 1] ** 2 + U[2, 1] ** 2)
+    if n2 > 1e-14 * n1 and n2 > 0.0:
+        for k in range(3):
+            U[k, 1] /= n2
+    else:  # F of rank <= 1: any unit vector normal to u_1
+        axis = 0
+        for k in range(1, 3):
+            if abs(U[k, 0]) < abs(U[axis, 0]):
+                axis = k
+        e0 = 1.0 if axis == 0 else 0.0
+        e1 = 1.0 if axis == 1 else 0.0
+        e2 = 1.0 if axis == 2 else 0.0
+        x0 = U[1, 0] * e2 - U[2, 0] * e1
+        x1 = U[2, 0] * e0 - U[0, 0] * e2
+        x2 = U[0, 0] * e1 - U[1, 0] * e0
+        n = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        U[0, 1], U[1, 1], U[2, 1] = x0 / n, x1 / n, x2 / n
+    U[0, 2] = U[1, 0] * U[2, 1] - U[2, 0] * U[1, 1]
+    U[1, 2] = U[2, 0] * U[0, 1] - U[0, 0] * U[2, 1]
+    U[2, 2] = U[0, 0] * U[1, 1] - U[1, 0] * U[0, 1]
+    for c in range(3):
+        sigma[c] = U[0, c] * S[0, c] + U[1, c] * S[1, c] + U[2, c] * S[2, c]
+
+
+def _tangent_eigensystem(
+    F: np.ndarray,
+    mu: float,
+    dh: float,
+    d2h: float,
+    lam: np.ndarray,
+    M: np.ndarray,
+    U: np.ndarray,
+    sigma: np.ndarray,
+    V: np.ndarray,
+    A: np.ndarray,
+    w: np.ndarray,
+    Q: np.ndarray,
 ) -> None:
-    """Fill D (9,9) = dP/dF = mu I + h'' vec(C) vec(C)^T + h' dC/dF, row-major vec."""
+    """Eigenvalues lam (9,) and unit eigen-matrices M (9,3,3) of dP/dF at F, analytic.
+
+    With F = U diag(s) V^T (det U = det V = 1) the tangent mu I + h'' g g^T + h' dC/dF
+    (g = vec cof F) acts on vec(U X V^T) as on vec(X) at diag(s), where dC/dF couples
+    only X_ij with X_ji (entry -s_n, n the third axis) and X_ii with X_kk (entry s_n).
+    So, for each pair i < j: X = (E_ij + E_ji)/sqrt 2 with mu - h' s_n and
+    X = (E_ij - E_ji)/sqrt 2 with mu + h' s_n; and X = diag(q) for the eigenpairs
+    (w, q) of the 3x3 block A_ik = mu delta_ik + h'' c_i c_k + h' s_n (i != k),
+    c = (s_2 s_3, s_1 s_3, s_1 s_2). Derived here along the lines of the analytic
+    eigensystems of Smith, de Goes, Kim, "Analytic eigensystems for isotropic
+    distortional energies", ACM TOG 2019. U, sigma, V, A, w, Q: scratch.
+    """
+    _svd3(F, U, sigma, V, A)
+    r2 = 1.0 / np.sqrt(2.0)
+    k = 0
     for i in range(3):
-        for j in range(3):
-            for k in range(3):
+        for j in range(i + 1, 3):
+            sn = sigma[3 - i - j]
+            for sign in (1.0, -1.0):
+                lam[k] = mu - sign * dh * sn
+                for r in range(3):
+                    for c in range(3):
+                        M[k, r, c] = r2 * (U[r, i] * V[c, j] + sign * U[r, j] * V[c, i])
+                k += 1
+    c0 = sigma[1] * sigma[2]
+    c1 = sigma[0] * sigma[2]
+    c2 = sigma[0] * sigma[1]
+    A[0, 0] = mu + d2h * c0 * c0
+    A[1, 1] = mu + d2h * c1 * c1
+    A[2, 2] = mu + d2h * c2 * c2
+    A[0, 1] = A[1, 0] = d2h * c0 * c1 + dh * sigma[2]
+    A[0, 2] = A[2, 0] = d2h * c0 * c2 + dh * sigma[1]
+    A[1, 2] = A[2, 1] = d2h * c1 * c2 + dh * sigma[0]
+    _sym_eig3(A, w, Q)
+    for m in range(3):
+        lam[6 + m] = w[m]
+        for r in range(3):
+            for c in range(3):
+                t = 0.0
                 for p in range(3):
-                    v = d2h * C[i, j] * C[k, p]
-                    if i == k and j == p:
-                        v += mu
-                    if i != k and j != p:
-                        # dC_ij/dF_kp = eps_ikn eps_jpq F_nq, n and q the remaining axes
-                        s = 1.0 if (k - i) % 3 == 1 else -1.0
-                        if (p - j) % 3 != 1:
-                            s = -s
-                        v += dh * s * F[3 - i - k, 3 - j - p]
-                    D[3 * i + j, 3 * k + p] = v
+                    t += Q[p, m] * U[r, p] * V[c, p]
+                M[6 + m, r, c] = t
 
 
-def _is_psd(D: np.ndarray, L: np.ndarray, tol: float) -> bool:
-    """Whether D (9,9) + tol * max|diag D| I has a Cholesky factorization (L: scratch)."""
-    shift = 0.0
-    for r in range(9):
-        shift = max(shift, abs(D[r, r]))
-    shift *= tol
-    for c in range(9):
-        s = D[c, c] + shift
-        for p in range(c):
-            s -= L[c, p] * L[c, p]
-        if not s > 0.0:
-            return False
-        L[c, c] = np.sqrt(s)
-        for r in range(c + 1, 9):
-            t = D[r, c]
-            for p in range(c):
-                t -= L[r, p] * L[c, p]
-            L[r, c] = t / L[c, c]
-    return True
-
-
-def _project9(D: np.ndarray) -> None:
-    """Replace D (9,9) by Q max(w, 0) Q^T from its eigendecomposition (exactly symmetric)."""
-    w, Q = np.linalg.eigh(D)
-    for r in range(9):
-        for c in range(r, 9):
-            t = 0.0
-            for p in range(9):
-                if w[p] > 0.0:
-                    t += Q[r, p] * w[p] * Q[c, p]
-            D[r, c] = t
-            D[c, r] = t
-
-
-def _contract(
-    D: np.ndarray, grads: np.ndarray, e: int, V: float, T: np.ndarray, H: np.ndarray
+def _projected_element(
+    lam: np.ndarray,
+    M: np.ndarray,
+    grads: np.ndarray,
+    e: int,
+    V: float,
+    Z: np.ndarray,
+    H: np.ndarray,
 ) -> None:
-    """Fill H (12,12) = V B^T D B of element e for a symmetric 9x9 D (T: (9,12) scratch)."""
-    for r in range(9):
-        for b in range(4):
-            for k in range(3):
-                t = 0.0
-                for p in range(3):
-                    t += D[r, 3 * k + p] * grads[e, b, p]
-                T[r, 3 * b + k] = t
-    for a in range(4):
-        for i in range(3):
-            row = 3 * a + i
-            for col in range(row, 12):
-                t = 0.0
-                for j in range(3):
-                    t += grads[e, a, j] * T[3 * i + j, col]
-                H[row, col] = V * t
-                H[col, row] = V * t
+    """Fill H (12,12) = V sum_k max(lam_k, 0) z_k z_k^T, z_k = B^T vec(M_k) = (M_k g_a)_a.
+
+    Z: (12,) scratch.
+    """
+    for r in range(12):
+        for c in range(r, 12):
+            H[r, c] = 0.0
+    for k in range(9):
+        if not lam[k] > 0.0:
+            continue
+        for a in range(4):
+            for i in range(3):
+                Z[3 * a + i] = (
+                    M[k, i, 0] * grads[e, a, 0]
+                    + M[k, i, 1] * grads[e, a, 1]
+                    + M[k, i, 2] * grads[e, a, 2]
+                )
+        scale = V * lam[k]
+        for r in range(12):
+            zr = scale * Z[r]
+            for c in range(r, 12):
+                H[r, c] += zr * Z[c]
+    for r in range(12):
+        for c in range(r + 1, 12):
+            H[c, r] = H[r, c]
 
 
 def _closed_form(
@@ -334,10 +464,16 @@ def _stiffness_kernel(
     F = np.empty((3, 3))
     C = np.empty((3, 3))
     W = np.empty((4, 3))
-    D = np.empty((9, 9))
-    L = np.empty((9, 9))
-    T = np.empty((9, 12))
     H = np.empty((12, 12))
+    lam9 = np.empty(9)
+    M = np.empty((9, 3, 3))
+    U = np.empty((3, 3))
+    sigma = np.empty(3)
+    Vs = np.empty((3, 3))
+    A = np.empty((3, 3))
+    w = np.empty(3)
+    Q = np.empty((3, 3))
+    Z = np.empty(12)
     projected = 0
     for e in range(tets.shape[0]):
         J = _deformation_and_cofactor(u, tets, grads, e, F, C)
@@ -345,10 +481,13 @@ def _stiffness_kernel(
         V = volumes[e]
         done = False
         if project:
-            _tangent9(F, C, mu, dh, d2h, D)
-            if not _is_psd(D, L, psd_tol):
-                _project9(D)
-                _contract(D, grads, e, V, T, H)
+            _tangent_eigensystem(F, mu, dh, d2h, lam9, M, U, sigma, Vs, A, w, Q)
+            low, high = lam9[0], abs(lam9[0])
+            for k in range(1, 9):
+                low = min(low, lam9[k])
+                high = max(high, abs(lam9[k]))
+            if low < -psd_tol * high:
+                _projected_element(lam9, M, grads, e, V, Z, H)
                 projected += 1
                 done = True
         if not done:
@@ -362,10 +501,10 @@ def _stiffness_kernel(
 if _njit is not None:
     _volume_derivatives = _njit(_volume_derivatives)
     _deformation_and_cofactor = _njit(_deformation_and_cofactor)
-    _tangent9 = _njit(_tangent9)
-    _is_psd = _njit(_is_psd)
-    _project9 = _njit(_project9)
-    _contract = _njit(_contract)
+    _sym_eig3 = _njit(_sym_eig3)
+    _svd3 = _njit(_svd3)
+    _tangent_eigensystem = _njit(_tangent_eigensystem)
+    _projected_element = _njit(_projected_element)
     _closed_form = _njit(_closed_form)
     _stiffness_compiled = _njit(_stiffness_kernel)
 else:  # pragma: no cover
@@ -420,3 +559,56 @@ def neo_hookean_stiffness(
         data,
     )
     return data[:nnz], int(projected)
+
+
+def _eigensystem_batch(
+    F: np.ndarray, mu: float, dh: np.ndarray, d2h: np.ndarray, lam: np.ndarray, vecs: np.ndarray
+) -> None:
+    M = np.empty((9, 3, 3))
+    U = np.empty((3, 3))
+    sigma = np.empty(3)
+    V = np.empty((3, 3))
+    A = np.empty((3, 3))
+    w = np.empty(3)
+    Q = np.empty((3, 3))
+    lam9 = np.empty(9)
+    for e in range(F.shape[0]):
+        _tangent_eigensystem(F[e], mu, dh[e], d2h[e], lam9, M, U, sigma, V, A, w, Q)
+        for k in range(9):
+            lam[e, k] = lam9[k]
+            for r in range(3):
+                for c in range(3):
+                    vecs[e, 3 * r + c, k] = M[k, r, c]
+
+
+_eigensystem_compiled = _njit(_eigensystem_batch) if _njit is not None else None
+
+
+def neo_hookean_tangent_eigensystem(
+    F: np.ndarray, material: object
+) -> tuple[np.ndarray, np.ndarray]:
+    """The analytic eigensystem of a Neo-Hookean dP/dF, as the projection uses it.
+
+    Parameters
+    ----------
+    F : (m,3,3) deformation gradients.
+    material : a `NeoHookean` (mu, lam, j_min).
+
+    Returns
+    -------
+    lam : (m,9) eigenvalues (Pa), unsorted.
+    vecs : (m,9,9) orthonormal eigenvectors as columns, row-major vec of 3x3 matrices:
+        ``dpk1(F)[e] == vecs[e] @ diag(lam[e]) @ vecs[e].T``.
+    """
+    F = np.ascontiguousarray(F, dtype=np.float64).reshape(-1, 3, 3)
+    J = np.linalg.det(F)
+    dh = np.empty(len(F))
+    d2h = np.empty(len(F))
+    mu, lam_, jm = float(material.mu), float(material.lam), float(material.j_min)
+    for e, j in enumerate(J):
+        dh[e], d2h[e] = _volume_derivatives(float(j), mu, lam_, jm)
+    lam = np.empty((len(F), 9))
+    vecs = np.empty((len(F), 9, 9))
+    fn = _eigensystem_compiled if _eigensystem_compiled is not None else _eigensystem_batch
+    fn(F, mu, dh, d2h, lam, vecs)
+    return lam, vecs
