@@ -1,4 +1,5 @@
-"""Full nonlinear FEM (the ground truth) on the authors' beam and dragon: cost of a frame.
+"""Full nonlinear FEM (the ground truth) on the authors' beam and dragon: cost of a frame
+and of each phase of a Newton iteration, the fused kernels against the numpy path.
 
 A Neo-Hookean body (E = 1e4 Pa, nu = 0.3, density 1, stiff enough that gravity bends
 the 6 x 1 x 1 beam by about a quarter of its length) falls from rest under gravity,
@@ -6,53 +7,56 @@ simulated by `FullSimulator` with implicit Euler, one step of dt = 1/30 s per fr
 Every step is a Newton solve (Wolfe line search, sparse Cholesky whose symbolic
 analysis is done once) to a relative residual of 1e-5 (``--rtol``; at Newton's default
 1e-6 the dragon's first step stalls: the line search compares energies whose round-off
-exceeds the predicted decrease); the table gives, per Newton iteration, the assembly (energy,
-forces and tangent, line search included), numeric factorization and triangular solve
-times, the iterations per frame, the time of a frame and its FPS, and the ratio to the
-paper's full nonlinear simulation of its 54,796-tet dinosaur at 0.04 FPS (Luo et al.
-2020, Sec. 6; METHOD.md section 9).
+exceeds the predicted decrease).
 
-    python benchmarks/nonlinear.py [--models beam,dragon] [--frames N] [--json FILE]
+Each model is simulated twice in the same process, frame by frame in turn: with the
+fused compiled kernels of `nnwarp.fem.fused` (energy, forces, tangent, PSD projection;
+``kernels = fused``) and with the numpy path (``kernels = numpy``, `ElasticBody.fused`
+off), so the two are timed under the same machine load. The frame table gives per
+Newton iteration the tangent assembly, energy/gradient evaluations (line search),
+numeric factorization (with the Hessian's conversion) and triangular solve, the
+iterations per frame, the time of an iteration and of a frame, and the ratio to the
+paper's full nonlinear simulation of its 54,796-tet dinosaur at 0.04 FPS (Luo et al.
+2020, Sec. 6; METHOD.md section 9). The phase table times each phase alone at the last
+frame's pose, ``--rounds`` times with the two paths interleaved (medians): the tangent,
+the PSD-projected tangent (what ``damping="tangent"`` assembles every step), energy and
+forces, the numeric refactorization and the solve. The static table solves for the
+equilibrium under gravity from rest (`solve_static`, one load step) with each path.
+
+    python benchmarks/nonlinear.py [--models beam,dragon] [--frames N] [--kernels fused,numpy]
+        [--damping rest|tangent] [--rounds 5] [--no-static] [--blas-threads N] [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from contextlib import nullcontext
 
 import numpy as np
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from common import load_model, machine, write_json
+from nnwarp.fem import fused
+from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import NeoHookean
-from nnwarp.sim.full import FullSimulator
+from nnwarp.sim.full import FullSimulator, solve_static
 from nnwarp.sim.integrators import ImplicitEuler
-from nnwarp.solvers.newton import NewtonOptions
+from nnwarp.solvers.newton import NewtonOptions, _with_diagonal
 
 # Luo et al. 2020: full nonlinear FEM of the dinosaur (54,796 tets) ran at 0.04 FPS.
 PAPER_FULL_FPS = 0.04
 PAPER_FULL_TETS = 54796
 # Frames simulated when --frames is not given: the dragon's Newton solves take seconds.
 DEFAULT_FRAMES = {"beam": 10, "dragon": 3}
+NEWTON_PHASES = ("hessian", "energy", "factorization", "solve", "linesearch")
 
 
-def bench(
-    name: str, frames: int, young: float, poisson: float, dt: float, rtol: float = 1e-5
-) -> dict:
-    """Simulate `frames` frames of one model and collect per-iteration timings.
-
-    Parameters
-    ----------
-    name : model name in `common.MODELS`.
-    frames : number of time steps (one per frame).
-    young, poisson : Neo-Hookean material (Pa, -).
-    dt : time step in seconds.
-    rtol : Newton's relative residual tolerance (against the force scale).
-
-    Returns
-    -------
-    dict of figures (milliseconds unless the key says otherwise).
-    """
+def make_sim(
+    name: str, kernels: str, young: float, poisson: float, dt: float, rtol: float, damping: str
+) -> tuple[FullSimulator, float]:
+    """(simulator, set-up seconds) of one model with the fused or the numpy kernels."""
     mesh, anchors = load_model(name)
     t0 = time.perf_counter()
     sim = FullSimulator(
@@ -61,54 +65,173 @@ def bench(
         NeoHookean.from_young_poisson(young, poisson),
         density=1.0,
         integrator=ImplicitEuler(dt),
-        rayleigh=(0.0, 0.0),  # undamped, as the figures in docs/results.md were taken
+        # undamped by default, as the figures in docs/results.md were taken; "tangent"
+        # damping needs beta > 0 to assemble its projected tangent every step
+        rayleigh=(0.0, 0.0) if damping == "rest" else (0.0, 0.01),
         newton=NewtonOptions(rtol=rtol),
+        damping=damping,
     )
-    setup = time.perf_counter() - t0
-    f = Gravity(density=1.0).nodal_forces(mesh.X, sim.body.node_volume)
-    state = sim.init_state()
-    frame_s, iterations = [], []
-    phases = {"assembly": 0.0, "factorization": 0.0, "solve": 0.0, "linesearch": 0.0}
-    for _ in range(frames):
-        t = time.perf_counter()
-        state = sim.step(state, f)
-        frame_s.append(time.perf_counter() - t)
-        result = sim.last_result
-        iterations.append(result.iterations)
-        for key in phases:
-            phases[key] += result.timings.get(key, 0.0)
-    n_it = max(1, sum(iterations))
-    # Frame 0 includes the symbolic analysis; the steady frame cost is the median of the rest.
-    steady = float(np.median(frame_s[1:])) if frames > 1 else frame_s[0]
+    sim.body.fused = kernels == "fused"
+    return sim, time.perf_counter() - t0
+
+
+def frames_row(sim: FullSimulator, name: str, kernels: str, setup: float) -> dict:
+    """A row of figures for one simulator, filled by `step_all` (milliseconds)."""
     return {
         "model": name,
-        "nodes": mesh.n_nodes,
-        "tets": mesh.n_tets,
+        "kernels": kernels,
+        "nodes": sim.mesh.n_nodes,
+        "tets": sim.mesh.n_tets,
         "dofs": sim.assembler.n_free,
-        "backend": sim.factor.backend if sim.factor is not None else None,
-        "frames": frames,
-        "dt_s": dt,
-        "young_pa": young,
-        "poisson": poisson,
-        "newton_rtol": rtol,
+        "damping": sim.damping,
         "setup_ms": 1e3 * setup,
-        "iterations": iterations,
-        "iterations_per_frame": float(np.mean(iterations)),
-        "assembly_ms_per_iteration": 1e3 * phases["assembly"] / n_it,
-        "factorization_ms_per_iteration": 1e3 * phases["factorization"] / n_it,
-        "solve_ms_per_iteration": 1e3 * phases["solve"] / n_it,
-        "linesearch_ms_per_iteration": 1e3 * phases["linesearch"] / n_it,
-        "first_frame_ms": 1e3 * frame_s[0],
-        "frame_ms": 1e3 * steady,
-        "fps": 1.0 / steady,
-        "max_displacement": float(np.linalg.norm(state.u, axis=1).max()),
+        "_frame_s": [],
+        "_iterations": [],
+        "_phases": [],
     }
+
+
+def step_all(sims: list[FullSimulator], rows: list[dict], frames: int, f: np.ndarray) -> None:
+    """Step every simulator `frames` times, one frame of each in turn (same load)."""
+    states = [sim.init_state() for sim in sims]
+    for _ in range(frames):
+        for k, sim in enumerate(sims):
+            t = time.perf_counter()
+            states[k] = sim.step(states[k], f)
+            rows[k]["_frame_s"].append(time.perf_counter() - t)
+            result = sim.last_result
+            rows[k]["_iterations"].append(result.iterations)
+            rows[k]["_phases"].append(
+                {key: result.timings.get(key, 0.0) for key in (*NEWTON_PHASES, "damping_tangent")}
+            )
+    for sim, state, row in zip(sims, states, rows, strict=True):
+        row["_u"] = state.u
+        row["max_displacement"] = float(np.linalg.norm(state.u, axis=1).max())
+        row["backend"] = sim.factor.backend if sim.factor is not None else None
+
+
+def finish_row(row: dict, rtol: float, dt: float, young: float, poisson: float) -> dict:
+    """Turn a row's raw per-frame lists into per-iteration and per-frame figures.
+
+    Frame 0 includes the symbolic analysis, so the steady figures are over the others.
+    """
+    frame_s, iterations, phases = row.pop("_frame_s"), row.pop("_iterations"), row.pop("_phases")
+    row.pop("_u")
+    steady = slice(1, None) if len(frame_s) > 1 else slice(0, None)
+    n_it = max(1, sum(iterations[steady]))
+    sums = {key: sum(p[key] for p in phases[steady]) for key in phases[0]}
+    frame = float(np.median(frame_s[steady]))
+    row.update(
+        {
+            "frames": len(frame_s),
+            "dt_s": dt,
+            "young_pa": young,
+            "poisson": poisson,
+            "newton_rtol": rtol,
+            "iterations": iterations,
+            "iterations_per_frame": float(np.mean(iterations)),
+            "iteration_ms": 1e3 * float(sum(frame_s[steady])) / n_it,
+            **{f"{key}_ms_per_iteration": 1e3 * sums[key] / n_it for key in NEWTON_PHASES},
+            # the sum of hessian and energy, the column of earlier runs
+            "assembly_ms_per_iteration": 1e3 * (sums["hessian"] + sums["energy"]) / n_it,
+            "damping_tangent_ms_per_frame": 1e3 * sums["damping_tangent"] / len(frame_s[steady]),
+            "first_frame_ms": 1e3 * frame_s[0],
+            "frame_ms": 1e3 * frame,
+            "fps": 1.0 / frame,
+        }
+    )
+    return row
+
+
+def phase_times(sims: list[FullSimulator], rows: list[dict], rounds: int) -> list[dict]:
+    """Each Newton phase alone at each simulator's last pose, interleaved (medians, ms)."""
+    names = ("tangent", "tangent_projected", "energy_forces", "factorization", "solve")
+    times = [{key: [] for key in names} for _ in sims]
+    for _ in range(rounds):
+        for k, sim in enumerate(sims):
+            body, u = sim.body, rows[k]["_u"]
+            clock = times[k]
+            t = time.perf_counter()
+            K = body.stiffness(u, project=False)
+            clock["tangent"].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            body.stiffness(u, project=True)
+            clock["tangent_projected"].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            body.energy_and_forces(u)
+            clock["energy_forces"].append(time.perf_counter() - t)
+            A = sim.assembler.linear_combination([(1.0, K), (1.0, sim.inertia)])
+            t = time.perf_counter()
+            sim.factor.refactor(_with_diagonal(A, 0.0))
+            clock["factorization"].append(time.perf_counter() - t)
+            b = sim.assembler.restrict(body.internal_forces(u))
+            t = time.perf_counter()
+            sim.factor.solve(b)
+            clock["solve"].append(time.perf_counter() - t)
+    out = []
+    for sim, row, clock in zip(sims, rows, times, strict=True):
+        out.append(
+            {
+                "model": row["model"],
+                "kernels": row["kernels"],
+                "rounds": rounds,
+                **{f"{key}_ms": 1e3 * float(np.median(v)) for key, v in clock.items()},
+                "projected_elements": sim.body.last_projected,
+            }
+        )
+    return out
+
+
+def static_rows(name: str, kernels: list[str], young: float, poisson: float, rtol: float) -> list:
+    """Static equilibrium under gravity from rest (`solve_static`), once per kernel path,
+    in turn; per-iteration phases of its Newton solve (ms)."""
+    mesh, anchors = load_model(name)
+    material = NeoHookean.from_young_poisson(young, poisson)
+    out = []
+    for k in kernels:
+        body = ElasticBody(mesh, material, anchors, density=1.0, fused=k == "fused")
+        f = Gravity(density=1.0).nodal_forces(mesh.X, body.node_volume)
+        t = time.perf_counter()
+        u, result = solve_static(body, f, options=NewtonOptions(rtol=rtol))
+        total = time.perf_counter() - t
+        n_it = max(1, result.iterations)
+        out.append(
+            {
+                "model": name,
+                "kernels": k,
+                "iterations": result.iterations,
+                "solve_ms": 1e3 * total,
+                # the first iteration's factorization includes the symbolic analysis
+                "iteration_ms": 1e3 * total / n_it,
+                **{
+                    f"{key}_ms_per_iteration": 1e3 * result.timings[key] / n_it
+                    for key in NEWTON_PHASES
+                },
+                "max_displacement": float(np.linalg.norm(u, axis=1).max()),
+            }
+        )
+    return out
+
+
+def blas_threads() -> int | None:
+    """The BLAS thread count in effect (OpenBLAS's, where loaded)."""
+    counts = [i["num_threads"] for i in threadpool_info() if i.get("user_api") == "blas"]
+    return max(counts) if counts else None
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", default="beam,dragon")
     ap.add_argument("--frames", type=int, default=None, help="default: beam 10, dragon 3")
+    ap.add_argument(
+        "--kernels",
+        default="fused,numpy" if fused.available() else "numpy",
+        help="element passes to time, in turn: fused (numba), numpy (default both)",
+    )
+    ap.add_argument("--damping", choices=("rest", "tangent"), default="rest")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds of the phase table")
+    ap.add_argument("--no-static", action="store_true", help="skip the static solves under gravity")
+    ap.add_argument("--blas-threads", type=int, default=None, help="default: as the process")
     ap.add_argument("--young", type=float, default=1e4, help="Young's modulus, Pa")
     ap.add_argument("--poisson", type=float, default=0.3)
     ap.add_argument("--dt", type=float, default=1.0 / 30.0, help="time step (one a frame), s")
@@ -120,31 +243,100 @@ def main() -> None:
     )
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
-    rows = []
-    for name in args.models.split(","):
-        frames = args.frames or DEFAULT_FRAMES.get(name, 3)
-        rows.append(bench(name, frames, args.young, args.poisson, args.dt, args.rtol))
+    kernels = args.kernels.split(",")
+    if "fused" in kernels and not fused.available():
+        raise SystemExit("--kernels fused needs numba (the fast extra)")
+    limit = threadpool_limits(args.blas_threads, "blas") if args.blas_threads else nullcontext()
+    rows, phases, statics = [], [], []
+    with limit:
+        threads = blas_threads()
+        for name in args.models.split(","):
+            frames = args.frames or DEFAULT_FRAMES.get(name, 3)
+            built = [
+                make_sim(name, k, args.young, args.poisson, args.dt, args.rtol, args.damping)
+                for k in kernels
+            ]
+            sims = [sim for sim, _ in built]
+            if "fused" in kernels:  # compile (or load the cached kernels) before timing
+                sims[0].body.stiffness(project=True)
+                sims[0].body.energy_and_forces(np.zeros((sims[0].mesh.n_nodes, 3)))
+            model_rows = [
+                frames_row(sim, name, k, t) for (sim, t), k in zip(built, kernels, strict=True)
+            ]
+            f = Gravity(density=1.0).nodal_forces(sims[0].mesh.X, sims[0].body.node_volume)
+            step_all(sims, model_rows, frames, f)
+            phases += phase_times(sims, model_rows, args.rounds)
+            for row in model_rows:
+                rows.append(finish_row(row, args.rtol, args.dt, args.young, args.poisson))
+            if not args.no_static:
+                statics += static_rows(name, kernels, args.young, args.poisson, args.rtol)
     print(
-        "| model | tets | dofs | iters/frame | assembly ms/it | factor ms/it | solve ms/it "
-        "| frame ms (first) | FPS | x paper full (0.04 FPS) |"
+        "| model | kernels | tets | dofs | iters/frame | tangent ms/it | energy ms/it "
+        "| factor ms/it | solve ms/it | line search ms/it | iteration ms | frame ms (first) "
+        "| FPS | x paper full (0.04 FPS) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         r["paper_full_fps"] = PAPER_FULL_FPS
         r["paper_full_tets"] = PAPER_FULL_TETS
         r["speedup_vs_paper_full"] = r["fps"] / PAPER_FULL_FPS
         print(
-            f"| {r['model']} | {r['tets']} | {r['dofs']} | {r['iterations_per_frame']:.1f} | "
-            f"{r['assembly_ms_per_iteration']:.1f} | {r['factorization_ms_per_iteration']:.1f} | "
-            f"{r['solve_ms_per_iteration']:.2f} | {r['frame_ms']:.0f} "
-            f"({r['first_frame_ms']:.0f}) | {r['fps']:.2f} | "
-            f"x{r['speedup_vs_paper_full']:.1f} |"
+            f"| {r['model']} | {r['kernels']} | {r['tets']} | {r['dofs']} "
+            f"| {r['iterations_per_frame']:.1f} | {r['hessian_ms_per_iteration']:.1f} "
+            f"| {r['energy_ms_per_iteration']:.1f} | {r['factorization_ms_per_iteration']:.1f} "
+            f"| {r['solve_ms_per_iteration']:.2f} | {r['linesearch_ms_per_iteration']:.2f} "
+            f"| {r['iteration_ms']:.1f} | {r['frame_ms']:.0f} ({r['first_frame_ms']:.0f}) "
+            f"| {r['fps']:.2f} | x{r['speedup_vs_paper_full']:.1f} |"
         )
     print(
         f"(paper: full nonlinear FEM of the {PAPER_FULL_TETS}-tet dinosaur at {PAPER_FULL_FPS} "
         "FPS, i7-5960X 8 cores; compare the dragon, 51,850 tets)"
     )
-    write_json(args.json, {"benchmark": "nonlinear", "machine": machine(), "rows": rows})
+    print(f"\nPhases alone at the last pose, median of {args.rounds} interleaved rounds (ms):")
+    print(
+        "| model | kernels | tangent | projected tangent (elements) | energy+forces "
+        "| factorization | solve |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for p in phases:
+        print(
+            f"| {p['model']} | {p['kernels']} | {p['tangent_ms']:.1f} "
+            f"| {p['tangent_projected_ms']:.1f} ({p['projected_elements']}) "
+            f"| {p['energy_forces_ms']:.1f} | {p['factorization_ms']:.1f} | {p['solve_ms']:.2f} |"
+        )
+    if statics:
+        print("\nStatic solve under gravity from rest, per Newton iteration (ms):")
+        print(
+            "| model | kernels | iterations | tangent | energy | factorization | solve "
+            "| iteration | max displacement |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|")
+        for r in statics:
+            print(
+                f"| {r['model']} | {r['kernels']} | {r['iterations']} "
+                f"| {r['hessian_ms_per_iteration']:.1f} | {r['energy_ms_per_iteration']:.1f} "
+                f"| {r['factorization_ms_per_iteration']:.1f} "
+                f"| {r['solve_ms_per_iteration']:.2f} | {r['iteration_ms']:.1f} "
+                f"| {r['max_displacement']:.3f} |"
+            )
+    speedups = {}
+    for name in args.models.split(","):
+        by = {r["kernels"]: r for r in rows if r["model"] == name}
+        if {"fused", "numpy"} <= by.keys():
+            speedups[name] = by["numpy"]["iteration_ms"] / by["fused"]["iteration_ms"]
+            print(f"{name}: Newton iteration x{speedups[name]:.2f} faster fused than numpy")
+    write_json(
+        args.json,
+        {
+            "benchmark": "nonlinear",
+            "machine": machine(),
+            "blas_threads": threads,
+            "rows": rows,
+            "phases": phases,
+            "static": statics,
+            "iteration_speedup_fused_vs_numpy": speedups,
+        },
+    )
 
 
 if __name__ == "__main__":

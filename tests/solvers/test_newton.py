@@ -164,8 +164,18 @@ def test_spring_chain_known_solution() -> None:
     chain = SpringChain()
     res = newton_minimize(chain, np.zeros(chain.n), chain.force, NewtonOptions(rtol=1e-10))
     np.testing.assert_allclose(res.x, chain.x_star, rtol=1e-9)
-    assert set(res.timings) >= {"assembly", "factorization", "solve", "linesearch", "total"}
+    assert set(res.timings) >= {
+        "assembly",
+        "hessian",
+        "energy",
+        "factorization",
+        "solve",
+        "linesearch",
+        "total",
+    }
     assert all(t >= 0.0 for t in res.timings.values())
+    t = res.timings
+    assert t["assembly"] == pytest.approx(t["hessian"] + t["energy"], rel=1e-9, abs=1e-12)
     assert res.shifts == [0.0] * res.iterations
 
 
@@ -263,3 +273,19 @@ def test_shifted_matrix_keeps_pattern_and_explicit_zeros() -> None:
     B = newton_module._with_diagonal(H, 0.0)
     np.testing.assert_array_equal(B.indptr, A.indptr)
     np.testing.assert_array_equal(B.indices, A.indices)
+
+
+def test_shifted_csr_is_taken_as_csc_without_conversion() -> None:
+    """A symmetric CSR Hessian's arrays are its CSC arrays: same matrix, same pattern as
+    converting it, and the caller's data are left alone."""
+    R = sp.random(30, 30, density=0.2, random_state=1, format="csr")
+    H = (R + R.T + 4.0 * sp.eye(30)).tocsr()
+    H.sort_indices()
+    before = H.data.copy()
+    A = newton_module._with_diagonal(H, 0.25)
+    ref = newton_module._with_diagonal(H.tocsc(), 0.25)
+    assert A.format == "csc"
+    np.testing.assert_array_equal(A.indptr, ref.indptr)
+    np.testing.assert_array_equal(A.indices, ref.indices)
+    np.testing.assert_allclose(A.toarray(), H.toarray() + 0.25 * np.eye(30), atol=1e-15)
+    np.testing.assert_array_equal(H.data, before)

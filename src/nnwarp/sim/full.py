@@ -9,6 +9,7 @@ only the numeric factorization repeats across Newton iterations and time steps.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -217,7 +218,9 @@ class FullSimulator(Dynamics):
 
     Attributes
     ----------
-    last_result : the most recent step's NewtonResult (iterations, residuals, timings).
+    last_result : the most recent step's NewtonResult (iterations, residuals, timings;
+        its timings also hold "damping_tangent", the seconds of the step's projected
+        tangent for ``damping="tangent"``, 0 otherwise).
     progress : called with a line of text per load step and Newton iteration of
         `static_solve` (`solve_static`); None (default): silent.
     """
@@ -268,8 +271,11 @@ class FullSimulator(Dynamics):
         f = check_forces(forces, self.mesh.n_nodes)
         u0, v0, a0 = self.free_state(state)
         C, inertia = self.C_op, self.inertia
+        damping_s = 0.0
         if self.damping == "tangent":
+            start = time.perf_counter()
             C, inertia = self.damped_inertia(self.body.stiffness(state.u, project=True))
+            damping_s = time.perf_counter() - start
         b = self.integrator.inertial_rhs(self.M_op, C, u0, v0, a0)
         lift = None
         if self.prescribed is not None:  # (the damping coupling is the rest one's)
@@ -294,6 +300,7 @@ class FullSimulator(Dynamics):
             factor=self.factor,
         )
         self.factor = getattr(result, "factor", self.factor)
+        result.timings["damping_tangent"] = damping_s
         self.last_result = result
         return self.advance(state, (u0, v0, a0), result.x)
 

@@ -118,8 +118,10 @@ class NewtonResult:
     converged : whether ||g|| met the tolerance (always True for a returned result,
         since failure raises `ConvergenceError`; kept for callers that store results).
     timings : accumulated seconds: "assembly" (every energy, gradient and Hessian call,
-        line search included), "factorization" (Cholesky, with regularization retries),
-        "solve" (triangular solves), "linesearch" (line-search work other than energy
+        line search included) split into "hessian" (the Hessian calls) and "energy"
+        (energy and gradient evaluations), "factorization" (Cholesky, with
+        regularization retries, and the Hessian's conversion for it), "solve"
+        (triangular solves), "linesearch" (line-search work other than energy
         evaluations), "total".
     step_lengths : accepted step length of each iteration.
     shifts : relative diagonal shift of each iteration (0.0 where H was factored as is).
@@ -144,10 +146,21 @@ class _Clock:
     """Accumulates seconds per phase; `assembly` is kept apart from the line search."""
 
     def __init__(self) -> None:
-        self.seconds = {"assembly": 0.0, "factorization": 0.0, "solve": 0.0, "linesearch": 0.0}
+        self.seconds = {
+            "assembly": 0.0,
+            "hessian": 0.0,
+            "energy": 0.0,
+            "factorization": 0.0,
+            "solve": 0.0,
+            "linesearch": 0.0,
+        }
 
     def add(self, phase: str, start: float) -> None:
-        self.seconds[phase] += time.perf_counter() - start
+        """Add the seconds since start to phase; "hessian" and "energy" count as assembly."""
+        dt = time.perf_counter() - start
+        self.seconds[phase] += dt
+        if phase in ("hessian", "energy"):
+            self.seconds["assembly"] += dt
 
 
 class _Ray:
@@ -168,7 +181,7 @@ class _Ray:
     def __call__(self, alpha: float) -> tuple[float, float]:
         start = time.perf_counter()
         energy, grad = self.objective.energy_gradient(self.x + alpha * self.d)
-        self.clock.add("assembly", start)
+        self.clock.add("energy", start)
         self.last_alpha = alpha
         self.last_energy = float(energy)
         self.last_grad = np.asarray(grad, dtype=np.float64)
@@ -179,9 +192,14 @@ def _with_diagonal(H: sp.sparray | sp.spmatrix, shift: float) -> sp.csc_matrix:
     """H + shift * I as a CSC matrix whose pattern is pattern(H) plus the diagonal.
 
     Explicit zeros are kept (scipy's sparse addition would drop them), so the pattern
-    does not depend on the values and the symbolic analysis stays valid.
+    does not depend on the values and the symbolic analysis stays valid. A CSR H is
+    symmetric (`NewtonObjective`), so its arrays are taken as the CSC arrays of
+    H^T = H, without a conversion (20 ms on the dragon's 1.5M entries).
     """
-    A = sp.csc_matrix(H, dtype=np.float64, copy=True)
+    if sp.issparse(H) and H.format == "csr":
+        A = sp.csc_matrix((np.array(H.data, dtype=np.float64), H.indices, H.indptr), H.shape)
+    else:
+        A = sp.csc_matrix(H, dtype=np.float64, copy=True)
     if A.shape[0] != A.shape[1]:
         raise ParameterError(f"Hessian must be square, got shape {A.shape}")
     A.sum_duplicates()
@@ -259,7 +277,7 @@ def newton_minimize(
 
     start = time.perf_counter()
     energy, grad = objective.energy_gradient(x)
-    clock.add("assembly", start)
+    clock.add("energy", start)
     energy, grad = float(energy), np.asarray(grad, dtype=np.float64)
     if grad.shape != x.shape:
         raise ParameterError(f"gradient has shape {grad.shape}, x0 has {x.shape}")
@@ -299,7 +317,7 @@ def newton_minimize(
 
         start = time.perf_counter()
         H = objective.hessian(x)
-        clock.add("assembly", start)
+        clock.add("hessian", start)
 
         # Factor H, or H + tau I when H is not positive definite.
         start = time.perf_counter()
@@ -369,7 +387,7 @@ def newton_minimize(
             # exact: accept it when it cuts the residual tenfold (quadratic convergence).
             start_full = time.perf_counter()
             e_full, g_full = objective.energy_gradient(x + direction)
-            clock.add("assembly", start_full)
+            clock.add("energy", start_full)
             evaluations += 1
             if np.all(np.isfinite(g_full)) and (
                 np.linalg.norm(g_full) <= _FULL_STEP_RESIDUAL_CUT * history[-1]
@@ -397,7 +415,7 @@ def newton_minimize(
         else:
             start = time.perf_counter()
             energy, grad = objective.energy_gradient(x)
-            clock.add("assembly", start)
+            clock.add("energy", start)
             energy, grad = float(energy), np.asarray(grad, dtype=np.float64)
             evaluations += 1
         if not np.all(np.isfinite(grad)):
@@ -431,7 +449,7 @@ def _backtrack(
     for tries in range(1, _MAX_BACKTRACKS + 1):
         start = time.perf_counter()
         trial = float(objective.energy(x + alpha * d))
-        clock.add("assembly", start)
+        clock.add("energy", start)
         if math.isfinite(trial) and trial <= energy + c1 * alpha * slope:
             return alpha, tries
         # Minimizer of the quadratic through E(x), slope and the trial, kept in
