@@ -174,6 +174,27 @@ class MLP:
             self._cache[dtype] = cached
         return cached
 
+    def folded(
+        self, dtype: type = np.float64
+    ) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+        """The layers with both standardizations folded in, as evaluated by `__call__`.
+
+        Parameters
+        ----------
+        dtype : precision of the copies (np.float64 or np.float32).
+
+        Returns
+        -------
+        weights : tuple of (in_k, out_k) arrays, ``z_k = act(z_{k-1} @ weights[k] + biases[k])``
+            (no activation after the last), z_0 the raw features.
+        biases : tuple of (out_k,) arrays.
+        """
+        dt = np.dtype(dtype)
+        return (
+            tuple(w.astype(dt) for w in self._wt),
+            tuple(b.astype(dt) for b in self._bf),
+        )
+
     @property
     def n_inputs(self) -> int:
         """Number of input features (7 for NNWarp)."""

@@ -54,7 +54,9 @@ def relative_scale(x: np.ndarray) -> np.ndarray:
     return np.maximum(x[:, 0], RELATIVE_FLOOR)[:, None]
 
 
-def _is_relative(net: object) -> bool:
+def relative_outputs(net: object) -> bool:
+    """Whether a net predicts corrections relative to `relative_scale` (its metadata's
+    "output_scaling" is "relative")."""
     meta = getattr(net, "metadata", None) or {}
     return meta.get("output_scaling") == "relative"
 
@@ -115,7 +117,7 @@ class WarpFrame:
         dtype : evaluate the net in this precision (e.g. np.float32, about twice as fast
             as float64 for relative differences near 1e-7); None: the net's default.
         """
-        scale = relative_scale(x) if _is_relative(net) else None
+        scale = relative_scale(x) if relative_outputs(net) else None
         n = len(x)
         # One (2n,7) batch: x, then x_0 (x with |a| = |w| = 0), clamped in one call.
         stacked = np.empty((2 * n, x.shape[1]))

@@ -88,6 +88,16 @@ class CoverageGuard:
         lo, hi = self.coverage
         return ((x < lo) | (x > hi)).any(axis=1)
 
+    def flags(self, x: np.ndarray) -> np.ndarray:
+        """(n,) uint8 per node of inputs x (n,7): bit q set where feature q leaves the
+        coverage box (all zero without a coverage)."""
+        bits = np.zeros(len(x), dtype=np.uint8)
+        if self.coverage is not None:
+            lo, hi = self.coverage
+            for q, out in enumerate(((x < lo) | (x > hi)).T):
+                bits[out] |= np.uint8(1 << q)
+        return bits
+
     def record(self, x: np.ndarray, ignore: np.ndarray | None = None) -> np.ndarray:
         """Count one frame's inputs x (n,7); warn under ``"warn"``; return the mask.
 
@@ -101,27 +111,35 @@ class CoverageGuard:
         -------
         (n,) bool mask of the nodes outside coverage.
         """
-        mask = self.outside(x)
+        return self.record_flags(self.flags(x), ignore, stacklevel=5)
+
+    def record_flags(
+        self, flags: np.ndarray, ignore: np.ndarray | None = None, stacklevel: int = 4
+    ) -> np.ndarray:
+        """`record` from the per-node feature bits of `flags` (n,) (as the fused warp,
+        `nnwarp.nn.fused.FusedWarp`, gives them); returns the (n,) bool mask.
+        ``stacklevel`` is the warning's (the default names the simulator's caller)."""
+        mask = flags != 0
         if ignore is not None:
             mask[ignore] = False
         count = int(mask.sum())
         self.per_frame.append(count)
         if count:
-            lo, hi = self.coverage  # type: ignore[misc]  # count > 0 needs a coverage
-            sub = x[mask]
-            which = ((sub < lo) | (sub > hi)).any(axis=0)
-            self.last_features = tuple(n for n, w in zip(FEATURE_NAMES, which, strict=True) if w)
+            which = np.bitwise_or.reduce(flags[mask])
+            self.last_features = tuple(
+                name for q, name in enumerate(FEATURE_NAMES) if which & (1 << q)
+            )
             self.nodes_total += count
             self.frames_outside += 1
             if self.policy == "warn" and not self._warned:
                 self._warned = True
                 warnings.warn(
-                    f"NNWarp: {count} of {len(x)} nodes are outside the net's training"
+                    f"NNWarp: {count} of {len(flags)} nodes are outside the net's training"
                     f" coverage at frame {len(self.per_frame) - 1} (features:"
                     f" {', '.join(self.last_features)}); the net is evaluated unclamped"
                     " (on_extrapolation='warn'). Later frames are counted in guard_stats,"
                     " not warned about again",
-                    stacklevel=4,
+                    stacklevel=stacklevel,
                 )
         return mask
 

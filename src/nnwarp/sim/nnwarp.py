@@ -31,6 +31,7 @@ from nnwarp.errors import ParameterError
 from nnwarp.fem.loads import ForceField, Gravity
 from nnwarp.fem.materials import Material, material_by_name
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.nn import fused as fused_kernels
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.nn.rotation import rotate_by_curl
@@ -73,6 +74,11 @@ class NNWarpSimulator(WarpedDynamics):
     refine : quasi-Newton iterations after each step (an int, or `RefineOptions`; default
         none): toward the implicit step's nonlinear solution under `material`, with
         the step's pre-factorized matrix (see `nnwarp.sim.refine`).
+    fused : run the per-node work (curl, force rotation, features, both net batches,
+        clamping, warp back) in the compiled kernels of `nnwarp.nn.fused`, one pass over
+        the nodes: None (default) when numba is installed, True to require them, False
+        for the numpy path. Both give the same poses (to round-off in float64, about
+        1e-7 relative in float32).
     material : the nonlinear material of the physics check and of the refinement;
         default the net's own (its metadata's ``material``) with this young / poisson.
     damping : the stiffness of the Rayleigh damping in the physics check and the
@@ -90,6 +96,7 @@ class NNWarpSimulator(WarpedDynamics):
         clamped into it (see `WarpFrame.correction`).
     extrapolated : number of nodes outside coverage in the last step.
     guard : the `CoverageGuard`; `guard_stats` gives its counters.
+    per_node : the `FusedWarp` of the fused path, None on the numpy path.
     last_refine : the `RefineInfo` of the last refined step or static solve (else None).
     """
 
@@ -110,6 +117,7 @@ class NNWarpSimulator(WarpedDynamics):
         refine: RefineOptions | int | None = None,
         material: Material | None = None,
         damping: str = DAMPING,
+        fused: bool | None = None,
         **linear: Any,
     ) -> None:
         self.damping = check_damping(damping)
@@ -132,6 +140,12 @@ class NNWarpSimulator(WarpedDynamics):
         self.guard = CoverageGuard(self.coverage, on_extrapolation)
         self.extrapolated = 0
         self.frame = frame if frame is not None else WarpFrame(mesh, anchors)
+        if fused and not fused_kernels.available():
+            raise ParameterError("fused=True needs numba (the 'fast' extra); it is not installed")
+        use_fused = fused_kernels.available() if fused is None else bool(fused)
+        self.per_node = (
+            fused_kernels.FusedWarp(self.frame, net, self.net_dtype) if use_fused else None
+        )
         # (a, w): the curl of the last warped linear pose, reused by the next step's
         # force rotation, which needs the curl of that very array.
         self._curl_cache: tuple[np.ndarray, np.ndarray] | None = None
@@ -173,8 +187,14 @@ class NNWarpSimulator(WarpedDynamics):
 
     def _rotate_forces(self, a: np.ndarray, f: np.ndarray) -> np.ndarray:
         cache = self._curl_cache
-        w = cache[1] if cache is not None and cache[0] is a else self.frame.curl(a)
-        return rotate_by_curl(w, f, transpose=True)
+        fast = self.per_node
+        if cache is not None and cache[0] is a:
+            w = cache[1]
+        else:
+            w = self.frame.curl(a) if fast is None else fast.curl(a)
+        if fast is None:
+            return rotate_by_curl(w, f, transpose=True)
+        return fused_kernels.rotate_by_curl(w, f, transpose=True)
 
     @property
     def on_extrapolation(self) -> str:
@@ -275,13 +295,22 @@ class NNWarpSimulator(WarpedDynamics):
 
     def warp(self, a: np.ndarray) -> np.ndarray:
         """(n,3) warped displacement for a linear displacement a (n,3)."""
-        w = self.frame.curl(a)
-        self._curl_cache = (a, w)
-        x, Q = self.frame.inputs(a, self.static, w)
-        y = self.frame.correction(self.net, x, self.guard.clamp_range, self.net_dtype)
-        outside = self.guard.record(x, ignore=self.anchors)
+        guard = self.guard
+        if self.per_node is not None:
+            u, w, flags = self.per_node(
+                a, self.static.array, guard.coverage, guard.clamp_range is not None
+            )
+            self._curl_cache = (a, w)
+            outside = guard.record_flags(flags, ignore=self.anchors)
+        else:
+            w = self.frame.curl(a)
+            self._curl_cache = (a, w)
+            x, Q = self.frame.inputs(a, self.static, w)
+            y = self.frame.correction(self.net, x, guard.clamp_range, self.net_dtype)
+            outside = guard.record_flags(guard.flags(x), ignore=self.anchors)
+            u = self.frame.warp(Q, a, y)
         self.extrapolated = int(outside.sum())
-        u = self.guard.apply_fallback(self.frame.warp(Q, a, y), a, w, outside)
+        u = guard.apply_fallback(u, a, w, outside)
         # the fixed DOFs keep the linear state's values: zero, or a prescribed motion's
         u[self.anchors] = a[self.anchors]
         u.reshape(-1)[self.partial_dofs] = a.reshape(-1)[self.partial_dofs]

@@ -1,0 +1,255 @@
+"""The fused per-node kernels (`nnwarp.nn.fused`) against the numpy path they replace."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from scipy.spatial import Delaunay
+
+from conftest import random_net
+from nnwarp.errors import ParameterError
+from nnwarp.nn import fused
+from nnwarp.nn.mlp import MLP
+from nnwarp.nn.nets import load_shipped_net
+from nnwarp.nn.rotation import rotate_by_curl
+from nnwarp.nn.warp import WarpFrame
+from nnwarp.sim.guard import EXTRAPOLATION_POLICIES
+from nnwarp.sim.nnwarp import NNWarpSimulator
+
+pytestmark = pytest.mark.skipif(not fused.available(), reason="numba is not installed")
+
+
+def random_mesh(seed: int = 3, n: int = 300):  # noqa: ANN201 - (TetMesh, anchors)
+    """Delaunay tets of random points in a 4 x 1 x 1 box, anchored at x < 0.4."""
+    from nnwarp.mesh.tetmesh import TetMesh
+
+    rng = np.random.default_rng(seed)
+    X = rng.random((n, 3)) * [4.0, 1.0, 1.0]
+    t = Delaunay(X).simplices
+    e = X[t[:, 1:]] - X[t[:, :1]]
+    flip = np.einsum("ij,ij->i", np.cross(e[:, 0], e[:, 1]), e[:, 2]) < 0
+    t[flip] = t[flip][:, [0, 1, 3, 2]]
+    mesh = TetMesh(X, t)
+    return mesh, np.flatnonzero(X[:, 0] < 0.4)
+
+
+@pytest.fixture(scope="module", params=["authors_beam", "random"])
+def body(request):  # noqa: ANN001, ANN201 - (mesh, anchors)
+    if request.param == "random":
+        return random_mesh()
+    return request.getfixturevalue("authors_beam")
+
+
+def displacement(mesh, seed: int, size: float) -> np.ndarray:  # noqa: ANN001
+    """(n,3) a smooth bend and twist plus noise, about ``size`` times the mesh's length."""
+    rng = np.random.default_rng(seed)
+    X = mesh.X - mesh.X.mean(axis=0)
+    L = float(np.ptp(mesh.X[:, 0]))
+    s = X[:, 0] / L
+    a = np.column_stack([0.2 * s**2, -(s**2) + 0.3 * s * X[:, 2], 0.5 * s * X[:, 1]]) * L
+    return size * (a + 0.02 * L * rng.normal(size=a.shape))
+
+
+def relative(got: np.ndarray, want: np.ndarray) -> float:
+    return float(np.linalg.norm(got - want) / np.linalg.norm(want))
+
+
+def test_curl_equals_the_sparse_operator(body) -> None:  # noqa: ANN001
+    mesh, anchors = body
+    frame = WarpFrame(mesh, anchors)
+    stencil = fused.CurlStencil(frame.gradient.W)
+    a = displacement(mesh, 0, 0.3)
+    assert relative(fused.curl(stencil, a), frame.curl(a)) < 1e-13
+
+
+def test_curl_refuses_a_matrix_with_non_skew_blocks() -> None:
+    import scipy.sparse as sp
+
+    with pytest.raises(ParameterError, match="not skew"):
+        fused.CurlStencil(sp.eye(6, format="csr"))
+    with pytest.raises(ParameterError, match=r"\(3n, 3n\)"):
+        fused.CurlStencil(sp.eye(4, format="csr"))
+
+
+@pytest.mark.parametrize("transpose", [False, True])
+def test_rotation_equals_numpy_rodrigues(transpose: bool) -> None:
+    rng = np.random.default_rng(1)
+    # large, small (the Taylor branch) and zero rotations
+    w = rng.normal(size=(60, 3)) * np.repeat([1.0, 3e-5, 0.0], 20)[:, None]
+    f = rng.normal(size=(60, 3))
+    got = fused.rotate_by_curl(w, f, transpose=transpose)
+    np.testing.assert_allclose(got, rotate_by_curl(w, f, transpose), rtol=0, atol=1e-15)
+
+
+def pair(mesh, anchors, net, policy: str, dtype: type):  # noqa: ANN001, ANN201
+    kw = dict(on_extrapolation=policy, net_dtype=dtype, young=1e3, poisson=0.3)
+    return (
+        NNWarpSimulator(mesh, anchors, net, fused=True, **kw),
+        NNWarpSimulator(mesh, anchors, net, fused=False, **kw),
+    )
+
+
+@pytest.mark.parametrize("policy", EXTRAPOLATION_POLICIES)
+def test_warp_equals_the_numpy_path_in_float64(body, policy: str) -> None:  # noqa: ANN001
+    mesh, anchors = body
+    fast, slow = pair(mesh, anchors, load_shipped_net("neo-hookean"), policy, np.float64)
+    assert fast.per_node is not None and slow.per_node is None
+    for size in (0.05, 0.4, 1.5):  # inside coverage, then far outside it
+        a = displacement(mesh, 2, size)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "warn" warns once per run, both alike
+            u_fast, u_slow = fast.warp(a), slow.warp(a)
+        assert relative(u_fast - a, u_slow - a) < 1e-12
+        assert fast.extrapolated == slow.extrapolated
+        np.testing.assert_array_equal(fast._curl_cache[1], fast.per_node.curl(a))
+    assert slow.extrapolated > 0  # the last pose left the coverage
+    assert fast.guard_stats == slow.guard_stats
+
+
+@pytest.mark.parametrize("policy", EXTRAPOLATION_POLICIES)
+def test_warp_in_float32_is_as_close_as_numpy_float32(body, policy: str) -> None:  # noqa: ANN001
+    mesh, anchors = body
+    net = load_shipped_net("neo-hookean")
+    fast, slow = pair(mesh, anchors, net, policy, np.float32)
+    exact = pair(mesh, anchors, net, policy, np.float64)[1]
+    a = displacement(mesh, 4, 0.4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        u_fast, u_slow, u_exact = fast.warp(a), slow.warp(a), exact.warp(a)
+    assert relative(u_fast, u_slow) < 1e-6
+    # the correction alone: fused float32 about as far from float64 as numpy's float32
+    err_fast, err_slow = relative(u_fast - a, u_exact - a), relative(u_slow - a, u_exact - a)
+    assert err_fast < max(3 * err_slow, 1e-6)
+    assert fast.guard_stats == slow.guard_stats
+
+
+def test_steps_equal_the_numpy_path(authors_beam) -> None:  # noqa: ANN001
+    mesh, anchors = authors_beam
+    fast, slow = pair(mesh, anchors, load_shipped_net("neo-hookean"), "clamp", np.float64)
+    f = np.zeros((mesh.n_nodes, 3))
+    f[:, 1] = -0.05
+    s_fast, s_slow = fast.init_state(), slow.init_state()
+    for _ in range(5):
+        s_fast, s_slow = fast.step(s_fast, f), slow.step(s_slow, f)
+    assert relative(s_fast.u, s_slow.u) < 1e-12
+    assert relative(s_fast.aux["u_linear"], s_slow.aux["u_linear"]) < 1e-12
+
+
+@pytest.mark.parametrize("direction", [(1.0, 2.0, 3.0), (0.0, -1.0, 0.0), (0.1, -1.0, 0.05)])
+def test_degenerate_alignments_equal_numpy(authors_beam, direction) -> None:  # noqa: ANN001
+    """A rigid translation has w = 0: every node takes the minimal rotation onto +y (its
+    axis-angle branch near -y), and the anchors at a = 0 the identity."""
+    mesh, anchors = authors_beam
+    fast, slow = pair(mesh, anchors, load_shipped_net("neo-hookean"), "clamp", np.float64)
+    a = np.tile(np.asarray(direction) * 0.1, (mesh.n_nodes, 1))
+    a[anchors] = 0.0
+    assert relative(fast.warp(a) - a, slow.warp(a) - a) < 1e-12
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_relu_net_without_relative_outputs(dtype: type) -> None:
+    mesh, anchors = random_mesh(5, 120)
+    tanh = random_net(7)
+    relu = MLP(
+        weights=tanh.weights,
+        biases=tanh.biases,
+        x_mean=tanh.x_mean,
+        x_std=tanh.x_std,
+        y_mean=tanh.y_mean,
+        y_std=tanh.y_std,
+        activation="relu",
+    )
+    for net in (tanh, relu):
+        fast, slow = pair(mesh, anchors, net, "clamp", dtype)
+        a = displacement(mesh, 8, 0.3)
+        assert relative(fast.warp(a) - a, slow.warp(a) - a) < (
+            1e-12 if dtype == np.float64 else 1e-5
+        )
+
+
+def test_shapes_and_bad_inputs(authors_beam) -> None:  # noqa: ANN001
+    mesh, anchors = authors_beam
+    frame = WarpFrame(mesh, anchors)
+    net = load_shipped_net("neo-hookean")
+    warp = fused.FusedWarp(frame, net, np.float32)
+    static = frame.static(_gravity(), 0.3).array
+    u, w, flags = warp(np.zeros((mesh.n_nodes, 3)), static, None)
+    assert u.shape == w.shape == (mesh.n_nodes, 3) and flags.shape == (mesh.n_nodes,)
+    assert flags.dtype == np.uint8 and not flags.any()
+    np.testing.assert_array_equal(u, 0.0)  # zero displacement, zero correction
+    with pytest.raises(ParameterError, match="displacement a"):
+        warp(np.zeros((3, 3)), static, None)
+    with pytest.raises(ParameterError, match="static features"):
+        warp(np.zeros((mesh.n_nodes, 3)), static[:, :2], None)
+    with pytest.raises(ParameterError, match="float32 or float64"):
+        fused.FusedWarp(frame, net, np.float16)
+    with pytest.raises(ParameterError, match="7 -> 3"):
+        fused.FusedWarp(frame, _net_with_inputs(6), np.float64)
+
+
+def _gravity():  # noqa: ANN202
+    from nnwarp.fem.loads import Gravity
+
+    return Gravity()
+
+
+def _net_with_inputs(n: int) -> MLP:
+    rng = np.random.default_rng(0)
+    return MLP(
+        weights=(rng.normal(size=(4, n)), rng.normal(size=(3, 4))),
+        biases=(np.zeros(4), np.zeros(3)),
+        x_mean=np.zeros(n),
+        x_std=np.ones(n),
+        y_mean=np.zeros(3),
+        y_std=np.ones(3),
+    )
+
+
+def test_tanh_approximations() -> None:
+    x = np.linspace(-25.0, 25.0, 200_001)
+    sample = x[::50]
+    approx64 = np.array([fused._tanh_exp(v) for v in sample])
+    assert np.abs(approx64 - np.tanh(sample)).max() < 1e-14
+    # the float32 rational tanh through a net whose output is tanh(x_0)
+    ident = MLP(
+        weights=(np.eye(7)[:1], np.ones((3, 1))),
+        biases=(np.zeros(1), np.zeros(3)),
+        x_mean=np.zeros(7),
+        x_std=np.ones(7),
+        y_mean=np.zeros(3),
+        y_std=np.ones(3),
+    )
+    weights, biases = ident.folded(np.float32)
+    layers = (
+        np.concatenate([w.ravel() for w in weights]),
+        np.array([0, weights[0].size], dtype=np.int64),
+        np.concatenate(biases),
+        np.array([0, biases[0].size], dtype=np.int64),
+        np.array(ident.layer_sizes, dtype=np.int64),
+        fused._TANH_RATIONAL,
+        np.array([*fused.TANH_P, *fused.TANH_Q, fused.TANH_CLAMP], dtype=np.float32),
+    )
+    X = np.zeros((7, fused.BLOCK), dtype=np.float32)
+    H, G = (np.empty((7, fused.BLOCK), np.float32) for _ in range(2))
+    Y = np.empty((3, fused.BLOCK), np.float32)
+    worst = 0.0
+    for chunk in np.array_split(x.astype(np.float32), len(x) // fused.BLOCK + 1):
+        m = len(chunk)
+        X[0, :m] = chunk
+        fused._mlp_block(X, m, *layers, H, G, Y)
+        worst = max(worst, float(np.abs(Y[0, :m] - np.tanh(chunk.astype(np.float64))).max()))
+    assert worst < 5e-7
+
+
+def test_numpy_fallback_when_numba_is_missing(authors_beam, monkeypatch) -> None:  # noqa: ANN001
+    mesh, anchors = authors_beam
+    net = load_shipped_net("neo-hookean")
+    monkeypatch.setattr(fused, "available", lambda: False)
+    sim = NNWarpSimulator(mesh, anchors, net, young=1e3)
+    assert sim.per_node is None
+    a = displacement(mesh, 1, 0.2)
+    assert np.isfinite(sim.warp(a)).all()
+    with pytest.raises(ParameterError, match="numba"):
+        NNWarpSimulator(mesh, anchors, net, young=1e3, fused=True)
