@@ -72,17 +72,32 @@ def test_free_floating_root_is_at_the_mass_centre(tee) -> None:
     assert Domains.from_labels(mesh, swapped, np.zeros(0, dtype=int)).root == 2
 
 
-def test_bfs_ties_break_by_domain_id() -> None:
-    # A 2x2 ring of domains 0-1-3-2-0: domain 3 is two steps from 0 both ways and
-    # takes the lower-numbered parent, 1.
+def test_a_ring_of_domains_is_merged_into_one() -> None:
+    """A 2x2 ring of domains 0-1-3-2-0 has no tree hierarchy (a spanning tree would cut
+    one interface and the body would come apart there): the ring becomes one domain,
+    with a warning; merge_loops=False makes it an error naming the cycle."""
     mesh = box_beam(size=(2.0, 2.0, 1.0), resolution=(2, 2, 1))
     c = mesh.X[mesh.tets].mean(axis=1)
     labels = (c[:, 0] > 0).astype(int) + 2 * (c[:, 1] > 0)
-    d = Domains.from_labels(mesh, labels, anchors_where(mesh, "x < -0.99 and y < -0.99"))
-    assert d.root == 0 and d.parent.tolist() == [-1, 0, 0, 1]
-    assert d.order.tolist() == [0, 1, 2, 3] and d.depth.tolist() == [0, 1, 1, 2]
-    assert domain_cycles(d.graph) == [[0, 1, 3, 2]]
-    assert len(d.interfaces[3]) == 4  # one cell face
+    anchors = anchors_where(mesh, "x < -0.99 and y < -0.99")
+    with pytest.raises(MeshError, match="loop .cycle 0-1-3-2"):
+        Domains.from_labels(mesh, labels, anchors, merge_loops=False)
+    with pytest.warns(UserWarning, match=r"merged domains \[0, 1, 2, 3\] into one"):
+        d = Domains.from_labels(mesh, labels, anchors)
+    assert d.n_domains == 1 and d.root == 0 and domain_cycles(d.graph) == []
+
+
+def test_only_the_loop_is_merged_and_the_tree_around_it_stays() -> None:
+    """A ring 0-1-3-2 with a tail domain 4 hanging off domain 3: the ring merges into
+    one domain, the tail keeps its own, with the merged ring as its parent."""
+    mesh = box_union([((0, 0, 0), (2, 2, 1)), ((2, 1, 0), (3, 2, 1))], (1.0, 1.0, 1.0))
+    c = mesh.X[mesh.tets].mean(axis=1)
+    ring = (c[:, 0] > 1).astype(int) + 2 * (c[:, 1] > 1)
+    labels = np.where(c[:, 0] > 2.0, 4, ring)  # the tail cell touches domain 3 only
+    with pytest.warns(UserWarning, match="merged domains"):
+        d = Domains.from_labels(mesh, labels, anchors_where(mesh, "x < 1e-9"))
+    assert d.n_domains == 2 and d.parent.tolist() == [-1, 0]
+    assert (d.labels == 1).sum() == (labels == 4).sum()
 
 
 def test_label_errors(tee) -> None:
@@ -240,15 +255,18 @@ def test_dragon_raw_labels_have_the_stray_cycle(authors_model) -> None:
     assert (raw != d.labels).sum() == 12
 
 
-def test_anchored_regions_joined_in_a_loop_are_refused() -> None:
+def test_anchored_regions_joined_in_a_loop_are_merged() -> None:
     """Five blocks in a row held at both ends: merging the ends makes the root-B-C-D-root
-    loop, which the hierarchy would cut at one interface; that is an error, not a
-    silently wrong body."""
+    loop, which the hierarchy would cut at one interface; the loop is merged too (here
+    the whole bar, one domain), or with merge_loops=False refused, never a silently
+    wrong body."""
     blocks = [((2 * x, 0, 0), (2 * x + 2, 2, 2)) for x in range(5)]  # in cells
     mesh = box_union(blocks, (0.5, 0.5, 0.5))  # five unit blocks along x
     labels = np.floor(mesh.X[mesh.tets].mean(axis=1)[:, 0]).astype(int)
     ends = np.r_[anchors_where(mesh, "x < 1e-9"), anchors_where(mesh, "x > 4.999")]
-    with pytest.raises(MeshError, match="joined through others .cycle"):
-        Domains.from_labels(mesh, labels, ends)
+    with pytest.warns(UserWarning), pytest.raises(MeshError, match="loop .cycle .* merged root"):
+        Domains.from_labels(mesh, labels, ends, merge_loops=False)
+    with pytest.warns(UserWarning, match="loop"):
+        assert Domains.from_labels(mesh, labels, ends).n_domains == 1
     # held at one end only it is a plain chain
     assert Domains.from_labels(mesh, labels, anchors_where(mesh, "x < 1e-9")).n_domains == 5

@@ -9,6 +9,12 @@ needs at least three non-collinear nodes, which is checked here once.
 
 A node belongs to every domain that has a tet on it, so interface nodes belong to both
 sides.
+
+A hierarchy is a tree, so a domain graph with loops (a ring of domains, or a body on two
+feet whose anchored domains are also joined through the torso) cannot be stepped as it
+is: the spanning tree would cut the loop at one interface and the body would come apart
+there. The domains of every loop (every biconnected block of three or more domains) are
+merged into one, with a warning (`_merge_loops`).
 """
 
 from __future__ import annotations
@@ -203,6 +209,49 @@ def _merge_anchored(
     return labels, int(labels.max()) + 1, merged
 
 
+def _merge_loops(labels: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, list[list[int]]]:
+    """Merge the domains of every loop of the domain graph into one domain.
+
+    The loops are the biconnected blocks of three or more domains; blocks that share a
+    domain are merged together, so the graph that remains is a tree (every remaining
+    block is a single interface).
+
+    Parameters
+    ----------
+    labels : (m,) checked labels 0..d-1; pairs : (f,2) face-neighbour tet pairs.
+
+    Returns
+    -------
+    labels : (m,) the labels with each merged group renumbered into one, 0..d'-1 in
+        order of the smallest original id; groups : the original ids merged together,
+        one sorted list per group (empty when the graph had no loop).
+    """
+    graph = graph_from_pairs(labels, pairs)
+    owner = list(range(graph.number_of_nodes()))
+
+    def find(k: int) -> int:
+        while owner[k] != k:
+            owner[k] = owner[owner[k]]
+            k = owner[k]
+        return k
+
+    looped = False
+    for block in nx.biconnected_components(graph):
+        if len(block) < 3:
+            continue
+        looped = True
+        first, *rest = sorted(block)
+        for k in rest:
+            a, b = find(first), find(k)
+            owner[max(a, b)] = min(a, b)
+    if not looped:
+        return labels, []
+    roots = np.array([find(k) for k in range(len(owner))])
+    groups = [np.flatnonzero(roots == r).tolist() for r in np.unique(roots)]
+    used = np.unique(roots)
+    return np.searchsorted(used, roots[labels]).astype(np.int64), [g for g in groups if len(g) > 1]
+
+
 def _check_anchors(mesh: TetMesh, anchors: np.ndarray | None) -> np.ndarray:
     if anchors is None:
         return np.zeros(0, dtype=np.int64)
@@ -278,6 +327,7 @@ class Domains:
         n_domains: int | None = None,
         max_stray: int = MAX_STRAY,
         merge_anchored: bool = True,
+        merge_loops: bool = True,
     ) -> Domains:
         """Domains from a label a tet, validated.
 
@@ -297,6 +347,8 @@ class Domains:
         merge_anchored : when anchors lie in several domains (a body on two feet), merge
             those domains into the root, with a warning (`_merge_anchored`); False: an
             error, as before.
+        merge_loops : merge the domains of every loop of the domain graph into one, with
+            a warning (`_merge_loops`): a hierarchy is a tree; False: a loop is an error.
 
         Returns
         -------
@@ -309,11 +361,13 @@ class Domains:
             the mesh's nodes.
         MeshError
             If a domain id has no tets, a domain's tets are not face-connected (beyond
-            strays), the domain graph is not connected, an anchor lies outside the root
-            domain, or an interface has fewer than 3 nodes or only collinear ones; the
-            message names the domains.
+            strays), the domain graph is not connected or (with ``merge_loops=False``)
+            has a loop, an anchor lies outside the root domain, or an interface has
+            fewer than 3 nodes or only collinear ones; the message names the domains.
         """
-        return cls._build(mesh, labels, anchors, n_domains, max_stray, mesh.name, merge_anchored)
+        return cls._build(
+            mesh, labels, anchors, n_domains, max_stray, mesh.name, merge_anchored, merge_loops
+        )
 
     @classmethod
     def from_file(
@@ -323,6 +377,7 @@ class Domains:
         anchors: np.ndarray | None,
         max_stray: int = MAX_STRAY,
         merge_anchored: bool = True,
+        merge_loops: bool = True,
     ) -> Domains:
         """Domains from an NNWarp ``*.domains.txt`` file (`nnwarp.mesh.io.read_domains`).
 
@@ -331,7 +386,7 @@ class Domains:
         mesh : the mesh the file labels, tets in ``.ele`` order.
         path : the domains file; its header's domain count must match the labels used.
         anchors : (a,) anchor node ids, or None (see `from_labels`).
-        max_stray, merge_anchored : see `from_labels`.
+        max_stray, merge_anchored, merge_loops : see `from_labels`.
 
         Returns
         -------
@@ -351,7 +406,7 @@ class Domains:
         lines = read_file_bytes(p).decode().splitlines()
         d = int(next(t for ln in lines if (t := ln.split("#", 1)[0].split()))[0])
         where = f"{p} ({mesh.name})"
-        return cls._build(mesh, labels, anchors, d, max_stray, where, merge_anchored)
+        return cls._build(mesh, labels, anchors, d, max_stray, where, merge_anchored, merge_loops)
 
     @classmethod
     def _build(
@@ -363,6 +418,7 @@ class Domains:
         max_stray: int,
         where: str,
         merge_anchored: bool = True,
+        merge_loops: bool = True,
     ) -> Domains:
         labels = check_labels(mesh, labels)
         anchors = _check_anchors(mesh, anchors)
@@ -401,17 +457,27 @@ class Domains:
                     stacklevel=3,
                 )
         graph = graph_from_pairs(labels, pairs)
+        cycles = domain_cycles(graph)
+        if cycles and not merge_loops:
+            raise MeshError(
+                f"{where}: the domain graph has a loop (cycle {'-'.join(map(str, cycles[0]))}"
+                f"{' of the merged root' if anchors.size and merge_anchored and merged else ''}):"
+                " the hierarchy would cut the body at an interface of that loop. Merge the"
+                " loop's domains (merge_loops=True), use full-space NNWarp, or domains"
+                " without loops"
+            )
+        if cycles:
+            labels, groups = _merge_loops(labels, pairs)
+            d = int(labels.max()) + 1
+            warnings.warn(
+                f"{where}: the domain graph has {len(cycles)} independent loop(s) (cycle"
+                f" {'-'.join(map(str, cycles[0]))}): merged domains"
+                f" {'; '.join(str(g) for g in groups)} into one each, since a hierarchy is"
+                f" a tree ({d} domains remain)",
+                stacklevel=3,
+            )
+            graph = graph_from_pairs(labels, pairs)
         root = _root_domain(mesh, labels, anchors, d)
-        if anchors.size and merge_anchored and merged:
-            looped = [c for c in domain_cycles(graph) if root in c]
-            if looped:
-                raise MeshError(
-                    f"{where}: the anchors lie in {len(merged) + 1} domains that are also"
-                    f" joined through others (cycle {'-'.join(map(str, looped[0]))} of the"
-                    " merged root): the hierarchy would cut the body at an interface of"
-                    " that loop. Use full-space NNWarp, or domains that join the anchored"
-                    " regions only through the root"
-                )
         graph.graph["root"] = root
         nx.freeze(graph)
         parent, order, depth = _bfs_tree(graph, root)
