@@ -200,3 +200,18 @@ def test_methods_that_cannot_move_constraints_refuse() -> None:
     domains = Domains.from_labels(mesh, labels, body.anchors)
     with pytest.raises(ParameterError, match="substructured NNWarp does not hold prescribed"):
         build_substructured(Setup(body), BuildOptions(), domains)
+
+
+def test_the_physics_check_weighs_a_moving_support_by_its_reaction() -> None:
+    """Full FEM's pulled bar is in equilibrium (relative residual ~0); the linear pose of
+    the same large pull is off by a fraction of the support's reaction, not by an
+    unbounded multiple of a zero external load."""
+    from nnwarp.sim.residual import setup_check
+
+    setup = pulled_bar(0.3, "neo-hookean")
+    check = setup_check(setup)
+    forces = np.zeros((setup.mesh.n_nodes, 3))
+    exact = check.static(build("full", setup).equilibrium(forces)[0], forces)
+    assert exact.relative < 1e-8 and exact.scale > 0
+    rough = check.static(build("linear", setup).equilibrium(forces)[0], forces)
+    assert 1e-3 < rough.relative < 1.0

@@ -11,8 +11,9 @@ incremental potential (`nnwarp.sim.integrators`)
 so its residual is r = -grad Phi(u1) = f + b - A u1 - f_int(u1): external force minus
 the elastic, inertial and damping forces. The check reports ||r|| / ||f|| (free DOFs;
 where f = 0, e.g. free vibration, the scale is ||f_int(u1)|| + ||A u1 - b||, the
-forces that should balance), each node's |r_i|, and the number of elements with
-J = det F below `INVERSION_J` (inverted or nearly so).
+forces that should balance; with prescribed displacements the moving supports'
+reactions, the elastic forces on their DOFs, are added to ||f||), each node's |r_i|,
+and the number of elements with J = det F below `INVERSION_J` (inverted or nearly so).
 
 The damping C = alpha M + beta K is the set-up's model (`nnwarp.sim.setup.Stepping`):
 with the rest stiffness K0 (``damping="rest"``), or the step's PSD-projected tangent
@@ -162,6 +163,9 @@ class PhysicsCheck:
             balance += np.linalg.norm(dyn)
         norm = float(np.linalg.norm(r))
         scale = float(np.linalg.norm(f))
+        moving = self.dynamics.prescribed
+        if moving is not None:  # the moving supports load the body too: their reactions
+            scale += float(np.linalg.norm(forces.reshape(-1)[moving.dofs]))
         if scale == 0.0:
             scale = float(balance)
         relative = norm / scale if scale > 0.0 else (0.0 if norm == 0.0 else np.inf)
