@@ -65,3 +65,6 @@ def test_05_bouncing_bunny(tmp_path):
     result = example.main(quick=True, out=tmp_path, gif=False)
     assert result["contact_steps"] >= 1 and 0 < result["rebound_speed"] < result["impact_speed"]
     assert 0 < result["max_local_u"] < 0.2 and result["lowest_node"] > -0.01
+    # issue 22's bouncing bunny, at the quick size: no popping, at rest, no penetration
+    assert result["max_jump_ratio"] <= 3.0 and result["penetration"] <= 0.01
+    assert result["rest_after_impact"] < 0.5

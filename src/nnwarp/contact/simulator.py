@@ -34,7 +34,7 @@ from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.simulator import Simulator
 from nnwarp.sim.state import State
 
-__all__ = ["ContactSimulator", "contact_nodes"]
+__all__ = ["ContactSimulator", "contact_nodes", "corrected_state"]
 
 
 def contact_nodes(sim: Simulator) -> np.ndarray:
@@ -135,21 +135,43 @@ class ContactSimulator:
 
     def _corrected(self, before: State, new: State, delta: np.ndarray) -> State:
         """The state ``new`` with positions moved by delta (n,3), kinematics consistent."""
-        rows = self.last.nodes  # only these moved: other nodes keep the step's own state
+        return corrected_state(self.sim, self.integrator, before, new, delta, self.last.nodes)
 
-        def kinematics(start: State, end: State, x: np.ndarray) -> tuple[np.ndarray, ...]:
-            v, acc = np.array(end.v), np.array(end.acc)
-            v1, a1 = self.integrator.update(start.u[rows], start.v[rows], start.acc[rows], x[rows])
-            v[rows], acc[rows] = v1, a1
-            return v, acc
 
-        u = new.u + delta
-        if not self.warped:
-            v, acc = kinematics(before, new, u)
-            return State(u, v, acc, new.time, dict(new.aux))
-        lin0, lin1 = self.sim.linear_state(before), self.sim.linear_state(new)
-        a = lin1.u + delta
-        va, acca = kinematics(lin0, lin1, a)
-        v = (u - before.u) / self.integrator.dt
-        aux = {**new.aux, "u_linear": a, "v_linear": va, "acc_linear": acca}
-        return State(u, v, acca, new.time, aux)
+def corrected_state(
+    sim: Simulator,
+    integrator: Integrator,
+    before: State,
+    new: State,
+    delta: np.ndarray,
+    rows: np.ndarray,
+) -> State:
+    """A step's end state ``new`` with its positions moved by delta, made consistent
+    (module docstring): for a warped simulator (one with ``linear_state``) the linear
+    state moves too.
+
+    Parameters
+    ----------
+    sim : the simulator that stepped ``before`` to ``new``.
+    integrator : its integrator (gives the moved nodes' velocity and acceleration).
+    before, new : the step's start and end states.
+    delta : (n,3) the displacement correction, zero outside ``rows``.
+    rows : (c,) the moved nodes; the other nodes keep the step's own state.
+    """
+
+    def kinematics(start: State, end: State, x: np.ndarray) -> tuple[np.ndarray, ...]:
+        v, acc = np.array(end.v), np.array(end.acc)
+        v1, a1 = integrator.update(start.u[rows], start.v[rows], start.acc[rows], x[rows])
+        v[rows], acc[rows] = v1, a1
+        return v, acc
+
+    u = new.u + delta
+    if not hasattr(sim, "linear_state"):
+        v, acc = kinematics(before, new, u)
+        return State(u, v, acc, new.time, dict(new.aux))
+    lin0, lin1 = sim.linear_state(before), sim.linear_state(new)
+    a = lin1.u + delta
+    va, acca = kinematics(lin0, lin1, a)
+    v = (u - before.u) / integrator.dt
+    aux = {**new.aux, "u_linear": a, "v_linear": va, "acc_linear": acca}
+    return State(u, v, acca, new.time, aux)

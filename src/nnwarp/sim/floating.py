@@ -325,16 +325,19 @@ class FreeFloatingSimulator:
             angular_velocity=np.zeros(3) if angular_velocity is None else angular_velocity,
         )
         inner = self.inner.init_state()
-        self._update_field(rigid.rotation)
+        self.update_field(rigid.rotation)
         u, v = self.place(rigid, inner.u, inner.v)
         pending = np.zeros((self.contact_steps - 1, self.mesh.n_nodes, 3))
-        aux = self._aux(rigid, inner, np.zeros(3), 0, pending)
+        aux = self.pack_aux(rigid, inner, np.zeros(3), 0, pending)
         return State(u, v, np.zeros_like(u), 0.0, aux)
 
     @staticmethod
-    def _aux(
+    def pack_aux(
         rigid: RigidState, inner: State, impulse: np.ndarray, count: int, pending: np.ndarray
     ) -> dict[str, np.ndarray]:
+        """A state's ``aux`` (class docstring) from the rigid state, the body-frame NNWarp
+        state, the step's total world impulse (3,), its number of contacts and the
+        contact forces still to come (contact_steps - 1, n, 3)."""
         aux = {f"{RIGID_PREFIX}{k}": a for k, a in rigid.as_arrays().items()}
         aux.update(body_u=inner.u, body_v=inner.v, body_acc=inner.acc, **inner.aux)
         aux["contact_impulse"] = np.asarray(impulse, dtype=np.float64)
@@ -443,13 +446,25 @@ class FreeFloatingSimulator:
             near |= self.surface == c.index
             w = self.surface_area[near]
             out[self.surface[near]] += (w / w.sum())[:, None] * (R.T @ c.impulse)
+        return self.balance_load(out, body_u)
+
+    def balance_load(self, load: np.ndarray, body_u: np.ndarray) -> np.ndarray:
+        """(n,3) a body-frame nodal load (n,3) plus ``-m_i (dv + dw x r_i)``, the change
+        of the frame's motion it gives the lumped masses (`contact_load`), so that the
+        sum is zero in force and in moment about the deformed mass centre.
+
+        Parameters
+        ----------
+        load : (n,3) body-frame nodal impulses or forces.
+        body_u : (n,3) local displacement (the lever arms are ``X - X_c + body_u``), m.
+        """
+        n = self.mesh.n_nodes
         m = self.node_mass
         r = self.body_points + body_u
         r = r - m @ r / m.sum()
-        dv = out.sum(axis=0) / m.sum()
-        dw = np.linalg.solve(_lumped_inertia(m, r), np.cross(r, out).sum(axis=0))
-        out += inertial_forces(m, r, np.zeros((n, 3)), dv, 0.0, dw)
-        return out
+        dv = load.sum(axis=0) / m.sum()
+        dw = np.linalg.solve(_lumped_inertia(m, r), np.cross(r, load).sum(axis=0))
+        return load + inertial_forces(m, r, np.zeros((n, 3)), dv, 0.0, dw)
 
     def body_forces(
         self, before: RigidState, free: RigidState, body: State, forces: np.ndarray
@@ -501,7 +516,8 @@ class FreeFloatingSimulator:
         norm = float(np.linalg.norm(g))
         return R.T @ (g / norm) if norm > 0.0 else np.array([0.0, -1.0, 0.0])
 
-    def _update_field(self, R: np.ndarray) -> None:
+    def update_field(self, R: np.ndarray) -> None:
+        """Point the static features' field along the load direction at rotation R (3,3)."""
         d = self._load_direction(R)
         if not np.array_equal(d, self._field_direction):
             self._field_direction = d
@@ -530,7 +546,7 @@ class FreeFloatingSimulator:
         f = np.zeros((n, 3)) if forces is None else check_forces(forces, n)
         before = self.rigid_state(state)
         body = self.body_state(state)
-        pending = self._pending(state)
+        pending = self.pending_forces(state)
         t0 = time.perf_counter()
         free, after, contacts = self.rigid_step(before, body.u, f)
         t1 = time.perf_counter()
@@ -539,7 +555,7 @@ class FreeFloatingSimulator:
             load = self.contact_load(after, body.u, contacts)
             schedule += load / (self.contact_steps * self.dt)
         f_body = self.body_forces(before, free, body, f) + schedule[0]
-        self._update_field(after.rotation)
+        self.update_field(after.rotation)
         t2 = time.perf_counter()
         inner = self.inner.step(body, f_body)
         t3 = time.perf_counter()
@@ -549,10 +565,10 @@ class FreeFloatingSimulator:
             self.timings[key] += dt
         self.steps += 1
         impulse = sum((c.impulse for c in contacts), np.zeros(3))
-        aux = self._aux(after, inner, impulse, len(contacts), schedule[1:])
+        aux = self.pack_aux(after, inner, impulse, len(contacts), schedule[1:])
         return State(u, v, (v - state.v) / self.dt, after.time, aux)
 
-    def _pending(self, state: State) -> np.ndarray:
+    def pending_forces(self, state: State) -> np.ndarray:
         """(k-1,n,3) contact forces still to apply in the next steps (body frame, N)."""
         shape = (self.contact_steps - 1, self.mesh.n_nodes, 3)
         pending = state.aux.get("contact_schedule")

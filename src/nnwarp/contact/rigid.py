@@ -1,0 +1,300 @@
+"""Contact of a rigid body with static colliders: one projection of its velocity.
+
+The rigid frame of a free-floating body (`nnwarp.sim.floating`) meets the colliders with
+the model that keeps an anchored body's nodes out of them (`nnwarp.contact.response`):
+the end of the step is projected out, and the velocity is the one that takes the body
+there (implicit Euler's v = (x1 - x0) / dt), so a body that rests on a surface keeps a
+zero normal velocity instead of hopping. For a rigid body the projection acts on its six
+velocities du = (dv, dw), in the metric of its mass matrix M = diag(m Id, I_w):
+
+    min 1/2 du^T M du   subject to   n_j . (dv + dw x r_j) >= b_j   for every contact j,
+
+where contact j is a point found inside a collider at the end pose of the unconstrained
+step (signed distance d_j < 0, outward normal n_j, lever arm r_j from the mass centre),
+and ``b_j = -d_j / dt`` (the step then ends on the surface), raised at an impact
+(normal velocity vn_j < -rest_speed) to ``-(1 + e) vn_j`` (restitution e). This is the
+least-distance problem of Lawson and Hanson (Solving Least Squares Problems, 1974,
+ch. 23): with y = M^(1/2) du it is ``min |y|`` subject to ``H y >= b``, solved exactly
+by one non-negative least-squares problem of size 7 x k (`scipy.optimize.nnls`); its
+multipliers are the normal impulses lambda_j >= 0 (N s), of which at most 7 are
+non-zero: the contacts that carry the body.
+
+Friction (Coulomb, each collider's mu) acts at the contacts that carry an impulse: a
+tangential impulse f_j with ``|f_j| <= mu lambda_j`` that stops the point's tangential
+velocity, found by a few projected Gauss-Seidel sweeps over those few contacts. The
+normal projection is then repeated from the new velocity (friction's torque may push
+another point in).
+
+The pose follows the velocity change: ``c += dt dv``, ``R = exp(dt [dw]_x) R``, so the
+contact points move by ``dt (dv + dw x r_j)``, to first order onto the surfaces.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.optimize import nnls
+
+from nnwarp.contact.colliders import Collider
+from nnwarp.errors import ParameterError
+from nnwarp.nn.rotation import rotations_from_curl
+from nnwarp.sim.rigid import RigidBody, RigidState
+
+__all__ = ["RigidContactResult", "find_contacts", "rigid_contact"]
+
+FRICTION_SWEEPS = 20
+"""Projected Gauss-Seidel sweeps of normal and friction impulses over the (at most 7)
+carrying contacts."""
+
+FRICTION_ROUNDS = 3
+"""Most rounds of friction sweeps and the least-distance projection that follows them."""
+
+
+@dataclass(frozen=True)
+class RigidContactResult:
+    """What `rigid_contact` found and did.
+
+    Attributes
+    ----------
+    state : the rigid state after contact.
+    rows : (c,) rows of the given points that carry an impulse.
+    impulses : (c,3) their world impulses (normal plus friction), N s.
+    depth : the deepest penetration of the unconstrained end pose (>= 0), m.
+    touching : (t,) rows of the given points found inside a collider or within the
+        margin (sorted, unique).
+    depths : (t,) their ``margin - d`` (> 0; the largest where near two), m.
+    """
+
+    state: RigidState
+    rows: np.ndarray
+    impulses: np.ndarray
+    depth: float
+    touching: np.ndarray
+    depths: np.ndarray
+
+    @property
+    def impulse(self) -> np.ndarray:
+        """(3,) the total world impulse, N s."""
+        return self.impulses.sum(axis=0)
+
+
+def find_contacts(
+    colliders: Sequence[Collider], x: np.ndarray, margin: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The points inside some collider, or nearer to it than a margin.
+
+    Parameters
+    ----------
+    colliders : the static colliders.
+    x : (k,3) world points, m.
+    margin : distance (m, >= 0) within which a point outside counts as well.
+
+    Returns
+    -------
+    rows : (c,) rows of x near or inside a collider (a row near two appears twice).
+    d : (c,) their signed distances (< margin), m.
+    n : (c,3) the colliders' outward normals there.
+    mu : (c,) the colliders' friction coefficients.
+    """
+    rows, dist, normal, mu = [], [], [], []
+    for collider in colliders:
+        cand = np.arange(len(x))
+        box = collider.bounds()
+        if box is not None:
+            cand = cand[np.all((x >= box[0] - margin) & (x <= box[1] + margin), axis=1)]
+        if not cand.size:
+            continue
+        d, n = collider.signed_distance(x[cand])
+        hit = d < margin
+        rows.append(cand[hit])
+        dist.append(d[hit])
+        normal.append(n[hit])
+        mu.append(np.full(int(hit.sum()), collider.friction))
+    if not rows:
+        return np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)), np.zeros(0)
+    return np.concatenate(rows), np.concatenate(dist), np.concatenate(normal), np.concatenate(mu)
+
+
+def _inverse_sqrt(A: np.ndarray) -> np.ndarray:
+    """A^(-1/2) of a symmetric positive definite (3,3) matrix."""
+    lam, Q = np.linalg.eigh(A)
+    return (Q / np.sqrt(lam)) @ Q.T
+
+
+def _least_distance(H: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(y (6,), lambda (k,)): ``min |y|`` subject to ``H y >= b`` (H (k,6), b (k,)),
+    and its multipliers, by Lawson and Hanson's NNLS (module docstring). No correction
+    (y = 0) when the constraints contradict each other (a body pinched between
+    colliders), which leaves the nodes' projection to resolve it."""
+    k = len(b)
+    E = np.vstack([H.T, b[None, :]])
+    f = np.zeros(7)
+    f[6] = 1.0
+    u, _ = nnls(E, f, maxiter=50 * max(k, 7))
+    scale = 1.0 - float(b @ u)  # = -(E u - f)[6]
+    if scale <= 1e-12:
+        return np.zeros(6), np.zeros(k)
+    lam = u / scale
+    return H.T @ lam, lam
+
+
+def rigid_contact(
+    body: RigidBody,
+    state: RigidState,
+    points: np.ndarray,
+    colliders: Sequence[Collider],
+    dt: float,
+    restitution: float = 0.0,
+    rest_speed: float = 0.0,
+    margin: float = 0.0,
+) -> RigidContactResult:
+    """Project a rigid body's end-of-step state out of the colliders (module docstring).
+
+    Parameters
+    ----------
+    body : its mass and inertia.
+    state : the rigid state at the end of the unconstrained step.
+    points : (k,3) candidate contact points in body coordinates (origin at the mass
+        centre, e.g. the deformed surface nodes), m.
+    colliders : the static colliders.
+    dt : the step, s.
+    restitution : coefficient e in [0, 1] of an impact.
+    rest_speed : normal approach speed (m/s, >= 0) below which a contact is inelastic
+        (e = 0), so a resting body does not bounce on gravity's ``g dt``.
+    margin : points outside a collider but nearer than this (m, >= 0) are contacts too,
+        with ``b_j = -d_j / dt < 0`` (the step may close the gap, not cross it; no
+        restitution before they touch), and are reported as touching with depth
+        ``margin - d_j``.
+
+    Returns
+    -------
+    The state after contact (velocities and pose; time and the step's stored
+    accelerations unchanged), the carrying contacts and their impulses.
+    """
+    if not 0.0 <= restitution <= 1.0:
+        raise ParameterError(f"restitution must lie in [0, 1], got {restitution!r}")
+    if not (np.isfinite(rest_speed) and rest_speed >= 0.0):
+        raise ParameterError(f"rest_speed must be finite and >= 0, got {rest_speed!r}")
+    R = state.rotation
+    r_all = np.asarray(points, dtype=np.float64) @ R.T
+    if not (np.isfinite(margin) and margin >= 0.0):
+        raise ParameterError(f"margin must be finite and >= 0, got {margin!r}")
+    rows, d, n, mu = find_contacts(colliders, state.position + r_all, margin)
+    if not rows.size:
+        empty = np.zeros(0, np.int64)
+        return RigidContactResult(state, empty, np.zeros((0, 3)), 0.0, empty, np.zeros(0))
+    r = r_all[rows]
+    rn = np.cross(r, n)
+    v, w = state.velocity, state.angular_velocity
+    vn = n @ v + rn @ w
+    b = -d / dt
+    impact = (vn < -rest_speed) & (d < 0)
+    b[impact] = np.maximum(b[impact], -(1.0 + restitution) * vn[impact])
+
+    m = body.mass
+    I_inv = body.inertia_world_inv(state)
+    S = _inverse_sqrt(body.inertia_world(state))  # I_w^(-1/2)
+    H = np.hstack([n / np.sqrt(m), rn @ S])  # G M^(-1/2), G_j = [n_j, r_j x n_j]
+    G = np.hstack([n, rn])
+    y, lam = _least_distance(H, b)
+    du = np.concatenate([y[:3] / np.sqrt(m), S @ y[3:]])
+    force = lam[:, None] * n  # per-contact impulses, N s
+
+    carry = np.flatnonzero(lam > 0)
+    if carry.size and np.any(mu[carry] > 0):
+        friction = np.zeros((len(b), 3))
+        for _ in range(FRICTION_ROUNDS):
+            du, lam, f = _friction(m, I_inv, v, w, r, n, b, mu, lam, du, carry, friction[carry])
+            friction[carry] = f
+            y2, lam2 = _least_distance(H, b - G @ du)  # what friction's torque pushed in
+            du += np.concatenate([y2[:3] / np.sqrt(m), S @ y2[3:]])
+            lam = lam + lam2
+            more = np.union1d(carry, np.flatnonzero(lam2 > 0))
+            if more.size == carry.size and not lam2.any():
+                break
+            carry = more
+        force = lam[:, None] * n + friction
+
+    dv, dw = du[:3], du[3:]
+    after = replace(
+        state,
+        position=state.position + dt * dv,
+        rotation=_orthonormal(rotations_from_curl((dt * dw)[None])[0] @ R),
+        velocity=v + dv,
+        angular_velocity=w + dw,
+    )
+    # a row inside two colliders: one row of the result, the impulses summed
+    rows_c, inverse = np.unique(rows[carry], return_inverse=True)
+    impulses = np.zeros((rows_c.size, 3))
+    np.add.at(impulses, inverse, force[carry])
+    touching, which = np.unique(rows, return_inverse=True)
+    depths = np.zeros(touching.size)
+    np.maximum.at(depths, which, margin - d)
+    return RigidContactResult(after, rows_c, impulses, max(0.0, float(-d.min())), touching, depths)
+
+
+def _friction(
+    m: float,
+    I_inv: np.ndarray,
+    v: np.ndarray,
+    w: np.ndarray,
+    r: np.ndarray,
+    n: np.ndarray,
+    b: np.ndarray,
+    mu: np.ndarray,
+    lam: np.ndarray,
+    du: np.ndarray,
+    carry: np.ndarray,
+    f: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Projected Gauss-Seidel over the carrying contacts, normal and friction rows,
+    from the least-distance solution (du (6,), lam (k,)).
+
+    Each sweep visits every carrying contact j: its normal impulse is corrected towards
+    ``n_j . (dv + dw x r_j) = b_j`` and kept >= 0; then its tangential impulse f_j
+    towards a zero tangential velocity of the point, kept in the disc of radius
+    ``mu_j lambda_j``. ``f`` (c,3): the tangential impulses so far, in the order of
+    ``carry`` (already in du). Returns (du, lam, f).
+    """
+    lam = lam.copy()
+    f = f.copy()
+    dv, dw = du[:3].copy(), du[3:].copy()
+
+    def apply(j: int, impulse: np.ndarray) -> None:
+        nonlocal dv, dw
+        dv = dv + impulse / m
+        dw = dw + I_inv @ np.cross(r[j], impulse)
+
+    def inverse_mass(j: int, a: np.ndarray) -> float:
+        ra = np.cross(r[j], a)
+        return 1.0 / m + float(ra @ I_inv @ ra)
+
+    k_n = [inverse_mass(j, n[j]) for j in carry]
+    for _ in range(FRICTION_SWEEPS):
+        for i, j in enumerate(carry):
+            gap = b[j] - (n[j] @ dv + np.cross(r[j], n[j]) @ dw)
+            new = max(0.0, lam[j] + gap / k_n[i])
+            apply(j, (new - lam[j]) * n[j])
+            lam[j] = new
+            vp = v + dv + np.cross(w + dw, r[j])
+            vt = vp - (vp @ n[j]) * n[j]
+            speed = float(np.linalg.norm(vt))
+            if speed < 1e-14:
+                continue
+            t = vt / speed
+            trial = f[i] - (speed / inverse_mass(j, t)) * t
+            trial -= (trial @ n[j]) * n[j]
+            cap = mu[j] * lam[j]
+            size = float(np.linalg.norm(trial))
+            if size > cap:
+                trial *= cap / size
+            apply(j, trial - f[i])
+            f[i] = trial
+    return np.concatenate([dv, dw]), lam, f
+
+
+def _orthonormal(R: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt
