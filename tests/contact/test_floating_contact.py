@@ -78,7 +78,7 @@ def test_drop_bounces_comes_to_rest_on_a_face_without_popping(cube, net):
 
 def test_resting_cube_stays_put_and_sags_by_its_weight(cube, net):
     """Put on the plane at rest, it does not hop (the ground plane's impulses made it
-    rebound by g dt^2 each step) and settles with the centre lowered by about the
+    rebound by g dt^2 each step) and settles with the centre lowered by the order of the
     self-weight compression of a column, rho g (3 L^2 / 8) / E, bottom to centre."""
     sim = _sim(cube, net)
     lift = sim.centre[1] - cube.X[:, 1].min()
@@ -93,7 +93,9 @@ def test_resting_cube_stays_put_and_sags_by_its_weight(cube, net):
     assert max(up) < 1e-3 * 9.81 * DT
     sag = lift - heights[-1]
     column = DENSITY * 9.81 * (3 * SIZE**2 / 8) / YOUNG
-    assert sag == pytest.approx(column, rel=0.5)
+    # measured 0.51 of it: the estimate ignores the sides' lateral support and the patch
+    # load's spread over the lowest 5 cm
+    assert 0.3 * column < sag < 1.2 * column
     assert np.ptp(heights[-50:]) < 1e-2 * column, (sag, column)  # settled
     assert penetration(sim.colliders, sim.world_positions(state)) < 1e-12
 
