@@ -51,16 +51,23 @@ try:  # pragma: no cover - exercised where numba is installed (the test extra)
 
     # error_model="numpy": a float division by zero gives inf instead of raising, which
     # leaves the loops free to vectorize
-    _njit = numba.njit(cache=True, nogil=True, error_model="numpy")
+    _options = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+    _njit = numba.njit(**_options)
+    _njit_parallel = numba.njit(parallel=True, **_options)
+    _prange = numba.prange
 except ImportError:  # pragma: no cover
     numba = None
-    _njit = None
+    _njit = _njit_parallel = None
+    _prange = range
 
 __all__ = ["CurlStencil", "FusedWarp", "available", "curl", "rotate_by_curl"]
 
 BLOCK = 128
 """Nodes per block of the fused warp: both net batches of a block run column-wise over
 its nodes (scratch of 16 x 128 floats per layer stays in L1)."""
+
+PARALLEL = False
+"""Whether `FusedWarp` splits its nodes over numba's threads by default."""
 
 TANH_CLAMP = 9.0
 """|x| beyond which the float32 rational tanh returns +-1 (float32's tanh(9) rounds to 1)."""
@@ -290,14 +297,15 @@ def _warp_block(
     """Nodes start .. start+m-1: per node the curl, features, Q and flags, then both net
     batches over the block, then per node the correction and the warp back."""
     wflat, woff, bflat, boff, dims, act, coef, relative, floor = net
-    X1, X0, H, G, Y1, Y0, Qb, NA = scratch
+    X1, X0, H, G, Y1, Y0, Qb, NA, XF = scratch
     n_feat = dims[0]
     for b in range(m):
         i = start + b
         w0, w1, w2 = _curl_node(i, indptr, indices, k, a)
         w[i, 0], w[i, 1], w[i, 2] = w0, w1, w2
         r = radius[i]
-        s0, s1, s2 = a[i, 0] / r, a[i, 1] / r, a[i, 2] / r
+        inv = 1.0 / r
+        s0, s1, s2 = a[i, 0] * inv, a[i, 1] * inv, a[i, 2] * inv
         # kinematic features (`kinematic_features`)
         na = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
         nw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
@@ -308,9 +316,12 @@ def _warp_block(
             cz = s0 * w1 - s1 * w0
             angle = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), s0 * w0 + s1 * w1 + s2 * w2)
         NA[b] = na
+        XF[0], XF[1], XF[2] = na, nw, angle
+        for q in range(3, n_feat):
+            XF[q] = static[i, q - 3]
         bits = 0
         for q in range(n_feat):
-            xq = na if q == 0 else (nw if q == 1 else (angle if q == 2 else static[i, q - 3]))
+            xq = XF[q]
             if check and (xq < lo[q] or xq > hi[q]):
                 bits |= 1 << q
             x0q = 0.0 if q < 2 else xq
@@ -323,9 +334,11 @@ def _warp_block(
         # the alignment (`alignment_rotations`)
         lost = False
         if na > tol:
-            d0, d1, d2 = s0 / na, s1 / na, s2 / na
+            inv = 1.0 / na
+            d0, d1, d2 = s0 * inv, s1 * inv, s2 * inv
         elif nw > tol:
-            d0, d1, d2 = w0 / nw, w1 / nw, w2 / nw
+            inv = 1.0 / nw
+            d0, d1, d2 = w0 * inv, w1 * inv, w2 * inv
         else:
             d0, d1, d2 = 0.0, 1.0, 0.0
             lost = True
@@ -334,7 +347,8 @@ def _warp_block(
         rr = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
         Q = Qb[b]
         if rr > tol * max(nw, 1.0):
-            e0, e1, e2 = p0 / -rr, p1 / -rr, p2 / -rr
+            inv = -1.0 / rr
+            e0, e1, e2 = p0 * inv, p1 * inv, p2 * inv
             Q[0, 0], Q[0, 1], Q[0, 2] = e0, e1, e2
             Q[1, 0], Q[1, 1], Q[1, 2] = d0, d1, d2
             Q[2, 0] = e1 * d2 - e2 * d1
@@ -370,7 +384,7 @@ def _warp_block(
 @_jit
 def _scratch(width: int, dtype_of: np.ndarray) -> tuple:
     """Per-block scratch: X1, X0, H, G, Y1, Y0 (width, BLOCK) in the dtype of
-    `dtype_of`, Q (BLOCK,3,3) and |a|/r (BLOCK,) in float64."""
+    `dtype_of`; Q (BLOCK,3,3), |a|/r (BLOCK,) and one node's inputs (width,) in float64."""
     dt = dtype_of.dtype
     return (
         np.empty((width, BLOCK), dtype=dt),
@@ -381,6 +395,7 @@ def _scratch(width: int, dtype_of: np.ndarray) -> tuple:
         np.empty((width, BLOCK), dtype=dt),
         np.empty((BLOCK, 3, 3)),
         np.empty(BLOCK),
+        np.empty(width),
     )
 
 
@@ -414,6 +429,47 @@ def _warp_kernel(
             start, m, indptr, indices, k, a, radius, static, lo, hi, clamp, check, net, tol,
             scratch, u, w, flags,
         )  # fmt: skip
+
+
+def _warp_kernel_parallel(
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    k: np.ndarray,
+    a: np.ndarray,
+    radius: np.ndarray,
+    static: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    clamp: bool,
+    check: bool,
+    net: tuple,
+    tol: float,
+    u: np.ndarray,
+    w: np.ndarray,
+    flags: np.ndarray,
+    threads: int,
+) -> None:
+    """`_warp_kernel` with the blocks split over ``threads`` chunks (one scratch each)."""
+    dims = net[4]
+    width = 0
+    for q in range(dims.shape[0]):
+        width = max(width, dims[q])
+    n = a.shape[0]
+    nb = (n + BLOCK - 1) // BLOCK
+    chunks = min(threads, nb)
+    for c in _prange(chunks):
+        scratch = _scratch(width, net[0])
+        for blk in range(c * nb // chunks, (c + 1) * nb // chunks):
+            start = blk * BLOCK
+            m = min(BLOCK, n - start)
+            _warp_block(
+                start, m, indptr, indices, k, a, radius, static, lo, hi, clamp, check, net, tol,
+                scratch, u, w, flags,
+            )  # fmt: skip
+
+
+if _njit_parallel is not None:
+    _warp_kernel_parallel = _njit_parallel(_warp_kernel_parallel)
 
 
 # -- the operators ------------------------------------------------------------------
@@ -494,6 +550,7 @@ class FusedWarp:
     frame : the `WarpFrame` (its curl operator and length scale r, a float or (n,1)).
     net : the 7 -> 3 network (its folded layers are copied in ``dtype``).
     dtype : np.float32 or np.float64, the net's precision.
+    parallel : split the nodes over numba's threads (`PARALLEL` by default).
 
     Raises
     ------
@@ -501,7 +558,9 @@ class FusedWarp:
         On a net that is not 7 -> 3, an activation the kernel lacks, or another dtype.
     """
 
-    def __init__(self, frame: WarpFrame, net: MLP, dtype: type = np.float64) -> None:
+    def __init__(
+        self, frame: WarpFrame, net: MLP, dtype: type = np.float64, parallel: bool | None = None
+    ) -> None:
         dt = np.dtype(dtype)
         if dt not in (np.dtype(np.float32), np.dtype(np.float64)):
             raise ParameterError(f"the fused warp runs the net in float32 or float64, got {dt}")
@@ -513,6 +572,7 @@ class FusedWarp:
             act = _RELU
         else:
             raise ParameterError(f"the fused warp has no {net.activation!r} activation")
+        self.parallel = PARALLEL if parallel is None else bool(parallel)
         self.stencil = CurlStencil(frame.gradient.W)
         n = self.stencil.n_nodes
         self.radius = np.ascontiguousarray(
@@ -584,7 +644,7 @@ class FusedWarp:
         u = np.empty_like(a)
         w = np.empty_like(a)
         flags = np.empty(n, dtype=np.uint8)
-        _warp_kernel(
+        args = (
             self.stencil.indptr,
             self.stencil.indices,
             self.stencil.k,
@@ -601,6 +661,10 @@ class FusedWarp:
             w,
             flags,
         )
+        if self.parallel and available():
+            _warp_kernel_parallel(*args, numba.get_num_threads())
+        else:
+            _warp_kernel(*args)
         return u, w, flags
 
 

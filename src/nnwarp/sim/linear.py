@@ -21,6 +21,7 @@ from nnwarp.errors import ParameterError
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim import fused_step
 from nnwarp.sim.integrators import ImplicitEuler, Integrator
 from nnwarp.sim.prescribed import PrescribedDisplacements
 from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup
@@ -369,6 +370,17 @@ class LinearSimulator(Dynamics):
         self._static_factor: Cholesky | None = None
         # (the displacement array last returned by `step`, K times its free part)
         self._stiffness_cache: tuple[np.ndarray, np.ndarray] | None = None
+        # the compiled right-hand side and update (`nnwarp.sim.fused_step`), where they apply
+        self._kernels = None
+        plain_lumped = lumped_mass and added_mass is None and self.prescribed is None
+        if plain_lumped and self._reuses_stiffness_product() and fused_step.available():
+            self._kernels = fused_step.ImplicitEulerKernels(
+                self.assembler.free_dofs,
+                self.M.diagonal(),
+                self.integrator.dt,
+                self.rayleigh,
+                mesh.n_nodes,
+            )
 
     @property
     def factor(self) -> Cholesky:
@@ -410,6 +422,9 @@ class LinearSimulator(Dynamics):
             f = self.force_rotation(state.u, f)
         if latent_forces is not None:
             f = f + latent_forces
+        cached = self._stiffness_cache
+        if self._kernels is not None and cached is not None and cached[0] is state.u:
+            return self._compiled_step(state, f, cached[1])
         free = self.free_state(state)
         rhs = self.right_hand_side(state, f, free)
         if self.prescribed is not None:
@@ -418,6 +433,16 @@ class LinearSimulator(Dynamics):
         out = self.advance(state, free, u1)
         self.remember_stiffness_product(out, rhs, u1)
         return out
+
+    def _compiled_step(self, state: State, f: np.ndarray, Ku0: np.ndarray) -> State:
+        """`step` by the compiled kernels, with K u0 (f,) of the state's displacement."""
+        kernels = self._kernels
+        rhs = kernels.rhs(f, state.u, state.v, Ku0)
+        u1 = self.factor.solve(rhs)
+        u, v, acc, Ku1 = kernels.advance(u1, state.u, state.v, rhs)
+        u.setflags(write=False)  # the cache is keyed on this very array
+        self._stiffness_cache = (u, Ku1)
+        return State(u, v, acc, state.time + self.integrator.dt)
 
     def _reuses_stiffness_product(self) -> bool:
         return isinstance(self.integrator, ImplicitEuler) and self.rayleigh[1] != 0.0

@@ -1,0 +1,178 @@
+"""The implicit Euler step's per-DOF work around its solve, compiled with numba (optional).
+
+`nnwarp.sim.linear.LinearSimulator.step` with a lumped mass and stiffness damping
+(``beta > 0``: the step reuses ``K u0`` from its previous solve) does, besides the
+solve, about ten passes over the DOFs in numpy: restrict u0, v0, a0 to the free DOFs;
+the right-hand side
+
+    b = f + M ((1 + alpha h) u0 + h v0) / h^2 + (beta / h) K u0
+
+(the lumped M a diagonal); after the solve, v1 = (u1 - u0) / h, a1 = (v1 - v0) / h, the
+three expansions to (n,3) arrays with zeros at the fixed DOFs, and K u1 for the next
+step, ``K u1 = (b - (c_M + c_C alpha) M u1) / (1 + c_C beta)``. `ImplicitEulerKernels`
+does the same arithmetic, in the same order (no contraction into FMAs, so the results
+are those of the numpy path bit for bit), in one pass before and one after the solve.
+
+numba is an optional dependency (the ``fast`` extra): `available()` says whether the
+kernels run compiled; `LinearSimulator` uses them when it does and keeps the numpy
+path otherwise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from nnwarp.errors import ParameterError
+
+try:  # pragma: no cover - exercised where numba is installed (the test extra)
+    import numba
+
+    _njit = numba.njit(cache=True, nogil=True, error_model="numpy")
+except ImportError:  # pragma: no cover
+    numba = None
+    _njit = None
+
+__all__ = ["ImplicitEulerKernels", "available"]
+
+
+def available() -> bool:
+    """Whether numba is installed, so that the kernels of this module run compiled."""
+    return numba is not None
+
+
+def _jit(fn: Callable) -> Callable:
+    """`fn` compiled by numba when it is installed, else `fn` itself."""
+    return _njit(fn) if _njit is not None else fn
+
+
+@_jit
+def _rhs_kernel(
+    free: np.ndarray,
+    f: np.ndarray,
+    u0: np.ndarray,
+    v0: np.ndarray,
+    m: np.ndarray,
+    ku0: np.ndarray,
+    h: float,
+    alpha: float,
+    beta: float,
+    out: np.ndarray,
+) -> None:
+    cu = 1.0 + alpha * h
+    hh = h * h
+    cb = beta / h
+    for p in range(free.shape[0]):
+        d = free[p]
+        out[p] = f[d] + (m[p] * (cu * u0[d] + h * v0[d])) / hh + cb * ku0[p]
+
+
+@_jit
+def _advance_kernel(
+    free: np.ndarray,
+    u1: np.ndarray,
+    u0: np.ndarray,
+    v0: np.ndarray,
+    rhs: np.ndarray,
+    m: np.ndarray,
+    h: float,
+    c_mass: float,
+    c_stiff: float,
+    u: np.ndarray,
+    v: np.ndarray,
+    acc: np.ndarray,
+    ku1: np.ndarray,
+) -> None:
+    for p in range(free.shape[0]):
+        d = free[p]
+        x = u1[p]
+        vel = (x - u0[d]) / h
+        u[d] = x
+        v[d] = vel
+        acc[d] = (vel - v0[d]) / h
+        ku1[p] = (rhs[p] - c_mass * (m[p] * x)) / c_stiff
+
+
+class ImplicitEulerKernels:
+    """The right-hand side and the update of an implicit Euler step with a lumped mass.
+
+    Parameters
+    ----------
+    free_dofs : (f,) free DOF indices ``3 * node + component``.
+    mass : (f,) the lumped mass matrix's diagonal over the free DOFs.
+    dt : time step h (s).
+    rayleigh : (alpha, beta) of the damping alpha M + beta K.
+    n_nodes : nodes of the (n,3) arrays.
+    """
+
+    def __init__(
+        self,
+        free_dofs: np.ndarray,
+        mass: np.ndarray,
+        dt: float,
+        rayleigh: tuple[float, float],
+        n_nodes: int,
+    ) -> None:
+        self.free = np.ascontiguousarray(free_dofs, dtype=np.int64)
+        self.mass = np.ascontiguousarray(mass, dtype=np.float64)
+        if self.mass.shape != self.free.shape:
+            raise ParameterError(
+                f"the lumped mass has {self.mass.size} entries for {self.free.size} free DOFs"
+            )
+        self.h = float(dt)
+        self.alpha, self.beta = (float(c) for c in rayleigh)
+        self.n_nodes = int(n_nodes)
+        c_m, c_c = 1.0 / self.h**2, 1.0 / self.h  # `ImplicitEuler.coefficients`
+        self.c_mass = c_m + c_c * self.alpha
+        self.c_stiff = 1.0 + c_c * self.beta
+
+    def _flat(self, x: np.ndarray, what: str) -> np.ndarray:
+        x = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
+        if x.size != 3 * self.n_nodes:
+            raise ParameterError(f"{what} must have shape ({self.n_nodes}, 3), got {x.size} values")
+        return x
+
+    def rhs(
+        self, forces: np.ndarray, u0: np.ndarray, v0: np.ndarray, ku0: np.ndarray
+    ) -> np.ndarray:
+        """(f,) right-hand side for forces, u0, v0 (n,3) and K u0 (f,) of the free DOFs."""
+        out = np.empty(self.free.size)
+        _rhs_kernel(
+            self.free,
+            self._flat(forces, "forces"),
+            self._flat(u0, "u0"),
+            self._flat(v0, "v0"),
+            self.mass,
+            np.ascontiguousarray(ku0, dtype=np.float64),
+            self.h,
+            self.alpha,
+            self.beta,
+            out,
+        )
+        return out
+
+    def advance(
+        self, u1: np.ndarray, u0: np.ndarray, v0: np.ndarray, rhs: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(u, v, acc) (n,3) after the step to u1 (f,) from u0, v0 (n,3), zero at the
+        fixed DOFs, and K u1 (f,) from the step's right-hand side rhs (f,)."""
+        n3 = 3 * self.n_nodes
+        u, v, acc = np.zeros(n3), np.zeros(n3), np.zeros(n3)
+        ku1 = np.empty(self.free.size)
+        _advance_kernel(
+            self.free,
+            np.ascontiguousarray(u1, dtype=np.float64),
+            self._flat(u0, "u0"),
+            self._flat(v0, "v0"),
+            np.ascontiguousarray(rhs, dtype=np.float64),
+            self.mass,
+            self.h,
+            self.c_mass,
+            self.c_stiff,
+            u,
+            v,
+            acc,
+            ku1,
+        )
+        return u.reshape(-1, 3), v.reshape(-1, 3), acc.reshape(-1, 3), ku1

@@ -1,0 +1,60 @@
+"""The compiled implicit Euler bookkeeping (`nnwarp.sim.fused_step`) against numpy's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nnwarp.errors import ParameterError
+from nnwarp.fem.loads import Gravity
+from nnwarp.mesh.anchors import anchors_where
+from nnwarp.mesh.generate import box_beam
+from nnwarp.sim import fused_step
+from nnwarp.sim.integrators import ImplicitEuler, Newmark
+from nnwarp.sim.linear import LinearSimulator
+
+pytestmark = pytest.mark.skipif(not fused_step.available(), reason="numba is not installed")
+
+
+@pytest.fixture(scope="module")
+def beam():
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(12, 2, 2))
+    return mesh, anchors_where(mesh, "x > 2.9")
+
+
+def test_steps_equal_the_numpy_path(beam) -> None:  # noqa: ANN001
+    mesh, anchors = beam
+    kw = dict(young=1e3, integrator=ImplicitEuler(0.02), rayleigh=(0.3, 0.02))
+    fast = LinearSimulator(mesh, anchors, **kw)
+    slow = LinearSimulator(mesh, anchors, **kw)
+    slow._kernels = None
+    assert fast._kernels is not None
+    f = Gravity(density=5.0).nodal_forces(mesh.X, fast.body.node_volume)
+    a, b = fast.init_state(), slow.init_state()
+    for k in range(6):
+        g = f * (1.0 + 0.3 * np.sin(k))
+        a, b = fast.step(a, g), slow.step(b, g)
+        for x, y in ((a.u, b.u), (a.v, b.v), (a.acc, b.acc)):
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-14 * np.abs(y).max())
+        assert a.time == b.time
+    np.testing.assert_allclose(
+        fast._stiffness_cache[1], slow._stiffness_cache[1], rtol=0, atol=1e-12
+    )
+    assert np.abs(a.u[anchors]).max() == 0.0 and not a.u.flags.writeable
+
+
+def test_only_where_the_kernels_apply(beam, monkeypatch) -> None:  # noqa: ANN001
+    mesh, anchors = beam
+    assert LinearSimulator(mesh, anchors, integrator=Newmark(0.01))._kernels is None
+    assert LinearSimulator(mesh, anchors, lumped_mass=False)._kernels is None
+    assert LinearSimulator(mesh, anchors, rayleigh=(0.1, 0.0))._kernels is None
+    monkeypatch.setattr(fused_step, "available", lambda: False)
+    assert LinearSimulator(mesh, anchors)._kernels is None
+
+
+def test_shape_errors() -> None:
+    k = fused_step.ImplicitEulerKernels(np.arange(3), np.ones(3), 0.01, (0.1, 0.01), 1)
+    with pytest.raises(ParameterError, match=r"shape \(1, 3\)"):
+        k.rhs(np.zeros(6), np.zeros(3), np.zeros(3), np.zeros(3))
+    with pytest.raises(ParameterError, match="lumped mass"):
+        fused_step.ImplicitEulerKernels(np.arange(3), np.ones(2), 0.01, (0.1, 0.01), 1)
