@@ -19,6 +19,11 @@ parts are timed again one by one on the same states:
 - rest: the frame minus those parts (restrict/expand, integrator update, validation,
   state construction).
 
+With numba installed the step runs the fused kernels (`nnwarp.nn.fused`,
+`nnwarp.sim.fused_step`): the curl, features, net and warp back are then one pass over
+the nodes, timed as "warp" (curl, features and net are 0), and "rhs" is the compiled
+right-hand side and update.
+
 The dragon and armadillo are also run substructured on the authors' domains
 (`SubstructuredSimulator`; --no-substructured skips it), once in one process and once
 with the domains split over two (`workers=2`: the second group steps in a worker process
@@ -43,6 +48,7 @@ import numpy as np
 
 from common import DOMAIN_FILES, PAPER, load_domains, load_model, machine, write_json
 from nnwarp.evaluate.bench import bench_setup
+from nnwarp.nn import fused
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.registry import build
@@ -59,6 +65,8 @@ DEVICE: list[str | None] = [None]  # set from --device (None: the numpy step)
 
 def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float]:
     """Median seconds of each part of a step over the recorded states."""
+    if sim.per_node is not None and sim.linear._kernels is not None:
+        return _fused_parts(sim, states, f)
     lin = sim.linear
     asm = lin.assembler
     keys = ("rotation", "rhs", "solve", "curl", "features", "net", "warp")
@@ -89,6 +97,34 @@ def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float
         sim.frame.warp(Q, a, y)
         t8 = time.perf_counter()
         parts = (t1 - t0, t2 - t1 + t4 - t3, t3 - t2, t5 - t4, t6 - t5, t7 - t6, t8 - t7)
+        for k, dt in zip(keys, parts, strict=True):
+            t[k].append(dt)
+    return {k: float(np.median(v)) for k, v in t.items()}, {
+        k: float(np.min(v)) for k, v in t.items()
+    }
+
+
+def _fused_parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> tuple[dict, dict]:
+    """`_parts` of the fused step: its kernels one by one on the recorded states."""
+    lin, kernels, warp = sim.linear, sim.linear._kernels, sim.per_node
+    keys = ("rotation", "rhs", "solve", "curl", "features", "net", "warp")
+    t = {k: [] for k in keys}
+    for state in states:
+        ls = sim.linear_state(state)
+        Ku0 = lin.K @ lin.assembler.restrict(ls.u)
+        w0 = warp.curl(ls.u)
+        t0 = time.perf_counter()
+        fr = fused.rotate_by_curl(w0, f, transpose=True)
+        t1 = time.perf_counter()
+        rhs = kernels.rhs(fr, ls.u, ls.v, Ku0)
+        t2 = time.perf_counter()
+        x1 = lin.factor.solve(rhs)
+        t3 = time.perf_counter()
+        a = kernels.advance(x1, ls.u, ls.v, rhs)[0]
+        t4 = time.perf_counter()
+        warp(a, sim.static.array, sim.guard.coverage, sim.guard.clamp_range is not None)
+        t5 = time.perf_counter()
+        parts = (t1 - t0, t2 - t1 + t4 - t3, t3 - t2, 0.0, 0.0, 0.0, t5 - t4)
         for k, dt in zip(keys, parts, strict=True):
             t[k].append(dt)
     return {k: float(np.median(v)) for k, v in t.items()}, {
