@@ -21,10 +21,12 @@ paper's full nonlinear simulation of its 54,796-tet dinosaur at 0.04 FPS (Luo et
 frame's pose, ``--rounds`` times with the two paths interleaved (medians): the tangent,
 the PSD-projected tangent (what ``damping="tangent"`` assembles every step), energy and
 forces, the numeric refactorization and the solve. The static table solves for the
-equilibrium under gravity from rest (`solve_static`, one load step) with each path.
+equilibrium under gravity from rest (`solve_static`, one load step) with each path,
+twice in turn, and keeps each path's faster solve.
 
     python benchmarks/nonlinear.py [--models beam,dragon] [--frames N] [--kernels fused,numpy]
-        [--damping rest|tangent] [--rounds 5] [--no-static] [--blas-threads N] [--json FILE]
+        [--damping rest|tangent] [--rayleigh A,B] [--rounds 5] [--no-static]
+        [--blas-threads N] [--json FILE]
 """
 
 from __future__ import annotations
@@ -49,14 +51,28 @@ from nnwarp.solvers.newton import NewtonOptions, _with_diagonal
 PAPER_FULL_FPS = 0.04
 PAPER_FULL_TETS = 54796
 # Frames simulated when --frames is not given: the dragon's Newton solves take seconds.
-DEFAULT_FRAMES = {"beam": 10, "dragon": 3}
+DEFAULT_FRAMES = {"beam": 10, "dragon": 5}
 NEWTON_PHASES = ("hessian", "energy", "factorization", "solve", "linesearch")
 
 
 def make_sim(
-    name: str, kernels: str, young: float, poisson: float, dt: float, rtol: float, damping: str
+    name: str,
+    kernels: str,
+    young: float,
+    poisson: float,
+    dt: float,
+    rtol: float,
+    damping: str,
+    rayleigh: tuple[float, float] | None = None,
 ) -> tuple[FullSimulator, float]:
-    """(simulator, set-up seconds) of one model with the fused or the numpy kernels."""
+    """(simulator, set-up seconds) of one model with the fused or the numpy kernels.
+
+    rayleigh : (alpha, beta); None: undamped, as the figures in docs/results.md were
+        taken, or (0, 0.01) for ``damping="tangent"``, whose projected tangent needs
+        beta > 0 to be assembled every step.
+    """
+    if rayleigh is None:
+        rayleigh = (0.0, 0.0) if damping == "rest" else (0.0, 0.01)
     mesh, anchors = load_model(name)
     t0 = time.perf_counter()
     sim = FullSimulator(
@@ -65,9 +81,7 @@ def make_sim(
         NeoHookean.from_young_poisson(young, poisson),
         density=1.0,
         integrator=ImplicitEuler(dt),
-        # undamped by default, as the figures in docs/results.md were taken; "tangent"
-        # damping needs beta > 0 to assemble its projected tangent every step
-        rayleigh=(0.0, 0.0) if damping == "rest" else (0.0, 0.01),
+        rayleigh=rayleigh,
         newton=NewtonOptions(rtol=rtol),
         damping=damping,
     )
@@ -84,6 +98,7 @@ def frames_row(sim: FullSimulator, name: str, kernels: str, setup: float) -> dic
         "tets": sim.mesh.n_tets,
         "dofs": sim.assembler.n_free,
         "damping": sim.damping,
+        "rayleigh": list(sim.rayleigh),
         "setup_ms": 1e3 * setup,
         "_frame_s": [],
         "_iterations": [],
@@ -113,13 +128,18 @@ def step_all(sims: list[FullSimulator], rows: list[dict], frames: int, f: np.nda
 def finish_row(row: dict, rtol: float, dt: float, young: float, poisson: float) -> dict:
     """Turn a row's raw per-frame lists into per-iteration and per-frame figures.
 
-    Frame 0 includes the symbolic analysis, so the steady figures are over the others.
+    Frame 0 includes the symbolic analysis, so the steady figures are over the others:
+    medians over those frames of each frame's seconds per Newton iteration (robust to a
+    frame slowed by other jobs on a shared machine).
     """
     frame_s, iterations, phases = row.pop("_frame_s"), row.pop("_iterations"), row.pop("_phases")
     row.pop("_u")
     steady = slice(1, None) if len(frame_s) > 1 else slice(0, None)
-    n_it = max(1, sum(iterations[steady]))
-    sums = {key: sum(p[key] for p in phases[steady]) for key in phases[0]}
+    its = [max(1, n) for n in iterations[steady]]
+
+    def per_iteration(values: list[float]) -> float:
+        return 1e3 * float(np.median([v / n for v, n in zip(values, its, strict=True)]))
+
     frame = float(np.median(frame_s[steady]))
     row.update(
         {
@@ -130,15 +150,21 @@ def finish_row(row: dict, rtol: float, dt: float, young: float, poisson: float) 
             "newton_rtol": rtol,
             "iterations": iterations,
             "iterations_per_frame": float(np.mean(iterations)),
-            "iteration_ms": 1e3 * float(sum(frame_s[steady])) / n_it,
-            **{f"{key}_ms_per_iteration": 1e3 * sums[key] / n_it for key in NEWTON_PHASES},
-            # the sum of hessian and energy, the column of earlier runs
-            "assembly_ms_per_iteration": 1e3 * (sums["hessian"] + sums["energy"]) / n_it,
-            "damping_tangent_ms_per_frame": 1e3 * sums["damping_tangent"] / len(frame_s[steady]),
+            "iteration_ms": per_iteration(frame_s[steady]),
+            **{
+                f"{key}_ms_per_iteration": per_iteration([p[key] for p in phases[steady]])
+                for key in NEWTON_PHASES
+            },
+            "damping_tangent_ms_per_frame": 1e3
+            * float(np.median([p["damping_tangent"] for p in phases[steady]])),
             "first_frame_ms": 1e3 * frame_s[0],
             "frame_ms": 1e3 * frame,
             "fps": 1.0 / frame,
         }
+    )
+    # the sum of hessian and energy, the column of earlier runs
+    row["assembly_ms_per_iteration"] = (
+        row["hessian_ms_per_iteration"] + row["energy_ms_per_iteration"]
     )
     return row
 
@@ -182,23 +208,27 @@ def phase_times(sims: list[FullSimulator], rows: list[dict], rounds: int) -> lis
     return out
 
 
-def static_rows(name: str, kernels: list[str], young: float, poisson: float, rtol: float) -> list:
-    """Static equilibrium under gravity from rest (`solve_static`), once per kernel path,
-    in turn; per-iteration phases of its Newton solve (ms)."""
+def static_rows(
+    name: str, kernels: list[str], young: float, poisson: float, rtol: float, rounds: int = 2
+) -> list:
+    """Static equilibrium under gravity from rest (`solve_static`, one load step) with
+    each kernel path, the paths in turn, `rounds` times; per path the round with the
+    fastest iterations (the better figure on a shared machine), per-iteration ms."""
     mesh, anchors = load_model(name)
     material = NeoHookean.from_young_poisson(young, poisson)
-    out = []
-    for k in kernels:
-        body = ElasticBody(mesh, material, anchors, density=1.0, fused=k == "fused")
-        f = Gravity(density=1.0).nodal_forces(mesh.X, body.node_volume)
-        t = time.perf_counter()
-        u, result = solve_static(body, f, options=NewtonOptions(rtol=rtol))
-        total = time.perf_counter() - t
-        n_it = max(1, result.iterations)
-        out.append(
-            {
+    best: dict[str, dict] = {}
+    for _ in range(rounds):
+        for k in kernels:
+            body = ElasticBody(mesh, material, anchors, density=1.0, fused=k == "fused")
+            f = Gravity(density=1.0).nodal_forces(mesh.X, body.node_volume)
+            t = time.perf_counter()
+            u, result = solve_static(body, f, options=NewtonOptions(rtol=rtol))
+            total = time.perf_counter() - t
+            n_it = max(1, result.iterations)
+            row = {
                 "model": name,
                 "kernels": k,
+                "rounds": rounds,
                 "iterations": result.iterations,
                 "solve_ms": 1e3 * total,
                 # the first iteration's factorization includes the symbolic analysis
@@ -209,8 +239,9 @@ def static_rows(name: str, kernels: list[str], young: float, poisson: float, rto
                 },
                 "max_displacement": float(np.linalg.norm(u, axis=1).max()),
             }
-        )
-    return out
+            if k not in best or row["iteration_ms"] < best[k]["iteration_ms"]:
+                best[k] = row
+    return [best[k] for k in kernels]
 
 
 def blas_threads() -> int | None:
@@ -222,13 +253,19 @@ def blas_threads() -> int | None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", default="beam,dragon")
-    ap.add_argument("--frames", type=int, default=None, help="default: beam 10, dragon 3")
+    ap.add_argument("--frames", type=int, default=None, help="default: beam 10, dragon 5")
     ap.add_argument(
         "--kernels",
         default="fused,numpy" if fused.available() else "numpy",
         help="element passes to time, in turn: fused (numba), numpy (default both)",
     )
     ap.add_argument("--damping", choices=("rest", "tangent"), default="rest")
+    ap.add_argument(
+        "--rayleigh",
+        default=None,
+        help="alpha,beta of the Rayleigh damping (default: 0,0; 0,0.01 with --damping "
+        "tangent); benchmarks/runtime.py's set-up is --dt 0.01 --rayleigh 0.5,0.01 --rtol 1e-6",
+    )
     ap.add_argument("--rounds", type=int, default=5, help="rounds of the phase table")
     ap.add_argument("--no-static", action="store_true", help="skip the static solves under gravity")
     ap.add_argument("--blas-threads", type=int, default=None, help="default: as the process")
@@ -244,6 +281,7 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
     kernels = args.kernels.split(",")
+    rayleigh = tuple(float(x) for x in args.rayleigh.split(",")) if args.rayleigh else None
     if "fused" in kernels and not fused.available():
         raise SystemExit("--kernels fused needs numba (the fast extra)")
     limit = threadpool_limits(args.blas_threads, "blas") if args.blas_threads else nullcontext()
@@ -251,9 +289,11 @@ def main() -> None:
     with limit:
         threads = blas_threads()
         for name in args.models.split(","):
-            frames = args.frames or DEFAULT_FRAMES.get(name, 3)
+            frames = args.frames or DEFAULT_FRAMES.get(name, 5)
             built = [
-                make_sim(name, k, args.young, args.poisson, args.dt, args.rtol, args.damping)
+                make_sim(
+                    name, k, args.young, args.poisson, args.dt, args.rtol, args.damping, rayleigh
+                )
                 for k in kernels
             ]
             sims = [sim for sim, _ in built]

@@ -18,10 +18,12 @@ Two kernels, each touching every element once:
   projection (Teran et al. 2005, as `nnwarp.fem.projection.project_psd`) the tangent's
   eigensystem is computed analytically from the SVD F = U diag(s) V^T (see
   `_tangent_eigensystem`: six eigenvalues mu -+ h' s_n in closed form, three from a 3x3
-  block), and an element with a negative eigenvalue gets
-  K = V sum_k max(lam_k, 0) z_k z_k^T, z_k the nodal pattern of eigen-matrix k; the
-  3x3 SVD and eigenproblems are Jacobi iterations here (LAPACK's, called per element
-  from numba, cost as much as numpy's batched 9x9 eigh: about 10 us an element).
+  block), and an element with an eigenvalue below -`PSD_TOL` times its largest gets
+  K = V sum_k max(lam_k, 0) z_k z_k^T, z_k = B^T vec(M_k) = (M_k g_a)_a for eigen-matrix
+  M_k; the others get the closed form above. The 3x3 SVD and eigenproblems are Jacobi
+  iterations here (LAPACK's, called per element from numba, cost as much as numpy's
+  batched 9x9 eigh: about 10 us an element); on the dragon the projected tangent took
+  150 ms with 38,919 of 51,850 elements projected, against 747 ms on the numpy path.
   Element blocks are computed once per node pair, the (b, a) block is the transpose,
   so the assembled matrix is exactly symmetric.
 
