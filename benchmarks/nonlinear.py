@@ -122,6 +122,10 @@ def step_all(sims: list[FullSimulator], rows: list[dict], frames: int, f: np.nda
     for sim, state, row in zip(sims, states, rows, strict=True):
         row["_u"] = state.u
         row["max_displacement"] = float(np.linalg.norm(state.u, axis=1).max())
+        # the paths solve the same steps: their last poses differ by the Newton tolerance
+        row["relative_difference_to_first_path"] = float(
+            np.linalg.norm(state.u - states[0].u) / max(np.linalg.norm(states[0].u), 1e-300)
+        )
         row["backend"] = sim.factor.backend if sim.factor is not None else None
 
 
@@ -364,7 +368,11 @@ def main() -> None:
         by = {r["kernels"]: r for r in rows if r["model"] == name}
         if {"fused", "numpy"} <= by.keys():
             speedups[name] = by["numpy"]["iteration_ms"] / by["fused"]["iteration_ms"]
-            print(f"{name}: Newton iteration x{speedups[name]:.2f} faster fused than numpy")
+            print(
+                f"{name}: Newton iteration x{speedups[name]:.2f} faster fused than numpy; last"
+                f" poses differ by {by[kernels[-1]]['relative_difference_to_first_path']:.1e}"
+                " (relative L2)"
+            )
     write_json(
         args.json,
         {
