@@ -14,18 +14,30 @@ the warp back. Here the same arithmetic touches each node once:
 - `FusedWarp`: per node, the curl, the features and the alignment Q
   (`nnwarp.nn.features.node_features` with every degenerate branch), which features
   leave the coverage box (one bit each, for `nnwarp.sim.guard.CoverageGuard`), the
-  clamped net at x and at x_0 (both batches of `nnwarp.nn.warp.WarpFrame.correction`),
-  the relative output scale and the warp back ``a_i + r_i Q_i^T y_i``.
+  clamped inputs x and x_0; then, over a block of `BLOCK` nodes at once, the net at x
+  and at x_0 (both batches of `nnwarp.nn.warp.WarpFrame.correction`), its loops running
+  along the nodes so that they vectorize; then per node the relative output scale and
+  the warp back ``a_i + r_i Q_i^T y_i``. A block's scratch stays in L1.
 
-The net runs in the precision asked for. In float64 its tanh is libm's, and the results
-equal the numpy path's to round-off (about 1e-15 relative). In float32 a rational
-tanh replaces libm's scalar call (which would cost more than the whole net):
-``x P(x^2) / Q(x^2)`` with P of degree 4 and Q of degree 4 in x^2, fitted here by
-Lawson-weighted linear least squares of the relative error on [0, 9] (where float32's
-tanh reaches 1), relative error 2e-8 in exact arithmetic and 4e-7 evaluated in float32,
-against 6e-8 for numpy's float32 tanh; the net's outputs then differ from numpy's
-float32 path by about 1e-6 relative (measured in tests/nn/test_fused.py), the same order
-as float32 against float64.
+The kernels are compiled with ``error_model="numpy"`` (a division by zero gives inf
+instead of raising, which is what lets the loops vectorize) and ``fastmath={"contract"}``
+(multiply-adds fused: round-off only).
+
+The net runs in the precision asked for, and libm's scalar tanh (which would cost more
+than the whole net) is replaced by arithmetic that vectorizes. In float64:
+``tanh x = 1 - 2 / (e^{2|x|} + 1)`` with ``e^{2|x|} = (e^{|x|/32})^64`` and e^t by its
+Taylor polynomial through t^14 (`_tanh_exp`, absolute error below 1e-14); the poses then
+equal the numpy path's to about 1e-14 relative. In float32: ``x P(x^2) / Q(x^2)`` with P
+and Q of degree 4 in x^2 (`TANH_P`, `TANH_Q`), fitted here by Lawson-weighted linear
+least squares of the relative error on [0, 9] (where float32's tanh reaches 1): relative
+error 2e-8 in exact arithmetic, 4e-7 evaluated in float32 (numpy's float32 tanh: 6e-8);
+the poses differ from numpy's float32 path by 2-6e-7 relative and the correction u - a
+is as far from float64's as numpy's float32 correction is (about 1e-5; measured in
+tests/nn/test_fused.py).
+
+Two numba threads (`PARALLEL`, ``FusedWarp(parallel=True)``) split the blocks; they are
+off by default: on a shared 2-core machine a thread waiting for a busy core made the
+median frame worse as often as better (docs/results.md).
 
 numba is an optional dependency (the ``fast`` extra): `available()` says whether the
 kernels run compiled; `nnwarp.sim.nnwarp.NNWarpSimulator` uses them when it does and
