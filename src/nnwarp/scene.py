@@ -17,13 +17,14 @@ import math
 import time
 import tomllib
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
 
+from nnwarp.contact.bodies import MultiBodyCheck, MultiBodySimulator
 from nnwarp.contact.simulator import ContactSimulator
 from nnwarp.contact.tables import ColliderSpec, parse_colliders
 from nnwarp.errors import NNWarpError, ParameterError, SimulationError
@@ -82,6 +83,10 @@ FORCE_KEYS: dict[str, tuple[str, ...]] = {
     "pressure": ("type", "where", "pressure"),
 }
 """Keys allowed in each ``[[forces]]`` entry, by its ``type``."""
+
+BODY_KEYS = ("name", "mesh", "material", "method", "offset", "forces", "friction")
+"""Keys allowed in each ``[[bodies]]`` entry (``mesh``, ``material`` and ``method`` are
+tables like the scene's own, whose keys they default to)."""
 
 CONSTRAINT_KEYS = ("where", "nodes", "components", "displacement", "rotation", "ramp")
 """Keys allowed in each ``[[constraints]]`` entry."""
@@ -227,6 +232,29 @@ class OutputSpec:
 
 
 @dataclass(frozen=True)
+class BodySpec:
+    """One ``[[bodies]]`` entry: a body of a scene with several.
+
+    Parameters
+    ----------
+    name : its name (messages, the combined mesh's parts).
+    mesh, material, method : its tables; keys it does not give are the scene's.
+    offset : (3,) translation of its rest mesh into the world; ``anchors`` predicates
+        and the positions of its loads are taken in the world, after the offset.
+    forces : its ``[[bodies.forces]]``; None: the scene's ``[[forces]]``.
+    friction : its Coulomb mu against other bodies (a pair takes sqrt(mu_1 mu_2)).
+    """
+
+    name: str
+    mesh: MeshSpec = MeshSpec()
+    material: MaterialSpec = MaterialSpec()
+    method: MethodSpec = MethodSpec()
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    forces: tuple[ForceSpec, ...] | None = None
+    friction: float = 0.0
+
+
+@dataclass(frozen=True)
 class Scene:
     """A whole simulation set-up; every part has defaults (the beam under gravity).
 
@@ -238,6 +266,9 @@ class Scene:
         ``[mesh] anchors``; default none.
     source : the TOML file it came from (relative paths are resolved from its folder).
     colliders : the ``[[colliders]]`` entries (`nnwarp.contact.tables`); default none.
+    bodies : the ``[[bodies]]`` entries (several bodies in contact,
+        `nnwarp.contact.bodies`); default none: the one body of ``[mesh]``,
+        ``[material]`` and ``[method]``.
     """
 
     mesh: MeshSpec = MeshSpec()
@@ -249,6 +280,7 @@ class Scene:
     constraints: tuple[ConstraintSpec, ...] = ()
     source: Path | None = None
     colliders: tuple[ColliderSpec, ...] = ()
+    bodies: tuple[BodySpec, ...] = ()
 
     @staticmethod
     def from_toml(path: str | Path) -> Scene:
@@ -274,11 +306,11 @@ class Scene:
         """A scene from parsed TOML data (see `from_toml`)."""
         where = f"{source}: " if source is not None else ""
         tables = ("mesh", "material", "method", "integrator", "forces", "constraints", "output")
-        _keys(data, (*tables, "colliders"), where, "")
+        _keys(data, (*tables, "colliders", "bodies"), where, "")
         for table in ("mesh", "material", "method", "integrator", "output"):
             if table in data and not isinstance(data[table], dict):
                 raise ParameterError(f"{where}[{table}] must be a table")
-        return Scene(
+        scene = Scene(
             mesh=_mesh(data.get("mesh", {}), where),
             material=_material(data.get("material", {}), where),
             method=_method(data.get("method", {}), where),
@@ -288,7 +320,22 @@ class Scene:
             constraints=_constraints(data.get("constraints", []), where),
             source=source,
             colliders=parse_colliders(data.get("colliders", []), where),
+            bodies=_bodies(data, where),
         )
+        if scene.colliders and scene.method.on_residual == "refine":
+            # the refinement solves the step without the contact: it would replace a
+            # contact-corrected frame by one inside the collider
+            raise ParameterError(
+                f"{where}[method] on_residual = 'refine' cannot be used with [[colliders]]:"
+                " the refinement does not see the contact and would undo it (use 'warn' or"
+                " 'stop')"
+            )
+        if scene.bodies and scene.constraints:
+            raise ParameterError(
+                f"{where}[[constraints]] cannot be used with [[bodies]] yet: anchor each"
+                " body by its [bodies.mesh] anchors"
+            )
+        return scene
 
     def with_overrides(self, **values: Any) -> Scene:
         """A copy with command-line values replacing the file's.
@@ -335,6 +382,9 @@ class Scene:
             if name == "folder" or is_file or (name == "net" and value != "shipped"):
                 value = str(Path(value).resolve())
             data[table][name] = value
+            if table in ("material", "method") or (table == "mesh" and name == "resolution"):
+                for body in data.get("bodies", []):  # the command line sets every body's
+                    body[table][name] = value
         return Scene.from_dict(data, self.source)
 
     def to_dict(self) -> dict[str, Any]:
@@ -344,15 +394,8 @@ class Scene:
             out = {k: v for k, v in d.items() if v is not None}
             return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
 
-        m = self.mesh
-        mesh = clean({"anchors": m.anchors, "resolution": m.resolution, "domains": m.domains})
-        if m.workers != 1:
-            mesh["workers"] = m.workers
-        mesh.update({"path": m.path} if m.path is not None else {"generator": m.generator})
-        if m.path is None and m.generator == ANNULUS:
-            mesh.update(radii=list(m.radii), height=m.height)
         return {
-            "mesh": mesh,
+            "mesh": _mesh_dict(self.mesh),
             "material": clean(vars(self.material).copy()),
             "method": clean(vars(self.method).copy()),
             "integrator": clean(vars(self.integrator).copy()),
@@ -360,6 +403,7 @@ class Scene:
             "constraints": [_constraint_dict(c) for c in self.constraints],
             "output": clean(vars(self.output).copy()),
             **({"colliders": [c.to_dict() for c in self.colliders]} if self.colliders else {}),
+            **({"bodies": [_body_dict(b) for b in self.bodies]} if self.bodies else {}),
         }
 
     def resolve(self, path: str) -> str:
@@ -373,6 +417,37 @@ class Scene:
 # --------------------------------------------------------------------------------------
 # checking values
 # --------------------------------------------------------------------------------------
+
+
+def _clean(d: dict[str, Any]) -> dict[str, Any]:
+    out = {k: v for k, v in d.items() if v is not None}
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
+
+
+def _mesh_dict(m: MeshSpec) -> dict[str, Any]:
+    """A ``[mesh]`` table as TOML-like data."""
+    mesh = _clean({"anchors": m.anchors, "resolution": m.resolution, "domains": m.domains})
+    if m.workers != 1:
+        mesh["workers"] = m.workers
+    mesh.update({"path": m.path} if m.path is not None else {"generator": m.generator})
+    if m.path is None and m.generator == ANNULUS:
+        mesh.update(radii=list(m.radii), height=m.height)
+    return mesh
+
+
+def _body_dict(b: BodySpec) -> dict[str, Any]:
+    """A ``[[bodies]]`` entry as TOML-like data."""
+    out: dict[str, Any] = {
+        "name": b.name,
+        "mesh": _mesh_dict(b.mesh),
+        "material": _clean(vars(b.material).copy()),
+        "method": _clean(vars(b.method).copy()),
+        "offset": list(b.offset),
+        "friction": b.friction,
+    }
+    if b.forces is not None:
+        out["forces"] = [{"type": f.type, **f.params} for f in b.forces]
+    return out
 
 
 def _constraint_dict(c: ConstraintSpec) -> dict[str, Any]:
@@ -636,6 +711,53 @@ def _motion(e: dict[str, Any], w: str) -> Motion | None:
         raise ParameterError(f"{w}{exc}") from None
 
 
+def _bodies(data: dict[str, Any], where: str) -> tuple[BodySpec, ...]:
+    """The ``[[bodies]]`` entries; each one's ``mesh``, ``material`` and ``method`` keys
+    default to the scene's tables of those names."""
+    entries = data.get("bodies", [])
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        raise ParameterError(f"{where}bodies must be [[bodies]] tables")
+    out: list[BodySpec] = []
+    for i, e in enumerate(entries):
+        label = f"{where}[[bodies]] #{i + 1}"
+        name = e.get("name", f"body{i + 1}")
+        if not isinstance(name, str) or not name.strip():
+            raise ParameterError(f"{label} name must be a non-empty string, got {name!r}")
+        if name in (b.name for b in out):
+            raise ParameterError(f"{label} name {name!r} is already the name of another body")
+        label = f"{label} ({name})"
+        _keys(e, BODY_KEYS, f"{label} ", "")
+        tables = {}
+        for table in ("mesh", "material", "method"):
+            own = e.get(table, {})
+            if not isinstance(own, dict):
+                raise ParameterError(f"{label} {table} must be a table ([bodies.{table}])")
+            merged = dict(data.get(table, {}))
+            if table == "mesh" and ("path" in own or "generator" in own):
+                merged.pop("path", None)
+                merged.pop("generator", None)
+            tables[table] = {**merged, **own}
+        mesh = _mesh(tables["mesh"], f"{label} ")
+        if mesh.domains is not None:
+            raise ParameterError(
+                f"{label} [mesh] domains: substructuring does not run with [[bodies]] yet"
+            )
+        method = _method(tables["method"], f"{label} ")
+        if method.on_residual == "refine":
+            raise ParameterError(
+                f"{label} [method] on_residual = 'refine' cannot be used with [[bodies]]: the"
+                " refinement does not see the contact (use 'warn' or 'stop')"
+            )
+        offset = _vector(e.get("offset", [0.0, 0.0, 0.0]), 3, f"{label} ", "offset")
+        forces = _forces(e["forces"], f"{label} ") if "forces" in e else None
+        friction = _number(e, "friction", 0.0, f"{label} ")
+        if friction < 0:
+            raise ParameterError(f"{label} friction must be >= 0, got {friction!r}")
+        material = _material(tables["material"], f"{label} ")
+        out.append(BodySpec(name, mesh, material, method, offset, forces, friction))
+    return tuple(out)
+
+
 def _output(d: dict[str, Any], where: str) -> OutputSpec:
     w = f"{where}[output] "
     _keys(d, ("folder", "frames", "gif", "name"), where, "[output]")
@@ -669,6 +791,8 @@ class SceneSetup:
     simulator : the method's simulator (`nnwarp.sim.simulator.Simulator`).
     forces : (n,3) constant external nodal forces.
     setup_seconds : wall time of building the simulator (factorizations included).
+    bodies : with ``[[bodies]]``, each body's set-up (``setup`` is the first's, the
+        simulator a `MultiBodySimulator` over their stacked nodes); else empty.
     """
 
     scene: Scene
@@ -676,10 +800,12 @@ class SceneSetup:
     simulator: Simulator
     forces: np.ndarray
     setup_seconds: float
+    bodies: tuple[Setup, ...] = ()
 
     @property
     def mesh(self) -> TetMesh:
-        return self.setup.mesh
+        """The rest mesh stepped: the bodies' side by side with ``[[bodies]]``."""
+        return self.simulator.mesh if self.bodies else self.setup.mesh
 
     @property
     def anchors(self) -> np.ndarray:
@@ -804,6 +930,8 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
     SceneSetup; ``setup.simulator.step(state, setup.forces)`` advances one frame.
     """
     t0 = time.perf_counter()
+    if scene.bodies:
+        return _build_bodies(scene, device, t0)
     setup = scene_setup(scene)
     # a scene's NNWarp evaluates its net exactly
     options = BuildOptions(
@@ -824,6 +952,63 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
             raise ParameterError("[[colliders]]: contact runs unsubstructured on the CPU only")
         sim = ContactSimulator(sim, [c.build(scene.resolve) for c in scene.colliders])
     return SceneSetup(scene, setup, sim, setup.forces(), time.perf_counter() - t0)
+
+
+def _body_setup(scene: Scene, b: BodySpec, label: str) -> tuple[Scene, Setup]:
+    """A ``[[bodies]]`` entry as a one-body scene and its set-up, the mesh moved by the
+    body's offset (anchor predicates and loads taken on the moved mesh)."""
+    forces = b.forces if b.forces is not None else scene.forces
+    one = replace(
+        scene, mesh=b.mesh, material=b.material, method=b.method, forces=forces,
+        colliders=(), bodies=(),
+    )  # fmt: skip
+    try:
+        base = scene_setup(one)
+        rest = base.mesh
+        mesh = TetMesh(rest.X + np.asarray(b.offset), rest.tets, name=b.name)
+        anchors = base.body.anchors
+        spec = b.mesh.anchors
+        if spec is not None and not Path(scene.resolve(spec)).is_file():
+            anchors = constraint_nodes(mesh, spec, "[mesh] anchors: ")
+        body = replace(base.body, mesh=mesh, anchors=anchors)
+        loads = tuple(f.to_field(mesh) for f in forces)
+    except ParameterError as exc:
+        raise ParameterError(f"{label}: {exc}") from None
+    return one, Setup(body, base.stepping, loads)
+
+
+def _build_bodies(scene: Scene, device: str, t0: float) -> SceneSetup:
+    """`build_simulator` of a scene with ``[[bodies]]``."""
+    where = f"{scene.source}: " if scene.source is not None else ""
+    if device != "cpu":
+        raise ParameterError(f"{where}[[bodies]]: several bodies run on the CPU only")
+    setups, sims = [], []
+    for i, b in enumerate(scene.bodies):
+        label = f"{where}[[bodies]] #{i + 1} ({b.name})"
+        one, setup = _body_setup(scene, b, label)
+        options = BuildOptions(
+            net=_net(one), net_dtype="float64", refine=b.method.refine, device=device
+        )
+        setups.append(setup)
+        sims.append(build(b.method.name, setup, options))
+    frictions = [b.friction for b in scene.bodies]
+    colliders = [c.build(scene.resolve) for c in scene.colliders]
+    sim = MultiBodySimulator(
+        sims,
+        [s.body.density for s in setups],
+        colliders,
+        frictions,
+        names=[b.name for b in scene.bodies],
+    )
+    overlap = sim.penetration(sim.init_state(), colliders=False)
+    if overlap > 1e-9 * _size(sim.mesh):
+        sim.close()
+        raise ParameterError(
+            f"{where}[[bodies]] offset: the bodies overlap at rest (by {overlap:.3g});"
+            " move them apart"
+        )
+    forces = np.vstack([s.forces() for s in setups])
+    return SceneSetup(scene, setups[0], sim, forces, time.perf_counter() - t0, bodies=tuple(setups))
 
 
 @dataclass
@@ -908,6 +1093,8 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     method = scene.method
     # the substructured simulator has no check yet
     check = setup_check(built.setup) if scene.mesh.domains is None else None
+    if built.bodies:
+        check = MultiBodyCheck(sim, [setup_check(s) for s in built.bodies])
     residuals: list[float] = []
     inverted: list[int] = []
     over = 0

@@ -101,3 +101,18 @@ def test_a_static_solve_of_a_scene_with_colliders_is_refused(tmp_path):
     scene = Scene.from_toml(EXAMPLES / "beam_on_plane.toml")
     with pytest.raises(ParameterError, match="time steps only"):
         solve_scene(scene, folder=tmp_path)
+
+
+def test_refining_frames_is_refused_with_colliders():
+    # the refinement solves the step without contact and would replace the corrected
+    # frame by one inside the collider
+    plane = {"type": "plane", "point": [0.0, -1.3, 0.0], "normal": [0.0, 1.0, 0.0]}
+    data = {"method": {"max_residual": 0.1, "on_residual": "refine"}, "colliders": [plane]}
+    with pytest.raises(
+        ParameterError, match=r"on_residual = 'refine' cannot be used with \[\[colliders\]\]"
+    ):
+        Scene.from_dict(data)
+    scene = Scene.from_dict({**data, "method": {"max_residual": 0.1}})
+    with pytest.raises(ParameterError, match="on_residual"):
+        scene.with_overrides(on_residual="refine")
+    assert Scene.from_dict({**data, "colliders": []}).method.on_residual == "refine"

@@ -1,0 +1,408 @@
+"""Several bodies in one run, and contact between them.
+
+`MultiBodySimulator` steps b anchored-body simulators (linear, nnwarp, full, ... of
+`nnwarp.sim.registry`) with the same time step over one `State` whose arrays are the
+bodies' stacked (body 0's n_0 nodes first), so the run loop, the frame writer and the
+exports treat the scene as one mesh (`MultiBodySimulator.mesh`, the bodies' meshes side
+by side). Each body's ``aux`` arrays are kept under ``"<i>/<key>"``.
+
+After every body stepped, contact between bodies is a position-level projection with
+the bodies' lumped nodal masses, node against triangle (the PBD contact constraint):
+every boundary node p of body i inside body j's *deformed* boundary surface, at signed
+distance d < 0 from its closest point q = sum_k w_k x_k on triangle (x_1, x_2, x_3)
+(barycentric w, outward normal n of j there; libigl's ``igl.signed_distance`` with the
+pseudonormal sign, the surface rebuilt from the current positions), is separated by
+
+    lambda = -d / (a + sum_k w_k^2 b_k),   dp = a lambda n,   dx_k = -b_k w_k lambda n,
+
+a = 1/m_p and b_k = 1/m_k the inverse masses (0 on anchored or partially fixed nodes),
+so the separation is split by mass and the correction carries no net momentum between
+free nodes. Coulomb friction undoes the relative tangential slide s_t of p against q
+up to mu |d| (``min(1, mu |d| / |s_t|) s_t``, split with the same weights), the slide
+being the step's motion (for a warped simulator, that of its linear state, as in
+`nnwarp.contact.simulator`). The ordered pairs (i, j) are swept ``iterations`` times;
+a broad phase skips pairs whose bounding boxes are apart and nodes outside the other
+surface's box. The static colliders then act on each body as in `ContactSimulator`,
+and each body's state is made consistent by `corrected_state` (NNWarp keeps its one
+factorization).
+
+Only nodes are tested against triangles (both ways), as for static colliders: an edge
+crossing an edge with no node inside is not seen.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from nnwarp.contact.colliders import Collider, check_friction
+from nnwarp.contact.response import ContactResponse
+from nnwarp.contact.simulator import contact_nodes, corrected_state
+from nnwarp.errors import ParameterError
+from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.residual import Residual
+from nnwarp.sim.simulator import Simulator
+from nnwarp.sim.state import State
+
+__all__ = ["MultiBodyCheck", "MultiBodySimulator", "combined_mesh", "surface_distance"]
+
+
+def combined_mesh(meshes: Sequence[TetMesh], name: str | None = None) -> TetMesh:
+    """The meshes side by side as one mesh: nodes stacked in order, tets renumbered.
+
+    Parameters
+    ----------
+    meshes : b >= 1 meshes with n_0, ..., n_{b-1} nodes.
+    name : the result's name; default the names joined by ``+``.
+    """
+    X = np.vstack([m.X for m in meshes])
+    first = np.cumsum([0, *(m.n_nodes for m in meshes)])[:-1]
+    tets = np.vstack([m.tets + o for m, o in zip(meshes, first, strict=True)])
+    return TetMesh(X, tets, name=name or "+".join(m.name for m in meshes))
+
+
+def _surface(mesh: TetMesh) -> tuple[np.ndarray, np.ndarray]:
+    """(s,) surface nodes and (f,3) outward triangles indexing them."""
+    faces = np.asarray(mesh.boundary_faces, dtype=np.int64)
+    used = np.unique(faces)
+    remap = np.full(mesh.n_nodes, -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return used, remap[faces]
+
+
+def surface_distance(
+    p: np.ndarray, V: np.ndarray, F: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Points against a closed triangle surface, by libigl.
+
+    Parameters
+    ----------
+    p : (m,3) query points.
+    V : (s,3) the surface's vertices; F : (f,3) its outward triangles.
+
+    Returns
+    -------
+    d : (m,) signed distance, < 0 inside.
+    n : (m,3) unit outward normal at the closest point (``p - d n`` is that point).
+    face : (m,) the closest triangle.
+    w : (m,3) the closest point's barycentric coordinates in it.
+    """
+    try:
+        import igl  # the contact extra (libigl)
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ParameterError(
+            "body-body contact needs libigl: pip install 'nnwarp[contact]'"
+        ) from exc
+    kind = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
+    d, face, closest, _ = igl.signed_distance(p, V, F, kind)
+    d = np.asarray(d, dtype=np.float64)
+    face = np.asarray(face, dtype=np.int64)
+    tri = V[F[face]]  # (m,3,3)
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    far = np.abs(d) > 1e-12
+    n[far] = (p[far] - closest[far]) / d[far, None]
+    # barycentric coordinates of the closest point (Ericson, Real-Time Collision Det. 3.4)
+    e0, e1, r = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], closest - tri[:, 0]
+    d00, d01, d11 = (e0 * e0).sum(1), (e0 * e1).sum(1), (e1 * e1).sum(1)
+    d20, d21 = (r * e0).sum(1), (r * e1).sum(1)
+    den = d00 * d11 - d01 * d01
+    w1 = (d11 * d20 - d01 * d21) / den
+    w2 = (d00 * d21 - d01 * d20) / den
+    w = np.clip(np.stack([1.0 - w1 - w2, w1, w2], axis=1), 0.0, 1.0)
+    w /= w.sum(axis=1, keepdims=True)
+    return d, n, face, w
+
+
+@dataclass
+class _Part:
+    """What the contact needs of one body (module docstring)."""
+
+    sim: Simulator
+    integrator: Any
+    warped: bool
+    X: np.ndarray  # (n,3) rest positions
+    rows: slice  # its nodes in the stacked arrays
+    surface: np.ndarray  # (s,) surface nodes
+    faces: np.ndarray  # (f,3) triangles indexing ``surface``
+    inv_mass: np.ndarray  # (n,) 1/m, 0 where fixed
+    response: ContactResponse  # static colliders
+
+
+class MultiBodySimulator:
+    """Several anchored bodies stepped together, with contact between them.
+
+    Parameters
+    ----------
+    sims : b >= 1 simulators (each with an integrator, on the CPU), of bodies placed
+        where they are in the world; the same time step.
+    densities : (b,) their mass densities, kg/m^3 (the nodal masses of the split).
+    colliders : static colliders every body is kept out of.
+    friction : Coulomb mu of each body against the others, (b,) or one for all; a pair
+        takes sqrt(mu_i mu_j).
+    iterations : sweeps over the ordered body pairs each step.
+    names : the bodies' names in messages; default ``body 1`` ...
+
+    Attributes
+    ----------
+    mesh : the bodies' meshes side by side (`combined_mesh`).
+    max_depth : the deepest body-body penetration removed since `init_state`.
+    contact_steps : steps since `init_state` with body-body contact.
+    """
+
+    def __init__(
+        self,
+        sims: Sequence[Simulator],
+        densities: Sequence[float],
+        colliders: Sequence[Collider] = (),
+        friction: float | Sequence[float] = 0.0,
+        iterations: int = 4,
+        names: Sequence[str] | None = None,
+    ) -> None:
+        sims = list(sims)
+        if not sims:
+            raise ParameterError("a multi-body run needs at least one body")
+        if len(densities) != len(sims):
+            raise ParameterError(f"need {len(sims)} densities, got {len(densities)}")
+        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+            raise ParameterError(f"iterations must be an integer >= 1, got {iterations!r}")
+        self.names = (
+            list(names) if names is not None else [f"body {i + 1}" for i in range(len(sims))]
+        )
+        mus = [friction] * len(sims) if np.isscalar(friction) else list(friction)  # type: ignore[list-item]
+        if len(mus) != len(sims):
+            raise ParameterError(f"need {len(sims)} friction coefficients, got {len(mus)}")
+        self.friction = np.array([check_friction(m) for m in mus])
+        self.iterations = iterations
+        self.dt = None
+        self.parts: list[_Part] = []
+        start = 0
+        for sim, rho, name in zip(sims, densities, self.names, strict=True):
+            inner = getattr(sim, "linear", sim)
+            integrator = getattr(inner, "integrator", None)
+            if integrator is None or not hasattr(integrator, "update"):
+                raise ParameterError(f"{name}: contact cannot step {type(sim).__name__}")
+            if self.dt is None:
+                self.dt = integrator.dt
+            elif not np.isclose(integrator.dt, self.dt, rtol=1e-12):
+                raise ParameterError(f"{name}: time step {integrator.dt} differs from {self.dt}")
+            mesh = sim.mesh
+            n = mesh.n_nodes
+            free = np.zeros(n, dtype=bool)
+            free[contact_nodes(sim)] = True
+            interior = np.ones(n, dtype=bool)
+            interior[mesh.boundary_nodes] = False
+            inv = np.where(free | interior, 1.0 / (rho * mesh.node_volumes), 0.0)
+            surface, faces = _surface(mesh)
+            self.parts.append(
+                _Part(
+                    sim,
+                    integrator,
+                    hasattr(sim, "linear_state"),
+                    np.asarray(mesh.X, dtype=np.float64),
+                    slice(start, start + n),
+                    surface,
+                    faces,
+                    inv,
+                    ContactResponse(colliders, contact_nodes(sim)),
+                )
+            )
+            start += n
+        self.colliders = tuple(colliders)
+        self.mesh = combined_mesh([p.sim.mesh for p in self.parts])
+        self.blas_threads = getattr(sims[0], "blas_threads", None)
+        self.max_depth = 0.0
+        self.contact_steps = 0
+
+    # ---------------------------------------------------------------- state stacking
+    def split(self, state: State) -> list[State]:
+        """The bodies' own states of a stacked state."""
+        out = []
+        for i, p in enumerate(self.parts):
+            prefix = f"{i}/"
+            aux = {k[len(prefix) :]: v for k, v in state.aux.items() if k.startswith(prefix)}
+            r = p.rows
+            out.append(State(state.u[r], state.v[r], state.acc[r], state.time, aux))
+        return out
+
+    def stack(self, states: Sequence[State]) -> State:
+        """One state of the bodies' states (`split`'s inverse)."""
+        aux = {f"{i}/{k}": v for i, s in enumerate(states) for k, v in s.aux.items()}
+        return State(
+            np.vstack([s.u for s in states]),
+            np.vstack([s.v for s in states]),
+            np.vstack([s.acc for s in states]),
+            states[0].time,
+            aux,
+        )
+
+    # ---------------------------------------------------------------- Simulator
+    def init_state(self) -> State:
+        self.max_depth, self.contact_steps = 0.0, 0
+        return self.stack([p.sim.init_state() for p in self.parts])
+
+    def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:
+        raise ParameterError(
+            "bodies in contact are resolved in time steps only, not by a static solve"
+        )
+
+    def close(self) -> None:
+        for p in self.parts:
+            p.sim.close()
+
+    def kinetic_energy(self, state: State) -> float:
+        """The bodies' kinetic energies summed, J."""
+        total = 0.0
+        for p, s in zip(self.parts, self.split(state), strict=True):
+            fn = getattr(p.sim, "kinetic_energy", None)
+            total += float(fn(s)) if fn is not None else 0.5 * float(np.sum(s.v**2))
+        return total
+
+    def step(self, state: State, forces: np.ndarray) -> State:
+        """One step of every body under its rows of forces (N,3), then contact."""
+        before = self.split(state)
+        new = [p.sim.step(s, forces[p.rows]) for p, s in zip(self.parts, before, strict=True)]
+        x, slide = [], []
+        for p, s0, s1 in zip(self.parts, before, new, strict=True):
+            x.append(p.X + s1.u)
+            if p.warped:
+                slide.append(s1.aux["u_linear"] - p.sim.linear_state(s0).u)
+            else:
+                slide.append(s1.u - s0.u)
+        delta = [np.zeros_like(xi) for xi in x]
+        depth = self._resolve(x, slide, delta)
+        if depth > 0:
+            self.max_depth = max(self.max_depth, depth)
+            self.contact_steps += 1
+        out = []
+        for i, p in enumerate(self.parts):
+            d, r = p.response.correct(x[i], slide[i])
+            delta[i] += d
+            rows = np.flatnonzero(np.any(delta[i] != 0, axis=1))
+            if rows.size:
+                out.append(corrected_state(p.sim, p.integrator, before[i], new[i], delta[i], rows))
+            else:
+                out.append(new[i])
+        return self.stack(out)
+
+    # ---------------------------------------------------------------- contact
+    def _hits(self, i: int, j: int, x: Sequence[np.ndarray]) -> tuple[np.ndarray, ...] | None:
+        """Body i's surface nodes inside body j: (nodes, d, n, triangle nodes (c,3), w)."""
+        a, b = self.parts[i], self.parts[j]
+        p_all = x[i][a.surface]
+        V = x[j][b.surface]
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        if np.any(p_all.max(axis=0) < lo) or np.any(p_all.min(axis=0) > hi):
+            return None  # broad phase: the boxes are apart
+        near = np.all((p_all >= lo) & (p_all <= hi), axis=1)
+        if not near.any():
+            return None
+        nodes = a.surface[near]
+        d, n, face, w = surface_distance(x[i][nodes], V, b.faces)
+        hit = d < 0
+        if not hit.any():
+            return None
+        return nodes[hit], d[hit], n[hit], b.surface[b.faces[face[hit]]], w[hit]
+
+    def _resolve(
+        self, x: list[np.ndarray], slide: list[np.ndarray], delta: list[np.ndarray]
+    ) -> float:
+        """Separate the bodies in place (module docstring); the deepest depth met."""
+        deepest = 0.0
+        b = len(self.parts)
+        for _ in range(self.iterations):
+            moved = False
+            for i in range(b):
+                for j in range(b):
+                    if i == j:
+                        continue
+                    found = self._hits(i, j, x)
+                    if found is None:
+                        continue
+                    nodes, d, n, tri, w = found
+                    deepest = max(deepest, float(-d.min()))
+                    mu = float(np.sqrt(self.friction[i] * self.friction[j]))
+                    a_inv = self.parts[i].inv_mass[nodes]  # (c,)
+                    b_inv = self.parts[j].inv_mass[tri]  # (c,3)
+                    den = a_inv + np.sum(w**2 * b_inv, axis=1)
+                    ok = den > 0
+                    if not ok.any():
+                        continue
+                    nodes, d, n, tri, w = nodes[ok], d[ok], n[ok], tri[ok], w[ok]
+                    a_inv, b_inv, den = a_inv[ok], b_inv[ok], den[ok]
+                    # the relative correction: -d n (normal), minus tau (friction)
+                    rel = -d[:, None] * n
+                    if mu > 0:
+                        s = slide[i][nodes] - np.einsum("ck,ckj->cj", w, slide[j][tri])
+                        s_t = s - np.sum(s * n, axis=1, keepdims=True) * n
+                        length = np.linalg.norm(s_t, axis=1)
+                        scale = np.minimum(1.0, mu * (-d) / np.maximum(length, 1e-300))
+                        rel -= scale[:, None] * s_t
+                    share = rel / den[:, None]
+                    dp = a_inv[:, None] * share
+                    dx = -(b_inv * w)[:, :, None] * share[:, None, :]  # (c,3,3)
+                    # several nodes may push one vertex: average (PBD's constraint count)
+                    count = np.zeros(len(x[j]))
+                    np.add.at(count, tri.ravel(), (b_inv * w).ravel() > 0)
+                    acc = np.zeros_like(x[j])
+                    np.add.at(acc, tri.ravel(), dx.reshape(-1, 3))
+                    acc /= np.maximum(count, 1.0)[:, None]
+                    for arr, add in ((x, dp), (delta, dp), (slide, dp)):
+                        np.add.at(arr[i], nodes, add)
+                    for arr in (x, delta, slide):
+                        arr[j] += acc
+                    moved = True
+            if not moved:
+                break
+        return deepest
+
+    def penetration(self, state: State, colliders: bool = True) -> float:
+        """The deepest any body's surface node lies inside another body (or a static
+        collider, with ``colliders``) at a state, m (>= 0)."""
+        x = [p.X + s.u for p, s in zip(self.parts, self.split(state), strict=True)]
+        deepest = 0.0
+        for i in range(len(self.parts)):
+            for j in range(len(self.parts)):
+                if i != j and (found := self._hits(i, j, x)) is not None:
+                    deepest = max(deepest, float(-found[1].min()))
+            for c in self.colliders if colliders else ():
+                d, _ = c.signed_distance(x[i][self.parts[i].surface])
+                deepest = max(deepest, float(-d.min()))
+        return deepest
+
+
+class MultiBodyCheck:
+    """The physics check (`nnwarp.sim.residual`) of each body of a `MultiBodySimulator`,
+    as one `Residual` of the stacked state.
+
+    Parameters
+    ----------
+    sim : the multi-body simulator.
+    checks : one check per body (``step(before, u, forces) -> Residual``).
+    """
+
+    def __init__(self, sim: MultiBodySimulator, checks: Sequence[Any]) -> None:
+        if len(checks) != len(sim.parts):
+            raise ParameterError(f"need {len(sim.parts)} checks, got {len(checks)}")
+        self.sim = sim
+        self.checks = list(checks)
+
+    def step(self, before: State, u: np.ndarray, forces: np.ndarray) -> Residual:
+        """The combined residual: norms and scales summed in squares, nodal stacked,
+        inverted elements summed, the smallest det F."""
+        parts = []
+        for p, c, s in zip(self.sim.parts, self.checks, self.sim.split(before), strict=True):
+            parts.append(c.step(s, u[p.rows], forces[p.rows]))
+        norm = float(np.sqrt(sum(r.norm**2 for r in parts)))
+        scale = float(np.sqrt(sum(r.scale**2 for r in parts)))
+        return Residual(
+            norm / scale if scale > 0 else 0.0,
+            norm,
+            scale,
+            np.concatenate([r.nodal for r in parts]),
+            int(sum(r.inverted for r in parts)),
+            float(min(r.min_j for r in parts)),
+        )

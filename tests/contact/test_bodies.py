@@ -1,0 +1,132 @@
+"""Several bodies in one scene: a soft beam sagging onto a stiffer one below it stays
+outside it, presses it down and comes to rest; the stacked state; bad [[bodies]]."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nnwarp.contact.bodies import MultiBodySimulator, combined_mesh, surface_distance
+from nnwarp.errors import ParameterError
+from nnwarp.scene import Scene, build_simulator, run_scene
+from nnwarp.sim.run import run_simulation
+
+LENGTH = 6.0  # the generated beam spans x in [-3, 3]
+
+
+def _scene(method: str = "linear", **extra) -> dict:
+    return {
+        "mesh": {"generator": "beam", "resolution": [12, 2, 2]},
+        "method": {"name": method},
+        "bodies": [
+            {"name": "upper", "mesh": {"anchors": "x > 2.9"}, "material": {"young": 2e3}},
+            {
+                "name": "lower",
+                "offset": [0.0, -1.6, 0.0],
+                "mesh": {"anchors": "x < -2.9"},
+                "material": {"young": 2e4},
+            },
+        ],
+        **extra,
+    }
+
+
+@pytest.mark.parametrize("method", ["linear", "nnwarp"])
+def test_a_soft_beam_sags_onto_a_stiffer_one_and_both_come_to_rest(method):
+    built = build_simulator(Scene.from_dict(_scene(method)))
+    sim = built.simulator
+    assert isinstance(sim, MultiBodySimulator)
+    n_up = built.bodies[0].mesh.n_nodes
+    depth: list[float] = []
+    r = run_simulation(
+        sim, built.forces, 300, after_step=lambda k, b, n, f: depth.append(sim.penetration(n))
+    )
+    assert max(depth) <= 0.01 * LENGTH  # the issue's 1 % of the model size
+    assert sim.contact_steps > 200 and sim.max_depth > 0.02  # they did collide
+    x = built.mesh.X + r.state.u
+    # the upper beam rests on the lower one: its tip far above its free sag (< -3.7)
+    assert x[:n_up, 1].min() > -1.35
+    # the lower one carries it: pressed below its own sag (-2.58 to -2.60 alone)
+    alone = Scene.from_dict({**_scene(method), "bodies": [_scene()["bodies"][1]]})
+    b = build_simulator(alone)
+    free = run_simulation(b.simulator, b.forces, 300)
+    assert x[n_up:, 1].min() < (b.mesh.X + free.state.u)[:, 1].min() - 0.005
+    assert r.kinetic_energy[-1] < 1e-5 * r.kinetic_energy.max()
+
+
+def test_stacked_state_splits_back_and_the_combined_mesh_keeps_each_body():
+    built = build_simulator(Scene.from_dict(_scene()))
+    sim = built.simulator
+    s = sim.init_state()
+    parts = sim.split(s)
+    assert [p.u.shape for p in parts] == [(b.mesh.n_nodes, 3) for b in built.bodies]
+    np.testing.assert_array_equal(sim.stack(parts).u, s.u)
+    mesh = combined_mesh([b.mesh for b in built.bodies])
+    assert mesh.n_nodes == sum(b.mesh.n_nodes for b in built.bodies)
+    assert np.isclose(mesh.volumes.sum(), 2 * LENGTH * 1.0 * 1.0)
+    # the lower body is placed by its offset and anchored at its -x end, in the world
+    lower = built.bodies[1]
+    assert np.isclose(lower.mesh.X[:, 1].max(), -1.1)
+    assert np.all(lower.mesh.X[lower.anchors, 0] < -2.9)
+
+
+def test_surface_distance_of_a_box_is_exact_with_barycentric_closest_points():
+    built = build_simulator(Scene.from_dict(_scene()))
+    upper = built.bodies[0].mesh
+    faces = np.asarray(upper.boundary_faces)
+    p = np.array([[0.0, 0.4, 0.0], [0.0, 0.7, 0.1], [2.0, 0.0, 0.45]])
+    d, n, face, w = surface_distance(p, upper.X, faces)
+    np.testing.assert_allclose(d, [-0.1, 0.2, -0.05], atol=1e-12)
+    np.testing.assert_allclose(n[:2], [[0, 1, 0], [0, 1, 0]], atol=1e-12)
+    closest = np.einsum("ck,ckj->cj", w, upper.X[faces[face]])
+    np.testing.assert_allclose(closest, p - d[:, None] * n, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"bodies": {"a": 1}}, "bodies must be [[bodies]] tables"),
+        ({"bodies": [{"name": "a", "mass": 1}]}, "[[bodies]] #1 (a) unknown key 'mass'"),
+        ({"bodies": [{"name": "a"}, {"name": "a"}]}, "[[bodies]] #2 name 'a' is already"),
+        ({"bodies": [{"offset": [0, 1]}]}, "[[bodies]] #1 (body1) offset must be a list of 3"),
+        ({"bodies": [{"mesh": 3}]}, "[[bodies]] #1 (body1) mesh must be a table"),
+        (
+            {"bodies": [{"material": {"young": -1}}]},
+            "[[bodies]] #1 (body1) [material] young must be positive",
+        ),
+        (
+            {"bodies": [{"mesh": {"resolution": [0, 1, 1]}}]},
+            "[[bodies]] #1 (body1) [mesh] resolution must be positive",
+        ),
+        ({"bodies": [{"friction": -0.5}]}, "[[bodies]] #1 (body1) friction must be >= 0"),
+        (
+            {"bodies": [{}], "constraints": [{"where": "x > 2.9"}]},
+            "[[constraints]] cannot be used with [[bodies]]",
+        ),
+        (
+            {"bodies": [{"method": {"name": "nnwarp", "on_residual": "refine"}}]},
+            "[[bodies]] #1 (body1) [method] on_residual = 'refine' cannot",
+        ),
+    ],
+)
+def test_bad_bodies_name_the_table_and_the_key(change, message):
+    with pytest.raises(ParameterError) as err:
+        Scene.from_dict({**_scene(), **change})
+    assert message in str(err.value)
+
+
+def test_bodies_that_overlap_at_rest_are_refused():
+    data = _scene()
+    data["bodies"][1]["offset"] = [0.0, -0.8, 0.0]
+    with pytest.raises(ParameterError, match=r"\[\[bodies\]\] offset: the bodies overlap"):
+        build_simulator(Scene.from_dict(data))
+
+
+def test_a_two_body_scene_runs_writes_one_series_and_round_trips(tmp_path):
+    scene = Scene.from_dict(_scene(output={"folder": str(tmp_path), "frames": 5}))
+    assert Scene.from_dict(scene.to_dict()) == scene
+    stiff = scene.with_overrides(young=3e4)
+    assert {b.material.young for b in stiff.bodies} == {3e4}
+    result = run_scene(scene, progress=False)
+    assert result.frames == 5 and result.stopped is None and len(result.residuals) == 5
+    assert result.pvd.is_file()
