@@ -410,12 +410,12 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.export and result.frames:
         from nnwarp.render.export import export_series
 
-        written = export_series(result.pvd, args.export)
-        objs = [p for p in written if p.suffix == ".obj"]
+        written = export_series(result.pvd, args.export, result.colliders)
+        objs = [p for p in written if p.suffix == ".obj" and not p.stem.endswith("_colliders")]
         if objs:
             print(f"wrote {objs[0].parent / (result.pvd.stem + '_*.obj')} ({len(objs)} frames)")
         for p in written:
-            if p.suffix != ".obj":
+            if p not in objs:
                 print(f"wrote {p}")
     _write_json(args.json, figures)
     if result.stopped:

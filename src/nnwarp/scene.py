@@ -25,6 +25,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from nnwarp.contact.bodies import MultiBodyCheck, MultiBodySimulator
+from nnwarp.contact.colliders import Collider
 from nnwarp.contact.simulator import ContactSimulator
 from nnwarp.contact.tables import ColliderSpec, parse_colliders
 from nnwarp.errors import NNWarpError, ParameterError, SimulationError
@@ -1027,6 +1028,7 @@ class SceneResult:
     inverted : each written frame's number of elements with det F < 0.1.
     over_threshold : frames whose residual exceeded ``[method] max_residual`` (before
         any refinement).
+    colliders : the scene's static colliders (for exports, `nnwarp.render.export`).
     """
 
     pvd: Path
@@ -1037,6 +1039,7 @@ class SceneResult:
     residuals: list[float] = field(default_factory=list)
     inverted: list[int] = field(default_factory=list)
     over_threshold: int = 0
+    colliders: tuple[Collider, ...] = ()
 
     def summary(self) -> dict[str, Any]:
         """The run's figures, for JSON and the command line."""
@@ -1170,6 +1173,7 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         residuals,
         inverted,
         over,
+        tuple(getattr(sim, "colliders", ())),
     )
 
 

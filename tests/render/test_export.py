@@ -120,3 +120,27 @@ def test_cli_simulate_exports_obj_and_gltf(tmp_path, capsys) -> None:
     assert len(doc["meshes"][0]["primitives"][0]["targets"]) == 3
     with pytest.raises(SystemExit):
         main(["simulate", "--frames", "1", "--out", str(out), "--export", "fbx"])
+
+
+def test_simulate_exports_the_scene_colliders_once(tmp_path, capsys):
+    scene = tmp_path / "scene.toml"
+    scene.write_text(
+        "[mesh]\ngenerator = 'beam'\nresolution = [6, 1, 1]\n"
+        "[[colliders]]\ntype = 'plane'\npoint = [0.0, -1.3, 0.0]\nnormal = [0.0, 1.0, 0.0]\n"
+        "[[colliders]]\ntype = 'sphere'\ncenter = [-2.0, -2.0, 0.0]\nradius = 1.0\n"
+    )
+    out = tmp_path / "run"
+    args = [str(scene), "--frames", "2", "--out", str(out), "--quiet", "--export", "obj,gltf"]
+    assert main(["simulate", *args]) == 0
+    said = capsys.readouterr().out
+    assert "frame_*.obj (2 frames)" in said and "frame_colliders.obj" in said
+    text = (out / "frame_colliders.obj").read_text()
+    assert text.count("o collider_") == 2
+    n_v = sum(line.startswith("v ") for line in text.splitlines())
+    assert n_v == 4 + (2 + 15 * 32)  # the quad, and the 16-ring sphere
+    doc, blob = read_glb(out / "frame.glb")
+    assert [m["name"] for m in doc["meshes"][1:]] == ["collider_1", "collider_2"]
+    assert doc["scenes"][0]["nodes"] == [0, 1, 2]
+    quad = accessor(doc, blob, doc["meshes"][1]["primitives"][0]["attributes"]["POSITION"])
+    np.testing.assert_allclose(quad[:, 1], -1.3, rtol=1e-6)
+    assert "targets" not in doc["meshes"][2]["primitives"][0]  # unanimated

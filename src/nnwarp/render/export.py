@@ -13,8 +13,12 @@ and its VTU frames: `nnwarp.render.series.read_series`) and writes, beside it,
   player shows frame k at t_k and blends two neighbouring frames in between. Blender
   imports it as shape keys with their animation.
 
-Only the surface is exported (the interior nodes do not show). Every file is written
-atomically (`nnwarp.files`).
+Only the surface is exported (the interior nodes do not show). Static colliders
+(`nnwarp.contact.colliders`), when given, are written once beside it: in
+``<name>_colliders.obj`` (one ``o collider_<k>`` group each) and as further, unanimated
+meshes of the glTF scene (`nnwarp.render.colliders.collider_surface`: a plane as a quad
+of half-size the body's rest bounding-box diagonal around the body). Every file is
+written atomically (`nnwarp.files`).
 """
 
 from __future__ import annotations
@@ -26,17 +30,21 @@ from pathlib import Path
 
 import numpy as np
 
+from nnwarp.contact.colliders import Collider
 from nnwarp.errors import ParameterError
 from nnwarp.files import atomic_write_bytes
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.render.colliders import collider_surface
 from nnwarp.render.series import read_series
 from nnwarp.sim.recording import write_surface_obj
 
 __all__ = [
     "EXPORT_FORMATS",
     "export_series",
+    "collider_meshes",
     "parse_formats",
     "surface_arrays",
+    "write_collider_obj",
     "write_gltf_animation",
     "write_obj_sequence",
 ]
@@ -115,6 +123,36 @@ def write_obj_sequence(
     return paths
 
 
+def collider_meshes(
+    mesh: TetMesh, colliders: Sequence[Collider]
+) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """The colliders as (name, V (p,3), F (q,3)) triangle meshes, ``collider_1`` ...; a
+    plane is a quad around the body, half-size its rest bounding-box diagonal."""
+    lo, hi = mesh.X.min(axis=0), mesh.X.max(axis=0)
+    size = float(np.linalg.norm(hi - lo))
+    return [
+        (f"collider_{k + 1}", *collider_surface(c, 0.5 * (lo + hi), size))
+        for k, c in enumerate(colliders)
+    ]
+
+
+def write_collider_obj(
+    path: str | Path, shapes: Sequence[tuple[str, np.ndarray, np.ndarray]]
+) -> Path:
+    """Write static triangle meshes (name, V (p,3), F (q,3)) into one OBJ, an ``o``
+    group each."""
+    lines = ["# static colliders written by nnwarp"]
+    base = 1
+    for name, V, F in shapes:
+        lines.append(f"o {name}")
+        lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in V]
+        lines += [f"f {a + base} {b + base} {c + base}" for a, b, c in F]
+        base += len(V)
+    path = Path(path)
+    atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+    return path
+
+
 def _pad(data: bytes, fill: bytes) -> bytes:
     return data + fill * (-len(data) % 4)
 
@@ -124,6 +162,7 @@ def write_gltf_animation(
     mesh: TetMesh,
     frames: Sequence[np.ndarray],
     times: Sequence[float],
+    statics: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
 ) -> Path:
     """Write the surface animation as one binary glTF 2.0 file (see the module).
 
@@ -133,6 +172,8 @@ def write_gltf_animation(
     mesh : rest mesh (n nodes).
     frames : k >= 1 displacements, each (n,3), in the mesh's length unit (glTF's metre).
     times : (k,) strictly increasing frame times in seconds.
+    statics : unanimated meshes (name, V (p,3), F (q,3)) written beside it, e.g.
+        `collider_meshes`.
 
     Returns
     -------
@@ -196,11 +237,21 @@ def write_gltf_animation(
     morphs = [{"POSITION": add(d, "VEC3", _FLOAT, _ARRAY_BUFFER, True)} for d in targets]
     t_in = add(t.astype(np.float32), "SCALAR", _FLOAT, None, True)
     w_out = add(weights.ravel(), "SCALAR", _FLOAT, None, False)
+    static_meshes = []
+    for name, V, F in statics:
+        pos = add(np.asarray(V, dtype=np.float32), "VEC3", _FLOAT, _ARRAY_BUFFER, True)
+        tri = np.asarray(F, dtype=np.uint32).ravel()
+        idx = add(tri, "SCALAR", _UINT, _ELEMENT_ARRAY_BUFFER, False)
+        static_meshes.append(
+            {"name": name, "primitives": [{"attributes": {"POSITION": pos}, "indices": idx}]}
+        )
+    n_static = len(static_meshes)
     doc = {
         "asset": {"version": "2.0", "generator": "nnwarp"},
         "scene": 0,
-        "scenes": [{"nodes": [0]}],
-        "nodes": [{"mesh": 0, "name": mesh.name}],
+        "scenes": [{"nodes": list(range(1 + n_static))}],
+        "nodes": [{"mesh": 0, "name": mesh.name}]
+        + [{"mesh": 1 + j, "name": m["name"]} for j, m in enumerate(static_meshes)],
         "meshes": [
             {
                 "name": mesh.name,
@@ -209,7 +260,8 @@ def write_gltf_animation(
                 ],
                 "weights": weights[0].astype(float).tolist(),
                 "extras": {"targetNames": [f"frame_{j:05d}" for j in range(k)]},
-            }
+            },
+            *static_meshes,
         ],
         "animations": [
             {
@@ -232,7 +284,9 @@ def write_gltf_animation(
     return path
 
 
-def export_series(pvd: str | Path, formats: Iterable[str]) -> list[Path]:
+def export_series(
+    pvd: str | Path, formats: Iterable[str], colliders: Sequence[Collider] = ()
+) -> list[Path]:
     """Export a written series (PVD index and VTU frames) to the given formats beside it.
 
     Parameters
@@ -240,10 +294,12 @@ def export_series(pvd: str | Path, formats: Iterable[str]) -> list[Path]:
     pvd : the ``<name>.pvd`` index written by a simulation.
     formats : names from `EXPORT_FORMATS` (``"obj"``: ``<name>_00000.obj`` ...;
         ``"gltf"``: ``<name>.glb``).
+    colliders : the scene's static colliders, written once (``obj``:
+        ``<name>_colliders.obj``; ``gltf``: unanimated meshes in the same file).
 
     Returns
     -------
-    Paths written: the OBJs in frame order, then the glTF.
+    Paths written: the OBJs in frame order (then the colliders' OBJ), then the glTF.
 
     Raises
     ------
@@ -258,8 +314,12 @@ def export_series(pvd: str | Path, formats: Iterable[str]) -> list[Path]:
         return []
     mesh, frames, times = read_series(pvd)
     written: list[Path] = []
+    statics = collider_meshes(mesh, colliders)
     if "obj" in chosen:
         written += write_obj_sequence(pvd.parent, pvd.stem, mesh, frames)
+        if statics:
+            written.append(write_collider_obj(pvd.parent / f"{pvd.stem}_colliders.obj", statics))
     if "gltf" in chosen:
-        written.append(write_gltf_animation(pvd.with_suffix(".glb"), mesh, frames, times))
+        glb = pvd.with_suffix(".glb")
+        written.append(write_gltf_animation(glb, mesh, frames, times, statics))
     return written
