@@ -1,5 +1,6 @@
 """Colliders drawn as triangle meshes: closed and outward where the solid is bounded,
-on the collider's surface (tests/render/test_export.py: carried by the exports)."""
+on the collider's surface (tests/render/test_export.py: carried by the exports; named apart from
+tests/contact/test_colliders.py, which pytest would take for the same module)."""
 
 from __future__ import annotations
 
