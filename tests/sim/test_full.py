@@ -23,7 +23,7 @@ from nnwarp.sim.integrators import ImplicitEuler, Newmark
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
-from nnwarp.solvers.newton import NewtonOptions
+from nnwarp.solvers.newton import LAGGED, NewtonOptions
 
 YOUNG, POISSON = 1.0e4, 0.3
 
@@ -305,6 +305,7 @@ def test_symbolic_analysis_once_across_newton_iterations_and_time_steps(
         clamped(beam),
         NeoHookean.from_young_poisson(YOUNG, POISSON),
         integrator=ImplicitEuler(0.02),
+        newton=NewtonOptions(lagged=0),  # exact Newton: one factorization an iteration
     )
     f = gravity(sim.body, 4.0)
     state = sim.init_state()
@@ -414,3 +415,32 @@ def test_unknown_damping_model_is_refused(beam: TetMesh) -> None:
         FullSimulator(
             beam, clamped(beam), NeoHookean.from_young_poisson(YOUNG, POISSON), damping="modal"
         )
+
+
+def test_lagged_factor_steps_land_on_the_exact_newton_steps(
+    beam: TetMesh, counting: type[CountingCholesky]
+) -> None:
+    """Full FEM's default inexact Newton (conjugate gradients preconditioned by the
+    factorization it holds) reaches the same tolerance as exact Newton with fewer
+    factorizations, and its run stays on the exact one's."""
+    material = NeoHookean.from_young_poisson(YOUNG, POISSON)
+    runs = {}
+    for lagged in (0, 10):
+        sim = FullSimulator(
+            beam,
+            clamped(beam),
+            material,
+            integrator=ImplicitEuler(0.02),
+            newton=NewtonOptions(rtol=1e-8, lagged=lagged),
+        )
+        f = gravity(sim.body, 4.0)
+        state, made, cg = sim.init_state(), 0, 0
+        for _ in range(8):
+            state = sim.step(state, f)
+            made += sim.last_result.factorizations
+            cg += sum(sim.last_result.cg_iterations)
+        runs[lagged] = (state.u, made, cg)
+    (exact, made_exact, _), (lagged, made_lagged, cg) = runs[0], runs[10]
+    assert cg > 0 and made_lagged < made_exact / 3
+    assert np.linalg.norm(lagged - exact) <= 1e-6 * np.linalg.norm(exact)
+    assert FullSimulator(beam, clamped(beam), material).newton.lagged == LAGGED

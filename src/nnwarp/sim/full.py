@@ -27,7 +27,7 @@ from nnwarp.sim.setup import DENSITY, RAYLEIGH, Setup, check_damping
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
-from nnwarp.solvers.newton import NewtonOptions, NewtonResult, newton_minimize
+from nnwarp.solvers.newton import LAGGED, NewtonOptions, NewtonResult, newton_minimize
 
 
 class IncrementalPotential:
@@ -200,7 +200,9 @@ class FullSimulator(Dynamics):
     material : hyperelastic material (see `nnwarp.fem.materials`).
     density : mass per unit volume.
     integrator, rayleigh, lumped_mass : see `Dynamics`.
-    newton : Newton options.
+    newton : Newton options; default an inexact Newton whose iterations first try the
+        factorization they hold as a conjugate-gradient preconditioner
+        (`nnwarp.solvers.newton.LAGGED`), to the same tolerance.
     project_hessian : project element tangents to PSD (see `ElasticBody`).
     damping : stiffness of the Rayleigh damping C = alpha M + beta K:
         "rest" (default): K0, the rest stiffness, as every other simulator here. K0 is
@@ -247,7 +249,7 @@ class FullSimulator(Dynamics):
         super().__init__(body, integrator, rayleigh, lumped_mass, prescribed)
         self.damping = damping
         self.inertia = self.inertia_matrix()
-        self.newton = newton or NewtonOptions()
+        self.newton = newton or NewtonOptions(lagged=LAGGED)
         self.factor: Cholesky | None = None
         self.last_result: NewtonResult | None = None
 

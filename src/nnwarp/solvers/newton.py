@@ -11,6 +11,17 @@ When H is not positive definite (Cholesky fails) the method factors H + tau I in
 with tau a multiple of the mean absolute diagonal of H grown tenfold until the
 factorization succeeds (Nocedal & Wright, *Numerical Optimization*, 2nd ed., Alg. 3.3),
 which turns d into a descent direction between Newton's and gradient descent's.
+
+With ``NewtonOptions.lagged = k > 0`` an iteration first tries to solve H d = -g by at
+most k conjugate-gradient iterations preconditioned with the factorization it already
+holds (an earlier iteration's or time step's Hessian: a lagged factor), to the forcing
+tolerance ||H d + g|| <= eta ||g||, eta = min(0.1, ||g|| / ||g_0||) (an inexact Newton
+method; Eisenstat and Walker 1996, "Choosing the forcing terms in an inexact Newton
+method": it stays superlinear as eta shrinks with the residual). Only when CG does not
+get there, or meets non-positive curvature, is the current H factorized. A numeric
+factorization of a large model costs many triangular solves (the dragon: about 220 ms
+against 11 ms), so most iterations of a time step then cost a few solves and Hessian
+products. The convergence test on ||g|| is unchanged, so the solution is as accurate.
 """
 
 from __future__ import annotations
@@ -28,7 +39,7 @@ from nnwarp.errors import ConvergenceError, FactorizationError, ParameterError
 from nnwarp.solvers.cholesky import Cholesky
 from nnwarp.solvers.linesearch import wolfe_line_search
 
-__all__ = ["NewtonObjective", "NewtonOptions", "NewtonResult", "newton_minimize"]
+__all__ = ["LAGGED", "NewtonObjective", "NewtonOptions", "NewtonResult", "newton_minimize"]
 
 # Below this many units of round-off in the energy, the predicted decrease g.d cannot be
 # verified by comparing energies, so the full Newton step is taken unchecked.
@@ -73,6 +84,10 @@ class NewtonOptions:
         tried when the Cholesky factorization of H fails; multiplied by 10 on each new
         failure.
     max_regularization : largest relative shift tried before giving up.
+    lagged : most preconditioned conjugate-gradient iterations an iteration tries with
+        the factorization it holds before factorizing its own Hessian (see the module
+        docstring); 0 (default, exact Newton): factorize every iteration. Full FEM's
+        time steps use `LAGGED` (`nnwarp.sim.full.FullSimulator`).
     """
 
     rtol: float = 1e-6
@@ -82,6 +97,7 @@ class NewtonOptions:
     c2: float = 0.9
     regularization: float = 1e-6
     max_regularization: float = 1e8
+    lagged: int = 0
 
     def __post_init__(self) -> None:
         if not (self.rtol >= 0.0 and self.atol >= 0.0):
@@ -98,6 +114,8 @@ class NewtonOptions:
             raise ParameterError(
                 f"NewtonOptions: need 0 < c1 < c2 < 1, got c1={self.c1}, c2={self.c2}"
             )
+        if not (isinstance(self.lagged, int) and self.lagged >= 0):
+            raise ParameterError(f"NewtonOptions: lagged must be an int >= 0, got {self.lagged}")
         if not 0.0 < self.regularization <= self.max_regularization < math.inf:
             raise ParameterError(
                 "NewtonOptions: need 0 < regularization <= max_regularization < inf, got "
@@ -121,13 +139,17 @@ class NewtonResult:
         line search included) split into "hessian" (the Hessian calls) and "energy"
         (energy and gradient evaluations), "factorization" (Cholesky, with
         regularization retries, and the Hessian's conversion for it), "solve"
-        (triangular solves), "linesearch" (line-search work other than energy
-        evaluations), "total".
+        (triangular solves), "cg" (conjugate-gradient solves with a lagged factor,
+        `NewtonOptions.lagged`, their triangular solves included), "linesearch"
+        (line-search work other than energy evaluations), "total".
     step_lengths : accepted step length of each iteration.
     shifts : relative diagonal shift of each iteration (0.0 where H was factored as is).
     evaluations : energy(-gradient) evaluations, line searches included.
     factor : the Cholesky factorization of the last Hessian, to pass as ``factor`` to
         the next call for the same pattern (None if no Hessian was factored).
+    factorizations : numeric factorizations made (regularization retries included).
+    cg_iterations : conjugate-gradient iterations of each iteration solved with a lagged
+        factor (`NewtonOptions.lagged`).
     """
 
     x: np.ndarray
@@ -140,6 +162,8 @@ class NewtonResult:
     shifts: list[float] = field(default_factory=list)
     evaluations: int = 0
     factor: Cholesky | None = None
+    factorizations: int = 0
+    cg_iterations: list[int] = field(default_factory=list)
 
 
 class _Clock:
@@ -152,6 +176,7 @@ class _Clock:
             "energy": 0.0,
             "factorization": 0.0,
             "solve": 0.0,
+            "cg": 0.0,
             "linesearch": 0.0,
         }
 
@@ -289,6 +314,8 @@ def newton_minimize(
     shifts: list[float] = []
     last_shift = 0.0
     pattern: tuple[np.ndarray, np.ndarray] | None = None
+    factorizations = 0
+    cg_iterations: list[int] = []
 
     def fail(message: str) -> ConvergenceError:
         return ConvergenceError(
@@ -311,6 +338,8 @@ def newton_minimize(
                 shifts=shifts,
                 evaluations=evaluations,
                 factor=factor,
+                factorizations=factorizations,
+                cg_iterations=cg_iterations,
             )
         if iteration == options.max_iter:
             break
@@ -319,50 +348,63 @@ def newton_minimize(
         H = objective.hessian(x)
         clock.add("hessian", start)
 
-        # Factor H, or H + tau I when H is not positive definite.
-        start = time.perf_counter()
-        base = _with_diagonal(H, 0.0)
-        if pattern is None:
-            pattern = (base.indptr, base.indices)
-        elif not (
-            np.array_equal(base.indptr, pattern[0]) and np.array_equal(base.indices, pattern[1])
-        ):
-            raise ParameterError(
-                f"objective.hessian changed its sparsity pattern at iteration {iteration}"
-            )
-        diag_scale = float(np.mean(np.abs(base.diagonal()))) or 1.0
-        shift = 0.0
         direction: np.ndarray | None = None
-        reason = ""
-        clock.add("factorization", start)
-        while direction is None:
+        if options.lagged and factor is not None:
             start = time.perf_counter()
-            A = base if shift == 0.0 else _with_diagonal(base, shift * diag_scale)
-            try:
-                if factor is None:
-                    factor = Cholesky(A)
-                else:
-                    factor.refactor(A)
-                clock.add("factorization", start)
-                start = time.perf_counter()
-                d = -factor.solve(grad)
-                clock.add("solve", start)
-                slope = float(grad @ d)
-                if np.all(np.isfinite(d)) and slope < 0.0:
-                    direction = d
-                    break
-                reason = f"step is not a descent direction (g.d = {slope:.3e})"
-            except FactorizationError as exc:
-                clock.add("factorization", start)
-                reason = str(exc)
-            shift = max(options.regularization, last_shift / 10.0) if shift == 0.0 else 10.0 * shift
-            if shift > options.max_regularization:
-                raise fail(
-                    "Hessian not positive definite even with diagonal shift "
-                    f"{options.max_regularization:.1e} * mean|diag H| ({reason})"
+            eta = min(0.1, history[-1] / max(history[0], 1e-300))
+            direction, steps = _lagged_solve(H, grad, factor.solve, eta, options.lagged)
+            clock.add("cg", start)
+            if direction is not None:
+                cg_iterations.append(steps)
+                shifts.append(0.0)
+        if direction is None:
+            # Factor H, or H + tau I when H is not positive definite.
+            start = time.perf_counter()
+            base = _with_diagonal(H, 0.0)
+            if pattern is None:
+                pattern = (base.indptr, base.indices)
+            elif not (
+                np.array_equal(base.indptr, pattern[0]) and np.array_equal(base.indices, pattern[1])
+            ):
+                raise ParameterError(
+                    f"objective.hessian changed its sparsity pattern at iteration {iteration}"
                 )
-        last_shift = shift
-        shifts.append(shift)
+            diag_scale = float(np.mean(np.abs(base.diagonal()))) or 1.0
+            shift = 0.0
+            reason = ""
+            clock.add("factorization", start)
+            while direction is None:
+                start = time.perf_counter()
+                A = base if shift == 0.0 else _with_diagonal(base, shift * diag_scale)
+                try:
+                    factorizations += 1
+                    if factor is None:
+                        factor = Cholesky(A)
+                    else:
+                        factor.refactor(A)
+                    clock.add("factorization", start)
+                    start = time.perf_counter()
+                    d = -factor.solve(grad)
+                    clock.add("solve", start)
+                    slope = float(grad @ d)
+                    if np.all(np.isfinite(d)) and slope < 0.0:
+                        direction = d
+                        break
+                    reason = f"step is not a descent direction (g.d = {slope:.3e})"
+                except FactorizationError as exc:
+                    clock.add("factorization", start)
+                    reason = str(exc)
+                if shift == 0.0:
+                    shift = max(options.regularization, last_shift / 10.0)
+                else:
+                    shift = 10.0 * shift
+                if shift > options.max_regularization:
+                    raise fail(
+                        "Hessian not positive definite even with diagonal shift "
+                        f"{options.max_regularization:.1e} * mean|diag H| ({reason})"
+                    )
+            last_shift = shift
+            shifts.append(shift)
 
         slope = float(grad @ direction)
         ray = _Ray(objective, x, direction, clock)
@@ -429,6 +471,56 @@ def newton_minimize(
 
 
 _FULL_STEP_RESIDUAL_CUT = 0.1
+
+LAGGED = 10
+"""`NewtonOptions.lagged` of full FEM's time steps: with it the dragon's frame took 234
+against 549 ms (3 inexact iterations with no factorization against 2 exact ones; poses
+equal to 1e-8, `benchmarks/nonlinear.py`), a static solve 1.0-1.4 x less."""
+
+
+def _lagged_solve(
+    H: sp.sparray | sp.spmatrix,
+    grad: np.ndarray,
+    precondition: Callable[[np.ndarray], np.ndarray],
+    eta: float,
+    most: int,
+) -> tuple[np.ndarray | None, int]:
+    """Preconditioned conjugate gradients on H d = -g from d = 0.
+
+    Parameters
+    ----------
+    H : (n,n) sparse Hessian; grad : (n,) gradient g.
+    precondition : r -> M^-1 r, a lagged factorization's solve.
+    eta : forcing term: stop once ||H d + g|| <= eta ||g||.
+    most : most iterations.
+
+    Returns
+    -------
+    (d, iterations), or (None, iterations) when CG meets non-positive curvature, a
+    non-finite value, or does not reach eta within ``most`` iterations. Every CG iterate
+    of a positive definite H is a descent direction (g.d < 0).
+    """
+    r = -grad
+    target = eta * float(np.linalg.norm(grad))
+    z = precondition(r)
+    p = z.copy()
+    rz = float(r @ z)
+    d = np.zeros_like(grad)
+    for k in range(1, most + 1):
+        Hp = H @ p
+        curvature = float(p @ Hp)
+        if not (curvature > 0.0 and math.isfinite(curvature) and rz > 0.0):
+            return None, k
+        alpha = rz / curvature
+        d += alpha * p
+        r -= alpha * Hp
+        if float(np.linalg.norm(r)) <= target:
+            return (d, k) if np.all(np.isfinite(d)) else (None, k)
+        z = precondition(r)
+        rz_next = float(r @ z)
+        p = z + (rz_next / rz) * p
+        rz = rz_next
+    return None, most
 
 
 def _backtrack(
