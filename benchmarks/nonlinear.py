@@ -9,10 +9,14 @@ analysis is done once) to a relative residual of 1e-5 (``--rtol``; at Newton's d
 1e-6 the dragon's first step stalls: the line search compares energies whose round-off
 exceeds the predicted decrease).
 
-Each model is simulated twice in the same process, frame by frame in turn: with the
-fused compiled kernels of `nnwarp.fem.fused` (energy, forces, tangent, PSD projection;
-``kernels = fused``) and with the numpy path (``kernels = numpy``, `ElasticBody.fused`
-off), so the two are timed under the same machine load. The frame table gives per
+Each model is simulated by every path of ``--kernels`` in the same process, frame by
+frame in turn, so they are timed under the same machine load: ``fused+lagged``, the
+library's default for full FEM's time steps (the fused compiled kernels of
+`nnwarp.fem.fused` for energy, forces, tangent and PSD projection, and the inexact
+Newton whose iterations first try the factorization they hold as a conjugate-gradient
+preconditioner, `nnwarp.solvers.newton.LAGGED`); ``fused`` (the same kernels, exact
+Newton: one factorization an iteration); ``numpy`` (the numpy element passes,
+`ElasticBody.fused` off, exact Newton: the full FEM of before). The frame table gives per
 Newton iteration the tangent assembly, energy/gradient evaluations (line search),
 numeric factorization (with the Hessian's conversion) and triangular solve, the
 iterations per frame, the time of an iteration and of a frame, and the ratio to the
@@ -45,14 +49,21 @@ from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import NeoHookean
 from nnwarp.sim.full import FullSimulator, solve_static
 from nnwarp.sim.integrators import ImplicitEuler
-from nnwarp.solvers.newton import NewtonOptions, _with_diagonal
+from nnwarp.solvers.newton import LAGGED, NewtonOptions, _with_diagonal
 
 # Luo et al. 2020: full nonlinear FEM of the dinosaur (54,796 tets) ran at 0.04 FPS.
 PAPER_FULL_FPS = 0.04
 PAPER_FULL_TETS = 54796
 # Frames simulated when --frames is not given: the dragon's Newton solves take seconds.
 DEFAULT_FRAMES = {"beam": 10, "dragon": 5}
-NEWTON_PHASES = ("hessian", "energy", "factorization", "solve", "linesearch")
+NEWTON_PHASES = ("hessian", "energy", "factorization", "solve", "cg", "linesearch")
+PATHS = ("fused+lagged", "fused", "numpy")
+"""The ``--kernels`` paths: element kernels, and "+lagged" for the lagged-factor Newton."""
+
+
+def newton_options(path: str, rtol: float) -> NewtonOptions:
+    """The Newton options of a path: lagged-factor for "...+lagged", else exact."""
+    return NewtonOptions(rtol=rtol, lagged=LAGGED if path.endswith("+lagged") else 0)
 
 
 def make_sim(
@@ -82,10 +93,10 @@ def make_sim(
         density=1.0,
         integrator=ImplicitEuler(dt),
         rayleigh=rayleigh,
-        newton=NewtonOptions(rtol=rtol),
+        newton=newton_options(kernels, rtol),
         damping=damping,
     )
-    sim.body.fused = kernels == "fused"
+    sim.body.fused = kernels.startswith("fused")
     return sim, time.perf_counter() - t0
 
 
@@ -223,10 +234,10 @@ def static_rows(
     best: dict[str, dict] = {}
     for _ in range(rounds):
         for k in kernels:
-            body = ElasticBody(mesh, material, anchors, density=1.0, fused=k == "fused")
+            body = ElasticBody(mesh, material, anchors, density=1.0, fused=k.startswith("fused"))
             f = Gravity(density=1.0).nodal_forces(mesh.X, body.node_volume)
             t = time.perf_counter()
-            u, result = solve_static(body, f, options=NewtonOptions(rtol=rtol))
+            u, result = solve_static(body, f, options=newton_options(k, rtol))
             total = time.perf_counter() - t
             n_it = max(1, result.iterations)
             row = {
@@ -260,8 +271,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=None, help="default: beam 10, dragon 5")
     ap.add_argument(
         "--kernels",
-        default="fused,numpy" if fused.available() else "numpy",
-        help="element passes to time, in turn: fused (numba), numpy (default both)",
+        default=",".join(PATHS) if fused.available() else "numpy",
+        help="paths to time, in turn: fused+lagged (the default of full FEM's steps),"
+        " fused (exact Newton), numpy (exact Newton, numpy element passes); default all",
     )
     ap.add_argument("--damping", choices=("rest", "tangent"), default="rest")
     ap.add_argument(
@@ -286,7 +298,10 @@ def main() -> None:
     args = ap.parse_args()
     kernels = args.kernels.split(",")
     rayleigh = tuple(float(x) for x in args.rayleigh.split(",")) if args.rayleigh else None
-    if "fused" in kernels and not fused.available():
+    unknown = [k for k in kernels if k not in PATHS]
+    if unknown:
+        raise SystemExit(f"unknown --kernels {unknown}; choose from {', '.join(PATHS)}")
+    if any(k.startswith("fused") for k in kernels) and not fused.available():
         raise SystemExit("--kernels fused needs numba (the fast extra)")
     limit = threadpool_limits(args.blas_threads, "blas") if args.blas_threads else nullcontext()
     rows, phases, statics = [], [], []
@@ -301,7 +316,7 @@ def main() -> None:
                 for k in kernels
             ]
             sims = [sim for sim, _ in built]
-            if "fused" in kernels:  # compile (or load the cached kernels) before timing
+            if any(k.startswith("fused") for k in kernels):  # compile, or load the cache
                 sims[0].body.stiffness(project=True)
                 sims[0].body.energy_and_forces(np.zeros((sims[0].mesh.n_nodes, 3)))
             model_rows = [
@@ -366,13 +381,17 @@ def main() -> None:
     speedups = {}
     for name in args.models.split(","):
         by = {r["kernels"]: r for r in rows if r["model"] == name}
-        if {"fused", "numpy"} <= by.keys():
-            speedups[name] = by["numpy"]["iteration_ms"] / by["fused"]["iteration_ms"]
-            print(
-                f"{name}: Newton iteration x{speedups[name]:.2f} faster fused than numpy; last"
-                f" poses differ by {by[kernels[-1]]['relative_difference_to_first_path']:.1e}"
-                " (relative L2)"
-            )
+        for path in ("fused+lagged", "fused"):
+            if {path, "numpy"} <= by.keys():
+                it = by["numpy"]["iteration_ms"] / by[path]["iteration_ms"]
+                frame = by["numpy"]["frame_ms"] / by[path]["frame_ms"]
+                speedups[f"{name} {path}"] = {"iteration": it, "frame": frame}
+                print(
+                    f"{name}: {path} against numpy: Newton iteration x{it:.2f}, frame"
+                    f" x{frame:.2f}; last poses differ by"
+                    f" {by[path]['relative_difference_to_first_path']:.1e} (relative L2, to"
+                    f" {kernels[0]})"
+                )
     write_json(
         args.json,
         {
@@ -382,7 +401,7 @@ def main() -> None:
             "rows": rows,
             "phases": phases,
             "static": statics,
-            "iteration_speedup_fused_vs_numpy": speedups,
+            "speedup_vs_numpy": speedups,
         },
     )
 
