@@ -26,6 +26,7 @@ from nnwarp.sim.prescribed import PrescribedDisplacements
 from nnwarp.sim.setup import DENSITY, RAYLEIGH, Setup, check_damping
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
+from nnwarp.sim.threads import one_blas_thread
 from nnwarp.solvers.cholesky import Cholesky
 from nnwarp.solvers.newton import LAGGED, NewtonOptions, NewtonResult, newton_minimize
 
@@ -229,6 +230,10 @@ class FullSimulator(Dynamics):
 
     progress: Callable[[str], None] | None = None
 
+    blas_threads = 1
+    """Its Newton iterations are mostly solves with a held factorization: one BLAS thread
+    is faster (`nnwarp.sim.threads`)."""
+
     def __init__(
         self,
         mesh: TetMesh,
@@ -294,13 +299,14 @@ class FullSimulator(Dynamics):
             + np.linalg.norm(self.M_op @ v0) / self.integrator.dt
             + np.linalg.norm(f_int)
         )
-        result = newton_minimize(
-            objective,
-            u0 + self.integrator.dt * v0,
-            force_scale=max(scale, 1e-300),
-            options=self.newton,
-            factor=self.factor,
-        )
+        with one_blas_thread():  # mostly pre-factorized solves (`nnwarp.sim.threads`)
+            result = newton_minimize(
+                objective,
+                u0 + self.integrator.dt * v0,
+                force_scale=max(scale, 1e-300),
+                options=self.newton,
+                factor=self.factor,
+            )
         self.factor = getattr(result, "factor", self.factor)
         result.timings["damping_tangent"] = damping_s
         self.last_result = result
@@ -313,7 +319,8 @@ class FullSimulator(Dynamics):
         """(n,3) the material's static equilibrium by Newton (`solve_static`)."""
         f = check_forces(forces, self.mesh.n_nodes)
         lift = None if self.prescribed is None else self.final_prescribed()
-        return solve_static(self.body, f, progress=self.progress, lift=lift)[0]
+        with one_blas_thread():
+            return solve_static(self.body, f, progress=self.progress, lift=lift)[0]
 
 
 def build(setup: Setup, options: BuildOptions) -> FullSimulator:

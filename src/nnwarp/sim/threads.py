@@ -5,8 +5,10 @@ warped steps slower, not faster: the authors' dragon's NNWarp frame took 53.1 ms
 against 31.6 ms with one (`benchmarks/runtime.py --blas-threads 2|1`, the same sitting);
 between the refinement's compiled element passes the same CHOLMOD solve was 8-10 x
 slower. Simulators whose step is such a solve say so with ``blas_threads = 1``, and
-`nnwarp.sim.run.run_simulation` steps them under that limit (`step_threads`); full FEM,
-whose Newton iterations factorize, keeps every thread.
+`nnwarp.sim.run.run_simulation` steps them under that limit (`step_threads`). Full
+FEM's Newton solves run on one thread too (`FullSimulator` limits its own solves): its
+iterations are mostly solves with a held factorization (`nnwarp.solvers.newton.LAGGED`),
+and with two threads the dragon's frame took 325-665 ms against 230 ms.
 """
 
 from __future__ import annotations
