@@ -111,6 +111,7 @@ def write_svg(rows: list[dict], path: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
+    matplotlib.rcParams["svg.fonttype"] = "none"  # text as text: a small file
     import matplotlib.pyplot as plt
 
     n = [r["nodes"] for r in rows]
@@ -176,7 +177,6 @@ def main(argv: list[str] | None = None) -> int:
         write_svg(rows, args.svg)
     if args.json:
         write_json(args.json, {"machine": machine(), "rows": rows, "fit": line})
-        print(f"wrote {args.json}")
     return 0
 
 
