@@ -36,9 +36,13 @@ def measure(
     frames: int,
     timing_frames: int,
     friction: float | None,
+    young: float | None = None,
 ) -> dict[str, dict[str, float]]:
-    """The figures of one scene (``beam_on_<name>.toml``), per method."""
+    """The figures of one scene (``beam_on_<name>.toml``), per method; ``young``
+    replaces the scene's Young's modulus."""
     scene = Scene.from_toml(SCENES / f"beam_on_{name}.toml").with_overrides(resolution=resolution)
+    if young is not None:
+        scene = scene.with_overrides(young=young)
     specs = scene.colliders
     if friction is not None:
         specs = tuple(replace(s, friction=friction) for s in specs)
@@ -88,11 +92,12 @@ def main() -> None:
     parser.add_argument("--timing-frames", type=int, default=100, help="frames without contact")
     parser.add_argument("--friction", type=float, default=None, help="replace the scenes' mu")
     parser.add_argument("--scenes", default="plane,sphere,box")
+    parser.add_argument("--young", type=float, default=None, help="replace the scenes' E (Pa)")
     parser.add_argument("--json", type=Path, default=None, help="write the figures here")
     args = parser.parse_args()
     resolution = [int(r) for r in args.resolution.split(",")]
     results = {
-        name: measure(name, resolution, args.frames, args.timing_frames, args.friction)
+        name: measure(name, resolution, args.frames, args.timing_frames, args.friction, args.young)
         for name in args.scenes.split(",")
     }
     for name, rows in results.items():
