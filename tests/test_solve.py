@@ -174,3 +174,19 @@ def test_a_moving_constraint_from_a_scene_holds_its_nodes_on_the_motion(tmp_path
     np.testing.assert_allclose(x[:, 2], setup.mesh.X[end, 1], atol=1e-12)
     with pytest.raises(ParameterError, match="'corotational' method does not hold prescribed"):
         solve_scene(scene, "corotational", tmp_path)
+
+
+def test_scene_split_reaches_the_generated_beam(tmp_path: Path) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text('[mesh]\ngenerator = "beam"\nresolution = [6, 2, 2]\nsplit = "mirrored"\n')
+    scene = Scene.from_toml(path)
+    assert scene.mesh.split == "mirrored" and scene.to_dict()["mesh"]["split"] == "mirrored"
+    mirrored = scene_setup(scene).mesh
+    kuhn = scene_setup(Scene.from_dict({"mesh": {"resolution": [6, 2, 2]}})).mesh
+    assert mirrored.n_tets == kuhn.n_tets and not np.array_equal(mirrored.tets, kuhn.tets)
+    path.write_text('[mesh]\ngenerator = "beam"\nsplit = "diagonal"\n')
+    with pytest.raises(ParameterError, match="split must be one of kuhn, mirrored"):
+        Scene.from_toml(path)
+    path.write_text('[mesh]\ngenerator = "quarter-annulus"\nsplit = "mirrored"\n')
+    with pytest.raises(ParameterError, match="split belongs to a generated beam"):
+        Scene.from_toml(path)

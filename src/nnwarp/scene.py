@@ -48,7 +48,7 @@ from nnwarp.mesh.anchors import (
     parse_components,
     parse_predicate,
 )
-from nnwarp.mesh.generate import BEAM_KINDS, beam_shape_domains, quarter_annulus
+from nnwarp.mesh.generate import BEAM_KINDS, SPLITS, beam_shape_domains, quarter_annulus
 from nnwarp.mesh.io import read_mesh
 from nnwarp.mesh.load import load_constrained
 from nnwarp.mesh.tetmesh import TetMesh
@@ -117,6 +117,8 @@ class MeshSpec:
         generated beam shape's own parts); None: no substructuring.
     workers : processes the substructured domains are stepped in, 1 or 2 (two groups at
         once, `SubstructuredSimulator`); only with ``domains``.
+    split : how a generated beam's grid cells are cut into tets: "kuhn" (default) or
+        "mirrored" (symmetric about the beam's mid-planes, `nnwarp.mesh.generate.SPLITS`).
     """
 
     path: str | None = None
@@ -127,6 +129,7 @@ class MeshSpec:
     workers: int = 1
     radii: tuple[float, float] = (1.0, 2.0)
     height: float = 0.1
+    split: str = "kuhn"
 
 
 @dataclass(frozen=True)
@@ -431,6 +434,8 @@ def _mesh_dict(m: MeshSpec) -> dict[str, Any]:
     if m.workers != 1:
         mesh["workers"] = m.workers
     mesh.update({"path": m.path} if m.path is not None else {"generator": m.generator})
+    if m.split != "kuhn":
+        mesh["split"] = m.split
     if m.path is None and m.generator == ANNULUS:
         mesh.update(radii=list(m.radii), height=m.height)
     return mesh
@@ -502,7 +507,17 @@ def _vector(v: Any, n: int, where: str, key: str, integer: bool = False) -> tupl
 
 def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
     w = f"{where}[mesh] "
-    keys = ("path", "generator", "resolution", "anchors", "domains", "workers", "radii", "height")
+    keys = (
+        "path",
+        "generator",
+        "resolution",
+        "anchors",
+        "domains",
+        "workers",
+        "radii",
+        "height",
+        "split",
+    )
     _keys(d, keys, where, "[mesh]")
     if "path" in d and "generator" in d:
         raise ParameterError(f"{w}give either path or generator, not both")
@@ -530,7 +545,14 @@ def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
         raise ParameterError(f"{w}workers must be 1 or 2, got {workers!r}")
     if workers == 2 and domains is None:
         raise ParameterError(f"{w}workers = 2 steps substructuring domains: give domains too")
-    return MeshSpec(path, generator, resolution, anchors, domains, int(workers), radii, height)
+    split = _str(d, "split", "kuhn", w)
+    if split not in SPLITS:
+        raise ParameterError(f"{w}split must be one of {', '.join(SPLITS)}, got {split!r}")
+    if "split" in d and (path is not None or annulus):
+        raise ParameterError(f"{w}split belongs to a generated beam ('beam' or a shape)")
+    return MeshSpec(
+        path, generator, resolution, anchors, domains, int(workers), radii, height, split
+    )
 
 
 def _material(d: dict[str, Any], where: str) -> MaterialSpec:
@@ -839,7 +861,7 @@ def _scene_mesh(scene: Scene) -> tuple[TetMesh, np.ndarray, np.ndarray]:
     if anchors is None and m.path is not None and scene.constraints:
         # [[constraints]] are the supports: no <mesh>.constraint.txt is guessed
         return read_mesh(spec), none, none
-    return load_constrained(spec, anchors, m.resolution)
+    return load_constrained(spec, anchors, m.resolution, m.split)
 
 
 def scene_constraints(scene: Scene, mesh: TetMesh) -> tuple[np.ndarray, tuple[Prescribed, ...]]:

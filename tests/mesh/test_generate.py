@@ -202,3 +202,42 @@ def test_beam_shape_domains_follow_arguments() -> None:
         beam_shape_domains("cross", resolution=(3, 3, 3), size=(1.0, 1.0, 1.0))
     with pytest.raises(ParameterError, match="unknown beam kind"):
         beam_shape_domains("star")
+
+
+def _face_counts(tets: np.ndarray) -> np.ndarray:
+    faces = np.sort(tets[:, [[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]].reshape(-1, 3), axis=1)
+    return np.unique(faces, axis=0, return_counts=True)[1]
+
+
+@pytest.mark.parametrize("kind", ["box", "T", "twisted"])
+def test_mirrored_split_is_a_conforming_positive_mesh(kind: str) -> None:
+    """Every face of the mirrored split is shared by at most two tets, the boundary is
+    the Kuhn split's (as many boundary faces), and every tet is positive."""
+    kuhn = beam_shape(kind, resolution=(8, 4, 4))
+    mirrored = beam_shape(kind, resolution=(8, 4, 4), split="mirrored")
+    assert (mirrored.volumes > 0).all() and mirrored.volume == pytest.approx(kuhn.volume)
+    counts = _face_counts(mirrored.tets)
+    assert counts.max() == 2
+    assert (counts == 1).sum() == (_face_counts(kuhn.tets) == 1).sum()
+    with pytest.raises(ParameterError, match="unknown split"):
+        beam_shape(kind, resolution=(8, 4, 4), split="diagonal")
+
+
+def test_mirrored_beam_is_symmetric_and_does_not_drift_sideways() -> None:
+    """Mirrored, the training beam is its own mirror image about z = 0, so gravity moves
+    it only symmetrically (mean u_z 0); the uniform Kuhn split couples bending to a
+    sideways drift."""
+    from nnwarp.mesh.load import beam_like
+    from nnwarp.sim.registry import build
+    from nnwarp.sim.setup import Body, Setup
+
+    drift = {}
+    for split in ("kuhn", "mirrored"):
+        mesh, anchors = beam_like("box", (12, 2, 2), split)
+        setup = Setup(Body(mesh, anchors, young=1e4))
+        u = build("linear", setup).equilibrium(setup.forces())[0]
+        drift[split] = abs(float(u[:, 2].mean())) / float(np.abs(u).max())
+        if split == "mirrored":
+            reflected = {tuple(np.round(x * [1, 1, -1], 9)) for x in mesh.X[mesh.tets].mean(1)}
+            assert reflected == {tuple(np.round(x, 9)) for x in mesh.X[mesh.tets].mean(1)}
+    assert drift["mirrored"] < 1e-10 and drift["kuhn"] > 1e-3

@@ -50,12 +50,31 @@ def _kuhn_tets() -> np.ndarray:
 
 _KUHN = _kuhn_tets()
 
+SPLITS = ("kuhn", "mirrored")
+"""How `voxel_mesh` cuts a cell into six tets: "kuhn", every cell alike along its
+(0,0,0)-(1,1,1) diagonal; "mirrored", each cell reflected along every axis whose cell
+index is odd (Kuhn's split mirrored cell by cell, still conforming: a face's diagonal
+depends only on the reflections across it, which its two cells share). The uniform
+split is chiral: it couples bending to the other directions (the 24 x 4 x 4 training
+beam sagging under gravity moves 0.107 out of its plane, linear and Neo-Hookean alike,
+at E = 1e4 and a tip sag of 1.5); mirrored, a box with an even number of cells across is
+symmetric about its mid-planes (0.009, round-off and the odd rows), so a beam pressed onto
+an obstacle does not roll off sideways."""
+
+
+def check_split(split: str) -> str:
+    """A `SPLITS` name, or ParameterError listing them."""
+    if split not in SPLITS:
+        raise ParameterError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
+    return split
+
 
 def voxel_mesh(
     occupied: np.ndarray,
     spacing: Sequence[float] = (1.0, 1.0, 1.0),
     origin: Sequence[float] = (0.0, 0.0, 0.0),
     name: str = "voxels",
+    split: str = "kuhn",
 ) -> TetMesh:
     """Tet mesh of the occupied cells of a regular hex grid, six tets a cell.
 
@@ -66,6 +85,7 @@ def voxel_mesh(
     spacing : (3,) positive cell size along x, y, z.
     origin : (3,) position of grid corner (0,0,0).
     name : mesh name.
+    split : how a cell is cut (`SPLITS`): "kuhn" (default) or "mirrored".
 
     Returns
     -------
@@ -87,7 +107,17 @@ def voxel_mesh(
     corner_ijk = cells[:, None, :] + offsets[None, :, :]  # (k,8,3)
     dims = np.array([a + 1, b + 1, c + 1])
     corner_id = np.ravel_multi_index(corner_ijk.reshape(-1, 3).T, dims).reshape(-1, 8)
-    tets = corner_id[:, _KUHN].reshape(-1, 4)
+    if check_split(split) == "kuhn":
+        tets = corner_id[:, _KUHN].reshape(-1, 4)
+    else:  # local corner bit a flipped where the cell index along a is odd
+        odd = cells & 1
+        flip = odd[:, 0] | (odd[:, 1] << 1) | (odd[:, 2] << 2)  # (k,)
+        local = _KUHN[None, :, :] ^ flip[:, None, None]  # (k,6,4)
+        tets = np.take_along_axis(corner_id, local.reshape(len(cells), -1), axis=1)
+        tets = tets.reshape(len(cells), 6, 4)
+        mirrored = odd.sum(axis=1) % 2 == 1  # an odd number of reflections turns a tet
+        tets[mirrored, :, 2], tets[mirrored, :, 3] = tets[mirrored, :, 3], tets[mirrored, :, 2]
+        tets = tets.reshape(-1, 4)
     used, tets = np.unique(tets, return_inverse=True)
     tets = tets.reshape(-1, 4)
     ijk = np.stack(np.unravel_index(used, dims), axis=1)
@@ -100,6 +130,7 @@ def box_union(
     spacing: Sequence[float],
     origin: Sequence[float] = (0.0, 0.0, 0.0),
     name: str = "boxes",
+    split: str = "kuhn",
 ) -> TetMesh:
     """Tet mesh of a union of boxes given in integer grid-cell coordinates.
 
@@ -110,6 +141,7 @@ def box_union(
     spacing : (3,) positive cell size.
     origin : (3,) position of grid point (0,0,0).
     name : mesh name.
+    split : how a cell is cut (`SPLITS`).
 
     Returns
     -------
@@ -128,7 +160,8 @@ def box_union(
         s = tuple(slice(int(a), int(b)) for a, b in zip(lo - low, hi - low, strict=True))
         occ[s] = True
     h = np.asarray(spacing, dtype=np.float64)
-    return voxel_mesh(occ, h, np.asarray(origin, dtype=np.float64) + low * h, name=name)
+    origin = np.asarray(origin, dtype=np.float64) + low * h
+    return voxel_mesh(occ, h, origin, name=name, split=split)
 
 
 MAX_CELLS = 2_000_000
@@ -287,6 +320,7 @@ def beam_shape(
     twist: float = np.pi / 2,
     bend: float = np.pi / 2,
     name: str | None = None,
+    split: str = "kuhn",
 ) -> TetMesh:
     """A beam-like test shape along +x, anchored (by convention) at its min-x face.
 
@@ -321,6 +355,7 @@ def beam_shape(
     twist : total twist angle of the twisted beam, radians.
     bend : arc angle of the bent beam, in (0, 2 pi) radians.
     name : mesh name; default ``f"beam_{kind}"``.
+    split : how a grid cell is cut into tets (`SPLITS`).
 
     Returns
     -------
@@ -340,7 +375,7 @@ def beam_shape(
     c = np.asarray(center, dtype=np.float64)
     h = s / np.array(r)
     boxes, _ = _shape_boxes(kind, r, s, arm_length)
-    mesh = box_union(boxes, h, c - s / 2, name=name)
+    mesh = box_union(boxes, h, c - s / 2, name=name, split=split)
     X = np.array(mesh.X)
     x_rel = (X[:, 0] - (c[0] - s[0] / 2)) / s[0]  # 0 at the anchor end, 1 at the tip
     y, z = X[:, 1] - c[1], X[:, 2] - c[2]

@@ -19,7 +19,9 @@ from nnwarp.mesh.tetmesh import TetMesh
 __all__ = ["beam_like", "load_constrained", "load_mesh"]
 
 
-def beam_like(kind: str, resolution: tuple[int, int, int]) -> tuple[TetMesh, np.ndarray]:
+def beam_like(
+    kind: str, resolution: tuple[int, int, int], split: str = "kuhn"
+) -> tuple[TetMesh, np.ndarray]:
     """A `beam_shape` made to look like the training beam: length 6 along x, anchored at
     its max-x face.
 
@@ -30,12 +32,13 @@ def beam_like(kind: str, resolution: tuple[int, int, int]) -> tuple[TetMesh, np.
     ----------
     kind : a `nnwarp.mesh.generate.BEAM_KINDS` name.
     resolution : (3,) stem cells along x, y, z.
+    split : how a grid cell is cut into tets (`nnwarp.mesh.generate.SPLITS`).
 
     Returns
     -------
     mesh, anchors (k,).
     """
-    base = beam_shape(kind, resolution=resolution, size=(6.0, 1.0, 1.0))
+    base = beam_shape(kind, resolution=resolution, size=(6.0, 1.0, 1.0), split=split)
     X = base.X * np.array([-1.0, 1.0, -1.0])
     mesh = TetMesh(X, base.tets, name=f"{kind} {resolution[0]}x{resolution[1]}x{resolution[2]}")
     top = float(X[:, 0].max())
@@ -46,6 +49,7 @@ def load_mesh(
     spec: str,
     anchors: str | None = None,
     resolution: tuple[int, int, int] = (24, 4, 4),
+    split: str = "kuhn",
 ) -> tuple[TetMesh, np.ndarray]:
     """A mesh and its anchors from a command-line spec.
 
@@ -61,12 +65,13 @@ def load_mesh(
         A file's node with only some DOFs listed is anchored whole, with a warning
         (`load_constrained` keeps them per component).
     resolution : (3,) stem cells of a generated beam.
+    split : how a generated beam's grid cells are cut (`nnwarp.mesh.generate.SPLITS`).
 
     Returns
     -------
     mesh, anchors (k,).
     """
-    mesh, nodes, source = _mesh_and_anchors(spec, anchors, resolution)
+    mesh, nodes, source = _mesh_and_anchors(spec, anchors, resolution, split)
     if source is not None:
         nodes = anchors_from_file(source, mesh)
     return mesh, nodes
@@ -76,6 +81,7 @@ def load_constrained(
     spec: str,
     anchors: str | None = None,
     resolution: tuple[int, int, int] = (24, 4, 4),
+    split: str = "kuhn",
 ) -> tuple[TetMesh, np.ndarray, np.ndarray]:
     """A mesh, its anchors and its per-component constraints from a command-line spec
     (as `load_mesh`): an anchor DOF file's nodes with all three DOFs listed are anchors,
@@ -86,19 +92,19 @@ def load_constrained(
     mesh, anchors (k,), fixed_dofs (j,) sorted DOFs ``3 * node + component`` of the
     partially fixed nodes (none for a predicate or a generated beam).
     """
-    mesh, nodes, source = _mesh_and_anchors(spec, anchors, resolution)
+    mesh, nodes, source = _mesh_and_anchors(spec, anchors, resolution, split)
     if source is not None:
         return (mesh, *constraints_from_file(source, mesh))
     return mesh, nodes, np.zeros(0, dtype=np.int64)
 
 
 def _mesh_and_anchors(
-    spec: str, anchors: str | None, resolution: tuple[int, int, int]
+    spec: str, anchors: str | None, resolution: tuple[int, int, int], split: str = "kuhn"
 ) -> tuple[TetMesh, np.ndarray | None, str | None]:
     """The mesh, and either its anchor nodes or the anchor DOF file to read them from."""
     kind = "box" if spec == "beam" else spec
     if kind in BEAM_KINDS:
-        mesh, nodes = beam_like(kind, tuple(int(r) for r in resolution))
+        mesh, nodes = beam_like(kind, tuple(int(r) for r in resolution), split)
         mesh = TetMesh(mesh.X, mesh.tets, name=spec)
     else:
         shipped = None if present(Path(spec)) else find_mesh(spec)
