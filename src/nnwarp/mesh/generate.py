@@ -58,8 +58,8 @@ depends only on the reflections across it, which its two cells share). The unifo
 split is chiral: it couples bending to the other directions (the 24 x 4 x 4 training
 beam sagging under gravity moves 0.107 out of its plane, linear and Neo-Hookean alike,
 at E = 1e4 and a tip sag of 1.5); mirrored, a box with an even number of cells across is
-symmetric about its mid-planes (0.009, round-off and the odd rows), so a beam pressed onto
-an obstacle does not roll off sideways."""
+its own mirror image about its mid-planes (its u_z is the symmetric Poisson contraction,
+max 0.009, mean 0), so a beam pressed onto an obstacle does not roll off sideways."""
 
 
 def check_split(split: str) -> str:
