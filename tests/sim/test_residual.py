@@ -91,6 +91,12 @@ def test_step_residual_is_the_implicit_euler_equation(beam):
     got = check.step(State(u0, v0, np.zeros_like(u0)), u1, f)
     assert got.norm == pytest.approx(np.linalg.norm(r), rel=1e-10)
     assert got.relative == pytest.approx(np.linalg.norm(r) / np.linalg.norm(asm.restrict(f)))
+    # nodes left out (a contact's, whose forces the check does not model) count zero
+    held = np.flatnonzero(free)[:5]
+    kept = ~np.isin(asm.free_dofs // 3, held)
+    part = check.step(State(u0, v0, np.zeros_like(u0)), u1, f, held)
+    assert part.norm == pytest.approx(np.linalg.norm(r[kept]), rel=1e-10)
+    assert np.all(part.nodal[held] == 0.0) and part.scale == got.scale
 
 
 def test_inverted_elements_are_counted(beam):

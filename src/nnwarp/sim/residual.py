@@ -136,7 +136,13 @@ class PhysicsCheck:
         """(f,) b of a step from `before` (`step_terms`)."""
         return self.step_terms(before)[1]
 
-    def _check(self, u: np.ndarray, forces: np.ndarray, before: State | None) -> Residual:
+    def _check(
+        self,
+        u: np.ndarray,
+        forces: np.ndarray,
+        before: State | None,
+        exclude: np.ndarray | None = None,
+    ) -> Residual:
         n = self.body.mesh.n_nodes
         f_full = check_forces(forces, n)
         u = np.asarray(u, dtype=np.float64)
@@ -161,6 +167,8 @@ class PhysicsCheck:
             dyn = A @ x - b
             r -= dyn
             balance += np.linalg.norm(dyn)
+        if exclude is not None and len(exclude):  # forces the check does not model act there
+            r[np.isin(asm.free_dofs // 3, np.asarray(exclude, dtype=np.int64))] = 0.0
         norm = float(np.linalg.norm(r))
         scale = float(np.linalg.norm(f))
         moving = self.dynamics.prescribed
@@ -183,10 +191,18 @@ class PhysicsCheck:
         """Check a static pose u (n,3) under external nodal forces (n,3)."""
         return self._check(u, forces, None)
 
-    def step(self, before: State, u: np.ndarray, forces: np.ndarray) -> Residual:
+    def step(
+        self,
+        before: State,
+        u: np.ndarray,
+        forces: np.ndarray,
+        exclude: np.ndarray | None = None,
+    ) -> Residual:
         """Check the step from state `before` to displacement u (n,3) under forces (n,3),
-        inertia and damping included."""
-        return self._check(u, forces, before)
+        inertia and damping included; the residual of the nodes ``exclude`` (k,) is left
+        out (e.g. the nodes a contact response held, whose contact forces the check does
+        not know)."""
+        return self._check(u, forces, before, exclude)
 
 
 def physics_check(sim: object, material: Material) -> PhysicsCheck:
