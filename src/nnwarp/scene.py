@@ -1183,6 +1183,7 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         writer._write_pvd()
     gif = None
     if out.gif and kept:
+        from nnwarp.render.export import collider_meshes
         from nnwarp.render.offscreen import render_gif  # needs pyvista
 
         gif = render_gif(
@@ -1191,6 +1192,7 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
             folder / f"{out.name}.gif",
             fps=min(20.0, 1.0 / (scene.integrator.dt * stride)),
             title=f"{method.name}: {mesh.name}",
+            obstacles=[(V, F) for _, V, F in collider_meshes(mesh, getattr(sim, "colliders", ()))],
         )
     return SceneResult(
         writer.pvd_path,

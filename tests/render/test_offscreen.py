@@ -105,3 +105,16 @@ def test_missing_pyvista_names_the_extra(beam, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "pyvista", None)
     with pytest.raises(RenderError, match=r"nnwarp\[render\]"):
         render_png(mesh, u, tmp_path / "x.png")
+
+
+def test_obstacles_are_drawn_beside_the_body(beam, tmp_path):
+    """A collider's surface (here a floor quad under the beam) shows in the picture."""
+    mesh, u = beam
+    V = np.array([[-4.0, -1.0, -2.0], [4.0, -1.0, -2.0], [4.0, -1.0, 2.0], [-4.0, -1.0, 2.0]])
+    F = np.array([[0, 2, 1], [0, 3, 2]])
+    kw = dict(window_size=SIZE, clim=(0.0, 2.0), camera=fixed_camera(mesh))
+    bare = iio.imread(render_png(mesh, u, tmp_path / "a.png", **kw))
+    floor = iio.imread(render_png(mesh, u, tmp_path / "b.png", obstacles=[(V, F)], **kw))
+    assert np.abs(bare.astype(int) - floor.astype(int)).mean() > 0.5
+    with pytest.raises(ParameterError, match="obstacle 0"):
+        render_png(mesh, u, tmp_path / "c.png", obstacles=[(V[:, :2], F)], **kw)

@@ -158,6 +158,23 @@ def _surface(pv: Any, mesh: TetMesh, u: np.ndarray, scalars: np.ndarray, label: 
     return surf
 
 
+Obstacle = tuple[np.ndarray, np.ndarray]
+"""A static triangle surface drawn beside the body: V (p,3) vertices, F (q,3) triangles
+(e.g. a collider, `nnwarp.render.export.collider_meshes`)."""
+
+
+def _draw_obstacles(pv: Any, p: Any, obstacles: Sequence[Obstacle]) -> None:
+    """Add static surfaces in light grey, half transparent, to the current subplot."""
+    for k, (V, F) in enumerate(obstacles):
+        V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
+            raise ParameterError(
+                f"obstacle {k}: need V (p,3) and F (q,3), got {V.shape} and {F.shape}"
+            )
+        cells = np.hstack([np.full((len(F), 1), 3, dtype=np.int64), F]).ravel()
+        p.add_mesh(pv.PolyData(V, cells), color="lightgray", opacity=0.5)
+
+
 def _plotter(pv: Any, view: View, shape: tuple[int, int] = (1, 1)) -> Any:
     window = (view.window_size[0] * shape[1], view.window_size[1] * shape[0])
     p = pv.Plotter(off_screen=True, window_size=window, shape=shape, border=False)
@@ -190,6 +207,7 @@ def render_png(
     camera: CameraPosition | None = None,
     window_size: tuple[int, int] = (800, 500),
     label: str | None = None,
+    obstacles: Sequence[Obstacle] = (),
 ) -> Path:
     """Render the deformed boundary surface to a PNG, atomically.
 
@@ -204,6 +222,7 @@ def render_png(
     camera : (position, focal point, view up); default `fixed_camera(mesh)`.
     window_size : (width, height) in pixels.
     label : scalar bar title; default "displacement" (|u|) or "value" for given scalars.
+    obstacles : static surfaces (V, F) drawn beside the body, e.g. the colliders.
 
     Returns
     -------
@@ -217,6 +236,7 @@ def render_png(
     p = _plotter(pv, view)
     try:
         _draw(p, _surface(pv, mesh, u, s, label), view, title)
+        _draw_obstacles(pv, p, obstacles)
         path = Path(path)
         atomic_write_with(path, lambda tmp: p.screenshot(tmp))
     finally:
@@ -235,6 +255,7 @@ def render_gif(
     camera: CameraPosition | None = None,
     window_size: tuple[int, int] = (640, 400),
     label: str | None = None,
+    obstacles: Sequence[Obstacle] = (),
 ) -> Path:
     """Render an animation of displacements to a GIF (or an MP4, by the suffix), atomically.
 
@@ -246,7 +267,7 @@ def render_gif(
     scalars : list of (n,) per-node colour values, one per frame; default |u| per frame.
     fps : frames per second.
     clim : (lo, hi) colour range; default over all frames.
-    title, camera, window_size, label : see `render_png`.
+    title, camera, window_size, label, obstacles : see `render_png`.
 
     Returns
     -------
@@ -276,6 +297,7 @@ def render_gif(
     try:
         surf = _surface(pv, mesh, us[0], ss[0], label)
         _draw(p, surf, view, title)
+        _draw_obstacles(pv, p, obstacles)
 
         def write(tmp: str) -> None:
             if Path(path).suffix.lower() == ".mp4":
