@@ -362,7 +362,15 @@ def _bench(args: argparse.Namespace) -> int:
     rows = []
     for name in [m.strip() for m in args.models.split(",") if m.strip()]:
         workers = None if args.no_substructured else args.workers
-        rows.append(bench_model(name, frames=args.frames, folder=args.authors, workers=workers))
+        rows.append(
+            bench_model(
+                name,
+                frames=args.frames,
+                folder=args.authors,
+                workers=workers,
+                net_dtype=args.net_dtype,
+            )
+        )
         if not args.quiet:
             print(f"{name}: {rows[-1]['frame_ms']:.2f} ms/frame", file=sys.stderr)
     print(markdown_table(rows))
@@ -941,6 +949,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="processes of the substructured runs (dragon, armadillo)",
     )
     be.add_argument("--no-substructured", action="store_true", help="skip the substructured runs")
+    be.add_argument(
+        "--net-dtype",
+        default="float32",
+        choices=("float32", "float64"),
+        help="the net's precision: float32 (the fast path, as benchmarks/runtime.py) or float64",
+    )
     be.add_argument("--json", default=None, help="write the rows to this JSON file")
     be.add_argument("--quiet", action="store_true", help="no progress lines")
     be.set_defaults(func=_bench)

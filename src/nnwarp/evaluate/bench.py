@@ -161,6 +161,7 @@ def bench_model(
     folder: str | Path | None = None,
     net: object | None = None,
     workers: int | None = 2,
+    net_dtype: str = "float32",
 ) -> dict:
     """Table 1's figures for one model, beside the paper's.
 
@@ -174,6 +175,8 @@ def bench_model(
     net : the network, default the shipped Neo-Hookean net.
     workers : processes of the substructured run of a model with `DOMAIN_FILES` (1 or
         2); None skips it.
+    net_dtype : the net's precision, "float32" (default: the fast path, as
+        benchmarks/runtime.py times it; poses within ~1e-7 of float64) or "float64".
 
     Returns
     -------
@@ -189,7 +192,7 @@ def bench_model(
     mesh, anchors = load_model(name, folder)
     net = net if net is not None else load_shipped_net("neo-hookean")
     setup = bench_setup(mesh, anchors)
-    sim = build("nnwarp", setup, BuildOptions(net=net, net_dtype="float64"))
+    sim = build("nnwarp", setup, BuildOptions(net=net, net_dtype=net_dtype))
     lin = sim.linear
     f = setup.forces()
     factor_s = _median_seconds(lambda: Cholesky(lin.system, lin.backend), factor_repeats)
@@ -231,7 +234,9 @@ def bench_model(
         "fps": row["fps"] / paper["fps_cpu"],
     }
     if workers is not None and name in DOMAIN_FILES:
-        sub = _bench_substructured(mesh, anchors, net, folder, DOMAIN_FILES[name], frames, workers)
+        sub = _bench_substructured(
+            mesh, anchors, net, folder, DOMAIN_FILES[name], frames, workers, net_dtype
+        )
         row["substructured"] = sub
         row["ratio"]["fps_substructured"] = sub["fps"] / paper["fps_cpu"]
     return row
@@ -245,6 +250,7 @@ def _bench_substructured(
     domain_file: str,
     frames: int,
     workers: int,
+    net_dtype: str = "float32",
 ) -> dict:
     """Median frame of `SubstructuredSimulator` on the authors' domains, same set-up."""
     folder = Path(folder) if folder is not None else mesh_path(AUTHORS)
@@ -252,7 +258,7 @@ def _bench_substructured(
         warnings.simplefilter("ignore")  # the authors' files have a few stray tets
         domains = Domains.from_file(mesh, folder / domain_file, anchors)
     setup = bench_setup(mesh, anchors)
-    options = BuildOptions(net=net, net_dtype="float64")
+    options = BuildOptions(net=net, net_dtype=net_dtype)
     with build_substructured(setup, options, domains, workers) as sim:
         f = setup.forces()
         warm = run_simulation(sim, f, WARMUP_FRAMES)
