@@ -1131,12 +1131,8 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         extra = {}
         if check is not None:
             # contact nodes carry the contact forces, which the check does not model
-            held = sim.last.nodes if isinstance(sim, ContactSimulator) else None
-            r = (
-                check.step(before, new.u, forces)
-                if held is None
-                else check.step(before, new.u, forces, held)
-            )
+            contact = {"exclude": sim.last.nodes} if isinstance(sim, ContactSimulator) else {}
+            r = check.step(before, new.u, forces, **contact)
             if method.max_residual is not None and r.relative > method.max_residual:
                 over += 1
                 if method.on_residual == "stop":

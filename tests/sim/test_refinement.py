@@ -94,10 +94,11 @@ def test_static_refinement_converges_to_full_fem(beam):
     assert np.all(np.diff(info.energies) <= 0.0)
 
 
-@pytest.mark.parametrize("damping", ["rest", "tangent"])
-def test_step_refinement_converges_to_the_full_fem_step(beam, damping):
-    mesh, anchors, material, f = beam
-    kw = dict(integrator=ImplicitEuler(0.02), rayleigh=(0.5, 0.01))
+def full_and_refined(beam, integrator, damping, refine):  # noqa: ANN001, ANN201
+    """Full FEM and refined NNWarp (a random net) with one integrator and damping model,
+    Rayleigh (0.5, 0.01)."""
+    mesh, anchors, material, _ = beam
+    kw = dict(integrator=integrator, rayleigh=(0.5, 0.01))
     full = FullSimulator(mesh, anchors, material, damping=damping, **kw)
     nn = NNWarpSimulator(
         mesh,
@@ -106,10 +107,17 @@ def test_step_refinement_converges_to_the_full_fem_step(beam, damping):
         young=E,
         poisson=NU,
         material=material,
-        refine=RefineOptions(iterations=60, tol=1e-10),
+        refine=refine,
         damping=damping,
         **kw,
     )
+    return full, nn
+
+
+@pytest.mark.parametrize("damping", ["rest", "tangent"])
+def test_step_refinement_converges_to_the_full_fem_step(beam, damping):
+    f = beam[3]
+    full, nn = full_and_refined(beam, ImplicitEuler(0.02), damping, RefineOptions(60, 1e-10))
     state_full = full.init_state()
     for _ in range(3):
         state_full = full.step(state_full, f)
@@ -167,20 +175,8 @@ def test_error_estimate_vanishes_at_equilibrium_and_ranks_poses(beam):
 def test_refined_newmark_steps_follow_full_fems_newmark_run(beam, damping):
     """Refined steps carry the integrator's own velocity and acceleration, so a run of
     them under Newmark stays on full FEM's Newmark run (not only a single step)."""
-    mesh, anchors, material, f = beam
-    kw = dict(integrator=Newmark(0.02), rayleigh=(0.5, 0.01))
-    full = FullSimulator(mesh, anchors, material, damping=damping, **kw)
-    nn = NNWarpSimulator(
-        mesh,
-        anchors,
-        random_net(4),
-        young=E,
-        poisson=NU,
-        material=material,
-        refine=RefineOptions(iterations=80, tol=1e-11),
-        damping=damping,
-        **kw,
-    )
+    f = beam[3]
+    full, nn = full_and_refined(beam, Newmark(0.02), damping, RefineOptions(80, 1e-11))
     a, b = full.init_state(), nn.init_state()
     for _ in range(6):
         a, b = full.step(a, f), nn.step(b, f)

@@ -429,10 +429,7 @@ def _warp_kernel(
     w: np.ndarray,
     flags: np.ndarray,
 ) -> None:
-    dims = net[4]
-    width = 0
-    for q in range(dims.shape[0]):
-        width = max(width, dims[q])
+    width = net[4].max()  # the widest layer
     scratch = _scratch(width, net[0])
     n = a.shape[0]
     for start in range(0, n, BLOCK):
@@ -462,10 +459,7 @@ def _warp_kernel_parallel(
     threads: int,
 ) -> None:
     """`_warp_kernel` with the blocks split over ``threads`` chunks (one scratch each)."""
-    dims = net[4]
-    width = 0
-    for q in range(dims.shape[0]):
-        width = max(width, dims[q])
+    width = net[4].max()  # the widest layer
     n = a.shape[0]
     nb = (n + BLOCK - 1) // BLOCK
     chunks = min(threads, nb)

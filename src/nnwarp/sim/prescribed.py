@@ -152,6 +152,7 @@ class PrescribedDisplacements:
             )
         self.dofs = unique.astype(np.int64)
         self._X = X
+        self._parts = parts  # each item's DOFs, sorted
         self._slots = [np.searchsorted(self.dofs, part) for part in parts]
 
     def __len__(self) -> int:
@@ -160,13 +161,10 @@ class PrescribedDisplacements:
     def values(self, time: float | None = None) -> np.ndarray:
         """(p,) the prescribed DOFs' displacements at ``time`` (None: the final ones)."""
         out = np.zeros(len(self.dofs))
-        for item, slots, dofs in zip(self.items, self._slots, self._dof_parts(), strict=True):
+        for item, slots, dofs in zip(self.items, self._slots, self._parts, strict=True):
             u = item.motion.displacement(self._X[dofs // 3], time)
             out[slots] = u[np.arange(len(dofs)), dofs % 3]
         return out
-
-    def _dof_parts(self) -> list[np.ndarray]:
-        return [self.dofs[slots] for slots in self._slots]
 
     def field(self, time: float | None = None) -> np.ndarray:
         """(n,3) zero except at the prescribed DOFs, which hold their values at ``time``."""

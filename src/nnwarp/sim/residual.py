@@ -132,10 +132,6 @@ class PhysicsCheck:
             b += d.coupling(before, stiffness=False)
         return A, b
 
-    def inertial_rhs(self, before: State) -> np.ndarray:
-        """(f,) b of a step from `before` (`step_terms`)."""
-        return self.step_terms(before)[1]
-
     def _check(
         self,
         u: np.ndarray,
