@@ -253,3 +253,46 @@ def test_numpy_fallback_when_numba_is_missing(authors_beam, monkeypatch) -> None
     assert np.isfinite(sim.warp(a)).all()
     with pytest.raises(ParameterError, match="numba"):
         NNWarpSimulator(mesh, anchors, net, young=1e3, fused=True)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_parallel_kernel_equals_the_serial_one_bit_for_bit(authors_beam, dtype: type) -> None:  # noqa: ANN001
+    mesh, anchors = authors_beam
+    frame = WarpFrame(mesh, anchors)
+    net = load_shipped_net("neo-hookean")
+    static = frame.static(_gravity(), 0.3).array
+    a = displacement(mesh, 4, 0.3)
+    coverage = (np.full(7, -1.0), np.full(7, 1.0))  # flags and clamps some inputs
+    serial = fused.FusedWarp(frame, net, dtype, parallel=False)(a, static, coverage)
+    for mode in (True, "auto"):
+        warp = fused.FusedWarp(frame, net, dtype, parallel=mode)
+        for _ in range(12):  # "auto" runs both kernels in its first probe
+            got = warp(a, static, coverage)
+            for x, y in zip(got, serial, strict=True):
+                np.testing.assert_array_equal(x, y)
+    assert serial[2].any()
+    with pytest.raises(ParameterError, match="parallel must be"):
+        fused.FusedWarp(frame, net, dtype, parallel="yes")
+
+
+def test_kernel_choice_keeps_the_faster_and_probes_again() -> None:
+    choice = fused.KernelChoice(trials=3, every=10)
+    cost = {0: 2.0, 1: 1.0}  # kernel 1 is faster
+    ran = []
+    for _ in range(6):  # the first probe: both, in turn
+        k = choice.next()
+        ran.append(k)
+        choice.record(k, cost[k])
+    assert sorted(ran) == [0, 0, 0, 1, 1, 1] and choice.probes == 1 and choice.chosen == 1
+    assert [choice.next() for _ in range(1)] == [1]
+    for _ in range(10):  # kept between probes
+        k = choice.next()
+        assert k == 1
+        choice.record(k, cost[k])
+    cost = {0: 0.5, 1: 1.0}  # the load changed: kernel 0 is now faster
+    for _ in range(6):
+        k = choice.next()
+        choice.record(k, cost[k])
+    assert choice.probes == 2 and choice.chosen == 0
+    with pytest.raises(ParameterError, match=">= 1"):
+        fused.KernelChoice(trials=0)

@@ -35,9 +35,13 @@ the poses differ from numpy's float32 path by 2-6e-7 relative and the correction
 is as far from float64's as numpy's float32 correction is (about 1e-5; measured in
 tests/nn/test_fused.py).
 
-Two numba threads (`PARALLEL`, ``FusedWarp(parallel=True)``) split the blocks; they are
-off by default: on a shared 2-core machine a thread waiting for a busy core made the
-median frame worse as often as better (docs/results.md).
+numba's threads can split the blocks (``FusedWarp(parallel=True)``). Whether that is
+faster depends on the machine's load, not on the code: on a quiet 2-core machine two
+threads halve the warp (dragon 3.4 -> 1.7 ms), while on a busy one a thread waiting for
+a core made it three times slower. So by default (``parallel="auto"``, `PARALLEL`) a
+`KernelChoice` times both kernels on the frames themselves, in turn, keeps the faster,
+and probes again every `KernelChoice.every` calls, so a change of load is followed. The
+two kernels give the same numbers bit for bit (each node is computed the same way).
 
 numba is an optional dependency (the ``fast`` extra): `available()` says whether the
 kernels run compiled; `nnwarp.sim.nnwarp.NNWarpSimulator` uses them when it does and
@@ -47,6 +51,7 @@ keeps the numpy path otherwise.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -72,14 +77,15 @@ except ImportError:  # pragma: no cover
     _njit = _njit_parallel = None
     _prange = range
 
-__all__ = ["CurlStencil", "FusedWarp", "available", "curl", "rotate_by_curl"]
+__all__ = ["CurlStencil", "FusedWarp", "KernelChoice", "available", "curl", "rotate_by_curl"]
 
 BLOCK = 128
 """Nodes per block of the fused warp: both net batches of a block run column-wise over
 its nodes (scratch of 16 x 128 floats per layer stays in L1)."""
 
-PARALLEL = False
-"""Whether `FusedWarp` splits its nodes over numba's threads by default."""
+PARALLEL: bool | str = "auto"
+"""Whether `FusedWarp` splits its nodes over numba's threads by default: True, False or
+"auto" (the faster, timed on the frames by `KernelChoice`)."""
 
 TANH_CLAMP = 9.0
 """|x| beyond which the float32 rational tanh returns +-1 (float32's tanh(9) rounds to 1)."""
@@ -548,6 +554,57 @@ def rotate_by_curl(w: np.ndarray, f: np.ndarray, transpose: bool = False) -> np.
     return out
 
 
+class KernelChoice:
+    """The faster of two interchangeable kernels, timed on the calls themselves.
+
+    The kernels are run in turn for ``trials`` calls each; the one with the lower
+    median time is kept for the next ``every`` calls, after which both are probed
+    again. The probes cost at most ``trials`` calls of the slower kernel per ``every``.
+
+    Parameters
+    ----------
+    trials : calls of each kernel per probe (>= 1).
+    every : calls between probes (>= 1).
+
+    Attributes
+    ----------
+    chosen : the index (0 or 1) of the kernel kept after the last probe (0 before one).
+    probes : probes completed.
+    """
+
+    def __init__(self, trials: int = 5, every: int = 500) -> None:
+        if trials < 1 or every < 1:
+            raise ParameterError(f"trials and every must be >= 1, got {trials}, {every}")
+        self.trials = int(trials)
+        self.every = int(every)
+        self.chosen = 0
+        self.probes = 0
+        self._times: tuple[list[float], list[float]] = ([], [])
+        self._calls = 0  # since the last probe ended
+
+    def next(self) -> int:
+        """The index of the kernel to run now."""
+        probing = self.probes == 0 or self._calls >= self.every
+        if not probing:
+            return self.chosen
+        t0, t1 = self._times
+        return 0 if len(t0) <= len(t1) else 1
+
+    def record(self, kernel: int, seconds: float) -> None:
+        """Record that kernel `kernel` (the one `next` gave) took `seconds`."""
+        probing = self.probes == 0 or self._calls >= self.every
+        if not probing:
+            self._calls += 1
+            return
+        times = self._times
+        times[kernel].append(float(seconds))
+        if min(len(times[0]), len(times[1])) >= self.trials:
+            self.chosen = int(np.median(times[1]) < np.median(times[0]))
+            self.probes += 1
+            self._calls = 0
+            self._times = ([], [])
+
+
 class FusedWarp:
     """NNWarp's per-node warp of one frame and net in one pass over the nodes.
 
@@ -556,7 +613,8 @@ class FusedWarp:
     frame : the `WarpFrame` (its curl operator and length scale r, a float or (n,1)).
     net : the 7 -> 3 network (its folded layers are copied in ``dtype``).
     dtype : np.float32 or np.float64, the net's precision.
-    parallel : split the nodes over numba's threads (`PARALLEL` by default).
+    parallel : split the nodes over numba's threads: True, False, or "auto" (the faster
+        of the two, timed on the calls by a `KernelChoice`); default `PARALLEL`.
 
     Raises
     ------
@@ -565,7 +623,11 @@ class FusedWarp:
     """
 
     def __init__(
-        self, frame: WarpFrame, net: MLP, dtype: type = np.float64, parallel: bool | None = None
+        self,
+        frame: WarpFrame,
+        net: MLP,
+        dtype: type = np.float64,
+        parallel: bool | str | None = None,
     ) -> None:
         dt = np.dtype(dtype)
         if dt not in (np.dtype(np.float32), np.dtype(np.float64)):
@@ -578,7 +640,11 @@ class FusedWarp:
             act = _RELU
         else:
             raise ParameterError(f"the fused warp has no {net.activation!r} activation")
-        self.parallel = PARALLEL if parallel is None else bool(parallel)
+        parallel = PARALLEL if parallel is None else parallel
+        if parallel not in (True, False, "auto"):
+            raise ParameterError(f"parallel must be True, False or 'auto', got {parallel!r}")
+        self.parallel = parallel
+        self.choice = KernelChoice()
         self.stencil = CurlStencil(frame.gradient.W)
         n = self.stencil.n_nodes
         self.radius = np.ascontiguousarray(
@@ -667,10 +733,19 @@ class FusedWarp:
             w,
             flags,
         )
-        if self.parallel and available():
-            _warp_kernel_parallel(*args, numba.get_num_threads())
-        else:
+        threads = numba.get_num_threads() if available() else 1
+        if threads < 2 or self.parallel is False:
             _warp_kernel(*args)
+        elif self.parallel is True:
+            _warp_kernel_parallel(*args, threads)
+        else:
+            kernel = self.choice.next()
+            t0 = time.perf_counter()
+            if kernel:
+                _warp_kernel_parallel(*args, threads)
+            else:
+                _warp_kernel(*args)
+            self.choice.record(kernel, time.perf_counter() - t0)
         return u, w, flags
 
 
