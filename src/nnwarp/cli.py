@@ -485,19 +485,40 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _view(args: argparse.Namespace) -> int:
-    from nnwarp.render.viewer import make_viewer, run_viewer
+    from nnwarp.render.viewer import make_viewer, run_viewer, scene_viewer
 
-    viewer = make_viewer(
-        args.mesh,
-        anchors=args.anchors,
-        net=args.net,
-        material=args.material,
-        young=args.young,
-        poisson=args.poisson,
-        dt=args.dt,
-        gravity=args.gravity,
-        pull=args.pull,
-    )
+    if args.mesh.endswith(".toml"):  # a scene: its bodies, loads and colliders
+        from nnwarp.errors import ParameterError
+
+        preset = {"material": "neo-hookean", "young": defaults.YOUNG}
+        preset |= {"poisson": defaults.POISSON, "dt": defaults.DT}
+        model = {"--anchors": args.anchors, "--net": args.net, "--gravity": args.gravity or None}
+        model |= {
+            f"--{k}": getattr(args, k)
+            for k in ("material", "young", "poisson", "dt")
+            if getattr(args, k) != preset[k]
+        }
+        given = [k for k, v in model.items() if v is not None]
+        if given:
+            raise ParameterError(
+                f"nnwarp view {args.mesh}: a scene sets its own model; {', '.join(given)}"
+                " apply to a mesh (edit the scene instead)"
+            )
+        from nnwarp.scene import Scene, build_simulator
+
+        viewer = scene_viewer(build_simulator(Scene.from_toml(args.mesh)), pull=args.pull)
+    else:
+        viewer = make_viewer(
+            args.mesh,
+            anchors=args.anchors,
+            net=args.net,
+            material=args.material,
+            young=args.young,
+            poisson=args.poisson,
+            dt=args.dt,
+            gravity=args.gravity,
+            pull=args.pull,
+        )
     path = run_viewer(viewer, screenshot=args.screenshot, frames=args.frames)
     if path is not None:
         print(f"wrote {path}")
@@ -981,7 +1002,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="interactive viewer: drag a force on the model (polyscope)",
         formatter_class=HELP,
     )
-    vi.add_argument("mesh", help='tet mesh file, "beam", or a beam shape (tapered, bent, T, ...)')
+    vi.add_argument(
+        "mesh",
+        help='tet mesh file, "beam", a beam shape (tapered, bent, T, ...), or a scene (.toml:'
+        " its bodies, loads and colliders, drawn)",
+    )
     vi.add_argument(
         "--anchors", default=None, help="anchor DOF file or predicate (default as in compare)"
     )

@@ -9,6 +9,11 @@ depend on the moving node's position, so the explicit coupling cannot go unstabl
 `run_viewer(..., screenshot=FILE)` renders one frame with polyscope's EGL backend
 after a scripted pull on the node farthest from the anchors.
 
+A scene (`scene_viewer`, ``nnwarp view SCENE.toml``) brings its own simulator: its
+method, loads, ``[[bodies]]`` side by side and ``[[colliders]]``, which are drawn as
+grey surface meshes ``collider_1``, ... (`nnwarp.render.export.collider_meshes`, the
+shapes the renders and exports draw) and are not grabbed by a click.
+
 polyscope is imported inside the functions (the optional ``view`` extra).
 """
 
@@ -26,12 +31,14 @@ from nnwarp.mesh.load import load_mesh
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.netfile import load_net
 from nnwarp.nn.nets import load_shipped_net
+from nnwarp.render.export import collider_meshes
 from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import DT, GRAVITY, MATERIAL, POISSON, YOUNG, Body, Setup, Stepping
 from nnwarp.sim.simulator import BuildOptions
 
 SURFACE = "nnwarp"
+COLLIDER_COLOR = (0.72, 0.72, 0.72)
 
 
 def _polyscope() -> Any:
@@ -56,10 +63,21 @@ class DragViewer:
         the stiffness of one node). A load on one node is resisted by the whole body,
         so the default 0.03 moves a beam's tip by about the drag length.
     young : Young's modulus used to scale `pull`.
+    forces : (n,3) constant nodal loads (a scene's); replaces `gravity`.
+    anchors : (k,) anchored nodes, drawn as points; default the simulator's.
+    colliders : static colliders the simulator keeps the body out of, drawn; default
+        the simulator's own (``simulator.colliders``), if any.
     """
 
     def __init__(
-        self, simulator: Any, gravity: bool = False, pull: float = 0.03, young: float = YOUNG
+        self,
+        simulator: Any,
+        gravity: bool = False,
+        pull: float = 0.03,
+        young: float = YOUNG,
+        forces: np.ndarray | None = None,
+        anchors: np.ndarray | None = None,
+        colliders: Any = None,
     ) -> None:
         self.sim = simulator
         mesh: TetMesh = simulator.mesh
@@ -68,10 +86,20 @@ class DragViewer:
         e = mesh.edges
         h = float(np.linalg.norm(mesh.X[e[:, 0]] - mesh.X[e[:, 1]], axis=1).mean())
         self.k = float(pull) * float(young) * h
-        # gravity with the simulator's own density (its linear body's)
-        density = getattr(simulator, "linear", simulator).body.density
-        self.base = Gravity(GRAVITY, density).nodal_forces(mesh.X, mesh.node_volumes)
-        if not gravity:
+        self.anchors = np.asarray(simulator.anchors if anchors is None else anchors, dtype=int)
+        self.colliders = tuple(
+            getattr(simulator, "colliders", ()) if colliders is None else colliders
+        )
+        if forces is not None:
+            self.base = np.asarray(forces, dtype=np.float64)
+            if self.base.shape != mesh.X.shape:
+                raise RenderError(
+                    f"the viewer's loads have shape {self.base.shape}, the mesh {mesh.X.shape}"
+                )
+        elif gravity:  # with the simulator's own density (its linear body's)
+            density = getattr(simulator, "linear", simulator).body.density
+            self.base = Gravity(GRAVITY, density).nodal_forces(mesh.X, mesh.node_volumes)
+        else:
             self.base = 0.0 * mesh.X
         self.grab: int | None = None
         self.start: np.ndarray | None = None
@@ -140,12 +168,16 @@ def _show_drag(ps: Any, viewer: DragViewer) -> None:
 
 
 def _register(ps: Any, viewer: DragViewer) -> Any:
+    """The body (returned), its anchors and the colliders as polyscope structures."""
     mesh = viewer.mesh
     surf = ps.register_surface_mesh(SURFACE, viewer.positions, np.asarray(mesh.boundary_faces))
     surf.set_color((0.35, 0.55, 0.85))
-    anchored = ps.register_point_cloud("anchors", mesh.X[viewer.sim.anchors])
+    anchored = ps.register_point_cloud("anchors", mesh.X[viewer.anchors])
     anchored.set_color((0.2, 0.2, 0.2))
     anchored.set_radius(0.004)
+    for name, V, F in collider_meshes(mesh, viewer.colliders):
+        obstacle = ps.register_surface_mesh(name, V, F)
+        obstacle.set_color(COLLIDER_COLOR)
     return surf
 
 
@@ -190,7 +222,7 @@ def run_viewer(
     surf = _register(ps, viewer)
     if screenshot is not None:
         mesh = viewer.mesh
-        anchors = mesh.X[viewer.sim.anchors]
+        anchors = mesh.X[viewer.anchors]
         far = np.linalg.norm(mesh.X[:, None, :] - anchors[None, :, :], axis=2).min(axis=1)
         node = int(mesh.boundary_nodes[np.argmax(far[mesh.boundary_nodes])])
         r = mesh.bounding_sphere[1]
@@ -250,3 +282,24 @@ def make_viewer(
     setup = Setup(Body(tet, nodes, material, young, poisson), Stepping(dt=dt))
     sim = build("nnwarp", setup, BuildOptions(net=mlp, net_dtype="float64"))
     return DragViewer(sim, gravity=gravity, pull=pull, young=young)
+
+
+def scene_viewer(built: Any, pull: float = 0.03) -> DragViewer:
+    """A `DragViewer` over a built scene (`nnwarp.scene.build_simulator`'s result): its
+    simulator (contact and ``[[bodies]]`` included), its loads, every body's anchors in
+    the stacked numbering, its colliders; the drag scaled by the first body's Young's
+    modulus."""
+    sim = built.simulator
+    if built.bodies:
+        first = np.cumsum([0, *(b.mesh.n_nodes for b in built.bodies)])[:-1]
+        anchors = np.concatenate([b.anchors + o for b, o in zip(built.bodies, first, strict=True)])
+    else:
+        anchors = built.setup.anchors
+    return DragViewer(
+        sim,
+        pull=pull,
+        young=built.setup.body.young,
+        forces=built.forces,
+        anchors=anchors,
+        colliders=getattr(sim, "colliders", ()),
+    )
