@@ -39,6 +39,7 @@ from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.refine import RefineInfo, RefineOptions, Refiner
+from nnwarp.sim.repair import RepairInfo, RepairOptions, repair_inversions
 from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
 from nnwarp.sim.setup import DAMPING, POISSON, YOUNG, Setup, check_damping
 from nnwarp.sim.simulator import BuildOptions
@@ -79,6 +80,11 @@ class NNWarpSimulator(WarpedDynamics):
         the nodes: None (default) when numba is installed, True to require them, False
         for the numpy path. Both give the same poses (to round-off in float64, about
         1e-7 relative in float32).
+    repair : repair the inverted elements of static poses (`quasi_static`,
+        `equilibrium`) by a nonlinear solve of `material` around them
+        (`nnwarp.sim.repair`): True (default, its default options), False, or
+        `RepairOptions`. A pose with no element below J = 0.1 is left as it is; time
+        steps are not repaired.
     material : the nonlinear material of the physics check and of the refinement;
         default the net's own (its metadata's ``material``) with this young / poisson.
     damping : the stiffness of the Rayleigh damping in the physics check and the
@@ -98,6 +104,7 @@ class NNWarpSimulator(WarpedDynamics):
     guard : the `CoverageGuard`; `guard_stats` gives its counters.
     per_node : the `FusedWarp` of the fused path, None on the numpy path.
     last_refine : the `RefineInfo` of the last refined step or static solve (else None).
+    last_repair : the `RepairInfo` of the last static pose's repair (else None).
     """
 
     steps_full_space = True
@@ -118,6 +125,7 @@ class NNWarpSimulator(WarpedDynamics):
         material: Material | None = None,
         damping: str = DAMPING,
         fused: bool | None = None,
+        repair: RepairOptions | bool = True,
         **linear: Any,
     ) -> None:
         self.damping = check_damping(damping)
@@ -175,6 +183,8 @@ class NNWarpSimulator(WarpedDynamics):
                 )
             material = material_by_name(name, young, poisson) if name is not None else None
         self.material = material
+        self.repair = _repair_options(repair)
+        self.last_repair: RepairInfo | None = None
         self._physics: PhysicsCheck | None = None
         self._refiner: Refiner | None = None
         self._static_preconditioner = None
@@ -330,8 +340,9 @@ class NNWarpSimulator(WarpedDynamics):
         tol: float = 1e-9,
         refine: RefineOptions | int | None = None,
     ) -> tuple[np.ndarray, np.ndarray, dict]:
-        """Static NNWarp pose: the fixed point a = K^-1 R(a)^T f, then the warp;
-        optionally refined toward the material's static equilibrium.
+        """Static NNWarp pose: the fixed point a = K^-1 R(a)^T f, then the warp, its
+        inverted elements repaired (``repair``); optionally refined toward the
+        material's static equilibrium.
 
         The iteration is under-relaxed, a <- a + omega (K^-1 R(a)^T f - a), with omega
         halved (down to 1/32) whenever a step fails to shrink by 10%: the plain
@@ -351,8 +362,8 @@ class NNWarpSimulator(WarpedDynamics):
         -------
         u : (n,3) warped (and refined) displacement.
         a : (n,3) the linear displacement it warps.
-        info : {"iterations", "residual", "omega", "converged"}, and "refine" (the
-            `RefineInfo`) when refined.
+        info : {"iterations", "residual", "omega", "converged"}, "repair" (the
+            `RepairInfo`) when repaired, "refine" (the `RefineInfo`) when refined.
         """
         f = check_forces(forces, self.mesh.n_nodes)
         a = np.zeros_like(f) if a0 is None else np.array(a0, dtype=np.float64)
@@ -374,12 +385,26 @@ class NNWarpSimulator(WarpedDynamics):
             "converged": change <= 1e3 * tol,
         }
         u = self.warp(a)
+        if self.repair is not None and self.material is not None:
+            u, self.last_repair = repair_inversions(self.physics.body, u, f, self.repair)
+            info["repair"] = self.last_repair
         options = self.refine if refine is None else RefineOptions.of(refine)
         if options.active:
             starts = {"nnwarp": u, "rotated": a, "linear": self.linear.static_solve(f)}
             u = self.refine_static(starts, f, options)
             info["refine"] = self.last_refine
         return u, a, info
+
+
+def _repair_options(repair: RepairOptions | bool | None) -> RepairOptions | None:
+    """The repair of static poses asked for: True (the defaults), False/None (none)."""
+    if isinstance(repair, RepairOptions):
+        return repair
+    if repair is True:
+        return RepairOptions()
+    if repair is False or repair is None:
+        return None
+    raise ParameterError(f"repair must be True, False or RepairOptions, got {repair!r}")
 
 
 NET_DTYPES = {"float32": np.float32, "float64": np.float64}
@@ -389,17 +414,19 @@ NET_DTYPES = {"float32": np.float32, "float64": np.float64}
 def build(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
     """The "nnwarp" method of `nnwarp.sim.registry`: NNWarp with ``options.net``
     (default the shipped net of the body's material), refined by ``options.refine``."""
-    return _build(setup, options, options.net, options.refine)
+    return _build(setup, options, options.net, options.refine, options.repair)
 
 
 def build_rotated(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
     """The "rotated" method of `nnwarp.sim.registry`: NNWarp's force-rotated linear step
     (Eq. 6) with a zero net, what the net's correction is added to."""
     net = options.net if options.net is not None else load_shipped_net(setup.body.material)
-    return _build(setup, options, net.zeroed(), 0)
+    return _build(setup, options, net.zeroed(), 0, repair=False)  # the bare baseline
 
 
-def _build(setup: Setup, options: BuildOptions, net: MLP | None, refine: int) -> NNWarpSimulator:
+def _build(
+    setup: Setup, options: BuildOptions, net: MLP | None, refine: int, repair: bool = True
+) -> NNWarpSimulator:
     if options.net_dtype not in NET_DTYPES:
         raise ParameterError(
             f"net_dtype must be one of {', '.join(NET_DTYPES)}, got {options.net_dtype!r}"
@@ -415,4 +442,5 @@ def _build(setup: Setup, options: BuildOptions, net: MLP | None, refine: int) ->
         refine=refine,
         material=body.constitutive(),
         damping=setup.stepping.damping,
+        repair=repair,
     )

@@ -72,6 +72,9 @@ class BuildOptions:
     progress : called with a line of text per load step and Newton iteration of the
         long nonlinear static solves (full and co-rotational FEM's `equilibrium`); None:
         silent.
+    repair : repair the inverted elements of NNWarp's static poses (plain and
+        substructured) by a local nonlinear solve (`nnwarp.sim.repair`); False: the bare
+        warp.
     """
 
     net: Any | None = None
@@ -81,3 +84,4 @@ class BuildOptions:
     backend: str | None = None
     dynamics_fix: str = "none"
     progress: Callable[[str], None] | None = None
+    repair: bool = True

@@ -46,7 +46,9 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from nnwarp.errors import ParameterError, SimulationError
+from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.loads import ForceField
+from nnwarp.fem.materials import Material
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.nets import load_shipped_net
@@ -58,6 +60,7 @@ from nnwarp.sim.frames import (
     polar_rotation,
 )
 from nnwarp.sim.linear import LowRankMass, check_forces
+from nnwarp.sim.repair import RepairInfo, RepairOptions, repair_inversions
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import DENSITY, Setup
 from nnwarp.sim.simulator import BuildOptions
@@ -114,6 +117,9 @@ class SubstructuredSimulator:
         time (`nnwarp.substructure.parallel`), the same result to round-off. Call `close`
         (or use the simulator as a context manager) to stop the worker; it also stops
         when the simulator is collected or the program ends.
+    material : the body's nonlinear material, with which `equilibrium` repairs the
+        settled pose's inverted elements (`nnwarp.sim.repair`); None: no repair.
+    repair : True (default: `RepairOptions()`), False, or `RepairOptions`.
     options : `NNWarpSimulator`'s keyword arguments (young, poisson, density,
         integrator, rayleigh, lumped_mass, field, backend, on_extrapolation,
         net_dtype), for every domain.
@@ -140,6 +146,8 @@ class SubstructuredSimulator:
         modes: int | None = None,
         weighted_interface: bool = True,
         workers: int = 1,
+        material: Material | None = None,
+        repair: RepairOptions | bool = True,
         **options: Any,
     ) -> None:
         if len(domains.labels) != mesh.n_tets:
@@ -155,6 +163,10 @@ class SubstructuredSimulator:
         self.mesh = mesh
         self.anchors = np.unique(np.asarray(anchors, dtype=np.int64))
         self.domains = domains
+        self.material = material
+        self.repair = RepairOptions() if repair is True else (repair or None)
+        self.last_repair: RepairInfo | None = None
+        self._density = float(options.get("density", DENSITY))
         self.inertial = bool(inertial)
         self.reaction_inertia = reaction_inertia
         if workers not in (1, 2):
@@ -378,7 +390,9 @@ class SubstructuredSimulator:
         Substructured NNWarp has no direct static solve: the body is stepped from rest
         with its own integrator and damping (`nnwarp.sim.run.run_simulation`) until a
         step moves it by less than ``tol`` times its displacement, at most ``frames``
-        frames (the paper's way to its static figures).
+        frames (the paper's way to its static figures). With a ``material``, the
+        settled pose's inverted elements are then repaired (``repair``; `last_repair`
+        says what was done).
         """
 
         done = []
@@ -390,7 +404,11 @@ class SubstructuredSimulator:
             return bool(done)
 
         result = run_simulation(self, forces, frames, until=settled)
-        return result.state.u, bool(done)
+        u = result.state.u
+        if self.material is not None and self.repair is not None:
+            body = ElasticBody(self.mesh, self.material, self.anchors, self._density)
+            u, self.last_repair = repair_inversions(body, u, forces, self.repair)
+        return u, bool(done)
 
     def __enter__(self) -> SubstructuredSimulator:
         return self
@@ -621,4 +639,6 @@ def build_substructured(
         **linear,
         field=setup.feature_field(),
         workers=workers,
+        material=body.constitutive(),
+        repair=options.repair,
     )
