@@ -312,6 +312,7 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
 def _compare(args: argparse.Namespace) -> int:
     from nnwarp.evaluate.compare import (
         CompareConfig,
+        default_net,
         markdown_table,
         parse_methods,
         run_comparison,
@@ -344,8 +345,16 @@ def _compare(args: argparse.Namespace) -> int:
         domains=args.domains,
         workers=args.workers,
         fixed_dofs=tuple(int(d) for d in partial),
+        choose_by=args.choose_by,
     )
-    net = load_net(args.net, expect_material=args.material) if args.net else None
+    # a static comparison off the beam chooses NNWarp for the body unless a net is named
+    spec = args.net or default_net(args.mesh, args.static)
+    if spec == "auto":
+        net = "auto"
+    elif spec == "shipped":
+        net = None
+    else:
+        net = load_net(spec, expect_material=args.material)
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     result = run_comparison(mesh, anchors, parse_methods(args.methods), config, net, say)
     print(markdown_table(result))
@@ -884,7 +893,21 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument(
         "--material", default=defaults.MATERIAL, help="material of full FEM and the net"
     )
-    co.add_argument("--net", default=None, help="net file (.npz); default the shipped net")
+    co.add_argument(
+        "--net",
+        default=None,
+        help="NNWarp's net: a file (.npz), 'shipped' (the material's shipped net), or"
+        " 'auto': the nnwarp row is chosen among the beam net, the family net and, with"
+        " --domains in a static comparison, substructured NNWarp, by the smallest error"
+        " estimate of their static poses (default: auto with --static on a mesh that is"
+        " not a beam, else shipped)",
+    )
+    co.add_argument(
+        "--choose-by",
+        default="estimate",
+        choices=("estimate", "potential", "residual"),
+        help="what --net auto minimizes over its candidates' static poses",
+    )
     co.add_argument(
         "--net-dtype",
         default="float32",

@@ -293,3 +293,34 @@ def test_static_comparison_reports_full_fems_newton_steps() -> None:
     assert any(line.strip().startswith("Newton 1: residual") for line in lines), lines
     assert any("converged in" in line for line in lines), lines
     assert lines[-1].startswith("linear: static error")  # then each row's line, as before
+
+
+def test_static_compare_chooses_nnwarp_off_the_beam(tmp_path, capsys):
+    """`nnwarp compare MESH --static` on a mesh that is not a beam: the nnwarp row is the
+    choice of `nnwarp.evaluate.choice` (smallest error estimate), and says so; on the
+    beam, and with a net named, it is the shipped net's as before."""
+    from nnwarp.evaluate.compare import default_net
+    from nnwarp.mesh.io import write_mesh
+
+    assert default_net("beam", True) == "shipped" and default_net("T", True) == "shipped"
+    assert default_net("meshes/nnwarp-authors/dummybar.1", True) == "shipped"
+    assert default_net("dragon.1", True) == "auto" and default_net("dragon.1", False) == "shipped"
+    mesh, _ = load_mesh("T", resolution=(8, 2, 2))
+    path = tmp_path / "tee.vtu"
+    write_mesh(mesh, path)
+    out = tmp_path / "auto.json"
+    args = ["compare", str(path), "--anchors", "x > 2.99", "--static", "--timing-frames", "1"]
+    args += ["--young", "3e3"]
+    main([*args, "--methods", "linear,nnwarp", "--json", str(out), "--quiet"])
+    row = json.loads(out.read_text())["methods"]["nnwarp"]
+    choice = row["choice"]
+    assert set(choice["candidates"]) == {"nnwarp", "family"}
+    estimates = {k: c["estimate"] for k, c in choice["candidates"].items()}
+    assert choice["chosen"] == min(estimates, key=estimates.get)
+    assert f"chose {choice['chosen']}" in choice["reason"]
+    assert "NNWarp (auto: " in capsys.readouterr().out
+    main([*args, "--methods", "nnwarp", "--net", "shipped", "--json", str(out), "--quiet"])
+    plain = json.loads(out.read_text())["methods"]["nnwarp"]
+    assert "choice" not in plain
+    if choice["chosen"] == "nnwarp":  # the chosen pose is the candidate's own
+        assert plain["mean_error"] == pytest.approx(row["mean_error"], rel=1e-9)

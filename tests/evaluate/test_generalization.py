@@ -13,6 +13,7 @@ from nnwarp.evaluate.generalization import (
     models,
     run_case,
     run_suite,
+    summarize,
     young_for_level,
 )
 from nnwarp.sim.linear import LinearSimulator
@@ -39,9 +40,12 @@ def test_quick_suite_rows_and_summary(quick):
         assert c["full"]["ok"], c["full"]["reason"]
         m = c["methods"]
         assert set(m) == {"linear", "rotated", "nnwarp", "family", "chosen", "refined"}
-        # the chosen row is the lower-energy of the two nets' poses
+        # the chosen row is the smaller error estimate of the two nets' poses
         pick = m["chosen"]["pick"]
-        assert m[pick]["potential"] == min(m["nnwarp"]["potential"], m["family"]["potential"])
+        assert m[pick]["estimate"] == min(m["nnwarp"]["estimate"], m["family"]["estimate"])
+        assert m["chosen"]["pick_by_potential"] in ("nnwarp", "family")
+        # bending under gravity and +z: no buckling, the critical load factor far above 1
+        assert not c["full"]["buckles"] and c["full"]["load_factor"] > 1.0
         assert m["chosen"]["error"] == m[pick]["error"]
         # refinement from the lowest-energy start: its residual is never above NNWarp's
         assert m["refined"]["residual"] <= m["nnwarp"]["residual"] * (1 + 1e-9)
@@ -51,7 +55,9 @@ def test_quick_suite_rows_and_summary(quick):
         assert c["methods"]["nnwarp"]["error"] < c["methods"]["linear"]["error"]
         assert c["methods"]["refined"]["error"] < 0.01
     s = quick["summary"]
-    assert s["cases"] == 6 and s["full_failed"] == 0
+    assert s["cases"] == 6 and s["full_failed"] == 0 and s["buckled"] == 0
+    assert s["levels_stable"] == s["levels"]
+    assert s["goals"]["all"]["nnwarp"]["cases"] == 6
     assert -1.0 <= s["spearman_residual_error"] <= 1.0
     assert "| 10% | nnwarp | 6 |" in markdown(quick)
     assert len(quick["worst"]) == 5
@@ -86,10 +92,10 @@ def test_substructured_row_on_a_shape_with_domains() -> None:
     assert tee.domains is not None and table.domains is None
     row = run_case(tee, "gravity", 0.10, ("linear", "nnwarp", "substructured", "chosen"))
     sub = row["methods"]["substructured"]
-    # the chosen row picks the lowest incremental potential among the warped poses
+    # the chosen row picks the smallest error estimate among the warped poses
     m = row["methods"]
     pick = m["chosen"]["pick"]
-    assert m[pick]["potential"] == min(m["nnwarp"]["potential"], sub["potential"])
+    assert m[pick]["estimate"] == min(m["nnwarp"]["estimate"], sub["estimate"])
     assert sub["converged"] and sub["domains"] == 3
     # measured 3.6 % against linear's 6.1 % (T 8x2x2, gravity, 10 % level)
     assert sub["error"] < 0.8 * row["methods"]["linear"]["error"] and sub["error"] < 0.05
@@ -97,3 +103,25 @@ def test_substructured_row_on_a_shape_with_domains() -> None:
         "substructured"
         not in run_case(table, "gravity", 0.10, ("linear", "substructured"))["methods"]
     )
+
+
+def test_buckling_is_reported_with_its_reason_and_left_out_of_the_stable_goals():
+    """Axial compression of the T's stem (+x pushes toward its anchored face) buckles it
+    at the 10 % level; tension (-x) does not. The case stays in the suite, with the
+    reason, and the stable statistics leave it out."""
+    tee = models(MESHES, quick=True)[0]
+    pushed = run_case(tee, "+x", 0.1, methods=("linear", "nnwarp"))
+    pulled = run_case(tee, "-x", 0.1, methods=("linear", "nnwarp"))
+    assert pushed["full"]["ok"] and pushed["full"]["buckles"]
+    assert pushed["full"]["load_factor"] < 0.5 and "buckles" in pushed["full"]["reason"]
+    assert not pulled["full"]["buckles"] and pulled["full"]["reason"] == ""
+    # full FEM left the linear branch: linear is far off where it buckles, close where not
+    assert pushed["methods"]["linear"]["error"] > 0.5 > 5 * pulled["methods"]["linear"]["error"]
+    for row in (pushed, pulled):
+        row.pop("poses")
+    s = summarize([pushed, pulled])
+    assert s["buckled"] == 1 and s["buckled_cases"][0].startswith("T +x 10%")
+    assert s["goals"]["all"]["cases"] == 2 and s["goals"]["stable"]["cases"] == 1
+    assert s["goals"]["stable"]["nnwarp"]["worst_case"] == "T -x 10%"
+    text = markdown({"cases": [pushed, pulled], "summary": s})
+    assert "buckles (critical load factor" in text and "does not buckle" in text

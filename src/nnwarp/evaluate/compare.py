@@ -18,6 +18,14 @@ Rayleigh damping and number of frames:
 - ``full``: full nonlinear FEM of the chosen material, the ground truth
   (`nnwarp.sim.full.FullSimulator`), always run.
 
+With ``net="auto"`` the ``nnwarp`` row is NNWarp chosen for the body without a
+reference (`nnwarp.evaluate.choice.choose_static`): the beam-trained net, the
+family-trained net and, with ``CompareConfig.domains``, NNWarp substructured, whichever
+static pose has the smallest error estimate (``CompareConfig.choose_by``); the row's
+"choice" says which and why. In a dynamic comparison the net is chosen so (the full-space
+nets only) and then run. `nnwarp compare --static` does this by default on every mesh
+but a beam (`default_net`).
+
 Every row also carries the physics check of its last pose against the material
 (`nnwarp.sim.residual`): the relative equilibrium residual (static) or step residual
 (dynamic), and the number of elements with det F < 0.1.
@@ -48,6 +56,8 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.errors import ParameterError
+from nnwarp.evaluate.choice import SETTLE as CHOICE_SETTLE
+from nnwarp.evaluate.choice import Choice, candidate_nets, choose_static
 from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.loads import DirectionalField, ForceField, Gravity
 from nnwarp.files import atomic_write_bytes, atomic_write_with
@@ -78,6 +88,20 @@ from nnwarp.substructure.simulate import build_substructured
 METHODS: tuple[str, ...] = tuple(REGISTRY)
 """The built-in method names, in table order; `run_comparison` accepts every method of
 `nnwarp.sim.registry.METHODS`, also those registered later."""
+
+
+def default_net(spec: str, static: bool) -> str:
+    """`nnwarp compare`'s NNWarp net when none is named: "auto" (`run_comparison`'s
+    choice) in a static comparison of a mesh that is not a beam, else "shipped".
+
+    A beam (``"beam"``, a generated beam shape, the authors' training beam
+    ``dummybar``) is the shipped net's own ground, where the paper's figures come from,
+    so it keeps the shipped net; and the choice needs static poses.
+    """
+    from nnwarp.mesh.generate import BEAM_KINDS
+
+    beam = spec == "beam" or spec in BEAM_KINDS or Path(spec).name.startswith("dummybar")
+    return "auto" if static and not beam else "shipped"
 
 
 def method_label(method: str) -> str:
@@ -122,6 +146,8 @@ class CompareConfig:
     fixed_dofs : DOFs ``3 * node + component`` held in some components only, besides
         the anchors (an anchor DOF file's partially listed nodes,
         `nnwarp.mesh.load.load_constrained`); default none.
+    choose_by : what ``net="auto"`` minimizes over its candidates
+        (`nnwarp.evaluate.choice.CRITERIA`: "estimate", "potential", "residual").
     """
 
     material: str = MATERIAL
@@ -144,6 +170,7 @@ class CompareConfig:
     domains: str | None = None
     workers: int = 1
     fixed_dofs: tuple[int, ...] = ()
+    choose_by: str = "estimate"
 
     def field(self) -> ForceField:
         """The external force field of the comparison (gravity takes the body's density)."""
@@ -183,7 +210,7 @@ SUBSTRUCTURED = "substructured"
 """The row of NNWarp substructured on ``CompareConfig.domains`` (not a registry method:
 it needs the domains)."""
 
-SETTLE = Stepping("implicit-euler", 0.05, (4.0, 0.01))
+SETTLE = CHOICE_SETTLE
 """The stepping that settles the substructured row's static pose (the paper's damped
 dynamics; its equilibrium does not depend on it)."""
 
@@ -264,12 +291,17 @@ def _static_row(
     reference,
     timing_frames: int,
     check: PhysicsCheck,
+    solved: tuple[np.ndarray, bool, float] | None = None,
 ) -> tuple[dict, object]:
     """One method's static row (error of its equilibrium, solve seconds, its physics
-    check) and its ms a frame over `timing_frames` dynamic frames from rest."""
-    t0 = time.perf_counter()
-    u, converged = sim.equilibrium(forces)
-    seconds = time.perf_counter() - t0
+    check) and its ms a frame over `timing_frames` dynamic frames from rest; `solved`:
+    the equilibrium (u, converged, seconds) when it was already computed."""
+    if solved is None:
+        t0 = time.perf_counter()
+        u, converged = sim.equilibrium(forces)
+        seconds = time.perf_counter() - t0
+    else:
+        u, converged, seconds = solved
     error = 0.0 if reference is None else relative_l2(u, reference)
     residual = check.static(u, forces)
     _, frame_seconds, _ = simulate(sim, forces, timing_frames)
@@ -307,15 +339,16 @@ def run_comparison(
     mesh, anchors : rest mesh and (k,) anchored nodes.
     methods : `METHODS` names; "full" (the reference) is always run.
     config : shared set-up, default `CompareConfig()`.
-    net : NNWarp's network (default the shipped net of the material).
+    net : NNWarp's network (default the shipped net of the material), or "auto": the
+        ``nnwarp`` row is chosen among the candidates of `nnwarp.evaluate.choice`.
     progress : called with a line after each method.
 
     Returns
     -------
     dict with "mesh" (name, nodes, tets), "config", "methods" (name -> "mean_error",
     "final_error", "max_error", "errors" (frames,), "ms_per_frame", "setup_s",
-    "max_displacement") and "final" (name -> (n,3) last displacement, a
-    numpy array; dropped by `to_json`).
+    "max_displacement"; with ``net="auto"`` the nnwarp row's "choice") and "final"
+    (name -> (n,3) last displacement, a numpy array; dropped by `to_json`).
     """
     config = config or CompareConfig()
     if config.frames < 1:
@@ -331,6 +364,16 @@ def run_comparison(
         order.append(SUBSTRUCTURED)
     setup = config.setup(mesh, anchors)
     forces = setup.forces()
+    auto = isinstance(net, str) and net == "auto"
+    if isinstance(net, str) and not auto:
+        raise ParameterError(f'net must be a net object, None or "auto", got {net!r}')
+    choice = None
+    if auto and "nnwarp" in order:
+        choice, nets = _choose(mesh, anchors, config, setup, forces, substructured, progress)
+        # the chosen net (the substructured candidate runs the family net where there is one)
+        net = nets.get("family" if choice.name == SUBSTRUCTURED else choice.name)
+    elif auto:
+        net = None
     reference = None
     rows: dict[str, dict] = {}
     final: dict[str, np.ndarray] = {}
@@ -339,14 +382,22 @@ def run_comparison(
         t0 = time.perf_counter()
         # a static comparison's Newton solves report their steps (minutes on a big mesh)
         newton = progress if config.static and method in ("full", "corotational") else None
-        sim = build_simulator(method, mesh, anchors, config, net, newton)
+        built = method
+        if method == "nnwarp" and choice is not None and choice.name == SUBSTRUCTURED:
+            built = SUBSTRUCTURED
+        sim = build_simulator(built, mesh, anchors, config, net, newton)
         setup_s = time.perf_counter() - t0
         if config.static:
+            solved = None
+            if choice is not None and method in ("nnwarp", SUBSTRUCTURED):
+                solved = _chosen_pose(choice, method, sim, forces, config)
             rows[method], final[method] = _static_row(
-                method, sim, forces, reference, config.timing_frames, check
+                method, sim, forces, reference, config.timing_frames, check, solved
             )
             sim.close()
             rows[method]["setup_s"] = setup_s
+            if method == "nnwarp" and choice is not None:
+                rows[method]["choice"] = choice.as_dict()
             reference = final[method] if reference is None else reference
             if progress is not None:
                 r = rows[method]
@@ -373,6 +424,8 @@ def run_comparison(
             "inverted": int(max(r.inverted for r in residuals)),
             "min_j": float(min(r.min_j for r in residuals)),
         }
+        if method == "nnwarp" and choice is not None:
+            rows[method]["choice"] = choice.as_dict()
         final[method] = us[-1]
         sim.close()
         if progress is not None:
@@ -390,6 +443,58 @@ def run_comparison(
         "summary": summary(ordered),
         "final": {m: final[m] for m in ordered},
     }
+
+
+def _choose(
+    mesh: TetMesh,
+    anchors: np.ndarray,
+    config: CompareConfig,
+    setup: Setup,
+    forces: np.ndarray,
+    substructured: bool,
+    progress: Callable[[str], None] | None,
+) -> tuple[Choice, dict[str, object]]:
+    """The ``net="auto"`` choice of a comparison (`nnwarp.evaluate.choice`) and its
+    full-space nets by name; the substructured candidate is in a static comparison with
+    domains only."""
+    nets = candidate_nets(config.material)
+    domains = None
+    if config.static and substructured:
+        if config.domains is None:
+            raise ParameterError("the substructured row needs domains (--domains FILE|auto)")
+        domains = comparison_domains(mesh, anchors, config.domains)
+    choice = choose_static(
+        setup,
+        forces,
+        nets,
+        domains,
+        config.choose_by,
+        config.net_dtype,
+        config.workers,
+        progress=progress,
+    )
+    if progress is not None:
+        progress(choice.reason)
+    return choice, nets
+
+
+def _chosen_pose(
+    choice: Choice, method: str, sim: Simulator, forces: np.ndarray, config: CompareConfig
+) -> tuple[np.ndarray, bool, float] | None:
+    """The static pose a choice already computed for a row (None: the row solves it):
+    the nnwarp row's is the chosen candidate's (refined from every candidate's and the
+    linear pose when ``config.refine``), the substructured row's its candidate's."""
+    name = choice.name if method == "nnwarp" else SUBSTRUCTURED
+    c = choice.candidates.get(name)
+    if c is None or c.failed:
+        return None
+    if method == "nnwarp" and config.refine and hasattr(sim, "refine_static"):
+        t0 = time.perf_counter()
+        starts = {k: v.u for k, v in choice.candidates.items() if not v.failed}
+        starts["linear"] = sim.linear.static_solve(forces)
+        u = sim.refine_static(starts, forces, config.refine)
+        return u, c.converged, c.seconds + time.perf_counter() - t0
+    return c.u, c.converged, c.seconds
 
 
 def summary(rows: dict[str, dict]) -> dict[str, float | str | None]:
@@ -426,8 +531,11 @@ def to_json(result: dict) -> dict:
     return {k: v for k, v in result.items() if k != "final"}
 
 
-def _label(method: str, config: dict) -> str:
-    """A method's table label; NNWarp's says when it is refined."""
+def _label(method: str, config: dict, row: dict | None = None) -> str:
+    """A method's table label; NNWarp's says when it is refined, and what it chose."""
+    if method == "nnwarp" and row is not None and "choice" in row:
+        plain = _label(method, config)
+        return f"{plain} (auto: {row['choice']['chosen']})"
     fix = config.get("dynamics_fix", "none")
     if method == "nnwarp" and (config.get("refine") or fix != "none"):
         label = f"NNWarp refined ({config['refine']} it.)" if config.get("refine") else "NNWarp"
@@ -456,8 +564,9 @@ def markdown_table(result: dict) -> str:
         for m, r in result["methods"].items():
             note = "" if r["converged"] else " (fixed point not converged)"
             lines.append(
-                f"| {_label(m, cfg)} | {100 * r['mean_error']:.2f}%{note} | {r['residual']:.3g} |"
-                f" {r['inverted']} | {r['max_displacement']:.3f} | {r['solve_s']:.3f} |"
+                f"| {_label(m, cfg, r)} | {100 * r['mean_error']:.2f}%{note} |"
+                f" {r['residual']:.3g} | {r['inverted']} | {r['max_displacement']:.3f} |"
+                f" {r['solve_s']:.3f} |"
                 f" {r['ms_per_frame']:.2f} | {r['setup_s']:.3f} |"
             )
     else:
@@ -472,12 +581,15 @@ def markdown_table(result: dict) -> str:
         ]
         for m, r in result["methods"].items():
             lines.append(
-                f"| {_label(m, cfg)} | {100 * r['mean_error']:.2f}% |"
+                f"| {_label(m, cfg, r)} | {100 * r['mean_error']:.2f}% |"
                 f" {100 * r['final_error']:.2f}% | {100 * r['max_error']:.2f}% |"
                 f" {r['residual']:.3g} | {r['inverted']} | {r['ms_per_frame']:.2f} |"
                 f" {r['setup_s']:.3f} |"
             )
     s = result["summary"]
+    choice = result["methods"].get("nnwarp", {}).get("choice")
+    if choice is not None:
+        lines += ["", f"NNWarp auto: {choice['reason']}"]
     parts = []
     if s["error_ratio"] is not None:
         parts.append(

@@ -17,19 +17,23 @@ A case is (model, load, level):
 
 Methods (`nnwarp.evaluate.compare`): linear, force-rotated linear (Eq. 6 without the
 net), NNWarp with the beam-trained net and with the family-trained net, the lower-energy
-of those two (`METHODS`), NNWarp refined by K quasi-Newton iterations
+of those two by the error estimate (`METHODS`), NNWarp refined by K quasi-Newton iterations
 (`nnwarp.sim.refine`), and optionally co-rotational FEM (its own Newton solve, slow on
 the large models). Per case:
 each method's relative L2 error against full FEM, its physics check (relative
 equilibrium residual, elements with det F < 0.1), and for NNWarp the share of free nodes
 outside the net's training coverage per feature. A case where full FEM fails is kept
-with the reason.
+with the reason; so is one where the load buckles the body (`nnwarp.sim.stability`:
+the linearized critical load factor of the linear branch is below 1, so full FEM's
+equilibrium is on another branch than the linear one every warp starts from), with its
+load factor.
 
 The summary (`summarize`) gives, per level, the worst NNWarp / linear error ratio and the
 worst refined error, the cases where NNWarp is worse than linear or inverts elements
 where full FEM does not, and the Spearman rank correlation between the residual and the
 true error over every (case, method) row: whether the residual can be trusted without
-a reference.
+a reference; all of it over every case ("levels") and over the cases where full FEM
+does not buckle ("levels_stable"), and the issue's goals over both ("goals").
 """
 
 from __future__ import annotations
@@ -61,6 +65,7 @@ from nnwarp.sim.registry import build
 from nnwarp.sim.residual import PhysicsCheck
 from nnwarp.sim.setup import Body, Setup
 from nnwarp.sim.simulator import BuildOptions
+from nnwarp.sim.stability import linear_stability
 from nnwarp.substructure.domains import Domains
 from nnwarp.substructure.simulate import build_substructured
 
@@ -85,7 +90,8 @@ METHODS: tuple[str, ...] = (
 """Row names, in the order they run. "nnwarp" uses the given (default the shipped, beam-
 trained) net, "family" the family-trained net (`nnwarp.data.family`), "chosen" whichever
 of the warped poses (the two nets', and the substructured one where it ran) has the
-lowest incremental potential (no reference needed), "refined"
+smallest error estimate (`nnwarp.evaluate.choice`, no reference needed; "pick" names it,
+"pick_by_potential" the one of lowest potential energy), "refined"
 `refine` quasi-Newton iterations from the lowest-energy of every pose computed;
 "substructured" NNWarp with the family net on the model's domains (the authors' files,
 a beam shape's own parts), settled by its damped dynamics
@@ -243,6 +249,13 @@ def run_case(
         row["full"] = {"ok": False, "reason": str(exc).split("\n")[0][:200], "inverted": None}
         u_full = None
     row["full"]["seconds"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    stability = linear_stability(body, forces)
+    row["full"]["load_factor"] = stability.as_dict()["load_factor"]
+    row["full"]["buckles"] = stability.buckles
+    row["full"]["stability_seconds"] = time.perf_counter() - t0
+    if stability.buckles and row["full"]["ok"]:
+        row["full"]["reason"] = stability.reason
     row["poses"]["full"] = u_full
     config = CompareConfig(material=material, young=E, poisson=0.3, net_dtype="float64")
 
@@ -272,9 +285,13 @@ def run_case(
         elif method == "chosen":
             if not warped:
                 raise ParameterError("the chosen row needs the nnwarp or family row")
-            pick = min(warped, key=lambda k: row["methods"][k]["potential"])
+            for k, (_, u, _) in warped.items():  # as nnwarp.evaluate.choice.choose_static
+                r = row["methods"][k]
+                r.setdefault("estimate", estimator.static_error_estimate(u, forces))
+            pick = min(warped, key=lambda k: row["methods"][k]["estimate"])
             u = warped[pick][1]
-            extra = {"pick": pick}
+            by_energy = min(warped, key=lambda k: row["methods"][k]["potential"])
+            extra = {"pick": pick, "pick_by_potential": by_energy}
         elif method == "refined":
             if not warped:
                 sim = build_simulator("nnwarp", mesh, anchors, config, net)
@@ -331,7 +348,7 @@ def run_case(
     if estimator is None:
         estimator = build_simulator("nnwarp", mesh, anchors, config, net)
     for method, r in row["methods"].items():
-        if "failed" not in r:
+        if "failed" not in r and "estimate" not in r:
             r["estimate"] = estimator.static_error_estimate(row["poses"][method], forces)
     return row
 
@@ -421,49 +438,130 @@ def _worst(cases: list[dict]) -> list[int]:
     return [i for _, i in sorted(scored, reverse=True)]
 
 
+REFINED_GOAL = {0.05: 0.02, 0.10: 0.02, 0.25: 0.05}
+"""The issue's bound on the refined error per level."""
+
+
+def _level_entry(rows: list[dict]) -> dict:
+    """The goals' figures of one level's cases (see `summarize`)."""
+    entry: dict = {"cases": len(rows)}
+    for m in ("rotated", "nnwarp", "family", "substructured", "chosen", "refined"):
+        ratio = [
+            (c["methods"][m]["error"] / c["methods"]["linear"]["error"], c)
+            for c in rows
+            if c["methods"].get(m, {}).get("error") is not None
+            and c["methods"].get("linear", {}).get("error")
+        ]
+        if not ratio:
+            continue
+        worst = max(ratio, key=lambda t: t[0])
+        entry[f"{m}_worst_ratio"] = worst[0]
+        entry[f"{m}_worst_ratio_case"] = f"{worst[1]['model']} {worst[1]['load']}"
+        entry[f"{m}_above_linear"] = sum(r > 1.0 for r, _ in ratio)
+        entry[f"{m}_above_third"] = sum(r > 1.0 / 3.0 for r, _ in ratio)
+        entry[f"{m}_inverts"] = sum(
+            c["methods"][m]["inverted"] > 0 and c["full"]["inverted"] == 0 for _, c in ratio
+        )
+    refined = [
+        (c["methods"]["refined"]["error"], c)
+        for c in rows
+        if c["methods"].get("refined", {}).get("error") is not None
+    ]
+    if refined:
+        worst = max(refined, key=lambda t: t[0])
+        entry["refined_worst"] = worst[0]
+        entry["refined_worst_case"] = f"{worst[1]['model']} {worst[1]['load']}"
+        entry["refined_worse_than_plain"] = sum(
+            e > c["methods"]["nnwarp"]["error"]
+            for e, c in refined
+            if c["methods"].get("nnwarp", {}).get("error") is not None
+        )
+    for m in METHODS:
+        errs = [
+            c["methods"][m]["error"]
+            for c in rows
+            if c["methods"].get(m, {}).get("error") is not None
+        ]
+        if errs:
+            entry[f"{m}_median"] = float(np.median(errs))
+            entry[f"{m}_max"] = float(np.max(errs))
+    return entry
+
+
+def _goals(cases: list[dict]) -> dict:
+    """The issue's goals over a set of cases: per warped row, the worst error / linear's
+    over every level (goal <= 1/3) and its case, the cases above 1/3 and above linear;
+    the refined row's worst error per level against `REFINED_GOAL` and the cases over it."""
+    out: dict = {"cases": len(cases)}
+    for m in ("nnwarp", "family", "substructured", "chosen"):
+        ratio = [
+            (c["methods"][m]["error"] / c["methods"]["linear"]["error"], c)
+            for c in cases
+            if c["methods"].get(m, {}).get("error") is not None
+            and c["methods"].get("linear", {}).get("error")
+        ]
+        if not ratio:
+            continue
+        worst = max(ratio, key=lambda t: t[0])
+        out[m] = {
+            "worst_ratio": worst[0],
+            "worst_case": _case_name(worst[1]),
+            "above_third": sum(r > 1.0 / 3.0 for r, _ in ratio),
+            "above_linear": sum(r > 1.0 for r, _ in ratio),
+            "cases": len(ratio),
+        }
+    refined = {}
+    for level in sorted({c["level"] for c in cases}):
+        errs = [
+            (c["methods"]["refined"]["error"], c)
+            for c in cases
+            if c["level"] == level and c["methods"].get("refined", {}).get("error") is not None
+        ]
+        if not errs:
+            continue
+        bound = REFINED_GOAL.get(round(level, 6), 0.05)
+        worst = max(errs, key=lambda t: t[0])
+        refined[f"{level:g}"] = {
+            "worst": worst[0],
+            "worst_case": _case_name(worst[1]),
+            "goal": bound,
+            "over_goal": sum(e > bound for e, _ in errs),
+            "cases": len(errs),
+        }
+    if refined:
+        out["refined"] = refined
+    return out
+
+
+def _case_name(c: dict) -> str:
+    return f"{c['model']} {c['load']} {100 * c['level']:g}%"
+
+
 def summarize(cases: list[dict]) -> dict:
-    """Per level and over all cases: the goals' figures (see the module docstring)."""
+    """Per level and over all cases: the goals' figures (see the module docstring);
+    "levels" over every case where full FEM converged, "levels_stable" and the second
+    half of "goals" over those where the load does not buckle the body either."""
     from scipy.stats import spearmanr
 
     ok = [c for c in cases if c["full"]["ok"]]
-    out: dict = {"cases": len(cases), "full_failed": len(cases) - len(ok), "levels": {}}
-    for level in sorted({c["level"] for c in ok}):
-        rows = [c for c in ok if c["level"] == level]
-        entry: dict = {"cases": len(rows)}
-        for m in ("rotated", "nnwarp", "family", "substructured", "chosen", "refined"):
-            ratio = [
-                (c["methods"][m]["error"] / c["methods"]["linear"]["error"], c)
-                for c in rows
-                if m in c["methods"] and c["methods"].get("linear", {}).get("error")
-            ]
-            if not ratio:
-                continue
-            worst = max(ratio, key=lambda t: t[0])
-            entry[f"{m}_worst_ratio"] = worst[0]
-            entry[f"{m}_worst_ratio_case"] = f"{worst[1]['model']} {worst[1]['load']}"
-            entry[f"{m}_above_linear"] = sum(r > 1.0 for r, _ in ratio)
-            entry[f"{m}_above_third"] = sum(r > 1.0 / 3.0 for r, _ in ratio)
-            entry[f"{m}_inverts"] = sum(
-                c["methods"][m]["inverted"] > 0 and c["full"]["inverted"] == 0 for _, c in ratio
-            )
-        refined = [(c["methods"]["refined"]["error"], c) for c in rows if "refined" in c["methods"]]
-        if refined:
-            worst = max(refined, key=lambda t: t[0])
-            entry["refined_worst"] = worst[0]
-            entry["refined_worst_case"] = f"{worst[1]['model']} {worst[1]['load']}"
-            entry["refined_worse_than_plain"] = sum(
-                e > c["methods"]["nnwarp"]["error"] for e, c in refined
-            )
-        for m in METHODS:
-            errs = [
-                c["methods"][m]["error"]
-                for c in rows
-                if c["methods"].get(m, {}).get("error") is not None
-            ]
-            if errs:
-                entry[f"{m}_median"] = float(np.median(errs))
-                entry[f"{m}_max"] = float(np.max(errs))
-        out["levels"][f"{level:g}"] = entry
+    stable = [c for c in ok if not c["full"].get("buckles", False)]
+    out: dict = {
+        "cases": len(cases),
+        "full_failed": len(cases) - len(ok),
+        "buckled": len(ok) - len(stable),
+        "buckled_cases": [
+            f"{_case_name(c)} (load factor {c['full']['load_factor']:.3g})"
+            for c in ok
+            if c["full"].get("buckles", False)
+        ],
+        "levels": {},
+        "levels_stable": {},
+        "goals": {"all": _goals(ok), "stable": _goals(stable)},
+    }
+    for key, subset in (("levels", ok), ("levels_stable", stable)):
+        for level in sorted({c["level"] for c in subset}):
+            rows = [c for c in subset if c["level"] == level]
+            out[key][f"{level:g}"] = _level_entry(rows)
     pairs = [
         (r["residual"], r["error"])
         for c in ok
@@ -493,26 +591,39 @@ def summarize(cases: list[dict]) -> dict:
     return out
 
 
-def markdown(result: dict) -> str:
-    """The suite as Markdown: the summary per level, then one row per case."""
-    s = result["summary"]
+def _goal_lines(goals: dict) -> list[str]:
+    """The issue's goals over every case and over the stable ones, as bullet lines."""
+    lines = []
+    for key, title in (("all", "every case"), ("stable", "cases where full FEM does not buckle")):
+        g = goals.get(key)
+        if not g:
+            continue
+        parts = []
+        for m in ("nnwarp", "chosen"):
+            if m in g:
+                e = g[m]
+                parts.append(
+                    f"{m} worst error / linear's {e['worst_ratio']:.2f} ({e['worst_case']}),"
+                    f" above 1/3 in {e['above_third']} of {e['cases']}, above linear in"
+                    f" {e['above_linear']}"
+                )
+        for level, e in g.get("refined", {}).items():
+            parts.append(
+                f"refined at {100 * float(level):g}%: worst {100 * e['worst']:.2f}%"
+                f" ({e['worst_case']}), over {100 * e['goal']:g}% in {e['over_goal']} of"
+                f" {e['cases']}"
+            )
+        lines.append(f"- over the {g['cases']} {title}: " + "; ".join(parts))
+    return [""] + lines if lines else []
+
+
+def _level_table(levels: dict) -> list[str]:
     lines = [
-        f"{s['cases']} cases ({s['full_failed']} where full FEM failed); Spearman rank"
-        f" correlation with the true error over all rows: error estimate"
-        f" {s.get('spearman_estimate_error', float('nan')):.3f}, residual"
-        f" {s.get('spearman_residual_error', float('nan')):.3f}"
-        f" ({s.get('spearman_nnwarp', float('nan')):.3f} over NNWarp's); refined"
-        " worse than unrefined NNWarp in "
-        + ", ".join(
-            f"{e.get('refined_worse_than_plain', '-')} ({100 * float(v):g}%)"
-            for v, e in s["levels"].items()
-        ),
-        "",
         "| level | row | cases | worst error / linear's (case) | above linear | above 1/3 of"
         " linear | inverts where full FEM does not | median error | max error |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for level, e in s["levels"].items():
+    for level, e in levels.items():
         for m in ("linear", "rotated", "nnwarp", "family", "substructured", "chosen", "refined"):
             if f"{m}_median" not in e:
                 continue
@@ -526,13 +637,40 @@ def markdown(result: dict) -> str:
                 f"| {100 * float(level):g}% | {m} | {e['cases']} | {ratio} |"
                 f" {100 * e[f'{m}_median']:.2f}% | {100 * e[f'{m}_max']:.2f}% |"
             )
+    return lines
+
+
+def markdown(result: dict) -> str:
+    """The suite as Markdown: the summary per level, then one row per case."""
+    s = result["summary"]
+    lines = [
+        f"{s['cases']} cases ({s['full_failed']} where full FEM failed, {s.get('buckled', 0)}"
+        " where the load buckles the body); Spearman rank"
+        f" correlation with the true error over all rows: error estimate"
+        f" {s.get('spearman_estimate_error', float('nan')):.3f}, residual"
+        f" {s.get('spearman_residual_error', float('nan')):.3f}"
+        f" ({s.get('spearman_nnwarp', float('nan')):.3f} over NNWarp's); refined"
+        " worse than unrefined NNWarp in "
+        + ", ".join(
+            f"{e.get('refined_worse_than_plain', '-')} ({100 * float(v):g}%)"
+            for v, e in s["levels"].items()
+        ),
+    ]
+    lines += _goal_lines(s.get("goals", {}))
+    for key, title in (
+        ("levels", "Every case"),
+        ("levels_stable", "The cases where full FEM does not buckle"),
+    ):
+        if not s.get(key):
+            continue
+        lines += ["", f"{title}:", ""] + _level_table(s[key])
     methods = [m for m in METHODS if any(m in c["methods"] for c in result["cases"])]
     lines += [
         "",
         "| model | load | level | E | "
         + " | ".join(methods)
-        + " | NNWarp residual | J < 0.1 (NNWarp / full) | outside coverage |",
-        "|---|---|---|---|" + "---|" * len(methods) + "---|---|---|",
+        + " | NNWarp residual | J < 0.1 (NNWarp / full) | outside coverage | full FEM |",
+        "|---|---|---|---|" + "---|" * len(methods) + "---|---|---|---|",
     ]
     for c in result["cases"]:
         cells = []
@@ -556,8 +694,19 @@ def markdown(result: dict) -> str:
             f"| {c['model']} | {c['load']} | {100 * c['level']:g}% | {c['young']:.4g} | "
             + " | ".join(cells)
             + f" | {nn.get('residual', float('nan')):.3g} | {inv} | {covtext} |"
+            + f" {_full_cell(full)} |"
         )
     return "\n".join(lines)
+
+
+def _full_cell(full: dict) -> str:
+    """Full FEM's state in a case row: converged, buckles (with its load factor), failed."""
+    if not full["ok"]:
+        return f"failed: {full['reason'][:60]}"
+    lam = full.get("load_factor")
+    if full.get("buckles"):
+        return f"buckles (critical load factor {lam:.2g})"
+    return "ok" if lam is None else f"ok (critical load factor {lam:.2g})"
 
 
 def to_json(result: dict) -> dict:

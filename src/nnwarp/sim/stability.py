@@ -7,23 +7,27 @@ on thin legs folds). Linear elasticity and every warp of it stay on the linear b
 so their errors against full FEM there say nothing about the warp: the case has to be
 reported with its reason.
 
-The test is the classic linearized buckling analysis, with the material's own tangent:
-along the linear load path u(t) = t u_lin (u_lin = K0^-1 f) the unprojected tangent
-stiffness of the nonlinear energy is, to first order,
+The test is the classic linearized buckling analysis (e.g. Bathe, "Finite Element
+Procedures", Sec. 6.8.2): under the load factor t the linear branch carries the stress
+t sigma_lin of the linear solution u_lin = K0^-1 f, and its tangent stiffness is
 
-    H(t u_lin) = K0 + t D,    D = dH/dt (t = 0) = (H(e u_lin) - H(-e u_lin)) / 2e,
+    K(t) = K0 + t K_sigma,   K_sigma = sum_e V_e G_e^T sigma_e G_e (x) I_3,
 
-(D holds the initial-stress, geometric stiffness of the linear stress state and the
-first-order change of the material stiffness). The critical load factor lambda_cr is
-the smallest t > 0 at which K0 + t D is singular: the smallest positive lambda of the
-pencil K0 phi = -lambda D phi, found as the most negative eigenvalue mu of
-D phi = mu K0 phi (lambda_cr = -1 / mu) by Lanczos in K0's inner product (`eigsh`,
-one pre-factorized K0 solve an iteration). K0 + t D is positive definite for every
-t < lambda_cr and indefinite beyond it, so lambda_cr < 1 says the load exceeds the
-first buckling load of the linear branch, by the factor 1 / lambda_cr; phi is the
-buckling mode. A slender clamped column of length L and square side a has
-lambda_cr = pi^2 E a^2 / (48 L^2 |f_axial| / A) (Euler), which `tests/sim/
-test_stability.py` checks against.
+K_sigma the initial-stress (geometric) stiffness of the linear stress state, assembled
+from each element's shape-function gradients G_e. sigma_e is the material's own
+linearized stress, the central difference (P(I + e H_e) - P(I - e H_e)) / 2e of its
+first Piola-Kirchhoff stress at the linear displacement gradient H_e. (The full
+derivative of the material's tangent along t u_lin is no test: to first order a
+rotation changes the tangent by a commutator that is indefinite, and a bending
+cantilever's linear branch would "buckle" at 3 % deflection.) The critical load factor
+lambda_cr is the smallest t > 0 at which K(t) is singular: the smallest positive
+lambda of the pencil K0 phi = -lambda K_sigma phi, found as the most negative
+eigenvalue mu of K_sigma phi = mu K0 phi (lambda_cr = -1 / mu) by Lanczos in K0's inner
+product (`eigsh`, one pre-factorized K0 solve an iteration). K(t) is positive definite
+for every t < lambda_cr and indefinite beyond, so lambda_cr < 1 says the load exceeds
+the first buckling load of the linear branch, by the factor 1 / lambda_cr; phi is the
+buckling mode. For a slender clamped column under its own axial load q it is Euler's
+(q L)_cr = 7.837 E I / L^2 (`tests/sim/test_stability.py`).
 """
 
 from __future__ import annotations
@@ -31,14 +35,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from nnwarp.errors import ParameterError
+from nnwarp.errors import FactorizationError, ParameterError
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.sim.linear import check_forces
 from nnwarp.solvers.cholesky import Cholesky
 
-__all__ = ["Stability", "linear_stability"]
+__all__ = ["Stability", "geometric_stiffness", "linear_stability"]
 
 
 @dataclass(frozen=True)
@@ -54,6 +59,9 @@ class Stability:
 
     load_factor: float
     mode: np.ndarray | None = None
+    exact: bool = True
+    """False when only the side of 1 is known (positive definite at the full load or
+    not, `load_factor` then inf or 0): Lanczos did not converge in its iterations."""
 
     @property
     def buckles(self) -> bool:
@@ -65,6 +73,11 @@ class Stability:
         """A line saying why the case buckles ("" when it does not)."""
         if not self.buckles:
             return ""
+        if not self.exact:
+            return (
+                "buckles: the linear branch's tangent K0 + K_sigma is not positive definite"
+                " at the load (linearized critical load factor < 1)"
+            )
         return (
             f"buckles: the load is {1.0 / self.load_factor:.3g} x the first buckling load of"
             f" the linear branch (linearized critical load factor {self.load_factor:.3g} < 1)"
@@ -74,10 +87,26 @@ class Stability:
         """The figures, for JSON ("load_factor" None when infinite)."""
         lam = self.load_factor
         return {
-            "load_factor": None if not np.isfinite(lam) else float(lam),
+            "load_factor": float(lam) if np.isfinite(lam) and self.exact else None,
             "buckles": self.buckles,
             "reason": self.reason,
         }
+
+
+def geometric_stiffness(body: ElasticBody, u: np.ndarray, e: float = 1e-4) -> sp.csr_matrix:
+    """(f,f) the initial-stress stiffness of the linearized stress of a displacement u
+    (n,3) under the body's material (see the module docstring); e: the size of the
+    central difference, as a multiple of u."""
+    eye = np.eye(3)
+    H = body.deformation_gradients(u) - eye  # (m,3,3) displacement gradients
+    material = body.material
+    sigma = (material.pk1(eye + e * H) - material.pk1(eye - e * H)) / (2.0 * e)
+    sigma = 0.5 * (sigma + sigma.transpose(0, 2, 1))
+    g = body.grads  # (m,4,3)
+    S = np.einsum("mak,mkl,mbl->mab", g, sigma, g) * body.volumes[:, None, None]
+    m = len(S)
+    Ke = np.einsum("mab,ij->maibj", S, eye).reshape(m, 12, 12)
+    return body.assembler.matrix(Ke)
 
 
 def linear_stability(
@@ -86,6 +115,7 @@ def linear_stability(
     solve_K: object | None = None,
     step: float = 1e-4,
     tol: float = 1e-4,
+    maxiter: int = 50,
 ) -> Stability:
     """The critical load factor of the linear branch under external nodal forces.
 
@@ -95,8 +125,11 @@ def linear_stability(
     forces : (n,3) external nodal forces.
     solve_K : a pre-factorized solve (f,) -> (f,) with the rest stiffness K0 over the
         free DOFs; default: factorized here.
-    step : the finite-difference size, as max |e u_lin| / the bounding-box diagonal.
+    step : the central difference's size, as max |e u_lin| / the bounding-box diagonal.
     tol : Lanczos' relative tolerance.
+    maxiter : Lanczos' restarts where the load does not buckle (a Cholesky
+        factorization of K0 + K_sigma decides that first); then the factor may stay
+        unknown (inf, ``exact`` False).
 
     Returns
     -------
@@ -115,24 +148,36 @@ def linear_stability(
     diagonal = float(np.linalg.norm(np.ptp(body.mesh.X, axis=0)))
     if not (np.isfinite(peak) and peak > 0):
         raise ParameterError("linear_stability: the linear solve gave no finite displacement")
-    e = step * diagonal / peak
-    D = (body.stiffness(e * u_lin, project=False) - body.stiffness(-e * u_lin, project=False)) / (
-        2.0 * e
-    )
+    D = geometric_stiffness(body, u_lin, step * diagonal / peak)
+    try:  # positive definite at the full load: it does not buckle (lambda_cr > 1)
+        Cholesky((K0 + D).tocsc())
+        stable = True
+    except FactorizationError:
+        stable = False
     n = K0.shape[0]
     Minv = spla.LinearOperator((n, n), matvec=solve_K, dtype=np.float64)
     rng = np.random.default_rng(0)
-    try:
+    try:  # a buckling mode is well separated (mu < -1) and found in a few iterations
         mu, vecs = spla.eigsh(
-            D, k=1, M=K0, Minv=Minv, which="SA", tol=tol, v0=rng.standard_normal(n)
+            D,
+            k=1,
+            M=K0,
+            Minv=Minv,
+            which="SA",
+            tol=tol,
+            v0=rng.standard_normal(n),
+            maxiter=maxiter if stable else None,
         )
-    except spla.ArpackNoConvergence as exc:  # keep what converged; else no buckling found
+    except spla.ArpackNoConvergence as exc:  # keep what converged
         if len(exc.eigenvalues) == 0:
-            return Stability(np.inf)
+            return Stability(np.inf, exact=False) if stable else Stability(0.0, exact=False)
         mu, vecs = exc.eigenvalues, exc.eigenvectors
     mu0 = float(mu[0])
     if not mu0 < 0.0:
         return Stability(np.inf)
+    lam = -1.0 / mu0
+    if stable == (lam < 1.0):  # Lanczos and the factorization disagree: trust the latter
+        return Stability(np.inf if stable else 0.0, exact=False)
     mode = asm.expand(vecs[:, 0])
     mode /= max(float(np.linalg.norm(mode, axis=1).max()), 1e-300)
-    return Stability(-1.0 / mu0, mode)
+    return Stability(lam, mode)
