@@ -48,6 +48,31 @@ c >= 1). The fix then only removes energy, but for a step at a turning point now
 
 Both terms vanish at rest (a' = 0), so a static problem's settled pose is unchanged
 (tests/sim/test_dynamics_fix.py).
+
+``"warp-energy"`` (`DynamicsFix.rescale`) is the same warped mass s M taken as the
+Lagrangian's, without the lagged force: the shown body's kinetic energy
+
+    T = 1/2 u'^T M u' = s K,    K = 1/2 a'^T M a' the linear model's,
+
+changes in a step by what the linear model's own step changed K by (the work of its
+elastic, external and damping forces), less the mass damping that the warped body has
+beyond the linear model's, ``d (2 alpha (s - 1) K dt)`` (d = ``damping_gain``):
+
+    T_1 = T_0 + (K_1 - K_0) - d alpha (s_1 - 1) a'^T M a' dt,
+
+and the linear velocity is scaled after the step so that s_1 K_1 = T_1 (T is carried in
+``aux["fix_T"]``; s_1 from the step's own finite-difference velocities, clamped to
+[1, s_max]). With s constant this is the linear model with the mass s M; where the warp
+expands the motion (s rising along the swing) it slows the linear model as a mass
+m(a) = J^T M J does. Undamped, T + V is conserved exactly (V the linear model's
+potential), so the linear model's energy K + V = T / s + V never exceeds its start and
+nothing is lost over a run (no energy guard, no cap). At rest a' = 0 and nothing
+changes: a static problem's settled pose is the same. The damping gain d = 1 is the
+warped body's own mass damping alpha u'^T M u'; the default `ENERGY_DAMPING` = 1.2 was
+picked on the swinging beam (docs/results.md, Dynamics: d = 0 ... 1.5 measured). The
+beta part (the body's beta u'^T K(u) u') is left to the linear model's beta K0: with the
+net's per-node velocities it over-damps (measured, docs). O(nodes) a step: two
+diagonal-mass products.
 """
 
 from __future__ import annotations
@@ -63,7 +88,7 @@ from nnwarp.sim.state import State
 
 __all__ = ["DYNAMICS_FIXES", "DynamicsFix", "kinetic_ratio"]
 
-DYNAMICS_FIXES = ("none", "rayleigh", "warp-inertia")
+DYNAMICS_FIXES = ("none", "rayleigh", "warp-inertia", "warp-energy")
 """Names of `DynamicsFix` (``BuildOptions.dynamics_fix``, ``nnwarp compare
 --dynamics-fix``)."""
 
@@ -71,6 +96,12 @@ DYNAMICS_FIXES = ("none", "rayleigh", "warp-inertia")
 INERTIA_LIMIT = 0.5
 """The largest lagged inertia coefficient c = g (s - 1) applied: the explicit term
 M a_1 + c M a_0 is unstable for c >= 1 (its characteristic root is -c)."""
+
+
+ENERGY_DAMPING = 1.2
+"""The damping gain d of "warp-energy": the share of the warped body's extra mass damping
+alpha (s - 1) a'^T M a' applied (1: all of it; measured on the beam for d = 0 ... 1.5,
+docs/results.md, Dynamics)."""
 
 
 def kinetic_ratio(M: object, v_warped: np.ndarray, v_linear: np.ndarray) -> float:
@@ -94,9 +125,12 @@ class DynamicsFix:
 
     Parameters
     ----------
-    name : a `DYNAMICS_FIXES` name: "none", "rayleigh" (alpha M scaled by s) or
-        "warp-inertia" (alpha M and the inertia scaled by s).
+    name : a `DYNAMICS_FIXES` name: "none", "rayleigh" (alpha M scaled by s),
+        "warp-inertia" (alpha M and the inertia scaled by s) or "warp-energy" (the
+        warped body's kinetic energy carried, `rescale`).
     inertia_gain : g, the share of the inertia term applied, in [0, 1].
+    damping_gain : d of "warp-energy", the share of the warped body's extra mass damping
+        applied, >= 0.
     max_ratio : s_max, the largest ratio used, >= 1.
     damping : the body's damping model, "rest" or "tangent" (`nnwarp.sim.setup`).
 
@@ -109,6 +143,7 @@ class DynamicsFix:
     name: str = "none"
     inertia_gain: float = 1.0
     max_ratio: float = 10.0
+    damping_gain: float = ENERGY_DAMPING
     damping: str = "tangent"
 
     def __post_init__(self) -> None:
@@ -118,6 +153,8 @@ class DynamicsFix:
             )
         if not (0.0 <= self.inertia_gain <= 1.0):
             raise ParameterError(f"inertia_gain must be in [0, 1], got {self.inertia_gain}")
+        if not (math.isfinite(self.damping_gain) and self.damping_gain >= 0.0):
+            raise ParameterError(f"damping_gain must be a number >= 0, got {self.damping_gain}")
         if not (math.isfinite(self.max_ratio) and self.max_ratio >= 1.0):
             raise ParameterError(f"max_ratio must be a finite number >= 1, got {self.max_ratio}")
         check_damping(self.damping)
@@ -144,7 +181,7 @@ class DynamicsFix:
         warped : the warped body's state (``v``: its velocity, (n,3)).
         latent : the linear model's state (``v``, ``acc``: (n,3)).
         """
-        if not self.active:
+        if not self.active or self.name == "warp-energy":
             return None
         asm = linear.assembler
         M = linear.M_op
@@ -176,6 +213,7 @@ class DynamicsFix:
         before: State,
         after: State,
         forces: np.ndarray | None,
+        u: np.ndarray | None = None,
     ) -> tuple[State, dict[str, np.ndarray]]:
         """The linear model's state after a step with latent forces, with the energy those
         forces put into it, if positive, taken out of its kinetic energy (the velocity
@@ -193,6 +231,7 @@ class DynamicsFix:
             previous step's latent forces, if any).
         before, after : the linear model's states before and after the step.
         forces : (n,3) the step's latent forces, or None.
+        u : (n,3) the warp of ``after.u``: "warp-energy" is `rescale`d with it.
 
         Where the kinetic energy is too small to take the work out of (a turning point),
         the rest is carried to the next steps (``aux["fix_debt"]``).
@@ -202,6 +241,10 @@ class DynamicsFix:
         The settled linear state, and ``{"fix_forces": forces, "fix_debt": ...}`` for the
         next step's ``aux`` (empty without forces and debt).
         """
+        if self.name == "warp-energy":
+            if u is None:
+                raise ParameterError("warp-energy settles a step with its warp: pass u=")
+            return self.rescale(linear, warped, before, after, u)
         from nnwarp.sim.integrators import Newmark
 
         aux = warped.aux or {}
@@ -225,3 +268,43 @@ class DynamicsFix:
             kept["fix_debt"] = np.asarray(debt - taken)
         scale = math.sqrt(max(0.0, 1.0 - taken / kinetic)) if kinetic > 0 else 0.0
         return State(after.u, after.v * scale, after.acc, after.time, after.aux), kept
+
+    def rescale(
+        self, linear: object, warped: State, before: State, after: State, u: np.ndarray
+    ) -> tuple[State, dict[str, np.ndarray]]:
+        """The "warp-energy" update (module docstring): the linear model's state after a
+        step, its free velocity scaled so that the warped body's kinetic energy s K is
+        the carried T.
+
+        Parameters
+        ----------
+        linear : the `nnwarp.sim.linear.LinearSimulator`.
+        warped : the warped state the step started from (``u``; ``aux["fix_T"]``: the
+            carried T, default the linear model's kinetic energy K_0).
+        before, after : the linear model's states before and after the (plain) step.
+        u : (n,3) the warp of ``after.u``.
+
+        Returns
+        -------
+        The settled linear state, and ``{"fix_T": T_1}`` for the next step's ``aux``.
+        """
+        asm, M = linear.assembler, linear.M_op
+        dt = linear.integrator.dt
+        vu = asm.restrict(u - warped.u) / dt
+        va = asm.restrict(after.u - before.u) / dt
+        s = kinetic_ratio(M, vu, va)
+        s = 1.0 if not math.isfinite(s) else min(max(s, 1.0), self.max_ratio)
+        v0, v1 = asm.restrict(before.v), asm.restrict(after.v)
+        k0 = 0.5 * float(v0 @ (M @ v0))
+        k1 = 0.5 * float(v1 @ (M @ v1))
+        aux = warped.aux or {}
+        t0 = float(np.asarray(aux["fix_T"])) if "fix_T" in aux else k0
+        alpha = linear.rayleigh[0]
+        lost = self.damping_gain * alpha * (s - 1.0) * float(va @ (M @ va)) * dt
+        t1 = max(t0 + (k1 - k0) - lost, 0.0)
+        if not k1 > 0:
+            return after, {"fix_T": np.asarray(0.0)}
+        scale = math.sqrt(t1 / (s * k1))
+        v = np.array(after.v, dtype=np.float64)
+        v.reshape(-1)[asm.free_dofs] = v1 * scale
+        return State(after.u, v, after.acc, after.time, after.aux), {"fix_T": np.asarray(t1)}

@@ -28,7 +28,8 @@ class WarpedDynamics:
 
     Attributes
     ----------
-    timings : accumulated seconds of "solve" (linear step) and "warp" over `steps` steps.
+    timings : accumulated seconds of "solve" (linear step) and "warp" (with the dynamics
+        fix's settling of the step) over `steps` steps.
     """
 
     blas_threads = 1
@@ -95,11 +96,11 @@ class WarpedDynamics:
         fix = self.dynamics_fix
         extra = None if fix is None else fix.latent_forces(self.linear, state, latent)
         lin = self.linear.step(latent, f, extra)
-        kept: dict[str, np.ndarray] = {}
-        if fix is not None:
-            lin, kept = fix.settle(self.linear, state, latent, lin, extra)
         t1 = time.perf_counter()
         u = self.warp(lin.u)
+        kept: dict[str, np.ndarray] = {}
+        if fix is not None:  # the warp sees lin.u only; the fix changes lin.v
+            lin, kept = fix.settle(self.linear, state, latent, lin, extra, u)
         t2 = time.perf_counter()
         self.timings["solve"] += t1 - t0
         self.timings["warp"] += t2 - t1
