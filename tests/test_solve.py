@@ -190,3 +190,26 @@ def test_scene_split_reaches_the_generated_beam(tmp_path: Path) -> None:
     path.write_text('[mesh]\ngenerator = "quarter-annulus"\nsplit = "mirrored"\n')
     with pytest.raises(ParameterError, match="split belongs to a generated beam"):
         Scene.from_toml(path)
+
+
+def test_solve_auto_chooses_among_the_nets_and_the_domains(tmp_path: Path, capsys) -> None:
+    """``nnwarp solve --method auto``: the static pose of smallest error estimate among
+    the beam net, the family net and (with [mesh] domains) substructured NNWarp."""
+    path = tmp_path / "t.toml"
+    path.write_text(
+        '[mesh]\ngenerator = "T"\nresolution = [8, 2, 2]\ndomains = "generator"\n'
+        "[material]\nyoung = 2e4\n"
+        f'[output]\nfolder = "{tmp_path / "out"}"\n'
+    )
+    result = solve_scene(Scene.from_toml(path), "auto")
+    choice = result.choice
+    assert set(choice.candidates) == {"nnwarp", "family", "substructured"}
+    estimates = {k: c.estimate for k, c in choice.candidates.items()}
+    assert choice.name == min(estimates, key=estimates.get)
+    assert result.method == f"nnwarp (auto: {choice.name})"
+    assert np.array_equal(result.u, choice.candidates[choice.name].u)
+    assert result.summary()["choice"]["chosen"] == choice.name
+    out = tmp_path / "auto.json"
+    assert main(["solve", str(path), "--method", "auto", "--json", str(out), "--quiet"]) == 0
+    assert f"auto: chose {choice.name}" in capsys.readouterr().out
+    assert json.loads(out.read_text())["choice"]["chosen"] == choice.name

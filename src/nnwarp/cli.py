@@ -459,6 +459,8 @@ def _solve(args: argparse.Namespace) -> int:
         f" (|r| {figures['residual_norm']:.3g}, largest nodal {figures['residual_max_node']:.3g});"
         f" elements with J < 0.1: {figures['inverted']}, min J {figures['min_j']:.4g}"
     )
+    if result.choice is not None:
+        print(f"auto: {result.choice.reason}")
     print(f"wrote {result.vtu}")
     _write_json(args.json, figures)
     return 0 if result.converged else 1
@@ -477,7 +479,12 @@ def _add_solve(sub: argparse._SubParsersAction) -> None:
     )
     so.add_argument("scene", help="scene TOML file (docs/scenes.md)")
     so.add_argument(
-        "--method", choices=METHOD_NAMES, default=None, help="default: the scene's [method] name"
+        "--method",
+        choices=(*METHOD_NAMES, "auto"),
+        default=None,
+        help="default: the scene's [method] name; auto: NNWarp chosen for the body (the beam"
+        " net, the family net and, with [mesh] domains, substructured NNWarp: the static"
+        " pose of smallest error estimate)",
     )
     so.add_argument("--out", default=None, help="output folder (default: [output] folder)")
     so.add_argument("--json", default=None, help="also write the figures to this JSON file")

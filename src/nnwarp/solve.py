@@ -15,6 +15,12 @@ writes one VTU with the rest positions as points and, per node:
 
 ParaView's "Warp By Vector" with ``displacement`` shows the deformed body. Full FEM
 reports each load step and Newton iteration through ``progress``.
+
+``method="auto"`` (``nnwarp solve SCENE --method auto``) is NNWarp chosen for the body
+without a reference (`nnwarp.evaluate.choice.choose_static`): the beam-trained and the
+family-trained nets' static poses and, where the scene has ``[mesh] domains``,
+substructured NNWarp's, whichever has the smallest error estimate; `SolveResult.choice`
+says which and why.
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ from nnwarp.fem.stress import cauchy_stress, green_strain, nodal_average, von_mi
 from nnwarp.files import atomic_write_with, prepare_output_folder
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.netfile import load_net
-from nnwarp.scene import Scene, scene_setup
+from nnwarp.scene import Scene, scene_domains, scene_setup
 from nnwarp.sim.registry import build, parse_methods
 from nnwarp.sim.residual import Residual, setup_check
 from nnwarp.sim.simulator import BuildOptions
@@ -55,6 +61,7 @@ class SolveResult:
     u : (n,3) the equilibrium displacement.
     von_mises : (n,) nodal von Mises stress (Pa).
     seconds : wall time (set-up, solve, check and writing).
+    choice : with ``method="auto"``, the `nnwarp.evaluate.choice.Choice` (else None).
     """
 
     vtu: Path
@@ -65,10 +72,13 @@ class SolveResult:
     u: np.ndarray
     von_mises: np.ndarray
     seconds: float
+    choice: Any = None
 
     def summary(self) -> dict[str, Any]:
         """The figures, for JSON and the command line."""
+        extra = {} if self.choice is None else {"choice": self.choice.as_dict()}
         return {
+            **extra,
             "vtu": str(self.vtu),
             "method": self.method,
             "converged": self.converged,
@@ -91,7 +101,8 @@ def solve_scene(
     Parameters
     ----------
     scene : the scene (its ``[method] name`` unless `method` is given).
-    method : a registered method name (`nnwarp.sim.registry.METHODS`).
+    method : a registered method name (`nnwarp.sim.registry.METHODS`), or "auto": NNWarp
+        chosen for the body (see the module docstring).
     folder : output folder; default the scene's ``[output] folder``.
     progress : called with a line of text per load step and Newton iteration of full
         FEM's solve (e.g. ``print``); None: silent.
@@ -108,7 +119,8 @@ def solve_scene(
         When full FEM's Newton solve fails even with load increments.
     """
     t0 = time.perf_counter()
-    (name,) = parse_methods([method or scene.method.name])
+    auto = method == "auto"
+    (name,) = parse_methods(["nnwarp" if auto else (method or scene.method.name)])
     if scene.colliders:
         raise ParameterError(
             "[[colliders]]: contact is resolved in time steps only; settle the scene with"
@@ -122,13 +134,25 @@ def solve_scene(
     net = None
     if name in ("nnwarp", "rotated") and scene.method.net != "shipped":
         net = load_net(scene.resolve(scene.method.net), expect_material=scene.material.model)
-    options = BuildOptions(net=net, net_dtype="float64", progress=progress)
-    sim = build(name, setup, options)
     forces = setup.forces()
-    try:
-        u, converged = sim.equilibrium(forces)
-    finally:
-        sim.close()
+    choice = None
+    if auto:
+        from nnwarp.evaluate.choice import candidate_nets, choose_static
+
+        domains = None
+        if scene.mesh.domains is not None:
+            domains = scene_domains(scene, setup.mesh, setup.anchors)
+        nets = candidate_nets(scene.material.model, net)
+        choice = choose_static(setup, forces, nets, domains, progress=progress)
+        u, converged = choice.u, choice.candidates[choice.name].converged
+        name = f"nnwarp (auto: {choice.name})"
+    else:
+        options = BuildOptions(net=net, net_dtype="float64", progress=progress)
+        sim = build(name, setup, options)
+        try:
+            u, converged = sim.equilibrium(forces)
+        finally:
+            sim.close()
     u = np.asarray(u, dtype=np.float64)
     residual = setup_check(setup).static(u, forces)
     body = setup.body.elastic_body()
@@ -150,4 +174,5 @@ def solve_scene(
     vtu = out / "static.vtu"
     m = meshio.Mesh(mesh.X, [("tetra", mesh.tets)], point_data=data)
     atomic_write_with(vtu, lambda tmp: meshio.write(tmp, m, file_format="vtu"))
-    return SolveResult(vtu, mesh, name, bool(converged), residual, u, vm, time.perf_counter() - t0)
+    seconds = time.perf_counter() - t0
+    return SolveResult(vtu, mesh, name, bool(converged), residual, u, vm, seconds, choice)
