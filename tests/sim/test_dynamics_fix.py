@@ -35,6 +35,8 @@ def test_unknown_fix_and_bad_values_are_named():
         DynamicsFix("warp-inertia", inertia_gain=2.0)
     with pytest.raises(ParameterError, match="max_ratio"):
         DynamicsFix("warp-inertia", max_ratio=0.5)
+    with pytest.raises(ParameterError, match="damping_gain"):
+        DynamicsFix("warp-energy", damping_gain=-1.0)
 
 
 def test_registry_sets_the_fix_on_nnwarp_only(small_box):
@@ -53,19 +55,21 @@ def test_kinetic_ratio_and_rest():
     assert np.isnan(kinetic_ratio(M, np.ones(3), np.zeros(3)))
 
 
-def test_static_pose_unchanged(small_box):
+@pytest.mark.parametrize("fix", ["warp-inertia", "warp-energy"])
+def test_static_pose_unchanged(small_box, fix):
     """Settled under heavy damping, the fixed and the plain NNWarp poses agree, and so do
-    their equilibria: the fix acts on velocities and accelerations only."""
+    their equilibria: the fix acts on velocities and accelerations only ("rayleigh" is
+    warp-inertia's damping part)."""
     setup = _setup(*small_box)
     forces = setup.forces()
     poses = {}
-    for fix in ("none", "warp-inertia"):  # "rayleigh" is warp-inertia's damping part
-        sim = build("nnwarp", setup, BuildOptions(dynamics_fix=fix))
-        poses[fix] = run_simulation(sim, forces, 800).state.u
-        poses[fix + " equilibrium"] = sim.equilibrium(forces)[0]
-    np.testing.assert_allclose(poses["warp-inertia equilibrium"], poses["none equilibrium"])
+    for name in ("none", fix):
+        sim = build("nnwarp", setup, BuildOptions(dynamics_fix=name))
+        poses[name] = run_simulation(sim, forces, 800).state.u
+        poses[name + " equilibrium"] = sim.equilibrium(forces)[0]
+    np.testing.assert_allclose(poses[fix + " equilibrium"], poses["none equilibrium"])
     scale = np.linalg.norm(poses["none"])
-    assert np.linalg.norm(poses["warp-inertia"] - poses["none"]) <= 1e-5 * scale  # settling
+    assert np.linalg.norm(poses[fix] - poses["none"]) <= 1e-5 * scale  # settling
 
 
 def test_undamped_energy_does_not_grow(small_box):
@@ -106,3 +110,34 @@ def test_undamped_energy_does_not_grow(small_box):
     plain, u_plain = runs["none"]
     assert np.abs(plain[hold:] - plain[hold]).max() <= 1e-9 * plain[hold]
     assert not np.allclose(u_fixed, u_plain)
+
+
+def test_warp_energy_conserves_the_warped_energy_undamped(small_box):
+    """Newmark, no damping, a load held for 20 frames, then 1,000 free frames with
+    "warp-energy": the energy it carries, T + 1/2 a^T K a (T the warped body's kinetic
+    energy s K, ``aux["fix_T"]``), is conserved to round-off; the linear model's energy
+    K + 1/2 a^T K a = T / s + ... never exceeds its value after the release and keeps
+    coming back to it (no energy guard dissipates it: warp-inertia's loses 63%); the fix
+    acts (s > 1 on some steps: the linear energy dips below the start)."""
+    mesh, anchors = small_box
+    setup = _setup(mesh, anchors, "newmark", 1 / 30, (0.0, 0.0))
+    load = setup.forces()
+    zero = np.zeros_like(load)
+    hold = 20
+    sim = build("nnwarp", setup, BuildOptions(dynamics_fix="warp-energy"))
+    lin = sim.linear
+    r = lin.assembler.restrict
+    carried, linear = [], []
+
+    def record(k, before, new, f):
+        a, v = r(new.aux["u_linear"]), r(new.aux["v_linear"])
+        strain = 0.5 * a @ (lin.K @ a)
+        carried.append(float(new.aux["fix_T"]) + strain)
+        linear.append(0.5 * v @ (lin.M_op @ v) + strain)
+
+    run_simulation(sim, lambda k, state: load if k < hold else zero, hold + 1000, after_step=record)
+    carried, linear = np.asarray(carried[hold:]), np.asarray(linear[hold:])
+    assert np.abs(carried - carried[0]).max() <= 1e-9 * carried[0]
+    assert linear.max() <= carried[0] * (1 + 1e-9)
+    assert linear.min() < 0.99 * carried[0]  # it acts
+    assert linear[-100:].max() > 0.99 * carried[0]  # and loses nothing over the run
