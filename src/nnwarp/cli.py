@@ -310,8 +310,11 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
 
 
 def _compare(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from nnwarp.evaluate.compare import (
         CompareConfig,
+        beside_domains,
         default_net,
         markdown_table,
         parse_methods,
@@ -351,6 +354,12 @@ def _compare(args: argparse.Namespace) -> int:
     spec = args.net or default_net(args.mesh, args.static)
     if spec == "auto":
         net = "auto"
+        if args.static and args.domains is None:  # the domains shipped with the mesh
+            found = beside_domains(args.mesh, mesh.n_tets)
+            if found is not None:
+                config = replace(config, choice_domains=found)
+                if not args.quiet:
+                    print(f"auto: substructured candidate on {found}", file=sys.stderr)
     elif spec == "shipped":
         net = None
     else:
@@ -904,10 +913,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--net",
         default=None,
         help="NNWarp's net: a file (.npz), 'shipped' (the material's shipped net), or"
-        " 'auto': the nnwarp row is chosen among the beam net, the family net and, with"
-        " --domains in a static comparison, substructured NNWarp, by the smallest error"
-        " estimate of their static poses (default: auto with --static on a mesh that is"
-        " not a beam, else shipped)",
+        " 'auto': the nnwarp row is chosen among the beam net, the family net and, in a"
+        " static comparison with --domains or a *.domains.txt for the mesh beside it,"
+        " substructured NNWarp, by the smallest error estimate of their static poses"
+        " (default: auto with --static on a mesh that is not a beam, else shipped)",
     )
     co.add_argument(
         "--choose-by",

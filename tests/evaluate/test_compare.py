@@ -324,3 +324,19 @@ def test_static_compare_chooses_nnwarp_off_the_beam(tmp_path, capsys):
     assert "choice" not in plain
     if choice["chosen"] == "nnwarp":  # the chosen pose is the candidate's own
         assert plain["mean_error"] == pytest.approx(row["mean_error"], rel=1e-9)
+
+
+def test_the_domains_beside_a_mesh_are_found_by_their_tet_count(tmp_path):
+    from nnwarp.evaluate.compare import beside_domains
+    from nnwarp.mesh.io import write_domains, write_mesh
+
+    mesh, _ = load_mesh("T", resolution=(4, 2, 2))
+    write_mesh(mesh, tmp_path / "tee.1.node")
+    assert beside_domains(str(tmp_path / "tee.1"), mesh.n_tets) is None  # none there
+    write_domains(tmp_path / "other4.domains.txt", np.zeros(mesh.n_tets + 1, dtype=int))
+    write_domains(tmp_path / "tee4.domains.txt", np.zeros(mesh.n_tets, dtype=int))
+    found = beside_domains(str(tmp_path / "tee.1"), mesh.n_tets)
+    assert found == str(tmp_path / "tee4.domains.txt")  # the other is for another mesh
+    write_domains(tmp_path / "tee5.domains.txt", np.zeros(mesh.n_tets, dtype=int))
+    assert beside_domains(str(tmp_path / "tee.1"), mesh.n_tets) is None  # ambiguous
+    assert beside_domains("beam", mesh.n_tets) is None

@@ -104,6 +104,29 @@ def default_net(spec: str, static: bool) -> str:
     return "auto" if static and not beam else "shipped"
 
 
+def beside_domains(spec: str, n_tets: int) -> str | None:
+    """The substructuring domains shipped with a mesh file: the one ``*.domains.txt`` in
+    its folder that is for its tet count (the authors ship ``dragon4.domains.txt`` beside
+    ``dragon.1``); None when there is none, or several, or the mesh is not a file."""
+    from nnwarp.errors import MeshError
+    from nnwarp.mesh.io import read_domains
+    from nnwarp.mesh.shipped import find_mesh, present
+
+    path = Path(spec)
+    if not present(path):
+        path = find_mesh(spec)
+        if path is None:
+            return None
+    found = []
+    for candidate in sorted(Path(path).parent.glob("*.domains.txt")):
+        try:
+            read_domains(candidate, n_tets)
+        except MeshError:
+            continue
+        found.append(str(candidate))
+    return found[0] if len(found) == 1 else None
+
+
 def method_label(method: str) -> str:
     """A method's name in tables and plots (its registry label)."""
     return "NNWarp substructured" if method == SUBSTRUCTURED else REGISTRY[method].label
@@ -148,6 +171,9 @@ class CompareConfig:
         `nnwarp.mesh.load.load_constrained`); default none.
     choose_by : what ``net="auto"`` minimizes over its candidates
         (`nnwarp.evaluate.choice.CRITERIA`: "estimate", "potential", "residual").
+    choice_domains : domains of ``net="auto"``'s substructured candidate when `domains`
+        is None (no substructured row then): `nnwarp compare` passes the domains file it
+        finds beside the mesh (`beside_domains`).
     """
 
     material: str = MATERIAL
@@ -171,6 +197,7 @@ class CompareConfig:
     workers: int = 1
     fixed_dofs: tuple[int, ...] = ()
     choose_by: str = "estimate"
+    choice_domains: str | None = None
 
     def field(self) -> ForceField:
         """The external force field of the comparison (gravity takes the body's density)."""
@@ -459,10 +486,11 @@ def _choose(
     domains only."""
     nets = candidate_nets(config.material)
     domains = None
-    if config.static and substructured:
-        if config.domains is None:
-            raise ParameterError("the substructured row needs domains (--domains FILE|auto)")
-        domains = comparison_domains(mesh, anchors, config.domains)
+    if config.static and substructured and config.domains is None:
+        raise ParameterError("the substructured row needs domains (--domains FILE|auto)")
+    spec = config.domains or config.choice_domains
+    if config.static and spec is not None:
+        domains = comparison_domains(mesh, anchors, spec)
     choice = choose_static(
         setup,
         forces,
