@@ -8,7 +8,7 @@ frequency and decrement ratios to full FEM's with and without the dynamics fix; 
 the overlaid trajectory plots into --out.
 
     python benchmarks/dynamics.py [--quick | --tiny] [--json FILE] [--out DIR]
-        [--cases beam,T,dragon] [--refine K] [--fixes warp-inertia,rayleigh]
+        [--cases beam,T,dragon] [--refine K] [--fixes warp-energy,warp-inertia]
         [--no-corotational] [--scenarios drop,release] [--integrators newmark,...]
         [--steps 30,150,100]
 """
@@ -82,14 +82,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="folder for the trajectory plots")
     p.add_argument("--cases", default=None, help="comma-separated case names (default all)")
     p.add_argument("--refine", type=int, default=2, help="iterations of the refined rows")
-    p.add_argument("--fixes", default="warp-inertia", help="dynamics fixes of the fixed rows")
+    p.add_argument(
+        "--fixes",
+        default="warp-energy,warp-inertia",
+        help="dynamics fixes of the fixed rows (comma-separated; 'none': no such rows)",
+    )
     p.add_argument("--no-corotational", action="store_true", help="leave co-rotational FEM out")
     p.add_argument("--scenarios", default=None, help="only these scenarios (drop,release)")
     p.add_argument("--integrators", default=None, help="only these integrators")
     p.add_argument("--steps", default=None, help="only these time steps, as 1/dt (30,150,100)")
     args = p.parse_args(argv)
     refine = 1 if args.tiny and args.refine == 2 else args.refine
-    fixes = [f.strip() for f in args.fixes.split(",") if f.strip()]
+    fixes = [f.strip() for f in args.fixes.split(",") if f.strip() not in ("", "none")]
     variants = default_variants(refine, fixes, corotational=not args.no_corotational)
     only = set(args.cases.split(",")) if args.cases else None
     say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731

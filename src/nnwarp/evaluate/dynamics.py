@@ -175,7 +175,9 @@ class Variant:
 
 
 def default_variants(
-    refine: int = 2, fixes: Sequence[str] = ("warp-inertia",), corotational: bool = True
+    refine: int = 2,
+    fixes: Sequence[str] = ("warp-energy", "warp-inertia"),
+    corotational: bool = True,
 ) -> list[Variant]:
     """Linear, modal, rotation-strain, co-rotational, NNWarp, NNWarp refined by
     ``refine`` iterations, and NNWarp (also refined) with each dynamics fix."""

@@ -288,23 +288,45 @@ class DynamicsFix:
         -------
         The settled linear state, and ``{"fix_T": T_1}`` for the next step's ``aux``.
         """
-        asm, M = linear.assembler, linear.M_op
+        norm = _mass_norm(linear)
         dt = linear.integrator.dt
-        vu = asm.restrict(u - warped.u) / dt
-        va = asm.restrict(after.u - before.u) / dt
-        s = kinetic_ratio(M, vu, va)
+        ka = norm(after.u - before.u) / dt**2  # a'^T M a' of the step's own velocity
+        s = norm(u - warped.u) / dt**2 / ka if ka > 0 else math.nan
         s = 1.0 if not math.isfinite(s) else min(max(s, 1.0), self.max_ratio)
-        v0, v1 = asm.restrict(before.v), asm.restrict(after.v)
-        k0 = 0.5 * float(v0 @ (M @ v0))
-        k1 = 0.5 * float(v1 @ (M @ v1))
+        k0, k1 = 0.5 * norm(before.v), 0.5 * norm(after.v)
         aux = warped.aux or {}
         t0 = float(np.asarray(aux["fix_T"])) if "fix_T" in aux else k0
-        alpha = linear.rayleigh[0]
-        lost = self.damping_gain * alpha * (s - 1.0) * float(va @ (M @ va)) * dt
+        lost = self.damping_gain * linear.rayleigh[0] * (s - 1.0) * ka * dt
         t1 = max(t0 + (k1 - k0) - lost, 0.0)
         if not k1 > 0:
             return after, {"fix_T": np.asarray(0.0)}
-        scale = math.sqrt(t1 / (s * k1))
-        v = np.array(after.v, dtype=np.float64)
-        v.reshape(-1)[asm.free_dofs] = v1 * scale
+        v = after.v * math.sqrt(t1 / (s * k1))
+        if linear.prescribed is not None:  # a prescribed motion keeps its velocity
+            fixed = np.ones(v.size, dtype=bool)
+            fixed[linear.assembler.free_dofs] = False
+            v.reshape(-1)[fixed] = np.asarray(after.v).reshape(-1)[fixed]
         return State(after.u, v, after.acc, after.time, after.aux), {"fix_T": np.asarray(t1)}
+
+
+def _mass_norm(linear: object) -> object:
+    """``x -> x^T M x`` over the free DOFs of (n,3) nodal vectors, with the linear
+    model's mass: a weighted sum over all DOFs for a lumped mass (zero weight on the
+    fixed ones, cached on ``linear``), else restricted products."""
+    cached = getattr(linear, "_fix_mass_norm", None)
+    if cached is not None:
+        return cached
+    asm, M = linear.assembler, linear.M_op
+    if getattr(linear, "lumped_mass", False):
+        m = asm.expand(M.diagonal()).reshape(-1)
+
+        def norm(x: np.ndarray) -> float:
+            x = np.asarray(x, dtype=np.float64).reshape(-1)
+            return float(np.dot(m * x, x))
+    else:
+
+        def norm(x: np.ndarray) -> float:
+            r = asm.restrict(x)
+            return float(r @ (M @ r))
+
+    linear._fix_mass_norm = norm
+    return norm
