@@ -743,7 +743,8 @@ def _add_isomorphism(sub: argparse._SubParsersAction) -> None:
     iso.add_argument(
         "--dynamics-fix",
         default="none",
-        help="NNWarp's correction of its linear dynamics: none, rayleigh, warp-inertia",
+        help="NNWarp's correction of its linear dynamics: none, rayleigh, warp-inertia,"
+        " warp-energy",
     )
     iso.add_argument("--json", default=None, help="write the results to this JSON file")
     iso.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -982,9 +983,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--dynamics-fix",
         default="none",
         choices=DYNAMICS_FIXES,
-        help="NNWarp's correction of its linear dynamics: warp-inertia (the warp's"
-        " kinetic-energy ratio scales the linear model's inertia and damping), rayleigh (the"
-        " damping only), none",
+        help="NNWarp's correction of its linear dynamics: warp-energy (the linear model"
+        " carries the warped body's kinetic energy and mass damping), warp-inertia (the"
+        " warp's kinetic-energy ratio scales the linear model's inertia and damping),"
+        " rayleigh (the damping only), none",
     )
     co.add_argument("--resolution", default="24,4,4", help="stem cells of a generated beam")
     co.add_argument("--json", default=None, help="write the results to this JSON file")
