@@ -340,3 +340,31 @@ def test_the_domains_beside_a_mesh_are_found_by_their_tet_count(tmp_path):
     write_domains(tmp_path / "tee5.domains.txt", np.zeros(mesh.n_tets, dtype=int))
     assert beside_domains(str(tmp_path / "tee.1"), mesh.n_tets) is None  # ambiguous
     assert beside_domains("beam", mesh.n_tets) is None
+
+
+def test_a_chosen_substructured_pose_on_domains_found_beside_the_mesh(tmp_path, monkeypatch):
+    """The nnwarp row runs substructured NNWarp when that is chosen, also on the domains
+    found beside the mesh (no substructured row of its own then)."""
+    from nnwarp.evaluate import compare
+    from nnwarp.mesh.generate import beam_shape_domains
+    from nnwarp.mesh.io import write_domains
+
+    real = compare.choose_static
+
+    def prefer_substructured(*args, **kwargs):
+        choice = real(*args, **kwargs)
+        choice.name, choice.u = "substructured", choice.candidates["substructured"].u
+        return choice
+
+    monkeypatch.setattr(compare, "choose_static", prefer_substructured)
+    mesh, anchors = load_mesh("T", resolution=(8, 2, 2))
+    path = tmp_path / "tee4.domains.txt"
+    write_domains(path, beam_shape_domains("T", (8, 2, 2)))
+    config = CompareConfig(young=2e4, static=True, timing_frames=1, choice_domains=str(path))
+    result = run_comparison(mesh, anchors, ["linear", "nnwarp"], config, "auto")
+    row = result["methods"]["nnwarp"]
+    assert set(result["methods"]) == {"linear", "nnwarp", "full"}
+    assert row["choice"]["chosen"] == "substructured"
+    assert set(row["choice"]["candidates"]) == {"nnwarp", "family", "substructured"}
+    assert row["mean_error"] < result["methods"]["linear"]["mean_error"]
+    assert "NNWarp (auto: substructured)" in markdown_table(result)

@@ -50,7 +50,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -409,10 +409,12 @@ def run_comparison(
         t0 = time.perf_counter()
         # a static comparison's Newton solves report their steps (minutes on a big mesh)
         newton = progress if config.static and method in ("full", "corotational") else None
-        built = method
+        built, built_config = method, config
         if method == "nnwarp" and choice is not None and choice.name == SUBSTRUCTURED:
+            # the chosen substructured NNWarp (on the domains found beside the mesh too)
             built = SUBSTRUCTURED
-        sim = build_simulator(built, mesh, anchors, config, net, newton)
+            built_config = replace(config, domains=config.domains or config.choice_domains)
+        sim = build_simulator(built, mesh, anchors, built_config, net, newton)
         setup_s = time.perf_counter() - t0
         if config.static:
             solved = None
