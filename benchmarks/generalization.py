@@ -1,7 +1,9 @@
 """The generalization suite: every method's static equilibrium against full FEM on models,
 anchor layouts, loads and deformation levels the shipped net was not trained on (see
-`nnwarp.evaluate.generalization`). Prints the per-level summary and one row per case;
-writes per-node error pictures of the five worst NNWarp cases into --out.
+`nnwarp.evaluate.generalization`). Prints the goals over every case and over the cases
+where the load does not buckle the body (`nnwarp.sim.stability`, per case in the JSON:
+full.buckles, full.load_factor, full.reason), the per-level summaries and one row per
+case; writes per-node error pictures of the five worst NNWarp cases into --out.
 
     python benchmarks/generalization.py [--quick] [--json FILE] [--out DIR]
         [--loads gravity,+x,...] [--levels 0.05,0.1,0.25] [--refine K] [--corotational]

@@ -43,7 +43,7 @@ def euler(q: float) -> float:
 def test_column_buckles_past_eulers_load_and_not_below(column):
     q = 100.0
     s = linear_stability(column, axial(column, q))
-    # coarse linear tets are stiffer in bending than the beam theory (1.36 x here)
+    # coarse linear tets are stiffer in bending than the beam theory
     assert euler(q) < s.load_factor < 1.4 * euler(q)
     assert s.buckles and "buckles" in s.reason
     # the mode is a sideways bow: its largest component is transverse, at the free end

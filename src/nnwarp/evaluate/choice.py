@@ -13,16 +13,18 @@ the step towards the material's equilibrium, so it weighs a pose's error the way
 relative L2 error does; the potential energy Phi(u) - Phi(u*) ~ 1/2 ||u - u*||_H^2 and
 the residual weigh the error in the energy norm instead, where a few kinked or nearly
 inverted elements (a substructured pose's interfaces, a net's local noise) outweigh a
-globally wrong shape. Measured over the suite (docs/results.md): on the dragon under
-gravity the estimate picks substructured at the 10 and 25 % levels (5.4 and 6.7 %, the
-family net 8.0 and 19.8 %) where the lowest energy picks the family net, and it picks
-the best candidate in 127 of the 168 beam-shape and table cases (energy 120, residual
-121).
+globally wrong shape. Measured over the suite (docs/results.md): it picks the best
+candidate in 125 of the 168 beam-shape and table cases (lowest energy 122, residual 124)
+and in 11 of the 12 big-model cases under gravity (energy 10, residual 8); on the
+dragon it picks substructured at the 10 and 25 % levels (5.4 and 6.6 %, the family net
+8.0 and 19.8 %). (Before the repair of inverted elements, `nnwarp.sim.repair`, the
+lowest energy picked the family net's 19.8 % on the dragon at 25 %.)
 
 The candidates are warps only (linear elasticity and the force-rotated pose are not):
 their error estimates are small because their poses are smooth, not because they are
-right (on the dragon at 25 %, linear's estimate is 0.22 at 35.6 % error, the
-substructured pose's 6.1 at 6.7 %).
+right (on the dragon at 25 %, linear's estimate is 0.22 at 35.6 % error, the family
+net's 0.41 at 19.8 %). With them among the candidates, the chosen pose's median error
+over linear's on the big models would be 0.65 instead of 0.32.
 
     choice = choose_static(setup, domains=Domains.from_file(mesh, "dragon4.domains.txt"))
     choice.name, choice.u, choice.reason   # e.g. "substructured", (n,3), "..."
