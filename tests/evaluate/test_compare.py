@@ -345,6 +345,8 @@ def test_the_domains_beside_a_mesh_are_found_by_their_tet_count(tmp_path):
 def test_a_chosen_substructured_pose_on_domains_found_beside_the_mesh(tmp_path, monkeypatch):
     """The nnwarp row runs substructured NNWarp when that is chosen, also on the domains
     found beside the mesh (no substructured row of its own then)."""
+    from dataclasses import replace
+
     from nnwarp.evaluate import compare
     from nnwarp.mesh.generate import beam_shape_domains
     from nnwarp.mesh.io import write_domains
@@ -368,3 +370,9 @@ def test_a_chosen_substructured_pose_on_domains_found_beside_the_mesh(tmp_path, 
     assert set(row["choice"]["candidates"]) == {"nnwarp", "family", "substructured"}
     assert row["mean_error"] < result["methods"]["linear"]["mean_error"]
     assert "NNWarp (auto: substructured)" in markdown_table(result)
+    # refined: from the lowest-energy of the candidates' and the linear pose
+    refined = run_comparison(mesh, anchors, ["nnwarp"], replace(config, refine=10), "auto")[
+        "methods"
+    ]["nnwarp"]
+    assert refined["refine"]["start"] in {"nnwarp", "family", "substructured", "linear"}
+    assert refined["mean_error"] < 0.5 * row["mean_error"]

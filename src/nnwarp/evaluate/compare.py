@@ -419,7 +419,14 @@ def run_comparison(
         if config.static:
             solved = None
             if choice is not None and method in ("nnwarp", SUBSTRUCTURED):
-                solved = _chosen_pose(choice, method, sim, forces, config)
+                solved = _chosen_pose(
+                    choice,
+                    method,
+                    sim,
+                    forces,
+                    config,
+                    lambda: build_simulator("nnwarp", mesh, anchors, config, net),
+                )
             rows[method], final[method] = _static_row(
                 method, sim, forces, reference, config.timing_frames, check, solved
             )
@@ -509,20 +516,31 @@ def _choose(
 
 
 def _chosen_pose(
-    choice: Choice, method: str, sim: Simulator, forces: np.ndarray, config: CompareConfig
+    choice: Choice,
+    method: str,
+    sim: Simulator,
+    forces: np.ndarray,
+    config: CompareConfig,
+    refiner: Callable[[], Simulator],
 ) -> tuple[np.ndarray, bool, float] | None:
     """The static pose a choice already computed for a row (None: the row solves it):
     the nnwarp row's is the chosen candidate's (refined from every candidate's and the
-    linear pose when ``config.refine``), the substructured row's its candidate's."""
+    linear pose when ``config.refine``, by the row's NNWarp simulator or, for a chosen
+    substructured pose, one that `refiner` builds), the substructured row's its
+    candidate's."""
     name = choice.name if method == "nnwarp" else SUBSTRUCTURED
     c = choice.candidates.get(name)
     if c is None or c.failed:
         return None
-    if method == "nnwarp" and config.refine and hasattr(sim, "refine_static"):
+    if method == "nnwarp" and config.refine:
         t0 = time.perf_counter()
+        full_space = sim if hasattr(sim, "refine_static") else refiner()
         starts = {k: v.u for k, v in choice.candidates.items() if not v.failed}
-        starts["linear"] = sim.linear.static_solve(forces)
-        u = sim.refine_static(starts, forces, config.refine)
+        starts["linear"] = full_space.linear.static_solve(forces)
+        u = full_space.refine_static(starts, forces, config.refine)
+        if full_space is not sim:
+            sim.last_refine = full_space.last_refine  # the row reports the refinement
+            full_space.close()
         return u, c.converged, c.seconds + time.perf_counter() - t0
     return c.u, c.converged, c.seconds
 
