@@ -55,7 +55,7 @@ def test_kinetic_ratio_and_rest():
     assert np.isnan(kinetic_ratio(M, np.ones(3), np.zeros(3)))
 
 
-@pytest.mark.parametrize("fix", ["warp-inertia", "warp-energy"])
+@pytest.mark.parametrize("fix", ["warp-inertia", "warp-energy", "warp-energy-sqrt"])
 def test_static_pose_unchanged(small_box, fix):
     """Settled under heavy damping, the fixed and the plain NNWarp poses agree, and so do
     their equilibria: the fix acts on velocities and accelerations only ("rayleigh" is
@@ -112,11 +112,12 @@ def test_undamped_energy_does_not_grow(small_box):
     assert not np.allclose(u_fixed, u_plain)
 
 
-def test_warp_energy_conserves_the_warped_energy_undamped(small_box):
+@pytest.mark.parametrize("fix", ["warp-energy", "warp-energy-sqrt"])
+def test_warp_energy_conserves_the_warped_energy_undamped(small_box, fix):
     """Newmark, no damping, a load held for 20 frames, then 1,000 free frames with
     "warp-energy": the energy it carries, T + 1/2 a^T K a (T the warped body's kinetic
-    energy s K, ``aux["fix_T"]``), is conserved to round-off; the linear model's energy
-    K + 1/2 a^T K a = T / s + ... never exceeds its value after the release and keeps
+    energy s^p K, ``aux["fix_T"]``), is conserved to round-off; the linear model's energy
+    K + 1/2 a^T K a = T / s^p + ... never exceeds its value after the release and keeps
     coming back to it (no energy guard dissipates it: warp-inertia's loses 63%); the fix
     acts (s > 1 on some steps: the linear energy dips below the start)."""
     mesh, anchors = small_box
@@ -124,7 +125,8 @@ def test_warp_energy_conserves_the_warped_energy_undamped(small_box):
     load = setup.forces()
     zero = np.zeros_like(load)
     hold = 20
-    sim = build("nnwarp", setup, BuildOptions(dynamics_fix="warp-energy"))
+    sim = build("nnwarp", setup, BuildOptions(dynamics_fix=fix))
+    assert sim.dynamics_fix.mass_exponent == (0.5 if fix.endswith("sqrt") else 1.0)
     lin = sim.linear
     r = lin.assembler.restrict
     carried, linear = [], []

@@ -73,6 +73,14 @@ picked on the swinging beam (docs/results.md, Dynamics: d = 0 ... 1.5 measured).
 beta part (the body's beta u'^T K(u) u') is left to the linear model's beta K0: with the
 net's per-node velocities it over-damps (measured, docs). O(nodes) a step: two
 diagonal-mass products.
+
+``"warp-energy-sqrt"`` is the same with the mass sqrt(s) M (T = sqrt(s) K; the damping
+term as above): the Lagrangian of a warp J = sqrt(s) R (a stretch times the per-node
+rotation) whose latent forces are R^T (f - f_int(u)) has the mass s M and the force
+sqrt(s) R^T (...), i.e. the linear model's accelerations divided by sqrt(s). Measured
+(docs/results.md, Dynamics): better than "warp-energy" on the T's drop and release, on
+the `nnwarp isomorphism` box and on the beam's release; worse on the soft swinging beam's
+drop, whose frequency needs the whole s.
 """
 
 from __future__ import annotations
@@ -88,7 +96,7 @@ from nnwarp.sim.state import State
 
 __all__ = ["DYNAMICS_FIXES", "DynamicsFix", "kinetic_ratio"]
 
-DYNAMICS_FIXES = ("none", "rayleigh", "warp-inertia", "warp-energy")
+DYNAMICS_FIXES = ("none", "rayleigh", "warp-inertia", "warp-energy", "warp-energy-sqrt")
 """Names of `DynamicsFix` (``BuildOptions.dynamics_fix``, ``nnwarp compare
 --dynamics-fix``)."""
 
@@ -126,8 +134,9 @@ class DynamicsFix:
     Parameters
     ----------
     name : a `DYNAMICS_FIXES` name: "none", "rayleigh" (alpha M scaled by s),
-        "warp-inertia" (alpha M and the inertia scaled by s) or "warp-energy" (the
-        warped body's kinetic energy carried, `rescale`).
+        "warp-inertia" (alpha M and the inertia scaled by s), "warp-energy" (the
+        warped body's kinetic energy carried, `rescale`) or "warp-energy-sqrt" (the
+        same with the mass sqrt(s) M).
     inertia_gain : g, the share of the inertia term applied, in [0, 1].
     damping_gain : d of "warp-energy", the share of the warped body's extra mass damping
         applied, >= 0.
@@ -171,6 +180,11 @@ class DynamicsFix:
     def active(self) -> bool:
         return self.name != "none"
 
+    @property
+    def mass_exponent(self) -> float:
+        """p of the warped mass s^p M of "warp-energy" (1) and "warp-energy-sqrt" (0.5)."""
+        return 0.5 if self.name == "warp-energy-sqrt" else 1.0
+
     def latent_forces(self, linear: object, warped: State, latent: State) -> np.ndarray | None:
         """(n,3) forces on the linear model for the step from these states, or None.
 
@@ -181,7 +195,7 @@ class DynamicsFix:
         warped : the warped body's state (``v``: its velocity, (n,3)).
         latent : the linear model's state (``v``, ``acc``: (n,3)).
         """
-        if not self.active or self.name == "warp-energy":
+        if not self.active or self.name.startswith("warp-energy"):
             return None
         asm = linear.assembler
         M = linear.M_op
@@ -241,7 +255,7 @@ class DynamicsFix:
         The settled linear state, and ``{"fix_forces": forces, "fix_debt": ...}`` for the
         next step's ``aux`` (empty without forces and debt).
         """
-        if self.name == "warp-energy":
+        if self.name.startswith("warp-energy"):
             if u is None:
                 raise ParameterError("warp-energy settles a step with its warp: pass u=")
             return self.rescale(linear, warped, before, after, u)
@@ -273,8 +287,8 @@ class DynamicsFix:
         self, linear: object, warped: State, before: State, after: State, u: np.ndarray
     ) -> tuple[State, dict[str, np.ndarray]]:
         """The "warp-energy" update (module docstring): the linear model's state after a
-        step, its free velocity scaled so that the warped body's kinetic energy s K is
-        the carried T.
+        step, its free velocity scaled so that the warped body's kinetic energy s^p K
+        (p = `mass_exponent`) is the carried T.
 
         Parameters
         ----------
@@ -300,7 +314,7 @@ class DynamicsFix:
         t1 = max(t0 + (k1 - k0) - lost, 0.0)
         if not k1 > 0:
             return after, {"fix_T": np.asarray(0.0)}
-        v = after.v * math.sqrt(t1 / (s * k1))
+        v = after.v * math.sqrt(t1 / (s**self.mass_exponent * k1))
         if linear.prescribed is not None:  # a prescribed motion keeps its velocity
             fixed = np.ones(v.size, dtype=bool)
             fixed[linear.assembler.free_dofs] = False
