@@ -1,14 +1,19 @@
 """Contact figures (issue 22): the soft beam of examples/scenes/beam_on_{plane,sphere,box}
-.toml under linear, NNWarp and full FEM with the same contact model.
+.toml under linear, NNWarp and full FEM with the same contact model, and two bodies in
+contact (beam_on_slab.toml: the beam onto a soft pad; beam_on_beam.toml: onto a stiffer
+beam of its own width).
 
 For each scene and method: the deepest penetration of any node after any step (the
-issue's measure, relative to the beam's length), the deepest one the projection removed
-within a step, the settled kinetic energy, the frame cost with contact and without it
-(the same simulator stepped without colliders), and the settled pose's relative L2
-displacement error against full FEM's.
+issue's measure, relative to the beam's length; with two bodies, into the other body),
+the deepest one the projection removed within a step, the settled kinetic energy, the
+frame cost with contact and without it (the same simulator, or each body's, stepped
+without contact), and the settled pose's relative L2 displacement error against full
+FEM's (with two bodies also per body, and the largest |z| of full FEM's pose: the beams
+lie in z in [-0.5, 0.5] and should stay there).
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/contact.py --resolution 24,4,4 --frames 600 \\
         --json out/contact.json
+    OPENBLAS_NUM_THREADS=1 python benchmarks/contact.py --scenes slab,beam --frames 300
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.contact.simulator import ContactSimulator
-from nnwarp.scene import Scene, scene_setup
+from nnwarp.scene import Scene, build_simulator, scene_setup
 from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
 
@@ -41,6 +46,8 @@ def measure(
     """The figures of one scene (``beam_on_<name>.toml``), per method; ``young``
     replaces the scene's Young's modulus."""
     scene = Scene.from_toml(SCENES / f"beam_on_{name}.toml").with_overrides(resolution=resolution)
+    if scene.bodies:
+        return measure_bodies(name, scene, frames, timing_frames, friction, young)
     if young is not None:
         scene = scene.with_overrides(young=young)
     specs = scene.colliders
@@ -85,13 +92,114 @@ def measure(
     return out
 
 
+def ipctk_check(built, u: np.ndarray) -> dict[str, float]:
+    """The IPC Toolkit's exact edge-triangle test on the bodies' surfaces at a pose: does
+    it find them intersecting, and after lifting the first (upper) body by how much of
+    the beam's length (1e-8 ... 1e-3) not any more; its cost and that of its broad phase
+    (`ipctk.Candidates`), against one `MultiBodySimulator` narrow phase of a pair."""
+    try:
+        import ipctk
+    except ImportError:
+        return {}
+    sim = built.simulator
+    X = built.mesh.X
+    F = np.vstack([p.surface[p.faces] + p.rows.start for p in sim.parts])
+    used = np.unique(F)
+    remap = np.full(len(X), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    mesh = ipctk.CollisionMesh(X[used], ipctk.edges(remap[F]), remap[F])
+    V = (X + u)[used]
+    length = float(np.ptp(built.bodies[0].mesh.X, axis=0).max())
+    t0 = time.perf_counter()
+    hit = bool(ipctk.has_intersections(mesh, V))
+    t1 = time.perf_counter()
+    ipctk.Candidates().build(mesh, V, 0.01 * length)
+    t2 = time.perf_counter()
+    x = [p.X + u[p.rows] for p in sim.parts]
+    sim._hits(0, 1, x)
+    t3 = time.perf_counter()
+    clear = None
+    upper = used < sim.parts[0].rows.stop
+    for lift in (1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3):
+        W = V.copy()
+        W[upper, 1] += lift * length
+        if not ipctk.has_intersections(mesh, W):
+            clear = lift
+            break
+    return {
+        "ipctk_intersecting": hit,
+        "ipctk_clear_after_lift": clear,
+        "ms_ipctk_has_intersections": 1e3 * (t1 - t0),
+        "ms_ipctk_candidates": 1e3 * (t2 - t1),
+        "ms_narrow_phase_pair": 1e3 * (t3 - t2),
+    }
+
+
+def measure_bodies(
+    name: str,
+    scene: Scene,
+    frames: int,
+    timing_frames: int,
+    friction: float | None,
+    young: float | None,
+) -> dict[str, dict[str, float]]:
+    """`measure` of a scene with ``[[bodies]]`` (`nnwarp.contact.bodies`)."""
+    out: dict[str, dict[str, float]] = {}
+    poses = {}
+    for method in METHODS:
+        built = build_simulator(scene.with_overrides(method=method, young=young))
+        sim = built.simulator
+        if friction is not None:
+            sim.friction[:] = friction
+        first = built.bodies[0].mesh
+        length = float(np.ptp(first.X, axis=0).max())
+        worst = [0.0]
+
+        def after_step(k, before, new, forces, sim=sim, worst=worst):
+            worst[0] = max(worst[0], sim.penetration(new))
+
+        t0 = time.perf_counter()
+        r = run_simulation(sim, built.forces, frames, after_step=after_step)
+        wall = time.perf_counter() - t0
+        alone = [
+            np.median(run_simulation(p.sim, built.forces[p.rows], timing_frames).seconds)
+            for p in sim.parts
+        ]
+        poses[method] = r.state.u
+        out[method] = {
+            "penetration": worst[0] / length,
+            "depth_removed": sim.max_depth / length,
+            "contact_steps": int(sim.contact_steps),
+            "kinetic_energy_end": float(r.kinetic_energy[-1]),
+            "ms_with_contact": 1e3 * float(np.median(r.seconds)),
+            "ms_without": 1e3 * float(sum(alone)),
+            "seconds": wall,
+        }
+        out[method] |= ipctk_check(built, r.state.u)
+        print(name, method, json.dumps(out[method]), flush=True)
+        X, rows = built.mesh.X, [p.rows for p in sim.parts]
+    ref = poses["full"]
+    for method in METHODS:
+        u = poses[method]
+        out[method]["error_vs_full"] = float(np.linalg.norm(u - ref) / np.linalg.norm(ref))
+        for k, r in enumerate(rows):
+            out[method][f"error_vs_full_body{k + 1}"] = float(
+                np.linalg.norm(u[r] - ref[r]) / np.linalg.norm(ref[r])
+            )
+        out[method]["full_out_of_plane"] = float(np.abs((X + ref)[rows[0], 2]).max())
+        out[method]["out_of_plane"] = float(np.abs((X + u)[rows[0], 2]).max())
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--resolution", default="24,4,4", help="beam cells, e.g. 12,2,2")
     parser.add_argument("--frames", type=int, default=600, help="frames of each run")
     parser.add_argument("--timing-frames", type=int, default=100, help="frames without contact")
     parser.add_argument("--friction", type=float, default=None, help="replace the scenes' mu")
-    parser.add_argument("--scenes", default="plane,sphere,box")
+    parser.add_argument(
+        "--scenes", default="plane,sphere,box,slab", help="beam_on_<name>.toml, comma-separated"
+    )
     parser.add_argument("--young", type=float, default=None, help="replace the scenes' E (Pa)")
     parser.add_argument("--json", type=Path, default=None, help="write the figures here")
     args = parser.parse_args()
@@ -108,6 +216,11 @@ def main() -> None:
                 f"  error vs full {100 * row['error_vs_full']:.1f} %"
                 f"  frame {row['ms_with_contact']:.2f} ms (without {row['ms_without']:.2f} ms)"
                 f"  KE end {row['kinetic_energy_end']:.1e}"
+                + "".join(
+                    f"  body {k[len('error_vs_full_body') :]} {100 * v:.1f} %"
+                    for k, v in row.items()
+                    if k.startswith("error_vs_full_body")
+                )
             )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,10 @@
 """Several bodies in one scene: a soft beam sagging onto a stiffer one below it stays
-outside it, presses it down and comes to rest; the stacked state; bad [[bodies]]."""
+outside it, presses it down and comes to rest; onto a pad wider than itself it rests in
+its plane and NNWarp stays within 10 % of full FEM; the stacked state; bad [[bodies]]."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -130,3 +133,44 @@ def test_a_two_body_scene_runs_writes_one_series_and_round_trips(tmp_path):
     result = run_scene(scene, progress=False)
     assert result.frames == 5 and result.stopped is None and len(result.residuals) == 5
     assert result.pvd.is_file()
+
+
+SLAB = Path(__file__).resolve().parents[2] / "examples" / "scenes" / "beam_on_slab.toml"
+
+
+def _slab_run(method: str, frames: int):
+    scene = Scene.from_toml(SLAB).with_overrides(method=method, resolution=[12, 2, 2])
+    built = build_simulator(scene)
+    sim = built.simulator
+    depth: list[float] = []
+    r = run_simulation(
+        sim, built.forces, frames, after_step=lambda k, b, n, f: depth.append(sim.penetration(n))
+    )
+    return built, r, max(depth)
+
+
+def test_the_beam_rests_on_the_pad_in_its_plane_and_dents_it():
+    built, r, depth = _slab_run("linear", 150)
+    n_beam = built.bodies[0].mesh.n_nodes
+    X, u = built.mesh.X, r.state.u
+    x = X + u
+    assert depth <= 0.01 * LENGTH  # into the other body, after any step
+    assert x[:n_beam, 1].min() > -1.35  # held on the pad's top (y = -1.3), not at -3.7
+    # laterally stable: the beam stays between z = -0.5 and 0.5 (a sideways slide off a
+    # support of its own width reached |z| 1.08 in full FEM, beam_on_beam.toml)
+    assert np.abs(x[:n_beam, 2]).max() < 0.52
+    top = n_beam + np.flatnonzero(np.isclose(X[n_beam:, 1], -1.3))
+    under = top[(X[top, 0] < -2.4) & (np.abs(X[top, 2]) < 0.3)]  # under the beam's tip
+    far = top[X[top, 0] > 0.2]  # the pad's end away from the beam
+    assert u[under, 1].mean() < -5e-3  # dented by the beam
+    assert abs(u[far, 1].mean()) < 0.1 * abs(u[under, 1].mean())
+    assert r.kinetic_energy[-1] < 1e-2 * r.kinetic_energy.max()  # settling (1.5 s)
+
+
+@pytest.mark.slow
+def test_nnwarp_on_the_pad_is_within_10_percent_of_full_fem_with_the_same_contact():
+    poses = {m: _slab_run(m, 300) for m in ("nnwarp", "full")}
+    for _, _, depth in poses.values():
+        assert depth <= 0.01 * LENGTH
+    u, ref = poses["nnwarp"][1].state.u, poses["full"][1].state.u
+    assert np.linalg.norm(u - ref) / np.linalg.norm(ref) <= 0.10
