@@ -13,12 +13,13 @@ the step towards the material's equilibrium, so it weighs a pose's error the way
 relative L2 error does; the potential energy Phi(u) - Phi(u*) ~ 1/2 ||u - u*||_H^2 and
 the residual weigh the error in the energy norm instead, where a few kinked or nearly
 inverted elements (a substructured pose's interfaces, a net's local noise) outweigh a
-globally wrong shape. Measured over the suite (docs/results.md): it picks the best
-candidate in 125 of the 168 beam-shape and table cases (lowest energy 122, residual 124)
-and in 11 of the 12 big-model cases under gravity (energy 10, residual 8); on the
-dragon it picks substructured at the 10 and 25 % levels (5.4 and 6.6 %, the family net
-8.0 and 19.8 %). (Before the repair of inverted elements, `nnwarp.sim.repair`, the
-lowest energy picked the family net's 19.8 % on the dragon at 25 %.)
+globally wrong shape. Measured over the suite's 204 cases (docs/results.md) the
+three criteria are about equally good: the estimate and the lowest energy each pick the
+candidate closest to full FEM in 145, the residual in 142, and the estimate's picks are
+the closest on average (4.6 % above the best candidate's error, energy 5.1 %, residual
+4.9 %). On the dragon under gravity it picks substructured at the 10 and 25 % levels
+(5.4 and 6.6 %, the family net 8.0 and 19.8 %); before the repair of inverted elements
+(`nnwarp.sim.repair`) the lowest energy picked the family net's 19.8 % at 25 %.
 
 The candidates are warps only (linear elasticity and the force-rotated pose are not):
 their error estimates are small because their poses are smooth, not because they are
