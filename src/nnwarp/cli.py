@@ -744,7 +744,7 @@ def _add_isomorphism(sub: argparse._SubParsersAction) -> None:
         "--dynamics-fix",
         default="none",
         help="NNWarp's correction of its linear dynamics: none, rayleigh, warp-inertia,"
-        " warp-energy",
+        " warp-energy, warp-energy-sqrt",
     )
     iso.add_argument("--json", default=None, help="write the results to this JSON file")
     iso.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -984,7 +984,8 @@ def build_parser() -> argparse.ArgumentParser:
         default="none",
         choices=DYNAMICS_FIXES,
         help="NNWarp's correction of its linear dynamics: warp-energy (the linear model"
-        " carries the warped body's kinetic energy and mass damping), warp-inertia (the"
+        " carries the warped body's kinetic energy and mass damping; warp-energy-sqrt: with"
+        " the mass sqrt(s) M), warp-inertia (the"
         " warp's kinetic-energy ratio scales the linear model's inertia and damping),"
         " rayleigh (the damping only), none",
     )

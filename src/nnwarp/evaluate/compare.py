@@ -161,7 +161,8 @@ class CompareConfig:
     refine : quasi-Newton iterations that refine NNWarp's steps, or its static pose
         (0: none; see `nnwarp.sim.refine`).
     dynamics_fix : NNWarp's correction of its linear dynamics (`nnwarp.sim.dynamics_fix`:
-        "none", "rayleigh", "warp-inertia", "warp-energy"); the other methods ignore it.
+        "none", "rayleigh", "warp-inertia", "warp-energy", "warp-energy-sqrt"); the other
+        methods ignore it.
     domains : substructuring domains of the "substructured" row: an NNWarp
         ``*.domains.txt`` file or "auto" (CoACD convex decomposition); None: no such
         row. Its static pose is settled by its own dynamics (`SETTLE`).
