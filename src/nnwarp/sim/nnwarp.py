@@ -47,6 +47,10 @@ from nnwarp.sim.state import State
 from nnwarp.sim.threads import one_blas_thread
 from nnwarp.sim.warped_dynamics import WarpedDynamics
 
+FIXED_POINT_GROWTH = 2.0
+"""`NNWarpSimulator.quasi_static`'s safeguard: a move of the fixed-point iteration after
+which the next step would be longer than this many times the current one is not taken."""
+
 
 class NNWarpSimulator(WarpedDynamics):
     """Linear simulation plus the per-node neural warp, with the `step(state, forces)`
@@ -346,7 +350,14 @@ class NNWarpSimulator(WarpedDynamics):
 
         The iteration is under-relaxed, a <- a + omega (K^-1 R(a)^T f - a), with omega
         halved (down to 1/32) whenever a step fails to shrink by 10%: the plain
-        iteration (omega = 1) falls into a period-2 oscillation at large loads.
+        iteration (omega = 1) falls into a period-2 oscillation at large loads. It is
+        also safeguarded: a move after which the fixed-point step K^-1 R(a)^T f - a
+        would be more than `FIXED_POINT_GROWTH` times longer is not taken, omega is
+        halved (down to 1/1024) and the move retried from the same a. Without it a
+        body pulled away from its anchors could be thrown off the branch connected to
+        rest in the first steps, to a spurious fixed point whose rotations exceed 2 pi
+        (the twisted beam pulled along -x at the suite's 25 % level: |a| 14.8 x the
+        linear pose's, 1,120 % off full FEM; safeguarded 24.5 %, linear 24.7 %).
 
         Parameters
         ----------
@@ -362,27 +373,42 @@ class NNWarpSimulator(WarpedDynamics):
         -------
         u : (n,3) warped (and refined) displacement.
         a : (n,3) the linear displacement it warps.
-        info : {"iterations", "residual", "omega", "converged"}, "repair" (the
+        info : {"iterations", "residual", "omega", "converged", "rejected" (moves the
+            safeguard did not take)}, "repair" (the
             `RepairInfo`) when repaired, "refine" (the `RefineInfo`) when refined.
         """
         f = check_forces(forces, self.mesh.n_nodes)
         a = np.zeros_like(f) if a0 is None else np.array(a0, dtype=np.float64)
-        omega, previous, change, done = 1.0, np.inf, np.inf, 0
+
+        def fixed_point_step(a: np.ndarray) -> np.ndarray:
+            return self.linear.static_solve(self._rotate_forces(a, f)) - a
+
+        omega, previous, change, done, rejected = 1.0, np.inf, np.inf, 0, 0
+        step = fixed_point_step(a)
         for _ in range(iterations):
             done += 1
-            step = self.linear.static_solve(self._rotate_forces(a, f)) - a
             change = float(np.linalg.norm(step)) / max(float(np.linalg.norm(a + step)), 1e-300)
             if change > 0.9 * previous and omega > 1.0 / 32:
                 omega *= 0.5
             previous = change
-            a = a + omega * step
             if change <= tol:
+                a = a + omega * step
                 break
+            length = FIXED_POINT_GROWTH * float(np.linalg.norm(step))
+            while True:  # the safeguard (see above)
+                trial = a + omega * step
+                next_step = fixed_point_step(trial)
+                if float(np.linalg.norm(next_step)) <= length or omega <= 1.0 / 1024:
+                    break
+                omega *= 0.5
+                rejected += 1
+            a, step = trial, next_step
         info = {
             "iterations": done,
             "residual": change,
             "omega": omega,
             "converged": change <= 1e3 * tol,
+            "rejected": rejected,
         }
         u = self.warp(a)
         if self.repair is not None and self.material is not None:
