@@ -142,6 +142,17 @@ def _device_parts(sim, states: list, f: np.ndarray) -> tuple[dict, dict]:
     }
 
 
+def _warp_kernel(sim: NNWarpSimulator) -> str:
+    """Which fused warp kernel the frames ran: "serial", "parallel" (numba's threads),
+    as `nnwarp.nn.fused.KernelChoice` picked it, or "numpy" without the fused path."""
+    fast = getattr(sim, "per_node", None)
+    if fast is None:
+        return "numpy"
+    if fast.parallel == "auto":
+        return "parallel (chosen)" if fast.choice.chosen else "serial (chosen)"
+    return "parallel" if fast.parallel else "serial"
+
+
 def bench(name: str, frames: int, full_frames: int) -> dict:
     mesh, anchors = load_model(name)
     net = load_shipped_net("neo-hookean")
@@ -179,6 +190,7 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
         "fps": 1.0 / step,
         "fps_best": 1.0 / step_min,
         "paper_fps_cpu": PAPER[name]["fps_cpu"],
+        "warp_kernel": _warp_kernel(sim),
     }
     row["fps_ratio_to_paper"] = row["fps"] / row["paper_fps_cpu"]
     if full_frames > 0:
@@ -290,9 +302,9 @@ def main() -> None:
         ]
     print(
         "| model | tets | frame ms (min) | rotation | solve | curl | features | net | warp | rest"
-        " | rhs | FPS (paper, ratio) | full frame ms | speed-up vs full |"
+        " | rhs | FPS (paper, ratio) | full frame ms | speed-up vs full | warp kernel |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         p = r["parts_ms"]
         full = (
@@ -306,7 +318,7 @@ def main() -> None:
             f" {p['solve']:.2f} | {p['curl']:.2f} | {p['features']:.2f} | {p['net']:.2f} |"
             f" {p['warp']:.2f} | {p['rest']:.2f} | {p['rhs']:.2f} |"
             f" {r['fps']:.0f} ({r['paper_fps_cpu']},"
-            f" x{r['fps_ratio_to_paper']:.1f}) | {full} |"
+            f" x{r['fps_ratio_to_paper']:.1f}) | {full} | {r['warp_kernel']} |"
         )
     if sub_rows:
         print()

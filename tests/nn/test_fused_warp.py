@@ -276,8 +276,14 @@ def test_parallel_kernel_equals_the_serial_one_bit_for_bit(authors_beam, dtype: 
 
 
 def test_kernel_choice_keeps_the_faster_and_probes_again() -> None:
-    choice = fused.KernelChoice(trials=3, every=10)
+    choice = fused.KernelChoice(trials=3, every=10, warmup=2)
     cost = {0: 2.0, 1: 1.0}  # kernel 1 is faster
+    warm = []
+    for _ in range(4):  # warm-up: both kernels, unrecorded, even when they are slow
+        k = choice.next()
+        warm.append(k)
+        choice.record(k, 100.0 if k else 0.0)
+    assert sorted(warm) == [0, 0, 1, 1] and choice.probes == 0
     ran = []
     for _ in range(6):  # the first probe: both, in turn
         k = choice.next()
@@ -296,3 +302,5 @@ def test_kernel_choice_keeps_the_faster_and_probes_again() -> None:
     assert choice.probes == 2 and choice.chosen == 0
     with pytest.raises(ParameterError, match=">= 1"):
         fused.KernelChoice(trials=0)
+    with pytest.raises(ParameterError, match="warmup >= 0"):
+        fused.KernelChoice(warmup=-1)

@@ -560,11 +560,16 @@ class KernelChoice:
     The kernels are run in turn for ``trials`` calls each; the one with the lower
     median time is kept for the next ``every`` calls, after which both are probed
     again. The probes cost at most ``trials`` calls of the slower kernel per ``every``.
+    The first probe also runs each kernel ``warmup`` times unrecorded: the first calls
+    of the threaded kernel on a new model pay for the memory its threads touch first
+    (measured on the dragon: four calls of 10-16 ms, then 2.3 ms against the serial
+    kernel's 3.4 ms), which would otherwise decide the choice.
 
     Parameters
     ----------
     trials : calls of each kernel per probe (>= 1).
     every : calls between probes (>= 1).
+    warmup : unrecorded calls of each kernel before the first probe (>= 0).
 
     Attributes
     ----------
@@ -572,14 +577,18 @@ class KernelChoice:
     probes : probes completed.
     """
 
-    def __init__(self, trials: int = 5, every: int = 500) -> None:
-        if trials < 1 or every < 1:
-            raise ParameterError(f"trials and every must be >= 1, got {trials}, {every}")
+    def __init__(self, trials: int = 5, every: int = 500, warmup: int = 5) -> None:
+        if trials < 1 or every < 1 or warmup < 0:
+            raise ParameterError(
+                f"trials and every must be >= 1 and warmup >= 0, got {trials}, {every}, {warmup}"
+            )
         self.trials = int(trials)
         self.every = int(every)
+        self.warmup = int(warmup)
         self.chosen = 0
         self.probes = 0
         self._times: tuple[list[float], list[float]] = ([], [])
+        self._warm = [0, 0]  # unrecorded calls of each kernel so far
         self._calls = 0  # since the last probe ended
 
     def next(self) -> int:
@@ -587,6 +596,8 @@ class KernelChoice:
         probing = self.probes == 0 or self._calls >= self.every
         if not probing:
             return self.chosen
+        if self.probes == 0 and min(self._warm) < self.warmup:
+            return 0 if self._warm[0] <= self._warm[1] else 1
         t0, t1 = self._times
         return 0 if len(t0) <= len(t1) else 1
 
@@ -595,6 +606,9 @@ class KernelChoice:
         probing = self.probes == 0 or self._calls >= self.every
         if not probing:
             self._calls += 1
+            return
+        if self.probes == 0 and self._warm[kernel] < self.warmup:
+            self._warm[kernel] += 1
             return
         times = self._times
         times[kernel].append(float(seconds))
