@@ -12,6 +12,7 @@ import pytest
 from nnwarp.cli import main
 from nnwarp.errors import ParameterError
 from nnwarp.scene import Scene, run_scene
+from nnwarp.sim.run import run_simulation
 
 
 def scene(tmp_path, **method) -> Scene:
@@ -75,3 +76,35 @@ def test_simulate_cli_reports_the_check(tmp_path, capsys):
         [*args, "--out", str(tmp_path / "g"), "--max-residual", "1e-6", "--on-residual", "stop"]
     )
     assert code == 1
+
+
+def test_dynamics_fix_from_the_scene_and_the_command_line(tmp_path, capsys):
+    from nnwarp.scene import build_simulator
+
+    fixed = scene(tmp_path / "e", dynamics_fix="warp-energy")
+    assert Scene.from_dict(fixed.to_dict()) == fixed  # written back as read
+    sim = build_simulator(fixed).simulator
+    assert sim.dynamics_fix is not None and sim.dynamics_fix.name == "warp-energy"
+    assert getattr(build_simulator(scene(tmp_path / "p")).simulator, "dynamics_fix", None) is None
+    # the fix changes NNWarp's run once the warped body moves faster than the linear
+    # model (measured: 0 for the first 30 frames of this sag, 6.8 % at frame 100)
+    runs = {}
+    for fix in ("none", "warp-energy"):
+        long = Scene.from_dict(
+            {
+                **fixed.to_dict(),
+                "method": {"name": "nnwarp", "dynamics_fix": fix},
+                "integrator": {"rayleigh": [1.0, 0.01]},
+                "output": {"folder": str(tmp_path / fix), "frames": 100},
+            }
+        )
+        runs[fix] = build_simulator(long)
+    a, b = (run_simulation(r.simulator, r.forces, 100).state.u for r in runs.values())
+    assert 0.02 < np.linalg.norm(a - b) / np.linalg.norm(a) < 0.3
+    with pytest.raises(ParameterError, match="dynamics_fix must be one of"):
+        scene(tmp_path, dynamics_fix="faster")
+    with pytest.raises(ParameterError, match="corrects NNWarp's dynamics"):
+        Scene.from_dict({"method": {"name": "linear", "dynamics_fix": "warp-energy"}})
+    args = ["simulate", "--mesh", "beam", "--frames", "2", "--young", "2000", "--quiet"]
+    code = main([*args, "--out", str(tmp_path / "c"), "--dynamics-fix", "warp-energy"])
+    assert code in (0, None)

@@ -569,6 +569,7 @@ SIMULATE_FLAGS = (
     "refine",
     "max_residual",
     "on_residual",
+    "dynamics_fix",
 )
 """`nnwarp simulate` options that override a scene file (absent unless given)."""
 
@@ -660,6 +661,13 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         choices=("warn", "refine", "stop"),
         **opt,
         help="warn once, refine that frame (nnwarp) or stop with exit 1 (default: warn)",
+    )
+    si.add_argument(
+        "--dynamics-fix",
+        choices=DYNAMICS_FIXES,
+        **opt,
+        help="nnwarp: correction of its linear dynamics (docs/results.md, Dynamics;"
+        f" default: {d.method.dynamics_fix}, the paper's NNWarp)",
     )
     si.add_argument("--json", default=None, help="write the run's figures (residuals) here")
     si.add_argument(

@@ -56,6 +56,7 @@ from nnwarp.nn.mlp import MLP
 from nnwarp.nn.netfile import load_net
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim import setup as defaults
+from nnwarp.sim.dynamics_fix import DYNAMICS_FIXES
 from nnwarp.sim.integrators import integrator_by_name
 from nnwarp.sim.prescribed import Motion, Prescribed
 from nnwarp.sim.recording import FrameWriter
@@ -178,6 +179,9 @@ class MethodSpec:
     on_residual : "warn" (count and warn once), "refine" (refine that NNWarp step by
         ``refine`` iterations, at least 10, before it is written) or "stop" (end the run,
         exit 1).
+    dynamics_fix : NNWarp's correction of its linear dynamics, a
+        `nnwarp.sim.dynamics_fix.DYNAMICS_FIXES` name ("none", the paper's NNWarp, by
+        default; "warp-energy", ... : docs/results.md, Dynamics).
     """
 
     name: str = "nnwarp"
@@ -185,6 +189,7 @@ class MethodSpec:
     refine: int = 0
     max_residual: float | None = None
     on_residual: str = "warn"
+    dynamics_fix: str = "none"
 
 
 @dataclass(frozen=True)
@@ -353,7 +358,7 @@ class Scene:
         tables = {
             "mesh": ("path", "anchors", "resolution", "domains", "workers"),
             "material": ("model", "young", "poisson", "density"),
-            "method": ("name", "net", "refine", "max_residual", "on_residual"),
+            "method": ("name", "net", "refine", "max_residual", "on_residual", "dynamics_fix"),
             "integrator": ("name", "dt", "rayleigh"),
             "output": ("folder", "frames", "gif"),
         }
@@ -573,7 +578,12 @@ def _material(d: dict[str, Any], where: str) -> MaterialSpec:
 
 def _method(d: dict[str, Any], where: str) -> MethodSpec:
     w = f"{where}[method] "
-    _keys(d, ("name", "net", "refine", "max_residual", "on_residual"), where, "[method]")
+    _keys(
+        d,
+        ("name", "net", "refine", "max_residual", "on_residual", "dynamics_fix"),
+        where,
+        "[method]",
+    )
     name = _str(d, "name", MethodSpec.name, w)
     try:
         (name,) = parse_methods(name)
@@ -594,7 +604,15 @@ def _method(d: dict[str, Any], where: str) -> MethodSpec:
         )
     if on_residual == "refine" and name != "nnwarp":
         raise ParameterError(f"{w}on_residual = 'refine' needs the nnwarp method, not {name!r}")
-    return MethodSpec(name, _str(d, "net", MethodSpec.net, w), refine, max_residual, on_residual)
+    fix = _str(d, "dynamics_fix", MethodSpec.dynamics_fix, w)
+    if fix not in DYNAMICS_FIXES:
+        raise ParameterError(
+            f"{w}dynamics_fix must be one of {', '.join(DYNAMICS_FIXES)}, got {fix!r}"
+        )
+    if fix != "none" and name != "nnwarp":
+        raise ParameterError(f"{w}dynamics_fix corrects NNWarp's dynamics; the method is {name!r}")
+    net = _str(d, "net", MethodSpec.net, w)
+    return MethodSpec(name, net, refine, max_residual, on_residual, fix)
 
 
 def _integrator(d: dict[str, Any], where: str) -> IntegratorSpec:
@@ -958,13 +976,22 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
     setup = scene_setup(scene)
     # a scene's NNWarp evaluates its net exactly
     options = BuildOptions(
-        net=_net(scene), net_dtype="float64", refine=scene.method.refine, device=device
+        net=_net(scene),
+        net_dtype="float64",
+        refine=scene.method.refine,
+        device=device,
+        dynamics_fix=scene.method.dynamics_fix,
     )
     if scene.mesh.domains is not None:
         if scene.method.name != "nnwarp" or device != "cpu":
             raise ParameterError(
                 "[mesh] domains: substructuring runs the nnwarp method on the CPU, not"
                 f" {scene.method.name!r} on {device!r}"
+            )
+        if scene.method.dynamics_fix != "none":
+            raise ParameterError(
+                "[mesh] domains: substructured NNWarp has no dynamics fix; drop [method]"
+                f" dynamics_fix = {scene.method.dynamics_fix!r} or [mesh] domains"
             )
         domains = scene_domains(scene, setup.mesh, setup.anchors)
         sim = build_substructured(setup, options, domains, scene.mesh.workers)
@@ -1010,7 +1037,11 @@ def _build_bodies(scene: Scene, device: str, t0: float) -> SceneSetup:
         label = f"{where}[[bodies]] #{i + 1} ({b.name})"
         one, setup = _body_setup(scene, b, label)
         options = BuildOptions(
-            net=_net(one), net_dtype="float64", refine=b.method.refine, device=device
+            net=_net(one),
+            net_dtype="float64",
+            refine=b.method.refine,
+            device=device,
+            dynamics_fix=b.method.dynamics_fix,
         )
         setups.append(setup)
         sims.append(build(b.method.name, setup, options))
