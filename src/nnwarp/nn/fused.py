@@ -418,6 +418,37 @@ def _scratch(width: int, dtype_of: np.ndarray) -> tuple:
 
 
 @_jit
+def _warp_blocks(
+    first: int,
+    last: int,
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    k: np.ndarray,
+    a: np.ndarray,
+    radius: np.ndarray,
+    static: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    clamp: bool,
+    check: bool,
+    net: tuple,
+    tol: float,
+    u: np.ndarray,
+    w: np.ndarray,
+    flags: np.ndarray,
+) -> None:
+    """Blocks first .. last-1 of `BLOCK` nodes, with a scratch of their own."""
+    scratch = _scratch(net[4].max(), net[0])  # as wide as the widest layer
+    n = a.shape[0]
+    for blk in range(first, last):
+        start = blk * BLOCK
+        _warp_block(
+            start, min(BLOCK, n - start), indptr, indices, k, a, radius, static, lo, hi,
+            clamp, check, net, tol, scratch, u, w, flags,
+        )  # fmt: skip
+
+
+@_jit
 def _warp_kernel(
     indptr: np.ndarray,
     indices: np.ndarray,
@@ -435,15 +466,10 @@ def _warp_kernel(
     w: np.ndarray,
     flags: np.ndarray,
 ) -> None:
-    width = net[4].max()  # the widest layer
-    scratch = _scratch(width, net[0])
-    n = a.shape[0]
-    for start in range(0, n, BLOCK):
-        m = min(BLOCK, n - start)
-        _warp_block(
-            start, m, indptr, indices, k, a, radius, static, lo, hi, clamp, check, net, tol,
-            scratch, u, w, flags,
-        )  # fmt: skip
+    nb = (a.shape[0] + BLOCK - 1) // BLOCK
+    _warp_blocks(
+        0, nb, indptr, indices, k, a, radius, static, lo, hi, clamp, check, net, tol, u, w, flags
+    )
 
 
 def _warp_kernel_parallel(
@@ -465,19 +491,28 @@ def _warp_kernel_parallel(
     threads: int,
 ) -> None:
     """`_warp_kernel` with the blocks split over ``threads`` chunks (one scratch each)."""
-    width = net[4].max()  # the widest layer
-    n = a.shape[0]
-    nb = (n + BLOCK - 1) // BLOCK
+    nb = (a.shape[0] + BLOCK - 1) // BLOCK
     chunks = min(threads, nb)
     for c in _prange(chunks):
-        scratch = _scratch(width, net[0])
-        for blk in range(c * nb // chunks, (c + 1) * nb // chunks):
-            start = blk * BLOCK
-            m = min(BLOCK, n - start)
-            _warp_block(
-                start, m, indptr, indices, k, a, radius, static, lo, hi, clamp, check, net, tol,
-                scratch, u, w, flags,
-            )  # fmt: skip
+        _warp_blocks(
+            c * nb // chunks,
+            (c + 1) * nb // chunks,
+            indptr,
+            indices,
+            k,
+            a,
+            radius,
+            static,
+            lo,
+            hi,
+            clamp,
+            check,
+            net,
+            tol,
+            u,
+            w,
+            flags,
+        )
 
 
 if _njit_parallel is not None:
@@ -591,10 +626,14 @@ class KernelChoice:
         self._warm = [0, 0]  # unrecorded calls of each kernel so far
         self._calls = 0  # since the last probe ended
 
+    @property
+    def probing(self) -> bool:
+        """Whether the calls now are a probe (the first, or one due after ``every``)."""
+        return self.probes == 0 or self._calls >= self.every
+
     def next(self) -> int:
         """The index of the kernel to run now."""
-        probing = self.probes == 0 or self._calls >= self.every
-        if not probing:
+        if not self.probing:
             return self.chosen
         if self.probes == 0 and min(self._warm) < self.warmup:
             return 0 if self._warm[0] <= self._warm[1] else 1
@@ -603,8 +642,7 @@ class KernelChoice:
 
     def record(self, kernel: int, seconds: float) -> None:
         """Record that kernel `kernel` (the one `next` gave) took `seconds`."""
-        probing = self.probes == 0 or self._calls >= self.every
-        if not probing:
+        if not self.probing:
             self._calls += 1
             return
         if self.probes == 0 and self._warm[kernel] < self.warmup:

@@ -187,7 +187,7 @@ class NNWarpSimulator(WarpedDynamics):
                 )
             material = material_by_name(name, young, poisson) if name is not None else None
         self.material = material
-        self.repair = _repair_options(repair)
+        self.repair = RepairOptions.of(repair)
         self.last_repair: RepairInfo | None = None
         self._physics: PhysicsCheck | None = None
         self._refiner: Refiner | None = None
@@ -420,17 +420,6 @@ class NNWarpSimulator(WarpedDynamics):
             u = self.refine_static(starts, f, options)
             info["refine"] = self.last_refine
         return u, a, info
-
-
-def _repair_options(repair: RepairOptions | bool | None) -> RepairOptions | None:
-    """The repair of static poses asked for: True (the defaults), False/None (none)."""
-    if isinstance(repair, RepairOptions):
-        return repair
-    if repair is True:
-        return RepairOptions()
-    if repair is False or repair is None:
-        return None
-    raise ParameterError(f"repair must be True, False or RepairOptions, got {repair!r}")
 
 
 NET_DTYPES = {"float32": np.float32, "float64": np.float64}

@@ -58,6 +58,17 @@ class RepairOptions:
     max_iter: int = 30
     rtol: float = 1e-6
 
+    @classmethod
+    def of(cls, value: RepairOptions | bool | None) -> RepairOptions | None:
+        """The options asked for: True (the defaults), False or None (no repair)."""
+        if isinstance(value, RepairOptions):
+            return value
+        if value is True:
+            return cls()
+        if value is False or value is None:
+            return None
+        raise ParameterError(f"repair must be True, False or RepairOptions, got {value!r}")
+
     def __post_init__(self) -> None:
         if not (np.isfinite(self.j_bad) and 0.0 < self.j_bad < 1.0):
             raise ParameterError(f"repair j_bad must lie in (0, 1), got {self.j_bad!r}")
@@ -95,10 +106,6 @@ class RepairInfo:
     converged: bool = True
     applied: bool = False
     seconds: float = 0.0
-
-    def as_dict(self) -> dict[str, int | bool | float]:
-        """The fields, for JSON."""
-        return dict(vars(self))
 
 
 def _incidence(mesh: TetMesh) -> sp.csr_matrix:

@@ -164,7 +164,7 @@ class SubstructuredSimulator:
         self.anchors = np.unique(np.asarray(anchors, dtype=np.int64))
         self.domains = domains
         self.material = material
-        self.repair = RepairOptions() if repair is True else (repair or None)
+        self.repair = RepairOptions.of(repair)
         self.last_repair: RepairInfo | None = None
         self._density = float(options.get("density", DENSITY))
         self.inertial = bool(inertial)
