@@ -191,6 +191,7 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
         "fps_best": 1.0 / step_min,
         "paper_fps_cpu": PAPER[name]["fps_cpu"],
         "warp_kernel": _warp_kernel(sim),
+        "solver": sim.linear.factor.solver if DEVICE[0] is None else "cholespy",
     }
     row["fps_ratio_to_paper"] = row["fps"] / row["paper_fps_cpu"]
     if full_frames > 0:
@@ -302,9 +303,9 @@ def main() -> None:
         ]
     print(
         "| model | tets | frame ms (min) | rotation | solve | curl | features | net | warp | rest"
-        " | rhs | FPS (paper, ratio) | full frame ms | speed-up vs full | warp kernel |"
+        " | rhs | FPS (paper, ratio) | full frame ms | speed-up vs full | warp kernel | solver |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         p = r["parts_ms"]
         full = (
@@ -318,7 +319,7 @@ def main() -> None:
             f" {p['solve']:.2f} | {p['curl']:.2f} | {p['features']:.2f} | {p['net']:.2f} |"
             f" {p['warp']:.2f} | {p['rest']:.2f} | {p['rhs']:.2f} |"
             f" {r['fps']:.0f} ({r['paper_fps_cpu']},"
-            f" x{r['fps_ratio_to_paper']:.1f}) | {full} | {r['warp_kernel']} |"
+            f" x{r['fps_ratio_to_paper']:.1f}) | {full} | {r['warp_kernel']} | {r['solver']} |"
         )
     if sub_rows:
         print()

@@ -180,12 +180,12 @@ def bench_model(
 
     Returns
     -------
-    dict with "model", "nodes", "tets", "dofs", "backend", "factorization_ms",
-    "solve_ms", "correction_ms", "frame_ms", "fps", "paper" (the `PAPER` row) and
-    "ratio" (ours / paper for each of factorization, solve, correction and FPS: below 1
-    is faster for the times, above 1 is faster for FPS); with a substructured run also
-    "substructured" ({"domains", "workers", "frame_ms", "fps"}) and its FPS ratio
-    "ratio"["fps_substructured"].
+    dict with "model", "nodes", "tets", "dofs", "backend", "solver" (`Cholesky.solver`),
+    "factorization_ms", "solve_ms", "correction_ms", "frame_ms", "fps", "paper" (the
+    `PAPER` row) and "ratio" (ours / paper for each of factorization, solve, correction
+    and FPS: below 1 is faster for the times, above 1 is faster for FPS); with a
+    substructured run also "substructured" ({"domains", "workers", "frame_ms", "fps"})
+    and its FPS ratio "ratio"["fps_substructured"].
     """
     if frames < 1:
         raise ParameterError(f"frames must be >= 1, got {frames}")
@@ -219,6 +219,7 @@ def bench_model(
         "backend": f"{lin.backend} ({lin.factor.mode})"
         if lin.backend == "cholmod"
         else lin.backend,
+        "solver": lin.factor.solver,
         "factorization_ms": 1e3 * factor_s,
         "solve_ms": 1e3 * float(np.median(solve_t)),
         "correction_ms": 1e3 * float(np.median(corr_t)),
@@ -305,4 +306,7 @@ def markdown_table(rows: list[dict]) -> str:
         " '< 1 ms'. The paper's dragon and armadillo FPS are of substructured runs: the"
         " last column is the one to compare.",
     ]
+    solvers = [f"{r['model']} {r['backend']}, {r['solver']}" for r in rows if "solver" in r]
+    if solvers:
+        lines.append("Solves (`Cholesky.solver`): " + "; ".join(solvers) + ".")
     return "\n".join(lines)

@@ -58,6 +58,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from nnwarp.errors import ParameterError
+from nnwarp.kernel_choice import KernelChoice
 from nnwarp.nn.features import N_FEATURES, ZERO_TOL
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.rotation import RODRIGUES_TAYLOR_ANGLE
@@ -587,74 +588,6 @@ def rotate_by_curl(w: np.ndarray, f: np.ndarray, transpose: bool = False) -> np.
     out = np.empty_like(f)
     _rotate_kernel(w, f, -1.0 if transpose else 1.0, RODRIGUES_TAYLOR_ANGLE, out)
     return out
-
-
-class KernelChoice:
-    """The faster of two interchangeable kernels, timed on the calls themselves.
-
-    The kernels are run in turn for ``trials`` calls each; the one with the lower
-    median time is kept for the next ``every`` calls, after which both are probed
-    again. The probes cost at most ``trials`` calls of the slower kernel per ``every``.
-    The first probe also runs each kernel ``warmup`` times unrecorded: the first calls
-    of the threaded kernel on a new model pay for the memory its threads touch first
-    (measured on the dragon: four calls of 10-16 ms, then 2.3 ms against the serial
-    kernel's 3.4 ms), which would otherwise decide the choice.
-
-    Parameters
-    ----------
-    trials : calls of each kernel per probe (>= 1).
-    every : calls between probes (>= 1).
-    warmup : unrecorded calls of each kernel before the first probe (>= 0).
-
-    Attributes
-    ----------
-    chosen : the index (0 or 1) of the kernel kept after the last probe (0 before one).
-    probes : probes completed.
-    """
-
-    def __init__(self, trials: int = 5, every: int = 500, warmup: int = 5) -> None:
-        if trials < 1 or every < 1 or warmup < 0:
-            raise ParameterError(
-                f"trials and every must be >= 1 and warmup >= 0, got {trials}, {every}, {warmup}"
-            )
-        self.trials = int(trials)
-        self.every = int(every)
-        self.warmup = int(warmup)
-        self.chosen = 0
-        self.probes = 0
-        self._times: tuple[list[float], list[float]] = ([], [])
-        self._warm = [0, 0]  # unrecorded calls of each kernel so far
-        self._calls = 0  # since the last probe ended
-
-    @property
-    def probing(self) -> bool:
-        """Whether the calls now are a probe (the first, or one due after ``every``)."""
-        return self.probes == 0 or self._calls >= self.every
-
-    def next(self) -> int:
-        """The index of the kernel to run now."""
-        if not self.probing:
-            return self.chosen
-        if self.probes == 0 and min(self._warm) < self.warmup:
-            return 0 if self._warm[0] <= self._warm[1] else 1
-        t0, t1 = self._times
-        return 0 if len(t0) <= len(t1) else 1
-
-    def record(self, kernel: int, seconds: float) -> None:
-        """Record that kernel `kernel` (the one `next` gave) took `seconds`."""
-        if not self.probing:
-            self._calls += 1
-            return
-        if self.probes == 0 and self._warm[kernel] < self.warmup:
-            self._warm[kernel] += 1
-            return
-        times = self._times
-        times[kernel].append(float(seconds))
-        if min(len(times[0]), len(times[1])) >= self.trials:
-            self.chosen = int(np.median(times[1]) < np.median(times[0]))
-            self.probes += 1
-            self._calls = 0
-            self._times = ([], [])
 
 
 class FusedWarp:

@@ -6,6 +6,12 @@ method reuses the symbolic analysis and repeats only the numeric factorization.
 
 Backends: CHOLMOD (supernodal, through scikit-sparse) by default; cholespy (pure pip)
 when scikit-sparse cannot be imported. `Cholesky.backend` reports which one runs.
+
+A supernodal CHOLMOD factor that is solved with many times (a simulator's constant
+system matrix, full FEM's lagged factor) is repacked after `COMPILE_AFTER` solves for
+the compiled triangular solves of `nnwarp.solvers.supernodal` (numba; on two threads
+when that is faster): on the authors' dragon 4.3 ms a solve against CHOLMOD's 9.6 ms.
+`Cholesky.solver` says which solve runs.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from nnwarp.errors import FactorizationError
+from nnwarp.solvers import supernodal
 
 try:  # pragma: no cover - exercised by whichever backend is installed
     from sksparse import cholmod as _cholmod
@@ -27,6 +34,12 @@ except ImportError:  # pragma: no cover
 
 
 SUPERNODAL_MIN_DOFS = 10_000
+
+COMPILE_AFTER = 10
+"""Solves of one numeric factorization after which a supernodal CHOLMOD factor is
+repacked for the compiled solves (`compiled="auto"`). Repacking the dragon's factor
+takes 85-90 ms, about 17 of the 5 ms a compiled solve saves, so a factor solved a few
+times (a Newton iteration's own) keeps CHOLMOD's solve."""
 
 
 def available_backends() -> list[str]:
@@ -80,6 +93,10 @@ class Cholesky:
         `SUPERNODAL_MIN_DOFS` unknowns and simplicial below. Measured here: the beam
         (2.9k DOFs) 5.1 ms simplicial against 11.7 ms supernodal on one thread; the
         dragon (41k DOFs) 164 ms supernodal against 476 ms simplicial.
+    compiled : the compiled supernodal solves (`nnwarp.solvers.supernodal`) for a
+        supernodal CHOLMOD factor: "auto" from its `COMPILE_AFTER`-th solve on, True
+        from the first, False never. Without numba, or with another backend or
+        simplicial mode, CHOLMOD's (or cholespy's) own solve runs.
 
     Notes
     -----
@@ -87,11 +104,20 @@ class Cholesky:
     sparsity pattern (the symbolic analysis and fill-reducing ordering are kept).
     """
 
-    def __init__(self, A: sp.spmatrix, backend: str | None = None, mode: str = "auto") -> None:
+    def __init__(
+        self,
+        A: sp.spmatrix,
+        backend: str | None = None,
+        mode: str = "auto",
+        compiled: bool | str = "auto",
+    ) -> None:
         self.backend = check_backend(backend)
         if mode not in ("auto", "supernodal", "simplicial"):
             raise FactorizationError(f"unknown CHOLMOD mode {mode!r}")
+        if compiled not in (True, False, "auto"):
+            raise FactorizationError(f"compiled must be True, False or 'auto', got {compiled!r}")
         self.mode = mode
+        self.compiled = compiled
         A = _as_csc(A)
         self.n = A.shape[0]
         self._pattern = (A.indptr.copy(), A.indices.copy())
@@ -104,6 +130,8 @@ class Cholesky:
         self._numeric(A)
 
     def _numeric(self, A: sp.csc_matrix) -> None:
+        self._packed: supernodal.SupernodalSolve | None = None
+        self._solves = 0
         if self.backend == "cholmod":
             try:
                 self._factor.cholesky_inplace(A)
@@ -149,9 +177,28 @@ class Cholesky:
         if b.shape[0] != self.n:
             raise FactorizationError(f"right-hand side has {b.shape[0]} rows, matrix has {self.n}")
         if self.backend == "cholmod":
+            if self._packed is None and self._repack_now():
+                self._packed = supernodal.SupernodalSolve(self._factor.L(), self._factor.P())
+            self._solves += 1
+            if self._packed is not None:
+                return self._packed.solve(b)
             return self._factor(b)
         x = np.zeros_like(b, order="C")
         self._solver.solve(np.ascontiguousarray(b), x)
         return x
 
     __call__ = solve
+
+    def _repack_now(self) -> bool:
+        if self.compiled is False or self.mode != "supernodal" or not supernodal.available():
+            return False
+        return self.compiled is True or self._solves >= COMPILE_AFTER
+
+    @property
+    def solver(self) -> str:
+        """The solve that runs now: "cholmod", "cholespy", or "compiled, 1 thread" /
+        "compiled, 2 threads" (the last compiled solve's)."""
+        if self.backend == "cholmod" and self._packed is not None:
+            threads = supernodal.THREADS if self._packed.last_parallel else 1
+            return f"compiled, {threads} thread{'s' if threads > 1 else ''}"
+        return self.backend

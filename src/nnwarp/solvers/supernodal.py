@@ -1,0 +1,476 @@
+"""Compiled triangular solves with a supernodal Cholesky factor, on one thread or two.
+
+A pre-factorized step is two triangular solves, L y = P b and L^T z = y, and on the
+authors' dragon (40,926 DOFs, 5.1 M entries in L) they are most of a frame. CHOLMOD's
+own solve runs a BLAS triangular solve and a matrix-vector product per supernode and
+took 9.0-9.3 ms here, although streaming L's 41 MB takes 2.3-2.6 ms (one core, 16-19
+GB/s measured). `SupernodalSolve` repacks L once per numeric factorization into dense
+blocks, one per supernode (its diagonal triangle packed by rows, then its off-diagonal
+rows, each contiguous over the supernode's columns), and solves with numba kernels:
+
+- forward, each off-diagonal row of a supernode is one dot product with the supernode's
+  solved values (4 rows at a time), scattered into x;
+- backward, the supernode's values gather x at its off-diagonal rows (8 rows at a time),
+  then the diagonal triangle is solved in place.
+
+Measured on the dragon (one thread): 6.9-7.4 ms against CHOLMOD's 9.0-9.3 ms, the same
+solution to 1e-15.
+
+Two threads: supernodes are postordered, so each subtree of the elimination tree is a
+contiguous range of supernodes whose forward and backward sweeps touch only its own
+columns and its ancestors'. `split_tree` opens the tree from its root(s) until the
+subtrees fall into two bins of nearly equal work; the rest ("top", the separators of a
+nested-dissection ordering) is solved on one thread, after the subtrees in the forward
+sweep and before them in the backward one. A subtree's forward updates of the top's
+columns go to a per-thread buffer, added once both threads are done, so no value is
+written by both. The top is 11.7 % of the dragon's entries: at most 1.79 x. Which of
+the two is faster on a machine and a load is timed on the calls (`KernelChoice`); the
+parallel solve runs only from the main thread (numba's threads are shared).
+
+The kernels need numba; without it `available()` is False and `Cholesky` keeps
+CHOLMOD's solve.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import scipy.sparse as sp
+
+from nnwarp.errors import FactorizationError
+from nnwarp.kernel_choice import KernelChoice
+
+try:  # pragma: no cover - exercised where numba is installed (the fast extra)
+    import numba
+
+    # reassoc lets the dot products of the sweeps vectorize; the solution then differs
+    # from CHOLMOD's by round-off only (1e-15 relative on the dragon)
+    _options = dict(cache=True, nogil=True, error_model="numpy", fastmath=True)
+    _njit = numba.njit(**_options)
+    _njit_parallel = numba.njit(parallel=True, **_options)
+    _prange = numba.prange
+except ImportError:  # pragma: no cover
+    numba = None
+    _njit = _njit_parallel = None
+    _prange = range
+
+__all__ = ["SupernodalSolve", "available", "split_tree"]
+
+THREADS = 2
+"""Threads of the parallel solve (the work is split into this many bins)."""
+
+
+def available() -> bool:
+    """Whether the compiled solves can run here (numba is importable)."""
+    return numba is not None
+
+
+def _jit(fn):  # noqa: ANN001, ANN202 - a decorator
+    return _njit(fn) if _njit is not None else fn
+
+
+def _jit_parallel(fn):  # noqa: ANN001, ANN202 - a decorator
+    return _njit_parallel(fn) if _njit_parallel is not None else fn
+
+
+@_jit
+def _supernode_starts(indptr, indices, n):  # noqa: ANN001, ANN202
+    """First column of each supernode, and n: columns j and j + 1 share a supernode when
+    column j + 1's rows are column j's without j itself."""
+    starts = np.empty(n + 1, np.int64)
+    starts[0] = 0
+    count = 1
+    for j in range(n - 1):
+        a0, a1 = indptr[j], indptr[j + 1]
+        b0, b1 = indptr[j + 1], indptr[j + 2]
+        same = a1 - a0 == b1 - b0 + 1 and a1 - a0 > 1 and indices[a0 + 1] == j + 1
+        if same:
+            for k in range(b1 - b0):
+                if indices[a0 + 1 + k] != indices[b0 + k]:
+                    same = False
+                    break
+        if not same:
+            starts[count] = j + 1
+            count += 1
+    starts[count] = n
+    return starts[: count + 1].copy()
+
+
+@_jit
+def _pack(indptr, indices, data, starts):  # noqa: ANN001, ANN202
+    """Dense supernode blocks of L (CSC, sorted rows).
+
+    Returns (rowptr (s+1,), rows (r,), valptr (s+1,), vals (v,)): supernode s's
+    off-diagonal rows are rows[rowptr[s]:rowptr[s+1]]; its values start at valptr[s]
+    with the diagonal triangle by rows (row i has i + 1 entries), then the off-diagonal
+    rows, each nc long (nc its column count).
+    """
+    ns = starts.size - 1
+    rowptr = np.zeros(ns + 1, np.int64)
+    valptr = np.zeros(ns + 1, np.int64)
+    for s in range(ns):
+        c0 = starts[s]
+        nc = starts[s + 1] - c0
+        no = indptr[c0 + 1] - indptr[c0] - nc
+        rowptr[s + 1] = rowptr[s] + no
+        valptr[s + 1] = valptr[s] + nc * (nc + 1) // 2 + no * nc
+    rows = np.empty(rowptr[ns], np.int64)
+    vals = np.empty(valptr[ns], np.float64)
+    for s in range(ns):
+        c0 = starts[s]
+        nc = starts[s + 1] - c0
+        p0 = indptr[c0]
+        no = indptr[c0 + 1] - p0 - nc
+        for i in range(no):
+            rows[rowptr[s] + i] = indices[p0 + nc + i]
+        base = valptr[s]
+        off = base + nc * (nc + 1) // 2
+        for k in range(nc):
+            q0 = indptr[c0 + k]  # column c0 + k: rows c0 + k ... c0 + nc - 1, then the rest
+            for i in range(k, nc):
+                vals[base + i * (i + 1) // 2 + k] = data[q0 + i - k]
+            for i in range(no):
+                vals[off + i * nc + k] = data[q0 + nc - k + i]
+    return rowptr, rows, valptr, vals
+
+
+@_jit
+def _forward(starts, rowptr, rows, valptr, vals, x, s0, s1, slot, pending):  # noqa: ANN001, ANN202
+    """L y = x over supernodes s0 ... s1 - 1, in place. A row r with slot[r] >= 0 is
+    not written: its update is added to pending[slot[r]] (the caller subtracts it)."""
+    buf = np.empty(max(1, starts[s1] - starts[s0]), np.float64)
+    for s in range(s0, s1):
+        c0 = starts[s]
+        nc = starts[s + 1] - c0
+        base = valptr[s]
+        xd = x[c0 : c0 + nc]
+        for i in range(nc):
+            r = base + i * (i + 1) // 2
+            row = vals[r : r + i + 1]
+            t = 0.0
+            for k in range(i):
+                t += row[k] * buf[k]
+            buf[i] = (xd[i] - t) / row[i]
+            xd[i] = buf[i]
+        off = base + nc * (nc + 1) // 2
+        r0 = rowptr[s]
+        no = rowptr[s + 1] - r0
+        i = 0
+        while i + 3 < no:
+            blk = vals[off + i * nc : off + (i + 4) * nc]
+            t0 = t1 = t2 = t3 = 0.0
+            for k in range(nc):
+                b = buf[k]
+                t0 += blk[k] * b
+                t1 += blk[nc + k] * b
+                t2 += blk[2 * nc + k] * b
+                t3 += blk[3 * nc + k] * b
+            rr = rows[r0 + i : r0 + i + 4]
+            _scatter(x, rr[0], t0, slot, pending)
+            _scatter(x, rr[1], t1, slot, pending)
+            _scatter(x, rr[2], t2, slot, pending)
+            _scatter(x, rr[3], t3, slot, pending)
+            i += 4
+        while i < no:
+            blk = vals[off + i * nc : off + (i + 1) * nc]
+            t0 = 0.0
+            for k in range(nc):
+                t0 += blk[k] * buf[k]
+            _scatter(x, rows[r0 + i], t0, slot, pending)
+            i += 1
+
+
+@_jit
+def _scatter(x, r, t, slot, pending):  # noqa: ANN001, ANN202
+    """x[r] -= t, or pending[slot[r]] += t for a row another thread's columns share."""
+    j = slot[r]
+    if j >= 0:
+        pending[j] += t
+    else:
+        x[r] -= t
+
+
+@_jit
+def _backward(starts, rowptr, rows, valptr, vals, x, s0, s1):  # noqa: ANN001, ANN202
+    """L^T z = x over supernodes s1 - 1 ... s0, in place (x final at their ancestors)."""
+    acc = np.empty(max(1, starts[s1] - starts[s0]), np.float64)
+    for s in range(s1 - 1, s0 - 1, -1):
+        c0 = starts[s]
+        nc = starts[s + 1] - c0
+        base = valptr[s]
+        off = base + nc * (nc + 1) // 2
+        r0 = rowptr[s]
+        no = rowptr[s + 1] - r0
+        xd = x[c0 : c0 + nc]
+        for k in range(nc):
+            acc[k] = xd[k]
+        i = 0
+        while i + 7 < no:
+            rr = rows[r0 + i : r0 + i + 8]
+            v0, v1, v2, v3 = x[rr[0]], x[rr[1]], x[rr[2]], x[rr[3]]
+            v4, v5, v6, v7 = x[rr[4]], x[rr[5]], x[rr[6]], x[rr[7]]
+            blk = vals[off + i * nc : off + (i + 8) * nc]
+            for k in range(nc):
+                acc[k] -= (
+                    (blk[k] * v0 + blk[nc + k] * v1) + (blk[2 * nc + k] * v2 + blk[3 * nc + k] * v3)
+                ) + (
+                    (blk[4 * nc + k] * v4 + blk[5 * nc + k] * v5)
+                    + (blk[6 * nc + k] * v6 + blk[7 * nc + k] * v7)
+                )
+            i += 8
+        while i < no:
+            v = x[rows[r0 + i]]
+            blk = vals[off + i * nc : off + (i + 1) * nc]
+            for k in range(nc):
+                acc[k] -= blk[k] * v
+            i += 1
+        for i in range(nc - 1, -1, -1):
+            r = base + i * (i + 1) // 2
+            row = vals[r : r + i + 1]
+            v = acc[i] / row[i]
+            acc[i] = v
+            for k in range(i):
+                acc[k] -= row[k] * v
+        for k in range(nc):
+            xd[k] = acc[k]
+
+
+@_jit
+def _solve_serial(starts, rowptr, rows, valptr, vals, perm, no_slot, b, out):  # noqa: ANN001, ANN202
+    n = perm.size
+    x = np.empty(n, np.float64)
+    for i in range(n):
+        x[i] = b[perm[i]]
+    ns = starts.size - 1
+    _forward(starts, rowptr, rows, valptr, vals, x, 0, ns, no_slot, x[:0])
+    _backward(starts, rowptr, rows, valptr, vals, x, 0, ns)
+    for i in range(n):
+        out[perm[i]] = x[i]
+
+
+@_jit_parallel
+def _solve_parallel(  # noqa: ANN202, PLR0913
+    starts,
+    rowptr,
+    rows,
+    valptr,
+    vals,
+    perm,
+    no_slot,  # noqa: ANN001
+    ranges,
+    range_ptr,
+    top,
+    slot,
+    top_cols,
+    b,
+    out,  # noqa: ANN001
+):
+    n = perm.size
+    x = np.empty(n, np.float64)
+    for i in range(n):
+        x[i] = b[perm[i]]
+    nt = range_ptr.size - 1
+    pending = np.zeros((nt, top_cols.size), np.float64)
+    for t in _prange(nt):
+        for q in range(range_ptr[t], range_ptr[t + 1]):
+            _forward(
+                starts, rowptr, rows, valptr, vals, x, ranges[q, 0], ranges[q, 1], slot, pending[t]
+            )
+    for j in range(top_cols.size):
+        d = 0.0
+        for t in range(nt):
+            d += pending[t, j]
+        x[top_cols[j]] -= d
+    for s in top:
+        _forward(starts, rowptr, rows, valptr, vals, x, s, s + 1, no_slot, x[:0])
+    for q in range(top.size - 1, -1, -1):
+        _backward(starts, rowptr, rows, valptr, vals, x, top[q], top[q] + 1)
+    for t in _prange(nt):
+        for q in range(range_ptr[t + 1] - 1, range_ptr[t] - 1, -1):
+            _backward(starts, rowptr, rows, valptr, vals, x, ranges[q, 0], ranges[q, 1])
+    for i in range(n):
+        out[perm[i]] = x[i]
+
+
+def split_tree(
+    starts: np.ndarray, rowptr: np.ndarray, rows: np.ndarray, threads: int = THREADS
+) -> tuple[list[list[tuple[int, int]]], np.ndarray]:
+    """Split the supernodal elimination tree into `threads` bins of subtrees and a top.
+
+    Parameters
+    ----------
+    starts : (s+1,) first column of each supernode.
+    rowptr, rows : each supernode's off-diagonal rows (see `_pack`).
+    threads : bins.
+
+    Returns
+    -------
+    bins : per bin, its subtrees as supernode ranges [first, last + 1).
+    top : (t,) the supernodes in no subtree, ascending.
+
+    The heaviest open subtree is opened (moved to the top, its children become
+    subtrees) while that lowers the larger bin's work plus the top's; subtrees are
+    binned heaviest first into the lighter bin. Raises `FactorizationError` when the
+    supernodes are not postordered (a subtree not contiguous).
+    """
+    ns = starts.size - 1
+    nc = np.diff(starts)
+    no = np.diff(rowptr)
+    work = (nc * (nc + 1) // 2 + no * nc).astype(np.float64)
+    col_to_sn = np.repeat(np.arange(ns), nc)
+    parent = np.full(ns, -1, dtype=np.int64)
+    has = no > 0
+    parent[has] = col_to_sn[rows[rowptr[:-1][has]]]
+    if np.any(parent[has] <= np.flatnonzero(has)):
+        raise FactorizationError("supernode tree: a parent precedes its child")
+    subtree = work.copy()
+    size = np.ones(ns, dtype=np.int64)
+    for s in range(ns):  # children precede their parent
+        p = parent[s]
+        if p >= 0:
+            subtree[p] += subtree[s]
+            size[p] += size[s]
+    children: list[list[int]] = [[] for _ in range(ns)]
+    for s in np.flatnonzero(has):
+        children[parent[s]].append(int(s))
+    frontier = [int(s) for s in np.flatnonzero(~has)]
+    top: list[int] = []
+    best: tuple[float, list[int], list[list[int]]] | None = None
+    for _ in range(4 * ns):
+        frontier.sort(key=lambda s: -subtree[s])
+        bins: list[list[int]] = [[] for _ in range(threads)]
+        load = [0.0] * threads
+        for s in frontier:
+            b = int(np.argmin(load))
+            bins[b].append(s)
+            load[b] += subtree[s]
+        cost = float(work[top].sum()) + max(load)
+        if best is None or cost < best[0]:
+            best = (cost, list(top), bins)
+        if not frontier or subtree[frontier[0]] < 0.02 * subtree.max():
+            break
+        s = frontier.pop(0)
+        top.append(s)
+        frontier.extend(children[s])
+    _, top, bins = best
+    out = []
+    for b in bins:
+        ranges = []
+        for s in sorted(b):
+            first = s - size[s] + 1
+            if first < 0 or subtree[s] != work[first : s + 1].sum():
+                raise FactorizationError("supernode tree: a subtree is not contiguous")
+            ranges.append((int(first), int(s) + 1))
+        out.append(ranges)
+    return out, np.array(sorted(top), dtype=np.int64)
+
+
+class SupernodalSolve:
+    """Solves of A x = b with A = P^T L L^T P, L repacked into dense supernode blocks.
+
+    Parameters
+    ----------
+    L : (n,n) sparse lower-triangular Cholesky factor (CSC; CHOLMOD's supernodal L
+        keeps its supernodes' explicit zeros, so they are found again exactly).
+    perm : (n,) the fill-reducing ordering: L L^T = A[perm][:, perm].
+    parallel : True (two threads), False, or "auto" (the faster, timed on the calls).
+
+    Attributes
+    ----------
+    n_supernodes : supernodes found.
+    top_share : share of L's entries in the top the parallel solve runs on one thread.
+    last_parallel : whether the last solve ran on two threads.
+    """
+
+    def __init__(self, L: sp.spmatrix, perm: np.ndarray, parallel: bool | str = "auto") -> None:
+        if not available():
+            raise FactorizationError("the compiled solves need numba (pip install numba)")
+        if parallel not in (True, False, "auto"):
+            raise FactorizationError(f"parallel must be True, False or 'auto', got {parallel!r}")
+        L = sp.csc_matrix(L, dtype=np.float64)
+        L.sort_indices()
+        n = L.shape[0]
+        perm = np.asarray(perm, dtype=np.int64)
+        if L.shape != (n, n) or perm.shape != (n,):
+            raise FactorizationError(
+                f"factor of shape {L.shape} with a permutation of {perm.shape}"
+            )
+        indptr = L.indptr.astype(np.int64)
+        indices = L.indices.astype(np.int64)
+        self.n = n
+        self.perm = perm
+        self.starts = _supernode_starts(indptr, indices, n)
+        self.rowptr, self.rows, self.valptr, self.vals = _pack(indptr, indices, L.data, self.starts)
+        self.n_supernodes = self.starts.size - 1
+        self._no_slot = np.full(n, -1, dtype=np.int64)
+        self.parallel = parallel
+        self.choice = KernelChoice()
+        self.last_parallel = False
+        self._split(L.nnz)
+
+    def _split(self, nnz: int) -> None:
+        try:
+            bins, top = split_tree(self.starts, self.rowptr, self.rows)
+        except FactorizationError:
+            bins, top = [], np.zeros(0, dtype=np.int64)
+        if not bins or not all(bins):  # one subtree only: nothing to run beside it
+            self.parallel = False
+            self.top_share = 1.0
+            return
+        self._ranges = np.array([r for b in bins for r in b], dtype=np.int64).reshape(-1, 2)
+        self._range_ptr = np.cumsum([0] + [len(b) for b in bins]).astype(np.int64)
+        self._top = top
+        cols = [np.arange(self.starts[s], self.starts[s + 1]) for s in top]
+        self._top_cols = np.concatenate(cols).astype(np.int64) if cols else np.zeros(0, np.int64)
+        self._slot = self._no_slot.copy()
+        self._slot[self._top_cols] = np.arange(self._top_cols.size)
+        nc = np.diff(self.starts)
+        top_work = (nc[top] * (nc[top] + 1) // 2 + np.diff(self.rowptr)[top] * nc[top]).sum()
+        self.top_share = float(top_work / max(nnz, 1))
+
+    def _run(self, b: np.ndarray, out: np.ndarray, parallel: bool) -> None:
+        if parallel:
+            _solve_parallel(
+                self.starts, self.rowptr, self.rows, self.valptr, self.vals, self.perm,
+                self._no_slot, self._ranges, self._range_ptr, self._top, self._slot,
+                self._top_cols, b, out,
+            )  # fmt: skip
+        else:
+            _solve_serial(
+                self.starts, self.rowptr, self.rows, self.valptr, self.vals, self.perm,
+                self._no_slot, b, out,
+            )  # fmt: skip
+
+    def _solve_one(self, b: np.ndarray) -> np.ndarray:
+        out = np.empty(self.n, dtype=np.float64)
+        if self.parallel is False or threading.current_thread() is not threading.main_thread():
+            self.last_parallel = False
+            self._run(b, out, False)
+            return out
+        if self.parallel is True:
+            self.last_parallel = True
+            self._run(b, out, True)
+            return out
+        kernel = self.choice.next()
+        t0 = _clock()
+        self._run(b, out, kernel == 1)
+        self.choice.record(kernel, _clock() - t0)
+        self.last_parallel = kernel == 1
+        return out
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """x with A x = b, for b of shape (n,) or (n,k)."""
+        b = np.ascontiguousarray(b, dtype=np.float64)
+        if b.shape[0] != self.n:
+            raise FactorizationError(f"right-hand side has {b.shape[0]} rows, matrix has {self.n}")
+        if b.ndim == 1:
+            return self._solve_one(b)
+        cols = [self._solve_one(np.ascontiguousarray(b[:, j])) for j in range(b.shape[1])]
+        return np.stack(cols, axis=1) if cols else np.zeros_like(b)
+
+
+def _clock() -> float:
+    import time
+
+    return time.perf_counter()
