@@ -1,4 +1,4 @@
-"""The faster of two interchangeable kernels (serial and threaded), timed on the calls.
+"""The fastest of interchangeable kernels (serial, threaded, a library's), timed on the calls.
 
 Used by NNWarp's fused warp (`nnwarp.nn.fused.FusedWarp`) and the compiled triangular
 solves (`nnwarp.solvers.supernodal.SupernodalSolve`): which of a serial and a two-thread
@@ -16,11 +16,11 @@ __all__ = ["KernelChoice"]
 
 
 class KernelChoice:
-    """The faster of two interchangeable kernels, timed on the calls themselves.
+    """The fastest of ``kernels`` interchangeable kernels, timed on the calls themselves.
 
-    The kernels are run in turn for ``trials`` calls each; the one with the lower
-    median time is kept for the next ``every`` calls, after which both are probed
-    again. The probes cost at most ``trials`` calls of the slower kernel per ``every``.
+    The kernels are run in turn for ``trials`` calls each; the one with the lowest
+    median time is kept for the next ``every`` calls, after which all are probed
+    again. The probes cost at most ``trials`` calls of each slower kernel per ``every``.
     The first probe also runs each kernel ``warmup`` times unrecorded: the first calls
     of the threaded kernel on a new model pay for the memory its threads touch first
     (measured on the dragon: four calls of 10-16 ms, then 2.3 ms against the serial
@@ -31,25 +31,31 @@ class KernelChoice:
     trials : calls of each kernel per probe (>= 1).
     every : calls between probes (>= 1).
     warmup : unrecorded calls of each kernel before the first probe (>= 0).
+    kernels : how many kernels (>= 2).
 
     Attributes
     ----------
-    chosen : the index (0 or 1) of the kernel kept after the last probe (0 before one).
+    chosen : the index of the kernel kept after the last probe (0 before one).
     probes : probes completed.
     """
 
-    def __init__(self, trials: int = 5, every: int = 500, warmup: int = 5) -> None:
+    def __init__(
+        self, trials: int = 5, every: int = 500, warmup: int = 5, kernels: int = 2
+    ) -> None:
         if trials < 1 or every < 1 or warmup < 0:
             raise ParameterError(
                 f"trials and every must be >= 1 and warmup >= 0, got {trials}, {every}, {warmup}"
             )
+        if kernels < 2:
+            raise ParameterError(f"a choice needs kernels >= 2, got {kernels}")
+        self.kernels = int(kernels)
         self.trials = int(trials)
         self.every = int(every)
         self.warmup = int(warmup)
         self.chosen = 0
         self.probes = 0
-        self._times: tuple[list[float], list[float]] = ([], [])
-        self._warm = [0, 0]  # unrecorded calls of each kernel so far
+        self._times: list[list[float]] = [[] for _ in range(self.kernels)]
+        self._warm = [0] * self.kernels  # unrecorded calls of each kernel so far
         self._calls = 0  # since the last probe ended
 
     @property
@@ -62,9 +68,8 @@ class KernelChoice:
         if not self.probing:
             return self.chosen
         if self.probes == 0 and min(self._warm) < self.warmup:
-            return 0 if self._warm[0] <= self._warm[1] else 1
-        t0, t1 = self._times
-        return 0 if len(t0) <= len(t1) else 1
+            return int(np.argmin(self._warm))
+        return int(np.argmin([len(t) for t in self._times]))
 
     def record(self, kernel: int, seconds: float) -> None:
         """Record that kernel `kernel` (the one `next` gave) took `seconds`."""
@@ -76,8 +81,8 @@ class KernelChoice:
             return
         times = self._times
         times[kernel].append(float(seconds))
-        if min(len(times[0]), len(times[1])) >= self.trials:
-            self.chosen = int(np.median(times[1]) < np.median(times[0]))
+        if min(len(t) for t in times) >= self.trials:
+            self.chosen = int(np.argmin([np.median(t) for t in times]))
             self.probes += 1
             self._calls = 0
-            self._times = ([], [])
+            self._times = [[] for _ in range(self.kernels)]

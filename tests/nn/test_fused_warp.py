@@ -304,3 +304,17 @@ def test_kernel_choice_keeps_the_faster_and_probes_again() -> None:
         fused.KernelChoice(trials=0)
     with pytest.raises(ParameterError, match="warmup >= 0"):
         fused.KernelChoice(warmup=-1)
+    with pytest.raises(ParameterError, match="kernels >= 2"):
+        fused.KernelChoice(kernels=1)
+
+
+def test_kernel_choice_of_three_keeps_the_fastest() -> None:
+    choice = fused.KernelChoice(trials=2, every=5, warmup=1, kernels=3)
+    cost = {0: 3.0, 1: 2.0, 2: 1.0}
+    ran = []
+    for _ in range(3 + 6):  # warm-up of each, then the probe: each kernel twice
+        k = choice.next()
+        ran.append(k)
+        choice.record(k, cost[k])
+    assert sorted(ran) == [0, 0, 0, 1, 1, 1, 2, 2, 2] and choice.probes == 1
+    assert choice.chosen == 2 and choice.next() == 2

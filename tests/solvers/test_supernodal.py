@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -55,7 +56,7 @@ def test_solves_equal_cholmod(grid, parallel) -> None:  # noqa: ANN001
         assert np.linalg.norm(x - ref) <= 1e-13 * np.linalg.norm(ref)
         assert np.linalg.norm(A @ x - b) <= 1e-12 * np.linalg.norm(b)
     if parallel != "auto":
-        assert packed.last_parallel is parallel
+        assert packed.last_kernel == ("parallel" if parallel else "serial")
     B = rng.standard_normal((A.shape[0], 3))
     X = packed.solve(B)
     assert X.shape == B.shape
@@ -112,13 +113,35 @@ def test_other_threads_solve_serially(grid) -> None:  # noqa: ANN001
     packed = SupernodalSolve(chol._factor.L(), chol._factor.P(), parallel=True)
     b = np.ones(A.shape[0])
     out = {}
-    worker = threading.Thread(
-        target=lambda: out.update(x=packed.solve(b), par=packed.last_parallel)
-    )
+    worker = threading.Thread(target=lambda: out.update(x=packed.solve(b), k=packed.last_kernel))
     worker.start()
     worker.join()
-    assert out["par"] is False
+    assert out["k"] == "serial"
     np.testing.assert_allclose(A @ out["x"], b, atol=1e-11)
+
+
+def test_auto_times_the_fallback_too(grid) -> None:  # noqa: ANN001
+    A, chol = grid
+    calls = []
+
+    def fallback(b: np.ndarray) -> np.ndarray:  # correct, and made the slowest
+        calls.append(1)
+        x = chol.solve(b)
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < 0.01:
+            pass
+        return x
+
+    packed = SupernodalSolve(chol._factor.L(), chol._factor.P(), fallback=fallback)
+    b = np.random.default_rng(6).standard_normal(A.shape[0])
+    ran = set()
+    for _ in range(3 * (packed.choice.warmup + packed.choice.trials)):
+        np.testing.assert_allclose(A @ packed.solve(b), b, atol=1e-11)
+        ran.add(packed.last_kernel)
+    assert ran == {"serial", "parallel", "fallback"} and packed.choice.probes == 1
+    assert len(calls) == packed.choice.warmup + packed.choice.trials
+    packed.solve(b)
+    assert packed.last_kernel != "fallback"  # the probe kept a faster compiled kernel
 
 
 def test_cholesky_switches_to_compiled_after_repeated_solves(grid) -> None:  # noqa: ANN001

@@ -178,7 +178,9 @@ class Cholesky:
             raise FactorizationError(f"right-hand side has {b.shape[0]} rows, matrix has {self.n}")
         if self.backend == "cholmod":
             if self._packed is None and self._repack_now():
-                self._packed = supernodal.SupernodalSolve(self._factor.L(), self._factor.P())
+                self._packed = supernodal.SupernodalSolve(
+                    self._factor.L(), self._factor.P(), fallback=self._factor
+                )
             self._solves += 1
             if self._packed is not None:
                 return self._packed.solve(b)
@@ -196,9 +198,13 @@ class Cholesky:
 
     @property
     def solver(self) -> str:
-        """The solve that runs now: "cholmod", "cholespy", or "compiled, 1 thread" /
-        "compiled, 2 threads" (the last compiled solve's)."""
-        if self.backend == "cholmod" and self._packed is not None:
-            threads = supernodal.THREADS if self._packed.last_parallel else 1
-            return f"compiled, {threads} thread{'s' if threads > 1 else ''}"
-        return self.backend
+        """The solve that ran last: "cholmod", "cholespy", "compiled, 1 thread",
+        "compiled, 2 threads", or "cholmod (timed faster)" (a repacked factor's
+        `KernelChoice` picked CHOLMOD's own solve)."""
+        if self.backend != "cholmod" or self._packed is None:
+            return self.backend
+        return {
+            "serial": "compiled, 1 thread",
+            "parallel": f"compiled, {supernodal.THREADS} threads",
+            "fallback": "cholmod (timed faster)",
+        }[self._packed.last_kernel]

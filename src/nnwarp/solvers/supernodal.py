@@ -23,8 +23,11 @@ subtrees fall into two bins of nearly equal work; the rest ("top", the separator
 nested-dissection ordering) is solved on one thread, after the subtrees in the forward
 sweep and before them in the backward one. A subtree's forward updates of the top's
 columns go to a per-thread buffer, added once both threads are done, so no value is
-written by both. The top is 11.7 % of the dragon's entries: at most 1.79 x. Which of
-the two is faster on a machine and a load is timed on the calls (`KernelChoice`); the
+written by both. The top is 11.7 % of the dragon's entries: at most 1.79 x; measured
+4.3 ms against CHOLMOD's 9.6 ms on the quiet machine. With another job on one of the
+two cores the parallel solve waits for its descheduled thread (24 ms measured) and the
+compiled serial sweep was no faster than CHOLMOD's (14.9 against 13.9 ms), so which of
+the three runs is timed on the calls (`KernelChoice`, re-probed every 500 solves); the
 parallel solve runs only from the main thread (numba's threads are shared).
 
 The kernels need numba; without it `available()` is False and `Cholesky` keeps
@@ -34,6 +37,8 @@ CHOLMOD's solve.
 from __future__ import annotations
 
 import threading
+import time
+from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -140,6 +145,7 @@ def _forward(starts, rowptr, rows, valptr, vals, x, s0, s1, slot, pending):  # n
     """L y = x over supernodes s0 ... s1 - 1, in place. A row r with slot[r] >= 0 is
     not written: its update is added to pending[slot[r]] (the caller subtracts it)."""
     buf = np.empty(max(1, starts[s1] - starts[s0]), np.float64)
+    shared = pending.size > 0
     for s in range(s0, s1):
         c0 = starts[s]
         nc = starts[s + 1] - c0
@@ -166,29 +172,33 @@ def _forward(starts, rowptr, rows, valptr, vals, x, s0, s1, slot, pending):  # n
                 t1 += blk[nc + k] * b
                 t2 += blk[2 * nc + k] * b
                 t3 += blk[3 * nc + k] * b
-            rr = rows[r0 + i : r0 + i + 4]
-            _scatter(x, rr[0], t0, slot, pending)
-            _scatter(x, rr[1], t1, slot, pending)
-            _scatter(x, rr[2], t2, slot, pending)
-            _scatter(x, rr[3], t3, slot, pending)
+            if shared:
+                for j, t in ((0, t0), (1, t1), (2, t2), (3, t3)):
+                    r = rows[r0 + i + j]
+                    if slot[r] >= 0:
+                        pending[slot[r]] += t
+                    else:
+                        x[r] -= t
+            else:
+                x[rows[r0 + i]] -= t0
+                x[rows[r0 + i + 1]] -= t1
+                x[rows[r0 + i + 2]] -= t2
+                x[rows[r0 + i + 3]] -= t3
             i += 4
         while i < no:
             blk = vals[off + i * nc : off + (i + 1) * nc]
             t0 = 0.0
             for k in range(nc):
                 t0 += blk[k] * buf[k]
-            _scatter(x, rows[r0 + i], t0, slot, pending)
+            if shared:
+                r = rows[r0 + i]
+                if slot[r] >= 0:
+                    pending[slot[r]] += t0
+                else:
+                    x[r] -= t0
+            else:
+                x[rows[r0 + i]] -= t0
             i += 1
-
-
-@_jit
-def _scatter(x, r, t, slot, pending):  # noqa: ANN001, ANN202
-    """x[r] -= t, or pending[slot[r]] += t for a row another thread's columns share."""
-    j = slot[r]
-    if j >= 0:
-        pending[j] += t
-    else:
-        x[r] -= t
 
 
 @_jit
@@ -374,16 +384,28 @@ class SupernodalSolve:
     L : (n,n) sparse lower-triangular Cholesky factor (CSC; CHOLMOD's supernodal L
         keeps its supernodes' explicit zeros, so they are found again exactly).
     perm : (n,) the fill-reducing ordering: L L^T = A[perm][:, perm].
-    parallel : True (two threads), False, or "auto" (the faster, timed on the calls).
+    parallel : True (two threads), False (one), or "auto": the fastest of the serial
+        kernel, the parallel one and ``fallback``, timed on the calls (`KernelChoice`).
+    fallback : b (n,) -> x (n,), the factor's own solve (CHOLMOD's), a third candidate
+        of "auto": on a loaded machine it can beat the compiled serial sweep.
 
     Attributes
     ----------
     n_supernodes : supernodes found.
     top_share : share of L's entries in the top the parallel solve runs on one thread.
-    last_parallel : whether the last solve ran on two threads.
+    last_kernel : the kernel of the last solve, one of `KERNELS` ("serial", "parallel",
+        "fallback").
     """
 
-    def __init__(self, L: sp.spmatrix, perm: np.ndarray, parallel: bool | str = "auto") -> None:
+    KERNELS = ("serial", "parallel", "fallback")
+
+    def __init__(
+        self,
+        L: sp.spmatrix,
+        perm: np.ndarray,
+        parallel: bool | str = "auto",
+        fallback: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
         if not available():
             raise FactorizationError("the compiled solves need numba (pip install numba)")
         if parallel not in (True, False, "auto"):
@@ -405,19 +427,24 @@ class SupernodalSolve:
         self.n_supernodes = self.starts.size - 1
         self._no_slot = np.full(n, -1, dtype=np.int64)
         self.parallel = parallel
-        self.choice = KernelChoice()
-        self.last_parallel = False
-        self._split(L.nnz)
+        self.last_kernel = "serial"
+        can_split = self._split(L.nnz)
+        if parallel is True and not can_split:
+            self.parallel = False
+        # The kernels "auto" times, by index into KERNELS.
+        self._kernels = [0] + ([1] if can_split else []) + ([2] if fallback is not None else [])
+        self._fallback = fallback
+        self.choice = KernelChoice(kernels=max(2, len(self._kernels)))
 
-    def _split(self, nnz: int) -> None:
+    def _split(self, nnz: int) -> bool:
+        """Set up the two-thread solve; False when the tree has no two subtrees."""
+        self.top_share = 1.0
         try:
             bins, top = split_tree(self.starts, self.rowptr, self.rows)
         except FactorizationError:
-            bins, top = [], np.zeros(0, dtype=np.int64)
-        if not bins or not all(bins):  # one subtree only: nothing to run beside it
-            self.parallel = False
-            self.top_share = 1.0
-            return
+            return False
+        if not all(bins):  # one subtree only: nothing to run beside it
+            return False
         self._ranges = np.array([r for b in bins for r in b], dtype=np.int64).reshape(-1, 2)
         self._range_ptr = np.cumsum([0] + [len(b) for b in bins]).astype(np.int64)
         self._top = top
@@ -428,9 +455,14 @@ class SupernodalSolve:
         nc = np.diff(self.starts)
         top_work = (nc[top] * (nc[top] + 1) // 2 + np.diff(self.rowptr)[top] * nc[top]).sum()
         self.top_share = float(top_work / max(nnz, 1))
+        return True
 
-    def _run(self, b: np.ndarray, out: np.ndarray, parallel: bool) -> None:
-        if parallel:
+    def _run(self, kernel: int, b: np.ndarray) -> np.ndarray:
+        self.last_kernel = self.KERNELS[kernel]
+        if kernel == 2:
+            return np.asarray(self._fallback(b), dtype=np.float64)
+        out = np.empty(self.n, dtype=np.float64)
+        if kernel == 1:
             _solve_parallel(
                 self.starts, self.rowptr, self.rows, self.valptr, self.vals, self.perm,
                 self._no_slot, self._ranges, self._range_ptr, self._top, self._slot,
@@ -441,23 +473,21 @@ class SupernodalSolve:
                 self.starts, self.rowptr, self.rows, self.valptr, self.vals, self.perm,
                 self._no_slot, b, out,
             )  # fmt: skip
+        return out
 
     def _solve_one(self, b: np.ndarray) -> np.ndarray:
-        out = np.empty(self.n, dtype=np.float64)
-        if self.parallel is False or threading.current_thread() is not threading.main_thread():
-            self.last_parallel = False
-            self._run(b, out, False)
-            return out
-        if self.parallel is True:
-            self.last_parallel = True
-            self._run(b, out, True)
-            return out
-        kernel = self.choice.next()
-        t0 = _clock()
-        self._run(b, out, kernel == 1)
-        self.choice.record(kernel, _clock() - t0)
-        self.last_parallel = kernel == 1
-        return out
+        if threading.current_thread() is not threading.main_thread():
+            return self._run(0, b)  # numba's threads are the main thread's
+        if self.parallel != "auto":
+            return self._run(int(self.parallel), b)
+        if len(self._kernels) == 1:
+            return self._run(0, b)
+        index = self.choice.next()
+        kernel = self._kernels[index % len(self._kernels)]
+        t0 = time.perf_counter()
+        x = self._run(kernel, b)
+        self.choice.record(index, time.perf_counter() - t0)
+        return x
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         """x with A x = b, for b of shape (n,) or (n,k)."""
@@ -468,9 +498,3 @@ class SupernodalSolve:
             return self._solve_one(b)
         cols = [self._solve_one(np.ascontiguousarray(b[:, j])) for j in range(b.shape[1])]
         return np.stack(cols, axis=1) if cols else np.zeros_like(b)
-
-
-def _clock() -> float:
-    import time
-
-    return time.perf_counter()
