@@ -165,10 +165,13 @@ def _split_timers(sim: object) -> dict[str, float]:
     return {"solve": inner.timings["solve"], "warp": inner.timings["warp"]}
 
 
-def run_frames(sim: object, f: np.ndarray, frames: int) -> tuple[np.ndarray, dict]:
-    """Displacements (frames,n,3) from rest and per-frame medians of the split (ms)."""
+def run_frames(
+    sim: object, f: np.ndarray, frames: int, warmup: int = WARMUP
+) -> tuple[np.ndarray, dict]:
+    """Displacements (frames,n,3) from rest and per-frame medians of the split (ms), after
+    ``warmup`` steps (caches, first-call allocations, the solve's repacking)."""
     state = sim.init_state()
-    for _ in range(WARMUP):  # caches, first-call allocations
+    for _ in range(warmup):
         state = sim.step(state, f)
     state = sim.init_state()
     us = np.empty((frames, sim.mesh.n_nodes, 3))

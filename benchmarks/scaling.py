@@ -5,7 +5,10 @@
 
 Each model runs full-space NNWarp (the shipped Neo-Hookean net in float32, gravity,
 E = 1e4, nu = 0.3, density 1, implicit Euler dt = 0.01 s, Rayleigh (0.5, 0.01), one
-BLAS thread) for ``--frames`` frames from rest after two warm-up steps, in this one
+BLAS thread) for ``--frames`` frames from rest after `WARMUP` warm-up steps (the
+pre-factorized solve is repacked for the compiled sweeps after
+`nnwarp.solvers.cholesky.COMPILE_AFTER` solves and its kernel chosen on the next ones:
+`nnwarp.solvers.supernodal`), in this one
 process, one model after the other. Models: ``beam`` (the training beam, 24 x 4 x 4
 cells), ``bar`` (the same box at 48 x 8 x 8), the authors' ``armadillo`` and ``dragon``,
 and ``armadillo+`` / ``dragon+``, each refined once 1:8 (`benchmarks/large.py`'s
@@ -43,6 +46,8 @@ from nnwarp.sim.simulator import BuildOptions  # noqa: E402
 from nnwarp.sim.threads import one_blas_thread  # noqa: E402
 
 MODELS = ("beam", "bar", "armadillo", "dragon", "armadillo+", "dragon+")
+WARMUP = 30
+"""Warm-up steps: past the solve's repacking (10 solves) and its kernel probe (15)."""
 STEPPING = Stepping("implicit-euler", 0.01, (0.5, 0.01))
 
 
@@ -79,7 +84,7 @@ def measure(name: str, frames: int) -> dict:
     sim = build("nnwarp", setup, BuildOptions(net_dtype="float32"))
     setup_s = time.perf_counter() - t0
     with one_blas_thread():
-        _, ms = run_frames(sim, setup.forces(), frames)
+        _, ms = run_frames(sim, setup.forces(), frames, WARMUP)
         solve = bare_solve_ms(sim)
     return {
         "model": name,

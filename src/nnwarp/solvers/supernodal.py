@@ -434,7 +434,9 @@ class SupernodalSolve:
         # The kernels "auto" times, by index into KERNELS.
         self._kernels = [0] + ([1] if can_split else []) + ([2] if fallback is not None else [])
         self._fallback = fallback
-        self.choice = KernelChoice(kernels=max(2, len(self._kernels)))
+        # Shorter probes than the warp's (2 + 3 calls of each kernel): a solve's threads
+        # touch no new memory after the first call.
+        self.choice = KernelChoice(trials=3, warmup=2, kernels=max(2, len(self._kernels)))
 
     def _split(self, nnz: int) -> bool:
         """Set up the two-thread solve; False when the tree has no two subtrees."""
