@@ -4,11 +4,13 @@ dt = 1/30 and 1/150 s, on the beam, a T and the dragon; a gravity drop from rest
 free vibration after release from the loaded pose (see `nnwarp.evaluate.dynamics`).
 Prints one row per run and method (mean and last-frame error, dominant frequency and
 logarithmic decrement beside full FEM's, phase lag at 3 s, ms a frame) and NNWarp's
-frequency and decrement ratios to full FEM's with and without the dynamics fix; writes
-the overlaid trajectory plots into --out.
+frequency and decrement ratios to full FEM's with its default dynamics fix ("auto":
+warp-energy-turn; the row "nnwarp") and with each of --fixes ("none": the paper's NNWarp,
+the row "nnwarp+none"); writes the overlaid trajectory plots into --out. Full and
+co-rotational FEM damp with the step's tangent stiffness (rotation invariant).
 
     python benchmarks/dynamics.py [--quick | --tiny] [--json FILE] [--out DIR]
-        [--cases beam,T,dragon] [--refine K] [--fixes warp-energy,warp-inertia]
+        [--cases beam,T,dragon] [--refine K] [--fixes none,warp-energy,warp-inertia]
         [--no-corotational] [--scenarios drop,release] [--integrators newmark,...]
         [--steps 30,150,100]
 """
@@ -84,8 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--refine", type=int, default=2, help="iterations of the refined rows")
     p.add_argument(
         "--fixes",
-        default="warp-energy,warp-inertia",
-        help="dynamics fixes of the fixed rows (comma-separated; 'none': no such rows)",
+        default="none,warp-energy,warp-inertia",
+        help="dynamics fixes of the extra NNWarp rows beside the default one"
+        " (comma-separated; none: the paper's NNWarp; '': no such rows)",
     )
     p.add_argument("--no-corotational", action="store_true", help="leave co-rotational FEM out")
     p.add_argument("--scenarios", default=None, help="only these scenarios (drop,release)")
@@ -93,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", default=None, help="only these time steps, as 1/dt (30,150,100)")
     args = p.parse_args(argv)
     refine = 1 if args.tiny and args.refine == 2 else args.refine
-    fixes = [f.strip() for f in args.fixes.split(",") if f.strip() not in ("", "none")]
+    fixes = [f.strip() for f in args.fixes.split(",") if f.strip()]
     variants = default_variants(refine, fixes, corotational=not args.no_corotational)
     only = set(args.cases.split(",")) if args.cases else None
     say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731

@@ -12,6 +12,7 @@ import pytest
 from nnwarp.cli import main
 from nnwarp.errors import ParameterError
 from nnwarp.scene import Scene, run_scene
+from nnwarp.sim.dynamics_fix import DEFAULT_FIX
 from nnwarp.sim.run import run_simulation
 
 
@@ -85,7 +86,12 @@ def test_dynamics_fix_from_the_scene_and_the_command_line(tmp_path, capsys):
     assert Scene.from_dict(fixed.to_dict()) == fixed  # written back as read
     sim = build_simulator(fixed).simulator
     assert sim.dynamics_fix is not None and sim.dynamics_fix.name == "warp-energy"
-    assert getattr(build_simulator(scene(tmp_path / "p")).simulator, "dynamics_fix", None) is None
+    default = build_simulator(scene(tmp_path / "p")).simulator  # "auto": the default fix
+    assert default.dynamics_fix is not None and default.dynamics_fix.name == DEFAULT_FIX
+    paper = scene(tmp_path / "n", dynamics_fix="none")
+    assert getattr(build_simulator(paper).simulator, "dynamics_fix", None) is None
+    linear = Scene.from_dict({"method": {"name": "linear", "dynamics_fix": "auto"}})
+    assert linear.method.dynamics_fix == "auto"  # "auto" is no fix for the other methods
     # the fix changes NNWarp's run once the warped body moves faster than the linear
     # model (measured: 0 for the first 30 frames of this sag, 6.8 % at frame 100)
     runs = {}

@@ -14,7 +14,7 @@ from nnwarp.data.poses import TRAINING_YOUNG
 from nnwarp.errors import NNWarpError, Terminated
 from nnwarp.files import atomic_write_bytes
 from nnwarp.sim import setup as defaults
-from nnwarp.sim.dynamics_fix import DYNAMICS_FIXES
+from nnwarp.sim.dynamics_fix import DEFAULT_FIX, DYNAMICS_FIX_CHOICES
 
 HELP = argparse.ArgumentDefaultsHelpFormatter
 
@@ -664,10 +664,11 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     )
     si.add_argument(
         "--dynamics-fix",
-        choices=DYNAMICS_FIXES,
+        choices=DYNAMICS_FIX_CHOICES,
         **opt,
         help="nnwarp: correction of its linear dynamics (docs/results.md, Dynamics;"
-        f" default: {d.method.dynamics_fix}, the paper's NNWarp)",
+        f" default: {d.method.dynamics_fix}, i.e. {DEFAULT_FIX} on the CPU and none on a"
+        " device; none: the paper's NNWarp)",
     )
     si.add_argument("--json", default=None, help="write the run's figures (residuals) here")
     si.add_argument(
@@ -743,16 +744,18 @@ def _add_isomorphism(sub: argparse._SubParsersAction) -> None:
     iso.add_argument("--quick", action="store_true", help="one field, two magnitudes, tiny shapes")
     iso.add_argument(
         "--damping",
-        default="rest",
+        default=defaults.REFERENCE_DAMPING,
         choices=("rest", "tangent"),
-        help="full FEM's damping stiffness in the dynamic runs: rest K0, or the step's"
-        " tangent (rotation invariant)",
+        help="full FEM's damping stiffness in the dynamic runs: the step's tangent"
+        " (rotation invariant, as VegaFEM's implicit Newmark), or rest K0 (damps a turning"
+        " arm as strain)",
     )
     iso.add_argument(
         "--dynamics-fix",
-        default="none",
-        help="NNWarp's correction of its linear dynamics: none, rayleigh, warp-inertia,"
-        " warp-energy, warp-energy-sqrt",
+        default="auto",
+        choices=DYNAMICS_FIX_CHOICES,
+        help=f"NNWarp's correction of its linear dynamics (auto: {DEFAULT_FIX}; none: the"
+        " paper's NNWarp)",
     )
     iso.add_argument("--json", default=None, help="write the results to this JSON file")
     iso.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -948,10 +951,10 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--rayleigh", default=",".join(map(str, defaults.RAYLEIGH)), help="alpha,beta")
     co.add_argument(
         "--damping",
-        default=defaults.DAMPING,
+        default=defaults.REFERENCE_DAMPING,
         choices=("rest", "tangent"),
-        help="stiffness in full FEM's Rayleigh damping: rest K0, or the tangent at each step"
-        " (rotation invariant)",
+        help="stiffness in full and co-rotational FEM's Rayleigh damping: the tangent at"
+        " each step (rotation invariant, as VegaFEM's implicit Newmark), or rest K0",
     )
     co.add_argument(
         "--gravity", default=",".join(map(str, defaults.GRAVITY)), help="gravity acceleration x,y,z"
@@ -989,13 +992,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     co.add_argument(
         "--dynamics-fix",
-        default="none",
-        choices=DYNAMICS_FIXES,
-        help="NNWarp's correction of its linear dynamics: warp-energy (the linear model"
-        " carries the warped body's kinetic energy and mass damping; warp-energy-sqrt: with"
-        " the mass sqrt(s) M), warp-inertia (the"
-        " warp's kinetic-energy ratio scales the linear model's inertia and damping),"
-        " rayleigh (the damping only), none",
+        default="auto",
+        choices=DYNAMICS_FIX_CHOICES,
+        help=f"NNWarp's correction of its linear dynamics: auto (the default: {DEFAULT_FIX},"
+        " the warped body's kinetic energy carried with the mass s^p M, p from the load's"
+        " turn), none (the paper's NNWarp), warp-energy (p = 1), warp-energy-sqrt (p ="
+        " 0.5), warp-inertia (the warp's kinetic-energy ratio scales the linear model's"
+        " inertia and damping), rayleigh (the damping only)",
     )
     co.add_argument("--resolution", default="24,4,4", help="stem cells of a generated beam")
     co.add_argument("--json", default=None, help="write the results to this JSON file")

@@ -56,7 +56,7 @@ from nnwarp.nn.mlp import MLP
 from nnwarp.nn.netfile import load_net
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim import setup as defaults
-from nnwarp.sim.dynamics_fix import DYNAMICS_FIXES
+from nnwarp.sim.dynamics_fix import AUTO, DYNAMICS_FIX_CHOICES
 from nnwarp.sim.integrators import integrator_by_name
 from nnwarp.sim.prescribed import Motion, Prescribed
 from nnwarp.sim.recording import FrameWriter
@@ -180,8 +180,10 @@ class MethodSpec:
         ``refine`` iterations, at least 10, before it is written) or "stop" (end the run,
         exit 1).
     dynamics_fix : NNWarp's correction of its linear dynamics, a
-        `nnwarp.sim.dynamics_fix.DYNAMICS_FIXES` name ("none", the paper's NNWarp, by
-        default; "warp-energy", ... : docs/results.md, Dynamics).
+        `nnwarp.sim.dynamics_fix.DYNAMICS_FIX_CHOICES` name: "auto" (default:
+        "warp-energy-turn" on the CPU, none on a device or for substructured NNWarp and
+        the other methods), "none" (the paper's NNWarp), "warp-energy", ... (a fix by
+        name needs the nnwarp method, unsubstructured: docs/results.md, Dynamics).
     """
 
     name: str = "nnwarp"
@@ -189,7 +191,7 @@ class MethodSpec:
     refine: int = 0
     max_residual: float | None = None
     on_residual: str = "warn"
-    dynamics_fix: str = "none"
+    dynamics_fix: str = AUTO
 
 
 @dataclass(frozen=True)
@@ -605,11 +607,11 @@ def _method(d: dict[str, Any], where: str) -> MethodSpec:
     if on_residual == "refine" and name != "nnwarp":
         raise ParameterError(f"{w}on_residual = 'refine' needs the nnwarp method, not {name!r}")
     fix = _str(d, "dynamics_fix", MethodSpec.dynamics_fix, w)
-    if fix not in DYNAMICS_FIXES:
+    if fix not in DYNAMICS_FIX_CHOICES:
         raise ParameterError(
-            f"{w}dynamics_fix must be one of {', '.join(DYNAMICS_FIXES)}, got {fix!r}"
+            f"{w}dynamics_fix must be one of {', '.join(DYNAMICS_FIX_CHOICES)}, got {fix!r}"
         )
-    if fix != "none" and name != "nnwarp":
+    if fix not in ("none", AUTO) and name != "nnwarp":
         raise ParameterError(f"{w}dynamics_fix corrects NNWarp's dynamics; the method is {name!r}")
     net = _str(d, "net", MethodSpec.net, w)
     return MethodSpec(name, net, refine, max_residual, on_residual, fix)
@@ -988,7 +990,7 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
                 "[mesh] domains: substructuring runs the nnwarp method on the CPU, not"
                 f" {scene.method.name!r} on {device!r}"
             )
-        if scene.method.dynamics_fix != "none":
+        if scene.method.dynamics_fix not in ("none", AUTO):
             raise ParameterError(
                 "[mesh] domains: substructured NNWarp has no dynamics fix; drop [method]"
                 f" dynamics_fix = {scene.method.dynamics_fix!r} or [mesh] domains"

@@ -1,6 +1,7 @@
 """The dynamics fix (`nnwarp.sim.dynamics_fix`): it vanishes at rest (a static problem's
 settled pose is unchanged), never adds energy to an undamped linear model, and reaches
-NNWarp through the registry only."""
+NNWarp through the registry only; the default "auto" is "warp-energy-turn" on the CPU and
+no fix on a device."""
 
 from __future__ import annotations
 
@@ -10,7 +11,14 @@ import pytest
 from nnwarp.errors import ParameterError
 from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.load import beam_like
-from nnwarp.sim.dynamics_fix import DynamicsFix, kinetic_ratio
+from nnwarp.sim.dynamics_fix import (
+    DEFAULT_FIX,
+    DYNAMICS_FIX_CHOICES,
+    DynamicsFix,
+    kinetic_ratio,
+    load_turn,
+    resolve_fix,
+)
 from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import Body, Setup, Stepping
@@ -37,6 +45,23 @@ def test_unknown_fix_and_bad_values_are_named():
         DynamicsFix("warp-inertia", max_ratio=0.5)
     with pytest.raises(ParameterError, match="damping_gain"):
         DynamicsFix("warp-energy", damping_gain=-1.0)
+    with pytest.raises(ParameterError, match="turn_reference"):
+        DynamicsFix("warp-energy-turn", turn_reference=0.0)
+    with pytest.raises(ParameterError, match="free_damping_gain"):
+        DynamicsFix("warp-energy-turn", free_damping_gain=-0.1)
+    with pytest.raises(ParameterError, match="unknown dynamics fix 'auto'"):
+        DynamicsFix("auto")  # a choice, resolved by DynamicsFix.of
+
+
+def test_auto_is_the_default_fix_on_the_cpu_and_none_on_a_device():
+    assert DEFAULT_FIX == "warp-energy-turn"
+    assert "auto" in DYNAMICS_FIX_CHOICES
+    assert resolve_fix("auto") == resolve_fix(None) == DEFAULT_FIX
+    assert resolve_fix("auto", on_device=True) == "none"
+    assert resolve_fix("Warp-Energy ", on_device=True) == "warp-energy"  # refused later
+    assert DynamicsFix.of("auto", "rest") == DynamicsFix(DEFAULT_FIX, damping="rest")
+    assert not DynamicsFix.of("auto", on_device=True).active
+    assert BuildOptions().dynamics_fix == "auto"
 
 
 def test_registry_sets_the_fix_on_nnwarp_only(small_box):
@@ -46,7 +71,46 @@ def test_registry_sets_the_fix_on_nnwarp_only(small_box):
     assert nn.dynamics_fix == DynamicsFix("warp-inertia", damping="tangent")
     assert getattr(build("linear", setup, options), "dynamics_fix", None) is None
     assert build("modal", setup, options).dynamics_fix is None
-    assert build("nnwarp", setup).dynamics_fix is None
+    assert build("nnwarp", setup, BuildOptions(dynamics_fix="none")).dynamics_fix is None
+    assert build("nnwarp", setup).dynamics_fix == DynamicsFix(DEFAULT_FIX, damping="tangent")
+    assert build("modal", setup).dynamics_fix is None
+
+
+def test_a_fix_by_name_is_refused_on_a_device_the_default_is_not(small_box):
+    """The registry resolves "auto" to no fix before it hands NNWarp to a device; a fix
+    asked for by name is refused there, before torch is needed."""
+    setup = _setup(*small_box)
+    with pytest.raises(ParameterError, match="runs on the CPU only"):
+        build("nnwarp", setup, BuildOptions(device="torch-cpu", dynamics_fix="warp-energy"))
+    pytest.importorskip("torch")
+    pytest.importorskip("cholespy")
+    sim = build("nnwarp", setup, BuildOptions(device="torch-cpu"))
+    assert sim.sim.dynamics_fix is None
+    run_simulation(sim, setup.forces(), 3)
+
+
+def test_load_turn_and_the_turn_exponent(small_box):
+    """chi = 1 - f . R(a)^T f / f . f: 0 at rest, NaN without a load; the exponent p runs
+    from 0.5 (no turn) to 1 (chi >= chi_ref), the damping gain is the loaded one under a
+    load and ``free_damping_gain`` without one."""
+    setup = _setup(*small_box)
+    sim = build("nnwarp", setup)
+    lin, f = sim.linear, setup.forces()
+    zero = np.zeros_like(f)
+    assert load_turn(lin, zero, f) == pytest.approx(0.0, abs=1e-12)
+    assert np.isnan(load_turn(lin, zero, zero)) and np.isnan(load_turn(lin, zero, None))
+    a = sim.linear.static_solve(f) * 3.0  # far round: the load is turned
+    sim.warp(a)
+    chi = load_turn(lin, a, f)
+    assert 0.0 < chi < 2.0
+    fix = DynamicsFix("warp-energy-turn")
+    assert fix.exponent_and_gain(lin, zero, f) == (0.5, fix.damping_gain)
+    assert fix.exponent_and_gain(lin, zero, zero) == (0.5, fix.free_damping_gain)
+    p, d = fix.exponent_and_gain(lin, a, f)
+    assert p == pytest.approx(0.5 + 0.5 * min(1.0, chi / fix.turn_reference) ** fix.turn_power)
+    assert d == fix.damping_gain
+    assert fix.turn_weight(10 * fix.turn_reference) == 1.0
+    assert DynamicsFix("warp-energy").exponent_and_gain(lin, a, f) == (1.0, fix.damping_gain)
 
 
 def test_kinetic_ratio_and_rest():
@@ -55,7 +119,9 @@ def test_kinetic_ratio_and_rest():
     assert np.isnan(kinetic_ratio(M, np.ones(3), np.zeros(3)))
 
 
-@pytest.mark.parametrize("fix", ["warp-inertia", "warp-energy", "warp-energy-sqrt"])
+@pytest.mark.parametrize(
+    "fix", ["warp-inertia", "warp-energy", "warp-energy-sqrt", "warp-energy-turn", "auto"]
+)
 def test_static_pose_unchanged(small_box, fix):
     """Settled under heavy damping, the fixed and the plain NNWarp poses agree, and so do
     their equilibria: the fix acts on velocities and accelerations only ("rayleigh" is
@@ -112,7 +178,7 @@ def test_undamped_energy_does_not_grow(small_box):
     assert not np.allclose(u_fixed, u_plain)
 
 
-@pytest.mark.parametrize("fix", ["warp-energy", "warp-energy-sqrt"])
+@pytest.mark.parametrize("fix", ["warp-energy", "warp-energy-sqrt", "warp-energy-turn"])
 def test_warp_energy_conserves_the_warped_energy_undamped(small_box, fix):
     """Newmark, no damping, a load held for 20 frames, then 1,000 free frames with
     "warp-energy": the energy it carries, T + 1/2 a^T K a (T the warped body's kinetic
@@ -126,7 +192,7 @@ def test_warp_energy_conserves_the_warped_energy_undamped(small_box, fix):
     zero = np.zeros_like(load)
     hold = 20
     sim = build("nnwarp", setup, BuildOptions(dynamics_fix=fix))
-    assert sim.dynamics_fix.mass_exponent == (0.5 if fix.endswith("sqrt") else 1.0)
+    assert sim.dynamics_fix.mass_exponent == (1.0 if fix == "warp-energy" else 0.5)
     lin = sim.linear
     r = lin.assembler.restrict
     carried, linear = [], []

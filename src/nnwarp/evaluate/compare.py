@@ -62,12 +62,12 @@ from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.loads import DirectionalField, ForceField, Gravity
 from nnwarp.files import atomic_write_bytes, atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.dynamics_fix import AUTO, DEFAULT_FIX, resolve_fix
 from nnwarp.sim.registry import METHODS as REGISTRY
 from nnwarp.sim.registry import build, parse_methods, warping_baselines
 from nnwarp.sim.residual import PhysicsCheck, Residual, setup_check
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import (
-    DAMPING,
     DENSITY,
     DT,
     GRAVITY,
@@ -75,6 +75,7 @@ from nnwarp.sim.setup import (
     MATERIAL,
     POISSON,
     RAYLEIGH,
+    REFERENCE_DAMPING,
     YOUNG,
     Body,
     Setup,
@@ -141,9 +142,10 @@ class CompareConfig:
     material : nonlinear material of the ground truth (and of NNWarp's net).
     young, poisson, density : Young's modulus (Pa), Poisson's ratio, kg / m^3.
     rayleigh : (alpha, beta) Rayleigh damping, C = alpha M + beta K.
-    damping : the K of the damping of full FEM and co-rotational FEM, "rest" (K0, as in
-        every other method) or "tangent" (the step's tangent, resp. warped, stiffness,
-        which does not damp rigid rotation; see `nnwarp.sim.full.FullSimulator`). The
+    damping : the K of the damping of full FEM and co-rotational FEM, "tangent" (default,
+        `nnwarp.sim.setup.REFERENCE_DAMPING`: the step's tangent, resp. warped,
+        stiffness, which does not damp rigid rotation; see
+        `nnwarp.sim.full.FullSimulator`) or "rest" (K0, as in every other method). The
         linear and warped methods damp with K0 in their unrotated linear state, which
         does not see the rotation either.
     integrator : "implicit-euler" or "newmark".
@@ -161,7 +163,8 @@ class CompareConfig:
     refine : quasi-Newton iterations that refine NNWarp's steps, or its static pose
         (0: none; see `nnwarp.sim.refine`).
     dynamics_fix : NNWarp's correction of its linear dynamics (`nnwarp.sim.dynamics_fix`:
-        "none", "rayleigh", "warp-inertia", "warp-energy", "warp-energy-sqrt"); the other
+        "auto", the default, is "warp-energy-turn" on the CPU; "none" is the paper's
+        NNWarp; "warp-energy", "warp-energy-sqrt", "warp-inertia", "rayleigh"); the other
         methods ignore it.
     domains : substructuring domains of the "substructured" row: an NNWarp
         ``*.domains.txt`` file or "auto" (CoACD convex decomposition); None: no such
@@ -182,7 +185,7 @@ class CompareConfig:
     poisson: float = POISSON
     density: float = DENSITY
     rayleigh: tuple[float, float] = RAYLEIGH
-    damping: str = DAMPING
+    damping: str = REFERENCE_DAMPING
     integrator: str = INTEGRATOR
     dt: float = DT
     frames: int = 100
@@ -193,7 +196,7 @@ class CompareConfig:
     timing_frames: int = 20
     net_dtype: str = "float32"
     refine: int = 0
-    dynamics_fix: str = "none"
+    dynamics_fix: str = AUTO
     domains: str | None = None
     workers: int = 1
     fixed_dofs: tuple[int, ...] = ()
@@ -581,14 +584,18 @@ def to_json(result: dict) -> dict:
 
 
 def _label(method: str, config: dict, row: dict | None = None) -> str:
-    """A method's table label; NNWarp's says when it is refined, and what it chose."""
+    """A method's table label; NNWarp's says when it is refined, its dynamics fix when
+    that is not the default ("+ no fix": the paper's NNWarp), and what it chose."""
     if method == "nnwarp" and row is not None and "choice" in row:
         plain = _label(method, config)
         return f"{plain} (auto: {row['choice']['chosen']})"
-    fix = config.get("dynamics_fix", "none")
-    if method == "nnwarp" and (config.get("refine") or fix != "none"):
+    # NNWarp's default fix is NNWarp; another fix, or none (the paper's NNWarp), is named
+    fix = resolve_fix(config.get("dynamics_fix", "none"))
+    if method == "nnwarp" and (config.get("refine") or fix != DEFAULT_FIX):
         label = f"NNWarp refined ({config['refine']} it.)" if config.get("refine") else "NNWarp"
-        return label if fix == "none" else f"{label} + {fix}"
+        if fix == DEFAULT_FIX:
+            return label
+        return f"{label} + {'no fix' if fix == 'none' else fix}"
     return method_label(method)
 
 

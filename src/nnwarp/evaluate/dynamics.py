@@ -9,7 +9,9 @@ Per case (a body, its material and damping) and run (scenario, integrator, time 
   and the load is removed at t = 0: free vibration about the rest shape.
 
 Every method is built by `nnwarp.sim.registry.build` and stepped by
-`nnwarp.sim.run.run_simulation`. Per method and run:
+`nnwarp.sim.run.run_simulation`; full and co-rotational FEM damp with the step's tangent
+stiffness by default (`nnwarp.sim.setup.REFERENCE_DAMPING`), NNWarp's row has its
+default dynamics fix ("auto"). Per method and run:
 
 - ``mean_error`` / ``final_error``: the relative L2 error ``||u - u_full|| / ||u_full||``
   per frame (mean over the frames, last frame); under "release" the body passes through
@@ -43,9 +45,10 @@ from nnwarp.evaluate.trajectory import tip_node
 from nnwarp.fem.loads import Gravity
 from nnwarp.files import atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim.dynamics_fix import AUTO
 from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
-from nnwarp.sim.setup import GRAVITY, Body, Setup, Stepping
+from nnwarp.sim.setup import GRAVITY, REFERENCE_DAMPING, Body, Setup, Stepping
 from nnwarp.sim.simulator import BuildOptions, Simulator
 from nnwarp.sim.state import State
 
@@ -80,7 +83,8 @@ class Case:
         static displacement under gravity is ``level`` x the model's diagonal.
     level : that deformation level, when ``young`` is None.
     rayleigh : (alpha, beta) Rayleigh damping.
-    damping : full and co-rotational FEM's damping stiffness, "rest" or "tangent".
+    damping : full and co-rotational FEM's damping stiffness, "tangent" (default,
+        `nnwarp.sim.setup.REFERENCE_DAMPING`, rotation invariant) or "rest".
     resolution : stem cells of a generated shape.
     """
 
@@ -88,7 +92,7 @@ class Case:
     young: float | None = 2e3
     level: float = 0.25
     rayleigh: tuple[float, float] = (1.0, 0.01)
-    damping: str = "tangent"
+    damping: str = REFERENCE_DAMPING
     resolution: tuple[int, int, int] = (30, 5, 5)
 
     def mesh(self) -> tuple[TetMesh, np.ndarray]:
@@ -162,13 +166,14 @@ class Variant:
     key : its name in results ("nnwarp", "nnwarp-r2", "nnwarp+warp-inertia", ...).
     method : a `nnwarp.sim.registry.METHODS` name.
     refine : NNWarp's refinement iterations.
-    dynamics_fix : NNWarp's dynamics fix (`nnwarp.sim.dynamics_fix.DYNAMICS_FIXES`).
+    dynamics_fix : NNWarp's dynamics fix (`nnwarp.sim.dynamics_fix.DYNAMICS_FIX_CHOICES`;
+        default "auto", NNWarp's default: "warp-energy-turn").
     """
 
     key: str
     method: str
     refine: int = 0
-    dynamics_fix: str = "none"
+    dynamics_fix: str = AUTO
 
     def options(self) -> BuildOptions:
         return BuildOptions(refine=self.refine, dynamics_fix=self.dynamics_fix)
@@ -176,11 +181,12 @@ class Variant:
 
 def default_variants(
     refine: int = 2,
-    fixes: Sequence[str] = ("warp-energy", "warp-inertia"),
+    fixes: Sequence[str] = ("none", "warp-energy", "warp-inertia"),
     corotational: bool = True,
 ) -> list[Variant]:
-    """Linear, modal, rotation-strain, co-rotational, NNWarp, NNWarp refined by
-    ``refine`` iterations, and NNWarp (also refined) with each dynamics fix."""
+    """Linear, modal, rotation-strain, co-rotational, NNWarp (its default fix, "auto"),
+    NNWarp refined by ``refine`` iterations, and NNWarp (also refined) with each of
+    ``fixes`` ("none": the paper's NNWarp, key "nnwarp+none")."""
     out = [
         Variant("linear", "linear"),
         Variant("modal", "modal"),

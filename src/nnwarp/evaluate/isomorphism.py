@@ -13,11 +13,14 @@ T's, and measures every net against the same full nonlinear FEM ground truth:
   each net's quasi-static NNWarp pose and of the plain linear solve K^-1 f;
 - dynamic: full FEM, plain linear and one NNWarp simulator per net side by side from
   rest under a constant -y field (0.4 of the top magnitude), implicit Euler, Rayleigh
-  damping, per-frame relative L2 errors. The damping's stiffness is the rest one K0 by
-  default, as every linear-based method's; ``damping="tangent"`` damps full FEM with
-  its step's tangent instead (rotation invariant: K0 damps a turning arm as strain, so
-  the rest-damped body settles in one swing), and ``dynamics_fix`` corrects NNWarp's
-  linear dynamics (`nnwarp.sim.dynamics_fix`).
+  damping, per-frame relative L2 errors. Full FEM damps with its step's tangent
+  stiffness by default (`nnwarp.sim.setup.REFERENCE_DAMPING`, argued in
+  `nnwarp.evaluate.reference`: rotation invariant, as VegaFEM's implicit Newmark);
+  ``damping="rest"`` damps it with K0, as every linear-based method is, which damps a
+  turning arm as strain, so the rest-damped body settles in one swing and every
+  linear-based method is about 40% off it.
+  ``dynamics_fix`` corrects NNWarp's linear dynamics (`nnwarp.sim.dynamics_fix`;
+  default "auto": "warp-energy-turn").
 
 `training_t` is the T the T net is trained on (`scripts/make_t_net.sh`); the shapes
 evaluated use other resolutions, so other tessellations, than that training mesh.
@@ -50,10 +53,11 @@ from nnwarp.mesh.io import write_mesh
 from nnwarp.mesh.load import beam_like
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
+from nnwarp.sim.dynamics_fix import AUTO
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.run import run_simulation
-from nnwarp.sim.setup import DAMPING
+from nnwarp.sim.setup import REFERENCE_DAMPING
 from nnwarp.solvers.newton import NewtonOptions
 from nnwarp.substructure.domains import is_isomorphic
 from nnwarp.substructure.graph import domain_graph
@@ -198,8 +202,8 @@ class ShapeResult:
     failed_static: int = 0
     unconverged: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
-    damping: str = DAMPING
-    dynamics_fix: str = "none"
+    damping: str = REFERENCE_DAMPING
+    dynamics_fix: str = AUTO
 
 
 def _nnwarp_sims(
@@ -208,7 +212,7 @@ def _nnwarp_sims(
     nets: Mapping[str, MLP],
     spec: FieldSpec,
     material: ReferenceMaterial,
-    dynamics_fix: str = "none",
+    dynamics_fix: str = AUTO,
     **stepping: object,
 ) -> dict[str, NNWarpSimulator]:
     setup = material.setup(mesh, anchors, spec.poisson, spec.field(1.0), **stepping)
@@ -301,8 +305,8 @@ def dynamic_case(
     dt: float = 0.01,
     rayleigh: tuple[float, float] = (0.5, 0.01),
     material: ReferenceMaterial | None = None,
-    damping: str = DAMPING,
-    dynamics_fix: str = "none",
+    damping: str = REFERENCE_DAMPING,
+    dynamics_fix: str = AUTO,
 ) -> dict[str, np.ndarray]:
     """Per-frame errors of every net and of linear dynamics against one full FEM run.
 
@@ -348,8 +352,8 @@ def evaluate_shape(
     quick: bool = False,
     frames: int | None = None,
     material: ReferenceMaterial | None = None,
-    damping: str = DAMPING,
-    dynamics_fix: str = "none",
+    damping: str = REFERENCE_DAMPING,
+    dynamics_fix: str = AUTO,
 ) -> ShapeResult:
     """Build one shape, check its domain graph against the T's, measure every method.
 
@@ -439,8 +443,8 @@ def run_isomorphism_study(
     frames: int | None = None,
     material: ReferenceMaterial | None = None,
     say: Callable[[str], None] | None = None,
-    damping: str = DAMPING,
-    dynamics_fix: str = "none",
+    damping: str = REFERENCE_DAMPING,
+    dynamics_fix: str = AUTO,
 ) -> list[ShapeResult]:
     """The study of the module docstring over several shapes.
 

@@ -3,6 +3,24 @@
 The studies of `nnwarp.evaluate` (held-out accuracy, trajectories, extrapolation,
 isomorphism) compare NNWarp with full FEM at the set-up the shipped nets were trained
 at: E = `TRAINING_YOUNG`, density 1, and the Poisson's ratio of each case.
+
+Damping of the reference (`nnwarp.sim.setup.REFERENCE_DAMPING`, "tangent"). Full FEM's
+Rayleigh damping alpha M + beta K is taken with the tangent stiffness K(u) of the step, not the rest
+stiffness K0. Rayleigh damping with K0 is not rotation invariant: a rigid rotation by
+an angle theta has the velocity of a linearized rotation, which K0 sees as strain rate
+(K0 annihilates only the infinitesimal rigid motions), so a body that turns far, such as
+a beam swinging under gravity, is damped as if it were stretched and settles in about one
+swing (measured: the `nnwarp isomorphism` shapes' rest-damped full FEM, against which every
+linear-based method, NNWarp included, is 37-43% off over 3 s; 3.5-10% against the
+tangent-damped one). The tangent damping annihilates the rigid velocity at every pose, as
+the physical body's internal friction would. VegaFEM, the toolkit of NNWarp's authors (the
+formats of ``nnwarp/meshes/nnwarp-authors``), damps its implicit Newmark integrator with
+the tangent stiffness of the step as well. So the accuracy studies (`nnwarp compare`,
+`nnwarp evaluate`, `nnwarp isomorphism`, the trajectory suite of
+`nnwarp.evaluate.dynamics`) damp their reference with it by default; "rest" remains an
+option. The simulators' own default (`nnwarp.sim.setup.DAMPING`, ``nnwarp simulate``,
+scenes, the timing benchmarks) stays "rest": it is one tangent assembly a step cheaper in
+full and co-rotational FEM, and the linear-based methods damp with K0 in either case.
 """
 
 from __future__ import annotations
@@ -15,11 +33,22 @@ from nnwarp.data.poses import TRAINING_YOUNG
 from nnwarp.fem.loads import ForceField
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
+from nnwarp.sim.dynamics_fix import AUTO
 from nnwarp.sim.registry import build
-from nnwarp.sim.setup import DAMPING, DENSITY, DT, INTEGRATOR, MATERIAL, Body, Setup, Stepping
+from nnwarp.sim.setup import (
+    DENSITY,
+    DT,
+    INTEGRATOR,
+    MATERIAL,
+    REFERENCE_DAMPING,
+    Body,
+    Setup,
+    Stepping,
+)
 from nnwarp.sim.simulator import BuildOptions, Simulator
 
 __all__ = ["UNDAMPED", "ReferenceMaterial", "build_exact"]
+
 
 UNDAMPED = (0.0, 0.0)
 """The studies' default Rayleigh coefficients: no damping."""
@@ -49,7 +78,7 @@ class ReferenceMaterial:
         integrator: str = INTEGRATOR,
         dt: float = DT,
         rayleigh: tuple[float, float] = UNDAMPED,
-        damping: str = DAMPING,
+        damping: str = REFERENCE_DAMPING,
     ) -> Setup:
         """The study's set-up of one case: this material at Poisson's ratio ``poisson``,
         under ``load`` (its direction also sets NNWarp's static features), damped with
@@ -60,9 +89,10 @@ class ReferenceMaterial:
 
 
 def build_exact(
-    name: str, setup: Setup, net: MLP | None = None, dynamics_fix: str = "none"
+    name: str, setup: Setup, net: MLP | None = None, dynamics_fix: str = AUTO
 ) -> Simulator:
     """A method of `nnwarp.sim.registry` for a study: NNWarp's net evaluated in float64,
-    its linear dynamics corrected by ``dynamics_fix`` (`nnwarp.sim.dynamics_fix`)."""
+    its linear dynamics corrected by ``dynamics_fix`` (`nnwarp.sim.dynamics_fix`; default
+    "auto", NNWarp's default fix)."""
     options = BuildOptions(net=net, net_dtype="float64", dynamics_fix=dynamics_fix)
     return build(name, setup, options)

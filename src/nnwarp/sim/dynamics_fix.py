@@ -81,6 +81,35 @@ sqrt(s) R^T (...), i.e. the linear model's accelerations divided by sqrt(s). Mea
 (docs/results.md, Dynamics): better than "warp-energy" on the T's drop and release, on
 the `nnwarp isomorphism` box and on the beam's release; worse on the soft swinging beam's
 drop, whose frequency needs the whole s.
+
+``"warp-energy-turn"`` (`DEFAULT_FIX`, what ``"auto"`` gives on the CPU) takes the
+exponent p of the mass s^p M from how far the body has turned against its load: the
+load's turn
+
+    chi = 1 - f . R(a)^T f / f . f
+
+(R(a) the per-node rotations NNWarp rotates the load by, cached from its warp of the
+step), p = 0.5 + 0.5 min(1, chi / chi_ref)^q (chi_ref = `TURN_REFERENCE` = 0.3, q =
+`TURN_POWER` = 1.5): the Lagrangian's sqrt(s) while the load is not turned, the whole s
+once the body hangs far round in its load, where the force rotation supplies much of the
+stiffness (on the soft swinging beam half of it; chi reaches 0.5 there) and the large
+swing is stiffer than the Lagrangian's assumption f_int(W(a)) ~ R K0 a. The damping gain
+is `ENERGY_DAMPING` under a load and `FREE_DAMPING` = 0 in a free vibration (no load):
+measured on the beam's release from a loaded pose, the extra mass damping over-damps
+there (d = 1.2: 6.2% mean error, decrement +10%; d = 0: 2.6%, -1%; plain NNWarp 3.5%).
+Both constants are fitted on four bodies (the beam's drop and release, the
+`nnwarp isomorphism` T, Y and box with both shipped nets; docs/results.md, Dynamics), not
+derived. Cost over "warp-energy": the load's rotation at the step's linear pose (its
+curl cached by the warp: O(nodes)) and two dot products.
+
+``"auto"`` (the default of `nnwarp.sim.simulator.BuildOptions`, ``nnwarp compare``,
+``nnwarp simulate``, scenes, ``nnwarp isomorphism`` and benchmarks/dynamics.py) is
+`DEFAULT_FIX` on the CPU and "none" on a torch device (`nnwarp.sim.nnwarp_torch`, whose
+step has no fix): no default run is refused. The same fix serves both damping models:
+against the rest-damped (K0) reference no fix comes near the tangent one's figures
+(measured: 36-43% on the isomorphism shapes for every energy fix and for none), and
+"warp-inertia", which helps there on the beam (12% against 24%), reaches 81% on the Y
+with the T net.
 """
 
 from __future__ import annotations
@@ -94,11 +123,46 @@ from nnwarp.errors import ParameterError
 from nnwarp.sim.setup import check_damping
 from nnwarp.sim.state import State
 
-__all__ = ["DYNAMICS_FIXES", "DynamicsFix", "kinetic_ratio"]
+__all__ = [
+    "AUTO",
+    "DEFAULT_FIX",
+    "DYNAMICS_FIXES",
+    "DYNAMICS_FIX_CHOICES",
+    "DynamicsFix",
+    "kinetic_ratio",
+    "load_turn",
+    "resolve_fix",
+]
 
-DYNAMICS_FIXES = ("none", "rayleigh", "warp-inertia", "warp-energy", "warp-energy-sqrt")
-"""Names of `DynamicsFix` (``BuildOptions.dynamics_fix``, ``nnwarp compare
---dynamics-fix``)."""
+DYNAMICS_FIXES = (
+    "none",
+    "rayleigh",
+    "warp-inertia",
+    "warp-energy",
+    "warp-energy-sqrt",
+    "warp-energy-turn",
+)
+"""Names of `DynamicsFix`."""
+
+AUTO = "auto"
+"""The default choice: `DEFAULT_FIX` on the CPU, "none" on a torch device (`resolve_fix`)."""
+
+DYNAMICS_FIX_CHOICES = (AUTO, *DYNAMICS_FIXES)
+"""What ``BuildOptions.dynamics_fix``, ``nnwarp compare/simulate/isomorphism
+--dynamics-fix`` and a scene's ``[method] dynamics_fix`` take."""
+
+DEFAULT_FIX = "warp-energy-turn"
+"""The fix "auto" gives on the CPU (module docstring; measured in docs/results.md,
+Dynamics)."""
+
+
+def resolve_fix(name: str | None, on_device: bool = False) -> str:
+    """The `DYNAMICS_FIXES` name a choice stands for: "auto" (and None) is
+    `DEFAULT_FIX`, or "none" on a torch device; any other name is itself."""
+    name = AUTO if name is None else str(name).strip().lower()
+    if name == AUTO:
+        return "none" if on_device else DEFAULT_FIX
+    return name
 
 
 INERTIA_LIMIT = 0.5
@@ -106,10 +170,19 @@ INERTIA_LIMIT = 0.5
 M a_1 + c M a_0 is unstable for c >= 1 (its characteristic root is -c)."""
 
 
+TURN_REFERENCE = 0.3
+"""chi_ref of "warp-energy-turn": the load's turn at which its mass exponent reaches 1."""
+
+TURN_POWER = 1.5
+"""q of "warp-energy-turn"'s exponent ``0.5 + 0.5 min(1, chi / chi_ref)^q``."""
+
 ENERGY_DAMPING = 1.2
 """The damping gain d of "warp-energy": the share of the warped body's extra mass damping
 alpha (s - 1) a'^T M a' applied (1: all of it; measured on the beam for d = 0 ... 1.5,
 docs/results.md, Dynamics)."""
+
+FREE_DAMPING = 0.0
+"""The damping gain of "warp-energy-turn" in a step without a load (a free vibration)."""
 
 
 def kinetic_ratio(M: object, v_warped: np.ndarray, v_linear: np.ndarray) -> float:
@@ -135,13 +208,16 @@ class DynamicsFix:
     ----------
     name : a `DYNAMICS_FIXES` name: "none", "rayleigh" (alpha M scaled by s),
         "warp-inertia" (alpha M and the inertia scaled by s), "warp-energy" (the
-        warped body's kinetic energy carried, `rescale`) or "warp-energy-sqrt" (the
-        same with the mass sqrt(s) M).
+        warped body's kinetic energy carried, `rescale`), "warp-energy-sqrt" (the
+        same with the mass sqrt(s) M) or "warp-energy-turn" (the mass s^p M, p from
+        the load's turn; `DEFAULT_FIX`). "auto" is resolved by `of`, not here.
     inertia_gain : g, the share of the inertia term applied, in [0, 1].
-    damping_gain : d of "warp-energy", the share of the warped body's extra mass damping
-        applied, >= 0.
+    damping_gain : d of the warp-energy fixes, the share of the warped body's extra mass
+        damping applied, >= 0 ("warp-energy-turn": under a load).
     max_ratio : s_max, the largest ratio used, >= 1.
     damping : the body's damping model, "rest" or "tangent" (`nnwarp.sim.setup`).
+    turn_reference, turn_power : chi_ref > 0 and q > 0 of "warp-energy-turn"'s exponent.
+    free_damping_gain : "warp-energy-turn"'s d in a step without a load, >= 0.
 
     Raises
     ------
@@ -154,6 +230,9 @@ class DynamicsFix:
     max_ratio: float = 10.0
     damping_gain: float = ENERGY_DAMPING
     damping: str = "tangent"
+    turn_reference: float = TURN_REFERENCE
+    turn_power: float = TURN_POWER
+    free_damping_gain: float = FREE_DAMPING
 
     def __post_init__(self) -> None:
         if self.name not in DYNAMICS_FIXES:
@@ -164,17 +243,27 @@ class DynamicsFix:
             raise ParameterError(f"inertia_gain must be in [0, 1], got {self.inertia_gain}")
         if not (math.isfinite(self.damping_gain) and self.damping_gain >= 0.0):
             raise ParameterError(f"damping_gain must be a number >= 0, got {self.damping_gain}")
+        for key in ("turn_reference", "turn_power"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ParameterError(f"{key} must be a number > 0, got {value}")
+        if not (math.isfinite(self.free_damping_gain) and self.free_damping_gain >= 0.0):
+            raise ParameterError(
+                f"free_damping_gain must be a number >= 0, got {self.free_damping_gain}"
+            )
         if not (math.isfinite(self.max_ratio) and self.max_ratio >= 1.0):
             raise ParameterError(f"max_ratio must be a finite number >= 1, got {self.max_ratio}")
         check_damping(self.damping)
 
     @classmethod
-    def of(cls, value: DynamicsFix | str | None, damping: str = "tangent") -> DynamicsFix:
-        """A `DynamicsFix` from itself, or from a name (None: "none") for a body with
-        this damping model."""
+    def of(
+        cls, value: DynamicsFix | str | None, damping: str = "tangent", on_device: bool = False
+    ) -> DynamicsFix:
+        """A `DynamicsFix` from itself, or from a `DYNAMICS_FIX_CHOICES` name (None and
+        "auto": `resolve_fix`) for a body with this damping model."""
         if isinstance(value, DynamicsFix):
             return value
-        return cls("none" if value is None else str(value).strip().lower(), damping=damping)
+        return cls(resolve_fix(value, on_device), damping=damping)
 
     @property
     def active(self) -> bool:
@@ -182,8 +271,28 @@ class DynamicsFix:
 
     @property
     def mass_exponent(self) -> float:
-        """p of the warped mass s^p M of "warp-energy" (1) and "warp-energy-sqrt" (0.5)."""
-        return 0.5 if self.name == "warp-energy-sqrt" else 1.0
+        """p of the warped mass s^p M of "warp-energy" (1) and "warp-energy-sqrt" (0.5);
+        "warp-energy-turn"'s at no turn of the load (0.5, `turn_exponent`)."""
+        return 1.0 if self.name == "warp-energy" else 0.5
+
+    def turn_weight(self, chi: float) -> float:
+        """w of "warp-energy-turn" at the load's turn chi: ``min(1, chi / chi_ref)^q``
+        (chi_ref = `turn_reference`, q = `turn_power`); 0 for NaN or chi <= 0."""
+        if not math.isfinite(chi) or chi <= 0.0:
+            return 0.0
+        return min(1.0, chi / self.turn_reference) ** self.turn_power
+
+    def exponent_and_gain(
+        self, linear: object, a: np.ndarray, load: np.ndarray | None
+    ) -> tuple[float, float]:
+        """(p, d), the mass exponent and damping gain of the warp-energy fixes at the
+        linear displacement a (n,3) under the load (n,3): "warp-energy-turn"'s from the
+        load's turn (`load_turn`, `turn_weight`; ``free_damping_gain`` without a load)."""
+        if self.name != "warp-energy-turn":
+            return self.mass_exponent, self.damping_gain
+        chi = load_turn(linear, a, load)
+        d = self.damping_gain if math.isfinite(chi) else self.free_damping_gain
+        return 0.5 + 0.5 * self.turn_weight(chi), d
 
     def latent_forces(self, linear: object, warped: State, latent: State) -> np.ndarray | None:
         """(n,3) forces on the linear model for the step from these states, or None.
@@ -228,6 +337,7 @@ class DynamicsFix:
         after: State,
         forces: np.ndarray | None,
         u: np.ndarray | None = None,
+        load: np.ndarray | None = None,
     ) -> tuple[State, dict[str, np.ndarray]]:
         """The linear model's state after a step with latent forces, with the energy those
         forces put into it, if positive, taken out of its kinetic energy (the velocity
@@ -246,6 +356,8 @@ class DynamicsFix:
         before, after : the linear model's states before and after the step.
         forces : (n,3) the step's latent forces, or None.
         u : (n,3) the warp of ``after.u``: "warp-energy" is `rescale`d with it.
+        load : (n,3) the step's external forces (before the force rotation): the load's
+            turn of "warp-energy-turn".
 
         Where the kinetic energy is too small to take the work out of (a turning point),
         the rest is carried to the next steps (``aux["fix_debt"]``).
@@ -258,7 +370,7 @@ class DynamicsFix:
         if self.name.startswith("warp-energy"):
             if u is None:
                 raise ParameterError("warp-energy settles a step with its warp: pass u=")
-            return self.rescale(linear, warped, before, after, u)
+            return self.rescale(linear, warped, before, after, u, load)
         from nnwarp.sim.integrators import Newmark
 
         aux = warped.aux or {}
@@ -284,7 +396,13 @@ class DynamicsFix:
         return State(after.u, after.v * scale, after.acc, after.time, after.aux), kept
 
     def rescale(
-        self, linear: object, warped: State, before: State, after: State, u: np.ndarray
+        self,
+        linear: object,
+        warped: State,
+        before: State,
+        after: State,
+        u: np.ndarray,
+        load: np.ndarray | None = None,
     ) -> tuple[State, dict[str, np.ndarray]]:
         """The "warp-energy" update (module docstring): the linear model's state after a
         step, its free velocity scaled so that the warped body's kinetic energy s^p K
@@ -297,11 +415,13 @@ class DynamicsFix:
             carried T, default the linear model's kinetic energy K_0).
         before, after : the linear model's states before and after the (plain) step.
         u : (n,3) the warp of ``after.u``.
+        load : (n,3) the step's external forces, for "warp-energy-turn" (None: no load).
 
         Returns
         -------
         The settled linear state, and ``{"fix_T": T_1}`` for the next step's ``aux``.
         """
+        p, d = self.exponent_and_gain(linear, after.u, load)
         norm = _mass_norm(linear)
         dt = linear.integrator.dt
         ka = norm(after.u - before.u) / dt**2  # a'^T M a' of the step's own velocity
@@ -310,16 +430,33 @@ class DynamicsFix:
         k0, k1 = 0.5 * norm(before.v), 0.5 * norm(after.v)
         aux = warped.aux or {}
         t0 = float(np.asarray(aux["fix_T"])) if "fix_T" in aux else k0
-        lost = self.damping_gain * linear.rayleigh[0] * (s - 1.0) * ka * dt
+        lost = d * linear.rayleigh[0] * (s - 1.0) * ka * dt
         t1 = max(t0 + (k1 - k0) - lost, 0.0)
         if not k1 > 0:
             return after, {"fix_T": np.asarray(0.0)}
-        v = after.v * math.sqrt(t1 / (s**self.mass_exponent * k1))
+        v = after.v * math.sqrt(t1 / (s**p * k1))
         if linear.prescribed is not None:  # a prescribed motion keeps its velocity
             fixed = np.ones(v.size, dtype=bool)
             fixed[linear.assembler.free_dofs] = False
             v.reshape(-1)[fixed] = np.asarray(after.v).reshape(-1)[fixed]
         return State(after.u, v, after.acc, after.time, after.aux), {"fix_T": np.asarray(t1)}
+
+
+def load_turn(linear: object, a: np.ndarray, load: np.ndarray | None) -> float:
+    """chi = 1 - f . R(a)^T f / f . f: how far the linear model's force rotation at the
+    linear displacement a (n,3) turns the load f (n,3) away from itself (0: not at all,
+    2: reversed); NaN without a load or a force rotation.
+
+    NNWarp's rotation of the step at ``a`` is cached by its warp of ``a``, so this is an
+    O(nodes) rotation and two dot products."""
+    rotate = getattr(linear, "force_rotation", None)
+    if load is None or rotate is None:
+        return math.nan
+    f = np.asarray(load, dtype=np.float64)
+    ff = float(np.vdot(f, f))
+    if not ff > 0:
+        return math.nan
+    return 1.0 - float(np.vdot(f, np.asarray(rotate(a, f), dtype=np.float64))) / ff
 
 
 def _mass_norm(linear: object) -> object:

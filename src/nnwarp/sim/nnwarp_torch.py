@@ -29,6 +29,12 @@ takes one scalar after the download (the count of nodes outside coverage) and th
 only in frames where that count is not zero. Tensors are typed ``Any`` below, as torch is
 optional.
 
+Dynamics fix. The torch step has none of `nnwarp.sim.dynamics_fix`'s corrections: it is
+the paper's NNWarp step. The default ``BuildOptions(dynamics_fix="auto")`` resolves to
+"none" on a device (`nnwarp.sim.dynamics_fix.resolve_fix`), so a default run on a device
+is the uncorrected step (on the CPU the default is "warp-energy-turn"); a fix asked for by
+name is refused by `nnwarp.sim.registry.build`.
+
 torch and cholespy are imported lazily by the callers (the CLI, the benchmarks) only when
 a device is asked for; the numpy runtime never imports this module.
 """
@@ -452,13 +458,19 @@ class TorchNNWarpSimulator:
     ------
     ParameterError
         When torch or cholespy is missing, or the device does not exist (e.g. "cuda" with
-        no visible GPU), or ``sim`` is not an `NNWarpSimulator`.
+        no visible GPU), or ``sim`` is not an `NNWarpSimulator`, or it carries a dynamics
+        fix (module docstring).
     """
 
     def __init__(self, sim: NNWarpSimulator, device: str | Any = "cpu") -> None:
         if not isinstance(sim, NNWarpSimulator):
             raise ParameterError(
                 f"sim must be an NNWarpSimulator to run on a device, got {type(sim).__name__}"
+            )
+        fix = getattr(sim, "dynamics_fix", None)
+        if fix is not None and fix.active:  # the torch step would silently drop it
+            raise ParameterError(
+                f"dynamics_fix={fix.name!r} runs on the CPU only; the torch step has no fix"
             )
         self.device = resolve_device(device)
         try:

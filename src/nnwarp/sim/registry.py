@@ -126,9 +126,13 @@ def build(name: str, setup: Setup, options: BuildOptions | None = None) -> Simul
         raise ParameterError(
             f"device={options.device!r} runs NNWarp's step only, not the {key!r} method"
         )
-    fix = DynamicsFix.of(options.dynamics_fix, setup.stepping.damping)
+    # "auto" is no fix on a device, so only a fix asked for by name is refused there
+    fix = DynamicsFix.of(options.dynamics_fix, setup.stepping.damping, on_device)
     if fix.active and on_device and key in FIXED_METHODS:
-        raise ParameterError(f"dynamics_fix={fix.name!r} runs on the CPU only, not on a device")
+        raise ParameterError(
+            f"dynamics_fix={fix.name!r} runs on the CPU only, not on a device (the default"
+            " 'auto' is no fix there)"
+        )
     sim = METHODS[key].build(setup, options)
     if fix.active and key in FIXED_METHODS:
         sim.dynamics_fix = fix

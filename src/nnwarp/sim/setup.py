@@ -9,19 +9,20 @@ options and `nnwarp.evaluate.compare.CompareConfig` read them from here.
 
 Defaults (SI units; the shipped examples are unit-sized, so E is small):
 
-=================  ======================  =========================================
-name               value                   what
-=================  ======================  =========================================
-`MATERIAL`         "neo-hookean"           full FEM's material and the shipped net's
-`YOUNG`            5e3 Pa                  Young's modulus
-`POISSON`          0.3                     Poisson's ratio
-`DENSITY`          1.0 kg/m^3              mass density (also gravity's, `Setup.forces`)
-`INTEGRATOR`       "implicit-euler"        time integrator (or "newmark")
-`DT`               0.01 s                  time step
-`RAYLEIGH`         (4.0, 0.01)             (alpha, beta): C = alpha M + beta K
-`DAMPING`          "rest"                  the K of full and co-rotational FEM's damping
-`GRAVITY`          (0, -9.81, 0) m/s^2     the default load
-=================  ======================  =========================================
+=====================  ======================  =========================================
+name                   value                   what
+=====================  ======================  =========================================
+`MATERIAL`             "neo-hookean"           full FEM's material and the shipped net's
+`YOUNG`                5e3 Pa                  Young's modulus
+`POISSON`              0.3                     Poisson's ratio
+`DENSITY`              1.0 kg/m^3              mass density (also gravity's, `Setup.forces`)
+`INTEGRATOR`           "implicit-euler"        time integrator (or "newmark")
+`DT`                   0.01 s                  time step
+`RAYLEIGH`             (4.0, 0.01)             (alpha, beta): C = alpha M + beta K
+`DAMPING`              "rest"                  the K of full and co-rotational FEM's damping
+`REFERENCE_DAMPING`    "tangent"               the same in the accuracy studies' reference
+`GRAVITY`              (0, -9.81, 0) m/s^2     the default load
+=====================  ======================  =========================================
 
 The simulator classes take the same defaults for their own constructor arguments.
 """
@@ -52,6 +53,7 @@ __all__ = [
     "MATERIAL",
     "POISSON",
     "RAYLEIGH",
+    "REFERENCE_DAMPING",
     "YOUNG",
     "Body",
     "Setup",
@@ -67,6 +69,12 @@ DT = 0.01
 RAYLEIGH = (4.0, 0.01)
 DAMPING = "rest"
 GRAVITY = (0.0, -9.81, 0.0)
+
+REFERENCE_DAMPING = "tangent"
+"""The K of the Rayleigh damping of the accuracy studies' full FEM reference (``nnwarp
+compare``, ``evaluate``, ``isomorphism``, benchmarks/dynamics.py): the step's tangent,
+which does not damp rigid rotation, where `DAMPING` (simulate, scenes, timings) keeps K0.
+The argument is in `nnwarp.evaluate.reference`."""
 
 DAMPING_MODELS = ("rest", "tangent")
 """Stiffness in the Rayleigh damping of the nonlinear simulators (`FullSimulator`,

@@ -67,8 +67,9 @@ class BuildOptions:
         (`nnwarp.sim.nnwarp_torch`). Other methods run on the CPU only.
     backend : the sparse Cholesky backend (`nnwarp.solvers.cholesky`); None: the best.
     dynamics_fix : a correction of NNWarp's linear dynamics, a
-        `nnwarp.sim.dynamics_fix.DYNAMICS_FIXES` name ("none", "rayleigh",
-        "warp-inertia"); other methods ignore it.
+        `nnwarp.sim.dynamics_fix.DYNAMICS_FIX_CHOICES` name: "auto" (default:
+        "warp-energy-turn" on the CPU, "none" on a torch device), "none" (the paper's
+        NNWarp), "warp-energy", ...; other methods ignore it.
     progress : called with a line of text per load step and Newton iteration of the
         long nonlinear static solves (full and co-rotational FEM's `equilibrium`); None:
         silent.
@@ -82,6 +83,6 @@ class BuildOptions:
     refine: int = 0
     device: str = "cpu"
     backend: str | None = None
-    dynamics_fix: str = "none"
+    dynamics_fix: str = "auto"
     progress: Callable[[str], None] | None = None
     repair: bool = True

@@ -100,7 +100,7 @@ class WarpedDynamics:
         u = self.warp(lin.u)
         kept: dict[str, np.ndarray] = {}
         if fix is not None:  # the warp sees lin.u only; the fix changes lin.v
-            lin, kept = fix.settle(self.linear, state, latent, lin, extra, u)
+            lin, kept = fix.settle(self.linear, state, latent, lin, extra, u, f)
         t2 = time.perf_counter()
         self.timings["solve"] += t1 - t0
         self.timings["warp"] += t2 - t1
