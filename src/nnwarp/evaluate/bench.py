@@ -306,7 +306,7 @@ def markdown_table(rows: list[dict]) -> str:
         " '< 1 ms'. The paper's dragon and armadillo FPS are of substructured runs: the"
         " last column is the one to compare.",
     ]
-    solvers = [f"{r['model']} {r['backend']}, {r['solver']}" for r in rows if "solver" in r]
+    solvers = [f"{r['model']}: {r['backend']}, solve {r['solver']}" for r in rows if "solver" in r]
     if solvers:
         lines.append("Solves (`Cholesky.solver`): " + "; ".join(solvers) + ".")
     return "\n".join(lines)
