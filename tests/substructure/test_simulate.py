@@ -204,3 +204,124 @@ def test_all_modes_reduced_equals_the_full_stacked_step():
         a, b = full.step(a, f), reduced.step(b, f)
     assert np.abs(a.u).max() > 0.01
     assert np.allclose(b.u, a.u, rtol=0, atol=1e-8 * np.abs(a.u).max())
+
+
+def _branching_beam():
+    """A beam held in the middle and cut in five slabs: the root in the middle, two
+    children, two grandchildren (levels of two frames each)."""
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(15, 2, 2))
+    anchors = anchors_where(mesh, lambda X: np.abs(X[:, 0]) < 0.3)
+    cx = mesh.X[mesh.tets].mean(axis=1)[:, 0]
+    labels = np.minimum(((cx + 3.0) / 6.0 * 5).astype(int), 4)
+    return mesh, anchors, Domains.from_labels(mesh, labels, anchors)
+
+
+def _moving_state(sub, seed=0):
+    """A state with random domain motion, frames and interface forces."""
+    from nnwarp.sim.frames import FrameMotion
+
+    rng = np.random.default_rng(seed)
+    s = sub.init_state()
+    N, d = sub.stacked.mesh.n_nodes, sub.domains.n_domains
+    R = rotations_from_curl(rng.normal(scale=0.5, size=(d, 3)))
+    R[sub.domains.root] = np.eye(3)
+    motion = FrameMotion(R, *(rng.normal(size=(d, 3)) for _ in range(5)))
+    aux = {
+        **s.aux,
+        **motion.as_arrays(),
+        "domain_u": rng.normal(scale=0.1, size=(N, 3)),
+        "domain_v": rng.normal(size=(N, 3)),
+        "interface_forces": rng.normal(size=(N, 3)),
+    }
+    return type(s)(s.u, s.v, s.acc, s.time, aux), motion, rng
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_batched_phases_equal_a_direct_per_domain_evaluation(compiled):
+    """`local_forces`, `place` and `interface_forces` treat all domains' nodes at once
+    (compiled or numpy): against the per-domain formulas, with random frames."""
+    from nnwarp.sim.frames import inertial_forces
+    from nnwarp.substructure import simulate
+
+    if compiled and simulate.numba is None:
+        pytest.skip("numba is not installed")
+    mesh, anchors, dom = _branching_beam()
+    sub = SubstructuredSimulator(mesh, anchors, dom, random_net(0, zero_output=True), **KW)
+    sub.compiled = compiled
+    assert [len(level) for level in sub._levels] == [2, 2]
+    st = sub.stacked
+    state, motion, rng = _moving_state(sub)
+    forces = rng.normal(size=mesh.X.shape)
+
+    # Forces into the frames: R_k^T f per domain, the fictitious forces of the children
+    # (the per-node branch of `inertial_forces`) and the carried masses' share.
+    f_ext, f_local = sub.local_forces(state, forces)
+    share = forces[st.copy_of] * sub.share[:, None]
+    f_world = share + state.aux["interface_forces"]
+    expected = np.empty_like(f_world)
+    acc = np.zeros_like(f_world)
+    for k, sl in enumerate(st.slices):
+        expected[sl] = (motion.rotation[k].T @ f_world[sl].T).T
+        if k != dom.root:
+            n_k = sl.stop - sl.start
+            acc[sl] = -inertial_forces(
+                np.ones(n_k),
+                sub.rest_offset[sl] + state.aux["domain_u"][sl],
+                state.aux["domain_v"][sl],
+                motion.rotation[k].T @ motion.acceleration[k],
+                np.tile(motion.omega[k], (n_k, 1)),
+                np.tile(motion.alpha[k], (n_k, 1)),
+            )
+    expected -= sub.mass[:, None] * acc
+    expected -= (sub._carried_mass @ acc.ravel()).reshape(-1, 3)
+    assert np.allclose(f_ext, share, rtol=0, atol=1e-14)
+    scale = np.abs(expected).max()
+    assert np.allclose(f_local, expected, rtol=0, atol=1e-12 * scale)
+
+    # Frames root first, each fitted to where its parent put its patch.
+    u_local = state.aux["domain_u"]
+    u, x, (rotation, origin) = sub.place(u_local)
+    x_ref = sub.rest_offset + u_local
+    R_ref = np.tile(np.eye(3), (dom.n_domains, 1, 1))
+    for k in dom.order[1:]:
+        R_ref[k], q = sub.frame_fits[k](x_ref[sub.frame_copies[k]])
+        assert np.allclose(origin[k], q, rtol=0, atol=1e-13)
+        x_ref[st.slices[k]] = q + x_ref[st.slices[k]] @ R_ref[k].T
+    assert np.allclose(rotation, R_ref, rtol=0, atol=1e-13)
+    assert np.abs(rotation - np.eye(3)).max() > 0.1
+    assert np.allclose(x, x_ref, rtol=0, atol=1e-13)
+    assert np.allclose(u, x_ref[st.owner_copy] - mesh.X, rtol=0, atol=1e-13)
+
+    # Interface forces: each child's subtree resultant as a rigid patch load.
+    out = sub.interface_forces(f_ext, x)
+    expected = np.zeros_like(out)
+    for k in sub.children:
+        c = sub.subtree[k]
+        F = f_ext[c].sum(axis=0)
+        j, w = st.parent_copies[k], sub.interface_weights[k]
+        centroid = w @ x[j]
+        tau = np.cross(x[c] - centroid, f_ext[c]).sum(axis=0)
+        r = x[j] - centroid
+        J = sum(wi * (ri @ ri * np.eye(3) - np.outer(ri, ri)) for wi, ri in zip(w, r, strict=True))
+        omega = np.linalg.solve(J, tau)
+        expected[j] += w[:, None] * (F + np.cross(omega, r))
+    assert np.allclose(out, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+
+
+def test_compiled_and_numpy_steps_agree():
+    from nnwarp.substructure import simulate
+
+    if simulate.numba is None:
+        pytest.skip("numba is not installed")
+    mesh, anchors, dom = _branching_beam()
+    net = load_shipped_net("neo-hookean")
+    a = SubstructuredSimulator(mesh, anchors, dom, net, **{**KW, "young": 5e3})
+    b = SubstructuredSimulator(mesh, anchors, dom, net, **{**KW, "young": 5e3})
+    b.compiled = False
+    f = _gravity(mesh)
+    sa, sb = a.init_state(), b.init_state()
+    for _ in range(10):
+        sa, sb = a.step(sa, f), b.step(sb, f)
+    assert np.abs(sa.u).max() > 0.01
+    assert np.allclose(sa.u, sb.u, rtol=0, atol=1e-11 * np.abs(sa.u).max())
+    assert np.allclose(sa.v, sb.v, rtol=0, atol=1e-9 * np.abs(sa.v).max())

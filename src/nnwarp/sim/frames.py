@@ -87,6 +87,8 @@ class InterfaceFit:
     Attributes
     ----------
     P : (k,3) rest positions; p : (3,) their centroid.
+    G : (3,k) the fit's weights: ``A = (G Q)^T`` (`affine`), so that fits of many
+        patches can be batched (`nnwarp.substructure.simulate`).
     """
 
     def __init__(self, P: np.ndarray) -> None:
@@ -99,11 +101,11 @@ class InterfaceFit:
         self.p = P.mean(axis=0)
         Pc = P - self.p
         # A = (Pc^T Pc)^+ Pc^T Qc = G Qc, and Pc^T 1 = 0 lets Q go uncentred.
-        self._G = np.linalg.pinv(Pc.T @ Pc, rcond=1e-8, hermitian=True) @ Pc.T
+        self.G = np.linalg.pinv(Pc.T @ Pc, rcond=1e-8, hermitian=True) @ Pc.T
 
     def affine(self, Q: np.ndarray) -> np.ndarray:
         """(3,3) the least-squares linear map A of the rest patch onto Q (k,3)."""
-        return (self._G @ Q).T
+        return (self.G @ Q).T
 
     def __call__(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(R (3,3), q (3,)) of deformed positions Q (k,3)."""
@@ -190,6 +192,22 @@ class FrameMotion:
             omega=omega,
             alpha=(omega - self.omega) / dt,
         )
+
+    def point_acceleration(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each frame's acceleration of its points as ``a + A r + B v`` (frame coordinates;
+        r and v a point's position and velocity in the frame): the fictitious force on a
+        node of mass m is ``-m (a + A r + B v)`` (`inertial_forces`), and many nodes of
+        many frames take it in one pass.
+
+        Returns
+        -------
+        a : (d,3) the origin's acceleration in frame coordinates, ``R^T a_0``.
+        A : (d,3,3) ``[alpha]_x + [omega]_x^2`` (Euler and centrifugal terms).
+        B : (d,3,3) ``2 [omega]_x`` (Coriolis).
+        """
+        W = skew(self.omega)
+        a = np.einsum("dji,dj->di", self.rotation, self.acceleration)
+        return a, skew(self.alpha) + W @ W, 2.0 * W
 
     def as_arrays(self, prefix: str = "frame_") -> dict[str, np.ndarray]:
         """Flat dict of the arrays (to carry in `State.aux`)."""

@@ -53,12 +53,7 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.nn.rotation import cross_rows
-from nnwarp.sim.frames import (
-    FrameMotion,
-    InterfaceFit,
-    inertial_forces,
-    polar_rotation,
-)
+from nnwarp.sim.frames import FrameMotion, InterfaceFit, polar_rotation
 from nnwarp.sim.linear import LowRankMass, check_forces
 from nnwarp.sim.repair import RepairInfo, RepairOptions, repair_inversions
 from nnwarp.sim.run import run_simulation
@@ -71,6 +66,14 @@ from nnwarp.substructure.stacked import StackedDomains, group_simulator
 
 if TYPE_CHECKING:
     from nnwarp.substructure.domains import Domains
+
+try:  # pragma: no cover - exercised where numba is installed (the test extra)
+    import numba
+
+    _njit = numba.njit(cache=True, nogil=True, fastmath={"contract"})
+except ImportError:  # pragma: no cover
+    numba = None
+    _njit = None
 
 __all__ = ["SubstructuredSimulator", "build_substructured"]
 
@@ -256,8 +259,57 @@ class SubstructuredSimulator:
             ]
             or [np.zeros(0)]
         )
+        self._prepare_step()
         self.timings = {"forces": 0.0, "nnwarp": 0.0, "frames": 0.0, "interface": 0.0}
         self.steps = 0
+
+    def _prepare_step(self) -> None:
+        """Index arrays with which a step treats all domains' nodes at once (`local_forces`,
+        `place`, `interface_forces`), compiled per node where numba is installed
+        (`compiled`)."""
+        dom = self.domains
+        d = dom.n_domains
+        self.compiled = numba is not None
+        # Per level of `_levels`: its children, their frame patches' stacked nodes in
+        # one run, the domain (the parent) that places each, their fit weights (columns
+        # of `InterfaceFit.G`), and where each child's patch starts and its size.
+        self._level_fits = []
+        for level in self._levels:
+            nodes = [self.frame_copies[k] for k in level]
+            sizes = [len(c) for c in nodes]
+            self._level_fits.append(
+                (
+                    np.asarray(level, dtype=np.int64),
+                    np.concatenate(nodes),
+                    np.repeat(dom.parent[level], sizes),
+                    np.concatenate([self.frame_fits[k].G.T for k in level]),
+                    np.cumsum([0] + sizes[:-1]).astype(np.int64),
+                    np.array(sizes, dtype=np.float64),
+                )
+            )
+        # (d,d) 1 where domain j is in domain k's subtree (its resultants add up to k's).
+        self._subtree_sum = np.zeros((d, d))
+        for k in range(d):
+            j = k
+            while j >= 0:
+                self._subtree_sum[j, k] = 1.0
+                j = dom.parent[j]
+        # The interface loads summed onto the distinct parent copies they land on.
+        self._load_nodes, slot = np.unique(self._patch_nodes, return_inverse=True)
+        self._load_sum = sp.csr_matrix(
+            (np.ones(len(slot)), (slot, np.arange(len(slot)))),
+            shape=(len(self._load_nodes), len(slot)),
+        )
+        # The carried masses act on the parent copies of the children's interfaces only:
+        # their low-rank factors restricted to those DOFs.
+        self._carried = None
+        if self._carried_mass is not None:
+            dofs = (3 * self._load_nodes[:, None] + np.arange(3)).ravel()
+            U = self._carried_mass.U.tocsr()
+            if U[dofs].nnz != U.nnz:  # pragma: no cover - the factors are built so
+                raise SimulationError("the carried masses reach beyond the interface nodes")
+            Ui = U[dofs]
+            self._carried = (Ui, Ui.T.tocsr(), np.asarray(self._carried_mass.C))
 
     def _frame_patch(self, k: int, band: float) -> np.ndarray:
         """Nodes a child's frame is fitted to: its interface and the parent's nodes within
@@ -448,47 +500,62 @@ class SubstructuredSimulator:
 
     def local_forces(self, state: State, forces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """External world forces on the stacked nodes (N,3) (each its mass share), and in
-        their frames (N,3), with the children's interface forces and the fictitious forces."""
-        st = self.stacked
-        motion = FrameMotion.from_arrays(state.aux)
-        f_ext = forces[st.copy_of] * self.share[:, None]
-        f_world = f_ext + state.aux["interface_forces"]
-        f_local = np.empty_like(f_world)
-        for k, sl in enumerate(st.slices):
-            f_local[sl] = f_world[sl] @ motion.rotation[k]
-        if self.inertial:
+        their frames (N,3), with the children's interface forces and the fictitious forces.
+
+        Parameters
+        ----------
+        state : the substructured state (its domain displacements and velocities, frame
+            motion and interface forces).
+        forces : (n,3) world external forces on the mesh's nodes.
+        """
+        st, aux = self.stacked, state.aux
+        motion = FrameMotion.from_arrays(aux)
+        if self.compiled:
+            n = st.mesh.n_nodes
+            f_ext, f_local, acc = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+            _frame_forces(
+                forces, st.copy_of, self.share, aux["interface_forces"], st.domain_of,
+                motion.rotation, *self._point_acceleration(motion), self.mass,
+                self.rest_offset, aux["domain_u"], aux["domain_v"], f_ext, f_local, acc,
+            )  # fmt: skip
+        else:
+            f_ext = forces[st.copy_of] * self.share[:, None]
+            f_world = f_ext + aux["interface_forces"]
+            f_local = np.einsum("ni,nij->nj", f_world, motion.rotation[st.domain_of])
             acc = self.frame_accelerations(state, motion)
             f_local -= self.mass[:, None] * acc
-            if self._carried_mass is not None:
-                # A carried subtree feels its parent frame's acceleration like the
-                # parent's interface nodes: T^T M6 T times their accelerations.
-                f_local -= (self._carried_mass @ acc.reshape(-1)).reshape(-1, 3)
+        if self.inertial and self._carried is not None:
+            # A carried subtree feels its parent frame's acceleration like the parent's
+            # interface nodes: T^T M6 T times their accelerations.
+            U, Ut, C = self._carried
+            nodes = self._load_nodes
+            f_local[nodes] -= (U @ (C @ (Ut @ acc[nodes].reshape(-1)))).reshape(-1, 3)
         return f_ext, f_local
+
+    def _point_acceleration(self, motion: FrameMotion) -> tuple[np.ndarray, ...]:
+        """(d,3), (d,3,3), (d,3,3): `FrameMotion.point_acceleration` of the frames, zero
+        for the root (whose frame is fixed) and without ``inertial``."""
+        if not self.inertial:
+            d = self.domains.n_domains
+            return np.zeros((d, 3)), np.zeros((d, 3, 3)), np.zeros((d, 3, 3))
+        a, A, B = motion.point_acceleration()
+        root = self.domains.root
+        a[root], A[root], B[root] = 0.0, 0.0, 0.0
+        return a, A, B
 
     def frame_accelerations(self, state: State, motion: FrameMotion) -> np.ndarray:
         """(N,3) acceleration of each stacked node's frame point, in its frame:
         ``R^T a_0 + alpha x r + 2 omega x v + omega x (omega x r)`` (zero in the root,
-        whose frame is fixed); the fictitious force on a node is -m times it
-        (`nnwarp.sim.frames.inertial_forces`)."""
-        st = self.stacked
-        r_all = self.rest_offset + state.aux["domain_u"]
-        v_all = state.aux["domain_v"]
-        acc = np.zeros_like(r_all)
-        unit = np.ones(0)
-        for k in self.children:
-            sl = st.slices[k]
-            n_k = sl.stop - sl.start
-            if len(unit) < n_k:
-                unit = np.ones(n_k)
-            acc[sl] = -inertial_forces(
-                unit[:n_k],
-                r_all[sl],
-                v_all[sl],
-                motion.rotation[k].T @ motion.acceleration[k],
-                motion.omega[k],
-                motion.alpha[k],
-            )
-        return acc
+        whose frame is fixed, and without ``inertial``); the fictitious force on a node is
+        -m times it (`nnwarp.sim.frames.inertial_forces`)."""
+        a, A, B = self._point_acceleration(motion)
+        k = self.stacked.domain_of
+        r = self.rest_offset + state.aux["domain_u"]
+        return (
+            a[k]
+            + np.einsum("nij,nj->ni", A[k], r)
+            + np.einsum("nij,nj->ni", B[k], state.aux["domain_v"])
+        )
 
     def place(self, u_local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fit the frames root first and map local displacements to the world.
@@ -503,22 +570,27 @@ class SubstructuredSimulator:
         x : (N,3) world positions of the stacked nodes.
         rotation, origin : (d,3,3) and (d,3) the frames.
         """
-        st, dom = self.stacked, self.domains
-        x = self.rest_offset + u_local
-        rotation = np.tile(np.eye(3), (dom.n_domains, 1, 1))
-        origin = np.zeros((dom.n_domains, 3))
-        # Depth by depth: a level's parents are placed, so its frames fit at once.
-        for level in self._levels:
-            A = np.empty((len(level), 3, 3))
-            for i, k in enumerate(level):
-                Q = x[self.frame_copies[k]]
-                A[i] = self.frame_fits[k].affine(Q)
-                origin[k] = Q.mean(axis=0)
-            rotation[level] = polar_rotation(A)
-            for k in level:
-                sl = st.slices[k]
-                x[sl] = origin[k] + x[sl] @ rotation[k].T
-        return x[st.owner_copy] - self.mesh.X, x, (rotation, origin)
+        st, d = self.stacked, self.domains.n_domains
+        x_local = self.rest_offset + u_local
+        rotation = np.tile(np.eye(3), (d, 1, 1))
+        origin = np.zeros((d, 3))
+        # Depth by depth: a level's parents are placed, so its frames fit at once. Only
+        # the patch nodes go to the world here (a patch is in its child's parent), all
+        # nodes at the end.
+        for children, nodes, parent, G, starts, sizes in self._level_fits:
+            Q = origin[parent] + np.einsum("mij,mj->mi", rotation[parent], x_local[nodes])
+            # Each child's G Q (3,3) summed over its patch: A^T (`InterfaceFit.affine`).
+            GQ = np.add.reduceat(G[:, :, None] * Q[:, None, :], starts, axis=0)
+            origin[children] = np.add.reduceat(Q, starts, axis=0) / sizes[:, None]
+            rotation[children] = polar_rotation(np.swapaxes(GQ, 1, 2))
+        if self.compiled:
+            x, u = np.empty_like(x_local), np.empty((self.mesh.n_nodes, 3))
+            _to_world(x_local, st.domain_of, rotation, origin, st.owner_copy, self.mesh.X, x, u)
+        else:
+            k = st.domain_of
+            x = origin[k] + np.einsum("nij,nj->ni", rotation[k], x_local)
+            u = x[st.owner_copy] - self.mesh.X
+        return u, x, (rotation, origin)
 
     def interface_forces(self, forces: np.ndarray, x: np.ndarray) -> np.ndarray:
         """(N,3) world forces each child's subtree applies to its parent's interface nodes.
@@ -530,15 +602,14 @@ class SubstructuredSimulator:
         """
         st, dom = self.stacked, self.domains
         # Per-domain resultant and moment about the world origin, then subtree sums.
-        F = np.empty((dom.n_domains, 3))
-        M = np.empty((dom.n_domains, 3))
-        F[st.order] = np.add.reduceat(forces, st.starts, axis=0)
-        M[st.order] = np.add.reduceat(cross_rows(x, forces), st.starts, axis=0)
-        for k in dom.order[::-1]:
-            p = dom.parent[k]
-            if p >= 0:
-                F[p] += F[k]
-                M[p] += M[k]
+        F = np.zeros((dom.n_domains, 3))
+        M = np.zeros((dom.n_domains, 3))
+        if self.compiled:
+            _resultants(forces, x, st.domain_of, F, M)
+        else:
+            F[st.order] = np.add.reduceat(forces, st.starts, axis=0)
+            M[st.order] = np.add.reduceat(cross_rows(x, forces), st.starts, axis=0)
+        F, M = self._subtree_sum @ F, self._subtree_sum @ M
         if not self.children:
             return np.zeros_like(forces)
         # Rigid patch loads of all children at once (weights w sum to 1 per child):
@@ -556,9 +627,8 @@ class SubstructuredSimulator:
         J = np.add.reduceat(w[:, None, None] * inertia, starts, axis=0)
         omega = np.einsum("cij,cj->ci", np.linalg.pinv(J, rcond=1e-10), tau)
         load = w[:, None] * (Fk[child] + cross_rows(omega[child], r))
-        out = np.empty_like(forces)
-        for i in range(3):
-            out[:, i] = np.bincount(self._patch_nodes, load[:, i], minlength=len(forces))
+        out = np.zeros_like(forces)
+        out[self._load_nodes] = self._load_sum @ load
         return out
 
     def step(self, state: State, forces: np.ndarray) -> State:
@@ -587,8 +657,12 @@ class SubstructuredSimulator:
             **motion.as_arrays(),
             "interface_forces": reaction,
         }
-        v = (u - state.u) / self.dt
-        acc = (v - state.v) / self.dt
+        if self.compiled:
+            v, acc = np.empty_like(u), np.empty_like(u)
+            _rates(u, state.u, state.v, self.dt, v, acc)
+        else:
+            v = (u - state.u) / self.dt
+            acc = (v - state.v) / self.dt
         return State(u, v, acc, inner.time, aux)
 
     def _check_frames(self, motion: FrameMotion, t: float) -> None:
@@ -642,3 +716,84 @@ def build_substructured(
         material=body.constitutive(),
         repair=options.repair,
     )
+
+
+def _compiled(fn):
+    """`fn` compiled by numba when it is installed (the simulator then calls it), else
+    `fn` itself (unused: the simulator takes its numpy path)."""
+    return _njit(fn) if _njit is not None else fn
+
+
+@_compiled
+def _frame_forces(
+    forces, copy_of, share, interface, frame_of, rotation, a, A, B, mass, rest_offset, u, v,
+    f_ext, f_local, acc,
+):  # fmt: skip
+    """`SubstructuredSimulator.local_forces` per stacked node i of frame k = frame_of[i]:
+    ``f_ext_i = share_i forces[copy_of_i]``, the frame acceleration
+    ``acc_i = a_k + A_k r_i + B_k v_i`` with ``r_i = rest_offset_i + u_i``, and
+    ``f_local_i = R_k^T (f_ext_i + interface_i) - m_i acc_i`` (all (N,3), written into
+    f_ext, acc and f_local; a (d,3), A, B and rotation (d,3,3))."""
+    for i in range(len(copy_of)):
+        g, k, s, m = copy_of[i], frame_of[i], share[i], mass[i]
+        e0, e1, e2 = forces[g, 0] * s, forces[g, 1] * s, forces[g, 2] * s
+        f_ext[i, 0], f_ext[i, 1], f_ext[i, 2] = e0, e1, e2
+        w0, w1, w2 = e0 + interface[i, 0], e1 + interface[i, 1], e2 + interface[i, 2]
+        r0 = rest_offset[i, 0] + u[i, 0]
+        r1 = rest_offset[i, 1] + u[i, 1]
+        r2 = rest_offset[i, 2] + u[i, 2]
+        v0, v1, v2 = v[i, 0], v[i, 1], v[i, 2]
+        for c in range(3):
+            ac = (
+                a[k, c]
+                + (A[k, c, 0] * r0 + A[k, c, 1] * r1 + A[k, c, 2] * r2)
+                + (B[k, c, 0] * v0 + B[k, c, 1] * v1 + B[k, c, 2] * v2)
+            )
+            acc[i, c] = ac
+            rotated = w0 * rotation[k, 0, c] + w1 * rotation[k, 1, c] + w2 * rotation[k, 2, c]
+            f_local[i, c] = rotated - m * ac
+
+
+@_compiled
+def _to_world(x_local, frame_of, rotation, origin, owner_copy, X, x, u):
+    """`SubstructuredSimulator.place`'s last pass: stacked node i of frame k = frame_of[i]
+    at ``x_i = origin_k + R_k x_local_i`` (N,3), and mesh node g displaced by
+    ``u_g = x[owner_copy_g] - X_g`` (n,3); written into x and u."""
+    for i in range(len(frame_of)):
+        k = frame_of[i]
+        p0, p1, p2 = x_local[i, 0], x_local[i, 1], x_local[i, 2]
+        for c in range(3):
+            x[i, c] = origin[k, c] + (
+                rotation[k, c, 0] * p0 + rotation[k, c, 1] * p1 + rotation[k, c, 2] * p2
+            )
+    for g in range(len(owner_copy)):
+        j = owner_copy[g]
+        for c in range(3):
+            u[g, c] = x[j, c] - X[g, c]
+
+
+@_compiled
+def _resultants(forces, x, frame_of, F, M):
+    """Per domain k, the resultant F_k (d,3) of the (N,3) forces on its stacked nodes and
+    their moment M_k (d,3) about the world origin, ``sum x_i x f_i``, added into F, M."""
+    for i in range(len(frame_of)):
+        k = frame_of[i]
+        f0, f1, f2 = forces[i, 0], forces[i, 1], forces[i, 2]
+        p0, p1, p2 = x[i, 0], x[i, 1], x[i, 2]
+        F[k, 0] += f0
+        F[k, 1] += f1
+        F[k, 2] += f2
+        M[k, 0] += p1 * f2 - p2 * f1
+        M[k, 1] += p2 * f0 - p0 * f2
+        M[k, 2] += p0 * f1 - p1 * f0
+
+
+@_compiled
+def _rates(u, u_before, v_before, dt, v, acc):
+    """Backward differences of the (n,3) world displacements: ``v = (u - u_before) / dt``
+    and ``acc = (v - v_before) / dt``, written into v and acc."""
+    for g in range(u.shape[0]):
+        for c in range(3):
+            vc = (u[g, c] - u_before[g, c]) / dt
+            v[g, c] = vc
+            acc[g, c] = (vc - v_before[g, c]) / dt
