@@ -5,22 +5,23 @@ isomorphism) compare NNWarp with full FEM at the set-up the shipped nets were tr
 at: E = `TRAINING_YOUNG`, density 1, and the Poisson's ratio of each case.
 
 Damping of the reference (`nnwarp.sim.setup.REFERENCE_DAMPING`, "tangent"). Full FEM's
-Rayleigh damping alpha M + beta K is taken with the tangent stiffness K(u) of the step, not the rest
-stiffness K0. Rayleigh damping with K0 is not rotation invariant: a rigid rotation by
-an angle theta has the velocity of a linearized rotation, which K0 sees as strain rate
-(K0 annihilates only the infinitesimal rigid motions), so a body that turns far, such as
-a beam swinging under gravity, is damped as if it were stretched and settles in about one
-swing (measured: the `nnwarp isomorphism` shapes' rest-damped full FEM, against which every
-linear-based method, NNWarp included, is 37-43% off over 3 s; 3.5-10% against the
-tangent-damped one). The tangent damping annihilates the rigid velocity at every pose, as
-the physical body's internal friction would. VegaFEM, the toolkit of NNWarp's authors (the
-formats of ``nnwarp/meshes/nnwarp-authors``), damps its implicit Newmark integrator with
-the tangent stiffness of the step as well. So the accuracy studies (`nnwarp compare`,
-`nnwarp evaluate`, `nnwarp isomorphism`, the trajectory suite of
-`nnwarp.evaluate.dynamics`) damp their reference with it by default; "rest" remains an
-option. The simulators' own default (`nnwarp.sim.setup.DAMPING`, ``nnwarp simulate``,
-scenes, the timing benchmarks) stays "rest": it is one tangent assembly a step cheaper in
-full and co-rotational FEM, and the linear-based methods damp with K0 in either case.
+Rayleigh damping alpha M + beta K is taken with the tangent stiffness K(u) of the step,
+not the rest stiffness K0. Rayleigh damping with K0 is not rotation invariant: a finite
+rigid rotation moves the nodes with a velocity that K0 sees as strain rate (K0 annihilates
+only the infinitesimal rigid motions about the rest shape), so a body that turns far, such
+as a beam swinging under gravity, is damped as if it were stretched and settles in about
+one swing. Measured on the `nnwarp isomorphism` T, Y and box over 3 s: NNWarp, with any
+of the energy fixes or none, is 35-44% off the rest-damped full FEM, and 4.4-9.2% off the
+tangent-damped one by default (docs/results.md, Dynamics). The tangent damping does not
+resist a rigid turn at any pose, as the body's internal friction would not. VegaFEM, the
+toolkit of NNWarp's authors (the formats of ``nnwarp/meshes/nnwarp-authors``), damps its
+implicit Newmark integrator with the tangent stiffness of the step as well. So the
+accuracy studies (`nnwarp compare`, `nnwarp evaluate`, `nnwarp isomorphism`, the
+trajectory suite of `nnwarp.evaluate.dynamics`) damp their reference with it by default;
+"rest" remains an option. The simulators' own default (`nnwarp.sim.setup.DAMPING`,
+``nnwarp simulate``, scenes, the timing benchmarks) stays "rest": it is one tangent
+assembly a step cheaper in full and co-rotational FEM, and the linear-based methods damp
+with K0 in either case.
 """
 
 from __future__ import annotations

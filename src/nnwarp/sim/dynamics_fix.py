@@ -97,19 +97,25 @@ swing is stiffer than the Lagrangian's assumption f_int(W(a)) ~ R K0 a. The damp
 is `ENERGY_DAMPING` under a load and `FREE_DAMPING` = 0 in a free vibration (no load):
 measured on the beam's release from a loaded pose, the extra mass damping over-damps
 there (d = 1.2: 6.2% mean error, decrement +10%; d = 0: 2.6%, -1%; plain NNWarp 3.5%).
-Both constants are fitted on four bodies (the beam's drop and release, the
-`nnwarp isomorphism` T, Y and box with both shipped nets; docs/results.md, Dynamics), not
-derived. Cost over "warp-energy": the load's rotation at the step's linear pose (its
-curl cached by the warp: O(nodes)) and two dot products.
+chi_ref, q and the two gains are fitted on five runs (the soft beam's gravity drop and
+its release, the `nnwarp isomorphism` T, Y and box with both shipped nets;
+docs/results.md, Dynamics), not derived; the margins are small (the goal run's frequency
++0.8% of the 1% asked, the T net on the isomorphism box 9.2% of the 10%). A free
+vibration is told from a drop by the load's presence only. Under a step whose load
+changes, p and d follow the load of that step. Cost over "warp-energy": the load's
+rotation at the step's linear pose (its curl cached by the warp: O(nodes)) and two dot
+products (0.1-0.6 ms a frame on the dragon, measured).
 
 ``"auto"`` (the default of `nnwarp.sim.simulator.BuildOptions`, ``nnwarp compare``,
 ``nnwarp simulate``, scenes, ``nnwarp isomorphism`` and benchmarks/dynamics.py) is
 `DEFAULT_FIX` on the CPU and "none" on a torch device (`nnwarp.sim.nnwarp_torch`, whose
 step has no fix): no default run is refused. The same fix serves both damping models:
 against the rest-damped (K0) reference no fix comes near the tangent one's figures
-(measured: 36-43% on the isomorphism shapes for every energy fix and for none), and
+(measured: 35-44% on the isomorphism shapes for every energy fix and for none), and
 "warp-inertia", which helps there on the beam (12% against 24%), reaches 81% on the Y
-with the T net.
+with the T net. Not the best fix everywhere: on ``nnwarp evaluate``'s dynamic run (the
+authors' beam at E = 1e4) it gives 8.5% where "warp-inertia" gives 4.2% and
+"warp-energy-sqrt" 5.2% (the paper's NNWarp 11.7%).
 """
 
 from __future__ import annotations
