@@ -23,6 +23,7 @@ from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import Body, Setup, Stepping
 from nnwarp.sim.simulator import BuildOptions
+from nnwarp.sim.state import State
 
 
 @pytest.fixture(scope="module")
@@ -209,3 +210,27 @@ def test_warp_energy_conserves_the_warped_energy_undamped(small_box, fix):
     assert linear.max() <= carried[0] * (1 + 1e-9)
     assert linear.min() < 0.99 * carried[0]  # it acts
     assert linear[-100:].max() > 0.99 * carried[0]  # and loses nothing over the run
+
+
+def test_an_outside_change_of_the_linear_velocity_scales_the_carried_energy(small_box):
+    """Contact (or anything between steps) that takes the linear velocity away takes the
+    carried T with it: the next step puts no energy back (before, the kept T did, and a
+    beam resting on another gained kinetic energy every step)."""
+    setup = _setup(*small_box)
+    forces = setup.forces()
+    sim = build("nnwarp", setup)
+    state = run_simulation(sim, forces, 30).state
+    assert float(state.aux["fix_T"]) > 0
+    zero = np.zeros_like(state.v)
+    stopped = State(state.u, zero, state.acc, state.time, {**state.aux, "v_linear": zero})
+    lin = sim.linear
+    r = lin.assembler.restrict
+
+    def kinetic(s):
+        v = r(s.aux["v_linear"])
+        return 0.5 * v @ (lin.M_op @ v)
+
+    fixed = sim.step(stopped, forces)
+    plain = build("nnwarp", setup, BuildOptions(dynamics_fix="none")).step(stopped, forces)
+    np.testing.assert_allclose(fixed.aux["u_linear"], plain.aux["u_linear"])  # same solve
+    assert kinetic(fixed) <= kinetic(plain) * (1 + 1e-12)

@@ -418,14 +418,20 @@ class DynamicsFix:
         ----------
         linear : the `nnwarp.sim.linear.LinearSimulator`.
         warped : the warped state the step started from (``u``; ``aux["fix_T"]``: the
-            carried T, default the linear model's kinetic energy K_0).
+            carried T, default the linear model's kinetic energy K_0; ``aux["fix_K"]``:
+            the linear kinetic energy the last step left. Where the state's K_0 differs
+            from it, something outside the step changed the linear velocity, e.g.
+            contact (`nnwarp.contact.simulator.corrected_state`), and T is scaled by
+            K_0 / fix_K with it: the fix would otherwise put back the energy that contact
+            took out).
         before, after : the linear model's states before and after the (plain) step.
         u : (n,3) the warp of ``after.u``.
         load : (n,3) the step's external forces, for "warp-energy-turn" (None: no load).
 
         Returns
         -------
-        The settled linear state, and ``{"fix_T": T_1}`` for the next step's ``aux``.
+        The settled linear state, and ``{"fix_T": T_1, "fix_K": K_1}`` for the next
+        step's ``aux``.
         """
         p, d = self.exponent_and_gain(linear, after.u, load)
         norm = _mass_norm(linear)
@@ -436,16 +442,20 @@ class DynamicsFix:
         k0, k1 = 0.5 * norm(before.v), 0.5 * norm(after.v)
         aux = warped.aux or {}
         t0 = float(np.asarray(aux["fix_T"])) if "fix_T" in aux else k0
+        if "fix_K" in aux:  # the linear velocity changed since (contact, a reset): T too
+            left = float(np.asarray(aux["fix_K"]))
+            t0 = t0 * k0 / left if left > 0 else t0 + k0
         lost = d * linear.rayleigh[0] * (s - 1.0) * ka * dt
         t1 = max(t0 + (k1 - k0) - lost, 0.0)
         if not k1 > 0:
-            return after, {"fix_T": np.asarray(0.0)}
+            return after, {"fix_T": np.asarray(0.0), "fix_K": np.asarray(0.0)}
         v = after.v * math.sqrt(t1 / (s**p * k1))
         if linear.prescribed is not None:  # a prescribed motion keeps its velocity
             fixed = np.ones(v.size, dtype=bool)
             fixed[linear.assembler.free_dofs] = False
             v.reshape(-1)[fixed] = np.asarray(after.v).reshape(-1)[fixed]
-        return State(after.u, v, after.acc, after.time, after.aux), {"fix_T": np.asarray(t1)}
+        kept = {"fix_T": np.asarray(t1), "fix_K": np.asarray(t1 / s**p)}  # K after the scaling
+        return State(after.u, v, after.acc, after.time, after.aux), kept
 
 
 def load_turn(linear: object, a: np.ndarray, load: np.ndarray | None) -> float:
