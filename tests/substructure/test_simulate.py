@@ -241,9 +241,9 @@ def test_batched_phases_equal_a_direct_per_domain_evaluation(compiled):
     """`local_forces`, `place` and `interface_forces` treat all domains' nodes at once
     (compiled or numpy): against the per-domain formulas, with random frames."""
     from nnwarp.sim.frames import inertial_forces
-    from nnwarp.substructure import simulate
+    from nnwarp.substructure import step_kernels
 
-    if compiled and simulate.numba is None:
+    if compiled and not step_kernels.available():
         pytest.skip("numba is not installed")
     mesh, anchors, dom = _branching_beam()
     sub = SubstructuredSimulator(mesh, anchors, dom, random_net(0, zero_output=True), **KW)
@@ -309,9 +309,9 @@ def test_batched_phases_equal_a_direct_per_domain_evaluation(compiled):
 
 
 def test_compiled_and_numpy_steps_agree():
-    from nnwarp.substructure import simulate
+    from nnwarp.substructure import step_kernels
 
-    if simulate.numba is None:
+    if not step_kernels.available():
         pytest.skip("numba is not installed")
     mesh, anchors, dom = _branching_beam()
     net = load_shipped_net("neo-hookean")
