@@ -97,6 +97,7 @@ def measure(name: str, frames: int) -> dict:
         "bare_solve_ms": solve,
         "per_node_ms": ms["frame"] - solve,
         "frame_over_solve": ms["frame"] / solve,
+        "solver": sim.linear.factor.solver,
     }
 
 
@@ -163,14 +164,14 @@ def main(argv: list[str] | None = None) -> int:
         )
     print(
         "\n| model | nodes | tets | frame ms | linear step ms | warp ms | bare solve ms |"
-        " per-node ms | frame / solve |"
+        " per-node ms | frame / solve | solve |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
             f"| {r['model']} | {r['nodes']:,} | {r['tets']:,} | {r['frame_ms']:.2f} |"
             f" {r['linear_step_ms']:.2f} | {r['warp_ms']:.2f} | {r['bare_solve_ms']:.2f} |"
-            f" {r['per_node_ms']:.2f} | {r['frame_over_solve']:.2f} |"
+            f" {r['per_node_ms']:.2f} | {r['frame_over_solve']:.2f} | {r['solver']} |"
         )
     line = fit(rows) if len(rows) >= 3 else None
     if line is not None:
