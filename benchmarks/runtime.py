@@ -47,7 +47,7 @@ import time
 import numpy as np
 
 from common import DOMAIN_FILES, PAPER, load_domains, load_model, machine, write_json
-from nnwarp.evaluate.bench import bench_setup
+from nnwarp.evaluate.bench import WARMUP_FRAMES, bench_setup
 from nnwarp.nn import fused
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.nnwarp import NNWarpSimulator
@@ -164,7 +164,7 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
     f = setup.forces()
     if BLAS_THREADS[0] is not None:  # else the simulator's own choice (nnwarp.sim.threads)
         sim.blas_threads = BLAS_THREADS[0]
-    warm = run_simulation(sim, f, 3)  # warm-up: caches, first-call allocations
+    warm = run_simulation(sim, f, WARMUP_FRAMES)  # caches, the solve's repacking and probe
     states: list[State] = []
     keep = lambda k, before, new, g: states.append(before)  # noqa: E731
     step_times = run_simulation(sim, f, frames, state=warm.state, after_step=keep).seconds
@@ -224,7 +224,7 @@ def bench_substructured(name: str, frames: int, full_row: dict, workers: int = 1
     setup_s = time.perf_counter() - t0
     f = setup.forces()
     state = sim.init_state()
-    for _ in range(3):
+    for _ in range(WARMUP_FRAMES):
         state = sim.step(state, f)
     before = dict(sim.timings)
     step_times = []

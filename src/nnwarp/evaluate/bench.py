@@ -124,8 +124,11 @@ PAPER: dict[str, dict[str, float]] = {
 RAYLEIGH = (0.5, 0.01)
 """Rayleigh damping of the timed runs."""
 
-WARMUP_FRAMES = 10
-"""Frames stepped before the timed ones (caches, first-use allocations)."""
+WARMUP_FRAMES = 30
+"""Frames stepped before the timed ones: caches, first-use allocations, and the
+pre-factorized solve's repacking for the compiled sweeps (after
+`nnwarp.solvers.cholesky.COMPILE_AFTER` solves) and its kernel probe (15 solves,
+`nnwarp.solvers.supernodal`), so that the timed frames run the kernel kept."""
 
 
 def bench_setup(mesh: TetMesh, anchors: np.ndarray) -> Setup:
