@@ -7,6 +7,11 @@ case; writes per-node error pictures of the five worst NNWarp cases into --out.
 
     python benchmarks/generalization.py [--quick] [--json FILE] [--out DIR]
         [--loads gravity,+x,...] [--levels 0.05,0.1,0.25] [--refine K] [--corotational]
+        [--family-net FILE]
+
+--family-net FILE puts another family-trained net (a file of `nnwarp train`) in the
+family, chosen and substructured rows instead of the shipped ``neo-hookean-family``, to
+compare a candidate against it on the same cases.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from nnwarp.evaluate.generalization import (
     to_json,
 )
 from nnwarp.mesh.shipped import mesh_path
+from nnwarp.nn.netfile import load_net
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,7 +51,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--meshes", default=str(mesh_path("nnwarp-authors").parent))
     p.add_argument("--models", default=None, help="comma-separated model names (default all)")
+    p.add_argument(
+        "--family-net",
+        default=None,
+        help="net file of the family, chosen and substructured rows (default the shipped"
+        " neo-hookean-family)",
+    )
     args = p.parse_args(argv)
+    family_net = (
+        load_net(args.family_net, expect_material="neo-hookean") if args.family_net else None
+    )
     skip = {"corotational": not args.corotational, "substructured": not args.substructured}
     methods = [m for m in METHODS if not skip.get(m, False)]
     t0 = time.perf_counter()
@@ -57,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         methods=methods,
         refine=args.refine,
         only=args.models.split(",") if args.models else None,
+        family_net=family_net,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
     )
     seconds = time.perf_counter() - t0
@@ -65,7 +81,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         for path in render_worst(result, Path(args.meshes), args.quick, Path(args.out)):
             print(f"wrote {path}")
-    write_json(args.json, {"machine": machine(), "seconds": seconds, **to_json(result)})
+    family = args.family_net or "neo-hookean-family (shipped)"
+    write_json(
+        args.json,
+        {"machine": machine(), "seconds": seconds, "family_net": family, **to_json(result)},
+    )
     return 0
 
 

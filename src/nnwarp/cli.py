@@ -201,6 +201,7 @@ def _data_generate(args: argparse.Namespace) -> int:
             young=args.young,
             steps=args.steps,
             max_displacement=args.max_displacement,
+            linear=args.linear_pose,
         ),
         poisson_range=(args.poisson_min, args.poisson_max),
         circular_fraction=args.circular_fraction,
@@ -842,10 +843,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--circular-fraction", type=float, default=0.2)
     g.add_argument(
         "--directions",
-        choices=("octant", "sphere"),
+        choices=("octant", "sphere", "tension"),
         default="octant",
-        help="force directions: the paper's octant, or the whole sphere (bodies anchored"
-        " otherwise than the training beam meet loads from every side)",
+        help="force directions: the paper's octant, the whole sphere (bodies anchored"
+        " otherwise than the training beam meet loads from every side), or within 30"
+        " degrees of the direction away from the anchors (tension)",
+    )
+    g.add_argument(
+        "--linear-pose",
+        choices=("lagged", "fixed-point"),
+        default="lagged",
+        help="each pose's linear displacement: K a = R(a_prev)^T f with the previous pose's"
+        " rotations (the paper's), or the fixed point a = K^-1 R(a)^T f that static NNWarp"
+        " warps (stable when a slender body is pulled along its axis)",
     )
     g.add_argument("--fields-per-shard", type=int, default=4)
     g.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -178,6 +178,64 @@ def test_small_forces_give_small_corrections():
     assert rel[1] / rel[0] > 20
 
 
+def test_fixed_point_poses_follow_an_axial_pull_that_the_lagged_ramp_throws_off():
+    """Pulled along its axis, the beam's lagged ramp leaves the branch from rest in a few
+    magnitudes; the fixed-point poses solve a = K^-1 R(a)^T f and stretch smoothly."""
+    from nnwarp.data.fields import FieldSpec
+    from nnwarp.data.poses import field_poses
+    from nnwarp.mesh.anchors import anchors_where
+    from nnwarp.mesh.generate import box_beam
+    from nnwarp.nn.rotation import rotate_nodal
+    from nnwarp.nn.warp import WarpFrame
+    from nnwarp.sim.linear import LinearSimulator
+
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(12, 2, 2))
+    anchors = anchors_where(mesh, "x > 2.9")
+    spec = FieldSpec("directional", (-1.0, 0.0, 0.0), (3.0, 0.0, 0.0), 0.3)
+    frame = WarpFrame(mesh, anchors)
+    r = frame.radius
+    lagged = field_poses(mesh, anchors, spec, PoseConfig(), frame, keep_poses=True)
+    fixed = field_poses(
+        mesh, anchors, spec, PoseConfig(max_displacement=1.0, linear="fixed-point"), frame, True
+    )
+    peak = [np.linalg.norm(p.linear, axis=2).max(axis=1) / r for p in (lagged, fixed)]
+    assert lagged.n_poses <= 6 and peak[0].max() > 5 * np.sort(peak[0])[-2]  # thrown off
+    assert fixed.n_poses >= 8 and np.all(np.diff(peak[1]) > 0)
+    assert np.diff(peak[1]).max() < 2.5 * np.diff(peak[1]).min()  # smooth stretching
+    lin = LinearSimulator(mesh, anchors, PoseConfig().young, 0.3, 1.0)
+    body_forces = spec.field(fixed.magnitudes[-1]).nodal_forces(mesh.X, mesh.node_volumes)
+    a = fixed.linear[-1]
+    again = lin.static_solve(rotate_nodal(frame.rotations(a), body_forces, transpose=True))
+    assert np.linalg.norm(again - a) < 1e-6 * np.linalg.norm(a)
+    x = fixed.features[fixed.features[:, 0] > 0.1]
+    assert np.median(x[:, 1] / x[:, 0]) < 0.3  # rotates little for its displacement
+
+
+def test_linear_pose_option_keeps_older_configurations():
+    from nnwarp.data.poses import PoseConfig as Pose
+
+    old = GenerationConfig().as_dict()
+    assert "linear" not in old["pose"]  # datasets made before the option keep their checksums
+    assert GenerationConfig.from_dict(old) == GenerationConfig()
+    new = GenerationConfig(pose=Pose(linear="fixed-point"), directions="tension")
+    assert GenerationConfig.from_dict(new.as_dict()) == new
+    with pytest.raises(Exception, match="linear"):
+        Pose(linear="exact")
+
+
+def test_cli_generates_tension_fields_at_their_fixed_points(tmp_path, capsys):
+    from nnwarp.cli import main
+
+    out = tmp_path / "ds"
+    argv = ["data", "generate", "--quiet", "--poses", "4", "--steps", "2", "--out", str(out)]
+    argv += ["--directions", "tension", "--linear-pose", "fixed-point", "--circular-fraction", "0"]
+    assert main(argv) == 0, capsys.readouterr().err
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["directions"] == "tension"
+    assert manifest["config"]["pose"]["linear"] == "fixed-point"
+    assert all(f["direction"][0] < -0.85 for f in manifest["fields"])  # away from x > 2.9
+
+
 FAULT = GenerationConfig(poses=16, pose=PoseConfig(steps=2), fields_per_shard=1, seed=5)
 
 
@@ -307,6 +365,28 @@ def test_sphere_directions_cover_every_octant_and_octant_is_the_papers():
     assert len({tuple(np.sign(v)) for v in d}) == 8
     with pytest.raises(Exception, match="directions"):
         GenerationConfig(directions="up")
+
+
+def test_tension_directions_pull_away_from_the_anchors_within_the_cone():
+    from nnwarp.data.fields import TENSION_CONE, away_from_anchors, sample_fields
+    from nnwarp.data.runner import field_specs, load_training_mesh
+
+    config = GenerationConfig(poses=60, directions="tension", circular_fraction=0.0)
+    mesh, anchors = load_training_mesh(config)  # the box beam anchored at x > 2.9
+    away = away_from_anchors(mesh.X, anchors)
+    np.testing.assert_allclose(away, [-1.0, 0.0, 0.0], atol=1e-9)
+    specs = field_specs(config, mesh, anchors)
+    d = np.array([s.direction for s in specs])
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+    cos = d @ away
+    assert cos.min() >= np.cos(TENSION_CONE) - 1e-12 and cos.max() <= 1.0
+    assert np.ptp(d[:, 1]) > 0.3 and np.ptp(d[:, 2]) > 0.3  # oblique, on every side
+    assert [s.direction for s in field_specs(config, mesh, anchors)] == [tuple(v) for v in d]
+    with pytest.raises(Exception, match="away from the anchors"):
+        sample_fields(3, np.random.default_rng(0), np.zeros(3), directions="tension")
+    middle = np.flatnonzero(np.abs(mesh.X[:, 0]) < 0.3)  # held at a band: no "away"
+    with pytest.raises(Exception, match="centroid"):
+        away_from_anchors(mesh.X, middle)
 
 
 def test_training_pools_several_datasets(local_run, tmp_path):

@@ -62,7 +62,8 @@ class GenerationConfig:
     pose : per-field ramp and solver settings (material inside).
     poisson_range : Poisson's ratio drawn uniformly in this range per field.
     circular_fraction : fraction of circular force fields.
-    directions : "octant" (the paper's quadrant of directions) or "sphere".
+    directions : "octant" (the paper's quadrant of directions), "sphere", or "tension"
+        (within `nnwarp.data.fields.TENSION_CONE` of the direction away from the anchors).
     fields_per_shard : fields in one shard (one parallel task).
     seed : the only source of randomness.
     val_fraction, test_fraction : fractions of fields held out.
@@ -100,6 +101,7 @@ class GenerationConfig:
 
     def as_dict(self) -> dict:
         d = asdict(self)
+        d["pose"] = self.pose.as_dict()
         d["poisson_range"] = list(self.poisson_range)
         return d
 

@@ -4,9 +4,14 @@ Directional fields follow the paper (Sec. 3): e = [sin b cos a, cos b, sin b sin
 a, b uniform in [0, pi/2] (``directions="octant"``, the default), or uniform over the
 whole sphere (``directions="sphere"``): the octant never pulls a body away from an
 anchor at +x, nor pushes along -y, so a body anchored otherwise than the training beam
-meets loads its net never saw. Circular fields are tangent to circles about an axis through
-the anchors' centroid, the axis direction drawn the same way (an axis along the beam
-twists it; an axis across it swirls it). Each field also draws its Poisson's ratio.
+meets loads its net never saw. ``directions="tension"`` draws them within `TENSION_CONE`
+of the direction away from the anchors (`away_from_anchors`), the tilt's tangent
+log-uniform down to `TENSION_MIN_TILT`: a body pulled along its axis, or a little off it,
+stretches and rotates little for its displacement, poses that the sphere's directions
+barely reach (docs/results.md, "Generalization"). Circular fields are tangent to circles
+about an axis through the anchors' centroid, the axis direction drawn the same way (an
+axis along the beam twists it; an axis across it swirls it). Each field also draws its
+Poisson's ratio.
 """
 
 from __future__ import annotations
@@ -18,8 +23,19 @@ import numpy as np
 from nnwarp.errors import ParameterError
 from nnwarp.fem.loads import CircularField, DirectionalField
 
-DIRECTIONS = ("octant", "sphere")
+DIRECTIONS = ("octant", "sphere", "tension")
 """Where sampled force directions (and circular fields' axes) lie."""
+
+TENSION_CONE = np.pi / 6
+"""Half-angle (rad) of the cone about the direction away from the anchors that
+``directions="tension"`` draws from: along the axis, and obliquely."""
+
+TENSION_MIN_TILT = 1e-3
+"""Smallest tangent of a tension field's tilt off the direction away from the anchors.
+The tangent is drawn log-uniform down to it: a slender body is far softer in bending than
+in stretching (a 6 x 1 x 1 beam about 100 times), so a tilt of a few degrees already
+bends it more than it stretches it, and only nearly axial pulls give the stretched poses
+that rotate little for their displacement."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +76,47 @@ def angles_to_direction(alpha: float, beta: float) -> tuple[float, float, float]
     )
 
 
+def away_from_anchors(X: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+    """(3,) unit direction from the anchors' centroid to the free nodes' centroid.
+
+    Parameters
+    ----------
+    X : (n,3) rest positions.
+    anchors : (k,) anchored node indices.
+
+    Raises ParameterError where the two centroids (nearly) coincide, as on a body held at
+    a band around its middle: no single direction pulls it away from its anchors.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    free = np.ones(len(X), dtype=bool)
+    free[np.asarray(anchors)] = False
+    if not free.any() or len(anchors) == 0:
+        raise ParameterError("tension directions need both anchored and free nodes")
+    d = X[free].mean(axis=0) - X[anchors].mean(axis=0)
+    size = np.linalg.norm(X.max(axis=0) - X.min(axis=0))
+    norm = np.linalg.norm(d)
+    if not norm > 1e-3 * size:
+        raise ParameterError(
+            "the anchors' centroid is the free nodes' centroid (a body held in its middle):"
+            " no direction pulls it away from its anchors; use --directions sphere"
+        )
+    return d / norm
+
+
+def _tilted(axis: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """`axis` (unit) tilted by an angle whose tangent is log-uniform in
+    [`TENSION_MIN_TILT`, tan `TENSION_CONE`], towards a uniformly drawn side."""
+    lo, hi = np.log(TENSION_MIN_TILT), np.log(np.tan(TENSION_CONE))
+    tilt = np.arctan(np.exp(rng.uniform(lo, hi)))
+    phi = rng.uniform(0.0, 2 * np.pi)
+    helper = np.eye(3)[np.argmin(np.abs(axis))]
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    d = np.cos(tilt) * axis + np.sin(tilt) * (np.cos(phi) * e1 + np.sin(phi) * e2)
+    return d / np.linalg.norm(d)
+
+
 def sample_fields(
     n: int,
     rng: np.random.Generator,
@@ -67,6 +124,7 @@ def sample_fields(
     poisson_range: tuple[float, float] = (0.2, 0.45),
     circular_fraction: float = 0.2,
     directions: str = "octant",
+    away: np.ndarray | None = None,
 ) -> list[FieldSpec]:
     """Draw n force fields.
 
@@ -77,7 +135,10 @@ def sample_fields(
     anchor_centroid : (3,) centre used for circular fields' axes.
     poisson_range : (lo, hi) of the uniformly drawn Poisson ratio, inside (-1, 0.5).
     circular_fraction : expected fraction of circular fields.
-    directions : "octant" (the paper's) or "sphere" (uniform over all directions).
+    directions : "octant" (the paper's), "sphere" (uniform over all directions) or
+        "tension" (within `TENSION_CONE` of `away`, nearly axial more often).
+    away : (3,) unit direction away from the anchors (`away_from_anchors`); needed by
+        "tension" only.
     """
     lo, hi = poisson_range
     if not (-1.0 < lo <= hi < 0.5):
@@ -88,6 +149,11 @@ def sample_fields(
         raise ParameterError(
             f"directions must be one of {', '.join(DIRECTIONS)}, got {directions!r}"
         )
+    if directions == "tension":
+        if away is None:
+            raise ParameterError("tension directions need the direction away from the anchors")
+        away = np.asarray(away, dtype=np.float64).reshape(3)
+        away = away / np.linalg.norm(away)
     center = tuple(float(c) for c in np.asarray(anchor_centroid).reshape(3))
     specs = []
     for _ in range(n):
@@ -95,9 +161,11 @@ def sample_fields(
         if directions == "octant":
             alpha, beta = rng.uniform(0.0, np.pi / 2, size=2)
             direction = angles_to_direction(alpha, beta)
-        else:  # uniform on the sphere: a normalized Gaussian vector
+        elif directions == "sphere":  # a normalized Gaussian vector
             d = rng.standard_normal(3)
             direction = tuple(float(c) for c in d / np.linalg.norm(d))
+        else:
+            direction = tuple(float(c) for c in _tilted(away, rng))
         nu = float(rng.uniform(lo, hi))
         kind = "circular" if circular else "directional"
         specs.append(FieldSpec(kind, direction, center, nu))

@@ -5,7 +5,17 @@ For one sampled force field, the magnitude ramps in equal increments. At each ma
 1. the quasi-static linear pose a solves K a = R(a_prev)^T f, the external force rotated
    back to the rest orientation with the rotations of the previous pose (the runtime's
    force rotation). This is the heavily-mass-damped linear dynamics of the paper taken
-   to its limit, where acceleration vanishes;
+   to its limit, where acceleration vanishes (``linear="lagged"``, the default). With
+   ``linear="fixed-point"`` a is instead the fixed point a = K^-1 R(a)^T f at each
+   magnitude, the static pose NNWarp warps (`NNWarpSimulator.quasi_static`), by the same
+   under-relaxed, safeguarded iteration warm-started from the previous magnitude's a.
+   The lagged step is unstable for a slender body pulled nearly along its axis: the
+   curl of the stretched pose turns part of the pull across the body, which is some 100
+   times softer in bending, and within two or three magnitudes the pose is thrown past
+   the cap (measured on the authors' beam pulled along -x: |a|/r 0.15, 0.31, then 1.07
+   and 28), so such a field gives two poses on the branch before the ramp stops at the
+   cap; the fixed point follows the branch from rest (docs/results.md,
+   "Generalization");
 2. R = exp([w(a)]_x) per node from Eq. 6, and the nonlinear u solves f_int(u) = R K a by
    Newton with a Wolfe line search, warm-started from the previous pose;
 3. every free node gives a pair: the 7 features of a and the target Q_i (u_i - a_i) / r
@@ -31,11 +41,15 @@ from nnwarp.nn.rotation import rotate_nodal
 from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.nnwarp import FIXED_POINT_GROWTH
 from nnwarp.solvers.newton import NewtonOptions
 
 TRAINING_YOUNG = 1.0e4
 """Young's modulus (Pa) of the training poses (the paper's set-up). It only scales the
 forces the poses are made under, so a net trained at it serves any E."""
+
+LINEAR_POSES = ("lagged", "fixed-point")
+"""How each pose's linear displacement a is found (see the module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +67,10 @@ class PoseConfig:
         and the nonlinear material deform less than the linear estimate).
     max_displacement : cap on max_i |u_i| / r (the paper's 2 on the unit-sphere model).
     newton_rtol : Newton's relative residual tolerance.
+    linear : "lagged" (the paper's, rotations of the previous pose) or "fixed-point"
+        (a = K^-1 R(a)^T f at each magnitude); left out of `as_dict` when "lagged", so
+        that datasets made before the option existed keep their configuration and
+        checksums.
     """
 
     material: str = "neo-hookean"
@@ -62,8 +80,13 @@ class PoseConfig:
     overshoot: float = 1.5
     max_displacement: float = 2.0
     newton_rtol: float = 1e-7
+    linear: str = "lagged"
 
     def __post_init__(self) -> None:
+        if self.linear not in LINEAR_POSES:
+            raise ParameterError(
+                f"linear must be one of {', '.join(LINEAR_POSES)}, got {self.linear!r}"
+            )
         if self.steps < 1:
             raise ParameterError(f"steps must be at least 1, got {self.steps}")
         if not self.overshoot > 0:
@@ -72,7 +95,59 @@ class PoseConfig:
             raise ParameterError(f"max_displacement must be > 0, got {self.max_displacement}")
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if d["linear"] == "lagged":
+            del d["linear"]
+        return d
+
+
+def fixed_point_pose(
+    lin: LinearSimulator,
+    frame: WarpFrame,
+    f: np.ndarray,
+    a0: np.ndarray,
+    iterations: int = 300,
+    tol: float = 1e-9,
+) -> np.ndarray:
+    """The fixed point a = K^-1 R(a)^T f from a0, as `NNWarpSimulator.quasi_static` finds
+    it: under-relaxed (omega halved, down to 1/32, when a step fails to shrink by 10 %)
+    and safeguarded (a move after which the next step would be over `FIXED_POINT_GROWTH`
+    times longer is not taken; omega is halved, down to 1/1024, and the move retried).
+
+    Parameters
+    ----------
+    lin : the pre-factorized linear simulator.
+    frame : the mesh's `WarpFrame` (curl and rotations).
+    f : (n,3) external nodal forces.
+    a0 : (n,3) start.
+
+    Returns
+    -------
+    (n,3) linear displacement a.
+    """
+
+    def step_from(a: np.ndarray) -> np.ndarray:
+        return lin.static_solve(rotate_nodal(frame.rotations(a), f, transpose=True)) - a
+
+    a = np.array(a0, dtype=np.float64)
+    omega, previous = 1.0, np.inf
+    step = step_from(a)
+    for _ in range(iterations):
+        change = float(np.linalg.norm(step)) / max(float(np.linalg.norm(a + step)), 1e-300)
+        if change > 0.9 * previous and omega > 1.0 / 32:
+            omega *= 0.5
+        previous = change
+        if change <= tol:
+            return a + omega * step
+        length = FIXED_POINT_GROWTH * float(np.linalg.norm(step))
+        while True:
+            trial = a + omega * step
+            next_step = step_from(trial)
+            if float(np.linalg.norm(next_step)) <= length or omega <= 1.0 / 1024:
+                break
+            omega *= 0.5
+        a, step = trial, next_step
+    return a
 
 
 @dataclass
@@ -149,7 +224,10 @@ def field_poses(
     for k in range(config.steps):
         magnitude = (k + 1) * increment
         f = magnitude * unit
-        a = lin.static_solve(rotate_nodal(frame.rotations(a), f, transpose=True))
+        if config.linear == "fixed-point":
+            a = fixed_point_pose(lin, frame, f, a)
+        else:
+            a = lin.static_solve(rotate_nodal(frame.rotations(a), f, transpose=True))
         w = frame.curl(a)
         R = frame.rotations(a)
         ka = asm.expand(lin.K @ asm.restrict(a))

@@ -47,7 +47,7 @@ from nnwarp.data.dataset import (
     split_fields,
     write_json_atomic,
 )
-from nnwarp.data.fields import FieldSpec, sample_fields
+from nnwarp.data.fields import FieldSpec, away_from_anchors, sample_fields
 from nnwarp.data.poses import PoseConfig, field_poses
 from nnwarp.errors import DatasetError, ParameterError
 from nnwarp.files import atomic_write_bytes, prepare_output_folder
@@ -75,6 +75,7 @@ def load_training_mesh(config: GenerationConfig) -> tuple[TetMesh, np.ndarray]:
 def field_specs(config: GenerationConfig, mesh: TetMesh, anchors: np.ndarray) -> list[FieldSpec]:
     """The configuration's force fields, drawn from its seed."""
     rng = np.random.default_rng([config.seed, 0])
+    away = away_from_anchors(mesh.X, anchors) if config.directions == "tension" else None
     return sample_fields(
         config.n_fields,
         rng,
@@ -82,6 +83,7 @@ def field_specs(config: GenerationConfig, mesh: TetMesh, anchors: np.ndarray) ->
         config.poisson_range,
         config.circular_fraction,
         config.directions,
+        away,
     )
 
 
