@@ -21,6 +21,7 @@ __all__ = [
     "load_domains",
     "load_model",
     "machine",
+    "memory_bandwidth",
     "timed",
     "write_json",
 ]
@@ -64,7 +65,17 @@ def machine() -> dict:
         "platform": platform.platform(),
         "cpus": os.cpu_count(),
         "python": platform.python_version(),
+        "memory_gb_s": memory_bandwidth(),
     }
+
+
+def memory_bandwidth(megabytes: int = 80, repeat: int = 7) -> float:
+    """GB/s of one core streaming an array far larger than the caches (numpy's sum, best
+    of `repeat`): the pre-factorized solves stream their factor, so their times follow
+    this figure, which on this shared machine moved from 19 to 10 GB/s within an hour."""
+    a = np.ones(megabytes * 2**20 // 8)
+    best = min(timed(a.sum)[0] for _ in range(repeat))
+    return a.nbytes / best / 1e9
 
 
 def write_json(path: str | None, payload: dict) -> None:

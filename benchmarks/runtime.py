@@ -24,6 +24,12 @@ With numba installed the step runs the fused kernels (`nnwarp.nn.fused`,
 the nodes, timed as "warp" (curl, features and net are 0), and "rhs" is the compiled
 right-hand side and update.
 
+The "solver" column names the solve the frames ran (`Cholesky.solver`: the compiled
+supernodal sweeps of `nnwarp.solvers.supernodal` on one or two threads, or CHOLMOD's own
+solve), with CHOLMOD's own solve of the same right-hand sides timed beside it. The first
+line printed is the machine's streaming memory bandwidth (`common.memory_bandwidth`):
+the solves stream their factor, so compare runs at the same bandwidth.
+
 The dragon and armadillo are also run substructured on the authors' domains
 (`SubstructuredSimulator`; --no-substructured skips it), once in one process and once
 with the domains split over two (`workers=2`: the second group steps in a worker process
@@ -108,7 +114,7 @@ def _fused_parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> tuple[dic
     """`_parts` of the fused step: its kernels one by one on the recorded states."""
     lin, kernels, warp = sim.linear, sim.linear._kernels, sim.per_node
     keys = ("rotation", "rhs", "solve", "curl", "features", "net", "warp")
-    t = {k: [] for k in keys}
+    t = {k: [] for k in (*keys, "backend_solve")}
     for state in states:
         ls = sim.linear_state(state)
         Ku0 = lin.K @ lin.assembler.restrict(ls.u)
@@ -127,6 +133,9 @@ def _fused_parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> tuple[dic
         parts = (t1 - t0, t2 - t1 + t4 - t3, t3 - t2, 0.0, 0.0, 0.0, t5 - t4)
         for k, dt in zip(keys, parts, strict=True):
             t[k].append(dt)
+        t6 = time.perf_counter()
+        lin.factor.solve_backend(rhs)  # the same solve by the backend alone, for the ratio
+        t["backend_solve"].append(time.perf_counter() - t6)
     return {k: float(np.median(v)) for k, v in t.items()}, {
         k: float(np.min(v)) for k, v in t.items()
     }
@@ -171,6 +180,8 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
     step = float(np.median(step_times))
     with step_threads(sim):  # the parts under the same thread count as the frames
         parts, parts_min = (_parts if DEVICE[0] is None else _device_parts)(sim, states, f)
+    backend_solve = parts.pop("backend_solve", None)
+    parts_min.pop("backend_solve", None)
     parts["rest"] = max(step - sum(parts.values()), 0.0)
     step_min = float(np.min(step_times))
     parts_min["rest"] = max(step_min - sum(parts_min.values()), 0.0)
@@ -193,6 +204,8 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
         "warp_kernel": _warp_kernel(sim),
         "solver": sim.linear.factor.solver if DEVICE[0] is None else "cholespy",
     }
+    if backend_solve is not None:  # the backend's own solve of the same right-hand sides
+        row["backend_solve_ms"] = 1e3 * backend_solve
     row["fps_ratio_to_paper"] = row["fps"] / row["paper_fps_cpu"]
     if full_frames > 0:
         full = build("full", setup)
@@ -292,6 +305,8 @@ def main() -> None:
     NET_DTYPE[0] = args.net_dtype
     DEVICE[0] = args.device
     BLAS_THREADS[0] = args.blas_threads
+    host = machine()
+    print(f"memory: {host['memory_gb_s']:.1f} GB/s (one core streaming 80 MB)", flush=True)
     rows = [bench(m, args.frames, args.full_frames) for m in args.models.split(",")]
     sub_rows = []
     if not args.no_substructured and DEVICE[0] is None:
@@ -308,6 +323,9 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         p = r["parts_ms"]
+        solver = r["solver"]
+        if "backend_solve_ms" in r and solver.startswith("compiled"):
+            solver += f" ({r['backend_solve_ms']:.2f} ms by {r['backend']} alone)"
         full = (
             f"{r['full_frame_ms']:.0f} | x{r['speedup_vs_full']:.0f}"
             if "full_frame_ms" in r
@@ -319,7 +337,7 @@ def main() -> None:
             f" {p['solve']:.2f} | {p['curl']:.2f} | {p['features']:.2f} | {p['net']:.2f} |"
             f" {p['warp']:.2f} | {p['rest']:.2f} | {p['rhs']:.2f} |"
             f" {r['fps']:.0f} ({r['paper_fps_cpu']},"
-            f" x{r['fps_ratio_to_paper']:.1f}) | {full} | {r['warp_kernel']} | {r['solver']} |"
+            f" x{r['fps_ratio_to_paper']:.1f}) | {full} | {r['warp_kernel']} | {solver} |"
         )
     if sub_rows:
         print()
@@ -342,7 +360,7 @@ def main() -> None:
         args.json,
         {
             "benchmark": "runtime",
-            "machine": machine(),
+            "machine": host,
             "blas_threads": args.blas_threads,
             "net_dtype": args.net_dtype,
             **({"device": args.device} if args.device else {}),

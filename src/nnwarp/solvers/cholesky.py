@@ -191,6 +191,14 @@ class Cholesky:
 
     __call__ = solve
 
+    def solve_backend(self, b: np.ndarray) -> np.ndarray:
+        """The backend's own solve of A x = b, never the compiled sweeps (for timing
+        them against it, `benchmarks/runtime.py`)."""
+        b = np.asarray(b, dtype=np.float64)
+        if self.backend == "cholmod":
+            return self._factor(b)
+        return self.solve(b)
+
     def _repack_now(self) -> bool:
         if self.compiled is False or self.mode != "supernodal" or not supernodal.available():
             return False
