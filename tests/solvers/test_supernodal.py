@@ -154,6 +154,7 @@ def test_cholesky_switches_to_compiled_after_repeated_solves(grid) -> None:  # n
     x = chol.solve(b)
     assert chol.solver.startswith("compiled")
     np.testing.assert_allclose(A @ x, b, atol=1e-11)
+    np.testing.assert_allclose(chol.solve_backend(b), x, rtol=1e-12, atol=1e-14)
     # A new numeric factorization drops the repacked factor: no stale values are solved.
     A2 = (A + sp.identity(A.shape[0])).tocsc()
     chol.refactor(A2)
