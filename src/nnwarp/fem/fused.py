@@ -36,13 +36,9 @@ from __future__ import annotations
 
 import numpy as np
 
-try:  # pragma: no cover - exercised where numba is installed (the test extra)
-    import numba
+from nnwarp.compiled import njit, numba
 
-    _njit = numba.njit(cache=True, nogil=True)
-except ImportError:  # pragma: no cover
-    numba = None
-    _njit = None
+_njit = njit(cache=True, nogil=True)
 
 __all__ = [
     "available",

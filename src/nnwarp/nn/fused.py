@@ -57,6 +57,7 @@ from collections.abc import Callable
 import numpy as np
 import scipy.sparse as sp
 
+from nnwarp.compiled import njit, numba, prange
 from nnwarp.errors import ParameterError
 from nnwarp.kernel_choice import KernelChoice
 from nnwarp.nn.features import N_FEATURES, ZERO_TOL
@@ -64,19 +65,10 @@ from nnwarp.nn.mlp import MLP
 from nnwarp.nn.rotation import RODRIGUES_TAYLOR_ANGLE
 from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame, relative_outputs
 
-try:  # pragma: no cover - exercised where numba is installed (the test extra)
-    import numba
-
-    # error_model="numpy": a float division by zero gives inf instead of raising, which
-    # leaves the loops free to vectorize
-    _options = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
-    _njit = numba.njit(**_options)
-    _njit_parallel = numba.njit(parallel=True, **_options)
-    _prange = numba.prange
-except ImportError:  # pragma: no cover
-    numba = None
-    _njit = _njit_parallel = None
-    _prange = range
+_options = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+_njit = njit(**_options)
+_njit_parallel = njit(parallel=True, **_options)
+_prange = prange
 
 __all__ = ["CurlStencil", "FusedWarp", "KernelChoice", "available", "curl", "rotate_by_curl"]
 

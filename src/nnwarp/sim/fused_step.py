@@ -24,15 +24,10 @@ from collections.abc import Callable
 
 import numpy as np
 
+from nnwarp.compiled import njit, numba
 from nnwarp.errors import ParameterError
 
-try:  # pragma: no cover - exercised where numba is installed (the test extra)
-    import numba
-
-    _njit = numba.njit(cache=True, nogil=True, error_model="numpy")
-except ImportError:  # pragma: no cover
-    numba = None
-    _njit = None
+_njit = njit(cache=True, nogil=True, error_model="numpy")
 
 __all__ = ["ImplicitEulerKernels", "available"]
 

@@ -43,22 +43,16 @@ from collections.abc import Callable
 import numpy as np
 import scipy.sparse as sp
 
+from nnwarp.compiled import njit, numba, prange
 from nnwarp.errors import FactorizationError
 from nnwarp.kernel_choice import KernelChoice
 
-try:  # pragma: no cover - exercised where numba is installed (the fast extra)
-    import numba
-
-    # reassoc lets the dot products of the sweeps vectorize; the solution then differs
-    # from CHOLMOD's by round-off only (1e-15 relative on the dragon)
-    _options = dict(cache=True, nogil=True, error_model="numpy", fastmath=True)
-    _njit = numba.njit(**_options)
-    _njit_parallel = numba.njit(parallel=True, **_options)
-    _prange = numba.prange
-except ImportError:  # pragma: no cover
-    numba = None
-    _njit = _njit_parallel = None
-    _prange = range
+# fastmath's reassociation lets the dot products of the sweeps vectorize; the solution
+# then differs from CHOLMOD's by round-off only (1e-15 relative on the dragon)
+_options = dict(cache=True, nogil=True, error_model="numpy", fastmath=True)
+_njit = njit(**_options)
+_njit_parallel = njit(parallel=True, **_options)
+_prange = prange
 
 __all__ = ["SupernodalSolve", "available", "split_tree"]
 

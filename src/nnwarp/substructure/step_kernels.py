@@ -14,15 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-try:  # pragma: no cover - exercised where numba is installed (the test extra)
-    import numba
+from nnwarp.compiled import njit, numba
 
-    # error_model="numpy": a division by zero gives inf instead of raising (the loops
-    # vectorize)
-    _njit = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
-except ImportError:  # pragma: no cover
-    numba = None
-    _njit = None
+_njit = njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 
 __all__ = [
     "INTERFACE_RCOND",

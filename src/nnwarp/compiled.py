@@ -1,0 +1,30 @@
+"""numba where it is installed: the one optional compiler of the library's kernels.
+
+numba is optional (the ``fast`` extra). The kernel modules (`nnwarp.nn.fused`,
+`nnwarp.fem.fused`, `nnwarp.sim.fused_step`, `nnwarp.substructure.step_kernels`,
+`nnwarp.solvers.supernodal`) take their decorators from `njit`; without numba it gives
+None, the modules' ``available()`` say False and their callers take the numpy paths.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+try:  # pragma: no cover - exercised where numba is installed (the fast extra)
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
+__all__ = ["njit", "numba", "prange"]
+
+prange = numba.prange if numba is not None else range
+"""numba's parallel range inside a parallel kernel (the builtin range without numba)."""
+
+
+def njit(**options: Any) -> Callable | None:
+    """``numba.njit(**options)``, a decorator, or None without numba. Common options:
+    ``cache=True`` (compiled once per machine), ``nogil=True``, and
+    ``error_model="numpy"`` (a float division by zero gives inf instead of raising,
+    which leaves the loops free to vectorize)."""
+    return numba.njit(**options) if numba is not None else None
