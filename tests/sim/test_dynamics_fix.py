@@ -234,3 +234,24 @@ def test_an_outside_change_of_the_linear_velocity_scales_the_carried_energy(smal
     plain = build("nnwarp", setup, BuildOptions(dynamics_fix="none")).step(stopped, forces)
     np.testing.assert_allclose(fixed.aux["u_linear"], plain.aux["u_linear"])  # same solve
     assert kinetic(fixed) <= kinetic(plain) * (1 + 1e-12)
+
+
+def test_the_rotated_load_is_reused_only_for_the_same_pose_and_forces(small_box):
+    from nnwarp.nn.rotation import rotate_by_curl
+
+    mesh, anchors = small_box
+    sim = build("nnwarp", _setup(mesh, anchors))
+    rng = np.random.default_rng(3)
+    a = 0.05 * rng.standard_normal(mesh.X.shape)
+    f = rng.standard_normal(mesh.X.shape)
+    direct = rotate_by_curl(sim.frame.curl(a), f, transpose=True)
+    first = sim._rotate_forces(a, f)
+    np.testing.assert_allclose(first, direct, rtol=1e-12, atol=1e-14)
+    assert sim._rotate_forces(a, f.copy()) is first  # same pose, equal forces: reused
+    assert not first.flags.writeable
+    g = f + 1.0
+    np.testing.assert_allclose(
+        sim._rotate_forces(a, g), rotate_by_curl(sim.frame.curl(a), g, transpose=True), atol=1e-12
+    )
+    b = a.copy()  # equal values but another pose array: computed again
+    assert sim._rotate_forces(b, f) is not first
