@@ -52,7 +52,6 @@ from nnwarp.kernel_choice import KernelChoice
 _options = dict(cache=True, nogil=True, error_model="numpy", fastmath=True)
 _njit = njit(**_options)
 _njit_parallel = njit(parallel=True, **_options)
-_prange = prange
 
 __all__ = ["SupernodalSolve", "available", "split_tree"]
 
@@ -135,10 +134,19 @@ def _pack(indptr, indices, data, starts):  # noqa: ANN001, ANN202
 
 
 @_jit
+def _widest(starts, s0, s1):  # noqa: ANN001, ANN202
+    """Columns of the widest of supernodes s0 ... s1 - 1 (at least 1): a sweep's scratch."""
+    width = 1
+    for s in range(s0, s1):
+        width = max(width, starts[s + 1] - starts[s])
+    return width
+
+
+@_jit
 def _forward(starts, rowptr, rows, valptr, vals, x, s0, s1, slot, pending):  # noqa: ANN001, ANN202
     """L y = x over supernodes s0 ... s1 - 1, in place. A row r with slot[r] >= 0 is
     not written: its update is added to pending[slot[r]] (the caller subtracts it)."""
-    buf = np.empty(max(1, starts[s1] - starts[s0]), np.float64)
+    buf = np.empty(_widest(starts, s0, s1), np.float64)
     shared = pending.size > 0
     for s in range(s0, s1):
         c0 = starts[s]
@@ -198,7 +206,7 @@ def _forward(starts, rowptr, rows, valptr, vals, x, s0, s1, slot, pending):  # n
 @_jit
 def _backward(starts, rowptr, rows, valptr, vals, x, s0, s1):  # noqa: ANN001, ANN202
     """L^T z = x over supernodes s1 - 1 ... s0, in place (x final at their ancestors)."""
-    acc = np.empty(max(1, starts[s1] - starts[s0]), np.float64)
+    acc = np.empty(_widest(starts, s0, s1), np.float64)
     for s in range(s1 - 1, s0 - 1, -1):
         c0 = starts[s]
         nc = starts[s + 1] - c0
@@ -254,29 +262,17 @@ def _solve_serial(starts, rowptr, rows, valptr, vals, perm, no_slot, b, out):  #
 
 
 @_jit_parallel
-def _solve_parallel(  # noqa: ANN202, PLR0913
-    starts,
-    rowptr,
-    rows,
-    valptr,
-    vals,
-    perm,
-    no_slot,  # noqa: ANN001
-    ranges,
-    range_ptr,
-    top,
-    slot,
-    top_cols,
-    b,
-    out,  # noqa: ANN001
-):
+def _solve_parallel(  # noqa: ANN202
+    starts, rowptr, rows, valptr, vals, perm, no_slot,  # noqa: ANN001
+    ranges, range_ptr, top, slot, top_cols, b, out,  # noqa: ANN001
+):  # fmt: skip
     n = perm.size
     x = np.empty(n, np.float64)
     for i in range(n):
         x[i] = b[perm[i]]
     nt = range_ptr.size - 1
     pending = np.zeros((nt, top_cols.size), np.float64)
-    for t in _prange(nt):
+    for t in prange(nt):
         for q in range(range_ptr[t], range_ptr[t + 1]):
             _forward(
                 starts, rowptr, rows, valptr, vals, x, ranges[q, 0], ranges[q, 1], slot, pending[t]
@@ -290,7 +286,7 @@ def _solve_parallel(  # noqa: ANN202, PLR0913
         _forward(starts, rowptr, rows, valptr, vals, x, s, s + 1, no_slot, x[:0])
     for q in range(top.size - 1, -1, -1):
         _backward(starts, rowptr, rows, valptr, vals, x, top[q], top[q] + 1)
-    for t in _prange(nt):
+    for t in prange(nt):
         for q in range(range_ptr[t + 1] - 1, range_ptr[t] - 1, -1):
             _backward(starts, rowptr, rows, valptr, vals, x, ranges[q, 0], ranges[q, 1])
     for i in range(n):
