@@ -66,6 +66,22 @@ def test_nodes_outside_the_region_and_the_anchors_stay(bent) -> None:  # noqa: A
     assert info.nodes <= allowed.size
 
 
+def test_a_round_that_leaves_inverted_elements_is_followed_by_another(bent) -> None:  # noqa: ANN001
+    body, forces, u_star = bent
+    u = u_star.copy()
+    u[_interior_node(body)] += [0.0, 3.0, 0.0]
+    short = {"rings": 0, "max_iter": 2}  # a solve cut off before it mends every element
+    once, one = repair_inversions(body, u, forces, RepairOptions(rounds=1, **short))
+    assert one.applied and 0 < one.inverted_after < one.inverted_before == 16
+    assert _inverted(body, once) == one.inverted_after
+    again, more = repair_inversions(body, u, forces, RepairOptions(rounds=3, **short))
+    assert more.rounds == 2 and more.inverted_after == 0 and _inverted(body, again) == 0
+    assert more.iterations > one.iterations and more.nodes > one.nodes
+    # the second round starts where the first ended: its result is the first's, repaired
+    then, _ = repair_inversions(body, once, forces, RepairOptions(rounds=1, **short))
+    np.testing.assert_array_equal(again, then)
+
+
 def test_a_pose_with_no_inverted_element_is_returned_as_it_is(bent) -> None:  # noqa: ANN001
     body, forces, u_star = bent
     fixed, info = repair_inversions(body, u_star, forces)
@@ -91,6 +107,6 @@ def test_bad_inputs_are_named(bent) -> None:  # noqa: ANN001
         repair_inversions(body, u_star, np.full_like(forces, np.nan))
     with pytest.raises(ParameterError, match="proximal"):
         repair_inversions(body, u_star, forces, proximal=-np.ones(len(u_star)))
-    for bad in ({"j_bad": 0.0}, {"rings": -1}, {"max_iter": 0}, {"rtol": 0.0}):
+    for bad in ({"j_bad": 0.0}, {"rings": -1}, {"max_iter": 0}, {"rtol": 0.0}, {"rounds": 0}):
         with pytest.raises(ParameterError, match="repair"):
             RepairOptions(**bad)

@@ -85,7 +85,7 @@ class NNWarpSimulator(WarpedDynamics):
         for the numpy path. Both give the same poses (to round-off in float64, about
         1e-7 relative in float32).
     repair : repair the inverted elements of static poses (`quasi_static`,
-        `equilibrium`) by a nonlinear solve of `material` around them
+        `equilibrium`, `refine_static`) by a nonlinear solve of `material` around them
         (`nnwarp.sim.repair`): True (default, its default options), False, or
         `RepairOptions`. A pose with no element below J = 0.1 is left as it is; time
         steps are not repaired.
@@ -314,11 +314,16 @@ class NNWarpSimulator(WarpedDynamics):
 
         Returns
         -------
-        (n,3) refined displacement; `last_refine` says what was done.
+        (n,3) refined displacement, its inverted elements repaired (``repair``: a few
+        iterations from a far start can leave some, as on the bunny under gravity at
+        the generalization suite's 25 % level: 5 tets, 0 after the repair);
+        `last_refine` says what was done, `last_repair` what the repair did.
         """
         options = self.refine if options is None else RefineOptions.of(options)
         refiner = self.static_preconditioner(options.shift)
         u, self.last_refine = refiner.static(starts, forces, options, on_iteration)
+        if self.repair is not None and self.material is not None:
+            u, self.last_repair = repair_inversions(self.physics.body, u, forces, self.repair)
         return u
 
     def warp(self, a: np.ndarray) -> np.ndarray:

@@ -17,6 +17,11 @@ nonlinear solve; `repair_inversions` does that for the inverted regions:
    optional proximal term ``1/2 sum_d w_d (u_d - u0_d)^2`` (a time step's inertia,
    ``w = M / h^2``, keeps a dynamic frame's repair local in time as well).
 
+A region's solve can stop at its iteration limit with a few elements still below
+``j_bad`` (the bunny under gravity at the generalization suite's 25 % level: 159 -> 1
+after 30 iterations on 948 nodes); the repair then runs again around what is left, up
+to ``rounds`` times while each round leaves fewer (the bunny's: 1 -> 0, 84 nodes).
+
 Only the elements touching a free node enter the sub-problem (the others' energy does
 not change), so its cost grows with the region, not the body: a few hundred nodes for
 the dragon's inverted spots. The Neo-Hookean energy is continued below its ``j_min``
@@ -51,12 +56,15 @@ class RepairOptions:
     max_iter : most Newton iterations of the region's solve.
     rtol : the solve stops once its gradient is this small relative to the region's
         external forces (its internal ones at the start, where it carries none).
+    rounds : most repairs in a row: another runs around the elements a round leaves
+        below j_bad, as long as each round leaves fewer (>= 1).
     """
 
     j_bad: float = 0.1
     rings: int = 2
     max_iter: int = 30
     rtol: float = 1e-6
+    rounds: int = 3
 
     @classmethod
     def of(cls, value: RepairOptions | bool | None) -> RepairOptions | None:
@@ -78,6 +86,8 @@ class RepairOptions:
             raise ParameterError(f"repair max_iter must be an integer >= 1, got {self.max_iter!r}")
         if not (np.isfinite(self.rtol) and self.rtol > 0.0):
             raise ParameterError(f"repair rtol must be a number > 0, got {self.rtol!r}")
+        if not (isinstance(self.rounds, int | np.integer) and self.rounds >= 1):
+            raise ParameterError(f"repair rounds must be an integer >= 1, got {self.rounds!r}")
 
 
 @dataclass
@@ -87,14 +97,15 @@ class RepairInfo:
     Attributes
     ----------
     inverted_before, inverted_after : elements with J < j_bad before and after.
-    nodes : free nodes of the region (0: nothing to repair).
-    elements : elements of the sub-problem.
-    iterations : Newton iterations taken.
-    converged : whether the region's solve met its tolerance (else its lowest-energy
+    nodes : free nodes of the regions, summed over the rounds (0: nothing to repair).
+    elements : elements of the sub-problems, summed over the rounds.
+    iterations : Newton iterations taken, summed over the rounds.
+    converged : whether the last round's solve met its tolerance (else its lowest-energy
         iterate is used).
     applied : whether the solved region replaced the pose's: only when it leaves fewer
         elements below j_bad than it found (a pose broken all over, e.g. a net far
         outside its training, is not mended by a local solve and is returned as it was).
+    rounds : region solves whose result was kept.
     seconds : wall time of the repair.
     """
 
@@ -106,6 +117,7 @@ class RepairInfo:
     converged: bool = True
     applied: bool = False
     seconds: float = 0.0
+    rounds: int = 0
 
 
 def _incidence(mesh: TetMesh) -> sp.csr_matrix:
@@ -208,11 +220,46 @@ def repair_inversions(
                 f"proximal weights must be (n,) or (n,3), finite and >= 0, got {p.shape}"
             )
         w_full = np.broadcast_to(p, (n, 3)).copy()
-    J = np.linalg.det(body.deformation_gradients(u))
-    bad = J < options.j_bad
-    before = int(bad.sum())
-    if before == 0:
-        return u, RepairInfo(0, 0, seconds=time.perf_counter() - t0)
+    bad = np.linalg.det(body.deformation_gradients(u)) < options.j_bad
+    info = RepairInfo(int(bad.sum()), int(bad.sum()))
+    for _ in range(options.rounds):
+        if info.inverted_after == 0:
+            break
+        out, bad_after, nodes, elements, iterations, converged = _solve_region(
+            body, u, forces, options, w_full, bad
+        )
+        after = int(bad_after.sum())
+        if after >= info.inverted_after:  # this round mends nothing: keep the pose
+            if info.rounds == 0:
+                info.nodes, info.elements, info.iterations = nodes, elements, iterations
+                info.converged = converged
+            break
+        u, bad = out, bad_after
+        info.inverted_after = after
+        info.nodes += nodes
+        info.elements += elements
+        info.iterations += iterations
+        info.converged = converged
+        info.rounds += 1
+    info.applied = info.rounds > 0
+    info.seconds = time.perf_counter() - t0
+    return u, info
+
+
+def _solve_region(
+    body: ElasticBody,
+    u: np.ndarray,
+    forces: np.ndarray,
+    options: RepairOptions,
+    w_full: np.ndarray,
+    bad: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, int, int, int, bool]:
+    """One round of `repair_inversions`: the region around the elements flagged in bad
+    (m,) solved with every other node held. Returns the pose (n,3) with the region
+    solved, its elements below j_bad (m,) bool, the region's free nodes, its elements,
+    the Newton iterations and whether they converged."""
+    mesh = body.mesh
+    n = mesh.n_nodes
     free = _region(mesh, bad, options.rings)
     free[body.anchors] = False
     elements = np.flatnonzero(free[mesh.tets].any(axis=1))
@@ -242,15 +289,5 @@ def repair_inversions(
         x, iterations, converged = objective.best[1], len(exc.history) - 1, False
     out = u.copy()
     out[nodes] = objective.pose(x)
-    after = int((np.linalg.det(body.deformation_gradients(out)) < options.j_bad).sum())
-    applied = after < before
-    return (out if applied else u), RepairInfo(
-        before,
-        after if applied else before,
-        int(free.sum()),
-        int(elements.size),
-        int(iterations),
-        converged,
-        applied,
-        time.perf_counter() - t0,
-    )
+    bad_after = np.linalg.det(body.deformation_gradients(out)) < options.j_bad
+    return out, bad_after, int(free.sum()), int(elements.size), int(iterations), converged
