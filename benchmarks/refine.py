@@ -45,7 +45,7 @@ def run(model: str, level: float, iterations: int, frames: int) -> dict:
     base = dict(young=E, gravity=(0.0, -9.8, 0.0), rayleigh=(1.0, 0.01), net_dtype="float32")
     nn = build_simulator("nnwarp", mesh, anchors, CompareConfig(**base))
     u0, a0, _ = nn.quasi_static(forces)
-    starts = {"nnwarp": u0, "rotated": a0, "linear": nn.linear.static_solve(forces)}
+    starts = nn.static_starts(forces, a0)  # the refinement's starts: rotated, linear
     curve = [relative_l2(nn.refine_static(dict(starts), forces, 0), u_full)]
     nn.refine_static(starts, forces, 0)
     t0 = time.perf_counter()
@@ -63,7 +63,7 @@ def run(model: str, level: float, iterations: int, frames: int) -> dict:
         "level": level,
         "young": E,
         "start": info.start,
-        "start_errors": {k: relative_l2(v, u_full) for k, v in starts.items()},
+        "start_errors": {k: relative_l2(v, u_full) for k, v in {"nnwarp": u0, **starts}.items()},
         "static_error": curve,
         "static_residual": info.residuals,
         "static_ms_per_iteration": 1e3 * static_s / max(info.iterations, 1),

@@ -143,6 +143,34 @@ def test_refinement_never_raises_the_energy_and_picks_the_lowest_energy_start(be
     assert np.all(np.diff(info.energies) <= 0.0)
 
 
+def test_static_refinement_starts_from_the_poses_without_the_net(beam):
+    mesh, anchors, _, f = beam
+    material = NeoHookean.from_young_poisson(1000.0, NU)  # tip sag 5 on a length of 6
+    refine = RefineOptions(40, 1e-9)
+    nn = NNWarpSimulator(
+        mesh, anchors, random_net(4), young=1000.0, poisson=NU, material=material, refine=refine
+    )
+    u, a, info = nn.quasi_static(f)
+    assert info["refine"].start in ("rotated", "linear")
+    starts = nn.static_starts(f, a)
+    assert list(starts) == ["rotated", "linear"]
+    np.testing.assert_array_equal(starts["linear"], nn.linear.static_solve(f))
+    # without a given a, the same fixed point is solved
+    np.testing.assert_allclose(nn.static_starts(f)["rotated"], a, rtol=0, atol=1e-12)
+    a_again, fixed = nn.rotated_fixed_point(f)
+    np.testing.assert_allclose(a_again, a, rtol=0, atol=1e-12)
+    assert fixed["iterations"] >= 1
+    # the random net's warp is far off; the refinement from the smooth poses lands on
+    # full FEM's equilibrium, the same iterations from the warp do not
+    u_full, _ = solve_static(ElasticBody(mesh, material, anchors), f, load_steps=4)
+    warped, _, _ = nn.quasi_static(f, refine=0)
+    scale = np.linalg.norm(u_full)
+    assert np.linalg.norm(warped - u_full) / scale > 0.2
+    assert np.linalg.norm(u - u_full) / scale < 1e-4
+    from_warp = nn.refine_static({"nnwarp": warped}, f, refine)
+    assert np.linalg.norm(from_warp - u_full) / scale > 10 * np.linalg.norm(u - u_full) / scale
+
+
 def test_options_are_validated():
     with pytest.raises(ParameterError, match="iterations"):
         RefineOptions(iterations=-1)

@@ -528,10 +528,10 @@ def _chosen_pose(
     refiner: Callable[[], Simulator],
 ) -> tuple[np.ndarray, bool, float] | None:
     """The static pose a choice already computed for a row (None: the row solves it):
-    the nnwarp row's is the chosen candidate's (refined from every candidate's and the
-    linear pose when ``config.refine``, by the row's NNWarp simulator or, for a chosen
-    substructured pose, one that `refiner` builds), the substructured row's its
-    candidate's."""
+    the nnwarp row's is the chosen candidate's (refined when ``config.refine`` from the
+    force-rotated and the linear pose, and the chosen pose too where it is the
+    substructured one, by the row's NNWarp simulator or, for a chosen substructured
+    pose, one that `refiner` builds), the substructured row's its candidate's."""
     name = choice.name if method == "nnwarp" else SUBSTRUCTURED
     c = choice.candidates.get(name)
     if c is None or c.failed:
@@ -539,8 +539,9 @@ def _chosen_pose(
     if method == "nnwarp" and config.refine:
         t0 = time.perf_counter()
         full_space = sim if hasattr(sim, "refine_static") else refiner()
-        starts = {k: v.u for k, v in choice.candidates.items() if not v.failed}
-        starts["linear"] = full_space.linear.static_solve(forces)
+        starts = full_space.static_starts(forces)  # nnwarp.sim.nnwarp.STATIC_STARTS
+        if name == SUBSTRUCTURED:  # a settled pose, not a per-node warp: a start too
+            starts[name] = c.u
         u = full_space.refine_static(starts, forces, config.refine)
         if full_space is not sim:
             sim.last_refine = full_space.last_refine  # the row reports the refinement

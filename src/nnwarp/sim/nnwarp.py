@@ -48,8 +48,20 @@ from nnwarp.sim.threads import one_blas_thread
 from nnwarp.sim.warped_dynamics import WarpedDynamics
 
 FIXED_POINT_GROWTH = 2.0
-"""`NNWarpSimulator.quasi_static`'s safeguard: a move of the fixed-point iteration after
-which the next step would be longer than this many times the current one is not taken."""
+"""`NNWarpSimulator.rotated_fixed_point`'s safeguard: a move of the fixed-point iteration
+after which the next step would be longer than this many times the current one is not
+taken."""
+
+STATIC_STARTS = ("rotated", "linear")
+"""The starts of a static refinement (`NNWarpSimulator.static_starts`; the lower-energy
+one is refined): the force-rotated linear pose of Eq. 6 and the linear pose, not the
+warped pose. A net's pose holds per-node noise where the net extrapolates, and that
+noise holds most of its excess energy, so ten descent iterations from it spend
+themselves on the noise: over the generalization suite's 185 cases that do not buckle
+(`python benchmarks/refine_starts.py`, docs/results.md) ten iterations from the
+lowest-energy of every pose missed the refined goal in 9 cases and ended worse than the
+unrefined NNWarp in 3; from the lower-energy of these two (plus a substructured pose
+where the choice picks it, `nnwarp.evaluate.choice`), in 7 and 1."""
 
 
 class NNWarpSimulator(WarpedDynamics):
@@ -307,7 +319,8 @@ class NNWarpSimulator(WarpedDynamics):
 
         Parameters
         ----------
-        starts : name -> (n,3) candidate starts; the lowest-energy one is used.
+        starts : name -> (n,3) candidate starts (e.g. `static_starts`); the lowest-energy
+            one is used.
         forces : (n,3) external nodal forces.
         options : iterations or `RefineOptions`; default the simulator's ``refine``.
         on_iteration : called with each iterate (n,3).
@@ -363,9 +376,58 @@ class NNWarpSimulator(WarpedDynamics):
         tol: float = 1e-9,
         refine: RefineOptions | int | None = None,
     ) -> tuple[np.ndarray, np.ndarray, dict]:
-        """Static NNWarp pose: the fixed point a = K^-1 R(a)^T f, then the warp, its
-        inverted elements repaired (``repair``); optionally refined toward the
-        material's static equilibrium.
+        """Static NNWarp pose: the fixed point a = K^-1 R(a)^T f (`rotated_fixed_point`),
+        then the warp, its inverted elements repaired (``repair``); optionally refined
+        toward the material's static equilibrium.
+
+        Parameters
+        ----------
+        forces : (n,3) applied nodal forces.
+        a0 : (n,3) start (e.g. the pose at a smaller load); default rest.
+        iterations : most iterations.
+        tol : converged when the relative step is below tol.
+        refine : quasi-Newton iterations after the warp (int or `RefineOptions`; default
+            the simulator's ``refine``), started from the lower-energy of the
+            force-rotated linear pose a and the linear pose K^-1 f (`STATIC_STARTS`).
+
+        Returns
+        -------
+        u : (n,3) warped (and refined) displacement.
+        a : (n,3) the linear displacement it warps.
+        info : {"iterations", "residual", "omega", "converged", "rejected" (moves the
+            safeguard did not take)}, "repair" (the
+            `RepairInfo`) when repaired, "refine" (the `RefineInfo`) when refined.
+        """
+        f = check_forces(forces, self.mesh.n_nodes)
+        a, info = self.rotated_fixed_point(f, a0, iterations, tol)
+        u = self.warp(a)
+        if self.repair is not None and self.material is not None:
+            u, self.last_repair = repair_inversions(self.physics.body, u, f, self.repair)
+            info["repair"] = self.last_repair
+        options = self.refine if refine is None else RefineOptions.of(refine)
+        if options.active:
+            u = self.refine_static(self.static_starts(f, a), f, options)
+            info["refine"] = self.last_refine
+        return u, a, info
+
+    def static_starts(self, forces: np.ndarray, a: np.ndarray | None = None) -> dict:
+        """The starts of a static refinement (`STATIC_STARTS`): name -> (n,3) pose, the
+        force-rotated linear pose a (the fixed point of `rotated_fixed_point`, solved
+        here when not given) and the linear pose K^-1 f."""
+        f = check_forces(forces, self.mesh.n_nodes)
+        if a is None:
+            a, _ = self.rotated_fixed_point(f)
+        return {"rotated": a, "linear": self.linear.static_solve(f)}
+
+    def rotated_fixed_point(
+        self,
+        forces: np.ndarray,
+        a0: np.ndarray | None = None,
+        iterations: int = 300,
+        tol: float = 1e-9,
+    ) -> tuple[np.ndarray, dict]:
+        """The linear displacement of static NNWarp: the fixed point a = K^-1 R(a)^T f
+        of Eq. 6's force rotation (the "rotated" baseline's pose).
 
         The iteration is under-relaxed, a <- a + omega (K^-1 R(a)^T f - a), with omega
         halved (down to 1/32) whenever a step fails to shrink by 10%: the plain
@@ -384,17 +446,12 @@ class NNWarpSimulator(WarpedDynamics):
         a0 : (n,3) start (e.g. the pose at a smaller load); default rest.
         iterations : most iterations.
         tol : converged when the relative step is below tol.
-        refine : quasi-Newton iterations after the warp (int or `RefineOptions`; default
-            the simulator's ``refine``), started from the lowest-energy of the warped
-            pose, the force-rotated linear pose a and the linear pose K^-1 f.
 
         Returns
         -------
-        u : (n,3) warped (and refined) displacement.
-        a : (n,3) the linear displacement it warps.
+        a : (n,3) the fixed point.
         info : {"iterations", "residual", "omega", "converged", "rejected" (moves the
-            safeguard did not take)}, "repair" (the
-            `RepairInfo`) when repaired, "refine" (the `RefineInfo`) when refined.
+            safeguard did not take)}.
         """
         f = check_forces(forces, self.mesh.n_nodes)
         a = np.zeros_like(f) if a0 is None else np.array(a0, dtype=np.float64)
@@ -429,16 +486,7 @@ class NNWarpSimulator(WarpedDynamics):
             "converged": change <= 1e3 * tol,
             "rejected": rejected,
         }
-        u = self.warp(a)
-        if self.repair is not None and self.material is not None:
-            u, self.last_repair = repair_inversions(self.physics.body, u, f, self.repair)
-            info["repair"] = self.last_repair
-        options = self.refine if refine is None else RefineOptions.of(refine)
-        if options.active:
-            starts = {"nnwarp": u, "rotated": a, "linear": self.linear.static_solve(f)}
-            u = self.refine_static(starts, f, options)
-            info["refine"] = self.last_refine
-        return u, a, info
+        return a, info
 
 
 NET_DTYPES = {"float32": np.float32, "float64": np.float64}
