@@ -7,8 +7,11 @@ method's static pose), the refinement runs from each start alone: the beam net's
 family net's NNWarp poses, the substructured one where the model has domains, the
 force-rotated linear pose of Eq. 6 and the linear pose. Then every rule picks a start:
 
-- ``energy``: the lowest incremental potential at the start (the library's rule,
-  `nnwarp.sim.refine.Refiner.static`);
+- ``library``: the library's starts (`nnwarp.sim.nnwarp.STATIC_STARTS`: the
+  force-rotated and the linear pose, and the substructured pose where the chosen row
+  picked it), the one of lowest potential;
+- ``energy``: the lowest incremental potential at the start over every pose (the
+  library's rule before);
 - ``estimate``: the smallest error estimate at the start (`Refiner.estimate`);
 - ``smooth``: the lower-energy of the two poses without a net (rotated, linear);
 - ``probeP``: the lowest potential after P iterations from every start (costs P more
@@ -58,6 +61,7 @@ def trajectories(model, load: str, level: float, iterations: int) -> dict:
     u_full = poses["full"]
     out = {k: row[k] for k in ("model", "load", "level", "young", "full")}
     out["plain"] = {k: v.get("error") for k, v in row["methods"].items()}
+    out["pick"] = row["methods"].get("chosen", {}).get("pick")
     out["starts"] = {}
     if u_full is None:
         return out
@@ -95,6 +99,14 @@ def _after(s: dict, key: str, k: int) -> float:
 def pick(case: dict, rule: str) -> str:
     """The start a rule picks for a case (see the module docstring)."""
     s = case["starts"]
+    if rule == "library":
+        plain = case["plain"]
+        picked = case.get("pick") or next(
+            (k for k in ("substructured", "nnwarp", "family") if plain.get(k) == plain["chosen"]),
+            None,
+        )
+        names = [k for k in s if k in ("rotated", "linear") or k == picked == "substructured"]
+        return min(names, key=lambda k: s[k]["energies"][0])
     if rule == "energy":
         return min(s, key=lambda k: s[k]["energies"][0])
     if rule == "estimate":
@@ -109,7 +121,7 @@ def pick(case: dict, rule: str) -> str:
     raise ValueError(rule)
 
 
-RULES = ("energy", "estimate", "smooth", "probe1", "probe2", "oracle")
+RULES = ("library", "energy", "estimate", "smooth", "probe1", "probe2", "oracle")
 
 
 def table(cases: list[dict]) -> list[str]:
