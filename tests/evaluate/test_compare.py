@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -183,6 +184,33 @@ def test_static_comparison_ranks_the_equilibria():
     )
     table = markdown_table(result)
     assert "static equilibrium" in table and "| NNWarp |" in table
+    # bending does not buckle the beam: the check says so, with its load factor
+    assert not result["stability"]["buckles"] and result["stability"]["load_factor"] > 1.0
+    assert "Buckling check: the linear branch is stable" in table
+
+
+def test_static_comparison_warns_where_the_load_buckles_the_body():
+    """The beam anchored at its +x end and pushed along +x by its own weight: at E = 2e3
+    the linear branch's critical load factor is 1.003, at E = 1e3 half that, so the load
+    is twice the first buckling load and a warning says full FEM is on another branch.
+    Pulled along -x (tension) nothing buckles."""
+    mesh, anchors = load_mesh("beam", resolution=(12, 2, 2))
+    assert np.all(mesh.X[anchors, 0] > 2.9)
+    for young, g, lam in ((2e3, 9.8, 1.003), (1e3, 9.8, 0.501), (1e3, -9.8, None)):
+        config = CompareConfig(young=young, static=True, timing_frames=1, gravity=(g, 0.0, 0.0))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = run_comparison(mesh, anchors, ["linear"], config)
+        stability = result["stability"]
+        buckled = [w for w in caught if "another branch" in str(w.message)]
+        if lam is None:
+            assert stability["load_factor"] is None and not stability["buckles"]
+        else:
+            assert stability["load_factor"] == pytest.approx(lam, rel=0.01)
+        assert stability["buckles"] == (lam is not None and lam < 1.0) == bool(buckled)
+        if buckled:
+            assert "the load is 1.99 x the first buckling load" in str(buckled[0].message)
+            assert "Buckling check: buckles" in markdown_table(result)
 
 
 def test_compare_cli_static(tmp_path, capsys):

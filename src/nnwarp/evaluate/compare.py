@@ -43,6 +43,10 @@ a heavily damped run needs to settle (the beam under gravity at E = 2e3 creeps f
 ~10 s). Linear: K u = f; modal and rotation-strain warping: the warp of that u; co-
 rotational FEM: its equilibrium; NNWarp: the fixed point a = K^-1 R(a)^T f, warped
 (`NNWarpSimulator.quasi_static`); full FEM: Newton (`nnwarp.sim.full.solve_static`).
+A static comparison also checks whether the load buckles the body (`nnwarp.sim.
+stability.linear_stability`, the result's "stability" and the table's last lines): past
+the linear branch's first buckling load full FEM's equilibrium lies on another branch,
+and a warning says that the errors against it do not measure the warps.
 """
 
 from __future__ import annotations
@@ -55,7 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nnwarp.errors import ParameterError
+from nnwarp.errors import NNWarpError, ParameterError
 from nnwarp.evaluate.choice import SETTLE as CHOICE_SETTLE
 from nnwarp.evaluate.choice import Choice, candidate_nets, choose_static
 from nnwarp.evaluate.metrics import relative_l2
@@ -82,6 +86,7 @@ from nnwarp.sim.setup import (
     Stepping,
 )
 from nnwarp.sim.simulator import BuildOptions, Simulator
+from nnwarp.sim.stability import linear_stability
 from nnwarp.sim.state import State
 from nnwarp.substructure.domains import Domains
 from nnwarp.substructure.simulate import build_substructured
@@ -409,6 +414,19 @@ def run_comparison(
     rows: dict[str, dict] = {}
     final: dict[str, np.ndarray] = {}
     check = setup_check(setup)
+    stability = None
+    if config.static:  # does the load buckle the body? (seconds; minutes for the solves)
+        try:
+            stability = linear_stability(check.body, forces)
+        except NNWarpError as exc:
+            warnings.warn(f"{mesh.name}: no buckling check: {exc}", stacklevel=2)
+        if stability is not None and stability.buckles:
+            warnings.warn(
+                f"{mesh.name}: the load {stability.reason.removeprefix('buckles: the load ')};"
+                " full FEM's equilibrium lies on another branch than the linear one every"
+                " warp starts from, so the errors below do not measure the warps",
+                stacklevel=2,
+            )
     for method in order:
         t0 = time.perf_counter()
         # a static comparison's Newton solves report their steps (minutes on a big mesh)
@@ -475,7 +493,7 @@ def run_comparison(
                 f" {100 * r['final_error']:.2f}%, {r['ms_per_frame']:.2f} ms/frame"
             )
     ordered = {m: rows[m] for m in [*REGISTRY, SUBSTRUCTURED] if m in rows}
-    return {
+    out = {
         "mesh": {"name": mesh.name, "nodes": mesh.n_nodes, "tets": mesh.n_tets},
         "anchors": int(len(anchors)),
         "config": asdict(config),
@@ -483,6 +501,9 @@ def run_comparison(
         "summary": summary(ordered),
         "final": {m: final[m] for m in ordered},
     }
+    if stability is not None:
+        out["stability"] = stability.as_dict()
+    return out
 
 
 def _choose(
@@ -644,6 +665,16 @@ def markdown_table(result: dict) -> str:
                 f" {r['setup_s']:.3f} |"
             )
     s = result["summary"]
+    stability = result.get("stability")
+    if stability is not None:
+        lam = stability["load_factor"]
+        lines += [
+            "",
+            f"Buckling check: {stability['reason']}"
+            if stability["buckles"]
+            else "Buckling check: the linear branch is stable under the load"
+            + ("" if lam is None else f" (linearized critical load factor {lam:.3g})"),
+        ]
     choice = result["methods"].get("nnwarp", {}).get("choice")
     if choice is not None:
         lines += ["", f"NNWarp auto: {choice['reason']}"]
