@@ -73,6 +73,7 @@ def test_solve_command_writes_the_fields_and_the_figures(tmp_path: Path, capsys)
     printed = capsys.readouterr().out
     assert "Newton 1: residual" in printed and "load step to 1.0000" in printed
     assert "physics check: relative residual" in printed
+    assert "buckling check: the linear branch is stable" in printed  # a pressurized tube
     m = meshio.read(out / "static.vtu")
     for name in ("displacement", "von_mises", "green_strain", "residual", "fixed_components"):
         assert name in m.point_data, name
@@ -82,6 +83,27 @@ def test_solve_command_writes_the_fields_and_the_figures(tmp_path: Path, capsys)
     assert figures["relative_residual"] < 1e-8
     assert 1e-4 < figures["max_displacement"] < 3e-4
     assert 15 < figures["von_mises_max"] < 30  # Lame: 23.1 Pa at the inner wall
+    assert figures["stability"]["buckles"] is False
+
+
+def test_solve_warns_where_the_load_buckles_the_body(tmp_path: Path, capsys) -> None:
+    """A beam anchored at its +x end under its own weight along +x: at E = 1e3 the load is
+    twice the linear branch's first buckling load (tests/evaluate/test_compare.py), so a
+    linear solve warns that it stays on the linear branch."""
+    scene = tmp_path / "column.toml"
+    scene.write_text(
+        '[mesh]\ngenerator = "beam"\nresolution = [12, 2, 2]\nanchors = "x > 2.9"\n'
+        '[material]\nmodel = "neo-hookean"\nyoung = 1e3\npoisson = 0.3\n'
+        '[method]\nname = "linear"\n'
+        '[[forces]]\ntype = "gravity"\ng = [9.8, 0.0, 0.0]\n'
+    )
+    js = tmp_path / "figures.json"
+    with pytest.warns(UserWarning, match="linear stays on the linear branch"):
+        code = main(["solve", str(scene), "--out", str(tmp_path / "out"), "--json", str(js)])
+    assert code == 0
+    assert "buckling check: buckles: the load is 1.99 x" in capsys.readouterr().out
+    stability = json.loads(js.read_text())["stability"]
+    assert stability["buckles"] is True and stability["load_factor"] == pytest.approx(0.501, 0.01)
 
 
 def write_scene(tmp_path: Path, constraints: str) -> Path:

@@ -26,6 +26,7 @@ says which and why.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +35,7 @@ from typing import Any
 import meshio
 import numpy as np
 
-from nnwarp.errors import ParameterError
+from nnwarp.errors import NNWarpError, ParameterError
 from nnwarp.fem.stress import cauchy_stress, green_strain, nodal_average, von_mises
 from nnwarp.files import atomic_write_with, prepare_output_folder
 from nnwarp.mesh.tetmesh import TetMesh
@@ -43,6 +44,7 @@ from nnwarp.scene import Scene, scene_domains, scene_setup
 from nnwarp.sim.registry import build, parse_methods
 from nnwarp.sim.residual import Residual, setup_check
 from nnwarp.sim.simulator import BuildOptions
+from nnwarp.sim.stability import linear_stability
 
 __all__ = ["SolveResult", "solve_scene"]
 
@@ -62,6 +64,8 @@ class SolveResult:
     von_mises : (n,) nodal von Mises stress (Pa).
     seconds : wall time (set-up, solve, check and writing).
     choice : with ``method="auto"``, the `nnwarp.evaluate.choice.Choice` (else None).
+    stability : the buckling check of the load (`nnwarp.sim.stability.Stability.as_dict`;
+        None where it could not run).
     """
 
     vtu: Path
@@ -73,10 +77,13 @@ class SolveResult:
     von_mises: np.ndarray
     seconds: float
     choice: Any = None
+    stability: dict | None = None
 
     def summary(self) -> dict[str, Any]:
         """The figures, for JSON and the command line."""
         extra = {} if self.choice is None else {"choice": self.choice.as_dict()}
+        if self.stability is not None:
+            extra["stability"] = self.stability
         return {
             **extra,
             "vtu": str(self.vtu),
@@ -135,6 +142,7 @@ def solve_scene(
     if name in ("nnwarp", "rotated") and scene.method.net != "shipped":
         net = load_net(scene.resolve(scene.method.net), expect_material=scene.material.model)
     forces = setup.forces()
+    stability = _buckling_check(setup, forces, name)
     choice = None
     if auto:
         from nnwarp.evaluate.choice import candidate_nets, choose_static
@@ -175,4 +183,24 @@ def solve_scene(
     m = meshio.Mesh(mesh.X, [("tetra", mesh.tets)], point_data=data)
     atomic_write_with(vtu, lambda tmp: meshio.write(tmp, m, file_format="vtu"))
     seconds = time.perf_counter() - t0
-    return SolveResult(vtu, mesh, name, bool(converged), residual, u, vm, seconds, choice)
+    return SolveResult(
+        vtu, mesh, name, bool(converged), residual, u, vm, seconds, choice, stability
+    )
+
+
+def _buckling_check(setup: object, forces: np.ndarray, method: str) -> dict | None:
+    """The load's buckling check (`nnwarp.sim.stability`), with a warning where the load
+    exceeds the linear branch's first buckling load and the method is not full FEM: every
+    method built on linear elasticity stays on that branch, full FEM finds another."""
+    try:
+        stability = linear_stability(setup.body.elastic_body(), forces)
+    except NNWarpError as exc:
+        warnings.warn(f"no buckling check: {exc}", stacklevel=3)
+        return None
+    if stability.buckles and method != "full":
+        warnings.warn(
+            f"the load {stability.reason.removeprefix('buckles: the load ')}: {method} stays"
+            " on the linear branch, the material's equilibrium (full FEM) is a buckled one",
+            stacklevel=3,
+        )
+    return stability.as_dict()
