@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import gc
+import weakref
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from conftest import random_net
+from nnwarp.errors import ParameterError
 from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.anchors import anchors_where
 from nnwarp.mesh.generate import box_beam
@@ -38,6 +42,27 @@ def test_zero_net_gives_the_force_rotated_linear_step(beam):
     a, b = run(nn, f), run(lin, f)
     np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12 * np.abs(b.u).max())
     assert np.abs(b.u).max() > 1e-3
+
+
+def test_a_dropped_simulator_is_freed_at_once_and_its_linear_model_says_so(beam):
+    """No reference cycle through the linear model's force rotation: with the cyclic
+    garbage collector off, dropping the last reference frees the simulator (its factor
+    and caches); its orphaned linear model then names the problem when it steps."""
+    mesh, anchors = beam
+    kw = dict(young=1e3, poisson=0.3, integrator=ImplicitEuler(0.02))
+    gc.collect()
+    gc.disable()
+    try:
+        nn = NNWarpSimulator(mesh, anchors, random_net(0), **kw)
+        f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+        run(nn, f, steps=2)
+        linear, alive = nn.linear, weakref.ref(nn)
+        del nn
+        assert alive() is None
+    finally:
+        gc.enable()
+    with pytest.raises(ParameterError, match="NNWarp simulator that owns this linear model"):
+        linear.step(linear.init_state(), f)
 
 
 def test_rotating_the_whole_problem_rotates_the_result(beam):

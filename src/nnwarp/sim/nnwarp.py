@@ -22,6 +22,7 @@ displacement and `State.v` its finite-difference velocity.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -57,11 +58,34 @@ STATIC_STARTS = ("rotated", "linear")
 one is refined): the force-rotated linear pose of Eq. 6 and the linear pose, not the
 warped pose. A net's pose holds per-node noise where the net extrapolates, and that
 noise holds most of its excess energy, so ten descent iterations from it spend
-themselves on the noise: over the generalization suite's 185 cases that do not buckle
-(`python benchmarks/refine_starts.py`, docs/results.md) ten iterations from the
-lowest-energy of every pose missed the refined goal in 9 cases and ended worse than the
-unrefined NNWarp in 3; from the lower-energy of these two (plus a substructured pose
-where the choice picks it, `nnwarp.evaluate.choice`), in 7 and 1."""
+themselves on the noise. Over the generalization suite's 153 beam-shape and table cases
+that do not buckle (`python benchmarks/refine_starts.py`, docs/results.md) ten
+iterations from the lowest-energy of every pose missed the refined goal in 3 cases and
+ended worse than the unrefined NNWarp in 2; from the lower-energy of these two (plus a
+substructured pose where the choice picks it, `nnwarp.evaluate.choice`) in 2 and 0, as
+the best of the five starts does. With the big models under gravity, +x and the
+diagonal (185 stable cases) 9 and 3 against 7 and 1."""
+
+
+def _weak_hook(method: Callable) -> Callable:
+    """A callable that calls a bound method without keeping its object alive.
+
+    The linear model's force rotation is NNWarp's own method; held directly, it would tie
+    the simulator and its linear model into a reference cycle, which only the cyclic
+    garbage collector frees: a loop building simulators on the dragon then held about
+    1.4 GB more a case (the generalization suite reached 18 GB of the machine's 24)."""
+    ref = weakref.WeakMethod(method)
+
+    def call(*args: np.ndarray) -> np.ndarray:
+        bound = ref()
+        if bound is None:
+            raise ParameterError(
+                "the NNWarp simulator that owns this linear model is gone; keep it alive"
+                " while its linear model steps"
+            )
+        return bound(*args)
+
+    return call
 
 
 class NNWarpSimulator(WarpedDynamics):
@@ -179,7 +203,7 @@ class NNWarpSimulator(WarpedDynamics):
             mesh,
             anchors,
             **linear,
-            force_rotation=self._rotate_forces,
+            force_rotation=_weak_hook(self._rotate_forces),
             factorize=self.steps_full_space,
         )
         super().__init__(linear)
