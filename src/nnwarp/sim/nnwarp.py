@@ -406,10 +406,7 @@ class NNWarpSimulator(WarpedDynamics):
 
         Parameters
         ----------
-        forces : (n,3) applied nodal forces.
-        a0 : (n,3) start (e.g. the pose at a smaller load); default rest.
-        iterations : most iterations.
-        tol : converged when the relative step is below tol.
+        forces, a0, iterations, tol : the fixed point's, as in `rotated_fixed_point`.
         refine : quasi-Newton iterations after the warp (int or `RefineOptions`; default
             the simulator's ``refine``), started from the lower-energy of the
             force-rotated linear pose a and the linear pose K^-1 f (`STATIC_STARTS`).
