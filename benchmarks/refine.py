@@ -45,7 +45,7 @@ def run(model: str, level: float, iterations: int, frames: int) -> dict:
     base = dict(young=E, gravity=(0.0, -9.8, 0.0), rayleigh=(1.0, 0.01), net_dtype="float32")
     nn = build_simulator("nnwarp", mesh, anchors, CompareConfig(**base))
     u0, a0, _ = nn.quasi_static(forces)
-    starts = nn.static_starts(forces, a0)  # the refinement's starts: rotated, linear
+    starts = nn.static_starts(forces, a0, u0)  # the refinement's starts
     curve = [relative_l2(nn.refine_static(dict(starts), forces, 0), u_full)]
     nn.refine_static(starts, forces, 0)
     t0 = time.perf_counter()

@@ -7,11 +7,8 @@ method's static pose), the refinement runs from each start alone: the beam net's
 family net's NNWarp poses, the substructured one where the model has domains, the
 force-rotated linear pose of Eq. 6 and the linear pose. Then every rule picks a start:
 
-- ``library``: the library's starts (`nnwarp.sim.nnwarp.STATIC_STARTS`: the
-  force-rotated and the linear pose, and the substructured pose where the chosen row
-  picked it), the one of lowest potential;
-- ``energy``: the lowest incremental potential at the start over every pose (the
-  library's rule before);
+- ``energy``: the lowest incremental potential at the start (the library's rule,
+  `nnwarp.sim.refine.Refiner.static`);
 - ``estimate``: the smallest error estimate at the start (`Refiner.estimate`);
 - ``smooth``: the lower-energy of the two poses without a net (rotated, linear);
 - ``probeP``: the lowest potential after P iterations from every start (costs P more
@@ -99,14 +96,6 @@ def _after(s: dict, key: str, k: int) -> float:
 def pick(case: dict, rule: str) -> str:
     """The start a rule picks for a case (see the module docstring)."""
     s = case["starts"]
-    if rule == "library":
-        plain = case["plain"]
-        picked = case.get("pick") or next(
-            (k for k in ("substructured", "nnwarp", "family") if plain.get(k) == plain["chosen"]),
-            None,
-        )
-        names = [k for k in s if k in ("rotated", "linear") or k == picked == "substructured"]
-        return min(names, key=lambda k: s[k]["energies"][0])
     if rule == "energy":
         return min(s, key=lambda k: s[k]["energies"][0])
     if rule == "estimate":
@@ -121,12 +110,18 @@ def pick(case: dict, rule: str) -> str:
     raise ValueError(rule)
 
 
-RULES = ("library", "energy", "estimate", "smooth", "probe1", "probe2", "oracle")
+RULES = ("energy", "estimate", "smooth", "probe1", "probe2", "oracle")
 
 
-def table(cases: list[dict]) -> list[str]:
+def _error(case: dict, rule: str, after: int | None) -> float:
+    """The error of the start a rule picks, after the run (None) or `after` iterations."""
+    start = case["starts"][pick(case, rule)]
+    return start["final"] if after is None else _after(start, "errors", after)
+
+
+def table(cases: list[dict], after: int | None = None) -> list[str]:
     """Markdown lines: per rule and case set, the goal's misses per level, the worst and
-    the cases worse than unrefined."""
+    the cases worse than unrefined, after the run's iterations or `after` of them."""
     levels = sorted({c["level"] for c in cases})
     head = " | ".join(f"over goal at {100 * v:g}% (worst)" for v in levels)
     lines = [f"| cases | rule | {head} | worse than NNWarp | worse than chosen |"]
@@ -143,15 +138,13 @@ def table(cases: list[dict]) -> list[str]:
             cells = []
             worse_nn = worse_chosen = 0
             for level in levels:
-                errs = [
-                    (c["starts"][pick(c, rule)]["final"], c) for c in subset if c["level"] == level
-                ]
+                errs = [(_error(c, rule, after), c) for c in subset if c["level"] == level]
                 bound = REFINED_GOAL.get(round(level, 6), 0.05)
                 over = sum(e > bound for e, _ in errs)
                 e, c = max(errs, key=lambda t: t[0])
                 cells.append(f"{over} of {len(errs)} ({100 * e:.2f}%: {c['model']} {c['load']})")
             for c in subset:
-                e = c["starts"][pick(c, rule)]["final"]
+                e = _error(c, rule, after)
                 worse_nn += c["plain"].get("nnwarp") is not None and e > c["plain"]["nnwarp"]
                 worse_chosen += c["plain"].get("chosen") is not None and e > c["plain"]["chosen"]
             cells += [str(worse_nn), str(worse_chosen)]
@@ -184,6 +177,10 @@ def main(argv: list[str] | None = None) -> int:
                 line = f"{model.name} {load} {100 * level:g}%: {finals}"
                 print(line, file=sys.stderr, flush=True)
     print("\n".join(table(cases)))
+    for k in (3, 1):
+        if k < args.iterations:
+            print(f"\nAfter {k} iteration(s):\n")
+            print("\n".join(table(cases, k)))
     print(f"\n{len(cases)} cases, {args.iterations} iterations, {time.perf_counter() - t0:.0f} s")
     write_json(args.json, {"machine": machine(), "iterations": args.iterations, "cases": cases})
     return 0

@@ -550,9 +550,9 @@ def _chosen_pose(
 ) -> tuple[np.ndarray, bool, float] | None:
     """The static pose a choice already computed for a row (None: the row solves it):
     the nnwarp row's is the chosen candidate's (refined when ``config.refine`` from the
-    force-rotated and the linear pose, and the chosen pose too where it is the
-    substructured one, by the row's NNWarp simulator or, for a chosen substructured
-    pose, one that `refiner` builds), the substructured row's its candidate's."""
+    lowest-energy of every candidate's, the force-rotated and the linear pose, by the
+    row's NNWarp simulator or, for a chosen substructured pose, one that `refiner`
+    builds), the substructured row's its candidate's."""
     name = choice.name if method == "nnwarp" else SUBSTRUCTURED
     c = choice.candidates.get(name)
     if c is None or c.failed:
@@ -560,9 +560,8 @@ def _chosen_pose(
     if method == "nnwarp" and config.refine:
         t0 = time.perf_counter()
         full_space = sim if hasattr(sim, "refine_static") else refiner()
-        starts = full_space.static_starts(forces)  # nnwarp.sim.nnwarp.STATIC_STARTS
-        if name == SUBSTRUCTURED:  # a settled pose, not a per-node warp: a start too
-            starts[name] = c.u
+        starts = {k: v.u for k, v in choice.candidates.items() if not v.failed}
+        starts.update(full_space.static_starts(forces))  # rotated, linear: STATIC_STARTS
         u = full_space.refine_static(starts, forces, config.refine)
         if full_space is not sim:
             sim.last_refine = full_space.last_refine  # the row reports the refinement

@@ -92,9 +92,7 @@ trained) net, "family" the family-trained net (`nnwarp.data.family`), "chosen" w
 of the warped poses (the two nets', and the substructured one where it ran) has the
 smallest error estimate (`nnwarp.evaluate.choice`, no reference needed; "pick" names it,
 "pick_by_potential" the one of lowest potential energy), "refined"
-`refine` quasi-Newton iterations from the lowest-energy of the force-rotated and the
-linear pose (`nnwarp.sim.nnwarp.STATIC_STARTS`) and the substructured pose where the
-chosen row picked it;
+`refine` quasi-Newton iterations from the lowest-energy of every pose computed;
 "substructured" NNWarp with the family net on the model's domains (the authors' files,
 a beam shape's own parts), settled by its damped dynamics
 (`nnwarp.evaluate.compare.SETTLE`); opt-in, like "corotational"."""
@@ -300,9 +298,8 @@ def run_case(
                 sim.set_field(field)
                 warped["nnwarp"] = (sim, *sim.quasi_static(forces)[:2])
             sim, _, a = next(iter(warped.values()))
-            starts = sim.static_starts(forces, a)  # nnwarp.sim.nnwarp.STATIC_STARTS
-            if row["methods"].get("chosen", {}).get("pick") == "substructured":
-                starts["substructured"] = warped["substructured"][1]
+            starts = {k: v[1] for k, v in warped.items()}  # and nnwarp.sim.nnwarp's
+            starts.update(sim.static_starts(forces, a))  # STATIC_STARTS: rotated, linear
             u = sim.refine_static(starts, forces, refine)
             extra = {"start": sim.last_refine.start, "iterations": sim.last_refine.iterations}
         elif method == "substructured":

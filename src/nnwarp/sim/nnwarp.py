@@ -53,18 +53,16 @@ FIXED_POINT_GROWTH = 2.0
 after which the next step would be longer than this many times the current one is not
 taken."""
 
-STATIC_STARTS = ("rotated", "linear")
-"""The starts of a static refinement (`NNWarpSimulator.static_starts`; the lower-energy
-one is refined): the force-rotated linear pose of Eq. 6 and the linear pose, not the
-warped pose. A net's pose holds per-node noise where the net extrapolates, and that
-noise holds most of its excess energy, so ten descent iterations from it spend
-themselves on the noise. Over the generalization suite's 153 beam-shape and table cases
-that do not buckle (`python benchmarks/refine_starts.py`, docs/results.md) ten
-iterations from the lowest-energy of every pose missed the refined goal in 3 cases and
-ended worse than the unrefined NNWarp in 2; from the lower-energy of these two (plus a
-substructured pose where the choice picks it, `nnwarp.evaluate.choice`) in 2 and 0, as
-the best of the five starts does. With the big models under gravity, +x and the
-diagonal (185 stable cases) 9 and 3 against 7 and 1."""
+STATIC_STARTS = ("nnwarp", "rotated", "linear")
+"""The starts of a static refinement (`NNWarpSimulator.static_starts`; `Refiner.static`
+refines the lowest-energy one): the warped pose, the force-rotated linear pose of Eq. 6
+and the linear pose. Other rules were measured on the generalization suite's 185 cases
+that do not buckle (`benchmarks/refine_starts.py`, docs/results.md, "Where a static
+refinement starts"), the goal's misses after ten / three / one iterations: lowest energy
+9 / 53 / 85; the smooth poses only (rotated, linear) 7 / 102 / 142, best at ten and far
+worse at few iterations, where a good warped pose is the better start; the smallest
+error estimate 8 / 53 / 89, but the relative estimate ranks a far-stretched start first
+(its displacement is large), which the energy does not. So the energy stays."""
 
 
 def _weak_hook(method: Callable) -> Callable:
@@ -343,8 +341,8 @@ class NNWarpSimulator(WarpedDynamics):
 
         Parameters
         ----------
-        starts : name -> (n,3) candidate starts (e.g. `static_starts`); the lowest-energy
-            one is used.
+        starts : name -> (n,3) candidate starts (e.g. `static_starts`); the one with the
+            smallest error estimate is used (`Refiner.static`).
         forces : (n,3) external nodal forces.
         options : iterations or `RefineOptions`; default the simulator's ``refine``.
         on_iteration : called with each iterate (n,3).
@@ -408,8 +406,9 @@ class NNWarpSimulator(WarpedDynamics):
         ----------
         forces, a0, iterations, tol : the fixed point's, as in `rotated_fixed_point`.
         refine : quasi-Newton iterations after the warp (int or `RefineOptions`; default
-            the simulator's ``refine``), started from the lower-energy of the
-            force-rotated linear pose a and the linear pose K^-1 f (`STATIC_STARTS`).
+            the simulator's ``refine``), started from the lowest-energy of the warped
+            pose, the force-rotated linear pose a and the linear pose K^-1 f
+            (`STATIC_STARTS`).
 
         Returns
         -------
@@ -427,18 +426,21 @@ class NNWarpSimulator(WarpedDynamics):
             info["repair"] = self.last_repair
         options = self.refine if refine is None else RefineOptions.of(refine)
         if options.active:
-            u = self.refine_static(self.static_starts(f, a), f, options)
+            u = self.refine_static(self.static_starts(f, a, u), f, options)
             info["refine"] = self.last_refine
         return u, a, info
 
-    def static_starts(self, forces: np.ndarray, a: np.ndarray | None = None) -> dict:
+    def static_starts(
+        self, forces: np.ndarray, a: np.ndarray | None = None, u: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
         """The starts of a static refinement (`STATIC_STARTS`): name -> (n,3) pose, the
-        force-rotated linear pose a (the fixed point of `rotated_fixed_point`, solved
-        here when not given) and the linear pose K^-1 f."""
+        warped pose u (when given), the force-rotated linear pose a (the fixed point of
+        `rotated_fixed_point`, solved here when not given) and the linear pose K^-1 f."""
         f = check_forces(forces, self.mesh.n_nodes)
         if a is None:
             a, _ = self.rotated_fixed_point(f)
-        return {"rotated": a, "linear": self.linear.static_solve(f)}
+        out = {} if u is None else {"nnwarp": u}
+        return {**out, "rotated": a, "linear": self.linear.static_solve(f)}
 
     def rotated_fixed_point(
         self,

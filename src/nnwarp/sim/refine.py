@@ -30,10 +30,10 @@ products) and a batched 3x3 polar decomposition (O(nodes)).
 
 A backtracking (Armijo) line search on Phi keeps every iteration a descent step: the
 energy never grows, and an iteration that finds no decrease stops the refinement
-("stalled"). The start is the lowest-energy one of the candidates a simulator offers:
-for a time step NNWarp's warped pose and the predictor u + h v; for a static pose the
-force-rotated and the linear pose (`nnwarp.sim.nnwarp.STATIC_STARTS`: a net's static
-pose is a poor start, its per-node noise holds most of its excess energy).
+("stalled"). The start is the lowest-energy one of the candidates a simulator offers
+(NNWarp's warped pose, its force-rotated linear pose, ...): a warp that inverts
+elements has a huge energy and is passed over for a safer start (other rules measured:
+`nnwarp.sim.nnwarp.STATIC_STARTS`).
 """
 
 from __future__ import annotations
