@@ -57,8 +57,8 @@ STATIC_STARTS = ("nnwarp", "rotated", "linear")
 """The starts of a static refinement (`NNWarpSimulator.static_starts`; `Refiner.static`
 refines the lowest-energy one): the warped pose, the force-rotated linear pose of Eq. 6
 and the linear pose. Other rules were measured on the generalization suite's 185 cases
-that do not buckle (`benchmarks/refine_starts.py`, docs/results.md, "Where a static
-refinement starts"), the goal's misses after ten / three / one iterations: lowest energy
+that do not buckle (the method of `benchmarks/refine_starts.py`, docs/results.md, "Where
+a static refinement starts"), the goal's misses after ten / three / one iterations: lowest energy
 9 / 53 / 85; the smooth poses only (rotated, linear) 7 / 102 / 142, best at ten and far
 worse at few iterations, where a good warped pose is the better start; the smallest
 error estimate 8 / 53 / 89, but the relative estimate ranks a far-stretched start first
