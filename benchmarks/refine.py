@@ -63,7 +63,7 @@ def run(model: str, level: float, iterations: int, frames: int) -> dict:
         "level": level,
         "young": E,
         "start": info.start,
-        "start_errors": {k: relative_l2(v, u_full) for k, v in {"nnwarp": u0, **starts}.items()},
+        "start_errors": {k: relative_l2(v, u_full) for k, v in starts.items()},
         "static_error": curve,
         "static_residual": info.residuals,
         "static_ms_per_iteration": 1e3 * static_s / max(info.iterations, 1),

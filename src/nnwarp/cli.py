@@ -472,13 +472,7 @@ def _solve(args: argparse.Namespace) -> int:
     if result.choice is not None:
         print(f"auto: {result.choice.reason}")
     if result.stability is not None:
-        lam = result.stability["load_factor"]
-        print(
-            f"buckling check: {result.stability['reason']}"
-            if result.stability["buckles"]
-            else "buckling check: the linear branch is stable under the load"
-            + ("" if lam is None else f" (critical load factor {lam:.3g})")
-        )
+        print(f"buckling check: {result.stability['line']}")
     print(f"wrote {result.vtu}")
     _write_json(args.json, figures)
     return 0 if result.converged else 1

@@ -199,8 +199,8 @@ def _buckling_check(setup: object, forces: np.ndarray, method: str) -> dict | No
         return None
     if stability.buckles and method != "full":
         warnings.warn(
-            f"the load {stability.reason.removeprefix('buckles: the load ')}: {method} stays"
-            " on the linear branch, the material's equilibrium (full FEM) is a buckled one",
+            f"{stability.reason}: {method} stays on the linear branch, the material's"
+            " equilibrium (full FEM) is a buckled one",
             stacklevel=3,
         )
     return stability.as_dict()

@@ -422,9 +422,9 @@ def run_comparison(
             warnings.warn(f"{mesh.name}: no buckling check: {exc}", stacklevel=2)
         if stability is not None and stability.buckles:
             warnings.warn(
-                f"{mesh.name}: the load {stability.reason.removeprefix('buckles: the load ')};"
-                " full FEM's equilibrium lies on another branch than the linear one every"
-                " warp starts from, so the errors below do not measure the warps",
+                f"{mesh.name}: {stability.reason}; full FEM's equilibrium lies on another"
+                " branch than the linear one every warp starts from, so the errors below do"
+                " not measure the warps",
                 stacklevel=2,
             )
     for method in order:
@@ -666,14 +666,7 @@ def markdown_table(result: dict) -> str:
     s = result["summary"]
     stability = result.get("stability")
     if stability is not None:
-        lam = stability["load_factor"]
-        lines += [
-            "",
-            f"Buckling check: {stability['reason']}"
-            if stability["buckles"]
-            else "Buckling check: the linear branch is stable under the load"
-            + ("" if lam is None else f" (linearized critical load factor {lam:.3g})"),
-        ]
+        lines += ["", f"Buckling check: {stability['line']}"]
     choice = result["methods"].get("nnwarp", {}).get("choice")
     if choice is not None:
         lines += ["", f"NNWarp auto: {choice['reason']}"]

@@ -298,8 +298,8 @@ def run_case(
                 sim.set_field(field)
                 warped["nnwarp"] = (sim, *sim.quasi_static(forces)[:2])
             sim, _, a = next(iter(warped.values()))
-            starts = {k: v[1] for k, v in warped.items()}  # and nnwarp.sim.nnwarp's
-            starts.update(sim.static_starts(forces, a))  # STATIC_STARTS: rotated, linear
+            starts = {k: v[1] for k, v in warped.items()}  # every warped pose, and the
+            starts.update(sim.static_starts(forces, a))  # force-rotated and linear ones
             u = sim.refine_static(starts, forces, refine)
             extra = {"start": sim.last_refine.start, "iterations": sim.last_refine.iterations}
         elif method == "substructured":

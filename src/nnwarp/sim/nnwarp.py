@@ -57,12 +57,13 @@ STATIC_STARTS = ("nnwarp", "rotated", "linear")
 """The starts of a static refinement (`NNWarpSimulator.static_starts`; `Refiner.static`
 refines the lowest-energy one): the warped pose, the force-rotated linear pose of Eq. 6
 and the linear pose. Other rules were measured on the generalization suite's 185 cases
-that do not buckle (the method of `benchmarks/refine_starts.py`, docs/results.md, "Where
-a static refinement starts"), the goal's misses after ten / three / one iterations: lowest energy
-9 / 53 / 85; the smooth poses only (rotated, linear) 7 / 102 / 142, best at ten and far
-worse at few iterations, where a good warped pose is the better start; the smallest
-error estimate 8 / 53 / 89, but the relative estimate ranks a far-stretched start first
-(its displacement is large), which the energy does not. So the energy stays."""
+that do not buckle (the method of `benchmarks/refine_starts.py`; docs/results.md, "A
+second round of repair, and where a static refinement should start"), the goal's misses
+after ten / three / one iterations: lowest energy 9 / 53 / 85; the smooth poses only
+(rotated, linear) 7 / 102 / 142, best at ten and far worse at few iterations, where a
+good warped pose is the better start; the smallest error estimate 8 / 53 / 89, but the
+relative estimate ranks a far-stretched start first (its displacement is large), which
+the energy does not. So the energy stays."""
 
 
 def _weak_hook(method: Callable) -> Callable:
@@ -341,8 +342,8 @@ class NNWarpSimulator(WarpedDynamics):
 
         Parameters
         ----------
-        starts : name -> (n,3) candidate starts (e.g. `static_starts`); the one with the
-            smallest error estimate is used (`Refiner.static`).
+        starts : name -> (n,3) candidate starts (e.g. `static_starts`); the lowest-energy
+            one is used (`Refiner.static`).
         forces : (n,3) external nodal forces.
         options : iterations or `RefineOptions`; default the simulator's ``refine``.
         on_iteration : called with each iterate (n,3).

@@ -83,6 +83,16 @@ class Stability:
             f" the linear branch (linearized critical load factor {self.load_factor:.3g} < 1)"
         )
 
+    @property
+    def line(self) -> str:
+        """One line for a report: `reason` where the load buckles the body, else that the
+        linear branch is stable (with the critical load factor where it is known)."""
+        if self.buckles:
+            return self.reason
+        known = np.isfinite(self.load_factor) and self.exact
+        factor = f" (linearized critical load factor {self.load_factor:.3g})" if known else ""
+        return "the linear branch is stable under the load" + factor
+
     def as_dict(self) -> dict[str, float | bool | str]:
         """The figures, for JSON ("load_factor" None when infinite)."""
         lam = self.load_factor
@@ -90,6 +100,7 @@ class Stability:
             "load_factor": float(lam) if np.isfinite(lam) and self.exact else None,
             "buckles": self.buckles,
             "reason": self.reason,
+            "line": self.line,
         }
 
 
