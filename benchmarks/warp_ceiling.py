@@ -1,0 +1,239 @@
+"""How far a per-node warp can go: the best net of the paper's 7 features fitted to the
+generalization suite's own cases, against the shipped family net on the same cases.
+
+Per case that does not buckle (`nnwarp.evaluate.generalization.run_case` with the
+linear, rotated and family rows: full FEM's equilibrium u*, linear's pose and the fixed
+point a of Eq. 6 that static NNWarp warps), the network inputs x(a) and the aligned
+target Q (u* - a) / r give what a correction must be (`nnwarp.nn.warp`). One net per
+size is fitted to all cases pooled, in the runtime's own form
+
+    u_g = a + r Q^T s (g(x) - g(x_0)),    s = max(|a|/r, RELATIVE_FLOOR),
+
+minimizing sum over cases of (||u_g - u*|| / ||u_lin - u*||)^2, the issue's ratio to
+linear's error. Trained on the very cases it is scored on, the fit bounds what any
+training set can give a net of that size and these features: where it is above 1/3 of
+linear's error, no NNWarp net of that size meets the issue's unrefined goal on that
+case, whatever it was trained on. Printed per row (the shipped family net's pose of the
+suite, repaired; each fitted size): the cases above linear, above 1/3 of it, the median
+ratio and the worst cases.
+
+    python benchmarks/warp_ceiling.py [--models "beam shape,table"] [--loads ...]
+        [--levels 0.05,0.1,0.25] [--hidden 16x16,64x64x64] [--steps 20000]
+        [--batch 8192] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from common import machine, write_json
+from nnwarp.evaluate.compare import CompareConfig, build_simulator
+from nnwarp.evaluate.generalization import LEVELS, LOADS, load_field, models, run_case
+from nnwarp.evaluate.metrics import relative_l2
+from nnwarp.mesh.shipped import mesh_path
+from nnwarp.nn.features import from_aligned, to_aligned
+from nnwarp.nn.netfile import load_net
+from nnwarp.nn.train import TorchMLP
+from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame
+
+
+def case_arrays(model, load: str, level: float) -> dict | None:
+    """One case's fitting arrays, or None where full FEM failed or the load buckles it:
+    x (n,7), Q (n,3,3), a, target (n,3) Q (u* - a) / r, u* (n,3), r, and the linear,
+    rotated and family rows' errors."""
+    row = run_case(model, load, level, ("linear", "rotated", "family"))
+    if not row["full"]["ok"] or row["full"]["buckles"]:
+        return None
+    u_full, a = row["poses"]["full"], row["poses"]["rotated"]
+    frame = WarpFrame(model.mesh, model.anchors)
+    field = load_field(load, model.mesh)
+    x, Q = frame.inputs(a, frame.static(field, 0.3))
+    target = to_aligned(Q, u_full - a) / frame.radius
+    errors = {k: row["methods"][k]["error"] for k in ("linear", "rotated", "family")}
+    name = f"{model.name} {load} {100 * level:g}%"
+    return {
+        "name": name,
+        "x": x,
+        "Q": Q,
+        "a": a,
+        "target": target,
+        "full": u_full,
+        "radius": frame.radius,
+        "errors": errors,
+        "set_up": (model, field, row["young"]),
+    }
+
+
+def warped_error(case: dict, net: object) -> float:
+    """The error of a net's warp of the case's fixed point a (NNWarp's static pose
+    before the repair of inverted elements), relative to full FEM."""
+    model, field, young = case["set_up"]
+    config = CompareConfig(material="neo-hookean", young=young, poisson=0.3, net_dtype="float64")
+    sim = build_simulator("nnwarp", model.mesh, model.anchors, config, net)
+    sim.set_field(field)
+    return relative_l2(sim.warp(case["a"]), case["full"])
+
+
+def fit(
+    cases: list[dict], hidden: tuple[int, ...], steps: int, batch: int, seed: int = 0
+) -> list[float]:
+    """Fit one net of the given hidden widths to all cases pooled (module docstring);
+    returns each case's fitted error relative to full FEM."""
+    torch.manual_seed(seed)
+    x = np.concatenate([c["x"] for c in cases])
+    x0 = x.copy()
+    x0[:, :2] = 0.0  # |a| = |w| = 0: the runtime's zero-displacement reference
+    target = np.concatenate([c["target"] for c in cases])
+    weight = np.concatenate(
+        [
+            np.full(
+                len(c["x"]),
+                c["radius"] ** 2 / (np.sum(c["full"] ** 2) * c["errors"]["linear"] ** 2),
+            )
+            for c in cases
+        ]
+    )
+    f32 = torch.float32
+    tensor = lambda v: torch.as_tensor(np.asarray(v, dtype=np.float32))  # noqa: E731
+    X, X0, T, W = tensor(x), tensor(x0), tensor(target), tensor(weight)[:, None]
+    S = tensor(np.maximum(x[:, 0], RELATIVE_FLOOR))[:, None]
+    # outputs standardized like the library's training: the core fits O(1) numbers
+    y_std = np.std(target / np.maximum(x[:, :1], RELATIVE_FLOOR), axis=0) + 1e-12
+    net = TorchMLP(
+        (x.shape[1], *hidden, 3),
+        "tanh",
+        x.mean(0),
+        x.std(0) + 1e-6,
+        np.zeros(3),
+        y_std,
+        dtype=f32,
+    )
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    scale = len(X) / (batch * len(cases))
+    for _ in range(steps):
+        b = torch.randint(0, len(X), (batch,))
+        y = S[b] * (net(X[b]) - net(X0[b]))
+        loss = (W[b] * (y - T[b]) ** 2).sum() * scale
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        schedule.step()
+    with torch.no_grad():
+        Y = (S * (net(X) - net(X0))).double().numpy()
+    out, start = [], 0
+    for c in cases:
+        y = Y[start : start + len(c["x"])]
+        start += len(c["x"])
+        u = c["a"] + c["radius"] * from_aligned(c["Q"], y)
+        out.append(relative_l2(u, c["full"]))
+    return out
+
+
+def summary_line(label: str, ratios: list[float], names: list[str]) -> str:
+    """A markdown row: cases above linear, above 1/3 of it, median ratio, worst three."""
+    r = np.asarray(ratios)
+    worst = ", ".join(f"{names[i]} {r[i]:.2f}" for i in np.argsort(r)[::-1][:3])
+    return (
+        f"| {label} | {len(r)} | {int(np.sum(r > 1))} | {int(np.sum(r > 1 / 3))} |"
+        f" {np.median(r):.3f} | {worst} |"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the cases, fit each size and print the table."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--models", default="beam shape,table", help="model names or groups")
+    p.add_argument("--loads", default=",".join(LOADS))
+    p.add_argument("--levels", default=",".join(f"{v:g}" for v in LEVELS))
+    p.add_argument("--hidden", default="16x16,64x64x64", help="net sizes, comma-separated")
+    p.add_argument("--steps", type=int, default=20000, help="Adam steps of each fit")
+    p.add_argument("--batch", type=int, default=8192, help="nodes a step")
+    p.add_argument(
+        "--nets", default="", help="net files (nnwarp train) whose warps of a to score too"
+    )
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--json", default=None)
+    p.add_argument("--meshes", default=str(mesh_path("nnwarp-authors").parent))
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    only = args.models.split(",")
+    chosen = [m for m in models(Path(args.meshes)) if m.name in only or m.group in only]
+    if not chosen:
+        p.error(f"no model named {only}")
+    sizes = [tuple(int(h) for h in s.split("x")) for s in args.hidden.split(",")]
+    t0 = time.perf_counter()
+    cases, skipped = [], []
+    for model in chosen:
+        for load in args.loads.split(","):
+            for level in (float(v) for v in args.levels.split(",")):
+                case = case_arrays(model, load, level)
+                label = f"{model.name} {load} {100 * level:g}%"
+                if case is None:
+                    skipped.append(label)
+                else:
+                    cases.append(case)
+                print(
+                    label,
+                    "skipped (buckles or fails)" if case is None else "",
+                    file=sys.stderr,
+                    flush=True,
+                )
+    t_cases = time.perf_counter() - t0
+    names = [c["name"] for c in cases]
+    linear = [c["errors"]["linear"] for c in cases]
+    rows = {
+        "family (shipped, trained on the family)": [c["errors"]["family"] for c in cases],
+        "rotated (no net)": [c["errors"]["rotated"] for c in cases],
+    }
+    for path in filter(None, args.nets.split(",")):
+        net = load_net(path, expect_material="neo-hookean")
+        rows[f"{Path(path).name}: its warp of a"] = [warped_error(c, net) for c in cases]
+    seconds = {}
+    for hidden in sizes:
+        t1 = time.perf_counter()
+        rows["x".join(map(str, hidden)) + " fitted to these cases"] = fit(
+            cases, hidden, args.steps, args.batch
+        )
+        seconds["x".join(map(str, hidden))] = time.perf_counter() - t1
+        print(
+            f"fitted {hidden} in {seconds['x'.join(map(str, hidden))]:.0f} s",
+            file=sys.stderr,
+            flush=True,
+        )
+    print(
+        "| row | cases | above linear | above 1/3 of linear | median error / linear's |"
+        " worst (error / linear's) |"
+    )
+    print("|---|---|---|---|---|---|")
+    for label, errors in rows.items():
+        print(summary_line(label, [e / lin for e, lin in zip(errors, linear, strict=True)], names))
+    print(
+        f"\n{len(cases)} cases ({len(skipped)} skipped: buckle or fail), cases"
+        f" {t_cases:.0f} s, fits " + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
+    )
+    write_json(
+        args.json,
+        {
+            "machine": machine(),
+            "steps": args.steps,
+            "batch": args.batch,
+            "skipped": skipped,
+            "seconds": {"cases": t_cases, "fits": seconds},
+            "cases": [
+                {"name": n, "linear": lin, **{k: v[i] for k, v in rows.items()}}
+                for i, (n, lin) in enumerate(zip(names, linear, strict=True))
+            ],
+        },
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
