@@ -14,12 +14,16 @@ linear's error. Trained on the very cases it is scored on, the fit bounds what a
 training set can give a net of that size and these features: where it is above 1/3 of
 linear's error, no NNWarp net of that size meets the issue's unrefined goal on that
 case, whatever it was trained on. Printed per row (the shipped family net's pose of the
-suite, repaired; each fitted size): the cases above linear, above 1/3 of it, the median
-ratio and the worst cases.
+suite, repaired; rotated, no net; each ``--nets`` file's warp of the same a, before
+the repair of inverted elements; each fitted size): the cases above linear, above 1/3
+of it, the median ratio and the worst cases. The fit is Adam's local optimum, so the
+best net of a size can only be better than it by what more steps would still find
+(``--steps``). ``--base linear`` fits a warp of the linear pose K^-1 f instead of the
+fixed point (a warp the runtime does not make: the bound of that variant).
 
     python benchmarks/warp_ceiling.py [--models "beam shape,table"] [--loads ...]
         [--levels 0.05,0.1,0.25] [--hidden 16x16,64x64x64] [--steps 20000]
-        [--batch 8192] [--json FILE]
+        [--batch 8192] [--nets FILE,...] [--base rotated|linear] [--json FILE]
 """
 
 from __future__ import annotations
@@ -43,14 +47,15 @@ from nnwarp.nn.train import TorchMLP
 from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame
 
 
-def case_arrays(model, load: str, level: float) -> dict | None:
+def case_arrays(model, load: str, level: float, base: str = "rotated") -> dict | None:
     """One case's fitting arrays, or None where full FEM failed or the load buckles it:
-    x (n,7), Q (n,3,3), a, target (n,3) Q (u* - a) / r, u* (n,3), r, and the linear,
-    rotated and family rows' errors."""
+    x (n,7), Q (n,3,3), a (the ``base`` row's pose: "rotated", Eq. 6's fixed point, or
+    "linear", K^-1 f), target (n,3) Q (u* - a) / r, u* (n,3), r, and the linear, rotated
+    and family rows' errors."""
     row = run_case(model, load, level, ("linear", "rotated", "family"))
     if not row["full"]["ok"] or row["full"]["buckles"]:
         return None
-    u_full, a = row["poses"]["full"], row["poses"]["rotated"]
+    u_full, a = row["poses"]["full"], row["poses"][base]
     frame = WarpFrame(model.mesh, model.anchors)
     field = load_field(load, model.mesh)
     x, Q = frame.inputs(a, frame.static(field, 0.3))
@@ -158,6 +163,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--nets", default="", help="net files (nnwarp train) whose warps of a to score too"
     )
+    p.add_argument(
+        "--base",
+        choices=("rotated", "linear"),
+        default="rotated",
+        help="the pose a the fitted warp corrects: Eq. 6's fixed point (NNWarp's), or K^-1 f",
+    )
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--json", default=None)
     p.add_argument("--meshes", default=str(mesh_path("nnwarp-authors").parent))
@@ -173,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     for model in chosen:
         for load in args.loads.split(","):
             for level in (float(v) for v in args.levels.split(",")):
-                case = case_arrays(model, load, level)
+                case = case_arrays(model, load, level, args.base)
                 label = f"{model.name} {load} {100 * level:g}%"
                 if case is None:
                     skipped.append(label)
