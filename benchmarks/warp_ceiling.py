@@ -41,7 +41,6 @@ from nnwarp.evaluate.compare import CompareConfig, build_simulator
 from nnwarp.evaluate.generalization import LEVELS, LOADS, load_field, models, run_case
 from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.mesh.shipped import mesh_path
-from nnwarp.nn.features import from_aligned, to_aligned
 from nnwarp.nn.netfile import load_net
 from nnwarp.nn.train import TorchMLP
 from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame
@@ -50,8 +49,8 @@ from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame
 def case_arrays(model, load: str, level: float, base: str = "rotated") -> dict | None:
     """One case's fitting arrays, or None where full FEM failed or the load buckles it:
     x (n,7), Q (n,3,3), a (the ``base`` row's pose: "rotated", Eq. 6's fixed point, or
-    "linear", K^-1 f), target (n,3) Q (u* - a) / r, u* (n,3), r, and the linear, rotated
-    and family rows' errors."""
+    "linear", K^-1 f), target (n,3) Q (u* - a) / r, u* (n,3), the `WarpFrame`, and the
+    linear, rotated and family rows' errors."""
     row = run_case(model, load, level, ("linear", "rotated", "family"))
     if not row["full"]["ok"] or row["full"]["buckles"]:
         return None
@@ -59,7 +58,7 @@ def case_arrays(model, load: str, level: float, base: str = "rotated") -> dict |
     frame = WarpFrame(model.mesh, model.anchors)
     field = load_field(load, model.mesh)
     x, Q = frame.inputs(a, frame.static(field, 0.3))
-    target = to_aligned(Q, u_full - a) / frame.radius
+    target = frame.aligned_target(Q, a, u_full)
     errors = {k: row["methods"][k]["error"] for k in ("linear", "rotated", "family")}
     name = f"{model.name} {load} {100 * level:g}%"
     return {
@@ -69,7 +68,7 @@ def case_arrays(model, load: str, level: float, base: str = "rotated") -> dict |
         "a": a,
         "target": target,
         "full": u_full,
-        "radius": frame.radius,
+        "frame": frame,
         "errors": errors,
         "set_up": (model, field, row["young"]),
     }
@@ -99,7 +98,7 @@ def fit(
         [
             np.full(
                 len(c["x"]),
-                c["radius"] ** 2 / (np.sum(c["full"] ** 2) * c["errors"]["linear"] ** 2),
+                c["frame"].radius ** 2 / (np.sum(c["full"] ** 2) * c["errors"]["linear"] ** 2),
             )
             for c in cases
         ]
@@ -136,8 +135,7 @@ def fit(
     for c in cases:
         y = Y[start : start + len(c["x"])]
         start += len(c["x"])
-        u = c["a"] + c["radius"] * from_aligned(c["Q"], y)
-        out.append(relative_l2(u, c["full"]))
+        out.append(relative_l2(c["frame"].warp(c["Q"], c["a"], y), c["full"]))
     return out
 
 
@@ -208,16 +206,11 @@ def main(argv: list[str] | None = None) -> int:
         rows[f"{Path(path).name}: its warp of a"] = [warped_error(c, net) for c in cases]
     seconds = {}
     for hidden in sizes:
+        size = "x".join(map(str, hidden))
         t1 = time.perf_counter()
-        rows["x".join(map(str, hidden)) + " fitted to these cases"] = fit(
-            cases, hidden, args.steps, args.batch
-        )
-        seconds["x".join(map(str, hidden))] = time.perf_counter() - t1
-        print(
-            f"fitted {hidden} in {seconds['x'.join(map(str, hidden))]:.0f} s",
-            file=sys.stderr,
-            flush=True,
-        )
+        rows[f"{size} fitted to these cases"] = fit(cases, hidden, args.steps, args.batch)
+        seconds[size] = time.perf_counter() - t1
+        print(f"fitted {size} in {seconds[size]:.0f} s", file=sys.stderr, flush=True)
     print(
         "| row | cases | above linear | above 1/3 of linear | median error / linear's |"
         " worst (error / linear's) |"

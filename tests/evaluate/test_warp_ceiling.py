@@ -30,7 +30,7 @@ def test_case_arrays_hold_the_aligned_target_of_full_fem(ceiling):
     """The target brought back by the warp is full FEM's pose, exactly; the linear,
     rotated and family errors are the suite's."""
     case = ceiling.case_arrays(models(MESHES, quick=True)[0], "gravity", 0.1)
-    u = case["a"] + case["radius"] * from_aligned(case["Q"], case["target"])
+    u = case["a"] + case["frame"].radius * from_aligned(case["Q"], case["target"])
     assert np.allclose(u, case["full"], atol=1e-12 * np.abs(case["full"]).max())
     assert case["x"].shape == (len(case["a"]), 7)
     assert relative_l2(case["a"], case["full"]) == pytest.approx(case["errors"]["rotated"])
@@ -52,8 +52,8 @@ def test_fit_recovers_a_correction_a_net_can_represent(ceiling):
 
     s = np.maximum(x[:, 0], RELATIVE_FLOOR)[:, None]
     y = 0.05 * s * (h(x) - h(x0))
-    case["full"] = case["a"] + case["radius"] * from_aligned(case["Q"], y)
-    case["target"] = to_aligned(case["Q"], case["full"] - case["a"]) / case["radius"]
+    case["full"] = case["a"] + case["frame"].radius * from_aligned(case["Q"], y)
+    case["target"] = to_aligned(case["Q"], case["full"] - case["a"]) / case["frame"].radius
     case["errors"]["linear"] = relative_l2(case["a"], case["full"])  # the no-net error
     [good] = ceiling.fit([case], (16, 16), steps=1500, batch=len(x))
     [poor] = ceiling.fit([case], (1,), steps=300, batch=len(x))
