@@ -2,7 +2,8 @@
 parts, beside the paper's CPU FPS (333 / 16 / 15) and one full Neo-Hookean frame.
 
     python benchmarks/runtime.py [--models beam,dragon,armadillo] [--frames 100]
-        [--full-frames 1] [--blas-threads N] [--device {cpu,cuda}] [--json FILE]
+        [--full-frames 1] [--blas-threads N] [--net-dtype float32|float64]
+        [--solve-dtype float32|float64] [--device {cpu,cuda}] [--json FILE]
 
 Set-up: the shipped Neo-Hookean net, gravity, E = 1e4, nu = 0.3, density 1, implicit
 Euler with dt = 0.01 s, Rayleigh (0.5, 0.01). A frame is `NNWarpSimulator.step`; its
@@ -24,7 +25,9 @@ With numba installed the step runs the fused kernels (`nnwarp.nn.fused`,
 the nodes, timed as "warp" (curl, features and net are 0), and "rhs" is the compiled
 right-hand side and update.
 
-The "solver" column names the solve the frames ran (`Cholesky.solver`: the compiled
+The step's factor is stored in float32 for the compiled solves (`BuildOptions.solve_dtype`,
+the library's default; their sums stay float64): --solve-dtype float64 times the float64
+factor. The "solver" column names the solve the frames ran (`Cholesky.solver`: the compiled
 supernodal sweeps of `nnwarp.solvers.supernodal` on one or two threads, or CHOLMOD's own
 solve), with CHOLMOD's own solve of the same right-hand sides timed beside it. The first
 line printed is the machine's streaming memory bandwidth (`common.memory_bandwidth`):
@@ -65,6 +68,7 @@ from nnwarp.sim.threads import step_threads
 from nnwarp.substructure.simulate import build_substructured
 
 NET_DTYPE = ["float32"]  # set from --net-dtype
+SOLVE_DTYPE = ["float32"]  # set from --solve-dtype
 BLAS_THREADS: list[int | None] = [None]  # set from --blas-threads (None: the simulator's)
 DEVICE: list[str | None] = [None]  # set from --device (None: the numpy step)
 
@@ -168,7 +172,11 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
     t0 = time.perf_counter()
     setup = bench_setup(mesh, anchors)
     device = "cpu" if DEVICE[0] is None else ("torch-cpu" if DEVICE[0] == "cpu" else DEVICE[0])
-    sim = build("nnwarp", setup, BuildOptions(net=net, net_dtype=NET_DTYPE[0], device=device))
+    sim = build(
+        "nnwarp",
+        setup,
+        BuildOptions(net=net, net_dtype=NET_DTYPE[0], solve_dtype=SOLVE_DTYPE[0], device=device),
+    )
     setup_s = time.perf_counter() - t0
     f = setup.forces()
     if BLAS_THREADS[0] is not None:  # else the simulator's own choice (nnwarp.sim.threads)
@@ -232,7 +240,9 @@ def bench_substructured(name: str, frames: int, full_row: dict, workers: int = 1
         domains = load_domains(name, mesh, anchors)
     t0 = time.perf_counter()
     setup = bench_setup(mesh, anchors)
-    options = BuildOptions(net=load_shipped_net("neo-hookean"), net_dtype=NET_DTYPE[0])
+    options = BuildOptions(
+        net=load_shipped_net("neo-hookean"), net_dtype=NET_DTYPE[0], solve_dtype=SOLVE_DTYPE[0]
+    )
     sim = build_substructured(setup, options, domains, workers)
     setup_s = time.perf_counter() - t0
     f = setup.forces()
@@ -290,6 +300,12 @@ def main() -> None:
         help="precision of the network evaluation",
     )
     ap.add_argument(
+        "--solve-dtype",
+        default="float32",
+        choices=["float32", "float64"],
+        help="how the step's factor is stored for the compiled solves (sums in float64)",
+    )
+    ap.add_argument(
         "--device",
         default=None,
         choices=["cpu", "cuda"],
@@ -303,6 +319,7 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
     NET_DTYPE[0] = args.net_dtype
+    SOLVE_DTYPE[0] = args.solve_dtype
     DEVICE[0] = args.device
     BLAS_THREADS[0] = args.blas_threads
     host = machine()
@@ -363,6 +380,7 @@ def main() -> None:
             "machine": host,
             "blas_threads": args.blas_threads,
             "net_dtype": args.net_dtype,
+            "solve_dtype": args.solve_dtype,
             **({"device": args.device} if args.device else {}),
             "rows": rows,
             "substructured_rows": sub_rows,

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
 
+from nnwarp.errors import ParameterError
 from nnwarp.fem.loads import CircularField, DirectionalField, Gravity, PointForces
 from nnwarp.mesh.generate import box_beam
 from nnwarp.sim.integrators import ImplicitEuler, Newmark
@@ -212,3 +213,31 @@ def test_reused_stiffness_product_matches_recomputing_it(beam):
     assert np.abs(a.u - b.u).max() < 1e-10 * np.abs(b.u).max()
     with pytest.raises(ValueError):
         a.u[0, 0] = 1.0  # the cache key may not change under it
+
+
+def test_float32_factor_steps_within_its_precision_of_float64():
+    """Above 10k DOFs the step's solves run compiled on a float32 factor (the default)."""
+    pytest.importorskip("numba")
+    pytest.importorskip("sksparse")
+    from nnwarp.solvers import cholesky
+
+    mesh = box_beam(resolution=(40, 9, 9))
+    anchors = clamped(mesh)
+    f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+    runs = {}
+    for dtype in ("float64", "float32", None):
+        sim = LinearSimulator(mesh, anchors, 1e4, 0.3, factor_dtype=dtype)
+        assert sim.factor.n > cholesky.SUPERNODAL_MIN_DOFS
+        state, us = sim.init_state(), []
+        for _ in range(cholesky.COMPILE_AFTER + 20):
+            state = sim.step(state, f)
+            us.append(state.u)
+        runs[dtype] = np.array(us)
+        assert sim.factor.solver.startswith("compiled")
+        assert sim.factor.solver.endswith("float32 factor") == (dtype != "float64")
+    ref = runs["float64"]
+    error = np.linalg.norm(runs["float32"] - ref) / np.linalg.norm(ref)
+    assert 1e-10 < error < 1e-5
+    np.testing.assert_array_equal(runs[None], runs["float32"])
+    with pytest.raises(ParameterError, match="factor_dtype"):
+        LinearSimulator(mesh, anchors, factor_dtype="float16", factorize=False)

@@ -181,3 +181,39 @@ def test_bad_arguments_raise(grid) -> None:  # noqa: ANN001
     with pytest.raises(FactorizationError, match="compiled"):
         Cholesky(A, compiled="yes")
     assert supernodal.available()
+
+
+def test_float32_factor_halves_the_values_and_keeps_the_solution(grid) -> None:  # noqa: ANN001
+    A, chol = grid
+    L, P = chol._factor.L(), chol._factor.P()
+    exact = SupernodalSolve(L, P, parallel=False)
+    stored = SupernodalSolve(L, P, parallel="auto", dtype="float32", fallback=chol.solve)
+    assert stored.vals.dtype == np.float32 and 2 * stored.vals.nbytes == exact.vals.nbytes
+    rng = np.random.default_rng(7)
+    # the bound of a factor rounded entrywise: |dx| / |x| <~ cond(A) * eps32 (cond of this
+    # grid matrix is below 50); the rounding is real, so the error is not round-off only
+    eigs = np.linalg.eigvalsh(A.toarray())
+    bound = 4 * (eigs[-1] / eigs[0]) * np.finfo(np.float32).eps
+    kernels = set()
+    for _ in range(3 * (stored.choice.warmup + stored.choice.trials)):
+        b = rng.standard_normal(A.shape[0])
+        x, ref = stored.solve(b), exact.solve(b)
+        error = np.linalg.norm(x - ref) / np.linalg.norm(ref)
+        assert 1e-10 < error < bound
+        kernels.add(stored.last_kernel)
+    assert kernels == {"serial", "parallel"}  # a float64 solve is no candidate among them
+    for parallel in (False, True):
+        twin = SupernodalSolve(L, P, parallel=parallel, dtype=np.float32)
+        for _ in range(6):
+            np.testing.assert_allclose(twin.solve(b), x, rtol=1e-12, atol=1e-14)
+    with pytest.raises(FactorizationError, match="float64 or float32"):
+        SupernodalSolve(L, P, dtype=np.float16)
+
+
+def test_cholesky_reports_its_float32_factor(grid) -> None:  # noqa: ANN001
+    A, _ = grid
+    chol = Cholesky(A, backend="cholmod", mode="supernodal", compiled=True, dtype="float32")
+    b = np.ones(A.shape[0])
+    x = chol.solve(b)
+    assert chol.solver.endswith("float32 factor") and chol.dtype == np.float32
+    assert np.linalg.norm(A @ x - b) < 1e-5 * np.linalg.norm(b)

@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from nnwarp.errors import ParameterError
+from nnwarp.errors import FactorizationError, ParameterError
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
@@ -28,9 +28,15 @@ from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky, check_backend
+from nnwarp.solvers.supernodal import check_dtype
 
 ForceRotation = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """Hook (u (n,3), forces (n,3)) -> rotated forces (n,3)."""
+
+FACTOR_DTYPE = np.float32
+"""How `LinearSimulator`'s step stores its factor for the compiled solves: float32 (sums
+in float64). On the dragon a step's solve is then 1.3e-7 relative from the float64 one
+and a quarter faster (two threads: 6.4 -> 4.7 ms; `nnwarp.solvers.supernodal`)."""
 
 
 def check_forces(forces: np.ndarray, n_nodes: int) -> np.ndarray:
@@ -309,6 +315,10 @@ class LinearSimulator(Dynamics):
         use of `factor` (a reduced simulator that only borrows the mass matrix and the
         integrator never factors it).
     prescribed : fixed DOFs that move (`nnwarp.sim.prescribed`); see `Dynamics`.
+    factor_dtype : how the step's compiled solves store the factor (`FACTOR_DTYPE`,
+        float32: half the memory a solve streams, the step's solution within about
+        1e-7 relative of float64's; `nnwarp.solvers.supernodal`), or np.float64. The
+        static solves (`equilibrium`) keep a float64 factor.
 
     Attributes
     ----------
@@ -334,7 +344,12 @@ class LinearSimulator(Dynamics):
         added_mass: sp.spmatrix | None = None,
         factorize: bool = True,
         prescribed: PrescribedDisplacements | None = None,
+        factor_dtype: type | None = None,
     ) -> None:
+        try:
+            self.factor_dtype = check_dtype(FACTOR_DTYPE if factor_dtype is None else factor_dtype)
+        except FactorizationError as exc:
+            raise ParameterError(f"factor_dtype: {exc}") from None
         body = linear_body(mesh, anchors, young, poisson, density, fixed_dofs)
         super().__init__(body, integrator, rayleigh, lumped_mass, prescribed)
         self.K = self.K0
@@ -388,7 +403,7 @@ class LinearSimulator(Dynamics):
         was built with ``factorize=False``)."""
         if self._factor is None:
             t0 = time.perf_counter()
-            self._factor = Cholesky(self.system, self._backend)
+            self._factor = Cholesky(self.system, self._backend, dtype=self.factor_dtype)
             self._factor_seconds = time.perf_counter() - t0
         return self._factor
 
@@ -509,4 +524,5 @@ def build(setup: Setup, options: BuildOptions) -> LinearSimulator:
         setup.mesh,
         setup.anchors,
         **setup.linear_model(options.backend),
+        factor_dtype=options.solve_dtype,
     )

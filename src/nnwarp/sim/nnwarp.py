@@ -543,6 +543,7 @@ def _build(
         setup.anchors,
         net if net is not None else load_shipped_net(body.material),
         **setup.linear_model(options.backend),
+        factor_dtype=options.solve_dtype,
         field=setup.feature_field(),
         net_dtype=NET_DTYPES[options.net_dtype],
         refine=refine,

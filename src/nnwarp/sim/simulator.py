@@ -60,6 +60,10 @@ class BuildOptions:
         body's material.
     net_dtype : "float32" (the fast path, outputs within ~1e-7 relative of float64) or
         "float64": the precision NNWarp evaluates its net in.
+    solve_dtype : "float32" (default: the step's factor stored in float32 for the
+        compiled solves, which still sum in float64; within ~1e-7 relative of float64)
+        or "float64": how NNWarp's and the linear method's step store their factor
+        (`nnwarp.sim.linear.LinearSimulator` ``factor_dtype``).
     refine : quasi-Newton iterations refining each NNWarp step or static pose toward the
         material's solution (0: none; `nnwarp.sim.refine`).
     device : "cpu" (numpy) or a torch device ("cuda", "cuda:N"; also "torch-cpu" for
@@ -80,6 +84,7 @@ class BuildOptions:
 
     net: Any | None = None
     net_dtype: str = "float32"
+    solve_dtype: str = "float32"
     refine: int = 0
     device: str = "cpu"
     backend: str | None = None

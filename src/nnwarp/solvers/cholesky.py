@@ -11,7 +11,11 @@ A supernodal CHOLMOD factor that is solved with many times (a simulator's consta
 system matrix, full FEM's lagged factor) is repacked after `COMPILE_AFTER` solves for
 the compiled triangular solves of `nnwarp.solvers.supernodal` (numba; on two threads
 when that is faster): on the authors' dragon 4.3 ms a solve against CHOLMOD's 9.6 ms.
-`Cholesky.solver` says which solve runs.
+`Cholesky.solver` says which solve runs. ``Cholesky(A, dtype=np.float32)`` stores the
+repacked factor in float32 (the sweeps still sum in float64): half the memory a solve
+streams, the solution within about 1e-7 relative of the float64 one (measured on the
+dragon; `nnwarp.solvers.supernodal`). CHOLMOD's own solves, before the repacking and
+without numba, stay float64.
 """
 
 from __future__ import annotations
@@ -97,6 +101,8 @@ class Cholesky:
         supernodal CHOLMOD factor: "auto" from its `COMPILE_AFTER`-th solve on, True
         from the first, False never. Without numba, or with another backend or
         simplicial mode, CHOLMOD's (or cholespy's) own solve runs.
+    dtype : np.float64 (default) or np.float32: how the compiled solves store L's
+        values (`nnwarp.solvers.supernodal.SupernodalSolve`); names accepted.
 
     Notes
     -----
@@ -110,8 +116,10 @@ class Cholesky:
         backend: str | None = None,
         mode: str = "auto",
         compiled: bool | str = "auto",
+        dtype: type = np.float64,
     ) -> None:
         self.backend = check_backend(backend)
+        self.dtype = supernodal.check_dtype(dtype)
         if mode not in ("auto", "supernodal", "simplicial"):
             raise FactorizationError(f"unknown CHOLMOD mode {mode!r}")
         if compiled not in (True, False, "auto"):
@@ -179,7 +187,7 @@ class Cholesky:
         if self.backend == "cholmod":
             if self._packed is None and self._repack_now():
                 self._packed = supernodal.SupernodalSolve(
-                    self._factor.L(), self._factor.P(), fallback=self._factor
+                    self._factor.L(), self._factor.P(), fallback=self._factor, dtype=self.dtype
                 )
             self._solves += 1
             if self._packed is not None:
@@ -207,12 +215,14 @@ class Cholesky:
     @property
     def solver(self) -> str:
         """The solve that ran last: "cholmod", "cholespy", "compiled, 1 thread",
-        "compiled, 2 threads", or "cholmod (timed faster)" (a repacked factor's
-        `KernelChoice` picked CHOLMOD's own solve)."""
+        "compiled, 2 threads" (", float32 factor" added when stored so), or
+        "cholmod (timed faster)" (a repacked factor's `KernelChoice` picked CHOLMOD's
+        own solve)."""
         if self.backend != "cholmod" or self._packed is None:
             return self.backend
+        stored = ", float32 factor" if self._packed.dtype == np.float32 else ""
         return {
-            "serial": "compiled, 1 thread",
-            "parallel": f"compiled, {supernodal.THREADS} threads",
+            "serial": "compiled, 1 thread" + stored,
+            "parallel": f"compiled, {supernodal.THREADS} threads" + stored,
             "fallback": "cholmod (timed faster)",
         }[self._packed.last_kernel]

@@ -30,6 +30,16 @@ compiled serial sweep was no faster than CHOLMOD's (14.9 against 13.9 ms), so wh
 the three runs is timed on the calls (`KernelChoice`, re-probed every 500 solves); the
 parallel solve runs only from the main thread (numba's threads are shared).
 
+Stored in float32 (``dtype=np.float32``): the sweeps read L's values in float32 and
+compute in float64 (the right-hand side, the solved values and every sum), so only the
+factor's entries are rounded, by 6e-8 relative each; the solution is then that of a
+matrix within about that of A. Measured on the dragon's step matrix: 1.3e-7 relative
+to the float64 solve (a random right-hand side), the two-thread solve 6.4 -> 4.7 ms and
+the serial one 10.0 -> 6.7 ms on the 14 GB/s host (half of L's 41 MB streamed). This is
+what `nnwarp.sim.linear.LinearSimulator` runs its step with by default (its
+``factor_dtype``); CHOLMOD's float64 solve is then no candidate of "auto", so that every
+solve of a run has the same precision.
+
 The kernels need numba; without it `available()` is False and `Cholesky` keeps
 CHOLMOD's solve.
 """
@@ -53,7 +63,7 @@ _options = dict(cache=True, nogil=True, error_model="numpy", fastmath=True)
 _njit = njit(**_options)
 _njit_parallel = njit(parallel=True, **_options)
 
-__all__ = ["SupernodalSolve", "available", "split_tree"]
+__all__ = ["SupernodalSolve", "available", "check_dtype", "split_tree"]
 
 THREADS = 2
 """Threads of the parallel solve (the work is split into this many bins)."""
@@ -293,6 +303,18 @@ def _solve_parallel(  # noqa: ANN202
         out[perm[i]] = x[i]
 
 
+def check_dtype(dtype: object) -> np.dtype:
+    """np.dtype of a factor's stored values, float64 or float32 (names accepted too);
+    raises `FactorizationError` on another."""
+    try:
+        dt = np.dtype(dtype)
+    except TypeError:
+        dt = None
+    if dt not in (np.dtype(np.float64), np.dtype(np.float32)):
+        raise FactorizationError(f"a factor is stored in float64 or float32, got {dtype!r}")
+    return dt
+
+
 def split_tree(
     starts: np.ndarray, rowptr: np.ndarray, rows: np.ndarray, threads: int = THREADS
 ) -> tuple[list[list[tuple[int, int]]], np.ndarray]:
@@ -377,11 +399,15 @@ class SupernodalSolve:
     parallel : True (two threads), False (one), or "auto": the fastest of the serial
         kernel, the parallel one and ``fallback``, timed on the calls (`KernelChoice`).
     fallback : b (n,) -> x (n,), the factor's own solve (CHOLMOD's), a third candidate
-        of "auto": on a loaded machine it can beat the compiled serial sweep.
+        of "auto": on a loaded machine it can beat the compiled serial sweep. Not used
+        with a float32 ``dtype`` (its solves would be float64 ones between them).
+    dtype : np.float64 (default) or np.float32: how L's values are stored (the sums
+        are float64 either way; see the module docstring).
 
     Attributes
     ----------
     n_supernodes : supernodes found.
+    dtype : the stored values' dtype.
     top_share : share of L's entries in the top the parallel solve runs on one thread.
     last_kernel : the kernel of the last solve, one of `KERNELS` ("serial", "parallel",
         "fallback").
@@ -395,11 +421,15 @@ class SupernodalSolve:
         perm: np.ndarray,
         parallel: bool | str = "auto",
         fallback: Callable[[np.ndarray], np.ndarray] | None = None,
+        dtype: type = np.float64,
     ) -> None:
         if not available():
             raise FactorizationError("the compiled solves need numba (pip install numba)")
         if parallel not in (True, False, "auto"):
             raise FactorizationError(f"parallel must be True, False or 'auto', got {parallel!r}")
+        self.dtype = check_dtype(dtype)
+        if self.dtype != np.float64:
+            fallback = None
         L = sp.csc_matrix(L, dtype=np.float64)
         L.sort_indices()
         n = L.shape[0]
@@ -414,6 +444,8 @@ class SupernodalSolve:
         self.perm = perm
         self.starts = _supernode_starts(indptr, indices, n)
         self.rowptr, self.rows, self.valptr, self.vals = _pack(indptr, indices, L.data, self.starts)
+        if self.dtype != np.float64:
+            self.vals = self.vals.astype(self.dtype)
         self.n_supernodes = self.starts.size - 1
         self._no_slot = np.full(n, -1, dtype=np.int64)
         self.parallel = parallel

@@ -741,6 +741,7 @@ def build_substructured(
     net = options.net if options.net is not None else load_shipped_net(body.material)
     linear = setup.linear_model(options.backend)
     linear.pop("fixed_dofs")
+    linear["factor_dtype"] = options.solve_dtype
     return SubstructuredSimulator(
         setup.mesh,
         setup.anchors,
