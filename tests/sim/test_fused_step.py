@@ -58,3 +58,35 @@ def test_shape_errors() -> None:
         k.rhs(np.zeros(6), np.zeros(3), np.zeros(3), np.zeros(3))
     with pytest.raises(ParameterError, match="lumped mass"):
         fused_step.ImplicitEulerKernels(np.arange(3), np.ones(2), 0.01, (0.1, 0.01), 1)
+
+
+def test_mass_norms_equal_numpy_and_the_dynamics_fix_is_unchanged(beam, monkeypatch) -> None:  # noqa: ANN001
+    rng = np.random.default_rng(3)
+    n = 50
+    m = rng.uniform(0.5, 2.0, 3 * n)
+    m[:6] = 0.0  # fixed DOFs weigh nothing
+    a1, a0, u1, u0, v0, v1 = (rng.standard_normal((n, 3)) for _ in range(6))
+    norm = lambda x: float(np.dot(m * x.reshape(-1), x.reshape(-1)))  # noqa: E731
+    want = (norm(a1 - a0), norm(u1 - u0), norm(v0), norm(v1))
+    got = fused_step.mass_norms(m, a1, a0, u1, u0, v0, v1)
+    np.testing.assert_allclose(got, want, rtol=1e-13)
+    with pytest.raises(ParameterError, match="mass_norms"):
+        fused_step.mass_norms(m, a1[:-1], a0, u1, u0, v0, v1)
+    # the warp-energy fix settles a step the same with the fused norms as with numpy's
+    from nnwarp.sim import dynamics_fix
+    from nnwarp.sim.state import State
+
+    mesh, anchors = beam
+    lin = LinearSimulator(mesh, anchors, young=1e3, rayleigh=(0.3, 0.02))
+    f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+    before = lin.step(lin.init_state(), f)
+    after = lin.step(before, f)
+    fix = dynamics_fix.DynamicsFix("warp-energy")
+    warped = State(1.1 * before.u, 1.1 * before.v, before.acc, before.time, {})
+    fused, kept = fix.rescale(lin, warped, before, after, 1.2 * after.u)
+    lin._fix_step_norms = None  # built again, now on numpy's products
+    monkeypatch.setattr(fused_step, "available", lambda: False)
+    plain, kept_plain = fix.rescale(lin, warped, before, after, 1.2 * after.u)
+    np.testing.assert_allclose(fused.v, plain.v, rtol=1e-12, atol=1e-15)
+    assert float(kept["fix_T"]) == pytest.approx(float(kept_plain["fix_T"]), rel=1e-12)
+    assert not np.allclose(fused.v, after.v)  # the fix did scale the velocity

@@ -238,6 +238,7 @@ def test_float32_factor_steps_within_its_precision_of_float64():
     ref = runs["float64"]
     error = np.linalg.norm(runs["float32"] - ref) / np.linalg.norm(ref)
     assert 1e-10 < error < 1e-5
-    np.testing.assert_array_equal(runs[None], runs["float32"])
+    # the default is float32 (the serial and two-thread sweeps differ by round-off)
+    np.testing.assert_allclose(runs[None], runs["float32"], rtol=0, atol=1e-12 * np.abs(ref).max())
     with pytest.raises(ParameterError, match="factor_dtype"):
         LinearSimulator(mesh, anchors, factor_dtype="float16", factorize=False)

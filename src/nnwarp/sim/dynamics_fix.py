@@ -126,6 +126,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nnwarp.errors import ParameterError
+from nnwarp.sim import fused_step
 from nnwarp.sim.setup import check_damping
 from nnwarp.sim.state import State
 
@@ -434,12 +435,12 @@ class DynamicsFix:
         step's ``aux``.
         """
         p, d = self.exponent_and_gain(linear, after.u, load)
-        norm = _mass_norm(linear)
         dt = linear.integrator.dt
-        ka = norm(after.u - before.u) / dt**2  # a'^T M a' of the step's own velocity
-        s = norm(u - warped.u) / dt**2 / ka if ka > 0 else math.nan
+        da, du, v0, v1 = _step_norms(linear)(after.u, before.u, u, warped.u, before.v, after.v)
+        ka = da / dt**2  # a'^T M a' of the step's own velocity
+        s = du / dt**2 / ka if ka > 0 else math.nan
         s = 1.0 if not math.isfinite(s) else min(max(s, 1.0), self.max_ratio)
-        k0, k1 = 0.5 * norm(before.v), 0.5 * norm(after.v)
+        k0, k1 = 0.5 * v0, 0.5 * v1
         aux = warped.aux or {}
         t0 = float(np.asarray(aux["fix_T"])) if "fix_T" in aux else k0
         if "fix_K" in aux:  # the linear velocity changed since (contact, a reset): T too
@@ -475,16 +476,25 @@ def load_turn(linear: object, a: np.ndarray, load: np.ndarray | None) -> float:
     return 1.0 - float(np.vdot(f, np.asarray(rotate(a, f), dtype=np.float64))) / ff
 
 
-def _mass_norm(linear: object) -> object:
-    """``x -> x^T M x`` over the free DOFs of (n,3) nodal vectors, with the linear
-    model's mass: a weighted sum over all DOFs for a lumped mass (zero weight on the
-    fixed ones, cached on ``linear``), else restricted products."""
-    cached = getattr(linear, "_fix_mass_norm", None)
+def _step_norms(linear: object) -> object:
+    """``(a1, a0, u1, u0, v0, v1) -> (da^T M da, du^T M du, v0^T M v0, v1^T M v1)`` over
+    the free DOFs of (n,3) nodal vectors (da = a1 - a0, du = u1 - u0), with the linear
+    model's mass (cached on ``linear``): for a lumped mass a weighted sum over all DOFs
+    (zero weight on the fixed ones), in one compiled pass where numba is installed
+    (`nnwarp.sim.fused_step.mass_norms`); else restricted products."""
+    cached = getattr(linear, "_fix_step_norms", None)
     if cached is not None:
         return cached
     asm, M = linear.assembler, linear.M_op
     if getattr(linear, "lumped_mass", False):
-        m = asm.expand(M.diagonal()).reshape(-1)
+        m = np.ascontiguousarray(asm.expand(M.diagonal()).reshape(-1))
+        if fused_step.available():
+
+            def norms(*x: np.ndarray) -> tuple[float, ...]:
+                return fused_step.mass_norms(m, *x)
+
+            linear._fix_step_norms = norms
+            return norms
 
         def norm(x: np.ndarray) -> float:
             x = np.asarray(x, dtype=np.float64).reshape(-1)
@@ -495,5 +505,15 @@ def _mass_norm(linear: object) -> object:
             r = asm.restrict(x)
             return float(r @ (M @ r))
 
-    linear._fix_mass_norm = norm
-    return norm
+    def norms(
+        a1: np.ndarray,
+        a0: np.ndarray,
+        u1: np.ndarray,
+        u0: np.ndarray,
+        v0: np.ndarray,
+        v1: np.ndarray,
+    ) -> tuple[float, ...]:
+        return norm(a1 - a0), norm(u1 - u0), norm(v0), norm(v1)
+
+    linear._fix_step_norms = norms
+    return norms

@@ -13,9 +13,14 @@ step, ``K u1 = (b - (c_M + c_C alpha) M u1) / (1 + c_C beta)``. `ImplicitEulerKe
 does the same arithmetic, in the same order (no contraction into FMAs, so the results
 are those of the numpy path bit for bit), in one pass before and one after the solve.
 
+`mass_norms` is the dynamics fix's four lumped-mass norms of a step
+(`nnwarp.sim.dynamics_fix.DynamicsFix.rescale`) in one pass over the DOFs, where numpy
+made two differences and four weighted products (0.26 -> 0.05 ms a frame on the dragon);
+the sums run in another order than numpy's pairwise ones (round-off only).
+
 numba is an optional dependency (the ``fast`` extra): `available()` says whether the
-kernels run compiled; `LinearSimulator` uses them when it does and keeps the numpy
-path otherwise.
+kernels run compiled; `LinearSimulator` and the dynamics fix use them when it does and
+keep the numpy path otherwise.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from nnwarp.errors import ParameterError
 
 _njit = njit(cache=True, nogil=True, error_model="numpy")
 
-__all__ = ["ImplicitEulerKernels", "available"]
+__all__ = ["ImplicitEulerKernels", "available", "mass_norms"]
 
 
 def available() -> bool:
@@ -66,6 +71,7 @@ def _rhs_kernel(
 @_jit
 def _advance_kernel(
     free: np.ndarray,
+    fixed: np.ndarray,
     u1: np.ndarray,
     u0: np.ndarray,
     v0: np.ndarray,
@@ -87,6 +93,58 @@ def _advance_kernel(
         v[d] = vel
         acc[d] = (vel - v0[d]) / h
         ku1[p] = (rhs[p] - c_mass * (m[p] * x)) / c_stiff
+    for p in range(fixed.shape[0]):
+        d = fixed[p]
+        u[d] = 0.0
+        v[d] = 0.0
+        acc[d] = 0.0
+
+
+@_jit
+def _mass_norms_kernel(
+    m: np.ndarray,
+    a1: np.ndarray,
+    a0: np.ndarray,
+    u1: np.ndarray,
+    u0: np.ndarray,
+    v0: np.ndarray,
+    v1: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    s_a = 0.0
+    s_u = 0.0
+    s_v0 = 0.0
+    s_v1 = 0.0
+    for d in range(m.shape[0]):
+        w = m[d]
+        da = a1[d] - a0[d]
+        du = u1[d] - u0[d]
+        s_a += w * da * da
+        s_u += w * du * du
+        s_v0 += w * v0[d] * v0[d]
+        s_v1 += w * v1[d] * v1[d]
+    out[0], out[1], out[2], out[3] = s_a, s_u, s_v0, s_v1
+
+
+def mass_norms(
+    m: np.ndarray,
+    a1: np.ndarray,
+    a0: np.ndarray,
+    u1: np.ndarray,
+    u0: np.ndarray,
+    v0: np.ndarray,
+    v1: np.ndarray,
+) -> tuple[float, float, float, float]:
+    """``(da^T M da, du^T M du, v0^T M v0, v1^T M v1)`` with da = a1 - a0, du = u1 - u0,
+    for a lumped mass m (3n,) over all DOFs (zero at the fixed ones) and (n,3) arrays."""
+    flat = [np.ascontiguousarray(x, dtype=np.float64).reshape(-1) for x in (a1, a0, u1, u0, v0, v1)]
+    if any(x.size != m.size for x in flat):
+        raise ParameterError(
+            f"mass_norms: arrays of {[x.size for x in flat]} values for {m.size} DOFs"
+        )
+    out = np.empty(4)
+    _mass_norms_kernel(m, *flat, out)
+    return float(out[0]), float(out[1]), float(out[2]), float(out[3])
 
 
 class ImplicitEulerKernels:
@@ -118,6 +176,9 @@ class ImplicitEulerKernels:
         self.h = float(dt)
         self.alpha, self.beta = (float(c) for c in rayleigh)
         self.n_nodes = int(n_nodes)
+        fixed = np.ones(3 * self.n_nodes, dtype=bool)
+        fixed[self.free] = False
+        self.fixed = np.flatnonzero(fixed).astype(np.int64)
         c_m, c_c = 1.0 / self.h**2, 1.0 / self.h  # `ImplicitEuler.coefficients`
         self.c_mass = c_m + c_c * self.alpha
         self.c_stiff = 1.0 + c_c * self.beta
@@ -153,10 +214,11 @@ class ImplicitEulerKernels:
         """(u, v, acc) (n,3) after the step to u1 (f,) from u0, v0 (n,3), zero at the
         fixed DOFs, and K u1 (f,) from the step's right-hand side rhs (f,)."""
         n3 = 3 * self.n_nodes
-        u, v, acc = np.zeros(n3), np.zeros(n3), np.zeros(n3)
+        u, v, acc = np.empty(n3), np.empty(n3), np.empty(n3)  # the kernel writes every DOF
         ku1 = np.empty(self.free.size)
         _advance_kernel(
             self.free,
+            self.fixed,
             np.ascontiguousarray(u1, dtype=np.float64),
             self._flat(u0, "u0"),
             self._flat(v0, "v0"),
