@@ -15,8 +15,9 @@ are those of the numpy path bit for bit), in one pass before and one after the s
 
 `mass_norms` is the dynamics fix's four lumped-mass norms of a step
 (`nnwarp.sim.dynamics_fix.DynamicsFix.rescale`) in one pass over the DOFs, where numpy
-made two differences and four weighted products (0.26 -> 0.05 ms a frame on the dragon);
-the sums run in another order than numpy's pairwise ones (round-off only).
+made two differences and four weighted products (on the dragon the norms take 0.04 ms
+and `rescale` 0.12 ms a frame, 0.26 ms before); the sums are reassociated so that they
+vectorize, in another order than numpy's pairwise ones (round-off only).
 
 numba is an optional dependency (the ``fast`` extra): `available()` says whether the
 kernels run compiled; `LinearSimulator` and the dynamics fix use them when it does and
@@ -45,6 +46,10 @@ def available() -> bool:
 def _jit(fn: Callable) -> Callable:
     """`fn` compiled by numba when it is installed, else `fn` itself."""
     return _njit(fn) if _njit is not None else fn
+
+
+# the sums of `mass_norms` may be reassociated (so that they vectorize)
+_njit_sums = njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"})
 
 
 @_jit
@@ -100,7 +105,6 @@ def _advance_kernel(
         acc[d] = 0.0
 
 
-@_jit
 def _mass_norms_kernel(
     m: np.ndarray,
     a1: np.ndarray,
@@ -124,6 +128,10 @@ def _mass_norms_kernel(
         s_v0 += w * v0[d] * v0[d]
         s_v1 += w * v1[d] * v1[d]
     out[0], out[1], out[2], out[3] = s_a, s_u, s_v0, s_v1
+
+
+if _njit_sums is not None:
+    _mass_norms_kernel = _njit_sums(_mass_norms_kernel)
 
 
 def mass_norms(
