@@ -8,7 +8,8 @@ None, the modules' ``available()`` say False and their callers take the numpy pa
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 try:  # pragma: no cover - exercised where numba is installed (the fast extra)
@@ -16,7 +17,7 @@ try:  # pragma: no cover - exercised where numba is installed (the fast extra)
 except ImportError:  # pragma: no cover
     numba = None
 
-__all__ = ["njit", "numba", "prange"]
+__all__ = ["njit", "numba", "one_thread", "prange"]
 
 prange = numba.prange if numba is not None else range
 """numba's parallel range inside a parallel kernel (the builtin range without numba)."""
@@ -28,3 +29,20 @@ def njit(**options: Any) -> Callable | None:
     ``error_model="numpy"`` (a float division by zero gives inf instead of raising,
     which leaves the loops free to vectorize)."""
     return numba.njit(**options) if numba is not None else None
+
+
+@contextmanager
+def one_thread() -> Iterator[None]:
+    """Within the block, the parallel kernels launched from this thread run on one of
+    numba's threads (``numba.set_num_threads(1)``; restored after): where another
+    process computes on the other core (`nnwarp.substructure.parallel`), a kernel's
+    second thread would wait for a core. Does nothing without numba."""
+    if numba is None:
+        yield
+        return
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(old)

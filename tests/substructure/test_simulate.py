@@ -325,3 +325,34 @@ def test_compiled_and_numpy_steps_agree():
     assert np.abs(sa.u).max() > 0.01
     assert np.allclose(sa.u, sb.u, rtol=0, atol=1e-11 * np.abs(sa.u).max())
     assert np.allclose(sa.v, sb.v, rtol=0, atol=1e-9 * np.abs(sa.v).max())
+
+
+def test_the_builder_runs_the_net_and_the_factor_in_the_precisions_asked_for():
+    """`build_substructured` honours `BuildOptions.net_dtype` and `solve_dtype` (it once
+    ran every domain's net in float64 whatever was asked, at twice the warp's cost)."""
+    from nnwarp.sim.setup import Body, Setup
+    from nnwarp.sim.simulator import BuildOptions
+    from nnwarp.substructure.simulate import build_substructured
+
+    mesh, anchors, dom = _cut_beam(2)
+    setup = Setup(Body(mesh, anchors))
+    f = _gravity(mesh)
+    poses = {}
+    for dtype in ("float32", "float64"):
+        options = BuildOptions(
+            net=load_shipped_net("neo-hookean"), net_dtype=dtype, solve_dtype=dtype
+        )
+        sim = build_substructured(setup, options, dom)
+        assert sim.inner.net_dtype == np.dtype(dtype).type
+        assert sim.inner.linear.factor_dtype == np.dtype(dtype)
+        if sim.inner.per_node is not None:
+            assert sim.inner.per_node.dtype == np.dtype(dtype)
+        state = sim.init_state()
+        for _ in range(5):
+            state = sim.step(state, f)
+        poses[dtype] = state.u
+    scale = np.abs(poses["float64"]).max()
+    assert scale > 1e-3
+    np.testing.assert_allclose(poses["float32"], poses["float64"], rtol=0, atol=1e-5 * scale)
+    with pytest.raises(ParameterError, match="net_dtype"):
+        build_substructured(setup, BuildOptions(net_dtype="half"), dom)

@@ -42,6 +42,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from nnwarp import errors
+from nnwarp.compiled import numba, one_thread
 from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.sim.state import State
 from nnwarp.substructure.stacked import StackedDomains, group_simulator
@@ -137,7 +138,9 @@ def _serve(conn: Any, recipe: GroupRecipe, shm: SharedMemory, n_nodes: int) -> N
     """Worker main loop: build the group's simulator, then answer commands."""
     from threadpoolctl import threadpool_limits
 
-    threadpool_limits(1)  # two processes share the two cores
+    threadpool_limits(1)  # two processes share the two cores: one BLAS thread,
+    if numba is not None:  # and one of numba's for the parallel kernels
+        numba.set_num_threads(1)
     try:
         buf = np.ndarray((2 * len(STATE_KEYS) + 1, n_nodes, 3), dtype=np.float64, buffer=shm.buf)
         inputs, forces, outputs = buf[: len(STATE_KEYS)], buf[len(STATE_KEYS)], buf[-6:]
@@ -436,7 +439,7 @@ class SplitStep:
         self.worker.start_step(fresh, state.time)
         self._last = None
         try:
-            with self._threads.limit(limits=1, user_api="blas"):
+            with self._threads.limit(limits=1, user_api="blas"), one_thread():
                 local = self.local.step(local_state, forces[:s])
         finally:
             t = self.worker.finish_step()
