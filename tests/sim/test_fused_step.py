@@ -90,3 +90,46 @@ def test_mass_norms_equal_numpy_and_the_dynamics_fix_is_unchanged(beam, monkeypa
     np.testing.assert_allclose(fused.v, plain.v, rtol=1e-12, atol=1e-15)
     assert float(kept["fix_T"]) == pytest.approx(float(kept_plain["fix_T"]), rel=1e-12)
     assert not np.allclose(fused.v, after.v)  # the fix did scale the velocity
+
+
+def test_low_rank_added_mass_steps_equal_the_numpy_path(beam) -> None:  # noqa: ANN001
+    import scipy.sparse as sp
+
+    from nnwarp.sim.linear import LowRankMass
+
+    mesh, anchors = beam
+    rng = np.random.default_rng(2)
+    n3 = 3 * mesh.n_nodes
+    tip = np.flatnonzero(mesh.X[:, 0] < mesh.X[:, 0].min() + 1e-9)
+    dofs = (3 * tip[:, None] + np.arange(3)).ravel()
+    U = sp.csr_matrix(
+        (rng.normal(size=6 * len(dofs)), (np.repeat(dofs, 6), np.tile(np.arange(6), len(dofs)))),
+        shape=(n3, 6),
+    )
+    B = rng.normal(size=(6, 6))
+    low = LowRankMass(U, B @ B.T)
+    kw = dict(young=1e3, integrator=ImplicitEuler(0.02), rayleigh=(0.3, 0.02), added_mass=low)
+    fast = LinearSimulator(mesh, anchors, **kw)
+    slow = LinearSimulator(mesh, anchors, **kw)
+    slow._kernels = None
+    assert fast._kernels is not None and fast._kernels.low_rank is not None
+    assert LinearSimulator(mesh, anchors, **{**kw, "added_mass": low.matrix()})._kernels is None
+    f = Gravity(density=5.0).nodal_forces(mesh.X, fast.body.node_volume)
+    a, b = fast.init_state(), slow.init_state()
+    for k in range(6):
+        g = f * (1.0 + 0.3 * np.sin(k))
+        a, b = fast.step(a, g), slow.step(b, g)
+        for x, y in ((a.u, b.u), (a.v, b.v), (a.acc, b.acc)):
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * np.abs(y).max())
+    np.testing.assert_allclose(
+        fast._stiffness_cache[1], slow._stiffness_cache[1], rtol=0, atol=1e-10
+    )
+    plain = LinearSimulator(mesh, anchors, **{**kw, "added_mass": None})
+    c = plain.init_state()
+    for k in range(6):
+        c = plain.step(c, f * (1.0 + 0.3 * np.sin(k)))
+    assert np.abs(a.u - c.u).max() > 1e-3 * np.abs(c.u).max()  # the added mass matters
+    with pytest.raises(ParameterError, match="added mass"):
+        fused_step.ImplicitEulerKernels(
+            np.arange(3), np.ones(3), 0.01, (0.1, 0.01), 1, (sp.eye(4), np.eye(4))
+        )

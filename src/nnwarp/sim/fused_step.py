@@ -29,6 +29,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+import scipy.sparse as sp
 
 from nnwarp.compiled import njit, numba
 from nnwarp.errors import ParameterError
@@ -74,6 +75,68 @@ def _rhs_kernel(
 
 
 @_jit
+def _low_rank_kernel(
+    U_ptr: np.ndarray,
+    U_col: np.ndarray,
+    U_val: np.ndarray,
+    Ut_ptr: np.ndarray,
+    Ut_col: np.ndarray,
+    Ut_val: np.ndarray,
+    C: np.ndarray,
+    x: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """out (f,) = U (C (U^T x)) for x (f,), U (f,q) and U^T (q,f) in CSR, C (q,q)."""
+    q = C.shape[0]
+    y = np.zeros(q)
+    for j in range(q):
+        t = 0.0
+        for k in range(Ut_ptr[j], Ut_ptr[j + 1]):
+            t += Ut_val[k] * x[Ut_col[k]]
+        y[j] = t
+    z = np.zeros(q)
+    for i in range(q):
+        t = 0.0
+        for j in range(q):
+            t += C[i, j] * y[j]
+        z[i] = t
+    for p in range(out.shape[0]):
+        t = 0.0
+        for k in range(U_ptr[p], U_ptr[p + 1]):
+            t += U_val[k] * z[U_col[k]]
+        out[p] = t
+
+
+@_jit
+def _rhs_low_rank_kernel(
+    free: np.ndarray,
+    f: np.ndarray,
+    u0: np.ndarray,
+    v0: np.ndarray,
+    m: np.ndarray,
+    ku0: np.ndarray,
+    h: float,
+    alpha: float,
+    beta: float,
+    low_rank: tuple,
+    out: np.ndarray,
+) -> None:
+    """`_rhs_kernel` with the mass m + U C U^T (``low_rank``: U's and U^T's CSR arrays, C)."""
+    cu = 1.0 + alpha * h
+    hh = h * h
+    cb = beta / h
+    x = np.empty(free.shape[0])
+    for p in range(free.shape[0]):
+        d = free[p]
+        x[p] = cu * u0[d] + h * v0[d]
+    added = np.empty(free.shape[0])
+    U_ptr, U_col, U_val, Ut_ptr, Ut_col, Ut_val, C = low_rank
+    _low_rank_kernel(U_ptr, U_col, U_val, Ut_ptr, Ut_col, Ut_val, C, x, added)
+    for p in range(free.shape[0]):
+        out[p] = f[free[p]] + (m[p] * x[p] + added[p]) / hh + cb * ku0[p]
+
+
+@_jit
 def _advance_kernel(
     free: np.ndarray,
     fixed: np.ndarray,
@@ -82,6 +145,7 @@ def _advance_kernel(
     v0: np.ndarray,
     rhs: np.ndarray,
     m: np.ndarray,
+    added: np.ndarray,
     h: float,
     c_mass: float,
     c_stiff: float,
@@ -90,6 +154,8 @@ def _advance_kernel(
     acc: np.ndarray,
     ku1: np.ndarray,
 ) -> None:
+    """``added`` (f,): the added mass's product with u1 (U C U^T u1), or empty (none)."""
+    lumped_only = added.shape[0] == 0
     for p in range(free.shape[0]):
         d = free[p]
         x = u1[p]
@@ -97,7 +163,10 @@ def _advance_kernel(
         u[d] = x
         v[d] = vel
         acc[d] = (vel - v0[d]) / h
-        ku1[p] = (rhs[p] - c_mass * (m[p] * x)) / c_stiff
+        if lumped_only:
+            ku1[p] = (rhs[p] - c_mass * (m[p] * x)) / c_stiff
+        else:
+            ku1[p] = (rhs[p] - c_mass * (m[p] * x + added[p])) / c_stiff
     for p in range(fixed.shape[0]):
         d = fixed[p]
         u[d] = 0.0
@@ -165,6 +234,11 @@ class ImplicitEulerKernels:
     dt : time step h (s).
     rayleigh : (alpha, beta) of the damping alpha M + beta K.
     n_nodes : nodes of the (n,3) arrays.
+    low_rank : (U (f,q) sparse, C (q,q)): an added mass U C U^T over the free DOFs
+        (`nnwarp.sim.linear.DiagonalPlusLowRank`: substructuring's rigid inertia of the
+        domains a domain carries), or None. Its products are compiled sparse loops, in
+        scipy's order of U's entries (C's product in another order than BLAS's:
+        round-off only).
     """
 
     def __init__(
@@ -174,6 +248,7 @@ class ImplicitEulerKernels:
         dt: float,
         rayleigh: tuple[float, float],
         n_nodes: int,
+        low_rank: tuple[sp.spmatrix, np.ndarray] | None = None,
     ) -> None:
         self.free = np.ascontiguousarray(free_dofs, dtype=np.int64)
         self.mass = np.ascontiguousarray(mass, dtype=np.float64)
@@ -187,9 +262,26 @@ class ImplicitEulerKernels:
         fixed = np.ones(3 * self.n_nodes, dtype=bool)
         fixed[self.free] = False
         self.fixed = np.flatnonzero(fixed).astype(np.int64)
+        self.low_rank = None if low_rank is None else self._low_rank(*low_rank)
         c_m, c_c = 1.0 / self.h**2, 1.0 / self.h  # `ImplicitEuler.coefficients`
         self.c_mass = c_m + c_c * self.alpha
         self.c_stiff = 1.0 + c_c * self.beta
+
+    def _low_rank(self, U: sp.spmatrix, C: np.ndarray) -> tuple:
+        """U's and U^T's CSR arrays (int64, float64) and C, checked against the DOFs."""
+        U = sp.csr_matrix(U, dtype=np.float64)
+        C = np.ascontiguousarray(C, dtype=np.float64)
+        if U.shape[0] != self.free.size or C.shape != (U.shape[1], U.shape[1]):
+            raise ParameterError(
+                f"the added mass U C U^T has U {U.shape}, C {C.shape} for {self.free.size}"
+                " free DOFs"
+            )
+        Ut = U.T.tocsr()
+        arrays = []
+        for A in (U, Ut):
+            A.sort_indices()
+            arrays += [A.indptr.astype(np.int64), A.indices.astype(np.int64), A.data.copy()]
+        return (*arrays, C)
 
     def _flat(self, x: np.ndarray, what: str) -> np.ndarray:
         x = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
@@ -202,7 +294,7 @@ class ImplicitEulerKernels:
     ) -> np.ndarray:
         """(f,) right-hand side for forces, u0, v0 (n,3) and K u0 (f,) of the free DOFs."""
         out = np.empty(self.free.size)
-        _rhs_kernel(
+        args = (
             self.free,
             self._flat(forces, "forces"),
             self._flat(u0, "u0"),
@@ -212,8 +304,11 @@ class ImplicitEulerKernels:
             self.h,
             self.alpha,
             self.beta,
-            out,
         )
+        if self.low_rank is None:
+            _rhs_kernel(*args, out)
+        else:
+            _rhs_low_rank_kernel(*args, self.low_rank, out)
         return out
 
     def advance(
@@ -224,14 +319,20 @@ class ImplicitEulerKernels:
         n3 = 3 * self.n_nodes
         u, v, acc = np.empty(n3), np.empty(n3), np.empty(n3)  # the kernel writes every DOF
         ku1 = np.empty(self.free.size)
+        u1 = np.ascontiguousarray(u1, dtype=np.float64)
+        added = np.empty(0)
+        if self.low_rank is not None:
+            added = np.empty(self.free.size)
+            _low_rank_kernel(*self.low_rank, u1, added)
         _advance_kernel(
             self.free,
             self.fixed,
-            np.ascontiguousarray(u1, dtype=np.float64),
+            u1,
             self._flat(u0, "u0"),
             self._flat(v0, "v0"),
             np.ascontiguousarray(rhs, dtype=np.float64),
             self.mass,
+            added,
             self.h,
             self.c_mass,
             self.c_stiff,

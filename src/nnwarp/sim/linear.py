@@ -387,14 +387,16 @@ class LinearSimulator(Dynamics):
         self._stiffness_cache: tuple[np.ndarray, np.ndarray] | None = None
         # the compiled right-hand side and update (`nnwarp.sim.fused_step`), where they apply
         self._kernels = None
-        plain_lumped = lumped_mass and added_mass is None and self.prescribed is None
-        if plain_lumped and self._reuses_stiffness_product() and fused_step.available():
+        low_rank = isinstance(self.M_op, DiagonalPlusLowRank)
+        lumped = lumped_mass and (added_mass is None or low_rank) and self.prescribed is None
+        if lumped and self._reuses_stiffness_product() and fused_step.available():
             self._kernels = fused_step.ImplicitEulerKernels(
                 self.assembler.free_dofs,
                 self.M.diagonal(),
                 self.integrator.dt,
                 self.rayleigh,
                 mesh.n_nodes,
+                (self.M_op.U, self.M_op.C) if low_rank else None,
             )
 
     @property
