@@ -124,7 +124,7 @@ def _fused_parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> tuple[dic
         Ku0 = lin.K @ lin.assembler.restrict(ls.u)
         w0 = warp.curl(ls.u)
         t0 = time.perf_counter()
-        fr = fused.rotate_by_curl(w0, f, transpose=True)
+        fr = warp.rotate(w0, f, transpose=True)  # on the warp's threads where it runs on them
         t1 = time.perf_counter()
         rhs = kernels.rhs(fr, ls.u, ls.v, Ku0)
         t2 = time.perf_counter()

@@ -81,6 +81,8 @@ def test_rotation_equals_numpy_rodrigues(transpose: bool) -> None:
     f = rng.normal(size=(60, 3))
     got = fused.rotate_by_curl(w, f, transpose=transpose)
     np.testing.assert_allclose(got, rotate_by_curl(w, f, transpose), rtol=0, atol=1e-15)
+    threaded = fused.rotate_by_curl(w, f, transpose=transpose, parallel=True)
+    np.testing.assert_array_equal(threaded, got)  # each node computed the same way
 
 
 def pair(mesh, anchors, net, policy: str, dtype: type):  # noqa: ANN001, ANN201
@@ -256,7 +258,9 @@ def test_numpy_fallback_when_numba_is_missing(authors_beam, monkeypatch) -> None
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_parallel_kernel_equals_the_serial_one_bit_for_bit(authors_beam, dtype: type) -> None:  # noqa: ANN001
+def test_parallel_kernel_equals_the_serial_one_bit_for_bit(
+    authors_beam, dtype, monkeypatch
+) -> None:  # noqa: ANN001
     mesh, anchors = authors_beam
     frame = WarpFrame(mesh, anchors)
     net = load_shipped_net("neo-hookean")
@@ -271,6 +275,21 @@ def test_parallel_kernel_equals_the_serial_one_bit_for_bit(authors_beam, dtype: 
             for x, y in zip(got, serial, strict=True):
                 np.testing.assert_array_equal(x, y)
     assert serial[2].any()
+    # the force rotation follows the warp onto its threads, with the same numbers
+    f = np.random.default_rng(0).normal(size=a.shape)
+    w = serial[1]
+    calls = []
+    plain = fused.rotate_by_curl
+
+    def spy(*args, **kw):  # noqa: ANN002, ANN003, ANN202
+        calls.append(kw["parallel"])
+        return plain(*args, **kw)
+
+    monkeypatch.setattr(fused, "rotate_by_curl", spy)
+    for mode in (False, True):
+        rotated = fused.FusedWarp(frame, net, dtype, parallel=mode).rotate(w, f, True)
+        np.testing.assert_array_equal(rotated, plain(w, f, True))
+    assert calls == [False, fused.numba.get_num_threads() > 1]
     with pytest.raises(ParameterError, match="parallel must be"):
         fused.FusedWarp(frame, net, dtype, parallel="yes")
 

@@ -152,28 +152,44 @@ def _curl_kernel(
 
 
 @_jit
+def _rotate_node(
+    i: int, w: np.ndarray, f: np.ndarray, sign: float, taylor: float, out: np.ndarray
+) -> None:
+    """out_i = exp(sign [w_i]_x) f_i (Rodrigues)."""
+    w0, w1, w2 = w[i, 0], w[i, 1], w[i, 2]
+    f0, f1, f2 = f[i, 0], f[i, 1], f[i, 2]
+    t2 = w0 * w0 + w1 * w1 + w2 * w2
+    t = math.sqrt(t2)
+    if t < taylor:
+        A = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+        B = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
+    else:
+        A = math.sin(t) / t
+        half = math.sin(0.5 * t) / (0.5 * t)
+        B = 0.5 * half * half
+    A *= sign
+    c0 = w1 * f2 - w2 * f1
+    c1 = w2 * f0 - w0 * f2
+    c2 = w0 * f1 - w1 * f0
+    out[i, 0] = f0 + A * c0 + B * (w1 * c2 - w2 * c1)
+    out[i, 1] = f1 + A * c1 + B * (w2 * c0 - w0 * c2)
+    out[i, 2] = f2 + A * c2 + B * (w0 * c1 - w1 * c0)
+
+
+@_jit
 def _rotate_kernel(
     w: np.ndarray, f: np.ndarray, sign: float, taylor: float, out: np.ndarray
 ) -> None:
     for i in range(w.shape[0]):
-        w0, w1, w2 = w[i, 0], w[i, 1], w[i, 2]
-        f0, f1, f2 = f[i, 0], f[i, 1], f[i, 2]
-        t2 = w0 * w0 + w1 * w1 + w2 * w2
-        t = math.sqrt(t2)
-        if t < taylor:
-            A = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
-            B = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
-        else:
-            A = math.sin(t) / t
-            half = math.sin(0.5 * t) / (0.5 * t)
-            B = 0.5 * half * half
-        A *= sign
-        c0 = w1 * f2 - w2 * f1
-        c1 = w2 * f0 - w0 * f2
-        c2 = w0 * f1 - w1 * f0
-        out[i, 0] = f0 + A * c0 + B * (w1 * c2 - w2 * c1)
-        out[i, 1] = f1 + A * c1 + B * (w2 * c0 - w0 * c2)
-        out[i, 2] = f2 + A * c2 + B * (w0 * c1 - w1 * c0)
+        _rotate_node(i, w, f, sign, taylor, out)
+
+
+def _rotate_kernel_parallel(
+    w: np.ndarray, f: np.ndarray, sign: float, taylor: float, out: np.ndarray
+) -> None:
+    """`_rotate_kernel` with the nodes split over numba's threads (the same numbers)."""
+    for i in _prange(w.shape[0]):
+        _rotate_node(i, w, f, sign, taylor, out)
 
 
 @_jit
@@ -510,6 +526,7 @@ def _warp_kernel_parallel(
 
 if _njit_parallel is not None:
     _warp_kernel_parallel = _njit_parallel(_warp_kernel_parallel)
+    _rotate_kernel_parallel = _njit_parallel(_rotate_kernel_parallel)
 
 
 # -- the operators ------------------------------------------------------------------
@@ -570,15 +587,19 @@ def curl(stencil: CurlStencil, a: np.ndarray) -> np.ndarray:
     return out
 
 
-def rotate_by_curl(w: np.ndarray, f: np.ndarray, transpose: bool = False) -> np.ndarray:
+def rotate_by_curl(
+    w: np.ndarray, f: np.ndarray, transpose: bool = False, parallel: bool = False
+) -> np.ndarray:
     """(n,3) ``exp([w_i]_x) f_i`` (``transpose``: ``exp(-[w_i]_x) f_i``) for w, f (n,3);
-    `nnwarp.nn.rotation.rotate_by_curl` in one pass."""
+    `nnwarp.nn.rotation.rotate_by_curl` in one pass (``parallel``: on numba's threads,
+    the same numbers)."""
     w = np.ascontiguousarray(w, dtype=np.float64)
     if w.ndim != 2 or w.shape[1] != 3:
         raise ParameterError(f"rotation vectors w must have shape (n, 3), got {w.shape}")
     f = _nodal(f, len(w), "vectors f")
     out = np.empty_like(f)
-    _rotate_kernel(w, f, -1.0 if transpose else 1.0, RODRIGUES_TAYLOR_ANGLE, out)
+    kernel = _rotate_kernel_parallel if parallel else _rotate_kernel
+    kernel(w, f, -1.0 if transpose else 1.0, RODRIGUES_TAYLOR_ANGLE, out)
     return out
 
 
@@ -656,6 +677,14 @@ class FusedWarp:
     def curl(self, a: np.ndarray) -> np.ndarray:
         """(n,3) per-node curls of a (n,3)."""
         return curl(self.stencil, a)
+
+    def rotate(self, w: np.ndarray, f: np.ndarray, transpose: bool = False) -> np.ndarray:
+        """`rotate_by_curl` on numba's threads where the warp runs on them (``parallel``
+        True, or "auto" with the threaded kernel chosen): the force rotation of the next
+        step (0.4 ms on one thread on the dragon) follows the warp's measured choice."""
+        threads = numba.get_num_threads() if available() else 1
+        on_threads = self.parallel is True or (self.parallel == "auto" and self.choice.chosen)
+        return rotate_by_curl(w, f, transpose, parallel=threads > 1 and bool(on_threads))
 
     def __call__(
         self,

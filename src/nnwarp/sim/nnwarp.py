@@ -254,7 +254,7 @@ class NNWarpSimulator(WarpedDynamics):
         if fast is None:
             fr = rotate_by_curl(w, f, transpose=True)
         else:
-            fr = fused_kernels.rotate_by_curl(w, f, transpose=True)
+            fr = fast.rotate(w, f, transpose=True)
         fr.flags.writeable = False
         self._rotated_cache = (a, np.array(f, dtype=np.float64), fr)
         return fr
