@@ -285,3 +285,43 @@ def test_steps_run_under_the_simulators_blas_thread_count() -> None:
         run_simulation(Probe(), np.zeros((2, 3)), 2, displacement_limit=None)
         assert blas_threads() == before
     assert seen and all(n == [1] * len(n) for n in seen)
+
+
+def test_a_warped_step_called_directly_holds_itself_to_one_blas_thread(authors_beam) -> None:  # noqa: ANN001
+    """A script's own loop of ``sim.step`` (no `run_simulation`) gets the one BLAS thread
+    of NNWarp's and the reduced step too (`blas_at_most`), and the limit is set back."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from nnwarp.fem.loads import Gravity
+    from nnwarp.nn.nets import load_shipped_net
+    from nnwarp.sim.nnwarp import NNWarpSimulator
+    from nnwarp.sim.reduced import ReducedNNWarpSimulator
+
+    def blas_threads() -> list[int]:
+        return [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+
+    mesh, anchors = authors_beam
+    net = load_shipped_net("neo-hookean")
+    f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+    for sim in (
+        NNWarpSimulator(mesh, anchors, net),
+        ReducedNNWarpSimulator(mesh, anchors, net, r=6),
+    ):
+        seen: list[list[int]] = []
+        plain = sim.warp
+
+        def spy(a: np.ndarray, plain=plain, seen=seen) -> np.ndarray:  # noqa: ANN001
+            seen.append(blas_threads())
+            return plain(a)
+
+        sim.warp = spy
+        with threadpool_limits(limits=2, user_api="blas"):
+            before = blas_threads()
+            if not before or max(before) < 2:
+                pytest.skip("this BLAS cannot run two threads here")
+            state = sim.init_state()
+            for _ in range(2):
+                state = sim.step(state, f)
+            assert blas_threads() == before
+        assert len(seen) == 2 and all(n == [1] * len(n) for n in seen)
+        assert np.abs(state.u).max() > 0

@@ -58,6 +58,7 @@ from nnwarp.sim.linear import (
 )
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.state import State
+from nnwarp.sim.warped_dynamics import WarpedDynamics
 from nnwarp.solvers.cholesky import Cholesky
 
 __all__ = [
@@ -492,11 +493,15 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
         return State(s.u, s.v, s.acc, s.time, {**s.aux, **self.reduced.zero_modal()})
 
     def step(self, state: State, forces: np.ndarray) -> State:
-        """Advance one step under external nodal forces (n,3).
+        """Advance one step under external nodal forces (n,3), unrefined, on at most
+        ``blas_threads`` BLAS threads (`WarpedDynamics.step`).
 
         A state without modal coordinates (e.g. from `NNWarpSimulator`) is projected
         onto the modes first (`ReducedLinearSimulator.modal_state`).
         """
+        return WarpedDynamics.step(self, state, forces)
+
+    def _step(self, state: State, forces: np.ndarray) -> State:
         f = check_forces(forces, self.mesh.n_nodes)
         lin = self.linear_state(state)
         red = self.reduced

@@ -9,18 +9,25 @@ slower. Simulators whose step is such a solve say so with ``blas_threads = 1``, 
 FEM's Newton solves run on one thread too (`FullSimulator` limits its own solves): its
 iterations are mostly solves with a held factorization (`nnwarp.solvers.newton.LAGGED`),
 and with two threads the dragon's frame took 325-665 ms against 230 ms.
+
+A warped simulator's `step` also holds itself to its ``blas_threads`` (`blas_at_most`, 4
+us a step), so a script that calls ``sim.step`` in its own loop gets the same speed as
+`run_simulation`: `benchmarks/reduced.py` did not, and its dragon at r = 10 ran 124 FPS
+with two BLAS threads against 287 with one (one sitting).
 """
 
 from __future__ import annotations
 
-from contextlib import nullcontext
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from typing import Any
 
 from threadpoolctl import ThreadpoolController
 
-__all__ = ["one_blas_thread", "step_threads"]
+__all__ = ["blas_at_most", "one_blas_thread", "step_threads"]
 
 _BLAS: ThreadpoolController | None = None
+_BLAS_LIBS: list | None = None  # its BLAS libraries' controllers (`blas_at_most`)
 
 
 def _controller() -> ThreadpoolController:
@@ -39,3 +46,24 @@ def step_threads(sim: object) -> Any:
     """The context a simulator's steps run in: its ``blas_threads`` limit, else none."""
     n = getattr(sim, "blas_threads", None)
     return nullcontext() if n is None else _controller().limit(limits=n, user_api="blas")
+
+
+@contextmanager
+def blas_at_most(n: int) -> Iterator[None]:
+    """A context with each BLAS library on at most n threads, the others left alone (set
+    back after; the libraries' own get/set calls, cheaper than a `ThreadpoolController`
+    limit: 4 against 15 us)."""
+    global _BLAS_LIBS
+    if _BLAS_LIBS is None:
+        _BLAS_LIBS = _controller().select(user_api="blas").lib_controllers
+    lowered = []
+    for lib in _BLAS_LIBS:
+        threads = lib.get_num_threads()
+        if threads is not None and threads > n:
+            lib.set_num_threads(n)
+            lowered.append((lib, threads))
+    try:
+        yield
+    finally:
+        for lib, threads in lowered:
+            lib.set_num_threads(threads)

@@ -17,6 +17,7 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.dynamics_fix import DynamicsFix
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.state import State
+from nnwarp.sim.threads import blas_at_most
 
 
 class WarpedDynamics:
@@ -89,7 +90,12 @@ class WarpedDynamics:
             ) from None
 
     def step(self, state: State, forces: np.ndarray) -> State:
-        """Advance one step under external nodal forces (n,3)."""
+        """Advance one step under external nodal forces (n,3), on at most
+        ``blas_threads`` BLAS threads (`nnwarp.sim.threads.blas_at_most`)."""
+        with blas_at_most(self.blas_threads):
+            return self._step(state, forces)
+
+    def _step(self, state: State, forces: np.ndarray) -> State:
         f = check_forces(forces, self.mesh.n_nodes)
         t0 = time.perf_counter()
         latent = self.linear_state(state)
