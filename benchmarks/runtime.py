@@ -57,7 +57,6 @@ import numpy as np
 
 from common import DOMAIN_FILES, PAPER, load_domains, load_model, machine, write_json
 from nnwarp.evaluate.bench import WARMUP_FRAMES, bench_setup
-from nnwarp.nn import fused
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.registry import build

@@ -325,3 +325,13 @@ def test_a_warped_step_called_directly_holds_itself_to_one_blas_thread(authors_b
             assert blas_threads() == before
         assert len(seen) == 2 and all(n == [1] * len(n) for n in seen)
         assert np.abs(state.u).max() > 0
+    from nnwarp.sim.linear import LinearSimulator
+
+    lin = LinearSimulator(mesh, anchors)
+    seen = []
+    solve = lin.factor.solve
+    lin.factor.solve = lambda b: (seen.append(blas_threads()), solve(b))[1]
+    with threadpool_limits(limits=2, user_api="blas"):
+        lin.step(lin.init_state(), f)
+        assert blas_threads() == before
+    assert seen and all(n == [1] * len(n) for n in seen)

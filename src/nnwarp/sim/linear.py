@@ -27,6 +27,7 @@ from nnwarp.sim.prescribed import PrescribedDisplacements
 from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
+from nnwarp.sim.threads import blas_at_most
 from nnwarp.solvers.cholesky import Cholesky, check_backend
 from nnwarp.solvers.supernodal import check_dtype
 
@@ -433,7 +434,14 @@ class LinearSimulator(Dynamics):
         ``K u1 = (b - (c_M + c_C alpha) M u1) / (1 + c_C beta)`` (the error of this
         recursion shrinks by ``c_C beta / (1 + c_C beta)`` a step). That saves the one
         stiffness-sized product of a step (2 ms on the dragon).
+
+        The step runs on at most ``blas_threads`` BLAS threads
+        (`nnwarp.sim.threads.blas_at_most`), however it is called.
         """
+        with blas_at_most(self.blas_threads):
+            return self._step(state, forces, latent_forces)
+
+    def _step(self, state: State, forces: np.ndarray, latent_forces: np.ndarray | None) -> State:
         f = check_forces(forces, self.mesh.n_nodes)
         if self.force_rotation is not None:
             f = self.force_rotation(state.u, f)

@@ -10,10 +10,11 @@ FEM's Newton solves run on one thread too (`FullSimulator` limits its own solves
 iterations are mostly solves with a held factorization (`nnwarp.solvers.newton.LAGGED`),
 and with two threads the dragon's frame took 325-665 ms against 230 ms.
 
-A warped simulator's `step` also holds itself to its ``blas_threads`` (`blas_at_most`, 4
-us a step), so a script that calls ``sim.step`` in its own loop gets the same speed as
-`run_simulation`: `benchmarks/reduced.py` did not, and its dragon at r = 10 ran 124 FPS
-with two BLAS threads against 287 with one (one sitting).
+The linear and the warped simulators' `step` also hold themselves to their
+``blas_threads`` (`blas_at_most`, 6 us a step), so a script that calls ``sim.step`` in its
+own loop gets the same speed as `run_simulation`: `benchmarks/reduced.py` steps that way,
+and its dragon at r = 10 ran 124 FPS with two BLAS threads against 287 with one (one
+sitting).
 """
 
 from __future__ import annotations
