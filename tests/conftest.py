@@ -34,6 +34,24 @@ def random_net(seed: int, zero_output: bool = False):  # noqa: ANN201 - an MLP
     )
 
 
+def random_low_rank_mass(n_nodes: int, nodes, seed: int):  # noqa: ANN001, ANN201
+    """A random rank-6 `LowRankMass` U C U^T on the DOFs of ``nodes`` of an n-node body
+    (substructuring's rigid added mass has this form)."""
+    import numpy as np
+    import scipy.sparse as sp
+
+    from nnwarp.sim.linear import LowRankMass
+
+    rng = np.random.default_rng(seed)
+    dofs = (3 * np.asarray(nodes)[:, None] + np.arange(3)).ravel()
+    U = sp.csr_matrix(
+        (rng.normal(size=6 * len(dofs)), (np.repeat(dofs, 6), np.tile(np.arange(6), len(dofs)))),
+        shape=(3 * n_nodes, 6),
+    )
+    B = rng.normal(size=(6, 6))
+    return LowRankMass(U, B @ B.T)
+
+
 MESHES = mesh_path("nnwarp-authors").parent
 """The first mesh folder with the authors' meshes: ``$NNWARP_MESHES`` or the shipped copy."""
 AUTHORS = mesh_path("nnwarp-authors")

@@ -22,9 +22,11 @@ def beam():
     return mesh, anchors_where(mesh, "x > 2.9")
 
 
-def test_steps_equal_the_numpy_path(beam) -> None:  # noqa: ANN001
-    mesh, anchors = beam
-    kw = dict(young=1e3, integrator=ImplicitEuler(0.02), rayleigh=(0.3, 0.02))
+def compiled_against_numpy(mesh, anchors, tol: float, **kw):  # noqa: ANN001, ANN201
+    """Six steps of a varying gravity load by the compiled kernels and by the numpy path
+    of the same `LinearSimulator`, the states compared after each to ``tol`` x their
+    size; returns (the compiled simulator, its last state)."""
+    kw = dict(young=1e3, integrator=ImplicitEuler(0.02), rayleigh=(0.3, 0.02), **kw)
     fast = LinearSimulator(mesh, anchors, **kw)
     slow = LinearSimulator(mesh, anchors, **kw)
     slow._kernels = None
@@ -35,11 +37,16 @@ def test_steps_equal_the_numpy_path(beam) -> None:  # noqa: ANN001
         g = f * (1.0 + 0.3 * np.sin(k))
         a, b = fast.step(a, g), slow.step(b, g)
         for x, y in ((a.u, b.u), (a.v, b.v), (a.acc, b.acc)):
-            np.testing.assert_allclose(x, y, rtol=0, atol=1e-14 * np.abs(y).max())
+            np.testing.assert_allclose(x, y, rtol=0, atol=tol * np.abs(y).max())
         assert a.time == b.time
-    np.testing.assert_allclose(
-        fast._stiffness_cache[1], slow._stiffness_cache[1], rtol=0, atol=1e-12
-    )
+    Ku_fast, Ku_slow = fast._stiffness_cache[1], slow._stiffness_cache[1]
+    np.testing.assert_allclose(Ku_fast, Ku_slow, rtol=0, atol=100 * tol * np.abs(Ku_slow).max())
+    return fast, a
+
+
+def test_steps_equal_the_numpy_path(beam) -> None:  # noqa: ANN001
+    mesh, anchors = beam
+    _, a = compiled_against_numpy(mesh, anchors, 1e-14)
     assert np.abs(a.u[anchors]).max() == 0.0 and not a.u.flags.writeable
 
 
@@ -95,40 +102,16 @@ def test_mass_norms_equal_numpy_and_the_dynamics_fix_is_unchanged(beam, monkeypa
 def test_low_rank_added_mass_steps_equal_the_numpy_path(beam) -> None:  # noqa: ANN001
     import scipy.sparse as sp
 
-    from nnwarp.sim.linear import LowRankMass
+    from conftest import random_low_rank_mass
 
     mesh, anchors = beam
-    rng = np.random.default_rng(2)
-    n3 = 3 * mesh.n_nodes
     tip = np.flatnonzero(mesh.X[:, 0] < mesh.X[:, 0].min() + 1e-9)
-    dofs = (3 * tip[:, None] + np.arange(3)).ravel()
-    U = sp.csr_matrix(
-        (rng.normal(size=6 * len(dofs)), (np.repeat(dofs, 6), np.tile(np.arange(6), len(dofs)))),
-        shape=(n3, 6),
-    )
-    B = rng.normal(size=(6, 6))
-    low = LowRankMass(U, B @ B.T)
-    kw = dict(young=1e3, integrator=ImplicitEuler(0.02), rayleigh=(0.3, 0.02), added_mass=low)
-    fast = LinearSimulator(mesh, anchors, **kw)
-    slow = LinearSimulator(mesh, anchors, **kw)
-    slow._kernels = None
-    assert fast._kernels is not None and fast._kernels.low_rank is not None
-    assert LinearSimulator(mesh, anchors, **{**kw, "added_mass": low.matrix()})._kernels is None
-    f = Gravity(density=5.0).nodal_forces(mesh.X, fast.body.node_volume)
-    a, b = fast.init_state(), slow.init_state()
-    for k in range(6):
-        g = f * (1.0 + 0.3 * np.sin(k))
-        a, b = fast.step(a, g), slow.step(b, g)
-        for x, y in ((a.u, b.u), (a.v, b.v), (a.acc, b.acc)):
-            np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * np.abs(y).max())
-    np.testing.assert_allclose(
-        fast._stiffness_cache[1], slow._stiffness_cache[1], rtol=0, atol=1e-10
-    )
-    plain = LinearSimulator(mesh, anchors, **{**kw, "added_mass": None})
-    c = plain.init_state()
-    for k in range(6):
-        c = plain.step(c, f * (1.0 + 0.3 * np.sin(k)))
-    assert np.abs(a.u - c.u).max() > 1e-3 * np.abs(c.u).max()  # the added mass matters
+    low = random_low_rank_mass(mesh.n_nodes, tip, 2)
+    fast, a = compiled_against_numpy(mesh, anchors, 1e-12, added_mass=low)
+    assert fast._kernels.low_rank is not None
+    assert LinearSimulator(mesh, anchors, added_mass=low.matrix())._kernels is None
+    _, plain = compiled_against_numpy(mesh, anchors, 1e-14)
+    assert np.abs(a.u - plain.u).max() > 1e-3 * np.abs(plain.u).max()  # the mass matters
     with pytest.raises(ParameterError, match="added mass"):
         fused_step.ImplicitEulerKernels(
             np.arange(3), np.ones(3), 0.01, (0.1, 0.01), 1, (sp.eye(4), np.eye(4))

@@ -169,22 +169,12 @@ def test_bad_forces_raise(beam):
 
 
 def test_low_rank_added_mass_equals_the_assembled_one(beam):
-    import scipy.sparse as sp
-
-    from nnwarp.sim.linear import LowRankMass
+    from conftest import random_low_rank_mass
 
     mesh = beam
     anchors = clamped(mesh)
-    n3 = 3 * mesh.n_nodes
-    rng = np.random.default_rng(0)
     tip = np.flatnonzero(mesh.X[:, 0] > mesh.X[:, 0].max() - 1e-9)
-    dofs = (3 * tip[:, None] + np.arange(3)).ravel()
-    U = sp.csr_matrix(
-        (rng.normal(size=6 * len(dofs)), (np.repeat(dofs, 6), np.tile(np.arange(6), len(dofs)))),
-        shape=(n3, 6),
-    )
-    B = rng.normal(size=(6, 6))
-    low = LowRankMass(U, B @ B.T)
+    low = random_low_rank_mass(mesh.n_nodes, tip, 0)
     kw = dict(young=1e4, integrator=ImplicitEuler(0.01), rayleigh=(0.5, 0.01))
     a = LinearSimulator(mesh, anchors, added_mass=low, **kw)
     b = LinearSimulator(mesh, anchors, added_mass=low.matrix(), **kw)
