@@ -11,14 +11,15 @@ iterations are mostly solves with a held factorization (`nnwarp.solvers.newton.L
 and with two threads the dragon's frame took 325-665 ms against 230 ms.
 
 The linear and the warped simulators' `step` also hold themselves to their
-``blas_threads`` (`blas_at_most`, 6 us a step), so a script that calls ``sim.step`` in its
-own loop gets the same speed as `run_simulation`: `benchmarks/reduced.py` steps that way,
-and its dragon at r = 10 ran 124 FPS with two BLAS threads against 287 with one (one
-sitting).
+``blas_threads`` (`blas_at_most`, free inside `run_simulation`'s limit), so a script that
+calls ``sim.step`` in its own loop gets the same speed as `run_simulation`:
+`benchmarks/reduced.py` steps that way, and its dragon at r = 10 ran 124 FPS with two
+BLAS threads against 287 with one (one sitting).
 """
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
 from typing import Any
@@ -38,22 +39,47 @@ def _controller() -> ThreadpoolController:
     return _BLAS
 
 
+_HELD = threading.local()
+"""``_HELD.limit``: the BLAS thread limit one of this module's contexts holds now in this
+thread (None: none), so that `blas_at_most` inside it costs nothing."""
+
+
+@contextmanager
+def _holding(limit: int, context: Any) -> Iterator[None]:
+    """``context`` (a limit to ``limit`` threads), recorded in `_HELD` while it lasts."""
+    outer = getattr(_HELD, "limit", None)
+    with context:
+        _HELD.limit = limit
+        try:
+            yield
+        finally:
+            _HELD.limit = outer
+
+
 def one_blas_thread() -> Any:
     """A context with the BLAS on one thread."""
-    return _controller().limit(limits=1, user_api="blas")
+    return _holding(1, _controller().limit(limits=1, user_api="blas"))
 
 
 def step_threads(sim: object) -> Any:
     """The context a simulator's steps run in: its ``blas_threads`` limit, else none."""
     n = getattr(sim, "blas_threads", None)
-    return nullcontext() if n is None else _controller().limit(limits=n, user_api="blas")
+    if n is None:
+        return nullcontext()
+    return _holding(n, _controller().limit(limits=n, user_api="blas"))
 
 
 @contextmanager
 def blas_at_most(n: int) -> Iterator[None]:
     """A context with each BLAS library on at most n threads, the others left alone (set
     back after; the libraries' own get/set calls, cheaper than a `ThreadpoolController`
-    limit: 4 against 15 us)."""
+    limit). Inside `step_threads`, `one_blas_thread` or another `blas_at_most` that
+    holds n threads or fewer it does nothing (the nested steps of a run: measured on the
+    beam, the two calls of a step took 28 us of its 0.59 ms before)."""
+    held = getattr(_HELD, "limit", None)
+    if held is not None and held <= n:
+        yield
+        return
     global _BLAS_LIBS
     if _BLAS_LIBS is None:
         _BLAS_LIBS = _controller().select(user_api="blas").lib_controllers
@@ -63,8 +89,10 @@ def blas_at_most(n: int) -> Iterator[None]:
         if threads is not None and threads > n:
             lib.set_num_threads(n)
             lowered.append((lib, threads))
+    _HELD.limit = n
     try:
         yield
     finally:
+        _HELD.limit = held
         for lib, threads in lowered:
             lib.set_num_threads(threads)
