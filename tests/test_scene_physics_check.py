@@ -88,6 +88,8 @@ def test_dynamics_fix_from_the_scene_and_the_command_line(tmp_path, capsys):
     assert sim.dynamics_fix is not None and sim.dynamics_fix.name == "warp-energy"
     default = build_simulator(scene(tmp_path / "p")).simulator  # "auto": the default fix
     assert default.dynamics_fix is not None and default.dynamics_fix.name == DEFAULT_FIX
+    # a scene's NNWarp runs its net and its step's factor in float64
+    assert default.net_dtype == np.float64 and default.linear.factor_dtype == np.float64
     paper = scene(tmp_path / "n", dynamics_fix="none")
     assert getattr(build_simulator(paper).simulator, "dynamics_fix", None) is None
     linear = Scene.from_dict({"method": {"name": "linear", "dynamics_fix": "auto"}})

@@ -976,10 +976,11 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
     if scene.bodies:
         return _build_bodies(scene, device, t0)
     setup = scene_setup(scene)
-    # a scene's NNWarp evaluates its net exactly
+    # a scene's NNWarp evaluates its net and solves its step exactly (float64)
     options = BuildOptions(
         net=_net(scene),
         net_dtype="float64",
+        solve_dtype="float64",
         refine=scene.method.refine,
         device=device,
         dynamics_fix=scene.method.dynamics_fix,
@@ -1041,6 +1042,7 @@ def _build_bodies(scene: Scene, device: str, t0: float) -> SceneSetup:
         options = BuildOptions(
             net=_net(one),
             net_dtype="float64",
+            solve_dtype="float64",
             refine=b.method.refine,
             device=device,
             dynamics_fix=b.method.dynamics_fix,
