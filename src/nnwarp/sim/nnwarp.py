@@ -517,6 +517,15 @@ NET_DTYPES = {"float32": np.float32, "float64": np.float64}
 """`nnwarp.sim.simulator.BuildOptions.net_dtype` names."""
 
 
+def net_dtype(options: BuildOptions) -> type:
+    """The numpy type of ``options.net_dtype``; `ParameterError` on another name."""
+    if options.net_dtype not in NET_DTYPES:
+        raise ParameterError(
+            f"net_dtype must be one of {', '.join(NET_DTYPES)}, got {options.net_dtype!r}"
+        )
+    return NET_DTYPES[options.net_dtype]
+
+
 def build(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
     """The "nnwarp" method of `nnwarp.sim.registry`: NNWarp with ``options.net``
     (default the shipped net of the body's material), refined by ``options.refine``."""
@@ -533,10 +542,7 @@ def build_rotated(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
 def _build(
     setup: Setup, options: BuildOptions, net: MLP | None, refine: int, repair: bool = True
 ) -> NNWarpSimulator:
-    if options.net_dtype not in NET_DTYPES:
-        raise ParameterError(
-            f"net_dtype must be one of {', '.join(NET_DTYPES)}, got {options.net_dtype!r}"
-        )
+    dtype = net_dtype(options)
     body = setup.body
     return NNWarpSimulator(
         setup.mesh,
@@ -545,7 +551,7 @@ def _build(
         **setup.linear_model(options.backend),
         factor_dtype=options.solve_dtype,
         field=setup.feature_field(),
-        net_dtype=NET_DTYPES[options.net_dtype],
+        net_dtype=dtype,
         refine=refine,
         material=body.constitutive(),
         damping=setup.stepping.damping,

@@ -39,12 +39,12 @@ from multiprocessing.shared_memory import SharedMemory
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from threadpoolctl import ThreadpoolController
 
 from nnwarp import errors
 from nnwarp.compiled import numba, one_thread
 from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.sim.state import State
+from nnwarp.sim.threads import one_blas_thread
 from nnwarp.substructure.stacked import StackedDomains, group_simulator
 
 if TYPE_CHECKING:
@@ -387,9 +387,6 @@ class SplitStep:
         self.split = int(split)
         self.n_nodes = self.split + worker.n_nodes
         self._last: tuple[State, State] | None = None  # (returned state, its local part)
-        # While the worker computes on the other core, this process's BLAS must not start
-        # a second thread (with it, the dragon's local half took 14.6 ms, without 8.4).
-        self._threads = ThreadpoolController()
 
     @property
     def net(self) -> MLP:
@@ -439,7 +436,10 @@ class SplitStep:
         self.worker.start_step(fresh, state.time)
         self._last = None
         try:
-            with self._threads.limit(limits=1, user_api="blas"), one_thread():
+            # While the worker computes on the other core, this process's BLAS and numba
+            # must not start a second thread (with it, the dragon's local half took 14.6
+            # ms, without 8.4).
+            with one_blas_thread(), one_thread():
                 local = self.local.step(local_state, forces[:s])
         finally:
             t = self.worker.finish_step()

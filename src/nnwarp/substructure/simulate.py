@@ -55,7 +55,7 @@ from nnwarp.nn.nets import load_shipped_net
 from nnwarp.nn.rotation import cross_rows
 from nnwarp.sim.frames import FrameMotion, InterfaceFit, polar_rotation
 from nnwarp.sim.linear import LowRankMass, check_forces
-from nnwarp.sim.nnwarp import NET_DTYPES
+from nnwarp.sim.nnwarp import net_dtype
 from nnwarp.sim.repair import RepairInfo, RepairOptions, repair_inversions
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import DENSITY, Setup
@@ -743,17 +743,13 @@ def build_substructured(
     linear = setup.linear_model(options.backend)
     linear.pop("fixed_dofs")
     linear["factor_dtype"] = options.solve_dtype
-    if options.net_dtype not in NET_DTYPES:
-        raise ParameterError(
-            f"net_dtype must be one of {', '.join(NET_DTYPES)}, got {options.net_dtype!r}"
-        )
     return SubstructuredSimulator(
         setup.mesh,
         setup.anchors,
         domains,
         net,
         **linear,
-        net_dtype=NET_DTYPES[options.net_dtype],  # every domain's, like full space's
+        net_dtype=net_dtype(options),  # every domain's, like full space's
         field=setup.feature_field(),
         workers=workers,
         material=body.constitutive(),
