@@ -19,6 +19,19 @@ from nnwarp.sim.dynamics_fix import DEFAULT_FIX, DYNAMICS_FIX_CHOICES
 HELP = argparse.ArgumentDefaultsHelpFormatter
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Check a command's output paths before any work (`nnwarp.files.check_output_file`,
+    `check_output_folder`): its parser's ``outputs`` default maps option names (argparse
+    dests) to "file" or "folder"; options not given (None) are skipped."""
+    from nnwarp.files import check_output_file, check_output_folder
+
+    for dest, kind in getattr(args, "outputs", {}).items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            check = check_output_file if kind == "file" else check_output_folder
+            check(value, "--" + dest.replace("_", "-"))
+
+
 def _write_json(path: str | None, data: object) -> None:
     """Write a command's figures as JSON (atomically) when ``--json PATH`` was given."""
     if path:
@@ -184,7 +197,7 @@ def _add_mesh_domains(msub: argparse._SubParsersAction) -> None:
     md.add_argument("--seed", type=int, default=0, help="--auto: CoACD's seed")
     md.add_argument("--resolution", default="24,4,4", help="stem cells of a generated beam")
     md.add_argument("--out", default=None, help="write the labels (authors' format) here")
-    md.set_defaults(func=_mesh_domains)
+    md.set_defaults(func=_mesh_domains, outputs={"out": "file"})
 
 
 def _data_generate(args: argparse.Namespace) -> int:
@@ -223,11 +236,12 @@ def _data_generate(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     from nnwarp.data.dataset import Dataset
-    from nnwarp.data.training import train_dataset
+    from nnwarp.data.training import train_dataset  # needs torch: its install hint first
     from nnwarp.errors import TrainingError
     from nnwarp.nn.train import DEFAULT_HIDDEN, TrainConfig
 
-    material = Dataset(args.data[0], verify=False).material
+    material = Dataset(args.data[0], verify=False).material  # a bad folder: before training
+
     hidden = tuple(args.hidden) if args.hidden else DEFAULT_HIDDEN.get(material, (16, 16))
     config = TrainConfig(
         hidden=hidden, lr=args.lr, batch_size=args.batch_size, epochs=args.epochs, seed=args.seed
@@ -501,7 +515,7 @@ def _add_solve(sub: argparse._SubParsersAction) -> None:
     so.add_argument("--out", default=None, help="output folder (default: [output] folder)")
     so.add_argument("--json", default=None, help="also write the figures to this JSON file")
     so.add_argument("--quiet", action="store_true", help="no progress lines")
-    so.set_defaults(func=_solve)
+    so.set_defaults(func=_solve, outputs={"json": "file"})
 
 
 def _render(args: argparse.Namespace) -> int:
@@ -689,7 +703,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         " on the CPU, e.g. to check it) (default: the numpy step on the CPU)",
     )
     si.add_argument("--quiet", action="store_true", help="no progress bar")
-    si.set_defaults(func=_simulate)
+    si.set_defaults(func=_simulate, outputs={"json": "file"})
 
 
 def _isomorphism(args: argparse.Namespace) -> int:
@@ -762,7 +776,7 @@ def _add_isomorphism(sub: argparse._SubParsersAction) -> None:
     )
     iso.add_argument("--json", default=None, help="write the results to this JSON file")
     iso.add_argument("--quiet", action="store_true", help="no progress lines")
-    iso.set_defaults(func=_isomorphism)
+    iso.set_defaults(func=_isomorphism, outputs={"json": "file"})
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -777,7 +791,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="run the demo and write its outputs", formatter_class=HELP)
     d.add_argument("--out", default="out", help="output folder")
     d.add_argument("--quick", action="store_true", help="a small, fast version")
-    d.set_defaults(func=_demo)
+    d.set_defaults(func=_demo, outputs={"out": "folder"})
 
     m = sub.add_parser("mesh", help="mesh tools", formatter_class=HELP)
     msub = m.add_subparsers(dest="mesh_command", required=True)
@@ -861,7 +875,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--fields-per-shard", type=int, default=4)
     g.add_argument("--quiet", action="store_true", help="no progress bar")
-    g.set_defaults(func=_data_generate)
+    g.set_defaults(func=_data_generate, outputs={"out": "folder"})
 
     t = sub.add_parser("train", help="train a net on a dataset", formatter_class=HELP)
     t.add_argument("data", nargs="+", help="dataset folder(s); several are pooled (one material)")
@@ -903,7 +917,7 @@ def build_parser() -> argparse.ArgumentParser:
         " layouts, loads and deformation levels; minutes, or seconds with --quick)",
     )
     ev.add_argument("--quiet", action="store_true", help="no progress lines")
-    ev.set_defaults(func=_evaluate)
+    ev.set_defaults(func=_evaluate, outputs={"json": "file", "out": "folder"})
 
     ex = sub.add_parser(
         "extrapolation",
@@ -913,7 +927,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--out", default="out/extrapolation", help="folder for the plots")
     ex.add_argument("--json", default=None, help="write the results to this JSON file")
     ex.add_argument("--quick", action="store_true", help="fewer magnitudes and directions")
-    ex.set_defaults(func=_extrapolation)
+    ex.set_defaults(func=_extrapolation, outputs={"json": "file", "out": "folder"})
 
     co = sub.add_parser(
         "compare", help="NNWarp against warping baselines and full FEM", formatter_class=HELP
@@ -1016,7 +1030,7 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--json", default=None, help="write the results to this JSON file")
     co.add_argument("--out", default=None, help="folder for the table, bar chart and renders")
     co.add_argument("--quiet", action="store_true", help="no progress lines")
-    co.set_defaults(func=_compare)
+    co.set_defaults(func=_compare, outputs={"json": "file", "out": "folder"})
 
     be = sub.add_parser("bench", help="the paper's Table 1 timings", formatter_class=HELP)
     be.add_argument("--models", default="beam,dragon,armadillo")
@@ -1043,7 +1057,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     be.add_argument("--json", default=None, help="write the rows to this JSON file")
     be.add_argument("--quiet", action="store_true", help="no progress lines")
-    be.set_defaults(func=_bench)
+    be.set_defaults(func=_bench, outputs={"json": "file"})
 
     _add_simulate(sub)
     _add_solve(sub)
@@ -1060,7 +1074,7 @@ def build_parser() -> argparse.ArgumentParser:
     re_.add_argument(
         "--fps", type=float, default=None, help="GIF frame rate (default: from the frame times)"
     )
-    re_.set_defaults(func=_render)
+    re_.set_defaults(func=_render, outputs={"out": "file"})
 
     vi = sub.add_parser(
         "view",
@@ -1092,7 +1106,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="no window: write one headless (EGL) frame after a scripted pull, then exit",
     )
     vi.add_argument("--frames", type=int, default=30, help="steps before the screenshot")
-    vi.set_defaults(func=_view)
+    vi.set_defaults(func=_view, outputs={"screenshot": "file"})
     return p
 
 
@@ -1108,6 +1122,7 @@ def main(argv: list[str] | None = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
+        _check_outputs(args)  # a bad output path is an error now, not after the work
         return int(args.func(args) or 0)
     except NNWarpError as exc:
         print(f"nnwarp: error: {exc}", file=sys.stderr)

@@ -2,9 +2,11 @@
 
 Every file nnwarp writes goes to a temporary name in its folder and is renamed into
 place (`atomic_path`), so a reader never sees a half-written file and an interrupted
-write leaves any previous file intact. `prepare_output_folder` and
-`prepare_output_file` check an output place before any work is done, so a bad
-``--out`` is an error up front, not after the work.
+write leaves any previous file intact; a path that is a folder, or lies under a file,
+is a `ParameterError` naming it, not an OSError. `prepare_output_folder` and
+`prepare_output_file` check an output place before any work is done (making the
+folder), and `check_output_folder` and `check_output_file` check one without making
+anything, so a bad ``--out`` or ``--json`` is an error up front, not after the work.
 """
 
 from __future__ import annotations
@@ -21,17 +23,109 @@ __all__ = [
     "atomic_path",
     "atomic_write_bytes",
     "atomic_write_with",
+    "check_output_file",
+    "check_output_folder",
     "prepare_output_file",
     "prepare_output_folder",
 ]
 
 
 def _publish(tmp: str, path: Path) -> None:
-    """Give the temporary file the usual permissions (mkstemp makes it 0600), rename it."""
+    """Give the temporary file the usual permissions (mkstemp makes it 0600), rename it.
+
+    Raises
+    ------
+    ParameterError
+        If ``path`` is a folder (it appeared since `atomic_path` checked), naming it.
+    """
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)
-    os.replace(tmp, path)
+    try:
+        os.replace(tmp, path)
+    except IsADirectoryError:
+        raise ParameterError(f"{path}: is a directory; give a file name") from None
+
+
+def _file_above(path: Path) -> Path | None:
+    """The nearest existing ancestor of ``path`` when it is not a folder, else None."""
+    above = next((a for a in path.parents if a.exists()), None)
+    return above if above is not None and not above.is_dir() else None
+
+
+def _check_place(path: Path, name: str, kind: str) -> None:
+    """Raise ParameterError when ``path`` cannot become a ``kind`` ("file" or "folder").
+
+    Checks, without making anything: the path is not an existing thing of the other
+    kind, no ancestor is a file, and the nearest existing folder (the path itself for
+    an existing folder) is writable. ``name`` starts each message (e.g. "--json o2").
+    """
+    if kind == "file" and path.is_dir():
+        raise ParameterError(f"{name}: is a directory; give a file name")
+    if kind == "file" and path.exists() and not path.is_file():
+        raise ParameterError(f"{name}: is not a regular file; give a file name")
+    if kind == "folder" and path.exists() and not path.is_dir():
+        raise ParameterError(f"{name}: is an existing file, not a folder")
+    above = _file_above(path)
+    if above is not None:
+        raise ParameterError(f"{name}: a parent, {above}, is an existing file, not a folder")
+    if kind == "folder" and path.is_dir():
+        where = path
+    else:
+        where = next((a for a in path.parents if a.exists()), Path("."))
+    if not os.access(where, os.W_OK | os.X_OK):
+        raise ParameterError(f"{name}: cannot write there ({where}: permission denied)")
+
+
+def check_output_file(path: Path | str, option: str = "output file") -> Path:
+    """Check, before any work and without making anything, that a file can be written
+    at ``path`` (by `atomic_path`).
+
+    Parameters
+    ----------
+    path : the file (it may exist: it is replaced when written; its folders may not,
+        they are made when it is written).
+    option : how messages name it (e.g. ``"--json"``).
+
+    Returns
+    -------
+    The file, as a Path.
+
+    Raises
+    ------
+    ParameterError
+        If the path is a folder or special file, a parent of it is a file, or the
+        nearest existing folder above it is not writable; the message names the option
+        and the path (``--json o2: is a directory; give a file name``).
+    """
+    p = Path(path)
+    _check_place(p, f"{option} {p}", "file")
+    return p
+
+
+def check_output_folder(path: Path | str, option: str = "output folder") -> Path:
+    """Check, before any work and without making anything, that an output folder can be
+    made (or used) at ``path``.
+
+    Parameters
+    ----------
+    path : the folder (it may exist, or not yet).
+    option : how messages name it (e.g. ``"--out"``).
+
+    Returns
+    -------
+    The folder, as a Path.
+
+    Raises
+    ------
+    ParameterError
+        If the path is an existing file, a parent of it is a file, or the folder (or
+        the nearest existing one above it) is not writable; the message names the
+        option and the path.
+    """
+    p = Path(path)
+    _check_place(p, f"{option} {p}", "folder")
+    return p
 
 
 def prepare_output_folder(path: Path | str, what: str = "output folder") -> Path:
@@ -103,10 +197,24 @@ def atomic_path(path: Path | str) -> Iterator[Path]:
     The temporary file has ``path``'s suffix (writers that look at it see the right
     format) and the usual permissions once published; on any error it is removed and
     ``path`` is left as it was.
+
+    Raises
+    ------
+    ParameterError
+        If ``path`` is a folder, lies under a file, or its folder cannot be made or
+        written; the message names the path.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    if path.is_dir():
+        raise ParameterError(f"{path}: is a directory; give a file name")
+    above = _file_above(path)
+    if above is not None:
+        raise ParameterError(f"{path}: a parent, {above}, is an existing file, not a folder")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    except OSError as exc:
+        raise ParameterError(f"{path}: cannot write there ({exc.strerror or exc})") from None
     os.close(fd)
     try:
         yield Path(tmp)

@@ -5,7 +5,8 @@ Layout of a dataset folder::
     config.json          the configuration and mesh checksum (written first; checked on resume)
     shard_00000.npz      pairs of a group of force fields
     shard_00000.json     the shard's checksum and counts (written after the shard)
-    manifest.json        configuration, seeds, versions, fields, splits, shard checksums
+    manifest.json        configuration, seeds, versions, fields, splits, shard checksums,
+                         and the mesh's checksum and absolute file paths (``mesh_files``)
 
 Every file is written to a temporary name and renamed, so a killed run leaves complete
 shards only. The manifest holds nothing that depends on timing or on the order in which
@@ -30,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nnwarp.data.fields import DIRECTIONS
+from nnwarp.data.fields import DIRECTIONS, check_circular_fraction, check_poisson_range
 from nnwarp.data.poses import PoseConfig
 from nnwarp.errors import DatasetError, ParameterError
 from nnwarp.files import atomic_write_bytes
@@ -94,6 +95,10 @@ class GenerationConfig:
             self.val_fraction + self.test_fraction >= 1
         ):
             raise ParameterError("val_fraction + test_fraction must be in [0, 1)")
+        if self.seed < 0:
+            raise ParameterError(f"seed must be >= 0, got {self.seed}")
+        check_poisson_range(self.poisson_range)
+        check_circular_fraction(self.circular_fraction)
 
     @property
     def n_fields(self) -> int:
@@ -184,6 +189,13 @@ def read_shard(path: Path) -> dict[str, np.ndarray]:
     """Load and validate one shard; never unpickles."""
     path = Path(path)
     try:
+        with open(path, "rb") as fh:
+            magic = fh.read(4)
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read shard ({exc})") from None
+    if magic not in (b"PK\x03\x04", b"PK\x05\x06"):  # numpy would try to unpickle it
+        raise DatasetError(f"{path}: not a valid .npz shard (not a zip archive)")
+    try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
     except ValueError as exc:
@@ -223,6 +235,13 @@ class Dataset:
     def __init__(self, folder: Path | str, verify: bool = True) -> None:
         self.folder = Path(folder)
         path = self.folder / "manifest.json"
+        if not self.folder.exists():
+            raise DatasetError(f"{self.folder}: no such dataset folder (it does not exist)")
+        if not self.folder.is_dir():
+            raise DatasetError(
+                f"{self.folder}: not a folder; a dataset is a folder holding manifest.json"
+                " (made by nnwarp data generate)"
+            )
         if not path.is_file():
             raise DatasetError(f"{self.folder}: no manifest.json (generation not finished?)")
         raw = path.read_bytes()

@@ -117,6 +117,58 @@ def _tilted(axis: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return d / np.linalg.norm(d)
 
 
+def check_poisson_range(poisson_range: tuple[float, float]) -> tuple[float, float]:
+    """Check the range Poisson's ratio is drawn from: lo <= hi, both inside (-1, 0.5).
+
+    Parameters
+    ----------
+    poisson_range : (lo, hi), as ``--poisson-min`` and ``--poisson-max``.
+
+    Returns
+    -------
+    (lo, hi) as floats.
+
+    Raises
+    ------
+    ParameterError
+        If the minimum is above the maximum, or either lies outside (-1, 0.5) (or is
+        not a number); the message says which.
+    """
+    try:
+        lo, hi = (float(v) for v in poisson_range)
+    except (TypeError, ValueError):
+        raise ParameterError(
+            f"Poisson range must be two numbers (min, max), got {poisson_range!r}"
+        ) from None
+    if lo > hi:
+        raise ParameterError(
+            f"Poisson range: the minimum {lo:g} is above the maximum {hi:g}"
+            " (--poisson-min must not exceed --poisson-max)"
+        )
+    for what, v in (("minimum", lo), ("maximum", hi)):
+        if not -1.0 < v < 0.5:
+            raise ParameterError(
+                f"Poisson range: the {what} {v:g} is outside (-1, 0.5), the ratios of a"
+                " stable isotropic material"
+            )
+    return lo, hi
+
+
+def check_circular_fraction(fraction: float) -> float:
+    """Check the expected fraction of circular force fields lies in [0, 1].
+
+    Raises
+    ------
+    ParameterError
+        If it does not (or is not a number).
+    """
+    if not 0.0 <= fraction <= 1.0:
+        raise ParameterError(
+            f"circular fraction (--circular-fraction) must be in [0, 1], got {fraction}"
+        )
+    return float(fraction)
+
+
 def sample_fields(
     n: int,
     rng: np.random.Generator,
@@ -140,11 +192,8 @@ def sample_fields(
     away : (3,) unit direction away from the anchors (`away_from_anchors`); needed by
         "tension" only.
     """
-    lo, hi = poisson_range
-    if not (-1.0 < lo <= hi < 0.5):
-        raise ParameterError(f"Poisson range must lie inside (-1, 0.5), got {poisson_range}")
-    if not 0.0 <= circular_fraction <= 1.0:
-        raise ParameterError(f"circular fraction must be in [0, 1], got {circular_fraction}")
+    lo, hi = check_poisson_range(poisson_range)
+    check_circular_fraction(circular_fraction)
     if directions not in DIRECTIONS:
         raise ParameterError(
             f"directions must be one of {', '.join(DIRECTIONS)}, got {directions!r}"

@@ -89,6 +89,10 @@ class PoseConfig:
             )
         if self.steps < 1:
             raise ParameterError(f"steps must be at least 1, got {self.steps}")
+        if not 0 < self.young < float("inf"):
+            raise ParameterError(f"young (Young's modulus) must be > 0, got {self.young}")
+        if not 0 < self.density < float("inf"):
+            raise ParameterError(f"density must be > 0, got {self.density}")
         if not self.overshoot > 0:
             raise ParameterError(f"overshoot must be > 0, got {self.overshoot}")
         if not self.max_displacement > 0:

@@ -39,6 +39,7 @@ import numpy as np
 
 from nnwarp.data.dataset import (
     FORMAT_VERSION,
+    Dataset,
     GenerationConfig,
     canonical_json,
     encode_shard,
@@ -50,16 +51,21 @@ from nnwarp.data.dataset import (
 from nnwarp.data.fields import FieldSpec, away_from_anchors, sample_fields
 from nnwarp.data.poses import PoseConfig, field_poses
 from nnwarp.errors import DatasetError, ParameterError
-from nnwarp.files import atomic_write_bytes, prepare_output_folder
+from nnwarp.files import atomic_write_bytes, check_output_folder, prepare_output_folder
 from nnwarp.mesh.anchors import anchors_from_file, anchors_where
 from nnwarp.mesh.generate import box_beam
-from nnwarp.mesh.io import read_mesh
+from nnwarp.mesh.io import on_disk, read_mesh
+from nnwarp.mesh.shipped import find_mesh
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.warp import WarpFrame
 
+REPO_ROOT = Path(__file__).resolve().parents[3]
+"""The source checkout (for an editable install): old datasets name meshes from it."""
+
 
 def load_training_mesh(config: GenerationConfig) -> tuple[TetMesh, np.ndarray]:
-    """The mesh and anchor nodes named by a configuration."""
+    """The mesh and anchor nodes named by a configuration (paths from the working
+    directory; `load_dataset_mesh` finds a finished dataset's from anywhere)."""
 
     if config.mesh == "beam":
         mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(24, 4, 4), name="beam")
@@ -70,6 +76,130 @@ def load_training_mesh(config: GenerationConfig) -> tuple[TetMesh, np.ndarray]:
     else:
         anchors = anchors_where(mesh, config.anchors)
     return mesh, anchors
+
+
+def mesh_files(config: GenerationConfig) -> dict[str, str | None]:
+    """The absolute paths of the configuration's mesh file and anchor file, as the
+    manifest's ``mesh_files`` records them so that the dataset's mesh is found from any
+    working directory: ``{"mesh": path or None (the generated beam), "anchors": path or
+    None (a predicate)}``."""
+    mesh = None if config.mesh == "beam" else str(Path(config.mesh).resolve())
+    anchors = str(Path(config.anchors).resolve()) if Path(config.anchors).is_file() else None
+    return {"mesh": mesh, "anchors": anchors}
+
+
+def _is_mesh(path: Path) -> bool:
+    """Whether a mesh file (or its .gz twin, or a TetGen basename's .node) is at path."""
+    return on_disk(path).is_file() or on_disk(Path(f"{path}.node")).is_file()
+
+
+def _unique(paths: list[Path]) -> list[Path]:
+    out: list[Path] = []
+    for p in paths:
+        if p.absolute() not in (q.absolute() for q in out):
+            out.append(p)
+    return out
+
+
+def _mesh_candidates(recorded: str, stored: str | None, folder: Path) -> list[Path]:
+    """Where a dataset's mesh may be, most likely first: the absolute path recorded at
+    generation, the configuration's path as given (from the working directory, the
+    source checkout, the dataset folder and the folder above it), then the shipped mesh
+    of the path's trailing name (e.g. ``nnwarp-authors/dummybar.1``)."""
+    given = Path(recorded)
+    paths = [Path(stored)] if stored else []
+    paths.append(given)
+    if not given.is_absolute():
+        paths += [REPO_ROOT / given, folder / given, folder.parent / given]
+    parts = [q for q in given.parts if q not in ("/", "..", ".")]
+    for i in range(len(parts)):
+        shipped = find_mesh(Path(*parts[i:]))
+        if shipped is not None:
+            paths.append(shipped)
+    return _unique([p for p in paths if _is_mesh(p)])
+
+
+def _dataset_anchors(
+    data: Dataset, mesh: TetMesh, mesh_file: Path, stored: str | None
+) -> np.ndarray:
+    """The anchors of a dataset's configuration on its mesh: the anchor file (found as
+    its mesh is) or the predicate."""
+    text = data.config.anchors
+    given = Path(text)
+    files = [Path(stored)] if stored else []
+    files.append(given)
+    if not given.is_absolute():
+        files += [REPO_ROOT / given, data.folder / given, data.folder.parent / given]
+    files.append(mesh_file.parent / given.name)  # beside the mesh, as shipped
+    for f in files:
+        if on_disk(f).is_file():
+            return anchors_from_file(f, mesh)
+    if stored:
+        raise DatasetError(
+            f"{data.folder}: the dataset's anchor file {text!r} (recorded as {stored}) is"
+            " not found; put it back there"
+        )
+    try:
+        return anchors_where(mesh, text)
+    except ParameterError as exc:
+        raise DatasetError(f"{data.folder}: the dataset's anchors {text!r}: {exc}") from None
+
+
+def load_dataset_mesh(dataset: Dataset | Path | str) -> tuple[TetMesh, np.ndarray, str]:
+    """The mesh and anchors a finished dataset was generated on, found from any working
+    directory.
+
+    The mesh is looked for at the absolute path the manifest records (``mesh_files``),
+    then at the configuration's path from the working directory, the source checkout,
+    the dataset folder and the folder above it, then as a shipped mesh of the path's
+    trailing name (`nnwarp.mesh.shipped.find_mesh`); the first whose mesh and anchors
+    have the manifest's checksum is taken. The generated beam (``"beam"``) is made again.
+
+    Parameters
+    ----------
+    dataset : the dataset, or its folder.
+
+    Returns
+    -------
+    mesh (named "beam"), anchors (k,) node indices, and the mesh file (or "generated box
+    beam 24x4x4").
+
+    Raises
+    ------
+    DatasetError
+        If the mesh (or its anchor file) is found nowhere, or only meshes that differ
+        from the one the dataset was generated on; the message names the dataset and
+        the mesh path it records.
+    """
+    data = dataset if isinstance(dataset, Dataset) else Dataset(dataset, verify=False)
+    config = data.config
+    want = (data.manifest.get("mesh") or {}).get("sha256")
+    if config.mesh == "beam":
+        mesh, anchors = load_training_mesh(config)
+        return mesh, anchors, "generated box beam 24x4x4"
+    stored = data.manifest.get("mesh_files") or {}
+    candidates = _mesh_candidates(config.mesh, stored.get("mesh"), data.folder)
+    if not candidates:
+        if stored.get("mesh"):
+            where, fix = f" (recorded as {stored['mesh']})", "put the mesh back there"
+        else:
+            where, fix = "", "run nnwarp from the folder the dataset was generated in"
+        raise DatasetError(
+            f"{data.folder}: the dataset's mesh {config.mesh!r}{where} is not found (also"
+            f" looked from the working directory, the dataset folder and the shipped"
+            f" meshes); {fix}"
+        )
+    for path in candidates:
+        mesh = read_mesh(path, name="beam")
+        anchors = _dataset_anchors(data, mesh, path, stored.get("anchors"))
+        if want is None or _mesh_checksum(mesh, anchors) == want:
+            return mesh, anchors, str(path)
+    raise DatasetError(
+        f"{data.folder}: the dataset's mesh {config.mesh!r} with anchors"
+        f" {config.anchors!r} differs from the one it was generated on (checksum"
+        f" {str(want)[:12]}...): found {', '.join(map(str, candidates))}, but not that"
+        " mesh; put the original mesh back there"
+    )
 
 
 def field_specs(config: GenerationConfig, mesh: TetMesh, anchors: np.ndarray) -> list[FieldSpec]:
@@ -157,10 +287,16 @@ def _resume_record(config: GenerationConfig, checksum: str) -> dict:
 
 
 def _check_resume(path: Path, config: GenerationConfig, checksum: str) -> None:
-    """Refuse to resume into a folder made from another configuration or mesh."""
+    """Refuse to resume into a folder made from another configuration or mesh.
+
+    A folder with a configuration but no shard and no manifest (a run that failed or
+    was stopped before its first shard) holds nothing to keep, and is started afresh.
+    """
     import json
 
     folder = path.parent
+    if not any(folder.glob("shard_*")) and not (folder / "manifest.json").exists():
+        return
     try:
         old = json.loads(path.read_bytes())
     except (OSError, ValueError) as exc:
@@ -329,7 +465,9 @@ def generate_dataset(
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ParameterError(f"--workers must be a positive number of processes, got {workers!r}")
-    folder = prepare_output_folder(out, "--out")
+    # Everything is checked before the folder is touched: a bad option leaves nothing
+    # behind that would refuse the next run (the configuration checks itself when made).
+    check_output_folder(out, "--out")
     if config.n_fields < 2 and config.val_fraction > 0:
         warnings.warn(
             f"--poses {config.poses} with --steps {config.pose.steps} is 1 force field:"
@@ -339,6 +477,8 @@ def generate_dataset(
         )
     mesh, anchors = load_training_mesh(config)
     checksum = _mesh_checksum(mesh, anchors)
+    specs = field_specs(config, mesh, anchors)
+    folder = prepare_output_folder(out, "--out")
     cfg_path = folder / "config.json"
     if cfg_path.exists():
         _check_resume(cfg_path, config, checksum)
@@ -347,7 +487,6 @@ def generate_dataset(
         if _OWN_TEMPORARY.match(stale.name):
             stale.unlink(missing_ok=True)
 
-    specs = field_specs(config, mesh, anchors)
     k = config.fields_per_shard
     n_shards = math.ceil(len(specs) / k)
     groups = {s: list(range(s * k, min(len(specs), (s + 1) * k))) for s in range(n_shards)}
@@ -394,6 +533,7 @@ def generate_dataset(
             "anchors": int(len(anchors)),
             "sha256": checksum,
         },
+        "mesh_files": mesh_files(config),
         "versions": _versions(),
         "fields": [s.as_dict() for s in specs],
         "splits": split_fields(len(specs), config.seed, config.val_fraction, config.test_fraction),

@@ -35,13 +35,15 @@ import numpy as np
 
 from nnwarp.data.dataset import Dataset
 from nnwarp.data.fields import FieldSpec, angles_to_direction, sample_fields
+from nnwarp.data.runner import load_dataset_mesh
 from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2, summarize
 from nnwarp.evaluate.reference import ReferenceMaterial, build_exact
 from nnwarp.evaluate.trajectory import trajectory_study
+from nnwarp.files import check_output_folder
 from nnwarp.mesh.anchors import anchors_from_file, anchors_where
 from nnwarp.mesh.generate import box_beam
-from nnwarp.mesh.io import on_disk, read_mesh
+from nnwarp.mesh.io import read_mesh
 from nnwarp.mesh.load import beam_like
 from nnwarp.mesh.shipped import find_mesh
 from nnwarp.mesh.tetmesh import TetMesh
@@ -53,7 +55,6 @@ from nnwarp.sim.run import run_simulation
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.solvers.newton import NewtonOptions
 
-REPO_ROOT = Path(__file__).resolve().parents[3]
 AUTHORS_BEAM = "nnwarp-authors/dummybar.1"
 """The authors' beam, found by `nnwarp.mesh.shipped.find_mesh` (shipped in the package)."""
 
@@ -204,26 +205,26 @@ def static_poses(
 
 
 def load_beam(dataset: str | Path | None = None) -> tuple[TetMesh, np.ndarray, str]:
-    """The training beam: the dataset's mesh, else the authors' beam, else a box beam.
+    """The training beam: the dataset's mesh if a dataset is given, else the authors'
+    beam, else a box beam.
+
+    Parameters
+    ----------
+    dataset : dataset folder; its mesh and anchors are found as
+        `nnwarp.data.runner.load_dataset_mesh` finds them (from any working directory).
 
     Returns
     -------
     mesh, anchors (k,), a description.
-    """
 
+    Raises
+    ------
+    DatasetError
+        If a dataset is given and its mesh cannot be found (never the default beam
+        instead); the message names the dataset and the mesh path it records.
+    """
     if dataset is not None:
-        config = Dataset(dataset, verify=False).config
-        paths = []
-        for p in (config.mesh, config.anchors):
-            q = Path(p)
-            if not q.exists() and not q.is_absolute() and (REPO_ROOT / q).exists():
-                q = REPO_ROOT / q
-            paths.append(q)
-        if config.mesh != "beam" and on_disk(Path(str(paths[0]) + ".node")).exists():
-            mesh = read_mesh(paths[0], name="beam")
-            if paths[1].is_file():
-                return mesh, anchors_from_file(paths[1], mesh), str(paths[0])
-            return mesh, anchors_where(mesh, config.anchors), str(paths[0])
+        return load_dataset_mesh(dataset)
     beam = find_mesh(AUTHORS_BEAM)
     if beam is not None:
         mesh = read_mesh(beam, name="beam")
@@ -478,7 +479,7 @@ def run_evaluation(
     material = material or ReferenceMaterial()
     trajectory = (not quick) if trajectory is None else trajectory
     t_start = time.perf_counter()
-    outdir = Path(out) if out is not None else None
+    outdir = check_output_folder(out, "out") if out is not None else None
     mesh, anchors, beam_name = load_beam(dataset)
     fractions = QUICK_FRACTIONS if quick else FULL_FRACTIONS
     centroid = mesh.X[anchors].mean(axis=0)

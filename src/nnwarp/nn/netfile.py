@@ -140,6 +140,20 @@ def save_net(path: str | os.PathLike[str], mlp: MLP) -> Path:
     return path
 
 
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
+"""The first bytes of an .npz: a zip archive (with members, or empty), as numpy tells."""
+_NPY_MAGIC = b"\x93NUMPY"
+"""The first bytes of a single .npy array."""
+
+
+def _reason(exc: BaseException) -> str:
+    """What numpy or zipfile said, without numpy's advice to unpickle the file."""
+    text = str(exc)
+    if "pickle" in text:
+        return "numpy does not recognize it as an archive"
+    return text or type(exc).__name__
+
+
 def _read_arrays(path: Path) -> dict[str, np.ndarray]:
     """Read every array of the archive at ``path``; raise NetFileError on any failure."""
     if not path.exists():
@@ -147,10 +161,19 @@ def _read_arrays(path: Path) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise NetFileError(path, "not a regular file")
     try:
+        with open(path, "rb") as fh:
+            magic = fh.read(len(_NPY_MAGIC))
+    except OSError as exc:
+        raise NetFileError(path, f"cannot read the network file ({exc.strerror or exc})") from exc
+    if magic.startswith(_NPY_MAGIC):
+        raise NetFileError(path, "holds a single .npy array, not an .npz network archive")
+    if not magic.startswith(_ZIP_MAGIC):  # numpy would try to unpickle it: never
+        what = "it is empty" if not magic else "it is not a zip archive"
+        raise NetFileError(path, f"not a valid .npz network file ({what})")
+    try:
         archive = np.load(path, allow_pickle=False)
     except (*_ZIP_ERRORS, ValueError) as exc:
-        # Neither an .npz nor an .npy: numpy would have to unpickle it, which we refuse.
-        raise NetFileError(path, f"not a readable .npz network file ({exc})") from exc
+        raise NetFileError(path, f"not a valid .npz network file ({_reason(exc)})") from exc
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise NetFileError(path, "holds a single .npy array, not an .npz network archive")
     arrays: dict[str, np.ndarray] = {}
