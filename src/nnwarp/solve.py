@@ -192,8 +192,10 @@ def _buckling_check(setup: object, forces: np.ndarray, method: str) -> dict | No
     """The load's buckling check (`nnwarp.sim.stability`), with a warning where the load
     exceeds the linear branch's first buckling load and the method is not full FEM: every
     method built on linear elasticity stays on that branch, full FEM finds another."""
+    body = setup.body.elastic_body()
+    body.assembler.check_static_support()  # a clear error before the check's warnings
     try:
-        stability = linear_stability(setup.body.elastic_body(), forces)
+        stability = linear_stability(body, forces)
     except NNWarpError as exc:
         warnings.warn(f"no buckling check: {exc}", stacklevel=3)
         return None

@@ -127,11 +127,12 @@ def test_small_load_static_solution_approaches_linear_like_load_squared(
         u_lin = linear.static_solve(f)
         u, _ = solve_static(body, f, options=options)
         # equilibrium f_int(u) = f_ext on the free DOFs, to the Newton tolerance (its
-        # absolute floor atol included: at rtol = 1e-11 the residual's round-off floor,
-        # 3-6e-12 here, is near rtol * ||f||)
+        # absolute floor, the body's round-off, included: at rtol = 1e-11 the residual's
+        # round-off floor, 3-6e-12 here, is near rtol * ||f||)
         asm = body.assembler
         residual = np.linalg.norm(asm.restrict(body.internal_forces(u) - f))
-        assert residual <= max(options.atol, options.rtol * np.linalg.norm(asm.restrict(f)))
+        floor = body.force_round_off
+        assert residual <= max(floor, options.rtol * np.linalg.norm(asm.restrict(f)))
         scales.append(s)
         diffs.append(np.linalg.norm(u - u_lin))
         relative.append(diffs[-1] / np.linalg.norm(u_lin))
@@ -444,3 +445,46 @@ def test_lagged_factor_steps_land_on_the_exact_newton_steps(
     assert cg > 0 and made_lagged < made_exact / 3
     assert np.linalg.norm(lagged - exact) <= 1e-6 * np.linalg.norm(exact)
     assert FullSimulator(beam, clamped(beam), material).newton.lagged == LAGGED
+
+
+@pytest.mark.filterwarnings("ignore:the load")
+@pytest.mark.parametrize("scale", [1e-3, 1e-1, 1.0])
+def test_a_small_load_is_solved_not_taken_as_converged_at_rest(beam: TetMesh, scale: float) -> None:
+    """Newton's floor is the body's round-off, not 1e-10 force units: that fixed floor
+    took u = 0 as converged for every load below 1e-4 (here all three are). A small load
+    is in the linear range, so u(s f) / s is the same for each s, to the accuracy the
+    round-off leaves (`ElasticBody.force_round_off` over the load)."""
+    body = ElasticBody(beam, NeoHookean.from_young_poisson(YOUNG, POISSON), clamped(beam))
+    f = gravity(body, 1e-5)  # max |u| ~ 2e-6, 5e-7 of the beam's length
+    load = np.linalg.norm(body.assembler.restrict(f))
+    assert load < 1e-4 and body.force_round_off < 1e-10
+    u_ref, _ = solve_static(body, f, options=NewtonOptions(rtol=1e-9))
+    u, result = solve_static(body, scale * f, options=NewtonOptions(rtol=1e-9))
+    accuracy = max(1e-7, 10 * body.force_round_off / (scale * load))
+    assert np.abs(u / scale - u_ref).max() <= accuracy * np.abs(u_ref).max()
+
+
+def test_a_load_below_the_round_off_is_refused(beam: TetMesh) -> None:
+    body = ElasticBody(beam, NeoHookean.from_young_poisson(YOUNG, POISSON), clamped(beam))
+    f = gravity(body, 1e-5)
+    with pytest.raises(ParameterError, match="round-off of the material"):
+        solve_static(body, 1e-9 * f)
+    with pytest.warns(UserWarning, match="accurate to about"):
+        solve_static(body, 1e-4 * f)
+    assert np.all(solve_static(body, 0.0 * f)[0] == 0.0)  # no load: the rest pose
+
+
+def test_the_round_off_estimate_bounds_the_measured_one(beam: TetMesh) -> None:
+    """`force_round_off` against ||f_int(x) - K0 x|| at |x| ~ 1e-10 (where the
+    quadratic term is far below round-off), for two materials and stiffnesses."""
+    rng = np.random.default_rng(3)
+    for material in (
+        NeoHookean.from_young_poisson(YOUNG, POISSON),
+        StVK.from_young_poisson(1e9, 0.45),
+    ):
+        body = ElasticBody(beam, material, clamped(beam))
+        K0 = body.stiffness(None, project=False)
+        x = 1e-10 * rng.standard_normal(body.assembler.n_free)
+        g = body.assembler.restrict(body.internal_forces(body.assembler.expand(x)))
+        measured = np.linalg.norm(g - K0 @ x)
+        assert 2.0 * measured < body.force_round_off < 200.0 * measured

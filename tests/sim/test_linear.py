@@ -10,6 +10,7 @@ import scipy.sparse.linalg as spla
 from nnwarp.errors import ParameterError
 from nnwarp.fem.loads import CircularField, DirectionalField, Gravity, PointForces
 from nnwarp.mesh.generate import box_beam
+from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import ImplicitEuler, Newmark
 from nnwarp.sim.linear import LinearSimulator
 
@@ -233,3 +234,28 @@ def test_float32_factor_steps_within_its_precision_of_float64():
     np.testing.assert_allclose(runs[None], runs["float32"], rtol=0, atol=1e-12 * np.abs(ref).max())
     with pytest.raises(ParameterError, match="factor_dtype"):
         LinearSimulator(mesh, anchors, factor_dtype="float16", factorize=False)
+
+
+@pytest.mark.parametrize(
+    ("anchors", "free"),
+    [([0], "3 rigid motion"), ([0, 1], "1 rigid motion"), ([], "all six")],
+)
+def test_a_static_solve_refuses_anchors_that_leave_a_rigid_motion(anchors, free) -> None:  # noqa: ANN001
+    """One anchored node leaves the rotations about it, two the rotation about their
+    line: K is singular, and its factorization gave max |u| ~ 1e13 before this check."""
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(6, 1, 1))
+    f = np.ones((mesh.n_nodes, 3))
+    if anchors:
+        sim = LinearSimulator(mesh, np.array(anchors), young=1e3, poisson=0.3)
+    else:  # a part with no anchor at all: a second beam beside an anchored one
+        two = TetMesh(
+            np.vstack([mesh.X, mesh.X + [0.0, 3.0, 0.0]]),
+            np.vstack([mesh.tets, mesh.tets + mesh.n_nodes]),
+        )
+        face = np.flatnonzero(mesh.X[:, 0] <= mesh.X[:, 0].min() + 1e-9)
+        sim, f = LinearSimulator(two, face, young=1e3, poisson=0.3), np.ones((two.n_nodes, 3))
+    with pytest.raises(ParameterError, match=f"leave {free}"):
+        sim.static_solve(f)
+    face = np.flatnonzero(mesh.X[:, 0] <= mesh.X[:, 0].min() + 1e-9)
+    ok = LinearSimulator(mesh, face[:3], young=1e3, poisson=0.3)  # three, not on a line
+    assert np.isfinite(ok.static_solve(f[: mesh.n_nodes])).all()

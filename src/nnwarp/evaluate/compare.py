@@ -416,6 +416,7 @@ def run_comparison(
     check = setup_check(setup)
     stability = None
     if config.static:  # does the load buckle the body? (seconds; minutes for the solves)
+        check.body.assembler.check_static_support()  # a clear error before its warnings
         try:
             stability = linear_stability(check.body, forces)
         except NNWarpError as exc:

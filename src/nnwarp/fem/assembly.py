@@ -17,6 +17,7 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse import csgraph
 
 from nnwarp.errors import ParameterError
 from nnwarp.fem import fused as _fused
@@ -30,6 +31,11 @@ from nnwarp.fem.elements import (
 from nnwarp.fem.materials import NeoHookean
 from nnwarp.fem.projection import project_psd
 from nnwarp.mesh.tetmesh import TetMesh
+
+ROUND_OFF = 4.0
+"""Factor of `ElasticBody.force_round_off` over ``eps (|mu| + |lam|) ||S||``: 5-30 x the
+round-off measured (the estimate's docstring), so that a Newton floor set to it is
+reached, and small beside any load it can resolve."""
 
 
 class Assembler:
@@ -87,6 +93,52 @@ class Assembler:
             keep = ~dof_fixed[self.free_nodes].reshape(-1)
             self._slot, self._indices, self._indptr = self._drop_dofs(keep)
         self.nnz = len(self._indices)
+
+    def check_static_support(self) -> None:
+        """Raise unless the fixed DOFs hold every part of the mesh against all six rigid
+        motions, so that a static solve K u = f has one solution.
+
+        Per connected part of the mesh (tets sharing nodes), the rigid motions' values at
+        its fixed DOFs (translations e_c; rotations e_k x (x - centroid) / size) must
+        have rank 6: one anchored node leaves the rotations about it free, collinear
+        anchors the rotation about their line, and a part with no fixed DOF all six.
+        A singular K would otherwise be factorized with a tiny pivot and give a huge
+        displacement (measured: max |u| 9e12 on a beam anchored at one node).
+
+        Raises
+        ------
+        ParameterError
+            Naming the part (its first node), its fixed DOFs and the motions left free.
+        """
+        mesh, n = self.mesh, self.mesh.n_nodes
+        tets = mesh.tets
+        rows = np.repeat(tets[:, :1], 3, axis=1).ravel()
+        A = sp.csr_matrix((np.ones(rows.size), (rows, tets[:, 1:].ravel())), shape=(n, n))
+        parts, label = csgraph.connected_components(A, directed=False)
+        fixed = np.zeros(3 * n, dtype=bool)
+        fixed[self.fixed_dofs] = True
+        fixed = fixed.reshape(n, 3)
+        for part in range(parts):
+            nodes = np.flatnonzero(label == part)
+            X = mesh.X[nodes]
+            size = max(float(np.ptp(X, axis=0).max()), 1e-300)
+            r = (X - X.mean(axis=0)) / size
+            # (k,3,6): the six rigid motions' displacement at each node
+            modes = np.zeros((len(nodes), 3, 6))
+            modes[:, [0, 1, 2], [0, 1, 2]] = 1.0
+            for axis in range(3):
+                modes[:, :, 3 + axis] = np.cross(np.eye(3)[axis], r)
+            held = modes[fixed[nodes]]  # (fixed DOFs of the part, 6)
+            sv = np.linalg.svd(held, compute_uv=False) if len(held) else np.zeros(0)
+            free = 6 - int(np.sum(sv > 1e-8 * max(float(sv.max(initial=0.0)), 1.0)))
+            if free:
+                which = "all six rigid motions" if not len(held) else f"{free} rigid motion(s)"
+                raise ParameterError(
+                    f"{mesh.name}: the part with node {nodes[0]} ({len(nodes)} nodes) has"
+                    f" {len(held)} fixed DOF(s), which leave {which} free: a static solve"
+                    " has no unique solution; anchor at least three nodes not on one line"
+                    " in every part (or run a dynamic simulation)"
+                )
 
     def _drop_dofs(self, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The pattern of the free-node matrix with only the DOFs ``keep`` (3 nf,) bool.
@@ -302,6 +354,24 @@ class ElasticBody:
             self.partial_dofs,
             fused=None if self._fused_request is None else self._fused_request and neo,
         )
+
+    @cached_property
+    def force_round_off(self) -> float:
+        """Norm over the free DOFs of the round-off in `internal_forces` (force units):
+        ``ROUND_OFF eps (|mu| + |lam|) ||S||``, S_a = sum over node a's tets of
+        V_e |grad N_a| (the force a unit stress puts on the node). The stress of a
+        nonlinear material near F = I is a difference of O(mu + lam) terms (Neo-Hookean:
+        mu F - mu F^-T + ...), so its forces carry that much absolute round-off however
+        small the load: measured as ||f_int(x) - K0 x|| at |x| ~ 1e-9: 0.12-0.18 of
+        ``eps (|mu| + |lam|) ||S||`` (Neo-Hookean, StVK; E = 1e4 and 1e9, two
+        resolutions) and 0.5-0.8 (co-rotational's SVD). Full FEM's Newton floor
+        (`nnwarp.sim.full`)."""
+        m = self.material
+        scale = abs(float(m.mu)) + abs(float(m.lam))
+        per_node = self.volumes[:, None] * np.linalg.norm(self.grads, axis=2)  # (m,4)
+        S = np.bincount(self.mesh.tets.ravel(), per_node.ravel(), self.mesh.n_nodes)
+        S_free = self.assembler.restrict(np.repeat(S[:, None], 3, axis=1))
+        return ROUND_OFF * float(np.finfo(np.float64).eps) * scale * float(np.linalg.norm(S_free))
 
     @cached_property
     def node_volume(self) -> np.ndarray:

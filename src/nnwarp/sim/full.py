@@ -10,13 +10,14 @@ only the numeric factorization repeats across Newton iterations and time steps.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.errors import ConvergenceError
+from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
@@ -88,6 +89,37 @@ class IncrementalPotential:
         return self.body.assembler.linear_combination([(1.0, K), (1.0, self.A)])
 
 
+def with_round_off_floor(options: NewtonOptions, body: ElasticBody) -> NewtonOptions:
+    """The options with the body's round-off (`ElasticBody.force_round_off`) as Newton's
+    absolute floor, unless they set one (``atol``)."""
+    if options.atol is not None:
+        return options
+    return replace(options, atol=body.force_round_off)
+
+
+def _check_resolvable(
+    body: ElasticBody, f: np.ndarray, options: NewtonOptions, lift: np.ndarray | None
+) -> None:
+    """Refuse a load (f,) within the round-off of the material's forces (Newton would
+    take the rest pose as converged); warn where rtol cannot be reached above it."""
+    load, floor = float(np.linalg.norm(f)), float(options.atol)
+    if lift is not None or load == 0.0 or options.rtol * load >= floor:
+        return
+    if load <= 10.0 * floor:
+        raise ParameterError(
+            f"the load (norm {load:.3g}) is within 10 x the round-off of the material's"
+            f" internal forces ({floor:.3g}: mu {body.material.mu:.3g}, lam"
+            f" {body.material.lam:.3g}): full FEM cannot resolve it; scale the load or"
+            " the units (e.g. kPa and mm instead of Pa and m)"
+        )
+    warnings.warn(
+        f"the load (norm {load:.3g}) is only {load / floor:.3g} x the round-off of the"
+        f" material's internal forces ({floor:.3g}): full FEM's static pose is accurate"
+        f" to about {floor / load:.1e} relative, not rtol = {options.rtol:g}",
+        stacklevel=3,
+    )
+
+
 def solve_static(
     body: ElasticBody,
     forces: np.ndarray,
@@ -133,7 +165,9 @@ def solve_static(
     f_full = check_forces(forces, body.mesh.n_nodes)
     f = asm.restrict(f_full)
     x = asm.restrict(u0) if u0 is not None else np.zeros(asm.n_free)
-    options = options or NewtonOptions()
+    asm.check_static_support()
+    options = with_round_off_floor(options or NewtonOptions(), body)
+    _check_resolvable(body, f, options, lift)
     # A stricter curvature condition keeps steps short where the energy is far from
     # quadratic (large rotations, near-inverted tets), where c2 = 0.9 overshoots.
     attempts = [options]
@@ -304,7 +338,7 @@ class FullSimulator(Dynamics):
                 objective,
                 u0 + self.integrator.dt * v0,
                 force_scale=max(scale, 1e-300),
-                options=self.newton,
+                options=with_round_off_floor(self.newton, self.body),
                 factor=self.factor,
             )
         self.factor = getattr(result, "factor", self.factor)

@@ -515,6 +515,7 @@ class LinearSimulator(Dynamics):
         prescribed DOFs at their final values."""
         f = check_forces(forces, self.mesh.n_nodes)
         if self._static_factor is None:
+            self.assembler.check_static_support()
             self._static_factor = Cholesky(self.K.tocsc(), self.factor.backend)
         rhs = self.assembler.restrict(f)
         if self.prescribed is None:

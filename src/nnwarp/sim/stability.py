@@ -148,6 +148,7 @@ def linear_stability(
     """
     f_full = check_forces(forces, body.mesh.n_nodes)
     asm = body.assembler
+    asm.check_static_support()
     K0 = body.stiffness(None, project=False).tocsc()
     if solve_K is None:
         solve_K = Cholesky(K0).solve

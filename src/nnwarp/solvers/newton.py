@@ -39,7 +39,7 @@ from nnwarp.errors import ConvergenceError, FactorizationError, ParameterError
 from nnwarp.solvers.cholesky import Cholesky
 from nnwarp.solvers.linesearch import wolfe_line_search
 
-__all__ = ["LAGGED", "NewtonObjective", "NewtonOptions", "NewtonResult", "newton_minimize"]
+__all__ = ["ATOL", "LAGGED", "NewtonObjective", "NewtonOptions", "NewtonResult", "newton_minimize"]
 
 # Below this many units of round-off in the energy, the predicted decrease g.d cannot be
 # verified by comparing energies, so the full Newton step is taken unchecked.
@@ -68,6 +68,10 @@ class NewtonObjective(Protocol):
         ...
 
 
+ATOL = 1e-10
+"""`NewtonOptions.atol` where neither the options nor the caller set one."""
+
+
 @dataclass(frozen=True)
 class NewtonOptions:
     """Tolerances and limits of `newton_minimize`.
@@ -77,7 +81,12 @@ class NewtonOptions:
     rtol : converged when ||g|| <= rtol * force_scale (force_scale given by the caller,
         e.g. the norm of the external forces).
     atol : absolute floor of the tolerance: converged when ||g|| <= max(atol, rtol *
-        force_scale), in the units of the gradient (force).
+        force_scale), in the units of the gradient (force). None (default): `ATOL`,
+        except where the caller knows the problem's round-off: full FEM
+        (`nnwarp.sim.full`) puts in the body's `ElasticBody.force_round_off`, since a
+        fixed floor in force units is a different share of every problem (1e-10 took
+        u = 0 as converged for any load below 1e-4 N, and lies below the round-off of
+        a stiff material in SI units).
     max_iter : most Newton iterations (Hessian factorizations with their line search).
     c1, c2 : strong Wolfe constants of the line search, 0 < c1 < c2 < 1.
     regularization : first diagonal shift, relative to the mean absolute diagonal of H,
@@ -91,7 +100,7 @@ class NewtonOptions:
     """
 
     rtol: float = 1e-6
-    atol: float = 1e-10
+    atol: float | None = None
     max_iter: int = 50
     c1: float = 1e-4
     c2: float = 0.9
@@ -100,7 +109,7 @@ class NewtonOptions:
     lagged: int = 0
 
     def __post_init__(self) -> None:
-        if not (self.rtol >= 0.0 and self.atol >= 0.0):
+        if not (self.rtol >= 0.0 and (self.atol is None or self.atol >= 0.0)):
             raise ParameterError(
                 f"NewtonOptions: rtol and atol must be >= 0, got {self.rtol}, {self.atol}"
             )
@@ -297,7 +306,7 @@ def newton_minimize(
         raise ParameterError(f"force_scale must be finite and >= 0, got {force_scale}")
     if factor is not None and factor.n != x.size:
         raise ParameterError(f"factor is for n={factor.n} unknowns, x0 has {x.size}")
-    tol = max(options.atol, options.rtol * force_scale)
+    tol = max(ATOL if options.atol is None else options.atol, options.rtol * force_scale)
     clock = _Clock()
 
     start = time.perf_counter()
