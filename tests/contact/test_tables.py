@@ -116,3 +116,24 @@ def test_refining_frames_is_refused_with_colliders():
     with pytest.raises(ParameterError, match="on_residual"):
         scene.with_overrides(on_residual="refine")
     assert Scene.from_dict({**data, "colliders": []}).method.on_residual == "refine"
+
+
+def test_a_body_inside_a_collider_at_rest_is_refused():
+    """A plane through the default beam (its rest pose half below the plane) would be
+    pushed out by contact in the first frames and crushed; the shipped scenes touch."""
+    for point, inside in (([0.0, 0.0, 0.0], True), ([0.0, -0.5, 0.0], False)):
+        plane = {"type": "plane", "point": point, "normal": [0.0, 1.0, 0.0]}
+        scene = Scene.from_dict({"colliders": [plane], "output": {"frames": 1}})
+        small = scene.with_overrides(resolution=[6, 1, 1])
+        if inside:
+            with pytest.raises(ParameterError, match=r"inside \[\[colliders\]\] #1 at rest"):
+                build_simulator(small)
+        else:
+            build_simulator(small).simulator.close()
+
+
+def test_an_output_name_is_a_plain_file_name():
+    for name in ("../../escape", "a/b", "..", "c\\d"):
+        with pytest.raises(ParameterError, match=r"\[output\] name must be a plain file name"):
+            Scene.from_dict({"output": {"name": name}})
+    assert Scene.from_dict({"output": {"name": "beam.v2"}}).output.name == "beam.v2"

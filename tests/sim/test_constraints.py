@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
 from nnwarp.errors import ParameterError
 from nnwarp.fem.assembly import Assembler, ElasticBody
-from nnwarp.fem.loads import Traction
+from nnwarp.fem.loads import PointForces, Traction
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.anchors import component_dofs, constraint_nodes
 from nnwarp.mesh.generate import box_beam
@@ -138,3 +140,17 @@ def test_an_anchor_file_outside_scenes_is_read_per_dof(tmp_path) -> None:  # noq
     assert body.anchors.tolist() == [0] and body.fixed_dofs.tolist() == [5, 7]
     with pytest.warns(UserWarning, match="only some of their 3 DOFs"):
         assert load_mesh(str(base))[1].tolist() == [0, 1, 2]
+
+
+def test_a_load_on_fixed_dofs_only_is_reported() -> None:
+    """A point force on anchored nodes moves nothing: said, not silently dropped."""
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(6, 1, 1))
+    end = np.flatnonzero(mesh.X[:, 0] >= mesh.X[:, 0].max() - 1e-9)
+    body = Body(mesh, end)
+    on_anchor = Setup(body, loads=(PointForces(end[:1], np.array([0.0, 0.0, -1.0])),))
+    with pytest.warns(UserWarning, match="acts on fixed DOFs only"):
+        assert np.any(on_anchor.forces())
+    free = Setup(body, loads=(PointForces(np.array([0]), np.array([0.0, 0.0, -1.0])),))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        free.forces()

@@ -30,6 +30,7 @@ The simulator classes take the same defaults for their own constructor arguments
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -270,10 +271,20 @@ class Setup:
         """
         mesh = self.body.mesh
         out = np.zeros((mesh.n_nodes, 3))
+        fixed = np.zeros((mesh.n_nodes, 3), dtype=bool)
+        fixed[self.body.anchors] = True
+        fixed.reshape(-1)[self.body.fixed_dofs] = True
         for load in self.loads:
             if isinstance(load, Gravity) and load.density is None:
                 load = replace(load, density=self.body.density)
-            out += load_forces(load, mesh)
+            f = load_forces(load, mesh)
+            if np.any(f) and not np.any(f[~fixed]):
+                warnings.warn(
+                    f"{mesh.name}: the load {type(load).__name__} acts on fixed DOFs only"
+                    " (anchored or constrained nodes): it moves nothing",
+                    stacklevel=2,
+                )
+            out += f
         return out
 
     def linear_model(self, backend: str | None = None) -> dict[str, Any]:
