@@ -150,3 +150,41 @@ def test_help_in_a_subprocess(tmp_path):
     text = " ".join(r.stdout.split())
     assert "--young YOUNG Young's modulus, Pa (default: 5000.0)" in text
     assert "(default: out/scene)" in text
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["compare", "beam", "--magnitude", "3", "--static"], "--magnitude scales the --direction"),
+        (["compare", "beam", "--direction", "1,0,0", "--magnitude", "nan"], "--magnitude must be"),
+        (["compare", "beam", "--gravity", "0,0,0", "--static"], "no load"),
+        (["compare", "beam", "--resolution", "2.5,1,1", "--static"], "whole numbers"),
+        (["simulate", "--on-residual", "stop", "--frames", "2"], "give --max-residual"),
+    ],
+)
+def test_options_that_would_be_ignored_or_cut_are_refused(args, message, capsys):
+    assert main(args) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_negative_first_component_needs_no_equals_sign(tmp_path, capsys):
+    """``--gravity -9.81,0,0`` (argparse alone took the value for an option); and JSON
+    has no Infinity: a non-finite figure is written as null."""
+    from nnwarp.cli import _finite, _negative_lists
+
+    assert _negative_lists(["compare", "--gravity", "-9.81,0,0", "-x"]) == [
+        "compare",
+        "--gravity=-9.81,0,0",
+        "-x",
+    ]
+    assert _negative_lists(["--rayleigh", "-.5,1", "--young", "-3"]) == [
+        "--rayleigh=-.5,1",
+        "--young",
+        "-3",
+    ]
+    args = ["compare", "beam", "--resolution", "6,1,1", "--gravity", "-9.81,0,0"]
+    assert main([*args, "--static", "--methods", "linear", "--json", str(tmp_path / "c.json")]) == 0
+    assert _finite({"a": [float("inf"), 1.0, (float("nan"),)], "b": "x"}) == {
+        "a": [None, 1.0, [None]],
+        "b": "x",
+    }

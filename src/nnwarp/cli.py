@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import re
 import signal
 import sys
 import threading
@@ -32,10 +34,25 @@ def _check_outputs(args: argparse.Namespace) -> None:
             check(value, "--" + dest.replace("_", "-"))
 
 
+def _finite(data: object) -> object:
+    """``data`` with every non-finite float (an error against a zero reference, an
+    unknown buckling factor) as None: JSON has no inf or NaN (``json.dumps`` would write
+    ``Infinity``, which JSON readers refuse)."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {k: _finite(v) for k, v in data.items()}
+    if isinstance(data, list | tuple):
+        return [_finite(v) for v in data]
+    return data
+
+
 def _write_json(path: str | None, data: object) -> None:
-    """Write a command's figures as JSON (atomically) when ``--json PATH`` was given."""
+    """Write a command's figures as JSON (atomically) when ``--json PATH`` was given;
+    non-finite numbers as null (`_finite`)."""
     if path:
-        atomic_write_bytes(Path(path), json.dumps(data, indent=1).encode())
+        text = json.dumps(_finite(data), indent=1, allow_nan=False)
+        atomic_write_bytes(Path(path), text.encode())
         print(f"wrote {path}")
 
 
@@ -138,7 +155,7 @@ def _mesh_domains(args: argparse.Namespace) -> int:
     from nnwarp.mesh.load import load_mesh
     from nnwarp.substructure.domains import Domains, domains_table
 
-    resolution = tuple(int(v) for v in _floats(args.resolution, 3, "--resolution"))
+    resolution = _counts(args.resolution, 3, "--resolution")
     kind = "box" if args.mesh == "beam" else args.mesh
     if kind not in BEAM_KINDS and args.anchors is None:
         if not Path(args.mesh + ".constraint.txt").is_file():  # no anchors: free-floating
@@ -324,9 +341,20 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     return vals
 
 
+def _counts(text: str, n: int, what: str) -> tuple[int, ...]:
+    """n positive integers from "a,b,c" (`_floats`, refusing fractions: 2.5 was cut to 2)."""
+    from nnwarp.errors import ParameterError
+
+    vals = _floats(text, n, what)
+    if not all(v.is_integer() and v >= 1 for v in vals):
+        raise ParameterError(f"{what} must be {n} comma-separated whole numbers >= 1, got {text!r}")
+    return tuple(int(v) for v in vals)
+
+
 def _compare(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    from nnwarp.errors import ParameterError
     from nnwarp.evaluate.compare import (
         CompareConfig,
         beside_domains,
@@ -340,7 +368,16 @@ def _compare(args: argparse.Namespace) -> int:
     from nnwarp.mesh.load import load_constrained
     from nnwarp.nn.netfile import load_net
 
-    resolution = tuple(int(v) for v in _floats(args.resolution, 3, "--resolution"))
+    gravity = _floats(args.gravity, 3, "--gravity")
+    if args.direction is None and args.magnitude != 1.0:
+        raise ParameterError("--magnitude scales the --direction body force: give --direction")
+    if not (math.isfinite(args.magnitude) and args.magnitude > 0):
+        raise ParameterError(f"--magnitude must be a number > 0, got {args.magnitude}")
+    if args.direction is None and not any(gravity):
+        raise ParameterError(
+            "no load: --gravity 0,0,0 and no --direction (every method would stay at rest)"
+        )
+    resolution = _counts(args.resolution, 3, "--resolution")
     mesh, anchors, partial = load_constrained(args.mesh, args.anchors, resolution)
     config = CompareConfig(
         material=args.material,
@@ -352,7 +389,7 @@ def _compare(args: argparse.Namespace) -> int:
         integrator=args.integrator,
         dt=args.dt,
         frames=args.frames,
-        gravity=_floats(args.gravity, 3, "--gravity"),
+        gravity=gravity,
         direction=_floats(args.direction, 3, "--direction") if args.direction else None,
         magnitude=args.magnitude,
         static=args.static,
@@ -432,7 +469,15 @@ def _simulate(args: argparse.Namespace) -> int:
     device = getattr(args, "device", None)
     # --device cpu: the torch step on the CPU; no --device: numpy
     device = "cpu" if device is None else ("torch-cpu" if device == "cpu" else device)
-    result = run_scene(scene.with_overrides(**given), not args.quiet, device)
+    scene = scene.with_overrides(**given)
+    if "on_residual" in given and scene.method.max_residual is None:
+        from nnwarp.errors import ParameterError
+
+        raise ParameterError(
+            f"--on-residual {given['on_residual']} acts on frames over a threshold: give"
+            " --max-residual R (or [method] max_residual in the scene)"
+        )
+    result = run_scene(scene, not args.quiet, device)
     print(f"wrote {result.pvd} ({result.frames} frames, {result.seconds:.1f} s)")
     figures = result.summary()
     if "residual_max" in figures:
@@ -1114,9 +1159,25 @@ def _terminate(signum: int, frame: object) -> None:
     raise Terminated(f"signal {signum}")
 
 
+_NEGATIVE_LIST = re.compile(r"^-(\d|\.\d)[^,]*(,[^,]*)+$")
+
+
+def _negative_lists(argv: list[str]) -> list[str]:
+    """``--gravity -9.81,0,0`` as ``--gravity=-9.81,0,0``: argparse takes a value that
+    starts with '-' and is no plain number for an option, so a vector whose first
+    component is negative needed the '=' form."""
+    out: list[str] = []
+    for token in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NEGATIVE_LIST.match(token):
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_negative_lists(sys.argv[1:] if argv is None else list(argv)))
     # SIGTERM stops a command like Ctrl-C does: worker pools are stopped, finished work
     # is kept, and it says so (the default action would end the process silently).
     main_thread = threading.current_thread() is threading.main_thread()

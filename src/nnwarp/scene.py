@@ -705,7 +705,17 @@ def _constraints(entries: Any, where: str) -> tuple[ConstraintSpec, ...]:
         if ("where" in e) == ("nodes" in e):
             raise ParameterError(f'{w}needs where = "x < 1e-9" or nodes = [...], one of them')
         components = e.get("components", "xyz")
-        parse_components(components, w)
+        held = parse_components(components, w)
+        shift = e.get("displacement")
+        if shift is not None and "rotation" not in e:
+            moved = [c for c, v in enumerate(_vector(shift, 3, w, "displacement")) if v != 0.0]
+            dropped = [c for c in moved if c not in held]
+            if dropped:
+                raise ParameterError(
+                    f"{w}displacement moves {'xyz'[dropped[0]]}, which components ="
+                    f" {components!r} does not hold (add it to components, or drop that"
+                    " part of the displacement)"
+                )
         if "where" in e:
             text = _str(e, "where", "", w)
             try:
@@ -1026,7 +1036,13 @@ def _body_setup(scene: Scene, b: BodySpec, label: str) -> tuple[Scene, Setup]:
     try:
         base = scene_setup(one)
         rest = base.mesh
-        mesh = TetMesh(rest.X + np.asarray(b.offset), rest.tets, name=b.name)
+        mesh = TetMesh(  # the file's numbering kept: point-force ids are the file's
+            rest.X + np.asarray(b.offset),
+            rest.tets,
+            name=b.name,
+            node_map=rest.node_map,
+            index_base=rest.index_base,
+        )
         anchors = base.body.anchors
         spec = b.mesh.anchors
         if spec is not None and not Path(scene.resolve(spec)).is_file():

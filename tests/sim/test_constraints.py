@@ -13,6 +13,7 @@ from nnwarp.fem.loads import PointForces, Traction
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.anchors import component_dofs, constraint_nodes
 from nnwarp.mesh.generate import box_beam
+from nnwarp.scene import Scene
 from nnwarp.sim.registry import build
 from nnwarp.sim.residual import setup_check
 from nnwarp.sim.setup import Body, Setup
@@ -154,3 +155,10 @@ def test_a_load_on_fixed_dofs_only_is_reported() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         free.forces()
+
+
+def test_a_displacement_in_a_component_not_held_is_refused() -> None:
+    table = {"where": "x < -2.99", "displacement": [0.0, 0.0, 0.1], "components": "x"}
+    with pytest.raises(ParameterError, match="displacement moves z, which components = 'x'"):
+        Scene.from_dict({"constraints": [table]})
+    assert Scene.from_dict({"constraints": [{**table, "components": "xz"}]}).constraints

@@ -469,7 +469,7 @@ def test_a_load_below_the_round_off_is_refused(beam: TetMesh) -> None:
     f = gravity(body, 1e-5)
     with pytest.raises(ParameterError, match="round-off of the material"):
         solve_static(body, 1e-9 * f)
-    with pytest.warns(UserWarning, match="accurate to about"):
+    with pytest.warns(UserWarning, match="is below what the round-off"):
         solve_static(body, 1e-4 * f)
     assert np.all(solve_static(body, 0.0 * f)[0] == 0.0)  # no load: the rest pose
 

@@ -224,8 +224,9 @@ def constraints_from_file(
     """Anchors and per-component constraints from an NNWarp ``*.constraint.txt`` file.
 
     The file lists DOFs ``3 * node + component`` (`nnwarp.mesh.io.read_anchor_dofs`), in
-    the numbering of the mesh file's nodes; a node with all three listed is an anchor,
-    the DOFs of the others are per-component constraints (no warning: both are meant).
+    the numbering of the mesh file's nodes (from 1 for a 1-based TetGen or Vega file:
+    `TetMesh.index_base`); a node with all three listed is an anchor, the DOFs of the
+    others are per-component constraints (no warning: both are meant).
 
     Returns
     -------
@@ -233,15 +234,17 @@ def constraints_from_file(
     dofs : (j,) sorted DOFs of the other listed nodes, in the mesh's numbering.
     """
     dofs = np.unique(read_anchor_dofs(path).astype(np.int64))
-    n_file = mesh.n_file_nodes
-    bad = dofs[(dofs < 0) | (dofs >= 3 * n_file)]
+    n_file, base = mesh.n_file_nodes, mesh.index_base
+    lo, hi = 3 * base, 3 * (base + n_file)
+    bad = dofs[(dofs < lo) | (dofs >= hi)]
     if bad.size:
+        numbered = "" if base == 0 else f", numbered from {base}"
         raise ParameterError(
-            f"anchor file {path}: DOF {int(bad[0])} is outside [0, {3 * n_file - 1}] for a"
-            f" mesh of {n_file} nodes"
+            f"anchor file {path}: DOF {int(bad[0])} is outside [{lo}, {hi - 1}] for a"
+            f" mesh of {n_file} nodes{numbered}"
         )
     mesh.from_file_nodes(np.unique(dofs // 3), f"anchor file {path}")  # warns on dropped
-    nodes = dofs // 3 if mesh.node_map is None else mesh.node_map[dofs // 3]
+    nodes = mesh.file_node_rows(dofs // 3, f"anchor file {path}")
     kept = nodes >= 0
     nodes = nodes[kept]
     dofs = 3 * nodes + dofs[kept] % 3
@@ -259,17 +262,21 @@ def anchors_from_file(path: str | os.PathLike[str], mesh: TetMesh | int) -> np.n
     Parameters
     ----------
     path : constraint file (see `nnwarp.mesh.io.read_anchor_dofs`); its DOFs are in the
-        numbering of the mesh file's nodes.
-    mesh : the mesh, whose `TetMesh.node_map` carries the file's numbering onto its own
-        when the reader dropped unused nodes; or a node count n when the mesh's
-        numbering is the file's.
+        numbering of the mesh file's nodes (from 1 for a 1-based TetGen or Vega file).
+    mesh : the mesh, whose `TetMesh.index_base` and `TetMesh.node_map` carry the file's
+        numbering onto its own; or a node count n when the mesh's numbering is the
+        file's, from 0.
 
     Returns
     -------
     (a,) sorted int64 node indices of the mesh.
     """
     n_file = mesh.n_file_nodes if isinstance(mesh, TetMesh) else int(mesh)
-    nodes = anchor_nodes_from_dofs(read_anchor_dofs(path), n_file)
+    base = mesh.index_base if isinstance(mesh, TetMesh) else 0
+    try:
+        nodes = anchor_nodes_from_dofs(read_anchor_dofs(path), n_file, base)
+    except ParameterError as exc:
+        raise ParameterError(f"anchor file {path}: {exc}") from None
     if isinstance(mesh, TetMesh):
         nodes = mesh.from_file_nodes(nodes, f"anchor file {path}")
     n_nodes = mesh.n_nodes if isinstance(mesh, TetMesh) else n_file

@@ -6,12 +6,22 @@ Formats read by `read_mesh`:
   ``.node`` file), given as either file or as the basename without extension;
 - Vega ``.veg`` (``*VERTICES`` and ``*ELEMENTS`` / ``TET`` sections, 1-based);
 - everything meshio reads that holds tetrahedra (Gmsh ``.msh`` 2.2 and 4.1, Medit
-  ``.mesh``, VTK ``.vtu`` / ``.vtk``); only the tetra cells are kept.
+  ``.mesh``, VTK ``.vtu`` / ``.vtk``); the tetra cells are kept and surface, line and
+  vertex cells beside them ignored. Other volume cells (hexahedra, wedges, pyramids,
+  higher-order tets, polyhedra) are refused with a `MeshFileError` naming the type and
+  count, since dropping them would drop part of the body.
+
+Quadratic 10-node tets (TetGen ``.ele`` with 10 nodes a tet, meshio ``tetra10``) are
+read as linear tets by their 4 corners, with a warning; their mid-edge nodes, in no
+linear tet, are dropped (below).
 
 Nodes that belong to no tet are dropped with a warning and the tets renumbered, because
 `TetMesh` rejects unused nodes; the mesh keeps the old -> new map (`TetMesh.node_map`),
 through which anchor files, which refer to the file's numbering, are read
-(`nnwarp.mesh.anchors.anchors_from_file`). Domain files label tets, which keep their order.
+(`nnwarp.mesh.anchors.anchors_from_file`). Those files, and a scene's node ids, number the
+nodes as the mesh file does: from 1 for a TetGen or Vega file whose first node id is 1
+(`TetMesh.index_base`, `TetMesh.from_file_nodes`). Domain files label tets, which keep
+their order.
 
 The NNWarp authors' side files are read by `read_anchor_dofs` (``*.constraint.txt``:
 a count, then one constrained DOF ``3 * node + axis`` a line) and `read_domains`
@@ -35,6 +45,7 @@ import warnings
 from collections.abc import Mapping
 from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -46,6 +57,17 @@ MESHIO_READ_SUFFIXES = (".msh", ".mesh", ".vtu", ".vtk")
 WRITE_SUFFIXES = (".vtu", ".vtk", ".msh", ".node", ".ele")
 
 _Lines = list[tuple[int, list[str]]]
+
+
+class _FileMesh(NamedTuple):
+    """What a reader found: X (n,3) every node in the file, tets (m,4) 0-based, the id
+    of the file's first node (0 or 1), and a note for the warning about dropped nodes
+    (quadratic tets read by their corners), or None."""
+
+    X: np.ndarray
+    tets: np.ndarray
+    base: int = 0
+    note: str | None = None
 
 
 # --------------------------------------------------------------------------------------
@@ -243,7 +265,7 @@ def _tetgen_header(path: Path, lines: _Lines, layout: str) -> tuple[int, list[st
     return hl, head
 
 
-def _read_tetgen(base: Path) -> tuple[np.ndarray, np.ndarray]:
+def _read_tetgen(base: Path) -> _FileMesh:
     node_path = base.with_name(base.name + ".node")
     ele_path = base.with_name(base.name + ".ele")
 
@@ -284,7 +306,10 @@ def _read_tetgen(base: Path) -> tuple[np.ndarray, np.ndarray]:
         )
     linenos = [ln for ln, _ in lines[1 : 1 + m]]
     tets = _check_tet_indices(ele_path, table[:, 1:5], linenos, node_base, n)
-    return X, tets
+    note = None
+    if per == 10:
+        note = f"{ele_path} has 10-node (quadratic) tets, read as linear tets by their 4 corners"
+    return _FileMesh(X, tets, node_base, note)
 
 
 def _write_tetgen(base: Path, X: np.ndarray, tets: np.ndarray, attrs: np.ndarray | None) -> None:
@@ -308,7 +333,7 @@ def _write_tetgen(base: Path, X: np.ndarray, tets: np.ndarray, attrs: np.ndarray
 # --------------------------------------------------------------------------------------
 
 
-def _read_veg(path: Path) -> tuple[np.ndarray, np.ndarray]:
+def _read_veg(path: Path) -> _FileMesh:
     lines = _data_lines(path)
     keys = {tokens[0].upper(): i for i, (_, tokens) in enumerate(lines) if tokens[0][0] == "*"}
     if "*INCLUDE" in keys:
@@ -359,7 +384,7 @@ def _read_veg(path: Path) -> tuple[np.ndarray, np.ndarray]:
     table = _table(path, lines, i + 1, m, 5, "element", np.int64)
     linenos = [ln for ln, _ in rows]
     tets = _check_tet_indices(path, table[:, 1:5], linenos, base, n)
-    return X, tets
+    return _FileMesh(X, tets, base)
 
 
 # --------------------------------------------------------------------------------------
@@ -431,9 +456,47 @@ def read_with_meshio(path: Path):  # noqa: ANN201 - a meshio.Mesh (meshio import
         ) from None
 
 
-def _read_meshio(path: Path) -> tuple[np.ndarray, np.ndarray]:
+LINEAR_TET = "tetra"
+QUADRATIC_TET = "tetra10"
+"""meshio cell types read as tets: linear ones, and quadratic ones by their 4 corners
+(meshio, like VTK and Gmsh, lists a tetra10's corners first)."""
+
+
+_VOLUME_PREFIXES = ("tetra", "hexahedron", "wedge", "pyramid", "polyhedron")
+
+
+def _volume_cells(m) -> dict[str, int]:  # noqa: ANN001 - a meshio.Mesh
+    """Number of cells of each 3-d cell type in a meshio mesh (blocks of a type summed)."""
+    counts: dict[str, int] = {}
+    for c in m.cells:
+        dim = getattr(c, "dim", None)  # meshio's topological dimension of the type
+        if dim is None:
+            dim = 3 if c.type.startswith(_VOLUME_PREFIXES) else 0
+        if dim == 3 and len(c.data):
+            counts[c.type] = counts.get(c.type, 0) + len(c.data)
+    return counts
+
+
+def _read_meshio(path: Path) -> _FileMesh:
     m = read_with_meshio(path)
-    blocks = [c.data[:, :4] for c in m.cells if c.type in ("tetra", "tetra10") and len(c.data)]
+    volume = _volume_cells(m)
+    other = {t: k for t, k in volume.items() if t not in (LINEAR_TET, QUADRATIC_TET)}
+    if other:
+        kinds = ", ".join(f"{k} {t} cell(s)" for t, k in sorted(other.items()))
+        tets = volume.get(LINEAR_TET, 0) + volume.get(QUADRATIC_TET, 0)
+        beside = f" beside {tets} tet(s)" if tets else ""
+        raise MeshFileError(
+            path,
+            f"holds {kinds}{beside}; only tetrahedra are read (tetra, or tetra10 by its"
+            " corners), and reading the tets alone would drop part of the body: convert the"
+            " mesh to linear tets, e.g. split each cell into tets or remesh the volume with"
+            " gmsh or TetGen",
+        )
+    blocks = [
+        np.asarray(c.data)[:, :4]
+        for c in m.cells
+        if c.type in (LINEAR_TET, QUADRATIC_TET) and len(c.data)
+    ]
     if not blocks:
         kinds = sorted({c.type for c in m.cells}) or ["none"]
         raise MeshFileError(path, f"no tetrahedra in file (cell types: {', '.join(kinds)})")
@@ -446,7 +509,13 @@ def _read_meshio(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise MeshFileError(
             path, f"tet {bad[0]} has node indices {tets[bad[0]].tolist()} outside [0, {len(X) - 1}]"
         )
-    return X, tets
+    note = None
+    if QUADRATIC_TET in volume:
+        note = (
+            f"{path} has {volume[QUADRATIC_TET]} tetra10 (quadratic) cell(s), read as linear"
+            " tets by their 4 corners"
+        )
+    return _FileMesh(X, tets, 0, note)
 
 
 # --------------------------------------------------------------------------------------
@@ -493,6 +562,12 @@ def read_tet_arrays(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarra
     MeshFileError
         If the file is missing or cannot be parsed; names the line where it applies.
     """
+    found = _read_file(path)
+    return found.X, found.tets
+
+
+def _read_file(path: str | os.PathLike[str]) -> _FileMesh:
+    """Positions, 0-based tets, index base and note of any mesh file (`read_mesh`)."""
     kind, p = _resolve(path)
     if kind == "tetgen":
         return _read_tetgen(p)
@@ -539,36 +614,47 @@ def read_mesh(path: str | os.PathLike[str], name: str | None = None) -> TetMesh:
     Returns
     -------
     TetMesh with the file's tets; nodes that belong to no tet are dropped (with a
-    warning) and the others renumbered in order, the map kept as ``mesh.node_map``.
+    warning) and the others renumbered in order, the map kept as ``mesh.node_map``, and
+    the id of the file's first node (1 for a 1-based TetGen or Vega file, else 0) as
+    ``mesh.index_base``: node ids in the file's numbering go through
+    `TetMesh.from_file_nodes`. Quadratic tets are read by their corners, with a warning.
 
     Raises
     ------
     MeshFileError
         If the file is missing or malformed (truncated, wrong counts, non-numeric
-        tokens, indices out of range or in the wrong base); names the line.
+        tokens, indices out of range or in the wrong base; names the line), or holds
+        volume cells other than tets (hexahedra, wedges, ...; names the type and count).
     MeshError
         If the tets are invalid (repeated nodes, zero volume).
     """
     kind, p = _resolve(path)
-    X, tets = read_tet_arrays(path)
+    X, tets, base, note = _read_file(path)
     if name is None:
         name = p.name if kind == "tetgen" else p.stem
     n_file = len(X)
     X, tets, kept = drop_unused_nodes(X, tets)
     node_map = None
+    if note is not None and len(kept) == n_file:
+        warnings.warn(note, stacklevel=2)
     if len(kept) < n_file:
         unused = np.setdiff1d(np.arange(n_file), kept)
+        first = f"first is node {unused[0] + base} in the file's numbering, from {base}"
+        said = f"{p}: dropped {unused.size} node(s) that belong to no tet ({first})"
+        if note is not None:
+            said = (
+                f"{note}; dropped {unused.size} node(s) that belong to no tet (the mid-edge"
+                f" nodes; {first})"
+            )
         warnings.warn(
-            f"{p}: dropped {unused.size} node(s) that belong to no tet (first is node"
-            f" {unused[0]} in the file's 0-based numbering); the others are renumbered,"
-            " and anchor files and point-force node lists in the file's numbering are"
-            " mapped to the new one",
+            f"{said}; the others are renumbered, and anchor files and point-force node"
+            " lists in the file's numbering are mapped to the new one",
             stacklevel=2,
         )
         node_map = np.full(n_file, -1, dtype=np.int64)
         node_map[kept] = np.arange(len(kept))
     try:
-        mesh = TetMesh(X, tets, name=name, node_map=node_map)
+        mesh = TetMesh(X, tets, name=name, node_map=node_map, index_base=base)
         mesh.boundary_faces  # noqa: B018 - checked here, so errors name the file
         return mesh
     except MeshFileError:
@@ -719,30 +805,35 @@ def _index_list(p: Path, lines: _Lines, start: int, k: int, what: str) -> np.nda
     return values.astype(np.int64)
 
 
-def anchor_nodes_from_dofs(dofs: np.ndarray, n_nodes: int) -> np.ndarray:
+def anchor_nodes_from_dofs(dofs: np.ndarray, n_nodes: int, index_base: int = 0) -> np.ndarray:
     """Nodes that have constrained DOFs.
 
     Parameters
     ----------
-    dofs : (k,) int DOF indices ``3 * node + axis``.
+    dofs : (k,) int DOF indices ``3 * node + axis``, node as the mesh file numbers it.
     n_nodes : number of mesh nodes n.
+    index_base : the file's first node id b (`TetMesh.index_base`: 1 for a 1-based
+        TetGen or Vega file); the nodes are b .. b + n - 1.
 
     Returns
     -------
-    (a,) sorted unique int64 node indices. A warning is issued if some node has only
-    one or two of its three DOFs listed (it is still returned as an anchor).
+    (a,) sorted unique int64 node ids, in the same numbering as ``dofs`` (from b). A
+    warning is issued if some node has only one or two of its three DOFs listed (it is
+    still returned as an anchor).
 
     Raises
     ------
     ParameterError
-        If a DOF is outside [0, 3n).
+        If a DOF is outside [3b, 3(b + n)).
     """
     dofs = np.asarray(dofs, dtype=np.int64).ravel()
-    bad = np.flatnonzero((dofs < 0) | (dofs >= 3 * n_nodes))
+    lo, hi = 3 * index_base, 3 * (index_base + n_nodes)
+    bad = np.flatnonzero((dofs < lo) | (dofs >= hi))
     if bad.size:
+        numbered = "" if index_base == 0 else f", numbered from {index_base}"
         raise ParameterError(
-            f"DOF index {dofs[bad[0]]} (entry {bad[0]}) is outside [0, {3 * n_nodes - 1}]"
-            f" for a mesh of {n_nodes} nodes"
+            f"DOF index {dofs[bad[0]]} (entry {bad[0]}) is outside [{lo}, {hi - 1}]"
+            f" for a mesh of {n_nodes} nodes{numbered}"
         )
     dofs = np.unique(dofs)
     nodes, counts = np.unique(dofs // 3, return_counts=True)

@@ -98,6 +98,20 @@ def _check_folds(tets: np.ndarray, name: str) -> None:
         )
 
 
+def _node_ids(nodes: np.ndarray, what: str) -> np.ndarray:
+    """(k,) int64 node ids from a list or array of integers (whole floats allowed, as a
+    TOML or JSON list may give them); ParameterError naming ``what`` otherwise."""
+    raw = np.asarray(nodes).ravel()
+    if raw.size == 0 or raw.dtype.kind in "iu":
+        return raw.astype(np.int64)
+    if raw.dtype.kind == "f":
+        bad = np.flatnonzero(~(np.isfinite(raw) & (raw == np.round(raw))))
+        if not bad.size:
+            return raw.astype(np.int64)
+        raise ParameterError(f"{what}: node id {raw[bad[0]]} is not an integer")
+    raise ParameterError(f"{what}: node ids must be integers, got {raw.dtype} values")
+
+
 class TetMesh:
     """A validated linear tetrahedral mesh.
 
@@ -115,6 +129,9 @@ class TetMesh:
         numbering is the file's. Files indexed by the file's nodes (anchor DOF files,
         point-force node lists) go through `from_file_nodes`; files indexed by tets
         (domains) need nothing, since tets are never renumbered.
+    index_base : the id of the file's first node (0, or 1 for a TetGen ``.node`` or Vega
+        ``.veg`` file numbered from 1): node ids given in the file's numbering run over
+        ``[index_base, index_base + n_file_nodes - 1]`` (`from_file_nodes`).
 
     Raises
     ------
@@ -133,8 +150,13 @@ class TetMesh:
         name: str = "mesh",
         volume_tol: float = 1e-10,
         node_map: np.ndarray | None = None,
+        index_base: int = 0,
     ) -> None:
         self.name = name
+        if isinstance(index_base, bool) or not isinstance(index_base, (int, np.integer)):
+            raise MeshError(f"{name}: index_base must be an integer, got {index_base!r}")
+        if index_base < 0:
+            raise MeshError(f"{name}: index_base must be >= 0, got {index_base}")
         X = np.array(X, dtype=np.float64)
         try:
             tets = np.array(tets, dtype=np.int64)
@@ -217,6 +239,7 @@ class TetMesh:
         self.X = X
         self.tets = tets
         self.node_map = node_map
+        self.index_base = int(index_base)
 
     def __repr__(self) -> str:
         return f"TetMesh({self.name!r}, nodes={self.n_nodes}, tets={self.n_tets})"
@@ -234,12 +257,46 @@ class TetMesh:
         """Number of nodes in the source file's numbering (`node_map`)."""
         return self.n_nodes if self.node_map is None else len(self.node_map)
 
+    def file_node_rows(self, nodes: np.ndarray, what: str = "node list") -> np.ndarray:
+        """Mesh rows of node ids given in the source file's numbering, -1 for the ones
+        the reader dropped (they belong to no tet).
+
+        Parameters
+        ----------
+        nodes : (k,) int node ids as the file numbers them, in ``[index_base,
+            index_base + n_file_nodes - 1]`` (from 1 for a 1-based TetGen or Vega file).
+        what : how a message names where they came from (e.g. the anchor file).
+
+        Returns
+        -------
+        (k,) int64 mesh indices, in the given order; -1 where the node was dropped.
+
+        Raises
+        ------
+        ParameterError
+            If an id is not an integer or is outside the file's numbering.
+        """
+        ids = _node_ids(nodes, what)
+        n, base = self.n_file_nodes, self.index_base
+        bad = np.flatnonzero((ids < base) | (ids >= base + n))
+        if bad.size:
+            numbering = f"numbered from {base}"
+            if base == 1 and ids[bad[0]] == 0:
+                numbering += ", so it has no node 0"
+            raise ParameterError(
+                f"{what}: node {ids[bad[0]]} is outside [{base}, {base + n - 1}] ({n} nodes"
+                f" in {self.name}'s file, {numbering})"
+            )
+        rows = ids - base
+        return rows if self.node_map is None else self.node_map[rows]
+
     def from_file_nodes(self, nodes: np.ndarray, what: str = "node list") -> np.ndarray:
         """Mesh indices of nodes given in the source file's numbering.
 
         Parameters
         ----------
-        nodes : (k,) int node indices in the file's 0-based numbering.
+        nodes : (k,) int node ids as the file numbers them, in ``[index_base,
+            index_base + n_file_nodes - 1]`` (`file_node_rows`).
         what : how a message names where they came from (e.g. the anchor file).
 
         Returns
@@ -250,20 +307,11 @@ class TetMesh:
         Raises
         ------
         ParameterError
-            If an index is outside the file's [0, n_file).
+            If an id is outside the file's numbering; names it and the valid range.
         """
-        nodes = np.asarray(nodes, dtype=np.int64).ravel()
-        n = self.n_file_nodes
-        bad = np.flatnonzero((nodes < 0) | (nodes >= n))
-        if bad.size:
-            raise ParameterError(
-                f"{what}: node {nodes[bad[0]]} is outside [0, {n - 1}] ({n} nodes in"
-                f" {self.name}'s file)"
-            )
-        if self.node_map is None:
-            return nodes
-        new = self.node_map[nodes]
-        dropped = nodes[new < 0]
+        ids = _node_ids(nodes, what)
+        new = self.file_node_rows(ids, what)
+        dropped = ids[new < 0]
         if dropped.size:
             warnings.warn(
                 f"{what}: {dropped.size} node(s) belong to no tet of {self.name} and were"
@@ -359,8 +407,17 @@ class TetMesh:
     def scaled_to_unit_sphere(self) -> TetMesh:
         """A copy translated and uniformly scaled so its bounding sphere is the unit sphere."""
         c, r = self.bounding_sphere
-        return TetMesh((self.X - c) / r, self.tets, name=self.name, node_map=self.node_map)
+        return TetMesh(
+            (self.X - c) / r,
+            self.tets,
+            name=self.name,
+            node_map=self.node_map,
+            index_base=self.index_base,
+        )
 
     def with_positions(self, X: np.ndarray) -> TetMesh:
-        """A mesh with the same tets (and `node_map`) and new rest positions (n,3)."""
-        return TetMesh(X, self.tets, name=self.name, node_map=self.node_map)
+        """A mesh with the same tets (and `node_map`, `index_base`) and new rest positions
+        (n,3)."""
+        return TetMesh(
+            X, self.tets, name=self.name, node_map=self.node_map, index_base=self.index_base
+        )

@@ -2,8 +2,11 @@
 
 `tetrahedralize` is the robust route (``nnwarp mesh tetrahedralize``):
 
-1. the surface is read (`nnwarp.mesh.surface.read_surface`: any OBJ/OFF/STL/PLY) and,
-   when a target size is given and the surface is much finer than it, decimated first;
+1. the surface is read (`nnwarp.mesh.surface.read_surface`: any OBJ/OFF/STL/PLY) and
+   checked (`check_surface`: at least 4 vertices, not all in one plane, indices in range,
+   finite coordinates, no zero-area triangle), since the meshers crash or loop on such
+   input rather than fail; when a target size is given and the surface is much finer
+   than it, it is decimated first;
 2. TetGen (the ``tetgen`` package) meshes it when it is closed and edge-manifold;
 3. when the surface is not (holes, non-manifold edges), TetGen fails (a
    self-intersecting surface) or TetGen's output does not validate (zero-volume
@@ -38,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nnwarp.errors import MeshError, ParameterError
+from nnwarp.errors import MeshError, MeshFileError, ParameterError
 from nnwarp.mesh.io import drop_unused_nodes
 from nnwarp.mesh.surface import (
     SURFACE_SUFFIXES,
@@ -57,6 +60,7 @@ __all__ = [
     "SURFACE_SUFFIXES",
     "MeshingReport",
     "check_closed_manifold",
+    "check_surface",
     "merge_duplicate_vertices",
     "read_surface",
     "tetrahedralize",
@@ -85,6 +89,15 @@ BOUND_OVER_MEAN = 3.0
 
 MIN_FACES = 200
 """Decimation never goes below this many triangles (the shape would be lost)."""
+
+FLAT_TOL = 1e-6
+"""A surface whose vertices all lie within FLAT_TOL x its bounding-box diagonal of one plane
+encloses no volume (`check_surface`); fTetWild crashes (segfaults) on such input from
+about 1e-8 and returns no tet up to about 1e-4."""
+
+AREA_TOL = 1e-10
+"""A triangle with twice its area <= AREA_TOL * (longest edge)^2 is degenerate (zero area:
+collinear or coincident corners), relative to its own size as `VOLUME_TOL` is."""
 
 
 @dataclass
@@ -138,12 +151,124 @@ def _heartbeat(say: Callable[[str], None] | None, what: str, every: float = 10.0
         thread.join()
 
 
+def _fail(path: Path | None, name: str, message: str) -> MeshError:
+    """The error for a bad surface: `MeshFileError` naming the file, else `MeshError`."""
+    return MeshFileError(path, message) if path is not None else MeshError(f"{name}: {message}")
+
+
+def _degenerate_face(V: np.ndarray, F: np.ndarray) -> tuple[int, str, int] | None:
+    """(first face, what is wrong with it, how many faces) for faces of zero area, or None."""
+    P = V[F]  # (q,3,3)
+    same_index = (F[:, [0, 1, 2]] == F[:, [1, 2, 0]]).any(axis=1)
+    same_point = (P[:, [0, 1, 2]] == P[:, [1, 2, 0]]).all(axis=2).any(axis=1)
+    longest = np.max(np.linalg.norm(P[:, [1, 2, 0]] - P, axis=2), axis=1)
+    twice_area = np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1)
+    flat = same_index | same_point | (twice_area <= AREA_TOL * longest**2)
+    bad = np.flatnonzero(flat)
+    if not bad.size:
+        return None
+    k = int(bad[0])
+    f = F[k].tolist()
+    pairs = [(0, 1), (1, 2), (2, 0)]
+    if same_index[k]:
+        i = next(f[a] for a, b in pairs if f[a] == f[b])
+        what = f"(vertices {f}) repeats vertex {i} at {V[i].tolist()}"
+    elif same_point[k]:
+        a, b = next((a, b) for a, b in pairs if (P[k, a] == P[k, b]).all())
+        i, j = sorted((f[a], f[b]))
+        what = f"(vertices {f}) uses vertices {i} and {j}, which coincide at {P[k, a].tolist()}"
+    else:
+        what = f"(vertices {f}) has collinear corners {P[k].tolist()}"
+    return k, what, int(bad.size)
+
+
+def check_surface(
+    V: np.ndarray, F: np.ndarray, name: str = "surface", path: Path | None = None
+) -> None:
+    """Refuse a surface no mesher can fill, before one is called (TetGen and fTetWild
+    crash, loop or fail obscurely on it).
+
+    Parameters
+    ----------
+    V : (p,3) float vertex positions.
+    F : (q,3) int triangles, 0-based indices into V.
+    name : surface name for messages (a ``(V, F)`` tuple's).
+    path : the file the surface was read from; messages name it instead of ``name``.
+
+    Raises
+    ------
+    MeshFileError
+        With ``path``: as MeshError, naming the file.
+    MeshError
+        On no triangles, an index outside [0, p - 1] or a non-finite coordinate (names the
+        first triangle or vertex); a triangle of zero area: a repeated vertex, two
+        vertices at one position or collinear corners (names the first triangle and the
+        vertices); fewer than 4 distinct vertex positions; or all vertices in one plane,
+        within `FLAT_TOL` of the bounding-box diagonal (the surface encloses no volume).
+    """
+    if len(F) == 0:
+        raise _fail(path, name, "no triangles")
+    out = np.flatnonzero(((F < 0) | (F >= len(V))).any(axis=1))
+    if out.size:
+        k = int(out[0])
+        raise _fail(
+            path,
+            name,
+            f"triangle {k} has vertex indices {F[k].tolist()} outside [0, {len(V) - 1}]"
+            f" ({out.size} such triangles)",
+        )
+    nonfinite = np.flatnonzero(~np.isfinite(V).all(axis=1))
+    if nonfinite.size:
+        i = int(nonfinite[0])
+        raise _fail(
+            path,
+            name,
+            f"vertex {i} has a non-finite position {V[i].tolist()} ({nonfinite.size} such"
+            " vertices)",
+        )
+    flat = _degenerate_face(V, F)
+    if flat is not None:
+        k, what, count = flat
+        if path is not None and "repeats vertex" in what:
+            what += " (a repeated vertex, or two coincident vertices: reading merges them)"
+        raise _fail(
+            path,
+            name,
+            f"triangle {k} {what}: it has zero area ({count} degenerate triangle(s));"
+            " remove or repair degenerate triangles and coincident vertices before meshing",
+        )
+    used = np.unique(V[np.unique(F)], axis=0)
+    if len(used) < 4:
+        raise _fail(
+            path,
+            name,
+            f"the triangles use only {len(used)} distinct vertex position(s); a surface"
+            " enclosing a volume needs at least 4",
+        )
+    centred = used - used.mean(axis=0)
+    normal = np.linalg.svd(centred, full_matrices=False)[2][-1]
+    thickness = float(np.ptp(centred @ normal))
+    diagonal = float(np.linalg.norm(used.max(axis=0) - used.min(axis=0)))
+    if thickness <= FLAT_TOL * diagonal:
+        normal = (np.round(normal, 6) + 0.0).tolist()  # + 0.0: no "-0.0"
+        raise _fail(
+            path,
+            name,
+            f"all {len(used)} vertices lie in one plane (normal {normal},"
+            f" thickness {thickness:.3g} for a bounding-box diagonal of {diagonal:.3g}):"
+            " the surface encloses no volume to fill with tets",
+        )
+
+
 def _as_surface(surface: str | os.PathLike[str] | Surface, name: str | None) -> tuple[Surface, str]:
-    """(V (p,3), F (q,3)) and a name from a file or a (V, F) tuple, checked and merged."""
+    """(V (p,3), F (q,3)) and a name from a file or a (V, F) tuple, checked
+    (`check_surface`) and merged."""
     if isinstance(surface, (str, os.PathLike)):
         p = Path(surface)
         stem = p.with_suffix("").stem if p.suffix.lower() == ".gz" else p.stem
-        return read_surface(surface), name or stem
+        V, F = read_surface(surface)
+        check_surface(V, F, name or stem, path=p)
+        return (V, F), name or stem
     name = name or "surface"
     try:
         V, F = surface
@@ -153,12 +278,10 @@ def _as_surface(surface: str | os.PathLike[str] | Surface, name: str | None) -> 
     F = np.asarray(F)
     if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
         raise MeshError(f"{name}: V must be (p,3) and F (q,3), got {V.shape}, {F.shape}")
-    if not np.issubdtype(F.dtype, np.integer):
+    if F.size and not np.issubdtype(F.dtype, np.integer):
         raise MeshError(f"{name}: triangle indices must be integers, got {F.dtype}")
-    if len(F) == 0 or F.min() < 0 or F.max() >= len(V):
-        raise MeshError(f"{name}: triangle indices must lie in [0, {len(V) - 1}]")
-    if not np.isfinite(V).all():
-        raise MeshError(f"{name}: non-finite vertex positions")
+    F = F.astype(np.int64)
+    check_surface(V, F, name)
     return merge_duplicate_vertices(V, F), name
 
 
@@ -309,9 +432,11 @@ def tetrahedralize(
     Raises
     ------
     MeshFileError
-        If the surface file cannot be read.
+        If the surface file cannot be read, or is no surface a mesher can fill
+        (`check_surface`: flat, degenerate triangles, too few vertices; names the file).
     MeshError
-        If no mesher gives a valid mesh; names each mesher's failure.
+        If no mesher gives a valid mesh; names each mesher's failure. For a ``(V, F)``
+        tuple, also on what `check_surface` refuses.
     ParameterError
         On a bad target, quality bound or mesher name.
     """
@@ -432,8 +557,9 @@ def tetrahedralize_surface(
     Raises
     ------
     MeshError
-        If the surface is not closed and edge-manifold (names an edge), or TetGen fails
-        (e.g. on a self-intersecting surface).
+        If the surface is one no mesher can fill (`check_surface`; a `MeshFileError`
+        naming the file for a file), is not closed and edge-manifold (names an edge), or
+        TetGen fails (e.g. on a self-intersecting surface).
     ParameterError
         On ``max_volume <= 0`` or ``min_ratio <= 1``.
     """

@@ -113,9 +113,9 @@ def _check_resolvable(
             " the units (e.g. kPa and mm instead of Pa and m)"
         )
     warnings.warn(
-        f"the load (norm {load:.3g}) is only {load / floor:.3g} x the round-off of the"
-        f" material's internal forces ({floor:.3g}): full FEM's static pose is accurate"
-        f" to about {floor / load:.1e} relative, not rtol = {options.rtol:g}",
+        f"rtol = {options.rtol:g} is below what the round-off of the material's internal"
+        f" forces ({floor:.3g}) leaves of the load (norm {load:.3g}): full FEM's static"
+        f" pose is accurate to about {floor / load:.1e} relative",
         stacklevel=3,
     )
 
