@@ -188,3 +188,21 @@ def test_a_negative_first_component_needs_no_equals_sign(tmp_path, capsys):
         "a": [None, 1.0, [None]],
         "b": "x",
     }
+
+
+def test_shipped_mesh_names_work_in_every_command(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)  # no such file here: the shipped mesh of that name
+    assert main(["mesh", "info", "nnwarp-authors/dummybar.1"]) == 0
+    assert '"nodes": 967' in capsys.readouterr().out
+    args = ["simulate", "--mesh", "nnwarp-authors/dummybar.1", "--frames", "1", "--quiet"]
+    assert main([*args, "--out", "run"]) == 0, capsys.readouterr().err
+    assert (tmp_path / "run" / "frame.pvd").is_file()
+
+
+def test_a_net_for_a_method_without_one_is_refused():
+    from nnwarp.errors import ParameterError
+    from nnwarp.scene import Scene
+
+    with pytest.raises(ParameterError, match=r"\[method\] net is NNWarp's network"):
+        Scene.from_dict({"method": {"name": "linear", "net": "foo.npz"}})
+    assert Scene.from_dict({"method": {"name": "nnwarp", "net": "foo.npz"}}).method.net

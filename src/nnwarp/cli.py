@@ -91,8 +91,9 @@ def install_hint(exc: ModuleNotFoundError) -> str | None:
 
 def _mesh_info(args: argparse.Namespace) -> int:
     from nnwarp.mesh.io import read_mesh
+    from nnwarp.mesh.load import mesh_file
 
-    mesh = read_mesh(args.mesh)
+    mesh = read_mesh(mesh_file(args.mesh))  # a file, or a shipped mesh by name
     c, r = mesh.bounding_sphere
     info = {
         "name": mesh.name,
@@ -111,9 +112,10 @@ def _mesh_info(args: argparse.Namespace) -> int:
 
 def _mesh_convert(args: argparse.Namespace) -> int:
     from nnwarp.mesh.io import check_mesh_output, read_mesh, write_mesh
+    from nnwarp.mesh.load import mesh_file
 
     check_mesh_output(args.out)
-    mesh = read_mesh(args.mesh)
+    mesh = read_mesh(mesh_file(args.mesh))
     write_mesh(mesh, args.out)
     print(f"wrote {args.out} ({mesh.n_nodes} nodes, {mesh.n_tets} tets)")
     return 0

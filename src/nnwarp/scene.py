@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from nnwarp.contact.bodies import MultiBodyCheck, MultiBodySimulator
+from nnwarp.contact.bodies import MultiBodyCheck, MultiBodySimulator, surface_distance
 from nnwarp.contact.colliders import Collider
 from nnwarp.contact.simulator import ContactSimulator
 from nnwarp.contact.tables import ColliderSpec, parse_colliders
@@ -50,7 +50,7 @@ from nnwarp.mesh.anchors import (
 )
 from nnwarp.mesh.generate import BEAM_KINDS, SPLITS, beam_shape_domains, quarter_annulus
 from nnwarp.mesh.io import read_mesh
-from nnwarp.mesh.load import load_constrained
+from nnwarp.mesh.load import load_constrained, mesh_file
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.netfile import load_net
@@ -385,8 +385,8 @@ class Scene:
                 kind = "box" if value == "beam" else value
                 if kind in BEAM_KINDS:
                     data["mesh"]["generator"] = value
-                else:
-                    data["mesh"]["path"] = str(Path(value).resolve())
+                else:  # from the working directory, or a shipped mesh by name
+                    data["mesh"]["path"] = str(Path(mesh_file(value)).resolve())
                 continue
             # Paths given on the command line are relative to the working directory.
             is_file = name in ("anchors", "domains") and Path(value).is_file()
@@ -614,6 +614,8 @@ def _method(d: dict[str, Any], where: str) -> MethodSpec:
     if fix not in ("none", AUTO) and name != "nnwarp":
         raise ParameterError(f"{w}dynamics_fix corrects NNWarp's dynamics; the method is {name!r}")
     net = _str(d, "net", MethodSpec.net, w)
+    if net != MethodSpec.net and name != "nnwarp":
+        raise ParameterError(f"{w}net is NNWarp's network; the method is {name!r}")
     return MethodSpec(name, net, refine, max_residual, on_residual, fix)
 
 
@@ -890,7 +892,7 @@ def _scene_mesh(scene: Scene) -> tuple[TetMesh, np.ndarray, np.ndarray]:
         if Path(scene.resolve(m.anchors)).is_file():
             return (mesh, *constraints_from_file(scene.resolve(m.anchors), mesh))
         return mesh, constraint_nodes(mesh, m.anchors, f"{where}[mesh] anchors: "), none
-    spec = scene.resolve(m.path) if m.path is not None else m.generator
+    spec = mesh_file(scene.resolve(m.path), m.path) if m.path is not None else m.generator
     anchors = m.anchors
     if anchors is not None and Path(scene.resolve(anchors)).is_file():
         anchors = scene.resolve(anchors)
@@ -1084,7 +1086,10 @@ def _build_bodies(scene: Scene, device: str, t0: float) -> SceneSetup:
         frictions,
         names=[b.name for b in scene.bodies],
     )
-    overlap = sim.penetration(sim.init_state(), colliders=False)
+    overlap = max(
+        sim.penetration(sim.init_state(), colliders=False),
+        _interior_overlap([s.mesh for s in setups]),
+    )
     if overlap > 1e-9 * _size(sim.mesh):
         sim.close()
         raise ParameterError(
@@ -1262,6 +1267,25 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         over,
         tuple(getattr(sim, "colliders", ())),
     )
+
+
+def _interior_overlap(meshes: list[TetMesh], samples: int = 2000) -> float:
+    """The deepest any body's tet centroids (at most ``samples`` of them, evenly taken)
+    lie inside another body at rest, >= 0: bodies on top of each other, which the
+    surface-node check misses (their surface nodes lie on each other's surface)."""
+    deepest = 0.0
+    for i, a in enumerate(meshes):
+        pick = np.linspace(0, a.n_tets - 1, min(samples, a.n_tets)).astype(np.int64)
+        centroids = a.X[a.tets[pick]].mean(axis=1)
+        for j, b in enumerate(meshes):
+            lo, hi = b.X.min(axis=0), b.X.max(axis=0)
+            near = np.all((centroids >= lo) & (centroids <= hi), axis=1)
+            if i == j or not near.any():
+                continue
+            faces = np.asarray(b.boundary_faces, dtype=np.int64)
+            d = surface_distance(centroids[near], b.X, faces)[0]
+            deepest = max(deepest, float(-d.min()))
+    return deepest
 
 
 def _check_clear_of_colliders(mesh: TetMesh, colliders: list[Collider], where: str) -> None:

@@ -118,9 +118,14 @@ def test_bad_bodies_name_the_table_and_the_key(change, message):
     assert message in str(err.value)
 
 
-def test_bodies_that_overlap_at_rest_are_refused():
+@pytest.mark.parametrize("offset", [[0.0, -0.8, 0.0], None])
+def test_bodies_that_overlap_at_rest_are_refused(offset):
+    """Also two bodies in the same place (no offset: their surface nodes lie on each
+    other's surface, so only the interior check sees it)."""
     data = _scene()
-    data["bodies"][1]["offset"] = [0.0, -0.8, 0.0]
+    data["bodies"][1]["offset"] = offset
+    if offset is None:
+        data["bodies"][1].pop("offset")
     with pytest.raises(ParameterError, match=r"\[\[bodies\]\] offset: the bodies overlap"):
         build_simulator(Scene.from_dict(data))
 

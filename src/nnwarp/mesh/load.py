@@ -98,6 +98,16 @@ def load_constrained(
     return mesh, nodes, np.zeros(0, dtype=np.int64)
 
 
+def mesh_file(spec: str, name: str | None = None) -> str:
+    """A mesh path as given where a file is there, else the shipped mesh of that name
+    (``name``, default ``spec``: e.g. ``nnwarp-authors/dummybar.1``), else ``spec``
+    (whose reading then names it)."""
+    if present(Path(spec)):
+        return spec
+    shipped = find_mesh(spec if name is None else name)
+    return spec if shipped is None else str(shipped)
+
+
 def _mesh_and_anchors(
     spec: str, anchors: str | None, resolution: tuple[int, int, int], split: str = "kuhn"
 ) -> tuple[TetMesh, np.ndarray | None, str | None]:
@@ -107,9 +117,7 @@ def _mesh_and_anchors(
         mesh, nodes = beam_like(kind, tuple(int(r) for r in resolution), split)
         mesh = TetMesh(mesh.X, mesh.tets, name=spec)
     else:
-        shipped = None if present(Path(spec)) else find_mesh(spec)
-        if shipped is not None:
-            spec = str(shipped)  # a shipped mesh, by name
+        spec = mesh_file(spec)
         mesh = read_mesh(spec)
         nodes = None
         if anchors is None:
