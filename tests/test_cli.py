@@ -206,3 +206,20 @@ def test_a_net_for_a_method_without_one_is_refused():
     with pytest.raises(ParameterError, match=r"\[method\] net is NNWarp's network"):
         Scene.from_dict({"method": {"name": "linear", "net": "foo.npz"}})
     assert Scene.from_dict({"method": {"name": "nnwarp", "net": "foo.npz"}}).method.net
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["view", "beam", "--frames", "-2"], "expected an integer >= 1"),
+        (["view", "beam", "--pull", "nan"], "--pull: expected a finite number"),
+        (["bench", "--models", ""], "--models names no model"),
+    ],
+)
+def test_small_options_are_checked(args, message, capsys):
+    if args[0] == "view":  # argparse's own error: exit status 2
+        with pytest.raises(SystemExit, match="2"):
+            main(args)
+    else:
+        assert main(args) == 2
+    assert message in capsys.readouterr().err

@@ -331,6 +331,28 @@ def _count(text: str) -> int:
     return value
 
 
+def _positive(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
+def _finite_number(text: str) -> float:
+    """An argparse type: a finite number."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     from nnwarp.errors import ParameterError
 
@@ -429,10 +451,14 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    from nnwarp.errors import ParameterError
     from nnwarp.evaluate.bench import bench_model, markdown_table
 
+    names = [m.strip() for m in args.models.split(",") if m.strip()]
+    if not names:
+        raise ParameterError(f"--models names no model, got {args.models!r}")
     rows = []
-    for name in [m.strip() for m in args.models.split(",") if m.strip()]:
+    for name in names:
         workers = None if args.no_substructured else args.workers
         rows.append(
             bench_model(
@@ -1145,14 +1171,17 @@ def build_parser() -> argparse.ArgumentParser:
     vi.add_argument("--dt", type=float, default=defaults.DT)
     vi.add_argument("--gravity", action="store_true", help="also apply gravity")
     vi.add_argument(
-        "--pull", type=float, default=0.03, help="drag force per length / (young * edge length)"
+        "--pull",
+        type=_finite_number,
+        default=0.03,
+        help="drag force per length / (young * edge length)",
     )
     vi.add_argument(
         "--screenshot",
         default=None,
         help="no window: write one headless (EGL) frame after a scripted pull, then exit",
     )
-    vi.add_argument("--frames", type=int, default=30, help="steps before the screenshot")
+    vi.add_argument("--frames", type=_positive, default=30, help="steps before the screenshot")
     vi.set_defaults(func=_view, outputs={"screenshot": "file"})
     return p
 
