@@ -159,6 +159,10 @@ def test_help_in_a_subprocess(tmp_path):
         (["compare", "beam", "--direction", "1,0,0", "--magnitude", "nan"], "--magnitude must be"),
         (["compare", "beam", "--gravity", "0,0,0", "--static"], "no load"),
         (["compare", "beam", "--resolution", "2.5,1,1", "--static"], "whole numbers"),
+        (
+            ["compare", "nnwarp-authors/dummybar.1", "--resolution", "6,1,1", "--static"],
+            "--resolution is for a generated beam",
+        ),
         (["simulate", "--on-residual", "stop", "--frames", "2"], "give --max-residual"),
     ],
 )

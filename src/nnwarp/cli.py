@@ -157,7 +157,7 @@ def _mesh_domains(args: argparse.Namespace) -> int:
     from nnwarp.mesh.load import load_mesh
     from nnwarp.substructure.domains import Domains, domains_table
 
-    resolution = _counts(args.resolution, 3, "--resolution")
+    resolution = _beam_resolution(args.resolution, args.mesh)
     kind = "box" if args.mesh == "beam" else args.mesh
     if kind not in BEAM_KINDS and args.anchors is None:
         if not Path(args.mesh + ".constraint.txt").is_file():  # no anchors: free-floating
@@ -214,7 +214,9 @@ def _add_mesh_domains(msub: argparse._SubParsersAction) -> None:
         "--min-fraction", type=float, default=0.01, help="--auto: merge smaller domains"
     )
     md.add_argument("--seed", type=int, default=0, help="--auto: CoACD's seed")
-    md.add_argument("--resolution", default="24,4,4", help="stem cells of a generated beam")
+    md.add_argument(
+        "--resolution", default=None, help="stem cells of a generated beam (default 24,4,4)"
+    )
     md.add_argument("--out", default=None, help="write the labels (authors' format) here")
     md.set_defaults(func=_mesh_domains, outputs={"out": "file"})
 
@@ -375,6 +377,17 @@ def _counts(text: str, n: int, what: str) -> tuple[int, ...]:
     return tuple(int(v) for v in vals)
 
 
+def _beam_resolution(text: str | None, mesh: str) -> tuple[int, int, int]:
+    """--resolution of a generated beam (`_counts`; default 24,4,4); refused with a mesh
+    file, which it would not change."""
+    from nnwarp.errors import ParameterError
+    from nnwarp.mesh.generate import BEAM_KINDS
+
+    if text is not None and ("box" if mesh == "beam" else mesh) not in BEAM_KINDS:
+        raise ParameterError(f"--resolution is for a generated beam; {mesh} is a mesh file")
+    return _counts("24,4,4" if text is None else text, 3, "--resolution")
+
+
 def _compare(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -401,7 +414,7 @@ def _compare(args: argparse.Namespace) -> int:
         raise ParameterError(
             "no load: --gravity 0,0,0 and no --direction (every method would stay at rest)"
         )
-    resolution = _counts(args.resolution, 3, "--resolution")
+    resolution = _beam_resolution(args.resolution, args.mesh)
     mesh, anchors, partial = load_constrained(args.mesh, args.anchors, resolution)
     config = CompareConfig(
         material=args.material,
@@ -1099,7 +1112,9 @@ def build_parser() -> argparse.ArgumentParser:
         " 0.5), warp-inertia (the warp's kinetic-energy ratio scales the linear model's"
         " inertia and damping), rayleigh (the damping only)",
     )
-    co.add_argument("--resolution", default="24,4,4", help="stem cells of a generated beam")
+    co.add_argument(
+        "--resolution", default=None, help="stem cells of a generated beam (default 24,4,4)"
+    )
     co.add_argument("--json", default=None, help="write the results to this JSON file")
     co.add_argument("--out", default=None, help="folder for the table, bar chart and renders")
     co.add_argument("--quiet", action="store_true", help="no progress lines")
