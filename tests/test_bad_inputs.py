@@ -306,9 +306,8 @@ def test_anchors_on_every_node(cube) -> None:
 
 def test_anchor_out_of_range(cube) -> None:
     mesh, _ = cube
-    with pytest.raises(
-        ParameterError, match=rf"anchor node index out of range \[0, {mesh.n_nodes - 1}\]"
-    ):
+    n = mesh.n_nodes
+    with pytest.raises(ParameterError, match=rf"anchor node {n} is out of range \[0, {n - 1}\]"):
         LinearSimulator(mesh, np.array([0, mesh.n_nodes]))
 
 

@@ -21,7 +21,7 @@ NNWarp pose can be weighed against it.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -50,6 +50,26 @@ def contact_nodes(sim: Simulator) -> np.ndarray:
     return nodes[~fixed[nodes]]
 
 
+def _checked_nodes(nodes: object, mesh: TetMesh) -> np.ndarray:
+    """(k,) int64 node indices of ``mesh`` from ``nodes``; ParameterError naming the
+    first bad one otherwise (a negative index is refused, not counted from the end)."""
+    what = "nodes: the contact nodes must be a 1-D list of integer node indices"
+    try:
+        ids = np.asarray(nodes)
+    except (TypeError, ValueError):
+        raise ParameterError(what) from None
+    if ids.ndim != 1 or (ids.size and ids.dtype.kind not in "iu"):
+        raise ParameterError(f"{what}, got {ids.dtype} values of shape {ids.shape}")
+    n = mesh.n_nodes
+    bad = np.flatnonzero((ids < 0) | (ids >= n))
+    if bad.size:
+        raise ParameterError(
+            f"nodes: contact node {ids[bad[0]]} (entry {bad[0]}) is outside [0, {n - 1}],"
+            f" the nodes of {mesh.name} ({bad.size} such entries)"
+        )
+    return ids.astype(np.int64)
+
+
 class ContactSimulator:
     """A simulator whose every step ends outside the colliders.
 
@@ -57,8 +77,16 @@ class ContactSimulator:
     ----------
     sim : the anchored-body simulator (linear, nnwarp, full, ... of
         `nnwarp.sim.registry`, on the CPU).
-    colliders : static colliders (`nnwarp.contact.colliders`).
-    nodes : (k,) the nodes kept outside; default `contact_nodes` (the free boundary).
+    colliders : static colliders (`nnwarp.contact.colliders`): a list of them, or a
+        single collider (taken as a list of one).
+    nodes : (k,) the nodes kept outside, integer indices in ``[0, n_nodes - 1]``
+        (negative ones are refused); default `contact_nodes` (the free boundary).
+
+    Raises
+    ------
+    ParameterError
+        If ``colliders`` is neither a collider nor a list of them, or a node is not an
+        integer index into the mesh; the message names it.
 
     Attributes
     ----------
@@ -71,7 +99,10 @@ class ContactSimulator:
     """
 
     def __init__(
-        self, sim: Simulator, colliders: Sequence[Collider], nodes: np.ndarray | None = None
+        self,
+        sim: Simulator,
+        colliders: Collider | Sequence[Collider],
+        nodes: np.ndarray | None = None,
     ) -> None:
         if isinstance(sim, ContactSimulator):
             raise ParameterError("the simulator already has contact")
@@ -80,7 +111,15 @@ class ContactSimulator:
         self.sim = sim
         self.warped = hasattr(sim, "linear_state")
         self.integrator: Integrator = self._integrator_of(sim)
-        self.response = ContactResponse(colliders, contact_nodes(sim) if nodes is None else nodes)
+        if isinstance(colliders, Collider):
+            colliders = [colliders]
+        elif not isinstance(colliders, Iterable) or isinstance(colliders, (str, bytes)):
+            raise ParameterError(
+                "colliders: must be a collider or a list of colliders, got"
+                f" {type(colliders).__name__}"
+            )
+        nodes = contact_nodes(sim) if nodes is None else _checked_nodes(nodes, sim.mesh)
+        self.response = ContactResponse(list(colliders), nodes)
         self.X = np.asarray(sim.mesh.X, dtype=np.float64)
         self.last = ContactReport(np.zeros(0, dtype=np.int64), 0.0)
         self.max_depth = 0.0

@@ -38,6 +38,27 @@ round-off measured (the estimate's docstring), so that a Newton floor set to it 
 reached, and small beside any load it can resolve."""
 
 
+def indices(values: object, n: int, what: str) -> np.ndarray:
+    """(k,) int64 indices in [0, n) from an integer array of any shape.
+
+    Raises
+    ------
+    ParameterError
+        If the values are not integers (a boolean mask or floats were cast silently
+        before: a mask of 9 anchors became nodes 0 and 1) or one is out of range; the
+        message starts with ``what``.
+    """
+    a = np.asarray(values)
+    if a.size and not np.issubdtype(a.dtype, np.integer):
+        hint = "; for a mask use np.flatnonzero(mask)" if a.dtype == bool else ""
+        raise ParameterError(f"{what} indices must be integers, got dtype {a.dtype}{hint}")
+    a = a.astype(np.int64).ravel()
+    bad = a[(a < 0) | (a >= n)]
+    if bad.size:
+        raise ParameterError(f"{what} {int(bad[0])} is out of range [0, {n - 1}]")
+    return a
+
+
 class Assembler:
     """Index maps from element DOFs to global free DOFs and CSR storage.
 
@@ -70,14 +91,9 @@ class Assembler:
         n = mesh.n_nodes
         dof_fixed = np.zeros((n, 3), dtype=bool)
         if fixed_nodes is not None:
-            idx = np.asarray(fixed_nodes, dtype=np.int64).ravel()
-            if idx.size and (idx.min() < 0 or idx.max() >= n):
-                raise ParameterError(f"anchor node index out of range [0, {n - 1}]")
-            dof_fixed[idx] = True
+            dof_fixed[indices(fixed_nodes, n, f"{mesh.name}: anchor node")] = True
         if fixed_dofs is not None:
-            dofs = np.asarray(fixed_dofs, dtype=np.int64).ravel()
-            if dofs.size and (dofs.min() < 0 or dofs.max() >= 3 * n):
-                raise ParameterError(f"fixed DOF index out of range [0, {3 * n - 1}]")
+            dofs = indices(fixed_dofs, 3 * n, f"{mesh.name}: fixed DOF (3 * node + component)")
             dof_fixed.reshape(-1)[dofs] = True
         fixed = dof_fixed.all(axis=1)
         if dof_fixed.all():

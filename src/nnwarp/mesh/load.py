@@ -56,12 +56,15 @@ def load_mesh(
     Parameters
     ----------
     spec : a tet mesh path (e.g. the authors' ``.../dummybar.1``), a shipped mesh's name
-        (``"nnwarp-authors/dragon.1"``: `nnwarp.mesh.shipped`), ``"beam"`` (the box
-        training beam), or a `nnwarp.mesh.generate.BEAM_KINDS` name; beams are built
-        like the training beam, [-3,3] x [-0.5,0.5]^2, anchored at the x = +3 end
-        (`beam_like`).
-    anchors : an anchor DOF file (authors' format) or a predicate like ``"x > 2.9"``;
-        default the ``<mesh>.constraint.txt`` beside a mesh file, or the +x end of a beam.
+        (``"nnwarp-authors/dummybar.1"``, ``"nnwarp-authors/dragon.1"``:
+        `nnwarp.mesh.shipped`), ``"beam"`` (the box training beam), or a
+        `nnwarp.mesh.generate.BEAM_KINDS` name; beams are built like the training beam,
+        [-3,3] x [-0.5,0.5]^2, anchored at the x = +3 end (`beam_like`).
+    anchors : an anchor DOF file's path (authors' format) or a predicate like
+        ``"x > 2.9"``; default the ``<mesh>.constraint.txt`` beside a mesh file, or the +x
+        end of a beam. Where the anchor file is named otherwise, give it: the shipped
+        dragon's is ``dragon3.1.constraint.txt`` (path from
+        `nnwarp.mesh.shipped.mesh_path`; example below).
         A file's node with only some DOFs listed is anchored whole, with a warning
         (`load_constrained` keeps them per component).
     resolution : (3,) stem cells of a generated beam.
@@ -70,6 +73,16 @@ def load_mesh(
     Returns
     -------
     mesh, anchors (k,).
+
+    Examples
+    --------
+    >>> from nnwarp.mesh.shipped import mesh_path
+    >>> mesh, anchors = load_mesh(
+    ...     "nnwarp-authors/dragon.1",
+    ...     anchors=str(mesh_path("nnwarp-authors/dragon3.1.constraint.txt")),
+    ... )
+    >>> mesh, anchors = load_mesh("nnwarp-authors/dummybar.1")  # its .constraint.txt beside it
+    >>> mesh, anchors = load_mesh("beam", anchors="x > 2.9")
     """
     mesh, nodes, source = _mesh_and_anchors(spec, anchors, resolution, split)
     if source is not None:

@@ -6,6 +6,8 @@ topology (boundary faces, edges, node adjacency) lazily, caching each result.
 
 from __future__ import annotations
 
+import math
+import numbers
 import warnings
 from functools import cached_property
 
@@ -98,6 +100,75 @@ def _check_folds(tets: np.ndarray, name: str) -> None:
         )
 
 
+def _positions(X: np.ndarray, name: str) -> np.ndarray:
+    """(n,3) float64 copy of the rest positions; MeshError if they are not numbers."""
+    try:
+        return np.array(X, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise MeshError(f"{name}: positions must be an (n,3) array of numbers ({exc})") from None
+
+
+def _index_value(v: object) -> float:
+    """One entry of an object array of tets as a float: NaN if it is not a number, and
+    +-1e300 for an integer too large for a float (out of range either way)."""
+    if isinstance(v, bool) or not isinstance(v, numbers.Real):
+        return math.nan
+    try:
+        return float(v)
+    except OverflowError:
+        return 1e300 if v > 0 else -1e300
+
+
+def _tet_values(tets: np.ndarray, name: str) -> np.ndarray:
+    """The tets as a numeric (integer or float) array, not yet checked or cast to int64.
+
+    An object array (Python integers beyond int64, or entries that are not numbers)
+    becomes floats, so the range check names a huge index instead of a cast overflowing.
+    """
+    try:
+        raw = np.asarray(tets)
+    except (TypeError, ValueError) as exc:
+        raise MeshError(f"{name}: tets must be an (m,4) array of node indices ({exc})") from None
+    if raw.dtype.kind in "iuf":
+        return raw
+    if raw.dtype == object:
+        values = np.frompyfunc(_index_value, 1, 1)(raw).astype(np.float64)
+        bad = np.isnan(values)
+        if not bad.any():
+            return values
+    else:
+        bad = np.ones(raw.shape, dtype=bool)
+    if raw.ndim == 2 and raw.shape[1] == 4 and len(raw):
+        e = np.flatnonzero(bad.any(axis=1))[0]
+        raise MeshError(
+            f"{name}: tet {e} has node indices {raw[e].tolist()}, which are not all"
+            f" numbers ({raw.dtype} values)"
+        )
+    raise MeshError(f"{name}: tet node indices must be integers, got {raw.dtype} values")
+
+
+def _check_duplicate_tets(tets: np.ndarray, sorted_tets: np.ndarray, name: str) -> None:
+    """Raise if two tets use the same 4 nodes (in any order); ``sorted_tets`` is ``tets``
+    with each row sorted."""
+    s = sorted_tets
+    n = int(s[:, 3].max()) + 1
+    # two node ids in one int64 key (exact below 2**31 nodes): sorting 2 keys beats 4
+    keys = [s[:, 2] * n + s[:, 3], s[:, 0] * n + s[:, 1]] if n <= 2**31 else list(s.T[::-1])
+    perm = np.lexsort(keys)  # stable: equal rows keep their tet order
+    equal = np.ones(len(s) - 1, dtype=bool)
+    for key in keys:  # 2 or 4 columns, not tets
+        key = key[perm]
+        equal &= key[1:] == key[:-1]
+    same = np.flatnonzero(equal)
+    if same.size:
+        k = same[np.argmin(perm[same + 1])]  # the lowest-numbered repeat, and its original
+        a, b = int(perm[k]), int(perm[k + 1])
+        raise MeshError(
+            f"{name}: tets {a} and {b} are the same tet (nodes {tets[a].tolist()} and"
+            f" {tets[b].tolist()}; {same.size} duplicate tets); remove the duplicate"
+        )
+
+
 def _node_ids(nodes: np.ndarray, what: str) -> np.ndarray:
     """(k,) int64 node ids from a list or array of integers (whole floats allowed, as a
     TOML or JSON list may give them); ParameterError naming ``what`` otherwise."""
@@ -118,11 +189,12 @@ class TetMesh:
     Parameters
     ----------
     X : (n,3) array of rest positions, converted to float64.
-    tets : (m,4) array of node indices (0-based), converted to int64.
+    tets : (m,4) array of node indices (0-based), converted to int64; floats must be
+        whole numbers.
     name : label used in error messages and outputs.
     volume_tol : a tet whose |volume| is below ``volume_tol * L**3``, L its longest
         edge, is degenerate (a regular tet has 0.118 L**3); relative to the tet itself,
-        so one huge or tiny tet does not make the others look flat.
+        so one huge or tiny tet does not make the others look flat. Finite, >= 0.
     node_map : (n_file,) int64 old -> new map when the nodes were renumbered from a
         file's (`nnwarp.mesh.io.read_mesh` drops nodes that belong to no tet): the mesh
         index of each of the file's nodes, -1 for a dropped one. None: the mesh's
@@ -136,11 +208,14 @@ class TetMesh:
     Raises
     ------
     MeshError
-        On wrong shapes, non-finite positions or ones beyond `MAX_COORDINATE`,
-        out-of-range indices, repeated nodes in a tet, unused nodes, zero-volume tets or
-        folded (overlapping) tets; the message names the offending tet or node.
+        On wrong shapes, non-numeric positions, non-finite ones or ones beyond
+        `MAX_COORDINATE`, non-integral or out-of-range indices, repeated nodes in a tet,
+        two tets on the same 4 nodes, unused nodes, zero-volume tets or folded
+        (overlapping) tets; the message names the offending tet or node.
         Inverted tets (negative volume: the other node order) are reoriented, two of
         their nodes swapped, with a warning; the mesh's node and tet numbering is kept.
+    ParameterError
+        If ``volume_tol`` is not a finite number >= 0.
     """
 
     def __init__(
@@ -157,11 +232,17 @@ class TetMesh:
             raise MeshError(f"{name}: index_base must be an integer, got {index_base!r}")
         if index_base < 0:
             raise MeshError(f"{name}: index_base must be >= 0, got {index_base}")
-        X = np.array(X, dtype=np.float64)
-        try:
-            tets = np.array(tets, dtype=np.int64)
-        except (TypeError, ValueError) as exc:
-            raise MeshError(f"{name}: tet indices are not integers ({exc})") from None
+        if (
+            isinstance(volume_tol, bool)
+            or not isinstance(volume_tol, (int, float, np.integer, np.floating))
+            or not np.isfinite(volume_tol)
+            or volume_tol < 0
+        ):
+            raise ParameterError(
+                f"{name}: volume_tol must be a finite number >= 0, got {volume_tol!r}"
+            )
+        X = _positions(X, name)
+        tets = _tet_values(tets, name)
         if X.ndim != 2 or X.shape[1] != 3:
             raise MeshError(f"{name}: positions must have shape (n,3), got {X.shape}")
         if tets.ndim != 2 or tets.shape[1] != 4:
@@ -178,6 +259,14 @@ class TetMesh:
                 f" +-{MAX_COORDINATE:g}, where tet volumes and stiffnesses overflow"
                 f" ({big.size} such nodes); rescale the mesh"
             )
+        if tets.dtype.kind == "f":  # whole floats (as a text or JSON file may give) pass
+            frac = np.flatnonzero(~(np.isfinite(tets) & (tets == np.round(tets))).all(axis=1))
+            if frac.size:
+                e = frac[0]
+                raise MeshError(
+                    f"{name}: tet {e} has node indices {tets[e].tolist()} that are not"
+                    f" integers ({frac.size} such tets)"
+                )
         n = len(X)
         out = np.flatnonzero(((tets < 0) | (tets >= n)).any(axis=1))
         if out.size:
@@ -186,11 +275,13 @@ class TetMesh:
                 f"{name}: tet {e} has node indices {tets[e].tolist()} outside [0, {n - 1}]"
                 f" ({out.size} such tets)"
             )
+        tets = tets.astype(np.int64)  # a copy: reorienting below must not touch the input
         s = np.sort(tets, axis=1)
         rep = np.flatnonzero((s[:, 1:] == s[:, :-1]).any(axis=1))
         if rep.size:
             e = rep[0]
             raise MeshError(f"{name}: tet {e} repeats a node: {tets[e].tolist()}")
+        _check_duplicate_tets(tets, s, name)
         used = np.zeros(n, dtype=bool)
         used[tets.ravel()] = True
         unused = np.flatnonzero(~used)

@@ -40,6 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from nnwarp.errors import ParameterError
+from nnwarp.fem.assembly import indices
 from nnwarp.fem.elements import shape_gradients
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.rotation import GradientOperator, rotations_from_curl, skew
@@ -174,13 +175,11 @@ class PoissonReconstruction:
         fixed_dofs: np.ndarray | None = None,
     ) -> None:
         n = mesh.n_nodes
-        anchors = np.unique(np.asarray(anchors, dtype=np.int64).ravel())
-        if anchors.size and (anchors.min() < 0 or anchors.max() >= n):
-            raise ParameterError(f"anchor node index out of range [0, {n - 1}]")
+        anchors = np.unique(indices(anchors, n, f"{mesh.name}: anchor node"))
         fixed = np.zeros((n, 3), dtype=bool)
         fixed[anchors] = True
         if fixed_dofs is not None:
-            fixed.reshape(-1)[np.asarray(fixed_dofs, dtype=np.int64).ravel()] = True
+            fixed.reshape(-1)[indices(fixed_dofs, 3 * n, f"{mesh.name}: fixed DOF")] = True
         for c in range(3):
             if not fixed[:, c].any():
                 raise ParameterError(

@@ -157,6 +157,7 @@ class CorotationalLinearSimulator(Dynamics):
     def step(self, state: State, forces: np.ndarray) -> State:
         """Advance one step under external nodal forces (n,3)."""
         f = check_forces(forces, self.mesh.n_nodes)
+        state.check(self.mesh.n_nodes)
         asm = self.assembler
         t0 = time.perf_counter()
         K, f_int = self.warped(state.u)

@@ -310,6 +310,7 @@ class FullSimulator(Dynamics):
     def step(self, state: State, forces: np.ndarray) -> State:
         """Advance one step; raises ConvergenceError (with history) if Newton fails."""
         f = check_forces(forces, self.mesh.n_nodes)
+        state.check(self.mesh.n_nodes)
         u0, v0, a0 = self.free_state(state)
         C, inertia = self.C_op, self.inertia
         damping_s = 0.0

@@ -443,6 +443,7 @@ class LinearSimulator(Dynamics):
 
     def _step(self, state: State, forces: np.ndarray, latent_forces: np.ndarray | None) -> State:
         f = check_forces(forces, self.mesh.n_nodes)
+        state.check(self.mesh.n_nodes)
         if self.force_rotation is not None:
             f = self.force_rotation(state.u, f)
         if latent_forces is not None:

@@ -22,6 +22,7 @@ displacement and `State.v` its finite-difference velocity.
 
 from __future__ import annotations
 
+import warnings
 import weakref
 from collections.abc import Callable
 from typing import Any
@@ -528,8 +529,17 @@ def net_dtype(options: BuildOptions) -> type:
 
 def build(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
     """The "nnwarp" method of `nnwarp.sim.registry`: NNWarp with ``options.net``
-    (default the shipped net of the body's material), refined by ``options.refine``."""
-    return _build(setup, options, options.net, options.refine, options.repair)
+    (default the shipped net of the body's material), refined by ``options.refine``; a
+    net trained for another material than the body's is warned."""
+    net, material = options.net, setup.body.material
+    trained = None if net is None else (getattr(net, "metadata", None) or {}).get("material")
+    if trained is not None and _same(trained) != _same(material):
+        warnings.warn(
+            f"the net was trained for {trained!r}, the body is {material!r}: the warp is"
+            f" {trained}'s (load_shipped_net({material!r}) is the body's own)",
+            stacklevel=3,
+        )
+    return _build(setup, options, net, options.refine, options.repair)
 
 
 def build_rotated(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
@@ -537,6 +547,11 @@ def build_rotated(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
     (Eq. 6) with a zero net, what the net's correction is added to."""
     net = options.net if options.net is not None else load_shipped_net(setup.body.material)
     return _build(setup, options, net.zeroed(), 0, repair=False)  # the bare baseline
+
+
+def _same(material: str) -> str:
+    """A material name without case, '-' or '_' ("Neo_Hookean" is "neohookean")."""
+    return str(material).lower().replace("-", "").replace("_", "")
 
 
 def _build(

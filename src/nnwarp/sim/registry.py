@@ -133,6 +133,12 @@ def build(name: str, setup: Setup, options: BuildOptions | None = None) -> Simul
             f"dynamics_fix={fix.name!r} runs on the CPU only, not on a device (the default"
             " 'auto' is no fix there)"
         )
+    refine = getattr(options.refine, "iterations", options.refine)
+    if on_device and refine:
+        raise ParameterError(
+            f"refine={refine} runs on the CPU only: the torch step on a device has no"
+            " refinement (it was ignored)"
+        )
     sim = METHODS[key].build(setup, options)
     if fix.active and key in FIXED_METHODS:
         sim.dynamics_fix = fix

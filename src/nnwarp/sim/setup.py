@@ -133,6 +133,10 @@ class Body:
     prescribed: tuple[Prescribed, ...] = ()
 
     def __post_init__(self) -> None:
+        if not isinstance(self.mesh, TetMesh):
+            raise ParameterError(f"mesh must be a TetMesh (nnwarp.mesh.load), got {self.mesh!r}")
+        for name in ("young", "poisson", "density"):
+            object.__setattr__(self, name, _real(getattr(self, name), name))
         self.constitutive()  # names a bad material, E or nu
         if not (math.isfinite(self.density) and self.density > 0):
             raise ParameterError(f"density must be a finite number > 0, got {self.density}")
@@ -225,10 +229,14 @@ class Stepping:
     damping: str = DAMPING
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.dt) and self.dt > 0):
-            raise ParameterError(f"dt must be a finite number > 0, got {self.dt}")
+        dt = _real(self.dt, "dt")
+        if not (math.isfinite(dt) and 1e-12 <= dt <= 1e12):  # 1 / dt^2 stays finite
+            raise ParameterError(f"dt must be a number in [1e-12, 1e12] (seconds), got {self.dt}")
+        object.__setattr__(self, "dt", dt)
         self.make_integrator()  # names a bad integrator
-        alpha, beta = (float(c) for c in self.rayleigh)
+        if np.shape(self.rayleigh) != (2,):
+            raise ParameterError(f"rayleigh must be (alpha, beta), got {self.rayleigh!r}")
+        alpha, beta = (_real(c, "a Rayleigh coefficient") for c in self.rayleigh)
         if not (math.isfinite(alpha + beta) and alpha >= 0 and beta >= 0):
             raise ParameterError(f"Rayleigh coefficients must be >= 0, got {self.rayleigh}")
         object.__setattr__(self, "rayleigh", (alpha, beta))
@@ -237,6 +245,13 @@ class Stepping:
     def make_integrator(self) -> Integrator:
         """The integrator object with this time step."""
         return integrator_by_name(self.integrator, self.dt)
+
+
+def _real(value: object, what: str) -> float:
+    """A real number (no bool, no string), as a float; ParameterError naming it."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ParameterError(f"{what} must be a number, got {value!r}")
+    return float(value)
 
 
 @dataclass(frozen=True, eq=False)
@@ -253,6 +268,22 @@ class Setup:
     body: Body
     stepping: Stepping = Stepping()
     loads: tuple[ForceField, ...] = field(default=(Gravity(GRAVITY),))
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.body, Body):
+            raise ParameterError(f"body must be a Body, got {type(self.body).__name__}")
+        if not isinstance(self.stepping, Stepping):
+            raise ParameterError(
+                f"stepping must be a Stepping (e.g. Stepping(dt=0.01)), got {self.stepping!r}"
+            )
+        if isinstance(self.loads, np.ndarray | str) or not all(
+            hasattr(load, "nodal_forces") or hasattr(load, "mesh_forces") for load in self.loads
+        ):
+            raise ParameterError(
+                "loads must be a tuple of force fields (Gravity, PointForces, ...; "
+                f"nnwarp.fem.loads), got {self.loads!r}"
+            )
+        object.__setattr__(self, "loads", tuple(self.loads))
 
     @property
     def mesh(self) -> TetMesh:

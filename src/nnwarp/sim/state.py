@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nnwarp.errors import ParameterError
+
 
 @dataclass(frozen=True)
 class State:
@@ -30,6 +32,24 @@ class State:
     def at_rest(n_nodes: int) -> State:
         z = np.zeros((n_nodes, 3))
         return State(z, z.copy(), z.copy())
+
+    def check(self, n_nodes: int) -> State:
+        """Itself, when u, v and acc are (n_nodes, 3) arrays.
+
+        Raises
+        ------
+        ParameterError
+            Naming the array and its shape (a state of another mesh was stepped without
+            a word, or failed deep inside numpy).
+        """
+        for name in ("u", "v", "acc"):
+            shape = np.shape(getattr(self, name))
+            if shape != (n_nodes, 3):
+                raise ParameterError(
+                    f"state.{name} has shape {shape}, this simulator's mesh needs"
+                    f" ({n_nodes}, 3): a state of another mesh?"
+                )
+        return self
 
     def as_arrays(self) -> dict[str, np.ndarray]:
         """Flat dict of arrays, e.g. for `np.savez`."""

@@ -70,9 +70,10 @@ class WarpedDynamics:
         """Nothing to release (`nnwarp.sim.simulator.Simulator`)."""
 
     def init_state(self) -> State:
-        """Body at rest, with the linear state in aux."""
+        """Body at rest, with the linear state in aux (five arrays of their own: an edit of
+        one in place does not change the others)."""
         z = np.zeros((self.mesh.n_nodes, 3))
-        return State(z, z.copy(), z.copy(), 0.0, self._aux(z, z, z))
+        return State(z, z.copy(), z.copy(), 0.0, self._aux(z.copy(), z.copy(), z.copy()))
 
     @staticmethod
     def _aux(a: np.ndarray, v: np.ndarray, acc: np.ndarray) -> dict[str, np.ndarray]:
@@ -97,6 +98,7 @@ class WarpedDynamics:
 
     def _step(self, state: State, forces: np.ndarray) -> State:
         f = check_forces(forces, self.mesh.n_nodes)
+        state.check(self.mesh.n_nodes)
         t0 = time.perf_counter()
         latent = self.linear_state(state)
         fix = self.dynamics_fix

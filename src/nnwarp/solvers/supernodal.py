@@ -310,7 +310,8 @@ def check_dtype(dtype: object) -> np.dtype:
         dt = np.dtype(dtype)
     except TypeError:
         dt = None
-    if dt not in (np.dtype(np.float64), np.dtype(np.float32)):
+    # (None tests equal to float64 in numpy, so a misspelt name passed before)
+    if dt is None or dtype is None or dt not in (np.dtype(np.float64), np.dtype(np.float32)):
         raise FactorizationError(f"a factor is stored in float64 or float32, got {dtype!r}")
     return dt
 

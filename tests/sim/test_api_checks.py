@@ -1,0 +1,101 @@
+"""The simulator API refuses what it used to take silently or fail on deep inside numpy:
+anchors that are not indices, a state of another mesh, a misspelt factor precision, a
+refinement on a device; a net of another material is warned; init_state's arrays are
+separate."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nnwarp.errors import FactorizationError, ParameterError
+from nnwarp.mesh.load import load_mesh
+from nnwarp.nn.nets import load_shipped_net
+from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.registry import build
+from nnwarp.sim.run import run_simulation
+from nnwarp.sim.setup import Body, Setup, Stepping
+from nnwarp.sim.simulator import BuildOptions
+from nnwarp.solvers.supernodal import check_dtype
+
+
+@pytest.fixture(scope="module")
+def small():
+    return load_mesh("beam", resolution=(6, 2, 2))
+
+
+def test_anchors_must_be_indices(small) -> None:
+    """A boolean mask of 9 anchors was cast to nodes 0 and 1; floats were truncated."""
+    mesh, anchors = small
+    mask = mesh.X[:, 0] > 2.9
+    with pytest.raises(ParameterError, match="must be integers, got dtype bool; for a mask"):
+        LinearSimulator(mesh, mask)
+    with pytest.raises(ParameterError, match="must be integers, got dtype float64"):
+        LinearSimulator(mesh, anchors + 0.5)
+    with pytest.raises(ParameterError, match="fixed DOF"):
+        LinearSimulator(mesh, anchors, fixed_dofs=np.array([0.5]))
+    assert np.array_equal(LinearSimulator(mesh, np.flatnonzero(mask)).body.anchors, anchors)
+
+
+@pytest.mark.parametrize("method", ["linear", "full", "corotational", "nnwarp", "modal"])
+def test_a_state_of_another_mesh_is_refused(small, method: str) -> None:
+    mesh, anchors = small
+    other, other_anchors = load_mesh("beam", resolution=(8, 2, 2))
+    setup = Setup(Body(mesh, anchors))
+    state = build(method, Setup(Body(other, other_anchors))).init_state()
+    with pytest.raises(ParameterError, match=r"state.u has shape \(81, 3\).*\(63, 3\)"):
+        build(method, setup).step(state, setup.forces())
+    with pytest.raises(ParameterError, match="state of another mesh"):
+        run_simulation(build(method, setup), setup.forces(), 2, state=state)
+
+
+def test_init_state_arrays_are_separate(small) -> None:
+    mesh, anchors = small
+    s = build("nnwarp", Setup(Body(mesh, anchors))).init_state()
+    arrays = [s.u, s.v, s.acc, *s.aux.values()]
+    assert len({id(a) for a in arrays}) == len(arrays) == 6
+    assert not any(np.shares_memory(a, b) for i, a in enumerate(arrays) for b in arrays[i + 1 :])
+
+
+def test_a_misspelt_factor_precision_is_refused(small) -> None:
+    """np.dtype of a bad name failed, and None then tested equal to float64."""
+    mesh, anchors = small
+    with pytest.raises(FactorizationError, match="float64 or float32"):
+        check_dtype("flaot32")
+    with pytest.raises(ParameterError, match="factor_dtype"):
+        build("linear", Setup(Body(mesh, anchors)), BuildOptions(solve_dtype="bogus"))
+    assert check_dtype("float32") == np.float32
+
+
+def test_refinement_on_a_device_is_refused(small) -> None:
+    pytest.importorskip("torch")
+    mesh, anchors = small
+    with pytest.raises(ParameterError, match="refine=3 runs on the CPU only"):
+        build("nnwarp", Setup(Body(mesh, anchors)), BuildOptions(device="torch-cpu", refine=3))
+
+
+def test_a_net_of_another_material_is_warned(small) -> None:
+    mesh, anchors = small
+    net = load_shipped_net("neo-hookean")
+    with pytest.warns(UserWarning, match="trained for 'neo-hookean', the body is 'stvk'"):
+        build("nnwarp", Setup(Body(mesh, anchors, material="stvk")), BuildOptions(net=net))
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda m, a: Stepping(dt="0.01"), "dt must be a number"),
+        (lambda m, a: Stepping(dt=1e-200), r"dt must be a number in \[1e-12, 1e12\]"),
+        (lambda m, a: Stepping(rayleigh=(1.0,)), r"rayleigh must be \(alpha, beta\)"),
+        (lambda m, a: Stepping(rayleigh=4.0), r"rayleigh must be \(alpha, beta\)"),
+        (lambda m, a: Body(m, a, density="1"), "density must be a number"),
+        (lambda m, a: Body(m, a, young="5e3"), "young must be a number"),
+        (lambda m, a: Body("beam", a), "mesh must be a TetMesh"),
+        (lambda m, a: Setup(Body(m, a), stepping=0.01), "stepping must be a Stepping"),
+        (lambda m, a: Setup(m), "body must be a Body"),
+        (lambda m, a: Setup(Body(m, a), loads=("gravity",)), "loads must be a tuple of force"),
+    ],
+)
+def test_set_up_values_of_the_wrong_type_are_named(small, make, message) -> None:
+    with pytest.raises(ParameterError, match=message):
+        make(*small)
