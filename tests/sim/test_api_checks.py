@@ -12,6 +12,7 @@ from nnwarp.errors import FactorizationError, ParameterError
 from nnwarp.mesh.load import load_mesh
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.refine import RefineOptions
 from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import Body, Setup, Stepping
@@ -99,3 +100,24 @@ def test_a_net_of_another_material_is_warned(small) -> None:
 def test_set_up_values_of_the_wrong_type_are_named(small, make, message) -> None:
     with pytest.raises(ParameterError, match=message):
         make(*small)
+
+
+def test_a_bool_is_no_count(small) -> None:
+    mesh, anchors = small
+    sim = build("linear", Setup(Body(mesh, anchors)))
+    with pytest.raises(ParameterError, match="frames must be an integer"):
+        run_simulation(sim, np.zeros((mesh.n_nodes, 3)), True)
+    with pytest.raises(ParameterError, match="refine iterations must be an integer"):
+        RefineOptions(iterations=True)
+
+
+def test_a_stepped_warped_state_is_read_only(small) -> None:
+    """An edit in place was stepped with the caches of the old values (13 % of a step)."""
+    mesh, anchors = small
+    setup = Setup(Body(mesh, anchors))
+    sim = build("nnwarp", setup)
+    state = sim.step(sim.init_state(), setup.forces())
+    linear = [state.aux[k] for k in ("u_linear", "v_linear", "acc_linear")]
+    for array in (state.u, state.v, *linear):
+        with pytest.raises(ValueError, match="read-only"):
+            array[0, 0] = 1.0

@@ -86,13 +86,17 @@ class RefineOptions:
     shift: float = 10.0
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.iterations, int | np.integer) and self.iterations >= 0):
+        if isinstance(self.iterations, bool) or not (
+            isinstance(self.iterations, int | np.integer) and self.iterations >= 0
+        ):
             raise ParameterError(
                 f"refine iterations must be an integer >= 0, got {self.iterations!r}"
             )
         if not (np.isfinite(self.tol) and self.tol >= 0):
             raise ParameterError(f"refine tol must be a number >= 0, got {self.tol!r}")
-        if not (isinstance(self.history, int | np.integer) and self.history >= 1):
+        if isinstance(self.history, bool) or not (
+            isinstance(self.history, int | np.integer) and self.history >= 1
+        ):
             raise ParameterError(f"refine history must be an integer >= 1, got {self.history!r}")
         if not (np.isfinite(self.shift) and self.shift >= 0):
             raise ParameterError(f"refine shift must be a number >= 0, got {self.shift!r}")

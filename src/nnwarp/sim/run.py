@@ -254,7 +254,7 @@ def run_simulation(
     ParameterError
         On ``frames < 0``, ``energy_growth <= 1`` or ``displacement_limit <= 0``.
     """
-    if not (isinstance(frames, int | np.integer) and frames >= 0):
+    if isinstance(frames, bool) or not (isinstance(frames, int | np.integer) and frames >= 0):
         raise ParameterError(f"frames must be an integer >= 0, got {frames!r}")
     if state is None:
         state = sim.init_state()

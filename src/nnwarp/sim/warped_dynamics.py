@@ -4,6 +4,12 @@ NNWarp and the warping baselines (modal, rotation-strain) all advance a linear
 simulator on its own and warp its displacement each step. The linear state is carried
 in `State.aux` ("u_linear", "v_linear", "acc_linear"); `State.u` is the warped
 displacement and `State.v` its finite-difference velocity. Subclasses implement `warp`.
+
+The arrays of a stepped state are read-only: the next step reuses what it computed from
+them by their identity (the curl of the linear pose, the rotated forces, K u), so an
+edit in place would be stepped with stale values (measured: 13 % of a step) or, for
+``u``, ignored (the warp comes from the linear state). To change a state, make a new
+`State` with new arrays.
 """
 
 from __future__ import annotations
@@ -114,6 +120,8 @@ class WarpedDynamics:
         self.timings["warp"] += t2 - t1
         self.steps += 1
         v = (u - state.u) / self.linear.integrator.dt
+        for array in (u, v, lin.u, lin.v, lin.acc):
+            array.flags.writeable = False  # module docstring: the caches go by identity
         return State(u, v, lin.acc, lin.time, {**self._aux(lin.u, lin.v, lin.acc), **kept})
 
     def kinetic_energy(self, state: State) -> float:
