@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nnwarp.errors import FactorizationError, ParameterError
+from nnwarp.errors import FactorizationError, NetFileError, ParameterError
 from nnwarp.mesh.load import load_mesh
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.linear import LinearSimulator
@@ -121,3 +121,10 @@ def test_a_stepped_warped_state_is_read_only(small) -> None:
     for array in (state.u, state.v, *linear):
         with pytest.raises(ValueError, match="read-only"):
             array[0, 0] = 1.0
+
+
+def test_shipped_net_names_are_spelt_freely() -> None:
+    for name in ("neohookean-family", "Neo_Hookean_T", "neohookean", "corot"):
+        assert load_shipped_net(name).layer_sizes[0] == 7
+    with pytest.raises(NetFileError, match="named by a string"):
+        load_shipped_net(None)

@@ -22,12 +22,14 @@ MATERIAL_OF = {  # nets named for their training model too
 def shipped_net_path(material: str) -> Path:
     """Path of a shipped net: a material ("corotational", "stvk", "neo-hookean"),
     "neo-hookean-T" (the Neo-Hookean net trained on the T) or "neo-hookean-family"."""
+    if not isinstance(material, str):
+        raise NetFileError(
+            str(material), f"a shipped net is named by a string; choose from {SHIPPED}"
+        )
     key = material.lower().replace("_", "-")
-    key = {
-        "corot": "corotational",
-        "neohookean": "neo-hookean",
-        "neo-hookean-t": "neo-hookean-T",
-    }.get(key, key)
+    if key.startswith("neohookean"):  # "neohookean", "neohookean-family", ...
+        key = "neo-hookean" + key[len("neohookean") :]
+    key = {"corot": "corotational", "neo-hookean-t": "neo-hookean-T"}.get(key, key)
     if key not in SHIPPED:
         raise NetFileError(material, f"no shipped net for this material; choose from {SHIPPED}")
     path = Path(str(resources.files(__package__) / f"{key}.npz"))
