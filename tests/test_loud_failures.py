@@ -145,6 +145,9 @@ def test_a_shorter_rerun_leaves_no_stale_frames(tmp_path):
         done = nnwarp("simulate", "--frames", frames, "--out", str(run), "--quiet")
         assert done.returncode == 0, done.stderr
         (run / "notes.txt").write_text("mine")
+        if frames == "4":  # the first run's GIF and glTF: gone after a rerun without them
+            (run / "frame.glb").write_bytes(b"glTF")
+            (run / "frame.gif").write_bytes(b"GIF")
     assert sorted(p.name for p in run.iterdir()) == [
         "frame.pvd",
         "frame_00000.vtu",
