@@ -227,3 +227,23 @@ def test_small_options_are_checked(args, message, capsys):
     else:
         assert main(args) == 2
     assert message in capsys.readouterr().err
+
+
+def test_an_interrupted_simulate_still_writes_its_json(tmp_path, monkeypatch, capsys):
+    import json
+
+    import nnwarp.scene as scene_module
+
+    real = scene_module.run_simulation
+
+    def two_then_ctrl_c(sim, forces, frames, **kwargs):  # noqa: ANN001, ANN003
+        real(sim, forces, 2, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(scene_module, "run_simulation", two_then_ctrl_c)
+    out = tmp_path / "run.json"
+    args = ["simulate", "--frames", "5", "--out", str(tmp_path / "run"), "--quiet"]
+    assert main([*args, "--json", str(out)]) == 130
+    figures = json.loads(out.read_text())
+    assert figures["frames"] == 2 and figures["stopped"] == "interrupted after 2 frame(s)"
+    assert "interrupted; finished work is kept" in capsys.readouterr().err

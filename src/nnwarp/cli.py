@@ -516,7 +516,13 @@ def _simulate(args: argparse.Namespace) -> int:
             f"--on-residual {given['on_residual']} acts on frames over a threshold: give"
             " --max-residual R (or [method] max_residual in the scene)"
         )
-    result = run_scene(scene, not args.quiet, device)
+    try:
+        result = run_scene(scene, not args.quiet, device)
+    except (KeyboardInterrupt, Terminated) as exc:  # the frames written so far, in --json
+        done = getattr(exc, "scene_result", None)
+        if done is not None:
+            _write_json(args.json, done.summary())
+        raise
     print(f"wrote {result.pvd} ({result.frames} frames, {result.seconds:.1f} s)")
     figures = result.summary()
     if "residual_max" in figures:

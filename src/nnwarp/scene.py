@@ -28,7 +28,7 @@ from nnwarp.contact.bodies import MultiBodyCheck, MultiBodySimulator, surface_di
 from nnwarp.contact.colliders import Collider
 from nnwarp.contact.simulator import ContactSimulator
 from nnwarp.contact.tables import ColliderSpec, parse_colliders
-from nnwarp.errors import NNWarpError, ParameterError, SimulationError
+from nnwarp.errors import NNWarpError, ParameterError, SimulationError, Terminated
 from nnwarp.fem.loads import (
     CircularField,
     DirectionalField,
@@ -1171,6 +1171,13 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     Returns
     -------
     SceneResult.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        (and `Terminated`) on Ctrl-C or SIGTERM, after the frames written so far are
+        indexed; its ``scene_result`` is their `SceneResult` (``nnwarp simulate --json``
+        writes it).
     """
     t0 = time.perf_counter()
     out = scene.output
@@ -1232,19 +1239,23 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         return new
 
     stopped = None
+    interrupted: BaseException | None = None
     try:
         run_simulation(sim, f, out.frames, after_step=after_step, size=_size(mesh))
     except SimulationError as exc:  # frame k (0-based) is the k-th file
         stopped = f"{exc} ({len(writer.entries)} frame(s) written before it)"
     except NNWarpError as exc:
         stopped = f"step {len(writer.entries) + 1} failed: {exc}"
+    except (KeyboardInterrupt, Terminated) as exc:
+        interrupted = exc
+        stopped = f"interrupted after {len(writer.entries)} frame(s)"
     finally:
         bar.close()
         sim.close()  # a substructured run's worker process
     if not writer.entries:  # an index listing no frame, so the PVD named below exists
         writer._write_pvd()
     gif = None
-    if out.gif and kept:
+    if out.gif and kept and interrupted is None:
         from nnwarp.render.export import collider_meshes
         from nnwarp.render.offscreen import render_gif  # needs pyvista
 
@@ -1256,7 +1267,7 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
             title=f"{method.name}: {mesh.name}",
             obstacles=[(V, F) for _, V, F in collider_meshes(mesh, getattr(sim, "colliders", ()))],
         )
-    return SceneResult(
+    result = SceneResult(
         writer.pvd_path,
         len(writer.entries),
         gif,
@@ -1267,6 +1278,10 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         over,
         tuple(getattr(sim, "colliders", ())),
     )
+    if interrupted is not None:  # the interrupt goes on, with the figures of what was done
+        interrupted.scene_result = result
+        raise interrupted
+    return result
 
 
 def _interior_overlap(meshes: list[TetMesh], samples: int = 2000) -> float:
