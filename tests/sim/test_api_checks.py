@@ -128,3 +128,15 @@ def test_shipped_net_names_are_spelt_freely() -> None:
         assert load_shipped_net(name).layer_sizes[0] == 7
     with pytest.raises(NetFileError, match="named by a string"):
         load_shipped_net(None)
+
+
+def test_a_state_from_the_torch_step_is_read_only(small) -> None:
+    """Its device copy is what the next step uses: an edit in place was ignored."""
+    pytest.importorskip("torch")
+    mesh, anchors = small
+    setup = Setup(Body(mesh, anchors, young=1e3))
+    sim = build("nnwarp", setup, BuildOptions(device="torch-cpu"))
+    state = sim.step(sim.init_state(), setup.forces())
+    for array in (state.u, state.v, *(state.aux[k] for k in ("u_linear", "v_linear"))):
+        with pytest.raises(ValueError, match="read-only"):
+            array[0, 0] = 0.0

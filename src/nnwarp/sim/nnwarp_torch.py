@@ -23,7 +23,8 @@ numpy arrays, with the linear state in ``aux`` exactly as `NNWarpSimulator` (so 
 interchangeable, savable and written by `FrameWriter`). The per-step work stays on the
 device: the wrapper keeps the device tensors of the state it returned last, and when that
 same `State` object comes back to `step` they are used instead of uploading its arrays
-(any other state is uploaded). Per step, the forces go up and one stacked (4,n,3) array
+(any other state is uploaded); so its arrays are read-only (an edit in place was
+ignored). Per step, the forces go up and one stacked (4,n,3) array
 (u, and the linear displacement, velocity, acceleration) comes down; the coverage guard
 takes one scalar after the download (the count of nodes outside coverage) and the inputs
 only in frames where that count is not zero. Tensors are typed ``Any`` below, as torch is
@@ -719,6 +720,8 @@ class TorchNNWarpSimulator:
         mark("guard")
         u_np, a_np, v_np, acc_np = host[0], host[1], host[2], host[3]
         v = (u_np - state.u) / self._dt
+        for array in (u_np, v, a_np, v_np, acc_np):  # the device copy is what is stepped
+            array.flags.writeable = False
         aux = {"u_linear": a_np, "v_linear": v_np, "acc_linear": acc_np}
         out = State(u_np, v, acc_np, state.time + self._dt, aux)
         self._last = (out, _DeviceState(x1, v1, a1, w))
