@@ -56,6 +56,9 @@ def test_init_state_arrays_are_separate(small) -> None:
     arrays = [s.u, s.v, s.acc, *s.aux.values()]
     assert len({id(a) for a in arrays}) == len(arrays) == 6
     assert not any(np.shares_memory(a, b) for i, a in enumerate(arrays) for b in arrays[i + 1 :])
+    with pytest.raises(ValueError, match="read-only"):  # ignored by the step: said so
+        s.u[0, 0] = 1.0
+    s.aux["u_linear"][0, 0] = 0.0  # where a start elsewhere goes
 
 
 def test_a_misspelt_factor_precision_is_refused(small) -> None:

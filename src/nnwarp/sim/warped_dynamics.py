@@ -76,10 +76,13 @@ class WarpedDynamics:
         """Nothing to release (`nnwarp.sim.simulator.Simulator`)."""
 
     def init_state(self) -> State:
-        """Body at rest, with the linear state in aux (five arrays of their own: an edit of
-        one in place does not change the others)."""
+        """Body at rest, with the linear state in aux (arrays of their own). ``u`` and
+        ``v`` are read-only: the step starts from the linear state in aux, so an edit of
+        them would be ignored (to start elsewhere, make a `State` whose aux holds it)."""
         z = np.zeros((self.mesh.n_nodes, 3))
-        return State(z, z.copy(), z.copy(), 0.0, self._aux(z.copy(), z.copy(), z.copy()))
+        u, v = z, z.copy()
+        u.flags.writeable = v.flags.writeable = False
+        return State(u, v, z.copy(), 0.0, self._aux(z.copy(), z.copy(), z.copy()))
 
     @staticmethod
     def _aux(a: np.ndarray, v: np.ndarray, acc: np.ndarray) -> dict[str, np.ndarray]:
