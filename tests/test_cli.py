@@ -247,3 +247,55 @@ def test_an_interrupted_simulate_still_writes_its_json(tmp_path, monkeypatch, ca
     figures = json.loads(out.read_text())
     assert figures["frames"] == 2 and figures["stopped"] == "interrupted after 2 frame(s)"
     assert "interrupted; finished work is kept" in capsys.readouterr().err
+
+
+def test_evaluate_checks_a_net_against_its_own_material(monkeypatch, capsys):
+    """Full FEM was Neo-Hookean for every net (a corotational net's figures were off)."""
+    import nnwarp.evaluate.accuracy as accuracy
+
+    seen = {}
+
+    def record(net, material=None, **kwargs):  # noqa: ANN001, ANN003
+        seen["material"] = material.name
+        return {}
+
+    monkeypatch.setattr(accuracy, "run_evaluation", record)
+    monkeypatch.setattr(accuracy, "markdown_table", lambda results: "")
+    for name in ("corotational", "stvk", "neo-hookean"):
+        assert main(["evaluate", "--material", name, "--quick", "--quiet"]) == 0
+        assert seen["material"] == name
+
+
+def test_train_refuses_a_dataset_given_twice_and_says_an_interrupt_keeps_nothing(
+    tmp_path, monkeypatch, capsys
+):
+    import nnwarp.data.dataset as dataset_module
+    import nnwarp.data.training as training
+
+    (tmp_path / "ds").mkdir()
+    args = ["train", str(tmp_path / "ds"), str(tmp_path / "ds") + "/", "--out", "n.npz"]
+    assert main(args) == 2
+    assert "is given twice" in capsys.readouterr().err
+
+    class Stub:
+        material = "neo-hookean"
+
+    def interrupted(*args, **kwargs):  # noqa: ANN002, ANN003
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(dataset_module, "Dataset", lambda *a, **k: Stub())
+    monkeypatch.setattr(training, "train_dataset", interrupted)
+    assert main(["train", str(tmp_path / "ds"), "--out", str(tmp_path / "n.npz")]) == 130
+    assert "nothing was written" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["mesh", "domains", "T", "--resolution", "6,2,2", "--threshold", "0.2"], "give --auto"),
+        (["compare", "T", "--resolution", "6,2,2", "--workers", "2"], "give --domains"),
+    ],
+)
+def test_options_of_another_mode_are_refused(args, message, capsys):
+    assert main(args) == 2
+    assert message in capsys.readouterr().err

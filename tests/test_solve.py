@@ -14,7 +14,7 @@ from nnwarp.cli import main
 from nnwarp.errors import ParameterError
 from nnwarp.evaluate.analytic import lame_radial_displacement, lame_wall_error
 from nnwarp.mesh.generate import quarter_annulus
-from nnwarp.scene import Scene, scene_setup
+from nnwarp.scene import Scene, build_simulator, scene_setup
 from nnwarp.solve import solve_scene
 
 LAME = Path(__file__).resolve().parents[1] / "examples" / "scenes" / "lame_cylinder.toml"
@@ -235,3 +235,27 @@ def test_solve_auto_chooses_among_the_nets_and_the_domains(tmp_path: Path, capsy
     assert main(["solve", str(path), "--method", "auto", "--json", str(out), "--quiet"]) == 0
     assert f"auto: chose {choice.name}" in capsys.readouterr().out
     assert json.loads(out.read_text())["choice"]["chosen"] == choice.name
+
+
+def test_solve_with_domains_is_substructured_or_refused(tmp_path: Path) -> None:
+    """``[mesh] domains`` with --method nnwarp solved the whole body before (the pose was
+    bit for bit the one without domains); a method that does not substructure is
+    refused, and so are a refinement and a residual threshold in ``simulate``, which the
+    substructured step ignored."""
+    text = (
+        '[mesh]\ngenerator = "T"\nresolution = [8, 2, 2]\ndomains = "generator"\n'
+        "[material]\nyoung = 2e4\n"
+        f'[output]\nfolder = "{tmp_path / "out"}"\nframes = 2\n'
+    )
+    (tmp_path / "t.toml").write_text(text)
+    (tmp_path / "whole.toml").write_text(text.replace('domains = "generator"\n', ""))
+    scene = Scene.from_toml(tmp_path / "t.toml")
+    sub = solve_scene(scene, "nnwarp")
+    whole = solve_scene(Scene.from_toml(tmp_path / "whole.toml"), "nnwarp")
+    assert sub.method == "nnwarp (substructured)"
+    assert np.abs(sub.u - whole.u).max() > 1e-3 * np.abs(whole.u).max()
+    with pytest.raises(ParameterError, match="substructuring runs the nnwarp method, not 'full'"):
+        solve_scene(scene, "full")
+    for change in ({"refine": 2}, {"max_residual": 0.1}):
+        with pytest.raises(ParameterError, match="no physics check or refinement"):
+            build_simulator(scene.with_overrides(**change))

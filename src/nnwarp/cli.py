@@ -158,6 +158,9 @@ def _mesh_domains(args: argparse.Namespace) -> int:
     from nnwarp.mesh.load import load_mesh
     from nnwarp.substructure.domains import Domains, domains_table
 
+    tuning = {k: getattr(args, k) for k in ("threshold", "min_fraction", "seed") if k in args}
+    if tuning and not args.auto:
+        raise ParameterError("--threshold, --min-fraction and --seed are --auto's: give --auto")
     resolution = _beam_resolution(args.resolution, args.mesh)
     kind = "box" if args.mesh == "beam" else args.mesh
     if kind not in BEAM_KINDS and args.anchors is None:
@@ -170,13 +173,7 @@ def _mesh_domains(args: argparse.Namespace) -> int:
     if args.auto:
         from nnwarp.substructure.decompose import decompose
 
-        labels = decompose(
-            mesh,
-            threshold=args.threshold,
-            min_fraction=args.min_fraction,
-            seed=args.seed,
-            anchors=anchors,
-        )
+        labels = decompose(mesh, **tuning, anchors=anchors)  # the rest: decompose's defaults
         domains = Domains.from_labels(mesh, labels, anchors)
     elif args.domains is not None:
         domains = Domains.from_file(mesh, args.domains, anchors)
@@ -210,11 +207,14 @@ def _add_mesh_domains(msub: argparse._SubParsersAction) -> None:
     src = md.add_mutually_exclusive_group()
     src.add_argument("--domains", default=None, help="domains file (authors' format)")
     src.add_argument("--auto", action="store_true", help="convex decomposition with CoACD")
-    md.add_argument("--threshold", type=float, default=0.05, help="--auto concavity threshold")
+    unset = argparse.SUPPRESS  # given or not: they are --auto's only
     md.add_argument(
-        "--min-fraction", type=float, default=0.01, help="--auto: merge smaller domains"
+        "--threshold", type=float, default=unset, help="--auto concavity (default 0.05)"
     )
-    md.add_argument("--seed", type=int, default=0, help="--auto: CoACD's seed")
+    md.add_argument(
+        "--min-fraction", type=float, default=unset, help="--auto: merge smaller (default 0.01)"
+    )
+    md.add_argument("--seed", type=int, default=unset, help="--auto: CoACD's seed (default 0)")
     md.add_argument(
         "--resolution", default=None, help="stem cells of a generated beam (default 24,4,4)"
     )
@@ -259,9 +259,13 @@ def _data_generate(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from nnwarp.data.dataset import Dataset
     from nnwarp.data.training import train_dataset  # needs torch: its install hint first
-    from nnwarp.errors import TrainingError
+    from nnwarp.errors import ParameterError, TrainingError
     from nnwarp.nn.train import DEFAULT_HIDDEN, TrainConfig
 
+    folders = [Path(d).resolve() for d in args.data]
+    twice = next((d for i, d in enumerate(folders) if d in folders[:i]), None)
+    if twice is not None:  # its poses would count twice, in training and validation
+        raise ParameterError(f"dataset {twice} is given twice")
     material = Dataset(args.data[0], verify=False).material  # a bad folder: before training
 
     hidden = tuple(args.hidden) if args.hidden else DEFAULT_HIDDEN.get(material, (16, 16))
@@ -275,6 +279,10 @@ def _train(args: argparse.Namespace) -> int:
     except TrainingError as exc:  # a bad net, not a bad input: exit 1
         print(f"nnwarp: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt as exc:  # main's "finished work is kept" is not true here
+        how = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+        print(f"nnwarp: {how}; training does not resume: nothing was written", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
     print(
         f"wrote {args.out} ({mlp.layer_sizes}); validation MSE {history['val_mse'][-1]:.3e}"
         f" (normalized); curves in {Path(args.out).with_suffix('.png')}"
@@ -301,12 +309,20 @@ def _extrapolation(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from nnwarp.evaluate.accuracy import markdown_table, run_evaluation
+    from nnwarp.evaluate.reference import ReferenceMaterial
     from nnwarp.nn.netfile import load_net
     from nnwarp.nn.nets import load_shipped_net
 
     net = load_net(args.net) if args.net else load_shipped_net(args.material)
+    # full FEM in the net's own material (it was Neo-Hookean for every net)
+    material = ReferenceMaterial(name=net.metadata.get("material") or args.material)
     results = run_evaluation(
-        net, dataset=args.dataset, out=args.out, quick=args.quick, progress=not args.quiet
+        net,
+        dataset=args.dataset,
+        out=args.out,
+        quick=args.quick,
+        material=material,
+        progress=not args.quiet,
     )
     print(markdown_table(results))
     if args.generalization:
@@ -408,6 +424,8 @@ def _compare(args: argparse.Namespace) -> int:
         raise ParameterError("--magnitude scales the --direction body force: give --direction")
     if not (math.isfinite(args.magnitude) and args.magnitude > 0):
         raise ParameterError(f"--magnitude must be a number > 0, got {args.magnitude}")
+    if args.workers != 1 and args.domains is None:
+        raise ParameterError("--workers splits the substructured row: give --domains FILE|auto")
     if args.direction is None and not any(gravity):
         raise ParameterError(
             "no load: --gravity 0,0,0 and no --direction (every method would stay at rest)"

@@ -1014,6 +1014,13 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
                 "[mesh] domains: substructured NNWarp has no dynamics fix; drop [method]"
                 f" dynamics_fix = {scene.method.dynamics_fix!r} or [mesh] domains"
             )
+        method = scene.method
+        if method.refine or method.max_residual is not None:  # they were ignored
+            what = "refine" if method.refine else "max_residual / on_residual"
+            raise ParameterError(
+                f"[mesh] domains: substructured NNWarp has no physics check or refinement"
+                f" yet; drop [method] {what} (--refine, --max-residual) or [mesh] domains"
+            )
         domains = scene_domains(scene, setup.mesh, setup.anchors)
         sim = build_substructured(setup, options, domains, scene.mesh.workers)
     else:
@@ -1209,8 +1216,8 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
             if method.max_residual is not None and r.relative > method.max_residual:
                 over += 1
                 if method.on_residual == "stop":
-                    raise SimulationError(
-                        f"frame {k}: relative residual {r.relative:.3g} exceeds [method]"
+                    raise SimulationError(  # (its message starts with "frame k:")
+                        f"relative residual {r.relative:.3g} exceeds [method]"
                         f" max_residual = {method.max_residual:g}",
                         frame=k,
                     )

@@ -156,7 +156,19 @@ def solve_scene(
         name = f"nnwarp (auto: {choice.name})"
     else:
         options = BuildOptions(net=net, net_dtype="float64", progress=progress)
-        sim = build(name, setup, options)
+        if scene.mesh.domains is None:
+            sim = build(name, setup, options)
+        elif name == "nnwarp":  # substructured, settled (it was plain NNWarp before)
+            from nnwarp.substructure.simulate import build_substructured
+
+            domains = scene_domains(scene, setup.mesh, setup.anchors)
+            sim = build_substructured(setup, options, domains, scene.mesh.workers)
+            name = "nnwarp (substructured)"
+        else:
+            raise ParameterError(
+                f"[mesh] domains: substructuring runs the nnwarp method, not {name!r} (which"
+                " solves the whole body); drop [mesh] domains or use --method nnwarp or auto"
+            )
         try:
             u, converged = sim.equilibrium(forces)
         finally:
