@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from nnwarp.data.fields import FieldSpec
-from nnwarp.errors import ParameterError
-from nnwarp.evaluate.accuracy import markdown_table, static_errors
+from nnwarp.errors import ConvergenceError, ParameterError
+from nnwarp.evaluate.accuracy import dynamic_errors, markdown_table, static_errors
 from nnwarp.evaluate.metrics import relative_l2, relative_l2_series, summarize
 from nnwarp.evaluate.trajectory import crossing_frequency, dominant_frequency, fft_peak_frequency
 from nnwarp.mesh.anchors import anchors_where
@@ -97,3 +97,69 @@ def test_cli_evaluate_quick_writes_json(tmp_path, capsys):
     assert "| beam fresh dir." in stdout
     assert 0 <= data["dynamic"]["mean_err_fixed"] < 1  # NNWarp with the dynamics fix
     assert "| dynamic, NNWarp + warp-inertia" in stdout
+
+
+@pytest.mark.parametrize("failing", ["nnwarp", "full"])
+def test_a_dynamic_run_that_blows_up_is_reported_not_raised(failing, monkeypatch):
+    """NNWarp's state turns NaN (or full FEM's Newton fails) at frame 2 of 5: the run
+    returns, names the method and the frame, keeps the errors before it and reports
+    the rest as not finite; the table says so and the JSON has no NaN."""
+    import dataclasses
+
+    import nnwarp.evaluate.accuracy as accuracy
+    from nnwarp.cli import _finite
+
+    real = accuracy.build_exact
+
+    def build_failing(kind, setup, net):  # noqa: ANN001, ANN202
+        sim = real(kind, setup, net)
+        if kind == failing:
+            step, calls = sim.step, []
+
+            def step_then_fail(state, forces):  # noqa: ANN001, ANN202
+                new = step(state, forces)
+                calls.append(1)
+                if len(calls) == 3:  # frame 2
+                    if kind == "full":
+                        raise ConvergenceError("Newton did not converge")
+                    new = dataclasses.replace(new, u=np.full_like(new.u, np.nan))
+                return new
+
+            sim.step = step_then_fail
+        return sim
+
+    monkeypatch.setattr(accuracy, "build_exact", build_failing)
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(6, 1, 1))
+    anchors = anchors_where(mesh, "x > 2.9")
+    spec = FieldSpec("directional", (0.0, -1.0, 0.0), (3.0, 0.0, 0.0), 0.3)
+    net = load_shipped_net("neo-hookean")
+    result = dynamic_errors(mesh, anchors, net, spec, 0.5, frames=5, case="tiny")
+
+    assert list(result.diverged) == [failing]
+    assert result.diverged[failing]["frame"] == 2
+    reason = result.diverged[failing]["reason"]
+    assert reason.startswith("ConvergenceError" if failing == "full" else "SimulationError")
+    broken = ("nnwarp", "linear", "fixed") if failing == "full" else ("nnwarp",)
+    for name, err in [
+        ("nnwarp", result.err_nnwarp),
+        ("linear", result.err_linear),
+        ("fixed", result.err_fixed),
+    ]:
+        assert err.shape == (5,)
+        assert np.all(np.isfinite(err[:2])), name
+        assert np.all(np.isfinite(err[2:])) == (name not in broken), name
+    assert not np.isfinite(result.mean_nnwarp)
+
+    data = result.as_dict()
+    assert data["diverged"][failing]["frame"] == 2
+    text = json.dumps(_finite(data), allow_nan=False)
+    loaded = json.loads(text)
+    assert loaded["err_nnwarp"][2:] == [None] * 3 and None not in loaded["err_nnwarp"][:2]
+    table = markdown_table({"summary": [], "dynamic": data})
+    assert table == markdown_table({"summary": [], "dynamic": loaded})  # from the JSON too
+    if failing == "nnwarp":
+        assert "| diverged at frame 2 |" in table
+        assert "NNWarp failed at frame 2 (SimulationError: frame 2: displacement" in table
+    else:
+        assert "| dynamic (5 frames), full FEM failed at frame 2 |" in table
+        assert "full FEM, the reference, failed at frame 2 (ConvergenceError" in table

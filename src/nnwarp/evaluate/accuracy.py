@@ -18,7 +18,10 @@ whose ground truth passes the cap.
 
 Dynamic cases. NNWarp, plain linear and full FEM simulators with the same material,
 integrator and Rayleigh damping run side by side under one field; the per-frame relative
-L2 errors against full FEM and their means are reported.
+L2 errors against full FEM and their means are reported. A run that blows up or fails
+(`STEP_FAILURES`) ends the evaluation of that method only: its frame and reason are
+recorded, and its errors from that frame on are NaN (when full FEM, the reference, fails,
+every method's errors from then on).
 
 `run_evaluation` gathers held-out beam fields, other beam-like shapes, a dynamic run and
 (optionally) the trajectory study of `nnwarp.evaluate.trajectory`; `markdown_table`
@@ -36,7 +39,12 @@ import numpy as np
 from nnwarp.data.dataset import Dataset
 from nnwarp.data.fields import FieldSpec, angles_to_direction, sample_fields
 from nnwarp.data.runner import load_dataset_mesh
-from nnwarp.errors import ConvergenceError, ParameterError
+from nnwarp.errors import (
+    ConvergenceError,
+    FactorizationError,
+    ParameterError,
+    SimulationError,
+)
 from nnwarp.evaluate.metrics import max_relative_displacement, relative_l2, summarize
 from nnwarp.evaluate.reference import ReferenceMaterial, build_exact
 from nnwarp.evaluate.trajectory import trajectory_study
@@ -311,10 +319,15 @@ class DynamicResult:
     case : description.
     frames : number of frames.
     dt : time step.
-    err_nnwarp, err_linear : (frames,) per-frame relative L2 errors.
-    max_disp : (frames,) max |u| / r of full FEM per frame.
-    seconds : wall time of each simulator {"full", "nnwarp", "linear", "fixed"}.
+    err_nnwarp, err_linear : (frames,) per-frame relative L2 errors; NaN from the frame
+        at which the method or full FEM failed.
+    max_disp : (frames,) max |u| / r of full FEM per frame (NaN after it failed).
+    seconds : wall time of each simulator {"full", "nnwarp", "linear", "fixed"} (NaN for
+        a run that failed).
     err_fixed : (frames,) errors of NNWarp with the dynamics fix `FIX` (None: not run).
+    diverged : the runs that failed, by the keys of ``seconds``: {"frame": 0-based index
+        of the failed frame, "reason": the error's type and message}. "full" is the
+        reference: no errors from its frame on.
     """
 
     case: str
@@ -325,6 +338,7 @@ class DynamicResult:
     max_disp: np.ndarray
     seconds: dict[str, float] = field(default_factory=dict)
     err_fixed: np.ndarray | None = None
+    diverged: dict[str, dict] = field(default_factory=dict)
 
     @property
     def mean_nnwarp(self) -> float:
@@ -346,6 +360,7 @@ class DynamicResult:
         return float(np.mean(self.err_linear[self.frames // 2 :]))
 
     def as_dict(self) -> dict:
+        done = self.max_disp[np.isfinite(self.max_disp)]
         return {
             "late_mean_err_nnwarp": self.late_mean_nnwarp,
             "late_mean_err_linear": self.late_mean_linear,
@@ -356,10 +371,11 @@ class DynamicResult:
             "mean_err_linear": self.mean_linear,
             "final_err_nnwarp": float(self.err_nnwarp[-1]),
             "final_err_linear": float(self.err_linear[-1]),
-            "max_disp": float(self.max_disp.max()),
+            "max_disp": float(done.max()) if done.size else float("nan"),
             "err_nnwarp": self.err_nnwarp.tolist(),
             "err_linear": self.err_linear.tolist(),
             "seconds": self.seconds,
+            "diverged": self.diverged,
             **self._fixed(),
         }
 
@@ -378,6 +394,26 @@ class DynamicResult:
 
 FIX = "warp-inertia"
 """The dynamics fix of the dynamic run's extra NNWarp row (`nnwarp.sim.dynamics_fix`)."""
+
+STEP_FAILURES = (SimulationError, ConvergenceError, FactorizationError)
+"""What ends one simulator's dynamic run without ending the evaluation: a blow-up found by
+`run_simulation` (non-finite state, runaway energy or displacement), a failed Newton solve
+of full FEM's step, a failed factorization. Other errors (and Ctrl-C) propagate."""
+
+
+def _series(poses: list[np.ndarray], ref: list[np.ndarray], frames: int, fn) -> np.ndarray:
+    """(frames,) ``fn(u, r)`` per frame where both runs got there, NaN after.
+
+    Parameters
+    ----------
+    poses, ref : (n,3) displacements of the frames each run computed.
+    frames : frames asked for.
+    fn : ``fn(u, r) -> float``.
+    """
+    out = np.full(frames, np.nan)
+    for k, (u, r) in enumerate(zip(poses, ref, strict=False)):
+        out[k] = fn(u, r)
+    return out
 
 
 def dynamic_errors(
@@ -404,6 +440,11 @@ def dynamic_errors(
     rayleigh : (alpha, beta) damping shared by all three simulators.
     material : nonlinear material of full FEM (and the linear constants).
     case : label.
+
+    Returns
+    -------
+    DynamicResult; a run that fails (`STEP_FAILURES`) is in its ``diverged``, and its
+    errors (every method's, when it is full FEM) are NaN from the failed frame on.
     """
     material = material or ReferenceMaterial()
     nu = spec.poisson
@@ -413,20 +454,34 @@ def dynamic_errors(
         "nnwarp", setup, BuildOptions(net=net, net_dtype="float64", dynamics_fix=FIX)
     )
     f = setup.forces()
-    poses = {}
-    seconds = {}
+    poses: dict[str, list[np.ndarray]] = {}
+    seconds: dict[str, float] = {}
+    diverged: dict[str, dict] = {}
     for k, s in sims.items():
         us: list[np.ndarray] = []
-        run = run_simulation(s, f, frames, after_step=lambda i, b, new, g, us=us: us.append(new.u))
-        poses[k], seconds[k] = us, float(run.seconds.sum())
+        try:
+            run = run_simulation(
+                s, f, frames, after_step=lambda i, b, new, g, us=us: us.append(new.u)
+            )
+            seconds[k] = float(run.seconds.sum())
+        except STEP_FAILURES as exc:  # the frames before it were appended to us
+            seconds[k] = float("nan")
+            diverged[k] = {"frame": len(us), "reason": f"{type(exc).__name__}: {exc}"}
+        poses[k] = us
     radius = sims["nnwarp"].frame.radius
     ref = poses["full"]
-    err_n = [relative_l2(u, r) for u, r in zip(poses["nnwarp"], ref, strict=True)]
-    err_l = [relative_l2(u, r) for u, r in zip(poses["linear"], ref, strict=True)]
-    disp = [max_relative_displacement(r, radius) for r in ref]
-    err_f = [relative_l2(u, r) for u, r in zip(poses["fixed"], ref, strict=True)]
+    err = {k: _series(poses[k], ref, frames, relative_l2) for k in ("nnwarp", "linear", "fixed")}
+    disp = _series(ref, ref, frames, lambda u, r: max_relative_displacement(r, radius))
     return DynamicResult(
-        case, frames, dt, np.array(err_n), np.array(err_l), np.array(disp), seconds, np.array(err_f)
+        case,
+        frames,
+        dt,
+        err["nnwarp"],
+        err["linear"],
+        disp,
+        seconds,
+        err["fixed"],
+        diverged,
     )
 
 
@@ -576,8 +631,9 @@ def run_evaluation(
     }
 
 
-def _pct(x: float) -> str:
-    return "n/a" if not np.isfinite(x) else f"{100 * x:.1f}%"
+def _pct(x: float | None) -> str:
+    """``x`` as a percentage; "n/a" for a non-finite one (None: a null of the JSON)."""
+    return "n/a" if x is None or not np.isfinite(x) else f"{100 * x:.1f}%"
 
 
 def markdown_table(results: dict) -> str:
@@ -598,23 +654,50 @@ def markdown_table(results: dict) -> str:
         )
     d = results.get("dynamic")
     if d:
-        e = np.asarray(d["err_nnwarp"])
+        div = d.get("diverged") or {}
+
+        def cell(method: str, value: float) -> str:
+            if method in div:
+                return f"diverged at frame {div[method]['frame']}"
+            return _pct(value)
+
+        label = f"dynamic ({d['frames']} frames)"
+        if "full" in div:
+            label += f", full FEM failed at frame {div['full']['frame']}"
+        e = np.asarray(d["err_nnwarp"], dtype=float)  # a null of the JSON as NaN
+        spread = ["-", "-"] if "nnwarp" in div else [_pct(np.median(e)), _pct(e.max())]
+        peak = d["max_disp"]
+        peak = f"{peak:.2f} (peak)" if peak is not None and np.isfinite(peak) else "n/a"
         lines.append(
-            f"| dynamic ({d['frames']} frames) | {d['frames']} | {d['max_disp']:.2f} (peak) |"
-            f" {_pct(d['mean_err_linear'])} | {_pct(d['mean_err_nnwarp'])} |"
-            f" {_pct(float(np.median(e)))} | {_pct(float(e.max()))} | - |"
+            f"| {label} | {d['frames']} | {peak} |"
+            f" {cell('linear', d['mean_err_linear'])} | {cell('nnwarp', d['mean_err_nnwarp'])} |"
+            f" {spread[0]} | {spread[1]} | - |"
         )
         lines.append(
             f"| dynamic, 2nd half of frames | {d['frames'] - d['frames'] // 2} | - |"
-            f" {_pct(d['late_mean_err_linear'])} | {_pct(d['late_mean_err_nnwarp'])} |"
-            f" - | - | - |"
+            f" {cell('linear', d['late_mean_err_linear'])} |"
+            f" {cell('nnwarp', d['late_mean_err_nnwarp'])} | - | - | - |"
         )
         if "mean_err_fixed" in d:
-            e = np.asarray(d["err_fixed"])
+            e = np.asarray(d["err_fixed"], dtype=float)
+            if "fixed" in div:
+                means, spread = cell("fixed", np.nan), ["-", "-"]
+            else:
+                means = f"{_pct(d['mean_err_fixed'])} / {_pct(d['late_mean_err_fixed'])}"
+                spread = [_pct(np.median(e)), _pct(e.max())]
             lines.append(
                 f"| dynamic, NNWarp + {d['fix']} (all / 2nd half) | {d['frames']} | - | - |"
-                f" {_pct(d['mean_err_fixed'])} / {_pct(d['late_mean_err_fixed'])} |"
-                f" {_pct(float(np.median(e)))} | {_pct(float(e.max()))} | - |"
+                f" {means} | {spread[0]} | {spread[1]} | - |"
+            )
+        names = {"nnwarp": "NNWarp", "linear": "linear", "fixed": f"NNWarp + {d.get('fix')}"}
+        lines += [""] if div else []
+        for method, info in div.items():
+            who, whose = names.get(method, method), "its errors"
+            if method == "full":
+                who, whose = "full FEM, the reference,", "every method's errors"
+            lines.append(
+                f"- dynamic run: {who} failed at frame {info['frame']} ({info['reason']});"
+                f" {whose} from then on are not finite (NaN, null in JSON)."
             )
     t = results.get("trajectory")
     if t:
