@@ -266,7 +266,7 @@ def test_evaluate_checks_a_net_against_its_own_material(monkeypatch, capsys):
         assert seen["material"] == name
 
 
-def test_train_refuses_a_dataset_given_twice_and_says_an_interrupt_keeps_nothing(
+def test_train_refuses_a_dataset_given_twice_and_says_where_an_interrupt_left_its_epochs(
     tmp_path, monkeypatch, capsys
 ):
     import nnwarp.data.dataset as dataset_module
@@ -280,13 +280,23 @@ def test_train_refuses_a_dataset_given_twice_and_says_an_interrupt_keeps_nothing
     class Stub:
         material = "neo-hookean"
 
-    def interrupted(*args, **kwargs):  # noqa: ANN002, ANN003
+    seen = {}
+
+    def interrupted(*args, resume, **kwargs):  # noqa: ANN002, ANN003
+        seen["resume"] = resume
         raise KeyboardInterrupt
 
     monkeypatch.setattr(dataset_module, "Dataset", lambda *a, **k: Stub())
     monkeypatch.setattr(training, "train_dataset", interrupted)
-    assert main(["train", str(tmp_path / "ds"), "--out", str(tmp_path / "n.npz")]) == 130
-    assert "nothing was written" in capsys.readouterr().err
+    train = ["train", str(tmp_path / "ds"), "--out", str(tmp_path / "n.npz")]
+    assert main(train) == 130
+    assert "no epoch had finished: nothing was written" in capsys.readouterr().err
+    assert seen["resume"] is True
+    (tmp_path / "n.checkpoint.npz").write_bytes(b"")
+    assert main([*train, "--restart"]) == 130
+    assert seen["resume"] is False
+    err = capsys.readouterr().err
+    assert f"epochs are in {tmp_path / 'n.checkpoint.npz'}: run the same command to resume" in err
 
 
 @pytest.mark.parametrize(

@@ -260,6 +260,7 @@ def _train(args: argparse.Namespace) -> int:
     from nnwarp.data.dataset import Dataset
     from nnwarp.data.training import train_dataset  # needs torch: its install hint first
     from nnwarp.errors import ParameterError, TrainingError
+    from nnwarp.nn.checkpoint import checkpoint_path
     from nnwarp.nn.train import DEFAULT_HIDDEN, TrainConfig
 
     folders = [Path(d).resolve() for d in args.data]
@@ -274,14 +275,25 @@ def _train(args: argparse.Namespace) -> int:
     )
     try:
         mlp, history = train_dataset(
-            args.data, args.out, config, progress=not args.quiet, force=args.force
+            args.data,
+            args.out,
+            config,
+            progress=not args.quiet,
+            force=args.force,
+            resume=not args.restart,
         )
     except TrainingError as exc:  # a bad net, not a bad input: exit 1
         print(f"nnwarp: error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt as exc:  # main's "finished work is kept" is not true here
+    except KeyboardInterrupt as exc:  # say where the finished epochs are kept
         how = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
-        print(f"nnwarp: {how}; training does not resume: nothing was written", file=sys.stderr)
+        kept = checkpoint_path(args.out)
+        where = (
+            f"the finished epochs are in {kept}: run the same command to resume"
+            if kept.exists()
+            else "no epoch had finished: nothing was written"
+        )
+        print(f"nnwarp: {how}; {where}", file=sys.stderr)
         return 143 if isinstance(exc, Terminated) else 130
     print(
         f"wrote {args.out} ({mlp.layer_sizes}); validation MSE {history['val_mse'][-1]:.3e}"
@@ -1003,6 +1015,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--force",
         action="store_true",
         help="write the net even if its validation error is not below the zero net's",
+    )
+    t.add_argument(
+        "--restart",
+        action="store_true",
+        help="ignore an interrupted run's <out stem>.checkpoint.npz and start from epoch 1",
     )
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=_train)

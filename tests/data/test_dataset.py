@@ -400,3 +400,5 @@ def test_training_pools_several_datasets(local_run, tmp_path):
     assert both.metadata["dataset_poses"] == 2 * one.metadata["dataset_poses"]
     assert both.metadata["dataset_checksum"] == [one.metadata["dataset_checksum"]] * 2
     assert isinstance(both.metadata["training_mesh"], list)
+    assert (tmp_path / "both.npz").exists()
+    assert not (tmp_path / "both.checkpoint.npz").exists()  # removed once the net is written

@@ -238,3 +238,65 @@ def test_plot_history(trained: tuple, tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["loss.png"]
     with pytest.raises(ParameterError, match="val_mse"):
         plot_history({"train_mse": [1.0]}, tmp_path / "x.png")
+
+
+def _weights(mlp: MLP) -> list[np.ndarray]:
+    return [*mlp.weights, *mlp.biases]
+
+
+def test_an_interrupted_training_resumes_to_the_uninterrupted_net(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Stopped in the middle of epoch 2, a rerun resumes after epoch 1 from the
+    checkpoint and ends with the uninterrupted run's weights and history, bit for bit."""
+    x, y = smooth_set(2_000, seed=2)
+    xv, yv = smooth_set(400, seed=3)
+    config = TrainConfig(epochs=3, batch_size=200, lr=1e-2, seed=1)
+    straight, history = train_mlp(x, y, xv, yv, config, progress=False)
+
+    checkpoint = tmp_path / "net.checkpoint.npz"
+    adam_step = torch.optim.Adam.step
+    calls = {"n": 0}
+
+    def interrupted_in_epoch_2(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
+        calls["n"] += 1
+        if calls["n"] == 13:  # 10 batches an epoch
+            raise KeyboardInterrupt
+        return adam_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", interrupted_in_epoch_2)
+    with pytest.raises(KeyboardInterrupt):
+        train_mlp(x, y, xv, yv, config, progress=False, checkpoint=checkpoint)
+    monkeypatch.setattr(torch.optim.Adam, "step", adam_step)
+    assert checkpoint.exists()
+
+    resumed, resumed_history = train_mlp(x, y, xv, yv, config, progress=True, checkpoint=checkpoint)
+    for a, b in zip(_weights(straight), _weights(resumed), strict=True):
+        np.testing.assert_array_equal(a, b)
+    for key in ("epoch", "train_mse", "val_mse", "val_mse_physical"):
+        assert resumed_history[key] == history[key]
+
+    # The finished checkpoint extends to more epochs: the 4-epoch run's net.
+    four = TrainConfig(epochs=4, batch_size=200, lr=1e-2, seed=1)
+    longer, _ = train_mlp(x, y, xv, yv, four, progress=False)
+    extended, _ = train_mlp(x, y, xv, yv, four, progress=False, checkpoint=checkpoint)
+    for a, b in zip(_weights(longer), _weights(extended), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_checkpoint_of_another_training_is_refused(tmp_path: Path) -> None:
+    x, y = smooth_set(500, seed=2)
+    config = TrainConfig(epochs=2, batch_size=100, seed=1)
+    checkpoint = tmp_path / "net.checkpoint.npz"
+    train_mlp(x, y, x, y, config, progress=False, checkpoint=checkpoint)
+    other_lr = TrainConfig(epochs=2, batch_size=100, seed=1, lr=2e-3)
+    with pytest.raises(ParameterError, match=r"another training \(it differs in config\)"):
+        train_mlp(x, y, x, y, other_lr, progress=False, checkpoint=checkpoint)
+    with pytest.raises(ParameterError, match="differs in train_checksum, val_checksum"):
+        train_mlp(x + 1.0, y, x + 1.0, y, config, progress=False, checkpoint=checkpoint)
+    with pytest.raises(ParameterError, match="finished 2 epochs, more than the 1 asked"):
+        one = TrainConfig(epochs=1, batch_size=100, seed=1)
+        train_mlp(x, y, x, y, one, progress=False, checkpoint=checkpoint)
+    checkpoint.write_bytes(b"not a zip")
+    with pytest.raises(ParameterError, match=r"not a valid \.npz checkpoint.*remove .* afresh"):
+        train_mlp(x, y, x, y, config, progress=False, checkpoint=checkpoint)

@@ -17,6 +17,7 @@ import numpy as np
 from nnwarp.data.dataset import Dataset
 from nnwarp.errors import ParameterError, TrainingError
 from nnwarp.files import prepare_output_file
+from nnwarp.nn.checkpoint import checkpoint_path
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.netfile import save_net
 from nnwarp.nn.train import DEFAULT_HIDDEN, TrainConfig, plot_history, train_mlp
@@ -30,6 +31,7 @@ def train_dataset(
     progress: bool = True,
     plot: bool = True,
     force: bool = False,
+    resume: bool = True,
 ) -> tuple[MLP, dict[str, list[float]]]:
     """Train a net on a generated dataset and save it (and its loss-curve PNG).
 
@@ -37,6 +39,11 @@ def train_dataset(
     below that of the zero net (predicting no correction, i.e. plain rotated linear
     FEM) is not written, unless ``force``. Its metadata records both
     (``final_val_mse_physical``, ``zero_val_mse_physical``).
+
+    After every epoch the trainer's state goes to ``<stem>.checkpoint.npz`` beside
+    ``out`` (`nnwarp.nn.checkpoint`); an interrupted call, made again with the same
+    datasets and settings, resumes after the last finished epoch and ends with the net
+    an uninterrupted call writes. The checkpoint is removed once training has ended.
 
     Parameters
     ----------
@@ -50,13 +57,21 @@ def train_dataset(
     progress : show progress bars.
     plot : write the loss-curve PNG.
     force : write the net even when it fails the sanity gate.
+    resume : resume from the checkpoint when there is one; ``False`` removes it and
+        starts from epoch 1.
 
     Raises
     ------
     TrainingError
         If the net fails the sanity gate (and not ``force``); nothing is written.
+    ParameterError
+        If the checkpoint is of other datasets or settings (and ``resume``).
     """
     prepare_output_file(out, "--out")  # before training, not after
+    checkpoint = checkpoint_path(out)
+    prepare_output_file(checkpoint, "--out's training checkpoint")
+    if not resume:
+        checkpoint.unlink(missing_ok=True)
     if plot:
         prepare_output_file(Path(out).with_suffix(".png"), "--out's loss-curve PNG")
     folders = [folder] if isinstance(folder, str | os.PathLike) else list(folder)
@@ -99,9 +114,10 @@ def train_dataset(
     }
     zero = float(np.mean(np.square(y_val)))  # mean over columns and rows, as val_mse
     metadata["zero_val_mse_physical"] = zero
-    mlp, history = train_mlp(x_train, y_train, x_val, y_val, config, metadata, progress)
+    mlp, history = train_mlp(x_train, y_train, x_val, y_val, config, metadata, progress, checkpoint)
     val = history["val_mse_physical"][-1]
     if not force and not val < zero:  # NaN fails too
+        checkpoint.unlink(missing_ok=True)  # training has ended: nothing to resume
         raise TrainingError(
             f"{out} not written: the trained net's validation MSE {val:.3e} is not below"
             f" the zero net's {zero:.3e} (predicting no correction), so it would only"
@@ -112,4 +128,5 @@ def train_dataset(
     save_net(out, mlp)
     if plot:
         plot_history(history, out.with_suffix(".png"))
+    checkpoint.unlink(missing_ok=True)
     return mlp, history

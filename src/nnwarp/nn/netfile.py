@@ -41,7 +41,7 @@ from nnwarp.errors import NetFileError, ParameterError
 from nnwarp.files import atomic_path
 from nnwarp.nn.mlp import MLP
 
-__all__ = ["FORMAT_VERSION", "METADATA_KEYS", "load_net", "save_net"]
+__all__ = ["FORMAT_VERSION", "METADATA_KEYS", "load_net", "read_arrays", "save_net"]
 
 #: Version written by :func:`save_net`; :func:`load_net` reads this version only.
 FORMAT_VERSION = 1
@@ -154,28 +154,37 @@ def _reason(exc: BaseException) -> str:
     return text or type(exc).__name__
 
 
-def _read_arrays(path: Path) -> dict[str, np.ndarray]:
-    """Read every array of the archive at ``path``; raise NetFileError on any failure."""
+def read_arrays(path: Path, what: str = "network file") -> dict[str, np.ndarray]:
+    """Read every array of the ``.npz`` archive at ``path``, never unpickling.
+
+    ``what`` names the file in the messages (``"network file"``, ``"checkpoint"``).
+
+    Raises
+    ------
+    NetFileError
+        On any failure: missing, not a zip archive, a single ``.npy``, an object array,
+        a corrupt member.
+    """
     if not path.exists():
-        raise NetFileError(path, "no such network file")
+        raise NetFileError(path, f"no such {what}")
     if not path.is_file():
         raise NetFileError(path, "not a regular file")
     try:
         with open(path, "rb") as fh:
             magic = fh.read(len(_NPY_MAGIC))
     except OSError as exc:
-        raise NetFileError(path, f"cannot read the network file ({exc.strerror or exc})") from exc
+        raise NetFileError(path, f"cannot read the {what} ({exc.strerror or exc})") from exc
     if magic.startswith(_NPY_MAGIC):
-        raise NetFileError(path, "holds a single .npy array, not an .npz network archive")
+        raise NetFileError(path, f"holds a single .npy array, not an .npz {what}")
     if not magic.startswith(_ZIP_MAGIC):  # numpy would try to unpickle it: never
-        what = "it is empty" if not magic else "it is not a zip archive"
-        raise NetFileError(path, f"not a valid .npz network file ({what})")
+        why = "it is empty" if not magic else "it is not a zip archive"
+        raise NetFileError(path, f"not a valid .npz {what} ({why})")
     try:
         archive = np.load(path, allow_pickle=False)
     except (*_ZIP_ERRORS, ValueError) as exc:
-        raise NetFileError(path, f"not a valid .npz network file ({_reason(exc)})") from exc
+        raise NetFileError(path, f"not a valid .npz {what} ({_reason(exc)})") from exc
     if not isinstance(archive, np.lib.npyio.NpzFile):
-        raise NetFileError(path, "holds a single .npy array, not an .npz network archive")
+        raise NetFileError(path, f"holds a single .npy array, not an .npz {what}")
     arrays: dict[str, np.ndarray] = {}
     with archive:
         for key in archive.files:
@@ -186,7 +195,7 @@ def _read_arrays(path: Path) -> dict[str, np.ndarray]:
                     raise NetFileError(
                         path,
                         f"array {key!r} holds Python objects (object dtype); nnwarp does "
-                        "not unpickle network files",
+                        "not unpickle files",
                     ) from exc
                 raise NetFileError(path, f"array {key!r} is corrupt ({exc})") from exc
             except (*_ZIP_ERRORS, KeyError, MemoryError) as exc:
@@ -261,7 +270,7 @@ def load_net(
         another material than ``expect_material``.
     """
     path = Path(path)
-    arrays = _read_arrays(path)
+    arrays = read_arrays(path)
 
     for key in ("format_version", "n_layers"):
         if key not in arrays:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
+import json
 import math
 import os
 import time
@@ -38,6 +39,7 @@ from tqdm.auto import tqdm
 
 from nnwarp.errors import DatasetError, ParameterError
 from nnwarp.files import atomic_path
+from nnwarp.nn.checkpoint import load_checkpoint, save_checkpoint
 from nnwarp.nn.mlp import ACTIVATIONS, MLP
 
 __all__ = ["TorchMLP", "TrainConfig", "plot_history", "torch_module_from_mlp", "train_mlp"]
@@ -286,6 +288,7 @@ def train_mlp(
     config: TrainConfig | None = None,
     metadata: dict[str, Any] | None = None,
     progress: bool = True,
+    checkpoint: str | os.PathLike[str] | None = None,
 ) -> tuple[MLP, dict[str, list[float]]]:
     """Fit the per-node network to ``(features, target)`` pairs.
 
@@ -307,6 +310,11 @@ def train_mlp(
         (``feature_min``, ``n_train``, losses, ...) replace same-named keys given here.
     progress : bool
         Show a tqdm bar over the minibatches of each epoch.
+    checkpoint : path, optional
+        Write the trainer's state there after every epoch (`nnwarp.nn.checkpoint`), and
+        resume from it when it exists: the result is the uninterrupted run's, bit for
+        bit. A checkpoint of another configuration or other data is refused. It is left
+        in place; the caller removes it once the net is written.
 
     Returns
     -------
@@ -341,7 +349,11 @@ def train_mlp(
         torch.set_num_threads(config.threads)
     try:
         module, history = _fit(
-            config, x_train, y_train, x_val, y_val, x_mean, x_std, y_mean, y_std, progress
+            config,
+            (x_train, y_train, x_val, y_val),
+            (x_mean, x_std, y_mean, y_std),
+            progress,
+            None if checkpoint is None else Path(checkpoint),
         )
     finally:
         if config.threads is not None:
@@ -356,18 +368,29 @@ def train_mlp(
     return module.to_mlp(meta), history
 
 
+def _resume_key(config: TrainConfig, sets: tuple[np.ndarray, ...]) -> dict[str, Any]:
+    """What a checkpoint must share with this training to be resumed (all but the
+    epoch count and the thread count, which change no epoch's result)."""
+    settings = {k: v for k, v in asdict(config).items() if k not in ("epochs", "threads")}
+    x_train, y_train, x_val, y_val = sets
+    return {
+        "config": json.loads(json.dumps(settings)),
+        "train_checksum": _checksum(x_train, y_train),
+        "val_checksum": _checksum(x_val, y_val),
+    }
+
+
 def _fit(
     config: TrainConfig,
-    x_train: np.ndarray,
-    y_train: np.ndarray,
-    x_val: np.ndarray,
-    y_val: np.ndarray,
-    x_mean: np.ndarray,
-    x_std: np.ndarray,
-    y_mean: np.ndarray,
-    y_std: np.ndarray,
+    sets: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    standardization: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     progress: bool,
+    checkpoint: Path | None,
 ) -> tuple[TorchMLP, dict[str, list[float]]]:
+    """Train from scratch, or from ``checkpoint``; ``sets`` is (x_train, y_train, x_val,
+    y_val), ``standardization`` (x_mean, x_std, y_mean, y_std)."""
+    x_train, y_train, x_val, y_val = sets
+    x_mean, x_std, y_mean, y_std = standardization
     dtype = torch.float64
     gen = torch.Generator().manual_seed(config.seed)
     sizes = (x_train.shape[1], *config.hidden, y_train.shape[1])
@@ -397,7 +420,13 @@ def _fit(
         "val_mse_physical": [],
         "seconds": [],
     }
-    for epoch in range(1, config.epochs + 1):
+    done = 0
+    key = None if checkpoint is None else _resume_key(config, sets)
+    if checkpoint is not None and checkpoint.exists():
+        done, history = load_checkpoint(checkpoint, key, config.epochs, core, optimizer, gen)
+        if progress:
+            tqdm.write(f"resuming from {checkpoint}: {done} of {config.epochs} epochs done")
+    for epoch in range(done + 1, config.epochs + 1):
         t0 = time.perf_counter()
         perm = torch.randperm(n, generator=gen)
         bar = tqdm(
@@ -431,6 +460,8 @@ def _fit(
         history["seconds"].append(time.perf_counter() - t0)
         bar.set_postfix(train=f"{train_mse:.3e}", val=f"{val_mse:.3e}")
         bar.close()
+        if checkpoint is not None:
+            save_checkpoint(checkpoint, key, epoch, core, optimizer, gen, history)
     return module, history
 
 
