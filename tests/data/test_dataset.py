@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,7 +17,7 @@ import pytest
 from nnwarp.data.dataset import Dataset, GenerationConfig, encode_shard
 from nnwarp.data.poses import PoseConfig
 from nnwarp.data.runner import generate_dataset
-from nnwarp.errors import DatasetError
+from nnwarp.errors import DatasetError, ParameterError
 
 SMALL = GenerationConfig(poses=8, pose=PoseConfig(steps=2), fields_per_shard=1, seed=3)
 
@@ -394,11 +396,19 @@ def test_training_pools_several_datasets(local_run, tmp_path):
     from nnwarp.nn.train import TrainConfig
 
     out, _ = local_run
+    other = tmp_path / "other"
+    generate_dataset(replace(SMALL, seed=4), other, workers=1, progress=False)
     config = TrainConfig(epochs=1)
     one, _ = train_dataset(out, tmp_path / "one.npz", config, False, False, force=True)
-    both, _ = train_dataset([out, out], tmp_path / "both.npz", config, False, False, force=True)
-    assert both.metadata["dataset_poses"] == 2 * one.metadata["dataset_poses"]
-    assert both.metadata["dataset_checksum"] == [one.metadata["dataset_checksum"]] * 2
+    two, _ = train_dataset(other, tmp_path / "two.npz", config, False, False, force=True)
+    both, _ = train_dataset([out, other], tmp_path / "both.npz", config, False, False, force=True)
+    poses = [m.metadata["dataset_poses"] for m in (one, two)]
+    assert both.metadata["dataset_poses"] == sum(poses)
+    assert both.metadata["dataset_checksum"] == [m.metadata["dataset_checksum"] for m in (one, two)]
     assert isinstance(both.metadata["training_mesh"], list)
     assert (tmp_path / "both.npz").exists()
     assert not (tmp_path / "both.checkpoint.npz").exists()  # removed once the net is written
+
+    copy = shutil.copytree(out, tmp_path / "copy")  # the same poses under another name
+    with pytest.raises(ParameterError, match="holds the same poses as .* \\(a copy\\)"):
+        train_dataset([out, copy], tmp_path / "twice.npz", config, False, False)

@@ -85,6 +85,11 @@ def train_dataset(
                 f"{f}: a {d.material!r} dataset cannot be pooled with {folders[0]}'s"
                 f" {material!r} poses"
             )
+    seen: dict[str, str | os.PathLike[str]] = {}
+    for f, d in zip(folders, datasets, strict=True):
+        if d.checksum in seen:  # a copy: its poses would count twice, in both splits
+            raise ParameterError(f"{f} holds the same poses as {seen[d.checksum]} (a copy)")
+        seen[d.checksum] = f
     if config is None:
         config = TrainConfig(hidden=DEFAULT_HIDDEN.get(material, (16, 16)))
 
