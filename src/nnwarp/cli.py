@@ -251,9 +251,40 @@ def _data_generate(args: argparse.Namespace) -> int:
         dask_scheduler=args.dask_scheduler,
         progress=not args.quiet,
     )
-    t = manifest["totals"]
-    print(f"{args.out}: {t['poses']} poses, {t['pairs']} pairs in {len(manifest['shards'])} shards")
+    print(_generation_summary(args.out, manifest))
     return 0
+
+
+def _generation_summary(out: str, manifest: dict) -> str:
+    """The summary line of `data generate`; when the poses differ from --poses, why.
+
+    --poses is rounded up to whole force fields of up to --steps poses each, and a field's
+    ramp ends early when a pose passes --max-displacement (that pose is kept) or Newton
+    fails (the poses before it are kept); the shards record each field's poses and stop.
+    """
+    t, config = manifest["totals"], manifest["config"]
+    got, asked, steps = t["poses"], config["poses"], config["pose"]["steps"]
+    shards, n_fields = manifest["shards"], len(manifest["fields"])
+    pairs = f"{t['pairs']} pairs in {len(shards)} shards"
+    if got == asked:
+        return f"{out}: {got} poses, {pairs}"
+    head = (
+        f"{got} of the {asked} poses asked for" if got < asked else f"{got} poses ({asked} asked)"
+    )
+    line = f"{out}: {head}, {pairs}: {n_fields} force fields of up to {steps} poses (--steps)"
+    counts = [n for s in shards for n in s.get("field_poses", [])]
+    stops = [r for s in shards for r in s.get("field_stops", [])]
+    if len(stops) != n_fields:  # shards of an older nnwarp record no stops
+        return line + f", {n_fields * steps - got} poses short of that"
+    cap = config["pose"]["max_displacement"]
+    for reason, what in (
+        ("cap", f"passed the --max-displacement cap {cap:g}"),
+        ("newton", "failed to converge (Newton)"),
+    ):
+        short = [steps - n for n, r in zip(counts, stops, strict=True) if r == reason]
+        if any(short):
+            line += f"; {sum(n > 0 for n in short)} {what} and ended {sum(short)} poses early"
+    return line
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -335,6 +366,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         quick=args.quick,
         material=material,
         progress=not args.quiet,
+        net_name=args.net or f"the shipped {args.material} net",
     )
     print(markdown_table(results))
     if args.generalization:
@@ -953,7 +985,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--material", default="neo-hookean", choices=["corotational", "stvk", "neo-hookean"]
     )
-    g.add_argument("--poses", type=int, default=2800, help="number of poses wanted")
+    g.add_argument(
+        "--poses",
+        type=int,
+        default=2800,
+        help="number of poses wanted: ceil(POSES / STEPS) force fields of up to STEPS poses"
+        " each; a field's ramp ends early once a pose passes --max-displacement, so fewer"
+        " may come out (the summary says how many and why)",
+    )
     g.add_argument("--out", required=True, help="dataset folder")
     g.add_argument(
         "--mesh", default="beam", help='training mesh file, or "beam" for the generated box beam'
@@ -1030,7 +1069,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--material", default="neo-hookean", help="shipped net to use when --net is not given"
     )
     ev.add_argument(
-        "--dataset", default=None, help="the net's dataset folder (test split and beam mesh)"
+        "--dataset",
+        default=None,
+        help="the net's dataset folder (test split and beam mesh); a warning says when it is"
+        " not one the net was trained on (by the net's dataset_checksum)",
     )
     ev.add_argument("--out", default="out/evaluate", help="folder for renders and plots")
     ev.add_argument("--json", default=None, help="write all results to this JSON file")

@@ -412,3 +412,59 @@ def test_training_pools_several_datasets(local_run, tmp_path):
     copy = shutil.copytree(out, tmp_path / "copy")  # the same poses under another name
     with pytest.raises(ParameterError, match="holds the same poses as .* \\(a copy\\)"):
         train_dataset([out, copy], tmp_path / "twice.npz", config, False, False)
+
+
+def test_cli_summary_says_how_many_poses_came_out_and_why(tmp_path, capsys):
+    """Lagged ramps pulled away from the anchors are thrown past the cap within a few
+    magnitudes (measured: 2 and 3 of up to 4 poses): the summary says how many of the
+    poses asked for came out and why, from the per-field counts and stops the shards
+    record."""
+    from nnwarp.cli import main
+
+    out = tmp_path / "ds"
+    argv = ["data", "generate", "--quiet", "--poses", "8", "--steps", "4", "--out", str(out)]
+    argv += ["--directions", "tension", "--circular-fraction", "0"]
+    assert main(argv) == 0, capsys.readouterr().err
+    line = capsys.readouterr().out.strip()
+    data = Dataset(out)
+    shards = data.manifest["shards"]
+    counts = [n for s in shards for n in s["field_poses"]]
+    stops = [r for s in shards for r in s["field_stops"]]
+    for s in shards:  # the recorded counts are the shard's poses
+        pose_field = data.shard(s["file"])["pose_field"]
+        assert [int(np.sum(pose_field == f)) for f in s["fields"]] == s["field_poses"]
+    got = data.manifest["totals"]["poses"]
+    assert sum(counts) == got < 8 and stops == ["cap", "cap"]
+    assert line == (
+        f"{out}: {got} of the 8 poses asked for, {data.manifest['totals']['pairs']} pairs in 1"
+        " shards: 2 force fields of up to 4 poses (--steps); 2 passed the --max-displacement"
+        f" cap 2 and ended {8 - got} poses early"
+    )
+
+
+def test_generation_summary_names_newton_failures_rounding_and_old_shards():
+    from nnwarp.cli import _generation_summary
+
+    def manifest(poses: int, counts: list[int], stops: list[str] | None) -> dict:
+        shard = {"field_poses": counts, "field_stops": stops} if stops else {}
+        return {
+            "config": {"poses": poses, "pose": {"steps": 4, "max_displacement": 2.0}},
+            "fields": [{}] * len(counts),
+            "shards": [shard],
+            "totals": {"poses": sum(counts), "pairs": 10 * sum(counts)},
+        }
+
+    assert _generation_summary("d", manifest(8, [4, 4], ["steps", "cap"])) == (
+        "d: 8 poses, 80 pairs in 1 shards"
+    )
+    assert _generation_summary("d", manifest(7, [4, 4], ["steps", "steps"])) == (
+        "d: 8 poses (7 asked), 80 pairs in 1 shards: 2 force fields of up to 4 poses (--steps)"
+    )
+    assert _generation_summary("d", manifest(12, [4, 1, 3], ["cap", "newton", "cap"])).endswith(
+        "3 force fields of up to 4 poses (--steps); 1 passed the --max-displacement cap 2 and"
+        " ended 1 poses early; 1 failed to converge (Newton) and ended 3 poses early"
+    )
+    assert _generation_summary("d", manifest(8, [4, 2], None)) == (
+        "d: 6 of the 8 poses asked for, 60 pairs in 1 shards: 2 force fields of up to 4 poses"
+        " (--steps), 2 poses short of that"
+    )

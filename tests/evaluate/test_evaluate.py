@@ -163,3 +163,56 @@ def test_a_dynamic_run_that_blows_up_is_reported_not_raised(failing, monkeypatch
     else:
         assert "| dynamic (5 frames), full FEM failed at frame 2 |" in table
         assert "full FEM, the reference, failed at frame 2 (ConvergenceError" in table
+
+
+def test_evaluate_warns_when_the_dataset_is_not_one_the_net_was_trained_on(tmp_path, monkeypatch):
+    """A dataset whose checksum is not in the net's dataset_checksum (one or a pooled
+    list) is warned about, naming both; a net without it is said to be uncheckable.
+    Everything after the check is stubbed out."""
+    import warnings
+    from dataclasses import replace
+
+    from nnwarp.cli import main
+    from nnwarp.data.dataset import Dataset, GenerationConfig
+    from nnwarp.data.poses import PoseConfig
+    from nnwarp.data.runner import generate_dataset
+    from nnwarp.errors import DatasetError
+    from nnwarp.evaluate import accuracy
+    from nnwarp.nn.netfile import save_net
+
+    ds = tmp_path / "ds"
+    config = GenerationConfig(poses=8, pose=PoseConfig(steps=2), fields_per_shard=1, seed=3)
+    generate_dataset(config, ds, progress=False)
+    checksum = "sha256:" + Dataset(ds).checksum
+    other = "sha256:" + "0" * 64
+
+    def stop(dataset):  # noqa: ANN001, ANN202 - the evaluation proper is not needed
+        raise DatasetError("stub")
+
+    monkeypatch.setattr(accuracy, "load_beam", stop)
+    base = load_shipped_net("neo-hookean")
+
+    def messages(trained: object) -> list[str]:
+        meta = {k: v for k, v in base.metadata.items() if k != "dataset_checksum"}
+        if trained is not None:
+            meta["dataset_checksum"] = trained
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            with pytest.raises(DatasetError, match="stub"):
+                accuracy.run_evaluation(replace(base, metadata=meta), ds, net_name="N")
+        return [str(w.message) for w in caught]
+
+    assert messages(checksum) == [] and messages([other, checksum]) == []
+    for trained in (other, [other, other]):
+        assert messages(trained) == [
+            f"{ds} is not the dataset N was trained on (its checksum is not in the net's"
+            " dataset_checksum): its test-split fields are not held-out fields of this net"
+        ]
+    assert messages(None) == [
+        f"N has no dataset_checksum metadata: whether {ds} is the dataset it was trained on"
+        " cannot be checked"
+    ]
+    net = save_net(tmp_path / "other.npz", replace(base, metadata={**base.metadata}))
+    with pytest.warns(UserWarning, match=f"{ds} is not the dataset {net} was trained on"):
+        argv = ["evaluate", "--net", str(net), "--dataset", str(ds), "--out", str(tmp_path / "e")]
+        assert main([*argv, "--quiet"]) == 2

@@ -4,7 +4,9 @@ Layout of a dataset folder::
 
     config.json          the configuration and mesh checksum (written first; checked on resume)
     shard_00000.npz      pairs of a group of force fields
-    shard_00000.json     the shard's checksum and counts (written after the shard)
+    shard_00000.json     the shard's checksum and counts, and per field its poses and why
+                         its ramp ended (``field_poses``, ``field_stops``: "steps", "cap"
+                         or "newton"; written after the shard)
     manifest.json        configuration, seeds, versions, fields, splits, shard checksums,
                          and the mesh's checksum and absolute file paths (``mesh_files``)
 
@@ -59,7 +61,9 @@ class GenerationConfig:
     ----------
     mesh : mesh file, or "beam" for the generated [-3,3] x [-0.5,0.5]^2 box beam.
     anchors : authors' constraint (DOF) file, or a predicate such as "x > 2.9".
-    poses : number of poses wanted; fields = ceil(poses / pose.steps).
+    poses : number of poses wanted; fields = ceil(poses / pose.steps), of at most
+        pose.steps poses each (fewer when a field's ramp passes the cap or Newton fails,
+        see `nnwarp.data.poses`), so a dataset may hold fewer poses.
     pose : per-field ramp and solver settings (material inside).
     poisson_range : Poisson's ratio drawn uniformly in this range per field.
     circular_fraction : fraction of circular force fields.

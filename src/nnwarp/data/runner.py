@@ -227,7 +227,9 @@ def shard_task(payload: dict) -> dict[str, np.ndarray]:
 
     Returns
     -------
-    The shard's arrays (see `nnwarp.data.dataset`).
+    The shard's arrays (see `nnwarp.data.dataset`), and per field ``field_poses`` (its
+    number of poses) and ``field_stops`` (why its ramp ended, `FieldPoses.stop_reason`),
+    which the shard's JSON records and its `.npz` does not.
     """
     from threadpoolctl import threadpool_limits
 
@@ -250,8 +252,11 @@ def shard_task(payload: dict) -> dict[str, np.ndarray]:
                 "pose_newton_iterations",
             )
         }
+        counts, stops = [], []
         for index, spec in payload["fields"]:
             fp = field_poses(mesh, anchors, FieldSpec(**spec), config, frame)
+            counts.append(fp.n_poses)
+            stops.append(fp.stop_reason)
             parts["features"].append(fp.features)
             parts["targets"].append(fp.targets)
             parts["field"].append(np.full(len(fp.pose), index, dtype=np.int32))
@@ -261,7 +266,8 @@ def shard_task(payload: dict) -> dict[str, np.ndarray]:
             parts["pose_index"].append(np.arange(fp.n_poses, dtype=np.int32))
             parts["pose_magnitude"].append(fp.magnitudes)
             parts["pose_newton_iterations"].append(fp.newton_iterations)
-    return {k: np.concatenate(v) for k, v in parts.items()}
+    arrays = {k: np.concatenate(v) for k, v in parts.items()}
+    return {**arrays, "field_poses": np.array(counts), "field_stops": np.array(stops)}
 
 
 def _versions() -> dict[str, str]:
@@ -514,6 +520,8 @@ def generate_dataset(
                 "fields": groups[s],
                 "n_pairs": int(len(arrays["features"])),
                 "n_poses": int(len(arrays["pose_field"])),
+                "field_poses": [int(n) for n in arrays["field_poses"]],
+                "field_stops": [str(r) for r in arrays["field_stops"]],
             }
             write_json_atomic(folder / f"shard_{s:05d}.json", info)
             bar.update(len(groups[s]))

@@ -31,6 +31,7 @@ prints its summary.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -501,6 +502,27 @@ def _summary_row(name: str, rows: list[StaticRow]) -> dict:
     }
 
 
+def _warn_unless_trained_on(net: MLP, data: Dataset, net_name: str) -> None:
+    """Warn when ``data`` is not among the datasets the net's ``dataset_checksum``
+    metadata names (its test split is then no held-out data of the net), or when the
+    net has no such metadata (nothing to check)."""
+    trained = net.metadata.get("dataset_checksum")
+    if trained is None:
+        warnings.warn(
+            f"{net_name} has no dataset_checksum metadata: whether {data.folder} is the"
+            " dataset it was trained on cannot be checked",
+            stacklevel=3,
+        )
+        return
+    if "sha256:" + data.checksum not in ([trained] if isinstance(trained, str) else trained):
+        warnings.warn(
+            f"{data.folder} is not the dataset {net_name} was trained on (its checksum is"
+            " not in the net's dataset_checksum): its test-split fields are not held-out"
+            " fields of this net",
+            stacklevel=3,
+        )
+
+
 def run_evaluation(
     net: MLP,
     dataset: str | Path | None = None,
@@ -509,6 +531,7 @@ def run_evaluation(
     trajectory: bool | None = None,
     material: ReferenceMaterial | None = None,
     progress: bool = False,
+    net_name: str = "the net",
 ) -> dict:
     """The whole evaluation: held-out beam fields, other shapes, a dynamic run and the
     trajectory study; renders and plots into ``out``.
@@ -516,12 +539,15 @@ def run_evaluation(
     Parameters
     ----------
     net : the NNWarp network.
-    dataset : dataset folder of the net (its test split and mesh), or None.
+    dataset : dataset folder of the net (its test split and mesh), or None. A warning
+        says when it is not among the datasets of the net's ``dataset_checksum``
+        metadata (or when the net has none).
     out : output folder for PNGs, or None for none.
     quick : a small version (fewer fields, coarser shapes, shorter runs).
     trajectory : run the Fig. 15 study; default ``not quick``.
     material : nonlinear material of the ground truth.
     progress : print one line per finished part.
+    net_name : what the warnings call the net (e.g. its file).
 
     Returns
     -------
@@ -535,6 +561,8 @@ def run_evaluation(
     trajectory = (not quick) if trajectory is None else trajectory
     t_start = time.perf_counter()
     outdir = check_output_folder(out, "out") if out is not None else None
+    if dataset is not None:
+        _warn_unless_trained_on(net, Dataset(dataset, verify=False), net_name)
     mesh, anchors, beam_name = load_beam(dataset)
     fractions = QUICK_FRACTIONS if quick else FULL_FRACTIONS
     centroid = mesh.X[anchors].mean(axis=0)
