@@ -1,16 +1,33 @@
-"""Shared set-up for the benchmarks: the authors' Table 1 models and the paper's figures."""
+"""Shared set-up for the benchmarks: the authors' Table 1 models and the paper's figures,
+and what every script's command line shares.
+
+A script builds its parser with `parser(__doc__)` (the docstring's first paragraph is
+the --help description), checks its values with the argparse types `count`, `number`
+and `names` (a bad value is one usage line, not a traceback), checks its --json path
+before the work (`check_json`), and runs its ``main`` under `run`: Ctrl-C or SIGTERM
+ends it with one line (writing the figures so far where the script registered them with
+`keep_partial`), and a library error (`NNWarpError`) with one error line and exit 2.
+`write_json` writes strict JSON atomically (`nnwarp.files.write_json`).
+"""
 
 from __future__ import annotations
 
-import json
+import argparse
+import math
 import os
 import platform
+import signal
+import sys
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
 
+from nnwarp.errors import NNWarpError
 from nnwarp.evaluate.bench import DOMAIN_FILES, MODELS, PAPER
+from nnwarp.files import check_output_file
+from nnwarp.files import write_json as write_json_file
 from nnwarp.mesh.shipped import mesh_path
 
 __all__ = [
@@ -18,10 +35,17 @@ __all__ = [
     "DOMAIN_FILES",
     "MODELS",
     "PAPER",
+    "check_json",
+    "count",
+    "keep_partial",
     "load_domains",
     "load_model",
     "machine",
     "memory_bandwidth",
+    "names",
+    "number",
+    "parser",
+    "run",
     "timed",
     "write_json",
 ]
@@ -79,6 +103,110 @@ def memory_bandwidth(megabytes: int = 80, repeat: int = 7) -> float:
 
 
 def write_json(path: str | None, payload: dict) -> None:
+    """Write the figures to ``path`` when one was given: atomically, strict JSON (NaN and
+    inf as null, `nnwarp.files.write_json`)."""
     if path:
-        Path(path).write_text(json.dumps(payload, indent=2))
+        write_json_file(path, payload)
         print(f"wrote {path}")
+
+
+def parser(doc: str | None) -> argparse.ArgumentParser:
+    """An ArgumentParser whose description is the first paragraph of ``doc`` (the
+    script's docstring), joined into one line."""
+    first = (doc or "").strip().split("\n\n")[0]
+    return argparse.ArgumentParser(description=" ".join(first.split()))
+
+
+def count(minimum: int = 1) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def number(minimum: float = -math.inf, strict: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number >= ``minimum`` (> it where ``strict``)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        low = value > minimum if strict else value >= minimum
+        if not (math.isfinite(value) and low):
+            sign = ">" if strict else ">="
+            raise argparse.ArgumentTypeError(
+                f"must be a finite number {sign} {minimum:g}, got {text}"
+            )
+        return value
+
+    return parse
+
+
+def names(known: Iterable[str], what: str = "model") -> Callable[[str], list[str]]:
+    """An argparse type: a comma-separated list of names, each one of ``known``."""
+    choices = list(known)
+
+    def parse(text: str) -> list[str]:
+        given = [t.strip() for t in text.split(",") if t.strip()]
+        if not given:
+            raise argparse.ArgumentTypeError(f"give at least one {what}")
+        bad = [t for t in given if t not in choices]
+        if bad:
+            raise argparse.ArgumentTypeError(
+                f"unknown {what} {', '.join(map(repr, bad))}; choose from {', '.join(choices)}"
+            )
+        return given
+
+    return parse
+
+
+def check_json(path: str | None) -> None:
+    """Check a --json path before the work (a folder, or a path under a file, is an
+    error naming it, not a lost run); nothing is made."""
+    if path is not None:
+        check_output_file(path, "--json")
+
+
+_PARTIAL: dict[str, object] = {}
+
+
+def keep_partial(path: str | None, figures: Callable[[], dict]) -> None:
+    """On Ctrl-C, `run` writes ``figures()`` (the rows finished so far), marked
+    ``"interrupted": true``, to ``path`` (the --json file; None: nothing is written)."""
+    _PARTIAL.update(path=path, figures=figures)
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def run(main: Callable[[], object]) -> None:
+    """Run a benchmark's ``main``: Ctrl-C or SIGTERM ends it with one line (and the
+    figures so far, where `keep_partial` registered them, exit 130); an `NNWarpError`
+    (a bad mesh, option or value found by the library) with one error line, exit 2."""
+    name = Path(sys.argv[0]).name
+    before = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        main()
+    except KeyboardInterrupt:
+        kept = ""
+        path, figures = _PARTIAL.get("path"), _PARTIAL.get("figures")
+        if path is not None and figures is not None:
+            write_json_file(path, {**figures(), "interrupted": True})
+            kept = f"; the figures so far are in {path}"
+        print(f"{name}: interrupted{kept}", file=sys.stderr)
+        sys.exit(130)
+    except NNWarpError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    finally:
+        signal.signal(signal.SIGTERM, before)  # a caller's own (runpy in the tests)

@@ -2,11 +2,15 @@
 parts, beside the paper's CPU FPS (333 / 16 / 15) and one full Neo-Hookean frame.
 
     python benchmarks/runtime.py [--models beam,dragon,armadillo] [--frames 100]
-        [--full-frames 1] [--blas-threads N] [--net-dtype float32|float64]
-        [--solve-dtype float32|float64] [--device {cpu,cuda}] [--json FILE]
+        [--full-frames 2] [--blas-threads N] [--net-dtype float32|float64]
+        [--solve-dtype float32|float64] [--device {cpu,cuda}] [--no-substructured]
+        [--json FILE]
 
 Set-up: the shipped Neo-Hookean net, gravity, E = 1e4, nu = 0.3, density 1, implicit
-Euler with dt = 0.01 s, Rayleigh (0.5, 0.01). A frame is `NNWarpSimulator.step`; its
+Euler with dt = 0.01 s, Rayleigh (0.5, 0.01). Full FEM's frames are timed after one
+untimed frame (its first frame also compiles its kernels and analyses its tangent's
+pattern: 337 ms against 9 ms on the beam), as NNWarp's are after `WARMUP_FRAMES`. A
+frame is `NNWarpSimulator.step`; its
 parts are timed again one by one on the same states:
 
 - rotation: Rodrigues R^T f from the curl the previous warp computed (the force
@@ -50,12 +54,25 @@ synchronized after each; without it, the numpy step (the default).
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 
-from common import DOMAIN_FILES, PAPER, load_domains, load_model, machine, write_json
+from common import (
+    DOMAIN_FILES,
+    MODELS,
+    PAPER,
+    check_json,
+    count,
+    keep_partial,
+    load_domains,
+    load_model,
+    machine,
+    names,
+    parser,
+    run,
+    write_json,
+)
 from nnwarp.evaluate.bench import WARMUP_FRAMES, bench_setup
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.nnwarp import NNWarpSimulator
@@ -216,7 +233,7 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
     row["fps_ratio_to_paper"] = row["fps"] / row["paper_fps_cpu"]
     if full_frames > 0:
         full = build("full", setup)
-        fs = full.init_state()
+        fs = full.step(full.init_state(), f)  # untimed: its kernels' compile, the analysis
         times = []
         for _ in range(full_frames):
             t = time.perf_counter()
@@ -282,13 +299,15 @@ def bench_substructured(name: str, frames: int, full_row: dict, workers: int = 1
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--models", default="beam,dragon,armadillo")
-    ap.add_argument("--frames", type=int, default=100, help="NNWarp frames timed")
-    ap.add_argument("--full-frames", type=int, default=2, help="full FEM frames timed (0: skip)")
+    ap = parser(__doc__)
+    ap.add_argument("--models", type=names(MODELS), default="beam,dragon,armadillo")
+    ap.add_argument("--frames", type=count(1), default=100, help="NNWarp frames timed")
+    ap.add_argument(
+        "--full-frames", type=count(0), default=2, help="full FEM frames timed (0: skip)"
+    )
     ap.add_argument(
         "--blas-threads",
-        type=int,
+        type=count(1),
         default=None,
         help="BLAS threads of NNWarp's step (default: the simulator's choice, one)",
     )
@@ -317,21 +336,36 @@ def main() -> None:
     )
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
+    check_json(args.json)
     NET_DTYPE[0] = args.net_dtype
     SOLVE_DTYPE[0] = args.solve_dtype
     DEVICE[0] = args.device
     BLAS_THREADS[0] = args.blas_threads
     host = machine()
     print(f"memory: {host['memory_gb_s']:.1f} GB/s (one core streaming 80 MB)", flush=True)
-    rows = [bench(m, args.frames, args.full_frames) for m in args.models.split(",")]
-    sub_rows = []
+    rows: list[dict] = []
+    sub_rows: list[dict] = []
+
+    def figures() -> dict:
+        return {
+            "benchmark": "runtime",
+            "machine": host,
+            "blas_threads": args.blas_threads,
+            "net_dtype": args.net_dtype,
+            "solve_dtype": args.solve_dtype,
+            "full_warmup_frames": 1,
+            **({"device": args.device} if args.device else {}),
+            "rows": rows,
+            "substructured_rows": sub_rows,
+        }
+
+    keep_partial(args.json, figures)
+    for m in args.models:
+        rows.append(bench(m, args.frames, args.full_frames))
     if not args.no_substructured and DEVICE[0] is None:
-        sub_rows = [
-            bench_substructured(r["model"], args.frames, r, workers)
-            for r in rows
-            if r["model"] in DOMAIN_FILES
-            for workers in (1, 2)
-        ]
+        for r in rows:
+            for workers in (1, 2) if r["model"] in DOMAIN_FILES else ():
+                sub_rows.append(bench_substructured(r["model"], args.frames, r, workers))
     print(
         "| model | tets | frame ms (min) | rotation | solve | curl | features | net | warp | rest"
         " | rhs | FPS (paper, ratio) | full frame ms | speed-up vs full | warp kernel | solver |"
@@ -372,20 +406,8 @@ def main() -> None:
                 f" {r['fps']:.0f} ({r['paper_fps_cpu']}, x{r['fps_ratio_to_paper']:.1f}) |"
                 f" {r['full_space_frame_ms']:.2f} | {full} |"
             )
-    write_json(
-        args.json,
-        {
-            "benchmark": "runtime",
-            "machine": host,
-            "blas_threads": args.blas_threads,
-            "net_dtype": args.net_dtype,
-            "solve_dtype": args.solve_dtype,
-            **({"device": args.device} if args.device else {}),
-            "rows": rows,
-            "substructured_rows": sub_rows,
-        },
-    )
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -109,3 +109,21 @@ def test_cli_refuses_bad_output_paths_up_front(places, capsys):
         assert message in err and "Traceback" not in err, (argv, err)
         assert seconds < 2.0, (argv, seconds)  # refused before the work, not after
     assert afile.read_bytes() == b"" and not list(folder.iterdir())
+
+
+def test_write_json_is_strict_json_with_null_for_non_finite_numbers(tmp_path):
+    """NaN and inf become null (json.dumps would write NaN / Infinity, which JSON readers
+    refuse); numpy scalars and arrays become numbers and lists; a folder is refused."""
+    import json
+
+    import numpy as np
+
+    from nnwarp.files import write_json
+
+    data = {"a": float("nan"), "b": [1.0, float("inf")], "c": np.float32(2.5), "d": np.arange(3)}
+    path = write_json(tmp_path / "f.json", data)
+    text = path.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"a": None, "b": [1.0, None], "c": 2.5, "d": [0, 1, 2]}
+    with pytest.raises(ParameterError, match="is a directory"):
+        write_json(tmp_path, data)

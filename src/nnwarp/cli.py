@@ -15,7 +15,7 @@ from pathlib import Path
 from nnwarp import __version__
 from nnwarp.data.poses import TRAINING_YOUNG
 from nnwarp.errors import NNWarpError, Terminated
-from nnwarp.files import atomic_write_bytes
+from nnwarp.files import write_json
 from nnwarp.sim import setup as defaults
 from nnwarp.sim.dynamics_fix import DEFAULT_FIX, DYNAMICS_FIX_CHOICES
 
@@ -35,25 +35,11 @@ def _check_outputs(args: argparse.Namespace) -> None:
             check(value, "--" + dest.replace("_", "-"))
 
 
-def _finite(data: object) -> object:
-    """``data`` with every non-finite float (an error against a zero reference, an
-    unknown buckling factor) as None: JSON has no inf or NaN (``json.dumps`` would write
-    ``Infinity``, which JSON readers refuse)."""
-    if isinstance(data, float):
-        return data if math.isfinite(data) else None
-    if isinstance(data, dict):
-        return {k: _finite(v) for k, v in data.items()}
-    if isinstance(data, list | tuple):
-        return [_finite(v) for v in data]
-    return data
-
-
 def _write_json(path: str | None, data: object) -> None:
-    """Write a command's figures as JSON (atomically) when ``--json PATH`` was given;
-    non-finite numbers as null (`_finite`)."""
+    """Write a command's figures when ``--json PATH`` was given (`nnwarp.files.write_json`:
+    atomic, non-finite numbers as null)."""
     if path:
-        text = json.dumps(_finite(data), indent=1, allow_nan=False)
-        atomic_write_bytes(Path(path), text.encode())
+        write_json(path, data)
         print(f"wrote {path}")
 
 

@@ -7,10 +7,14 @@ is a `ParameterError` naming it, not an OSError. `prepare_output_folder` and
 `prepare_output_file` check an output place before any work is done (making the
 folder), and `check_output_folder` and `check_output_file` check one without making
 anything, so a bad ``--out`` or ``--json`` is an error up front, not after the work.
+`write_json` writes figures as strict JSON (non-finite numbers as null), for the CLI and
+the benchmarks alike.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import tempfile
 from collections.abc import Callable, Iterator
@@ -234,3 +238,32 @@ def atomic_write_with(path: Path | str, writer: Callable[[str], object]) -> None
     """Call ``writer(tmp_path)`` then rename the temporary file onto `path`."""
     with atomic_path(path) as tmp:
         writer(str(tmp))
+
+
+def json_safe(data: object) -> object:
+    """``data`` with every non-finite float (an error against a zero reference, an
+    unknown buckling factor, a diverged run's errors) as None: JSON has no inf or NaN
+    (``json.dumps`` would write ``NaN`` or ``Infinity``, which JSON readers refuse)."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {k: json_safe(v) for k, v in data.items()}
+    if isinstance(data, list | tuple):
+        return [json_safe(v) for v in data]
+    return data
+
+
+def write_json(path: Path | str, data: object) -> Path:
+    """Write ``data`` as indented JSON to ``path``, atomically (`atomic_path`), with
+    non-finite numbers as null (`json_safe`) and numpy scalars and arrays as numbers and
+    lists. Returns the path."""
+
+    def plain(obj: object) -> object:
+        if hasattr(obj, "tolist"):  # a numpy scalar or array
+            return obj.tolist()
+        raise TypeError(f"{type(obj).__name__} is not JSON data")
+
+    plain_data = json.loads(json.dumps(data, default=plain))  # NaN and inf come back as floats
+    text = json.dumps(json_safe(plain_data), indent=1, allow_nan=False)
+    atomic_write_bytes(path, text.encode())
+    return Path(path)

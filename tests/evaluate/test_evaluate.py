@@ -107,7 +107,7 @@ def test_a_dynamic_run_that_blows_up_is_reported_not_raised(failing, monkeypatch
     import dataclasses
 
     import nnwarp.evaluate.accuracy as accuracy
-    from nnwarp.cli import _finite
+    from nnwarp.files import json_safe
 
     real = accuracy.build_exact
 
@@ -152,7 +152,7 @@ def test_a_dynamic_run_that_blows_up_is_reported_not_raised(failing, monkeypatch
 
     data = result.as_dict()
     assert data["diverged"][failing]["frame"] == 2
-    text = json.dumps(_finite(data), allow_nan=False)
+    text = json.dumps(json_safe(data), allow_nan=False)
     loaded = json.loads(text)
     assert loaded["err_nnwarp"][2:] == [None] * 3 and None not in loaded["err_nnwarp"][:2]
     table = markdown_table({"summary": [], "dynamic": data})
