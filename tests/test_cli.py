@@ -174,7 +174,8 @@ def test_options_that_would_be_ignored_or_cut_are_refused(args, message, capsys)
 def test_a_negative_first_component_needs_no_equals_sign(tmp_path, capsys):
     """``--gravity -9.81,0,0`` (argparse alone took the value for an option); and JSON
     has no Infinity: a non-finite figure is written as null."""
-    from nnwarp.cli import _finite, _negative_lists
+    from nnwarp.cli import _negative_lists
+    from nnwarp.files import json_safe
 
     assert _negative_lists(["compare", "--gravity", "-9.81,0,0", "-x"]) == [
         "compare",
@@ -188,7 +189,7 @@ def test_a_negative_first_component_needs_no_equals_sign(tmp_path, capsys):
     ]
     args = ["compare", "beam", "--resolution", "6,1,1", "--gravity", "-9.81,0,0"]
     assert main([*args, "--static", "--methods", "linear", "--json", str(tmp_path / "c.json")]) == 0
-    assert _finite({"a": [float("inf"), 1.0, (float("nan"),)], "b": "x"}) == {
+    assert json_safe({"a": [float("inf"), 1.0, (float("nan"),)], "b": "x"}) == {
         "a": [None, 1.0, [None]],
         "b": "x",
     }
