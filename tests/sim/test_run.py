@@ -335,3 +335,35 @@ def test_a_warped_step_called_directly_holds_itself_to_one_blas_thread(authors_b
         lin.step(lin.init_state(), f)
         assert blas_threads() == before
     assert seen and all(n == [1] * len(n) for n in seen)
+
+
+def test_frames_are_compressed_at_the_fast_zlib_level_and_read_back(tmp_path: Path) -> None:
+    """meshio's default zlib level took 205 ms a dragon frame; the writer compresses at
+    `VTU_ZLIB_LEVEL` during its own writes only, and the frames read back exactly."""
+    import zlib
+
+    import meshio
+    import meshio.vtu._vtu as meshio_vtu
+
+    from nnwarp.sim.recording import VTU_ZLIB_LEVEL
+
+    mesh = box_beam(resolution=(6, 2, 2))
+    seen = []
+    compress = zlib.compress
+
+    def spy(data, level=-1):  # noqa: ANN001
+        seen.append(level)
+        return compress(data, level)
+
+    zlib.compress = spy  # what the writer's level-fixed compress calls
+    try:
+        u = np.random.default_rng(0).normal(size=(mesh.n_nodes, 3))
+        vtu = FrameWriter(mesh, tmp_path).write(0.0, u, residual=np.arange(mesh.n_nodes))
+    finally:
+        zlib.compress = compress
+    assert seen and set(seen) == {VTU_ZLIB_LEVEL}
+    assert meshio_vtu.zlib is zlib  # put back after the write
+    back = meshio.read(vtu)
+    np.testing.assert_array_equal(back.point_data["displacement"], u)
+    np.testing.assert_array_equal(back.points, mesh.X + u)
+    np.testing.assert_array_equal(back.cells_dict["tetra"], mesh.tets)

@@ -9,14 +9,59 @@ any work is done, so a bad ``--out`` is an error up front, not after the work.
 from __future__ import annotations
 
 import re
+import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
+from types import SimpleNamespace
 from xml.sax.saxutils import quoteattr
 
 import meshio
+import meshio.vtu._vtu as _meshio_vtu
 import numpy as np
 
 from nnwarp.files import atomic_write_bytes, atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
+
+VTU_ZLIB_LEVEL = 1
+"""zlib level of the VTU frames' compression. meshio compresses at zlib's default (6),
+which on the dragon (51,850 tets) took 205 ms a frame, five times its NNWarp step, most of
+it on the connectivity; level 1 takes a seventh of the time for files 7 % larger (the
+connectivity 0.54 MB against 0.51 MB). Any zlib reader reads either."""
+
+
+@contextmanager
+def _fast_vtu_compression() -> Iterator[None]:
+    """meshio's VTU writer compressing at `VTU_ZLIB_LEVEL` for the duration.
+
+    meshio has no level option: its writer calls ``zlib.compress`` through its module's
+    ``zlib`` name, which is swapped for one at this level and put back afterwards. With
+    another meshio layout nothing is swapped and its default level is used."""
+    if getattr(_meshio_vtu, "zlib", None) is not zlib:
+        yield
+        return
+    fast = partial(zlib.compress, level=VTU_ZLIB_LEVEL)
+    _meshio_vtu.zlib = SimpleNamespace(compress=fast, decompress=zlib.decompress)
+    try:
+        yield
+    finally:
+        _meshio_vtu.zlib = zlib
+
+
+def write_vtu(path: Path, points: np.ndarray, tets: np.ndarray, point_data: dict) -> None:
+    """Write a tet mesh with per-node arrays as a zlib-compressed VTU, atomically.
+
+    Parameters
+    ----------
+    path : the .vtu file.
+    points : (n,3) node positions.
+    tets : (m,4) node indices.
+    point_data : name -> (n,) or (n,k) arrays.
+    """
+    m = meshio.Mesh(points, [("tetra", tets)], point_data=point_data)
+    with _fast_vtu_compression():
+        atomic_write_with(path, lambda tmp: meshio.write(tmp, m, file_format="vtu"))
 
 
 class FrameWriter:
@@ -58,8 +103,7 @@ class FrameWriter:
         data = {"displacement": np.asarray(u, dtype=np.float64)}
         data["displacement_magnitude"] = np.linalg.norm(data["displacement"], axis=1)
         data.update({k: np.asarray(v) for k, v in point_data.items()})
-        m = meshio.Mesh(self.mesh.X + u, [("tetra", self.mesh.tets)], point_data=data)
-        atomic_write_with(vtu, lambda tmp: meshio.write(tmp, m, file_format="vtu"))
+        write_vtu(vtu, self.mesh.X + u, self.mesh.tets, data)
         if self.obj:
             write_surface_obj(self.folder / f"{self.name}_{index:05d}.obj", self.mesh, u)
         self.entries.append((float(time), vtu.name))
