@@ -38,6 +38,8 @@ __all__ = [
     "check_json",
     "count",
     "keep_partial",
+    "levels",
+    "listed",
     "load_domains",
     "load_model",
     "machine",
@@ -46,6 +48,7 @@ __all__ = [
     "number",
     "parser",
     "run",
+    "suite_models",
     "timed",
     "write_json",
 ]
@@ -167,6 +170,40 @@ def names(known: Iterable[str], what: str = "model") -> Callable[[str], list[str
         return given
 
     return parse
+
+
+def listed(item: Callable[[str], object], length: int | None = None) -> Callable[[str], list]:
+    """An argparse type: a comma-separated list of values, each checked by ``item``
+    (`number` or `count`), at least one, exactly ``length`` of them where given."""
+
+    def parse(text: str) -> list:
+        parts = [t.strip() for t in text.split(",")]
+        if length is not None and len(parts) != length:
+            raise argparse.ArgumentTypeError(
+                f"expected {length} comma-separated values, got {len(parts)} in {text!r}"
+            )
+        if parts == [""]:
+            raise argparse.ArgumentTypeError("give at least one value")
+        return [item(t) for t in parts]
+
+    return parse
+
+
+levels = listed(number(0.0, strict=True))
+"""An argparse type: comma-separated deformation levels (max |u| of linear elasticity
+over the bounding-box diagonal), each a number > 0."""
+
+
+def suite_models(ap: argparse.ArgumentParser, known: list, wanted: str, what: str = "") -> list:
+    """The suite models of ``known`` (each with ``name`` and ``group``) that --models
+    ``wanted`` names or groups; anything else is a usage error naming the choices
+    (``what`` qualifies them, e.g. " of --quick")."""
+    choices = list(dict.fromkeys([m.name for m in known] + [m.group for m in known]))
+    try:
+        only = names(choices, "model or group" + what)(wanted)
+    except argparse.ArgumentTypeError as exc:
+        ap.error(f"argument --models: {exc}")
+    return [m for m in known if m.name in only or m.group in only]
 
 
 def check_json(path: str | None) -> None:

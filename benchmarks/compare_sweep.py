@@ -1,8 +1,8 @@
 """NNWarp against the warping baselines across load, damping model and tessellation.
 
-    python benchmarks/compare_sweep.py [--meshes beam,tapered,twisted] [--young 5e3,2e3]
-        [--damping rest,tangent] [--rayleigh 4,0.01] [--frames 100] [--static]
-        [--timing-frames 60] [--resolution 24,4,4] [--json FILE]
+    python benchmarks/compare_sweep.py [--meshes beam,tapered,twisted]
+        [--young 5e3,2e3,1e3] [--damping rest,tangent] [--rayleigh 4,0.01] [--frames 100]
+        [--static] [--timing-frames 60] [--resolution 24,4,4] [--json FILE]
 
 Every combination is one `nnwarp compare` run (`nnwarp.evaluate.compare.run_comparison`:
 gravity from rest, nu = 0.3, implicit Euler dt 0.01, Rayleigh `--rayleigh`, the shipped
@@ -11,9 +11,10 @@ reference). A softer material (smaller E) sags further: full FEM's max |u| is pr
 "beam" is the authors' `dummybar.1`; "box" is the same beam generated at
 `--resolution`, as are the other shapes (tapered, twisted, ...).
 
-`--damping` picks the stiffness in full FEM's Rayleigh damping: "rest" (K0, what the
-linear and warped methods use in their unrotated linear state) or "tangent" (the step's
-tangent stiffness, which does not damp rigid rotation; `FullSimulator(damping=...)`).
+`--damping` lists the stiffnesses in full FEM's Rayleigh damping to run, comma-separated
+(default both): "rest" (K0, what the linear and warped methods use in their unrotated
+linear state) and "tangent" (the step's tangent stiffness, which does not damp rigid
+rotation; `FullSimulator(damping=...)`).
 
 `--static` compares the equilibria under the load instead (`CompareConfig(static=True)`),
 each method's frame time from `--timing-frames` dynamic frames from rest: cheap enough
@@ -27,13 +28,27 @@ Run on a quiet machine.
 
 from __future__ import annotations
 
-import argparse
-
-from common import AUTHORS, machine, write_json
+from common import (
+    AUTHORS,
+    check_json,
+    count,
+    keep_partial,
+    listed,
+    machine,
+    names,
+    number,
+    parser,
+    run,
+    write_json,
+)
 from nnwarp.evaluate.compare import CompareConfig, run_comparison
+from nnwarp.mesh.generate import BEAM_KINDS
 from nnwarp.mesh.load import load_mesh
+from nnwarp.sim.setup import DAMPING_MODELS
 
 METHODS = ["linear", "modal", "rotation-strain", "nnwarp", "full"]
+MESHES = ["beam", *BEAM_KINDS]
+"""--meshes: the authors' beam, or a generated shape (`nnwarp.mesh.generate.BEAM_KINDS`)."""
 
 
 def mesh_spec(name: str) -> str:
@@ -115,23 +130,55 @@ def markdown(rows: list[dict]) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--meshes", default="beam,tapered,twisted")
-    ap.add_argument("--young", default="5e3,2e3,1e3", help="comma-separated Young's moduli")
-    ap.add_argument("--damping", default="rest,tangent", help="rest, tangent or both")
-    ap.add_argument("--rayleigh", default="4,0.01", help="alpha,beta")
-    ap.add_argument("--frames", type=int, default=100)
+    ap = parser(__doc__)
+    ap.add_argument(
+        "--meshes",
+        type=names(MESHES, "mesh"),
+        default="beam,tapered,twisted",
+        help=f"comma-separated, from {', '.join(MESHES)}",
+    )
+    ap.add_argument(
+        "--young",
+        type=listed(number(0, strict=True)),
+        default="5e3,2e3,1e3",
+        help="comma-separated Young's moduli (Pa)",
+    )
+    ap.add_argument(
+        "--damping",
+        type=names(DAMPING_MODELS, "damping"),
+        default="rest,tangent",
+        help="full FEM's damping stiffness, comma-separated: rest, tangent (default both)",
+    )
+    ap.add_argument("--rayleigh", type=listed(number(0), 2), default="4,0.01", help="alpha,beta")
+    ap.add_argument("--frames", type=count(1), default=100, help="frames of each dynamic run")
     ap.add_argument("--static", action="store_true", help="compare equilibria (see above)")
-    ap.add_argument("--timing-frames", type=int, default=60, help="frames timed with --static")
-    ap.add_argument("--resolution", default="24,4,4", help="stem cells of generated shapes")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--timing-frames", type=count(1), default=60, help="frames timed with --static")
+    ap.add_argument(
+        "--resolution",
+        type=listed(count(1), 3),
+        default="24,4,4",
+        help="stem cells of generated shapes, nx,ny,nz",
+    )
+    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
-    resolution = tuple(int(v) for v in args.resolution.split(","))
-    rayleigh = tuple(float(v) for v in args.rayleigh.split(","))
-    rows = []
-    for name in args.meshes.split(","):
-        for young in (float(e) for e in args.young.split(",")):
-            for damping in ["rest"] if args.static else args.damping.split(","):
+    check_json(args.json)
+    resolution = tuple(args.resolution)
+    rayleigh = tuple(args.rayleigh)
+    host = machine()
+    rows: list[dict] = []
+
+    def figures() -> dict:
+        return {
+            "benchmark": "compare_sweep",
+            "machine": host,
+            "resolution": resolution,
+            "rows": rows,
+        }
+
+    keep_partial(args.json, figures)
+    for name in args.meshes:
+        for young in args.young:
+            for damping in ["rest"] if args.static else args.damping:
                 row = sweep_row(
                     name,
                     young,
@@ -152,8 +199,8 @@ def main() -> None:
     if not args.static:
         print(f"Rayleigh {rayleigh}, {args.frames} frames of dt 0.01\n")
     print(markdown(rows))
-    write_json(args.json, {"machine": machine(), "resolution": resolution, "rows": rows})
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -1,15 +1,19 @@
-"""Contact figures (issue 22): the soft beam of examples/scenes/beam_on_{plane,sphere,box}
-.toml under linear, NNWarp and full FEM with the same contact model, and two bodies in
-contact (beam_on_slab.toml: the beam onto a soft pad; beam_on_beam.toml: onto a stiffer
-beam of its own width).
+"""Contact figures (issue 22): the soft beam of the scenes beam_on_plane, beam_on_sphere
+and beam_on_box (examples/scenes) under linear, NNWarp and full FEM with the same contact
+model, and two bodies in contact (beam_on_slab: the beam onto a soft pad; beam_on_beam:
+onto a stiffer beam of its own width).
+
+    python benchmarks/contact.py [--scenes plane,sphere,box,slab] [--resolution 24,4,4]
+        [--frames 600] [--timing-frames 100] [--friction MU] [--young E] [--json FILE]
 
 For each scene and method: the deepest penetration of any node after any step (the
 issue's measure, relative to the beam's length; with two bodies, into the other body),
 the deepest one the projection removed within a step, the settled kinetic energy, the
 frame cost with contact and without it (the same simulator, or each body's, stepped
-without contact), and the settled pose's relative L2 displacement error against full
-FEM's (with two bodies also per body, and the largest |z| of full FEM's pose: the beams
-lie in z in [-0.5, 0.5] and should stay there).
+without contact), the settled pose's relative L2 displacement error against full FEM's
+(with two bodies also per body), and the largest |z| of full FEM's pose (with two
+bodies, of the first body, and of each method's pose beside it): the beams lie in z in
+[-0.5, 0.5] and should stay there.
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/contact.py --resolution 24,4,4 --frames 600 \\
         --json out/contact.json
@@ -18,7 +22,6 @@ lie in z in [-0.5, 0.5] and should stay there).
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from dataclasses import replace
@@ -26,6 +29,18 @@ from pathlib import Path
 
 import numpy as np
 
+from common import (
+    check_json,
+    count,
+    keep_partial,
+    listed,
+    machine,
+    names,
+    number,
+    parser,
+    run,
+    write_json,
+)
 from nnwarp.contact.simulator import ContactSimulator
 from nnwarp.scene import Scene, build_simulator, scene_setup
 from nnwarp.sim.registry import build
@@ -33,6 +48,8 @@ from nnwarp.sim.run import run_simulation
 
 SCENES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
 METHODS = ("linear", "nnwarp", "full")
+KNOWN = sorted(p.stem.removeprefix("beam_on_") for p in SCENES.glob("beam_on_*.toml"))
+"""--scenes: the ``beam_on_<name>.toml`` scenes."""
 
 
 def measure(
@@ -42,12 +59,15 @@ def measure(
     timing_frames: int,
     friction: float | None,
     young: float | None = None,
+    out: dict | None = None,
 ) -> dict[str, dict[str, float]]:
-    """The figures of one scene (``beam_on_<name>.toml``), per method; ``young``
-    replaces the scene's Young's modulus."""
+    """The figures of one scene (``beam_on_<name>.toml``), per method, in ``out`` (a new
+    dict where None; each method's row as it is done); ``young`` replaces the scene's
+    Young's modulus."""
+    out = {} if out is None else out
     scene = Scene.from_toml(SCENES / f"beam_on_{name}.toml").with_overrides(resolution=resolution)
     if scene.bodies:
-        return measure_bodies(name, scene, frames, timing_frames, friction, young)
+        return measure_bodies(name, scene, frames, timing_frames, friction, young, out)
     if young is not None:
         scene = scene.with_overrides(young=young)
     specs = scene.colliders
@@ -58,7 +78,6 @@ def measure(
     X = setup.mesh.X
     length = float(np.ptp(X, axis=0).max())
     f = setup.forces()
-    out: dict[str, dict[str, float]] = {}
     poses = {}
     for method in METHODS:
         sim = ContactSimulator(build(method, setup), colliders)
@@ -142,9 +161,9 @@ def measure_bodies(
     timing_frames: int,
     friction: float | None,
     young: float | None,
+    out: dict,
 ) -> dict[str, dict[str, float]]:
-    """`measure` of a scene with ``[[bodies]]`` (`nnwarp.contact.bodies`)."""
-    out: dict[str, dict[str, float]] = {}
+    """`measure` of a scene with ``[[bodies]]`` (`nnwarp.contact.bodies`), into ``out``."""
     poses = {}
     for method in METHODS:
         built = build_simulator(scene.with_overrides(method=method, young=young))
@@ -192,24 +211,58 @@ def measure_bodies(
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--resolution", default="24,4,4", help="beam cells, e.g. 12,2,2")
-    parser.add_argument("--frames", type=int, default=600, help="frames of each run")
-    parser.add_argument("--timing-frames", type=int, default=100, help="frames without contact")
-    parser.add_argument("--friction", type=float, default=None, help="replace the scenes' mu")
-    parser.add_argument(
-        "--scenes", default="plane,sphere,box,slab", help="beam_on_<name>.toml, comma-separated"
+    ap = parser(__doc__)
+    ap.add_argument(
+        "--resolution",
+        type=listed(count(1), 3),
+        default="24,4,4",
+        help="beam cells nx,ny,nz, e.g. 12,2,2",
     )
-    parser.add_argument("--young", type=float, default=None, help="replace the scenes' E (Pa)")
-    parser.add_argument("--json", type=Path, default=None, help="write the figures here")
-    args = parser.parse_args()
-    resolution = [int(r) for r in args.resolution.split(",")]
-    results = {
-        name: measure(name, resolution, args.frames, args.timing_frames, args.friction, args.young)
-        for name in args.scenes.split(",")
-    }
+    ap.add_argument("--frames", type=count(1), default=600, help="frames of each run")
+    ap.add_argument(
+        "--timing-frames", type=count(1), default=100, help="frames timed without contact"
+    )
+    ap.add_argument("--friction", type=number(0), default=None, help="replace the scenes' mu")
+    ap.add_argument(
+        "--scenes",
+        type=names(KNOWN, "scene"),
+        default="plane,sphere,box,slab",
+        help=f"beam_on_<name>.toml, comma-separated, from {', '.join(KNOWN)}",
+    )
+    ap.add_argument(
+        "--young", type=number(0, strict=True), default=None, help="replace the scenes' E (Pa)"
+    )
+    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    args = ap.parse_args()
+    check_json(args.json)
+    host = machine()
+    results: dict[str, dict] = {}
+
+    def figures() -> dict:
+        return {
+            "benchmark": "contact",
+            "machine": host,
+            "args": vars(args),
+            "results": results,
+        }
+
+    keep_partial(args.json, figures)
+    for name in args.scenes:
+        results[name] = {}  # each method's row as it is done (the Ctrl-C figures)
+        measure(
+            name,
+            args.resolution,
+            args.frames,
+            args.timing_frames,
+            args.friction,
+            args.young,
+            results[name],
+        )
     for name, rows in results.items():
         for method, row in rows.items():
+            z = f"  full |z| max {row['full_out_of_plane']:.3f}"
+            if "out_of_plane" in row:  # two bodies: also this method's, of the first body
+                z = f"  |z| max {row['out_of_plane']:.3f} ({z.strip()})"
             print(
                 f"{name:6s} {method:7s} penetration {100 * row['penetration']:.3f} % L"
                 f"  removed {100 * row['depth_removed']:.2f} % L"
@@ -221,15 +274,10 @@ def main() -> None:
                     for k, v in row.items()
                     if k.startswith("error_vs_full_body")
                 )
+                + z
             )
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(
-            json.dumps(
-                {"args": vars(args) | {"json": str(args.json)}, "results": results}, indent=1
-            )
-        )
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -1,6 +1,7 @@
 """The trajectory suite (issue 19, the paper's Fig. 15): one node's displacement over
-time for every method against full Neo-Hookean FEM, with Newmark and implicit Euler at
-dt = 1/30 and 1/150 s, on the beam, a T and the dragon; a gravity drop from rest and the
+time for every method against full Neo-Hookean FEM, on the beam, a T and the dragon.
+
+Newmark and implicit Euler at dt = 1/30 and 1/150 s; a gravity drop from rest and the
 free vibration after release from the loaded pose (see `nnwarp.evaluate.dynamics`).
 Prints one row per run and method (mean and last-frame error, dominant frequency and
 logarithmic decrement beside full FEM's, phase lag at 3 s, ms a frame) and NNWarp's
@@ -9,23 +10,41 @@ warp-energy-turn; the row "nnwarp") and with each of --fixes ("none": the paper'
 the row "nnwarp+none"); writes the overlaid trajectory plots into --out. Full and
 co-rotational FEM damp with the step's tangent stiffness (rotation invariant).
 
+The decrement is each method's own, from the swings between its successive extrema
+(`nnwarp.evaluate.dynamics.oscillation`): no static equilibrium is involved, and it is
+"-" (null in the JSON) where a run holds fewer than 3 extrema (t = 0 counts: the body
+starts at rest), as the 3 s runs of the beam do (one swing: 0.27 Hz drop, 0.20 Hz
+release).
+
     python benchmarks/dynamics.py [--quick | --tiny] [--json FILE] [--out DIR]
         [--cases beam,T,dragon] [--refine K] [--fixes none,warp-energy,warp-inertia]
-        [--no-corotational] [--scenarios drop,release] [--integrators newmark,...]
-        [--steps 30,150,100]
+        [--no-corotational] [--scenarios drop,release]
+        [--integrators newmark,implicit-euler] [--steps 30,150,100]
+
+--cases, --scenarios, --integrators and --steps pick runs of the mode's suite (default
+the full suite; --quick: the beam, dt 1/30 s; --tiny: a small box, Newmark 1/30 s); a
+choice the mode does not run, or filters that leave no run, are an error naming the
+mode's runs.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import sys
 import time
-from pathlib import Path
 
-from common import machine
+from common import (
+    check_json,
+    count,
+    keep_partial,
+    machine,
+    names,
+    parser,
+    run,
+    write_json,
+)
 from nnwarp.evaluate.dynamics import (
+    SCENARIOS,
     default_variants,
     markdown_table,
     plot_run,
@@ -34,7 +53,85 @@ from nnwarp.evaluate.dynamics import (
     suite,
     without_signals,
 )
-from nnwarp.files import atomic_write_bytes
+from nnwarp.files import check_output_folder
+from nnwarp.sim.dynamics_fix import DYNAMICS_FIX_CHOICES
+
+MODES = {"full": {}, "quick": {"quick": True}, "tiny": {"tiny": True}}
+"""The suite's modes: `suite`'s arguments."""
+
+
+def _steps(r: object) -> str:
+    """A run's time step as the --steps filter names it: 1/dt."""
+    return str(round(1 / r.dt))
+
+
+def _filters() -> dict[str, tuple[str, object]]:
+    """--option -> (what it names, the run's or case's value it filters on)."""
+    return {
+        "cases": ("case", lambda case, r: case.name),
+        "scenarios": ("scenario", lambda case, r: r.scenario),
+        "integrators": ("integrator", lambda case, r: r.integrator),
+        "steps": ("time step (1/dt)", lambda case, r: _steps(r)),
+    }
+
+
+def _known() -> dict[str, list[str]]:
+    """Per filter, every value some mode's suite runs (the argparse choices)."""
+    known: dict[str, list[str]] = {k: [] for k in _filters()}
+    for kwargs in MODES.values():
+        for case, runs in suite(**kwargs):
+            for r in runs:
+                for key, (_, value) in _filters().items():
+                    v = value(case, r)
+                    if v not in known[key]:
+                        known[key].append(v)
+    known["scenarios"] = [s for s in SCENARIOS if s in known["scenarios"]]
+    return known
+
+
+def fixes(text: str) -> list[str]:
+    """An argparse type: comma-separated dynamics fixes (``''``: none)."""
+    return names(DYNAMICS_FIX_CHOICES, "dynamics fix")(text) if text.strip() else []
+
+
+def select(args, ap) -> list[tuple[object, object]]:
+    """The (case, run) pairs of the mode's suite that pass the filters; a filter value
+    the mode does not run, or filters that leave nothing, are a usage error."""
+    mode = "tiny" if args.tiny else "quick" if args.quick else "full"
+    pairs = [(case, r) for case, runs in suite(**MODES[mode]) for r in runs]
+    flag = {"full": "the full suite", "quick": "--quick", "tiny": "--tiny"}[mode]
+    for key, (what, value) in _filters().items():
+        wanted = getattr(args, key)
+        offered = list(dict.fromkeys(value(c, r) for c, r in pairs))
+        bad = [w for w in wanted or () if w not in offered]
+        if bad:
+            ap.error(
+                f"argument --{key}: {flag} runs no {what} {', '.join(map(repr, bad))};"
+                f" choose from {', '.join(offered)}"
+            )
+    chosen = [
+        (c, r)
+        for c, r in pairs
+        if all(
+            getattr(args, key) is None or value(c, r) in getattr(args, key)
+            for key, (_, value) in _filters().items()
+        )
+    ]
+    if not chosen:
+        runs = []
+        for name in dict.fromkeys(c.name for c, _ in pairs):
+            mine = [(c, r) for c, r in pairs if c.name == name]
+            parts = [
+                ", ".join(dict.fromkeys(value(c, r) for c, r in mine))
+                for key, (_, value) in _filters().items()
+                if key != "cases"
+            ]
+            runs.append(f"{name} ({parts[0]}; {parts[1]}; 1/dt {parts[2]})")
+        ap.error(
+            f"--cases, --scenarios, --integrators and --steps leave no run; {flag} runs"
+            f" {'; '.join(runs)}"
+        )
+    return chosen
 
 
 def _ratio(a: float, b: float) -> str:
@@ -63,75 +160,92 @@ def ratios(results: list[dict], fixes: list[str]) -> str:
     return "\n".join(lines)
 
 
-def _wanted(run: object, args: argparse.Namespace) -> bool:
-    """Whether a run passes the --scenarios, --integrators and --steps filters."""
-    checks = (
-        (args.scenarios, run.scenario),
-        (args.integrators, run.integrator),
-        (args.steps, str(round(1 / run.dt))),
-    )
-    return all(want is None or got in want.split(",") for want, got in checks)
-
-
-def main(argv: list[str] | None = None) -> int:
+def main() -> None:
     """Run the suite and print its tables."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument(
+    known = _known()
+    p = parser(__doc__)
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument(
         "--quick", action="store_true", help="the beam only, dt 1/30 s, 3 s (about 1.5 min)"
     )
-    p.add_argument("--tiny", action="store_true", help="a 12 x 2 x 2 box, 0.5 s (the tests')")
+    mode.add_argument("--tiny", action="store_true", help="a 12 x 2 x 2 box, 0.5 s (the tests')")
     p.add_argument("--json", default=None, help="write the runs and their curves here")
     p.add_argument("--out", default=None, help="folder for the trajectory plots")
-    p.add_argument("--cases", default=None, help="comma-separated case names (default all)")
-    p.add_argument("--refine", type=int, default=2, help="iterations of the refined rows")
+    p.add_argument(
+        "--cases",
+        type=names(known["cases"], "case"),
+        default=None,
+        help=f"comma-separated cases (default all of the mode's: {','.join(known['cases'])})",
+    )
+    p.add_argument(
+        "--refine",
+        type=count(0),
+        default=None,
+        help="iterations of the refined rows (0: none; default 2, --tiny 1)",
+    )
     p.add_argument(
         "--fixes",
+        type=fixes,
         default="none,warp-energy,warp-inertia",
         help="dynamics fixes of the extra NNWarp rows beside the default one"
         " (comma-separated; none: the paper's NNWarp; '': no such rows)",
     )
     p.add_argument("--no-corotational", action="store_true", help="leave co-rotational FEM out")
-    p.add_argument("--scenarios", default=None, help="only these scenarios (drop,release)")
-    p.add_argument("--integrators", default=None, help="only these integrators")
-    p.add_argument("--steps", default=None, help="only these time steps, as 1/dt (30,150,100)")
-    args = p.parse_args(argv)
-    refine = 1 if args.tiny and args.refine == 2 else args.refine
-    fixes = [f.strip() for f in args.fixes.split(",") if f.strip()]
-    variants = default_variants(refine, fixes, corotational=not args.no_corotational)
-    only = set(args.cases.split(",")) if args.cases else None
+    p.add_argument(
+        "--scenarios",
+        type=names(known["scenarios"], "scenario"),
+        default=None,
+        help="only these scenarios (drop,release)",
+    )
+    p.add_argument(
+        "--integrators",
+        type=names(known["integrators"], "integrator"),
+        default=None,
+        help=f"only these integrators ({','.join(known['integrators'])})",
+    )
+    p.add_argument(
+        "--steps",
+        type=names(known["steps"], "time step (1/dt)"),
+        default=None,
+        help=f"only these time steps, as 1/dt ({','.join(known['steps'])})",
+    )
+    args = p.parse_args()
+    check_json(args.json)
+    out = check_output_folder(args.out, "--out") if args.out else None
+    chosen = select(args, p)
+    refine = args.refine if args.refine is not None else 1 if args.tiny else 2
+    variants = default_variants(refine, args.fixes, corotational=not args.no_corotational)
     say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
-    out = Path(args.out) if args.out else None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+    host = machine()
     t0 = time.perf_counter()
-    results = []
-    for case, runs in suite(quick=args.quick, tiny=args.tiny):
-        if only is not None and case.name not in only:
-            continue
-        for run in runs:
-            if not _wanted(run, args):
-                continue
-            say(f"{case.name}: {run.label}")
-            res = run_case(case, run, variants, progress=say)
-            results.append(res)
-            if out is not None:
-                print(f"wrote {plot_run(res, out / (run_name(res) + '.png'))}")
-    seconds = time.perf_counter() - t0
-    print(markdown_table(results))
-    print()
-    print(ratios(results, fixes))
-    print(f"\n{len(results)} runs in {seconds:.0f} s")
-    if args.json:
-        payload = {
-            "machine": machine(),
-            "seconds": seconds,
+    results: list[dict] = []
+
+    def figures() -> dict:
+        return {
+            "benchmark": "dynamics",
+            "machine": host,
+            "seconds": time.perf_counter() - t0,
+            "refine": refine,
+            "fixes": args.fixes,
             "runs": results,
             "summary": [without_signals(r) for r in results],
         }
-        atomic_write_bytes(Path(args.json), json.dumps(payload, indent=1).encode())
-        print(f"wrote {args.json}")
-    return 0
+
+    keep_partial(args.json, figures)
+    for case, r in chosen:
+        say(f"{case.name}: {r.label}")
+        res = run_case(case, r, variants, progress=say)
+        results.append(res)
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            print(f"wrote {plot_run(res, out / (run_name(res) + '.png'))}")
+    seconds = time.perf_counter() - t0
+    print(markdown_table(results))
+    print()
+    print(ratios(results, args.fixes))
+    print(f"\n{len(results)} runs in {seconds:.0f} s")
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run(main)

@@ -10,22 +10,25 @@ outside coverage, the largest error beyond coverage per method) and writes
 error_vs_magnitude.png and error_vs_direction.png (see `nnwarp.evaluate.extrapolation`).
 
     python benchmarks/extrapolation.py [--json FILE] [--out DIR] [--quick] [--sweep beta|alpha]
+
+The study runs inside `run_study` (no rows of its own here), so an interrupted run writes
+no JSON.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 
 import numpy as np
 
-from common import machine, write_json
+from common import check_json, machine, parser, run, write_json
 from nnwarp.evaluate.extrapolation import markdown_table, run_study, to_json
+from nnwarp.files import check_output_folder
 
 
-def main(argv: list[str] | None = None) -> int:
+def main() -> None:
     """Run the study and print its tables."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__)
     p.add_argument("--json", default=None, help="write the results to this JSON file")
     p.add_argument("--out", default="out/extrapolation", help="folder for the plots")
     p.add_argument("--quick", action="store_true", help="fewer magnitudes and directions")
@@ -35,16 +38,17 @@ def main(argv: list[str] | None = None) -> int:
         default="beta",
         help="angle of the direction sweep: b in [0, pi] or a in [-pi/2, pi]",
     )
-    args = p.parse_args(argv)
+    args = p.parse_args()
+    check_json(args.json)
+    check_output_folder(args.out, "--out")
     angles = None
     if args.sweep == "alpha":
         angles = [float(v) for v in np.linspace(-0.5 * math.pi, math.pi, 4 if args.quick else 10)]
     result = run_study(quick=args.quick, out=args.out, sweep=args.sweep, angles=angles)
     print(markdown_table(result))
     print(f"\nplots: {', '.join(result['plots'])}; {result['seconds']:.1f} s")
-    write_json(args.json, {"machine": machine(), **to_json(result)})
-    return 0
+    write_json(args.json, {"benchmark": "extrapolation", "machine": machine(), **to_json(result)})
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run(main)

@@ -1,7 +1,7 @@
 """NNWarp's frame with the fused per-node kernels against the numpy path, same run.
 
-    python benchmarks/fused.py [--models beam,dragon] [--rounds 60] [--net-dtype float32]
-        [--json FILE]
+    python benchmarks/fused.py [--models beam,dragon] [--rounds 60]
+        [--net-dtype float32|float64] [--json FILE]
 
 Set-up of `benchmarks/runtime.py` (the shipped Neo-Hookean net, gravity, E = 1e4, implicit
 Euler dt 0.01, Rayleigh (0.5, 0.01)), one BLAS thread (the run loop's choice). Three
@@ -12,22 +12,37 @@ busy moment of a shared machine falls on all of them alike:
 - fused: the compiled kernels (`nnwarp.nn.fused`, `nnwarp.sim.fused_step`), serial;
 - fused-parallel: the same with the warp's nodes split over numba's threads.
 
-Each round also times one pre-factorized solve alone ("solve"), the floor of a frame.
-Then the fused frame's parts are timed one by one on the recorded states: force rotation,
-right-hand side, solve, update (the new state, K u1), warp (curl, features, both net
-batches, clamping, warp back: one kernel), guard (counting, fixed DOFs), and rest (the
-frame less those: validation, the State objects). Medians, minima in brackets.
+Each simulator first steps `WARMUP_FRAMES` untimed frames (caches, and the solve's
+repacking and kernel probe, `nnwarp.evaluate.bench`). Per variant: the median frame
+(minimum in brackets), its ratio to the solve ("frame / solve") and the numpy frame over
+it ("x numpy": the speed-up over the numpy path, `speedup_vs_numpy` in the JSON), and
+the solve its frames ran ("solver", `Cholesky.solver`). Each round also times one
+pre-factorized solve alone ("solve"), the floor of a frame. Then the fused frame's parts
+are timed one by one on the recorded states: force rotation, right-hand side, solve,
+update (the new state, K u1), warp (curl, features, both net batches, clamping, warp
+back: one kernel), guard (counting, fixed DOFs), and rest (the frame less those:
+validation, the State objects). Medians, minima in brackets.
 """
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 
-from common import load_model, machine, write_json
-from nnwarp.evaluate.bench import bench_setup
+from common import (
+    MODELS,
+    check_json,
+    count,
+    keep_partial,
+    load_model,
+    machine,
+    names,
+    parser,
+    run,
+    write_json,
+)
+from nnwarp.evaluate.bench import WARMUP_FRAMES, bench_setup
 from nnwarp.nn import fused
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.linear import check_forces
@@ -37,7 +52,6 @@ from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.threads import one_blas_thread
 
 VARIANTS = ("numpy", "fused", "fused-parallel")
-WARMUP = 10
 
 
 def _variant(setup, net, dtype: str, name: str) -> NNWarpSimulator:  # noqa: ANN001
@@ -90,7 +104,7 @@ def bench(name: str, rounds: int, dtype: str) -> dict:
     solve, recorded = [], []
     with one_blas_thread():
         for v, sim in sims.items():
-            for _ in range(WARMUP):
+            for _ in range(WARMUP_FRAMES):
                 states[v] = sim.step(states[v], f)
         rhs = sims["numpy"].linear.assembler.restrict(f)
         for _ in range(rounds):
@@ -117,6 +131,8 @@ def bench(name: str, rounds: int, dtype: str) -> dict:
         "frame_ms": {v: ms(t) for v, t in frames.items()},
         "frame_ms_min": {v: ms_min(t) for v, t in frames.items()},
         "ratio_frame_to_solve": {v: ms(t) / ms(solve) for v, t in frames.items()},
+        "speedup_vs_numpy": {v: ms(frames["numpy"]) / ms(t) for v, t in frames.items()},
+        "solver": {v: sim.linear.factor.solver for v, sim in sims.items()},
         "parts_ms": {k: ms(t) for k, t in parts.items()},
         "parts_ms_min": {k: ms_min(t) for k, t in parts.items()},
         "relative_difference_to_numpy": {
@@ -127,26 +143,54 @@ def bench(name: str, rounds: int, dtype: str) -> dict:
     return row
 
 
+def _solver(row: dict) -> str:
+    """The solve of the variants' frames: one name where they agree, else each one's."""
+    solvers = row["solver"]
+    if len(set(solvers.values())) == 1:
+        return next(iter(solvers.values()))
+    return "; ".join(f"{v}: {s}" for v, s in solvers.items())
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--models", default="beam,dragon")
-    ap.add_argument("--rounds", type=int, default=60, help="frames per variant, interleaved")
+    ap = parser(__doc__)
+    ap.add_argument("--models", type=names(MODELS), default="beam,dragon")
+    ap.add_argument("--rounds", type=count(1), default=60, help="frames per variant, interleaved")
     ap.add_argument("--net-dtype", default="float32", choices=["float32", "float64"])
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
+    check_json(args.json)
     if not fused.available():
-        raise SystemExit("numba is not installed: there is no fused path to time")
-    rows = [bench(m, args.rounds, args.net_dtype) for m in args.models.split(",")]
-    print("| model | solve ms | " + " | ".join(f"{v} frame ms (frame / solve)" for v in VARIANTS))
-    print("|---|---|" + "---|" * len(VARIANTS))
+        raise SystemExit("fused.py: error: numba is not installed: there is no fused path to time")
+    host = machine()
+    rows: list[dict] = []
+
+    def figures() -> dict:
+        return {
+            "benchmark": "fused",
+            "machine": host,
+            "warmup_frames": WARMUP_FRAMES,
+            "rows": rows,
+        }
+
+    keep_partial(args.json, figures)
+    for m in args.models:
+        rows.append(bench(m, args.rounds, args.net_dtype))
+    print(
+        "| model | solve ms | "
+        + " | ".join(f"{v} frame ms (frame / solve, x numpy)" for v in VARIANTS)
+        + " | solver |"
+    )
+    print("|---|---|" + "---|" * len(VARIANTS) + "---|")
     for r in rows:
         cells = [
             f"{r['frame_ms'][v]:.2f} ({r['frame_ms_min'][v]:.2f}),"
-            f" x{r['ratio_frame_to_solve'][v]:.2f}"
+            f" x{r['ratio_frame_to_solve'][v]:.2f}, x{r['speedup_vs_numpy'][v]:.2f}"
             for v in VARIANTS
         ]
         print(
-            f"| {r['model']} | {r['solve_ms']:.2f} ({r['solve_ms_min']:.2f}) | " + " | ".join(cells)
+            f"| {r['model']} | {r['solve_ms']:.2f} ({r['solve_ms_min']:.2f}) | "
+            + " | ".join(cells)
+            + f" | {_solver(r)} |"
         )
     print()
     keys = list(rows[0]["parts_ms"])
@@ -157,8 +201,8 @@ def main() -> None:
     for r in rows:
         diff = ", ".join(f"{v} {d:.1e}" for v, d in r["relative_difference_to_numpy"].items())
         print(f"{r['model']}: relative difference of the last pose to numpy's: {diff}")
-    write_json(args.json, {"machine": machine(), "rows": rows})
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -1,93 +1,141 @@
 """The generalization suite: every method's static equilibrium against full FEM on models,
 anchor layouts, loads and deformation levels the shipped net was not trained on (see
-`nnwarp.evaluate.generalization`). Prints the goals over every case and over the cases
-where the load does not buckle the body (`nnwarp.sim.stability`, per case in the JSON:
-full.buckles, full.load_factor, full.reason), the per-level summaries and one row per
-case; writes per-node error pictures of the five worst NNWarp cases into --out.
+`nnwarp.evaluate.generalization`).
+
+Prints the goals over every case and over the cases where the load does not buckle the
+body (`nnwarp.sim.stability`, per case in the JSON: full.buckles, full.load_factor,
+full.reason), the per-level summaries and one row per case; writes per-node error
+pictures of the five worst NNWarp cases into --out.
 
     python benchmarks/generalization.py [--quick] [--json FILE] [--out DIR]
         [--loads gravity,+x,...] [--levels 0.05,0.1,0.25] [--refine K] [--corotational]
-        [--family-net FILE]
+        [--substructured] [--meshes DIR] [--models NAME,...] [--family-net FILE]
 
---family-net FILE puts another family-trained net (a file of `nnwarp train`) in the
-family, chosen and substructured rows instead of the shipped ``neo-hookean-family``, to
-compare a candidate against it on the same cases.
+--models names models or groups of the suite (`nnwarp.evaluate.generalization.models`,
+read from --meshes, the folder holding nnwarp-authors/ and classic/; --quick has its own
+small set); --loads names `LOADS`; --levels are linear elasticity's largest displacement
+as a share of the model's diagonal (each > 0). --family-net FILE puts another
+family-trained net (a file of `nnwarp train`) in the family, chosen and substructured
+rows instead of the shipped ``neo-hookean-family``, to compare a candidate against it on
+the same cases.
+
+The cases are built inside `run_suite`, so an interrupted run writes no JSON.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
 
-from common import machine, write_json
+from common import (
+    check_json,
+    count,
+    levels,
+    machine,
+    names,
+    parser,
+    run,
+    suite_models,
+    write_json,
+)
 from nnwarp.evaluate.generalization import (
     LEVELS,
+    LOADS,
     METHODS,
     markdown,
+    models,
     render_worst,
     run_suite,
     to_json,
 )
+from nnwarp.files import check_output_folder
 from nnwarp.mesh.shipped import mesh_path
 from nnwarp.nn.netfile import load_net
 
 
-def main(argv: list[str] | None = None) -> int:
+def main() -> None:
     """Run the suite and print its tables."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = parser(__doc__)
     p.add_argument("--quick", action="store_true", help="small models, three loads, two levels")
     p.add_argument("--json", default=None, help="write the cases and summary to this file")
     p.add_argument("--out", default=None, help="folder for the worst cases' pictures")
-    p.add_argument("--loads", default=None, help="comma-separated loads (default all)")
-    p.add_argument("--levels", default=",".join(f"{v:g}" for v in LEVELS))
-    p.add_argument("--refine", type=int, default=10, help="iterations of the refined row")
+    p.add_argument(
+        "--loads",
+        type=names(LOADS, "load"),
+        default=None,
+        help=f"comma-separated loads (default all: {','.join(LOADS)}; --quick: gravity,+x,+z)",
+    )
+    p.add_argument(
+        "--levels",
+        type=levels,
+        default=",".join(f"{v:g}" for v in LEVELS),
+        help="comma-separated levels, each > 0 (--quick keeps those >= 0.1)",
+    )
+    p.add_argument("--refine", type=count(1), default=10, help="iterations of the refined row")
     p.add_argument("--corotational", action="store_true", help="also co-rotational FEM (slow)")
     p.add_argument(
         "--substructured",
         action="store_true",
         help="also NNWarp substructured on the models' domains, settled (slow)",
     )
-    p.add_argument("--meshes", default=str(mesh_path("nnwarp-authors").parent))
-    p.add_argument("--models", default=None, help="comma-separated model names (default all)")
+    p.add_argument(
+        "--meshes",
+        default=str(mesh_path("nnwarp-authors").parent),
+        help="folder with nnwarp-authors/ and classic/",
+    )
+    p.add_argument(
+        "--models", default=None, help="comma-separated model names or groups (default all)"
+    )
     p.add_argument(
         "--family-net",
         default=None,
         help="net file of the family, chosen and substructured rows (default the shipped"
         " neo-hookean-family)",
     )
-    args = p.parse_args(argv)
+    args = p.parse_args()
+    check_json(args.json)
+    out = check_output_folder(args.out, "--out") if args.out else None
     family_net = (
         load_net(args.family_net, expect_material="neo-hookean") if args.family_net else None
     )
+    only = None
+    if args.models:
+        known = models(Path(args.meshes), args.quick)
+        chosen = suite_models(p, known, args.models, " of --quick" if args.quick else "")
+        only = [m.name for m in chosen]
     skip = {"corotational": not args.corotational, "substructured": not args.substructured}
     methods = [m for m in METHODS if not skip.get(m, False)]
     t0 = time.perf_counter()
     result = run_suite(
         Path(args.meshes),
         quick=args.quick,
-        loads=args.loads.split(",") if args.loads else None,
-        levels=tuple(float(v) for v in args.levels.split(",")),
+        loads=args.loads,
+        levels=tuple(args.levels),
         methods=methods,
         refine=args.refine,
-        only=args.models.split(",") if args.models else None,
+        only=only,
         family_net=family_net,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
     )
     seconds = time.perf_counter() - t0
     print(markdown(result))
     print(f"\n{len(result['cases'])} cases in {seconds:.0f} s")
-    if args.out:
-        for path in render_worst(result, Path(args.meshes), args.quick, Path(args.out)):
+    if out is not None:
+        for path in render_worst(result, Path(args.meshes), args.quick, out):
             print(f"wrote {path}")
     family = args.family_net or "neo-hookean-family (shipped)"
     write_json(
         args.json,
-        {"machine": machine(), "seconds": seconds, "family_net": family, **to_json(result)},
+        {
+            "benchmark": "generalization",
+            "machine": machine(),
+            "seconds": seconds,
+            "family_net": family,
+            **to_json(result),
+        },
     )
-    return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run(main)

@@ -8,24 +8,29 @@ and the error's rate under refinement (linear tets: 2).
 
 from __future__ import annotations
 
-import argparse
 import math
 import tempfile
 from pathlib import Path
 
-from common import ROOT, machine, write_json
+from common import ROOT, check_json, count, keep_partial, machine, names, parser, run, write_json
 from nnwarp.evaluate.analytic import lame_wall_error
 from nnwarp.scene import Scene
+from nnwarp.sim.registry import METHODS
 from nnwarp.solve import solve_scene
 
 SCENE = ROOT / "examples" / "scenes" / "lame_cylinder.toml"
 
 
-def run(methods: list[str], levels: int) -> list[dict]:
+KNOWN = [*METHODS, "auto"]
+"""--methods: the registered methods and "auto" (`nnwarp.solve.solve_scene`)."""
+
+
+def sweep(methods: list[str], levels: int, rows: list[dict]) -> None:
+    """Solve the scene by each method at ``levels`` mesh sizes, appending a row (and
+    printing a line) per solve."""
     base = Scene.from_toml(SCENE)
     (a, b), mat = base.mesh.radii, base.material
     pressure = base.forces[0].params["pressure"]
-    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for method in methods:
             previous = None
@@ -53,21 +58,38 @@ def run(methods: list[str], levels: int) -> list[dict]:
                     f"{method:8s} {res[0]:3d} x {res[1]:3d} x 1: u_r(a) = {r['u_r']:.6e}"
                     f" (Lame {r['u_r_reference']:.6e}), error {100 * r['relative_error']:+.3f} %"
                     + (f", rate {rate:.2f}" if rate is not None else "")
-                    + f", residual {r['relative_residual']:.2e}, {r['seconds']:.2f} s"
+                    + f", residual {r['relative_residual']:.2e}, {r['seconds']:.2f} s",
+                    flush=True,
                 )
-    return rows
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--methods", default="linear,full")
-    parser.add_argument("--levels", type=int, default=4)
-    parser.add_argument("--json", default=None)
-    args = parser.parse_args()
-    rows = run(args.methods.split(","), args.levels)
-    if args.json:
-        write_json(args.json, {"machine": machine(), "rows": rows})
+    ap = parser(__doc__)
+    ap.add_argument(
+        "--methods",
+        type=names(KNOWN, "method"),
+        default="linear,full",
+        help=f"comma-separated, from {', '.join(KNOWN)}",
+    )
+    ap.add_argument(
+        "--levels",
+        type=count(1),
+        default=4,
+        help="mesh sizes, each twice as fine as the last (4 x 6 x 1 cells first)",
+    )
+    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    args = ap.parse_args()
+    check_json(args.json)
+    host = machine()
+    rows: list[dict] = []
+
+    def figures() -> dict:
+        return {"benchmark": "lame", "machine": host, "rows": rows}
+
+    keep_partial(args.json, figures)
+    sweep(args.methods, args.levels, rows)
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -1,7 +1,8 @@
 """NNWarp at scale: an authors' model refined 1:8 past the paper's largest (the maple
 bonsai, 255,552 tets in 1,771 domains), run in full space, modally reduced and
-substructured, with set-up, factorization, frame split, FPS, peak memory and the error
-of the fast runs against full-space NNWarp.
+substructured, with set-up, factorization, frame split, FPS against full-space NNWarp
+and the paper's bonsai, peak memory and the error of the fast runs against full-space
+NNWarp.
 
     python benchmarks/large.py [--model dragon|armadillo] [--levels 1] [--frames 30]
         [--r 40] [--methods full-space,reduced,substructured] [--blas-threads N]
@@ -14,32 +15,37 @@ anchored) and every child tet inherits its parent's domain in the authors' decom
 benchmarks/runtime.py: the shipped Neo-Hookean net (float32 inference), gravity, E = 1e4,
 nu = 0.3, density 1, implicit Euler with dt = 0.01 s, Rayleigh (0.5, 0.01).
 
-Methods, each in a fresh subprocess so its peak memory is its own:
+Methods, each in a fresh subprocess so its peak memory is its own (full-space first when
+it is run: it is the reference of the FPS ratio and of the errors; without it both are
+left out, and a line says so):
 
 - full-space: `NNWarpSimulator`, one Cholesky factor of the whole system;
 - reduced: `ReducedNNWarpSimulator` with --r modes (shift-invert Lanczos on a factor of
-  K); it also builds, and keeps, the full-space system factor (`NNWarpSimulator`'s
-  constructor), so its memory holds two factors of the full size;
+  K, the only factor it makes: its full-space system matrix is never stepped, so never
+  factorized, `ReducedNNWarpSimulator.steps_full_space`);
 - substructured: `SubstructuredSimulator` on the inherited domains, one block-diagonal
   factor of the stacked domains.
 
 Reported per method: set-up s (constructing the simulator, domains included for the
-substructured run), factor s (the Cholesky factorizations inside it; for reduced the
-system factor plus the factor of K), modal s (reduced only), median ms per frame
-split into solve (force rotation + linear step, or the modal projection, update and
-reconstruction), warp (curl, features, net, warp back) and rest (the frame less both:
-state bookkeeping, and for the substructured run the frame forces, frame fits and
-interface forces), FPS = 1 / median frame, peak RSS (``ru_maxrss`` of the subprocess,
-taken before the factor is inspected; in brackets the RSS still held after set-up: the
-factors, operators and mesh, without the set-up's transients) and nnz(L) of the
-CHOLMOD factor (8-byte values, so MB = 8 nnz / 2^20; CHOLMOD's supernodal storage is a
-little larger). Errors: relative L2 of the displacements against full-space NNWarp over
-all frames, sqrt(sum_t |u_t - u*_t|^2 / sum_t |u*_t|^2) ("run"), and at the last frame
-("last").
+substructured run), factor s (the Cholesky factorization inside it; for reduced the
+factor of K), modal s (reduced only), median ms per frame split into solve (force
+rotation + linear step, or the modal projection, update and reconstruction), warp
+(curl, features, net, warp back) and rest (the frame less both: state bookkeeping, and
+for the substructured run the frame forces, frame fits and interface forces), FPS =
+1 / median frame, its ratio to full-space NNWarp's and to the paper's bonsai
+(`PAPER["maple bonsai"]`, 5 FPS on the CPU), the solve the frames ran (`Cholesky.solver`;
+none for the modal step), peak RSS (``ru_maxrss`` of the subprocess, taken before the
+factor is inspected; in brackets the RSS still held after set-up: the factors, operators
+and mesh, without the set-up's transients) and nnz(L) of the one CHOLMOD factor held
+(for reduced, that of K; 8-byte values, so MB = 8 nnz / 2^20; CHOLMOD's supernodal
+storage is a little larger). Errors: relative L2 of the displacements against full-space
+NNWarp over all frames, sqrt(sum_t |u_t - u*_t|^2 / sum_t |u*_t|^2) ("run"), and at the
+last frame ("last").
 
-Every run starts from rest after two discarded warm-up steps. Timings are printed,
-never asserted; the 1-minute load average around each method's frames is printed, as
-the machine may be shared.
+Every run starts from rest after `WARMUP_FRAMES` discarded warm-up steps (caches, and the
+pre-factorized solve's repacking and kernel probe, `nnwarp.evaluate.bench`). Timings are
+printed, never asserted; the 1-minute load average around each method's frames is
+printed, as the machine may be shared.
 """
 
 from __future__ import annotations
@@ -48,6 +54,7 @@ import argparse
 import json
 import os
 import resource
+import signal
 import subprocess
 import sys
 import tempfile
@@ -57,7 +64,21 @@ from pathlib import Path
 
 import numpy as np
 
-from common import DOMAIN_FILES, load_domains, load_model, machine, write_json
+from common import (
+    DOMAIN_FILES,
+    PAPER,
+    check_json,
+    count,
+    keep_partial,
+    load_domains,
+    load_model,
+    machine,
+    names,
+    parser,
+    run,
+    write_json,
+)
+from nnwarp.evaluate.bench import WARMUP_FRAMES
 from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.refine import refine, refine_anchors
 from nnwarp.mesh.tetmesh import TetMesh
@@ -71,7 +92,8 @@ from nnwarp.substructure.simulate import SubstructuredSimulator
 METHODS = ("full-space", "reduced", "substructured")
 RAYLEIGH = (0.5, 0.01)
 DT = 0.01
-WARMUP = 2
+BONSAI = "maple bonsai"
+"""The paper's largest model (`PAPER`), whose CPU FPS the FPS column is compared to."""
 
 
 def refined_model(name: str, levels: int) -> dict:
@@ -166,10 +188,11 @@ def _split_timers(sim: object) -> dict[str, float]:
 
 
 def run_frames(
-    sim: object, f: np.ndarray, frames: int, warmup: int = WARMUP
+    sim: object, f: np.ndarray, frames: int, warmup: int = WARMUP_FRAMES
 ) -> tuple[np.ndarray, dict]:
     """Displacements (frames,n,3) from rest and per-frame medians of the split (ms), after
-    ``warmup`` steps (caches, first-call allocations, the solve's repacking)."""
+    ``warmup`` steps (caches, first-call allocations, the solve's repacking and kernel
+    probe)."""
     state = sim.init_state()
     for _ in range(warmup):
         state = sim.step(state, f)
@@ -193,8 +216,23 @@ def run_frames(
     return us, ms
 
 
+def _solver(method: str, sim: object) -> str:
+    """The solve the frames ran (`Cholesky.solver`); the modal step makes none (and
+    asking its linear simulator for the factor would factorize the system matrix)."""
+    if method == "reduced":
+        return "none (modal step)"
+    linear = (sim.inner if isinstance(sim, SubstructuredSimulator) else sim).linear
+    return linear.factor.solver
+
+
 def worker(args: argparse.Namespace) -> None:
-    """One method in this process: writes ``<out>/<method>.json`` and ``.npy``."""
+    """One method in this process: writes ``<out>/<method>.json`` and ``.npy``.
+
+    Ctrl-C reaches the whole foreground process group: the worker ignores it and the
+    parent, which reports it, ends the worker (SIGTERM, whose default ends it quietly).
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if args.blas_threads:
         from threadpoolctl import threadpool_limits
 
@@ -223,11 +261,14 @@ def worker(args: argparse.Namespace) -> None:
         "frames": args.frames,
         "ms": ms,
         "fps": 1e3 / ms["frame"],
+        "paper_bonsai_fps_cpu": PAPER[BONSAI]["fps_cpu"],
+        "fps_ratio_to_paper_bonsai": 1e3 / ms["frame"] / PAPER[BONSAI]["fps_cpu"],
+        "solver": _solver(args.worker, sim),
         "peak_rss_mb": _peak_mb(),
         "max_u": float(np.linalg.norm(u, axis=2).max()),
     }
     # The reduced run factors only K, for the modal analysis (its full-space system
-    # matrix is never solved, so never factorized).
+    # matrix is never solved, so never factorized): one factor held by every method.
     linear = (sim.inner if isinstance(sim, SubstructuredSimulator) else sim).linear
     factor = linear._static_factor if args.worker == "reduced" else linear.factor  # noqa: SLF001
     nnz = _factor_nnz(factor)
@@ -249,7 +290,8 @@ def run_errors(u: np.ndarray, ref: np.ndarray) -> dict[str, float]:
 
 
 def spawn(method: str, args: argparse.Namespace, out: Path) -> dict:
-    """Run one method in a fresh interpreter and read back its figures."""
+    """Run one method in a fresh interpreter and read back its figures; on Ctrl-C or
+    SIGTERM (KeyboardInterrupt, `common.run`) the worker is ended before this returns."""
     cmd = [
         sys.executable,
         str(Path(__file__).resolve()),
@@ -269,7 +311,25 @@ def spawn(method: str, args: argparse.Namespace, out: Path) -> dict:
     if args.blas_threads:
         cmd += ["--blas-threads", str(args.blas_threads)]
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True)
+    # The child starts with SIGINT ignored (inherited through exec, and kept by Python),
+    # so a Ctrl-C during its imports prints nothing there either.
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        proc = subprocess.Popen(cmd)
+    finally:
+        signal.signal(signal.SIGINT, before)
+    try:
+        rc = proc.wait()
+    except BaseException:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        raise
+    if rc != 0:
+        raise SystemExit(f"large.py: error: the {method} run failed (exit status {rc})")
     row = json.loads((out / f"{method}.json").read_text())
     row["process_s"] = time.perf_counter() - t0
     return row
@@ -284,11 +344,19 @@ def print_table(rows: list[dict]) -> None:
         f" refinement {first['refine_s']:.2f} s; {first['frames']} frames"
     )
     print()
+    full = next((r for r in rows if r["method"] == "full-space"), None)
+    if full is None:
+        print(
+            "full-space NNWarp was not run (not in --methods): no x full-space FPS and no"
+            " error against it"
+        )
     print(
         "| method | DOFs | set-up s | factor s | modal s | frame ms (min) | solve | warp"
-        " | rest | FPS | peak RSS MB (held) | nnz(L) M (MB) | err vs full % (run / last) |"
+        f" | rest | FPS | x full-space FPS | x paper bonsai FPS ({PAPER[BONSAI]['fps_cpu']})"
+        " | solver"
+        " | peak RSS MB (held) | nnz(L) M (MB) | err vs full % (run / last) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     loads = []
     for r in rows:
         ms = r["ms"]
@@ -301,8 +369,8 @@ def print_table(rows: list[dict]) -> None:
         modal = f"{r['modal_s']:.1f}" if "modal_s" in r else "-"
         nnz = "-"
         if "factor_nnz" in r:
-            held = f" x{r['factors_held']}" if r["factors_held"] > 1 else ""
-            nnz = f"{r['factor_nnz'] / 1e6:.1f} ({r['factor_mb']:.0f}){held}"
+            nnz = f"{r['factor_nnz'] / 1e6:.1f} ({r['factor_mb']:.0f})"
+        ratio = "-" if "fps_ratio_to_full_space" not in r else f"{r['fps_ratio_to_full_space']:.2f}"
         held_mb = "-" if r["rss_after_setup_mb"] is None else f"{r['rss_after_setup_mb']:.0f}"
         err = r.get("error_vs_full")
         err = (
@@ -313,7 +381,8 @@ def print_table(rows: list[dict]) -> None:
         print(
             f"| {name} | {r['dofs']} | {r['setup_s']:.1f} | {factor} | {modal} |"
             f" {ms['frame']:.1f} ({ms['frame_min']:.1f}) | {ms['solve']:.1f} |"
-            f" {ms['warp']:.1f} | {ms['rest']:.1f} | {r['fps']:.1f} |"
+            f" {ms['warp']:.1f} | {ms['rest']:.1f} | {r['fps']:.1f} | {ratio} |"
+            f" {r['fps_ratio_to_paper_bonsai']:.2f} | {r['solver']} |"
             f" {r['peak_rss_mb']:.0f} ({held_mb}) | {nnz} | {err} |"
         )
         loads.append(f"{r['method']} {r['load_avg_1min'][0]:.1f}-{r['load_avg_1min'][1]:.1f}")
@@ -322,55 +391,67 @@ def print_table(rows: list[dict]) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("--model", default="dragon", choices=sorted(DOMAIN_FILES))
-    ap.add_argument("--levels", type=int, default=1, help="1:8 refinements of the model")
-    ap.add_argument("--frames", type=int, default=30, help="timed frames per method")
-    ap.add_argument("--r", type=int, default=40, help="modes of the reduced run")
+    ap.add_argument("--levels", type=count(0), default=1, help="1:8 refinements of the model")
+    ap.add_argument("--frames", type=count(1), default=30, help="timed frames per method")
+    ap.add_argument("--r", type=count(1), default=40, help="modes of the reduced run")
     ap.add_argument(
-        "--methods", default=",".join(METHODS), help="comma-separated, of " + ", ".join(METHODS)
+        "--methods",
+        type=names(METHODS, "method"),
+        default=",".join(METHODS),
+        help="comma-separated, of " + ", ".join(METHODS),
     )
     ap.add_argument(
-        "--blas-threads", type=int, default=None, help="limit BLAS/OpenMP threads (threadpoolctl)"
+        "--blas-threads",
+        type=count(1),
+        default=None,
+        help="limit BLAS/OpenMP threads (threadpoolctl)",
     )
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     ap.add_argument("--worker", default=None, choices=METHODS, help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.levels < 0 or args.frames < 1 or args.r < 1:
-        ap.error("--levels must be >= 0, --frames and --r >= 1")
+    check_json(args.json)
     if args.worker is not None:
         worker(args)
         return
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    bad = [m for m in methods if m not in METHODS]
-    if bad or not methods:
-        ap.error(f"--methods: unknown {bad}; choose from {', '.join(METHODS)}")
-    rows = []
-    with tempfile.TemporaryDirectory(prefix="nnwarp-large-") as tmp:
-        out = Path(tmp)
-        for m in methods:
-            rows.append(spawn(m, args, out))
-        if "full-space" in methods:
-            ref = np.load(out / "full-space.npy")
-            for r in rows:
-                if r["method"] != "full-space":
-                    r["error_vs_full"] = run_errors(np.load(out / f"{r['method']}.npy"), ref)
-    print_table(rows)
-    write_json(
-        args.json,
-        {
+    # full-space first: the reference of the FPS ratio and of the errors
+    methods = sorted(dict.fromkeys(args.methods), key=lambda m: m != "full-space")
+    host = machine()
+    rows: list[dict] = []
+
+    def figures() -> dict:
+        return {
             "benchmark": "large",
             "command": " ".join(["python", "benchmarks/large.py", *sys.argv[1:]]),
-            "machine": machine(),
+            "machine": host,
             "blas_threads": args.blas_threads,
             "net_dtype": "float32",
             "dt": DT,
             "rayleigh": RAYLEIGH,
+            "warmup_frames": WARMUP_FRAMES,
+            "full_space_run": "full-space" in methods,
             "rows": rows,
-        },
-    )
+        }
+
+    keep_partial(args.json, figures)
+    with tempfile.TemporaryDirectory(prefix="nnwarp-large-") as tmp:
+        out = Path(tmp)
+        for m in methods:
+            row = spawn(m, args, out)
+            if m != "full-space" and "full-space" in methods:
+                ref = rows[0]
+                row["fps_ratio_to_full_space"] = row["fps"] / ref["fps"]
+                row["error_vs_full"] = run_errors(
+                    np.load(out / f"{m}.npy"), np.load(out / "full-space.npy")
+                )
+            elif m == "full-space":
+                row["fps_ratio_to_full_space"] = 1.0
+            rows.append(row)
+    print_table(rows)
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -6,12 +6,23 @@ beside the paper's Table 1 (factorization 6.9 / 307 / 403 ms, solve < 1 / 15 / 1
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 
-from common import PAPER, load_model, machine, write_json
+from common import (
+    MODELS,
+    PAPER,
+    check_json,
+    count,
+    keep_partial,
+    load_model,
+    machine,
+    names,
+    parser,
+    run,
+    write_json,
+)
 from nnwarp.fem.loads import Gravity
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator
@@ -39,6 +50,8 @@ def bench(name: str, steps: int) -> dict:
         t = time.perf_counter()
         state = sim.step(state, f)
         step_times.append(time.perf_counter() - t)
+    paper = PAPER[name]
+    factorization_ms = 1e3 * sim.factor_seconds
     return {
         "model": name,
         "nodes": mesh.n_nodes,
@@ -46,9 +59,12 @@ def bench(name: str, steps: int) -> dict:
         "dofs": sim.assembler.n_free,
         "backend": sim.backend,
         "setup_ms": 1e3 * setup,
-        "factorization_ms": 1e3 * sim.factor_seconds,
+        "factorization_ms": factorization_ms,
         "solve_ms": 1e3 * solve,
         "step_ms": 1e3 * float(np.median(step_times)),
+        "paper_factorization_ms": paper["factorization_ms"],
+        "paper_solve_ms": paper["solve_ms"],
+        "factorization_ratio": factorization_ms / paper["factorization_ms"],
     }
 
 
@@ -59,30 +75,50 @@ def _time(fn) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--models", default="beam,dragon,armadillo")
-    ap.add_argument("--steps", type=int, default=50)
+    ap = parser(__doc__)
+    ap.add_argument(
+        "--models",
+        type=names(MODELS),
+        default="beam,dragon,armadillo",
+        help=f"comma-separated, from {', '.join(MODELS)}",
+    )
+    ap.add_argument(
+        "--steps",
+        type=count(1),
+        default=50,
+        help="solves and steps timed (the fastest solve, the median step)",
+    )
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
-    rows = [bench(m, args.steps) for m in args.models.split(",")]
+    check_json(args.json)
+    host = machine()
+    rows: list[dict] = []
+
+    def figures() -> dict:
+        return {"benchmark": "linear", "machine": host, "rows": rows}
+
+    keep_partial(args.json, figures)
+    for m in args.models:
+        rows.append(bench(m, args.steps))
+        r = rows[-1]
+        print(
+            f"{m}: factorization {r['factorization_ms']:.1f} ms, step {r['step_ms']:.2f} ms",
+            flush=True,
+        )
     print(
         "| model | tets | backend | factorization ms (paper, ratio) | solve ms (paper) "
         "| step ms | step FPS |"
     )
     print("|---|---|---|---|---|---|---|")
     for r in rows:
-        p = PAPER[r["model"]]
-        r["paper_factorization_ms"] = p["factorization_ms"]
-        r["paper_solve_ms"] = p["solve_ms"]
-        r["factorization_ratio"] = r["factorization_ms"] / p["factorization_ms"]
         print(
             f"| {r['model']} | {r['tets']} | {r['backend']} | {r['factorization_ms']:.1f} "
-            f"({p['factorization_ms']}, x{r['factorization_ratio']:.2f}) | "
-            f"{r['solve_ms']:.2f} ({p['solve_ms']}) | {r['step_ms']:.2f} | "
+            f"({r['paper_factorization_ms']}, x{r['factorization_ratio']:.2f}) | "
+            f"{r['solve_ms']:.2f} ({r['paper_solve_ms']}) | {r['step_ms']:.2f} | "
             f"{1e3 / r['step_ms']:.0f} |"
         )
-    write_json(args.json, {"benchmark": "linear", "machine": machine(), "rows": rows})
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -1,14 +1,16 @@
-"""Ten public surfaces through ``nnwarp mesh tetrahedralize`` at one target size.
+"""Ten public surfaces meshed by ``nnwarp mesh tetrahedralize`` at one target size (nine
+where the Stanford armadillo, which is not shipped, is absent).
 
     python benchmarks/meshing.py [--target-tets 20000] [--out OUT] [--json FILE]
 
 Writes the surfaces into OUT/surfaces (derived ones made here), meshes each with the
 command line (a subprocess, so the wall time includes start-up), reads every output back
-and checks its volumes, and prints a Markdown table: input triangles, output tets,
-seconds, which mesher ran and why. The surfaces:
+and checks its volumes, and prints a Markdown table: input triangles, output tets and
+their ratio to ``--target-tets`` (the mesher aims within about 30 %), seconds, which
+mesher ran and why, and a line naming any surface skipped and why. The surfaces:
 
 - bunny (OFF; Stanford, shipped), armadillo (OBJ; Stanford via odedstein/meshes, from
-  ``$NNWARP_MESHES/classic``, skipped when absent);
+  ``$NNWARP_MESHES/classic``, not shipped: skipped, and said so, when absent);
 - the bunny with per-corner normals and texture coordinates (OBJ, 3 ``vn`` a triangle);
 - the bunny subdivided twice, a dense 111k-triangle surface (binary PLY);
 - the boundaries of the authors' dragon (binary STL) and of polyfem's Armadillo13K (OFF);
@@ -19,7 +21,6 @@ seconds, which mesher ran and why. The surfaces:
 
 from __future__ import annotations
 
-import argparse
 import os
 import re
 import subprocess
@@ -29,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import machine, write_json
+from common import check_json, count, keep_partial, machine, parser, run, write_json
 from nnwarp.mesh.io import read_mesh
 from nnwarp.mesh.shipped import find_mesh, mesh_path
 from nnwarp.mesh.surface import read_surface
@@ -62,15 +63,22 @@ def _obj_with_corner_normals(path: Path, V: np.ndarray, F: np.ndarray) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def make_surfaces(folder: Path) -> list[tuple[str, Path, str]]:
-    """(name, file, what) of the ten surfaces, written into ``folder``."""
+def make_surfaces(folder: Path) -> tuple[list[tuple[str, Path, str]], list[str]]:
+    """(name, file, what) of the ten surfaces, written into ``folder``, and a line per
+    surface skipped (the armadillo scan where absent)."""
     import trimesh
 
     folder.mkdir(parents=True, exist_ok=True)
     out = [("bunny", mesh_path("classic/bunny.off"), "Stanford bunny scan")]
+    skipped = []
     armadillo = find_mesh("classic/armadillo.obj")
     if armadillo is not None:
         out.append(("armadillo", armadillo, "Stanford armadillo scan"))
+    else:
+        skipped.append(
+            "armadillo (Stanford scan): classic/armadillo.obj is not shipped and not in"
+            " $NNWARP_MESHES"
+        )
     V, F = read_surface(mesh_path("classic/bunny.off"))
     _obj_with_corner_normals(folder / "bunny_normals.obj", V, F)
     out.append(("bunny, per-corner vn/vt", folder / "bunny_normals.obj", "3 vn a triangle"))
@@ -100,7 +108,7 @@ def make_surfaces(folder: Path) -> list[tuple[str, Path, str]]:
         folder / "edge_cubes.obj"
     )
     out.append(("two cubes sharing an edge", folder / "edge_cubes.obj", "non-manifold edge"))
-    return out
+    return out, skipped
 
 
 def _short(reason: str) -> str:
@@ -117,7 +125,12 @@ def mesh_one(surface: Path, out: Path, target: int) -> dict:
     cmd = [sys.executable, "-m", "nnwarp", "mesh", "tetrahedralize", str(surface), str(out)]
     cmd += ["--target-tets", str(target), "--quiet"]
     t0 = time.perf_counter()
-    done = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
+    # In a session of its own, the child gets no Ctrl-C from the terminal nor SIGTERM
+    # sent to this process group: this process alone reports an interruption, and
+    # subprocess.run kills the child on the way out.
+    done = subprocess.run(
+        cmd, capture_output=True, text=True, env=dict(os.environ), start_new_session=True
+    )
     wall = time.perf_counter() - t0
     if done.returncode != 0:
         return {"ok": False, "error": done.stderr.strip()[-300:], "wall_s": wall}
@@ -140,40 +153,70 @@ def mesh_one(surface: Path, out: Path, target: int) -> dict:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--target-tets", type=int, default=20000)
-    p.add_argument("--out", default="benchmarks/out/meshing")
-    p.add_argument("--json", default=None)
-    args = p.parse_args(argv)
+def main() -> None:
+    ap = parser(__doc__)
+    ap.add_argument(
+        "--target-tets", type=count(1), default=20000, help="tets wanted of each surface"
+    )
+    ap.add_argument(
+        "--out", default="benchmarks/out/meshing", help="folder of the surfaces and meshes"
+    )
+    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    args = ap.parse_args()
     out = Path(args.out)
-    rows = []
-    for name, path, what in make_surfaces(out / "surfaces"):
+    if out.exists() and not out.is_dir():
+        ap.error(f"--out: {out} is a file, not a folder")
+    check_json(args.json)
+    host = machine()
+    rows: list[dict] = []
+    skipped: list[str] = []
+
+    def figures() -> dict:
+        return {
+            "benchmark": "meshing",
+            "machine": host,
+            "target_tets": args.target_tets,
+            "rows": rows,
+            "skipped": skipped,
+        }
+
+    keep_partial(args.json, figures)
+    surfaces, skipped[:] = make_surfaces(out / "surfaces")
+    for line in skipped:
+        print(f"skipped {line}", file=sys.stderr, flush=True)
+    for name, path, what in surfaces:
         V, F = read_surface(path)
         row = {"surface": name, "file": path.name, "what": what, "input_faces": len(F)}
         row.update(mesh_one(path, out / f"{Path(path).stem}.vtu", args.target_tets))
+        if row["ok"]:
+            row["tets_over_target"] = row["tets"] / args.target_tets
         rows.append(row)
         print(f"{name}: {row}", file=sys.stderr, flush=True)
-    print(f"\nTarget {args.target_tets} tets; {machine()}\n")
+    print(f"\nTarget {args.target_tets} tets; {host}\n")
     print(
-        "| surface | file | input triangles | output tets | seconds (meshing / wall) | mesher"
-        " | note |"
+        "| surface | file | input triangles | output tets | tets / target"
+        " | seconds (meshing / wall) | mesher | note |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         if not r["ok"]:
             print(
-                f"| {r['surface']} | {r['file']} | {r['input_faces']} | failed | | | {r['error']} |"
+                f"| {r['surface']} | {r['file']} | {r['input_faces']} | failed | | | |"
+                f" {r['error']} |"
             )
             continue
         note = r["what"] + (f"; TetGen not used: {r['why']}" if r["why"] else "")
         print(
             f"| {r['surface']} | {r['file']} | {r['input_faces']:,} | {r['tets']:,} |"
-            f" {r['mesh_s']:.1f} / {r['wall_s']:.1f} | {r['mesher']} | {note} |"
+            f" {r['tets_over_target']:.2f} | {r['mesh_s']:.1f} / {r['wall_s']:.1f} |"
+            f" {r['mesher']} | {note} |"
         )
-    write_json(args.json, {"machine": machine(), "target_tets": args.target_tets, "rows": rows})
-    return 0 if all(r["ok"] and r["all_positive"] for r in rows) else 1
+    for line in skipped:
+        print(f"\nSkipped: {line}.")
+    write_json(args.json, figures())
+    if not all(r["ok"] and r["all_positive"] for r in rows):
+        sys.exit(1)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run(main)

@@ -16,33 +16,50 @@ library's default for full FEM's time steps (the fused compiled kernels of
 Newton whose iterations first try the factorization they hold as a conjugate-gradient
 preconditioner, `nnwarp.solvers.newton.LAGGED`); ``fused`` (the same kernels, exact
 Newton: one factorization an iteration); ``numpy`` (the numpy element passes,
-`ElasticBody.fused` off, exact Newton: the full FEM of before). The frame table gives per
-Newton iteration the tangent assembly, energy/gradient evaluations (line search),
+`ElasticBody.fused` off, exact Newton: the full FEM of before). The frame table gives
+per Newton iteration the tangent assembly, energy/gradient evaluations (line search),
 numeric factorization (with the Hessian's conversion) and triangular solve, the
-iterations per frame, the time of an iteration and of a frame, and the ratio to the
-paper's full nonlinear simulation of its 54,796-tet dinosaur at 0.04 FPS (Luo et al.
-2020, Sec. 6; METHOD.md section 9). The phase table times each phase alone at the last
-frame's pose, ``--rounds`` times with the two paths interleaved (medians): the tangent,
-the PSD-projected tangent (what ``damping="tangent"`` assembles every step), energy and
+iterations per frame, the time of an iteration and of a frame, the solve the last
+frame's Newton ran (`Cholesky.solver`), and the ratio to the paper's full nonlinear
+simulation of its 54,796-tet dinosaur at 0.04 FPS (Luo et al. 2020, Sec. 6; METHOD.md
+section 9). The phase table times each phase alone at the last frame's pose,
+``--rounds`` times with the paths interleaved (medians): the tangent, the
+PSD-projected tangent (what ``damping="tangent"`` assembles every step), energy and
 forces, the numeric refactorization and the solve. The static table solves for the
 equilibrium under gravity from rest (`solve_static`, one load step) with each path,
 twice in turn, and keeps each path's faster solve.
 
-    python benchmarks/nonlinear.py [--models beam,dragon] [--frames N] [--kernels fused,numpy]
-        [--damping rest|tangent] [--rayleigh A,B] [--rounds 5] [--no-static]
-        [--blas-threads N] [--json FILE]
+    python benchmarks/nonlinear.py [--models beam,dragon] [--frames N]
+        [--kernels fused+lagged,fused,numpy] [--damping rest|tangent] [--rayleigh A,B]
+        [--rounds 5] [--no-static] [--blas-threads N] [--young 1e4] [--poisson 0.3]
+        [--dt 0.0333] [--rtol 1e-5] [--json FILE]
+
+--models: of beam, dragon, armadillo; --frames: frames per model (default: beam 10,
+dragon and armadillo 5).
 """
 
 from __future__ import annotations
 
-import argparse
 import time
 from contextlib import nullcontext
 
 import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
-from common import load_model, machine, write_json
+from common import (
+    MODELS,
+    check_json,
+    count,
+    keep_partial,
+    listed,
+    load_model,
+    machine,
+    names,
+    number,
+    parser,
+    run,
+    write_json,
+)
 from nnwarp.fem import fused
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.loads import Gravity
@@ -59,6 +76,11 @@ DEFAULT_FRAMES = {"beam": 10, "dragon": 5}
 NEWTON_PHASES = ("hessian", "energy", "factorization", "solve", "cg", "linesearch")
 PATHS = ("fused+lagged", "fused", "numpy")
 """The ``--kernels`` paths: element kernels, and "+lagged" for the lagged-factor Newton."""
+
+
+def rayleigh_pair(text: str) -> tuple[float, float]:
+    """An argparse type: "alpha,beta", two finite numbers >= 0."""
+    return tuple(listed(number(0.0), 2)(text))
 
 
 def newton_options(path: str, rtol: float) -> NewtonOptions:
@@ -138,6 +160,7 @@ def step_all(sims: list[FullSimulator], rows: list[dict], frames: int, f: np.nda
             np.linalg.norm(state.u - states[0].u) / max(np.linalg.norm(states[0].u), 1e-300)
         )
         row["backend"] = sim.factor.backend if sim.factor is not None else None
+        row["solver"] = sim.factor.solver if sim.factor is not None else None
 
 
 def finish_row(row: dict, rtol: float, dt: float, young: float, poisson: float) -> dict:
@@ -201,6 +224,10 @@ def phase_times(sims: list[FullSimulator], rows: list[dict], rounds: int) -> lis
             t = time.perf_counter()
             body.energy_and_forces(u)
             clock["energy_forces"].append(time.perf_counter() - t)
+            if sim.factor is None:  # no Newton iteration factored a Hessian
+                clock["factorization"].append(float("nan"))
+                clock["solve"].append(float("nan"))
+                continue
             A = sim.assembler.linear_combination([(1.0, K), (1.0, sim.inertia)])
             t = time.perf_counter()
             sim.factor.refactor(_with_diagonal(A, 0.0))
@@ -266,11 +293,16 @@ def blas_threads() -> int | None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--models", default="beam,dragon")
-    ap.add_argument("--frames", type=int, default=None, help="default: beam 10, dragon 5")
+    ap = parser(__doc__)
+    ap.add_argument(
+        "--models", type=names(MODELS), default="beam,dragon", help="of " + ", ".join(MODELS)
+    )
+    ap.add_argument(
+        "--frames", type=count(1), default=None, help="default: beam 10, dragon and armadillo 5"
+    )
     ap.add_argument(
         "--kernels",
+        type=names(PATHS, "kernel path"),
         default=",".join(PATHS) if fused.available() else "numpy",
         help="paths to time, in turn: fused+lagged (the default of full FEM's steps),"
         " fused (exact Newton), numpy (exact Newton, numpy element passes); default all",
@@ -278,36 +310,62 @@ def main() -> None:
     ap.add_argument("--damping", choices=("rest", "tangent"), default="rest")
     ap.add_argument(
         "--rayleigh",
+        type=rayleigh_pair,
         default=None,
         help="alpha,beta of the Rayleigh damping (default: 0,0; 0,0.01 with --damping "
         "tangent); benchmarks/runtime.py's set-up is --dt 0.01 --rayleigh 0.5,0.01 --rtol 1e-6",
     )
-    ap.add_argument("--rounds", type=int, default=5, help="rounds of the phase table")
+    ap.add_argument("--rounds", type=count(1), default=5, help="rounds of the phase table")
     ap.add_argument("--no-static", action="store_true", help="skip the static solves under gravity")
-    ap.add_argument("--blas-threads", type=int, default=None, help="default: as the process")
-    ap.add_argument("--young", type=float, default=1e4, help="Young's modulus, Pa")
-    ap.add_argument("--poisson", type=float, default=0.3)
-    ap.add_argument("--dt", type=float, default=1.0 / 30.0, help="time step (one a frame), s")
+    ap.add_argument("--blas-threads", type=count(1), default=None, help="default: as the process")
+    ap.add_argument(
+        "--young", type=number(0.0, strict=True), default=1e4, help="Young's modulus, Pa"
+    )
+    ap.add_argument(
+        "--poisson", type=number(-1.0, strict=True), default=0.3, help="Poisson's ratio, < 0.5"
+    )
+    ap.add_argument(
+        "--dt",
+        type=number(0.0, strict=True),
+        default=1.0 / 30.0,
+        help="time step (one a frame), s",
+    )
     ap.add_argument(
         "--rtol",
-        type=float,
+        type=number(0.0, strict=True),
         default=1e-5,
         help="Newton tolerance; at 1e-6 the dragon's first frame stalls (energy round-off)",
     )
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
-    kernels = args.kernels.split(",")
-    rayleigh = tuple(float(x) for x in args.rayleigh.split(",")) if args.rayleigh else None
-    unknown = [k for k in kernels if k not in PATHS]
-    if unknown:
-        raise SystemExit(f"unknown --kernels {unknown}; choose from {', '.join(PATHS)}")
+    if args.poisson >= 0.5:
+        ap.error(f"argument --poisson: must be < 0.5, got {args.poisson:g}")
+    kernels = args.kernels
+    rayleigh = args.rayleigh
     if any(k.startswith("fused") for k in kernels) and not fused.available():
-        raise SystemExit("--kernels fused needs numba (the fast extra)")
+        ap.error("argument --kernels: the fused paths need numba (the fast extra)")
+    check_json(args.json)
+    host = machine()
     limit = threadpool_limits(args.blas_threads, "blas") if args.blas_threads else nullcontext()
     rows, phases, statics = [], [], []
+    speedups: dict[str, dict] = {}
+    threads: int | None = None
+
+    def figures() -> dict:
+        return {
+            "benchmark": "nonlinear",
+            "machine": host,
+            "blas_threads": threads,
+            "rows": rows,
+            "phases": phases,
+            "static": statics,
+            "speedup_vs_numpy": speedups,
+        }
+
+    keep_partial(args.json, figures)
     with limit:
         threads = blas_threads()
-        for name in args.models.split(","):
+        for name in args.models:
             frames = args.frames or DEFAULT_FRAMES.get(name, 5)
             built = [
                 make_sim(
@@ -326,26 +384,27 @@ def main() -> None:
             step_all(sims, model_rows, frames, f)
             phases += phase_times(sims, model_rows, args.rounds)
             for row in model_rows:
-                rows.append(finish_row(row, args.rtol, args.dt, args.young, args.poisson))
+                row = finish_row(row, args.rtol, args.dt, args.young, args.poisson)
+                row["paper_full_fps"] = PAPER_FULL_FPS
+                row["paper_full_tets"] = PAPER_FULL_TETS
+                row["speedup_vs_paper_full"] = row["fps"] / PAPER_FULL_FPS
+                rows.append(row)
             if not args.no_static:
                 statics += static_rows(name, kernels, args.young, args.poisson, args.rtol)
     print(
         "| model | kernels | tets | dofs | iters/frame | tangent ms/it | energy ms/it "
         "| factor ms/it | solve ms/it | line search ms/it | iteration ms | frame ms (first) "
-        "| FPS | x paper full (0.04 FPS) |"
+        "| FPS | x paper full (0.04 FPS) | solver |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        r["paper_full_fps"] = PAPER_FULL_FPS
-        r["paper_full_tets"] = PAPER_FULL_TETS
-        r["speedup_vs_paper_full"] = r["fps"] / PAPER_FULL_FPS
         print(
             f"| {r['model']} | {r['kernels']} | {r['tets']} | {r['dofs']} "
             f"| {r['iterations_per_frame']:.1f} | {r['hessian_ms_per_iteration']:.1f} "
             f"| {r['energy_ms_per_iteration']:.1f} | {r['factorization_ms_per_iteration']:.1f} "
             f"| {r['solve_ms_per_iteration']:.2f} | {r['linesearch_ms_per_iteration']:.2f} "
             f"| {r['iteration_ms']:.1f} | {r['frame_ms']:.0f} ({r['first_frame_ms']:.0f}) "
-            f"| {r['fps']:.2f} | x{r['speedup_vs_paper_full']:.1f} |"
+            f"| {r['fps']:.2f} | x{r['speedup_vs_paper_full']:.1f} | {r['solver']} |"
         )
     print(
         f"(paper: full nonlinear FEM of the {PAPER_FULL_TETS}-tet dinosaur at {PAPER_FULL_FPS} "
@@ -378,8 +437,7 @@ def main() -> None:
                 f"| {r['solve_ms_per_iteration']:.2f} | {r['iteration_ms']:.1f} "
                 f"| {r['max_displacement']:.3f} |"
             )
-    speedups = {}
-    for name in args.models.split(","):
+    for name in args.models:
         by = {r["kernels"]: r for r in rows if r["model"] == name}
         for path in ("fused+lagged", "fused"):
             if {path, "numpy"} <= by.keys():
@@ -392,19 +450,8 @@ def main() -> None:
                     f" {by[path]['relative_difference_to_first_path']:.1e} (relative L2, to"
                     f" {kernels[0]})"
                 )
-    write_json(
-        args.json,
-        {
-            "benchmark": "nonlinear",
-            "machine": machine(),
-            "blas_threads": threads,
-            "rows": rows,
-            "phases": phases,
-            "static": statics,
-            "speedup_vs_numpy": speedups,
-        },
-    )
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -4,11 +4,14 @@ full-space NNWarp, and the error against full-space NNWarp and full Neo-Hookean 
 
     python benchmarks/reduced.py [--models dragon,armadillo] [--r 10,20,40,80,160]
         [--frames 100] [--full-frames 30] [--reuse-modes] [--blas-threads N]
-        [--net-dtype float32] [--json FILE]
+        [--net-dtype float32|float64] [--json FILE]
 
 Set-up as in benchmarks/runtime.py: the shipped Neo-Hookean net, gravity, E = 1e4,
-nu = 0.3, density 1, implicit Euler with dt = 0.01 s, Rayleigh (0.5, 0.01). Every run
-starts from rest (after three discarded warm-up steps).
+nu = 0.3, density 1, implicit Euler with dt = 0.01 s, Rayleigh (0.5, 0.01). Every NNWarp
+run starts from rest after `WARMUP_FRAMES` discarded warm-up steps (caches, and the
+full-space solve's repacking and kernel probe, `nnwarp.evaluate.bench`); the "solver"
+column names the solve full-space NNWarp's frames ran (`Cholesky.solver`; the modal
+step makes none).
 
 - modal s: `linear_modes` (shift-invert Lanczos on the factor of K, plus the
   Rayleigh-Ritz polish); K's factorization is reported once per model ("K factor").
@@ -21,19 +24,32 @@ starts from rest (after three discarded warm-up steps).
 - errors: relative L2 over the whole run, sqrt(sum_t |u_t - u*_t|^2 / sum_t |u*_t|^2)
   ("run"), and at the last frame ("last"); against full-space NNWarp over the
   --frames run, against full Neo-Hookean FEM (`FullSimulator`, about 1 s a frame on
-  the dragon) over the first --full-frames frames.
+  the dragon) over the first --full-frames frames (its ms/frame is the median of the
+  frames after the first, which also compiles and analyses, as in runtime.py).
 
 FPS = 1 / median frame. Timings are printed, never asserted.
 """
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 
-from common import load_model, machine, write_json
+from common import (
+    MODELS,
+    check_json,
+    count,
+    keep_partial,
+    listed,
+    load_model,
+    machine,
+    names,
+    parser,
+    run,
+    write_json,
+)
+from nnwarp.evaluate.bench import WARMUP_FRAMES
 from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import material_by_name
 from nnwarp.nn.nets import load_shipped_net
@@ -47,10 +63,16 @@ DT = 0.01
 TARGET_FPS = 100.0
 
 
+def mode_counts(text: str) -> list[int]:
+    """An argparse type: a comma-separated list of numbers of modes, each >= 1 (sorted,
+    duplicates dropped)."""
+    return sorted(set(listed(count(1))(text)))
+
+
 def run_timed(sim, f: np.ndarray, frames: int) -> tuple[np.ndarray, list[float], dict]:
     """(displacements (frames,n,3), step seconds, per-part second lists) from rest."""
     state = sim.init_state()
-    for _ in range(3):  # warm-up: caches, first-call allocations
+    for _ in range(WARMUP_FRAMES):  # caches, the solve's repacking and kernel probe
         state = sim.step(state, f)
     state = sim.init_state()
     us, times = [], []
@@ -78,7 +100,11 @@ def median_ms(values: list[float]) -> float:
     return 1e3 * float(np.median(values))
 
 
-def bench(name: str, rs: list[int], frames: int, full_frames: int, reuse: bool, dtype) -> dict:
+def bench(
+    name: str, rs: list[int], frames: int, full_frames: int, reuse: bool, dtype, results: list
+) -> dict:
+    """One model's figures, appended to ``results`` as soon as they start (its rows
+    then fill in as each r finishes, for `keep_partial`)."""
     mesh, anchors = load_model(name)
     net = load_shipped_net("neo-hookean")
     common = dict(
@@ -107,9 +133,11 @@ def bench(name: str, rs: list[int], frames: int, full_frames: int, reuse: bool, 
             "frame_ms_min": 1e3 * float(np.min(times)),
             "parts_ms": {k: median_ms(v) for k, v in parts.items()},
             "fps": 1e3 / frame,
+            "solver": full.linear.factor.solver,
         },
         "rows": [],
     }
+    results.append(out)
     u_fem = None
     if full_frames > 0:
         fem = FullSimulator(
@@ -120,11 +148,14 @@ def bench(name: str, rs: list[int], frames: int, full_frames: int, reuse: bool, 
             ImplicitEuler(DT),
             RAYLEIGH,
         )
-        state, us, t0 = fem.init_state(), [], time.perf_counter()
+        state, us, fem_times = fem.init_state(), [], []
         for _ in range(full_frames):
+            t0 = time.perf_counter()
             state = fem.step(state, f)
+            fem_times.append(time.perf_counter() - t0)
             us.append(state.u)
-        out["fem_frame_ms"] = 1e3 * (time.perf_counter() - t0) / full_frames
+        # the first frame also compiles the kernels and analyses the tangent's pattern
+        out["fem_frame_ms"] = median_ms(fem_times[1:] if full_frames > 1 else fem_times)
         u_fem = np.array(us)
         out["nnwarp"]["error_vs_fem"] = run_errors(u_nn[:full_frames], u_fem)
     sim = None
@@ -157,6 +188,7 @@ def bench(name: str, rs: list[int], frames: int, full_frames: int, reuse: bool, 
             "parts_ms": {k: median_ms(v) for k, v in parts.items()},
             "fps": 1e3 / frame,
             "fps_ratio": out["nnwarp"]["frame_ms"] / frame,
+            "solver": "none (modal step)",
             "error_vs_nnwarp": run_errors(u, u_nn),
         }
         if u_fem is not None:
@@ -180,16 +212,18 @@ def _err(e: dict | None) -> str:
 def print_table(results: list[dict]) -> None:
     print(
         "| model | r | modal s | frame ms (min) | rotation | project | modal | reconstruct"
-        " | warp | FPS | x NNWarp FPS | err vs NNWarp % (run / last) | err vs FEM % (run / last) |"
+        " | warp | FPS | x NNWarp FPS | solver | err vs NNWarp % (run / last)"
+        " | err vs FEM % (run / last) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for res in results:
         nn = res["nnwarp"]
         p = nn["parts_ms"]
         print(
             f"| {res['model']} | full ({res['dofs']} DOFs) | - |"
             f" {nn['frame_ms']:.2f} ({nn['frame_ms_min']:.2f}) | solve {p['solve']:.2f} | - | - |"
-            f" - | {p['warp']:.2f} | {nn['fps']:.0f} | 1.0 | 0 | {_err(nn.get('error_vs_fem'))} |"
+            f" - | {p['warp']:.2f} | {nn['fps']:.0f} | 1.0 | {nn['solver']} | 0 |"
+            f" {_err(nn.get('error_vs_fem'))} |"
         )
         for row in res["rows"]:
             p = row["parts_ms"]
@@ -197,15 +231,19 @@ def print_table(results: list[dict]) -> None:
                 f"| {res['model']} | {row['r']} | {row['modal_s']:.1f} |"
                 f" {row['frame_ms']:.2f} ({row['frame_ms_min']:.2f}) | {p['rotation']:.2f} |"
                 f" {p['project']:.2f} | {p['modal']:.3f} | {p['reconstruct']:.2f} |"
-                f" {p['warp']:.2f} | {row['fps']:.0f} | {row['fps_ratio']:.2f} |"
+                f" {p['warp']:.2f} | {row['fps']:.0f} | {row['fps_ratio']:.2f} | {row['solver']} |"
                 f" {_err(row['error_vs_nnwarp'])} | {_err(row.get('error_vs_fem'))} |"
             )
     print()
     for res in results:
+        fem = (
+            f"full FEM {res['fem_frame_ms']:.0f} ms/frame over {res['full_frames']} frames"
+            if "fem_frame_ms" in res
+            else "full FEM not run (--full-frames 0)"
+        )
         line = (
             f"{res['model']}: {res['tets']} tets; K factor {res.get('k_factor_ms', 0):.0f} ms;"
-            f" full FEM {res.get('fem_frame_ms', float('nan')):.0f} ms/frame over"
-            f" {res['full_frames']} frames:"
+            f" {fem}:"
         )
         print(line)
         for key, what in (("", "median"), ("_best", "best")):
@@ -224,12 +262,14 @@ def print_table(results: list[dict]) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--models", default="dragon,armadillo")
-    ap.add_argument("--r", default="10,20,40,80,160", help="comma-separated numbers of modes")
-    ap.add_argument("--frames", type=int, default=100, help="frames per NNWarp run")
+    ap = parser(__doc__)
+    ap.add_argument("--models", type=names(MODELS), default="dragon,armadillo")
     ap.add_argument(
-        "--full-frames", type=int, default=30, help="full Neo-Hookean FEM frames (0: skip)"
+        "--r", type=mode_counts, default="10,20,40,80,160", help="comma-separated numbers of modes"
+    )
+    ap.add_argument("--frames", type=count(1), default=100, help="frames per NNWarp run")
+    ap.add_argument(
+        "--full-frames", type=count(0), default=30, help="full Neo-Hookean FEM frames (0: skip)"
     )
     ap.add_argument(
         "--reuse-modes",
@@ -237,41 +277,43 @@ def main() -> None:
         help="solve the largest r once and use its leading modes for smaller r",
     )
     ap.add_argument(
-        "--blas-threads", type=int, default=None, help="limit BLAS/OpenMP threads (threadpoolctl)"
+        "--blas-threads",
+        type=count(1),
+        default=None,
+        help="limit BLAS/OpenMP threads (threadpoolctl)",
     )
     ap.add_argument("--net-dtype", default="float32", choices=["float32", "float64"])
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
-    rs = sorted({int(x) for x in args.r.split(",") if x.strip()})
-    if not rs or rs[0] < 1:
-        ap.error(f"--r needs positive integers, got {args.r!r}")
-    if args.frames < 1 or args.full_frames < 0:
-        ap.error("--frames must be >= 1 and --full-frames >= 0")
     if args.full_frames > args.frames:
         ap.error("--full-frames cannot exceed --frames (errors compare the same frames)")
+    check_json(args.json)
     if args.blas_threads:
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(limits=args.blas_threads)
     dtype = np.float32 if args.net_dtype == "float32" else np.float64
-    results = [
-        bench(m, rs, args.frames, args.full_frames, args.reuse_modes, dtype)
-        for m in args.models.split(",")
-    ]
-    print_table(results)
-    write_json(
-        args.json,
-        {
+    host = machine()
+    results: list[dict] = []
+
+    def figures() -> dict:
+        return {
             "benchmark": "reduced",
-            "machine": machine(),
+            "machine": host,
             "blas_threads": args.blas_threads,
             "net_dtype": args.net_dtype,
             "dt": DT,
             "rayleigh": RAYLEIGH,
+            "warmup_frames": WARMUP_FRAMES,
             "results": results,
-        },
-    )
+        }
+
+    keep_partial(args.json, figures)
+    for m in args.models:
+        bench(m, args.r, args.frames, args.full_frames, args.reuse_modes, dtype, results)
+    print_table(results)
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

@@ -10,23 +10,38 @@ Dynamics: 60 frames of NNWarp, refined NNWarp and linear against full FEM, Rayle
 
     python benchmarks/refine.py [--models beam,dragon] [--levels 0.1,0.25] [--iterations 20]
         [--frames 60] [--json FILE] [--out DIR]
+
+--models: the authors' models (beam, dragon, armadillo); --levels: linear elasticity's
+largest displacement as a share of the model's diagonal (each > 0).
 """
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import numpy as np
 
-from common import load_model, machine, write_json
+from common import (
+    MODELS,
+    check_json,
+    count,
+    keep_partial,
+    levels,
+    load_model,
+    machine,
+    names,
+    parser,
+    run,
+    write_json,
+)
 from nnwarp.evaluate.compare import CompareConfig, build_simulator, simulate
 from nnwarp.evaluate.generalization import young_for_level
 from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import material_by_name
+from nnwarp.files import check_output_folder
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.refine import RefineOptions
 
@@ -36,7 +51,7 @@ def _median_ms(sim, forces, frames: int) -> float:
     return 1e3 * float(np.median(seconds[2:] if frames > 4 else seconds))
 
 
-def run(model: str, level: float, iterations: int, frames: int) -> dict:
+def bench(model: str, level: float, iterations: int, frames: int) -> dict:
     mesh, anchors = load_model(model)
     forces = Gravity((0.0, -9.8, 0.0), 1.0).nodal_forces(mesh.X, mesh.node_volumes)
     E = young_for_level(mesh, anchors, forces, level)
@@ -113,22 +128,39 @@ def plot(rows: list[dict], path: Path) -> Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
+    plt.close(fig)
     return path
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--models", default="beam,dragon")
-    p.add_argument("--levels", default="0.1,0.25")
-    p.add_argument("--iterations", type=int, default=20)
-    p.add_argument("--frames", type=int, default=60)
-    p.add_argument("--json", default=None)
-    p.add_argument("--out", default="out/refine")
-    args = p.parse_args(argv)
-    rows = []
-    for model in args.models.split(","):
-        for level in (float(v) for v in args.levels.split(",")):
-            r = run(model, level, args.iterations, args.frames)
+def main() -> None:
+    """Run every model and level; print the curves and costs, plot, write the JSON."""
+    p = parser(__doc__)
+    p.add_argument(
+        "--models",
+        type=names(MODELS),
+        default="beam,dragon",
+        help=f"comma-separated models ({', '.join(MODELS)})",
+    )
+    p.add_argument(
+        "--levels", type=levels, default="0.1,0.25", help="comma-separated levels, each > 0"
+    )
+    p.add_argument("--iterations", type=count(1), default=20, help="static refinement iterations")
+    p.add_argument("--frames", type=count(1), default=60, help="frames of the dynamics run")
+    p.add_argument("--json", default=None, help="write the rows to this JSON file")
+    p.add_argument("--out", default="out/refine", help="folder for convergence.png")
+    args = p.parse_args()
+    check_json(args.json)
+    out = check_output_folder(args.out, "--out")
+    host = machine()
+    rows: list[dict] = []
+
+    def figures() -> dict:
+        return {"benchmark": "refine", "machine": host, "rows": rows}
+
+    keep_partial(args.json, figures)
+    for model in args.models:
+        for level in args.levels:
+            r = bench(model, level, args.iterations, args.frames)
             rows.append(r)
             curve = " ".join(f"{100 * e:.2f}" for e in r["static_error"][:11])
             print(
@@ -142,10 +174,9 @@ def main(argv: list[str] | None = None) -> int:
                 f" {100 * r['dynamic_nnwarp']:.2f}%, refined x3 {100 * r['dynamic_refined']:.3f}%",
                 flush=True,
             )
-    print(f"wrote {plot(rows, Path(args.out) / 'convergence.png')}")
-    write_json(args.json, {"machine": machine(), "rows": rows})
-    return 0
+    print(f"wrote {plot(rows, out / 'convergence.png')}")
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run(main)

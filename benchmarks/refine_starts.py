@@ -21,18 +21,33 @@ Printed per rule: the cases over the issue's refined goal (2 % at the 5 and 10 %
 not buckle the body; and the cases where the refined pose is worse than the unrefined
 NNWarp (beam net) and the chosen one.
 
-    python benchmarks/refine_starts.py [--models "beam shape,table"] [--loads ...]
-        [--levels 0.05,0.1,0.25] [--iterations 10] [--json FILE]
+    python benchmarks/refine_starts.py [--models "beam shape,table"] [--loads gravity,+x,...]
+        [--levels 0.05,0.1,0.25] [--iterations 10] [--meshes DIR] [--json FILE]
+
+--models names models or groups of the suite (`nnwarp.evaluate.generalization.models`,
+read from --meshes: the folder holding nnwarp-authors/ and classic/); --loads names
+`LOADS`; --levels are linear elasticity's largest displacement as a share of the
+model's diagonal (each > 0).
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
 
-from common import machine, write_json
+from common import (
+    check_json,
+    count,
+    keep_partial,
+    levels,
+    machine,
+    names,
+    parser,
+    run,
+    suite_models,
+    write_json,
+)
 from nnwarp.evaluate.compare import CompareConfig, build_simulator
 from nnwarp.evaluate.generalization import (
     LEVELS,
@@ -139,6 +154,9 @@ def table(cases: list[dict], after: int | None = None) -> list[str]:
             worse_nn = worse_chosen = 0
             for level in levels:
                 errs = [(_error(c, rule, after), c) for c in subset if c["level"] == level]
+                if not errs:  # no case of this level in the set (full FEM failed, buckles)
+                    cells.append("-")
+                    continue
                 bound = REFINED_GOAL.get(round(level, 6), 0.05)
                 over = sum(e > bound for e, _ in errs)
                 e, c = max(errs, key=lambda t: t[0])
@@ -152,25 +170,52 @@ def table(cases: list[dict], after: int | None = None) -> list[str]:
     return lines
 
 
-def main(argv: list[str] | None = None) -> int:
+def main() -> None:
     """Run the cases and print the rules' table."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--models", default="beam shape,table", help="model names or groups")
-    p.add_argument("--loads", default=",".join(LOADS))
-    p.add_argument("--levels", default=",".join(f"{v:g}" for v in LEVELS))
-    p.add_argument("--iterations", type=int, default=10)
-    p.add_argument("--json", default=None)
-    p.add_argument("--meshes", default=str(mesh_path("nnwarp-authors").parent))
-    args = p.parse_args(argv)
-    only = args.models.split(",")
-    chosen = [m for m in models(Path(args.meshes)) if m.name in only or m.group in only]
-    if not chosen:
-        p.error(f"no model named {only}")
-    cases = []
+    p = parser(__doc__)
+    p.add_argument(
+        "--models", default="beam shape,table", help="comma-separated model names or groups"
+    )
+    p.add_argument(
+        "--loads",
+        type=names(LOADS, "load"),
+        default=",".join(LOADS),
+        help=f"comma-separated loads ({','.join(LOADS)})",
+    )
+    p.add_argument(
+        "--levels",
+        type=levels,
+        default=",".join(f"{v:g}" for v in LEVELS),
+        help="comma-separated levels, each > 0",
+    )
+    p.add_argument(
+        "--iterations", type=count(1), default=10, help="refinement iterations from each start"
+    )
+    p.add_argument("--json", default=None, help="write the cases to this JSON file")
+    p.add_argument(
+        "--meshes",
+        default=str(mesh_path("nnwarp-authors").parent),
+        help="folder with nnwarp-authors/ and classic/",
+    )
+    args = p.parse_args()
+    check_json(args.json)
+    chosen = suite_models(p, models(Path(args.meshes)), args.models)
+    host = machine()
+    cases: list[dict] = []
+
+    def figures() -> dict:
+        return {
+            "benchmark": "refine_starts",
+            "machine": host,
+            "iterations": args.iterations,
+            "cases": cases,
+        }
+
+    keep_partial(args.json, figures)
     t0 = time.perf_counter()
     for model in chosen:
-        for load in args.loads.split(","):
-            for level in (float(v) for v in args.levels.split(",")):
+        for load in args.loads:
+            for level in args.levels:
                 case = trajectories(model, load, level, args.iterations)
                 cases.append(case)
                 finals = " ".join(f"{k} {100 * s['final']:.2f}%" for k, s in case["starts"].items())
@@ -182,9 +227,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\nAfter {k} iteration(s):\n")
             print("\n".join(table(cases, k)))
     print(f"\n{len(cases)} cases, {args.iterations} iterations, {time.perf_counter() - t0:.0f} s")
-    write_json(args.json, {"machine": machine(), "iterations": args.iterations, "cases": cases})
-    return 0
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run(main)

@@ -4,30 +4,29 @@
         [--frames 30] [--json FILE] [--svg FILE]
 
 Each model runs full-space NNWarp (the shipped Neo-Hookean net in float32, gravity,
-E = 1e4, nu = 0.3, density 1, implicit Euler dt = 0.01 s, Rayleigh (0.5, 0.01), one
-BLAS thread) for ``--frames`` frames from rest after `WARMUP` warm-up steps (the
+E = 1e4, nu = 0.3, density 1, implicit Euler dt = 0.01 s, Rayleigh (0.5, 0.01), one BLAS
+thread) for ``--frames`` frames from rest after `WARMUP_FRAMES` warm-up steps (the
 pre-factorized solve is repacked for the compiled sweeps after
 `nnwarp.solvers.cholesky.COMPILE_AFTER` solves and its kernel chosen on the next ones:
-`nnwarp.solvers.supernodal`), in this one
-process, one model after the other. Models: ``beam`` (the training beam, 24 x 4 x 4
-cells), ``bar`` (the same box at 48 x 8 x 8), the authors' ``armadillo`` and ``dragon``,
-and ``armadillo+`` / ``dragon+``, each refined once 1:8 (`benchmarks/large.py`'s
-`refined_model`; the dragon's 13,749 nodes become about 95k).
+`nnwarp.solvers.supernodal`), in this one process, one model after the other. Models:
+``beam`` (the training beam, 24 x 4 x 4 cells), ``bar`` (the same box at 48 x 8 x 8),
+the authors' ``armadillo`` and ``dragon``, and ``armadillo+`` / ``dragon+``, each
+refined once 1:8 (`benchmarks/large.py`'s `refined_model`; the dragon's 13,749 nodes
+become about 95k).
 
 Per model: the median frame (ms), its split by the simulator's own timers into the
 linear step (force rotation and the pre-factorized solve) and the warp (curl, features,
 net, warp back), the median of the bare triangular solve pair alone (the factor applied
-to a fixed right-hand side: a frame's floor), and the per-node part = frame - bare solve.
-Printed: the table, the frame over the solve (the race the frame runs against its
-floor), and a least-squares fit of the per-node part against the node count (ns per
-node and the fit's R^2): the per-node part is linear in the nodes when R^2 is near 1.
-``--svg`` writes the plot (frame, solve and per-node part against nodes, log-log) as a
-text SVG for docs/results.md.
+to a fixed right-hand side: a frame's floor), the per-node part = frame - bare solve,
+and the solve the frames ran (`Cholesky.solver`). Printed: the table, the frame over the
+solve (the race the frame runs against its floor), and a least-squares fit of the
+per-node part against the node count (ns per node and the fit's R^2): the per-node part
+is linear in the nodes when R^2 is near 1. ``--svg`` writes the plot (frame, solve and
+per-node part against nodes, log-log) as a text SVG for docs/results.md.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -36,9 +35,20 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import machine, write_json  # noqa: E402
+from common import (  # noqa: E402
+    check_json,
+    count,
+    keep_partial,
+    machine,
+    names,
+    parser,
+    run,
+    write_json,
+)
 from large import refined_model, run_frames  # noqa: E402
+from nnwarp.evaluate.bench import WARMUP_FRAMES  # noqa: E402
 from nnwarp.fem.loads import Gravity  # noqa: E402
+from nnwarp.files import check_output_file  # noqa: E402
 from nnwarp.mesh.load import beam_like  # noqa: E402
 from nnwarp.sim.registry import build  # noqa: E402
 from nnwarp.sim.setup import Body, Setup, Stepping  # noqa: E402
@@ -46,8 +56,6 @@ from nnwarp.sim.simulator import BuildOptions  # noqa: E402
 from nnwarp.sim.threads import one_blas_thread  # noqa: E402
 
 MODELS = ("beam", "bar", "armadillo", "dragon", "armadillo+", "dragon+")
-WARMUP = 30
-"""Warm-up steps: past the solve's repacking (10 solves) and its kernel probe (15)."""
 STEPPING = Stepping("implicit-euler", 0.01, (0.5, 0.01))
 
 
@@ -84,7 +92,7 @@ def measure(name: str, frames: int) -> dict:
     sim = build("nnwarp", setup, BuildOptions(net_dtype="float32"))
     setup_s = time.perf_counter() - t0
     with one_blas_thread():
-        _, ms = run_frames(sim, setup.forces(), frames, WARMUP)
+        _, ms = run_frames(sim, setup.forces(), frames, WARMUP_FRAMES)
         solve = bare_solve_ms(sim)
     return {
         "model": name,
@@ -109,7 +117,8 @@ def fit(rows: list[dict]) -> dict:
     (a, b), *_ = np.linalg.lstsq(A, y, rcond=None)
     ss = float(((y - (a + b * n)) ** 2).sum())
     total = float(((y - y.mean()) ** 2).sum())
-    return {"ms_at_zero": float(a), "ns_per_node": 1e6 * float(b), "r2": 1.0 - ss / total}
+    r2 = 1.0 - ss / total if total > 0 else float("nan")  # NaN: null in the JSON
+    return {"ms_at_zero": float(a), "ns_per_node": 1e6 * float(b), "r2": r2}
 
 
 def write_svg(rows: list[dict], path: str) -> None:
@@ -147,14 +156,35 @@ def write_svg(rows: list[dict], path: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--models", default=",".join(MODELS), help="comma-separated models")
-    p.add_argument("--frames", type=int, default=30, help="timed frames per model")
+    p = parser(__doc__)
+    p.add_argument(
+        "--models",
+        type=names(MODELS),
+        default=",".join(MODELS),
+        help="comma-separated, of " + ", ".join(MODELS),
+    )
+    p.add_argument("--frames", type=count(1), default=30, help="timed frames per model")
     p.add_argument("--json", default=None, help="write the rows and the fit here")
     p.add_argument("--svg", default=None, help="write the plot here (SVG)")
     args = p.parse_args(argv)
-    rows = []
-    for name in [m.strip() for m in args.models.split(",") if m.strip()]:
+    check_json(args.json)
+    if args.svg is not None:
+        check_output_file(args.svg, "--svg")
+    host = machine()
+    rows: list[dict] = []
+    line: dict | None = None
+
+    def figures() -> dict:
+        return {
+            "benchmark": "scaling",
+            "machine": host,
+            "warmup_frames": WARMUP_FRAMES,
+            "rows": rows,
+            "fit": line,
+        }
+
+    keep_partial(args.json, figures)
+    for name in args.models:
         row = measure(name, args.frames)
         rows.append(row)
         print(
@@ -164,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     print(
         "\n| model | nodes | tets | frame ms | linear step ms | warp ms | bare solve ms |"
-        " per-node ms | frame / solve | solve |"
+        " per-node ms | frame / solve | solver |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
@@ -179,12 +209,13 @@ def main(argv: list[str] | None = None) -> int:
             f"\nper-node part = {line['ms_at_zero']:.3f} ms + {line['ns_per_node']:.1f} ns x"
             f" nodes (R^2 = {line['r2']:.4f})"
         )
+    else:
+        print("\nno fit of the per-node part: it needs at least 3 models")
     if args.svg:
         write_svg(rows, args.svg)
-    if args.json:
-        write_json(args.json, {"machine": machine(), "rows": rows, "fit": line})
+    write_json(args.json, figures())
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run(main)

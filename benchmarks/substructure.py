@@ -18,14 +18,27 @@ four, coloured by the error against full FEM (needs the render extra).
 
 from __future__ import annotations
 
-import argparse
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from common import load_domains, load_model, machine, write_json
+from common import (
+    DOMAIN_FILES,
+    check_json,
+    count,
+    keep_partial,
+    listed,
+    load_domains,
+    load_model,
+    machine,
+    names,
+    number,
+    parser,
+    run,
+    write_json,
+)
 from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import material_by_name
@@ -40,7 +53,8 @@ RAYLEIGH = (0.5, 0.01)
 METHODS = ("linear", "nnwarp", "substructured")
 
 
-def run(name: str, young: float, frames: int, render: Path | None) -> dict:
+def compare(name: str, young: float, frames: int, render: Path | None) -> dict:
+    """The figures of one model and Young's modulus (and its renders under ``render``)."""
     mesh, anchors = load_model(name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the authors' files have a few stray tets
@@ -111,19 +125,43 @@ def run(name: str, young: float, frames: int, render: Path | None) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--models", default="dragon,armadillo")
-    ap.add_argument("--young", default="1e4,2e3", help="Young's moduli, comma-separated")
-    ap.add_argument("--frames", type=int, default=30)
+    ap = parser(__doc__)
+    ap.add_argument(
+        "--models",
+        type=names(DOMAIN_FILES),
+        default="dragon,armadillo",
+        help=f"comma-separated, from those with the authors' domains: {', '.join(DOMAIN_FILES)}",
+    )
+    ap.add_argument(
+        "--young",
+        type=listed(number(0, strict=True)),
+        default="1e4,2e3",
+        help="Young's moduli (Pa), comma-separated",
+    )
+    ap.add_argument("--frames", type=count(1), default=30, help="frames of each run")
     ap.add_argument("--render", default=None, help="write side-by-side GIFs to this folder")
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
     render = Path(args.render) if args.render else None
-    rows = [
-        run(m, float(e), args.frames, render)
-        for m in args.models.split(",")
-        for e in args.young.split(",")
-    ]
+    if render is not None and render.exists() and not render.is_dir():
+        ap.error(f"--render: {render} is a file, not a folder")
+    check_json(args.json)
+    host = machine()
+    rows: list[dict] = []
+
+    def figures() -> dict:
+        return {"benchmark": "substructure", "machine": host, "rows": rows}
+
+    keep_partial(args.json, figures)
+    for m in args.models:
+        for e in args.young:
+            rows.append(compare(m, e, args.frames, render))
+            r = rows[-1]
+            print(
+                f"{m} E={e:g}: final error substructured"
+                f" {100 * r['final_error']['substructured']:.1f}%",
+                flush=True,
+            )
     print(
         "| model | E | max disp / r | linear error (final) | full-space NNWarp |"
         " substructured NNWarp | ms/frame (interleaved) linear / NNWarp / substructured / full |"
@@ -137,8 +175,8 @@ def main() -> None:
             + f" {ms['linear']:.1f} / {ms['nnwarp']:.1f} / {ms['substructured']:.1f} /"
             f" {ms['full']:.0f} |"
         )
-    write_json(args.json, {"benchmark": "substructure", "machine": machine(), "rows": rows})
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

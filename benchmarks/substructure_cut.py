@@ -23,12 +23,23 @@ material, the child clamped rigidly at its base).
 
 from __future__ import annotations
 
-import argparse
 import warnings
 
 import numpy as np
 
-from common import load_domains, load_model, machine, write_json
+from common import (
+    DOMAIN_FILES,
+    check_json,
+    count,
+    keep_partial,
+    load_domains,
+    load_model,
+    machine,
+    names,
+    parser,
+    run,
+    write_json,
+)
 from nnwarp.fem.loads import Gravity
 from nnwarp.nn.mlp import MLP
 from nnwarp.sim.integrators import ImplicitEuler
@@ -68,7 +79,8 @@ class OracleFrames(SubstructuredSimulator):
         return x[st.owner_copy] - self.mesh.X, x, (rotation, origin)
 
 
-def run(name: str, steps: int) -> dict:
+def cut(name: str, steps: int) -> dict:
+    """The errors of one model's two substructured runs against the uncut model."""
     mesh, anchors = load_model(name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the authors' files have a few stray tets
@@ -112,22 +124,36 @@ def run(name: str, steps: int) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--models", default="dragon,armadillo")
-    ap.add_argument("--steps", type=int, default=150)
+    ap = parser(__doc__)
+    ap.add_argument(
+        "--models",
+        type=names(DOMAIN_FILES),
+        default="dragon,armadillo",
+        help=f"comma-separated, from those with the authors' domains: {', '.join(DOMAIN_FILES)}",
+    )
+    ap.add_argument("--steps", type=count(1), default=150, help="steps of each run")
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args()
-    rows = [run(m, args.steps) for m in args.models.split(",")]
-    for r in rows:
+    check_json(args.json)
+    host = machine()
+    rows: list[dict] = []
+
+    def figures() -> dict:
+        return {"benchmark": "substructure_cut", "machine": host, "rows": rows}
+
+    keep_partial(args.json, figures)
+    for m in args.models:
+        rows.append(cut(m, args.steps))
+        r = rows[-1]
         keys = list(r["fitted"])
         print(f"\n**{r['model']}** ({r['domains']} domains, {r['steps']} steps): error vs uncut")
         print("| frames | " + " | ".join(keys) + " |")
         print("|---|" + "---|" * len(keys))
         for label, key in (("fitted", "fitted"), ("exact", "exact_frames")):
             cells = " | ".join(f"{100 * r[key][k]:.1f}%" for k in keys)
-            print(f"| {label} | {cells} |")
-    write_json(args.json, {"benchmark": "substructure_cut", "machine": machine(), "rows": rows})
+            print(f"| {label} | {cells} |", flush=True)
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    main()
+    run(main)

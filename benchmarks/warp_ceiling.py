@@ -21,9 +21,15 @@ best net of a size can only be better than it by what more steps would still fin
 (``--steps``). ``--base linear`` fits a warp of the linear pose K^-1 f instead of the
 fixed point (a warp the runtime does not make: the bound of that variant).
 
-    python benchmarks/warp_ceiling.py [--models "beam shape,table"] [--loads ...]
+    python benchmarks/warp_ceiling.py [--models "beam shape,table"] [--loads gravity,+x,...]
         [--levels 0.05,0.1,0.25] [--hidden 16x16,64x64x64] [--steps 20000]
-        [--batch 8192] [--nets FILE,...] [--base rotated|linear] [--json FILE]
+        [--batch 8192] [--nets FILE,...] [--base rotated|linear] [--threads 2]
+        [--meshes DIR] [--json FILE]
+
+--models names models or groups of the suite (`nnwarp.evaluate.generalization.models`,
+read from --meshes: the folder holding nnwarp-authors/ and classic/); --loads names
+`LOADS`; --levels are linear elasticity's largest displacement as a share of the
+model's diagonal (each > 0); --hidden gives each size's hidden widths joined by x.
 """
 
 from __future__ import annotations
@@ -36,7 +42,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from common import machine, write_json
+from common import (
+    check_json,
+    count,
+    keep_partial,
+    levels,
+    machine,
+    names,
+    parser,
+    run,
+    suite_models,
+    write_json,
+)
 from nnwarp.evaluate.compare import CompareConfig, build_simulator
 from nnwarp.evaluate.generalization import LEVELS, LOADS, load_field, models, run_case
 from nnwarp.evaluate.metrics import relative_l2
@@ -44,6 +61,23 @@ from nnwarp.mesh.shipped import mesh_path
 from nnwarp.nn.netfile import load_net
 from nnwarp.nn.train import TorchMLP
 from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame
+
+
+def sizes(text: str) -> list[tuple[int, ...]]:
+    """An argparse type: comma-separated net sizes, each hidden widths >= 1 joined by x
+    (``16x16,64x64x64``)."""
+    width = count(1)
+    out = []
+    for size in (t.strip() for t in text.split(",")):
+        if not size:
+            continue
+        try:
+            out.append(tuple(width(h) for h in size.split("x")))
+        except argparse.ArgumentTypeError as exc:
+            raise argparse.ArgumentTypeError(f"size {size!r}: {exc}") from None
+    if not out:
+        raise argparse.ArgumentTypeError("give at least one size, e.g. 16x16")
+    return out
 
 
 def case_arrays(model, load: str, level: float, base: str = "rotated") -> dict | None:
@@ -139,25 +173,39 @@ def fit(
     return out
 
 
-def summary_line(label: str, ratios: list[float], names: list[str]) -> str:
+def summary_line(label: str, ratios: list[float], labels: list[str]) -> str:
     """A markdown row: cases above linear, above 1/3 of it, median ratio, worst three."""
     r = np.asarray(ratios)
-    worst = ", ".join(f"{names[i]} {r[i]:.2f}" for i in np.argsort(r)[::-1][:3])
+    worst = ", ".join(f"{labels[i]} {r[i]:.2f}" for i in np.argsort(r)[::-1][:3])
     return (
         f"| {label} | {len(r)} | {int(np.sum(r > 1))} | {int(np.sum(r > 1 / 3))} |"
         f" {np.median(r):.3f} | {worst} |"
     )
 
 
-def main(argv: list[str] | None = None) -> int:
+def main() -> None:
     """Run the cases, fit each size and print the table."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--models", default="beam shape,table", help="model names or groups")
-    p.add_argument("--loads", default=",".join(LOADS))
-    p.add_argument("--levels", default=",".join(f"{v:g}" for v in LEVELS))
-    p.add_argument("--hidden", default="16x16,64x64x64", help="net sizes, comma-separated")
-    p.add_argument("--steps", type=int, default=20000, help="Adam steps of each fit")
-    p.add_argument("--batch", type=int, default=8192, help="nodes a step")
+    p = parser(__doc__)
+    p.add_argument(
+        "--models", default="beam shape,table", help="comma-separated model names or groups"
+    )
+    p.add_argument(
+        "--loads",
+        type=names(LOADS, "load"),
+        default=",".join(LOADS),
+        help=f"comma-separated loads ({','.join(LOADS)})",
+    )
+    p.add_argument(
+        "--levels",
+        type=levels,
+        default=",".join(f"{v:g}" for v in LEVELS),
+        help="comma-separated levels, each > 0",
+    )
+    p.add_argument(
+        "--hidden", type=sizes, default="16x16,64x64x64", help="net sizes, comma-separated"
+    )
+    p.add_argument("--steps", type=count(1), default=20000, help="Adam steps of each fit")
+    p.add_argument("--batch", type=count(1), default=8192, help="nodes a step")
     p.add_argument(
         "--nets", default="", help="net files (nnwarp train) whose warps of a to score too"
     )
@@ -167,21 +215,61 @@ def main(argv: list[str] | None = None) -> int:
         default="rotated",
         help="the pose a the fitted warp corrects: Eq. 6's fixed point (NNWarp's), or K^-1 f",
     )
-    p.add_argument("--threads", type=int, default=2, help="torch threads")
-    p.add_argument("--json", default=None)
-    p.add_argument("--meshes", default=str(mesh_path("nnwarp-authors").parent))
-    args = p.parse_args(argv)
+    p.add_argument("--threads", type=count(1), default=2, help="torch threads")
+    p.add_argument("--json", default=None, help="write the cases' errors to this JSON file")
+    p.add_argument(
+        "--meshes",
+        default=str(mesh_path("nnwarp-authors").parent),
+        help="folder with nnwarp-authors/ and classic/",
+    )
+    args = p.parse_args()
+    check_json(args.json)
+    nets = {  # read before the cases: a bad file is an error now, not after them
+        path: load_net(path, expect_material="neo-hookean")
+        for path in (t.strip() for t in args.nets.split(","))
+        if path
+    }
     torch.set_num_threads(args.threads)
-    only = args.models.split(",")
-    chosen = [m for m in models(Path(args.meshes)) if m.name in only or m.group in only]
-    if not chosen:
-        p.error(f"no model named {only}")
-    sizes = [tuple(int(h) for h in s.split("x")) for s in args.hidden.split(",")]
+    chosen = suite_models(p, models(Path(args.meshes)), args.models)
+    host = machine()
+    cases: list[dict] = []
+    skipped: list[str] = []
+    rows: dict[str, list[float]] = {}  # the nets' and fits' rows, once computed
+    seconds: dict[str, float] = {}
+    t_cases = [0.0]
+
+    def table() -> dict[str, list[float]]:
+        return {
+            "family (shipped, trained on the family)": [c["errors"]["family"] for c in cases],
+            "rotated (no net)": [c["errors"]["rotated"] for c in cases],
+            **rows,
+        }
+
+    def figures() -> dict:
+        done = table()
+        return {
+            "benchmark": "warp_ceiling",
+            "machine": host,
+            "base": args.base,
+            "steps": args.steps,
+            "batch": args.batch,
+            "skipped": skipped,
+            "seconds": {"cases": t_cases[0], "fits": seconds},
+            "cases": [
+                {
+                    "name": c["name"],
+                    "linear": c["errors"]["linear"],
+                    **{k: v[i] for k, v in done.items() if i < len(v)},
+                }
+                for i, c in enumerate(cases)
+            ],
+        }
+
+    keep_partial(args.json, figures)
     t0 = time.perf_counter()
-    cases, skipped = [], []
     for model in chosen:
-        for load in args.loads.split(","):
-            for level in (float(v) for v in args.levels.split(",")):
+        for load in args.loads:
+            for level in args.levels:
                 case = case_arrays(model, load, level, args.base)
                 label = f"{model.name} {load} {100 * level:g}%"
                 if case is None:
@@ -194,18 +282,16 @@ def main(argv: list[str] | None = None) -> int:
                     file=sys.stderr,
                     flush=True,
                 )
-    t_cases = time.perf_counter() - t0
-    names = [c["name"] for c in cases]
+    t_cases[0] = time.perf_counter() - t0
+    if not cases:
+        print(f"no case to fit: all {len(skipped)} buckle or fail", file=sys.stderr)
+        write_json(args.json, figures())
+        return
+    labels = [c["name"] for c in cases]
     linear = [c["errors"]["linear"] for c in cases]
-    rows = {
-        "family (shipped, trained on the family)": [c["errors"]["family"] for c in cases],
-        "rotated (no net)": [c["errors"]["rotated"] for c in cases],
-    }
-    for path in filter(None, args.nets.split(",")):
-        net = load_net(path, expect_material="neo-hookean")
+    for path, net in nets.items():
         rows[f"{Path(path).name}: its warp of a"] = [warped_error(c, net) for c in cases]
-    seconds = {}
-    for hidden in sizes:
+    for hidden in args.hidden:
         size = "x".join(map(str, hidden))
         t1 = time.perf_counter()
         rows[f"{size} fitted to these cases"] = fit(cases, hidden, args.steps, args.batch)
@@ -216,28 +302,15 @@ def main(argv: list[str] | None = None) -> int:
         " worst (error / linear's) |"
     )
     print("|---|---|---|---|---|---|")
-    for label, errors in rows.items():
-        print(summary_line(label, [e / lin for e, lin in zip(errors, linear, strict=True)], names))
+    for label, errors in table().items():
+        ratios = [e / lin for e, lin in zip(errors, linear, strict=True)]
+        print(summary_line(label, ratios, labels))
     print(
         f"\n{len(cases)} cases ({len(skipped)} skipped: buckle or fail), cases"
-        f" {t_cases:.0f} s, fits " + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
+        f" {t_cases[0]:.0f} s, fits " + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
     )
-    write_json(
-        args.json,
-        {
-            "machine": machine(),
-            "steps": args.steps,
-            "batch": args.batch,
-            "skipped": skipped,
-            "seconds": {"cases": t_cases, "fits": seconds},
-            "cases": [
-                {"name": n, "linear": lin, **{k: v[i] for k, v in rows.items()}}
-                for i, (n, lin) in enumerate(zip(names, linear, strict=True))
-            ],
-        },
-    )
-    return 0
+    write_json(args.json, figures())
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run(main)

@@ -20,10 +20,12 @@ default dynamics fix ("auto"). Per method and run:
   it (the tip's centre, `nnwarp.evaluate.trajectory.tip_node`), and from its extrema
   (t = 0 counts as one: the body starts at rest):
   ``frequency`` (Hz, from the spacing of alternating extrema, half a period apart),
-  ``log_decrement`` (2 x the mean log ratio of successive half-cycle deviations from the
-  method's own equilibrium: 0 under "release", ``equilibrium`` under "drop"), and
-  ``phase_lag`` (s) at full FEM's extremum nearest ``lag_at`` (3 s): the method's
-  extremum of the same index minus full FEM's;
+  ``log_decrement`` (2 x the mean log ratio of successive swings between extrema, no
+  equilibrium needed; NaN with fewer than `MIN_EXTREMA` extrema: see `oscillation`),
+  ``centre`` (the value the swings decay toward) and ``phase_lag`` (s) at full FEM's
+  extremum nearest ``lag_at`` (3 s): the method's extremum of the same index minus full
+  FEM's; ``static_equilibrium`` is the method's own static solve
+  (`Simulator.equilibrium`, 0 under "release"), for reference only;
 - ``ms_per_frame``: the median step time (`RunResult.seconds`).
 
 `plot_run` overlays the tracked node's curves of one run (PNG).
@@ -53,6 +55,7 @@ from nnwarp.sim.simulator import BuildOptions, Simulator
 from nnwarp.sim.state import State
 
 __all__ = [
+    "MIN_EXTREMA",
     "SCENARIOS",
     "Case",
     "Run",
@@ -275,29 +278,53 @@ def extrema(y: np.ndarray, dt: float, prominence: float = 0.01) -> tuple[np.ndar
     return np.asarray(t), np.asarray(v)
 
 
-def oscillation(y: np.ndarray, dt: float, equilibrium: float) -> dict[str, float | list]:
-    """Frequency and logarithmic decrement of a signal from its extrema (`extrema`).
+MIN_EXTREMA = 3
+"""Extrema (t = 0 included) a logarithmic decrement needs: two successive swings."""
+
+
+def oscillation(y: np.ndarray, dt: float) -> dict[str, float | list]:
+    """Frequency, logarithmic decrement and centre of a signal from its extrema
+    (`extrema`).
+
+    The decrement is measured on the swings between successive extrema, s_i = |v_(i+1) -
+    v_i|: delta = 2 mean_i ln(s_i / s_(i+1)) (two swings a cycle). For a damped linear
+    oscillation about any value c, v_i - c = (-r)^i (v_0 - c), so s_(i+1) / s_i = r, the
+    very ratio of the half-cycle deviations from c: the decrement about the motion's own
+    centre, without having to know it. That is the physics every method is measured by
+    alike: a method's static solve (`Simulator.equilibrium`) is not where its trajectory
+    settles when its steps differ from its static model (a refined NNWarp's steps follow
+    full FEM to 0.02 % on the beam's drop while two static iterations stop at a tip of
+    4.526 against full FEM's 4.840: deviations from it gave the refined row 0.78 x full
+    FEM's decrement; over 8 s its swings' centre is full FEM's, 4.850, and its decrement
+    1.000 x full FEM's), and a late-time mean is off while the motion has not settled
+    (3 s hold about one swing of the beam). Two swings need `MIN_EXTREMA` extrema: with fewer
+    the decrement (and centre) is NaN, not one ratio of deviations from a guessed
+    equilibrium, which any error of that equilibrium moves at first order.
 
     Parameters
     ----------
     y : (T+1,) samples from t = 0.
     dt : sampling interval (s).
-    equilibrium : the value the signal oscillates about.
 
     Returns
     -------
-    {"frequency" (Hz, NaN with one extremum), "log_decrement" (NaN without two
-    deviations), "extrema_t", "extrema_v"}.
+    {"frequency" (Hz, NaN with one extremum), "log_decrement" (NaN with fewer than
+    `MIN_EXTREMA` extrema), "centre" (the value the last three extrema decay toward,
+    (v_(k+1) + r v_k) / (1 + r) with r their swings' ratio; NaN likewise), "extrema_t",
+    "extrema_v"}.
     """
     t, v = extrema(y, dt)
     freq = (len(t) - 1) / (2.0 * (t[-1] - t[0])) if len(t) >= 2 else math.nan
-    dev = np.abs(v - equilibrium)
-    ok = dev > 1e-12 * max(float(np.abs(y).max()), 1e-300)
-    logs = [math.log(dev[i] / dev[i + 1]) for i in range(len(dev) - 1) if ok[i] and ok[i + 1]]
-    dec = 2.0 * float(np.mean(logs)) if logs else math.nan
+    dec = centre = math.nan
+    if len(v) >= MIN_EXTREMA:
+        swings = np.abs(np.diff(v))  # each > 0: `extrema` drops smaller swings
+        dec = 2.0 * float(np.mean(np.log(swings[:-1] / swings[1:])))
+        r = swings[-1] / swings[-2]
+        centre = float((v[-2] + r * v[-3]) / (1.0 + r))
     return {
         "frequency": float(freq),
         "log_decrement": dec,
+        "centre": centre,
         "extrema_t": t.tolist(),
         "extrema_v": v.tolist(),
     }
@@ -371,9 +398,11 @@ def run_case(
     Returns
     -------
     dict: "case", "run", "mesh", "node", "direction" (3,), "time" (T+1,), "methods"
-    (key -> "mean_error", "final_error", "frequency", "log_decrement", "phase_lag",
-    "equilibrium", "ms_per_frame", "signal" (T+1,); "error" instead where the method
-    failed), "full" (full FEM's row).
+    (key -> "mean_error", "final_error", "frequency", "log_decrement", "centre",
+    "phase_lag", "static_equilibrium", "ms_per_frame", "signal" (T+1,); "error" instead
+    where the method failed), "full" (full FEM's row). Along "direction"; the decrement
+    and centre come from the method's own trajectory (`oscillation`), the static
+    equilibrium is the method's static solve, for reference.
     """
     variants = list(variants) if variants is not None else default_variants()
     mesh_, anchors = mesh if mesh is not None else case.mesh()
@@ -406,10 +435,9 @@ def run_case(
     def row(xyz: np.ndarray, eq_xyz: np.ndarray | None, seconds: np.ndarray) -> dict:
         y = xyz @ direction
         eq = 0.0 if eq_xyz is None else float(np.asarray(eq_xyz) @ direction)
-        osc = oscillation(y, run.dt, eq)
         return {
-            **osc,
-            "equilibrium": eq,
+            **oscillation(y, run.dt),
+            "static_equilibrium": eq,
             "ms_per_frame": 1e3 * float(np.median(seconds)) if len(seconds) else math.nan,
             "signal": y.tolist(),
         }
