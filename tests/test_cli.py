@@ -141,7 +141,12 @@ def test_every_help_lists_the_defaults():
                 continue
             if isinstance(action, argparse._StoreTrueAction | argparse._StoreFalseAction):
                 continue  # an on/off flag
-            assert "default" in (fmt._get_help_string(action) or ""), (cmd, action.dest)
+            # argparse shows no help, so no default, for an option without help text
+            assert action.help, (cmd, action.dest)
+            shown = fmt._expand_help(action)  # as --help prints it
+            assert "default" in shown, (cmd, action.dest)
+            # no "(default 24,4,4) (default: None)": the text's own default, then argparse's
+            assert shown.count("default") == 1, (cmd, action.dest, shown)
 
 
 def test_help_in_a_subprocess(tmp_path):
@@ -150,6 +155,9 @@ def test_help_in_a_subprocess(tmp_path):
     text = " ".join(r.stdout.split())
     assert "--young YOUNG Young's modulus, Pa (default: 5000.0)" in text
     assert "(default: out/scene)" in text
+
+
+TETRAHEDRALIZE = ["mesh", "tetrahedralize", "s.obj", "o.vtu"]
 
 
 @pytest.mark.parametrize(
@@ -164,6 +172,24 @@ def test_help_in_a_subprocess(tmp_path):
             "--resolution is for a generated beam",
         ),
         (["simulate", "--on-residual", "stop", "--frames", "2"], "give --max-residual"),
+        (
+            ["compare", "beam", "--direction", "0,0,-1", "--gravity", "0,-9.81,0", "--static"],
+            "--direction is a body force instead of gravity: give --direction or --gravity",
+        ),
+        (["compare", "beam", "--static", "--frames", "50"], "--frames is the length of a run"),
+        (["compare", "beam", "--timing-frames", "5"], "--timing-frames is --static's"),
+        (
+            ["data", "generate", "--out", "ds", "--dask-scheduler", "tcp://h:1", "--workers", "2"],
+            "--workers counts local processes: with --dask-scheduler",
+        ),
+        (
+            [*TETRAHEDRALIZE, "--mesher", "ftetwild", "--max-volume", "1"],
+            "--max-volume is TetGen's: not with --mesher ftetwild",
+        ),
+        (
+            [*TETRAHEDRALIZE, "--mesher", "ftetwild", "--min-ratio", "1.1"],
+            "--min-ratio is TetGen's: not with --mesher ftetwild",
+        ),
     ],
 )
 def test_options_that_would_be_ignored_or_cut_are_refused(args, message, capsys):
@@ -310,3 +336,120 @@ def test_train_refuses_a_dataset_given_twice_and_says_where_an_interrupt_left_it
 def test_options_of_another_mode_are_refused(args, message, capsys):
     assert main(args) == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_shipped_net_is_named_in_every_net_option_and_in_a_scene(tmp_path, monkeypatch, capsys):
+    """``--net neo-hookean-family`` was "no such network file"; a file of that name wins."""
+    import nnwarp.evaluate.accuracy as accuracy
+    from nnwarp.errors import NetFileError
+    from nnwarp.nn.netfile import save_net
+    from nnwarp.nn.nets import load_net_by_name_or_path, load_shipped_net
+
+    monkeypatch.chdir(tmp_path)
+    family = load_net_by_name_or_path("neo-hookean-family", expect_material="neo-hookean")
+    assert family.layer_sizes == load_shipped_net("neo-hookean-family").layer_sizes
+    save_net(tmp_path / "neo-hookean-family", load_shipped_net("stvk"))  # a file: it wins
+    assert load_net_by_name_or_path("neo-hookean-family").metadata["material"] == "stvk"
+    with pytest.raises(NetFileError, match="nor the name of a shipped net .*neo-hookean-T"):
+        load_net_by_name_or_path("no-such-net")
+
+    run = ["--frames", "1", "--quiet", "--mesh", "beam"]
+    assert main(["simulate", "--net", "neo-hookean-T", *run, "--out", "a"]) == 0
+    scene = tmp_path / "s.toml"
+    scene.write_text(SCENE.replace('name = "nnwarp"', 'name = "nnwarp"\nnet = "neo-hookean-T"'))
+    assert main(["simulate", str(scene), "--quiet"]) == 0, capsys.readouterr().err
+    args = ["compare", "beam", "--static", "--methods", "linear,nnwarp", "--resolution", "6,1,1"]
+    assert main([*args, "--net", "neo-hookean-T", "--timing-frames", "1", "--quiet"]) == 0
+    assert "| NNWarp |" in capsys.readouterr().out
+
+    seen = {}
+
+    def record(net, **kwargs):  # noqa: ANN001, ANN003
+        seen["sizes"] = net.layer_sizes
+        return {}
+
+    monkeypatch.setattr(accuracy, "run_evaluation", record)
+    monkeypatch.setattr(accuracy, "markdown_table", lambda results: "")
+    assert main(["evaluate", "--net", "neo-hookean-T", "--quick"]) == 0, capsys.readouterr().err
+    assert seen["sizes"] == load_shipped_net("neo-hookean-T").layer_sizes
+
+
+def test_evaluate_refuses_a_material_its_net_is_not_for_and_names_a_missing_test_split(
+    tmp_path, monkeypatch, capsys
+):
+    import nnwarp.evaluate.accuracy as accuracy
+
+    monkeypatch.setattr(accuracy, "run_evaluation", lambda net, **kwargs: {"summary": []})
+    monkeypatch.setattr(accuracy, "markdown_table", lambda results: "")
+    assert main(["evaluate", "--quick", "--net", "neo-hookean-T", "--material", "stvk"]) == 2
+    err = capsys.readouterr().err
+    assert "--material stvk picks the shipped net, and --net neo-hookean-T is a net for" in err
+    args = ["evaluate", "--quick", "--net", "neo-hookean-T", "--material", "neo-hookean"]
+    assert main(args) == 0, capsys.readouterr().err  # the net's own material: harmless
+    assert main([*args, "--dataset", str(tmp_path)]) == 0
+    assert f"no 'beam test split' row: {tmp_path} has no test split" in capsys.readouterr().out
+
+
+def test_output_into_a_closed_pipe_ends_quietly(tmp_path):
+    """``nnwarp mesh info ... | head -1`` ended in a BrokenPipeError traceback."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nnwarp.cli", "mesh", "info", "nnwarp-authors/dummybar.1"],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    proc.stdout.close()  # the reader is gone before the first line is written
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 1
+    assert "BrokenPipeError" not in err and "Traceback" not in err, err
+
+
+def test_warnings_read_nnwarp_warning_without_source_lines(tmp_path, monkeypatch, capsys):
+    """They printed ``/.../cli.py:179: UserWarning: ...`` and the code line after it."""
+    import warnings
+
+    (tmp_path / "m.node").write_text("5 3 0 0\n0 0 0 0\n1 1 0 0\n2 0 1 0\n3 0 0 1\n4 5 5 5\n")
+    (tmp_path / "m.ele").write_text("1 4 0\n0 0 1 2 3\n")
+    formatwarning = warnings.formatwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+    with warnings.catch_warnings():  # shown as outside pytest, which records them
+        warnings.simplefilter("always")
+        monkeypatch.setattr(warnings, "showwarning", show)
+        assert main(["mesh", "info", str(tmp_path / "m.node")]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith(f"nnwarp: warning: {tmp_path / 'm'}: dropped 1 node(s) that"), err
+    assert "UserWarning" not in err and ".py:" not in err and len(err.splitlines()) == 1
+    assert warnings.formatwarning is formatwarning  # put back: library users keep theirs
+
+
+def test_messages_name_the_real_cause(tmp_path, monkeypatch, capsys):
+    """--device cpu and colliders said "contact runs ... on the CPU only"; a mesh given as
+    the scene was "not a valid TOML scene"; a bad net's blow-up blamed the load only."""
+    import dataclasses
+
+    from nnwarp.nn.netfile import save_net
+    from nnwarp.nn.nets import load_shipped_net
+
+    scenes = Path(__file__).resolve().parents[1] / "examples" / "scenes"
+    args = ["simulate", str(scenes / "beam_on_plane.toml"), "--device", "cpu", "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert "contact runs with the numpy step only, and --device cpu runs NNWarp's torch" in err
+
+    assert main(["simulate", str(tmp_path / "bunny.vtu")]) == 2
+    assert f"a mesh file, not a scene (.toml); give it as --mesh {tmp_path}" in (
+        capsys.readouterr().err
+    )
+
+    net = load_shipped_net("neo-hookean")  # outputs 1e4 times too large
+    W = (*net.weights[:-1], net.weights[-1] * 1e4)
+    save_net(tmp_path / "bad.npz", dataclasses.replace(net, weights=W, y_std=net.y_std * 1e4))
+    monkeypatch.chdir(tmp_path)
+    run = ["simulate", "--net", "bad.npz", "--frames", "3", "--out", "b", "--quiet"]
+    assert main(run) == 1
+    err = capsys.readouterr().err
+    assert "nnwarp: stopped early" in err
+    assert f"the net {tmp_path / 'bad.npz'} may be the cause too" in err, err

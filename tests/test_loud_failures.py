@@ -90,7 +90,7 @@ def test_a_bad_out_is_refused_before_any_work(dataset, tmp_path, capsys):
         ([*generate, str(afile)], "is an existing file, not a folder"),
         ([*generate, str(afile / "a")], "is an existing file, not a folder"),
         (["mesh", "convert", str(mesh), str(afile / "x.vtu")], "folder"),
-        (["mesh", "convert", str(mesh), str(folder)], "is a folder; give a file name"),
+        (["mesh", "convert", str(mesh), str(folder)], "is a folder; give a mesh file"),
         (["train", str(dataset), "--quiet", "--out", str(afile / "net.npz")], "existing file"),
         (["train", str(dataset), "--quiet", "--out", str(folder)], "is a folder"),
     ]

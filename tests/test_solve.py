@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import meshio
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 
 from nnwarp.cli import main
-from nnwarp.errors import ParameterError
+from nnwarp.errors import NNWarpError, ParameterError
 from nnwarp.evaluate.analytic import lame_radial_displacement, lame_wall_error
 from nnwarp.mesh.generate import quarter_annulus
 from nnwarp.scene import Scene, build_simulator, scene_setup
@@ -259,3 +260,103 @@ def test_solve_with_domains_is_substructured_or_refused(tmp_path: Path) -> None:
     for change in ({"refine": 2}, {"max_residual": 0.1}):
         with pytest.raises(ParameterError, match="no physics check or refinement"):
             build_simulator(scene.with_overrides(**change))
+
+
+SCENES = LAME.parent
+CELLS = "resolution = [6, 1, 1]\n"
+
+
+@pytest.mark.parametrize("name", ["beam_on_slab.toml", "beam_on_beam.toml"])
+def test_solve_refuses_several_bodies(name: str, tmp_path: Path) -> None:
+    """It solved the default beam instead, ignoring [[bodies]]."""
+    with pytest.raises(ParameterError, match=r"\[\[bodies\]\].*nnwarp simulate") as info:
+        solve_scene(Scene.from_toml(SCENES / name), folder=tmp_path / "out")
+    assert name in str(info.value) and not (tmp_path / "out").exists()
+
+
+def test_solve_refuses_domains_with_another_method_before_any_work(tmp_path: Path) -> None:
+    """It built the set-up and ran the buckling check (its warning) first."""
+    path = tmp_path / "Tdom.toml"
+    path.write_text('[mesh]\ngenerator = "T"\nresolution = [6, 1, 1]\ndomains = "generator"\n')
+    with pytest.raises(ParameterError, match=r"\[mesh\] domains: .* not 'linear'") as info:
+        solve_scene(Scene.from_toml(path), "linear", tmp_path / "out")
+    assert str(path) in str(info.value) and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("text", "key"),
+    [
+        ('[method]\non_residual = "stop"\n', "[method] on_residual"),  # ignored before
+        ('[method]\non_residual = "refine"\n', "[method] on_residual"),
+        ('[mesh]\npath = "nnwarp-authors/dummybar.1"\nresolution = [12, 2, 2]\n', "resolution"),
+        (
+            "[[forces]]\ntype = 'point'\nnodes = [1]\nnear = [0, 0, 0]\nforce = [0, 0, 1]\n",
+            "not both",
+        ),
+        ("[[forces]]\ntype = 'directional'\ndirection = [0, 0, 0]\n", "[[forces]] #1 direction"),
+        ("[[forces]]\ntype = 'circular'\naxis = [0, 0, 0]\n", "[[forces]] #1 axis"),
+    ],
+)
+def test_bad_scene_values_are_refused_when_read(tmp_path: Path, text: str, key: str) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    with pytest.raises(ParameterError) as info:
+        Scene.from_toml(path)
+    assert str(path) in str(info.value) and key in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "key"),
+    [
+        (f'[mesh]\n{CELLS}anchors = "x > 29"\n', "[mesh] anchors: condition 'x > 29' selects no"),
+        (f'[mesh]\n{CELLS}anchors = "x >> 2"\n', "[mesh] anchors: cannot parse"),
+        (f'[mesh]\n{CELLS}anchors = "ends.txt"\n', "[mesh] anchors: no anchor file {dir}/ends.txt"),
+        ('[mesh]\npath = "gone.vtu"\n', "[mesh] path: no mesh file {dir}/gone.vtu"),
+        (f'[mesh]\n{CELLS}[method]\nnet = "gone.npz"\n', "[method] net: no network file {dir}/"),
+        (
+            f"[mesh]\n{CELLS}[[colliders]]\ntype = 'plane'\npoint = [0, 0, 0]"
+            "\nnormal = [0, 1, 0]\n",
+            "[[colliders]] #1",
+        ),
+        (
+            f"[mesh]\n{CELLS}[[forces]]\ntype = 'pressure'\nwhere = 'x > 9'\npressure = 1\n",
+            "[[forces]] #1",
+        ),
+        (
+            f'[mesh]\ngenerator = "T"\n{CELLS}domains = "generator"\n'
+            "[[constraints]]\nwhere = 'z < -0.49'\ncomponents = 'z'\n",
+            "[mesh] domains cannot be used with [[constraints]]",
+        ),
+    ],
+)
+def test_errors_of_building_a_scene_name_the_file_and_the_key(
+    tmp_path: Path, text: str, key: str
+) -> None:
+    """They named neither before (a missing file by its name unresolved, or not at all)."""
+    folder = tmp_path / "scenes"
+    folder.mkdir()
+    path = folder / "s.toml"
+    path.write_text(text)
+    with pytest.raises(NNWarpError) as info:
+        build_simulator(Scene.from_toml(path)).setup.forces()
+    message = str(info.value)
+    assert message.startswith(f"{path}: ") and key.format(dir=folder) in message, message
+
+
+def test_example_scenes_write_into_the_repository_out_folder() -> None:
+    """lame_cylinder and twisted_beam wrote into examples/scenes/out."""
+    out = SCENES.parents[1] / "out"
+    for path in sorted(SCENES.glob("*.toml")):
+        scene = Scene.from_toml(path)
+        assert Path(scene.resolve(scene.output.folder)).resolve().is_relative_to(out), path
+
+
+def test_the_scene_docs_list_every_method_and_generator() -> None:
+    from nnwarp.mesh.generate import BEAM_KINDS
+    from nnwarp.sim.registry import METHODS
+
+    text = (SCENES.parents[1] / "docs" / "scenes.md").read_text()
+    generators = text[text.index('generator = "beam"') : text.index("# path =")]
+    methods = text[text.index('name = "nnwarp"') : text.index("net = ")]
+    assert [k for k in BEAM_KINDS if not re.search(rf"\b{k}\b", generators)] == []
+    assert [m for m in METHODS if not re.search(rf"(?<![-\w]){m}(?![-\w])", methods)] == []

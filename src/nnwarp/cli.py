@@ -5,10 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 import signal
+import stat
 import sys
 import threading
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -16,10 +19,23 @@ from nnwarp import __version__
 from nnwarp.data.poses import TRAINING_YOUNG
 from nnwarp.errors import NNWarpError, Terminated
 from nnwarp.files import write_json
+from nnwarp.nn.nets import SHIPPED
 from nnwarp.sim import setup as defaults
 from nnwarp.sim.dynamics_fix import DEFAULT_FIX, DYNAMICS_FIX_CHOICES
 
-HELP = argparse.ArgumentDefaultsHelpFormatter
+NET_NAMES = ", ".join(SHIPPED)
+"""The shipped nets, which every --net takes by name besides a file."""
+
+
+class HELP(argparse.ArgumentDefaultsHelpFormatter):
+    """--help with every option's default: argparse's "(default: X)", unless the option's
+    help text states its default itself (one whose default is None or unset says what that
+    means; argparse's "(default: None)" after it was a second, wrong one)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
 
 
 def _check_outputs(args: argparse.Namespace) -> None:
@@ -109,14 +125,21 @@ def _mesh_convert(args: argparse.Namespace) -> int:
 
 
 def _mesh_tetrahedralize(args: argparse.Namespace) -> int:
+    from nnwarp.errors import ParameterError
     from nnwarp.mesh.io import check_mesh_output, write_mesh
     from nnwarp.mesh.tetrahedralize import tetrahedralize, tetrahedralize_surface
 
+    given = {"--max-volume": args.max_volume, "--min-ratio": args.min_ratio}
+    tetgens = [k for k, v in given.items() if v is not None]
+    if args.mesher == "ftetwild" and tetgens:  # fTetWild has no such bounds: never ignored
+        raise ParameterError(
+            f"{' and '.join(tetgens)} {'are' if len(tetgens) > 1 else 'is'} TetGen's:"
+            " not with --mesher ftetwild (give --edge-length or --target-tets for its size)"
+        )
+    min_ratio = 1.5 if args.min_ratio is None else args.min_ratio
     check_mesh_output(args.out)
     if args.max_volume is not None:  # TetGen's own volume bound, as before
-        mesh = tetrahedralize_surface(
-            args.surface, max_volume=args.max_volume, min_ratio=args.min_ratio
-        )
+        mesh = tetrahedralize_surface(args.surface, max_volume=args.max_volume, min_ratio=min_ratio)
         mesher, extra = "tetgen", ""
     else:
         say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
@@ -124,7 +147,7 @@ def _mesh_tetrahedralize(args: argparse.Namespace) -> int:
             args.surface,
             target_tets=args.target_tets,
             edge_length=args.edge_length,
-            min_ratio=args.min_ratio,
+            min_ratio=min_ratio,
             mesher=args.mesher,
             progress=say,
         )
@@ -212,7 +235,13 @@ def _data_generate(args: argparse.Namespace) -> int:
     from nnwarp.data.dataset import GenerationConfig
     from nnwarp.data.poses import PoseConfig
     from nnwarp.data.runner import generate_dataset
+    from nnwarp.errors import ParameterError
 
+    if args.dask_scheduler is not None and args.workers is not None:
+        raise ParameterError(
+            "--workers counts local processes: with --dask-scheduler the cluster's workers"
+            " run the fields; give one of them"
+        )
     config = GenerationConfig(
         mesh=args.mesh,
         anchors=args.anchors,
@@ -233,7 +262,7 @@ def _data_generate(args: argparse.Namespace) -> int:
     manifest = generate_dataset(
         config,
         args.out,
-        workers=args.workers,
+        workers=1 if args.workers is None else args.workers,
         dask_scheduler=args.dask_scheduler,
         progress=not args.quiet,
     )
@@ -337,14 +366,21 @@ def _extrapolation(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    from nnwarp.errors import ParameterError
     from nnwarp.evaluate.accuracy import markdown_table, run_evaluation
     from nnwarp.evaluate.reference import ReferenceMaterial
-    from nnwarp.nn.netfile import load_net
-    from nnwarp.nn.nets import load_shipped_net
+    from nnwarp.nn.nets import load_net_by_name_or_path, load_shipped_net
 
-    net = load_net(args.net) if args.net else load_shipped_net(args.material)
+    shipped = args.material or "neo-hookean"
+    net = load_net_by_name_or_path(args.net) if args.net else load_shipped_net(shipped)
+    trained = net.metadata.get("material")
+    if args.net and args.material and trained != args.material:  # it would be ignored
+        raise ParameterError(
+            f"--material {args.material} picks the shipped net, and --net {args.net} is a"
+            f" net for {trained or 'no named material'}: give one of them"
+        )
     # full FEM in the net's own material (it was Neo-Hookean for every net)
-    material = ReferenceMaterial(name=net.metadata.get("material") or args.material)
+    material = ReferenceMaterial(name=trained or shipped)
     results = run_evaluation(
         net,
         dataset=args.dataset,
@@ -352,9 +388,12 @@ def _evaluate(args: argparse.Namespace) -> int:
         quick=args.quick,
         material=material,
         progress=not args.quiet,
-        net_name=args.net or f"the shipped {args.material} net",
+        net_name=args.net or f"the shipped {shipped} net",
     )
     print(markdown_table(results))
+    split = "beam test split"  # accuracy.heldout_fields' group of the dataset's test fields
+    if args.dataset and not any(s["name"] == split for s in results.get("summary", [])):
+        print(f"no {split!r} row: {args.dataset} has no test split")
     if args.generalization:
         from nnwarp.evaluate import generalization
         from nnwarp.mesh.shipped import mesh_path
@@ -447,9 +486,20 @@ def _compare(args: argparse.Namespace) -> int:
         write_outputs,
     )
     from nnwarp.mesh.load import load_constrained
-    from nnwarp.nn.netfile import load_net
+    from nnwarp.nn.nets import load_net_by_name_or_path
 
-    gravity = _floats(args.gravity, 3, "--gravity")
+    if args.direction is not None and args.gravity is not None:  # the direction replaces it
+        raise ParameterError(
+            "--direction is a body force instead of gravity: give --direction or --gravity"
+        )
+    if args.static and args.frames is not None:  # a static comparison steps no run
+        raise ParameterError(
+            "--frames is the length of a run: not with --static (--timing-frames sets the"
+            " frames timed per method)"
+        )
+    if not args.static and args.timing_frames is not None:
+        raise ParameterError("--timing-frames is --static's: give --static, or --frames")
+    gravity = _floats(args.gravity or ",".join(map(str, defaults.GRAVITY)), 3, "--gravity")
     if args.direction is None and args.magnitude != 1.0:
         raise ParameterError("--magnitude scales the --direction body force: give --direction")
     if not (math.isfinite(args.magnitude) and args.magnitude > 0):
@@ -471,12 +521,14 @@ def _compare(args: argparse.Namespace) -> int:
         damping=args.damping,
         integrator=args.integrator,
         dt=args.dt,
-        frames=args.frames,
+        frames=CompareConfig.frames if args.frames is None else args.frames,
         gravity=gravity,
         direction=_floats(args.direction, 3, "--direction") if args.direction else None,
         magnitude=args.magnitude,
         static=args.static,
-        timing_frames=args.timing_frames,
+        timing_frames=(
+            CompareConfig.timing_frames if args.timing_frames is None else args.timing_frames
+        ),
         net_dtype=args.net_dtype,
         refine=args.refine,
         dynamics_fix=args.dynamics_fix,
@@ -498,7 +550,7 @@ def _compare(args: argparse.Namespace) -> int:
     elif spec == "shipped":
         net = None
     else:
-        net = load_net(spec, expect_material=args.material)
+        net = load_net_by_name_or_path(spec, expect_material=args.material)
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     result = run_comparison(mesh, anchors, parse_methods(args.methods), config, net, say)
     print(markdown_table(result))
@@ -546,20 +598,41 @@ def _export_formats(text: str) -> list[str]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _scene_file(path: str, instead: str):  # noqa: ANN202 - a nnwarp.scene.Scene
+    """The scene file at ``path`` (`Scene.from_toml`); a mesh file given in its place is
+    refused as one, with what to give ``instead``."""
+    from nnwarp.errors import ParameterError
+    from nnwarp.mesh.io import MESHIO_READ_SUFFIXES, WRITE_SUFFIXES
+    from nnwarp.scene import Scene
+
+    suffix = Path(path.removesuffix(".gz")).suffix.lower()
+    if suffix in (*MESHIO_READ_SUFFIXES, *WRITE_SUFFIXES, ".veg"):
+        raise ParameterError(f"{path}: a mesh file, not a scene (.toml); {instead}")
+    return Scene.from_toml(path)
+
+
 def _simulate(args: argparse.Namespace) -> int:
+    from nnwarp.errors import ParameterError
+    from nnwarp.nn.nets import net_file
     from nnwarp.scene import Scene, run_scene
 
-    scene = Scene.from_toml(args.scene) if args.scene else Scene()
+    scene = _scene_file(args.scene, f"give it as --mesh {args.scene}") if args.scene else Scene()
     given = {k: getattr(args, k) for k in SIMULATE_FLAGS if hasattr(args, k)}
     if "out" in given:
         given["folder"] = given.pop("out")
+    if given.get("net", "shipped") != "shipped":  # a file, or a shipped net by name
+        given["net"] = str(net_file(given["net"]))
     device = getattr(args, "device", None)
     # --device cpu: the torch step on the CPU; no --device: numpy
     device = "cpu" if device is None else ("torch-cpu" if device == "cpu" else device)
     scene = scene.with_overrides(**given)
+    if scene.colliders and device != "cpu":
+        on = " on the CPU" if args.device == "cpu" else ""
+        raise ParameterError(
+            f"[[colliders]]: contact runs with the numpy step only, and --device {args.device}"
+            f" runs NNWarp's torch step{on}: drop --device"
+        )
     if "on_residual" in given and scene.method.max_residual is None:
-        from nnwarp.errors import ParameterError
-
         raise ParameterError(
             f"--on-residual {given['on_residual']} acts on frames over a threshold: give"
             " --max-residual R (or [method] max_residual in the scene)"
@@ -599,15 +672,21 @@ def _simulate(args: argparse.Namespace) -> int:
     _write_json(args.json, figures)
     if result.stopped:
         print(f"nnwarp: stopped early: {result.stopped}", file=sys.stderr)
+        net = scene.method.net
+        if net != "shipped" and not result.stopped.startswith("interrupted"):
+            print(
+                f"nnwarp: the net {net} may be the cause too (one written with train --force?):"
+                f" check it with nnwarp evaluate --net {net}",
+                file=sys.stderr,
+            )
         return 1
     return 0
 
 
 def _solve(args: argparse.Namespace) -> int:
-    from nnwarp.scene import Scene
     from nnwarp.solve import solve_scene
 
-    scene = Scene.from_toml(args.scene)
+    scene = _scene_file(args.scene, f'name it in a scene: [mesh] path = "{args.scene}"')
     progress = None if args.quiet else (lambda line: print(line, flush=True))
     result = solve_scene(scene, args.method, args.out, progress)
     figures = result.summary()
@@ -773,7 +852,10 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         help=f"{' | '.join(METHOD_NAMES)} (default: {d.method.name})",
     )
     si.add_argument(
-        "--net", **opt, help=f'NNWarp net file (.npz) or "shipped" (default: {d.method.net})'
+        "--net",
+        **opt,
+        help=f'NNWarp\'s net: a file (.npz), a shipped net ({NET_NAMES}) or "shipped" (that'
+        f" of --material) (default: {d.method.net})",
     )
     si.add_argument(
         "--material", **opt, help=f"material of full FEM / the net (default: {d.material.model})"
@@ -851,11 +933,12 @@ def _isomorphism(args: argparse.Namespace) -> int:
         run_isomorphism_study,
         to_json,
     )
-    from nnwarp.nn.netfile import load_net
-    from nnwarp.nn.nets import load_shipped_net
+    from nnwarp.nn.nets import load_net_by_name_or_path, load_shipped_net
 
-    def net(path: str | None, shipped: str):  # noqa: ANN202 - nnwarp.nn.mlp.MLP
-        return load_net(path, expect_material="neo-hookean") if path else load_shipped_net(shipped)
+    def net(spec: str | None, shipped: str):  # noqa: ANN202 - nnwarp.nn.mlp.MLP
+        if spec is None:
+            return load_shipped_net(shipped)
+        return load_net_by_name_or_path(spec, expect_material="neo-hookean")
 
     shapes = parse_shapes(args.shapes) if args.shapes else None
     nets = {
@@ -887,8 +970,12 @@ def _add_isomorphism(sub: argparse._SubParsersAction) -> None:
         " and two nets on generated shapes, each checked for a domain graph isomorphic"
         " to the training T's (nnwarp.evaluate.isomorphism).",
     )
-    iso.add_argument("--t-net", default=None, help="T net (.npz); default the shipped one")
-    iso.add_argument("--beam-net", default=None, help="beam net (.npz); default the shipped one")
+    iso.add_argument(
+        "--t-net", default=None, help="T net: a file or a shipped net; default neo-hookean-T"
+    )
+    iso.add_argument(
+        "--beam-net", default=None, help="beam net: a file or a shipped net; default neo-hookean"
+    )
     iso.add_argument(
         "--shapes",
         default=None,
@@ -957,8 +1044,15 @@ def build_parser() -> argparse.ArgumentParser:
     size.add_argument(
         "--max-volume", type=float, default=None, help="TetGen only: largest tet volume"
     )
-    mt.add_argument("--min-ratio", type=float, default=1.5, help="radius-edge quality bound")
-    mt.add_argument("--mesher", choices=("auto", "tetgen", "ftetwild"), default="auto")
+    mt.add_argument(
+        "--min-ratio", type=float, default=None, help="TetGen's radius-edge bound (default 1.5)"
+    )
+    mt.add_argument(
+        "--mesher",
+        choices=("auto", "tetgen", "ftetwild"),
+        default="auto",
+        help="auto: TetGen, else fTetWild where TetGen fails",
+    )
     mt.add_argument("--quiet", action="store_true", help="no progress lines")
     mt.set_defaults(func=_mesh_tetrahedralize)
     _add_mesh_domains(msub)
@@ -969,7 +1063,10 @@ def build_parser() -> argparse.ArgumentParser:
         "generate", help="generate (or resume) a training set", formatter_class=HELP
     )
     g.add_argument(
-        "--material", default="neo-hookean", choices=["corotational", "stvk", "neo-hookean"]
+        "--material",
+        default="neo-hookean",
+        choices=["corotational", "stvk", "neo-hookean"],
+        help="full FEM's material of the poses (the net's)",
     )
     g.add_argument(
         "--poses",
@@ -988,20 +1085,30 @@ def build_parser() -> argparse.ArgumentParser:
         default="x > 2.9",
         help="anchor DOF file (authors' format) or a predicate like 'x > 2.9'",
     )
-    g.add_argument("--workers", type=int, default=1, help="local worker processes")
-    g.add_argument("--dask-scheduler", default=None, help="Dask scheduler address")
-    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--workers", type=int, default=None, help="local worker processes (default: 1)")
+    g.add_argument(
+        "--dask-scheduler",
+        default=None,
+        help="Dask scheduler address (tcp://host:port): its workers run the fields"
+        " (default: none, local processes)",
+    )
+    g.add_argument("--seed", type=int, default=0, help="seed: the generation's only randomness")
     g.add_argument("--steps", type=int, default=20, help="poses per force field at most")
-    g.add_argument("--young", type=float, default=TRAINING_YOUNG)
+    g.add_argument("--young", type=float, default=TRAINING_YOUNG, help="Young's modulus, Pa")
     g.add_argument(
         "--max-displacement",
         type=float,
         default=2.0,
         help="cap of max |u| on the unit-sphere-scaled model",
     )
-    g.add_argument("--poisson-min", type=float, default=0.2)
-    g.add_argument("--poisson-max", type=float, default=0.45)
-    g.add_argument("--circular-fraction", type=float, default=0.2)
+    g.add_argument("--poisson-min", type=float, default=0.2, help="smallest Poisson's ratio drawn")
+    g.add_argument("--poisson-max", type=float, default=0.45, help="largest Poisson's ratio drawn")
+    g.add_argument(
+        "--circular-fraction",
+        type=float,
+        default=0.2,
+        help="share of the force fields that are circular (the others directional)",
+    )
     g.add_argument(
         "--directions",
         choices=("octant", "sphere", "tension"),
@@ -1018,7 +1125,7 @@ def build_parser() -> argparse.ArgumentParser:
         " rotations (the paper's), or the fixed point a = K^-1 R(a)^T f that static NNWarp"
         " warps (stable when a slender body is pulled along its axis)",
     )
-    g.add_argument("--fields-per-shard", type=int, default=4)
+    g.add_argument("--fields-per-shard", type=int, default=4, help="force fields per shard file")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_data_generate, outputs={"out": "folder"})
 
@@ -1032,10 +1139,10 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="hidden layer widths (default: the paper's for the material)",
     )
-    t.add_argument("--epochs", type=int, default=10)
-    t.add_argument("--lr", type=float, default=1e-3)
-    t.add_argument("--batch-size", type=int, default=1024)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--epochs", type=int, default=10, help="passes over the training poses")
+    t.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
+    t.add_argument("--batch-size", type=int, default=1024, help="per-node samples per Adam step")
+    t.add_argument("--seed", type=int, default=0, help="seed of the weights and the shuffling")
     t.add_argument(
         "--force",
         action="store_true",
@@ -1046,13 +1153,20 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="ignore an interrupted run's <out stem>.checkpoint.npz and start from epoch 1",
     )
-    t.add_argument("--quiet", action="store_true")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_train)
 
     ev = sub.add_parser("evaluate", help="accuracy of a net against full FEM", formatter_class=HELP)
-    ev.add_argument("--net", default=None, help="net file (.npz); default the shipped net")
     ev.add_argument(
-        "--material", default="neo-hookean", help="shipped net to use when --net is not given"
+        "--net",
+        default=None,
+        help=f"net file (.npz) or a shipped net ({NET_NAMES}); default: the shipped net of"
+        " --material",
+    )
+    ev.add_argument(
+        "--material",
+        default=None,
+        help="the shipped net of this material, when no --net is given (default: neo-hookean)",
     )
     ev.add_argument(
         "--dataset",
@@ -1103,8 +1217,9 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument(
         "--net",
         default=None,
-        help="NNWarp's net: a file (.npz), 'shipped' (the material's shipped net), or"
-        " 'auto': the nnwarp row is chosen among the beam net, the family net and, in a"
+        help="NNWarp's net: a file (.npz), a shipped net by name (" + NET_NAMES + "),"
+        " 'shipped' (the material's shipped net), or 'auto': the nnwarp row is chosen"
+        " among the beam net, the family net and, in a"
         " static comparison with --domains or a *.domains.txt for the mesh beside it,"
         " substructured NNWarp, by the smallest error estimate of their static poses"
         " (default: auto with --static on a mesh that is not a beam, else shipped)",
@@ -1121,12 +1236,14 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("float32", "float64"),
         help="precision of NNWarp's net (float32: the fast path, ~1e-7 relative)",
     )
-    co.add_argument("--frames", type=int, default=100)
-    co.add_argument("--dt", type=float, default=defaults.DT)
+    co.add_argument(
+        "--frames", type=int, default=None, help="frames of the run, not --static (default: 100)"
+    )
+    co.add_argument("--dt", type=float, default=defaults.DT, help="time step, s")
     co.add_argument("--integrator", default=defaults.INTEGRATOR, help="implicit-euler or newmark")
-    co.add_argument("--young", type=float, default=defaults.YOUNG)
-    co.add_argument("--poisson", type=float, default=defaults.POISSON)
-    co.add_argument("--density", type=float, default=defaults.DENSITY)
+    co.add_argument("--young", type=float, default=defaults.YOUNG, help="Young's modulus, Pa")
+    co.add_argument("--poisson", type=float, default=defaults.POISSON, help="Poisson's ratio")
+    co.add_argument("--density", type=float, default=defaults.DENSITY, help="kg/m^3")
     co.add_argument("--rayleigh", default=",".join(map(str, defaults.RAYLEIGH)), help="alpha,beta")
     co.add_argument(
         "--damping",
@@ -1136,7 +1253,9 @@ def build_parser() -> argparse.ArgumentParser:
         " each step (rotation invariant, as VegaFEM's implicit Newmark), or rest K0",
     )
     co.add_argument(
-        "--gravity", default=",".join(map(str, defaults.GRAVITY)), help="gravity acceleration x,y,z"
+        "--gravity",
+        default=None,
+        help="gravity acceleration x,y,z (default: " + ",".join(map(str, defaults.GRAVITY)) + ")",
     )
     co.add_argument(
         "--direction", default=None, help="x,y,z of a uniform body force instead of gravity"
@@ -1150,8 +1269,8 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument(
         "--timing-frames",
         type=int,
-        default=20,
-        help="with --static: frames stepped per method for its frame time",
+        default=None,
+        help="with --static: frames stepped per method for its frame time (default: 20)",
     )
     co.add_argument(
         "--refine",
@@ -1188,7 +1307,9 @@ def build_parser() -> argparse.ArgumentParser:
     co.set_defaults(func=_compare, outputs={"json": "file", "out": "folder"})
 
     be = sub.add_parser("bench", help="the paper's Table 1 timings", formatter_class=HELP)
-    be.add_argument("--models", default="beam,dragon,armadillo")
+    be.add_argument(
+        "--models", default="beam,dragon,armadillo", help="comma-separated models timed"
+    )
     be.add_argument(
         "--frames",
         type=int,
@@ -1244,13 +1365,17 @@ def build_parser() -> argparse.ArgumentParser:
     vi.add_argument(
         "--anchors", default=None, help="anchor DOF file or predicate (default as in compare)"
     )
-    vi.add_argument("--net", default=None, help="net file (.npz); default the shipped net")
+    vi.add_argument(
+        "--net",
+        default=None,
+        help=f"net file (.npz) or a shipped net ({NET_NAMES}); default: that of --material",
+    )
     vi.add_argument(
         "--material", default="neo-hookean", help="shipped net to use; a --net must be for it"
     )
-    vi.add_argument("--young", type=float, default=defaults.YOUNG)
-    vi.add_argument("--poisson", type=float, default=defaults.POISSON)
-    vi.add_argument("--dt", type=float, default=defaults.DT)
+    vi.add_argument("--young", type=float, default=defaults.YOUNG, help="Young's modulus, Pa")
+    vi.add_argument("--poisson", type=float, default=defaults.POISSON, help="Poisson's ratio")
+    vi.add_argument("--dt", type=float, default=defaults.DT, help="time step, s (implicit Euler)")
     vi.add_argument("--gravity", action="store_true", help="also apply gravity")
     vi.add_argument(
         "--pull",
@@ -1288,7 +1413,41 @@ def _negative_lists(argv: list[str]) -> list[str]:
     return out
 
 
+def _format_warning(message: Warning | str, *args: object, **kwargs: object) -> str:
+    """A warning as the command line shows it: no source line, no code echo."""
+    return f"nnwarp: warning: {message}\n"
+
+
+def _stdout_is_a_pipe() -> bool:
+    try:
+        return stat.S_ISFIFO(os.fstat(sys.stdout.fileno()).st_mode)
+    except (OSError, ValueError):  # no file descriptor (io.UnsupportedOperation is both)
+        return False
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command: its exit status (2 on a bad input, 130/143 on Ctrl-C/SIGTERM).
+
+    Warnings read ``nnwarp: warning: ...`` while it runs (``warnings.formatwarning`` is
+    put back after); output piped into a reader that stops early (``| head``) ends the
+    command quietly, with status 1, as Python's documentation advises for SIGPIPE."""
+    formatwarning = warnings.formatwarning
+    warnings.formatwarning = _format_warning
+    try:
+        try:
+            return _main(argv)
+        finally:
+            warnings.formatwarning = formatwarning
+            sys.stdout.flush()  # a closed pipe raises here, not at the interpreter's exit
+    except BrokenPipeError:
+        if not _stdout_is_a_pipe():  # some other pipe broke: not the reader going away
+            raise
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # the final flush at exit writes nowhere
+        return 1
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(_negative_lists(sys.argv[1:] if argv is None else list(argv)))
     # SIGTERM stops a command like Ctrl-C does: worker pools are stopped, finished work

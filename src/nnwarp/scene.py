@@ -28,7 +28,7 @@ from nnwarp.contact.bodies import MultiBodyCheck, MultiBodySimulator, surface_di
 from nnwarp.contact.colliders import Collider
 from nnwarp.contact.simulator import ContactSimulator
 from nnwarp.contact.tables import ColliderSpec, parse_colliders
-from nnwarp.errors import NNWarpError, ParameterError, SimulationError, Terminated
+from nnwarp.errors import NetFileError, NNWarpError, ParameterError, SimulationError, Terminated
 from nnwarp.fem.loads import (
     CircularField,
     DirectionalField,
@@ -37,6 +37,7 @@ from nnwarp.fem.loads import (
     PointForces,
     Pressure,
     Traction,
+    surface_faces,
 )
 from nnwarp.fem.materials import material_by_name
 from nnwarp.files import prepare_output_folder
@@ -51,10 +52,11 @@ from nnwarp.mesh.anchors import (
 from nnwarp.mesh.generate import BEAM_KINDS, SPLITS, beam_shape_domains, quarter_annulus
 from nnwarp.mesh.io import read_mesh
 from nnwarp.mesh.load import load_constrained, mesh_file
+from nnwarp.mesh.shipped import present
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.netfile import load_net
-from nnwarp.nn.nets import load_shipped_net
+from nnwarp.nn.nets import SHIPPED, load_shipped_net, net_file, shipped_name
 from nnwarp.sim import setup as defaults
 from nnwarp.sim.dynamics_fix import AUTO, DYNAMICS_FIX_CHOICES
 from nnwarp.sim.integrators import integrator_by_name
@@ -356,6 +358,8 @@ class Scene:
         values : any of mesh, anchors, resolution (mesh); material, young, poisson,
             density; method, net; integrator, dt, rayleigh; folder, frames, gif (output).
             ``mesh`` is a file or a beam generator name. The values are checked as in a file.
+            With ``[[bodies]]`` they set every body's value (``resolution``: every
+            generated body's); ``mesh`` and ``anchors`` are refused.
         """
         tables = {
             "mesh": ("path", "anchors", "resolution", "domains", "workers"),
@@ -374,27 +378,36 @@ class Scene:
         for key, value in values.items():
             if value is None:
                 continue
+            if self.bodies and key in ("mesh", "anchors"):
+                where = f"{self.source}: " if self.source is not None else ""
+                raise ParameterError(
+                    f"{where}[[bodies]]: --{key} cannot set every body's {key} (each body has"
+                    f" its own mesh); set it in each body's [bodies.mesh]"
+                )
             table, name = alias.get(key, (None, key))
             if table is None:
                 table = next((t for t, ks in tables.items() if key in ks), None)
                 if table is None:
                     raise ParameterError(f"unknown scene setting {key!r}")
             if table == "mesh" and name == "path":
-                data["mesh"].pop("path", None)
-                data["mesh"].pop("generator", None)
+                for k in ("path", "generator", "radii", "height"):
+                    data["mesh"].pop(k, None)
                 kind = "box" if value == "beam" else value
                 if kind in BEAM_KINDS:
                     data["mesh"]["generator"] = value
                 else:  # from the working directory, or a shipped mesh by name
                     data["mesh"]["path"] = str(Path(mesh_file(value)).resolve())
+                    data["mesh"].pop("resolution", None)  # a generator's
+                    data["mesh"].pop("split", None)
                 continue
             # Paths given on the command line are relative to the working directory.
             is_file = name in ("anchors", "domains") and Path(value).is_file()
             if name == "folder" or is_file or (name == "net" and value != "shipped"):
                 value = str(Path(value).resolve())
             data[table][name] = value
-            if table in ("material", "method") or (table == "mesh" and name == "resolution"):
-                for body in data.get("bodies", []):  # the command line sets every body's
+            for body in data.get("bodies", []):  # the command line sets every body's
+                generated = name == "resolution" and "path" not in body["mesh"]
+                if table in ("material", "method") or generated:
                     body[table][name] = value
         return Scene.from_dict(data, self.source)
 
@@ -437,7 +450,9 @@ def _clean(d: dict[str, Any]) -> dict[str, Any]:
 
 def _mesh_dict(m: MeshSpec) -> dict[str, Any]:
     """A ``[mesh]`` table as TOML-like data."""
-    mesh = _clean({"anchors": m.anchors, "resolution": m.resolution, "domains": m.domains})
+    mesh = _clean({"anchors": m.anchors, "domains": m.domains})
+    if m.path is None:
+        mesh["resolution"] = list(m.resolution)
     if m.workers != 1:
         mesh["workers"] = m.workers
     mesh.update({"path": m.path} if m.path is not None else {"generator": m.generator})
@@ -512,6 +527,14 @@ def _vector(v: Any, n: int, where: str, key: str, integer: bool = False) -> tupl
     return tuple(int(x) for x in v) if integer else tuple(float(x) for x in v)
 
 
+def _nonzero(v: Any, where: str, key: str) -> tuple:
+    """A (3,) vector that is not zero (a direction or an axis)."""
+    out = _vector(v, 3, where, key)
+    if not any(out):
+        raise ParameterError(f"{where}{key} must not be zero, got {list(out)}")
+    return out
+
+
 def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
     w = f"{where}[mesh] "
     keys = (
@@ -542,6 +565,8 @@ def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
     if not 0 < radii[0] < radii[1]:
         raise ParameterError(f"{w}radii must be [inner, outer] with 0 < inner < outer")
     height = _number(d, "height", MeshSpec.height, w, positive=True)
+    if path is not None and "resolution" in d:
+        raise ParameterError(f"{w}resolution belongs to a generator, not to a mesh file (path)")
     resolution = _vector(d.get("resolution", [24, 4, 4]), 3, w, "resolution", integer=True)
     if min(resolution) < 1:
         raise ParameterError(f"{w}resolution must be positive, got {list(resolution)}")
@@ -604,6 +629,11 @@ def _method(d: dict[str, Any], where: str) -> MethodSpec:
         raise ParameterError(
             f"{w}on_residual must be one of {', '.join(ON_RESIDUAL)}, got {on_residual!r}"
         )
+    if on_residual != "warn" and max_residual is None:
+        raise ParameterError(
+            f"{w}on_residual = {on_residual!r} acts on frames over a threshold: give"
+            " max_residual = R too (on the command line: give --max-residual R)"
+        )
     if on_residual == "refine" and name != "nnwarp":
         raise ParameterError(f"{w}on_residual = 'refine' needs the nnwarp method, not {name!r}")
     fix = _str(d, "dynamics_fix", MethodSpec.dynamics_fix, w)
@@ -652,12 +682,12 @@ def _forces(entries: Any, where: str) -> tuple[ForceSpec, ...]:
         elif kind == "directional":
             if "direction" not in e:
                 raise ParameterError(f"{w}directional force needs direction = [x, y, z]")
-            p["direction"] = list(_vector(e["direction"], 3, w, "direction"))
+            p["direction"] = list(_nonzero(e["direction"], w, "direction"))
             p["magnitude"] = _number(e, "magnitude", 1.0, w)
         elif kind == "circular":
             if "axis" not in e:
                 raise ParameterError(f"{w}circular force needs axis = [x, y, z]")
-            p["axis"] = list(_vector(e["axis"], 3, w, "axis"))
+            p["axis"] = list(_nonzero(e["axis"], w, "axis"))
             if "center" in e:
                 p["center"] = list(_vector(e["center"], 3, w, "center"))
             p["magnitude"] = _number(e, "magnitude", 1.0, w)
@@ -677,7 +707,9 @@ def _forces(entries: Any, where: str) -> tuple[ForceSpec, ...]:
             else:
                 p["pressure"] = _number(e, "pressure", 0.0, w)
         else:
-            if ("nodes" in e) == ("near" in e):
+            if "nodes" in e and "near" in e:
+                raise ParameterError(f"{w}point force: give nodes or near, not both")
+            if "nodes" not in e and "near" not in e:
                 raise ParameterError(f"{w}point force needs nodes = [...] or near = [x, y, z]")
             if "nodes" in e:
                 nodes = e["nodes"]
@@ -791,6 +823,9 @@ def _bodies(data: dict[str, Any], where: str) -> tuple[BodySpec, ...]:
             if table == "mesh" and ("path" in own or "generator" in own):
                 merged.pop("path", None)
                 merged.pop("generator", None)
+            if table == "mesh" and "path" in own:  # the scene's generator keys are not its
+                for key in ("resolution", "split", "radii", "height"):
+                    merged.pop(key, None)
             tables[table] = {**merged, **own}
         mesh = _mesh(tables["mesh"], f"{label} ")
         if mesh.domains is not None:
@@ -879,27 +914,62 @@ def load_scene_mesh(scene: Scene) -> tuple[TetMesh, np.ndarray]:
     return _scene_mesh(scene)[:2]
 
 
-def _scene_mesh(scene: Scene) -> tuple[TetMesh, np.ndarray, np.ndarray]:
+def _scene_mesh(
+    scene: Scene, body: BodySpec | None = None
+) -> tuple[TetMesh, np.ndarray, np.ndarray]:
     """Mesh, (k,) anchors and (j,) fixed DOFs of ``[mesh]`` (an anchor DOF file's
-    partially fixed nodes; no DOF otherwise)."""
+    partially fixed nodes; no DOF otherwise); for a ``[[bodies]]`` entry, the mesh moved
+    by its offset (and named after it) before the anchors are taken."""
     m = scene.mesh
     where = f"{scene.source}: " if scene.source is not None else ""
     none = np.zeros(0, dtype=np.int64)
     if m.path is None and m.generator == ANNULUS:
         mesh = quarter_annulus(m.radii[0], m.radii[1], m.height, m.resolution, name=ANNULUS)
-        if m.anchors is None:
-            return mesh, none, none
-        if Path(scene.resolve(m.anchors)).is_file():
-            return (mesh, *constraints_from_file(scene.resolve(m.anchors), mesh))
-        return mesh, constraint_nodes(mesh, m.anchors, f"{where}[mesh] anchors: "), none
-    spec = mesh_file(scene.resolve(m.path), m.path) if m.path is not None else m.generator
-    anchors = m.anchors
-    if anchors is not None and Path(scene.resolve(anchors)).is_file():
-        anchors = scene.resolve(anchors)
-    if anchors is None and m.path is not None and scene.constraints:
-        # [[constraints]] are the supports: no <mesh>.constraint.txt is guessed
-        return read_mesh(spec), none, none
-    return load_constrained(spec, anchors, m.resolution, m.split)
+        anchors, dofs = none, none
+    elif m.path is None:
+        mesh, anchors, dofs = load_constrained(m.generator, None, m.resolution, m.split)
+    else:
+        spec = mesh_file(scene.resolve(m.path), m.path)
+        if not present(Path(spec)):
+            folder = "the scene's folder" if scene.source is not None else "the working directory"
+            raise ParameterError(
+                f"{where}[mesh] path: no mesh file {Path(spec).absolute()} (a relative path"
+                f" is looked for in {folder}), nor a shipped mesh named {m.path!r}"
+            )
+        if m.anchors is None and not scene.constraints:  # the <mesh>.constraint.txt
+            try:
+                mesh, anchors, dofs = load_constrained(spec)
+            except ParameterError as exc:
+                raise ParameterError(f"{where}[mesh] anchors: {exc}") from None
+        else:  # [[constraints]] alone are the supports: no anchor file is guessed
+            mesh, anchors, dofs = read_mesh(spec), none, none
+    if body is not None:  # the file's numbering kept: point-force ids are the file's
+        X = mesh.X + np.asarray(body.offset)
+        mesh = TetMesh(X, mesh.tets, body.name, node_map=mesh.node_map, index_base=mesh.index_base)
+    if m.anchors is None:
+        return mesh, anchors, dofs
+    file = Path(scene.resolve(m.anchors))
+    if file.is_file():
+        return (mesh, *constraints_from_file(file, mesh))
+    return mesh, _anchor_nodes(mesh, m.anchors, file, f"{where}[mesh] anchors: "), none
+
+
+def _anchor_nodes(mesh: TetMesh, text: str, file: Path, what: str) -> np.ndarray:
+    """The nodes of an anchor predicate (`constraint_nodes`), not all of them; ``file``
+    is where an anchor file of that name was looked for."""
+    if not any(c in text for c in "<>"):
+        raise ParameterError(
+            f"{what}no anchor file {file.absolute()} (a relative path is taken from the"
+            " scene's folder), and not a condition like 'x > 2.9'"
+        )
+    try:
+        parse_predicate(text)
+    except ParameterError as exc:
+        raise ParameterError(f"{what}{exc}") from None
+    nodes = constraint_nodes(mesh, text, what)
+    if nodes.size == mesh.n_nodes:
+        raise ParameterError(f"{what}{text!r} selects all {mesh.n_nodes} nodes; none would move")
+    return nodes
 
 
 def scene_constraints(scene: Scene, mesh: TetMesh) -> tuple[np.ndarray, tuple[Prescribed, ...]]:
@@ -928,15 +998,17 @@ def scene_constraints(scene: Scene, mesh: TetMesh) -> tuple[np.ndarray, tuple[Pr
     return np.unique(np.concatenate(dofs)), tuple(moving)
 
 
-def scene_setup(scene: Scene) -> Setup:
+def scene_setup(scene: Scene, body: BodySpec | None = None) -> Setup:
     """The scene's `nnwarp.sim.setup.Setup`: body (anchors and ``[[constraints]]``,
-    moving ones included), stepping and loads."""
-    mesh, anchors, dofs = _scene_mesh(scene)
+    moving ones included), stepping and loads; ``body``: the scene is that
+    ``[[bodies]]`` entry's (`_body_setup`), its mesh moved by the entry's offset."""
+    where = f"{scene.source}: " if scene.source is not None else ""
+    mesh, anchors, dofs = _scene_mesh(scene, body)
     fixed, moving = scene_constraints(scene, mesh)
     dofs = np.union1d(dofs, fixed).astype(np.int64)
     mat, integ = scene.material, scene.integrator
     try:
-        body = Body(
+        solid = Body(
             mesh,
             anchors,
             mat.model,
@@ -947,10 +1019,13 @@ def scene_setup(scene: Scene) -> Setup:
             prescribed=moving,
         )
     except ParameterError as exc:
-        where = f"{scene.source}: " if scene.source is not None else ""
         raise ParameterError(f"{where}[[constraints]]: {exc}") from None
+    table = "[[bodies.forces]]" if body is not None and body.forces is not None else "[[forces]]"
+    for i, f in enumerate(scene.forces):  # a surface load's where must select a triangle
+        if f.type in ("traction", "pressure"):
+            surface_faces(mesh, f.params["where"], f"{where}{table} #{i + 1} ({f.type})")
     loads = tuple(f.to_field(mesh) for f in scene.forces)
-    return Setup(body, Stepping(integ.name, integ.dt, integ.rayleigh), loads)
+    return Setup(solid, Stepping(integ.name, integ.dt, integ.rayleigh), loads)
 
 
 def scene_domains(scene: Scene, mesh: TetMesh, anchors: np.ndarray) -> Domains:
@@ -962,19 +1037,54 @@ def scene_domains(scene: Scene, mesh: TetMesh, anchors: np.ndarray) -> Domains:
         return Domains.from_labels(mesh, decompose(mesh, anchors=anchors), anchors)
     if spec == "generator":
         if scene.mesh.path is not None:
-            raise ParameterError("[mesh] domains = 'generator' needs a generated beam shape")
+            where = f"{scene.source}: " if scene.source is not None else ""
+            raise ParameterError(f"{where}[mesh] domains = 'generator' needs a generated beam")
         kind = "box" if scene.mesh.generator == "beam" else scene.mesh.generator
         return Domains.from_labels(mesh, beam_shape_domains(kind, scene.mesh.resolution), anchors)
     return Domains.from_file(mesh, scene.resolve(spec), anchors)
 
 
-def _net(scene: Scene) -> MLP | None:
-    """NNWarp's net of the scene: the shipped one of its material or its ``[method] net``."""
+def substructured_simulator(scene: Scene, setup: Setup, options: BuildOptions) -> Simulator:
+    """Substructured NNWarp of a scene with ``[mesh] domains`` (`build_substructured`).
+
+    Raises
+    ------
+    ParameterError
+        On per-component or moving constraints (``[[constraints]]``, or an anchor
+        file's partly fixed nodes), which it does not hold; names the file and the keys.
+    """
+    body = setup.body
+    if body.constrained or body.moving is not None:
+        where = f"{scene.source}: " if scene.source is not None else ""
+        what = "[[constraints]]" if scene.constraints else "[mesh] anchors (partly fixed nodes)"
+        raise ParameterError(
+            f"{where}[mesh] domains cannot be used with {what}: substructured NNWarp holds"
+            " whole anchored nodes only, not per-component or moving constraints; drop"
+            f" [mesh] domains or {what}"
+        )
+    domains = scene_domains(scene, setup.mesh, setup.anchors)
+    return build_substructured(setup, options, domains, scene.mesh.workers)
+
+
+def scene_net(scene: Scene) -> MLP | None:
+    """NNWarp's net of the scene: the shipped one of its material or its ``[method] net``
+    (None for a method without a net)."""
     if scene.method.name not in ("nnwarp", "rotated"):
         return None
     if scene.method.net == "shipped":
         return load_shipped_net(scene.material.model)
-    return load_net(scene.resolve(scene.method.net), expect_material=scene.material.model)
+    where = f"{scene.source}: " if scene.source is not None else ""
+    path = Path(scene.resolve(scene.method.net))
+    if not path.is_file() and shipped_name(scene.method.net) is None:
+        raise NetFileError(
+            f"{where}[method] net",
+            f"no network file {path.absolute()} (a relative path is taken from the scene's folder)"
+            f" and no shipped net of that name ({', '.join(SHIPPED)})",
+        )
+    try:
+        return load_net(net_file(path, scene.method.net), expect_material=scene.material.model)
+    except NetFileError as exc:
+        raise NetFileError(f"{where}[method] net", str(exc)) from None
 
 
 def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
@@ -996,7 +1106,7 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
     setup = scene_setup(scene)
     # a scene's NNWarp evaluates its net and solves its step exactly (float64)
     options = BuildOptions(
-        net=_net(scene),
+        net=scene_net(scene),
         net_dtype="float64",
         solve_dtype="float64",
         refine=scene.method.refine,
@@ -1021,15 +1131,22 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
                 f"[mesh] domains: substructured NNWarp has no physics check or refinement"
                 f" yet; drop [method] {what} (--refine, --max-residual) or [mesh] domains"
             )
-        domains = scene_domains(scene, setup.mesh, setup.anchors)
-        sim = build_substructured(setup, options, domains, scene.mesh.workers)
+        sim = substructured_simulator(scene, setup, options)
     else:
         sim = build(scene.method.name, setup, options)
     if scene.colliders:
-        if scene.mesh.domains is not None or device != "cpu":
-            raise ParameterError("[[colliders]]: contact runs unsubstructured on the CPU only")
+        where = f"{scene.source}: " if scene.source is not None else ""
+        if scene.mesh.domains is not None:
+            raise ParameterError(
+                f"{where}[[colliders]]: contact runs unsubstructured; drop [mesh] domains"
+            )
+        if device != "cpu":
+            raise ParameterError(
+                f"{where}[[colliders]]: contact runs with the numpy step (device 'cpu'),"
+                f" not device {device!r}"
+            )
         colliders = [c.build(scene.resolve) for c in scene.colliders]
-        _check_clear_of_colliders(setup.mesh, colliders, "[mesh] ")
+        _check_clear_of_colliders(setup.mesh, colliders, f"{where}[mesh] ")
         sim = ContactSimulator(sim, colliders)
     return SceneSetup(scene, setup, sim, setup.forces(), time.perf_counter() - t0)
 
@@ -1043,24 +1160,10 @@ def _body_setup(scene: Scene, b: BodySpec, label: str) -> tuple[Scene, Setup]:
         colliders=(), bodies=(),
     )  # fmt: skip
     try:
-        base = scene_setup(one)
-        rest = base.mesh
-        mesh = TetMesh(  # the file's numbering kept: point-force ids are the file's
-            rest.X + np.asarray(b.offset),
-            rest.tets,
-            name=b.name,
-            node_map=rest.node_map,
-            index_base=rest.index_base,
-        )
-        anchors = base.body.anchors
-        spec = b.mesh.anchors
-        if spec is not None and not Path(scene.resolve(spec)).is_file():
-            anchors = constraint_nodes(mesh, spec, "[mesh] anchors: ")
-        body = replace(base.body, mesh=mesh, anchors=anchors)
-        loads = tuple(f.to_field(mesh) for f in forces)
-    except ParameterError as exc:
-        raise ParameterError(f"{label}: {exc}") from None
-    return one, Setup(body, base.stepping, loads)
+        return one, scene_setup(one, b)
+    except ParameterError as exc:  # (the scene file named once, in the label)
+        where = f"{scene.source}: " if scene.source is not None else ""
+        raise ParameterError(f"{label}: {str(exc).removeprefix(where)}") from None
 
 
 def _build_bodies(scene: Scene, device: str, t0: float) -> SceneSetup:
@@ -1068,41 +1171,39 @@ def _build_bodies(scene: Scene, device: str, t0: float) -> SceneSetup:
     where = f"{scene.source}: " if scene.source is not None else ""
     if device != "cpu":
         raise ParameterError(f"{where}[[bodies]]: several bodies run on the CPU only")
-    setups, sims = [], []
-    for i, b in enumerate(scene.bodies):
-        label = f"{where}[[bodies]] #{i + 1} ({b.name})"
-        one, setup = _body_setup(scene, b, label)
+    labels = [f"{where}[[bodies]] #{i + 1} ({b.name})" for i, b in enumerate(scene.bodies)]
+    ones, setups = zip(
+        *(_body_setup(scene, b, label) for b, label in zip(scene.bodies, labels, strict=True)),
+        strict=True,
+    )
+    colliders = [c.build(scene.resolve) for c in scene.colliders]
+    for setup, label in zip(setups, labels, strict=True):
+        _check_clear_of_colliders(setup.mesh, colliders, f"{label}: ")
+    X = np.vstack([s.mesh.X for s in setups])
+    overlap = _rest_overlap([s.mesh for s in setups])  # before they are joined into one mesh
+    if overlap > 1e-9 * float(np.linalg.norm(X.max(axis=0) - X.min(axis=0))):
+        raise ParameterError(
+            f"{where}[[bodies]] offset: the bodies overlap at rest (by {overlap:.3g});"
+            " move them apart"
+        )
+    sims = []
+    for b, one, setup in zip(scene.bodies, ones, setups, strict=True):
         options = BuildOptions(
-            net=_net(one),
+            net=scene_net(one),
             net_dtype="float64",
             solve_dtype="float64",
             refine=b.method.refine,
             device=device,
             dynamics_fix=b.method.dynamics_fix,
         )
-        setups.append(setup)
         sims.append(build(b.method.name, setup, options))
-    frictions = [b.friction for b in scene.bodies]
-    colliders = [c.build(scene.resolve) for c in scene.colliders]
-    for b, one in zip(scene.bodies, setups, strict=True):
-        _check_clear_of_colliders(one.mesh, colliders, f"{where}[[bodies]] {b.name}: ")
     sim = MultiBodySimulator(
         sims,
         [s.body.density for s in setups],
         colliders,
-        frictions,
+        [b.friction for b in scene.bodies],
         names=[b.name for b in scene.bodies],
     )
-    overlap = max(
-        sim.penetration(sim.init_state(), colliders=False),
-        _interior_overlap([s.mesh for s in setups]),
-    )
-    if overlap > 1e-9 * _size(sim.mesh):
-        sim.close()
-        raise ParameterError(
-            f"{where}[[bodies]] offset: the bodies overlap at rest (by {overlap:.3g});"
-            " move them apart"
-        )
     forces = np.vstack([s.forces() for s in setups])
     return SceneSetup(scene, setups[0], sim, forces, time.perf_counter() - t0, bodies=tuple(setups))
 
@@ -1291,21 +1392,21 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     return result
 
 
-def _interior_overlap(meshes: list[TetMesh], samples: int = 2000) -> float:
-    """The deepest any body's tet centroids (at most ``samples`` of them, evenly taken)
-    lie inside another body at rest, >= 0: bodies on top of each other, which the
-    surface-node check misses (their surface nodes lie on each other's surface)."""
+def _rest_overlap(meshes: list[TetMesh], samples: int = 2000) -> float:
+    """The deepest any body's surface nodes or tet centroids (at most ``samples`` of
+    them, evenly taken) lie inside another body at rest, >= 0 (the centroids see bodies
+    on top of each other, whose surface nodes lie on each other's surface)."""
     deepest = 0.0
     for i, a in enumerate(meshes):
         pick = np.linspace(0, a.n_tets - 1, min(samples, a.n_tets)).astype(np.int64)
-        centroids = a.X[a.tets[pick]].mean(axis=1)
+        points = np.vstack([a.X[a.boundary_nodes], a.X[a.tets[pick]].mean(axis=1)])
         for j, b in enumerate(meshes):
             lo, hi = b.X.min(axis=0), b.X.max(axis=0)
-            near = np.all((centroids >= lo) & (centroids <= hi), axis=1)
+            near = np.all((points >= lo) & (points <= hi), axis=1)
             if i == j or not near.any():
                 continue
             faces = np.asarray(b.boundary_faces, dtype=np.int64)
-            d = surface_distance(centroids[near], b.X, faces)[0]
+            d = surface_distance(points[near], b.X, faces)[0]
             deepest = max(deepest, float(-d.min()))
     return deepest
 

@@ -39,8 +39,7 @@ from nnwarp.errors import NNWarpError, ParameterError
 from nnwarp.fem.stress import cauchy_stress, green_strain, nodal_average, von_mises
 from nnwarp.files import atomic_write_with, prepare_output_folder
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.nn.netfile import load_net
-from nnwarp.scene import Scene, scene_domains, scene_setup
+from nnwarp.scene import Scene, scene_domains, scene_net, scene_setup, substructured_simulator
 from nnwarp.sim.registry import build, parse_methods
 from nnwarp.sim.residual import Residual, setup_check
 from nnwarp.sim.simulator import BuildOptions
@@ -128,10 +127,21 @@ def solve_scene(
     t0 = time.perf_counter()
     auto = method == "auto"
     (name,) = parse_methods(["nnwarp" if auto else (method or scene.method.name)])
+    where = f"{scene.source}: " if scene.source is not None else ""
+    if scene.bodies:
+        raise ParameterError(
+            f"{where}[[bodies]]: a static solve takes the one body of [mesh]; nnwarp simulate"
+            " runs several bodies"
+        )
     if scene.colliders:
         raise ParameterError(
-            "[[colliders]]: contact is resolved in time steps only; settle the scene with"
-            " nnwarp simulate instead of a static solve"
+            f"{where}[[colliders]]: contact is resolved in time steps only; settle the scene"
+            " with nnwarp simulate instead of a static solve"
+        )
+    if scene.mesh.domains is not None and name != "nnwarp":
+        raise ParameterError(
+            f"{where}[mesh] domains: substructuring runs the nnwarp method, not {name!r} (which"
+            " solves the whole body); drop [mesh] domains or use --method nnwarp or auto"
         )
     out = prepare_output_folder(
         Path(folder) if folder is not None else scene.resolve(scene.output.folder),
@@ -140,7 +150,7 @@ def solve_scene(
     setup = scene_setup(scene)
     net = None
     if name in ("nnwarp", "rotated") and scene.method.net != "shipped":
-        net = load_net(scene.resolve(scene.method.net), expect_material=scene.material.model)
+        net = scene_net(scene)
     forces = setup.forces()
     stability = _buckling_check(setup, forces, name)
     choice = None
@@ -158,17 +168,9 @@ def solve_scene(
         options = BuildOptions(net=net, net_dtype="float64", progress=progress)
         if scene.mesh.domains is None:
             sim = build(name, setup, options)
-        elif name == "nnwarp":  # substructured, settled (it was plain NNWarp before)
-            from nnwarp.substructure.simulate import build_substructured
-
-            domains = scene_domains(scene, setup.mesh, setup.anchors)
-            sim = build_substructured(setup, options, domains, scene.mesh.workers)
+        else:  # substructured nnwarp, settled (it was plain NNWarp before)
+            sim = substructured_simulator(scene, setup, options)
             name = "nnwarp (substructured)"
-        else:
-            raise ParameterError(
-                f"[mesh] domains: substructuring runs the nnwarp method, not {name!r} (which"
-                " solves the whole body); drop [mesh] domains or use --method nnwarp or auto"
-            )
         try:
             u, converged = sim.equilibrium(forces)
         finally:

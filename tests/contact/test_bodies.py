@@ -4,6 +4,7 @@ its plane and NNWarp stays within 10 % of full FEM; the stacked state; bad [[bod
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -107,7 +108,11 @@ def test_surface_distance_of_a_box_is_exact_with_barycentric_closest_points():
             "[[constraints]] cannot be used with [[bodies]]",
         ),
         (
-            {"bodies": [{"method": {"name": "nnwarp", "on_residual": "refine"}}]},
+            {
+                "bodies": [
+                    {"method": {"name": "nnwarp", "max_residual": 0.1, "on_residual": "refine"}}
+                ]
+            },
             "[[bodies]] #1 (body1) [method] on_residual = 'refine' cannot",
         ),
     ],
@@ -126,8 +131,33 @@ def test_bodies_that_overlap_at_rest_are_refused(offset):
     data["bodies"][1]["offset"] = offset
     if offset is None:
         data["bodies"][1].pop("offset")
-    with pytest.raises(ParameterError, match=r"\[\[bodies\]\] offset: the bodies overlap"):
-        build_simulator(Scene.from_dict(data))
+    with warnings.catch_warnings():  # no internal "duplicate nodes" warning before it
+        warnings.simplefilter("error")
+        with pytest.raises(ParameterError, match=r"\[\[bodies\]\] offset: the bodies overlap"):
+            build_simulator(Scene.from_dict(data))
+
+
+def test_a_body_anchor_predicate_is_taken_after_its_offset():
+    """It was also evaluated on the unmoved mesh first, where it could select nothing."""
+    data = _scene()
+    data["bodies"][1]["mesh"]["anchors"] = "y < -2.0"  # the lower body's bottom face
+    built = build_simulator(Scene.from_dict(data))
+    lower = built.bodies[1].mesh
+    assert lower.name == "lower" and np.all(lower.X[built.bodies[1].anchors, 1] < -2.0)
+
+
+@pytest.mark.parametrize("option", ["mesh", "anchors"])
+def test_mesh_options_are_refused_with_bodies(option, tmp_path, capsys):
+    """``simulate beam_on_beam.toml --mesh T`` (or ``--anchors``) ran and ignored it."""
+    from nnwarp.cli import main
+
+    scene = SLAB.with_name("beam_on_beam.toml")
+    value = "T" if option == "mesh" else "x > 2.9"
+    with pytest.raises(ParameterError, match=rf"\[\[bodies\]\]: --{option} cannot set"):
+        Scene.from_toml(scene).with_overrides(**{option: value})
+    args = ["simulate", str(scene), "--frames", "2", f"--{option}", value, "--out", str(tmp_path)]
+    assert main([*args, "--quiet"]) == 2
+    assert f"--{option} cannot set every body's" in capsys.readouterr().err
 
 
 def test_a_two_body_scene_runs_writes_one_series_and_round_trips(tmp_path):

@@ -218,6 +218,26 @@ def test_missing_and_unknown(tmp_path: Path) -> None:
         read_mesh(tmp_path / "none.1")
 
 
+def test_a_surface_read_as_a_tet_mesh_points_to_tetrahedralize() -> None:
+    """It said "unknown mesh format or file not found" of a surface file."""
+    bunny = CLASSIC / "bunny.off.gz"
+    with pytest.raises(MeshFileError, match=r"\.off is a triangle surface, not a tet mesh"):
+        read_mesh(bunny)
+    with pytest.raises(MeshFileError, match=f"nnwarp mesh tetrahedralize {re.escape(str(bunny))}"):
+        read_mesh(bunny)
+
+
+def test_a_folder_given_as_the_output_mesh_is_named_a_folder(tmp_path: Path) -> None:
+    """It said "unknown extension ''"."""
+    from nnwarp.mesh.io import check_mesh_output
+
+    with pytest.raises(ParameterError, match="it is a folder; give a mesh file, e.g."):
+        check_mesh_output(tmp_path)
+    (tmp_path / "odd.vtu").mkdir()
+    with pytest.raises(ParameterError, match="odd.vtu: it is a folder"):
+        check_mesh_output(tmp_path / "odd.vtu")
+
+
 def test_meshio_file_without_tets(tmp_path: Path) -> None:
     import meshio
 

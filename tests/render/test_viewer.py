@@ -143,3 +143,23 @@ def test_view_with_a_scene_refuses_the_mesh_options(capsys):
     assert main(["view", scene, "--young", "5e4", "--gravity"]) == 2
     err = capsys.readouterr().err
     assert "a scene sets its own model; --gravity, --young apply to a mesh" in err
+
+
+def test_the_scripted_pull_of_a_scene_without_anchors_takes_a_free_node(tmp_path, monkeypatch):
+    """Lamé's cylinder has no fully anchored node, only symmetry planes and plane strain:
+    the screenshot ended in "zero-size array to reduction operation minimum"."""
+    from nnwarp.render import viewer as module
+    from nnwarp.scene import Scene, build_simulator
+
+    viewer = module.scene_viewer(build_simulator(Scene.from_toml(SCENES / "lame_cylinder.toml")))
+    assert not len(viewer.anchors) and len(viewer.fixed_dofs)
+    node = viewer.pulled_node()
+    x, y, _ = viewer.mesh.X[node]  # the outer wall, midway between the planes x = 0, y = 0
+    np.testing.assert_allclose([np.hypot(x, y), np.arctan2(y, x)], [2.0, np.pi / 4], atol=0.1)
+    ps = FakePolyscope()
+    monkeypatch.setattr(module, "_polyscope", lambda: ps)
+    path = module.run_viewer(viewer, screenshot=tmp_path / "lame.png", frames=2)
+    assert path.read_bytes() == b"png"
+    assert viewer.state.u[node, 1] < 0  # pulled down, its y free
+    beam = make_viewer("beam", anchors="x > 2.9")  # with anchors: the node farthest from them
+    assert beam.mesh.X[beam.pulled_node(), 0] == beam.mesh.X[:, 0].min()

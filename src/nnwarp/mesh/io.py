@@ -54,6 +54,8 @@ from nnwarp.files import atomic_path, prepare_output_file
 from nnwarp.mesh.tetmesh import TetMesh
 
 MESHIO_READ_SUFFIXES = (".msh", ".mesh", ".vtu", ".vtk")
+SURFACE_SUFFIXES = (".obj", ".off", ".stl", ".ply")
+"""Triangle-surface files (`nnwarp.mesh.surface`): not tet meshes; `_resolve` says so."""
 WRITE_SUFFIXES = (".vtu", ".vtk", ".msh", ".node", ".ele")
 
 _Lines = list[tuple[int, list[str]]]
@@ -538,6 +540,12 @@ def _resolve(path: str | os.PathLike[str]) -> tuple[str, Path]:
         return "tetgen", p
     if suffix in MESHIO_READ_SUFFIXES:
         return "meshio", p
+    if suffix in SURFACE_SUFFIXES:
+        raise MeshFileError(
+            p,
+            f"{suffix} is a triangle surface, not a tet mesh: fill it with tets first, e.g."
+            f" nnwarp mesh tetrahedralize {path} {p.stem}.vtu",
+        )
     raise MeshFileError(
         p,
         "unknown mesh format or file not found; expected .node/.ele (or their basename),"
@@ -701,6 +709,10 @@ def check_mesh_output(path: str | os.PathLike[str]) -> Path:
     """
 
     p = Path(path)
+    if p.is_dir():
+        raise ParameterError(
+            f"cannot write {p}: it is a folder; give a mesh file, e.g. {p / 'mesh.vtu'}"
+        )
     if p.suffix.lower() not in WRITE_SUFFIXES:
         raise ParameterError(
             f"cannot write {p}: unknown extension {p.suffix!r}, expected one of"

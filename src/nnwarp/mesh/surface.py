@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.errors import MeshError, MeshFileError
-from nnwarp.mesh.io import drop_unused_nodes, on_disk, read_file_bytes
+from nnwarp.mesh.io import SURFACE_SUFFIXES, drop_unused_nodes, on_disk, read_file_bytes
 
 __all__ = [
     "SURFACE_SUFFIXES",
@@ -36,8 +36,6 @@ __all__ = [
     "read_surface",
     "surface_area",
 ]
-
-SURFACE_SUFFIXES = (".obj", ".off", ".stl", ".ply")
 
 Surface = tuple[np.ndarray, np.ndarray]
 """(V (p,3) float64 positions, F (q,3) int64 triangles)."""

@@ -7,7 +7,8 @@ the grabbed point's depth); NNWarp takes one step per drawn frame. The force doe
 depend on the moving node's position, so the explicit coupling cannot go unstable. With
 "drag pushes" unchecked the mouse orbits the camera instead. Without a display,
 `run_viewer(..., screenshot=FILE)` renders one frame with polyscope's EGL backend
-after a scripted pull on the node farthest from the anchors.
+after a scripted pull on the node farthest from the anchors (or, in a scene with none,
+from the nodes held in more components: `DragViewer.pulled_node`).
 
 A scene (`scene_viewer`, ``nnwarp view SCENE.toml``) brings its own simulator: its
 method, loads, ``[[bodies]]`` side by side and ``[[colliders]]``, which are drawn as
@@ -29,8 +30,7 @@ from nnwarp.fem.loads import Gravity, PointForces
 from nnwarp.files import atomic_write_with
 from nnwarp.mesh.load import load_mesh
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.nn.netfile import load_net
-from nnwarp.nn.nets import load_shipped_net
+from nnwarp.nn.nets import load_net_by_name_or_path, load_shipped_net
 from nnwarp.render.export import collider_meshes
 from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
@@ -65,6 +65,8 @@ class DragViewer:
     young : Young's modulus used to scale `pull`.
     forces : (n,3) constant nodal loads (a scene's); replaces `gravity`.
     anchors : (k,) anchored nodes, drawn as points; default the simulator's.
+    fixed_dofs : (j,) DOFs ``3 * node + component`` held besides the anchors' (a
+        symmetry plane, plane strain); the scripted pull (`pulled_node`) avoids them.
     colliders : static colliders the simulator keeps the body out of, drawn; default
         the simulator's own (``simulator.colliders``), if any.
     """
@@ -77,6 +79,7 @@ class DragViewer:
         young: float = YOUNG,
         forces: np.ndarray | None = None,
         anchors: np.ndarray | None = None,
+        fixed_dofs: np.ndarray | None = None,
         colliders: Any = None,
     ) -> None:
         self.sim = simulator
@@ -87,6 +90,7 @@ class DragViewer:
         h = float(np.linalg.norm(mesh.X[e[:, 0]] - mesh.X[e[:, 1]], axis=1).mean())
         self.k = float(pull) * float(young) * h
         self.anchors = np.asarray(simulator.anchors if anchors is None else anchors, dtype=int)
+        self.fixed_dofs = np.asarray([] if fixed_dofs is None else fixed_dofs, dtype=int)
         self.colliders = tuple(
             getattr(simulator, "colliders", ()) if colliders is None else colliders
         )
@@ -115,6 +119,25 @@ class DragViewer:
     def positions(self) -> np.ndarray:
         """(n,3) current deformed positions."""
         return self.mesh.X + self.state.u
+
+    def pulled_node(self) -> int:
+        """The boundary node the scripted pull drags: among the boundary nodes held in
+        the fewest components, the one farthest from the nodes held in more (the anchors,
+        where there are some); where no node is held in more, the one farthest from the
+        body's centre."""
+        from scipy.spatial import cKDTree
+
+        X = self.mesh.X
+        held = np.zeros(len(X), dtype=int)
+        np.add.at(held, self.fixed_dofs // 3, 1)
+        held[self.anchors] = 3
+        nodes = self.mesh.boundary_nodes
+        free = nodes[held[nodes] == held[nodes].min()]
+        more = X[held > held[nodes].min()]
+        if not len(more):
+            more = self.mesh.bounding_sphere[0][None, :]
+        far = cKDTree(more).query(X[free])[0]
+        return int(free[np.argmax(far)])
 
     def nearest_surface_node(self, p: np.ndarray) -> int:
         """The boundary node nearest a point (3,) in the current pose."""
@@ -209,8 +232,8 @@ def run_viewer(
     ----------
     viewer : the simulator with its drag force.
     screenshot : image file (.png); when given, no window opens: the node farthest
-        from the anchors is pulled down by 0.3 bounding radii for `frames` steps, the
-        frame is rendered with EGL and written atomically.
+        from the anchors (`DragViewer.pulled_node`) is pulled down by 0.3 bounding radii
+        for `frames` steps, the frame is rendered with EGL and written atomically.
     frames : steps before the screenshot.
 
     Returns
@@ -222,9 +245,7 @@ def run_viewer(
     surf = _register(ps, viewer)
     if screenshot is not None:
         mesh = viewer.mesh
-        anchors = mesh.X[viewer.anchors]
-        far = np.linalg.norm(mesh.X[:, None, :] - anchors[None, :, :], axis=2).min(axis=1)
-        node = int(mesh.boundary_nodes[np.argmax(far[mesh.boundary_nodes])])
+        node = viewer.pulled_node()
         r = mesh.bounding_sphere[1]
         viewer.pull_node(node, mesh.X[node] + np.array([0.0, -0.3 * r, 0.0]))
         for _ in range(frames):
@@ -271,14 +292,17 @@ def make_viewer(
     Parameters
     ----------
     mesh, anchors : see `nnwarp.mesh.load.load_mesh`.
-    net : net file (.npz); default the shipped net of `material`.
+    net : net file (.npz) or a shipped net's name; default the shipped net of `material`.
     material, young, poisson : the net's material and the linear model's constants.
     dt : time step (implicit Euler), with the default Rayleigh damping
         (`nnwarp.sim.setup.RAYLEIGH`).
     gravity, pull : see `DragViewer`.
     """
     tet, nodes = load_mesh(mesh, anchors)
-    mlp = load_net(net, expect_material=material) if net else load_shipped_net(material)
+    if net:
+        mlp = load_net_by_name_or_path(net, expect_material=material)
+    else:
+        mlp = load_shipped_net(material)
     setup = Setup(Body(tet, nodes, material, young, poisson), Stepping(dt=dt))
     sim = build("nnwarp", setup, BuildOptions(net=mlp, net_dtype="float64"))
     return DragViewer(sim, gravity=gravity, pull=pull, young=young)
@@ -286,20 +310,19 @@ def make_viewer(
 
 def scene_viewer(built: Any, pull: float = 0.03) -> DragViewer:
     """A `DragViewer` over a built scene (`nnwarp.scene.build_simulator`'s result): its
-    simulator (contact and ``[[bodies]]`` included), its loads, every body's anchors in
-    the stacked numbering, its colliders; the drag scaled by the first body's Young's
-    modulus."""
+    simulator (contact and ``[[bodies]]`` included), its loads, every body's anchors and
+    held DOFs in the stacked numbering, its colliders; the drag scaled by the first body's
+    Young's modulus."""
     sim = built.simulator
-    if built.bodies:
-        first = np.cumsum([0, *(b.mesh.n_nodes for b in built.bodies)])[:-1]
-        anchors = np.concatenate([b.anchors + o for b, o in zip(built.bodies, first, strict=True)])
-    else:
-        anchors = built.setup.anchors
+    bodies = built.bodies or (built.setup,)
+    first = np.cumsum([0, *(b.mesh.n_nodes for b in bodies)])[:-1]
+    pairs = list(zip(bodies, first, strict=True))
     return DragViewer(
         sim,
         pull=pull,
         young=built.setup.body.young,
         forces=built.forces,
-        anchors=anchors,
+        anchors=np.concatenate([b.anchors + o for b, o in pairs]),
+        fixed_dofs=np.concatenate([b.body.fixed_dofs + 3 * o for b, o in pairs]),
         colliders=getattr(sim, "colliders", ()),
     )
