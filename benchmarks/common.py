@@ -35,6 +35,7 @@ __all__ = [
     "DOMAIN_FILES",
     "MODELS",
     "PAPER",
+    "add_suite_options",
     "check_json",
     "count",
     "keep_partial",
@@ -192,6 +193,32 @@ def listed(item: Callable[[str], object], length: int | None = None) -> Callable
 levels = listed(number(0.0, strict=True))
 """An argparse type: comma-separated deformation levels (max |u| of linear elasticity
 over the bounding-box diagonal), each a number > 0."""
+
+
+def add_suite_options(ap: argparse.ArgumentParser, models: str = "beam shape,table") -> None:
+    """The generalization suite's case options (`nnwarp.evaluate.generalization`):
+    --models (names or groups, checked by `suite_models` once --meshes is known), --loads,
+    --levels and --meshes."""
+    from nnwarp.evaluate.generalization import LEVELS, LOADS
+
+    ap.add_argument("--models", default=models, help="comma-separated model names or groups")
+    ap.add_argument(
+        "--loads",
+        type=names(LOADS, "load"),
+        default=",".join(LOADS),
+        help=f"comma-separated loads ({','.join(LOADS)})",
+    )
+    ap.add_argument(
+        "--levels",
+        type=levels,
+        default=",".join(f"{v:g}" for v in LEVELS),
+        help="comma-separated levels, each > 0",
+    )
+    ap.add_argument(
+        "--meshes",
+        default=str(mesh_path("nnwarp-authors").parent),
+        help="folder with nnwarp-authors/ and classic/",
+    )
 
 
 def suite_models(ap: argparse.ArgumentParser, known: list, wanted: str, what: str = "") -> list:

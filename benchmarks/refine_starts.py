@@ -37,12 +37,11 @@ import time
 from pathlib import Path
 
 from common import (
+    add_suite_options,
     check_json,
     count,
     keep_partial,
-    levels,
     machine,
-    names,
     parser,
     run,
     suite_models,
@@ -50,15 +49,12 @@ from common import (
 )
 from nnwarp.evaluate.compare import CompareConfig, build_simulator
 from nnwarp.evaluate.generalization import (
-    LEVELS,
-    LOADS,
     REFINED_GOAL,
     load_field,
     models,
     run_case,
 )
 from nnwarp.evaluate.metrics import relative_l2
-from nnwarp.mesh.shipped import mesh_path
 from nnwarp.sim.refine import RefineOptions
 
 STARTS = ("nnwarp", "family", "substructured", "rotated", "linear")
@@ -173,30 +169,11 @@ def table(cases: list[dict], after: int | None = None) -> list[str]:
 def main() -> None:
     """Run the cases and print the rules' table."""
     p = parser(__doc__)
-    p.add_argument(
-        "--models", default="beam shape,table", help="comma-separated model names or groups"
-    )
-    p.add_argument(
-        "--loads",
-        type=names(LOADS, "load"),
-        default=",".join(LOADS),
-        help=f"comma-separated loads ({','.join(LOADS)})",
-    )
-    p.add_argument(
-        "--levels",
-        type=levels,
-        default=",".join(f"{v:g}" for v in LEVELS),
-        help="comma-separated levels, each > 0",
-    )
+    add_suite_options(p)
     p.add_argument(
         "--iterations", type=count(1), default=10, help="refinement iterations from each start"
     )
     p.add_argument("--json", default=None, help="write the cases to this JSON file")
-    p.add_argument(
-        "--meshes",
-        default=str(mesh_path("nnwarp-authors").parent),
-        help="folder with nnwarp-authors/ and classic/",
-    )
     args = p.parse_args()
     check_json(args.json)
     chosen = suite_models(p, models(Path(args.meshes)), args.models)

@@ -43,21 +43,19 @@ import numpy as np
 import torch
 
 from common import (
+    add_suite_options,
     check_json,
     count,
     keep_partial,
-    levels,
     machine,
-    names,
     parser,
     run,
     suite_models,
     write_json,
 )
 from nnwarp.evaluate.compare import CompareConfig, build_simulator
-from nnwarp.evaluate.generalization import LEVELS, LOADS, load_field, models, run_case
+from nnwarp.evaluate.generalization import load_field, models, run_case
 from nnwarp.evaluate.metrics import relative_l2
-from nnwarp.mesh.shipped import mesh_path
 from nnwarp.nn.netfile import load_net
 from nnwarp.nn.train import TorchMLP
 from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame
@@ -186,21 +184,7 @@ def summary_line(label: str, ratios: list[float], labels: list[str]) -> str:
 def main() -> None:
     """Run the cases, fit each size and print the table."""
     p = parser(__doc__)
-    p.add_argument(
-        "--models", default="beam shape,table", help="comma-separated model names or groups"
-    )
-    p.add_argument(
-        "--loads",
-        type=names(LOADS, "load"),
-        default=",".join(LOADS),
-        help=f"comma-separated loads ({','.join(LOADS)})",
-    )
-    p.add_argument(
-        "--levels",
-        type=levels,
-        default=",".join(f"{v:g}" for v in LEVELS),
-        help="comma-separated levels, each > 0",
-    )
+    add_suite_options(p)
     p.add_argument(
         "--hidden", type=sizes, default="16x16,64x64x64", help="net sizes, comma-separated"
     )
@@ -217,11 +201,6 @@ def main() -> None:
     )
     p.add_argument("--threads", type=count(1), default=2, help="torch threads")
     p.add_argument("--json", default=None, help="write the cases' errors to this JSON file")
-    p.add_argument(
-        "--meshes",
-        default=str(mesh_path("nnwarp-authors").parent),
-        help="folder with nnwarp-authors/ and classic/",
-    )
     args = p.parse_args()
     check_json(args.json)
     nets = {  # read before the cases: a bad file is an error now, not after them
