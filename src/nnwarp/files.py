@@ -21,6 +21,8 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
+
 from nnwarp.errors import ParameterError
 
 __all__ = [
@@ -241,9 +243,12 @@ def atomic_write_with(path: Path | str, writer: Callable[[str], object]) -> None
 
 
 def json_safe(data: object) -> object:
-    """``data`` with every non-finite float (an error against a zero reference, an
-    unknown buckling factor, a diverged run's errors) as None: JSON has no inf or NaN
-    (``json.dumps`` would write ``NaN`` or ``Infinity``, which JSON readers refuse)."""
+    """``data`` as JSON data: numpy scalars and arrays as numbers and lists, and every
+    non-finite float (an error against a zero reference, an unknown buckling factor, a
+    diverged run's errors) as None: JSON has no inf or NaN (``json.dumps`` would write
+    ``NaN`` or ``Infinity``, which JSON readers refuse)."""
+    if isinstance(data, np.generic | np.ndarray):
+        data = data.tolist()
     if isinstance(data, float):
         return data if math.isfinite(data) else None
     if isinstance(data, dict):
@@ -254,16 +259,9 @@ def json_safe(data: object) -> object:
 
 
 def write_json(path: Path | str, data: object) -> Path:
-    """Write ``data`` as indented JSON to ``path``, atomically (`atomic_path`), with
-    non-finite numbers as null (`json_safe`) and numpy scalars and arrays as numbers and
-    lists. Returns the path."""
-
-    def plain(obj: object) -> object:
-        if hasattr(obj, "tolist"):  # a numpy scalar or array
-            return obj.tolist()
-        raise TypeError(f"{type(obj).__name__} is not JSON data")
-
-    plain_data = json.loads(json.dumps(data, default=plain))  # NaN and inf come back as floats
-    text = json.dumps(json_safe(plain_data), indent=1, allow_nan=False)
+    """Write ``data`` as indented JSON to ``path``, atomically (`atomic_path`), as
+    `json_safe` makes it (non-finite numbers as null, numpy values as numbers and
+    lists). Returns the path."""
+    text = json.dumps(json_safe(data), indent=1, allow_nan=False)
     atomic_write_bytes(path, text.encode())
     return Path(path)

@@ -103,6 +103,7 @@ __all__ = [
     "StableNeoHookean",
     "lame_parameters",
     "material_by_name",
+    "material_class",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -536,6 +537,12 @@ MATERIAL_NAMES: tuple[str, ...] = tuple(_REGISTRY)
 """Every name (aliases included) that `material_by_name` accepts."""
 
 
+def material_class(name: str) -> type[_LameMaterial] | None:
+    """The material class a name means (`MATERIAL_NAMES`, case-insensitive), or None:
+    aliases such as "corot" and "corotational" give the same class."""
+    return _REGISTRY.get(str(name).strip().lower())
+
+
 def material_by_name(name: str, E: float, nu: float) -> Material:
     """Build a material from its name, Young's modulus and Poisson's ratio.
 
@@ -555,8 +562,7 @@ def material_by_name(name: str, E: float, nu: float) -> Material:
     ParameterError
         For an unknown name (the message lists the valid ones) or bad E, nu.
     """
-    key = str(name).strip().lower()
-    cls = _REGISTRY.get(key)
+    cls = material_class(name)
     if cls is None:
         valid = ", ".join(repr(n) for n in MATERIAL_NAMES)
         raise ParameterError(f"unknown material {name!r}; valid names: {valid}")

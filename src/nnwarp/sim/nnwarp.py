@@ -31,7 +31,7 @@ import numpy as np
 
 from nnwarp.errors import ParameterError
 from nnwarp.fem.loads import ForceField, Gravity
-from nnwarp.fem.materials import Material, material_by_name
+from nnwarp.fem.materials import Material, material_by_name, material_class
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn import fused as fused_kernels
 from nnwarp.nn.mlp import MLP
@@ -549,9 +549,11 @@ def build_rotated(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
     return _build(setup, options, net.zeroed(), 0, repair=False)  # the bare baseline
 
 
-def _same(material: str) -> str:
-    """A material name without case, '-' or '_' ("Neo_Hookean" is "neohookean")."""
-    return str(material).lower().replace("-", "").replace("_", "")
+def _same(material: str) -> object:
+    """What a material name means: its class (`material_class`: aliases such as "corot"
+    and "neohookean" agree), else the name without case, '-' or '_'."""
+    cls = material_class(str(material).replace("_", "-"))
+    return cls if cls is not None else str(material).lower().replace("-", "").replace("_", "")
 
 
 def _build(
