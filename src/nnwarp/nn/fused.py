@@ -643,6 +643,8 @@ class FusedWarp:
             raise ParameterError(f"parallel must be True, False or 'auto', got {parallel!r}")
         self.parallel = parallel
         self.choice = KernelChoice()
+        # (coverage, (lo, hi)): the range of the last call's coverage box, by identity
+        self._range_of: tuple | None = None
         self.stencil = CurlStencil(frame.gradient.W)
         n = self.stencil.n_nodes
         self.radius = np.ascontiguousarray(
@@ -718,7 +720,12 @@ class FusedWarp:
             raise ParameterError(
                 f"static features must have shape ({n}, {N_FEATURES - 3}), got {static.shape}"
             )
-        lo, hi = _range(coverage)
+        cached = self._range_of
+        if cached is not None and cached[0] is coverage:  # the guard's own box, each frame
+            lo, hi = cached[1]
+        else:
+            lo, hi = _range(coverage)
+            self._range_of = (coverage, (lo, hi))
         u = np.empty_like(a)
         w = np.empty_like(a)
         flags = np.empty(n, dtype=np.uint8)

@@ -182,8 +182,7 @@ def _mass_norms_kernel(
     u0: np.ndarray,
     v0: np.ndarray,
     v1: np.ndarray,
-    out: np.ndarray,
-) -> None:
+) -> tuple[float, float, float, float]:
     s_a = 0.0
     s_u = 0.0
     s_v0 = 0.0
@@ -196,7 +195,7 @@ def _mass_norms_kernel(
         s_u += w * du * du
         s_v0 += w * v0[d] * v0[d]
         s_v1 += w * v1[d] * v1[d]
-    out[0], out[1], out[2], out[3] = s_a, s_u, s_v0, s_v1
+    return s_a, s_u, s_v0, s_v1
 
 
 if _njit_sums is not None:
@@ -214,14 +213,12 @@ def mass_norms(
 ) -> tuple[float, float, float, float]:
     """``(da^T M da, du^T M du, v0^T M v0, v1^T M v1)`` with da = a1 - a0, du = u1 - u0,
     for a lumped mass m (3n,) over all DOFs (zero at the fixed ones) and (n,3) arrays."""
-    flat = [np.ascontiguousarray(x, dtype=np.float64).reshape(-1) for x in (a1, a0, u1, u0, v0, v1)]
+    flat = [np.ravel(np.asarray(x, dtype=np.float64)) for x in (a1, a0, u1, u0, v0, v1)]
     if any(x.size != m.size for x in flat):
         raise ParameterError(
             f"mass_norms: arrays of {[x.size for x in flat]} values for {m.size} DOFs"
         )
-    out = np.empty(4)
-    _mass_norms_kernel(m, *flat, out)
-    return float(out[0]), float(out[1]), float(out[2]), float(out[3])
+    return _mass_norms_kernel(m, *flat)
 
 
 class ImplicitEulerKernels:

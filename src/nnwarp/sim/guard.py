@@ -122,7 +122,7 @@ class CoverageGuard:
         mask = flags != 0
         if ignore is not None:
             mask[ignore] = False
-        count = int(mask.sum())
+        count = int(np.count_nonzero(mask))
         self.per_frame.append(count)
         if count:
             which = np.bitwise_or.reduce(flags[mask])

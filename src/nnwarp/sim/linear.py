@@ -9,6 +9,7 @@ rotate each node's external force back to its rest orientation before the solve.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -45,9 +46,13 @@ def check_forces(forces: np.ndarray, n_nodes: int) -> np.ndarray:
     f = np.asarray(forces, dtype=np.float64)
     if f.shape != (n_nodes, 3):
         raise ParameterError(f"forces must have shape ({n_nodes}, 3), got {f.shape}")
-    if not np.all(np.isfinite(f)):
-        bad = int(np.flatnonzero(~np.isfinite(f).all(axis=1))[0])
-        raise ParameterError(f"force on node {bad} is not finite: {f[bad].tolist()}")
+    # A NaN or inf entry makes the sum non-finite (so does an overflow of finite ones,
+    # which the entry-wise test then clears): one pass without a temporary mask.
+    if not math.isfinite(f.sum()):
+        bad = np.flatnonzero(~np.isfinite(f).all(axis=1))
+        if bad.size:
+            node = int(bad[0])
+            raise ParameterError(f"force on node {node} is not finite: {f[node].tolist()}")
     return f
 
 
@@ -438,12 +443,20 @@ class LinearSimulator(Dynamics):
         The step runs on at most ``blas_threads`` BLAS threads
         (`nnwarp.sim.threads.blas_at_most`), however it is called.
         """
+        f = check_forces(forces, self.mesh.n_nodes)
+        state.check(self.mesh.n_nodes)
+        return self.step_checked(state, f, latent_forces)
+
+    def step_checked(
+        self, state: State, forces: np.ndarray, latent_forces: np.ndarray | None = None
+    ) -> State:
+        """`step` for forces already validated by `check_forces` (a float64 (n,3) array)
+        and a state checked against this mesh (`State.check`): a warped simulator's step
+        validates them once for both (`nnwarp.sim.warped_dynamics`)."""
         with blas_at_most(self.blas_threads):
             return self._step(state, forces, latent_forces)
 
-    def _step(self, state: State, forces: np.ndarray, latent_forces: np.ndarray | None) -> State:
-        f = check_forces(forces, self.mesh.n_nodes)
-        state.check(self.mesh.n_nodes)
+    def _step(self, state: State, f: np.ndarray, latent_forces: np.ndarray | None) -> State:
         if self.force_rotation is not None:
             f = self.force_rotation(state.u, f)
         if latent_forces is not None:

@@ -197,7 +197,7 @@ class NNWarpSimulator(WarpedDynamics):
         # (a, w): the curl of the last warped linear pose, reused by the next step's
         # force rotation, which needs the curl of that very array.
         self._curl_cache: tuple[np.ndarray, np.ndarray] | None = None
-        self._rotated_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._rotated_cache: tuple[np.ndarray, bytes, np.ndarray] | None = None
         young, poisson = linear.get("young", YOUNG), linear.get("poisson", POISSON)
         linear = LinearSimulator(
             mesh,
@@ -242,9 +242,13 @@ class NNWarpSimulator(WarpedDynamics):
         The curl of the pose warped last is reused, and so is the last result for the
         same pose and equal forces: the dynamics fix turns the load at the step's new
         pose (`nnwarp.sim.dynamics_fix.load_turn`), which is the next step's rotation
-        (0.6 ms a frame on the dragon). The result is read-only."""
+        (0.6 ms a frame on the dragon). The result is read-only. The forces are compared
+        by their bytes (a third of `np.array_equal`'s time; a -0.0 for a 0.0 only misses
+        the cache)."""
         done = self._rotated_cache
-        if done is not None and done[0] is a and np.array_equal(done[1], f):
+        f = np.asarray(f, dtype=np.float64)
+        key = f.tobytes()
+        if done is not None and done[0] is a and done[1] == key and done[2].shape == f.shape:
             return done[2]
         cache = self._curl_cache
         fast = self.per_node
@@ -257,7 +261,7 @@ class NNWarpSimulator(WarpedDynamics):
         else:
             fr = fast.rotate(w, f, transpose=True)
         fr.flags.writeable = False
-        self._rotated_cache = (a, np.array(f, dtype=np.float64), fr)
+        self._rotated_cache = (a, key, fr)
         return fr
 
     @property
@@ -379,11 +383,12 @@ class NNWarpSimulator(WarpedDynamics):
             y = self.frame.correction(self.net, x, guard.clamp_range, self.net_dtype)
             outside = guard.record_flags(guard.flags(x), ignore=self.anchors)
             u = self.frame.warp(Q, a, y)
-        self.extrapolated = int(outside.sum())
+        self.extrapolated = int(np.count_nonzero(outside))
         u = guard.apply_fallback(u, a, w, outside)
-        # the fixed DOFs keep the linear state's values: zero, or a prescribed motion's
-        u[self.anchors] = a[self.anchors]
-        u.reshape(-1)[self.partial_dofs] = a.reshape(-1)[self.partial_dofs]
+        # the fixed DOFs (anchors' and partial ones) keep the linear state's values: zero,
+        # or a prescribed motion's
+        fixed = self.linear.assembler.fixed_dofs
+        u.reshape(-1)[fixed] = a.reshape(-1)[fixed]
         return u
 
     def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:

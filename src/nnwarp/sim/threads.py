@@ -69,17 +69,26 @@ def step_threads(sim: object) -> Any:
     return _holding(n, _controller().limit(limits=n, user_api="blas"))
 
 
-@contextmanager
-def blas_at_most(n: int) -> Iterator[None]:
+_NOTHING = nullcontext()
+"""The context `blas_at_most` gives where a limit it needs is held already (reusable)."""
+
+
+def blas_at_most(n: int) -> Any:
     """A context with each BLAS library on at most n threads, the others left alone (set
     back after; the libraries' own get/set calls, cheaper than a `ThreadpoolController`
     limit). Inside `step_threads`, `one_blas_thread` or another `blas_at_most` that
     holds n threads or fewer it does nothing (the nested steps of a run: measured on the
-    beam, the two calls of a step took 28 us of its 0.59 ms before)."""
+    beam, the two calls of a step took 28 us of its 0.59 ms before), and costs one
+    attribute look-up (a shared `nullcontext`, not a generator's context: 3 us less)."""
     held = getattr(_HELD, "limit", None)
     if held is not None and held <= n:
-        yield
-        return
+        return _NOTHING
+    return _lowered(n, held)
+
+
+@contextmanager
+def _lowered(n: int, held: int | None) -> Iterator[None]:
+    """`blas_at_most`'s context where it lowers the libraries' threads to n."""
     global _BLAS_LIBS
     if _BLAS_LIBS is None:
         _BLAS_LIBS = _controller().select(user_api="blas").lib_controllers

@@ -112,7 +112,7 @@ class WarpedDynamics:
         latent = self.linear_state(state)
         fix = self.dynamics_fix
         extra = None if fix is None else fix.latent_forces(self.linear, state, latent)
-        lin = self.linear.step(latent, f, extra)
+        lin = self.linear.step_checked(latent, f, extra)  # f and the state checked here
         t1 = time.perf_counter()
         u = self.warp(lin.u)
         kept: dict[str, np.ndarray] = {}
@@ -122,10 +122,13 @@ class WarpedDynamics:
         self.timings["solve"] += t1 - t0
         self.timings["warp"] += t2 - t1
         self.steps += 1
-        v = (u - state.u) / self.linear.integrator.dt
+        v = np.subtract(u, state.u)
+        np.divide(v, self.linear.integrator.dt, out=v)  # (u - u0) / dt, no temporary
         for array in (u, v, lin.u, lin.v, lin.acc):
             array.flags.writeable = False  # module docstring: the caches go by identity
-        return State(u, v, lin.acc, lin.time, {**self._aux(lin.u, lin.v, lin.acc), **kept})
+        aux = self._aux(lin.u, lin.v, lin.acc)
+        aux.update(kept)
+        return State(u, v, lin.acc, lin.time, aux)
 
     def kinetic_energy(self, state: State) -> float:
         """0.5 v^T M v of the (warped) velocity, with the linear model's mass matrix."""
