@@ -10,8 +10,8 @@ Set-up: the shipped Neo-Hookean net, gravity, E = 1e4, nu = 0.3, density 1, impl
 Euler with dt = 0.01 s, Rayleigh (0.5, 0.01). Full FEM's frames are timed after one
 untimed frame (its first frame also compiles its kernels and analyses its tangent's
 pattern: 337 ms against 9 ms on the beam), as NNWarp's are after `WARMUP_FRAMES`. A
-frame is `NNWarpSimulator.step`; its
-parts are timed again one by one on the same states:
+frame is `NNWarpSimulator.step`, timed in a run that keeps no states (as a user's run);
+its parts are timed again one by one on the states of a second, short run:
 
 - rotation: Rodrigues R^T f from the curl the previous warp computed (the force
   rotation; `NNWarpSimulator` caches that curl);
@@ -27,7 +27,9 @@ parts are timed again one by one on the same states:
 With numba installed the step runs the fused kernels (`nnwarp.nn.fused`,
 `nnwarp.sim.fused_step`): the curl, features, net and warp back are then one pass over
 the nodes, timed as "warp" (curl, features and net are 0), and "rhs" is the compiled
-right-hand side and update.
+right-hand side and update. That pass also rotates the load back at the new pose for the
+next step and the dynamics fix's load turn, so the frame's own rotation is a cache hit:
+"rotation" is 0 and its cost is in "warp".
 
 The step's factor is stored in float32 for the compiled solves (`BuildOptions.solve_dtype`,
 the library's default; their sums stay float64): --solve-dtype float64 times the float64
@@ -87,6 +89,8 @@ NET_DTYPE = ["float32"]  # set from --net-dtype
 SOLVE_DTYPE = ["float32"]  # set from --solve-dtype
 BLAS_THREADS: list[int | None] = [None]  # set from --blas-threads (None: the simulator's)
 DEVICE: list[str | None] = [None]  # set from --device (None: the numpy step)
+PART_STATES = 30
+"""States of a second run on which the parts of a frame are timed one by one."""
 
 
 def _parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> dict[str, float]:
@@ -139,16 +143,17 @@ def _fused_parts(sim: NNWarpSimulator, states: list, f: np.ndarray) -> tuple[dic
         ls = sim.linear_state(state)
         Ku0 = lin.K @ lin.assembler.restrict(ls.u)
         w0 = warp.curl(ls.u)
-        t0 = time.perf_counter()
-        fr = warp.rotate(w0, f, transpose=True)  # on the warp's threads where it runs on them
-        t1 = time.perf_counter()
+        # The step's rotation is the one its previous warp made beside the curl (`FusedWarp`
+        # with forces): a cache hit in the frame, its cost inside "warp" below.
+        fr = warp.rotate(w0, f, transpose=True)
+        t0 = t1 = time.perf_counter()
         rhs = kernels.rhs(fr, ls.u, ls.v, Ku0)
         t2 = time.perf_counter()
         x1 = lin.factor.solve(rhs)
         t3 = time.perf_counter()
         a = kernels.advance(x1, ls.u, ls.v, rhs)[0]
         t4 = time.perf_counter()
-        warp(a, sim.static.array, sim.guard.coverage, sim.guard.clamp_range is not None)
+        warp(a, sim.static.array, sim.guard.coverage, sim.guard.clamp_range is not None, f)
         t5 = time.perf_counter()
         parts = (t1 - t0, t2 - t1 + t4 - t3, t3 - t2, 0.0, 0.0, 0.0, t5 - t4)
         for k, dt in zip(keys, parts, strict=True):
@@ -198,9 +203,14 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
     if BLAS_THREADS[0] is not None:  # else the simulator's own choice (nnwarp.sim.threads)
         sim.blas_threads = BLAS_THREADS[0]
     warm = run_simulation(sim, f, WARMUP_FRAMES)  # caches, the solve's repacking and probe
+    # The frames are timed as a user's run steps them, keeping no states: kept states make
+    # every frame take fresh memory from the system (measured on the dragon: 9.3-9.7 against
+    # 8.6-8.9 ms a frame). The parts are timed on the states of a second run.
+    timed = run_simulation(sim, f, frames, state=warm.state)
+    step_times = timed.seconds
     states: list[State] = []
     keep = lambda k, before, new, g: states.append(before)  # noqa: E731
-    step_times = run_simulation(sim, f, frames, state=warm.state, after_step=keep).seconds
+    run_simulation(sim, f, min(frames, PART_STATES), state=timed.state, after_step=keep)
     step = float(np.median(step_times))
     with step_threads(sim):  # the parts under the same thread count as the frames
         parts, parts_min = (_parts if DEVICE[0] is None else _device_parts)(sim, states, f)

@@ -337,3 +337,50 @@ def test_kernel_choice_of_three_keeps_the_fastest() -> None:
         choice.record(k, cost[k])
     assert sorted(ran) == [0, 0, 0, 1, 1, 1, 2, 2, 2] and choice.probes == 1
     assert choice.chosen == 2 and choice.next() == 2
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_warp_with_forces_rotates_them_in_the_same_pass(authors_beam, parallel) -> None:  # noqa: ANN001
+    """The warp's pass rotates a load back by the pose's curl: the same numbers as the
+    separate rotation, and the warp itself unchanged by it."""
+    mesh, anchors = authors_beam
+    frame = WarpFrame(mesh, anchors)
+    static = frame.static(_gravity(), 0.3).array
+    a = displacement(mesh, 5, 0.4)
+    f = np.random.default_rng(1).normal(size=a.shape)
+    coverage = (np.full(7, -1.0), np.full(7, 1.0))
+    warp = fused.FusedWarp(frame, load_shipped_net("neo-hookean"), np.float64, parallel=parallel)
+    plain = warp(a, static, coverage)
+    u, w, flags, rotated = warp(a, static, coverage, True, f)
+    for x, y in zip((u, w, flags), plain, strict=True):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(rotated, fused.rotate_by_curl(w, f, transpose=True))
+    np.testing.assert_allclose(rotated, rotate_by_curl(w, f, transpose=True), atol=1e-12)
+    assert np.abs(rotated - f).max() > 1e-3  # the poses' curls turn the load
+    with pytest.raises(ParameterError, match="forces must have shape"):
+        warp(a, static, coverage, True, f[:-1])
+
+
+def test_a_step_reuses_the_rotation_its_warp_made(authors_beam, monkeypatch) -> None:  # noqa: ANN001
+    """Under constant forces, neither the dynamics fix's load turn nor the next step
+    rotates the load again: the fused warp did, beside the curl."""
+    mesh, anchors = authors_beam
+    from nnwarp.sim.dynamics_fix import DynamicsFix
+
+    fast, slow = pair(mesh, anchors, load_shipped_net("neo-hookean"), "clamp", np.float64)
+    fast.dynamics_fix = slow.dynamics_fix = DynamicsFix("warp-energy-turn")  # the load turn
+    f = np.zeros((mesh.n_nodes, 3))
+    f[:, 1] = -0.05
+    s_fast, s_slow = fast.step(fast.init_state(), f), slow.step(slow.init_state(), f)
+    calls = []
+    rotate = fast.per_node.rotate
+    monkeypatch.setattr(fast.per_node, "rotate", lambda *a, **k: calls.append(1) or rotate(*a, **k))
+    for _ in range(4):
+        s_fast, s_slow = fast.step(s_fast, f), slow.step(s_slow, f)
+    assert calls == []
+    assert relative(s_fast.u, s_slow.u) < 1e-12
+    g = f.copy()
+    g[:, 0] = 0.01  # other forces: rotated anew, and still the numpy path's step
+    s_fast, s_slow = fast.step(s_fast, g), slow.step(s_slow, g)
+    assert len(calls) == 1
+    assert relative(s_fast.u, s_slow.u) < 1e-12

@@ -259,3 +259,33 @@ def test_a_static_solve_refuses_anchors_that_leave_a_rigid_motion(anchors, free)
     face = np.flatnonzero(mesh.X[:, 0] <= mesh.X[:, 0].min() + 1e-9)
     ok = LinearSimulator(mesh, face[:3], young=1e3, poisson=0.3)  # three, not on a line
     assert np.isfinite(ok.static_solve(f[: mesh.n_nodes])).all()
+
+
+def test_forces_are_checked_for_non_finite_values_but_not_for_a_large_sum() -> None:
+    """`check_forces` finds a NaN or inf by the sum of the forces; a sum that overflows
+    from finite forces is checked entry by entry and passes."""
+    from nnwarp.sim.linear import check_forces
+
+    f = np.zeros((4, 3))
+    f[:, 1] = 1e308  # the sum overflows to inf, every entry is finite
+    np.testing.assert_array_equal(check_forces(f, 4), f)
+    for bad in (np.nan, np.inf, -np.inf):
+        g = f.copy()
+        g[2, 0] = bad
+        with pytest.raises(ParameterError, match="force on node 2 is not finite"):
+            check_forces(g, 4)
+    with pytest.raises(ParameterError, match=r"forces must have shape \(5, 3\)"):
+        check_forces(f, 5)
+
+
+def test_step_checked_steps_as_step_does(beam) -> None:  # noqa: ANN001
+    """The warped simulators' unvalidated entry gives the same state as `step`."""
+    mesh = beam
+    sim = LinearSimulator(mesh, clamped(mesh), young=1e4)
+    f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+    a = sim.step(sim.init_state(), f)
+    b = sim.step_checked(sim.init_state(), f)
+    np.testing.assert_array_equal(a.u, b.u)
+    assert np.abs(a.u).max() > 0
+    with pytest.raises(ParameterError, match="not finite"):
+        sim.step(sim.init_state(), f * np.nan)

@@ -308,13 +308,13 @@ def test_a_warped_step_called_directly_holds_itself_to_one_blas_thread(authors_b
         ReducedNNWarpSimulator(mesh, anchors, net, r=6),
     ):
         seen: list[list[int]] = []
-        plain = sim.warp
+        plain = sim.warp_under  # the warp of a step's new pose
 
-        def spy(a: np.ndarray, plain=plain, seen=seen) -> np.ndarray:  # noqa: ANN001
+        def spy(a: np.ndarray, f: np.ndarray, plain=plain, seen=seen) -> np.ndarray:  # noqa: ANN001
             seen.append(blas_threads())
-            return plain(a)
+            return plain(a, f)
 
-        sim.warp = spy
+        sim.warp_under = spy
         with threadpool_limits(limits=2, user_api="blas"):
             before = blas_threads()
             if not before or max(before) < 2:

@@ -317,12 +317,15 @@ def _warp_block(
     net: tuple,
     tol: float,
     scratch: tuple,
+    forces: np.ndarray,
+    rotated: np.ndarray,
     u: np.ndarray,
     w: np.ndarray,
     flags: np.ndarray,
 ) -> None:
-    """Nodes start .. start+m-1: per node the curl, features, Q and flags, then both net
-    batches over the block, then per node the correction and the warp back."""
+    """Nodes start .. start+m-1: per node the curl (and, for ``forces`` (n,3) not empty,
+    ``rotated_i = exp(-[w_i]_x) forces_i``), features, Q and flags, then both net batches
+    over the block, then per node the correction and the warp back."""
     wflat, woff, bflat, boff, dims, act, coef, relative, floor = net
     X1, X0, H, G, Y1, Y0, Qb, NA, XF = scratch
     n_feat = dims[0]
@@ -330,6 +333,8 @@ def _warp_block(
         i = start + b
         w0, w1, w2 = _curl_node(i, indptr, indices, k, a)
         w[i, 0], w[i, 1], w[i, 2] = w0, w1, w2
+        if forces.shape[0] != 0:  # the load rotated back at this pose (`rotate_by_curl`)
+            _rotate_node(i, w, forces, -1.0, RODRIGUES_TAYLOR_ANGLE, rotated)
         r = radius[i]
         inv = 1.0 / r
         s0, s1, s2 = a[i, 0] * inv, a[i, 1] * inv, a[i, 2] * inv
@@ -442,6 +447,8 @@ def _warp_blocks(
     check: bool,
     net: tuple,
     tol: float,
+    forces: np.ndarray,
+    rotated: np.ndarray,
     u: np.ndarray,
     w: np.ndarray,
     flags: np.ndarray,
@@ -453,7 +460,7 @@ def _warp_blocks(
         start = blk * BLOCK
         _warp_block(
             start, min(BLOCK, n - start), indptr, indices, k, a, radius, static, lo, hi,
-            clamp, check, net, tol, scratch, u, w, flags,
+            clamp, check, net, tol, scratch, forces, rotated, u, w, flags,
         )  # fmt: skip
 
 
@@ -471,14 +478,17 @@ def _warp_kernel(
     check: bool,
     net: tuple,
     tol: float,
+    forces: np.ndarray,
+    rotated: np.ndarray,
     u: np.ndarray,
     w: np.ndarray,
     flags: np.ndarray,
 ) -> None:
     nb = (a.shape[0] + BLOCK - 1) // BLOCK
     _warp_blocks(
-        0, nb, indptr, indices, k, a, radius, static, lo, hi, clamp, check, net, tol, u, w, flags
-    )
+        0, nb, indptr, indices, k, a, radius, static, lo, hi, clamp, check, net, tol,
+        forces, rotated, u, w, flags,
+    )  # fmt: skip
 
 
 def _warp_kernel_parallel(
@@ -494,6 +504,8 @@ def _warp_kernel_parallel(
     check: bool,
     net: tuple,
     tol: float,
+    forces: np.ndarray,
+    rotated: np.ndarray,
     u: np.ndarray,
     w: np.ndarray,
     flags: np.ndarray,
@@ -518,6 +530,8 @@ def _warp_kernel_parallel(
             check,
             net,
             tol,
+            forces,
+            rotated,
             u,
             w,
             flags,
@@ -694,8 +708,9 @@ class FusedWarp:
         static: np.ndarray,
         coverage: tuple[np.ndarray, np.ndarray] | None,
         clamp: bool = True,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Warp a linear displacement.
+        forces: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, ...]:
+        """Warp a linear displacement (and rotate a load back at its pose, in the pass).
 
         Parameters
         ----------
@@ -705,6 +720,11 @@ class FusedWarp:
             flagged; None: nothing is flagged or clamped.
         clamp : clamp the net's inputs into ``coverage`` (the guard's "clamp" and
             "fallback"); False evaluates them unclamped ("warn").
+        forces : (n,3) nodal forces to rotate by the pose's curl, or None. NNWarp's next
+            step rotates its load by the curl of this very pose (Eq. 6), and so does the
+            dynamics fix's load turn (`nnwarp.sim.dynamics_fix.load_turn`): computed
+            here, node by node beside the curl, it costs no pass of its own (the same
+            numbers as `rotate(w, forces, transpose=True)`).
 
         Returns
         -------
@@ -712,6 +732,7 @@ class FusedWarp:
         w : (n,3) the curl of a.
         flags : (n,) uint8, bit q set where feature q of the unclamped input lies
             outside ``coverage`` (all zero without one).
+        rotated : (n,3) ``exp(-[w_i]_x) forces_i``; returned only when ``forces`` is given.
         """
         n = self.n_nodes
         a = _nodal(a, n, "displacement a")
@@ -726,6 +747,11 @@ class FusedWarp:
         else:
             lo, hi = _range(coverage)
             self._range_of = (coverage, (lo, hi))
+        if forces is None:
+            load, rotated = _NO_FORCES, _NO_FORCES
+        else:
+            load = _nodal(forces, n, "forces")
+            rotated = np.empty_like(load)
         u = np.empty_like(a)
         w = np.empty_like(a)
         flags = np.empty(n, dtype=np.uint8)
@@ -742,6 +768,8 @@ class FusedWarp:
             coverage is not None,
             self._net,
             ZERO_TOL,
+            load,
+            rotated,
             u,
             w,
             flags,
@@ -759,7 +787,11 @@ class FusedWarp:
             else:
                 _warp_kernel(*args)
             self.choice.record(kernel, time.perf_counter() - t0)
-        return u, w, flags
+        return (u, w, flags) if forces is None else (u, w, flags, rotated)
+
+
+_NO_FORCES = np.empty((0, 3))
+"""The fused warp's ``forces`` and ``rotated`` when no load is rotated (read by nothing)."""
 
 
 def _range(box: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:

@@ -369,12 +369,27 @@ class NNWarpSimulator(WarpedDynamics):
 
     def warp(self, a: np.ndarray) -> np.ndarray:
         """(n,3) warped displacement for a linear displacement a (n,3)."""
+        return self._warp(a, None)
+
+    def warp_under(self, a: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        """`warp` of a step's new linear pose a (n,3) under its validated forces (n,3):
+        the fused warp also rotates the forces back at a, in its pass over the nodes,
+        which is the rotation the dynamics fix's load turn and the next step under the
+        same forces ask `_rotate_forces` for (cached; beam: 10-30 us a frame)."""
+        return self._warp(a, None if self.per_node is None else forces)
+
+    def _warp(self, a: np.ndarray, forces: np.ndarray | None) -> np.ndarray:
         guard = self.guard
         if self.per_node is not None:
-            u, w, flags = self.per_node(
-                a, self.static.array, guard.coverage, guard.clamp_range is not None
+            out = self.per_node(
+                a, self.static.array, guard.coverage, guard.clamp_range is not None, forces
             )
+            u, w, flags = out[:3]
             self._curl_cache = (a, w)
+            if forces is not None:
+                rotated = out[3]
+                rotated.flags.writeable = False
+                self._rotated_cache = (a, forces.tobytes(), rotated)
             outside = guard.record_flags(flags, ignore=self.anchors)
         else:
             w = self.frame.curl(a)

@@ -444,7 +444,9 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
     modal_seconds : wall time of the modal analysis.
     timings : accumulated seconds over `steps` steps of "rotation" (R^T f), "project"
         (Phi^T f), "modal" (the O(r) update), "reconstruct" (a = Phi q and its
-        velocity and acceleration) and "warp" (curl, features, net, warp back); "solve"
+        velocity and acceleration) and "warp" (curl, features, net, warp back, and with
+        the fused kernels the next step's R^T f under the same forces, so that its
+        "rotation" is a cache hit); "solve"
         is rotation + project + modal + reconstruct, the counterpart of
         `NNWarpSimulator`'s "solve".
 
@@ -517,7 +519,7 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
         t3 = time.perf_counter()
         a, va, acca = red.reconstruct(*q1)
         t4 = time.perf_counter()
-        u = self.warp(a)
+        u = self.warp_under(a, f)  # also the next step's rotation, in the warp's pass
         t5 = time.perf_counter()
         parts = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)
         for k, dt in zip(

@@ -68,6 +68,12 @@ class WarpedDynamics:
         """(n,3) warped displacement of a linear displacement a (n,3)."""
         raise NotImplementedError
 
+    def warp_under(self, a: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        """The warp of a step's new linear pose a (n,3) under the step's validated forces
+        (n,3): `warp` (a subclass may do more in the same pass, as NNWarp rotates the
+        forces for the next step)."""
+        return self.warp(a)
+
     def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:
         """(n,3) the warp of the linear equilibrium K a = f, and True."""
         return self.warp(self.linear.static_solve(forces)), True
@@ -114,7 +120,7 @@ class WarpedDynamics:
         extra = None if fix is None else fix.latent_forces(self.linear, state, latent)
         lin = self.linear.step_checked(latent, f, extra)  # f and the state checked here
         t1 = time.perf_counter()
-        u = self.warp(lin.u)
+        u = self.warp_under(lin.u, f)
         kept: dict[str, np.ndarray] = {}
         if fix is not None:  # the warp sees lin.u only; the fix changes lin.v
             lin, kept = fix.settle(self.linear, state, latent, lin, extra, u, f)
