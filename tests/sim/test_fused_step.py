@@ -116,3 +116,22 @@ def test_low_rank_added_mass_steps_equal_the_numpy_path(beam) -> None:  # noqa: 
         fused_step.ImplicitEulerKernels(
             np.arange(3), np.ones(3), 0.01, (0.1, 0.01), 1, (sp.eye(4), np.eye(4))
         )
+
+
+def test_same_values_is_array_equal() -> None:
+    """`same_values` answers as `np.array_equal` does: a difference in any block, NaN,
+    another shape; -0.0 equals 0.0."""
+    from nnwarp.sim.fused_step import same_values
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(700, 3))
+    assert same_values(x, x.copy())
+    for where in (0, 255, 256, 1000, 2099):  # first, block edges, last
+        y = x.copy()
+        y.reshape(-1)[where] += 1e-300 if x.reshape(-1)[where] == 0 else x.reshape(-1)[where]
+        assert not same_values(x, y) and not np.array_equal(x, y)
+    z = x.copy()
+    z[3, 1] = np.nan
+    assert not same_values(z, z.copy())
+    assert not same_values(x, x[:-1])
+    assert same_values(np.zeros(5), -np.zeros(5))

@@ -38,6 +38,7 @@ from nnwarp.nn.mlp import MLP
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.nn.rotation import rotate_by_curl
 from nnwarp.nn.warp import WarpFrame
+from nnwarp.sim import fused_step
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.refine import RefineInfo, RefineOptions, Refiner
@@ -197,7 +198,7 @@ class NNWarpSimulator(WarpedDynamics):
         # (a, w): the curl of the last warped linear pose, reused by the next step's
         # force rotation, which needs the curl of that very array.
         self._curl_cache: tuple[np.ndarray, np.ndarray] | None = None
-        self._rotated_cache: tuple[np.ndarray, bytes, np.ndarray] | None = None
+        self._rotated_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         young, poisson = linear.get("young", YOUNG), linear.get("poisson", POISSON)
         linear = LinearSimulator(
             mesh,
@@ -242,13 +243,12 @@ class NNWarpSimulator(WarpedDynamics):
         The curl of the pose warped last is reused, and so is the last result for the
         same pose and equal forces: the dynamics fix turns the load at the step's new
         pose (`nnwarp.sim.dynamics_fix.load_turn`), which is the next step's rotation
-        (0.6 ms a frame on the dragon). The result is read-only. The forces are compared
-        by their bytes (a third of `np.array_equal`'s time; a -0.0 for a 0.0 only misses
-        the cache)."""
+        (0.6 ms a frame on the dragon), and so is the rotation the fused warp made beside
+        the curl (`warp_under`). The result is read-only. The forces are compared with a
+        copy kept of the ones rotated (`fused_step.same_values`)."""
         done = self._rotated_cache
         f = np.asarray(f, dtype=np.float64)
-        key = f.tobytes()
-        if done is not None and done[0] is a and done[1] == key and done[2].shape == f.shape:
+        if done is not None and done[0] is a and fused_step.same_values(done[1], f):
             return done[2]
         cache = self._curl_cache
         fast = self.per_node
@@ -261,7 +261,7 @@ class NNWarpSimulator(WarpedDynamics):
         else:
             fr = fast.rotate(w, f, transpose=True)
         fr.flags.writeable = False
-        self._rotated_cache = (a, key, fr)
+        self._rotated_cache = (a, np.array(f), fr)
         return fr
 
     @property
@@ -389,7 +389,7 @@ class NNWarpSimulator(WarpedDynamics):
             if forces is not None:
                 rotated = out[3]
                 rotated.flags.writeable = False
-                self._rotated_cache = (a, forces.tobytes(), rotated)
+                self._rotated_cache = (a, np.array(forces), rotated)
             outside = guard.record_flags(flags, ignore=self.anchors)
         else:
             w = self.frame.curl(a)
