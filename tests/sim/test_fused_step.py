@@ -135,3 +135,17 @@ def test_same_values_is_array_equal() -> None:
     assert not same_values(z, z.copy())
     assert not same_values(x, x[:-1])
     assert same_values(np.zeros(5), -np.zeros(5))
+
+
+def test_free_mass_norm_is_the_restricted_product() -> None:
+    """The kinetic energy's compiled product equals v_f^T M v_f of the free DOFs."""
+    from nnwarp.sim.fused_step import free_mass_norm
+
+    rng = np.random.default_rng(2)
+    v = rng.normal(size=(50, 3))
+    free = np.sort(rng.choice(150, size=120, replace=False))
+    m = rng.random(120)
+    want = float(v.reshape(-1)[free] @ (m * v.reshape(-1)[free]))
+    assert free_mass_norm(free, m, v) == pytest.approx(want, rel=1e-13)
+    with pytest.raises(ParameterError, match="free DOFs"):
+        free_mass_norm(free, m[:-1], v)

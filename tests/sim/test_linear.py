@@ -289,3 +289,16 @@ def test_step_checked_steps_as_step_does(beam) -> None:  # noqa: ANN001
     assert np.abs(a.u).max() > 0
     with pytest.raises(ParameterError, match="not finite"):
         sim.step(sim.init_state(), f * np.nan)
+
+
+def test_kinetic_energy_of_a_lumped_mass_is_the_restricted_product(beam) -> None:  # noqa: ANN001
+    """The one-pass kinetic energy equals 0.5 v_f^T M v_f, lumped or consistent."""
+    mesh = beam
+    v = np.random.default_rng(5).normal(size=(mesh.n_nodes, 3))
+    for lumped in (True, False):
+        sim = LinearSimulator(mesh, clamped(mesh), lumped_mass=lumped)
+        vf = sim.assembler.restrict(v)
+        want = 0.5 * float(vf @ (sim.M_op @ vf))
+        state = sim.init_state()
+        got = sim.kinetic_energy(type(state)(state.u, v, state.acc))
+        assert got == pytest.approx(want, rel=1e-13) and want > 0

@@ -367,3 +367,51 @@ def test_frames_are_compressed_at_the_fast_zlib_level_and_read_back(tmp_path: Pa
     np.testing.assert_array_equal(back.point_data["displacement"], u)
     np.testing.assert_array_equal(back.points, mesh.X + u)
     np.testing.assert_array_equal(back.cells_dict["tetra"], mesh.tets)
+
+
+@pytest.mark.parametrize("case", ["plain", "velocity nan", "too far"])
+def test_the_compiled_frame_check_answers_as_numpys(case: str, monkeypatch) -> None:  # noqa: ANN001
+    """`BlowUpGuard.check`'s one compiled pass gives numpy's energy budget and kinetic
+    energy, and the same errors naming the same node."""
+    import nnwarp.sim.run as run_module
+    from nnwarp.sim.run import BlowUpGuard
+
+    if run_module._frame_sums_compiled is None:
+        pytest.skip("numba is not installed")
+    mesh = box_beam(size=(2.0, 0.5, 0.5), resolution=(4, 1, 1))
+    sim = LinearSimulator(mesh, anchors_where(mesh, lambda X: X[:, 0] < 1e-9), young=1e3)
+    rng = np.random.default_rng(7)
+    n = mesh.n_nodes
+    before = State(0.01 * rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), np.zeros((n, 3)))
+    u, v = before.u + 0.01 * rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    f = rng.normal(size=(n, 3))
+    if case == "velocity nan":
+        v[4, 2] = np.nan
+    elif case == "too far":
+        u[6] = [100.0, 0.0, 0.0]
+    new = State(u, v, np.zeros((n, 3)), 0.01)
+
+    kernel, calls = run_module._frame_sums_compiled, []
+
+    def counted(*args):  # noqa: ANN002, ANN202
+        calls.append(1)
+        return kernel(*args)
+
+    def check(compiled: bool) -> tuple:
+        monkeypatch.setattr(run_module, "_frame_sums_compiled", counted if compiled else None)
+        guard = BlowUpGuard(sim, before, energy_growth=None)
+        try:
+            ke = guard.check(3, before, f, new)
+        except SimulationError as exc:
+            return ("error", str(exc))
+        return ke, guard.budget
+
+    fast, slow = check(True), check(False)
+    assert calls == [1]  # the compiled pass ran once, the numpy checks the second time
+    if case == "plain":
+        assert fast[0] == pytest.approx(slow[0], rel=1e-12) and fast[0] > 0
+        assert fast[1] == pytest.approx(slow[1], rel=1e-12) and fast[1] > 0
+    else:
+        assert fast == slow
+        named = "velocity of node 4" if case == "velocity nan" else "displacement of node 6"
+        assert named in fast[1]

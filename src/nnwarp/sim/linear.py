@@ -272,8 +272,13 @@ class Dynamics:
         return State(state.u, state.v, asm.expand(acc), state.time, state.aux)
 
     def kinetic_energy(self, state: State) -> float:
+        """0.5 v_f^T M v_f of the free DOFs (a lumped mass: one compiled pass where numba
+        is installed, `fused_step.free_mass_norm`)."""
+        M = self.M_op
+        if fused_step.available() and isinstance(M, sp.dia_matrix) and list(M.offsets) == [0]:
+            return 0.5 * fused_step.free_mass_norm(self.assembler.free_dofs, M.data[0], state.v)
         v = self.assembler.restrict(state.v)
-        return 0.5 * float(v @ (self.M_op @ v))
+        return 0.5 * float(v @ (M @ v))
 
     def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:
         """(n,3) the method's equilibrium under constant forces, and True (a direct or

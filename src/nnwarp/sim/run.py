@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nnwarp.compiled import njit
 from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.sim.recording import FrameWriter
 from nnwarp.sim.simulator import Simulator
@@ -87,6 +88,36 @@ def _kinetic_energy(sim: object, state: State) -> float:
 def _potential_energy(sim: object, state: State) -> float:
     fn = getattr(sim, "potential_energy", None)
     return abs(float(fn(state))) if fn is not None else 0.0
+
+
+def _frame_sums(
+    u: np.ndarray, v: np.ndarray, u0: np.ndarray, f: np.ndarray, work: bool
+) -> tuple[bool, float, int, float]:
+    """One pass over a frame's (n,k) u, v, previous u0 and forces f: (whether u and v
+    are finite, the largest |u_i|^2, its first node, f . (u - u0) if ``work`` else 0).
+    ``x * 0`` is 0 for a finite x and NaN otherwise, so the finiteness test is a sum
+    that vectorizes; the guard's numpy checks took 110-140 us a frame on the beam (a
+    quarter of its step) and 0.7-0.8 ms on the dragon, most of it the row norms."""
+    n, k = u.shape
+    poison = 0.0
+    worst = -1.0
+    node = 0
+    w = 0.0
+    for i in range(n):
+        s = 0.0
+        for c in range(k):
+            x = u[i, c]
+            poison += x * 0.0 + v[i, c] * 0.0
+            s += x * x
+            if work:
+                w += f[i, c] * (x - u0[i, c])
+        if s > worst:
+            worst = s
+            node = i
+    return poison == 0.0, worst, node, w
+
+
+_frame_sums_compiled = None if njit is None else njit(cache=True, nogil=True)(_frame_sums)
 
 
 def _first_bad(a: np.ndarray) -> int:
@@ -171,6 +202,14 @@ class BlowUpGuard:
             If the new state is not finite, its kinetic energy runs away, or a node's
             displacement passes the limit; the message names the node and the time.
         """
+        fast = self._sums(before, forces, new)
+        if fast is not None and fast[0]:  # finite: the limit and the work from the pass
+            _, worst, node, work = fast
+            if self.max_u is not None and worst > self.max_u**2:
+                self._too_far(k, new, node)
+            if forces.shape == new.u.shape:
+                self.budget += abs(work)
+            return self._energy_check(k, new)
         for what, a in (("displacement", new.u), ("velocity", new.v)):
             if not np.all(np.isfinite(a)):
                 node = _first_bad(a)
@@ -183,15 +222,39 @@ class BlowUpGuard:
             norms = np.linalg.norm(np.asarray(new.u).reshape(len(new.u), -1), axis=1)
             node = int(np.argmax(norms))
             if norms[node] > self.max_u:
-                raise SimulationError(
-                    f"displacement of node {node} is {norms[node]:.6g}, more than"
-                    f" {self.displacement_limit:g} x the model's size {self.size:.6g}"
-                    f" (bounding-box diagonal) at t = {new.time:.6g}; the simulation blew"
-                    " up (load far too large for the method?)",
-                    frame=k,
-                )
+                self._too_far(k, new, node)
         if forces.shape == new.u.shape:
             self.budget += abs(float(np.sum(forces * (new.u - before.u))))
+        return self._energy_check(k, new)
+
+    @staticmethod
+    def _sums(before: State, forces: np.ndarray, new: State) -> tuple | None:
+        """`_frame_sums` compiled, for float64 (n,k) states (else None: numpy's checks)."""
+        u, v, u0 = new.u, new.v, before.u
+        if _frame_sums_compiled is None or not all(
+            isinstance(x, np.ndarray) and x.dtype == np.float64 and x.ndim == 2 for x in (u, v, u0)
+        ):
+            return None
+        if not (u.shape == v.shape == u0.shape):
+            return None
+        work = isinstance(forces, np.ndarray) and forces.shape == u.shape
+        if work and forces.dtype != np.float64:
+            return None
+        return _frame_sums_compiled(u, v, u0, forces if work else u, work)
+
+    def _too_far(self, k: int, new: State, node: int) -> None:
+        """Raise the displacement-limit error for node ``node`` of frame k."""
+        norm = float(np.linalg.norm(np.asarray(new.u)[node]))
+        raise SimulationError(
+            f"displacement of node {node} is {norm:.6g}, more than"
+            f" {self.displacement_limit:g} x the model's size {self.size:.6g}"
+            f" (bounding-box diagonal) at t = {new.time:.6g}; the simulation blew"
+            " up (load far too large for the method?)",
+            frame=k,
+        )
+
+    def _energy_check(self, k: int, new: State) -> float:
+        """Frame k's kinetic energy, checked finite and against the energy budget."""
         ke = _kinetic_energy(self.sim, new)
         if not math.isfinite(ke):
             raise SimulationError(
