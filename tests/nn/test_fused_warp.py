@@ -384,3 +384,20 @@ def test_a_step_reuses_the_rotation_its_warp_made(authors_beam, monkeypatch) -> 
     s_fast, s_slow = fast.step(s_fast, g), slow.step(s_slow, g)
     assert len(calls) == 1
     assert relative(s_fast.u, s_slow.u) < 1e-12
+
+
+def test_the_warp_rotates_the_load_only_where_it_will_be_asked_for(authors_beam) -> None:  # noqa: ANN001
+    """Without the load turn, the warp rotates a load that stayed the same (the next step
+    then reuses it) but not one that changes every step (substructuring's inner step)."""
+    mesh, anchors = authors_beam
+    fast, slow = pair(mesh, anchors, load_shipped_net("neo-hookean"), "clamp", np.float64)
+    assert fast.dynamics_fix is None
+    f = np.zeros((mesh.n_nodes, 3))
+    f[:, 1] = -0.05
+    s_fast, s_slow = fast.init_state(), slow.init_state()
+    for k in range(6):
+        g = f * (1.0 + 0.1 * k) if k >= 3 else f  # steady, then changing every step
+        s_fast, s_slow = fast.step(s_fast, g), slow.step(s_slow, g)
+        made_by_warp = fast._rotated_cache[0] is s_fast.aux["u_linear"]
+        assert made_by_warp == (k in (1, 2))  # steady once seen in two rotations
+        assert relative(s_fast.u, s_slow.u) < 1e-12

@@ -277,6 +277,12 @@ class DynamicsFix:
         return self.name != "none"
 
     @property
+    def turns_load(self) -> bool:
+        """Whether the fix rotates the step's load at its new pose ("warp-energy-turn"'s
+        `load_turn`)."""
+        return self.name == "warp-energy-turn"
+
+    @property
     def mass_exponent(self) -> float:
         """p of the warped mass s^p M of "warp-energy" (1) and "warp-energy-sqrt" (0.5);
         "warp-energy-turn"'s at no turn of the load (0.5, `turn_exponent`)."""
@@ -295,7 +301,7 @@ class DynamicsFix:
         """(p, d), the mass exponent and damping gain of the warp-energy fixes at the
         linear displacement a (n,3) under the load (n,3): "warp-energy-turn"'s from the
         load's turn (`load_turn`, `turn_weight`; ``free_damping_gain`` without a load)."""
-        if self.name != "warp-energy-turn":
+        if not self.turns_load:
             return self.mass_exponent, self.damping_gain
         chi = load_turn(linear, a, load)
         d = self.damping_gain if math.isfinite(chi) else self.free_damping_gain

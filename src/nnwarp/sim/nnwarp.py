@@ -199,6 +199,7 @@ class NNWarpSimulator(WarpedDynamics):
         # force rotation, which needs the curl of that very array.
         self._curl_cache: tuple[np.ndarray, np.ndarray] | None = None
         self._rotated_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._steady_load = False  # the last rotation's forces were the one before's
         young, poisson = linear.get("young", YOUNG), linear.get("poisson", POISSON)
         linear = LinearSimulator(
             mesh,
@@ -248,7 +249,9 @@ class NNWarpSimulator(WarpedDynamics):
         copy kept of the ones rotated (`fused_step.same_values`)."""
         done = self._rotated_cache
         f = np.asarray(f, dtype=np.float64)
-        if done is not None and done[0] is a and fused_step.same_values(done[1], f):
+        # a load equal to the last one rotated: the next step's likely is too (`warp_under`)
+        self._steady_load = done is not None and fused_step.same_values(done[1], f)
+        if self._steady_load and done[0] is a:
             return done[2]
         cache = self._curl_cache
         fast = self.per_node
@@ -375,8 +378,13 @@ class NNWarpSimulator(WarpedDynamics):
         """`warp` of a step's new linear pose a (n,3) under its validated forces (n,3):
         the fused warp also rotates the forces back at a, in its pass over the nodes,
         which is the rotation the dynamics fix's load turn and the next step under the
-        same forces ask `_rotate_forces` for (cached; beam: 10-30 us a frame)."""
-        return self._warp(a, None if self.per_node is None else forces)
+        same forces ask `_rotate_forces` for (cached; beam: 10-30 us a frame). It does
+        so where that rotation will be asked for: under the load turn, or a load that
+        was the same in the last two rotations (not the substructured inner step, whose
+        frame forces change every step)."""
+        fix = self.dynamics_fix
+        wanted = (fix is not None and fix.turns_load) or self._steady_load
+        return self._warp(a, forces if self.per_node is not None and wanted else None)
 
     def _warp(self, a: np.ndarray, forces: np.ndarray | None) -> np.ndarray:
         guard = self.guard
