@@ -19,7 +19,8 @@ family-trained net (a file of `nnwarp train`) in the family, chosen and substruc
 rows instead of the shipped ``neo-hookean-family``, to compare a candidate against it on
 the same cases.
 
-The cases are built inside `run_suite`, so an interrupted run writes no JSON.
+Ctrl-C or SIGTERM ends the run with the cases done so far in --json (marked
+"interrupted", with their summary).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from pathlib import Path
 from common import (
     check_json,
     count,
+    keep_partial,
     levels,
     machine,
     names,
@@ -47,6 +49,7 @@ from nnwarp.evaluate.generalization import (
     models,
     render_worst,
     run_suite,
+    summarize,
     to_json,
 )
 from nnwarp.files import check_output_folder
@@ -106,7 +109,21 @@ def main() -> None:
         only = [m.name for m in chosen]
     skip = {"corotational": not args.corotational, "substructured": not args.substructured}
     methods = [m for m in METHODS if not skip.get(m, False)]
+    family = args.family_net or "neo-hookean-family (shipped)"
+    done: list[dict] = []
     t0 = time.perf_counter()
+
+    def figures(cases: list[dict], summary: dict) -> dict:
+        return {
+            "benchmark": "generalization",
+            "machine": machine(),
+            "seconds": time.perf_counter() - t0,
+            "family_net": family,
+            "cases": cases,
+            "summary": summary,
+        }
+
+    keep_partial(args.json, lambda: figures(done, summarize(done) if done else {}))
     result = run_suite(
         Path(args.meshes),
         quick=args.quick,
@@ -117,6 +134,7 @@ def main() -> None:
         only=only,
         family_net=family_net,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
+        on_case=done.append,
     )
     seconds = time.perf_counter() - t0
     print(markdown(result))
@@ -124,17 +142,7 @@ def main() -> None:
     if out is not None:
         for path in render_worst(result, Path(args.meshes), args.quick, out):
             print(f"wrote {path}")
-    family = args.family_net or "neo-hookean-family (shipped)"
-    write_json(
-        args.json,
-        {
-            "benchmark": "generalization",
-            "machine": machine(),
-            "seconds": seconds,
-            "family_net": family,
-            **to_json(result),
-        },
-    )
+    write_json(args.json, {**figures([], {}), "seconds": seconds, **to_json(result)})
 
 
 if __name__ == "__main__":

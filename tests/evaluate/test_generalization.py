@@ -125,3 +125,38 @@ def test_buckling_is_reported_with_its_reason_and_left_out_of_the_stable_goals()
     assert s["goals"]["stable"]["nnwarp"]["worst_case"] == "T -x 10%"
     text = markdown({"cases": [pushed, pulled], "summary": s})
     assert "buckles (critical load factor" in text and "does not buckle" in text
+
+
+def test_an_interrupted_suite_writes_the_cases_done(tmp_path, monkeypatch, capsys):
+    """benchmarks/generalization.py on Ctrl-C: exit 130, its --json holds the finished
+    cases (without poses) and their summary, marked interrupted."""
+    import json
+    import runpy
+    import sys
+    from pathlib import Path
+
+    import nnwarp.evaluate.generalization as suite
+
+    plain, calls = suite.run_case, []
+
+    def run_case(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # Ctrl-C in the second case
+        return plain(*args, **kwargs)
+
+    monkeypatch.setattr(suite, "run_case", run_case)
+    root = Path(__file__).resolve().parents[2]
+    monkeypatch.syspath_prepend(str(root / "benchmarks"))
+    out = tmp_path / "suite.json"
+    argv = ["generalization.py", "--quick", "--models", "twisted", "--loads", "gravity,+x"]
+    monkeypatch.setattr(sys, "argv", [*argv, "--levels", "0.1", "--json", str(out)])
+    with pytest.raises(SystemExit) as stop:
+        runpy.run_path(str(root / "benchmarks" / "generalization.py"), run_name="__main__")
+    assert stop.value.code == 130
+    assert "interrupted; the figures so far are in" in capsys.readouterr().err
+    kept = json.loads(out.read_text())
+    assert kept["interrupted"] is True and kept["benchmark"] == "generalization"
+    assert [(c["model"], c["load"]) for c in kept["cases"]] == [("twisted", "gravity")]
+    assert "poses" not in kept["cases"][0] and kept["summary"]["cases"] == 1
+    sys.modules.pop("common", None)

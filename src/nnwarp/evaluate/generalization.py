@@ -364,6 +364,7 @@ def run_suite(
     net: object | None = None,
     only: Sequence[str] | None = None,
     family_net: object | None = None,
+    on_case: Callable[[dict], None] | None = None,
 ) -> dict:
     """Every case of the suite (see the module docstring).
 
@@ -378,6 +379,8 @@ def run_suite(
     keep_poses : keep the poses of this many worst NNWarp cases (for pictures).
     net : NNWarp's net, default the shipped Neo-Hookean one.
     only : run only the models of these names (or groups).
+    on_case : called with each case's row when it is done, without its poses (what an
+        interrupted run keeps, `benchmarks/generalization.py`).
 
     Returns
     -------
@@ -408,6 +411,8 @@ def run_suite(
                 cases.append(row)
                 if progress is not None:
                     progress(_progress_line(row))
+                if on_case is not None:
+                    on_case({k: v for k, v in row.items() if k != "poses"})
     order = _worst(cases)[:keep_poses]
     worst = [(i, cases[i]["poses"]) for i in order]
     for row in cases:
