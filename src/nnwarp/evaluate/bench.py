@@ -130,6 +130,10 @@ pre-factorized solve's repacking for the compiled sweeps (after
 `nnwarp.solvers.cholesky.COMPILE_AFTER` solves) and its kernel probe (15 solves,
 `nnwarp.solvers.supernodal`), so that the timed frames run the kernel kept."""
 
+SPLIT_FRAMES = 30
+"""Frames of `bench_model`'s second run, on which the solve and the correction are timed
+apart."""
+
 
 def bench_setup(mesh: TetMesh, anchors: np.ndarray) -> Setup:
     """The timed set-up: gravity, E = 1e4 (the training set-up), nu 0.3, density 1,
@@ -212,7 +216,12 @@ def bench_model(
         corr_t.append(time.perf_counter() - t1)
 
     warm = run_simulation(sim, f, WARMUP_FRAMES)
-    step_t = run_simulation(sim, f, frames, state=warm.state, after_step=split).seconds
+    # The frames are timed in a run of their own, as a user's run steps them (no pose
+    # warped again between two frames); the solve and the correction apart on a second,
+    # short run, as `benchmarks/runtime.py` times its parts.
+    timed = run_simulation(sim, f, frames, state=warm.state)
+    step_t = timed.seconds
+    run_simulation(sim, f, min(frames, SPLIT_FRAMES), state=timed.state, after_step=split)
     frame = float(np.median(step_t))
     row = {
         "model": name,
