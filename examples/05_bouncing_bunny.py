@@ -29,6 +29,7 @@ import numpy as np
 from nnwarp.contact.colliders import Plane
 from nnwarp.contact.floating import FloatingContactSimulator
 from nnwarp.contact.measure import jump_ratio, penetration, rest_time
+from nnwarp.errors import ParameterError
 from nnwarp.mesh.generate import box_beam
 from nnwarp.mesh.shipped import mesh_path
 from nnwarp.mesh.tetmesh import TetMesh
@@ -109,6 +110,8 @@ def main(
     contact (``ms_per_frame_free``).
     """
     frames = frames if frames is not None else (120 if quick else 600)
+    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+        raise ParameterError(f"frames must be a positive integer, got {frames!r}")
     drop = 0.1 if quick else DROP
     t0 = time.perf_counter()
     mesh = bunny_mesh(quick, Path(surface))
@@ -156,7 +159,7 @@ def main(
         depth.append(penetration([ground], x1))
         jumps.append(jump_ratio(x0, x1, v0, state.v, DT, POP_FLOOR * SIZE))
         x0, v0 = x1, state.v
-        if k % 2 == 1:
+        if k % 2 == 1 or k == frames - 1:  # every other frame, and the last one
             shown.append(state.u)
             local.append(state.aux["body_u"])
     hit = np.flatnonzero(np.asarray(contacts) > 0)
@@ -221,6 +224,8 @@ if __name__ == "__main__":
         "--compare", action="store_true", help="also time the same frames without contact"
     )
     args = parser.parse_args()
+    if args.frames is not None and args.frames < 1:
+        parser.error(f"--frames must be a positive integer, got {args.frames}")
     main(
         quick=args.quick,
         out=args.out,

@@ -68,3 +68,18 @@ def test_05_bouncing_bunny(tmp_path):
     # issue 22's bouncing bunny, at the quick size: no popping, at rest, no penetration
     assert result["max_jump_ratio"] <= 3.0 and result["penetration"] <= 0.01
     assert result["rest_after_impact"] < 0.5
+
+
+@pytest.mark.parametrize("frames", [0, -3])
+def test_05_bouncing_bunny_refuses_a_frame_count_below_one(frames):
+    from nnwarp.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="frames must be a positive integer"):
+        load("05_bouncing_bunny").main(quick=True, frames=frames, gif=False)
+
+
+def test_05_bouncing_bunny_gif_of_one_frame(tmp_path):
+    pytest.importorskip("tetgen")
+    pytest.importorskip("pyvista")
+    load("05_bouncing_bunny").main(quick=True, frames=1, out=tmp_path)
+    assert (tmp_path / "bouncing_bunny.gif").is_file()

@@ -74,6 +74,17 @@ def test_stacked_state_splits_back_and_the_combined_mesh_keeps_each_body():
     assert np.all(lower.mesh.X[lower.anchors, 0] < -2.9)
 
 
+@pytest.mark.parametrize("density", [0.0, -1.0, float("nan")])
+def test_one_collider_is_a_list_of_one_and_a_bad_density_is_refused(density):
+    from nnwarp.contact.colliders import Plane
+
+    sims = [p.sim for p in build_simulator(Scene.from_dict(_scene())).simulator.parts]
+    plane = Plane([0.0, -3.0, 0.0], [0.0, 1.0, 0.0])
+    assert MultiBodySimulator(sims, [1.0, 1.0], plane).colliders == (plane,)
+    with pytest.raises(ParameterError, match="lower: density must be a finite number > 0"):
+        MultiBodySimulator(sims, [1.0, density], names=["upper", "lower"])
+
+
 def test_surface_distance_of_a_box_is_exact_with_barycentric_closest_points():
     built = build_simulator(Scene.from_dict(_scene()))
     upper = built.bodies[0].mesh

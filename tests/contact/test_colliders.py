@@ -147,3 +147,17 @@ def test_mesh_collider_refuses_an_open_surface():
     box = trimesh.creation.box()
     with pytest.raises(MeshError):
         MeshCollider(box.vertices, box.faces[:-1])
+
+
+def test_mesh_collider_refuses_inward_or_mixed_triangles():
+    pytest.importorskip("trimesh")
+    import trimesh
+
+    box = trimesh.creation.box()
+    # inward: every point outside the box would be "inside" the solid
+    with pytest.raises(MeshError, match="face inward"):
+        MeshCollider(box.vertices, box.faces[:, ::-1])
+    mixed = np.array(box.faces)
+    mixed[0] = mixed[0, ::-1]
+    with pytest.raises(MeshError, match="not oriented alike"):
+        MeshCollider(box.vertices, mixed)

@@ -112,6 +112,17 @@ def test_bad_set_ups_raise(cube, net):
         FloatingContactSimulator(object(), [])  # type: ignore[arg-type]
 
 
+def test_one_collider_is_a_list_of_one_and_a_start_inside_it_is_refused(cube, net):
+    base = FreeFloatingSimulator(cube, net, **KW)
+    plane = Plane([0, 0, 0], [0, 1, 0])
+    sim = FloatingContactSimulator(base, plane)
+    assert sim.colliders == (plane,)
+    sim.init_state()  # the cube's lowest face at y = 0.3: clear of the plane
+    # 0.1 m into the plane: the first step would throw it out at 0.1 / dt = 20 m/s
+    with pytest.raises(ParameterError, match=r"starts inside collider #1 \(Plane\): 25 of"):
+        sim.init_state(position=sim.centre - np.array([0.0, 0.4, 0.0]))
+
+
 def test_measures():
     x0 = np.zeros((3, 3))
     x1 = np.array([[0.01, 0, 0], [0.0, 0.0, 0.0], [0.0, 0.03, 0.0]])

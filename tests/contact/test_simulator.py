@@ -90,3 +90,12 @@ def test_static_solves_are_refused(setup):
         sim.equilibrium(setup.forces())
     with pytest.raises(ParameterError, match="already has contact"):
         ContactSimulator(sim, [])
+
+
+def test_a_body_inside_a_collider_at_rest_is_refused(setup):
+    ContactSimulator(build("linear", setup), [Plane([0, -0.5, 0], [0, 1, 0])])  # touching
+    # the plane y = 0 through the beam: the first steps would push half of it out
+    with pytest.raises(ParameterError, match=r"inside collider #2 \(Plane\) at rest: \d+ of"):
+        ContactSimulator(
+            build("linear", setup), [Sphere([0, -9, 0], 1), Plane([0, 0, 0], [0, 1, 0])]
+        )

@@ -144,3 +144,23 @@ def test_simulate_exports_the_scene_colliders_once(tmp_path, capsys):
     quad = accessor(doc, blob, doc["meshes"][1]["primitives"][0]["attributes"]["POSITION"])
     np.testing.assert_allclose(quad[:, 1], -1.3, rtol=1e-6)
     assert "targets" not in doc["meshes"][2]["primitives"][0]  # unanimated
+
+
+def test_a_rerun_without_colliders_removes_the_old_colliders_obj(tmp_path, capsys):
+    scene = tmp_path / "scene.toml"
+    scene.write_text(
+        "[mesh]\ngenerator = 'beam'\nresolution = [6, 1, 1]\n"
+        "[[colliders]]\ntype = 'plane'\npoint = [0.0, -1.3, 0.0]\nnormal = [0.0, 1.0, 0.0]\n"
+    )
+    out = tmp_path / "run"
+    args = ["--frames", "1", "--out", str(out), "--quiet", "--export", "obj"]
+    assert main(["simulate", str(scene), *args]) == 0
+    assert (out / "frame_colliders.obj").is_file()
+    (out / "notes_colliders.obj").write_text("mine")
+    assert main(["simulate", *args]) == 0  # the same series, now without a collider
+    assert sorted(p.name for p in out.iterdir()) == [
+        "frame.pvd",
+        "frame_00000.obj",
+        "frame_00000.vtu",
+        "notes_colliders.obj",
+    ]

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from nnwarp.contact.colliders import Collider, check_friction
+from nnwarp.contact.colliders import Collider, as_colliders, check_friction
 from nnwarp.contact.response import ContactResponse
 from nnwarp.contact.simulator import contact_nodes, corrected_state
 from nnwarp.errors import ParameterError
@@ -139,8 +139,9 @@ class MultiBodySimulator:
     ----------
     sims : b >= 1 simulators (each with an integrator, on the CPU), of bodies placed
         where they are in the world; the same time step.
-    densities : (b,) their mass densities, kg/m^3 (the nodal masses of the split).
-    colliders : static colliders every body is kept out of.
+    densities : (b,) their mass densities, kg/m^3, each > 0 (the nodal masses of the
+        split).
+    colliders : static colliders every body is kept out of: a list, or one collider.
     friction : Coulomb mu of each body against the others, (b,) or one for all; a pair
         takes sqrt(mu_i mu_j).
     iterations : sweeps over the ordered body pairs each step.
@@ -157,7 +158,7 @@ class MultiBodySimulator:
         self,
         sims: Sequence[Simulator],
         densities: Sequence[float],
-        colliders: Sequence[Collider] = (),
+        colliders: Collider | Sequence[Collider] = (),
         friction: float | Sequence[float] = 0.0,
         iterations: int = 4,
         names: Sequence[str] | None = None,
@@ -165,13 +166,20 @@ class MultiBodySimulator:
         sims = list(sims)
         if not sims:
             raise ParameterError("a multi-body run needs at least one body")
-        if len(densities) != len(sims):
-            raise ParameterError(f"need {len(sims)} densities, got {len(densities)}")
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
             raise ParameterError(f"iterations must be an integer >= 1, got {iterations!r}")
         self.names = (
             list(names) if names is not None else [f"body {i + 1}" for i in range(len(sims))]
         )
+        if np.ndim(densities) != 1 or len(densities) != len(sims):
+            raise ParameterError(f"need {len(sims)} densities, got {densities!r}")
+        for name, rho in zip(self.names, densities, strict=False):
+            real = isinstance(rho, int | float | np.number) and not isinstance(rho, bool)
+            if not (real and np.isfinite(rho) and rho > 0):
+                raise ParameterError(
+                    f"{name}: density must be a finite number > 0 (kg/m^3), got {rho!r}"
+                )
+        colliders = as_colliders(colliders)
         mus = [friction] * len(sims) if np.isscalar(friction) else list(friction)  # type: ignore[list-item]
         if len(mus) != len(sims):
             raise ParameterError(f"need {len(sims)} friction coefficients, got {len(mus)}")

@@ -20,15 +20,16 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from nnwarp.errors import ParameterError
+from nnwarp.errors import MeshError, ParameterError
 from nnwarp.mesh.surface import check_closed_manifold, read_surface
 
-__all__ = ["Box", "Collider", "MeshCollider", "Plane", "Sphere", "check_friction"]
+__all__ = ["Box", "Collider", "MeshCollider", "Plane", "Sphere", "as_colliders", "check_friction"]
 
 
 def check_friction(friction: float) -> float:
@@ -44,6 +45,27 @@ def _vec3(v: object, what: str) -> np.ndarray:
         raise ParameterError(f"{what} must be 3 finite numbers, got {v!r}")
     a.setflags(write=False)
     return a
+
+
+def _check_outward(V: np.ndarray, F: np.ndarray, name: str) -> None:
+    """Raise MeshError unless the closed surface (V (p,3), F (q,3)) has its triangles
+    oriented alike and outward: with them inward, libigl's sign makes all of space
+    outside the surface the solid."""
+    directed = F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    edges, counts = np.unique(directed, axis=0, return_counts=True)
+    if (counts > 1).any():
+        a, b = edges[np.argmax(counts > 1)]
+        raise MeshError(
+            f"{name}: edge ({a}, {b}) runs the same way in two triangles: the triangles are"
+            " not oriented alike (all must be counter-clockwise seen from outside)"
+        )
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    volume = float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0
+    if not volume > 0:
+        raise MeshError(
+            f"{name}: the triangles face inward (enclosed volume {volume:.3g}); reverse"
+            " their vertex order so that they are counter-clockwise seen from outside"
+        )
 
 
 def _points(x: np.ndarray) -> np.ndarray:
@@ -72,6 +94,28 @@ class Collider(Protocol):
     def bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(lo (3,), hi (3,)) a box containing the solid, or None when unbounded."""
         ...
+
+
+def as_colliders(colliders: object) -> tuple[Collider, ...]:
+    """A collider or a list of them, as a tuple of colliders.
+
+    Raises
+    ------
+    ParameterError
+        If ``colliders`` is neither a collider nor a list of them, or an entry is not a
+        collider; names it.
+    """
+    if isinstance(colliders, Collider):
+        return (colliders,)
+    if not isinstance(colliders, Iterable) or isinstance(colliders, str | bytes | dict):
+        raise ParameterError(
+            f"colliders: must be a collider or a list of colliders, got {type(colliders).__name__}"
+        )
+    out = tuple(colliders)
+    for i, c in enumerate(out):
+        if not isinstance(c, Collider):
+            raise ParameterError(f"collider #{i + 1} is not a Collider: {type(c).__name__}")
+    return out
 
 
 @dataclass(frozen=True)
@@ -207,8 +251,8 @@ class MeshCollider:
     Raises
     ------
     MeshError
-        On a surface that is not closed and manifold (the sign of the distance would
-        not tell inside from outside).
+        On a surface that is not closed and manifold, or whose triangles are not all
+        oriented outward (the sign of the distance would not tell inside from outside).
     """
 
     V: np.ndarray
@@ -227,6 +271,7 @@ class MeshCollider:
         if F.min() < 0 or F.max() >= len(V):
             raise ParameterError(f"{self.name}: a triangle indexes a vertex that is not in V")
         check_closed_manifold(V, F, self.name)
+        _check_outward(V, F, self.name)
         object.__setattr__(self, "V", V)
         object.__setattr__(self, "F", F)
         object.__setattr__(self, "friction", check_friction(self.friction))

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from nnwarp.contact.colliders import Collider
+from nnwarp.contact.colliders import Collider, as_colliders
 from nnwarp.contact.response import ContactReport, ContactResponse
 from nnwarp.contact.rigid import RigidContactResult, find_contacts, rigid_contact
 from nnwarp.contact.simulator import corrected_state
@@ -69,7 +69,8 @@ class FloatingContactSimulator:
     ----------
     sim : the free-floating simulator, built with ``ground=None`` (its contact radius
         and duration shape the balanced load of step 2).
-    colliders : static colliders (`nnwarp.contact.colliders`), each with its friction.
+    colliders : static colliders (`nnwarp.contact.colliders`), each with its friction: a
+        list of them, or a single collider.
     restitution : coefficient e in [0, 1] of the frame's impacts.
     rest_speed : approach speed (m/s) below which a contact is inelastic; default
         ``2 |g| dt``, twice what gravity adds in one step.
@@ -91,7 +92,7 @@ class FloatingContactSimulator:
     def __init__(
         self,
         sim: FreeFloatingSimulator,
-        colliders: Sequence[Collider],
+        colliders: Collider | Sequence[Collider],
         restitution: float = 0.5,
         rest_speed: float | None = None,
         margin: float | None = None,
@@ -121,7 +122,7 @@ class FloatingContactSimulator:
             raise ParameterError(f"margin must be finite and >= 0, got {margin}")
         self.margin = margin
         free = np.setdiff1d(sim.surface, sim.anchors)
-        self.response = ContactResponse(colliders, free)
+        self.response = ContactResponse(as_colliders(colliders), free)
         self.timings = {k: 0.0 for k in ("rigid", "contact", "forces", "nnwarp", "place")}
         self.steps = 0
         self._reset()
@@ -142,9 +143,30 @@ class FloatingContactSimulator:
 
     def init_state(self, *args: Any, **kwargs: Any) -> State:
         """`FreeFloatingSimulator.init_state` (position, velocity, angular_velocity,
-        rotation); resets the contact counters."""
+        rotation); resets the contact counters.
+
+        Raises
+        ------
+        ParameterError
+            If the body starts inside a collider (touching is fine): the first step's
+            projection would throw it out at the depth over dt. Names the collider, how
+            many surface nodes are inside and how deep.
+        """
         self._reset()
-        return self.sim.init_state(*args, **kwargs)
+        state = self.sim.init_state(*args, **kwargs)
+        x = self.sim.world_positions(state)[self.sim.surface]
+        tolerance = 1e-9 * 2.0 * float(self.sim.mesh.bounding_sphere[1])
+        for k, collider in enumerate(self.colliders):
+            d, _ = collider.signed_distance(x)
+            depth = float(-d.min()) if d.size else 0.0
+            if depth > tolerance:
+                raise ParameterError(
+                    f"init_state: the body starts inside collider #{k + 1}"
+                    f" ({type(collider).__name__}): {int(np.sum(d < -tolerance))} of"
+                    f" {len(x)} surface nodes, up to {depth:.3g} m deep; start it clear of"
+                    " the colliders (touching is fine)"
+                )
+        return state
 
     def step(self, state: State, forces: np.ndarray | None = None) -> State:
         """Advance one step (module docstring).

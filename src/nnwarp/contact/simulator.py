@@ -21,12 +21,12 @@ NNWarp pose can be weighed against it.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from nnwarp.contact.colliders import Collider
+from nnwarp.contact.colliders import Collider, as_colliders
 from nnwarp.contact.response import ContactReport, ContactResponse
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
@@ -85,8 +85,9 @@ class ContactSimulator:
     Raises
     ------
     ParameterError
-        If ``colliders`` is neither a collider nor a list of them, or a node is not an
-        integer index into the mesh; the message names it.
+        If ``colliders`` is neither a collider nor a list of them, a node is not an
+        integer index into the mesh, or a contact node lies inside a collider at rest;
+        the message names it.
 
     Attributes
     ----------
@@ -111,19 +112,29 @@ class ContactSimulator:
         self.sim = sim
         self.warped = hasattr(sim, "linear_state")
         self.integrator: Integrator = self._integrator_of(sim)
-        if isinstance(colliders, Collider):
-            colliders = [colliders]
-        elif not isinstance(colliders, Iterable) or isinstance(colliders, (str, bytes)):
-            raise ParameterError(
-                "colliders: must be a collider or a list of colliders, got"
-                f" {type(colliders).__name__}"
-            )
+        colliders = as_colliders(colliders)
         nodes = contact_nodes(sim) if nodes is None else _checked_nodes(nodes, sim.mesh)
-        self.response = ContactResponse(list(colliders), nodes)
+        self.response = ContactResponse(colliders, nodes)
         self.X = np.asarray(sim.mesh.X, dtype=np.float64)
+        self._check_clear(self.X[self.response.nodes])
         self.last = ContactReport(np.zeros(0, dtype=np.int64), 0.0)
         self.max_depth = 0.0
         self.contact_steps = 0
+
+    def _check_clear(self, x: np.ndarray) -> None:
+        """Refuse contact nodes (k,3) that lie inside a collider at rest (touching is
+        fine): the first steps would push them out and crush the body."""
+        size = float(np.linalg.norm(self.X.max(axis=0) - self.X.min(axis=0)))
+        for k, collider in enumerate(self.colliders):
+            d, _ = collider.signed_distance(x)
+            depth = float(-d.min()) if d.size else 0.0
+            if depth > 1e-9 * size:
+                raise ParameterError(
+                    f"the body lies inside collider #{k + 1} ({type(collider).__name__}) at"
+                    f" rest: {int(np.sum(d < -1e-9 * size))} of {len(x)} contact nodes, up"
+                    f" to {depth:.3g} deep; move the body or the collider so that they only"
+                    " touch"
+                )
 
     @staticmethod
     def _integrator_of(sim: Simulator) -> Any:

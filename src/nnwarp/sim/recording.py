@@ -75,9 +75,10 @@ class FrameWriter:
     obj : also write each frame's deformed boundary surface as `<name>_00000.obj`.
 
     An earlier series of the same name in the folder (its `<name>_NNNNN.vtu` / `.obj`
-    frames, `<name>.pvd` and the `<name>.gif` / `<name>.glb` made from them) is removed
-    first: a shorter rerun would otherwise leave the old run's later frames beside the
-    new ones, and a rerun without a GIF or glTF the old run's. Other files are left alone.
+    frames, `<name>.pvd` and the `<name>.gif` / `<name>.glb` / `<name>_colliders.obj` made
+    from them) is removed first: a shorter rerun would otherwise leave the old run's later
+    frames beside the new ones, and a rerun without a GIF, glTF or colliders the old
+    run's. Other files are left alone.
     """
 
     def __init__(self, mesh: TetMesh, folder: Path, name: str = "frame", obj: bool = False):
@@ -87,7 +88,9 @@ class FrameWriter:
         self.obj = obj
         self.entries: list[tuple[float, str]] = []
         self.folder.mkdir(parents=True, exist_ok=True)
-        series = re.compile(rf"^{re.escape(name)}(_\d{{5}}\.(vtu|obj)|\.(pvd|gif|glb))$")
+        series = re.compile(
+            rf"^{re.escape(name)}(_\d{{5}}\.(vtu|obj)|_colliders\.obj|\.(pvd|gif|glb))$"
+        )
         for old in self.folder.iterdir():
             if series.match(old.name) and old.is_file():
                 old.unlink()
