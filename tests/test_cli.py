@@ -230,6 +230,31 @@ def test_shipped_mesh_names_work_in_every_command(tmp_path, monkeypatch, capsys)
     assert (tmp_path / "run" / "frame.pvd").is_file()
 
 
+def test_command_line_paths_are_taken_from_the_working_directory(tmp_path, monkeypatch, capsys):
+    """``--anchors nofile.txt`` said it was looked for in the scene's folder, ``--mesh
+    nope.1`` named no shipped mesh "/abs/nope.1", and ``--domains d.txt`` was taken from
+    the scene's folder; a scene file's own paths stay relative to it."""
+    from nnwarp.scene import Scene
+
+    (tmp_path / "scenes").mkdir()
+    (tmp_path / "scenes" / "s.toml").write_text(SCENE)
+    monkeypatch.chdir(tmp_path)
+    args = ["simulate", "scenes/s.toml", "--frames", "1", "--out", "run", "--quiet"]
+    assert main([*args, "--anchors", "nofile.txt"]) == 2
+    err = capsys.readouterr().err
+    assert f"--anchors: no anchor file {tmp_path / 'nofile.txt'} (a relative path is taken" in err
+    assert "from the working directory), and not a condition" in err, err
+    assert main([*args, "--mesh", "nope.1"]) == 2
+    err = capsys.readouterr().err
+    assert (
+        f"--mesh: no mesh file {tmp_path / 'nope.1'} (a relative path is looked for in the" in err
+    )
+    assert "working directory), nor a shipped mesh named 'nope.1'" in err, err
+    scene = Scene.from_toml("scenes/s.toml").with_overrides(domains="d.txt")
+    assert scene.mesh.domains == str(tmp_path / "d.txt")
+    assert scene.resolve(scene.output.folder) == str(Path("scenes") / "run")  # the file's
+
+
 def test_a_net_for_a_method_without_one_is_refused():
     from nnwarp.errors import ParameterError
     from nnwarp.scene import Scene

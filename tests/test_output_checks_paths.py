@@ -111,6 +111,19 @@ def test_cli_refuses_bad_output_paths_up_front(places, capsys):
     assert afile.read_bytes() == b"" and not list(folder.iterdir())
 
 
+@pytest.mark.parametrize("json", ["o/frames", "o"])
+def test_simulate_refuses_a_json_on_its_output_folder_before_the_run(tmp_path, json, capsys):
+    """``--json`` naming the output folder (or one above it) passed the up-front check,
+    the folder not being there yet, and failed only after the whole run."""
+    out = tmp_path / "o" / "frames"
+    argv = ["simulate", "--frames", "1", "--quiet", "--out", str(out)]
+    assert main([*argv, "--json", str(tmp_path / json)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"nnwarp: error: --json {tmp_path / json}: is "), err
+    assert f"output folder {out}, which the run makes; give a file name" in err, err
+    assert not out.exists()
+
+
 def test_write_json_is_strict_json_with_null_for_non_finite_numbers(tmp_path):
     """NaN and inf become null (json.dumps would write NaN / Infinity, which JSON readers
     refuse); numpy scalars and arrays become numbers and lists; a folder is refused."""

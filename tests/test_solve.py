@@ -327,6 +327,11 @@ def test_bad_scene_values_are_refused_when_read(tmp_path: Path, text: str, key: 
             "[[constraints]]\nwhere = 'z < -0.49'\ncomponents = 'z'\n",
             "[mesh] domains cannot be used with [[constraints]]",
         ),
+        (  # NNWarp on the quarter annulus, which has no default anchors
+            '[mesh]\ngenerator = "quarter-annulus"\nresolution = [2, 3, 1]\n',
+            "[mesh] anchors: NNWarp's features (method 'nnwarp') measure the distance to fully"
+            " anchored nodes, and quarter-annulus has no anchors",
+        ),
     ],
 )
 def test_errors_of_building_a_scene_name_the_file_and_the_key(

@@ -626,6 +626,14 @@ def _simulate(args: argparse.Namespace) -> int:
     # --device cpu: the torch step on the CPU; no --device: numpy
     device = "cpu" if device is None else ("torch-cpu" if device == "cpu" else device)
     scene = scene.with_overrides(**given)
+    if args.json is not None:  # checked up front (_check_outputs) but for the folder the run makes
+        folder = Path(scene.resolve(scene.output.folder)).resolve()
+        target = Path(args.json).resolve()
+        if target == folder or target in folder.parents:
+            what = "is the output" if target == folder else "is a folder above the output"
+            raise ParameterError(
+                f"--json {args.json}: {what} folder {folder}, which the run makes; give a file name"
+            )
     if scene.colliders and device != "cpu":
         on = " on the CPU" if args.device == "cpu" else ""
         raise ParameterError(
@@ -759,9 +767,10 @@ def _view(args: argparse.Namespace) -> int:
         }
         given = [k for k, v in model.items() if v is not None]
         if given:
+            verb = "applies" if len(given) == 1 else "apply"
             raise ParameterError(
                 f"nnwarp view {args.mesh}: a scene sets its own model; {', '.join(given)}"
-                " apply to a mesh (edit the scene instead)"
+                f" {verb} to a mesh (edit the scene instead)"
             )
         from nnwarp.scene import Scene, build_simulator
 

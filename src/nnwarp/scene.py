@@ -357,7 +357,10 @@ class Scene:
         ----------
         values : any of mesh, anchors, resolution (mesh); material, young, poisson,
             density; method, net; integrator, dt, rayleigh; folder, frames, gif (output).
-            ``mesh`` is a file or a beam generator name. The values are checked as in a file.
+            ``mesh`` is a file or a beam generator name. The values are checked as in a file;
+            their paths (mesh, anchors, domains, net, folder) are relative to the working
+            directory, not to the scene file (a missing mesh or anchor file is refused here,
+            naming the option and where it was looked for).
             With ``[[bodies]]`` they set every body's value (``resolution``: every
             generated body's); ``mesh`` and ``anchors`` are refused.
         """
@@ -396,12 +399,25 @@ class Scene:
                 if kind in BEAM_KINDS:
                     data["mesh"]["generator"] = value
                 else:  # from the working directory, or a shipped mesh by name
-                    data["mesh"]["path"] = str(Path(mesh_file(value)).resolve())
+                    spec = Path(mesh_file(value))
+                    if not present(spec):
+                        raise ParameterError(
+                            f"--mesh: no mesh file {Path(value).absolute()} (a relative path is"
+                            f" looked for in the working directory), nor a shipped mesh named"
+                            f" {value!r}"
+                        )
+                    data["mesh"]["path"] = str(spec.resolve())
                     data["mesh"].pop("resolution", None)  # a generator's
                     data["mesh"].pop("split", None)
                 continue
             # Paths given on the command line are relative to the working directory.
-            is_file = name in ("anchors", "domains") and Path(value).is_file()
+            is_file = name == "anchors" and Path(value).is_file()
+            if name == "anchors" and not is_file and not any(c in value for c in "<>"):
+                raise ParameterError(
+                    f"--anchors: no anchor file {Path(value).absolute()} (a relative path is"
+                    " taken from the working directory), and not a condition like 'x > 2.9'"
+                )
+            is_file |= name == "domains" and value not in ("auto", "generator")
             if name == "folder" or is_file or (name == "net" and value != "shipped"):
                 value = str(Path(value).resolve())
             data[table][name] = value
@@ -800,7 +816,9 @@ def _motion(e: dict[str, Any], w: str) -> Motion | None:
 
 def _bodies(data: dict[str, Any], where: str) -> tuple[BodySpec, ...]:
     """The ``[[bodies]]`` entries; each one's ``mesh``, ``material`` and ``method`` keys
-    default to the scene's tables of those names."""
+    default to the scene's tables of those names, but for ``[mesh]`` keys that do not
+    apply to its own mesh (a mesh file's none of the generator keys, the quarter
+    annulus's no ``split``, a beam's no ``radii`` or ``height``)."""
     entries = data.get("bodies", [])
     if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
         raise ParameterError(f"{where}bodies must be [[bodies]] tables")
@@ -823,8 +841,15 @@ def _bodies(data: dict[str, Any], where: str) -> tuple[BodySpec, ...]:
             if table == "mesh" and ("path" in own or "generator" in own):
                 merged.pop("path", None)
                 merged.pop("generator", None)
-            if table == "mesh" and "path" in own:  # the scene's generator keys are not its
-                for key in ("resolution", "split", "radii", "height"):
+            if table == "mesh":  # the scene's keys that do not apply to its mesh are not its
+                mine = {**merged, **own}
+                if "path" in mine:
+                    unused = ("resolution", "split", "radii", "height")
+                elif mine.get("generator") == ANNULUS:
+                    unused = ("split",)
+                else:
+                    unused = ("radii", "height")
+                for key in unused:
                     merged.pop(key, None)
             tables[table] = {**merged, **own}
         mesh = _mesh(tables["mesh"], f"{label} ")
@@ -1104,6 +1129,21 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
     if scene.bodies:
         return _build_bodies(scene, device, t0)
     setup = scene_setup(scene)
+    _check_anchored(scene, setup)
+    colliders: list[Collider] = []
+    if scene.colliders:  # refused, read and checked before any simulator is built
+        where = f"{scene.source}: " if scene.source is not None else ""
+        if scene.mesh.domains is not None:
+            raise ParameterError(
+                f"{where}[[colliders]]: contact runs unsubstructured; drop [mesh] domains"
+            )
+        if device != "cpu":
+            raise ParameterError(
+                f"{where}[[colliders]]: contact runs with the numpy step (device 'cpu'),"
+                f" not device {device!r}"
+            )
+        colliders = [c.build(scene.resolve) for c in scene.colliders]
+        _check_clear_of_colliders(setup.mesh, colliders, f"{where}[mesh] ")
     # a scene's NNWarp evaluates its net and solves its step exactly (float64)
     options = BuildOptions(
         net=scene_net(scene),
@@ -1135,18 +1175,6 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
     else:
         sim = build(scene.method.name, setup, options)
     if scene.colliders:
-        where = f"{scene.source}: " if scene.source is not None else ""
-        if scene.mesh.domains is not None:
-            raise ParameterError(
-                f"{where}[[colliders]]: contact runs unsubstructured; drop [mesh] domains"
-            )
-        if device != "cpu":
-            raise ParameterError(
-                f"{where}[[colliders]]: contact runs with the numpy step (device 'cpu'),"
-                f" not device {device!r}"
-            )
-        colliders = [c.build(scene.resolve) for c in scene.colliders]
-        _check_clear_of_colliders(setup.mesh, colliders, f"{where}[mesh] ")
         sim = ContactSimulator(sim, colliders)
     return SceneSetup(scene, setup, sim, setup.forces(), time.perf_counter() - t0)
 
@@ -1160,10 +1188,38 @@ def _body_setup(scene: Scene, b: BodySpec, label: str) -> tuple[Scene, Setup]:
         colliders=(), bodies=(),
     )  # fmt: skip
     try:
-        return one, scene_setup(one, b)
+        setup = scene_setup(one, b)
+        _check_anchored(one, setup)
+        return one, setup
     except ParameterError as exc:  # (the scene file named once, in the label)
         where = f"{scene.source}: " if scene.source is not None else ""
         raise ParameterError(f"{label}: {str(exc).removeprefix(where)}") from None
+
+
+ANCHORED_METHODS = ("nnwarp", "rotated")
+"""The methods whose features measure the distance to fully anchored nodes."""
+
+
+def _check_anchored(scene: Scene, setup: Setup) -> None:
+    """Refuse NNWarp (or ``rotated``) on a body with no fully anchored node before it is
+    built, naming the scene file and ``[mesh] anchors`` (the simulator's own error named
+    neither)."""
+    if scene.method.name not in ANCHORED_METHODS or setup.anchors.size:
+        return
+    where = f"{scene.source}: " if scene.source is not None else ""
+    m = scene.mesh
+    if setup.body.constrained:
+        has = "only per-component constraints, no fully anchored node"
+    elif m.path is None and m.generator == ANNULUS:
+        has = f"no anchors (generator = {ANNULUS!r} has none by default)"
+    else:
+        has = "no anchors"
+    raise ParameterError(
+        f"{where}[mesh] anchors: NNWarp's features (method {scene.method.name!r}) measure the"
+        f" distance to fully anchored nodes, and {setup.mesh.name} has {has}; give [mesh]"
+        " anchors (a condition like 'x < 1e-9' or an anchor DOF file), or use another"
+        " method (linear, corotational, full)"
+    )
 
 
 def _build_bodies(scene: Scene, device: str, t0: float) -> SceneSetup:

@@ -157,6 +157,41 @@ def test_a_body_anchor_predicate_is_taken_after_its_offset():
     assert lower.name == "lower" and np.all(lower.X[built.bodies[1].anchors, 1] < -2.0)
 
 
+def test_a_body_takes_only_the_scene_mesh_keys_that_apply_to_its_generator():
+    """A quarter-annulus body inherited the scene's split = "mirrored" and was refused
+    ("split belongs to a generated beam"); a beam body the scene's annulus radii."""
+    ring = {"name": "ring", "offset": [0.0, -4.0, 0.0]}
+    ring["mesh"] = {"generator": "quarter-annulus", "resolution": [2, 3, 1], "anchors": "x < 1e-9"}
+    data = _scene()
+    data["mesh"]["split"] = "mirrored"
+    data["bodies"].append(ring)
+    scene = Scene.from_dict(data)
+    assert [b.mesh.split for b in scene.bodies] == ["mirrored", "mirrored", "kuhn"]
+    assert Scene.from_dict(scene.to_dict()) == scene  # (command-line overrides round-trip)
+    annulus = {"generator": "quarter-annulus", "resolution": [2, 3, 1], "radii": [1.0, 1.5]}
+    beam = {"name": "beam", "offset": [0.0, -4.0, 0.0]}
+    beam["mesh"] = {"generator": "beam", "resolution": [6, 1, 1], "anchors": "x > 2.9"}
+    data = {"mesh": annulus, "bodies": [{"mesh": {"anchors": "x < 1e-9"}}, beam]}
+    first, second = Scene.from_dict(data).bodies
+    assert first.mesh.radii == (1.0, 1.5) and second.mesh.radii == (1.0, 2.0)
+    ring["mesh"]["split"] = "mirrored"  # its own split is still refused
+    with pytest.raises(ParameterError, match=r"\[\[bodies\]\] #3 \(ring\) \[mesh\] split belongs"):
+        Scene.from_dict({**_scene(), "bodies": [*_scene()["bodies"], ring]})
+
+
+def test_nnwarp_on_a_body_without_anchors_is_refused_naming_the_body_and_the_key():
+    """It was "ring: the anchor set is empty", from inside NNWarp's features."""
+    ring = {"name": "ring", "offset": [0.0, -4.0, 0.0]}
+    ring["mesh"] = {"generator": "quarter-annulus", "resolution": [2, 3, 1]}
+    data = _scene("nnwarp")
+    data["bodies"].append(ring)
+    with pytest.raises(ParameterError) as err:
+        build_simulator(Scene.from_dict(data, Path("two.toml")))
+    assert str(err.value).startswith(
+        "two.toml: [[bodies]] #3 (ring): [mesh] anchors: NNWarp's features (method 'nnwarp')"
+    ), err.value
+
+
 @pytest.mark.parametrize("option", ["mesh", "anchors"])
 def test_mesh_options_are_refused_with_bodies(option, tmp_path, capsys):
     """``simulate beam_on_beam.toml --mesh T`` (or ``--anchors``) ran and ignored it."""

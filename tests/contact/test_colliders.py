@@ -103,6 +103,10 @@ def test_bounds_contain_the_solid():
         (lambda: Box([0.0, 0.0, 0.0], [1.0, 0.0, 1.0]), "min must be below max"),
         (lambda: Plane([0.0, 0.0], [0.0, 1.0, 0.0]), "plane point"),
         (lambda: Sphere([0.0, 0.0, 0.0], 1.0, friction=-0.1), "friction"),
+        # strings were a TypeError of math.isfinite or a ValueError of numpy's float()
+        (lambda: Plane([0.0, 0.0, 0.0], [0.0, 1.0, 0.0], friction="a"), "friction .* got 'a'"),
+        (lambda: Sphere([0.0, 0.0, 0.0], "1"), "sphere radius .* got '1'"),
+        (lambda: Box([0.0, 0.0, 0.0], "xyz"), "box max .* got 'xyz'"),
     ],
 )
 def test_bad_geometry_is_refused_by_name(make, message):

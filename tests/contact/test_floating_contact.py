@@ -108,6 +108,11 @@ def test_bad_set_ups_raise(cube, net):
         FloatingContactSimulator(base, [], restitution=2.0)
     with pytest.raises(ParameterError, match="rest_speed"):
         FloatingContactSimulator(base, [], rest_speed=-1.0)
+    # a string was float()'s ValueError, naming neither the parameter nor the value
+    with pytest.raises(ParameterError, match="restitution must be a number, got '0.3x'"):
+        FloatingContactSimulator(base, [], restitution="0.3x")
+    with pytest.raises(ParameterError, match="margin must be a number, got 'wide'"):
+        FloatingContactSimulator(base, [], margin="wide")
     with pytest.raises(ParameterError, match="FreeFloatingSimulator"):
         FloatingContactSimulator(object(), [])  # type: ignore[arg-type]
 

@@ -84,6 +84,36 @@ def test_colliders_must_be_tables_and_a_missing_mesh_file_names_the_table(tmp_pa
         scene.colliders[0].build(scene.resolve)
 
 
+def test_a_missing_mesh_collider_file_is_named_resolved_and_absolute(tmp_path, monkeypatch):
+    """The message was only "nowhere.obj: file not found" for a scene given by a relative
+    path, unlike a missing [mesh], anchor or net file."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "scenes").mkdir()
+    table = {"type": "mesh", "path": "nowhere.obj"}
+    scene = Scene.from_dict({"colliders": [table]}, Path("scenes/scene.toml"))
+    with pytest.raises(ParameterError) as err:
+        scene.colliders[0].build(scene.resolve)
+    message = f"[[colliders]] #1 (mesh) path: {tmp_path / 'scenes' / 'nowhere.obj'}: file not"
+    assert message in str(err.value), err.value
+
+
+def test_colliders_with_domains_are_refused_before_anything_is_built(monkeypatch):
+    """The substructured simulator (two worker processes here) was built first, and not
+    closed when the error came."""
+    import nnwarp.scene
+
+    def built(*args, **kwargs):
+        raise AssertionError("a simulator was built")
+
+    monkeypatch.setattr(nnwarp.scene, "build_substructured", built)
+    monkeypatch.setattr(nnwarp.scene, "build", built)
+    plane = {"type": "plane", "point": [0.0, -5.0, 0.0], "normal": [0.0, 1.0, 0.0]}
+    mesh = {"generator": "T", "resolution": [6, 1, 1], "domains": "generator", "workers": 2}
+    scene = Scene.from_dict({"mesh": mesh, "colliders": [plane]}, Path("t.toml"))
+    with pytest.raises(ParameterError, match=r"^t\.toml: \[\[colliders\]\]: contact runs unsub"):
+        build_simulator(scene)
+
+
 def test_shipped_contact_scenes_build_a_contact_simulator():
     for name in ("beam_on_plane", "beam_on_sphere", "beam_on_box"):
         scene = Scene.from_toml(EXAMPLES / f"{name}.toml")

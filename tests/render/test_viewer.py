@@ -143,6 +143,8 @@ def test_view_with_a_scene_refuses_the_mesh_options(capsys):
     assert main(["view", scene, "--young", "5e4", "--gravity"]) == 2
     err = capsys.readouterr().err
     assert "a scene sets its own model; --gravity, --young apply to a mesh" in err
+    assert main(["view", scene, "--young", "3"]) == 2  # one option: "applies", not "apply"
+    assert "a scene sets its own model; --young applies to a mesh" in capsys.readouterr().err
 
 
 def test_the_scripted_pull_of_a_scene_without_anchors_takes_a_free_node(tmp_path, monkeypatch):

@@ -330,6 +330,8 @@ def test_friction_turns_sliding_sphere_into_rolling():
         (lambda: GroundPlane(normal=(0.0, 0.0, 0.0)), "normal"),
         (lambda: GroundPlane(restitution=1.5), "restitution"),
         (lambda: GroundPlane(friction=-0.1), "friction"),
+        (lambda: GroundPlane(restitution="0.3x"), "restitution must be a number, got '0.3x'"),
+        (lambda: GroundPlane(friction="a"), "friction must be a number, got 'a'"),
         (lambda: rigid_properties(box_beam(resolution=(1, 1, 1)), 0.0), "density"),
         (lambda: rigid_properties(np.zeros((4, 3)), 1.0), "mesh"),
     ],

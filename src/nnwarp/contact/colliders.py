@@ -19,6 +19,7 @@ point can be inside it (`Collider.bounds`), so a contact response can skip far n
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -32,15 +33,24 @@ from nnwarp.mesh.surface import check_closed_manifold, read_surface
 __all__ = ["Box", "Collider", "MeshCollider", "Plane", "Sphere", "as_colliders", "check_friction"]
 
 
+def _is_real(value: object) -> bool:
+    """Whether ``value`` is a real number (no bool, no string): math.isfinite's TypeError
+    on a string became a ParameterError naming the parameter."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
 def check_friction(friction: float) -> float:
     """A Coulomb coefficient >= 0 as float, or ParameterError."""
-    if isinstance(friction, bool) or not (math.isfinite(friction) and friction >= 0):
+    if not (_is_real(friction) and math.isfinite(friction) and friction >= 0):
         raise ParameterError(f"friction must be a finite number >= 0, got {friction!r}")
     return float(friction)
 
 
 def _vec3(v: object, what: str) -> np.ndarray:
-    a = np.asarray(v, dtype=np.float64)
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):  # e.g. a string: numpy's own message named nothing
+        a = np.full(0, np.nan)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
         raise ParameterError(f"{what} must be 3 finite numbers, got {v!r}")
     a.setflags(write=False)
@@ -171,7 +181,7 @@ class Sphere:
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", _vec3(self.center, "sphere center"))
         r = self.radius
-        if isinstance(r, bool) or not (math.isfinite(r) and r > 0):
+        if not (_is_real(r) and math.isfinite(r) and r > 0):
             raise ParameterError(f"sphere radius must be a finite number > 0, got {r!r}")
         object.__setattr__(self, "radius", float(r))
         object.__setattr__(self, "friction", check_friction(self.friction))

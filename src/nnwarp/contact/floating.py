@@ -47,6 +47,7 @@ from nnwarp.contact.simulator import corrected_state
 from nnwarp.errors import ParameterError
 from nnwarp.sim.floating import FreeFloatingSimulator
 from nnwarp.sim.linear import check_forces
+from nnwarp.sim.setup import real_number
 from nnwarp.sim.state import State
 
 __all__ = ["FloatingContactSimulator"]
@@ -104,12 +105,12 @@ class FloatingContactSimulator:
                 "the free-floating simulator has its own ground (an impulse model):"
                 " build it with ground=None and give the plane as a collider"
             )
-        restitution = float(restitution)
+        restitution = real_number(restitution, "restitution")
         if not 0.0 <= restitution <= 1.0:
             raise ParameterError(f"restitution must lie in [0, 1], got {restitution}")
         if rest_speed is None:
             rest_speed = 2.0 * float(np.linalg.norm(sim.gravity)) * sim.dt
-        rest_speed = float(rest_speed)
+        rest_speed = real_number(rest_speed, "rest_speed")
         if not (np.isfinite(rest_speed) and rest_speed >= 0.0):
             raise ParameterError(f"rest_speed must be finite and >= 0, got {rest_speed}")
         self.sim = sim
@@ -117,7 +118,7 @@ class FloatingContactSimulator:
         self.rest_speed = rest_speed
         if margin is None:
             margin = DEFAULT_MARGIN * float(sim.mesh.bounding_sphere[1])
-        margin = float(margin)
+        margin = real_number(margin, "margin")
         if not (np.isfinite(margin) and margin >= 0.0):
             raise ParameterError(f"margin must be finite and >= 0, got {margin}")
         self.margin = margin

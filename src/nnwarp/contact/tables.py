@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from nnwarp.contact.colliders import Box, Collider, MeshCollider, Plane, Sphere
@@ -64,7 +65,7 @@ class ColliderSpec:
         ------
         ParameterError
             On a mesh file that cannot be read or is not a closed surface; names the
-            table.
+            table and the resolved file (absolute).
         """
         p, mu = self.params, self.friction
         if self.type == "plane":
@@ -73,8 +74,8 @@ class ColliderSpec:
             return Sphere(p["center"], p["radius"], mu)
         if self.type == "box":
             return Box(p["min"], p["max"], mu)
-        try:
-            return MeshCollider.from_file(resolve(p["path"]), mu)
+        try:  # the file resolved, absolute: a message shows where it was looked for
+            return MeshCollider.from_file(Path(resolve(p["path"])).absolute(), mu)
         except (MeshError, NNWarpError, OSError) as exc:
             raise ParameterError(f"{self.label} path: {exc}") from None
 

@@ -40,6 +40,7 @@ import numpy as np
 from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.rotation import rotate_by_curl, rotations_from_curl
+from nnwarp.sim.setup import real_number
 
 # Fixed-point iteration of the midpoint body angular velocity: relative tolerance, cap.
 _MIDPOINT_TOL = 1e-14
@@ -489,6 +490,8 @@ class GroundPlane:
         if length == 0.0:
             raise ParameterError("normal must be a non-zero 3-vector")
         object.__setattr__(self, "normal", _frozen(n / length))
+        for what in ("restitution", "friction"):  # float() of a string named neither
+            real_number(getattr(self, what), what)
         e = float(self.restitution)
         if not 0.0 <= e <= 1.0:
             raise ParameterError(f"restitution must lie in [0, 1], got {e}")

@@ -136,7 +136,7 @@ class Body:
         if not isinstance(self.mesh, TetMesh):
             raise ParameterError(f"mesh must be a TetMesh (nnwarp.mesh.load), got {self.mesh!r}")
         for name in ("young", "poisson", "density"):
-            object.__setattr__(self, name, _real(getattr(self, name), name))
+            object.__setattr__(self, name, real_number(getattr(self, name), name))
         self.constitutive()  # names a bad material, E or nu
         if not (math.isfinite(self.density) and self.density > 0):
             raise ParameterError(f"density must be a finite number > 0, got {self.density}")
@@ -229,14 +229,14 @@ class Stepping:
     damping: str = DAMPING
 
     def __post_init__(self) -> None:
-        dt = _real(self.dt, "dt")
+        dt = real_number(self.dt, "dt")
         if not (math.isfinite(dt) and 1e-12 <= dt <= 1e12):  # 1 / dt^2 stays finite
             raise ParameterError(f"dt must be a number in [1e-12, 1e12] (seconds), got {self.dt}")
         object.__setattr__(self, "dt", dt)
         self.make_integrator()  # names a bad integrator
         if np.shape(self.rayleigh) != (2,):
             raise ParameterError(f"rayleigh must be (alpha, beta), got {self.rayleigh!r}")
-        alpha, beta = (_real(c, "a Rayleigh coefficient") for c in self.rayleigh)
+        alpha, beta = (real_number(c, "a Rayleigh coefficient") for c in self.rayleigh)
         if not (math.isfinite(alpha + beta) and alpha >= 0 and beta >= 0):
             raise ParameterError(f"Rayleigh coefficients must be >= 0, got {self.rayleigh}")
         object.__setattr__(self, "rayleigh", (alpha, beta))
@@ -247,8 +247,9 @@ class Stepping:
         return integrator_by_name(self.integrator, self.dt)
 
 
-def _real(value: object, what: str) -> float:
-    """A real number (no bool, no string), as a float; ParameterError naming it."""
+def real_number(value: object, what: str) -> float:
+    """A real number (no bool, no string), as a float; ParameterError naming ``what`` and
+    the value (``float()`` of a string raised a ValueError naming neither)."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         raise ParameterError(f"{what} must be a number, got {value!r}")
     return float(value)
