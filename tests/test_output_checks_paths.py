@@ -124,6 +124,20 @@ def test_simulate_refuses_a_json_on_its_output_folder_before_the_run(tmp_path, j
     assert not out.exists()
 
 
+@pytest.mark.parametrize("name", ["frame.pvd", "frame_00001.vtu", "frame.gif"])
+def test_simulate_refuses_a_json_on_a_file_of_its_frame_series(tmp_path, name, capsys):
+    """``--json out/frame.pvd`` replaced the run's own PVD index with the JSON, silently;
+    a JSON beside the frames under another name is fine."""
+    out = tmp_path / "frames"
+    argv = ["simulate", "--frames", "1", "--quiet", "--out", str(out)]
+    assert main([*argv, "--json", str(out / name)]) == 2
+    err = capsys.readouterr().err
+    assert f"the run writes {name} itself" in err, err
+    assert not out.exists()
+    assert main([*argv, "--json", str(out / "run.json")]) == 0
+    assert (out / "run.json").is_file() and (out / "frame.pvd").is_file()
+
+
 def test_write_json_is_strict_json_with_null_for_non_finite_numbers(tmp_path):
     """NaN and inf become null (json.dumps would write NaN / Infinity, which JSON readers
     refuse); numpy scalars and arrays become numbers and lists; a folder is refused."""

@@ -22,6 +22,7 @@ from nnwarp.files import write_json
 from nnwarp.nn.nets import SHIPPED
 from nnwarp.sim import setup as defaults
 from nnwarp.sim.dynamics_fix import DEFAULT_FIX, DYNAMICS_FIX_CHOICES
+from nnwarp.sim.recording import series_pattern
 
 NET_NAMES = ", ".join(SHIPPED)
 """The shipped nets, which every --net takes by name besides a file."""
@@ -633,6 +634,11 @@ def _simulate(args: argparse.Namespace) -> int:
             what = "is the output" if target == folder else "is a folder above the output"
             raise ParameterError(
                 f"--json {args.json}: {what} folder {folder}, which the run makes; give a file name"
+            )
+        if target.parent == folder and series_pattern(scene.output.name).match(target.name):
+            raise ParameterError(
+                f"--json {args.json}: the run writes {target.name} itself (its frame series"
+                f" in {folder}), which the JSON would replace; give another file name"
             )
     if scene.colliders and device != "cpu":
         on = " on the CPU" if args.device == "cpu" else ""

@@ -1154,22 +1154,24 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
         dynamics_fix=scene.method.dynamics_fix,
     )
     if scene.mesh.domains is not None:
+        where = f"{scene.source}: " if scene.source is not None else ""
         if scene.method.name != "nnwarp" or device != "cpu":
             raise ParameterError(
-                "[mesh] domains: substructuring runs the nnwarp method on the CPU, not"
-                f" {scene.method.name!r} on {device!r}"
+                f"{where}[mesh] domains: substructuring runs the nnwarp method on the CPU,"
+                f" not {scene.method.name!r} on {device!r}"
             )
         if scene.method.dynamics_fix not in ("none", AUTO):
             raise ParameterError(
-                "[mesh] domains: substructured NNWarp has no dynamics fix; drop [method]"
-                f" dynamics_fix = {scene.method.dynamics_fix!r} or [mesh] domains"
+                f"{where}[mesh] domains: substructured NNWarp has no dynamics fix; drop"
+                f" [method] dynamics_fix = {scene.method.dynamics_fix!r} or [mesh] domains"
             )
         method = scene.method
         if method.refine or method.max_residual is not None:  # they were ignored
             what = "refine" if method.refine else "max_residual / on_residual"
             raise ParameterError(
-                f"[mesh] domains: substructured NNWarp has no physics check or refinement"
-                f" yet; drop [method] {what} (--refine, --max-residual) or [mesh] domains"
+                f"{where}[mesh] domains: substructured NNWarp has no physics check or"
+                f" refinement yet; drop [method] {what} (--refine, --max-residual) or [mesh]"
+                " domains"
             )
         sim = substructured_simulator(scene, setup, options)
     else:

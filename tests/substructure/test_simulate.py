@@ -167,8 +167,8 @@ frames = 3
         Scene.from_toml(tmp_path / "w.toml")
     bad = text.replace('name = "nnwarp"', 'name = "linear"')
     (tmp_path / "bad.toml").write_text(bad)
-    with pytest.raises(ParameterError, match="substructuring runs the nnwarp method"):
-        build_simulator(Scene.from_toml(tmp_path / "bad.toml"))
+    with pytest.raises(ParameterError, match=r"bad\.toml: \[mesh\] domains: substructuring runs"):
+        build_simulator(Scene.from_toml(tmp_path / "bad.toml"))  # names the scene file
 
 
 def test_a_runaway_frame_stops_with_a_simulation_error():

@@ -64,6 +64,13 @@ def write_vtu(path: Path, points: np.ndarray, tets: np.ndarray, point_data: dict
         atomic_write_with(path, lambda tmp: meshio.write(tmp, m, file_format="vtu"))
 
 
+def series_pattern(name: str) -> re.Pattern:
+    """The file names of a `FrameWriter` series called ``name`` and of what is made from
+    it: ``<name>_NNNNN.vtu`` / ``.obj``, ``<name>.pvd``, ``.gif``, ``.glb`` and
+    ``<name>_colliders.obj``."""
+    return re.compile(rf"^{re.escape(name)}(_\d{{5}}\.(vtu|obj)|_colliders\.obj|\.(pvd|gif|glb))$")
+
+
 class FrameWriter:
     """Writes one VTU per frame and keeps `<name>.pvd` up to date.
 
@@ -88,9 +95,7 @@ class FrameWriter:
         self.obj = obj
         self.entries: list[tuple[float, str]] = []
         self.folder.mkdir(parents=True, exist_ok=True)
-        series = re.compile(
-            rf"^{re.escape(name)}(_\d{{5}}\.(vtu|obj)|_colliders\.obj|\.(pvd|gif|glb))$"
-        )
+        series = series_pattern(name)
         for old in self.folder.iterdir():
             if series.match(old.name) and old.is_file():
                 old.unlink()
