@@ -332,6 +332,11 @@ def test_bad_scene_values_are_refused_when_read(tmp_path: Path, text: str, key: 
             "[mesh] anchors: NNWarp's features (method 'nnwarp') measure the distance to fully"
             " anchored nodes, and quarter-annulus has no anchors",
         ),
+        (  # a method's own error (the Poisson reconstruction needs a fixed node)
+            '[mesh]\ngenerator = "quarter-annulus"\nresolution = [2, 3, 1]\n'
+            '[method]\nname = "rotation-strain"\n',
+            "[method] name = 'rotation-strain': Poisson reconstruction needs a fixed node",
+        ),
     ],
 )
 def test_errors_of_building_a_scene_name_the_file_and_the_key(

@@ -1175,7 +1175,8 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
             )
         sim = substructured_simulator(scene, setup, options)
     else:
-        sim = build(scene.method.name, setup, options)
+        where = f"{scene.source}: " if scene.source is not None else ""
+        sim = _built(where, scene.method.name, setup, options)
     if scene.colliders:
         sim = ContactSimulator(sim, colliders)
     return SceneSetup(scene, setup, sim, setup.forces(), time.perf_counter() - t0)
@@ -1196,6 +1197,18 @@ def _body_setup(scene: Scene, b: BodySpec, label: str) -> tuple[Scene, Setup]:
     except ParameterError as exc:  # (the scene file named once, in the label)
         where = f"{scene.source}: " if scene.source is not None else ""
         raise ParameterError(f"{label}: {str(exc).removeprefix(where)}") from None
+
+
+def _built(where: str, method: str, setup: Setup, options: BuildOptions) -> Simulator:
+    """`build` of the method, with a `ParameterError` of the method's own (a simulator
+    knows no scene file) prefixed by ``where`` (the scene file, or the body) and
+    ``[method] name``."""
+    try:
+        return build(method, setup, options)
+    except ParameterError as exc:
+        if where and str(exc).startswith(where):
+            raise
+        raise ParameterError(f"{where}[method] name = {method!r}: {exc}") from None
 
 
 ANCHORED_METHODS = ("nnwarp", "rotated")
@@ -1245,7 +1258,7 @@ def _build_bodies(scene: Scene, device: str, t0: float) -> SceneSetup:
             " move them apart"
         )
     sims = []
-    for b, one, setup in zip(scene.bodies, ones, setups, strict=True):
+    for b, one, setup, label in zip(scene.bodies, ones, setups, labels, strict=True):
         options = BuildOptions(
             net=scene_net(one),
             net_dtype="float64",
@@ -1254,7 +1267,7 @@ def _build_bodies(scene: Scene, device: str, t0: float) -> SceneSetup:
             device=device,
             dynamics_fix=b.method.dynamics_fix,
         )
-        sims.append(build(b.method.name, setup, options))
+        sims.append(_built(f"{label}: ", b.method.name, setup, options))
     sim = MultiBodySimulator(
         sims,
         [s.body.density for s in setups],
