@@ -25,7 +25,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from nnwarp.contact.bodies import MultiBodyCheck, MultiBodySimulator, surface_distance
-from nnwarp.contact.colliders import Collider
+from nnwarp.contact.colliders import Collider, first_inside
 from nnwarp.contact.simulator import ContactSimulator
 from nnwarp.contact.tables import ColliderSpec, parse_colliders
 from nnwarp.errors import NetFileError, NNWarpError, ParameterError, SimulationError, Terminated
@@ -1486,17 +1486,14 @@ def _check_clear_of_colliders(mesh: TetMesh, colliders: list[Collider], where: s
     """Refuse a body whose rest pose lies inside a static collider: contact would push
     its nodes out in the first frames and crush or blow up the body (measured: a plane
     through the beam left 714 tets with J < 0.1 after 2 frames)."""
-    size = _size(mesh)
-    for k, collider in enumerate(colliders):
-        d, _ = collider.signed_distance(mesh.X)
-        depth = float(-d.min()) if d.size else 0.0
-        if depth > 1e-9 * size:
-            inside = int(np.sum(d < -1e-9 * size))
-            raise ParameterError(
-                f"{where}the body lies inside [[colliders]] #{k + 1} at rest ({inside} of"
-                f" {mesh.n_nodes} nodes, up to {depth:.3g} deep); move the body or the"
-                " collider so that they only touch"
-            )
+    inside = first_inside(colliders, mesh.X, 1e-9 * _size(mesh))
+    if inside is not None:
+        k, count, depth = inside
+        raise ParameterError(
+            f"{where}the body lies inside [[colliders]] #{k + 1} at rest ({count} of"
+            f" {mesh.n_nodes} nodes, up to {depth:.3g} deep); move the body or the"
+            " collider so that they only touch"
+        )
 
 
 def _size(mesh: TetMesh) -> float:

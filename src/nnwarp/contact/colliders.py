@@ -21,16 +21,25 @@ from __future__ import annotations
 import math
 import numbers
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from nnwarp.errors import MeshError, ParameterError
-from nnwarp.mesh.surface import check_closed_manifold, read_surface
+from nnwarp.mesh.surface import check_closed_manifold, enclosed_volume, read_surface
 
-__all__ = ["Box", "Collider", "MeshCollider", "Plane", "Sphere", "as_colliders", "check_friction"]
+__all__ = [
+    "Box",
+    "Collider",
+    "MeshCollider",
+    "Plane",
+    "Sphere",
+    "as_colliders",
+    "check_friction",
+    "first_inside",
+]
 
 
 def _is_real(value: object) -> bool:
@@ -69,8 +78,7 @@ def _check_outward(V: np.ndarray, F: np.ndarray, name: str) -> None:
             f"{name}: edge ({a}, {b}) runs the same way in two triangles: the triangles are"
             " not oriented alike (all must be counter-clockwise seen from outside)"
         )
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    volume = float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0
+    volume = enclosed_volume(V, F, signed=True)
     if not volume > 0:
         raise MeshError(
             f"{name}: the triangles face inward (enclosed volume {volume:.3g}); reverse"
@@ -126,6 +134,20 @@ def as_colliders(colliders: object) -> tuple[Collider, ...]:
         if not isinstance(c, Collider):
             raise ParameterError(f"collider #{i + 1} is not a Collider: {type(c).__name__}")
     return out
+
+
+def first_inside(
+    colliders: Sequence[Collider], x: np.ndarray, tolerance: float
+) -> tuple[int, int, float] | None:
+    """The first collider that points x (k,3) lie inside deeper than ``tolerance`` (so
+    touching is fine): (its index, how many points are that deep, the deepest depth), or
+    None when every point is clear of every collider."""
+    for k, collider in enumerate(colliders):
+        d, _ = collider.signed_distance(x)
+        depth = float(-d.min()) if d.size else 0.0
+        if depth > tolerance:
+            return k, int(np.sum(d < -tolerance)), depth
+    return None
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from nnwarp.contact.colliders import Collider, as_colliders
+from nnwarp.contact.colliders import Collider, as_colliders, first_inside
 from nnwarp.contact.response import ContactReport, ContactResponse
 from nnwarp.contact.rigid import RigidContactResult, find_contacts, rigid_contact
 from nnwarp.contact.simulator import corrected_state
@@ -157,16 +157,15 @@ class FloatingContactSimulator:
         state = self.sim.init_state(*args, **kwargs)
         x = self.sim.world_positions(state)[self.sim.surface]
         tolerance = 1e-9 * 2.0 * float(self.sim.mesh.bounding_sphere[1])
-        for k, collider in enumerate(self.colliders):
-            d, _ = collider.signed_distance(x)
-            depth = float(-d.min()) if d.size else 0.0
-            if depth > tolerance:
-                raise ParameterError(
-                    f"init_state: the body starts inside collider #{k + 1}"
-                    f" ({type(collider).__name__}): {int(np.sum(d < -tolerance))} of"
-                    f" {len(x)} surface nodes, up to {depth:.3g} m deep; start it clear of"
-                    " the colliders (touching is fine)"
-                )
+        inside = first_inside(self.colliders, x, tolerance)
+        if inside is not None:
+            k, count, depth = inside
+            raise ParameterError(
+                f"init_state: the body starts inside collider #{k + 1}"
+                f" ({type(self.colliders[k]).__name__}): {count} of {len(x)} surface nodes,"
+                f" up to {depth:.3g} m deep; start it clear of the colliders (touching is"
+                " fine)"
+            )
         return state
 
     def step(self, state: State, forces: np.ndarray | None = None) -> State:

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from nnwarp.contact.colliders import Collider, as_colliders
+from nnwarp.contact.colliders import Collider, as_colliders, first_inside
 from nnwarp.contact.response import ContactReport, ContactResponse
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
@@ -125,16 +125,14 @@ class ContactSimulator:
         """Refuse contact nodes (k,3) that lie inside a collider at rest (touching is
         fine): the first steps would push them out and crush the body."""
         size = float(np.linalg.norm(self.X.max(axis=0) - self.X.min(axis=0)))
-        for k, collider in enumerate(self.colliders):
-            d, _ = collider.signed_distance(x)
-            depth = float(-d.min()) if d.size else 0.0
-            if depth > 1e-9 * size:
-                raise ParameterError(
-                    f"the body lies inside collider #{k + 1} ({type(collider).__name__}) at"
-                    f" rest: {int(np.sum(d < -1e-9 * size))} of {len(x)} contact nodes, up"
-                    f" to {depth:.3g} deep; move the body or the collider so that they only"
-                    " touch"
-                )
+        inside = first_inside(self.colliders, x, 1e-9 * size)
+        if inside is not None:
+            k, count, depth = inside
+            raise ParameterError(
+                f"the body lies inside collider #{k + 1} ({type(self.colliders[k]).__name__})"
+                f" at rest: {count} of {len(x)} contact nodes, up to {depth:.3g} deep; move"
+                " the body or the collider so that they only touch"
+            )
 
     @staticmethod
     def _integrator_of(sim: Simulator) -> Any:

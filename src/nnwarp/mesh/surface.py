@@ -213,21 +213,23 @@ def check_closed_manifold(V: np.ndarray, F: np.ndarray, name: str = "surface") -
         )
 
 
-def enclosed_volume(V: np.ndarray, F: np.ndarray) -> float:
+def enclosed_volume(V: np.ndarray, F: np.ndarray, signed: bool = False) -> float:
     """Volume enclosed by a closed surface, by the divergence theorem.
 
     Parameters
     ----------
     V : (p,3) positions.
     F : (q,3) triangles, consistently oriented.
+    signed : keep the sign: negative where the triangles face inward.
 
     Returns
     -------
-    |sum over triangles of det(v0, v1, v2)| / 6, in length units cubed (for a surface
-    that is not closed or self-intersects, an estimate).
+    |sum over triangles of det(v0, v1, v2)| / 6 (without ``signed``), in length units
+    cubed (for a surface that is not closed or self-intersects, an estimate).
     """
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    return float(abs(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0)
+    volume = float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0
+    return volume if signed else abs(volume)
 
 
 def surface_area(V: np.ndarray, F: np.ndarray) -> float:
