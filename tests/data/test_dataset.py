@@ -221,7 +221,7 @@ def test_linear_pose_option_keeps_older_configurations():
     assert GenerationConfig.from_dict(old) == GenerationConfig()
     new = GenerationConfig(pose=Pose(linear="fixed-point"), directions="tension")
     assert GenerationConfig.from_dict(new.as_dict()) == new
-    with pytest.raises(Exception, match="linear"):
+    with pytest.raises(ParameterError, match="linear"):
         Pose(linear="exact")
 
 
@@ -365,7 +365,7 @@ def test_sphere_directions_cover_every_octant_and_octant_is_the_papers():
     d = np.array([s.direction for s in sphere])
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
     assert len({tuple(np.sign(v)) for v in d}) == 8
-    with pytest.raises(Exception, match="directions"):
+    with pytest.raises(ParameterError, match="directions"):
         GenerationConfig(directions="up")
 
 
@@ -384,10 +384,10 @@ def test_tension_directions_pull_away_from_the_anchors_within_the_cone():
     assert cos.min() >= np.cos(TENSION_CONE) - 1e-12 and cos.max() <= 1.0
     assert np.ptp(d[:, 1]) > 0.3 and np.ptp(d[:, 2]) > 0.3  # oblique, on every side
     assert [s.direction for s in field_specs(config, mesh, anchors)] == [tuple(v) for v in d]
-    with pytest.raises(Exception, match="away from the anchors"):
+    with pytest.raises(ParameterError, match="away from the anchors"):
         sample_fields(3, np.random.default_rng(0), np.zeros(3), directions="tension")
     middle = np.flatnonzero(np.abs(mesh.X[:, 0]) < 0.3)  # held at a band: no "away"
-    with pytest.raises(Exception, match="centroid"):
+    with pytest.raises(ParameterError, match="centroid"):
         away_from_anchors(mesh.X, middle)
 
 

@@ -43,8 +43,11 @@ def test_static_nnwarp_beats_linear_in_distribution():
     assert len(rows) == 2
     for r in rows:
         assert r.fixed_point in ("plain", "relaxed")
-        # measured: linear 0.26 / 0.65, NNWarp 0.05 / 0.04
+        # relative L2 to full FEM's equilibrium, measured: linear 0.24 / 0.50, NNWarp
+        # 0.065 / 0.11 (max |u| / r 0.96 / 1.9); the stated tolerance is 15 %
+        assert r.err_nnwarp < 0.15, r
         assert r.err_nnwarp < 0.5 * r.err_linear, r
+    assert rows[1].err_linear > 0.4 and rows[1].max_disp > 1.5  # far outside linear's range
     table = markdown_table(
         {
             "summary": [
@@ -62,6 +65,26 @@ def test_static_nnwarp_beats_linear_in_distribution():
         }
     )
     assert "| x | 2 |" in table and "5.0%" in table
+
+
+def test_dynamic_nnwarp_tracks_full_fem_within_a_stated_tolerance():
+    """The NNWarp step against full FEM, frame by frame: the training beam under a
+    downward load bending it by about its radius (max |u| / r 0.96), 60 implicit Euler
+    steps of 0.02 s from rest, Neo-Hookean at the training modulus. Measured: NNWarp 5.4 %
+    at worst (mean 3.5 %), with the warp-inertia fix 6.7 % (4.2 %), linear 28 % (18 %);
+    asserted: every frame within 8 % and 10 %, means within 5 % and 6 %, and a third of
+    linear's."""
+    mesh = box_beam(size=(6.0, 1.0, 1.0), resolution=(12, 2, 2))
+    anchors = anchors_where(mesh, "x > 2.9")
+    spec = FieldSpec("directional", (0.0, -1.0, 0.0), (3.0, 0.0, 0.0), 0.35)
+    r = dynamic_errors(mesh, anchors, load_shipped_net("neo-hookean"), spec, 20.0, 60, 0.02)
+    assert not r.diverged
+    assert 0.8 < np.nanmax(r.max_disp) < 1.2
+    assert r.err_nnwarp.max() < 0.08 and r.err_nnwarp.mean() < 0.05
+    assert r.err_fixed.max() < 0.10 and r.err_fixed.mean() < 0.06
+    assert r.err_linear.max() > 0.2
+    assert r.err_nnwarp.mean() < r.err_linear.mean() / 3.0
+    assert r.err_fixed.mean() < r.err_linear.mean() / 3.0
 
 
 def test_beam_like_is_anchored_at_plus_x_without_inverted_tets():
@@ -95,7 +118,19 @@ def test_cli_evaluate_quick_writes_json(tmp_path, capsys):
     assert data["trajectory"] is None
     assert all(os.path.getsize(p) > 0 for p in data["renders"])
     assert "| beam fresh dir." in stdout
-    assert 0 <= data["dynamic"]["mean_err_fixed"] < 1  # NNWarp with the dynamics fix
+    # NNWarp (with the dynamics fix) against full FEM, measured: dynamic 0.9 % against
+    # linear's 3.2 %; static on the beam 2.3 % and 4.2 %, on the four shapes 5-16 %,
+    # against linear's 42-52 %
+    dynamic = data["dynamic"]
+    assert dynamic["diverged"] == {}
+    assert dynamic["mean_err_fixed"] < 0.03
+    assert dynamic["mean_err_fixed"] < 0.5 * dynamic["mean_err_linear"]
+    rows = {row["name"]: row for row in data["summary"]}
+    assert rows["beam fresh dir."]["nnwarp_mean"] < 0.08
+    assert rows["beam tension dir."]["nnwarp_mean"] < 0.08
+    assert rows["all shapes"]["nnwarp_mean"] < 0.12
+    for name, row in rows.items():
+        assert row["nnwarp_mean"] < 0.4 * row["linear_mean"], name
     assert "| dynamic, NNWarp + warp-inertia" in stdout
 
 

@@ -7,8 +7,15 @@ import pytest
 
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.elements import element_hessians, shape_gradients
-from nnwarp.fem.materials import LinearElastic, NeoHookean
+from nnwarp.fem.materials import (
+    Corotational,
+    LinearElastic,
+    NeoHookean,
+    StableNeoHookean,
+    StVK,
+)
 from nnwarp.mesh.generate import box_beam
+from nnwarp.mesh.tetmesh import TetMesh
 
 RNG = np.random.default_rng(7)
 
@@ -39,6 +46,54 @@ def test_patch_linear_field_gives_constant_strain_and_no_interior_force(small_bo
     assert np.abs(f[interior]).max() < 1e-10 * scale
     # total force balances (a constant stress is self-equilibrated)
     np.testing.assert_allclose(f.sum(axis=0), 0.0, atol=1e-10 * scale)
+
+
+def distorted_box() -> TetMesh:
+    """A 2 x 1.5 x 1.5 box of 4 x 3 x 3 cells whose 12 interior nodes are moved by up to
+    a fifth of a cell: tets of unequal shapes, so no cancellation of a regular grid helps."""
+    mesh = box_beam(size=(2.0, 1.5, 1.5), resolution=(4, 3, 3))
+    X = mesh.X.copy()
+    interior = np.setdiff1d(np.arange(mesh.n_nodes), mesh.boundary_nodes)
+    X[interior] += np.random.default_rng(8).uniform(-0.1, 0.1, (interior.size, 3))
+    return mesh.with_positions(X)
+
+
+def test_patch_test_boundary_values_reproduce_a_uniform_strain_exactly():
+    """The displacement patch test: prescribe an affine field u = A X + c on the boundary
+    nodes of a distorted mesh, solve K_ii u_i = -K_ib u_b for the interior: linear FEM
+    returns the affine field at every interior node, to round-off."""
+    mesh = distorted_box()
+    interior = np.setdiff1d(np.arange(mesh.n_nodes), mesh.boundary_nodes)
+    assert interior.size == 12 and np.ptp(mesh.volumes) > 0.2 * mesh.volumes.mean()
+    rng = np.random.default_rng(9)
+    A, c = rng.normal(scale=0.01, size=(3, 3)), rng.normal(size=3)
+    exact = mesh.X @ A.T + c
+    K = ElasticBody(mesh, LinearElastic.from_young_poisson(1000.0, 0.3)).stiffness().toarray()
+    i = (3 * interior[:, None] + np.arange(3)).ravel()
+    b = np.setdiff1d(np.arange(3 * mesh.n_nodes), i)
+    u_i = np.linalg.solve(K[np.ix_(i, i)], -K[np.ix_(i, b)] @ exact.reshape(-1)[b])
+    np.testing.assert_allclose(u_i.reshape(-1, 3), exact[interior], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("cls", [LinearElastic, Corotational, StVK, NeoHookean, StableNeoHookean])
+def test_a_homogeneous_deformation_assembles_to_the_virial_of_its_stress(cls):
+    """A finite affine deformation F = I + A of a distorted mesh: every tet has F, the
+    interior nodes feel no net force (for every material), and the nodal forces sum to
+    the stress's virial, sum_i f_i X_i^T = V P(F), since sum_a g_a X_a^T = I per tet."""
+    mesh = distorted_box()
+    A = np.random.default_rng(10).uniform(-0.25, 0.25, (3, 3))
+    material = cls.from_young_poisson(1000.0, 0.3)
+    body = ElasticBody(mesh, material)
+    u = mesh.X @ A.T
+    F = body.deformation_gradients(u)
+    np.testing.assert_allclose(F, np.broadcast_to(np.eye(3) + A, F.shape), atol=1e-13)
+    f = body.internal_forces(u)
+    P = material.pk1((np.eye(3) + A)[None])[0]
+    scale = mesh.volume * np.abs(P).max()
+    np.testing.assert_allclose(f.T @ mesh.X, mesh.volume * P, rtol=0, atol=1e-12 * scale)
+    interior = np.setdiff1d(np.arange(mesh.n_nodes), mesh.boundary_nodes)
+    assert np.abs(f[interior]).max() < 1e-12 * scale
+    assert np.abs(f).max() > 1e-3 * scale
 
 
 def test_stiffness_symmetric_psd_with_six_rigid_modes(small_box):
@@ -133,8 +188,6 @@ def test_fused_neo_hookean_kernel_equals_the_numpy_path():
     """The compiled one-pass energy and forces equal ElasticBody's, in the normal and the
     extrapolated (J < j_min, inverted) regimes."""
     from nnwarp.fem import fused
-    from nnwarp.fem.materials import NeoHookean
-    from nnwarp.mesh.generate import box_beam
 
     if not fused.available():
         pytest.skip("numba is not installed (the fast extra)")

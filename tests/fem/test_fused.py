@@ -167,6 +167,8 @@ def test_svd3_is_a_proper_svd():
 
 def test_python_kernel_equals_compiled(mesh):
     """The kernel is valid plain Python too (the path without numba), on a few tets."""
+    if fused._stiffness_compiled is None:  # (else the Python kernel would meet itself)
+        pytest.skip("numba is not installed (the fast extra)")
     body = ElasticBody(mesh, MATERIAL, fused=True)
     asm = body.assembler
     u = bent(mesh, 0.25, seed=3)
@@ -175,13 +177,12 @@ def test_python_kernel_equals_compiled(mesh):
     slots = asm.element_slots[:m]
     out = []
     for kernel in (fused._stiffness_kernel, fused._stiffness_compiled):
-        if kernel is None:
-            continue
         data = np.zeros(asm.nnz + 1)
         projected = kernel(*args, MATERIAL.j_min, slots, True, fused.PSD_TOL, data)
         assert projected > 0
         out.append(data)
-    np.testing.assert_allclose(out[0], out[-1], rtol=0, atol=1e-12 * np.abs(out[0]).max())
+    assert np.abs(out[0]).max() > 0
+    np.testing.assert_allclose(out[0], out[1], rtol=0, atol=1e-12 * np.abs(out[0]).max())
 
 
 def test_fused_flag():

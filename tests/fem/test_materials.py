@@ -340,6 +340,58 @@ def test_stvk_uniaxial_closed_form() -> None:
     assert mat.pk1(F)[0, 1, 1] == pytest.approx(lam * E11)
 
 
+def test_linear_uniaxial_and_shear_closed_forms() -> None:
+    """F = diag(1 + a, 1, 1): psi = (mu + lam/2) a^2, P_11 = (2 mu + lam) a, P_22 = lam a;
+    simple shear F = I + g e1 e2^T: psi = mu g^2 / 2, P_12 = P_21 = mu g."""
+    mu, lam, a, g = 0.4, 0.7, 0.3, 0.2
+    mat = LinearElastic(mu, lam)
+    F = np.stack([np.diag([1.0 + a, 1.0, 1.0]), np.eye(3)])
+    F[1, 0, 1] = g
+    psi, P = mat.energy(F), mat.pk1(F)
+    np.testing.assert_allclose(psi, [(mu + 0.5 * lam) * a * a, 0.5 * mu * g * g], rtol=1e-14)
+    np.testing.assert_allclose(P[0], np.diag([2 * mu + lam, lam, lam]) * a, rtol=1e-14)
+    want = np.zeros((3, 3))
+    want[0, 1] = want[1, 0] = mu * g
+    np.testing.assert_allclose(P[1], want, atol=1e-15)
+
+
+@pytest.mark.parametrize("s", [(1.4, 0.8, 1.1), (0.6, 1.3, 1.9), (1.2, 0.9, -0.5)])
+def test_corotational_stretch_closed_form(s: tuple[float, float, float]) -> None:
+    """F = diag(s), turned by random rotations Q: R = Q (sigma_3 < 0 too: the
+    inversion-aware polar factor keeps R proper), so psi = mu sum (s_i - 1)^2 +
+    lam/2 (sum s_i - 3)^2 and P = Q (2 mu (S - I) + lam (tr S - 3) I)."""
+    mu, lam = 0.4, 0.7
+    mat = Corotational(mu, lam)
+    Q = rotations(4, seed=8)
+    S = np.diag(s)
+    sig = np.array(s)
+    psi = mu * ((sig - 1.0) ** 2).sum() + 0.5 * lam * (sig.sum() - 3.0) ** 2
+    P = 2 * mu * (S - np.eye(3)) + lam * (sig.sum() - 3.0) * np.eye(3)
+    np.testing.assert_allclose(mat.energy(Q @ S), psi, rtol=1e-12)
+    np.testing.assert_allclose(mat.pk1(Q @ S), Q @ P, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("s", [(1.4, 0.8, 1.1), (0.5, 0.5, 2.0), (1.2, 0.9, -0.5)])
+def test_stable_neo_hookean_stretch_closed_form(s: tuple[float, float, float]) -> None:
+    """Smith et al. 2018, Eq. 14 with mu' = 4/3 mu, lam' = lam + 5/6 mu, alpha =
+    1 + 3 mu' / (4 lam'), at F = diag(s): I1 = sum s_i^2, J = prod s_i, psi(I) = 0, and
+    P_ii = mu' (1 - 1/(I1 + 1)) s_i + lam' (J - alpha) J / s_i (cof = J F^-T)."""
+    mu, lam = 0.4, 0.7
+    mat = StableNeoHookean(mu, lam)
+    m, l_ = 4.0 * mu / 3.0, lam + 5.0 * mu / 6.0
+    alpha = 1.0 + 0.75 * m / l_
+    sig = np.array(s)
+    I1, J = float((sig**2).sum()), float(sig.prod())
+
+    def psi(i1: float, j: float) -> float:
+        return 0.5 * m * (i1 - 3.0) + 0.5 * l_ * (j - alpha) ** 2 - 0.5 * m * math.log(i1 + 1.0)
+
+    F = np.diag(s)[None]
+    assert mat.energy(F)[0] == pytest.approx(psi(I1, J) - psi(3.0, 1.0), rel=1e-12)
+    P = m * (1.0 - 1.0 / (I1 + 1.0)) * sig + l_ * (J - alpha) * J / sig
+    np.testing.assert_allclose(mat.pk1(F)[0], np.diag(P), rtol=1e-12, atol=1e-14)
+
+
 def test_corotational_invariant_under_pure_rotation() -> None:
     mat = Corotational.from_young_poisson(E_TEST, NU_TEST)
     Q = rotations(5, seed=3)

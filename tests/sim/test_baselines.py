@@ -159,9 +159,14 @@ def test_corotational_matches_linear_for_small_loads(beam):
     lin = LinearSimulator(mesh, anchors, **KW)
     cor = CorotationalLinearSimulator(mesh, anchors, **KW)
     f = Gravity(density=1e-4).nodal_forces(mesh.X, lin.body.node_volume)
-    a, b = run(lin, f), run(cor, f)
-    assert np.abs(a.u).max() > 1e-6
-    np.testing.assert_allclose(b.u, a.u, atol=1e-3 * np.abs(a.u).max())
+    gaps = []
+    for s in (1.0, 2.0):  # the gap is the rotations' first-order effect: it doubles
+        a, b = run(lin, s * f), run(cor, s * f)
+        assert np.abs(a.u).max() > 1e-6
+        gaps.append(np.abs(b.u - a.u).max() / np.abs(a.u).max())
+    # measured: 1.43e-7 and 2.87e-7 of max |u| (3.8e-6 and 7.7e-6)
+    assert gaps[0] < 1e-6
+    assert 1.8 < gaps[1] / gaps[0] < 2.2
 
 
 def test_corotational_forces_vanish_for_a_rigid_rotation(beam):
@@ -210,4 +215,4 @@ def test_corotational_static_solve_balances_the_warped_forces(beam):
         mesh, anchors, **dict(KW, integrator=ImplicitEuler(0.5), rayleigh=(4.0, 0))
     )
     settled = run(slow, f, 120).u
-    np.testing.assert_allclose(settled, u, atol=1e-3 * np.abs(u).max())
+    np.testing.assert_allclose(settled, u, rtol=0, atol=1e-9 * np.abs(u).max())

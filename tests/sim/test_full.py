@@ -21,6 +21,7 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.full import FullSimulator, solve_static
 from nnwarp.sim.integrators import ImplicitEuler, Newmark
 from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.residual import physics_check
 from nnwarp.sim.state import State
 from nnwarp.solvers.cholesky import Cholesky
 from nnwarp.solvers.newton import LAGGED, NewtonOptions
@@ -241,7 +242,20 @@ def test_implicit_euler_release_at_default_tolerance(beam: TetMesh) -> None:
         NeoHookean.from_young_poisson(YOUNG, POISSON),
         integrator=ImplicitEuler(0.01),
     )
-    run_energies(sim, released(sim, beam, 0.4), 20)
+    state = released(sim, beam, 0.4)
+    zero = np.zeros_like(state.u)
+    e = [energy(sim, state)]
+    for _ in range(20):
+        new = sim.step(state, zero)
+        result = sim.last_result
+        assert result is not None and result.converged and result.iterations <= 6
+        # the step solves implicit Euler's equation to the Newton tolerance
+        assert physics_check(sim, sim.body.material).step(state, new.u, zero).relative < 1e-5
+        state = new
+        e.append(energy(sim, state))
+    # implicit Euler dissipates: every step loses energy, and the beam really swings
+    assert np.all(np.diff(e) < 0.0), np.diff(e)
+    assert e[-1] < 0.6 * e[0] and np.abs(state.v).max() > 0.05
 
 
 def test_rayleigh_damping_dissipates_faster(beam: TetMesh) -> None:
@@ -277,8 +291,13 @@ def test_release_of_a_stiff_body_from_rest_converges(beam: TetMesh) -> None:
     )
     u, _ = solve_static(sim.body, gravity(sim.body, 0.4 * young / YOUNG))
     rest = sim.init_state()
-    state = sim.step(State(u, rest.v, rest.acc), np.zeros_like(u))
+    start = State(u, rest.v, rest.acc)
+    state = sim.step(start, np.zeros_like(u))
     assert sim.last_result is not None and sim.last_result.iterations <= 3
+    # a converged step, not one stopped at the absolute floor: Newmark's equation holds
+    # to the tolerance relative to the elastic forces
+    check = physics_check(sim, sim.body.material).step(start, state.u, np.zeros_like(u))
+    assert check.relative < 1e-6 and check.scale > 1e3
     assert np.abs(state.v).max() > 0.0
 
 

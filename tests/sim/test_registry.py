@@ -13,9 +13,11 @@ import pytest
 
 from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.evaluate.compare import CompareConfig, run_comparison
+from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.load import load_mesh
 from nnwarp.sim.registry import METHODS, Method, build
+from nnwarp.sim.residual import setup_check
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import YOUNG, Body, Setup, Stepping
 from nnwarp.sim.simulator import Simulator
@@ -45,6 +47,7 @@ def beam_setup():
 
 def test_every_method_builds_from_one_setup_and_follows_the_protocol(beam_setup) -> None:
     f = beam_setup.forces()
+    poses = {}
     for name in METHODS:
         sim = build(name, beam_setup)
         assert isinstance(sim, Simulator), name
@@ -54,7 +57,18 @@ def test_every_method_builds_from_one_setup_and_follows_the_protocol(beam_setup)
         u, converged = sim.equilibrium(f)
         assert u.shape == (beam_setup.mesh.n_nodes, 3) and converged, name
         np.testing.assert_array_equal(u[beam_setup.anchors], 0.0)
+        poses[name] = u
         sim.close()
+    # The equilibria are the methods' own: full FEM's balances the set-up's material
+    # (the physics check), and at this bending (tip 3.6 on a length of 6) the others
+    # sit where they should against it, measured: co-rotational 3.0 %, NNWarp 8.7 %,
+    # the warps 15-21 %, force-rotated linear 32 %, linear 36 %.
+    assert setup_check(beam_setup).static(poses["full"], f).relative < 1e-8
+    err = {k: relative_l2(u, poses["full"]) for k, u in poses.items()}
+    assert err["corotational"] < 0.05 and err["nnwarp"] < 0.10, err
+    assert err["nnwarp"] < 0.5 * err["rotated"], err  # the net, not only the rotation
+    assert err["nnwarp"] < min(err["modal"], err["rotation-strain"]) < err["linear"], err
+    assert err["linear"] > 0.3, err
     with pytest.raises(ParameterError, match="unknown method"):
         build("no-such-method", beam_setup)
     with pytest.raises(ParameterError, match="runs NNWarp's step only"):

@@ -101,21 +101,62 @@ def test_step_residual_is_the_implicit_euler_equation(beam):
 
 def test_inverted_elements_are_counted(beam):
     mesh, anchors, material, f = beam
-    check = PhysicsCheck.for_body(ElasticBody(mesh, material, anchors))
+    body = ElasticBody(mesh, material, anchors)
+    check = PhysicsCheck.for_body(body)
     u = np.zeros((mesh.n_nodes, 3))
     far = mesh.X[:, 0] < -2.9  # squash the free end's face through its neighbours
     u[far, 0] = 1.5
     r = check.static(u, f)
-    assert r.inverted > 0 and r.min_j < 0.0
+    J = np.linalg.det(body.deformation_gradients(u))  # counted here directly
+    assert r.inverted == np.count_nonzero(J < INVERSION_J) > 0
+    assert r.min_j == pytest.approx(J.min(), rel=1e-12) and r.min_j < 0.0
+    # squashed to 6 % of its volume, not through: nearly inverted counts too
+    u[far, 0] = 0.47
+    r = check.static(u, f)
+    J = np.linalg.det(body.deformation_gradients(u))
+    assert 0.0 < J.min() < INVERSION_J == 0.1
+    assert r.inverted == np.count_nonzero(J < INVERSION_J) > 0
+    assert r.min_j == pytest.approx(J.min(), rel=1e-12)
+    assert check.static(np.zeros_like(u), f).inverted == 0
 
 
 def test_nnwarp_reports_its_residual_against_its_material(beam):
+    """NNWarp's residual of a step (from a moving state) is implicit Euler's equation
+    under the nonlinear material it stands in for, assembled here: f - M (u1 - u0 -
+    h v0) / h^2 - C (u1 - u0) / h - f_int(u1), C = alpha M + beta K0. The warped step is
+    not the nonlinear solution, so it is well above Newton's tolerance."""
     mesh, anchors, material, f = beam
-    sim = NNWarpSimulator(mesh, anchors, random_net(0), young=E, poisson=NU, material=material)
+    h, (alpha, beta) = 0.02, (0.3, 0.02)
+    sim = NNWarpSimulator(
+        mesh,
+        anchors,
+        random_net(0),
+        young=E,
+        poisson=NU,
+        material=material,
+        integrator=ImplicitEuler(h),
+        rayleigh=(alpha, beta),
+    )
     state = sim.init_state()
+    for _ in range(3):
+        state = sim.step(state, f)
     new = sim.step(state, f)
     r = sim.residual(state, new, f)
-    assert np.isfinite(r.relative) and r.relative > 0
+    body = ElasticBody(mesh, material, anchors)
+    asm = body.assembler
+    M = body.mass_matrix(lumped=True)
+    C = alpha * M + beta * body.stiffness()
+    x0, xv, x1 = asm.restrict(state.u), asm.restrict(state.v), asm.restrict(new.u)
+    want = (
+        asm.restrict(f)
+        - M @ (x1 - x0 - h * xv) / h**2
+        - C @ (x1 - x0) / h
+        - asm.restrict(body.internal_forces(new.u))
+    )
+    assert np.abs(xv).max() > 0.1  # a moving start: inertia is in the check
+    assert r.norm == pytest.approx(np.linalg.norm(want), rel=1e-9)
+    assert r.relative == pytest.approx(np.linalg.norm(want) / np.linalg.norm(asm.restrict(f)))
+    assert r.relative > 1e-3
     assert set(r.as_dict()) == {"relative_residual", "residual_norm", "inverted", "min_j"}
 
 
