@@ -52,6 +52,87 @@ def _check_outputs(args: argparse.Namespace) -> None:
             check(value, "--" + dest.replace("_", "-"))
 
 
+INPUT_FILES = {
+    "mesh": "mesh",
+    "anchors": "anchor",
+    "domains": "domains",
+    "net": "network",
+    "t_net": "network",
+    "beam_net": "network",
+}
+"""What the input-file options of `_check_inputs` (argparse dests) name: a file of this
+kind, or a keyword their command takes instead."""
+
+
+def input_problem(dest: str, value: str, keywords: tuple[str, ...] = ()) -> str | None:
+    """What is wrong with an input file named by an option, or None if it is there.
+
+    Parameters
+    ----------
+    dest : the option's argparse dest, a key of `INPUT_FILES` (``"mesh"``: a mesh file,
+        a beam's name or a shipped mesh's; ``"anchors"``: a file or a condition, which is
+        parsed later; the nets: a file or a shipped net's name).
+    value : the option's value, a path relative to the working directory.
+    keywords : values that name no file (``"auto"``), passed as they are.
+
+    Returns
+    -------
+    The message, without the option's name: the problem and the absolute path.
+    """
+    from nnwarp.mesh.generate import BEAM_KINDS
+    from nnwarp.mesh.io import on_disk
+    from nnwarp.mesh.load import mesh_file
+    from nnwarp.mesh.shipped import present
+    from nnwarp.nn.nets import shipped_name
+
+    kind = INPUT_FILES[dest]
+    if value in keywords:
+        return None
+    path = Path(value)
+    if dest == "mesh":
+        if ("box" if value == "beam" else value) in BEAM_KINDS:
+            return None
+        path = Path(mesh_file(value))  # a shipped mesh's name gives its path
+    elif dest == "domains":
+        path = on_disk(path)  # a .gz twin is read as the file
+    if path.is_file() or (dest == "mesh" and present(path) and not path.is_dir()):
+        return None
+    if path.exists():
+        what = "a folder" if path.is_dir() else "not a regular file"
+        return f"{path.absolute()} is {what}, not {'an' if kind == 'anchor' else 'a'} {kind} file"
+    if dest == "anchors" and any(c in value for c in "<>"):
+        return None  # a condition, checked when it is parsed
+    if kind == "network" and shipped_name(value) is not None:
+        return None
+    verb = "is looked for in" if dest == "mesh" else "is taken from"  # as a scene's messages
+    said = f"no {kind} file {Path(value).absolute()} (a relative path {verb} the working directory)"
+    if dest == "mesh":
+        return f"{said}, nor a shipped mesh named {value!r}"
+    if dest == "anchors":
+        return f"{said}, and not a condition like 'x > 2.9'"
+    if kind == "network":
+        return f"{said}, nor a shipped net of that name ({NET_NAMES})"
+    if keywords:
+        return f"{said}, nor {' or '.join(repr(k) for k in keywords)}"
+    return said
+
+
+def _check_inputs(args: argparse.Namespace) -> None:
+    """Check, before any work, the input files a command's options name
+    (`input_problem`): its parser's ``inputs`` default maps option names (argparse dests)
+    to the keywords the option takes besides a file; options not given (None) are skipped.
+    The message names the option and the absolute path."""
+    from nnwarp.errors import ParameterError
+
+    for dest, keywords in getattr(args, "inputs", {}).items():
+        value = getattr(args, dest, None)
+        if value is None:
+            continue
+        problem = input_problem(dest, str(value), keywords)
+        if problem is not None:
+            raise ParameterError(f"--{dest.replace('_', '-')}: {problem}")
+
+
 def _write_json(path: str | None, data: object) -> None:
     """Write a command's figures when ``--json PATH`` was given (`nnwarp.files.write_json`:
     atomic, non-finite numbers as null)."""
@@ -229,7 +310,9 @@ def _add_mesh_domains(msub: argparse._SubParsersAction) -> None:
         "--resolution", default=None, help="stem cells of a generated beam (default 24,4,4)"
     )
     md.add_argument("--out", default=None, help="write the labels (authors' format) here")
-    md.set_defaults(func=_mesh_domains, outputs={"out": "file"})
+    md.set_defaults(
+        func=_mesh_domains, outputs={"out": "file"}, inputs={"anchors": (), "domains": ()}
+    )
 
 
 def _data_generate(args: argparse.Namespace) -> int:
@@ -401,7 +484,19 @@ def _evaluate(args: argparse.Namespace) -> int:
 
         say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
         meshes = mesh_path("nnwarp-authors").parent  # the folder with it and classic/
-        suite = generalization.run_suite(meshes, quick=args.quick, progress=say, net=net)
+        done: list[dict] = []
+        try:
+            suite = generalization.run_suite(
+                meshes, quick=args.quick, progress=say, net=net, on_case=done.append
+            )
+        except (KeyboardInterrupt, Terminated):  # the evaluation and the cases done
+            results["generalization"] = {
+                "cases": done,
+                "summary": generalization.summarize(done) if done else {},
+                "interrupted": True,
+            }
+            _write_json(args.json, results)
+            raise
         print("\n## Generalization (static equilibria off the beam)\n")
         print(generalization.markdown(suite))
         results["generalization"] = generalization.to_json(suite)
@@ -938,7 +1033,11 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         " on the CPU, e.g. to check it) (default: the numpy step on the CPU)",
     )
     si.add_argument("--quiet", action="store_true", help="no progress bar")
-    si.set_defaults(func=_simulate, outputs={"json": "file"})
+    si.set_defaults(
+        func=_simulate,
+        outputs={"json": "file"},
+        inputs={"mesh": (), "anchors": (), "domains": ("auto", "generator"), "net": ("shipped",)},
+    )
 
 
 def _isomorphism(args: argparse.Namespace) -> int:
@@ -1016,7 +1115,9 @@ def _add_isomorphism(sub: argparse._SubParsersAction) -> None:
     )
     iso.add_argument("--json", default=None, help="write the results to this JSON file")
     iso.add_argument("--quiet", action="store_true", help="no progress lines")
-    iso.set_defaults(func=_isomorphism, outputs={"json": "file"})
+    iso.set_defaults(
+        func=_isomorphism, outputs={"json": "file"}, inputs={"t_net": (), "beam_net": ()}
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -1142,7 +1243,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--fields-per-shard", type=int, default=4, help="force fields per shard file")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
-    g.set_defaults(func=_data_generate, outputs={"out": "folder"})
+    g.set_defaults(
+        func=_data_generate, outputs={"out": "folder"}, inputs={"mesh": (), "anchors": ()}
+    )
 
     t = sub.add_parser("train", help="train a net on a dataset", formatter_class=HELP)
     t.add_argument("data", nargs="+", help="dataset folder(s); several are pooled (one material)")
@@ -1199,7 +1302,7 @@ def build_parser() -> argparse.ArgumentParser:
         " layouts, loads and deformation levels; minutes, or seconds with --quick)",
     )
     ev.add_argument("--quiet", action="store_true", help="no progress lines")
-    ev.set_defaults(func=_evaluate, outputs={"json": "file", "out": "folder"})
+    ev.set_defaults(func=_evaluate, outputs={"json": "file", "out": "folder"}, inputs={"net": ()})
 
     ex = sub.add_parser(
         "extrapolation",
@@ -1319,7 +1422,11 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--json", default=None, help="write the results to this JSON file")
     co.add_argument("--out", default=None, help="folder for the table, bar chart and renders")
     co.add_argument("--quiet", action="store_true", help="no progress lines")
-    co.set_defaults(func=_compare, outputs={"json": "file", "out": "folder"})
+    co.set_defaults(
+        func=_compare,
+        outputs={"json": "file", "out": "folder"},
+        inputs={"anchors": (), "domains": ("auto",), "net": ("auto", "shipped")},
+    )
 
     be = sub.add_parser("bench", help="the paper's Table 1 timings", formatter_class=HELP)
     be.add_argument(
@@ -1404,7 +1511,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="no window: write one headless (EGL) frame after a scripted pull, then exit",
     )
     vi.add_argument("--frames", type=_positive, default=30, help="steps before the screenshot")
-    vi.set_defaults(func=_view, outputs={"screenshot": "file"})
+    vi.set_defaults(func=_view, outputs={"screenshot": "file"}, inputs={"anchors": (), "net": ()})
     return p
 
 
@@ -1470,6 +1577,7 @@ def _main(argv: list[str] | None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
+        _check_inputs(args)  # a missing input file is an error now, naming its option
         _check_outputs(args)  # a bad output path is an error now, not after the work
         return int(args.func(args) or 0)
     except NNWarpError as exc:

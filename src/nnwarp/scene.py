@@ -50,7 +50,7 @@ from nnwarp.mesh.anchors import (
     parse_predicate,
 )
 from nnwarp.mesh.generate import BEAM_KINDS, SPLITS, beam_shape_domains, quarter_annulus
-from nnwarp.mesh.io import read_mesh
+from nnwarp.mesh.io import on_disk, read_mesh
 from nnwarp.mesh.load import load_constrained, mesh_file
 from nnwarp.mesh.shipped import present
 from nnwarp.mesh.tetmesh import TetMesh
@@ -983,6 +983,9 @@ def _anchor_nodes(mesh: TetMesh, text: str, file: Path, what: str) -> np.ndarray
     """The nodes of an anchor predicate (`constraint_nodes`), not all of them; ``file``
     is where an anchor file of that name was looked for."""
     if not any(c in text for c in "<>"):
+        if file.exists():
+            kind = "a folder" if file.is_dir() else "not a regular file"
+            raise ParameterError(f"{what}{file.absolute()} is {kind}, not an anchor file")
         raise ParameterError(
             f"{what}no anchor file {file.absolute()} (a relative path is taken from the"
             " scene's folder), and not a condition like 'x > 2.9'"
@@ -1066,7 +1069,27 @@ def scene_domains(scene: Scene, mesh: TetMesh, anchors: np.ndarray) -> Domains:
             raise ParameterError(f"{where}[mesh] domains = 'generator' needs a generated beam")
         kind = "box" if scene.mesh.generator == "beam" else scene.mesh.generator
         return Domains.from_labels(mesh, beam_shape_domains(kind, scene.mesh.resolution), anchors)
-    return Domains.from_file(mesh, scene.resolve(spec), anchors)
+    return Domains.from_file(mesh, _domains_file(scene), anchors)
+
+
+def _domains_file(scene: Scene) -> str:
+    """The path of the scene's ``[mesh] domains`` file; refused, naming the key and the
+    path, where there is no such file."""
+    path = Path(scene.resolve(str(scene.mesh.domains)))
+    found = on_disk(path)  # a .gz twin is read as the file
+    if found.is_file():
+        return str(path)
+    where = f"{scene.source}: " if scene.source is not None else ""
+    if found.exists():
+        what = "a folder" if found.is_dir() else "not a regular file"
+        raise ParameterError(
+            f"{where}[mesh] domains: {found.absolute()} is {what}, not a domains file"
+        )
+    folder = "the scene's folder" if scene.source is not None else "the working directory"
+    raise ParameterError(
+        f"{where}[mesh] domains: no domains file {path.absolute()} (a relative path is taken"
+        f" from {folder}), nor 'auto' or 'generator'"
+    )
 
 
 def substructured_simulator(scene: Scene, setup: Setup, options: BuildOptions) -> Simulator:
@@ -1128,6 +1151,8 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
     t0 = time.perf_counter()
     if scene.bodies:
         return _build_bodies(scene, device, t0)
+    if scene.mesh.domains not in (None, "auto", "generator"):
+        _domains_file(scene)  # before the mesh is read
     setup = scene_setup(scene)
     _check_anchored(scene, setup)
     colliders: list[Collider] = []

@@ -311,7 +311,7 @@ def test_a_duplicated_tet_names_the_file_and_both_tets(tmp_path) -> None:
     (tmp_path / "d.node").write_text("5 3 0 0\n0 0 0 0\n1 1 0 0\n2 0 1 0\n3 0 0 1\n4 1 1 1\n")
     (tmp_path / "d.ele").write_text("3 4 0\n0 0 1 2 3\n1 1 2 3 4\n2 0 1 2 3\n")
     ele = re.escape(str(tmp_path / "d.ele"))
-    with pytest.raises(MeshError, match=rf"^{ele}: tets 0 and 2 are the same tet"):
+    with pytest.raises(MeshError, match=rf"^{ele}, line 2: tets 0 and 2 are the same tet"):
         read_mesh(tmp_path / "d.node")
 
 
@@ -319,7 +319,9 @@ def test_overflowing_coordinates_are_reported_as_such(tmp_path) -> None:
     (tmp_path / "e.node").write_text("5 3 0 0\n0 0 0 0\n1 1 0 0\n2 0 1 0\n3 0 0 1\n4 1 1 1e308\n")
     (tmp_path / "e.ele").write_text("2 4 0\n0 0 1 2 3\n1 1 2 3 4\n")
     node = re.escape(str(tmp_path / "e.node"))
-    with pytest.raises(MeshError, match=rf"^{node}: node 4 has position .*1e\+308.*overflow"):
+    with pytest.raises(
+        MeshError, match=rf"^{node}, line 6: node 4 has position .*1e\+308.*overflow"
+    ):
         read_mesh(tmp_path / "e.node")
     # a huge but finite node: its own tet is the flat one, the unit tet is fine
     (tmp_path / "e.node").write_text("5 3 0 0\n0 0 0 0\n1 1 0 0\n2 0 1 0\n3 0 0 1\n4 1 1 1e50\n")

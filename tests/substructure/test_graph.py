@@ -13,7 +13,6 @@ from nnwarp.substructure.domains import is_isomorphic
 from nnwarp.substructure.graph import (
     domain_cycles,
     domain_graph,
-    tet_face_pairs,
 )
 
 
@@ -25,7 +24,7 @@ def _pairs_by_loop(tets: np.ndarray) -> set[tuple[int, int]]:
 
 def test_face_pairs_match_loop_reference() -> None:
     mesh = beam_shape("L", resolution=(4, 2, 1), size=(2.0, 1.0, 0.5), arm_length=1.0)
-    pairs, faces = tet_face_pairs(mesh)
+    pairs, faces = mesh.face_pairs
     assert {tuple(p) for p in pairs.tolist()} == _pairs_by_loop(mesh.tets)
     assert len(pairs) == len(_pairs_by_loop(mesh.tets))
     for (a, b), f in zip(pairs, faces, strict=True):
@@ -36,11 +35,12 @@ def test_face_pairs_match_loop_reference() -> None:
 
 
 def test_non_manifold_face_is_an_error() -> None:
+    """A triangle of three tets (all positively oriented) is refused with the mesh, so
+    no face pairing of a substructured mesh meets one."""
     X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, -1], [1, 1, 1.0]])
     tets = np.array([[0, 1, 2, 3], [0, 2, 1, 4], [0, 1, 2, 5]])
-    mesh = TetMesh(X, tets)  # all three positive, so TetMesh's fold check does not run
-    with pytest.raises(MeshError, match=r"triangle \[0, 1, 2\] is shared by more than two"):
-        tet_face_pairs(mesh)
+    with pytest.raises(MeshError, match=r"triangle \[0, 1, 2\] is shared by 3 tets \(0, 1, 2\)"):
+        TetMesh(X, tets)
 
 
 def test_t_shape_graph() -> None:

@@ -40,6 +40,8 @@ from __future__ import annotations
 import gzip
 import io
 import os
+import re
+import shlex
 import tempfile
 import warnings
 from collections.abc import Mapping
@@ -63,13 +65,16 @@ _Lines = list[tuple[int, list[str]]]
 
 class _FileMesh(NamedTuple):
     """What a reader found: X (n,3) every node in the file, tets (m,4) 0-based, the id
-    of the file's first node (0 or 1), and a note for the warning about dropped nodes
-    (quadratic tets read by their corners), or None."""
+    of the file's first node (0 or 1), a note for the warning about dropped nodes
+    (quadratic tets read by their corners) or None, and the line of each node and tet
+    in a text file (None for meshio's formats)."""
 
     X: np.ndarray
     tets: np.ndarray
     base: int = 0
     note: str | None = None
+    node_lines: list[int] | None = None
+    tet_lines: list[int] | None = None
 
 
 # --------------------------------------------------------------------------------------
@@ -89,7 +94,7 @@ def on_disk(path: str | os.PathLike[str]) -> Path:
     The path to open (it may not exist: the caller reports that).
     """
     p = Path(path)
-    if p.exists() or p.suffix.lower() == ".gz":
+    if p.exists() or p.suffix.lower() == ".gz" or not p.name:  # "/" or "." has no twin
         return p
     twin = p.with_name(p.name + ".gz")
     return twin if twin.exists() else p
@@ -147,7 +152,7 @@ def _check_regular(path: Path) -> None:
 def _data_lines(path: Path) -> _Lines:
     """(1-based line number, tokens) of every line that is not blank or a ``#`` comment."""
     try:
-        text = read_file_bytes(path).decode()
+        text = read_file_bytes(path).decode("utf-8-sig")  # a byte-order mark is no token
     except UnicodeDecodeError as exc:
         raise MeshFileError(on_disk(path), f"cannot read file ({exc})") from None
     out: _Lines = []
@@ -162,11 +167,25 @@ def _last_line(lines: _Lines) -> int | None:
     return lines[-1][0] if lines else None
 
 
+SHOWN_CHARS = 40
+"""The most characters of a file's token quoted in an error message."""
+MESHIO_REASON_CHARS = 200
+"""The most characters of meshio's own error message quoted in ours."""
+
+
+def shown(token: str) -> str:
+    """A token as an error message quotes it: its repr, cut to `SHOWN_CHARS` characters
+    (a garbled or binary file can hold one of megabytes)."""
+    if len(token) <= SHOWN_CHARS:
+        return repr(token)
+    return f"{token[:SHOWN_CHARS]!r}... ({len(token)} characters)"
+
+
 def _int(path: Path, token: str, line: int, what: str) -> int:
     try:
         return int(token)
     except ValueError:
-        raise MeshFileError(path, f"{what} {token!r} is not an integer", line=line) from None
+        raise MeshFileError(path, f"{what} {shown(token)} is not an integer", line=line) from None
 
 
 def _table(
@@ -193,17 +212,24 @@ def _table(
     block = [tokens[:width] for _, tokens in rows]
     try:
         return np.array(block, dtype=np.str_).astype(dtype)
-    except ValueError:
+    except (ValueError, OverflowError):  # the line and token are found below
         pass
+    big = np.iinfo(np.int64).max
     for lineno, tokens in rows:
         for tok in tokens[:width]:
             try:
-                dtype(tok)
+                value = int(tok) if dtype is np.int64 else float(tok)
             except ValueError:
                 kind = "an integer" if dtype is np.int64 else "a number"
                 raise MeshFileError(
-                    path, f"{what} value {tok!r} is not {kind}", line=lineno
+                    path, f"{what} value {shown(tok)} is not {kind}", line=lineno
                 ) from None
+            if dtype is np.int64 and abs(value) > big:
+                raise MeshFileError(
+                    path,
+                    f"{what} value {shown(tok)} is beyond the 64-bit integer range",
+                    line=lineno,
+                )
     raise MeshFileError(path, f"cannot parse {what} lines")  # pragma: no cover
 
 
@@ -291,6 +317,7 @@ def _read_tetgen(base: Path) -> _FileMesh:
             node_path, f"more node lines than the {n} in the header", line=lines[1 + n][0]
         )
     X = table[:, 1:4]
+    node_lines = linenos
 
     lines = _data_lines(ele_path)
     hl, head = _tetgen_header(ele_path, lines, "'<#tets> <nodes per tet> [#attrs]'")
@@ -311,7 +338,7 @@ def _read_tetgen(base: Path) -> _FileMesh:
     note = None
     if per == 10:
         note = f"{ele_path} has 10-node (quadratic) tets, read as linear tets by their 4 corners"
-    return _FileMesh(X, tets, node_base, note)
+    return _FileMesh(X, tets, node_base, note, node_lines, linenos)
 
 
 def _write_tetgen(base: Path, X: np.ndarray, tets: np.ndarray, attrs: np.ndarray | None) -> None:
@@ -363,20 +390,21 @@ def _read_veg(path: Path) -> _FileMesh:
         raise MeshFileError(path, f"vertex id {ids[k]} is not an integer", line=linenos[k])
     base = _check_ids(path, ids.astype(np.int64), linenos, "vertex")
     X = table[:, 1:4]
+    node_lines = linenos
 
     i = keys["*ELEMENTS"] + 1
     if i >= len(lines):
         raise MeshFileError(path, "file ends after *ELEMENTS", line=_last_line(lines))
     ln, tokens = lines[i]
     if tokens[0].upper() != "TET":
-        raise MeshFileError(path, f"element type {tokens[0]!r}; only TET is supported", ln)
+        raise MeshFileError(path, f"element type {shown(tokens[0])}; only TET is supported", ln)
     i += 1
     if i >= len(lines):
         raise MeshFileError(path, "file ends after TET", line=_last_line(lines))
     hl, head = lines[i]
     m = _int(path, head[0], hl, "element count")
     if len(head) > 1 and head[1] != "4":
-        raise MeshFileError(path, f"{head[1]} nodes per element, expected 4", line=hl)
+        raise MeshFileError(path, f"{shown(head[1])} nodes per element, expected 4", line=hl)
     if m <= 0:
         raise MeshFileError(path, f"element count is {m}", line=hl)
     rows = lines[i + 1 : i + 1 + m]
@@ -386,7 +414,7 @@ def _read_veg(path: Path) -> _FileMesh:
     table = _table(path, lines, i + 1, m, 5, "element", np.int64)
     linenos = [ln for ln, _ in rows]
     tets = _check_tet_indices(path, table[:, 1:5], linenos, base, n)
-    return _FileMesh(X, tets, base)
+    return _FileMesh(X, tets, base, None, node_lines, linenos)
 
 
 # --------------------------------------------------------------------------------------
@@ -453,6 +481,8 @@ def read_with_meshio(path: Path):  # noqa: ANN201 - a meshio.Mesh (meshio import
         said = [ln.strip() for ln in (out.getvalue() + err.getvalue()).splitlines()]
         said = [ln for ln in said if ln]
         reason = "; ".join(said[-2:]) if isinstance(exc, SystemExit) else str(exc)
+        if len(reason) > MESHIO_REASON_CHARS:  # meshio quotes the file's tokens whole
+            reason = f"{reason[:MESHIO_REASON_CHARS]}... ({len(reason)} characters)"
         raise MeshFileError(
             path, f"meshio cannot read it: {type(exc).__name__}: {reason or 'no reader'}"
         ) from None
@@ -536,21 +566,26 @@ def _resolve(path: str | os.PathLike[str]) -> tuple[str, Path]:
         return "veg", p
     if suffix in MESHIO_READ_SUFFIXES and _exists(p):
         return "meshio", p
-    if _exists(p.with_name(p.name + ".node")):
+    if p.name and _exists(p.with_name(p.name + ".node")):
         return "tetgen", p
     if suffix in MESHIO_READ_SUFFIXES:
         return "meshio", p
     if suffix in SURFACE_SUFFIXES:
+        out = shlex.quote(f"{p.stem}.vtu")
         raise MeshFileError(
             p,
             f"{suffix} is a triangle surface, not a tet mesh: fill it with tets first, e.g."
-            f" nnwarp mesh tetrahedralize {path} {p.stem}.vtu",
+            f" nnwarp mesh tetrahedralize {shlex.quote(str(path))} {out}",
         )
-    raise MeshFileError(
-        p,
-        "unknown mesh format or file not found; expected .node/.ele (or their basename),"
-        f" .veg or one of {', '.join(MESHIO_READ_SUFFIXES)}",
+    expected = (
+        f"expected .node/.ele (or their basename), .veg or one of {', '.join(MESHIO_READ_SUFFIXES)}"
     )
+    if p.is_dir():
+        raise MeshFileError(p, f"is a folder; give a mesh file ({expected})")
+    if p.exists():
+        shown_suffix = repr(p.suffix) if p.suffix else "no extension"
+        raise MeshFileError(p, f"unknown mesh format ({shown_suffix}); {expected}")
+    raise MeshFileError(p, f"unknown mesh format or file not found; {expected}")
 
 
 def read_tet_arrays(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -609,6 +644,24 @@ def drop_unused_nodes(X: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.n
     return X[kept], new[tets], kept
 
 
+def _line_of(
+    message: str,
+    on_node: bool,
+    node_lines: list[int] | None,
+    tet_lines: list[int] | None,
+    base: int,
+) -> int | None:
+    """The file line of the node a `TetMesh` message starts with (``node 7 ...``, in the
+    file's numbering from ``base``), else of the first tet it names (``tet 3``, ``tets 3
+    and 9``: counted from 0 in file order); None where the reader kept no lines."""
+    found = re.match(r"node (\d+)", message) if on_node else re.search(r"\btets? (\d+)", message)
+    lines = node_lines if on_node else tet_lines
+    if found is None or lines is None:
+        return None
+    k = int(found.group(1)) - (base if on_node else 0)
+    return lines[k] if 0 <= k < len(lines) else None
+
+
 def read_mesh(path: str | os.PathLike[str], name: str | None = None) -> TetMesh:
     """Read a tetrahedral mesh file.
 
@@ -637,7 +690,7 @@ def read_mesh(path: str | os.PathLike[str], name: str | None = None) -> TetMesh:
         If the tets are invalid (repeated nodes, zero volume).
     """
     kind, p = _resolve(path)
-    X, tets, base, note = _read_file(path)
+    X, tets, base, note, node_lines, tet_lines = _read_file(path)
     if name is None:
         name = p.name if kind == "tetgen" else p.stem
     n_file = len(X)
@@ -667,12 +720,14 @@ def read_mesh(path: str | os.PathLike[str], name: str | None = None) -> TetMesh:
         return mesh
     except MeshFileError:
         raise
-    except MeshError as exc:  # name the file the nodes or tets came from
+    except MeshError as exc:  # name the file (and line) the nodes or tets came from
         message = str(exc).removeprefix(f"{name}: ")
         where = p
+        on_node = message.startswith("node")
         if kind == "tetgen":
-            where = p.with_name(p.name + (".node" if message.startswith("node") else ".ele"))
-        raise MeshError(f"{where}: {message}") from None
+            where = p.with_name(p.name + (".node" if on_node else ".ele"))
+        line = _line_of(message, on_node, node_lines, tet_lines, base)
+        raise MeshError(f"{where}{'' if line is None else f', line {line}'}: {message}") from None
 
 
 def _point_data(
@@ -891,6 +946,10 @@ def read_domains(path: str | os.PathLike[str], n_tets: int | None = None) -> np.
         raise MeshFileError(p, "line must be one positive tet count", line=l2)
     if n_tets is not None and m != n_tets:
         raise MeshFileError(p, f"file is for {m} tets but the mesh has {n_tets}", line=l2)
+    if d > m:
+        raise MeshFileError(
+            p, f"{d} domains for {m} tets: every domain holds at least one tet", line=l1
+        )
     labels = _index_list(p, lines, 2, m, "domain label")
     big = np.flatnonzero(labels >= d)
     if big.size:

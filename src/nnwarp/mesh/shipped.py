@@ -44,6 +44,8 @@ def mesh_roots() -> list[Path]:
 
 def present(candidate: Path) -> bool:
     """Whether a file, its ``.gz`` twin, a TetGen pair or a folder lies at ``candidate``."""
+    if not candidate.name:  # "/", "." or "": a folder, with no twin or pair beside it
+        return candidate.exists()
     twins = (candidate, candidate.with_name(candidate.name + ".gz"))
     tetgen = (candidate.with_name(candidate.name + s) for s in (".node", ".node.gz"))
     return any(p.exists() for p in twins) or any(p.is_file() for p in tetgen)

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.errors import MeshError, MeshFileError
-from nnwarp.mesh.io import SURFACE_SUFFIXES, drop_unused_nodes, on_disk, read_file_bytes
+from nnwarp.mesh.io import SURFACE_SUFFIXES, drop_unused_nodes, on_disk, read_file_bytes, shown
 
 __all__ = [
     "SURFACE_SUFFIXES",
@@ -76,7 +76,7 @@ def _diagnose_obj(path: Path, text: str) -> str | None:
             try:
                 [float(t) for t in tokens[1:4]]
             except ValueError:
-                return f"line {lineno}: vertex with a non-numeric coordinate: {raw.strip()!r}"
+                return f"line {lineno}: vertex with a non-numeric coordinate: {shown(raw.strip())}"
             if len(tokens) < 4:
                 return f"line {lineno}: vertex has {len(tokens) - 1} coordinates, expected 3"
             n_v += 1
@@ -86,7 +86,7 @@ def _diagnose_obj(path: Path, text: str) -> str | None:
             for corner in tokens[1:]:
                 m = _OBJ_INDEX.match(corner)
                 if m is None:
-                    return f"line {lineno}: face corner {corner!r} is not a vertex index"
+                    return f"line {lineno}: face corner {shown(corner)} is not a vertex index"
                 k = int(m.group())
                 if k == 0 or k > n_v or k < -n_v:
                     return (

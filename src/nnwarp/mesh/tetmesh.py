@@ -10,15 +10,21 @@ import math
 import numbers
 import warnings
 from functools import cached_property
+from itertools import chain
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from nnwarp.errors import MeshError, ParameterError
 
 # Local faces of a positively oriented tet (v0..v3), each ordered so its normal points out.
 TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]], dtype=np.int64)
 TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]], dtype=np.int64)
+WRAP_TOL = 1e-6
+"""Relative excess over 4 pi of the solid angles of the tets at a node that
+`TetMesh` refuses as overlap (rounding stays below 1e-12 on the shipped meshes)."""
 MAX_COORDINATE = 1e100
 """Largest |coordinate| accepted: beyond it, tet volumes (cubes of lengths) and
 stiffnesses overflow float64."""
@@ -41,18 +47,38 @@ def signed_volumes(X: np.ndarray, tets: np.ndarray) -> np.ndarray:
     return np.linalg.det(edges) / 6.0
 
 
-def _check_duplicate_nodes(X: np.ndarray, tets: np.ndarray, name: str) -> None:
+def _file_ids(n: int, node_map: np.ndarray | None, index_base: int) -> np.ndarray:
+    """(n,) int64 the id of each mesh node in its file's numbering (`TetMesh.node_map`,
+    `TetMesh.index_base`), by which the messages name nodes; ``arange(n)`` for a mesh
+    numbered as its arrays."""
+    if node_map is None:
+        return np.arange(n, dtype=np.int64) + index_base
+    ids = np.empty(n, dtype=np.int64)
+    kept = np.flatnonzero(node_map >= 0)
+    ids[node_map[kept]] = kept + index_base
+    return ids
+
+
+def _check_duplicate_nodes(
+    X: np.ndarray, tets: np.ndarray, name: str, ids: np.ndarray
+) -> np.ndarray | None:
     """Raise if a tet uses two nodes at one position; warn if other nodes coincide.
 
     Parameters
     ----------
-    X : (n,3) positions; tets : (m,4) valid node indices; name : for messages.
+    X : (n,3) positions; tets : (m,4) valid node indices; name : for messages; ids :
+    (n,) the nodes' ids in messages (`_file_ids`).
+
+    Returns
+    -------
+    (n,) int64 the lowest-numbered node at each node's position, None if no two nodes
+    share one.
     """
     _, first, inverse, counts = np.unique(
         X, axis=0, return_index=True, return_inverse=True, return_counts=True
     )
     if (counts == 1).all():
-        return
+        return None
     inverse = inverse.ravel()
     rep = np.sort(inverse[tets], axis=1)
     hit = np.flatnonzero((rep[:, 1:] == rep[:, :-1]).any(axis=1))
@@ -62,8 +88,8 @@ def _check_duplicate_nodes(X: np.ndarray, tets: np.ndarray, name: str) -> None:
         i, j = next((a, b) for a in range(4) for b in range(a + 1, 4) if local[a] == local[b])
         a, b = int(tets[e, i]), int(tets[e, j])
         raise MeshError(
-            f"{name}: tet {e} (nodes {tets[e].tolist()}) uses nodes {a} and {b}, which are"
-            f" duplicates at the same position {X[a].tolist()} (zero volume;"
+            f"{name}: tet {e} (nodes {ids[tets[e]].tolist()}) uses nodes {ids[a]} and {ids[b]},"
+            f" which are duplicates at the same position {X[a].tolist()} (zero volume;"
             f" {hit.size} such tets)"
         )
     k = int(np.flatnonzero(counts > 1)[0])
@@ -71,33 +97,232 @@ def _check_duplicate_nodes(X: np.ndarray, tets: np.ndarray, name: str) -> None:
     b = int(np.flatnonzero(inverse == k)[1])
     warnings.warn(
         f"{name}: {int((counts[counts > 1] - 1).sum())} node(s) duplicate the position of"
-        f" another node, first nodes {a} and {b} at {X[a].tolist()}; the tets on either"
+        f" another node, first nodes {ids[a]} and {ids[b]} at {X[a].tolist()}; the tets on either"
         " side are not connected there (merge duplicate nodes?)",
         stacklevel=3,
     )
+    return first[inverse].astype(np.int64)
 
 
-def _check_folds(tets: np.ndarray, name: str) -> None:
-    """Raise if two tets (both positively oriented) lie on the same side of a shared face.
+def _pair_faces(
+    tets: np.ndarray, ids: np.ndarray, name: str, reoriented: bool, merged: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Match the tets' faces: raise on a face of three or more tets, or on two tets on the
+    same side of their shared face.
 
     A consistently oriented mesh lists each interior face in opposite cyclic orders in
-    its two tets; the same order means they overlap, i.e. one tet was inverted through
-    the face (a folded mesh), which reorienting its node order cannot repair.
+    its two tets; the same order means the two (positively oriented) tets lie on the same
+    side of it and overlap: one was inverted through the face (a folded mesh), or a tet
+    was added on top of another.
+
+    Parameters
+    ----------
+    tets : (m,4) positively oriented tets; ids : (n,) the nodes' ids in messages
+        (`_file_ids`); name : for messages.
+    reoriented : whether some tets were inverted (reoriented), which the message names.
+    merged : whether the nodes at one position were taken as one (`_check_duplicate_nodes`),
+        which the message says: tets on either side of a seam meet there.
+
+    Returns
+    -------
+    once : (4m,) bool over the faces ``tets[:, TET_FACES]`` (tet-major): True for a
+        face of one tet only, a boundary face.
+    pairs : (k,2) int64 tets that share a face.
+    shared : (k,3) int64 node ids of that face, ascending.
     """
+    n = len(ids)
     faces = tets[:, TET_FACES].reshape(-1, 3)
-    order = np.argsort(faces, axis=1)
-    even = (order[:, 1] - order[:, 0]) % 3 == 1  # a cyclic rotation of the sorted face
+    f0, f1, f2 = faces.T
+    even = ((f0 > f1).astype(np.int8) + (f0 > f2) + (f1 > f2)) % 2 == 0  # a sorted rotation
     key = np.sort(faces, axis=1)
-    perm = np.lexsort(key.T[::-1])
-    key, even, owner = key[perm], even[perm], perm // 4
-    same = np.flatnonzero((key[1:] == key[:-1]).all(axis=1) & (even[1:] == even[:-1]))
-    if same.size:
-        k = int(same[0])
-        a, b = sorted((int(owner[k]), int(owner[k + 1])))
+    if n <= 2**21:  # the three node ids in one int64 key: one sort instead of three
+        single = (key[:, 0] * n + key[:, 1]) * n + key[:, 2]
+        perm = np.argsort(single, kind="stable")
+        s = single[perm]
+        equal = s[1:] == s[:-1]
+    else:
+        perm = np.lexsort(key.T[::-1])
+        s = key[perm]
+        equal = (s[1:] == s[:-1]).all(axis=1)
+    owner = perm // 4
+    start = np.r_[True, ~equal]
+    group = np.cumsum(start) - 1
+    counts = np.bincount(group)
+    note = "; nodes at one position taken as one" if merged else ""
+    if (counts > 2).any():
+        g = int(np.flatnonzero(counts > 2)[0])
+        owners = np.sort(owner[group == g])
         raise MeshError(
-            f"{name}: tets {a} and {b} overlap across their shared face {key[k].tolist()}"
-            f" (an inverted, folded tet; {same.size} such faces)"
+            f"{name}: triangle {ids[key[perm[group == g][0]]].tolist()} is shared by"
+            f" {len(owners)} tets ({', '.join(str(int(e)) for e in owners)}); at most two"
+            f" tets can share a face (overlapping tets?{note})"
         )
+    k = np.flatnonzero(equal)  # the first of each pair, in sorted order
+    same = k[even[perm[k]] == even[perm[k + 1]]]
+    if same.size:
+        a, b = sorted((int(owner[same[0]]), int(owner[same[0] + 1])))
+        why = "an inverted, folded tet" if reoriented else "both tets lie on the same side of it"
+        raise MeshError(
+            f"{name}: tets {a} and {b} overlap across their shared face"
+            f" {ids[key[perm[same[0]]]].tolist()} ({why}; {same.size} such faces{note})"
+        )
+    once = np.empty(len(faces), dtype=bool)
+    once[perm] = counts[group] == 1
+    return once, np.c_[owner[k], owner[k + 1]], key[perm[k]]
+
+
+def _check_wrapping(
+    tets: np.ndarray, vol: np.ndarray, sq: np.ndarray, ids: np.ndarray, name: str
+) -> None:
+    """Raise if the tets at a node cover more than the whole sphere of directions there.
+
+    Tets that do not overlap have disjoint cones at a shared node, so their solid angles
+    there sum to at most 4 pi (exactly 4 pi at an interior node); more means some of them
+    overlap, e.g. tets that wind twice around an interior node, whatever their faces.
+
+    Parameters
+    ----------
+    tets : (m,4) node indices; vol : (m,) their signed volumes; sq : (m,6) squared edge
+    lengths, edges in `TET_EDGES` order; ids : (n,) the nodes' ids in messages
+    (`_file_ids`); name : for messages.
+    """
+    edge = {(int(i), int(j)): k for k, (i, j) in enumerate(TET_EDGES)}
+    length = np.sqrt(sq)
+    triple = 6.0 * np.abs(vol)  # |a . (b x c)| at every corner
+    angles = np.empty((len(tets), 4))
+    for i in range(4):
+        j, k, l = (c for c in range(4) if c != i)
+        ij, ik, il = (edge[tuple(sorted((i, c)))] for c in (j, k, l))
+        jk, jl, kl = edge[(j, k)], edge[(j, l)], edge[(k, l)]
+        la, lb, lc = length[:, ij], length[:, ik], length[:, il]
+        # a . b from the three edge lengths of the face (law of cosines)
+        ab = 0.5 * (sq[:, ij] + sq[:, ik] - sq[:, jk])
+        ac = 0.5 * (sq[:, ij] + sq[:, il] - sq[:, jl])
+        bc = 0.5 * (sq[:, ik] + sq[:, il] - sq[:, kl])
+        den = la * lb * lc + ab * lc + ac * lb + bc * la
+        angles[:, i] = 2.0 * np.arctan2(triple, den)  # Van Oosterom and Strackee
+    total = np.bincount(tets.ravel(), weights=angles.ravel(), minlength=len(ids))
+    over = np.flatnonzero(total > 4.0 * np.pi * (1.0 + WRAP_TOL))
+    if over.size:
+        v = int(over[np.argmax(total[over])])
+        around = np.flatnonzero((tets == v).any(axis=1))
+        shown = ", ".join(str(int(e)) for e in around[:8]) + (", ..." if around.size > 8 else "")
+        raise MeshError(
+            f"{name}: the {around.size} tets at node {ids[v]} ({shown}) overlap: their solid"
+            " angles"
+            f" there sum to {total[v]:.4g} sr, {total[v] / (4 * np.pi):.3g} times the full"
+            f" sphere's 4 pi ({over.size} such nodes)"
+        )
+
+
+def _points_near(P: np.ndarray, Q: np.ndarray, chunk: int = 1 << 15):
+    """Yield (tet, point) index pairs, ``Q[point]`` within the ball about tet's centre
+    that holds its corners (so every point inside the tet occurs), some tets at a time.
+
+    Parameters
+    ----------
+    P : (s,4,3) the tets' corners; Q : (q,3) points; chunk : tets a query.
+
+    Yields
+    ------
+    (k,) tet indices and (k,) point indices.
+    """
+    tree = cKDTree(Q)
+    centre = P.mean(axis=1)
+    radius = np.sqrt(((P - centre[:, None]) ** 2).sum(axis=2).max(axis=1)) * (1.0 + 1e-9)
+    for s in range(0, len(P), chunk):
+        near = tree.query_ball_point(centre[s : s + chunk], radius[s : s + chunk])
+        counts = np.fromiter(map(len, near), np.int64, len(near))
+        points = np.fromiter(chain.from_iterable(near), np.int64, int(counts.sum()))
+        yield np.repeat(np.arange(s, s + len(near)), counts), points
+
+
+def _check_overlapping_parts(
+    X: np.ndarray,
+    tets: np.ndarray,
+    pairs: np.ndarray,
+    longest: np.ndarray,
+    ids: np.ndarray,
+    name: str,
+) -> None:
+    """Raise if a node or a tet's centre lies inside another tet, where the mesh is made
+    of parts whose bounding boxes overlap.
+
+    The parts are the groups of tets connected through shared faces (nodes at one
+    position taken as one: `_pair_faces`). Where two parts' boxes overlap, the tets
+    whose own box meets another part's are searched for the nodes and centres of those
+    tets (a point strictly inside a tet it is not a corner or the centre of means two
+    tets overlap). Neither a mesh of one part nor overlap that no node or centre lies in
+    (two long tets crossing like an X) is searched or seen.
+
+    Parameters
+    ----------
+    X : (n,3) positions; tets : (m,4) positively oriented tets; pairs : (k,2) tets that
+    share a face; longest : (m,) longest edges; ids : (n,) the nodes' ids in messages
+    (`_file_ids`); name : for messages.
+    """
+    m = len(tets)
+    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
+    n_parts, part = connected_components(graph, directed=False)
+    if n_parts == 1:
+        return
+    P = X[tets]
+    lo, hi = P.min(axis=1), P.max(axis=1)
+    by_part = np.argsort(part, kind="stable")
+    starts = np.searchsorted(part[by_part], np.arange(n_parts))
+    plo = np.minimum.reduceat(lo[by_part], starts)
+    phi = np.maximum.reduceat(hi[by_part], starts)
+    if n_parts <= 256:
+        meet = ((plo[:, None] < phi[None]) & (plo[None] < phi[:, None])).all(axis=2)
+        np.fill_diagonal(meet, False)
+        if not meet.any():
+            return
+        sel = np.flatnonzero(meet.any(axis=1)[part])
+        near = np.zeros(len(sel), dtype=bool)  # the tet's box meets another part's
+        for q in np.flatnonzero(meet.any(axis=1)):
+            others = sel[part[sel] != q]
+            hit = ((lo[others] < phi[q]) & (plo[q] < hi[others])).all(axis=1)
+            near[np.searchsorted(sel, others[hit])] = True
+        sel = sel[near]
+    else:  # a soup of parts: every tet
+        sel = np.arange(m)
+    nodes = np.unique(tets[sel])
+    ids = np.r_[nodes, -(sel + 1)]  # a point's id: a node, or -(e + 1) for tet e's centre
+    Q = np.r_[X[nodes], P[sel].mean(axis=1)]
+    f = P[sel][:, TET_FACES]  # (s, 4 faces, 3 corners, 3)
+    normal = -np.cross(f[:, :, 1] - f[:, :, 0], f[:, :, 2] - f[:, :, 0])  # inward
+    normal /= np.linalg.norm(normal, axis=2, keepdims=True)
+    anchor = f[:, :, 0]
+    tol = 1e-6 * longest[sel]
+    box_lo, box_hi, coord = lo[sel].T.copy(), hi[sel].T.copy(), Q.T.copy()
+    found = None
+    for b, q in _points_near(P[sel], Q):
+        for axis in (1, 2, 0):  # strictly inside the box, one cheap axis at a time
+            c = coord[axis, q]
+            keep = (c > box_lo[axis, b]) & (c < box_hi[axis, b])
+            b, q = b[keep], q[keep]
+        e, p = sel[b], ids[q]
+        keep = (tets[e] != p[:, None]).all(axis=1) & (p != -(e + 1))  # not its own point
+        b, q = b[keep], q[keep]
+        depth = np.einsum("kfi,kfi->kf", normal[b], Q[q][:, None, :] - anchor[b]).min(axis=1)
+        hit = np.flatnonzero(depth > tol[b])
+        if hit.size:
+            i = hit[np.argmin(b[hit])]
+            found = int(sel[b[i]]), int(ids[q[i]]), float(depth[i])
+            break
+    if found is None:
+        return
+    e, p, depth = found
+    if p >= 0:
+        other = int(np.flatnonzero((tets == p).any(axis=1))[0])
+        what = f"node {ids[p]} (of tet {other}) lies inside tet {e}"
+    else:
+        what = f"the centre of tet {-p - 1} lies inside tet {e}"
+    raise MeshError(
+        f"{name}: {what}, {depth:.3g} from its faces: the mesh's parts overlap (a region"
+        f" given twice, or parts pushed into each other?; {n_parts} parts connected"
+        " through faces)"
+    )
 
 
 def _positions(X: np.ndarray, name: str) -> np.ndarray:
@@ -147,9 +372,11 @@ def _tet_values(tets: np.ndarray, name: str) -> np.ndarray:
     raise MeshError(f"{name}: tet node indices must be integers, got {raw.dtype} values")
 
 
-def _check_duplicate_tets(tets: np.ndarray, sorted_tets: np.ndarray, name: str) -> None:
+def _check_duplicate_tets(
+    tets: np.ndarray, sorted_tets: np.ndarray, name: str, ids: np.ndarray
+) -> None:
     """Raise if two tets use the same 4 nodes (in any order); ``sorted_tets`` is ``tets``
-    with each row sorted."""
+    with each row sorted, ``ids`` the nodes' ids in messages (`_file_ids`)."""
     s = sorted_tets
     n = int(s[:, 3].max()) + 1
     # two node ids in one int64 key (exact below 2**31 nodes): sorting 2 keys beats 4
@@ -164,8 +391,8 @@ def _check_duplicate_tets(tets: np.ndarray, sorted_tets: np.ndarray, name: str) 
         k = same[np.argmin(perm[same + 1])]  # the lowest-numbered repeat, and its original
         a, b = int(perm[k]), int(perm[k + 1])
         raise MeshError(
-            f"{name}: tets {a} and {b} are the same tet (nodes {tets[a].tolist()} and"
-            f" {tets[b].tolist()}; {same.size} duplicate tets); remove the duplicate"
+            f"{name}: tets {a} and {b} are the same tet (nodes {ids[tets[a]].tolist()} and"
+            f" {ids[tets[b]].tolist()}; {same.size} duplicate tets); remove the duplicate"
         )
 
 
@@ -210,8 +437,14 @@ class TetMesh:
     MeshError
         On wrong shapes, non-numeric positions, non-finite ones or ones beyond
         `MAX_COORDINATE`, non-integral or out-of-range indices, repeated nodes in a tet,
-        two tets on the same 4 nodes, unused nodes, zero-volume tets or folded
-        (overlapping) tets; the message names the offending tet or node.
+        two tets on the same 4 nodes, unused nodes, zero-volume tets, or overlapping
+        tets: a face of three tets, two tets on one side of their shared face (a fold),
+        tets whose solid angles at a node sum to more than the full sphere, or, in a
+        mesh of parts that share no face (nodes at one position taken as one), a node
+        or a tet's centre inside another tet (overlap that no node or centre lies in, or
+        within one part, is not searched for); the message names the offending tet
+        (counted from 0) or node (by its id in the file's numbering: `node_map`,
+        ``index_base``).
         Inverted tets (negative volume: the other node order) are reoriented, two of
         their nodes swapped, with a warning; the mesh's node and tet numbering is kept.
     ParameterError
@@ -249,13 +482,24 @@ class TetMesh:
             raise MeshError(f"{name}: tets must have shape (m,4), got {tets.shape}")
         if len(tets) == 0:
             raise MeshError(f"{name}: mesh has no tetrahedra")
+        n = len(X)
+        if node_map is not None:
+            node_map = np.array(node_map, dtype=np.int64)
+            kept = node_map[node_map >= 0]
+            if node_map.ndim != 1 or not np.array_equal(np.sort(kept), np.arange(n)):
+                raise MeshError(
+                    f"{name}: node_map must map the file's nodes onto each of the {n} mesh"
+                    " nodes once (-1 for a dropped node)"
+                )
+            node_map.setflags(write=False)
+        ids = _file_ids(n, node_map, int(index_base))
         bad = np.flatnonzero(~np.isfinite(X).all(axis=1))
         if bad.size:
-            raise MeshError(f"{name}: node {bad[0]} has a non-finite position {X[bad[0]]}")
+            raise MeshError(f"{name}: node {ids[bad[0]]} has a non-finite position {X[bad[0]]}")
         big = np.flatnonzero((np.abs(X) > MAX_COORDINATE).any(axis=1))
         if big.size:
             raise MeshError(
-                f"{name}: node {big[0]} has position {X[big[0]].tolist()}, beyond"
+                f"{name}: node {ids[big[0]]} has position {X[big[0]].tolist()}, beyond"
                 f" +-{MAX_COORDINATE:g}, where tet volumes and stiffnesses overflow"
                 f" ({big.size} such nodes); rescale the mesh"
             )
@@ -267,7 +511,6 @@ class TetMesh:
                     f"{name}: tet {e} has node indices {tets[e].tolist()} that are not"
                     f" integers ({frac.size} such tets)"
                 )
-        n = len(X)
         out = np.flatnonzero(((tets < 0) | (tets >= n)).any(axis=1))
         if out.size:
             e = out[0]
@@ -280,25 +523,26 @@ class TetMesh:
         rep = np.flatnonzero((s[:, 1:] == s[:, :-1]).any(axis=1))
         if rep.size:
             e = rep[0]
-            raise MeshError(f"{name}: tet {e} repeats a node: {tets[e].tolist()}")
-        _check_duplicate_tets(tets, s, name)
+            raise MeshError(f"{name}: tet {e} repeats a node: {ids[tets[e]].tolist()}")
+        _check_duplicate_tets(tets, s, name, ids)
         used = np.zeros(n, dtype=bool)
         used[tets.ravel()] = True
         unused = np.flatnonzero(~used)
         if unused.size:
             raise MeshError(
-                f"{name}: {unused.size} node(s) belong to no tet, first is node {unused[0]};"
+                f"{name}: {unused.size} node(s) belong to no tet, first is node {ids[unused[0]]};"
                 " remove unused nodes before building the mesh"
             )
-        _check_duplicate_nodes(X, tets, name)
+        same_place = _check_duplicate_nodes(X, tets, name, ids)
         vol = signed_volumes(X, tets)
         edges = X[tets[:, TET_EDGES[:, 1]]] - X[tets[:, TET_EDGES[:, 0]]]  # (m,6,3)
-        longest = np.sqrt(np.einsum("mek,mek->me", edges, edges).max(axis=1))
+        sq = np.einsum("mek,mek->me", edges, edges)
+        longest = np.sqrt(sq.max(axis=1))
         flat = np.flatnonzero(np.abs(vol) <= volume_tol * longest**3)
         if flat.size:
             e = flat[0]
             raise MeshError(
-                f"{name}: tet {e} (nodes {tets[e].tolist()}) has zero volume {vol[e]:.3e}"
+                f"{name}: tet {e} (nodes {ids[tets[e]].tolist()}) has zero volume {vol[e]:.3e}"
                 f" for its size (below {volume_tol:g} x its longest edge {longest[e]:.3e}"
                 f" cubed; {flat.size} degenerate tets)"
             )
@@ -314,19 +558,20 @@ class TetMesh:
                 tets[inverted, 3].copy(),
                 tets[inverted, 2].copy(),
             )
-            if inverted.size < len(tets):
-                _check_folds(tets, name)
-        if node_map is not None:
-            node_map = np.array(node_map, dtype=np.int64)
-            kept = node_map[node_map >= 0]
-            if node_map.ndim != 1 or not np.array_equal(np.sort(kept), np.arange(n)):
-                raise MeshError(
-                    f"{name}: node_map must map the file's nodes onto each of the {n} mesh"
-                    " nodes once (-1 for a dropped node)"
-                )
-            node_map.setflags(write=False)
+            sq[inverted] = sq[inverted][:, [0, 2, 1, 4, 3, 5]]  # edges follow their nodes
+        once, pairs, shared = _pair_faces(tets, ids, name, reoriented=inverted.size > 0)
+        self._pairs = pairs, shared
+        glued = tets
+        if same_place is not None:  # tets on either side of a seam meet there
+            glued = same_place[tets]
+            _, pairs, _ = _pair_faces(glued, ids, name, inverted.size > 0, merged=True)
+        _check_wrapping(glued, vol, sq, ids, name)
+        _check_overlapping_parts(X, tets, pairs, longest, ids, name)
         X.setflags(write=False)
         tets.setflags(write=False)
+        boundary = tets[:, TET_FACES].reshape(-1, 3)[once]
+        boundary.setflags(write=False)
+        self._boundary_faces = boundary
         self.X = X
         self.tets = tets
         self.node_map = node_map
@@ -436,34 +681,28 @@ class TetMesh:
         return float(self.volumes.sum())
 
     @cached_property
+    def face_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every pair of tets that share a triangle (found once, when the mesh is checked).
+
+        Returns
+        -------
+        pairs : (f,2) int64 tet indices, smaller first, one row per interior triangle,
+            rows sorted.
+        faces : (f,3) int64 node ids of that triangle, ascending.
+        """
+        pairs, faces = self._pairs
+        pairs = np.sort(pairs, axis=1)
+        order = np.lexsort(pairs.T[::-1])
+        pairs, faces = pairs[order], faces[order]
+        pairs.setflags(write=False)
+        faces.setflags(write=False)
+        return pairs, faces
+
+    @property
     def boundary_faces(self) -> np.ndarray:
-        """(k,3) int array of boundary triangles, oriented with outward normals."""
-        faces = self.tets[:, TET_FACES].reshape(-1, 3)
-        key = np.sort(faces, axis=1)
-        _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-        inverse = inverse.ravel()
-        once = counts[inverse] == 1
-        if (counts > 2).any():
-            k = int(np.flatnonzero(counts > 2)[0])
-            owners = np.flatnonzero(inverse == k) // 4  # the tets holding that triangle
-            sets = np.sort(self.tets[owners], axis=1)
-            same = [
-                (a, b) for a in range(len(owners)) for b in range(a) if (sets[a] == sets[b]).all()
-            ]
-            if same:
-                a, b = sorted(int(owners[i]) for i in same[0])
-                raise MeshError(
-                    f"{self.name}: tets {a} and {b} are the same tet (nodes"
-                    f" {self.tets[a].tolist()} and {self.tets[b].tolist()}); remove the duplicate"
-                )
-            raise MeshError(
-                f"{self.name}: triangle {key[np.flatnonzero(inverse == k)[0]].tolist()} is shared"
-                f" by {len(owners)} tets ({', '.join(str(int(e)) for e in owners)}); at most two"
-                " tets can share a face (overlapping tets?)"
-            )
-        f = faces[once]
-        f.setflags(write=False)
-        return f
+        """(k,3) int array of boundary triangles (faces of one tet only), oriented with
+        outward normals, in tet order."""
+        return self._boundary_faces
 
     @cached_property
     def boundary_nodes(self) -> np.ndarray:

@@ -23,7 +23,7 @@ import scipy.sparse.csgraph as csgraph
 from nnwarp.errors import MeshError, ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.substructure.domains import Domains
-from nnwarp.substructure.graph import check_labels, tet_face_pairs
+from nnwarp.substructure.graph import check_labels
 
 _CHUNK = 1 << 22  # centroid-plane products evaluated at once
 
@@ -173,7 +173,7 @@ def split_components(mesh: TetMesh, labels: np.ndarray) -> np.ndarray:
     (m,) int64 labels, one per face-connected piece of a label, numbered by first tet.
     """
     labels = check_labels(mesh, labels)
-    pairs, _ = tet_face_pairs(mesh)
+    pairs, _ = mesh.face_pairs
     same = _adjacent(labels, pairs)
     m = mesh.n_tets
     adj = sp.coo_matrix((np.ones(int(same.sum())), tuple(pairs[same].T)), shape=(m, m))
@@ -203,7 +203,7 @@ def merge_small(mesh: TetMesh, labels: np.ndarray, min_fraction: float) -> np.nd
     d = int(labels.max()) + 1
     size = np.bincount(labels, minlength=d).astype(np.int64)
     limit = min_fraction * mesh.n_tets
-    pairs, _ = tet_face_pairs(mesh)
+    pairs, _ = mesh.face_pairs
     lab = np.sort(labels[pairs], axis=1)
     ends, n_faces = np.unique(lab[lab[:, 0] != lab[:, 1]], axis=0, return_counts=True)
     adj: list[dict[int, int]] = [{} for _ in range(d)]

@@ -33,7 +33,7 @@ import scipy.sparse.csgraph as csgraph
 from nnwarp.errors import MeshError, ParameterError
 from nnwarp.mesh.io import read_domains, read_file_bytes
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.substructure.graph import check_labels, domain_cycles, graph_from_pairs, tet_face_pairs
+from nnwarp.substructure.graph import check_labels, domain_cycles, graph_from_pairs
 
 MAX_STRAY = 8
 """Default largest stray piece (tets) moved to a neighbouring domain (`Domains.from_labels`)."""
@@ -437,7 +437,7 @@ class Domains:
                 " ids are unused); labels must use every id in [0, d)"
             )
 
-        pairs, faces = tet_face_pairs(mesh)
+        pairs, faces = mesh.face_pairs
         labels, strays, note = _absorb_strays(labels, pairs, d, max_stray, where)
         if strays.size:
             warnings.warn(

@@ -2,10 +2,9 @@
 domains that share at least one triangle.
 
 Two tets are face neighbours when they share a triangle; that relation is found once,
-vectorized, by sorting every tet's four faces into keys and grouping equal keys
-(`tet_face_pairs`). Domains whose graphs are isomorphic can share one trained network
-(Luo et al. 2020, Sec. 4), which `nnwarp.substructure.domains.is_isomorphic` checks on
-structure alone.
+when the mesh is checked (`nnwarp.mesh.tetmesh.TetMesh.face_pairs`). Domains whose
+graphs are isomorphic can share one trained network (Luo et al. 2020, Sec. 4), which
+`nnwarp.substructure.domains.is_isomorphic` checks on structure alone.
 """
 
 from __future__ import annotations
@@ -13,59 +12,8 @@ from __future__ import annotations
 import networkx as nx
 import numpy as np
 
-from nnwarp.errors import MeshError, ParameterError
-from nnwarp.mesh.tetmesh import TET_FACES, TetMesh
-
-
-def _face_keys(faces: np.ndarray, n_nodes: int) -> np.ndarray:
-    """One sortable key a triangle: (k,) int64 when it fits, else the sorted (k,3) rows."""
-    s = np.sort(faces, axis=1)
-    if n_nodes < 2**21:  # three 21-bit ids fit in an int64
-        return (s[:, 0] << 42) | (s[:, 1] << 21) | s[:, 2]
-    return s
-
-
-def tet_face_pairs(mesh: TetMesh) -> tuple[np.ndarray, np.ndarray]:
-    """Every pair of tets that share a triangle.
-
-    Parameters
-    ----------
-    mesh : the mesh.
-
-    Returns
-    -------
-    pairs : (f,2) int64 tet indices, smaller first, one row per interior triangle, rows
-        sorted.
-    faces : (f,3) int64 node ids of that triangle, ascending.
-
-    Raises
-    ------
-    MeshError
-        If a triangle is shared by more than two tets (a non-manifold mesh).
-    """
-    faces = mesh.tets[:, TET_FACES].reshape(-1, 3)
-    key = _face_keys(faces, mesh.n_nodes)
-    # One sort groups equal triangles; a run of three equal keys is a non-manifold face.
-    order = np.argsort(key, kind="stable") if key.ndim == 1 else np.lexsort(key.T[::-1])
-    ks = key[order]
-    eq = ks[1:] == ks[:-1]
-    if eq.ndim == 2:
-        eq = eq.all(axis=1)
-    triple = np.flatnonzero(eq[1:] & eq[:-1])
-    if triple.size:
-        f = order[triple[0]]
-        tri = np.sort(faces[f]).tolist()
-        owners = sorted(int(t) // 4 for t in order[triple[0] : triple[0] + 3])
-        raise MeshError(
-            f"{mesh.name}: triangle {tri} is shared by more than two tets, {owners}"
-            " (non-manifold mesh)"
-        )
-    same = np.flatnonzero(eq)
-    first, second = order[same], order[same + 1]
-    pairs = np.sort(np.stack([first // 4, second // 4], axis=1), axis=1)
-    tri = np.sort(faces[first], axis=1)
-    perm = np.lexsort(pairs.T[::-1])
-    return pairs[perm], tri[perm]
+from nnwarp.errors import ParameterError
+from nnwarp.mesh.tetmesh import TetMesh
 
 
 def check_labels(mesh: TetMesh, labels: np.ndarray) -> np.ndarray:
@@ -121,11 +69,11 @@ def domain_graph(mesh: TetMesh, labels: np.ndarray) -> nx.Graph:
         If the labels do not fit the mesh (see `check_labels`).
     """
     labels = check_labels(mesh, labels)
-    return graph_from_pairs(labels, tet_face_pairs(mesh)[0])
+    return graph_from_pairs(labels, mesh.face_pairs[0])
 
 
 def graph_from_pairs(labels: np.ndarray, pairs: np.ndarray) -> nx.Graph:
-    """`domain_graph` from checked labels and the mesh's `tet_face_pairs`.
+    """`domain_graph` from checked labels and the mesh's `TetMesh.face_pairs`.
 
     Parameters
     ----------

@@ -62,7 +62,6 @@ from nnwarp.sim.setup import DENSITY, Setup
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.state import State
 from nnwarp.substructure import step_kernels
-from nnwarp.substructure.graph import tet_face_pairs
 from nnwarp.substructure.parallel import GroupRecipe, GroupWorker, SplitStep, balanced_groups
 from nnwarp.substructure.stacked import StackedDomains, group_simulator
 from nnwarp.substructure.step_kernels import INTERFACE_RCOND
@@ -389,7 +388,7 @@ class SubstructuredSimulator:
         sum to 1."""
 
         dom = self.domains
-        pairs, faces = tet_face_pairs(self.mesh)
+        pairs, faces = self.mesh.face_pairs
         la, lb = dom.labels[pairs[:, 0]], dom.labels[pairs[:, 1]]
         X = self.mesh.X
         area = 0.5 * np.linalg.norm(
