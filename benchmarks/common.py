@@ -1,13 +1,16 @@
 """Shared set-up for the benchmarks: the authors' Table 1 models and the paper's figures,
 and what every script's command line shares.
 
-A script builds its parser with `parser(__doc__)` (the docstring's first paragraph is
+A script imports `interrupt_guard` before anything heavy (Ctrl-C during the imports is
+one line), builds its parser with `parser(__doc__)` (the docstring's first paragraph is
 the --help description), checks its values with the argparse types `count`, `number`
-and `names` (a bad value is one usage line, not a traceback), checks its --json path
-before the work (`check_json`), and runs its ``main`` under `run`: Ctrl-C or SIGTERM
-ends it with one line (writing the figures so far where the script registered them with
-`keep_partial`), and a library error (`NNWarpError`) with one error line and exit 2.
-`write_json` writes strict JSON atomically (`nnwarp.files.write_json`).
+and `names` (a bad value is one usage line, not a traceback), adds --json with
+`add_json_option` and keeps its figures in a `Figures` (the --json path checked before
+the work, the figures so far written on Ctrl-C, the whole at the end), and runs its
+``main`` under `run`: Ctrl-C or SIGTERM ends it with one line (writing the figures so far
+where a `Figures` or `keep_partial` registered them), and a library error
+(`NNWarpError`) with one error line and exit 2. `write_json` writes strict JSON
+atomically (`nnwarp.files.write_json`).
 """
 
 from __future__ import annotations
@@ -19,22 +22,33 @@ import platform
 import signal
 import sys
 import time
+import warnings
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
 
+import interrupt_guard
+from nnwarp.data.poses import TRAINING_YOUNG
 from nnwarp.errors import NNWarpError
-from nnwarp.evaluate.bench import DOMAIN_FILES, MODELS, PAPER
+from nnwarp.evaluate.bench import DOMAIN_FILES, MODELS, PAPER, RAYLEIGH, load_model
+from nnwarp.fem.loads import Gravity
 from nnwarp.files import check_output_file
 from nnwarp.files import write_json as write_json_file
 from nnwarp.mesh.shipped import mesh_path
+from nnwarp.sim.integrators import ImplicitEuler
+from nnwarp.sim.setup import DT
 
 __all__ = [
     "AUTHORS",
     "DOMAIN_FILES",
+    "DT",
     "MODELS",
     "PAPER",
+    "RAYLEIGH",
+    "Figures",
+    "add_json_option",
+    "add_models_option",
     "add_suite_options",
     "check_json",
     "count",
@@ -49,6 +63,8 @@ __all__ = [
     "number",
     "parser",
     "run",
+    "run_errors",
+    "runtime_options",
     "suite_models",
     "timed",
     "write_json",
@@ -58,24 +74,43 @@ ROOT = Path(__file__).resolve().parents[1]
 AUTHORS = mesh_path("nnwarp-authors")
 """The authors' meshes: $NNWARP_MESHES/nnwarp-authors, else the copy shipped in nnwarp."""
 
-# The paper's Table 1 and the authors' model files live in the package (one copy).
-
-
-def load_model(name: str):
-    """(mesh, anchor nodes) of one of the authors' models."""
-    from nnwarp.mesh.io import anchor_nodes_from_dofs, read_anchor_dofs, read_mesh
-
-    base, anchors = MODELS[name]
-    mesh = read_mesh(AUTHORS / base, name=name)
-    nodes = anchor_nodes_from_dofs(read_anchor_dofs(AUTHORS / anchors), mesh.n_nodes)
-    return mesh, nodes
+# The paper's Table 1 and the authors' model files live in the package (one copy), and
+# so does `load_model`: (mesh, anchor nodes) of one of the authors' `MODELS`.
 
 
 def load_domains(name: str, mesh, anchors):
-    """The authors' `Domains` of one model (see `DOMAIN_FILES`)."""
+    """The authors' `Domains` of one model (see `DOMAIN_FILES`), without the warnings
+    about the few stray tets of their files (`Domains.from_file` moves them)."""
     from nnwarp.substructure.domains import Domains
 
-    return Domains.from_file(mesh, AUTHORS / DOMAIN_FILES[name], anchors)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return Domains.from_file(mesh, AUTHORS / DOMAIN_FILES[name], anchors)
+
+
+def runtime_options(net_dtype: object = np.float32) -> dict:
+    """Keyword arguments of `NNWarpSimulator` (and its reduced and substructured kin) in
+    the timed set-up of `nnwarp.evaluate.bench.bench_setup` (benchmarks/runtime.py's):
+    gravity, E = 1e4, nu = 0.3, density 1, implicit Euler dt = `DT` (0.01 s), Rayleigh
+    `RAYLEIGH` (0.5, 0.01), the net evaluated in ``net_dtype``."""
+    return dict(
+        young=TRAINING_YOUNG,
+        poisson=0.3,
+        density=1.0,
+        integrator=ImplicitEuler(DT),
+        rayleigh=RAYLEIGH,
+        field=Gravity(),
+        net_dtype=net_dtype,
+    )
+
+
+def run_errors(u: np.ndarray, ref: np.ndarray) -> dict[str, float]:
+    """Relative L2 of displacements (T,n,3) against (T,n,3) over the run,
+    sqrt(sum_t |u_t - u*_t|^2 / sum_t |u*_t|^2) ("run"), and at the last frame ("last")."""
+    return {
+        "run": float(np.linalg.norm(u - ref) / np.linalg.norm(ref)),
+        "last": float(np.linalg.norm(u[-1] - ref[-1]) / np.linalg.norm(ref[-1])),
+    }
 
 
 def timed(fn, repeat: int = 1) -> tuple[float, object]:
@@ -195,24 +230,47 @@ levels = listed(number(0.0, strict=True))
 over the bounding-box diagonal), each a number > 0."""
 
 
-def add_suite_options(ap: argparse.ArgumentParser, models: str = "beam shape,table") -> None:
+def add_models_option(
+    ap: argparse.ArgumentParser, default: str, known: Iterable[str] = MODELS, what: str = ""
+) -> None:
+    """--models: comma-separated names of the authors' models (`load_model`), each one of
+    ``known`` (default all of `MODELS`; ``what`` says which, in --help)."""
+    choices = list(known)
+    ap.add_argument(
+        "--models",
+        type=names(choices),
+        default=default,
+        help=f"comma-separated, from {what}{', '.join(choices)}",
+    )
+
+
+def add_suite_options(
+    ap: argparse.ArgumentParser, models: str | None = "beam shape,table", quick: bool = False
+) -> None:
     """The generalization suite's case options (`nnwarp.evaluate.generalization`):
-    --models (names or groups, checked by `suite_models` once --meshes is known), --loads,
-    --levels and --meshes."""
+    --models (names or groups, checked by `suite_models` once --meshes is known; None:
+    all), --loads, --levels and --meshes. ``quick``: the script has a --quick mode with
+    its own models and loads, taken where --models and --loads are not given (None)."""
     from nnwarp.evaluate.generalization import LEVELS, LOADS
 
-    ap.add_argument("--models", default=models, help="comma-separated model names or groups")
+    ap.add_argument(
+        "--models",
+        default=models,
+        help="comma-separated model names or groups" + (" (default all)" if models is None else ""),
+    )
     ap.add_argument(
         "--loads",
         type=names(LOADS, "load"),
-        default=",".join(LOADS),
-        help=f"comma-separated loads ({','.join(LOADS)})",
+        default=None if quick else ",".join(LOADS),
+        help=f"comma-separated loads ({','.join(LOADS)})"
+        + ("; default all, --quick: gravity,+x,+z" if quick else ""),
     )
     ap.add_argument(
         "--levels",
         type=levels,
         default=",".join(f"{v:g}" for v in LEVELS),
-        help="comma-separated levels, each > 0",
+        help="comma-separated levels, each > 0"
+        + (" (--quick keeps those >= 0.1)" if quick else ""),
     )
     ap.add_argument(
         "--meshes",
@@ -233,6 +291,11 @@ def suite_models(ap: argparse.ArgumentParser, known: list, wanted: str, what: st
     return [m for m in known if m.name in only or m.group in only]
 
 
+def add_json_option(ap: argparse.ArgumentParser, what: str = "the figures") -> None:
+    """--json FILE, where a `Figures` writes (``what`` names its contents in --help)."""
+    ap.add_argument("--json", default=None, help=f"write {what} to this JSON file")
+
+
 def check_json(path: str | None) -> None:
     """Check a --json path before the work (a folder, or a path under a file, is an
     error naming it, not a lost run); nothing is made."""
@@ -249,15 +312,59 @@ def keep_partial(path: str | None, figures: Callable[[], dict]) -> None:
     _PARTIAL.update(path=path, figures=figures)
 
 
+class Figures:
+    """What a script writes to its --json file, filled in as the run goes.
+
+    ``Figures("lame", args.json, rows=[])`` checks the path before the work
+    (`check_json`), measures the machine (`machine`) and registers itself with
+    `keep_partial`, so that Ctrl-C writes the figures done so far. The JSON holds
+    "benchmark", "machine" and then ``keys`` in their order: the script fills the lists
+    and dicts it passed (``rows`` is ``keys["rows"]``), or replaces a key
+    (``report["fit"] = ...``). A key whose value is callable is called at each write (a
+    time so far, a summary of the cases done). `write` writes the whole at the end.
+    """
+
+    def __init__(self, benchmark: str, path: str | None, **keys: object) -> None:
+        check_json(path)
+        self.path = path
+        self.keys: dict[str, object] = {"benchmark": benchmark, "machine": machine(), **keys}
+        keep_partial(path, self.payload)
+
+    @property
+    def rows(self) -> list:
+        return self.keys["rows"]  # type: ignore[return-value]
+
+    @property
+    def machine(self) -> dict:
+        return self.keys["machine"]  # type: ignore[return-value]
+
+    def __getitem__(self, key: str) -> object:
+        return self.keys[key]
+
+    def __setitem__(self, key: str, value: object) -> None:
+        self.keys[key] = value
+
+    def payload(self) -> dict:
+        """The figures now (callable values called)."""
+        return {k: v() if callable(v) else v for k, v in self.keys.items()}
+
+    def write(self, **final: object) -> None:
+        """Write the figures (with ``final`` over the keys of the same name) to --json,
+        where one was given."""
+        write_json(self.path, {**self.payload(), **final})
+
+
 def _terminate(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
 def run(main: Callable[[], object]) -> None:
     """Run a benchmark's ``main``: Ctrl-C or SIGTERM ends it with one line (and the
-    figures so far, where `keep_partial` registered them, exit 130); an `NNWarpError`
-    (a bad mesh, option or value found by the library) with one error line, exit 2."""
+    figures so far, where a `Figures` or `keep_partial` registered them, exit 130); an
+    `NNWarpError` (a bad mesh, option or value found by the library) with one error
+    line, exit 2."""
     name = Path(sys.argv[0]).name
+    interrupt_guard.release()  # Ctrl-C is KeyboardInterrupt again, handled below
     before = signal.signal(signal.SIGTERM, _terminate)
     try:
         main()

@@ -28,18 +28,19 @@ Run on a quiet machine.
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 from common import (
     AUTHORS,
-    check_json,
+    Figures,
+    add_json_option,
     count,
-    keep_partial,
     listed,
-    machine,
     names,
     number,
     parser,
     run,
-    write_json,
 )
 from nnwarp.evaluate.compare import CompareConfig, run_comparison
 from nnwarp.mesh.generate import BEAM_KINDS
@@ -159,23 +160,12 @@ def main() -> None:
         default="24,4,4",
         help="stem cells of generated shapes, nx,ny,nz",
     )
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    add_json_option(ap)
     args = ap.parse_args()
-    check_json(args.json)
     resolution = tuple(args.resolution)
     rayleigh = tuple(args.rayleigh)
-    host = machine()
-    rows: list[dict] = []
-
-    def figures() -> dict:
-        return {
-            "benchmark": "compare_sweep",
-            "machine": host,
-            "resolution": resolution,
-            "rows": rows,
-        }
-
-    keep_partial(args.json, figures)
+    report = Figures("compare_sweep", args.json, resolution=resolution, rows=[])
+    rows = report.rows
     for name in args.meshes:
         for young in args.young:
             for damping in ["rest"] if args.static else args.damping:
@@ -199,7 +189,7 @@ def main() -> None:
     if not args.static:
         print(f"Rayleigh {rayleigh}, {args.frames} frames of dt 0.01\n")
     print(markdown(rows))
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

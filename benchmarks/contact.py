@@ -22,6 +22,9 @@ bodies, of the first body, and of each method's pose beside it): the beams lie i
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import json
 import time
 from dataclasses import replace
@@ -29,18 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import (
-    check_json,
-    count,
-    keep_partial,
-    listed,
-    machine,
-    names,
-    number,
-    parser,
-    run,
-    write_json,
-)
+from common import Figures, add_json_option, count, listed, names, number, parser, run
 from nnwarp.contact.simulator import ContactSimulator
 from nnwarp.scene import Scene, build_simulator, scene_setup
 from nnwarp.sim.registry import build
@@ -232,21 +224,10 @@ def main() -> None:
     ap.add_argument(
         "--young", type=number(0, strict=True), default=None, help="replace the scenes' E (Pa)"
     )
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    add_json_option(ap)
     args = ap.parse_args()
-    check_json(args.json)
-    host = machine()
     results: dict[str, dict] = {}
-
-    def figures() -> dict:
-        return {
-            "benchmark": "contact",
-            "machine": host,
-            "args": vars(args),
-            "results": results,
-        }
-
-    keep_partial(args.json, figures)
+    report = Figures("contact", args.json, args=vars(args), results=results)
     for name in args.scenes:
         results[name] = {}  # each method's row as it is done (the Ctrl-C figures)
         measure(
@@ -276,7 +257,7 @@ def main() -> None:
                 )
                 + z
             )
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

@@ -29,20 +29,14 @@ mode's runs.
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import math
 import sys
 import time
 
-from common import (
-    check_json,
-    count,
-    keep_partial,
-    machine,
-    names,
-    parser,
-    run,
-    write_json,
-)
+from common import Figures, add_json_option, count, names, parser, run
 from nnwarp.evaluate.dynamics import (
     SCENARIOS,
     default_variants,
@@ -169,7 +163,7 @@ def main() -> None:
         "--quick", action="store_true", help="the beam only, dt 1/30 s, 3 s (about 1.5 min)"
     )
     mode.add_argument("--tiny", action="store_true", help="a 12 x 2 x 2 box, 0.5 s (the tests')")
-    p.add_argument("--json", default=None, help="write the runs and their curves here")
+    add_json_option(p, "the runs and their curves")
     p.add_argument("--out", default=None, help="folder for the trajectory plots")
     p.add_argument(
         "--cases",
@@ -210,28 +204,22 @@ def main() -> None:
         help=f"only these time steps, as 1/dt ({','.join(known['steps'])})",
     )
     args = p.parse_args()
-    check_json(args.json)
     out = check_output_folder(args.out, "--out") if args.out else None
     chosen = select(args, p)
     refine = args.refine if args.refine is not None else 1 if args.tiny else 2
     variants = default_variants(refine, args.fixes, corotational=not args.no_corotational)
     say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
-    host = machine()
     t0 = time.perf_counter()
     results: list[dict] = []
-
-    def figures() -> dict:
-        return {
-            "benchmark": "dynamics",
-            "machine": host,
-            "seconds": time.perf_counter() - t0,
-            "refine": refine,
-            "fixes": args.fixes,
-            "runs": results,
-            "summary": [without_signals(r) for r in results],
-        }
-
-    keep_partial(args.json, figures)
+    report = Figures(
+        "dynamics",
+        args.json,
+        seconds=lambda: time.perf_counter() - t0,
+        refine=refine,
+        fixes=args.fixes,
+        runs=results,
+        summary=lambda: [without_signals(r) for r in results],
+    )
     for case, r in chosen:
         say(f"{case.name}: {r.label}")
         res = run_case(case, r, variants, progress=say)
@@ -244,7 +232,7 @@ def main() -> None:
     print()
     print(ratios(results, args.fixes))
     print(f"\n{len(results)} runs in {seconds:.0f} s")
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

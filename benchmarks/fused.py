@@ -26,22 +26,14 @@ validation, the State objects). Medians, minima in brackets.
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import time
 
 import numpy as np
 
-from common import (
-    MODELS,
-    check_json,
-    count,
-    keep_partial,
-    load_model,
-    machine,
-    names,
-    parser,
-    run,
-    write_json,
-)
+from common import Figures, add_json_option, add_models_option, count, load_model, parser, run
 from nnwarp.evaluate.bench import WARMUP_FRAMES, bench_setup
 from nnwarp.nn import fused
 from nnwarp.nn.nets import load_shipped_net
@@ -153,26 +145,15 @@ def _solver(row: dict) -> str:
 
 def main() -> None:
     ap = parser(__doc__)
-    ap.add_argument("--models", type=names(MODELS), default="beam,dragon")
+    add_models_option(ap, "beam,dragon")
     ap.add_argument("--rounds", type=count(1), default=60, help="frames per variant, interleaved")
     ap.add_argument("--net-dtype", default="float32", choices=["float32", "float64"])
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    add_json_option(ap)
     args = ap.parse_args()
-    check_json(args.json)
     if not fused.available():
         raise SystemExit("fused.py: error: numba is not installed: there is no fused path to time")
-    host = machine()
-    rows: list[dict] = []
-
-    def figures() -> dict:
-        return {
-            "benchmark": "fused",
-            "machine": host,
-            "warmup_frames": WARMUP_FRAMES,
-            "rows": rows,
-        }
-
-    keep_partial(args.json, figures)
+    report = Figures("fused", args.json, warmup_frames=WARMUP_FRAMES, rows=[])
+    rows = report.rows
     for m in args.models:
         rows.append(bench(m, args.rounds, args.net_dtype))
     print(
@@ -201,7 +182,7 @@ def main() -> None:
     for r in rows:
         diff = ", ".join(f"{v} {d:.1e}" for v, d in r["relative_difference_to_numpy"].items())
         print(f"{r['model']}: relative difference of the last pose to numpy's: {diff}")
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

@@ -25,25 +25,23 @@ Ctrl-C or SIGTERM ends the run with the cases done so far in --json (marked
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import sys
 import time
 from pathlib import Path
 
 from common import (
-    check_json,
+    Figures,
+    add_json_option,
+    add_suite_options,
     count,
-    keep_partial,
-    levels,
-    machine,
-    names,
     parser,
     run,
     suite_models,
-    write_json,
 )
 from nnwarp.evaluate.generalization import (
-    LEVELS,
-    LOADS,
     METHODS,
     markdown,
     models,
@@ -53,7 +51,6 @@ from nnwarp.evaluate.generalization import (
     to_json,
 )
 from nnwarp.files import check_output_folder
-from nnwarp.mesh.shipped import mesh_path
 from nnwarp.nn.netfile import load_net
 
 
@@ -61,20 +58,9 @@ def main() -> None:
     """Run the suite and print its tables."""
     p = parser(__doc__)
     p.add_argument("--quick", action="store_true", help="small models, three loads, two levels")
-    p.add_argument("--json", default=None, help="write the cases and summary to this file")
+    add_json_option(p, "the cases and summary")
     p.add_argument("--out", default=None, help="folder for the worst cases' pictures")
-    p.add_argument(
-        "--loads",
-        type=names(LOADS, "load"),
-        default=None,
-        help=f"comma-separated loads (default all: {','.join(LOADS)}; --quick: gravity,+x,+z)",
-    )
-    p.add_argument(
-        "--levels",
-        type=levels,
-        default=",".join(f"{v:g}" for v in LEVELS),
-        help="comma-separated levels, each > 0 (--quick keeps those >= 0.1)",
-    )
+    add_suite_options(p, models=None, quick=True)
     p.add_argument("--refine", type=count(1), default=10, help="iterations of the refined row")
     p.add_argument("--corotational", action="store_true", help="also co-rotational FEM (slow)")
     p.add_argument(
@@ -83,22 +69,23 @@ def main() -> None:
         help="also NNWarp substructured on the models' domains, settled (slow)",
     )
     p.add_argument(
-        "--meshes",
-        default=str(mesh_path("nnwarp-authors").parent),
-        help="folder with nnwarp-authors/ and classic/",
-    )
-    p.add_argument(
-        "--models", default=None, help="comma-separated model names or groups (default all)"
-    )
-    p.add_argument(
         "--family-net",
         default=None,
         help="net file of the family, chosen and substructured rows (default the shipped"
         " neo-hookean-family)",
     )
     args = p.parse_args()
-    check_json(args.json)
     out = check_output_folder(args.out, "--out") if args.out else None
+    done: list[dict] = []
+    t0 = time.perf_counter()
+    report = Figures(
+        "generalization",
+        args.json,
+        seconds=lambda: time.perf_counter() - t0,
+        family_net=args.family_net or "neo-hookean-family (shipped)",
+        cases=done,
+        summary=lambda: summarize(done) if done else {},
+    )
     family_net = (
         load_net(args.family_net, expect_material="neo-hookean") if args.family_net else None
     )
@@ -109,21 +96,6 @@ def main() -> None:
         only = [m.name for m in chosen]
     skip = {"corotational": not args.corotational, "substructured": not args.substructured}
     methods = [m for m in METHODS if not skip.get(m, False)]
-    family = args.family_net or "neo-hookean-family (shipped)"
-    done: list[dict] = []
-    t0 = time.perf_counter()
-
-    def figures(cases: list[dict], summary: dict) -> dict:
-        return {
-            "benchmark": "generalization",
-            "machine": machine(),
-            "seconds": time.perf_counter() - t0,
-            "family_net": family,
-            "cases": cases,
-            "summary": summary,
-        }
-
-    keep_partial(args.json, lambda: figures(done, summarize(done) if done else {}))
     result = run_suite(
         Path(args.meshes),
         quick=args.quick,
@@ -142,7 +114,7 @@ def main() -> None:
     if out is not None:
         for path in render_worst(result, Path(args.meshes), args.quick, out):
             print(f"wrote {path}")
-    write_json(args.json, {**figures([], {}), "seconds": seconds, **to_json(result)})
+    report.write(seconds=seconds, **to_json(result))
 
 
 if __name__ == "__main__":

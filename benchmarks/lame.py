@@ -8,21 +8,27 @@ and the error's rate under refinement (linear tets: 2).
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import math
 import tempfile
 from pathlib import Path
 
-from common import ROOT, check_json, count, keep_partial, machine, names, parser, run, write_json
+from common import ROOT, Figures, add_json_option, count, names, parser, run
 from nnwarp.evaluate.analytic import lame_wall_error
-from nnwarp.scene import Scene
+from nnwarp.scene import ANCHORED_METHODS, Scene
 from nnwarp.sim.registry import METHODS
 from nnwarp.solve import solve_scene
 
 SCENE = ROOT / "examples" / "scenes" / "lame_cylinder.toml"
 
 
-KNOWN = [*METHODS, "auto"]
-"""--methods: the registered methods and "auto" (`nnwarp.solve.solve_scene`)."""
+KNOWN = [m for m in METHODS if m not in ANCHORED_METHODS]
+"""--methods: the registered methods that solve this scene. The quarter cylinder is held
+by symmetry (per-component) constraints alone, so NNWarp, whose features measure the
+distance to fully anchored nodes, and with it "rotated" and `nnwarp.solve`'s "auto" (an
+NNWarp pose) refuse it (`nnwarp.scene.ANCHORED_METHODS`)."""
 
 
 def sweep(methods: list[str], levels: int, rows: list[dict]) -> None:
@@ -77,18 +83,11 @@ def main() -> None:
         default=4,
         help="mesh sizes, each twice as fine as the last (4 x 6 x 1 cells first)",
     )
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    add_json_option(ap)
     args = ap.parse_args()
-    check_json(args.json)
-    host = machine()
-    rows: list[dict] = []
-
-    def figures() -> dict:
-        return {"benchmark": "lame", "machine": host, "rows": rows}
-
-    keep_partial(args.json, figures)
-    sweep(args.methods, args.levels, rows)
-    write_json(args.json, figures())
+    report = Figures("lame", args.json, rows=[])
+    sweep(args.methods, args.levels, report.rows)
+    report.write()
 
 
 if __name__ == "__main__":

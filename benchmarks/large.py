@@ -50,6 +50,9 @@ printed, as the machine may be shared.
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import argparse
 import json
 import os
@@ -59,39 +62,37 @@ import subprocess
 import sys
 import tempfile
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 from common import (
     DOMAIN_FILES,
+    DT,
     PAPER,
-    check_json,
+    RAYLEIGH,
+    Figures,
+    add_json_option,
     count,
-    keep_partial,
     load_domains,
     load_model,
-    machine,
     names,
     parser,
     run,
-    write_json,
+    run_errors,
+    runtime_options,
 )
 from nnwarp.evaluate.bench import WARMUP_FRAMES
 from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.refine import refine, refine_anchors
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.nets import load_shipped_net
-from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.reduced import ReducedNNWarpSimulator
 from nnwarp.substructure.domains import Domains
 from nnwarp.substructure.simulate import SubstructuredSimulator
 
 METHODS = ("full-space", "reduced", "substructured")
-RAYLEIGH = (0.5, 0.01)
-DT = 0.01
 BONSAI = "maple bonsai"
 """The paper's largest model (`PAPER`), whose CPU FPS the FPS column is compared to."""
 
@@ -105,9 +106,7 @@ def refined_model(name: str, levels: int) -> dict:
     "coarse_tets", "coarse_nodes", "refine_s"}.
     """
     mesh, anchors = load_model(name)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the authors' files have a few stray tets
-        labels = np.asarray(load_domains(name, mesh, anchors).labels)
+    labels = np.asarray(load_domains(name, mesh, anchors).labels)
     out = {"coarse_tets": mesh.n_tets, "coarse_nodes": mesh.n_nodes}
     t0 = time.perf_counter()
     for _ in range(levels):
@@ -146,15 +145,7 @@ def build(method: str, model: dict, r: int) -> tuple[object, dict]:
     """(simulator, set-up figures) of one method on the refined model."""
     mesh, anchors = model["mesh"], model["anchors"]
     net = load_shipped_net("neo-hookean")
-    common = dict(
-        young=1e4,
-        poisson=0.3,
-        density=1.0,
-        integrator=ImplicitEuler(DT),
-        rayleigh=RAYLEIGH,
-        field=Gravity(),
-        net_dtype=np.float32,
-    )
+    common = runtime_options(np.float32)
     t0 = time.perf_counter()
     info: dict = {}
     if method == "full-space":
@@ -281,14 +272,6 @@ def worker(args: argparse.Namespace) -> None:
     (out / f"{args.worker}.json").write_text(json.dumps(row, indent=2))
 
 
-def run_errors(u: np.ndarray, ref: np.ndarray) -> dict[str, float]:
-    """Relative L2 over the run and at the last frame, (T,n,3) against (T,n,3)."""
-    return {
-        "run": float(np.linalg.norm(u - ref) / np.linalg.norm(ref)),
-        "last": float(np.linalg.norm(u[-1] - ref[-1]) / np.linalg.norm(ref[-1])),
-    }
-
-
 def spawn(method: str, args: argparse.Namespace, out: Path) -> dict:
     """Run one method in a fresh interpreter and read back its figures; on Ctrl-C or
     SIGTERM (KeyboardInterrupt, `common.run`) the worker is ended before this returns."""
@@ -408,34 +391,28 @@ def main() -> None:
         default=None,
         help="limit BLAS/OpenMP threads (threadpoolctl)",
     )
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    add_json_option(ap)
     ap.add_argument("--worker", default=None, choices=METHODS, help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    check_json(args.json)
     if args.worker is not None:
         worker(args)
         return
     # full-space first: the reference of the FPS ratio and of the errors
     methods = sorted(dict.fromkeys(args.methods), key=lambda m: m != "full-space")
-    host = machine()
-    rows: list[dict] = []
-
-    def figures() -> dict:
-        return {
-            "benchmark": "large",
-            "command": " ".join(["python", "benchmarks/large.py", *sys.argv[1:]]),
-            "machine": host,
-            "blas_threads": args.blas_threads,
-            "net_dtype": "float32",
-            "dt": DT,
-            "rayleigh": RAYLEIGH,
-            "warmup_frames": WARMUP_FRAMES,
-            "full_space_run": "full-space" in methods,
-            "rows": rows,
-        }
-
-    keep_partial(args.json, figures)
+    report = Figures(
+        "large",
+        args.json,
+        command=" ".join(["python", "benchmarks/large.py", *sys.argv[1:]]),
+        blas_threads=args.blas_threads,
+        net_dtype="float32",
+        dt=DT,
+        rayleigh=RAYLEIGH,
+        warmup_frames=WARMUP_FRAMES,
+        full_space_run="full-space" in methods,
+        rows=[],
+    )
+    rows = report.rows
     with tempfile.TemporaryDirectory(prefix="nnwarp-large-") as tmp:
         out = Path(tmp)
         for m in methods:
@@ -450,7 +427,7 @@ def main() -> None:
                 row["fps_ratio_to_full_space"] = 1.0
             rows.append(row)
     print_table(rows)
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

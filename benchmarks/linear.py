@@ -6,22 +6,23 @@ beside the paper's Table 1 (factorization 6.9 / 307 / 403 ms, solve < 1 / 15 / 1
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import time
 
 import numpy as np
 
 from common import (
-    MODELS,
     PAPER,
-    check_json,
+    Figures,
+    add_json_option,
+    add_models_option,
     count,
-    keep_partial,
     load_model,
-    machine,
-    names,
     parser,
     run,
-    write_json,
+    timed,
 )
 from nnwarp.fem.loads import Gravity
 from nnwarp.sim.integrators import ImplicitEuler
@@ -43,7 +44,7 @@ def bench(name: str, steps: int) -> dict:
     setup = time.perf_counter() - t0
     f = Gravity(density=1.0).nodal_forces(mesh.X, sim.body.node_volume)
     rhs = np.ones(sim.system.shape[0])
-    solve = min(_time(lambda: sim.factor.solve(rhs)) for _ in range(steps))
+    solve = min(timed(lambda: sim.factor.solve(rhs))[0] for _ in range(steps))
     state = sim.init_state()
     step_times = []
     for _ in range(steps):
@@ -68,36 +69,19 @@ def bench(name: str, steps: int) -> dict:
     }
 
 
-def _time(fn) -> float:
-    t = time.perf_counter()
-    fn()
-    return time.perf_counter() - t
-
-
 def main() -> None:
     ap = parser(__doc__)
-    ap.add_argument(
-        "--models",
-        type=names(MODELS),
-        default="beam,dragon,armadillo",
-        help=f"comma-separated, from {', '.join(MODELS)}",
-    )
+    add_models_option(ap, "beam,dragon,armadillo")
     ap.add_argument(
         "--steps",
         type=count(1),
         default=50,
         help="solves and steps timed (the fastest solve, the median step)",
     )
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    add_json_option(ap)
     args = ap.parse_args()
-    check_json(args.json)
-    host = machine()
-    rows: list[dict] = []
-
-    def figures() -> dict:
-        return {"benchmark": "linear", "machine": host, "rows": rows}
-
-    keep_partial(args.json, figures)
+    report = Figures("linear", args.json, rows=[])
+    rows = report.rows
     for m in args.models:
         rows.append(bench(m, args.steps))
         r = rows[-1]
@@ -117,7 +101,7 @@ def main() -> None:
             f"{r['solve_ms']:.2f} ({r['paper_solve_ms']}) | {r['step_ms']:.2f} | "
             f"{1e3 / r['step_ms']:.0f} |"
         )
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

@@ -21,6 +21,9 @@ mesher ran and why, and a line naming any surface skipped and why. The surfaces:
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import os
 import re
 import subprocess
@@ -30,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import check_json, count, keep_partial, machine, parser, run, write_json
+from common import Figures, add_json_option, count, parser, run
 from nnwarp.mesh.io import read_mesh
 from nnwarp.mesh.shipped import find_mesh, mesh_path
 from nnwarp.mesh.surface import read_surface
@@ -134,11 +137,12 @@ def mesh_one(surface: Path, out: Path, target: int) -> dict:
     wall = time.perf_counter() - t0
     if done.returncode != 0:
         return {"ok": False, "error": done.stderr.strip()[-300:], "wall_s": wall}
-    said = done.stdout.strip().splitlines()[-1]
+    said = (done.stdout.strip().splitlines() or [""])[-1]
     m = re.search(
         r"\((\d+) nodes, (\d+) tets; mesher (\w+), ([\d.]+) s(?:; TetGen not used: (.*))?\)", said
     )
-    assert m is not None, said
+    if m is None:  # the command's summary line is not as expected: a failed row, not a crash
+        return {"ok": False, "error": f"no summary line in its output: {said!r}", "wall_s": wall}
     mesh = read_mesh(out)
     return {
         "ok": True,
@@ -161,26 +165,14 @@ def main() -> None:
     ap.add_argument(
         "--out", default="benchmarks/out/meshing", help="folder of the surfaces and meshes"
     )
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    add_json_option(ap)
     args = ap.parse_args()
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         ap.error(f"--out: {out} is a file, not a folder")
-    check_json(args.json)
-    host = machine()
-    rows: list[dict] = []
     skipped: list[str] = []
-
-    def figures() -> dict:
-        return {
-            "benchmark": "meshing",
-            "machine": host,
-            "target_tets": args.target_tets,
-            "rows": rows,
-            "skipped": skipped,
-        }
-
-    keep_partial(args.json, figures)
+    report = Figures("meshing", args.json, target_tets=args.target_tets, rows=[], skipped=skipped)
+    rows = report.rows
     surfaces, skipped[:] = make_surfaces(out / "surfaces")
     for line in skipped:
         print(f"skipped {line}", file=sys.stderr, flush=True)
@@ -192,7 +184,7 @@ def main() -> None:
             row["tets_over_target"] = row["tets"] / args.target_tets
         rows.append(row)
         print(f"{name}: {row}", file=sys.stderr, flush=True)
-    print(f"\nTarget {args.target_tets} tets; {host}\n")
+    print(f"\nTarget {args.target_tets} tets; {report.machine}\n")
     print(
         "| surface | file | input triangles | output tets | tets / target"
         " | seconds (meshing / wall) | mesher | note |"
@@ -213,7 +205,7 @@ def main() -> None:
         )
     for line in skipped:
         print(f"\nSkipped: {line}.")
-    write_json(args.json, figures())
+    report.write()
     if not all(r["ok"] and r["all_positive"] for r in rows):
         sys.exit(1)
 

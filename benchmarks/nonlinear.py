@@ -40,6 +40,9 @@ dragon and armadillo 5).
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import time
 from contextlib import nullcontext
 
@@ -47,18 +50,16 @@ import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
 from common import (
-    MODELS,
-    check_json,
+    Figures,
+    add_json_option,
+    add_models_option,
     count,
-    keep_partial,
     listed,
     load_model,
-    machine,
     names,
     number,
     parser,
     run,
-    write_json,
 )
 from nnwarp.fem import fused
 from nnwarp.fem.assembly import ElasticBody
@@ -294,9 +295,7 @@ def blas_threads() -> int | None:
 
 def main() -> None:
     ap = parser(__doc__)
-    ap.add_argument(
-        "--models", type=names(MODELS), default="beam,dragon", help="of " + ", ".join(MODELS)
-    )
+    add_models_option(ap, "beam,dragon")
     ap.add_argument(
         "--frames", type=count(1), default=None, help="default: beam 10, dragon and armadillo 5"
     )
@@ -336,7 +335,7 @@ def main() -> None:
         default=1e-5,
         help="Newton tolerance; at 1e-6 the dragon's first frame stalls (energy round-off)",
     )
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    add_json_option(ap)
     args = ap.parse_args()
     if args.poisson >= 0.5:
         ap.error(f"argument --poisson: must be < 0.5, got {args.poisson:g}")
@@ -344,27 +343,20 @@ def main() -> None:
     rayleigh = args.rayleigh
     if any(k.startswith("fused") for k in kernels) and not fused.available():
         ap.error("argument --kernels: the fused paths need numba (the fast extra)")
-    check_json(args.json)
-    host = machine()
     limit = threadpool_limits(args.blas_threads, "blas") if args.blas_threads else nullcontext()
     rows, phases, statics = [], [], []
     speedups: dict[str, dict] = {}
-    threads: int | None = None
-
-    def figures() -> dict:
-        return {
-            "benchmark": "nonlinear",
-            "machine": host,
-            "blas_threads": threads,
-            "rows": rows,
-            "phases": phases,
-            "static": statics,
-            "speedup_vs_numpy": speedups,
-        }
-
-    keep_partial(args.json, figures)
+    report = Figures(
+        "nonlinear",
+        args.json,
+        blas_threads=None,
+        rows=rows,
+        phases=phases,
+        static=statics,
+        speedup_vs_numpy=speedups,
+    )
     with limit:
-        threads = blas_threads()
+        report["blas_threads"] = blas_threads()
         for name in args.models:
             frames = args.frames or DEFAULT_FRAMES.get(name, 5)
             built = [
@@ -382,7 +374,7 @@ def main() -> None:
             ]
             f = Gravity(density=1.0).nodal_forces(sims[0].mesh.X, sims[0].body.node_volume)
             step_all(sims, model_rows, frames, f)
-            phases += phase_times(sims, model_rows, args.rounds)
+            phases.extend(phase_times(sims, model_rows, args.rounds))
             for row in model_rows:
                 row = finish_row(row, args.rtol, args.dt, args.young, args.poisson)
                 row["paper_full_fps"] = PAPER_FULL_FPS
@@ -390,7 +382,7 @@ def main() -> None:
                 row["speedup_vs_paper_full"] = row["fps"] / PAPER_FULL_FPS
                 rows.append(row)
             if not args.no_static:
-                statics += static_rows(name, kernels, args.young, args.poisson, args.rtol)
+                statics.extend(static_rows(name, kernels, args.young, args.poisson, args.rtol))
     print(
         "| model | kernels | tets | dofs | iters/frame | tangent ms/it | energy ms/it "
         "| factor ms/it | solve ms/it | line search ms/it | iteration ms | frame ms (first) "
@@ -417,9 +409,10 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|")
     for p in phases:
+        counted = p["projected_elements"] >= 0  # the numpy path does not count them (-1)
         print(
             f"| {p['model']} | {p['kernels']} | {p['tangent_ms']:.1f} "
-            f"| {p['tangent_projected_ms']:.1f} ({p['projected_elements']}) "
+            f"| {p['tangent_projected_ms']:.1f} ({p['projected_elements'] if counted else '-'}) "
             f"| {p['energy_forces_ms']:.1f} | {p['factorization_ms']:.1f} | {p['solve_ms']:.2f} |"
         )
     if statics:
@@ -450,7 +443,7 @@ def main() -> None:
                     f" {by[path]['relative_difference_to_first_path']:.1e} (relative L2, to"
                     f" {kernels[0]})"
                 )
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

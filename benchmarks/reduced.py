@@ -32,22 +32,26 @@ FPS = 1 / median frame. Timings are printed, never asserted.
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import time
 
 import numpy as np
 
 from common import (
-    MODELS,
-    check_json,
+    DT,
+    RAYLEIGH,
+    Figures,
+    add_json_option,
+    add_models_option,
     count,
-    keep_partial,
     listed,
     load_model,
-    machine,
-    names,
     parser,
     run,
-    write_json,
+    run_errors,
+    runtime_options,
 )
 from nnwarp.evaluate.bench import WARMUP_FRAMES
 from nnwarp.fem.loads import Gravity
@@ -58,8 +62,6 @@ from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.reduced import ReducedLinearSimulator, ReducedNNWarpSimulator
 
-RAYLEIGH = (0.5, 0.01)
-DT = 0.01
 TARGET_FPS = 100.0
 
 
@@ -88,14 +90,6 @@ def run_timed(sim, f: np.ndarray, frames: int) -> tuple[np.ndarray, list[float],
     return np.array(us), times, parts
 
 
-def run_errors(u: np.ndarray, ref: np.ndarray) -> dict[str, float]:
-    """Relative L2 over the run and at the last frame, (T,n,3) against (T,n,3)."""
-    return {
-        "run": float(np.linalg.norm(u - ref) / np.linalg.norm(ref)),
-        "last": float(np.linalg.norm(u[-1] - ref[-1]) / np.linalg.norm(ref[-1])),
-    }
-
-
 def median_ms(values: list[float]) -> float:
     return 1e3 * float(np.median(values))
 
@@ -104,18 +98,10 @@ def bench(
     name: str, rs: list[int], frames: int, full_frames: int, reuse: bool, dtype, results: list
 ) -> dict:
     """One model's figures, appended to ``results`` as soon as they start (its rows
-    then fill in as each r finishes, for `keep_partial`)."""
+    then fill in as each r finishes, for the figures an interrupted run keeps)."""
     mesh, anchors = load_model(name)
     net = load_shipped_net("neo-hookean")
-    common = dict(
-        young=1e4,
-        poisson=0.3,
-        density=1.0,
-        integrator=ImplicitEuler(DT),
-        rayleigh=RAYLEIGH,
-        field=Gravity(),
-        net_dtype=dtype,
-    )
+    common = runtime_options(dtype)
     full = NNWarpSimulator(mesh, anchors, net, **common)
     f = Gravity(density=1.0).nodal_forces(mesh.X, full.linear.body.node_volume)
     u_nn, times, parts = run_timed(full, f, frames)
@@ -263,7 +249,7 @@ def print_table(results: list[dict]) -> None:
 
 def main() -> None:
     ap = parser(__doc__)
-    ap.add_argument("--models", type=names(MODELS), default="dragon,armadillo")
+    add_models_option(ap, "dragon,armadillo")
     ap.add_argument(
         "--r", type=mode_counts, default="10,20,40,80,160", help="comma-separated numbers of modes"
     )
@@ -283,36 +269,30 @@ def main() -> None:
         help="limit BLAS/OpenMP threads (threadpoolctl)",
     )
     ap.add_argument("--net-dtype", default="float32", choices=["float32", "float64"])
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    add_json_option(ap)
     args = ap.parse_args()
     if args.full_frames > args.frames:
         ap.error("--full-frames cannot exceed --frames (errors compare the same frames)")
-    check_json(args.json)
+    results: list[dict] = []
+    report = Figures(
+        "reduced",
+        args.json,
+        blas_threads=args.blas_threads,
+        net_dtype=args.net_dtype,
+        dt=DT,
+        rayleigh=RAYLEIGH,
+        warmup_frames=WARMUP_FRAMES,
+        results=results,
+    )
     if args.blas_threads:
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(limits=args.blas_threads)
     dtype = np.float32 if args.net_dtype == "float32" else np.float64
-    host = machine()
-    results: list[dict] = []
-
-    def figures() -> dict:
-        return {
-            "benchmark": "reduced",
-            "machine": host,
-            "blas_threads": args.blas_threads,
-            "net_dtype": args.net_dtype,
-            "dt": DT,
-            "rayleigh": RAYLEIGH,
-            "warmup_frames": WARMUP_FRAMES,
-            "results": results,
-        }
-
-    keep_partial(args.json, figures)
     for m in args.models:
         bench(m, args.r, args.frames, args.full_frames, args.reuse_modes, dtype, results)
     print_table(results)
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

@@ -17,23 +17,23 @@ largest displacement as a share of the model's diagonal (each > 0).
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import time
 from pathlib import Path
 
 import numpy as np
 
 from common import (
-    MODELS,
-    check_json,
+    Figures,
+    add_json_option,
+    add_models_option,
     count,
-    keep_partial,
     levels,
     load_model,
-    machine,
-    names,
     parser,
     run,
-    write_json,
 )
 from nnwarp.evaluate.compare import CompareConfig, build_simulator, simulate
 from nnwarp.evaluate.generalization import young_for_level
@@ -135,29 +135,18 @@ def plot(rows: list[dict], path: Path) -> Path:
 def main() -> None:
     """Run every model and level; print the curves and costs, plot, write the JSON."""
     p = parser(__doc__)
-    p.add_argument(
-        "--models",
-        type=names(MODELS),
-        default="beam,dragon",
-        help=f"comma-separated models ({', '.join(MODELS)})",
-    )
+    add_models_option(p, "beam,dragon")
     p.add_argument(
         "--levels", type=levels, default="0.1,0.25", help="comma-separated levels, each > 0"
     )
     p.add_argument("--iterations", type=count(1), default=20, help="static refinement iterations")
     p.add_argument("--frames", type=count(1), default=60, help="frames of the dynamics run")
-    p.add_argument("--json", default=None, help="write the rows to this JSON file")
+    add_json_option(p, "the rows")
     p.add_argument("--out", default="out/refine", help="folder for convergence.png")
     args = p.parse_args()
-    check_json(args.json)
     out = check_output_folder(args.out, "--out")
-    host = machine()
-    rows: list[dict] = []
-
-    def figures() -> dict:
-        return {"benchmark": "refine", "machine": host, "rows": rows}
-
-    keep_partial(args.json, figures)
+    report = Figures("refine", args.json, rows=[])
+    rows = report.rows
     for model in args.models:
         for level in args.levels:
             r = bench(model, level, args.iterations, args.frames)
@@ -175,7 +164,7 @@ def main() -> None:
                 flush=True,
             )
     print(f"wrote {plot(rows, out / 'convergence.png')}")
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

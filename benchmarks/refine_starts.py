@@ -32,21 +32,14 @@ model's diagonal (each > 0).
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import sys
 import time
 from pathlib import Path
 
-from common import (
-    add_suite_options,
-    check_json,
-    count,
-    keep_partial,
-    machine,
-    parser,
-    run,
-    suite_models,
-    write_json,
-)
+from common import Figures, add_json_option, add_suite_options, count, parser, run, suite_models
 from nnwarp.evaluate.compare import CompareConfig, build_simulator
 from nnwarp.evaluate.generalization import (
     REFINED_GOAL,
@@ -173,22 +166,11 @@ def main() -> None:
     p.add_argument(
         "--iterations", type=count(1), default=10, help="refinement iterations from each start"
     )
-    p.add_argument("--json", default=None, help="write the cases to this JSON file")
+    add_json_option(p, "the cases")
     args = p.parse_args()
-    check_json(args.json)
-    chosen = suite_models(p, models(Path(args.meshes)), args.models)
-    host = machine()
     cases: list[dict] = []
-
-    def figures() -> dict:
-        return {
-            "benchmark": "refine_starts",
-            "machine": host,
-            "iterations": args.iterations,
-            "cases": cases,
-        }
-
-    keep_partial(args.json, figures)
+    report = Figures("refine_starts", args.json, iterations=args.iterations, cases=cases)
+    chosen = suite_models(p, models(Path(args.meshes)), args.models)
     t0 = time.perf_counter()
     for model in chosen:
         for load in args.loads:
@@ -204,7 +186,7 @@ def main() -> None:
             print(f"\nAfter {k} iteration(s):\n")
             print("\n".join(table(cases, k)))
     print(f"\n{len(cases)} cases, {args.iterations} iterations, {time.perf_counter() - t0:.0f} s")
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

@@ -56,24 +56,24 @@ synchronized after each; without it, the numpy step (the default).
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import time
 
 import numpy as np
 
 from common import (
     DOMAIN_FILES,
-    MODELS,
     PAPER,
-    check_json,
+    Figures,
+    add_json_option,
+    add_models_option,
     count,
-    keep_partial,
     load_domains,
     load_model,
-    machine,
-    names,
     parser,
     run,
-    write_json,
 )
 from nnwarp.evaluate.bench import WARMUP_FRAMES, bench_setup
 from nnwarp.nn.nets import load_shipped_net
@@ -176,9 +176,12 @@ def _device_parts(sim, states: list, f: np.ndarray) -> tuple[dict, dict]:
     }
 
 
-def _warp_kernel(sim: NNWarpSimulator) -> str:
-    """Which fused warp kernel the frames ran: "serial", "parallel" (numba's threads),
-    as `nnwarp.nn.fused.KernelChoice` picked it, or "numpy" without the fused path."""
+def _warp_kernel(sim: NNWarpSimulator, device: str | None = None) -> str:
+    """Which warp the frames ran: the fused kernel, "serial" or "parallel" (numba's
+    threads), as `nnwarp.nn.fused.KernelChoice` picked it; "numpy" without the fused path;
+    "torch (<device>)" for the torch step of --device."""
+    if device is not None:
+        return f"torch ({device})"
     fast = getattr(sim, "per_node", None)
     if fast is None:
         return "numpy"
@@ -235,7 +238,7 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
         "fps": 1.0 / step,
         "fps_best": 1.0 / step_min,
         "paper_fps_cpu": PAPER[name]["fps_cpu"],
-        "warp_kernel": _warp_kernel(sim),
+        "warp_kernel": _warp_kernel(sim, DEVICE[0]),
         "solver": sim.linear.factor.solver if DEVICE[0] is None else "cholespy",
     }
     if backend_solve is not None:  # the backend's own solve of the same right-hand sides
@@ -258,12 +261,8 @@ def bench(name: str, frames: int, full_frames: int) -> dict:
 def bench_substructured(name: str, frames: int, full_row: dict, workers: int = 1) -> dict:
     """The same set-up run substructured on the authors' domains (`SubstructuredSimulator`),
     in one process or split over two (`workers`)."""
-    import warnings
-
     mesh, anchors = load_model(name)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the authors' files have a few stray tets
-        domains = load_domains(name, mesh, anchors)
+    domains = load_domains(name, mesh, anchors)
     t0 = time.perf_counter()
     setup = bench_setup(mesh, anchors)
     options = BuildOptions(
@@ -310,7 +309,7 @@ def bench_substructured(name: str, frames: int, full_row: dict, workers: int = 1
 
 def main() -> None:
     ap = parser(__doc__)
-    ap.add_argument("--models", type=names(MODELS), default="beam,dragon,armadillo")
+    add_models_option(ap, "beam,dragon,armadillo")
     ap.add_argument("--frames", type=count(1), default=100, help="NNWarp frames timed")
     ap.add_argument(
         "--full-frames", type=count(0), default=2, help="full FEM frames timed (0: skip)"
@@ -344,32 +343,27 @@ def main() -> None:
         action="store_true",
         help="skip the substructured runs of the models with domains (dragon, armadillo)",
     )
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    add_json_option(ap)
     args = ap.parse_args()
-    check_json(args.json)
     NET_DTYPE[0] = args.net_dtype
     SOLVE_DTYPE[0] = args.solve_dtype
     DEVICE[0] = args.device
     BLAS_THREADS[0] = args.blas_threads
-    host = machine()
-    print(f"memory: {host['memory_gb_s']:.1f} GB/s (one core streaming 80 MB)", flush=True)
     rows: list[dict] = []
     sub_rows: list[dict] = []
-
-    def figures() -> dict:
-        return {
-            "benchmark": "runtime",
-            "machine": host,
-            "blas_threads": args.blas_threads,
-            "net_dtype": args.net_dtype,
-            "solve_dtype": args.solve_dtype,
-            "full_warmup_frames": 1,
-            **({"device": args.device} if args.device else {}),
-            "rows": rows,
-            "substructured_rows": sub_rows,
-        }
-
-    keep_partial(args.json, figures)
+    report = Figures(
+        "runtime",
+        args.json,
+        blas_threads=args.blas_threads,
+        net_dtype=args.net_dtype,
+        solve_dtype=args.solve_dtype,
+        full_warmup_frames=1,
+        **({"device": args.device} if args.device else {}),
+        rows=rows,
+        substructured_rows=sub_rows,
+    )
+    memory = report.machine["memory_gb_s"]
+    print(f"memory: {memory:.1f} GB/s (one core streaming 80 MB)", flush=True)
     for m in args.models:
         rows.append(bench(m, args.frames, args.full_frames))
     if not args.no_substructured and DEVICE[0] is None:
@@ -416,7 +410,7 @@ def main() -> None:
                 f" {r['fps']:.0f} ({r['paper_fps_cpu']}, x{r['fps_ratio_to_paper']:.1f}) |"
                 f" {r['full_space_frame_ms']:.2f} | {full} |"
             )
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

@@ -27,33 +27,23 @@ per-node part against nodes, log-log) as a text SVG for docs/results.md.
 
 from __future__ import annotations
 
-import sys
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from common import (  # noqa: E402
-    check_json,
-    count,
-    keep_partial,
-    machine,
-    names,
-    parser,
-    run,
-    write_json,
-)
-from large import refined_model, run_frames  # noqa: E402
-from nnwarp.evaluate.bench import WARMUP_FRAMES  # noqa: E402
-from nnwarp.fem.loads import Gravity  # noqa: E402
-from nnwarp.files import check_output_file  # noqa: E402
-from nnwarp.mesh.load import beam_like  # noqa: E402
-from nnwarp.sim.registry import build  # noqa: E402
-from nnwarp.sim.setup import Body, Setup, Stepping  # noqa: E402
-from nnwarp.sim.simulator import BuildOptions  # noqa: E402
-from nnwarp.sim.threads import one_blas_thread  # noqa: E402
+from common import Figures, add_json_option, count, names, parser, run
+from large import refined_model, run_frames
+from nnwarp.evaluate.bench import WARMUP_FRAMES
+from nnwarp.fem.loads import Gravity
+from nnwarp.files import check_output_file
+from nnwarp.mesh.load import beam_like
+from nnwarp.sim.registry import build
+from nnwarp.sim.setup import Body, Setup, Stepping
+from nnwarp.sim.simulator import BuildOptions
+from nnwarp.sim.threads import one_blas_thread
 
 MODELS = ("beam", "bar", "armadillo", "dragon", "armadillo+", "dragon+")
 STEPPING = Stepping("implicit-euler", 0.01, (0.5, 0.01))
@@ -164,26 +154,13 @@ def main(argv: list[str] | None = None) -> int:
         help="comma-separated, of " + ", ".join(MODELS),
     )
     p.add_argument("--frames", type=count(1), default=30, help="timed frames per model")
-    p.add_argument("--json", default=None, help="write the rows and the fit here")
+    add_json_option(p, "the rows and the fit")
     p.add_argument("--svg", default=None, help="write the plot here (SVG)")
     args = p.parse_args(argv)
-    check_json(args.json)
     if args.svg is not None:
         check_output_file(args.svg, "--svg")
-    host = machine()
-    rows: list[dict] = []
-    line: dict | None = None
-
-    def figures() -> dict:
-        return {
-            "benchmark": "scaling",
-            "machine": host,
-            "warmup_frames": WARMUP_FRAMES,
-            "rows": rows,
-            "fit": line,
-        }
-
-    keep_partial(args.json, figures)
+    report = Figures("scaling", args.json, warmup_frames=WARMUP_FRAMES, rows=[], fit=None)
+    rows = report.rows
     for name in args.models:
         row = measure(name, args.frames)
         rows.append(row)
@@ -203,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
             f" {r['linear_step_ms']:.2f} | {r['warp_ms']:.2f} | {r['bare_solve_ms']:.2f} |"
             f" {r['per_node_ms']:.2f} | {r['frame_over_solve']:.2f} | {r['solver']} |"
         )
-    line = fit(rows) if len(rows) >= 3 else None
+    line = report["fit"] = fit(rows) if len(rows) >= 3 else None
     if line is not None:
         print(
             f"\nper-node part = {line['ms_at_zero']:.3f} ms + {line['ns_per_node']:.1f} ns x"
@@ -213,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         print("\nno fit of the per-node part: it needs at least 3 models")
     if args.svg:
         write_svg(rows, args.svg)
-    write_json(args.json, figures())
+    report.write()
     return 0
 
 

@@ -18,26 +18,26 @@ four, coloured by the error against full FEM (needs the render extra).
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 from common import (
     DOMAIN_FILES,
-    check_json,
+    Figures,
+    add_json_option,
+    add_models_option,
     count,
-    keep_partial,
     listed,
     load_domains,
     load_model,
-    machine,
-    names,
     number,
     parser,
     run,
-    write_json,
 )
 from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.loads import Gravity
@@ -56,9 +56,7 @@ METHODS = ("linear", "nnwarp", "substructured")
 def compare(name: str, young: float, frames: int, render: Path | None) -> dict:
     """The figures of one model and Young's modulus (and its renders under ``render``)."""
     mesh, anchors = load_model(name)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the authors' files have a few stray tets
-        domains = load_domains(name, mesh, anchors)
+    domains = load_domains(name, mesh, anchors)
     net = load_shipped_net("neo-hookean")
     kw = dict(
         young=young, poisson=0.3, density=1.0, integrator=ImplicitEuler(0.01), rayleigh=RAYLEIGH
@@ -126,12 +124,7 @@ def compare(name: str, young: float, frames: int, render: Path | None) -> dict:
 
 def main() -> None:
     ap = parser(__doc__)
-    ap.add_argument(
-        "--models",
-        type=names(DOMAIN_FILES),
-        default="dragon,armadillo",
-        help=f"comma-separated, from those with the authors' domains: {', '.join(DOMAIN_FILES)}",
-    )
+    add_models_option(ap, "dragon,armadillo", DOMAIN_FILES, "those with the authors' domains: ")
     ap.add_argument(
         "--young",
         type=listed(number(0, strict=True)),
@@ -140,19 +133,13 @@ def main() -> None:
     )
     ap.add_argument("--frames", type=count(1), default=30, help="frames of each run")
     ap.add_argument("--render", default=None, help="write side-by-side GIFs to this folder")
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    add_json_option(ap)
     args = ap.parse_args()
     render = Path(args.render) if args.render else None
     if render is not None and render.exists() and not render.is_dir():
         ap.error(f"--render: {render} is a file, not a folder")
-    check_json(args.json)
-    host = machine()
-    rows: list[dict] = []
-
-    def figures() -> dict:
-        return {"benchmark": "substructure", "machine": host, "rows": rows}
-
-    keep_partial(args.json, figures)
+    report = Figures("substructure", args.json, rows=[])
+    rows = report.rows
     for m in args.models:
         for e in args.young:
             rows.append(compare(m, e, args.frames, render))
@@ -175,7 +162,7 @@ def main() -> None:
             + f" {ms['linear']:.1f} / {ms['nnwarp']:.1f} / {ms['substructured']:.1f} /"
             f" {ms['full']:.0f} |"
         )
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

@@ -23,22 +23,21 @@ material, the child clamped rigidly at its base).
 
 from __future__ import annotations
 
-import warnings
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
 
+# isort: split
 import numpy as np
 
 from common import (
     DOMAIN_FILES,
-    check_json,
+    Figures,
+    add_json_option,
+    add_models_option,
     count,
-    keep_partial,
     load_domains,
     load_model,
-    machine,
-    names,
     parser,
     run,
-    write_json,
 )
 from nnwarp.fem.loads import Gravity
 from nnwarp.nn.mlp import MLP
@@ -82,9 +81,7 @@ class OracleFrames(SubstructuredSimulator):
 def cut(name: str, steps: int) -> dict:
     """The errors of one model's two substructured runs against the uncut model."""
     mesh, anchors = load_model(name)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the authors' files have a few stray tets
-        domains = load_domains(name, mesh, anchors)
+    domains = load_domains(name, mesh, anchors)
     net = zero_net()
     kw = dict(SETUP, integrator=ImplicitEuler(0.01))
     f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
@@ -125,26 +122,14 @@ def cut(name: str, steps: int) -> dict:
 
 def main() -> None:
     ap = parser(__doc__)
-    ap.add_argument(
-        "--models",
-        type=names(DOMAIN_FILES),
-        default="dragon,armadillo",
-        help=f"comma-separated, from those with the authors' domains: {', '.join(DOMAIN_FILES)}",
-    )
+    add_models_option(ap, "dragon,armadillo", DOMAIN_FILES, "those with the authors' domains: ")
     ap.add_argument("--steps", type=count(1), default=150, help="steps of each run")
-    ap.add_argument("--json", default=None, help="write the figures to this JSON file")
+    add_json_option(ap)
     args = ap.parse_args()
-    check_json(args.json)
-    host = machine()
-    rows: list[dict] = []
-
-    def figures() -> dict:
-        return {"benchmark": "substructure_cut", "machine": host, "rows": rows}
-
-    keep_partial(args.json, figures)
+    report = Figures("substructure_cut", args.json, rows=[])
     for m in args.models:
-        rows.append(cut(m, args.steps))
-        r = rows[-1]
+        report.rows.append(cut(m, args.steps))
+        r = report.rows[-1]
         keys = list(r["fitted"])
         print(f"\n**{r['model']}** ({r['domains']} domains, {r['steps']} steps): error vs uncut")
         print("| frames | " + " | ".join(keys) + " |")
@@ -152,7 +137,7 @@ def main() -> None:
         for label, key in (("fitted", "fitted"), ("exact", "exact_frames")):
             cells = " | ".join(f"{100 * r[key][k]:.1f}%" for k in keys)
             print(f"| {label} | {cells} |", flush=True)
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

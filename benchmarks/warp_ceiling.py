@@ -34,6 +34,9 @@ model's diagonal (each > 0); --hidden gives each size's hidden widths joined by 
 
 from __future__ import annotations
 
+import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
+
+# isort: split
 import argparse
 import sys
 import time
@@ -42,17 +45,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from common import (
-    add_suite_options,
-    check_json,
-    count,
-    keep_partial,
-    machine,
-    parser,
-    run,
-    suite_models,
-    write_json,
-)
+from common import Figures, add_json_option, add_suite_options, count, parser, run, suite_models
 from nnwarp.evaluate.compare import CompareConfig, build_simulator
 from nnwarp.evaluate.generalization import load_field, models, run_case
 from nnwarp.evaluate.metrics import relative_l2
@@ -200,17 +193,8 @@ def main() -> None:
         help="the pose a the fitted warp corrects: Eq. 6's fixed point (NNWarp's), or K^-1 f",
     )
     p.add_argument("--threads", type=count(1), default=2, help="torch threads")
-    p.add_argument("--json", default=None, help="write the cases' errors to this JSON file")
+    add_json_option(p, "the cases' errors")
     args = p.parse_args()
-    check_json(args.json)
-    nets = {  # read before the cases: a bad file is an error now, not after them
-        path: load_net(path, expect_material="neo-hookean")
-        for path in (t.strip() for t in args.nets.split(","))
-        if path
-    }
-    torch.set_num_threads(args.threads)
-    chosen = suite_models(p, models(Path(args.meshes)), args.models)
-    host = machine()
     cases: list[dict] = []
     skipped: list[str] = []
     rows: dict[str, list[float]] = {}  # the nets' and fits' rows, once computed
@@ -224,27 +208,34 @@ def main() -> None:
             **rows,
         }
 
-    def figures() -> dict:
+    def scored() -> list[dict]:
         done = table()
-        return {
-            "benchmark": "warp_ceiling",
-            "machine": host,
-            "base": args.base,
-            "steps": args.steps,
-            "batch": args.batch,
-            "skipped": skipped,
-            "seconds": {"cases": t_cases[0], "fits": seconds},
-            "cases": [
-                {
-                    "name": c["name"],
-                    "linear": c["errors"]["linear"],
-                    **{k: v[i] for k, v in done.items() if i < len(v)},
-                }
-                for i, c in enumerate(cases)
-            ],
-        }
+        return [
+            {
+                "name": c["name"],
+                "linear": c["errors"]["linear"],
+                **{k: v[i] for k, v in done.items() if i < len(v)},
+            }
+            for i, c in enumerate(cases)
+        ]
 
-    keep_partial(args.json, figures)
+    report = Figures(
+        "warp_ceiling",
+        args.json,
+        base=args.base,
+        steps=args.steps,
+        batch=args.batch,
+        skipped=skipped,
+        seconds=lambda: {"cases": t_cases[0], "fits": seconds},
+        cases=scored,
+    )
+    nets = {  # read before the cases: a bad file is an error now, not after them
+        path: load_net(path, expect_material="neo-hookean")
+        for path in (t.strip() for t in args.nets.split(","))
+        if path
+    }
+    torch.set_num_threads(args.threads)
+    chosen = suite_models(p, models(Path(args.meshes)), args.models)
     t0 = time.perf_counter()
     for model in chosen:
         for load in args.loads:
@@ -264,7 +255,7 @@ def main() -> None:
     t_cases[0] = time.perf_counter() - t0
     if not cases:
         print(f"no case to fit: all {len(skipped)} buckle or fail", file=sys.stderr)
-        write_json(args.json, figures())
+        report.write()
         return
     labels = [c["name"] for c in cases]
     linear = [c["errors"]["linear"] for c in cases]
@@ -288,7 +279,7 @@ def main() -> None:
         f"\n{len(cases)} cases ({len(skipped)} skipped: buckle or fail), cases"
         f" {t_cases[0]:.0f} s, fits " + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
     )
-    write_json(args.json, figures())
+    report.write()
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ import math
 import time
 import warnings
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -182,8 +183,11 @@ def magnitude_sweep(
     load_steps: int = 2,
     progress: Callable[[str], None] | None = None,
     cap: float = CAP,
+    on_row: Callable[[dict], None] | None = None,
 ) -> dict:
-    """Errors along increasing magnitudes of one direction (module docstring).
+    """Errors along increasing magnitudes of one direction (module docstring);
+    ``on_row`` is called with each load's row once it is done (what an interrupted run
+    keeps; without the ``in_coverage`` the whole sweep decides).
 
     Returns
     -------
@@ -202,6 +206,8 @@ def magnitude_sweep(
         failed = u_ref is None
         row.update(fraction=frac, magnitude=frac * top)
         rows.append(row)
+        if on_row:  # before the line: a row said done is kept
+            on_row(row)
         if progress:
             progress(_progress_line(f"magnitude {100 * frac:.0f}%", row))
     covered = min(TRAINED_FRACTION, cap_fraction(rows, cap))
@@ -243,8 +249,10 @@ def direction_sweep(
     fraction: float = 0.6,
     load_steps: int = 4,
     progress: Callable[[str], None] | None = None,
+    on_row: Callable[[dict], None] | None = None,
 ) -> dict:
-    """Errors at ``fraction`` of each direction's own top magnitude, sweeping one angle.
+    """Errors at ``fraction`` of each direction's own top magnitude, sweeping one angle
+    (``on_row``: called with each direction's row once it is done).
 
     The ground truth of each direction is warm-started from the previous direction's (the
     magnitudes differ, so ``load_steps`` increments go from that pose to the new load);
@@ -275,6 +283,8 @@ def direction_sweep(
             in_coverage=_in_trained(angle) and not row["max_disp"] > CAP,
         )
         rows.append(row)
+        if on_row:  # before the line: a row said done is kept
+            on_row(row)
         if progress:
             progress(_progress_line(f"{sweep} {angle:.2f}", row))
     return {"sweep": sweep, "alpha": alpha, "beta": beta, "fraction": fraction, "rows": rows}
@@ -320,7 +330,8 @@ def run_study(
     direction_fraction: float = 0.6,
     fractions: Sequence[float] | None = None,
     angles: Sequence[float] | None = None,
-    progress: bool = False,
+    progress: bool | Callable[[str], None] = False,
+    on_row: Callable[[str, dict], None] | None = None,
 ) -> dict:
     """Both sweeps (and, with ``out``, the plots) on a mesh; default the authors' beam
     with the shipped Neo-Hookean net.
@@ -337,7 +348,9 @@ def run_study(
     sweep : the angle the direction sweep varies, "beta" or "alpha".
     direction_fraction : magnitude of the direction sweep, as a fraction of the top.
     fractions, angles : override the magnitude fractions / swept angles.
-    progress : print one line per load.
+    progress : print one line per load (True), or call this with it.
+    on_row : called with the sweep's name ("magnitude" or "direction") and each load's
+        row once it is done (what an interrupted run keeps, benchmarks/extrapolation.py).
 
     Returns
     -------
@@ -353,7 +366,7 @@ def run_study(
     if net is None:
         net = load_shipped_net("neo-hookean")
     material = material or ReferenceMaterial()
-    say = print if progress else None
+    say = progress if callable(progress) else (print if progress else None)
     study = _Study(mesh, np.asarray(anchors), net, material, poisson)
     if fractions is None:
         fractions = QUICK_FRACTIONS if quick else FULL_FRACTIONS
@@ -361,10 +374,15 @@ def run_study(
         angles = QUICK_ANGLES if quick else FULL_ANGLES
     if say:
         say(f"magnitude sweep (a={alpha}, b={beta}) on {description}")
-    mag = magnitude_sweep(study, alpha, beta, fractions, progress=say)
+    mag = magnitude_sweep(
+        study, alpha, beta, fractions, progress=say, on_row=on_row and partial(on_row, "magnitude")
+    )
     if say:
         say(f"direction sweep ({sweep}) at {100 * direction_fraction:.0f}% of the top")
-    dirs = direction_sweep(study, sweep, angles, alpha, beta, direction_fraction, progress=say)
+    dirs = direction_sweep(
+        study, sweep, angles, alpha, beta, direction_fraction, progress=say,
+        on_row=on_row and partial(on_row, "direction"),
+    )  # fmt: skip
     result: dict = {
         "mesh": description,
         "n_nodes": int(mesh.n_nodes),
