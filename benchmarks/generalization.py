@@ -10,6 +10,7 @@ pictures of the five worst NNWarp cases into --out.
     python benchmarks/generalization.py [--quick] [--json FILE] [--out DIR]
         [--loads gravity,+x,...] [--levels 0.05,0.1,0.25] [--refine K] [--corotational]
         [--substructured] [--meshes DIR] [--models NAME,...] [--family-net FILE]
+        [--resume]
 
 --models names models or groups of the suite (`nnwarp.evaluate.generalization.models`,
 read from --meshes, the folder holding nnwarp-authors/ and classic/; --quick has its own
@@ -20,7 +21,11 @@ rows instead of the shipped ``neo-hookean-family``, to compare a candidate again
 the same cases.
 
 Ctrl-C or SIGTERM ends the run with the cases done so far in --json (marked
-"interrupted", with their summary).
+"interrupted", with their summary). ``--resume`` runs the same command again without
+the cases its --json already holds: the file records the run's settings, and one of
+other settings (models, loads, levels, methods, refinement, family net by its SHA-256)
+is refused, naming what differs. The pictures of --out are drawn from the cases this
+run computed (a resumed case keeps no poses).
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ from __future__ import annotations
 import interrupt_guard  # noqa: F401 - first: Ctrl-C in the imports below is one line
 
 # isort: split
+import hashlib
+import json
 import sys
 import time
 from pathlib import Path
@@ -46,6 +53,7 @@ from nnwarp.evaluate.generalization import (
     markdown,
     models,
     render_worst,
+    resumed_rows,
     run_suite,
     summarize,
     to_json,
@@ -74,18 +82,16 @@ def main() -> None:
         help="net file of the family, chosen and substructured rows (default the shipped"
         " neo-hookean-family)",
     )
-    args = p.parse_args()
-    out = check_output_folder(args.out, "--out") if args.out else None
-    done: list[dict] = []
-    t0 = time.perf_counter()
-    report = Figures(
-        "generalization",
-        args.json,
-        seconds=lambda: time.perf_counter() - t0,
-        family_net=args.family_net or "neo-hookean-family (shipped)",
-        cases=done,
-        summary=lambda: summarize(done) if done else {},
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the cases the --json file of an interrupted run of the same settings"
+        " holds, and run only the others",
     )
+    args = p.parse_args()
+    if args.resume and not args.json:
+        p.error("--resume takes the cases done from the --json file: give --json FILE")
+    out = check_output_folder(args.out, "--out") if args.out else None
     family_net = (
         load_net(args.family_net, expect_material="neo-hookean") if args.family_net else None
     )
@@ -96,6 +102,28 @@ def main() -> None:
         only = [m.name for m in chosen]
     skip = {"corotational": not args.corotational, "substructured": not args.substructured}
     methods = [m for m in METHODS if not skip.get(m, False)]
+    settings = {
+        "quick": args.quick,
+        "models": only,
+        "loads": args.loads,
+        "levels": list(args.levels),
+        "methods": methods,
+        "refine": args.refine,
+        "meshes": str(Path(args.meshes).resolve()),
+        "family_net_sha256": _sha256(args.family_net) if args.family_net else None,
+    }
+    earlier = _earlier_cases(p, args.json, settings) if args.resume else []
+    done: list[dict] = []
+    t0 = time.perf_counter()
+    report = Figures(
+        "generalization",
+        args.json,
+        seconds=lambda: time.perf_counter() - t0,
+        family_net=args.family_net or "neo-hookean-family (shipped)",
+        settings=settings,
+        cases=done,
+        summary=lambda: summarize(done) if done else {},
+    )
     result = run_suite(
         Path(args.meshes),
         quick=args.quick,
@@ -107,14 +135,45 @@ def main() -> None:
         family_net=family_net,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
         on_case=done.append,
+        done=earlier,
     )
     seconds = time.perf_counter() - t0
     print(markdown(result))
-    print(f"\n{len(result['cases'])} cases in {seconds:.0f} s")
+    resumed = f" ({len(earlier)} of them from the earlier run)" if earlier else ""
+    print(f"\n{len(result['cases'])} cases{resumed} in {seconds:.0f} s")
     if out is not None:
         for path in render_worst(result, Path(args.meshes), args.quick, out):
             print(f"wrote {path}")
     report.write(seconds=seconds, **to_json(result))
+
+
+def _sha256(path: str) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _earlier_cases(p, path: str, settings: dict) -> list[dict]:  # noqa: ANN001 - a parser
+    """The cases of the earlier run in ``path`` with these settings (none if there is no
+    file yet); a file of another benchmark or of other settings is a usage error."""
+    file = Path(path)
+    if not file.exists():
+        print(f"--resume: no {file} yet: every case is run", file=sys.stderr)
+        return []
+    try:
+        data = json.loads(file.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        p.error(f"--resume: {file} is not a JSON file of this benchmark ({exc})")
+    if not isinstance(data, dict) or data.get("benchmark") != "generalization":
+        p.error(f"--resume: {file} is not a file of benchmarks/generalization.py")
+    before = data.get("settings")
+    if not isinstance(before, dict):
+        p.error(f"--resume: {file} records no settings (a run older than --resume)")
+    differ = [k for k in settings if before.get(k) != settings[k]]
+    if differ:
+        said = "; ".join(f"{k}: {before.get(k)!r} then, {settings[k]!r} now" for k in differ)
+        p.error(f"--resume: {file} is a run of other settings ({said})")
+    cases = data.get("cases") or []
+    print(f"--resume: {len(cases)} case(s) done in {file}", file=sys.stderr)
+    return resumed_rows(cases)
 
 
 if __name__ == "__main__":

@@ -160,3 +160,103 @@ def test_an_interrupted_suite_writes_the_cases_done(tmp_path, monkeypatch, capsy
     assert [(c["model"], c["load"]) for c in kept["cases"]] == [("twisted", "gravity")]
     assert "poses" not in kept["cases"][0] and kept["summary"]["cases"] == 1
     sys.modules.pop("common", None)
+
+
+def test_a_resumed_suite_runs_only_the_missing_cases(quick, tmp_path, monkeypatch):
+    """Rows read back from the suite's JSON (nulls for non-finite numbers) summarize as
+    the run's own, and `run_suite(done=...)` keeps them in order and runs only the rest."""
+    import copy
+    import json
+
+    import nnwarp.evaluate.generalization as suite
+    from nnwarp.files import write_json
+
+    path = tmp_path / "suite.json"
+    write_json(path, suite.to_json(quick))
+    back = suite.resumed_rows(json.loads(path.read_text())["cases"])
+    assert json.dumps(summarize(back), sort_keys=True, default=str) == json.dumps(
+        summarize(copy.deepcopy(quick["cases"])), sort_keys=True, default=str
+    )
+    # A residual that was inf comes back from null as NaN, not None.
+    broken = copy.deepcopy(quick["cases"][0])
+    broken["methods"]["nnwarp"]["residual"] = float("inf")
+    write_json(path, {"cases": [broken]})
+    again = suite.resumed_rows(json.loads(path.read_text())["cases"])
+    assert np.isnan(again[0]["methods"]["nnwarp"]["residual"])
+    summarize(again)  # no TypeError from np.isfinite(None)
+
+    cases = {(c["model"], c["load"]): c for c in quick["cases"]}
+    ran = []
+
+    def run_case(model, load, level, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        ran.append((model.name, load))
+        return {**copy.deepcopy(cases[model.name, load]), "poses": {}}
+
+    monkeypatch.setattr(suite, "run_case", run_case)
+    kept = back[::2]  # every other case was done before the interruption
+    seen = []
+    result = run_suite(
+        MESHES, quick=True, loads=("gravity", "+z"), levels=(0.1,), done=kept,
+        on_case=seen.append,
+    )  # fmt: skip
+    order = [(c["model"], c["load"]) for c in quick["cases"]]
+    assert ran == [k for i, k in enumerate(order) if i % 2 == 1]
+    assert [(c["model"], c["load"]) for c in result["cases"]] == order
+    assert [(c["model"], c["load"]) for c in seen] == order
+    assert result["summary"]["cases"] == len(order)
+    assert all(i % 2 == 1 for i, _ in result["worst"])  # only rows with poses are pictured
+    with pytest.raises(ParameterError, match="not cases of this run"):
+        run_suite(MESHES, quick=True, loads=("gravity",), levels=(0.1,), done=back)
+
+
+def test_the_script_resumes_an_interrupted_run(tmp_path, monkeypatch, capsys):
+    """benchmarks/generalization.py --resume: an interrupted run's second invocation runs
+    only the case not done (the first is kept, in order), and refuses other settings."""
+    import json
+    import runpy
+    import sys
+    from pathlib import Path
+
+    import nnwarp.evaluate.generalization as suite
+
+    plain, calls = suite.run_case, []
+    stop_at = {2}
+
+    def run_case(model, load, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        calls.append(load)
+        if len(calls) in stop_at:
+            raise KeyboardInterrupt
+        return plain(model, load, *args, **kwargs)
+
+    monkeypatch.setattr(suite, "run_case", run_case)
+    root = Path(__file__).resolve().parents[2]
+    monkeypatch.syspath_prepend(str(root / "benchmarks"))
+    out = tmp_path / "suite.json"
+    script = str(root / "benchmarks" / "generalization.py")
+    argv = ["generalization.py", "--quick", "--models", "twisted", "--loads", "gravity,+x"]
+
+    def script_exit(*extra: str) -> int:
+        monkeypatch.setattr(sys, "argv", [*argv, "--json", str(out), *extra])
+        try:
+            runpy.run_path(script, run_name="__main__")
+        except SystemExit as stop:
+            return stop.code
+        return 0
+
+    assert script_exit("--levels", "0.1") == 130
+    first = json.loads(out.read_text())
+    assert first["interrupted"] and [c["load"] for c in first["cases"]] == ["gravity"]
+    calls.clear()
+    stop_at.clear()
+    assert script_exit("--levels", "0.1", "--resume") == 0
+    assert calls == ["+x"]  # the gravity case is not run again
+    whole = json.loads(out.read_text())
+    assert "interrupted" not in whole
+    assert [c["load"] for c in whole["cases"]] == ["gravity", "+x"]
+    assert whole["cases"][0] == first["cases"][0] and whole["summary"]["cases"] == 2
+    assert "(1 of them from the earlier run)" in capsys.readouterr().out
+    calls.clear()
+    assert script_exit("--levels", "0.25", "--resume") == 2
+    assert calls == []
+    assert "levels: [0.1] then, [0.25] now" in capsys.readouterr().err
+    sys.modules.pop("common", None)

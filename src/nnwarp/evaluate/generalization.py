@@ -365,6 +365,7 @@ def run_suite(
     only: Sequence[str] | None = None,
     family_net: object | None = None,
     on_case: Callable[[dict], None] | None = None,
+    done: Sequence[dict] = (),
 ) -> dict:
     """Every case of the suite (see the module docstring).
 
@@ -380,7 +381,11 @@ def run_suite(
     net : NNWarp's net, default the shipped Neo-Hookean one.
     only : run only the models of these names (or groups).
     on_case : called with each case's row when it is done, without its poses (what an
-        interrupted run keeps, `benchmarks/generalization.py`).
+        interrupted run keeps, `benchmarks/generalization.py`); rows taken from ``done``
+        too.
+    done : rows of an earlier run with the same settings (`resumed_rows` of its JSON):
+        their cases are kept, in the suite's order, and not run again. They have no
+        poses, so they are not among the pictured worst cases.
 
     Returns
     -------
@@ -404,20 +409,59 @@ def run_suite(
         chosen = [m for m in chosen if m.name in only or m.group in only]
         if not chosen:
             raise ParameterError(f"no model named {list(only)}")
-    for model in chosen:
-        for load in loads:
-            for level in levels:
-                row = run_case(model, load, level, methods, refine, net=net, family_net=family_net)
-                cases.append(row)
-                if progress is not None:
-                    progress(_progress_line(row))
-                if on_case is not None:
-                    on_case({k: v for k, v in row.items() if k != "poses"})
-    order = _worst(cases)[:keep_poses]
+    earlier = {_case_key(row): row for row in done}
+    keys = [(model.name, load, level) for model in chosen for load in loads for level in levels]
+    stray = sorted(set(earlier) - set(keys))
+    if stray:
+        raise ParameterError(
+            f"{len(stray)} earlier case(s) are not cases of this run, e.g."
+            f" {' '.join(map(str, stray[0]))}: resume with the earlier run's settings"
+        )
+    by_name = {model.name: model for model in chosen}
+    for name, load, level in keys:
+        if (name, load, level) in earlier:
+            row = earlier[name, load, level]
+            note = " (done in the earlier run)"
+        else:
+            row = run_case(
+                by_name[name], load, level, methods, refine, net=net, family_net=family_net
+            )
+            note = ""
+        cases.append(row)
+        if on_case is not None:  # before the line: a case said done is kept
+            on_case({k: v for k, v in row.items() if k != "poses"})
+        if progress is not None:
+            progress(_progress_line(row) + note)
+    order = [i for i in _worst(cases) if "poses" in cases[i]][:keep_poses]
     worst = [(i, cases[i]["poses"]) for i in order]
     for row in cases:
-        row.pop("poses")
+        row.pop("poses", None)
     return {"cases": cases, "summary": summarize(cases), "worst": worst}
+
+
+def _case_key(row: dict) -> tuple[str, str, float]:
+    return row["model"], row["load"], float(row["level"])
+
+
+_NUMBERS = ("residual", "min_j", "estimate", "potential", "seconds")
+"""A method entry's numbers that may be non-finite (JSON writes those as null)."""
+
+
+def resumed_rows(cases: Sequence[dict]) -> list[dict]:
+    """The case rows of a suite's JSON (`to_json`) as `run_suite` makes them, for its
+    ``done``: JSON writes non-finite numbers as null, and a null residual, J, estimate,
+    potential or load factor is NaN again (an error stays null: no reference)."""
+    rows = []
+    for case in cases:
+        row = {**case, "full": dict(case["full"]), "methods": {}}
+        if row["full"].get("load_factor", 0.0) is None:
+            row["full"]["load_factor"] = float("nan")
+        for name, entry in case["methods"].items():
+            row["methods"][name] = {
+                k: float("nan") if v is None and k in _NUMBERS else v for k, v in entry.items()
+            }
+        rows.append(row)
+    return rows
 
 
 def _progress_line(row: dict) -> str:
