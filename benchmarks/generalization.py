@@ -114,6 +114,12 @@ def main() -> None:
     }
     earlier = _earlier_cases(p, args.json, settings) if args.resume else []
     done: list[dict] = []
+
+    def kept() -> list[dict]:
+        """The cases done: this run's, and the earlier run's it has not reached yet."""
+        seen = {_key(c) for c in done}
+        return done + [c for c in earlier if _key(c) not in seen]
+
     t0 = time.perf_counter()
     report = Figures(
         "generalization",
@@ -121,8 +127,8 @@ def main() -> None:
         seconds=lambda: time.perf_counter() - t0,
         family_net=args.family_net or "neo-hookean-family (shipped)",
         settings=settings,
-        cases=done,
-        summary=lambda: summarize(done) if done else {},
+        cases=kept,
+        summary=lambda: summarize(kept()) if kept() else {},
     )
     result = run_suite(
         Path(args.meshes),
@@ -145,6 +151,10 @@ def main() -> None:
         for path in render_worst(result, Path(args.meshes), args.quick, out):
             print(f"wrote {path}")
     report.write(seconds=seconds, **to_json(result))
+
+
+def _key(case: dict) -> tuple:
+    return case["model"], case["load"], case["level"]
 
 
 def _sha256(path: str) -> str:

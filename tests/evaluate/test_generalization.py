@@ -246,6 +246,20 @@ def test_the_script_resumes_an_interrupted_run(tmp_path, monkeypatch, capsys):
     assert script_exit("--levels", "0.1") == 130
     first = json.loads(out.read_text())
     assert first["interrupted"] and [c["load"] for c in first["cases"]] == ["gravity"]
+    # Interrupted again before its first case: the file keeps the earlier run's case.
+    listed = suite.models
+    listings = []
+
+    def models_then_stop(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        listings.append(1)
+        if len(listings) == 2:  # the suite's own listing, after the script's
+            raise KeyboardInterrupt
+        return listed(*args, **kwargs)
+
+    monkeypatch.setattr(suite, "models", models_then_stop)
+    assert script_exit("--levels", "0.1", "--resume") == 130
+    assert json.loads(out.read_text())["cases"] == first["cases"]
+    monkeypatch.setattr(suite, "models", listed)
     calls.clear()
     stop_at.clear()
     assert script_exit("--levels", "0.1", "--resume") == 0
