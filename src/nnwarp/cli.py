@@ -12,7 +12,8 @@ import stat
 import sys
 import threading
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from nnwarp import __version__
@@ -139,6 +140,30 @@ def _write_json(path: str | None, data: object) -> None:
     if path:
         write_json(path, data)
         print(f"wrote {path}")
+
+
+@contextmanager
+def _kept_on_interrupt(
+    path: str | None,
+    done: Callable[[], dict | None],
+    show: Callable[[dict], str] | None = None,
+) -> Iterator[None]:
+    """Keep a command's finished units when Ctrl-C or SIGTERM stops it in the block.
+
+    ``done()`` is the figures of the units finished so far (None when none has): they
+    are printed (``show``, e.g. the command's table) and written to ``--json PATH``,
+    marked ``"interrupted": true``; then the interrupt goes on to `main`'s message and
+    exit status (130, or 143 for SIGTERM)."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        figures = done()
+        if figures is not None:
+            if show is not None:
+                print(show(figures))
+            if path:
+                _write_json(path, {**figures, "interrupted": True})
+        raise
 
 
 EXTRAS = {
@@ -442,7 +467,14 @@ def _demo(args: argparse.Namespace) -> int:
 def _extrapolation(args: argparse.Namespace) -> int:
     from nnwarp.evaluate.extrapolation import markdown_table, run_study, to_json
 
-    result = run_study(quick=args.quick, out=args.out)
+    done: dict[str, dict] = {"magnitude": {"rows": []}, "direction": {"rows": []}}
+    rows = done["magnitude"]["rows"], done["direction"]["rows"]
+    with _kept_on_interrupt(args.json, lambda: done if any(rows) else None):
+        result = run_study(
+            quick=args.quick,
+            out=args.out,
+            on_row=lambda sweep, row: done[sweep]["rows"].append(row),
+        )
     print(markdown_table(result))
     print(f"plots: {', '.join(result['plots'])}")
     _write_json(args.json, to_json(result))
@@ -465,15 +497,18 @@ def _evaluate(args: argparse.Namespace) -> int:
         )
     # full FEM in the net's own material (it was Neo-Hookean for every net)
     material = ReferenceMaterial(name=trained or shipped)
-    results = run_evaluation(
-        net,
-        dataset=args.dataset,
-        out=args.out,
-        quick=args.quick,
-        material=material,
-        progress=not args.quiet,
-        net_name=args.net or f"the shipped {shipped} net",
-    )
+    parts: list[dict] = []  # the evaluation so far, kept on Ctrl-C
+    with _kept_on_interrupt(args.json, lambda: parts[-1] if parts else None, markdown_table):
+        results = run_evaluation(
+            net,
+            dataset=args.dataset,
+            out=args.out,
+            quick=args.quick,
+            material=material,
+            progress=not args.quiet,
+            net_name=args.net or f"the shipped {shipped} net",
+            on_part=parts.append,
+        )
     print(markdown_table(results))
     split = "beam test split"  # accuracy.heldout_fields' group of the dataset's test fields
     if args.dataset and not any(s["name"] == split for s in results.get("summary", [])):
@@ -485,18 +520,16 @@ def _evaluate(args: argparse.Namespace) -> int:
         say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
         meshes = mesh_path("nnwarp-authors").parent  # the folder with it and classic/
         done: list[dict] = []
-        try:
+
+        def so_far() -> dict:  # the evaluation and the cases done
+            summary = generalization.summarize(done) if done else {}
+            cases = {"cases": done, "summary": summary, "interrupted": True}
+            return {**results, "generalization": cases}
+
+        with _kept_on_interrupt(args.json, so_far):
             suite = generalization.run_suite(
                 meshes, quick=args.quick, progress=say, net=net, on_case=done.append
             )
-        except (KeyboardInterrupt, Terminated):  # the evaluation and the cases done
-            results["generalization"] = {
-                "cases": done,
-                "summary": generalization.summarize(done) if done else {},
-                "interrupted": True,
-            }
-            _write_json(args.json, results)
-            raise
         print("\n## Generalization (static equilibria off the beam)\n")
         print(generalization.markdown(suite))
         results["generalization"] = generalization.to_json(suite)
@@ -648,7 +681,11 @@ def _compare(args: argparse.Namespace) -> int:
     else:
         net = load_net_by_name_or_path(spec, expect_material=args.material)
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
-    result = run_comparison(mesh, anchors, parse_methods(args.methods), config, net, say)
+    done: list[dict] = []  # the methods finished so far, kept on Ctrl-C
+    with _kept_on_interrupt(args.json, lambda: done[-1] if done else None, markdown_table):
+        result = run_comparison(
+            mesh, anchors, parse_methods(args.methods), config, net, say, on_row=done.append
+        )
     print(markdown_table(result))
     if args.out:
         for path in write_outputs(mesh, result, args.out):
@@ -664,20 +701,24 @@ def _bench(args: argparse.Namespace) -> int:
     names = [m.strip() for m in args.models.split(",") if m.strip()]
     if not names:
         raise ParameterError(f"--models names no model, got {args.models!r}")
-    rows = []
-    for name in names:
-        workers = None if args.no_substructured else args.workers
-        rows.append(
-            bench_model(
-                name,
-                frames=args.frames,
-                folder=args.authors,
-                workers=workers,
-                net_dtype=args.net_dtype,
+    rows: list[dict] = []
+    kept = {"rows": rows}  # the models timed so far, kept on Ctrl-C
+    with _kept_on_interrupt(
+        args.json, lambda: kept if rows else None, lambda k: markdown_table(k["rows"])
+    ):
+        for name in names:
+            workers = None if args.no_substructured else args.workers
+            rows.append(
+                bench_model(
+                    name,
+                    frames=args.frames,
+                    folder=args.authors,
+                    workers=workers,
+                    net_dtype=args.net_dtype,
+                )
             )
-        )
-        if not args.quiet:
-            print(f"{name}: {rows[-1]['frame_ms']:.2f} ms/frame", file=sys.stderr)
+            if not args.quiet:
+                print(f"{name}: {rows[-1]['frame_ms']:.2f} ms/frame", file=sys.stderr)
     print(markdown_table(rows))
     _write_json(args.json, {"rows": rows})
     return 0
@@ -1060,15 +1101,20 @@ def _isomorphism(args: argparse.Namespace) -> int:
         "T net": net(args.t_net, "neo-hookean-T"),
     }
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
-    results = run_isomorphism_study(
-        nets,
-        shapes,
-        quick=args.quick,
-        frames=args.frames,
-        say=say,
-        damping=args.damping,
-        dynamics_fix=args.dynamics_fix,
-    )
+    done: list = []  # the shapes finished so far, kept on Ctrl-C
+    with _kept_on_interrupt(
+        args.json, lambda: to_json(done) if done else None, lambda _: markdown_table(done)
+    ):
+        results = run_isomorphism_study(
+            nets,
+            shapes,
+            quick=args.quick,
+            frames=args.frames,
+            say=say,
+            damping=args.damping,
+            dynamics_fix=args.dynamics_fix,
+            on_shape=done.append,
+        )
     print(markdown_table(results))
     _write_json(args.json, to_json(results))
     return 0

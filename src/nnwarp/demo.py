@@ -197,6 +197,20 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _write_summary(out: Path, rows: list[dict], stopped: str | None = None) -> str:
+    """Write ``out/summary.md`` of the models in ``rows`` (with a line saying the run
+    stopped, when ``stopped``) and return its table."""
+    table = markdown(rows)
+    errors = "Relative L2 error of node displacements against full Neo-Hookean FEM, "
+    errors += "shipped Neo-Hookean net, gravity. Dynamic: mean over the full-FEM reference"
+    errors += f" frames and at the last one (implicit Euler, dt = {DT:g} s, Rayleigh {RAYLEIGH})."
+    errors += " Static: the settled shape (NNWarp's quasi-static fixed point against the"
+    errors += " nonlinear equilibrium).\n\n"
+    note = f"**The demo was {stopped}.**\n\n" if stopped else ""
+    atomic_write_bytes(out / "summary.md", ("# nnwarp demo\n\n" + note + errors + table).encode())
+    return table
+
+
 def run_demo(out: Path, quick: bool = False) -> list[dict]:
     """Run the demo into folder `out` and print a summary."""
     out = Path(out)
@@ -204,18 +218,20 @@ def run_demo(out: Path, quick: bool = False) -> list[dict]:
     net = load_shipped_net("neo-hookean")
     rows = []
     t0 = time.perf_counter()
-    for scene in demo_scenes(quick):
-        print(
-            f"[demo] {scene.name}: {scene.mesh.n_tets} tets, {scene.frames} frames ...", flush=True
-        )
-        rows.append(run_scene(scene, out, net))
-    table = markdown(rows)
-    errors = "Relative L2 error of node displacements against full Neo-Hookean FEM, "
-    errors += "shipped Neo-Hookean net, gravity. Dynamic: mean over the full-FEM reference"
-    errors += f" frames and at the last one (implicit Euler, dt = {DT:g} s, Rayleigh {RAYLEIGH})."
-    errors += " Static: the settled shape (NNWarp's quasi-static fixed point against the"
-    errors += " nonlinear equilibrium).\n\n"
-    atomic_write_bytes(out / "summary.md", ("# nnwarp demo\n\n" + errors + table).encode())
+    scenes = demo_scenes(quick)
+    try:
+        for scene in scenes:
+            print(
+                f"[demo] {scene.name}: {scene.mesh.n_tets} tets, {scene.frames} frames ...",
+                flush=True,
+            )
+            rows.append(run_scene(scene, out, net))
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the summary of the scenes done
+        if rows:
+            _write_summary(out, rows, f"interrupted after {len(rows)} of {len(scenes)} models")
+            print(f"[demo] wrote {out / 'summary.md'} ({len(rows)} of {len(scenes)} models)")
+        raise
+    table = _write_summary(out, rows)
     print(table)
     for r in rows:
         for picture in r["pictures"]:

@@ -1,9 +1,14 @@
 """Files written atomically, and output places checked before the work.
 
 Every file nnwarp writes goes to a temporary name in its folder and is renamed into
-place (`atomic_path`), so a reader never sees a half-written file and an interrupted
-write leaves any previous file intact; a path that is a folder, or lies under a file,
-is a `ParameterError` naming it, not an OSError. `prepare_output_folder` and
+place (`atomic_path`; files that belong together, such as a TetGen ``.node`` and
+``.ele``, with `atomic_paths`: renamed only once all are written), so a reader never
+sees a half-written file and an interrupted write leaves any previous file intact; a
+path that is a folder, or lies under a file, is a `ParameterError` naming it, not an
+OSError. A temporary is named ``.NAME.XXXXXXXX.tmp`` and NAME's suffix
+(``.net.npz.k3j_x9ab.tmp.npz``; ``.NAME.XXXX.tmp`` before the writers were one); what a
+process killed mid-write (SIGKILL, power loss) left behind is found by
+`stale_temporaries`. `prepare_output_folder` and
 `prepare_output_file` check an output place before any work is done (making the
 folder), and `check_output_folder` and `check_output_file` check one without making
 anything, so a bad ``--out`` or ``--json`` is an error up front, not after the work.
@@ -16,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -27,12 +33,14 @@ from nnwarp.errors import ParameterError
 
 __all__ = [
     "atomic_path",
+    "atomic_paths",
     "atomic_write_bytes",
     "atomic_write_with",
     "check_output_file",
     "check_output_folder",
     "prepare_output_file",
     "prepare_output_folder",
+    "stale_temporaries",
 ]
 
 
@@ -196,9 +204,73 @@ def prepare_output_file(path: Path | str, what: str = "output file") -> Path:
     return p
 
 
+_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.\w+\.tmp(\.[^.]*)?$")
+"""An `atomic_paths` temporary's name: ``.NAME.XXXXXXXX.tmp`` + NAME's suffix (or none,
+as nnwarp's writers named them before); the group ``name`` is the file it becomes."""
+
+
+def _temporary(path: Path) -> Path:
+    """Make the temporary file beside ``path`` (see `_TEMPORARY`), after the checks.
+
+    Raises
+    ------
+    ParameterError
+        If ``path`` is a folder, lies under a file, or its folder cannot be made or
+        written; the message names the path.
+    """
+    if path.is_dir():
+        raise ParameterError(f"{path}: is a directory; give a file name")
+    above = _file_above(path)
+    if above is not None:
+        raise ParameterError(f"{path}: a parent, {above}, is an existing file, not a folder")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # the suffix last: writers that look at it (pyvista, imageio) see the format
+        fd, tmp = tempfile.mkstemp(
+            dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}"
+        )
+    except OSError as exc:
+        raise ParameterError(f"{path}: cannot write there ({exc.strerror or exc})") from None
+    os.close(fd)
+    return Path(tmp)
+
+
+@contextmanager
+def atomic_paths(*paths: Path | str) -> Iterator[list[Path]]:
+    """Yield a temporary path beside each of ``paths``; once the block ends without an
+    error, each is renamed onto its path (all written before any is renamed).
+
+    For files that are read together (a TetGen mesh's ``.node`` and ``.ele``): an
+    interrupted or failed write leaves every path as it was, never a new file beside
+    an old one (only a process killed between the renames, a window of microseconds,
+    could leave one). The temporaries have their paths' suffixes (writers that look at it see
+    the right format) and the usual permissions once published; on any error they are
+    removed.
+
+    Raises
+    ------
+    ParameterError
+        If a path is a folder, lies under a file, or its folder cannot be made or
+        written; the message names the path.
+    """
+    targets = [Path(p) for p in paths]
+    temporaries: list[Path] = []
+    try:
+        for target in targets:
+            temporaries.append(_temporary(target))
+        yield list(temporaries)
+        for tmp, target in zip(temporaries, targets, strict=True):
+            _publish(str(tmp), target)
+    except BaseException:
+        for tmp in temporaries:
+            tmp.unlink(missing_ok=True)
+        raise
+
+
 @contextmanager
 def atomic_path(path: Path | str) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success it is renamed onto ``path``.
+    """Yield a temporary path beside ``path``; on success it is renamed onto ``path``
+    (`atomic_paths` of one path).
 
     The temporary file has ``path``'s suffix (writers that look at it see the right
     format) and the usual permissions once published; on any error it is removed and
@@ -210,24 +282,29 @@ def atomic_path(path: Path | str) -> Iterator[Path]:
         If ``path`` is a folder, lies under a file, or its folder cannot be made or
         written; the message names the path.
     """
-    path = Path(path)
-    if path.is_dir():
-        raise ParameterError(f"{path}: is a directory; give a file name")
-    above = _file_above(path)
-    if above is not None:
-        raise ParameterError(f"{path}: a parent, {above}, is an existing file, not a folder")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    except OSError as exc:
-        raise ParameterError(f"{path}: cannot write there ({exc.strerror or exc})") from None
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        _publish(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_paths(path) as (tmp,):
+        yield tmp
+
+
+def stale_temporaries(folder: Path | str, names: re.Pattern[str]) -> list[Path]:
+    """The temporaries of `atomic_paths` in ``folder`` that were to become a file whose
+    name ``names`` matches: what a process killed mid-write (SIGKILL) left behind, for a
+    resumed or repeated run to remove. Other hidden files are not listed.
+
+    Parameters
+    ----------
+    folder : the output folder (none listed when it does not exist).
+    names : the final file names to look for (``re.Pattern.fullmatch``).
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    out = []
+    for p in sorted(folder.iterdir()):
+        m = _TEMPORARY.match(p.name)
+        if m is not None and names.fullmatch(m["name"]) and p.is_file():
+            out.append(p)
+    return out
 
 
 def atomic_write_bytes(path: Path | str, data: bytes) -> None:

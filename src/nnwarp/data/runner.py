@@ -51,7 +51,12 @@ from nnwarp.data.dataset import (
 from nnwarp.data.fields import FieldSpec, away_from_anchors, sample_fields
 from nnwarp.data.poses import PoseConfig, field_poses
 from nnwarp.errors import DatasetError, ParameterError
-from nnwarp.files import atomic_write_bytes, check_output_folder, prepare_output_folder
+from nnwarp.files import (
+    atomic_write_bytes,
+    check_output_folder,
+    prepare_output_folder,
+    stale_temporaries,
+)
 from nnwarp.mesh.anchors import anchors_from_file, anchors_where
 from nnwarp.mesh.generate import box_beam
 from nnwarp.mesh.io import on_disk, read_mesh
@@ -339,11 +344,9 @@ def _shard_done(folder: Path, index: int) -> bool:
     return info.get("sha256") == sha256_file(shard)
 
 
-_OWN_TEMPORARY = re.compile(
-    r"^\.(shard_\d{5}\.npz|shard_\d{5}\.json|config\.json|manifest\.json|timing\.json)"
-    r"\.\w+\.tmp$"
-)
-"""Temporary names `atomic_write_bytes` gives this module's files (``.NAME.XXXX.tmp``)."""
+_OWN_FILES = re.compile(r"shard_\d{5}\.(npz|json)|config\.json|manifest\.json|timing\.json")
+"""The files this module writes in a dataset folder (their temporaries, left by a killed
+run, are removed by the next: `nnwarp.files.stale_temporaries`)."""
 
 PARENT_POLL_S = 0.5
 """How often a pool worker checks that the process that started it is alive."""
@@ -489,9 +492,8 @@ def generate_dataset(
     if cfg_path.exists():
         _check_resume(cfg_path, config, checksum)
     atomic_write_bytes(cfg_path, canonical_json(_resume_record(config, checksum)))
-    for stale in folder.glob(".*.tmp"):  # half-written files of a killed run, ours only
-        if _OWN_TEMPORARY.match(stale.name):
-            stale.unlink(missing_ok=True)
+    for stale in stale_temporaries(folder, _OWN_FILES):  # half-written by a killed run
+        stale.unlink(missing_ok=True)
 
     k = config.fields_per_shard
     n_shards = math.ceil(len(specs) / k)

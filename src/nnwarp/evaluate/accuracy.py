@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -523,6 +524,19 @@ def _warn_unless_trained_on(net: MLP, data: Dataset, net_name: str) -> None:
         )
 
 
+def _static_summary(rows: list[StaticRow]) -> list[dict]:
+    """`run_evaluation`'s summary rows: one per group of static cases and, where there
+    are shapes, one of all of them."""
+    groups: dict[str, list[StaticRow]] = {}
+    for r in rows:
+        groups.setdefault(r.group, []).append(r)
+    summary = [_summary_row(name, rs) for name, rs in groups.items()]
+    shape_rows = [r for r in rows if r.group.startswith("shape")]
+    if shape_rows:
+        summary.append(_summary_row("all shapes", shape_rows))
+    return summary
+
+
 def run_evaluation(
     net: MLP,
     dataset: str | Path | None = None,
@@ -532,6 +546,7 @@ def run_evaluation(
     material: ReferenceMaterial | None = None,
     progress: bool = False,
     net_name: str = "the net",
+    on_part: Callable[[dict], None] | None = None,
 ) -> dict:
     """The whole evaluation: held-out beam fields, other shapes, a dynamic run and the
     trajectory study; renders and plots into ``out``.
@@ -548,6 +563,9 @@ def run_evaluation(
     material : nonlinear material of the ground truth.
     progress : print one line per finished part.
     net_name : what the warnings call the net (e.g. its file).
+    on_part : called with the result so far after each part (each static case, with the
+        summary of those done; the dynamic run; the renders): what an interrupted
+        ``nnwarp evaluate`` keeps.
 
     Returns
     -------
@@ -572,36 +590,47 @@ def run_evaluation(
             print(f"[{time.perf_counter() - t_start:6.1f} s] {msg}", flush=True)
 
     rows: list[StaticRow] = []
+    result: dict = {
+        "beam": {"mesh": beam_name, "nodes": mesh.n_nodes, "tets": mesh.n_tets},
+        "material": asdict(material),
+        "quick": quick,
+        "static": [],
+        "summary": [],
+    }
+
+    def done(**part: object) -> None:
+        result.update(part)
+        if on_part is not None:
+            on_part(result)
+
+    def static(more: list[StaticRow]) -> None:  # the static cases so far, summarized
+        rows.extend(more)
+        done(static=[asdict(r) for r in rows], summary=_static_summary(rows))
+
     fields = heldout_fields(
         dataset, centroid, 3 if quick else None, 1 if quick else 4, 1 if quick else 2
     )
     for group, case, spec in fields:
-        rows += static_errors(mesh, anchors, net, spec, fractions, material, group, case)
+        static(static_errors(mesh, anchors, net, spec, fractions, material, group, case))
     say(f"beam: {len(fields)} held-out fields")
     shapes = SHAPES_QUICK if quick else SHAPES_FULL
     specs = shape_fields(0 if quick else 1)
     for kind, res in shapes:
         smesh, sanchors = beam_like(kind, res)
         for k, spec in enumerate(specs):
-            rows += static_errors(
-                smesh,
-                sanchors,
-                net,
-                spec,
-                fractions,
-                material,
-                f"shape {kind}",
-                f"{smesh.name} f{k}",
+            static(
+                static_errors(
+                    smesh,
+                    sanchors,
+                    net,
+                    spec,
+                    fractions,
+                    material,
+                    f"shape {kind}",
+                    f"{smesh.name} f{k}",
+                )
             )
         say(f"shape {kind}: {smesh.n_tets} tets")
-
-    groups: dict[str, list[StaticRow]] = {}
-    for r in rows:
-        groups.setdefault(r.group, []).append(r)
-    summary = [_summary_row(name, rs) for name, rs in groups.items()]
-    shape_rows = [r for r in rows if r.group.startswith("shape")]
-    if shape_rows:
-        summary.append(_summary_row("all shapes", shape_rows))
 
     gravity = FieldSpec("directional", (0.0, -1.0, 0.0), tuple(centroid), 0.3)
     sim = build_exact("nnwarp", material.setup(mesh, anchors, 0.3), net)
@@ -617,6 +646,7 @@ def run_evaluation(
         material=material,
         case=f"beam, -y field {magnitude:.3g}/vol, implicit Euler dt 0.01, Rayleigh (0.5, 0.01)",
     )
+    done(dynamic=dyn.as_dict())
     say(f"dynamic: {dyn.frames} frames")
 
     renders: list[str] = []
@@ -635,6 +665,7 @@ def run_evaluation(
         poses = static_poses(smesh, sanchors, net, spec, smag, material)
         render_comparison(smesh, poses, path, title=f"{smesh.name}: -y load")
         renders.append(str(path))
+        done(renders=renders)
         say("renders")
     if trajectory:
         traj = trajectory_study(
@@ -647,12 +678,7 @@ def run_evaluation(
         )
         say("trajectory")
     return {
-        "beam": {"mesh": beam_name, "nodes": mesh.n_nodes, "tets": mesh.n_tets},
-        "material": asdict(material),
-        "quick": quick,
-        "static": [asdict(r) for r in rows],
-        "summary": summary,
-        "dynamic": dyn.as_dict(),
+        **{k: result[k] for k in ("beam", "material", "quick", "static", "summary", "dynamic")},
         "trajectory": traj,
         "renders": renders,
         "seconds": time.perf_counter() - t_start,

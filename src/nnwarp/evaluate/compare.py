@@ -367,6 +367,7 @@ def run_comparison(
     config: CompareConfig | None = None,
     net: object | None = None,
     progress: Callable[[str], None] | None = None,
+    on_row: Callable[[dict], None] | None = None,
 ) -> dict:
     """Run every method under one set-up and measure it against full FEM.
 
@@ -378,6 +379,8 @@ def run_comparison(
     net : NNWarp's network (default the shipped net of the material), or "auto": the
         ``nnwarp`` row is chosen among the candidates of `nnwarp.evaluate.choice`.
     progress : called with a line after each method.
+    on_row : called after each method (before its progress line) with the result so
+        far, as `to_json` gives it: what an interrupted ``nnwarp compare`` keeps.
 
     Returns
     -------
@@ -458,6 +461,8 @@ def run_comparison(
             if method == "nnwarp" and choice is not None:
                 rows[method]["choice"] = choice.as_dict()
             reference = final[method] if reference is None else reference
+            if on_row is not None:
+                on_row(_result(mesh, anchors, config, rows, stability))
             if progress is not None:
                 r = rows[method]
                 progress(
@@ -487,12 +492,28 @@ def run_comparison(
             rows[method]["choice"] = choice.as_dict()
         final[method] = us[-1]
         sim.close()
+        if on_row is not None:
+            on_row(_result(mesh, anchors, config, rows, stability))
         if progress is not None:
             r = rows[method]
             progress(
                 f"{method}: mean error {100 * r['mean_error']:.2f}%, final"
                 f" {100 * r['final_error']:.2f}%, {r['ms_per_frame']:.2f} ms/frame"
             )
+    out = _result(mesh, anchors, config, rows, stability)
+    out["final"] = {m: final[m] for m in out["methods"]}
+    return out
+
+
+def _result(
+    mesh: TetMesh,
+    anchors: np.ndarray,
+    config: CompareConfig,
+    rows: dict[str, dict],
+    stability: object | None,
+) -> dict:
+    """`run_comparison`'s result of the methods in ``rows`` (in the registry's order),
+    without the final displacements."""
     ordered = {m: rows[m] for m in [*REGISTRY, SUBSTRUCTURED] if m in rows}
     out = {
         "mesh": {"name": mesh.name, "nodes": mesh.n_nodes, "tets": mesh.n_tets},
@@ -500,7 +521,6 @@ def run_comparison(
         "config": asdict(config),
         "methods": ordered,
         "summary": summary(ordered),
-        "final": {m: final[m] for m in ordered},
     }
     if stability is not None:
         out["stability"] = stability.as_dict()

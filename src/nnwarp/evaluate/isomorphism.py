@@ -445,6 +445,7 @@ def run_isomorphism_study(
     say: Callable[[str], None] | None = None,
     damping: str = REFERENCE_DAMPING,
     dynamics_fix: str = AUTO,
+    on_shape: Callable[[ShapeResult], None] | None = None,
 ) -> list[ShapeResult]:
     """The study of the module docstring over several shapes.
 
@@ -458,6 +459,8 @@ def run_isomorphism_study(
     say : called with one line per finished shape.
     damping, dynamics_fix : the dynamic runs' damping stiffness and NNWarp's fix
         (`dynamic_case`).
+    on_shape : called with each shape's result once it is done, before its ``say``
+        line (what an interrupted ``nnwarp isomorphism`` keeps).
 
     Returns
     -------
@@ -475,6 +478,8 @@ def run_isomorphism_study(
             kind, res, nets, reference, quick, frames, material, damping, dynamics_fix
         )
         out.append(r)
+        if on_shape is not None:
+            on_shape(r)
         if say is not None:
             say(f"{kind} {res}: {r.tets} tets, {r.seconds:.1f} s")
     return out

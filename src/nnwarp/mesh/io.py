@@ -52,7 +52,7 @@ from typing import NamedTuple
 import numpy as np
 
 from nnwarp.errors import MeshError, MeshFileError, ParameterError
-from nnwarp.files import atomic_path, prepare_output_file
+from nnwarp.files import atomic_path, atomic_paths, prepare_output_file
 from nnwarp.mesh.tetmesh import TetMesh
 
 MESHIO_READ_SUFFIXES = (".msh", ".mesh", ".vtu", ".vtk")
@@ -345,11 +345,12 @@ def _write_tetgen(base: Path, X: np.ndarray, tets: np.ndarray, attrs: np.ndarray
     n_attr = 0 if attrs is None else attrs.shape[1]
     node_cols = np.c_[np.arange(len(X)), X] if attrs is None else np.c_[np.arange(len(X)), X, attrs]
     fmt = ["%d"] + ["%.17g"] * (3 + n_attr)
-    with atomic_path(base.with_name(base.name + ".node")) as tmp:
-        np.savetxt(tmp, node_cols, fmt=fmt, header=f"{len(X)} 3 {n_attr} 0", comments="")
-    with atomic_path(base.with_name(base.name + ".ele")) as tmp:
+    pair = (base.with_name(base.name + ".node"), base.with_name(base.name + ".ele"))
+    # both renamed once both are written: never a new .node beside an old .ele
+    with atomic_paths(*pair) as (node, ele):
+        np.savetxt(node, node_cols, fmt=fmt, header=f"{len(X)} 3 {n_attr} 0", comments="")
         np.savetxt(
-            tmp,
+            ele,
             np.c_[np.arange(len(tets)), tets],
             fmt="%d",
             header=f"{len(tets)} 4 0",
@@ -788,7 +789,8 @@ def write_mesh(
     ----------
     mesh : the mesh to write.
     path : output file. ``.vtu`` / ``.vtk`` (VTK), ``.msh`` (Gmsh 2.2, binary) or
-        ``.node`` / ``.ele`` (TetGen, 0-based; both files are written next to each other).
+        ``.node`` / ``.ele`` (TetGen, 0-based; both files are written next to each other,
+        and renamed into place once both are complete).
     point_data : optional per-node arrays, each of shape (n,) or (n,k). TetGen files
         store them as node attribute columns, in the given order (read back ignores them).
 

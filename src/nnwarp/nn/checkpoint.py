@@ -121,9 +121,10 @@ def load_checkpoint(
     Raises
     ------
     ParameterError
-        If the file cannot be read, is of another format version or another training
-        (the differing fields named), or is past ``epochs``; the message says to remove
-        it to start afresh.
+        If the file cannot be read, holds an array of objects (never unpickled), text
+        or a history of another length than its epochs, is of another format version or
+        another training (the differing fields named), or is past ``epochs``; the
+        message says to remove it to start afresh.
     """
     path = Path(path)
     afresh = f"; remove {path} to start training afresh"
@@ -137,6 +138,22 @@ def load_checkpoint(
         old_key = json.loads(arrays["key_json"].astype(np.uint8).tobytes())
     except (KeyError, TypeError, ValueError) as exc:
         raise ParameterError(f"{path}: not an nnwarp training checkpoint ({exc}){afresh}") from None
+    # object arrays were refused unread (read_arrays); text or other non-numbers are
+    # refused here, by name, before torch or the history meets them
+    odd = next((k for k, a in arrays.items() if a.dtype.kind not in "biuf"), None)
+    if odd is not None:
+        raise ParameterError(
+            f"{path}: array {odd!r} holds {arrays[odd].dtype} values, not numbers; not an"
+            f" nnwarp training checkpoint{afresh}"
+        )
+    short = next(
+        (k for k, a in arrays.items() if k.startswith("history_") and a.shape != (epoch,)), None
+    )
+    if short is not None:
+        raise ParameterError(
+            f"{path}: history {short.removeprefix('history_')!r} has shape"
+            f" {arrays[short].shape}, not ({epoch},) for its {epoch} epochs{afresh}"
+        )
     if version != CHECKPOINT_VERSION:
         raise ParameterError(
             f"{path}: checkpoint format {version}, not {CHECKPOINT_VERSION}{afresh}"
@@ -169,7 +186,7 @@ def load_checkpoint(
         }
         optimizer.load_state_dict(state)
         generator.set_state(torch.from_numpy(arrays["generator"].copy()))
-    except (KeyError, RuntimeError, ValueError) as exc:
+    except (KeyError, RuntimeError, TypeError, ValueError) as exc:
         raise ParameterError(
             f"{path}: the checkpoint does not fit this net ({exc}){afresh}"
         ) from None

@@ -21,7 +21,7 @@ import meshio
 import meshio.vtu._vtu as _meshio_vtu
 import numpy as np
 
-from nnwarp.files import atomic_write_bytes, atomic_write_with
+from nnwarp.files import atomic_write_bytes, atomic_write_with, stale_temporaries
 from nnwarp.mesh.tetmesh import TetMesh
 
 VTU_ZLIB_LEVEL = 1
@@ -85,7 +85,8 @@ class FrameWriter:
     frames, `<name>.pvd` and the `<name>.gif` / `<name>.glb` / `<name>_colliders.obj` made
     from them) is removed first: a shorter rerun would otherwise leave the old run's later
     frames beside the new ones, and a rerun without a GIF, glTF or colliders the old
-    run's. Other files are left alone.
+    run's; so are the temporaries of such files that a killed run (SIGKILL) left. Other
+    files are left alone.
     """
 
     def __init__(self, mesh: TetMesh, folder: Path, name: str = "frame", obj: bool = False):
@@ -99,6 +100,8 @@ class FrameWriter:
         for old in self.folder.iterdir():
             if series.match(old.name) and old.is_file():
                 old.unlink()
+        for stale in stale_temporaries(self.folder, series):  # a killed run's half-frames
+            stale.unlink(missing_ok=True)
 
     @property
     def pvd_path(self) -> Path:
