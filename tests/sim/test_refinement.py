@@ -211,3 +211,21 @@ def test_refined_newmark_steps_follow_full_fems_newmark_run(beam, damping):
         a, b = full.step(a, f), nn.step(b, f)
     np.testing.assert_allclose(b.u, a.u, atol=1e-6 * np.abs(a.u).max())
     np.testing.assert_allclose(b.v, a.v, atol=1e-5 * np.abs(a.v).max())
+
+
+def test_the_scaled_static_refinement_on_a_case_the_rest_matrix_misleads():
+    """The L shape under -z at the generalization suite's 25 % level (24 x 4 x 4 stem
+    cells): ten iterations from the lowest-energy start (NNWarp's) ended 5.05 % from
+    full FEM with the rest matrix as H0, and 2.21 % with H0 scaled by s^T y / y^T H0 y;
+    the same case unscaled is still above 4 %."""
+    from conftest import MESHES
+    from nnwarp.evaluate.generalization import models, run_case
+
+    shape = {m.name: m for m in models(MESHES, False)}["L"]
+    methods = ("nnwarp", "family", "refined")
+    row = run_case(shape, "-z", 0.25, methods=methods, refine=10)
+    assert row["methods"]["refined"]["start"] == "nnwarp"
+    assert row["methods"]["refined"]["error"] < 0.025
+    plain = RefineOptions(10, scale=False)
+    row = run_case(shape, "-z", 0.25, methods=methods, refine=plain)
+    assert row["methods"]["refined"]["error"] > 0.04

@@ -24,6 +24,18 @@ soft bodies under large rotations (measured in docs/results.md):
   the rotated nonlinear body does, and the line search then trades the global shape for
   local energy.
 
+- H0 is scaled by gamma = s^T y / y^T H0 y of the latest pair (s the step, y the change
+  of the gradient), the preconditioned form of Nocedal and Wright's scaling (Eq. 7.20):
+  the body's stiffness along the path, softened or stiffened by the deformation, against
+  the rest matrix's. The product H0 y comes free: H0 g is kept at every iterate, and
+  H0 y is the difference of two. Measured on the generalization suite's 153 beam-shape
+  and table cases that do not buckle (10 iterations): misses of the refined goal
+  (2 % at the 5 and 10 % levels, 5 % at 25 %) 0 + 2 + 1 -> 0 + 2 + 0, refined poses worse
+  than the unrefined chosen one 2 -> 0, median error 0.015 -> 0.007 %. A time step is
+  not scaled: its matrix holds the inertia term M / h^2 and is close to the step's
+  Hessian already, and scaled, a step of the tests' beam stalled at a relative residual
+  of 7e-8 (unscaled, 1e-9).
+
 No matrix is assembled or factorized per iteration: an iteration is one solve with the
 existing factor, one elastic energy and force evaluation (O(elements), two sparse
 products) and a batched 3x3 polar decomposition (O(nodes)).
@@ -77,6 +89,8 @@ class RefineOptions:
     history : L-BFGS memory (pairs kept).
     rotate : rotate the initial inverse Hessian per node (see the module docstring).
     shift : c of the static preconditioner's mass shift sigma = c lambda_1.
+    scale : scale a static problem's initial inverse Hessian by gamma = s^T y / y^T H0 y
+        of the latest pair (see the module docstring).
     """
 
     iterations: int = 0
@@ -84,6 +98,7 @@ class RefineOptions:
     history: int = 10
     rotate: bool = True
     shift: float = 10.0
+    scale: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.iterations, bool) or not (
@@ -100,6 +115,8 @@ class RefineOptions:
             raise ParameterError(f"refine history must be an integer >= 1, got {self.history!r}")
         if not (np.isfinite(self.shift) and self.shift >= 0):
             raise ParameterError(f"refine shift must be a number >= 0, got {self.shift!r}")
+        if not isinstance(self.scale, bool | np.bool_):
+            raise ParameterError(f"refine scale must be True or False, got {self.scale!r}")
 
     @property
     def active(self) -> bool:
@@ -375,27 +392,42 @@ class Refiner:
             raise ParameterError("refine: no start has a finite energy")
         x, e, g, name = best
         info = RefineInfo(start=name, energies=[e], residuals=[float(np.linalg.norm(g)) / scale])
-        pairs: list[tuple[np.ndarray, np.ndarray, float]] = []
+        pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] = []  # s, y, H0 y, 1/s.y
         R = None
+        z = None  # H0 g at the iterate
+        step: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # s, y, z before it
         for _ in range(options.iterations):
             if info.residuals[-1] <= options.tol:
                 break
             if options.rotate and R is None:  # the start's frames, kept: a constant H0
                 R = self.frames.rotations(phi.deformation_gradients(x))
-            q = g.copy()
+            z = self._precondition(g, R, solve)  # the iteration's one solve
+            if step is not None:
+                s, y, z_before = step
+                sy = float(s @ y)
+                if sy > 1e-12 * float(np.linalg.norm(s) * np.linalg.norm(y)):
+                    pairs.append((s, y, z - z_before, 1.0 / sy))
+                    if len(pairs) > options.history:
+                        pairs.pop(0)
+            # The two-loop recursion, its H0 q as H0 g - sum a_i H0 y_i (H0 is linear and
+            # constant), so an iteration needs the solve of H0 g alone.
+            q, r = g.copy(), z.copy()
             alphas = []
-            for s, y, rho in reversed(pairs):
+            for s, y, w, rho in reversed(pairs):
                 a = rho * float(s @ q)
                 alphas.append(a)
                 q -= a * y
-            r = self._precondition(q, R, solve)
-            for (s, y, rho), a in zip(pairs, reversed(alphas), strict=True):
+                r -= a * w
+            if pairs and options.scale and b is None:  # static problems only
+                s, y, w, _ = pairs[-1]
+                r *= float(s @ y) / float(y @ w)
+            for (s, y, _, rho), a in zip(pairs, reversed(alphas), strict=True):
                 r += (a - rho * float(y @ r)) * s
             d = -r
             slope = float(g @ d)
             if not slope < 0.0:  # not a descent direction: restart from H0 alone
                 pairs.clear()
-                d = -self._precondition(g, R, solve)
+                d = -z
                 slope = float(g @ d)
                 if not slope < 0.0:
                     info.stalled = True
@@ -403,19 +435,14 @@ class Refiner:
             accepted = self._line_search(x, e, d, slope, f, b)
             if accepted is None and pairs:  # the memory misleads: retry with H0 alone
                 pairs.clear()
-                d = -self._precondition(g, R, solve)
+                d = -z
                 slope = float(g @ d)
                 accepted = self._line_search(x, e, d, slope, f, b) if slope < 0.0 else None
             if accepted is None:
                 info.stalled = True
                 break
             x1, e1, g1 = accepted
-            s, y = x1 - x, g1 - g
-            sy = float(s @ y)
-            if sy > 1e-12 * float(np.linalg.norm(s) * np.linalg.norm(y)):
-                pairs.append((s, y, 1.0 / sy))
-                if len(pairs) > options.history:
-                    pairs.pop(0)
+            step = (x1 - x, g1 - g, z)
             x, e, g = x1, e1, g1
             info.iterations += 1
             info.energies.append(e)
