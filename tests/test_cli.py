@@ -478,3 +478,11 @@ def test_messages_name_the_real_cause(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert "nnwarp: stopped early" in err
     assert f"the net {tmp_path / 'bad.npz'} may be the cause too" in err, err
+
+
+def test_bench_help_states_the_warm_up_the_bench_runs():
+    from nnwarp.evaluate.bench import WARMUP_FRAMES
+
+    bench = dict(_commands(build_parser()))[("bench",)]
+    frames = next(a for a in bench._actions if a.dest == "frames")
+    assert f"after {WARMUP_FRAMES} warm-up frames" in frames.help

@@ -1482,7 +1482,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--frames",
         type=int,
         default=100,
-        help="NNWarp frames timed per model (after 10 warm-up frames)",
+        help="NNWarp frames timed per model (after 30 warm-up frames)",
     )
     be.add_argument("--authors", default=None, help="folder of the authors' meshes")
     be.add_argument(

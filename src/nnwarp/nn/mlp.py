@@ -1,7 +1,7 @@
 """Numpy inference of the per-node NNWarp network.
 
-The network maps the 7 per-node features (METHOD.md section 4) to a 3-vector correction
-``w`` (section 5): ``7 -> 16 -> 16 -> 3`` with tanh hidden layers and a linear output
+The network maps the 7 per-node features (`nnwarp.nn.features`; docs/method.md) to a
+3-vector correction ``w``: ``7 -> 16 -> 16 -> 3`` with tanh hidden layers and a linear output
 layer. Inputs and outputs are standardized with the training set's mean and standard
 deviation, so the evaluated function is
 

@@ -1,4 +1,4 @@
-"""Training the per-node NNWarp network with torch (METHOD.md section 5).
+"""Training the per-node NNWarp network with torch (docs/pipeline.md).
 
 A fully connected net ``7 -> 16 -> 16 -> 3`` (tanh hidden layers, linear output) is fit
 to the per-node targets by minimizing the mean squared error with Adam (lr 1e-3, betas
@@ -55,7 +55,7 @@ _EVAL_CHUNK = 65536
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Hyper-parameters of :func:`train_mlp` (defaults: METHOD.md section 5).
+    """Hyper-parameters of :func:`train_mlp` (defaults: docs/pipeline.md).
 
     Parameters
     ----------
@@ -295,7 +295,7 @@ def train_mlp(
     Parameters
     ----------
     x_train : (N, 7) array_like
-        Training features (METHOD.md section 4; column 6 is the Poisson ratio).
+        Training features (`nnwarp.nn.features`; column 6 is the Poisson ratio).
     y_train : (N, 3) array_like
         Training targets, in physical units.
     x_val : (M, 7) array_like

@@ -1,6 +1,6 @@
 """Free-floating deformable bodies: NNWarp in the frame of a rigid body.
 
-Luo et al. 2020 (Sec. 4; METHOD.md section 8) simulate an unanchored body by pinning
+Luo et al. 2020 (Sec. 4) simulate an unanchored body by pinning
 the tet nearest its mass centre and running NNWarp in the non-inertial frame of a rigid
 body that carries the whole mass. Here the rigid body is `nnwarp.sim.rigid.RigidBody`
 (Newton-Euler under gravity, optionally bouncing on a `GroundPlane`), and the body frame

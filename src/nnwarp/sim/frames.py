@@ -1,7 +1,7 @@
 """Moving frames of substructuring domains and the inertial forces they cause.
 
 Each non-root domain is simulated in the frame of its parent interface (Luo et al. 2020,
-Sec. 4; METHOD.md section 8). The frame is fitted to the interface patch: with the rest
+Sec. 4). The frame is fitted to the interface patch: with the rest
 positions P (k,3) and the deformed positions Q (k,3), both centred on their centroids p
 and q, the affine fit ``A = (P^T P)^+ P^T Q`` (rows: ``Q ≈ P A``) maps a rest offset
 ``x - p`` to ``A^T (x - p)``; its polar decomposition ``A^T = R S`` gives the frame's

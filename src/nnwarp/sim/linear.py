@@ -3,7 +3,7 @@
 The effective matrix c_M M + c_C C + K of the chosen integrator (see
 `nnwarp.sim.integrators`) is constant for linear elasticity, so it is factorized once in
 the constructor and every `step` is one sparse triangular solve pair. A per-node force
-rotation hook lets stiffness-warping style methods (and NNWarp, METHOD.md section 1)
+rotation hook lets stiffness-warping style methods (and NNWarp)
 rotate each node's external force back to its rest orientation before the solve.
 """
 

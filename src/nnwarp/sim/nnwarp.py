@@ -1,6 +1,6 @@
 """The NNWarp simulator: a pre-factorized linear step warped per node by a tiny net.
 
-Each step (Luo et al. 2020, Sec. 3 and METHOD.md section 6):
+Each step (Luo et al. 2020, Sec. 3):
 
 1. rotate each node's external force back to its rest orientation with the rotation
    R_i = exp([w_i]_x) of the current linear displacement (Eq. 6);

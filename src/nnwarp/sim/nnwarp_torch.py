@@ -1,7 +1,7 @@
 """NNWarp's step in torch, on the CPU or a CUDA GPU (``device="cuda"``).
 
 `TorchNNWarpSimulator` wraps a built `NNWarpSimulator` and runs the same step
-(`nnwarp.sim.nnwarp`, METHOD.md section 6) with torch tensors on one device:
+(`nnwarp.sim.nnwarp`) with torch tensors on one device:
 
 1. force rotation R_i^T f_i by the curl of the current linear displacement (Rodrigues on
    vectors, as `nnwarp.nn.rotation.rotate_by_curl`);

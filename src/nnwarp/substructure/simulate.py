@@ -3,7 +3,7 @@
 Luo et al. 2020 (Sec. 4) apply one beam-trained net to complex models by cutting them
 into near-convex domains and running NNWarp per domain, from the root (the domain
 holding the anchors) outwards, each child in the non-inertial frame of its interface
-with the parent (METHOD.md section 8). Here, per step:
+with the parent (Luo et al. 2020, Sec. 4). Here, per step:
 
 1. **Forces into the frames.** Each domain's nodes get their share of the external
    forces (a node shared by several domains is split by lumped mass), the interface
