@@ -243,7 +243,7 @@ def print_table(results: list[dict]) -> None:
                 print(
                     f"- {what} frame, {end} r at >= {TARGET_FPS:.0f} FPS: r = {r} ({fps:.0f}"
                     f" FPS), error vs NNWarp {_err(row['error_vs_nnwarp'])} %, vs FEM"
-                    f" {_err(row.get('error_vs_fem'))} %"
+                    + (f" {_err(row['error_vs_fem'])} %" if row.get("error_vs_fem") else " not run")
                 )
 
 

@@ -391,7 +391,7 @@ def main() -> None:
             f" {p['solve']:.2f} | {p['curl']:.2f} | {p['features']:.2f} | {p['net']:.2f} |"
             f" {p['warp']:.2f} | {p['rest']:.2f} | {p['rhs']:.2f} |"
             f" {r['fps']:.0f} ({r['paper_fps_cpu']},"
-            f" x{r['fps_ratio_to_paper']:.1f}) | {full} | {r['warp_kernel']} | {solver} |"
+            f" x{r['fps_ratio_to_paper']:.2g}) | {full} | {r['warp_kernel']} | {solver} |"
         )
     if sub_rows:
         print()
@@ -407,7 +407,7 @@ def main() -> None:
                 f"| {r['model']} | {r['workers']} | {r['domains']} | {r['stacked_nodes']} |"
                 f" {r['frame_ms']:.2f} ({r['frame_ms_min']:.2f}) | {p['forces']:.2f} |"
                 f" {p['nnwarp']:.2f} | {p['frames']:.2f} | {p['interface']:.2f} |"
-                f" {r['fps']:.0f} ({r['paper_fps_cpu']}, x{r['fps_ratio_to_paper']:.1f}) |"
+                f" {r['fps']:.0f} ({r['paper_fps_cpu']}, x{r['fps_ratio_to_paper']:.2g}) |"
                 f" {r['full_space_frame_ms']:.2f} | {full} |"
             )
     report.write()
