@@ -10,7 +10,7 @@ pictures of the five worst NNWarp cases into --out.
     python benchmarks/generalization.py [--quick] [--json FILE] [--out DIR]
         [--loads gravity,+x,...] [--levels 0.05,0.1,0.25] [--refine K] [--corotational]
         [--substructured] [--meshes DIR] [--models NAME,...] [--family-net FILE]
-        [--resume]
+        [--refine-shift C] [--no-refine-scale] [--resume]
 
 --models names models or groups of the suite (`nnwarp.evaluate.generalization.models`,
 read from --meshes, the folder holding nnwarp-authors/ and classic/; --quick has its own
@@ -44,6 +44,7 @@ from common import (
     add_json_option,
     add_suite_options,
     count,
+    number,
     parser,
     run,
     suite_models,
@@ -60,6 +61,7 @@ from nnwarp.evaluate.generalization import (
 )
 from nnwarp.files import check_output_folder
 from nnwarp.nn.netfile import load_net
+from nnwarp.sim.refine import RefineOptions
 
 
 def main() -> None:
@@ -70,6 +72,17 @@ def main() -> None:
     p.add_argument("--out", default=None, help="folder for the worst cases' pictures")
     add_suite_options(p, models=None, quick=True)
     p.add_argument("--refine", type=count(1), default=10, help="iterations of the refined row")
+    p.add_argument(
+        "--refine-shift",
+        type=number(0.0),
+        default=RefineOptions.shift,
+        help="c of the refinement's mass shift c lambda_1 (`RefineOptions.shift`)",
+    )
+    p.add_argument(
+        "--no-refine-scale",
+        action="store_true",
+        help="the refinement's initial inverse Hessian unscaled (`RefineOptions.scale`)",
+    )
     p.add_argument("--corotational", action="store_true", help="also co-rotational FEM (slow)")
     p.add_argument(
         "--substructured",
@@ -109,6 +122,8 @@ def main() -> None:
         "levels": list(args.levels),
         "methods": methods,
         "refine": args.refine,
+        "refine_shift": args.refine_shift,
+        "refine_scale": not args.no_refine_scale,
         "meshes": str(Path(args.meshes).resolve()),
         "family_net_sha256": _sha256(args.family_net) if args.family_net else None,
     }
@@ -136,7 +151,7 @@ def main() -> None:
         loads=args.loads,
         levels=tuple(args.levels),
         methods=methods,
-        refine=args.refine,
+        refine=RefineOptions(args.refine, shift=args.refine_shift, scale=not args.no_refine_scale),
         only=only,
         family_net=family_net,
         progress=lambda line: print(line, file=sys.stderr, flush=True),

@@ -61,6 +61,7 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import FEATURE_NAMES
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.sim.full import solve_static
+from nnwarp.sim.refine import RefineOptions
 from nnwarp.sim.registry import build
 from nnwarp.sim.residual import PhysicsCheck
 from nnwarp.sim.setup import Body, Setup
@@ -207,7 +208,7 @@ def run_case(
     load: str,
     level: float,
     methods: Sequence[str] = METHODS,
-    refine: int = 10,
+    refine: int | RefineOptions = 10,
     material: str = "neo-hookean",
     net: object | None = None,
     family_net: object | None = None,
@@ -358,7 +359,7 @@ def run_suite(
     loads: Sequence[str] | None = None,
     levels: Sequence[float] = LEVELS,
     methods: Sequence[str] | None = None,
-    refine: int = 10,
+    refine: int | RefineOptions = 10,
     progress: Callable[[str], None] | None = None,
     keep_poses: int = 5,
     net: object | None = None,
@@ -375,7 +376,7 @@ def run_suite(
     quick : small models, gravity and two directions, the 10 % and 25 % levels.
     loads, levels, methods : override the defaults (`LOADS`, `LEVELS`, and `METHODS`
         without co-rotational FEM, whose Newton solve takes minutes on the large models).
-    refine : iterations of the refined row.
+    refine : iterations of the refined row, or its `RefineOptions`.
     progress : called with a line per case.
     keep_poses : keep the poses of this many worst NNWarp cases (for pictures).
     net : NNWarp's net, default the shipped Neo-Hookean one.
