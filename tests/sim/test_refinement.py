@@ -217,15 +217,16 @@ def test_the_scaled_static_refinement_on_a_case_the_rest_matrix_misleads():
     """The L shape under -z at the generalization suite's 25 % level (24 x 4 x 4 stem
     cells): ten iterations from the lowest-energy start (NNWarp's) ended 5.05 % from
     full FEM with the rest matrix as H0, and 2.21 % with H0 scaled by s^T y / y^T H0 y;
-    the same case unscaled is still above 4 %."""
+    the same case unscaled is still above 4 % (both with the mass shift c = 10 of before;
+    the default c = 3 gives 3.0 %)."""
     from conftest import MESHES
     from nnwarp.evaluate.generalization import models, run_case
 
     shape = {m.name: m for m in models(MESHES, False)}["L"]
     methods = ("nnwarp", "family", "refined")
-    row = run_case(shape, "-z", 0.25, methods=methods, refine=10)
+    row = run_case(shape, "-z", 0.25, methods=methods, refine=RefineOptions(10, shift=10.0))
     assert row["methods"]["refined"]["start"] == "nnwarp"
     assert row["methods"]["refined"]["error"] < 0.025
-    plain = RefineOptions(10, scale=False)
+    plain = RefineOptions(10, shift=10.0, scale=False)
     row = run_case(shape, "-z", 0.25, methods=methods, refine=plain)
     assert row["methods"]["refined"]["error"] > 0.04

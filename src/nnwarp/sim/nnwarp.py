@@ -41,7 +41,7 @@ from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim import fused_step
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.linear import LinearSimulator, check_forces
-from nnwarp.sim.refine import RefineInfo, RefineOptions, Refiner
+from nnwarp.sim.refine import ESTIMATE_SHIFT, RefineInfo, RefineOptions, Refiner
 from nnwarp.sim.repair import RepairInfo, RepairOptions, repair_inversions
 from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
 from nnwarp.sim.setup import DAMPING, POISSON, YOUNG, Setup, check_damping
@@ -230,7 +230,7 @@ class NNWarpSimulator(WarpedDynamics):
         self.last_repair: RepairInfo | None = None
         self._physics: PhysicsCheck | None = None
         self._refiner: Refiner | None = None
-        self._static_preconditioner = None
+        self._static_preconditioner: dict[float, object] = {}  # shift -> its solve
         self.last_refine: RefineInfo | None = None
 
     def set_field(self, field: ForceField) -> None:
@@ -323,21 +323,22 @@ class NNWarpSimulator(WarpedDynamics):
 
     def static_preconditioner(self, shift: float | None = None) -> Refiner:
         """The refiner with its static preconditioner K + shift lambda_1 M factorized
-        (once per shift; default the ``refine`` options' shift)."""
+        (once per shift, each kept; default the ``refine`` options' shift)."""
         shift = self.refine.shift if shift is None else float(shift)
         refiner = self.refiner
-        if refiner.solve_static is None or self._static_preconditioner != shift:
+        if shift not in self._static_preconditioner:
             lin = self.linear
             lin.static_solve(np.zeros((self.mesh.n_nodes, 3)))  # factorizes K once
-            refiner.solve_static = Refiner.static_solver(
+            self._static_preconditioner[shift] = Refiner.static_solver(
                 lin.K, lin.M, lin._static_factor.solve, shift, lin.backend
             )
-            self._static_preconditioner = shift
+        refiner.solve_static = self._static_preconditioner[shift]
         return refiner
 
     def static_error_estimate(self, u: np.ndarray, forces: np.ndarray) -> float:
-        """The a-posteriori relative error estimate of a static pose (`Refiner.estimate`)."""
-        return self.static_preconditioner().estimate(u, forces)
+        """The a-posteriori relative error estimate of a static pose (`Refiner.estimate`,
+        with the preconditioner of shift `ESTIMATE_SHIFT`)."""
+        return self.static_preconditioner(ESTIMATE_SHIFT).estimate(u, forces)
 
     def refine_static(
         self,

@@ -28,13 +28,15 @@ soft bodies under large rotations (measured in docs/results.md):
   of the gradient), the preconditioned form of Nocedal and Wright's scaling (Eq. 7.20):
   the body's stiffness along the path, softened or stiffened by the deformation, against
   the rest matrix's. The product H0 y comes free: H0 g is kept at every iterate, and
-  H0 y is the difference of two. Measured on the generalization suite's 153 beam-shape
-  and table cases that do not buckle (10 iterations): misses of the refined goal
-  (2 % at the 5 and 10 % levels, 5 % at 25 %) 0 + 2 + 1 -> 0 + 2 + 0, refined poses worse
-  than the unrefined chosen one 2 -> 0, median error 0.015 -> 0.007 %. A time step is
-  not scaled: its matrix holds the inertia term M / h^2 and is close to the step's
-  Hessian already, and scaled, a step of the tests' beam stalled at a relative residual
-  of 7e-8 (unscaled, 1e-9).
+  H0 y is the difference of two. A time step is not scaled: its matrix holds the
+  inertia term M / h^2 and is close to the step's Hessian already, and scaled, a step of
+  the tests' beam stalled at a relative residual of 7e-8 (unscaled, 1e-9).
+
+With the scaling the static shift is c = 3 (it was 10 before). Measured, 10 iterations,
+misses of the refined goal (2 % at the 5 and 10 % levels, 5 % at 25 %) on the
+generalization suite's cases that do not buckle (docs/results.md): the 153 beam shapes
+and table 3 (unscaled, c = 10), 2 (scaled, c = 10), 1 (scaled, c = 3: the table under
+-z at 25 %, 5.1 %); the 9 big models under gravity 2, 3 and 1 (the bunny at 25 %).
 
 No matrix is assembled or factorized per iteration: an iteration is one solve with the
 existing factor, one elastic energy and force evaluation (O(elements), two sparse
@@ -66,6 +68,7 @@ from nnwarp.sim.threads import one_blas_thread
 from nnwarp.solvers.cholesky import Cholesky
 
 __all__ = [
+    "ESTIMATE_SHIFT",
     "RefineInfo",
     "RefineOptions",
     "Refiner",
@@ -75,6 +78,13 @@ __all__ = [
 
 Solve = Callable[[np.ndarray], np.ndarray]
 """A pre-factorized solve over the free DOFs, (f,) -> (f,)."""
+
+ESTIMATE_SHIFT = 10.0
+"""c of the static preconditioner K + c lambda_1 M of the error estimate (`Refiner.estimate`),
+apart from the refinement's `RefineOptions.shift`: with c = 10 the estimate of the tests'
+beam is within 0.5-2 x the true error of its linear and force-rotated poses (with c = 3,
+2 x), and its Spearman rank correlation with the error over the generalization suite is
+0.90 (docs/results.md)."""
 
 
 @dataclass(frozen=True)
@@ -97,7 +107,7 @@ class RefineOptions:
     tol: float = 1e-6
     history: int = 10
     rotate: bool = True
-    shift: float = 10.0
+    shift: float = 3.0
     scale: bool = True
 
     def __post_init__(self) -> None:
