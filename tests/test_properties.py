@@ -243,17 +243,19 @@ def test_seed_files_are_valid(seeds: dict[str, bytes], tmp_path: Path) -> None:
 
 @st.composite
 def random_meshes(draw: st.DrawFn) -> TetMesh:
-    """Delaunay tets of 5..40 random points, scaled and shifted; slivers removed."""
+    """Delaunay tets of 5..40 random points, then scaled and shifted; slivers removed
+    (a Delaunay of the shifted points themselves can overlap: TetMesh refuses it)."""
     n = draw(st.integers(5, 40))
     seed = draw(st.integers(0, 2**32 - 1))
     scale = draw(st.floats(1e-3, 1e3))
     offset = draw(st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3))
     rng = np.random.default_rng(seed)
-    X = rng.uniform(-1.0, 1.0, size=(n, 3)) * scale + np.asarray(offset)
-    try:
-        tets = Delaunay(X).simplices.astype(np.int64)
+    unit = rng.uniform(-1.0, 1.0, size=(n, 3))
+    try:  # on the unit points: qhull on a spread of 1e-3 about 1e3 can fold tets
+        tets = Delaunay(unit).simplices.astype(np.int64)
     except Exception:  # qhull: degenerate point set
         assume(False)
+    X = unit * scale + np.asarray(offset)
     vol = signed_volumes(X, tets)
     keep = np.abs(vol) > 1e-6 * np.abs(vol).max()
     assume(keep.sum() >= 1)
