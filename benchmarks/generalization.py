@@ -51,6 +51,7 @@ from common import (
 )
 from nnwarp.evaluate.generalization import (
     METHODS,
+    case_key,
     markdown,
     models,
     render_worst,
@@ -132,8 +133,8 @@ def main() -> None:
 
     def kept() -> list[dict]:
         """The cases done: this run's, and the earlier run's it has not reached yet."""
-        seen = {_key(c) for c in done}
-        return done + [c for c in earlier if _key(c) not in seen]
+        seen = {case_key(c) for c in done}
+        return done + [c for c in earlier if case_key(c) not in seen]
 
     t0 = time.perf_counter()
     report = Figures(
@@ -166,10 +167,6 @@ def main() -> None:
         for path in render_worst(result, Path(args.meshes), args.quick, out):
             print(f"wrote {path}")
     report.write(seconds=seconds, **to_json(result))
-
-
-def _key(case: dict) -> tuple:
-    return case["model"], case["load"], case["level"]
 
 
 def _sha256(path: str) -> str:

@@ -410,7 +410,7 @@ def run_suite(
         chosen = [m for m in chosen if m.name in only or m.group in only]
         if not chosen:
             raise ParameterError(f"no model named {list(only)}")
-    earlier = {_case_key(row): row for row in done}
+    earlier = {case_key(row): row for row in done}
     keys = [(model.name, load, level) for model in chosen for load in loads for level in levels]
     stray = sorted(set(earlier) - set(keys))
     if stray:
@@ -440,7 +440,8 @@ def run_suite(
     return {"cases": cases, "summary": summarize(cases), "worst": worst}
 
 
-def _case_key(row: dict) -> tuple[str, str, float]:
+def case_key(row: dict) -> tuple[str, str, float]:
+    """(model, load, level): what names a case among a suite's rows."""
     return row["model"], row["load"], float(row["level"])
 
 

@@ -287,7 +287,7 @@ def _check_overlapping_parts(
     else:  # a soup of parts: every tet
         sel = np.arange(m)
     nodes = np.unique(tets[sel])
-    ids = np.r_[nodes, -(sel + 1)]  # a point's id: a node, or -(e + 1) for tet e's centre
+    point = np.r_[nodes, -(sel + 1)]  # a point: a node, or -(e + 1) for tet e's centre
     Q = np.r_[X[nodes], P[sel].mean(axis=1)]
     f = P[sel][:, TET_FACES]  # (s, 4 faces, 3 corners, 3)
     normal = -np.cross(f[:, :, 1] - f[:, :, 0], f[:, :, 2] - f[:, :, 0])  # inward
@@ -301,14 +301,14 @@ def _check_overlapping_parts(
             c = coord[axis, q]
             keep = (c > box_lo[axis, b]) & (c < box_hi[axis, b])
             b, q = b[keep], q[keep]
-        e, p = sel[b], ids[q]
+        e, p = sel[b], point[q]
         keep = (tets[e] != p[:, None]).all(axis=1) & (p != -(e + 1))  # not its own point
         b, q = b[keep], q[keep]
         depth = np.einsum("kfi,kfi->kf", normal[b], Q[q][:, None, :] - anchor[b]).min(axis=1)
         hit = np.flatnonzero(depth > tol[b])
         if hit.size:
             i = hit[np.argmin(b[hit])]
-            found = int(sel[b[i]]), int(ids[q[i]]), float(depth[i])
+            found = int(sel[b[i]]), int(point[q[i]]), float(depth[i])
             break
     if found is None:
         return

@@ -230,7 +230,7 @@ class NNWarpSimulator(WarpedDynamics):
         self.last_repair: RepairInfo | None = None
         self._physics: PhysicsCheck | None = None
         self._refiner: Refiner | None = None
-        self._static_preconditioner: dict[float, object] = {}  # shift -> its solve
+        self._static_solves: dict[float, object] = {}  # shift -> (K + shift lambda_1 M)^-1
         self.last_refine: RefineInfo | None = None
 
     def set_field(self, field: ForceField) -> None:
@@ -326,13 +326,13 @@ class NNWarpSimulator(WarpedDynamics):
         (once per shift, each kept; default the ``refine`` options' shift)."""
         shift = self.refine.shift if shift is None else float(shift)
         refiner = self.refiner
-        if shift not in self._static_preconditioner:
+        if shift not in self._static_solves:
             lin = self.linear
             lin.static_solve(np.zeros((self.mesh.n_nodes, 3)))  # factorizes K once
-            self._static_preconditioner[shift] = Refiner.static_solver(
+            self._static_solves[shift] = Refiner.static_solver(
                 lin.K, lin.M, lin._static_factor.solve, shift, lin.backend
             )
-        refiner.solve_static = self._static_preconditioner[shift]
+        refiner.solve_static = self._static_solves[shift]
         return refiner
 
     def static_error_estimate(self, u: np.ndarray, forces: np.ndarray) -> float:

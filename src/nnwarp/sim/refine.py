@@ -404,7 +404,6 @@ class Refiner:
         info = RefineInfo(start=name, energies=[e], residuals=[float(np.linalg.norm(g)) / scale])
         pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] = []  # s, y, H0 y, 1/s.y
         R = None
-        z = None  # H0 g at the iterate
         step: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # s, y, z before it
         for _ in range(options.iterations):
             if info.residuals[-1] <= options.tol:
