@@ -6,11 +6,12 @@ one line), builds its parser with `parser(__doc__)` (the docstring's first parag
 the --help description), checks its values with the argparse types `count`, `number`
 and `names` (a bad value is one usage line, not a traceback), adds --json with
 `add_json_option` and keeps its figures in a `Figures` (the --json path checked before
-the work, the figures so far written on Ctrl-C, the whole at the end), and runs its
-``main`` under `run`: Ctrl-C or SIGTERM ends it with one line (writing the figures so far
-where a `Figures` or `keep_partial` registered them), and a library error
-(`NNWarpError`) with one error line and exit 2. `write_json` writes strict JSON
-atomically (`nnwarp.files.write_json`).
+the work, the figures so far written on Ctrl-C or a library error, the whole at the
+end), and runs its ``main`` under `run`: Ctrl-C or SIGTERM ends it with one line and exit
+130, a library error (`NNWarpError`, e.g. a `ConvergenceError` midway) with one error
+line and exit 2, each writing the figures so far where a `Figures` or `keep_partial`
+registered them and a row is done (before that an earlier --json file is left as it
+was). `write_json` writes strict JSON atomically (`nnwarp.files.write_json`).
 """
 
 from __future__ import annotations
@@ -306,10 +307,21 @@ def check_json(path: str | None) -> None:
 _PARTIAL: dict[str, object] = {}
 
 
-def keep_partial(path: str | None, figures: Callable[[], dict]) -> None:
-    """On Ctrl-C, `run` writes ``figures()`` (the rows finished so far), marked
-    ``"interrupted": true``, to ``path`` (the --json file; None: nothing is written)."""
-    _PARTIAL.update(path=path, figures=figures)
+def keep_partial(
+    path: str | None, figures: Callable[[], dict], done: Callable[[], bool] | None = None
+) -> None:
+    """On Ctrl-C or a library error, `run` writes ``figures()`` (the rows finished so
+    far), marked ``"interrupted": true`` or with the ``"error"``, to ``path`` (the --json
+    file; None: nothing is written), once ``done()`` says a row is done (None: always);
+    before that it leaves ``path`` as it was (an earlier run's figures)."""
+    _PARTIAL.update(path=path, figures=figures, done=done or (lambda: True))
+
+
+def _holds_nothing(value: object) -> bool:
+    """Whether ``value`` is an empty list or dict, or one of only such (``{"rows": []}``)."""
+    if isinstance(value, dict):
+        value = list(value.values())
+    return isinstance(value, list) and all(_holds_nothing(v) for v in value)
 
 
 class Figures:
@@ -322,13 +334,26 @@ class Figures:
     and dicts it passed (``rows`` is ``keys["rows"]``), or replaces a key
     (``report["fit"] = ...``). A key whose value is callable is called at each write (a
     time so far, a summary of the cases done). `write` writes the whole at the end.
+
+    A row is done (`done`, when Ctrl-C or a library error writes the figures so far)
+    once a list or dict passed empty (or holding only empty ones, as ``{"rows": []}``)
+    holds something; a script whose rows a callable gives passes ``done`` itself.
     """
 
-    def __init__(self, benchmark: str, path: str | None, **keys: object) -> None:
+    def __init__(
+        self,
+        benchmark: str,
+        path: str | None,
+        *,
+        done: Callable[[], bool] | None = None,
+        **keys: object,
+    ) -> None:
         check_json(path)
         self.path = path
         self.keys: dict[str, object] = {"benchmark": benchmark, "machine": machine(), **keys}
-        keep_partial(path, self.payload)
+        self._done = done
+        self._filled = [k for k, v in keys.items() if _holds_nothing(v)]
+        keep_partial(path, self.payload, self.done)
 
     @property
     def rows(self) -> list:
@@ -344,6 +369,13 @@ class Figures:
     def __setitem__(self, key: str, value: object) -> None:
         self.keys[key] = value
 
+    def done(self) -> bool:
+        """Whether a row is done: ``done()`` where one was given, else whether a list or
+        dict passed empty holds something now (True where none was passed so)."""
+        if self._done is not None:
+            return self._done()
+        return not self._filled or not all(_holds_nothing(self.keys[k]) for k in self._filled)
+
     def payload(self) -> dict:
         """The figures now (callable values called)."""
         return {k: v() if callable(v) else v for k, v in self.keys.items()}
@@ -358,26 +390,41 @@ def _terminate(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def _write_partial(mark: dict) -> str:
+    """Write the figures so far, with ``mark`` over them, to the --json file that a
+    `Figures` or `keep_partial` registered, once a row is done; returns what `run`'s line
+    adds about it ("" without a --json file)."""
+    path, figures = _PARTIAL.get("path"), _PARTIAL.get("figures")
+    if path is None or figures is None:
+        return ""
+    if not _PARTIAL["done"]():
+        if Path(path).exists():
+            return f"; no row was done: {path} is left as it was"
+        return f"; no row was done: {path} is not written"
+    try:
+        write_json_file(path, {**figures(), **mark})
+    except (NNWarpError, OSError) as exc:  # e.g. the path became a folder meanwhile
+        return f"; the figures so far could not be written ({exc})"
+    return f"; the figures so far are in {path}"
+
+
 def run(main: Callable[[], object]) -> None:
-    """Run a benchmark's ``main``: Ctrl-C or SIGTERM ends it with one line (and the
-    figures so far, where a `Figures` or `keep_partial` registered them, exit 130); an
-    `NNWarpError` (a bad mesh, option or value found by the library) with one error
-    line, exit 2."""
+    """Run a benchmark's ``main``: Ctrl-C or SIGTERM ends it with one line, exit 130; an
+    `NNWarpError` (a bad mesh, option or value found by the library, or a solver failing
+    midway) with one error line, exit 2. Both write the figures so far (`keep_partial`),
+    marked ``"interrupted": true`` or with the ``"error"`` (its type and message)."""
     name = Path(sys.argv[0]).name
     interrupt_guard.release()  # Ctrl-C is KeyboardInterrupt again, handled below
     before = signal.signal(signal.SIGTERM, _terminate)
     try:
         main()
     except KeyboardInterrupt:
-        kept = ""
-        path, figures = _PARTIAL.get("path"), _PARTIAL.get("figures")
-        if path is not None and figures is not None:
-            write_json_file(path, {**figures(), "interrupted": True})
-            kept = f"; the figures so far are in {path}"
+        kept = _write_partial({"interrupted": True})
         print(f"{name}: interrupted{kept}", file=sys.stderr)
         sys.exit(130)
     except NNWarpError as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr)
+        kept = _write_partial({"error": f"{type(exc).__name__}: {exc}"})
+        print(f"{name}: error: {exc}{kept}", file=sys.stderr)
         sys.exit(2)
     finally:
         signal.signal(signal.SIGTERM, before)  # a caller's own (runpy in the tests)

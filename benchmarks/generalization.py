@@ -145,6 +145,7 @@ def main() -> None:
         settings=settings,
         cases=kept,
         summary=lambda: summarize(kept()) if kept() else {},
+        done=lambda: bool(done),  # a case of this run (an earlier run's are in the file)
     )
     result = run_suite(
         Path(args.meshes),

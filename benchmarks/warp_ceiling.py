@@ -228,6 +228,7 @@ def main() -> None:
         skipped=skipped,
         seconds=lambda: {"cases": t_cases[0], "fits": seconds},
         cases=scored,
+        done=lambda: bool(cases or skipped),
     )
     nets = {  # read before the cases: a bad file is an error now, not after them
         path: load_net(path, expect_material="neo-hookean")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from nnwarp.errors import NNWarpError
+from nnwarp.errors import ConvergenceError, NNWarpError
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARKS = ROOT / "benchmarks"
@@ -209,6 +209,64 @@ def test_figures_are_written_as_they_stand(benchmarks, tmp_path):
     assert "interrupted" not in json.loads(path.read_text())
     with pytest.raises(NNWarpError, match="--json"):
         common.Figures("x", str(tmp_path))  # a folder: refused before the work
+
+
+def test_a_library_error_midway_keeps_the_rows_done(benchmarks, tmp_path, capsys):
+    """An `NNWarpError` (a solver failing) after a row: `run` writes that row with the
+    error to --json, then one error line saying where, exit 2."""
+    import common
+
+    path = tmp_path / "f.json"
+    report = common.Figures("x", str(path), magnitude={"rows": []}, direction={"rows": []})
+
+    def main() -> None:
+        report["magnitude"]["rows"].append({"a": 1.0})
+        raise ConvergenceError("Newton: no convergence in 20 iterations", [1.0, 0.5])
+
+    with pytest.raises(SystemExit) as stop:
+        common.run(main)
+    assert stop.value.code == 2
+    kept = json.loads(path.read_text())
+    assert kept["magnitude"]["rows"] == [{"a": 1.0}] and kept["direction"] == {"rows": []}
+    assert kept["error"].startswith("ConvergenceError: Newton: no convergence in 20 iterations")
+    assert "interrupted" not in kept
+    [line] = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith(f"{Path(sys.argv[0]).name}: error: Newton: no convergence")
+    assert line.endswith(f"; the figures so far are in {path}")
+
+
+@pytest.mark.parametrize(("stop", "code"), [(KeyboardInterrupt, 130), (NNWarpError, 2)])
+@pytest.mark.parametrize("done", [None, lambda: False])
+def test_no_row_done_leaves_an_earlier_json_file_as_it_was(
+    benchmarks, tmp_path, capsys, stop, code, done
+):
+    """Ctrl-C (or an error) before any row is done: the --json file of an earlier run is
+    not replaced by an empty one, and the line says so; no file is made where none was.
+    A row is done once a list or dict passed empty holds something (``results`` holds
+    only an empty dict of rows here), or where the script's own ``done`` says so."""
+    import common
+
+    path = tmp_path / "f.json"
+    path.write_text('{"rows": [1.0]}')
+    report = common.Figures(
+        "x", str(path), done=done, settings={"quick": True}, seconds=lambda: 1.0, results={}
+    )
+
+    def main() -> None:
+        report["results"]["beam"] = {}  # its rows are to come
+        raise stop("stopped")
+
+    for existed in (True, False):
+        with pytest.raises(SystemExit) as stopped:
+            common.run(main)
+        assert stopped.value.code == code
+        line = capsys.readouterr().err.strip().splitlines()[-1]
+        if existed:
+            assert path.read_text() == '{"rows": [1.0]}'
+            assert line.endswith(f"; no row was done: {path} is left as it was")
+            path.unlink()
+        else:
+            assert not path.exists() and line.endswith(f"; no row was done: {path} is not written")
 
 
 def test_runtime_names_the_torch_step_as_its_warp(benchmarks):

@@ -301,6 +301,61 @@ def test_an_interrupted_simulate_still_writes_its_json(tmp_path, monkeypatch, ca
     assert "interrupted; finished work is kept" in capsys.readouterr().err
 
 
+def test_an_interrupted_simulate_still_makes_its_gif_and_exports(tmp_path, monkeypatch, capsys):
+    """SIGTERM after 2 of 5 frames: the GIF and the --export files of those frames, each
+    said to be partial, besides the VTU frames (both were skipped)."""
+    if importlib.util.find_spec("pyvista") is None or importlib.util.find_spec("imageio") is None:
+        pytest.skip("pyvista/imageio not installed")
+    import nnwarp.scene as scene_module
+    from nnwarp.errors import Terminated
+
+    real = scene_module.run_simulation
+
+    def two_then_sigterm(sim, forces, frames, **kwargs):  # noqa: ANN001, ANN003
+        real(sim, forces, 2, **kwargs)
+        raise Terminated
+
+    monkeypatch.setattr(scene_module, "run_simulation", two_then_sigterm)
+    run = tmp_path / "run"
+    args = ["simulate", "--frames", "5", "--out", str(run), "--quiet", "--gif"]
+    assert main([*args, "--export", "obj,gltf"]) == 143
+    said = capsys.readouterr().out
+    assert f"wrote {run / 'frame.gif'} (partial: 2 of 5 frames)" in said
+    assert f"wrote {run / 'frame_*.obj'} (partial: 2 of 5 frames)" in said
+    assert f"wrote {run / 'frame.glb'} (partial: 2 of 5 frames)" in said
+    assert (run / "frame.gif").stat().st_size > 1000 and (run / "frame.glb").is_file()
+    assert len(list(run.glob("frame_*.obj"))) == len(list(run.glob("frame_*.vtu"))) == 2
+
+
+def test_an_interrupted_simulate_whose_gif_fails_still_keeps_its_frames(
+    tmp_path, monkeypatch, capsys
+):
+    """The GIF of an interrupted run failing (pyvista missing) is a warning: the exit
+    status and the --json figures stay the interrupt's."""
+    import json
+
+    import nnwarp.render.offscreen as offscreen
+    import nnwarp.scene as scene_module
+
+    real = scene_module.run_simulation
+
+    def two_then_ctrl_c(sim, forces, frames, **kwargs):  # noqa: ANN001, ANN003
+        real(sim, forces, 2, **kwargs)
+        raise KeyboardInterrupt
+
+    def no_pyvista(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise ModuleNotFoundError("No module named 'pyvista'", name="pyvista")
+
+    monkeypatch.setattr(scene_module, "run_simulation", two_then_ctrl_c)
+    monkeypatch.setattr(offscreen, "render_gif", no_pyvista)
+    run, out = tmp_path / "run", tmp_path / "run.json"
+    args = ["simulate", "--frames", "5", "--out", str(run), "--quiet", "--gif"]
+    with pytest.warns(UserWarning, match=r"frame.gif: not made \(No module named 'pyvista'\)"):
+        assert main([*args, "--json", str(out)]) == 130
+    assert json.loads(out.read_text())["frames"] == 2 and not (run / "frame.gif").exists()
+    assert "interrupted; finished work is kept" in capsys.readouterr().err
+
+
 def test_evaluate_checks_a_net_against_its_own_material(monkeypatch, capsys):
     """Full FEM was Neo-Hookean for every net (a corotational net's figures were off)."""
     import nnwarp.evaluate.accuracy as accuracy

@@ -18,13 +18,16 @@ from nnwarp.errors import Terminated
 STOPS = [(KeyboardInterrupt, 130), (Terminated, 143)]
 
 
-def _second_call_stops(monkeypatch, module, name: str, stop: type[BaseException]) -> list:
-    """Make ``module.name`` raise ``stop`` on its second call; returns the calls list."""
+def _second_call_stops(
+    monkeypatch, module, name: str, stop: type[BaseException], at: int = 2
+) -> list:
+    """Make ``module.name`` raise ``stop`` on its second call (its ``at``-th); returns the
+    calls list."""
     real, calls = getattr(module, name), []
 
     def wrapped(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
         calls.append(1)
-        if len(calls) == 2:
+        if len(calls) == at:
             raise stop
         return real(*args, **kwargs)
 
@@ -57,6 +60,29 @@ def test_compare_keeps_the_methods_it_finished(tmp_path, monkeypatch, capsys, st
     )
     assert kept["mesh"]["name"] == "tapered" and "summary" in kept
     assert "| full FEM |" in out and "| linear" not in out  # the table of what was done
+
+
+@pytest.mark.parametrize(
+    ("stop", "code", "at"),
+    [(KeyboardInterrupt, 130, 3), (Terminated, 143, 3), (Terminated, 143, 2)],
+)
+def test_compare_writes_its_report_of_the_methods_it_finished(
+    tmp_path, monkeypatch, capsys, stop, code, at
+):
+    """--out DIR: compare.md of the methods done, marked interrupted, and errors.png once
+    a method besides full FEM is done; no frames.png (no final displacements are kept)."""
+    import nnwarp.evaluate.compare as compare
+
+    _second_call_stops(monkeypatch, compare, "simulate", stop, at)  # full, [linear,] stop
+    out = tmp_path / "cmp"
+    args = ["compare", "tapered", "--resolution", "6,2,2", "--methods", "linear,modal"]
+    said = _stopped(capsys, main([*args, "--frames", "2", "--quiet", "--out", str(out)]), code)
+    report = (out / "compare.md").read_text()
+    assert report.startswith("**Interrupted**: only the methods in the table finished.")
+    assert "| full FEM |" in report and "| modal" not in report.lower()
+    assert ("| linear" in report.lower()) == (at == 3)
+    assert (out / "errors.png").is_file() == (at == 3) and not (out / "frames.png").exists()
+    assert f"wrote {out / 'compare.md'}" in said
 
 
 def test_a_static_compare_keeps_the_methods_it_finished(tmp_path, monkeypatch, capsys):

@@ -308,6 +308,33 @@ def test_bad_scene_values_are_refused_when_read(tmp_path: Path, text: str, key: 
 @pytest.mark.parametrize(
     ("text", "key"),
     [
+        (  # the force acted twice on node 5
+            "[[forces]]\ntype = 'point'\nnodes = [5, 5]\nforce = [0, 0, 1]\n",
+            "[[forces]] #1 nodes lists node 5 more than once",
+        ),
+        (
+            "[[constraints]]\nnodes = [3, 7, 3]\ncomponents = 'x'\n",
+            "[[constraints]] #1 nodes lists node 3 more than once",
+        ),
+        # read as 2 workers
+        ('[mesh]\ndomains = "generator"\nworkers = 2.0\n', "[mesh] workers must be 1 or 2"),
+    ],
+)
+def test_repeated_nodes_and_a_float_worker_count_are_refused_when_read(
+    tmp_path: Path, text: str, key: str
+) -> None:
+    """They were taken as given: a point force listing a node twice put twice the force
+    on it, and workers = 2.0 was taken as 2."""
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    with pytest.raises(ParameterError) as info:
+        Scene.from_toml(path)
+    assert str(path) in str(info.value) and key in str(info.value), info.value
+
+
+@pytest.mark.parametrize(
+    ("text", "key"),
+    [
         (f'[mesh]\n{CELLS}anchors = "x > 29"\n', "[mesh] anchors: condition 'x > 29' selects no"),
         (f'[mesh]\n{CELLS}anchors = "x >> 2"\n', "[mesh] anchors: cannot parse"),
         (f'[mesh]\n{CELLS}anchors = "ends.txt"\n', "[mesh] anchors: no anchor file {dir}/ends.txt"),

@@ -147,22 +147,27 @@ def _kept_on_interrupt(
     path: str | None,
     done: Callable[[], dict | None],
     show: Callable[[dict], str] | None = None,
+    keep: Callable[[dict], None] | None = None,
 ) -> Iterator[None]:
     """Keep a command's finished units when Ctrl-C or SIGTERM stops it in the block.
 
-    ``done()`` is the figures of the units finished so far (None when none has): they
-    are printed (``show``, e.g. the command's table) and written to ``--json PATH``,
-    marked ``"interrupted": true``; then the interrupt goes on to `main`'s message and
-    exit status (130, or 143 for SIGTERM)."""
+    ``done()`` is the figures of the units finished so far (None when none has, and
+    then nothing is written): marked ``"interrupted": true``, they are printed (``show``,
+    e.g. the command's table), written to ``--json PATH`` and handed to ``keep`` (the
+    command's other outputs, e.g. compare's ``--out`` folder), in that order; then the
+    interrupt goes on to `main`'s message and exit status (130, or 143 for SIGTERM)."""
     try:
         yield
     except KeyboardInterrupt:
         figures = done()
         if figures is not None:
+            kept = {**figures, "interrupted": True}
             if show is not None:
-                print(show(figures))
+                print(show(kept))
             if path:
-                _write_json(path, {**figures, "interrupted": True})
+                _write_json(path, kept)
+            if keep is not None:
+                keep(kept)
         raise
 
 
@@ -682,14 +687,18 @@ def _compare(args: argparse.Namespace) -> int:
         net = load_net_by_name_or_path(spec, expect_material=args.material)
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     done: list[dict] = []  # the methods finished so far, kept on Ctrl-C
-    with _kept_on_interrupt(args.json, lambda: done[-1] if done else None, markdown_table):
+
+    def write(result: dict) -> None:  # --out: the table and plots (of the methods done)
+        if args.out:
+            for path in write_outputs(mesh, result, args.out):
+                print(f"wrote {path}")
+
+    with _kept_on_interrupt(args.json, lambda: done[-1] if done else None, markdown_table, write):
         result = run_comparison(
             mesh, anchors, parse_methods(args.methods), config, net, say, on_row=done.append
         )
     print(markdown_table(result))
-    if args.out:
-        for path in write_outputs(mesh, result, args.out):
-            print(f"wrote {path}")
+    write(result)
     _write_json(args.json, to_json(result))
     return 0
 
@@ -789,10 +798,11 @@ def _simulate(args: argparse.Namespace) -> int:
         )
     try:
         result = run_scene(scene, not args.quiet, device)
-    except (KeyboardInterrupt, Terminated) as exc:  # the frames written so far, in --json
+    except (KeyboardInterrupt, Terminated) as exc:  # the frames written so far: --json, ...
         done = getattr(exc, "scene_result", None)
         if done is not None:
             _write_json(args.json, done.summary())
+            _simulate_outputs(done, args.export, scene.output.frames)
         raise
     print(f"wrote {result.pvd} ({result.frames} frames, {result.seconds:.1f} s)")
     figures = result.summary()
@@ -807,18 +817,7 @@ def _simulate(args: argparse.Namespace) -> int:
                 else ""
             )
         )
-    if result.gif is not None:
-        print(f"wrote {result.gif}")
-    if args.export and result.frames:
-        from nnwarp.render.export import export_series
-
-        written = export_series(result.pvd, args.export, result.colliders)
-        objs = [p for p in written if p.suffix == ".obj" and not p.stem.endswith("_colliders")]
-        if objs:
-            print(f"wrote {objs[0].parent / (result.pvd.stem + '_*.obj')} ({len(objs)} frames)")
-        for p in written:
-            if p not in objs:
-                print(f"wrote {p}")
+    _simulate_outputs(result, args.export, scene.output.frames)
     _write_json(args.json, figures)
     if result.stopped:
         print(f"nnwarp: stopped early: {result.stopped}", file=sys.stderr)
@@ -831,6 +830,27 @@ def _simulate(args: argparse.Namespace) -> int:
             )
         return 1
     return 0
+
+
+def _simulate_outputs(result, export: list[str] | None, frames: int) -> None:  # noqa: ANN001
+    """Report ``simulate``'s GIF and write its ``--export`` files, of the frames done
+    (``result``: a `nnwarp.scene.SceneResult`); those of a run stopped early or
+    interrupted are marked partial, of the ``frames`` asked for."""
+    partial = f"partial: {result.frames} of {frames} frames" if result.stopped else ""
+    if result.gif is not None:
+        print(f"wrote {result.gif}" + (f" ({partial})" if partial else ""))
+    if export and result.frames:
+        from nnwarp.render.export import export_series
+
+        written = export_series(result.pvd, export, result.colliders)
+        objs = [p for p in written if p.suffix == ".obj" and not p.stem.endswith("_colliders")]
+        if objs:
+            stem = objs[0].parent / (result.pvd.stem + "_*.obj")
+            print(f"wrote {stem} ({partial or f'{len(objs)} frames'})")
+        for p in written:
+            if p not in objs:  # the animation, and the colliders' OBJ (no frames)
+                animated = partial and p.suffix == ".glb"
+                print(f"wrote {p}" + (f" ({partial})" if animated else ""))
 
 
 def _solve(args: argparse.Namespace) -> int:

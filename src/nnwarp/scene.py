@@ -551,6 +551,18 @@ def _nonzero(v: Any, where: str, key: str) -> tuple:
     return out
 
 
+def _node_list(v: Any, where: str) -> tuple[int, ...]:
+    """A ``nodes`` key: a non-empty list of node ids, none repeated (a point force
+    would act twice on a repeated node; a repeat is a typo for another node)."""
+    if not isinstance(v, list) or not v:
+        raise ParameterError(f"{where}nodes must be a non-empty list of node indices")
+    nodes = _vector(v, len(v), where, "nodes", integer=True)
+    ids, counts = np.unique(nodes, return_counts=True)
+    if (counts > 1).any():
+        raise ParameterError(f"{where}nodes lists node {int(ids[counts > 1][0])} more than once")
+    return nodes
+
+
 def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
     w = f"{where}[mesh] "
     keys = (
@@ -589,7 +601,7 @@ def _mesh(d: dict[str, Any], where: str) -> MeshSpec:
     anchors = _str(d, "anchors", "", w) if "anchors" in d else None
     domains = _str(d, "domains", "", w) if "domains" in d else None
     workers = d.get("workers", 1)
-    if isinstance(workers, bool) or workers not in (1, 2):
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers not in (1, 2):
         raise ParameterError(f"{w}workers must be 1 or 2, got {workers!r}")
     if workers == 2 and domains is None:
         raise ParameterError(f"{w}workers = 2 steps substructuring domains: give domains too")
@@ -728,10 +740,7 @@ def _forces(entries: Any, where: str) -> tuple[ForceSpec, ...]:
             if "nodes" not in e and "near" not in e:
                 raise ParameterError(f"{w}point force needs nodes = [...] or near = [x, y, z]")
             if "nodes" in e:
-                nodes = e["nodes"]
-                if not isinstance(nodes, list) or not nodes:
-                    raise ParameterError(f"{w}nodes must be a non-empty list of node indices")
-                p["nodes"] = list(_vector(nodes, len(nodes), w, "nodes", integer=True))
+                p["nodes"] = list(_node_list(e["nodes"], w))
             else:
                 p["near"] = list(_vector(e["near"], 3, w, "near"))
                 k = e.get("k", 1)
@@ -774,10 +783,7 @@ def _constraints(entries: Any, where: str) -> tuple[ConstraintSpec, ...]:
                 raise ParameterError(f"{w}where: {exc}") from None
             out.append(ConstraintSpec(where=text, components=components, motion=_motion(e, w)))
         else:
-            nodes = e["nodes"]
-            if not isinstance(nodes, list) or not nodes:
-                raise ParameterError(f"{w}nodes must be a non-empty list of node indices")
-            nodes = _vector(nodes, len(nodes), w, "nodes", integer=True)
+            nodes = _node_list(e["nodes"], w)
             out.append(ConstraintSpec(nodes=nodes, components=components, motion=_motion(e, w)))
     return tuple(out)
 
@@ -1380,8 +1386,8 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     ------
     KeyboardInterrupt
         (and `Terminated`) on Ctrl-C or SIGTERM, after the frames written so far are
-        indexed; its ``scene_result`` is their `SceneResult` (``nnwarp simulate --json``
-        writes it).
+        indexed (and, with ``output.gif``, made a GIF); its ``scene_result`` is their
+        `SceneResult` (``nnwarp simulate`` exports it and writes its ``--json``).
     """
     t0 = time.perf_counter()
     out = scene.output
@@ -1459,18 +1465,26 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     if not writer.entries:  # an index listing no frame, so the PVD named below exists
         writer._write_pvd()
     gif = None
-    if out.gif and kept and interrupted is None:
+    if out.gif and kept:  # of the frames done, also when stopped early or interrupted
         from nnwarp.render.export import collider_meshes
-        from nnwarp.render.offscreen import render_gif  # needs pyvista
 
-        gif = render_gif(
-            mesh,
-            kept,
-            folder / f"{out.name}.gif",
-            fps=min(20.0, 1.0 / (scene.integrator.dt * stride)),
-            title=f"{method.name}: {mesh.name}",
-            obstacles=[(V, F) for _, V, F in collider_meshes(mesh, getattr(sim, "colliders", ()))],
-        )
+        try:
+            from nnwarp.render.offscreen import render_gif  # needs pyvista
+
+            gif = render_gif(
+                mesh,
+                kept,
+                folder / f"{out.name}.gif",
+                fps=min(20.0, 1.0 / (scene.integrator.dt * stride)),
+                title=f"{method.name}: {mesh.name}",
+                obstacles=[
+                    (V, F) for _, V, F in collider_meshes(mesh, getattr(sim, "colliders", ()))
+                ],
+            )
+        except Exception as exc:  # the interrupt, and the frames' figures, go on
+            if interrupted is None:
+                raise
+            warnings.warn(f"{folder / out.name}.gif: not made ({exc})", stacklevel=2)
     result = SceneResult(
         writer.pvd_path,
         len(writer.entries),

@@ -158,6 +158,8 @@ def test_unused_node_dropped_with_warning(tmp_path: Path) -> None:
         (NODE.replace("5 3 1 1", "4 3 1 1"), ELE, r"line 7: more node lines"),
         # node ids out of sequence
         (NODE.replace("3  0 1 0", "7  0 1 0"), ELE, r"line 5: node id 7 out of sequence"),
+        # a node id repeated
+        (NODE.replace("3  0 1 0", "2  0 1 0"), ELE, r"line 5: node id 2 out of sequence"),
         # wrong tet count
         (NODE, ELE.replace("2 4 0", "3 4 0"), r"t\.ele, line 3: file ends after 2 of 3"),
         # out-of-range index
@@ -174,6 +176,35 @@ def test_bad_tetgen_files(tmp_path: Path, node: str, ele: str, match: str) -> No
     with pytest.raises(MeshFileError, match=match) as info:
         read_mesh(_pair(tmp_path, node, ele))
     assert info.value.line is not None
+
+
+@pytest.mark.parametrize(
+    ("node", "ele", "match"),
+    [
+        # tet ids skip (1, 3): the rows were read in file order, the ids ignored
+        (NODE, ELE.replace("2  2 5 3 4", "3  2 5 3 4"), r"t\.ele, line 3: tet id 3 out of"),
+        # a tet id repeated
+        (NODE, ELE.replace("2  2 5 3 4", "1  2 5 3 4"), r"t\.ele, line 3: tet id 1 out of"),
+        # tet ids going back (1, 0)
+        (NODE, ELE.replace("2  2 5 3 4", "0  2 5 3 4"), r"t\.ele, line 3: tet id 0 out of"),
+        # tet ids from 5
+        (NODE, ELE.replace("1  1", "5  1").replace("2  2", "6  2"), r"line 2: first tet id"),
+    ],
+)
+def test_tetgen_ids_that_skip_repeat_or_go_back_are_refused(
+    tmp_path: Path, node: str, ele: str, match: str
+) -> None:
+    """The .ele ids were not read at all, so a file listing tets 1, 3 or 1, 0 loaded as
+    if numbered 1, 2 (domain labels and messages count tets by their row)."""
+    with pytest.raises(MeshFileError, match=match):
+        read_mesh(_pair(tmp_path, node, ele))
+
+
+def test_veg_element_ids_out_of_sequence_are_refused(tmp_path: Path) -> None:
+    p = tmp_path / "s.veg"
+    p.write_text(VEG.replace("2 2 5 3 4", "3 2 5 3 4"))
+    with pytest.raises(MeshFileError, match=r"line 14: element id 3 out of sequence"):
+        read_mesh(p)
 
 
 VEG = """# Vega mesh

@@ -198,6 +198,16 @@ def test_file_round_trip(tee, tmp_path) -> None:
     assert [p.name for p in tmp_path.iterdir()] == ["tee.domains.txt"]
 
 
+def test_a_domains_file_with_a_byte_order_mark_is_read(tee, tmp_path) -> None:
+    """read_domains skipped the mark, but from_file re-read the domain count with it
+    still in front of the first digit: a bare ValueError from int()."""
+    mesh, labels, anchors = tee
+    path = tmp_path / "tee.domains.txt"
+    write_domains(path, labels)
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    assert Domains.from_file(mesh, path, anchors).n_domains == 3
+
+
 AUTHORS_MODELS = {
     "dragon": (
         "dragon.1",

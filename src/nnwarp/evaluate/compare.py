@@ -642,7 +642,8 @@ def _label(method: str, config: dict, row: dict | None = None) -> str:
 
 
 def markdown_table(result: dict) -> str:
-    """The comparison as a Markdown table plus the summary line."""
+    """The comparison as a Markdown table plus the summary line; an interrupted one's
+    (``result["interrupted"]``) says so above the table."""
     mesh = result["mesh"]
     cfg = result["config"]
     head = (
@@ -684,6 +685,8 @@ def markdown_table(result: dict) -> str:
                 f" {r['residual']:.3g} | {r['inverted']} | {r['ms_per_frame']:.2f} |"
                 f" {r['setup_s']:.3f} |"
             )
+    if result.get("interrupted"):
+        lines = ["**Interrupted**: only the methods in the table finished.", "", *lines]
     s = result["summary"]
     stability = result.get("stability")
     if stability is not None:
@@ -746,12 +749,20 @@ def render_final(mesh: TetMesh, result: dict, path: str | Path) -> Path:
 
 
 def write_outputs(mesh: TetMesh, result: dict, out: str | Path) -> list[Path]:
-    """Write ``compare.md``, ``errors.png`` and ``frames.png`` under a folder."""
+    """Write ``compare.md``, ``errors.png`` and ``frames.png`` under a folder.
 
+    Of an interrupted comparison (``result["interrupted"]``, the methods finished so
+    far, without their final displacements) the table, marked interrupted, and the bar
+    chart once a method besides full FEM has finished; no renders (``frames.png``).
+    Returns the paths written."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     table = out / "compare.md"
     atomic_write_bytes(table, (markdown_table(result) + "\n").encode())
+    if result.get("interrupted"):
+        if set(result["methods"]) <= {"full"}:  # nothing to plot yet
+            return [table]
+        return [table, plot_errors(result, out / "errors.png")]
     return [
         table,
         plot_errors(result, out / "errors.png"),

@@ -11,6 +11,10 @@ Formats read by `read_mesh`:
   higher-order tets, polyhedra) are refused with a `MeshFileError` naming the type and
   count, since dropping them would drop part of the body.
 
+In TetGen and Vega files the node ids and the tet ids must each run consecutively from 0
+or 1 in file order: rows are numbered by their order, so a file whose ids skip, repeat or
+go back is refused, naming the line, rather than read with rows under the wrong id.
+
 Quadratic 10-node tets (TetGen ``.ele`` with 10 nodes a tet, meshio ``tetra10``) are
 read as linear tets by their 4 corners, with a warning; their mid-edge nodes, in no
 linear tet, are dropped (below).
@@ -234,7 +238,11 @@ def _table(
 
 
 def _check_ids(path: Path, ids: np.ndarray, linenos: list[int], what: str) -> int:
-    """Check ids run consecutively from 0 or 1; return that base."""
+    """Check ids run consecutively from 0 or 1; return that base.
+
+    Rows are read in file order, so ids that skip, repeat or go back would pair a row
+    with the wrong id (a tet's domain label, a node's anchor) if they were let through.
+    """
     base = int(ids[0])
     if base not in (0, 1):
         raise MeshFileError(
@@ -245,7 +253,8 @@ def _check_ids(path: Path, ids: np.ndarray, linenos: list[int], what: str) -> in
         i = int(wrong[0])
         raise MeshFileError(
             path,
-            f"{what} id {int(ids[i])} out of sequence, expected {base + i}",
+            f"{what} id {int(ids[i])} out of sequence, expected {base + i} (ids must run"
+            f" consecutively from {base}, in file order)",
             line=linenos[i],
         )
     return base
@@ -334,6 +343,7 @@ def _read_tetgen(base: Path) -> _FileMesh:
             ele_path, f"more tet lines than the {m} in the header", line=lines[1 + m][0]
         )
     linenos = [ln for ln, _ in lines[1 : 1 + m]]
+    _check_ids(ele_path, table[:, 0], linenos, "tet")
     tets = _check_tet_indices(ele_path, table[:, 1:5], linenos, node_base, n)
     note = None
     if per == 10:
@@ -414,6 +424,7 @@ def _read_veg(path: Path) -> _FileMesh:
             raise MeshFileError(path, f"section starts before the {m} elements end", line=ln)
     table = _table(path, lines, i + 1, m, 5, "element", np.int64)
     linenos = [ln for ln, _ in rows]
+    _check_ids(path, table[:, 0], linenos, "element")
     tets = _check_tet_indices(path, table[:, 1:5], linenos, base, n)
     return _FileMesh(X, tets, base, None, node_lines, linenos)
 

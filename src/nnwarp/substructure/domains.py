@@ -403,7 +403,7 @@ class Domains:
         p = Path(path)
         labels = read_domains(p, mesh.n_tets)
         # read_domains has checked the header: its first datum is d
-        lines = read_file_bytes(p).decode().splitlines()
+        lines = read_file_bytes(p).decode("utf-8-sig").splitlines()  # as read_domains
         d = int(next(t for ln in lines if (t := ln.split("#", 1)[0].split()))[0])
         where = f"{p} ({mesh.name})"
         return cls._build(mesh, labels, anchors, d, max_stray, where, merge_anchored, merge_loops)
