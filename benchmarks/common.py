@@ -31,7 +31,7 @@ import numpy as np
 
 import interrupt_guard
 from nnwarp.data.poses import TRAINING_YOUNG
-from nnwarp.errors import NNWarpError
+from nnwarp.errors import NNWarpError, stop_mark
 from nnwarp.evaluate.bench import DOMAIN_FILES, MODELS, PAPER, RAYLEIGH, load_model
 from nnwarp.fem.loads import Gravity
 from nnwarp.files import check_output_file
@@ -418,12 +418,12 @@ def run(main: Callable[[], object]) -> None:
     before = signal.signal(signal.SIGTERM, _terminate)
     try:
         main()
-    except KeyboardInterrupt:
-        kept = _write_partial({"interrupted": True})
+    except KeyboardInterrupt as exc:
+        kept = _write_partial(stop_mark(exc))
         print(f"{name}: interrupted{kept}", file=sys.stderr)
         sys.exit(130)
     except NNWarpError as exc:
-        kept = _write_partial({"error": f"{type(exc).__name__}: {exc}"})
+        kept = _write_partial(stop_mark(exc))
         print(f"{name}: error: {exc}{kept}", file=sys.stderr)
         sys.exit(2)
     finally:

@@ -340,6 +340,7 @@ def test_forces_of_wrong_shape(cube) -> None:
         (0.0, 0.3, r"E \(Young's modulus\) must be > 0, got 0\.0"),
         (-1e4, 0.3, r"E \(Young's modulus\) must be > 0, got -10000"),
         (np.nan, 0.3, r"E \(Young's modulus\) must be finite"),
+        (1e308, 0.3, r"E \(Young's modulus\) must be at most 1e\+30 Pa .*, got 1e\+308"),
         (1e4, 0.5, r"nu \(Poisson's ratio\) must lie in \(-1, 0\.5\), got 0\.5"),
         (1e4, 0.7, r"nu \(Poisson's ratio\) must lie in \(-1, 0\.5\), got 0\.7"),
         (1e4, -1.0, r"nu \(Poisson's ratio\) must lie in \(-1, 0\.5\), got -1\.0"),

@@ -327,6 +327,29 @@ def test_an_interrupted_simulate_still_makes_its_gif_and_exports(tmp_path, monke
     assert len(list(run.glob("frame_*.obj"))) == len(list(run.glob("frame_*.vtu"))) == 2
 
 
+@pytest.mark.parametrize("missing", ["pyvista", "imageio"])
+def test_a_gif_without_its_renderer_is_refused_before_the_first_frame(
+    tmp_path, monkeypatch, capsys, missing
+):
+    """gif = true with pyvista (or imageio) missing: refused up front, naming the scene
+    key and the install command; no frame is stepped (the run used to fail after its
+    last frame, without its --json)."""
+    import nnwarp.scene as scene_module
+
+    monkeypatch.setitem(sys.modules, missing, None)  # `import pyvista` raises ImportError
+    stepped = []
+    monkeypatch.setattr(scene_module, "run_simulation", lambda *a, **k: stepped.append(1))
+    scene = tmp_path / "s.toml"
+    scene.write_text(SCENE + "gif = true\n")  # its [output] table is last
+    run = tmp_path / "run"
+    args = ["simulate", str(scene), "--out", str(run), "--quiet", "--json", str(tmp_path / "j")]
+    assert main(args) == 2
+    (err,) = capsys.readouterr().err.splitlines()
+    assert err.startswith(f"nnwarp: error: {scene}: [output] gif = true (--gif): ")
+    assert missing in err and "pip install 'nnwarp[render]'" in err
+    assert not stepped and not run.exists()
+
+
 def test_an_interrupted_simulate_whose_gif_fails_still_keeps_its_frames(
     tmp_path, monkeypatch, capsys
 ):

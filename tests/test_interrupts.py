@@ -1,6 +1,7 @@
 """Ctrl-C (KeyboardInterrupt) or SIGTERM (`Terminated`) in a long command keeps the units
 it finished: the command prints them and writes them to ``--json`` (marked
-"interrupted"), and exits 130 (143) with "finished work is kept".
+"interrupted"), and exits 130 (143) with "finished work is kept"; a library error
+midway (`NNWarpError`) keeps them too, marked with the error, and exits 2 with its line.
 
 Each test lets the first unit of work run and stops the command at its second, by
 making an inner function raise there.
@@ -13,13 +14,13 @@ import json
 import pytest
 
 from nnwarp.cli import main
-from nnwarp.errors import Terminated
+from nnwarp.errors import ConvergenceError, Terminated
 
 STOPS = [(KeyboardInterrupt, 130), (Terminated, 143)]
 
 
 def _second_call_stops(
-    monkeypatch, module, name: str, stop: type[BaseException], at: int = 2
+    monkeypatch, module, name: str, stop: BaseException | type[BaseException], at: int = 2
 ) -> list:
     """Make ``module.name`` raise ``stop`` on its second call (its ``at``-th); returns the
     calls list."""
@@ -181,3 +182,72 @@ def test_demo_writes_the_summary_of_the_models_done(tmp_path, monkeypatch, capsy
     summary = (out / "summary.md").read_text()
     assert "interrupted after 1 of 2 models" in summary
     assert summary.count("| beam |") == 1 and "40.0% / 50.0%" in summary
+
+
+# A library error midway (an `NNWarpError`, e.g. Newton failing in a later method) keeps
+# the finished units like an interrupt, marked with the error, and exits 2 with one line.
+
+NEWTON = ConvergenceError("Newton did not converge in 25 iterations", [1.0, 0.5])
+
+
+def _failed(capsys, code: int) -> str:
+    """The command's stdout, after checking its status and its one error line."""
+    out, err = capsys.readouterr()
+    assert code == 2, err
+    assert err.splitlines()[-1] == f"nnwarp: error: {NEWTON}"
+    return out
+
+
+def test_compare_keeps_the_methods_it_finished_before_an_error(tmp_path, monkeypatch, capsys):
+    """full FEM and linear finish, co-rotational FEM fails: --json, the table and --out's
+    compare.md and errors.png hold the two, marked with the error."""
+    import nnwarp.evaluate.compare as compare
+
+    _second_call_stops(monkeypatch, compare, "simulate", NEWTON, at=3)
+    js, out = tmp_path / "cmp.json", tmp_path / "cmp"
+    args = ["compare", "tapered", "--resolution", "6,2,2", "--methods", "linear,corotational"]
+    args += ["--frames", "2", "--quiet", "--json", str(js), "--out", str(out)]
+    said = _failed(capsys, main(args))
+    kept = json.loads(js.read_text())
+    assert kept["error"] == f"ConvergenceError: {NEWTON}" and "interrupted" not in kept
+    assert list(kept["methods"]) == ["linear", "full"]
+    assert said.startswith(f"**Stopped by an error** (ConvergenceError: {NEWTON})")
+    assert "| linear" in said.lower() and "| co-rotational" not in said.lower()
+    report = (out / "compare.md").read_text()
+    assert report.startswith("**Stopped by an error**") and "| full FEM |" in report
+    assert (out / "errors.png").is_file() and not (out / "frames.png").exists()
+
+
+def test_bench_keeps_the_models_it_timed_before_an_error(tmp_path, monkeypatch, capsys):
+    import nnwarp.evaluate.bench as bench
+
+    _second_call_stops(monkeypatch, bench, "bench_model", NEWTON)
+    js = tmp_path / "bench.json"
+    code = main(["bench", "--models", "beam,dragon", "--frames", "2", "--quiet", "--json", str(js)])
+    out = _failed(capsys, code)
+    kept = json.loads(js.read_text())
+    assert kept["error"] == f"ConvergenceError: {NEWTON}"
+    assert [r["model"] for r in kept["rows"]] == ["beam"] and "| beam | 2629" in out
+
+
+def test_evaluate_keeps_the_static_cases_it_finished_before_an_error(tmp_path, monkeypatch, capsys):
+    import nnwarp.evaluate.accuracy as accuracy
+
+    _second_call_stops(monkeypatch, accuracy, "static_errors", NEWTON)
+    js = tmp_path / "ev.json"
+    out = _failed(capsys, main(["evaluate", "--quick", "--quiet", "--json", str(js)]))
+    kept = json.loads(js.read_text())
+    assert kept["error"] == f"ConvergenceError: {NEWTON}" and "dynamic" not in kept
+    (group,) = kept["summary"]
+    assert group["cases"] == len(kept["static"]) > 0 and f"| {group['name']} |" in out
+
+
+def test_an_error_before_the_first_unit_leaves_an_earlier_json_file(tmp_path, monkeypatch, capsys):
+    import nnwarp.evaluate.compare as compare
+
+    _second_call_stops(monkeypatch, compare, "simulate", NEWTON, at=1)  # full FEM fails
+    js = tmp_path / "cmp.json"
+    js.write_text('{"earlier": true}')
+    args = ["compare", "tapered", "--resolution", "6,2,2", "--methods", "linear"]
+    assert _failed(capsys, main([*args, "--frames", "2", "--quiet", "--json", str(js)])) == ""
+    assert json.loads(js.read_text()) == {"earlier": True}

@@ -295,6 +295,10 @@ def test_solve_refuses_domains_with_another_method_before_any_work(tmp_path: Pat
         ),
         ("[[forces]]\ntype = 'directional'\ndirection = [0, 0, 0]\n", "[[forces]] #1 direction"),
         ("[[forces]]\ntype = 'circular'\naxis = [0, 0, 0]\n", "[[forces]] #1 axis"),
+        (  # the stiffness overflowed: "matrix is not positive definite (pivot nan)"
+            "[material]\nyoung = 1e308\n",
+            "[material] E (Young's modulus) must be at most 1e+30 Pa",
+        ),
     ],
 )
 def test_bad_scene_values_are_refused_when_read(tmp_path: Path, text: str, key: str) -> None:
@@ -359,6 +363,21 @@ def test_repeated_nodes_and_a_float_worker_count_are_refused_when_read(
             "[mesh] anchors: NNWarp's features (method 'nnwarp') measure the distance to fully"
             " anchored nodes, and quarter-annulus has no anchors",
         ),
+        (  # NNWarp's features take the first body force's direction ([method] name before)
+            f"[mesh]\n{CELLS}[[forces]]\ntype = 'gravity'\ng = [0, 0, 0]\n"
+            "[[forces]]\ntype = 'directional'\ndirection = [0, 0, -1]\n",
+            "[[forces]] #1 g: NNWarp's features (method 'nnwarp') take the direction",
+        ),
+        (  # every node held ([method] name = 'nnwarp': ... every node is anchored before)
+            f'[mesh]\n{CELLS}anchors = "x > 0"\n'
+            "[[constraints]]\nwhere = 'x < 0.1'\ncomponents = 'xyz'\n",
+            "[mesh] anchors and [[constraints]]: every node of beam is anchored or constrained",
+        ),
+        (  # one domain (the box beam's generator) for two processes: named no key before
+            f'[mesh]\n{CELLS}domains = "generator"\nworkers = 2\n',
+            "[mesh] workers = 2 (--workers) steps the domains split over two processes, and"
+            " [mesh] domains = 'generator' gives one domain",
+        ),
         (  # a method's own error (the Poisson reconstruction needs a fixed node)
             '[mesh]\ngenerator = "quarter-annulus"\nresolution = [2, 3, 1]\n'
             '[method]\nname = "rotation-strain"\n',
@@ -378,6 +397,31 @@ def test_errors_of_building_a_scene_name_the_file_and_the_key(
         build_simulator(Scene.from_toml(path)).setup.forces()
     message = str(info.value)
     assert message.startswith(f"{path}: ") and key.format(dir=folder) in message, message
+
+
+def test_an_anchor_file_holding_every_node_names_the_key(tmp_path: Path) -> None:
+    """It was "[method] name = 'nnwarp': beam: every node is anchored" (the simulator's)."""
+    from nnwarp.mesh.generate import box_beam
+
+    n = box_beam(resolution=(6, 1, 1)).n_nodes
+    (tmp_path / "all.txt").write_text(f"{3 * n}\n" + "\n".join(map(str, range(3 * n))) + "\n")
+    path = tmp_path / "s.toml"
+    path.write_text(f'[mesh]\n{CELLS}anchors = "all.txt"\n')
+    with pytest.raises(ParameterError) as info:
+        build_simulator(Scene.from_toml(path))
+    assert str(info.value) == (
+        f"{path}: [mesh] anchors: anchor file {tmp_path / 'all.txt'} lists every DOF of all"
+        f" {n} nodes; nothing would be free"
+    )
+
+
+def test_zero_gravity_is_no_error_for_a_method_without_features(tmp_path: Path) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text(
+        f"[mesh]\n{CELLS}[method]\nname = 'linear'\n[[forces]]\ntype = 'gravity'\ng = [0, 0, 0]\n"
+    )
+    built = build_simulator(Scene.from_toml(path))
+    assert not built.forces.any()
 
 
 def test_example_scenes_write_into_the_repository_out_folder() -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from nnwarp import __version__
 from nnwarp.data.poses import TRAINING_YOUNG
-from nnwarp.errors import NNWarpError, Terminated
+from nnwarp.errors import NNWarpError, Terminated, stop_mark
 from nnwarp.files import write_json
 from nnwarp.nn.nets import SHIPPED
 from nnwarp.sim import setup as defaults
@@ -143,25 +143,32 @@ def _write_json(path: str | None, data: object) -> None:
 
 
 @contextmanager
-def _kept_on_interrupt(
+def _kept_when_stopped(
     path: str | None,
     done: Callable[[], dict | None],
     show: Callable[[dict], str] | None = None,
     keep: Callable[[dict], None] | None = None,
+    part: str | None = None,
 ) -> Iterator[None]:
-    """Keep a command's finished units when Ctrl-C or SIGTERM stops it in the block.
+    """Keep a command's finished units when Ctrl-C, SIGTERM or a library error
+    (`NNWarpError`, e.g. a `ConvergenceError` midway) stops it in the block.
 
     ``done()`` is the figures of the units finished so far (None when none has, and
-    then nothing is written): marked ``"interrupted": true``, they are printed (``show``,
-    e.g. the command's table), written to ``--json PATH`` and handed to ``keep`` (the
-    command's other outputs, e.g. compare's ``--out`` folder), in that order; then the
-    interrupt goes on to `main`'s message and exit status (130, or 143 for SIGTERM)."""
+    then nothing is written): marked by `stop_mark` (``"interrupted": true`` or
+    ``"error"``; the dict under the key ``part`` too, the stage that was cut short), they
+    are printed (``show``, e.g. the command's table), written to ``--json PATH`` and
+    handed to ``keep`` (the command's other outputs, e.g. compare's ``--out`` folder), in
+    that order; then the interrupt or error goes on to `main`'s message and exit status
+    (130, or 143 for SIGTERM; 2 for an error)."""
     try:
         yield
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, NNWarpError) as exc:
         figures = done()
         if figures is not None:
-            kept = {**figures, "interrupted": True}
+            mark = stop_mark(exc)
+            kept = {**figures, **mark}
+            if part is not None:
+                kept[part] = {**kept[part], **mark}
             if show is not None:
                 print(show(kept))
             if path:
@@ -474,7 +481,7 @@ def _extrapolation(args: argparse.Namespace) -> int:
 
     done: dict[str, dict] = {"magnitude": {"rows": []}, "direction": {"rows": []}}
     rows = done["magnitude"]["rows"], done["direction"]["rows"]
-    with _kept_on_interrupt(args.json, lambda: done if any(rows) else None):
+    with _kept_when_stopped(args.json, lambda: done if any(rows) else None):
         result = run_study(
             quick=args.quick,
             out=args.out,
@@ -502,8 +509,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         )
     # full FEM in the net's own material (it was Neo-Hookean for every net)
     material = ReferenceMaterial(name=trained or shipped)
-    parts: list[dict] = []  # the evaluation so far, kept on Ctrl-C
-    with _kept_on_interrupt(args.json, lambda: parts[-1] if parts else None, markdown_table):
+    parts: list[dict] = []  # the evaluation so far, kept when stopped
+    with _kept_when_stopped(args.json, lambda: parts[-1] if parts else None, markdown_table):
         results = run_evaluation(
             net,
             dataset=args.dataset,
@@ -528,10 +535,10 @@ def _evaluate(args: argparse.Namespace) -> int:
 
         def so_far() -> dict:  # the evaluation and the cases done
             summary = generalization.summarize(done) if done else {}
-            cases = {"cases": done, "summary": summary, "interrupted": True}
+            cases = {"cases": done, "summary": summary}
             return {**results, "generalization": cases}
 
-        with _kept_on_interrupt(args.json, so_far):
+        with _kept_when_stopped(args.json, so_far, part="generalization"):
             suite = generalization.run_suite(
                 meshes, quick=args.quick, progress=say, net=net, on_case=done.append
             )
@@ -686,14 +693,14 @@ def _compare(args: argparse.Namespace) -> int:
     else:
         net = load_net_by_name_or_path(spec, expect_material=args.material)
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
-    done: list[dict] = []  # the methods finished so far, kept on Ctrl-C
+    done: list[dict] = []  # the methods finished so far, kept when stopped
 
     def write(result: dict) -> None:  # --out: the table and plots (of the methods done)
         if args.out:
             for path in write_outputs(mesh, result, args.out):
                 print(f"wrote {path}")
 
-    with _kept_on_interrupt(args.json, lambda: done[-1] if done else None, markdown_table, write):
+    with _kept_when_stopped(args.json, lambda: done[-1] if done else None, markdown_table, write):
         result = run_comparison(
             mesh, anchors, parse_methods(args.methods), config, net, say, on_row=done.append
         )
@@ -711,8 +718,8 @@ def _bench(args: argparse.Namespace) -> int:
     if not names:
         raise ParameterError(f"--models names no model, got {args.models!r}")
     rows: list[dict] = []
-    kept = {"rows": rows}  # the models timed so far, kept on Ctrl-C
-    with _kept_on_interrupt(
+    kept = {"rows": rows}  # the models timed so far, kept when stopped
+    with _kept_when_stopped(
         args.json, lambda: kept if rows else None, lambda k: markdown_table(k["rows"])
     ):
         for name in names:
@@ -1121,8 +1128,8 @@ def _isomorphism(args: argparse.Namespace) -> int:
         "T net": net(args.t_net, "neo-hookean-T"),
     }
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
-    done: list = []  # the shapes finished so far, kept on Ctrl-C
-    with _kept_on_interrupt(
+    done: list = []  # the shapes finished so far, kept when stopped
+    with _kept_when_stopped(
         args.json, lambda: to_json(done) if done else None, lambda _: markdown_table(done)
     ):
         results = run_isomorphism_study(

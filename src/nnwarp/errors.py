@@ -11,6 +11,15 @@ class NNWarpError(Exception):
     """Base class of all errors raised by nnwarp."""
 
 
+def stop_mark(exc: BaseException) -> dict[str, object]:
+    """What marks the figures a long job kept of its finished units when ``exc`` stopped
+    it: ``{"interrupted": True}`` for Ctrl-C or SIGTERM (a `KeyboardInterrupt`), else
+    ``{"error": "ConvergenceError: ..."}`` (the error's type and message)."""
+    if isinstance(exc, KeyboardInterrupt):
+        return {"interrupted": True}
+    return {"error": f"{type(exc).__name__}: {exc}"}
+
+
 class MeshError(NNWarpError, ValueError):
     """A mesh is malformed: bad indices, degenerate or unused elements, bad surface."""
 

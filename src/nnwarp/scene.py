@@ -57,6 +57,7 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.netfile import load_net
 from nnwarp.nn.nets import SHIPPED, load_shipped_net, net_file, shipped_name
+from nnwarp.render.offscreen import check_gif_writer
 from nnwarp.sim import setup as defaults
 from nnwarp.sim.dynamics_fix import AUTO, DYNAMICS_FIX_CHOICES
 from nnwarp.sim.integrators import integrator_by_name
@@ -981,7 +982,10 @@ def _scene_mesh(
         return mesh, anchors, dofs
     file = Path(scene.resolve(m.anchors))
     if file.is_file():
-        return (mesh, *constraints_from_file(file, mesh))
+        try:
+            return (mesh, *constraints_from_file(file, mesh))
+        except ParameterError as exc:
+            raise ParameterError(f"{where}[mesh] anchors: {exc}") from None
     return mesh, _anchor_nodes(mesh, m.anchors, file, f"{where}[mesh] anchors: "), none
 
 
@@ -1054,6 +1058,14 @@ def scene_setup(scene: Scene, body: BodySpec | None = None) -> Setup:
         )
     except ParameterError as exc:
         raise ParameterError(f"{where}[[constraints]]: {exc}") from None
+    if solid.anchors.size == mesh.n_nodes:  # (the simulator's own error named [method] name)
+        keys, how = "[mesh] anchors", "anchored"
+        if scene.constraints:
+            keys, how = "[mesh] anchors and [[constraints]]", "anchored or constrained"
+        raise ParameterError(
+            f"{where}{keys}: every node of {mesh.name} is {how} ({mesh.n_nodes} nodes);"
+            " nothing to simulate"
+        )
     table = "[[bodies.forces]]" if body is not None and body.forces is not None else "[[forces]]"
     for i, f in enumerate(scene.forces):  # a surface load's where must select a triangle
         if f.type in ("traction", "pressure"):
@@ -1117,6 +1129,13 @@ def substructured_simulator(scene: Scene, setup: Setup, options: BuildOptions) -
             f" [mesh] domains or {what}"
         )
     domains = scene_domains(scene, setup.mesh, setup.anchors)
+    if scene.mesh.workers == 2 and domains.n_domains < 2:
+        where = f"{scene.source}: " if scene.source is not None else ""
+        raise ParameterError(
+            f"{where}[mesh] workers = 2 (--workers) steps the domains split over two"
+            f" processes, and [mesh] domains = {scene.mesh.domains!r} gives one domain; give"
+            " workers = 1 or domains with at least two"
+        )
     return build_substructured(setup, options, domains, scene.mesh.workers)
 
 
@@ -1223,7 +1242,7 @@ def _body_setup(scene: Scene, b: BodySpec, label: str) -> tuple[Scene, Setup]:
     )  # fmt: skip
     try:
         setup = scene_setup(one, b)
-        _check_anchored(one, setup)
+        _check_anchored(one, setup, "[[forces]]" if b.forces is None else "[[bodies.forces]]")
         return one, setup
     except ParameterError as exc:  # (the scene file named once, in the label)
         where = f"{scene.source}: " if scene.source is not None else ""
@@ -1246,13 +1265,26 @@ ANCHORED_METHODS = ("nnwarp", "rotated")
 """The methods whose features measure the distance to fully anchored nodes."""
 
 
-def _check_anchored(scene: Scene, setup: Setup) -> None:
-    """Refuse NNWarp (or ``rotated``) on a body with no fully anchored node before it is
-    built, naming the scene file and ``[mesh] anchors`` (the simulator's own error named
-    neither)."""
-    if scene.method.name not in ANCHORED_METHODS or setup.anchors.size:
+def _check_anchored(scene: Scene, setup: Setup, table: str = "[[forces]]") -> None:
+    """Refuse NNWarp (or ``rotated``) where its features are undefined before it is
+    built, naming the scene file and the key (the simulator's own error named ``[method]
+    name``): a body with no fully anchored node (``[mesh] anchors``), or a zero gravity
+    as the first body force, whose direction they take (``[[forces]] #k g``; ``table``:
+    the entries' table)."""
+    if scene.method.name not in ANCHORED_METHODS:
         return
     where = f"{scene.source}: " if scene.source is not None else ""
+    for i, load in enumerate(setup.loads):  # `Setup.feature_field`'s choice
+        if isinstance(load, Gravity | DirectionalField | CircularField):
+            if isinstance(load, Gravity) and not any(load.g):
+                raise ParameterError(
+                    f"{where}{table} #{i + 1} g: NNWarp's features (method"
+                    f" {scene.method.name!r}) take the direction of the first body force, and"
+                    f" g = {list(load.g)} has none; give a non-zero g or drop the entry"
+                )
+            break
+    if setup.anchors.size:
+        return
     m = scene.mesh
     if setup.body.constrained:
         has = "only per-component constraints, no fully anchored node"
@@ -1384,6 +1416,9 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
 
     Raises
     ------
+    RenderError
+        Before anything is built, when ``output.gif`` asks for a GIF and pyvista or
+        imageio is missing (`nnwarp.render.offscreen.check_gif_writer`).
     KeyboardInterrupt
         (and `Terminated`) on Ctrl-C or SIGTERM, after the frames written so far are
         indexed (and, with ``output.gif``, made a GIF); its ``scene_result`` is their
@@ -1391,6 +1426,9 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     """
     t0 = time.perf_counter()
     out = scene.output
+    if out.gif:  # the renderer is there, or the run is not started
+        where = f"{scene.source}: " if scene.source is not None else ""
+        check_gif_writer(f"{where}[output] gif = true (--gif)")
     folder = prepare_output_folder(scene.resolve(out.folder), "[output] folder (--out)")
     built = build_simulator(scene, device)
     mesh, sim, f = built.mesh, built.simulator, built.forces

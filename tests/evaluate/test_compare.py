@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from nnwarp.cli import main
-from nnwarp.errors import ParameterError
+from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.evaluate.bench import MODELS, PAPER
 from nnwarp.evaluate.bench import markdown_table as bench_table
 from nnwarp.evaluate.compare import (
@@ -309,6 +309,42 @@ def test_substructured_row_settles_on_the_domains_file(tmp_path) -> None:
     assert "| NNWarp substructured |" in markdown_table(result)
     with pytest.raises(ParameterError, match="needs domains"):
         run_comparison(mesh, anchors, ["substructured"], CompareConfig(static=True))
+
+
+@pytest.mark.parametrize(
+    "stop", [ConvergenceError("Newton failed", [1.0]), KeyboardInterrupt()], ids=["error", "ctrl-c"]
+)
+def test_a_method_stopped_midway_stops_its_worker_process(tmp_path, monkeypatch, stop) -> None:
+    """The substructured row's simulator is closed, its worker process (workers = 2)
+    stopped, when its run fails or is interrupted, while the error is still held (a
+    traceback keeps the simulator alive: the worker ran on until it was collected)."""
+    import nnwarp.evaluate.compare as compare
+    from nnwarp.mesh.generate import beam_shape_domains
+    from nnwarp.mesh.io import write_domains
+    from nnwarp.mesh.load import beam_like
+    from nnwarp.substructure.simulate import SubstructuredSimulator
+
+    resolution = (6, 2, 2)
+    mesh, anchors = beam_like("T", resolution)
+    path = tmp_path / "T.domains.txt"
+    write_domains(path, beam_shape_domains("T", resolution))
+    built, real = [], compare.simulate
+
+    def simulate(sim, forces, frames, check=None):  # noqa: ANN001, ANN202
+        if isinstance(sim, SubstructuredSimulator):
+            built.append(sim)
+            sim.step(sim.init_state(), forces)  # the worker is up and stepping
+            raise stop
+        return real(sim, forces, frames, check)
+
+    monkeypatch.setattr(compare, "simulate", simulate)
+    config = CompareConfig(frames=2, young=2e3, domains=str(path), workers=2)
+    with pytest.raises(type(stop)) as held:  # (held: its traceback, and the simulator)
+        run_comparison(mesh, anchors, ["linear"], config)
+    (sim,) = built
+    worker = sim.inner.worker
+    assert worker.closed and worker._process.poll() is not None, "the worker still runs"
+    del held
 
 
 def test_static_comparison_reports_full_fems_newton_steps() -> None:

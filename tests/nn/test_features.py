@@ -202,6 +202,18 @@ def test_gravity_is_a_directional_field(beam: tuple[TetMesh, np.ndarray]) -> Non
     np.testing.assert_allclose(g.as_array(), d.as_array())
 
 
+def test_a_huge_gravity_has_a_direction(beam: tuple[TetMesh, np.ndarray]) -> None:
+    """g = [0, -1e308, 0] is finite: its direction is -y (its norm overflowed to inf, and
+    it was refused as "must be a finite non-zero vector")."""
+    mesh, anchors = beam
+    cache = MeshFeatureCache.from_mesh(mesh, anchors)
+    huge = cache.static(Gravity((0.0, -1e308, 0.0)), 0.3)
+    np.testing.assert_array_equal(huge.as_array(), cache.static(Gravity(), 0.3).as_array())
+    np.testing.assert_allclose(Gravity((1e308, 1e308, 0.0)).unit_direction, [0.5**0.5] * 2 + [0])
+    with pytest.raises(ParameterError, match=r"gravity g must be a finite non-zero 3-vector"):
+        cache.static(Gravity((0.0, 0.0, 0.0)), 0.3)
+
+
 def test_cache_reuse_and_geodesic_nearest(beam: tuple[TetMesh, np.ndarray]) -> None:
     mesh, anchors = beam
     field = DirectionalField((0.2, -1.0, 0.3))

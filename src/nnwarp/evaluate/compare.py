@@ -441,65 +441,66 @@ def run_comparison(
             built = SUBSTRUCTURED
             built_config = replace(config, domains=config.domains or config.choice_domains)
         sim = build_simulator(built, mesh, anchors, built_config, net, newton)
-        setup_s = time.perf_counter() - t0
-        if config.static:
-            solved = None
-            if choice is not None and method in ("nnwarp", SUBSTRUCTURED):
-                solved = _chosen_pose(
-                    choice,
-                    method,
-                    sim,
-                    forces,
-                    config,
-                    lambda: build_simulator("nnwarp", mesh, anchors, config, net),
+        try:  # its worker process (substructured, workers = 2) stops on any way out
+            setup_s = time.perf_counter() - t0
+            if config.static:
+                solved = None
+                if choice is not None and method in ("nnwarp", SUBSTRUCTURED):
+                    solved = _chosen_pose(
+                        choice,
+                        method,
+                        sim,
+                        forces,
+                        config,
+                        lambda: build_simulator("nnwarp", mesh, anchors, config, net),
+                    )
+                rows[method], final[method] = _static_row(
+                    method, sim, forces, reference, config.timing_frames, check, solved
                 )
-            rows[method], final[method] = _static_row(
-                method, sim, forces, reference, config.timing_frames, check, solved
-            )
-            sim.close()
-            rows[method]["setup_s"] = setup_s
+                rows[method]["setup_s"] = setup_s
+                if method == "nnwarp" and choice is not None:
+                    rows[method]["choice"] = choice.as_dict()
+                reference = final[method] if reference is None else reference
+                if on_row is not None:
+                    on_row(_result(mesh, anchors, config, rows, stability))
+                if progress is not None:
+                    r = rows[method]
+                    progress(
+                        f"{method}: static error {100 * r['mean_error']:.2f}%,"
+                        f" {r['solve_s']:.2f} s to solve, {r['ms_per_frame']:.2f} ms/frame"
+                    )
+                continue
+            us, seconds, residuals = simulate(sim, forces, config.frames, check)
+            if reference is None:
+                reference = us
+            errors = np.array([relative_l2(u, r) for u, r in zip(us, reference, strict=True)])
+            steps = np.array([r.relative for r in residuals])
+            rows[method] = {
+                "mean_error": float(errors.mean()),
+                "final_error": float(errors[-1]),
+                "max_error": float(errors.max()),
+                "errors": errors.tolist(),
+                "ms_per_frame": 1e3 * float(np.median(seconds)),
+                "setup_s": setup_s,
+                "max_displacement": float(np.linalg.norm(us[-1], axis=1).max()),
+                "residual": float(steps.mean()),
+                "residual_max": float(steps.max()),
+                "inverted": int(max(r.inverted for r in residuals)),
+                "min_j": float(min(r.min_j for r in residuals)),
+            }
             if method == "nnwarp" and choice is not None:
                 rows[method]["choice"] = choice.as_dict()
-            reference = final[method] if reference is None else reference
+            final[method] = us[-1]
             if on_row is not None:
                 on_row(_result(mesh, anchors, config, rows, stability))
             if progress is not None:
                 r = rows[method]
                 progress(
-                    f"{method}: static error {100 * r['mean_error']:.2f}%,"
-                    f" {r['solve_s']:.2f} s to solve, {r['ms_per_frame']:.2f} ms/frame"
+                    f"{method}: mean error {100 * r['mean_error']:.2f}%, final"
+                    f" {100 * r['final_error']:.2f}%, {r['ms_per_frame']:.2f} ms/frame"
                 )
-            continue
-        us, seconds, residuals = simulate(sim, forces, config.frames, check)
-        if reference is None:
-            reference = us
-        errors = np.array([relative_l2(u, r) for u, r in zip(us, reference, strict=True)])
-        steps = np.array([r.relative for r in residuals])
-        rows[method] = {
-            "mean_error": float(errors.mean()),
-            "final_error": float(errors[-1]),
-            "max_error": float(errors.max()),
-            "errors": errors.tolist(),
-            "ms_per_frame": 1e3 * float(np.median(seconds)),
-            "setup_s": setup_s,
-            "max_displacement": float(np.linalg.norm(us[-1], axis=1).max()),
-            "residual": float(steps.mean()),
-            "residual_max": float(steps.max()),
-            "inverted": int(max(r.inverted for r in residuals)),
-            "min_j": float(min(r.min_j for r in residuals)),
-        }
-        if method == "nnwarp" and choice is not None:
-            rows[method]["choice"] = choice.as_dict()
-        final[method] = us[-1]
-        sim.close()
-        if on_row is not None:
-            on_row(_result(mesh, anchors, config, rows, stability))
-        if progress is not None:
-            r = rows[method]
-            progress(
-                f"{method}: mean error {100 * r['mean_error']:.2f}%, final"
-                f" {100 * r['final_error']:.2f}%, {r['ms_per_frame']:.2f} ms/frame"
-            )
+        finally:
+            sim.close()
     out = _result(mesh, anchors, config, rows, stability)
     out["final"] = {m: final[m] for m in out["methods"]}
     return out
@@ -642,8 +643,8 @@ def _label(method: str, config: dict, row: dict | None = None) -> str:
 
 
 def markdown_table(result: dict) -> str:
-    """The comparison as a Markdown table plus the summary line; an interrupted one's
-    (``result["interrupted"]``) says so above the table."""
+    """The comparison as a Markdown table plus the summary line; one stopped midway
+    (``result["interrupted"]``, or its ``result["error"]``) says so above the table."""
     mesh = result["mesh"]
     cfg = result["config"]
     head = (
@@ -687,6 +688,9 @@ def markdown_table(result: dict) -> str:
             )
     if result.get("interrupted"):
         lines = ["**Interrupted**: only the methods in the table finished.", "", *lines]
+    elif result.get("error"):
+        why = f"**Stopped by an error** ({result['error']})"
+        lines = [f"{why}: only the methods in the table finished.", "", *lines]
     s = result["summary"]
     stability = result.get("stability")
     if stability is not None:
@@ -751,15 +755,15 @@ def render_final(mesh: TetMesh, result: dict, path: str | Path) -> Path:
 def write_outputs(mesh: TetMesh, result: dict, out: str | Path) -> list[Path]:
     """Write ``compare.md``, ``errors.png`` and ``frames.png`` under a folder.
 
-    Of an interrupted comparison (``result["interrupted"]``, the methods finished so
-    far, without their final displacements) the table, marked interrupted, and the bar
-    chart once a method besides full FEM has finished; no renders (``frames.png``).
-    Returns the paths written."""
+    Of a comparison stopped midway (``result["interrupted"]`` or ``result["error"]``,
+    the methods finished so far, without their final displacements) the table, marked
+    so, and the bar chart once a method besides full FEM has finished; no renders
+    (``frames.png``). Returns the paths written."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     table = out / "compare.md"
     atomic_write_bytes(table, (markdown_table(result) + "\n").encode())
-    if result.get("interrupted"):
+    if result.get("interrupted") or result.get("error"):
         if set(result["methods"]) <= {"full"}:  # nothing to plot yet
             return [table]
         return [table, plot_errors(result, out / "errors.png")]

@@ -24,11 +24,14 @@ from nnwarp.mesh.tetmesh import TetMesh
 
 
 def _unit(v: np.ndarray, what: str) -> np.ndarray:
+    """v (3,) over its length; scaled by its largest entry first, so that a huge but
+    finite vector (1e308) has a direction, not an overflowing norm."""
     v = np.asarray(v, dtype=np.float64).reshape(3)
-    n = np.linalg.norm(v)
-    if not np.isfinite(n) or n == 0.0:
+    top = np.abs(v).max()
+    if not np.isfinite(top) or top == 0.0:
         raise ParameterError(f"{what} must be a finite non-zero 3-vector, got {v.tolist()}")
-    return v / n
+    v = v / top
+    return v / np.linalg.norm(v)
 
 
 def _finite(x: float, what: str) -> float:
@@ -52,6 +55,11 @@ class Gravity:
 
     g: tuple[float, float, float] = (0.0, -9.81, 0.0)
     density: float | None = None
+
+    @property
+    def unit_direction(self) -> np.ndarray:
+        """(3,) g over its length (NNWarp's features take it as the load's direction)."""
+        return _unit(self.g, "gravity g")
 
     def nodal_forces(self, X: np.ndarray, node_volume: np.ndarray) -> np.ndarray:
         """(n,3) nodal forces for rest positions X (n,3) and lumped volumes (n,)."""

@@ -95,6 +95,7 @@ from nnwarp.errors import ParameterError
 
 __all__ = [
     "MATERIAL_NAMES",
+    "MAX_YOUNG",
     "Corotational",
     "LinearElastic",
     "Material",
@@ -125,6 +126,11 @@ _SYM = 0.5 * (np.einsum("ik,jl->ijkl", _I3, _I3) + np.einsum("il,jk->ijkl", _I3,
 # Relative floor of the co-rotational denominators sigma_j + sigma_k.
 _ROT_DENOM_FLOOR = 1e-6
 
+MAX_YOUNG = 1e30
+"""The largest Young's modulus taken (Pa): no material is stiffer than ~1e12 Pa, so this
+leaves room for any unit system, while near 1e300 the stiffness matrix overflows float64
+(its Cholesky factorization then failed on a NaN pivot, naming no parameter)."""
+
 
 def _finite_float(value: object, name: str) -> float:
     try:
@@ -141,7 +147,7 @@ def lame_parameters(E: float, nu: float) -> tuple[float, float]:
 
     Parameters
     ----------
-    E : Young's modulus (Pa), E > 0.
+    E : Young's modulus (Pa), 0 < E <= `MAX_YOUNG`.
     nu : Poisson's ratio, -1 < nu < 0.5.
 
     Returns
@@ -152,12 +158,18 @@ def lame_parameters(E: float, nu: float) -> tuple[float, float]:
     Raises
     ------
     ParameterError
-        If E or nu is non-finite or out of range; the message names the parameter.
+        If E or nu is non-finite or out of range (E above `MAX_YOUNG`); the message
+        names the parameter.
     """
     E = _finite_float(E, "E (Young's modulus)")
     nu = _finite_float(nu, "nu (Poisson's ratio)")
     if E <= 0.0:
         raise ParameterError(f"E (Young's modulus) must be > 0, got {E}")
+    if E > MAX_YOUNG:
+        raise ParameterError(
+            f"E (Young's modulus) must be at most {MAX_YOUNG:g} Pa (no material is stiffer"
+            f" than ~1e12 Pa; near 1e300 the stiffness overflows float64), got {E:g}"
+        )
     if not -1.0 < nu < 0.5:
         raise ParameterError(f"nu (Poisson's ratio) must lie in (-1, 0.5), got {nu}")
     mu = E / (2.0 * (1.0 + nu))

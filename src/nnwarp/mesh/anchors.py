@@ -253,6 +253,10 @@ def constraints_from_file(
     anchors = np.unique(nodes[whole])
     if not dofs.size:
         raise ParameterError(f"no anchors: anchor file {path} lists no DOF")
+    if anchors.size >= mesh.n_nodes:  # as `anchors_from_file` (`_finish`)
+        raise ParameterError(
+            f"anchor file {path} lists every DOF of all {mesh.n_nodes} nodes; nothing would be free"
+        )
     return anchors, np.sort(dofs[~whole])
 
 

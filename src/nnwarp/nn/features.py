@@ -211,7 +211,7 @@ class MeshFeatureCache:
             potential = r / top if top > 0 else np.zeros(n)
             digression = np.full(n, -1.0)
         elif isinstance(field, DirectionalField | Gravity):
-            e = _field_direction(field)
+            e = field.unit_direction
             proj = self.X @ e
             lo, hi = proj.min(), proj.max()
             potential = (proj - lo) / (hi - lo) if hi > lo else np.zeros(n)
@@ -227,16 +227,6 @@ class MeshFeatureCache:
             digression=digression,
             poisson=np.full(n, nu),
         )
-
-
-def _field_direction(field: DirectionalField | Gravity) -> np.ndarray:
-    if isinstance(field, DirectionalField):
-        return field.unit_direction
-    g = np.asarray(field.g, dtype=np.float64)
-    norm = np.linalg.norm(g)
-    if not np.isfinite(norm) or norm == 0.0:
-        raise ParameterError(f"gravity must be a finite non-zero vector, got {field.g}")
-    return g / norm
 
 
 def _digression(X: np.ndarray, Xa: np.ndarray, e: np.ndarray) -> np.ndarray:

@@ -46,6 +46,28 @@ def _pyvista() -> Any:
     return pyvista
 
 
+def _gif_writer() -> Any:
+    """pyvista, once it and imageio (its GIF writer) are both importable."""
+    pv = _pyvista()
+    try:
+        import imageio  # noqa: F401 - pyvista's GIF writer needs it
+    except ImportError:
+        raise RenderError(
+            "GIF output needs imageio; install the render extra: pip install 'nnwarp[render]'"
+        ) from None
+    return pv
+
+
+def check_gif_writer(key: str) -> None:
+    """Raise `RenderError`, naming ``key`` (what asked for the GIF, e.g. a scene's
+    ``[output] gif``), when pyvista or imageio is missing: a run checks it before its
+    first frame, not once the frames are done."""
+    try:
+        _gif_writer()
+    except RenderError as exc:
+        raise RenderError(f"{key}: {exc}") from None
+
+
 def fixed_camera(mesh: TetMesh, margin: float = 1.25) -> CameraPosition:
     """A camera that frames the rest mesh's bounding sphere with room to deform.
 
@@ -273,13 +295,7 @@ def render_gif(
     -------
     The path written.
     """
-    pv = _pyvista()
-    try:
-        import imageio  # noqa: F401 - pyvista's GIF writer needs it
-    except ImportError:
-        raise RenderError(
-            "GIF output needs imageio; install the render extra: pip install 'nnwarp[render]'"
-        ) from None
+    pv = _gif_writer()
     us = [_displacement(mesh, u, f"frame {k}") for k, u in enumerate(frames)]
     if not us:
         raise ParameterError("render_gif needs at least one frame")
