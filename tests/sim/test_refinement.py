@@ -177,7 +177,34 @@ def test_options_are_validated():
         RefineOptions(iterations=-1)
     with pytest.raises(ParameterError, match="tol"):
         RefineOptions(tol=float("nan"))
+    with pytest.raises(ParameterError, match="secant"):
+        RefineOptions(secant=1.0)
+    with pytest.raises(ParameterError, match="smooth"):
+        RefineOptions(smooth=-1)
+    with pytest.raises(ParameterError, match="smooth"):
+        RefineOptions(smooth=True)
     assert RefineOptions.of(3).iterations == 3 and not RefineOptions.of(None).active
+
+
+@pytest.mark.parametrize("smooth", [0, 1, 3])
+def test_node_frames_of_a_rigid_rotation_are_that_rotation_and_smoothing_evens_them(beam, smooth):
+    """Every node's frame of a rigidly rotated body is the rotation, smoothed or not (an
+    average of equal F is that F); a noisy pose's frames, smoothed, vary less from node
+    to node."""
+    mesh, anchors, material, _ = beam
+    check = PhysicsCheck.for_body(ElasticBody(mesh, material, anchors))
+    refiner = Refiner(check, None)
+    Q = Rotation.from_rotvec([0.3, -0.5, 0.8]).as_matrix()
+    F = np.broadcast_to(Q, (mesh.n_tets, 3, 3))
+    R = refiner.frames.rotations(F, smooth)
+    whole = refiner.frames.whole
+    np.testing.assert_allclose(R[whole], np.broadcast_to(Q, R[whole].shape), atol=1e-6)
+    noisy = F + np.random.default_rng(4).normal(scale=0.3, size=F.shape)
+    spread = [
+        np.std(refiner.frames.rotations(noisy, k)[whole].reshape(-1, 9), axis=0).sum()
+        for k in (0, smooth)
+    ]
+    assert spread[1] <= spread[0] if smooth == 0 else spread[1] < 0.7 * spread[0]
 
 
 def test_error_estimate_vanishes_at_equilibrium_and_ranks_poses(beam):
@@ -217,16 +244,40 @@ def test_the_scaled_static_refinement_on_a_case_the_rest_matrix_misleads():
     """The L shape under -z at the generalization suite's 25 % level (24 x 4 x 4 stem
     cells): ten iterations from the lowest-energy start (NNWarp's) ended 5.05 % from
     full FEM with the rest matrix as H0, and 2.21 % with H0 scaled by s^T y / y^T H0 y;
-    the same case unscaled is still above 4 % (both with the mass shift c = 10 of before;
-    the default c = 3 gives 3.0 %)."""
+    the same case unscaled is still above 4 % (both with the mass shift c = 10 of before,
+    and without the secant step and the smoothed frames of
+    `test_the_secant_step_and_smoothed_frames_on_a_case_the_warp_roughens`; the default c = 3
+    gives 3.0 %)."""
     from conftest import MESHES
     from nnwarp.evaluate.generalization import models, run_case
 
     shape = {m.name: m for m in models(MESHES, False)}["L"]
     methods = ("nnwarp", "family", "refined")
-    row = run_case(shape, "-z", 0.25, methods=methods, refine=RefineOptions(10, shift=10.0))
+    scaled = RefineOptions(10, shift=10.0, secant=0.0, smooth=0)
+    row = run_case(shape, "-z", 0.25, methods=methods, refine=scaled)
     assert row["methods"]["refined"]["start"] == "nnwarp"
     assert row["methods"]["refined"]["error"] < 0.025
-    plain = RefineOptions(10, shift=10.0, scale=False)
+    plain = RefineOptions(10, shift=10.0, scale=False, secant=0.0, smooth=0)
     row = run_case(shape, "-z", 0.25, methods=methods, refine=plain)
     assert row["methods"]["refined"]["error"] > 0.04
+
+
+def test_the_secant_step_and_smoothed_frames_on_a_case_the_warp_roughens():
+    """The table under -z at the generalization suite's 25 % level, ten iterations from
+    NNWarp's pose (the lowest-energy start): 5.11 % from full FEM with neither the secant
+    step nor the smoothed frames, 4.76 % with the smoothed frames alone, 2.38 % with the
+    secant step alone and 1.53 % with both (the defaults)."""
+    from conftest import MESHES
+    from nnwarp.evaluate.generalization import models, run_case
+
+    table = {m.name: m for m in models(MESHES, False)}["table"]
+    methods = ("nnwarp", "family", "refined")
+    row = run_case(table, "-z", 0.25, methods=methods, refine=RefineOptions(10))
+    assert row["methods"]["refined"]["start"] == "nnwarp"
+    assert row["methods"]["refined"]["error"] < 0.02
+    for option in ({"secant": 0.0}, {"smooth": 0}):
+        row = run_case(table, "-z", 0.25, methods=methods, refine=RefineOptions(10, **option))
+        assert row["methods"]["refined"]["error"] > 0.022
+    bare = RefineOptions(10, secant=0.0, smooth=0)
+    row = run_case(table, "-z", 0.25, methods=methods, refine=bare)
+    assert row["methods"]["refined"]["error"] > 0.045

@@ -101,6 +101,10 @@ class RefineOptions:
     shift : c of the static preconditioner's mass shift sigma = c lambda_1.
     scale : scale a static problem's initial inverse Hessian by gamma = s^T y / y^T H0 y
         of the latest pair (see the module docstring).
+    secant : a static problem's line search tries the secant step along d once the unit
+        step is taken and its slope is still above ``secant`` times the first in size
+        (0: never; see the module docstring).
+    smooth : passes of node averaging that smooth a static problem's frames R.
     """
 
     iterations: int = 0
@@ -109,6 +113,8 @@ class RefineOptions:
     rotate: bool = True
     shift: float = 3.0
     scale: bool = True
+    secant: float = 0.35
+    smooth: int = 1
 
     def __post_init__(self) -> None:
         if isinstance(self.iterations, bool) or not (
@@ -127,6 +133,12 @@ class RefineOptions:
             raise ParameterError(f"refine shift must be a number >= 0, got {self.shift!r}")
         if not isinstance(self.scale, bool | np.bool_):
             raise ParameterError(f"refine scale must be True or False, got {self.scale!r}")
+        if not (np.isfinite(self.secant) and 0 <= self.secant < 1):
+            raise ParameterError(f"refine secant must be a number in [0, 1), got {self.secant!r}")
+        if isinstance(self.smooth, bool) or not (
+            isinstance(self.smooth, int | np.integer) and self.smooth >= 0
+        ):
+            raise ParameterError(f"refine smooth must be an integer >= 0, got {self.smooth!r}")
 
     @property
     def active(self) -> bool:
@@ -281,16 +293,31 @@ class _NodeFrames:
         )
         volume = np.asarray(A.sum(axis=1)).ravel()
         self.free_nodes = np.unique(asm.free_dofs // 3)
-        A = sp.diags(1.0 / np.maximum(volume, 1e-300)) @ A
+        A = (sp.diags(1.0 / np.maximum(volume, 1e-300)) @ A).tocsr()
         self.average = A[self.free_nodes].tocsr()
+        self.node_average = A
+        # one smoothing pass: each node's F averaged over its tets' node averages, (n,n)
+        corners = sp.csr_matrix(
+            (np.full(4 * m, 0.25), (np.repeat(np.arange(m), 4), mesh.tets.ravel())),
+            shape=(m, mesh.n_nodes),
+        )
+        self.smoothing = (A @ corners).tocsr()
         # A node with some of its DOFs fixed is not rotated (its block stays identity).
         counts = np.bincount(asm.free_dofs // 3, minlength=mesh.n_nodes)
         self.whole = counts[self.free_nodes] == 3
         self.dof_index = np.searchsorted(asm.free_dofs, 3 * self.free_nodes[:, None] + np.arange(3))
 
-    def rotations(self, F: np.ndarray) -> np.ndarray:
-        """(p,3,3) rotations of the p nodes with free DOFs, from tets' F (m,3,3)."""
-        Fn = (self.average @ F.reshape(len(F), 9)).reshape(-1, 3, 3)
+    def rotations(self, F: np.ndarray, smooth: int = 0) -> np.ndarray:
+        """(p,3,3) rotations of the p nodes with free DOFs, from tets' F (m,3,3): the
+        polar factors of the volume-averaged F at each node, that average first smoothed
+        ``smooth`` times (each node's taken over the tets around it of their corners')."""
+        if smooth:
+            Fn = self.node_average @ F.reshape(len(F), 9)
+            for _ in range(smooth):
+                Fn = self.smoothing @ Fn
+            Fn = Fn[self.free_nodes].reshape(-1, 3, 3)
+        else:
+            Fn = (self.average @ F.reshape(len(F), 9)).reshape(-1, 3, 3)
         R = polar_newton(Fn)
         R[~self.whole] = np.eye(3)
         return R
@@ -362,18 +389,40 @@ class Refiner:
         return self.frames.apply(R, solve(self.frames.apply(R, g, transpose=True)), False)
 
     def _line_search(
-        self, x: np.ndarray, e: float, d: np.ndarray, slope: float, f: np.ndarray, step_terms
+        self,
+        x: np.ndarray,
+        e: float,
+        d: np.ndarray,
+        slope: float,
+        f: np.ndarray,
+        step_terms: tuple[object, np.ndarray] | None,
+        secant: float = 0.0,
     ) -> tuple[np.ndarray, float, np.ndarray] | None:
         """Backtracking from the unit step to the first that satisfies Armijo's condition
-        (energy decrease >= 1e-4 of the predicted), or None after 20 halvings."""
+        (energy decrease >= 1e-4 of the predicted), or None after 20 halvings.
+
+        When the unit step is taken and the slope there, g1^T d, is still above
+        ``secant`` times the first, g^T d, in size (the step fell far short of the
+        minimum along d, or far past it), the secant step alpha = g^T d / (g^T d - g1^T d)
+        (at most 4) is tried too and kept if its energy is lower: one more evaluation."""
         step = 1.0
         for _ in range(20):
             trial = x + step * d
             e1, g1, _ = self.objective(trial, f, step_terms)
             if np.isfinite(e1) and e1 <= e + 1e-4 * step * slope:
-                return trial, e1, g1
+                break
             step *= 0.5
-        return None
+        else:
+            return None
+        if secant and step == 1.0:
+            slope1 = float(g1 @ d)
+            if slope1 > slope and abs(slope1) > secant * abs(slope):
+                alpha = min(slope / (slope - slope1), 4.0)
+                x2 = x + alpha * d
+                e2, g2, _ = self.objective(x2, f, step_terms)
+                if np.isfinite(e2) and e2 < e1:
+                    return x2, e2, g2
+        return trial, e1, g1
 
     def _minimize(self, *args: object, **kwargs: object) -> tuple[np.ndarray, RefineInfo]:
         with one_blas_thread():
@@ -409,7 +458,8 @@ class Refiner:
             if info.residuals[-1] <= options.tol:
                 break
             if options.rotate and R is None:  # the start's frames, kept: a constant H0
-                R = self.frames.rotations(phi.deformation_gradients(x))
+                smooth = options.smooth if b is None else 0
+                R = self.frames.rotations(phi.deformation_gradients(x), smooth)
             z = self._precondition(g, R, solve)  # the iteration's one solve
             if step is not None:
                 s, y, z_before = step
@@ -441,12 +491,13 @@ class Refiner:
                 if not slope < 0.0:
                     info.stalled = True
                     break
-            accepted = self._line_search(x, e, d, slope, f, b)
+            secant = options.secant if b is None else 0.0  # static problems only
+            accepted = self._line_search(x, e, d, slope, f, b, secant)
             if accepted is None and pairs:  # the memory misleads: retry with H0 alone
                 pairs.clear()
                 d = -z
                 slope = float(g @ d)
-                accepted = self._line_search(x, e, d, slope, f, b) if slope < 0.0 else None
+                accepted = self._line_search(x, e, d, slope, f, b, secant) if slope < 0.0 else None
             if accepted is None:
                 info.stalled = True
                 break
