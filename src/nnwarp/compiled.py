@@ -1,9 +1,10 @@
 """numba where it is installed: the one optional compiler of the library's kernels.
 
 numba is optional (the ``fast`` extra). The kernel modules (`nnwarp.nn.fused`,
-`nnwarp.fem.fused`, `nnwarp.sim.fused_step`, `nnwarp.substructure.step_kernels`,
-`nnwarp.solvers.supernodal`) take their decorators from `njit`; without numba it gives
-None, the modules' ``available()`` say False and their callers take the numpy paths.
+`nnwarp.fem.fused`, `nnwarp.sim.fused_step`, `nnwarp.sim.fused_frames`,
+`nnwarp.substructure.step_kernels`, `nnwarp.solvers.supernodal`) take their decorators
+from `njit`; without numba it gives None, the modules' ``available()`` say False and
+their callers take the numpy paths.
 """
 
 from __future__ import annotations

@@ -32,6 +32,22 @@ soft bodies under large rotations (measured in docs/results.md):
   inertia term M / h^2 and is close to the step's Hessian already, and scaled, a step of
   the tests' beam stalled at a relative residual of 7e-8 (unscaled, 1e-9).
 
+Two more changes for static problems (2026-12-18; a time step does neither):
+
+- the start's frames R are smoothed by one pass of node averaging (each node's averaged
+  F taken again over the tets around it, `_NodeFrames.rotations`): a warped pose's
+  per-node rotations are rough where the net moved neighbouring nodes apart, and a rough
+  R makes H0 a poor model of the body;
+- the line search tries the secant step alpha = g^T d / (g^T d - g1^T d) along d (at most
+  4) once the unit step is taken and the slope there, g1^T d, is still above 0.35 of the
+  first in size: the unit step fell far short of the minimum along d, or far past it,
+  which the Armijo test alone lets through. It costs one more energy evaluation when
+  tried (1.81 evaluations an iteration over the suite, against 1.56).
+
+Over the generalization suite's 185 cases that do not buckle (10 iterations, the same
+starts) the refined goal's misses went from 6 to 2, both the bunny at the 25 % level
+near buckling (load factors 1.1 and 1.3); measured in docs/results.md.
+
 With the scaling the static shift is c = 3 (it was 10 before). Measured, 10 iterations,
 misses of the refined goal (2 % at the 5 and 10 % levels, 5 % at 25 %) on the
 generalization suite's cases that do not buckle (docs/results.md): the 153 beam shapes
@@ -39,8 +55,10 @@ and table 3 (unscaled, c = 10), 2 (scaled, c = 10), 1 (scaled, c = 3: the table 
 -z at 25 %, 5.1 %); the 9 big models under gravity 2, 3 and 1 (the bunny at 25 %).
 
 No matrix is assembled or factorized per iteration: an iteration is one solve with the
-existing factor, one elastic energy and force evaluation (O(elements), two sparse
-products) and a batched 3x3 polar decomposition (O(nodes)).
+existing factor and one or more elastic energy and force evaluations (O(elements): the
+line search's trials); the frames' batched 3x3 polar decompositions (O(nodes)) are made
+once, at the start (compiled where numba is installed, as are the frames' rotations of
+each iteration's gradient: `nnwarp.sim.fused_frames`).
 
 A backtracking (Armijo) line search on Phi keeps every iteration a descent step: the
 energy never grows, and an iteration that finds no decrease stops the refinement
@@ -62,6 +80,7 @@ from nnwarp.errors import ParameterError
 from nnwarp.fem import fused
 from nnwarp.fem.elements import gradient_operator
 from nnwarp.fem.materials import NeoHookean
+from nnwarp.sim import fused_frames
 from nnwarp.sim.residual import PhysicsCheck
 from nnwarp.sim.state import State
 from nnwarp.sim.threads import one_blas_thread
@@ -280,9 +299,14 @@ class _Objective:
 
 
 class _NodeFrames:
-    """Per-node rotations from the volume-averaged deformation gradients of the tets."""
+    """Per-node rotations from the volume-averaged deformation gradients of the tets.
 
-    def __init__(self, check: PhysicsCheck) -> None:
+    With numba installed (``compiled``) the averages, the polar factors and the
+    rotations of a gradient run as the compiled kernels of `nnwarp.sim.fused_frames`,
+    which give numpy's numbers (to round-off); on the dragon the frames with one
+    smoothing pass took 3.3-3.8 ms against 7.3-7.9 ms, `apply` 0.055 ms against 0.71 ms."""
+
+    def __init__(self, check: PhysicsCheck, compiled: bool | None = None) -> None:
         body = check.body
         mesh = body.mesh
         asm = body.assembler
@@ -306,11 +330,24 @@ class _NodeFrames:
         counts = np.bincount(asm.free_dofs // 3, minlength=mesh.n_nodes)
         self.whole = counts[self.free_nodes] == 3
         self.dof_index = np.searchsorted(asm.free_dofs, 3 * self.free_nodes[:, None] + np.arange(3))
+        self.compiled = fused_frames.available() if compiled is None else bool(compiled)
+        # the compiled `apply`'s blocks: the whole nodes' DOFs, -1 for a node not rotated
+        self.rotated_dofs = np.where(self.whole[:, None], self.dof_index, -1).astype(np.int64)
 
     def rotations(self, F: np.ndarray, smooth: int = 0) -> np.ndarray:
         """(p,3,3) rotations of the p nodes with free DOFs, from tets' F (m,3,3): the
         polar factors of the volume-averaged F at each node, that average first smoothed
         ``smooth`` times (each node's taken over the tets around it of their corners')."""
+        if self.compiled:
+            times = fused_frames.sparse_times_matrices
+            if smooth:
+                Fn = times(self.node_average, F)
+                for _ in range(smooth - 1):
+                    Fn = times(self.smoothing, Fn)
+                Fn = times(self.smoothing, Fn, self.free_nodes)
+            else:
+                Fn = times(self.average, F)
+            return fused_frames.polar_newton(Fn, rotate=self.whole)
         if smooth:
             Fn = self.node_average @ F.reshape(len(F), 9)
             for _ in range(smooth):
@@ -323,7 +360,9 @@ class _NodeFrames:
         return R
 
     def apply(self, R: np.ndarray, g: np.ndarray, transpose: bool) -> np.ndarray:
-        """Rotate each free node's 3-vector of g (f,) by R_i (or R_i^T)."""
+        """Rotate each free node's 3-vector of g (f,) by R_i (or R_i^T), R (p,3,3)."""
+        if self.compiled:
+            return fused_frames.rotate_blocks(R, g, self.rotated_dofs, transpose)
         out = g.copy()
         idx = self.dof_index[self.whole]
         blocks = g[idx]

@@ -117,7 +117,8 @@ def _frame_sums(
     return poison == 0.0, worst, node, w
 
 
-_frame_sums_compiled = None if njit is None else njit(cache=True, nogil=True)(_frame_sums)
+_compile = njit(cache=True, nogil=True)  # None without numba
+_frame_sums_compiled = None if _compile is None else _compile(_frame_sums)
 
 
 def _first_bad(a: np.ndarray) -> int:
