@@ -3,7 +3,19 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
+
+# NNWARP_HIDE_NUMBA=1 runs the tests as if numba (the optional ``fast`` extra) were not
+# installed: ``import numba`` then raises ImportError, so `nnwarp.compiled.numba` is None
+# and the library takes its numpy paths; the tests of the compiled kernels skip. In this
+# process before any nnwarp import; in the processes the tests start (the CLI's, the
+# benchmarks', substructuring's workers) through a failing stand-in first on PYTHONPATH.
+if os.environ.get("NNWARP_HIDE_NUMBA") == "1":
+    sys.modules["numba"] = None  # type: ignore[assignment]
+    _hide = str(Path(__file__).parent / "fixtures" / "no_numba")
+    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [_hide, os.environ.get("PYTHONPATH")]))
 
 import pytest
 
