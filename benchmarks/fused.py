@@ -33,7 +33,16 @@ import time
 
 import numpy as np
 
-from common import Figures, add_json_option, add_models_option, count, load_model, parser, run
+from common import (
+    Figures,
+    add_json_option,
+    add_models_option,
+    check_json,
+    count,
+    load_model,
+    parser,
+    run,
+)
 from nnwarp.evaluate.bench import WARMUP_FRAMES, bench_setup
 from nnwarp.nn import fused
 from nnwarp.nn.nets import load_shipped_net
@@ -150,6 +159,7 @@ def main() -> None:
     ap.add_argument("--net-dtype", default="float32", choices=["float32", "float64"])
     add_json_option(ap)
     args = ap.parse_args()
+    check_json(args.json)  # a bad --json is a usage error (exit 2) with numba or without
     if not fused.available():
         raise SystemExit("fused.py: error: numba is not installed: there is no fused path to time")
     report = Figures("fused", args.json, warmup_frames=WARMUP_FRAMES, rows=[])
