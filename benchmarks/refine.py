@@ -4,7 +4,8 @@ and dragon under gravity at the generalization suite's deformation levels.
 Static: NNWarp's pose refined iteration by iteration toward full FEM's equilibrium (the
 relative L2 error and residual after each iteration: the convergence curves). Cost, from
 one run on the same mesh: a linear frame, an NNWarp frame, NNWarp frames refined by 1 and
-by 3 iterations (one iteration: half their difference), and one static iteration.
+by 3 iterations, one step iteration (timed by the refiner, `RefineInfo.seconds`; and half
+the difference of those frames) and one static iteration.
 Dynamics: 60 frames of NNWarp, refined NNWarp and linear against full FEM, Rayleigh
 (1, 0.01) (mean relative L2 error).
 
@@ -82,6 +83,7 @@ def bench(model: str, level: float, iterations: int, frames: int) -> dict:
         "static_error": curve,
         "static_residual": info.residuals,
         "static_ms_per_iteration": 1e3 * static_s / max(info.iterations, 1),
+        "static_iteration_ms": 1e3 * info.seconds / max(info.iterations, 1),
         "static_evaluations": info.evaluations,
     }
     # Frame costs, one sitting: linear, NNWarp, NNWarp refined by 1 and 3 iterations.
@@ -92,10 +94,20 @@ def bench(model: str, level: float, iterations: int, frames: int) -> dict:
         sim = build_simulator("nnwarp", mesh, anchors, CompareConfig(**base, refine=k))
         sim.refiner  # noqa: B018 - set up outside the timed frames
         row[f"refined{k}_ms"] = _median_ms(sim, forces, 20)
-    # One more iteration's cost: x3 - x1 (both run under one BLAS thread, see
-    # nnwarp.sim.refine.one_blas_thread; the plain NNWarp step does not).
-    row["ms_per_step_iteration"] = (row["refined3_ms"] - row["refined1_ms"]) / 2.0
+    # The step iteration timed by the refiner itself (RefineInfo.seconds: its frames and
+    # iterations, without the step's set-up), over 20 steps of the x3 simulator.
+    per_iteration, state = [], sim.init_state()
+    for _ in range(20):
+        state = sim.step(state, forces)
+        done = sim.last_refine
+        if done.iterations:
+            per_iteration.append(done.seconds / done.iterations)
+    row["ms_per_step_iteration"] = 1e3 * float(np.median(per_iteration or [np.nan]))
     row["iteration_over_linear"] = row["ms_per_step_iteration"] / row["linear_ms"]
+    # The same from the frames, x3 - x1 over two (both run under one BLAS thread, see
+    # nnwarp.sim.refine.one_blas_thread): noisy where a step's set-up (a tangent
+    # assembly under the tangent damping) dominates the frame.
+    row["step_iteration_by_difference_ms"] = (row["refined3_ms"] - row["refined1_ms"]) / 2.0
     # Dynamics against full FEM.
     full = build_simulator("full", mesh, anchors, CompareConfig(**base))
     ref, _, _ = simulate(full, forces, frames)
@@ -157,8 +169,10 @@ def main() -> None:
                 f" by iteration (%): {curve}\n  linear {r['linear_ms']:.2f} ms, NNWarp"
                 f" {r['nnwarp_ms']:.2f} ms, refined x1 {r['refined1_ms']:.2f} ms, x3"
                 f" {r['refined3_ms']:.2f} ms; one step iteration {r['ms_per_step_iteration']:.2f}"
-                f" ms = {r['iteration_over_linear']:.2f} x a linear frame; one static iteration"
-                f" {r['static_ms_per_iteration']:.1f} ms\n  dynamics, mean error over"
+                f" ms = {r['iteration_over_linear']:.2f} x a linear frame (from the frames"
+                f" {r['step_iteration_by_difference_ms']:.2f} ms); one static iteration"
+                f" {r['static_iteration_ms']:.1f} ms ({r['static_ms_per_iteration']:.1f} ms with"
+                f" the starts and repair)\n  dynamics, mean error over"
                 f" {args.frames} frames: linear {100 * r['dynamic_linear']:.2f}%, NNWarp"
                 f" {100 * r['dynamic_nnwarp']:.2f}%, refined x3 {100 * r['dynamic_refined']:.3f}%",
                 flush=True,

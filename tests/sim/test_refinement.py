@@ -281,3 +281,22 @@ def test_the_secant_step_and_smoothed_frames_on_a_case_the_warp_roughens():
     bare = RefineOptions(10, secant=0.0, smooth=0)
     row = run_case(table, "-z", 0.25, methods=methods, refine=bare)
     assert row["methods"]["refined"]["error"] > 0.045
+
+
+def test_refine_info_times_the_iterations_without_the_callback(beam):
+    """`RefineInfo.seconds` is the iterations' wall time: positive, and without the time
+    spent in ``on_iteration`` (here 20 ms an iteration)."""
+    import time
+
+    mesh, anchors, material, f = beam
+    lin = LinearSimulator(mesh, anchors, E, NU)
+    u_lin = lin.static_solve(f)
+    solve = Refiner.static_solver(lin.K, lin.M, lin._static_factor.solve, 3.0)
+    refiner = Refiner(PhysicsCheck.for_body(ElasticBody(mesh, material, anchors)), solve)
+    t0 = time.perf_counter()
+    _, info = refiner.static(
+        {"linear": u_lin}, f, RefineOptions(5, tol=0.0), on_iteration=lambda u: time.sleep(0.02)
+    )
+    elapsed = time.perf_counter() - t0
+    assert info.iterations == 5
+    assert 0.0 < info.seconds < elapsed - 5 * 0.02 + 1e-3

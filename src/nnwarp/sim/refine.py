@@ -70,6 +70,7 @@ elements has a huge energy and is passed over for a safer start (other rules mea
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -184,6 +185,9 @@ class RefineInfo:
     energies : Phi at the start and after each iteration.
     evaluations : energy and force evaluations (line-search trials included).
     stalled : True when the line search found no decrease (the iterate is kept).
+    seconds : wall time of the iterations (the frames and every iteration, from the chosen
+        start on; the starts' evaluations and ``on_iteration`` excluded): an iteration's
+        cost, apart from a step's set-up.
     """
 
     start: str
@@ -192,6 +196,7 @@ class RefineInfo:
     energies: list[float] = field(default_factory=list)
     evaluations: int = 0
     stalled: bool = False
+    seconds: float = 0.0
 
 
 def polar_newton(F: np.ndarray, iterations: int = 4) -> np.ndarray:
@@ -490,6 +495,7 @@ class Refiner:
             raise ParameterError("refine: no start has a finite energy")
         x, e, g, name = best
         info = RefineInfo(start=name, energies=[e], residuals=[float(np.linalg.norm(g)) / scale])
+        began, outside = time.perf_counter(), 0.0  # outside: on_iteration's time
         pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] = []  # s, y, H0 y, 1/s.y
         R = None
         step: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # s, y, z before it
@@ -547,7 +553,10 @@ class Refiner:
             info.energies.append(e)
             info.residuals.append(float(np.linalg.norm(g)) / scale)
             if on_iteration is not None:
+                t = time.perf_counter()
                 on_iteration(asm.expand(x))
+                outside += time.perf_counter() - t
+        info.seconds = time.perf_counter() - began - outside
         info.evaluations = phi.evaluations
         self.last = info
         return asm.expand(x), info
