@@ -496,6 +496,8 @@ class Refiner:
         x, e, g, name = best
         info = RefineInfo(start=name, energies=[e], residuals=[float(np.linalg.norm(g)) / scale])
         began, outside = time.perf_counter(), 0.0  # outside: on_iteration's time
+        # a static problem's smoothed frames and secant step (a time step takes neither)
+        smooth, secant = (options.smooth, options.secant) if b is None else (0, 0.0)
         pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] = []  # s, y, H0 y, 1/s.y
         R = None
         step: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # s, y, z before it
@@ -503,7 +505,6 @@ class Refiner:
             if info.residuals[-1] <= options.tol:
                 break
             if options.rotate and R is None:  # the start's frames, kept: a constant H0
-                smooth = options.smooth if b is None else 0
                 R = self.frames.rotations(phi.deformation_gradients(x), smooth)
             z = self._precondition(g, R, solve)  # the iteration's one solve
             if step is not None:
@@ -536,7 +537,6 @@ class Refiner:
                 if not slope < 0.0:
                     info.stalled = True
                     break
-            secant = options.secant if b is None else 0.0  # static problems only
             accepted = self._line_search(x, e, d, slope, f, b, secant)
             if accepted is None and pairs:  # the memory misleads: retry with H0 alone
                 pairs.clear()
