@@ -36,9 +36,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnwarp.compiled import njit, numba
+from nnwarp import compiled
 
-_njit = njit(cache=True, nogil=True)
+_jit = compiled.jit(cache=True, nogil=True)
 
 __all__ = [
     "available",
@@ -50,7 +50,7 @@ __all__ = [
 
 def available() -> bool:
     """Whether numba is installed, so that the kernels of this module run compiled."""
-    return numba is not None
+    return compiled.available()
 
 
 def _kernel(
@@ -119,7 +119,7 @@ def _kernel(
     return energy
 
 
-_compiled = _njit(_kernel) if _njit is not None else None
+_compiled = _jit(_kernel) if available() else None
 
 
 def neo_hookean_energy_forces(
@@ -168,6 +168,7 @@ def neo_hookean_energy_forces(
 PSD_TOL = 1e-12
 
 
+@_jit
 def _volume_derivatives(J: float, mu: float, lam: float, j_min: float) -> tuple[float, float]:
     """h'(J), h''(J) of the volume term, Taylor-continued below j_min (as `NeoHookean`)."""
     safe = J if J > j_min else j_min
@@ -179,6 +180,7 @@ def _volume_derivatives(J: float, mu: float, lam: float, j_min: float) -> tuple[
     return dh, d2h
 
 
+@_jit
 def _deformation_and_cofactor(
     u: np.ndarray, tets: np.ndarray, grads: np.ndarray, e: int, F: np.ndarray, C: np.ndarray
 ) -> float:
@@ -200,6 +202,7 @@ def _deformation_and_cofactor(
     return F[0, 0] * C[0, 0] + F[0, 1] * C[0, 1] + F[0, 2] * C[0, 2]
 
 
+@_jit
 def _sym_eig3(A: np.ndarray, w: np.ndarray, Q: np.ndarray) -> None:
     """Eigendecomposition A = Q diag(w) Q^T of a symmetric A (3,3), overwritten.
 
@@ -242,6 +245,7 @@ def _sym_eig3(A: np.ndarray, w: np.ndarray, Q: np.ndarray) -> None:
         w[r] = A[r, r]
 
 
+@_jit
 def _svd3(F: np.ndarray, U: np.ndarray, sigma: np.ndarray, V: np.ndarray, S: np.ndarray) -> None:
     """F (3,3) = U diag(sigma) V^T with det U = det V = 1 (sigma_3 < 0 when det F < 0).
 
@@ -303,6 +307,7 @@ def _svd3(F: np.ndarray, U: np.ndarray, sigma: np.ndarray, V: np.ndarray, S: np.
         sigma[c] = U[0, c] * S[0, c] + U[1, c] * S[1, c] + U[2, c] * S[2, c]
 
 
+@_jit
 def _tangent_eigensystem(
     F: np.ndarray,
     mu: float,
@@ -361,6 +366,7 @@ def _tangent_eigensystem(
                 M[6 + m, r, c] = t
 
 
+@_jit
 def _projected_element(
     lam: np.ndarray,
     M: np.ndarray,
@@ -397,6 +403,7 @@ def _projected_element(
             H[c, r] = H[r, c]
 
 
+@_jit
 def _closed_form(
     F: np.ndarray,
     C: np.ndarray,
@@ -496,17 +503,7 @@ def _stiffness_kernel(
     return projected
 
 
-if _njit is not None:
-    _volume_derivatives = _njit(_volume_derivatives)
-    _deformation_and_cofactor = _njit(_deformation_and_cofactor)
-    _sym_eig3 = _njit(_sym_eig3)
-    _svd3 = _njit(_svd3)
-    _tangent_eigensystem = _njit(_tangent_eigensystem)
-    _projected_element = _njit(_projected_element)
-    _closed_form = _njit(_closed_form)
-    _stiffness_compiled = _njit(_stiffness_kernel)
-else:  # pragma: no cover
-    _stiffness_compiled = None
+_stiffness_compiled = _jit(_stiffness_kernel) if available() else None
 
 
 def neo_hookean_stiffness(
@@ -579,7 +576,7 @@ def _eigensystem_batch(
                     vecs[e, 3 * r + c, k] = M[k, r, c]
 
 
-_eigensystem_compiled = _njit(_eigensystem_batch) if _njit is not None else None
+_eigensystem_compiled = _jit(_eigensystem_batch) if available() else None
 
 
 def neo_hookean_tangent_eigensystem(

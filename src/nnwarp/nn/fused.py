@@ -52,12 +52,12 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.compiled import njit, numba, prange
+from nnwarp import compiled
+from nnwarp.compiled import numba
 from nnwarp.errors import ParameterError
 from nnwarp.kernel_choice import KernelChoice
 from nnwarp.nn.features import N_FEATURES, ZERO_TOL
@@ -66,9 +66,9 @@ from nnwarp.nn.rotation import RODRIGUES_TAYLOR_ANGLE
 from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame, relative_outputs
 
 _options = dict(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
-_njit = njit(**_options)
-_njit_parallel = njit(parallel=True, **_options)
-_prange = prange
+_jit = compiled.jit(**_options)
+_jit_parallel = compiled.jit(parallel=True, **_options)
+_prange = compiled.prange
 
 __all__ = ["CurlStencil", "FusedWarp", "KernelChoice", "available", "curl", "rotate_by_curl"]
 
@@ -113,13 +113,7 @@ _TANH, _TANH_RATIONAL, _RELU = 0, 1, 2
 
 def available() -> bool:
     """Whether numba is installed, so that the kernels of this module run compiled."""
-    return numba is not None
-
-
-def _jit(fn: Callable) -> Callable:
-    """`fn` compiled by numba when it is installed, else `fn` itself (the fallback runs
-    the same code in Python, for tests of the logic only: it is slow)."""
-    return _njit(fn) if _njit is not None else fn
+    return compiled.available()
 
 
 # -- kernels -----------------------------------------------------------------------
@@ -184,6 +178,7 @@ def _rotate_kernel(
         _rotate_node(i, w, f, sign, taylor, out)
 
 
+@_jit_parallel
 def _rotate_kernel_parallel(
     w: np.ndarray, f: np.ndarray, sign: float, taylor: float, out: np.ndarray
 ) -> None:
@@ -491,6 +486,7 @@ def _warp_kernel(
     )  # fmt: skip
 
 
+@_jit_parallel
 def _warp_kernel_parallel(
     indptr: np.ndarray,
     indices: np.ndarray,
@@ -536,11 +532,6 @@ def _warp_kernel_parallel(
             w,
             flags,
         )
-
-
-if _njit_parallel is not None:
-    _warp_kernel_parallel = _njit_parallel(_warp_kernel_parallel)
-    _rotate_kernel_parallel = _njit_parallel(_rotate_kernel_parallel)
 
 
 # -- the operators ------------------------------------------------------------------

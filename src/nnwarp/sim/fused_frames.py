@@ -37,17 +37,15 @@ them without numba).
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.compiled import njit, numba
+from nnwarp import compiled
 from nnwarp.errors import ParameterError
 
 # error_model="numpy": a division by zero gives inf, as numpy's does, and lets the loops
 # vectorize; no fastmath, so that no multiply-add is contracted.
-_njit = njit(cache=True, nogil=True, error_model="numpy")
+_jit = compiled.jit(cache=True, nogil=True, error_model="numpy")
 
 __all__ = [
     "BLOCK",
@@ -69,12 +67,7 @@ DET_FLOOR = 1e-300
 
 def available() -> bool:
     """Whether numba is installed, so that the kernels of this module run compiled."""
-    return numba is not None
-
-
-def _jit(fn: Callable) -> Callable:
-    """`fn` compiled by numba when it is installed, else `fn` itself."""
-    return _njit(fn) if _njit is not None else fn
+    return compiled.available()
 
 
 @_jit

@@ -26,29 +26,23 @@ keep the numpy path otherwise.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.compiled import njit, numba
+from nnwarp import compiled
 from nnwarp.errors import ParameterError
 
-_njit = njit(cache=True, nogil=True, error_model="numpy")
+_jit = compiled.jit(cache=True, nogil=True, error_model="numpy")
 
 __all__ = ["ImplicitEulerKernels", "available", "free_mass_norm", "mass_norms", "same_values"]
 
 
 def available() -> bool:
     """Whether numba is installed, so that the kernels of this module run compiled."""
-    return numba is not None
+    return compiled.available()
 
 
-def _jit(fn: Callable) -> Callable:
-    """`fn` compiled by numba when it is installed, else `fn` itself."""
-    return _njit(fn) if _njit is not None else fn
-
-
+@_jit
 def _same_values_kernel(x: np.ndarray, y: np.ndarray) -> bool:
     # differences counted over blocks of 256 (a loop that vectorizes), stopping after
     # the first block with one: an exit per entry would not vectorize (3 x slower)
@@ -62,9 +56,6 @@ def _same_values_kernel(x: np.ndarray, y: np.ndarray) -> bool:
     return True
 
 
-_same_values_kernel = _jit(_same_values_kernel)
-
-
 def same_values(x: np.ndarray, y: np.ndarray) -> bool:
     """Whether two float64 arrays have one shape and equal entries (``np.array_equal``)
     in one compiled pass that stops in the block of the first difference, without
@@ -74,13 +65,15 @@ def same_values(x: np.ndarray, y: np.ndarray) -> bool:
     x, y = np.asarray(x), np.asarray(y)
     if x.shape != y.shape:
         return False
-    if numba is None or x.dtype != np.float64 or y.dtype != np.float64:
+    if not compiled.available() or x.dtype != np.float64 or y.dtype != np.float64:
         return bool(np.array_equal(x, y))
     return bool(_same_values_kernel(np.ravel(x), np.ravel(y)))
 
 
 # the sums of `mass_norms` may be reassociated (so that they vectorize)
-_njit_sums = njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"})
+_jit_sums = compiled.jit(
+    cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"}
+)
 
 
 @_jit
@@ -204,6 +197,7 @@ def _advance_kernel(
         acc[d] = 0.0
 
 
+@_jit_sums
 def _mass_norms_kernel(
     m: np.ndarray,
     a1: np.ndarray,
@@ -228,20 +222,13 @@ def _mass_norms_kernel(
     return s_a, s_u, s_v0, s_v1
 
 
-if _njit_sums is not None:
-    _mass_norms_kernel = _njit_sums(_mass_norms_kernel)
-
-
+@_jit_sums
 def _free_mass_norm_kernel(free: np.ndarray, m: np.ndarray, x: np.ndarray) -> float:
     s = 0.0
     for p in range(free.shape[0]):
         y = x[free[p]]
         s += m[p] * y * y
     return s
-
-
-if _njit_sums is not None:
-    _free_mass_norm_kernel = _njit_sums(_free_mass_norm_kernel)
 
 
 def free_mass_norm(free: np.ndarray, m: np.ndarray, x: np.ndarray) -> float:

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nnwarp.compiled import njit
+from nnwarp import compiled
 from nnwarp.errors import ParameterError, SimulationError
 from nnwarp.sim.recording import FrameWriter
 from nnwarp.sim.simulator import Simulator
@@ -117,8 +117,9 @@ def _frame_sums(
     return poison == 0.0, worst, node, w
 
 
-_compile = njit(cache=True, nogil=True)  # None without numba
-_frame_sums_compiled = None if _compile is None else _compile(_frame_sums)
+_frame_sums_compiled = (
+    compiled.jit(cache=True, nogil=True)(_frame_sums) if compiled.available() else None
+)
 
 
 def _first_bad(a: np.ndarray) -> int:

@@ -53,15 +53,16 @@ from collections.abc import Callable
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.compiled import njit, numba, prange
+from nnwarp import compiled
+from nnwarp.compiled import prange
 from nnwarp.errors import FactorizationError
 from nnwarp.kernel_choice import KernelChoice
 
 # fastmath's reassociation lets the dot products of the sweeps vectorize; the solution
 # then differs from CHOLMOD's by round-off only (1e-15 relative on the dragon)
 _options = dict(cache=True, nogil=True, error_model="numpy", fastmath=True)
-_njit = njit(**_options)
-_njit_parallel = njit(parallel=True, **_options)
+_jit = compiled.jit(**_options)
+_jit_parallel = compiled.jit(parallel=True, **_options)
 
 __all__ = ["SupernodalSolve", "available", "check_dtype", "split_tree"]
 
@@ -71,15 +72,7 @@ THREADS = 2
 
 def available() -> bool:
     """Whether the compiled solves can run here (numba is importable)."""
-    return numba is not None
-
-
-def _jit(fn):  # noqa: ANN001, ANN202 - a decorator
-    return _njit(fn) if _njit is not None else fn
-
-
-def _jit_parallel(fn):  # noqa: ANN001, ANN202 - a decorator
-    return _njit_parallel(fn) if _njit_parallel is not None else fn
+    return compiled.available()
 
 
 @_jit

@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from nnwarp.compiled import njit, numba
+from nnwarp import compiled
 
-_njit = njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+# compiled where numba is installed (the simulator then calls the kernels), else plain
+# Python (unused: the simulator takes its numpy path)
+_jit = compiled.jit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 
 __all__ = [
     "INTERFACE_RCOND",
@@ -36,16 +38,10 @@ INTERFACE_RCOND = 1e-10
 
 def available() -> bool:
     """Whether the kernels are compiled (numba is importable)."""
-    return numba is not None
+    return compiled.available()
 
 
-def _compiled(fn):  # noqa: ANN001, ANN202 - a decorator
-    """`fn` compiled by numba when it is installed (the simulator then calls it), else
-    `fn` itself (unused: the simulator takes its numpy path)."""
-    return _njit(fn) if _njit is not None else fn
-
-
-@_compiled
+@_jit
 def frame_forces(
     forces, copy_of, share, interface, bounds, rotation, a, A, B, mass, rest_offset, u, v,
     f_ext, f_local, acc,
@@ -91,7 +87,7 @@ def frame_forces(
             f_local[i3 + 2] = (w0 * R02 + w1 * R12 + w2 * R22) - m * c2
 
 
-@_compiled
+@_jit
 def carried_forces(acc, nodes, offsets, T, M6, f_local):
     """The carried masses' share of `SubstructuredSimulator.local_forces`: per carried child
     i, on its parent's copies ``nodes[offsets[i]:offsets[i + 1]]`` (j of them),
@@ -117,7 +113,7 @@ def carried_forces(acc, nodes, offsets, T, M6, f_local):
                 f_local[n, c] -= t
 
 
-@_compiled
+@_jit
 def to_world(x_local, bounds, rotation, origin, owner_copy, X, x, u):
     """`SubstructuredSimulator.place`'s last pass: stacked node i of frame k (the nodes
     ``bounds[k, 0] <= i < bounds[k, 1]``) at ``x_i = origin_k + R_k x_local_i`` (N,3), and
@@ -140,7 +136,7 @@ def to_world(x_local, bounds, rotation, origin, owner_copy, X, x, u):
         u[g, 2] = x[j, 2] - X[g, 2]
 
 
-@_compiled
+@_jit
 def fit_frames(x_local, children, parent, nodes, G, offsets, rotation, origin):
     """`SubstructuredSimulator.place`'s frames: child ``children[i]`` (root first) fitted
     to its patch ``nodes[offsets[i]:offsets[i + 1]]`` of its parent ``parent[i]``, placed
@@ -182,7 +178,7 @@ def fit_frames(x_local, children, parent, nodes, G, offsets, rotation, origin):
         rotation[k] = U @ Vt
 
 
-@_compiled
+@_jit
 def interface_loads(forces, x, bounds, order, parent, children, nodes, offsets, w, out):
     """`SubstructuredSimulator.interface_forces`: the (N,3) forces' resultant F and moment M
     (about the world origin) per domain k (the stacked nodes ``bounds[k, 0] <= i <
@@ -247,7 +243,7 @@ def interface_loads(forces, x, bounds, order, parent, children, nodes, offsets, 
             out[n, 2] += w[j] * (F2 + (o0 * r1 - o1 * r0))
 
 
-@_compiled
+@_jit
 def rates(u, u_before, v_before, dt, v, acc):
     """Backward differences of the (n,3) world displacements: ``v = (u - u_before) / dt``
     and ``acc = (v - v_before) / dt``, written into v and acc (flat, so that the loop
