@@ -158,6 +158,7 @@ def test_help_in_a_subprocess(tmp_path):
 
 
 TETRAHEDRALIZE = ["mesh", "tetrahedralize", "s.obj", "o.vtu"]
+SMALL_COMPARE = ["compare", "beam", "--resolution", "6,1,1", "--methods", "linear", "--frames", "1"]
 
 
 @pytest.mark.parametrize(
@@ -178,6 +179,15 @@ TETRAHEDRALIZE = ["mesh", "tetrahedralize", "s.obj", "o.vtu"]
         ),
         (["compare", "beam", "--static", "--frames", "50"], "--frames is the length of a run"),
         (["compare", "beam", "--timing-frames", "5"], "--timing-frames is --static's"),
+        (  # solved to inf, then "force_scale must be finite and >= 0, got inf"
+            [*SMALL_COMPARE, "--gravity", "0,-1e300,0"],
+            "--gravity must be at most 1e+30 m/s^2 in length",
+        ),
+        ([*SMALL_COMPARE, "--density", "1e300"], "--density must be at most 1e+30 kg/m^3"),
+        (  # density g overflowed to inf
+            [*SMALL_COMPARE, "--density", "1e200", "--gravity", "0,-1e200,0"],
+            "--gravity must be at most 1e+30 m/s^2 in length",
+        ),
         (
             ["data", "generate", "--out", "ds", "--dask-scheduler", "tcp://h:1", "--workers", "2"],
             "--workers counts local processes: with --dask-scheduler",
@@ -439,6 +449,30 @@ def test_train_refuses_a_dataset_given_twice_and_says_where_an_interrupt_left_it
 def test_options_of_another_mode_are_refused(args, message, capsys):
     assert main(args) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "mode",
+    [["--frames", "2"], ["--static", "--timing-frames", "1"], ["--static", "--net", "auto"]],
+    ids=["run", "static", "static-auto"],
+)
+def test_two_workers_on_one_domain_name_the_option_before_any_method_runs(tmp_path, capsys, mode):
+    """The other methods ran first, then it stopped with "two workers need at least two
+    domains", naming neither --workers nor --domains."""
+    from nnwarp.mesh.io import write_domains
+    from nnwarp.mesh.load import load_mesh
+
+    mesh, _ = load_mesh("beam", resolution=(6, 1, 1))
+    path = tmp_path / "one.domains.txt"
+    write_domains(path, np.zeros(mesh.n_tets, dtype=np.int64))
+    args = ["compare", "beam", "--resolution", "6,1,1", "--methods", "linear", "--quiet"]
+    assert main([*args, "--domains", str(path), "--workers", "2", *mode]) == 2
+    out, err = capsys.readouterr()
+    assert (
+        f"--workers 2 steps the substructured row's domains split over two processes, and"
+        f" --domains {path} gives 1 domain; give --workers 1 or domains with at least two"
+    ) in err, err
+    assert "| linear |" not in out and "Stopped by an error" not in out, out
 
 
 def test_a_shipped_net_is_named_in_every_net_option_and_in_a_scene(tmp_path, monkeypatch, capsys):

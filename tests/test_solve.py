@@ -299,6 +299,26 @@ def test_solve_refuses_domains_with_another_method_before_any_work(tmp_path: Pat
             "[material]\nyoung = 1e308\n",
             "[material] E (Young's modulus) must be at most 1e+30 Pa",
         ),
+        (  # solved to max |u| inf and a NaN residual, "converged"
+            "[material]\ndensity = 1e300\n",
+            "[material] density must be at most 1e+30 kg/m^3",
+        ),
+        (  # likewise
+            "[[forces]]\ntype = 'gravity'\ng = [0, -1e300, 0]\n",
+            "[[forces]] #1 g must be at most 1e+30 m/s^2 in length",
+        ),
+        (  # density g overflowed: "force on node 0 is not finite: [0.0, -inf, 0.0]"
+            "[material]\ndensity = 1e200\n[[forces]]\ntype = 'gravity'\ng = [0, -1e200, 0]\n",
+            "[material] density must be at most 1e+30 kg/m^3",
+        ),
+        (  # solved to max |u| inf
+            "[[forces]]\ntype = 'point'\nnear = [0, 0, 0]\nforce = [0, 1e300, 0]\n",
+            "[[forces]] #1 force must be at most 1e+30 N in length",
+        ),
+        (  # in a body's own loads too
+            "[[bodies]]\n[[bodies.forces]]\ntype = 'gravity'\ng = [1e300, 0, 0]\n",
+            "[[forces]] #1 g must be at most 1e+30 m/s^2 in length",
+        ),
     ],
 )
 def test_bad_scene_values_are_refused_when_read(tmp_path: Path, text: str, key: str) -> None:
@@ -413,6 +433,24 @@ def test_an_anchor_file_holding_every_node_names_the_key(tmp_path: Path) -> None
         f"{path}: [mesh] anchors: anchor file {tmp_path / 'all.txt'} lists every DOF of all"
         f" {n} nodes; nothing would be free"
     )
+
+
+@pytest.mark.parametrize(
+    ("method", "text"),
+    [(None, ""), ("auto", ""), ("nnwarp", "[method]\nname = 'linear'\n")],
+)
+def test_solve_names_a_zero_gravity_for_nnwarp(tmp_path: Path, capsys, method, text) -> None:
+    """It was "gravity g must be a finite non-zero 3-vector, got [0.0, 0.0, 0.0]" (from
+    NNWarp's features), naming neither the scene file nor the key."""
+    path = tmp_path / "s.toml"
+    path.write_text(f"[mesh]\n{CELLS}{text}[[forces]]\ntype = 'gravity'\ng = [0, 0, 0]\n")
+    key = f"{path}: [[forces]] #1 g: NNWarp's features (method 'nnwarp') take the direction"
+    with pytest.raises(ParameterError) as info:
+        solve_scene(Scene.from_toml(path), method, tmp_path / "out")
+    assert str(info.value).startswith(key), info.value
+    args = [] if method is None else ["--method", method]
+    assert main(["solve", str(path), *args, "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    assert f"nnwarp: error: {key}" in capsys.readouterr().err
 
 
 def test_zero_gravity_is_no_error_for_a_method_without_features(tmp_path: Path) -> None:

@@ -626,6 +626,7 @@ def _compare(args: argparse.Namespace) -> int:
         to_json,
         write_outputs,
     )
+    from nnwarp.fem.materials import check_density, check_gravity
     from nnwarp.mesh.load import load_constrained
     from nnwarp.nn.nets import load_net_by_name_or_path
 
@@ -641,6 +642,8 @@ def _compare(args: argparse.Namespace) -> int:
     if not args.static and args.timing_frames is not None:
         raise ParameterError("--timing-frames is --static's: give --static, or --frames")
     gravity = _floats(args.gravity or ",".join(map(str, defaults.GRAVITY)), 3, "--gravity")
+    check_gravity(gravity, "--gravity")  # huge ones overflowed the forces, naming neither
+    check_density(args.density, "--density")
     if args.direction is None and args.magnitude != 1.0:
         raise ParameterError("--magnitude scales the --direction body force: give --direction")
     if not (math.isfinite(args.magnitude) and args.magnitude > 0):

@@ -39,7 +39,7 @@ from nnwarp.fem.loads import (
     Traction,
     surface_faces,
 )
-from nnwarp.fem.materials import material_by_name
+from nnwarp.fem.materials import check_density, check_force, check_gravity, material_by_name
 from nnwarp.files import prepare_output_folder
 from nnwarp.mesh.anchors import (
     anchors_nearest,
@@ -625,6 +625,7 @@ def _material(d: dict[str, Any], where: str) -> MaterialSpec:
         poisson=_number(d, "poisson", MaterialSpec.poisson, w),
         density=_number(d, "density", MaterialSpec.density, w, positive=True),
     )
+    check_density(spec.density, f"{w}density")
     try:
         material_by_name(spec.model, spec.young, spec.poisson)
     except ParameterError as exc:
@@ -708,6 +709,7 @@ def _forces(entries: Any, where: str) -> tuple[ForceSpec, ...]:
         p: dict[str, Any] = {}
         if kind == "gravity":
             p["g"] = list(_vector(e.get("g", [0.0, -9.81, 0.0]), 3, w, "g"))
+            check_gravity(p["g"], f"{w}g")
         elif kind == "directional":
             if "direction" not in e:
                 raise ParameterError(f"{w}directional force needs direction = [x, y, z]")
@@ -751,6 +753,7 @@ def _forces(entries: Any, where: str) -> tuple[ForceSpec, ...]:
             if "force" not in e:
                 raise ParameterError(f"{w}point force needs force = [x, y, z]")
             p["force"] = list(_vector(e["force"], 3, w, "force"))
+            check_force(p["force"], f"{w}force")
         out.append(ForceSpec(kind, p))
     return tuple(out)
 
@@ -1179,7 +1182,7 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
     if scene.mesh.domains not in (None, "auto", "generator"):
         _domains_file(scene)  # before the mesh is read
     setup = scene_setup(scene)
-    _check_anchored(scene, setup)
+    check_anchored(scene, setup)
     colliders: list[Collider] = []
     if scene.colliders:  # refused, read and checked before any simulator is built
         where = f"{scene.source}: " if scene.source is not None else ""
@@ -1242,7 +1245,7 @@ def _body_setup(scene: Scene, b: BodySpec, label: str) -> tuple[Scene, Setup]:
     )  # fmt: skip
     try:
         setup = scene_setup(one, b)
-        _check_anchored(one, setup, "[[forces]]" if b.forces is None else "[[bodies.forces]]")
+        check_anchored(one, setup, "[[forces]]" if b.forces is None else "[[bodies.forces]]")
         return one, setup
     except ParameterError as exc:  # (the scene file named once, in the label)
         where = f"{scene.source}: " if scene.source is not None else ""
@@ -1265,13 +1268,17 @@ ANCHORED_METHODS = ("nnwarp", "rotated")
 """The methods whose features measure the distance to fully anchored nodes."""
 
 
-def _check_anchored(scene: Scene, setup: Setup, table: str = "[[forces]]") -> None:
+def check_anchored(
+    scene: Scene, setup: Setup, table: str = "[[forces]]", method: str | None = None
+) -> None:
     """Refuse NNWarp (or ``rotated``) where its features are undefined before it is
     built, naming the scene file and the key (the simulator's own error named ``[method]
     name``): a body with no fully anchored node (``[mesh] anchors``), or a zero gravity
     as the first body force, whose direction they take (``[[forces]] #k g``; ``table``:
-    the entries' table)."""
-    if scene.method.name not in ANCHORED_METHODS:
+    the entries' table). ``method``: the method run, default the scene's ``[method]
+    name`` (``nnwarp solve --method`` runs another)."""
+    name = scene.method.name if method is None else method
+    if name not in ANCHORED_METHODS:
         return
     where = f"{scene.source}: " if scene.source is not None else ""
     for i, load in enumerate(setup.loads):  # `Setup.feature_field`'s choice
@@ -1279,7 +1286,7 @@ def _check_anchored(scene: Scene, setup: Setup, table: str = "[[forces]]") -> No
             if isinstance(load, Gravity) and not any(load.g):
                 raise ParameterError(
                     f"{where}{table} #{i + 1} g: NNWarp's features (method"
-                    f" {scene.method.name!r}) take the direction of the first body force, and"
+                    f" {name!r}) take the direction of the first body force, and"
                     f" g = {list(load.g)} has none; give a non-zero g or drop the entry"
                 )
             break
@@ -1293,7 +1300,7 @@ def _check_anchored(scene: Scene, setup: Setup, table: str = "[[forces]]") -> No
     else:
         has = "no anchors"
     raise ParameterError(
-        f"{where}[mesh] anchors: NNWarp's features (method {scene.method.name!r}) measure the"
+        f"{where}[mesh] anchors: NNWarp's features (method {name!r}) measure the"
         f" distance to fully anchored nodes, and {setup.mesh.name} has {has}; give [mesh]"
         " anchors (a condition like 'x < 1e-9' or an anchor DOF file), or use another"
         " method (linear, corotational, full)"

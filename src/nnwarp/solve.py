@@ -39,7 +39,14 @@ from nnwarp.errors import NNWarpError, ParameterError
 from nnwarp.fem.stress import cauchy_stress, green_strain, nodal_average, von_mises
 from nnwarp.files import atomic_write_with, prepare_output_folder
 from nnwarp.mesh.tetmesh import TetMesh
-from nnwarp.scene import Scene, scene_domains, scene_net, scene_setup, substructured_simulator
+from nnwarp.scene import (
+    Scene,
+    check_anchored,
+    scene_domains,
+    scene_net,
+    scene_setup,
+    substructured_simulator,
+)
 from nnwarp.sim.registry import build, parse_methods
 from nnwarp.sim.residual import Residual, setup_check
 from nnwarp.sim.simulator import BuildOptions
@@ -148,6 +155,7 @@ def solve_scene(
         "[output] folder (--out)",
     )
     setup = scene_setup(scene)
+    check_anchored(scene, setup, method=name)  # NNWarp's features: anchors, gravity's direction
     net = None
     if name in ("nnwarp", "rotated") and scene.method.net != "shipped":
         net = scene_net(scene)

@@ -251,15 +251,25 @@ SETTLE = CHOICE_SETTLE
 dynamics; its equilibrium does not depend on it)."""
 
 
-def comparison_domains(mesh: TetMesh, anchors: np.ndarray, spec: str) -> Domains:
-    """The substructuring `Domains` of a comparison: a domains file or "auto" (CoACD)."""
+def comparison_domains(mesh: TetMesh, anchors: np.ndarray, spec: str, workers: int = 1) -> Domains:
+    """The substructuring `Domains` of a comparison: a domains file or "auto" (CoACD);
+    with ``workers`` 2 (``--workers 2``) at least two of them, else a `ParameterError`
+    naming the option."""
     if spec == "auto":
         from nnwarp.substructure.decompose import decompose  # needs coacd
 
-        return Domains.from_labels(mesh, decompose(mesh, anchors=anchors), anchors)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the authors' files have a few stray tets
-        return Domains.from_file(mesh, spec, anchors)
+        domains = Domains.from_labels(mesh, decompose(mesh, anchors=anchors), anchors)
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the authors' files have a few stray tets
+            domains = Domains.from_file(mesh, spec, anchors)
+    if workers == 2 and domains.n_domains < 2:
+        raise ParameterError(
+            "--workers 2 steps the substructured row's domains split over two processes, and"
+            f" --domains {spec} gives {domains.n_domains} domain; give --workers 1 or domains"
+            " with at least two"
+        )
+    return domains
 
 
 def build_simulator(
@@ -287,7 +297,7 @@ def build_simulator(
             raise ParameterError("the substructured row needs domains (--domains FILE|auto)")
         if config.static:
             setup = Setup(setup.body, SETTLE, setup.loads)
-        domains = comparison_domains(mesh, anchors, config.domains)
+        domains = comparison_domains(mesh, anchors, config.domains, config.workers)
         return build_substructured(setup, config.options(net), domains, config.workers)
     return build(method, setup, config.options(net, progress))
 
@@ -401,6 +411,8 @@ def run_comparison(
     order = ["full"] + [m for m in methods if m != "full"]
     if substructured:
         order.append(SUBSTRUCTURED)
+    if substructured and config.workers == 2 and config.domains not in (None, "auto"):
+        comparison_domains(mesh, anchors, config.domains, 2)  # refused before any row runs
     setup = config.setup(mesh, anchors)
     forces = setup.forces()
     auto = isinstance(net, str) and net == "auto"
@@ -546,7 +558,7 @@ def _choose(
         raise ParameterError("the substructured row needs domains (--domains FILE|auto)")
     spec = config.domains or config.choice_domains
     if config.static and spec is not None:
-        domains = comparison_domains(mesh, anchors, spec)
+        domains = comparison_domains(mesh, anchors, spec, config.workers)
     choice = choose_static(
         setup,
         forces,

@@ -95,6 +95,9 @@ from nnwarp.errors import ParameterError
 
 __all__ = [
     "MATERIAL_NAMES",
+    "MAX_DENSITY",
+    "MAX_FORCE",
+    "MAX_GRAVITY",
     "MAX_YOUNG",
     "Corotational",
     "LinearElastic",
@@ -102,6 +105,9 @@ __all__ = [
     "NeoHookean",
     "StVK",
     "StableNeoHookean",
+    "check_density",
+    "check_force",
+    "check_gravity",
     "lame_parameters",
     "material_by_name",
     "material_class",
@@ -130,6 +136,50 @@ MAX_YOUNG = 1e30
 """The largest Young's modulus taken (Pa): no material is stiffer than ~1e12 Pa, so this
 leaves room for any unit system, while near 1e300 the stiffness matrix overflows float64
 (its Cholesky factorization then failed on a NaN pivot, naming no parameter)."""
+
+# The loads' bounds, likewise far above any physical case: near 1e300 the nodal forces
+# (density |g| V, or a point force) overflow float64, and the solves gave inf or NaN
+# displacements (still "converged") or "force on node 0 is not finite". With both below
+# 1e30, gravity's body force density |g| stays below 1e60, far from float64's 1.8e308.
+MAX_DENSITY = 1e30
+"""The largest mass density taken (kg/m^3): nothing is denser than ~5e17 kg/m^3 (a
+neutron star; osmium 2.3e4), so this leaves room for any unit system."""
+
+MAX_GRAVITY = 1e30
+"""The largest gravity taken, |g| (m/s^2): none is stronger than ~1e12 m/s^2 (at a
+neutron star's surface; the Earth's 9.81)."""
+
+MAX_FORCE = 1e30
+"""The largest point force taken, |f| (N): the Sun pulls the whole Earth with ~4e22 N."""
+
+
+def check_density(rho: float, name: str = "density") -> None:
+    """Refuse a density above `MAX_DENSITY`, naming ``name`` (a scene key or option)."""
+    _at_most(rho, MAX_DENSITY, name, "kg/m^3", "nothing is denser than ~5e17 kg/m^3")
+
+
+def check_gravity(g: ArrayLike, name: str = "gravity g") -> None:
+    """Refuse a gravity vector longer than `MAX_GRAVITY`, naming ``name``."""
+    _at_most(g, MAX_GRAVITY, name, "m/s^2", "no gravity is stronger than ~1e12 m/s^2")
+
+
+def check_force(f: ArrayLike, name: str = "point force") -> None:
+    """Refuse a point force longer than `MAX_FORCE`, naming ``name``."""
+    _at_most(f, MAX_FORCE, name, "N", "the Sun pulls the Earth with ~4e22 N")
+
+
+def _at_most(value: ArrayLike, limit: float, name: str, unit: str, why: str) -> None:
+    """`check_density`'s, `check_gravity`'s and `check_force`'s check: a number by its
+    size, a vector by its length; the message names ``name`` and the bound."""
+    v = np.asarray(value, dtype=np.float64)
+    if not np.all(np.isfinite(v)):
+        raise ParameterError(f"{name} must be finite, got {v.tolist()}")
+    size = math.hypot(*v.ravel())  # no overflow on the way: (1e300, 1e300) has length 1.4e300
+    if size > limit:
+        raise ParameterError(
+            f"{name} must be at most {limit:g} {unit}{' in length' if v.ndim else ''} ({why};"
+            f" near 1e300 the forces overflow float64), got {size:g}"
+        )
 
 
 def _finite_float(value: object, name: str) -> float:
