@@ -90,6 +90,23 @@ def test_static_refinement_converges_to_full_fem(beam):
     assert start > 0.2  # a large deformation: linear is far off
     assert np.linalg.norm(u - u_full) / scale < 1e-5
     assert info.residuals[-1] <= 1e-6  # at round-off the line search stops (stalled)
+
+
+def test_a_line_search_at_round_off_gives_up_instead_of_halving_twenty_times(beam):
+    # tol = 0 runs into round-off: the Armijo test then flips on rounding. Before the
+    # ROUND_OFF stop the beam took 60 iterations and 216 evaluations, most of them
+    # halvings of the last line searches; now 53 and 74, as close to full FEM.
+    mesh, anchors, _, f = beam
+    body = ElasticBody(mesh, NeoHookean.from_young_poisson(1000.0, NU), anchors)
+    u_full, _ = solve_static(body, f, load_steps=4)
+    lin = LinearSimulator(mesh, anchors, 1000.0, NU)
+    u_lin = lin.static_solve(f)  # factorizes K
+    solve = Refiner.static_solver(lin.K, lin.M, lin._static_factor.solve, 3.0)
+    refiner = Refiner(PhysicsCheck.for_body(body), solve)
+    u, info = refiner.static({"linear": u_lin}, f, RefineOptions(300, tol=0.0))
+    assert info.stalled and info.iterations < 300
+    assert info.evaluations < 1.6 * info.iterations + 10
+    assert np.linalg.norm(u - u_full) / np.linalg.norm(u_full) < 1e-8
     # every accepted iteration lowers the energy
     assert np.all(np.diff(info.energies) <= 0.0)
 

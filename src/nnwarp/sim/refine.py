@@ -99,6 +99,12 @@ __all__ = [
 Solve = Callable[[np.ndarray], np.ndarray]
 """A pre-factorized solve over the free DOFs, (f,) -> (f,)."""
 
+ROUND_OFF = 100 * np.finfo(np.float64).eps
+"""Relative size of Phi's round-off: once a line-search trial's predicted change
+step * |g^T d| is at most this times |Phi|, the energy cannot tell a smaller step's
+decrease from its rounding, and the search gives up (the refinement stalls) instead of
+halving 20 times."""
+
 ESTIMATE_SHIFT = 10.0
 """c of the static preconditioner K + c lambda_1 M of the error estimate (`Refiner.estimate`),
 apart from the refinement's `RefineOptions.shift`: with c = 10 the estimate of the tests'
@@ -455,6 +461,8 @@ class Refiner:
             e1, g1, _ = self.objective(trial, f, step_terms)
             if np.isfinite(e1) and e1 <= e + 1e-4 * step * slope:
                 break
+            if step * -slope <= ROUND_OFF * abs(e):  # no smaller step is resolved
+                return None
             step *= 0.5
         else:
             return None
