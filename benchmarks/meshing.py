@@ -171,7 +171,14 @@ def main() -> None:
     if out.exists() and not out.is_dir():
         ap.error(f"--out: {out} is a file, not a folder")
     skipped: list[str] = []
-    report = Figures("meshing", args.json, target_tets=args.target_tets, rows=[], skipped=skipped)
+    report = Figures(
+        "meshing",
+        args.json,
+        target_tets=args.target_tets,
+        rows=[],
+        skipped=skipped,
+        done=lambda: bool(report.rows),  # a surface meshed, not only the skipped list
+    )
     rows = report.rows
     surfaces, skipped[:] = make_surfaces(out / "surfaces")
     for line in skipped:

@@ -293,6 +293,31 @@ def test_nonlinear_leaves_uncounted_projections_out(tmp_path):
     assert kept["phases"][0]["projected_elements"] == -1 and kept["rows"][0]["frames"] == 1
 
 
+def test_meshing_stopped_before_a_surface_leaves_an_earlier_json(benchmarks, monkeypatch, tmp_path):
+    """A skipped surface is no row: a run stopped before its first mesh keeps the file
+    (it was written over with no rows, the skipped list counting as done)."""
+    import common
+    import meshing
+    from nnwarp.errors import MeshError
+
+    path = tmp_path / "meshing.json"
+    path.write_text('{"earlier": true}')
+    surface = (tmp_path / "s.obj", "a surface")
+    monkeypatch.setattr(
+        meshing, "make_surfaces", lambda out: ([("s", *surface)], ["armadillo: absent"])
+    )
+
+    def unreadable(path):
+        raise MeshError(f"{path}: unreadable")
+
+    monkeypatch.setattr(meshing, "read_surface", unreadable)
+    monkeypatch.setattr(sys, "argv", ["meshing.py", "--json", str(path), "--out", str(tmp_path)])
+    with pytest.raises(SystemExit) as stop:
+        common.run(meshing.main)
+    assert stop.value.code == 2
+    assert json.loads(path.read_text()) == {"earlier": True}
+
+
 def test_meshing_makes_an_unreadable_summary_a_failed_row(benchmarks, monkeypatch, tmp_path):
     """The mesher's summary line not as meshing.py reads it (the command's wording
     changed): that surface's row fails and says why; it was an AssertionError that
