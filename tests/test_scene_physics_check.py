@@ -77,6 +77,12 @@ def test_simulate_cli_reports_the_check(tmp_path, capsys):
         [*args, "--out", str(tmp_path / "g"), "--max-residual", "1e-6", "--on-residual", "stop"]
     )
     assert code == 1
+    capsys.readouterr()
+    # refined frames are counted as they were before their refinement, and said so
+    refine = ["--max-residual", "1e-3", "--on-residual", "refine"]
+    assert main([*args, "--out", str(tmp_path / "h"), *refine]) in (0, None)
+    said = capsys.readouterr().out
+    assert "frame(s) over max_residual before their refinement" in said
 
 
 def test_dynamics_fix_from_the_scene_and_the_command_line(tmp_path, capsys):

@@ -626,7 +626,7 @@ def _compare(args: argparse.Namespace) -> int:
         to_json,
         write_outputs,
     )
-    from nnwarp.fem.materials import check_density, check_gravity
+    from nnwarp.fem.materials import check_body_force, check_density, check_gravity
     from nnwarp.mesh.load import load_constrained
     from nnwarp.nn.nets import load_net_by_name_or_path
 
@@ -648,6 +648,7 @@ def _compare(args: argparse.Namespace) -> int:
         raise ParameterError("--magnitude scales the --direction body force: give --direction")
     if not (math.isfinite(args.magnitude) and args.magnitude > 0):
         raise ParameterError(f"--magnitude must be a number > 0, got {args.magnitude}")
+    check_body_force(args.magnitude, "--magnitude")  # 1e300 overflowed to "force_scale ..."
     if args.workers != 1 and args.domains is None:
         raise ParameterError("--workers splits the substructured row: give --domains FILE|auto")
     if args.direction is None and not any(gravity):
@@ -823,6 +824,11 @@ def _simulate(args: argparse.Namespace) -> int:
             f" elements with J < 0.1: at most {figures['inverted_max']}"
             + (
                 f"; {figures['over_threshold']} frame(s) over max_residual"
+                + (
+                    " before their refinement (the figures above are after it)"
+                    if scene.method.on_residual == "refine"
+                    else ""
+                )
                 if figures["over_threshold"]
                 else ""
             )
@@ -1454,7 +1460,9 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument(
         "--direction", default=None, help="x,y,z of a uniform body force instead of gravity"
     )
-    co.add_argument("--magnitude", type=float, default=1.0, help="that force per unit volume")
+    co.add_argument(
+        "--magnitude", type=float, default=1.0, help="that force per unit volume, N/m^3"
+    )
     co.add_argument(
         "--static",
         action="store_true",
