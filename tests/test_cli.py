@@ -188,6 +188,14 @@ SMALL_COMPARE = ["compare", "beam", "--resolution", "6,1,1", "--methods", "linea
             [*SMALL_COMPARE, "--density", "1e200", "--gravity", "0,-1e200,0"],
             "--gravity must be at most 1e+30 m/s^2 in length",
         ),
+        (  # "force_scale must be finite and >= 0, got inf"
+            [*SMALL_COMPARE, "--direction", "0,-1,0", "--magnitude", "1e300"],
+            "--magnitude must be at most 1e+60 N/m^3",
+        ),
+        (  # checked as the scene's key (it was already refused)
+            ["simulate", "--density", "1e300", "--frames", "1"],
+            "[material] density must be at most 1e+30 kg/m^3",
+        ),
         (
             ["data", "generate", "--out", "ds", "--dask-scheduler", "tcp://h:1", "--workers", "2"],
             "--workers counts local processes: with --dask-scheduler",

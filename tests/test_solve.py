@@ -319,6 +319,27 @@ def test_solve_refuses_domains_with_another_method_before_any_work(tmp_path: Pat
             "[[bodies]]\n[[bodies.forces]]\ntype = 'gravity'\ng = [1e300, 0, 0]\n",
             "[[forces]] #1 g must be at most 1e+30 m/s^2 in length",
         ),
+        (  # solved to max |u| inf, "converged"; full: "force_scale must be finite and >= 0"
+            "[[forces]]\ntype = 'directional'\ndirection = [0, -1, 0]\nmagnitude = 1e300\n",
+            "[[forces]] #1 magnitude must be at most 1e+60 N/m^3",
+        ),
+        (  # likewise
+            "[[forces]]\ntype = 'circular'\naxis = [1, 0, 0]\nmagnitude = -1e300\n",
+            "[[forces]] #1 magnitude must be at most 1e+60 N/m^3",
+        ),
+        (  # likewise
+            "[[forces]]\ntype = 'traction'\nwhere = 'x < 0.1'\ntraction = [0, -1e300, 0]\n",
+            "[[forces]] #1 traction must be at most 1e+30 Pa in length",
+        ),
+        (  # likewise
+            "[[forces]]\ntype = 'pressure'\nwhere = 'x < 0.1'\npressure = 1e300\n",
+            "[[forces]] #1 pressure must be at most 1e+30 Pa (",
+        ),
+        (  # a body's own loads too
+            "[[bodies]]\n[[bodies.forces]]\ntype = 'pressure'\nwhere = 'x < 0.1'\n"
+            "pressure = -1e300\n",
+            "[[forces]] #1 pressure must be at most 1e+30 Pa (",
+        ),
     ],
 )
 def test_bad_scene_values_are_refused_when_read(tmp_path: Path, text: str, key: str) -> None:
@@ -327,6 +348,23 @@ def test_bad_scene_values_are_refused_when_read(tmp_path: Path, text: str, key: 
     with pytest.raises(ParameterError) as info:
         Scene.from_toml(path)
     assert str(path) in str(info.value) and key in str(info.value)
+
+
+def test_loads_at_their_bounds_are_taken() -> None:
+    """The bounds refuse only what overflows: a field of `MAX_BODY_FORCE` (the most a
+    gravity load may carry, `MAX_DENSITY` times `MAX_GRAVITY`) and a traction or pressure of
+    `MAX_TRACTION` are read."""
+    from nnwarp.fem.materials import MAX_BODY_FORCE, MAX_DENSITY, MAX_GRAVITY, MAX_TRACTION
+
+    assert MAX_BODY_FORCE == MAX_DENSITY * MAX_GRAVITY
+    forces = [
+        {"type": "directional", "direction": [0, -1, 0], "magnitude": MAX_BODY_FORCE},
+        {"type": "circular", "axis": [1, 0, 0], "magnitude": -MAX_BODY_FORCE},
+        {"type": "traction", "where": "x < 0.1", "traction": [0, MAX_TRACTION, 0]},
+        {"type": "pressure", "where": "x < 0.1", "pressure": -MAX_TRACTION},
+    ]
+    scene = Scene.from_dict({"forces": forces})
+    assert [f.type for f in scene.forces] == [f["type"] for f in forces]
 
 
 @pytest.mark.parametrize(

@@ -39,7 +39,14 @@ from nnwarp.fem.loads import (
     Traction,
     surface_faces,
 )
-from nnwarp.fem.materials import check_density, check_force, check_gravity, material_by_name
+from nnwarp.fem.materials import (
+    check_body_force,
+    check_density,
+    check_force,
+    check_gravity,
+    check_traction,
+    material_by_name,
+)
 from nnwarp.files import prepare_output_folder
 from nnwarp.mesh.anchors import (
     anchors_nearest,
@@ -715,6 +722,7 @@ def _forces(entries: Any, where: str) -> tuple[ForceSpec, ...]:
                 raise ParameterError(f"{w}directional force needs direction = [x, y, z]")
             p["direction"] = list(_nonzero(e["direction"], w, "direction"))
             p["magnitude"] = _number(e, "magnitude", 1.0, w)
+            check_body_force(p["magnitude"], f"{w}magnitude")
         elif kind == "circular":
             if "axis" not in e:
                 raise ParameterError(f"{w}circular force needs axis = [x, y, z]")
@@ -722,6 +730,7 @@ def _forces(entries: Any, where: str) -> tuple[ForceSpec, ...]:
             if "center" in e:
                 p["center"] = list(_vector(e["center"], 3, w, "center"))
             p["magnitude"] = _number(e, "magnitude", 1.0, w)
+            check_body_force(p["magnitude"], f"{w}magnitude")
         elif kind in ("traction", "pressure"):
             if "where" not in e or kind not in e:
                 raise ParameterError(
@@ -737,6 +746,7 @@ def _forces(entries: Any, where: str) -> tuple[ForceSpec, ...]:
                 p["traction"] = list(_vector(e["traction"], 3, w, "traction"))
             else:
                 p["pressure"] = _number(e, "pressure", 0.0, w)
+            check_traction(p[kind], f"{w}{kind}")
         else:
             if "nodes" in e and "near" in e:
                 raise ParameterError(f"{w}point force: give nodes or near, not both")

@@ -95,9 +95,11 @@ from nnwarp.errors import ParameterError
 
 __all__ = [
     "MATERIAL_NAMES",
+    "MAX_BODY_FORCE",
     "MAX_DENSITY",
     "MAX_FORCE",
     "MAX_GRAVITY",
+    "MAX_TRACTION",
     "MAX_YOUNG",
     "Corotational",
     "LinearElastic",
@@ -105,9 +107,11 @@ __all__ = [
     "NeoHookean",
     "StVK",
     "StableNeoHookean",
+    "check_body_force",
     "check_density",
     "check_force",
     "check_gravity",
+    "check_traction",
     "lame_parameters",
     "material_by_name",
     "material_class",
@@ -138,9 +142,10 @@ leaves room for any unit system, while near 1e300 the stiffness matrix overflows
 (its Cholesky factorization then failed on a NaN pivot, naming no parameter)."""
 
 # The loads' bounds, likewise far above any physical case: near 1e300 the nodal forces
-# (density |g| V, or a point force) overflow float64, and the solves gave inf or NaN
-# displacements (still "converged") or "force on node 0 is not finite". With both below
-# 1e30, gravity's body force density |g| stays below 1e60, far from float64's 1.8e308.
+# (density |g| V, a field's magnitude V, a traction's or pressure's t A, or a point force)
+# overflow float64, and the solves gave inf or NaN displacements (still "converged") or
+# "force on node 0 is not finite". With both below 1e30, gravity's body force density |g|
+# stays below 1e60 (`MAX_BODY_FORCE`, a field's bound), far from float64's 1.8e308.
 MAX_DENSITY = 1e30
 """The largest mass density taken (kg/m^3): nothing is denser than ~5e17 kg/m^3 (a
 neutron star; osmium 2.3e4), so this leaves room for any unit system."""
@@ -151,6 +156,19 @@ neutron star's surface; the Earth's 9.81)."""
 
 MAX_FORCE = 1e30
 """The largest point force taken, |f| (N): the Sun pulls the whole Earth with ~4e22 N."""
+
+MAX_BODY_FORCE = MAX_DENSITY * MAX_GRAVITY
+"""The largest body force per unit volume taken, the size of a directional or circular
+field's ``magnitude`` (N/m^3; the loads multiply it by the nodal volumes, as gravity's
+density g): 1e60, the most a gravity load may carry (`MAX_DENSITY` times `MAX_GRAVITY`),
+so a field can stand for any gravity taken. The densest matter under the strongest
+gravity gives ~5e29 N/m^3 (water on the Earth ~1e4)."""
+
+MAX_TRACTION = MAX_YOUNG
+"""The largest traction |t| or pressure |p| taken (Pa): a stress, bounded as Young's
+modulus is (`MAX_YOUNG`), so it strains even the stiffest material taken by at most
+~100%. No solid withstands more than ~1e11 Pa (graphene's ideal strength; the pressure
+at the Earth's centre is 3.6e11 Pa)."""
 
 
 def check_density(rho: float, name: str = "density") -> None:
@@ -168,9 +186,23 @@ def check_force(f: ArrayLike, name: str = "point force") -> None:
     _at_most(f, MAX_FORCE, name, "N", "the Sun pulls the Earth with ~4e22 N")
 
 
+def check_body_force(magnitude: float, name: str = "body force magnitude") -> None:
+    """Refuse a body force field's magnitude (either sign) above `MAX_BODY_FORCE`,
+    naming ``name``."""
+    why = "the densest matter under the strongest gravity gives ~5e29 N/m^3"
+    _at_most(magnitude, MAX_BODY_FORCE, name, "N/m^3", why)
+
+
+def check_traction(t: ArrayLike, name: str = "traction") -> None:
+    """Refuse a traction vector longer than `MAX_TRACTION`, or a pressure (a number,
+    either sign) above it, naming ``name``."""
+    _at_most(t, MAX_TRACTION, name, "Pa", "no solid withstands more than ~1e11 Pa")
+
+
 def _at_most(value: ArrayLike, limit: float, name: str, unit: str, why: str) -> None:
-    """`check_density`'s, `check_gravity`'s and `check_force`'s check: a number by its
-    size, a vector by its length; the message names ``name`` and the bound."""
+    """`check_density`'s, `check_gravity`'s, `check_force`'s, `check_body_force`'s and
+    `check_traction`'s check: a number by its size, a vector by its length; the message
+    names ``name`` and the bound."""
     v = np.asarray(value, dtype=np.float64)
     if not np.all(np.isfinite(v)):
         raise ParameterError(f"{name} must be finite, got {v.tolist()}")
