@@ -517,3 +517,58 @@ def test_the_scene_docs_list_every_method_and_generator() -> None:
     methods = text[text.index('name = "nnwarp"') : text.index("net = ")]
     assert [k for k in BEAM_KINDS if not re.search(rf"\b{k}\b", generators)] == []
     assert [m for m in METHODS if not re.search(rf"(?<![-\w]){m}(?![-\w])", methods)] == []
+
+
+def test_solve_estimates_an_nnwarp_pose_warns_where_it_is_far_and_refines_it(
+    tmp_path: Path, capsys
+) -> None:
+    """A soft beam sagging by most of its length: NNWarp's static pose is far off full
+    FEM's, its error estimate says so with a warning, and ``--refine`` (it was ignored:
+    the pose came out unrefined) brings it to full FEM's; ``[method] max_residual`` warns
+    (it was ignored too)."""
+    path = tmp_path / "soft.toml"
+    path.write_text(
+        '[mesh]\ngenerator = "beam"\nresolution = [12, 2, 2]\n'
+        "[material]\nyoung = 1500\n[method]\nmax_residual = 1e-3\n"
+    )
+    scene = Scene.from_toml(path)
+    full = solve_scene(scene, "full", tmp_path / "full").u
+    with pytest.warns(UserWarning) as said:
+        plain = solve_scene(scene, "nnwarp", tmp_path / "plain")
+    said = [str(w.message) for w in said]
+    assert any("may be well off the material's equilibrium" in s for s in said), said
+    assert any("exceeds [method] max_residual = 0.001" in s for s in said), said
+    error = np.linalg.norm(plain.u - full) / np.linalg.norm(full)
+    assert error > 0.08 and plain.estimate > 0.1  # measured: 9.1 % and 0.185
+    assert plain.summary()["error_estimate"] == plain.estimate
+    out = tmp_path / "refined.json"
+    args = ["solve", str(path), "--refine", "10", "--out", str(tmp_path / "r"), "--quiet"]
+    assert main([*args, "--json", str(out)]) == 0
+    assert "error estimate: " in capsys.readouterr().out
+    u = meshio.read(tmp_path / "r" / "static.vtu").point_data["displacement"]
+    assert np.linalg.norm(u - full) / np.linalg.norm(full) < 0.02 < error
+    assert json.loads(out.read_text())["error_estimate"] < 0.01  # measured: 0.0008
+
+
+@pytest.mark.parametrize(
+    ("scene_text", "method", "text"),
+    [
+        ("", "linear", "refines an NNWarp pose; the method is 'linear'"),
+        ("", "full", "the method is 'full'"),
+        (
+            '[mesh]\ngenerator = "T"\nresolution = [6, 1, 1]\ndomains = "generator"\n',
+            None,
+            "no refinement yet",
+        ),
+    ],
+)
+def test_solve_refuses_a_refinement_it_would_ignore(
+    tmp_path: Path, scene_text: str, method: str | None, text: str
+) -> None:
+    """--refine with another method, or with a substructured pose: it was ignored."""
+    path = tmp_path / "s.toml"
+    path.write_text(scene_text)
+    scene = Scene.from_toml(path).with_overrides(refine=3)
+    with pytest.raises(ParameterError, match=re.escape(text)) as info:
+        solve_scene(scene, method, tmp_path / "out")
+    assert str(path) in str(info.value) and not (tmp_path / "out").exists()

@@ -874,6 +874,8 @@ def _solve(args: argparse.Namespace) -> int:
 
     scene = _scene_file(args.scene, f'name it in a scene: [mesh] path = "{args.scene}"')
     progress = None if args.quiet else (lambda line: print(line, flush=True))
+    if args.refine is not None:
+        scene = scene.with_overrides(refine=args.refine)
     result = solve_scene(scene, args.method, args.out, progress)
     figures = result.summary()
     print(
@@ -886,6 +888,11 @@ def _solve(args: argparse.Namespace) -> int:
         f" (|r| {figures['residual_norm']:.3g}, largest nodal {figures['residual_max_node']:.3g});"
         f" elements with J < 0.1: {figures['inverted']}, min J {figures['min_j']:.4g}"
     )
+    if result.estimate is not None:
+        print(
+            f"error estimate: {result.estimate:.3g} (relative to the displacement, without a"
+            " reference: what one refinement step would still add)"
+        )
     if result.choice is not None:
         print(f"auto: {result.choice.reason}")
     if result.stability is not None:
@@ -914,6 +921,13 @@ def _add_solve(sub: argparse._SubParsersAction) -> None:
         help="default: the scene's [method] name; auto: NNWarp chosen for the body (the beam"
         " net, the family net and, with [mesh] domains, substructured NNWarp: the static"
         " pose of smallest error estimate)",
+    )
+    so.add_argument(
+        "--refine",
+        type=int,
+        default=None,
+        help="nnwarp (or auto): quasi-Newton iterations refining the static pose toward the"
+        " material's equilibrium (default: the scene's [method] refine, else 0)",
     )
     so.add_argument("--out", default=None, help="output folder (default: [output] folder)")
     so.add_argument("--json", default=None, help="also write the figures to this JSON file")

@@ -16,6 +16,23 @@ writes one VTU with the rest positions as points and, per node:
 ParaView's "Warp By Vector" with ``displacement`` shows the deformed body. Full FEM
 reports each load step and Newton iteration through ``progress``.
 
+An NNWarp pose (``nnwarp``, ``rotated``, ``auto``) also gets the a-posteriori error
+estimate of `nnwarp.sim.nnwarp.NNWarpSimulator.static_error_estimate` (the displacement
+one preconditioned refinement step would still add, relative to the displacement; no
+reference needed), and a warning where it is above `ESTIMATE_WARNING` or the pose has
+elements with J < 0.1 (on the dragon under gravity at 25 % of its size, NNWarp's
+estimate is 3e5 with 806 such elements, the pose 70 % off full FEM's). The estimate
+ranks poses by their error but is no error bar, least of all after a refinement, which
+has taken out what the estimate's preconditioner sees: the same dragon refined by
+``--refine 10`` (from the linear pose, the lowest-energy start) is 13.5 % off with an
+estimate of 0.018. A pose whose relative residual exceeds ``[method] max_residual`` is
+warned about too.
+
+With ``--refine K`` (``[method] refine``), ``auto`` refines as the generalization
+suite's "refined" row does: from the lowest-energy of every candidate's pose and the
+force-rotated and linear poses (the dragon at 25 % with its authors' domains: 1.6 %
+after ten iterations, from the substructured pose).
+
 ``method="auto"`` (``nnwarp solve SCENE --method auto``) is NNWarp chosen for the body
 without a reference (`nnwarp.evaluate.choice.choose_static`): the beam-trained and the
 family-trained nets' static poses and, where the scene has ``[mesh] domains``,
@@ -47,12 +64,20 @@ from nnwarp.scene import (
     scene_setup,
     substructured_simulator,
 )
+from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.registry import build, parse_methods
 from nnwarp.sim.residual import Residual, setup_check
 from nnwarp.sim.simulator import BuildOptions
 from nnwarp.sim.stability import linear_stability
 
-__all__ = ["SolveResult", "solve_scene"]
+__all__ = ["ESTIMATE_WARNING", "SolveResult", "solve_scene"]
+
+ESTIMATE_WARNING = 0.1
+"""An NNWarp pose whose error estimate is above this is warned about. The estimate ranks
+the true relative error (rank correlation 0.85-0.91 over the generalization suite,
+docs/results.md) but is no error bar: on the beam under gravity at resolution (12, 2, 2)
+it was 0.072, 0.109, 0.12 and 0.185 where NNWarp was 6.8, 8.0, 4.5 (E = 5000, the
+default scene) and 9.1 % off full FEM, and 3e5 on the dragon with 806 elements inverted."""
 
 
 @dataclass
@@ -72,6 +97,8 @@ class SolveResult:
     choice : with ``method="auto"``, the `nnwarp.evaluate.choice.Choice` (else None).
     stability : the buckling check of the load (`nnwarp.sim.stability.Stability.as_dict`;
         None where it could not run).
+    estimate : an NNWarp pose's a-posteriori relative error estimate (None for the other
+        methods and for a substructured pose).
     """
 
     vtu: Path
@@ -84,12 +111,15 @@ class SolveResult:
     seconds: float
     choice: Any = None
     stability: dict | None = None
+    estimate: float | None = None
 
     def summary(self) -> dict[str, Any]:
         """The figures, for JSON and the command line."""
         extra = {} if self.choice is None else {"choice": self.choice.as_dict()}
         if self.stability is not None:
             extra["stability"] = self.stability
+        if self.estimate is not None:
+            extra["error_estimate"] = self.estimate
         return {
             **extra,
             "vtu": str(self.vtu),
@@ -150,6 +180,17 @@ def solve_scene(
             f"{where}[mesh] domains: substructuring runs the nnwarp method, not {name!r} (which"
             " solves the whole body); drop [mesh] domains or use --method nnwarp or auto"
         )
+    if scene.method.refine and name != "nnwarp":
+        raise ParameterError(
+            f"{where}[method] refine (--refine) refines an NNWarp pose; the method is {name!r}"
+            " (use --method nnwarp or auto, or drop the refinement)"
+        )
+    if scene.method.refine and scene.mesh.domains is not None and not auto:
+        raise ParameterError(
+            f"{where}[method] refine (--refine): the substructured pose ([mesh] domains) has no"
+            " refinement yet; use --method auto (refined from every candidate's pose) or drop"
+            " [mesh] domains"
+        )
     out = prepare_output_folder(
         Path(folder) if folder is not None else scene.resolve(scene.output.folder),
         "[output] folder (--out)",
@@ -161,7 +202,7 @@ def solve_scene(
         net = scene_net(scene)
     forces = setup.forces()
     stability = _buckling_check(setup, forces, name)
-    choice = None
+    choice = estimate = None
     if auto:
         from nnwarp.evaluate.choice import candidate_nets, choose_static
 
@@ -170,10 +211,21 @@ def solve_scene(
             domains = scene_domains(scene, setup.mesh, setup.anchors)
         nets = candidate_nets(scene.material.model, net)
         choice = choose_static(setup, forces, nets, domains, progress=progress)
-        u, converged = choice.u, choice.candidates[choice.name].converged
+        chosen = choice.candidates[choice.name]
+        u, converged = choice.u, chosen.converged
+        estimate = chosen.estimate if np.isfinite(chosen.estimate) else None
         name = f"nnwarp (auto: {choice.name})"
+        if scene.method.refine:  # refined as the generalization suite's "refined" row:
+            sim = build("nnwarp", setup, BuildOptions(net_dtype="float64"))
+            starts = {k: c.u for k, c in choice.candidates.items()}  # every candidate's
+            starts.update(sim.static_starts(forces))  # and the force-rotated and linear
+            u = sim.refine_static(starts, forces, scene.method.refine)  # lowest energy
+            estimate = sim.static_error_estimate(u, forces)
+            name += f", refined from {sim.last_refine.start}"
     else:
-        options = BuildOptions(net=net, net_dtype="float64", progress=progress)
+        options = BuildOptions(
+            net=net, net_dtype="float64", progress=progress, refine=scene.method.refine
+        )
         if scene.mesh.domains is None:
             sim = build(name, setup, options)
         else:  # substructured nnwarp, settled (it was plain NNWarp before)
@@ -181,10 +233,13 @@ def solve_scene(
             name = "nnwarp (substructured)"
         try:
             u, converged = sim.equilibrium(forces)
+            if isinstance(sim, NNWarpSimulator):  # nnwarp and rotated, not substructured
+                estimate = sim.static_error_estimate(u, forces)
         finally:
             sim.close()
     u = np.asarray(u, dtype=np.float64)
     residual = setup_check(setup).static(u, forces)
+    _warn_if_far(name, residual, estimate, scene.method.max_residual, where)
     body = setup.body.elastic_body()
     F = body.deformation_gradients(u)
     mesh = setup.mesh
@@ -206,7 +261,37 @@ def solve_scene(
     atomic_write_with(vtu, lambda tmp: meshio.write(tmp, m, file_format="vtu"))
     seconds = time.perf_counter() - t0
     return SolveResult(
-        vtu, mesh, name, bool(converged), residual, u, vm, seconds, choice, stability
+        vtu, mesh, name, bool(converged), residual, u, vm, seconds, choice, stability, estimate
+    )
+
+
+def _warn_if_far(
+    method: str,
+    residual: Residual,
+    estimate: float | None,
+    max_residual: float | None,
+    where: str,
+) -> None:
+    """Warn where a pose is likely far from the material's equilibrium: an NNWarp pose
+    whose error estimate is above `ESTIMATE_WARNING` or that has elements with J < 0.1,
+    and any pose whose relative residual exceeds the scene's ``[method] max_residual``."""
+    if max_residual is not None and residual.relative > max_residual:
+        warnings.warn(
+            f"{where}the pose's relative residual {residual.relative:.3g} exceeds [method]"
+            f" max_residual = {max_residual:g}",
+            stacklevel=3,
+        )
+    if estimate is None or (estimate <= ESTIMATE_WARNING and residual.inverted == 0):
+        return
+    signs = [f"error estimate {estimate:.3g}"] + (
+        [f"{residual.inverted} elements with J < 0.1"] if residual.inverted else []
+    )
+    cure = "refine it (--refine 10, or [method] refine)"
+    if not method.startswith("nnwarp (auto"):
+        cure += " or let --method auto choose the NNWarp for the body"
+    warnings.warn(
+        f"{method}'s pose may be well off the material's equilibrium ({', '.join(signs)}): {cure}",
+        stacklevel=3,
     )
 
 
