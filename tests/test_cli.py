@@ -86,6 +86,10 @@ def test_simulate_options_override_and_gif(tmp_path, monkeypatch, capsys):
         ("[materiel]\n", "unknown key 'materiel'"),
         ("[output]\nframez = 3\n", r"\[output\] unknown key 'framez'"),
         ('[[forces]]\ntype = "wind"\n', r"\[\[forces\]\] #1 type must be one of"),
+        (  # it said "type must be one of ..., got None"
+            '[[forces]]\nkind = "gravity"\n',
+            r"\[\[forces\]\] #1 needs type = one of gravity, .*; it has 'kind'",
+        ),
         ('[method]\nname = "magic"\n', r"\[method\] name must be one of"),
         ("[mesh\n", "not a valid TOML scene"),
     ],

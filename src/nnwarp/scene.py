@@ -710,6 +710,9 @@ def _forces(entries: Any, where: str) -> tuple[ForceSpec, ...]:
     for i, e in enumerate(entries):
         w = f"{where}[[forces]] #{i + 1} "
         kind = e.get("type")
+        if "type" not in e:  # (a misspelt key, such as kind = "gravity", named)
+            has = f"; it has {', '.join(map(repr, e))}" if e else ""
+            raise ParameterError(f"{w}needs type = one of {', '.join(FORCE_KEYS)}{has}")
         if kind not in FORCE_KEYS:
             raise ParameterError(f"{w}type must be one of {', '.join(FORCE_KEYS)}, got {kind!r}")
         _keys(e, FORCE_KEYS[kind], where, f"[[forces]] #{i + 1} ({kind})")
