@@ -924,7 +924,7 @@ def _add_solve(sub: argparse._SubParsersAction) -> None:
     )
     so.add_argument(
         "--refine",
-        type=int,
+        type=_count,
         default=None,
         help="nnwarp (or auto): quasi-Newton iterations refining the static pose toward the"
         " material's equilibrium (default: the scene's [method] refine, else 0)",
