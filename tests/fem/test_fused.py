@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -178,11 +180,84 @@ def test_python_kernel_equals_compiled(mesh):
     out = []
     for kernel in (fused._stiffness_kernel, fused._stiffness_compiled):
         data = np.zeros(asm.nnz + 1)
-        projected = kernel(*args, MATERIAL.j_min, slots, True, fused.PSD_TOL, data)
+        projected = kernel(*args, MATERIAL.j_min, slots, True, fused.PSD_TOL, 0, m, data)
         assert projected > 0
         out.append(data)
     assert np.abs(out[0]).max() > 0
     np.testing.assert_allclose(out[0], out[1], rtol=0, atol=1e-12 * np.abs(out[0]).max())
+
+
+@pytest.fixture(scope="module")
+def long_mesh():
+    """648 tets: enough for several ranges each with projected and unprojected elements."""
+    return box_beam(size=(3.0, 1.0, 1.0), resolution=(12, 3, 3))
+
+
+def stiffness_data(body, u, threads):
+    asm = body.assembler
+    return fused.neo_hookean_stiffness(
+        u,
+        body.mesh.tets,
+        body.grads,
+        body.volumes,
+        MATERIAL,
+        asm.element_slots,
+        asm.nnz,
+        project=True,
+        threads=threads,
+    )
+
+
+@pytest.mark.parametrize("name", ["free", "anchored+dofs"])
+def test_parallel_stiffness_equals_serial(long_mesh, name):
+    """The elements split into ranges (on numba's threads, or plain Python without numba),
+    each range into its own buffer: the serial kernel's matrix to round-off (the sums
+    are in another order), still exactly symmetric, and the same projected count."""
+    anchors, dofs = constraints(long_mesh, name)
+    body = ElasticBody(long_mesh, MATERIAL, anchors, fixed_dofs=dofs, fused=True)
+    u = bent(long_mesh, 0.25, seed=3)
+    serial, n_serial = stiffness_data(body, u, threads=1)
+    assert 0 < n_serial < long_mesh.n_tets  # both the projected and the closed form
+    scale = np.abs(serial).max()
+    for threads in (2, 3):
+        data, n = stiffness_data(body, u, threads)
+        assert n == n_serial
+        assert np.abs(data - serial).max() <= 1e-14 * scale
+        K = body.assembler.csr(data)
+        assert abs(K - K.T).max() == 0.0
+        # the ranges are added in a fixed order: the same bits on every call
+        np.testing.assert_array_equal(stiffness_data(body, u, threads)[0], data)
+
+
+def test_stiffness_threads_default(long_mesh, monkeypatch):
+    """threads=None: numba's thread count on the main thread, 1 under `one_thread`,
+    off the main thread and without numba; serial below PARALLEL_MIN_TETS a range."""
+    from nnwarp import compiled
+
+    expected = compiled.numba.get_num_threads() if fused.available() else 1
+    assert fused.stiffness_threads() == expected
+    with compiled.one_thread():
+        assert fused.stiffness_threads() == 1
+    seen = []
+    worker = threading.Thread(target=lambda: seen.append(fused.stiffness_threads()))
+    worker.start()
+    worker.join()
+    assert seen == [1]
+
+    body = ElasticBody(long_mesh, MATERIAL, fused=True)
+    u = bent(long_mesh, 0.25, seed=3)
+    assert long_mesh.n_tets < fused.PARALLEL_MIN_TETS
+    np.testing.assert_array_equal(stiffness_data(body, u, None)[0], stiffness_data(body, u, 1)[0])
+    monkeypatch.setattr(fused, "PARALLEL_MIN_TETS", 100)
+    np.testing.assert_array_equal(
+        stiffness_data(body, u, None)[0], stiffness_data(body, u, expected)[0]
+    )
+    with compiled.one_thread():
+        np.testing.assert_array_equal(
+            stiffness_data(body, u, None)[0], stiffness_data(body, u, 1)[0]
+        )
+    with pytest.raises(ParameterError, match="threads"):
+        stiffness_data(body, u, 0)
 
 
 def test_fused_flag():

@@ -22,10 +22,27 @@ Two kernels, each touching every element once:
   K = V sum_k max(lam_k, 0) z_k z_k^T, z_k = B^T vec(M_k) = (M_k g_a)_a for eigen-matrix
   M_k; the others get the closed form above. The 3x3 SVD and eigenproblems are Jacobi
   iterations here (LAPACK's, called per element from numba, cost as much as numpy's
-  batched 9x9 eigh: about 10 us an element); on the dragon the projected tangent took
-  150 ms with 38,919 of 51,850 elements projected, against 747 ms on the numpy path.
+  batched 9x9 eigh: about 10 us an element); on the dragon (at the eighth frame of
+  benchmarks/nonlinear.py's fall under gravity, 43,131 of 51,850 elements projected)
+  the projected tangent took 110 ms on one thread, against 608 ms on the numpy path.
   Element blocks are computed once per node pair, the (b, a) block is the transpose,
   so the assembled matrix is exactly symmetric.
+
+The tangent runs on numba's threads where there are several (`stiffness_threads`: one
+off the main thread, without numba and under `nnwarp.compiled.one_thread`, where
+another process computes on the other core; and one range per `PARALLEL_MIN_TETS`
+elements at most): the elements are split into one contiguous range per thread; range
+0 adds into the data array, every other range into its own zeroed copy, and the copies
+are then added in range order. No entry is written by two threads, the sums do not
+depend on the scheduling (the same bits on every call with as many ranges), they differ
+from the serial kernel's by round-off (the order of summation), and an entry and its
+mirror still get the same terms in the same order, so the matrix stays exactly
+symmetric. A contiguous range of the dragon's elements touches all of the data array,
+so each copy is full size (1.48 M entries, 12 MB); zeroing and adding it cost about 2
+ms. Measured on the dragon on two shared cores (minimum of 290 interleaved calls of
+each): projected 110 -> 57 ms, closed form 28.3 -> 17.9 ms. In a Newton iteration of
+full FEM (benchmarks/nonlinear.py, the dragon's fall; minima of 5 runs each) the
+tangent phase went 65 -> 41 ms and the iteration, mostly the factorization, 389 -> 376.
 
 numba is an optional dependency (the ``fast`` extra): `available()` says whether the
 kernels run compiled, and callers keep the numpy path otherwise (the kernels also run,
@@ -34,17 +51,22 @@ slowly, as plain Python, which is how the tests check them without numba).
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from nnwarp import compiled
+from nnwarp.errors import ParameterError
 
 _jit = compiled.jit(cache=True, nogil=True)
+_prange = compiled.prange
 
 __all__ = [
     "available",
     "neo_hookean_energy_forces",
     "neo_hookean_stiffness",
     "neo_hookean_tangent_eigensystem",
+    "stiffness_threads",
 ]
 
 
@@ -464,8 +486,11 @@ def _stiffness_kernel(
     slots: np.ndarray,
     project: bool,
     psd_tol: float,
+    first: int,
+    last: int,
     data: np.ndarray,
 ) -> int:
+    """Add the blocks of elements first..last-1 into data; return how many were projected."""
     F = np.empty((3, 3))
     C = np.empty((3, 3))
     W = np.empty((4, 3))
@@ -480,7 +505,7 @@ def _stiffness_kernel(
     Q = np.empty((3, 3))
     Z = np.empty(12)
     projected = 0
-    for e in range(tets.shape[0]):
+    for e in range(first, last):
         J = _deformation_and_cofactor(u, tets, grads, e, F, C)
         dh, d2h = _volume_derivatives(J, mu, lam, j_min)
         V = volumes[e]
@@ -504,6 +529,72 @@ def _stiffness_kernel(
 
 
 _stiffness_compiled = _jit(_stiffness_kernel) if available() else None
+_stiffness_range = _stiffness_compiled if _stiffness_compiled is not None else _stiffness_kernel
+"""The serial kernel the parallel one runs on each range: compiled, or plain Python."""
+
+
+def _stiffness_kernel_parallel(
+    u: np.ndarray,
+    tets: np.ndarray,
+    grads: np.ndarray,
+    volumes: np.ndarray,
+    mu: float,
+    lam: float,
+    j_min: float,
+    slots: np.ndarray,
+    project: bool,
+    psd_tol: float,
+    data: np.ndarray,
+    buffers: np.ndarray,
+    counts: np.ndarray,
+) -> None:
+    """`_stiffness_kernel` over all elements, split into ``len(counts)`` contiguous ranges.
+
+    Range 0 adds into data, range c > 0 into buffers[c - 1] (zeroed here, by the thread
+    that fills it), and the buffers are then added into data in range order, so no
+    value is written by two threads and the sums do not depend on the scheduling.
+    counts[c]: the elements of range c that were projected.
+    """
+    chunks = counts.shape[0]
+    m = tets.shape[0]
+    for c in _prange(chunks):
+        first, last = c * m // chunks, (c + 1) * m // chunks
+        if c == 0:
+            out = data
+        else:
+            out = buffers[c - 1]
+            out[:] = 0.0
+        counts[c] = _stiffness_range(
+            u, tets, grads, volumes, mu, lam, j_min, slots, project, psd_tol, first, last, out
+        )
+    n = data.shape[0]
+    for c in _prange(chunks):  # the sum, split over the entries
+        first, last = c * n // chunks, (c + 1) * n // chunks
+        for b in range(chunks - 1):
+            for i in range(first, last):
+                data[i] += buffers[b, i]
+
+
+_stiffness_parallel = (
+    compiled.jit(parallel=True, cache=True, nogil=True)(_stiffness_kernel_parallel)
+    if available()
+    else None
+)
+
+PARALLEL_MIN_TETS = 1000
+"""Fewest elements of a range of the parallel tangent assembly that `neo_hookean_stiffness`
+chooses by itself (``threads=None``). Measured on box beams, two threads against one
+(two shared cores, minimum of 35 calls): 1,500 tets, closed form 0.44 against 0.47 ms
+(projected 1.4 against 2.6 ms); 3,456 tets, 0.66 against 1.09 ms (3.3 against 6.1)."""
+
+
+def stiffness_threads() -> int:
+    """The ranges `neo_hookean_stiffness` splits the elements into by default: numba's
+    thread count (1 under `nnwarp.compiled.one_thread`, without numba, and off the main
+    thread, whose numba threads these are)."""
+    if not available() or threading.current_thread() is not threading.main_thread():
+        return 1
+    return int(compiled.numba.get_num_threads())
 
 
 def neo_hookean_stiffness(
@@ -516,6 +607,7 @@ def neo_hookean_stiffness(
     nnz: int,
     project: bool = False,
     psd_tol: float = PSD_TOL,
+    threads: int | None = None,
 ) -> tuple[np.ndarray, int]:
     """The Neo-Hookean tangent stiffness as the data array of a fixed CSR pattern.
 
@@ -532,15 +624,24 @@ def neo_hookean_stiffness(
         docstring and `nnwarp.fem.projection.project_psd`).
     psd_tol : relative eigenvalue tolerance below which an element is projected
         (`PSD_TOL`).
+    threads : split the elements into this many contiguous ranges, assembled on numba's
+        threads (1: the serial kernel); None: `stiffness_threads`, with at least
+        `PARALLEL_MIN_TETS` elements a range (else serial).
 
     Returns
     -------
     data : (nnz,) the matrix's stored values, in the pattern's order.
     projected : number of elements whose tangent was projected (0 when not asked).
     """
+    m = len(tets)
+    if threads is None:
+        chunks = min(stiffness_threads(), m // PARALLEL_MIN_TETS)
+    elif threads < 1:
+        raise ParameterError(f"threads must be >= 1, got {threads}")
+    else:
+        chunks = min(int(threads), m)
     data = np.zeros(nnz + 1)
-    fn = _stiffness_compiled if _stiffness_compiled is not None else _stiffness_kernel
-    projected = fn(
+    args = (
         np.ascontiguousarray(u, dtype=np.float64),
         np.ascontiguousarray(tets, dtype=np.int64),
         np.ascontiguousarray(grads, dtype=np.float64),
@@ -551,8 +652,14 @@ def neo_hookean_stiffness(
         np.ascontiguousarray(slots),
         bool(project),
         float(psd_tol),
-        data,
     )
+    if chunks < 2:
+        projected = _stiffness_range(*args, 0, m, data)
+    else:
+        counts = np.zeros(chunks, dtype=np.int64)
+        fn = _stiffness_parallel if _stiffness_parallel is not None else _stiffness_kernel_parallel
+        fn(*args, data, np.empty((chunks - 1, nnz + 1)), counts)
+        projected = counts.sum()
     return data[:nnz], int(projected)
 
 
