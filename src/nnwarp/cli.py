@@ -706,7 +706,14 @@ def _compare(args: argparse.Namespace) -> int:
 
     with _kept_when_stopped(args.json, lambda: done[-1] if done else None, markdown_table, write):
         result = run_comparison(
-            mesh, anchors, parse_methods(args.methods), config, net, say, on_row=done.append
+            mesh,
+            anchors,
+            parse_methods(args.methods),
+            config,
+            net,
+            say,
+            on_row=done.append,
+            reference_folder=args.out,  # full FEM's reference kept there, and reused
         )
     print(markdown_table(result))
     write(result)
@@ -1518,7 +1525,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--resolution", default=None, help="stem cells of a generated beam (default 24,4,4)"
     )
     co.add_argument("--json", default=None, help="write the results to this JSON file")
-    co.add_argument("--out", default=None, help="folder for the table, bar chart and renders")
+    co.add_argument(
+        "--out",
+        default=None,
+        help="folder for the table, bar chart and renders; it also keeps full FEM's reference"
+        " (full-<key>.npz), which a later compare with the same mesh, anchors, load, material"
+        " and stepping reuses instead of solving again",
+    )
     co.add_argument("--quiet", action="store_true", help="no progress lines")
     co.set_defaults(
         func=_compare,

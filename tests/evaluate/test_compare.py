@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -440,3 +441,36 @@ def test_a_chosen_substructured_pose_on_domains_found_beside_the_mesh(tmp_path, 
     ]["nnwarp"]
     assert refined["refine"]["start"] in {"nnwarp", "family", "substructured", "linear"}
     assert refined["mean_error"] < 0.5 * row["mean_error"]
+
+
+@pytest.mark.parametrize("static", [False, True])
+def test_full_fems_reference_is_kept_and_reused(tmp_path, monkeypatch, static):
+    """With ``reference_folder`` (``nnwarp compare --out``) full FEM's reference is kept,
+    and a second comparison with the same key takes it instead of solving: the other
+    rows' errors are the same, and full FEM is not built. Another Young's modulus is
+    another key; a file that cannot be read is solved again, with a warning."""
+    import nnwarp.evaluate.compare as compare
+
+    mesh, anchors = load_mesh("beam", resolution=(8, 2, 2))
+    config = CompareConfig(frames=3, young=2e3, dt=0.05, static=static, timing_frames=2)
+    first = run_comparison(mesh, anchors, ["linear"], config, reference_folder=tmp_path)
+    (kept,) = tmp_path.glob("full-*.npz")
+    built = []
+    real = compare.build_simulator
+    monkeypatch.setattr(
+        compare, "build_simulator", lambda m, *a, **k: built.append(m) or real(m, *a, **k)
+    )
+    again = run_comparison(mesh, anchors, ["linear"], config, reference_folder=tmp_path)
+    assert built == ["linear"]  # full FEM came from the file
+    assert again["methods"]["full"]["reused"] == str(kept)
+    assert again["methods"]["linear"]["mean_error"] == first["methods"]["linear"]["mean_error"]
+    assert np.array_equal(again["final"]["full"], first["final"]["full"])
+    stiffer = run_comparison(
+        mesh, anchors, ["linear"], replace(config, young=3e3), reference_folder=tmp_path
+    )
+    assert "reused" not in stiffer["methods"]["full"] and len(list(tmp_path.glob("*.npz"))) == 2
+    kept.write_bytes(b"not a zip")
+    with pytest.warns(UserWarning, match="not a kept reference"):
+        solved = run_comparison(mesh, anchors, ["linear"], config, reference_folder=tmp_path)
+    assert "reused" not in solved["methods"]["full"]
+    assert np.array_equal(solved["final"]["full"], first["final"]["full"])

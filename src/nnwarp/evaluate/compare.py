@@ -63,6 +63,7 @@ from nnwarp.errors import NNWarpError, ParameterError
 from nnwarp.evaluate.choice import SETTLE as CHOICE_SETTLE
 from nnwarp.evaluate.choice import Choice, candidate_nets, choose_static
 from nnwarp.evaluate.metrics import relative_l2
+from nnwarp.evaluate.reference_store import REFERENCE_SETTINGS, ReferenceStore
 from nnwarp.fem.loads import DirectionalField, ForceField, Gravity
 from nnwarp.files import atomic_write_bytes, atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
@@ -378,6 +379,7 @@ def run_comparison(
     net: object | None = None,
     progress: Callable[[str], None] | None = None,
     on_row: Callable[[dict], None] | None = None,
+    reference_folder: str | Path | None = None,
 ) -> dict:
     """Run every method under one set-up and measure it against full FEM.
 
@@ -391,6 +393,10 @@ def run_comparison(
     progress : called with a line after each method.
     on_row : called after each method (before its progress line) with the result so
         far, as `to_json` gives it: what an interrupted ``nnwarp compare`` keeps.
+    reference_folder : keep full FEM's reference there, and take it from there when a
+        comparison with the same mesh, anchors, forces, material and stepping kept it
+        (`nnwarp.evaluate.reference_store`; the row then says ``"reused"``: its path,
+        with that run's timings); None: solved every time.
 
     Returns
     -------
@@ -443,7 +449,22 @@ def run_comparison(
                 " not measure the warps",
                 stacklevel=2,
             )
+    store = None
+    if reference_folder is not None:
+        unused = "frames" if config.static else "timing_frames"
+        settings = {k: getattr(config, k) for k in REFERENCE_SETTINGS if k != unused}
+        store = ReferenceStore(reference_folder, mesh.X, mesh.tets, anchors, forces, settings)
     for method in order:
+        kept = store.load() if method == "full" and store is not None else None
+        if kept is not None:  # full FEM's reference, solved by an earlier comparison
+            rows["full"], reference = kept
+            rows["full"]["reused"] = str(store.path)
+            final["full"] = reference if config.static else reference[-1]
+            if on_row is not None:
+                on_row(_result(mesh, anchors, config, rows, stability))
+            if progress is not None:
+                progress(f"full: reused {store.path} (its timings are of the run that solved it)")
+            continue
         t0 = time.perf_counter()
         # a static comparison's Newton solves report their steps (minutes on a big mesh)
         newton = progress if config.static and method in ("full", "corotational") else None
@@ -473,6 +494,8 @@ def run_comparison(
                 if method == "nnwarp" and choice is not None:
                     rows[method]["choice"] = choice.as_dict()
                 reference = final[method] if reference is None else reference
+                if method == "full" and store is not None:
+                    store.save(rows["full"], final["full"])
                 if on_row is not None:
                     on_row(_result(mesh, anchors, config, rows, stability))
                 if progress is not None:
@@ -503,6 +526,8 @@ def run_comparison(
             if method == "nnwarp" and choice is not None:
                 rows[method]["choice"] = choice.as_dict()
             final[method] = us[-1]
+            if method == "full" and store is not None:
+                store.save(rows["full"], np.asarray(us))
             if on_row is not None:
                 on_row(_result(mesh, anchors, config, rows, stability))
             if progress is not None:
