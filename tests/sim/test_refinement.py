@@ -17,7 +17,13 @@ from nnwarp.sim.full import FullSimulator, solve_static
 from nnwarp.sim.integrators import ImplicitEuler, Newmark
 from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.nnwarp import NNWarpSimulator
-from nnwarp.sim.refine import RefineOptions, Refiner, polar_newton, softest_eigenvalue
+from nnwarp.sim.refine import (
+    ROUND_OFF,
+    RefineOptions,
+    Refiner,
+    polar_newton,
+    softest_eigenvalue,
+)
 from nnwarp.sim.residual import PhysicsCheck
 
 E, NU = 300.0, 0.3
@@ -90,6 +96,10 @@ def test_static_refinement_converges_to_full_fem(beam):
     assert start > 0.2  # a large deformation: linear is far off
     assert np.linalg.norm(u - u_full) / scale < 1e-5
     assert info.residuals[-1] <= 1e-6  # at round-off the line search stops (stalled)
+    # every accepted iteration lowers the energy (or, where Phi cannot tell, by round-off
+    # at most: the slope test of `Refiner._line_search`)
+    e = np.asarray(info.energies)
+    assert np.all(np.diff(e) <= ROUND_OFF * np.abs(e[1:]))
 
 
 def test_a_line_search_at_round_off_gives_up_instead_of_halving_twenty_times(beam):
@@ -107,8 +117,6 @@ def test_a_line_search_at_round_off_gives_up_instead_of_halving_twenty_times(bea
     assert info.stalled and info.iterations < 300
     assert info.evaluations < 1.6 * info.iterations + 10
     assert np.linalg.norm(u - u_full) / np.linalg.norm(u_full) < 1e-8
-    # every accepted iteration lowers the energy
-    assert np.all(np.diff(info.energies) <= 0.0)
 
 
 def full_and_refined(beam, integrator, damping, refine):  # noqa: ANN001, ANN201

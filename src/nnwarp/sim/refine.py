@@ -62,8 +62,16 @@ each iteration's gradient: `nnwarp.sim.fused_frames`).
 
 A backtracking (Armijo) line search on Phi keeps every iteration a descent step: the
 energy never grows, and an iteration that finds no decrease stops the refinement
-("stalled"). The start is the lowest-energy one of the candidates a simulator offers
-(NNWarp's warped pose, its force-rotated linear pose, ...): a warp that inverts
+("stalled"). Near convergence Phi's change falls to its rounding (`ROUND_OFF`), where
+the Armijo test flips on noise: a trial whose energy is within that of the start's is
+then taken when its slope says it is not past the minimum along d (Hager and Zhang's
+approximate Wolfe condition, 0.9 g^T d <= g1^T d <= -0.8 g^T d; Hager and Zhang 2005,
+"A new conjugate gradient method with guaranteed descent and an efficient line
+search"), so the energy may grow by round-off there; the search gives up once the
+predicted change of a halved step is below the rounding.
+
+The start is the lowest-energy one of the candidates a simulator offers (NNWarp's
+warped pose, its force-rotated linear pose, ...): a warp that inverts
 elements has a huge energy and is passed over for a safer start (other rules measured:
 `nnwarp.sim.nnwarp.STATIC_STARTS`).
 """
@@ -449,7 +457,9 @@ class Refiner:
         secant: float = 0.0,
     ) -> tuple[np.ndarray, float, np.ndarray] | None:
         """Backtracking from the unit step to the first that satisfies Armijo's condition
-        (energy decrease >= 1e-4 of the predicted), or None after 20 halvings.
+        (energy decrease >= 1e-4 of the predicted) or, where the energy change is within
+        round-off, the approximate Wolfe slope test (module docstring); None after 20
+        halvings, or once a step's predicted change is below the round-off.
 
         When the unit step is taken and the slope there, g1^T d, is still above
         ``secant`` times the first, g^T d, in size (the step fell far short of the
@@ -461,6 +471,10 @@ class Refiner:
             e1, g1, _ = self.objective(trial, f, step_terms)
             if np.isfinite(e1) and e1 <= e + 1e-4 * step * slope:
                 break
+            if np.isfinite(e1) and abs(e1 - e) <= ROUND_OFF * abs(e):
+                # Phi cannot tell: the slope can (Hager and Zhang's approximate Wolfe test)
+                if 0.9 * slope <= float(g1 @ d) <= -0.8 * slope:
+                    break
             if step * -slope <= ROUND_OFF * abs(e):  # no smaller step is resolved
                 return None
             step *= 0.5
