@@ -57,6 +57,40 @@ def test_parse_methods():
         parse_methods("linear,magic")
 
 
+@pytest.mark.parametrize(
+    ("config", "methods", "match"),
+    [
+        # TypeErrors inside the run: "'float' object cannot be interpreted as an integer"
+        (CompareConfig(frames=2.5), ["linear"], r"frames must be an integer >= 1, got 2.5"),
+        (CompareConfig(frames="10"), ["linear"], r"frames must be an integer >= 1, got '10'"),
+        (CompareConfig(frames=True), ["linear"], r"frames must be an integer >= 1, got True"),
+        (
+            CompareConfig(static=True, timing_frames=1.5),
+            ["linear"],
+            r"timing_frames must be an integer >= 1, got 1.5",
+        ),
+        (CompareConfig(fixed_dofs=(0.5,)), ["linear"], r"fixed_dofs must be a 1-D array of DOF"),
+        ({"frames": 2}, ["linear"], r"config must be a CompareConfig, got dict"),
+        # "force_scale must be finite and >= 0, got inf" (full FEM's Newton)
+        (CompareConfig(density=1e300), ["linear"], r"density must be at most 1e\+30 kg/m\^3"),
+        (CompareConfig(gravity=(0, -1e300, 0)), ["linear"], r"gravity g must be at most 1e\+30"),
+        (CompareConfig(gravity=(0, -9.81)), ["linear"], r"gravity g must be a 3-vector"),
+    ],
+)
+def test_a_bad_config_is_named_before_any_row_runs(config, methods, match) -> None:
+    """fixed_dofs (0.5,) was truncated to DOF 0; the rest failed inside the run."""
+    mesh, anchors = load_mesh("beam", resolution=(4, 1, 1))
+    with pytest.raises(ParameterError, match=match):
+        run_comparison(mesh, anchors, methods, config)
+
+
+def test_methods_may_be_one_string():
+    """A string "linear" was read as the methods l, i, n, e, a, r."""
+    mesh, anchors = load_mesh("beam", resolution=(4, 1, 1))
+    result = run_comparison(mesh, anchors, "linear", CompareConfig(frames=1))
+    assert sorted(result["methods"]) == ["full", "linear"]
+
+
 def test_beam_shapes_are_anchored_at_plus_x():
     for kind in ("tapered", "bent"):
         mesh, anchors = load_mesh(kind, resolution=(6, 2, 2))

@@ -11,11 +11,13 @@ from scipy.spatial.transform import Rotation
 from nnwarp.errors import ParameterError
 from nnwarp.fem.materials import (
     MATERIAL_NAMES,
+    MAX_YOUNG,
     Corotational,
     LinearElastic,
     NeoHookean,
     StableNeoHookean,
     StVK,
+    check_density,
     lame_parameters,
     material_by_name,
 )
@@ -150,6 +152,50 @@ def test_invalid_lame_fields_rejected(cls) -> None:
         cls(1.0, math.nan)
     with pytest.raises(ParameterError, match="bulk"):
         cls(1.0, -1.0)
+
+
+@pytest.mark.parametrize(
+    ("E", "nu", "match"),
+    [
+        ("5e3", 0.3, r"E \(Young's modulus\) must be a real number, got '5e3'"),
+        (True, 0.3, r"E \(Young's modulus\) must be a real number, got True"),
+        (5e3, "0.3", r"nu \(Poisson's ratio\) must be a real number, got '0.3'"),
+        (5e3, np.False_, r"nu \(Poisson's ratio\) must be a real number, got "),
+    ],
+)
+def test_a_string_or_bool_is_no_modulus(E: object, nu: object, match: str) -> None:
+    """float("5e3") was 5000 and True was E = 1 Pa: taken without a word."""
+    with pytest.raises(ParameterError, match=match):
+        NeoHookean.from_young_poisson(E, nu)  # type: ignore[arg-type]
+    assert NeoHookean.from_young_poisson(np.float32(5e3), np.float64(0.3)).mu > 0
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_lame_fields_beyond_max_young_are_refused(cls) -> None:
+    """mu = lam = 1e300 was taken (E = 1e300 was refused): the stiffness overflowed later."""
+    with pytest.raises(ParameterError, match=r"Young's modulus .* must be at most 1e\+30 Pa"):
+        cls(1e300, 1e300)
+    with pytest.raises(ParameterError, match=r"Young's modulus .* must be at most 1e\+30 Pa"):
+        cls(1e30, 1e30)  # E = 2.5e30
+    for nu in (-0.999999, 0.0, 0.3, 0.4999999):  # the largest E taken, at any nu
+        cls.from_young_poisson(MAX_YOUNG, nu)
+
+
+@pytest.mark.parametrize(
+    ("rho", "match"),
+    [
+        (1e300, r"density must be at most 1e\+30 kg/m\^3"),
+        (0.0, r"density must be a finite number > 0, got 0.0"),
+        (-1.0, r"density must be a finite number > 0, got -1.0"),
+        (math.nan, r"density must be a finite number > 0, got nan"),
+        ("1", r"density must be a number, got '1'"),
+        (True, r"density must be a number, got True"),
+    ],
+)
+def test_check_density_refuses_what_no_body_has(rho: object, match: str) -> None:
+    with pytest.raises(ParameterError, match=match):
+        check_density(rho)  # type: ignore[arg-type]
+    check_density(np.float32(1e3))
 
 
 def test_neo_hookean_j_min_validated() -> None:

@@ -1,4 +1,5 @@
-"""Traction and pressure: forces per rest area on boundary triangles, lumped to corners."""
+"""Traction and pressure: forces per rest area on boundary triangles, lumped to corners;
+and every load's input checks (`nnwarp.fem.loads`)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,15 @@ import numpy as np
 import pytest
 
 from nnwarp.errors import ParameterError
-from nnwarp.fem.loads import Pressure, Traction, load_forces
+from nnwarp.fem.loads import (
+    CircularField,
+    DirectionalField,
+    Gravity,
+    PointForces,
+    Pressure,
+    Traction,
+    load_forces,
+)
 from nnwarp.mesh.generate import box_beam, quarter_annulus
 
 
@@ -42,3 +51,49 @@ def test_surface_loads_are_named_when_misused() -> None:
         Pressure("x > 0", 1.0).nodal_forces(mesh.X, mesh.node_volumes)
     with pytest.raises(ParameterError, match="cannot parse"):
         Traction("q > 1", (1.0, 0.0, 0.0)).mesh_forces(mesh)
+
+
+CUBE = box_beam((2.0, 1.0, 1.0), (2, 1, 1))
+"""12 nodes."""
+
+BAD_LOADS = [
+    # was taken: forces of 3e299 (the solves then overflowed: "force_scale must be finite")
+    (Gravity((0.0, -1e300, 0.0)), r"gravity g must be at most 1e\+30 m/s\^2 in length"),
+    (Gravity((0.0, -9.81)), r"gravity g must be a 3-vector, got \(0.0, -9.81\)"),  # (n,2) forces
+    (Gravity(-9.81), r"gravity g must be a 3-vector, got -9.81"),  # IndexError
+    (Gravity("down"), r"gravity g must be a 3-vector, got 'down'"),  # ValueError of float()
+    (Gravity(density=-1.0), r"gravity's density must be a finite number > 0, got -1.0"),  # up
+    (Gravity(density=0.0), r"gravity's density must be a finite number > 0, got 0.0"),
+    (Gravity(density=1e300), r"gravity's density must be at most 1e\+30 kg/m\^3"),
+    (Gravity(density="1"), r"gravity's density must be a number, got '1'"),  # taken as 1
+    (DirectionalField((0.0, -1.0)), r"force direction must be a 3-vector, got \(0.0, -1.0\)"),
+    (DirectionalField((0, -1, 0), 1e300), r"force magnitude must be at most 1e\+60 N/m\^3"),
+    (DirectionalField((0, -1, 0), "big"), r"force magnitude must be a number, got 'big'"),
+    (CircularField((np.nan, 0, 0), (1, 0, 0)), r"circular field center must be a finite 3-vector"),
+    (CircularField((0, 0), (1, 0, 0)), r"circular field center must be a 3-vector, got \(0, 0\)"),
+    (CircularField((0, 0, 0), (1, 0, 0), -1e300), r"force magnitude must be at most 1e\+60"),
+    (PointForces(np.array([1.7]), np.array([0, 1.0, 0])), r"node indices must be integers"),
+    (PointForces(CUBE.X[:, 0] > 0.9, np.array([0, 1.0, 0])), r"for a mask use np.flatnonzero"),
+    (PointForces(np.array([12]), np.array([0, 1.0, 0])), r"point-force node 12 is out of range"),
+    (PointForces(np.array([1, 2]), np.ones((2, 2))), r"point forces must have shape \(2, 3\)"),
+    (PointForces(np.array([1]), np.array([0, 1e300, 0])), r"point force on node 1 must be at"),
+    (PointForces(np.array([1]), np.array([0, np.nan, 0])), r"point forces must be finite"),
+    (Traction("x > 0.9", (0, -1e300, 0)), r"traction must be at most 1e\+30 Pa in length"),
+    (Pressure("x > 0.9", 1e300), r"pressure must be at most 1e\+30 Pa"),
+    (Pressure("x > 0.9", "high"), r"pressure must be a number, got 'high'"),
+]
+
+
+@pytest.mark.parametrize(("load", "match"), BAD_LOADS)
+def test_a_bad_load_is_named(load, match: str) -> None:
+    """Each was taken (a huge, flipped or misread load: wrong forces without a word) or
+    failed inside numpy; the scene files checked these, the classes did not."""
+    with pytest.raises(ParameterError, match=match):
+        load_forces(load, CUBE)
+
+
+def test_a_huge_gravity_still_has_a_direction() -> None:
+    """NNWarp's features take only g's direction (tests/nn/test_features.py)."""
+    np.testing.assert_allclose(Gravity((0.0, -1e308, 0.0)).unit_direction, [0.0, -1.0, 0.0])
+    f = load_forces(Gravity((0.0, -1e30, 0.0), density=1e30), CUBE)  # the bounds are taken
+    assert np.isfinite(f).all()

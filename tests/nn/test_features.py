@@ -282,7 +282,7 @@ def test_errors(beam: tuple[TetMesh, np.ndarray]) -> None:
     cache = MeshFeatureCache.from_mesh(mesh, anchors)
     with pytest.raises(ParameterError, match="empty"):
         MeshFeatureCache.from_mesh(mesh, np.array([], dtype=int))
-    with pytest.raises(ParameterError, match="anchor indices"):
+    with pytest.raises(ParameterError, match="anchor node .* is out of range"):
         MeshFeatureCache.from_mesh(mesh, np.array([mesh.n_nodes]))
     with pytest.raises(ParameterError, match="Poisson"):
         cache.static(DirectionalField((0, 1, 0)), 0.5)
@@ -293,3 +293,18 @@ def test_errors(beam: tuple[TetMesh, np.ndarray]) -> None:
         node_features(np.zeros((3, 3)), np.zeros((3, 3)), s)
     with pytest.raises(ParameterError, match="shape"):
         alignment_rotations(np.zeros((3, 3)), np.zeros((4, 3)))
+
+
+def test_anchors_out_of_range_or_not_integers_are_named(beam) -> None:
+    """It was "anchor indices must lie in [0, n - 1]", naming no anchor; 1.5 was node 1."""
+    mesh, anchors = beam
+    n = mesh.n_nodes
+    with pytest.raises(ParameterError, match=rf"anchor node {n} is out of range \[0, {n - 1}\]"):
+        MeshFeatureCache.from_mesh(mesh, np.r_[anchors, n])
+    with pytest.raises(ParameterError, match=r"anchor node -1 is out of range"):
+        MeshFeatureCache.from_mesh(mesh, np.r_[-1, anchors])
+    with pytest.raises(ParameterError, match=r"anchor node indices must be integers"):
+        MeshFeatureCache.from_mesh(mesh, anchors + 0.5)
+    mask = np.zeros(n, dtype=bool)
+    mask[anchors] = True  # a mask of the right length is taken here
+    assert MeshFeatureCache.from_mesh(mesh, mask).anchors.tolist() == anchors.tolist()

@@ -1,7 +1,9 @@
 """The simulator API refuses what it used to take silently or fail on deep inside numpy:
 anchors that are not indices, a state of another mesh, a misspelt factor precision, a
 refinement on a device; a net of another material is warned; init_state's arrays are
-separate."""
+separate. The simulator classes, `build` and `run_simulation` called directly name what
+is wrong with their arguments (they failed deep inside with an AttributeError or took
+a huge density)."""
 
 from __future__ import annotations
 
@@ -9,9 +11,13 @@ import numpy as np
 import pytest
 
 from nnwarp.errors import FactorizationError, NetFileError, ParameterError
+from nnwarp.fem.loads import Gravity
+from nnwarp.fem.materials import NeoHookean
 from nnwarp.mesh.load import load_mesh
 from nnwarp.nn.nets import load_shipped_net
+from nnwarp.sim.full import FullSimulator
 from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.refine import RefineOptions
 from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
@@ -143,3 +149,85 @@ def test_a_state_from_the_torch_step_is_read_only(small) -> None:
     for array in (state.u, state.v, *(state.aux[k] for k in ("u_linear", "v_linear"))):
         with pytest.raises(ValueError, match="read-only"):
             array[0, 0] = 0.0
+
+
+NH = NeoHookean.from_young_poisson(5e3, 0.3)
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        # each failed inside with an AttributeError, TypeError or ValueError
+        (lambda m, a: LinearSimulator((m.X, m.tets), a), r"mesh must be a TetMesh .*got tuple"),
+        (lambda m, a: LinearSimulator("beam", a), r"mesh must be a TetMesh .*got str"),
+        (lambda m, a: LinearSimulator(m, a, density="1"), r"density must be a number, got '1'"),
+        (lambda m, a: LinearSimulator(m, a, integrator=0.01), r"integrator must be an Integr"),
+        (lambda m, a: LinearSimulator(m, a, integrator="newmark"), r"integrator must be an Int"),
+        (lambda m, a: LinearSimulator(m, a, rayleigh=4.0), r"rayleigh must be \(alpha, beta\)"),
+        (lambda m, a: LinearSimulator(m, a, rayleigh=("a", "b")), "a Rayleigh coefficient must"),
+        (lambda m, a: FullSimulator(m, a, "neo-hookean"), r"material must be a material .*'neo"),
+        (lambda m, a: FullSimulator(m, a, None), r"material must be a material .*got None"),
+        (lambda m, a: FullSimulator(m, a, NH, density="1"), r"density must be a number"),
+        (lambda m, a: NNWarpSimulator(m, a, None), r"net must be an MLP .*got None"),
+        (lambda m, a: NNWarpSimulator(m, a, "neo-hookean"), r"net must be an MLP .*'neo-hookean'"),
+        (lambda m, a: build("linear", Body(m, a)), r"setup must be a Setup .*got Body"),
+        (lambda m, a: build("linear", None), r"setup must be a Setup .*got None"),
+        (lambda m, a: build(None, Setup(Body(m, a))), r"method name must be a string, got None"),
+        (lambda m, a: build("linear", Setup(Body(m, a)), "x"), r"options must be a BuildOptions"),
+        (lambda m, a: Setup(Body(m, a), loads=Gravity()), r"loads must be a tuple .*loads=\(Gr"),
+    ],
+)
+def test_constructor_arguments_of_the_wrong_kind_are_named(small, make, message) -> None:
+    with pytest.raises(ParameterError, match=message):
+        make(*small)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda m, a: Body(m, a, density=1e300),
+        lambda m, a: LinearSimulator(m, a, density=1e300),
+        lambda m, a: NNWarpSimulator(m, a, load_shipped_net("neo-hookean"), density=1e300),
+        lambda m, a: FullSimulator(m, a, NH, density=1e300),
+    ],
+)
+def test_a_huge_density_is_refused_by_every_constructor(small, make) -> None:
+    """It was taken: gravity's forces then overflowed ("force_scale must be finite")."""
+    with pytest.raises(ParameterError, match=r"density must be at most 1e\+30 kg/m\^3"):
+        make(*small)
+
+
+@pytest.mark.parametrize("method", ["linear", "nnwarp", "full"])
+def test_step_names_a_bad_state_or_force(small, method: str) -> None:
+    mesh, anchors = small
+    setup = Setup(Body(mesh, anchors))
+    sim = build(method, setup)
+    with pytest.raises(ParameterError, match="state must be a State .*got None"):
+        sim.step(None, setup.forces())  # AttributeError: 'NoneType' has no attribute 'check'
+    with pytest.raises(ParameterError, match=r"state must be a State .*got ndarray"):
+        sim.step(np.zeros((mesh.n_nodes, 3)), setup.forces())
+    with pytest.raises(ParameterError, match=r"forces must be an array of numbers.*got 'g'"):
+        sim.step(sim.init_state(), "g")  # ValueError of np.asarray
+    huge = np.zeros((mesh.n_nodes, 3))
+    huge[4, 1] = 1e300  # NNWarp: "force on node 0 is not finite"; full: "force_scale ..."
+    with pytest.raises(ParameterError, match=r"force on node 4 must be at most 1e\+30 N"):
+        sim.step(sim.init_state(), huge)
+    with pytest.raises(ParameterError, match=r"force on node 4 must be at most 1e\+30 N"):
+        sim.equilibrium(huge)
+    huge[4, 1] = 1e150  # NNWarp: "force on node 4 is not finite: [inf, -inf, inf]"
+    with pytest.raises(ParameterError, match=r"force on node 4 must be at most 1e\+30 N"):
+        sim.equilibrium(huge)
+
+
+def test_run_simulation_names_a_bad_simulator_state_or_size(small) -> None:
+    mesh, anchors = small
+    setup = Setup(Body(mesh, anchors))
+    sim = build("linear", setup)
+    f = setup.forces()
+    with pytest.raises(ParameterError, match="sim must be a simulator .*got None"):
+        run_simulation(None, f, 2)
+    with pytest.raises(ParameterError, match="state must be a State .*got ndarray"):
+        run_simulation(sim, f, 2, state=np.zeros((mesh.n_nodes, 3)))
+    for size in (-1.0, float("nan"), "2"):  # the displacement limit was off or negative
+        with pytest.raises(ParameterError, match="size must be a finite number > 0"):
+            run_simulation(sim, f, 2, size=size)

@@ -262,13 +262,21 @@ def test_a_static_solve_refuses_anchors_that_leave_a_rigid_motion(anchors, free)
 
 
 def test_forces_are_checked_for_non_finite_values_but_not_for_a_large_sum() -> None:
-    """`check_forces` finds a NaN or inf by the sum of the forces; a sum that overflows
-    from finite forces is checked entry by entry and passes."""
+    """`check_forces` finds a NaN, an inf or a force longer than MAX_FORCE by the sum of
+    the squares; a sum past MAX_FORCE^2 of forces within it is checked node by node and
+    passes. A force of 1e308 (once taken) is refused, naming its node."""
     from nnwarp.sim.linear import check_forces
 
     f = np.zeros((4, 3))
-    f[:, 1] = 1e308  # the sum overflows to inf, every entry is finite
+    f[:, 1] = 1e30  # the sum of squares is 4e60, every force is at most MAX_FORCE
     np.testing.assert_array_equal(check_forces(f, 4), f)
+    g = f.copy()
+    g[2, 0] = 1e30  # sqrt(2) 1e30 long
+    with pytest.raises(ParameterError, match=r"force on node 2 must be at most 1e\+30 N"):
+        check_forces(g, 4)
+    g[2, 0], g[:, 1] = 0.0, 1e308  # finite, its sum overflowed: NaN displacements
+    with pytest.raises(ParameterError, match=r"force on node 0 must be at most 1e\+30 N"):
+        check_forces(g, 4)
     for bad in (np.nan, np.inf, -np.inf):
         g = f.copy()
         g[2, 0] = bad

@@ -224,7 +224,7 @@ class CompareConfig:
             self.young,
             self.poisson,
             self.density,
-            np.asarray(self.fixed_dofs, dtype=np.int64),
+            np.asarray(self.fixed_dofs),  # Body refuses floats (0.5 was cast to DOF 0)
         )
         stepping = Stepping(self.integrator, self.dt, self.rayleigh, self.damping)
         return Setup(body, stepping, (self.field(),))
@@ -386,7 +386,8 @@ def run_comparison(
     Parameters
     ----------
     mesh, anchors : rest mesh and (k,) anchored nodes.
-    methods : `METHODS` names; "full" (the reference) is always run.
+    methods : `METHODS` names (a list, or one string such as ``"linear,modal"``);
+        "full" (the reference) is always run.
     config : shared set-up, default `CompareConfig()`.
     net : NNWarp's network (default the shipped net of the material), or "auto": the
         ``nnwarp`` row is chosen among the candidates of `nnwarp.evaluate.choice`.
@@ -405,12 +406,15 @@ def run_comparison(
     "max_displacement"; with ``net="auto"`` the nnwarp row's "choice") and "final"
     (name -> (n,3) last displacement, a numpy array; dropped by `to_json`).
     """
-    config = config or CompareConfig()
-    if config.frames < 1:
-        raise ParameterError(f"frames must be >= 1, got {config.frames}")
-    if config.static and config.timing_frames < 1:
-        raise ParameterError(f"timing_frames must be >= 1, got {config.timing_frames}")
-    methods = list(methods)
+    config = CompareConfig() if config is None else config
+    if not isinstance(config, CompareConfig):
+        raise ParameterError(f"config must be a CompareConfig, got {type(config).__name__}")
+    for name in ("frames", "timing_frames") if config.static else ("frames",):
+        count = getattr(config, name)
+        if isinstance(count, bool) or not (isinstance(count, int | np.integer) and count >= 1):
+            raise ParameterError(f"{name} must be an integer >= 1, got {count!r}")
+    # one name or "linear,modal" (a string was iterated: the methods l, i, n, e, a, r)
+    methods = [m.strip() for m in methods.split(",")] if isinstance(methods, str) else list(methods)
     substructured = SUBSTRUCTURED in methods or config.domains is not None
     rest = [m for m in methods if m != SUBSTRUCTURED]
     methods = parse_methods(rest) if rest or not substructured else []

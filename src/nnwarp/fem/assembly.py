@@ -28,7 +28,7 @@ from nnwarp.fem.elements import (
     shape_gradients,
     strain_displacement,
 )
-from nnwarp.fem.materials import NeoHookean
+from nnwarp.fem.materials import NeoHookean, check_density
 from nnwarp.fem.projection import project_psd
 from nnwarp.mesh.tetmesh import TetMesh
 
@@ -328,8 +328,17 @@ class ElasticBody:
         fixed_dofs: np.ndarray | None = None,
         fused: bool | None = None,
     ) -> None:
-        if not np.isfinite(density) or density <= 0:
-            raise ParameterError(f"density must be positive, got {density}")
+        if not isinstance(mesh, TetMesh):  # every simulator's body: named, not AttributeError
+            raise ParameterError(
+                "mesh must be a TetMesh (nnwarp.mesh.load.load_mesh, or TetMesh(X, tets) for"
+                f" arrays), got {type(mesh).__name__}"
+            )
+        if not all(hasattr(material, m) for m in ("energy", "pk1", "dpk1")):
+            raise ParameterError(
+                "material must be a material object (nnwarp.fem.materials, e.g."
+                f" NeoHookean.from_young_poisson(E, nu) or material_by_name), got {material!r}"
+            )
+        check_density(density)
         self.mesh = mesh
         self.material = material
         self.density = float(density)

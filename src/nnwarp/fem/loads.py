@@ -19,14 +19,34 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nnwarp.errors import ParameterError
+from nnwarp.fem.assembly import indices
+from nnwarp.fem.materials import (
+    check_body_force,
+    check_density,
+    check_force,
+    check_gravity,
+    check_traction,
+)
 from nnwarp.mesh.anchors import parse_predicate
 from nnwarp.mesh.tetmesh import TetMesh
+
+
+def _vector(v: object, what: str) -> np.ndarray:
+    """v as a (3,) float64 array; ParameterError naming ``what`` for anything else (a
+    2-vector, a number, a string)."""
+    try:
+        a = None if isinstance(v, str) else np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.shape != (3,):
+        raise ParameterError(f"{what} must be a 3-vector, got {v!r}")
+    return a
 
 
 def _unit(v: np.ndarray, what: str) -> np.ndarray:
     """v (3,) over its length; scaled by its largest entry first, so that a huge but
     finite vector (1e308) has a direction, not an overflowing norm."""
-    v = np.asarray(v, dtype=np.float64).reshape(3)
+    v = _vector(v, what)
     top = np.abs(v).max()
     if not np.isfinite(top) or top == 0.0:
         raise ParameterError(f"{what} must be a finite non-zero 3-vector, got {v.tolist()}")
@@ -35,9 +55,22 @@ def _unit(v: np.ndarray, what: str) -> np.ndarray:
 
 
 def _finite(x: float, what: str) -> float:
-    x = float(x)
+    try:
+        if isinstance(x, bool | str | bytes):  # float() took "1" and True
+            raise TypeError
+        x = float(x)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{what} must be a number, got {x!r}") from None
     if not np.isfinite(x):
         raise ParameterError(f"{what} must be finite, got {x}")
+    return x
+
+
+def _magnitude(x: float) -> float:
+    """A body force field's magnitude: a finite number, its size at most
+    `nnwarp.fem.materials.MAX_BODY_FORCE`."""
+    x = _finite(x, "force magnitude")
+    check_body_force(x, "force magnitude")
     return x
 
 
@@ -47,10 +80,13 @@ class Gravity:
 
     Parameters
     ----------
-    g : (3,) acceleration, default (0, -9.81, 0).
-    density : mass per unit volume; None (the default): the body's, when the load is
-        applied through `nnwarp.sim.setup.Setup.forces` (so the load and the mass
-        agree), and 1 when `nodal_forces` is called on its own.
+    g : (3,) acceleration, default (0, -9.81, 0); where forces are made
+        (`nodal_forces`) at most `nnwarp.fem.materials.MAX_GRAVITY` long (any finite g
+        has a direction, `unit_direction`).
+    density : mass per unit volume (> 0, at most `nnwarp.fem.materials.MAX_DENSITY`);
+        None (the default): the body's, when the load is applied through
+        `nnwarp.sim.setup.Setup.forces` (so the load and the mass agree), and 1 when
+        `nodal_forces` is called on its own.
     """
 
     g: tuple[float, float, float] = (0.0, -9.81, 0.0)
@@ -63,11 +99,11 @@ class Gravity:
 
     def nodal_forces(self, X: np.ndarray, node_volume: np.ndarray) -> np.ndarray:
         """(n,3) nodal forces for rest positions X (n,3) and lumped volumes (n,)."""
-        g = np.asarray(self.g, dtype=np.float64)
-        if not np.all(np.isfinite(g)):
-            raise ParameterError(f"gravity must be finite, got {self.g}")
-        density = 1.0 if self.density is None else _finite(self.density, "density")
-        return density * node_volume[:, None] * g[None, :]
+        g = _vector(self.g, "gravity g")
+        check_gravity(g)
+        density = 1.0 if self.density is None else self.density
+        check_density(density, "gravity's density")  # -1 flipped it, 1e300 overflowed
+        return float(density) * node_volume[:, None] * g[None, :]
 
 
 @dataclass(frozen=True)
@@ -77,7 +113,8 @@ class DirectionalField:
     Parameters
     ----------
     direction : (3,) direction (normalized internally).
-    magnitude : force per unit volume.
+    magnitude : force per unit volume, its size at most
+        `nnwarp.fem.materials.MAX_BODY_FORCE`.
     """
 
     direction: tuple[float, float, float]
@@ -89,7 +126,7 @@ class DirectionalField:
 
     def nodal_forces(self, X: np.ndarray, node_volume: np.ndarray) -> np.ndarray:
         e = self.unit_direction
-        return _finite(self.magnitude, "force magnitude") * node_volume[:, None] * e[None, :]
+        return _magnitude(self.magnitude) * node_volume[:, None] * e[None, :]
 
     def scaled(self, magnitude: float) -> DirectionalField:
         return DirectionalField(self.direction, magnitude)
@@ -112,7 +149,8 @@ class CircularField:
     ----------
     center : (3,) a point on the axis.
     axis : (3,) axis direction.
-    magnitude : force per unit volume.
+    magnitude : force per unit volume, its size at most
+        `nnwarp.fem.materials.MAX_BODY_FORCE`.
     """
 
     center: tuple[float, float, float]
@@ -126,7 +164,12 @@ class CircularField:
     def radial(self, X: np.ndarray) -> np.ndarray:
         """(n,3) component of X - center orthogonal to the axis."""
         d = self.unit_axis
-        r = X - np.asarray(self.center, dtype=np.float64)[None, :]
+        center = _vector(self.center, "circular field center")
+        if not np.isfinite(center).all():  # NaN radii gave every node a zero force
+            raise ParameterError(
+                f"circular field center must be a finite 3-vector, got {center.tolist()}"
+            )
+        r = X - center[None, :]
         return r - (r @ d)[:, None] * d[None, :]
 
     def nodal_forces(self, X: np.ndarray, node_volume: np.ndarray) -> np.ndarray:
@@ -135,7 +178,7 @@ class CircularField:
         norm = np.linalg.norm(r, axis=1)
         safe = np.where(norm > 1e-12, norm, 1.0)
         t = np.where((norm > 1e-12)[:, None], t / safe[:, None], 0.0)
-        return _finite(self.magnitude, "force magnitude") * node_volume[:, None] * t
+        return _magnitude(self.magnitude) * node_volume[:, None] * t
 
     def scaled(self, magnitude: float) -> CircularField:
         return CircularField(self.center, self.axis, magnitude)
@@ -147,20 +190,26 @@ class PointForces:
 
     Parameters
     ----------
-    nodes : (k,) node indices.
-    forces : (k,3) force on each node (or (3,) applied to every listed node).
+    nodes : (k,) node indices (integers: for a mask, ``np.flatnonzero(mask)``).
+    forces : (k,3) force on each node (or (3,) applied to every listed node), each at
+        most `nnwarp.fem.materials.MAX_FORCE` long.
     """
 
     nodes: np.ndarray
     forces: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def nodal_forces(self, X: np.ndarray, node_volume: np.ndarray) -> np.ndarray:
-        nodes = np.asarray(self.nodes, dtype=np.int64).ravel()
-        if nodes.size and (nodes.min() < 0 or nodes.max() >= len(X)):
-            raise ParameterError(f"point-force node index out of range [0, {len(X) - 1}]")
-        f = np.broadcast_to(np.asarray(self.forces, dtype=np.float64), (len(nodes), 3))
+        nodes = indices(self.nodes, len(X), "point-force node")  # 1.7 was node 1
+        f = np.asarray(self.forces, dtype=np.float64)
+        if f.shape not in ((3,), (len(nodes), 3)):
+            raise ParameterError(
+                f"point forces must have shape ({len(nodes)}, 3) or (3,), got {f.shape}"
+            )
+        f = np.broadcast_to(f, (len(nodes), 3))
         if not np.all(np.isfinite(f)):
             raise ParameterError("point forces must be finite")
+        for node, force in zip(nodes, f, strict=True):
+            check_force(force, f"point force on node {node}")
         out = np.zeros((len(X), 3))
         np.add.at(out, nodes, f)
         return out
@@ -221,7 +270,8 @@ class Traction(_SurfaceLoad):
     ----------
     where : predicate on rest positions choosing the loaded triangles (all three
         corners must satisfy it), e.g. ``"x > 47.9"`` (`nnwarp.mesh.anchors.parse_predicate`).
-    traction : (3,) force per unit area (Pa), a dead load.
+    traction : (3,) force per unit area (Pa), a dead load, at most
+        `nnwarp.fem.materials.MAX_TRACTION` long.
     """
 
     where: str
@@ -232,6 +282,7 @@ class Traction(_SurfaceLoad):
         t = np.asarray(self.traction, dtype=np.float64)
         if t.shape != (3,) or not np.all(np.isfinite(t)):
             raise ParameterError(f"traction must be a finite 3-vector, got {self.traction}")
+        check_traction(t)
         faces = surface_faces(mesh, self.where, "traction")
         area = np.linalg.norm(_face_vectors(mesh, faces), axis=1)
         return _lump(mesh.n_nodes, faces, area[:, None] * t[None, :])
@@ -245,7 +296,8 @@ class Pressure(_SurfaceLoad):
     ----------
     where : predicate choosing the loaded triangles (as `Traction`).
     pressure : force per unit area (Pa); positive pushes into the body (-p n A on a
-        triangle of outward normal n and area A: a fluid's pressure), negative pulls.
+        triangle of outward normal n and area A: a fluid's pressure), negative pulls;
+        its size at most `nnwarp.fem.materials.MAX_TRACTION`.
     """
 
     where: str
@@ -254,6 +306,7 @@ class Pressure(_SurfaceLoad):
     def mesh_forces(self, mesh: TetMesh) -> np.ndarray:
         """(n,3) nodal forces: -p A n / 3 on each corner of each loaded triangle."""
         p = _finite(self.pressure, "pressure")
+        check_traction(p, "pressure")
         faces = surface_faces(mesh, self.where, "pressure")
         return _lump(mesh.n_nodes, faces, -p * _face_vectors(mesh, faces))
 

@@ -172,7 +172,14 @@ at the Earth's centre is 3.6e11 Pa)."""
 
 
 def check_density(rho: float, name: str = "density") -> None:
-    """Refuse a density above `MAX_DENSITY`, naming ``name`` (a scene key or option)."""
+    """Refuse a density that is not a finite number > 0 (a string or bool included) or
+    is above `MAX_DENSITY`, naming ``name`` (a scene key or option)."""
+    if isinstance(rho, bool | np.bool_) or not isinstance(
+        rho, int | float | np.integer | np.floating
+    ):
+        raise ParameterError(f"{name} must be a number, got {rho!r}")
+    if not (math.isfinite(rho) and rho > 0):
+        raise ParameterError(f"{name} must be a finite number > 0, got {float(rho)}")
     _at_most(rho, MAX_DENSITY, name, "kg/m^3", "nothing is denser than ~5e17 kg/m^3")
 
 
@@ -215,6 +222,8 @@ def _at_most(value: ArrayLike, limit: float, name: str, unit: str, why: str) -> 
 
 
 def _finite_float(value: object, name: str) -> float:
+    if isinstance(value, bool | np.bool_ | str | bytes):  # float() took "5e3" and True
+        raise ParameterError(f"{name} must be a real number, got {value!r}")
     try:
         x = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError) as exc:
@@ -340,6 +349,13 @@ class _LameMaterial:
             raise ParameterError(f"mu (shear modulus) must be > 0, got {mu}")
         if lam + 2.0 * mu / 3.0 <= 0.0:
             raise ParameterError(f"bulk modulus lam + 2 mu / 3 must be > 0, got lam={lam}, mu={mu}")
+        E = mu * (3.0 * lam + 2.0 * mu) / (lam + mu)  # `lame_parameters`' E (inf if huge)
+        if not E <= MAX_YOUNG * (1.0 + 1e-12):  # (E, nu) -> (mu, lam) -> E rounds off
+            raise ParameterError(
+                f"the Young's modulus of mu={mu:g}, lam={lam:g}, mu (3 lam + 2 mu) / (lam + mu),"
+                f" must be at most {MAX_YOUNG:g} Pa (no material is stiffer than ~1e12 Pa;"
+                f" near 1e300 the stiffness overflows float64), got {E:g}"
+            )
         object.__setattr__(self, "mu", mu)
         object.__setattr__(self, "lam", lam)
 

@@ -35,6 +35,7 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from nnwarp.errors import MeshError, ParameterError
+from nnwarp.fem.assembly import indices
 from nnwarp.fem.loads import CircularField, DirectionalField, Gravity
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.rotation import rotate_nodal
@@ -102,11 +103,10 @@ def _check_anchors(anchors: np.ndarray, n: int, name: str) -> np.ndarray:
         if anchors.shape != (n,):
             raise ParameterError(f"{name}: boolean anchor mask must have shape ({n},)")
         anchors = np.flatnonzero(anchors)
-    anchors = np.unique(np.asarray(anchors, dtype=np.int64).ravel())
+    # (floats were truncated; "anchor indices must lie in [0, n - 1]" named no anchor)
+    anchors = np.unique(indices(anchors, n, f"{name}: anchor node"))
     if anchors.size == 0:
         raise ParameterError(f"{name}: the anchor set is empty")
-    if anchors[0] < 0 or anchors[-1] >= n:
-        raise ParameterError(f"{name}: anchor indices must lie in [0, {n - 1}]")
     anchors.setflags(write=False)
     return anchors
 
@@ -154,7 +154,8 @@ class MeshFeatureCache:
         Raises
         ------
         ParameterError
-            On an empty or out-of-range anchor set or an unknown ``nearest``.
+            On an empty or out-of-range anchor set, anchors that are not integers (or
+            a mask) or an unknown ``nearest``.
         MeshError
             When some node is not connected to any anchor.
         """

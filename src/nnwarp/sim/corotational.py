@@ -39,7 +39,7 @@ from nnwarp.sim.full import solve_static
 from nnwarp.sim.linear import Dynamics, check_forces, linear_body
 from nnwarp.sim.setup import Setup, check_damping
 from nnwarp.sim.simulator import BuildOptions
-from nnwarp.sim.state import State
+from nnwarp.sim.state import State, check_state
 from nnwarp.solvers.cholesky import Cholesky
 
 
@@ -157,7 +157,7 @@ class CorotationalLinearSimulator(Dynamics):
     def step(self, state: State, forces: np.ndarray) -> State:
         """Advance one step under external nodal forces (n,3)."""
         f = check_forces(forces, self.mesh.n_nodes)
-        state.check(self.mesh.n_nodes)
+        check_state(state, self.mesh.n_nodes)
         asm = self.assembler
         t0 = time.perf_counter()
         K, f_int = self.warped(state.u)

@@ -26,7 +26,7 @@ from nnwarp.sim.linear import Dynamics, check_forces
 from nnwarp.sim.prescribed import PrescribedDisplacements
 from nnwarp.sim.setup import DENSITY, RAYLEIGH, Setup, check_damping
 from nnwarp.sim.simulator import BuildOptions
-from nnwarp.sim.state import State
+from nnwarp.sim.state import State, check_state
 from nnwarp.sim.threads import one_blas_thread
 from nnwarp.solvers.cholesky import Cholesky
 from nnwarp.solvers.newton import LAGGED, NewtonOptions, NewtonResult, newton_minimize
@@ -310,7 +310,7 @@ class FullSimulator(Dynamics):
     def step(self, state: State, forces: np.ndarray) -> State:
         """Advance one step; raises ConvergenceError (with history) if Newton fails."""
         f = check_forces(forces, self.mesh.n_nodes)
-        state.check(self.mesh.n_nodes)
+        check_state(state, self.mesh.n_nodes)
         u0, v0, a0 = self.free_state(state)
         C, inertia = self.C_op, self.inertia
         damping_s = 0.0

@@ -9,7 +9,6 @@ rotate each node's external force back to its rest orientation before the solve.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,14 +19,14 @@ import scipy.sparse.linalg as spla
 
 from nnwarp.errors import FactorizationError, ParameterError
 from nnwarp.fem.assembly import ElasticBody
-from nnwarp.fem.materials import LinearElastic
+from nnwarp.fem.materials import MAX_FORCE, LinearElastic, check_force
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim import fused_step
-from nnwarp.sim.integrators import ImplicitEuler, Integrator
+from nnwarp.sim.integrators import ImplicitEuler, Integrator, Newmark
 from nnwarp.sim.prescribed import PrescribedDisplacements
-from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup
+from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup, check_rayleigh
 from nnwarp.sim.simulator import BuildOptions
-from nnwarp.sim.state import State
+from nnwarp.sim.state import State, check_state
 from nnwarp.sim.threads import blas_at_most
 from nnwarp.solvers.cholesky import Cholesky, check_backend
 from nnwarp.solvers.supernodal import check_dtype
@@ -42,17 +41,32 @@ and a quarter faster (two threads: 6.4 -> 4.7 ms; `nnwarp.solvers.supernodal`)."
 
 
 def check_forces(forces: np.ndarray, n_nodes: int) -> np.ndarray:
-    """Validate an (n,3) nodal force array; raise ParameterError naming the problem."""
-    f = np.asarray(forces, dtype=np.float64)
+    """Validate an (n,3) nodal force array, each node's force finite and at most
+    `nnwarp.fem.materials.MAX_FORCE` long (1e150 overflowed the solves' norms: NNWarp
+    said "force on node 4 is not finite: [inf, -inf, inf]", full FEM's Newton failed);
+    raise ParameterError naming the problem and the node."""
+    try:
+        f = np.asarray(forces, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ParameterError(
+            f"forces must be an array of numbers, shape ({n_nodes}, 3), got {forces!r}"
+        ) from None
     if f.shape != (n_nodes, 3):
         raise ParameterError(f"forces must have shape ({n_nodes}, 3), got {f.shape}")
-    # A NaN or inf entry makes the sum non-finite (so does an overflow of finite ones,
-    # which the entry-wise test then clears): one pass without a temporary mask.
-    if not math.isfinite(f.sum()):
+    # A NaN, an inf or a force beyond the bound makes the sum of squares exceed the
+    # bound's square (so do many forces within it, which the node-wise test then
+    # clears): one pass without a temporary.
+    flat = f.reshape(-1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        square = float(flat @ flat)
+    if not square <= MAX_FORCE**2:
         bad = np.flatnonzero(~np.isfinite(f).all(axis=1))
         if bad.size:
             node = int(bad[0])
             raise ParameterError(f"force on node {node} is not finite: {f[node].tolist()}")
+        top = np.abs(f).max(axis=1)  # a node's force is at most sqrt(3) times as long
+        for node in np.flatnonzero(top > MAX_FORCE / 2):
+            check_force(f[node], f"force on node {node}")
     return f
 
 
@@ -134,9 +148,12 @@ class Dynamics:
         lumped_mass: bool = True,
         prescribed: PrescribedDisplacements | None = None,
     ) -> None:
-        alpha, beta = (float(c) for c in rayleigh)
-        if alpha < 0 or beta < 0 or not np.isfinite(alpha + beta):
-            raise ParameterError(f"Rayleigh coefficients must be >= 0, got {rayleigh}")
+        alpha, beta = check_rayleigh(rayleigh)
+        if integrator is not None and not isinstance(integrator, ImplicitEuler | Newmark):
+            raise ParameterError(
+                "integrator must be an Integrator (nnwarp.sim.integrators: ImplicitEuler(dt)"
+                f" or Newmark(dt)), got {integrator!r}"
+            )
         self.body = body
         self.integrator = integrator or ImplicitEuler()
         self.rayleigh = (alpha, beta)
@@ -449,7 +466,7 @@ class LinearSimulator(Dynamics):
         (`nnwarp.sim.threads.blas_at_most`), however it is called.
         """
         f = check_forces(forces, self.mesh.n_nodes)
-        state.check(self.mesh.n_nodes)
+        check_state(state, self.mesh.n_nodes)
         return self.step_checked(state, f, latent_forces)
 
     def step_checked(

@@ -176,6 +176,11 @@ class NNWarpSimulator(WarpedDynamics):
                 " nodes, and this body has only per-component constraints; anchor some"
                 " nodes in x, y and z, or use another method (linear, corotational, full)"
             )
+        if not isinstance(net, MLP):  # None or a name failed on "no attribute 'n_inputs'"
+            raise ParameterError(
+                "net must be an MLP (nnwarp.nn.nets.load_shipped_net(name) or a trained net's"
+                f" load_net(path)), got {net!r}"
+            )
         if net.n_inputs != 7 or net.n_outputs != 3:
             raise ParameterError(f"NNWarp needs a 7 -> 3 network, got {net.layer_sizes}")
         self.net = net

@@ -57,7 +57,7 @@ from nnwarp.sim.linear import (
     check_forces,
 )
 from nnwarp.sim.nnwarp import NNWarpSimulator
-from nnwarp.sim.state import State
+from nnwarp.sim.state import State, check_state
 from nnwarp.sim.warped_dynamics import WarpedDynamics
 from nnwarp.solvers.cholesky import Cholesky
 
@@ -389,7 +389,7 @@ class ReducedLinearSimulator:
     def step(self, state: State, forces: np.ndarray) -> State:
         """Advance one time step under external nodal forces (n,3)."""
         f = check_forces(forces, self.mesh.n_nodes)
-        state.check(self.mesh.n_nodes)
+        check_state(state, self.mesh.n_nodes)
         t0 = time.perf_counter()
         if self.force_rotation is not None:
             f = self.force_rotation(state.u, f)
@@ -506,7 +506,7 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
 
     def _step(self, state: State, forces: np.ndarray) -> State:
         f = check_forces(forces, self.mesh.n_nodes)
-        state.check(self.mesh.n_nodes)
+        check_state(state, self.mesh.n_nodes)
         lin = self.linear_state(state)
         red = self.reduced
         t0 = time.perf_counter()

@@ -110,10 +110,22 @@ def build(name: str, setup: Setup, options: BuildOptions | None = None) -> Simul
     Raises
     ------
     ParameterError
-        On an unknown method, a device for a method that runs on the CPU only, or
-        prescribed displacements for a method that cannot hold them.
+        On an unknown method, a set-up or options of the wrong type, a device for a
+        method that runs on the CPU only, or prescribed displacements for a method that
+        cannot hold them.
     """
-    options = options or BuildOptions()
+    if not isinstance(name, str):
+        raise ParameterError(f"method name must be a string, got {name!r}")
+    if not isinstance(setup, Setup):  # a Body or None failed on "no attribute 'body'"
+        raise ParameterError(
+            f"setup must be a Setup (nnwarp.sim.setup: Setup(Body(mesh, anchors))), got"
+            f" {type(setup).__name__}"
+        )
+    options = BuildOptions() if options is None else options
+    if not isinstance(options, BuildOptions):
+        raise ParameterError(
+            f"options must be a BuildOptions (nnwarp.sim.simulator), got {options!r}"
+        )
     (key,) = parse_methods([name])
     on_device = options.device not in ("cpu", "numpy")
     if setup.body.moving is not None and (on_device or not METHODS[key].moves_constraints):

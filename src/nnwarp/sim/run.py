@@ -175,6 +175,12 @@ class BlowUpGuard:
             raise ParameterError(
                 f"displacement_limit must be a finite number > 0, got {displacement_limit}"
             )
+        if size is not None and (
+            isinstance(size, bool)
+            or not isinstance(size, int | float | np.integer | np.floating)
+            or not (math.isfinite(size) and size > 0)
+        ):  # NaN turned the displacement limit off, a negative size made it negative
+            raise ParameterError(f"size must be a finite number > 0, got {size!r}")
         mesh = getattr(sim, "mesh", None)
         if size is None and mesh is not None:
             X = np.asarray(mesh.X)
@@ -317,12 +323,21 @@ def run_simulation(
         passes the limit; ``frame`` is the 0-based index of the failed frame, which is
         not written. Frames before it are kept and listed in the PVD.
     ParameterError
-        On ``frames < 0``, ``energy_growth <= 1`` or ``displacement_limit <= 0``.
+        On ``frames < 0``, ``energy_growth <= 1``, ``displacement_limit <= 0``,
+        ``size <= 0``, or a ``sim`` or ``state`` of the wrong type.
     """
     if isinstance(frames, bool) or not (isinstance(frames, int | np.integer) and frames >= 0):
         raise ParameterError(f"frames must be an integer >= 0, got {frames!r}")
+    if not (hasattr(sim, "step") and hasattr(sim, "init_state")):
+        raise ParameterError(
+            f"sim must be a simulator (nnwarp.sim.registry.build), got {type(sim).__name__}"
+        )
     if state is None:
         state = sim.init_state()
+    elif not isinstance(state, State):  # an (n,3) array failed on "no attribute 'v'"
+        raise ParameterError(
+            f"state must be a State (sim.init_state() or a step's), got {type(state).__name__}"
+        )
     guard = BlowUpGuard(sim, state, energy_growth, displacement_limit, size)
     forces_of: ForcesFn = forces if callable(forces) else (lambda k, s, f=forces: f)
     energies: list[float] = []

@@ -40,7 +40,7 @@ import numpy as np
 from nnwarp.errors import ParameterError
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.loads import CircularField, DirectionalField, ForceField, Gravity, load_forces
-from nnwarp.fem.materials import Material, material_by_name
+from nnwarp.fem.materials import Material, check_density, material_by_name
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator, integrator_by_name
 from nnwarp.sim.prescribed import Prescribed, PrescribedDisplacements
@@ -103,7 +103,7 @@ class Body:
         `nnwarp.fem.materials.MATERIAL_NAMES` name.
     young : Young's modulus (Pa), > 0.
     poisson : Poisson's ratio, in (-1, 0.5).
-    density : mass density (kg/m^3), > 0.
+    density : mass density (kg/m^3), > 0, at most `nnwarp.fem.materials.MAX_DENSITY`.
     fixed_dofs : (j,) further fixed DOFs ``3 * node + component`` (component 0, 1, 2 for
         x, y, z): per-component constraints such as a symmetry plane (u_x = 0 on x = 0),
         a sliding support or plane strain (`nnwarp.mesh.anchors.component_dofs` makes
@@ -138,8 +138,7 @@ class Body:
         for name in ("young", "poisson", "density"):
             object.__setattr__(self, name, real_number(getattr(self, name), name))
         self.constitutive()  # names a bad material, E or nu
-        if not (math.isfinite(self.density) and self.density > 0):
-            raise ParameterError(f"density must be a finite number > 0, got {self.density}")
+        check_density(self.density)  # > 0, and 1e300 overflowed gravity's forces
         anchors = np.asarray(self.anchors)
         if anchors.ndim != 1 or (anchors.size and not np.issubdtype(anchors.dtype, np.integer)):
             raise ParameterError(f"anchors must be a 1-D array of node indices, got {anchors!r}")
@@ -234,17 +233,22 @@ class Stepping:
             raise ParameterError(f"dt must be a number in [1e-12, 1e12] (seconds), got {self.dt}")
         object.__setattr__(self, "dt", dt)
         self.make_integrator()  # names a bad integrator
-        if np.shape(self.rayleigh) != (2,):
-            raise ParameterError(f"rayleigh must be (alpha, beta), got {self.rayleigh!r}")
-        alpha, beta = (real_number(c, "a Rayleigh coefficient") for c in self.rayleigh)
-        if not (math.isfinite(alpha + beta) and alpha >= 0 and beta >= 0):
-            raise ParameterError(f"Rayleigh coefficients must be >= 0, got {self.rayleigh}")
-        object.__setattr__(self, "rayleigh", (alpha, beta))
+        object.__setattr__(self, "rayleigh", check_rayleigh(self.rayleigh))
         check_damping(self.damping)
 
     def make_integrator(self) -> Integrator:
         """The integrator object with this time step."""
         return integrator_by_name(self.integrator, self.dt)
+
+
+def check_rayleigh(rayleigh: object) -> tuple[float, float]:
+    """(alpha, beta) as floats, both finite and >= 0; ParameterError naming them."""
+    if isinstance(rayleigh, str) or np.shape(rayleigh) != (2,):
+        raise ParameterError(f"rayleigh must be (alpha, beta), got {rayleigh!r}")
+    alpha, beta = (real_number(c, "a Rayleigh coefficient") for c in rayleigh)
+    if not (math.isfinite(alpha + beta) and alpha >= 0 and beta >= 0):
+        raise ParameterError(f"Rayleigh coefficients must be >= 0, got {rayleigh}")
+    return alpha, beta
 
 
 def real_number(value: object, what: str) -> float:
@@ -277,14 +281,20 @@ class Setup:
             raise ParameterError(
                 f"stepping must be a Stepping (e.g. Stepping(dt=0.01)), got {self.stepping!r}"
             )
-        if isinstance(self.loads, np.ndarray | str) or not all(
-            hasattr(load, "nodal_forces") or hasattr(load, "mesh_forces") for load in self.loads
+        one = hasattr(self.loads, "nodal_forces") or hasattr(self.loads, "mesh_forces")
+        try:  # one load was iterated: TypeError "'Gravity' object is not iterable"
+            loads = None if one or isinstance(self.loads, np.ndarray | str) else tuple(self.loads)
+        except TypeError:
+            loads = None
+        if loads is None or not all(
+            hasattr(load, "nodal_forces") or hasattr(load, "mesh_forces") for load in loads
         ):
+            hint = f"; for one load, loads=({self.loads!r},)" if one else ""
             raise ParameterError(
                 "loads must be a tuple of force fields (Gravity, PointForces, ...; "
-                f"nnwarp.fem.loads), got {self.loads!r}"
+                f"nnwarp.fem.loads), got {self.loads!r}{hint}"
             )
-        object.__setattr__(self, "loads", tuple(self.loads))
+        object.__setattr__(self, "loads", loads)
 
     @property
     def mesh(self) -> TetMesh:

@@ -67,3 +67,20 @@ class State:
             float(arrays["time"]),
             aux,
         )
+
+
+def check_state(state: object, n_nodes: int) -> State:
+    """`state` when it is a `State` of a mesh of ``n_nodes`` nodes (`State.check`).
+
+    Raises
+    ------
+    ParameterError
+        Naming what it is instead (``None`` or a displacement array failed with an
+        AttributeError inside the step), or the array and its shape.
+    """
+    if not isinstance(state, State):
+        raise ParameterError(
+            "state must be a State (the simulator's init_state() or a step's result),"
+            f" got {type(state).__name__}"
+        )
+    return state.check(n_nodes)

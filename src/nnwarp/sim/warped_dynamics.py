@@ -22,7 +22,7 @@ from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.dynamics_fix import DynamicsFix
 from nnwarp.sim.linear import LinearSimulator, check_forces
-from nnwarp.sim.state import State
+from nnwarp.sim.state import State, check_state
 from nnwarp.sim.threads import blas_at_most
 
 
@@ -113,7 +113,7 @@ class WarpedDynamics:
 
     def _step(self, state: State, forces: np.ndarray) -> State:
         f = check_forces(forces, self.mesh.n_nodes)
-        state.check(self.mesh.n_nodes)
+        check_state(state, self.mesh.n_nodes)
         t0 = time.perf_counter()
         latent = self.linear_state(state)
         fix = self.dynamics_fix
