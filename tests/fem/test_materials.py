@@ -12,6 +12,7 @@ from nnwarp.errors import ParameterError
 from nnwarp.fem.materials import (
     MATERIAL_NAMES,
     MAX_YOUNG,
+    MIN_YOUNG,
     Corotational,
     LinearElastic,
     NeoHookean,
@@ -179,6 +180,13 @@ def test_lame_fields_beyond_max_young_are_refused(cls) -> None:
         cls(1e30, 1e30)  # E = 2.5e30
     for nu in (-0.999999, 0.0, 0.3, 0.4999999):  # the largest E taken, at any nu
         cls.from_young_poisson(MAX_YOUNG, nu)
+
+
+def test_a_young_modulus_below_min_young_is_refused() -> None:
+    """E = 1e-300 was taken: a static solve gave a displacement of 1e302, "converged"."""
+    with pytest.raises(ParameterError, match=r"must be at least 1e-30 Pa .* got 1e-300"):
+        NeoHookean.from_young_poisson(1e-300, 0.3)
+    assert NeoHookean.from_young_poisson(MIN_YOUNG, 0.3).mu > 0
 
 
 @pytest.mark.parametrize(

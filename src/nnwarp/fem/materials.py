@@ -101,6 +101,7 @@ __all__ = [
     "MAX_GRAVITY",
     "MAX_TRACTION",
     "MAX_YOUNG",
+    "MIN_YOUNG",
     "Corotational",
     "LinearElastic",
     "Material",
@@ -140,6 +141,11 @@ MAX_YOUNG = 1e30
 """The largest Young's modulus taken (Pa): no material is stiffer than ~1e12 Pa, so this
 leaves room for any unit system, while near 1e300 the stiffness matrix overflows float64
 (its Cholesky factorization then failed on a NaN pivot, naming no parameter)."""
+
+MIN_YOUNG = 1e-30
+"""The smallest Young's modulus taken (Pa): the softest gels are ~1 Pa, so this leaves
+room for any unit system, while near 1e-300 the displacements (f / E) overflow float64
+(a static solve of E = 1e-300 gave a displacement of 1e302, "converged")."""
 
 # The loads' bounds, likewise far above any physical case: near 1e300 the nodal forces
 # (density |g| V, a field's magnitude V, a traction's or pressure's t A, or a point force)
@@ -238,7 +244,7 @@ def lame_parameters(E: float, nu: float) -> tuple[float, float]:
 
     Parameters
     ----------
-    E : Young's modulus (Pa), 0 < E <= `MAX_YOUNG`.
+    E : Young's modulus (Pa), `MIN_YOUNG` <= E <= `MAX_YOUNG`.
     nu : Poisson's ratio, -1 < nu < 0.5.
 
     Returns
@@ -249,13 +255,18 @@ def lame_parameters(E: float, nu: float) -> tuple[float, float]:
     Raises
     ------
     ParameterError
-        If E or nu is non-finite or out of range (E above `MAX_YOUNG`); the message
+        If E or nu is non-finite or out of range (E outside [`MIN_YOUNG`, `MAX_YOUNG`]); the message
         names the parameter.
     """
     E = _finite_float(E, "E (Young's modulus)")
     nu = _finite_float(nu, "nu (Poisson's ratio)")
     if E <= 0.0:
         raise ParameterError(f"E (Young's modulus) must be > 0, got {E}")
+    if E < MIN_YOUNG:
+        raise ParameterError(
+            f"E (Young's modulus) must be at least {MIN_YOUNG:g} Pa (the softest gels are ~1 Pa;"
+            f" near 1e-300 the displacements overflow float64), got {E:g}"
+        )
     if E > MAX_YOUNG:
         raise ParameterError(
             f"E (Young's modulus) must be at most {MAX_YOUNG:g} Pa (no material is stiffer"
