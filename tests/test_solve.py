@@ -257,9 +257,31 @@ def test_solve_with_domains_is_substructured_or_refused(tmp_path: Path) -> None:
     assert np.abs(sub.u - whole.u).max() > 1e-3 * np.abs(whole.u).max()
     with pytest.raises(ParameterError, match="substructuring runs the nnwarp method, not 'full'"):
         solve_scene(scene, "full")
-    for change in ({"refine": 2}, {"max_residual": 0.1}):
-        with pytest.raises(ParameterError, match="no physics check or refinement"):
+    for change in ({"refine": 2}, {"max_residual": 0.1, "on_residual": "refine"}):
+        with pytest.raises(ParameterError, match="no refinement yet"):
             build_simulator(scene.with_overrides(**change))
+
+
+def test_a_substructured_run_is_checked_and_stopped_by_max_residual(tmp_path: Path) -> None:
+    """A substructured scene's frames had no physics check (residuals empty, no VTU field,
+    max_residual refused): its glued pose is now checked under the whole body's
+    material, as `nnwarp compare` checks its substructured row."""
+    from nnwarp.scene import run_scene
+
+    text = (
+        '[mesh]\ngenerator = "T"\nresolution = [8, 2, 2]\ndomains = "generator"\n'
+        "[material]\nyoung = 3e3\n"
+        f'[output]\nfolder = "{tmp_path / "out"}"\nframes = 4\n'
+    )
+    (tmp_path / "t.toml").write_text(text)
+    scene = Scene.from_toml(tmp_path / "t.toml")
+    done = run_scene(scene, progress=False)
+    assert len(done.residuals) == done.frames == 4 and min(done.residuals) > 1e-3
+    vtu = meshio.read(tmp_path / "out" / "frame_00003.vtu")
+    assert vtu.point_data["residual"].shape == (len(vtu.points),)
+    stop = scene.with_overrides(max_residual=1e-3, on_residual="stop")
+    stopped = run_scene(stop, progress=False)
+    assert stopped.stopped and "max_residual" in stopped.stopped and stopped.frames == 0
 
 
 SCENES = LAME.parent

@@ -1232,12 +1232,12 @@ def build_simulator(scene: Scene, device: str = "cpu") -> SceneSetup:
                 f" [method] dynamics_fix = {scene.method.dynamics_fix!r} or [mesh] domains"
             )
         method = scene.method
-        if method.refine or method.max_residual is not None:  # they were ignored
-            what = "refine" if method.refine else "max_residual / on_residual"
+        if method.refine or method.on_residual == "refine":  # they were ignored
+            what = "refine" if method.refine else "on_residual = 'refine'"
             raise ParameterError(
-                f"{where}[mesh] domains: substructured NNWarp has no physics check or"
-                f" refinement yet; drop [method] {what} (--refine, --max-residual) or [mesh]"
-                " domains"
+                f"{where}[mesh] domains: substructured NNWarp has no refinement yet; drop"
+                f" [method] {what} (--refine, --on-residual refine) or [mesh] domains"
+                " (its frames are checked, and max_residual warns or stops)"
             )
         sim = substructured_simulator(scene, setup, options)
     else:
@@ -1374,7 +1374,7 @@ class SceneResult:
     seconds : wall time of stepping (setup and writing included).
     stopped : None when all frames ran, else why it stopped early.
     residuals : each written frame's relative step residual under the material
-        (`nnwarp.sim.residual`; empty for a substructured run, which has no check yet).
+        (`nnwarp.sim.residual`; a substructured run's glued pose under the whole body's).
     inverted : each written frame's number of elements with det F < 0.1.
     over_threshold : frames whose residual exceeded ``[method] max_residual`` (before
         any refinement).
@@ -1457,8 +1457,9 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     stride = max(1, int(np.ceil(out.frames / 100)))
     kept: list[np.ndarray] = []
     method = scene.method
-    # the substructured simulator has no check yet
-    check = setup_check(built.setup) if scene.mesh.domains is None else None
+    # every frame checked against the whole body's material (a substructured run's
+    # glued pose too, as `nnwarp compare` checks its substructured row)
+    check = setup_check(built.setup)
     if built.bodies:
         check = MultiBodyCheck(sim, [setup_check(s) for s in built.bodies])
     residuals: list[float] = []
