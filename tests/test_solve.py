@@ -577,20 +577,38 @@ def test_solve_estimates_an_nnwarp_pose_warns_where_it_is_far_and_refines_it(
     [
         ("", "linear", "refines an NNWarp pose; the method is 'linear'"),
         ("", "full", "the method is 'full'"),
-        (
-            '[mesh]\ngenerator = "T"\nresolution = [6, 1, 1]\ndomains = "generator"\n',
-            None,
-            "no refinement yet",
-        ),
     ],
 )
 def test_solve_refuses_a_refinement_it_would_ignore(
     tmp_path: Path, scene_text: str, method: str | None, text: str
 ) -> None:
-    """--refine with another method, or with a substructured pose: it was ignored."""
+    """--refine with another method: it was ignored."""
     path = tmp_path / "s.toml"
     path.write_text(scene_text)
     scene = Scene.from_toml(path).with_overrides(refine=3)
     with pytest.raises(ParameterError, match=re.escape(text)) as info:
         solve_scene(scene, method, tmp_path / "out")
     assert str(path) in str(info.value) and not (tmp_path / "out").exists()
+
+
+def test_solve_refines_and_estimates_a_substructured_pose(tmp_path: Path) -> None:
+    """``[mesh] domains`` with ``--refine``: the substructured pose is refined by
+    full-space NNWarp's refinement (it was ignored, then refused), and every
+    substructured pose gets the error estimate (it had none)."""
+    text = '[mesh]\ngenerator = "T"\nresolution = [8, 2, 2]\n[material]\nyoung = 3e3\n'
+    (tmp_path / "whole.toml").write_text(text)
+    (tmp_path / "t.toml").write_text(
+        text.replace("[material]", 'domains = "generator"\n[material]')
+    )
+    scene = Scene.from_toml(tmp_path / "t.toml")
+    full = solve_scene(Scene.from_toml(tmp_path / "whole.toml"), "full", tmp_path / "f").u
+    plain = solve_scene(scene, "nnwarp", tmp_path / "p")
+    refined = solve_scene(scene.with_overrides(refine=10), "nnwarp", tmp_path / "r")
+    assert plain.method == "nnwarp (substructured)" and plain.estimate > 0
+    assert refined.method.startswith("nnwarp (substructured), refined from ")
+
+    def error(u: np.ndarray) -> float:
+        return float(np.linalg.norm(u - full) / np.linalg.norm(full))
+
+    assert error(refined.u) < 0.2 * error(plain.u)
+    assert refined.estimate < plain.estimate

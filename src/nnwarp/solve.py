@@ -28,10 +28,11 @@ has taken out what the estimate's preconditioner sees: the same dragon refined b
 estimate of 0.018. A pose whose relative residual exceeds ``[method] max_residual`` is
 warned about too.
 
-With ``--refine K`` (``[method] refine``), ``auto`` refines as the generalization
-suite's "refined" row does: from the lowest-energy of every candidate's pose and the
-force-rotated and linear poses (the dragon at 25 % with its authors' domains: 1.6 %
-after ten iterations, from the substructured pose).
+With ``--refine K`` (``[method] refine``), ``auto`` and a substructured pose (``[mesh]
+domains``) are refined as the generalization suite's "refined" row is: full-space
+NNWarp's refinement from the lowest-energy of every candidate's pose (the substructured
+one) and the force-rotated and linear poses (the dragon at 25 % with its authors'
+domains: 1.6 % after ten iterations, from the substructured pose).
 
 ``method="auto"`` (``nnwarp solve SCENE --method auto``) is NNWarp chosen for the body
 without a reference (`nnwarp.evaluate.choice.choose_static`): the beam-trained and the
@@ -98,7 +99,7 @@ class SolveResult:
     stability : the buckling check of the load (`nnwarp.sim.stability.Stability.as_dict`;
         None where it could not run).
     estimate : an NNWarp pose's a-posteriori relative error estimate (None for the other
-        methods and for a substructured pose).
+        methods).
     """
 
     vtu: Path
@@ -185,12 +186,6 @@ def solve_scene(
             f"{where}[method] refine (--refine) refines an NNWarp pose; the method is {name!r}"
             " (use --method nnwarp or auto, or drop the refinement)"
         )
-    if scene.method.refine and scene.mesh.domains is not None and not auto:
-        raise ParameterError(
-            f"{where}[method] refine (--refine): the substructured pose ([mesh] domains) has no"
-            " refinement yet; use --method auto (refined from every candidate's pose) or drop"
-            " [mesh] domains"
-        )
     out = prepare_output_folder(
         Path(folder) if folder is not None else scene.resolve(scene.output.folder),
         "[output] folder (--out)",
@@ -215,25 +210,26 @@ def solve_scene(
         u, converged = choice.u, chosen.converged
         estimate = chosen.estimate if np.isfinite(chosen.estimate) else None
         name = f"nnwarp (auto: {choice.name})"
-        if scene.method.refine:  # refined as the generalization suite's "refined" row:
-            sim = build("nnwarp", setup, BuildOptions(net_dtype="float64"))
+        if scene.method.refine:
             starts = {k: c.u for k, c in choice.candidates.items()}  # every candidate's
-            starts.update(sim.static_starts(forces))  # and the force-rotated and linear
-            u = sim.refine_static(starts, forces, scene.method.refine)  # lowest energy
-            estimate = sim.static_error_estimate(u, forces)
-            name += f", refined from {sim.last_refine.start}"
+            u, estimate, start = _refined(setup, forces, starts, scene.method.refine)
+            name += f", refined from {start}"
+    elif scene.mesh.domains is not None:  # substructured nnwarp, settled
+        options = BuildOptions(net=net, net_dtype="float64", progress=progress)
+        with substructured_simulator(scene, setup, options) as sim:
+            u, converged = sim.equilibrium(forces)
+        name = "nnwarp (substructured)"
+        u, estimate, start = _refined(setup, forces, {"substructured": u}, scene.method.refine)
+        if scene.method.refine:
+            name += f", refined from {start}"
     else:
         options = BuildOptions(
             net=net, net_dtype="float64", progress=progress, refine=scene.method.refine
         )
-        if scene.mesh.domains is None:
-            sim = build(name, setup, options)
-        else:  # substructured nnwarp, settled (it was plain NNWarp before)
-            sim = substructured_simulator(scene, setup, options)
-            name = "nnwarp (substructured)"
+        sim = build(name, setup, options)
         try:
             u, converged = sim.equilibrium(forces)
-            if isinstance(sim, NNWarpSimulator):  # nnwarp and rotated, not substructured
+            if isinstance(sim, NNWarpSimulator):  # nnwarp and rotated
                 estimate = sim.static_error_estimate(u, forces)
         finally:
             sim.close()
@@ -263,6 +259,21 @@ def solve_scene(
     return SolveResult(
         vtu, mesh, name, bool(converged), residual, u, vm, seconds, choice, stability, estimate
     )
+
+
+def _refined(
+    setup: object, forces: np.ndarray, starts: dict[str, np.ndarray], iterations: int
+) -> tuple[np.ndarray, float, str]:
+    """(u, its error estimate, the start refined) of full-space NNWarp's refinement by
+    ``iterations`` (0: ``starts``' one pose, estimated only) from the lowest-energy of
+    ``starts`` and the force-rotated and linear poses: the generalization suite's
+    "refined" row."""
+    sim = build("nnwarp", setup, BuildOptions(net_dtype="float64"))
+    if not iterations:
+        ((start, u),) = starts.items()
+        return u, sim.static_error_estimate(u, forces), start
+    u = sim.refine_static({**starts, **sim.static_starts(forces)}, forces, iterations)
+    return u, sim.static_error_estimate(u, forces), sim.last_refine.start
 
 
 def _warn_if_far(
