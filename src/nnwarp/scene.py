@@ -1458,10 +1458,11 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     kept: list[np.ndarray] = []
     method = scene.method
     # every frame checked against the whole body's material (a substructured run's
-    # glued pose too, as `nnwarp compare` checks its substructured row)
-    check = setup_check(built.setup)
+    # glued pose too, as `nnwarp compare` checks its substructured row), or each body's
     if built.bodies:
         check = MultiBodyCheck(sim, [setup_check(s) for s in built.bodies])
+    else:
+        check = setup_check(built.setup)
     residuals: list[float] = []
     inverted: list[int] = []
     over = 0
@@ -1471,34 +1472,33 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     def after_step(k: int, before: State, new: State, forces: np.ndarray) -> State:
         nonlocal over
         extra = {}
-        if check is not None:
-            # contact nodes carry the contact forces, which the check does not model
-            contact = {"exclude": sim.last.nodes} if isinstance(sim, ContactSimulator) else {}
-            r = check.step(before, new.u, forces, **contact)
-            if method.max_residual is not None and r.relative > method.max_residual:
-                over += 1
-                if method.on_residual == "stop":
-                    raise SimulationError(  # (its message starts with "frame k:")
-                        f"relative residual {r.relative:.3g} exceeds [method]"
-                        f" max_residual = {method.max_residual:g}",
-                        frame=k,
-                    )
-                if method.on_residual == "refine":
-                    dt = scene.integrator.dt
-                    starts = {"nnwarp": new.u, "predictor": before.u + dt * before.v}
-                    u, _ = sim.refiner.step(before, starts, forces, fallback)
-                    new = State(u, (u - before.u) / dt, new.acc, new.time, new.aux)
-                    r = check.step(before, new.u, forces)
-                elif over == 1:
-                    warnings.warn(
-                        f"frame {k}: relative residual {r.relative:.3g} exceeds [method]"
-                        f" max_residual = {method.max_residual:g}; the pose is far from the"
-                        " material's equilibrium (later frames are counted, not warned)",
-                        stacklevel=4,
-                    )
-            residuals.append(r.relative)
-            inverted.append(r.inverted)
-            extra["residual"] = r.nodal
+        # contact nodes carry the contact forces, which the check does not model
+        contact = {"exclude": sim.last.nodes} if isinstance(sim, ContactSimulator) else {}
+        r = check.step(before, new.u, forces, **contact)
+        if method.max_residual is not None and r.relative > method.max_residual:
+            over += 1
+            if method.on_residual == "stop":
+                raise SimulationError(  # (its message starts with "frame k:")
+                    f"relative residual {r.relative:.3g} exceeds [method]"
+                    f" max_residual = {method.max_residual:g}",
+                    frame=k,
+                )
+            if method.on_residual == "refine":
+                dt = scene.integrator.dt
+                starts = {"nnwarp": new.u, "predictor": before.u + dt * before.v}
+                u, _ = sim.refiner.step(before, starts, forces, fallback)
+                new = State(u, (u - before.u) / dt, new.acc, new.time, new.aux)
+                r = check.step(before, new.u, forces)
+            elif over == 1:
+                warnings.warn(
+                    f"frame {k}: relative residual {r.relative:.3g} exceeds [method]"
+                    f" max_residual = {method.max_residual:g}; the pose is far from the"
+                    " material's equilibrium (later frames are counted, not warned)",
+                    stacklevel=4,
+                )
+        residuals.append(r.relative)
+        inverted.append(r.inverted)
+        extra["residual"] = r.nodal
         if "u_linear" in new.aux:
             extra["linear_displacement"] = new.aux["u_linear"]
         writer.write(new.time, new.u, **extra)

@@ -466,16 +466,17 @@ class Refiner:
         minimum along d, or far past it), the secant step alpha = g^T d / (g^T d - g1^T d)
         (at most 4) is tried too and kept if its energy is lower: one more evaluation."""
         step = 1.0
+        noise = ROUND_OFF * abs(e)  # Phi's rounding
         for _ in range(20):
             trial = x + step * d
             e1, g1, _ = self.objective(trial, f, step_terms)
             if np.isfinite(e1) and e1 <= e + 1e-4 * step * slope:
                 break
-            if np.isfinite(e1) and abs(e1 - e) <= ROUND_OFF * abs(e):
+            if np.isfinite(e1) and abs(e1 - e) <= noise:
                 # Phi cannot tell: the slope can (Hager and Zhang's approximate Wolfe test)
                 if 0.9 * slope <= float(g1 @ d) <= -0.8 * slope:
                     break
-            if step * -slope <= ROUND_OFF * abs(e):  # no smaller step is resolved
+            if step * -slope <= noise:  # no smaller step is resolved
                 return None
             step *= 0.5
         else:
