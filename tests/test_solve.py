@@ -568,8 +568,11 @@ def test_solve_estimates_an_nnwarp_pose_warns_where_it_is_far_and_refines_it(
     assert main([*args, "--json", str(out)]) == 0
     assert "error estimate: " in capsys.readouterr().out
     u = meshio.read(tmp_path / "r" / "static.vtu").point_data["displacement"]
-    assert np.linalg.norm(u - full) / np.linalg.norm(full) < 0.02 < error
-    assert json.loads(out.read_text())["error_estimate"] < 0.01  # measured: 0.0008
+    refined = np.linalg.norm(u - full) / np.linalg.norm(full)
+    assert refined < 0.02 < error
+    # the refined pose's estimate is near its error (measured 0.0062 at 0.52 %; with the
+    # unrefined rule it was 0.0008)
+    assert 0.5 * refined < json.loads(out.read_text())["error_estimate"] < 0.02
 
 
 @pytest.mark.parametrize(

@@ -22,10 +22,11 @@ one preconditioned refinement step would still add, relative to the displacement
 reference needed), and a warning where it is above `ESTIMATE_WARNING` or the pose has
 elements with J < 0.1 (on the dragon under gravity at 25 % of its size, NNWarp's
 estimate is 3e5 with 806 such elements, the pose 70 % off full FEM's). The estimate
-ranks poses by their error but is no error bar, least of all after a refinement, which
-has taken out what the estimate's preconditioner sees: the same dragon refined by
+ranks poses by their error; it is no error bar. A refined pose is estimated with the
+rest K alone (`nnwarp.sim.refine.REFINED_ESTIMATE_SHIFT`): the same dragon refined by
 ``--refine 10`` (from the linear pose, the lowest-energy start) is 13.5 % off with an
-estimate of 0.018. A pose whose relative residual exceeds ``[method] max_residual`` is
+estimate of 0.104, warned, with more iterations named as the cure (the unrefined rule
+said 0.018 there). A pose whose relative residual exceeds ``[method] max_residual`` is
 warned about too.
 
 With ``--refine K`` (``[method] refine``), ``auto`` and a substructured pose (``[mesh]
@@ -230,12 +231,13 @@ def solve_scene(
         try:
             u, converged = sim.equilibrium(forces)
             if isinstance(sim, NNWarpSimulator):  # nnwarp and rotated
-                estimate = sim.static_error_estimate(u, forces)
+                estimate = sim.static_error_estimate(u, forces, sim.refine.active)
         finally:
             sim.close()
     u = np.asarray(u, dtype=np.float64)
     residual = setup_check(setup).static(u, forces)
-    _warn_if_far(name, residual, estimate, scene.method.max_residual, where)
+    refined = scene.method.refine or 0
+    _warn_if_far(name, residual, estimate, scene.method.max_residual, where, refined)
     body = setup.body.elastic_body()
     F = body.deformation_gradients(u)
     mesh = setup.mesh
@@ -273,7 +275,7 @@ def _refined(
         ((start, u),) = starts.items()
         return u, sim.static_error_estimate(u, forces), start
     u = sim.refine_static({**starts, **sim.static_starts(forces)}, forces, iterations)
-    return u, sim.static_error_estimate(u, forces), sim.last_refine.start
+    return u, sim.static_error_estimate(u, forces, refined=True), sim.last_refine.start
 
 
 def _warn_if_far(
@@ -282,10 +284,13 @@ def _warn_if_far(
     estimate: float | None,
     max_residual: float | None,
     where: str,
+    refined: int = 0,
 ) -> None:
     """Warn where a pose is likely far from the material's equilibrium: an NNWarp pose
     whose error estimate is above `ESTIMATE_WARNING` or that has elements with J < 0.1,
-    and any pose whose relative residual exceeds the scene's ``[method] max_residual``."""
+    and any pose whose relative residual exceeds the scene's ``[method] max_residual``;
+    ``refined``: the refinement iterations the pose has had (the cure named is then more
+    of them)."""
     if max_residual is not None and residual.relative > max_residual:
         warnings.warn(
             f"{where}the pose's relative residual {residual.relative:.3g} exceeds [method]"
@@ -297,7 +302,11 @@ def _warn_if_far(
     signs = [f"error estimate {estimate:.3g}"] + (
         [f"{residual.inverted} elements with J < 0.1"] if residual.inverted else []
     )
-    cure = "refine it (--refine 10, or [method] refine)"
+    if refined:
+        more = max(3 * refined, 30)
+        cure = f"refined by {refined} iterations, it needs more (--refine {more})"
+    else:
+        cure = "refine it (--refine 10, or [method] refine)"
     if not method.startswith("nnwarp (auto"):
         cure += " or let --method auto choose the NNWarp for the body"
     warnings.warn(

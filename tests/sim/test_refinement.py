@@ -252,6 +252,26 @@ def test_error_estimate_vanishes_at_equilibrium_and_ranks_poses(beam):
         assert 0.5 < est / err < 2.0
 
 
+def test_a_refined_poses_error_estimate_is_not_an_under_estimate(beam):
+    """After a refinement the error lies where the shifted preconditioner is too stiff:
+    the unrefined rule's estimate said 0.0032 of a pose 2.35 % off (5 iterations) and
+    0.0008 at 0.62 % (8). The refined rule (`REFINED_ESTIMATE_SHIFT`, K alone) is within
+    a factor 2 of the error (measured 0.150 / 0.152, 0.026 / 0.024, 0.0047 / 0.0062)."""
+    mesh, anchors, _, f = beam
+    material = NeoHookean.from_young_poisson(3000.0, NU)
+    body = ElasticBody(mesh, material, anchors)
+    u_full, _ = solve_static(body, f, load_steps=4)
+    net = random_net(0, zero_output=True)
+    nn = NNWarpSimulator(mesh, anchors, net, young=3000.0, poisson=NU, material=material)
+    assert nn.static_error_estimate(u_full, f, refined=True) < 1e-6
+    for iterations in (2, 5, 8):
+        u = nn.quasi_static(f, refine=iterations)[0]
+        error = np.linalg.norm(u - u_full) / np.linalg.norm(u_full)
+        assert 0.5 < nn.static_error_estimate(u, f, refined=True) / error < 2.0
+        if iterations > 2:
+            assert nn.static_error_estimate(u, f) < 0.3 * error  # the unrefined rule's
+
+
 @pytest.mark.parametrize("damping", ["rest", "tangent"])
 def test_refined_newmark_steps_follow_full_fems_newmark_run(beam, damping):
     """Refined steps carry the integrator's own velocity and acceleration, so a run of

@@ -349,7 +349,8 @@ def run_case(
         estimator = build_simulator("nnwarp", mesh, anchors, config, net)
     for method, r in row["methods"].items():
         if "failed" not in r and "estimate" not in r:
-            r["estimate"] = estimator.static_error_estimate(row["poses"][method], forces)
+            u = row["poses"][method]
+            r["estimate"] = estimator.static_error_estimate(u, forces, method == "refined")
     return row
 
 

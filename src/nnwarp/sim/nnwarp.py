@@ -41,7 +41,13 @@ from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim import fused_step
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.linear import LinearSimulator, check_forces
-from nnwarp.sim.refine import ESTIMATE_SHIFT, RefineInfo, RefineOptions, Refiner
+from nnwarp.sim.refine import (
+    ESTIMATE_SHIFT,
+    REFINED_ESTIMATE_SHIFT,
+    RefineInfo,
+    RefineOptions,
+    Refiner,
+)
 from nnwarp.sim.repair import RepairInfo, RepairOptions, repair_inversions
 from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
 from nnwarp.sim.setup import DAMPING, POISSON, YOUNG, Setup, check_damping
@@ -340,10 +346,16 @@ class NNWarpSimulator(WarpedDynamics):
         refiner.solve_static = self._static_solves[shift]
         return refiner
 
-    def static_error_estimate(self, u: np.ndarray, forces: np.ndarray) -> float:
-        """The a-posteriori relative error estimate of a static pose (`Refiner.estimate`,
-        with the preconditioner of shift `ESTIMATE_SHIFT`)."""
-        return self.static_preconditioner(ESTIMATE_SHIFT).estimate(u, forces)
+    def static_error_estimate(
+        self, u: np.ndarray, forces: np.ndarray, refined: bool = False
+    ) -> float:
+        """The a-posteriori relative error estimate of a static pose u (n,3) under
+        forces (n,3) (`Refiner.estimate`), with the preconditioner of shift
+        `ESTIMATE_SHIFT`, or `REFINED_ESTIMATE_SHIFT` where u is a refinement's output
+        (``refined``; `refine_static`, or `equilibrium` with ``refine`` active): a refined
+        pose's error lies where the shifted preconditioner under-reports it 7 x."""
+        shift = REFINED_ESTIMATE_SHIFT if refined else ESTIMATE_SHIFT
+        return self.static_preconditioner(shift).estimate(u, forces)
 
     def refine_static(
         self,

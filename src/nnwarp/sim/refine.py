@@ -97,6 +97,7 @@ from nnwarp.solvers.cholesky import Cholesky
 
 __all__ = [
     "ESTIMATE_SHIFT",
+    "REFINED_ESTIMATE_SHIFT",
     "RefineInfo",
     "RefineOptions",
     "Refiner",
@@ -119,6 +120,18 @@ apart from the refinement's `RefineOptions.shift`: with c = 10 the estimate of t
 beam is within 0.5-2 x the true error of its linear and force-rotated poses (with c = 3,
 2 x), and its Spearman rank correlation with the error over the generalization suite is
 0.90 (docs/results.md)."""
+
+REFINED_ESTIMATE_SHIFT = 0.0
+"""c of the preconditioner of a *refined* pose's error estimate: the rest K alone.
+A refinement (whose own preconditioner is shifted by `RefineOptions.shift`) leaves its
+error along the directions the deformed body's tangent has softened against the rest
+matrix (on the bunny at the 25 % level, 4 x: docs/results.md), where a shifted K is
+stiffer still, so with `ESTIMATE_SHIFT` the estimate of a refined pose was 0.15 of its
+error (median over the 35 refined poses of the generalization suite at more than 0.1 %
+error; 0.06-2.0), and said 0.1 % of the dragon at the 25 % level 1.6 % off full FEM.
+With K alone it is 1.0 of the error (0.39-6.2; the bunny at 25 %, 20 % off: 40 and
+121 %), with the same rank correlation (Spearman 0.99 over the 90 refined poses).
+Unrefined poses keep `ESTIMATE_SHIFT`: K alone over-estimates them 6-12 x (median)."""
 
 
 @dataclass(frozen=True)
