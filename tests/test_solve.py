@@ -575,6 +575,24 @@ def test_solve_estimates_an_nnwarp_pose_warns_where_it_is_far_and_refines_it(
     assert 0.5 * refined < json.loads(out.read_text())["error_estimate"] < 0.02
 
 
+def test_solve_warns_of_a_refined_pose_still_far_and_asks_for_more_iterations(
+    tmp_path: Path,
+) -> None:
+    """Two iterations on the soft beam leave it 6.0 % off: the refined pose's estimate
+    says so (measured 0.365; by the unrefined rule 0.046, no warning) and the warning
+    asks for more iterations, not for a refinement it had."""
+    path = tmp_path / "soft.toml"
+    path.write_text(
+        '[mesh]\ngenerator = "beam"\nresolution = [12, 2, 2]\n[material]\nyoung = 1500\n'
+    )
+    scene = Scene.from_toml(path)
+    full = solve_scene(scene, "full", tmp_path / "full").u
+    with pytest.warns(UserWarning, match=re.escape("refined by 2 iterations, it needs more")):
+        refined = solve_scene(scene.with_overrides(refine=2), "nnwarp", tmp_path / "r")
+    error = np.linalg.norm(refined.u - full) / np.linalg.norm(full)
+    assert error > 0.04 and refined.estimate > error
+
+
 @pytest.mark.parametrize(
     ("scene_text", "method", "text"),
     [

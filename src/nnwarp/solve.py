@@ -304,7 +304,8 @@ def _warn_if_far(
     )
     if refined:
         more = max(3 * refined, 30)
-        cure = f"refined by {refined} iterations, it needs more (--refine {more})"
+        times = "iteration" if refined == 1 else "iterations"
+        cure = f"refined by {refined} {times}, it needs more (--refine {more})"
     else:
         cure = "refine it (--refine 10, or [method] refine)"
     if not method.startswith("nnwarp (auto"):
