@@ -149,3 +149,18 @@ def test_free_mass_norm_is_the_restricted_product() -> None:
     assert free_mass_norm(free, m, v) == pytest.approx(want, rel=1e-13)
     with pytest.raises(ParameterError, match="free DOFs"):
         free_mass_norm(free, m[:-1], v)
+
+
+def test_sum_of_squares_is_the_dot_product_and_keeps_nan_and_inf() -> None:
+    """`sum_of_squares` (the forces' check, off BLAS's threads) equals x . x of any shape
+    and is NaN or inf where x holds one, or overflows."""
+    from nnwarp.sim.fused_step import sum_of_squares
+
+    x = np.random.default_rng(3).normal(size=(1000, 3))
+    assert sum_of_squares(x) == pytest.approx(float(x.ravel() @ x.ravel()), rel=1e-13)
+    assert sum_of_squares(np.zeros((0, 3))) == 0.0
+    for bad, want in ((np.nan, np.isnan), (np.inf, np.isinf), (1e200, np.isinf)):
+        y = x.copy()
+        y[500, 2] = bad
+        with np.errstate(over="ignore"):
+            assert want(sum_of_squares(y))

@@ -34,7 +34,14 @@ from nnwarp.errors import ParameterError
 
 _jit = compiled.jit(cache=True, nogil=True, error_model="numpy")
 
-__all__ = ["ImplicitEulerKernels", "available", "free_mass_norm", "mass_norms", "same_values"]
+__all__ = [
+    "ImplicitEulerKernels",
+    "available",
+    "free_mass_norm",
+    "mass_norms",
+    "same_values",
+    "sum_of_squares",
+]
 
 
 def available() -> bool:
@@ -229,6 +236,28 @@ def _free_mass_norm_kernel(free: np.ndarray, m: np.ndarray, x: np.ndarray) -> fl
         y = x[free[p]]
         s += m[p] * y * y
     return s
+
+
+@_jit_sums
+def _sum_of_squares_kernel(x: np.ndarray) -> float:
+    s = 0.0
+    for d in range(x.shape[0]):
+        s += x[d] * x[d]
+    return s
+
+
+def sum_of_squares(x: np.ndarray) -> float:
+    """``x . x`` of a float64 array x (any shape) in one pass on this thread, never BLAS's
+    threads: a multi-threaded BLAS dot outside a BLAS limit leaves its threads spinning
+    on the other core, where the next parallel kernels then wait for them. (The forces'
+    check in the substructured step, `nnwarp.sim.linear.check_forces`, took the dragon's
+    frame from 6.5-10 to 11-16 ms that way: its warp's `KernelChoice` then timed the
+    two-thread kernel slower and kept the serial one.) NaN or inf where x has one;
+    without numba ``np.einsum`` (no BLAS either)."""
+    flat = np.ravel(np.asarray(x, dtype=np.float64))
+    if not compiled.available():
+        return float(np.einsum("i,i->", flat, flat))
+    return float(_sum_of_squares_kernel(flat))
 
 
 def free_mass_norm(free: np.ndarray, m: np.ndarray, x: np.ndarray) -> float:

@@ -55,10 +55,9 @@ def check_forces(forces: np.ndarray, n_nodes: int) -> np.ndarray:
         raise ParameterError(f"forces must have shape ({n_nodes}, 3), got {f.shape}")
     # A NaN, an inf or a force beyond the bound makes the sum of squares exceed the
     # bound's square (so do many forces within it, which the node-wise test then
-    # clears): one pass without a temporary.
-    flat = f.reshape(-1)
+    # clears): one pass without a temporary, and without BLAS (`sum_of_squares`).
     with np.errstate(over="ignore", invalid="ignore"):
-        square = float(flat @ flat)
+        square = fused_step.sum_of_squares(f)
     if not square <= MAX_FORCE**2:
         bad = np.flatnonzero(~np.isfinite(f).all(axis=1))
         if bad.size:
