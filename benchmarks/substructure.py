@@ -2,9 +2,10 @@
 nonlinear FEM of the whole mesh, on the authors' dragon and armadillo under gravity.
 
     python benchmarks/substructure.py [--models dragon,armadillo] [--young 1e4,2e3]
-        [--frames 30] [--render DIR] [--json FILE]
+        [--frames 30] [--net NAME|FILE] [--render DIR] [--json FILE]
 
-Set-up as benchmarks/runtime.py: the shipped (beam-trained) Neo-Hookean net, gravity,
+Set-up as benchmarks/runtime.py: the shipped (beam-trained) Neo-Hookean net (--net: another
+shipped net or a net file, for both NNWarp rows, e.g. ``neo-hookean-family``), gravity,
 nu = 0.3, density 1, implicit Euler with dt = 0.01 s, Rayleigh (0.5, 0.01), from rest;
 the reference is `FullSimulator` with the Neo-Hookean material on the same mesh. The
 substructured run uses the authors' domains (`SubstructuredSimulator`). Errors are the
@@ -39,10 +40,11 @@ from common import (
     parser,
     run,
 )
+from nnwarp.errors import NNWarpError
 from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.loads import Gravity
 from nnwarp.fem.materials import material_by_name
-from nnwarp.nn.nets import load_shipped_net
+from nnwarp.nn.nets import load_net_by_name_or_path
 from nnwarp.sim.full import FullSimulator
 from nnwarp.sim.integrators import ImplicitEuler
 from nnwarp.sim.linear import LinearSimulator
@@ -53,11 +55,11 @@ RAYLEIGH = (0.5, 0.01)
 METHODS = ("linear", "nnwarp", "substructured")
 
 
-def compare(name: str, young: float, frames: int, render: Path | None) -> dict:
-    """The figures of one model and Young's modulus (and its renders under ``render``)."""
+def compare(name: str, young: float, frames: int, render: Path | None, net: object) -> dict:
+    """The figures of one model and Young's modulus (and its renders under ``render``)
+    with NNWarp's ``net`` (an `MLP`)."""
     mesh, anchors = load_model(name)
     domains = load_domains(name, mesh, anchors)
-    net = load_shipped_net("neo-hookean")
     kw = dict(
         young=young, poisson=0.3, density=1.0, integrator=ImplicitEuler(0.01), rayleigh=RAYLEIGH
     )
@@ -133,16 +135,26 @@ def main() -> None:
     )
     ap.add_argument("--frames", type=count(1), default=30, help="frames of each run")
     ap.add_argument("--render", default=None, help="write side-by-side GIFs to this folder")
+    ap.add_argument(
+        "--net",
+        default="neo-hookean",
+        help="both NNWarp rows' net: a shipped net's name or a net file (default neo-hookean,"
+        " the beam-trained one)",
+    )
     add_json_option(ap)
     args = ap.parse_args()
+    try:
+        net = load_net_by_name_or_path(args.net)
+    except (NNWarpError, OSError) as exc:
+        ap.error(f"--net: {exc}")
     render = Path(args.render) if args.render else None
     if render is not None and render.exists() and not render.is_dir():
         ap.error(f"--render: {render} is a file, not a folder")
-    report = Figures("substructure", args.json, rows=[])
+    report = Figures("substructure", args.json, rows=[], net=args.net)
     rows = report.rows
     for m in args.models:
         for e in args.young:
-            rows.append(compare(m, e, args.frames, render))
+            rows.append(compare(m, e, args.frames, render, net))
             r = rows[-1]
             print(
                 f"{m} E={e:g}: final error substructured"

@@ -277,6 +277,23 @@ def test_command_line_paths_are_taken_from_the_working_directory(tmp_path, monke
     assert scene.resolve(scene.output.folder) == str(Path("scenes") / "run")  # the file's
 
 
+def test_an_override_names_a_shipped_net_or_a_file(tmp_path, monkeypatch):
+    """``Scene.with_overrides(net=...)`` takes a shipped net's name as the scene file
+    does (it was made a path in the working directory and refused: "no network file
+    .../neo-hookean-family ... and no shipped net of that name"), and a file from the
+    working directory."""
+    from nnwarp.nn.nets import load_shipped_net
+    from nnwarp.scene import Scene, scene_net
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "s.toml").write_text('[mesh]\ngenerator = "beam"\nresolution = [6, 1, 1]\n')
+    scene = Scene.from_toml(tmp_path / "s.toml")
+    family = scene_net(scene.with_overrides(net="neo-hookean-family"))
+    want = load_shipped_net("neo-hookean-family")
+    assert all(np.array_equal(a, b) for a, b in zip(family.weights, want.weights, strict=True))
+    assert scene.with_overrides(net="mine.npz").method.net == str(tmp_path / "mine.npz")
+
+
 def test_a_net_for_a_method_without_one_is_refused():
     from nnwarp.errors import ParameterError
     from nnwarp.scene import Scene

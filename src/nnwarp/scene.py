@@ -426,7 +426,11 @@ class Scene:
                     " taken from the working directory), and not a condition like 'x > 2.9'"
                 )
             is_file |= name == "domains" and value not in ("auto", "generator")
-            if name == "folder" or is_file or (name == "net" and value != "shipped"):
+            # a net is a file from the working directory, or a shipped net's name
+            net_path = name == "net" and value != "shipped"
+            if net_path and not Path(value).exists() and shipped_name(value) is not None:
+                net_path = False
+            if name == "folder" or is_file or net_path:
                 value = str(Path(value).resolve())
             data[table][name] = value
             for body in data.get("bodies", []):  # the command line sets every body's

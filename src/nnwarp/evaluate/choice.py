@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nnwarp.errors import NNWarpError, ParameterError
-from nnwarp.nn.nets import load_shipped_net
+from nnwarp.nn.nets import FAMILY_NET, load_shipped_net
 from nnwarp.sim.registry import build
 from nnwarp.sim.residual import setup_check
 from nnwarp.sim.setup import Setup, Stepping
@@ -51,7 +51,6 @@ from nnwarp.substructure.simulate import build_substructured
 
 __all__ = [
     "CRITERIA",
-    "FAMILY_NET",
     "SETTLE",
     "Candidate",
     "Choice",
@@ -63,8 +62,6 @@ SETTLE = Stepping("implicit-euler", 0.05, (4.0, 0.01))
 """The stepping that settles a substructured static pose (the paper's damped dynamics;
 its equilibrium does not depend on it); also `nnwarp.evaluate.compare`'s."""
 
-FAMILY_NET = "neo-hookean-family"
-"""The shipped family-trained net, a candidate for Neo-Hookean bodies."""
 
 CRITERIA = ("estimate", "potential", "residual")
 """What a choice minimizes: the error estimate (default), the potential energy

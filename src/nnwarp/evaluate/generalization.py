@@ -59,7 +59,7 @@ from nnwarp.mesh.io import read_domains, read_mesh
 from nnwarp.mesh.load import beam_like
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import FEATURE_NAMES
-from nnwarp.nn.nets import load_shipped_net
+from nnwarp.nn.nets import FAMILY_NET, load_shipped_net
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.refine import RefineOptions
 from nnwarp.sim.registry import build
@@ -98,9 +98,6 @@ smallest error estimate (`nnwarp.evaluate.choice`, no reference needed; "pick" n
 a beam shape's own parts), settled by its damped dynamics
 (`nnwarp.evaluate.compare.SETTLE`); opt-in, like "corotational"."""
 
-FAMILY_NET = "neo-hookean-family"
-"""The shipped family-trained net (`nnwarp.data.family`) of the family, chosen and
-substructured rows."""
 
 BEAM_SHAPES: tuple[str, ...] = ("T", "L", "Y", "bent", "twisted", "tapered")
 

@@ -14,6 +14,9 @@ from nnwarp.errors import NetFileError
 from nnwarp.nn.netfile import load_net
 
 SHIPPED = ("corotational", "stvk", "neo-hookean", "neo-hookean-T", "neo-hookean-family")
+FAMILY_NET = "neo-hookean-family"
+"""The family-trained Neo-Hookean net (`nnwarp.data.family`)."""
+
 MATERIAL_OF = {  # nets named for their training model too
     "neo-hookean-T": "neo-hookean",
     "neo-hookean-family": "neo-hookean",
