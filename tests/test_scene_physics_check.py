@@ -4,6 +4,7 @@ the CLI's JSON; [method] refine and max_residual with its three policies."""
 from __future__ import annotations
 
 import json
+import warnings
 
 import meshio
 import numpy as np
@@ -122,3 +123,30 @@ def test_dynamics_fix_from_the_scene_and_the_command_line(tmp_path, capsys):
     args = ["simulate", "--mesh", "beam", "--frames", "2", "--young", "2000", "--quiet"]
     code = main([*args, "--out", str(tmp_path / "c"), "--dynamics-fix", "warp-energy"])
     assert code in (0, None)
+
+
+def soft_sag(tmp_path, name, **method) -> Scene:
+    """A beam so soft (E = 20) that NNWarp's frames nearly invert elements as it sags."""
+    return Scene.from_dict(
+        {
+            "mesh": {"generator": "beam", "resolution": [12, 2, 2]},
+            "material": {"young": 20.0},
+            "method": {"name": name, **method},
+            "integrator": {"dt": 0.05},
+            "output": {"folder": str(tmp_path / name), "frames": 30},
+        }
+    )
+
+
+def test_a_run_with_nearly_inverted_elements_is_warned_about(tmp_path):
+    """NNWarp's frames of the soft beam reach elements with J < 0.1 (measured: 30, from
+    frame 18 on; full FEM none), which simulate only counted: now a warning names them
+    and the cure, and the refined run (none) and full FEM are not warned about."""
+    with pytest.warns(UserWarning, match=r"nearly inverted elements.*refine its steps") as w:
+        plain = run_scene(soft_sag(tmp_path, "nnwarp"), progress=False)
+    assert max(plain.inverted) > 0 and "at most" in str(w[0].message)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        refined = run_scene(soft_sag(tmp_path / "r", "nnwarp", refine=3), progress=False)
+        full = run_scene(soft_sag(tmp_path, "full"), progress=False)
+    assert max(refined.inverted) == 0 == max(full.inverted)

@@ -1562,7 +1562,38 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     if interrupted is not None:  # the interrupt goes on, with the figures of what was done
         interrupted.scene_result = result
         raise interrupted
+    _warn_if_inverted(scene, inverted)
     return result
+
+
+def _warn_if_inverted(scene: Scene, inverted: list[int]) -> None:
+    """Warn where a run's frames have elements with det F < 0.1 and the method is not
+    full FEM: an elastic body rarely comes near inversion, a warp or linear elasticity
+    far from the material's pose does. (The authors' dragon under gravity at 25 % of its
+    size: NNWarp's frames had up to 265 such elements, and a step residual up to 5e5
+    times the load, with no word said; with ``--refine 3`` none, residual 0.006.)"""
+    worst = max(inverted, default=0)
+    if worst == 0 or scene.method.name == "full":
+        return
+    where = f"{scene.source}: " if scene.source is not None else ""
+    first = next(k for k, n in enumerate(inverted) if n)
+    warped = scene.method.name in ("nnwarp", "rotated")
+    cure = (
+        "compare with --method full, or drop [mesh] domains and refine full-space NNWarp's"
+        " steps (--refine 3)"
+        if warped and scene.mesh.domains is not None
+        else "refine its steps (--refine 3, or [method] refine)"
+        if warped and not scene.method.refine
+        else f"refine them further (more than --refine {scene.method.refine})"
+        if warped
+        else "compare with --method full"
+    )
+    warnings.warn(
+        f"{where}{scene.method.name}'s frames have nearly inverted elements (det F < 0.1:"
+        f" at most {worst}, from frame {first} on); the poses are likely far from the"
+        f" material's: {cure}",
+        stacklevel=3,
+    )
 
 
 def _rest_overlap(meshes: list[TetMesh], samples: int = 2000) -> float:
