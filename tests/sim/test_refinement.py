@@ -232,17 +232,24 @@ def test_node_frames_of_a_rigid_rotation_are_that_rotation_and_smoothing_evens_t
     assert spread[1] <= spread[0] if smooth == 0 else spread[1] < 0.7 * spread[0]
 
 
-def test_error_estimate_vanishes_at_equilibrium_and_ranks_poses(beam):
+@pytest.fixture(scope="module")
+def stiffer_beam(beam):
+    """(gravity's nodal forces, full FEM's static pose, NNWarp with a zero net) of the
+    beam at E = 3000."""
+    mesh, anchors, _, f = beam
+    material = NeoHookean.from_young_poisson(3000.0, NU)
+    u_full, _ = solve_static(ElasticBody(mesh, material, anchors), f, load_steps=4)
+    net = random_net(0, zero_output=True)
+    nn = NNWarpSimulator(mesh, anchors, net, young=3000.0, poisson=NU, material=material)
+    return f, u_full, nn
+
+
+def test_error_estimate_vanishes_at_equilibrium_and_ranks_poses(stiffer_beam):
     """The preconditioned residual ||R S^-1 R^T r|| / ||u|| is ~0 at full FEM's pose, close
     to the true relative error of the linear and force-rotated poses (measured 0.29 / 0.30
     and 0.27 / 0.25), and orders them and a refined pose like their true errors. (It
     over-estimates a pose with local noise, like a net's: 0.14 against 0.03 here.)"""
-    mesh, anchors, _, f = beam
-    material = NeoHookean.from_young_poisson(3000.0, NU)
-    body = ElasticBody(mesh, material, anchors)
-    u_full, _ = solve_static(body, f, load_steps=4)
-    net = random_net(0, zero_output=True)
-    nn = NNWarpSimulator(mesh, anchors, net, young=3000.0, poisson=NU, material=material)
+    f, u_full, nn = stiffer_beam
     assert nn.static_error_estimate(u_full, f) < 1e-6
     poses = [nn.linear.static_solve(f), nn.quasi_static(f)[0], nn.quasi_static(f, refine=8)[0]]
     errors = [np.linalg.norm(u - u_full) / np.linalg.norm(u_full) for u in poses]
@@ -252,17 +259,12 @@ def test_error_estimate_vanishes_at_equilibrium_and_ranks_poses(beam):
         assert 0.5 < est / err < 2.0
 
 
-def test_a_refined_poses_error_estimate_is_not_an_under_estimate(beam):
+def test_a_refined_poses_error_estimate_is_not_an_under_estimate(stiffer_beam):
     """After a refinement the error lies where the shifted preconditioner is too stiff:
     the unrefined rule's estimate said 0.0032 of a pose 2.35 % off (5 iterations) and
     0.0008 at 0.62 % (8). The refined rule (`REFINED_ESTIMATE_SHIFT`, K alone) is within
     a factor 2 of the error (measured 0.150 / 0.152, 0.026 / 0.024, 0.0047 / 0.0062)."""
-    mesh, anchors, _, f = beam
-    material = NeoHookean.from_young_poisson(3000.0, NU)
-    body = ElasticBody(mesh, material, anchors)
-    u_full, _ = solve_static(body, f, load_steps=4)
-    net = random_net(0, zero_output=True)
-    nn = NNWarpSimulator(mesh, anchors, net, young=3000.0, poisson=NU, material=material)
+    f, u_full, nn = stiffer_beam
     assert nn.static_error_estimate(u_full, f, refined=True) < 1e-6
     for iterations in (2, 5, 8):
         u = nn.quasi_static(f, refine=iterations)[0]
