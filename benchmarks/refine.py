@@ -68,7 +68,7 @@ def bench(model: str, level: float, iterations: int, frames: int) -> dict:
     nn.refine_static(
         starts,
         forces,
-        RefineOptions(iterations=iterations, tol=0.0),
+        RefineOptions(iterations=iterations, tol=0.0, retry=0.0),
         on_iteration=lambda u: curve.append(relative_l2(u, u_full)),
     )
     static_s = time.perf_counter() - t0

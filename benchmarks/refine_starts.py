@@ -72,7 +72,7 @@ def trajectories(model, load: str, level: float, iterations: int) -> dict:
     config = CompareConfig(material="neo-hookean", young=row["young"], poisson=0.3)
     sim = build_simulator("nnwarp", mesh, model.anchors, config)
     sim.set_field(field)
-    options = RefineOptions(iterations=iterations, tol=0.0)
+    options = RefineOptions(iterations=iterations, tol=0.0, retry=0.0)
     for name in STARTS:
         if poses.get(name) is None:
             continue

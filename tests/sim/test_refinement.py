@@ -294,38 +294,60 @@ def test_the_scaled_static_refinement_on_a_case_the_rest_matrix_misleads():
     the same case unscaled is still above 4 % (both with the mass shift c = 10 of before,
     and without the secant step and the smoothed frames of
     `test_the_secant_step_and_smoothed_frames_on_a_case_the_warp_roughens`; the default c = 3
-    gives 3.0 %)."""
+    gives 3.0 %). One start each (``retry=0``: no other start is refined)."""
     from conftest import MESHES
     from nnwarp.evaluate.generalization import models, run_case
 
     shape = {m.name: m for m in models(MESHES, False)}["L"]
     methods = ("nnwarp", "family", "refined")
-    scaled = RefineOptions(10, shift=10.0, secant=0.0, smooth=0)
+    scaled = RefineOptions(10, shift=10.0, secant=0.0, smooth=0, retry=0.0)
     row = run_case(shape, "-z", 0.25, methods=methods, refine=scaled)
     assert row["methods"]["refined"]["start"] == "nnwarp"
     assert row["methods"]["refined"]["error"] < 0.025
-    plain = RefineOptions(10, shift=10.0, scale=False, secant=0.0, smooth=0)
+    plain = RefineOptions(10, shift=10.0, scale=False, secant=0.0, smooth=0, retry=0.0)
     row = run_case(shape, "-z", 0.25, methods=methods, refine=plain)
     assert row["methods"]["refined"]["error"] > 0.04
+
+
+def test_a_static_refinement_that_ends_far_refines_the_next_start_too():
+    """The L under -z at the suite's 25 % level: ten iterations from the lowest-energy
+    start (NNWarp's) end 1.71 % from full FEM with a refined estimate of 0.0169, above
+    ``retry`` = 0.01; the retry refines the next start, the force-rotated pose, to 0.093
+    % (estimate 0.0008) and keeps it: 20 iterations in all. ``retry=0`` keeps the first."""
+    from conftest import MESHES
+    from nnwarp.evaluate.generalization import models, run_case
+
+    shape = {m.name: m for m in models(MESHES, False)}["L"]
+    methods = ("nnwarp", "family", "refined")
+    one = run_case(shape, "-z", 0.25, methods, RefineOptions(10, retry=0.0))["methods"]
+    assert one["refined"]["start"] == "nnwarp" and "retried" not in one["refined"]
+    assert one["refined"]["error"] > 0.015 and one["refined"]["estimate"] > 0.01
+    row = run_case(shape, "-z", 0.25, methods, RefineOptions(10))["methods"]["refined"]
+    assert row["start"] != "nnwarp" and row["iterations"] == 20
+    assert set(row["retried"]) == {"nnwarp", row["start"]}
+    assert row["retried"][row["start"]] == row["estimate"] <= 0.01
+    assert row["error"] < 0.1 * one["refined"]["error"]
 
 
 def test_the_secant_step_and_smoothed_frames_on_a_case_the_warp_roughens():
     """The table under -z at the generalization suite's 25 % level, ten iterations from
     NNWarp's pose (the lowest-energy start): 5.11 % from full FEM with neither the secant
     step nor the smoothed frames, 4.76 % with the smoothed frames alone, 2.38 % with the
-    secant step alone and 1.53 % with both (the defaults)."""
+    secant step alone and 1.53 % with both (the defaults); one start each (``retry=0``)."""
     from conftest import MESHES
     from nnwarp.evaluate.generalization import models, run_case
 
     table = {m.name: m for m in models(MESHES, False)}["table"]
     methods = ("nnwarp", "family", "refined")
-    row = run_case(table, "-z", 0.25, methods=methods, refine=RefineOptions(10))
+    row = run_case(table, "-z", 0.25, methods=methods, refine=RefineOptions(10, retry=0.0))
     assert row["methods"]["refined"]["start"] == "nnwarp"
     assert row["methods"]["refined"]["error"] < 0.02
     for option in ({"secant": 0.0}, {"smooth": 0}):
-        row = run_case(table, "-z", 0.25, methods=methods, refine=RefineOptions(10, **option))
+        row = run_case(
+            table, "-z", 0.25, methods=methods, refine=RefineOptions(10, retry=0.0, **option)
+        )
         assert row["methods"]["refined"]["error"] > 0.022
-    bare = RefineOptions(10, secant=0.0, smooth=0)
+    bare = RefineOptions(10, secant=0.0, smooth=0, retry=0.0)
     row = run_case(table, "-z", 0.25, methods=methods, refine=bare)
     assert row["methods"]["refined"]["error"] > 0.045
 

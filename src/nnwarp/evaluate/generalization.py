@@ -299,7 +299,10 @@ def run_case(
             starts = {k: v[1] for k, v in warped.items()}  # every warped pose, and the
             starts.update(sim.static_starts(forces, a))  # force-rotated and linear ones
             u = sim.refine_static(starts, forces, refine)
-            extra = {"start": sim.last_refine.start, "iterations": sim.last_refine.iterations}
+            info = sim.last_refine
+            extra = {"start": info.start, "iterations": info.iterations}
+            if info.retried:  # the starts refined, with their refined estimates
+                extra["retried"] = dict(info.retried)
         elif method == "substructured":
             if model.domains is None:
                 continue  # a model without domains has no such row

@@ -380,13 +380,60 @@ class NNWarpSimulator(WarpedDynamics):
         iterations from a far start can leave some, as on the bunny under gravity at
         the generalization suite's 25 % level: 5 tets, 0 after the repair);
         `last_refine` says what was done, `last_repair` what the repair did.
+
+        Where the refined pose's error estimate (``refined=True``) is above the options'
+        ``retry`` (default 0.01), the next-lowest-energy start is refined too, until one
+        is at most ``retry`` or every start is refined, and the pose of smallest estimate
+        is kept (`RefineInfo.retried`). Measured on the generalization suite's 185 cases
+        that do not buckle, ten iterations a start, against the lowest-energy start
+        alone (docs/results.md): 13 cases closer to full FEM (the bunny under gravity at
+        25 % 19.8 -> 12.1 %, along the diagonal 20.0 -> 10.1 %, the dragon under +x at
+        25 % 1.6 -> 0.8 %), none farther, 1.18 starts refined a case on average.
         """
         options = self.refine if options is None else RefineOptions.of(options)
-        refiner = self.static_preconditioner(options.shift)
-        u, self.last_refine = refiner.static(starts, forces, options, on_iteration)
-        if self.repair is not None and self.material is not None:
-            u, self.last_repair = repair_inversions(self.physics.body, u, forces, self.repair)
+        u, info, repair = self._refine_from(starts, forces, options, on_iteration)
+        if options.active and options.retry > 0 and len(starts) > 1:
+            best = (self.static_error_estimate(u, forces, refined=True), u, info, repair)
+            if best[0] > options.retry:
+                tried = {info.start: best[0]}
+                order = self.refiner.static_order(starts, forces)
+                total = [info.iterations, info.evaluations, info.seconds]
+                for name in (k for k in order if k not in tried):
+                    u, info, repair = self._refine_from(
+                        {name: starts[name]}, forces, options, on_iteration
+                    )
+                    tried[name] = self.static_error_estimate(u, forces, refined=True)
+                    total = [
+                        t + x
+                        for t, x in zip(
+                            total, (info.iterations, info.evaluations, info.seconds), strict=True
+                        )
+                    ]
+                    if tried[name] < best[0]:
+                        best = (tried[name], u, info, repair)
+                    if tried[name] <= options.retry:
+                        break
+                _, u, info, repair = best
+                info.iterations, info.evaluations, info.seconds = total
+                info.retried = tried
+        self.last_refine, self.last_repair = info, repair
         return u
+
+    def _refine_from(
+        self,
+        starts: dict[str, np.ndarray],
+        forces: np.ndarray,
+        options: RefineOptions,
+        on_iteration: Callable[[np.ndarray], None] | None,
+    ) -> tuple[np.ndarray, RefineInfo, RepairInfo | None]:
+        """One refinement from the lowest-energy of ``starts``, repaired: (u (n,3), its
+        `RefineInfo`, the repair's info or the last one when none ran)."""
+        refiner = self.static_preconditioner(options.shift)
+        u, info = refiner.static(starts, forces, options, on_iteration)
+        repair = self.last_repair
+        if self.repair is not None and self.material is not None:
+            u, repair = repair_inversions(self.physics.body, u, forces, self.repair)
+        return u, info, repair
 
     def warp(self, a: np.ndarray) -> np.ndarray:
         """(n,3) warped displacement for a linear displacement a (n,3)."""

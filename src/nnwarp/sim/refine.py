@@ -152,6 +152,11 @@ class RefineOptions:
         step is taken and its slope is still above ``secant`` times the first in size
         (0: never; see the module docstring).
     smooth : passes of node averaging that smooth a static problem's frames R.
+    retry : a static refinement whose refined pose's error estimate (the refined rule,
+        `REFINED_ESTIMATE_SHIFT`) is above ``retry`` refines the next-lowest-energy
+        start too, until one is at most ``retry`` or every start is refined, and keeps
+        the pose of smallest estimate (0: never; a time step never retries). Applied by
+        `nnwarp.sim.nnwarp.NNWarpSimulator.refine_static`, which owns the estimate.
     """
 
     iterations: int = 0
@@ -162,6 +167,7 @@ class RefineOptions:
     scale: bool = True
     secant: float = 0.35
     smooth: int = 1
+    retry: float = 0.01
 
     def __post_init__(self) -> None:
         if isinstance(self.iterations, bool) or not (
@@ -186,6 +192,8 @@ class RefineOptions:
             isinstance(self.smooth, int | np.integer) and self.smooth >= 0
         ):
             raise ParameterError(f"refine smooth must be an integer >= 0, got {self.smooth!r}")
+        if not (np.isfinite(self.retry) and self.retry >= 0):
+            raise ParameterError(f"refine retry must be a number >= 0, got {self.retry!r}")
 
     @property
     def active(self) -> bool:
@@ -207,14 +215,18 @@ class RefineInfo:
     Attributes
     ----------
     start : name of the start chosen.
-    iterations : iterations taken.
+    iterations : iterations taken (with a retry, summed over every start refined).
     residuals : relative residual at the start and after each iteration.
     energies : Phi at the start and after each iteration.
-    evaluations : energy and force evaluations (line-search trials included).
+    evaluations : energy and force evaluations (line-search trials included; summed
+        likewise).
     stalled : True when the line search found no decrease (the iterate is kept).
     seconds : wall time of the iterations (the frames and every iteration, from the chosen
         start on; the starts' evaluations and ``on_iteration`` excluded): an iteration's
-        cost, apart from a step's set-up.
+        cost, apart from a step's set-up (summed likewise).
+    retried : start name -> its refined pose's error estimate, for every start refined
+        when the first one's estimate was above `RefineOptions.retry` (empty otherwise);
+        ``start`` is the one kept.
     """
 
     start: str
@@ -224,6 +236,7 @@ class RefineInfo:
     evaluations: int = 0
     stalled: bool = False
     seconds: float = 0.0
+    retried: dict[str, float] = field(default_factory=dict)
 
 
 def polar_newton(F: np.ndarray, iterations: int = 4) -> np.ndarray:
@@ -521,15 +534,7 @@ class Refiner:
         asm = self.check.body.assembler
         phi = self.objective
         phi.evaluations = 0
-        best = None
-        for name, u in starts.items():
-            x = asm.restrict(np.asarray(u, dtype=np.float64))
-            e, g, _ = phi(x, f, b)
-            if np.isfinite(e) and (best is None or e < best[1]):
-                best = (x, e, g, name)
-        if best is None:
-            raise ParameterError("refine: no start has a finite energy")
-        x, e, g, name = best
+        e, name, x, g = self._by_energy(starts, f, b)[0]
         info = RefineInfo(start=name, energies=[e], residuals=[float(np.linalg.norm(g)) / scale])
         began, outside = time.perf_counter(), 0.0  # outside: on_iteration's time
         # a static problem's smoothed frames and secant step (a time step takes neither)
@@ -596,6 +601,28 @@ class Refiner:
         info.evaluations = phi.evaluations
         self.last = info
         return asm.expand(x), info
+
+    def _by_energy(
+        self, starts: Mapping[str, np.ndarray], f: np.ndarray, b: tuple | None
+    ) -> list[tuple[float, str, np.ndarray, np.ndarray]]:
+        """(Phi, name, x, gradient) of each start of finite energy, lowest Phi first."""
+        asm = self.check.body.assembler
+        out = []
+        for name, u in starts.items():
+            x = asm.restrict(np.asarray(u, dtype=np.float64))
+            e, g, _ = self.objective(x, f, b)
+            if np.isfinite(e):
+                out.append((e, name, x, g))
+        if not out:
+            raise ParameterError("refine: no start has a finite energy")
+        return sorted(out, key=lambda t: t[0])
+
+    def static_order(self, starts: Mapping[str, np.ndarray], forces: np.ndarray) -> list[str]:
+        """The names of the starts (n,3) of finite static energy under forces (n,3),
+        lowest Phi first: the order a retry refines them in (`RefineOptions.retry`)."""
+        f = self.check.body.assembler.restrict(forces)
+        with one_blas_thread():
+            return [name for _, name, _, _ in self._by_energy(starts, f, None)]
 
     def estimate(self, u: np.ndarray, forces: np.ndarray, before: State | None = None) -> float:
         """A-posteriori error estimate of a pose: ||R S^-1 R^T r|| / ||u||.
