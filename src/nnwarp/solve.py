@@ -24,10 +24,12 @@ elements with J < 0.1 (on the dragon under gravity at 25 % of its size, NNWarp's
 estimate is 3e5 with 806 such elements, the pose 70 % off full FEM's). The estimate
 ranks poses by their error; it is no error bar. A refined pose is estimated with the
 rest K alone (`nnwarp.sim.refine.REFINED_ESTIMATE_SHIFT`): the same dragon refined by
-``--refine 10`` (from the linear pose, the lowest-energy start) is 13.5 % off with an
-estimate of 0.104, warned, with more iterations named as the cure (the unrefined rule
-said 0.018 there). A pose whose relative residual exceeds ``[method] max_residual`` is
-warned about too.
+``--refine 10`` from the linear pose (the lowest-energy start) alone is 13.5 % off with
+an estimate of 0.104 (the unrefined rule said 0.018), so the refinement goes on from
+the next start (`nnwarp.sim.refine.RefineOptions.retry`) and ends 3.6 % off (estimate
+0.025); a refined pose still far off is warned about with more iterations named as the
+cure. A pose whose relative residual exceeds ``[method] max_residual`` is warned about
+too.
 
 With ``--refine K`` (``[method] refine``), ``auto`` and a substructured pose (``[mesh]
 domains``) are refined as the generalization suite's "refined" row is: full-space
