@@ -356,3 +356,28 @@ def test_the_builder_runs_the_net_and_the_factor_in_the_precisions_asked_for():
     np.testing.assert_allclose(poses["float32"], poses["float64"], rtol=0, atol=1e-5 * scale)
     with pytest.raises(ParameterError, match="net_dtype"):
         build_substructured(setup, BuildOptions(net_dtype="half"), dom)
+
+
+def test_a_substructured_run_holds_the_blas_to_one_thread_between_its_steps_too():
+    """`run_simulation` steps a substructured simulator under one BLAS thread, a scene's
+    per-frame physics check included: a BLAS call there on two threads left OpenBLAS's
+    threads spinning on the core the next step's two-thread kernels needed (the authors'
+    dragon with its check each frame: 16-33 ms a step against 9.5 ms)."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from nnwarp.sim.run import run_simulation
+
+    def blas_threads() -> list[int]:
+        return [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+
+    mesh, anchors, dom = _cut_beam(2)
+    sub = SubstructuredSimulator(mesh, anchors, dom, random_net(0, zero_output=True), **KW)
+    seen: list[list[int]] = []
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = blas_threads()
+        if not before or max(before) < 2:
+            pytest.skip("this BLAS cannot run two threads here")
+        after = lambda k, old, new, f: seen.append(blas_threads())  # noqa: E731
+        run_simulation(sub, _gravity(mesh), 2, after_step=after)
+        assert blas_threads() == before
+    assert len(seen) == 2 and all(n == [1] * len(n) for n in seen)

@@ -131,7 +131,14 @@ class SubstructuredSimulator:
     compiled : whether the per-node passes around the inner step run as numba kernels
         (True where numba is installed); False takes the numpy path, which gives the same
         numbers to round-off.
+    blas_threads : 1, the BLAS threads `nnwarp.sim.run.run_simulation` steps it with
+        (`nnwarp.sim.threads.step_threads`), as a warped simulator: its inner step holds
+        itself to one, and a BLAS call between the steps (a scene's physics check of
+        each frame) would otherwise leave OpenBLAS's threads spinning on the core the
+        next step's two-thread kernels run on.
     """
+
+    blas_threads = 1
 
     def __init__(
         self,
