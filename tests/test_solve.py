@@ -591,6 +591,8 @@ def test_solve_warns_of_a_refined_pose_still_far_and_asks_for_more_iterations(
         refined = solve_scene(scene.with_overrides(refine=2), "nnwarp", tmp_path / "r")
     error = np.linalg.norm(refined.u - full) / np.linalg.norm(full)
     assert error > 0.04 and refined.estimate > error
+    # every start was refined (none reached the retry's 0.01) and the method says so
+    assert refined.method.startswith("nnwarp, refined from nnwarp (also refined, estimated: ")
 
 
 @pytest.mark.parametrize(

@@ -69,6 +69,7 @@ from nnwarp.scene import (
     substructured_simulator,
 )
 from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.refine import RefineInfo
 from nnwarp.sim.registry import build, parse_methods
 from nnwarp.sim.residual import Residual, setup_check
 from nnwarp.sim.simulator import BuildOptions
@@ -216,7 +217,7 @@ def solve_scene(
         if scene.method.refine:
             starts = {k: c.u for k, c in choice.candidates.items()}  # every candidate's
             u, estimate, start = _refined(setup, forces, starts, scene.method.refine)
-            name += f", refined from {start}"
+            name += start
     elif scene.mesh.domains is not None:  # substructured nnwarp, settled
         options = BuildOptions(net=net, net_dtype="float64", progress=progress)
         with substructured_simulator(scene, setup, options) as sim:
@@ -224,7 +225,7 @@ def solve_scene(
         name = "nnwarp (substructured)"
         u, estimate, start = _refined(setup, forces, {"substructured": u}, scene.method.refine)
         if scene.method.refine:
-            name += f", refined from {start}"
+            name += start
     else:
         options = BuildOptions(
             net=net, net_dtype="float64", progress=progress, refine=scene.method.refine
@@ -234,6 +235,8 @@ def solve_scene(
             u, converged = sim.equilibrium(forces)
             if isinstance(sim, NNWarpSimulator):  # nnwarp and rotated
                 estimate = sim.static_error_estimate(u, forces, sim.refine.active)
+                if sim.refine.active and sim.last_refine is not None:
+                    name += _refined_from(sim.last_refine)
         finally:
             sim.close()
     u = np.asarray(u, dtype=np.float64)
@@ -268,16 +271,27 @@ def solve_scene(
 def _refined(
     setup: object, forces: np.ndarray, starts: dict[str, np.ndarray], iterations: int
 ) -> tuple[np.ndarray, float, str]:
-    """(u, its error estimate, the start refined) of full-space NNWarp's refinement by
-    ``iterations`` (0: ``starts``' one pose, estimated only) from the lowest-energy of
-    ``starts`` and the force-rotated and linear poses: the generalization suite's
-    "refined" row."""
+    """(u, its error estimate, `_refined_from`'s words) of full-space NNWarp's
+    refinement by ``iterations`` (0: ``starts``' one pose, estimated only) from the
+    lowest-energy of ``starts`` and the force-rotated and linear poses: the
+    generalization suite's "refined" row."""
     sim = build("nnwarp", setup, BuildOptions(net_dtype="float64"))
     if not iterations:
         ((start, u),) = starts.items()
-        return u, sim.static_error_estimate(u, forces), start
+        return u, sim.static_error_estimate(u, forces), f", from {start}"
     u = sim.refine_static({**starts, **sim.static_starts(forces)}, forces, iterations)
-    return u, sim.static_error_estimate(u, forces, refined=True), sim.last_refine.start
+    estimate = sim.static_error_estimate(u, forces, refined=True)
+    return u, estimate, _refined_from(sim.last_refine)
+
+
+def _refined_from(info: RefineInfo) -> str:
+    """The words ', refined from START' for a method's name, with the other starts a
+    retry refined beside it and their estimates (`nnwarp.sim.refine.RefineOptions.retry`)."""
+    text = f", refined from {info.start}"
+    others = [f"{k} {v:.3g}" for k, v in info.retried.items() if k != info.start]
+    if others:
+        text += f" (also refined, estimated: {', '.join(others)})"
+    return text
 
 
 def _warn_if_far(
