@@ -1577,17 +1577,17 @@ def _warn_if_inverted(scene: Scene, inverted: list[int]) -> None:
         return
     where = f"{scene.source}: " if scene.source is not None else ""
     first = next(k for k, n in enumerate(inverted) if n)
-    warped = scene.method.name in ("nnwarp", "rotated")
-    cure = (
-        "compare with --method full, or drop [mesh] domains and refine full-space NNWarp's"
-        " steps (--refine 3)"
-        if warped and scene.mesh.domains is not None
-        else "refine its steps (--refine 3, or [method] refine)"
-        if warped and not scene.method.refine
-        else f"refine them further (more than --refine {scene.method.refine})"
-        if warped
-        else "compare with --method full"
-    )
+    if scene.method.name not in ("nnwarp", "rotated"):
+        cure = "compare with --method full"
+    elif scene.mesh.domains is not None:
+        cure = (
+            "compare with --method full, or drop [mesh] domains and refine full-space"
+            " NNWarp's steps (--refine 3)"
+        )
+    elif scene.method.refine:
+        cure = f"refine them further (more than --refine {scene.method.refine})"
+    else:
+        cure = "refine its steps (--refine 3, or [method] refine)"
     warnings.warn(
         f"{where}{scene.method.name}'s frames have nearly inverted elements (det F < 0.1:"
         f" at most {worst}, from frame {first} on); the poses are likely far from the"

@@ -216,16 +216,17 @@ def solve_scene(
         name = f"nnwarp (auto: {choice.name})"
         if scene.method.refine:
             starts = {k: c.u for k, c in choice.candidates.items()}  # every candidate's
-            u, estimate, start = _refined(setup, forces, starts, scene.method.refine)
-            name += start
+            u, estimate, refined_from = _refined(setup, forces, starts, scene.method.refine)
+            name += refined_from
     elif scene.mesh.domains is not None:  # substructured nnwarp, settled
         options = BuildOptions(net=net, net_dtype="float64", progress=progress)
         with substructured_simulator(scene, setup, options) as sim:
             u, converged = sim.equilibrium(forces)
         name = "nnwarp (substructured)"
-        u, estimate, start = _refined(setup, forces, {"substructured": u}, scene.method.refine)
-        if scene.method.refine:
-            name += start
+        u, estimate, refined_from = _refined(
+            setup, forces, {"substructured": u}, scene.method.refine
+        )
+        name += refined_from
     else:
         options = BuildOptions(
             net=net, net_dtype="float64", progress=progress, refine=scene.method.refine
@@ -271,14 +272,14 @@ def solve_scene(
 def _refined(
     setup: object, forces: np.ndarray, starts: dict[str, np.ndarray], iterations: int
 ) -> tuple[np.ndarray, float, str]:
-    """(u, its error estimate, `_refined_from`'s words) of full-space NNWarp's
-    refinement by ``iterations`` (0: ``starts``' one pose, estimated only) from the
+    """(u, its error estimate, `_refined_from`'s words, "" unrefined) of full-space
+    NNWarp's refinement by ``iterations`` (0: ``starts``' one pose, estimated only) from the
     lowest-energy of ``starts`` and the force-rotated and linear poses: the
     generalization suite's "refined" row."""
     sim = build("nnwarp", setup, BuildOptions(net_dtype="float64"))
     if not iterations:
-        ((start, u),) = starts.items()
-        return u, sim.static_error_estimate(u, forces), f", from {start}"
+        ((_, u),) = starts.items()
+        return u, sim.static_error_estimate(u, forces), ""
     u = sim.refine_static({**starts, **sim.static_starts(forces)}, forces, iterations)
     estimate = sim.static_error_estimate(u, forces, refined=True)
     return u, estimate, _refined_from(sim.last_refine)

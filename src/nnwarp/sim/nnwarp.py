@@ -393,31 +393,45 @@ class NNWarpSimulator(WarpedDynamics):
         options = self.refine if options is None else RefineOptions.of(options)
         u, info, repair = self._refine_from(starts, forces, options, on_iteration)
         if options.active and options.retry > 0 and len(starts) > 1:
-            best = (self.static_error_estimate(u, forces, refined=True), u, info, repair)
-            if best[0] > options.retry:
-                tried = {info.start: best[0]}
-                order = self.refiner.static_order(starts, forces)
-                total = [info.iterations, info.evaluations, info.seconds]
-                for name in (k for k in order if k not in tried):
-                    u, info, repair = self._refine_from(
-                        {name: starts[name]}, forces, options, on_iteration
-                    )
-                    tried[name] = self.static_error_estimate(u, forces, refined=True)
-                    total = [
-                        t + x
-                        for t, x in zip(
-                            total, (info.iterations, info.evaluations, info.seconds), strict=True
-                        )
-                    ]
-                    if tried[name] < best[0]:
-                        best = (tried[name], u, info, repair)
-                    if tried[name] <= options.retry:
-                        break
-                _, u, info, repair = best
-                info.iterations, info.evaluations, info.seconds = total
-                info.retried = tried
+            u, info, repair = self._retried(starts, forces, options, on_iteration, u, info, repair)
         self.last_refine, self.last_repair = info, repair
         return u
+
+    def _retried(
+        self,
+        starts: dict[str, np.ndarray],
+        forces: np.ndarray,
+        options: RefineOptions,
+        on_iteration: Callable[[np.ndarray], None] | None,
+        u: np.ndarray,
+        info: RefineInfo,
+        repair: RepairInfo | None,
+    ) -> tuple[np.ndarray, RefineInfo, RepairInfo | None]:
+        """`refine_static`'s retry (`RefineOptions.retry`) after its first refinement
+        (u, info, repair): the same triple for the pose of smallest estimate, its info's
+        counts and seconds summed over every start refined, ``retried`` filled."""
+        estimate = self.static_error_estimate(u, forces, refined=True)
+        if estimate <= options.retry:
+            return u, info, repair
+        tried = {info.start: estimate}
+        infos = [info]
+        best = (estimate, u, info, repair)
+        for name in self.refiner.static_order(starts, forces):
+            if name in tried:
+                continue
+            u, info, repair = self._refine_from({name: starts[name]}, forces, options, on_iteration)
+            infos.append(info)
+            tried[name] = self.static_error_estimate(u, forces, refined=True)
+            if tried[name] < best[0]:
+                best = (tried[name], u, info, repair)
+            if tried[name] <= options.retry:
+                break
+        _, u, info, repair = best
+        info.iterations = sum(i.iterations for i in infos)
+        info.evaluations = sum(i.evaluations for i in infos)
+        info.seconds = sum(i.seconds for i in infos)
+        info.retried = tried
+        return u, info, repair
 
     def _refine_from(
         self,
