@@ -68,7 +68,7 @@ BAD_LOADS = [
     (Gravity(density="1"), r"gravity's density must be a number, got '1'"),  # taken as 1
     (DirectionalField((0.0, -1.0)), r"force direction must be a 3-vector, got \(0.0, -1.0\)"),
     (DirectionalField((0, -1, 0), 1e300), r"force magnitude must be at most 1e\+60 N/m\^3"),
-    (DirectionalField((0, -1, 0), "big"), r"force magnitude must be a number, got 'big'"),
+    (DirectionalField((0, -1, 0), "big"), r"force magnitude must be a real number, got 'big'"),
     (CircularField((np.nan, 0, 0), (1, 0, 0)), r"circular field center must be a finite 3-vector"),
     (CircularField((0, 0), (1, 0, 0)), r"circular field center must be a 3-vector, got \(0, 0\)"),
     (CircularField((0, 0, 0), (1, 0, 0), -1e300), r"force magnitude must be at most 1e\+60"),
@@ -80,7 +80,7 @@ BAD_LOADS = [
     (PointForces(np.array([1]), np.array([0, np.nan, 0])), r"point forces must be finite"),
     (Traction("x > 0.9", (0, -1e300, 0)), r"traction must be at most 1e\+30 Pa in length"),
     (Pressure("x > 0.9", 1e300), r"pressure must be at most 1e\+30 Pa"),
-    (Pressure("x > 0.9", "high"), r"pressure must be a number, got 'high'"),
+    (Pressure("x > 0.9", "high"), r"pressure must be a real number, got 'high'"),
 ]
 
 

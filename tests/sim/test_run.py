@@ -415,3 +415,41 @@ def test_the_compiled_frame_check_answers_as_numpys(case: str, monkeypatch) -> N
         assert fast == slow
         named = "velocity of node 4" if case == "velocity nan" else "displacement of node 6"
         assert named in fast[1]
+
+
+def test_nnwarps_static_pose_holds_itself_to_one_blas_thread(authors_beam) -> None:  # noqa: ANN001
+    """The static pose's fixed point, its error estimate and its refinement run their
+    solves on one BLAS thread, as full FEM's static solve does: between compiled passes
+    two OpenBLAS threads made the authors' dragon's fixed point take 2.2-3.8 s instead of
+    0.75 s (docs/results.md); the limit is set back afterwards."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from nnwarp.fem.loads import Gravity
+    from nnwarp.nn.nets import load_shipped_net
+    from nnwarp.sim.nnwarp import NNWarpSimulator
+
+    def blas_threads() -> list[int]:
+        return [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+
+    mesh, anchors = authors_beam
+    f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+    sim = NNWarpSimulator(mesh, anchors, load_shipped_net("neo-hookean"), young=500.0)
+    seen: list[list[int]] = []
+    plain = sim.linear.static_solve
+
+    def spy(forces: np.ndarray) -> np.ndarray:
+        seen.append(blas_threads())
+        return plain(forces)
+
+    sim.linear.static_solve = spy
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = blas_threads()
+        if not before or max(before) < 2:
+            pytest.skip("this BLAS cannot run two threads here")
+        u, a, info = sim.quasi_static(f, refine=2)
+        assert info["iterations"] > 2 and "refine" in info
+        n_fixed_point = len(seen)
+        estimate = sim.static_error_estimate(u, f, refined=True)
+        assert blas_threads() == before
+    assert n_fixed_point > 2 and all(n == [1] * len(n) for n in seen)
+    assert np.isfinite(estimate) and np.abs(u).max() > np.abs(a).max() * 0.5

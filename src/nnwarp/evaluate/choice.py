@@ -46,6 +46,7 @@ from nnwarp.sim.registry import build
 from nnwarp.sim.residual import setup_check
 from nnwarp.sim.setup import Setup, Stepping
 from nnwarp.sim.simulator import BuildOptions
+from nnwarp.sim.threads import one_blas_thread
 from nnwarp.substructure.domains import Domains
 from nnwarp.substructure.simulate import build_substructured
 
@@ -196,6 +197,24 @@ def choose_static(
     """
     if criterion not in CRITERIA:
         raise ParameterError(f"unknown criterion {criterion!r}; choose from {', '.join(CRITERIA)}")
+    with one_blas_thread():  # solves between compiled passes (`nnwarp.sim.threads`)
+        return _choose(
+            setup, forces, nets, domains, criterion, net_dtype, workers, domain_net, progress
+        )
+
+
+def _choose(
+    setup: Setup,
+    forces: np.ndarray | None,
+    nets: Mapping[str, object] | None,
+    domains: Domains | None,
+    criterion: str,
+    net_dtype: str,
+    workers: int,
+    domain_net: object | None,
+    progress: Callable[[str], None] | None,
+) -> Choice:
+    """`choose_static` (its arguments as there, the criterion checked)."""
     material = setup.body.material
     nets = dict(nets) if nets is not None else candidate_nets(material)
     if not nets:

@@ -26,6 +26,7 @@ from nnwarp.fem.materials import (
     check_force,
     check_gravity,
     check_traction,
+    finite_number,
 )
 from nnwarp.mesh.anchors import parse_predicate
 from nnwarp.mesh.tetmesh import TetMesh
@@ -54,22 +55,10 @@ def _unit(v: np.ndarray, what: str) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _finite(x: float, what: str) -> float:
-    try:
-        if isinstance(x, bool | str | bytes):  # float() took "1" and True
-            raise TypeError
-        x = float(x)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{what} must be a number, got {x!r}") from None
-    if not np.isfinite(x):
-        raise ParameterError(f"{what} must be finite, got {x}")
-    return x
-
-
 def _magnitude(x: float) -> float:
     """A body force field's magnitude: a finite number, its size at most
     `nnwarp.fem.materials.MAX_BODY_FORCE`."""
-    x = _finite(x, "force magnitude")
+    x = finite_number(x, "force magnitude")
     check_body_force(x, "force magnitude")
     return x
 
@@ -305,7 +294,7 @@ class Pressure(_SurfaceLoad):
 
     def mesh_forces(self, mesh: TetMesh) -> np.ndarray:
         """(n,3) nodal forces: -p A n / 3 on each corner of each loaded triangle."""
-        p = _finite(self.pressure, "pressure")
+        p = finite_number(self.pressure, "pressure")
         check_traction(p, "pressure")
         faces = surface_faces(mesh, self.where, "pressure")
         return _lump(mesh.n_nodes, faces, -p * _face_vectors(mesh, faces))

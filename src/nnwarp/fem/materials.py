@@ -113,6 +113,7 @@ __all__ = [
     "check_force",
     "check_gravity",
     "check_traction",
+    "finite_number",
     "lame_parameters",
     "material_by_name",
     "material_class",
@@ -227,8 +228,10 @@ def _at_most(value: ArrayLike, limit: float, name: str, unit: str, why: str) -> 
         )
 
 
-def _finite_float(value: object, name: str) -> float:
-    if isinstance(value, bool | np.bool_ | str | bytes):  # float() took "5e3" and True
+def finite_number(value: object, name: str) -> float:
+    """``value`` as a float, refused with a message naming ``name`` where it is not a real
+    number (a string or bool included: float() took "5e3" and True) or not finite."""
+    if isinstance(value, bool | np.bool_ | str | bytes):
         raise ParameterError(f"{name} must be a real number, got {value!r}")
     try:
         x = float(value)  # type: ignore[arg-type]
@@ -258,8 +261,8 @@ def lame_parameters(E: float, nu: float) -> tuple[float, float]:
         If E or nu is non-finite or out of range (E outside [`MIN_YOUNG`, `MAX_YOUNG`]); the message
         names the parameter.
     """
-    E = _finite_float(E, "E (Young's modulus)")
-    nu = _finite_float(nu, "nu (Poisson's ratio)")
+    E = finite_number(E, "E (Young's modulus)")
+    nu = finite_number(nu, "nu (Poisson's ratio)")
     if E <= 0.0:
         raise ParameterError(f"E (Young's modulus) must be > 0, got {E}")
     if E < MIN_YOUNG:
@@ -354,8 +357,8 @@ class _LameMaterial:
     lam: float
 
     def __post_init__(self) -> None:
-        mu = _finite_float(self.mu, "mu (shear modulus)")
-        lam = _finite_float(self.lam, "lam (first Lame parameter)")
+        mu = finite_number(self.mu, "mu (shear modulus)")
+        lam = finite_number(self.lam, "lam (first Lame parameter)")
         if mu <= 0.0:
             raise ParameterError(f"mu (shear modulus) must be > 0, got {mu}")
         if lam + 2.0 * mu / 3.0 <= 0.0:
@@ -530,7 +533,7 @@ class NeoHookean(_LameMaterial):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        j_min = _finite_float(self.j_min, "j_min")
+        j_min = finite_number(self.j_min, "j_min")
         if not 0.0 < j_min < 1.0:
             raise ParameterError(f"j_min must lie in (0, 1), got {j_min}")
         object.__setattr__(self, "j_min", j_min)

@@ -355,7 +355,8 @@ class NNWarpSimulator(WarpedDynamics):
         (``refined``; `refine_static`, or `equilibrium` with ``refine`` active): a refined
         pose's error lies where the shifted preconditioner under-reports it 7 x."""
         shift = REFINED_ESTIMATE_SHIFT if refined else ESTIMATE_SHIFT
-        return self.static_preconditioner(shift).estimate(u, forces)
+        with one_blas_thread():
+            return self.static_preconditioner(shift).estimate(u, forces)
 
     def refine_static(
         self,
@@ -391,9 +392,12 @@ class NNWarpSimulator(WarpedDynamics):
         25 % 1.6 -> 0.8 %), none farther, 1.18 starts refined a case on average.
         """
         options = self.refine if options is None else RefineOptions.of(options)
-        u, info, repair = self._refine_from(starts, forces, options, on_iteration)
-        if options.active and options.retry > 0 and len(starts) > 1:
-            u, info, repair = self._retried(starts, forces, options, on_iteration, u, info, repair)
+        with one_blas_thread():
+            u, info, repair = self._refine_from(starts, forces, options, on_iteration)
+            if options.active and options.retry > 0 and len(starts) > 1:
+                u, info, repair = self._retried(
+                    starts, forces, options, on_iteration, u, info, repair
+                )
         self.last_refine, self.last_repair = info, repair
         return u
 
@@ -528,6 +532,18 @@ class NNWarpSimulator(WarpedDynamics):
             `RepairInfo`) when repaired, "refine" (the `RefineInfo`) when refined.
         """
         f = check_forces(forces, self.mesh.n_nodes)
+        with one_blas_thread():  # solves between compiled passes (`nnwarp.sim.threads`)
+            return self._quasi_static(f, a0, iterations, tol, refine)
+
+    def _quasi_static(
+        self,
+        f: np.ndarray,
+        a0: np.ndarray | None,
+        iterations: int,
+        tol: float,
+        refine: RefineOptions | int | None,
+    ) -> tuple[np.ndarray, np.ndarray, dict]:
+        """`quasi_static` under checked forces f (n,3)."""
         a, info = self.rotated_fixed_point(f, a0, iterations, tol)
         u = self.warp(a)
         if self.repair is not None and self.material is not None:
@@ -587,6 +603,13 @@ class NNWarpSimulator(WarpedDynamics):
         """
         f = check_forces(forces, self.mesh.n_nodes)
         a = np.zeros_like(f) if a0 is None else np.array(a0, dtype=np.float64)
+        with one_blas_thread():  # solves between compiled passes (`nnwarp.sim.threads`)
+            return self._fixed_point(f, a, iterations, tol)
+
+    def _fixed_point(
+        self, f: np.ndarray, a: np.ndarray, iterations: int, tol: float
+    ) -> tuple[np.ndarray, dict]:
+        """`rotated_fixed_point`'s iteration from a (n,3) under checked forces f (n,3)."""
 
         def fixed_point_step(a: np.ndarray) -> np.ndarray:
             return self.linear.static_solve(self._rotate_forces(a, f)) - a

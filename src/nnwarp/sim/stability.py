@@ -41,6 +41,7 @@ import scipy.sparse.linalg as spla
 from nnwarp.errors import FactorizationError, ParameterError
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.sim.linear import check_forces
+from nnwarp.sim.threads import one_blas_thread
 from nnwarp.solvers.cholesky import Cholesky
 
 __all__ = ["Stability", "geometric_stiffness", "linear_stability"]
@@ -145,7 +146,23 @@ def linear_stability(
     Returns
     -------
     `Stability`.
+
+    Its solves run on one BLAS thread (`nnwarp.sim.threads`): on the authors' dragon the
+    check took 1.8-1.9 s so, 4.0-4.2 s with two threads (the same sitting).
     """
+    with one_blas_thread():
+        return _linear_stability(body, forces, solve_K, step, tol, maxiter)
+
+
+def _linear_stability(
+    body: ElasticBody,
+    forces: np.ndarray,
+    solve_K: object | None,
+    step: float,
+    tol: float,
+    maxiter: int,
+) -> Stability:
+    """`linear_stability` (its arguments as there)."""
     f_full = check_forces(forces, body.mesh.n_nodes)
     asm = body.assembler
     asm.check_static_support()

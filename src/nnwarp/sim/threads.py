@@ -8,7 +8,11 @@ slower. Simulators whose step is such a solve say so with ``blas_threads = 1``, 
 `nnwarp.sim.run.run_simulation` steps them under that limit (`step_threads`). Full
 FEM's Newton solves run on one thread too (`FullSimulator` limits its own solves): its
 iterations are mostly solves with a held factorization (`nnwarp.solvers.newton.LAGGED`),
-and with two threads the dragon's frame took 325-665 ms against 230 ms.
+and with two threads the dragon's frame took 325-665 ms against 230 ms. So do NNWarp's
+static pose (`NNWarpSimulator.quasi_static`: the force-rotated fixed point, the warp's
+repair, the refinement) and its error estimate: the dragon's fixed point (78 solves, each
+beside a compiled rotation and three norms) took 0.75 s with one thread and 0.77-3.8 s
+with two, in the same sitting.
 
 The linear and the warped simulators' `step` also hold themselves to their
 ``blas_threads`` (`blas_at_most`, free inside `run_simulation`'s limit), so a script that
