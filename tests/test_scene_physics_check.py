@@ -150,3 +150,40 @@ def test_a_run_with_nearly_inverted_elements_is_warned_about(tmp_path):
         refined = run_scene(soft_sag(tmp_path / "r", "nnwarp", refine=3), progress=False)
         full = run_scene(soft_sag(tmp_path, "full"), progress=False)
     assert max(refined.inverted) == 0 == max(full.inverted)
+
+
+def newmark_scene(tmp_path, method: str) -> Scene:
+    return Scene.from_dict(
+        {
+            "mesh": {"generator": "beam", "resolution": [8, 2, 2]},
+            "material": {"young": 2000.0},
+            "method": {"name": method},
+            "integrator": {"name": "newmark"},
+            "output": {"folder": str(tmp_path / method), "frames": 4},
+        }
+    )
+
+
+@pytest.mark.parametrize("method", ["nnwarp", "rotated", "modal"])
+def test_a_warped_state_under_newmark_moves_as_newmark_says(tmp_path, method):
+    """A warped body's velocity and acceleration are its integrator's update of the warped
+    trajectory: under Newmark they were the implicit-Euler difference (u1 - u0) / dt and
+    the linear model's acceleration, half the velocity after the first step, so the
+    physics check read the beam's accurate frames as 0.97-1.84 off (linear elasticity's
+    5e-4-9e-3) and ``on_residual = "stop"`` ended good runs at frame 1."""
+    from nnwarp.scene import build_simulator
+
+    result = run_scene(newmark_scene(tmp_path, method), progress=False)
+    linear = run_scene(newmark_scene(tmp_path, "linear"), progress=False)
+    assert max(result.residuals) < 0.1 and max(linear.residuals) < 0.02
+    built = build_simulator(newmark_scene(tmp_path, method))
+    sim, f = built.simulator, built.forces
+    integrator = sim.linear.integrator
+    state = sim.init_state()
+    for _ in range(3):
+        new = sim.step(state, f)
+        v, acc = integrator.update(state.u, state.v, state.acc, new.u)
+        np.testing.assert_allclose(new.v, v, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(new.acc, acc, rtol=1e-12, atol=1e-12)
+        state = new
+    assert np.abs(state.v).max() > 0.1

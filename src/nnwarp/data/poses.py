@@ -41,7 +41,7 @@ from nnwarp.nn.rotation import rotate_nodal
 from nnwarp.nn.warp import WarpFrame
 from nnwarp.sim.full import solve_static
 from nnwarp.sim.linear import LinearSimulator
-from nnwarp.sim.nnwarp import FIXED_POINT_GROWTH
+from nnwarp.sim.nnwarp import safeguarded_fixed_point
 from nnwarp.solvers.newton import NewtonOptions
 
 TRAINING_YOUNG = 1.0e4
@@ -133,24 +133,7 @@ def fixed_point_pose(
     def step_from(a: np.ndarray) -> np.ndarray:
         return lin.static_solve(rotate_nodal(frame.rotations(a), f, transpose=True)) - a
 
-    a = np.array(a0, dtype=np.float64)
-    omega, previous = 1.0, np.inf
-    step = step_from(a)
-    for _ in range(iterations):
-        change = float(np.linalg.norm(step)) / max(float(np.linalg.norm(a + step)), 1e-300)
-        if change > 0.9 * previous and omega > 1.0 / 32:
-            omega *= 0.5
-        previous = change
-        if change <= tol:
-            return a + omega * step
-        length = FIXED_POINT_GROWTH * float(np.linalg.norm(step))
-        while True:
-            trial = a + omega * step
-            next_step = step_from(trial)
-            if float(np.linalg.norm(next_step)) <= length or omega <= 1.0 / 1024:
-                break
-            omega *= 0.5
-        a, step = trial, next_step
+    a, _ = safeguarded_fixed_point(step_from, np.array(a0, dtype=np.float64), iterations, tol)
     return a
 
 

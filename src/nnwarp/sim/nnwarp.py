@@ -603,45 +603,57 @@ class NNWarpSimulator(WarpedDynamics):
         """
         f = check_forces(forces, self.mesh.n_nodes)
         a = np.zeros_like(f) if a0 is None else np.array(a0, dtype=np.float64)
-        with one_blas_thread():  # solves between compiled passes (`nnwarp.sim.threads`)
-            return self._fixed_point(f, a, iterations, tol)
-
-    def _fixed_point(
-        self, f: np.ndarray, a: np.ndarray, iterations: int, tol: float
-    ) -> tuple[np.ndarray, dict]:
-        """`rotated_fixed_point`'s iteration from a (n,3) under checked forces f (n,3)."""
 
         def fixed_point_step(a: np.ndarray) -> np.ndarray:
             return self.linear.static_solve(self._rotate_forces(a, f)) - a
 
-        omega, previous, change, done, rejected = 1.0, np.inf, np.inf, 0, 0
-        step = fixed_point_step(a)
-        for _ in range(iterations):
-            done += 1
-            change = float(np.linalg.norm(step)) / max(float(np.linalg.norm(a + step)), 1e-300)
-            if change > 0.9 * previous and omega > 1.0 / 32:
-                omega *= 0.5
-            previous = change
-            if change <= tol:
-                a = a + omega * step
+        with one_blas_thread():  # solves between compiled passes (`nnwarp.sim.threads`)
+            return safeguarded_fixed_point(fixed_point_step, a, iterations, tol)
+
+
+def safeguarded_fixed_point(
+    fixed_point_step: Callable[[np.ndarray], np.ndarray],
+    a: np.ndarray,
+    iterations: int = 300,
+    tol: float = 1e-9,
+) -> tuple[np.ndarray, dict]:
+    """The under-relaxed, safeguarded iteration of `NNWarpSimulator.rotated_fixed_point`
+    (see there), for any fixed-point step a -> K^-1 R(a)^T f - a (n,3) -> (n,3), from a
+    (n,3); also the training poses' (`nnwarp.data.poses.fixed_point_pose`).
+
+    Returns
+    -------
+    a : (n,3) the fixed point.
+    info : {"iterations", "residual", "omega", "converged", "rejected"}.
+    """
+    omega, previous, change, done, rejected = 1.0, np.inf, np.inf, 0, 0
+    step = fixed_point_step(a)
+    for _ in range(iterations):
+        done += 1
+        change = float(np.linalg.norm(step)) / max(float(np.linalg.norm(a + step)), 1e-300)
+        if change > 0.9 * previous and omega > 1.0 / 32:
+            omega *= 0.5
+        previous = change
+        if change <= tol:
+            a = a + omega * step
+            break
+        length = FIXED_POINT_GROWTH * float(np.linalg.norm(step))
+        while True:  # the safeguard
+            trial = a + omega * step
+            next_step = fixed_point_step(trial)
+            if float(np.linalg.norm(next_step)) <= length or omega <= 1.0 / 1024:
                 break
-            length = FIXED_POINT_GROWTH * float(np.linalg.norm(step))
-            while True:  # the safeguard (see above)
-                trial = a + omega * step
-                next_step = fixed_point_step(trial)
-                if float(np.linalg.norm(next_step)) <= length or omega <= 1.0 / 1024:
-                    break
-                omega *= 0.5
-                rejected += 1
-            a, step = trial, next_step
-        info = {
-            "iterations": done,
-            "residual": change,
-            "omega": omega,
-            "converged": change <= 1e3 * tol,
-            "rejected": rejected,
-        }
-        return a, info
+            omega *= 0.5
+            rejected += 1
+        a, step = trial, next_step
+    info = {
+        "iterations": done,
+        "residual": change,
+        "omega": omega,
+        "converged": change <= 1e3 * tol,
+        "rejected": rejected,
+    }
+    return a, info
 
 
 NET_DTYPES = {"float32": np.float32, "float64": np.float64}

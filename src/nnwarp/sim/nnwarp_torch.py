@@ -572,6 +572,11 @@ class TorchNNWarpSimulator:
         """The linear simulator's state carried inside a warped state (numpy arrays)."""
         return self.sim.linear_state(state)
 
+    def warped_rates(self, state: State, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(v, acc) (n,3) of the warped body at u (n,3) after ``state``, as the wrapped
+        simulator's (`WarpedDynamics.warped_rates`)."""
+        return self.sim.warped_rates(state, u)
+
     def kinetic_energy(self, state: State) -> float:
         """0.5 v^T M v of the (warped) velocity, with the linear model's mass matrix."""
         return self.sim.kinetic_energy(state)
@@ -719,11 +724,11 @@ class TorchNNWarpSimulator:
         self._record(x, mask)
         mark("guard")
         u_np, a_np, v_np, acc_np = host[0], host[1], host[2], host[3]
-        v = (u_np - state.u) / self._dt
-        for array in (u_np, v, a_np, v_np, acc_np):  # the device copy is what is stepped
+        v, acc = self.warped_rates(state, u_np)
+        for array in (u_np, v, acc, a_np, v_np, acc_np):  # the device copy is what is stepped
             array.flags.writeable = False
         aux = {"u_linear": a_np, "v_linear": v_np, "acc_linear": acc_np}
-        out = State(u_np, v, acc_np, state.time + self._dt, aux)
+        out = State(u_np, v, acc, state.time + self._dt, aux)
         self._last = (out, _DeviceState(x1, v1, a1, w))
         return out
 

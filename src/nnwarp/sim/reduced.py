@@ -528,6 +528,6 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
             self.timings[k] += dt
         self.timings["solve"] += t4 - t0
         self.steps += 1
-        dt = self.linear.integrator.dt
         aux = {**self._aux(a, va, acca), **dict(zip(MODAL_KEYS, q1, strict=True))}
-        return State(u, (u - state.u) / dt, acca, state.time + dt, aux)
+        v, acc = self.warped_rates(state, u)
+        return State(u, v, acc, state.time + self.linear.integrator.dt, aux)

@@ -128,13 +128,30 @@ class WarpedDynamics:
         self.timings["solve"] += t1 - t0
         self.timings["warp"] += t2 - t1
         self.steps += 1
-        v = np.subtract(u, state.u)
-        np.divide(v, self.linear.integrator.dt, out=v)  # (u - u0) / dt, no temporary
-        for array in (u, v, lin.u, lin.v, lin.acc):
+        v, acc = self.warped_rates(state, u)
+        for array in (u, v, acc, lin.u, lin.v, lin.acc):
             array.flags.writeable = False  # module docstring: the caches go by identity
         aux = self._aux(lin.u, lin.v, lin.acc)
         aux.update(kept)
-        return State(u, v, lin.acc, lin.time, aux)
+        return State(u, v, acc, lin.time, aux)
+
+    def warped_rates(self, state: State, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(v, acc) (n,3) of the warped body at its new pose u (n,3) after ``state``: the
+        linear model's integrator's own update of the warped trajectory, so that the
+        physics check's inertia term (`nnwarp.sim.residual`) is the step's. Implicit
+        Euler: v = (u - u0) / dt, without a temporary (a = (v - v0) / dt, one more pass;
+        before, the linear model's acceleration stood in for it, read by nothing that
+        implicit Euler steps). Newmark's v and a follow from u0, v0, a0 and u: with v =
+        (u - u0) / dt instead, the beam's accurate frames read a step residual of 0.97-1.84
+        (linear elasticity's 5e-4-9e-3)."""
+        integrator = self.linear.integrator
+        if integrator.name != "implicit-euler":
+            return integrator.update(state.u, state.v, state.acc, u)
+        v = np.subtract(u, state.u)
+        np.divide(v, integrator.dt, out=v)
+        acc = np.subtract(v, state.v)
+        np.divide(acc, integrator.dt, out=acc)
+        return v, acc
 
     def kinetic_energy(self, state: State) -> float:
         """0.5 v^T M v of the (warped) velocity, with the linear model's mass matrix."""

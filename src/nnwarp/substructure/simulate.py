@@ -245,6 +245,7 @@ class SubstructuredSimulator:
             self.inner = SplitStep(local, worker, nodes.start)
             linear = local.linear
         self.dt = float(linear.integrator.dt)
+        self.integrator = linear.integrator
         self.global_mass = np.bincount(st.copy_of, weights=self.mass, minlength=mesh.n_nodes)
         self.share = self.mass / self.global_mass[st.copy_of]
         self.rest_offset = st.mesh.X - self.rest_origin[st.domain_of]
@@ -700,7 +701,10 @@ class SubstructuredSimulator:
             **motion.as_arrays(),
             "interface_forces": reaction,
         }
-        if self.compiled:
+        if self.integrator.name != "implicit-euler":  # the integrator's own rates, as
+            # `WarpedDynamics.warped_rates` gives them (the physics check's inertia)
+            v, acc = self.integrator.update(state.u, state.v, state.acc, u)
+        elif self.compiled:
             v, acc = np.empty_like(u), np.empty_like(u)
             step_kernels.rates(u, state.u, state.v, self.dt, v, acc)
         else:
