@@ -242,6 +242,22 @@ def test_veg_small_and_bad(tmp_path: Path) -> None:
         read_mesh(p)
 
 
+def test_a_veg_count_below_its_rows_is_refused(tmp_path: Path) -> None:
+    """A count smaller than the section's rows silently dropped the rows past it (the
+    Vega beam with 449 for its 450 tets read 449 tets, no word)."""
+    p = tmp_path / "s.veg"
+    p.write_text(VEG.replace("\n2 4 0\n", "\n1 4 0\n"))
+    with pytest.raises(
+        MeshFileError, match=r"line 14: more element lines than the 1 of the count on line 12"
+    ):
+        read_mesh(p)
+    p.write_text(VEG.replace("\n5 3 0 0\n", "\n4 3 0 0\n"))
+    with pytest.raises(
+        MeshFileError, match=r"line 8: more vertex lines than the 4 of the count on line 3"
+    ):
+        read_mesh(p)
+
+
 def test_missing_and_unknown(tmp_path: Path) -> None:
     with pytest.raises(MeshFileError, match="not found"):
         read_mesh(tmp_path / "none.msh")
@@ -360,3 +376,49 @@ def test_overflowing_coordinates_are_reported_as_such(tmp_path) -> None:
         MeshError, match=r"tet 1 \(nodes \[1, 2, 3, 4\]\) .*longest edge 1\.0+e\+50"
     ):
         read_mesh(tmp_path / "e.node")
+
+
+@pytest.mark.parametrize("version", ["gmsh22", "gmsh"])
+def test_an_ascii_gmsh_count_unlike_its_rows_is_refused(tmp_path: Path, version: str) -> None:
+    """meshio reads as many elements as the count line says and drops the rest: a Gmsh
+    2.2 file with 2628 for its 2629 tets read 2628, no word. Both ASCII versions (2.2 and
+    4.1) are now checked, in $Nodes and $Elements."""
+    import meshio
+
+    X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]], dtype=float)
+    tets = np.array([[0, 1, 2, 3], [1, 4, 2, 3]])
+    p = tmp_path / "two.msh"
+    meshio.write(p, meshio.Mesh(X, [("tetra", tets)]), file_format=version, binary=False)
+    assert read_mesh(p).n_tets == 2
+    lines = p.read_text().splitlines()
+    for section in ("$Elements", "$Nodes"):
+        i = lines.index(section) + 1  # the count line
+        counts = lines[i].split()
+        k = 0 if version == "gmsh22" else 1  # 4.1: "blocks items min max"
+        counts[k] = str(int(counts[k]) - 1)
+        changed = lines[:i] + [" ".join(counts)] + lines[i + 1 :]
+        bad = tmp_path / f"bad{section[1:]}.msh"
+        bad.write_text("\n".join(changed) + "\n")
+        with pytest.raises(
+            MeshFileError,
+            match=rf"\{section} holds \d+ lines after its count line \(line {i + 1}\)",
+        ):
+            read_mesh(bad)
+
+
+def test_a_malformed_legacy_vtk_is_called_malformed(tmp_path: Path) -> None:
+    """meshio's legacy VTK reader fails an assert without a message on a bad token in
+    CONNECTIVITY; the error said "AssertionError: no reader", as if the format were
+    unsupported."""
+    import meshio
+
+    X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
+    p = tmp_path / "one.vtk"
+    meshio.write(p, meshio.Mesh(X, [("tetra", np.array([[0, 1, 2, 3]]))]), binary=False)
+    lines = p.read_text().splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("CONNECTIVITY"))
+    lines[i + 1] = "x" + lines[i + 1]
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(MeshFileError, match="malformed or truncated") as err:
+        read_mesh(p)
+    assert "no reader" not in str(err.value)

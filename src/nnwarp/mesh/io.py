@@ -394,6 +394,7 @@ def _read_veg(path: Path) -> _FileMesh:
         if tokens[0].startswith("*"):
             raise MeshFileError(path, f"section starts before the {n} vertices end", line=ln)
     table = _table(path, lines, i + 1, n, 4, "vertex", np.float64)
+    _section_ends(path, lines, i + 1 + n, "vertex", n, hl)
     linenos = [ln for ln, _ in rows]
     ids = table[:, 0]
     if not np.array_equal(ids, np.round(ids)):
@@ -423,10 +424,23 @@ def _read_veg(path: Path) -> _FileMesh:
         if tokens[0].startswith("*"):
             raise MeshFileError(path, f"section starts before the {m} elements end", line=ln)
     table = _table(path, lines, i + 1, m, 5, "element", np.int64)
+    _section_ends(path, lines, i + 1 + m, "element", m, hl)
     linenos = [ln for ln, _ in rows]
     _check_ids(path, table[:, 0], linenos, "element")
     tets = _check_tet_indices(path, table[:, 1:5], linenos, base, n)
     return _FileMesh(X, tets, base, None, node_lines, linenos)
+
+
+def _section_ends(path: Path, lines: list, j: int, what: str, count: int, count_line: int) -> None:
+    """Refuse a .veg section with more rows than its count says: data line j (of
+    `_data_lines`), if any, must start the next ``*`` section (else the extra rows were
+    silently dropped: a count of 449 read 449 of the 450 tets)."""
+    if j < len(lines) and not lines[j][1][0].startswith("*"):
+        raise MeshFileError(
+            path,
+            f"more {what} lines than the {count} of the count on line {count_line}",
+            line=lines[j][0],
+        )
 
 
 # --------------------------------------------------------------------------------------
@@ -482,6 +496,8 @@ def read_with_meshio(path: Path):  # noqa: ANN201 - a meshio.Mesh (meshio import
         counts = [ln for ln in head.splitlines()[1:] if ln.strip() and ln.strip()[:1] != b"#"]
         if suffix == ".off" and not counts:
             raise MeshFileError(path, "OFF file has no vertex/face count line (truncated?)")
+    if suffix == ".msh":
+        _check_gmsh_counts(path)
     out, err = io.StringIO(), io.StringIO()
     try:
         # meshio's Gmsh 4.1 reader prints a stray newline; keep stdout clean. The format
@@ -495,9 +511,55 @@ def read_with_meshio(path: Path):  # noqa: ANN201 - a meshio.Mesh (meshio import
         reason = "; ".join(said[-2:]) if isinstance(exc, SystemExit) else str(exc)
         if len(reason) > MESHIO_REASON_CHARS:  # meshio quotes the file's tokens whole
             reason = f"{reason[:MESHIO_REASON_CHARS]}... ({len(reason)} characters)"
+        if not reason:  # e.g. a failed assert in the legacy VTK reader's parsing
+            reason = "the reader gave no reason: the file is malformed or truncated"
+        elif isinstance(exc, IndexError):  # a cell's node index past the nodes read
+            reason += " (a cell names a node the file does not hold, or the file is truncated)"
         raise MeshFileError(
-            path, f"meshio cannot read it: {type(exc).__name__}: {reason or 'no reader'}"
+            path, f"meshio cannot read it: {type(exc).__name__}: {reason}"
         ) from None
+
+
+def _check_gmsh_counts(path: Path) -> None:
+    """Refuse an ASCII Gmsh file (2.x or 4.x) whose $Nodes or $Elements section holds
+    another number of lines than its count line says: meshio reads as many as the count
+    and drops the rest without a word (a count of 2628 for 2629 tets read 2628). Binary
+    files, and files meshio will refuse anyway, are left to meshio."""
+    with open(path, "rb") as fh:
+        lines = fh.read().decode("latin-1").splitlines()
+    where = {ln.strip(): i for i, ln in enumerate(lines) if ln.startswith("$")}
+    fmt = where.get("$MeshFormat")
+    if fmt is None or fmt + 1 >= len(lines):
+        return
+    head = lines[fmt + 1].split()
+    if len(head) < 2 or head[1] != "0":  # binary
+        return
+    major = head[0].split(".")[0]
+    for name, per_item in (("Nodes", 2), ("Elements", 1)):
+        start, end = where.get(f"${name}"), where.get(f"$End{name}")
+        if start is None or end is None or end <= start + 1:
+            continue
+        counts = lines[start + 1].split()
+        try:
+            numbers = [int(t) for t in counts[:2]]
+        except ValueError:
+            continue  # meshio names the bad token
+        rows = sum(1 for ln in lines[start + 2 : end] if ln.strip())
+        if major == "2":
+            expected = numbers[0]
+        elif major == "4" and len(numbers) == 2:
+            # blocks: a header line each, then one line per element (a tag line and a
+            # coordinate line per node)
+            expected = numbers[0] + (per_item if name == "Nodes" else 1) * numbers[1]
+        else:
+            continue
+        if rows != expected:
+            raise MeshFileError(
+                path,
+                f"${name} holds {rows} lines after its count line (line {start + 2}), which"
+                f" says {expected}: the file is truncated or its count is wrong",
+                line=end + 1,
+            )
 
 
 LINEAR_TET = "tetra"
