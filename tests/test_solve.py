@@ -122,7 +122,10 @@ def write_scene(tmp_path: Path, constraints: str) -> Path:
         ('[[constraints]]\nwhere = "x < 1e-9"\ncomponents = "xw"\n', "components must be letters"),
         ('[[constraints]]\nwhere = "x < 1e-9"\ncomponents = "xx"\n', "twice"),
         ('[[constraints]]\ncomponents = "x"\n', "needs where"),
-        ('[[constraints]]\nwhere = "x < 1e-9"\nnodes = [1]\n', "one of them"),
+        (
+            '[[constraints]]\nwhere = "x < 1e-9"\nnodes = [1]\n',
+            "gives both where and nodes; keep one of them",
+        ),
         ('[[constraints]]\nwhere = "q < 1"\n', "cannot parse"),
         ('[[constraints]]\nwhere = "x < 1e-9"\nfixed = true\n', "unknown key 'fixed'"),
         ('[[constraints]]\nwhere = "x < 1e-9"\nramp = 1.0\n', "ramp needs a displacement"),

@@ -782,7 +782,9 @@ def _constraints(entries: Any, where: str) -> tuple[ConstraintSpec, ...]:
     for i, e in enumerate(entries):
         w = f"{where}[[constraints]] #{i + 1} "
         _keys(e, CONSTRAINT_KEYS, where, f"[[constraints]] #{i + 1}")
-        if ("where" in e) == ("nodes" in e):
+        if "where" in e and "nodes" in e:
+            raise ParameterError(f"{w}gives both where and nodes; keep one of them")
+        if "where" not in e and "nodes" not in e:
             raise ParameterError(f'{w}needs where = "x < 1e-9" or nodes = [...], one of them')
         components = e.get("components", "xyz")
         held = parse_components(components, w)
@@ -1090,8 +1092,14 @@ def scene_setup(scene: Scene, body: BodySpec | None = None) -> Setup:
     for i, f in enumerate(scene.forces):  # a surface load's where must select a triangle
         if f.type in ("traction", "pressure"):
             surface_faces(mesh, f.params["where"], f"{where}{table} #{i + 1} ({f.type})")
-    loads = tuple(f.to_field(mesh) for f in scene.forces)
-    return Setup(solid, Stepping(integ.name, integ.dt, integ.rayleigh), loads)
+    loads = []
+    for i, f in enumerate(scene.forces):  # a point load's nodes or near/k, named as a key
+        try:
+            loads.append(f.to_field(mesh))
+        except ParameterError as exc:
+            message = str(exc).removeprefix("[[forces]] point ")
+            raise ParameterError(f"{where}{table} #{i + 1} ({f.type}) {message}") from None
+    return Setup(solid, Stepping(integ.name, integ.dt, integ.rayleigh), tuple(loads))
 
 
 def scene_domains(scene: Scene, mesh: TetMesh, anchors: np.ndarray) -> Domains:

@@ -12,6 +12,7 @@ from nnwarp.mesh.anchors import (
     anchors_in_plane,
     anchors_nearest,
     anchors_where,
+    constraints_from_file,
     parse_predicate,
 )
 from nnwarp.mesh.generate import box_beam
@@ -112,6 +113,14 @@ def test_anchor_file_follows_the_renumbering_of_dropped_nodes(tmp_path) -> None:
     with pytest.warns(UserWarning, match="belong to no tet"):
         c = anchors_from_file(constraint, mesh)
     assert np.array_equal(c, [0]) and mesh.X[0, 0] == 0.0  # the file's node 1
+    # a file of the dropped node alone: refused, saying why (it said "lists no DOF")
+    constraint.write_text("3\n0\n1\n2\n")
+    with pytest.warns(UserWarning, match="belong to no tet"):
+        with pytest.raises(ParameterError, match=r"every node .* lists \(1\) is of a node"):
+            anchors_from_file(constraint, mesh)
+    with pytest.warns(UserWarning, match="belong to no tet"):
+        with pytest.raises(ParameterError, match=r"every DOF .* lists \(3\) is of a node"):
+            constraints_from_file(constraint, mesh)
 
 
 def test_scene_point_force_nodes_follow_the_renumbering(tmp_path) -> None:

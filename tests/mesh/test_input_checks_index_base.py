@@ -150,5 +150,15 @@ def test_a_scene_on_a_one_based_mesh_takes_its_node_ids(one_based) -> None:
     assert setup.mesh.X[27].tolist() == [3.0, 0.5, 0.5]
     assert 3 * 4 + 2 in np.asarray(setup.body.fixed_dofs).tolist()  # node 5, z
     scene.write_text(scene.read_text().replace("nodes = [28]", "nodes = [0]"))
-    with pytest.raises(ParameterError, match=r"point nodes: node 0 is outside \[1, 28\]"):
+    with pytest.raises(
+        ParameterError,
+        match=r"s.toml: \[\[forces\]\] #1 \(point\) nodes: node 0 is outside \[1, 28\]",
+    ):
+        scene_setup(Scene.from_toml(scene))
+    # a point load by near and k names its entry and the file too (it said "k must be
+    # in [1, 27], got 100")
+    scene.write_text(scene.read_text().replace("nodes = [0]", "near = [3, 0.5, 0.5]\nk = 100"))
+    with pytest.raises(
+        ParameterError, match=r"s.toml: \[\[forces\]\] #1 \(point\) k must be in \[1, 27\]"
+    ):
         scene_setup(Scene.from_toml(scene))

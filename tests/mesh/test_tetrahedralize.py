@@ -147,7 +147,8 @@ def test_tetgen_slivers_are_caught_and_replaced(monkeypatch) -> None:
 
     monkeypatch.setattr(tz, "_tetgen", with_a_sliver)
     surf = box_beam(size=(1, 1, 1), resolution=(1, 1, 1))
-    mesh, report = tetrahedralize((surf.X, surf.boundary_faces), target_tets=500, name="cube")
+    with pytest.warns(UserWarning, match="ftetwild gave .* for a target of 500"):
+        mesh, report = tetrahedralize((surf.X, surf.boundary_faces), target_tets=500, name="cube")
     assert report.mesher == "ftetwild"
     assert "1 zero-volume tet(s)" in report.fallback_reason
     assert (mesh.volumes > 0).all() and mesh.volume == pytest.approx(1.0, rel=1e-3)
@@ -190,13 +191,31 @@ def test_a_decimation_that_pinches_the_surface_is_not_given_to_tetgen(monkeypatc
 
     monkeypatch.setattr(tz, "decimate_surface", pinched)
     lines: list[str] = []
-    mesh, report = tetrahedralize(
-        CLASSIC / "bunny.off",
-        target_tets=3000,
-        min_ratio=None,  # no quality refinement: fast, and enough to show the route
-        mesher="tetgen",
-        progress=lines.append,
-    )
+    with pytest.warns(UserWarning, match="tetgen gave .* for a target of 3000"):  # undecimated
+        mesh, report = tetrahedralize(
+            CLASSIC / "bunny.off",
+            target_tets=3000,
+            min_ratio=None,  # no quality refinement: fast, and enough to show the route
+            mesher="tetgen",
+            progress=lines.append,
+        )
     assert "decimation did not keep the surface manifold; TetGen meshes the input" in lines
     assert report.meshed_faces == report.input_faces == 6966
     assert report.mesher == "tetgen" and (mesh.volumes > 0).all()
+
+
+@needs_ftetwild
+def test_a_count_far_from_the_target_is_warned_about() -> None:
+    """fTetWild meshed a unit cube asked for 200 tets with 3,500-3,900, without a word;
+    TetGen's count within the target's spread is not warned about."""
+    import warnings
+
+    surf = box_beam(size=(1, 1, 1), resolution=(1, 1, 1))
+    V, F = np.array(surf.X), np.array(surf.boundary_faces)
+    with pytest.warns(UserWarning, match=r"ftetwild gave \d+ tets for a target of 200 \(\d+ x\)"):
+        mesh, report = tetrahedralize((V, F), target_tets=200, mesher="ftetwild")
+    assert mesh.n_tets > 2 * 200 and report.mesher == "ftetwild"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mesh, report = tetrahedralize((V, F), target_tets=200, mesher="tetgen")
+    assert 0.5 * 200 <= mesh.n_tets <= 2 * 200

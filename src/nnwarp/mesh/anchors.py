@@ -36,6 +36,14 @@ _RADIUS = 3  # the clause variable r: distance from the z axis
 _EXTENSION = re.compile(r"\.[A-Za-z]\w*$")  # "dragon3.1.constraint.txt", not "x < 2.9"
 
 
+def _all_dropped(path: object, listed: int, what: str, mesh: TetMesh) -> str:
+    """The error of an anchor file all of whose entries are of dropped nodes."""
+    return (
+        f"no anchors: every {what} anchor file {path} lists ({listed}) is of a node that"
+        f" belongs to no tet of {mesh.name}, dropped when the mesh was read"
+    )
+
+
 def _finish(nodes: np.ndarray, n_nodes: int, what: str) -> np.ndarray:
     nodes = np.unique(np.asarray(nodes, dtype=np.int64))
     if nodes.size == 0:
@@ -234,6 +242,7 @@ def constraints_from_file(
     dofs : (j,) sorted DOFs of the other listed nodes, in the mesh's numbering.
     """
     dofs = np.unique(read_anchor_dofs(path).astype(np.int64))
+    listed = dofs.size
     n_file, base = mesh.n_file_nodes, mesh.index_base
     lo, hi = 3 * base, 3 * (base + n_file)
     bad = dofs[(dofs < lo) | (dofs >= hi)]
@@ -251,6 +260,8 @@ def constraints_from_file(
     counts = np.bincount(nodes, minlength=mesh.n_nodes)
     whole = counts[nodes] == 3
     anchors = np.unique(nodes[whole])
+    if not dofs.size and listed:
+        raise ParameterError(_all_dropped(path, listed, "DOF", mesh))
     if not dofs.size:
         raise ParameterError(f"no anchors: anchor file {path} lists no DOF")
     if anchors.size >= mesh.n_nodes:  # as `anchors_from_file` (`_finish`)
@@ -282,6 +293,9 @@ def anchors_from_file(path: str | os.PathLike[str], mesh: TetMesh | int) -> np.n
     except ParameterError as exc:
         raise ParameterError(f"anchor file {path}: {exc}") from None
     if isinstance(mesh, TetMesh):
+        listed = np.unique(nodes).size
         nodes = mesh.from_file_nodes(nodes, f"anchor file {path}")
+        if listed and not nodes.size:
+            raise ParameterError(_all_dropped(path, listed, "node", mesh))
     n_nodes = mesh.n_nodes if isinstance(mesh, TetMesh) else n_file
     return _finish(nodes, n_nodes, f"anchor file {path}")

@@ -34,6 +34,7 @@ import os
 import tempfile
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -83,6 +84,11 @@ FTETWILD_EDGE = 1.15
 """fTetWild's edge length over the regular tet's edge for the target: its output holds
 more small tets near detail than a uniform mesh (measured: 1.0 on a sphere, 2.1 on the bunny
 at the regular edge), so a target count lands within about 40 %."""
+
+TARGET_SPREAD = (0.5, 2.0)
+"""The range of tets / target_tets that `tetrahedralize` gives without a warning (TetGen
+lands within 25 %, fTetWild's edge length 0.5-1.8 x on the models measured; a cube at a
+target of 200 took 3,581 tets from fTetWild)."""
 
 BOUND_OVER_MEAN = 3.0
 """TetGen's -a bounds the largest tet; its mean tet volume is about a third of the bound."""
@@ -528,6 +534,14 @@ def tetrahedralize(
     report.tets, report.nodes = mesh.n_tets, mesh.n_nodes
     report.seconds = time.perf_counter() - t0
     say(f"{report.mesher}: {mesh.n_tets} tets, {mesh.n_nodes} nodes in {report.seconds:.1f} s")
+    ratio = None if target_tets is None else mesh.n_tets / target_tets
+    if ratio is not None and not TARGET_SPREAD[0] <= ratio <= TARGET_SPREAD[1]:
+        cure = "" if report.mesher == "tetgen" else " (or --mesher tetgen on a closed manifold)"
+        warnings.warn(
+            f"{name}: {report.mesher} gave {mesh.n_tets} tets for a target of {target_tets}"
+            f" ({ratio:.2g} x); give --edge-length for another size{cure}",
+            stacklevel=2,
+        )
     return mesh, report
 
 
