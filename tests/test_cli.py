@@ -212,6 +212,7 @@ SMALL_COMPARE = ["compare", "beam", "--resolution", "6,1,1", "--methods", "linea
             [*TETRAHEDRALIZE, "--mesher", "ftetwild", "--min-ratio", "1.1"],
             "--min-ratio is TetGen's: not with --mesher ftetwild",
         ),
+        (["bench", "--models", "beam,beam"], "--models names 'beam' twice"),  # timed twice
     ],
 )
 def test_options_that_would_be_ignored_or_cut_are_refused(args, message, capsys):
@@ -627,3 +628,11 @@ def test_bench_help_states_the_warm_up_the_bench_runs():
     bench = dict(_commands(build_parser()))[("bench",)]
     frames = next(a for a in bench._actions if a.dest == "frames")
     assert f"after {WARMUP_FRAMES} warm-up frames" in frames.help
+
+
+def test_an_empty_export_list_is_a_usage_error(capsys):
+    """``--export ''`` ran the simulation and exported nothing."""
+    with pytest.raises(SystemExit) as exit_:
+        main(["simulate", "--export", "", "--frames", "1"])
+    assert exit_.value.code == 2
+    assert "'' names no format: give obj, gltf or obj,gltf" in capsys.readouterr().err

@@ -7,6 +7,7 @@ tested in subprocesses elsewhere: tests/test_loud_failures.py, tests/test_packag
 from __future__ import annotations
 
 import json
+import re
 from importlib.util import find_spec
 from pathlib import Path
 
@@ -86,8 +87,12 @@ def test_data_generate_then_train(tmp_path, capsys):
         code, _, err = nnwarp(capsys, "train", data, "--out", net, "--epochs", "2", "--quiet")
         assert code == 2 and "pip install 'nnwarp[train]'" in err
         return
-    code, _, err = nnwarp(capsys, "train", data, "--out", net, "--epochs", "2", "--quiet")
+    code, out, err = nnwarp(capsys, "train", data, "--out", net, "--epochs", "2", "--quiet")
     assert code == 0, err
+    # the MSE the write gate compares, beside the zero net's (it printed the standardized
+    # MSE, about 1 for any net, as if worse than the zero net's)
+    shown = re.search(r"validation MSE (\S+) \(the zero net's: (\S+)\)", out)
+    assert shown and float(shown[1]) < float(shown[2]), out
     from nnwarp.nn.netfile import load_net
 
     mlp = load_net(net, expect_material="neo-hookean")

@@ -462,9 +462,12 @@ def _train(args: argparse.Namespace) -> int:
         )
         print(f"nnwarp: {how}; {where}", file=sys.stderr)
         return 143 if isinstance(exc, Terminated) else 130
-    print(
-        f"wrote {args.out} ({mlp.layer_sizes}); validation MSE {history['val_mse'][-1]:.3e}"
-        f" (normalized); curves in {Path(args.out).with_suffix('.png')}"
+    zero = (mlp.metadata or {}).get("zero_val_mse_physical")
+    beside = "" if zero is None else f" (the zero net's: {zero:.3e})"
+    print(  # the MSE the write gate compares; the standardized one reads ~1 for any net
+        f"wrote {args.out} ({mlp.layer_sizes}); validation MSE"
+        f" {history['val_mse_physical'][-1]:.3e}{beside}; curves in"
+        f" {Path(args.out).with_suffix('.png')}"
     )
     return 0
 
@@ -728,6 +731,9 @@ def _bench(args: argparse.Namespace) -> int:
     names = [m.strip() for m in args.models.split(",") if m.strip()]
     if not names:
         raise ParameterError(f"--models names no model, got {args.models!r}")
+    twice = next((m for i, m in enumerate(names) if m in names[:i]), None)
+    if twice is not None:  # it was timed twice, in two rows of the same model
+        raise ParameterError(f"--models names {twice!r} twice")
     rows: list[dict] = []
     kept = {"rows": rows}  # the models timed so far, kept when stopped
     with _kept_when_stopped(
@@ -757,9 +763,12 @@ def _export_formats(text: str) -> list[str]:
     from nnwarp.render.export import parse_formats
 
     try:
-        return parse_formats(text)
+        formats = parse_formats(text)
     except ParameterError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+    if not formats:  # --export '' ran and exported nothing
+        raise argparse.ArgumentTypeError(f"{text!r} names no format: give obj, gltf or obj,gltf")
+    return formats
 
 
 def _scene_file(path: str, instead: str):  # noqa: ANN202 - a nnwarp.scene.Scene

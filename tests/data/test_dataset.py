@@ -125,8 +125,10 @@ def test_killed_run_resumes_to_the_uninterrupted_manifest(local_run, tmp_path):
 def test_other_configuration_in_the_same_folder_is_refused(local_run):
     out, _ = local_run
     other = GenerationConfig(poses=8, pose=PoseConfig(steps=2), fields_per_shard=1, seed=4)
-    with pytest.raises(DatasetError, match="another configuration"):
+    with pytest.raises(DatasetError, match="another configuration") as err:
         generate_dataset(other, out, progress=False)
+    # the keys that differ are named (it said "another configuration" alone)
+    assert "(seed 3 there, 4 now)" in str(err.value)
 
 
 def test_corrupt_shard_and_object_arrays_are_rejected(local_run, tmp_path):

@@ -317,9 +317,14 @@ def _check_resume(path: Path, config: GenerationConfig, checksum: str) -> None:
             f"{path}: no mesh checksum (a dataset folder of an older nnwarp, or not one);"
             " its shards cannot be checked against the mesh: choose a new --out folder"
         )
-    if old.get("config") != json.loads(canonical_json(config.as_dict())):
+    now = json.loads(canonical_json(config.as_dict()))
+    if old.get("config") != now:
+        before = old.get("config") if isinstance(old.get("config"), dict) else {}
+        keys = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
+        shown = ", ".join(f"{k} {before.get(k)!r} there, {now.get(k)!r} now" for k in keys[:4])
         raise DatasetError(
-            f"{folder} holds a dataset of another configuration; choose a new --out folder"
+            f"{folder} holds a dataset of another configuration ({shown}); choose a new"
+            " --out folder, or give the folder's settings to resume it"
         )
     if old["mesh_sha256"] != checksum:
         raise DatasetError(

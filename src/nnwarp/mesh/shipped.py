@@ -18,6 +18,7 @@ to any of them as it is.
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 from nnwarp.errors import MeshFileError
@@ -39,6 +40,11 @@ def mesh_roots() -> list[Path]:
     ``[$NNWARP_MESHES, SHIPPED]``, or ``[SHIPPED]`` when the variable is unset or empty.
     """
     env = os.environ.get(ENV_VAR, "").strip()
+    if env and not Path(env).is_dir():  # a typo: only the shipped meshes are found
+        warnings.warn(
+            f"{ENV_VAR}={env}: no such folder; the meshes shipped in the package are used",
+            stacklevel=2,
+        )
     return [Path(env), SHIPPED] if env else [SHIPPED]
 
 
