@@ -12,8 +12,8 @@ state is made consistent with the moved positions:
   shown pose u gets delta, and so does the linear displacement a ("u_linear") it warps
   (the warp is the identity plus a small correction, so a node moved by delta in a moves
   by ~delta in u); the linear velocity and acceleration follow from the integrator's
-  update of a, and ``v`` is the warped pose's finite difference, as in
-  `nnwarp.sim.warped_dynamics`.
+  update of a, and ``v``, ``acc`` the integrator's update of the warped pose
+  (`nnwarp.sim.warped_dynamics.WarpedDynamics.warped_rates`).
 
 Full FEM runs through the same wrapper, hence the same contact model, so a settled
 NNWarp pose can be weighed against it.

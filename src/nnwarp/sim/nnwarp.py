@@ -17,7 +17,8 @@ the net was trained for (`nnwarp.sim.residual`).
 
 The linear state evolves on its own (the correction does not feed back), so the state
 carries it in `aux` ("u_linear", "v_linear", "acc_linear"); `State.u` is the warped
-displacement and `State.v` its finite-difference velocity.
+displacement and `State.v`, `State.acc` its velocity and acceleration by the linear
+model's integrator (`WarpedDynamics.warped_rates`).
 """
 
 from __future__ import annotations

@@ -743,8 +743,8 @@ class TorchNNWarpSimulator:
 
         Returns
         -------
-        State with u (n,3) warped displacement, v (n,3) its finite-difference velocity,
-        acc and aux as `NNWarpSimulator.step`.
+        State with u (n,3) warped displacement, v and acc (n,3) its velocity and
+        acceleration (`WarpedDynamics.warped_rates`), and aux as `NNWarpSimulator.step`.
         """
         t0 = time.perf_counter()
         out = self._step(state, forces, None)

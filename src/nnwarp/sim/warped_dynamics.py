@@ -3,7 +3,8 @@
 NNWarp and the warping baselines (modal, rotation-strain) all advance a linear
 simulator on its own and warp its displacement each step. The linear state is carried
 in `State.aux` ("u_linear", "v_linear", "acc_linear"); `State.u` is the warped
-displacement and `State.v` its finite-difference velocity. Subclasses implement `warp`.
+displacement and `State.v`, `State.acc` its velocity and acceleration by the linear model's
+integrator (`WarpedDynamics.warped_rates`). Subclasses implement `warp`.
 
 The arrays of a stepped state are read-only: the next step reuses what it computed from
 them by their identity (the curl of the linear pose, the rotated forces, K u), so an
