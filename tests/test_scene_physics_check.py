@@ -166,11 +166,12 @@ def newmark_scene(tmp_path, method: str) -> Scene:
 
 @pytest.mark.parametrize("method", ["nnwarp", "rotated", "modal"])
 def test_a_warped_state_under_newmark_moves_as_newmark_says(tmp_path, method):
-    """A warped body's velocity and acceleration are its integrator's update of the warped
-    trajectory: under Newmark they were the implicit-Euler difference (u1 - u0) / dt and
-    the linear model's acceleration, half the velocity after the first step, so the
-    physics check read the beam's accurate frames as 0.97-1.84 off (linear elasticity's
-    5e-4-9e-3) and ``on_residual = "stop"`` ended good runs at frame 1."""
+    """A warped body's velocity and acceleration under Newmark are the linear model's
+    plus the rates of the warp's correction: they were the implicit-Euler difference
+    (u1 - u0) / dt and the linear model's acceleration, half the velocity after the
+    first step, so the physics check read the beam's accurate frames as 0.97-1.84 off
+    (linear elasticity's 5e-4-9e-3) and ``on_residual = "stop"`` ended good runs at
+    frame 1."""
     from nnwarp.scene import build_simulator
 
     result = run_scene(newmark_scene(tmp_path, method), progress=False)
@@ -178,12 +179,65 @@ def test_a_warped_state_under_newmark_moves_as_newmark_says(tmp_path, method):
     assert max(result.residuals) < 0.1 and max(linear.residuals) < 0.02
     built = build_simulator(newmark_scene(tmp_path, method))
     sim, f = built.simulator, built.forces
-    integrator = sim.linear.integrator
+    dt = sim.linear.integrator.dt
     state = sim.init_state()
     for _ in range(3):
         new = sim.step(state, f)
-        v, acc = integrator.update(state.u, state.v, state.acc, new.u)
-        np.testing.assert_allclose(new.v, v, rtol=1e-12, atol=1e-14)
-        np.testing.assert_allclose(new.acc, acc, rtol=1e-12, atol=1e-12)
+        c0, c1 = state.u - state.aux["u_linear"], new.u - new.aux["u_linear"]
+        rate = (c1 - c0) / dt
+        np.testing.assert_allclose(new.v, new.aux["v_linear"] + rate, rtol=1e-12, atol=1e-14)
+        lag = rate - (state.v - state.aux["v_linear"])
+        np.testing.assert_allclose(new.acc, new.aux["acc_linear"] + lag / dt, atol=1e-9)
         state = new
     assert np.abs(state.v).max() > 0.1
+
+
+def test_a_jump_in_the_warp_under_newmark_is_forgotten():
+    """Newmark's update of the warped trajectory itself (v1 = 2 (u1 - u0) / dt - v0) kept
+    a one-off jump of the warp, as nodes leave the net's coverage on the mirrored beam
+    (frames 27-30), as a mode that never decays: the velocity stayed 37 % off full FEM's
+    and the acceleration reached 1.5e4 (full FEM's: 4.6). The linear model's rates plus
+    the correction's backward differences forget it in a step."""
+    from nnwarp.mesh.load import load_mesh
+    from nnwarp.sim.registry import build
+    from nnwarp.sim.setup import Body, Setup, Stepping
+
+    mesh, anchors = load_mesh("beam", resolution=(12, 2, 2), split="mirrored")
+    setup = Setup(Body(mesh, anchors, young=2e3), Stepping(integrator="newmark", dt=0.01))
+    f = setup.forces()
+    full, nnwarp = build("full", setup), build("nnwarp", setup)
+    a, b = full.init_state(), nnwarp.init_state()
+    clamped, worst = 0, 0.0
+    for k in range(40):
+        a, b = full.step(a, f), nnwarp.step(b, f)
+        clamped = max(clamped, nnwarp.extrapolated)
+        if k >= 33:
+            worst = max(worst, float(np.linalg.norm(b.v - a.v) / np.linalg.norm(a.v)))
+    assert clamped > 10  # the jump: nodes clamped to the net's coverage, then not
+    assert np.linalg.norm(b.u - a.u) / np.linalg.norm(a.u) < 0.02
+    assert worst < 0.05
+    assert np.abs(b.acc).max() < 3 * np.abs(a.acc).max()
+
+
+def test_a_frame_refined_for_its_residual_moves_as_its_integrator_says(tmp_path):
+    """``on_residual = "refine"`` kept the unrefined acceleration and v = (u - u0) / dt:
+    under Newmark its frames were 8-12 % off full FEM while the check read 1e-7 (each
+    later step solved exactly, from a wrong state); now they are those of --refine."""
+    by_residual = run_scene(
+        Scene.from_dict(
+            {
+                "mesh": {"generator": "beam", "resolution": [8, 2, 2]},
+                "material": {"young": 2000.0},
+                "method": {"name": "nnwarp", "max_residual": 1e-12, "on_residual": "refine"},
+                "integrator": {"name": "newmark"},
+                "output": {"folder": str(tmp_path / "m"), "frames": 8},
+            }
+        ),
+        progress=False,
+    )
+    run_scene(newmark_scene(tmp_path / "f", "full").with_overrides(frames=8), progress=False)
+    assert by_residual.over_threshold >= 1
+    last = "frame_00007.vtu"
+    u_full = meshio.read(tmp_path / "f" / "full" / last).point_data["displacement"]
+    u_ref = meshio.read(tmp_path / "m" / last).point_data["displacement"]
+    assert np.linalg.norm(u_ref - u_full) / np.linalg.norm(u_full) < 1e-4

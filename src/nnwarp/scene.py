@@ -1499,7 +1499,9 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
                 dt = scene.integrator.dt
                 starts = {"nnwarp": new.u, "predictor": before.u + dt * before.v}
                 u, _ = sim.refiner.step(before, starts, forces, fallback)
-                new = State(u, (u - before.u) / dt, new.acc, new.time, new.aux)
+                # (it was State(u, (u - u0) / dt, new.acc): Newmark's refined frames 8-12 %
+                # off full FEM while the check read 1e-7, each step exact from a wrong v)
+                new = sim.with_refined_pose(before, new, u)
                 r = check.step(before, new.u, forces)
             elif over == 1:
                 warnings.warn(

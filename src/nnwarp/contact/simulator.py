@@ -220,6 +220,6 @@ def corrected_state(
     lin0, lin1 = sim.linear_state(before), sim.linear_state(new)
     a = lin1.u + delta
     va, acca = kinematics(lin0, lin1, a)
-    v, acc = sim.warped_rates(before, u)
+    v, acc = sim.warped_rates(before, u, State(a, va, acca))
     aux = {**new.aux, "u_linear": a, "v_linear": va, "acc_linear": acca}
     return State(u, v, acc, new.time, aux)

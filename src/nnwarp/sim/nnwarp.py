@@ -328,10 +328,14 @@ class NNWarpSimulator(WarpedDynamics):
             dt = self.linear.integrator.dt
             starts = {"nnwarp": out.u, "predictor": state.u + dt * state.v}
             u, self.last_refine = self.refiner.step(state, starts, forces, self.refine)
-        # the velocity and acceleration of the step the refinement solved: the
-        # integrator's own update (implicit Euler: v = (u - u0) / dt)
-        v, acc = self.linear.integrator.update(state.u, state.v, state.acc, u)
-        return State(u, v, acc, out.time, out.aux)
+        return self.with_refined_pose(state, out, u)
+
+    def with_refined_pose(self, before: State, new: State, u: np.ndarray) -> State:
+        """The step ``before`` -> ``new`` with its pose refined to u (n,3): the velocity
+        and acceleration of the step the refinement solved, its integrator's own update
+        from ``before`` (implicit Euler: v = (u - u0) / dt), and ``new``'s linear state."""
+        v, acc = self.linear.integrator.update(before.u, before.v, before.acc, u)
+        return State(u, v, acc, new.time, new.aux)
 
     def static_preconditioner(self, shift: float | None = None) -> Refiner:
         """The refiner with its static preconditioner K + shift lambda_1 M factorized

@@ -572,10 +572,12 @@ class TorchNNWarpSimulator:
         """The linear simulator's state carried inside a warped state (numpy arrays)."""
         return self.sim.linear_state(state)
 
-    def warped_rates(self, state: State, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(v, acc) (n,3) of the warped body at u (n,3) after ``state``, as the wrapped
-        simulator's (`WarpedDynamics.warped_rates`)."""
-        return self.sim.warped_rates(state, u)
+    def warped_rates(
+        self, state: State, u: np.ndarray, linear: State
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(v, acc) (n,3) of the warped body at u (n,3) after ``state``, the linear model
+        at ``linear``, as the wrapped simulator's (`WarpedDynamics.warped_rates`)."""
+        return self.sim.warped_rates(state, u, linear)
 
     def kinetic_energy(self, state: State) -> float:
         """0.5 v^T M v of the (warped) velocity, with the linear model's mass matrix."""
@@ -724,7 +726,7 @@ class TorchNNWarpSimulator:
         self._record(x, mask)
         mark("guard")
         u_np, a_np, v_np, acc_np = host[0], host[1], host[2], host[3]
-        v, acc = self.warped_rates(state, u_np)
+        v, acc = self.warped_rates(state, u_np, State(a_np, v_np, acc_np))
         for array in (u_np, v, acc, a_np, v_np, acc_np):  # the device copy is what is stepped
             array.flags.writeable = False
         aux = {"u_linear": a_np, "v_linear": v_np, "acc_linear": acc_np}

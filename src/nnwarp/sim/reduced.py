@@ -529,5 +529,5 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
         self.timings["solve"] += t4 - t0
         self.steps += 1
         aux = {**self._aux(a, va, acca), **dict(zip(MODAL_KEYS, q1, strict=True))}
-        v, acc = self.warped_rates(state, u)
+        v, acc = self.warped_rates(state, u, State(a, va, acca))
         return State(u, v, acc, state.time + self.linear.integrator.dt, aux)

@@ -129,30 +129,45 @@ class WarpedDynamics:
         self.timings["solve"] += t1 - t0
         self.timings["warp"] += t2 - t1
         self.steps += 1
-        v, acc = self.warped_rates(state, u)
+        v, acc = self.warped_rates(state, u, lin)
         for array in (u, v, acc, lin.u, lin.v, lin.acc):
             array.flags.writeable = False  # module docstring: the caches go by identity
         aux = self._aux(lin.u, lin.v, lin.acc)
         aux.update(kept)
         return State(u, v, acc, lin.time, aux)
 
-    def warped_rates(self, state: State, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(v, acc) (n,3) of the warped body at its new pose u (n,3) after ``state``: the
-        linear model's integrator's own update of the warped trajectory, so that the
-        physics check's inertia term (`nnwarp.sim.residual`) is the step's. Implicit
-        Euler: v = (u - u0) / dt, without a temporary (a = (v - v0) / dt, one more pass;
-        before, the linear model's acceleration stood in for it, read by nothing that
-        implicit Euler steps). Newmark's v and a follow from u0, v0, a0 and u: with v =
-        (u - u0) / dt instead, the beam's accurate frames read a step residual of 0.97-1.84
-        (linear elasticity's 5e-4-9e-3)."""
+    def warped_rates(
+        self, state: State, u: np.ndarray, linear: State
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(v, acc) (n,3) of the warped body at its new pose u (n,3) after ``state``, the
+        linear model being at ``linear`` (the step's new linear state: a, its velocity and
+        acceleration), so that the physics check's inertia term (`nnwarp.sim.residual`)
+        is the step's.
+
+        Implicit Euler: its own update of the warped trajectory, v = (u - u0) / dt and
+        a = (v - v0) / dt (before, the linear model's acceleration stood in for a). Under
+        Newmark the same update of the warped trajectory (v1 = 2 (u1 - u0) / dt - v0 for
+        the trapezoidal rule) gave an error in u, such as a node's warp jumping once as
+        it left the net's coverage, a mode that never decays: after that jump the mirrored
+        beam's tip velocity stayed 35 % off full FEM's and its acceleration swung +-200
+        against -9. So a Newmark state's rates are the linear model's own plus the rates
+        of the warp's correction c = u - a by backward differences: v = v_a + (c1 - c0) /
+        dt, acc = acc_a + ((c1 - c0) / dt - (v0 - v_a0)) / dt, which forget a jump in one
+        step. (With v = (u - u0) / dt alone, as before, the beam's accurate Newmark
+        frames read a step residual of 0.97-1.84, linear elasticity's 5e-4-9e-3.)
+        """
         integrator = self.linear.integrator
-        if integrator.name != "implicit-euler":
-            return integrator.update(state.u, state.v, state.acc, u)
-        v = np.subtract(u, state.u)
-        np.divide(v, integrator.dt, out=v)
-        acc = np.subtract(v, state.v)
-        np.divide(acc, integrator.dt, out=acc)
-        return v, acc
+        dt = integrator.dt
+        if integrator.name == "implicit-euler":
+            v = np.subtract(u, state.u)
+            np.divide(v, dt, out=v)
+            acc = np.subtract(v, state.v)
+            np.divide(acc, dt, out=acc)
+            return v, acc
+        before = self.linear_state(state)
+        rate = ((u - linear.u) - (state.u - before.u)) / dt  # of the correction
+        acc = linear.acc + (rate - (state.v - before.v)) / dt
+        return linear.v + rate, acc
 
     def kinetic_energy(self, state: State) -> float:
         """0.5 v^T M v of the (warped) velocity, with the linear model's mass matrix."""
