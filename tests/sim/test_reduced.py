@@ -185,3 +185,26 @@ def test_bad_parameters_are_named(beam):
     bad.aux["q"] = np.zeros(3)
     with pytest.raises(ParameterError, match="aux"):
         red.step(bad, np.zeros((mesh.n_nodes, 3)))
+
+
+def test_what_the_modal_step_cannot_honour_is_refused(beam):
+    """A prescribed motion and a refinement were accepted and silently ignored: the
+    moving end stayed at rest (110 % off full-space NNWarp), and refined states equalled
+    unrefined ones to 6e-16."""
+    from nnwarp.fem.materials import NeoHookean
+    from nnwarp.sim.prescribed import Motion, Prescribed
+    from nnwarp.sim.setup import Body, Setup
+
+    mesh, anchors = beam
+    tip = np.flatnonzero(mesh.X[:, 0] == mesh.X[:, 0].min())
+    moving = (Prescribed(tip, Motion(translation=(0.0, 0.5, 0.0), ramp=0.1)),)
+    model = Setup(Body(mesh, anchors, prescribed=moving)).linear_model()
+    assert model["prescribed"] is not None
+    with pytest.raises(ParameterError, match="does not move prescribed nodes"):
+        ReducedNNWarpSimulator(mesh, anchors, random_net(0), 6, **model)
+    with pytest.raises(ParameterError, match="does not move prescribed nodes"):
+        ReducedLinearSimulator(LinearSimulator(mesh, anchors, **model), 6)
+    with pytest.raises(ParameterError, match="steps unrefined"):
+        ReducedNNWarpSimulator(
+            mesh, anchors, random_net(0), 6, refine=3, material=NeoHookean(1e3, 0.3), **KW
+        )

@@ -260,6 +260,11 @@ class ReducedLinearSimulator:
         modes: tuple[np.ndarray, np.ndarray] | None = None,
         method: str = "auto",
     ) -> None:
+        if getattr(dynamics, "prescribed", None) is not None:  # no coupling term here
+            raise ParameterError(
+                "the modal-reduced step does not move prescribed nodes (their motion was"
+                " ignored); use a full-space simulator for prescribed motion"
+            )
         self.dynamics = dynamics
         self.force_rotation = force_rotation
         asm = dynamics.assembler
@@ -472,6 +477,11 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
         **options: Any,
     ) -> None:
         super().__init__(mesh, anchors, net, **options)
+        if self.refine.active:  # its step is the modal one, never refined
+            raise ParameterError(
+                "ReducedNNWarpSimulator steps unrefined (refine was ignored); refine a"
+                " full-space NNWarpSimulator, or drop refine"
+            )
         self.reduced = ReducedLinearSimulator(self.linear, r, None, modes, modal_method)
         self.timings = {
             "solve": 0.0,
