@@ -118,3 +118,30 @@ def test_obstacles_are_drawn_beside_the_body(beam, tmp_path):
     assert np.abs(bare.astype(int) - floor.astype(int)).mean() > 0.5
     with pytest.raises(ParameterError, match="obstacle 0"):
         render_png(mesh, u, tmp_path / "c.png", obstacles=[(V[:, :2], F)], **kw)
+
+
+def test_a_headless_render_prints_no_x_server_warning(tmp_path):
+    """Without a display VTK tried X first and printed "WARN| bad X server connection.
+    DISPLAY=" into every headless render (`nnwarp demo` included) before falling back to
+    EGL; where libEGL loads it now opens its EGL window directly."""
+    import ctypes
+    import os
+    import subprocess
+
+    try:
+        ctypes.CDLL("libEGL.so.1")
+    except OSError:
+        pytest.skip("no libEGL here: VTK keeps its own order of windows")
+    code = (
+        "import numpy as np\n"
+        "from nnwarp.mesh.generate import box_beam\n"
+        "from nnwarp.render.offscreen import render_png\n"
+        "m = box_beam(resolution=(2, 1, 1))\n"
+        f"render_png(m, np.zeros((m.n_nodes, 3)), {str(tmp_path / 'a.png')!r})\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env.pop("VTK_DEFAULT_OPENGL_WINDOW", None)
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "a.png").stat().st_size > 0
+    assert "bad X server connection" not in done.stderr

@@ -507,3 +507,35 @@ def test_the_round_off_estimate_bounds_the_measured_one(beam: TetMesh) -> None:
         g = body.assembler.restrict(body.internal_forces(body.assembler.expand(x)))
         measured = np.linalg.norm(g - K0 @ x)
         assert 2.0 * measured < body.force_round_off < 200.0 * measured
+
+
+@pytest.mark.parametrize("integrator", [ImplicitEuler(0.01), Newmark(0.01)])
+def test_a_uniform_velocity_does_not_change_how_full_fem_deforms(integrator):
+    """Both integrators are Galilean-invariant, but Newton's tolerance was scaled by the
+    momentum M v0 / dt, no force of the step's balance: a free spinning beam moving at
+    200 m/s deformed 3e-5 (at 2,000 m/s 1.2e-3) away from the same beam at rest, and at
+    rest the steps were 2e-6 off a tight solve. The scale is now the balance's forces
+    (external, elastic, M a0, C v0): the same to 1e-6 at any speed."""
+    mesh = box_beam((3.0, 0.5, 0.5), (6, 1, 1))
+    g = Gravity((0.0, -9.81, 0.0), density=1.0).nodal_forces(mesh.X, mesh.node_volumes)
+    material = NeoHookean.from_young_poisson(5e3, 0.3)
+
+    def shapes(speed: float, rtol: float = 1e-6) -> np.ndarray:
+        sim = FullSimulator(
+            mesh, np.array([], dtype=np.int64), material, 1.0, integrator,
+            rayleigh=(0.0, 0.0), newton=NewtonOptions(rtol=rtol, lagged=LAGGED),
+        )  # fmt: skip
+        v0 = np.cross([0.0, 0.0, 3.0], mesh.X) + np.array([speed, 0.0, 0.0])
+        state = State(np.zeros_like(mesh.X), v0, np.zeros_like(mesh.X))
+        if isinstance(integrator, Newmark):
+            state = sim.with_consistent_acceleration(state, g)
+        out = []
+        for _ in range(30):
+            state = sim.step(state, g)
+            out.append(state.u - state.u.mean(axis=0))  # the shape, not the drift
+        return np.array(out)
+
+    tight = shapes(0.0, rtol=1e-12)
+    scale = np.abs(tight).max()
+    for speed in (0.0, 200.0):
+        assert np.abs(shapes(speed) - tight).max() < 1e-6 * scale, speed

@@ -12,6 +12,8 @@ optional ``render`` extra, ``pip install 'nnwarp[render]'``.
 
 from __future__ import annotations
 
+import ctypes
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,7 +45,22 @@ def _pyvista() -> Any:
             f"3D rendering needs pyvista ({exc}); install the render extra:"
             " pip install 'nnwarp[render]'"
         ) from None
+    _headless_window()
     return pyvista
+
+
+def _headless_window() -> None:
+    """Without a display, have VTK open its EGL window directly where libEGL loads: it
+    tried X first and printed "WARN| bad X server connection. DISPLAY=" (in colour codes)
+    into every headless render, `nnwarp demo` included, before falling back to EGL. A
+    ``VTK_DEFAULT_OPENGL_WINDOW`` the user set is kept; without EGL, VTK's own order."""
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return
+    try:
+        ctypes.CDLL("libEGL.so.1")
+    except OSError:
+        return
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 
 def _gif_writer() -> Any:

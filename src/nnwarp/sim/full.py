@@ -324,14 +324,18 @@ class FullSimulator(Dynamics):
             b = b + self.coupling(state, stiffness=False)
             lift = self.prescribed.field(state.time + self.integrator.dt)
         objective = IncrementalPotential(self.body, self.assembler.restrict(f), inertia, b, lift)
-        # Force scale of the relative tolerance: external, inertial and elastic forces.
-        # The elastic term matters for a body released from a deformed pose at rest with
-        # no load, where the other two vanish and only the absolute floor atol would be
-        # left, far below the round-off of stiff (SI-unit) materials.
+        # Force scale of the relative tolerance: the external, elastic, inertial (M a0)
+        # and damping (C v0) forces of the step's balance. The elastic term matters for a
+        # body released from a deformed pose at rest with no load, where the others
+        # vanish and only the absolute floor atol would be left, far below the round-off
+        # of stiff (SI-unit) materials. (The inertial term was the momentum M v0 / dt, no
+        # force of the balance: it loosened the tolerance 10-15 x on a swinging beam and
+        # grew with a uniform velocity, so a boosted body deformed otherwise.)
         f_int = self.assembler.restrict(self.body.internal_forces(state.u))
         scale = (
             np.linalg.norm(self.assembler.restrict(f))
-            + np.linalg.norm(self.M_op @ v0) / self.integrator.dt
+            + np.linalg.norm(self.M_op @ a0)
+            + np.linalg.norm(C @ v0)
             + np.linalg.norm(f_int)
         )
         with one_blas_thread():  # mostly pre-factorized solves (`nnwarp.sim.threads`)
