@@ -453,3 +453,36 @@ def test_nnwarps_static_pose_holds_itself_to_one_blas_thread(authors_beam) -> No
         assert blas_threads() == before
     assert n_fixed_point > 2 and all(n == [1] * len(n) for n in seen)
     assert np.isfinite(estimate) and np.abs(u).max() > np.abs(a).max() * 0.5
+
+
+@pytest.mark.parametrize("method", ["full", "linear", "nnwarp"])
+def test_a_newmark_run_starts_with_its_consistent_acceleration(soft_beam, method) -> None:
+    """A run from rest under Newmark started with a0 = 0 under a load applied at t = 0,
+    an error its trapezoidal rule never damps (full FEM's beam under gravity: 1.6 % off
+    the consistent start at 0.5 s, first order in dt); `evaluate.trajectory` alone
+    started consistently. Now every run does; implicit Euler's start is unchanged."""
+    from nnwarp.sim.integrators import ImplicitEuler, Newmark
+    from nnwarp.sim.registry import build
+    from nnwarp.sim.setup import Body, Setup, Stepping
+
+    mesh, anchors, _, f = soft_beam
+    for integrator, consistent in (("newmark", True), ("implicit-euler", False)):
+        setup = Setup(Body(mesh, anchors, young=300.0), Stepping(integrator, 0.02))
+        sim = build(method, setup)
+        assert isinstance(sim.linear.integrator if hasattr(sim, "linear") else sim.integrator,
+                          Newmark if consistent else ImplicitEuler)  # fmt: skip
+        run = run_simulation(sim, f, 3)
+        start = sim.init_state()
+        if consistent:
+            start = sim.with_consistent_acceleration(start, f)
+            assert np.abs(start.acc).max() > 1.0  # gravity's, not 0
+        by_hand = start
+        for _ in range(3):
+            by_hand = sim.step(by_hand, f)
+        np.testing.assert_allclose(run.state.u, by_hand.u, rtol=1e-10, atol=1e-12)
+    sim = build(method, Setup(Body(mesh, anchors, young=300.0), Stepping("newmark", 0.02)))
+    plain = sim.init_state()  # the old start, a0 = 0, is another trajectory under Newmark
+    for _ in range(3):
+        plain = sim.step(plain, f)
+    new = run_simulation(sim, f, 3).state
+    assert np.linalg.norm(new.u - plain.u) > 1e-3 * np.linalg.norm(new.u)

@@ -49,7 +49,7 @@ from nnwarp.files import atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.dynamics_fix import AUTO
 from nnwarp.sim.registry import build
-from nnwarp.sim.run import run_simulation
+from nnwarp.sim.run import run_simulation, start_state
 from nnwarp.sim.setup import GRAVITY, REFERENCE_DAMPING, Body, Setup, Stepping
 from nnwarp.sim.simulator import BuildOptions, Simulator
 from nnwarp.sim.state import State
@@ -360,7 +360,7 @@ def _simulate(
         state = loaded_state(sim, forces)
         step_forces = np.zeros_like(forces)
     else:
-        state = sim.init_state()
+        state = start_state(sim, forces)  # under Newmark: its consistent acceleration
         step_forces = forces
     trace = _Trace(signal=[np.asarray(state.u[node], dtype=np.float64).copy()])
 

@@ -21,7 +21,7 @@ from nnwarp.fem.loads import DirectionalField
 from nnwarp.files import atomic_write_with
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
-from nnwarp.sim.run import run_simulation
+from nnwarp.sim.run import run_simulation, start_state
 from nnwarp.sim.state import State
 from nnwarp.solvers.newton import NewtonOptions
 
@@ -169,19 +169,12 @@ def trajectory_study(
         seconds = {}
         curves = {}
         t0 = time.perf_counter()
-        curves["full"] = _run(
-            full, full.with_consistent_acceleration(full.init_state(), f), f, steps, node, e
-        )
+        curves["full"] = _run(full, start_state(full, f), f, steps, node, e)
         seconds["full"] = time.perf_counter() - t0
-        s0 = nn.init_state()
-        acc = lin.with_consistent_acceleration(lin.init_state(), f).acc
-        s0 = State(s0.u, s0.v, s0.acc, 0.0, nn._aux(s0.u, s0.v, acc))
         t0 = time.perf_counter()
-        curves["nnwarp"] = _run(nn, s0, f, steps, node, e)
+        curves["nnwarp"] = _run(nn, start_state(nn, f), f, steps, node, e)
         seconds["nnwarp"] = time.perf_counter() - t0
-        curves["linear"] = _run(
-            lin, lin.with_consistent_acceleration(lin.init_state(), f), f, steps, node, e
-        )
+        curves["linear"] = _run(lin, start_state(lin, f), f, steps, node, e)
         freqs = {k: dominant_frequency(c, dt) for k, c in curves.items()}
         err = np.linalg.norm(curves["nnwarp"] - curves["full"]) / np.linalg.norm(curves["full"])
         runs.append(

@@ -579,6 +579,11 @@ class TorchNNWarpSimulator:
         at ``linear``, as the wrapped simulator's (`WarpedDynamics.warped_rates`)."""
         return self.sim.warped_rates(state, u, linear)
 
+    def with_consistent_acceleration(self, state: State, forces: np.ndarray) -> State:
+        """Newmark's consistent start, as the wrapped simulator's
+        (`WarpedDynamics.with_consistent_acceleration`)."""
+        return self.sim.with_consistent_acceleration(state, forces)
+
     def kinetic_energy(self, state: State) -> float:
         """0.5 v^T M v of the (warped) velocity, with the linear model's mass matrix."""
         return self.sim.kinetic_energy(state)

@@ -279,6 +279,25 @@ class BlowUpGuard:
         return ke
 
 
+def start_state(sim: Simulator, forces: np.ndarray | Callable[[State], np.ndarray]) -> State:
+    """``sim.init_state()``, at rest, with Newmark's consistent start where the simulator
+    gives one (``with_consistent_acceleration``: linear, co-rotational, full FEM and the
+    warped simulators' linear model): acc = M^-1 (f - f_int - C v) under the first
+    frame's forces (n,3) (or ``forces(rest)``, called only then), not 0. Newmark keeps an
+    error of a0 for good (its trapezoidal rule has no decay): full FEM's beam under
+    gravity started from a0 = 0 at dt = 0.01 was 1.6 % off the consistent start at 0.5 s
+    (0.41 % at dt = 0.0025, first order in dt). Implicit Euler does not use a0; its start
+    is unchanged."""
+    state = sim.init_state()
+    integrator = getattr(sim, "integrator", None) or getattr(
+        getattr(sim, "linear", None), "integrator", None
+    )
+    consistent = getattr(sim, "with_consistent_acceleration", None)
+    if getattr(integrator, "name", None) != "newmark" or consistent is None:
+        return state
+    return consistent(state, forces(state) if callable(forces) else forces)
+
+
 def run_simulation(
     sim: Simulator,
     forces: np.ndarray | ForcesFn,
@@ -303,7 +322,8 @@ def run_simulation(
         and the PVD index).
     energy_growth : stop when the kinetic energy exceeds this multiple of the energy
         budget (see the module docstring); > 1, or None to check finiteness only.
-    state : initial state; default ``sim.init_state()``.
+    state : initial state; default ``sim.init_state()`` (`start_state`: under Newmark with
+        its consistent acceleration).
     displacement_limit : stop when a node's displacement exceeds this multiple of the
         model's size (the diagonal of ``sim.mesh``'s rest bounding box); > 0, or None
         for no limit (e.g. free flight).
@@ -332,8 +352,8 @@ def run_simulation(
         raise ParameterError(
             f"sim must be a simulator (nnwarp.sim.registry.build), got {type(sim).__name__}"
         )
-    if state is None:
-        state = sim.init_state()
+    if state is None:  # (a callable's frame-0 forces are asked once more, under Newmark)
+        state = start_state(sim, (lambda rest: forces(0, rest)) if callable(forces) else forces)
     elif not isinstance(state, State):  # an (n,3) array failed on "no attribute 'v'"
         raise ParameterError(
             f"state must be a State (sim.init_state() or a step's), got {type(state).__name__}"

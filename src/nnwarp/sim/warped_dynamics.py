@@ -169,6 +169,19 @@ class WarpedDynamics:
         acc = linear.acc + (rate - (state.v - before.v)) / dt
         return linear.v + rate, acc
 
+    def with_consistent_acceleration(self, state: State, forces: np.ndarray) -> State:
+        """The state with the linear model's Newmark start, acc = M^-1 (f - K a - C v)
+        under its (rotated) forces (n,3), as its acceleration in aux and the warped one
+        (the warp's correction adds its second rate, nothing at rest)."""
+        f = check_forces(forces, self.mesh.n_nodes)
+        latent = self.linear_state(state)
+        if self.linear.force_rotation is not None:
+            f = self.linear.force_rotation(latent.u, f)
+        acc = self.linear.with_consistent_acceleration(latent, f).acc
+        acc.flags.writeable = False  # as a stepped state's (module docstring)
+        aux = {**(state.aux or {}), "acc_linear": acc}
+        return State(state.u, state.v, acc, state.time, aux)
+
     def kinetic_energy(self, state: State) -> float:
         """0.5 v^T M v of the (warped) velocity, with the linear model's mass matrix."""
         return self.linear.kinetic_energy(state)
