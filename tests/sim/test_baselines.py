@@ -216,3 +216,18 @@ def test_corotational_static_solve_balances_the_warped_forces(beam):
     )
     settled = run(slow, f, 120).u
     np.testing.assert_allclose(settled, u, rtol=0, atol=1e-9 * np.abs(u).max())
+
+
+def test_the_corotational_simulator_refuses_a_prescribed_motion(beam):
+    """Passed to the constructor directly (the registry refuses it), a prescribed motion
+    was accepted and its nodes never moved."""
+    from nnwarp.errors import ParameterError
+    from nnwarp.sim.prescribed import Motion, Prescribed
+    from nnwarp.sim.setup import Body, Setup
+
+    mesh, anchors = beam
+    tip = np.flatnonzero(mesh.X[:, 0] == mesh.X[:, 0].min())
+    moving = (Prescribed(tip, Motion(translation=(0.0, 0.5, 0.0), ramp=0.1)),)
+    model = Setup(Body(mesh, anchors, prescribed=moving)).linear_model()
+    with pytest.raises(ParameterError, match="does not move prescribed nodes"):
+        CorotationalLinearSimulator(mesh, anchors, **model)

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from nnwarp.errors import ParameterError
 from nnwarp.fem.elements import element_hessians
 from nnwarp.fem.materials import Corotational
 from nnwarp.mesh.tetmesh import TetMesh
@@ -111,6 +112,11 @@ class CorotationalLinearSimulator(Dynamics):
         dynamics = options
         material = body.material
         super().__init__(body, **dynamics)
+        if self.prescribed is not None:  # its step has no coupling term (registry refuses)
+            raise ParameterError(
+                "the co-rotational simulator does not move prescribed nodes (their motion"
+                " was ignored); use linear or full FEM for prescribed motion"
+            )
         m = mesh.n_tets
         dP = material.dpk1(np.broadcast_to(np.eye(3), (m, 3, 3)).copy())
         self.Ke = element_hessians(body.grads, body.volumes, dP, body.B)
