@@ -215,3 +215,35 @@ def test_the_physics_check_weighs_a_moving_support_by_its_reaction() -> None:
     assert exact.relative < 1e-8 and exact.scale > 0
     rough = check.static(build("linear", setup).equilibrium(forces)[0], forces)
     assert 1e-3 < rough.relative < 1.0
+
+
+def test_a_motions_rates_are_its_derivatives_and_newmark_reports_them() -> None:
+    """`Motion.rates` is the time derivative of `Motion.displacement` (central
+    differences) during the ramp and zero once it holds; under Newmark the prescribed
+    DOFs' v and acc are those rates: Newmark's update of the prescribed path kept the
+    ramp's end as a mode that never decays (a held twisted end read |v| 1.57,
+    alternating, and |acc| growing to 1.5e5 after 10 s)."""
+    X = np.random.default_rng(0).normal(size=(5, 3))
+    motion = Motion((0.3, -0.1, 0.2), axis=(1, 2, 0.5), angle=1.2, center=(0.1, 0, 0), ramp=0.4)
+    for t in (0.05, 0.2, 0.37):
+        h = 1e-5
+        v, a = motion.rates(X, t)
+        up, mid, down = (motion.displacement(X, t + d) for d in (h, 0.0, -h))
+        np.testing.assert_allclose(v, (up - down) / (2 * h), rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(a, (up - 2 * mid + down) / h**2, rtol=1e-4, atol=1e-5)
+    assert all(np.all(r == 0) for t in (0.0, 0.4, 1.0) for r in motion.rates(X, t))
+    mesh = box_beam(size=(3.0, 0.5, 0.5), resolution=(6, 1, 1))
+    end = constraint_nodes(mesh, "x > 1.49")
+    twist = Motion(axis=(1, 0, 0), angle=np.pi / 2, center=(1.5, 0, 0), ramp=0.1)
+    body = Body(mesh, anchors_where(mesh, "x < -1.49"), prescribed=(Prescribed(end, twist),))
+    sim = build("linear", Setup(body, Stepping("newmark", 0.02)))
+    dofs = sim.prescribed.dofs
+    state = sim.init_state()
+    for k in range(40):
+        state = sim.step(state, np.zeros((mesh.n_nodes, 3)))
+        v, a = sim.prescribed.rates(state.time)
+        np.testing.assert_allclose(state.v.reshape(-1)[dofs], v, atol=1e-12)
+        np.testing.assert_allclose(state.acc.reshape(-1)[dofs], a, atol=1e-12)
+        if k == 2:  # moving, mid-ramp
+            assert np.abs(v).max() > 1.0
+    assert np.abs(state.v.reshape(-1)[dofs]).max() == 0.0  # held

@@ -226,9 +226,15 @@ class Dynamics:
         u, v, acc = ex(u1), ex(v1), ex(a1)
         if self.prescribed is not None:
             p = self.prescribed.dofs
-            g0, gv0, ga0 = self.prescribed_values(state)
             g1 = self.prescribed.values(t1)
-            gv1, ga1 = self.integrator.update(g0, gv0, ga0, g1)
+            if self.integrator.name == "newmark":
+                # the motion's own rates: Newmark's update of the prescribed path kept its
+                # kink at the ramp's end as a mode that never decays (a held end read
+                # |v| 1.57, alternating, and |acc| 1.5e5 growing, 10 s after the ramp)
+                gv1, ga1 = self.prescribed.rates(t1)
+            else:  # backward differences, the step's own (they forget a kink at once)
+                g0, gv0, ga0 = self.prescribed_values(state)
+                gv1, ga1 = self.integrator.update(g0, gv0, ga0, g1)
             for out, value in ((u, g1), (v, gv1), (acc, ga1)):
                 out.reshape(-1)[p] = value
         return State(u, v, acc, t1)

@@ -86,6 +86,27 @@ class Motion:
             return 1.0
         return min(time / self.ramp, 1.0)
 
+    def rates(self, X: np.ndarray, time: float) -> tuple[np.ndarray, np.ndarray]:
+        """(k,3), (k,3) velocity and acceleration of rest points X (k,3) at ``time``:
+        during the ramp (0 < t < ramp) the fraction grows at 1 / ramp, so the shift moves
+        at translation / ramp and the turned points p = R (X - c) at w = angle / ramp
+        about the axis k (v = w k x p, a = w^2 k x (k x p)); at rest before it and held
+        after it (from t = ramp on), both are zero."""
+        X = np.asarray(X, dtype=np.float64)
+        v, a = np.zeros_like(X), np.zeros_like(X)
+        if self.ramp == 0.0 or not 0.0 < time < self.ramp:
+            return v, a
+        s = self.fraction(time)
+        v += np.asarray(self.translation) / self.ramp
+        if self.angle != 0.0:
+            k, c = np.asarray(self.axis), np.asarray(self.center)
+            w = self.angle / self.ramp
+            p = (X - c) @ rotation_matrix(k, s * self.angle).T
+            kp = np.cross(k, p)
+            v += w * kp
+            a += w * w * np.cross(k, kp)
+        return v, a
+
     def displacement(self, X: np.ndarray, time: float | None = None) -> np.ndarray:
         """(k,3) displacement of rest points X (k,3) at ``time`` (None: the final one)."""
         s = 1.0 if time is None else self.fraction(time)
@@ -165,6 +186,16 @@ class PrescribedDisplacements:
             u = item.motion.displacement(self._X[dofs // 3], time)
             out[slots] = u[np.arange(len(dofs)), dofs % 3]
         return out
+
+    def rates(self, time: float) -> tuple[np.ndarray, np.ndarray]:
+        """(p,), (p,) the prescribed DOFs' velocities and accelerations at ``time``
+        (`Motion.rates`)."""
+        v, a = np.zeros(len(self.dofs)), np.zeros(len(self.dofs))
+        for item, slots, dofs in zip(self.items, self._slots, self._parts, strict=True):
+            vi, ai = item.motion.rates(self._X[dofs // 3], time)
+            rows, cols = np.arange(len(dofs)), dofs % 3
+            v[slots], a[slots] = vi[rows, cols], ai[rows, cols]
+        return v, a
 
     def field(self, time: float | None = None) -> np.ndarray:
         """(n,3) zero except at the prescribed DOFs, which hold their values at ``time``."""
