@@ -68,10 +68,12 @@ def test_a_missing_mesh_is_loud_and_names_the_folders(tmp_path, monkeypatch) -> 
     monkeypatch.setattr(shipped, "SHIPPED", tmp_path / "empty")
     with pytest.warns(UserWarning, match=r"NNWARP_MESHES=.*mine: no such folder"):
         assert find_mesh("nnwarp-authors/dummybar.1") is None
-    with pytest.raises(MeshFileError, match=r"dummybar\.1: no such mesh in .*mine.*NNWARP_MESHES"):
-        mesh_path("nnwarp-authors/dummybar.1")
-    with pytest.raises(MeshFileError, match=r"empty \(shipped\)"):
-        demo_scenes(quick=True)  # no silent swap for a generated beam
+        with pytest.raises(
+            MeshFileError, match=r"dummybar\.1: no such mesh in .*mine.*NNWARP_MESHES"
+        ):
+            mesh_path("nnwarp-authors/dummybar.1")
+        with pytest.raises(MeshFileError, match=r"empty \(shipped\)"):
+            demo_scenes(quick=True)  # no silent swap for a generated beam
 
 
 def test_environment_folder_overrides_file_by_file(tmp_path, monkeypatch) -> None:
