@@ -216,7 +216,9 @@ def solve_scene(
         name = f"nnwarp (auto: {choice.name})"
         if scene.method.refine:
             starts = {k: c.u for k, c in choice.candidates.items()}  # every candidate's
-            u, estimate, refined_from = _refined(setup, forces, starts, scene.method.refine)
+            u, estimate, refined_from = _refined(
+                setup, forces, starts, scene.method.refine, choice.rotated
+            )
             name += refined_from
     elif scene.mesh.domains is not None:  # substructured nnwarp, settled
         options = BuildOptions(net=net, net_dtype="float64", progress=progress)
@@ -270,17 +272,22 @@ def solve_scene(
 
 
 def _refined(
-    setup: object, forces: np.ndarray, starts: dict[str, np.ndarray], iterations: int
+    setup: object,
+    forces: np.ndarray,
+    starts: dict[str, np.ndarray],
+    iterations: int,
+    rotated: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float, str]:
     """(u, its error estimate, `_refined_from`'s words, "" unrefined) of full-space
     NNWarp's refinement by ``iterations`` (0: ``starts``' one pose, estimated only) from the
-    lowest-energy of ``starts`` and the force-rotated and linear poses: the
-    generalization suite's "refined" row."""
+    lowest-energy of ``starts`` and the force-rotated and linear poses (``rotated``: the
+    fixed point a choice solved already, else solved here): the generalization suite's
+    "refined" row."""
     sim = build("nnwarp", setup, BuildOptions(net_dtype="float64"))
     if not iterations:
         ((_, u),) = starts.items()
         return u, sim.static_error_estimate(u, forces), ""
-    u = sim.refine_static({**starts, **sim.static_starts(forces)}, forces, iterations)
+    u = sim.refine_static({**starts, **sim.static_starts(forces, rotated)}, forces, iterations)
     estimate = sim.static_error_estimate(u, forces, refined=True)
     return u, estimate, _refined_from(sim.last_refine)
 

@@ -38,6 +38,11 @@ def test_the_smallest_estimate_is_chosen_among_nets_and_substructured(tee):
         assert c.converged and relative_l2(c.u, u_full) < 0.1, c.name
     d = choice.as_dict()
     assert d["chosen"] == choice.name and set(d["candidates"]["family"]) >= {"estimate"}
+    # the force-rotated fixed point, solved once for both nets: the simulator's own
+    from nnwarp.sim.registry import build
+
+    a, _ = build("nnwarp", setup).rotated_fixed_point(setup.forces())
+    assert np.linalg.norm(choice.rotated - a) <= 1e-8 * np.linalg.norm(a)
 
 
 def test_other_criteria_and_bad_ones(tee):

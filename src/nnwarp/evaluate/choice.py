@@ -119,12 +119,16 @@ class Choice:
     u : (n,3) its pose.
     criterion : the `CRITERIA` name it minimized.
     candidates : name -> `Candidate`, in the order they ran.
+    rotated : (n,3) the force-rotated fixed point a = K^-1 R(a)^T f that every full-space
+        candidate warps (net-independent: solved once, for the first; a refinement's
+        "rotated" start, `NNWarpSimulator.static_starts`).
     """
 
     name: str
     u: np.ndarray
     criterion: str
     candidates: dict[str, Candidate] = field(default_factory=dict)
+    rotated: np.ndarray | None = None
 
     @property
     def reason(self) -> str:
@@ -237,12 +241,18 @@ def _choose(
                 f" residual {c.residual:.3g}, J < 0.1: {c.inverted} ({c.seconds:.1f} s)"
             )
 
+    rotated = None
     for name, net in nets.items():
         t0 = time.perf_counter()
         sim = build("nnwarp", setup, BuildOptions(net=net, net_dtype=net_dtype))
-        u, converged = sim.equilibrium(f)
+        # the fixed point does not depend on the net: the later nets start at the first's
+        # (converged in a step; the dragon's took 78 iterations, 0.75 s, per net before)
+        u, a, info = sim.quasi_static(f, a0=rotated)
+        rotated = a if rotated is None else rotated
         estimator = estimator or sim
-        measure(Candidate(name, u, converged=converged, seconds=time.perf_counter() - t0))
+        c = Candidate(name, u, converged=bool(info["converged"]))
+        c.seconds = time.perf_counter() - t0
+        measure(c)
     if domains is not None:
         t0 = time.perf_counter()
         if domain_net is None:
@@ -266,4 +276,4 @@ def _choose(
     if not scored:
         raise ParameterError("choose_static: no candidate gave a pose with a finite figure")
     best = min(scored, key=scored.get)
-    return Choice(best, candidates[best].u, criterion, candidates)
+    return Choice(best, candidates[best].u, criterion, candidates, rotated)

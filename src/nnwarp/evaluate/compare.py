@@ -624,7 +624,7 @@ def _chosen_pose(
         t0 = time.perf_counter()
         full_space = sim if hasattr(sim, "refine_static") else refiner()
         starts = {k: v.u for k, v in choice.candidates.items() if not v.failed}
-        starts.update(full_space.static_starts(forces))  # rotated, linear: STATIC_STARTS
+        starts.update(full_space.static_starts(forces, choice.rotated))  # rotated, linear
         u = full_space.refine_static(starts, forces, config.refine)
         if full_space is not sim:
             sim.last_refine = full_space.last_refine  # the row reports the refinement
