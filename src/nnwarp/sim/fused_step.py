@@ -37,6 +37,7 @@ _jit = compiled.jit(cache=True, nogil=True, error_model="numpy")
 __all__ = [
     "ImplicitEulerKernels",
     "available",
+    "backward_rates",
     "free_mass_norm",
     "mass_norms",
     "same_values",
@@ -258,6 +259,34 @@ def sum_of_squares(x: np.ndarray) -> float:
     if not compiled.available():
         return float(np.einsum("i,i->", flat, flat))
     return float(_sum_of_squares_kernel(flat))
+
+
+@_jit
+def _rates_kernel(
+    u: np.ndarray, u_before: np.ndarray, v_before: np.ndarray, dt: float, v: np.ndarray,
+    acc: np.ndarray,
+) -> None:  # fmt: skip
+    for j in range(u.shape[0]):
+        vj = (u[j] - u_before[j]) / dt
+        v[j] = vj
+        acc[j] = (vj - v_before[j]) / dt
+
+
+def backward_rates(
+    u: np.ndarray, u_before: np.ndarray, v_before: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(v, acc), each of u's shape: implicit Euler's rates of a pose u after (u_before,
+    v_before), ``v = (u - u_before) / dt`` and ``acc = (v - v_before) / dt``, in one
+    compiled pass (numpy's in-place operations without numba; the same numbers): the
+    warped simulators' and the substructured simulator's world state."""
+    v, acc = np.empty_like(u, dtype=np.float64), np.empty_like(u, dtype=np.float64)
+    if not compiled.available():
+        np.divide(np.subtract(u, u_before, out=v), dt, out=v)
+        np.divide(np.subtract(v, v_before, out=acc), dt, out=acc)
+        return v, acc
+    flat = [np.ravel(np.asarray(a, dtype=np.float64)) for a in (u, u_before, v_before)]
+    _rates_kernel(*flat, float(dt), v.reshape(-1), acc.reshape(-1))
+    return v, acc
 
 
 def free_mass_norm(free: np.ndarray, m: np.ndarray, x: np.ndarray) -> float:

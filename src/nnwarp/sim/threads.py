@@ -61,7 +61,14 @@ def _holding(limit: int, context: Any) -> Iterator[None]:
 
 
 def one_blas_thread() -> Any:
-    """A context with the BLAS on one thread."""
+    """A context with the BLAS on one thread; nothing to do (a shared `nullcontext`)
+    inside another of this module's contexts that holds one thread already, so the
+    static pose's nested entry points (`quasi_static` -> `rotated_fixed_point`,
+    `refine_static`, `static_error_estimate`) and a refined step inside `run_simulation`
+    set no second limit."""
+    held = getattr(_HELD, "limit", None)
+    if held is not None and held <= 1:
+        return _NOTHING
     return _holding(1, _controller().limit(limits=1, user_api="blas"))
 
 

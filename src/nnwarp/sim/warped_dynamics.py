@@ -21,6 +21,7 @@ import numpy as np
 
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
+from nnwarp.sim import fused_step
 from nnwarp.sim.dynamics_fix import DynamicsFix
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.state import State, check_state
@@ -159,11 +160,7 @@ class WarpedDynamics:
         integrator = self.linear.integrator
         dt = integrator.dt
         if integrator.name == "implicit-euler":
-            v = np.subtract(u, state.u)
-            np.divide(v, dt, out=v)
-            acc = np.subtract(v, state.v)
-            np.divide(acc, dt, out=acc)
-            return v, acc
+            return fused_step.backward_rates(u, state.u, state.v, dt)
         before = self.linear_state(state)
         rate = ((u - linear.u) - (state.u - before.u)) / dt  # of the correction
         acc = linear.acc + (rate - (state.v - before.v)) / dt

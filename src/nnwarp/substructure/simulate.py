@@ -53,6 +53,7 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.nets import load_shipped_net
 from nnwarp.nn.rotation import cross_rows
+from nnwarp.sim import fused_step
 from nnwarp.sim.frames import FrameMotion, InterfaceFit, polar_rotation
 from nnwarp.sim.linear import LowRankMass, check_forces
 from nnwarp.sim.nnwarp import net_dtype
@@ -701,15 +702,11 @@ class SubstructuredSimulator:
             **motion.as_arrays(),
             "interface_forces": reaction,
         }
-        if self.integrator.name != "implicit-euler":  # the integrator's own rates, as
-            # `WarpedDynamics.warped_rates` gives them (the physics check's inertia)
+        if self.integrator.name != "implicit-euler":  # the integrator's own rates (the
+            # physics check's inertia)
             v, acc = self.integrator.update(state.u, state.v, state.acc, u)
-        elif self.compiled:
-            v, acc = np.empty_like(u), np.empty_like(u)
-            step_kernels.rates(u, state.u, state.v, self.dt, v, acc)
         else:
-            v = (u - state.u) / self.dt
-            acc = (v - state.v) / self.dt
+            v, acc = fused_step.backward_rates(u, state.u, state.v, self.dt)
         return State(u, v, acc, inner.time, aux)
 
     def _check_frames(self, motion: FrameMotion, t: float) -> None:

@@ -27,7 +27,6 @@ __all__ = [
     "fit_frames",
     "frame_forces",
     "interface_loads",
-    "rates",
     "to_world",
 ]
 
@@ -241,21 +240,3 @@ def interface_loads(forces, x, bounds, order, parent, children, nodes, offsets, 
             out[n, 0] += w[j] * (F0 + (o1 * r2 - o2 * r1))
             out[n, 1] += w[j] * (F1 + (o2 * r0 - o0 * r2))
             out[n, 2] += w[j] * (F2 + (o0 * r1 - o1 * r0))
-
-
-@_jit
-def rates(u, u_before, v_before, dt, v, acc):
-    """Backward differences of the (n,3) world displacements: ``v = (u - u_before) / dt``
-    and ``acc = (v - v_before) / dt``, written into v and acc (flat, so that the loop
-    vectorizes)."""
-    u, u_before, v_before, v, acc = (
-        u.ravel(),
-        u_before.ravel(),
-        v_before.ravel(),
-        v.ravel(),
-        acc.ravel(),
-    )
-    for j in range(len(u)):
-        vj = (u[j] - u_before[j]) / dt
-        v[j] = vj
-        acc[j] = (vj - v_before[j]) / dt
