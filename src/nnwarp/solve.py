@@ -231,7 +231,11 @@ def solve_scene(
         name += refined_from
     else:
         options = BuildOptions(
-            net=net, net_dtype="float64", progress=progress, refine=scene.method.refine
+            net=net,
+            net_dtype="float64",
+            progress=progress,
+            refine=scene.method.refine,
+            static=True,
         )
         sim = build(name, setup, options)
         try:
@@ -283,7 +287,7 @@ def _refined(
     lowest-energy of ``starts`` and the force-rotated and linear poses (``rotated``: the
     fixed point a choice solved already, else solved here): the generalization suite's
     "refined" row."""
-    sim = build("nnwarp", setup, BuildOptions(net_dtype="float64"))
+    sim = build("nnwarp", setup, BuildOptions(net_dtype="float64", static=True))
     if not iterations:
         ((_, u),) = starts.items()
         return u, sim.static_error_estimate(u, forces), ""

@@ -184,6 +184,41 @@ def test_assembler_places_every_entry_like_a_coo_sum(small_box, n_anchors):
     assert A.nnz == asm.nnz == ref.nnz
 
 
+def test_assemblers_of_one_mesh_and_anchors_share_one_pattern(monkeypatch):
+    """The CSR pattern is found once per mesh and fixed DOFs (a run's simulators build
+    many assemblers of one body); another anchor set, a single fixed DOF more, or a
+    copy of the mesh get their own, and each places every entry like a COO sum."""
+    import scipy.sparse as sp
+
+    from nnwarp.fem.assembly import Assembler
+
+    mesh = box_beam(size=(2.0, 1.0, 1.0), resolution=(4, 2, 2))
+    calls = []
+    pattern = Assembler._block_pattern
+    monkeypatch.setattr(
+        Assembler, "_block_pattern", staticmethod(lambda *a: calls.append(1) or pattern(*a))
+    )
+    anchors = np.array([0, 3, 7])
+    a, b = Assembler(mesh, anchors), Assembler(mesh, anchors.copy())
+    assert len(calls) == 1 and b._slot is a._slot
+    del a, b  # the last pattern made outlives its assemblers
+    assert Assembler(mesh, anchors)._indices is not None and len(calls) == 1
+    variants = [
+        Assembler(mesh, np.array([0, 3])),
+        Assembler(mesh, anchors, np.array([3 * 9 + 1])),
+        Assembler(TetMesh(mesh.X, mesh.tets), anchors),
+    ]
+    assert len(calls) == 4
+    E = RNG.standard_normal((mesh.n_tets, 12, 12))
+    dofs = (3 * mesh.tets[:, :, None] + np.arange(3)).reshape(-1, 12)
+    rows, cols = np.repeat(dofs, 12, axis=1).ravel(), np.tile(dofs, (1, 12)).ravel()
+    n3 = 3 * mesh.n_nodes
+    ref = sp.coo_matrix((E.ravel(), (rows, cols)), shape=(n3, n3)).tocsr()
+    for asm in variants:
+        want = ref[asm.free_dofs][:, asm.free_dofs].toarray()
+        np.testing.assert_allclose(asm.matrix(E).toarray(), want, rtol=0, atol=1e-12)
+
+
 def test_fused_neo_hookean_kernel_equals_the_numpy_path():
     """The compiled one-pass energy and forces equal ElasticBody's, in the normal and the
     extrapolated (J < j_min, inverted) regimes."""

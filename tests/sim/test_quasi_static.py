@@ -56,3 +56,32 @@ def test_the_safeguard_leaves_a_contracting_iteration_unchanged():
     _, a, info = sim.quasi_static(f)
     assert info["rejected"] == 0 and info["converged"]
     np.testing.assert_array_equal(a, _plain(sim, f))
+
+
+def test_a_simulator_built_for_static_solves_factorizes_its_step_only_when_it_steps():
+    """`BuildOptions(static=True)`: the static pose (and its refinement) without the step
+    matrix's factor; a step then makes it and moves as a simulator built to step does."""
+    from nnwarp.mesh.generate import box_beam
+    from nnwarp.sim.registry import build
+    from nnwarp.sim.setup import Body, Setup
+    from nnwarp.sim.simulator import BuildOptions
+
+    mesh = box_beam((3.0, 1.0, 1.0), (9, 3, 3))
+    end = np.flatnonzero(mesh.X[:, 0] > mesh.X[:, 0].max() - 1e-9)
+    setup = Setup(Body(mesh, end, "neo-hookean", 2e3, 0.3))
+    f = setup.forces()
+    for method in ("nnwarp", "rotated", "linear"):
+        static = build(method, setup, BuildOptions(net_dtype="float64", static=True))
+        stepping = build(method, setup, BuildOptions(net_dtype="float64"))
+        linear = getattr(static, "linear", static)
+        u, _ = static.equilibrium(f)
+        assert linear._factor is None, method
+        np.testing.assert_array_equal(u, stepping.equilibrium(f)[0])
+        if method == "nnwarp":
+            static.refine_static({"warp": u}, f, 2)
+            assert linear._factor is None
+        a, b = static.init_state(), stepping.init_state()
+        for _ in range(3):
+            a, b = static.step(a, f), stepping.step(b, f)
+        assert linear._factor is not None
+        np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12 * np.abs(b.u).max())

@@ -244,7 +244,7 @@ def _choose(
     rotated = None
     for name, net in nets.items():
         t0 = time.perf_counter()
-        sim = build("nnwarp", setup, BuildOptions(net=net, net_dtype=net_dtype))
+        sim = build("nnwarp", setup, BuildOptions(net=net, net_dtype=net_dtype, static=True))
         # the fixed point does not depend on the net: the later nets start at the first's
         # (converged in a step; the dragon's took 78 iterations, 0.75 s, per net before)
         u, a, info = sim.quasi_static(f, a0=rotated)

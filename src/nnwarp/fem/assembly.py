@@ -13,6 +13,7 @@ tangent stiffness at a displacement u, plus mass matrices and Rayleigh damping.
 
 from __future__ import annotations
 
+import weakref
 from functools import cached_property
 
 import numpy as np
@@ -57,6 +58,66 @@ def indices(values: object, n: int, what: str) -> np.ndarray:
     if bad.size:
         raise ParameterError(f"{what} {int(bad[0])} is out of range [0, {n - 1}]")
     return a
+
+
+class _Pattern:
+    """The CSR pattern of one mesh's free-DOF matrix under one set of fixed DOFs, shared
+    by every `Assembler` of that mesh and those DOFs (`_shared_pattern`).
+
+    Attributes
+    ----------
+    arrays : (slot (m*144,), indices (nnz,), indptr (f+1,)) as `Assembler._block_pattern`
+        returns them; the slots read-only (the CSR arrays are every assembled matrix's
+        own, as they were for the matrices of one assembler before).
+    """
+
+    __slots__ = ("__weakref__", "_element_slots", "arrays", "n_tets")
+
+    def __init__(self, arrays: tuple[np.ndarray, np.ndarray, np.ndarray], n_tets: int) -> None:
+        arrays[0].setflags(write=False)
+        self.arrays = arrays
+        self.n_tets = n_tets
+        self._element_slots: np.ndarray | None = None
+
+    @property
+    def element_slots(self) -> np.ndarray:
+        """(m,144) the slots as int32 (int64 past its range), made on first use."""
+        if self._element_slots is None:
+            slot, indices, _ = self.arrays
+            dtype = np.int32 if len(indices) < np.iinfo(np.int32).max else np.int64
+            self._element_slots = slot.astype(dtype).reshape(self.n_tets, 144)
+        return self._element_slots
+
+
+_PATTERNS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+"""mesh -> {fixed DOFs' bytes -> _Pattern}, the values weak: a pattern lives while an
+assembler holds it, or while it is the last one made (`_LAST_PATTERN`). A simulator's
+set-up builds several assemblers of one mesh and one set of anchors (its linear model,
+the physics check, the refinement, the repair; a choice among nets builds a simulator a
+net): on the dragon the pattern took 0.15 s each, 14 times in ``nnwarp solve --method
+auto --refine 10``. A `TetMesh` is immutable (its arrays are read-only), so the key is
+its identity."""
+
+
+_LAST_PATTERN: list[_Pattern] = []
+"""The pattern made last, kept alive: the steps of one run (a choice among nets, its
+refinement, the buckling check, the physics check) build their simulators one after the
+other, each after the last one's assemblers are gone."""
+
+
+def _shared_pattern(mesh: TetMesh, dof_fixed: np.ndarray) -> _Pattern | None:
+    """The pattern an assembler of ``mesh`` with these fixed DOFs (n,3) bool holds, or None."""
+    patterns = _PATTERNS.get(mesh)
+    return None if patterns is None else patterns.get(np.packbits(dof_fixed).tobytes())
+
+
+def _share_pattern(mesh: TetMesh, dof_fixed: np.ndarray, assembler: Assembler) -> _Pattern:
+    """The just computed pattern of ``assembler`` made shared (`_PATTERNS`)."""
+    pattern = _Pattern((assembler._slot, assembler._indices, assembler._indptr), mesh.n_tets)
+    patterns = _PATTERNS.setdefault(mesh, weakref.WeakValueDictionary())
+    patterns[np.packbits(dof_fixed).tobytes()] = pattern
+    _LAST_PATTERN[:] = [pattern]
+    return pattern
 
 
 class Assembler:
@@ -104,10 +165,14 @@ class Assembler:
         self.fixed_dofs = np.flatnonzero(dof_fixed.reshape(-1))
         self.partial_dofs = np.flatnonzero((dof_fixed & ~fixed[:, None]).reshape(-1))
         self.n_free = len(self.free_dofs)
-        self._slot, self._indices, self._indptr = self._block_pattern(mesh.tets, fixed)
-        if self.partial_dofs.size:
-            keep = ~dof_fixed[self.free_nodes].reshape(-1)
-            self._slot, self._indices, self._indptr = self._drop_dofs(keep)
+        self._pattern = _shared_pattern(mesh, dof_fixed)
+        if self._pattern is None:
+            self._slot, self._indices, self._indptr = self._block_pattern(mesh.tets, fixed)
+            if self.partial_dofs.size:
+                keep = ~dof_fixed[self.free_nodes].reshape(-1)
+                self._slot, self._indices, self._indptr = self._drop_dofs(keep)
+            self._pattern = _share_pattern(mesh, dof_fixed, self)
+        self._slot, self._indices, self._indptr = self._pattern.arrays
         self.nnz = len(self._indices)
 
     def check_static_support(self) -> None:
@@ -238,13 +303,13 @@ class Assembler:
         slot = np.where(block[:, :, None, :, None] >= 0, slot, nnz)
         return slot.reshape(-1), indices, indptr.astype(np.int32)
 
-    @cached_property
+    @property
     def element_slots(self) -> np.ndarray:
         """(m,144) int32 CSR data index of each element entry (e, 12 (3a+i) + 3b+k), or
         nnz where the entry is dropped (a fixed DOF): what a compiled kernel scatters
-        element matrices with (`nnwarp.fem.fused.neo_hookean_stiffness`)."""
-        dtype = np.int32 if self.nnz < np.iinfo(np.int32).max else np.int64
-        return self._slot.astype(dtype).reshape(self.mesh.n_tets, 144)
+        element matrices with (`nnwarp.fem.fused.neo_hookean_stiffness`); shared by the
+        assemblers of one pattern, not to be edited."""
+        return self._pattern.element_slots
 
     def matrix(self, element_matrices: np.ndarray) -> sp.csr_matrix:
         """Assemble (m,12,12) element matrices into the (f,f) free-DOF CSR matrix."""

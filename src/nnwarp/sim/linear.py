@@ -557,7 +557,7 @@ class LinearSimulator(Dynamics):
         f = check_forces(forces, self.mesh.n_nodes)
         if self._static_factor is None:
             self.assembler.check_static_support()
-            self._static_factor = Cholesky(self.K.tocsc(), self.factor.backend)
+            self._static_factor = Cholesky(self.K.tocsc(), self._backend)
         rhs = self.assembler.restrict(f)
         if self.prescribed is None:
             return self.assembler.expand(self._static_factor.solve(rhs))
@@ -577,4 +577,5 @@ def build(setup: Setup, options: BuildOptions) -> LinearSimulator:
         setup.anchors,
         **setup.linear_model(options.backend),
         factor_dtype=options.solve_dtype,
+        factorize=not options.static,
     )

@@ -133,6 +133,8 @@ class NNWarpSimulator(WarpedDynamics):
         (`nnwarp.sim.repair`): True (default, its default options), False, or
         `RepairOptions`. A pose with no element below J = 0.1 is left as it is; time
         steps are not repaired.
+    factorize : factorize the step's matrix now (default); False: on the first step (a
+        simulator built for static solves, `nnwarp.sim.simulator.BuildOptions.static`).
     material : the nonlinear material of the physics check and of the refinement;
         default the net's own (its metadata's ``material``) with this young / poisson.
     damping : the stiffness of the Rayleigh damping in the physics check and the
@@ -174,6 +176,7 @@ class NNWarpSimulator(WarpedDynamics):
         damping: str = DAMPING,
         fused: bool | None = None,
         repair: RepairOptions | bool = True,
+        factorize: bool = True,
         **linear: Any,
     ) -> None:
         self.damping = check_damping(damping)
@@ -218,7 +221,7 @@ class NNWarpSimulator(WarpedDynamics):
             anchors,
             **linear,
             force_rotation=_weak_hook(self._rotate_forces),
-            factorize=self.steps_full_space,
+            factorize=self.steps_full_space and factorize,
         )
         super().__init__(linear)
         self.poisson = float(poisson)
@@ -308,7 +311,10 @@ class NNWarpSimulator(WarpedDynamics):
         """The refiner of steps and static poses (built on first use; its static
         preconditioner is factorized on the first static refinement)."""
         if self._refiner is None:
-            self._refiner = Refiner(self.physics, None, self.linear.factor.solve, self.refine)
+            linear = self.linear  # its step factor, made on a step's first refinement
+            self._refiner = Refiner(
+                self.physics, None, lambda b: linear.factor.solve(b), self.refine
+            )
         return self._refiner
 
     def residual(self, before: State, after: State, forces: np.ndarray) -> Residual:
@@ -720,4 +726,5 @@ def _build(
         material=body.constitutive(),
         damping=setup.stepping.damping,
         repair=repair,
+        factorize=not options.static,
     )

@@ -80,6 +80,10 @@ class BuildOptions:
     repair : repair the inverted elements of NNWarp's static poses (plain and
         substructured) by a local nonlinear solve (`nnwarp.sim.repair`); False: the bare
         warp.
+    static : the simulator is built for static solves (`equilibrium`, a static
+        refinement): NNWarp's, the force-rotated and linear elasticity's step matrix is
+        then factorized on a first step, if one comes, not at construction (0.4 s of a
+        0.8 s build on the dragon; a choice among nets builds one simulator a net).
     """
 
     net: Any | None = None
@@ -91,3 +95,4 @@ class BuildOptions:
     dynamics_fix: str = "auto"
     progress: Callable[[str], None] | None = None
     repair: bool = True
+    static: bool = False
