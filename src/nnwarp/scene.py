@@ -1515,6 +1515,10 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         extra["residual"] = r.nodal
         if "u_linear" in new.aux:
             extra["linear_displacement"] = new.aux["u_linear"]
+        elif isinstance(sim, MultiBodySimulator):  # the bodies' aux are "<i>/u_linear"
+            linear = sim.linear_displacement(new)
+            if linear is not None:
+                extra["linear_displacement"] = linear
         writer.write(new.time, new.u, **extra)
         if out.gif and k % stride == stride - 1:
             kept.append(new.u)

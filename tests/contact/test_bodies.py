@@ -216,6 +216,25 @@ def test_a_two_body_scene_runs_writes_one_series_and_round_trips(tmp_path):
     assert result.pvd.is_file()
 
 
+def test_a_two_body_nnwarp_frame_carries_each_bodys_linear_displacement(tmp_path):
+    """As a single NNWarp body's frames do ("linear_displacement"); they lacked it."""
+    import meshio
+
+    scene = Scene.from_dict(_scene("nnwarp", output={"folder": str(tmp_path), "frames": 3}))
+    result = run_scene(scene, progress=False)
+    frame = meshio.read(sorted(tmp_path.glob("*.vtu"))[-1])
+    built = build_simulator(scene)
+    state = built.simulator.init_state()
+    for _ in range(3):
+        state = built.simulator.step(state, built.forces)
+    linear = frame.point_data["linear_displacement"]
+    parts = built.simulator.split(state)
+    want = np.vstack([s.aux["u_linear"] for s in parts])
+    assert result.frames == 3 and linear.shape == want.shape
+    np.testing.assert_allclose(linear, want, rtol=0, atol=1e-12)
+    assert np.abs(linear - frame.point_data["displacement"]).max() > 0  # not the warp
+
+
 SLAB = Path(__file__).resolve().parents[2] / "examples" / "scenes" / "beam_on_slab.toml"
 
 

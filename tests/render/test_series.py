@@ -42,3 +42,28 @@ def test_errors_name_the_file(written, tmp_path):
         pvd_entries(bad)
     with pytest.raises(ParameterError, match=r"\.png, \.gif or \.mp4"):
         render_series(pvd, tmp_path / "x.jpg")
+
+
+def test_another_displacement_field_is_drawn_at_its_own_pose(tmp_path):
+    """A frame's points are its "displacement" pose: the rest mesh is the points less
+    that field, whichever field is drawn (NNWarp's "linear_displacement" showed the
+    warped pose, 0.023 off on the beam); a series of two bodies' frames is refused."""
+    mesh = box_beam(resolution=(4, 1, 1))
+    writer = FrameWriter(mesh, tmp_path / "run", name="beam")
+    rng = np.random.default_rng(3)
+    warped = [0.05 * rng.standard_normal((mesh.n_nodes, 3)) for _ in range(3)]
+    linear = [0.5 * u for u in warped]
+    for k, (u, a) in enumerate(zip(warped, linear, strict=True)):
+        writer.write(0.1 * k, u, linear_displacement=a)
+    rest, frames, _ = read_series(writer.pvd_path, field="linear_displacement")
+    np.testing.assert_allclose(rest.X, mesh.X, atol=1e-12)
+    for a, shown in zip(linear, frames, strict=True):
+        np.testing.assert_allclose(shown, a, atol=1e-12)
+    one, (shown,), _ = read_series(writer.pvd_path.parent / "beam_00001.vtu", "linear_displacement")
+    np.testing.assert_allclose(one.X + shown, mesh.X + linear[1], atol=1e-12)
+    other = FrameWriter(box_beam(size=(2.0, 1.0, 1.0), resolution=(4, 1, 1)), tmp_path / "run")
+    other.write(0.0, warped[0])
+    pvd = writer.pvd_path.read_text().replace("beam_00002.vtu", "frame_00000.vtu")
+    (tmp_path / "run" / "mixed.pvd").write_text(pvd)
+    with pytest.raises(MeshFileError, match="rest positions .* differ from the first frame"):
+        read_series(tmp_path / "run" / "mixed.pvd")

@@ -92,6 +92,24 @@ def test_nan_at_frame_5_stops_and_keeps_the_written_frames(cube, tmp_path: Path)
     assert not (writer.folder / "run_00005.vtu").exists()
 
 
+def test_the_index_formats_each_frame_once_and_lists_every_frame(cube, tmp_path, monkeypatch):
+    """Every write rewrote the index from all entries, formatting each again: 9 ms a
+    frame at 3,000 frames (quadratic). Each entry is now formatted once, and the index
+    after every write still lists every frame with its time."""
+    from nnwarp.sim import recording
+
+    calls = []
+    quote = recording.quoteattr
+    monkeypatch.setattr(recording, "quoteattr", lambda s: calls.append(s) or quote(s))
+    writer = FrameWriter(cube, tmp_path / "out", name="run")
+    for k in range(30):
+        writer.write(0.5 * k, np.zeros((cube.n_nodes, 3)))
+        assert pvd_files(writer) == [f"run_{i:05d}.vtu" for i in range(k + 1)]
+    assert len(calls) == 30
+    times = [float(d.attrib["timestep"]) for d in ET.parse(writer.pvd_path).iter("DataSet")]
+    assert times == [0.5 * k for k in range(30)]
+
+
 def test_runaway_kinetic_energy_stops_the_run(cube) -> None:
     """Velocity x10 a frame: KE x100, past 1e3 x the initial energy at frame 1."""
     sim = FakeSimulator(cube.n_nodes, growth=10.0)

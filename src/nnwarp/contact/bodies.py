@@ -247,6 +247,19 @@ class MultiBodySimulator:
             aux,
         )
 
+    def linear_displacement(self, state: State) -> np.ndarray | None:
+        """(N,3) the linear displacement the warped bodies warp (their aux "u_linear"),
+        beside the other bodies' own displacement, as a single body's frames carry it
+        ("linear_displacement"); None when no body is warped."""
+        if not any(p.warped for p in self.parts):
+            return None
+        return np.vstack(
+            [
+                s.aux["u_linear"] if p.warped else s.u
+                for p, s in zip(self.parts, self.split(state), strict=True)
+            ]
+        )
+
     # ---------------------------------------------------------------- Simulator
     def init_state(self) -> State:
         self.max_depth, self.contact_steps = 0.0, 0

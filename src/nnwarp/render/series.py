@@ -49,8 +49,24 @@ def pvd_entries(path: str | Path) -> list[tuple[float, Path]]:
     return entries
 
 
+REST_TOLERANCE = 1e-6
+"""How far a frame's rest positions may be from the first frame's, relative to the body's
+size: the float32 a VTU may store (``points - displacement`` of a large pose rounds at
+about 1e-7 of it)."""
+
+
+def _size(X: np.ndarray) -> float:
+    """The largest extent of positions (n,3), 1 for a single point."""
+    return max(float(np.ptp(X, axis=0).max()), 1e-300) if len(X) > 1 else 1.0
+
+
 def read_frame(path: str | Path, field: str = "displacement") -> tuple[TetMesh, np.ndarray]:
     """Rest mesh and displacement (n,3) of one VTU frame.
+
+    The rest positions are the points less their own displacement, the point field
+    "displacement" (`nnwarp.sim.recording.FrameWriter` writes the deformed pose), or less
+    ``field`` in a file without one: drawn from them, another displacement field (such as
+    NNWarp's "linear_displacement") shows its own pose, not the written one's.
 
     Parameters
     ----------
@@ -70,7 +86,12 @@ def read_frame(path: str | Path, field: str = "displacement") -> tuple[TetMesh, 
     points = np.asarray(m.points, dtype=np.float64)
     if u.shape != points.shape:
         raise MeshFileError(path, f"field {field!r} has shape {u.shape}, expected {points.shape}")
-    mesh = TetMesh(points - u, np.concatenate(blocks), name=path.stem)
+    placed = np.asarray(m.point_data.get("displacement", u), dtype=np.float64)
+    if placed.shape != points.shape:
+        raise MeshFileError(
+            path, f"field 'displacement' has shape {placed.shape}, expected {points.shape}"
+        )
+    mesh = TetMesh(points - placed, np.concatenate(blocks), name=path.stem)
     return mesh, u
 
 
@@ -94,6 +115,13 @@ def read_series(
             mesh = m
         elif m.tets.shape != mesh.tets.shape or not np.array_equal(m.tets, mesh.tets):
             raise MeshFileError(vtu, f"its mesh differs from the first frame's ({entries[0][1]})")
+        elif not np.allclose(m.X, mesh.X, rtol=0, atol=REST_TOLERANCE * _size(mesh.X)):
+            moved = float(np.abs(m.X - mesh.X).max())
+            raise MeshFileError(
+                vtu,
+                f"its rest positions (points less 'displacement') differ from the first"
+                f" frame's ({entries[0][1]}) by up to {moved:.3g}: not one body's series",
+            )
         frames.append(u)
         times.append(t)
     assert mesh is not None
