@@ -165,6 +165,28 @@ def test_full_basis_reduced_nnwarp_equals_nnwarp_and_resumes_its_state(beam):
     assert nn.timings["solve"] == pytest.approx(parts)
 
 
+def test_a_full_basis_reduced_run_under_newmark_starts_as_the_full_one(beam):
+    """`run_simulation` starts a Newmark run with its consistent acceleration
+    (`start_state`): the reduced simulators had none (linear) or set the nodal one the
+    modal step never reads (NNWarp), so with every mode kept a run was 4.7 % off the full
+    model after 20 frames."""
+    from nnwarp.sim.run import run_simulation
+
+    mesh, anchors = beam
+    kw = dict(integrator=Newmark(0.02), **KW)
+    lin = LinearSimulator(mesh, anchors, **kw)
+    f = Gravity(density=3.0).nodal_forces(mesh.X, lin.body.node_volume)
+    n_free = lin.assembler.n_free
+    red = ReducedLinearSimulator(LinearSimulator(mesh, anchors, **kw), n_free)
+    a, b = run_simulation(lin, f, 20).state, run_simulation(red, f, 20).state
+    assert rel(b.u, a.u) < 1e-9 and rel(b.acc, a.acc) < 1e-9
+    net = random_net(1)
+    full = NNWarpSimulator(mesh, anchors, net, **kw)
+    nn = ReducedNNWarpSimulator(mesh, anchors, net, n_free, **kw)
+    a, b = run_simulation(full, f, 20).state, run_simulation(nn, f, 20).state
+    assert rel(b.u, a.u) < 1e-9 and rel(b.aux["acc_linear"], a.aux["acc_linear"]) < 1e-9
+
+
 def test_bad_parameters_are_named(beam):
     mesh, anchors = beam
     lin = LinearSimulator(mesh, anchors, **KW)

@@ -359,6 +359,28 @@ class ReducedLinearSimulator:
         q, qd, qdd = (self.project_nodal(x) for x in fields)
         return q, qd, qdd
 
+    def consistent_acceleration(
+        self, q: np.ndarray, q_dot: np.ndarray, g: np.ndarray
+    ) -> np.ndarray:
+        """(r,) q'' = g - D q' - Lambda q of the modal equations at (q, q') (r,) under
+        modal forces g (r,): Newmark's consistent start, the modal form of
+        `LinearSimulator.with_consistent_acceleration`."""
+        return g - self.damping * q_dot - self.eigenvalues * q
+
+    def with_consistent_acceleration(self, state: State, forces: np.ndarray) -> State:
+        """The state with Newmark's consistent start under external forces (n,3)
+        (`nnwarp.sim.run.start_state`): the modal q'' and its nodal acceleration. Without
+        it a run from rest started from q'' = 0, which Newmark's trapezoidal rule never
+        forgets: with every mode kept, 4.7 % off the full linear model after 20 frames."""
+        f = check_forces(forces, self.mesh.n_nodes)
+        if self.force_rotation is not None:
+            f = self.force_rotation(state.u, f)
+        q, q_dot, _ = self.modal_state(state)
+        q_ddot = self.consistent_acceleration(q, q_dot, self.project(f))
+        acc = self.reconstruct(q, q_dot, q_ddot)[2]
+        modal = dict(zip(MODAL_KEYS, (q, q_dot, q_ddot), strict=True))
+        return State(state.u, state.v, acc, state.time, {**(state.aux or {}), **modal})
+
     def project(self, forces: np.ndarray) -> np.ndarray:
         """(r,) modal forces Phi^T f of nodal forces (n,3) (anchored nodes drop out)."""
         return self._basis_t @ forces.reshape(-1)
@@ -504,6 +526,23 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
         """Body at rest (linear state and modal coordinates in aux); resets the guard."""
         s = super().init_state()
         return State(s.u, s.v, s.acc, s.time, {**s.aux, **self.reduced.zero_modal()})
+
+    def with_consistent_acceleration(self, state: State, forces: np.ndarray) -> State:
+        """The state with the modal linear model's Newmark start under its rotated forces
+        (n,3): q'' in aux and its nodal acceleration as the linear and the warped one (the
+        warp's correction adds its second rate, nothing at rest). `WarpedDynamics`' own
+        set the nodal one only, which the modal step never reads."""
+        f = check_forces(forces, self.mesh.n_nodes)
+        lin = self.linear_state(state)
+        red = self.reduced
+        at = State(lin.u, lin.v, lin.acc, state.time, state.aux)
+        q, q_dot, _ = red.modal_state(at, (lin.u, lin.v, lin.acc))
+        q_ddot = red.consistent_acceleration(q, q_dot, red.project(self._rotate_forces(lin.u, f)))
+        acc = red.reconstruct(q, q_dot, q_ddot)[2]
+        acc.flags.writeable = False  # as a stepped state's (`nnwarp.sim.warped_dynamics`)
+        modal = dict(zip(MODAL_KEYS, (q, q_dot, q_ddot), strict=True))
+        aux = {**(state.aux or {}), "acc_linear": acc, **modal}
+        return State(state.u, state.v, acc, state.time, aux)
 
     def step(self, state: State, forces: np.ndarray) -> State:
         """Advance one step under external nodal forces (n,3), unrefined, on at most
