@@ -55,3 +55,44 @@ def test_bad_input_is_refused():
         ContactResponse(["floor"], np.arange(2))
     with pytest.raises(ParameterError, match="node indices"):
         ContactResponse([Plane([0, 0, 0], [0, 1, 0])], np.array([0.5]))
+
+
+def test_a_node_pushed_from_one_collider_into_another_is_pushed_out_again():
+    """One pass left a node between two overlapping spheres 0.14 inside the first; the
+    sweeps end it outside both."""
+    a, b = Sphere([0, 0, 0], 1.0), Sphere([1.5, 0, 0], 1.0)
+    x1 = np.array([[0.75, 0.3, 0.0]])
+    delta, report = ContactResponse([a, b], np.arange(1)).correct(x1, np.zeros((1, 3)))
+    x = x1 + delta
+    assert min(a.signed_distance(x)[0][0], b.signed_distance(x)[0][0]) >= -1e-9
+    assert report.remaining.size == 0 and report.remaining_depth == 0.0
+
+
+@pytest.mark.parametrize("flip", [False, True])
+def test_a_node_no_push_can_free_is_reported_not_left_silently(flip):
+    """A block sunk 2 cm into the floor: its nearest face from a node just inside its
+    side is the one in the floor, so the pushes cycle; the node is reported."""
+    floor = Plane([0, 0, 0], [0, 1, 0])
+    block = Box([1.0, -0.02, -1.0], [2.0, 1.0, 1.0])
+    colliders = [block, floor] if flip else [floor, block]
+    x1 = np.array([[1.1, 0.005, 0.0], [0.5, -0.1, 0.0]])
+    delta, report = ContactResponse(colliders, np.arange(2)).correct(x1, np.zeros((2, 3)))
+    assert report.remaining.tolist() == [0]
+    assert report.remaining_depth == pytest.approx(0.02)
+    np.testing.assert_allclose((x1 + delta)[1], [0.5, 0.0, 0.0])  # the other one is out
+
+
+def test_held_components_are_left_alone():
+    """A roller node (z held) reaches a slanted floor along y alone; one held in y and z
+    cannot leave it along x, and is reported."""
+    floor = Plane([0, 0, 0], [0, 1, 1])
+    held = np.array([[False, False, True], [False, True, True]])
+    x1 = np.array([[0.0, -0.1, 0.0], [1.0, -0.1, 0.0]])
+    response = ContactResponse([floor], np.arange(2), held)
+    delta, report = response.correct(x1, np.zeros((2, 3)))
+    assert delta[0, 2] == 0 and np.all(delta[1] == 0)
+    np.testing.assert_allclose(delta[0], [0.0, 0.1, 0.0], atol=1e-12)
+    assert report.remaining.tolist() == [1]
+    assert report.remaining_depth == pytest.approx(0.1 / np.sqrt(2))
+    with pytest.raises(ParameterError, match=r"held must be \(2,3\) bool"):
+        ContactResponse([floor], np.arange(2), held[:1])

@@ -3,16 +3,19 @@ to rest; NNWarp's linear state follows the correction; full FEM with the same co
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
-from nnwarp.contact.colliders import Plane, Sphere
+from nnwarp.contact.colliders import Box, Plane, Sphere
 from nnwarp.contact.simulator import ContactSimulator, contact_nodes
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.load import load_mesh
 from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import Body, Setup
+from nnwarp.sim.state import State
 
 LENGTH = 6.0  # the generated beam spans x in [-3, 3]
 FLOOR = -1.3
@@ -99,3 +102,45 @@ def test_a_body_inside_a_collider_at_rest_is_refused(setup):
         ContactSimulator(
             build("linear", setup), [Sphere([0, -9, 0], 1), Plane([0, 0, 0], [0, 1, 0])]
         )
+
+
+def test_nodes_held_in_some_components_stay_on_the_floor():
+    """A roller on the back face (z held) sank 2 cm through the floor plane while every
+    other node stayed on it: such nodes were left out of contact."""
+    from nnwarp.mesh.anchors import component_dofs
+
+    mesh, anchors = load_mesh("beam", None, (12, 2, 2))
+    roller = np.setdiff1d(np.flatnonzero(mesh.X[:, 2] < -0.49), anchors)
+    setup = Setup(Body(mesh, anchors, young=2e3, fixed_dofs=component_dofs(roller, "z")))
+    floor = Plane([0, -1.0, 0], [0, 1, 0])
+    sim = ContactSimulator(build("linear", setup), floor)
+    assert np.isin(roller[np.isin(roller, mesh.boundary_nodes)], sim.response.nodes).all()
+    r = run_simulation(sim, setup.forces(), 60)
+    assert sim.contact_steps > 0 and sim.unresolved_steps == 0
+    x = mesh.X + r.state.u
+    assert x[roller, 1].min() >= -1.0 - 1e-12 and x[:, 1].min() >= -1.0 - 1e-12
+    np.testing.assert_array_equal(r.state.u[roller, 2], 0.0)  # held where it slides
+
+
+def test_a_node_left_inside_the_colliders_is_warned_about_once(setup):
+    """Where the sweeps cannot free a node (`ContactReport.remaining`: a block sunk into
+    the floor cycles its pushes, tests/contact/test_response.py), the run says so once
+    and counts the steps."""
+    floor = Plane([0, -1.0, 0], [0, 1, 0])
+    block = Box([-3.6, -1.02, -1.0], [-2.5, -0.6, 1.0])  # sunk 2 cm, under the free end
+    sim = ContactSimulator(build("linear", setup), [floor, block])
+    state = sim.init_state()
+    state = State(state.u, state.v, state.acc, 0.0, dict(state.aux))
+    X = setup.mesh.X
+    end = np.flatnonzero((X[:, 0] < -2.9) & (X[:, 1] < -0.49))  # the free end's bottom edge
+    u = np.zeros_like(X)
+    u[end] = [0.45, -0.495, 0.0]  # just inside the block's side, 5 mm above the floor
+    moved = State(u, np.zeros_like(u), np.zeros_like(u), 0.01, dict(state.aux))
+    sim.sim.step = lambda s, f: moved  # the step that ends there
+    with pytest.warns(UserWarning, match=r"contact left \d+ node\(s\) up to 0.02 inside the"):
+        sim.step(state, setup.forces())
+    assert sim.last.remaining.size == end.size and sim.unresolved_steps == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # counted, not warned again
+        sim.step(state, setup.forces())
+    assert sim.unresolved_steps == 2 and sim.max_remaining == pytest.approx(0.02)

@@ -40,7 +40,7 @@ import numpy as np
 
 from nnwarp.contact.colliders import Collider, as_colliders, check_friction
 from nnwarp.contact.response import ContactResponse
-from nnwarp.contact.simulator import contact_nodes, corrected_state
+from nnwarp.contact.simulator import contact_nodes, corrected_state, held_components
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.residual import Residual
@@ -199,8 +199,10 @@ class MultiBodySimulator:
                 raise ParameterError(f"{name}: time step {integrator.dt} differs from {self.dt}")
             mesh = sim.mesh
             n = mesh.n_nodes
-            free = np.zeros(n, dtype=bool)
-            free[contact_nodes(sim)] = True
+            nodes = contact_nodes(sim)
+            held = held_components(sim, nodes)
+            free = np.zeros(n, dtype=bool)  # the body-body push moves nodes free in x, y, z
+            free[nodes[~held.any(axis=1)]] = True
             interior = np.ones(n, dtype=bool)
             interior[mesh.boundary_nodes] = False
             inv = np.where(free | interior, 1.0 / (rho * mesh.node_volumes), 0.0)
@@ -215,7 +217,7 @@ class MultiBodySimulator:
                     surface,
                     faces,
                     inv,
-                    ContactResponse(colliders, contact_nodes(sim)),
+                    ContactResponse(colliders, nodes, held),
                 )
             )
             start += n

@@ -21,6 +21,7 @@ NNWarp pose can be weighed against it.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -34,20 +35,33 @@ from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.simulator import Simulator
 from nnwarp.sim.state import State
 
-__all__ = ["ContactSimulator", "contact_nodes", "corrected_state"]
+__all__ = ["ContactSimulator", "contact_nodes", "corrected_state", "held_components"]
 
 
-def contact_nodes(sim: Simulator) -> np.ndarray:
-    """(k,) the boundary nodes of the simulator's mesh that are free in x, y and z."""
-    mesh = sim.mesh
-    fixed = np.zeros(mesh.n_nodes, dtype=bool)
+def _body(sim: Simulator) -> Any:
     body = getattr(getattr(sim, "linear", sim), "body", None)
     if body is None:
         raise ParameterError(f"contact needs an anchored-body simulator, got {type(sim).__name__}")
-    fixed[np.asarray(body.anchors, dtype=np.int64)] = True
-    fixed[np.asarray(body.partial_dofs, dtype=np.int64) // 3] = True
+    return body
+
+
+def contact_nodes(sim: Simulator) -> np.ndarray:
+    """(k,) the boundary nodes of the simulator's mesh that are not anchored: free in x,
+    y and z, or held in some components only (a roller, a symmetry plane: those sank
+    through a floor when they were left out, 2 cm in 12 frames on a beam)."""
+    mesh = sim.mesh
+    anchored = np.zeros(mesh.n_nodes, dtype=bool)
+    anchored[np.asarray(_body(sim).anchors, dtype=np.int64)] = True
     nodes = np.asarray(mesh.boundary_nodes, dtype=np.int64)
-    return nodes[~fixed[nodes]]
+    return nodes[~anchored[nodes]]
+
+
+def held_components(sim: Simulator, nodes: np.ndarray) -> np.ndarray:
+    """(k,3) bool: the components of nodes (k,) that the body's constraints hold
+    (``partial_dofs``), which a contact correction leaves alone."""
+    held = np.zeros((sim.mesh.n_nodes, 3), dtype=bool)
+    held.reshape(-1)[np.asarray(_body(sim).partial_dofs, dtype=np.int64)] = True
+    return held[np.asarray(nodes, dtype=np.int64)]
 
 
 def _checked_nodes(nodes: object, mesh: TetMesh) -> np.ndarray:
@@ -80,7 +94,8 @@ class ContactSimulator:
     colliders : static colliders (`nnwarp.contact.colliders`): a list of them, or a
         single collider (taken as a list of one).
     nodes : (k,) the nodes kept outside, integer indices in ``[0, n_nodes - 1]``
-        (negative ones are refused); default `contact_nodes` (the free boundary).
+        (negative ones are refused); default `contact_nodes` (the boundary that is not
+        anchored; a node's held components are left alone, `held_components`).
 
     Raises
     ------
@@ -94,6 +109,9 @@ class ContactSimulator:
     last : the `ContactReport` of the last step.
     max_depth : the deepest penetration removed since `init_state`.
     contact_steps : steps since `init_state` that moved some node.
+    unresolved_steps : steps since `init_state` that left some node inside a collider
+        (`ContactReport.remaining`; the first is warned about).
+    max_remaining : how deep the deepest such node was.
 
     Other attributes (``kinetic_energy``, ``linear``, ``refiner``, ...) are the wrapped
     simulator's.
@@ -114,12 +132,14 @@ class ContactSimulator:
         self.integrator: Integrator = self._integrator_of(sim)
         colliders = as_colliders(colliders)
         nodes = contact_nodes(sim) if nodes is None else _checked_nodes(nodes, sim.mesh)
-        self.response = ContactResponse(colliders, nodes)
+        self.response = ContactResponse(colliders, nodes, held_components(sim, nodes))
         self.X = np.asarray(sim.mesh.X, dtype=np.float64)
         self._check_clear(self.X[self.response.nodes])
         self.last = ContactReport(np.zeros(0, dtype=np.int64), 0.0)
         self.max_depth = 0.0
         self.contact_steps = 0
+        self.unresolved_steps = 0
+        self.max_remaining = 0.0
 
     def _check_clear(self, x: np.ndarray) -> None:
         """Refuse contact nodes (k,3) that lie inside a collider at rest (touching is
@@ -154,6 +174,7 @@ class ContactSimulator:
 
     def init_state(self) -> State:
         self.max_depth, self.contact_steps = 0.0, 0
+        self.unresolved_steps, self.max_remaining = 0, 0.0
         self.last = ContactReport(np.zeros(0, dtype=np.int64), 0.0)
         return self.sim.init_state()
 
@@ -175,11 +196,27 @@ class ContactSimulator:
             slide = new.u - state.u
         delta, report = self.response.correct(self.X + new.u, slide)
         self.last = report
+        if report.remaining.size:
+            self._left_inside(report)
         if not report.active:
             return new
         self.max_depth = max(self.max_depth, report.depth)
         self.contact_steps += 1
         return self._corrected(state, new, delta)
+
+    def _left_inside(self, report: ContactReport) -> None:
+        """Count a step that left contact nodes inside a collider; warn at the first."""
+        self.unresolved_steps += 1
+        self.max_remaining = max(self.max_remaining, report.remaining_depth)
+        if self.unresolved_steps == 1:
+            warnings.warn(
+                f"contact left {report.remaining.size} node(s) up to"
+                f" {report.remaining_depth:.3g} inside the colliders (first node"
+                f" {report.remaining[0]}): caught between colliders that overlap, or held in"
+                " the components that would free them; later steps are counted"
+                " (ContactSimulator.unresolved_steps), not warned",
+                stacklevel=3,
+            )
 
     def _corrected(self, before: State, new: State, delta: np.ndarray) -> State:
         """The state ``new`` with positions moved by delta (n,3), kinematics consistent."""
