@@ -363,8 +363,20 @@ def _data_generate(args: argparse.Namespace) -> int:
             "--workers counts local processes: with --dask-scheduler the cluster's workers"
             " run the fields; give one of them"
         )
+    mesh = args.mesh
+    if mesh != "beam":
+        from nnwarp.mesh.generate import BEAM_KINDS
+        from nnwarp.mesh.load import mesh_file
+
+        if mesh in BEAM_KINDS:  # (passed the input check, then "file not found")
+            raise ParameterError(
+                f"--mesh {mesh}: data generate makes poses of a mesh file or of 'beam' (the"
+                " paper's training beam); the generated beam shapes are for simulate,"
+                " compare and the family (nnwarp.data.family.write_family writes them)"
+            )
+        mesh = mesh_file(mesh)  # a shipped mesh by name, as simulate and compare take it
     config = GenerationConfig(
-        mesh=args.mesh,
+        mesh=mesh,
         anchors=args.anchors,
         poses=args.poses,
         pose=PoseConfig(
@@ -427,7 +439,7 @@ def _train(args: argparse.Namespace) -> int:
     from nnwarp.data.dataset import Dataset
     from nnwarp.data.training import train_dataset  # needs torch: its install hint first
     from nnwarp.errors import ParameterError, TrainingError
-    from nnwarp.nn.checkpoint import checkpoint_path
+    from nnwarp.nn.checkpoint import beside_net, checkpoint_path
     from nnwarp.nn.train import DEFAULT_HIDDEN, TrainConfig
 
     folders = [Path(d).resolve() for d in args.data]
@@ -467,7 +479,7 @@ def _train(args: argparse.Namespace) -> int:
     print(  # the MSE the write gate compares; the standardized one reads ~1 for any net
         f"wrote {args.out} ({mlp.layer_sizes}); validation MSE"
         f" {history['val_mse_physical'][-1]:.3e}{beside}; curves in"
-        f" {Path(args.out).with_suffix('.png')}"
+        f" {beside_net(args.out, '.png')}"
     )
     return 0
 

@@ -99,8 +99,13 @@ class GenerationConfig:
             self.val_fraction + self.test_fraction >= 1
         ):
             raise ParameterError("val_fraction + test_fraction must be in [0, 1)")
-        if self.seed < 0:
-            raise ParameterError(f"seed must be >= 0, got {self.seed}")
+        seed = self.seed
+        if (
+            isinstance(seed, bool)
+            or not isinstance(seed, int | np.integer)
+            or not 0 <= seed < 2**63
+        ):
+            raise ParameterError(f"seed must be >= 0 and an integer below 2**63, got {seed!r}")
         check_poisson_range(self.poisson_range)
         check_circular_fraction(self.circular_fraction)
 
@@ -152,6 +157,9 @@ def split_fields(n_fields: int, seed: int, val: float, test: float) -> dict[str,
     if n_fields >= 3:
         n_val = max(n_val, 1) if val > 0 else 0
         n_test = max(n_test, 1) if test > 0 else 0
+        if n_val + n_test > n_fields - 1:  # at least one field trains (test gives first)
+            n_test = max(n_fields - 1 - n_val, 1 if test > 0 else 0)
+            n_val = min(n_val, n_fields - 1 - n_test)
     elif n_fields == 2:
         n_val, n_test = (1 if val > 0 else 0), (1 if test > 0 and val == 0 else 0)
     return {
@@ -227,6 +235,41 @@ def read_shard(path: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
+MANIFEST_KEYS = {
+    "config": dict,
+    "fields": list,
+    "mesh": dict,
+    "shards": list,
+    "splits": dict,
+    "totals": dict,
+}
+"""The JSON types of a manifest's parts (`Dataset` reads them). "config" and "mesh" must
+be there (the mesh and anchors are found from them); a part that is missing is refused
+where it is read (`Dataset.part`)."""
+
+
+def _check_manifest(path: Path, manifest: dict) -> None:
+    """Raise DatasetError naming ``path`` unless the manifest's parts have the types and
+    shapes `Dataset` reads (a damaged or foreign one gave a KeyError or AttributeError)."""
+    for key, kind in MANIFEST_KEYS.items():
+        if key not in manifest and key not in ("config", "mesh"):
+            continue
+        if not isinstance(manifest.get(key), kind):
+            what = "missing" if key not in manifest else f"a {type(manifest[key]).__name__}"
+            raise DatasetError(
+                f"{path}: its {key!r} is {what}, not a JSON {kind.__name__}: a damaged"
+                " manifest, or not an nnwarp dataset's"
+            )
+    if not isinstance(manifest["config"].get("pose"), dict):
+        raise DatasetError(f"{path}: its config has no 'pose' object: a damaged manifest")
+    for split, ids in manifest.get("splits", {}).items():
+        if not isinstance(ids, list) or not all(isinstance(i, int) for i in ids):
+            raise DatasetError(f"{path}: its {split!r} split is not a list of field numbers")
+    for k, entry in enumerate(manifest.get("shards", [])):
+        if not (isinstance(entry, dict) and {"file", "sha256"} <= set(entry)):
+            raise DatasetError(f"{path}: shard entry #{k + 1} lacks 'file' or 'sha256'")
+
+
 class Dataset:
     """A generated dataset folder, validated against its manifest.
 
@@ -251,17 +294,40 @@ class Dataset:
         raw = path.read_bytes()
         try:
             self.manifest = json.loads(raw)
-        except json.JSONDecodeError as exc:
+        except ValueError as exc:  # bad JSON, or bytes that are not UTF-8
             raise DatasetError(f"{path}: not valid JSON ({exc})") from None
+        if not isinstance(self.manifest, dict):
+            raise DatasetError(f"{path}: not a dataset manifest (a JSON object)")
         if self.manifest.get("format_version") != FORMAT_VERSION:
             raise DatasetError(f"{path}: unsupported format_version")
+        _check_manifest(path, self.manifest)
         self.checksum = sha256_bytes(raw)
         self.verify = verify
         self._cache: dict[str, dict[str, np.ndarray]] = {}
+        self._config = self._read_config(path)
+
+    def _read_config(self, path: Path) -> GenerationConfig:
+        """The manifest's generation configuration, or DatasetError naming the file."""
+        try:
+            return GenerationConfig.from_dict(self.manifest["config"])
+        except (TypeError, KeyError, ValueError) as exc:  # a newer nnwarp's, or damaged
+            raise DatasetError(
+                f"{path}: its configuration is not one this nnwarp reads ({exc}); a dataset"
+                " of another nnwarp version, or a damaged manifest"
+            ) from None
 
     @property
     def config(self) -> GenerationConfig:
-        return GenerationConfig.from_dict(self.manifest["config"])
+        return self._config
+
+    def part(self, key: str) -> object:
+        """The manifest's part ``key`` (a `MANIFEST_KEYS` name), or DatasetError naming
+        the file where it lacks it (a damaged manifest)."""
+        if key not in self.manifest:
+            raise DatasetError(
+                f"{self.folder / 'manifest.json'}: it has no {key!r}: a damaged manifest"
+            )
+        return self.manifest[key]
 
     @property
     def material(self) -> str:
@@ -269,7 +335,7 @@ class Dataset:
 
     def shard(self, name: str) -> dict[str, np.ndarray]:
         if name not in self._cache:
-            entry = next((s for s in self.manifest["shards"] if s["file"] == name), None)
+            entry = next((s for s in self.part("shards") if s["file"] == name), None)
             if entry is None:
                 raise DatasetError(f"{self.folder}: manifest lists no shard {name!r}")
             path = self.folder / name
@@ -284,9 +350,12 @@ class Dataset:
         """(features (N,7), targets (N,3)) of one split, as float64."""
         if split not in SPLITS:
             raise DatasetError(f"unknown split {split!r}; choose from {SPLITS}")
-        fields = np.asarray(self.manifest["splits"][split], dtype=np.int64)
+        splits = self.part("splits")
+        if split not in splits:
+            raise DatasetError(f"{self.folder / 'manifest.json'}: it lists no {split!r} split")
+        fields = np.asarray(splits[split], dtype=np.int64)
         xs, ys = [], []
-        for entry in self.manifest["shards"]:
+        for entry in self.part("shards"):
             s = self.shard(entry["file"])
             keep = np.isin(s["field"], fields)
             xs.append(s["features"][keep])

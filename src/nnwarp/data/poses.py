@@ -52,6 +52,12 @@ LINEAR_POSES = ("lagged", "fixed-point")
 """How each pose's linear displacement a is found (see the module docstring)."""
 
 
+MAX_DISPLACEMENT_CAP = 100.0
+"""The largest ``max_displacement`` a configuration takes: 50 x the paper's 2 (|u| / r on
+the unit-sphere model); an infinite one ran every ramp to the force limit and failed
+naming "force on node 0", not the option."""
+
+
 @dataclass(frozen=True)
 class PoseConfig:
     """How poses are generated for each force field.
@@ -93,10 +99,13 @@ class PoseConfig:
             raise ParameterError(f"young (Young's modulus) must be > 0, got {self.young}")
         if not 0 < self.density < float("inf"):
             raise ParameterError(f"density must be > 0, got {self.density}")
-        if not self.overshoot > 0:
-            raise ParameterError(f"overshoot must be > 0, got {self.overshoot}")
-        if not self.max_displacement > 0:
-            raise ParameterError(f"max_displacement must be > 0, got {self.max_displacement}")
+        if not 0 < self.overshoot < float("inf"):
+            raise ParameterError(f"overshoot must be > 0 and finite, got {self.overshoot}")
+        if not 0 < self.max_displacement <= MAX_DISPLACEMENT_CAP:
+            raise ParameterError(
+                f"max_displacement (--max-displacement) must be in (0, {MAX_DISPLACEMENT_CAP:g}]"
+                f" times the body's bounding radius, got {self.max_displacement}"
+            )
 
     def as_dict(self) -> dict:
         d = asdict(self)

@@ -496,6 +496,14 @@ def generate_dataset(
     cfg_path = folder / "config.json"
     if cfg_path.exists():
         _check_resume(cfg_path, config, checksum)
+    elif any(folder.glob("shard_*")) or (folder / "manifest.json").exists():
+        # (its shards were taken as this run's whatever their configuration: a copy
+        # without config.json resumed under --seed 4 kept seed 3's poses, unsaid)
+        raise DatasetError(
+            f"{folder} holds shards but no config.json, so they cannot be checked against"
+            " this configuration; choose a new --out folder, or delete the shards to start"
+            " afresh"
+        )
     atomic_write_bytes(cfg_path, canonical_json(_resume_record(config, checksum)))
     for stale in stale_temporaries(folder, _OWN_FILES):  # half-written by a killed run
         stale.unlink(missing_ok=True)

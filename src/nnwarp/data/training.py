@@ -8,6 +8,7 @@ sanity gate) and writes it with `nnwarp.nn.netfile.save_net`, its loss curve bes
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -17,7 +18,7 @@ import numpy as np
 from nnwarp.data.dataset import Dataset
 from nnwarp.errors import ParameterError, TrainingError
 from nnwarp.files import prepare_output_file
-from nnwarp.nn.checkpoint import checkpoint_path
+from nnwarp.nn.checkpoint import beside_net, checkpoint_path
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.netfile import save_net
 from nnwarp.nn.train import DEFAULT_HIDDEN, TrainConfig, plot_history, train_mlp
@@ -73,7 +74,7 @@ def train_dataset(
     if not resume:
         checkpoint.unlink(missing_ok=True)
     if plot:
-        prepare_output_file(Path(out).with_suffix(".png"), "--out's loss-curve PNG")
+        prepare_output_file(beside_net(out, ".png"), "--out's loss-curve PNG")
     folders = [folder] if isinstance(folder, str | os.PathLike) else list(folder)
     if not folders:
         raise ParameterError("train: no dataset folder given")
@@ -90,6 +91,7 @@ def train_dataset(
         if d.checksum in seen:  # a copy: its poses would count twice, in both splits
             raise ParameterError(f"{f} holds the same poses as {seen[d.checksum]} (a copy)")
         seen[d.checksum] = f
+    _refuse_shared_fields(folders, datasets)
     if config is None:
         config = TrainConfig(hidden=DEFAULT_HIDDEN.get(material, (16, 16)))
 
@@ -112,14 +114,20 @@ def train_dataset(
         "material": material,
         "poisson_range": [float(ranges[:, 0].min()), float(ranges[:, 1].max())],
         "dataset_checksum": checksums[0] if one else checksums,
-        "dataset_poses": int(sum(d.manifest["totals"]["poses"] for d in datasets)),
+        "dataset_poses": int(sum(d.part("totals").get("poses", 0) for d in datasets)),
         "training_mesh": meshes[0] if one else meshes,
         "output_scaling": "relative",
         "relative_floor": RELATIVE_FLOOR,
     }
     zero = float(np.mean(np.square(y_val)))  # mean over columns and rows, as val_mse
     metadata["zero_val_mse_physical"] = zero
-    mlp, history = train_mlp(x_train, y_train, x_val, y_val, config, metadata, progress, checkpoint)
+    try:
+        mlp, history = train_mlp(
+            x_train, y_train, x_val, y_val, config, metadata, progress, checkpoint
+        )
+    except TrainingError:  # diverged: its last checkpoint would diverge again
+        checkpoint.unlink(missing_ok=True)
+        raise
     val = history["val_mse_physical"][-1]
     if not force and not val < zero:  # NaN fails too
         checkpoint.unlink(missing_ok=True)  # training has ended: nothing to resume
@@ -132,6 +140,27 @@ def train_dataset(
     out = Path(out)
     save_net(out, mlp)
     if plot:
-        plot_history(history, out.with_suffix(".png"))
+        plot_history(history, beside_net(out, ".png"))
     checkpoint.unlink(missing_ok=True)
     return mlp, history
+
+
+def _refuse_shared_fields(folders: list, datasets: list[Dataset]) -> None:
+    """Refuse pooled datasets of one mesh that share a force field: the fields come from
+    the seed alone, the split from the seed and the number of fields, so two datasets of
+    one seed and different ``--poses`` (or ``--steps``) put one field in the validation
+    split of one and the training split of the other (all 1,200 validation rows of a
+    20-pose dataset were training rows of the 40-pose one), and the validation MSE and
+    the write gate measured fitted poses."""
+    owner: dict[tuple[str, str], object] = {}
+    for f, d in zip(folders, datasets, strict=True):
+        mesh = str(d.manifest["mesh"]["sha256"])
+        keys = {(mesh, json.dumps(spec, sort_keys=True)) for spec in d.part("fields")}
+        for key in keys:
+            if key in owner:
+                raise ParameterError(
+                    f"{f} shares force fields with {owner[key]} (the same mesh and seed):"
+                    " their splits differ, so one's validation poses would be the other's"
+                    " training poses; pool datasets generated with different --seed"
+                )
+        owner.update(dict.fromkeys(keys, f))

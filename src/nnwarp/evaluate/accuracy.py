@@ -263,11 +263,9 @@ def heldout_fields(
     out: list[tuple[str, str, FieldSpec]] = []
     if dataset is not None:
         data = Dataset(dataset, verify=False)
-        test = data.manifest["splits"]["test"]
+        test, fields = data.part("splits").get("test", []), data.part("fields")
         for fid in test if n_test is None else test[:n_test]:
-            out.append(
-                ("beam test split", f"field {fid}", FieldSpec(**data.manifest["fields"][fid]))
-            )
+            out.append(("beam test split", f"field {fid}", FieldSpec(**fields[fid])))
     rng = np.random.default_rng(seed)
     fresh = sample_fields(n_fresh + n_flipped, rng, anchor_centroid, circular_fraction=0.0)
     for k, spec in enumerate(fresh):

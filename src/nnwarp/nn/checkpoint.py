@@ -38,16 +38,32 @@ from nnwarp.errors import NetFileError, ParameterError
 from nnwarp.files import atomic_path
 from nnwarp.nn.netfile import read_arrays
 
-__all__ = ["CHECKPOINT_VERSION", "checkpoint_path", "load_checkpoint", "save_checkpoint"]
+__all__ = [
+    "CHECKPOINT_VERSION",
+    "beside_net",
+    "checkpoint_path",
+    "load_checkpoint",
+    "save_checkpoint",
+]
 
 #: Version written by `save_checkpoint`; `load_checkpoint` reads this version only.
 CHECKPOINT_VERSION = 1
 
 
-def checkpoint_path(out: str | os.PathLike[str]) -> Path:
-    """The checkpoint beside a net file: ``net.npz`` -> ``net.checkpoint.npz``."""
+def beside_net(out: str | os.PathLike[str], suffix: str) -> Path:
+    """A file named after a net file: ``net.npz`` -> ``net<suffix>``; a name that does not
+    end in ``.npz`` keeps its whole name (``run.a`` -> ``run.a<suffix>``): replacing any
+    last suffix made ``--out X.png`` write its loss curve over the net, and ``run.a`` and
+    ``run.b`` share one checkpoint, which ``--restart`` on one deleted."""
     out = Path(out)
-    return out.with_name(f"{out.stem}.checkpoint.npz")
+    stem = out.stem if out.suffix.lower() == ".npz" else out.name
+    return out.with_name(stem + suffix)
+
+
+def checkpoint_path(out: str | os.PathLike[str]) -> Path:
+    """The checkpoint beside a net file: ``net.npz`` -> ``net.checkpoint.npz``
+    (`beside_net`)."""
+    return beside_net(out, ".checkpoint.npz")
 
 
 def _key_bytes(key: dict[str, Any]) -> bytes:

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from nnwarp.errors import DatasetError, ParameterError
+from nnwarp.errors import DatasetError, ParameterError, TrainingError
 from nnwarp.files import atomic_path
 from nnwarp.nn.checkpoint import load_checkpoint, save_checkpoint
 from nnwarp.nn.mlp import ACTIVATIONS, MLP
@@ -120,6 +120,13 @@ class TrainConfig:
             raise ParameterError(f"threads must be a positive integer or None, got {self.threads}")
         if not self.std_floor > 0:
             raise ParameterError(f"std_floor must be positive, got {self.std_floor}")
+        seed = self.seed  # torch's generator takes [0, 2**64), -1 was 2**64 - 1's alias
+        if (
+            isinstance(seed, bool)
+            or not isinstance(seed, int | np.integer)
+            or not 0 <= seed < 2**63
+        ):
+            raise ParameterError(f"seed must be >= 0 and an integer below 2**63, got {seed!r}")
 
 
 def _tensor(value: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
@@ -453,6 +460,13 @@ def _fit(
             per_col /= xv.shape[0]
         val_mse = float(per_col.mean())
         val_phys = float((per_col * y_var).mean())
+        if not (np.isfinite(train_mse) and np.isfinite(val_mse)):
+            bar.close()  # (the net's weights were refused later, unsaid why: "W0 holds nan")
+            raise TrainingError(
+                f"training diverged at epoch {epoch}: the training MSE is {train_mse:.3g},"
+                f" the validation MSE {val_mse:.3g}; nothing written (lower the learning"
+                f" rate, {config.lr:g} now)"
+            )
         history["epoch"].append(float(epoch))
         history["train_mse"].append(train_mse)
         history["val_mse"].append(val_mse)
