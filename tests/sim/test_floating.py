@@ -289,3 +289,22 @@ def test_bad_states_and_forces_raise(cube, zero_net):
     other = FreeFloatingSimulator(cube, zero_net, contact_duration=None, **KW)
     with pytest.raises(ParameterError, match="contact_schedule"):
         other.step(state)
+
+
+def test_a_body_falling_from_its_reference_height_is_not_stopped_as_unstable():
+    """Gravity is applied inside the simulator: its work went into no energy budget, and
+    a box centred at the origin (the reference without a ground) read a budget of 1e-15 J
+    and was stopped at frame 0; the same box 2 m up ran. Both run now, and the budget
+    holds the kinetic energy gravity gave."""
+    net = load_shipped_net("neo-hookean")
+    runs = []
+    for centre in [(0.0, 0.0, 0.0), (0.0, 2.0, 0.0)]:
+        mesh = box_beam(size=(0.4, 0.4, 0.4), resolution=(3, 3, 3), center=centre)
+        sim = FreeFloatingSimulator(
+            mesh, net, young=1e5, density=100.0, integrator=ImplicitEuler(0.005)
+        )
+        runs.append(run_simulation(sim, np.zeros((mesh.n_nodes, 3)), 20, displacement_limit=None))
+    low, high = runs
+    assert low.frames == high.frames == 20
+    np.testing.assert_allclose(low.kinetic_energy, high.kinetic_energy, rtol=1e-9)
+    assert low.kinetic_energy[-1] <= low.energy_budget < 2 * low.kinetic_energy[-1] + 1

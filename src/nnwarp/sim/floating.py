@@ -594,6 +594,20 @@ class FreeFloatingSimulator:
         """World kinetic energy ``sum m_i |v_i|^2 / 2`` with the lumped masses, J."""
         return 0.5 * float(self.node_mass @ np.sum(state.v**2, axis=1))
 
+    def internal_work(self, before: State, after: State) -> float:
+        """The work gravity, which this simulator applies itself, did over a step, J:
+        M g . (c1 - c0) of the mass centre's move. `run_simulation`'s energy guard adds it
+        to the budget as it adds the work of the forces passed in: without it a body whose
+        mass centre starts at the reference height (the origin, without a ground: a
+        box_beam) had a budget of 1e-15 J and was stopped as unstable at frame 0. Over a
+        ground it is 0: `potential_energy` is then measured from the ground, so the budget
+        holds at the start all that gravity can give above it."""
+        if self.ground is not None:
+            return 0.0
+        c0 = self.rigid_state(before).position
+        c1 = self.rigid_state(after).position
+        return self.body.mass * float(self.body.gravity @ (c1 - c0))
+
     def potential_energy(self, state: State) -> float:
         """Elastic energy of the linear state plus the gravitational energy
         ``-M g . (c - p_0)``, J, with p_0 the ground's point (the world origin without a

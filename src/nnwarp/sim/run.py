@@ -210,6 +210,9 @@ class BlowUpGuard:
             If the new state is not finite, its kinetic energy runs away, or a node's
             displacement passes the limit; the message names the node and the time.
         """
+        internal = getattr(self.sim, "internal_work", None)  # loads it applies itself
+        if internal is not None:
+            self.budget += abs(float(internal(before, new)))
         fast = self._sums(before, forces, new)
         if fast is not None and fast[0]:  # finite: the limit and the work from the pass
             _, worst, node, work = fast
