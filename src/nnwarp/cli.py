@@ -830,7 +830,8 @@ def _simulate(args: argparse.Namespace) -> int:
             f"[[colliders]]: contact runs with the numpy step only, and --device {args.device}"
             f" runs NNWarp's torch step{on}: drop --device"
         )
-    if "on_residual" in given and scene.method.max_residual is None:
+    # (as [method] on_residual in a scene: "warn", the default, needs no threshold)
+    if given.get("on_residual", "warn") != "warn" and scene.method.max_residual is None:
         raise ParameterError(
             f"--on-residual {given['on_residual']} acts on frames over a threshold: give"
             " --max-residual R (or [method] max_residual in the scene)"
@@ -1393,7 +1394,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--restart",
         action="store_true",
-        help="ignore an interrupted run's <out stem>.checkpoint.npz and start from epoch 1",
+        help="ignore an interrupted run's checkpoint (net.checkpoint.npz beside --out net.npz)"
+        " and start from epoch 1",
     )
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_train)

@@ -538,11 +538,15 @@ def _number(
     d: dict[str, Any], key: str, default: float, where: str, positive: bool = False
 ) -> float:
     v = d.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+    try:  # (an integer past 64 bits failed in np.isfinite with a TypeError traceback)
+        x = float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
+    except OverflowError:
+        x = math.inf
+    if not math.isfinite(x):
         raise ParameterError(f"{where}{key} must be a finite number, got {v!r}")
-    if positive and not v > 0:
+    if positive and not x > 0:
         raise ParameterError(f"{where}{key} must be positive, got {v!r}")
-    return float(v)
+    return x
 
 
 def _vector(v: Any, n: int, where: str, key: str, integer: bool = False) -> tuple:
@@ -700,6 +704,10 @@ def _integrator(d: dict[str, Any], where: str) -> IntegratorSpec:
     )
     if min(spec.rayleigh) < 0:
         raise ParameterError(f"{w}rayleigh must be >= 0, got {list(spec.rayleigh)}")
+    try:  # its range here, not when the scene is built (which named no file or key)
+        Stepping(dt=spec.dt)
+    except ParameterError as exc:
+        raise ParameterError(f"{w}{exc}") from None
     try:
         integrator_by_name(spec.name, spec.dt)
     except ParameterError as exc:
@@ -760,6 +768,11 @@ def _forces(entries: Any, where: str) -> tuple[ForceSpec, ...]:
             if "nodes" not in e and "near" not in e:
                 raise ParameterError(f"{w}point force needs nodes = [...] or near = [x, y, z]")
             if "nodes" in e:
+                if "k" in e:  # (it was dropped without a word)
+                    raise ParameterError(
+                        f"{w}point force: k counts the nodes nearest near = [x, y, z]; with"
+                        " nodes = [...] drop it"
+                    )
                 p["nodes"] = list(_node_list(e["nodes"], w))
             else:
                 p["near"] = list(_vector(e["near"], 3, w, "near"))
@@ -789,7 +802,7 @@ def _constraints(entries: Any, where: str) -> tuple[ConstraintSpec, ...]:
         components = e.get("components", "xyz")
         held = parse_components(components, w)
         shift = e.get("displacement")
-        if shift is not None and "rotation" not in e:
+        if shift is not None:  # (with a rotation too: the dropped part was ignored, unsaid)
             moved = [c for c, v in enumerate(_vector(shift, 3, w, "displacement")) if v != 0.0]
             dropped = [c for c in moved if c not in held]
             if dropped:
@@ -798,17 +811,35 @@ def _constraints(entries: Any, where: str) -> tuple[ConstraintSpec, ...]:
                     f" {components!r} does not hold (add it to components, or drop that"
                     " part of the displacement)"
                 )
+        motion = _motion(e, w)
+        if motion is not None and motion.angle and _rotation_keeps(motion.axis, held):
+            if not any(motion.translation[c] for c in held):
+                raise ParameterError(
+                    f"{w}the rotation about {list(motion.axis)} leaves the held components"
+                    f" {components!r} where they are and the displacement moves none of them:"
+                    " the motion moves nothing (hold the components it turns)"
+                )
         if "where" in e:
             text = _str(e, "where", "", w)
             try:
                 parse_predicate(text)
             except ParameterError as exc:
                 raise ParameterError(f"{w}where: {exc}") from None
-            out.append(ConstraintSpec(where=text, components=components, motion=_motion(e, w)))
+            out.append(ConstraintSpec(where=text, components=components, motion=motion))
         else:
             nodes = _node_list(e["nodes"], w)
-            out.append(ConstraintSpec(nodes=nodes, components=components, motion=_motion(e, w)))
+            out.append(ConstraintSpec(nodes=nodes, components=components, motion=motion))
     return tuple(out)
+
+
+def _rotation_keeps(axis: tuple[float, ...], held: object) -> bool:
+    """Whether a rotation about ``axis`` (3,) leaves every held component (indices 0-2) of
+    every point unchanged: only a rotation about that coordinate axis does, and with two
+    or three components held none does."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    held = list(held)
+    return len(held) == 1 and abs(abs(a[held[0]]) - 1.0) < 1e-12
 
 
 ROTATION_KEYS = ("axis", "degrees", "center")
@@ -977,11 +1008,17 @@ def _scene_mesh(
     m = scene.mesh
     where = f"{scene.source}: " if scene.source is not None else ""
     none = np.zeros(0, dtype=np.int64)
-    if m.path is None and m.generator == ANNULUS:
-        mesh = quarter_annulus(m.radii[0], m.radii[1], m.height, m.resolution, name=ANNULUS)
-        anchors, dofs = none, none
-    elif m.path is None:
-        mesh, anchors, dofs = load_constrained(m.generator, None, m.resolution, m.split)
+    if m.path is None:
+        try:  # (a shape too coarse for its parts was refused naming neither file nor key)
+            if m.generator == ANNULUS:
+                mesh = quarter_annulus(m.radii[0], m.radii[1], m.height, m.resolution, ANNULUS)
+                anchors, dofs = none, none
+            else:
+                mesh, anchors, dofs = load_constrained(m.generator, None, m.resolution, m.split)
+        except ParameterError as exc:
+            raise ParameterError(
+                f"{where}[mesh] generator {m.generator!r}, resolution {list(m.resolution)}: {exc}"
+            ) from None
     else:
         spec = mesh_file(scene.resolve(m.path), m.path)
         if not present(Path(spec)):
@@ -1110,9 +1147,14 @@ def scene_domains(scene: Scene, mesh: TetMesh, anchors: np.ndarray) -> Domains:
 
         return Domains.from_labels(mesh, decompose(mesh, anchors=anchors), anchors)
     if spec == "generator":
+        where = f"{scene.source}: " if scene.source is not None else ""
         if scene.mesh.path is not None:
-            where = f"{scene.source}: " if scene.source is not None else ""
             raise ParameterError(f"{where}[mesh] domains = 'generator' needs a generated beam")
+        if scene.mesh.generator == ANNULUS:  # ("unknown beam kind 'quarter-annulus'")
+            raise ParameterError(
+                f"{where}[mesh] domains = 'generator' needs a beam shape's parts; the"
+                f" {ANNULUS} has none (give a domains file or 'auto')"
+            )
         kind = "box" if scene.mesh.generator == "beam" else scene.mesh.generator
         return Domains.from_labels(mesh, beam_shape_domains(kind, scene.mesh.resolution), anchors)
     return Domains.from_file(mesh, _domains_file(scene), anchors)

@@ -209,7 +209,8 @@ def solve_scene(
         if scene.mesh.domains is not None:
             domains = scene_domains(scene, setup.mesh, setup.anchors)
         nets = candidate_nets(scene.material.model, net)
-        choice = choose_static(setup, forces, nets, domains, progress=progress)
+        workers = scene.mesh.workers  # the substructured candidate's processes
+        choice = choose_static(setup, forces, nets, domains, workers=workers, progress=progress)
         chosen = choice.candidates[choice.name]
         u, converged = choice.u, chosen.converged
         estimate = chosen.estimate if np.isfinite(chosen.estimate) else None

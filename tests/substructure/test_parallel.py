@@ -119,6 +119,27 @@ def test_a_dead_worker_is_a_simulation_error():
         sim.step(state, _gravity(mesh))
 
 
+def test_a_ctrl_c_is_the_parents_not_the_workers():
+    """Ctrl-C reaches the terminal's whole process group: the worker died with a
+    KeyboardInterrupt traceback beside the parent's own clean stop. It ignores SIGINT
+    now, steps on, and goes when the parent closes it."""
+    import os
+    import signal
+    import time
+
+    mesh, anchors, dom = _cut_beam(3)
+    with SubstructuredSimulator(
+        mesh, anchors, dom, load_shipped_net("neo-hookean"), **KW, workers=2
+    ) as sim:
+        state = sim.step(sim.init_state(), _gravity(mesh))
+        process = sim.inner.worker._process
+        os.kill(process.pid, signal.SIGINT)
+        time.sleep(0.5)
+        assert process.poll() is None
+        sim.step(state, _gravity(mesh))
+    assert process.poll() is not None
+
+
 def test_bad_worker_requests():
     mesh, anchors, dom = _cut_beam(3)
     net = load_shipped_net("neo-hookean")

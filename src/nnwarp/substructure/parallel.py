@@ -30,6 +30,7 @@ from __future__ import annotations
 import builtins
 import multiprocessing
 import os
+import signal
 import subprocess
 import sys
 import traceback
@@ -229,6 +230,10 @@ def worker_main() -> None:
     from multiprocessing import resource_tracker
     from multiprocessing.connection import Connection
 
+    # Ctrl-C reaches the terminal's whole process group: the parent owns the interrupt
+    # and closes this worker (`GroupWorker.close`); here it printed a KeyboardInterrupt
+    # traceback beside the parent's "interrupted; finished work is kept".
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     fd, shm_name, n_nodes = sys.argv[1], sys.argv[2], int(sys.argv[3])
     conn = Connection(int(fd))
     try:
