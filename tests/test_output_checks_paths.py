@@ -4,6 +4,7 @@ inside the atomic writers after the computing."""
 
 from __future__ import annotations
 
+import tempfile
 import time
 from pathlib import Path
 
@@ -75,6 +76,24 @@ def test_check_helpers_refuse_wrong_kinds_and_make_nothing(places, tmp_path):
     assert check_output_folder(folder, "--out") == folder
     assert check_output_folder(tmp_path / "n1" / "n2", "--out") == tmp_path / "n1" / "n2"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "o2"]
+
+
+def test_a_place_where_no_file_can_be_made_is_refused_up_front(tmp_path, monkeypatch):
+    """os.access lets root pass where nothing can be written (a path under /proc passed
+    and the run failed at its end); a probe file, made and removed, finds it."""
+    import os
+
+    monkeypatch.setattr(os, "access", lambda *a, **k: True)  # as root
+    monkeypatch.setattr(
+        tempfile, "mkstemp", lambda **k: (_ for _ in ()).throw(OSError(30, "Read-only file system"))
+    )
+    with pytest.raises(ParameterError, match=r"^--json .*: cannot write there \(.*Read-only"):
+        check_output_file(tmp_path / "x.json", "--json")
+    with pytest.raises(ParameterError, match=r"^--out .*: cannot write there"):
+        check_output_folder(tmp_path / "out", "--out")
+    monkeypatch.undo()
+    assert check_output_file(tmp_path / "x.json", "--json") == tmp_path / "x.json"
+    assert list(tmp_path.iterdir()) == []  # the probe is gone
 
 
 def _cases(afile: Path, folder: Path) -> list[tuple[list[str], str]]:

@@ -70,9 +70,10 @@ def _file_above(path: Path) -> Path | None:
 def _check_place(path: Path, name: str, kind: str) -> None:
     """Raise ParameterError when ``path`` cannot become a ``kind`` ("file" or "folder").
 
-    Checks, without making anything: the path is not an existing thing of the other
-    kind, no ancestor is a file, and the nearest existing folder (the path itself for
-    an existing folder) is writable. ``name`` starts each message (e.g. "--json o2").
+    Checks, leaving nothing behind: the path is not an existing thing of the other kind,
+    no ancestor is a file, and the nearest existing folder (the path itself for an
+    existing folder) is writable, by a file made and removed there. ``name`` starts each
+    message (e.g. "--json o2").
     """
     if kind == "file" and path.is_dir():
         raise ParameterError(f"{name}: is a directory; give a file name")
@@ -89,10 +90,16 @@ def _check_place(path: Path, name: str, kind: str) -> None:
         where = next((a for a in path.parents if a.exists()), Path("."))
     if not os.access(where, os.W_OK | os.X_OK):
         raise ParameterError(f"{name}: cannot write there ({where}: permission denied)")
+    try:  # a probe: os.access lets root pass where nothing can be written (/proc, /sys)
+        fd, probe = tempfile.mkstemp(prefix=".nnwarp-probe-", dir=where)
+    except OSError as exc:
+        raise ParameterError(f"{name}: cannot write there ({where}: {exc.strerror})") from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 def check_output_file(path: Path | str, option: str = "output file") -> Path:
-    """Check, before any work and without making anything, that a file can be written
+    """Check, before any work and leaving nothing behind, that a file can be written
     at ``path`` (by `atomic_path`).
 
     Parameters
@@ -118,7 +125,7 @@ def check_output_file(path: Path | str, option: str = "output file") -> Path:
 
 
 def check_output_folder(path: Path | str, option: str = "output folder") -> Path:
-    """Check, before any work and without making anything, that an output folder can be
+    """Check, before any work and leaving nothing behind, that an output folder can be
     made (or used) at ``path``.
 
     Parameters
