@@ -97,3 +97,17 @@ def test_a_huge_gravity_still_has_a_direction() -> None:
     np.testing.assert_allclose(Gravity((0.0, -1e308, 0.0)).unit_direction, [0.0, -1.0, 0.0])
     f = load_forces(Gravity((0.0, -1e30, 0.0), density=1e30), CUBE)  # the bounds are taken
     assert np.isfinite(f).all()
+
+
+def test_a_circular_field_on_a_tiny_body_still_pushes_it():
+    """The on-axis floor is relative to the body's radii: an absolute 1e-12 gave a body
+    1e-13 across no force at all; scaled, the field is the same up to the volumes."""
+    from nnwarp.mesh.generate import box_beam
+
+    big = box_beam(size=(3.0, 1.0, 1.0), resolution=(3, 1, 1))
+    field = CircularField((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))
+    f = field.nodal_forces(big.X, big.node_volumes) / big.node_volumes[:, None]
+    tiny = 1e-13 * big.X
+    g = field.nodal_forces(tiny, big.node_volumes) / big.node_volumes[:, None]
+    np.testing.assert_allclose(g, f, atol=1e-12)
+    assert np.abs(np.linalg.norm(f, axis=1) - 1.0).max() < 1e-12  # no node on the axis

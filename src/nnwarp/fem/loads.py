@@ -127,6 +127,11 @@ class DirectionalField:
         return DirectionalField(tuple(float(c) for c in e), magnitude)
 
 
+ON_AXIS = 1e-12
+"""A node whose distance from a circular field's axis is below this times the largest
+node's is on the axis and gets no force (its direction is round-off)."""
+
+
 @dataclass(frozen=True)
 class CircularField:
     """A body force tangent to concentric circles about an axis.
@@ -165,8 +170,10 @@ class CircularField:
         r = self.radial(X)
         t = np.cross(self.unit_axis[None, :], r)
         norm = np.linalg.norm(r, axis=1)
-        safe = np.where(norm > 1e-12, norm, 1.0)
-        t = np.where((norm > 1e-12)[:, None], t / safe[:, None], 0.0)
+        # on the axis within round-off of the body's radii (an absolute 1e-12 m gave no
+        # force to any node of a body in units where it is under a picometre across)
+        off = norm > ON_AXIS * float(norm.max(initial=0.0))
+        t = np.where(off[:, None], t / np.where(off, norm, 1.0)[:, None], 0.0)
         return _magnitude(self.magnitude) * node_volume[:, None] * t
 
     def scaled(self, magnitude: float) -> CircularField:
