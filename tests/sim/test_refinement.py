@@ -369,3 +369,29 @@ def test_refine_info_times_the_iterations_without_the_callback(beam):
     elapsed = time.perf_counter() - t0
     assert info.iterations == 5
     assert 0.0 < info.seconds < elapsed - 5 * 0.02 + 1e-3
+
+
+def test_a_retried_refinements_estimate_is_not_computed_again(monkeypatch):
+    """`refine_static` measures its pose's refined estimate for the retry; the callers'
+    `static_error_estimate(u, forces, refined=True)` of that pose asked for it again."""
+    from nnwarp.mesh.generate import box_beam
+    from nnwarp.sim.registry import build
+    from nnwarp.sim.setup import Body, Setup
+    from nnwarp.sim.simulator import BuildOptions
+
+    mesh = box_beam((3.0, 1.0, 1.0), (9, 3, 3))
+    end = np.flatnonzero(mesh.X[:, 0] > mesh.X[:, 0].max() - 1e-9)
+    setup = Setup(Body(mesh, end, "neo-hookean", 300.0, 0.3))
+    f = setup.forces()
+    sim = build("nnwarp", setup, BuildOptions(net_dtype="float64", static=True))
+    u0, _ = sim.equilibrium(f)
+    u = sim.refine_static({"warp": u0, **sim.static_starts(f)}, f, 2)
+    calls = []
+    estimate = Refiner.estimate
+    monkeypatch.setattr(Refiner, "estimate", lambda self, *a: calls.append(1) or estimate(self, *a))
+    kept = sim.static_error_estimate(u, f, refined=True)
+    assert not calls
+    fresh = build("nnwarp", setup, BuildOptions(net_dtype="float64", static=True))
+    assert kept == pytest.approx(fresh.static_error_estimate(u, f, refined=True), rel=1e-12)
+    sim.static_error_estimate(u.copy(), f, refined=True)  # another pose: measured
+    assert len(calls) == 2

@@ -247,6 +247,9 @@ class NNWarpSimulator(WarpedDynamics):
         self._refiner: Refiner | None = None
         self._static_solves: dict[float, object] = {}  # shift -> (K + shift lambda_1 M)^-1
         self.last_refine: RefineInfo | None = None
+        # (u, forces, estimate) of the last static refinement's pose, where its retry
+        # measured it (`refine_static`)
+        self._refined_estimate: tuple[np.ndarray, np.ndarray, float] | None = None
 
     def set_field(self, field: ForceField) -> None:
         """Recompute the field-dependent features (potential, digression) for a field."""
@@ -365,6 +368,9 @@ class NNWarpSimulator(WarpedDynamics):
         `ESTIMATE_SHIFT`, or `REFINED_ESTIMATE_SHIFT` where u is a refinement's output
         (``refined``; `refine_static`, or `equilibrium` with ``refine`` active): a refined
         pose's error lies where the shifted preconditioner under-reports it 7 x."""
+        known = self._refined_estimate
+        if refined and known is not None and known[0] is u and known[1] is forces:
+            return known[2]  # the retry measured this very pose (`refine_static`)
         shift = REFINED_ESTIMATE_SHIFT if refined else ESTIMATE_SHIFT
         with one_blas_thread():
             return self.static_preconditioner(shift).estimate(u, forces)
@@ -403,12 +409,16 @@ class NNWarpSimulator(WarpedDynamics):
         25 % 1.6 -> 0.8 %), none farther, 1.18 starts refined a case on average.
         """
         options = self.refine if options is None else RefineOptions.of(options)
+        self._refined_estimate = None
         with one_blas_thread():
             u, info, repair = self._refine_from(starts, forces, options, on_iteration)
             if options.active and options.retry > 0 and len(starts) > 1:
-                u, info, repair = self._retried(
+                u, info, repair, estimate = self._retried(
                     starts, forces, options, on_iteration, u, info, repair
                 )
+                # kept for `static_error_estimate(u, forces, refined=True)` of this pose,
+                # which every caller asks next (it was computed twice)
+                self._refined_estimate = (u, forces, estimate)
         self.last_refine, self.last_repair = info, repair
         return u
 
@@ -421,13 +431,14 @@ class NNWarpSimulator(WarpedDynamics):
         u: np.ndarray,
         info: RefineInfo,
         repair: RepairInfo | None,
-    ) -> tuple[np.ndarray, RefineInfo, RepairInfo | None]:
+    ) -> tuple[np.ndarray, RefineInfo, RepairInfo | None, float]:
         """`refine_static`'s retry (`RefineOptions.retry`) after its first refinement
         (u, info, repair): the same triple for the pose of smallest estimate, its info's
-        counts and seconds summed over every start refined, ``retried`` filled."""
+        counts and seconds summed over every start refined, ``retried`` filled, and that
+        pose's estimate."""
         estimate = self.static_error_estimate(u, forces, refined=True)
         if estimate <= options.retry:
-            return u, info, repair
+            return u, info, repair, estimate
         tried = {info.start: estimate}
         infos = [info]
         best = (estimate, u, info, repair)
@@ -441,12 +452,12 @@ class NNWarpSimulator(WarpedDynamics):
                 best = (tried[name], u, info, repair)
             if tried[name] <= options.retry:
                 break
-        _, u, info, repair = best
+        estimate, u, info, repair = best
         info.iterations = sum(i.iterations for i in infos)
         info.evaluations = sum(i.evaluations for i in infos)
         info.seconds = sum(i.seconds for i in infos)
         info.retried = tried
-        return u, info, repair
+        return u, info, repair, estimate
 
     def _refine_from(
         self,
