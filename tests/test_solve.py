@@ -280,6 +280,12 @@ def test_a_substructured_run_is_checked_and_stopped_by_max_residual(tmp_path: Pa
     scene = Scene.from_toml(tmp_path / "t.toml")
     done = run_scene(scene, progress=False)
     assert len(done.residuals) == done.frames == 4 and min(done.residuals) > 1e-3
+    # how much of it sits at the interfaces, whose kinks full FEM does not have
+    assert 0.05 < done.summary()["residual_interface_share"] <= 1.0
+    from dataclasses import replace
+
+    full_space = run_scene(replace(scene, mesh=replace(scene.mesh, domains=None)), progress=False)
+    assert "residual_interface_share" not in full_space.summary()
     vtu = meshio.read(tmp_path / "out" / "frame_00003.vtu")
     assert vtu.point_data["residual"].shape == (len(vtu.points),)
     stop = scene.with_overrides(max_residual=1e-3, on_residual="stop")

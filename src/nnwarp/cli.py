@@ -862,6 +862,12 @@ def _simulate(args: argparse.Namespace) -> int:
                 else ""
             )
         )
+        share = figures.get("residual_interface_share")
+        if share is not None:  # (a large, growing residual went unexplained)
+            print(
+                f"  substructured: {100 * share:.0f} % of that frame's squared residual lies"
+                " at the domains' interfaces, whose kinks full FEM does not have (docs/scenes.md)"
+            )
     _simulate_outputs(result, args.export, scene.output.frames)
     _write_json(args.json, figures)
     if result.stopped:

@@ -78,7 +78,7 @@ from nnwarp.sim.setup import Body, Setup, Stepping
 from nnwarp.sim.simulator import BuildOptions, Simulator
 from nnwarp.sim.state import State
 from nnwarp.substructure.domains import Domains
-from nnwarp.substructure.simulate import build_substructured
+from nnwarp.substructure.simulate import SubstructuredSimulator, build_substructured
 
 METHOD_NAMES = tuple(METHODS)
 """The built-in simulators; a scene runs every method of `nnwarp.sim.registry.METHODS`."""
@@ -1433,6 +1433,10 @@ class SceneResult:
     over_threshold : frames whose residual exceeded ``[method] max_residual`` (before
         any refinement).
     colliders : the scene's static colliders (for exports, `nnwarp.render.export`).
+    interface_share : for a substructured run, the share of its largest frame's squared
+        nodal residual at the domains' interface nodes: the domains' kinks there are
+        strain full FEM does not have, so its residual reads larger than full-space
+        NNWarp's at the same error (None for other runs).
     """
 
     pvd: Path
@@ -1444,6 +1448,7 @@ class SceneResult:
     inverted: list[int] = field(default_factory=list)
     over_threshold: int = 0
     colliders: tuple[Collider, ...] = ()
+    interface_share: float | None = None
 
     def summary(self) -> dict[str, Any]:
         """The run's figures, for JSON and the command line."""
@@ -1464,6 +1469,8 @@ class SceneResult:
                 residuals=[float(r) for r in self.residuals],
                 inverted=[int(i) for i in self.inverted],
             )
+        if self.interface_share is not None:
+            out["residual_interface_share"] = self.interface_share
         return out
 
 
@@ -1520,6 +1527,12 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     residuals: list[float] = []
     inverted: list[int] = []
     over = 0
+    # a substructured run: the share of its worst frame's squared residual at the
+    # domains' interfaces (their kinks are strain full FEM does not have)
+    interface = None
+    if isinstance(sim, SubstructuredSimulator):
+        interface = np.unique(np.concatenate(sim.domains.interfaces))
+    shares: list[float] = []
     fallback = RefineOptions(iterations=max(method.refine, 10))
     bar = tqdm(total=out.frames, desc=f"{method.name} {mesh.name}", disable=not progress)
 
@@ -1555,6 +1568,9 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         residuals.append(r.relative)
         inverted.append(r.inverted)
         extra["residual"] = r.nodal
+        if interface is not None:
+            total = float(np.sum(r.nodal**2))
+            shares.append(float(np.sum(r.nodal[interface] ** 2)) / total if total > 0 else 0.0)
         if "u_linear" in new.aux:
             extra["linear_displacement"] = new.aux["u_linear"]
         elif isinstance(sim, MultiBodySimulator):  # the bodies' aux are "<i>/u_linear"
@@ -1614,6 +1630,7 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         inverted,
         over,
         tuple(getattr(sim, "colliders", ())),
+        shares[int(np.argmax(residuals))] if shares else None,
     )
     if interrupted is not None:  # the interrupt goes on, with the figures of what was done
         interrupted.scene_result = result
