@@ -230,16 +230,21 @@ class CompareConfig:
         return Setup(body, stepping, (self.field(),))
 
     def options(
-        self, net: object | None = None, progress: Callable[[str], None] | None = None
+        self,
+        net: object | None = None,
+        progress: Callable[[str], None] | None = None,
+        static: bool = False,
     ) -> BuildOptions:
         """The builders' options: NNWarp's net, its precision, refinement and dynamics fix,
-        and where full FEM's static Newton solve reports its steps."""
+        where full FEM's static Newton solve reports its steps, and whether the simulator
+        only solves static problems (`BuildOptions.static`: no step matrix factorized)."""
         return BuildOptions(
             net=net,
             net_dtype=self.net_dtype,
             refine=self.refine,
             dynamics_fix=self.dynamics_fix,
             progress=progress,
+            static=static,
         )
 
 
@@ -280,6 +285,7 @@ def build_simulator(
     config: CompareConfig,
     net: object | None = None,
     progress: Callable[[str], None] | None = None,
+    static: bool = False,
 ) -> Simulator:
     """One method's simulator under the comparison's set-up (`nnwarp.sim.registry.build`).
 
@@ -291,6 +297,7 @@ def build_simulator(
     net : NNWarp's network (default the shipped net of ``config.material``).
     progress : called with a line per load step and Newton iteration of full FEM's (and
         co-rotational FEM's) static solve.
+    static : it is built for static solves only (`BuildOptions.static`).
     """
     setup = config.setup(mesh, anchors)
     if method == SUBSTRUCTURED:
@@ -300,7 +307,7 @@ def build_simulator(
             setup = Setup(setup.body, SETTLE, setup.loads)
         domains = comparison_domains(mesh, anchors, config.domains, config.workers)
         return build_substructured(setup, config.options(net), domains, config.workers)
-    return build(method, setup, config.options(net, progress))
+    return build(method, setup, config.options(net, progress, static))
 
 
 def simulate(

@@ -269,9 +269,8 @@ def run_case(
             which = family_net if method == "family" else net
             if method == "family" and which is None:
                 which = load_shipped_net(FAMILY_NET)
-            sim = build_simulator(
-                "rotated" if method == "rotated" else "nnwarp", mesh, anchors, config, which
-            )
+            name = "rotated" if method == "rotated" else "nnwarp"
+            sim = build_simulator(name, mesh, anchors, config, which, static=True)
             sim.set_field(field)
             u, a, info = sim.quasi_static(forces)
             extra = {"converged": bool(info["converged"]), "potential": potential(u)}
@@ -292,7 +291,7 @@ def run_case(
             extra = {"pick": pick, "pick_by_potential": by_energy}
         elif method == "refined":
             if not warped:
-                sim = build_simulator("nnwarp", mesh, anchors, config, net)
+                sim = build_simulator("nnwarp", mesh, anchors, config, net, static=True)
                 sim.set_field(field)
                 warped["nnwarp"] = (sim, *sim.quasi_static(forces)[:2])
             sim, _, a = next(iter(warped.values()))
@@ -327,7 +326,7 @@ def run_case(
             if warped:  # a candidate of the chosen row and a start of the refined one
                 warped[method] = (next(iter(warped.values()))[0], u, None)
         else:
-            sim = build_simulator(method, mesh, anchors, config, net)
+            sim = build_simulator(method, mesh, anchors, config, net, static=True)
             try:
                 u, _ = sim.equilibrium(forces)
             except (ConvergenceError, NNWarpError) as exc:
@@ -346,7 +345,7 @@ def run_case(
     # The error estimate of every pose, by one warped simulator's refiner (it depends on
     # the mesh, anchors and material only; built here when no warped row ran).
     if estimator is None:
-        estimator = build_simulator("nnwarp", mesh, anchors, config, net)
+        estimator = build_simulator("nnwarp", mesh, anchors, config, net, static=True)
     for method, r in row["methods"].items():
         if "failed" not in r and "estimate" not in r:
             u = row["poses"][method]
