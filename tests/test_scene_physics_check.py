@@ -241,3 +241,28 @@ def test_a_frame_refined_for_its_residual_moves_as_its_integrator_says(tmp_path)
     u_full = meshio.read(tmp_path / "f" / "full" / last).point_data["displacement"]
     u_ref = meshio.read(tmp_path / "m" / last).point_data["displacement"]
     assert np.linalg.norm(u_ref - u_full) / np.linalg.norm(u_full) < 1e-4
+
+
+def test_a_residual_at_the_materials_round_off_is_said_so_and_not_acted_on(tmp_path, capsys):
+    """A linear beam at E = 1e20 under gravity read a relative residual of 3.8e3 at every
+    frame, the round-off of its Neo-Hookean forces (their floor is eps (mu + lam) over a
+    load of 1): it was warned or stopped as far from equilibrium. The floor is reported,
+    and such frames are not acted on; a real run's floor is far below its residual."""
+    stiff = Scene.from_dict(
+        {
+            "mesh": {"generator": "beam", "resolution": [8, 2, 2]},
+            "material": {"young": 1e20},
+            "method": {"name": "linear", "max_residual": 0.1, "on_residual": "stop"},
+            "output": {"folder": str(tmp_path / "stiff"), "frames": 3},
+        }
+    )
+    done = run_scene(stiff, progress=False)
+    figures = done.summary()
+    assert done.stopped is None and done.frames == 3 and done.over_threshold == 0
+    assert not figures["residual_resolved"] and min(done.residuals) > 0.1
+    assert figures["residual_max"] < 10 * figures["residual_floor"]
+    normal = run_scene(scene(tmp_path / "n"), progress=False).summary()
+    assert normal["residual_resolved"] and normal["residual_floor"] < 1e-6 * normal["residual_max"]
+    assert main(["simulate", "--mesh", "beam", "--young", "1e20", "--method", "linear",
+                 "--frames", "2", "--out", str(tmp_path / "cli"), "--quiet"]) == 0  # fmt: skip
+    assert "round-off of the material's internal forces" in capsys.readouterr().out

@@ -862,6 +862,12 @@ def _simulate(args: argparse.Namespace) -> int:
                 else ""
             )
         )
+        if not figures["residual_resolved"]:  # (E = 1e20 under gravity read 3.8e3)
+            print(
+                "  these are the round-off of the material's internal forces (floor"
+                f" {figures['residual_floor']:.3g}): the load is too small beside the"
+                " stiffness for the check to tell anything of the poses"
+            )
         share = figures.get("residual_interface_share")
         if share is not None:  # (a large, growing residual went unexplained)
             print(
@@ -923,6 +929,12 @@ def _solve(args: argparse.Namespace) -> int:
         f" (|r| {figures['residual_norm']:.3g}, largest nodal {figures['residual_max_node']:.3g});"
         f" elements with J < 0.1: {figures['inverted']}, min J {figures['min_j']:.4g}"
     )
+    if not figures["residual_resolved"]:
+        print(
+            "  that is the round-off of the material's internal forces (floor"
+            f" {figures['residual_floor']:.3g}): the load is too small beside the stiffness"
+            " for the check to tell anything of the pose"
+        )
     if result.estimate is not None:
         print(
             f"error estimate: {result.estimate:.3g} (relative to the displacement, without a"

@@ -72,7 +72,7 @@ from nnwarp.sim.prescribed import Motion, Prescribed
 from nnwarp.sim.recording import FrameWriter
 from nnwarp.sim.refine import RefineOptions
 from nnwarp.sim.registry import METHODS, build, parse_methods
-from nnwarp.sim.residual import setup_check
+from nnwarp.sim.residual import RESOLVED, setup_check
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import Body, Setup, Stepping
 from nnwarp.sim.simulator import BuildOptions, Simulator
@@ -1437,6 +1437,9 @@ class SceneResult:
         nodal residual at the domains' interface nodes: the domains' kinks there are
         strain full FEM does not have, so its residual reads larger than full-space
         NNWarp's at the same error (None for other runs).
+    residual_floor : the largest relative residual the material's round-off alone leaves
+        in a frame (`nnwarp.sim.residual.Residual.floor`); residuals near it say nothing
+        of the poses, and are not acted on by ``max_residual``.
     """
 
     pvd: Path
@@ -1449,6 +1452,7 @@ class SceneResult:
     over_threshold: int = 0
     colliders: tuple[Collider, ...] = ()
     interface_share: float | None = None
+    residual_floor: float = 0.0
 
     def summary(self) -> dict[str, Any]:
         """The run's figures, for JSON and the command line."""
@@ -1469,6 +1473,8 @@ class SceneResult:
                 residuals=[float(r) for r in self.residuals],
                 inverted=[int(i) for i in self.inverted],
             )
+            out["residual_floor"] = self.residual_floor
+            out["residual_resolved"] = out["residual_max"] > RESOLVED * self.residual_floor
         if self.interface_share is not None:
             out["residual_interface_share"] = self.interface_share
         return out
@@ -1533,6 +1539,7 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     if isinstance(sim, SubstructuredSimulator):
         interface = np.unique(np.concatenate(sim.domains.interfaces))
     shares: list[float] = []
+    floors: list[float] = []
     fallback = RefineOptions(iterations=max(method.refine, 10))
     bar = tqdm(total=out.frames, desc=f"{method.name} {mesh.name}", disable=not progress)
 
@@ -1542,7 +1549,9 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         # contact nodes carry the contact forces, which the check does not model
         contact = {"exclude": sim.last.nodes} if isinstance(sim, ContactSimulator) else {}
         r = check.step(before, new.u, forces, **contact)
-        if method.max_residual is not None and r.relative > method.max_residual:
+        floors.append(r.floor)
+        # (a residual at the material's round-off says nothing of the pose: not acted on)
+        if method.max_residual is not None and r.relative > method.max_residual and r.resolved:
             over += 1
             if method.on_residual == "stop":
                 raise SimulationError(  # (its message starts with "frame k:")
@@ -1631,6 +1640,7 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         over,
         tuple(getattr(sim, "colliders", ())),
         shares[int(np.argmax(residuals))] if shares else None,
+        max(floors, default=0.0),
     )
     if interrupted is not None:  # the interrupt goes on, with the figures of what was done
         interrupted.scene_result = result

@@ -317,10 +317,11 @@ def _warn_if_far(
 ) -> None:
     """Warn where a pose is likely far from the material's equilibrium: an NNWarp pose
     whose error estimate is above `ESTIMATE_WARNING` or that has elements with J < 0.1,
-    and any pose whose relative residual exceeds the scene's ``[method] max_residual``;
+    and any pose whose relative residual exceeds the scene's ``[method] max_residual``
+    (and its round-off floor, `nnwarp.sim.residual.Residual.resolved`);
     ``refined``: the refinement iterations the pose has had (the cure named is then more
     of them)."""
-    if max_residual is not None and residual.relative > max_residual:
+    if max_residual is not None and residual.relative > max_residual and residual.resolved:
         warnings.warn(
             f"{where}the pose's relative residual {residual.relative:.3g} exceeds [method]"
             f" max_residual = {max_residual:g}",

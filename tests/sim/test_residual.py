@@ -157,7 +157,14 @@ def test_nnwarp_reports_its_residual_against_its_material(beam):
     assert r.norm == pytest.approx(np.linalg.norm(want), rel=1e-9)
     assert r.relative == pytest.approx(np.linalg.norm(want) / np.linalg.norm(asm.restrict(f)))
     assert r.relative > 1e-3
-    assert set(r.as_dict()) == {"relative_residual", "residual_norm", "inverted", "min_j"}
+    assert set(r.as_dict()) == {
+        "relative_residual",
+        "residual_norm",
+        "inverted",
+        "min_j",
+        "residual_floor",
+        "residual_resolved",
+    }
 
 
 def test_bad_input_is_refused(beam):

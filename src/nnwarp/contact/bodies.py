@@ -421,6 +421,7 @@ class MultiBodyCheck:
             parts.append(c.step(s, u[p.rows], forces[p.rows]))
         norm = float(np.sqrt(sum(r.norm**2 for r in parts)))
         scale = float(np.sqrt(sum(r.scale**2 for r in parts)))
+        round_off = float(np.sqrt(sum((r.floor * r.scale) ** 2 for r in parts)))
         return Residual(
             norm / scale if scale > 0 else 0.0,
             norm,
@@ -428,4 +429,5 @@ class MultiBodyCheck:
             np.concatenate([r.nodal for r in parts]),
             int(sum(r.inverted for r in parts)),
             float(min(r.min_j for r in parts)),
+            round_off / scale if scale > 0 else 0.0,
         )

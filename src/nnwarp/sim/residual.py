@@ -42,10 +42,14 @@ from nnwarp.sim.setup import DAMPING, Setup, check_damping
 from nnwarp.sim.state import State
 from nnwarp.sim.warped_dynamics import WarpedDynamics
 
-__all__ = ["INVERSION_J", "PhysicsCheck", "Residual", "physics_check"]
+__all__ = ["INVERSION_J", "RESOLVED", "PhysicsCheck", "Residual", "physics_check"]
 
 INVERSION_J = 0.1
 """Elements with det F below this are counted as inverted (or nearly inverted)."""
+
+RESOLVED = 10.0
+"""A residual is resolved when it is above this many times its round-off floor
+(`Residual.floor`)."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,10 @@ class Residual:
     nodal : (n,) |r_i| per node (zero at anchors).
     inverted : number of elements with det F < `INVERSION_J`.
     min_j : the smallest det F.
+    floor : the relative residual the material's round-off alone leaves
+        (`ElasticBody.force_round_off` / scale): a residual near it says nothing of the
+        pose (a load far too small for the stiffness: a linear beam at E = 1e20 under
+        gravity read 3.8e3 at every frame).
     """
 
     relative: float
@@ -68,6 +76,12 @@ class Residual:
     nodal: np.ndarray
     inverted: int
     min_j: float
+    floor: float = 0.0
+
+    @property
+    def resolved(self) -> bool:
+        """Whether the residual is above its round-off floor (`RESOLVED` x ``floor``)."""
+        return self.relative > RESOLVED * self.floor
 
     def as_dict(self) -> dict[str, float | int]:
         """The scalars, for JSON."""
@@ -76,6 +90,8 @@ class Residual:
             "residual_norm": self.norm,
             "inverted": self.inverted,
             "min_j": self.min_j,
+            "residual_floor": self.floor,
+            "residual_resolved": self.resolved,
         }
 
 
@@ -181,6 +197,7 @@ class PhysicsCheck:
             nodal=nodal,
             inverted=int(np.count_nonzero(J < INVERSION_J)),
             min_j=float(J.min()) if len(J) else 1.0,
+            floor=self.body.force_round_off / scale if scale > 0.0 else 0.0,
         )
 
     def static(self, u: np.ndarray, forces: np.ndarray) -> Residual:
