@@ -245,8 +245,14 @@ def test_the_rotated_load_is_reused_only_for_the_same_pose_and_forces(small_box)
     a = 0.05 * rng.standard_normal(mesh.X.shape)
     f = rng.standard_normal(mesh.X.shape)
     direct = rotate_by_curl(sim.frame.curl(a), f, transpose=True)
+    writable = sim._rotate_forces(a, f)
+    np.testing.assert_allclose(writable, direct, rtol=1e-12, atol=1e-14)
+    assert sim._rotate_forces(a, f.copy()) is not writable  # an array one may edit: anew
+    a *= -1.0  # (reused, the rotation was 6 % off)
+    flipped = rotate_by_curl(sim.frame.curl(a), f, transpose=True)
+    np.testing.assert_allclose(sim._rotate_forces(a, f), flipped, rtol=1e-12, atol=1e-14)
+    a.flags.writeable = False  # a stepped state's array: the cache keys on it
     first = sim._rotate_forces(a, f)
-    np.testing.assert_allclose(first, direct, rtol=1e-12, atol=1e-14)
     assert sim._rotate_forces(a, f.copy()) is first  # same pose, equal forces: reused
     assert not first.flags.writeable
     g = f + 1.0

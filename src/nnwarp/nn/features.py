@@ -356,8 +356,11 @@ def alignment_rotations(a: np.ndarray, w: np.ndarray, tol: float = ZERO_TOL) -> 
     lost = ~(use_a | use_w)
     if lost.any():
         d[lost] = (0.0, 1.0, 0.0)
-    # Component of w perpendicular to d; its length equals that of R1 w's xz part.
+    # Component of w perpendicular to d; its length equals that of R1 w's xz part. Taken
+    # twice (Gram-Schmidt's "twice is enough"): once, a w nearly along d left w_perp off
+    # perpendicular by eps |w| / |w_perp|, and Q off orthonormal by up to 1.5e-4.
     w_perp = w - np.einsum("ni,ni->n", w, d)[:, None] * d
+    w_perp -= np.einsum("ni,ni->n", w_perp, d)[:, None] * d
     r = np.sqrt(np.einsum("ni,ni->n", w_perp, w_perp))
     turn = r > tol * np.maximum(nw, 1.0)
     # Where w has a perpendicular part, Q is the proper rotation with Q d = +y and

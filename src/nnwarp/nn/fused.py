@@ -371,6 +371,8 @@ def _warp_block(
             lost = True
         wd = w0 * d0 + w1 * d1 + w2 * d2
         p0, p1, p2 = w0 - wd * d0, w1 - wd * d1, w2 - wd * d2
+        wd = p0 * d0 + p1 * d1 + p2 * d2  # twice, as `alignment_rotations`
+        p0, p1, p2 = p0 - wd * d0, p1 - wd * d1, p2 - wd * d2
         rr = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
         Q = Qb[b]
         if rr > tol * max(nw, 1.0):

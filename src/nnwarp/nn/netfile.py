@@ -321,6 +321,10 @@ def load_net(
             f"metadata says hidden layers {metadata['hidden']} but the weights have "
             f"{list(mlp.hidden)}",
         )
+    try:
+        coverage(metadata, mlp.n_inputs)
+    except ParameterError as exc:
+        raise NetFileError(path, str(exc)) from None
     if require_metadata:
         absent = [key for key in METADATA_KEYS if key not in metadata]
         if absent:
@@ -337,3 +341,37 @@ def load_net(
                 f"network is for material {material!r}, not {expect_material!r}",
             )
     return mlp
+
+
+def coverage(metadata: dict[str, Any], n_inputs: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(feature_min, feature_max), each (n_inputs,), the range of the inputs a net was
+    trained on (its metadata's; the coverage guard clamps to it), or None when the
+    metadata has neither.
+
+    Raises
+    ------
+    ParameterError
+        When only one is there, or they are not n_inputs finite numbers each with
+        min <= max (a malformed one loaded, then failed in numpy naming no key).
+    """
+    has = [k in metadata for k in ("feature_min", "feature_max")]
+    if not any(has):
+        return None
+    if not all(has):
+        return _bad_coverage("it has one of feature_min and feature_max only")
+    try:
+        lo = np.asarray(metadata["feature_min"], dtype=np.float64)
+        hi = np.asarray(metadata["feature_max"], dtype=np.float64)
+    except (TypeError, ValueError):
+        return _bad_coverage("they are not lists of numbers")
+    if lo.shape != (n_inputs,) or hi.shape != (n_inputs,):
+        return _bad_coverage(f"they have shapes {lo.shape} and {hi.shape}, not ({n_inputs},)")
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()) or np.any(lo > hi):
+        return _bad_coverage("they are not finite with feature_min <= feature_max")
+    return lo, hi
+
+
+def _bad_coverage(why: str) -> None:
+    raise ParameterError(
+        f"the net's metadata feature_min / feature_max (the inputs' training range): {why}"
+    )

@@ -67,14 +67,15 @@ class WarpFrame:
     Parameters
     ----------
     mesh : rest mesh.
-    anchors : (k,) anchored node indices.
+    anchors : (k,) anchored node indices, or an (n,) boolean mask of them (as
+        `MeshFeatureCache` takes; cast to int64 it was nodes 0 and 1).
     """
 
     def __init__(self, mesh: TetMesh, anchors: np.ndarray) -> None:
         self.mesh = mesh
-        self.anchors = np.asarray(anchors, dtype=np.int64)
+        self.cache = MeshFeatureCache.from_mesh(mesh, anchors)  # checks them
+        self.anchors = self.cache.anchors  # sorted, unique
         self.gradient = GradientOperator.from_mesh(mesh)
-        self.cache = MeshFeatureCache.from_mesh(mesh, self.anchors)
         self.radius = float(mesh.bounding_sphere[1])
 
     def curl(self, a: np.ndarray) -> np.ndarray:

@@ -296,6 +296,7 @@ def alignment_rotations_torch(a: Any, w: Any, tol: float = ZERO_TOL) -> Any:
         torch.where(use_w[:, None], w / torch.where(use_w, nw, one)[:, None], e_y),
     )
     w_perp = w - (w * d).sum(dim=1)[:, None] * d
+    w_perp = w_perp - (w_perp * d).sum(dim=1)[:, None] * d  # twice (`alignment_rotations`)
     r = _norm(w_perp)
     turn = r > tol * torch.clamp(nw, min=1.0)
     e0 = w_perp / (-torch.where(turn, r, one))[:, None]
@@ -460,7 +461,7 @@ class TorchNNWarpSimulator:
     ParameterError
         When torch or cholespy is missing, or the device does not exist (e.g. "cuda" with
         no visible GPU), or ``sim`` is not an `NNWarpSimulator`, or it carries a dynamics
-        fix (module docstring).
+        fix (module docstring), prescribed displacements or ``refine``.
     """
 
     def __init__(self, sim: NNWarpSimulator, device: str | Any = "cpu") -> None:
@@ -472,6 +473,17 @@ class TorchNNWarpSimulator:
         if fix is not None and fix.active:  # the torch step would silently drop it
             raise ParameterError(
                 f"dynamics_fix={fix.name!r} runs on the CPU only; the torch step has no fix"
+            )
+        # (both were dropped: a twisted end never moved, 96 % off; refine=3 stepped unrefined)
+        if sim.linear.prescribed is not None:
+            raise ParameterError(
+                "the torch step does not move prescribed displacements; run NNWarp on the"
+                " CPU (device 'cpu' without torch) for a moving support"
+            )
+        if sim.refine.active:
+            raise ParameterError(
+                "the torch step is not refined (refine was given); refine on the CPU, or"
+                " drop refine"
             )
         self.device = resolve_device(device)
         try:
@@ -600,12 +612,10 @@ class TorchNNWarpSimulator:
 
     def init_state(self) -> State:
         """Body at rest; also starts a new run of the coverage guard's counters."""
-        state = self.sim.init_state()
-        f = len(self._free)
-        z = torch.zeros(f, dtype=torch.float64, device=self.device)
-        w = torch.zeros((self._n, 3), dtype=torch.float64, device=self.device)
-        self._last = (state, _DeviceState(z, z.clone(), z.clone(), w))
-        return state
+        # (its device zeros were kept for this state, so an in-place fill of its aux,
+        # a start elsewhere, was ignored: the step 99 % off; it is uploaded at the step)
+        self._last = None
+        return self.sim.init_state()
 
     def _sync(self) -> None:
         if self.device.type == "cuda":

@@ -568,6 +568,7 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
         t3 = time.perf_counter()
         a, va, acca = red.reconstruct(*q1)
         t4 = time.perf_counter()
+        a.flags.writeable = False  # before the warp: its caches key on this array
         u = self.warp_under(a, f)  # also the next step's rotation, in the warp's pass
         t5 = time.perf_counter()
         parts = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)

@@ -86,7 +86,8 @@ class WarpedDynamics:
     def init_state(self) -> State:
         """Body at rest, with the linear state in aux (arrays of their own). ``u`` and
         ``v`` are read-only: the step starts from the linear state in aux, so an edit of
-        them would be ignored (to start elsewhere, make a `State` whose aux holds it)."""
+        them would be ignored (to start elsewhere, fill aux, or make a `State` whose aux
+        holds it; a writable array keys no cache, so an edit made after a step is seen)."""
         z = np.zeros((self.mesh.n_nodes, 3))
         u, v = z, z.copy()
         u.flags.writeable = v.flags.writeable = False
@@ -122,6 +123,7 @@ class WarpedDynamics:
         extra = None if fix is None else fix.latent_forces(self.linear, state, latent)
         lin = self.linear.step_checked(latent, f, extra)  # f and the state checked here
         t1 = time.perf_counter()
+        lin.u.flags.writeable = False  # before the warp: its caches key on this array
         u = self.warp_under(lin.u, f)
         kept: dict[str, np.ndarray] = {}
         if fix is not None:  # the warp sees lin.u only; the fix changes lin.v
