@@ -19,6 +19,7 @@ from pathlib import Path
 from nnwarp import __version__
 from nnwarp.data.poses import TRAINING_YOUNG
 from nnwarp.errors import NNWarpError, Terminated, stop_mark
+from nnwarp.fem.materials import canonical_material
 from nnwarp.files import write_json
 from nnwarp.nn.nets import SHIPPED
 from nnwarp.sim import setup as defaults
@@ -517,6 +518,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     shipped = args.material or "neo-hookean"
     net = load_net_by_name_or_path(args.net) if args.net else load_shipped_net(shipped)
     trained = net.metadata.get("material")
+    if trained is not None:
+        trained = canonical_material(trained)
     if args.net and args.material and trained != args.material:  # it would be ignored
         raise ParameterError(
             f"--material {args.material} picks the shipped net, and --net {args.net} is a"
@@ -555,7 +558,12 @@ def _evaluate(args: argparse.Namespace) -> int:
 
         with _kept_when_stopped(args.json, so_far, part="generalization"):
             suite = generalization.run_suite(
-                meshes, quick=args.quick, progress=say, net=net, on_case=done.append
+                meshes,
+                quick=args.quick,
+                progress=say,
+                net=net,
+                on_case=done.append,
+                material=material.name,  # the net's (it was Neo-Hookean for every net)
             )
         print("\n## Generalization (static equilibria off the beam)\n")
         print(generalization.markdown(suite))
@@ -695,10 +703,16 @@ def _compare(args: argparse.Namespace) -> int:
         domains=args.domains,
         workers=args.workers,
         fixed_dofs=tuple(int(d) for d in partial),
-        choose_by=args.choose_by,
+        choose_by=args.choose_by or "estimate",
     )
     # a static comparison off the beam chooses NNWarp for the body unless a net is named
     spec = args.net or default_net(args.mesh, args.static)
+    if args.choose_by is not None and spec != "auto":  # (it was recorded and ignored)
+        raise ParameterError(
+            f"--choose-by is --net auto's choice among nets, and the net is {spec!r}: give"
+            " --net auto (or --static off the beam), or drop --choose-by"
+        )
+    config = replace(config, net_label=spec)
     if spec == "auto":
         net = "auto"
         if args.static and args.domains is None:  # the domains shipped with the mesh
@@ -709,6 +723,10 @@ def _compare(args: argparse.Namespace) -> int:
                     print(f"auto: substructured candidate on {found}", file=sys.stderr)
     elif spec == "shipped":
         net = None
+        if "nnwarp" in parse_methods(args.methods):  # before full FEM and the baselines run
+            from nnwarp.nn.nets import shipped_net_path
+
+            shipped_net_path(args.material)  # (it failed at the nnwarp row, minutes on)
     else:
         net = load_net_by_name_or_path(spec, expect_material=args.material)
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr))
@@ -1106,7 +1124,10 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         f" of --material) (default: {d.method.net})",
     )
     si.add_argument(
-        "--material", **opt, help=f"material of full FEM / the net (default: {d.material.model})"
+        "--material",
+        **opt,
+        type=canonical_material,
+        help=f"material of full FEM / the net (default: {d.material.model})",
     )
     si.add_argument(
         "--young", type=float, **opt, help=f"Young's modulus, Pa (default: {d.material.young})"
@@ -1428,6 +1449,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--material",
         default=None,
+        type=canonical_material,
         help="the shipped net of this material, when no --net is given (default: neo-hookean)",
     )
     ev.add_argument(
@@ -1474,7 +1496,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated methods; full FEM (the reference) always runs",
     )
     co.add_argument(
-        "--material", default=defaults.MATERIAL, help="material of full FEM and the net"
+        "--material",
+        default=defaults.MATERIAL,
+        type=canonical_material,
+        help="material of full FEM and the net",
     )
     co.add_argument(
         "--net",
@@ -1488,9 +1513,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     co.add_argument(
         "--choose-by",
-        default="estimate",
+        default=None,
         choices=("estimate", "potential", "residual"),
-        help="what --net auto minimizes over its candidates' static poses",
+        help="what --net auto minimizes over its candidates' static poses (default: estimate)",
     )
     co.add_argument(
         "--net-dtype",
@@ -1645,7 +1670,10 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"net file (.npz) or a shipped net ({NET_NAMES}); default: that of --material",
     )
     vi.add_argument(
-        "--material", default="neo-hookean", help="shipped net to use; a --net must be for it"
+        "--material",
+        default="neo-hookean",
+        type=canonical_material,
+        help="shipped net to use; a --net must be for it",
     )
     vi.add_argument("--young", type=float, default=defaults.YOUNG, help="Young's modulus, Pa")
     vi.add_argument("--poisson", type=float, default=defaults.POISSON, help="Poisson's ratio")

@@ -591,6 +591,7 @@ def run_evaluation(
     result: dict = {
         "beam": {"mesh": beam_name, "nodes": mesh.n_nodes, "tets": mesh.n_tets},
         "material": asdict(material),
+        "net": net_name,  # (the JSON named no net: two nets' evaluations read alike)
         "quick": quick,
         "static": [],
         "summary": [],
@@ -653,7 +654,8 @@ def run_evaluation(
         spec = FieldSpec("directional", (0.0, -1.0, 0.0), tuple(centroid), 0.3)
         poses = static_poses(mesh, anchors, net, spec, 0.9 * magnitude / 0.4, material)
         path = outdir / "beam_static.png"
-        render_comparison(mesh, poses, path, title=f"{beam_name}: -y load, Neo-Hookean")
+        title = f"{beam_name}: -y load, {material.name}"  # (it said Neo-Hookean for any)
+        render_comparison(mesh, poses, path, title=title)
         renders.append(str(path))
         smesh, sanchors = beam_like("twisted", (24, 4, 4) if not quick else (18, 3, 3))
         ssim = build_exact("nnwarp", material.setup(smesh, sanchors, 0.3), net)

@@ -232,6 +232,7 @@ def bench_model(
         if lin.backend == "cholmod"
         else lin.backend,
         "solver": lin.factor.solver,
+        "net_dtype": net_dtype,  # (float32 and float64 timings read alike)
         "factorization_ms": 1e3 * factor_s,
         "solve_ms": 1e3 * float(np.median(solve_t)),
         "correction_ms": 1e3 * float(np.median(corr_t)),
@@ -318,7 +319,11 @@ def markdown_table(rows: list[dict]) -> str:
         " '< 1 ms'. The paper's dragon and armadillo FPS are of substructured runs: the"
         " last column is the one to compare.",
     ]
-    solvers = [f"{r['model']}: {r['backend']}, solve {r['solver']}" for r in rows if "solver" in r]
+    solvers = [
+        f"{r['model']}: {r['backend']}, solve {r['solver']}, net {r.get('net_dtype', 'float32')}"
+        for r in rows
+        if "solver" in r
+    ]
     if solvers:
         lines.append("Solves (`Cholesky.solver`): " + "; ".join(solvers) + ".")
     return "\n".join(lines)

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nnwarp.errors import NNWarpError, ParameterError
+from nnwarp.fem.materials import canonical_material
 from nnwarp.nn.nets import FAMILY_NET, load_shipped_net
 from nnwarp.sim.registry import build
 from nnwarp.sim.residual import setup_check
@@ -156,7 +157,7 @@ def candidate_nets(material: str, net: object | None = None) -> dict[str, object
     material: for Neo-Hookean the beam-trained one) and, for a Neo-Hookean body, "family"
     (the shipped family-trained net)."""
     nets = {"nnwarp": net if net is not None else load_shipped_net(material)}
-    if material == "neo-hookean":
+    if canonical_material(material) == "neo-hookean":  # ("neohookean" lost it)
         nets["family"] = load_shipped_net(FAMILY_NET)
     return nets
 

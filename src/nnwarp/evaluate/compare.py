@@ -184,6 +184,9 @@ class CompareConfig:
     choice_domains : domains of ``net="auto"``'s substructured candidate when `domains`
         is None (no substructured row then): `nnwarp compare` passes the domains file it
         finds beside the mesh (`beside_domains`).
+    net_label : NNWarp's net as the reports name it (`nnwarp compare` passes its --net:
+        "shipped", "auto", a shipped net's name or a file); the comparison's tables and
+        JSON said no net at all, so two runs of different nets read alike.
     """
 
     material: str = MATERIAL
@@ -208,6 +211,7 @@ class CompareConfig:
     fixed_dofs: tuple[int, ...] = ()
     choose_by: str = "estimate"
     choice_domains: str | None = None
+    net_label: str = "shipped"
 
     def field(self) -> ForceField:
         """The external force field of the comparison (gravity takes the body's density)."""
@@ -436,6 +440,7 @@ def run_comparison(
     if isinstance(net, str) and not auto:
         raise ParameterError(f'net must be a net object, None or "auto", got {net!r}')
     choice = None
+    nets: dict[str, object] = {}
     if auto and "nnwarp" in order:
         choice, nets = _choose(mesh, anchors, config, setup, forces, substructured, progress)
         # the chosen net (the substructured candidate runs the family net where there is one)
@@ -484,7 +489,13 @@ def run_comparison(
             # the chosen substructured NNWarp (on the domains found beside the mesh too)
             built = SUBSTRUCTURED
             built_config = replace(config, domains=config.domains or config.choice_domains)
-        sim = build_simulator(built, mesh, anchors, built_config, net, newton)
+        row_net, row_net_name = net, None
+        if method == SUBSTRUCTURED and choice is not None:  # its pose is the candidate's:
+            # the candidate's net (`choose_static`'s domain net), not the chosen full-space
+            # one (the row's error and its timed frames were of two nets)
+            row_net_name = "family" if "family" in nets else next(iter(nets))
+            row_net = nets[row_net_name]
+        sim = build_simulator(built, mesh, anchors, built_config, row_net, newton)
         try:  # its worker process (substructured, workers = 2) stops on any way out
             setup_s = time.perf_counter() - t0
             if config.static:
@@ -502,6 +513,12 @@ def run_comparison(
                     method, sim, forces, reference, config.timing_frames, check, solved
                 )
                 rows[method]["setup_s"] = setup_s
+                if row_net_name is not None:
+                    rows[method]["net"] = row_net_name
+                if built == SUBSTRUCTURED:  # its frames are the settling ones (`SETTLE`)
+                    rows[method]["timed_on"] = (
+                        f"{SETTLE.integrator} dt = {SETTLE.dt:g}, Rayleigh {SETTLE.rayleigh}"
+                    )
                 if method == "nnwarp" and choice is not None:
                     rows[method]["choice"] = choice.as_dict()
                 reference = final[method] if reference is None else reference
@@ -536,6 +553,8 @@ def run_comparison(
             }
             if method == "nnwarp" and choice is not None:
                 rows[method]["choice"] = choice.as_dict()
+            if row_net_name is not None:
+                rows[method]["net"] = row_net_name
             final[method] = us[-1]
             if method == "full" and store is not None:
                 store.save(rows["full"], np.asarray(us))
@@ -680,6 +699,8 @@ def _label(method: str, config: dict, row: dict | None = None) -> str:
     if method == "nnwarp" and row is not None and "choice" in row:
         plain = _label(method, config)
         return f"{plain} (auto: {row['choice']['chosen']})"
+    if row is not None and "net" in row:  # the substructured candidate's, under --net auto
+        return f"{_label(method, config)} ({row['net']} net)"
     # NNWarp's default fix is NNWarp; another fix, or none (the paper's NNWarp), is named
     fix = resolve_fix(config.get("dynamics_fix", "none"))
     if method == "nnwarp" and (config.get("refine") or fix != DEFAULT_FIX):
@@ -695,9 +716,10 @@ def markdown_table(result: dict) -> str:
     (``result["interrupted"]``, or its ``result["error"]``) says so above the table."""
     mesh = result["mesh"]
     cfg = result["config"]
+    net = f"NNWarp's net {cfg['net_label']} ({cfg['net_dtype']}), " if "net_label" in cfg else ""
     head = (
         f"**{mesh['name']}** ({mesh['nodes']} nodes, {mesh['tets']} tets), {cfg['material']},"
-        f" E = {cfg['young']:g}, nu = {cfg['poisson']:g}, "
+        f" E = {cfg['young']:g}, nu = {cfg['poisson']:g}, {net}"
     )
     if cfg.get("static"):
         lines = [
@@ -746,6 +768,11 @@ def markdown_table(result: dict) -> str:
     choice = result["methods"].get("nnwarp", {}).get("choice")
     if choice is not None:
         lines += ["", f"NNWarp auto: {choice['reason']}"]
+    settled = [m for m, r in result["methods"].items() if "timed_on" in r]
+    if settled:  # (the head named the comparison's stepping for every row)
+        which = ", ".join(_label(m, cfg, result["methods"][m]) for m in settled)
+        timed = result["methods"][settled[0]]["timed_on"]
+        lines += ["", f"{which}: ms / frame of the frames that settle it ({timed})"]
     parts = []
     if s["error_ratio"] is not None:
         parts.append(
@@ -811,12 +838,9 @@ def write_outputs(mesh: TetMesh, result: dict, out: str | Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     table = out / "compare.md"
     atomic_write_bytes(table, (markdown_table(result) + "\n").encode())
+    alone = set(result["methods"]) <= {"full"}  # no error to plot (--methods full: the
+    # reference paid for once, which ended with an error and no --json)
     if result.get("interrupted") or result.get("error"):
-        if set(result["methods"]) <= {"full"}:  # nothing to plot yet
-            return [table]
-        return [table, plot_errors(result, out / "errors.png")]
-    return [
-        table,
-        plot_errors(result, out / "errors.png"),
-        render_final(mesh, result, out / "frames.png"),
-    ]
+        return [table] if alone else [table, plot_errors(result, out / "errors.png")]
+    errors = [] if alone else [plot_errors(result, out / "errors.png")]
+    return [table, *errors, render_final(mesh, result, out / "frames.png")]

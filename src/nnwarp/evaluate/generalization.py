@@ -52,7 +52,7 @@ from nnwarp.evaluate.compare import SETTLE, CompareConfig, build_simulator
 from nnwarp.evaluate.metrics import relative_l2
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.loads import CircularField, DirectionalField, ForceField, Gravity
-from nnwarp.fem.materials import material_by_name
+from nnwarp.fem.materials import canonical_material, material_by_name
 from nnwarp.mesh.anchors import anchors_from_file, anchors_where
 from nnwarp.mesh.generate import beam_shape_domains
 from nnwarp.mesh.io import read_domains, read_mesh
@@ -367,6 +367,7 @@ def run_suite(
     family_net: object | None = None,
     on_case: Callable[[dict], None] | None = None,
     done: Sequence[dict] = (),
+    material: str = "neo-hookean",
 ) -> dict:
     """Every case of the suite (see the module docstring).
 
@@ -387,10 +388,15 @@ def run_suite(
     done : rows of an earlier run with the same settings (`resumed_rows` of its JSON):
         their cases are kept, in the suite's order, and not run again. They have no
         poses, so they are not among the pictured worst cases.
+    material : full FEM's and the nets' material (the net's own); for one other than
+        Neo-Hookean the "family" and "substructured" rows, whose net is the Neo-Hookean
+        family net, are left out (they were run, and full FEM was Neo-Hookean for every
+        net).
 
     Returns
     -------
-    {"cases": [row, ...], "summary": `summarize`, "worst": [(row index, poses), ...]}.
+    {"cases": [row, ...], "summary": `summarize`, "worst": [(row index, poses), ...],
+    "material": the material's name}.
     """
     if loads is None:
         loads = ("gravity", "+x", "+z") if quick else LOADS
@@ -398,6 +404,9 @@ def run_suite(
         levels = tuple(v for v in levels if v >= 0.1) or levels
     if methods is None:
         methods = tuple(m for m in METHODS if m not in ("corotational", "substructured"))
+    material = canonical_material(material)
+    if material != "neo-hookean":  # the family net is Neo-Hookean's
+        methods = tuple(m for m in methods if m not in ("family", "substructured"))
     bad = [m for m in methods if m not in METHODS]
     if bad:
         raise ParameterError(f"unknown method(s) {bad}; choose from {', '.join(METHODS)}")
@@ -424,9 +433,7 @@ def run_suite(
             row = earlier[name, load, level]
             note = " (done in the earlier run)"
         else:
-            row = run_case(
-                by_name[name], load, level, methods, refine, net=net, family_net=family_net
-            )
+            row = run_case(by_name[name], load, level, methods, refine, material, net, family_net)
             note = ""
         cases.append(row)
         if on_case is not None:  # before the line: a case said done is kept
@@ -437,7 +444,7 @@ def run_suite(
     worst = [(i, cases[i]["poses"]) for i in order]
     for row in cases:
         row.pop("poses", None)
-    return {"cases": cases, "summary": summarize(cases), "worst": worst}
+    return {"cases": cases, "summary": summarize(cases), "worst": worst, "material": material}
 
 
 def case_key(row: dict) -> tuple[str, str, float]:
@@ -760,8 +767,9 @@ def _full_cell(full: dict) -> str:
 
 
 def to_json(result: dict) -> dict:
-    """The suite's cases and summary (no arrays)."""
-    return {"cases": result["cases"], "summary": result["summary"]}
+    """The suite's material, cases and summary (no arrays)."""
+    out = {"cases": result["cases"], "summary": result["summary"]}
+    return {"material": result["material"], **out} if "material" in result else out
 
 
 def render_worst(result: dict, meshes: Path, quick: bool, out: Path) -> list[Path]:

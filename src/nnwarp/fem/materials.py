@@ -108,6 +108,7 @@ __all__ = [
     "NeoHookean",
     "StVK",
     "StableNeoHookean",
+    "canonical_material",
     "check_body_force",
     "check_density",
     "check_force",
@@ -665,6 +666,17 @@ def material_class(name: str) -> type[_LameMaterial] | None:
     """The material class a name means (`MATERIAL_NAMES`, case-insensitive), or None:
     aliases such as "corot" and "corotational" give the same class."""
     return _REGISTRY.get(str(name).strip().lower())
+
+
+def canonical_material(name: str) -> str:
+    """The one name of a material (`MATERIAL_NAMES`' first for its class: "corot" ->
+    "corotational", "NeoHookean" -> "neo-hookean"), which nets, references and the
+    family's net are keyed by; an unknown name is given back as it is (its reader names
+    it). An alias compared as given refused a matching net and dropped the family net."""
+    cls = material_class(name)
+    if cls is None:
+        return name
+    return next(k for k, c in _REGISTRY.items() if c is cls)
 
 
 def material_by_name(name: str, E: float, nu: float) -> Material:
