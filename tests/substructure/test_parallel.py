@@ -93,11 +93,16 @@ def test_worker_errors_are_raised_here(pair):
     assert isinstance(_error_from("ValueError", "bad", None), ValueError)
 
 
+def _two_processes(n_domains: int = 3):
+    """(mesh, its substructured simulator stepping the domain groups in two processes)."""
+    mesh, anchors, dom = _cut_beam(n_domains)
+    net = load_shipped_net("neo-hookean")
+    return mesh, SubstructuredSimulator(mesh, anchors, dom, net, **KW, workers=2)
+
+
 def test_closed_worker_stops_and_refuses_steps():
-    mesh, anchors, dom = _cut_beam(3)
-    with SubstructuredSimulator(
-        mesh, anchors, dom, load_shipped_net("neo-hookean"), **KW, workers=2
-    ) as sim:
+    mesh, two = _two_processes()
+    with two as sim:
         state = sim.step(sim.init_state(), _gravity(mesh))
         process = sim.inner.worker._process
     assert process.poll() is not None  # the worker has exited
@@ -106,10 +111,7 @@ def test_closed_worker_stops_and_refuses_steps():
 
 
 def test_a_dead_worker_is_a_simulation_error():
-    mesh, anchors, dom = _cut_beam(3)
-    sim = SubstructuredSimulator(
-        mesh, anchors, dom, load_shipped_net("neo-hookean"), **KW, workers=2
-    )
+    mesh, sim = _two_processes()
     state = sim.step(sim.init_state(), _gravity(mesh))
     sim.inner.worker._process.kill()
     sim.inner.worker._process.wait(5.0)
@@ -127,10 +129,8 @@ def test_a_ctrl_c_is_the_parents_not_the_workers():
     import signal
     import time
 
-    mesh, anchors, dom = _cut_beam(3)
-    with SubstructuredSimulator(
-        mesh, anchors, dom, load_shipped_net("neo-hookean"), **KW, workers=2
-    ) as sim:
+    mesh, two = _two_processes()
+    with two as sim:
         state = sim.step(sim.init_state(), _gravity(mesh))
         process = sim.inner.worker._process
         os.kill(process.pid, signal.SIGINT)
