@@ -196,6 +196,12 @@ def solve_scene(
     )
     setup = scene_setup(scene)
     check_anchored(scene, setup, method=name)  # NNWarp's features: anchors, gravity's direction
+    if auto and setup.body.moving is not None:  # (its refinement zeroed the moving face)
+        raise ParameterError(
+            f"{where}[[constraints]]: --method auto chooses by an error estimate and refines,"
+            " neither of which holds prescribed displacements yet; give --method nnwarp"
+            " (unrefined) or full"
+        )
     net = None
     if name in ("nnwarp", "rotated") and scene.method.net != "shipped":
         net = scene_net(scene)
@@ -247,6 +253,8 @@ def solve_scene(
                     name += _refined_from(sim.last_refine)
         finally:
             sim.close()
+    if estimate is not None and not np.isfinite(estimate):
+        estimate = None  # none for prescribed displacements (`static_error_estimate`)
     u = np.asarray(u, dtype=np.float64)
     residual = setup_check(setup).static(u, forces)
     refined = scene.method.refine or 0
@@ -352,8 +360,11 @@ def _buckling_check(setup: object, forces: np.ndarray, method: str) -> dict | No
     method built on linear elasticity stays on that branch, full FEM finds another."""
     body = setup.body.elastic_body()
     body.assembler.check_static_support()  # a clear error before the check's warnings
+    pose = None
+    if setup.body.moving is not None:  # the branch holds the prescribed displacements
+        pose = build("linear", setup, BuildOptions(static=True)).static_solve(forces)
     try:
-        stability = linear_stability(body, forces)
+        stability = linear_stability(body, forces, linear_pose=pose)
     except NNWarpError as exc:
         warnings.warn(f"no buckling check: {exc}", stacklevel=3)
         return None

@@ -161,6 +161,9 @@ def solve_static(
         When even the smallest load increment fails with both line searches; carries
         the residual history of the last attempt and says how many attempts failed.
     """
+    for name, value in (("load_steps", load_steps), ("max_substeps", max_substeps)):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+            raise ParameterError(f"{name} must be an integer >= 1, got {value!r}")
     asm = body.assembler
     f_full = check_forces(forces, body.mesh.n_nodes)
     f = asm.restrict(f_full)
@@ -355,11 +358,14 @@ class FullSimulator(Dynamics):
         return self.body.energy(state.u)
 
     def static_solve(self, forces: np.ndarray) -> np.ndarray:
-        """(n,3) the material's static equilibrium by Newton (`solve_static`)."""
+        """(n,3) the material's static equilibrium by Newton (`solve_static`), with the
+        simulator's ``newton`` options but exact iterations (``lagged = 0``): they were
+        ignored (rtol 1e-6 and 50 iterations whatever was asked)."""
         f = check_forces(forces, self.mesh.n_nodes)
         lift = None if self.prescribed is None else self.final_prescribed()
+        options = replace(self.newton, lagged=0)
         with one_blas_thread():
-            return solve_static(self.body, f, progress=self.progress, lift=lift)[0]
+            return solve_static(self.body, f, options=options, progress=self.progress, lift=lift)[0]
 
 
 def build(setup: Setup, options: BuildOptions) -> FullSimulator:

@@ -375,7 +375,13 @@ class NNWarpSimulator(WarpedDynamics):
         forces (n,3) (`Refiner.estimate`), with the preconditioner of shift
         `ESTIMATE_SHIFT`, or `REFINED_ESTIMATE_SHIFT` where u is a refinement's output
         (``refined``; `refine_static`, or `equilibrium` with ``refine`` active): a refined
-        pose's error lies where the shifted preconditioner under-reports it 7 x."""
+        pose's error lies where the shifted preconditioner under-reports it 7 x.
+
+        NaN where the body has prescribed displacements: the estimate's residual is taken
+        over the free DOFs with the fixed ones at zero, so it read 2.97 at full FEM's
+        exact equilibrium of the twisted beam (1.2e-13 without the twist)."""
+        if self.linear.prescribed is not None:
+            return float("nan")
         known = self._refined_estimate
         if refined and known is not None and known[0] is u and known[1] is forces:
             return known[2]  # the retry measured this very pose (`refine_static`)
@@ -417,6 +423,12 @@ class NNWarpSimulator(WarpedDynamics):
         25 % 1.6 -> 0.8 %), none farther, 1.18 starts refined a case on average.
         """
         options = self.refine if options is None else RefineOptions.of(options)
+        if options.active and self.linear.prescribed is not None:  # (refine_static was
+            # not guarded: `solve --method auto --refine` zeroed the turned end face)
+            raise ParameterError(
+                "refine does not support prescribed displacements yet; run NNWarp unrefined"
+                " or full FEM"
+            )
         self._refined_estimate = None
         with one_blas_thread():
             u, info, repair = self._refine_from(starts, forces, options, on_iteration)

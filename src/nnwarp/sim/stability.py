@@ -128,6 +128,7 @@ def linear_stability(
     step: float = 1e-4,
     tol: float = 1e-4,
     maxiter: int = 50,
+    linear_pose: np.ndarray | None = None,
 ) -> Stability:
     """The critical load factor of the linear branch under external nodal forces.
 
@@ -142,6 +143,11 @@ def linear_stability(
     maxiter : Lanczos' restarts where the load does not buckle (a Cholesky
         factorization of K0 + K_sigma decides that first); then the factor may stay
         unknown (inf, ``exact`` False).
+    linear_pose : (n,3) the linear branch's pose under the whole load; default
+        K0^-1 f. With prescribed displacements it is the linear static solve that holds
+        them (`nnwarp.sim.linear.LinearSimulator.static_solve`): from the forces alone,
+        a column pushed 5 % along its axis by its prescribed end read "stable, factor
+        7.6e4" (with the push: 0.60, it buckles).
 
     Returns
     -------
@@ -151,7 +157,7 @@ def linear_stability(
     check took 1.8-1.9 s so, 4.0-4.2 s with two threads (the same sitting).
     """
     with one_blas_thread():
-        return _linear_stability(body, forces, solve_K, step, tol, maxiter)
+        return _linear_stability(body, forces, solve_K, step, tol, maxiter, linear_pose)
 
 
 def _linear_stability(
@@ -161,6 +167,7 @@ def _linear_stability(
     step: float,
     tol: float,
     maxiter: int,
+    linear_pose: np.ndarray | None,
 ) -> Stability:
     """`linear_stability` (its arguments as there)."""
     f_full = check_forces(forces, body.mesh.n_nodes)
@@ -170,9 +177,14 @@ def _linear_stability(
     if solve_K is None:
         solve_K = Cholesky(K0).solve
     f = asm.restrict(f_full)
-    if not np.any(f):
+    if linear_pose is not None:
+        u_lin = check_forces(linear_pose, body.mesh.n_nodes)  # (shape and finiteness)
+        if not np.any(u_lin):
+            return Stability(np.inf)
+    elif not np.any(f):
         return Stability(np.inf)
-    u_lin = asm.expand(solve_K(f))
+    else:
+        u_lin = asm.expand(solve_K(f))
     peak = float(np.linalg.norm(u_lin, axis=1).max())
     diagonal = float(np.linalg.norm(np.ptp(body.mesh.X, axis=0)))
     if not (np.isfinite(peak) and peak > 0):

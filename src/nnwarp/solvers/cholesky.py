@@ -79,10 +79,18 @@ def check_backend(backend: str | None) -> str:
 
 
 def _as_csc(A: sp.spmatrix) -> sp.csc_matrix:
+    """A as canonical float64 CSC (sorted, duplicates summed on a copy: CHOLMOD took
+    unsummed duplicates as other entries, 98 % off where cholespy solved it), refused
+    where it is not square or holds a value that is not finite (CHOLMOD's supernodal
+    factorization took a NaN and solved to NaN, unsaid)."""
     A = sp.csc_matrix(A, dtype=np.float64)
     if A.shape[0] != A.shape[1]:
         raise FactorizationError(f"matrix must be square, got shape {A.shape}")
-    A.sort_indices()
+    if not A.has_canonical_format:
+        A = A.copy()  # the caller's matrix is left as it is
+        A.sum_duplicates()  # sorts too
+    if not np.isfinite(A.data).all():
+        raise FactorizationError("matrix holds values that are not finite (NaN or inf)")
     return A
 
 
@@ -169,13 +177,20 @@ class Cholesky:
             if not np.all(np.isfinite(x)):
                 raise FactorizationError("matrix is not positive definite (cholespy)")
 
+    def same_pattern(self, A: sp.spmatrix) -> bool:
+        """Whether A has the sparsity pattern this factor was analysed for (`refactor`)."""
+        return self._same_pattern(_as_csc(A))
+
+    def _same_pattern(self, A: sp.csc_matrix) -> bool:
+        return A.shape[0] == self.n and (
+            np.array_equal(A.indptr, self._pattern[0])
+            and np.array_equal(A.indices, self._pattern[1])
+        )
+
     def refactor(self, A: sp.spmatrix) -> None:
         """Numeric refactorization of a matrix with the pattern of the first one."""
         A = _as_csc(A)
-        if A.shape[0] != self.n or not (
-            np.array_equal(A.indptr, self._pattern[0])
-            and np.array_equal(A.indices, self._pattern[1])
-        ):
+        if not self._same_pattern(A):
             raise FactorizationError("refactor needs the same sparsity pattern as the analysis")
         self._numeric(A)
 

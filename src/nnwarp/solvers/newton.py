@@ -72,6 +72,12 @@ ATOL = 1e-10
 """`NewtonOptions.atol` where neither the options nor the caller set one."""
 
 
+def _count(value: object) -> bool:
+    """Whether ``value`` is an integer count (numpy's too; not a bool, which was taken as
+    1 or 0)."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
 @dataclass(frozen=True)
 class NewtonOptions:
     """Tolerances and limits of `newton_minimize`.
@@ -109,13 +115,16 @@ class NewtonOptions:
     lagged: int = 0
 
     def __post_init__(self) -> None:
-        if not (self.rtol >= 0.0 and (self.atol is None or self.atol >= 0.0)):
+        # (an infinite tolerance took any start as converged after 0 iterations)
+        finite = math.isfinite(self.rtol) and (self.atol is None or math.isfinite(self.atol))
+        if not (finite and self.rtol >= 0.0 and (self.atol is None or self.atol >= 0.0)):
             raise ParameterError(
-                f"NewtonOptions: rtol and atol must be >= 0, got {self.rtol}, {self.atol}"
+                "NewtonOptions: rtol and atol must be finite and >= 0, got"
+                f" {self.rtol}, {self.atol}"
             )
         if self.rtol == 0.0 and self.atol == 0.0:
             raise ParameterError("NewtonOptions: rtol and atol cannot both be 0")
-        if not (isinstance(self.max_iter, int) and self.max_iter >= 0):
+        if not (_count(self.max_iter) and self.max_iter >= 0):
             raise ParameterError(
                 f"NewtonOptions: max_iter must be an int >= 0, got {self.max_iter}"
             )
@@ -123,7 +132,7 @@ class NewtonOptions:
             raise ParameterError(
                 f"NewtonOptions: need 0 < c1 < c2 < 1, got c1={self.c1}, c2={self.c2}"
             )
-        if not (isinstance(self.lagged, int) and self.lagged >= 0):
+        if not (_count(self.lagged) and self.lagged >= 0):
             raise ParameterError(f"NewtonOptions: lagged must be an int >= 0, got {self.lagged}")
         if not 0.0 < self.regularization <= self.max_regularization < math.inf:
             raise ParameterError(
@@ -372,6 +381,13 @@ def newton_minimize(
             base = _with_diagonal(H, 0.0)
             if pattern is None:
                 pattern = (base.indptr, base.indices)
+                if factor is not None and not factor.same_pattern(base):
+                    # (it was taken as indefiniteness: 15 shifted refactorizations, then
+                    # "Hessian not positive definite")
+                    raise ParameterError(
+                        "the factor passed to newton_minimize was analysed for another"
+                        " sparsity pattern than the objective's Hessian; pass factor=None"
+                    )
             elif not (
                 np.array_equal(base.indptr, pattern[0]) and np.array_equal(base.indices, pattern[1])
             ):
