@@ -266,7 +266,7 @@ def test_command_line_paths_are_taken_from_the_working_directory(tmp_path, monke
     assert main([*args, "--anchors", "nofile.txt"]) == 2
     err = capsys.readouterr().err
     assert f"--anchors: no anchor file {tmp_path / 'nofile.txt'} (a relative path is taken" in err
-    assert "from the working directory), and not a condition" in err, err
+    assert "from the working directory), nor a shipped mesh's file, and not a condition" in err, err
     assert main([*args, "--mesh", "nope.1"]) == 2
     err = capsys.readouterr().err
     assert (

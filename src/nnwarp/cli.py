@@ -111,7 +111,9 @@ def input_problem(dest: str, value: str, keywords: tuple[str, ...] = ()) -> str 
     if dest == "mesh":
         return f"{said}, nor a shipped mesh named {value!r}"
     if dest == "anchors":
-        return f"{said}, and not a condition like 'x > 2.9'"
+        return f"{said}, nor a shipped mesh's file, and not a condition like 'x > 2.9'"
+    if dest == "domains":
+        said += ", nor a shipped mesh's file"
     if kind == "network":
         return f"{said}, nor a shipped net of that name ({NET_NAMES})"
     if keywords:
@@ -125,11 +127,18 @@ def _check_inputs(args: argparse.Namespace) -> None:
     to the keywords the option takes besides a file; options not given (None) are skipped.
     The message names the option and the absolute path."""
     from nnwarp.errors import ParameterError
+    from nnwarp.mesh.io import on_disk
+    from nnwarp.mesh.shipped import find_mesh
 
     for dest, keywords in getattr(args, "inputs", {}).items():
         value = getattr(args, dest, None)
         if value is None:
             continue
+        if dest in ("anchors", "domains") and value not in keywords:
+            shipped = None if on_disk(value).exists() else find_mesh(value)
+            if shipped is not None and on_disk(shipped).is_file():  # a shipped mesh's file
+                value = str(shipped)  # (e.g. nnwarp-authors/dragon4.domains.txt)
+                setattr(args, dest, value)
         problem = input_problem(dest, str(value), keywords)
         if problem is not None:
             raise ParameterError(f"--{dest.replace('_', '-')}: {problem}")
@@ -283,8 +292,8 @@ def _mesh_tetrahedralize(args: argparse.Namespace) -> int:
 def _mesh_domains(args: argparse.Namespace) -> int:
     from nnwarp.errors import ParameterError
     from nnwarp.mesh.generate import BEAM_KINDS, beam_shape_domains
-    from nnwarp.mesh.io import read_mesh, write_domains
-    from nnwarp.mesh.load import load_mesh
+    from nnwarp.mesh.io import on_disk, read_mesh, write_domains
+    from nnwarp.mesh.load import anchor_file_beside, load_mesh, mesh_file
     from nnwarp.substructure.domains import Domains, domains_table
 
     tuning = {k: getattr(args, k) for k in ("threshold", "min_fraction", "seed") if k in args}
@@ -293,10 +302,11 @@ def _mesh_domains(args: argparse.Namespace) -> int:
     resolution = _beam_resolution(args.resolution, args.mesh)
     kind = "box" if args.mesh == "beam" else args.mesh
     if kind not in BEAM_KINDS and args.anchors is None:
-        if not Path(args.mesh + ".constraint.txt").is_file():  # no anchors: free-floating
-            mesh, anchors = read_mesh(args.mesh), None
+        spec = mesh_file(args.mesh)  # a shipped mesh's name too (it was "file not found")
+        if not on_disk(anchor_file_beside(spec)).is_file():  # no anchors: free-floating
+            mesh, anchors = read_mesh(spec), None
         else:
-            mesh, anchors = load_mesh(args.mesh, None, resolution)
+            mesh, anchors = load_mesh(spec, None, resolution)
     else:
         mesh, anchors = load_mesh(args.mesh, args.anchors, resolution)
     if args.auto:

@@ -419,7 +419,7 @@ class Scene:
                     data["mesh"].pop("split", None)
                 continue
             # Paths given on the command line are relative to the working directory.
-            is_file = name == "anchors" and Path(value).is_file()
+            is_file = name == "anchors" and on_disk(value).is_file()  # (or its .gz twin)
             if name == "anchors" and not is_file and not any(c in value for c in "<>"):
                 raise ParameterError(
                     f"--anchors: no anchor file {Path(value).absolute()} (a relative path is"
@@ -1040,7 +1040,7 @@ def _scene_mesh(
     if m.anchors is None:
         return mesh, anchors, dofs
     file = Path(scene.resolve(m.anchors))
-    if file.is_file():
+    if on_disk(file).is_file():  # a .gz twin alone is read as the file
         try:
             return (mesh, *constraints_from_file(file, mesh))
         except ParameterError as exc:

@@ -255,12 +255,12 @@ def run(capsys: pytest.CaptureFixture, *args: object) -> tuple[int, str, str]:
         (
             ["simulate", "--mesh", "nnwarp-authors/dummybar.1", "--domains", "d.txt"],
             "--domains: no domains file {cwd}/d.txt (a relative path is taken from the working"
-            " directory), nor 'auto' or 'generator'",
+            " directory), nor a shipped mesh's file, nor 'auto' or 'generator'",
         ),
         (
             ["compare", AUTHORS / "dummybar.1", "--domains", "d.txt", "--frames", "1"],
             "--domains: no domains file {cwd}/d.txt (a relative path is taken from the working"
-            " directory), nor 'auto'",
+            " directory), nor a shipped mesh's file, nor 'auto'",
         ),
         (
             ["mesh", "domains", AUTHORS / "dummybar.1", "--domains", "d.txt"],

@@ -219,3 +219,17 @@ def test_a_count_far_from_the_target_is_warned_about() -> None:
         warnings.simplefilter("error")
         mesh, report = tetrahedralize((V, F), target_tets=200, mesher="tetgen")
     assert 0.5 * 200 <= mesh.n_tets <= 2 * 200
+
+
+def test_a_target_count_holds_for_a_surface_of_mixed_winding() -> None:
+    """Half the cube's triangles reversed read an enclosed volume of 0: a target of 500
+    tets gave 595,890 (46 s)."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0)).subdivide().subdivide()
+    V, F = np.asarray(box.vertices), np.asarray(box.faces).copy()
+    F[::2] = F[::2, ::-1]
+    assert enclosed_volume(V, F) < 0.6
+    mesh, _ = tetrahedralize((V, F), target_tets=500)
+    assert 250 <= mesh.n_tets <= 1000
+    assert mesh.volumes.sum() == pytest.approx(1.0)

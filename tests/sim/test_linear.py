@@ -261,6 +261,29 @@ def test_a_static_solve_refuses_anchors_that_leave_a_rigid_motion(anchors, free)
     assert np.isfinite(ok.static_solve(f[: mesh.n_nodes])).all()
 
 
+def test_a_static_solve_refuses_a_piece_hinged_at_an_edge() -> None:
+    """Two voxels touching along an edge share two nodes: the check by shared nodes took
+    them for one part, anchored, and the piece's turn about that edge (zero energy) was
+    factorized: max |u| 6.3e13 under a unit x force a node. Joined by a face, or with
+    the piece anchored too, it solves."""
+    from nnwarp.mesh.generate import voxel_mesh
+
+    occupied = np.zeros((2, 2, 1), dtype=bool)
+    occupied[0, 0, 0] = occupied[1, 1, 0] = True
+    hinged = voxel_mesh(occupied)
+    face = np.flatnonzero(hinged.X[:, 0] < 0.01)
+    sim = LinearSimulator(hinged, face, young=1e3, poisson=0.3)
+    with pytest.raises(ParameterError, match=r"meets the rest at 2 node\(s\) only .*\(1 rigid"):
+        sim.static_solve(np.tile([1.0, 0.0, 0.0], (hinged.n_nodes, 1)))
+    both = np.flatnonzero((hinged.X[:, 0] < 0.01) | (hinged.X[:, 0] > 1.99))
+    held = LinearSimulator(hinged, both, young=1e3, poisson=0.3)
+    assert np.abs(held.static_solve(np.tile([1.0, 0.0, 0.0], (hinged.n_nodes, 1)))).max() < 1.0
+    occupied[1, 0, 0] = True  # an L: every piece joined by faces
+    joined = voxel_mesh(occupied)
+    sim = LinearSimulator(joined, np.flatnonzero(joined.X[:, 0] < 0.01), young=1e3, poisson=0.3)
+    assert np.abs(sim.static_solve(np.tile([1.0, 0.0, 0.0], (joined.n_nodes, 1)))).max() < 1.0
+
+
 def test_forces_are_checked_for_non_finite_values_but_not_for_a_large_sum() -> None:
     """`check_forces` finds a NaN, an inf or a force longer than MAX_FORCE by the sum of
     the squares; a sum past MAX_FORCE^2 of forces within it is checked node by node and

@@ -63,3 +63,24 @@ def test_auto_arrow(capsys) -> None:
     text = capsys.readouterr().out.splitlines()
     assert text[4] == "edges (shared triangles): 0-1 (8), 0-2 (8)"
     assert [r.split()[1] for r in text[1:4]] == ["288", "96", "96"]
+
+
+def test_shipped_names_and_a_tetgen_files_anchor_file(tmp_path, capsys, monkeypatch) -> None:
+    """A shipped mesh and its domains file by name (it was "file not found"), and the
+    anchor file of a TetGen pair named by its .node file (bar.1.constraint.txt, looked
+    for as bar.1.node.constraint.txt: the body was taken as free-floating)."""
+    monkeypatch.chdir(tmp_path)
+    args = ["mesh", "domains", "nnwarp-authors/dragon.1", "--anchors"]
+    args += ["nnwarp-authors/dragon3.1.constraint.txt"]
+    with pytest.warns(UserWarning, match="12 stray"):
+        assert main([*args, "--domains", "nnwarp-authors/dragon4.domains.txt"]) == 0
+    assert "14 domains" in capsys.readouterr().out.splitlines()[-1]
+    mesh = beam_shape("box", resolution=(6, 1, 1))
+    write_mesh(mesh, tmp_path / "bar.1.node")
+    anchored = np.flatnonzero(mesh.X[:, 0] < mesh.X[:, 0].min() + 1e-9)
+    dofs = [3 * n + c for n in anchored for c in range(3)]
+    (tmp_path / "bar.1.constraint.txt").write_text(f"{len(dofs)}\n" + "\n".join(map(str, dofs)))
+    write_domains(tmp_path / "one.txt", np.zeros(mesh.n_tets, dtype=np.int64), 1)
+    assert main(["mesh", "domains", "bar.1.node", "--domains", "one.txt"]) == 0
+    last = capsys.readouterr().out.splitlines()[-1]
+    assert last.startswith(f"root 0, {anchored.size} anchor nodes, 1 domains"), last

@@ -16,6 +16,7 @@ from nnwarp.substructure.decompose import (
     labels_from_hulls,
     merge_small,
     relabel,
+    split_branches,
     split_components,
 )
 from nnwarp.substructure.domains import Domains, is_isomorphic
@@ -161,3 +162,16 @@ def test_authors_models_decompose(model: str, anchor_file: str) -> None:
     assert 5 <= d.n_domains <= 100
     assert np.bincount(labels).min() >= 0.01 * mesh.n_tets
     assert len(anchors) > 0
+
+
+def test_branches_are_split_in_the_numbering_of_the_merged_domains() -> None:
+    """The stem given as two halves that both hold anchors is merged into the root and the
+    domains renumbered; the split read the input's labels with the merged numbering (the
+    crossbar, now domain 1, was looked for as the stem's upper half) and left it whole."""
+    mesh = beam_shape("T", resolution=(12, 2, 2))
+    anchors = anchors_where(mesh, "x < -2.99")
+    c = mesh.X[mesh.tets].mean(axis=1)
+    labels = np.where(c[:, 0] > 2.0, 2, np.where(c[:, 2] < 0, 0, 1))
+    with pytest.warns(UserWarning, match="anchors lie in 2 domains"):
+        out = split_branches(mesh, labels, anchors)
+    np.testing.assert_array_equal(out, beam_shape_domains("T", resolution=(12, 2, 2)))

@@ -60,6 +60,21 @@ def indices(values: object, n: int, what: str) -> np.ndarray:
     return a
 
 
+def _free_rigid_motions(X: np.ndarray, held: np.ndarray) -> int:
+    """How many of the six rigid motions of the nodes X (k,3) the held DOFs (k,3) bool
+    leave free: the rank deficit of the motions' values there (translations e_c,
+    rotations e_a x (x - centroid) / size)."""
+    size = max(float(np.ptp(X, axis=0).max()), 1e-300)
+    r = (X - X.mean(axis=0)) / size
+    modes = np.zeros((len(X), 3, 6))  # the six rigid motions' displacement at each node
+    modes[:, [0, 1, 2], [0, 1, 2]] = 1.0
+    for axis in range(3):
+        modes[:, :, 3 + axis] = np.cross(np.eye(3)[axis], r)
+    rows = modes[held]  # (held DOFs, 6)
+    sv = np.linalg.svd(rows, compute_uv=False) if len(rows) else np.zeros(0)
+    return 6 - int(np.sum(sv > 1e-8 * max(float(sv.max(initial=0.0)), 1.0)))
+
+
 class _Pattern:
     """The CSR pattern of one mesh's free-DOF matrix under one set of fixed DOFs, shared
     by every `Assembler` of that mesh and those DOFs (`_shared_pattern`).
@@ -201,24 +216,48 @@ class Assembler:
         fixed = fixed.reshape(n, 3)
         for part in range(parts):
             nodes = np.flatnonzero(label == part)
-            X = mesh.X[nodes]
-            size = max(float(np.ptp(X, axis=0).max()), 1e-300)
-            r = (X - X.mean(axis=0)) / size
-            # (k,3,6): the six rigid motions' displacement at each node
-            modes = np.zeros((len(nodes), 3, 6))
-            modes[:, [0, 1, 2], [0, 1, 2]] = 1.0
-            for axis in range(3):
-                modes[:, :, 3 + axis] = np.cross(np.eye(3)[axis], r)
-            held = modes[fixed[nodes]]  # (fixed DOFs of the part, 6)
-            sv = np.linalg.svd(held, compute_uv=False) if len(held) else np.zeros(0)
-            free = 6 - int(np.sum(sv > 1e-8 * max(float(sv.max(initial=0.0)), 1.0)))
+            held = fixed[nodes]
+            free = _free_rigid_motions(mesh.X[nodes], held)
             if free:
-                which = "all six rigid motions" if not len(held) else f"{free} rigid motion(s)"
+                which = "all six rigid motions" if not held.any() else f"{free} rigid motion(s)"
                 raise ParameterError(
                     f"{mesh.name}: the part with node {nodes[0]} ({len(nodes)} nodes) has"
-                    f" {len(held)} fixed DOF(s), which leave {which} free: a static solve"
-                    " has no unique solution; anchor at least three nodes not on one line"
-                    " in every part (or run a dynamic simulation)"
+                    f" {int(held.sum())} fixed DOF(s), which leave {which} free: a static"
+                    " solve has no unique solution; anchor at least three nodes not on one"
+                    " line in every part (or run a dynamic simulation)"
+                )
+        self._check_hinges(fixed)
+
+    def _check_hinges(self, fixed: np.ndarray) -> None:
+        """Raise where a piece of tets joined by shared triangles meets the rest at an edge
+        or a corner only (two voxels touching along an edge) and turns there freely, the
+        rest held as if rigid: a hinge is a zero-energy motion K does not see as one
+        part's (the check by shared nodes passed it, and the static solve was singular).
+        ``fixed`` (n,3) bool: the fixed DOFs."""
+        mesh = self.mesh
+        pairs = mesh.face_pairs[0]
+        m = mesh.n_tets
+        P = sp.csr_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
+        pieces, piece = csgraph.connected_components(P, directed=False)
+        if pieces == 1:
+            return
+        node_piece = np.unique(np.c_[mesh.tets.ravel(), np.repeat(piece, 4)], axis=0)
+        shared = np.bincount(node_piece[:, 0], minlength=mesh.n_nodes) > 1
+        for k in range(pieces):
+            nodes = node_piece[node_piece[:, 1] == k, 0]
+            joints = nodes[shared[nodes]]
+            if not joints.size:
+                continue  # a part of its own, checked above
+            held = fixed[nodes] | shared[nodes, None]
+            free = _free_rigid_motions(mesh.X[nodes], held)
+            if free:
+                first = int(np.flatnonzero(piece == k)[0])
+                raise ParameterError(
+                    f"{mesh.name}: the piece with tet {first} ({int(np.sum(piece == k))}"
+                    f" tets) meets the rest at {joints.size} node(s) only (first: node"
+                    f" {joints[0]}), an edge or a corner and no shared triangle, and turns"
+                    f" there freely ({free} rigid motion(s)): a static solve has no unique"
+                    " solution; join it by a face, anchor it, or run a dynamic simulation"
                 )
 
     def _drop_dofs(self, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

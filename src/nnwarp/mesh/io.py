@@ -287,9 +287,17 @@ def _check_tet_indices(
 
 def _tetgen_base(path: Path) -> Path:
     """Basename (no extension) of a TetGen pair given either file or the basename."""
-    if path.suffix in (".node", ".ele"):
+    if path.suffix.lower() in (".node", ".ele"):
         return path.with_suffix("")
     return path
+
+
+def _tetgen_file(base: Path, extension: str) -> Path:
+    """``base`` + ``extension`` (".node" or ".ele"), or its upper-case spelling where only
+    that lies on disk (``BAR.NODE``: it was looked for as ``BAR.NODE.node``)."""
+    lower = base.with_name(base.name + extension)
+    upper = base.with_name(base.name + extension.upper())
+    return upper if not _exists(lower) and _exists(upper) else lower
 
 
 def _tetgen_header(path: Path, lines: _Lines, layout: str) -> tuple[int, list[str]]:
@@ -303,8 +311,8 @@ def _tetgen_header(path: Path, lines: _Lines, layout: str) -> tuple[int, list[st
 
 
 def _read_tetgen(base: Path) -> _FileMesh:
-    node_path = base.with_name(base.name + ".node")
-    ele_path = base.with_name(base.name + ".ele")
+    node_path = _tetgen_file(base, ".node")
+    ele_path = _tetgen_file(base, ".ele")
 
     lines = _data_lines(node_path)
     hl, head = _tetgen_header(node_path, lines, "'<#nodes> <dim> [#attrs] [marker]'")
@@ -534,8 +542,12 @@ def _check_gmsh_counts(path: Path) -> None:
     head = lines[fmt + 1].split()
     if len(head) < 2 or head[1] != "0":  # binary
         return
-    major = head[0].split(".")[0]
-    for name, per_item in (("Nodes", 2), ("Elements", 1)):
+    major, _, minor = head[0].partition(".")
+    # a node's lines: Gmsh 4.1 (and "4", as meshio reads it) lists a block's tags, then
+    # its coordinates; 4.0 one line a node (it was refused as truncated, a line short a
+    # node)
+    node_lines = 1 if (major, minor) == ("4", "0") else 2
+    for name, per_item in (("Nodes", node_lines), ("Elements", 1)):
         start, end = where.get(f"${name}"), where.get(f"$End{name}")
         if start is None or end is None or end <= start + 1:
             continue
@@ -550,7 +562,7 @@ def _check_gmsh_counts(path: Path) -> None:
         elif major == "4" and len(numbers) == 2:
             # blocks: a header line each, then one line per element (a tag line and a
             # coordinate line per node)
-            expected = numbers[0] + (per_item if name == "Nodes" else 1) * numbers[1]
+            expected = numbers[0] + per_item * numbers[1]
         else:
             continue
         if rows != expected:
@@ -630,20 +642,23 @@ def _read_meshio(path: Path) -> _FileMesh:
 
 
 def _resolve(path: str | os.PathLike[str]) -> tuple[str, Path]:
-    """(format, path) where format is 'tetgen', 'veg' or 'meshio'; a ``.gz`` is dropped
-    from the path (the readers open the compressed twin)."""
-    p = _logical(Path(path))
+    """(format, path) where format is 'tetgen', 'veg' or 'meshio'. A ``.gz`` named is the
+    path read (it was dropped, so ``bar.vtu.gz`` read a plain ``bar.vtu`` beside it); the
+    format is its suffix before the ``.gz``. A TetGen path is the pair's basename."""
+    given = Path(path)
+    p = _logical(given)
+    opened = given if given.suffix.lower() == ".gz" else p
     suffix = p.suffix.lower()
     if suffix in (".node", ".ele"):
         return "tetgen", _tetgen_base(p)
     if suffix == ".veg":
-        return "veg", p
-    if suffix in MESHIO_READ_SUFFIXES and _exists(p):
-        return "meshio", p
-    if p.name and _exists(p.with_name(p.name + ".node")):
+        return "veg", opened
+    if suffix in MESHIO_READ_SUFFIXES and _exists(opened):
+        return "meshio", opened
+    if p.name and _exists(_tetgen_file(p, ".node")):
         return "tetgen", p
     if suffix in MESHIO_READ_SUFFIXES:
-        return "meshio", p
+        return "meshio", opened
     if suffix in SURFACE_SUFFIXES:
         out = shlex.quote(f"{p.stem}.vtu")
         raise MeshFileError(
@@ -766,7 +781,7 @@ def read_mesh(path: str | os.PathLike[str], name: str | None = None) -> TetMesh:
     kind, p = _resolve(path)
     X, tets, base, note, node_lines, tet_lines = _read_file(path)
     if name is None:
-        name = p.name if kind == "tetgen" else p.stem
+        name = p.name if kind == "tetgen" else _logical(p).stem
     n_file = len(X)
     X, tets, kept = drop_unused_nodes(X, tets)
     node_map = None

@@ -12,7 +12,7 @@ import numpy as np
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.anchors import anchors_from_file, anchors_where, constraints_from_file
 from nnwarp.mesh.generate import BEAM_KINDS, beam_shape
-from nnwarp.mesh.io import read_mesh
+from nnwarp.mesh.io import on_disk, read_mesh
 from nnwarp.mesh.shipped import find_mesh, present
 from nnwarp.mesh.tetmesh import TetMesh
 
@@ -111,6 +111,19 @@ def load_constrained(
     return mesh, nodes, np.zeros(0, dtype=np.int64)
 
 
+def anchor_file_beside(spec: str) -> Path:
+    """Where a mesh file's ``<mesh>.constraint.txt`` lies: beside it, named after a TetGen
+    pair's basename (``bar.1.node`` has ``bar.1.constraint.txt``: it was looked for as
+    ``bar.1.node.constraint.txt``) and after a compressed file's plain name. Its ``.gz``
+    twin alone is read as the file (`nnwarp.mesh.io.on_disk`); the path may not exist."""
+    p = Path(spec)
+    if p.suffix.lower() == ".gz":
+        p = p.with_suffix("")
+    if p.suffix.lower() in (".node", ".ele"):
+        p = p.with_suffix("")
+    return p.with_name(p.name + ".constraint.txt")
+
+
 def mesh_file(spec: str, name: str | None = None) -> str:
     """A mesh path as given where a file is there, else the shipped mesh of that name
     (``name``, default ``spec``: e.g. ``nnwarp-authors/dummybar.1``), else ``spec``
@@ -134,12 +147,12 @@ def _mesh_and_anchors(
         mesh = read_mesh(spec)
         nodes = None
         if anchors is None:
-            guess = Path(str(spec) + ".constraint.txt")
-            if not guess.is_file():
+            guess = anchor_file_beside(spec)
+            if not on_disk(guess).is_file():
                 raise ParameterError(f"{spec}: no anchors given and no {guess.name} beside it")
             anchors = str(guess)
     if anchors is None:
         return mesh, nodes, None
-    if Path(anchors).is_file():
+    if on_disk(anchors).is_file():
         return mesh, None, anchors
     return mesh, anchors_where(mesh, anchors), None

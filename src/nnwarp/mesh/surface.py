@@ -213,6 +213,27 @@ def check_closed_manifold(V: np.ndarray, F: np.ndarray, name: str = "surface") -
         )
 
 
+def outward_faces(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """The triangles wound consistently, each closed body's facing outward.
+
+    Parameters
+    ----------
+    V : (p,3) positions; F : (q,3) triangles, in any winding (meshers do not mind it).
+
+    Returns
+    -------
+    (q,3) int64 triangles, a row's corners possibly swapped (trimesh's
+    ``repair.fix_normals``, per body): `enclosed_volume` needs them so; a cube with half
+    its triangles reversed read a volume of 0, and a target tet count became 596,500
+    tets.
+    """
+    import trimesh
+
+    body = trimesh.Trimesh(np.asarray(V, dtype=np.float64), np.asarray(F), process=False)
+    trimesh.repair.fix_normals(body, multibody=True)
+    return np.asarray(body.faces, dtype=np.int64)
+
+
 def enclosed_volume(V: np.ndarray, F: np.ndarray, signed: bool = False) -> float:
     """Volume enclosed by a closed surface, by the divergence theorem.
 

@@ -51,6 +51,7 @@ from nnwarp.mesh.surface import (
     decimate_surface,
     enclosed_volume,
     merge_duplicate_vertices,
+    outward_faces,
     read_surface,
     surface_area,
 )
@@ -467,7 +468,7 @@ def tetrahedralize(
     (V, F), name = _as_surface(surface, name)
     report.input_faces = len(F)
     say(f"{name}: {len(V)} vertices, {len(F)} triangles")
-    volume = enclosed_volume(V, F)
+    volume = enclosed_volume(V, outward_faces(V, F))  # (a surface's winding may be mixed)
     if target_tets is not None:
         edge_length = float((_REGULAR * volume / target_tets) ** (1.0 / 3.0))
     report.edge_length = edge_length

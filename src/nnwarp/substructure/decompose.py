@@ -324,6 +324,9 @@ def split_branches(
 
     labels = check_labels(mesh, labels)
     dom = Domains.from_labels(mesh, labels, anchors, max_stray=0)
+    # Its numbering: anchored domains (and loops) merged are renumbered, and the labels
+    # of the input were read with the merged domains' interfaces and parents.
+    labels = dom.labels
     centroids = mesh.X[mesh.tets].mean(axis=1)
     out = labels.copy()
     fresh = int(labels.max()) + 1
