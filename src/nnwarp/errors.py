@@ -6,9 +6,24 @@ the input without reading a traceback from inside numpy.
 
 from __future__ import annotations
 
+import math
+import numbers
+
 
 class NNWarpError(Exception):
     """Base class of all errors raised by nnwarp."""
+
+
+def is_count(value: object) -> bool:
+    """Whether ``value`` is an integer (Python's or numpy's) and not a bool, which options
+    took as a count of 1 or 0: what a `ParameterError` for a count checks."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def is_number(value: object) -> bool:
+    """Whether ``value`` is a finite real number (Python's or numpy's) and not a bool: a
+    string reached ``np.isfinite`` and raised its TypeError, "no" passed for True."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def stop_mark(exc: BaseException) -> dict[str, object]:

@@ -120,6 +120,26 @@ def test_a_bool_is_no_count(small) -> None:
         RefineOptions(iterations=True)
 
 
+@pytest.mark.parametrize(
+    ("options", "kwargs", "message"),
+    [
+        ("refine", dict(rotate="no"), "refine rotate must be True or False"),  # taken as True
+        ("refine", dict(tol="1e-3"), "refine tol must be a number"),  # numpy's TypeError
+        ("refine", dict(history=True), "refine history must be an integer"),
+        ("repair", dict(rings=True), "repair rings must be an integer"),  # taken as 1
+        ("repair", dict(rtol="x"), "repair rtol must be a number"),
+        ("repair", dict(j_bad=float("nan")), "repair j_bad must lie in"),
+    ],
+)
+def test_refine_and_repair_options_name_a_value_of_the_wrong_kind(options, kwargs, message):
+    from nnwarp.sim.repair import RepairOptions
+
+    kind = RefineOptions if options == "refine" else RepairOptions
+    with pytest.raises(ParameterError, match=message):
+        kind(**kwargs)
+    assert kind(**{k: np.int64(3) for k in ("rings", "history") if k in kind.__annotations__})
+
+
 def test_a_stepped_warped_state_is_read_only(small) -> None:
     """An edit in place was stepped with the caches of the old values (13 % of a step)."""
     mesh, anchors = small

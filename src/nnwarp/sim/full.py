@@ -17,7 +17,7 @@ from dataclasses import replace
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.errors import ConvergenceError, ParameterError
+from nnwarp.errors import ConvergenceError, ParameterError, is_count
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.fem.materials import LinearElastic
 from nnwarp.mesh.tetmesh import TetMesh
@@ -162,7 +162,7 @@ def solve_static(
         the residual history of the last attempt and says how many attempts failed.
     """
     for name, value in (("load_steps", load_steps), ("max_substeps", max_substeps)):
-        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        if not (is_count(value) and value >= 1):
             raise ParameterError(f"{name} must be an integer >= 1, got {value!r}")
     asm = body.assembler
     f_full = check_forces(forces, body.mesh.n_nodes)

@@ -85,7 +85,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.errors import ParameterError
+from nnwarp.errors import ParameterError, is_count, is_number
 from nnwarp.fem import fused
 from nnwarp.fem.elements import gradient_operator
 from nnwarp.fem.materials import NeoHookean
@@ -170,30 +170,22 @@ class RefineOptions:
     retry: float = 0.01
 
     def __post_init__(self) -> None:
-        if isinstance(self.iterations, bool) or not (
-            isinstance(self.iterations, int | np.integer) and self.iterations >= 0
-        ):
-            raise ParameterError(
-                f"refine iterations must be an integer >= 0, got {self.iterations!r}"
-            )
-        if not (np.isfinite(self.tol) and self.tol >= 0):
-            raise ParameterError(f"refine tol must be a number >= 0, got {self.tol!r}")
-        if isinstance(self.history, bool) or not (
-            isinstance(self.history, int | np.integer) and self.history >= 1
-        ):
-            raise ParameterError(f"refine history must be an integer >= 1, got {self.history!r}")
-        if not (np.isfinite(self.shift) and self.shift >= 0):
-            raise ParameterError(f"refine shift must be a number >= 0, got {self.shift!r}")
-        if not isinstance(self.scale, bool | np.bool_):
-            raise ParameterError(f"refine scale must be True or False, got {self.scale!r}")
-        if not (np.isfinite(self.secant) and 0 <= self.secant < 1):
+        counts = (("iterations", 0), ("history", 1), ("smooth", 0))
+        for name, low in counts:
+            value = getattr(self, name)
+            if not (is_count(value) and value >= low):
+                raise ParameterError(f"refine {name} must be an integer >= {low}, got {value!r}")
+        for name in ("tol", "shift", "retry"):
+            value = getattr(self, name)
+            if not (is_number(value) and value >= 0):
+                raise ParameterError(f"refine {name} must be a number >= 0, got {value!r}")
+        if not (is_number(self.secant) and 0 <= self.secant < 1):
             raise ParameterError(f"refine secant must be a number in [0, 1), got {self.secant!r}")
-        if isinstance(self.smooth, bool) or not (
-            isinstance(self.smooth, int | np.integer) and self.smooth >= 0
-        ):
-            raise ParameterError(f"refine smooth must be an integer >= 0, got {self.smooth!r}")
-        if not (np.isfinite(self.retry) and self.retry >= 0):
-            raise ParameterError(f"refine retry must be a number >= 0, got {self.retry!r}")
+        for name in ("rotate", "scale"):  # (rotate="no" was taken as True)
+            if not isinstance(getattr(self, name), bool | np.bool_):
+                raise ParameterError(
+                    f"refine {name} must be True or False, got {getattr(self, name)!r}"
+                )
 
     @property
     def active(self) -> bool:

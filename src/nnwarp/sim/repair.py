@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.errors import ConvergenceError, ParameterError
+from nnwarp.errors import ConvergenceError, ParameterError, is_count, is_number
 from nnwarp.fem.assembly import ElasticBody
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.solvers.newton import NewtonOptions, newton_minimize
@@ -78,16 +78,14 @@ class RepairOptions:
         raise ParameterError(f"repair must be True, False or RepairOptions, got {value!r}")
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.j_bad) and 0.0 < self.j_bad < 1.0):
+        if not (is_number(self.j_bad) and 0.0 < self.j_bad < 1.0):
             raise ParameterError(f"repair j_bad must lie in (0, 1), got {self.j_bad!r}")
-        if not (isinstance(self.rings, int | np.integer) and self.rings >= 0):
-            raise ParameterError(f"repair rings must be an integer >= 0, got {self.rings!r}")
-        if not (isinstance(self.max_iter, int | np.integer) and self.max_iter >= 1):
-            raise ParameterError(f"repair max_iter must be an integer >= 1, got {self.max_iter!r}")
-        if not (np.isfinite(self.rtol) and self.rtol > 0.0):
+        for name, low in (("rings", 0), ("max_iter", 1), ("rounds", 1)):  # (True was 1)
+            value = getattr(self, name)
+            if not (is_count(value) and value >= low):
+                raise ParameterError(f"repair {name} must be an integer >= {low}, got {value!r}")
+        if not (is_number(self.rtol) and self.rtol > 0.0):
             raise ParameterError(f"repair rtol must be a number > 0, got {self.rtol!r}")
-        if not (isinstance(self.rounds, int | np.integer) and self.rounds >= 1):
-            raise ParameterError(f"repair rounds must be an integer >= 1, got {self.rounds!r}")
 
 
 @dataclass

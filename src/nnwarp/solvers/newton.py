@@ -35,7 +35,7 @@ from typing import Protocol
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.errors import ConvergenceError, FactorizationError, ParameterError
+from nnwarp.errors import ConvergenceError, FactorizationError, ParameterError, is_count
 from nnwarp.solvers.cholesky import Cholesky
 from nnwarp.solvers.linesearch import wolfe_line_search
 
@@ -70,12 +70,6 @@ class NewtonObjective(Protocol):
 
 ATOL = 1e-10
 """`NewtonOptions.atol` where neither the options nor the caller set one."""
-
-
-def _count(value: object) -> bool:
-    """Whether ``value`` is an integer count (numpy's too; not a bool, which was taken as
-    1 or 0)."""
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -124,7 +118,7 @@ class NewtonOptions:
             )
         if self.rtol == 0.0 and self.atol == 0.0:
             raise ParameterError("NewtonOptions: rtol and atol cannot both be 0")
-        if not (_count(self.max_iter) and self.max_iter >= 0):
+        if not (is_count(self.max_iter) and self.max_iter >= 0):
             raise ParameterError(
                 f"NewtonOptions: max_iter must be an int >= 0, got {self.max_iter}"
             )
@@ -132,7 +126,7 @@ class NewtonOptions:
             raise ParameterError(
                 f"NewtonOptions: need 0 < c1 < c2 < 1, got c1={self.c1}, c2={self.c2}"
             )
-        if not (_count(self.lagged) and self.lagged >= 0):
+        if not (is_count(self.lagged) and self.lagged >= 0):
             raise ParameterError(f"NewtonOptions: lagged must be an int >= 0, got {self.lagged}")
         if not 0.0 < self.regularization <= self.max_regularization < math.inf:
             raise ParameterError(
