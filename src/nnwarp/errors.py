@@ -20,6 +20,14 @@ def is_count(value: object) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
+def real_number(value: object, what: str) -> float:
+    """A real number (no bool, no string), as a float; ParameterError naming ``what`` and
+    the value (``float()`` of a string raised a ValueError naming neither)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ParameterError(f"{what} must be a number, got {value!r}")
+    return float(value)
+
+
 def is_number(value: object) -> bool:
     """Whether ``value`` is a finite real number (Python's or numpy's) and not a bool: a
     string reached ``np.isfinite`` and raised its TypeError, "no" passed for True."""

@@ -44,10 +44,9 @@ from nnwarp.contact.colliders import Collider, as_colliders, first_inside
 from nnwarp.contact.response import ContactReport, ContactResponse
 from nnwarp.contact.rigid import RigidContactResult, find_contacts, rigid_contact
 from nnwarp.contact.simulator import corrected_state
-from nnwarp.errors import ParameterError
+from nnwarp.errors import ParameterError, real_number
 from nnwarp.sim.floating import FreeFloatingSimulator
 from nnwarp.sim.linear import check_forces
-from nnwarp.sim.setup import real_number
 from nnwarp.sim.state import State
 
 __all__ = ["FloatingContactSimulator"]

@@ -70,6 +70,7 @@ import numpy as np
 
 from nnwarp.errors import ParameterError
 from nnwarp.fem.loads import DirectionalField
+from nnwarp.fem.materials import check_gravity
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
 from nnwarp.sim.frames import inertial_forces
@@ -229,6 +230,7 @@ class FreeFloatingSimulator:
             raise ParameterError(
                 f"contact_iterations must be an integer >= 1, got {contact_iterations!r}"
             )
+        check_gravity(gravity)  # (1e31 ran; 1e200 was "force direction must be non-zero")
         radius = float(mesh.bounding_sphere[1])
         if contact_radius is None:
             contact_radius = DEFAULT_CONTACT_RADIUS * radius

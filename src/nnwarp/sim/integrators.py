@@ -20,19 +20,30 @@ c_M = 1/(beta h^2), c_C = gamma/(beta h), b = c_M M u~ + c_C C u~ - C v*.
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
-from nnwarp.errors import ParameterError
+from nnwarp.errors import ParameterError, real_number
+
+DT_RANGE = (1e-12, 1e12)
+"""Time steps (s) an integrator takes: 1 / dt^2 stays finite (1e-200 divided by zero)."""
 
 
-def _check_dt(dt: float) -> float:
-    dt = float(dt)
-    if not np.isfinite(dt) or dt <= 0:
-        raise ParameterError(f"time step must be positive, got {dt}")
-    return dt
+def _check_dt(integrator: object) -> None:
+    """Keep the integrator's dt as a float in `DT_RANGE`: it was checked on a converted
+    copy and kept as given ('0.01' failed later with a TypeError, an array made the
+    state's time an array)."""
+    dt = real_number(integrator.dt, "time step dt")
+    if not (np.isfinite(dt) and DT_RANGE[0] <= dt <= DT_RANGE[1]):
+        raise ParameterError(
+            f"time step dt must be a number in [{DT_RANGE[0]:g}, {DT_RANGE[1]:g}] (seconds),"
+            f" got {integrator.dt!r}"
+        )
+    object.__setattr__(integrator, "dt", dt)
 
 
 @dataclass(frozen=True)
@@ -43,7 +54,7 @@ class ImplicitEuler:
     name = "implicit-euler"
 
     def __post_init__(self) -> None:
-        _check_dt(self.dt)
+        _check_dt(self)
 
     def coefficients(self) -> tuple[float, float]:
         """(c_M, c_C) of the effective matrix c_M M + c_C C + K."""
@@ -74,9 +85,27 @@ class Newmark:
     name = "newmark"
 
     def __post_init__(self) -> None:
-        _check_dt(self.dt)
-        if not (0 < self.beta <= 0.5 and 0 <= self.gamma <= 1):
-            raise ParameterError(f"Newmark needs 0 < beta <= 1/2, 0 <= gamma <= 1, got {self}")
+        _check_dt(self)
+        beta = real_number(self.beta, "Newmark beta")
+        gamma = real_number(self.gamma, "Newmark gamma")
+        if not (0 < beta <= 0.5 and 0.5 <= gamma <= 1):
+            # gamma < 1/2 damps negatively: unstable at every dt (gamma 0.2 reached
+            # max |u| 3.7e25 in 2 s)
+            raise ParameterError(
+                f"Newmark needs 0 < beta <= 1/2 and 1/2 <= gamma <= 1, got beta={self.beta!r},"
+                f" gamma={self.gamma!r}"
+            )
+        if beta < gamma / 2:
+            # stable only for omega dt below 1 / sqrt(gamma / 2 - beta) (beta 0.05 reached
+            # 1.6e184 at dt 0.01): unconditionally stable from beta >= gamma / 2
+            warnings.warn(
+                f"Newmark beta={beta:g} < gamma/2={gamma / 2:g} is only conditionally stable:"
+                f" every mode needs omega dt < {1 / math.sqrt(gamma / 2 - beta):.3g}; beta ="
+                " 1/4, gamma = 1/2 (the default) is stable at any dt",
+                stacklevel=3,
+            )
+        object.__setattr__(self, "beta", beta)
+        object.__setattr__(self, "gamma", gamma)
 
     def coefficients(self) -> tuple[float, float]:
         h, b, g = self.dt, self.beta, self.gamma

@@ -285,12 +285,20 @@ class Dynamics:
         return r(state.u), r(state.v), r(state.acc)
 
     def with_consistent_acceleration(self, state: State, forces: np.ndarray) -> State:
-        """The state with acc solving M acc = f_ext - f_int(u) - C v (Newmark's start)."""
+        """The state with acc solving M acc = f_ext - f_int(u) - C v (Newmark's start),
+        M the step's mass (an added mass included: it was left out, and Newmark, which
+        never forgets its start, kept an energy error of 2.2 against a load work of 10.8)
+        and the prescribed DOFs' velocity and acceleration coupled in (``C_fp gv +
+        M_fp ga``, as the step has them)."""
         asm = self.assembler
         f = check_forces(forces, self.mesh.n_nodes)
         C = self.damping_operator(state.u)
         rhs = asm.restrict(f - self.body.internal_forces(state.u)) - C @ asm.restrict(state.v)
-        acc = spla.spsolve(self.M.tocsc(), rhs)
+        if self.prescribed is not None:
+            _, gv, ga = self.prescribed_values(state)
+            rhs -= self._C_fp @ gv + self._M_fp @ ga
+        M = self.M_op.tocsr() if isinstance(self.M_op, DiagonalPlusLowRank) else self.M_op
+        acc = spla.spsolve(sp.csc_matrix(M), rhs)
         return State(state.u, state.v, asm.expand(acc), state.time, state.aux)
 
     def kinetic_energy(self, state: State) -> float:

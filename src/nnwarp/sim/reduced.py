@@ -69,6 +69,17 @@ __all__ = [
 ]
 
 MODAL_KEYS = ("q", "q_dot", "q_ddot")
+
+BASIS_KEY = "modal_basis"
+"""The ``state.aux`` key of the basis's fingerprint (`ReducedLinearSimulator.fingerprint`)
+beside `MODAL_KEYS`: modal coordinates are read only in the basis that wrote them."""
+
+SIGN_TIE = 1e-8
+"""Entries within this relative distance of a mode's largest magnitude tie for its sign."""
+
+MODES_TOL = 1e-6
+"""Relative residual of K Phi c = M Phi Lambda c and Phi^T M Phi c = c (c a fixed
+combination) above which a basis given as ``modes`` is refused as another body's."""
 """`State.aux` keys of the modal coordinates, their velocities and accelerations (r,)."""
 
 Solve = Callable[[np.ndarray], np.ndarray]
@@ -95,8 +106,13 @@ def _dense(A: object) -> np.ndarray:
 
 
 def _fix_signs(modes: np.ndarray) -> np.ndarray:
-    """Flip each column so its largest-magnitude entry is positive (a canonical sign)."""
-    idx = np.abs(modes).argmax(axis=0)
+    """Flip each column so that its first entry within `SIGN_TIE` of its largest magnitude
+    is positive (a canonical sign). The largest entry alone tied on a symmetric mesh, in
+    +- pairs of one size, and round-off chose: two bases of one beam differed in 8 of 20
+    signs."""
+    size = np.abs(modes)
+    near = size >= (1.0 - SIGN_TIE) * size.max(axis=0)
+    idx = near.argmax(axis=0)  # the first such row
     s = np.sign(modes[idx, np.arange(modes.shape[1])])
     s[s == 0] = 1.0
     return modes * s
@@ -154,8 +170,9 @@ def linear_modes(
     -------
     eigenvalues : (r,) ascending lambda_k = omega_k^2 (rad^2 / s^2).
     modes : (f,r) Phi with Phi^T M Phi = I and Phi^T K Phi = diag(eigenvalues); each
-        column's largest-magnitude entry is positive (a canonical sign, so cached and
-        recomputed bases agree).
+        column's first entry within `SIGN_TIE` of its largest magnitude is positive (a
+        canonical sign, so cached and recomputed bases agree where the eigenvalues are
+        distinct).
 
     Raises
     ------
@@ -199,6 +216,26 @@ def linear_modes(
             " enough nodes anchored?"
         )
     return np.ascontiguousarray(lam), np.ascontiguousarray(_fix_signs(modes))
+
+
+def _check_modes(dynamics: Dynamics, lam: np.ndarray, phi: np.ndarray) -> None:
+    """Refuse a given basis that is not this body's: one combination c (fixed) must give
+    K0 Phi c = M Phi (lam c) and Phi^T M Phi c = c to `MODES_TOL` (an O(nnz + f r) check;
+    a basis of E = 5e3 reused at 5e5 was taken and ran 106 x off, one of density 1 at
+    density 10 85 % off)."""
+    M = dynamics.M_op
+    c = np.random.default_rng(0).standard_normal(len(lam))
+    x = phi @ c
+    Kx = dynamics.K0 @ x
+    Mx = M @ x
+    mode_residual = np.linalg.norm(Kx - M @ (phi @ (lam * c))) / max(np.linalg.norm(Kx), 1e-300)
+    mass_residual = np.linalg.norm(phi.T @ Mx - c) / np.linalg.norm(c)
+    if not (mode_residual <= MODES_TOL and mass_residual <= MODES_TOL):
+        raise ParameterError(
+            "modes are not this body's (K Phi = M Phi Lambda off by"
+            f" {mode_residual:.2g}, Phi^T M Phi = I by {mass_residual:.2g}, relative): a basis"
+            " of another mesh, anchors, material or density; compute them for this body"
+        )
 
 
 class _Diagonal:
@@ -282,6 +319,7 @@ class ReducedLinearSimulator:
             self.factor_seconds = t1 - t0
             self.modal_seconds = time.perf_counter() - t1
         else:
+            _check_r(r, n_free)  # (r = 0 with empty modes was taken, and did nothing)
             lam, phi = (np.asarray(m, dtype=np.float64) for m in modes)
             if lam.ndim != 1 or phi.shape != (n_free, len(lam)) or len(lam) != r:
                 raise ParameterError(
@@ -290,6 +328,7 @@ class ReducedLinearSimulator:
                 )
             if not np.all(lam > 0):
                 raise ParameterError("modes: eigenvalues must be positive")
+            _check_modes(dynamics, lam, phi)
             self.modal_seconds = 0.0
         self.r = len(lam)
         self.eigenvalues = lam
@@ -306,6 +345,9 @@ class ReducedLinearSimulator:
         basis_t = np.zeros((self.r, 3 * self.mesh.n_nodes))
         basis_t[:, asm.free_dofs] = phi.T
         self._basis_t = basis_t
+        probe = np.random.default_rng(1).standard_normal(3 * self.mesh.n_nodes)
+        self.fingerprint = basis_t @ probe  # (r,) Phi^T w of a fixed w: which basis
+        self.fingerprint.flags.writeable = False
         self.timings = {"rotation": 0.0, "project": 0.0, "solve": 0.0, "reconstruct": 0.0}
         self.steps = 0
 
@@ -323,8 +365,30 @@ class ReducedLinearSimulator:
         return self._basis_t[:, self.dynamics.assembler.free_dofs].T.copy()
 
     def zero_modal(self) -> dict[str, np.ndarray]:
-        """Modal coordinates of the body at rest, keyed by `MODAL_KEYS`."""
-        return {k: np.zeros(self.r) for k in MODAL_KEYS}
+        """Modal coordinates of the body at rest (`modal_aux`)."""
+        zero = np.zeros(self.r)
+        return self.modal_aux(zero, zero.copy(), zero.copy())
+
+    def modal_aux(
+        self, q: np.ndarray, q_dot: np.ndarray, q_ddot: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """A state's aux entries of modal coordinates (r,) each: `MODAL_KEYS` and the
+        basis's `fingerprint` (`BASIS_KEY`), so that another basis does not read them."""
+        return {
+            **dict(zip(MODAL_KEYS, (q, q_dot, q_ddot), strict=True)),
+            BASIS_KEY: self.fingerprint,
+        }
+
+    def _own_modal(self, aux: dict) -> bool:
+        """Whether aux holds modal coordinates written in this basis."""
+        mark = aux.get(BASIS_KEY)
+        if not all(k in aux for k in MODAL_KEYS) or mark is None:
+            return False
+        mark = np.asarray(mark, dtype=np.float64)
+        scale = float(np.abs(self.fingerprint).max())
+        return mark.shape == self.fingerprint.shape and bool(
+            np.abs(mark - self.fingerprint).max() <= 1e-10 * scale
+        )
 
     def init_state(self) -> State:
         """Body at rest, modal coordinates in aux."""
@@ -342,12 +406,15 @@ class ReducedLinearSimulator:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q, q_dot, q_ddot), each (r,), of a state.
 
-        Read from ``state.aux`` when it holds `MODAL_KEYS`; otherwise projected from the
-        nodal fields ``nodal`` (default ``state.u, state.v, state.acc``) by
-        `project_nodal`, so a full-space state can seed a reduced run.
+        Read from ``state.aux`` when it holds `MODAL_KEYS` written in this basis (its
+        `fingerprint`); otherwise projected from the nodal fields ``nodal`` (default
+        ``state.u, state.v, state.acc``) by `project_nodal`, so a full-space state can
+        seed a reduced run, and a state saved by another instance of the body, whose
+        modes may differ in sign or, for repeated eigenvalues, within their eigenspace,
+        resumes (its coordinates were read in this basis: 37 % off the uninterrupted run).
         """
         aux = state.aux
-        if all(k in aux for k in MODAL_KEYS):
+        if self._own_modal(aux):
             q = tuple(np.asarray(aux[k], dtype=np.float64) for k in MODAL_KEYS)
             if any(x.shape != (self.r,) for x in q):
                 raise ParameterError(
@@ -378,7 +445,7 @@ class ReducedLinearSimulator:
         q, q_dot, _ = self.modal_state(state)
         q_ddot = self.consistent_acceleration(q, q_dot, self.project(f))
         acc = self.reconstruct(q, q_dot, q_ddot)[2]
-        modal = dict(zip(MODAL_KEYS, (q, q_dot, q_ddot), strict=True))
+        modal = self.modal_aux(q, q_dot, q_ddot)
         return State(state.u, state.v, acc, state.time, {**(state.aux or {}), **modal})
 
     def project(self, forces: np.ndarray) -> np.ndarray:
@@ -431,8 +498,7 @@ class ReducedLinearSimulator:
         for k, dt in zip(self.timings, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
             self.timings[k] += dt
         self.steps += 1
-        aux = dict(zip(MODAL_KEYS, q1, strict=True))
-        return State(u, v, acc, state.time + self.integrator.dt, aux)
+        return State(u, v, acc, state.time + self.integrator.dt, self.modal_aux(*q1))
 
     def potential_energy(self, state: State) -> float:
         """1/2 q^T Lambda q (equals 1/2 u^T K u for u = Phi q)."""
@@ -540,7 +606,7 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
         q_ddot = red.consistent_acceleration(q, q_dot, red.project(self._rotate_forces(lin.u, f)))
         acc = red.reconstruct(q, q_dot, q_ddot)[2]
         acc.flags.writeable = False  # as a stepped state's (`nnwarp.sim.warped_dynamics`)
-        modal = dict(zip(MODAL_KEYS, (q, q_dot, q_ddot), strict=True))
+        modal = red.modal_aux(q, q_dot, q_ddot)
         aux = {**(state.aux or {}), "acc_linear": acc, **modal}
         return State(state.u, state.v, acc, state.time, aux)
 
@@ -578,6 +644,6 @@ class ReducedNNWarpSimulator(NNWarpSimulator):
             self.timings[k] += dt
         self.timings["solve"] += t4 - t0
         self.steps += 1
-        aux = {**self._aux(a, va, acca), **dict(zip(MODAL_KEYS, q1, strict=True))}
+        aux = {**self._aux(a, va, acca), **red.modal_aux(*q1)}
         v, acc = self.warped_rates(state, u, State(a, va, acca))
         return State(u, v, acc, state.time + self.linear.integrator.dt, aux)

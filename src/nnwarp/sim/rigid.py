@@ -37,10 +37,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from nnwarp.errors import ConvergenceError, ParameterError
+from nnwarp.errors import ConvergenceError, ParameterError, real_number
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.rotation import rotate_by_curl, rotations_from_curl
-from nnwarp.sim.setup import real_number
 
 # Fixed-point iteration of the midpoint body angular velocity: relative tolerance, cap.
 _MIDPOINT_TOL = 1e-14

@@ -37,9 +37,16 @@ from typing import Any
 
 import numpy as np
 
-from nnwarp.errors import ParameterError
+from nnwarp.errors import ParameterError, real_number
 from nnwarp.fem.assembly import ElasticBody
-from nnwarp.fem.loads import CircularField, DirectionalField, ForceField, Gravity, load_forces
+from nnwarp.fem.loads import (
+    CircularField,
+    DirectionalField,
+    ForceField,
+    Gravity,
+    PointForces,
+    load_forces,
+)
 from nnwarp.fem.materials import Material, check_density, material_by_name
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator, integrator_by_name
@@ -251,14 +258,6 @@ def check_rayleigh(rayleigh: object) -> tuple[float, float]:
     return alpha, beta
 
 
-def real_number(value: object, what: str) -> float:
-    """A real number (no bool, no string), as a float; ParameterError naming ``what`` and
-    the value (``float()`` of a string raised a ValueError naming neither)."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ParameterError(f"{what} must be a number, got {value!r}")
-    return float(value)
-
-
 @dataclass(frozen=True, eq=False)
 class Setup:
     """A whole simulation: the body, its stepping and the loads on it.
@@ -324,6 +323,15 @@ class Setup:
                 warnings.warn(
                     f"{mesh.name}: the load {type(load).__name__} acts on fixed DOFs only"
                     " (anchored or constrained nodes): it moves nothing",
+                    stacklevel=2,
+                )
+            elif isinstance(load, PointForces) and np.any(f[fixed]):
+                # (a body field lands partly on the supports by nature; a point force is
+                # aimed: PointForces([0, 54]) with node 54 anchored applied half, unsaid)
+                nodes = np.flatnonzero((f * fixed).any(axis=1))
+                warnings.warn(
+                    f"{mesh.name}: point forces on {nodes.size} fixed node(s) (first: node"
+                    f" {int(nodes[0])}) act on fixed DOFs and move nothing; the others apply",
                     stacklevel=2,
                 )
             out += f
