@@ -84,6 +84,58 @@ def test_a_new_field_reaches_the_worker(pair):
     two.set_field(Gravity())
 
 
+def test_a_state_rebuilt_around_the_last_u_is_sent(pair):
+    """Only u's identity was checked: a state with the last u and zeroed velocities (a
+    kinetic damping) kept the worker's old velocities (65 % off one process)."""
+    from nnwarp.sim.state import State
+
+    mesh, one, two = pair
+    f = _gravity(mesh)
+    a, b = one.init_state(), two.init_state()
+    for _ in range(8):
+        a, b = one.step(a, f), two.step(b, f)
+
+    def at_rest(s: State) -> State:  # the domains' velocities too: the step reads those
+        aux = dict(s.aux)
+        for key in ("domain_v", "domain_acc", "domain_v_linear", "domain_acc_linear"):
+            aux[key] = np.zeros_like(aux[key])
+        return State(s.u, np.zeros_like(s.v), np.zeros_like(s.acc), s.time, aux)
+
+    a, b = at_rest(a), at_rest(b)
+    for _ in range(4):
+        a, b = one.step(a, f), two.step(b, f)
+    assert np.allclose(b.u, a.u, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("where", ["start", "finish"])
+def test_an_interrupted_step_leaves_the_worker_in_step(pair, monkeypatch, where):
+    """A Ctrl-C in a step left its answer in the pipe: every later command read the one
+    before's (a step 2.8 % off, then a TypeError); one in its start had the next step go
+    on from the worker's state one step ahead (2.4 % off)."""
+    mesh, one, two = pair
+    f = _gravity(mesh)
+    a, b = one.init_state(), two.init_state()
+    for _ in range(3):
+        a, b = one.step(a, f), two.step(b, f)
+    worker = two.inner.worker
+    name = "start_step" if where == "start" else "finish_step"
+    real = getattr(type(worker), name)
+
+    def interrupted(self, *args):
+        if where == "start":
+            real(self, *args)  # sent: the interrupt comes after
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(type(worker), name, interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        two.step(b, f)
+    monkeypatch.undo()
+    for _ in range(3):
+        a, b = one.step(a, f), two.step(b, f)
+    assert np.allclose(b.u, a.u, rtol=0, atol=1e-12)
+    two.init_state()  # the init's answer is its own
+
+
 def test_worker_errors_are_raised_here(pair):
     _, _, two = pair
     with pytest.raises(ParameterError, match="domain-group worker: unknown command"):

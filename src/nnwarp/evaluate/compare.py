@@ -271,7 +271,9 @@ def comparison_domains(mesh: TetMesh, anchors: np.ndarray, spec: str, workers: i
         domains = Domains.from_labels(mesh, decompose(mesh, anchors=anchors), anchors)
     else:
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the authors' files have a few stray tets
+            # the authors' files have a few stray tets; the merges of anchored domains
+            # and of loops are said (a T of three domains ran as one, unsaid)
+            warnings.filterwarnings("ignore", message=r".*moved \d+ stray tet")
             domains = Domains.from_file(mesh, spec, anchors)
     if workers == 2 and domains.n_domains < 2:
         raise ParameterError(
@@ -701,8 +703,13 @@ def _label(method: str, config: dict, row: dict | None = None) -> str:
         return f"{plain} (auto: {row['choice']['chosen']})"
     if row is not None and "net" in row:  # the substructured candidate's, under --net auto
         return f"{_label(method, config)} ({row['net']} net)"
-    # NNWarp's default fix is NNWarp; another fix, or none (the paper's NNWarp), is named
     fix = resolve_fix(config.get("dynamics_fix", "none"))
+    if method == SUBSTRUCTURED and (config.get("refine") or fix != DEFAULT_FIX):
+        # (it takes neither, as a scene refuses them: the row read as refined)
+        unused = ["unrefined"] if config.get("refine") else []
+        unused += [] if fix == DEFAULT_FIX else [f"no {fix} fix"]
+        return f"{method_label(method)} ({', '.join(unused)})"
+    # NNWarp's default fix is NNWarp; another fix, or none (the paper's NNWarp), is named
     if method == "nnwarp" and (config.get("refine") or fix != DEFAULT_FIX):
         label = f"NNWarp refined ({config['refine']} it.)" if config.get("refine") else "NNWarp"
         if fix == DEFAULT_FIX:

@@ -126,13 +126,13 @@ def _error_from(kind: str, message: str, frame: int | None) -> Exception:
     return errors.NNWarpError(f"{kind}: {message}")
 
 
-def _report(conn: Any, exc: Exception, detail: str = "") -> None:
-    """Send an exception back as (kind, message, frame)."""
+def _report(conn: Any, seq: int, exc: Exception, detail: str = "") -> None:
+    """Send an exception back as (kind, message, frame), answering command ``seq``."""
     frame = getattr(exc, "frame", None)
     text = str(exc)
     if isinstance(exc, SimulationError):
         text = text.removeprefix(f"frame {exc.frame}: ")
-    conn.send(("error", type(exc).__name__, text + detail, frame))
+    conn.send((seq, ("error", type(exc).__name__, text + detail, frame)))
 
 
 def _serve(conn: Any, recipe: GroupRecipe, shm: SharedMemory, n_nodes: int) -> None:
@@ -151,13 +151,13 @@ def _serve(conn: Any, recipe: GroupRecipe, shm: SharedMemory, n_nodes: int) -> N
                 stacked, recipe.members, recipe.net, recipe.options, recipe.added_mass
             )
         except Exception as exc:  # noqa: BLE001 - sent back, raised there
-            _report(conn, exc, "\n" + traceback.format_exc())
+            _report(conn, 0, exc, "\n" + traceback.format_exc())
             return
-        conn.send(("ready", sim.linear.factor_seconds))
+        conn.send((0, ("ready", sim.linear.factor_seconds)))  # (0: the build's answer)
         last: State | None = None
         while True:
             try:
-                message = conn.recv()
+                seq, *message = conn.recv()
             except EOFError:
                 return
             command = message[0]
@@ -175,24 +175,24 @@ def _serve(conn: Any, recipe: GroupRecipe, shm: SharedMemory, n_nodes: int) -> N
                     last = sim.step(last, forces.copy())
                     for i, key in enumerate(STATE_KEYS):
                         outputs[i] = last.aux[key] if i >= 3 else getattr(last, key)
-                    conn.send(("ok", last.time))
+                    conn.send((seq, ("ok", last.time)))
                 elif command == "init":
                     sim.init_state()
                     last = None
-                    conn.send(("ok", None))
+                    conn.send((seq, ("ok", None)))
                 elif command == "field":
                     sim.set_field(message[1])
-                    conn.send(("ok", None))
+                    conn.send((seq, ("ok", None)))
                 elif command == "stats":
-                    conn.send(("ok", sim.guard_stats))
+                    conn.send((seq, ("ok", sim.guard_stats)))
                 elif command == "close":
-                    conn.send(("ok", None))
+                    conn.send((seq, ("ok", None)))
                     return
                 else:
                     raise ParameterError(f"unknown command {command!r}")
             except Exception as exc:  # noqa: BLE001 - sent back, raised there
                 last = None
-                _report(conn, exc)
+                _report(conn, seq, exc)
     finally:
         try:
             shm.close()
@@ -204,7 +204,7 @@ def _shut(process: subprocess.Popen, conn: Any, shm: SharedMemory) -> None:
     """Stop a worker and free its shared memory (also run when its owner is collected)."""
     try:
         if process.poll() is None:
-            conn.send(("close",))
+            conn.send((-1, "close"))  # (numbered as every command; -1: none awaits it)
             if conn.poll(5.0):
                 conn.recv()
     except (OSError, EOFError):
@@ -239,7 +239,7 @@ def worker_main() -> None:
     try:
         recipe = conn.recv()
     except Exception as exc:  # noqa: BLE001 - e.g. a force field class defined in a script
-        _report(conn, exc, " (while reading the domain group's set-up in the worker)")
+        _report(conn, 0, exc, " (while reading the domain group's set-up in the worker)")
         return
     shm = SharedMemory(name=shm_name)
     # The block is the parent's to unlink; this process only borrows it.
@@ -282,6 +282,7 @@ class GroupWorker:
         self._conn.send(recipe)
         self.steps = 0
         self.factor_seconds = float("nan")
+        self._seq = 0  # the number of the last command sent; the worker's answers echo it
 
     def wait_ready(self) -> None:
         """Block until the worker has built its simulator (raises its error if it failed)."""
@@ -294,8 +295,14 @@ class GroupWorker:
         self.factor_seconds = float(self._answer("building the worker's domain group"))
 
     def _answer(self, doing: str) -> Any:
+        """The worker's answer to the last command sent. Answers to earlier commands are
+        passed over: a command interrupted (Ctrl-C) before its answer was read left it
+        in the pipe, and every later command read the one before's (a step 2.8 % off,
+        then a TypeError on an init's None)."""
         try:
-            reply = self._conn.recv()
+            seq, reply = self._conn.recv()
+            while seq != self._seq:
+                seq, reply = self._conn.recv()
         except (EOFError, OSError):
             try:
                 code = self._process.wait(5.0)
@@ -323,8 +330,9 @@ class GroupWorker:
 
     def _send(self, message: tuple) -> None:
         self.check_open()
+        self._seq += 1
         try:
-            self._conn.send(message)
+            self._conn.send((self._seq, *message))
         except OSError:  # a broken pipe: the worker is gone
             code = self._process.poll()
             self.close()
@@ -391,7 +399,8 @@ class SplitStep:
         self.worker = worker
         self.split = int(split)
         self.n_nodes = self.split + worker.n_nodes
-        self._last: tuple[State, State] | None = None  # (returned state, its local part)
+        # (returned state, its local part, its arrays in `STATE_KEYS` order)
+        self._last: tuple[State, State, list[np.ndarray]] | None = None
 
     @property
     def net(self) -> MLP:
@@ -424,7 +433,9 @@ class SplitStep:
         s = self.split
         arrays = [state.u, state.v, state.acc, *(state.aux[k] for k in STATE_KEYS[3:])]
         last = self._last
-        fresh = last is None or state.u is not last[0].u
+        # fresh unless this is the very state the last step returned: a state rebuilt
+        # around its u (velocities zeroed) kept the worker's old ones (65 % off)
+        fresh = last is None or any(a is not b for a, b in zip(arrays, last[2], strict=True))
         if fresh:
             for i, a in enumerate(arrays):
                 self.worker.inputs[i] = a[s:]
@@ -438,8 +449,9 @@ class SplitStep:
         else:
             local_state = last[1]
         self.worker.forces[:] = forces[s:]
+        self._last = None  # before the start: an interrupt in it had the next step go on
+        # from the worker's state of the step it started (one step ahead, 2.4 % off)
         self.worker.start_step(fresh, state.time)
-        self._last = None
         try:
             # While the worker computes on the other core, this process's BLAS and numba
             # must not start a second thread (with it, the dragon's local half took 14.6
@@ -458,7 +470,7 @@ class SplitStep:
             t,
             dict(zip(STATE_KEYS[3:], joined[3:], strict=True)),
         )
-        self._last = (result, local)
+        self._last = (result, local, [result.u, result.v, result.acc, *joined[3:]])
         return result
 
     def close(self) -> None:

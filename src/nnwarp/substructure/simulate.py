@@ -168,8 +168,25 @@ class SubstructuredSimulator:
                 f"reaction_inertia must be one of {', '.join(REACTION_INERTIA)},"
                 f" got {reaction_inertia!r}"
             )
+        integrator = options.get("integrator")
+        if integrator is not None and getattr(integrator, "name", None) != "implicit-euler":
+            # (no consistent start and the warped trajectory's own Newmark rates: one
+            # domain over the whole beam was 50 % off full-space NNWarp at frame 0)
+            raise ParameterError(
+                f"substructured NNWarp steps with implicit Euler only, got"
+                f" {getattr(integrator, 'name', integrator)!r}: run it with implicit-euler,"
+                " or NNWarp in full space with Newmark"
+            )
         self.mesh = mesh
         self.anchors = np.unique(np.asarray(anchors, dtype=np.int64))
+        root_nodes = domains.domain_nodes(domains.root)
+        outside = self.anchors[~np.isin(self.anchors, root_nodes)]
+        if outside.size:  # (they were mapped by searchsorted onto other nodes, unsaid)
+            raise ParameterError(
+                f"{mesh.name}: {outside.size} anchor(s) lie outside the root domain"
+                f" {domains.root} (first: node {int(outside[0])}); the domains were made with"
+                " other anchors: give these anchors to Domains.from_labels / from_file"
+            )
         self.domains = domains
         self.material = material
         self.repair = RepairOptions.of(repair)
@@ -702,11 +719,7 @@ class SubstructuredSimulator:
             **motion.as_arrays(),
             "interface_forces": reaction,
         }
-        if self.integrator.name != "implicit-euler":  # the integrator's own rates (the
-            # physics check's inertia)
-            v, acc = self.integrator.update(state.u, state.v, state.acc, u)
-        else:
-            v, acc = fused_step.backward_rates(u, state.u, state.v, self.dt)
+        v, acc = fused_step.backward_rates(u, state.u, state.v, self.dt)  # (implicit Euler)
         return State(u, v, acc, inner.time, aux)
 
     def _check_frames(self, motion: FrameMotion, t: float) -> None:
@@ -721,7 +734,8 @@ class SubstructuredSimulator:
                 f" {turn[k]:.3g} rad in one step (more than {MAX_FRAME_TURN}); the"
                 " explicitly lagged frame motion is unstable at this softness and time step"
                 " (use a smaller dt, a stiffer material, or inertial=False)",
-                frame=self.steps,
+                frame=max(int(round(t / self.dt)) - 1, 0),  # (the steps taken since any
+                # start: a second run's same failure read frame 34, not 17)
             )
 
     def kinetic_energy(self, state: State) -> float:
