@@ -45,7 +45,11 @@ def test_a_diverged_training_is_not_written_unless_forced(dataset, tmp_path, cap
     err = capsys.readouterr().err
     assert "not below the zero net's" in err and "--force" in err
     assert "Traceback" not in err and not net.exists()
+    # its checkpoint is kept: --force writes that net, not one retrained from epoch 1
+    checkpoint = tmp_path / "net.checkpoint.npz"
+    assert checkpoint.exists() and "is kept" in err
     assert main([*args, "--force"]) == 0
+    assert not checkpoint.exists()
     from nnwarp.nn.netfile import load_net
 
     meta = load_net(net).metadata

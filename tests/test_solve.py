@@ -79,6 +79,15 @@ def test_solve_command_writes_the_fields_and_the_figures(tmp_path: Path, capsys)
     for name in ("displacement", "von_mises", "green_strain", "residual", "fixed_components"):
         assert name in m.point_data, name
     assert m.point_data["displacement"].shape == (len(m.points), 3)
+    # the points are the pose, as a simulation's frames (the rest ones drew as the pose)
+    from nnwarp.render.series import read_frame
+    from nnwarp.scene import Scene
+    from nnwarp.solve import scene_setup
+
+    rest = scene_setup(Scene.from_toml(scene)).body.mesh.X
+    drawn, u = read_frame(out / "static.vtu")
+    np.testing.assert_allclose(drawn.X, rest, atol=1e-12)
+    np.testing.assert_allclose(m.points, rest + u, atol=1e-12)
     figures = json.loads(js.read_text())
     assert figures["converged"] is True and figures["method"] == "full"
     assert figures["relative_residual"] < 1e-8

@@ -386,9 +386,16 @@ def _data_generate(args: argparse.Namespace) -> int:
                 " compare and the family (nnwarp.data.family.write_family writes them)"
             )
         mesh = mesh_file(mesh)  # a shipped mesh by name, as simulate and compare take it
+    anchors = args.anchors
+    if anchors is None:  # the mesh's own anchor file, as every other command takes it
+        from nnwarp.mesh.io import on_disk
+        from nnwarp.mesh.load import anchor_file_beside
+
+        beside = None if mesh == "beam" else anchor_file_beside(mesh)
+        anchors = str(beside) if beside is not None and on_disk(beside).is_file() else "x > 2.9"
     config = GenerationConfig(
         mesh=mesh,
-        anchors=args.anchors,
+        anchors=anchors,
         poses=args.poses,
         pose=PoseConfig(
             material=args.material,
@@ -765,8 +772,8 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from nnwarp.errors import ParameterError
-    from nnwarp.evaluate.bench import bench_model, markdown_table
+    from nnwarp.errors import NNWarpError, ParameterError
+    from nnwarp.evaluate.bench import MODELS, bench_model, load_model, markdown_table
 
     names = [m.strip() for m in args.models.split(",") if m.strip()]
     if not names:
@@ -774,6 +781,17 @@ def _bench(args: argparse.Namespace) -> int:
     twice = next((m for i, m in enumerate(names) if m in names[:i]), None)
     if twice is not None:  # it was timed twice, in two rows of the same model
         raise ParameterError(f"--models names {twice!r} twice")
+    unknown = [m for m in names if m not in MODELS]  # all before any work (a typo last
+    if unknown:  # was found once the others were timed)
+        raise ParameterError(f"--models: unknown {unknown[0]!r}; choose from {', '.join(MODELS)}")
+    if args.frames < 1:
+        raise ParameterError(f"--frames must be >= 1, got {args.frames}")
+    if args.authors is not None:
+        for name in names:
+            try:
+                load_model(name, args.authors)
+            except NNWarpError as exc:  # a missing or malformed mesh or anchor file
+                raise ParameterError(f"--authors {args.authors}: {exc}") from None
     rows: list[dict] = []
     kept = {"rows": rows}  # the models timed so far, kept when stopped
     with _kept_when_stopped(
@@ -1011,15 +1029,28 @@ def _add_solve(sub: argparse._SubParsersAction) -> None:
 
 
 def _render(args: argparse.Namespace) -> int:
+    from nnwarp.errors import ParameterError
     from nnwarp.render.series import render_series
 
+    if args.fps is not None:
+        if Path(args.out).suffix.lower() == ".png":  # (it was taken and ignored)
+            raise ParameterError("--fps is the rate of a .gif or .mp4; a .png is one frame")
+        if not (math.isfinite(args.fps) and args.fps > 0):
+            raise ParameterError(f"--fps must be a positive number, got {args.fps:g}")
     path = render_series(args.frames, args.out, field=args.field, fps=args.fps)
     print(f"wrote {path}")
     return 0
 
 
 def _view(args: argparse.Namespace) -> int:
-    from nnwarp.render.viewer import make_viewer, run_viewer, scene_viewer
+    from nnwarp.render.viewer import check_screenshot, make_viewer, run_viewer, scene_viewer
+
+    if args.screenshot is not None:
+        check_screenshot(args.screenshot)  # before the model is built
+    elif args.frames is not None:  # (it was taken and ignored)
+        from nnwarp.errors import ParameterError
+
+        raise ParameterError("--frames counts the steps before --screenshot: give --screenshot")
 
     if args.mesh.endswith(".toml"):  # a scene: its bodies, loads and colliders
         from nnwarp.errors import ParameterError
@@ -1054,7 +1085,8 @@ def _view(args: argparse.Namespace) -> int:
             gravity=args.gravity,
             pull=args.pull,
         )
-    path = run_viewer(viewer, screenshot=args.screenshot, frames=args.frames)
+    frames = 30 if args.frames is None else args.frames
+    path = run_viewer(viewer, screenshot=args.screenshot, frames=frames)
     if path is not None:
         print(f"wrote {path}")
     return 0
@@ -1372,8 +1404,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument(
         "--anchors",
-        default="x > 2.9",
-        help="anchor DOF file (authors' format) or a predicate like 'x > 2.9'",
+        default=None,
+        help="anchor DOF file (authors' format) or a predicate like 'x > 2.9' (default: the"
+        " mesh's <mesh>.constraint.txt beside it, else 'x > 2.9')",
     )
     g.add_argument("--workers", type=int, default=None, help="local worker processes (default: 1)")
     g.add_argument(
@@ -1700,7 +1733,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="no window: write one headless (EGL) frame after a scripted pull, then exit",
     )
-    vi.add_argument("--frames", type=_positive, default=30, help="steps before the screenshot")
+    vi.add_argument(
+        "--frames", type=_positive, default=None, help="steps before the screenshot (default 30)"
+    )
     vi.set_defaults(func=_view, outputs={"screenshot": "file"}, inputs={"anchors": (), "net": ()})
     return p
 

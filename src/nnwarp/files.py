@@ -232,9 +232,10 @@ def _temporary(path: Path) -> Path:
         raise ParameterError(f"{path}: a parent, {above}, is an existing file, not a folder")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        # the suffix last: writers that look at it (pyvista, imageio) see the format
+        # the suffix last, lower-case: writers that look at it (pyvista, imageio) see
+        # the format (pyvista refused ".PNG" with a traceback)
         fd, tmp = tempfile.mkstemp(
-            dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}"
+            dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix.lower()}"
         )
     except OSError as exc:
         raise ParameterError(f"{path}: cannot write there ({exc.strerror or exc})") from None

@@ -3,7 +3,7 @@
 `solve_scene` builds the scene's set-up (body with its anchors and ``[[constraints]]``,
 loads) and the simulator of a method through `nnwarp.sim.registry.build`, takes the
 method's equilibrium under the scene's constant loads (``Simulator.equilibrium``), and
-writes one VTU with the rest positions as points and, per node:
+writes one VTU with the deformed positions as points and, per node:
 
 - ``displacement`` (n,3) and ``displacement_magnitude`` (n,);
 - ``von_mises`` (n,): the von Mises equivalent of the Cauchy stress of the body's own
@@ -13,7 +13,8 @@ writes one VTU with the rest positions as points and, per node:
   (`nnwarp.sim.residual.setup_check`; zero on fixed DOFs);
 - ``fixed_components`` (n,): how many of the node's components are held (0 to 3).
 
-ParaView's "Warp By Vector" with ``displacement`` shows the deformed body. Full FEM
+Its points are the deformed positions, as a simulation's frames (the rest positions are
+the points minus ``displacement``). Full FEM
 reports each load step and Newton iteration through ``progress``.
 
 An NNWarp pose (``nnwarp``, ``rotated``, ``auto``) also gets the a-posteriori error
@@ -276,7 +277,9 @@ def solve_scene(
         "fixed_components": fixed.sum(axis=1).astype(np.int32),
     }
     vtu = out / "static.vtu"
-    m = meshio.Mesh(mesh.X, [("tetra", mesh.tets)], point_data=data)
+    # the deformed points, as a simulation's frames have them (`FrameWriter`): rest
+    # points read as a pose drew the undeformed body (`nnwarp render static.vtu`)
+    m = meshio.Mesh(mesh.X + u, [("tetra", mesh.tets)], point_data=data)
     atomic_write_with(vtu, lambda tmp: meshio.write(tmp, m, file_format="vtu"))
     seconds = time.perf_counter() - t0
     return SolveResult(

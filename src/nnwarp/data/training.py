@@ -105,7 +105,11 @@ def train_dataset(
     y_train = y_train / relative_scale(x_train)
     y_val = y_val / relative_scale(x_val)
     if len(x_val) == 0:
-        raise ParameterError(f"{folder}: the dataset has no validation split")
+        named = ", ".join(str(f) for f in folders)  # (the list was printed as a list)
+        raise ParameterError(
+            f"{named}: no validation split (a dataset of one force field has none; generate"
+            " more --poses)"
+        )
     ranges = np.array([d.config.poisson_range for d in datasets])
     one = len(datasets) == 1
     checksums = ["sha256:" + d.checksum for d in datasets]
@@ -130,12 +134,15 @@ def train_dataset(
         raise
     val = history["val_mse_physical"][-1]
     if not force and not val < zero:  # NaN fails too
-        checkpoint.unlink(missing_ok=True)  # training has ended: nothing to resume
+        # the checkpoint is kept (it was removed, and the message's --force retrained
+        # from epoch 1): --force writes this net, a larger --epochs trains on from it
         raise TrainingError(
             f"{out} not written: the trained net's validation MSE {val:.3e} is not below"
             f" the zero net's {zero:.3e} (predicting no correction), so it would only"
-            f" make NNWarp worse; training diverged or is too short (lr {config.lr:g},"
-            f" {config.epochs} epochs). Use --force to write it anyway"
+            f" make NNWarp worse; training is too short or its lr too high (lr"
+            f" {config.lr:g}, {config.epochs} epochs). Its checkpoint {checkpoint} is kept:"
+            " --force writes this net without retraining, a larger --epochs trains on"
+            " from it"
         )
     out = Path(out)
     save_net(out, mlp)

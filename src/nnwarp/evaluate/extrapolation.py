@@ -417,7 +417,7 @@ def markdown_table(result: dict) -> str:
         f" {100 * mag['covered_fraction']:.0f}%, where the ground truth passes"
         f" max|u|/r = {CAP:g} or the top)",
         "",
-        f"| % of coverage | max\\|u\\|/r | {head} | nodes outside |",
+        f"| % of ramp top | max\\|u\\|/r | {head} | nodes outside |",
         f"|{sep}|",
     ]
     for r in mag["rows"]:
@@ -432,9 +432,10 @@ def markdown_table(result: dict) -> str:
     lines += [
         "",
         f"### Direction sweep ({name} swept, {fixed}; {100 * d['fraction']:.0f}% of each"
-        " direction's training top; trained range [0, pi/2])",
+        " direction's training top; trained angles [0, pi/2]; a row is in coverage where"
+        " both its angle and its pose are, which the pose can leave at a trained angle)",
         "",
-        f"| {name} (rad) | trained | max\\|u\\|/r | {head} | nodes outside |",
+        f"| {name} (rad) | in coverage | max\\|u\\|/r | {head} | nodes outside |",
         f"|{sep4}|",
     ]
     for r in d["rows"]:
@@ -490,7 +491,7 @@ def plot_study(result: dict, out: str | Path) -> list[Path]:
             "magnitude",
             "fraction",
             100.0,
-            "load magnitude (% of training coverage)",
+            "load magnitude (% of the training ramp's top)",
             (0.0, 100.0 * TRAINED_FRACTION),
             "error_vs_magnitude.png",
         ),

@@ -148,8 +148,10 @@ def render_series(
         raise ParameterError(f"{out}: output must end in .png, .gif or .mp4")
     mesh, frames, times = read_series(path, field)
     name = Path(path).stem
-    if kind == ".png":
-        return render_png(mesh, frames[-1], out, title=f"{name}, t = {times[-1]:.3g} s")
+    if kind == ".png":  # a lone VTU has no time (it was titled t = 0 s, whatever it was)
+        timed = Path(path).suffix.lower() == ".pvd"
+        title = f"{name}, t = {times[-1]:.3g} s" if timed else name
+        return render_png(mesh, frames[-1], out, title=title)
     if fps is None:
         dt = np.diff(times)
         fps = float(np.clip(1.0 / np.median(dt), 1.0, 30.0)) if len(dt) and dt.min() > 0 else 20.0

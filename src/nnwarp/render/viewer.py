@@ -20,12 +20,13 @@ polyscope is imported inside the functions (the optional ``view`` extra).
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from nnwarp.errors import RenderError
+from nnwarp.errors import ParameterError, RenderError
 from nnwarp.fem.loads import Gravity, PointForces
 from nnwarp.files import atomic_write_with
 from nnwarp.mesh.load import load_mesh
@@ -38,6 +39,8 @@ from nnwarp.sim.setup import DT, GRAVITY, MATERIAL, POISSON, YOUNG, Body, Setup,
 from nnwarp.sim.simulator import BuildOptions
 
 SURFACE = "nnwarp"
+SCREENSHOT_SUFFIXES = (".png", ".jpg", ".jpeg")
+"""The image formats of `run_viewer`'s screenshot."""
 COLLIDER_COLOR = (0.72, 0.72, 0.72)
 
 
@@ -205,6 +208,13 @@ def _register(ps: Any, viewer: DragViewer) -> Any:
 
 
 def _init(ps: Any, headless: bool) -> None:
+    if not headless and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        # said before polyscope is touched: its failed init left an atexit hook that
+        # printed a RuntimeError traceback after this error
+        raise RenderError(
+            "cannot open a window: no display (DISPLAY and WAYLAND_DISPLAY are unset);"
+            " pass --screenshot FILE to render one headless frame with EGL"
+        )
     ps.set_use_prefs_file(False)  # no imgui.ini / .polyscope.ini in the working directory
     try:
         if headless:
@@ -221,6 +231,13 @@ def _init(ps: Any, headless: bool) -> None:
         ) from None
     ps.set_up_dir("y_up")
     ps.set_ground_plane_mode("shadow_only")
+
+
+def check_screenshot(path: str | Path) -> None:
+    """Refuse a screenshot name polyscope cannot write (it only logs an unknown format,
+    and an empty file replaced the target)."""
+    if Path(path).suffix.lower() not in SCREENSHOT_SUFFIXES:
+        raise ParameterError(f"{path}: a screenshot must end in {' or '.join(SCREENSHOT_SUFFIXES)}")
 
 
 def run_viewer(
@@ -240,6 +257,8 @@ def run_viewer(
     -------
     The screenshot path, or None after the window closes.
     """
+    if screenshot is not None:
+        check_screenshot(screenshot)
     ps = _polyscope()
     _init(ps, headless=screenshot is not None)
     surf = _register(ps, viewer)
@@ -253,7 +272,13 @@ def run_viewer(
         surf.update_vertex_positions(viewer.positions)
         _show_drag(ps, viewer)
         path = Path(screenshot)
-        atomic_write_with(path, lambda tmp: ps.screenshot(tmp, transparent_bg=False))
+
+        def shoot(tmp: str) -> None:
+            ps.screenshot(tmp, transparent_bg=False)
+            if not os.path.getsize(tmp):
+                raise RenderError(f"{path}: polyscope wrote no image (its log says why)")
+
+        atomic_write_with(path, shoot)
         return path
     state = {"push": True}
 

@@ -271,7 +271,12 @@ class GroupWorker:
         # A fresh interpreter (not a fork, and not multiprocessing's spawn, which would
         # import the caller's __main__ again): it inherits only the pipe's other end.
         env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-        code = "from nnwarp.substructure.parallel import worker_main; worker_main()"
+        # SIGINT ignored first: the import takes a while, and a Ctrl-C then printed a
+        # 40-line traceback (`worker_main` ignores it too, for other entries)
+        code = (
+            "import signal; signal.signal(signal.SIGINT, signal.SIG_IGN);"
+            " from nnwarp.substructure.parallel import worker_main; worker_main()"
+        )
         self._process = subprocess.Popen(
             [sys.executable, "-c", code, str(child.fileno()), self._shm.name, str(self.n_nodes)],
             pass_fds=(child.fileno(),),

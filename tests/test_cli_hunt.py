@@ -1,0 +1,88 @@
+"""Command-line defects found by a hunt: options taken and ignored, names checked late,
+outputs of a suffix the writers did not take, a view without a display, a refused net's
+checkpoint, a data set's default anchors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nnwarp.cli import main
+from nnwarp.errors import ParameterError, RenderError
+
+
+def test_options_that_would_be_ignored_are_refused(tmp_path, capsys) -> None:
+    """render --fps with a .png and view --frames without --screenshot ran, ignored."""
+    frames = tmp_path / "beam.pvd"
+    frames.write_text("<VTKFile/>")
+    assert main(["render", str(frames), "--out", str(tmp_path / "a.png"), "--fps", "5"]) == 2
+    assert "--fps is the rate of a .gif or .mp4" in capsys.readouterr().err
+    assert main(["render", str(frames), "--out", str(tmp_path / "a.gif"), "--fps", "-1"]) == 2
+    assert "--fps must be a positive number" in capsys.readouterr().err
+    assert main(["view", "beam", "--frames", "5"]) == 2
+    assert "--frames counts the steps before --screenshot" in capsys.readouterr().err
+
+
+def test_a_screenshot_of_a_format_polyscope_cannot_write_is_refused(tmp_path, capsys) -> None:
+    """polyscope logged the unknown format; an empty file replaced the target, 'wrote'."""
+    from nnwarp.render.viewer import check_screenshot
+
+    target = tmp_path / "shot.txt"
+    target.write_text("kept")
+    assert main(["view", "beam", "--screenshot", str(target)]) == 2
+    assert "a screenshot must end in .png or .jpg or .jpeg" in capsys.readouterr().err
+    assert target.read_text() == "kept"
+    check_screenshot(tmp_path / "shot.PNG")  # any case
+
+
+def test_a_window_without_a_display_is_refused_before_polyscope(monkeypatch) -> None:
+    """Its failed init left an atexit hook that printed a traceback after the error."""
+    from nnwarp.render import viewer
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+
+    class Untouched:
+        def __getattr__(self, name):
+            raise AssertionError(f"polyscope's {name} was called")
+
+    with pytest.raises(RenderError, match="no display"):
+        viewer._init(Untouched(), headless=False)
+
+
+def test_bench_checks_every_model_name_first(capsys) -> None:
+    """A typo last was found once the models before it were timed."""
+    assert main(["bench", "--models", "beam,dragn", "--frames", "1"]) == 2
+    assert "--models: unknown 'dragn'" in capsys.readouterr().err
+    assert main(["bench", "--models", "beam", "--frames", "0"]) == 2
+    assert "--frames must be >= 1" in capsys.readouterr().err
+
+
+def test_an_upper_case_image_suffix_is_written(tmp_path) -> None:
+    """pyvista took the temporary's '.PNG' for an unknown format: a traceback."""
+    pytest.importorskip("pyvista")
+    from nnwarp.mesh.generate import box_beam
+    from nnwarp.render.series import render_series
+    from nnwarp.sim.recording import FrameWriter
+
+    mesh = box_beam(resolution=(4, 1, 1))
+    writer = FrameWriter(mesh, tmp_path / "run", name="beam")
+    writer.write(0.0, np.zeros((mesh.n_nodes, 3)))
+    out = render_series(writer.pvd_path, tmp_path / "BEAM.PNG")
+    assert Path(out).stat().st_size > 0
+
+
+def test_a_dataset_without_validation_names_its_folder(tmp_path) -> None:
+    from nnwarp.data.dataset import GenerationConfig
+    from nnwarp.data.poses import PoseConfig
+    from nnwarp.data.runner import generate_dataset
+    from nnwarp.data.training import train_dataset
+
+    folder = tmp_path / "one-field"
+    config = GenerationConfig(poses=1, pose=PoseConfig(steps=2), fields_per_shard=1, seed=4)
+    with pytest.warns(UserWarning, match="gets no validation split"):
+        generate_dataset(config, folder, progress=False)
+    with pytest.raises(ParameterError, match=rf"^{folder}: no validation split"):
+        train_dataset(folder, tmp_path / "n.npz", progress=False, plot=False)
