@@ -846,6 +846,7 @@ def _simulate(args: argparse.Namespace) -> int:
     from nnwarp.errors import ParameterError
     from nnwarp.nn.nets import net_file
     from nnwarp.scene import Scene, run_scene
+    from nnwarp.sim.residual import unresolved_reading
 
     scene = _scene_file(args.scene, f"give it as --mesh {args.scene}") if args.scene else Scene()
     given = {k: getattr(args, k) for k in SIMULATE_FLAGS if hasattr(args, k)}
@@ -911,8 +912,8 @@ def _simulate(args: argparse.Namespace) -> int:
         if not figures["residual_resolved"]:  # (E = 1e20 under gravity read 3.8e3)
             print(
                 "  these are the round-off of the material's internal forces (floor"
-                f" {figures['residual_floor']:.3g}): the load is too small beside the"
-                " stiffness for the check to tell anything of the poses"
+                f" {figures['residual_floor']:.3g}):"
+                f" {unresolved_reading(figures['residual_floor'], 'poses')}"
             )
         share = figures.get("residual_interface_share")
         if share is not None:  # (a large, growing residual went unexplained)
@@ -957,6 +958,7 @@ def _simulate_outputs(result, export: list[str] | None, frames: int) -> None:  #
 
 
 def _solve(args: argparse.Namespace) -> int:
+    from nnwarp.sim.residual import unresolved_reading
     from nnwarp.solve import solve_scene
 
     scene = _scene_file(args.scene, f'name it in a scene: [mesh] path = "{args.scene}"')
@@ -978,8 +980,7 @@ def _solve(args: argparse.Namespace) -> int:
     if not figures["residual_resolved"]:
         print(
             "  that is the round-off of the material's internal forces (floor"
-            f" {figures['residual_floor']:.3g}): the load is too small beside the stiffness"
-            " for the check to tell anything of the pose"
+            f" {figures['residual_floor']:.3g}): {unresolved_reading(figures['residual_floor'])}"
         )
     if result.estimate is not None:
         print(

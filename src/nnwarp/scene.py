@@ -1480,6 +1480,26 @@ class SceneResult:
         return out
 
 
+def _check_refine_fallback(scene: Scene, sim: object) -> None:
+    """Refuse ``on_residual = "refine"`` where the refinement cannot run: a simulator
+    without a refiner (the torch path: an AttributeError traceback) or a body with
+    prescribed motion (the refiner zeroed the turned face, and the check then read 3.5e-8
+    of a pose that dropped its constraint)."""
+    where = f"{scene.source}: " if scene.source is not None else ""
+    if not hasattr(sim, "refiner"):
+        raise ParameterError(
+            f'{where}[method] on_residual = "refine" (--on-residual refine) refines'
+            f" full-space NNWarp on the CPU; {type(sim).__name__} has no refinement: use"
+            " warn or stop"
+        )
+    if getattr(getattr(sim, "linear", None), "prescribed", None) is not None:
+        raise ParameterError(
+            f'{where}[method] on_residual = "refine": the refinement does not hold'
+            " prescribed displacements yet ([[constraints]] with a displacement or a"
+            " rotation); use warn or stop"
+        )
+
+
 def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> SceneResult:
     """Simulate a scene: VTU frames with a PVD index, and a GIF when ``output.gif``.
 
@@ -1519,11 +1539,13 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
     folder = prepare_output_folder(scene.resolve(out.folder), "[output] folder (--out)")
     built = build_simulator(scene, device)
     mesh, sim, f = built.mesh, built.simulator, built.forces
+    method = scene.method
+    if method.on_residual == "refine" and method.max_residual is not None:
+        _check_refine_fallback(scene, sim)
     writer = FrameWriter(mesh, folder, name=out.name)
     # A GIF holds at most ~100 frames: every `stride`-th one.
     stride = max(1, int(np.ceil(out.frames / 100)))
     kept: list[np.ndarray] = []
-    method = scene.method
     # every frame checked against the whole body's material (a substructured run's
     # glued pose too, as `nnwarp compare` checks its substructured row), or each body's
     if built.bodies:
@@ -1547,7 +1569,11 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         nonlocal over
         extra = {}
         # contact nodes carry the contact forces, which the check does not model
-        contact = {"exclude": sim.last.nodes} if isinstance(sim, ContactSimulator) else {}
+        contact = {}
+        if isinstance(sim, ContactSimulator):
+            contact = {"exclude": sim.last.nodes}
+        elif built.bodies:  # (each body's contact nodes too)
+            contact = {"exclude": sim.contact_nodes}
         r = check.step(before, new.u, forces, **contact)
         floors.append(r.floor)
         # (a residual at the material's round-off says nothing of the pose: not acted on)

@@ -30,7 +30,8 @@ an estimate of 0.104 (the unrefined rule said 0.018), so the refinement goes on 
 the next start (`nnwarp.sim.refine.RefineOptions.retry`) and ends 3.6 % off (estimate
 0.025); a refined pose still far off is warned about with more iterations named as the
 cure. A pose whose relative residual exceeds ``[method] max_residual`` is warned about
-too.
+too, and written: ``[method] on_residual``'s stop and refine act on ``simulate``'s frames
+(a static pose is refined by ``--refine K``).
 
 With ``--refine K`` (``[method] refine``), ``auto`` and a substructured pose (``[mesh]
 domains``) are refined as the generalization suite's "refined" row is: full-space
@@ -335,7 +336,9 @@ def _warn_if_far(
     if max_residual is not None and residual.relative > max_residual and residual.resolved:
         warnings.warn(
             f"{where}the pose's relative residual {residual.relative:.3g} exceeds [method]"
-            f" max_residual = {max_residual:g}",
+            f" max_residual = {max_residual:g}; solve writes the pose whatever [method]"
+            " on_residual says (its stop and refine act on simulate's frames; a static"
+            " pose is refined by --refine K)",
             stacklevel=3,
         )
     if estimate is None or (estimate <= ESTIMATE_WARNING and residual.inverted == 0):

@@ -226,6 +226,7 @@ class MultiBodySimulator:
         self.blas_threads = getattr(sims[0], "blas_threads", None)
         self.max_depth = 0.0
         self.contact_steps = 0
+        self.contact_nodes = np.zeros(0, dtype=np.int64)  # the last step's (stacked rows)
 
     # ---------------------------------------------------------------- state stacking
     def split(self, state: State) -> list[State]:
@@ -300,15 +301,17 @@ class MultiBodySimulator:
         if depth > 0:
             self.max_depth = max(self.max_depth, depth)
             self.contact_steps += 1
-        out = []
+        out, held = [], []
         for i, p in enumerate(self.parts):
             d, r = p.response.correct(x[i], slide[i])
             delta[i] += d
             rows = np.flatnonzero(np.any(delta[i] != 0, axis=1))
             if rows.size:
                 out.append(corrected_state(p.sim, p.integrator, before[i], new[i], delta[i], rows))
+                held.append(p.rows.start + rows)
             else:
                 out.append(new[i])
+        self.contact_nodes = np.concatenate(held) if held else np.zeros(0, dtype=np.int64)
         return self.stack(out)
 
     # ---------------------------------------------------------------- contact
@@ -413,12 +416,19 @@ class MultiBodyCheck:
         self.sim = sim
         self.checks = list(checks)
 
-    def step(self, before: State, u: np.ndarray, forces: np.ndarray) -> Residual:
+    def step(
+        self, before: State, u: np.ndarray, forces: np.ndarray, exclude: np.ndarray | None = None
+    ) -> Residual:
         """The combined residual: norms and scales summed in squares, nodal stacked,
-        inverted elements summed, the smallest det F."""
+        inverted elements summed, the smallest det F; the stacked nodes ``exclude`` (k,)
+        are left out, as one body's check leaves them (the contact nodes, whose forces the
+        check does not know: a scene read 30-53 with [[bodies]], 20-36 without)."""
         parts = []
         for p, c, s in zip(self.sim.parts, self.checks, self.sim.split(before), strict=True):
-            parts.append(c.step(s, u[p.rows], forces[p.rows]))
+            own = None
+            if exclude is not None:
+                own = exclude[(exclude >= p.rows.start) & (exclude < p.rows.stop)] - p.rows.start
+            parts.append(c.step(s, u[p.rows], forces[p.rows], exclude=own))
         norm = float(np.sqrt(sum(r.norm**2 for r in parts)))
         scale = float(np.sqrt(sum(r.scale**2 for r in parts)))
         round_off = float(np.sqrt(sum((r.floor * r.scale) ** 2 for r in parts)))

@@ -364,6 +364,9 @@ def _static_row(
         u, converged, seconds = solved
     error = 0.0 if reference is None else relative_l2(u, reference)
     residual = check.static(u, forces)
+    # the static pose's refinement, read before the timing frames refine their steps
+    # (the row reported the last frame's: 1 iteration to 5e-7 beside a pose at 0.315)
+    refined = getattr(sim, "last_refine", None)
     _, frame_seconds, _ = simulate(sim, forces, timing_frames)
     row = {
         "mean_error": error,
@@ -378,9 +381,8 @@ def _static_row(
         "inverted": residual.inverted,
         "min_j": residual.min_j,
     }
-    refined = getattr(sim, "last_refine", None)
     if refined is not None:
-        row["refine"] = {"start": refined.start, "residuals": refined.residuals}
+        row["refine"] = {"start": refined.start, "residuals": list(refined.residuals)}
     return row, u
 
 

@@ -51,6 +51,23 @@ RESOLVED = 10.0
 """A residual is resolved when it is above this many times its round-off floor
 (`Residual.floor`)."""
 
+BLIND = 1e-6
+"""A round-off floor at or above this leaves the check blind (a load too small beside the
+stiffness); below it, a residual at the floor is an equilibrium to round-off."""
+
+
+def unresolved_reading(floor: float, what: str = "pose") -> str:
+    """What a residual at its round-off ``floor`` says, for a message: that the load is
+    too small for the check to tell anything (a floor of `BLIND` or more), or that the
+    ``what`` is in equilibrium to round-off (a linear beam's exact linear pose, floor
+    2.9e-12, was said to be a load too small)."""
+    if floor >= BLIND:
+        return (
+            f"the load is too small beside the stiffness for the check to tell anything of"
+            f" the {what}"
+        )
+    return f"the {what} is in equilibrium to the round-off"
+
 
 @dataclass(frozen=True)
 class Residual:
