@@ -142,8 +142,12 @@ def test_object_arrays_are_refused_not_unpickled(saved: Path, tmp_path: Path) ->
 
 def test_extra_object_array_is_refused(saved: Path, tmp_path: Path) -> None:
     arrays = arrays_of(saved)
+    arrays["x_mean"] = np.array([{"a": 1}], dtype=object)
+    with pytest.raises(NetFileError, match="'x_mean'.*object"):
+        load_net(write_variant(tmp_path, "object.npz", arrays))
+    arrays = arrays_of(saved)  # a name no net file has is refused before it is read
     arrays["extra"] = np.array([{"a": 1}], dtype=object)
-    with pytest.raises(NetFileError, match="'extra'.*object"):
+    with pytest.raises(NetFileError, match=r"unexpected arrays \['extra'\]"):
         load_net(write_variant(tmp_path, "extra.npz", arrays))
 
 

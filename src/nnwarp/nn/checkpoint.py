@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -112,6 +113,12 @@ def save_checkpoint(
     return path
 
 
+CHECKPOINT_NAMES = re.compile(
+    r"format_version|epoch|key_json|generator|param\d{1,4}|adam\d{1,4}_\w{1,40}|history_\w{1,40}"
+)
+"""The names of a checkpoint's arrays (`save_checkpoint`)."""
+
+
 def load_checkpoint(
     path: str | os.PathLike[str],
     key: dict[str, Any],
@@ -145,7 +152,7 @@ def load_checkpoint(
     path = Path(path)
     afresh = f"; remove {path} to start training afresh"
     try:
-        arrays = read_arrays(path, "checkpoint")
+        arrays = read_arrays(path, "checkpoint", names=CHECKPOINT_NAMES)
     except NetFileError as exc:
         raise ParameterError(f"{exc}{afresh}") from None
     try:
@@ -154,6 +161,8 @@ def load_checkpoint(
         old_key = json.loads(arrays["key_json"].astype(np.uint8).tobytes())
     except (KeyError, TypeError, ValueError) as exc:
         raise ParameterError(f"{path}: not an nnwarp training checkpoint ({exc}){afresh}") from None
+    if epoch < 0:  # (a bare KeyError)
+        raise ParameterError(f"{path}: epoch {epoch} is negative{afresh}")
     # object arrays were refused unread (read_arrays); text or other non-numbers are
     # refused here, by name, before torch or the history meets them
     odd = next((k for k, a in arrays.items() if a.dtype.kind not in "biuf"), None)
@@ -186,6 +195,16 @@ def load_checkpoint(
             f" asked for{afresh}"
         )
     params = list(core.parameters())
+    for i, p in enumerate(params):  # (a (1,7) W0 was broadcast to every row, unsaid; a NaN
+        # read as a diverged training; Adam's state met torch unchecked)
+        for key in [f"param{i}", *(k for k in arrays if k.startswith(f"adam{i}_"))]:
+            a = arrays[key] if key in arrays else None
+            if a is None:
+                raise ParameterError(f"{path}: no array {key!r}; not this net's checkpoint{afresh}")
+            want = () if key == f"adam{i}_step" else tuple(p.shape)  # Adam's moments: p's
+            if a.shape != want or not np.isfinite(a).all():
+                what = f"shape {a.shape}, not {want}" if a.shape != want else "values not finite"
+                raise ParameterError(f"{path}: array {key!r} has {what}{afresh}")
     try:
         with torch.no_grad():
             for i, p in enumerate(params):

@@ -150,14 +150,22 @@ class MLP:
         for name, arr in norms.items():
             object.__setattr__(self, name, arr)
 
-        # z0 = (x - m)/s  =>  W0 z0 + b0 = (W0/s) x + (b0 - (W0/s) m)
-        w_first = ws[0] / norms["x_std"][None, :]
-        b_first = bs[0] - w_first @ norms["x_mean"]
-        wt = [w_first.T] + [w.T for w in ws[1:]]
-        bf = [b_first] + list(bs[1:])
-        # y = (W z + b) * s + m  =>  (s W) z + (s b + m)
-        wt[-1] = wt[-1] * norms["y_std"][None, :]
-        bf[-1] = bf[-1] * norms["y_std"] + norms["y_mean"]
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):  # checked below
+            # z0 = (x - m)/s  =>  W0 z0 + b0 = (W0/s) x + (b0 - (W0/s) m)
+            w_first = ws[0] / norms["x_std"][None, :]
+            b_first = bs[0] - w_first @ norms["x_mean"]
+            wt = [w_first.T] + [w.T for w in ws[1:]]
+            bf = [b_first] + list(bs[1:])
+            # y = (W z + b) * s + m  =>  (s W) z + (s b + m)
+            wt[-1] = wt[-1] * norms["y_std"][None, :]
+            bf[-1] = bf[-1] * norms["y_std"] + norms["y_mean"]
+        bad = next((k for k, a in enumerate([*wt, *bf]) if not np.isfinite(a).all()), None)
+        if bad is not None:  # (x_std = 1e-320 folded to inf: a net that output NaN, loaded)
+            raise ParameterError(
+                "the standardization folded into the layers overflows (an x_std or y_std"
+                " far too small or large, or weights too large): the net's outputs would not"
+                " be finite"
+            )
         object.__setattr__(self, "_wt", tuple(np.ascontiguousarray(a) for a in wt))
         object.__setattr__(self, "_bf", tuple(np.ascontiguousarray(a) for a in bf))
         object.__setattr__(self, "_cache", {})

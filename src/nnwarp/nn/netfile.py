@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import zipfile
 import zlib
 from pathlib import Path
@@ -38,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from nnwarp.errors import NetFileError, ParameterError
+from nnwarp.fem.materials import canonical_material
 from nnwarp.files import atomic_path
 from nnwarp.nn.mlp import MLP
 
@@ -140,6 +142,11 @@ def save_net(path: str | os.PathLike[str], mlp: MLP) -> Path:
     return path
 
 
+NET_ARRAY_NAMES = re.compile(
+    r"format_version|n_layers|activation|metadata_json|x_mean|x_std|y_mean|y_std|[Wb]\d{1,4}"
+)
+"""The names of a net file's arrays (`load_net`)."""
+
 _ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
 """The first bytes of an .npz: a zip archive (with members, or empty), as numpy tells."""
 _NPY_MAGIC = b"\x93NUMPY"
@@ -154,16 +161,27 @@ def _reason(exc: BaseException) -> str:
     return text or type(exc).__name__
 
 
-def read_arrays(path: Path, what: str = "network file") -> dict[str, np.ndarray]:
+MAX_ARCHIVE_BYTES = 1 << 28
+"""The most bytes the arrays of a net file or checkpoint may take, unpacked (256 MiB; the
+shipped nets take a few kB): a small tampered archive unpacked 1.6 GiB before its names
+were read."""
+
+
+def read_arrays(
+    path: Path, what: str = "network file", names: re.Pattern[str] | None = None
+) -> dict[str, np.ndarray]:
     """Read every array of the ``.npz`` archive at ``path``, never unpickling.
 
-    ``what`` names the file in the messages (``"network file"``, ``"checkpoint"``).
+    ``what`` names the file in the messages (``"network file"``, ``"checkpoint"``);
+    ``names``, where given, is what every array's name must match (``fullmatch``). Both
+    the names and the unpacked size (`MAX_ARCHIVE_BYTES`) are checked from the archive's
+    index before any array is unpacked.
 
     Raises
     ------
     NetFileError
         On any failure: missing, not a zip archive, a single ``.npy``, an object array,
-        a corrupt member.
+        a corrupt member, an array of another name, an archive too large unpacked.
     """
     if not path.exists():
         raise NetFileError(path, f"no such {what}")
@@ -187,6 +205,18 @@ def read_arrays(path: Path, what: str = "network file") -> dict[str, np.ndarray]
         raise NetFileError(path, f"holds a single .npy array, not an .npz {what}")
     arrays: dict[str, np.ndarray] = {}
     with archive:
+        if names is not None:
+            unexpected = sorted(k for k in archive.files if not names.fullmatch(k))
+            if unexpected:
+                shown = unexpected[:5] + (["..."] if len(unexpected) > 5 else [])
+                raise NetFileError(path, f"unexpected arrays {shown}; not an nnwarp {what}")
+        size = sum(info.file_size for info in archive.zip.infolist())
+        if size > MAX_ARCHIVE_BYTES:
+            raise NetFileError(
+                path,
+                f"its arrays take {size / 2**20:.0f} MiB unpacked, more than the"
+                f" {MAX_ARCHIVE_BYTES / 2**20:.0f} MiB an nnwarp {what} may; not read",
+            )
         for key in archive.files:
             try:
                 arrays[key] = archive[key]
@@ -270,7 +300,7 @@ def load_net(
         another material than ``expect_material``.
     """
     path = Path(path)
-    arrays = read_arrays(path)
+    arrays = read_arrays(path, names=NET_ARRAY_NAMES)
 
     for key in ("format_version", "n_layers"):
         if key not in arrays:
@@ -283,6 +313,16 @@ def load_net(
     n_layers = _int_scalar(path, arrays, "n_layers")
     if n_layers < 1:
         raise NetFileError(path, f"n_layers must be at least 1, got {n_layers}")
+    held = sum(1 for key in arrays if key.startswith("W"))
+    if n_layers > held:  # (n_layers = 1e7 listed 2e7 names: 78 s and 3 GiB)
+        shown = range(held, min(n_layers, held + 2))
+        missing = sorted(f"{p}{k}" for k in shown for p in "Wb" if f"{p}{k}" not in arrays)
+        more = ", ..." if n_layers > held + 2 else ""
+        raise NetFileError(
+            path,
+            f"missing arrays {missing}{more} (n_layers = {n_layers}; the file holds {held}"
+            " weight arrays)",
+        )
 
     layer_keys = [f"{p}{k}" for k in range(n_layers) for p in ("W", "b")]
     expected = {"format_version", "n_layers", "activation", "metadata_json", *_NORM_KEYS}
@@ -335,7 +375,8 @@ def load_net(
             raise NetFileError(
                 path, f"metadata names no material; expected a net for {expect_material!r}"
             )
-        if material != expect_material:
+        # one name for a material ("corot" is "corotational": it was refused as another)
+        if canonical_material(str(material)) != canonical_material(expect_material):
             raise NetFileError(
                 path,
                 f"network is for material {material!r}, not {expect_material!r}",

@@ -206,6 +206,14 @@ def write_gltf_animation(
             )
         targets.append(u[used].astype(np.float32))
     weights = np.eye(k, dtype=np.float32)  # at t_j: only target j
+    for name, V, F in statics:  # (a NaN reached the JSON, a triangle a vertex not there)
+        V, F = np.asarray(V, dtype=np.float64), np.asarray(F)
+        if V.ndim != 2 or V.shape[1] != 3 or not np.isfinite(V).all():
+            raise ParameterError(f"{path}: static mesh {name!r} needs finite (p,3) vertices")
+        if F.ndim != 2 or F.shape[1] != 3 or F.size and (F.min() < 0 or F.max() >= len(V)):
+            raise ParameterError(
+                f"{path}: static mesh {name!r} needs (q,3) triangles of its {len(V)} vertices"
+            )
 
     blob = bytearray()
     views: list[dict] = []
@@ -274,7 +282,7 @@ def write_gltf_animation(
         "bufferViews": views,
         "accessors": accessors,
     }
-    text = _pad(json.dumps(doc, separators=(",", ":")).encode(), b" ")
+    text = _pad(json.dumps(doc, separators=(",", ":"), allow_nan=False).encode(), b" ")
     binary = bytes(blob)
     total = 12 + 8 + len(text) + 8 + len(binary)
     out = struct.pack("<4sII", b"glTF", 2, total)

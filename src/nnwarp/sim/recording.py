@@ -21,6 +21,7 @@ import meshio
 import meshio.vtu._vtu as _meshio_vtu
 import numpy as np
 
+from nnwarp.errors import ParameterError
 from nnwarp.files import atomic_write_bytes, atomic_write_with, stale_temporaries
 from nnwarp.mesh.tetmesh import TetMesh
 
@@ -141,7 +142,15 @@ class FrameWriter:
 
 
 def write_surface_obj(path: Path, mesh: TetMesh, u: np.ndarray | None = None) -> None:
-    """Write the (deformed) boundary surface as a Wavefront OBJ, atomically."""
+    """Write the (deformed) boundary surface as a Wavefront OBJ, atomically; u (n,3)
+    finite, else a `ParameterError` (``v nan ...`` lines were written, or an IndexError)."""
+    if u is not None:
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != mesh.X.shape or not np.isfinite(u).all():
+            raise ParameterError(
+                f"{path}: the displacement must be finite, of shape {mesh.X.shape}; got"
+                f" {u.shape}{'' if u.shape != mesh.X.shape else ' with non-finite values'}"
+            )
     faces = mesh.boundary_faces
     used = np.unique(faces)
     remap = np.full(mesh.n_nodes, -1, dtype=np.int64)
