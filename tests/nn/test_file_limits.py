@@ -101,3 +101,11 @@ def test_export_writers_refuse_what_they_cannot_write(tmp_path) -> None:
     nan_plane = ("plane", np.full((3, 3), np.nan), np.array([[0, 1, 2]]))
     with pytest.raises(ParameterError, match="finite"):
         write_gltf_animation(tmp_path / "a.glb", mesh, frames, [0.0], statics=[nan_plane])
+
+
+def test_an_unknown_output_scaling_is_refused(tmp_path) -> None:
+    """'Relative' was taken as absolute: outputs off by the scale factor."""
+    mlp = make_mlp({"material": "neo-hookean", "output_scaling": "Relative"})
+    path = save_net(tmp_path / "scaled.npz", mlp)
+    with pytest.raises(NetFileError, match="output_scaling is 'Relative'"):
+        load_net(path)

@@ -142,6 +142,9 @@ def save_net(path: str | os.PathLike[str], mlp: MLP) -> Path:
     return path
 
 
+OUTPUT_SCALINGS = ("relative", "absolute")
+"""A net's metadata ``output_scaling`` (absent: absolute; `nnwarp.nn.warp.relative_outputs`)."""
+
 NET_ARRAY_NAMES = re.compile(
     r"format_version|n_layers|activation|metadata_json|x_mean|x_std|y_mean|y_std|[Wb]\d{1,4}"
 )
@@ -365,6 +368,13 @@ def load_net(
         coverage(metadata, mlp.n_inputs)
     except ParameterError as exc:
         raise NetFileError(path, str(exc)) from None
+    scaling = metadata.get("output_scaling", "absolute")
+    if scaling not in OUTPUT_SCALINGS:  # ("Relative" was taken as absolute: outputs off
+        # by the scale factor)
+        raise NetFileError(
+            path,
+            f"metadata output_scaling is {scaling!r}; expected one of {', '.join(OUTPUT_SCALINGS)}",
+        )
     if require_metadata:
         absent = [key for key in METADATA_KEYS if key not in metadata]
         if absent:

@@ -56,7 +56,7 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.features import N_FEATURES, ZERO_TOL
 from nnwarp.nn.mlp import MLP
 from nnwarp.nn.rotation import RODRIGUES_TAYLOR_ANGLE
-from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame
+from nnwarp.nn.warp import RELATIVE_FLOOR, WarpFrame, relative_outputs
 from nnwarp.sim.baselines import MODAL_TAYLOR_ANGLE
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.linear import LinearSimulator, check_forces
@@ -517,7 +517,7 @@ class TorchNNWarpSimulator:
         )
         net_dtype = torch.float32 if sim.net_dtype is np.float32 else torch.float64
         self.mlp = TorchMLP(sim.net, dev, net_dtype)
-        self._relative = (sim.net.metadata or {}).get("output_scaling") == "relative"
+        self._relative = relative_outputs(sim.net)
         cov = sim.guard.coverage
         self._coverage = None if cov is None else tuple(torch.as_tensor(c, device=dev) for c in cov)
         self._refresh_static()
