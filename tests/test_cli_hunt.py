@@ -58,6 +58,8 @@ def test_bench_checks_every_model_name_first(capsys) -> None:
     assert "--models: unknown 'dragn'" in capsys.readouterr().err
     assert main(["bench", "--models", "beam", "--frames", "0"]) == 2
     assert "--frames must be >= 1" in capsys.readouterr().err
+    assert main(["bench", "--models", "beam", "--workers", "1", "--no-substructured"]) == 2
+    assert "--workers counts the substructured runs' processes" in capsys.readouterr().err
 
 
 def test_an_upper_case_image_suffix_is_written(tmp_path) -> None:

@@ -786,6 +786,11 @@ def _bench(args: argparse.Namespace) -> int:
         raise ParameterError(f"--models: unknown {unknown[0]!r}; choose from {', '.join(MODELS)}")
     if args.frames < 1:
         raise ParameterError(f"--frames must be >= 1, got {args.frames}")
+    if args.workers is not None and args.no_substructured:  # (it was taken and ignored)
+        raise ParameterError(
+            "--workers counts the substructured runs' processes: drop it or --no-substructured"
+        )
+    workers = None if args.no_substructured else (2 if args.workers is None else args.workers)
     if args.authors is not None:
         for name in names:
             try:
@@ -798,7 +803,6 @@ def _bench(args: argparse.Namespace) -> int:
         args.json, lambda: kept if rows else None, lambda k: markdown_table(k["rows"])
     ):
         for name in names:
-            workers = None if args.no_substructured else args.workers
             rows.append(
                 bench_model(
                     name,
@@ -1664,8 +1668,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         type=int,
         choices=(1, 2),
-        default=2,
-        help="processes of the substructured runs (dragon, armadillo)",
+        default=None,
+        help="processes of the substructured runs (dragon, armadillo; default 2)",
     )
     be.add_argument("--no-substructured", action="store_true", help="skip the substructured runs")
     be.add_argument(

@@ -89,6 +89,12 @@ def test_a_net_of_another_material_is_warned(small) -> None:
     net = load_shipped_net("neo-hookean")
     with pytest.warns(UserWarning, match="trained for 'neo-hookean', the body is 'stvk'"):
         build("nnwarp", Setup(Body(mesh, anchors, material="stvk")), BuildOptions(net=net))
+    # the constructor says so too (only the registry's build did)
+    from nnwarp.fem.materials import StVK
+    from nnwarp.sim.nnwarp import NNWarpSimulator
+
+    with pytest.warns(UserWarning, match="trained for 'neo-hookean', the body is 'stvk'"):
+        NNWarpSimulator(mesh, anchors, net, material=StVK.from_young_poisson(5e3, 0.3))
 
 
 @pytest.mark.parametrize(

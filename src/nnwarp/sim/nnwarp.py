@@ -32,7 +32,7 @@ import numpy as np
 
 from nnwarp.errors import ParameterError
 from nnwarp.fem.loads import ForceField, Gravity
-from nnwarp.fem.materials import Material, material_by_name, material_class
+from nnwarp.fem.materials import Material, canonical_material, material_by_name, material_class
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn import fused as fused_kernels
 from nnwarp.nn.mlp import MLP
@@ -241,6 +241,17 @@ class NNWarpSimulator(WarpedDynamics):
                 "refine does not support prescribed displacements yet; run NNWarp unrefined"
                 " or full FEM"
             )
+        trained = meta.get("material")
+        if material is not None and trained is not None:
+            cls = material_class(str(trained).replace("_", "-"))
+            if cls is not None and type(material) is not cls:  # (said by the registry's
+                # build only: the constructor took a StVK net for a Neo-Hookean body)
+                body = canonical_material(type(material).__name__)
+                warnings.warn(
+                    f"the net was trained for {trained!r}, the body is {body!r}: the warp is"
+                    f" {trained}'s (load_shipped_net({body!r}) is the body's own)",
+                    stacklevel=2,
+                )
         if material is None:
             name = meta.get("material")
             if name is None and self.refine.active:
@@ -715,15 +726,8 @@ def build(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
     """The "nnwarp" method of `nnwarp.sim.registry`: NNWarp with ``options.net``
     (default the shipped net of the body's material), refined by ``options.refine``; a
     net trained for another material than the body's is warned."""
-    net, material = options.net, setup.body.material
-    trained = None if net is None else (getattr(net, "metadata", None) or {}).get("material")
-    if trained is not None and _same(trained) != _same(material):
-        warnings.warn(
-            f"the net was trained for {trained!r}, the body is {material!r}: the warp is"
-            f" {trained}'s (load_shipped_net({material!r}) is the body's own)",
-            stacklevel=3,
-        )
-    return _build(setup, options, net, options.refine, options.repair)
+    # (a net trained for another material is warned by the constructor)
+    return _build(setup, options, options.net, options.refine, options.repair)
 
 
 def build_rotated(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
@@ -731,13 +735,6 @@ def build_rotated(setup: Setup, options: BuildOptions) -> NNWarpSimulator:
     (Eq. 6) with a zero net, what the net's correction is added to."""
     net = options.net if options.net is not None else load_shipped_net(setup.body.material)
     return _build(setup, options, net.zeroed(), 0, repair=False)  # the bare baseline
-
-
-def _same(material: str) -> object:
-    """What a material name means: its class (`material_class`: aliases such as "corot"
-    and "neohookean" agree), else the name without case, '-' or '_'."""
-    cls = material_class(str(material).replace("_", "-"))
-    return cls if cls is not None else str(material).lower().replace("-", "").replace("_", "")
 
 
 def _build(
