@@ -88,3 +88,17 @@ def test_a_dataset_without_validation_names_its_folder(tmp_path) -> None:
         generate_dataset(config, folder, progress=False)
     with pytest.raises(ParameterError, match=rf"^{folder}: no validation split"):
         train_dataset(folder, tmp_path / "n.npz", progress=False, plot=False)
+
+
+def test_an_interrupted_extrapolation_shows_its_finished_rows() -> None:
+    """It printed no table (docs/cli.md says every interrupted study prints its rows)."""
+    from nnwarp.evaluate.extrapolation import METHODS, partial_table
+
+    errors = {f"err_{m}": 0.01 * (k + 1) for k, m in enumerate(METHODS)}
+    row = {"fraction": 0.25, "max_disp": 0.5, "outside_fraction": 0.0, **errors}
+    text = partial_table({"magnitude": {"rows": [row]}, "direction": {"rows": []}})
+    assert text.splitlines()[0] == "### Magnitude sweep (the rows finished)"
+    assert text.splitlines()[-1].startswith("| 25% | 0.50 | 1.0% |")
+    turned = {**row, "angle": 1.2, "in_coverage": False}
+    text = partial_table({"magnitude": {"rows": [row]}, "direction": {"rows": [turned]}})
+    assert text.splitlines()[-1].startswith("| 1.20 | no | 0.50 |")

@@ -510,11 +510,12 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _extrapolation(args: argparse.Namespace) -> int:
-    from nnwarp.evaluate.extrapolation import markdown_table, run_study, to_json
+    from nnwarp.evaluate.extrapolation import markdown_table, partial_table, run_study, to_json
 
     done: dict[str, dict] = {"magnitude": {"rows": []}, "direction": {"rows": []}}
     rows = done["magnitude"]["rows"], done["direction"]["rows"]
-    with _kept_when_stopped(args.json, lambda: done if any(rows) else None):
+    # (an interrupted study printed no table of its finished rows)
+    with _kept_when_stopped(args.json, lambda: done if any(rows) else None, partial_table):
         result = run_study(
             quick=args.quick,
             out=args.out,

@@ -405,11 +405,58 @@ def _pct(x: float) -> str:
     return "n/a" if not np.isfinite(x) else f"{100 * x:.1f}%"
 
 
+def _magnitude_rows(rows: list[dict]) -> list[str]:
+    """The magnitude sweep's table: its head and a line a row."""
+    head = " | ".join(LABELS[m] for m in METHODS)
+    lines = [
+        f"| % of ramp top | max\\|u\\|/r | {head} | nodes outside |",
+        "|" + "|".join(["---"] * (len(METHODS) + 3)) + "|",
+    ]
+    for r in rows:
+        errs = " | ".join(_pct(r[f"err_{m}"]) for m in METHODS)
+        lines.append(
+            f"| {100 * r['fraction']:.0f}% | {r['max_disp']:.2f} | {errs}"
+            f" | {100 * r['outside_fraction']:.1f}% |"
+        )
+    return lines
+
+
+def _direction_rows(rows: list[dict], name: str) -> list[str]:
+    """The direction sweep's table (``name`` the swept angle): its head and a line a row."""
+    head = " | ".join(LABELS[m] for m in METHODS)
+    lines = [
+        f"| {name} (rad) | in coverage | max\\|u\\|/r | {head} | nodes outside |",
+        "|" + "|".join(["---"] * (len(METHODS) + 4)) + "|",
+    ]
+    for r in rows:
+        errs = " | ".join(_pct(r[f"err_{m}"]) for m in METHODS)
+        lines.append(
+            f"| {r['angle']:.2f} | {'yes' if r['in_coverage'] else 'no'}"
+            f" | {r['max_disp']:.2f} | {errs}"
+            f" | {100 * r['outside_fraction']:.1f}% |"
+        )
+    return lines
+
+
+def partial_table(done: dict) -> str:
+    """The rows of both sweeps finished so far (``done``: {"magnitude": {"rows"},
+    "direction": {"rows"}}), for a study stopped midway (it printed none)."""
+    lines = []
+    if done["magnitude"]["rows"]:
+        lines += [
+            "### Magnitude sweep (the rows finished)",
+            "",
+            *_magnitude_rows(done["magnitude"]["rows"]),
+        ]
+    if done["direction"]["rows"]:
+        lines += ["", "### Direction sweep (the rows finished)", ""]
+        lines += _direction_rows(done["direction"]["rows"], "angle")
+    return "\n".join(lines)
+
+
 def markdown_table(result: dict) -> str:
     """Markdown tables of both sweeps and the beyond-coverage maxima."""
     head = " | ".join(LABELS[m] for m in METHODS)
-    sep = "|".join(["---"] * (len(METHODS) + 3))
-    sep4 = "|".join(["---"] * (len(METHODS) + 4))
     mag = result["magnitude"]
     lines = [
         f"### Magnitude sweep (a = {mag['alpha']:.2f}, b = {mag['beta']:.2f};"
@@ -417,15 +464,8 @@ def markdown_table(result: dict) -> str:
         f" {100 * mag['covered_fraction']:.0f}%, where the ground truth passes"
         f" max|u|/r = {CAP:g} or the top)",
         "",
-        f"| % of ramp top | max\\|u\\|/r | {head} | nodes outside |",
-        f"|{sep}|",
+        *_magnitude_rows(mag["rows"]),
     ]
-    for r in mag["rows"]:
-        errs = " | ".join(_pct(r[f"err_{m}"]) for m in METHODS)
-        lines.append(
-            f"| {100 * r['fraction']:.0f}% | {r['max_disp']:.2f} | {errs}"
-            f" | {100 * r['outside_fraction']:.1f}% |"
-        )
     d = result["direction"]
     fixed = f"a = {d['alpha']:.2f}" if d["sweep"] == "beta" else f"b = {d['beta']:.2f}"
     name = "b" if d["sweep"] == "beta" else "a"
@@ -435,16 +475,8 @@ def markdown_table(result: dict) -> str:
         " direction's training top; trained angles [0, pi/2]; a row is in coverage where"
         " both its angle and its pose are, which the pose can leave at a trained angle)",
         "",
-        f"| {name} (rad) | in coverage | max\\|u\\|/r | {head} | nodes outside |",
-        f"|{sep4}|",
+        *_direction_rows(d["rows"], name),
     ]
-    for r in d["rows"]:
-        errs = " | ".join(_pct(r[f"err_{m}"]) for m in METHODS)
-        lines.append(
-            f"| {r['angle']:.2f} | {'yes' if r['in_coverage'] else 'no'}"
-            f" | {r['max_disp']:.2f} | {errs}"
-            f" | {100 * r['outside_fraction']:.1f}% |"
-        )
     s = result["summary"]
     lines += [
         "",
