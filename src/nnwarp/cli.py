@@ -192,6 +192,7 @@ EXTRAS = {
     "torch": "train",
     "pyvista": "render",
     "imageio": "render",
+    "imageio_ffmpeg": "render",
     "polyscope": "view",
     "coacd": "domains",
     "dask": "dask",

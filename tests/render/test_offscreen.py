@@ -77,6 +77,22 @@ def test_mp4_animation(beam, tmp_path):
     assert sum(1 for _ in iio.imiter(path)) >= 4
 
 
+def test_an_mp4_without_its_writer_names_the_extra(beam, tmp_path, monkeypatch):
+    """imageio's "Could not find a backend" traceback came after the frames were drawn."""
+    import importlib.util
+
+    from nnwarp.errors import RenderError
+
+    mesh, u = beam
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "imageio_ffmpeg" else real(n, *a)
+    )
+    with pytest.raises(RenderError, match="an .mp4 needs imageio-ffmpeg"):
+        render_gif(mesh, [u], tmp_path / "a.mp4", fps=10, window_size=SIZE)
+    assert not (tmp_path / "a.mp4").exists()
+
+
 def test_side_by_side_with_reference(beam, tmp_path):
     mesh, u = beam
     path = render_side_by_side(

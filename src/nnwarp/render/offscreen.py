@@ -13,6 +13,7 @@ optional ``render`` extra, ``pip install 'nnwarp[render]'``.
 from __future__ import annotations
 
 import ctypes
+import importlib.util
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -324,6 +325,12 @@ def render_gif(
             raise ParameterError(f"{len(ss)} scalar arrays for {len(us)} frames")
     if not (np.isfinite(fps) and fps > 0):
         raise ParameterError(f"fps must be positive, got {fps}")
+    if Path(path).suffix.lower() == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
+        # (imageio's "Could not find a backend" traceback, after the frames were drawn)
+        raise RenderError(
+            f"{path}: an .mp4 needs imageio-ffmpeg, which is not installed; install it with"
+            " pip install 'nnwarp[render]', or write a .gif"
+        )
     label = label or ("displacement" if scalars is None else "value")
     view = View.for_scene(mesh, ss, label, clim, camera, window_size)
     p = _plotter(pv, view)
