@@ -153,7 +153,15 @@ def step_all(sims: list[FullSimulator], rows: list[dict], frames: int, f: np.nda
             rows[k]["_phases"].append(
                 {key: result.timings.get(key, 0.0) for key in (*NEWTON_PHASES, "damping_tangent")}
             )
+    # numpy's pose is the reference of the "against numpy" lines (they compared each path
+    # with the first of --kernels: fused+lagged with itself, always 0)
+    numpy_at = next((k for k, r in enumerate(rows) if r.get("kernels") == "numpy"), None)
     for sim, state, row in zip(sims, states, rows, strict=True):
+        if numpy_at is not None:
+            ref = states[numpy_at].u
+            row["relative_difference_to_numpy"] = float(
+                np.linalg.norm(state.u - ref) / max(np.linalg.norm(ref), 1e-300)
+            )
         row["_u"] = state.u
         row["max_displacement"] = float(np.linalg.norm(state.u, axis=1).max())
         # the paths solve the same steps: their last poses differ by the Newton tolerance
@@ -440,8 +448,7 @@ def main() -> None:
                 print(
                     f"{name}: {path} against numpy: Newton iteration x{it:.2f}, frame"
                     f" x{frame:.2f}; last poses differ by"
-                    f" {by[path]['relative_difference_to_first_path']:.1e} (relative L2, to"
-                    f" {kernels[0]})"
+                    f" {by[path]['relative_difference_to_numpy']:.1e} (relative L2)"
                 )
     report.write()
 

@@ -36,6 +36,7 @@ from common import (
     parser,
     run,
 )
+from nnwarp.evaluate.bench import WARMUP_FRAMES
 from nnwarp.evaluate.compare import CompareConfig, build_simulator, simulate
 from nnwarp.evaluate.generalization import young_for_level
 from nnwarp.evaluate.metrics import relative_l2
@@ -48,8 +49,12 @@ from nnwarp.sim.refine import RefineOptions
 
 
 def _median_ms(sim, forces, frames: int) -> float:
+    """Median ms a frame over ``frames`` frames after `WARMUP_FRAMES` warm-up frames (a
+    fresh simulator's first frames try its kernels: the beam's frame read 9.9 ms, 1.7
+    warm)."""
+    simulate(sim, forces, WARMUP_FRAMES)
     _, seconds, _ = simulate(sim, forces, frames)
-    return 1e3 * float(np.median(seconds[2:] if frames > 4 else seconds))
+    return 1e3 * float(np.median(seconds))
 
 
 def bench(model: str, level: float, iterations: int, frames: int) -> dict:

@@ -186,7 +186,9 @@ class CompareConfig:
         finds beside the mesh (`beside_domains`).
     net_label : NNWarp's net as the reports name it (`nnwarp compare` passes its --net:
         "shipped", "auto", a shipped net's name or a file); the comparison's tables and
-        JSON said no net at all, so two runs of different nets read alike.
+        JSON said no net at all, so two runs of different nets read alike. Default:
+        "shipped", "auto" or "given (its material)" by `run_comparison`'s net (a net
+        given there read "shipped").
     """
 
     material: str = MATERIAL
@@ -211,7 +213,7 @@ class CompareConfig:
     fixed_dofs: tuple[int, ...] = ()
     choose_by: str = "estimate"
     choice_domains: str | None = None
-    net_label: str = "shipped"
+    net_label: str | None = None
 
     def field(self) -> ForceField:
         """The external force field of the comparison (gravity takes the body's density)."""
@@ -424,6 +426,11 @@ def run_comparison(
     config = CompareConfig() if config is None else config
     if not isinstance(config, CompareConfig):
         raise ParameterError(f"config must be a CompareConfig, got {type(config).__name__}")
+    if config.net_label is None:  # a net given here is not the shipped one (it read so)
+        given = net is not None and not isinstance(net, str)
+        trained = (getattr(net, "metadata", None) or {}).get("material") if given else None
+        label = "given" if given else "shipped" if net is None else str(net)
+        config = replace(config, net_label=f"{label} ({trained})" if trained else label)
     for name in ("frames", "timing_frames") if config.static else ("frames",):
         count = getattr(config, name)
         if isinstance(count, bool) or not (isinstance(count, int | np.integer) and count >= 1):
