@@ -405,37 +405,36 @@ def _pct(x: float) -> str:
     return "n/a" if not np.isfinite(x) else f"{100 * x:.1f}%"
 
 
-def _magnitude_rows(rows: list[dict]) -> list[str]:
-    """The magnitude sweep's table: its head and a line a row."""
+def _sweep_rows(rows: list[dict], lead_head: str, lead: Callable[[dict], str]) -> list[str]:
+    """A sweep's table: its head and a line a row, the row's leading cells by ``lead``
+    under ``lead_head`` (cells joined by " | "), then max |u|/r, the methods' errors and
+    the share of nodes outside the coverage."""
     head = " | ".join(LABELS[m] for m in METHODS)
+    columns = lead_head.count("|") + 1 + len(METHODS) + 2
     lines = [
-        f"| % of ramp top | max\\|u\\|/r | {head} | nodes outside |",
-        "|" + "|".join(["---"] * (len(METHODS) + 3)) + "|",
+        f"| {lead_head} | max\\|u\\|/r | {head} | nodes outside |",
+        "|" + "|".join(["---"] * columns) + "|",
     ]
     for r in rows:
         errs = " | ".join(_pct(r[f"err_{m}"]) for m in METHODS)
         lines.append(
-            f"| {100 * r['fraction']:.0f}% | {r['max_disp']:.2f} | {errs}"
-            f" | {100 * r['outside_fraction']:.1f}% |"
+            f"| {lead(r)} | {r['max_disp']:.2f} | {errs} | {100 * r['outside_fraction']:.1f}% |"
         )
     return lines
+
+
+def _magnitude_rows(rows: list[dict]) -> list[str]:
+    """The magnitude sweep's table (`_sweep_rows`)."""
+    return _sweep_rows(rows, "% of ramp top", lambda r: f"{100 * r['fraction']:.0f}%")
 
 
 def _direction_rows(rows: list[dict], name: str) -> list[str]:
-    """The direction sweep's table (``name`` the swept angle): its head and a line a row."""
-    head = " | ".join(LABELS[m] for m in METHODS)
-    lines = [
-        f"| {name} (rad) | in coverage | max\\|u\\|/r | {head} | nodes outside |",
-        "|" + "|".join(["---"] * (len(METHODS) + 4)) + "|",
-    ]
-    for r in rows:
-        errs = " | ".join(_pct(r[f"err_{m}"]) for m in METHODS)
-        lines.append(
-            f"| {r['angle']:.2f} | {'yes' if r['in_coverage'] else 'no'}"
-            f" | {r['max_disp']:.2f} | {errs}"
-            f" | {100 * r['outside_fraction']:.1f}% |"
-        )
-    return lines
+    """The direction sweep's table (``name`` the swept angle; `_sweep_rows`)."""
+    return _sweep_rows(
+        rows,
+        f"{name} (rad) | in coverage",
+        lambda r: f"{r['angle']:.2f} | {'yes' if r['in_coverage'] else 'no'}",
+    )
 
 
 def partial_table(done: dict) -> str:
