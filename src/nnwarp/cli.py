@@ -293,8 +293,8 @@ def _mesh_tetrahedralize(args: argparse.Namespace) -> int:
 def _mesh_domains(args: argparse.Namespace) -> int:
     from nnwarp.errors import ParameterError
     from nnwarp.mesh.generate import BEAM_KINDS, beam_shape_domains
-    from nnwarp.mesh.io import on_disk, read_mesh, write_domains
-    from nnwarp.mesh.load import anchor_file_beside, load_mesh, mesh_file
+    from nnwarp.mesh.io import read_mesh, write_domains
+    from nnwarp.mesh.load import anchor_file_of, load_mesh, mesh_file
     from nnwarp.substructure.domains import Domains, domains_table
 
     tuning = {k: getattr(args, k) for k in ("threshold", "min_fraction", "seed") if k in args}
@@ -304,7 +304,7 @@ def _mesh_domains(args: argparse.Namespace) -> int:
     kind = "box" if args.mesh == "beam" else args.mesh
     if kind not in BEAM_KINDS and args.anchors is None:
         spec = mesh_file(args.mesh)  # a shipped mesh's name too (it was "file not found")
-        if not on_disk(anchor_file_beside(spec)).is_file():  # no anchors: free-floating
+        if anchor_file_of(spec) is None:  # no anchors: free-floating
             mesh, anchors = read_mesh(spec), None
         else:
             mesh, anchors = load_mesh(spec, None, resolution)
@@ -389,11 +389,10 @@ def _data_generate(args: argparse.Namespace) -> int:
         mesh = mesh_file(mesh)  # a shipped mesh by name, as simulate and compare take it
     anchors = args.anchors
     if anchors is None:  # the mesh's own anchor file, as every other command takes it
-        from nnwarp.mesh.io import on_disk
-        from nnwarp.mesh.load import anchor_file_beside
+        from nnwarp.mesh.load import anchor_file_of
 
-        beside = None if mesh == "beam" else anchor_file_beside(mesh)
-        anchors = str(beside) if beside is not None and on_disk(beside).is_file() else "x > 2.9"
+        beside = None if mesh == "beam" else anchor_file_of(mesh)
+        anchors = "x > 2.9" if beside is None else str(beside)
     config = GenerationConfig(
         mesh=mesh,
         anchors=anchors,
@@ -774,8 +773,9 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from nnwarp.errors import NNWarpError, ParameterError
-    from nnwarp.evaluate.bench import MODELS, bench_model, load_model, markdown_table
+    from nnwarp.errors import ParameterError
+    from nnwarp.evaluate.bench import MODELS, bench_model, markdown_table
+    from nnwarp.mesh.shipped import present
 
     names = [m.strip() for m in args.models.split(",") if m.strip()]
     if not names:
@@ -793,12 +793,11 @@ def _bench(args: argparse.Namespace) -> int:
             "--workers counts the substructured runs' processes: drop it or --no-substructured"
         )
     workers = None if args.no_substructured else (2 if args.workers is None else args.workers)
-    if args.authors is not None:
+    if args.authors is not None:  # its files there, before any model is timed
         for name in names:
-            try:
-                load_model(name, args.authors)
-            except NNWarpError as exc:  # a missing or malformed mesh or anchor file
-                raise ParameterError(f"--authors {args.authors}: {exc}") from None
+            for file in MODELS[name]:
+                if not present(Path(args.authors) / file):
+                    raise ParameterError(f"--authors {args.authors}: no {file} there")
     rows: list[dict] = []
     kept = {"rows": rows}  # the models timed so far, kept when stopped
     with _kept_when_stopped(

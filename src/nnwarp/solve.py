@@ -55,12 +55,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import meshio
 import numpy as np
 
 from nnwarp.errors import NNWarpError, ParameterError
 from nnwarp.fem.stress import cauchy_stress, green_strain, nodal_average, von_mises
-from nnwarp.files import atomic_write_with, prepare_output_folder
+from nnwarp.files import prepare_output_folder
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.scene import (
     Scene,
@@ -71,6 +70,7 @@ from nnwarp.scene import (
     substructured_simulator,
 )
 from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.recording import write_vtu
 from nnwarp.sim.refine import RefineInfo
 from nnwarp.sim.registry import build, parse_methods
 from nnwarp.sim.residual import Residual, setup_check
@@ -280,8 +280,7 @@ def solve_scene(
     vtu = out / "static.vtu"
     # the deformed points, as a simulation's frames have them (`FrameWriter`): rest
     # points read as a pose drew the undeformed body (`nnwarp render static.vtu`)
-    m = meshio.Mesh(mesh.X + u, [("tetra", mesh.tets)], point_data=data)
-    atomic_write_with(vtu, lambda tmp: meshio.write(tmp, m, file_format="vtu"))
+    write_vtu(vtu, mesh.X + u, mesh.tets, data)
     seconds = time.perf_counter() - t0
     return SolveResult(
         vtu, mesh, name, bool(converged), residual, u, vm, seconds, choice, stability, estimate

@@ -301,17 +301,17 @@ class MultiBodySimulator:
         if depth > 0:
             self.max_depth = max(self.max_depth, depth)
             self.contact_steps += 1
-        out, held = [], []
+        out, touched = [], []
         for i, p in enumerate(self.parts):
             d, r = p.response.correct(x[i], slide[i])
             delta[i] += d
             rows = np.flatnonzero(np.any(delta[i] != 0, axis=1))
             if rows.size:
                 out.append(corrected_state(p.sim, p.integrator, before[i], new[i], delta[i], rows))
-                held.append(p.rows.start + rows)
+                touched.append(p.rows.start + rows)
             else:
                 out.append(new[i])
-        self.contact_nodes = np.concatenate(held) if held else np.zeros(0, dtype=np.int64)
+        self.contact_nodes = np.concatenate(touched) if touched else np.zeros(0, dtype=np.int64)
         return self.stack(out)
 
     # ---------------------------------------------------------------- contact

@@ -124,6 +124,13 @@ def anchor_file_beside(spec: str) -> Path:
     return p.with_name(p.name + ".constraint.txt")
 
 
+def anchor_file_of(spec: str) -> Path | None:
+    """The `anchor_file_beside` a mesh file where it (or its ``.gz`` twin) is a file, else
+    None."""
+    beside = anchor_file_beside(spec)
+    return beside if on_disk(beside).is_file() else None
+
+
 def mesh_file(spec: str, name: str | None = None) -> str:
     """A mesh path as given where a file is there, else the shipped mesh of that name
     (``name``, default ``spec``: e.g. ``nnwarp-authors/dummybar.1``), else ``spec``

@@ -198,9 +198,9 @@ def load_checkpoint(
     for i, p in enumerate(params):  # (a (1,7) W0 was broadcast to every row, unsaid; a NaN
         # read as a diverged training; Adam's state met torch unchecked)
         for key in [f"param{i}", *(k for k in arrays if k.startswith(f"adam{i}_"))]:
-            a = arrays[key] if key in arrays else None
-            if a is None:
+            if key not in arrays:
                 raise ParameterError(f"{path}: no array {key!r}; not this net's checkpoint{afresh}")
+            a = arrays[key]
             want = () if key == f"adam{i}_step" else tuple(p.shape)  # Adam's moments: p's
             if a.shape != want or not np.isfinite(a).all():
                 what = f"shape {a.shape}, not {want}" if a.shape != want else "values not finite"

@@ -159,8 +159,8 @@ class MLP:
             # y = (W z + b) * s + m  =>  (s W) z + (s b + m)
             wt[-1] = wt[-1] * norms["y_std"][None, :]
             bf[-1] = bf[-1] * norms["y_std"] + norms["y_mean"]
-        bad = next((k for k, a in enumerate([*wt, *bf]) if not np.isfinite(a).all()), None)
-        if bad is not None:  # (x_std = 1e-320 folded to inf: a net that output NaN, loaded)
+        if not all(np.isfinite(a).all() for a in (*wt, *bf)):  # (x_std = 1e-320 folded to
+            # inf: a net that output NaN, loaded)
             raise ParameterError(
                 "the standardization folded into the layers overflows (an x_std or y_std"
                 " far too small or large, or weights too large): the net's outputs would not"

@@ -69,6 +69,7 @@ __all__ = [
 ]
 
 MODAL_KEYS = ("q", "q_dot", "q_ddot")
+"""`State.aux` keys of the modal coordinates, their velocities and accelerations (r,)."""
 
 BASIS_KEY = "modal_basis"
 """The ``state.aux`` key of the basis's fingerprint (`ReducedLinearSimulator.fingerprint`)
@@ -80,7 +81,6 @@ SIGN_TIE = 1e-8
 MODES_TOL = 1e-6
 """Relative residual of K Phi c = M Phi Lambda c and Phi^T M Phi c = c (c a fixed
 combination) above which a basis given as ``modes`` is refused as another body's."""
-"""`State.aux` keys of the modal coordinates, their velocities and accelerations (r,)."""
 
 Solve = Callable[[np.ndarray], np.ndarray]
 

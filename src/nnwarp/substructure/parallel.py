@@ -404,8 +404,8 @@ class SplitStep:
         self.worker = worker
         self.split = int(split)
         self.n_nodes = self.split + worker.n_nodes
-        # (returned state, its local part, its arrays in `STATE_KEYS` order)
-        self._last: tuple[State, State, list[np.ndarray]] | None = None
+        # (the returned state's arrays in `STATE_KEYS` order, its local part)
+        self._last: tuple[list[np.ndarray], State] | None = None
 
     @property
     def net(self) -> MLP:
@@ -440,7 +440,7 @@ class SplitStep:
         last = self._last
         # fresh unless this is the very state the last step returned: a state rebuilt
         # around its u (velocities zeroed) kept the worker's old ones (65 % off)
-        fresh = last is None or any(a is not b for a, b in zip(arrays, last[2], strict=True))
+        fresh = last is None or any(a is not b for a, b in zip(arrays, last[0], strict=True))
         if fresh:
             for i, a in enumerate(arrays):
                 self.worker.inputs[i] = a[s:]
@@ -475,7 +475,7 @@ class SplitStep:
             t,
             dict(zip(STATE_KEYS[3:], joined[3:], strict=True)),
         )
-        self._last = (result, local, [result.u, result.v, result.acc, *joined[3:]])
+        self._last = (joined, local)
         return result
 
     def close(self) -> None:
