@@ -11,7 +11,9 @@ end), and runs its ``main`` under `run`: Ctrl-C or SIGTERM ends it with one line
 130, a library error (`NNWarpError`, e.g. a `ConvergenceError` midway) with one error
 line and exit 2, each writing the figures so far where a `Figures` or `keep_partial`
 registered them and a row is done (before that an earlier --json file is left as it
-was). `write_json` writes strict JSON atomically (`nnwarp.files.write_json`).
+was), and printing the tables of the rows done where the script gave them (``show``; a
+script may also print each row as it is done, as runtime.py does). `write_json` writes
+strict JSON atomically (`nnwarp.files.write_json`).
 """
 
 from __future__ import annotations
@@ -308,13 +310,18 @@ _PARTIAL: dict[str, object] = {}
 
 
 def keep_partial(
-    path: str | None, figures: Callable[[], dict], done: Callable[[], bool] | None = None
+    path: str | None,
+    figures: Callable[[], dict],
+    done: Callable[[], bool] | None = None,
+    show: Callable[[], object] | None = None,
 ) -> None:
     """On Ctrl-C or a library error, `run` writes ``figures()`` (the rows finished so
     far), marked ``"interrupted": true`` or with the ``"error"``, to ``path`` (the --json
     file; None: nothing is written), once ``done()`` says a row is done (None: always);
-    before that it leaves ``path`` as it was (an earlier run's figures)."""
-    _PARTIAL.update(path=path, figures=figures, done=done or (lambda: True))
+    before that it leaves ``path`` as it was (an earlier run's figures). Once a row is
+    done it also calls ``show()`` (where given: the script's tables of the rows done), so
+    that the figures are printed, not only written."""
+    _PARTIAL.update(path=path, figures=figures, done=done or (lambda: True), show=show)
 
 
 def _holds_nothing(value: object) -> bool:
@@ -337,7 +344,9 @@ class Figures:
 
     A row is done (`done`, when Ctrl-C or a library error writes the figures so far)
     once a list or dict passed empty (or holding only empty ones, as ``{"rows": []}``)
-    holds something; a script whose rows a callable gives passes ``done`` itself.
+    holds something; a script whose rows a callable gives passes ``done`` itself. A
+    script that prints its tables at the end passes them as ``show``: `run` then prints
+    the rows done when it stops early (`keep_partial`).
     """
 
     def __init__(
@@ -346,6 +355,7 @@ class Figures:
         path: str | None,
         *,
         done: Callable[[], bool] | None = None,
+        show: Callable[[], object] | None = None,
         **keys: object,
     ) -> None:
         check_json(path)
@@ -353,7 +363,7 @@ class Figures:
         self.keys: dict[str, object] = {"benchmark": benchmark, "machine": machine(), **keys}
         self._done = done
         self._filled = [k for k, v in keys.items() if _holds_nothing(v)]
-        keep_partial(path, self.payload, self.done)
+        keep_partial(path, self.payload, self.done, show)
 
     @property
     def rows(self) -> list:
@@ -391,10 +401,15 @@ def _terminate(signum: int, frame: object) -> None:
 
 
 def _write_partial(mark: dict) -> str:
-    """Write the figures so far, with ``mark`` over them, to the --json file that a
-    `Figures` or `keep_partial` registered, once a row is done; returns what `run`'s line
-    adds about it ("" without a --json file)."""
+    """Print the tables of the rows done (``show`` of `keep_partial`) and write the figures
+    so far, with ``mark`` over them, to the --json file that a `Figures` or `keep_partial`
+    registered, once a row is done; returns what `run`'s line adds about the file ("" without
+    a --json file)."""
     path, figures = _PARTIAL.get("path"), _PARTIAL.get("figures")
+    if figures is not None and _PARTIAL["show"] is not None and _PARTIAL["done"]():
+        print("(stopped early: the rows done)", flush=True)
+        _PARTIAL["show"]()
+        sys.stdout.flush()
     if path is None or figures is None:
         return ""
     if not _PARTIAL["done"]():

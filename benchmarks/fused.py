@@ -152,20 +152,8 @@ def _solver(row: dict) -> str:
     return "; ".join(f"{v}: {s}" for v, s in solvers.items())
 
 
-def main() -> None:
-    ap = parser(__doc__)
-    add_models_option(ap, "beam,dragon")
-    ap.add_argument("--rounds", type=count(1), default=60, help="frames per variant, interleaved")
-    ap.add_argument("--net-dtype", default="float32", choices=["float32", "float64"])
-    add_json_option(ap)
-    args = ap.parse_args()
-    check_json(args.json)  # a bad --json is a usage error (exit 2) with numba or without
-    if not fused.available():
-        raise SystemExit("fused.py: error: numba is not installed: there is no fused path to time")
-    report = Figures("fused", args.json, warmup_frames=WARMUP_FRAMES, rows=[])
-    rows = report.rows
-    for m in args.models:
-        rows.append(bench(m, args.rounds, args.net_dtype))
+def print_tables(rows: list[dict]) -> None:
+    """The frame table and the parts table of the rows done."""
     print(
         "| model | solve ms | "
         + " | ".join(f"{v} frame ms (frame / solve, x numpy)" for v in VARIANTS)
@@ -192,6 +180,28 @@ def main() -> None:
     for r in rows:
         diff = ", ".join(f"{v} {d:.1e}" for v, d in r["relative_difference_to_numpy"].items())
         print(f"{r['model']}: relative difference of the last pose to numpy's: {diff}")
+
+
+def main() -> None:
+    ap = parser(__doc__)
+    add_models_option(ap, "beam,dragon")
+    ap.add_argument("--rounds", type=count(1), default=60, help="frames per variant, interleaved")
+    ap.add_argument("--net-dtype", default="float32", choices=["float32", "float64"])
+    add_json_option(ap)
+    args = ap.parse_args()
+    check_json(args.json)  # a bad --json is a usage error (exit 2) with numba or without
+    if not fused.available():
+        raise SystemExit("fused.py: error: numba is not installed: there is no fused path to time")
+    report = Figures(
+        "fused",
+        args.json,
+        warmup_frames=WARMUP_FRAMES,
+        rows=[],
+        show=lambda: print_tables(report.rows),
+    )
+    for m in args.models:
+        report.rows.append(bench(m, args.rounds, args.net_dtype))
+    print_tables(report.rows)
     report.write()
 
 

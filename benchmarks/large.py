@@ -82,6 +82,7 @@ from common import (
     run_errors,
     runtime_options,
 )
+from nnwarp.errors import NNWarpError
 from nnwarp.evaluate.bench import WARMUP_FRAMES
 from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.refine import refine, refine_anchors
@@ -312,7 +313,8 @@ def spawn(method: str, args: argparse.Namespace, out: Path) -> dict:
             proc.wait()
         raise
     if rc != 0:
-        raise SystemExit(f"large.py: error: the {method} run failed (exit status {rc})")
+        # a library error for `run`: the rows done are printed and written, not lost
+        raise NNWarpError(f"the {method} run failed (exit status {rc})")
     row = json.loads((out / f"{method}.json").read_text())
     row["process_s"] = time.perf_counter() - t0
     return row
@@ -411,6 +413,7 @@ def main() -> None:
         warmup_frames=WARMUP_FRAMES,
         full_space_run="full-space" in methods,
         rows=[],
+        show=lambda: print_table(report.rows),
     )
     rows = report.rows
     with tempfile.TemporaryDirectory(prefix="nnwarp-large-") as tmp:

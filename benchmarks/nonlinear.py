@@ -301,6 +301,77 @@ def blas_threads() -> int | None:
     return max(counts) if counts else None
 
 
+def print_tables(
+    rows: list[dict],
+    phases: list[dict],
+    statics: list[dict],
+    speedups: dict[str, dict],
+    models: list[str],
+    rounds: int,
+) -> None:
+    """The frame, phase and static tables of the rows done, and each fused path's speed-up
+    over numpy (filled into ``speedups``)."""
+    print(
+        "| model | kernels | tets | dofs | iters/frame | tangent ms/it | energy ms/it "
+        "| factor ms/it | solve ms/it | line search ms/it | iteration ms | frame ms (first) "
+        "| FPS | x paper full (0.04 FPS) | solver |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['model']} | {r['kernels']} | {r['tets']} | {r['dofs']} "
+            f"| {r['iterations_per_frame']:.1f} | {r['hessian_ms_per_iteration']:.1f} "
+            f"| {r['energy_ms_per_iteration']:.1f} | {r['factorization_ms_per_iteration']:.1f} "
+            f"| {r['solve_ms_per_iteration']:.2f} | {r['linesearch_ms_per_iteration']:.2f} "
+            f"| {r['iteration_ms']:.1f} | {r['frame_ms']:.0f} ({r['first_frame_ms']:.0f}) "
+            f"| {r['fps']:.2f} | x{r['speedup_vs_paper_full']:.1f} | {r['solver']} |"
+        )
+    print(
+        f"(paper: full nonlinear FEM of the {PAPER_FULL_TETS}-tet dinosaur at {PAPER_FULL_FPS} "
+        "FPS, i7-5960X 8 cores; compare the dragon, 51,850 tets)"
+    )
+    print(f"\nPhases alone at the last pose, median of {rounds} interleaved rounds (ms):")
+    print(
+        "| model | kernels | tangent | projected tangent (elements) | energy+forces "
+        "| factorization | solve |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for p in phases:
+        counted = p["projected_elements"] >= 0  # the numpy path does not count them (-1)
+        print(
+            f"| {p['model']} | {p['kernels']} | {p['tangent_ms']:.1f} "
+            f"| {p['tangent_projected_ms']:.1f} ({p['projected_elements'] if counted else '-'}) "
+            f"| {p['energy_forces_ms']:.1f} | {p['factorization_ms']:.1f} | {p['solve_ms']:.2f} |"
+        )
+    if statics:
+        print("\nStatic solve under gravity from rest, per Newton iteration (ms):")
+        print(
+            "| model | kernels | iterations | tangent | energy | factorization | solve "
+            "| iteration | max displacement |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|")
+        for r in statics:
+            print(
+                f"| {r['model']} | {r['kernels']} | {r['iterations']} "
+                f"| {r['hessian_ms_per_iteration']:.1f} | {r['energy_ms_per_iteration']:.1f} "
+                f"| {r['factorization_ms_per_iteration']:.1f} "
+                f"| {r['solve_ms_per_iteration']:.2f} | {r['iteration_ms']:.1f} "
+                f"| {r['max_displacement']:.3f} |"
+            )
+    for name in models:
+        by = {r["kernels"]: r for r in rows if r["model"] == name}
+        for path in ("fused+lagged", "fused"):
+            if {path, "numpy"} <= by.keys():
+                it = by["numpy"]["iteration_ms"] / by[path]["iteration_ms"]
+                frame = by["numpy"]["frame_ms"] / by[path]["frame_ms"]
+                speedups[f"{name} {path}"] = {"iteration": it, "frame": frame}
+                print(
+                    f"{name}: {path} against numpy: Newton iteration x{it:.2f}, frame"
+                    f" x{frame:.2f}; last poses differ by"
+                    f" {by[path]['relative_difference_to_numpy']:.1e} (relative L2)"
+                )
+
+
 def main() -> None:
     ap = parser(__doc__)
     add_models_option(ap, "beam,dragon")
@@ -362,6 +433,7 @@ def main() -> None:
         phases=phases,
         static=statics,
         speedup_vs_numpy=speedups,
+        show=lambda: print_tables(rows, phases, statics, speedups, args.models, args.rounds),
     )
     with limit:
         report["blas_threads"] = blas_threads()
@@ -391,65 +463,7 @@ def main() -> None:
                 rows.append(row)
             if not args.no_static:
                 statics.extend(static_rows(name, kernels, args.young, args.poisson, args.rtol))
-    print(
-        "| model | kernels | tets | dofs | iters/frame | tangent ms/it | energy ms/it "
-        "| factor ms/it | solve ms/it | line search ms/it | iteration ms | frame ms (first) "
-        "| FPS | x paper full (0.04 FPS) | solver |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(
-            f"| {r['model']} | {r['kernels']} | {r['tets']} | {r['dofs']} "
-            f"| {r['iterations_per_frame']:.1f} | {r['hessian_ms_per_iteration']:.1f} "
-            f"| {r['energy_ms_per_iteration']:.1f} | {r['factorization_ms_per_iteration']:.1f} "
-            f"| {r['solve_ms_per_iteration']:.2f} | {r['linesearch_ms_per_iteration']:.2f} "
-            f"| {r['iteration_ms']:.1f} | {r['frame_ms']:.0f} ({r['first_frame_ms']:.0f}) "
-            f"| {r['fps']:.2f} | x{r['speedup_vs_paper_full']:.1f} | {r['solver']} |"
-        )
-    print(
-        f"(paper: full nonlinear FEM of the {PAPER_FULL_TETS}-tet dinosaur at {PAPER_FULL_FPS} "
-        "FPS, i7-5960X 8 cores; compare the dragon, 51,850 tets)"
-    )
-    print(f"\nPhases alone at the last pose, median of {args.rounds} interleaved rounds (ms):")
-    print(
-        "| model | kernels | tangent | projected tangent (elements) | energy+forces "
-        "| factorization | solve |"
-    )
-    print("|---|---|---|---|---|---|---|")
-    for p in phases:
-        counted = p["projected_elements"] >= 0  # the numpy path does not count them (-1)
-        print(
-            f"| {p['model']} | {p['kernels']} | {p['tangent_ms']:.1f} "
-            f"| {p['tangent_projected_ms']:.1f} ({p['projected_elements'] if counted else '-'}) "
-            f"| {p['energy_forces_ms']:.1f} | {p['factorization_ms']:.1f} | {p['solve_ms']:.2f} |"
-        )
-    if statics:
-        print("\nStatic solve under gravity from rest, per Newton iteration (ms):")
-        print(
-            "| model | kernels | iterations | tangent | energy | factorization | solve "
-            "| iteration | max displacement |"
-        )
-        print("|---|---|---|---|---|---|---|---|---|")
-        for r in statics:
-            print(
-                f"| {r['model']} | {r['kernels']} | {r['iterations']} "
-                f"| {r['hessian_ms_per_iteration']:.1f} | {r['energy_ms_per_iteration']:.1f} "
-                f"| {r['factorization_ms_per_iteration']:.1f} "
-                f"| {r['solve_ms_per_iteration']:.2f} | {r['iteration_ms']:.1f} "
-                f"| {r['max_displacement']:.3f} |"
-            )
-    for name in args.models:
-        by = {r["kernels"]: r for r in rows if r["model"] == name}
-        for path in ("fused+lagged", "fused"):
-            if {path, "numpy"} <= by.keys():
-                it = by["numpy"]["iteration_ms"] / by[path]["iteration_ms"]
-                frame = by["numpy"]["frame_ms"] / by[path]["frame_ms"]
-                speedups[f"{name} {path}"] = {"iteration": it, "frame": frame}
-                print(
-                    f"{name}: {path} against numpy: Newton iteration x{it:.2f}, frame"
-                    f" x{frame:.2f}; last poses differ by"
-                    f" {by[path]['relative_difference_to_numpy']:.1e} (relative L2)"
-                )
+    print_tables(rows, phases, statics, speedups, args.models, args.rounds)
     report.write()
 
 

@@ -233,6 +233,8 @@ def print_table(results: list[dict]) -> None:
         )
         print(line)
         for key, what in (("", "median"), ("_best", "best")):
+            if f"smallest_r_at_target_fps{key}" not in res:  # stopped before its last r
+                continue
             if res[f"smallest_r_at_target_fps{key}"] is None:
                 print(f"- {what} frame: no r tried reaches {TARGET_FPS:.0f} FPS")
                 continue
@@ -283,6 +285,7 @@ def main() -> None:
         rayleigh=RAYLEIGH,
         warmup_frames=WARMUP_FRAMES,
         results=results,
+        show=lambda: print_table(results),
     )
     if args.blas_threads:
         from threadpoolctl import threadpool_limits

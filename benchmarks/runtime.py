@@ -286,6 +286,7 @@ def bench_substructured(name: str, frames: int, full_row: dict, workers: int = 1
     row = {
         "model": f"{name} (substructured)",
         "workers": workers,
+        "blas_threads": sim.blas_threads,
         "domains": domains.n_domains,
         "nodes": mesh.n_nodes,
         "stacked_nodes": sim.stacked.mesh.n_nodes,
@@ -307,6 +308,54 @@ def bench_substructured(name: str, frames: int, full_row: dict, workers: int = 1
     return row
 
 
+ROW_HEADER = (
+    "| model | tets | frame ms (min) | rotation | solve | curl | features | net | warp | rest"
+    " | rhs | FPS (paper, ratio) | full frame ms | speed-up vs full | warp kernel | solver |\n"
+    + "|---" * 16
+    + "|"
+)
+SUBSTRUCTURED_HEADER = (
+    "| model | processes | domains | stacked nodes | frame ms (min) | forces | nnwarp |"
+    " frames | interface | FPS (paper, ratio) | full-space frame ms | speed-up vs full |\n"
+    + "|---" * 12
+    + "|"
+)
+
+
+def _row_line(r: dict) -> str:
+    """The table line of a full-space row of `bench`."""
+    p = r["parts_ms"]
+    solver = r["solver"]
+    if "backend_solve_ms" in r and solver.startswith("compiled"):
+        solver += f" ({r['backend_solve_ms']:.2f} ms by {r['backend']} alone)"
+    full = (
+        f"{r['full_frame_ms']:.0f} | x{r['speedup_vs_full']:.0f}"
+        if "full_frame_ms" in r
+        else "- | -"
+    )
+    return (
+        f"| {r['model']} | {r['tets']} | {r['frame_ms']:.2f} ({r['frame_ms_min']:.2f}) |"
+        f" {p['rotation']:.2f} |"
+        f" {p['solve']:.2f} | {p['curl']:.2f} | {p['features']:.2f} | {p['net']:.2f} |"
+        f" {p['warp']:.2f} | {p['rest']:.2f} | {p['rhs']:.2f} |"
+        f" {r['fps']:.0f} ({r['paper_fps_cpu']},"
+        f" x{r['fps_ratio_to_paper']:.2g}) | {full} | {r['warp_kernel']} | {solver} |"
+    )
+
+
+def _substructured_line(r: dict) -> str:
+    """The table line of a row of `bench_substructured`."""
+    p = r["parts_ms_mean"]
+    full = f"x{r['speedup_vs_full']:.0f}" if "speedup_vs_full" in r else "-"
+    return (
+        f"| {r['model']} | {r['workers']} | {r['domains']} | {r['stacked_nodes']} |"
+        f" {r['frame_ms']:.2f} ({r['frame_ms_min']:.2f}) | {p['forces']:.2f} |"
+        f" {p['nnwarp']:.2f} | {p['frames']:.2f} | {p['interface']:.2f} |"
+        f" {r['fps']:.0f} ({r['paper_fps_cpu']}, x{r['fps_ratio_to_paper']:.2g}) |"
+        f" {r['full_space_frame_ms']:.2f} | {full} |"
+    )
+
+
 def main() -> None:
     ap = parser(__doc__)
     add_models_option(ap, "beam,dragon,armadillo")
@@ -318,7 +367,8 @@ def main() -> None:
         "--blas-threads",
         type=count(1),
         default=None,
-        help="BLAS threads of NNWarp's step (default: the simulator's choice, one)",
+        help="BLAS threads of the full-space NNWarp step (default: the simulator's choice,"
+        " one); a substructured step holds each process to one, whatever is given",
     )
     ap.add_argument(
         "--net-dtype",
@@ -364,52 +414,18 @@ def main() -> None:
     )
     memory = report.machine["memory_gb_s"]
     print(f"memory: {memory:.1f} GB/s (one core streaming 80 MB)", flush=True)
+    # Each row is printed as it is done, so that a Ctrl-C keeps the rows measured.
+    print(ROW_HEADER, flush=True)
     for m in args.models:
         rows.append(bench(m, args.frames, args.full_frames))
+        print(_row_line(rows[-1]), flush=True)
     if not args.no_substructured and DEVICE[0] is None:
         for r in rows:
             for workers in (1, 2) if r["model"] in DOMAIN_FILES else ():
+                if not sub_rows:
+                    print("\n" + SUBSTRUCTURED_HEADER, flush=True)
                 sub_rows.append(bench_substructured(r["model"], args.frames, r, workers))
-    print(
-        "| model | tets | frame ms (min) | rotation | solve | curl | features | net | warp | rest"
-        " | rhs | FPS (paper, ratio) | full frame ms | speed-up vs full | warp kernel | solver |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        p = r["parts_ms"]
-        solver = r["solver"]
-        if "backend_solve_ms" in r and solver.startswith("compiled"):
-            solver += f" ({r['backend_solve_ms']:.2f} ms by {r['backend']} alone)"
-        full = (
-            f"{r['full_frame_ms']:.0f} | x{r['speedup_vs_full']:.0f}"
-            if "full_frame_ms" in r
-            else "- | -"
-        )
-        print(
-            f"| {r['model']} | {r['tets']} | {r['frame_ms']:.2f} ({r['frame_ms_min']:.2f}) |"
-            f" {p['rotation']:.2f} |"
-            f" {p['solve']:.2f} | {p['curl']:.2f} | {p['features']:.2f} | {p['net']:.2f} |"
-            f" {p['warp']:.2f} | {p['rest']:.2f} | {p['rhs']:.2f} |"
-            f" {r['fps']:.0f} ({r['paper_fps_cpu']},"
-            f" x{r['fps_ratio_to_paper']:.2g}) | {full} | {r['warp_kernel']} | {solver} |"
-        )
-    if sub_rows:
-        print()
-        print(
-            "| model | processes | domains | stacked nodes | frame ms (min) | forces | nnwarp |"
-            " frames | interface | FPS (paper, ratio) | full-space frame ms | speed-up vs full |"
-        )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-        for r in sub_rows:
-            p = r["parts_ms_mean"]
-            full = f"x{r['speedup_vs_full']:.0f}" if "speedup_vs_full" in r else "-"
-            print(
-                f"| {r['model']} | {r['workers']} | {r['domains']} | {r['stacked_nodes']} |"
-                f" {r['frame_ms']:.2f} ({r['frame_ms_min']:.2f}) | {p['forces']:.2f} |"
-                f" {p['nnwarp']:.2f} | {p['frames']:.2f} | {p['interface']:.2f} |"
-                f" {r['fps']:.0f} ({r['paper_fps_cpu']}, x{r['fps_ratio_to_paper']:.2g}) |"
-                f" {r['full_space_frame_ms']:.2f} | {full} |"
-            )
+                print(_substructured_line(sub_rows[-1]), flush=True)
     report.write()
 
 

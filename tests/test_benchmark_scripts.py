@@ -330,3 +330,89 @@ def test_meshing_makes_an_unreadable_summary_a_failed_row(benchmarks, monkeypatc
     monkeypatch.setattr(meshing.subprocess, "run", mesher)
     row = meshing.mesh_one(tmp_path / "s.obj", tmp_path / "out.vtu", 100)
     assert row["ok"] is False and "no summary line in its output: 'wrote out.vtu'" in row["error"]
+
+
+@pytest.mark.parametrize(("stop", "code"), [(KeyboardInterrupt, 130), (NNWarpError, 2)])
+@pytest.mark.parametrize("json_file", [True, False])
+def test_a_run_stopped_after_a_row_prints_its_tables(
+    benchmarks, tmp_path, capsys, stop, code, json_file
+):
+    """A script that prints its tables at the end gives them as ``show``: Ctrl-C or an
+    error after a row prints the rows done (with or without --json), and before any
+    row prints none."""
+    import common
+
+    path = str(tmp_path / "f.json") if json_file else None
+    shown: list[list] = []
+    report = common.Figures("x", path, rows=[], show=lambda: shown.append(list(report.rows)))
+
+    def main() -> None:
+        if len(shown) or report.rows:  # the second run: a row done
+            report.rows.append({"a": 1.0})
+        raise stop("stopped")
+
+    with pytest.raises(SystemExit) as stopped:
+        common.run(main)
+    assert stopped.value.code == code and shown == []
+    report.rows.append({"a": 0.0})
+    with pytest.raises(SystemExit) as stopped:
+        common.run(main)
+    assert stopped.value.code == code and shown == [[{"a": 0.0}, {"a": 1.0}]]
+    assert "stopped early" in capsys.readouterr().out
+
+
+def test_reduced_prints_a_model_stopped_before_its_last_r(benchmarks, capsys):
+    """reduced.py's table of a model stopped midway (full-space done, no r yet: no
+    smallest r at the target) prints its full-space row, not a KeyError."""
+    import reduced
+
+    nnwarp = {"frame_ms": 6.0, "frame_ms_min": 5.5, "fps": 166.0, "solver": "compiled"}
+    nnwarp["parts_ms"] = {"solve": 2.7, "warp": 2.3}
+    reduced.print_table(
+        [{"model": "dragon", "tets": 51850, "dofs": 40926, "nnwarp": nnwarp, "rows": []}]
+    )
+    out = capsys.readouterr().out
+    assert "| dragon | full (40926 DOFs) | - | 6.00 (5.50) | solve 2.70 |" in out
+
+
+def test_large_a_failed_method_keeps_and_prints_the_rows_done(
+    benchmarks, monkeypatch, tmp_path, capsys
+):
+    """large.py: a method's process failing after full-space finished is one error line
+    (exit 2) after the table of full-space's row, and --json keeps that row; it was a
+    SystemExit that printed and wrote nothing of it."""
+    import common
+    import large
+
+    class Process:
+        def __init__(self, cmd: list[str]) -> None:
+            method, out = cmd[cmd.index("--worker") + 1], Path(cmd[cmd.index("--out") + 1])
+            self.rc = 1
+            if method == "full-space":
+                self.rc = 0
+                ms = {k: 1.0 for k in ("frame", "frame_min", "solve", "warp", "rest")}
+                row = {"method": method, "model": "dragon", "levels": 0, "coarse_tets": 8}
+                row |= {"tets": 8, "coarse_nodes": 9, "nodes": 9, "anchors": 3, "full_dofs": 18}
+                row |= {"refine_s": 0.0, "frames": 2, "ms": ms, "dofs": 18, "setup_s": 1.0}
+                row |= {"factor_s": [0.1], "fps": 1e3, "fps_ratio_to_paper_bonsai": 200.0}
+                row |= {"solver": "compiled", "peak_rss_mb": 100.0, "rss_after_setup_mb": 90.0}
+                row |= {"load_avg_1min": [0.5, 0.6]}
+                (out / f"{method}.json").write_text(json.dumps(row))
+
+        def wait(self, timeout: float | None = None) -> int:
+            return self.rc
+
+    monkeypatch.setattr(large.subprocess, "Popen", Process)
+    path = tmp_path / "large.json"
+    argv = ["large.py", "--methods", "full-space,reduced", "--json", str(path)]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit) as stopped:
+        common.run(large.main)
+    assert stopped.value.code == 2
+    out, err = capsys.readouterr()
+    assert "| full-space | 18 | 1.0 |" in out
+    assert err.strip().splitlines()[-1] == (
+        f"large.py: error: the reduced run failed (exit status 1); the figures so far are in {path}"
+    )
+    kept = json.loads(path.read_text())
+    assert [r["method"] for r in kept["rows"]] == ["full-space"] and "error" in kept
