@@ -1705,14 +1705,21 @@ def _warn_if_inverted(scene: Scene, inverted: list[int]) -> None:
     )
 
 
-def _rest_overlap(meshes: list[TetMesh], samples: int = 2000) -> float:
-    """The deepest any body's surface nodes or tet centroids (at most ``samples`` of
-    them, evenly taken) lie inside another body at rest, >= 0 (the centroids see bodies
-    on top of each other, whose surface nodes lie on each other's surface)."""
+def _rest_points(mesh: TetMesh, nodes: np.ndarray, samples: int = 2000) -> np.ndarray:
+    """(k,3) the rest positions of ``nodes`` and of tet centroids (at most ``samples`` of
+    them, evenly taken): what must not lie inside another body or a collider at rest
+    (the centroids see a body on top of another, whose surface nodes lie on each other's
+    surface, and a thin collider through a body between its nodes)."""
+    pick = np.linspace(0, mesh.n_tets - 1, min(samples, mesh.n_tets)).astype(np.int64)
+    return np.vstack([mesh.X[nodes], mesh.X[mesh.tets[pick]].mean(axis=1)])
+
+
+def _rest_overlap(meshes: list[TetMesh]) -> float:
+    """The deepest any body's surface nodes or tet centroids (`_rest_points`) lie inside
+    another body at rest, >= 0."""
     deepest = 0.0
     for i, a in enumerate(meshes):
-        pick = np.linspace(0, a.n_tets - 1, min(samples, a.n_tets)).astype(np.int64)
-        points = np.vstack([a.X[a.boundary_nodes], a.X[a.tets[pick]].mean(axis=1)])
+        points = _rest_points(a, a.boundary_nodes)
         for j, b in enumerate(meshes):
             lo, hi = b.X.min(axis=0), b.X.max(axis=0)
             near = np.all((points >= lo) & (points <= hi), axis=1)
@@ -1727,14 +1734,17 @@ def _rest_overlap(meshes: list[TetMesh], samples: int = 2000) -> float:
 def _check_clear_of_colliders(mesh: TetMesh, colliders: list[Collider], where: str) -> None:
     """Refuse a body whose rest pose lies inside a static collider: contact would push
     its nodes out in the first frames and crush or blow up the body (measured: a plane
-    through the beam left 714 tets with J < 0.1 after 2 frames)."""
-    inside = first_inside(colliders, mesh.X, 1e-9 * _size(mesh))
+    through the beam left 714 tets with J < 0.1 after 2 frames). Its nodes and tet
+    centroids are tested (`_rest_points`): a wall through the beam between two planes of
+    nodes cut 24 of its 288 tets and was let through."""
+    points = _rest_points(mesh, np.arange(mesh.n_nodes))
+    inside = first_inside(colliders, points, 1e-9 * _size(mesh))
     if inside is not None:
         k, count, depth = inside
         raise ParameterError(
-            f"{where}the body lies inside [[colliders]] #{k + 1} at rest ({count} of"
-            f" {mesh.n_nodes} nodes, up to {depth:.3g} deep); move the body or the"
-            " collider so that they only touch"
+            f"{where}the body lies inside [[colliders]] #{k + 1} at rest ({count} of the"
+            f" {len(points)} points tested, its nodes and tet centres, up to {depth:.3g}"
+            " deep); move the body or the collider so that they only touch"
         )
 
 

@@ -274,3 +274,28 @@ def test_nnwarp_on_the_pad_is_within_10_percent_of_full_fem_with_the_same_contac
         assert depth <= 0.01 * LENGTH
     u, ref = poses["nnwarp"][1].state.u, poses["full"][1].state.u
     assert np.linalg.norm(u - ref) / np.linalg.norm(ref) <= 0.10
+
+
+@pytest.mark.parametrize("method", ["linear", "nnwarp"])
+def test_a_newmark_body_of_bodies_starts_as_it_does_alone(method):
+    """`start_state` gives a `[[bodies]]` run under Newmark each body's consistent
+    acceleration, as a body run alone gets: the bodies started from a0 = 0, and one
+    body alone as the only entry of [[bodies]] was 4.8 % off its own run after 20
+    frames (Newmark never damps an error of a0)."""
+    from nnwarp.sim.run import start_state
+
+    plain = {
+        "mesh": {"generator": "beam", "resolution": [8, 2, 2], "anchors": "x > 2.9"},
+        "material": {"young": 5e3},
+        "method": {"name": method},
+        "integrator": {"name": "newmark", "dt": 0.01, "rayleigh": [0.0, 0.0]},
+    }
+    alone = build_simulator(Scene.from_dict(plain))
+    bodies = build_simulator(Scene.from_dict({**plain, "bodies": [{"name": "only"}]}))
+    assert isinstance(bodies.simulator, MultiBodySimulator)
+    a0 = start_state(alone.simulator, alone.forces).acc
+    np.testing.assert_array_equal(start_state(bodies.simulator, bodies.forces).acc, a0)
+    assert np.abs(a0).max() > 1.0  # gravity's, not 0
+    ua = run_simulation(alone.simulator, alone.forces, 20).state.u
+    ub = run_simulation(bodies.simulator, bodies.forces, 20).state.u
+    np.testing.assert_allclose(ub, ua, rtol=0, atol=1e-12 * np.abs(ua).max())

@@ -141,3 +141,31 @@ def test_measures():
     assert rest_time(t, np.array([5.0, 0.0, 2.0, 0.01, 1.0]), 100.0) == float("inf")
     with pytest.raises(ParameterError):
         jump_ratio(x0, x1, v0, v1, 0.0, 1e-9)
+
+
+@pytest.mark.parametrize("e", [1.0, 0.5])
+def test_an_impact_gives_back_at_most_the_energy_it_arrived_with(net, e):
+    """A frictionless cube dropped 0.5 m: the rigid frame's energy per mass g y + v^2/2
+    never grows from one step to the next, the impact step included (it bounced 6 %
+    higher each time at e = 1: the rebound took the end-of-step speed and moved the
+    pose with it, turning round above the plane), and the first rebound keeps about
+    e^2 of it (implicit Euler's free flight loses g^2 dt^2 / 2 a step besides)."""
+    cube = box_beam(size=(SIZE,) * 3, resolution=(3, 3, 3), center=(0.0, 0.0, 0.0))
+    base = FreeFloatingSimulator(cube, net, young=1e6, density=DENSITY, contact_radius=0.05)
+    sim = FloatingContactSimulator(base, [Plane([0, 0, 0], [0, 1, 0], friction=0.0)], restitution=e)
+    state = sim.init_state(position=(0.0, 0.5 + SIZE / 2, 0.0))
+    g = 9.81
+    heights, energy, impacts = [], [], 0
+    for _ in range(int(1.2 / base.dt)):
+        state = sim.step(state)
+        rigid = sim.rigid_state(state)
+        heights.append(rigid.position[1] - SIZE / 2)
+        energy.append(g * rigid.position[1] + 0.5 * float(rigid.velocity @ rigid.velocity))
+        impacts += sim.last_rigid.rows.size > 0
+    assert impacts >= 1
+    assert np.all(np.diff(energy) <= 1e-9 * energy[0])
+    first = int(np.argmin(heights[:40]))
+    apex = max(heights[first:])
+    flight = 0.5 * g**2 * base.dt**2 / g  # height lost per step of free flight
+    assert apex <= e**2 * 0.5 + 1e-9
+    assert apex >= e**2 * (0.5 - 64 * flight) - 0.02

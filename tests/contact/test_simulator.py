@@ -14,7 +14,7 @@ from nnwarp.errors import ParameterError
 from nnwarp.mesh.load import load_mesh
 from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
-from nnwarp.sim.setup import Body, Setup
+from nnwarp.sim.setup import Body, Setup, Stepping
 from nnwarp.sim.state import State
 
 LENGTH = 6.0  # the generated beam spans x in [-3, 3]
@@ -45,6 +45,21 @@ def test_beam_sags_onto_the_plane_stays_above_it_and_settles(setup, method):
     assert r.kinetic_energy[-1] < 1e-6 * r.kinetic_energy.max()
     free = run_simulation(build(method, setup), setup.forces(), 300)
     assert _lowest(setup, free.state.u) < FLOOR - 1.0  # without the floor it falls far below
+
+
+@pytest.mark.parametrize("method", ["linear", "nnwarp"])
+def test_resting_contact_settles_under_newmark(setup, method):
+    """Under Newmark the moved nodes take backward differences, as under implicit
+    Euler: Newmark's own update gave a node held on the floor v1 = -v0, a two-step
+    oscillation its trapezoidal rule never damps (NNWarp kept 0.6 J of kinetic energy
+    after 400 frames, linear 2e-5 J, against 4e-9 and 2e-10 under implicit Euler)."""
+    newmark = Setup(setup.body, Stepping(integrator="newmark"))
+    floor = Plane([0.0, FLOOR, 0.0], [0.0, 1.0, 0.0], friction=0.5)
+    sim = ContactSimulator(build(method, newmark), [floor])
+    r = run_simulation(sim, newmark.forces(), 300)
+    assert sim.last.nodes.size >= 3  # it lies on the floor
+    assert r.kinetic_energy[-1] < 1e-5 * r.kinetic_energy.max()
+    assert np.abs(r.state.v[sim.last.nodes, 1]).max() < 1e-3
 
 
 def test_nnwarp_linear_state_and_velocities_follow_the_correction(setup):
@@ -144,3 +159,54 @@ def test_a_node_left_inside_the_colliders_is_warned_about_once(setup):
         warnings.simplefilter("error")  # counted, not warned again
         sim.step(state, setup.forces())
     assert sim.unresolved_steps == 2 and sim.max_remaining == pytest.approx(0.02)
+
+
+def test_a_modal_reduced_simulator_is_refused(setup):
+    """Contact's correction of a few nodes never reached a reduced simulator's modal
+    coordinates, from which its next step starts: the beam sank 1.6 m through the floor,
+    unsaid. It is refused, alone and as a body of several."""
+    from nnwarp.contact.bodies import MultiBodySimulator
+    from nnwarp.nn.nets import load_shipped_net
+    from nnwarp.sim.reduced import ReducedNNWarpSimulator
+
+    net = load_shipped_net("neo-hookean")
+    reduced = ReducedNNWarpSimulator(setup.mesh, setup.body.anchors, net, 5, young=2e3)
+    floor = Plane([0.0, FLOOR, 0.0], [0.0, 1.0, 0.0])
+    with pytest.raises(ParameterError, match="modal-reduced"):
+        ContactSimulator(reduced, [floor])
+    with pytest.raises(ParameterError, match="^beam: contact cannot step a modal-reduced"):
+        MultiBodySimulator([reduced], [1.0], [floor], names=["beam"])
+
+
+@pytest.mark.parametrize("components", ["xyz", "y"])
+def test_a_prescribed_motion_into_a_collider_is_reported(components):
+    """A beam's end driven 1 m down through a floor 0.9 below it cannot be pushed out: it
+    is warned about and counted, whether the motion holds the end in y only or in all
+    three components (those nodes were anchors, not contact nodes: 0.6 m inside the
+    floor, no warning, unresolved_steps 0); the other nodes stay above the floor."""
+    from nnwarp.scene import Scene, build_simulator
+
+    scene = {
+        "mesh": {"generator": "beam", "resolution": [12, 2, 2], "anchors": "x > 2.9"},
+        "material": {"young": 2e3},
+        "method": {"name": "linear"},
+        "constraints": [
+            {
+                "where": "x < -2.999",
+                "components": components,
+                "displacement": [0.0, -1.0, 0.0],
+                "ramp": 0.3,
+            }
+        ],
+        "colliders": [{"type": "plane", "point": [0.0, -0.9, 0.0], "normal": [0.0, 1.0, 0.0]}],
+    }
+    built = build_simulator(Scene.from_dict(scene))
+    sim = built.simulator
+    with pytest.warns(UserWarning, match=r"contact left \d+ node\(s\) up to"):
+        r = run_simulation(sim, built.forces, 40)
+    assert sim.unresolved_steps > 20 and sim.max_remaining == pytest.approx(0.6, rel=1e-6)
+    X = sim.mesh.X
+    end = X[:, 0] < -2.999
+    others = np.setdiff1d(sim.mesh.boundary_nodes, np.flatnonzero(end))
+    assert (X + r.state.u)[others, 1].min() >= -0.9 - 1e-9
+    np.testing.assert_allclose(r.state.u[end, 1], -1.0)  # the motion is kept

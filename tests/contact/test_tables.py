@@ -162,6 +162,24 @@ def test_a_body_inside_a_collider_at_rest_is_refused():
             build_simulator(small).simulator.close()
 
 
+def test_a_thin_collider_through_the_body_between_its_nodes_is_refused():
+    """A wall through the 12x2x2 beam between two planes of nodes (x = 0 and 0.5) holds
+    no node but cuts 24 of its 288 tets; it was let through, and had no effect. The tet
+    centres are tested too."""
+    wall = {"type": "box", "min": [0.15, -3.0, -2.0], "max": [0.35, 3.0, 2.0]}
+    scene = Scene.from_dict(
+        {
+            "mesh": {"generator": "beam", "resolution": [12, 2, 2]},
+            "colliders": [wall],
+            "output": {"frames": 1},
+        }
+    )
+    with pytest.raises(ParameterError, match=r"inside \[\[colliders\]\] #1 at rest \(\d+ of"):
+        build_simulator(scene)
+    beside = {**wall, "min": [3.1, -3.0, -2.0], "max": [3.3, 3.0, 2.0]}
+    build_simulator(Scene.from_dict({**scene.to_dict(), "colliders": [beside]})).simulator.close()
+
+
 def test_an_output_name_is_a_plain_file_name():
     for name in ("../../escape", "a/b", "..", "c\\d"):
         with pytest.raises(ParameterError, match=r"\[output\] name must be a plain file name"):

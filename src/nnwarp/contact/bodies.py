@@ -40,7 +40,12 @@ import numpy as np
 
 from nnwarp.contact.colliders import Collider, as_colliders, check_friction
 from nnwarp.contact.response import ContactResponse
-from nnwarp.contact.simulator import contact_nodes, corrected_state, held_components
+from nnwarp.contact.simulator import (
+    contact_integrator,
+    contact_nodes,
+    corrected_state,
+    held_components,
+)
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.residual import Residual
@@ -189,10 +194,7 @@ class MultiBodySimulator:
         self.parts: list[_Part] = []
         start = 0
         for sim, rho, name in zip(sims, densities, self.names, strict=True):
-            inner = getattr(sim, "linear", sim)
-            integrator = getattr(inner, "integrator", None)
-            if integrator is None or not hasattr(integrator, "update"):
-                raise ParameterError(f"{name}: contact cannot step {type(sim).__name__}")
+            integrator = contact_integrator(sim, name)
             if self.dt is None:
                 self.dt = integrator.dt
             elif not np.isclose(integrator.dt, self.dt, rtol=1e-12):
@@ -249,6 +251,29 @@ class MultiBodySimulator:
             states[0].time,
             aux,
         )
+
+    @property
+    def integrator(self) -> Any:
+        """The bodies' integrator (a scene's bodies share the scene's): the first Newmark
+        one where they differ, so that `nnwarp.sim.run.start_state` asks for the
+        consistent start (`with_consistent_acceleration`), which each body then takes
+        under its own integrator."""
+        newmark = [p.integrator for p in self.parts if p.integrator.name == "newmark"]
+        return newmark[0] if newmark else self.parts[0].integrator
+
+    def with_consistent_acceleration(self, state: State, forces: np.ndarray) -> State:
+        """``state`` (stacked) with each Newmark body's consistent acceleration under its
+        rows of ``forces`` (N,3) (its simulator's ``with_consistent_acceleration``), as a
+        body run alone starts (`nnwarp.sim.run.start_state`): the bodies of a Newmark
+        scene started from a0 = 0, a body alone 4.8 % off its own run after 20 frames."""
+        forces = np.asarray(forces, dtype=np.float64)
+        states = []
+        for p, body in zip(self.parts, self.split(state), strict=True):
+            consistent = getattr(p.sim, "with_consistent_acceleration", None)
+            if p.integrator.name == "newmark" and consistent is not None:
+                body = consistent(body, forces[p.rows])
+            states.append(body)
+        return self.stack(states)
 
     def linear_displacement(self, state: State) -> np.ndarray | None:
         """(N,3) the linear displacement the warped bodies warp (their aux "u_linear"),

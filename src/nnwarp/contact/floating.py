@@ -199,6 +199,7 @@ class FloatingContactSimulator:
             self.restitution,
             self.rest_speed,
             self.margin,
+            start=before,
         )
         after = hit.state
         self.last_rigid = hit

@@ -11,8 +11,7 @@ velocities du = (dv, dw), in the metric of its mass matrix M = diag(m Id, I_w):
 
 where contact j is a point found inside a collider at the end pose of the unconstrained
 step (signed distance d_j < 0, outward normal n_j, lever arm r_j from the mass centre),
-and ``b_j = -d_j / dt`` (the step then ends on the surface), raised at an impact
-(normal velocity vn_j < -rest_speed) to ``-(1 + e) vn_j`` (restitution e). This is the
+and ``b_j = -d_j / dt`` (the step then ends on the surface). This is the
 least-distance problem of Lawson and Hanson (Solving Least Squares Problems, 1974,
 ch. 23): with y = M^(1/2) du it is ``min |y|`` subject to ``H y >= b``, solved exactly
 by one non-negative least-squares problem of size 7 x k (`scipy.optimize.nnls`); its
@@ -27,6 +26,22 @@ another point in).
 
 The pose follows the velocity change: ``c += dt dv``, ``R = exp(dt [dw]_x) R``, so the
 contact points move by ``dt (dv + dw x r_j)``, to first order onto the surfaces.
+
+An impact (a point found inside whose normal velocity vn_j < -rest_speed) with a
+restitution e > 0 is the rebound of a point that met its surface within the step
+(`_impact`: at the fraction s of the step, at normal speed v_j, under the step's normal
+acceleration a_j, from its start state) and left it at ``-e v_j`` for the time
+``t_j = (1 - s) dt`` left: the pose is projected with the bound that ends the point
+``-e v_j t_j + a_j t_j^2 / 2`` outside (at least on the surface), and the velocity, in a
+second projection from the unconstrained one, with the bound that leaves it at
+``max(-e v_j + a_j t_j, 0)``; the other contacts keep ``b_j = -d_j / dt`` in both, and
+the impulses reported are the velocity's. A ballistic point's bounce is then exact.
+One projection of ``max(-d_j / dt, -(1 + e) vn_j)`` for both (an earlier version)
+reflected the end-of-step speed, which holds the approach acceleration after the
+touch, and moved the pose with it, turning the body round above the surface: a
+restitution of 1 bounced 6 % higher each time. Ending the pose on the surface with
+the rebound in the velocity alone kept the energy, but moved a node of the rocking
+bunny by 3.7 times its speed times dt (a pop).
 """
 
 from __future__ import annotations
@@ -149,6 +164,7 @@ def rigid_contact(
     restitution: float = 0.0,
     rest_speed: float = 0.0,
     margin: float = 0.0,
+    start: RigidState | None = None,
 ) -> RigidContactResult:
     """Project a rigid body's end-of-step state out of the colliders (module docstring).
 
@@ -167,6 +183,8 @@ def rigid_contact(
         with ``b_j = -d_j / dt < 0`` (the step may close the gap, not cross it; no
         restitution before they touch), and are reported as touching with depth
         ``margin - d_j``.
+    start : the rigid state at the start of the step, for the speed at which an impact
+        point reached the surface (module docstring); None: the end-of-step speed.
 
     Returns
     -------
@@ -191,17 +209,64 @@ def rigid_contact(
     vn = n @ v + rn @ w
     b = -d / dt
     impact = (vn < -rest_speed) & (d < 0)
-    b[impact] = np.maximum(b[impact], -(1.0 + restitution) * vn[impact])
 
     m = body.mass
     I_inv = body.inertia_world_inv(state)
     S = _inverse_sqrt(body.inertia_world(state))  # I_w^(-1/2)
     H = np.hstack([n / np.sqrt(m), rn @ S])  # G M^(-1/2), G_j = [n_j, r_j x n_j]
-    G = np.hstack([n, rn])
+    project = lambda b: _project(m, I_inv, S, H, v, w, r, n, mu, b)  # noqa: E731
+    if restitution > 0.0 and impact.any():
+        speed, left, accel = _impact(start, points, rows, n, d, vn, dt)
+        impact &= speed < -rest_speed  # it met the surface that fast, not only ends so
+    if restitution > 0.0 and impact.any():
+        # the pose and the velocity of a rebound that turned at the surface in the step
+        out = -restitution * speed[impact]  # its normal velocity leaving the surface
+        rise = left[impact] * out + 0.5 * accel[impact] * left[impact] ** 2
+        b_pose = b.copy()
+        b_pose[impact] = np.maximum(b[impact], (rise - d[impact]) / dt)
+        du, carry, force = project(b_pose)
+        dv, dw = du[:3], du[3:]
+        b[impact] = np.maximum(out + accel[impact] * left[impact], 0.0) - vn[impact]
+    du, carry, force = project(b)
+    if not (restitution > 0.0 and impact.any()):
+        dv, dw = du[:3], du[3:]
+    after = replace(
+        state,
+        position=state.position + dt * dv,
+        rotation=_orthonormal(rotations_from_curl((dt * dw)[None])[0] @ R),
+        velocity=v + du[:3],
+        angular_velocity=w + du[3:],
+    )
+    # a row inside two colliders: one row of the result, the impulses summed
+    rows_c, inverse = np.unique(rows[carry], return_inverse=True)
+    impulses = np.zeros((rows_c.size, 3))
+    np.add.at(impulses, inverse, force[carry])
+    touching, which = np.unique(rows, return_inverse=True)
+    depths = np.zeros(touching.size)
+    np.maximum.at(depths, which, margin - d)
+    return RigidContactResult(after, rows_c, impulses, max(0.0, float(-d.min())), touching, depths)
+
+
+def _project(
+    m: float,
+    I_inv: np.ndarray,
+    S: np.ndarray,
+    H: np.ndarray,
+    v: np.ndarray,
+    w: np.ndarray,
+    r: np.ndarray,
+    n: np.ndarray,
+    mu: np.ndarray,
+    b: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The least-distance change du (6,) of the velocities with ``G du >= b`` (k,), and
+    friction at the contacts that carry the body (module docstring); also those
+    contacts' rows (c,) and every contact's impulse (k,3), N s. ``S`` is I_w^(-1/2),
+    ``H`` the constraints G M^(-1/2)."""
+    G = np.hstack([n, np.cross(r, n)])
     y, lam = _least_distance(H, b)
     du = np.concatenate([y[:3] / np.sqrt(m), S @ y[3:]])
-    force = lam[:, None] * n  # per-contact impulses, N s
-
+    force = lam[:, None] * n
     carry = np.flatnonzero(lam > 0)
     if carry.size and np.any(mu[carry] > 0):
         friction = np.zeros((len(b), 3))
@@ -216,23 +281,33 @@ def rigid_contact(
                 break
             carry = more
         force = lam[:, None] * n + friction
+    return du, carry, force
 
-    dv, dw = du[:3], du[3:]
-    after = replace(
-        state,
-        position=state.position + dt * dv,
-        rotation=_orthonormal(rotations_from_curl((dt * dw)[None])[0] @ R),
-        velocity=v + dv,
-        angular_velocity=w + dw,
-    )
-    # a row inside two colliders: one row of the result, the impulses summed
-    rows_c, inverse = np.unique(rows[carry], return_inverse=True)
-    impulses = np.zeros((rows_c.size, 3))
-    np.add.at(impulses, inverse, force[carry])
-    touching, which = np.unique(rows, return_inverse=True)
-    depths = np.zeros(touching.size)
-    np.maximum.at(depths, which, margin - d)
-    return RigidContactResult(after, rows_c, impulses, max(0.0, float(-d.min())), touching, depths)
+
+def _impact(
+    start: RigidState | None,
+    points: np.ndarray,
+    rows: np.ndarray,
+    n: np.ndarray,
+    d: np.ndarray,
+    vn: np.ndarray,
+    dt: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """How each contact point (k,) met its surface within the step: the normal velocity
+    at the touch (m/s, < 0 approaching), the time left in the step after it (s), and the
+    normal acceleration over the step (m/s^2), from the start's normal velocity vn0 and
+    the end's vn: ``accel = (vn - vn0) / dt``, the touch at the fraction
+    ``s = h / (h - d)`` of the step, ``h = d - dt vn`` the point's distance at the start
+    (the pose moved by ``dt v``), the speed there ``vn0 + s (vn - vn0)``. Without
+    ``start``: the end's speed, no time left, no acceleration."""
+    if start is None:
+        return vn, np.zeros_like(vn), np.zeros_like(vn)
+    r0 = np.asarray(points, dtype=np.float64)[rows] @ start.rotation.T
+    vn0 = n @ start.velocity + np.cross(r0, n) @ start.angular_velocity
+    h = d - dt * vn
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.clip(np.where(h - d > 0, h / (h - d), 0.0), 0.0, 1.0)
+    return vn0 + s * (vn - vn0), (1.0 - s) * dt, (vn - vn0) / dt
 
 
 def _friction(

@@ -5,14 +5,20 @@ matrix: contact never changes it), then `nnwarp.contact.response.ContactResponse
 the nodes that ended inside a collider back onto its surface, with friction, and the
 state is made consistent with the moved positions:
 
-- linear, full FEM and every method whose state is (u, v, acc): u += delta, and (v, acc)
-  are the integrator's update from the step's start to the corrected u (implicit Euler:
-  v = (u1 - u0) / dt), so a resting node has zero normal velocity;
+- linear, full FEM and every method whose state is (u, v, acc): u += delta, and the
+  moved nodes' (v, acc) are backward differences from the step's start to the corrected
+  u, v = (u1 - u0) / dt and acc = (v1 - v0) / dt (implicit Euler's own update), under
+  every integrator, so a resting node has zero normal velocity. A contact is inelastic:
+  Newmark's own update, v1 = 2 (u1 - u0) / dt - v0, gives a node held on a surface
+  (u1 = u0) the velocity -v0, a two-step oscillation its trapezoidal rule never damps
+  (a beam's NNWarp on a floor kept 0.6 J of it after 4 s, against 4e-9 J under
+  implicit Euler);
 - NNWarp and the warping baselines (a linear state in ``aux`` warped into ``u``): the
   shown pose u gets delta, and so does the linear displacement a ("u_linear") it warps
   (the warp is the identity plus a small correction, so a node moved by delta in a moves
-  by ~delta in u); the linear velocity and acceleration follow from the integrator's
-  update of a, and ``v``, ``acc`` the integrator's update of the warped pose
+  by ~delta in u); the linear velocity and acceleration of the moved nodes follow from
+  the same backward differences of a, and ``v``, ``acc`` the integrator's update of the
+  warped pose
   (`nnwarp.sim.warped_dynamics.WarpedDynamics.warped_rates`).
 
 Full FEM runs through the same wrapper, hence the same contact model, so a settled
@@ -32,10 +38,17 @@ from nnwarp.contact.response import ContactReport, ContactResponse
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator
+from nnwarp.sim.reduced import ReducedNNWarpSimulator
 from nnwarp.sim.simulator import Simulator
 from nnwarp.sim.state import State
 
-__all__ = ["ContactSimulator", "contact_nodes", "corrected_state", "held_components"]
+__all__ = [
+    "ContactSimulator",
+    "contact_integrator",
+    "contact_nodes",
+    "corrected_state",
+    "held_components",
+]
 
 
 def _body(sim: Simulator) -> Any:
@@ -45,22 +58,55 @@ def _body(sim: Simulator) -> Any:
     return body
 
 
+def _driven_nodes(sim: Simulator) -> np.ndarray:
+    """(p,) the nodes some of whose components a prescribed motion moves."""
+    prescribed = getattr(getattr(sim, "linear", sim), "prescribed", None)
+    if prescribed is None:
+        return np.zeros(0, dtype=np.int64)
+    return np.unique(np.asarray(prescribed.dofs, dtype=np.int64) // 3)
+
+
 def contact_nodes(sim: Simulator) -> np.ndarray:
-    """(k,) the boundary nodes of the simulator's mesh that are not anchored: free in x,
-    y and z, or held in some components only (a roller, a symmetry plane: those sank
-    through a floor when they were left out, 2 cm in 12 frames on a beam)."""
+    """(k,) the boundary nodes of the simulator's mesh that are not held still: free in
+    x, y and z, held in some components only (a roller, a symmetry plane: those sank
+    through a floor when they were left out, 2 cm in 12 frames on a beam), or moved by a
+    prescribed motion in all three (they cannot be pushed, but a motion that drives one
+    into a collider is then reported, `ContactReport.remaining`, as one held in some
+    components is; it went 0.6 m into a floor unsaid)."""
     mesh = sim.mesh
     anchored = np.zeros(mesh.n_nodes, dtype=bool)
     anchored[np.asarray(_body(sim).anchors, dtype=np.int64)] = True
+    anchored[_driven_nodes(sim)] = False
     nodes = np.asarray(mesh.boundary_nodes, dtype=np.int64)
     return nodes[~anchored[nodes]]
 
 
+def contact_integrator(sim: Simulator, name: str = "") -> Integrator:
+    """The integrator of a simulator that contact can step (its dt and kinematics), or a
+    `ParameterError` (prefixed ``name: ``) for one without, and for a modal-reduced one:
+    its steps start from the modal coordinates in its state, which a contact correction
+    of a few nodes does not reach (a beam sank 1.6 m through a floor)."""
+    where = f"{name}: " if name else ""
+    integrator = getattr(getattr(sim, "linear", sim), "integrator", None)
+    if not hasattr(integrator, "update"):
+        raise ParameterError(f"{where}contact cannot step {type(sim).__name__}: no integrator")
+    if isinstance(sim, ReducedNNWarpSimulator):
+        raise ParameterError(
+            f"{where}contact cannot step a modal-reduced simulator (ReducedNNWarpSimulator):"
+            " its steps start from modal coordinates, which a contact correction of a few"
+            " nodes does not reach; use the full-space NNWarpSimulator"
+        )
+    return integrator
+
+
 def held_components(sim: Simulator, nodes: np.ndarray) -> np.ndarray:
     """(k,3) bool: the components of nodes (k,) that the body's constraints hold
-    (``partial_dofs``), which a contact correction leaves alone."""
+    (``partial_dofs``, and all three of an anchored node), which a contact correction
+    leaves alone."""
+    body = _body(sim)
     held = np.zeros((sim.mesh.n_nodes, 3), dtype=bool)
-    held.reshape(-1)[np.asarray(_body(sim).partial_dofs, dtype=np.int64)] = True
+    held.reshape(-1)[np.asarray(body.partial_dofs, dtype=np.int64)] = True
+    held[np.asarray(body.anchors, dtype=np.int64)] = True
     return held[np.asarray(nodes, dtype=np.int64)]
 
 
@@ -125,11 +171,9 @@ class ContactSimulator:
     ) -> None:
         if isinstance(sim, ContactSimulator):
             raise ParameterError("the simulator already has contact")
-        if not hasattr(self._integrator_of(sim), "update"):
-            raise ParameterError(f"contact cannot step {type(sim).__name__}: no integrator")
+        self.integrator: Integrator = contact_integrator(sim)
         self.sim = sim
         self.warped = hasattr(sim, "linear_state")
-        self.integrator: Integrator = self._integrator_of(sim)
         colliders = as_colliders(colliders)
         nodes = contact_nodes(sim) if nodes is None else _checked_nodes(nodes, sim.mesh)
         self.response = ContactResponse(colliders, nodes, held_components(sim, nodes))
@@ -153,11 +197,6 @@ class ContactSimulator:
                 f" at rest: {count} of {len(x)} contact nodes, up to {depth:.3g} deep; move"
                 " the body or the collider so that they only touch"
             )
-
-    @staticmethod
-    def _integrator_of(sim: Simulator) -> Any:
-        inner = getattr(sim, "linear", sim)
-        return getattr(inner, "integrator", None)
 
     @property
     def colliders(self) -> tuple[Collider, ...]:
@@ -238,16 +277,21 @@ def corrected_state(
     Parameters
     ----------
     sim : the simulator that stepped ``before`` to ``new``.
-    integrator : its integrator (gives the moved nodes' velocity and acceleration).
+    integrator : its integrator (its dt gives the moved nodes' velocity and
+        acceleration, by backward differences whatever the integrator: module docstring).
     before, new : the step's start and end states.
     delta : (n,3) the displacement correction, zero outside ``rows``.
     rows : (c,) the moved nodes; the other nodes keep the step's own state.
     """
 
+    # a node held in every component (driven into a collider) is not moved: it keeps
+    # its motion's own rates
+    rows = rows[np.any(delta[rows] != 0.0, axis=1)]
+
     def kinematics(start: State, end: State, x: np.ndarray) -> tuple[np.ndarray, ...]:
         v, acc = np.array(end.v), np.array(end.acc)
-        v1, a1 = integrator.update(start.u[rows], start.v[rows], start.acc[rows], x[rows])
-        v[rows], acc[rows] = v1, a1
+        v[rows] = (x[rows] - start.u[rows]) / integrator.dt
+        acc[rows] = (v[rows] - start.v[rows]) / integrator.dt
         return v, acc
 
     u = new.u + delta
