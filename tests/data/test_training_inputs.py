@@ -79,6 +79,46 @@ def test_pooled_datasets_that_share_force_fields_are_refused(small, tmp_path):
     assert not (tmp_path / "n.npz").exists()
 
 
+def test_pooled_datasets_of_another_poisson_range_share_their_fields(small, tmp_path):
+    """Another --poisson-max with the same seed moves only each field's Poisson draw:
+    the directions are the same and the splits differ (2 of 3 pooled validation fields
+    were training fields to 3e-4). They are refused as sharing fields."""
+    from nnwarp.data.training import train_dataset
+    from nnwarp.nn.train import TrainConfig
+
+    other = tmp_path / "other"
+    config = replace(SMALL, poses=12, poisson_range=(0.2, 0.449))
+    generate_dataset(config, other, workers=1, progress=False)
+    a, b = Dataset(small).part("fields"), Dataset(other).part("fields")
+    assert a[0]["direction"] == b[0]["direction"] and a[0]["poisson"] != b[0]["poisson"]
+    with pytest.raises(ParameterError, match="shares force fields with .* different --seed"):
+        train_dataset([small, other], tmp_path / "n.npz", TrainConfig(epochs=1), False, False)
+
+
+@pytest.mark.parametrize("name", ["shard_00000.npz", "manifest.json", "config.json"])
+def test_a_net_is_not_written_over_its_datasets_files(small, tmp_path, name):
+    """--out DS/shard_00000.npz (or the manifest) replaced that file by the net,
+    atomically and unsaid: the dataset could not be read again."""
+    from nnwarp.data.training import train_dataset
+    from nnwarp.nn.train import TrainConfig
+
+    copy = shutil.copytree(small, tmp_path / "copy")
+    before = (copy / name).read_bytes()
+    with pytest.raises(ParameterError, match=f"--out .*{name} is a file of the dataset"):
+        train_dataset(copy, copy / name, TrainConfig(epochs=1), False, False)
+    assert (copy / name).read_bytes() == before
+
+
+def test_a_material_alias_is_stored_by_its_one_name_and_an_unknown_one_is_refused():
+    """ "StVK" was stored as typed: its dataset got the 2-layer net instead of StVK's
+    3-layer one, and "corot" was refused beside "corotational"; "rubber" failed only
+    inside the first task, after the folder was made."""
+    assert PoseConfig(material="StVK").material == "stvk"
+    assert PoseConfig(material="corot").material == "corotational"
+    with pytest.raises(ParameterError, match="unknown material 'rubber'"):
+        PoseConfig(material="rubber")
+
+
 def test_a_nets_companion_files_keep_its_whole_name():
     """--out X.png wrote its loss curve over the net; run.a and run.b shared a checkpoint."""
     assert beside_net("out/net.npz", ".png") == Path("out/net.png")

@@ -28,6 +28,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -36,7 +37,13 @@ import numpy as np
 from nnwarp.data.fields import DIRECTIONS, check_circular_fraction, check_poisson_range
 from nnwarp.data.poses import PoseConfig
 from nnwarp.errors import DatasetError, ParameterError
+from nnwarp.fem.materials import canonical_material
 from nnwarp.files import atomic_write_bytes
+
+DATASET_FILES = re.compile(r"shard_\d{5}\.(npz|json)|config\.json|manifest\.json|timing\.json")
+"""The files of a dataset folder, which `nnwarp.data.runner` writes (their temporaries,
+left by a killed run, are removed by the next: `nnwarp.files.stale_temporaries`) and
+nothing else may overwrite (`nnwarp.data.training.train_dataset`'s outputs)."""
 
 FORMAT_VERSION = 1
 SHARD_ARRAYS = {
@@ -331,7 +338,9 @@ class Dataset:
 
     @property
     def material(self) -> str:
-        return self.manifest["config"]["pose"]["material"]
+        """The poses' material, by its one name (`canonical_material`: a dataset written
+        with an alias reads as the rest)."""
+        return canonical_material(self.manifest["config"]["pose"]["material"])
 
     def shard(self, name: str) -> dict[str, np.ndarray]:
         if name not in self._cache:

@@ -35,7 +35,12 @@ import numpy as np
 from nnwarp.data.fields import FieldSpec
 from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.fem.assembly import ElasticBody
-from nnwarp.fem.materials import material_by_name
+from nnwarp.fem.materials import (
+    MATERIAL_NAMES,
+    canonical_material,
+    material_by_name,
+    material_class,
+)
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.rotation import rotate_nodal
 from nnwarp.nn.warp import WarpFrame
@@ -89,6 +94,13 @@ class PoseConfig:
     linear: str = "lagged"
 
     def __post_init__(self) -> None:
+        if material_class(self.material) is None:  # before any folder or task is made
+            raise ParameterError(
+                f"unknown material {self.material!r}; valid names: {', '.join(MATERIAL_NAMES)}"
+            )
+        # one name a material: nets' hidden layers and pooling compare it as a string
+        # ("StVK" got the 2-layer net, "corot" was refused beside "corotational")
+        object.__setattr__(self, "material", canonical_material(self.material))
         if self.linear not in LINEAR_POSES:
             raise ParameterError(
                 f"linear must be one of {', '.join(LINEAR_POSES)}, got {self.linear!r}"

@@ -24,7 +24,6 @@ import ctypes
 import importlib.metadata
 import math
 import os
-import re
 import signal
 import sys
 import threading
@@ -38,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp.data.dataset import (
+    DATASET_FILES,
     FORMAT_VERSION,
     Dataset,
     GenerationConfig,
@@ -349,10 +349,6 @@ def _shard_done(folder: Path, index: int) -> bool:
     return info.get("sha256") == sha256_file(shard)
 
 
-_OWN_FILES = re.compile(r"shard_\d{5}\.(npz|json)|config\.json|manifest\.json|timing\.json")
-"""The files this module writes in a dataset folder (their temporaries, left by a killed
-run, are removed by the next: `nnwarp.files.stale_temporaries`)."""
-
 PARENT_POLL_S = 0.5
 """How often a pool worker checks that the process that started it is alive."""
 
@@ -505,7 +501,7 @@ def generate_dataset(
             " afresh"
         )
     atomic_write_bytes(cfg_path, canonical_json(_resume_record(config, checksum)))
-    for stale in stale_temporaries(folder, _OWN_FILES):  # half-written by a killed run
+    for stale in stale_temporaries(folder, DATASET_FILES):  # half-written by a killed run
         stale.unlink(missing_ok=True)
 
     k = config.fields_per_shard

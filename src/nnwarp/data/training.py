@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nnwarp.data.dataset import Dataset
+from nnwarp.data.dataset import DATASET_FILES, Dataset
 from nnwarp.errors import ParameterError, TrainingError
 from nnwarp.files import prepare_output_file
 from nnwarp.nn.checkpoint import beside_net, checkpoint_path
@@ -78,6 +78,9 @@ def train_dataset(
     folders = [folder] if isinstance(folder, str | os.PathLike) else list(folder)
     if not folders:
         raise ParameterError("train: no dataset folder given")
+    _refuse_writing_into(folders, [(out, "--out"), (checkpoint, "--out's training checkpoint")])
+    if plot:
+        _refuse_writing_into(folders, [(beside_net(out, ".png"), "--out's loss-curve PNG")])
     datasets = [Dataset(f) for f in folders]
     material = datasets[0].material
     for f, d in zip(folders, datasets, strict=True):
@@ -152,21 +155,48 @@ def train_dataset(
     return mlp, history
 
 
+def _refuse_writing_into(
+    folders: list[str | os.PathLike[str]], outputs: list[tuple[str | os.PathLike[str], str]]
+) -> None:
+    """Refuse an output (path, what) that is a file of a dataset folder being trained on
+    (`DATASET_FILES`): the net replaced a shard or the manifest, atomically and unsaid,
+    and the dataset could not be read again."""
+    for folder in folders:
+        home = Path(folder).resolve()
+        for path, what in outputs:
+            path = Path(path)
+            if path.resolve().parent == home and DATASET_FILES.fullmatch(path.name):
+                raise ParameterError(
+                    f"{what} {path} is a file of the dataset {folder} being trained on;"
+                    " write the net outside the dataset folder"
+                )
+
+
 def _refuse_shared_fields(folders: list, datasets: list[Dataset]) -> None:
     """Refuse pooled datasets of one mesh that share a force field: the fields come from
     the seed alone, the split from the seed and the number of fields, so two datasets of
     one seed and different ``--poses`` (or ``--steps``) put one field in the validation
     split of one and the training split of the other (all 1,200 validation rows of a
     20-pose dataset were training rows of the 40-pose one), and the validation MSE and
-    the write gate measured fitted poses."""
+    the write gate measured fitted poses.
+
+    A field is known by its spec without its Poisson ratio (another ``--poisson-min`` or
+    ``--poisson-max`` moves only that draw: 2 of 3 pooled validation fields were training
+    fields to 3e-4), on a mesh known by its node, tet and anchor counts rather than its
+    file's checksum (the same body with its nodes renumbered has another checksum and
+    bit-identical fields)."""
     owner: dict[tuple[str, str], object] = {}
     for f, d in zip(folders, datasets, strict=True):
-        mesh = str(d.manifest["mesh"]["sha256"])
-        keys = {(mesh, json.dumps(spec, sort_keys=True)) for spec in d.part("fields")}
+        about = d.manifest["mesh"]
+        mesh = f"{about.get('nodes')}/{about.get('tets')}/{about.get('anchors')}"
+        keys = {
+            (mesh, json.dumps({k: v for k, v in spec.items() if k != "poisson"}, sort_keys=True))
+            for spec in d.part("fields")
+        }
         for key in keys:
             if key in owner:
                 raise ParameterError(
-                    f"{f} shares force fields with {owner[key]} (the same mesh and seed):"
+                    f"{f} shares force fields with {owner[key]} (one body and seed):"
                     " their splits differ, so one's validation poses would be the other's"
                     " training poses; pool datasets generated with different --seed"
                 )
