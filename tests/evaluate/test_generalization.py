@@ -274,3 +274,28 @@ def test_the_script_resumes_an_interrupted_run(tmp_path, monkeypatch, capsys):
     assert calls == []
     assert "levels: [0.1] then, [0.25] now" in capsys.readouterr().err
     sys.modules.pop("common", None)
+
+
+def test_the_family_nets_training_bodies_are_marked_and_held_out_goals_leave_them_out(quick):
+    """The full suite's table and L are members of the family net's training set (the
+    same meshes and anchors); their cases were scored as bodies no net was trained on.
+    They are marked, and the goals are also given over the cases held out for every
+    net."""
+    from nnwarp.evaluate.generalization import Model, _shape, _table, family_bodies
+
+    assert family_bodies(Model("table", *_table(), "several anchored regions")).trained_on == (
+        "family",
+    )
+    assert family_bodies(_shape("L", (24, 4, 4))).trained_on == ("family",)
+    assert family_bodies(_shape("T", (24, 4, 4))).trained_on == ()
+    mesh, anchors = _table()
+    other = Model("table", mesh, anchors[1:], "several anchored regions")  # another layout
+    assert family_bodies(other).trained_on == ()
+    assert all(c["trained_on"] == [] for c in quick["cases"])  # the quick bodies are new
+    assert "held_out" not in quick["summary"]["goals"]
+    cases = [dict(c) for c in quick["cases"]]
+    cases[0]["trained_on"] = ["family"]
+    s = summarize(cases)
+    assert s["goals"]["held_out"]["cases"] == s["goals"]["all"]["cases"] - 1
+    assert s["trained_on_cases"] == [f"{cases[0]['model']} {cases[0]['load']} 10% (family)"]
+    assert "no row's net was trained on" in markdown({"cases": cases, "summary": s})

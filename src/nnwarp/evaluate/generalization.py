@@ -28,6 +28,12 @@ the linearized critical load factor of the linear branch is below 1, so full FEM
 equilibrium is on another branch than the linear one every warp starts from), with its
 load factor.
 
+Two of the full suite's bodies are not new to every row: its table and its L are
+members of the family net's training set (`nnwarp.data.family.FAMILY`, the same meshes
+and anchors, trained with force directions over the whole sphere). Their cases are
+marked (``"trained_on": ["family"]``), and the goals are also given over the cases held
+out for every net ("held_out").
+
 The summary (`summarize`) gives, per level, the worst NNWarp / linear error ratio and the
 worst refined error, the cases where NNWarp is worse than linear or inverts elements
 where full FEM does not, and the Spearman rank correlation between the residual and the
@@ -41,7 +47,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -112,6 +118,28 @@ class Model:
     group: str
     domains: np.ndarray | None = None
     """(m,) substructuring domain label a tet, where the model has domains."""
+    trained_on: tuple[str, ...] = ()
+    """The rows whose net was trained on this very body and anchor layout ("family":
+    the full suite's table and L are two of `nnwarp.data.family.FAMILY`'s members), for
+    which its cases are not held out (`family_bodies`)."""
+
+
+def family_bodies(model: Model) -> Model:
+    """``model`` marked ``trained_on = ("family",)`` where its mesh and anchors are those
+    of a member of the family net's training set (`FAMILY`: the same nodes, tets and
+    anchors), else unchanged."""
+    for make, predicate in FAMILY.values():
+        member = make()
+        if member.n_nodes != model.mesh.n_nodes or member.n_tets != model.mesh.n_tets:
+            continue
+        same = np.array_equal(member.X, model.mesh.X) and np.array_equal(
+            member.tets, model.mesh.tets
+        )
+        if same and np.array_equal(
+            np.sort(anchors_where(member, predicate)), np.sort(model.anchors)
+        ):
+            return replace(model, trained_on=("family",))
+    return model
 
 
 def _table(cell: float = 0.25) -> tuple[TetMesh, np.ndarray]:
@@ -139,7 +167,8 @@ def models(meshes: Path, quick: bool = False) -> list[Model]:
     """
     if quick:
         out = [_shape(k, (8, 2, 2)) for k in ("T", "twisted")]
-        return out + [Model("table", *_table(0.5), "several anchored regions")]
+        out.append(Model("table", *_table(0.5), "several anchored regions"))
+        return [family_bodies(m) for m in out]
     authors = meshes / "nnwarp-authors"
     out = []
     files = {"dragon": "dragon4", "armadillo": "armadilo4"}  # the authors' spelling
@@ -155,7 +184,7 @@ def models(meshes: Path, quick: bool = False) -> list[Model]:
     out.append(Model("bunny", *_bunny(meshes / "classic"), "several anchored regions"))
     out.append(Model("table", *_table(), "several anchored regions"))
     out += [_shape(k, (24, 4, 4)) for k in BEAM_SHAPES]
-    return out
+    return [family_bodies(m) for m in out]
 
 
 def _shape(kind: str, resolution: tuple[int, int, int]) -> Model:
@@ -230,6 +259,7 @@ def run_case(
     row = {
         "model": model.name,
         "group": model.group,
+        "trained_on": list(model.trained_on),
         "load": load,
         "level": level,
         "young": E,
@@ -614,7 +644,13 @@ def summarize(cases: list[dict]) -> dict:
         "levels": {},
         "levels_stable": {},
         "goals": {"all": _goals(ok), "stable": _goals(stable)},
+        "trained_on_cases": [
+            f"{_case_name(c)} ({', '.join(c['trained_on'])})" for c in cases if c.get("trained_on")
+        ],
     }
+    held_out = [c for c in ok if not c.get("trained_on")]
+    if len(held_out) < len(ok):
+        out["goals"]["held_out"] = _goals(held_out)
     for key, subset in (("levels", ok), ("levels_stable", stable)):
         for level in sorted({c["level"] for c in subset}):
             rows = [c for c in subset if c["level"] == level]
@@ -651,7 +687,11 @@ def summarize(cases: list[dict]) -> dict:
 def _goal_lines(goals: dict) -> list[str]:
     """The issue's goals over every case and over the stable ones, as bullet lines."""
     lines = []
-    for key, title in (("all", "every case"), ("stable", "cases where full FEM does not buckle")):
+    for key, title in (
+        ("all", "every case"),
+        ("stable", "cases where full FEM does not buckle"),
+        ("held_out", "cases whose body and anchors no row's net was trained on"),
+    ):
         g = goals.get(key)
         if not g:
             continue
