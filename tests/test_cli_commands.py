@@ -63,6 +63,18 @@ def test_mesh_info_and_convert(tmp_path, capsys):
     assert abs(again["volume"] - 6.0) < 1e-9
 
 
+def test_convert_says_when_the_numbering_changes(tmp_path, capsys):
+    """A 1-based Vega file converted to .node is numbered from 0: the same anchor file
+    then held the next node, and convert said nothing. It notes it; a 0-based file
+    converts without a note."""
+    code, _, err = nnwarp(
+        capsys, "mesh", "convert", MESHES / "classic" / "beam3_tet.veg", tmp_path / "b.node"
+    )
+    assert code == 0 and "numbered its nodes from 1" in err and "pick other nodes" in err
+    code, _, err = nnwarp(capsys, "mesh", "convert", tmp_path / "b.node", tmp_path / "b.vtu")
+    assert code == 0 and "note" not in err
+
+
 def test_bad_mesh_is_a_clear_error_not_a_traceback(tmp_path, capsys):
     bad = tmp_path / "bad.node"
     bad.write_text("3 3 0 0\n0 0 0 0\n1 1 0\n")

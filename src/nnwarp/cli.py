@@ -251,6 +251,18 @@ def _mesh_convert(args: argparse.Namespace) -> int:
     mesh = read_mesh(mesh_file(args.mesh))
     write_mesh(mesh, args.out)
     print(f"wrote {args.out} ({mesh.n_nodes} nodes, {mesh.n_tets} tets)")
+    why = []  # an anchor file in the source's numbering would pick other nodes, unsaid
+    if mesh.index_base != 0:
+        why.append(f"numbered its nodes from {mesh.index_base}")
+    if mesh.node_map is not None:
+        why.append("had nodes no tet uses (dropped)")
+    if why:
+        print(
+            f"nnwarp: note: {args.out} numbers its nodes from 0 in order; {args.mesh}"
+            f" {' and '.join(why)}: anchor, DOF and point-force files in its numbering"
+            " pick other nodes of the new file",
+            file=sys.stderr,
+        )
     return 0
 
 

@@ -241,3 +241,35 @@ def test_mirrored_beam_is_symmetric_and_does_not_drift_sideways() -> None:
             reflected = {tuple(np.round(x * [1, 1, -1], 9)) for x in mesh.X[mesh.tets].mean(1)}
             assert reflected == {tuple(np.round(x, 9)) for x in mesh.X[mesh.tets].mean(1)}
     assert drift["mirrored"] < 1e-10 and drift["kuhn"] > 1e-3
+
+
+def test_a_twist_the_mesh_cannot_follow_is_refused() -> None:
+    """36 pi over 18 cells turns each layer by a whole turn: the straight box came back
+    node for node; 1000 rad lost 15 % of the volume. A layer may turn by pi/4 at most."""
+    import numpy as np
+    import pytest
+
+    from nnwarp.errors import ParameterError
+
+    with pytest.raises(ParameterError, match=r"twist 113\.097 rad over 18 cells .* >= 144"):
+        beam_shape("twisted", twist=36 * np.pi)
+    with pytest.raises(ParameterError, match="twist -1000 rad"):
+        beam_shape("twisted", twist=-1000.0)
+    twisted = beam_shape("twisted", resolution=(4, 2, 2), twist=np.pi)  # pi/4 a layer
+    assert twisted.volume == pytest.approx(6.0, rel=0.15)
+
+
+def test_a_long_arm_is_refused_by_the_cell_cap_not_a_memory_error() -> None:
+    """arm_length 2e5 asked for 10.8 million cells past the stem's check of the cap and
+    ended in numpy's MemoryError (tens of GB without a limit)."""
+    import pytest
+
+    from nnwarp.errors import ParameterError
+    from nnwarp.mesh.generate import MAX_CELLS, box_union
+
+    for kind in ("L", "T"):
+        with pytest.raises(ParameterError, match="at most 2,000,000 cells are generated"):
+            beam_shape(kind, arm_length=2e5)
+    side = int(round(MAX_CELLS ** (1 / 3))) + 2
+    with pytest.raises(ParameterError, match="at most 2,000,000 cells"):
+        box_union([((0, 0, 0), (side, side, side))], (1.0, 1.0, 1.0))

@@ -125,6 +125,11 @@ def voxel_mesh(
     return TetMesh(X, tets, name=name)
 
 
+MAX_CELLS = 2_000_000
+"""Most grid cells a generator builds (12 million tets): more would not fit in memory
+(about 2 kB a tet once simulated), so it is refused up front."""
+
+
 def box_union(
     boxes: Sequence[tuple[Sequence[int], Sequence[int]]],
     spacing: Sequence[float],
@@ -155,18 +160,27 @@ def box_union(
             raise ParameterError(f"{name}: box {k} needs lo < hi, each of 3 ints")
     low = np.min([lo for lo, _ in lo_hi], axis=0)
     high = np.max([hi for _, hi in lo_hi], axis=0)
+    # at most MAX_CELLS occupied (a long arm of a shape passed the stem's check and ended
+    # in a MemoryError), and a bounding grid of at most 25 bytes a cell of those
+    boxed = sum(int(np.prod(hi - lo)) for lo, hi in lo_hi)  # >= the occupied cells
+    grid = int(np.prod(high - low))
+    if min(boxed, grid) > MAX_CELLS or grid > 25 * MAX_CELLS:
+        raise ParameterError(
+            f"{name}: its boxes span {grid:,} grid cells ({boxed:,} in the boxes); at most"
+            f" {MAX_CELLS:,} cells are generated (a bigger mesh would not fit in memory)"
+        )
     occ = np.zeros(high - low, dtype=bool)
     for lo, hi in lo_hi:
         s = tuple(slice(int(a), int(b)) for a, b in zip(lo - low, hi - low, strict=True))
         occ[s] = True
+    if int(occ.sum()) > MAX_CELLS:
+        raise ParameterError(
+            f"{name}: {int(occ.sum()):,} grid cells ({6 * int(occ.sum()):,} tets); at most"
+            f" {MAX_CELLS:,} cells are generated (a bigger mesh would not fit in memory)"
+        )
     h = np.asarray(spacing, dtype=np.float64)
     origin = np.asarray(origin, dtype=np.float64) + low * h
     return voxel_mesh(occ, h, origin, name=name, split=split)
-
-
-MAX_CELLS = 2_000_000
-"""Most grid cells a generator builds (12 million tets): more would not fit in memory
-(about 2 kB a tet once simulated), so it is refused up front."""
 
 
 def _check_resolution(resolution: Sequence[int]) -> IVec3:
@@ -403,6 +417,13 @@ def beam_shape(
     elif kind == "twisted":
         if not np.isfinite(twist):
             raise ParameterError(f"twist must be finite, got {twist}")
+        if abs(twist) > np.pi / 4 * r[0]:  # a layer of cells turns by more than 45 deg
+            raise ParameterError(
+                f"twist {twist:.6g} rad over {r[0]} cells along x turns a layer by"
+                f" {abs(twist) / r[0]:.3g} rad, more than pi/4 (the mesh cannot follow"
+                " it: 36 pi over 18 cells gave the straight box back); use resolution[0] >="
+                f" {int(np.ceil(abs(twist) / (np.pi / 4)))} or a smaller twist"
+            )
         th = twist * x_rel
         X[:, 1] = c[1] + np.cos(th) * y - np.sin(th) * z
         X[:, 2] = c[2] + np.sin(th) * y + np.cos(th) * z

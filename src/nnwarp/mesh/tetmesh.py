@@ -617,6 +617,8 @@ class TetMesh:
         bad = np.flatnonzero((ids < base) | (ids >= base + n))
         if bad.size:
             numbering = f"numbered from {base}"
+            if base == 0:
+                numbering += " in file order"
             if base == 1 and ids[bad[0]] == 0:
                 numbering += ", so it has no node 0"
             raise ParameterError(

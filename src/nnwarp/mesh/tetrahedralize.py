@@ -32,7 +32,6 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
-import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator
@@ -135,27 +134,17 @@ class MeshingReport:
 
 
 @contextmanager
-def _heartbeat(say: Callable[[str], None] | None, what: str, every: float = 10.0) -> Iterator[None]:
-    """Say ``what`` now, then ``what ... N s`` every ``every`` seconds until the block ends
-    (the meshers are single blocking calls with no progress of their own)."""
+def _heartbeat(say: Callable[[str], None] | None, what: str) -> Iterator[None]:
+    """Say ``what`` as the block starts and ``what: N s`` as it ends. TetGen and
+    fTetWild hold Python's lock for their whole call, so nothing can be said during one:
+    a thread meant to say a line every 10 s said its first only after a 148 s call."""
     if say is None:
         yield
         return
     say(what)
-    done = threading.Event()
     t0 = time.perf_counter()
-
-    def beat() -> None:
-        while not done.wait(every):
-            say(f"{what} ... {time.perf_counter() - t0:.0f} s")
-
-    thread = threading.Thread(target=beat, daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        done.set()
-        thread.join()
+    yield
+    say(f"{what}: {time.perf_counter() - t0:.0f} s")
 
 
 def _fail(path: Path | None, name: str, message: str) -> MeshError:
@@ -429,7 +418,7 @@ def tetrahedralize(
     min_ratio : TetGen's radius-edge quality bound (``-q``), > 1; None for none.
     mesher : "auto" (TetGen, then fTetWild where TetGen fails), "tetgen" or "ftetwild".
     name : mesh name; default the file stem or ``"surface"``.
-    progress : called with one line per stage (and every 10 s of a long mesher run).
+    progress : called with one line per stage (as each mesher call starts and ends).
 
     Returns
     -------
