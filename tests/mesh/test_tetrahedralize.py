@@ -104,8 +104,38 @@ def test_target_size_on_the_bunny_with_tetgen(bunny) -> None:
         assert report.mesher == "tetgen" and report.fallback_reason is None
         assert 0.7 * target <= mesh.n_tets <= 1.3 * target, (target, mesh.n_tets)
         assert (mesh.volumes > 0).all()
-        assert mesh.volume == pytest.approx(enclosed_volume(*bunny), rel=0.06)
+        # decimated to about 200 (3,000 tets) or 1,200 triangles: 6.4 % of the volume is
+        # lost at 3,000
+        assert mesh.volume == pytest.approx(enclosed_volume(*bunny), rel=0.07)
         assert report.meshed_faces < report.input_faces == 6966  # decimated first
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1e-3, 1e6])
+def test_a_target_size_does_not_depend_on_the_length_unit(scale) -> None:
+    """The decimation's and fTetWild's tolerances are absolute: the bunny in mm gave 3.4 x
+    the target from fTetWild in 148 s, in um crashed fTetWild, in km 15 x the target.
+    Meshed at a diagonal of about 1 (a power-of-two scaling, exact both ways), every unit
+    gives TetGen's mesh of the target."""
+    V, F = read_surface(CLASSIC / "bunny.off")
+    mesh, report = tetrahedralize((V * scale, F), target_tets=3000)
+    assert report.mesher == "tetgen" and 0.8 * 3000 <= mesh.n_tets <= 1.2 * 3000
+    assert mesh.volume == pytest.approx(enclosed_volume(V * scale, F), rel=0.07)
+    assert report.edge_length == pytest.approx(scale * 0.012871, rel=1e-4)  # scale 1's
+
+
+def test_an_open_surfaces_target_does_not_depend_on_its_position() -> None:
+    """An open surface encloses no volume: the formula's value moved with the origin
+    (an open box's target of 2,000 gave 1,762 to 47,678 tets, and a division by zero).
+    Its convex hull's volume sizes the tets."""
+    surf = box_beam(size=(1, 1, 1), resolution=(1, 1, 1))
+    V, F = np.array(surf.X), np.array(surf.boundary_faces)
+    top = np.flatnonzero(V[F][:, :, 1].min(axis=1) > 0.49)
+    F = np.delete(F, top, axis=0)
+    sizes = [
+        tetrahedralize((V + [0.0, shift, 0.0], F), target_tets=2000)[1].edge_length
+        for shift in (0.0, 1.9, 100.0)
+    ]
+    assert max(sizes) == pytest.approx(min(sizes), rel=1e-9)
 
 
 def test_edge_length_sets_the_mean_edge() -> None:

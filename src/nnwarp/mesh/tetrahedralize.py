@@ -327,6 +327,40 @@ def _scratch_folder() -> Iterator[None]:
             yield
 
 
+MESHING_DIAGONAL = 1.0
+"""The bounding-box diagonal (to a factor of two) a surface is meshed at. The shipped
+bunny with a target of 3,000 tets gave 2,709-2,858 TetGen tets at every scale from 1e-6
+to 1e6 so; at 0.25 (the bunny's own size) its decimation still depended on the scale
+within the factor of two: 3,079 to 12,669 tets, and fTetWild at two of four scales."""
+
+
+def _unit(V: np.ndarray) -> float:
+    """The power of two that scales V (p,3) to a diagonal of about `MESHING_DIAGONAL`
+    (1 for a point)."""
+    diagonal = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    return 2.0 ** round(np.log2(diagonal / MESHING_DIAGONAL)) if diagonal > 0 else 1.0
+
+
+def _volume(V: np.ndarray, F: np.ndarray, name: str) -> float:
+    """The volume a target tet count is spread over: the one the surface encloses, or,
+    where it is not a closed manifold (no enclosed volume: the formula's value moved
+    with the origin, 0.03 to 32.7 for one open box, and 0 divided by zero), its convex
+    hull's. A MeshError where that is 0."""
+    try:
+        check_closed_manifold(V, F, name)
+        volume = enclosed_volume(V, outward_faces(V, F))  # (a surface's winding may be mixed)
+    except MeshError:
+        from scipy.spatial import ConvexHull, QhullError
+
+        try:
+            volume = float(ConvexHull(V).volume)
+        except QhullError:
+            volume = 0.0
+    if not volume > 0:
+        raise MeshError(f"{name}: the surface encloses no volume to fill with tets")
+    return float(volume)
+
+
 def _tetgen(
     V: np.ndarray, F: np.ndarray, max_volume: float | None, min_ratio: float | None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -364,11 +398,18 @@ def _ftetwild(
 
 
 def _decimate(
-    V: np.ndarray, F: np.ndarray, wanted: int, name: str, progress: Callable[[str], None] | None
+    V: np.ndarray,
+    F: np.ndarray,
+    wanted: int,
+    name: str,
+    progress: Callable[[str], None] | None,
+    unit: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray, bool]:
     """Decimate to about ``wanted`` triangles, trying to keep a closed manifold surface so:
     an edge collapse can pinch two sheets together, so a result that is no longer closed
-    and manifold is redone 1.5 times finer (three tries in all).
+    and manifold is redone 1.5 times finer (three tries in all). V is in units of
+    ``unit`` (`tetrahedralize` meshes at a diagonal of about `MESHING_DIAGONAL`), which messages
+    undo.
 
     Returns
     -------
@@ -386,7 +427,7 @@ def _decimate(
         if not closed:
             return V2, F2, True
         try:
-            check_closed_manifold(V2, F2, name)
+            check_closed_manifold(V2 * unit, F2, name)  # (its message in the surface's units)
             return V2, F2, True
         except MeshError as exc:
             if progress is not None:
@@ -457,10 +498,17 @@ def tetrahedralize(
     (V, F), name = _as_surface(surface, name)
     report.input_faces = len(F)
     say(f"{name}: {len(V)} vertices, {len(F)} triangles")
-    volume = enclosed_volume(V, outward_faces(V, F))  # (a surface's winding may be mixed)
+    # Meshed at a diagonal of about MESHING_DIAGONAL, scaled by a power of two (exact
+    # both ways): the decimation's and fTetWild's tolerances are absolute, so the same
+    # bunny in mm gave 3.4 x the target from fTetWild in 148 s, and in um crashed it.
+    unit = _unit(V)
+    V = V / unit
+    if edge_length is not None:
+        edge_length = edge_length / unit
+    volume = _volume(V, F, name)
     if target_tets is not None:
         edge_length = float((_REGULAR * volume / target_tets) ** (1.0 / 3.0))
-    report.edge_length = edge_length
+    report.edge_length = None if edge_length is None else edge_length * unit
     if edge_length is not None:
         # Triangles of the target edge on the surface (equilateral: sqrt(3)/4 L^2 each);
         # a surface much finer than that is decimated, or the mesh cannot be that coarse.
@@ -471,7 +519,7 @@ def tetrahedralize(
             wanted = min(wanted, target_tets / TETS_PER_FACE)
         wanted = max(MIN_FACES, int(wanted))
         if len(F) > 1.5 * wanted:
-            V2, F2, kept = _decimate(V, F, wanted, name, progress)
+            V2, F2, kept = _decimate(V, F, wanted, name, progress, unit)
             if kept or mesher != "tetgen":
                 # A pinched decimation goes to fTetWild, which meshes it at the target size.
                 V, F = V2, F2
@@ -484,11 +532,12 @@ def tetrahedralize(
     mesh = None
     if mesher in ("auto", "tetgen"):
         try:
-            check_closed_manifold(V, F, name)
+            check_closed_manifold(V * unit, F, name)  # (its message in the surface's units)
             max_volume = (
                 None if edge_length is None else BOUND_OVER_MEAN * edge_length**3 / _REGULAR
             )
-            with _heartbeat(progress, f"TetGen (max tet volume {max_volume or 'none'})"):
+            bound = "none" if max_volume is None else f"{max_volume * unit**3:.4g}"
+            with _heartbeat(progress, f"TetGen (max tet volume {bound})"):
                 nodes, elems = _tetgen(V, F, max_volume, min_ratio)
                 for _ in range(3 if target_tets is not None else 0):
                     # -a bounds the largest tet, not the mean: scale it by the count found.
@@ -501,7 +550,7 @@ def tetrahedralize(
                     if abs(np.log(len(again[1]) / target_tets)) >= abs(np.log(ratio)):
                         break  # quality-bound: the volume bound no longer helps
                     nodes, elems = again
-            mesh = _validated(nodes, elems, name, "TetGen")
+            mesh = _validated(nodes * unit, elems, name, "TetGen")
             report.mesher = "tetgen"
         except MeshError as exc:
             reason = str(exc).removeprefix(f"{name}: ")
@@ -512,11 +561,12 @@ def tetrahedralize(
             say(f"TetGen not used: {reason}")
     if mesh is None:
         try:
-            with _heartbeat(progress, f"fTetWild (edge length {edge_length or 'default'})"):
+            edge = "default" if edge_length is None else f"{edge_length * unit:.4g}"
+            with _heartbeat(progress, f"fTetWild (edge length {edge})"):
                 nodes, elems = _ftetwild(
                     V, F, None if edge_length is None else FTETWILD_EDGE * edge_length
                 )
-            mesh = _validated(nodes, elems, name, "fTetWild")
+            mesh = _validated(nodes * unit, elems, name, "fTetWild")
             report.mesher = "ftetwild"
         except MeshError as exc:
             failures.append(f"fTetWild: {str(exc).removeprefix(f'{name}: ')}")
