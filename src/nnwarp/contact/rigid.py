@@ -46,12 +46,14 @@ bunny by 3.7 times its speed times dt (a pop).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import nnls
 
+from nnwarp import compiled
 from nnwarp.contact.colliders import Collider
 from nnwarp.errors import ParameterError
 from nnwarp.nn.rotation import rotations_from_curl
@@ -62,6 +64,12 @@ __all__ = ["RigidContactResult", "find_contacts", "rigid_contact"]
 FRICTION_SWEEPS = 20
 """Projected Gauss-Seidel sweeps of normal and friction impulses over the (at most 7)
 carrying contacts."""
+
+_jit = compiled.jit(cache=True, nogil=True)
+
+SWEEP_TOL = 1e-12
+"""The sweeps stop once one changes no impulse by more than this share of the largest
+normal impulse (one carrying contact, the common case, converges in a few sweeps)."""
 
 FRICTION_ROUNDS = 3
 """Most rounds of friction sweeps and the least-distance projection that follows them."""
@@ -331,43 +339,110 @@ def _friction(
     ``n_j . (dv + dw x r_j) = b_j`` and kept >= 0; then its tangential impulse f_j
     towards a zero tangential velocity of the point, kept in the disc of radius
     ``mu_j lambda_j``. ``f`` (c,3): the tangential impulses so far, in the order of
-    ``carry`` (already in du). Returns (du, lam, f).
+    ``carry`` (already in du). Returns (du, lam, f). The sweeps (`_sweeps`, compiled
+    where numba is: in numpy they took 10-18 ms a step of the bouncing bunny) stop once
+    one changes no impulse by more than `SWEEP_TOL` of the largest.
     """
-    lam = lam.copy()
-    f = f.copy()
-    dv, dw = du[:3].copy(), du[3:].copy()
+    lam = np.array(lam, dtype=np.float64)
+    f = np.array(f, dtype=np.float64).reshape(-1, 3)
+    dv, dw = np.array(du[:3], dtype=np.float64), np.array(du[3:], dtype=np.float64)
+    _sweeps(
+        float(m),
+        np.ascontiguousarray(I_inv, dtype=np.float64),
+        np.asarray(v, dtype=np.float64),
+        np.asarray(w, dtype=np.float64),
+        np.ascontiguousarray(r, dtype=np.float64),
+        np.ascontiguousarray(n, dtype=np.float64),
+        np.asarray(b, dtype=np.float64),
+        np.asarray(mu, dtype=np.float64),
+        lam,
+        dv,
+        dw,
+        np.asarray(carry, dtype=np.int64),
+        f,
+        FRICTION_SWEEPS,
+        SWEEP_TOL,
+    )
+    return np.concatenate([dv, dw]), lam, f
 
-    def apply(j: int, impulse: np.ndarray) -> None:
-        nonlocal dv, dw
-        dv = dv + impulse / m
-        dw = dw + I_inv @ np.cross(r[j], impulse)
 
-    def inverse_mass(j: int, a: np.ndarray) -> float:
-        ra = np.cross(r[j], a)
-        return 1.0 / m + float(ra @ I_inv @ ra)
+@_jit
+def _cross(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float) -> tuple:
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
-    k_n = [inverse_mass(j, n[j]) for j in carry]
-    for _ in range(FRICTION_SWEEPS):
-        for i, j in enumerate(carry):
-            gap = b[j] - (n[j] @ dv + np.cross(r[j], n[j]) @ dw)
+
+@_jit
+def _inverse_mass(m: float, I_inv: np.ndarray, c0: float, c1: float, c2: float) -> float:
+    """1/m + c . I_inv c, c = r x a: the inverse effective mass along a at lever arm r."""
+    q = c0 * (I_inv[0, 0] * c0 + I_inv[0, 1] * c1 + I_inv[0, 2] * c2)
+    q += c1 * (I_inv[1, 0] * c0 + I_inv[1, 1] * c1 + I_inv[1, 2] * c2)
+    q += c2 * (I_inv[2, 0] * c0 + I_inv[2, 1] * c1 + I_inv[2, 2] * c2)
+    return 1.0 / m + q
+
+
+@_jit
+def _apply(m, I_inv, r, impulse, dv, dw) -> None:  # noqa: ANN001 - a kernel's arrays
+    """dv += impulse / m, dw += I_inv (r x impulse), in place."""
+    t = _cross(r[0], r[1], r[2], impulse[0], impulse[1], impulse[2])
+    for p in range(3):
+        dv[p] += impulse[p] / m
+        dw[p] += I_inv[p, 0] * t[0] + I_inv[p, 1] * t[1] + I_inv[p, 2] * t[2]
+
+
+@_jit
+def _sweeps(m, I_inv, v, w, r, n, b, mu, lam, dv, dw, carry, f, sweeps, tol) -> None:  # noqa: ANN001
+    """`_friction`'s sweeps, in place on lam, dv, dw and f (compiled where numba is)."""
+    c = carry.shape[0]
+    k_n = np.empty(c)
+    rn = np.empty((c, 3))
+    for i in range(c):
+        j = carry[i]
+        t = _cross(r[j, 0], r[j, 1], r[j, 2], n[j, 0], n[j, 1], n[j, 2])
+        rn[i, 0], rn[i, 1], rn[i, 2] = t
+        k_n[i] = _inverse_mass(m, I_inv, t[0], t[1], t[2])
+    step = np.empty(3)
+    for _ in range(sweeps):
+        change = 0.0  # the largest impulse change of the sweep
+        for i in range(c):
+            j = carry[i]
+            nj = n[j]
+            gap = b[j]
+            for p in range(3):
+                gap -= nj[p] * dv[p] + rn[i, p] * dw[p]
             new = max(0.0, lam[j] + gap / k_n[i])
-            apply(j, (new - lam[j]) * n[j])
+            change = max(change, abs(new - lam[j]))
+            for p in range(3):
+                step[p] = (new - lam[j]) * nj[p]
+            _apply(m, I_inv, r[j], step, dv, dw)
             lam[j] = new
-            vp = v + dv + np.cross(w + dw, r[j])
-            vt = vp - (vp @ n[j]) * n[j]
-            speed = float(np.linalg.norm(vt))
+            x = _cross(w[0] + dw[0], w[1] + dw[1], w[2] + dw[2], r[j, 0], r[j, 1], r[j, 2])
+            vp = (v[0] + dv[0] + x[0], v[1] + dv[1] + x[1], v[2] + dv[2] + x[2])
+            along = vp[0] * nj[0] + vp[1] * nj[1] + vp[2] * nj[2]
+            vt = (vp[0] - along * nj[0], vp[1] - along * nj[1], vp[2] - along * nj[2])
+            speed = math.sqrt(vt[0] * vt[0] + vt[1] * vt[1] + vt[2] * vt[2])
             if speed < 1e-14:
                 continue
-            t = vt / speed
-            trial = f[i] - (speed / inverse_mass(j, t)) * t
-            trial -= (trial @ n[j]) * n[j]
+            t = (vt[0] / speed, vt[1] / speed, vt[2] / speed)
+            rt = _cross(r[j, 0], r[j, 1], r[j, 2], t[0], t[1], t[2])
+            scale = speed / _inverse_mass(m, I_inv, rt[0], rt[1], rt[2])
+            trial = (f[i, 0] - scale * t[0], f[i, 1] - scale * t[1], f[i, 2] - scale * t[2])
+            along = trial[0] * nj[0] + trial[1] * nj[1] + trial[2] * nj[2]
+            trial = (trial[0] - along * nj[0], trial[1] - along * nj[1], trial[2] - along * nj[2])
             cap = mu[j] * lam[j]
-            size = float(np.linalg.norm(trial))
-            if size > cap:
-                trial *= cap / size
-            apply(j, trial - f[i])
-            f[i] = trial
-    return np.concatenate([dv, dw]), lam, f
+            size = math.sqrt(trial[0] * trial[0] + trial[1] * trial[1] + trial[2] * trial[2])
+            shrink = cap / size if size > cap else 1.0
+            moved = 0.0
+            for p in range(3):
+                step[p] = shrink * trial[p] - f[i, p]
+                moved += step[p] * step[p]
+                f[i, p] = shrink * trial[p]
+            change = max(change, math.sqrt(moved))
+            _apply(m, I_inv, r[j], step, dv, dw)
+        largest = 0.0
+        for i in range(c):
+            largest = max(largest, abs(lam[carry[i]]))
+        if change <= tol * max(largest, 1e-300):
+            break  # converged: a further sweep changes no impulse beyond round-off
 
 
 def _orthonormal(R: np.ndarray) -> np.ndarray:
