@@ -10,7 +10,8 @@ and the velocity is the one that takes it there), in the order of the step:
    gravity and the external loads, the surface nodes deformed as at the start of the
    step are tested against the colliders at the end pose; the frame's six velocities
    are projected, in its mass metric, so that every one ends on or outside (restitution
-   ``e`` at an impact faster than ``rest_speed``, inelastic otherwise), with Coulomb
+   ``e`` at an impact whose rebound is faster than ``rest_speed``, inelastic
+   otherwise: `nnwarp.contact.rigid`), with Coulomb
    friction at the carrying contacts. A body at rest gets back exactly gravity's
    ``g dt`` each step: no hopping.
 2. **Deformation.** Each carrying contact's impulse becomes the balanced load of
@@ -72,8 +73,8 @@ class FloatingContactSimulator:
     colliders : static colliders (`nnwarp.contact.colliders`), each with its friction: a
         list of them, or a single collider.
     restitution : coefficient e in [0, 1] of the frame's impacts.
-    rest_speed : approach speed (m/s) below which a contact is inelastic; default
-        ``2 |g| dt``, twice what gravity adds in one step.
+    rest_speed : rebound speed (m/s; e times the speed of the touch) below which a
+        contact is inelastic; default ``2 |g| dt``, twice what gravity adds in one step.
     margin : gap (m) within which a surface node is a contact of the frame (it may close
         the gap, not cross it) and shares the patch load; default 1 % of the mesh's
         bounding-sphere radius.

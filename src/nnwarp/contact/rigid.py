@@ -27,8 +27,9 @@ another point in).
 The pose follows the velocity change: ``c += dt dv``, ``R = exp(dt [dw]_x) R``, so the
 contact points move by ``dt (dv + dw x r_j)``, to first order onto the surfaces.
 
-An impact (a point found inside whose normal velocity vn_j < -rest_speed) with a
-restitution e > 0 is the rebound of a point that met its surface within the step
+An impact (a point found inside that met its surface within the step fast enough to
+leave it faster than rest_speed: ``-e v_j > rest_speed``) with a restitution e > 0 is
+the rebound of a point that met its surface within the step
 (`_impact`: at the fraction s of the step, at normal speed v_j, under the step's normal
 acceleration a_j, from its start state) and left it at ``-e v_j`` for the time
 ``t_j = (1 - s) dt`` left: the pose is projected with the bound that ends the point
@@ -185,8 +186,9 @@ def rigid_contact(
     colliders : the static colliders.
     dt : the step, s.
     restitution : coefficient e in [0, 1] of an impact.
-    rest_speed : normal approach speed (m/s, >= 0) below which a contact is inelastic
-        (e = 0), so a resting body does not bounce on gravity's ``g dt``.
+    rest_speed : rebound speed (m/s, >= 0; e times the speed at which the point met the
+        surface) below which a contact is inelastic, so a resting body does not bounce on
+        gravity's ``g dt``.
     margin : points outside a collider but nearer than this (m, >= 0) are contacts too,
         with ``b_j = -d_j / dt < 0`` (the step may close the gap, not cross it; no
         restitution before they touch), and are reported as touching with depth
@@ -225,7 +227,10 @@ def rigid_contact(
     project = lambda b: _project(m, I_inv, S, H, v, w, r, n, mu, b)  # noqa: E731
     if restitution > 0.0 and impact.any():
         speed, left, accel = _impact(start, points, rows, n, d, vn, dt)
-        impact &= speed < -rest_speed  # it met the surface that fast, not only ends so
+        # it met the surface fast enough to leave it faster than rest_speed (a slower
+        # rebound is none: the pose and velocity projected apart for it moved a node of
+        # the rocking bunny by 2.95 times its speed times dt)
+        impact &= restitution * speed < -rest_speed
     if restitution > 0.0 and impact.any():
         # the pose and the velocity of a rebound that turned at the surface in the step
         out = -restitution * speed[impact]  # its normal velocity leaving the surface
