@@ -263,3 +263,32 @@ def test_a_target_count_holds_for_a_surface_of_mixed_winding() -> None:
     mesh, _ = tetrahedralize((V, F), target_tets=500)
     assert 250 <= mesh.n_tets <= 1000
     assert mesh.volumes.sum() == pytest.approx(1.0)
+
+
+def _hollow_box(reverse_inner: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """A unit cube with a cube hole [0.1, 0.9]^3: its outer shell facing out, its inner
+    one facing into the hole (or out as well, ``reverse_inner=False``)."""
+    cube = box_beam(size=(1, 1, 1), resolution=(1, 1, 1), center=(0.5, 0.5, 0.5))
+    V, F = np.array(cube.X), np.array(cube.boundary_faces)
+    inner = 0.5 + 0.8 * (V - 0.5)
+    G = F[:, ::-1] + len(V) if reverse_inner else F + len(V)
+    return np.vstack([V, inner]), np.vstack([F, G])
+
+
+@pytest.mark.parametrize("mesher", ["tetgen", pytest.param("ftetwild", marks=needs_ftetwild)])
+def test_a_hollow_surface_is_meshed_hollow(mesher) -> None:
+    """Both meshers filled every region the surface bounds: the hollow box came out solid
+    (volume 1.0 instead of 0.488), and its inner shell turned outward made the target's
+    volume 1.512. The hole's shell faces into it whatever its winding in the file."""
+    from nnwarp.mesh.surface import cavities, outward_faces
+
+    for reverse in (True, False):
+        V, F = _hollow_box(reverse)
+        assert enclosed_volume(V, outward_faces(V, F)) == pytest.approx(0.488, rel=1e-12)
+        assert [len(rows) for rows in cavities(V, F)] == [12]
+    mesh, report = tetrahedralize(_hollow_box(), target_tets=2000, mesher=mesher)
+    # fTetWild's surface lies within its envelope of the input's
+    assert mesh.volume == pytest.approx(0.488, rel=1e-9 if mesher == "tetgen" else 1e-4)
+    centroids = mesh.X[mesh.tets].mean(axis=1)
+    assert not np.all((centroids > 0.1) & (centroids < 0.9), axis=1).any()
+    assert any("hole" in line for line in report.log)

@@ -29,12 +29,14 @@ from nnwarp.mesh.io import SURFACE_SUFFIXES, drop_unused_nodes, on_disk, read_fi
 __all__ = [
     "SURFACE_SUFFIXES",
     "Surface",
+    "cavities",
     "check_closed_manifold",
     "decimate_surface",
     "enclosed_volume",
     "merge_duplicate_vertices",
     "read_surface",
     "surface_area",
+    "winding_numbers",
 ]
 
 Surface = tuple[np.ndarray, np.ndarray]
@@ -223,15 +225,78 @@ def outward_faces(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     Returns
     -------
     (q,3) int64 triangles, a row's corners possibly swapped (trimesh's
-    ``repair.fix_normals``, per body): `enclosed_volume` needs them so; a cube with half
-    its triangles reversed read a volume of 0, and a target tet count became 596,500
-    tets.
+    ``repair.fix_normals``, per body, then the shells that bound a hole (`cavities`)
+    facing into it): `enclosed_volume` needs them so; a cube with half its triangles
+    reversed read a volume of 0, and a target tet count became 596,500 tets.
     """
     import trimesh
 
-    body = trimesh.Trimesh(np.asarray(V, dtype=np.float64), np.asarray(F), process=False)
+    V = np.asarray(V, dtype=np.float64)
+    body = trimesh.Trimesh(V, np.asarray(F), process=False)
     trimesh.repair.fix_normals(body, multibody=True)
-    return np.asarray(body.faces, dtype=np.int64)
+    faces = np.array(body.faces, dtype=np.int64)
+    for rows in cavities(V, faces):  # a shell inside the solid bounds a hole: facing in
+        faces[rows] = faces[rows][:, ::-1]
+    return faces
+
+
+def components(F: np.ndarray) -> list[np.ndarray]:
+    """The connected pieces of a triangle surface F (q,3): each a (c,) array of rows of F
+    (triangles that share an edge are one piece)."""
+    import trimesh
+
+    F = np.asarray(F, dtype=np.int64)
+    adjacency = trimesh.graph.face_adjacency(F)
+    return [
+        np.sort(np.asarray(c, dtype=np.int64))
+        for c in trimesh.graph.connected_components(adjacency, nodes=np.arange(len(F)), min_len=1)
+    ]
+
+
+def winding_numbers(V: np.ndarray, F: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(k,) the winding number of a triangle surface (V (p,3), F (q,3)) about each point
+    (k,3): the triangles' signed solid angles over 4 pi (Van Oosterom and Strackee, "The
+    solid angle of a plane triangle", IEEE Trans. Biomed. Eng. 30, 1983), ~1 inside a
+    closed outward surface, ~0 outside, in chunks of about a million point-triangle
+    pairs."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    points = np.asarray(points, dtype=np.float64)
+    out = np.zeros(len(points))
+    step = max(1, 1_000_000 // max(len(F), 1))
+    for start in range(0, len(points), step):
+        p = points[start : start + step, None, :]
+        a, b, c = V[F[:, 0]] - p, V[F[:, 1]] - p, V[F[:, 2]] - p  # (m,q,3)
+        la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
+        det = np.einsum("mqi,mqi->mq", a, np.cross(b, c))
+        dots = (
+            la * lb * lc
+            + np.einsum("mqi,mqi->mq", a, b) * lc
+            + np.einsum("mqi,mqi->mq", b, c) * la
+            + np.einsum("mqi,mqi->mq", c, a) * lb
+        )
+        out[start : start + step] = 2.0 * np.arctan2(det, dots).sum(axis=1) / (4.0 * np.pi)
+    return out
+
+
+def cavities(V: np.ndarray, F: np.ndarray) -> list[np.ndarray]:
+    """The pieces of a surface (`components`, rows of F (q,3)) that bound a hole in the
+    solid: those inside an odd number of the other closed pieces (a hollow box's inner
+    shell; a body inside that hole is inside two, and is solid again). A hollow box's
+    inner shell turned outward made its volume 1.512 instead of 0.488, and both meshers
+    filled the hole."""
+    pieces = components(F)
+    if len(pieces) < 2:
+        return []
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    probe = np.array([V[F[rows[0], 0]] for rows in pieces])  # a vertex of each piece
+    depth = np.zeros(len(pieces), dtype=np.int64)
+    for k, rows in enumerate(pieces):
+        inside = np.abs(winding_numbers(V, F[rows], probe)) > 0.5
+        inside[k] = False
+        depth += inside
+    return [rows for rows, d in zip(pieces, depth, strict=True) if d % 2 == 1]
 
 
 def enclosed_volume(V: np.ndarray, F: np.ndarray, signed: bool = False) -> float:

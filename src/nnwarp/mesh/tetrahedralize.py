@@ -46,6 +46,7 @@ from nnwarp.mesh.io import drop_unused_nodes
 from nnwarp.mesh.surface import (
     SURFACE_SUFFIXES,
     Surface,
+    cavities,
     check_closed_manifold,
     decimate_surface,
     enclosed_volume,
@@ -53,6 +54,7 @@ from nnwarp.mesh.surface import (
     outward_faces,
     read_surface,
     surface_area,
+    winding_numbers,
 )
 from nnwarp.mesh.tetmesh import TetMesh, signed_volumes
 
@@ -279,6 +281,24 @@ def _as_surface(surface: str | os.PathLike[str] | Surface, name: str | None) -> 
     F = F.astype(np.int64)
     check_surface(V, F, name)
     return merge_duplicate_vertices(V, F), name
+
+
+def _solid_only(
+    nodes: np.ndarray, elems: np.ndarray, V: np.ndarray, F: np.ndarray, say: Callable[[str], None]
+) -> np.ndarray:
+    """The tets (m',4) of a mesher's ``elems`` (m,4) that are not in a hole of the
+    surface (V, F): where shells bound holes (`cavities`), a tet whose centroid the
+    surface, each body facing out and each hole in, winds about less than 1/2 times is
+    dropped. Both meshers fill every region a surface bounds: a hollow box came out
+    solid (volume 1.0 instead of 0.488)."""
+    holes = cavities(V, F)
+    elems = np.asarray(elems, dtype=np.int64)
+    if not holes:
+        return elems
+    nodes = np.asarray(nodes, dtype=np.float64)
+    inside = winding_numbers(V, outward_faces(V, F), nodes[elems[:, :4]].mean(axis=1)) > 0.5
+    say(f"dropped {int((~inside).sum())} tets in the {len(holes)} hole(s) the surface bounds")
+    return elems[inside]
 
 
 def _oriented(nodes: np.ndarray, elems: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -550,6 +570,7 @@ def tetrahedralize(
                     if abs(np.log(len(again[1]) / target_tets)) >= abs(np.log(ratio)):
                         break  # quality-bound: the volume bound no longer helps
                     nodes, elems = again
+            elems = _solid_only(nodes, elems, V, F, say)
             mesh = _validated(nodes * unit, elems, name, "TetGen")
             report.mesher = "tetgen"
         except MeshError as exc:
@@ -566,6 +587,7 @@ def tetrahedralize(
                 nodes, elems = _ftetwild(
                     V, F, None if edge_length is None else FTETWILD_EDGE * edge_length
                 )
+            elems = _solid_only(nodes, elems, V, F, say)
             mesh = _validated(nodes * unit, elems, name, "fTetWild")
             report.mesher = "ftetwild"
         except MeshError as exc:
