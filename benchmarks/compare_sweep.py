@@ -22,8 +22,9 @@ for fine tessellations, where a full FEM run of many frames is not.
 
 Each row prints the error of the best warping baseline and of NNWarp (dynamic: mean over
 the frames / last frame), NNWarp's ratio to that baseline (issue 6 asks <= 1/3) and
-NNWarp's frame time over linear's from the same run (asks <= 2; median of the frames).
-Run on a quiet machine.
+NNWarp's frame time over linear's from the same run (asks <= 2; median of the frames),
+after one short comparison that is discarded (the process's warm-up). Run on a quiet
+machine.
 """
 
 from __future__ import annotations
@@ -166,6 +167,9 @@ def main() -> None:
     rayleigh = tuple(args.rayleigh)
     report = Figures("compare_sweep", args.json, resolution=resolution, rows=[])
     rows = report.rows
+    # A short comparison first, discarded: a process's first runs load the compiled kernels
+    # and fill the caches, so the first row's time ratio read high.
+    sweep_row(args.meshes[0], args.young[0], "rest", 3, resolution, args.static, 3, rayleigh)
     for name in args.meshes:
         for young in args.young:
             for damping in ["rest"] if args.static else args.damping:
