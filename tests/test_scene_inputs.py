@@ -65,7 +65,8 @@ def test_an_integer_past_64_bits_is_named_not_a_numpy_traceback(tmp_path, key):
         ("[integrator]\ndt = 1e-13\n", r"\[integrator\] dt must be a number in \[1e-12, 1e12\]"),
         (
             '[mesh]\ngenerator = "T"\nresolution = [2, 1, 1]\n',
-            r"\[mesh\] generator 'T', resolution \[2, 1, 1\]: bar thickness",
+            r"\[mesh\] generator 'T', resolution \[2, 1, 1\]: a T shape's bar is one stem"
+            r" width \(1\) thick along x, less than one grid cell \(3\): use resolution\[0\] >= 4",
         ),
         (
             '[[forces]]\ntype = "point"\nnodes = [3]\nk = 5\nforce = [0, 0, 1]\n',

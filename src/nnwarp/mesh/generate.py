@@ -307,7 +307,13 @@ def _shape_boxes(
     if not arm > 0:
         raise ParameterError(f"arm_length must be positive, got {arm_length}")
     na = _cells(arm, h[1], "arm_length")
-    t = min(_cells(s[1], h[0], "bar thickness"), nx)  # bar one stem width thick in x
+    if int(round(s[1] / h[0])) < 1:  # the bar is one stem width (size[1]) thick in x
+        raise ParameterError(
+            f"a {kind} shape's bar is one stem width ({s[1]:g}) thick along x, less than one"
+            f" grid cell ({h[0]:g}): use resolution[0] >= {int(np.floor(0.5 * s[0] / s[1])) + 1}"
+            f" (it is {nx})"
+        )
+    t = min(_cells(s[1], h[0], "bar thickness"), nx)
     x0 = nx - t if kind != "cross" else (nx - t) // 2
     left = 0 if kind == "L" else -na
     bar: _Box = ((x0, left, 0), (x0 + t, ny + na, nz))
