@@ -273,3 +273,15 @@ def test_a_long_arm_is_refused_by_the_cell_cap_not_a_memory_error() -> None:
     side = int(round(MAX_CELLS ** (1 / 3))) + 2
     with pytest.raises(ParameterError, match="at most 2,000,000 cells"):
         box_union([((0, 0, 0), (side, side, side))], (1.0, 1.0, 1.0))
+
+
+@pytest.mark.parametrize(
+    ("kind", "knob", "value"), [("tapered", "taper", 1e9), ("Y", "y_angle", 1.5707963)]
+)
+def test_a_map_that_flattens_a_tet_names_its_parameter(kind, knob, value) -> None:
+    """An extreme taper or y_angle passed the inversion check and failed in TetMesh with a
+    message naming neither."""
+    from nnwarp.errors import MeshError
+
+    with pytest.raises(MeshError, match=f"the {kind} map flattens a tet .* milder {knob}"):
+        beam_shape(kind, **{knob: value})

@@ -456,7 +456,14 @@ def beam_shape(
             f"{name}: the {kind} map inverts tet {e} (volume {vol[e]:.3e}); use a finer"
             " resolution or a milder parameter"
         )
-    return TetMesh(X, mesh.tets, name=name)
+    try:
+        return TetMesh(X, mesh.tets, name=name)
+    except MeshError as exc:  # a map so strong that a tet is flat for its size
+        knob = {"Y": "y_angle", "arrow": "y_angle", "tapered": "taper"}.get(kind, kind)
+        raise MeshError(
+            f"{name}: the {kind} map flattens a tet ({exc}); use a milder {knob} or a"
+            " finer resolution"
+        ) from None
 
 
 def beam_shape_domains(
