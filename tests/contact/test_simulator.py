@@ -210,3 +210,24 @@ def test_a_prescribed_motion_into_a_collider_is_reported(components):
     others = np.setdiff1d(sim.mesh.boundary_nodes, np.flatnonzero(end))
     assert (X + r.state.u)[others, 1].min() >= -0.9 - 1e-9
     np.testing.assert_allclose(r.state.u[end, 1], -1.0)  # the motion is kept
+
+
+def test_only_the_components_a_correction_moves_take_backward_differences(setup):
+    """Under Newmark a node pushed out along y takes v_y = (u1 - u0) / dt, while its x
+    and z keep the step's own rates (a held component, a prescribed motion's, took the
+    backward difference too, not its motion's rate)."""
+    from nnwarp.contact.simulator import corrected_state
+
+    newmark = Setup(setup.body, Stepping(integrator="newmark"))
+    sim = build("linear", newmark)
+    before = sim.step(sim.init_state(), newmark.forces())
+    new = sim.step(before, newmark.forces())
+    row = int(np.argmin(setup.mesh.X[:, 1]))
+    delta = np.zeros_like(new.u)
+    delta[row, 1] = 0.01
+    out = corrected_state(sim, sim.integrator, before, new, delta, np.array([row]))
+    dt = sim.integrator.dt
+    assert out.v[row, 1] == pytest.approx((new.u[row, 1] + 0.01 - before.u[row, 1]) / dt)
+    assert out.v[row, 0] == new.v[row, 0] and out.v[row, 2] == new.v[row, 2]
+    assert out.acc[row, 0] == new.acc[row, 0]
+    assert out.v[row, 1] != new.v[row, 1]

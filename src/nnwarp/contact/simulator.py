@@ -6,13 +6,14 @@ the nodes that ended inside a collider back onto its surface, with friction, and
 state is made consistent with the moved positions:
 
 - linear, full FEM and every method whose state is (u, v, acc): u += delta, and the
-  moved nodes' (v, acc) are backward differences from the step's start to the corrected
-  u, v = (u1 - u0) / dt and acc = (v1 - v0) / dt (implicit Euler's own update), under
-  every integrator, so a resting node has zero normal velocity. A contact is inelastic:
-  Newmark's own update, v1 = 2 (u1 - u0) / dt - v0, gives a node held on a surface
-  (u1 = u0) the velocity -v0, a two-step oscillation its trapezoidal rule never damps
-  (a beam's NNWarp on a floor kept 0.6 J of it after 4 s, against 4e-9 J under
-  implicit Euler);
+  moved components' (v, acc) are backward differences from the step's start to the
+  corrected u, v = (u1 - u0) / dt and acc = (v1 - v0) / dt (implicit Euler's own
+  update), under every integrator, so a resting node has zero normal velocity (a
+  component the correction leaves, a held one among them, keeps the step's own). A
+  contact is inelastic: Newmark's own update, v1 = 2 (u1 - u0) / dt - v0, gives a node
+  held on a surface (u1 = u0) the velocity -v0, a two-step oscillation its trapezoidal
+  rule never damps (a beam's NNWarp on a floor kept 0.6 J of it after 4 s, against
+  4e-9 J under implicit Euler);
 - NNWarp and the warping baselines (a linear state in ``aux`` warped into ``u``): the
   shown pose u gets delta, and so does the linear displacement a ("u_linear") it warps
   (the warp is the identity plus a small correction, so a node moved by delta in a moves
@@ -284,14 +285,16 @@ def corrected_state(
     rows : (c,) the moved nodes; the other nodes keep the step's own state.
     """
 
-    # a node held in every component (driven into a collider) is not moved: it keeps
-    # its motion's own rates
-    rows = rows[np.any(delta[rows] != 0.0, axis=1)]
+    # Only the components the correction moved: a held one (a roller's, a prescribed
+    # motion's, all three of a node driven into a collider) keeps its motion's own rates.
+    moved = delta[rows] != 0.0  # (c,3)
 
     def kinematics(start: State, end: State, x: np.ndarray) -> tuple[np.ndarray, ...]:
         v, acc = np.array(end.v), np.array(end.acc)
-        v[rows] = (x[rows] - start.u[rows]) / integrator.dt
-        acc[rows] = (v[rows] - start.v[rows]) / integrator.dt
+        v_rows = (x[rows] - start.u[rows]) / integrator.dt
+        acc_rows = (v_rows - start.v[rows]) / integrator.dt
+        v[rows] = np.where(moved, v_rows, v[rows])
+        acc[rows] = np.where(moved, acc_rows, acc[rows])
         return v, acc
 
     u = new.u + delta
