@@ -308,3 +308,30 @@ def test_a_body_falling_from_its_reference_height_is_not_stopped_as_unstable():
     assert low.frames == high.frames == 20
     np.testing.assert_allclose(low.kinetic_energy, high.kinetic_energy, rtol=1e-9)
     assert low.kinetic_energy[-1] <= low.energy_budget < 2 * low.kinetic_energy[-1] + 1
+
+
+def test_a_newmark_run_starts_the_body_frame_with_its_consistent_acceleration():
+    """`start_state` found no integrator on a free-floating body, so under Newmark its
+    body frame started from acc = 0 (a couple on a free box: 4.3 % off a fine reference
+    after 0.5 s at dt = 0.0025, against 3.2 % from the consistent start). It starts
+    where the body-frame NNWarp's own consistent start puts it under the first step's
+    body-frame load; implicit Euler's start is unchanged."""
+    from nnwarp.sim.integrators import Newmark
+    from nnwarp.sim.run import start_state
+
+    mesh = box_beam((2.0, 0.5, 0.5), (8, 2, 2))
+    F = np.zeros((mesh.n_nodes, 3))
+    F[np.argmin(mesh.X[:, 0] + 1e-3 * mesh.X[:, 1]), 1] = 2.0
+    F[np.argmax(mesh.X[:, 0] - 1e-3 * mesh.X[:, 1]), 1] = -2.0  # a couple
+    net = load_shipped_net("neo-hookean")
+    kw = dict(young=2e4, density=100.0, gravity=(0, 0, 0))
+    sim = FreeFloatingSimulator(mesh, net, integrator=Newmark(0.005), **kw)
+    rest = sim.init_state()
+    s = start_state(sim, F)
+    before, body = sim.rigid_state(rest), sim.body_state(rest)
+    free, _, _ = sim.rigid_step(before, body.u, F)
+    want = sim.inner.with_consistent_acceleration(body, sim.body_forces(before, free, body, F))
+    np.testing.assert_array_equal(s.aux["body_acc"], want.acc)
+    assert np.abs(s.aux["body_acc"]).max() > 1.0
+    euler = FreeFloatingSimulator(mesh, net, integrator=ImplicitEuler(0.005), **kw)
+    assert not np.abs(start_state(euler, F).aux["body_acc"]).any()

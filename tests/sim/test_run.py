@@ -504,3 +504,35 @@ def test_a_newmark_run_starts_with_its_consistent_acceleration(soft_beam, method
         plain = sim.step(plain, f)
     new = run_simulation(sim, f, 3).state
     assert np.linalg.norm(new.u - plain.u) > 1e-3 * np.linalg.norm(new.u)
+
+
+@pytest.mark.parametrize("method", ["linear", "full"])
+def test_a_motion_with_no_load_runs_and_a_blow_up_under_it_is_caught(method):
+    """A beam end turned 90 degrees with no load had an energy budget of 0 (the motion's
+    work through its reactions is not counted) and was stopped at frame 0 as unstable.
+    The body dragged at the motion's speed now stands for that work, and a step whose
+    kinetic energy runs away is still caught."""
+    from nnwarp.mesh.load import load_mesh
+    from nnwarp.sim.prescribed import Motion, Prescribed
+    from nnwarp.sim.registry import build
+    from nnwarp.sim.setup import Body, Setup, Stepping
+
+    mesh, anchors = load_mesh("beam", None, (12, 2, 2))
+    end = anchors_where(mesh, "x < -2.999")
+    turn = Motion(axis=(1, 0, 0), angle=np.pi / 2, center=(-3, 0, 0), ramp=1.0)
+    body = Body(mesh, anchors, young=5e3, prescribed=(Prescribed(end, turn),))
+    setup = Setup(body, Stepping(rayleigh=(4.0, 0.01)), loads=(Gravity((0.0, 0.0, 0.0)),))
+    sim = build(method, setup)
+    r = run_simulation(sim, setup.forces(), 20)
+    assert r.energy_budget == 0.0 and r.kinetic_energy[-1] > 1e-3
+    real = sim.step
+
+    def runaway(state, forces):  # a step that blows up at frame 10
+        new = real(state, forces)
+        if new.time > 0.105:
+            new = State(new.u, 1e4 * new.v, new.acc, new.time, new.aux)
+        return new
+
+    sim.step = runaway
+    with pytest.raises(SimulationError, match="prescribed motion's speed"):
+        run_simulation(sim, setup.forces(), 20)

@@ -312,6 +312,14 @@ class RotationStrainWarpingSimulator(WarpedLinearSimulator):
     pre-factorized Poisson reconstruction with the anchors fixed at zero. Parameters are
     those of `WarpedLinearSimulator`.
 
+    The per-node gradients are least-squares fits averaged back into each tet
+    (`PoissonReconstruction.element_gradients`), a smoothed field that is not the tet's
+    own gradient, so even without rotation the reconstruction is not ``a``: at small
+    deformation this baseline stays off linear elasticity by a fixed, mesh-dependent
+    share, 0.48 % on the 12 x 2 x 2 beam and 0.16 % on the 24 x 4 x 4 one (every other
+    method's difference shrinks with the load, to 1e-6-2e-5). Its errors in the
+    comparisons hold that bias.
+
     Attributes
     ----------
     poisson_solver : the `PoissonReconstruction` (its own factorization).

@@ -570,6 +570,29 @@ class FreeFloatingSimulator:
         aux = self.pack_aux(after, inner, impulse, len(contacts), schedule[1:])
         return State(u, v, (v - state.v) / self.dt, after.time, aux)
 
+    @property
+    def integrator(self) -> object:
+        """The body-frame NNWarp's integrator (`nnwarp.sim.run.start_state` reads its
+        name)."""
+        return self.inner.linear.integrator
+
+    def with_consistent_acceleration(self, state: State, forces: np.ndarray | None) -> State:
+        """``state`` with the body-frame NNWarp's Newmark start: its acceleration under the
+        first step's body-frame load (the world ``forces`` (n,3) and gravity turned into
+        the frame, with the frame's inertia), as `nnwarp.sim.run.start_state` gives the
+        other simulators. It started from 0: a couple on a free box at dt = 0.0025 was
+        4.3 % off a fine reference after 0.5 s, against 3.2 % from this start."""
+        n = self.mesh.n_nodes
+        f = np.zeros((n, 3)) if forces is None else check_forces(forces, n)
+        before = self.rigid_state(state)
+        body = self.body_state(state)
+        pending = self.pending_forces(state)
+        free, _, _ = self.rigid_step(before, body.u, f)
+        f_body = self.body_forces(before, free, body, f) + (pending[0] if len(pending) else 0.0)
+        started = self.inner.with_consistent_acceleration(body, f_body)
+        aux = {**state.aux, **started.aux, "body_acc": started.acc}
+        return State(state.u, state.v, state.acc, state.time, aux)
+
     def pending_forces(self, state: State) -> np.ndarray:
         """(k-1,n,3) contact forces still to apply in the next steps (body frame, N)."""
         shape = (self.contact_steps - 1, self.mesh.n_nodes, 3)

@@ -47,7 +47,11 @@ from nnwarp.sim.threads import step_threads
 __all__ = ["AfterStep", "BlowUpGuard", "RunResult", "run_simulation"]
 
 ForcesFn = Callable[[int, State], np.ndarray]
-"""Forces of frame k: ``forces(k, state) -> (n,3)``, state the one before the step."""
+"""Forces of frame k: ``forces(k, state) -> (n,3)``, state the one before the step. Both
+integrators balance the forces at the step's end, so a load that changes in time is
+taken at ``state.time + dt`` (the step's end), not ``state.time``: a load one step late
+keeps implicit Euler first order but makes Newmark first order too (a sine load on the
+beam: 5.4e-3 against 2.0e-4 at 400 steps)."""
 
 AfterStep = Callable[[int, State, State, np.ndarray], State | None]
 """``after_step(k, before, new, forces)``, called after frame k's step passed the checks:
@@ -157,6 +161,9 @@ class BlowUpGuard:
     Attributes
     ----------
     budget : the energy bound's reference so far (initial energy plus external work).
+    dragged : the largest kinetic energy of the body moving at a prescribed motion's
+        speed so far (every velocity component at its fastest DOF's), added to the
+        budget's reference: a motion's work through its reactions is not counted.
     """
 
     def __init__(
@@ -193,6 +200,11 @@ class BlowUpGuard:
         self.displacement_limit = displacement_limit
         self.size = size
         self.budget = _kinetic_energy(sim, state) + _potential_energy(sim, state)
+        # a prescribed motion's work (through its reactions) is not in the budget: the
+        # body dragged at the motion's fastest speed so far stands for it (a twist with
+        # no load had a budget of 0 and was stopped at frame 0 as unstable)
+        self._motion = getattr(getattr(sim, "linear", sim), "prescribed", None)
+        self.dragged = 0.0
 
     def check(self, k: int, before: State, forces: np.ndarray, new: State) -> float:
         """Check frame k's new state; return its kinetic energy.
@@ -213,6 +225,12 @@ class BlowUpGuard:
         internal = getattr(self.sim, "internal_work", None)  # loads it applies itself
         if internal is not None:
             self.budget += abs(float(internal(before, new)))
+        if self._motion is not None and len(self._motion):
+            speed = float(np.abs(self._motion.rates(new.time)[0]).max())
+            if speed > 0.0:
+                v = np.full(np.shape(new.v), speed)
+                drag = State(new.u, v, new.acc, new.time, new.aux)
+                self.dragged = max(self.dragged, _kinetic_energy(self.sim, drag))
         fast = self._sums(before, forces, new)
         if fast is not None and fast[0]:  # finite: the limit and the work from the pass
             _, worst, node, work = fast
@@ -272,10 +290,14 @@ class BlowUpGuard:
                 f"kinetic energy is not finite ({ke}) at t = {new.time:.6g}", frame=k
             )
         tiny = np.finfo(np.float64).tiny
-        if self.energy_growth is not None and ke > self.energy_growth * max(self.budget, tiny):
+        budget = self.budget + self.dragged
+        if self.energy_growth is not None and ke > self.energy_growth * max(budget, tiny):
+            what = "initial energy + external work"
+            if self._motion is not None and len(self._motion):
+                what += " + the body moved at the prescribed motion's speed"
             raise SimulationError(
                 f"kinetic energy {ke:.6e} exceeds {self.energy_growth:g} x the energy budget"
-                f" {self.budget:.6e} (initial energy + external work) at t = {new.time:.6g};"
+                f" {budget:.6e} ({what}) at t = {new.time:.6g};"
                 " the simulation is unstable (time step too large?)",
                 frame=k,
             )
@@ -319,7 +341,8 @@ def run_simulation(
     ----------
     sim : the simulator.
     forces : (n,3) nodal forces applied at every frame, or a callable
-        ``forces(k, state)`` returning frame k's (n,3) forces.
+        ``forces(k, state)`` returning frame k's (n,3) forces, those at the step's end
+        ``state.time + dt`` (`ForcesFn`).
     frames : number of steps, >= 0.
     writer : if given, each frame's displacement is written through it (a VTU per frame
         and the PVD index).
