@@ -162,3 +162,29 @@ def test_extrapolation_writes_its_study(tmp_path, capsys):
     inside = [r for r in rows if r["in_coverage"]]
     assert inside and all(r["err_clamp"] < r["err_linear"] for r in inside)
     assert list(Path(tmp_path / "x").glob("*.png"))
+
+
+def test_simulates_end_of_run_files_are_checked_first_and_json_comes_before_exports(
+    tmp_path, capsys, monkeypatch
+):
+    """A folder named frame.glb was found after the whole run, and the --json file was
+    lost with it; a full disk in the export was a traceback after the frames, also
+    without --json. The GIF and export names are checked before the run, and --json is
+    written before the exports."""
+    out = tmp_path / "run"
+    (out / "frame.glb").mkdir(parents=True)
+    base = ["simulate", "--method", "linear", "--frames", "3", "--out", out]
+    code, _, err = nnwarp(capsys, *base, "--export", "gltf", "--json", tmp_path / "a.json")
+    assert code == 2 and "frame.glb: is a directory" in err
+    assert not (out / "frame.pvd").exists() and not (tmp_path / "a.json").exists()
+
+    import nnwarp.render.export as export
+
+    def full_disk(*args, **kwargs):
+        raise OSError(27, "File too large", str(out / "frame.glb"))
+
+    (out / "frame.glb").rmdir()
+    monkeypatch.setattr(export, "export_series", full_disk)
+    code, _, err = nnwarp(capsys, *base, "--export", "gltf", "--json", tmp_path / "b.json")
+    assert code == 2 and "could not write" in err and "Traceback" not in err
+    assert json.loads((tmp_path / "b.json").read_text())["frames"] == 3

@@ -266,3 +266,28 @@ def test_a_residual_at_the_materials_round_off_is_said_so_and_not_acted_on(tmp_p
     assert main(["simulate", "--mesh", "beam", "--young", "1e20", "--method", "linear",
                  "--frames", "2", "--out", str(tmp_path / "cli"), "--quiet"]) == 0  # fmt: skip
     assert "round-off of the material's internal forces" in capsys.readouterr().out
+
+
+def test_an_interrupt_in_a_frames_write_keeps_no_figure_of_that_frame(tmp_path, monkeypatch):
+    """Ctrl-C while frame 5's VTU was written kept its residual: 6 residuals for 5
+    frames, and residual_max_frame could name a frame that was not written."""
+    from nnwarp.sim.recording import FrameWriter
+
+    real = FrameWriter.write
+    calls = []
+
+    def write(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 6:
+            raise KeyboardInterrupt
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(FrameWriter, "write", write)
+    scene = Scene.from_dict({"method": {"name": "linear"}, "output": {"frames": 20}})
+    scene = scene.with_overrides(folder=str(tmp_path / "out"))
+    with pytest.raises(KeyboardInterrupt) as stop:
+        run_scene(scene)
+    done = stop.value.scene_result
+    summary = done.summary()
+    assert done.frames == 5 and len(summary["residuals"]) == 5
+    assert summary["residual_max_frame"] < 5

@@ -900,6 +900,17 @@ def _simulate(args: argparse.Namespace) -> int:
             f"--on-residual {given['on_residual']} acts on frames over a threshold: give"
             " --max-residual R (or [method] max_residual in the scene)"
         )
+    # the files written after the frames, checked before them: a folder named frame.glb
+    # was found after the whole run, and the --json file was lost with it
+    from nnwarp.files import check_output_file
+
+    ends = [(f"{scene.output.name}.gif", "the GIF")] if scene.output.gif else []
+    if args.export and "gltf" in args.export:
+        ends.append((f"{scene.output.name}.glb", "--export gltf"))
+    if args.export and "obj" in args.export and scene.colliders:
+        ends.append((f"{scene.output.name}_colliders.obj", "--export obj"))
+    for name, what in ends:
+        check_output_file(Path(scene.resolve(scene.output.folder)) / name, what)
     try:
         result = run_scene(scene, not args.quiet, device)
     except (KeyboardInterrupt, Terminated) as exc:  # the frames written so far: --json, ...
@@ -938,8 +949,8 @@ def _simulate(args: argparse.Namespace) -> int:
                 f"  substructured: {100 * share:.0f} % of that frame's squared residual lies"
                 " at the domains' interfaces, whose kinks full FEM does not have (docs/scenes.md)"
             )
+    _write_json(args.json, figures)  # first: the frames' figures are in no other file
     _simulate_outputs(result, args.export, scene.output.frames)
-    _write_json(args.json, figures)
     if result.stopped:
         print(f"nnwarp: stopped early: {result.stopped}", file=sys.stderr)
         net = scene.method.net
@@ -963,7 +974,12 @@ def _simulate_outputs(result, export: list[str] | None, frames: int) -> None:  #
     if export and result.frames:
         from nnwarp.render.export import export_series
 
-        written = export_series(result.pvd, export, result.colliders)
+        try:
+            written = export_series(result.pvd, export, result.colliders)
+        except OSError as exc:  # a full disk: one line, the frames and --json are written
+            from nnwarp.errors import NNWarpError
+
+            raise NNWarpError(f"--export: could not write {exc.filename or ''}: {exc}") from None
         objs = [p for p in written if p.suffix == ".obj" and not p.stem.endswith("_colliders")]
         if objs:
             stem = objs[0].parent / (result.pvd.stem + "_*.obj")

@@ -1600,12 +1600,7 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
                     " material's equilibrium (later frames are counted, not warned)",
                     stacklevel=4,
                 )
-        residuals.append(r.relative)
-        inverted.append(r.inverted)
         extra["residual"] = r.nodal
-        if interface is not None:
-            total = float(np.sum(r.nodal**2))
-            shares.append(float(np.sum(r.nodal[interface] ** 2)) / total if total > 0 else 0.0)
         if "u_linear" in new.aux:
             extra["linear_displacement"] = new.aux["u_linear"]
         elif isinstance(sim, MultiBodySimulator):  # the bodies' aux are "<i>/u_linear"
@@ -1613,6 +1608,13 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
             if linear is not None:
                 extra["linear_displacement"] = linear
         writer.write(new.time, new.u, **extra)
+        # the frame's figures once it is written: an interrupt in the write kept one
+        # figure more than the frames (a residual_max_frame of a frame that was not)
+        residuals.append(r.relative)
+        inverted.append(r.inverted)
+        if interface is not None:
+            total = float(np.sum(r.nodal**2))
+            shares.append(float(np.sum(r.nodal[interface] ** 2)) / total if total > 0 else 0.0)
         if out.gif and k % stride == stride - 1:
             kept.append(new.u)
         bar.update()

@@ -67,3 +67,29 @@ def test_another_displacement_field_is_drawn_at_its_own_pose(tmp_path):
     (tmp_path / "run" / "mixed.pvd").write_text(pvd)
     with pytest.raises(MeshFileError, match="rest positions .* differ from the first frame"):
         read_series(tmp_path / "run" / "mixed.pvd")
+
+
+def test_a_long_series_is_thinned_for_a_movie_ending_with_its_last_frame(tmp_path, monkeypatch):
+    """render held every frame of a series in memory (3,000 frames: 3.6 GB); a GIF or MP4
+    now draws at most MOVIE_FRAMES, every k-th and the last, at the real speed (fps from
+    the frames drawn)."""
+    import nnwarp.render.offscreen as offscreen
+    from nnwarp.render.series import MOVIE_FRAMES
+
+    mesh = box_beam(resolution=(4, 1, 1))
+    writer = FrameWriter(mesh, tmp_path / "run", name="beam")
+    n = 2 * MOVIE_FRAMES + 50
+    for k in range(n):
+        writer.write(0.02 * (k + 1), np.full((mesh.n_nodes, 3), 1e-3 * k))
+    _, frames, times = read_series(writer.pvd_path, every=3)
+    assert times[-1] == pytest.approx(0.02 * n) and len(frames) == int(np.ceil(n / 3))
+    assert np.diff(times) == pytest.approx(0.06)
+    drawn = {}
+
+    def render_gif(mesh, us, out, fps, title):
+        drawn.update(frames=len(us), fps=fps)
+        return out
+
+    monkeypatch.setattr(offscreen, "render_gif", render_gif)
+    render_series(writer.pvd_path, tmp_path / "a.gif")
+    assert drawn["frames"] <= MOVIE_FRAMES and drawn["fps"] == pytest.approx(50 / 3)

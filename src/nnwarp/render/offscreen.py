@@ -341,7 +341,9 @@ def render_gif(
 
         def write(tmp: str) -> None:
             if Path(path).suffix.lower() == ".mp4":
-                p.open_movie(tmp, framerate=max(1, int(round(fps))))
+                p.open_movie(
+                    tmp, framerate=float(fps)
+                )  # (rounded to >= 1 it ran 3.3 x fast at 0.3)
             else:
                 p.open_gif(tmp, fps=fps)
             for u, s in zip(us, ss, strict=True):

@@ -95,10 +95,17 @@ def read_frame(path: str | Path, field: str = "displacement") -> tuple[TetMesh, 
     return mesh, u
 
 
+MOVIE_FRAMES = 100
+"""Most frames `render_series` puts in a GIF or MP4 (every k-th of a longer series, and
+the last), as `simulate --gif` does: every frame is held in memory while it is drawn (a
+3,000-frame series took 3.6 GB and 6 minutes)."""
+
+
 def read_series(
-    path: str | Path, field: str = "displacement"
+    path: str | Path, field: str = "displacement", every: int = 1
 ) -> tuple[TetMesh, list[np.ndarray], list[float]]:
-    """All frames of a PVD index, or the one frame of a VTU.
+    """The frames of a PVD index (every ``every``-th, ending with the last), or the one
+    frame of a VTU.
 
     Returns
     -------
@@ -108,6 +115,8 @@ def read_series(
     """
     path = Path(path)
     entries = pvd_entries(path) if path.suffix.lower() == ".pvd" else [(0.0, path)]
+    if every > 1:
+        entries = entries[len(entries) - 1 :: -every][::-1]  # ends with the last frame
     mesh, frames, times = None, [], []
     for t, vtu in entries:
         m, u = read_frame(vtu, field)
@@ -128,6 +137,16 @@ def read_series(
     return mesh, frames, times
 
 
+def _last_frame(path: str | Path, field: str) -> tuple[TetMesh, list[np.ndarray], list[float]]:
+    """`read_series` of the last frame only (a PNG draws no other)."""
+    path = Path(path)
+    if path.suffix.lower() != ".pvd":
+        return read_series(path, field)
+    t, vtu = pvd_entries(path)[-1]
+    mesh, u = read_frame(vtu, field)
+    return mesh, [u], [t]
+
+
 def render_series(
     path: str | Path, out: str | Path, field: str = "displacement", fps: float | None = None
 ) -> Path:
@@ -136,9 +155,11 @@ def render_series(
     Parameters
     ----------
     path : a PVD index or a VTU file.
-    out : .png (last frame), .gif or .mp4 (all frames, one colour range and camera).
+    out : .png (last frame), .gif or .mp4 (the frames, at most `MOVIE_FRAMES` of them:
+        every k-th of a longer series; one colour range and camera).
     field : displacement point field of the frames.
-    fps : GIF frames per second; default from the frame times (at most 30).
+    fps : frames per second of the GIF or MP4; default from the times of the frames
+        drawn (at most 30), so a thinned series keeps its real speed.
     """
     from nnwarp.render.offscreen import render_gif, render_png
 
@@ -146,7 +167,12 @@ def render_series(
     kind = out.suffix.lower()
     if kind not in (".png", ".gif", ".mp4"):
         raise ParameterError(f"{out}: output must end in .png, .gif or .mp4")
-    mesh, frames, times = read_series(path, field)
+    every = 1
+    if kind != ".png" and Path(path).suffix.lower() == ".pvd":
+        every = max(1, int(np.ceil(len(pvd_entries(Path(path))) / MOVIE_FRAMES)))
+    mesh, frames, times = (
+        read_series(path, field, every) if kind != ".png" else _last_frame(path, field)
+    )
     name = Path(path).stem
     if kind == ".png":  # a lone VTU has no time (it was titled t = 0 s, whatever it was)
         timed = Path(path).suffix.lower() == ".pvd"
