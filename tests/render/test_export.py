@@ -36,11 +36,30 @@ def read_glb(path: Path) -> tuple[dict, bytes]:
 
 
 def accessor(doc: dict, blob: bytes, index: int) -> np.ndarray:
+    """An accessor's values, a sparse one's (glTF 2.0, 3.6.2.3) laid over its zeros."""
     acc = doc["accessors"][index]
-    view = doc["bufferViews"][acc["bufferView"]]
-    dtype = {5126: np.float32, 5125: np.uint32}[acc["componentType"]]
+    dtypes = {5126: np.float32, 5125: np.uint32}
+    dtype = dtypes[acc["componentType"]]
     width = {"SCALAR": 1, "VEC3": 3}[acc["type"]]
-    raw = np.frombuffer(blob, dtype, acc["count"] * width, view["byteOffset"])
+
+    def read(view_index: int, kind, count: int) -> np.ndarray:
+        return np.frombuffer(blob, kind, count, doc["bufferViews"][view_index]["byteOffset"])
+
+    if "bufferView" in acc:
+        raw = read(acc["bufferView"], dtype, acc["count"] * width).copy()
+    else:
+        raw = np.zeros(acc["count"] * width, dtype)
+    sparse = acc.get("sparse")
+    if sparse is not None:
+        where = read(
+            sparse["indices"]["bufferView"],
+            dtypes[sparse["indices"]["componentType"]],
+            sparse["count"],
+        )
+        assert np.all(np.diff(where.astype(np.int64)) > 0)  # strictly increasing
+        raw.reshape(acc["count"], width)[where] = read(
+            sparse["values"]["bufferView"], dtype, sparse["count"] * width
+        ).reshape(-1, width)
     return raw.reshape(acc["count"], width) if width > 1 else raw
 
 
@@ -72,6 +91,9 @@ def test_gltf_holds_one_morph_target_and_keyframe_per_frame(beam_frames, tmp_pat
     assert np.allclose(accessor(doc, blob, sampler["input"]), times)
     weights = accessor(doc, blob, sampler["output"]).reshape(4, 4)
     assert np.array_equal(weights, np.eye(4))  # frame k shows exactly target k at t_k
+    # stored sparse: k values, not k^2 (36 MB of a 52 MB file at 3,000 frames)
+    stored = doc["accessors"][sampler["output"]]
+    assert "bufferView" not in stored and stored["sparse"]["count"] == 4
     assert doc["accessors"][sampler["input"]]["max"] == [pytest.approx(0.03)]
 
 

@@ -10,8 +10,9 @@ and its VTU frames: `nnwarp.render.series.read_series`) and writes, beside it,
   (float32 positions, uint32 triangles) with one morph target per frame (that frame's
   displacement of the surface vertices) and an animation of the morph weights: at frame
   time t_k the weights are the unit vector e_k, linearly interpolated in between, so a
-  player shows frame k at t_k and blends two neighbouring frames in between. Blender
-  imports it as shape keys with their animation.
+  player shows frame k at t_k and blends two neighbouring frames in between; the k x k
+  weights are a sparse accessor (their k ones), so the file grows linearly in the frames.
+  Blender imports it as shape keys with their animation.
 
 Only the surface is exported (the interior nodes do not show). Static colliders
 (`nnwarp.contact.colliders`), when given, are written once beside it: in
@@ -205,7 +206,8 @@ def write_gltf_animation(
                 f" finite {mesh.X.shape}"
             )
         targets.append(u[used].astype(np.float32))
-    weights = np.eye(k, dtype=np.float32)  # at t_j: only target j
+    first = np.zeros(k)
+    first[0] = 1.0  # at t_j only target j: the weights are the identity, stored sparse
     for name, V, F in statics:  # (a NaN reached the JSON, a triangle a vertex not there)
         V, F = np.asarray(V, dtype=np.float64), np.asarray(F)
         if V.ndim != 2 or V.shape[1] != 3 or not np.isfinite(V).all():
@@ -219,16 +221,20 @@ def write_gltf_animation(
     views: list[dict] = []
     accessors: list[dict] = []
 
-    def add(array: np.ndarray, kind: str, component: int, target: int | None, bounds: bool) -> int:
-        """Append ``array`` to the buffer as a view and an accessor; return its index."""
+    def add_view(array: np.ndarray, target: int | None = None) -> int:
+        """Append ``array`` to the buffer as a view; return its index."""
         data = np.ascontiguousarray(array).tobytes()
         view = {"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)}
         if target is not None:
             view["target"] = target
         blob.extend(_pad(data, b"\0"))
         views.append(view)
+        return len(views) - 1
+
+    def add(array: np.ndarray, kind: str, component: int, target: int | None, bounds: bool) -> int:
+        """Append ``array`` to the buffer as a view and an accessor; return its index."""
         acc = {
-            "bufferView": len(views) - 1,
+            "bufferView": add_view(array, target),
             "componentType": component,
             "count": int(array.shape[0]),
             "type": kind,
@@ -244,7 +250,22 @@ def write_gltf_animation(
     indices = add(faces.astype(np.uint32).ravel(), "SCALAR", _UINT, _ELEMENT_ARRAY_BUFFER, False)
     morphs = [{"POSITION": add(d, "VEC3", _FLOAT, _ARRAY_BUFFER, True)} for d in targets]
     t_in = add(t.astype(np.float32), "SCALAR", _FLOAT, None, True)
-    w_out = add(weights.ravel(), "SCALAR", _FLOAT, None, False)
+    # The k x k identity as a sparse accessor (zeros but its diagonal): dense, it made the
+    # file grow with the square of the frames (36 MB of a 52 MB file at 3,000 frames).
+    diagonal = np.arange(k, dtype=np.uint32) * np.uint32(k + 1)
+    accessors.append(
+        {
+            "componentType": _FLOAT,
+            "count": k * k,
+            "type": "SCALAR",
+            "sparse": {
+                "count": k,
+                "indices": {"bufferView": add_view(diagonal), "componentType": _UINT},
+                "values": {"bufferView": add_view(np.ones(k, dtype=np.float32))},
+            },
+        }
+    )
+    w_out = len(accessors) - 1
     static_meshes = []
     for name, V, F in statics:
         pos = add(np.asarray(V, dtype=np.float32), "VEC3", _FLOAT, _ARRAY_BUFFER, True)
@@ -266,7 +287,7 @@ def write_gltf_animation(
                 "primitives": [
                     {"attributes": {"POSITION": position}, "indices": indices, "targets": morphs}
                 ],
-                "weights": weights[0].astype(float).tolist(),
+                "weights": first.tolist(),
                 "extras": {"targetNames": [f"frame_{j:05d}" for j in range(k)]},
             },
             *static_meshes,
