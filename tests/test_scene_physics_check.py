@@ -291,3 +291,23 @@ def test_an_interrupt_in_a_frames_write_keeps_no_figure_of_that_frame(tmp_path, 
     summary = done.summary()
     assert done.frames == 5 and len(summary["residuals"]) == 5
     assert summary["residual_max_frame"] < 5
+
+
+def test_a_gif_ends_with_the_last_frame(tmp_path, monkeypatch):
+    """A GIF keeps every stride-th frame; with a frame count that is not a multiple of
+    the stride, the last frame was left out of it."""
+    import nnwarp.render.offscreen as offscreen
+
+    drawn = {}
+
+    def render_gif(mesh, us, out, **kwargs):
+        drawn["last"] = us[-1]
+        drawn["count"] = len(us)
+        return out
+
+    monkeypatch.setattr(offscreen, "render_gif", render_gif)
+    scene = Scene.from_dict({"method": {"name": "linear"}, "output": {"frames": 101, "gif": True}})
+    result = run_scene(scene.with_overrides(folder=str(tmp_path / "out")))
+    last = meshio.read(sorted((tmp_path / "out").glob("*.vtu"))[-1]).point_data["displacement"]
+    assert drawn["count"] == 51 and result.frames == 101
+    np.testing.assert_allclose(drawn["last"], last, rtol=1e-6, atol=1e-12)

@@ -1615,7 +1615,7 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         if interface is not None:
             total = float(np.sum(r.nodal**2))
             shares.append(float(np.sum(r.nodal[interface] ** 2)) / total if total > 0 else 0.0)
-        if out.gif and k % stride == stride - 1:
+        if out.gif and (k % stride == stride - 1 or k == out.frames - 1):  # and the last
             kept.append(new.u)
         bar.update()
         return new
