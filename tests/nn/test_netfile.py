@@ -240,3 +240,23 @@ def test_inconsistent_files_are_refused(
     path = write_variant(tmp_path, "bad.npz", _mutated(saved, **changes))
     with pytest.raises(NetFileError, match=r"bad\.npz: .*" + pattern):
         load_net(path)
+
+
+def test_the_poisson_column_of_the_coverage_is_the_declared_range():
+    """The shipped net was trained on Poisson ratios drawn from [0.2, 0.45], but its
+    stored maximum was the largest draw, 0.44873: a body at 0.45 had every node outside
+    the coverage, and under "fallback" was warped by modal warping instead of the net."""
+    from nnwarp.nn.features import FEATURE_NAMES
+    from nnwarp.nn.netfile import coverage
+    from nnwarp.nn.nets import load_shipped_net
+
+    net = load_shipped_net("neo-hookean")
+    meta = dict(net.metadata)
+    k = FEATURE_NAMES.index("poisson")
+    assert meta["feature_max"][k] < 0.45 <= meta["poisson_range"][1]
+    lo, hi = coverage(meta, net.n_inputs)
+    assert (lo[k], hi[k]) == (min(meta["feature_min"][k], 0.2), 0.45)
+    others = [j for j in range(len(FEATURE_NAMES)) if j != k]
+    assert np.array_equal(hi[others], np.asarray(meta["feature_max"])[others])
+    del meta["poisson_range"]
+    assert coverage(meta, net.n_inputs)[1][k] == net.metadata["feature_max"][k]

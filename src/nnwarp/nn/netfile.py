@@ -41,6 +41,7 @@ import numpy as np
 from nnwarp.errors import NetFileError, ParameterError
 from nnwarp.fem.materials import canonical_material
 from nnwarp.files import atomic_path
+from nnwarp.nn.features import FEATURE_NAMES
 from nnwarp.nn.mlp import MLP
 
 __all__ = ["FORMAT_VERSION", "METADATA_KEYS", "load_net", "read_arrays", "save_net"]
@@ -419,7 +420,22 @@ def coverage(metadata: dict[str, Any], n_inputs: int) -> tuple[np.ndarray, np.nd
         return _bad_coverage(f"they have shapes {lo.shape} and {hi.shape}, not ({n_inputs},)")
     if not (np.isfinite(lo).all() and np.isfinite(hi).all()) or np.any(lo > hi):
         return _bad_coverage("they are not finite with feature_min <= feature_max")
+    declared = metadata.get("poisson_range")
+    if n_inputs == len(FEATURE_NAMES) and _pair(declared):
+        # Poisson's ratio was drawn from this range: its column is the range, not the
+        # fields' draws (0.45, the shipped nets' top, read as outside 0.44873 at every node)
+        k = FEATURE_NAMES.index("poisson")
+        lo[k], hi[k] = min(lo[k], float(declared[0])), max(hi[k], float(declared[1]))
     return lo, hi
+
+
+def _pair(value: object) -> bool:
+    """Whether ``value`` is two finite numbers in increasing order (a declared range)."""
+    try:
+        pair = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return False
+    return pair.shape == (2,) and bool(np.isfinite(pair).all()) and pair[0] <= pair[1]
 
 
 def _bad_coverage(why: str) -> None:
