@@ -178,7 +178,8 @@ def test_lame_fields_beyond_max_young_are_refused(cls) -> None:
         cls(1e300, 1e300)
     with pytest.raises(ParameterError, match=r"Young's modulus .* must be at most 1e\+30 Pa"):
         cls(1e30, 1e30)  # E = 2.5e30
-    for nu in (-0.999999, 0.0, 0.3, 0.4999999):  # the largest E taken, at any nu
+    # the largest E taken, at any nu (Neo-Hookean's inversion extension needs nu > -0.217)
+    for nu in (-0.999999 if cls is not NeoHookean else -0.2, 0.0, 0.3, 0.4999999):
         cls.from_young_poisson(MAX_YOUNG, nu)
 
 
@@ -533,3 +534,20 @@ def test_neo_hookean_pushes_inverted_element_back() -> None:
     for s in (0.0, -0.2, -1.0):
         F = np.diag([1.0, 1.0, s])[None]
         assert mat.pk1(F)[0, 2, 2] < 0.0  # dpsi/dF_33 < 0: increasing F_33 lowers psi
+
+
+def test_neo_hookean_whose_inversion_extension_bends_down_is_refused() -> None:
+    """At nu = -0.3 (lam < -mu / (1 - log j_min)) the volume term's continuation below
+    j_min was concave: energy -1152 mu at J = -10, a stress pulling an element further
+    into inversion, and a squashed box's Newton solve failed. Such a material is refused
+    naming the ratio; nu = -0.2 stays, with a convex continuation."""
+    from nnwarp.fem.materials import material_by_name
+
+    with pytest.raises(ParameterError, match=r"Poisson's ratio -0\.3 .* above -0\.217"):
+        material_by_name("neo-hookean", 1e4, -0.3)
+    m = material_by_name("neo-hookean", 1e4, -0.2)
+    J = np.linspace(-10.0, 0.09, 50)
+    _, _, d2h = m._volume_terms(J)
+    assert np.all(d2h > 0)
+    F = np.diag([1.0, 1.0, -10.0])[None]  # inverted: the energy stays above its rest value
+    assert m.energy(F)[0] > 0

@@ -539,3 +539,25 @@ def test_a_uniform_velocity_does_not_change_how_full_fem_deforms(integrator):
     scale = np.abs(tight).max()
     for speed in (0.0, 200.0):
         assert np.abs(shapes(speed) - tight).max() < 1e-6 * scale, speed
+
+
+def test_a_static_solve_driven_by_a_prescribed_motion_alone_converges():
+    """With no load the force scale was 1e-300, so the tolerance was the round-off
+    floor taken at rest, which a stressed pose's round-off exceeds: a converged 3x
+    stretch of a StVK beam (residual 1e-15 of its reactions) raised ConvergenceError.
+    The motion's own forces at the start now set the scale."""
+    from nnwarp.fem.assembly import ElasticBody
+    from nnwarp.fem.materials import material_by_name
+    from nnwarp.mesh.generate import box_beam
+    from nnwarp.sim.full import solve_static
+
+    mesh = box_beam((2, 1, 1), (4, 2, 2))
+    X = mesh.X
+    left, right = np.flatnonzero(X[:, 0] < -0.999), np.flatnonzero(X[:, 0] > 0.999)
+    body = ElasticBody(mesh, material_by_name("stvk", 1e4, 0.3), np.r_[left, right])
+    lift = np.zeros_like(X)
+    lift[right, 0] = 4.0
+    u, result = solve_static(body, np.zeros_like(X), lift=lift)
+    f = body.internal_forces(u)
+    free = np.linalg.norm(body.assembler.restrict(f))
+    assert free <= 1e-6 * np.linalg.norm(f[right]) and np.allclose(u[right, 0], 4.0)

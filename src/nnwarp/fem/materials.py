@@ -55,9 +55,10 @@ about J_min::
     h(J) = h(Jm) + h'(Jm) (J - Jm) + h''(Jm)/2 (J - Jm)^2,   J < Jm,
 
 which matches h, h' and h'' at Jm: the energy is C2, P and dP/dF are continuous, and all
-three are finite (polynomial) for J <= 0. Since h''(Jm) = (mu + lam - lam log Jm)/Jm^2 > 0
-for Jm < 1, the extension is a convex parabola that keeps pushing an inverted element back
-towards positive volume. This is the energy-extrapolation idea of Irving, Teran, Fedkiw
+three are finite (polynomial) for J <= 0. Where h''(Jm) = (mu + lam - lam log Jm)/Jm^2 > 0
+(every lam >= 0, and a negative one down to -mu / (1 - log Jm): Poisson's ratio above
+-0.217 at Jm = 0.1; below it the material is refused), the extension is a convex parabola
+that keeps pushing an inverted element back towards positive volume. This is the energy-extrapolation idea of Irving, Teran, Fedkiw
 (SCA 2004) and of Stomakhin, Howes, Schroeder, Teran, "Energetically consistent invertible
 elasticity", SCA 2012, applied to the volume term only (the isochoric term mu/2 (I1 - 3)
 is a polynomial and needs no care).
@@ -538,6 +539,19 @@ class NeoHookean(_LameMaterial):
         if not 0.0 < j_min < 1.0:
             raise ParameterError(f"j_min must lie in (0, 1), got {j_min}")
         object.__setattr__(self, "j_min", j_min)
+        # The extension below j_min is convex only where h''(j_min) > 0: a negative lam
+        # (nu < 0) below -mu / (1 - log j_min) made the energy unbounded below under
+        # compression (nu = -0.3: -1152 mu at J = -10, a stress pulling into inversion).
+        if self.mu + self.lam * (1.0 - math.log(j_min)) <= 0.0:
+            limit = -self.mu / (1.0 - math.log(j_min))  # the smallest lam, as a ratio:
+            nu_min = limit / (2.0 * (limit + self.mu))
+            nu = self.lam / (2.0 * (self.lam + self.mu))
+            raise ParameterError(
+                f"Neo-Hookean at Poisson's ratio {nu:.3g} (lam = {self.lam:.4g}, mu ="
+                f" {self.mu:.4g}) has no energy bounded below under compression: its"
+                f" volume term's continuation below j_min = {j_min:g} bends down; use a"
+                f" Poisson's ratio above {nu_min:.3g} (or a larger j_min)"
+            )
 
     def _volume_terms(self, J: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """h(J), h'(J), h''(J), each (m,), with the Taylor continuation below j_min."""

@@ -187,6 +187,11 @@ def solve_static(
         )
         result = None
         scale = max(np.linalg.norm(f) * target, 1e-300)
+        if lift is not None:
+            # a prescribed motion's own forces at the step's start: with no load the scale
+            # was 1e-300, and a converged 3x stretch of a StVK beam (residual 1e-15 of its
+            # reactions) stalled above the round-off floor taken at rest
+            scale = max(scale, float(np.linalg.norm(objective.gradient(x))))
         report = None
         if progress is not None:
             progress(f"load step to {target:.4f} of the load")
