@@ -58,8 +58,8 @@ which matches h, h' and h'' at Jm: the energy is C2, P and dP/dF are continuous,
 three are finite (polynomial) for J <= 0. Where h''(Jm) = (mu + lam - lam log Jm)/Jm^2 > 0
 (every lam >= 0, and a negative one down to -mu / (1 - log Jm): Poisson's ratio above
 -0.217 at Jm = 0.1; below it the material is refused), the extension is a convex parabola
-that keeps pushing an inverted element back towards positive volume. This is the energy-extrapolation idea of Irving, Teran, Fedkiw
-(SCA 2004) and of Stomakhin, Howes, Schroeder, Teran, "Energetically consistent invertible
+that keeps pushing an inverted element back towards positive volume. This is the
+energy-extrapolation idea of Irving, Teran, Fedkiw (SCA 2004) and of Stomakhin, Howes, Schroeder, Teran, "Energetically consistent invertible
 elasticity", SCA 2012, applied to the volume term only (the isochoric term mu/2 (I1 - 3)
 is a polynomial and needs no care).
 
