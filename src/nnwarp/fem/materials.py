@@ -59,9 +59,10 @@ three are finite (polynomial) for J <= 0. Where h''(Jm) = (mu + lam - lam log Jm
 (every lam >= 0, and a negative one down to -mu / (1 - log Jm): Poisson's ratio above
 -0.217 at Jm = 0.1; below it the material is refused), the extension is a convex parabola
 that keeps pushing an inverted element back towards positive volume. This is the
-energy-extrapolation idea of Irving, Teran, Fedkiw (SCA 2004) and of Stomakhin, Howes, Schroeder, Teran, "Energetically consistent invertible
-elasticity", SCA 2012, applied to the volume term only (the isochoric term mu/2 (I1 - 3)
-is a polynomial and needs no care).
+energy-extrapolation idea of Irving, Teran, Fedkiw (SCA 2004) and of Stomakhin, Howes,
+Schroeder, Teran, "Energetically consistent invertible elasticity", SCA 2012, applied to
+the volume term only (the isochoric term mu/2 (I1 - 3) is a polynomial and needs no
+care).
 
 Default J_min = 0.1. It changes nothing for J >= 0.1, i.e. for any element keeping more
 than a tenth of its rest volume. The bending and twisting deformations NNWarp simulates
