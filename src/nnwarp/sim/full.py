@@ -187,11 +187,16 @@ def solve_static(
         )
         result = None
         scale = max(np.linalg.norm(f) * target, 1e-300)
+        steps = attempts
         if lift is not None:
-            # a prescribed motion's own forces at the step's start: with no load the scale
-            # was 1e-300, and a converged 3x stretch of a StVK beam (residual 1e-15 of its
-            # reactions) stalled above the round-off floor taken at rest
-            scale = max(scale, float(np.linalg.norm(objective.gradient(x))))
+            # The round-off floor is taken at rest, and a prescribed motion's stress raises
+            # the forces' round-off: with no load (a scale of 1e-300) a converged 3x stretch
+            # of a StVK beam (residual 1e-15 of its reactions) stalled above that floor.
+            # The floor grows with the largest stress of the step's lifted start.
+            P = body.material.pk1(body.deformation_gradients(objective.displacement(x)))
+            stress = float(np.abs(P).max()) / (body.material.mu + body.material.lam)
+            if stress > 1.0:
+                steps = [replace(o, atol=max(o.atol, o.atol * stress)) for o in attempts]
         report = None
         if progress is not None:
             progress(f"load step to {target:.4f} of the load")
@@ -201,7 +206,7 @@ def solve_static(
                     f"  Newton {k}: residual {residual / scale:.3e} (relative), step {alpha:.3g}"
                 )
 
-        for opts in attempts:
+        for opts in steps:
             try:
                 result = newton_minimize(
                     objective, x, force_scale=scale, options=opts, factor=factor, callback=report
