@@ -29,9 +29,9 @@ contact points move by ``dt (dv + dw x r_j)``, to first order onto the surfaces.
 
 An impact (a point found inside that met its surface within the step fast enough to
 leave it faster than rest_speed: ``-e v_j > rest_speed``) with a restitution e > 0 is
-the rebound of a point that met its surface within the step
-(`_impact`: at the fraction s of the step, at normal speed v_j, under the step's normal
-acceleration a_j, from its start state) and left it at ``-e v_j`` for the time
+the rebound of a point that met its surface (`_impact`: at the fraction s of the step,
+at normal speed v_j, under the step's normal acceleration a_j, from its start state)
+and left it at ``-e v_j`` for the time
 ``t_j = (1 - s) dt`` left: the pose is projected with the bound that ends the point
 ``-e v_j t_j + a_j t_j^2 / 2`` outside (at least on the surface), and the velocity, in a
 second projection from the unconstrained one, with the bound that leaves it at
@@ -224,25 +224,24 @@ def rigid_contact(
     I_inv = body.inertia_world_inv(state)
     S = _inverse_sqrt(body.inertia_world(state))  # I_w^(-1/2)
     H = np.hstack([n / np.sqrt(m), rn @ S])  # G M^(-1/2), G_j = [n_j, r_j x n_j]
-    project = lambda b: _project(m, I_inv, S, H, v, w, r, n, mu, b)  # noqa: E731
+    b_velocity = b  # the velocity's bounds: the pose's, but at a rebound
     if restitution > 0.0 and impact.any():
         speed, left, accel = _impact(start, points, rows, n, d, vn, dt)
         # it met the surface fast enough to leave it faster than rest_speed (a slower
         # rebound is none: the pose and velocity projected apart for it moved a node of
         # the rocking bunny by 2.95 times its speed times dt)
         impact &= restitution * speed < -rest_speed
-    if restitution > 0.0 and impact.any():
-        # the pose and the velocity of a rebound that turned at the surface in the step
-        out = -restitution * speed[impact]  # its normal velocity leaving the surface
-        rise = left[impact] * out + 0.5 * accel[impact] * left[impact] ** 2
-        b_pose = b.copy()
-        b_pose[impact] = np.maximum(b[impact], (rise - d[impact]) / dt)
-        du, carry, force = project(b_pose)
-        dv, dw = du[:3], du[3:]
-        b[impact] = np.maximum(out + accel[impact] * left[impact], 0.0) - vn[impact]
-    du, carry, force = project(b)
-    if not (restitution > 0.0 and impact.any()):
-        dv, dw = du[:3], du[3:]
+        if impact.any():  # the pose and the velocity of a rebound that turned in the step
+            out = -restitution * speed[impact]  # its normal velocity leaving the surface
+            rise = left[impact] * out + 0.5 * accel[impact] * left[impact] ** 2
+            b_velocity = b.copy()
+            b_velocity[impact] = np.maximum(out + accel[impact] * left[impact], 0.0)
+            b_velocity[impact] -= vn[impact]
+            b[impact] = np.maximum(b[impact], (rise - d[impact]) / dt)
+    du, carry, force = _project(m, I_inv, S, H, v, w, r, n, mu, b)
+    dv, dw = du[:3], du[3:]  # the pose's change
+    if b_velocity is not b:
+        du, carry, force = _project(m, I_inv, S, H, v, w, r, n, mu, b_velocity)
     after = replace(
         state,
         position=state.position + dt * dv,

@@ -78,9 +78,10 @@ def train_dataset(
     folders = [folder] if isinstance(folder, str | os.PathLike) else list(folder)
     if not folders:
         raise ParameterError("train: no dataset folder given")
-    _refuse_writing_into(folders, [(out, "--out"), (checkpoint, "--out's training checkpoint")])
+    outputs = [(out, "--out"), (checkpoint, "--out's training checkpoint")]
     if plot:
-        _refuse_writing_into(folders, [(beside_net(out, ".png"), "--out's loss-curve PNG")])
+        outputs.append((beside_net(out, ".png"), "--out's loss-curve PNG"))
+    _refuse_writing_into(folders, outputs)
     datasets = [Dataset(f) for f in folders]
     material = datasets[0].material
     for f, d in zip(folders, datasets, strict=True):

@@ -48,6 +48,7 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -124,20 +125,26 @@ class Model:
     which its cases are not held out (`family_bodies`)."""
 
 
+@cache
+def _family_members() -> tuple[tuple[TetMesh, np.ndarray], ...]:
+    """The family net's training bodies (`FAMILY`): (mesh, sorted anchors) each, built once."""
+    members = []
+    for make, predicate in FAMILY.values():
+        mesh = make()
+        members.append((mesh, np.sort(anchors_where(mesh, predicate))))
+    return tuple(members)
+
+
 def family_bodies(model: Model) -> Model:
     """``model`` marked ``trained_on = ("family",)`` where its mesh and anchors are those
     of a member of the family net's training set (`FAMILY`: the same nodes, tets and
     anchors), else unchanged."""
-    for make, predicate in FAMILY.values():
-        member = make()
-        if member.n_nodes != model.mesh.n_nodes or member.n_tets != model.mesh.n_tets:
+    mesh = model.mesh
+    for member, anchors in _family_members():
+        if member.n_nodes != mesh.n_nodes or member.n_tets != mesh.n_tets:
             continue
-        same = np.array_equal(member.X, model.mesh.X) and np.array_equal(
-            member.tets, model.mesh.tets
-        )
-        if same and np.array_equal(
-            np.sort(anchors_where(member, predicate)), np.sort(model.anchors)
-        ):
+        same = np.array_equal(member.X, mesh.X) and np.array_equal(member.tets, mesh.tets)
+        if same and np.array_equal(anchors, np.sort(model.anchors)):
             return replace(model, trained_on=("family",))
     return model
 

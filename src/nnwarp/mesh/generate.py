@@ -173,9 +173,10 @@ def box_union(
     for lo, hi in lo_hi:
         s = tuple(slice(int(a), int(b)) for a, b in zip(lo - low, hi - low, strict=True))
         occ[s] = True
-    if int(occ.sum()) > MAX_CELLS:
+    occupied = int(occ.sum())
+    if occupied > MAX_CELLS:
         raise ParameterError(
-            f"{name}: {int(occ.sum()):,} grid cells ({6 * int(occ.sum()):,} tets); at most"
+            f"{name}: {occupied:,} grid cells ({6 * occupied:,} tets); at most"
             f" {MAX_CELLS:,} cells are generated (a bigger mesh would not fit in memory)"
         )
     h = np.asarray(spacing, dtype=np.float64)
@@ -307,13 +308,14 @@ def _shape_boxes(
     if not arm > 0:
         raise ParameterError(f"arm_length must be positive, got {arm_length}")
     na = _cells(arm, h[1], "arm_length")
-    if int(round(s[1] / h[0])) < 1:  # the bar is one stem width (size[1]) thick in x
+    t = int(round(s[1] / h[0]))  # the bar is one stem width (size[1]) thick in x
+    if t < 1:
         raise ParameterError(
             f"a {kind} shape's bar is one stem width ({s[1]:g}) thick along x, less than one"
             f" grid cell ({h[0]:g}): use resolution[0] >= {int(np.floor(0.5 * s[0] / s[1])) + 1}"
             f" (it is {nx})"
         )
-    t = min(_cells(s[1], h[0], "bar thickness"), nx)
+    t = min(t, nx)
     x0 = nx - t if kind != "cross" else (nx - t) // 2
     left = 0 if kind == "L" else -na
     bar: _Box = ((x0, left, 0), (x0 + t, ny + na, nz))

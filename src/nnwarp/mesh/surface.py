@@ -215,12 +215,16 @@ def check_closed_manifold(V: np.ndarray, F: np.ndarray, name: str = "surface") -
         )
 
 
-def outward_faces(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+def outward_faces(
+    V: np.ndarray, F: np.ndarray, holes: list[np.ndarray] | None = None
+) -> np.ndarray:
     """The triangles wound consistently, each closed body's facing outward.
 
     Parameters
     ----------
     V : (p,3) positions; F : (q,3) triangles, in any winding (meshers do not mind it).
+    holes : `cavities` of (V, F) where the caller has them (they do not depend on the
+        winding); default found here.
 
     Returns
     -------
@@ -235,7 +239,7 @@ def outward_faces(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     body = trimesh.Trimesh(V, np.asarray(F), process=False)
     trimesh.repair.fix_normals(body, multibody=True)
     faces = np.array(body.faces, dtype=np.int64)
-    for rows in cavities(V, faces):  # a shell inside the solid bounds a hole: facing in
+    for rows in cavities(V, faces) if holes is None else holes:  # a hole's shell faces in
         faces[rows] = faces[rows][:, ::-1]
     return faces
 

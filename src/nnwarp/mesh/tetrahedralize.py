@@ -296,7 +296,8 @@ def _solid_only(
     if not holes:
         return elems
     nodes = np.asarray(nodes, dtype=np.float64)
-    inside = winding_numbers(V, outward_faces(V, F), nodes[elems[:, :4]].mean(axis=1)) > 0.5
+    faces = outward_faces(V, F, holes)
+    inside = winding_numbers(V, faces, nodes[elems[:, :4]].mean(axis=1)) > 0.5
     say(f"dropped {int((~inside).sum())} tets in the {len(holes)} hole(s) the surface bounds")
     return elems[inside]
 

@@ -341,9 +341,8 @@ def render_gif(
 
         def write(tmp: str) -> None:
             if Path(path).suffix.lower() == ".mp4":
-                p.open_movie(
-                    tmp, framerate=float(fps)
-                )  # (rounded to >= 1 it ran 3.3 x fast at 0.3)
+                # (a rate rounded to an integer >= 1 ran 3.3 x fast at 0.3 fps)
+                p.open_movie(tmp, framerate=float(fps))
             else:
                 p.open_gif(tmp, fps=fps)
             for u, s in zip(us, ss, strict=True):

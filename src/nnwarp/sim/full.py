@@ -196,7 +196,7 @@ def solve_static(
             P = body.material.pk1(body.deformation_gradients(objective.displacement(x)))
             stress = float(np.abs(P).max()) / (body.material.mu + body.material.lam)
             if stress > 1.0:
-                steps = [replace(o, atol=max(o.atol, o.atol * stress)) for o in attempts]
+                steps = [replace(o, atol=o.atol * stress) for o in attempts]
         report = None
         if progress is not None:
             progress(f"load step to {target:.4f} of the load")

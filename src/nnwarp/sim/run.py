@@ -203,8 +203,13 @@ class BlowUpGuard:
         # a prescribed motion's work (through its reactions) is not in the budget: the
         # body dragged at the motion's fastest speed so far stands for it (a twist with
         # no load had a budget of 0 and was stopped at frame 0 as unstable)
-        self._motion = getattr(getattr(sim, "linear", sim), "prescribed", None)
+        motion = getattr(getattr(sim, "linear", sim), "prescribed", None)
+        self._motion = motion if motion is not None and len(motion) else None
         self.dragged = 0.0
+        self._drag_per_speed2 = 0.0  # the kinetic energy at a unit speed in every component
+        if self._motion is not None:
+            unit = State(state.u, np.ones(np.shape(state.v)), state.acc, state.time, state.aux)
+            self._drag_per_speed2 = _kinetic_energy(sim, unit)
 
     def check(self, k: int, before: State, forces: np.ndarray, new: State) -> float:
         """Check frame k's new state; return its kinetic energy.
@@ -225,12 +230,9 @@ class BlowUpGuard:
         internal = getattr(self.sim, "internal_work", None)  # loads it applies itself
         if internal is not None:
             self.budget += abs(float(internal(before, new)))
-        if self._motion is not None and len(self._motion):
+        if self._motion is not None:
             speed = float(np.abs(self._motion.rates(new.time)[0]).max())
-            if speed > 0.0:
-                v = np.full(np.shape(new.v), speed)
-                drag = State(new.u, v, new.acc, new.time, new.aux)
-                self.dragged = max(self.dragged, _kinetic_energy(self.sim, drag))
+            self.dragged = max(self.dragged, speed**2 * self._drag_per_speed2)
         fast = self._sums(before, forces, new)
         if fast is not None and fast[0]:  # finite: the limit and the work from the pass
             _, worst, node, work = fast
@@ -293,7 +295,7 @@ class BlowUpGuard:
         budget = self.budget + self.dragged
         if self.energy_growth is not None and ke > self.energy_growth * max(budget, tiny):
             what = "initial energy + external work"
-            if self._motion is not None and len(self._motion):
+            if self._motion is not None:
                 what += " + the body moved at the prescribed motion's speed"
             raise SimulationError(
                 f"kinetic energy {ke:.6e} exceeds {self.energy_growth:g} x the energy budget"
