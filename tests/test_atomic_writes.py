@@ -218,3 +218,15 @@ def test_a_new_frame_series_removes_a_killed_runs_half_frames(tmp_path, mesh):
     other = _killed_mid_write(tmp_path / "other_00000.vtu")  # another series: kept
     FrameWriter(mesh, tmp_path, name="frame")
     assert not half.exists() and not pvd.exists() and other.exists()
+
+
+def test_a_new_frame_series_removes_frames_past_99999(tmp_path, mesh):
+    """``{index:05d}`` writes frame 100,000 with six digits: a rerun removes those too
+    (a five-digit pattern left them beside the new series), and no other stem's."""
+    old = [tmp_path / f"frame_{k}.vtu" for k in ("00007", "100000", "1234567")]
+    kept = [tmp_path / "frame_1234.vtu", tmp_path / "frames_100000.vtu"]
+    for path in old + kept:
+        path.write_text("old")
+    FrameWriter(mesh, tmp_path, name="frame")
+    assert [p.exists() for p in old] == [False] * 3
+    assert all(p.exists() for p in kept)

@@ -271,3 +271,19 @@ def test_fused_flag():
     body = ElasticBody(mesh, MATERIAL, fused=False)
     assert not body.with_material(NeoHookean(2.0, 3.0)).fused
     assert not ElasticBody(mesh, MATERIAL, fused=True).with_material(LinearElastic(1, 1)).fused
+
+
+def test_switching_the_fused_path_on_a_built_body_is_checked():
+    """The flag is documented as switchable on a built body: turning it on for a material
+    without kernels is a named error (it used to be an AttributeError on the first call),
+    and turning it off and on again gives the same forces."""
+    mesh = box_beam(size=(1.0, 1.0, 1.0), resolution=(1, 1, 1))
+    linear = ElasticBody(mesh, LinearElastic(1.0, 1.0))
+    with pytest.raises(ParameterError, match="NeoHookean only, not LinearElastic"):
+        linear.fused = True
+    assert not linear.fused
+    body = ElasticBody(mesh, MATERIAL, fused=False)
+    u = 0.05 * np.random.default_rng(3).standard_normal((mesh.n_nodes, 3))
+    numpy_forces = body.internal_forces(u)
+    body.fused = True
+    np.testing.assert_allclose(body.internal_forces(u), numpy_forces, rtol=1e-12, atol=1e-14)

@@ -451,13 +451,23 @@ class ElasticBody:
         self.grads, self.volumes = shape_gradients(mesh.X, mesh.tets)
         self.B = strain_displacement(self.grads)
         neo = type(material) is NeoHookean
-        if fused and not neo:
-            raise ParameterError(
-                f"fused kernels exist for NeoHookean only, not {type(material).__name__}"
-            )
         self._fused_request = fused
         self.fused = (neo and _fused.available()) if fused is None else bool(fused)
         self.last_projected = -1
+
+    @property
+    def fused(self) -> bool:
+        """Whether the compiled kernels of `nnwarp.fem.fused` evaluate this body; may be
+        switched on or off on a built body (on for a Neo-Hookean material only)."""
+        return self._fused
+
+    @fused.setter
+    def fused(self, on: bool) -> None:
+        if on and type(self.material) is not NeoHookean:
+            raise ParameterError(
+                f"fused kernels exist for NeoHookean only, not {type(self.material).__name__}"
+            )
+        self._fused = bool(on)
 
     @property
     def anchors(self) -> np.ndarray:

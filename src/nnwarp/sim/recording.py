@@ -67,9 +67,9 @@ def write_vtu(path: Path, points: np.ndarray, tets: np.ndarray, point_data: dict
 
 def series_pattern(name: str) -> re.Pattern:
     """The file names of a `FrameWriter` series called ``name`` and of what is made from
-    it: ``<name>_NNNNN.vtu`` / ``.obj``, ``<name>.pvd``, ``.gif``, ``.glb`` and
-    ``<name>_colliders.obj``."""
-    return re.compile(rf"^{re.escape(name)}(_\d{{5}}\.(vtu|obj)|_colliders\.obj|\.(pvd|gif|glb))$")
+    it: ``<name>_NNNNN.vtu`` / ``.obj`` (five digits or more: frame 100,000 has six),
+    ``<name>.pvd``, ``.gif``, ``.glb`` and ``<name>_colliders.obj``."""
+    return re.compile(rf"^{re.escape(name)}(_\d{{5,}}\.(vtu|obj)|_colliders\.obj|\.(pvd|gif|glb))$")
 
 
 class FrameWriter:
