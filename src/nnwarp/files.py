@@ -13,7 +13,7 @@ process killed mid-write (SIGKILL, power loss) left behind is found by
 folder), and `check_output_folder` and `check_output_file` check one without making
 anything, so a bad ``--out`` or ``--json`` is an error up front, not after the work.
 `write_json` writes figures as strict JSON (non-finite numbers as null), for the CLI and
-the benchmarks alike.
+the benchmarks alike. `ARCHIVE_ERRORS` are what reading a damaged ``.npz`` raises.
 """
 
 from __future__ import annotations
@@ -23,6 +23,8 @@ import math
 import os
 import re
 import tempfile
+import zipfile
+import zlib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -32,6 +34,7 @@ import numpy as np
 from nnwarp.errors import ParameterError
 
 __all__ = [
+    "ARCHIVE_ERRORS",
     "atomic_path",
     "atomic_paths",
     "atomic_write_bytes",
@@ -42,6 +45,19 @@ __all__ = [
     "prepare_output_folder",
     "stale_temporaries",
 ]
+
+# What zipfile and numpy raise reading a damaged .npz (every reader of one: the net file,
+# the kept references): a bad header or CRC, a truncated member, an unknown compression
+# method (NotImplementedError), an encrypted member (RuntimeError) or a corrupt deflate
+# stream (zlib.error); a malformed array header is a ValueError, named by each reader.
+ARCHIVE_ERRORS = (
+    OSError,
+    EOFError,
+    zipfile.BadZipFile,
+    NotImplementedError,
+    RuntimeError,
+    zlib.error,
+)
 
 
 def _publish(tmp: str, path: Path) -> None:

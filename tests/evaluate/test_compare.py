@@ -508,3 +508,34 @@ def test_full_fems_reference_is_kept_and_reused(tmp_path, monkeypatch, static):
         solved = run_comparison(mesh, anchors, ["linear"], config, reference_folder=tmp_path)
     assert "reused" not in solved["methods"]["full"]
     assert np.array_equal(solved["final"]["full"], first["final"]["full"])
+
+
+def test_a_damaged_kept_reference_is_solved_again_not_a_traceback(tmp_path):
+    """A kept reference cut short or with a flipped byte (a full disk, a bad copy) is
+    refused with the documented warning, whatever zipfile or zlib raises (BadZipFile,
+    zlib.error, EOFError: only OSError and ValueError were caught), and never read as
+    another reference."""
+    from nnwarp.evaluate.reference_store import ReferenceStore
+
+    rng = np.random.default_rng(5)
+    nodes, tets = rng.random((30, 3)), rng.integers(0, 30, (20, 4))
+    store = ReferenceStore(tmp_path, nodes, tets, np.arange(3), nodes, {"young": 1.0})
+    poses = rng.standard_normal((4, 30, 3))
+    store.save({"mean_error": 0.0}, poses)
+    whole = store.path.read_bytes()
+    row, kept = store.load()
+    assert row == {"mean_error": 0.0} and np.array_equal(kept, poses)
+    damaged = [whole[:n] for n in range(0, len(whole), 97)]
+    for at in range(40, len(whole), 53):
+        flipped = bytearray(whole)
+        flipped[at] ^= 0xFF
+        damaged.append(bytes(flipped))
+    for data in damaged:
+        store.path.write_bytes(data)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            got = store.load()
+        if got is None:
+            assert [str(w.message) for w in caught if "solving again" in str(w.message)]
+        else:  # a byte the archive does not check (a header's unused field): same data
+            assert got[0] == row and np.array_equal(got[1], poses)

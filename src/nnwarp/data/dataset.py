@@ -38,7 +38,7 @@ from nnwarp.data.fields import DIRECTIONS, check_circular_fraction, check_poisso
 from nnwarp.data.poses import PoseConfig
 from nnwarp.errors import DatasetError, ParameterError
 from nnwarp.fem.materials import canonical_material
-from nnwarp.files import atomic_write_bytes
+from nnwarp.files import ARCHIVE_ERRORS, atomic_write_bytes
 
 DATASET_FILES = re.compile(r"shard_\d{5}\.(npz|json)|config\.json|manifest\.json|timing\.json")
 """The files of a dataset folder, which `nnwarp.data.runner` writes (their temporaries,
@@ -219,9 +219,7 @@ def read_shard(path: Path) -> dict[str, np.ndarray]:
             arrays = {k: z[k] for k in z.files}
     except ValueError as exc:
         raise DatasetError(f"{path}: shard holds object arrays or is malformed ({exc})") from None
-    except (OSError, EOFError, KeyError) as exc:
-        raise DatasetError(f"{path}: cannot read shard ({exc})") from None
-    except Exception as exc:  # zipfile.BadZipFile and friends
+    except (*ARCHIVE_ERRORS, KeyError) as exc:
         raise DatasetError(f"{path}: corrupt shard ({type(exc).__name__}: {exc})") from None
     for name, (dtype, ndim) in SHARD_ARRAYS.items():
         if name not in arrays:

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from nnwarp import __version__
-from nnwarp.files import atomic_write_with
+from nnwarp.files import ARCHIVE_ERRORS, atomic_write_with
 
 __all__ = ["REFERENCE_SETTINGS", "ReferenceStore"]
 
@@ -90,7 +90,7 @@ class ReferenceStore:
         try:
             with np.load(self.path, allow_pickle=False) as z:
                 key, row, poses = str(z["key"]), json.loads(str(z["row"])), z["poses"]
-        except (OSError, ValueError, KeyError) as exc:
+        except (*ARCHIVE_ERRORS, ValueError, KeyError) as exc:
             warnings.warn(f"{self.path}: not a kept reference ({exc}); solving again", stacklevel=2)
             return None
         if key != self.key or poses.shape[-2:] != (self.n_nodes, 3) or not isinstance(row, dict):

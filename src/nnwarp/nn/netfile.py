@@ -31,8 +31,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import zipfile
-import zlib
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +38,7 @@ import numpy as np
 
 from nnwarp.errors import NetFileError, ParameterError
 from nnwarp.fem.materials import canonical_material
-from nnwarp.files import atomic_path
+from nnwarp.files import ARCHIVE_ERRORS, atomic_path
 from nnwarp.nn.features import FEATURE_NAMES
 from nnwarp.nn.mlp import MLP
 
@@ -70,11 +68,6 @@ METADATA_KEYS: tuple[str, ...] = (
 )
 
 _NORM_KEYS = ("x_mean", "x_std", "y_mean", "y_std")
-
-# What zipfile and numpy raise on a damaged archive: a bad header or CRC, a truncated
-# member, an unknown compression method (NotImplementedError), an encrypted member
-# (RuntimeError) or a corrupt deflate stream (zlib.error).
-_ZIP_ERRORS = (OSError, EOFError, zipfile.BadZipFile, NotImplementedError, RuntimeError, zlib.error)
 
 
 def _json_default(obj: Any) -> Any:
@@ -203,7 +196,7 @@ def read_arrays(
         raise NetFileError(path, f"not a valid .npz {what} ({why})")
     try:
         archive = np.load(path, allow_pickle=False)
-    except (*_ZIP_ERRORS, ValueError) as exc:
+    except (*ARCHIVE_ERRORS, ValueError) as exc:
         raise NetFileError(path, f"not a valid .npz {what} ({_reason(exc)})") from exc
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise NetFileError(path, f"holds a single .npy array, not an .npz {what}")
@@ -232,7 +225,7 @@ def read_arrays(
                         "not unpickle files",
                     ) from exc
                 raise NetFileError(path, f"array {key!r} is corrupt ({exc})") from exc
-            except (*_ZIP_ERRORS, KeyError, MemoryError) as exc:
+            except (*ARCHIVE_ERRORS, KeyError, MemoryError) as exc:
                 raise NetFileError(path, f"array {key!r} is corrupt ({exc})") from exc
     return arrays
 
