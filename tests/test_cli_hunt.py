@@ -102,3 +102,22 @@ def test_an_interrupted_extrapolation_shows_its_finished_rows() -> None:
     turned = {**row, "angle": 1.2, "in_coverage": False}
     text = partial_table({"magnitude": {"rows": [row]}, "direction": {"rows": [turned]}})
     assert text.splitlines()[-1].startswith("| 1.20 | no | 0.50 |")
+
+
+def test_bench_checks_the_domains_file_and_refuses_an_ignored_workers_first(tmp_path, capsys):
+    """With ``--authors DIR`` the substructured run's domains file is checked before any
+    model is timed (it was found missing after the dragon's whole timing, and no JSON was
+    written); ``--workers`` for models none of which has domains is refused, not ignored."""
+    from nnwarp.mesh.shipped import mesh_path
+
+    shipped = mesh_path("nnwarp-authors")
+    for file in shipped.iterdir():  # the dragon's mesh and anchors, without its domains
+        if file.name.startswith("dragon") and "domains" not in file.name:
+            (tmp_path / file.name).symlink_to(file)
+    code = main(["bench", "--models", "dragon", "--authors", str(tmp_path), "--frames", "1"])
+    assert code == 2
+    assert f"--authors {tmp_path}: no dragon4.domains.txt there" in capsys.readouterr().err
+    args = ["bench", "--models", "dragon", "--authors", str(tmp_path), "--no-substructured"]
+    assert main([*args, "--frames", "1", "--workers", "1"]) == 2  # (the check before)
+    assert main(["bench", "--models", "beam", "--workers", "1", "--frames", "1"]) == 2
+    assert "none of 'beam' has domains" in capsys.readouterr().err

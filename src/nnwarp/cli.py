@@ -786,7 +786,7 @@ def _compare(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     from nnwarp.errors import ParameterError
-    from nnwarp.evaluate.bench import MODELS, bench_model, markdown_table
+    from nnwarp.evaluate.bench import DOMAIN_FILES, MODELS, bench_model, markdown_table
     from nnwarp.mesh.shipped import present
 
     names = [m.strip() for m in args.models.split(",") if m.strip()]
@@ -804,10 +804,16 @@ def _bench(args: argparse.Namespace) -> int:
         raise ParameterError(
             "--workers counts the substructured runs' processes: drop it or --no-substructured"
         )
+    if args.workers is not None and not any(m in DOMAIN_FILES for m in names):
+        raise ParameterError(  # (taken and ignored: no model of these is substructured)
+            f"--workers counts the substructured runs' processes, and none of {args.models!r}"
+            f" has domains (those that do: {', '.join(DOMAIN_FILES)})"
+        )
     workers = None if args.no_substructured else (2 if args.workers is None else args.workers)
     if args.authors is not None:  # its files there, before any model is timed
         for name in names:
-            for file in MODELS[name]:
+            domains = [DOMAIN_FILES[name]] if workers is not None and name in DOMAIN_FILES else []
+            for file in (*MODELS[name], *domains):
                 if not present(Path(args.authors) / file):
                     raise ParameterError(f"--authors {args.authors}: no {file} there")
     rows: list[dict] = []

@@ -60,11 +60,12 @@ def test_static_nnwarp_beats_linear_in_distribution():
                     "nnwarp_median": 0.05,
                     "nnwarp_max": 0.06,
                     "relaxed": 1,
+                    "failed": 1,
                 }
             ]
         }
     )
-    assert "| x | 2 |" in table and "5.0%" in table
+    assert "| x | 2 |" in table and "5.0%" in table and "| 1 / 1 |" in table
 
 
 def test_dynamic_nnwarp_tracks_full_fem_within_a_stated_tolerance():
@@ -115,6 +116,7 @@ def test_cli_evaluate_quick_writes_json(tmp_path, capsys):
     data = json.loads(out.read_text())
     for key in ("static", "summary", "dynamic", "renders", "beam"):
         assert key in data
+    assert data["net"].startswith("the shipped")  # named, as in the partial result
     assert data["trajectory"] is None
     assert all(os.path.getsize(p) > 0 for p in data["renders"])
     assert "| beam fresh dir." in stdout
@@ -251,3 +253,16 @@ def test_evaluate_warns_when_the_dataset_is_not_one_the_net_was_trained_on(tmp_p
     with pytest.warns(UserWarning, match=f"{ds} is not the dataset {net} was trained on"):
         argv = ["evaluate", "--net", str(net), "--dataset", str(ds), "--out", str(tmp_path / "e")]
         assert main([*argv, "--quiet"]) == 2
+
+
+def test_a_failed_fixed_point_is_counted_as_failed_not_relaxed():
+    """The summary counts the under-relaxed fixed points and the failed ones apart (a
+    failed one was counted as "relaxed", and nothing said a fixed point had failed)."""
+    from nnwarp.evaluate.accuracy import StaticRow, _summary_row
+
+    def row(how: str, err: float) -> StaticRow:
+        return StaticRow("g", "c", "directional", 0.3, 1.0, 0.5, 0.4, err, how, 3)
+
+    summary = _summary_row("x", [row("plain", 0.01), row("relaxed", 0.02), row("failed", 0.9)])
+    assert (summary["relaxed"], summary["failed"], summary["cases"]) == (1, 1, 3)
+    assert "| 1 / 1 |" in markdown_table({"summary": [summary]})

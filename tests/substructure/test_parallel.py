@@ -107,6 +107,17 @@ def test_a_state_rebuilt_around_the_last_u_is_sent(pair):
     assert np.allclose(b.u, a.u, rtol=0, atol=1e-12)
 
 
+def test_the_domains_state_cannot_be_edited_in_place(pair):
+    """The step skips resending the very arrays it returned, so an edit in place (a
+    kinetic damping written ``aux["domain_v"][:] = 0``) was silently lost (50 % off one
+    process): the returned arrays are read-only, and an edit is a loud error."""
+    mesh, _, two = pair
+    b = two.step(two.init_state(), _gravity(mesh))
+    for key in ("domain_u", "domain_v", "domain_acc", "domain_v_linear"):
+        with pytest.raises(ValueError, match="read-only"):
+            b.aux[key][:] = 0.0
+
+
 @pytest.mark.parametrize("where", ["start", "finish"])
 def test_an_interrupted_step_leaves_the_worker_in_step(pair, monkeypatch, where):
     """A Ctrl-C in a step left its answer in the pipe: every later command read the one

@@ -497,7 +497,8 @@ def _summary_row(name: str, rows: list[StaticRow]) -> dict:
         "nnwarp_median": nn["median"],
         "nnwarp_max": nn["max"],
         "max_disp_range": [float(min(disp)), float(max(disp))] if disp else [],
-        "relaxed": sum(r.fixed_point != "plain" for r in rows),
+        "relaxed": sum(r.fixed_point == "relaxed" for r in rows),
+        "failed": sum(r.fixed_point == "failed" for r in rows),  # (their poses are in the errors)
     }
 
 
@@ -678,7 +679,7 @@ def run_evaluation(
         )
         say("trajectory")
     return {
-        **{k: result[k] for k in ("beam", "material", "quick", "static", "summary", "dynamic")},
+        **result,  # every key of the partial result, the net's name among them
         "trajectory": traj,
         "renders": renders,
         "seconds": time.perf_counter() - t_start,
@@ -695,7 +696,7 @@ def markdown_table(results: dict) -> str:
     and one for the dynamic run (relative L2 errors against full FEM)."""
     lines = [
         "| cases | n | max \\|u\\|/r | linear mean | NNWarp mean | NNWarp median | NNWarp max"
-        " | relaxed fixed point |",
+        " | fixed point relaxed / failed |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for s in results["summary"]:
@@ -704,7 +705,7 @@ def markdown_table(results: dict) -> str:
         lines.append(
             f"| {s['name']} | {s['cases']} | {disp} | {_pct(s['linear_mean'])} |"
             f" {_pct(s['nnwarp_mean'])} | {_pct(s['nnwarp_median'])} | {_pct(s['nnwarp_max'])}"
-            f" | {s['relaxed']} |"
+            f" | {s['relaxed']} / {s.get('failed', 0)} |"
         )
     d = results.get("dynamic")
     if d:

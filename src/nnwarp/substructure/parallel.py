@@ -468,6 +468,8 @@ class SplitStep:
         out = self.worker.outputs
         parts = [local.u, local.v, local.acc, *(local.aux[k] for k in STATE_KEYS[3:])]
         joined = [np.concatenate([p, out[i]]) for i, p in enumerate(parts)]
+        for a in joined:  # the next step skips resending the very arrays returned here: an
+            a.setflags(write=False)  # edit in place (v[:] = 0) would reach one half only
         result = State(
             joined[0],
             joined[1],
