@@ -536,3 +536,25 @@ def test_a_motion_with_no_load_runs_and_a_blow_up_under_it_is_caught(method):
     sim.step = runaway
     with pytest.raises(SimulationError, match="prescribed motion's speed"):
         run_simulation(sim, setup.forces(), 20)
+
+
+@pytest.mark.parametrize("ramp", [0.0, 0.01])
+def test_a_motion_done_within_the_first_step_is_not_taken_for_a_blow_up(ramp):
+    """A pull with ``ramp = 0`` (the documented default: the first step) or a ramp no
+    longer than dt has zero rates at every step's end, so the dragged body added nothing
+    and the first frame (kinetic energy 96 against a budget of 0) was stopped as
+    unstable. The speed is now also the step's own increment over dt."""
+    from nnwarp.mesh.load import load_mesh
+    from nnwarp.sim.prescribed import Motion, Prescribed
+    from nnwarp.sim.registry import build
+    from nnwarp.sim.setup import Body, Setup, Stepping
+
+    mesh, anchors = load_mesh("beam", None, (6, 2, 2))
+    end = anchors_where(mesh, "x < -2.999")
+    pull = Motion(translation=(-0.3, 0.0, 0.0), ramp=ramp)
+    body = Body(mesh, anchors, young=5e3, prescribed=(Prescribed(end, pull),))
+    setup = Setup(body, Stepping(dt=0.01), loads=(Gravity((0.0, 0.0, 0.0)),))
+    r = run_simulation(build("linear", setup), setup.forces(), 10)
+    assert r.kinetic_energy[0] > 1.0  # the pull's real kinetic energy, and the run goes on
+    assert len(r.kinetic_energy) == 10
+    assert np.allclose(r.state.u[end, 0], -0.3)

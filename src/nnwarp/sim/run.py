@@ -162,7 +162,8 @@ class BlowUpGuard:
     ----------
     budget : the energy bound's reference so far (initial energy plus external work).
     dragged : the largest kinetic energy of the body moving at a prescribed motion's
-        speed so far (every velocity component at its fastest DOF's), added to the
+        speed so far (every velocity component at its fastest DOF's; the speed is the
+        larger of the motion's rate and its increment over the step), added to the
         budget's reference: a motion's work through its reactions is not counted.
     """
 
@@ -230,8 +231,12 @@ class BlowUpGuard:
         internal = getattr(self.sim, "internal_work", None)  # loads it applies itself
         if internal is not None:
             self.budget += abs(float(internal(before, new)))
-        if self._motion is not None:
+        if self._motion is not None:  # the step's own increment too: a motion done within
+            # one step (ramp 0, the default, or ramp <= dt) has zero rates at the step's end
             speed = float(np.abs(self._motion.rates(new.time)[0]).max())
+            if new.time > before.time:
+                shift = self._motion.values(new.time) - self._motion.values(before.time)
+                speed = max(speed, float(np.abs(shift).max()) / (new.time - before.time))
             self.dragged = max(self.dragged, speed**2 * self._drag_per_speed2)
         fast = self._sums(before, forces, new)
         if fast is not None and fast[0]:  # finite: the limit and the work from the pass
