@@ -82,3 +82,36 @@ def test_wrong_rhs_length_raises() -> None:
     chol = Cholesky(random_spd(30, seed=11))
     with pytest.raises(FactorizationError, match="rows"):
         chol.solve(np.ones(31))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("mode", ["simplicial", "supernodal"])
+@pytest.mark.parametrize("case", ["one entry", "upper triangle", "lower triangle"])
+def test_a_matrix_that_is_not_symmetric_is_refused(backend, mode, case) -> None:
+    """Every backend reads one triangle: a non-symmetric matrix or one triangle alone was
+    factorized and solved as another symmetric matrix (residuals 0.26 / 0.57 / 0.88 of
+    the right-hand side), unsaid; it is refused naming an entry and its twin."""
+    S = random_spd(50, seed=1, density=0.1)
+    A = {"one entry": S + sp.csc_matrix(([3.0], ([0], [5])), S.shape), "upper triangle": sp.triu(S)}
+    A["lower triangle"] = sp.tril(S)
+    with pytest.raises(FactorizationError, match=r"not symmetric: A\[\d+,\d+\] = .* but A\["):
+        Cholesky(A[case], backend=backend, mode=mode)
+    factor = Cholesky(S, backend=backend, mode=mode)
+    bad = S.copy()
+    bad.data[np.flatnonzero(bad.indices != np.repeat(np.arange(50), np.diff(bad.indptr)))[0]] += 1
+    with pytest.raises(FactorizationError, match="not symmetric"):  # same pattern, refactor
+        factor.refactor(bad)
+    round_off = S.copy()
+    round_off.data *= 1 + 1e-14 * np.random.default_rng(0).standard_normal(S.nnz)
+    factor.refactor(round_off)  # a few ulps apart, as an assembled matrix: accepted
+    x = factor.solve(np.ones(50))
+    assert np.linalg.norm(round_off @ x - 1) < 1e-10 * np.sqrt(50)
+
+
+def test_an_empty_matrix_and_a_three_dimensional_right_hand_side_are_named() -> None:
+    """A 0 x 0 matrix raised numpy's 'zero-size array to reduction operation' and an
+    (n,2,2) right-hand side the backend's own error: both are FactorizationErrors."""
+    with pytest.raises(FactorizationError, match="empty"):
+        Cholesky(sp.csc_matrix((0, 0)), mode="simplicial")
+    with pytest.raises(FactorizationError, match=r"must be \(n,\) or \(n,k\)"):
+        Cholesky(random_spd(50, seed=1, density=0.1)).solve(np.ones((50, 2, 2)))

@@ -289,3 +289,48 @@ def test_shifted_csr_is_taken_as_csc_without_conversion() -> None:
     np.testing.assert_array_equal(A.indices, ref.indices)
     np.testing.assert_allclose(A.toarray(), H.toarray() + 0.25 * np.eye(30), atol=1e-15)
     np.testing.assert_array_equal(H.data, before)
+
+
+def test_an_unsorted_csr_hessian_is_left_as_the_caller_gave_it() -> None:
+    """A valid CSR Hessian whose rows list their columns in descending order shared its
+    pattern with the shifted copy, whose sum_duplicates sorted it in place under the
+    caller's values: [[4,1,0],[1,5,2],[0,2,6]] became [[1,4,0],[2,5,1],[0,6,2]]."""
+    data = np.array([1.0, 4.0, 2.0, 5.0, 1.0, 6.0, 2.0])
+    indices = np.array([1, 0, 2, 1, 0, 2, 1])
+    H = sp.csr_matrix((data, indices, np.array([0, 2, 5, 7])), shape=(3, 3))
+    dense = np.array([[4.0, 1.0, 0.0], [1.0, 5.0, 2.0], [0.0, 2.0, 6.0]])
+    np.testing.assert_array_equal(H.toarray(), dense)
+    A = newton_module._with_diagonal(H, 0.5)
+    np.testing.assert_array_equal(H.toarray(), dense)
+    np.testing.assert_array_equal(H.indices, indices)
+    np.testing.assert_array_equal(A.toarray(), dense + 0.5 * np.eye(3))
+
+
+class UphillCubic:
+    """E = -x + x^2/2 + 12 (x^3/3 - x^4/4): from x = 0 the Newton step lands on the
+    local maximum x = 1 (g = 0, E = 0.5, H = -11); the minimum is x = 0.2887."""
+
+    def energy(self, x):
+        y = x[0]
+        return -y + y * y / 2 + 12.0 * (y**3 / 3 - y**4 / 4)
+
+    def gradient(self, x):
+        y = x[0]
+        return np.array([-1.0 + y + 12.0 * y * y * (1.0 - y)])
+
+    def energy_gradient(self, x):
+        return self.energy(x), self.gradient(x)
+
+    def hessian(self, x):
+        y = x[0]
+        return sp.csr_matrix(np.array([[1.0 + 12.0 * (2.0 * y - 3.0 * y * y)]]))
+
+
+def test_a_full_step_that_cuts_the_residual_but_climbs_is_not_taken() -> None:
+    """The fallback took a full step that cut the residual tenfold whatever its energy:
+    from x = 0 it stopped on the maximum x = 1 (E 0 -> 0.5) and called it converged."""
+    problem = UphillCubic()
+    result = newton_minimize(problem, np.zeros(1), force_scale=1.0, options=NewtonOptions(1e-8))
+    assert result.converged and result.energy < 0.0
+    assert abs(result.x[0] - 0.288675) < 1e-5
+    assert float(problem.hessian(result.x).toarray()[0, 0]) > 0.0  # a minimum

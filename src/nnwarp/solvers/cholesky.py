@@ -45,6 +45,10 @@ repacked for the compiled solves (`compiled="auto"`). Repacking the dragon's fac
 takes 85-90 ms, about 17 of the 5 ms a compiled solve saves, so a factor solved a few
 times (a Newton iteration's own) keeps CHOLMOD's solve."""
 
+SYMMETRY_TOL = 1e-10
+"""Largest |A - A^T| entry accepted, relative to the largest |A| entry: assembled
+stiffness and system matrices are symmetric to round-off (a few ulps)."""
+
 
 def available_backends() -> list[str]:
     """Names of the Cholesky backends importable here, preferred first."""
@@ -86,12 +90,50 @@ def _as_csc(A: sp.spmatrix) -> sp.csc_matrix:
     A = sp.csc_matrix(A, dtype=np.float64)
     if A.shape[0] != A.shape[1]:
         raise FactorizationError(f"matrix must be square, got shape {A.shape}")
+    if A.shape[0] == 0:
+        raise FactorizationError("matrix is empty (0 x 0): nothing to factorize")
     if not A.has_canonical_format:
         A = A.copy()  # the caller's matrix is left as it is
         A.sum_duplicates()  # sorts too
     if not np.isfinite(A.data).all():
         raise FactorizationError("matrix holds values that are not finite (NaN or inf)")
     return A
+
+
+def _mirror(A: sp.csc_matrix) -> np.ndarray | None:
+    """(nnz,) the slot of each entry's transposed twin in canonical CSC A's data, or None
+    where A's pattern is not symmetric."""
+    slots = sp.csc_matrix((np.arange(A.nnz, dtype=np.float64), A.indices, A.indptr), A.shape)
+    twin = slots.T.tocsc()
+    twin.sort_indices()
+    if not (np.array_equal(twin.indptr, A.indptr) and np.array_equal(twin.indices, A.indices)):
+        return None
+    return twin.data.astype(np.int64)
+
+
+def _check_symmetric(A: sp.csc_matrix, mirror: np.ndarray | None) -> None:
+    """Refuse a canonical CSC A that is not symmetric (`SYMMETRY_TOL`), naming an entry:
+    every backend reads one triangle, so a non-symmetric matrix, or one triangle alone,
+    was solved as another (residuals 0.26-0.88 of the right-hand side), unsaid. mirror:
+    `_mirror(A)` (None: a pattern that is not symmetric, checked entry by entry)."""
+    if mirror is not None:
+        gap = np.abs(A.data - A.data[mirror])
+    else:
+        gap = abs(A - A.T).tocsc().data
+    if gap.size == 0 or gap.max() <= SYMMETRY_TOL * np.abs(A.data).max(initial=0.0):
+        return
+    if mirror is None:  # (a triangle alone: its largest entry's twin is missing)
+        G = abs(A - A.T).tocoo()
+        k = int(np.argmax(G.data))
+        i, j = int(G.row[k]), int(G.col[k])
+    else:
+        k = int(np.argmax(gap))
+        j = int(np.searchsorted(A.indptr, k, side="right") - 1)
+        i = int(A.indices[k])
+    raise FactorizationError(
+        f"matrix is not symmetric: A[{i},{j}] = {A[i, j]:.6g} but A[{j},{i}] = {A[j, i]:.6g}"
+        " (give the whole matrix, not one triangle)"
+    )
 
 
 class Cholesky:
@@ -137,6 +179,8 @@ class Cholesky:
         A = _as_csc(A)
         self.n = A.shape[0]
         self._pattern = (A.indptr.copy(), A.indices.copy())
+        self._mirror = _mirror(A)
+        _check_symmetric(A, self._mirror)
         if self.backend == "cholmod":
             kind = self.mode
             if kind == "auto":
@@ -192,11 +236,14 @@ class Cholesky:
         A = _as_csc(A)
         if not self._same_pattern(A):
             raise FactorizationError("refactor needs the same sparsity pattern as the analysis")
+        _check_symmetric(A, self._mirror)
         self._numeric(A)
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         """Solve A x = b for b of shape (n,) or (n,k)."""
         b = np.asarray(b, dtype=np.float64)
+        if b.ndim not in (1, 2):
+            raise FactorizationError(f"right-hand side must be (n,) or (n,k), got shape {b.shape}")
         if b.shape[0] != self.n:
             raise FactorizationError(f"right-hand side has {b.shape[0]} rows, matrix has {self.n}")
         if self.backend == "cholmod":

@@ -231,10 +231,16 @@ def _with_diagonal(H: sp.sparray | sp.spmatrix, shift: float) -> sp.csc_matrix:
     Explicit zeros are kept (scipy's sparse addition would drop them), so the pattern
     does not depend on the values and the symbolic analysis stays valid. A CSR H is
     symmetric (`NewtonObjective`), so its arrays are taken as the CSC arrays of
-    H^T = H, without a conversion (20 ms on the dragon's 1.5M entries).
+    H^T = H, without a conversion (20 ms on the dragon's 1.5M entries); H is never
+    changed.
     """
     if sp.issparse(H) and H.format == "csr":
-        A = sp.csc_matrix((np.array(H.data, dtype=np.float64), H.indices, H.indptr), H.shape)
+        # (the pattern is shared only where sum_duplicates below leaves it as it is: it
+        # sorted an unsorted pattern in place, under the caller's values)
+        shared = H.has_canonical_format
+        indices = H.indices if shared else H.indices.copy()
+        indptr = H.indptr if shared else H.indptr.copy()
+        A = sp.csc_matrix((np.array(H.data, dtype=np.float64), indices, indptr), H.shape)
     else:
         A = sp.csc_matrix(H, dtype=np.float64, copy=True)
     if A.shape[0] != A.shape[1]:
@@ -450,8 +456,10 @@ def newton_minimize(
             e_full, g_full = objective.energy_gradient(x + direction)
             clock.add("energy", start_full)
             evaluations += 1
-            if np.all(np.isfinite(g_full)) and (
-                np.linalg.norm(g_full) <= _FULL_STEP_RESIDUAL_CUT * history[-1]
+            if (
+                np.all(np.isfinite(g_full))
+                and np.linalg.norm(g_full) <= _FULL_STEP_RESIDUAL_CUT * history[-1]
+                and _full_step_descends(objective, x, direction, energy, slope, e_full, g_full)
             ):
                 alpha, accepted = 1.0, True
                 ray.last_alpha, ray.last_energy = 1.0, float(e_full)
@@ -490,6 +498,29 @@ def newton_minimize(
 
 
 _FULL_STEP_RESIDUAL_CUT = 0.1
+
+
+def _full_step_descends(
+    objective: NewtonObjective,
+    x: np.ndarray,
+    d: np.ndarray,
+    energy: float,
+    slope: float,
+    e_full: float,
+    g_full: np.ndarray,
+) -> bool:
+    """Whether the full step x + d (n,) lowers the energy, judged without comparing
+    energies where they do not show it: an energy at or below the start's is enough;
+    otherwise Simpson's rule on the slopes along d, (g0.d + 4 g(x + d/2).d + g1.d) / 6,
+    must be a decrease (gradients carry no energy round-off, and the rule is exact for
+    a cubic energy). Without it a step that cut the residual tenfold was taken uphill,
+    onto a maximum (E 0 -> 0.5, reported converged)."""
+    if e_full <= energy:
+        return True
+    g_mid = objective.gradient(x + 0.5 * d)
+    change = (slope + 4.0 * float(g_mid @ d) + float(g_full @ d)) / 6.0
+    return bool(np.isfinite(change) and change <= 0.0)
+
 
 LAGGED = 10
 """`NewtonOptions.lagged` of full FEM's time steps: with it the dragon's frame took 234
