@@ -539,3 +539,18 @@ def test_a_damaged_kept_reference_is_solved_again_not_a_traceback(tmp_path):
             assert [str(w.message) for w in caught if "solving again" in str(w.message)]
         else:  # a byte the archive does not check (a header's unused field): same data
             assert got[0] == row and np.array_equal(got[1], poses)
+
+
+def test_a_substructured_row_under_newmark_is_refused_before_any_row_runs(monkeypatch):
+    """The substructured row steps with implicit Euler only, and said so after the linear
+    and full FEM rows had run (minutes of reference on the dragon); the refusal now comes
+    first. A static comparison settles with its own stepping and is not refused."""
+    import nnwarp.evaluate.compare as compare
+
+    mesh, anchors = load_mesh("beam", resolution=(8, 2, 2))
+    built = []
+    monkeypatch.setattr(compare, "build_simulator", lambda *a, **k: built.append(a) or 1 / 0)
+    config = CompareConfig(frames=2, young=2e3, integrator="newmark", domains="auto")
+    with pytest.raises(ParameterError, match="implicit Euler only, got 'newmark'"):
+        run_comparison(mesh, anchors, ["linear"], config)
+    assert built == []

@@ -47,6 +47,15 @@ def test_anchors_outside_the_root_domain_are_refused(t_shape) -> None:
         SubstructuredSimulator(mesh, arm, domains, load_shipped_net("neo-hookean"))
 
 
+def test_a_free_body_is_refused_saying_anchors_are_needed(t_shape) -> None:
+    """A free-floating body's domains (a root by the centre of mass) failed in the root's
+    features as "domain0: the anchor set is empty"; the refusal now says why."""
+    mesh, _, _ = t_shape
+    free = Domains.from_labels(mesh, beam_shape_domains("T", RES), None)
+    with pytest.raises(ParameterError, match="needs anchors .* free-floating body"):
+        SubstructuredSimulator(mesh, [], free, load_shipped_net("neo-hookean"))
+
+
 def test_a_comparison_says_its_domains_were_merged(t_shape, tmp_path) -> None:
     """Every warning of the file was ignored: a T of three domains ran as one, unsaid."""
     from nnwarp.evaluate.compare import comparison_domains

@@ -445,6 +445,11 @@ def run_comparison(
         order.append(SUBSTRUCTURED)
     if substructured and config.workers == 2 and config.domains not in (None, "auto"):
         comparison_domains(mesh, anchors, config.domains, 2)  # refused before any row runs
+    if substructured and not config.static and config.integrator != "implicit-euler":
+        raise ParameterError(  # (as the substructured row would, after every other row)
+            f"the substructured row steps with implicit Euler only, got {config.integrator!r}"
+            " (--integrator implicit-euler, or --static: it settles with its own stepping)"
+        )
     setup = config.setup(mesh, anchors)
     forces = setup.forces()
     auto = isinstance(net, str) and net == "auto"

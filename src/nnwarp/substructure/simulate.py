@@ -179,6 +179,12 @@ class SubstructuredSimulator:
             )
         self.mesh = mesh
         self.anchors = np.unique(np.asarray(anchors, dtype=np.int64))
+        if self.anchors.size == 0:  # (it failed in the root domain's features: "domain0:
+            # the anchor set is empty")
+            raise ParameterError(
+                f"{mesh.name}: substructured NNWarp needs anchors (they hold its root domain);"
+                " a free-floating body runs in full space (nnwarp.sim.floating)"
+            )
         root_nodes = domains.domain_nodes(domains.root)
         outside = self.anchors[~np.isin(self.anchors, root_nodes)]
         if outside.size:  # (they were mapped by searchsorted onto other nodes, unsaid)
