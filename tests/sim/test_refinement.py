@@ -3,6 +3,8 @@ the reference ones, convergence to full FEM's static and step solutions, descent
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -327,6 +329,34 @@ def test_a_static_refinement_that_ends_far_refines_the_next_start_too():
     assert set(row["retried"]) == {"nnwarp", row["start"]}
     assert row["retried"][row["start"]] == row["estimate"] <= 0.01
     assert row["error"] < 0.1 * one["refined"]["error"]
+
+
+def test_a_retry_never_keeps_a_pose_above_the_first_refinements_energy():
+    """One iteration from each start: the force-rotated pose's estimate (1.41) ranked it
+    above NNWarp's (4.27), and the retry kept it at Phi 477 against the first
+    refinement's 88 (the unrefined pose's 323; 28.5 % off full FEM against 11 %). A
+    retried pose is kept only where its energy is not above the first's."""
+    from nnwarp.mesh.generate import box_beam
+    from nnwarp.sim.registry import build
+    from nnwarp.sim.setup import Body, Setup
+    from nnwarp.sim.simulator import BuildOptions
+
+    mesh = box_beam((6.0, 1.0, 1.0), (12, 2, 2))
+    setup = Setup(Body(mesh, np.flatnonzero(mesh.X[:, 0] < -2.99), young=1e3))
+    f = setup.forces()
+    poses = {}
+    for retry in (0.0, 0.01):
+        options = BuildOptions(net_dtype="float64", static=True)
+        sim = build("nnwarp", setup, replace(options, refine=RefineOptions(1, retry=retry)))
+        poses[retry] = sim.equilibrium(f)[0]
+    assert len(sim.last_refine.retried) == 3  # every start refined: the retry ran
+    body = setup.body.elastic_body()
+
+    def potential(u: np.ndarray) -> float:
+        return body.energy(u) - float(np.sum(f * u))
+
+    assert potential(poses[0.01]) <= potential(poses[0.0])
+    assert sim.refiner.static_energy(poses[0.0], f) == pytest.approx(potential(poses[0.0]))
 
 
 def test_the_secant_step_and_smoothed_frames_on_a_case_the_warp_roughens():

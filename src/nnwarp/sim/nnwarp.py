@@ -427,11 +427,15 @@ class NNWarpSimulator(WarpedDynamics):
         Where the refined pose's error estimate (``refined=True``) is above the options'
         ``retry`` (default 0.01), the next-lowest-energy start is refined too, until one
         is at most ``retry`` or every start is refined, and the pose of smallest estimate
-        is kept (`RefineInfo.retried`). Measured on the generalization suite's 185 cases
-        that do not buckle, ten iterations a start, against the lowest-energy start
-        alone (docs/results.md): 13 cases closer to full FEM (the bunny under gravity at
-        25 % 19.8 -> 12.1 %, along the diagonal 20.0 -> 10.1 %, the dragon under +x at
-        25 % 1.6 -> 0.8 %), none farther, 1.18 starts refined a case on average.
+        whose energy is not above the first refinement's is kept (`RefineInfo.retried`).
+        Measured on the generalization suite's 185 cases that do not buckle, ten
+        iterations a start, against the lowest-energy start alone (docs/results.md): 13
+        cases closer to full FEM (the bunny under gravity at 25 % 19.8 -> 12.1 %, along
+        the diagonal 20.0 -> 10.1 %, the dragon under +x at 25 % 1.6 -> 0.8 %), none
+        farther, 1.18 starts refined a case on average. The energy bound changed none of
+        the stable beam-shape cases at 25 % nor the bunny's; on a soft beam with one,
+        two and three iterations a start it keeps poses 36 / 13 / 8.3 % off full FEM
+        where the estimate alone kept 28.5 / 32.5 / 20.5 % (unrefined 11 %).
         """
         options = self.refine if options is None else RefineOptions.of(options)
         if options.active and self.linear.prescribed is not None:  # (refine_static was
@@ -473,13 +477,17 @@ class NNWarpSimulator(WarpedDynamics):
         tried = {info.start: estimate}
         infos = [info]
         best = (estimate, u, info, repair)
+        # a pose above the first's energy is never kept: after few iterations from a far
+        # start the estimate can rank a worse pose first (K = 1: Phi 477 against the
+        # first's 88, 28.5 % off full FEM against the unrefined 11 %)
+        ceiling = self.refiner.static_energy(u, forces)
         for name in self.refiner.static_order(starts, forces):
             if name in tried:
                 continue
             u, info, repair = self._refine_from({name: starts[name]}, forces, options, on_iteration)
             infos.append(info)
             tried[name] = self.static_error_estimate(u, forces, refined=True)
-            if tried[name] < best[0]:
+            if tried[name] < best[0] and self.refiner.static_energy(u, forces) <= ceiling:
                 best = (tried[name], u, info, repair)
             if tried[name] <= options.retry:
                 break

@@ -155,7 +155,8 @@ class RefineOptions:
     retry : a static refinement whose refined pose's error estimate (the refined rule,
         `REFINED_ESTIMATE_SHIFT`) is above ``retry`` refines the next-lowest-energy
         start too, until one is at most ``retry`` or every start is refined, and keeps
-        the pose of smallest estimate (0: never; a time step never retries). Applied by
+        the pose of smallest estimate among those whose energy Phi is not above the
+        first refinement's (0: never; a time step never retries). Applied by
         `nnwarp.sim.nnwarp.NNWarpSimulator.refine_static`, which owns the estimate.
     """
 
@@ -615,6 +616,14 @@ class Refiner:
         f = self.check.body.assembler.restrict(forces)
         with one_blas_thread():
             return [name for _, name, _, _ in self._by_energy(starts, f, None)]
+
+    def static_energy(self, u: np.ndarray, forces: np.ndarray) -> float:
+        """Phi = W(u) - f . u of a static pose u (n,3) under forces (n,3): what a static
+        refinement minimizes."""
+        asm = self.check.body.assembler
+        x = asm.restrict(np.asarray(u, dtype=np.float64))
+        with one_blas_thread():
+            return float(self.objective(x, asm.restrict(forces), None)[0])
 
     def estimate(self, u: np.ndarray, forces: np.ndarray, before: State | None = None) -> float:
         """A-posteriori error estimate of a pose: ||R S^-1 R^T r|| / ||u||.
