@@ -257,3 +257,25 @@ def test_run_simulation_names_a_bad_simulator_state_or_size(small) -> None:
     for size in (-1.0, float("nan"), "2"):  # the displacement limit was off or negative
         with pytest.raises(ParameterError, match="size must be a finite number > 0"):
             run_simulation(sim, f, 2, size=size)
+
+
+@pytest.mark.parametrize("method", ["linear", "full", "corotational", "nnwarp", "rotation-strain"])
+def test_assigning_integrator_or_rayleigh_of_a_built_simulator_is_refused(small, method) -> None:  # noqa: ANN001
+    """The integrator (dt) and the Rayleigh damping are built into the damping, the step's
+    matrix, its factor and kernels. Assigned on a built simulator they were half applied:
+    the new dt in the time and the right-hand side, the old one in the factor, so u was
+    1.81 (linear) and 2.7e3 (co-rotational) relative off a simulator built with the new
+    dt after 5 steps, and 0.074 for a new damping. Now the assignment is refused (on the
+    warped wrappers too, which read their linear model's) and the value is kept."""
+    from nnwarp.sim.integrators import ImplicitEuler
+
+    mesh, anchors = small
+    sim = build(method, Setup(Body(mesh, anchors)))
+    integrator, rayleigh = sim.integrator, sim.rayleigh
+    with pytest.raises(ParameterError, match=r"integrator .*; build a new simulator"):
+        sim.integrator = ImplicitEuler(0.005)
+    with pytest.raises(ParameterError, match=r"rayleigh .*; build a new simulator"):
+        sim.rayleigh = (1.0, 0.02)
+    assert sim.integrator is integrator and sim.rayleigh == rayleigh == (4.0, 0.01)
+    state = sim.step(sim.init_state(), Setup(Body(mesh, anchors)).forces())
+    assert state.time == pytest.approx(integrator.dt)

@@ -231,3 +231,49 @@ def test_the_corotational_simulator_refuses_a_prescribed_motion(beam):
     model = Setup(Body(mesh, anchors, prescribed=moving)).linear_model()
     with pytest.raises(ParameterError, match="does not move prescribed nodes"):
         CorotationalLinearSimulator(mesh, anchors, **model)
+
+
+def test_the_rotation_strain_simulator_refuses_a_prescribed_motion(beam):
+    """Built directly (the registry refuses it), it took a prescribed motion and its
+    reconstruction held the moving nodes at zero: an end pulled by 0.5 read u_x = 0.0
+    after 30 steps (its own linear state 0.5), without a word."""
+    from nnwarp.errors import ParameterError
+    from nnwarp.sim.prescribed import Motion, Prescribed
+    from nnwarp.sim.setup import Body, Setup
+
+    mesh, anchors = beam
+    tip = np.flatnonzero(mesh.X[:, 0] == mesh.X[:, 0].min())
+    moving = (Prescribed(tip, Motion(translation=(0.5, 0.0, 0.0), ramp=0.1)),)
+    model = Setup(Body(mesh, anchors, prescribed=moving)).linear_model()
+    with pytest.raises(ParameterError, match="rotation-strain .* does not move prescribed nodes"):
+        RotationStrainWarpingSimulator(mesh, anchors, **model)
+
+
+def test_corotational_consistent_acceleration_uses_its_own_forces_and_damping(beam):
+    """Newmark's start M a = f - f_int(u) - C(u) v at a co-rotational pose: the
+    simulator's own warped forces and, under "tangent", its warped-stiffness damping.
+    It took the linear K u and the rest damping: 9962 m/s^2 at its own static
+    equilibrium at rest (g = 9.81), and with a velocity 1210 x ("rest") and 200 x
+    ("tangent") off the acceleration of a 1e-6 s implicit-Euler step from the same
+    state (measured now: 6e-4 and 2e-4 of it, the step's O(dt) gap)."""
+    from nnwarp.sim.integrators import Newmark
+    from nnwarp.sim.state import State
+
+    mesh, anchors = beam
+    cor = CorotationalLinearSimulator(mesh, anchors, **dict(KW, integrator=Newmark(0.02)))
+    f = Gravity().nodal_forces(mesh.X, cor.body.node_volume)
+    u = cor.static_solve(f, NewtonOptions(rtol=1e-11))
+    assert np.abs(u).max() > 2.0  # bent far: K u is far from the warped forces
+    zero = np.zeros_like(u)
+    at_rest = cor.with_consistent_acceleration(State(u, zero, zero), f).acc
+    assert np.abs(at_rest).max() < 1e-8  # measured 1.6e-11
+    asm = cor.assembler
+    v = asm.expand(asm.restrict(np.cross([0.0, 0.0, 0.3], mesh.X - [3.0, 0.0, 0.0])))
+    for damping in ("rest", "tangent"):
+        sim = CorotationalLinearSimulator(mesh, anchors, **dict(KW, damping=damping))
+        start = sim.with_consistent_acceleration(State(u, v, zero), f).acc
+        tiny = CorotationalLinearSimulator(
+            mesh, anchors, **dict(KW, integrator=ImplicitEuler(1e-6), damping=damping)
+        )
+        stepped = tiny.step(State(u, v, zero), f).acc
+        assert np.abs(start - stepped).max() < 5e-3 * np.abs(stepped).max()

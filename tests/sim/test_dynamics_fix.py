@@ -261,3 +261,35 @@ def test_the_rotated_load_is_reused_only_for_the_same_pose_and_forces(small_box)
     )
     b = a.copy()  # equal values but another pose array: computed again
     assert sim._rotate_forces(b, f) is not first
+
+
+def test_warp_energy_step_norms_include_a_low_rank_added_mass(small_box):
+    """A lumped mass with a low-rank added mass (substructuring's rigid inertia) is a
+    `DiagonalPlusLowRank`, which took the fix's lumped fast path: the first step of
+    "warp-energy-turn" (the CPU default) raised TypeError ("'numpy.ndarray' object is not
+    callable"), and the lumped sums would have left U C U^T out of the norms. Now they are
+    the products with the step's mass (the added mass makes them 17-66 times the lumped
+    ones here) and the body steps."""
+    from conftest import random_low_rank_mass, random_net
+    from nnwarp.sim.dynamics_fix import _step_norms
+    from nnwarp.sim.nnwarp import NNWarpSimulator
+
+    mesh, anchors = small_box
+    tip = np.flatnonzero(mesh.X[:, 0] < mesh.X[:, 0].min() + 1e-9)  # the free end
+    added = random_low_rank_mass(mesh.n_nodes, tip, 0)
+    sim = NNWarpSimulator(mesh, anchors, random_net(0), added_mass=added)
+    sim.dynamics_fix = DynamicsFix("warp-energy-turn")
+    lin = sim.linear
+    x = np.random.default_rng(3).normal(size=(6, mesh.n_nodes, 3))
+    r, M = lin.assembler.restrict, lin.M_op
+    lumped = lin.M.diagonal()
+    pairs = (x[0] - x[1], x[2] - x[3], x[4], x[5])
+    want = [float(r(y) @ (M @ r(y))) for y in pairs]
+    without = [float(r(y) @ (lumped * r(y))) for y in pairs]
+    np.testing.assert_allclose(_step_norms(lin)(*x), want, rtol=1e-12)
+    assert min(w / o for w, o in zip(want, without, strict=True)) > 2.0
+    f = Gravity((0, -9.81, 0)).nodal_forces(mesh.X, lin.body.node_volume)
+    state = sim.init_state()
+    for _ in range(4):
+        state = sim.step(state, f)
+    assert np.isfinite(state.u).all() and np.abs(state.u).max() > 0

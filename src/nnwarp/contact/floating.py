@@ -48,6 +48,7 @@ from nnwarp.contact.simulator import corrected_state
 from nnwarp.errors import ParameterError, real_number
 from nnwarp.sim.floating import FreeFloatingSimulator
 from nnwarp.sim.linear import check_forces
+from nnwarp.sim.simulator import built_in
 from nnwarp.sim.state import State
 
 __all__ = ["FloatingContactSimulator"]
@@ -87,8 +88,10 @@ class FloatingContactSimulator:
     timings : seconds of "rigid", "contact" (steps 1 and 3), "forces", "nnwarp", "place".
 
     Other attributes (``mesh``, ``rigid_state``, ``kinetic_energy``, ...) are the
-    wrapped simulator's.
+    wrapped simulator's; ``integrator`` is read-only (`built_in`).
     """
+
+    integrator = built_in("integrator", lambda sim: sim.sim.integrator)
 
     def __init__(
         self,

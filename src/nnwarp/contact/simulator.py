@@ -40,7 +40,7 @@ from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.reduced import ReducedNNWarpSimulator
-from nnwarp.sim.simulator import Simulator
+from nnwarp.sim.simulator import Simulator, built_in
 from nnwarp.sim.state import State
 
 __all__ = [
@@ -161,8 +161,11 @@ class ContactSimulator:
     max_remaining : how deep the deepest such node was.
 
     Other attributes (``kinetic_energy``, ``linear``, ``refiner``, ...) are the wrapped
-    simulator's.
+    simulator's; ``integrator`` and ``rayleigh`` are read-only (`built_in`).
     """
+
+    integrator = built_in("integrator", lambda sim: sim._integrator)
+    rayleigh = built_in("rayleigh", lambda sim: sim.sim.rayleigh)
 
     def __init__(
         self,
@@ -172,7 +175,7 @@ class ContactSimulator:
     ) -> None:
         if isinstance(sim, ContactSimulator):
             raise ParameterError("the simulator already has contact")
-        self.integrator: Integrator = contact_integrator(sim)
+        self._integrator: Integrator = contact_integrator(sim)
         self.sim = sim
         self.warped = hasattr(sim, "linear_state")
         colliders = as_colliders(colliders)

@@ -310,7 +310,8 @@ class RotationStrainWarpingSimulator(WarpedLinearSimulator):
 
     Each step: node gradients of a, warped gradients ``exp([w]_x)(S + I) - I``, then the
     pre-factorized Poisson reconstruction with the anchors fixed at zero. Parameters are
-    those of `WarpedLinearSimulator`.
+    those of `WarpedLinearSimulator`, without a prescribed motion (the reconstruction
+    holds the fixed DOFs at zero: refused, ParameterError).
 
     The per-node gradients are least-squares fits averaged back into each tet
     (`PoissonReconstruction.element_gradients`), a smoothed field that is not the tet's
@@ -327,6 +328,12 @@ class RotationStrainWarpingSimulator(WarpedLinearSimulator):
 
     def __init__(self, mesh: TetMesh, anchors: np.ndarray, *args: Any, **kwargs: Any):
         super().__init__(mesh, anchors, *args, **kwargs)  # type: ignore[arg-type]
+        if self.linear.prescribed is not None:  # the registry refuses it too
+            raise ParameterError(
+                "the rotation-strain warping simulator does not move prescribed nodes (its"
+                " reconstruction held them at zero); use linear, modal, nnwarp or full FEM"
+                " for prescribed motion"
+            )
         self.poisson_solver = PoissonReconstruction(
             mesh, anchors, self.linear.backend, kwargs.get("fixed_dofs")
         )

@@ -160,6 +160,13 @@ class CorotationalLinearSimulator(Dynamics):
         """(n,3) co-rotational internal forces at u (rotations taken at u)."""
         return self.warped(u)[1]
 
+    def damping_operator(self, u: np.ndarray) -> sp.spmatrix:
+        """(f,f) the damping of a step from u (n,3), as `step` has it: alpha M + beta K0
+        ("rest"), or alpha M + beta K'(u) with the warped stiffness at u ("tangent")."""
+        if self.damping == "rest":
+            return self.C_op
+        return self.damped_inertia(self.warped(u)[0])[0]
+
     def step(self, state: State, forces: np.ndarray) -> State:
         """Advance one step under external nodal forces (n,3)."""
         f = check_forces(forces, self.mesh.n_nodes)

@@ -127,6 +127,7 @@ import numpy as np
 
 from nnwarp.errors import ParameterError
 from nnwarp.sim import fused_step
+from nnwarp.sim.linear import plain_diagonal
 from nnwarp.sim.setup import check_damping
 from nnwarp.sim.state import State
 
@@ -485,15 +486,19 @@ def load_turn(linear: object, a: np.ndarray, load: np.ndarray | None) -> float:
 def _step_norms(linear: object) -> object:
     """``(a1, a0, u1, u0, v0, v1) -> (da^T M da, du^T M du, v0^T M v0, v1^T M v1)`` over
     the free DOFs of (n,3) nodal vectors (da = a1 - a0, du = u1 - u0), with the linear
-    model's mass (cached on ``linear``): for a lumped mass a weighted sum over all DOFs
-    (zero weight on the fixed ones), in one compiled pass where numba is installed
-    (`nnwarp.sim.fused_step.mass_norms`); else restricted products."""
+    model's mass (cached on ``linear``): for a plain lumped mass a weighted sum over all
+    DOFs (zero weight on the fixed ones), in one compiled pass where numba is installed
+    (`nnwarp.sim.fused_step.mass_norms`); else (a consistent mass, a lumped one with a
+    low-rank added mass) restricted products with ``M_op``. A low-rank added mass took
+    the lumped path, whose ``M.diagonal()`` raised TypeError (and whose sums would have
+    left the added mass out)."""
     cached = getattr(linear, "_fix_step_norms", None)
     if cached is not None:
         return cached
     asm, M = linear.assembler, linear.M_op
-    if getattr(linear, "lumped_mass", False):
-        m = np.ascontiguousarray(asm.expand(M.diagonal()).reshape(-1))
+    diagonal = plain_diagonal(M)
+    if diagonal is not None:
+        m = np.ascontiguousarray(asm.expand(diagonal).reshape(-1))
         if fused_step.available():
 
             def norms(*x: np.ndarray) -> tuple[float, ...]:

@@ -77,6 +77,7 @@ from nnwarp.sim.frames import inertial_forces
 from nnwarp.sim.linear import check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
 from nnwarp.sim.rigid import Contact, GroundPlane, RigidBody, RigidState, rigid_properties
+from nnwarp.sim.simulator import built_in
 from nnwarp.sim.state import State
 
 __all__ = ["FreeFloatingSimulator", "central_tet"]
@@ -570,11 +571,11 @@ class FreeFloatingSimulator:
         aux = self.pack_aux(after, inner, impulse, len(contacts), schedule[1:])
         return State(u, v, (v - state.v) / self.dt, after.time, aux)
 
-    @property
-    def integrator(self) -> object:
-        """The body-frame NNWarp's integrator (`nnwarp.sim.run.start_state` reads its
-        name)."""
-        return self.inner.linear.integrator
+    integrator = built_in(
+        "integrator",
+        lambda sim: sim.inner.linear.integrator,
+        "The body-frame NNWarp's integrator (`nnwarp.sim.run.start_state` reads its name).",
+    )
 
     def with_consistent_acceleration(self, state: State, forces: np.ndarray | None) -> State:
         """``state`` with the body-frame NNWarp's Newmark start: its acceleration under the

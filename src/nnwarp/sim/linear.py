@@ -25,7 +25,7 @@ from nnwarp.sim import fused_step
 from nnwarp.sim.integrators import ImplicitEuler, Integrator, Newmark
 from nnwarp.sim.prescribed import PrescribedDisplacements
 from nnwarp.sim.setup import DENSITY, POISSON, RAYLEIGH, YOUNG, Setup, check_rayleigh
-from nnwarp.sim.simulator import BuildOptions
+from nnwarp.sim.simulator import BuildOptions, built_in
 from nnwarp.sim.state import State, check_state
 from nnwarp.sim.threads import blas_at_most
 from nnwarp.solvers.cholesky import Cholesky, check_backend
@@ -126,6 +126,15 @@ class DiagonalPlusLowRank:
         return (sp.diags(self.diagonal) + self.U @ sp.csr_matrix(self.C) @ self.Ut).tocsr()
 
 
+def plain_diagonal(M: object) -> np.ndarray | None:
+    """(f,) the diagonal of a mass operator M that is a plain diagonal matrix (a lumped
+    mass without added mass), else None (a consistent mass, a `DiagonalPlusLowRank`
+    whose low-rank part a diagonal fast path would drop)."""
+    if isinstance(M, sp.dia_matrix) and list(M.offsets) == [0]:
+        return M.data[0]
+    return None
+
+
 class Dynamics:
     """What every simulator of one body shares: body, mass, damping, integrator.
 
@@ -137,7 +146,13 @@ class Dynamics:
     lumped_mass : lumped (diagonal) or consistent mass matrix.
     prescribed : fixed DOFs of the body that move (`nnwarp.sim.prescribed`); each step
         holds them at their values of the time it steps to (`coupling`, `advance`).
+
+    ``integrator`` and ``rayleigh`` are read-only (`built_in`): they are built into the
+    damping, the system matrix and its factor, so to change them build a new simulator.
     """
+
+    integrator = built_in("integrator", lambda sim: sim._integrator)
+    rayleigh = built_in("rayleigh", lambda sim: sim._rayleigh)
 
     def __init__(
         self,
@@ -154,8 +169,8 @@ class Dynamics:
                 f" or Newmark(dt)), got {integrator!r}"
             )
         self.body = body
-        self.integrator = integrator or ImplicitEuler()
-        self.rayleigh = (alpha, beta)
+        self._integrator = integrator or ImplicitEuler()
+        self._rayleigh = (alpha, beta)
         self.lumped_mass = bool(lumped_mass)
         self.M = body.mass_matrix(lumped=lumped_mass)
         self.K0 = self.rest_stiffness()
@@ -284,16 +299,23 @@ class Dynamics:
         r = self.assembler.restrict
         return r(state.u), r(state.v), r(state.acc)
 
+    def internal_forces(self, u: np.ndarray) -> np.ndarray:
+        """(n,3) the method's internal forces at displacement u (n,3): the body's; a
+        subclass whose forces are not its body's (co-rotational) overrides this."""
+        return self.body.internal_forces(u)
+
     def with_consistent_acceleration(self, state: State, forces: np.ndarray) -> State:
-        """The state with acc solving M acc = f_ext - f_int(u) - C v (Newmark's start),
-        M the step's mass (an added mass included: it was left out, and Newmark, which
-        never forgets its start, kept an energy error of 2.2 against a load work of 10.8)
-        and the prescribed DOFs' velocity and acceleration coupled in (``C_fp gv +
-        M_fp ga``, as the step has them)."""
+        """The state with acc solving M acc = f_ext - f_int(u) - C(u) v (Newmark's start),
+        f_int the method's `internal_forces` and C(u) its `damping_operator` at u (the
+        co-rotational simulator took the linear K u and the rest damping: 4768 m/s^2 at
+        its own equilibrium), M the step's mass (an added mass included: it was left
+        out, and Newmark, which never forgets its start, kept an energy error of 2.2
+        against a load work of 10.8) and the prescribed DOFs' velocity and acceleration
+        coupled in (``C_fp gv + M_fp ga``, as the step has them)."""
         asm = self.assembler
         f = check_forces(forces, self.mesh.n_nodes)
         C = self.damping_operator(state.u)
-        rhs = asm.restrict(f - self.body.internal_forces(state.u)) - C @ asm.restrict(state.v)
+        rhs = asm.restrict(f - self.internal_forces(state.u)) - C @ asm.restrict(state.v)
         if self.prescribed is not None:
             _, gv, ga = self.prescribed_values(state)
             rhs -= self._C_fp @ gv + self._M_fp @ ga
@@ -304,11 +326,11 @@ class Dynamics:
     def kinetic_energy(self, state: State) -> float:
         """0.5 v_f^T M v_f of the free DOFs (a lumped mass: one compiled pass where numba
         is installed, `fused_step.free_mass_norm`)."""
-        M = self.M_op
-        if fused_step.available() and isinstance(M, sp.dia_matrix) and list(M.offsets) == [0]:
-            return 0.5 * fused_step.free_mass_norm(self.assembler.free_dofs, M.data[0], state.v)
+        diagonal = plain_diagonal(self.M_op)
+        if fused_step.available() and diagonal is not None:
+            return 0.5 * fused_step.free_mass_norm(self.assembler.free_dofs, diagonal, state.v)
         v = self.assembler.restrict(state.v)
-        return 0.5 * float(v @ (M @ v))
+        return 0.5 * float(v @ (self.M_op @ v))
 
     def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:
         """(n,3) the method's equilibrium under constant forces, and True (a direct or

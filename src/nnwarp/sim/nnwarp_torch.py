@@ -61,6 +61,7 @@ from nnwarp.sim.baselines import MODAL_TAYLOR_ANGLE
 from nnwarp.sim.guard import CoverageGuard
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.simulator import built_in
 from nnwarp.sim.state import State
 
 try:
@@ -546,6 +547,9 @@ class TorchNNWarpSimulator:
     @property
     def linear(self) -> LinearSimulator:
         return self.sim.linear
+
+    integrator = built_in("integrator", lambda sim: sim.sim.linear.integrator)
+    rayleigh = built_in("rayleigh", lambda sim: sim.sim.linear.rayleigh)
 
     @property
     def frame(self) -> WarpFrame:

@@ -48,7 +48,6 @@ import scipy.sparse.linalg as spla
 from nnwarp.errors import ConvergenceError, ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.nn.mlp import MLP
-from nnwarp.sim.integrators import Integrator
 from nnwarp.sim.linear import (
     DiagonalPlusLowRank,
     Dynamics,
@@ -57,6 +56,7 @@ from nnwarp.sim.linear import (
     check_forces,
 )
 from nnwarp.sim.nnwarp import NNWarpSimulator
+from nnwarp.sim.simulator import built_in
 from nnwarp.sim.state import State, check_state
 from nnwarp.sim.warped_dynamics import WarpedDynamics
 from nnwarp.solvers.cholesky import Cholesky
@@ -355,9 +355,8 @@ class ReducedLinearSimulator:
     def mesh(self) -> TetMesh:
         return self.dynamics.mesh
 
-    @property
-    def integrator(self) -> Integrator:
-        return self.dynamics.integrator
+    integrator = built_in("integrator", lambda sim: sim.dynamics.integrator)
+    rayleigh = built_in("rayleigh", lambda sim: sim.dynamics.rayleigh)
 
     @property
     def modes(self) -> np.ndarray:

@@ -24,10 +24,11 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.state import State
 
-__all__ = ["BuildOptions", "Simulator"]
+__all__ = ["BuildOptions", "Simulator", "built_in"]
 
 
 @runtime_checkable
@@ -48,6 +49,23 @@ class Simulator(Protocol):
     def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]: ...
 
     def close(self) -> None: ...
+
+
+def built_in(name: str, read: Callable[[Any], Any], doc: str | None = None) -> property:
+    """A read-only property ``name`` (read by ``read(simulator)``) of a setting a
+    simulator builds into its matrices, factor and kernels (its integrator, its Rayleigh
+    damping; a wrapper's ``read`` gives the wrapped simulator's), with docstring ``doc``.
+    Assigning it raises ParameterError: it was half applied before (a new dt
+    or damping in the right-hand side, the old one in the factor; u 1.81 relative off a
+    simulator built with the new dt after 5 steps)."""
+
+    def refuse(sim: Any, value: object) -> None:
+        raise ParameterError(
+            f"{type(sim).__name__}.{name} is built into its matrices and factor and cannot"
+            f" be changed (got {value!r}); build a new simulator with {name}=..."
+        )
+
+    return property(read, refuse, doc=doc or f"The simulator's {name} (read-only, `built_in`).")
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim import fused_step
 from nnwarp.sim.dynamics_fix import DynamicsFix
 from nnwarp.sim.linear import LinearSimulator, check_forces
+from nnwarp.sim.simulator import built_in
 from nnwarp.sim.state import State, check_state
 from nnwarp.sim.threads import blas_at_most
 
@@ -47,6 +48,9 @@ class WarpedDynamics:
 
     dynamics_fix: DynamicsFix | None = None
     """A correction of the linear model's dynamics (`nnwarp.sim.dynamics_fix`); None: none."""
+
+    integrator = built_in("integrator", lambda sim: sim.linear.integrator)
+    rayleigh = built_in("rayleigh", lambda sim: sim.linear.rayleigh)
 
     def __init__(self, linear: LinearSimulator) -> None:
         self.linear = linear

@@ -60,7 +60,7 @@ from nnwarp.sim.nnwarp import net_dtype
 from nnwarp.sim.repair import RepairInfo, RepairOptions, repair_inversions
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import DENSITY, Setup
-from nnwarp.sim.simulator import BuildOptions
+from nnwarp.sim.simulator import BuildOptions, built_in
 from nnwarp.sim.state import State
 from nnwarp.substructure import step_kernels
 from nnwarp.substructure.parallel import GroupRecipe, GroupWorker, SplitStep, balanced_groups
@@ -140,6 +140,8 @@ class SubstructuredSimulator:
     """
 
     blas_threads = 1
+
+    integrator = built_in("integrator", lambda sim: sim._integrator)
 
     def __init__(
         self,
@@ -269,7 +271,7 @@ class SubstructuredSimulator:
             self.inner = SplitStep(local, worker, nodes.start)
             linear = local.linear
         self.dt = float(linear.integrator.dt)
-        self.integrator = linear.integrator
+        self._integrator = linear.integrator
         self.global_mass = np.bincount(st.copy_of, weights=self.mass, minlength=mesh.n_nodes)
         self.share = self.mass / self.global_mass[st.copy_of]
         self.rest_offset = st.mesh.X - self.rest_origin[st.domain_of]
