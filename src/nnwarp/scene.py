@@ -100,6 +100,10 @@ BODY_KEYS = ("name", "mesh", "material", "method", "offset", "forces", "friction
 """Keys allowed in each ``[[bodies]]`` entry (``mesh``, ``material`` and ``method`` are
 tables like the scene's own, whose keys they default to)."""
 
+SCENE_ONLY = ("max_residual", "on_residual")
+"""``[method]`` keys of the whole scene, refused in ``[bodies.method]``: the physics
+check acts on the frames of all the bodies, combined (`MultiBodyCheck`)."""
+
 CONSTRAINT_KEYS = ("where", "nodes", "components", "displacement", "rotation", "ramp")
 """Keys allowed in each ``[[constraints]]`` entry."""
 
@@ -351,6 +355,11 @@ class Scene:
                 " the refinement does not see the contact and would undo it (use 'warn' or"
                 " 'stop')"
             )
+        if scene.bodies and scene.method.on_residual == "refine":
+            raise ParameterError(
+                f"{where}[method] on_residual = 'refine' cannot be used with [[bodies]]: the"
+                " refinement does not see the contact (use 'warn' or 'stop')"
+            )
         if scene.bodies and scene.constraints:
             raise ParameterError(
                 f"{where}[[constraints]] cannot be used with [[bodies]] yet: anchor each"
@@ -371,73 +380,32 @@ class Scene:
             naming the option and where it was looked for).
             With ``[[bodies]]`` they set every body's value (``resolution``: every
             generated body's); ``mesh`` and ``anchors`` are refused.
+            A ``method`` other than NNWarp drops the file's NNWarp-only keys
+            (`NNWARP_ONLY`: ``refine``, ``net``, ``dynamics_fix``), with a warning.
+
+        Raises
+        ------
+        ParameterError
+            On a bad value, naming the option (``--young: [material] young must be
+            positive, got -5.0``), and the scene file's key too where the value conflicts
+            with one of the file's.
         """
-        tables = {
-            "mesh": ("path", "anchors", "resolution", "domains", "workers"),
-            "material": ("model", "young", "poisson", "density"),
-            "method": ("name", "net", "refine", "max_residual", "on_residual", "dynamics_fix"),
-            "integrator": ("name", "dt", "rayleigh"),
-            "output": ("folder", "frames", "gif"),
-        }
-        alias = {
-            "mesh": ("mesh", "path"),
-            "material": ("material", "model"),
-            "method": ("method", "name"),
-            "integrator": ("integrator", "name"),
-        }
+        given = {k: v for k, v in values.items() if v is not None}
         data = self.to_dict()
-        for key, value in values.items():
-            if value is None:
-                continue
-            if self.bodies and key in ("mesh", "anchors"):
-                where = f"{self.source}: " if self.source is not None else ""
-                raise ParameterError(
-                    f"{where}[[bodies]]: --{key} cannot set every body's {key} (each body has"
-                    f" its own mesh); set it in each body's [bodies.mesh]"
-                )
-            table, name = alias.get(key, (None, key))
-            if table is None:
-                table = next((t for t, ks in tables.items() if key in ks), None)
-                if table is None:
-                    raise ParameterError(f"unknown scene setting {key!r}")
-            if table == "mesh" and name == "path":
-                for k in ("path", "generator", "radii", "height"):
-                    data["mesh"].pop(k, None)
-                kind = "box" if value == "beam" else value
-                if kind in BEAM_KINDS:
-                    data["mesh"]["generator"] = value
-                else:  # from the working directory, or a shipped mesh by name
-                    spec = Path(mesh_file(value))
-                    if not present(spec):
-                        raise ParameterError(
-                            f"--mesh: no mesh file {Path(value).absolute()} (a relative path is"
-                            f" looked for in the working directory), nor a shipped mesh named"
-                            f" {value!r}"
-                        )
-                    data["mesh"]["path"] = str(spec.resolve())
-                    data["mesh"].pop("resolution", None)  # a generator's
-                    data["mesh"].pop("split", None)
-                continue
-            # Paths given on the command line are relative to the working directory.
-            is_file = name == "anchors" and on_disk(value).is_file()  # (or its .gz twin)
-            if name == "anchors" and not is_file and not any(c in value for c in "<>"):
-                raise ParameterError(
-                    f"--anchors: no anchor file {Path(value).absolute()} (a relative path is"
-                    " taken from the working directory), and not a condition like 'x > 2.9'"
-                )
-            is_file |= name == "domains" and value not in ("auto", "generator")
-            # a net is a file from the working directory, or a shipped net's name
-            net_path = name == "net" and value != "shipped"
-            if net_path and not Path(value).exists() and shipped_name(value) is not None:
-                net_path = False
-            if name == "folder" or is_file or net_path:
-                value = str(Path(value).resolve())
-            data[table][name] = value
-            for body in data.get("bodies", []):  # the command line sets every body's
-                generated = name == "resolution" and "path" not in body["mesh"]
-                if table in ("material", "method") or generated:
-                    body[table][name] = value
-        return Scene.from_dict(data, self.source)
+        dropped = _drop_nnwarp_only(data, given)
+        data = _overridden(self, data, given)  # (a missing file: named by its option)
+        try:
+            scene = Scene.from_dict(data, self.source)
+        except ParameterError as exc:
+            raise _blame(self, given, exc) from None
+        if dropped:
+            where = f"{self.source}: " if self.source is not None else ""
+            warnings.warn(
+                f"{where}--method {given['method']}: dropped the file's NNWarp-only"
+                f" [method] {', '.join(dropped)}",
+                stacklevel=2,
+            )
+        return scene
 
     def to_dict(self) -> dict[str, Any]:
         """The scene as TOML-like data (None entries left out)."""
@@ -464,6 +432,143 @@ class Scene:
         if p.is_absolute() or self.source is None:
             return str(p)
         return str(self.source.parent / p)
+
+
+# --------------------------------------------------------------------------------------
+# command-line overrides
+# --------------------------------------------------------------------------------------
+
+OVERRIDE_TABLES = {
+    "mesh": ("path", "anchors", "resolution", "domains", "workers"),
+    "material": ("model", "young", "poisson", "density"),
+    "method": ("name", "net", "refine", "max_residual", "on_residual", "dynamics_fix"),
+    "integrator": ("name", "dt", "rayleigh"),
+    "output": ("folder", "frames", "gif"),
+}
+"""The keys `Scene.with_overrides` sets, by table."""
+
+OVERRIDE_ALIAS = {
+    "mesh": ("mesh", "path"),
+    "material": ("material", "model"),
+    "method": ("method", "name"),
+    "integrator": ("integrator", "name"),
+}
+"""`Scene.with_overrides` values named after their table: (table, key)."""
+
+NNWARP_ONLY = {"refine": 0, "net": MethodSpec.net, "dynamics_fix": AUTO}
+"""``[method]`` keys of NNWarp alone, with their defaults (``dynamics_fix = "none"``
+is every method's too)."""
+
+PARTNERS = {"on_residual": "max_residual", "workers": "domains"}
+"""Overrides checked together with another one they need (``--on-residual stop`` its
+``--max-residual``, ``--workers 2`` its ``--domains``)."""
+
+
+def _option(key: str) -> str:
+    """The ``nnwarp simulate`` option of a `Scene.with_overrides` value."""
+    return "--" + {"folder": "out"}.get(key, key).replace("_", "-")
+
+
+def _override_key(key: str) -> tuple[str, str]:
+    """The (table, key) a `Scene.with_overrides` value sets."""
+    if key in OVERRIDE_ALIAS:
+        return OVERRIDE_ALIAS[key]
+    table = next((t for t, ks in OVERRIDE_TABLES.items() if key in ks), None)
+    if table is None:
+        raise ParameterError(f"unknown scene setting {key!r}")
+    return table, key
+
+
+def _drop_nnwarp_only(data: dict[str, Any], given: dict[str, Any]) -> list[str]:
+    """Drop from scene data (`Scene.to_dict`; its bodies' too) the NNWarp-only
+    ``[method]`` keys (`NNWARP_ONLY`) the file sets, when ``given`` switches to another
+    method and does not set them itself; the keys dropped."""
+    if "method" not in given:
+        return []
+    try:
+        (name,) = parse_methods(str(given["method"]))
+    except (ParameterError, ValueError):  # refused by the parse, naming --method
+        return []
+    if name == "nnwarp":
+        return []
+    dropped = []
+    for table in [data["method"], *(b["method"] for b in data.get("bodies", []))]:
+        for key, default in NNWARP_ONLY.items():
+            value = table.get(key, default)
+            if key not in given and value not in (default, "none"):
+                table.pop(key)
+                dropped.append(f"{key} = {value!r}")
+    return list(dict.fromkeys(dropped))
+
+
+def _overridden(scene: Scene, data: dict[str, Any], given: dict[str, Any]) -> dict[str, Any]:
+    """Scene data (`Scene.to_dict` of ``scene``) with the values ``given`` written in
+    (`Scene.with_overrides`); a missing mesh or anchor file named by its option."""
+    for key, value in given.items():
+        if scene.bodies and key in ("mesh", "anchors"):
+            where = f"{scene.source}: " if scene.source is not None else ""
+            raise ParameterError(
+                f"{where}[[bodies]]: --{key} cannot set every body's {key} (each body has"
+                f" its own mesh); set it in each body's [bodies.mesh]"
+            )
+        table, name = _override_key(key)
+        if table == "mesh" and name == "path":
+            for k in ("path", "generator", "radii", "height"):
+                data["mesh"].pop(k, None)
+            kind = "box" if value == "beam" else value
+            if kind in BEAM_KINDS:
+                data["mesh"]["generator"] = value
+            else:  # from the working directory, or a shipped mesh by name
+                spec = Path(mesh_file(value))
+                if not present(spec):
+                    raise ParameterError(
+                        f"--mesh: no mesh file {Path(value).absolute()} (a relative path is"
+                        f" looked for in the working directory), nor a shipped mesh named"
+                        f" {value!r}"
+                    )
+                data["mesh"]["path"] = str(spec.resolve())
+                data["mesh"].pop("resolution", None)  # a generator's
+                data["mesh"].pop("split", None)
+            continue
+        # Paths given on the command line are relative to the working directory.
+        is_file = name == "anchors" and on_disk(value).is_file()  # (or its .gz twin)
+        if name == "anchors" and not is_file and not any(c in value for c in "<>"):
+            raise ParameterError(
+                f"--anchors: no anchor file {Path(value).absolute()} (a relative path is"
+                " taken from the working directory), and not a condition like 'x > 2.9'"
+            )
+        is_file |= name == "domains" and value not in ("auto", "generator")
+        # a net is a file from the working directory, or a shipped net's name
+        net_path = name == "net" and value != "shipped"
+        if net_path and not Path(value).exists() and shipped_name(value) is not None:
+            net_path = False
+        if name == "folder" or is_file or net_path:
+            value = str(Path(value).resolve())
+        data[table][name] = value
+        for body in data.get("bodies", []):  # the command line sets every body's
+            generated = name == "resolution" and "path" not in body["mesh"]
+            own = table == "material" or (table == "method" and name not in SCENE_ONLY)
+            if own or generated:
+                body[table][name] = value
+    return data
+
+
+def _blame(scene: Scene, given: dict[str, Any], error: ParameterError) -> ParameterError:
+    """The error of overrides ``given`` that made a scene invalid, naming the options
+    that did: a value bad in itself (refused on the default scene too) by its option
+    alone, a value that conflicts with the file by its option and the file's key, else
+    the options of the tables ``error`` (the combined scene's) names."""
+    for where in (Scene(), scene):
+        for key in given:
+            one = {k: given[k] for k in (key, PARTNERS.get(key)) if k in given}
+            data = where.to_dict()
+            _drop_nnwarp_only(data, one)
+            try:
+                Scene.from_dict(_overridden(where, data, one), where.source)
+            except ParameterError as exc:
+                return ParameterError(f"{', '.join(map(_option, one))}: {exc}")
+    named = [k for k in given if f"[{_override_key(k)[0]}]" in str(error)] or list(given)
+    return ParameterError(f"{', '.join(map(_option, named))}: {error}")
 
 
 # --------------------------------------------------------------------------------------
@@ -497,7 +602,7 @@ def _body_dict(b: BodySpec) -> dict[str, Any]:
         "name": b.name,
         "mesh": _mesh_dict(b.mesh),
         "material": _clean(vars(b.material).copy()),
-        "method": _clean(vars(b.method).copy()),
+        "method": {k: v for k, v in _clean(vars(b.method)).items() if k not in SCENE_ONLY},
         "offset": list(b.offset),
         "friction": b.friction,
     }
@@ -897,6 +1002,13 @@ def _bodies(data: dict[str, Any], where: str) -> tuple[BodySpec, ...]:
             own = e.get(table, {})
             if not isinstance(own, dict):
                 raise ParameterError(f"{label} {table} must be a table ([bodies.{table}])")
+            scene_only = [k for k in SCENE_ONLY if table == "method" and k in own]
+            if scene_only:  # (they were taken and ignored: one check of all the bodies)
+                raise ParameterError(
+                    f"{label} [method] {scene_only[0]}: the physics check's threshold acts on"
+                    " the frames of all the bodies at once; set it in the scene's [method],"
+                    " not in [bodies.method]"
+                )
             merged = dict(data.get(table, {}))
             if table == "mesh" and ("path" in own or "generator" in own):
                 merged.pop("path", None)
@@ -918,11 +1030,6 @@ def _bodies(data: dict[str, Any], where: str) -> tuple[BodySpec, ...]:
                 f"{label} [mesh] domains: substructuring does not run with [[bodies]] yet"
             )
         method = _method(tables["method"], f"{label} ")
-        if method.on_residual == "refine":
-            raise ParameterError(
-                f"{label} [method] on_residual = 'refine' cannot be used with [[bodies]]: the"
-                " refinement does not see the contact (use 'warn' or 'stop')"
-            )
         offset = _vector(e.get("offset", [0.0, 0.0, 0.0]), 3, f"{label} ", "offset")
         forces = _forces(e["forces"], f"{label} ") if "forces" in e else None
         friction = _number(e, "friction", 0.0, f"{label} ")
@@ -1069,18 +1176,29 @@ def _anchor_nodes(mesh: TetMesh, text: str, file: Path, what: str) -> np.ndarray
     return nodes
 
 
-def scene_constraints(scene: Scene, mesh: TetMesh) -> tuple[np.ndarray, tuple[Prescribed, ...]]:
+def scene_constraints(
+    scene: Scene, mesh: TetMesh, anchored: np.ndarray | None = None
+) -> tuple[np.ndarray, tuple[Prescribed, ...]]:
     """The ``[[constraints]]`` tables on a mesh: (j,) sorted DOFs ``3 * node +
     component`` they fix, and the motions of those that move (``displacement``,
     ``rotation``).
 
+    Parameters
+    ----------
+    scene, mesh : the scene and its rest mesh.
+    anchored : (a,) the DOFs ``[mesh] anchors`` holds at zero; default none.
+
     Raises
     ------
     ParameterError
-        On a predicate that selects no node or a node outside the mesh; names the scene
-        file and the table.
+        On a predicate that selects no node or a node outside the mesh, or a DOF that
+        an entry moves and ``[mesh] anchors`` or another entry holds (`_moved`); names
+        the scene file and the tables.
     """
     where = f"{scene.source}: " if scene.source is not None else ""
+    m = scene.mesh
+    default = "" if m.anchors is not None else " (not given: the generated beam's +x end)"
+    held = [(f"[mesh] anchors{default}", np.zeros(0) if anchored is None else anchored)]
     dofs = [np.zeros(0, dtype=np.int64)]
     moving = []
     for i, c in enumerate(scene.constraints):
@@ -1090,9 +1208,43 @@ def scene_constraints(scene: Scene, mesh: TetMesh) -> tuple[np.ndarray, tuple[Pr
         else:
             nodes = mesh.from_file_nodes(np.asarray(c.nodes), f"{what}nodes")
         dofs.append(component_dofs(nodes, c.components))
+        held.append((f"[[constraints]] #{i + 1}", dofs[-1]))
         if c.motion is not None:
             moving.append(Prescribed(nodes, c.motion, c.components))
+    for i, c in enumerate(scene.constraints):  # (the motion won, unsaid)
+        if c.motion is None:
+            continue
+        own = held[i + 1][1]
+        moved = own[_moved(c.motion, mesh.X, own, 1e-9 * _size(mesh))]
+        for other, fixed in held[: i + 1] + held[i + 2 :]:
+            both = np.intersect1d(moved, fixed)
+            if both.size:
+                dof = int(both[0])
+                raise ParameterError(
+                    f"{where}[[constraints]] #{i + 1} moves {both.size} DOF(s) that {other}"
+                    f" holds at zero (first: the {'xyz'[dof % 3]} of the node at rest position"
+                    f" {mesh.X[dof // 3].tolist()}); a DOF is held or moved, not both: drop"
+                    " those nodes or components from one of them"
+                )
     return np.unique(np.concatenate(dofs)), tuple(moving)
+
+
+def _moved(motion: Motion, X: np.ndarray, dofs: np.ndarray, tol: float) -> np.ndarray:
+    """(k,) whether a motion moves each DOF (k,) ``3 * node + component`` of rest
+    positions X (n,3) at some time: its shift has that component, or its rotation turns
+    it. A point r = X - center turned by phi about the unit axis a moves by
+    (cos phi - 1) r_perp + sin phi (a x r_perp), r_perp = r - (r.a) a; a component of
+    that vanishes at every phi only where both terms' components are zero (to ``tol``,
+    a length): a node on the axis, or the axis's own component."""
+    rows, comp = np.arange(len(dofs)), dofs % 3
+    out = np.asarray(motion.translation)[comp] != 0.0
+    if motion.angle:
+        a = np.asarray(motion.axis)
+        r = X[dofs // 3] - np.asarray(motion.center)
+        perp = r - np.outer(r @ a, a)
+        turned = np.cross(a, perp)
+        out |= (np.abs(perp[rows, comp]) > tol) | (np.abs(turned[rows, comp]) > tol)
+    return out
 
 
 def scene_setup(scene: Scene, body: BodySpec | None = None) -> Setup:
@@ -1101,7 +1253,8 @@ def scene_setup(scene: Scene, body: BodySpec | None = None) -> Setup:
     ``[[bodies]]`` entry's (`_body_setup`), its mesh moved by the entry's offset."""
     where = f"{scene.source}: " if scene.source is not None else ""
     mesh, anchors, dofs = _scene_mesh(scene, body)
-    fixed, moving = scene_constraints(scene, mesh)
+    anchored = np.union1d(component_dofs(anchors, "xyz"), dofs)
+    fixed, moving = scene_constraints(scene, mesh, anchored)
     dofs = np.union1d(dofs, fixed).astype(np.int64)
     mat, integ = scene.material, scene.integrator
     try:
@@ -1214,9 +1367,17 @@ def scene_net(scene: Scene) -> MLP | None:
     (None for a method without a net)."""
     if scene.method.name not in ("nnwarp", "rotated"):
         return None
-    if scene.method.net == "shipped":
-        return load_shipped_net(scene.material.model)
     where = f"{scene.source}: " if scene.source is not None else ""
+    if scene.method.net == "shipped":
+        model = scene.material.model
+        if shipped_name(model) is None:  # (the error named neither the file nor a key)
+            raise NetFileError(
+                f"{where}[material] model",
+                f"{model!r} has no shipped net for [method] name = {scene.method.name!r}"
+                f" (shipped: {', '.join(SHIPPED)}); give [method] net = FILE (a net trained"
+                " for it) or another [method] name (e.g. 'full')",
+            )
+        return load_shipped_net(model)
     path = Path(scene.resolve(scene.method.net))
     if not path.is_file() and shipped_name(scene.method.net) is None:
         raise NetFileError(
@@ -1340,9 +1501,10 @@ def check_anchored(
 ) -> None:
     """Refuse NNWarp (or ``rotated``) where its features are undefined before it is
     built, naming the scene file and the key (the simulator's own error named ``[method]
-    name``): a body with no fully anchored node (``[mesh] anchors``), or a zero gravity
+    name``): a body with no fully anchored node (``[mesh] anchors``), a zero gravity
     as the first body force, whose direction they take (``[[forces]] #k g``; ``table``:
-    the entries' table). ``method``: the method run, default the scene's ``[method]
+    the entries' table), or no body force and forces that sum to zero
+    (`Setup.summed_forces`). ``method``: the method run, default the scene's ``[method]
     name`` (``nnwarp solve --method`` runs another)."""
     name = scene.method.name if method is None else method
     if name not in ANCHORED_METHODS:
@@ -1357,6 +1519,15 @@ def check_anchored(
                     f" g = {list(load.g)} has none; give a non-zero g or drop the entry"
                 )
             break
+    else:  # (the features took gravity's direction, unsaid, under a couple)
+        if setup.summed_forces() is None:
+            has = "its loads' forces sum to zero" if setup.loads else "it has no load"
+            raise ParameterError(
+                f"{where}{table}: NNWarp's features (method {name!r}) take the direction of"
+                f" the first gravity, directional or circular entry, else of the summed"
+                f" forces, and {has}; add a directional entry to give them one"
+                " (magnitude = 0 adds no load), or use another method"
+            )
     if setup.anchors.size:
         return
     m = scene.mesh
@@ -1396,8 +1567,12 @@ def _build_bodies(scene: Scene, device: str, t0: float) -> SceneSetup:
         )
     sims = []
     for b, one, setup, label in zip(scene.bodies, ones, setups, labels, strict=True):
+        try:
+            net = scene_net(one)
+        except NetFileError as exc:  # (the scene file named once, in the label)
+            raise NetFileError(label, str(exc).removeprefix(where)) from None
         options = BuildOptions(
-            net=scene_net(one),
+            net=net,
             net_dtype="float64",
             solve_dtype="float64",
             refine=b.method.refine,

@@ -119,12 +119,8 @@ def test_surface_distance_of_a_box_is_exact_with_barycentric_closest_points():
             "[[constraints]] cannot be used with [[bodies]]",
         ),
         (
-            {
-                "bodies": [
-                    {"method": {"name": "nnwarp", "max_residual": 0.1, "on_residual": "refine"}}
-                ]
-            },
-            "[[bodies]] #1 (body1) [method] on_residual = 'refine' cannot",
+            {"method": {"max_residual": 0.1, "on_residual": "refine"}, "bodies": [{}]},
+            "[method] on_residual = 'refine' cannot be used with [[bodies]]",
         ),
     ],
 )
@@ -204,6 +200,26 @@ def test_mesh_options_are_refused_with_bodies(option, tmp_path, capsys):
     args = ["simulate", str(scene), "--frames", "2", f"--{option}", value, "--out", str(tmp_path)]
     assert main([*args, "--quiet"]) == 2
     assert f"--{option} cannot set every body's" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("key", ["max_residual", "on_residual"])
+def test_a_bodys_own_residual_threshold_is_refused_for_the_scenes(key):
+    """``[bodies.method] max_residual = 1e-6, on_residual = "stop"`` was taken and
+    ignored: the run wrote its 5 frames, residuals 6.5e-5 to 1.4e-2, and exit 0 (the
+    scene's [method] threshold stops it at frame 0)."""
+    own = {"max_residual": 1e-6, "on_residual": "stop"}
+    data = _scene()
+    data["bodies"][0]["method"] = {key: own[key]}
+    with pytest.raises(ParameterError) as err:
+        Scene.from_dict(data)
+    message = str(err.value)
+    assert message.startswith(f"[[bodies]] #1 (upper) [method] {key}: the physics check's")
+    assert "set it in the scene's [method], not in [bodies.method]" in message
+    # the scene's threshold is every body's, and comes back through the command line
+    scene = Scene.from_dict({**_scene(), "method": {"name": "linear", **own}})
+    again = scene.with_overrides(max_residual=1e-3)
+    assert again.method.max_residual == 1e-3 and again.method.on_residual == "stop"
+    assert Scene.from_dict(scene.to_dict()) == scene
 
 
 def test_a_two_body_scene_runs_writes_one_series_and_round_trips(tmp_path):

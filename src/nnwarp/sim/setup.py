@@ -53,6 +53,7 @@ from nnwarp.sim.integrators import Integrator, integrator_by_name
 from nnwarp.sim.prescribed import Prescribed, PrescribedDisplacements
 
 __all__ = [
+    "CANCELLED",
     "DAMPING",
     "DENSITY",
     "DT",
@@ -77,6 +78,12 @@ DT = 0.01
 RAYLEIGH = (4.0, 0.01)
 DAMPING = "rest"
 GRAVITY = (0.0, -9.81, 0.0)
+
+CANCELLED = 1e-9
+"""Summed forces at most this share of the sum of their sizes have no direction
+(`Setup.summed_forces`): round-off of loads that cancel (a pressure on the whole
+surface of the beam summed to 5e-18 of its size, and NNWarp's features took that
+round-off's direction)."""
 
 REFERENCE_DAMPING = "tangent"
 """The K of the Rayleigh damping of the accuracy studies' full FEM reference (``nnwarp
@@ -349,14 +356,28 @@ class Setup:
             backend=backend,
         )
 
+    def summed_forces(self) -> np.ndarray | None:
+        """(3,) the sum of the nodal `forces`, or None where they cancel (their sum at
+        most `CANCELLED` of the sum of their sizes: no load, a couple, a pressure on a
+        closed surface), so that they give no direction."""
+        with warnings.catch_warnings():  # (`forces` warns of loads on fixed DOFs once)
+            warnings.simplefilter("ignore")
+            f = self.forces()
+        total = f.sum(axis=0)
+        if np.linalg.norm(total) <= CANCELLED * np.linalg.norm(f, axis=1).sum():
+            return None
+        return total
+
     def feature_field(self) -> ForceField:
         """The field whose direction defines NNWarp's static features: the first body
-        force field, else the direction of the summed forces, else gravity."""
+        force field, else the direction of the summed forces (`summed_forces`), else
+        (no load, or loads that cancel) gravity; a scene refuses the last
+        (`nnwarp.scene.check_anchored`)."""
         for load in self.loads:
             if isinstance(load, Gravity | DirectionalField | CircularField):
                 return load
-        total = self.forces().sum(axis=0)
-        if np.linalg.norm(total) > 0:
+        total = self.summed_forces()
+        if total is not None:
             return DirectionalField(tuple(float(c) for c in total))
         return Gravity(GRAVITY)
 
