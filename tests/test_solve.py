@@ -653,3 +653,25 @@ def test_solve_refines_and_estimates_a_substructured_pose(tmp_path: Path) -> Non
 
     assert error(refined.u) < 0.2 * error(plain.u)
     assert refined.estimate < plain.estimate
+
+
+@pytest.mark.parametrize("method", ["nnwarp", "auto"])
+def test_solve_refines_with_a_method_option_over_the_files_other_method(
+    tmp_path: Path, capsys, method: str
+) -> None:
+    """``solve SCENE --method nnwarp|auto --refine K`` on a scene whose ``[method] name``
+    is linear was refused ("[method] refine refines NNWarp's steps; the method is
+    'linear'"): the refinement was set on the file's method, not the option's."""
+    path = tmp_path / "lin.toml"
+    path.write_text(
+        '[mesh]\ngenerator = "beam"\nresolution = [8, 2, 2]\n[material]\nyoung = 2e3\n'
+        '[method]\nname = "linear"\n'
+    )
+    out = tmp_path / "r.json"
+    args = ["solve", str(path), "--method", method, "--refine", "3", "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "r"), "--json", str(out)]) == 0, capsys.readouterr()
+    assert "refined" in json.loads(out.read_text())["method"]
+    wrong = ["solve", str(path), "--method", "full", "--refine", "3", "--out", str(tmp_path / "f")]
+    assert main(wrong) == 2
+    said = capsys.readouterr().err
+    assert "--refine, --method:" in said and "the method is 'full'" in said

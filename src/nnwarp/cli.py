@@ -1002,8 +1002,11 @@ def _solve(args: argparse.Namespace) -> int:
 
     scene = _scene_file(args.scene, f'name it in a scene: [mesh] path = "{args.scene}"')
     progress = None if args.quiet else (lambda line: print(line, flush=True))
-    if args.refine is not None:
-        scene = scene.with_overrides(refine=args.refine)
+    # --method with the refinement (the file's [method] name refused a --refine meant for
+    # --method nnwarp or auto); auto solves NNWarp, its own choice of net is solve_scene's
+    method = {} if args.method is None else {"method": args.method.replace("auto", "nnwarp")}
+    if args.refine is not None or method:
+        scene = scene.with_overrides(refine=args.refine, **method)
     result = solve_scene(scene, args.method, args.out, progress)
     figures = result.summary()
     print(

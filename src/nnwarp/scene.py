@@ -459,9 +459,9 @@ NNWARP_ONLY = {"refine": 0, "net": MethodSpec.net, "dynamics_fix": AUTO}
 """``[method]`` keys of NNWarp alone, with their defaults (``dynamics_fix = "none"``
 is every method's too)."""
 
-PARTNERS = {"on_residual": "max_residual", "workers": "domains"}
+PARTNERS = {"on_residual": "max_residual", "workers": "domains", "refine": "method"}
 """Overrides checked together with another one they need (``--on-residual stop`` its
-``--max-residual``, ``--workers 2`` its ``--domains``)."""
+``--max-residual``, ``--workers 2`` its ``--domains``, ``--refine`` its ``--method``)."""
 
 
 def _option(key: str) -> str:
@@ -560,7 +560,7 @@ def _blame(scene: Scene, given: dict[str, Any], error: ParameterError) -> Parame
     the options of the tables ``error`` (the combined scene's) names."""
     for where in (Scene(), scene):
         for key in given:
-            one = {k: given[k] for k in (key, PARTNERS.get(key)) if k in given}
+            one = {k: v for k, v in given.items() if k in (key, PARTNERS.get(key))}
             data = where.to_dict()
             _drop_nnwarp_only(data, one)
             try:
