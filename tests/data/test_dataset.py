@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from nnwarp.data.dataset import Dataset, GenerationConfig, encode_shard
+from nnwarp.data.dataset import Dataset, GenerationConfig, canonical_json, encode_shard
 from nnwarp.data.poses import PoseConfig
 from nnwarp.data.runner import generate_dataset
 from nnwarp.errors import DatasetError, ParameterError
@@ -120,6 +120,15 @@ def test_killed_run_resumes_to_the_uninterrupted_manifest(local_run, tmp_path):
     assert done.returncode == 0, done.stderr
     assert json.loads((out / "manifest.json").read_text()) == manifest
     assert not list(out.glob(".*.tmp"))
+
+
+def test_a_numpy_integer_seed_is_kept_as_an_int_the_manifest_can_hold() -> None:
+    """``GenerationConfig(seed=np.int64(3))`` was accepted, then ``generate_dataset``
+    failed in ``canonical_json`` (TypeError: Object of type int64 is not JSON
+    serializable) after making the --out folder."""
+    config = replace(SMALL, seed=np.int64(3))
+    assert type(config.seed) is int
+    assert canonical_json(config.as_dict()) == canonical_json(SMALL.as_dict())
 
 
 def test_other_configuration_in_the_same_folder_is_refused(local_run):

@@ -149,6 +149,47 @@ def test_deterministic_for_a_seed() -> None:
     assert not np.array_equal(a.weights[0], c.weights[0])
 
 
+def test_training_leaves_the_global_torch_rng_alone_and_the_weights_as_before() -> None:
+    """The layers drew their discarded Kaiming init from the global torch RNG, so after
+    ``torch.manual_seed(123)`` a ``train_mlp`` call changed the next ``torch.rand(3)``
+    from [0.2961, 0.5166, 0.2517] to [0.3913, 0.8494, 0.0280]. The trained weights are
+    those of the code before the fix (values printed by it)."""
+    x, y = smooth_set(300, seed=2)
+    xv, yv = smooth_set(60, seed=3)
+    torch.manual_seed(123)
+    before = torch.get_rng_state().clone()
+    mlp, _ = train_mlp(x, y, xv, yv, TrainConfig(epochs=2, batch_size=64, seed=5), progress=False)
+    assert torch.equal(torch.get_rng_state(), before)
+    torch_module_from_mlp(mlp)
+    assert torch.equal(torch.get_rng_state(), before)
+    np.testing.assert_allclose(
+        mlp.weights[0][0, :3],
+        [0.15424148253538678, -0.2543886003783724, -0.1518927924457961],
+        rtol=1e-12,
+    )
+    np.testing.assert_allclose(
+        mlp.biases[-1],
+        [-0.0002931080317160211, -0.003036633982267042, -0.0020968770392944154],
+        rtol=1e-12,
+    )
+
+
+def test_a_numpy_integer_seed_trains_and_checkpoints_like_the_int(tmp_path: Path) -> None:
+    """``TrainConfig(seed=np.int64(3))`` was accepted, then ``train_mlp`` failed in
+    ``torch.Generator().manual_seed`` (TypeError: an integer is required), and a
+    checkpoint's key would have failed in ``json.dumps``."""
+    config = TrainConfig(hidden=(8,), epochs=1, batch_size=100, seed=np.int64(3))
+    assert type(config.seed) is int
+    x, y = smooth_set(200, seed=7)
+    got, _ = train_mlp(
+        x, y, x, y, config, progress=False, checkpoint=tmp_path / "net.checkpoint.npz"
+    )
+    want, _ = train_mlp(
+        x, y, x, y, TrainConfig(hidden=(8,), epochs=1, batch_size=100, seed=3), progress=False
+    )
+    np.testing.assert_array_equal(got.weights[0], want.weights[0])
+
+
 def test_progress_bar_and_threads_restored(capsys: pytest.CaptureFixture[str]) -> None:
     before = torch.get_num_threads()
     x, y = smooth_set(500, seed=6)

@@ -113,6 +113,7 @@ class GenerationConfig:
             or not 0 <= seed < 2**63
         ):
             raise ParameterError(f"seed must be >= 0 and an integer below 2**63, got {seed!r}")
+        object.__setattr__(self, "seed", int(seed))  # a numpy integer broke json.dumps
         check_poisson_range(self.poisson_range)
         check_circular_fraction(self.circular_fraction)
 

@@ -15,7 +15,9 @@ kernel kills them when it dies, `PR_SET_PDEATHSIG`; everywhere a watchdog thread
 worker exits when its parent is gone), and they ignore Ctrl-C, which this process
 handles: on Ctrl-C (or SIGTERM, which the command line turns into `Terminated`) the
 shards already finished are written, the pool is killed at once, and the interrupt is
-raised again. A resumed run computes only the missing shards.
+raised again. A shard task that fails on a worker (it raises, or its pool process or Dask
+worker dies) stops the run the same way, as a `DatasetError` naming the shard, its fields
+and the cause. A resumed run computes only the missing shards.
 """
 
 from __future__ import annotations
@@ -29,8 +31,9 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -409,6 +412,84 @@ def _connect_dask(address: str):  # noqa: ANN202 - a distributed.Client
         ) from None
 
 
+SALVAGE_TIMEOUT_S = 30.0
+"""How long a stopping run waits for a finished Dask result to be fetched from its worker."""
+
+
+class _WorkerFailed(Exception):
+    """A shard task that failed where it ran (a worker died, or the task raised)."""
+
+    def __init__(self, shard: int, cause: BaseException) -> None:
+        super().__init__(shard, cause)
+        self.shard = shard
+        self.cause = cause
+
+
+def _worker_error(failed: _WorkerFailed, payloads: dict[int, dict], kept: int) -> DatasetError:
+    """The one-line error of a failed shard task: the shard, its fields and the cause."""
+    cause = failed.cause
+    name = type(cause).__name__
+    if isinstance(cause, BrokenProcessPool):
+        why = f"a process of the pool died ({name}; killed, e.g. out of memory?)"
+    elif name == "KilledWorker":  # distributed's, when every worker that ran it died
+        why = f"the Dask workers that ran it died ({name}; killed, e.g. out of memory?)"
+    else:
+        why = " ".join(f"{name}: {cause}".split())  # a remote traceback's lines, on one
+    fields = [index for index, _ in payloads[failed.shard]["fields"]]
+    return DatasetError(
+        f"shard {failed.shard} (fields {fields}) failed on a worker: {why}; the finished"
+        f" shards are kept ({kept} from this run), run the command again to resume"
+    )
+
+
+def _result(fut, shard: int) -> dict[str, np.ndarray]:  # noqa: ANN001 - either future
+    """A finished task's arrays; a task that failed where it ran is a `_WorkerFailed`."""
+    try:
+        return fut.result()
+    except Exception as exc:
+        raise _WorkerFailed(shard, exc) from exc
+
+
+def _finished_well(fut) -> bool:  # noqa: ANN001 - either future
+    """Whether a concurrent.futures or Dask future holds a result (not an error)."""
+    if not fut.done() or fut.cancelled():
+        return False
+    status = getattr(fut, "status", None)  # a Dask future's
+    return status == "finished" if status is not None else fut.exception() is None
+
+
+def _consume(
+    futures: dict,
+    completed: Iterable,
+    payloads: dict[int, dict],
+    finished: Callable[[int, dict[str, np.ndarray]], None],
+) -> None:
+    """Pass each future's result (shard index ``futures[fut]``) to ``finished`` as
+    ``completed`` (concurrent.futures' or Dask's ``as_completed``) yields it.
+
+    When a task fails or the run is interrupted, the other futures that have finished
+    well are passed first (so a resumed run does not compute them again); a failed task
+    is then raised as a `DatasetError`.
+    """
+    kept: set = set()
+    try:
+        for fut in completed:
+            finished(futures[fut], _result(fut, futures[fut]))
+            kept.add(fut)
+    except BaseException as exc:
+        for fut, i in futures.items():
+            if fut not in kept and _finished_well(fut):
+                try:
+                    arrays = fut.result(timeout=SALVAGE_TIMEOUT_S)
+                except Exception:  # (not fetched from its worker: resuming computes it)
+                    continue
+                finished(i, arrays)
+                kept.add(fut)
+        if isinstance(exc, _WorkerFailed):
+            raise _worker_error(exc, payloads, len(kept)) from exc.cause
+        raise
+
+
 def _run_tasks(
     payloads: dict[int, dict],
     workers: int,
@@ -416,14 +497,18 @@ def _run_tasks(
     finished: Callable[[int, dict[str, np.ndarray]], None],
 ) -> None:
     """Run every payload's `shard_task`, calling ``finished(index, arrays)`` in this
-    process for each result as it arrives."""
+    process for each result as it arrives.
+
+    When a task fails or the run is interrupted, the results that have arrived are
+    passed to ``finished`` before it stops; a failed task (a worker died, or the task
+    raised) is a `DatasetError` that names its shard, fields and cause.
+    """
     if dask_scheduler:
         from distributed import as_completed as dask_completed
 
         with _connect_dask(dask_scheduler) as client:
             futures = {client.submit(shard_task, p, pure=False): i for i, p in payloads.items()}
-            for fut in dask_completed(list(futures)):
-                finished(futures[fut], fut.result())
+            _consume(futures, dask_completed(list(futures)), payloads, finished)
     elif workers > 1:
         pool = ProcessPoolExecutor(
             max_workers=workers,
@@ -431,21 +516,11 @@ def _run_tasks(
             initializer=_die_with_parent,
             initargs=(os.getpid(),),
         )
-        futures: dict[Future, int] = {pool.submit(shard_task, p): i for i, p in payloads.items()}
-        kept: set[Future] = set()
+        futures = {pool.submit(shard_task, p): i for i, p in payloads.items()}
         try:
-            for fut in as_completed(futures):
-                finished(futures[fut], fut.result())
-                kept.add(fut)
+            _consume(futures, as_completed(futures), payloads, finished)
         except BaseException:
-            # Interrupted or a task failed: keep what is finished, stop the rest now.
-            try:
-                for fut, i in futures.items():
-                    if fut not in kept and fut.done() and not fut.cancelled():
-                        if fut.exception() is None:
-                            finished(i, fut.result())
-            finally:
-                _kill_pool(pool)
+            _kill_pool(pool)  # stop the rest now
             raise
         pool.shutdown()
     else:

@@ -127,6 +127,8 @@ class TrainConfig:
             or not 0 <= seed < 2**63
         ):
             raise ParameterError(f"seed must be >= 0 and an integer below 2**63, got {seed!r}")
+        # a numpy integer broke torch.Generator.manual_seed and json.dumps
+        object.__setattr__(self, "seed", int(seed))
 
 
 def _tensor(value: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
@@ -208,6 +210,21 @@ class TorchMLP(torch.nn.Module):
         )
 
 
+def _module_to_fill(
+    sizes: tuple[int, ...],
+    activation: str,
+    standardization: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    dtype: torch.dtype,
+) -> TorchMLP:
+    """A `TorchMLP` whose parameters the caller overwrites, built without moving the
+    global torch RNG (each ``torch.nn.Linear`` draws its own initialization from it).
+
+    ``standardization`` is (x_mean, x_std, y_mean, y_std), see `TorchMLP`.
+    """
+    with torch.random.fork_rng(devices=[]):
+        return TorchMLP(sizes, activation, *standardization, dtype)
+
+
 def torch_module_from_mlp(mlp: MLP, dtype: torch.dtype = torch.float64) -> TorchMLP:
     """Build the torch module that computes the same function as ``mlp``.
 
@@ -224,9 +241,8 @@ def torch_module_from_mlp(mlp: MLP, dtype: torch.dtype = torch.float64) -> Torch
         Module whose ``forward`` maps ``(N, 7)`` features to ``(N, 3)`` outputs, equal to
         ``mlp(features)`` to round-off in float64.
     """
-    module = TorchMLP(
-        mlp.layer_sizes, mlp.activation, mlp.x_mean, mlp.x_std, mlp.y_mean, mlp.y_std, dtype
-    )
+    standardization = (mlp.x_mean, mlp.x_std, mlp.y_mean, mlp.y_std)
+    module = _module_to_fill(mlp.layer_sizes, mlp.activation, standardization, dtype)
     with torch.no_grad():
         for lin, w, b in zip(module.linears(), mlp.weights, mlp.biases, strict=True):
             lin.weight.copy_(_tensor(w, dtype))
@@ -401,7 +417,7 @@ def _fit(
     dtype = torch.float64
     gen = torch.Generator().manual_seed(config.seed)
     sizes = (x_train.shape[1], *config.hidden, y_train.shape[1])
-    module = TorchMLP(sizes, config.activation, x_mean, x_std, y_mean, y_std, dtype)
+    module = _module_to_fill(sizes, config.activation, standardization, dtype)
     with torch.no_grad():
         for lin in module.linears():
             _glorot_(lin.weight, gen)
