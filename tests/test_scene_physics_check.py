@@ -48,6 +48,9 @@ def test_max_residual_policies(tmp_path):
     )
     assert stopped.stopped and "max_residual" in stopped.stopped
     assert stopped.frames == len(stopped.residuals) < 6
+    # the figures are the written frames' (the stopping frame, not written, was counted
+    # as over the threshold beside residuals all below it)
+    assert stopped.over_threshold == sum(r > 1e-3 for r in stopped.residuals)
     fixed = run_scene(
         scene(tmp_path / "r", max_residual=1e-3, on_residual="refine"), progress=False
     )

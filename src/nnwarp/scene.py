@@ -1750,10 +1750,12 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         elif built.bodies:  # (each body's contact nodes too)
             contact = {"exclude": sim.contact_nodes}
         r = check.step(before, new.u, forces, **contact)
-        floors.append(r.floor)
+        floor = r.floor
         # (a residual at the material's round-off says nothing of the pose: not acted on)
-        if method.max_residual is not None and r.relative > method.max_residual and r.resolved:
-            over += 1
+        flagged = (
+            method.max_residual is not None and r.relative > method.max_residual and r.resolved
+        )
+        if flagged:
             if method.on_residual == "stop":
                 raise SimulationError(  # (its message starts with "frame k:")
                     f"relative residual {r.relative:.3g} exceeds [method]"
@@ -1768,7 +1770,7 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
                 # off full FEM while the check read 1e-7, each step exact from a wrong v)
                 new = sim.with_refined_pose(before, new, u)
                 r = check.step(before, new.u, forces)
-            elif over == 1:
+            elif over == 0:
                 warnings.warn(
                     f"frame {k}: relative residual {r.relative:.3g} exceeds [method]"
                     f" max_residual = {method.max_residual:g}; the pose is far from the"
@@ -1785,7 +1787,9 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
         writer.write(new.time, new.u, **extra)
         # the frame's figures once it is written: an interrupt in the write kept one
         # figure more than the frames (a residual_max_frame of a frame that was not)
-        residuals.append(r.relative)
+        residuals.append(r.relative)  # (a stopped frame, not written, is not counted)
+        floors.append(floor)
+        over += flagged
         inverted.append(r.inverted)
         if interface is not None:
             total = float(np.sum(r.nodal**2))
