@@ -113,6 +113,10 @@ def anchors_where(mesh: TetMesh, predicate: Callable[[np.ndarray], np.ndarray] |
     -------
     (a,) sorted int64 node indices.
     """
+    if not (isinstance(predicate, str) or callable(predicate)):
+        raise ParameterError(
+            f"anchor predicate must be a condition like 'x < -2.9' or a callable, got {predicate!r}"
+        )
     fn = parse_predicate(predicate) if isinstance(predicate, str) else predicate
     mask = np.asarray(fn(np.array(mesh.X)))
     if mask.shape != (mesh.n_nodes,) or mask.dtype != bool:
@@ -196,7 +200,8 @@ def anchors_in_plane(mesh: TetMesh, axis: int | str, value: float, tol: float = 
         if axis not in _AXES:
             raise ParameterError(f"axis must be x, y, z or 0, 1, 2, got {axis!r}")
         axis = _AXES[axis]
-    if axis not in (0, 1, 2):
+    if isinstance(axis, bool | np.bool_) or axis not in (0, 1, 2):  # (True == 1, but
+        # X[:, True] is a mask: node ids past the mesh)
         raise ParameterError(f"axis must be x, y, z or 0, 1, 2, got {axis!r}")
     if not tol >= 0:
         raise ParameterError(f"tol must be >= 0, got {tol}")
@@ -218,8 +223,8 @@ def anchors_nearest(mesh: TetMesh, point: np.ndarray, k: int = 1) -> np.ndarray:
     (k,) sorted int64 node indices.
     """
     p = np.asarray(point, dtype=np.float64)
-    if p.shape != (3,):
-        raise ParameterError(f"point must have shape (3,), got {p.shape}")
+    if p.shape != (3,) or not np.isfinite(p).all():  # (NaN: nodes 0..k-1, unsaid)
+        raise ParameterError(f"point must be 3 finite numbers, got {point!r}")
     if not 1 <= k < mesh.n_nodes:
         raise ParameterError(f"k must be in [1, {mesh.n_nodes - 1}], got {k}")
     d = np.linalg.norm(mesh.X - p, axis=1)

@@ -94,11 +94,11 @@ def voxel_mesh(
     """
     occ = np.asarray(occupied, dtype=bool)
     h = np.asarray(spacing, dtype=np.float64)
-    o = np.asarray(origin, dtype=np.float64)
+    o = _check_point(origin, "origin")
     if occ.ndim != 3:
         raise ParameterError(f"occupied must be a 3-d array of cells, got shape {occ.shape}")
-    if h.shape != (3,) or not (h > 0).all():
-        raise ParameterError(f"spacing must be 3 positive numbers, got {spacing}")
+    if h.shape != (3,) or not (np.isfinite(h) & (h > 0)).all():
+        raise ParameterError(f"spacing must be 3 finite positive numbers, got {spacing}")
     if not occ.any():
         raise ParameterError(f"{name}: no occupied cells")
     a, b, c = occ.shape
@@ -197,6 +197,18 @@ def _check_resolution(resolution: Sequence[int]) -> IVec3:
     return r  # type: ignore[return-value]
 
 
+def _check_point(point: Sequence[float], what: str) -> np.ndarray:
+    """(3,) float64 of a position argument (``center``, ``origin``); ParameterError
+    naming it where it is not 3 finite numbers (numpy's broadcast error before)."""
+    try:
+        p = np.asarray(point, dtype=np.float64)
+    except (TypeError, ValueError):
+        p = np.zeros(0)
+    if p.shape != (3,) or not np.isfinite(p).all():
+        raise ParameterError(f"{what} must be 3 finite numbers, got {point!r}")
+    return p
+
+
 def _check_size(size: Sequence[float]) -> np.ndarray:
     s = np.asarray(size, dtype=np.float64)
     if s.shape != (3,) or not (np.isfinite(s) & (s > 0)).all():
@@ -225,7 +237,7 @@ def box_beam(
     """
     s = _check_size(size)
     r = _check_resolution(resolution)
-    c = np.asarray(center, dtype=np.float64)
+    c = _check_point(center, "center")
     return voxel_mesh(np.ones(r, dtype=bool), s / np.array(r), c - s / 2, name=name)
 
 
@@ -305,8 +317,8 @@ def _shape_boxes(
         return [stem], [[stem]]
     h = s / np.array(r)
     arm = s[0] / 3 if arm_length is None else float(arm_length)
-    if not arm > 0:
-        raise ParameterError(f"arm_length must be positive, got {arm_length}")
+    if not (np.isfinite(arm) and arm > 0):  # (inf: an OverflowError counting its cells)
+        raise ParameterError(f"arm_length must be finite and positive, got {arm_length}")
     na = _cells(arm, h[1], "arm_length")
     t = int(round(s[1] / h[0]))  # the bar is one stem width (size[1]) thick in x
     if t < 1:
@@ -394,7 +406,7 @@ def beam_shape(
     name = name or f"beam_{kind}"
     s = _check_size(size)
     r = _check_resolution(resolution)
-    c = np.asarray(center, dtype=np.float64)
+    c = _check_point(center, "center")
     h = s / np.array(r)
     boxes, _ = _shape_boxes(kind, r, s, arm_length)
     mesh = box_union(boxes, h, c - s / 2, name=name, split=split)

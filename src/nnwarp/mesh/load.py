@@ -5,6 +5,7 @@ scene's ``[mesh]`` table and the benchmarks mean by a mesh.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -147,7 +148,8 @@ def _mesh_and_anchors(
     """The mesh, and either its anchor nodes or the anchor DOF file to read them from."""
     kind = "box" if spec == "beam" else spec
     if kind in BEAM_KINDS:
-        mesh, nodes = beam_like(kind, tuple(int(r) for r in resolution), split)
+        mesh, nodes = beam_like(kind, tuple(resolution), split)  # (checked there: int()
+        # here made a resolution of 24.7 cells a 24-cell beam, unsaid)
         mesh = TetMesh(mesh.X, mesh.tets, name=spec)
     else:
         spec = mesh_file(spec)
@@ -160,6 +162,8 @@ def _mesh_and_anchors(
             anchors = str(guess)
     if anchors is None:
         return mesh, nodes, None
+    if isinstance(anchors, os.PathLike):  # a path, found or not (it was taken for a
+        anchors = os.fspath(anchors)  # predicate and called: a TypeError)
     if on_disk(anchors).is_file():
         return mesh, None, anchors
     return mesh, anchors_where(mesh, anchors), None

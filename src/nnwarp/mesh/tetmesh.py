@@ -326,8 +326,10 @@ def _check_overlapping_parts(
 
 
 def _positions(X: np.ndarray, name: str) -> np.ndarray:
-    """(n,3) float64 copy of the rest positions; MeshError if they are not numbers."""
+    """(n,3) float64 copy of the rest positions; MeshError if they are not real numbers."""
     try:
+        if np.iscomplexobj(X):  # (the cast kept the real parts, with numpy's warning only)
+            raise MeshError(f"{name}: positions must be real numbers, got complex ones")
         return np.array(X, dtype=np.float64)
     except (TypeError, ValueError, OverflowError) as exc:
         raise MeshError(f"{name}: positions must be an (n,3) array of numbers ({exc})") from None
