@@ -9,8 +9,10 @@ onto a stiffer beam of its own width).
 For each scene and method: the deepest penetration of any node after any step (the
 issue's measure, relative to the beam's length; with two bodies, into the other body),
 the deepest one the projection removed within a step, the settled kinetic energy, the
-frame cost with contact and without it (the same simulator, or each body's, stepped
-without contact), the settled pose's relative L2 displacement error against full FEM's
+frame cost with contact and without it (a fresh simulator of the same set-up, or each
+body's, stepped without contact), each the median over the frames after the first
+`WARMUP_FRAMES` (a fresh simulator's first frames compile and probe its kernels: 70 ms
+against 0.4), the settled pose's relative L2 displacement error against full FEM's
 (with two bodies also per body), and the largest |z| of full FEM's pose (with two
 bodies, of the first body, and of each method's pose beside it): the beams lie in z in
 [-0.5, 0.5] and should stay there.
@@ -34,6 +36,7 @@ import numpy as np
 
 from common import Figures, add_json_option, count, listed, names, number, parser, run
 from nnwarp.contact.simulator import ContactSimulator
+from nnwarp.evaluate.bench import WARMUP_FRAMES
 from nnwarp.scene import Scene, build_simulator, scene_setup
 from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
@@ -42,6 +45,13 @@ SCENES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
 METHODS = ("linear", "nnwarp", "full")
 KNOWN = sorted(p.stem.removeprefix("beam_on_") for p in SCENES.glob("beam_on_*.toml"))
 """--scenes: the ``beam_on_<name>.toml`` scenes."""
+
+
+def steady_ms(seconds: list[float], warmup: int = WARMUP_FRAMES) -> float:
+    """Median frame time in ms of a run's per-frame seconds after its ``warmup`` first
+    frames (all of them where the run is no longer)."""
+    steady = seconds[warmup:] if len(seconds) > warmup else seconds
+    return 1e3 * float(np.median(steady))
 
 
 def measure(
@@ -83,15 +93,15 @@ def measure(
         t0 = time.perf_counter()
         r = run_simulation(sim, f, frames, after_step=after_step)
         wall = time.perf_counter() - t0
-        free = run_simulation(build(method, setup), f, timing_frames)
+        free = run_simulation(build(method, setup), f, WARMUP_FRAMES + timing_frames)
         poses[method] = r.state.u
         out[method] = {
             "penetration": worst[0] / length,
             "depth_removed": sim.max_depth / length,
             "contact_nodes": int(sim.last.nodes.size),
             "kinetic_energy_end": float(r.kinetic_energy[-1]),
-            "ms_with_contact": 1e3 * float(np.median(r.seconds)),
-            "ms_without": 1e3 * float(np.median(free.seconds)),
+            "ms_with_contact": steady_ms(r.seconds),
+            "ms_without": steady_ms(free.seconds),
             "seconds": wall,
         }
         print(name, method, json.dumps(out[method]), flush=True)
@@ -172,8 +182,8 @@ def measure_bodies(
         t0 = time.perf_counter()
         r = run_simulation(sim, built.forces, frames, after_step=after_step)
         wall = time.perf_counter() - t0
-        alone = [
-            np.median(run_simulation(p.sim, built.forces[p.rows], timing_frames).seconds)
+        alone = [  # (each part's simulator was stepped above: warm)
+            steady_ms(run_simulation(p.sim, built.forces[p.rows], timing_frames).seconds, 0)
             for p in sim.parts
         ]
         poses[method] = r.state.u
@@ -182,8 +192,8 @@ def measure_bodies(
             "depth_removed": sim.max_depth / length,
             "contact_steps": int(sim.contact_steps),
             "kinetic_energy_end": float(r.kinetic_energy[-1]),
-            "ms_with_contact": 1e3 * float(np.median(r.seconds)),
-            "ms_without": 1e3 * float(sum(alone)),
+            "ms_with_contact": steady_ms(r.seconds),
+            "ms_without": float(sum(alone)),
             "seconds": wall,
         }
         out[method] |= ipctk_check(built, r.state.u)
