@@ -291,11 +291,41 @@ def test_the_family_nets_training_bodies_are_marked_and_held_out_goals_leave_the
     mesh, anchors = _table()
     other = Model("table", mesh, anchors[1:], "several anchored regions")  # another layout
     assert family_bodies(other).trained_on == ()
-    assert all(c["trained_on"] == [] for c in quick["cases"])  # the quick bodies are new
-    assert "held_out" not in quick["summary"]["goals"]
-    cases = [dict(c) for c in quick["cases"]]
+    # the quick table is the training table at twice its size (features do not see a
+    # scale): a training body too (it was counted as held out); the quick shapes are new
+    for c in quick["cases"]:
+        assert c["trained_on"] == (["family"] if c["model"] == "table" else []), c["model"]
+    assert quick["summary"]["goals"]["held_out"]["cases"] == 4
+    cases = [{**c, "trained_on": []} for c in quick["cases"]]
+    assert "held_out" not in summarize(cases)["goals"]
     cases[0]["trained_on"] = ["family"]
     s = summarize(cases)
     assert s["goals"]["held_out"]["cases"] == s["goals"]["all"]["cases"] - 1
     assert s["trained_on_cases"] == [f"{cases[0]['model']} {cases[0]['load']} 10% (family)"]
     assert "no row's net was trained on" in markdown({"cases": cases, "summary": s})
+
+
+def test_a_buckled_case_of_unknown_load_factor_is_summarized_and_tabled(quick, tmp_path):
+    """An inexact stability verdict (`Stability(0, exact=False)`: load factor None) was a
+    TypeError in the summary and the table, at the end of a whole run; a resumed case of
+    unknown factor read "ok (critical load factor nan)" where the run's read "ok"."""
+    import copy
+    import json
+
+    import nnwarp.evaluate.generalization as suite
+    from nnwarp.files import write_json
+
+    buckled = copy.deepcopy(quick["cases"][0])
+    buckled["full"].update(buckles=True, load_factor=None)
+    tension = copy.deepcopy(quick["cases"][1])
+    tension["full"]["load_factor"] = float("inf")  # pure tension: no buckling load
+    cases = [buckled, tension]
+    result = {**quick, "cases": cases, "summary": summarize(cases)}
+    assert result["summary"]["buckled_cases"][0].endswith("(load factor unknown)")
+    text = markdown(result)
+    assert "buckles (critical load factor unknown)" in text and "factor nan" not in text
+    path = tmp_path / "suite.json"
+    write_json(path, suite.to_json(result))
+    back = suite.resumed_rows(json.loads(path.read_text())["cases"])
+    assert [row["full"]["load_factor"] for row in back] == [None, None]
+    assert markdown({**result, "cases": back, "summary": summarize(back)}) == text

@@ -137,16 +137,27 @@ def _family_members() -> tuple[tuple[TetMesh, np.ndarray], ...]:
 
 def family_bodies(model: Model) -> Model:
     """``model`` marked ``trained_on = ("family",)`` where its mesh and anchors are those
-    of a member of the family net's training set (`FAMILY`: the same nodes, tets and
-    anchors), else unchanged."""
+    of a member of the family net's training set (`FAMILY`: the same tets and anchors,
+    and the same nodes up to a translation and a scale, which NNWarp's features do not
+    see: the quick suite's table, twice the training table's size, was counted as held
+    out), else unchanged."""
     mesh = model.mesh
     for member, anchors in _family_members():
         if member.n_nodes != mesh.n_nodes or member.n_tets != mesh.n_tets:
             continue
-        same = np.array_equal(member.X, mesh.X) and np.array_equal(member.tets, mesh.tets)
+        same = np.array_equal(member.tets, mesh.tets) and np.allclose(
+            _unit_box(member.X), _unit_box(mesh.X), rtol=0.0, atol=1e-12
+        )
         if same and np.array_equal(anchors, np.sort(model.anchors)):
             return replace(model, trained_on=("family",))
     return model
+
+
+def _unit_box(X: np.ndarray) -> np.ndarray:
+    """(n,3) rest positions X (n,3) moved to a corner at 0 and scaled to a largest extent
+    of 1."""
+    corner = X.min(axis=0)
+    return (X - corner) / float(np.ptp(X, axis=0).max())
 
 
 def _table(cell: float = 0.25) -> tuple[TetMesh, np.ndarray]:
@@ -165,7 +176,8 @@ def _bunny(classic: Path) -> tuple[TetMesh, np.ndarray]:
 
 def models(meshes: Path, quick: bool = False) -> list[Model]:
     """The suite's models (see the module docstring); ``quick``: two small beam shapes
-    and the table at a coarse resolution.
+    and the table at twice its size (``cell`` 0.5: the same mesh scaled, a family
+    training body).
 
     Parameters
     ----------
@@ -495,13 +507,12 @@ _NUMBERS = ("residual", "min_j", "estimate", "potential", "seconds")
 
 def resumed_rows(cases: Sequence[dict]) -> list[dict]:
     """The case rows of a suite's JSON (`to_json`) as `run_suite` makes them, for its
-    ``done``: JSON writes non-finite numbers as null, and a null residual, J, estimate,
-    potential or load factor is NaN again (an error stays null: no reference)."""
+    ``done``: JSON writes non-finite numbers as null, and a null residual, J, estimate
+    or potential is NaN again (an error stays null: no reference; a load factor stays
+    None, as `run_case` gives an unknown one)."""
     rows = []
     for case in cases:
         row = {**case, "full": dict(case["full"]), "methods": {}}
-        if row["full"].get("load_factor", 0.0) is None:
-            row["full"]["load_factor"] = float("nan")
         for name, entry in case["methods"].items():
             row["methods"][name] = {
                 k: float("nan") if v is None and k in _NUMBERS else v for k, v in entry.items()
@@ -644,7 +655,7 @@ def summarize(cases: list[dict]) -> dict:
         "full_failed": len(cases) - len(ok),
         "buckled": len(ok) - len(stable),
         "buckled_cases": [
-            f"{_case_name(c)} (load factor {c['full']['load_factor']:.3g})"
+            f"{_case_name(c)} (load factor {_factor(c['full'].get('load_factor'), '.3g')})"
             for c in ok
             if c["full"].get("buckles", False)
         ],
@@ -809,8 +820,15 @@ def _full_cell(full: dict) -> str:
         return f"failed: {full['reason'][:60]}"
     lam = full.get("load_factor")
     if full.get("buckles"):
-        return f"buckles (critical load factor {lam:.2g})"
-    return "ok" if lam is None else f"ok (critical load factor {lam:.2g})"
+        return f"buckles (critical load factor {_factor(lam, '.2g')})"
+    return "ok" if _factor(lam, ".2g") == "unknown" else f"ok (critical load factor {lam:.2g})"
+
+
+def _factor(lam: float | None, spec: str) -> str:
+    """A critical load factor as text: "unknown" where the stability check gave none
+    (None: an inexact verdict, or tension's infinite factor, JSON's null; it was a
+    TypeError in the summary at the end of a whole run) or it is not finite."""
+    return "unknown" if lam is None or not np.isfinite(lam) else format(lam, spec)
 
 
 def to_json(result: dict) -> dict:
