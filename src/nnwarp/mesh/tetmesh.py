@@ -733,7 +733,12 @@ class TetMesh:
 
     @cached_property
     def bounding_sphere(self) -> tuple[np.ndarray, float]:
-        """(center (3,), radius) of the sphere about the bounding-box centre holding all nodes."""
+        """(center (3,), radius) of the sphere about the bounding-box centre holding all nodes.
+
+        The box is the axis-aligned one, so for a body without central symmetry the
+        sphere turns with the world axes, not with the body (r spans 11 % over rigid
+        rotations of the T beam shape): NNWarp's features and output scale take r, and
+        its pose then depends on the body's orientation (docs/method.md)."""
         c = 0.5 * (self.X.min(axis=0) + self.X.max(axis=0))
         r = float(np.linalg.norm(self.X - c, axis=1).max())
         return c, r
