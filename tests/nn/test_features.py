@@ -202,6 +202,23 @@ def test_gravity_is_a_directional_field(beam: tuple[TetMesh, np.ndarray]) -> Non
     np.testing.assert_allclose(g.as_array(), d.as_array())
 
 
+def test_a_negative_magnitude_turns_the_features_direction(beam) -> None:
+    """``DirectionalField(d, -M)`` and ``(-d, M)`` give the same forces; the features
+    took d's direction for both, so NNWarp's poses of one load were 8-137 % apart."""
+    mesh, anchors = beam
+    cache = MeshFeatureCache.from_mesh(mesh, anchors)
+    d = (1.0, -1.0, 0.0)
+    minus, flipped = DirectionalField(d, -15.0), DirectionalField((-1.0, 1.0, 0.0), 15.0)
+    X, V = mesh.X, mesh.node_volumes
+    np.testing.assert_array_equal(minus.nodal_forces(X, V), flipped.nodal_forces(X, V))
+    np.testing.assert_array_equal(
+        cache.static(minus, 0.3).as_array(), cache.static(flipped, 0.3).as_array()
+    )
+    assert not np.allclose(
+        cache.static(DirectionalField(d, 15.0), 0.3).as_array(), cache.static(minus, 0.3).as_array()
+    )
+
+
 def test_a_huge_gravity_has_a_direction(beam: tuple[TetMesh, np.ndarray]) -> None:
     """g = [0, -1e308, 0] is finite: its direction is -y (its norm overflowed to inf, and
     it was refused as "must be a finite non-zero vector")."""

@@ -401,3 +401,17 @@ def test_the_warp_rotates_the_load_only_where_it_will_be_asked_for(authors_beam)
         made_by_warp = fast._rotated_cache[0] is s_fast.aux["u_linear"]
         assert made_by_warp == (k in (1, 2))  # steady once seen in two rotations
         assert relative(s_fast.u, s_slow.u) < 1e-12
+
+
+@pytest.mark.parametrize("fused_path", [True, False])
+def test_rest_is_exactly_rest_in_float32_on_both_paths(authors_beam, fused_path) -> None:  # noqa: ANN001
+    """On the numpy path the (2n,7) batch's rows i and n + i (x and its rest inputs x0)
+    need not round alike in float32: warp(0) was 7.3e-10 and a body at rest under no
+    load moved (|v| 7.3e-8). A node at its rest inputs gets exactly no correction."""
+    mesh, anchors = authors_beam
+    net = load_shipped_net("neo-hookean")
+    sim = NNWarpSimulator(mesh, anchors, net, net_dtype=np.float32, fused=fused_path)
+    zero = np.zeros((mesh.n_nodes, 3))
+    assert np.array_equal(sim.warp(zero), zero)
+    state = sim.step(sim.init_state(), zero)
+    assert np.array_equal(state.u, zero) and np.array_equal(state.v, zero)

@@ -279,3 +279,32 @@ def test_assigning_integrator_or_rayleigh_of_a_built_simulator_is_refused(small,
     assert sim.integrator is integrator and sim.rayleigh == rayleigh == (4.0, 0.01)
     state = sim.step(sim.init_state(), Setup(Body(mesh, anchors)).forces())
     assert state.time == pytest.approx(integrator.dt)
+
+
+def test_a_warped_states_linear_part_and_the_static_poses_are_checked(small) -> None:
+    """A NaN in a state's carried linear state stepped to an all-NaN state unsaid; a
+    missing aux or a string time failed inside the step; a start or pose of another mesh
+    failed with an IndexError in the assembly, and NaN forces of a refinement read "no
+    start has a finite energy"."""
+    from dataclasses import replace
+
+    mesh, anchors = small
+    sim = NNWarpSimulator(mesh, anchors, load_shipped_net("neo-hookean"), young=2e3)
+    f = Gravity().nodal_forces(mesh.X, mesh.node_volumes)
+    state = sim.init_state()
+    bad = dict(state.aux, u_linear=np.full((mesh.n_nodes, 3), np.nan))
+    with pytest.raises(ParameterError, match=r"state.aux\['u_linear'\] of node 0 is not finite"):
+        sim.step(replace(state, aux=bad), f)
+    with pytest.raises(ParameterError, match="state lacks the linear state"):
+        sim.step(replace(state, aux=None), f)
+    with pytest.raises(ParameterError, match="state.time must be a number"):
+        sim.step(replace(state, time="0"), f)
+    short = np.zeros((mesh.n_nodes - 1, 3))
+    with pytest.raises(ParameterError, match="the rotated start a must have shape"):
+        sim.static_starts(f, a=short)
+    with pytest.raises(ParameterError, match="refine start 'x' must have shape"):
+        sim.refine_static({"x": short}, f, 2)
+    with pytest.raises(ParameterError, match="force on node 0 is not finite"):
+        sim.refine_static({"x": np.zeros((mesh.n_nodes, 3))}, np.full_like(f, np.nan), 2)
+    with pytest.raises(ParameterError, match="the pose must have shape"):
+        sim.static_error_estimate(short, f)

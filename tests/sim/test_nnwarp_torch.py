@@ -302,3 +302,19 @@ def test_without_torch_the_numpy_path_runs_and_device_says_why(tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "needs torch, which is not installed" in proc.stderr
     assert (tmp_path / "np" / "frame_00000.vtu").is_file()
+
+
+def test_a_field_set_on_the_wrapped_simulator_reaches_the_torch_step(beam, net):
+    """The static features live in the wrapped simulator; a set_field made there (not
+    through the wrapper) left the torch copy's old ones (2.5 % off after a few steps)."""
+    mesh, anchors = beam
+    ref = NNWarpSimulator(mesh, anchors, net, **KW)
+    dev = TorchNNWarpSimulator(NNWarpSimulator(mesh, anchors, net, **KW), "cpu")
+    field = DirectionalField((1.0, 1.0, 0.0), 1.0)
+    ref.set_field(field)
+    dev.sim.set_field(field)
+    f = gravity_forces(ref, 10.0)
+    a, b = ref.init_state(), dev.init_state()
+    for _ in range(3):
+        a, b = ref.step(a, f), dev.step(b, f)
+    np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-10 * np.abs(a.u).max())

@@ -85,3 +85,16 @@ def test_a_simulator_built_for_static_solves_factorizes_its_step_only_when_it_st
             a, b = static.step(a, f), stepping.step(b, f)
         assert linear._factor is not None
         np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12 * np.abs(b.u).max())
+
+
+def test_converged_means_the_last_step_is_within_the_tolerance():
+    """``converged`` held at 1e3 tol: three iterations at tol 1e-3 read converged with a
+    last relative step of 0.31. It holds at max(tol, FIXED_POINT_FLOOR) now (the floor:
+    a float32 warp's noise, which the default tol of 1e-9 never reaches)."""
+    from nnwarp.sim.nnwarp import FIXED_POINT_FLOOR
+
+    sim, f, _ = _rotated("T", "gravity", 0.25)
+    _, cut = sim.rotated_fixed_point(f, iterations=3, tol=1e-3)
+    assert cut["residual"] > 1e-3 and not cut["converged"]
+    _, done = sim.rotated_fixed_point(f)
+    assert done["residual"] <= FIXED_POINT_FLOOR and done["converged"]

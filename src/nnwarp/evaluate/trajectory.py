@@ -156,7 +156,7 @@ def trajectory_study(
     material = material or ReferenceMaterial()
     node = tip_node(mesh, anchors) if node is None else int(node)
     field = DirectionalField(direction, magnitude)
-    e = field.unit_direction
+    e = field.load_direction
     runs = []
     for dt in dts:
         steps = int(round(duration / dt))

@@ -86,6 +86,11 @@ class Gravity:
         """(3,) g over its length (NNWarp's features take it as the load's direction)."""
         return _unit(self.g, "gravity g")
 
+    @property
+    def load_direction(self) -> np.ndarray:
+        """(3,) the unit direction the forces point along: g's."""
+        return self.unit_direction
+
     def nodal_forces(self, X: np.ndarray, node_volume: np.ndarray) -> np.ndarray:
         """(n,3) nodal forces for rest positions X (n,3) and lumped volumes (n,)."""
         g = _vector(self.g, "gravity g")
@@ -111,7 +116,16 @@ class DirectionalField:
 
     @property
     def unit_direction(self) -> np.ndarray:
+        """(3,) ``direction`` over its length (the forces are ``magnitude`` times it)."""
         return _unit(self.direction, "force direction")
+
+    @property
+    def load_direction(self) -> np.ndarray:
+        """(3,) the unit direction the forces point along: `unit_direction`, turned
+        over by a negative ``magnitude`` (NNWarp's features take it: ``(d, -M)`` and
+        ``(-d, M)`` are one load, and gave poses 8-137 % apart)."""
+        e = self.unit_direction
+        return -e if finite_number(self.magnitude, "force magnitude") < 0.0 else e
 
     def nodal_forces(self, X: np.ndarray, node_volume: np.ndarray) -> np.ndarray:
         e = self.unit_direction

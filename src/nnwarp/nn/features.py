@@ -212,7 +212,7 @@ class MeshFeatureCache:
             potential = r / top if top > 0 else np.zeros(n)
             digression = np.full(n, -1.0)
         elif isinstance(field, DirectionalField | Gravity):
-            e = field.unit_direction
+            e = field.load_direction
             proj = self.X @ e
             lo, hi = proj.min(), proj.max()
             potential = (proj - lo) / (hi - lo) if hi > lo else np.zeros(n)

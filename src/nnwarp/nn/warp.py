@@ -130,6 +130,9 @@ class WarpFrame:
             np.clip(stacked, lo, hi, out=stacked)
         both = net(stacked) if dtype is None else net(stacked, dtype=dtype)
         y = both[:n] - both[n:]
+        # a node whose (clamped) inputs are its rest inputs gets exactly none: in float32
+        # the batch's rows i and n + i need not round alike (a body at rest moved 7e-10)
+        y[(stacked[:n, :2] == stacked[n:, :2]).all(axis=1)] = 0.0
         if scale is not None:
             y *= scale
         return y

@@ -54,7 +54,7 @@ from nnwarp.sim.repair import RepairInfo, RepairOptions, repair_inversions
 from nnwarp.sim.residual import PhysicsCheck, Residual, physics_check
 from nnwarp.sim.setup import DAMPING, POISSON, YOUNG, Setup, check_damping
 from nnwarp.sim.simulator import BuildOptions
-from nnwarp.sim.state import State
+from nnwarp.sim.state import State, check_pose
 from nnwarp.sim.threads import one_blas_thread
 from nnwarp.sim.warped_dynamics import WarpedDynamics
 
@@ -62,6 +62,12 @@ FIXED_POINT_GROWTH = 2.0
 """`NNWarpSimulator.rotated_fixed_point`'s safeguard: a move of the fixed-point iteration
 after which the next step would be longer than this many times the current one is not
 taken."""
+
+FIXED_POINT_FLOOR = 1e-6
+"""A fixed point's ``converged`` holds where its last relative step is at most
+``max(tol, FIXED_POINT_FLOOR)``: a float32 net's warp carries relative noise near 1e-7,
+so the default tol of 1e-9 is never reached, and a fixed point settled at that noise is
+converged. (It was ``1e3 tol``: at tol 1e-3, a step of 0.31 read converged.)"""
 
 STATIC_STARTS = ("nnwarp", "rotated", "linear")
 """The starts of a static refinement (`NNWarpSimulator.static_starts`; `Refiner.static`
@@ -393,6 +399,8 @@ class NNWarpSimulator(WarpedDynamics):
         exact equilibrium of the twisted beam (1.2e-13 without the twist)."""
         if self.linear.prescribed is not None:
             return float("nan")
+        check_forces(forces, self.mesh.n_nodes)
+        check_pose(u, self.mesh.n_nodes, "the pose")
         known = self._refined_estimate
         if refined and known is not None and known[0] is u and known[1] is forces:
             return known[2]  # the retry measured this very pose (`refine_static`)
@@ -444,6 +452,9 @@ class NNWarpSimulator(WarpedDynamics):
                 "refine does not support prescribed displacements yet; run NNWarp unrefined"
                 " or full FEM"
             )
+        check_forces(forces, self.mesh.n_nodes)  # (an IndexError in the assembly, or "no
+        for name, start in starts.items():  # start has a finite energy" for NaN forces)
+            check_pose(start, self.mesh.n_nodes, f"refine start {name!r}")
         self._refined_estimate = None
         with one_blas_thread():
             u, info, repair = self._refine_from(starts, forces, options, on_iteration)
@@ -625,7 +636,8 @@ class NNWarpSimulator(WarpedDynamics):
         f = check_forces(forces, self.mesh.n_nodes)
         if a is None:
             a, _ = self.rotated_fixed_point(f)
-        out = {} if u is None else {"nnwarp": u}
+        a = check_pose(a, self.mesh.n_nodes, "the rotated start a")  # (kept as given)
+        out = {} if u is None else {"nnwarp": check_pose(u, self.mesh.n_nodes, "the pose u")}
         return {**out, "rotated": a, "linear": self.linear.static_solve(f)}
 
     def rotated_fixed_point(
@@ -654,7 +666,8 @@ class NNWarpSimulator(WarpedDynamics):
         forces : (n,3) applied nodal forces.
         a0 : (n,3) start (e.g. the pose at a smaller load); default rest.
         iterations : most iterations.
-        tol : converged when the relative step is below tol.
+        tol : stop when the relative step is below tol; ``converged`` where the last one
+            is at most ``max(tol, FIXED_POINT_FLOOR)``.
 
         Returns
         -------
@@ -711,7 +724,7 @@ def safeguarded_fixed_point(
         "iterations": done,
         "residual": change,
         "omega": omega,
-        "converged": change <= 1e3 * tol,
+        "converged": change <= max(tol, FIXED_POINT_FLOOR),
         "rejected": rejected,
     }
     return a, info

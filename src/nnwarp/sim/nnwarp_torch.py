@@ -582,6 +582,7 @@ class TorchNNWarpSimulator:
         self._refresh_static()
 
     def _refresh_static(self) -> None:
+        self._static_of = self.sim.static  # (which features the tensor holds)
         self._static = torch.as_tensor(self.sim.static.as_array(), device=self.device)
 
     def linear_state(self, state: State) -> State:
@@ -693,6 +694,8 @@ class TorchNNWarpSimulator:
         """Warped displacement u (n,3) of the linear displacement a (n,3) with curl w (n,3),
         with the inputs x (n,7) and the outside-coverage mask (n,) or None."""
         r = self.sim.frame.radius
+        if self.sim.static is not self._static_of:  # a set_field on the wrapped simulator
+            self._refresh_static()  # (its old features were stepped with: 2.5 % off)
         x, Q = node_features_torch(a / r, w, self._static)
         mark("features")
         y = self._correction(x)

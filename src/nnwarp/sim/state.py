@@ -69,6 +69,27 @@ class State:
         )
 
 
+def check_pose(u: object, n_nodes: int, what: str = "displacement") -> np.ndarray:
+    """(n,3) float64 of a nodal array u (a pose, a start, a carried state array).
+
+    Raises
+    ------
+    ParameterError
+        Naming ``what`` where u is not an (n_nodes, 3) array of finite numbers (the first
+        node that is not), instead of an IndexError deep in the assembly or a NaN result.
+    """
+    try:
+        a = np.asarray(u, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{what} must be an ({n_nodes}, 3) array of numbers") from None
+    if a.shape != (n_nodes, 3):
+        raise ParameterError(f"{what} must have shape ({n_nodes}, 3), got {a.shape}")
+    if not np.isfinite(a).all():
+        node = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
+        raise ParameterError(f"{what} of node {node} is not finite: {a[node].tolist()}")
+    return a
+
+
 def check_state(state: object, n_nodes: int) -> State:
     """`state` when it is a `State` of a mesh of ``n_nodes`` nodes (`State.check`).
 

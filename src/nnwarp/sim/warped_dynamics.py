@@ -15,6 +15,7 @@ edit in place would be stepped with stale values (measured: 13 % of a step) or, 
 
 from __future__ import annotations
 
+import numbers
 import time
 
 import numpy as np
@@ -25,8 +26,11 @@ from nnwarp.sim import fused_step
 from nnwarp.sim.dynamics_fix import DynamicsFix
 from nnwarp.sim.linear import LinearSimulator, check_forces
 from nnwarp.sim.simulator import built_in
-from nnwarp.sim.state import State, check_state
+from nnwarp.sim.state import State, check_pose, check_state
 from nnwarp.sim.threads import blas_at_most
+
+LINEAR_KEYS = ("u_linear", "v_linear", "acc_linear")
+"""The keys of a warped state's ``aux`` that carry the linear simulator's state."""
 
 
 class WarpedDynamics:
@@ -102,15 +106,23 @@ class WarpedDynamics:
         return {"u_linear": a, "v_linear": v, "acc_linear": acc}
 
     def linear_state(self, state: State) -> State:
-        """The linear simulator's state carried inside a warped state."""
+        """The linear simulator's state carried inside a warped state (its arrays
+        checked: a NaN in them stepped to an all-NaN state unsaid, a list or a missing
+        aux failed inside the step)."""
+        aux, n = state.aux, self.mesh.n_nodes
         try:
-            aux = state.aux
-            return State(aux["u_linear"], aux["v_linear"], aux["acc_linear"], state.time)
-        except KeyError:
+            arrays = [aux[k] for k in LINEAR_KEYS]
+        except (KeyError, TypeError):
             raise ParameterError(
                 f"state lacks the linear state (aux u_linear/v_linear/acc_linear); start from"
                 f" {type(self).__name__}.init_state()"
             ) from None
+        u, v, acc = (
+            check_pose(a, n, f"state.aux[{k!r}]") for a, k in zip(arrays, LINEAR_KEYS, strict=True)
+        )
+        if isinstance(state.time, bool) or not isinstance(state.time, numbers.Real):
+            raise ParameterError(f"state.time must be a number, got {state.time!r}")
+        return State(u, v, acc, float(state.time))
 
     def step(self, state: State, forces: np.ndarray) -> State:
         """Advance one step under external nodal forces (n,3), on at most
