@@ -315,3 +315,34 @@ def test_a_newmark_body_of_bodies_starts_as_it_does_alone(method):
     ua = run_simulation(alone.simulator, alone.forces, 20).state.u
     ub = run_simulation(bodies.simulator, bodies.forces, 20).state.u
     np.testing.assert_allclose(ub, ua, rtol=0, atol=1e-12 * np.abs(ua).max())
+
+
+def test_two_free_bodies_colliding_keep_their_momentum():
+    """Each node-on-triangle correction carries no net momentum, but the triangle side
+    alone was averaged over the constraints on a vertex: two free cubes of other meshes
+    left a head-on collision with 3.2 x their momentum (4.0 -> 12.9) and 53 % more
+    kinetic energy. Each constraint is scaled as a whole now."""
+    from nnwarp.mesh.generate import box_beam
+    from nnwarp.sim.registry import build
+    from nnwarp.sim.setup import Body, Setup, Stepping
+    from nnwarp.sim.state import State
+
+    def cube(center, cells):
+        mesh = box_beam(size=(0.2, 0.2, 0.2), resolution=(cells,) * 3, center=center)
+        body = Body(mesh, np.zeros(0, dtype=np.int64), "linear", 1e5, density=1000.0)
+        return build("linear", Setup(body, Stepping(dt=0.002, rayleigh=(0.0, 0.0)), ())), mesh
+
+    (a, mesh_a), (b, mesh_b) = cube((-0.11, 0.0, 0.0), 2), cube((0.11, 0.0, 0.0), 3)
+    multi = MultiBodySimulator([a, b], [1000.0, 1000.0])
+    state = multi.init_state()
+    v = np.zeros_like(state.v)
+    v[: mesh_a.n_nodes, 0], v[mesh_a.n_nodes :, 0] = 1.0, -0.5
+    state = State(state.u, v, state.acc, state.time, state.aux)
+    m = 1000.0 * np.concatenate([mesh_a.node_volumes, mesh_b.node_volumes])
+    before = (m[:, None] * state.v).sum(axis=0)
+    energy = 0.5 * float(np.sum(m[:, None] * state.v**2))
+    for _ in range(80):
+        state = multi.step(state, np.zeros_like(state.u))
+    assert multi.max_depth > 0.0  # they met
+    np.testing.assert_allclose((m[:, None] * state.v).sum(axis=0), before, atol=1e-9)
+    assert 0.5 * float(np.sum(m[:, None] * state.v**2)) <= energy

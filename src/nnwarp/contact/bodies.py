@@ -392,15 +392,17 @@ class MultiBodySimulator:
                         length = np.linalg.norm(s_t, axis=1)
                         scale = np.minimum(1.0, mu * (-d) / np.maximum(length, 1e-300))
                         rel -= scale[:, None] * s_t
-                    share = rel / den[:, None]
-                    dp = a_inv[:, None] * share
-                    dx = -(b_inv * w)[:, :, None] * share[:, None, :]  # (c,3,3)
-                    # several nodes may push one vertex: average (PBD's constraint count)
+                    # several nodes may push one vertex: each constraint, both its sides,
+                    # is scaled by 1 / its vertices' largest constraint count (PBD's
+                    # averaging; averaging the vertex side alone created momentum: two
+                    # free cubes left a collision with 3.2 x their momentum)
                     count = np.zeros(len(x[j]))
                     np.add.at(count, tri.ravel(), (b_inv * w).ravel() > 0)
+                    share = rel / (den * np.maximum(count[tri].max(axis=1), 1.0))[:, None]
+                    dp = a_inv[:, None] * share
+                    dx = -(b_inv * w)[:, :, None] * share[:, None, :]  # (c,3,3)
                     acc = np.zeros_like(x[j])
                     np.add.at(acc, tri.ravel(), dx.reshape(-1, 3))
-                    acc /= np.maximum(count, 1.0)[:, None]
                     for arr, add in ((x, dp), (delta, dp), (slide, dp)):
                         np.add.at(arr[i], nodes, add)
                     for arr in (x, delta, slide):
