@@ -392,13 +392,13 @@ class MultiBodySimulator:
                         length = np.linalg.norm(s_t, axis=1)
                         scale = np.minimum(1.0, mu * (-d) / np.maximum(length, 1e-300))
                         rel -= scale[:, None] * s_t
-                    # several nodes may push one vertex: each constraint, both its sides,
-                    # is scaled by 1 / its vertices' largest constraint count (PBD's
-                    # averaging; averaging the vertex side alone created momentum: two
-                    # free cubes left a collision with 3.2 x their momentum)
-                    count = np.zeros(len(x[j]))
-                    np.add.at(count, tri.ravel(), (b_inv * w).ravel() > 0)
-                    share = rel / (den * np.maximum(count[tri].max(axis=1), 1.0))[:, None]
+                    # each constraint moves its node and its triangle's vertices by
+                    # opposite momenta, summed where several nodes push one vertex (the
+                    # vertex side alone was averaged over them, PBD's constraint count:
+                    # two free cubes left a collision with 3.2 x their momentum; both
+                    # sides scaled by the count instead let the beam sink 0.7 % L into
+                    # the pad and full FEM's slide off it)
+                    share = rel / den[:, None]
                     dp = a_inv[:, None] * share
                     dx = -(b_inv * w)[:, :, None] * share[:, None, :]  # (c,3,3)
                     acc = np.zeros_like(x[j])
