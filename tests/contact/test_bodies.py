@@ -321,7 +321,7 @@ def test_two_free_bodies_colliding_keep_their_momentum():
     """Each node-on-triangle correction carries no net momentum, but the triangle side
     alone was averaged over the constraints on a vertex: two free cubes of other meshes
     left a head-on collision with 3.2 x their momentum (4.0 -> 12.9) and 53 % more
-    kinetic energy. Each constraint is scaled as a whole now."""
+    kinetic energy. Both sides of each constraint are summed now."""
     from nnwarp.mesh.generate import box_beam
     from nnwarp.sim.registry import build
     from nnwarp.sim.setup import Body, Setup, Stepping
