@@ -230,3 +230,26 @@ def test_a_new_frame_series_removes_frames_past_99999(tmp_path, mesh):
     FrameWriter(mesh, tmp_path, name="frame")
     assert [p.exists() for p in old] == [False] * 3
     assert all(p.exists() for p in kept)
+
+
+def test_a_new_series_removes_the_old_index_before_its_frames(tmp_path, mesh, monkeypatch):
+    """An interrupt while a rerun cleared the old series (10,000 files take seconds) left
+    the old index listing frames partly deleted (render then failed on a missing VTU):
+    the index, GIF and glTF go first, so what is left is frames with no index."""
+    old = [tmp_path / f"frame_{k:05d}.vtu" for k in range(20)]
+    made = [tmp_path / "frame.pvd", tmp_path / "frame.gif", tmp_path / "frame.glb"]
+    for path in old + made:
+        path.write_text("old")
+    gone = []
+    real = Path.unlink
+
+    def unlink(self, missing_ok=False):  # noqa: ANN001, ANN202
+        if len(gone) == 5:
+            raise KeyboardInterrupt
+        gone.append(self.name)
+        real(self, missing_ok=missing_ok)
+
+    monkeypatch.setattr(Path, "unlink", unlink)
+    with pytest.raises(KeyboardInterrupt):
+        FrameWriter(mesh, tmp_path, name="frame")
+    assert not any(p.exists() for p in made)

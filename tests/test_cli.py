@@ -636,3 +636,35 @@ def test_an_empty_export_list_is_a_usage_error(capsys):
         main(["simulate", "--export", "", "--frames", "1"])
     assert exit_.value.code == 2
     assert "'' names no format: give obj, gltf or obj,gltf" in capsys.readouterr().err
+
+
+def test_a_gif_that_fails_after_a_whole_run_keeps_the_json(tmp_path, monkeypatch, capsys):
+    """A GIF failure after a whole run was raised (PIL's OverflowError for frames more
+    than 655 s apart): the --json and the exports were lost. It is a warning now."""
+    import json
+
+    import nnwarp.render.offscreen as offscreen
+
+    def broken(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise OverflowError("int too big to convert")
+
+    monkeypatch.setattr(offscreen, "render_gif", broken)
+    run, out = tmp_path / "run", tmp_path / "run.json"
+    args = ["simulate", "--frames", "3", "--out", str(run), "--quiet", "--gif"]
+    with pytest.warns(UserWarning, match=r"frame.gif: not made \(int too big to convert\)"):
+        assert main([*args, "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["frames"] == 3
+
+
+def test_a_gif_slower_than_a_gif_holds_is_drawn_at_the_slowest_rate(tmp_path):
+    """A GIF frame's delay is a 16-bit count of centiseconds: at 1e-3 fps PIL raised
+    OverflowError; the GIF is drawn at 1/655.35 fps with a warning."""
+    pytest.importorskip("pyvista")
+    from nnwarp.mesh.generate import box_beam
+    from nnwarp.render.offscreen import render_gif
+
+    mesh = box_beam(resolution=(4, 1, 1))
+    frames = [np.zeros((mesh.n_nodes, 3)), 0.1 * np.ones((mesh.n_nodes, 3))]
+    with pytest.warns(UserWarning, match="a GIF frame lasts at most 655.35 s"):
+        path = render_gif(mesh, frames, tmp_path / "slow.gif", fps=1e-3, window_size=(64, 48))
+    assert path.stat().st_size > 0

@@ -121,3 +121,13 @@ def test_bench_checks_the_domains_file_and_refuses_an_ignored_workers_first(tmp_
     assert main([*args, "--frames", "1", "--workers", "1"]) == 2  # (the check before)
     assert main(["bench", "--models", "beam", "--workers", "1", "--frames", "1"]) == 2
     assert "none of 'beam' has domains" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["compare.md", "full-0123abcd4567ef89abcdef01.npz"])
+def test_compare_refuses_a_json_that_its_out_folder_writes(tmp_path, capsys, name) -> None:
+    """``--json OUT/compare.md`` (or a kept reference's name) was replaced by the JSON
+    unsaid; the next comparison then solved full FEM again."""
+    out = tmp_path / "cc"
+    args = ["compare", "beam", "--resolution", "6,1,1", "--frames", "2", "--methods", "linear"]
+    assert main([*args, "--out", str(out), "--json", str(out / name)]) == 2
+    assert f"compare writes {name} in --out itself" in capsys.readouterr().err

@@ -670,6 +670,7 @@ def _compare(args: argparse.Namespace) -> int:
 
     from nnwarp.errors import ParameterError
     from nnwarp.evaluate.compare import (
+        OUTPUT_FILES,
         CompareConfig,
         beside_domains,
         default_net,
@@ -704,6 +705,14 @@ def _compare(args: argparse.Namespace) -> int:
     check_body_force(args.magnitude, "--magnitude")  # 1e300 overflowed to "force_scale ..."
     if args.workers != 1 and args.domains is None:
         raise ParameterError("--workers splits the substructured row: give --domains FILE|auto")
+    if args.json is not None and args.out is not None:  # (it was replaced, unsaid: a kept
+        target = Path(args.json).resolve()  # reference by the JSON was solved again)
+        own = target.name in OUTPUT_FILES or re.fullmatch(r"full-\w+\.npz", target.name)
+        if target.parent == Path(args.out).resolve() and own:
+            raise ParameterError(
+                f"--json {args.json}: compare writes {target.name} in --out itself; give"
+                " another file name"
+            )
     if args.direction is None and not any(gravity):
         raise ParameterError(
             "no load: --gravity 0,0,0 and no --direction (every method would stay at rest)"

@@ -1832,9 +1832,8 @@ def run_scene(scene: Scene, progress: bool = True, device: str = "cpu") -> Scene
                     (V, F) for _, V, F in collider_meshes(mesh, getattr(sim, "colliders", ()))
                 ],
             )
-        except Exception as exc:  # the interrupt, and the frames' figures, go on
-            if interrupted is None:
-                raise
+        except Exception as exc:  # the interrupt, and the frames' figures, go on (a
+            # failed GIF after a whole run lost the --json and the exports with it)
             warnings.warn(f"{folder / out.name}.gif: not made ({exc})", stacklevel=2)
     result = SceneResult(
         writer.pvd_path,

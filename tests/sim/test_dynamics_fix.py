@@ -81,7 +81,7 @@ def test_a_fix_by_name_is_refused_on_a_device_the_default_is_not(small_box):
     """The registry resolves "auto" to no fix before it hands NNWarp to a device; a fix
     asked for by name is refused there, before torch is needed."""
     setup = _setup(*small_box)
-    with pytest.raises(ParameterError, match="runs on the CPU only"):
+    with pytest.raises(ParameterError, match="runs on the numpy path only, not the torch one"):
         build("nnwarp", setup, BuildOptions(device="torch-cpu", dynamics_fix="warp-energy"))
     pytest.importorskip("torch")
     pytest.importorskip("cholespy")

@@ -848,6 +848,11 @@ def render_final(mesh: TetMesh, result: dict, path: str | Path) -> Path:
     return render_comparison(mesh, panels, path, title=f"{mesh.name}: {what}")
 
 
+OUTPUT_FILES = ("compare.md", "errors.png", "frames.png")
+"""What `write_outputs` writes under ``nnwarp compare --out`` (with the kept reference,
+`nnwarp.evaluate.reference_store`)."""
+
+
 def write_outputs(mesh: TetMesh, result: dict, out: str | Path) -> list[Path]:
     """Write ``compare.md``, ``errors.png`` and ``frames.png`` under a folder.
 

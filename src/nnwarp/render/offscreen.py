@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 import importlib.util
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,9 @@ CameraPosition = tuple[
     tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]
 ]
 """(position, focal point, view up), pyvista's ``camera_position`` format."""
+
+GIF_MIN_FPS = 1.0 / 655.35
+"""The slowest rate a GIF holds: a frame's delay is a 16-bit count of centiseconds."""
 
 VIEW_DIRECTION = (0.35, 0.45, 1.0)
 """Direction from the focal point to the camera: in front (+z), a little right and above."""
@@ -325,6 +329,13 @@ def render_gif(
             raise ParameterError(f"{len(ss)} scalar arrays for {len(us)} frames")
     if not (np.isfinite(fps) and fps > 0):
         raise ParameterError(f"fps must be positive, got {fps}")
+    if Path(path).suffix.lower() == ".gif" and fps < GIF_MIN_FPS:  # (PIL's OverflowError)
+        warnings.warn(
+            f"{path}: a GIF frame lasts at most 655.35 s; drawn at {GIF_MIN_FPS:.4g} fps, not"
+            f" {fps:.4g} (faster than the run's time; an .mp4 keeps any rate)",
+            stacklevel=2,
+        )
+        fps = GIF_MIN_FPS
     if Path(path).suffix.lower() == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
         # (imageio's "Could not find a backend" traceback, after the frames were drawn)
         raise RenderError(

@@ -99,9 +99,12 @@ class FrameWriter:
         self._lines: list[bytes] = []  # the index's DataSet line of each entry
         self.folder.mkdir(parents=True, exist_ok=True)
         series = series_pattern(name)
-        for old in self.folder.iterdir():
-            if series.match(old.name) and old.is_file():
-                old.unlink()
+        old = [p for p in self.folder.iterdir() if series.match(p.name) and p.is_file()]
+        # the index and what is made from the frames first: an interrupt while the frames
+        # go left an index (and a GIF, a glTF) of frames partly deleted
+        frames = re.compile(rf"^{re.escape(name)}_\d{{5,}}\.(vtu|obj)$")
+        for path in sorted(old, key=lambda p: bool(frames.match(p.name))):
+            path.unlink()
         for stale in stale_temporaries(self.folder, series):  # a killed run's half-frames
             stale.unlink(missing_ok=True)
 

@@ -142,8 +142,9 @@ def build(name: str, setup: Setup, options: BuildOptions | None = None) -> Simul
     fix = DynamicsFix.of(options.dynamics_fix, setup.stepping.damping, on_device)
     if fix.active and on_device and key in FIXED_METHODS:
         raise ParameterError(
-            f"dynamics_fix={fix.name!r} runs on the CPU only, not on a device (the default"
-            " 'auto' is no fix there)"
+            f"dynamics_fix={fix.name!r} runs on the numpy path only, not the torch one"
+            f" (device {options.device!r}: --device cpu or cuda; the default 'auto' is no"
+            " fix there)"
         )
     refine = getattr(options.refine, "iterations", options.refine)
     if on_device and refine:
