@@ -131,3 +131,16 @@ def test_compare_refuses_a_json_that_its_out_folder_writes(tmp_path, capsys, nam
     args = ["compare", "beam", "--resolution", "6,1,1", "--frames", "2", "--methods", "linear"]
     assert main([*args, "--out", str(out), "--json", str(out / name)]) == 2
     assert f"compare writes {name} in --out itself" in capsys.readouterr().err
+
+
+def test_a_flags_only_simulate_names_its_options_not_scene_keys(capsys) -> None:
+    """Without a scene file, errors found while the run's scene was built named keys the
+    user never wrote ("[method] net: ...", "[material] model: ...") and the internal
+    device name 'torch-cpu'."""
+    assert main(["simulate", "--material", "linear", "--frames", "1", "--quiet"]) == 2
+    said = capsys.readouterr().err
+    assert said.startswith("nnwarp: error: --material: 'linear' has no shipped net for --method")
+    args = ["simulate", "--mesh", "T", "--domains", "generator", "--device", "cpu"]
+    assert main([*args, "--frames", "1", "--quiet"]) == 2
+    said = capsys.readouterr().err
+    assert said.startswith("nnwarp: error: --domains:") and "torch-cpu" not in said

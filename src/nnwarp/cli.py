@@ -875,7 +875,7 @@ def _scene_file(path: str, instead: str):  # noqa: ANN202 - a nnwarp.scene.Scene
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from nnwarp.errors import ParameterError
+    from nnwarp.errors import NetFileError, ParameterError
     from nnwarp.nn.nets import net_file
     from nnwarp.scene import Scene, run_scene
     from nnwarp.sim.residual import unresolved_reading
@@ -928,6 +928,10 @@ def _simulate(args: argparse.Namespace) -> int:
         check_output_file(Path(scene.resolve(scene.output.folder)) / name, what)
     try:
         result = run_scene(scene, not args.quiet, device)
+    except (ParameterError, NetFileError) as exc:  # without a scene file the keys are
+        if args.scene:  # the options' own
+            raise
+        raise ParameterError(_as_options(str(exc))) from None
     except (KeyboardInterrupt, Terminated) as exc:  # the frames written so far: --json, ...
         done = getattr(exc, "scene_result", None)
         if done is not None:
@@ -977,6 +981,26 @@ def _simulate(args: argparse.Namespace) -> int:
             )
         return 1
     return 0
+
+
+SCENE_KEY_OPTIONS = {
+    "[method] net = ": "--net ",
+    "[method] name = ": "--method ",
+    "[method] net": "--net",
+    "[method] name": "--method",
+    "[material] model": "--material",
+    "[mesh] domains": "--domains",
+    "'torch-cpu'": "--device cpu",
+}
+"""The scene keys a flags-only `simulate` sets, and the options that set them (an error
+found while its scene was built named keys the user never wrote)."""
+
+
+def _as_options(message: str) -> str:
+    """An error message of a flags-only `simulate` with its scene keys named as options."""
+    for key, option in SCENE_KEY_OPTIONS.items():
+        message = message.replace(key, option)
+    return message
 
 
 def _simulate_outputs(result, export: list[str] | None, frames: int) -> None:  # noqa: ANN001
