@@ -218,25 +218,18 @@ def test_corotational_static_solve_balances_the_warped_forces(beam):
     np.testing.assert_allclose(settled, u, rtol=0, atol=1e-9 * np.abs(u).max())
 
 
-def test_the_corotational_simulator_refuses_a_prescribed_motion(beam):
+@pytest.mark.parametrize(
+    ("simulator", "message"),
+    [
+        ("CorotationalLinearSimulator", "does not move prescribed nodes"),
+        ("RotationStrainWarpingSimulator", "rotation-strain .* does not move prescribed nodes"),
+    ],
+)
+def test_simulators_that_cannot_move_prescribed_nodes_refuse_them(beam, simulator, message):
     """Passed to the constructor directly (the registry refuses it), a prescribed motion
-    was accepted and its nodes never moved."""
-    from nnwarp.errors import ParameterError
-    from nnwarp.sim.prescribed import Motion, Prescribed
-    from nnwarp.sim.setup import Body, Setup
-
-    mesh, anchors = beam
-    tip = np.flatnonzero(mesh.X[:, 0] == mesh.X[:, 0].min())
-    moving = (Prescribed(tip, Motion(translation=(0.0, 0.5, 0.0), ramp=0.1)),)
-    model = Setup(Body(mesh, anchors, prescribed=moving)).linear_model()
-    with pytest.raises(ParameterError, match="does not move prescribed nodes"):
-        CorotationalLinearSimulator(mesh, anchors, **model)
-
-
-def test_the_rotation_strain_simulator_refuses_a_prescribed_motion(beam):
-    """Built directly (the registry refuses it), it took a prescribed motion and its
-    reconstruction held the moving nodes at zero: an end pulled by 0.5 read u_x = 0.0
-    after 30 steps (its own linear state 0.5), without a word."""
+    was accepted: the co-rotational nodes never moved, and rotation-strain's
+    reconstruction held them at zero (an end pulled by 0.5 read u_x = 0.0 after 30
+    steps, its own linear state 0.5), without a word."""
     from nnwarp.errors import ParameterError
     from nnwarp.sim.prescribed import Motion, Prescribed
     from nnwarp.sim.setup import Body, Setup
@@ -245,8 +238,9 @@ def test_the_rotation_strain_simulator_refuses_a_prescribed_motion(beam):
     tip = np.flatnonzero(mesh.X[:, 0] == mesh.X[:, 0].min())
     moving = (Prescribed(tip, Motion(translation=(0.5, 0.0, 0.0), ramp=0.1)),)
     model = Setup(Body(mesh, anchors, prescribed=moving)).linear_model()
-    with pytest.raises(ParameterError, match="rotation-strain .* does not move prescribed nodes"):
-        RotationStrainWarpingSimulator(mesh, anchors, **model)
+    cls = {c.__name__: c for c in (CorotationalLinearSimulator, RotationStrainWarpingSimulator)}
+    with pytest.raises(ParameterError, match=message):
+        cls[simulator](mesh, anchors, **model)
 
 
 def test_corotational_consistent_acceleration_uses_its_own_forces_and_damping(beam):
