@@ -1762,7 +1762,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     re_.add_argument("frames", help="a PVD index (all frames) or one VTU frame")
     re_.add_argument(
-        "--out", required=True, help="image: .png (the last frame), .gif or .mp4 (all frames)"
+        "--out",
+        required=True,
+        help="image: .png (the last frame), .gif or .mp4 (at most 100 frames: every k-th and"
+        " the last, at the series' speed within 1 to 30 fps)",
     )
     re_.add_argument("--field", default="displacement", help="displacement point field")
     re_.add_argument(

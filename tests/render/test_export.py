@@ -186,3 +186,19 @@ def test_a_rerun_without_colliders_removes_the_old_colliders_obj(tmp_path, capsy
         "frame_00000.vtu",
         "notes_colliders.obj",
     ]
+
+
+def test_gltf_times_are_checked_as_stored_and_its_frame_count_bounded(tmp_path, monkeypatch):
+    """Times 1000 and 1000.00001 passed the float64 check and were stored as one float32
+    time, and a negative first time was written (glTF needs times >= 0, strictly
+    increasing); 65,537 frames wrapped the k x k weights' uint32 sparse indices."""
+    import nnwarp.render.export as export
+
+    mesh = box_beam(resolution=(1, 1, 1))
+    frames = [np.zeros((mesh.n_nodes, 3))] * 2
+    for times in ([1000.0, 1000.00001], [-1.0, 0.0]):
+        with pytest.raises(ParameterError, match="strictly increasing in float32"):
+            write_gltf_animation(tmp_path / "t.glb", mesh, frames, times)
+    monkeypatch.setattr(export, "MAX_GLTF_FRAMES", 1)
+    with pytest.raises(ParameterError, match="more than one glTF animation holds"):
+        write_gltf_animation(tmp_path / "t.glb", mesh, frames, [0.0, 1.0])

@@ -93,3 +93,26 @@ def test_a_long_series_is_thinned_for_a_movie_ending_with_its_last_frame(tmp_pat
     monkeypatch.setattr(offscreen, "render_gif", render_gif)
     render_series(writer.pvd_path, tmp_path / "a.gif")
     assert drawn["frames"] <= MOVIE_FRAMES and drawn["fps"] == pytest.approx(50 / 3)
+
+
+def test_a_float32_series_of_a_small_body_far_from_the_origin_is_one_series(tmp_path):
+    """float32 rounds at about 1e-7 of the coordinates: a unit tet at x = 100 stored in
+    float32 (as ParaView writes VTU) was refused as "not one body's series" (3e-6 of its
+    size); the tolerance takes the coordinates' scale too."""
+    import meshio
+
+    from nnwarp.mesh.tetmesh import TetMesh
+
+    X = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]) + [100.0, 0, 0]
+    writer = FrameWriter(TetMesh(X, np.array([[0, 1, 2, 3]]), name="b"), tmp_path, name="b")
+    rng = np.random.default_rng(0)
+    for k in range(3):
+        writer.write(0.1 * (k + 1), 0.3 * rng.standard_normal((4, 3)))
+    for k in range(3):
+        path = tmp_path / f"b_{k:05d}.vtu"
+        m = meshio.read(path)
+        m.points = m.points.astype(np.float32)
+        m.point_data = {n: v.astype(np.float32) for n, v in m.point_data.items()}
+        meshio.write(path, m)
+    _, frames, times = read_series(writer.pvd_path)
+    assert len(frames) == 3 and times == pytest.approx([0.1, 0.2, 0.3])

@@ -52,6 +52,10 @@ __all__ = [
 
 EXPORT_FORMATS = ("obj", "gltf")
 
+MAX_GLTF_FRAMES = 65_535
+"""Most frames of one glTF morph animation: its k x k weights are a sparse accessor whose
+k indices j (k + 1) must fit glTF's largest index type, UNSIGNED_INT."""
+
 _FLOAT, _UINT = 5126, 5125  # glTF componentType codes
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 
@@ -193,8 +197,17 @@ def write_gltf_animation(
     t = np.asarray(times, dtype=np.float64)
     if k == 0:
         raise ParameterError(f"{path}: no frame to export")
-    if t.shape != (k,) or not np.isfinite(t).all() or (k > 1 and np.diff(t).min() <= 0):
-        raise ParameterError(f"{path}: need {k} strictly increasing frame times, got {t}")
+    stored = t.astype(np.float32)  # (checked as written: 1000 and 1000.00001 are one time)
+    increasing = k == 1 or np.diff(stored).min() > 0
+    if t.shape != (k,) or not np.isfinite(t).all() or not increasing or stored[0] < 0:
+        raise ParameterError(
+            f"{path}: need {k} frame times >= 0, strictly increasing in float32, got {t}"
+        )
+    if k > MAX_GLTF_FRAMES:  # (the k x k weights' sparse indices wrapped in uint32)
+        raise ParameterError(
+            f"{path}: {k} frames are more than one glTF animation holds ({MAX_GLTF_FRAMES});"
+            " export every n-th frame"
+        )
     used, faces = surface_arrays(mesh)
     rest = mesh.X[used].astype(np.float32)
     targets = []

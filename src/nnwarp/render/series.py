@@ -49,10 +49,17 @@ def pvd_entries(path: str | Path) -> list[tuple[float, Path]]:
     return entries
 
 
+def _reach(X: np.ndarray, u: np.ndarray) -> float:
+    """The scale of a frame's float32 rounding: the larger of the body's size and its
+    largest coordinate, rest (n,3) or displaced."""
+    return max(_size(X), float(np.abs(X).max(initial=0.0)), float(np.abs(X + u).max(initial=0.0)))
+
+
 REST_TOLERANCE = 1e-6
 """How far a frame's rest positions may be from the first frame's, relative to the body's
-size: the float32 a VTU may store (``points - displacement`` of a large pose rounds at
-about 1e-7 of it)."""
+size or its largest coordinate, whichever is larger: the float32 a VTU may store
+(``points - displacement`` rounds at about 1e-7 of the coordinates, so a small body far
+from the origin was refused as "not one body's series" at 3e-6 of its size)."""
 
 
 def _size(X: np.ndarray) -> float:
@@ -124,7 +131,7 @@ def read_series(
             mesh = m
         elif m.tets.shape != mesh.tets.shape or not np.array_equal(m.tets, mesh.tets):
             raise MeshFileError(vtu, f"its mesh differs from the first frame's ({entries[0][1]})")
-        elif not np.allclose(m.X, mesh.X, rtol=0, atol=REST_TOLERANCE * _size(mesh.X)):
+        elif not np.allclose(m.X, mesh.X, rtol=0, atol=REST_TOLERANCE * _reach(mesh.X, u)):
             moved = float(np.abs(m.X - mesh.X).max())
             raise MeshFileError(
                 vtu,
@@ -150,7 +157,7 @@ def _last_frame(path: str | Path, field: str) -> tuple[TetMesh, list[np.ndarray]
 def render_series(
     path: str | Path, out: str | Path, field: str = "displacement", fps: float | None = None
 ) -> Path:
-    """Render written frames: a PNG of the last frame, or a GIF of all frames.
+    """Render written frames: a PNG of the last frame, or a GIF of at most `MOVIE_FRAMES`.
 
     Parameters
     ----------
