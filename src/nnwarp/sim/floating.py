@@ -177,7 +177,10 @@ class FreeFloatingSimulator:
         torque's Euler forces balance it in the body frame; "exact": the continuum
         inertia of `rigid_properties` (on a coarse mesh the lumped one is larger, 12% for
         a cube of 4^3 cells, 3% for 8^3, and the pins then take the difference). Mass
-        and mass centre are the same either way.
+        and mass centre are the same either way. On a Kuhn-split box the lumped masses
+        are not mirror-symmetric, so "lumped" has products of inertia and a spin about a
+        symmetry axis precesses (4.5 degrees in 2 s on a 4^3 cube); the mirrored split
+        has none (docs/simulators.md).
     options : `NNWarpSimulator`'s other arguments (poisson, integrator, lumped_mass,
         backend, on_extrapolation, net_dtype); the integrator's dt is also the rigid
         body's, and the fictitious and contact forces use the lumped nodal masses
