@@ -39,7 +39,9 @@ def train_dataset(
     A sanity gate ends training: a net whose validation MSE (physical units) is not
     below that of the zero net (predicting no correction, i.e. plain rotated linear
     FEM) is not written, unless ``force``. Its metadata records both
-    (``final_val_mse_physical``, ``zero_val_mse_physical``).
+    (``final_val_mse_physical``, ``zero_val_mse_physical``). With relative outputs
+    these units are the net's, the targets divided by max(|a|/r, 1e-3), not those of y
+    itself (docs/pipeline.md).
 
     After every epoch the trainer's state goes to ``<stem>.checkpoint.npz`` beside
     ``out`` (`nnwarp.nn.checkpoint`); an interrupted call, made again with the same
