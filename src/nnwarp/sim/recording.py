@@ -102,8 +102,8 @@ class FrameWriter:
         old = [p for p in self.folder.iterdir() if series.match(p.name) and p.is_file()]
         # the index and what is made from the frames first: an interrupt while the frames
         # go left an index (and a GIF, a glTF) of frames partly deleted
-        frames = re.compile(rf"^{re.escape(name)}_\d{{5,}}\.(vtu|obj)$")
-        for path in sorted(old, key=lambda p: bool(frames.match(p.name))):
+        made = {f"{name}{end}" for end in (".pvd", ".gif", ".glb", "_colliders.obj")}
+        for path in sorted(old, key=lambda p: p.name not in made):
             path.unlink()
         for stale in stale_temporaries(self.folder, series):  # a killed run's half-frames
             stale.unlink(missing_ok=True)

@@ -118,18 +118,15 @@ def _check_symmetric(A: sp.csc_matrix, mirror: np.ndarray | None) -> None:
     `_mirror(A)` (None: a pattern that is not symmetric, checked entry by entry)."""
     if mirror is not None:
         gap = np.abs(A.data - A.data[mirror])
-    else:
-        gap = abs(A - A.T).tocsc().data
+        rows, cols = A.indices, None  # (an entry's column: from indptr, if needed)
+    else:  # (a triangle alone: its largest entry's twin is missing)
+        G = abs(A - A.T).tocoo()
+        gap, rows, cols = G.data, G.row, G.col
     if gap.size == 0 or gap.max() <= SYMMETRY_TOL * np.abs(A.data).max(initial=0.0):
         return
-    if mirror is None:  # (a triangle alone: its largest entry's twin is missing)
-        G = abs(A - A.T).tocoo()
-        k = int(np.argmax(G.data))
-        i, j = int(G.row[k]), int(G.col[k])
-    else:
-        k = int(np.argmax(gap))
-        j = int(np.searchsorted(A.indptr, k, side="right") - 1)
-        i = int(A.indices[k])
+    k = int(np.argmax(gap))
+    i = int(rows[k])
+    j = int(np.searchsorted(A.indptr, k, side="right") - 1) if cols is None else int(cols[k])
     raise FactorizationError(
         f"matrix is not symmetric: A[{i},{j}] = {A[i, j]:.6g} but A[{j},{i}] = {A[j, i]:.6g}"
         " (give the whole matrix, not one triangle)"
