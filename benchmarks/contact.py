@@ -4,11 +4,14 @@ model, and two bodies in contact (beam_on_slab: the beam onto a soft pad; beam_o
 onto a stiffer beam of its own width).
 
     python benchmarks/contact.py [--scenes plane,sphere,box,slab] [--resolution 24,4,4]
-        [--frames 600] [--timing-frames 100] [--friction MU] [--young E] [--json FILE]
+        [--frames 600] [--timing-frames 100] [--friction MU] [--young E]
+        [--response compliance|projection] [--json FILE]
 
 For each scene and method: the deepest penetration of any node after any step (the
 issue's measure, relative to the beam's length; with two bodies, into the other body),
-the deepest one the projection removed within a step, the settled kinetic energy, the
+the deepest one the correction removed within a step, the settled kinetic energy, the
+colliders' reaction at the end (the sum of the contact forces, N: one body on static
+colliders under the default ``--response compliance``, `nnwarp.contact.compliance`), the
 frame cost with contact and without it (a fresh simulator of the same set-up, or each
 body's, stepped without contact), each the median over the frames after the first
 `WARMUP_FRAMES` (a fresh simulator's first frames compile and probe its kernels: 70 ms
@@ -35,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from common import Figures, add_json_option, count, listed, names, number, parser, run
-from nnwarp.contact.simulator import ContactSimulator
+from nnwarp.contact.simulator import RESPONSES, ContactSimulator
 from nnwarp.evaluate.bench import WARMUP_FRAMES
 from nnwarp.scene import Scene, build_simulator, scene_setup
 from nnwarp.sim.registry import build
@@ -62,10 +65,12 @@ def measure(
     friction: float | None,
     young: float | None = None,
     out: dict | None = None,
+    response: str = "compliance",
 ) -> dict[str, dict[str, float]]:
     """The figures of one scene (``beam_on_<name>.toml``), per method, in ``out`` (a new
     dict where None; each method's row as it is done); ``young`` replaces the scene's
-    Young's modulus."""
+    Young's modulus, ``response`` is `ContactSimulator`'s (one body on static colliders;
+    two bodies always project)."""
     out = {} if out is None else out
     scene = Scene.from_toml(SCENES / f"beam_on_{name}.toml").with_overrides(resolution=resolution)
     if scene.bodies:
@@ -82,7 +87,7 @@ def measure(
     f = setup.forces()
     poses = {}
     for method in METHODS:
-        sim = ContactSimulator(build(method, setup), colliders)
+        sim = ContactSimulator(build(method, setup), colliders, response=response)
         worst = [0.0]
 
         def after_step(k, before, new, forces, worst=worst):
@@ -99,6 +104,9 @@ def measure(
             "penetration": worst[0] / length,
             "depth_removed": sim.max_depth / length,
             "contact_nodes": int(sim.last.nodes.size),
+            "reaction_N": (
+                sim.compliant.forces.sum(axis=0).tolist() if sim.compliant is not None else None
+            ),
             "kinetic_energy_end": float(r.kinetic_energy[-1]),
             "ms_with_contact": steady_ms(r.seconds),
             "ms_without": steady_ms(free.seconds),
@@ -234,6 +242,12 @@ def main() -> None:
     ap.add_argument(
         "--young", type=number(0, strict=True), default=None, help="replace the scenes' E (Pa)"
     )
+    ap.add_argument(
+        "--response",
+        choices=RESPONSES,
+        default=RESPONSES[0],
+        help="the contact correction of one body on static colliders (ContactSimulator)",
+    )
     add_json_option(ap)
     args = ap.parse_args()
     results: dict[str, dict] = {}
@@ -248,6 +262,7 @@ def main() -> None:
             args.friction,
             args.young,
             results[name],
+            args.response,
         )
     for name, rows in results.items():
         for method, row in rows.items():

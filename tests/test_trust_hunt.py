@@ -64,7 +64,8 @@ def test_an_exact_pose_is_said_to_be_in_equilibrium_not_a_load_too_small() -> No
 
 
 def test_a_bodies_scene_leaves_its_contact_nodes_out_of_the_check(tmp_path) -> None:
-    """The same body on a plane read 20-36 alone and 30-53 as one of [[bodies]]."""
+    """The same body on a plane read 20-36 alone and 30-53 as one of [[bodies]] (under the
+    node projection, before the contact went through the step's compliance)."""
     common = {
         "material": {"young": 2000.0},
         "method": {"name": "full"},
@@ -80,5 +81,8 @@ def test_a_bodies_scene_leaves_its_contact_nodes_out_of_the_check(tmp_path) -> N
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             runs.append(run_scene(Scene.from_dict(scene), progress=False).residuals)
-    assert max(runs[0]) > 1.0  # the body touches the plane
+    # the body touches the plane (before contact the residual is round-off); through the
+    # step's compliance the rest of the body answers the contact: 0.04, where the node
+    # projection left the interior loaded (20-36)
+    assert max(runs[0]) > 1e-2
     np.testing.assert_allclose(runs[1], runs[0], rtol=1e-6, atol=1e-12)

@@ -50,11 +50,13 @@ def test_a_soft_beam_sags_onto_a_stiffer_one_and_both_come_to_rest(method):
     x = built.mesh.X + r.state.u
     # the upper beam rests on the lower one: its tip far above its free sag (< -3.7)
     assert x[:n_up, 1].min() > -1.35
-    # the lower one carries it: pressed below its own sag (-2.58 to -2.60 alone)
+    # the lower one carries it: pressed below its own sag (-2.58 to -2.60 alone) by 1.7-1.9
+    # mm (the upper tip lies on it near its anchor; the node projection's push, which
+    # left both bodies loaded, gave 5 mm and more)
     alone = Scene.from_dict({**_scene(method), "bodies": [_scene()["bodies"][1]]})
     b = build_simulator(alone)
     free = run_simulation(b.simulator, b.forces, 300)
-    assert x[n_up:, 1].min() < (b.mesh.X + free.state.u)[:, 1].min() - 0.005
+    assert x[n_up:, 1].min() < (b.mesh.X + free.state.u)[:, 1].min() - 0.001
     assert r.kinetic_energy[-1] < 1e-5 * r.kinetic_energy.max()
 
 
@@ -278,9 +280,41 @@ def test_the_beam_rests_on_the_pad_in_its_plane_and_dents_it():
     top = n_beam + np.flatnonzero(np.isclose(X[n_beam:, 1], -1.3))
     under = top[(X[top, 0] < -2.4) & (np.abs(X[top, 2]) < 0.3)]  # under the beam's tip
     far = top[X[top, 0] > 0.2]  # the pad's end away from the beam
-    assert u[under, 1].mean() < -5e-3  # dented by the beam
-    assert abs(u[far, 1].mean()) < 0.1 * abs(u[under, 1].mean())
+    # away from the beam the pad is pressed by its own weight only: rho g h^2 / (2 E) =
+    # 6e-5 for h = 0.5, E = 2e4 (5.4e-5 measured); under the beam's tip by about the
+    # tip's pressure over the pad's stiffness (some 20 N on 1 m^2: 0.5 mm): 0.28 mm (the
+    # node projection's push, which left the pad loaded, dented it 5 mm and more)
+    self_weight = 9.81 * 0.5**2 / (2 * 2e4)
+    assert 0.5 * self_weight < -u[far, 1].mean() < 1.5 * self_weight
+    assert u[under, 1].mean() < u[far, 1].mean() - 1e-4  # dented by the beam
     assert r.kinetic_energy[-1] < 1e-2 * r.kinetic_energy.max()  # settling (1.5 s)
+
+
+def test_bodies_at_rest_stand_in_static_equilibrium_pressed_by_equal_and_opposite_forces():
+    """The soft beam resting on a stiffer one (mid-span, away from its anchor): at rest
+    each body's K u - f is zero but at its contact nodes, and the two bodies' contact
+    forces are equal and opposite. The node projection left them off equilibrium at
+    nodes away from the contact by 0.6 and 3.7 times the upper beam's weight."""
+    scene = _scene("linear")
+    scene["bodies"][1]["offset"] = [-2.0, -1.6, 0.0]  # its root at x = -5, its tip at 1
+    scene["bodies"][1]["mesh"] = {"anchors": "x < -4.9"}
+    built = build_simulator(Scene.from_dict(scene))
+    sim = built.simulator
+    r = run_simulation(sim, built.forces, 600)
+    assert r.kinetic_energy[-1] < 1e-9
+    weight = float(np.abs(built.forces[: built.bodies[0].mesh.n_nodes, 1]).sum())
+    totals = []
+    for p, s in zip(sim.parts, sim.split(r.state), strict=True):
+        asm = p.sim.assembler
+        residual = asm.expand(p.sim.K0 @ asm.restrict(s.u) - asm.restrict(built.forces[p.rows]))
+        mine = sim.contact_nodes[
+            (sim.contact_nodes >= p.rows.start) & (sim.contact_nodes < p.rows.stop)
+        ]
+        away = np.setdiff1d(np.arange(p.sim.mesh.n_nodes), mine - p.rows.start)
+        assert np.abs(residual[away]).max() < 1e-6 * weight
+        totals.append(residual.sum(axis=0))
+    assert totals[0][1] > 0.1 * weight  # the lower beam carries part of the upper
+    np.testing.assert_allclose(totals[0], -totals[1], atol=1e-5 * weight)
 
 
 @pytest.mark.slow

@@ -37,10 +37,10 @@ def test_beam_sags_onto_the_plane_stays_above_it_and_settles(setup, method):
     sim = ContactSimulator(build(method, setup), [floor])
     lowest: list[float] = []
     r = run_simulation(
-        sim, setup.forces(), 300, after_step=lambda k, b, n, f: lowest.append(_lowest(setup, n.u))
+        sim, setup.forces(), 400, after_step=lambda k, b, n, f: lowest.append(_lowest(setup, n.u))
     )
     assert min(lowest) >= FLOOR - 0.01 * LENGTH
-    assert sim.contact_steps > 200 and sim.last.nodes.size >= 3  # it lies on the floor
+    assert sim.contact_steps > 300 and sim.last.nodes.size >= 3  # it lies on the floor
     # resting contact: no hopping, the kinetic energy dies out
     assert r.kinetic_energy[-1] < 1e-6 * r.kinetic_energy.max()
     free = run_simulation(build(method, setup), setup.forces(), 300)
@@ -74,8 +74,17 @@ def test_nnwarp_linear_state_and_velocities_follow_the_correction(setup):
     rows = sim.last.nodes
     delta = state.u - raw.u
     np.testing.assert_allclose(state.aux["u_linear"] - raw.aux["u_linear"], delta, atol=1e-12)
+    # the correction is the step's response to forces on the contact nodes only, which
+    # push along the (frictionless) floor's normal: A delta = P^T r
+    linear = sim.sim.linear
+    asm = linear.assembler
+    force = asm.expand(linear.system @ asm.restrict(delta))
     others = np.setdiff1d(np.arange(setup.mesh.n_nodes), rows)
-    assert np.abs(delta[others]).max() < 1e-12 < np.abs(delta[rows]).max()
+    biggest = np.abs(force).max()
+    assert np.abs(force[others]).max() < 1e-5 * biggest
+    assert np.abs(force[rows][:, [0, 2]]).max() < 1e-5 * biggest
+    assert force[rows, 1].min() > 0
+    assert np.abs(delta[others]).max() > 1e-3 * np.abs(delta[rows]).max()  # the body moves
     dt = sim.integrator.dt
     np.testing.assert_allclose(state.v, (state.u - before.u) / dt, atol=1e-9)
     a0 = before.aux["u_linear"]

@@ -22,9 +22,12 @@ up to mu |d| (``min(1, mu |d| / |s_t|) s_t``, split with the same weights), the 
 being the step's motion (for a warped simulator, that of its linear state, as in
 `nnwarp.contact.simulator`). The ordered pairs (i, j) are swept ``iterations`` times;
 a broad phase skips pairs whose bounding boxes are apart and nodes outside the other
-surface's box. The static colliders then act on each body as in `ContactSimulator`,
-and each body's state is made consistent by `corrected_state` (NNWarp keeps its one
-factorization).
+surface's box. The static colliders then act on each body as in `ContactSimulator`
+(through the body's step compliance, `nnwarp.contact.compliance`, so the whole body
+answers them), and each body's state is made consistent by `corrected_state` (NNWarp
+keeps its one factorization). The body-body push still moves only the nodes in contact
+(and their triangles' vertices): the rest of each body keeps its response to the
+penetration that was undone (docs/contact.md).
 
 Only nodes are tested against triangles (both ways), as for static colliders: an edge
 crossing an edge with no node inside is not seen.
@@ -33,18 +36,27 @@ crossing an edge with no node inside is not seen.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from nnwarp.contact.colliders import Collider, as_colliders, check_friction
-from nnwarp.contact.response import ContactResponse
+from nnwarp.contact.compliance import (
+    POSITION_TOL,
+    ContactSet,
+    StepCompliance,
+    contact_displacements,
+    solve_contacts,
+)
+from nnwarp.contact.response import SWEEPS, ContactResponse
 from nnwarp.contact.simulator import (
+    RESPONSES,
     contact_integrator,
     contact_nodes,
     corrected_state,
     held_components,
+    step_solve,
 )
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
@@ -53,6 +65,15 @@ from nnwarp.sim.simulator import Simulator
 from nnwarp.sim.state import State
 
 __all__ = ["MultiBodyCheck", "MultiBodySimulator", "combined_mesh", "surface_distance"]
+
+
+def _compliance(sim: Simulator, surface: np.ndarray) -> StepCompliance | None:
+    """A body's step compliance over its surface nodes (s,), or None for a simulator
+    without a step matrix (`nnwarp.contact.simulator.step_solve`)."""
+    solve = step_solve(sim)
+    if solve is None:
+        return None
+    return StepCompliance(solve[0], solve[1], sim.mesh.n_nodes, surface)
 
 
 def combined_mesh(meshes: Sequence[TetMesh], name: str | None = None) -> TetMesh:
@@ -134,7 +155,8 @@ class _Part:
     surface: np.ndarray  # (s,) surface nodes
     faces: np.ndarray  # (f,3) triangles indexing ``surface``
     inv_mass: np.ndarray  # (n,) 1/m, 0 where fixed
-    response: ContactResponse  # static colliders
+    response: ContactResponse  # static colliders: the node projection
+    compliance: StepCompliance | None  # A^-1 on the surface nodes (the default response)
 
 
 class MultiBodySimulator:
@@ -167,7 +189,10 @@ class MultiBodySimulator:
         friction: float | Sequence[float] = 0.0,
         iterations: int = 4,
         names: Sequence[str] | None = None,
+        response: str = "compliance",
     ) -> None:
+        if response not in RESPONSES:
+            raise ParameterError(f"response must be one of {RESPONSES}, got {response!r}")
         sims = list(sims)
         if not sims:
             raise ParameterError("a multi-body run needs at least one body")
@@ -220,11 +245,16 @@ class MultiBodySimulator:
                     faces,
                     inv,
                     ContactResponse(colliders, nodes, held),
+                    _compliance(sim, surface) if response == "compliance" else None,
                 )
             )
             start += n
         self.colliders = tuple(colliders)
+        self.compliant = all(p.compliance is not None for p in self.parts)
         self.mesh = combined_mesh([p.sim.mesh for p in self.parts])
+        X = self.mesh.X
+        self.tol = POSITION_TOL * float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
+        self._last: dict[tuple, np.ndarray] = {}  # warm start: contact key -> force
         self.blas_threads = getattr(sims[0], "blas_threads", None)
         self.max_depth = 0.0
         self.contact_steps = 0
@@ -322,7 +352,12 @@ class MultiBodySimulator:
             else:
                 slide.append(s1.u - s0.u)
         delta = [np.zeros_like(xi) for xi in x]
-        depth = self._resolve(x, slide, delta)
+        if self.compliant:
+            depth, pushed = self._push(x, slide, delta)
+            slide = [np.zeros_like(xi) for xi in x]  # what is left is round-off
+        else:
+            depth = self._resolve(x, slide, delta)
+            pushed = [np.flatnonzero(np.any(d != 0, axis=1)) for d in delta]
         if depth > 0:
             self.max_depth = max(self.max_depth, depth)
             self.contact_steps += 1
@@ -330,7 +365,7 @@ class MultiBodySimulator:
         for i, p in enumerate(self.parts):
             d, r = p.response.correct(x[i], slide[i])
             delta[i] += d
-            rows = np.flatnonzero(np.any(delta[i] != 0, axis=1))
+            rows = np.union1d(pushed[i], r.nodes)
             if rows.size:
                 out.append(corrected_state(p.sim, p.integrator, before[i], new[i], delta[i], rows))
                 touched.append(p.rows.start + rows)
@@ -340,6 +375,98 @@ class MultiBodySimulator:
         return self.stack(out)
 
     # ---------------------------------------------------------------- contact
+    def _found(self, x: Sequence[np.ndarray], tol: float) -> tuple[list[tuple], float]:
+        """The contact keys of the bodies at positions x (each (n_b,3)) more than ``tol``
+        inside: ("c", body, collider, node) on a static collider, ("b", i, node, j) a
+        node of body i inside body j; and the deepest body-body depth (0 when none)."""
+        keys, deepest = [], 0.0
+        for i, p in enumerate(self.parts):
+            cand = p.response.nodes
+            for k, collider in enumerate(self.colliders):
+                hit = p.response.inside(collider, x[i][cand], tol)
+                if hit is not None:
+                    keys += [("c", i, k, int(node)) for node in cand[hit[0]]]
+            for j in range(len(self.parts)):
+                if j != i and (found := self._hits(i, j, x)) is not None:
+                    inside = found[1] < -tol
+                    keys += [("b", i, int(node), j) for node in found[0][inside]]
+                    if inside.any():
+                        deepest = max(deepest, float(-found[1].min()))
+        return keys, deepest
+
+    def _contact_set(
+        self, keys: list[tuple], x: Sequence[np.ndarray], du: Sequence[np.ndarray],
+        slide: Sequence[np.ndarray],
+    ) -> ContactSet:  # fmt: skip
+        """The contacts of ``keys`` (`_found`) linearized at the positions x + du."""
+        xc = [xi + di for xi, di in zip(x, du, strict=True)]
+        c = len(keys)
+        d, n, s, mu = np.empty(c), np.empty((c, 3)), np.empty((c, 3)), np.empty(c)
+        entries: list[tuple[np.ndarray, ...]] = []  # (body, node, contact, weight)
+        groups: dict[tuple, list[int]] = {}
+        for q, key in enumerate(keys):
+            groups.setdefault((key[0], key[1], key[3] if key[0] == "b" else key[2]), []).append(q)
+        for (kind, i, other), members in groups.items():
+            q = np.array(members)
+            nodes = np.array([keys[m][2 if kind == "b" else 3] for m in members])
+            one = np.ones(len(q))
+            entries.append((np.full(len(q), i), nodes, q, one))
+            if kind == "c":
+                collider = self.colliders[other]
+                d[q], n[q] = collider.signed_distance(xc[i][nodes])
+                s[q], mu[q] = slide[i][nodes], collider.friction
+                continue
+            b = self.parts[other]
+            d[q], n[q], face, w = surface_distance(xc[i][nodes], xc[other][b.surface], b.faces)
+            tri = b.surface[b.faces[face]]  # (m,3)
+            s[q] = slide[i][nodes] - np.einsum("ck,ckj->cj", w, slide[other][tri])
+            mu[q] = np.sqrt(self.friction[i] * self.friction[other])
+            entries.append((np.full(tri.size, other), tri.ravel(), np.repeat(q, 3), -w.ravel()))
+        body, node, contact, weight = (np.concatenate(e) for e in zip(*entries, strict=True))
+        contacts = ContactSet(d, n, s, mu, body, node, contact, weight)
+        done = np.einsum("ij,ij->i", n, contacts.relative(du))
+        return replace(contacts, gap=d - done)
+
+    def _push(
+        self, x: list[np.ndarray], slide: list[np.ndarray], delta: list[np.ndarray]
+    ) -> tuple[float, list[np.ndarray]]:
+        """Contact forces through the bodies' step compliances, body-body and static
+        together (`nnwarp.contact.compliance`): x and delta (each (n_b,3)) are moved in
+        place; the deepest body-body depth met, and each body's nodes that carry a
+        contact force."""
+        keys, deepest = self._found(x, 0.0)
+        # the last step's contacts stay until their force lets go: dropped as soon as a
+        # node ended a step outside, two NNWarp beams chattered in a two-step cycle (18
+        # and 12 contacts, kinetic energy stuck at 1.3e-2 J; 1e-11 J kept)
+        known = set(keys)
+        keys += [k for k in self._last if k not in known]
+        pushed = [np.zeros(0, dtype=np.int64) for _ in self.parts]
+        if not keys:
+            return 0.0, pushed
+        compliances = [p.compliance for p in self.parts]
+        du = [np.zeros_like(xi) for xi in x]
+        for sweep in range(SWEEPS):
+            contacts = self._contact_set(keys, x, du, slide)
+            start = np.array([self._last.get(k, (0.0, 0.0, 0.0)) for k in keys])
+            force, _ = solve_contacts(contacts, compliances, self.tol, start)
+            du = contact_displacements(contacts, compliances, force)
+            if sweep == SWEEPS - 1:
+                break  # what is still inside, the projection takes
+            known = set(keys)
+            moved = [a + b for a, b in zip(x, du, strict=True)]
+            added = [k for k in self._found(moved, self.tol)[0] if k not in known]
+            if not added:
+                break
+            keys = keys + added
+        on = np.linalg.norm(force, axis=1) > 0
+        self._last = {k: f for k, f, live in zip(keys, force, on, strict=True) if live}
+        carried = on[contacts.contact] & (contacts.weight != 0)
+        for i in range(len(self.parts)):
+            x[i] += du[i]
+            delta[i] += du[i]
+            pushed[i] = np.unique(contacts.node[carried & (contacts.body == i)])
+        return deepest, pushed
+
     def _hits(self, i: int, j: int, x: Sequence[np.ndarray]) -> tuple[np.ndarray, ...] | None:
         """Body i's surface nodes inside body j: (nodes, d, n, triangle nodes (c,3), w)."""
         a, b = self.parts[i], self.parts[j]

@@ -153,7 +153,7 @@ class ContactResponse:
         delta[cand[rows]] = p1[rows] - x1[cand[rows]]
         return delta, ContactReport(cand[rows], depth, cand[remaining], deepest)
 
-    def _inside(
+    def inside(
         self, collider: Collider, p: np.ndarray, slop: float
     ) -> tuple[np.ndarray, ...] | None:
         """(rows, d, n) of the candidates at p (k,3) more than ``slop`` inside
@@ -176,7 +176,7 @@ class ContactResponse:
         """Put the candidates at p1 (k,3) more than ``slop`` inside ``collider`` on its
         surface with friction on their slide moved_by (k,3), both updated in place
         (module docstring); (rows, d) of those it moved, or None."""
-        found = self._inside(collider, p1, slop)
+        found = self.inside(collider, p1, slop)
         if found is None:
             return None
         rows, d, n = found
@@ -204,7 +204,7 @@ class ContactResponse:
         some collider."""
         rows, deepest = [], 0.0
         for collider in self.colliders:
-            found = self._inside(collider, p, slop)
+            found = self.inside(collider, p, slop)
             if found is not None:
                 rows.append(found[0])
                 deepest = max(deepest, float(-found[1].min()))

@@ -1,15 +1,20 @@
 """Any anchored-body simulator with contact: `ContactSimulator` wraps it.
 
 The wrapped simulator steps as before (NNWarp and linear keep their one pre-factorized
-matrix: contact never changes it), then `nnwarp.contact.response.ContactResponse` moves
-the nodes that ended inside a collider back onto its surface, with friction, and the
-state is made consistent with the moved positions:
+matrix: contact never changes it), then the nodes that ended inside a collider are
+pushed out by contact forces through the step's compliance, with Coulomb friction, so
+the whole body answers them (`nnwarp.contact.compliance`, the default: the step's own
+factor for linear, NNWarp and the warping baselines; the rest matrix's, factored once,
+for full FEM and co-rotational, whose step matrix changes); ``response="projection"``
+moves only those nodes (`nnwarp.contact.response.ContactResponse`). The state is then
+made consistent with the corrected positions:
 
-- linear, full FEM and every method whose state is (u, v, acc): u += delta, and the
-  moved components' (v, acc) are backward differences from the step's start to the
+- linear, full FEM and every method whose state is (u, v, acc): u += delta; the contact
+  nodes' moved components take backward differences from the step's start to the
   corrected u, v = (u1 - u0) / dt and acc = (v1 - v0) / dt (implicit Euler's own
   update), under every integrator, so a resting node has zero normal velocity (a
-  component the correction leaves, a held one among them, keeps the step's own). A
+  component the correction leaves, a held one among them, keeps the step's own); the
+  other nodes take the integrator's update of their corrected u. A
   contact is inelastic: Newmark's own update, v1 = 2 (u1 - u0) / dt - v0, gives a node
   held on a surface (u1 = u0) the velocity -v0, a two-step oscillation its trapezoidal
   rule never damps (a beam's NNWarp on a floor kept 0.6 J of it after 4 s, against
@@ -29,27 +34,39 @@ NNWarp pose can be weighed against it.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from nnwarp.contact.colliders import Collider, as_colliders, first_inside
+from nnwarp.contact.compliance import CompliantResponse
 from nnwarp.contact.response import ContactReport, ContactResponse
 from nnwarp.errors import ParameterError
 from nnwarp.mesh.tetmesh import TetMesh
 from nnwarp.sim.integrators import Integrator
+from nnwarp.sim.linear import Dynamics, LinearSimulator
 from nnwarp.sim.reduced import ReducedNNWarpSimulator
 from nnwarp.sim.simulator import Simulator, built_in
 from nnwarp.sim.state import State
+from nnwarp.solvers.cholesky import Cholesky
 
 __all__ = [
+    "RESPONSES",
     "ContactSimulator",
     "contact_integrator",
     "contact_nodes",
+    "contact_response",
     "corrected_state",
     "held_components",
+    "step_solve",
 ]
+
+RESPONSES = ("compliance", "projection")
+"""How `ContactSimulator` corrects a step: by contact forces through the step's
+compliance (`nnwarp.contact.compliance`, the default), or by moving only the contact
+nodes (`nnwarp.contact.response`, the body's rest left as the step put it; kept to
+measure against)."""
 
 
 def _body(sim: Simulator) -> Any:
@@ -111,6 +128,38 @@ def held_components(sim: Simulator, nodes: np.ndarray) -> np.ndarray:
     return held[np.asarray(nodes, dtype=np.int64)]
 
 
+def step_solve(sim: Simulator) -> tuple[Callable[[np.ndarray], np.ndarray], np.ndarray] | None:
+    """(solve, free DOFs) of the step's constant system matrix A = c_M M + c_C C + K0 of
+    a simulator (`nnwarp.contact.compliance`): a linear step's own factor (linear, NNWarp
+    and the warping baselines: ``sim.linear``), or for a simulator whose step matrix
+    changes (full FEM, co-rotational) the rest matrix, factored here once; None for a
+    simulator with neither."""
+    dynamics = getattr(sim, "linear", sim)
+    if isinstance(dynamics, LinearSimulator):
+        return dynamics.factor.solve, dynamics.assembler.free_dofs
+    if isinstance(dynamics, Dynamics):
+        system = (dynamics.inertia_matrix() + dynamics.K0).tocsc()
+        return Cholesky(system).solve, dynamics.assembler.free_dofs
+    return None
+
+
+def contact_response(
+    sim: Simulator, projection: ContactResponse, response: str = "compliance"
+) -> ContactResponse | CompliantResponse:
+    """The correction of a simulator's steps against static colliders: through the
+    step's compliance (`nnwarp.contact.compliance`) where ``response`` is "compliance"
+    and the simulator has a step matrix (`step_solve`), otherwise the node
+    ``projection`` itself (both have ``correct(x1, slide)``)."""
+    if response not in RESPONSES:
+        raise ParameterError(f"response must be one of {RESPONSES}, got {response!r}")
+    solve = step_solve(sim) if response == "compliance" else None
+    if solve is None:
+        return projection
+    X = np.asarray(sim.mesh.X, dtype=np.float64)
+    size = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
+    return CompliantResponse(projection, solve[0], solve[1], sim.mesh.n_nodes, size)
+
+
 def _checked_nodes(nodes: object, mesh: TetMesh) -> np.ndarray:
     """(k,) int64 node indices of ``mesh`` from ``nodes``; ParameterError naming the
     first bad one otherwise (a negative index is refused, not counted from the end)."""
@@ -143,6 +192,11 @@ class ContactSimulator:
     nodes : (k,) the nodes kept outside, integer indices in ``[0, n_nodes - 1]``
         (negative ones are refused); default `contact_nodes` (the boundary that is not
         anchored; a node's held components are left alone, `held_components`).
+    response : "compliance" (default): contact forces through the step's compliance
+        move the whole body (`nnwarp.contact.compliance`; `step_solve` gives the
+        matrix); "projection": only the contact nodes are moved
+        (`nnwarp.contact.response`), which at rest leaves the body loaded by the undone
+        penetration (a cube sagged 5-9 x its static sag).
 
     Raises
     ------
@@ -172,6 +226,7 @@ class ContactSimulator:
         sim: Simulator,
         colliders: Collider | Sequence[Collider],
         nodes: np.ndarray | None = None,
+        response: str = "compliance",
     ) -> None:
         if isinstance(sim, ContactSimulator):
             raise ParameterError("the simulator already has contact")
@@ -183,6 +238,9 @@ class ContactSimulator:
         self.response = ContactResponse(colliders, nodes, held_components(sim, nodes))
         self.X = np.asarray(sim.mesh.X, dtype=np.float64)
         self._check_clear(self.X[self.response.nodes])
+        correction = contact_response(sim, self.response, response)
+        self._correct = correction.correct
+        self.compliant = correction if isinstance(correction, CompliantResponse) else None
         self.last = ContactReport(np.zeros(0, dtype=np.int64), 0.0)
         self.max_depth = 0.0
         self.contact_steps = 0
@@ -237,7 +295,7 @@ class ContactSimulator:
             slide = new.aux["u_linear"] - self.sim.linear_state(state).u
         else:
             slide = new.u - state.u
-        delta, report = self.response.correct(self.X + new.u, slide)
+        delta, report = self._correct(self.X + new.u, slide)
         self.last = report
         if report.remaining.size:
             self._left_inside(report)
@@ -284,16 +342,23 @@ def corrected_state(
     integrator : its integrator (its dt gives the moved nodes' velocity and
         acceleration, by backward differences whatever the integrator: module docstring).
     before, new : the step's start and end states.
-    delta : (n,3) the displacement correction, zero outside ``rows``.
-    rows : (c,) the moved nodes; the other nodes keep the step's own state.
+    delta : (n,3) the displacement correction.
+    rows : (c,) the nodes in contact: their moved components take backward differences;
+        the other nodes take the integrator's update of their corrected displacement
+        (their step's own state where delta is zero on them).
     """
 
     # Only the components the correction moved: a held one (a roller's, a prescribed
     # motion's, all three of a node driven into a collider) keeps its motion's own rates.
     moved = delta[rows] != 0.0  # (c,3)
 
+    # the rest of the body (moved by a correction through the step's compliance) takes
+    # the integrator's own update, which is linear in u1
+    zero = np.zeros_like(delta)
+    dv, da = integrator.update(zero, zero, zero, delta)
+
     def kinematics(start: State, end: State, x: np.ndarray) -> tuple[np.ndarray, ...]:
-        v, acc = np.array(end.v), np.array(end.acc)
+        v, acc = end.v + dv, end.acc + da
         v_rows = (x[rows] - start.u[rows]) / integrator.dt
         acc_rows = (v_rows - start.v[rows]) / integrator.dt
         v[rows] = np.where(moved, v_rows, v[rows])
