@@ -132,15 +132,19 @@ def test_the_compliance_blocks_are_those_of_the_inverse():
     A = sim.system.toarray()
     inverse = np.linalg.inv(A)
     free = sim.assembler.free_dofs
-    nodes = np.array([3, 7, 11])
-    blocks = StepCompliance(lambda b: np.linalg.solve(A, b), free, setup.mesh.n_nodes, nodes)
+    blocks = StepCompliance(lambda b: np.linalg.solve(A, b), free, setup.mesh.n_nodes)
     where = np.full(3 * setup.mesh.n_nodes, -1)
     where[free] = np.arange(free.size)
-    dofs = where[(3 * np.array([7, 3, 7])[:, None] + np.arange(3)).ravel()]
-    np.testing.assert_allclose(blocks.block(np.array([7, 3, 7])), inverse[np.ix_(dofs, dofs)])
+
+    def dofs(nodes):
+        return where[(3 * np.array(nodes)[:, None] + np.arange(3)).ravel()]
+
+    nodes = np.array([7, 3, 7])  # a node in two colliders repeats
+    np.testing.assert_allclose(blocks.block(nodes), inverse[np.ix_(dofs(nodes), dofs(nodes))])
     forces = np.array([[0.0, 1.0, 0.0], [2.0, 0.0, -1.0], [0.5, 0.5, 0.5]])
-    du = blocks.displacement(np.array([7, 3, 7]), forces)
-    np.testing.assert_allclose(du.reshape(-1)[free], inverse[:, dofs] @ forces.ravel())
+    for on, push in ((nodes, forces), (np.array([11, 3]), forces[:2])):  # product, solve
+        du = blocks.displacement(on, push)
+        np.testing.assert_allclose(du.reshape(-1)[free], inverse[:, dofs(on)] @ push.ravel())
 
 
 def test_gauss_seidel_solves_the_frictionless_contact_conditions():

@@ -67,13 +67,13 @@ from nnwarp.sim.state import State
 __all__ = ["MultiBodyCheck", "MultiBodySimulator", "combined_mesh", "surface_distance"]
 
 
-def _compliance(sim: Simulator, surface: np.ndarray) -> StepCompliance | None:
-    """A body's step compliance over its surface nodes (s,), or None for a simulator
-    without a step matrix (`nnwarp.contact.simulator.step_solve`)."""
+def _compliance(sim: Simulator) -> StepCompliance | None:
+    """A body's step compliance, or None for a simulator without a step matrix
+    (`nnwarp.contact.simulator.step_solve`)."""
     solve = step_solve(sim)
     if solve is None:
         return None
-    return StepCompliance(solve[0], solve[1], sim.mesh.n_nodes, surface)
+    return StepCompliance(solve[0], solve[1], sim.mesh.n_nodes)
 
 
 def combined_mesh(meshes: Sequence[TetMesh], name: str | None = None) -> TetMesh:
@@ -245,7 +245,7 @@ class MultiBodySimulator:
                     faces,
                     inv,
                     ContactResponse(colliders, nodes, held),
-                    _compliance(sim, surface) if response == "compliance" else None,
+                    _compliance(sim) if response == "compliance" else None,
                 )
             )
             start += n

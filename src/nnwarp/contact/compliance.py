@@ -45,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nnwarp import compiled
-from nnwarp.contact.response import SWEEPS, ContactReport, ContactResponse
+from nnwarp.contact.response import ROUND_OFF, SWEEPS, ContactReport, ContactResponse
 from nnwarp.sim.threads import blas_at_most
 
 __all__ = [
@@ -63,13 +63,21 @@ GAUSS_SEIDEL_SWEEPS = 3000
 """Sweeps of projected Gauss-Seidel over the contacts at most in one solve; it stops
 earlier when no sweep moves any contact node by more than the tolerance."""
 
-POSITION_TOL = 1e-10
+POSITION_TOL = 1e-12
 """Gauss-Seidel stops when a sweep moves no contact node by more than this times the
-body's size (the bounding-box diagonal)."""
+body's size (the bounding-box diagonal): what it leaves inside is then within the node
+projection's round-off (`response.ROUND_OFF`), and the projection that follows has
+nothing to do."""
 
 COLUMN_CACHE_BYTES = 256 * 2**20
-"""The kept columns of A^-1 (one node's three, over the candidate DOFs) are dropped and
-formed again when they would take more memory than this."""
+"""The kept columns of A^-1 (one node's three) are dropped and formed again when they
+would take more memory than this."""
+
+STACKED_ENTRIES = 2_000_000
+"""`StepCompliance` keeps the last block's columns side by side, and answers forces on
+its nodes by a product with them, while they have at most this many entries (f x 3c:
+the beam's 1,875 DOFs with 45 contact rows are 84,375); a bigger set is answered by a
+solve, which is then the cheaper of the two."""
 
 _jit = compiled.jit(cache=True, nogil=True, error_model="numpy")
 
@@ -91,77 +99,88 @@ def contact_frames(normals: np.ndarray) -> np.ndarray:
 
 
 class StepCompliance:
-    """Blocks of A^-1, the inverse of a step's system matrix, on a body's contact nodes.
+    """Blocks of A^-1, the inverse of a step's system matrix, on a body's contact nodes,
+    and its response to forces on them.
+
+    A node's three columns of A^-1 are formed on its first contact (batched solves) and
+    kept (`COLUMN_CACHE_BYTES`); the block of the last set of nodes is kept too, and, while
+    it is small (`STACKED_ENTRIES`), its columns side by side, so the response to the
+    contact forces is a product instead of a solve.
 
     Parameters
     ----------
     solve : the solve x = A^-1 b of the step's factor, for b of shape (f,) or (f,m).
     free_dofs : (f,) the global DOFs ``3 * node + component`` that A is over, in its order.
     n_nodes : nodes of the mesh.
-    candidates : (k,) sorted node indices that may come into contact; the kept columns
-        are over their DOFs only.
     """
 
     def __init__(
-        self,
-        solve: Callable[[np.ndarray], np.ndarray],
-        free_dofs: np.ndarray,
-        n_nodes: int,
-        candidates: np.ndarray,
+        self, solve: Callable[[np.ndarray], np.ndarray], free_dofs: np.ndarray, n_nodes: int
     ) -> None:
         self._solve = solve
         self.free_dofs = np.asarray(free_dofs, dtype=np.int64)
         self.n_nodes = int(n_nodes)
         self.where = np.full(3 * self.n_nodes, -1, dtype=np.int64)
         self.where[self.free_dofs] = np.arange(self.free_dofs.size)
-        self.candidates = np.asarray(candidates, dtype=np.int64)
-        # (3k,) the free-DOF position of each candidate component, -1 where held
-        self._candidate_rows = self.where[(3 * self.candidates[:, None] + np.arange(3)).ravel()]
-        self._columns: dict[int, np.ndarray] = {}  # node -> (3k,3)
-        self._block: tuple[bytes, np.ndarray] | None = None  # the last block, by its nodes
+        self._columns: dict[int, np.ndarray] = {}  # node -> (f,3), zero for a held component
+        # the last block: (its nodes' bytes, (3c,3c), (f,3c) its columns or None)
+        self._block: tuple[bytes, np.ndarray, np.ndarray | None] | None = None
 
-    def _position(self, nodes: np.ndarray) -> np.ndarray:
-        """(c,) each node's index among the candidates."""
-        return np.searchsorted(self.candidates, nodes)
+    def _dofs(self, nodes: np.ndarray) -> np.ndarray:
+        """(3c,) the free-DOF positions of the nodes' components, -1 where held."""
+        return self.where[(3 * np.asarray(nodes, dtype=np.int64)[:, None] + np.arange(3)).ravel()]
 
-    def _columns_of(self, nodes: np.ndarray) -> np.ndarray:
-        """(3k,3c) A^-1's columns of the nodes' three components, over the candidate DOFs
-        (zero for a held component)."""
+    def _columns_of(self, nodes: np.ndarray) -> list[np.ndarray]:
+        """A^-1's columns (f,3) of each node's three components."""
         missing = [int(j) for j in np.unique(nodes) if int(j) not in self._columns]
         if missing:
-            per_node = self._candidate_rows.size * 3 * 8
+            per_node = self.free_dofs.size * 3 * 8
             if per_node * (len(self._columns) + len(missing)) > COLUMN_CACHE_BYTES:
                 keep = set(int(j) for j in nodes)
                 self._columns = {j: c for j, c in self._columns.items() if j in keep}
-            dofs = self.where[(3 * np.asarray(missing)[:, None] + np.arange(3)).ravel()]
-            unit = np.zeros((self.free_dofs.size, dofs.size))
-            live = dofs >= 0
-            unit[dofs[live], np.flatnonzero(live)] = 1.0
-            solved = np.zeros((self._candidate_rows.size, dofs.size))
-            if live.any():
-                x = np.asarray(self._solve(unit[:, live]), dtype=np.float64).reshape(-1, live.sum())
-                rows = self._candidate_rows >= 0
-                solved[np.ix_(rows, np.flatnonzero(live))] = x[self._candidate_rows[rows]]
+            dofs = self._dofs(np.asarray(missing))
+            live = np.flatnonzero(dofs >= 0)
+            solved = np.zeros((self.free_dofs.size, dofs.size))
+            if live.size:
+                unit = np.zeros((self.free_dofs.size, live.size))
+                unit[dofs[live], np.arange(live.size)] = 1.0
+                x = np.asarray(self._solve(unit), dtype=np.float64).reshape(-1, live.size)
+                solved[:, live] = x
             for i, j in enumerate(missing):
                 self._columns[j] = solved[:, 3 * i : 3 * i + 3]
-        return np.concatenate([self._columns[int(j)] for j in nodes], axis=1)
+        return [self._columns[int(j)] for j in nodes]
 
     def block(self, nodes: np.ndarray) -> np.ndarray:
         """(3c,3c) the block of A^-1 between the nodes' (c,) components, in world axes (a
-        node may repeat: one in two colliders)."""
+        node may repeat: one in two colliders); zero rows and columns for held ones."""
         nodes = np.asarray(nodes, dtype=np.int64)
         key = nodes.tobytes()
         if self._block is None or self._block[0] != key:  # the same contacts: kept
             columns = self._columns_of(nodes)
-            rows = (3 * self._position(nodes)[:, None] + np.arange(3)).ravel()
-            self._block = (key, columns[rows])
+            dofs = self._dofs(nodes)
+            live = dofs >= 0
+            C = np.zeros((dofs.size, dofs.size))
+            small = self.free_dofs.size * dofs.size <= STACKED_ENTRIES
+            stacked = np.concatenate(columns, axis=1) if small else None
+            if stacked is not None:
+                C[live] = stacked[dofs[live]]
+            else:
+                for k, column in enumerate(columns):
+                    C[live, 3 * k : 3 * k + 3] = column[dofs[live]]
+            self._block = (key, C, stacked)
         return self._block[1]
 
     def displacement(self, nodes: np.ndarray, forces: np.ndarray) -> np.ndarray:
-        """(n,3) A^-1's response to world forces (c,3) on the nodes (c,), by one solve."""
-        b = np.zeros(3 * self.n_nodes)
-        np.add.at(b, (3 * np.asarray(nodes)[:, None] + np.arange(3)).ravel(), forces.ravel())
+        """(n,3) A^-1's response to world forces (c,3) on the nodes (c,): the product with
+        the kept columns where they are those of ``nodes``, one solve otherwise."""
+        nodes = np.asarray(nodes, dtype=np.int64)
         out = np.zeros(3 * self.n_nodes)
+        kept = self._block
+        if kept is not None and kept[2] is not None and kept[0] == nodes.tobytes():
+            out[self.free_dofs] = kept[2] @ np.asarray(forces, dtype=np.float64).ravel()
+            return out.reshape(-1, 3)
+        b = np.zeros(3 * self.n_nodes)
+        np.add.at(b, (3 * nodes[:, None] + np.arange(3)).ravel(), forces.ravel())
         with blas_at_most(1):  # one solve of a step: one thread is faster (nnwarp.sim.threads)
             out[self.free_dofs] = np.asarray(self._solve(b[self.free_dofs]), dtype=np.float64)
         return out.reshape(-1, 3)
@@ -280,6 +299,7 @@ def solve_contacts(
     compliances: Sequence[StepCompliance],
     tol: float,
     start: np.ndarray | None = None,
+    cache: dict | None = None,
 ) -> tuple[np.ndarray, int]:
     """The contacts' forces (c,3), in world axes, that meet the discrete Signorini-Coulomb
     conditions through the bodies' step compliances (module docstring), and the
@@ -291,7 +311,28 @@ def solve_contacts(
     compliances : each body's `StepCompliance`, in the order of ``contacts.body``.
     tol : the move in metres below which a sweep ends the solve.
     start : (c,3) world forces to start from (the last step's, at rest); default zero.
+    cache : a dict kept by the caller, where the frames and the Delassus operator of the
+        last call are kept and taken again while the entries and the normals are the
+        same (a body at rest on planes); None: formed every call.
     """
+    c = len(contacts.gap)
+    R, W = _delassus(contacts, compliances, cache)
+    b = np.empty((c, 3))
+    b[:, 0] = contacts.gap
+    b[:, 1:] = np.einsum("cij,ci->cj", R[:, :, 1:], contacts.slide)
+    r = np.zeros(3 * c) if start is None else np.einsum("cij,ci->cj", R, start).ravel()
+    sweeps = _gauss_seidel(W, b.ravel(), contacts.friction, r, tol, GAUSS_SEIDEL_SWEEPS)
+    return np.einsum("cij,cj->ci", R, r.reshape(c, 3)), sweeps
+
+
+def _delassus(
+    contacts: ContactSet, compliances: Sequence[StepCompliance], cache: dict | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(R (c,3,3) the contacts' frames, W (3c,3c) the Delassus operator in them)."""
+    parts = (contacts.body, contacts.node, contacts.contact, contacts.weight, contacts.normal)
+    key = b"".join(np.ascontiguousarray(a).tobytes() for a in parts)
+    if cache is not None and cache.get("key") == key:
+        return cache["R"], cache["W"]
     c = len(contacts.gap)
     R = contact_frames(contacts.normal)  # (c,3,3)
     W = np.zeros((3 * c, 3 * c))
@@ -306,12 +347,9 @@ def solve_contacts(
         G[rows, cols] = contacts.weight[on, None, None] * R[contacts.contact[on]]
         W += G.T @ C @ G
     W = 0.5 * (W + W.T)
-    b = np.empty((c, 3))
-    b[:, 0] = contacts.gap
-    b[:, 1:] = np.einsum("cij,ci->cj", R[:, :, 1:], contacts.slide)
-    r = np.zeros(3 * c) if start is None else np.einsum("cij,ci->cj", R, start).ravel()
-    sweeps = _gauss_seidel(W, b.ravel(), contacts.friction, r, tol, GAUSS_SEIDEL_SWEEPS)
-    return np.einsum("cij,cj->ci", R, r.reshape(c, 3)), sweeps
+    if cache is not None:
+        cache.update(key=key, R=R, W=W)
+    return R, W
 
 
 def contact_displacements(
@@ -357,27 +395,30 @@ class CompliantResponse:
         size: float,
     ) -> None:
         self.projection = projection
-        self.compliance = StepCompliance(solve, free_dofs, n_nodes, projection.nodes)
+        self.compliance = StepCompliance(solve, free_dofs, n_nodes)
         self.tol = POSITION_TOL * float(size)
         self.sweeps = 0
         self.force_nodes = np.zeros(0, dtype=np.int64)
         self.forces = np.zeros((0, 3))
         self._last: dict[tuple[int, int], np.ndarray] = {}  # warm start: pair -> force
+        self._cache: dict = {}  # the last Delassus operator (`solve_contacts`)
 
     @property
     def colliders(self) -> tuple:
         return self.projection.colliders
 
-    def _inside(self, x: np.ndarray, tol: float) -> tuple[list[tuple[int, int]], float]:
+    def _inside(self, x: np.ndarray, tol: float, with_depths: bool = False) -> tuple:
         """(collider, candidate row) pairs of the candidates at x (k,3) more than
-        ``tol`` inside a collider, and the deepest depth (0 when none)."""
-        pairs, depth = [], 0.0
+        ``tol`` inside a collider, and the deepest depth (0 when none); with
+        ``with_depths`` also each pair's depth."""
+        pairs, depth, depths = [], 0.0, []
         for i, collider in enumerate(self.colliders):
             hit = self.projection.inside(collider, x, tol)
             if hit is not None:
                 pairs += [(i, int(row)) for row in hit[0]]
                 depth = max(depth, float(-hit[1].min()))
-        return pairs, depth
+                depths += (-hit[1]).tolist()
+        return (pairs, depth, depths) if with_depths else (pairs, depth)
 
     def correct(self, x1: np.ndarray, slide: np.ndarray) -> tuple[np.ndarray, ContactReport]:
         """The correction of a step's end positions x1 (n,3), with friction on the step's
@@ -405,8 +446,8 @@ class CompliantResponse:
             du_all = self.compliance.displacement(cand[rows], force)
             du = du_all[cand]
             known = set(pairs)
-            inside = self._inside(p1 + du, slop)[0]
-            added = [q for q in inside if q not in known]
+            inside, _, depths = self._inside(p1 + du, 0.0, with_depths=True)
+            added = [q for q, e in zip(inside, depths, strict=True) if e > slop and q not in known]
             if not added:
                 break
             pairs = pairs + added
@@ -414,7 +455,10 @@ class CompliantResponse:
         pushing = np.linalg.norm(force, axis=1) > 0
         self._last = {q: f for q, f, on in zip(pairs, force, pushing, strict=True) if on}
         self.force_nodes, self.forces = cand[rows[pushing]], force[pushing]
-        if not self._inside(p1 + du, 0.0)[0]:  # the tolerance's round-off left none in
+        # a node within round-off of the surface counts as on it, as in the projection's
+        # later sweeps (`response.ROUND_OFF`)
+        round_off = ROUND_OFF * (1.0 + float(np.abs(p1).max()))
+        if all(e <= round_off for e in depths):
             return du_all, ContactReport(cand[rows[pushing]], depth)
         cleanup, report = self.projection.correct(x1 + du_all, np.zeros_like(x1))
         nodes = np.union1d(cand[rows[pushing]], report.nodes)
@@ -440,5 +484,7 @@ class CompliantResponse:
         nodes = self.projection.nodes[rows]
         contacts = ContactSet.of_nodes(gap, n, s[rows], mu, nodes)
         start = np.array([self._last.get(q, (0.0, 0.0, 0.0)) for q in pairs])
-        force, self.sweeps = solve_contacts(contacts, [self.compliance], self.tol, start)
+        force, self.sweeps = solve_contacts(
+            contacts, [self.compliance], self.tol, start, self._cache
+        )
         return force
