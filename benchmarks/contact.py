@@ -1,11 +1,13 @@
 """Contact figures (issue 22): the soft beam of the scenes beam_on_plane, beam_on_sphere
 and beam_on_box (examples/scenes) under linear, NNWarp and full FEM with the same contact
 model, and two bodies in contact (beam_on_slab: the beam onto a soft pad; beam_on_beam:
-onto a stiffer beam of its own width).
+onto a stiffer beam of its own width). ``--cube``: a free cube at rest on a frictionless
+floor under each contact response, against the static Signorini solution.
 
     python benchmarks/contact.py [--scenes plane,sphere,box,slab] [--resolution 24,4,4]
         [--frames 600] [--timing-frames 100] [--friction MU] [--young E]
         [--response compliance|projection] [--json FILE]
+    python benchmarks/contact.py --cube [--json FILE]
 
 For each scene and method: the deepest penetration of any node after any step (the
 issue's measure, relative to the beam's length; with two bodies, into the other body),
@@ -38,11 +40,16 @@ from pathlib import Path
 import numpy as np
 
 from common import Figures, add_json_option, count, listed, names, number, parser, run
+from nnwarp.contact.bodies import MultiBodySimulator
+from nnwarp.contact.colliders import Plane
+from nnwarp.contact.measure import static_on_floor
 from nnwarp.contact.simulator import RESPONSES, ContactSimulator
 from nnwarp.evaluate.bench import WARMUP_FRAMES
+from nnwarp.mesh.generate import box_beam
 from nnwarp.scene import Scene, build_simulator, scene_setup
 from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
+from nnwarp.sim.setup import Body, Setup, Stepping
 
 SCENES = Path(__file__).resolve().parents[1] / "examples" / "scenes"
 METHODS = ("linear", "nnwarp", "full")
@@ -69,12 +76,11 @@ def measure(
 ) -> dict[str, dict[str, float]]:
     """The figures of one scene (``beam_on_<name>.toml``), per method, in ``out`` (a new
     dict where None; each method's row as it is done); ``young`` replaces the scene's
-    Young's modulus, ``response`` is `ContactSimulator`'s (one body on static colliders;
-    two bodies always project)."""
+    Young's modulus, ``response`` the simulators' (`nnwarp.contact.simulator.RESPONSES`)."""
     out = {} if out is None else out
     scene = Scene.from_toml(SCENES / f"beam_on_{name}.toml").with_overrides(resolution=resolution)
     if scene.bodies:
-        return measure_bodies(name, scene, frames, timing_frames, friction, young, out)
+        return measure_bodies(name, scene, frames, timing_frames, friction, young, out, response)
     if young is not None:
         scene = scene.with_overrides(young=young)
     specs = scene.colliders
@@ -172,12 +178,23 @@ def measure_bodies(
     friction: float | None,
     young: float | None,
     out: dict,
+    response: str = "compliance",
 ) -> dict[str, dict[str, float]]:
     """`measure` of a scene with ``[[bodies]]`` (`nnwarp.contact.bodies`), into ``out``."""
     poses = {}
     for method in METHODS:
         built = build_simulator(scene.with_overrides(method=method, young=young))
         sim = built.simulator
+        if response != "compliance":  # the scene's simulator again, with that response
+            sim = MultiBodySimulator(
+                [p.sim for p in sim.parts],
+                [b.body.density for b in built.bodies],
+                sim.colliders,
+                list(sim.friction),
+                names=sim.names,
+                response=response,
+            )
+            built = replace(built, simulator=sim)
         if friction is not None:
             sim.friction[:] = friction
         first = built.bodies[0].mesh
@@ -220,6 +237,31 @@ def measure_bodies(
     return out
 
 
+CUBE_SIDE = 0.2
+"""The resting cube of `resting_cube`: 0.2 m, E = 1e5 Pa, 1000 kg/m^3, no anchors."""
+
+
+def resting_cube(cells: int, method: str, response: str, frames: int) -> dict[str, float]:
+    """A free cube (`CUBE_SIDE`, ``cells``^3 cells) set on the frictionless floor y = 0,
+    ``frames`` frames at dt 0.01 with Rayleigh (4, 0.01): its top's mean sag over the
+    static Signorini sag with its whole base on the floor (`static_on_floor`), the floor's
+    reaction over the weight (the compliance only) and the kinetic energy at the end."""
+    mesh = box_beam((CUBE_SIDE,) * 3, (cells,) * 3, (0.0, CUBE_SIDE / 2, 0.0))
+    body = Body(mesh, np.zeros(0, dtype=np.int64), young=1e5, density=1000.0)
+    setup = Setup(body, Stepping(dt=0.01, rayleigh=(4.0, 0.01)))
+    sim = ContactSimulator(build(method, setup), [Plane([0, 0, 0], [0, 1, 0])], response=response)
+    r = run_simulation(sim, setup.forces(), frames)
+    top = mesh.X[:, 1] > CUBE_SIDE - 1e-9
+    static = static_on_floor(setup, np.flatnonzero(mesh.X[:, 1] < 1e-9))
+    weight = float(-setup.forces()[:, 1].sum())
+    reaction = sim.compliant.forces[:, 1].sum() / weight if sim.compliant is not None else None
+    return {
+        "sag_over_static": float(r.state.u[top, 1].mean() / static[top, 1].mean()),
+        "reaction_over_weight": reaction,
+        "kinetic_energy_end": float(r.kinetic_energy[-1]),
+    }
+
+
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument(
@@ -246,12 +288,33 @@ def main() -> None:
         "--response",
         choices=RESPONSES,
         default=RESPONSES[0],
-        help="the contact correction of one body on static colliders (ContactSimulator)",
+        help="the contact correction (ContactSimulator, MultiBodySimulator)",
+    )
+    ap.add_argument(
+        "--cube",
+        action="store_true",
+        help="measure the resting cube (resting_cube) under both responses instead of scenes",
     )
     add_json_option(ap)
     args = ap.parse_args()
     results: dict[str, dict] = {}
     report = Figures("contact", args.json, args=vars(args), results=results)
+    if args.cube:
+        for method in ("linear", "corotational", "full"):
+            for cells in (2, 4):
+                for response in RESPONSES:
+                    row = resting_cube(cells, method, response, 300)
+                    results[f"cube {method} {cells} {response}"] = row
+                    reaction = row["reaction_over_weight"]
+                    print(
+                        f"cube {cells}^3 {method:12s} {response:10s} sag / static"
+                        f" {row['sag_over_static']:.3f}  reaction / weight"
+                        f" {'-' if reaction is None else f'{reaction:.6f}'}"
+                        f"  KE end {row['kinetic_energy_end']:.1e}",
+                        flush=True,
+                    )
+        report.write()
+        return
     for name in args.scenes:
         results[name] = {}  # each method's row as it is done (the Ctrl-C figures)
         measure(

@@ -12,11 +12,11 @@ import pytest
 
 from nnwarp.contact.colliders import Plane
 from nnwarp.contact.compliance import StepCompliance, _gauss_seidel, contact_frames
+from nnwarp.contact.measure import static_on_floor
 from nnwarp.contact.simulator import ContactSimulator
 from nnwarp.errors import ParameterError
 from nnwarp.fem.loads import Gravity
 from nnwarp.mesh.generate import box_beam
-from nnwarp.sim.linear import LinearSimulator
 from nnwarp.sim.registry import build
 from nnwarp.sim.run import run_simulation
 from nnwarp.sim.setup import Body, Setup, Stepping
@@ -35,19 +35,8 @@ def _cube(cells: int = 2, gravity=(0.0, -G, 0.0), alpha: float = 4.0) -> Setup:
 
 
 def _static_sag(setup: Setup) -> np.ndarray:
-    """(n,3) linear elasticity's static pose with the base held on the floor in y (free to
-    spread in x and z; one node pinned in x and z and another in z against the rigid
-    motions): the Signorini solution of a cube whose whole base stays in contact."""
-    X = setup.mesh.X
-    base = np.flatnonzero(X[:, 1] < 1e-9)
-    centre = base[np.argmin(np.linalg.norm(X[base][:, [0, 2]], axis=1))]
-    side = base[np.argmax(X[base, 0])]
-    fixed = np.unique(np.concatenate([3 * base + 1, [3 * centre, 3 * centre + 2, 3 * side + 2]]))
-    body = setup.body
-    lin = LinearSimulator(
-        setup.mesh, body.anchors, body.young, body.poisson, body.density, fixed_dofs=fixed
-    )
-    return lin.static_solve(setup.forces())
+    """(n,3) the static Signorini pose of the cube with its whole base on the floor."""
+    return static_on_floor(setup, np.flatnonzero(setup.mesh.X[:, 1] < 1e-9))
 
 
 @pytest.mark.parametrize("method", ["linear", "corotational"])

@@ -9,6 +9,9 @@
   a pop. Displacements below ``floor`` count as none (a body at rest, v ~ 1e-12).
 - `rest_time`: the first time after which the kinetic energy stays below a fraction of
   a reference (the impact's).
+- `static_on_floor`: the reference of a free body resting on a frictionless floor, linear
+  elasticity's static pose with its base held on the floor (the Signorini solution where
+  the whole base stays in contact).
 """
 
 from __future__ import annotations
@@ -19,8 +22,10 @@ import numpy as np
 
 from nnwarp.contact.colliders import Collider
 from nnwarp.errors import ParameterError
+from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.setup import Setup
 
-__all__ = ["jump_ratio", "penetration", "rest_time"]
+__all__ = ["jump_ratio", "penetration", "rest_time", "static_on_floor"]
 
 
 def penetration(colliders: Sequence[Collider], x: np.ndarray) -> float:
@@ -89,3 +94,29 @@ def rest_time(
     if above[-1] == t.size - 1:
         return float("inf")
     return float(t[above[-1] + 1])
+
+
+def static_on_floor(setup: Setup, base: np.ndarray, axis: int = 1) -> np.ndarray:
+    """(n,3) linear elasticity's static pose of the body of ``setup`` under its loads with
+    the nodes ``base`` (b,) held in component ``axis`` (the floor's normal) and free to
+    spread along the floor, one of them pinned in the other two components and another in
+    one, against the rigid motions (the pins carry no load: the loads are along the
+    normal). It is the Signorini solution of a body on a frictionless floor where the
+    whole base stays in contact, which a contact run at rest should reach."""
+    X = setup.mesh.X
+    base = np.asarray(base, dtype=np.int64)
+    if base.size < 2:
+        raise ParameterError(f"static_on_floor needs at least 2 base nodes, got {base.size}")
+    others = [k for k in range(3) if k != axis]
+    along = X[base][:, others]  # (b,2) the base nodes in the floor's plane
+    centre = base[np.argmin(np.linalg.norm(along - along.mean(axis=0), axis=1))]
+    side = base[np.argmax(X[base, others[0]])]
+    fixed = np.concatenate(
+        [3 * base + axis, [3 * centre + others[0], 3 * centre + others[1], 3 * side + others[1]]]
+    )
+    body = setup.body
+    linear = LinearSimulator(
+        setup.mesh, body.anchors, body.young, body.poisson, body.density,
+        fixed_dofs=np.unique(fixed),
+    )  # fmt: skip
+    return linear.static_solve(setup.forces())
