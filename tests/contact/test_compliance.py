@@ -167,3 +167,31 @@ def test_an_unknown_response_is_refused():
     setup = _cube(2)
     with pytest.raises(ParameterError, match="response must be one of"):
         ContactSimulator(build("linear", setup), [Plane([0, 0, 0], [0, 1, 0])], response="ipc")
+
+
+@pytest.mark.parametrize("method", ["linear", "nnwarp"])
+def test_a_linear_step_keeps_its_stiffness_product_through_a_correction(method):
+    """After an exact compliance correction the linear step is told of the forces
+    (`LinearSimulator.adopt_correction`), so its next step reuses K u (and its compiled
+    path) instead of a fresh product; the run is the same to round-off."""
+    from nnwarp.mesh.load import load_mesh
+
+    mesh, anchors = load_mesh("beam", None, (12, 2, 2))
+    setup = Setup(Body(mesh, anchors, young=2e3))
+    poses = []
+    for adopt in (True, False):
+        sim = ContactSimulator(
+            build(method, setup), [Plane([0.0, -1.3, 0.0], [0.0, 1.0, 0.0], friction=0.5)]
+        )
+        linear = getattr(sim.sim, "linear", sim.sim)
+        if not adopt:
+            linear.adopt_correction = lambda *args: None
+        f, state, kept = setup.forces(), sim.init_state(), []
+        for _ in range(150):
+            state = sim.step(state, f)
+            if sim.last.active:
+                key = state.aux["u_linear"] if method == "nnwarp" else state.u
+                kept.append(linear._stiffness_cache[0] is key)
+        assert len(kept) > 50 and all(kept) == adopt and any(kept) == adopt
+        poses.append(state.u)
+    np.testing.assert_allclose(poses[0], poses[1], rtol=0, atol=1e-12 * np.abs(poses[1]).max())

@@ -384,6 +384,8 @@ class CompliantResponse:
     ----------
     sweeps : Gauss-Seidel sweeps of the last correction's last solve.
     forces : (c,3) the last correction's contact forces in world axes, on ``force_nodes``.
+    nodal_forces : (n,3) those forces on the mesh's nodes where the last correction was
+        exactly the step's answer to them (no projection after it), else None.
     """
 
     def __init__(
@@ -402,6 +404,7 @@ class CompliantResponse:
         self.forces = np.zeros((0, 3))
         self._last: dict[tuple[int, int], np.ndarray] = {}  # warm start: pair -> force
         self._cache: dict = {}  # the last Delassus operator (`solve_contacts`)
+        self.nodal_forces: np.ndarray | None = None
 
     @property
     def colliders(self) -> tuple:
@@ -427,6 +430,7 @@ class CompliantResponse:
         carry a contact force or were projected)."""
         cand = self.projection.nodes
         delta = np.zeros_like(np.asarray(x1, dtype=np.float64))
+        self.nodal_forces = None
         if not cand.size:
             return delta, ContactReport(cand, 0.0)
         p1 = np.array(x1[cand], dtype=np.float64)
@@ -459,6 +463,9 @@ class CompliantResponse:
         # later sweeps (`response.ROUND_OFF`)
         round_off = ROUND_OFF * (1.0 + float(np.abs(p1).max()))
         if all(e <= round_off for e in depths):
+            nodal = np.zeros_like(delta)
+            np.add.at(nodal, cand[rows], force)
+            self.nodal_forces = nodal
             return du_all, ContactReport(cand[rows[pushing]], depth)
         cleanup, report = self.projection.correct(x1 + du_all, np.zeros_like(x1))
         nodes = np.union1d(cand[rows[pushing]], report.nodes)

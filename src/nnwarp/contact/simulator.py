@@ -320,8 +320,17 @@ class ContactSimulator:
             )
 
     def _corrected(self, before: State, new: State, delta: np.ndarray) -> State:
-        """The state ``new`` with positions moved by delta (n,3), kinematics consistent."""
-        return corrected_state(self.sim, self.integrator, before, new, delta, self.last.nodes)
+        """The state ``new`` with positions moved by delta (n,3), kinematics consistent;
+        a linear step told of the forces behind an exact compliance correction
+        (`LinearSimulator.adopt_correction`), so its next step stays as cheap."""
+        out = corrected_state(self.sim, self.integrator, before, new, delta, self.last.nodes)
+        forces = None if self.compliant is None else self.compliant.nodal_forces
+        linear = getattr(self.sim, "linear", self.sim)
+        if forces is not None and isinstance(linear, LinearSimulator):
+            key = "u_linear" if self.warped else None
+            stepped = new.aux[key] if key else new.u
+            linear.adopt_correction(stepped, out.aux[key] if key else out.u, forces)
+        return out
 
 
 def corrected_state(

@@ -581,6 +581,26 @@ class LinearSimulator(Dynamics):
         out.u.setflags(write=False)  # the cache is keyed on this very array
         self._stiffness_cache = (out.u, Ku1)
 
+    def adopt_correction(
+        self, stepped: np.ndarray, corrected: np.ndarray, forces: np.ndarray
+    ) -> None:
+        """Keep K u for the next step when a step's displacement ``stepped`` (n,3, the
+        array `step` returned) was corrected to ``corrected`` (n,3) = stepped + A^-1 f by
+        extra forces f = ``forces`` (n,3) on the same step (contact through the step's
+        compliance, `nnwarp.contact.compliance`): A du = f gives K du = (f - (c_M + c_C
+        alpha) M du) / (1 + c_C beta), so the next step keeps its one product saved and
+        its compiled path. Nothing is kept where ``stepped`` is not the cached array."""
+        cached = self._stiffness_cache
+        if cached is None or cached[0] is not stepped or not self._reuses_stiffness_product():
+            return
+        cM, cC = self.integrator.coefficients()
+        alpha, beta = self.rayleigh
+        du = self.assembler.restrict(corrected - stepped)
+        f = self.assembler.restrict(forces)
+        Ku = cached[1] + (f - (cM + cC * alpha) * (self.M_op @ du)) / (1.0 + cC * beta)
+        corrected.setflags(write=False)  # the cache is keyed on this very array
+        self._stiffness_cache = (corrected, Ku)
+
     def static_solve(self, forces: np.ndarray) -> np.ndarray:
         """(n,3) equilibrium displacement K u = f (factorizes K on first use), with the
         prescribed DOFs at their final values."""
