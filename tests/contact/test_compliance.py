@@ -195,3 +195,35 @@ def test_a_linear_step_keeps_its_stiffness_product_through_a_correction(method):
         assert len(kept) > 50 and all(kept) == adopt and any(kept) == adopt
         poses.append(state.u)
     np.testing.assert_allclose(poses[0], poses[1], rtol=0, atol=1e-12 * np.abs(poses[1]).max())
+
+
+def test_a_beam_at_rest_on_a_frictionless_plane_is_the_static_signorini_solution():
+    """The soft beam (anchored at one end) sags onto a frictionless plane and settles in
+    the linear static Signorini solution, computed here apart from the library's solver:
+    the complementarity problem min 1/2 r^T W r + g^T r, r >= 0, on K's compliance over
+    every boundary node (W = P K^-1 P^T), by scipy's NNLS on W's Cholesky factor. The node
+    projection's floor carried 2.6 x the static reaction on the shipped scene."""
+    from scipy.optimize import nnls
+
+    from nnwarp.mesh.load import load_mesh
+
+    mesh, anchors = load_mesh("beam", None, (12, 2, 2))
+    setup = Setup(Body(mesh, anchors, young=2e3))
+    floor = -1.3
+    sim = ContactSimulator(build("linear", setup), [Plane([0.0, floor, 0.0], [0.0, 1.0, 0.0])])
+    r = run_simulation(sim, setup.forces(), 1500)  # frictionless, it settles slowly
+    assert r.kinetic_energy[-1] < 1e-12
+    linear, asm = sim.sim, sim.sim.assembler
+    K = linear.K.toarray()
+    where = np.full(3 * mesh.n_nodes, -1)
+    where[asm.free_dofs] = np.arange(asm.free_dofs.size)
+    rows = where[3 * sim.response.nodes + 1]  # the candidates' y rows
+    u0 = np.linalg.solve(K, asm.restrict(setup.forces()))
+    Z = np.linalg.solve(K, np.eye(K.shape[0])[:, rows])  # K^-1 P^T
+    W = Z[rows]
+    gap = mesh.X[sim.response.nodes, 1] + u0[rows] - floor
+    L = np.linalg.cholesky(0.5 * (W + W.T))
+    reaction, _ = nnls(L.T, -np.linalg.solve(L, gap), maxiter=10 * len(rows))
+    static = asm.expand(u0 + Z @ reaction)
+    assert sim.compliant.forces[:, 1].sum() == pytest.approx(reaction.sum(), rel=1e-6)
+    np.testing.assert_allclose(r.state.u, static, atol=1e-7 * np.abs(static).max())
