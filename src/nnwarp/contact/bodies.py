@@ -6,12 +6,20 @@ bodies' stacked (body 0's n_0 nodes first), so the run loop, the frame writer an
 exports treat the scene as one mesh (`MultiBodySimulator.mesh`, the bodies' meshes side
 by side). Each body's ``aux`` arrays are kept under ``"<i>/<key>"``.
 
-After every body stepped, contact between bodies is a position-level projection with
+After every body stepped, every boundary node p of body i inside body j's *deformed*
+boundary surface, at signed distance d < 0 from its closest point q = sum_k w_k x_k on
+triangle (x_1, x_2, x_3) (barycentric w, outward normal n of j there; libigl's
+``igl.signed_distance`` with the pseudonormal sign, the surface rebuilt from the current
+positions), is a contact. By default (``response="compliance"``) its force pushes p
+(weight +1) and the triangle's vertices (-w_k) through each body's step compliance, and
+the forces of all contacts, between bodies and on the static colliders, are found in one
+problem on the discrete Signorini-Coulomb conditions (`nnwarp.contact.compliance`):
+equal and opposite on the two bodies, with the whole of each body answering them. A
+contact that carried a force stays in the next step's problem until its force lets go.
+The nodes that round-off leaves inside a static collider are then projected out.
+
+With ``response="projection"`` (before) the contact is a position-level projection with
 the bodies' lumped nodal masses, node against triangle (the PBD contact constraint):
-every boundary node p of body i inside body j's *deformed* boundary surface, at signed
-distance d < 0 from its closest point q = sum_k w_k x_k on triangle (x_1, x_2, x_3)
-(barycentric w, outward normal n of j there; libigl's ``igl.signed_distance`` with the
-pseudonormal sign, the surface rebuilt from the current positions), is separated by
 
     lambda = -d / (a + sum_k w_k^2 b_k),   dp = a lambda n,   dx_k = -b_k w_k lambda n,
 
@@ -22,12 +30,10 @@ up to mu |d| (``min(1, mu |d| / |s_t|) s_t``, split with the same weights), the 
 being the step's motion (for a warped simulator, that of its linear state, as in
 `nnwarp.contact.simulator`). The ordered pairs (i, j) are swept ``iterations`` times;
 a broad phase skips pairs whose bounding boxes are apart and nodes outside the other
-surface's box. The static colliders then act on each body as in `ContactSimulator`
-(through the body's step compliance, `nnwarp.contact.compliance`, so the whole body
-answers them), and each body's state is made consistent by `corrected_state` (NNWarp
-keeps its one factorization). The body-body push still moves only the nodes in contact
-(and their triangles' vertices): the rest of each body keeps its response to the
-penetration that was undone (docs/contact.md).
+surface's box. The static colliders then act on each body by the node projection.
+
+Either way each body's state is made consistent by `corrected_state` (NNWarp keeps its
+one factorization).
 
 Only nodes are tested against triangles (both ways), as for static colliders: an edge
 crossing an edge with no node inside is not seen.
@@ -321,6 +327,7 @@ class MultiBodySimulator:
     # ---------------------------------------------------------------- Simulator
     def init_state(self) -> State:
         self.max_depth, self.contact_steps = 0.0, 0
+        self._last = {}  # no contact carried over from another run
         return self.stack([p.sim.init_state() for p in self.parts])
 
     def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:

@@ -410,6 +410,13 @@ class CompliantResponse:
     def colliders(self) -> tuple:
         return self.projection.colliders
 
+    def reset(self) -> None:
+        """Forget the last step's contacts and forces (a new run)."""
+        self._last = {}
+        self.force_nodes = np.zeros(0, dtype=np.int64)
+        self.forces = np.zeros((0, 3))
+        self.nodal_forces = None
+
     def _inside(self, x: np.ndarray, tol: float, with_depths: bool = False) -> tuple:
         """(collider, candidate row) pairs of the candidates at x (k,3) more than
         ``tol`` inside a collider, and the deepest depth (0 when none); with

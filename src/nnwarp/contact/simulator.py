@@ -213,6 +213,8 @@ class ContactSimulator:
     unresolved_steps : steps since `init_state` that left some node inside a collider
         (`ContactReport.remaining`; the first is warned about).
     max_remaining : how deep the deepest such node was.
+    compliant : the `CompliantResponse` (its last contact forces ``forces`` on
+        ``force_nodes``), or None under the node projection.
 
     Other attributes (``kinetic_energy``, ``linear``, ``refiner``, ...) are the wrapped
     simulator's; ``integrator`` and ``rayleigh`` are read-only (`built_in`).
@@ -277,6 +279,8 @@ class ContactSimulator:
         self.max_depth, self.contact_steps = 0.0, 0
         self.unresolved_steps, self.max_remaining = 0, 0.0
         self.last = ContactReport(np.zeros(0, dtype=np.int64), 0.0)
+        if self.compliant is not None:
+            self.compliant.reset()
         return self.sim.init_state()
 
     def equilibrium(self, forces: np.ndarray) -> tuple[np.ndarray, bool]:
