@@ -59,15 +59,18 @@ def test_a_cube_at_rest_stands_in_the_static_equilibrium(method, cells):
     assert old < 4.0 * sag  # what the node projection gave: several times too deep
 
 
-def test_full_fem_cube_settles_near_its_static_sag():
-    """Full FEM takes the rest matrix's compliance (its own tangent changes every step):
-    the node projection crushed its cube to half its height (51 x the static sag)."""
+def test_full_fem_cube_settles_at_its_own_static_sag():
+    """Full FEM's correction goes through the Hessian of its step at the step's end pose:
+    its cube rests 0.16 % from its own nonlinear static Signorini sag (second order in
+    the step's fall). Through its Newton's lagged factor (the rest matrix's) it was 0.63 %
+    off, and the node projection crushed the cube to half its height (39 x)."""
     setup = _cube(2)
     sim = ContactSimulator(build("full", setup), [Plane([0.0, 0.0, 0.0], [0.0, 1.0, 0.0])])
     r = run_simulation(sim, setup.forces(), 300)
     top = setup.mesh.X[:, 1] > SIDE - 1e-9
-    static = _static_sag(setup)[top, 1].mean()  # the strain is 1e-2: linear is close
-    assert r.state.u[top, 1].mean() == pytest.approx(static, rel=0.02)
+    base = np.flatnonzero(setup.mesh.X[:, 1] < 1e-9)
+    static = static_on_floor(setup, base, method="full")[top, 1].mean()
+    assert r.state.u[top, 1].mean() == pytest.approx(static, rel=3e-3)
     assert r.kinetic_energy[-1] < 1e-12
 
 

@@ -79,7 +79,7 @@ def _compliance(sim: Simulator) -> StepCompliance | None:
     solve = step_solve(sim)
     if solve is None:
         return None
-    return StepCompliance(solve[0], solve[1], sim.mesh.n_nodes)
+    return StepCompliance(solve.solve, solve.free_dofs, sim.mesh.n_nodes, solve.at)
 
 
 def combined_mesh(meshes: Sequence[TetMesh], name: str | None = None) -> TetMesh:
@@ -451,6 +451,8 @@ class MultiBodySimulator:
         if not keys:
             return 0.0, pushed
         compliances = [p.compliance for p in self.parts]
+        for p, xi in zip(self.parts, x, strict=True):
+            p.compliance.stepped(xi - p.X)
         du = [np.zeros_like(xi) for xi in x]
         for sweep in range(SWEEPS):
             contacts = self._contact_set(keys, x, du, slide)

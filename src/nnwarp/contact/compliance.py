@@ -112,12 +112,21 @@ class StepCompliance:
     solve : the solve x = A^-1 b of the step's factor, for b of shape (f,) or (f,m).
     free_dofs : (f,) the global DOFs ``3 * node + component`` that A is over, in its order.
     n_nodes : nodes of the mesh.
+    at : for a step matrix that changes from step to step (full FEM's Hessian), the hook
+        that tells it the step's end displacement (`nnwarp.contact.simulator.StepSolve`):
+        `stepped` then passes it on and drops what was kept; None for a constant one.
     """
 
     def __init__(
-        self, solve: Callable[[np.ndarray], np.ndarray], free_dofs: np.ndarray, n_nodes: int
+        self,
+        solve: Callable[[np.ndarray], np.ndarray],
+        free_dofs: np.ndarray,
+        n_nodes: int,
+        at: Callable[[np.ndarray], None] | None = None,
     ) -> None:
         self._solve = solve
+        self._at = at
+        self.changes = at is not None
         self.free_dofs = np.asarray(free_dofs, dtype=np.int64)
         self.n_nodes = int(n_nodes)
         self.where = np.full(3 * self.n_nodes, -1, dtype=np.int64)
@@ -125,6 +134,14 @@ class StepCompliance:
         self._columns: dict[int, np.ndarray] = {}  # node -> (f,3), zero for a held component
         # the last block: (its nodes' bytes, (3c,3c), (f,3c) its columns or None)
         self._block: tuple[bytes, np.ndarray, np.ndarray | None] | None = None
+
+    def stepped(self, u: np.ndarray) -> None:
+        """The simulator took a step to displacement u (n,3): where its matrix changes,
+        it is told u, and the kept columns and block, of the old matrix, are dropped."""
+        if self._at is not None:
+            self._at(u)
+            self._columns = {}
+            self._block = None
 
     def _dofs(self, nodes: np.ndarray) -> np.ndarray:
         """(3c,) the free-DOF positions of the nodes' components, -1 where held."""
@@ -379,6 +396,8 @@ class CompliantResponse:
     solve, free_dofs : the step's factor solve and the DOFs it is over (`StepCompliance`).
     n_nodes : nodes of the mesh.
     size : the body's size (its bounding-box diagonal), the scale of the tolerance.
+    at : the step matrix's hook where it changes from step to step (`StepCompliance`);
+        the caller calls ``compliance.stepped(u)`` after each step.
 
     Attributes
     ----------
@@ -395,9 +414,10 @@ class CompliantResponse:
         free_dofs: np.ndarray,
         n_nodes: int,
         size: float,
+        at: Callable[[np.ndarray], None] | None = None,
     ) -> None:
         self.projection = projection
-        self.compliance = StepCompliance(solve, free_dofs, n_nodes)
+        self.compliance = StepCompliance(solve, free_dofs, n_nodes, at)
         self.tol = POSITION_TOL * float(size)
         self.sweeps = 0
         self.force_nodes = np.zeros(0, dtype=np.int64)
@@ -438,6 +458,8 @@ class CompliantResponse:
         cand = self.projection.nodes
         delta = np.zeros_like(np.asarray(x1, dtype=np.float64))
         self.nodal_forces = None
+        if self.compliance.changes:  # (the caller told it the step: `StepCompliance.stepped`)
+            self._cache.clear()
         if not cand.size:
             return delta, ContactReport(cand, 0.0)
         p1 = np.array(x1[cand], dtype=np.float64)

@@ -9,20 +9,21 @@
   a pop. Displacements below ``floor`` count as none (a body at rest, v ~ 1e-12).
 - `rest_time`: the first time after which the kinetic energy stays below a fraction of
   a reference (the impact's).
-- `static_on_floor`: the reference of a free body resting on a frictionless floor, linear
-  elasticity's static pose with its base held on the floor (the Signorini solution where
-  the whole base stays in contact).
+- `static_on_floor`: the reference of a free body resting on a frictionless floor, a
+  method's static pose with its base held on the floor (the Signorini solution where the
+  whole base stays in contact).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from nnwarp.contact.colliders import Collider
 from nnwarp.errors import ParameterError
-from nnwarp.sim.linear import LinearSimulator
+from nnwarp.sim.registry import build
 from nnwarp.sim.setup import Setup
 
 __all__ = ["jump_ratio", "penetration", "rest_time", "static_on_floor"]
@@ -96,13 +97,16 @@ def rest_time(
     return float(t[above[-1] + 1])
 
 
-def static_on_floor(setup: Setup, base: np.ndarray, axis: int = 1) -> np.ndarray:
-    """(n,3) linear elasticity's static pose of the body of ``setup`` under its loads with
-    the nodes ``base`` (b,) held in component ``axis`` (the floor's normal) and free to
-    spread along the floor, one of them pinned in the other two components and another in
-    one, against the rigid motions (the pins carry no load: the loads are along the
-    normal). It is the Signorini solution of a body on a frictionless floor where the
-    whole base stays in contact, which a contact run at rest should reach."""
+def static_on_floor(
+    setup: Setup, base: np.ndarray, axis: int = 1, method: str = "linear"
+) -> np.ndarray:
+    """(n,3) the static pose of the body of ``setup`` under its loads by ``method``
+    (`nnwarp.sim.registry`: "linear", "full", ...), with the nodes ``base`` (b,) held in
+    component ``axis`` (the floor's normal) and free to spread along the floor, one of
+    them pinned in the other two components and another in one, against the rigid
+    motions (the pins carry no load: the loads are along the normal). It is the Signorini
+    solution of a body on a frictionless floor where the whole base stays in contact,
+    which a contact run at rest should reach."""
     X = setup.mesh.X
     base = np.asarray(base, dtype=np.int64)
     if base.size < 2:
@@ -114,9 +118,5 @@ def static_on_floor(setup: Setup, base: np.ndarray, axis: int = 1) -> np.ndarray
     fixed = np.concatenate(
         [3 * base + axis, [3 * centre + others[0], 3 * centre + others[1], 3 * side + others[1]]]
     )
-    body = setup.body
-    linear = LinearSimulator(
-        setup.mesh, body.anchors, body.young, body.poisson, body.density,
-        fixed_dofs=np.unique(fixed),
-    )  # fmt: skip
-    return linear.static_solve(setup.forces())
+    body = replace(setup.body, fixed_dofs=np.unique(np.concatenate([setup.body.fixed_dofs, fixed])))
+    return build(method, replace(setup, body=body)).equilibrium(setup.forces())[0]

@@ -4,8 +4,8 @@ The wrapped simulator steps as before (NNWarp and linear keep their one pre-fact
 matrix: contact never changes it), then the nodes that ended inside a collider are
 pushed out by contact forces through the step's compliance, with Coulomb friction, so
 the whole body answers them (`nnwarp.contact.compliance`, the default: the step's own
-factor for linear, NNWarp and the warping baselines; the rest matrix's, factored once,
-for full FEM and co-rotational, whose step matrix changes); ``response="projection"``
+factor for linear, NNWarp and the warping baselines; for full FEM and co-rotational,
+whose step matrix changes, the factor of their last step); ``response="projection"``
 moves only those nodes (`nnwarp.contact.response.ContactResponse`). The state is then
 made consistent with the corrected positions:
 
@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -59,6 +60,7 @@ __all__ = [
     "contact_response",
     "corrected_state",
     "held_components",
+    "StepSolve",
     "step_solve",
 ]
 
@@ -128,19 +130,73 @@ def held_components(sim: Simulator, nodes: np.ndarray) -> np.ndarray:
     return held[np.asarray(nodes, dtype=np.int64)]
 
 
-def step_solve(sim: Simulator) -> tuple[Callable[[np.ndarray], np.ndarray], np.ndarray] | None:
-    """(solve, free DOFs) of the step's constant system matrix A = c_M M + c_C C + K0 of
-    a simulator (`nnwarp.contact.compliance`): a linear step's own factor (linear, NNWarp
-    and the warping baselines: ``sim.linear``), or for a simulator whose step matrix
-    changes (full FEM, co-rotational) the rest matrix, factored here once; None for a
-    simulator with neither."""
+@dataclass(frozen=True)
+class StepSolve:
+    """The solve with a simulator's step matrix that contact forces go through.
+
+    Attributes
+    ----------
+    solve : x = A^-1 b for b of shape (f,) or (f,m).
+    free_dofs : (f,) the global DOFs ``3 * node + component`` that A is over.
+    at : for a step matrix that changes from step to step, ``at(u)`` tells it the
+        step's end displacement u (n,3) before a correction (the compliance is then
+        formed again); None for a constant one.
+    """
+
+    solve: Callable[[np.ndarray], np.ndarray]
+    free_dofs: np.ndarray
+    at: Callable[[np.ndarray], None] | None = None
+
+
+def step_solve(sim: Simulator) -> StepSolve | None:
+    """The solve with a simulator's step matrix (`nnwarp.contact.compliance`):
+
+    - linear, NNWarp and the warping baselines (``sim.linear``): the step's own constant
+      factor of A = c_M M + c_C C + K0;
+    - full FEM: the Hessian of the step's incremental potential at the step's end pose,
+      c_M M + c_C C + K(u1) (element Hessians projected as its Newton's), refactored on
+      the first correction of a step (its Newton keeps a lagged factor, the rest
+      matrix's on a small load, which put a resting cube 0.6 % off its nonlinear
+      equilibrium);
+    - co-rotational: the factor its step used (``sim.factor``, its rotated stiffness);
+    - None for a simulator with neither.
+    """
     dynamics = getattr(sim, "linear", sim)
     if isinstance(dynamics, LinearSimulator):
-        return dynamics.factor.solve, dynamics.assembler.free_dofs
-    if isinstance(dynamics, Dynamics):
-        system = (dynamics.inertia_matrix() + dynamics.K0).tocsc()
-        return Cholesky(system).solve, dynamics.assembler.free_dofs
-    return None
+        return StepSolve(dynamics.factor.solve, dynamics.assembler.free_dofs)
+    if not isinstance(dynamics, Dynamics):
+        return None
+    held: dict[str, Any] = {}  # "u": the pose to factor at, "factor": its factor
+
+    def rest_or(factor: Cholesky | None) -> Cholesky:
+        if factor is not None:
+            return factor
+        if "rest" not in held:
+            held["rest"] = Cholesky((dynamics.inertia_matrix() + dynamics.K0).tocsc())
+        return held["rest"]
+
+    if not hasattr(dynamics, "newton"):  # its step's own factor (co-rotational)
+        return StepSolve(
+            lambda b: rest_or(getattr(dynamics, "factor", None)).solve(b),
+            dynamics.assembler.free_dofs,
+            lambda u: None,
+        )
+
+    def at(u: np.ndarray) -> None:
+        held["u"] = u
+
+    def solve(b: np.ndarray) -> np.ndarray:
+        u = held.pop("u", None)
+        if u is not None:  # a new step: its Hessian at the end pose
+            K = dynamics.body.stiffness(u, project=True)
+            A = dynamics.assembler.linear_combination([(1.0, dynamics.inertia_matrix()), (1.0, K)])
+            if "factor" in held:
+                held["factor"].refactor(A.tocsc())
+            else:
+                held["factor"] = Cholesky(A.tocsc())
+        return rest_or(held.get("factor")).solve(b)
+
+    return StepSolve(solve, dynamics.assembler.free_dofs, at)
 
 
 def contact_response(
@@ -157,7 +213,9 @@ def contact_response(
         return projection
     X = np.asarray(sim.mesh.X, dtype=np.float64)
     size = float(np.linalg.norm(X.max(axis=0) - X.min(axis=0)))
-    return CompliantResponse(projection, solve[0], solve[1], sim.mesh.n_nodes, size)
+    return CompliantResponse(
+        projection, solve.solve, solve.free_dofs, sim.mesh.n_nodes, size, solve.at
+    )
 
 
 def _checked_nodes(nodes: object, mesh: TetMesh) -> np.ndarray:
@@ -299,6 +357,8 @@ class ContactSimulator:
             slide = new.aux["u_linear"] - self.sim.linear_state(state).u
         else:
             slide = new.u - state.u
+        if self.compliant is not None:
+            self.compliant.compliance.stepped(new.u)
         delta, report = self._correct(self.X + new.u, slide)
         self.last = report
         if report.remaining.size:
