@@ -244,19 +244,24 @@ CUBE_SIDE = 0.2
 def resting_cube(cells: int, method: str, response: str, frames: int) -> dict[str, float]:
     """A free cube (`CUBE_SIDE`, ``cells``^3 cells) set on the frictionless floor y = 0,
     ``frames`` frames at dt 0.01 with Rayleigh (4, 0.01): its top's mean sag over the
-    static Signorini sag with its whole base on the floor (`static_on_floor`), the floor's
-    reaction over the weight (the compliance only) and the kinetic energy at the end."""
+    static Signorini sag with its whole base on the floor (`static_on_floor`: linear
+    elasticity's, and the method's own for full FEM), the floor's reaction over the weight
+    (the compliance only) and the kinetic energy at the end."""
     mesh = box_beam((CUBE_SIDE,) * 3, (cells,) * 3, (0.0, CUBE_SIDE / 2, 0.0))
     body = Body(mesh, np.zeros(0, dtype=np.int64), young=1e5, density=1000.0)
     setup = Setup(body, Stepping(dt=0.01, rayleigh=(4.0, 0.01)))
     sim = ContactSimulator(build(method, setup), [Plane([0, 0, 0], [0, 1, 0])], response=response)
     r = run_simulation(sim, setup.forces(), frames)
     top = mesh.X[:, 1] > CUBE_SIDE - 1e-9
-    static = static_on_floor(setup, np.flatnonzero(mesh.X[:, 1] < 1e-9))
+    base = np.flatnonzero(mesh.X[:, 1] < 1e-9)
+    sag = float(r.state.u[top, 1].mean())
+    static = static_on_floor(setup, base)[top, 1].mean()
+    own = static_on_floor(setup, base, method="full")[top, 1].mean() if method == "full" else static
     weight = float(-setup.forces()[:, 1].sum())
     reaction = sim.compliant.forces[:, 1].sum() / weight if sim.compliant is not None else None
     return {
-        "sag_over_static": float(r.state.u[top, 1].mean() / static[top, 1].mean()),
+        "sag_over_static": sag / float(static),
+        "sag_over_own_static": sag / float(own),
         "reaction_over_weight": reaction,
         "kinetic_energy_end": float(r.kinetic_energy[-1]),
     }
@@ -308,7 +313,8 @@ def main() -> None:
                     reaction = row["reaction_over_weight"]
                     print(
                         f"cube {cells}^3 {method:12s} {response:10s} sag / static"
-                        f" {row['sag_over_static']:.3f}  reaction / weight"
+                        f" {row['sag_over_static']:.4f} (its own {row['sag_over_own_static']:.4f})"
+                        f"  reaction / weight"
                         f" {'-' if reaction is None else f'{reaction:.6f}'}"
                         f"  KE end {row['kinetic_energy_end']:.1e}",
                         flush=True,
