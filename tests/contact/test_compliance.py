@@ -230,3 +230,27 @@ def test_a_beam_at_rest_on_a_frictionless_plane_is_the_static_signorini_solution
     static = asm.expand(u0 + Z @ reaction)
     assert sim.compliant.forces[:, 1].sum() == pytest.approx(reaction.sum(), rel=1e-6)
     np.testing.assert_allclose(r.state.u, static, atol=1e-7 * np.abs(static).max())
+
+
+@pytest.mark.parametrize("sweeps", [1, 8])
+def test_a_correction_that_pushes_nodes_into_another_collider_takes_them_in(monkeypatch, sweeps):
+    """A cube whose base ended a step 1 mm into the floor, under a ceiling that leaves it
+    1e-9 m of room: the push out of the floor lifts its top into the ceiling, whose nodes
+    join the contacts; with
+    the rounds spent (one), the node projection takes what is left (the last round's new
+    contacts did not line up with the forces: ValueError)."""
+    import nnwarp.contact.compliance as compliance
+
+    monkeypatch.setattr(compliance, "SWEEPS", sweeps)
+    setup = _cube(2)
+    floor = Plane([0.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    ceiling = Plane([0.0, SIDE + 1e-9, 0.0], [0.0, -1.0, 0.0])
+    sim = ContactSimulator(build("linear", setup), [floor, ceiling])
+    X = setup.mesh.X
+    x1 = X.copy()
+    x1[X[:, 1] < 1e-9, 1] -= 1e-3  # the base sank, the top did not move
+    delta, report = sim.compliant.correct(x1, x1 - X)
+    y = (x1 + delta)[:, 1]
+    assert report.active and y.min() >= -1e-12 and y.max() <= SIDE + 1e-9 + 1e-12
+    if sweeps > 1:  # squeezed between the two: both carry it
+        assert sim.compliant.forces[:, 1].max() > 0 > sim.compliant.forces[:, 1].min()

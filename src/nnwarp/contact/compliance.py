@@ -473,7 +473,7 @@ class CompliantResponse:
         du = np.zeros_like(p1)
         du_all = delta
         force = np.zeros((0, 3))
-        for _ in range(SWEEPS):
+        for sweep in range(SWEEPS):
             force = self._solve_pairs(pairs, p1, s, du)
             rows = np.array([k for _, k in pairs])
             du_all = self.compliance.displacement(cand[rows], force)
@@ -481,7 +481,7 @@ class CompliantResponse:
             known = set(pairs)
             inside, _, depths = self._inside(p1 + du, 0.0, with_depths=True)
             added = [q for q, e in zip(inside, depths, strict=True) if e > slop and q not in known]
-            if not added:
+            if not added or sweep == SWEEPS - 1:  # (the last: the projection takes the rest)
                 break
             pairs = pairs + added
         rows = np.array([k for _, k in pairs])
