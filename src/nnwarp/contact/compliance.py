@@ -69,6 +69,12 @@ body's size (the bounding-box diagonal): what it leaves inside is then within th
 projection's round-off (`response.ROUND_OFF`), and the projection that follows has
 nothing to do."""
 
+SOLVE_SLACK = 1e-10
+"""A contact node left less than this times the body's size inside a collider after the
+correction is not projected: the step's solves with a float32 factor (1e-7 relative)
+close the gaps to about that (the dragon's 3.4e-10 m of 5.5), and projecting it every
+step cost 2 ms and the linear step's kept stiffness product (`adopt_correction`)."""
+
 COLUMN_CACHE_BYTES = 256 * 2**20
 """The kept columns of A^-1 (one node's three) are dropped and formed again when they
 would take more memory than this."""
@@ -418,7 +424,8 @@ class CompliantResponse:
     ) -> None:
         self.projection = projection
         self.compliance = StepCompliance(solve, free_dofs, n_nodes, at)
-        self.tol = POSITION_TOL * float(size)
+        self.size = float(size)
+        self.tol = POSITION_TOL * self.size
         self.sweeps = 0
         self.force_nodes = np.zeros(0, dtype=np.int64)
         self.forces = np.zeros((0, 3))
@@ -464,6 +471,12 @@ class CompliantResponse:
             return delta, ContactReport(cand, 0.0)
         p1 = np.array(x1[cand], dtype=np.float64)
         s = np.array(slide[cand], dtype=np.float64)
+        # a node within round-off of the surface counts as on it, as in the projection's
+        # later sweeps (`response.ROUND_OFF`); Gauss-Seidel goes below that, so the
+        # projection after it has nothing to do (at the size's 1e-12 alone it left the
+        # dragon's contacts 2-5e-12 inside, and the projection then ran every step: 2 ms)
+        round_off = ROUND_OFF * (1.0 + float(np.abs(p1).max()))
+        tol = min(self.tol, 0.5 * round_off)
         pairs, depth = self._inside(p1, 0.0)
         known = set(pairs)  # the last step's contacts stay until their force lets go
         pairs += [q for q in self._last if q not in known]
@@ -474,7 +487,7 @@ class CompliantResponse:
         du_all = delta
         force = np.zeros((0, 3))
         for sweep in range(SWEEPS):
-            force = self._solve_pairs(pairs, p1, s, du)
+            force = self._solve_pairs(pairs, p1, s, du, tol)
             rows = np.array([k for _, k in pairs])
             du_all = self.compliance.displacement(cand[rows], force)
             du = du_all[cand]
@@ -488,10 +501,10 @@ class CompliantResponse:
         pushing = np.linalg.norm(force, axis=1) > 0
         self._last = {q: f for q, f, on in zip(pairs, force, pushing, strict=True) if on}
         self.force_nodes, self.forces = cand[rows[pushing]], force[pushing]
-        # a node within round-off of the surface counts as on it, as in the projection's
-        # later sweeps (`response.ROUND_OFF`)
-        round_off = ROUND_OFF * (1.0 + float(np.abs(p1).max()))
-        if all(e <= round_off for e in depths):
+        # a float32 factor's solves (the step's, 1e-7 relative) leave the contacts up to
+        # about 1e-10 of the size inside (the dragon: 3.4e-10 m of 5.5): that much is left
+        slack = max(round_off, SOLVE_SLACK * self.size)
+        if all(e <= slack for e in depths):
             nodal = np.zeros_like(delta)
             np.add.at(nodal, cand[rows], force)
             self.nodal_forces = nodal
@@ -502,10 +515,15 @@ class CompliantResponse:
         return du_all + cleanup, out
 
     def _solve_pairs(
-        self, pairs: list[tuple[int, int]], p1: np.ndarray, s: np.ndarray, du: np.ndarray
+        self,
+        pairs: list[tuple[int, int]],
+        p1: np.ndarray,
+        s: np.ndarray,
+        du: np.ndarray,
+        tol: float,
     ) -> np.ndarray:
         """(c,3) world forces on the pairs' nodes that meet the contact conditions,
-        linearized at the positions p1 + du (k,3) of the candidates."""
+        linearized at the positions p1 + du (k,3) of the candidates, to the move ``tol``."""
         which = np.array(pairs, dtype=np.int64)  # (c,2) collider, candidate row
         rows = which[:, 1]
         d = np.empty(len(pairs))
@@ -520,7 +538,5 @@ class CompliantResponse:
         nodes = self.projection.nodes[rows]
         contacts = ContactSet.of_nodes(gap, n, s[rows], mu, nodes)
         start = np.array([self._last.get(q, (0.0, 0.0, 0.0)) for q in pairs])
-        force, self.sweeps = solve_contacts(
-            contacts, [self.compliance], self.tol, start, self._cache
-        )
+        force, self.sweeps = solve_contacts(contacts, [self.compliance], tol, start, self._cache)
         return force
