@@ -2,12 +2,14 @@
 and beam_on_box (examples/scenes) under linear, NNWarp and full FEM with the same contact
 model, and two bodies in contact (beam_on_slab: the beam onto a soft pad; beam_on_beam:
 onto a stiffer beam of its own width). ``--cube``: a free cube at rest on a frictionless
-floor under each contact response, against the static Signorini solution.
+floor under each contact response, against the static Signorini solution; ``--model``:
+the authors' dragon or armadillo sagging onto a floor under each response.
 
     python benchmarks/contact.py [--scenes plane,sphere,box,slab] [--resolution 24,4,4]
         [--frames 600] [--timing-frames 100] [--friction MU] [--young E]
         [--response compliance|projection] [--json FILE]
     python benchmarks/contact.py --cube [--json FILE]
+    python benchmarks/contact.py --model dragon --frames 100 [--young 3e3] [--json FILE]
 
 For each scene and method: the deepest penetration of any node after any step (the
 issue's measure, relative to the beam's length; with two bodies, into the other body),
@@ -39,7 +41,17 @@ from pathlib import Path
 
 import numpy as np
 
-from common import Figures, add_json_option, count, listed, names, number, parser, run
+from common import (
+    Figures,
+    add_json_option,
+    count,
+    listed,
+    load_model,
+    names,
+    number,
+    parser,
+    run,
+)
 from nnwarp.contact.bodies import MultiBodySimulator
 from nnwarp.contact.colliders import Plane
 from nnwarp.contact.measure import static_on_floor
@@ -267,6 +279,40 @@ def resting_cube(cells: int, method: str, response: str, frames: int) -> dict[st
     }
 
 
+def model_on_floor(model: str, response: str | None, frames: int, young: float) -> dict:
+    """One of the authors' models (`load_model`, its anchors) under gravity, NNWarp,
+    sagging onto the plane 0.2 % of its size below its lowest node (``response`` None: no
+    collider): the median step in contact and out of it, the slowest step, the most
+    contacts, and how far the lowest node and the lowest boundary node end below the
+    floor (in units of the size; the projection moves boundary nodes only)."""
+    mesh, anchors = load_model(model)
+    X = mesh.X
+    size = float(np.linalg.norm(np.ptp(X, axis=0)))
+    setup = Setup(Body(mesh, anchors, young=young))
+    sim = build("nnwarp", setup)
+    floor = float(X[:, 1].min()) - 0.002 * size
+    if response is not None:
+        plane = Plane([0, floor, 0], [0, 1, 0], friction=0.5)
+        sim = ContactSimulator(sim, [plane], response=response)
+    f, state, seconds, contacts = setup.forces(), sim.init_state(), [], []
+    for _ in range(frames):
+        t0 = time.perf_counter()
+        state = sim.step(state, f)
+        seconds.append(time.perf_counter() - t0)
+        contacts.append(sim.last.nodes.size if response is not None else 0)
+    ms, touching = 1e3 * np.array(seconds), np.array(contacts) > 0
+    x = X + state.u
+    boundary = np.asarray(mesh.boundary_nodes)
+    return {
+        "ms_in_contact": float(np.median(ms[touching])) if touching.any() else None,
+        "ms_steady": float(np.median(ms[WARMUP_FRAMES:])),
+        "ms_slowest": float(ms.max()),
+        "contacts_max": int(max(contacts)),
+        "lowest_below_floor": (floor - float(x[:, 1].min())) / size,
+        "lowest_boundary_below_floor": (floor - float(x[boundary, 1].min())) / size,
+    }
+
+
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument(
@@ -300,10 +346,24 @@ def main() -> None:
         action="store_true",
         help="measure the resting cube (resting_cube) under both responses instead of scenes",
     )
+    ap.add_argument(
+        "--model",
+        choices=("dragon", "armadillo"),
+        default=None,
+        help="measure the model sagging onto a floor (model_on_floor) under both responses"
+        " and with no collider, instead of scenes",
+    )
     add_json_option(ap)
     args = ap.parse_args()
     results: dict[str, dict] = {}
     report = Figures("contact", args.json, args=vars(args), results=results)
+    if args.model:
+        for response in (*RESPONSES, None):
+            row = model_on_floor(args.model, response, args.frames, args.young or 3e3)
+            results[f"{args.model} {response or 'no collider'}"] = row
+            print(f"{args.model} {response or 'no collider'}: {json.dumps(row)}", flush=True)
+        report.write()
+        return
     if args.cube:
         for method in ("linear", "corotational", "full"):
             for cells in (2, 4):
