@@ -162,7 +162,7 @@ class _Part:
     faces: np.ndarray  # (f,3) triangles indexing ``surface``
     inv_mass: np.ndarray  # (n,) 1/m, 0 where fixed
     response: ContactResponse  # static colliders: the node projection
-    compliance: StepCompliance | None  # A^-1 on the surface nodes (the default response)
+    compliance: StepCompliance | None  # A^-1 on its contact nodes (the default response)
 
 
 class MultiBodySimulator:

@@ -24,17 +24,17 @@ dynamics method"):
 They are solved by projected Gauss-Seidel over the contacts (`GAUSS_SEIDEL_SWEEPS`). A
 node pushed into a collider by the correction (a corner the body turned into the floor)
 joins the contacts and the problem is solved again, up to `response.SWEEPS` times, at
-the current positions (a curved collider's normals are taken again there). Whatever
-round-off penetration is left is then removed by the node projection of
-`nnwarp.contact.response`, which also reports nodes it cannot free.
+the current positions (a curved collider's normals are taken again there). A node left
+inside by more than the solves' round-off (`SOLVE_SLACK`) is then removed by the node
+projection of `nnwarp.contact.response`, which also reports nodes it cannot free.
 
 At rest the contact forces are the floor's reaction and the body stands in the static
 equilibrium of the step's linear model: a 2^3 cube on a plane sags -1.937e-3 against
 -1.937e-3 of the static solution with its base held on the floor.
 
-A^-1's columns are formed per contact node (three solves, batched) and kept over the
-candidate nodes' DOFs only (`StepCompliance`), so a body at rest pays one solve a step
-for du and none for W.
+A^-1's columns are formed per contact node (three solves, batched) and kept
+(`StepCompliance`), so a body at rest pays no solve for W, and du is a product with the
+kept columns (a solve where they would be too many, `STACKED_ENTRIES`).
 """
 
 from __future__ import annotations

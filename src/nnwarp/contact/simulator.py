@@ -179,7 +179,7 @@ def step_solve(sim: Simulator) -> StepSolve | None:
         return StepSolve(
             lambda b: rest_or(getattr(dynamics, "factor", None)).solve(b),
             dynamics.assembler.free_dofs,
-            lambda u: None,
+            lambda u: None,  # nothing to tell it, but its factor changes every step
         )
 
     def at(u: np.ndarray) -> None:
